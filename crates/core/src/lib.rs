@@ -1,0 +1,36 @@
+//! The pure flight core of the mission executor daemon.
+//!
+//! Everything that decides what the aircraft should do lives here, as plain
+//! functions of `(state, event, now)`: no tokio, no ractor, no sockets, no
+//! files and no clock. Shells in `mxd-actors` turn messages into events and
+//! the commands that come back into messages. That split is what lets the
+//! state machines be fuzzed with random event sequences and replayed
+//! deterministically.
+//!
+//! Module map:
+//! - [`time`], [`position`], [`telemetry`]: the vocabulary.
+//! - [`mission`]: the mission model, its JSON form and QGroundControl
+//!   `.plan` import/export, validation, and the plan uploaded to the
+//!   autopilot.
+//! - [`geofence`]: point and leg checks against INCLUSION/EXCLUSION fences.
+//! - [`executor`]: the variant state machine that ties the rules together.
+//! - [`failsafe`]: the lost-link, battery and geofence ladders, combined by
+//!   severity.
+//! - [`retry`]: bounded retry with exponential backoff.
+//! - [`bit`]: the pre-flight built-in test (F9).
+//! - [`patch`]: middle-waypoint insertion and resume after target-follow.
+//! - [`health`]: health colours and the executor's metrics.
+//! - [`config`]: the daemon's TOML configuration, parsed and validated.
+
+pub mod bit;
+pub mod config;
+pub mod executor;
+pub mod failsafe;
+pub mod geofence;
+pub mod health;
+pub mod mission;
+pub mod patch;
+pub mod position;
+pub mod retry;
+pub mod telemetry;
+pub mod time;

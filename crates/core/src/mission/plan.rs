@@ -1,0 +1,65 @@
+//! The autopilot-agnostic mission plan: the item list the link layer puts on
+//! the wire.
+//!
+//! A plan never contains a home item. The MAVLink layer adds ArduPilot's
+//! seq-0 home on upload and strips it on download, and translates plan
+//! indices to wire sequence numbers both ways, so every index the executor
+//! sees is a plan index whichever autopilot flies it.
+
+use std::time::Duration;
+
+use crate::mission::model::Fence;
+use crate::position::Location;
+
+/// The full set of things uploaded to the autopilot for one flight.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MissionPlan {
+    pub items: Vec<PlanItem>,
+    /// Uploaded as the autopilot's own fence (mission_type FENCE): a second
+    /// layer under the executor's enforcement.
+    pub fences: Vec<Fence>,
+    /// Uploaded as rally points (mission_type RALLY): where RTL goes.
+    pub rally: Vec<Location>,
+}
+
+/// One mission item.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PlanItem {
+    /// NAV_TAKEOFF to `alt_m` above home.
+    Takeoff { alt_m: f64 },
+    /// NAV_WAYPOINT. `waypoint_id` ties it back to the operator's waypoint;
+    /// it is not sent on the wire and is `None` on downloaded plans.
+    Waypoint { waypoint_id: Option<u32>, location: Location, hold: Duration, acceptance_radius_m: f64 },
+    /// NAV_LOITER_TIME.
+    LoiterTime { waypoint_id: Option<u32>, location: Location, hold: Duration },
+    /// DO_CHANGE_SPEED (ground speed).
+    ChangeSpeed { speed_m_s: f64 },
+    /// DO_LAND_START: marks where a fixed-wing landing sequence begins.
+    LandStart,
+    /// NAV_LAND at a location.
+    Land { location: Location },
+    /// NAV_RETURN_TO_LAUNCH.
+    ReturnToLaunch,
+}
+
+impl PlanItem {
+    /// The operator waypoint this item flies to, if any.
+    pub fn waypoint_id(&self) -> Option<u32> {
+        match self {
+            PlanItem::Waypoint { waypoint_id, .. } | PlanItem::LoiterTime { waypoint_id, .. } => *waypoint_id,
+            _ => None,
+        }
+    }
+
+    /// The item with its non-wire labels removed, for comparing an uploaded
+    /// plan with what the autopilot hands back.
+    pub fn without_labels(&self) -> PlanItem {
+        match self.clone() {
+            PlanItem::Waypoint { location, hold, acceptance_radius_m, .. } => {
+                PlanItem::Waypoint { waypoint_id: None, location, hold, acceptance_radius_m }
+            }
+            PlanItem::LoiterTime { location, hold, .. } => PlanItem::LoiterTime { waypoint_id: None, location, hold },
+            other => other,
+        }
+    }
+}
