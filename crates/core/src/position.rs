@@ -49,3 +49,38 @@ impl Location {
         LatLon { lat_deg: self.lat_deg, lon_deg: self.lon_deg }
     }
 }
+
+impl LatLon {
+    /// Great-circle (haversine) distance to `other`, in metres.
+    pub fn distance_m(&self, other: &LatLon) -> f64 {
+        use geo::{Distance, Haversine, Point};
+        Haversine.distance(Point::new(self.lon_deg, self.lat_deg), Point::new(other.lon_deg, other.lat_deg))
+    }
+
+    /// Initial bearing towards `other`, in degrees clockwise from north (0..360).
+    pub fn bearing_deg(&self, other: &LatLon) -> f64 {
+        use geo::{Bearing, Haversine, Point};
+        let b = Haversine.bearing(Point::new(self.lon_deg, self.lat_deg), Point::new(other.lon_deg, other.lat_deg));
+        b.rem_euclid(360.0)
+    }
+
+    /// The point `distance_m` away along `bearing_deg`.
+    pub fn destination(&self, bearing_deg: f64, distance_m: f64) -> LatLon {
+        use geo::{Destination, Haversine, Point};
+        let p = Haversine.destination(Point::new(self.lon_deg, self.lat_deg), bearing_deg, distance_m);
+        LatLon { lat_deg: p.y(), lon_deg: p.x() }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn destination_and_distance_agree() {
+        let home = LatLon::new(-35.363261, 149.165230);
+        let there = home.destination(90.0, 500.0);
+        assert!((home.distance_m(&there) - 500.0).abs() < 0.01);
+        assert!((home.bearing_deg(&there) - 90.0).abs() < 0.01);
+    }
+}
