@@ -1,7 +1,21 @@
 //! Missions: the model, its JSON and QGroundControl forms, and validation.
+//!
+//! - [`model`]: the validated mission the executor flies.
+//! - [`json`]: the project's own versioned mission file.
+//! - [`qgc`]: QGroundControl `.plan` import and export.
+//! - [`validate`](mod@validate): the semantic checks every mission passes,
+//!   wherever it came from.
+//! - [`error`]: every problem found, each with its JSON path.
+//! - [`plan`]: the item list uploaded to the autopilot.
 
+pub mod error;
+pub mod json;
 pub mod model;
 pub mod plan;
+pub mod validate;
 
+pub use error::{Bounds, MissionError, MissionErrorKind, MissionErrors, PlanImportError};
+pub use json::{parse_json, to_json};
 pub use model::*;
 pub use plan::*;
+pub use validate::{MissionLimits, validate};
