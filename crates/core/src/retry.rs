@@ -169,7 +169,9 @@ impl<R> RetryState<R> {
     }
 
     /// An attempt begins now. After a `GiveUp` this changes nothing: check
-    /// [`RetryState::exhausted`] before attempting.
+    /// [`RetryState::exhausted`] before attempting. Every started attempt is
+    /// expected to end in `failed` or `reset` (success); the budget is
+    /// enforced in `failed`, which is the only place that knows the policy.
     pub fn attempt_started(&mut self, _now: MonoTime) {
         if self.gave_up {
             return;
