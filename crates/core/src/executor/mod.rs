@@ -1,0 +1,31 @@
+//! The mission executor: the variant state machine that ties the flight
+//! rules together (seed `mission_executor.md`).
+//!
+//! - [`state`]: flight states and the two variants' sequences.
+//! - [`events`] / [`commands`]: the closed input and output vocabularies.
+//! - [`config`]: every limit the machine applies, with the seed's defaults.
+//! - [`machine`]: [`Executor`], a pure `(state, event, now) -> commands`.
+//! - [`adopt`]: taking over a flight already in progress after a restart.
+//! - [`metrics`]: the health metric the aggregator publishes.
+//!
+//! Architecture invariant: nothing here does I/O or reads a clock. The actor
+//! shell turns messages into [`Event`]s and the returned [`Command`]s into
+//! messages, so a recorded event sequence replays to the same commands.
+
+pub mod adopt;
+pub mod commands;
+pub mod config;
+pub mod events;
+pub mod machine;
+pub mod metrics;
+pub mod state;
+
+pub use commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command, CommandKind};
+pub use config::{ExecutorConfig, ExecutorConfigError, LaunchPolicy};
+pub use events::{
+    CommandOutcome, Event, MissionRejection, OperatorAction, OperatorCommand, SyncOutcome,
+    TargetFollowEvent, UploadOutcome,
+};
+pub use machine::Executor;
+pub use metrics::{ExecutorMetrics, Transition};
+pub use state::{FlightState, Variant};

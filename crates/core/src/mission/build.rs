@@ -1,0 +1,392 @@
+//! Turning a mission into the item list an airframe variant flies.
+//!
+//! The operator's mission says where to go; the plan says how this airframe
+//! gets there and back down. A multirotor is already airborne when its plan
+//! starts (the executor takes off in GUIDED first), so its plan is the route,
+//! then a waypoint over the return point and a landing there. A plane takes
+//! off and lands inside AUTO, so its plan opens with a take-off item and ends
+//! with a DO_LAND_START landing sequence that RTL and the executor can jump
+//! to. Fences and the return point travel with the plan so the autopilot's
+//! own fence and rally layers match what the executor enforces.
+
+use crate::executor::Variant;
+use crate::mission::model::{Mission, Waypoint, WaypointAction};
+use crate::mission::plan::{MissionPlan, PlanItem};
+use crate::position::{AltFrame, LatLon, Location};
+
+/// Waypoint acceptance radius for a multirotor, in metres.
+pub const MULTIROTOR_ACCEPTANCE_RADIUS_M: f64 = 2.0;
+/// Zero asks the autopilot to use its own radius parameter (WP_RADIUS /
+/// NAV_ACC_RAD), which a plane's turn performance dictates.
+pub const FIXED_WING_ACCEPTANCE_RADIUS_M: f64 = 0.0;
+/// How far before the touchdown point a plane's final approach starts.
+pub const FIXED_WING_APPROACH_DISTANCE_M: f64 = 300.0;
+/// Altitude above home of the fixed-wing approach waypoint.
+pub const FIXED_WING_APPROACH_ALT_M: f64 = 30.0;
+
+/// The plan `m` becomes on `variant`. Never fails: a validated mission always
+/// has a well-defined plan.
+pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
+    let mut items = Vec::with_capacity(m.waypoints.len() * 2 + 4);
+    if variant == Variant::FixedWing {
+        items.push(PlanItem::Takeoff {
+            alt_m: m.takeoff_alt_m,
+        });
+    }
+    let acceptance_radius_m = match variant {
+        Variant::Multirotor => MULTIROTOR_ACCEPTANCE_RADIUS_M,
+        Variant::FixedWing => FIXED_WING_ACCEPTANCE_RADIUS_M,
+    };
+    let lands_on_last = m
+        .waypoints
+        .last()
+        .is_some_and(|w| w.action == WaypointAction::Land);
+    let route_len = if lands_on_last {
+        m.waypoints.len() - 1
+    } else {
+        m.waypoints.len()
+    };
+    for w in &m.waypoints[..route_len] {
+        push_waypoint(&mut items, w, acceptance_radius_m);
+    }
+    let touchdown = match m.waypoints.last() {
+        Some(w) if lands_on_last => {
+            if let Some(speed_m_s) = w.speed_m_s {
+                items.push(PlanItem::ChangeSpeed { speed_m_s });
+            }
+            w.location
+        }
+        _ => m.return_point,
+    };
+    match variant {
+        Variant::Multirotor => {
+            if !lands_on_last {
+                let transit = transit_altitude(m);
+                items.push(PlanItem::Waypoint {
+                    waypoint_id: None,
+                    location: Location {
+                        lat_deg: touchdown.lat_deg,
+                        lon_deg: touchdown.lon_deg,
+                        ..transit
+                    },
+                    hold: std::time::Duration::ZERO,
+                    acceptance_radius_m,
+                });
+            }
+            items.push(PlanItem::Land {
+                location: touchdown,
+            });
+        }
+        Variant::FixedWing => {
+            items.push(PlanItem::LandStart);
+            let approach = approach_point(&m.waypoints[..route_len], touchdown.lat_lon());
+            items.push(PlanItem::Waypoint {
+                waypoint_id: None,
+                location: Location::new(
+                    approach.lat_deg,
+                    approach.lon_deg,
+                    FIXED_WING_APPROACH_ALT_M,
+                    AltFrame::Relative,
+                ),
+                hold: std::time::Duration::ZERO,
+                acceptance_radius_m,
+            });
+            items.push(PlanItem::Land {
+                location: touchdown,
+            });
+        }
+    }
+    MissionPlan {
+        items,
+        fences: m.fences.clone(),
+        rally: vec![m.return_point],
+    }
+}
+
+fn push_waypoint(items: &mut Vec<PlanItem>, w: &Waypoint, acceptance_radius_m: f64) {
+    if let Some(speed_m_s) = w.speed_m_s {
+        items.push(PlanItem::ChangeSpeed { speed_m_s });
+    }
+    let waypoint_id = Some(w.id);
+    match w.action {
+        WaypointAction::Loiter => {
+            items.push(PlanItem::LoiterTime {
+                waypoint_id,
+                location: w.location,
+                hold: w.hold,
+            });
+        }
+        WaypointAction::FlyThrough | WaypointAction::Land => {
+            items.push(PlanItem::Waypoint {
+                waypoint_id,
+                location: w.location,
+                hold: w.hold,
+                acceptance_radius_m,
+            });
+        }
+    }
+}
+
+/// The altitude (and its frame) the multirotor flies home at: that of the
+/// last route waypoint, or the take-off altitude when there is none, so the
+/// vehicle never descends before it is over the landing point.
+fn transit_altitude(m: &Mission) -> Location {
+    match m.waypoints.last() {
+        Some(w) => w.location,
+        None => Location::new(
+            m.return_point.lat_deg,
+            m.return_point.lon_deg,
+            m.takeoff_alt_m,
+            AltFrame::Relative,
+        ),
+    }
+}
+
+/// A point on the last leg into `touchdown`, at most
+/// [`FIXED_WING_APPROACH_DISTANCE_M`] before it and never past the leg's
+/// midpoint. Lying on a leg the route already flies keeps it inside every
+/// fence the route was validated against.
+fn approach_point(route: &[Waypoint], touchdown: LatLon) -> LatLon {
+    let from = route
+        .iter()
+        .rev()
+        .map(|w| w.location.lat_lon())
+        .find(|p| p.distance_m(&touchdown) > 1.0);
+    match from {
+        Some(from) => {
+            let leg_m = from.distance_m(&touchdown);
+            let back_m = FIXED_WING_APPROACH_DISTANCE_M.min(leg_m / 2.0);
+            touchdown.destination(touchdown.bearing_deg(&from), back_m)
+        }
+        None => touchdown,
+    }
+}
+
+/// The plan index of the item that flies to operator waypoint `waypoint_id`.
+pub fn plan_index_of_waypoint(plan: &MissionPlan, waypoint_id: u32) -> Option<u16> {
+    plan.items
+        .iter()
+        .position(|i| i.waypoint_id() == Some(waypoint_id))
+        .and_then(|i| u16::try_from(i).ok())
+}
+
+/// The plan index where landing begins: the first `Land` item on a
+/// multirotor, the `LandStart` marker on a plane.
+pub fn landing_index(plan: &MissionPlan, variant: Variant) -> Option<u16> {
+    let pos = match variant {
+        Variant::Multirotor => plan
+            .items
+            .iter()
+            .position(|i| matches!(i, PlanItem::Land { .. })),
+        Variant::FixedWing => plan
+            .items
+            .iter()
+            .position(|i| matches!(i, PlanItem::LandStart)),
+    };
+    pos.and_then(|i| u16::try_from(i).ok())
+}
+
+/// The plan index of the first item at or after `from` that flies to a
+/// location (a waypoint, loiter or land), skipping DO items such as speed
+/// changes.
+pub fn first_nav_index_from(plan: &MissionPlan, from: usize) -> Option<u16> {
+    plan.items
+        .iter()
+        .enumerate()
+        .skip(from)
+        .find(|(_, i)| {
+            matches!(
+                i,
+                PlanItem::Waypoint { .. } | PlanItem::LoiterTime { .. } | PlanItem::Land { .. }
+            )
+        })
+        .and_then(|(i, _)| u16::try_from(i).ok())
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use super::*;
+    use crate::mission::model::{Fence, FenceKind, FenceShape, MissionId};
+
+    fn loc(lat_deg: f64, lon_deg: f64) -> Location {
+        Location::new(lat_deg, lon_deg, 40.0, AltFrame::Relative)
+    }
+
+    fn wp(id: u32, l: Location, action: WaypointAction, speed_m_s: Option<f64>) -> Waypoint {
+        Waypoint {
+            id,
+            location: l,
+            speed_m_s,
+            hold: Duration::from_secs(2),
+            action,
+        }
+    }
+
+    fn mission(waypoints: Vec<Waypoint>) -> Mission {
+        Mission {
+            id: MissionId("m".into()),
+            takeoff_alt_m: 25.0,
+            waypoints,
+            fences: vec![Fence {
+                kind: FenceKind::Inclusion,
+                shape: FenceShape::Circle {
+                    center: LatLon::new(-35.0, 149.0),
+                    radius_m: 5000.0,
+                },
+            }],
+            return_point: Location::new(-35.0, 149.0, 0.0, AltFrame::Relative),
+        }
+    }
+
+    #[test]
+    fn multirotor_route_then_return_waypoint_and_land() {
+        let m = mission(vec![
+            wp(
+                1,
+                loc(-35.001, 149.0),
+                WaypointAction::FlyThrough,
+                Some(8.0),
+            ),
+            wp(2, loc(-35.002, 149.0), WaypointAction::Loiter, None),
+        ]);
+        let plan = build_plan(&m, Variant::Multirotor);
+        assert_eq!(plan.items.len(), 5);
+        assert_eq!(plan.items[0], PlanItem::ChangeSpeed { speed_m_s: 8.0 });
+        assert!(matches!(
+            plan.items[1],
+            PlanItem::Waypoint {
+                waypoint_id: Some(1),
+                ..
+            }
+        ));
+        assert!(matches!(
+            plan.items[2],
+            PlanItem::LoiterTime {
+                waypoint_id: Some(2),
+                ..
+            }
+        ));
+        match &plan.items[3] {
+            PlanItem::Waypoint {
+                waypoint_id: None,
+                location,
+                ..
+            } => {
+                assert_eq!(location.lat_lon(), m.return_point.lat_lon());
+                assert_eq!(
+                    location.alt_m, 40.0,
+                    "flies home at the last waypoint's altitude"
+                );
+            }
+            other => panic!("expected the return waypoint, got {other:?}"),
+        }
+        assert_eq!(
+            plan.items[4],
+            PlanItem::Land {
+                location: m.return_point
+            }
+        );
+        assert_eq!(plan.rally, vec![m.return_point]);
+        assert_eq!(plan.fences, m.fences);
+        assert_eq!(plan_index_of_waypoint(&plan, 2), Some(2));
+        assert_eq!(landing_index(&plan, Variant::Multirotor), Some(4));
+        assert!(
+            !plan
+                .items
+                .iter()
+                .any(|i| matches!(i, PlanItem::Takeoff { .. }))
+        );
+    }
+
+    #[test]
+    fn multirotor_landing_on_last_waypoint_needs_no_return_leg() {
+        let last = loc(-35.003, 149.0);
+        let m = mission(vec![
+            wp(1, loc(-35.001, 149.0), WaypointAction::FlyThrough, None),
+            wp(2, last, WaypointAction::Land, None),
+        ]);
+        let plan = build_plan(&m, Variant::Multirotor);
+        assert_eq!(plan.items.len(), 2);
+        assert_eq!(plan.items[1], PlanItem::Land { location: last });
+    }
+
+    #[test]
+    fn fixed_wing_takes_off_and_ends_with_a_landing_sequence() {
+        let m = mission(vec![
+            wp(1, loc(-35.01, 149.0), WaypointAction::FlyThrough, None),
+            wp(
+                2,
+                loc(-35.02, 149.0),
+                WaypointAction::FlyThrough,
+                Some(20.0),
+            ),
+        ]);
+        let plan = build_plan(&m, Variant::FixedWing);
+        assert_eq!(plan.items[0], PlanItem::Takeoff { alt_m: 25.0 });
+        let n = plan.items.len();
+        assert_eq!(plan.items[n - 3], PlanItem::LandStart);
+        assert_eq!(
+            plan.items[n - 1],
+            PlanItem::Land {
+                location: m.return_point
+            }
+        );
+        let PlanItem::Waypoint {
+            location: approach, ..
+        } = plan.items[n - 2]
+        else {
+            panic!("expected an approach waypoint, got {:?}", plan.items[n - 2]);
+        };
+        let d = approach.lat_lon().distance_m(&m.return_point.lat_lon());
+        assert!(
+            (d - FIXED_WING_APPROACH_DISTANCE_M).abs() < 1.0,
+            "approach {d} m from touchdown"
+        );
+        let bearing = m.return_point.lat_lon().bearing_deg(&approach.lat_lon());
+        assert!(
+            bearing > 179.0 && bearing < 181.0,
+            "approach lies towards the last waypoint (south): {bearing}"
+        );
+        assert_eq!(
+            landing_index(&plan, Variant::FixedWing),
+            Some(u16::try_from(n - 3).unwrap())
+        );
+    }
+
+    #[test]
+    fn fixed_wing_short_last_leg_puts_the_approach_at_its_midpoint() {
+        let m = mission(vec![wp(
+            1,
+            loc(-35.001, 149.0),
+            WaypointAction::FlyThrough,
+            None,
+        )]);
+        let plan = build_plan(&m, Variant::FixedWing);
+        let PlanItem::Waypoint {
+            location: approach, ..
+        } = plan.items[plan.items.len() - 2]
+        else {
+            panic!("expected an approach waypoint");
+        };
+        let leg = m.waypoints[0]
+            .location
+            .lat_lon()
+            .distance_m(&m.return_point.lat_lon());
+        let d = approach.lat_lon().distance_m(&m.return_point.lat_lon());
+        assert!((d - leg / 2.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn first_nav_index_skips_speed_changes() {
+        let m = mission(vec![wp(
+            1,
+            loc(-35.001, 149.0),
+            WaypointAction::FlyThrough,
+            Some(5.0),
+        )]);
+        let plan = build_plan(&m, Variant::Multirotor);
+        assert_eq!(first_nav_index_from(&plan, 0), Some(1));
+    }
+}
