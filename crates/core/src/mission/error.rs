@@ -151,6 +151,14 @@ pub enum PlanImportError {
     ItemAfterEnd,
     #[error("no return point: the file has neither a rally point nor a planned home position")]
     NoReturnPoint,
+    #[error("fileType is {0}, expected \"Plan\"")]
+    WrongFileType(String),
+    #[error("the mission has no NAV_TAKEOFF (22) item, so its take-off altitude is unknown")]
+    NoTakeoff,
+    #[error("NAV_LAND without a position and no waypoint before it to land at")]
+    LandWithoutPosition,
+    #[error("expected 7 params (numbers or null), found {0}")]
+    BadParams(String),
     #[error("a speed change type {0} is not supported (0 airspeed or 1 ground speed)")]
     UnsupportedSpeedType(f64),
 }

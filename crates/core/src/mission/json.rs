@@ -153,7 +153,7 @@ struct Obj<'a, 'e> {
     errors: &'e mut Vec<MissionError>,
 }
 
-fn type_name(v: &Value) -> String {
+pub(crate) fn type_name(v: &Value) -> String {
     match v {
         Value::Null => "null".to_string(),
         Value::Bool(b) => b.to_string(),
@@ -172,7 +172,7 @@ fn join(path: &str, key: &str) -> String {
     }
 }
 
-fn as_object<'a>(
+pub(crate) fn as_object<'a>(
     v: &'a Value,
     path: &str,
     errors: &mut Vec<MissionError>,
@@ -192,7 +192,7 @@ fn as_object<'a>(
     }
 }
 
-fn as_number(v: &Value, path: &str, errors: &mut Vec<MissionError>) -> Option<f64> {
+pub(crate) fn as_number(v: &Value, path: &str, errors: &mut Vec<MissionError>) -> Option<f64> {
     match v.as_f64() {
         Some(x) if v.is_number() => Some(x),
         _ => {
@@ -208,7 +208,7 @@ fn as_number(v: &Value, path: &str, errors: &mut Vec<MissionError>) -> Option<f6
     }
 }
 
-fn as_array<'a>(
+pub(crate) fn as_array<'a>(
     v: &'a Value,
     path: &str,
     errors: &mut Vec<MissionError>,

@@ -8,15 +8,16 @@
 //! - [`error`]: every problem found, each with its JSON path.
 //! - [`plan`]: the item list uploaded to the autopilot.
 
-pub mod build;
 pub mod error;
 pub mod json;
 pub mod model;
 pub mod plan;
+pub mod qgc;
 pub mod validate;
 
 pub use error::{Bounds, MissionError, MissionErrorKind, MissionErrors, PlanImportError};
 pub use json::{parse_json, to_json};
 pub use model::*;
 pub use plan::*;
+pub use qgc::{export_plan, import_plan};
 pub use validate::{MissionLimits, validate};

@@ -1,0 +1,728 @@
+//! QGroundControl `.plan` files: import, so missions planned in QGC fly
+//! unchanged, and export, so a mission can be reviewed and edited in QGC.
+//!
+//! A plan holds three parts: `mission` (a MAVLink item list), `geoFence`
+//! (polygons and circles) and `rallyPoints`. QGC writes positions as
+//! `[lat, lon]` (and `[lat, lon, alt]`), the reverse of GeoJSON, and writes a
+//! `null` param for NaN. Only simple items with the commands listed below are
+//! read; anything else is refused with the item's index and command number
+//! rather than dropped, because a silently skipped item changes the flight.
+//! Fields this module does not need (`groundStation`, `breachReturn`, ...)
+//! are ignored, since QGC adds new ones over its versions.
+//!
+//! | QGC item                  | mission                                                   |
+//! |---------------------------|-----------------------------------------------------------|
+//! | NAV_TAKEOFF (22)          | `takeoff_alt_m` (param 7)                                 |
+//! | NAV_WAYPOINT (16)         | fly-through waypoint; param 1 = hold, s                   |
+//! | NAV_LOITER_TIME (19)      | loiter waypoint; param 1 = hold, s                        |
+//! | NAV_LAND (21)             | last waypoint, action land (no position: previous one's)  |
+//! | NAV_RETURN_TO_LAUNCH (20) | ends the route                                            |
+//! | DO_CHANGE_SPEED (178)     | `speed_m_s` of the next waypoint (types 0 and 1)          |
+//! | frame 3 / 0 / 10          | relative / AMSL / terrain altitude                        |
+//! | first rally point         | return point (relative altitude)                          |
+//! | else plannedHomePosition  | return point, at the take-off altitude above home         |
+//!
+//! Waypoint ids are numbered 1, 2, ... in route order. Fences come in the
+//! order polygons, then circles. Problems found by validation are reported at
+//! the plan's own paths (`mission.items[4].params[4]`), though fence numbers
+//! in reasons (`geofences[1]`) count in that polygons-then-circles order.
+
+use std::time::Duration;
+
+use serde_json::{Map, Value, json};
+
+use super::error::{MissionError, MissionErrorKind as K, MissionErrors, PlanImportError as P};
+use super::json::{as_array, as_number, as_object, type_name};
+use super::model::{Fence, FenceKind, FenceShape, Mission, Waypoint, WaypointAction};
+use super::validate::{Draft, MAX_HOLD_S, MissionLimits};
+use crate::position::{AltFrame, LatLon, Location};
+
+const CMD_NAV_WAYPOINT: u64 = 16;
+const CMD_NAV_LOITER_TIME: u64 = 19;
+const CMD_NAV_RETURN_TO_LAUNCH: u64 = 20;
+const CMD_NAV_LAND: u64 = 21;
+const CMD_NAV_TAKEOFF: u64 = 22;
+const CMD_DO_CHANGE_SPEED: u64 = 178;
+
+const FRAME_GLOBAL: u64 = 0;
+const FRAME_MISSION: u64 = 2;
+const FRAME_GLOBAL_RELATIVE_ALT: u64 = 3;
+const FRAME_GLOBAL_TERRAIN_ALT: u64 = 10;
+
+/// `firmwareType` written on export: MAV_AUTOPILOT_ARDUPILOTMEGA.
+pub const EXPORT_FIRMWARE_TYPE: u64 = 3;
+/// `vehicleType` written on export: MAV_TYPE_QUADROTOR.
+pub const EXPORT_VEHICLE_TYPE: u64 = 2;
+
+/// Where each part of the mission came from in the plan, to report
+/// validation problems at the plan's own paths.
+#[derive(Default)]
+struct Origins {
+    takeoff_item: Option<usize>,
+    /// Per waypoint: its item, and the DO_CHANGE_SPEED item that set its speed.
+    waypoint_items: Vec<(usize, Option<usize>)>,
+    /// Per fence: its path in the plan.
+    fences: Vec<String>,
+    return_point: &'static str,
+}
+
+/// Reads a QGroundControl plan into a validated mission called `id`.
+pub fn import_plan(text: &str, id: &str, limits: &MissionLimits) -> Result<Mission, MissionErrors> {
+    let root: Value = serde_json::from_str(text)
+        .map_err(|e| MissionErrors(vec![MissionError::new("", K::Syntax(e.to_string()))]))?;
+    let mut errors = Vec::new();
+    let mut origins = Origins::default();
+    let Some(draft) = read_plan(&root, id, &mut origins, &mut errors) else {
+        return Err(MissionErrors(errors));
+    };
+    let mut checked = Vec::new();
+    draft.check(limits, &mut checked);
+    errors.extend(checked.into_iter().map(|e| origins.translate(e)));
+    if errors.is_empty()
+        && let Some(mission) = draft.into_mission()
+    {
+        return Ok(mission);
+    }
+    Err(MissionErrors(errors))
+}
+
+fn read_plan(
+    root: &Value,
+    id: &str,
+    origins: &mut Origins,
+    errors: &mut Vec<MissionError>,
+) -> Option<Draft> {
+    let top = as_object(root, "", errors)?;
+    match top.get("fileType") {
+        Some(Value::String(s)) if s == "Plan" => {}
+        Some(other) => errors.push(MissionError::new(
+            "fileType",
+            K::Plan(P::WrongFileType(type_name(other))),
+        )),
+        None => errors.push(MissionError::new("", K::MissingField("fileType"))),
+    }
+    check_version(top, "", 1, errors);
+    let mission = field(top, "", "mission", errors).and_then(|v| as_object(v, "mission", errors));
+    if let Some(mission) = mission {
+        check_version(mission, "mission", 2, errors);
+    }
+    if !errors.is_empty() {
+        return None;
+    }
+    let mission = mission?;
+    let mut draft = Draft {
+        id: Some(id.to_string()),
+        ..Draft::default()
+    };
+    let items = field(mission, "mission", "items", errors)
+        .and_then(|v| as_array(v, "mission.items", errors));
+    let home = mission
+        .get("plannedHomePosition")
+        .map(|v| read_position(v, "mission.plannedHomePosition", errors));
+    draft.waypoints =
+        items.map(|items| read_items(items, &mut draft.takeoff_alt_m, origins, errors));
+    if draft.takeoff_alt_m.is_none() && origins.takeoff_item.is_none() && items.is_some() {
+        errors.push(MissionError::new("mission.items", K::Plan(P::NoTakeoff)));
+    }
+    if let Some(fence) = top.get("geoFence") {
+        draft.fences = read_fences(fence, origins, errors);
+    }
+    let rally = top
+        .get("rallyPoints")
+        .and_then(|v| as_object(v, "rallyPoints", errors));
+    let first_rally = rally.and_then(|r| r.get("points")).and_then(|points| {
+        let points = as_array(points, "rallyPoints.points", errors)?;
+        points
+            .first()
+            .map(|p| read_position(p, "rallyPoints.points[0]", errors))
+    });
+    draft.return_point = match (first_rally, home) {
+        (Some(rally), _) => {
+            origins.return_point = "rallyPoints.points[0]";
+            let [lat_deg, lon_deg, alt_m] = rally?;
+            Some(Location {
+                lat_deg,
+                lon_deg,
+                alt_m,
+                frame: AltFrame::Relative,
+            })
+        }
+        (None, Some(home)) => {
+            origins.return_point = "mission.plannedHomePosition";
+            let [lat_deg, lon_deg, _amsl_m] = home?;
+            draft.takeoff_alt_m.map(|alt_m| Location {
+                lat_deg,
+                lon_deg,
+                alt_m,
+                frame: AltFrame::Relative,
+            })
+        }
+        (None, None) => {
+            errors.push(MissionError::new("", K::Plan(P::NoReturnPoint)));
+            None
+        }
+    };
+    Some(draft)
+}
+
+fn field<'a>(
+    obj: &'a Map<String, Value>,
+    path: &str,
+    key: &'static str,
+    errors: &mut Vec<MissionError>,
+) -> Option<&'a Value> {
+    let v = obj.get(key);
+    if v.is_none() {
+        errors.push(MissionError::new(path, K::MissingField(key)));
+    }
+    v
+}
+
+fn check_version(
+    obj: &Map<String, Value>,
+    path: &str,
+    supported: u32,
+    errors: &mut Vec<MissionError>,
+) {
+    let version_path = if path.is_empty() {
+        "version".to_string()
+    } else {
+        format!("{path}.version")
+    };
+    match obj.get("version") {
+        Some(v) if v.as_u64() == Some(u64::from(supported)) => {}
+        Some(other) => errors.push(MissionError::new(
+            version_path,
+            K::UnsupportedVersion {
+                found: type_name(other),
+                supported,
+            },
+        )),
+        None => errors.push(MissionError::new(path, K::MissingField("version"))),
+    }
+}
+
+/// `[lat, lon]` or `[lat, lon, alt]`; a missing altitude reads as 0.
+fn read_position(v: &Value, path: &str, errors: &mut Vec<MissionError>) -> Option<[f64; 3]> {
+    let items = as_array(v, path, errors)?;
+    if !(2..=3).contains(&items.len()) {
+        errors.push(MissionError::new(
+            path,
+            K::WrongType {
+                expected: "[lat, lon] or [lat, lon, alt]",
+                found: type_name(v),
+            },
+        ));
+        return None;
+    }
+    let lat = as_number(&items[0], &format!("{path}[0]"), errors);
+    let lon = as_number(&items[1], &format!("{path}[1]"), errors);
+    let alt = items
+        .get(2)
+        .map_or(Some(0.0), |a| as_number(a, &format!("{path}[2]"), errors));
+    Some([lat?, lon?, alt?])
+}
+
+/// Params as numbers, `null` read as NaN.
+fn read_params(v: Option<&Value>, path: &str, errors: &mut Vec<MissionError>) -> Option<[f64; 7]> {
+    let bad = |errors: &mut Vec<MissionError>, found: String| {
+        errors.push(MissionError::new(
+            format!("{path}.params"),
+            K::Plan(P::BadParams(found)),
+        ));
+        None
+    };
+    let Some(Value::Array(items)) = v else {
+        return bad(errors, v.map_or("nothing".to_string(), type_name));
+    };
+    if items.len() != 7 {
+        return bad(errors, format!("{} values", items.len()));
+    }
+    let mut params = [f64::NAN; 7];
+    for (slot, item) in params.iter_mut().zip(items) {
+        match item {
+            Value::Null => {}
+            Value::Number(n) => *slot = n.as_f64().unwrap_or(f64::NAN),
+            other => return bad(errors, type_name(other)),
+        }
+    }
+    Some(params)
+}
+
+fn read_items(
+    items: &[Value],
+    takeoff_alt_m: &mut Option<f64>,
+    origins: &mut Origins,
+    errors: &mut Vec<MissionError>,
+) -> Vec<Option<Waypoint>> {
+    let mut waypoints: Vec<Option<Waypoint>> = Vec::new();
+    let mut pending_speed: Option<(f64, usize)> = None;
+    let mut ended = false;
+    for (k, item) in items.iter().enumerate() {
+        let path = format!("mission.items[{k}]");
+        let Some(obj) = as_object(item, &path, errors) else {
+            waypoints.push(None);
+            origins.waypoint_items.push((k, None));
+            continue;
+        };
+        match obj.get("type") {
+            Some(Value::String(t)) if t == "SimpleItem" => {}
+            Some(Value::String(t)) => {
+                let name = obj
+                    .get("complexItemType")
+                    .and_then(Value::as_str)
+                    .map_or(t.clone(), |c| format!("{t}/{c}"));
+                errors.push(MissionError::new(
+                    &path,
+                    K::Plan(P::UnsupportedItemType(name)),
+                ));
+                continue;
+            }
+            other => {
+                let found = other.map_or("nothing".to_string(), type_name);
+                errors.push(MissionError::new(
+                    format!("{path}.type"),
+                    K::WrongType {
+                        expected: "\"SimpleItem\"",
+                        found,
+                    },
+                ));
+                continue;
+            }
+        }
+        let Some(command) = obj.get("command").and_then(Value::as_u64) else {
+            let found = obj.get("command").map_or("nothing".to_string(), type_name);
+            errors.push(MissionError::new(
+                format!("{path}.command"),
+                K::WrongType {
+                    expected: "a command number",
+                    found,
+                },
+            ));
+            continue;
+        };
+        if ended {
+            errors.push(MissionError::new(&path, K::Plan(P::ItemAfterEnd)));
+            continue;
+        }
+        let params = read_params(obj.get("params"), &path, errors);
+        match command {
+            CMD_NAV_TAKEOFF => {
+                origins.takeoff_item = Some(k);
+                *takeoff_alt_m = params.map(|p| p[6]);
+            }
+            CMD_DO_CHANGE_SPEED => {
+                if let Some(p) = params {
+                    if p[0] != 0.0 && p[0] != 1.0 {
+                        errors.push(MissionError::new(
+                            format!("{path}.params[0]"),
+                            K::Plan(P::UnsupportedSpeedType(p[0])),
+                        ));
+                    } else if p[1] != -1.0 {
+                        pending_speed = Some((p[1], k));
+                    }
+                }
+            }
+            CMD_NAV_RETURN_TO_LAUNCH => ended = true,
+            CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TIME | CMD_NAV_LAND => {
+                let action = match command {
+                    CMD_NAV_WAYPOINT => WaypointAction::FlyThrough,
+                    CMD_NAV_LOITER_TIME => WaypointAction::Loiter,
+                    _ => WaypointAction::Land,
+                };
+                ended = action == WaypointAction::Land;
+                let frame = match obj.get("frame").and_then(Value::as_u64) {
+                    Some(FRAME_GLOBAL_RELATIVE_ALT) => Some(AltFrame::Relative),
+                    Some(FRAME_GLOBAL) => Some(AltFrame::Amsl),
+                    Some(FRAME_GLOBAL_TERRAIN_ALT) => Some(AltFrame::Terrain),
+                    Some(frame) => {
+                        errors.push(MissionError::new(
+                            format!("{path}.frame"),
+                            K::Plan(P::UnsupportedFrame { frame }),
+                        ));
+                        None
+                    }
+                    None => {
+                        let found = obj.get("frame").map_or("nothing".to_string(), type_name);
+                        errors.push(MissionError::new(
+                            format!("{path}.frame"),
+                            K::WrongType {
+                                expected: "a frame number",
+                                found,
+                            },
+                        ));
+                        None
+                    }
+                };
+                let speed = pending_speed.take();
+                origins.waypoint_items.push((k, speed.map(|(_, at)| at)));
+                let waypoint = (|| {
+                    let p = params?;
+                    let (mut lat_deg, mut lon_deg) = (p[4], p[5]);
+                    let unset = |x: f64| x.is_nan() || x == 0.0;
+                    if action == WaypointAction::Land && unset(lat_deg) && unset(lon_deg) {
+                        let Some(previous) = waypoints.iter().rev().flatten().next() else {
+                            errors.push(MissionError::new(&path, K::Plan(P::LandWithoutPosition)));
+                            return None;
+                        };
+                        (lat_deg, lon_deg) = (previous.location.lat_deg, previous.location.lon_deg);
+                    }
+                    let hold_s = if action == WaypointAction::Land || p[0].is_nan() {
+                        0.0
+                    } else {
+                        p[0]
+                    };
+                    let hold = if hold_s < 0.0 {
+                        errors.push(MissionError::new(
+                            format!("{path}.params[0]"),
+                            K::Negative(hold_s),
+                        ));
+                        None
+                    } else if hold_s > MAX_HOLD_S {
+                        errors.push(MissionError::new(
+                            format!("{path}.params[0]"),
+                            K::HoldTooLong(hold_s),
+                        ));
+                        None
+                    } else {
+                        Duration::try_from_secs_f64(hold_s).ok()
+                    };
+                    let id = u32::try_from(waypoints.len() + 1).ok()?;
+                    Some(Waypoint {
+                        id,
+                        location: Location {
+                            lat_deg,
+                            lon_deg,
+                            alt_m: p[6],
+                            frame: frame?,
+                        },
+                        speed_m_s: speed.map(|(s, _)| s),
+                        hold: hold?,
+                        action,
+                    })
+                })();
+                waypoints.push(waypoint);
+            }
+            other => errors.push(MissionError::new(
+                format!("{path}.command"),
+                K::Plan(P::UnsupportedCommand { command: other }),
+            )),
+        }
+    }
+    waypoints
+}
+
+fn read_fences(
+    v: &Value,
+    origins: &mut Origins,
+    errors: &mut Vec<MissionError>,
+) -> Vec<Option<Fence>> {
+    let Some(fence) = as_object(v, "geoFence", errors) else {
+        return vec![None];
+    };
+    check_version(fence, "geoFence", 2, errors);
+    let mut fences = Vec::new();
+    let kind_of = |obj: &Map<String, Value>, path: &str, errors: &mut Vec<MissionError>| match obj
+        .get("inclusion")
+    {
+        Some(Value::Bool(true)) => Some(FenceKind::Inclusion),
+        Some(Value::Bool(false)) => Some(FenceKind::Exclusion),
+        other => {
+            let found = other.map_or("nothing".to_string(), type_name);
+            errors.push(MissionError::new(
+                format!("{path}.inclusion"),
+                K::WrongType {
+                    expected: "true or false",
+                    found,
+                },
+            ));
+            None
+        }
+    };
+    if let Some(polygons) = fence
+        .get("polygons")
+        .and_then(|p| as_array(p, "geoFence.polygons", errors))
+    {
+        for (j, item) in polygons.iter().enumerate() {
+            let path = format!("geoFence.polygons[{j}]");
+            origins.fences.push(path.clone());
+            let fence = (|| {
+                let obj = as_object(item, &path, errors)?;
+                let kind = kind_of(obj, &path, errors);
+                let ring_path = format!("{path}.polygon");
+                let ring = field(obj, &path, "polygon", errors)
+                    .and_then(|r| as_array(r, &ring_path, errors));
+                let mut vertices = Vec::new();
+                let mut ok = true;
+                for (i, vertex) in ring?.iter().enumerate() {
+                    match read_position(vertex, &format!("{ring_path}[{i}]"), errors) {
+                        Some([lat, lon, _]) => vertices.push(LatLon::new(lat, lon)),
+                        None => ok = false,
+                    }
+                }
+                if vertices.len() > 3 && vertices.first() == vertices.last() {
+                    vertices.pop();
+                }
+                ok.then_some(Fence {
+                    kind: kind?,
+                    shape: FenceShape::Polygon { vertices },
+                })
+            })();
+            fences.push(fence);
+        }
+    }
+    if let Some(circles) = fence
+        .get("circles")
+        .and_then(|c| as_array(c, "geoFence.circles", errors))
+    {
+        for (j, item) in circles.iter().enumerate() {
+            let path = format!("geoFence.circles[{j}]");
+            origins.fences.push(path.clone());
+            let fence = (|| {
+                let obj = as_object(item, &path, errors)?;
+                let kind = kind_of(obj, &path, errors);
+                let circle_path = format!("{path}.circle");
+                let circle = field(obj, &path, "circle", errors)
+                    .and_then(|c| as_object(c, &circle_path, errors))?;
+                let center = field(circle, &circle_path, "center", errors)
+                    .and_then(|c| read_position(c, &format!("{circle_path}.center"), errors));
+                let radius_m = field(circle, &circle_path, "radius", errors)
+                    .and_then(|r| as_number(r, &format!("{circle_path}.radius"), errors));
+                let [lat, lon, _] = center?;
+                Some(Fence {
+                    kind: kind?,
+                    shape: FenceShape::Circle {
+                        center: LatLon::new(lat, lon),
+                        radius_m: radius_m?,
+                    },
+                })
+            })();
+            fences.push(fence);
+        }
+    }
+    fences
+}
+
+impl Origins {
+    /// Rewrites a validation problem's paths from the mission's names to the plan's.
+    fn translate(&self, mut e: MissionError) -> MissionError {
+        e.path = self.translate_path(&e.path);
+        match &mut e.reason {
+            K::LegLeavesInclusion { from, .. } | K::LegCrossesExclusion { from, .. } => {
+                *from = self.translate_path(from)
+            }
+            _ => {}
+        }
+        e
+    }
+
+    fn translate_path(&self, path: &str) -> String {
+        let (head, rest) = path.split_once('.').map_or((path, ""), |(h, r)| (h, r));
+        let indexed = |prefix: &str| {
+            head.strip_prefix(prefix)
+                .and_then(|s| s.strip_suffix(']'))
+                .and_then(|s| s.parse::<usize>().ok())
+        };
+        if let Some(i) = indexed("waypoints[")
+            && let Some(&(item, speed_item)) = self.waypoint_items.get(i)
+        {
+            return match rest {
+                "lat" => format!("mission.items[{item}].params[4]"),
+                "lon" => format!("mission.items[{item}].params[5]"),
+                "alt_m" => format!("mission.items[{item}].params[6]"),
+                "hold_s" => format!("mission.items[{item}].params[0]"),
+                "speed_m_s" => format!("mission.items[{}].params[1]", speed_item.unwrap_or(item)),
+                _ => format!("mission.items[{item}]"),
+            };
+        }
+        if let Some(i) = indexed("geofences[")
+            && let Some(fence) = self.fences.get(i)
+        {
+            let rest = match rest {
+                "circle.lat" => ".circle.center[0]".to_string(),
+                "circle.lon" => ".circle.center[1]".to_string(),
+                "circle.radius_m" => ".circle.radius".to_string(),
+                "" => String::new(),
+                other => format!(".{other}"),
+            };
+            return format!("{fence}{rest}");
+        }
+        match (head, rest) {
+            ("waypoints", _) => "mission.items".to_string(),
+            ("takeoff_alt_m", _) => self.takeoff_item.map_or("mission.items".to_string(), |k| {
+                format!("mission.items[{k}].params[6]")
+            }),
+            ("return_point", field) if !self.return_point.is_empty() => {
+                let index = match field {
+                    "lat" => "[0]",
+                    "lon" => "[1]",
+                    "alt_m" if self.return_point.starts_with("rally") => "[2]",
+                    _ => "",
+                };
+                format!("{}{index}", self.return_point)
+            }
+            ("id", _) => "(mission id)".to_string(),
+            _ => path.to_string(),
+        }
+    }
+}
+
+fn simple_item(
+    do_jump_id: usize,
+    command: u64,
+    frame: u64,
+    params: [Value; 7],
+    alt_mode: Option<(f64, u8)>,
+) -> Value {
+    let mut item = json!({
+        "type": "SimpleItem",
+        "autoContinue": true,
+        "command": command,
+        "doJumpId": do_jump_id,
+        "frame": frame,
+        "params": params,
+    });
+    if let (Some((altitude, mode)), Value::Object(map)) = (alt_mode, &mut item) {
+        map.insert("AMSLAltAboveTerrain".to_string(), Value::Null);
+        map.insert("Altitude".to_string(), json!(altitude));
+        map.insert("AltitudeMode".to_string(), json!(mode));
+    }
+    item
+}
+
+/// `x` as a param: NaN (which JSON cannot carry) becomes `null`, as in QGC.
+fn param(x: f64) -> Value {
+    if x.is_finite() { json!(x) } else { Value::Null }
+}
+
+fn located(l: &Location) -> (u64, Option<(f64, u8)>) {
+    match l.frame {
+        AltFrame::Relative => (FRAME_GLOBAL_RELATIVE_ALT, Some((l.alt_m, 1))),
+        AltFrame::Amsl => (FRAME_GLOBAL, Some((l.alt_m, 2))),
+        AltFrame::Terrain => (FRAME_GLOBAL_TERRAIN_ALT, Some((l.alt_m, 4))),
+    }
+}
+
+/// The mission as a QGroundControl plan that [`import_plan`] reads back into
+/// the same mission (given the same id), as long as its return point is in
+/// the relative frame, its waypoint ids are 1, 2, ... and its polygons come
+/// before its circles. The plan is marked ArduPilot / quadrotor
+/// ([`EXPORT_FIRMWARE_TYPE`], [`EXPORT_VEHICLE_TYPE`]); the planned home is the
+/// return point at 0 m AMSL, since the mission does not know the ground height.
+pub fn export_plan(m: &Mission) -> String {
+    let rp = &m.return_point;
+    let mut items = Vec::new();
+    items.push(simple_item(
+        1,
+        CMD_NAV_TAKEOFF,
+        FRAME_GLOBAL_RELATIVE_ALT,
+        [
+            json!(0),
+            json!(0),
+            json!(0),
+            Value::Null,
+            param(rp.lat_deg),
+            param(rp.lon_deg),
+            param(m.takeoff_alt_m),
+        ],
+        Some((m.takeoff_alt_m, 1)),
+    ));
+    for wp in &m.waypoints {
+        if let Some(speed_m_s) = wp.speed_m_s {
+            let id = items.len() + 1;
+            items.push(simple_item(
+                id,
+                CMD_DO_CHANGE_SPEED,
+                FRAME_MISSION,
+                [
+                    json!(1),
+                    param(speed_m_s),
+                    json!(-1),
+                    json!(0),
+                    json!(0),
+                    json!(0),
+                    json!(0),
+                ],
+                None,
+            ));
+        }
+        let command = match wp.action {
+            WaypointAction::FlyThrough => CMD_NAV_WAYPOINT,
+            WaypointAction::Loiter => CMD_NAV_LOITER_TIME,
+            WaypointAction::Land => CMD_NAV_LAND,
+        };
+        let (frame, alt_mode) = located(&wp.location);
+        let l = &wp.location;
+        let id = items.len() + 1;
+        items.push(simple_item(
+            id,
+            command,
+            frame,
+            [
+                param(wp.hold.as_secs_f64()),
+                json!(0),
+                json!(0),
+                Value::Null,
+                param(l.lat_deg),
+                param(l.lon_deg),
+                param(l.alt_m),
+            ],
+            alt_mode,
+        ));
+    }
+    if m.waypoints
+        .last()
+        .is_none_or(|wp| wp.action != WaypointAction::Land)
+    {
+        let id = items.len() + 1;
+        items.push(simple_item(
+            id,
+            CMD_NAV_RETURN_TO_LAUNCH,
+            FRAME_MISSION,
+            std::array::from_fn(|_| json!(0)),
+            None,
+        ));
+    }
+    let mut polygons = Vec::new();
+    let mut circles = Vec::new();
+    for f in &m.fences {
+        let inclusion = f.kind == FenceKind::Inclusion;
+        match &f.shape {
+            FenceShape::Polygon { vertices } => polygons.push(json!({
+                "inclusion": inclusion,
+                "polygon": vertices.iter().map(|v| [param(v.lat_deg), param(v.lon_deg)]).collect::<Vec<_>>(),
+                "version": 1,
+            })),
+            FenceShape::Circle { center, radius_m } => circles.push(json!({
+                "circle": { "center": [param(center.lat_deg), param(center.lon_deg)], "radius": param(*radius_m) },
+                "inclusion": inclusion,
+                "version": 1,
+            })),
+        }
+    }
+    let cruise_speed = m
+        .waypoints
+        .iter()
+        .find_map(|wp| wp.speed_m_s)
+        .unwrap_or(15.0);
+    let plan = json!({
+        "fileType": "Plan",
+        "geoFence": { "circles": circles, "polygons": polygons, "version": 2 },
+        "groundStation": "QGroundControl",
+        "mission": {
+            "cruiseSpeed": param(cruise_speed),
+            "firmwareType": EXPORT_FIRMWARE_TYPE,
+            "globalPlanAltitudeMode": 1,
+            "hoverSpeed": param(cruise_speed),
+            "items": items,
+            "plannedHomePosition": [param(rp.lat_deg), param(rp.lon_deg), 0],
+            "vehicleType": EXPORT_VEHICLE_TYPE,
+            "version": 2,
+        },
+        "rallyPoints": { "points": [[param(rp.lat_deg), param(rp.lon_deg), param(rp.alt_m)]], "version": 2 },
+        "version": 1,
+    });
+    let mut text = serde_json::to_string_pretty(&plan).unwrap_or_default();
+    text.push('\n');
+    text
+}
