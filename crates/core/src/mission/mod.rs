@@ -8,6 +8,7 @@
 //! - [`error`]: every problem found, each with its JSON path.
 //! - [`plan`]: the item list uploaded to the autopilot.
 
+pub mod build;
 pub mod error;
 pub mod json;
 pub mod model;
