@@ -10,7 +10,17 @@
 //! - [`conn`]: connection strings.
 //! - [`frame`]: framing, CRC checks, counters; the only place bytes become messages.
 //! - [`modes`]: autopilot / airframe detection and flight-mode numbers.
+//! - [`identity`]: our ids, the vehicle's heartbeat, link up / lost.
+//! - [`command`]: intents to COMMAND_LONG/INT, and the ACK state machine.
+//! - [`mission`]: mission / fence / rally upload, download and clear.
+//! - [`telemetry`]: stream requests, folding messages into `Telemetry`, events.
+//! - [`tlog`]: the frame log.
 
+pub mod command;
 pub mod conn;
 pub mod frame;
+pub mod identity;
+pub mod mission;
 pub mod modes;
+pub mod telemetry;
+pub mod tlog;

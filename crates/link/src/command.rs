@@ -1,0 +1,723 @@
+//! The command protocol: COMMAND_LONG / COMMAND_INT and their COMMAND_ACK.
+//!
+//! The executor speaks in intents (`VehicleCommand`); this module turns them
+//! into the parameters each autopilot expects (PX4 wants an AMSL takeoff
+//! altitude, ArduPilot a relative one) and runs one command as a pure state
+//! machine: send, match the ACK on command id, resend with `confirmation`
+//! incremented on timeout, wait longer on IN_PROGRESS, and attach the
+//! STATUSTEXT an ArduPilot sends around a refusal ("PreArm: ...") so a
+//! denial says why. PX4 sends no such text on the API link, so the typed
+//! MAV_RESULT alone must already be useful.
+
+use std::time::Duration;
+
+use mavlink::MavHeader;
+use mavlink::dialects::ardupilotmega::{
+    COMMAND_INT_DATA, COMMAND_LONG_DATA, MavCmd, MavFrame, MavMessage, MavResult, MavSeverity,
+};
+use mxd_core::telemetry::{AutopilotKind, FlightMode};
+use mxd_core::time::MonoTime;
+
+use crate::identity::VehicleIdentity;
+use crate::modes::{ModeError, VehicleClass, set_mode_params};
+
+/// What the executor asks the vehicle to do; maps 1:1 onto its commands.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub enum VehicleCommand {
+    Arm,
+    Disarm,
+    SetMode(FlightMode),
+    /// Climb to `alt_m` above home.
+    Takeoff {
+        alt_m: f64,
+    },
+    ChangeSpeed {
+        speed_m_s: f64,
+    },
+    /// Change altitude (above home) at the current position.
+    ChangeAltitude {
+        alt_m: f64,
+    },
+    ReturnToLaunch,
+    /// Land where the vehicle is.
+    Land,
+    /// Jump to the mission's landing sequence (DO_LAND_START).
+    StartLanding,
+    /// Make the plan item `plan_index` the current mission item.
+    SetCurrent {
+        plan_index: u16,
+    },
+    /// MAV_CMD_MISSION_START from the first item.
+    StartMission,
+}
+
+/// A command ready for the wire.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub enum OutgoingCommand {
+    Long {
+        command: MavCmd,
+        params: [f32; 7],
+    },
+    Int {
+        command: MavCmd,
+        frame: MavFrame,
+        params: [f32; 4],
+        x: i32,
+        y: i32,
+        z: f32,
+    },
+}
+
+impl OutgoingCommand {
+    pub fn command(&self) -> MavCmd {
+        match self {
+            OutgoingCommand::Long { command, .. } | OutgoingCommand::Int { command, .. } => {
+                *command
+            }
+        }
+    }
+
+    pub fn long(command: MavCmd, params: [f32; 7]) -> OutgoingCommand {
+        OutgoingCommand::Long { command, params }
+    }
+
+    pub fn to_message(
+        &self,
+        target_system: u8,
+        target_component: u8,
+        confirmation: u8,
+    ) -> MavMessage {
+        match *self {
+            OutgoingCommand::Long { command, params } => {
+                MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                    param1: params[0],
+                    param2: params[1],
+                    param3: params[2],
+                    param4: params[3],
+                    param5: params[4],
+                    param6: params[5],
+                    param7: params[6],
+                    command,
+                    target_system,
+                    target_component,
+                    confirmation,
+                })
+            }
+            OutgoingCommand::Int {
+                command,
+                frame,
+                params,
+                x,
+                y,
+                z,
+            } => MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+                param1: params[0],
+                param2: params[1],
+                param3: params[2],
+                param4: params[3],
+                x,
+                y,
+                z,
+                command,
+                target_system,
+                target_component,
+                frame,
+                current: 0,
+                autocontinue: 0,
+            }),
+        }
+    }
+}
+
+/// MAV_RESULT values other than ACCEPTED and IN_PROGRESS.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum CommandDenial {
+    TemporarilyRejected,
+    Denied,
+    Unsupported,
+    Failed,
+    Cancelled,
+    CommandLongOnly,
+    CommandIntOnly,
+    UnsupportedFrame,
+    NotInControl,
+}
+
+impl CommandDenial {
+    fn from_result(result: MavResult) -> Option<CommandDenial> {
+        Some(match result {
+            MavResult::MAV_RESULT_ACCEPTED | MavResult::MAV_RESULT_IN_PROGRESS => return None,
+            MavResult::MAV_RESULT_TEMPORARILY_REJECTED => CommandDenial::TemporarilyRejected,
+            MavResult::MAV_RESULT_DENIED => CommandDenial::Denied,
+            MavResult::MAV_RESULT_UNSUPPORTED => CommandDenial::Unsupported,
+            MavResult::MAV_RESULT_FAILED => CommandDenial::Failed,
+            MavResult::MAV_RESULT_CANCELLED => CommandDenial::Cancelled,
+            MavResult::MAV_RESULT_COMMAND_LONG_ONLY => CommandDenial::CommandLongOnly,
+            MavResult::MAV_RESULT_COMMAND_INT_ONLY => CommandDenial::CommandIntOnly,
+            MavResult::MAV_RESULT_COMMAND_UNSUPPORTED_MAV_FRAME => CommandDenial::UnsupportedFrame,
+            MavResult::MAV_RESULT_NOT_IN_CONTROL => CommandDenial::NotInControl,
+        })
+    }
+}
+
+/// Why a command never went on the wire.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum NotSentReason {
+    #[error("no vehicle heartbeat seen yet")]
+    NoVehicle,
+    #[error(transparent)]
+    UnsupportedMode(#[from] ModeError),
+    #[error(
+        "PX4 takeoff needs the home altitude (HOME_POSITION or GLOBAL_POSITION_INT) and none has arrived"
+    )]
+    NoHomeAltitude,
+    #[error("changing altitude needs the current position and none has arrived")]
+    NoPosition,
+    #[error("the link task has stopped")]
+    LinkClosed,
+}
+
+/// The outcome of one command.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CommandResult {
+    Accepted,
+    Denied {
+        result: CommandDenial,
+        status_text: Option<String>,
+    },
+    /// No final COMMAND_ACK after every attempt.
+    TimedOut,
+    NotSent(NotSentReason),
+}
+
+impl CommandResult {
+    pub fn is_accepted(&self) -> bool {
+        matches!(self, CommandResult::Accepted)
+    }
+}
+
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct CommandConfig {
+    /// How long to wait for an ACK before resending.
+    pub ack_timeout: Duration,
+    /// Sends in total, the first included.
+    pub attempts: u8,
+    /// How long to wait for the final ACK after IN_PROGRESS.
+    pub in_progress_timeout: Duration,
+    /// STATUSTEXT this close before or after a refusal is attached to it.
+    pub status_text_window: Duration,
+    /// Bounded retries of MISSION_START / AUTO on PX4 while it still says "no valid mission".
+    pub mission_start_retries: u8,
+    pub mission_start_backoff: Duration,
+}
+
+impl Default for CommandConfig {
+    fn default() -> CommandConfig {
+        CommandConfig {
+            ack_timeout: Duration::from_millis(1000),
+            attempts: 3,
+            in_progress_timeout: Duration::from_secs(10),
+            status_text_window: Duration::from_millis(300),
+            mission_start_retries: 4,
+            mission_start_backoff: Duration::from_millis(250),
+        }
+    }
+}
+
+/// What the driver knows about the vehicle when it turns an intent into a command.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct CommandContext {
+    pub vehicle: VehicleIdentity,
+    /// Home altitude above mean sea level, if known.
+    pub home_amsl_m: Option<f64>,
+    /// Current lat/lon, if known.
+    pub position_deg: Option<(f64, f64)>,
+}
+
+fn deg_e7(deg: f64) -> i32 {
+    (deg * 1e7).round() as i32
+}
+
+/// Turns an intent into the command the vehicle's autopilot expects.
+pub fn plan_command(
+    cmd: VehicleCommand,
+    ctx: &CommandContext,
+) -> Result<OutgoingCommand, NotSentReason> {
+    let ap = ctx.vehicle.autopilot;
+    let px4 = ap == AutopilotKind::Px4;
+    let nan = f32::NAN;
+    let here = if px4 { nan } else { 0.0 };
+    Ok(match cmd {
+        VehicleCommand::Arm => OutgoingCommand::long(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.],
+        ),
+        VehicleCommand::Disarm => OutgoingCommand::long(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [0.0, 0., 0., 0., 0., 0., 0.],
+        ),
+        VehicleCommand::SetMode(mode) => {
+            let p = set_mode_params(ap, ctx.vehicle.vehicle, mode)?;
+            OutgoingCommand::long(
+                MavCmd::MAV_CMD_DO_SET_MODE,
+                [p.param1, p.param2, p.param3, 0., 0., 0., 0.],
+            )
+        }
+        VehicleCommand::Takeoff { alt_m } => {
+            let alt = if px4 {
+                ctx.home_amsl_m.ok_or(NotSentReason::NoHomeAltitude)? + alt_m
+            } else {
+                alt_m
+            };
+            let yaw = if px4 { nan } else { 0.0 };
+            OutgoingCommand::long(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [0., 0., 0., yaw, here, here, alt as f32],
+            )
+        }
+        VehicleCommand::ChangeSpeed { speed_m_s } => OutgoingCommand::long(
+            MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+            [1.0, speed_m_s as f32, -1.0, 0., 0., 0., 0.],
+        ),
+        VehicleCommand::ChangeAltitude { alt_m } => {
+            if ap == AutopilotKind::ArduPilot && ctx.vehicle.vehicle == VehicleClass::FixedWing {
+                // ArduPlane changes the target altitude in place; frame 3 = relative.
+                OutgoingCommand::long(
+                    MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE,
+                    [alt_m as f32, 3.0, 0., 0., 0., 0., 0.],
+                )
+            } else {
+                let (lat, lon) = ctx.position_deg.ok_or(NotSentReason::NoPosition)?;
+                #[allow(deprecated)]
+                let frame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
+                OutgoingCommand::Int {
+                    command: MavCmd::MAV_CMD_DO_REPOSITION,
+                    frame,
+                    // param2 bit 0: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (ArduPilot denies otherwise outside GUIDED).
+                    params: [-1.0, 1.0, 0.0, nan],
+                    x: deg_e7(lat),
+                    y: deg_e7(lon),
+                    z: alt_m as f32,
+                }
+            }
+        }
+        VehicleCommand::ReturnToLaunch => OutgoingCommand::long(
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            [0., 0., 0., 0., 0., 0., 0.],
+        ),
+        VehicleCommand::Land => {
+            OutgoingCommand::long(MavCmd::MAV_CMD_NAV_LAND, [0., 0., 0., here, here, here, 0.])
+        }
+        VehicleCommand::StartLanding => {
+            OutgoingCommand::long(MavCmd::MAV_CMD_DO_LAND_START, [0., 0., 0., 0., 0., 0., 0.])
+        }
+        VehicleCommand::SetCurrent { plan_index } => {
+            let seq = plan_index.saturating_add(ctx.vehicle.mission_home_offset());
+            OutgoingCommand::long(
+                MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
+                [f32::from(seq), 0., 0., 0., 0., 0., 0.],
+            )
+        }
+        VehicleCommand::StartMission => {
+            OutgoingCommand::long(MavCmd::MAV_CMD_MISSION_START, [0., 0., 0., 0., 0., 0., 0.])
+        }
+    })
+}
+
+/// Whether a refused command is worth retrying after a short wait: PX4 denies
+/// MISSION_START and AUTO for about a second after an upload while it checks
+/// the new mission.
+pub fn retry_after_denial(
+    cmd: VehicleCommand,
+    autopilot: AutopilotKind,
+    result: &CommandResult,
+    retries_done: u8,
+    config: &CommandConfig,
+) -> Option<Duration> {
+    let starts_mission = matches!(
+        cmd,
+        VehicleCommand::StartMission | VehicleCommand::SetMode(FlightMode::Auto)
+    );
+    let refused = matches!(
+        result,
+        CommandResult::Denied {
+            result: CommandDenial::Denied
+                | CommandDenial::TemporarilyRejected
+                | CommandDenial::Failed,
+            ..
+        }
+    );
+    if autopilot != AutopilotKind::Px4
+        || !starts_mission
+        || !refused
+        || retries_done >= config.mission_start_retries
+    {
+        return None;
+    }
+    Some(config.mission_start_backoff * 2u32.pow(u32::from(retries_done)))
+}
+
+#[derive(Debug)]
+enum Phase {
+    AwaitingAck,
+    InProgress,
+    /// Refused; collecting STATUSTEXT until the window closes.
+    Refused(CommandDenial),
+}
+
+/// What the driver must do after a timeout.
+#[allow(clippy::large_enum_variant)] // short-lived, handed straight to the driver
+#[derive(Clone, Debug, PartialEq)]
+pub enum TimeoutStep {
+    Resend(MavMessage),
+    Done(CommandResult),
+}
+
+/// One command in flight.
+#[derive(Debug)]
+pub struct CommandTransaction {
+    command: OutgoingCommand,
+    target_system: u8,
+    target_component: u8,
+    config: CommandConfig,
+    sends: u8,
+    phase: Phase,
+    deadline: MonoTime,
+    texts: Vec<(MonoTime, String)>,
+    refused_at: Option<MonoTime>,
+}
+
+impl CommandTransaction {
+    pub fn new(
+        command: OutgoingCommand,
+        target_system: u8,
+        target_component: u8,
+        config: CommandConfig,
+    ) -> Self {
+        CommandTransaction {
+            command,
+            target_system,
+            target_component,
+            config,
+            sends: 0,
+            phase: Phase::AwaitingAck,
+            deadline: MonoTime::ZERO,
+            texts: Vec::new(),
+            refused_at: None,
+        }
+    }
+
+    /// The first send.
+    pub fn start(&mut self, now: MonoTime) -> MavMessage {
+        self.next_send(now)
+    }
+
+    fn next_send(&mut self, now: MonoTime) -> MavMessage {
+        let confirmation = self.sends;
+        self.sends = self.sends.saturating_add(1);
+        self.deadline = now + self.config.ack_timeout;
+        self.command
+            .to_message(self.target_system, self.target_component, confirmation)
+    }
+
+    pub fn deadline(&self) -> MonoTime {
+        self.deadline
+    }
+
+    /// Feeds one received message; `Some` when the command is finished.
+    pub fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now: MonoTime,
+    ) -> Option<CommandResult> {
+        if header.system_id != u32::from(self.target_system) {
+            return None;
+        }
+        match msg {
+            MavMessage::STATUSTEXT(st) => {
+                if (st.severity as u8) <= MavSeverity::MAV_SEVERITY_NOTICE as u8 {
+                    let text = String::from_utf8_lossy(st.text.as_slice())
+                        .trim_end_matches('\0')
+                        .trim()
+                        .to_string();
+                    if !text.is_empty() {
+                        self.texts.push((now, text));
+                    }
+                }
+                None
+            }
+            MavMessage::COMMAND_ACK(ack)
+                if ack.command == self.command.command()
+                    && header.component_id == self.target_component =>
+            {
+                if matches!(self.phase, Phase::Refused(_)) {
+                    return None;
+                }
+                match ack.result {
+                    MavResult::MAV_RESULT_ACCEPTED => Some(CommandResult::Accepted),
+                    MavResult::MAV_RESULT_IN_PROGRESS => {
+                        self.phase = Phase::InProgress;
+                        self.deadline = now + self.config.in_progress_timeout;
+                        None
+                    }
+                    other => {
+                        let denial =
+                            CommandDenial::from_result(other).unwrap_or(CommandDenial::Failed);
+                        self.phase = Phase::Refused(denial);
+                        self.refused_at = Some(now);
+                        self.deadline = now + self.config.status_text_window;
+                        None
+                    }
+                }
+            }
+            _ => None,
+        }
+    }
+
+    /// Call when `deadline()` has passed.
+    pub fn on_timeout(&mut self, now: MonoTime) -> TimeoutStep {
+        match self.phase {
+            Phase::Refused(result) => {
+                let refused_at = self.refused_at.unwrap_or(now);
+                let window = self.config.status_text_window;
+                let texts: Vec<&str> = self
+                    .texts
+                    .iter()
+                    .filter(|(t, _)| {
+                        refused_at.saturating_since(*t) <= window
+                            && t.saturating_since(refused_at) <= window
+                    })
+                    .map(|(_, s)| s.as_str())
+                    .collect();
+                let status_text = (!texts.is_empty()).then(|| texts.join("; "));
+                TimeoutStep::Done(CommandResult::Denied {
+                    result,
+                    status_text,
+                })
+            }
+            Phase::InProgress => TimeoutStep::Done(CommandResult::TimedOut),
+            Phase::AwaitingAck if self.sends < self.config.attempts => {
+                TimeoutStep::Resend(self.next_send(now))
+            }
+            Phase::AwaitingAck => TimeoutStep::Done(CommandResult::TimedOut),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::ardupilotmega::{COMMAND_ACK_DATA, STATUSTEXT_DATA};
+
+    use super::*;
+
+    fn ctx(autopilot: AutopilotKind) -> CommandContext {
+        CommandContext {
+            vehicle: VehicleIdentity {
+                system_id: 1,
+                component_id: 1,
+                autopilot,
+                vehicle: VehicleClass::Copter,
+            },
+            home_amsl_m: Some(584.0),
+            position_deg: Some((-35.0, 149.0)),
+        }
+    }
+
+    fn h() -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        }
+    }
+
+    fn ack(command: MavCmd, result: MavResult) -> MavMessage {
+        MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command,
+            result,
+            ..COMMAND_ACK_DATA::default()
+        })
+    }
+
+    fn text(s: &str) -> MavMessage {
+        MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+            text: s.into(),
+            ..STATUSTEXT_DATA::default()
+        })
+    }
+
+    fn arm_tx() -> CommandTransaction {
+        let out = plan_command(VehicleCommand::Arm, &ctx(AutopilotKind::ArduPilot)).unwrap();
+        CommandTransaction::new(out, 1, 1, CommandConfig::default())
+    }
+
+    fn confirmation(m: &MavMessage) -> u8 {
+        match m {
+            MavMessage::COMMAND_LONG(c) => c.confirmation,
+            other => panic!("not a COMMAND_LONG: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn takeoff_altitude_is_relative_on_ardupilot_and_amsl_on_px4() {
+        let ap = plan_command(
+            VehicleCommand::Takeoff { alt_m: 20.0 },
+            &ctx(AutopilotKind::ArduPilot),
+        )
+        .unwrap();
+        let px = plan_command(
+            VehicleCommand::Takeoff { alt_m: 20.0 },
+            &ctx(AutopilotKind::Px4),
+        )
+        .unwrap();
+        assert!(matches!(ap, OutgoingCommand::Long { params, .. } if params[6] == 20.0));
+        assert!(matches!(px, OutgoingCommand::Long { params, .. } if params[6] == 604.0));
+        let mut no_home = ctx(AutopilotKind::Px4);
+        no_home.home_amsl_m = None;
+        assert_eq!(
+            plan_command(VehicleCommand::Takeoff { alt_m: 20.0 }, &no_home),
+            Err(NotSentReason::NoHomeAltitude)
+        );
+    }
+
+    #[test]
+    fn set_current_adds_ardupilot_home_offset() {
+        let cmd = VehicleCommand::SetCurrent { plan_index: 2 };
+        let ap = plan_command(cmd, &ctx(AutopilotKind::ArduPilot)).unwrap();
+        let px = plan_command(cmd, &ctx(AutopilotKind::Px4)).unwrap();
+        assert!(matches!(ap, OutgoingCommand::Long { params, .. } if params[0] == 3.0));
+        assert!(matches!(px, OutgoingCommand::Long { params, .. } if params[0] == 2.0));
+    }
+
+    #[test]
+    fn accepted_ack_finishes() {
+        let mut tx = arm_tx();
+        let sent = tx.start(MonoTime::ZERO);
+        assert_eq!(confirmation(&sent), 0);
+        let other = ack(MavCmd::MAV_CMD_NAV_TAKEOFF, MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(
+            tx.on_message(&h(), &other, MonoTime::from_ms(10)),
+            None,
+            "ack for another command"
+        );
+        let ok = ack(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_ACCEPTED,
+        );
+        assert_eq!(
+            tx.on_message(&h(), &ok, MonoTime::from_ms(20)),
+            Some(CommandResult::Accepted)
+        );
+    }
+
+    #[test]
+    fn denial_carries_statustext_seen_around_it() {
+        let mut tx = arm_tx();
+        tx.start(MonoTime::ZERO);
+        tx.on_message(&h(), &text("PreArm: Need 3D Fix"), MonoTime::from_ms(5));
+        let failed = ack(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_FAILED,
+        );
+        assert_eq!(tx.on_message(&h(), &failed, MonoTime::from_ms(6)), None);
+        tx.on_message(&h(), &text("Arm: Throttle too high"), MonoTime::from_ms(50));
+        assert_eq!(tx.deadline(), MonoTime::from_ms(306));
+        let done = tx.on_timeout(MonoTime::from_ms(306));
+        assert_eq!(
+            done,
+            TimeoutStep::Done(CommandResult::Denied {
+                result: CommandDenial::Failed,
+                status_text: Some("PreArm: Need 3D Fix; Arm: Throttle too high".into()),
+            })
+        );
+    }
+
+    #[test]
+    fn denial_without_text_is_still_typed() {
+        let mut tx = arm_tx();
+        tx.start(MonoTime::ZERO);
+        let denied = ack(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_DENIED,
+        );
+        tx.on_message(&h(), &denied, MonoTime::from_ms(3));
+        assert_eq!(
+            tx.on_timeout(tx.deadline()),
+            TimeoutStep::Done(CommandResult::Denied {
+                result: CommandDenial::Denied,
+                status_text: None
+            })
+        );
+    }
+
+    #[test]
+    fn silence_resends_with_confirmation_then_times_out() {
+        let mut tx = arm_tx();
+        tx.start(MonoTime::ZERO);
+        let TimeoutStep::Resend(second) = tx.on_timeout(MonoTime::from_ms(1000)) else {
+            panic!("no resend")
+        };
+        assert_eq!(confirmation(&second), 1);
+        assert_eq!(tx.deadline(), MonoTime::from_ms(2000));
+        let TimeoutStep::Resend(third) = tx.on_timeout(MonoTime::from_ms(2000)) else {
+            panic!("no resend")
+        };
+        assert_eq!(confirmation(&third), 2);
+        assert_eq!(
+            tx.on_timeout(MonoTime::from_ms(3000)),
+            TimeoutStep::Done(CommandResult::TimedOut)
+        );
+    }
+
+    #[test]
+    fn in_progress_extends_the_wait_without_resending() {
+        let mut tx = arm_tx();
+        tx.start(MonoTime::ZERO);
+        let progress = ack(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_IN_PROGRESS,
+        );
+        assert_eq!(tx.on_message(&h(), &progress, MonoTime::from_ms(500)), None);
+        assert_eq!(tx.deadline(), MonoTime::from_ms(10_500));
+        let ok = ack(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            MavResult::MAV_RESULT_ACCEPTED,
+        );
+        assert_eq!(
+            tx.on_message(&h(), &ok, MonoTime::from_ms(4000)),
+            Some(CommandResult::Accepted)
+        );
+    }
+
+    #[test]
+    fn px4_mission_start_denials_retry_with_bounded_backoff() {
+        let cfg = CommandConfig::default();
+        let denied = CommandResult::Denied {
+            result: CommandDenial::Denied,
+            status_text: None,
+        };
+        let cmd = VehicleCommand::StartMission;
+        assert_eq!(
+            retry_after_denial(cmd, AutopilotKind::Px4, &denied, 0, &cfg),
+            Some(Duration::from_millis(250))
+        );
+        assert_eq!(
+            retry_after_denial(cmd, AutopilotKind::Px4, &denied, 2, &cfg),
+            Some(Duration::from_millis(1000))
+        );
+        assert_eq!(
+            retry_after_denial(cmd, AutopilotKind::Px4, &denied, 4, &cfg),
+            None
+        );
+        assert_eq!(
+            retry_after_denial(cmd, AutopilotKind::ArduPilot, &denied, 0, &cfg),
+            None
+        );
+        assert_eq!(
+            retry_after_denial(VehicleCommand::Arm, AutopilotKind::Px4, &denied, 0, &cfg),
+            None
+        );
+    }
+}

@@ -1,0 +1,232 @@
+//! Who is on the link and whether it is still there.
+//!
+//! A companion computer takes the vehicle's system id and speaks as
+//! MAV_COMP_ID_ONBOARD_COMPUTER, so the autopilot routes its replies to us.
+//! Only the autopilot component's HEARTBEAT counts as "the vehicle": a GCS
+//! or our own echo on a shared UDP port must not keep a dead link looking
+//! alive. Link liveness is a pure function of heartbeat arrival times, so
+//! the LinkLost/LinkUp transitions are tested by arithmetic on `MonoTime`.
+
+use std::time::Duration;
+
+use mavlink::MavHeader;
+use mavlink::dialects::ardupilotmega::{
+    HEARTBEAT_DATA, MavAutopilot, MavComponent, MavMessage, MavModeFlag, MavState, MavType,
+};
+use mxd_core::telemetry::AutopilotKind;
+use mxd_core::time::MonoTime;
+
+use crate::modes::{VehicleClass, autopilot_kind, vehicle_class};
+
+/// MAV_COMP_ID_AUTOPILOT1: the only component we treat as the vehicle.
+pub const AUTOPILOT_COMPONENT_ID: u8 = MavComponent::MAV_COMP_ID_AUTOPILOT1 as u8;
+/// MAV_COMP_ID_ONBOARD_COMPUTER: the component we speak as.
+pub const OUR_COMPONENT_ID: u8 = MavComponent::MAV_COMP_ID_ONBOARD_COMPUTER as u8;
+
+/// The vehicle as learned from its HEARTBEAT.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct VehicleIdentity {
+    pub system_id: u8,
+    pub component_id: u8,
+    pub autopilot: AutopilotKind,
+    pub vehicle: VehicleClass,
+}
+
+impl VehicleIdentity {
+    /// ArduPilot keeps HOME at mission seq 0; PX4 does not.
+    pub fn mission_home_offset(&self) -> u16 {
+        u16::from(self.autopilot == AutopilotKind::ArduPilot)
+    }
+}
+
+/// A change of link state.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum LinkTransition {
+    Up(VehicleIdentity),
+    Lost,
+}
+
+/// Tracks the vehicle's heartbeats.
+#[derive(Debug)]
+pub struct LinkMonitor {
+    timeout: Duration,
+    default_system_id: u8,
+    vehicle: Option<VehicleIdentity>,
+    last_heartbeat: Option<MonoTime>,
+    up: bool,
+}
+
+impl LinkMonitor {
+    pub fn new(timeout: Duration, default_system_id: u8) -> LinkMonitor {
+        LinkMonitor {
+            timeout,
+            default_system_id,
+            vehicle: None,
+            last_heartbeat: None,
+            up: false,
+        }
+    }
+
+    pub fn is_up(&self) -> bool {
+        self.up
+    }
+
+    pub fn vehicle(&self) -> Option<VehicleIdentity> {
+        self.vehicle
+    }
+
+    /// The system id we send as: the vehicle's once known, else the configured default.
+    pub fn our_system_id(&self) -> u8 {
+        self.vehicle.map_or(self.default_system_id, |v| v.system_id)
+    }
+
+    /// Whether a HEARTBEAT comes from an autopilot (not a GCS, not a companion like us).
+    pub fn is_vehicle_heartbeat(header: &MavHeader, hb: &HEARTBEAT_DATA) -> bool {
+        header.component_id == AUTOPILOT_COMPONENT_ID
+            && hb.autopilot != MavAutopilot::MAV_AUTOPILOT_INVALID
+            && !matches!(
+                hb.mavtype,
+                MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
+            )
+    }
+
+    pub fn on_heartbeat(
+        &mut self,
+        header: &MavHeader,
+        hb: &HEARTBEAT_DATA,
+        now: MonoTime,
+    ) -> Option<LinkTransition> {
+        if !Self::is_vehicle_heartbeat(header, hb) {
+            return None;
+        }
+        let Ok(system_id) = u8::try_from(header.system_id) else {
+            return None;
+        };
+        if self.up
+            && let Some(v) = self.vehicle
+            && v.system_id != system_id
+        {
+            return None;
+        }
+        let identity = VehicleIdentity {
+            system_id,
+            component_id: AUTOPILOT_COMPONENT_ID,
+            autopilot: autopilot_kind(hb.autopilot),
+            vehicle: vehicle_class(hb.mavtype),
+        };
+        self.last_heartbeat = Some(now);
+        let changed = self.vehicle != Some(identity);
+        self.vehicle = Some(identity);
+        if !self.up || changed {
+            self.up = true;
+            return Some(LinkTransition::Up(identity));
+        }
+        None
+    }
+
+    /// Call periodically; reports `Lost` once when the heartbeat is overdue.
+    pub fn tick(&mut self, now: MonoTime) -> Option<LinkTransition> {
+        let last = self.last_heartbeat?;
+        if self.up && now.saturating_since(last) >= self.timeout {
+            self.up = false;
+            return Some(LinkTransition::Lost);
+        }
+        None
+    }
+
+    /// When `tick` next needs to run to notice a timeout.
+    pub fn deadline(&self) -> Option<MonoTime> {
+        if self.up {
+            self.last_heartbeat.map(|t| t + self.timeout)
+        } else {
+            None
+        }
+    }
+}
+
+/// Our own 1 Hz HEARTBEAT: an onboard controller, not an autopilot.
+pub fn our_heartbeat() -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hb(mavtype: MavType, autopilot: MavAutopilot) -> HEARTBEAT_DATA {
+        HEARTBEAT_DATA {
+            mavtype,
+            autopilot,
+            ..HEARTBEAT_DATA::default()
+        }
+    }
+
+    fn h(sys: u32, comp: u8) -> MavHeader {
+        MavHeader {
+            system_id: sys,
+            component_id: comp,
+            sequence: 0,
+        }
+    }
+
+    #[test]
+    fn link_goes_up_on_vehicle_heartbeat_and_lost_after_timeout() {
+        let mut m = LinkMonitor::new(Duration::from_secs(3), 1);
+        let quad = hb(
+            MavType::MAV_TYPE_QUADROTOR,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        );
+        assert_eq!(m.our_system_id(), 1);
+        let up = m.on_heartbeat(&h(7, 1), &quad, MonoTime::from_ms(0));
+        assert!(
+            matches!(up, Some(LinkTransition::Up(v)) if v.system_id == 7 && v.vehicle == VehicleClass::Copter)
+        );
+        assert_eq!(m.our_system_id(), 7);
+        assert_eq!(
+            m.on_heartbeat(&h(7, 1), &quad, MonoTime::from_ms(1000)),
+            None
+        );
+        assert_eq!(m.tick(MonoTime::from_ms(3999)), None);
+        assert_eq!(m.tick(MonoTime::from_ms(4000)), Some(LinkTransition::Lost));
+        assert_eq!(
+            m.tick(MonoTime::from_ms(9000)),
+            None,
+            "Lost is reported once"
+        );
+        assert!(matches!(
+            m.on_heartbeat(&h(7, 1), &quad, MonoTime::from_ms(9500)),
+            Some(LinkTransition::Up(_))
+        ));
+    }
+
+    #[test]
+    fn gcs_own_and_other_component_heartbeats_do_not_count() {
+        let mut m = LinkMonitor::new(Duration::from_secs(3), 1);
+        let gcs = hb(MavType::MAV_TYPE_GCS, MavAutopilot::MAV_AUTOPILOT_INVALID);
+        let quad = hb(MavType::MAV_TYPE_QUADROTOR, MavAutopilot::MAV_AUTOPILOT_PX4);
+        assert_eq!(m.on_heartbeat(&h(255, 190), &gcs, MonoTime::ZERO), None);
+        if let MavMessage::HEARTBEAT(ours) = our_heartbeat() {
+            assert_eq!(m.on_heartbeat(&h(1, 191), &ours, MonoTime::ZERO), None);
+            assert_eq!(m.on_heartbeat(&h(1, 1), &ours, MonoTime::ZERO), None);
+        }
+        assert_eq!(
+            m.on_heartbeat(&h(1, 100), &quad, MonoTime::ZERO),
+            None,
+            "a camera is not the vehicle"
+        );
+        assert!(!m.is_up());
+        assert!(m.on_heartbeat(&h(1, 1), &quad, MonoTime::ZERO).is_some());
+        assert_eq!(
+            m.on_heartbeat(&h(2, 1), &quad, MonoTime::ZERO),
+            None,
+            "a second vehicle is ignored while up"
+        );
+    }
+}

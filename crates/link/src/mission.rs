@@ -1,0 +1,1285 @@
+//! The mission protocol (mission_type MISSION, FENCE, RALLY) as pure state
+//! machines, and the translation between `PlanItem`s and MISSION_ITEM_INT.
+//!
+//! The protocol is a lossy request/response dance driven by the vehicle:
+//! it asks for items by seq, in any order, possibly twice, and may answer
+//! with a typed MISSION_ACK error. Writing it as `(message, now) -> step`
+//! lets tests replay drops, duplicates and NACKs without a socket. The
+//! autopilot quirks live here too: ArduPilot keeps HOME at seq 0 (added on
+//! upload, stripped on download, offset on every index), PX4 does not; and
+//! ArduPilot asks with MISSION_REQUEST only, so both request kinds are
+//! answered with MISSION_ITEM_INT.
+
+// MISSION_REQUEST, MISSION_ITEM and the *_INT frame names are deprecated in
+// the dialect, but ArduPilot still sends and expects them.
+#![allow(deprecated)]
+
+use std::time::Duration;
+
+use mavlink::MavHeader;
+use mavlink::dialects::ardupilotmega::{
+    MISSION_ACK_DATA, MISSION_CLEAR_ALL_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA,
+    MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA, MavCmd, MavFrame, MavMessage,
+    MavMissionResult, MavMissionType,
+};
+use mxd_core::mission::model::{Fence, FenceKind, FenceShape};
+use mxd_core::mission::plan::PlanItem;
+use mxd_core::position::{AltFrame, LatLon, Location};
+use mxd_core::telemetry::AutopilotKind;
+use mxd_core::time::MonoTime;
+use thiserror::Error;
+
+/// Which of the three lists on the autopilot.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum MissionKind {
+    Mission,
+    Fence,
+    Rally,
+}
+
+impl MissionKind {
+    pub fn wire(self) -> MavMissionType {
+        match self {
+            MissionKind::Mission => MavMissionType::MAV_MISSION_TYPE_MISSION,
+            MissionKind::Fence => MavMissionType::MAV_MISSION_TYPE_FENCE,
+            MissionKind::Rally => MavMissionType::MAV_MISSION_TYPE_RALLY,
+        }
+    }
+
+    pub fn index(self) -> usize {
+        match self {
+            MissionKind::Mission => 0,
+            MissionKind::Fence => 1,
+            MissionKind::Rally => 2,
+        }
+    }
+}
+
+/// MISSION_ACK results other than ACCEPTED.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum MissionAckError {
+    Error,
+    UnsupportedFrame,
+    Unsupported,
+    NoSpace,
+    Invalid,
+    /// INVALID_PARAM1..7 (`param` is 1..=7; 5 and 6 are x/y).
+    InvalidParam {
+        param: u8,
+    },
+    InvalidSequence,
+    Denied,
+    OperationCancelled,
+}
+
+impl MissionAckError {
+    pub fn from_wire(r: MavMissionResult) -> Option<MissionAckError> {
+        use MavMissionResult::*;
+        Some(match r {
+            MAV_MISSION_ACCEPTED => return None,
+            MAV_MISSION_ERROR => MissionAckError::Error,
+            MAV_MISSION_UNSUPPORTED_FRAME => MissionAckError::UnsupportedFrame,
+            MAV_MISSION_UNSUPPORTED => MissionAckError::Unsupported,
+            MAV_MISSION_NO_SPACE => MissionAckError::NoSpace,
+            MAV_MISSION_INVALID => MissionAckError::Invalid,
+            MAV_MISSION_INVALID_PARAM1 => MissionAckError::InvalidParam { param: 1 },
+            MAV_MISSION_INVALID_PARAM2 => MissionAckError::InvalidParam { param: 2 },
+            MAV_MISSION_INVALID_PARAM3 => MissionAckError::InvalidParam { param: 3 },
+            MAV_MISSION_INVALID_PARAM4 => MissionAckError::InvalidParam { param: 4 },
+            MAV_MISSION_INVALID_PARAM5_X => MissionAckError::InvalidParam { param: 5 },
+            MAV_MISSION_INVALID_PARAM6_Y => MissionAckError::InvalidParam { param: 6 },
+            MAV_MISSION_INVALID_PARAM7 => MissionAckError::InvalidParam { param: 7 },
+            MAV_MISSION_INVALID_SEQUENCE => MissionAckError::InvalidSequence,
+            MAV_MISSION_DENIED => MissionAckError::Denied,
+            MAV_MISSION_OPERATION_CANCELLED => MissionAckError::OperationCancelled,
+        })
+    }
+}
+
+/// Which step of a transfer went silent.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum MissionStage {
+    /// Waiting for the first request after MISSION_COUNT.
+    Count,
+    /// Waiting for the next request or the final ACK.
+    Items,
+    /// Waiting for MISSION_COUNT after MISSION_REQUEST_LIST.
+    List,
+    /// Waiting for an ACK to MISSION_CLEAR_ALL.
+    Clear,
+}
+
+#[derive(Clone, Debug, PartialEq, Error)]
+pub enum MissionError {
+    #[error("{kind:?}: vehicle refused with MISSION_ACK {code:?}")]
+    Nack {
+        kind: MissionKind,
+        code: MissionAckError,
+    },
+    #[error("{kind:?}: no reply at stage {stage:?} after every retry")]
+    TimedOut {
+        kind: MissionKind,
+        stage: MissionStage,
+    },
+    #[error("{kind:?}: item {seq} cannot be read back: {reason}")]
+    Decode {
+        kind: MissionKind,
+        seq: u16,
+        reason: String,
+    },
+    #[error("{kind:?}: {count} items do not fit the protocol's u16 count")]
+    TooManyItems { kind: MissionKind, count: usize },
+    #[error("no vehicle heartbeat seen yet")]
+    NoVehicle,
+    #[error("the link task has stopped")]
+    LinkClosed,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct MissionConfig {
+    /// Wait for the vehicle's first reply (request after COUNT, COUNT after REQUEST_LIST, ACK after CLEAR).
+    pub first_reply_timeout: Duration,
+    /// Wait for the next step once items flow.
+    pub item_timeout: Duration,
+    /// Consecutive timeouts tolerated per step.
+    pub retries: u8,
+    /// Whole upload attempts `upload_plan` makes for one list.
+    pub upload_attempts: u8,
+}
+
+impl Default for MissionConfig {
+    fn default() -> MissionConfig {
+        MissionConfig {
+            first_reply_timeout: Duration::from_millis(1500),
+            item_timeout: Duration::from_millis(250),
+            retries: 5,
+            upload_attempts: 3,
+        }
+    }
+}
+
+/// What the driver must do next.
+#[allow(clippy::large_enum_variant)] // short-lived, handed straight to the driver
+#[derive(Clone, Debug, PartialEq)]
+pub enum Step<T> {
+    Wait,
+    Send(MavMessage),
+    /// Send, then finish with the value.
+    SendAndFinish(MavMessage, T),
+    Finish(T),
+}
+
+fn from_vehicle(header: &MavHeader, target_system: u8, target_component: u8) -> bool {
+    header.system_id == u32::from(target_system) && header.component_id == target_component
+}
+
+// ---------------------------------------------------------------------------
+// Upload
+
+/// One upload of one list.
+#[derive(Debug)]
+pub struct Upload {
+    kind: MissionKind,
+    items: Vec<MISSION_ITEM_INT_DATA>,
+    target_system: u8,
+    target_component: u8,
+    config: MissionConfig,
+    requested_any: bool,
+    last_sent: Option<u16>,
+    timeouts_in_a_row: u8,
+    deadline: MonoTime,
+}
+
+impl Upload {
+    pub fn new(
+        kind: MissionKind,
+        mut items: Vec<MISSION_ITEM_INT_DATA>,
+        target_system: u8,
+        target_component: u8,
+        config: MissionConfig,
+    ) -> Result<Upload, MissionError> {
+        if u16::try_from(items.len()).is_err() {
+            return Err(MissionError::TooManyItems {
+                kind,
+                count: items.len(),
+            });
+        }
+        for (seq, item) in items.iter_mut().enumerate() {
+            item.seq = seq as u16;
+            item.mission_type = kind.wire();
+            item.target_system = target_system;
+            item.target_component = target_component;
+        }
+        Ok(Upload {
+            kind,
+            items,
+            target_system,
+            target_component,
+            config,
+            requested_any: false,
+            last_sent: None,
+            timeouts_in_a_row: 0,
+            deadline: MonoTime::ZERO,
+        })
+    }
+
+    fn count_message(&self) -> MavMessage {
+        MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: self.items.len() as u16,
+            target_system: self.target_system,
+            target_component: self.target_component,
+            mission_type: self.kind.wire(),
+            opaque_id: 0,
+        })
+    }
+
+    pub fn start(&mut self, now: MonoTime) -> MavMessage {
+        self.deadline = now + self.config.first_reply_timeout;
+        self.count_message()
+    }
+
+    pub fn deadline(&self) -> MonoTime {
+        self.deadline
+    }
+
+    pub fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now: MonoTime,
+    ) -> Step<Result<(), MissionError>> {
+        if !from_vehicle(header, self.target_system, self.target_component) {
+            return Step::Wait;
+        }
+        let (seq, mission_type) = match msg {
+            MavMessage::MISSION_REQUEST_INT(r) => (r.seq, r.mission_type),
+            MavMessage::MISSION_REQUEST(r) => (r.seq, r.mission_type),
+            MavMessage::MISSION_ACK(a) if a.mission_type == self.kind.wire() => {
+                return match MissionAckError::from_wire(a.mavtype) {
+                    None => Step::Finish(Ok(())),
+                    Some(code) => Step::Finish(Err(MissionError::Nack {
+                        kind: self.kind,
+                        code,
+                    })),
+                };
+            }
+            _ => return Step::Wait,
+        };
+        if mission_type != self.kind.wire() {
+            return Step::Wait;
+        }
+        let Some(item) = self.items.get(usize::from(seq)) else {
+            // A request beyond our count is the vehicle's confusion; let its ACK or our timeout end it.
+            return Step::Wait;
+        };
+        self.requested_any = true;
+        self.last_sent = Some(seq);
+        self.timeouts_in_a_row = 0;
+        self.deadline = now + self.config.item_timeout;
+        Step::Send(MavMessage::MISSION_ITEM_INT(item.clone()))
+    }
+
+    pub fn on_timeout(&mut self, now: MonoTime) -> Step<Result<(), MissionError>> {
+        self.timeouts_in_a_row = self.timeouts_in_a_row.saturating_add(1);
+        let stage = if self.requested_any {
+            MissionStage::Items
+        } else {
+            MissionStage::Count
+        };
+        if self.timeouts_in_a_row > self.config.retries {
+            return Step::Finish(Err(MissionError::TimedOut {
+                kind: self.kind,
+                stage,
+            }));
+        }
+        match self.last_sent.and_then(|s| self.items.get(usize::from(s))) {
+            Some(item) => {
+                self.deadline = now + self.config.item_timeout;
+                Step::Send(MavMessage::MISSION_ITEM_INT(item.clone()))
+            }
+            None => {
+                self.deadline = now + self.config.first_reply_timeout;
+                Step::Send(self.count_message())
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Download
+
+#[derive(Debug)]
+pub struct Download {
+    kind: MissionKind,
+    target_system: u8,
+    target_component: u8,
+    config: MissionConfig,
+    count: Option<u16>,
+    items: Vec<MISSION_ITEM_INT_DATA>,
+    timeouts_in_a_row: u8,
+    deadline: MonoTime,
+}
+
+impl Download {
+    pub fn new(
+        kind: MissionKind,
+        target_system: u8,
+        target_component: u8,
+        config: MissionConfig,
+    ) -> Download {
+        Download {
+            kind,
+            target_system,
+            target_component,
+            config,
+            count: None,
+            items: Vec::new(),
+            timeouts_in_a_row: 0,
+            deadline: MonoTime::ZERO,
+        }
+    }
+
+    fn list_message(&self) -> MavMessage {
+        MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: self.target_system,
+            target_component: self.target_component,
+            mission_type: self.kind.wire(),
+        })
+    }
+
+    fn request(&self, seq: u16) -> MavMessage {
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: self.target_system,
+            target_component: self.target_component,
+            mission_type: self.kind.wire(),
+        })
+    }
+
+    fn ack(&self) -> MavMessage {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: self.target_system,
+            target_component: self.target_component,
+            mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
+            mission_type: self.kind.wire(),
+            opaque_id: 0,
+        })
+    }
+
+    pub fn start(&mut self, now: MonoTime) -> MavMessage {
+        self.deadline = now + self.config.first_reply_timeout;
+        self.list_message()
+    }
+
+    pub fn deadline(&self) -> MonoTime {
+        self.deadline
+    }
+
+    fn next_or_finish(
+        &mut self,
+        now: MonoTime,
+    ) -> Step<Result<Vec<MISSION_ITEM_INT_DATA>, MissionError>> {
+        let count = self.count.unwrap_or(0);
+        let have = self.items.len() as u16;
+        if have >= count {
+            return Step::SendAndFinish(self.ack(), Ok(std::mem::take(&mut self.items)));
+        }
+        self.timeouts_in_a_row = 0;
+        self.deadline = now + self.config.item_timeout;
+        Step::Send(self.request(have))
+    }
+
+    pub fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now: MonoTime,
+    ) -> Step<Result<Vec<MISSION_ITEM_INT_DATA>, MissionError>> {
+        if !from_vehicle(header, self.target_system, self.target_component) {
+            return Step::Wait;
+        }
+        match msg {
+            MavMessage::MISSION_COUNT(c) if c.mission_type == self.kind.wire() => {
+                if self.count.is_none() {
+                    self.count = Some(c.count);
+                    return self.next_or_finish(now);
+                }
+                Step::Wait
+            }
+            MavMessage::MISSION_ITEM_INT(item) if item.mission_type == self.kind.wire() => {
+                if self.count.is_some() && usize::from(item.seq) == self.items.len() {
+                    self.items.push(item.clone());
+                    return self.next_or_finish(now);
+                }
+                Step::Wait
+            }
+            MavMessage::MISSION_ITEM(item) if item.mission_type == self.kind.wire() => {
+                if self.count.is_some() && usize::from(item.seq) == self.items.len() {
+                    self.items.push(MISSION_ITEM_INT_DATA {
+                        param1: item.param1,
+                        param2: item.param2,
+                        param3: item.param3,
+                        param4: item.param4,
+                        x: (f64::from(item.x) * 1e7).round() as i32,
+                        y: (f64::from(item.y) * 1e7).round() as i32,
+                        z: item.z,
+                        seq: item.seq,
+                        command: item.command,
+                        target_system: item.target_system,
+                        target_component: item.target_component,
+                        frame: item.frame,
+                        current: item.current,
+                        autocontinue: item.autocontinue,
+                        mission_type: item.mission_type,
+                    });
+                    return self.next_or_finish(now);
+                }
+                Step::Wait
+            }
+            MavMessage::MISSION_ACK(a) if a.mission_type == self.kind.wire() => {
+                match MissionAckError::from_wire(a.mavtype) {
+                    Some(code) => Step::Finish(Err(MissionError::Nack {
+                        kind: self.kind,
+                        code,
+                    })),
+                    None => Step::Wait,
+                }
+            }
+            _ => Step::Wait,
+        }
+    }
+
+    pub fn on_timeout(
+        &mut self,
+        now: MonoTime,
+    ) -> Step<Result<Vec<MISSION_ITEM_INT_DATA>, MissionError>> {
+        self.timeouts_in_a_row = self.timeouts_in_a_row.saturating_add(1);
+        let stage = if self.count.is_some() {
+            MissionStage::Items
+        } else {
+            MissionStage::List
+        };
+        if self.timeouts_in_a_row > self.config.retries {
+            return Step::Finish(Err(MissionError::TimedOut {
+                kind: self.kind,
+                stage,
+            }));
+        }
+        if self.count.is_some() {
+            self.deadline = now + self.config.item_timeout;
+            Step::Send(self.request(self.items.len() as u16))
+        } else {
+            self.deadline = now + self.config.first_reply_timeout;
+            Step::Send(self.list_message())
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Clear
+
+#[derive(Debug)]
+pub struct Clear {
+    kind: MissionKind,
+    target_system: u8,
+    target_component: u8,
+    config: MissionConfig,
+    timeouts_in_a_row: u8,
+    deadline: MonoTime,
+}
+
+impl Clear {
+    pub fn new(
+        kind: MissionKind,
+        target_system: u8,
+        target_component: u8,
+        config: MissionConfig,
+    ) -> Clear {
+        Clear {
+            kind,
+            target_system,
+            target_component,
+            config,
+            timeouts_in_a_row: 0,
+            deadline: MonoTime::ZERO,
+        }
+    }
+
+    fn message(&self) -> MavMessage {
+        MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
+            target_system: self.target_system,
+            target_component: self.target_component,
+            mission_type: self.kind.wire(),
+        })
+    }
+
+    pub fn start(&mut self, now: MonoTime) -> MavMessage {
+        self.deadline = now + self.config.first_reply_timeout;
+        self.message()
+    }
+
+    pub fn deadline(&self) -> MonoTime {
+        self.deadline
+    }
+
+    pub fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        _now: MonoTime,
+    ) -> Step<Result<(), MissionError>> {
+        match msg {
+            MavMessage::MISSION_ACK(a)
+                if a.mission_type == self.kind.wire()
+                    && from_vehicle(header, self.target_system, self.target_component) =>
+            {
+                match MissionAckError::from_wire(a.mavtype) {
+                    None => Step::Finish(Ok(())),
+                    Some(code) => Step::Finish(Err(MissionError::Nack {
+                        kind: self.kind,
+                        code,
+                    })),
+                }
+            }
+            _ => Step::Wait,
+        }
+    }
+
+    pub fn on_timeout(&mut self, now: MonoTime) -> Step<Result<(), MissionError>> {
+        self.timeouts_in_a_row = self.timeouts_in_a_row.saturating_add(1);
+        if self.timeouts_in_a_row > self.config.retries {
+            return Step::Finish(Err(MissionError::TimedOut {
+                kind: self.kind,
+                stage: MissionStage::Clear,
+            }));
+        }
+        self.deadline = now + self.config.first_reply_timeout;
+        Step::Send(self.message())
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Plan index <-> wire seq
+
+/// Where plan items sit in the vehicle's mission list.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct SeqMap {
+    /// 1 on ArduPilot (HOME at seq 0), 0 on PX4.
+    pub home_offset: u16,
+}
+
+impl SeqMap {
+    pub fn for_autopilot(autopilot: AutopilotKind) -> SeqMap {
+        SeqMap {
+            home_offset: u16::from(autopilot == AutopilotKind::ArduPilot),
+        }
+    }
+
+    pub fn to_wire(self, plan_index: u16) -> u16 {
+        plan_index.saturating_add(self.home_offset)
+    }
+
+    /// `None` for ArduPilot's HOME item.
+    pub fn to_plan(self, seq: u16) -> Option<u16> {
+        seq.checked_sub(self.home_offset)
+    }
+}
+
+// ---------------------------------------------------------------------------
+// PlanItem <-> MISSION_ITEM_INT
+
+fn deg_e7(deg: f64) -> i32 {
+    (deg * 1e7).round() as i32
+}
+
+fn e7_deg(v: i32) -> f64 {
+    f64::from(v) / 1e7
+}
+
+#[allow(deprecated)]
+fn wire_frame(frame: AltFrame) -> MavFrame {
+    match frame {
+        AltFrame::Relative => MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        AltFrame::Amsl => MavFrame::MAV_FRAME_GLOBAL_INT,
+        AltFrame::Terrain => MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    }
+}
+
+#[allow(deprecated)]
+fn alt_frame(frame: MavFrame) -> Option<AltFrame> {
+    match frame {
+        MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT => {
+            Some(AltFrame::Relative)
+        }
+        MavFrame::MAV_FRAME_GLOBAL_INT | MavFrame::MAV_FRAME_GLOBAL => Some(AltFrame::Amsl),
+        MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT => {
+            Some(AltFrame::Terrain)
+        }
+        _ => None,
+    }
+}
+
+fn item(
+    command: MavCmd,
+    frame: MavFrame,
+    params: [f32; 4],
+    x: i32,
+    y: i32,
+    z: f32,
+) -> MISSION_ITEM_INT_DATA {
+    MISSION_ITEM_INT_DATA {
+        param1: params[0],
+        param2: params[1],
+        param3: params[2],
+        param4: params[3],
+        x,
+        y,
+        z,
+        command,
+        frame,
+        autocontinue: 1,
+        ..MISSION_ITEM_INT_DATA::default()
+    }
+}
+
+fn located(command: MavCmd, params: [f32; 4], loc: &Location) -> MISSION_ITEM_INT_DATA {
+    item(
+        command,
+        wire_frame(loc.frame),
+        params,
+        deg_e7(loc.lat_deg),
+        deg_e7(loc.lon_deg),
+        loc.alt_m as f32,
+    )
+}
+
+fn first_location(items: &[PlanItem]) -> Option<Location> {
+    items.iter().find_map(|i| match i {
+        PlanItem::Waypoint { location, .. }
+        | PlanItem::LoiterTime { location, .. }
+        | PlanItem::Land { location } => Some(*location),
+        _ => None,
+    })
+}
+
+/// The wire items for a plan: ArduPilot gets a HOME item at seq 0 (the
+/// current home if known, else the first located item).
+pub fn encode_mission(
+    items: &[PlanItem],
+    autopilot: AutopilotKind,
+    home: Option<Location>,
+) -> Vec<MISSION_ITEM_INT_DATA> {
+    let px4 = autopilot == AutopilotKind::Px4;
+    // PX4 reads a 0 yaw as "face north"; NaN keeps its own heading logic.
+    let yaw = if px4 { f32::NAN } else { 0.0 };
+    let mut out = Vec::with_capacity(items.len() + 1);
+    if autopilot == AutopilotKind::ArduPilot {
+        let h = home
+            .or_else(|| first_location(items))
+            .unwrap_or(Location::new(0.0, 0.0, 0.0, AltFrame::Amsl));
+        #[allow(deprecated)]
+        let home_frame = MavFrame::MAV_FRAME_GLOBAL_INT;
+        out.push(item(
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            home_frame,
+            [0.0; 4],
+            deg_e7(h.lat_deg),
+            deg_e7(h.lon_deg),
+            h.alt_m as f32,
+        ));
+    }
+    #[allow(deprecated)]
+    let mission_frame = MavFrame::MAV_FRAME_MISSION;
+    for plan_item in items {
+        out.push(match plan_item {
+            PlanItem::Takeoff { alt_m } => {
+                let (x, y) = home.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
+                #[allow(deprecated)]
+                let f = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
+                item(
+                    MavCmd::MAV_CMD_NAV_TAKEOFF,
+                    f,
+                    [0.0, 0.0, 0.0, yaw],
+                    x,
+                    y,
+                    *alt_m as f32,
+                )
+            }
+            PlanItem::Waypoint {
+                location,
+                hold,
+                acceptance_radius_m,
+                ..
+            } => located(
+                MavCmd::MAV_CMD_NAV_WAYPOINT,
+                [hold.as_secs_f32(), *acceptance_radius_m as f32, 0.0, yaw],
+                location,
+            ),
+            PlanItem::LoiterTime { location, hold, .. } => located(
+                MavCmd::MAV_CMD_NAV_LOITER_TIME,
+                [hold.as_secs_f32(), 0.0, 0.0, 0.0],
+                location,
+            ),
+            PlanItem::ChangeSpeed { speed_m_s } => item(
+                MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+                mission_frame,
+                [1.0, *speed_m_s as f32, -1.0, 0.0],
+                0,
+                0,
+                0.0,
+            ),
+            PlanItem::LandStart => item(
+                MavCmd::MAV_CMD_DO_LAND_START,
+                mission_frame,
+                [0.0; 4],
+                0,
+                0,
+                0.0,
+            ),
+            PlanItem::Land { location } => {
+                located(MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, yaw], location)
+            }
+            PlanItem::ReturnToLaunch => item(
+                MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                mission_frame,
+                [0.0; 4],
+                0,
+                0,
+                0.0,
+            ),
+        });
+    }
+    out
+}
+
+fn secs_to_duration(secs: f32) -> Duration {
+    Duration::from_millis((f64::from(secs.max(0.0)) * 1000.0).round() as u64)
+}
+
+fn location_of(kind: MissionKind, item: &MISSION_ITEM_INT_DATA) -> Result<Location, MissionError> {
+    let frame = alt_frame(item.frame).ok_or_else(|| MissionError::Decode {
+        kind,
+        seq: item.seq,
+        reason: format!("frame {:?} is not a global frame", item.frame),
+    })?;
+    Ok(Location::new(
+        e7_deg(item.x),
+        e7_deg(item.y),
+        f64::from(item.z),
+        frame,
+    ))
+}
+
+/// Downloaded wire items back to a plan (ArduPilot's HOME stripped).
+pub fn decode_mission(
+    items: &[MISSION_ITEM_INT_DATA],
+    autopilot: AutopilotKind,
+) -> Result<Vec<PlanItem>, MissionError> {
+    let kind = MissionKind::Mission;
+    let skip = usize::from(SeqMap::for_autopilot(autopilot).home_offset).min(items.len());
+    items[skip..]
+        .iter()
+        .map(|it| {
+            Ok(match it.command {
+                MavCmd::MAV_CMD_NAV_TAKEOFF => PlanItem::Takeoff {
+                    alt_m: f64::from(it.z),
+                },
+                MavCmd::MAV_CMD_NAV_WAYPOINT => PlanItem::Waypoint {
+                    waypoint_id: None,
+                    location: location_of(kind, it)?,
+                    hold: secs_to_duration(it.param1),
+                    acceptance_radius_m: f64::from(it.param2),
+                },
+                MavCmd::MAV_CMD_NAV_LOITER_TIME => PlanItem::LoiterTime {
+                    waypoint_id: None,
+                    location: location_of(kind, it)?,
+                    hold: secs_to_duration(it.param1),
+                },
+                MavCmd::MAV_CMD_DO_CHANGE_SPEED => PlanItem::ChangeSpeed {
+                    speed_m_s: f64::from(it.param2),
+                },
+                MavCmd::MAV_CMD_DO_LAND_START => PlanItem::LandStart,
+                MavCmd::MAV_CMD_NAV_LAND => PlanItem::Land {
+                    location: location_of(kind, it)?,
+                },
+                MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => PlanItem::ReturnToLaunch,
+                other => {
+                    return Err(MissionError::Decode {
+                        kind,
+                        seq: it.seq,
+                        reason: format!("command {other:?} has no plan item"),
+                    });
+                }
+            })
+        })
+        .collect()
+}
+
+/// Fence items: one per polygon vertex (param1 = vertex count), one per circle (param1 = radius).
+pub fn encode_fences(fences: &[Fence]) -> Vec<MISSION_ITEM_INT_DATA> {
+    #[allow(deprecated)]
+    let frame = MavFrame::MAV_FRAME_GLOBAL_INT;
+    let mut out = Vec::new();
+    for fence in fences {
+        match &fence.shape {
+            FenceShape::Polygon { vertices } => {
+                let command = match fence.kind {
+                    FenceKind::Inclusion => MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                    FenceKind::Exclusion => MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+                };
+                for v in vertices {
+                    out.push(item(
+                        command,
+                        frame,
+                        [vertices.len() as f32, 0.0, 0.0, 0.0],
+                        deg_e7(v.lat_deg),
+                        deg_e7(v.lon_deg),
+                        0.0,
+                    ));
+                }
+            }
+            FenceShape::Circle { center, radius_m } => {
+                let command = match fence.kind {
+                    FenceKind::Inclusion => MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                    FenceKind::Exclusion => MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+                };
+                out.push(item(
+                    command,
+                    frame,
+                    [*radius_m as f32, 0.0, 0.0, 0.0],
+                    deg_e7(center.lat_deg),
+                    deg_e7(center.lon_deg),
+                    0.0,
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// Downloaded fence items back to fences.
+pub fn decode_fences(items: &[MISSION_ITEM_INT_DATA]) -> Result<Vec<Fence>, MissionError> {
+    let kind = MissionKind::Fence;
+    let mut out = Vec::new();
+    let mut i = 0;
+    while i < items.len() {
+        let it = &items[i];
+        let at = LatLon::new(e7_deg(it.x), e7_deg(it.y));
+        let polygon_kind = match it.command {
+            MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION => Some(FenceKind::Inclusion),
+            MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION => Some(FenceKind::Exclusion),
+            _ => None,
+        };
+        if let Some(fk) = polygon_kind {
+            let n = it.param1.max(0.0) as usize;
+            if n < 3
+                || i + n > items.len()
+                || items[i..i + n].iter().any(|v| v.command != it.command)
+            {
+                return Err(MissionError::Decode {
+                    kind,
+                    seq: it.seq,
+                    reason: format!("polygon of {n} vertices is incomplete"),
+                });
+            }
+            let vertices = items[i..i + n]
+                .iter()
+                .map(|v| LatLon::new(e7_deg(v.x), e7_deg(v.y)))
+                .collect();
+            out.push(Fence {
+                kind: fk,
+                shape: FenceShape::Polygon { vertices },
+            });
+            i += n;
+            continue;
+        }
+        let circle_kind = match it.command {
+            MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION => FenceKind::Inclusion,
+            MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION => FenceKind::Exclusion,
+            other => {
+                return Err(MissionError::Decode {
+                    kind,
+                    seq: it.seq,
+                    reason: format!("command {other:?} is no fence item"),
+                });
+            }
+        };
+        out.push(Fence {
+            kind: circle_kind,
+            shape: FenceShape::Circle {
+                center: at,
+                radius_m: f64::from(it.param1),
+            },
+        });
+        i += 1;
+    }
+    Ok(out)
+}
+
+pub fn encode_rally(points: &[Location]) -> Vec<MISSION_ITEM_INT_DATA> {
+    points
+        .iter()
+        .map(|p| located(MavCmd::MAV_CMD_NAV_RALLY_POINT, [0.0; 4], p))
+        .collect()
+}
+
+// ---------------------------------------------------------------------------
+// Verification
+
+/// Lat/lon tolerance after the 1e-7 degree integer round trip.
+const LATLON_TOLERANCE_DEG: f64 = 1.5e-7;
+/// Altitude, speed and radius tolerance after the f32 round trip.
+const F32_TOLERANCE: f64 = 1e-3;
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * a.abs().max(1.0)
+}
+
+fn same_location(a: &Location, b: &Location) -> bool {
+    a.frame == b.frame
+        && (a.lat_deg - b.lat_deg).abs() <= LATLON_TOLERANCE_DEG
+        && (a.lon_deg - b.lon_deg).abs() <= LATLON_TOLERANCE_DEG
+        && close(a.alt_m, b.alt_m, F32_TOLERANCE)
+}
+
+fn same_duration(a: Duration, b: Duration) -> bool {
+    a.abs_diff(b) <= Duration::from_millis(1)
+}
+
+/// Whether a downloaded item is the uploaded one, up to wire precision.
+pub fn same_item(uploaded: &PlanItem, downloaded: &PlanItem) -> bool {
+    match (uploaded.without_labels(), downloaded.without_labels()) {
+        (PlanItem::Takeoff { alt_m: a }, PlanItem::Takeoff { alt_m: b }) => {
+            close(a, b, F32_TOLERANCE)
+        }
+        (
+            PlanItem::Waypoint {
+                location: la,
+                hold: ha,
+                acceptance_radius_m: ra,
+                ..
+            },
+            PlanItem::Waypoint {
+                location: lb,
+                hold: hb,
+                acceptance_radius_m: rb,
+                ..
+            },
+        ) => same_location(&la, &lb) && same_duration(ha, hb) && close(ra, rb, F32_TOLERANCE),
+        (
+            PlanItem::LoiterTime {
+                location: la,
+                hold: ha,
+                ..
+            },
+            PlanItem::LoiterTime {
+                location: lb,
+                hold: hb,
+                ..
+            },
+        ) => same_location(&la, &lb) && same_duration(ha, hb),
+        (PlanItem::ChangeSpeed { speed_m_s: a }, PlanItem::ChangeSpeed { speed_m_s: b }) => {
+            close(a, b, F32_TOLERANCE)
+        }
+        (PlanItem::Land { location: a }, PlanItem::Land { location: b }) => same_location(&a, &b),
+        (a, b) => a == b,
+    }
+}
+
+/// The first plan index where the vehicle's mission differs from ours.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlanMismatch {
+    pub plan_index: usize,
+    pub expected: Option<PlanItem>,
+    pub found: Option<PlanItem>,
+}
+
+pub fn compare_plans(
+    uploaded: &[PlanItem],
+    downloaded: &[PlanItem],
+) -> Result<(), Box<PlanMismatch>> {
+    let n = uploaded.len().max(downloaded.len());
+    for i in 0..n {
+        let (a, b) = (uploaded.get(i), downloaded.get(i));
+        let same = match (a, b) {
+            (Some(a), Some(b)) => same_item(a, b),
+            _ => false,
+        };
+        if !same {
+            return Err(Box::new(PlanMismatch {
+                plan_index: i,
+                expected: a.cloned(),
+                found: b.cloned(),
+            }));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::ardupilotmega::{MISSION_REQUEST_DATA, MavMissionResult};
+
+    use super::*;
+
+    fn plan() -> Vec<PlanItem> {
+        let loc = |lat: f64, lon: f64| Location::new(lat, lon, 30.0, AltFrame::Relative);
+        vec![
+            PlanItem::Takeoff { alt_m: 30.0 },
+            PlanItem::ChangeSpeed { speed_m_s: 8.5 },
+            PlanItem::Waypoint {
+                waypoint_id: Some(7),
+                location: loc(-35.3632621, 149.1652374),
+                hold: Duration::from_millis(2500),
+                acceptance_radius_m: 2.0,
+            },
+            PlanItem::LoiterTime {
+                waypoint_id: Some(8),
+                location: loc(-35.364, 149.166),
+                hold: Duration::from_secs(10),
+            },
+            PlanItem::LandStart,
+            PlanItem::Land {
+                location: Location::new(-35.3633, 149.1652, 0.0, AltFrame::Amsl),
+            },
+            PlanItem::ReturnToLaunch,
+        ]
+    }
+
+    fn h() -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        }
+    }
+
+    fn req(seq: u16) -> MavMessage {
+        MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
+            seq,
+            target_system: 1,
+            target_component: 191,
+            ..Default::default()
+        })
+    }
+
+    fn req_int(seq: u16) -> MavMessage {
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq,
+            target_system: 1,
+            target_component: 191,
+            ..Default::default()
+        })
+    }
+
+    fn ack(r: MavMissionResult) -> MavMessage {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            mavtype: r,
+            ..Default::default()
+        })
+    }
+
+    fn sent_seq(step: &Step<Result<(), MissionError>>) -> u16 {
+        match step {
+            Step::Send(MavMessage::MISSION_ITEM_INT(i)) => i.seq,
+            other => panic!("expected an item, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn plan_survives_the_wire_round_trip_on_both_autopilots() {
+        let home = Location::new(-35.3632, 149.1652, 584.0, AltFrame::Amsl);
+        for ap in [AutopilotKind::ArduPilot, AutopilotKind::Px4] {
+            let wire = encode_mission(&plan(), ap, Some(home));
+            let offset = usize::from(SeqMap::for_autopilot(ap).home_offset);
+            assert_eq!(wire.len(), plan().len() + offset);
+            let back = decode_mission(&wire, ap).unwrap();
+            assert_eq!(compare_plans(&plan(), &back), Ok(()), "{ap:?}");
+        }
+        let ap_wire = encode_mission(&plan(), AutopilotKind::ArduPilot, Some(home));
+        assert_eq!(
+            (ap_wire[0].x, ap_wire[0].z),
+            (-353_632_000, 584.0),
+            "seq 0 is home"
+        );
+        assert_eq!(ap_wire[1].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+        assert_eq!(ap_wire[3].param1, 2.5);
+    }
+
+    #[test]
+    fn ardupilot_home_falls_back_to_first_location() {
+        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None);
+        assert_eq!(wire[0].x, deg_e7(-35.3632621));
+    }
+
+    #[test]
+    fn compare_reports_the_first_different_item() {
+        let mut other = plan();
+        other[2] = PlanItem::ReturnToLaunch;
+        let err = compare_plans(&plan(), &other).unwrap_err();
+        assert_eq!(err.plan_index, 2);
+        assert_eq!(
+            compare_plans(&plan(), &plan()[..3]).unwrap_err().plan_index,
+            3
+        );
+    }
+
+    #[test]
+    fn seq_map_translates_both_ways() {
+        let ap = SeqMap::for_autopilot(AutopilotKind::ArduPilot);
+        assert_eq!(
+            (ap.to_wire(0), ap.to_plan(1), ap.to_plan(0)),
+            (1, Some(0), None)
+        );
+        let px = SeqMap::for_autopilot(AutopilotKind::Px4);
+        assert_eq!((px.to_wire(0), px.to_plan(0)), (0, Some(0)));
+    }
+
+    #[test]
+    fn fences_round_trip() {
+        let fences = vec![
+            Fence {
+                kind: FenceKind::Inclusion,
+                shape: FenceShape::Polygon {
+                    vertices: vec![
+                        LatLon::new(-35.0, 149.0),
+                        LatLon::new(-35.0, 149.1),
+                        LatLon::new(-35.1, 149.1),
+                    ],
+                },
+            },
+            Fence {
+                kind: FenceKind::Exclusion,
+                shape: FenceShape::Circle {
+                    center: LatLon::new(-35.05, 149.05),
+                    radius_m: 50.0,
+                },
+            },
+        ];
+        let wire = encode_fences(&fences);
+        assert_eq!(wire.len(), 4);
+        assert_eq!(wire[0].param1, 3.0);
+        assert_eq!(wire[3].command, MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION);
+        assert_eq!(decode_fences(&wire).unwrap(), fences);
+    }
+
+    #[test]
+    fn upload_answers_any_requested_seq_in_any_order_and_twice() {
+        let wire = encode_mission(&plan(), AutopilotKind::Px4, None);
+        let mut up =
+            Upload::new(MissionKind::Mission, wire, 1, 1, MissionConfig::default()).unwrap();
+        let count = up.start(MonoTime::ZERO);
+        assert!(matches!(count, MavMessage::MISSION_COUNT(c) if c.count == 7));
+        let t = MonoTime::from_ms(10);
+        assert_eq!(sent_seq(&up.on_message(&h(), &req(0), t)), 0);
+        assert_eq!(sent_seq(&up.on_message(&h(), &req_int(2), t)), 2);
+        assert_eq!(sent_seq(&up.on_message(&h(), &req_int(1), t)), 1);
+        assert_eq!(sent_seq(&up.on_message(&h(), &req_int(1), t)), 1);
+        assert_eq!(up.on_message(&h(), &req_int(99), t), Step::Wait);
+        assert_eq!(
+            up.on_message(&h(), &ack(MavMissionResult::MAV_MISSION_ACCEPTED), t),
+            Step::Finish(Ok(()))
+        );
+    }
+
+    #[test]
+    fn upload_nack_is_typed() {
+        let codes = [
+            (MavMissionResult::MAV_MISSION_ERROR, MissionAckError::Error),
+            (
+                MavMissionResult::MAV_MISSION_NO_SPACE,
+                MissionAckError::NoSpace,
+            ),
+            (
+                MavMissionResult::MAV_MISSION_INVALID_PARAM5_X,
+                MissionAckError::InvalidParam { param: 5 },
+            ),
+            (
+                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                MissionAckError::InvalidSequence,
+            ),
+            (
+                MavMissionResult::MAV_MISSION_DENIED,
+                MissionAckError::Denied,
+            ),
+            (
+                MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                MissionAckError::OperationCancelled,
+            ),
+        ];
+        for (wire, code) in codes {
+            let mut up =
+                Upload::new(MissionKind::Mission, vec![], 1, 1, MissionConfig::default()).unwrap();
+            up.start(MonoTime::ZERO);
+            assert_eq!(
+                up.on_message(&h(), &ack(wire), MonoTime::ZERO),
+                Step::Finish(Err(MissionError::Nack {
+                    kind: MissionKind::Mission,
+                    code
+                }))
+            );
+        }
+    }
+
+    #[test]
+    fn silent_vehicle_gets_count_resent_then_times_out() {
+        let cfg = MissionConfig::default();
+        let mut up = Upload::new(MissionKind::Fence, vec![], 1, 1, cfg).unwrap();
+        up.start(MonoTime::ZERO);
+        assert_eq!(up.deadline(), MonoTime::from_ms(1500));
+        for _ in 0..cfg.retries {
+            let at = up.deadline();
+            assert!(matches!(
+                up.on_timeout(at),
+                Step::Send(MavMessage::MISSION_COUNT(_))
+            ));
+        }
+        assert_eq!(
+            up.on_timeout(up.deadline()),
+            Step::Finish(Err(MissionError::TimedOut {
+                kind: MissionKind::Fence,
+                stage: MissionStage::Count
+            }))
+        );
+    }
+
+    #[test]
+    fn download_requests_each_item_and_acks() {
+        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None);
+        let mut dl = Download::new(MissionKind::Mission, 1, 1, MissionConfig::default());
+        assert!(matches!(
+            dl.start(MonoTime::ZERO),
+            MavMessage::MISSION_REQUEST_LIST(_)
+        ));
+        let count = MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: wire.len() as u16,
+            ..Default::default()
+        });
+        let mut step = dl.on_message(&h(), &count, MonoTime::ZERO);
+        for (i, it) in wire.iter().enumerate() {
+            assert!(
+                matches!(&step, Step::Send(MavMessage::MISSION_REQUEST_INT(r)) if usize::from(r.seq) == i),
+                "{step:?}"
+            );
+            let mut it = it.clone();
+            it.seq = i as u16;
+            if i == 2 {
+                // A lost item: the timeout re-asks for the same seq.
+                assert!(
+                    matches!(dl.on_timeout(dl.deadline()), Step::Send(MavMessage::MISSION_REQUEST_INT(r)) if r.seq == 2)
+                );
+            }
+            step = dl.on_message(&h(), &MavMessage::MISSION_ITEM_INT(it), MonoTime::ZERO);
+        }
+        let Step::SendAndFinish(MavMessage::MISSION_ACK(_), Ok(items)) = step else {
+            panic!("{step:?}")
+        };
+        assert_eq!(
+            compare_plans(
+                &plan(),
+                &decode_mission(&items, AutopilotKind::ArduPilot).unwrap()
+            ),
+            Ok(())
+        );
+    }
+}

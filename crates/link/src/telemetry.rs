@@ -1,0 +1,659 @@
+//! Telemetry: asking for the streams and folding them into `Telemetry`.
+//!
+//! ArduPilot sends nothing on a fresh port until asked, and only sends
+//! EXTENDED_SYS_STATE via MAV_CMD_SET_MESSAGE_INTERVAL, so the link requests
+//! every stream it needs and asks again when one does not show up. Incoming
+//! messages are folded into the autopilot-agnostic `Telemetry` snapshot
+//! (units converted, "unknown" sentinels turned into `None`, wire seqs turned
+//! into plan indices) and into discrete events: a waypoint reached once per
+//! item even though PX4 repeats the last one, and every STATUSTEXT.
+
+use std::time::Duration;
+
+use mavlink::MavHeader;
+use mavlink::dialects::ardupilotmega::{
+    GpsFixType as WireFix, MavCmd, MavLandedState, MavMessage, MavModeFlag, MavSeverity,
+    MavSysStatusSensor,
+};
+use mxd_core::position::{AltFrame, Location};
+use mxd_core::telemetry::{
+    Attitude, AutopilotKind, GlobalPosition, GpsFixType, GpsStatus, LandedState, Sensor, Telemetry,
+};
+use mxd_core::time::MonoTime;
+
+use crate::command::OutgoingCommand;
+use crate::identity::{AUTOPILOT_COMPONENT_ID, VehicleIdentity};
+use crate::mission::SeqMap;
+use crate::modes::{VehicleClass, decode_mode};
+
+/// STATUSTEXT severity (MAV_SEVERITY).
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Severity {
+    Emergency,
+    Alert,
+    Critical,
+    Error,
+    Warning,
+    Notice,
+    Info,
+    Debug,
+}
+
+impl From<MavSeverity> for Severity {
+    fn from(s: MavSeverity) -> Severity {
+        match s {
+            MavSeverity::MAV_SEVERITY_EMERGENCY => Severity::Emergency,
+            MavSeverity::MAV_SEVERITY_ALERT => Severity::Alert,
+            MavSeverity::MAV_SEVERITY_CRITICAL => Severity::Critical,
+            MavSeverity::MAV_SEVERITY_ERROR => Severity::Error,
+            MavSeverity::MAV_SEVERITY_WARNING => Severity::Warning,
+            MavSeverity::MAV_SEVERITY_NOTICE => Severity::Notice,
+            MavSeverity::MAV_SEVERITY_INFO => Severity::Info,
+            MavSeverity::MAV_SEVERITY_DEBUG => Severity::Debug,
+        }
+    }
+}
+
+/// Something that happened on the link, for the actor to forward.
+#[derive(Clone, Debug, PartialEq)]
+pub enum LinkEvent {
+    /// The autopilot's heartbeat arrived (first time, after a loss, or with a new identity).
+    Up {
+        autopilot: AutopilotKind,
+        vehicle: VehicleClass,
+        sysid: u8,
+    },
+    /// No autopilot heartbeat within the timeout.
+    Lost,
+    /// MISSION_ITEM_REACHED, as a plan index, once per item.
+    WaypointReached {
+        plan_index: u16,
+    },
+    StatusText {
+        severity: Severity,
+        text: String,
+    },
+}
+
+/// One requested stream.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct StreamRate {
+    pub message_id: u32,
+    pub rate_hz: f64,
+}
+
+/// The default stream set and rates.
+pub fn default_streams() -> Vec<StreamRate> {
+    use mavlink::MessageData;
+    use mavlink::dialects::ardupilotmega::{
+        ATTITUDE_DATA, BATTERY_STATUS_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
+        GPS_RAW_INT_DATA, HOME_POSITION_DATA, MISSION_CURRENT_DATA, SYS_STATUS_DATA,
+        SYSTEM_TIME_DATA, VFR_HUD_DATA,
+    };
+    let s = |message_id: u32, rate_hz: f64| StreamRate {
+        message_id,
+        rate_hz,
+    };
+    vec![
+        s(GLOBAL_POSITION_INT_DATA::ID, 10.0),
+        s(ATTITUDE_DATA::ID, 10.0),
+        s(SYS_STATUS_DATA::ID, 2.0),
+        s(BATTERY_STATUS_DATA::ID, 1.0),
+        s(GPS_RAW_INT_DATA::ID, 2.0),
+        s(VFR_HUD_DATA::ID, 4.0),
+        s(EXTENDED_SYS_STATE_DATA::ID, 2.0),
+        s(MISSION_CURRENT_DATA::ID, 2.0),
+        s(HOME_POSITION_DATA::ID, 0.5),
+        s(SYSTEM_TIME_DATA::ID, 1.0),
+    ]
+}
+
+/// The SET_MESSAGE_INTERVAL command for a stream.
+pub fn interval_command(stream: &StreamRate) -> OutgoingCommand {
+    let interval_us = if stream.rate_hz > 0.0 {
+        (1e6 / stream.rate_hz) as f32
+    } else {
+        -1.0
+    };
+    OutgoingCommand::long(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [stream.message_id as f32, interval_us, 0., 0., 0., 0., 0.],
+    )
+}
+
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct StreamConfig {
+    pub streams_check_interval: Duration,
+    /// Re-requests per stream per link-up before giving up on it.
+    pub max_rerequests: u8,
+}
+
+impl Default for StreamConfig {
+    fn default() -> StreamConfig {
+        StreamConfig {
+            streams_check_interval: Duration::from_secs(5),
+            max_rerequests: 5,
+        }
+    }
+}
+
+/// Requests streams and re-requests the ones that do not show up.
+#[derive(Debug)]
+pub struct StreamRequester {
+    streams: Vec<StreamRate>,
+    config: StreamConfig,
+    last_seen: Vec<Option<MonoTime>>,
+    rerequests: Vec<u8>,
+    next_check: Option<MonoTime>,
+}
+
+impl StreamRequester {
+    pub fn new(streams: Vec<StreamRate>, config: StreamConfig) -> StreamRequester {
+        let n = streams.len();
+        StreamRequester {
+            streams,
+            config,
+            last_seen: vec![None; n],
+            rerequests: vec![0; n],
+            next_check: None,
+        }
+    }
+
+    /// All requests, on (re)connection.
+    pub fn on_link_up(&mut self, now: MonoTime) -> Vec<OutgoingCommand> {
+        self.rerequests.iter_mut().for_each(|r| *r = 0);
+        self.next_check = Some(now + self.config.streams_check_interval);
+        self.streams.iter().map(interval_command).collect()
+    }
+
+    pub fn on_link_lost(&mut self) {
+        self.next_check = None;
+    }
+
+    pub fn on_message(&mut self, message_id: u32, now: MonoTime) {
+        if let Some(i) = self.streams.iter().position(|s| s.message_id == message_id) {
+            self.last_seen[i] = Some(now);
+        }
+    }
+
+    pub fn deadline(&self) -> Option<MonoTime> {
+        self.next_check
+    }
+
+    /// Re-requests for streams silent for more than three periods (at least the check interval).
+    pub fn tick(&mut self, now: MonoTime) -> Vec<OutgoingCommand> {
+        let Some(at) = self.next_check else {
+            return Vec::new();
+        };
+        if now < at {
+            return Vec::new();
+        }
+        self.next_check = Some(now + self.config.streams_check_interval);
+        let mut out = Vec::new();
+        for (i, s) in self.streams.iter().enumerate() {
+            if s.rate_hz <= 0.0 {
+                continue;
+            }
+            let allowed =
+                Duration::from_secs_f64(3.0 / s.rate_hz).max(self.config.streams_check_interval);
+            let silent = self.last_seen[i].is_none_or(|t| now.saturating_since(t) > allowed);
+            if silent && self.rerequests[i] < self.config.max_rerequests {
+                self.rerequests[i] += 1;
+                out.push(interval_command(s));
+            }
+        }
+        out
+    }
+}
+
+fn sensor_bits() -> [(MavSysStatusSensor, Sensor); 14] {
+    use MavSysStatusSensor as S;
+    [
+        (S::MAV_SYS_STATUS_SENSOR_3D_GYRO, Sensor::Gyro),
+        (S::MAV_SYS_STATUS_SENSOR_3D_ACCEL, Sensor::Accel),
+        (S::MAV_SYS_STATUS_SENSOR_3D_MAG, Sensor::Mag),
+        (S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, Sensor::Baro),
+        (S::MAV_SYS_STATUS_SENSOR_GPS, Sensor::Gps),
+        (S::MAV_SYS_STATUS_AHRS, Sensor::Ekf),
+        (S::MAV_SYS_STATUS_SENSOR_BATTERY, Sensor::Battery),
+        (S::MAV_SYS_STATUS_SENSOR_RC_RECEIVER, Sensor::RcReceiver),
+        (S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, Sensor::Motors),
+        (S::MAV_SYS_STATUS_GEOFENCE, Sensor::Geofence),
+        (S::MAV_SYS_STATUS_PREARM_CHECK, Sensor::PreArm),
+        (S::MAV_SYS_STATUS_SENSOR_3D_GYRO2, Sensor::Gyro),
+        (S::MAV_SYS_STATUS_SENSOR_3D_ACCEL2, Sensor::Accel),
+        (S::MAV_SYS_STATUS_SENSOR_3D_MAG2, Sensor::Mag),
+    ]
+}
+
+/// Sensors present, enabled and not healthy.
+pub fn unhealthy_sensors(
+    present: MavSysStatusSensor,
+    enabled: MavSysStatusSensor,
+    health: MavSysStatusSensor,
+) -> Vec<Sensor> {
+    let bad = present & enabled & !health;
+    let mut known = MavSysStatusSensor::empty();
+    let mut out: Vec<Sensor> = Vec::new();
+    for (bit, sensor) in sensor_bits() {
+        known |= bit;
+        if bad.contains(bit) && !out.contains(&sensor) {
+            out.push(sensor);
+        }
+    }
+    let other = bad & !known & !MavSysStatusSensor::MAV_SYS_STATUS_EXTENSION_USED;
+    if !other.is_empty() {
+        out.push(Sensor::Other);
+    }
+    out.sort();
+    out
+}
+
+fn fix_type(t: WireFix) -> GpsFixType {
+    match t {
+        WireFix::GPS_FIX_TYPE_NO_GPS | WireFix::GPS_FIX_TYPE_NO_FIX => GpsFixType::NoFix,
+        WireFix::GPS_FIX_TYPE_2D_FIX => GpsFixType::Fix2d,
+        WireFix::GPS_FIX_TYPE_3D_FIX | WireFix::GPS_FIX_TYPE_STATIC | WireFix::GPS_FIX_TYPE_PPP => {
+            GpsFixType::Fix3d
+        }
+        WireFix::GPS_FIX_TYPE_DGPS => GpsFixType::Dgps,
+        WireFix::GPS_FIX_TYPE_RTK_FLOAT => GpsFixType::RtkFloat,
+        WireFix::GPS_FIX_TYPE_RTK_FIXED => GpsFixType::RtkFixed,
+    }
+}
+
+fn landed(s: MavLandedState) -> LandedState {
+    match s {
+        MavLandedState::MAV_LANDED_STATE_UNDEFINED => LandedState::Unknown,
+        MavLandedState::MAV_LANDED_STATE_ON_GROUND => LandedState::OnGround,
+        MavLandedState::MAV_LANDED_STATE_IN_AIR => LandedState::InAir,
+        MavLandedState::MAV_LANDED_STATE_TAKEOFF => LandedState::Takeoff,
+        MavLandedState::MAV_LANDED_STATE_LANDING => LandedState::Landing,
+    }
+}
+
+pub fn statustext_string(bytes: &[u8]) -> String {
+    let end = bytes.iter().position(|b| *b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).trim().to_string()
+}
+
+/// Folds the vehicle's messages into `Telemetry` and events.
+#[derive(Debug, Default)]
+pub struct TelemetryFolder {
+    telemetry: Telemetry,
+    vehicle: Option<VehicleIdentity>,
+    home: Option<Location>,
+    last_reached: Option<u16>,
+}
+
+impl TelemetryFolder {
+    pub fn new() -> TelemetryFolder {
+        TelemetryFolder::default()
+    }
+
+    pub fn telemetry(&self) -> &Telemetry {
+        &self.telemetry
+    }
+
+    /// HOME_POSITION, AMSL.
+    pub fn home(&self) -> Option<Location> {
+        self.home
+    }
+
+    pub fn set_vehicle(&mut self, vehicle: Option<VehicleIdentity>) {
+        self.vehicle = vehicle;
+    }
+
+    /// A new mission was uploaded: the same index may be reached again.
+    pub fn on_mission_replaced(&mut self) {
+        self.last_reached = None;
+    }
+
+    fn seq_map(&self) -> SeqMap {
+        SeqMap::for_autopilot(self.vehicle.map_or(AutopilotKind::Other, |v| v.autopilot))
+    }
+
+    /// Folds one message; returns whether the snapshot changed and any event.
+    pub fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+    ) -> (bool, Option<LinkEvent>) {
+        let Some(vehicle) = self.vehicle else {
+            return (false, None);
+        };
+        if header.system_id != u32::from(vehicle.system_id) {
+            return (false, None);
+        }
+        if let MavMessage::STATUSTEXT(st) = msg {
+            let text = statustext_string(st.text.as_slice());
+            return (
+                false,
+                Some(LinkEvent::StatusText {
+                    severity: st.severity.into(),
+                    text,
+                }),
+            );
+        }
+        if header.component_id != AUTOPILOT_COMPONENT_ID {
+            return (false, None);
+        }
+        let t = &mut self.telemetry;
+        let mut event = None;
+        match msg {
+            MavMessage::HEARTBEAT(hb) => {
+                t.mode = Some(decode_mode(
+                    vehicle.autopilot,
+                    vehicle.vehicle,
+                    hb.custom_mode,
+                ));
+                t.armed = hb
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+            }
+            MavMessage::GLOBAL_POSITION_INT(p) => {
+                t.position = Some(GlobalPosition {
+                    lat_deg: f64::from(p.lat) / 1e7,
+                    lon_deg: f64::from(p.lon) / 1e7,
+                    alt_amsl_m: f64::from(p.alt) / 1000.0,
+                    alt_rel_m: f64::from(p.relative_alt) / 1000.0,
+                    vel_north_m_s: f64::from(p.vx) / 100.0,
+                    vel_east_m_s: f64::from(p.vy) / 100.0,
+                    vel_down_m_s: f64::from(p.vz) / 100.0,
+                    heading_deg: (p.hdg != u16::MAX).then(|| f64::from(p.hdg) / 100.0),
+                });
+            }
+            MavMessage::ATTITUDE(a) => {
+                t.attitude = Some(Attitude {
+                    roll_rad: f64::from(a.roll),
+                    pitch_rad: f64::from(a.pitch),
+                    yaw_rad: f64::from(a.yaw),
+                });
+            }
+            MavMessage::SYS_STATUS(s) => {
+                t.sys_status_seen = true;
+                t.unhealthy_sensors = unhealthy_sensors(
+                    s.onboard_control_sensors_present,
+                    s.onboard_control_sensors_enabled,
+                    s.onboard_control_sensors_health,
+                );
+                t.battery_remaining_pct =
+                    (s.battery_remaining >= 0).then(|| f64::from(s.battery_remaining));
+                t.battery_voltage_v =
+                    (s.voltage_battery != u16::MAX).then(|| f64::from(s.voltage_battery) / 1000.0);
+            }
+            MavMessage::BATTERY_STATUS(b) if b.id == 0 => {
+                t.battery_remaining_pct =
+                    (b.battery_remaining >= 0).then(|| f64::from(b.battery_remaining));
+            }
+            MavMessage::GPS_RAW_INT(g) => {
+                t.gps = Some(GpsStatus {
+                    fix: fix_type(g.fix_type),
+                    satellites_visible: if g.satellites_visible == u8::MAX {
+                        0
+                    } else {
+                        g.satellites_visible
+                    },
+                });
+            }
+            MavMessage::VFR_HUD(v) => {
+                t.airspeed_m_s = Some(f64::from(v.airspeed));
+                t.groundspeed_m_s = Some(f64::from(v.groundspeed));
+                t.climb_m_s = Some(f64::from(v.climb));
+            }
+            MavMessage::EXTENDED_SYS_STATE(e) => t.landed = landed(e.landed_state),
+            MavMessage::MISSION_CURRENT(m) => {
+                let plan = SeqMap::for_autopilot(vehicle.autopilot).to_plan(m.seq);
+                if let (Some(p), Some(r)) = (plan, self.last_reached)
+                    && p <= r
+                {
+                    self.last_reached = None;
+                }
+                self.telemetry.mission_current = plan;
+            }
+            MavMessage::MISSION_ITEM_REACHED(r) => {
+                if let Some(plan_index) = self.seq_map().to_plan(r.seq)
+                    && self.last_reached != Some(plan_index)
+                {
+                    self.last_reached = Some(plan_index);
+                    event = Some(LinkEvent::WaypointReached { plan_index });
+                }
+                return (false, event);
+            }
+            MavMessage::HOME_POSITION(h) => {
+                self.home = Some(Location::new(
+                    f64::from(h.latitude) / 1e7,
+                    f64::from(h.longitude) / 1e7,
+                    f64::from(h.altitude) / 1000.0,
+                    AltFrame::Amsl,
+                ));
+                return (false, None);
+            }
+            MavMessage::SYSTEM_TIME(s) => {
+                t.gps_time_unix_ms = (s.time_unix_usec > 0).then_some(s.time_unix_usec / 1000);
+            }
+            _ => return (false, None),
+        }
+        (true, event)
+    }
+
+    /// Home AMSL altitude for PX4 takeoff: HOME_POSITION, else position minus relative altitude.
+    pub fn home_amsl_m(&self) -> Option<f64> {
+        self.home
+            .map(|h| h.alt_m)
+            .or_else(|| self.telemetry.position.map(|p| p.alt_amsl_m - p.alt_rel_m))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use mavlink::dialects::ardupilotmega::*;
+
+    use super::*;
+
+    fn folder(autopilot: AutopilotKind) -> TelemetryFolder {
+        let mut f = TelemetryFolder::new();
+        f.set_vehicle(Some(VehicleIdentity {
+            system_id: 1,
+            component_id: 1,
+            autopilot,
+            vehicle: VehicleClass::Copter,
+        }));
+        f
+    }
+
+    fn h() -> MavHeader {
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        }
+    }
+
+    #[test]
+    fn sys_status_unhealthy_sensors_and_unknown_battery() {
+        use MavSysStatusSensor as S;
+        let mut f = folder(AutopilotKind::ArduPilot);
+        let present = S::MAV_SYS_STATUS_SENSOR_GPS
+            | S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S::MAV_SYS_STATUS_AHRS
+            | S::MAV_SYS_STATUS_SENSOR_3D_MAG;
+        let enabled = S::MAV_SYS_STATUS_SENSOR_GPS
+            | S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S::MAV_SYS_STATUS_AHRS;
+        let health = S::MAV_SYS_STATUS_SENSOR_3D_GYRO;
+        let msg = MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: present,
+            onboard_control_sensors_enabled: enabled,
+            onboard_control_sensors_health: health,
+            battery_remaining: -1,
+            voltage_battery: 12_600,
+            ..Default::default()
+        });
+        assert_eq!(f.on_message(&h(), &msg), (true, None));
+        let t = f.telemetry();
+        assert!(t.sys_status_seen);
+        assert_eq!(
+            t.unhealthy_sensors,
+            vec![Sensor::Gps, Sensor::Ekf],
+            "mag is disabled, so not reported"
+        );
+        assert_eq!(t.battery_remaining_pct, None);
+        assert_eq!(t.battery_voltage_v, Some(12.6));
+    }
+
+    #[test]
+    fn position_mode_gps_landed_and_time_are_decoded() {
+        let mut f = folder(AutopilotKind::ArduPilot);
+        let msgs = [
+            MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: 3,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                    | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+                ..Default::default()
+            }),
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                lat: -353_632_621,
+                lon: 1_491_652_374,
+                alt: 604_000,
+                relative_alt: 20_000,
+                vx: 150,
+                hdg: u16::MAX,
+                ..Default::default()
+            }),
+            MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                fix_type: WireFix::GPS_FIX_TYPE_RTK_FIXED,
+                satellites_visible: 14,
+                ..Default::default()
+            }),
+            MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                landed_state: MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                ..Default::default()
+            }),
+            MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                time_unix_usec: 1_700_000_000_123_456,
+                time_boot_ms: 0,
+            }),
+            MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+                seq: 3,
+                ..Default::default()
+            }),
+        ];
+        for m in &msgs {
+            f.on_message(&h(), m);
+        }
+        let t = f.telemetry();
+        assert_eq!(t.mode, Some(mxd_core::telemetry::FlightMode::Auto));
+        assert!(t.armed);
+        let p = t.position.unwrap();
+        assert!((p.lat_deg + 35.3632621).abs() < 1e-9 && (p.alt_rel_m - 20.0).abs() < 1e-9);
+        assert_eq!(p.vel_north_m_s, 1.5);
+        assert_eq!(p.heading_deg, None);
+        assert_eq!(
+            t.gps,
+            Some(GpsStatus {
+                fix: mxd_core::telemetry::GpsFixType::RtkFixed,
+                satellites_visible: 14
+            })
+        );
+        assert_eq!(t.landed, LandedState::InAir);
+        assert_eq!(t.gps_time_unix_ms, Some(1_700_000_000_123));
+        assert_eq!(
+            t.mission_current,
+            Some(2),
+            "ArduPilot seq 3 is plan index 2"
+        );
+        assert_eq!(f.home_amsl_m(), Some(584.0));
+    }
+
+    #[test]
+    fn waypoint_reached_is_reported_once_per_item() {
+        let mut f = folder(AutopilotKind::Px4);
+        let reached = |seq| MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq });
+        let mut events = Vec::new();
+        for seq in [0, 0, 1, 1, 1, 2] {
+            if let (_, Some(e)) = f.on_message(&h(), &reached(seq)) {
+                events.push(e);
+            }
+        }
+        let idx: Vec<u16> = events
+            .iter()
+            .map(|e| match e {
+                LinkEvent::WaypointReached { plan_index } => *plan_index,
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert_eq!(idx, vec![0, 1, 2]);
+        let mut ap = folder(AutopilotKind::ArduPilot);
+        assert_eq!(
+            ap.on_message(&h(), &reached(0)).1,
+            None,
+            "ArduPilot seq 0 is home"
+        );
+        assert_eq!(
+            ap.on_message(&h(), &reached(1)).1,
+            Some(LinkEvent::WaypointReached { plan_index: 0 })
+        );
+    }
+
+    #[test]
+    fn other_systems_and_components_are_ignored_but_statustext_is_an_event() {
+        let mut f = folder(AutopilotKind::ArduPilot);
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        let gcs = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        assert_eq!(f.on_message(&gcs, &hb), (false, None));
+        let st = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_WARNING,
+            text: "PreArm: GPS".into(),
+            ..Default::default()
+        });
+        let other_comp = MavHeader {
+            system_id: 1,
+            component_id: 100,
+            sequence: 0,
+        };
+        assert_eq!(
+            f.on_message(&other_comp, &st).1,
+            Some(LinkEvent::StatusText {
+                severity: Severity::Warning,
+                text: "PreArm: GPS".into()
+            })
+        );
+    }
+
+    #[test]
+    fn silent_streams_are_requested_again_a_bounded_number_of_times() {
+        let streams = vec![
+            StreamRate {
+                message_id: 33,
+                rate_hz: 10.0,
+            },
+            StreamRate {
+                message_id: 245,
+                rate_hz: 2.0,
+            },
+        ];
+        let mut r = StreamRequester::new(streams, StreamConfig::default());
+        assert_eq!(r.on_link_up(MonoTime::ZERO).len(), 2);
+        let mut t = MonoTime::ZERO;
+        let mut rerequested_245 = 0;
+        for _ in 0..20 {
+            t = t + Duration::from_secs(5);
+            r.on_message(33, t);
+            let out = r.tick(t);
+            assert!(
+                out.iter().all(
+                    |c| matches!(c, OutgoingCommand::Long { params, .. } if params[0] == 245.0)
+                )
+            );
+            rerequested_245 += out.len();
+        }
+        assert_eq!(rerequested_245, 5);
+    }
+}
