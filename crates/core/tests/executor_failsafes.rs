@@ -1,0 +1,233 @@
+//! Scripted timelines of the failsafes through the executor: geofence
+//! (both kinds, same step), battery thresholds and the signed override, the
+//! operator lost-link ladder, obedience checks, and the fixed-wing landing.
+
+mod executor_common;
+
+use executor_common::*;
+use mxd_core::executor::{
+    AlertKind, Command, CommandKind, Event, FlightState, OperatorAction, TargetFollowEvent, Variant,
+};
+use mxd_core::failsafe::FailsafeAction;
+use mxd_core::health::HealthColor;
+use mxd_core::telemetry::FlightMode;
+
+fn flying(variant: Variant) -> Rig {
+    let mut r = Rig::new(config(variant));
+    r.reach_fly_mission();
+    r
+}
+
+fn heartbeat(r: &mut Rig) {
+    r.at(0, Event::OperatorHeartbeat);
+}
+
+#[test]
+fn inclusion_exit_commands_rtl_in_the_same_step() {
+    let mut r = flying(Variant::Multirotor);
+    assert_eq!(actions(&r.fly_to(100, 900.0, 0.0)), vec![], "still inside");
+    let cmds = r.fly_to(100, 1_050.0, 0.0);
+    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch]);
+    assert!(cmds.iter().any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::Failsafe && a.message.contains("outside"))));
+    assert_eq!(r.state(), FlightState::Land);
+    assert_eq!(r.ex.metrics().geofence_violations, 1);
+    // Still outside on the next sample: nothing new.
+    assert_eq!(actions(&r.fly_to(100, 1_060.0, 0.0)), vec![]);
+}
+
+#[test]
+fn exclusion_entry_commands_rtl_in_the_same_step_for_circles_and_polygons() {
+    let mut r = flying(Variant::Multirotor);
+    let cmds = r.fly_to(100, 0.0, 380.0);
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::ReturnToLaunch],
+        "inside the exclusion circle"
+    );
+
+    let mut r = flying(Variant::Multirotor);
+    let cmds = r.fly_to(100, 500.0, -500.0);
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::ReturnToLaunch],
+        "inside the exclusion square"
+    );
+}
+
+#[test]
+fn failsafe_rtl_is_resent_only_while_the_mode_shows_it_was_not_obeyed() {
+    let mut r = flying(Variant::Multirotor);
+    r.fly_to(100, 1_050.0, 0.0);
+    // The autopilot stays in AUTO: after 3 s the RTL is sent again, at most 3 times.
+    heartbeat(&mut r);
+    let rtl_count = |c: &[Command]| c.iter().filter(|c| **c == Command::ReturnToLaunch).count();
+    let mut resent = 0;
+    for _ in 0..5 {
+        heartbeat(&mut r);
+        let cmds = r.tel(3_000, |_| {});
+        resent += rtl_count(&cmds);
+    }
+    assert_eq!(resent, 3);
+    assert_eq!(r.ex.metrics().failsafe_resends, 3);
+    assert_eq!(r.ex.health(), HealthColor::Red);
+    assert!(has_alert(&r.log, AlertKind::FailsafeNotObeyed));
+
+    // An obeyed RTL is never re-sent.
+    let mut r = flying(Variant::Multirotor);
+    r.fly_to(100, 1_050.0, 0.0);
+    let mut later = vec![];
+    for _ in 0..5 {
+        heartbeat(&mut r);
+        later.extend(r.tel(3_000, |t| t.mode = Some(FlightMode::Rtl)));
+    }
+    assert_eq!(rtl_count(&later), 0);
+}
+
+#[test]
+fn battery_at_rtl_threshold_returns_and_at_hard_floor_lands() {
+    let mut r = flying(Variant::Multirotor);
+    assert_eq!(
+        actions(&r.tel(100, |t| t.battery_remaining_pct = Some(25.1))),
+        vec![]
+    );
+    let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(25.0));
+    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch]);
+    assert_eq!(r.state(), FlightState::Land);
+    assert_eq!(
+        actions(&r.tel(100, |t| {
+            t.mode = Some(FlightMode::Rtl);
+            t.battery_remaining_pct = Some(20.0);
+        })),
+        vec![]
+    );
+    let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(15.0));
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::Land],
+        "hard floor: land now, even while returning"
+    );
+    assert_eq!(r.ex.health(), HealthColor::Red);
+    assert_eq!(r.ex.failsafe_commanded(), FailsafeAction::Land);
+}
+
+#[test]
+fn battery_straight_to_hard_floor_lands_without_rtl() {
+    let mut r = flying(Variant::Multirotor);
+    let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(14.0));
+    assert_eq!(actions(&cmds), vec![Command::Land]);
+}
+
+#[test]
+fn signed_battery_override_moves_the_floor_and_is_audited() {
+    let mut r = flying(Variant::Multirotor);
+    let cmds = r.at(
+        100,
+        operator(OperatorAction::OverrideBattery { floor_pct: 10.0 }),
+    );
+    assert!(cmds.iter().any(|c| matches!(c, Command::Audit(a) if a.accepted && a.operator_id == "op-1" && a.rationale == "test")));
+    assert_eq!(
+        actions(&r.tel(100, |t| t.battery_remaining_pct = Some(20.0))),
+        vec![]
+    );
+    assert_eq!(
+        actions(&r.tel(100, |t| t.battery_remaining_pct = Some(15.0))),
+        vec![]
+    );
+    assert_eq!(
+        actions(&r.tel(100, |t| t.battery_remaining_pct = Some(10.0))),
+        vec![Command::Land]
+    );
+}
+
+#[test]
+fn invalid_battery_override_is_refused_and_audited() {
+    let mut r = flying(Variant::Multirotor);
+    let cmds = r.at(
+        100,
+        operator(OperatorAction::OverrideBattery { floor_pct: 30.0 }),
+    );
+    assert!(cmds.iter().any(|c| matches!(c, Command::Audit(a) if !a.accepted && a.reason.contains("below rtl_threshold"))));
+    assert_eq!(
+        actions(&r.tel(100, |t| t.battery_remaining_pct = Some(15.0))),
+        vec![Command::Land]
+    );
+}
+
+#[test]
+fn lost_link_ladder_warns_after_5s_and_returns_after_30s() {
+    let mut r = flying(Variant::Multirotor);
+    heartbeat(&mut r);
+    let quiet = r.ticks(5_000);
+    assert_eq!(actions(&quiet), vec![]);
+    let cmds = r.ticks(100);
+    assert!(
+        has_alert(&cmds, AlertKind::OperatorLink),
+        "degraded after 5 s: {cmds:?}"
+    );
+    assert_eq!(r.ex.health(), HealthColor::Yellow);
+    assert_eq!(actions(&r.ticks(24_800)), vec![]);
+    let cmds = r.ticks(200);
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::ReturnToLaunch],
+        "RTL just after 30 s of silence"
+    );
+    // The link coming back does not cancel the latched RTL or re-send it.
+    heartbeat(&mut r);
+    assert_eq!(
+        actions(&r.tel(100, |t| t.mode = Some(FlightMode::Rtl))),
+        vec![]
+    );
+    assert_eq!(r.state(), FlightState::Land);
+}
+
+#[test]
+fn lost_link_during_target_follow_gets_a_further_30s_grace() {
+    let mut r = flying(Variant::Multirotor);
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+    heartbeat(&mut r);
+    assert!(r.ex.following_target());
+    assert_eq!(actions(&r.ticks(59_900)), vec![]);
+    assert_eq!(actions(&r.ticks(200)), vec![Command::ReturnToLaunch]);
+    assert!(!r.ex.following_target(), "RTL ends the follow");
+}
+
+#[test]
+fn fixed_wing_failsafe_rtl_is_followed_by_start_landing() {
+    let mut r = flying(Variant::FixedWing);
+    let cmds = r.fly_to(100, 0.0, 390.0);
+    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch]);
+    assert_eq!(
+        actions(&r.at(100, accepted(CommandKind::ReturnToLaunch))),
+        vec![Command::StartLanding]
+    );
+    r.at(100, accepted(CommandKind::StartLanding));
+    // Flying the landing sequence in AUTO obeys the RTL: nothing re-sent.
+    heartbeat(&mut r);
+    assert_eq!(
+        actions(&r.tel(4_000, |t| t.mode = Some(FlightMode::Auto))),
+        vec![]
+    );
+}
+
+#[test]
+fn fixed_wing_hard_floor_jumps_to_the_landing_sequence() {
+    let mut r = flying(Variant::FixedWing);
+    let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(12.0));
+    assert_eq!(actions(&cmds), vec![Command::StartLanding]);
+    assert_eq!(r.state(), FlightState::Land);
+}
+
+#[test]
+fn no_failsafe_acts_on_the_ground() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_bit_ok();
+    let mut cmds = r.ticks(40_000);
+    cmds.extend(r.fly_to(100, 5_000.0, 0.0));
+    cmds.extend(r.tel(100, |t| t.battery_remaining_pct = Some(5.0)));
+    assert!(
+        !cmds
+            .iter()
+            .any(|c| matches!(c, Command::ReturnToLaunch | Command::Land))
+    );
+}

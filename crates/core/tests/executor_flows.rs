@@ -1,0 +1,574 @@
+//! Scripted timelines of the executor's lifecycle: whole flights per
+//! variant, retries and give-up, BIT outcomes, adoption, autopilot link loss
+//! and post-flight sync. Each test advances `MonoTime`, feeds one event and
+//! asserts the exact commands that come back.
+
+mod executor_common;
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use executor_common::*;
+use mxd_core::bit::MapObjectsPull;
+use mxd_core::executor::{
+    AlertKind, Command, CommandKind, CommandOutcome, Event, FlightState, MissionRejection,
+    OperatorAction, SyncOutcome, Transition, UploadOutcome, Variant,
+};
+use mxd_core::health::{Component, ComponentHealth, HealthColor};
+use mxd_core::mission::build::build_plan;
+use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Sensor};
+
+fn link_up() -> Event {
+    Event::AutopilotLinkUp {
+        autopilot: AutopilotKind::ArduPilot,
+    }
+}
+
+#[test]
+fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    let plan = Arc::new(build_plan(&mission(), Variant::Multirotor));
+
+    assert_eq!(actions(&r.at(0, link_up())), vec![]);
+    assert_eq!(r.state(), FlightState::Connected);
+    r.at(10, Event::OperatorHeartbeat);
+    assert_eq!(
+        actions(&r.tel(100, |_| {})),
+        vec![Command::RequestBitEnvironment]
+    );
+    assert_eq!(r.state(), FlightState::HealthOk);
+    assert_eq!(
+        actions(&r.at(50, Event::BitEnvironment(Box::new(good_bit_env())))),
+        vec![]
+    );
+    assert_eq!(r.state(), FlightState::BitOk);
+
+    // No arming without the operator's launch.
+    assert_eq!(actions(&r.ticks(2_000)), vec![]);
+    assert_eq!(r.state(), FlightState::BitOk);
+    r.at(0, Event::OperatorHeartbeat);
+    let cmds = r.at(100, operator(OperatorAction::Launch));
+    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+    assert!(
+        cmds.iter()
+            .any(|c| matches!(c, Command::Audit(a) if a.accepted))
+    );
+
+    assert_eq!(
+        actions(&r.at(50, accepted(CommandKind::SetMode(FlightMode::Guided)))),
+        vec![]
+    );
+    assert_eq!(
+        actions(&r.tel(100, |t| t.mode = Some(FlightMode::Guided))),
+        vec![Command::Arm]
+    );
+    assert_eq!(actions(&r.at(50, accepted(CommandKind::Arm))), vec![]);
+    assert_eq!(
+        actions(&r.tel(100, |t| t.armed = true)),
+        vec![Command::Takeoff { alt_m: 30.0 }]
+    );
+    assert_eq!(r.state(), FlightState::Armed);
+    r.at(50, accepted(CommandKind::Takeoff));
+    assert_eq!(r.state(), FlightState::TakeOff);
+    assert_eq!(
+        actions(&r.tel(1_000, |t| {
+            t.landed = LandedState::InAir;
+            t.position = Some(position(HOME, 15.0));
+        })),
+        vec![]
+    );
+    assert_eq!(
+        actions(&r.tel(1_000, |t| t.position = Some(position(HOME, 29.2)))),
+        vec![Command::UploadMission(Arc::clone(&plan))]
+    );
+    assert_eq!(
+        actions(&r.at(500, verified())),
+        vec![Command::SetMode(FlightMode::Auto)]
+    );
+    assert_eq!(r.state(), FlightState::MissionUploaded);
+    r.tel(100, |t| {
+        t.mode = Some(FlightMode::Auto);
+        t.mission_current = Some(0);
+    });
+    assert_eq!(r.state(), FlightState::FlyMission);
+
+    // Fly the route; the Land item becoming current is LAND.
+    for i in 1..plan.items.len() {
+        r.at(100, Event::OperatorHeartbeat);
+        r.tel(900, |t| t.mission_current = Some(u16::try_from(i).unwrap()));
+    }
+    assert_eq!(r.state(), FlightState::Land);
+    r.tel(2_000, |t| t.landed = LandedState::OnGround);
+    assert_eq!(r.state(), FlightState::Land, "still armed");
+    let cmds = r.tel(2_000, |t| t.armed = false);
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::PushMapObjects {
+            mission_id: mission().id
+        }]
+    );
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    r.at(500, Event::PostFlightSync(SyncOutcome::Delivered));
+    assert_eq!(r.state(), FlightState::Done);
+
+    let mut seen = vec![FlightState::Disconnected];
+    seen.extend(states_entered(&r.log));
+    assert_eq!(seen, Variant::Multirotor.sequence());
+    assert_eq!(r.ex.health(), HealthColor::Green);
+    assert!(r.ex.metrics().transition_failures_by_state.is_empty());
+}
+
+#[test]
+fn fixed_wing_happy_flight_uploads_then_waits_for_the_pilot() {
+    let mut r = Rig::new(config(Variant::FixedWing));
+    let plan = Arc::new(build_plan(&mission(), Variant::FixedWing));
+    r.at(0, link_up());
+    r.at(10, Event::OperatorHeartbeat);
+    r.tel(100, |_| {});
+    // BIT_OK goes straight to the upload: no launch command, no arming.
+    let cmds = r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::UploadMission(Arc::clone(&plan))]
+    );
+    assert_eq!(r.state(), FlightState::BitOk);
+    let cmds = r.at(2_000, verified());
+    assert_eq!(actions(&cmds), vec![]);
+    assert_eq!(
+        states_entered(&cmds),
+        vec![FlightState::MissionUploaded, FlightState::WaitAuto]
+    );
+
+    // The executor never arms a plane or switches it to AUTO.
+    let waited = r.ticks(10_000);
+    assert_eq!(actions(&waited), vec![]);
+    assert!(!r.log.iter().any(|c| matches!(
+        c,
+        Command::Arm | Command::SetMode(_) | Command::Takeoff { .. }
+    )));
+    r.at(0, Event::OperatorHeartbeat);
+    r.tel(100, |t| t.armed = true);
+    assert_eq!(
+        r.state(),
+        FlightState::WaitAuto,
+        "armed but not in AUTO yet"
+    );
+    r.tel(100, |t| {
+        t.mode = Some(FlightMode::Auto);
+        t.mission_current = Some(0);
+    });
+    assert_eq!(r.state(), FlightState::FlyMission);
+    r.tel(3_000, |t| {
+        t.landed = LandedState::InAir;
+        t.position = Some(position(HOME, 30.0));
+        t.mission_current = Some(1);
+    });
+    let land_start = plan
+        .items
+        .iter()
+        .position(|i| *i == mxd_core::mission::PlanItem::LandStart)
+        .unwrap();
+    for i in 2..=land_start {
+        r.at(100, Event::OperatorHeartbeat);
+        r.tel(900, |t| t.mission_current = Some(u16::try_from(i).unwrap()));
+    }
+    assert_eq!(r.state(), FlightState::Land);
+    r.tel(5_000, |t| {
+        t.landed = LandedState::OnGround;
+        t.armed = false;
+    });
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    r.at(100, Event::PostFlightSync(SyncOutcome::Delivered));
+
+    let mut seen = vec![FlightState::Disconnected];
+    seen.extend(states_entered(&r.log));
+    assert_eq!(seen, Variant::FixedWing.sequence());
+}
+
+#[test]
+fn auto_launch_policy_arms_without_an_operator_command() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    let cmds = r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
+    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+}
+
+#[test]
+fn launch_before_bit_ok_is_refused_and_audited() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(0, link_up());
+    let cmds = r.at(100, operator(OperatorAction::Launch));
+    assert_eq!(actions(&cmds), vec![]);
+    assert!(
+        cmds.iter()
+            .any(|c| matches!(c, Command::Audit(a) if !a.accepted && a.reason.contains("BIT_OK")))
+    );
+    assert!(has_alert(&cmds, AlertKind::OperatorCommandRejected));
+    // It is not remembered: BIT_OK still waits for a launch.
+    r.tel(100, |_| {});
+    r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
+    assert_eq!(actions(&r.ticks(1_000)), vec![]);
+}
+
+#[test]
+fn arm_denied_is_retried_with_backoff_then_given_up_with_health_red() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.reach_bit_ok();
+    assert_eq!(
+        actions(&r.tel(100, |t| t.mode = Some(FlightMode::Guided))),
+        vec![Command::Arm]
+    );
+    let denied = || Event::CommandFinished {
+        command: CommandKind::Arm,
+        outcome: CommandOutcome::Denied {
+            reason: Some("PreArm: RC not calibrated".into()),
+        },
+    };
+    // Attempt 1 denied at t; default policy: retry after 1 s, then 2 s.
+    assert_eq!(actions(&r.at(100, denied())), vec![]);
+    assert_eq!(actions(&r.at(900, Event::Tick)), vec![], "not before 1 s");
+    assert_eq!(
+        actions(&r.at(100, Event::Tick)),
+        vec![Command::Arm],
+        "retry 1 at +1 s"
+    );
+    assert_eq!(actions(&r.at(100, denied())), vec![]);
+    assert_eq!(actions(&r.at(1_900, Event::Tick)), vec![], "not before 2 s");
+    assert_eq!(
+        actions(&r.at(100, Event::Tick)),
+        vec![Command::Arm],
+        "retry 2 at +2 s"
+    );
+    assert_eq!(r.ex.pending_attempts(), Some((Transition::Arm, 3)));
+    let cmds = r.at(100, denied());
+    assert!(has_alert(&cmds, AlertKind::TransitionFailed));
+    assert!(
+        cmds.iter()
+            .any(|c| matches!(c, Command::HealthChanged { color: HealthColor::Red, reason } if reason.contains("arm")))
+    );
+    assert_eq!(r.ex.health(), HealthColor::Red);
+    assert!(r.ex.halted().unwrap().contains("PreArm: RC not calibrated"));
+    // No further attempts, ever.
+    assert_eq!(actions(&r.ticks(60_000)), vec![]);
+    assert_eq!(r.state(), FlightState::BitOk);
+    let m = r.ex.metrics();
+    assert_eq!(
+        m.transition_failures_by_state.get(&FlightState::BitOk),
+        Some(&3)
+    );
+    assert_eq!(m.retry_counts.get(&Transition::Arm), Some(&2));
+    // The operator's abort ends it.
+    r.at(100, operator(OperatorAction::Abort));
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+}
+
+#[test]
+fn a_command_with_no_answer_times_out_and_is_retried() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.reach_bit_ok();
+    assert!(r.log.contains(&Command::SetMode(FlightMode::Guided)));
+    // No ACK, no mode change: after command_timeout (5 s) the attempt fails,
+    // the retry follows 1 s later.
+    assert_eq!(actions(&r.ticks(4_900)), vec![]);
+    assert_eq!(actions(&r.ticks(100)), vec![]);
+    assert_eq!(
+        actions(&r.ticks(1_000)),
+        vec![Command::SetMode(FlightMode::Guided)]
+    );
+    assert_eq!(
+        r.ex.metrics()
+            .last_failure
+            .get(&Transition::SetModeGuided)
+            .map(String::as_str),
+        Some("no answer within 5s")
+    );
+}
+
+#[test]
+fn mission_rejection_is_reuploaded_in_full_and_gives_up_after_three_attempts() {
+    let mut r = Rig::new(config(Variant::FixedWing));
+    r.reach_bit_ok();
+    let rejected = || Event::MissionUploadFinished {
+        outcome: UploadOutcome::Rejected {
+            reason: MissionRejection::NoSpace,
+        },
+    };
+    let uploads = |c: &[Command]| {
+        c.iter()
+            .filter(|c| matches!(c, Command::UploadMission(_)))
+            .count()
+    };
+    assert_eq!(uploads(&r.log), 1);
+    r.at(100, rejected());
+    assert_eq!(uploads(&r.ticks(1_000)), 1);
+    r.at(
+        100,
+        Event::MissionUploadFinished {
+            outcome: UploadOutcome::TimedOut,
+        },
+    );
+    assert_eq!(uploads(&r.ticks(2_000)), 1);
+    let cmds = r.at(100, rejected());
+    assert!(cmds.iter().any(
+        |c| matches!(c, Command::Alert(a) if a.kind == AlertKind::TransitionFailed
+        && a.message.contains("upload_mission") && a.message.contains("no space"))
+    ));
+    assert_eq!(uploads(&r.ticks(30_000)), 0);
+    assert_eq!(r.state(), FlightState::BitOk);
+    assert_eq!(r.ex.health(), HealthColor::Red);
+}
+
+#[test]
+fn health_gate_holds_in_connected_and_alerts_once_per_reason() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| {
+        t.unhealthy_sensors = vec![Sensor::Mag];
+        t.battery_remaining_pct = Some(40.0);
+    });
+    assert_eq!(r.state(), FlightState::Connected);
+    assert_eq!(
+        cmds.iter()
+            .filter(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::HealthGate))
+            .count(),
+        2
+    );
+    let again = r.tel(100, |t| t.battery_remaining_pct = Some(39.0));
+    assert!(
+        !has_alert(&again, AlertKind::HealthGate),
+        "same reasons are not repeated: {again:?}"
+    );
+    let peer = r.at(
+        100,
+        Event::PeerHealth(ComponentHealth::red(
+            Component::ScanController,
+            "camera gone",
+        )),
+    );
+    assert_eq!(
+        peer.iter()
+            .filter(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::HealthGate))
+            .count(),
+        1
+    );
+    assert!(!r.log.contains(&Command::RequestBitEnvironment));
+    r.at(
+        100,
+        Event::PeerHealth(ComponentHealth::green(Component::ScanController)),
+    );
+    r.tel(100, |t| {
+        t.unhealthy_sensors.clear();
+        t.battery_remaining_pct = Some(90.0);
+    });
+    assert_eq!(r.state(), FlightState::HealthOk);
+}
+
+#[test]
+fn bit_fail_stays_in_health_ok_and_re_requests_with_bounded_retry() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    let bad = || {
+        let mut env = good_bit_env();
+        env.map_objects = MapObjectsPull::Unavailable {
+            reason: "server down, no cache".into(),
+        };
+        Event::BitEnvironment(Box::new(env))
+    };
+    let cmds = r.at(100, bad());
+    assert!(cmds.iter().any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::BitFailed && a.message.contains("FAIL"))));
+    assert_eq!(r.state(), FlightState::HealthOk);
+    assert_eq!(
+        actions(&r.ticks(1_000)),
+        vec![Command::RequestBitEnvironment]
+    );
+    r.at(100, bad());
+    assert_eq!(
+        actions(&r.ticks(2_000)),
+        vec![Command::RequestBitEnvironment]
+    );
+    let cmds = r.at(100, bad());
+    assert!(has_alert(&cmds, AlertKind::TransitionFailed));
+    assert_eq!(actions(&r.ticks(20_000)), vec![]);
+    assert_eq!(r.state(), FlightState::HealthOk);
+    assert!(!r.ex.bit_passed());
+}
+
+#[test]
+fn bit_degraded_waits_for_an_audited_acknowledgement() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    let mut env = good_bit_env();
+    env.map_objects = MapObjectsPull::Cached {
+        age: Duration::from_secs(3600),
+    };
+    let cmds = r.at(100, Event::BitEnvironment(Box::new(env)));
+    assert!(has_alert(&cmds, AlertKind::BitDegraded));
+    assert_eq!(r.state(), FlightState::HealthOk);
+    assert_eq!(r.ex.health(), HealthColor::Yellow);
+    assert_eq!(
+        actions(&r.ticks(5_000)),
+        vec![],
+        "no arming while DEGRADED is unacknowledged"
+    );
+    let cmds = r.at(100, operator(OperatorAction::AcknowledgeDegraded));
+    assert!(
+        cmds.iter()
+            .any(|c| matches!(c, Command::Audit(a) if a.accepted && a.operator_id == "op-1"))
+    );
+    assert_eq!(r.state(), FlightState::BitOk);
+    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+    // A second acknowledgement has nothing to acknowledge.
+    let cmds = r.at(100, operator(OperatorAction::AcknowledgeDegraded));
+    assert!(
+        cmds.iter()
+            .any(|c| matches!(c, Command::Audit(a) if !a.accepted))
+    );
+}
+
+#[test]
+fn adopting_an_airborne_auto_flight_never_arms_or_takes_off() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.at(0, link_up());
+    r.at(0, Event::OperatorHeartbeat);
+    let cmds = r.tel(100, |t| {
+        t.armed = true;
+        t.landed = LandedState::InAir;
+        t.mode = Some(FlightMode::Auto);
+        t.position = Some(position(offset(300.0, 0.0), 40.0));
+        t.mission_current = Some(4);
+    });
+    assert_eq!(r.state(), FlightState::FlyMission);
+    assert!(has_alert(&cmds, AlertKind::Adopted));
+    assert!(r.ex.metrics().adopted);
+    assert_eq!(
+        r.ex.next_waypoint_index(),
+        2,
+        "plan item 4 flies to waypoint 3 (index 2)"
+    );
+    r.ticks(3_000);
+    assert!(!r.log.iter().any(|c| matches!(
+        c,
+        Command::Arm | Command::Takeoff { .. } | Command::UploadMission(_)
+    )));
+}
+
+#[test]
+fn adopting_in_guided_uploads_then_switches_to_auto() {
+    let mut r = Rig::new(config(Variant::FixedWing));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| {
+        t.armed = true;
+        t.landed = LandedState::Unknown;
+        t.mode = Some(FlightMode::Guided);
+        t.position = Some(position(HOME, 50.0));
+    });
+    assert_eq!(r.state(), FlightState::MissionUploaded);
+    assert!(matches!(actions(&cmds)[..], [Command::UploadMission(_)]));
+    assert_eq!(
+        actions(&r.at(500, verified())),
+        vec![Command::SetMode(FlightMode::Auto)]
+    );
+    r.tel(100, |t| t.mode = Some(FlightMode::Auto));
+    assert_eq!(r.state(), FlightState::FlyMission);
+    assert!(
+        !r.log
+            .iter()
+            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+    );
+}
+
+#[test]
+fn adopting_in_rtl_supervises_the_landing() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(0, link_up());
+    r.tel(100, |t| {
+        t.armed = true;
+        t.landed = LandedState::InAir;
+        t.mode = Some(FlightMode::Rtl);
+        t.position = Some(position(HOME, 20.0));
+    });
+    assert_eq!(r.state(), FlightState::Land);
+    r.tel(5_000, |t| {
+        t.armed = false;
+        t.landed = LandedState::OnGround;
+    });
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    assert!(
+        !r.log
+            .iter()
+            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+    );
+}
+
+#[test]
+fn armed_on_the_ground_is_not_re_armed() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| t.armed = true);
+    assert_eq!(r.state(), FlightState::Armed);
+    assert_eq!(actions(&cmds), vec![Command::Takeoff { alt_m: 30.0 }]);
+    assert!(!r.log.contains(&Command::Arm));
+}
+
+#[test]
+fn autopilot_link_loss_pauses_without_commands_and_resumes_in_the_same_state() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_fly_mission();
+    let cmds = r.at(100, Event::AutopilotLinkLost);
+    assert!(has_alert(&cmds, AlertKind::AutopilotLink));
+    assert_eq!(r.ex.health(), HealthColor::Red);
+    assert!(r.ex.metrics().autopilot_link_lost);
+    // Nothing is commanded while the autopilot's failsafe is in charge, even
+    // a breach or the operator-link timeout.
+    let mut quiet = r.ticks(40_000);
+    quiet.extend(r.fly_to(100, 0.0, 2_000.0));
+    assert_eq!(actions(&quiet), vec![]);
+    assert_eq!(r.state(), FlightState::FlyMission);
+    r.at(100, Event::OperatorHeartbeat);
+    let cmds = r.at(100, link_up());
+    assert_eq!(r.state(), FlightState::FlyMission, "resumed, not reset");
+    assert!(cmds.iter().any(|c| matches!(
+        c,
+        Command::HealthChanged {
+            color: HealthColor::Green,
+            ..
+        }
+    )));
+}
+
+#[test]
+fn post_flight_sync_failure_still_reaches_done() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_fly_mission();
+    r.at(100, operator(OperatorAction::ReturnToLaunch));
+    r.tel(5_000, |t| {
+        t.armed = false;
+        t.landed = LandedState::OnGround;
+    });
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    let cmds = r.at(
+        1_000,
+        Event::PostFlightSync(SyncOutcome::Persisted {
+            reason: "HTTP 503".into(),
+        }),
+    );
+    assert_eq!(r.state(), FlightState::Done);
+    assert!(has_alert(&cmds, AlertKind::PostFlightSync));
+}
+
+#[test]
+fn post_flight_sync_without_an_answer_times_out_into_done() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(0, link_up());
+    r.at(100, operator(OperatorAction::Abort));
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    r.ticks(59_800);
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    r.ticks(300);
+    assert_eq!(r.state(), FlightState::Done);
+    // DONE is terminal.
+    assert_eq!(r.at(100, Event::Tick), vec![]);
+}

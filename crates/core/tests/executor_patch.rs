@@ -1,0 +1,261 @@
+//! Middle-waypoint hints and target-follow, through the executor and
+//! through the pure patch functions: accepted patches are a full replacement
+//! upload followed by set-current; refused ones change nothing and say why.
+
+mod executor_common;
+
+use std::sync::Arc;
+
+use executor_common::*;
+use mxd_core::executor::{
+    AlertKind, Command, CommandKind, Event, FlightState, TargetFollowEvent, Variant,
+};
+use mxd_core::geofence::{BreachKind, FenceSet};
+use mxd_core::mission::build::build_plan;
+use mxd_core::mission::{MissionLimits, MissionPlan, PlanItem};
+use mxd_core::patch::{PatchRejected, insert_middle_waypoint, resume_after_follow};
+
+fn flying(variant: Variant) -> Rig {
+    let mut r = Rig::new(config(variant));
+    r.reach_fly_mission();
+    r.at(0, Event::OperatorHeartbeat);
+    r
+}
+
+fn hint(north_m: f64, east_m: f64) -> Event {
+    Event::MiddleWaypointHint {
+        hint_id: 7,
+        target: loc(north_m, east_m, 35.0),
+    }
+}
+
+fn uploaded(cmds: &[Command]) -> Option<Arc<MissionPlan>> {
+    cmds.iter().find_map(|c| match c {
+        Command::UploadMission(p) => Some(Arc::clone(p)),
+        _ => None,
+    })
+}
+
+fn resolved(cmds: &[Command]) -> Option<Result<(), PatchRejected>> {
+    cmds.iter().find_map(|c| match c {
+        Command::HintResolved { hint_id: 7, result } => Some(result.clone()),
+        _ => None,
+    })
+}
+
+#[test]
+fn accepted_hint_uploads_the_patched_plan_then_sets_current_to_it() {
+    for variant in [Variant::Multirotor, Variant::FixedWing] {
+        let mut r = flying(variant);
+        r.fly_to(100, 250.0, 0.0);
+        r.tel(100, |t| t.mission_current = Some(2));
+        let cmds = r.at(100, hint(300.0, 150.0));
+        assert_eq!(resolved(&cmds), Some(Ok(())));
+        let plan = uploaded(&cmds).expect("a full replacement upload");
+        assert!(
+            !cmds.contains(&Command::ClearMission),
+            "never MISSION_CLEAR_ALL in flight"
+        );
+        let first = if variant == Variant::FixedWing { 1 } else { 0 };
+        match &plan.items[first] {
+            PlanItem::Waypoint { location, .. } => {
+                assert!((location.lat_deg - loc(300.0, 150.0, 0.0).lat_deg).abs() < 1e-9);
+            }
+            other => panic!("{variant:?}: the middle waypoint comes first, got {other:?}"),
+        }
+        assert_eq!(
+            actions(&r.at(500, verified())),
+            vec![Command::SetCurrent {
+                plan_index: u16::try_from(first).unwrap()
+            }]
+        );
+        assert_eq!(r.ex.plan(), &plan);
+        r.at(100, accepted(CommandKind::SetCurrent));
+        assert_eq!(r.state(), FlightState::FlyMission);
+    }
+}
+
+#[test]
+fn hint_outside_the_inclusion_fence_is_refused_and_the_mission_goes_on() {
+    let mut r = flying(Variant::Multirotor);
+    let before = Arc::clone(r.ex.plan());
+    let cmds = r.at(100, hint(1_500.0, 0.0));
+    assert!(matches!(
+        resolved(&cmds),
+        Some(Err(PatchRejected::TargetOutsideFences { breach, .. })) if breach.breach == BreachKind::OutsideInclusion
+    ));
+    assert!(has_alert(&cmds, AlertKind::HintRejected));
+    assert_eq!(actions(&cmds).len(), 1, "only the HintResolved: {cmds:?}");
+    assert_eq!(r.ex.plan(), &before);
+    assert_eq!(r.state(), FlightState::FlyMission);
+}
+
+#[test]
+fn hint_inside_an_exclusion_fence_is_refused() {
+    let mut r = flying(Variant::Multirotor);
+    let cmds = r.at(100, hint(0.0, 400.0));
+    assert!(matches!(
+        resolved(&cmds),
+        Some(Err(PatchRejected::TargetOutsideFences { breach, .. })) if breach.breach == BreachKind::InsideExclusion
+    ));
+    assert!(uploaded(&cmds).is_none());
+}
+
+#[test]
+fn hint_whose_leg_crosses_an_exclusion_fence_is_refused() {
+    let mut r = flying(Variant::Multirotor);
+    r.fly_to(100, 0.0, 0.0);
+    // Home → 800 m east passes straight through the circle at 400 m east.
+    let cmds = r.at(100, hint(0.0, 800.0));
+    assert!(matches!(
+        resolved(&cmds),
+        Some(Err(PatchRejected::LegToTarget { breach })) if breach.breach == BreachKind::LegCrossesExclusion
+    ));
+    assert!(uploaded(&cmds).is_none());
+}
+
+#[test]
+fn hint_before_fly_mission_is_refused() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_bit_ok();
+    let cmds = r.at(100, hint(300.0, 100.0));
+    assert_eq!(
+        resolved(&cmds),
+        Some(Err(PatchRejected::NotFlyingMission { state: "BIT_OK" }))
+    );
+}
+
+#[test]
+fn target_follow_before_fly_mission_is_refused_and_changes_nothing() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_bit_ok();
+    let cmds = r.at(100, Event::TargetFollow(TargetFollowEvent::Started));
+    assert!(has_alert(&cmds, AlertKind::TargetFollowRejected));
+    assert_eq!(actions(&cmds), vec![]);
+    assert!(!r.ex.following_target());
+    assert_eq!(r.state(), FlightState::BitOk);
+    // Its release is ignored too.
+    assert_eq!(
+        actions(&r.at(100, Event::TargetFollow(TargetFollowEvent::Released))),
+        vec![]
+    );
+}
+
+#[test]
+fn follow_end_resumes_the_original_route_from_the_next_waypoint() {
+    for end in [
+        TargetFollowEvent::Released,
+        TargetFollowEvent::Lost,
+        TargetFollowEvent::TimedOut,
+    ] {
+        let mut r = flying(Variant::Multirotor);
+        // Waypoint 1 (plan item 1) reached; flying to waypoint 2.
+        r.tel(100, |t| t.mission_current = Some(2));
+        r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+        assert!(r.ex.following_target());
+        let cmds = r.at(100, hint(300.0, 100.0));
+        assert_eq!(resolved(&cmds), Some(Err(PatchRejected::FollowingTarget)));
+        r.tel(100, |t| {
+            t.position = Some(position(offset(350.0, 200.0), 40.0));
+            t.mode = Some(mxd_core::telemetry::FlightMode::Guided);
+        });
+        let cmds = r.at(100, Event::TargetFollow(end));
+        assert!(!r.ex.following_target());
+        let plan = uploaded(&cmds).expect("resume upload");
+        let ids: Vec<_> = plan
+            .items
+            .iter()
+            .filter_map(PlanItem::waypoint_id)
+            .collect();
+        assert_eq!(
+            ids,
+            vec![2, 3],
+            "{end:?}: resumes at the first unvisited waypoint"
+        );
+        assert_eq!(
+            plan.items[0],
+            PlanItem::ChangeSpeed { speed_m_s: 8.0 },
+            "the speed in force is carried over"
+        );
+        assert_eq!(
+            actions(&r.at(300, verified())),
+            vec![Command::SetCurrent { plan_index: 1 }]
+        );
+        // The follow left the vehicle in GUIDED: back to AUTO.
+        assert_eq!(
+            actions(&r.at(100, accepted(CommandKind::SetCurrent))),
+            vec![Command::SetMode(mxd_core::telemetry::FlightMode::Auto)]
+        );
+    }
+}
+
+#[test]
+fn patch_functions_check_fences_and_keep_the_original() {
+    let m = mission();
+    let fences = FenceSet::new(&m.fences);
+    let limits = MissionLimits::default();
+    let here = loc(250.0, 0.0, 40.0);
+
+    let patched =
+        insert_middle_waypoint(&m, 1, here, loc(300.0, 150.0, 35.0), &fences, &limits).unwrap();
+    assert_eq!(patched.waypoints.len(), 3);
+    assert_eq!(patched.waypoints[0].id, 4, "a fresh id");
+    assert_eq!(patched.waypoints[1].id, 2);
+    assert_eq!(patched.waypoints[1].speed_m_s, Some(8.0));
+    assert_eq!(patched.fences, m.fences);
+
+    let back_leg = insert_middle_waypoint(
+        &m,
+        1,
+        loc(0.0, 800.0, 40.0),
+        loc(0.0, 900.0, 35.0),
+        &fences,
+        &limits,
+    );
+    assert!(
+        back_leg.is_ok(),
+        "current → target clear; target → waypoint 2 clear: {back_leg:?}"
+    );
+    let crossing = insert_middle_waypoint(
+        &m,
+        1,
+        loc(0.0, 0.0, 40.0),
+        loc(0.0, 800.0, 35.0),
+        &fences,
+        &limits,
+    );
+    assert!(matches!(crossing, Err(PatchRejected::LegToTarget { .. })));
+    let rejoin = insert_middle_waypoint(
+        &m,
+        3,
+        loc(0.0, 800.0, 40.0),
+        loc(0.0, 800.0, 35.0),
+        &fences,
+        &limits,
+    );
+    assert!(
+        matches!(rejoin, Err(PatchRejected::LegBackToRoute { .. })),
+        "from 800 m east back to home crosses the circle: {rejoin:?}"
+    );
+    assert!(matches!(
+        insert_middle_waypoint(&m, 4, here, here, &fences, &limits),
+        Err(PatchRejected::NextIndexOutOfRange {
+            next_index: 4,
+            waypoint_count: 3
+        })
+    ));
+    let nan = insert_middle_waypoint(&m, 1, here, loc(f64::NAN, 0.0, 30.0), &fences, &limits);
+    assert!(matches!(nan, Err(PatchRejected::TargetNotFinite { .. })));
+
+    let resumed = resume_after_follow(&m, 3, here, &fences, &limits).unwrap();
+    assert!(
+        resumed.waypoints.is_empty(),
+        "every waypoint visited: fly home"
+    );
+    let plan = build_plan(&resumed, Variant::Multirotor);
+    assert!(matches!(plan.items.last(), Some(PlanItem::Land { .. })));
+    assert!(matches!(
+        resume_after_follow(&m, 3, loc(0.0, 800.0, 40.0), &fences, &limits),
+        Err(PatchRejected::LegResumingRoute { .. })
+    ));
+}
