@@ -1,1 +1,281 @@
-//! (to be written)
+//! The daemon's configuration: one TOML file, parsed then validated.
+//!
+//! Parsing and validation are separate steps so that a typo and a dangerous
+//! value fail differently: serde rejects unknown keys and malformed values
+//! by name (`unknown field `rtl_treshold_pct``), then [`Config::validate`]
+//! checks the relations between values (`hard_floor_pct` below
+//! `rtl_threshold_pct`). Every default is the seed's number, so an empty
+//! file is a working configuration. The text comes in as a string: reading
+//! the file is the shell's job.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::executor::{ExecutorConfig, ExecutorConfigError};
+
+/// The whole daemon configuration.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// The state machine, its retry budget and its failsafe ladders.
+    pub executor: ExecutorConfig,
+    pub mission: MissionSection,
+    pub link: LinkSection,
+    pub flight_log: FlightLogSection,
+}
+
+/// Where the mission comes from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionSection {
+    /// A mission JSON file, or a QGroundControl `.plan` file (by extension).
+    /// Relative paths are relative to the configuration file's folder.
+    pub path: PathBuf,
+}
+
+impl Default for MissionSection {
+    fn default() -> Self {
+        MissionSection {
+            path: PathBuf::from("missions/copter-survey.json"),
+        }
+    }
+}
+
+/// The MAVLink connection to the flight controller.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkSection {
+    /// Connection string: `udpin:0.0.0.0:14550`, `tcpout:127.0.0.1:5760`,
+    /// `serial:/dev/ttyACM0:57600`, or MAVSDK's `udp://:14540` forms.
+    pub connection: String,
+    /// Our system id; `None` adopts the autopilot's.
+    pub system_id: Option<u8>,
+    /// MAV_COMP_ID_ONBOARD_COMPUTER by default.
+    pub component_id: u8,
+    /// The autopilot counts as lost after this long without a HEARTBEAT.
+    #[serde(with = "humantime_serde")]
+    pub heartbeat_timeout: Duration,
+    /// How long to wait for a COMMAND_ACK before resending.
+    #[serde(with = "humantime_serde")]
+    pub command_ack_timeout: Duration,
+    /// Sends of one command (the first plus resends) before it times out.
+    pub command_attempts: u32,
+    /// Rate asked for GLOBAL_POSITION_INT, which drives the geofence check.
+    pub position_rate_hz: f64,
+}
+
+impl Default for LinkSection {
+    fn default() -> Self {
+        LinkSection {
+            connection: "udpin:0.0.0.0:14550".to_string(),
+            system_id: None,
+            component_id: 191,
+            heartbeat_timeout: Duration::from_secs(3),
+            command_ack_timeout: Duration::from_millis(1000),
+            command_attempts: 3,
+            position_rate_hz: 10.0,
+        }
+    }
+}
+
+/// Where flight records (tlog, timeline, report) are written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FlightLogSection {
+    pub dir: PathBuf,
+    /// Record every MAVLink frame in and out as a `.tlog`.
+    pub tlog: bool,
+}
+
+impl Default for FlightLogSection {
+    fn default() -> Self {
+        FlightLogSection {
+            dir: PathBuf::from("flights"),
+            tlog: true,
+        }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// Not TOML, an unknown key, or a value of the wrong shape; the message
+    /// names the key and the line.
+    #[error("configuration is not valid TOML for mxd: {0}")]
+    Parse(#[from] toml::de::Error),
+    #[error(transparent)]
+    Executor(#[from] ExecutorConfigError),
+    #[error("{field}: {reason}")]
+    Invalid { field: &'static str, reason: String },
+}
+
+impl Config {
+    /// Parses and validates a configuration file's text.
+    pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks the relations between values that parsing alone cannot.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.executor.validate()?;
+        let link = &self.link;
+        if link.connection.trim().is_empty() {
+            return Err(ConfigError::Invalid {
+                field: "link.connection",
+                reason: "must not be empty".into(),
+            });
+        }
+        if link.heartbeat_timeout.is_zero() {
+            return Err(ConfigError::Invalid {
+                field: "link.heartbeat_timeout",
+                reason: "must be greater than zero".into(),
+            });
+        }
+        if link.command_ack_timeout.is_zero() {
+            return Err(ConfigError::Invalid {
+                field: "link.command_ack_timeout",
+                reason: "must be greater than zero".into(),
+            });
+        }
+        if link.command_attempts == 0 || link.command_attempts > 10 {
+            return Err(ConfigError::Invalid {
+                field: "link.command_attempts",
+                reason: format!("{} is outside 1..=10", link.command_attempts),
+            });
+        }
+        if !(link.position_rate_hz.is_finite() && (1.0..=50.0).contains(&link.position_rate_hz)) {
+            return Err(ConfigError::Invalid {
+                field: "link.position_rate_hz",
+                reason: format!(
+                    "{} is outside 1..=50 Hz (the geofence check needs at least 1 Hz)",
+                    link.position_rate_hz
+                ),
+            });
+        }
+        if link.component_id == 0 {
+            return Err(ConfigError::Invalid {
+                field: "link.component_id",
+                reason: "0 is the broadcast id".into(),
+            });
+        }
+        if self.mission.path.as_os_str().is_empty() {
+            return Err(ConfigError::Invalid {
+                field: "mission.path",
+                reason: "must name a mission file".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::executor::{LaunchPolicy, Variant};
+
+    #[test]
+    fn empty_file_gives_the_seed_defaults() {
+        let config = Config::from_toml_str("").unwrap();
+        assert_eq!(config, Config::default());
+        assert_eq!(config.executor.retry.max_attempts, 3);
+        assert_eq!(
+            config.executor.lost_link.degraded_after,
+            Duration::from_secs(5)
+        );
+        assert_eq!(
+            config.executor.lost_link.lost_after,
+            Duration::from_secs(30)
+        );
+        assert_eq!(
+            config.executor.lost_link.follow_grace,
+            Duration::from_secs(30)
+        );
+        assert_eq!(config.executor.battery.rtl_threshold_pct, 25.0);
+        assert_eq!(config.executor.battery.hard_floor_pct, 15.0);
+        assert_eq!(config.executor.launch, LaunchPolicy::Operator);
+        assert_eq!(config.link.heartbeat_timeout, Duration::from_secs(3));
+        assert_eq!(config.link.component_id, 191);
+    }
+
+    #[test]
+    fn durations_are_humantime() {
+        let config = Config::from_toml_str(
+            "[executor.lost_link]\ndegraded_after = \"2s\"\nlost_after = \"1m\"\nfollow_grace = \"45s\"\n",
+        )
+        .unwrap();
+        assert_eq!(
+            config.executor.lost_link.degraded_after,
+            Duration::from_secs(2)
+        );
+        assert_eq!(
+            config.executor.lost_link.lost_after,
+            Duration::from_secs(60)
+        );
+        assert_eq!(
+            config.executor.lost_link.follow_grace,
+            Duration::from_secs(45)
+        );
+    }
+
+    #[test]
+    fn unknown_keys_are_rejected_by_name() {
+        let err = Config::from_toml_str("[executor.battery]\nrtl_treshold_pct = 30\n").unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("rtl_treshold_pct"), "{text}");
+
+        let err =
+            Config::from_toml_str("[lnk]\nconnection = \"udpin:0.0.0.0:14550\"\n").unwrap_err();
+        assert!(err.to_string().contains("lnk"), "{err}");
+    }
+
+    #[test]
+    fn floor_above_threshold_is_rejected_with_both_values() {
+        let err = Config::from_toml_str(
+            "[executor.battery]\nrtl_threshold_pct = 25\nhard_floor_pct = 30\n",
+        )
+        .unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("hard_floor_pct") && text.contains("30") && text.contains("25"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn link_values_are_checked() {
+        let err = Config::from_toml_str("[link]\ncommand_attempts = 0\n").unwrap_err();
+        assert!(
+            err.to_string().starts_with("link.command_attempts"),
+            "{err}"
+        );
+        let err = Config::from_toml_str("[link]\nposition_rate_hz = 0.2\n").unwrap_err();
+        assert!(
+            err.to_string().starts_with("link.position_rate_hz"),
+            "{err}"
+        );
+        let err = Config::from_toml_str("[link]\nheartbeat_timeout = \"0s\"\n").unwrap_err();
+        assert!(
+            err.to_string().starts_with("link.heartbeat_timeout"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn checked_in_profiles_load() {
+        let daemon = Config::from_toml_str(include_str!("../../../config/mxd.toml")).unwrap();
+        assert_eq!(daemon.executor.launch, LaunchPolicy::Operator);
+        assert_eq!(daemon.executor.variant, Variant::Multirotor);
+
+        let sitl = Config::from_toml_str(include_str!("../../../config/sitl-copter.toml")).unwrap();
+        assert_eq!(sitl.executor.launch, LaunchPolicy::Auto);
+        assert_eq!(sitl.executor.variant, Variant::Multirotor);
+
+        let plane = Config::from_toml_str(include_str!("../../../config/sitl-plane.toml")).unwrap();
+        assert_eq!(plane.executor.variant, Variant::FixedWing);
+    }
+}
