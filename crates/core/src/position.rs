@@ -42,11 +42,19 @@ pub struct Location {
 
 impl Location {
     pub const fn new(lat_deg: f64, lon_deg: f64, alt_m: f64, frame: AltFrame) -> Location {
-        Location { lat_deg, lon_deg, alt_m, frame }
+        Location {
+            lat_deg,
+            lon_deg,
+            alt_m,
+            frame,
+        }
     }
 
     pub const fn lat_lon(&self) -> LatLon {
-        LatLon { lat_deg: self.lat_deg, lon_deg: self.lon_deg }
+        LatLon {
+            lat_deg: self.lat_deg,
+            lon_deg: self.lon_deg,
+        }
     }
 }
 
@@ -54,21 +62,34 @@ impl LatLon {
     /// Great-circle (haversine) distance to `other`, in metres.
     pub fn distance_m(&self, other: &LatLon) -> f64 {
         use geo::{Distance, Haversine, Point};
-        Haversine.distance(Point::new(self.lon_deg, self.lat_deg), Point::new(other.lon_deg, other.lat_deg))
+        Haversine.distance(
+            Point::new(self.lon_deg, self.lat_deg),
+            Point::new(other.lon_deg, other.lat_deg),
+        )
     }
 
     /// Initial bearing towards `other`, in degrees clockwise from north (0..360).
     pub fn bearing_deg(&self, other: &LatLon) -> f64 {
         use geo::{Bearing, Haversine, Point};
-        let b = Haversine.bearing(Point::new(self.lon_deg, self.lat_deg), Point::new(other.lon_deg, other.lat_deg));
+        let b = Haversine.bearing(
+            Point::new(self.lon_deg, self.lat_deg),
+            Point::new(other.lon_deg, other.lat_deg),
+        );
         b.rem_euclid(360.0)
     }
 
     /// The point `distance_m` away along `bearing_deg`.
     pub fn destination(&self, bearing_deg: f64, distance_m: f64) -> LatLon {
         use geo::{Destination, Haversine, Point};
-        let p = Haversine.destination(Point::new(self.lon_deg, self.lat_deg), bearing_deg, distance_m);
-        LatLon { lat_deg: p.y(), lon_deg: p.x() }
+        let p = Haversine.destination(
+            Point::new(self.lon_deg, self.lat_deg),
+            bearing_deg,
+            distance_m,
+        );
+        LatLon {
+            lat_deg: p.y(),
+            lon_deg: p.x(),
+        }
     }
 }
 

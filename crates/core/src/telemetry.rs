@@ -40,7 +40,9 @@ pub enum FlightMode {
     Rtl,
     /// Land in place: ArduPilot LAND, PX4 AUTO.LAND.
     Land,
-    Other { custom_mode: u32 },
+    Other {
+        custom_mode: u32,
+    },
 }
 
 /// EXTENDED_SYS_STATE.landed_state.
@@ -56,7 +58,9 @@ pub enum LandedState {
 }
 
 /// GPS_RAW_INT.fix_type, collapsed to what the BIT cares about.
-#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Copy, Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum GpsFixType {
     #[default]

@@ -11,7 +11,9 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 /// A point on the caller's monotonic clock, in milliseconds.
-#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Copy, Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 pub struct MonoTime {
     ms: u64,
 }
@@ -43,7 +45,9 @@ impl Add<Duration> for MonoTime {
     /// Saturates at `u64::MAX` milliseconds rather than wrapping.
     fn add(self, rhs: Duration) -> MonoTime {
         let add_ms = u64::try_from(rhs.as_millis()).unwrap_or(u64::MAX);
-        MonoTime { ms: self.ms.saturating_add(add_ms) }
+        MonoTime {
+            ms: self.ms.saturating_add(add_ms),
+        }
     }
 }
 
@@ -61,7 +65,13 @@ mod tests {
 
     #[test]
     fn add_saturates() {
-        assert_eq!(MonoTime::from_ms(u64::MAX) + Duration::from_secs(1), MonoTime::from_ms(u64::MAX));
-        assert_eq!(MonoTime::from_secs(2) + Duration::from_millis(500), MonoTime::from_ms(2500));
+        assert_eq!(
+            MonoTime::from_ms(u64::MAX) + Duration::from_secs(1),
+            MonoTime::from_ms(u64::MAX)
+        );
+        assert_eq!(
+            MonoTime::from_secs(2) + Duration::from_millis(500),
+            MonoTime::from_ms(2500)
+        );
     }
 }

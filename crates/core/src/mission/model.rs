@@ -68,8 +68,13 @@ pub enum FenceKind {
 pub enum FenceShape {
     /// A simple polygon; the closing edge from the last vertex back to the
     /// first is implied, so the first vertex is not repeated.
-    Polygon { vertices: Vec<LatLon> },
-    Circle { center: LatLon, radius_m: f64 },
+    Polygon {
+        vertices: Vec<LatLon>,
+    },
+    Circle {
+        center: LatLon,
+        radius_m: f64,
+    },
 }
 
 /// One geofence.

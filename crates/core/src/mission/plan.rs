@@ -29,9 +29,18 @@ pub enum PlanItem {
     Takeoff { alt_m: f64 },
     /// NAV_WAYPOINT. `waypoint_id` ties it back to the operator's waypoint;
     /// it is not sent on the wire and is `None` on downloaded plans.
-    Waypoint { waypoint_id: Option<u32>, location: Location, hold: Duration, acceptance_radius_m: f64 },
+    Waypoint {
+        waypoint_id: Option<u32>,
+        location: Location,
+        hold: Duration,
+        acceptance_radius_m: f64,
+    },
     /// NAV_LOITER_TIME.
-    LoiterTime { waypoint_id: Option<u32>, location: Location, hold: Duration },
+    LoiterTime {
+        waypoint_id: Option<u32>,
+        location: Location,
+        hold: Duration,
+    },
     /// DO_CHANGE_SPEED (ground speed).
     ChangeSpeed { speed_m_s: f64 },
     /// DO_LAND_START: marks where a fixed-wing landing sequence begins.
@@ -46,7 +55,9 @@ impl PlanItem {
     /// The operator waypoint this item flies to, if any.
     pub fn waypoint_id(&self) -> Option<u32> {
         match self {
-            PlanItem::Waypoint { waypoint_id, .. } | PlanItem::LoiterTime { waypoint_id, .. } => *waypoint_id,
+            PlanItem::Waypoint { waypoint_id, .. } | PlanItem::LoiterTime { waypoint_id, .. } => {
+                *waypoint_id
+            }
             _ => None,
         }
     }
@@ -55,10 +66,22 @@ impl PlanItem {
     /// plan with what the autopilot hands back.
     pub fn without_labels(&self) -> PlanItem {
         match self.clone() {
-            PlanItem::Waypoint { location, hold, acceptance_radius_m, .. } => {
-                PlanItem::Waypoint { waypoint_id: None, location, hold, acceptance_radius_m }
-            }
-            PlanItem::LoiterTime { location, hold, .. } => PlanItem::LoiterTime { waypoint_id: None, location, hold },
+            PlanItem::Waypoint {
+                location,
+                hold,
+                acceptance_radius_m,
+                ..
+            } => PlanItem::Waypoint {
+                waypoint_id: None,
+                location,
+                hold,
+                acceptance_radius_m,
+            },
+            PlanItem::LoiterTime { location, hold, .. } => PlanItem::LoiterTime {
+                waypoint_id: None,
+                location,
+                hold,
+            },
             other => other,
         }
     }
