@@ -1,1 +1,42 @@
-//! (to be written)
+//! `mxd-sitl`: a simulated vehicle that behaves on the wire like ArduPilot
+//! Copter/Plane 4.7 (and a PX4 quad profile) for everything a companion daemon
+//! uses. It is an independent implementation — it shares no code with
+//! `mxd-core`/`mxd-link` — so that the daemon's integration tests can catch the
+//! daemon's own protocol bugs.
+//!
+//! Module map:
+//! - [`geo`]: flat-earth degrees ↔ metres, point-in-polygon.
+//! - [`physics`]: multirotor and fixed-wing kinematics, stepped with `dt`.
+//! - [`mode`]: flight modes and their `custom_mode` / `base_mode` encoding.
+//! - [`mission`]: the mission/fence/rally item protocol server.
+//! - [`streams`]: telemetry stream scheduler (SET_MESSAGE_INTERVAL).
+//! - [`params`]: the small parameter table.
+//! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
+//! - [`scenario`], [`faults`]: fault injection from TOML; seeded link loss.
+//! - [`net`]: the UDP/TCP network shell with accelerated sim time.
+//!
+//! Architecture invariant: everything except [`net`] is pure and driven by sim
+//! time, so a seed and a scenario reproduce a flight exactly.
+
+// ArduPilot still speaks MISSION_REQUEST, MISSION_ITEM, SET_MODE and the *_INT frames that
+// MAVLink marks deprecated; matching it on the wire means using them.
+#![allow(deprecated)]
+
+pub mod config;
+pub mod faults;
+pub mod geo;
+pub mod mission;
+pub mod mode;
+pub mod net;
+pub mod params;
+pub mod physics;
+pub mod scenario;
+pub mod sim;
+pub mod streams;
+
+pub use config::{ConfigError, Profile, Readiness, SimConfig, Timing};
+pub use geo::GeoPoint;
+pub use mode::FlightMode;
+pub use net::{Endpoint, SimHandle, SimSummary, run, spawn};
+pub use scenario::Scenario;
+pub use sim::{LandedState, STEP_MS, Sim, Snapshot};

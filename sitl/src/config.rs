@@ -1,0 +1,146 @@
+//! What kind of vehicle to simulate and how fast it becomes ready. These are
+//! the knobs a test or the `just sitl` runner turns; everything else about the
+//! vehicle's behaviour follows from the profile, like a real autopilot build.
+
+use crate::geo::GeoPoint;
+use crate::scenario::Scenario;
+
+/// Which autopilot firmware and airframe the vehicle impersonates on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Profile {
+    ArduCopter,
+    ArduPlane,
+    Px4Quad,
+}
+
+impl Profile {
+    pub fn is_ardupilot(self) -> bool {
+        matches!(self, Profile::ArduCopter | Profile::ArduPlane)
+    }
+    pub fn is_multirotor(self) -> bool {
+        matches!(self, Profile::ArduCopter | Profile::Px4Quad)
+    }
+}
+
+impl std::str::FromStr for Profile {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "copter" | "arducopter" => Ok(Profile::ArduCopter),
+            "plane" | "arduplane" => Ok(Profile::ArduPlane),
+            "px4" | "px4quad" => Ok(Profile::Px4Quad),
+            _ => Err(ConfigError::UnknownProfile(s.to_string())),
+        }
+    }
+}
+
+/// Boot-to-ready timing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    /// The times measured on real ArduPilot 4.7-dev SITL / PX4 SITL at speedup 1.
+    ArduPilot,
+    /// Everything ready after 2 s, for tests.
+    Fast,
+}
+
+impl std::str::FromStr for Timing {
+    type Err = ConfigError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "ardupilot" | "real" => Ok(Timing::ArduPilot),
+            "fast" => Ok(Timing::Fast),
+            _ => Err(ConfigError::UnknownTiming(s.to_string())),
+        }
+    }
+}
+
+/// Sim times (seconds after boot) at which the vehicle's estimator reaches each stage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Readiness {
+    /// SYS_STATUS pre-arm bit healthy, STABILIZE arming and position-mode changes allowed.
+    pub prearm_s: f64,
+    /// EKF uses GPS: arming in GUIDED/LOITER (and plane/PX4 arming) allowed.
+    pub position_s: f64,
+}
+
+impl Timing {
+    pub fn readiness(self, profile: Profile) -> Readiness {
+        match (self, profile) {
+            (Timing::Fast, _) => Readiness {
+                prearm_s: 2.0,
+                position_s: 2.0,
+            },
+            (Timing::ArduPilot, Profile::ArduCopter) => Readiness {
+                prearm_s: 24.0,
+                position_s: 43.0,
+            },
+            (Timing::ArduPilot, Profile::ArduPlane) => Readiness {
+                prearm_s: 24.0,
+                position_s: 24.0,
+            },
+            (Timing::ArduPilot, Profile::Px4Quad) => Readiness {
+                prearm_s: 5.0,
+                position_s: 5.0,
+            },
+        }
+    }
+}
+
+/// Everything needed to boot one simulated vehicle.
+#[derive(Debug, Clone)]
+pub struct SimConfig {
+    pub profile: Profile,
+    pub timing: Timing,
+    /// Sim seconds per wall second for the network shell; ignored by the pure [`crate::Sim`].
+    /// `f64::INFINITY` runs as fast as the CPU allows.
+    pub speedup: f64,
+    pub seed: u64,
+    /// Boot position = EKF origin = initial home.
+    pub home: GeoPoint,
+    pub scenario: Scenario,
+}
+
+impl SimConfig {
+    /// Defaults: ArduPilot timing, real time, seed 1, CMAC home, no faults.
+    pub fn new(profile: Profile) -> Self {
+        SimConfig {
+            profile,
+            timing: Timing::ArduPilot,
+            speedup: 1.0,
+            seed: 1,
+            home: GeoPoint::CMAC,
+            scenario: Scenario::default(),
+        }
+    }
+
+    /// Same as [`SimConfig::new`] with the fast timing profile.
+    pub fn fast(profile: Profile) -> Self {
+        SimConfig {
+            timing: Timing::Fast,
+            ..SimConfig::new(profile)
+        }
+    }
+
+    /// Boot-to-ready times after applying a scenario's `ready_after` override.
+    pub fn readiness(&self) -> Readiness {
+        let base = self.timing.readiness(self.profile);
+        match self.scenario.ready_after {
+            Some(d) => {
+                let s = d.as_secs_f64();
+                Readiness {
+                    prearm_s: s.min(base.prearm_s),
+                    position_s: s,
+                }
+            }
+            None => base,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("unknown profile {0:?}: expected copter, plane or px4")]
+    UnknownProfile(String),
+    #[error("unknown timing {0:?}: expected ardupilot or fast")]
+    UnknownTiming(String),
+}

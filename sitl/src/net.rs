@@ -1,0 +1,423 @@
+//! The network shell: binds UDP or TCP like ArduPilot SITL does, paces the
+//! pure [`Sim`] in accelerated sim time (`speedup`), applies the scenario's
+//! link faults and encodes/decodes MAVLink 2 with the `mavlink` crate. This is
+//! the only module with sockets or a wall clock.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::Context;
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{AsyncMavlinkReader, MavHeader, MavlinkReader};
+use tokio::io::AsyncWriteExt;
+use tokio::net::{TcpListener, UdpSocket};
+use tokio::sync::{mpsc, oneshot, watch};
+use tokio::time::Instant;
+
+use crate::config::SimConfig;
+use crate::faults::{Direction, LinkFaults};
+use crate::sim::{STEP_MS, Sim, Snapshot};
+
+/// Where the vehicle talks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Endpoint {
+    /// Bind an ephemeral UDP port and send to this address; reply to whoever talks last.
+    UdpOut(SocketAddr),
+    /// Bind this UDP address; reply to whoever talked last (silent until then).
+    UdpIn(SocketAddr),
+    /// Listen on TCP; like ArduPilot SITL's port 5760 the vehicle boots when a client connects.
+    TcpListen(SocketAddr),
+}
+
+impl std::str::FromStr for Endpoint {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let (kind, addr) = s.split_once(':').with_context(|| {
+            format!("endpoint {s:?}: expected udpout:ADDR, udpin:ADDR or tcp:ADDR")
+        })?;
+        let addr: SocketAddr = addr
+            .parse()
+            .with_context(|| format!("endpoint {s:?}: bad address"))?;
+        match kind {
+            "udpout" => Ok(Endpoint::UdpOut(addr)),
+            "udpin" => Ok(Endpoint::UdpIn(addr)),
+            "tcp" | "tcpin" => Ok(Endpoint::TcpListen(addr)),
+            other => anyhow::bail!("endpoint {s:?}: unknown kind {other:?}"),
+        }
+    }
+}
+
+/// What a finished run reports.
+#[derive(Debug, Clone)]
+pub struct SimSummary {
+    pub sim_time_s: f64,
+    pub wall_time_s: f64,
+    pub rx_messages: u64,
+    pub tx_messages: u64,
+    pub dropped_uplink: u64,
+    pub dropped_downlink: u64,
+    pub final_state: Snapshot,
+}
+
+/// A vehicle running in the background (see [`spawn`]).
+#[derive(Debug)]
+pub struct SimHandle {
+    local_addr: SocketAddr,
+    state: watch::Receiver<Snapshot>,
+    stop: Option<oneshot::Sender<()>>,
+    join: tokio::task::JoinHandle<anyhow::Result<SimSummary>>,
+}
+
+impl SimHandle {
+    /// The address the vehicle's socket is bound to (connect or send here).
+    pub fn local_addr(&self) -> SocketAddr {
+        self.local_addr
+    }
+    /// A receiver of state snapshots, updated every few sim steps.
+    pub fn state(&self) -> watch::Receiver<Snapshot> {
+        self.state.clone()
+    }
+    pub fn snapshot(&self) -> Snapshot {
+        self.state.borrow().clone()
+    }
+    /// Stops the vehicle and returns its summary.
+    pub async fn stop(mut self) -> anyhow::Result<SimSummary> {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        self.join.await.context("sim task panicked")?
+    }
+}
+
+enum Link {
+    Udp {
+        sock: Arc<UdpSocket>,
+        peer: Option<SocketAddr>,
+    },
+    Tcp {
+        writer: Option<tokio::net::tcp::OwnedWriteHalf>,
+    },
+}
+
+struct Inbound {
+    header: MavHeader,
+    msg: MavMessage,
+    from: Option<SocketAddr>,
+}
+
+struct Bound {
+    local_addr: SocketAddr,
+    link: Link,
+    inbound: mpsc::Receiver<Inbound>,
+    /// TCP only: new client connections.
+    accepted: Option<mpsc::Receiver<tokio::net::tcp::OwnedWriteHalf>>,
+}
+
+async fn bind(endpoint: Endpoint) -> anyhow::Result<Bound> {
+    let (tx, rx) = mpsc::channel::<Inbound>(1024);
+    match endpoint {
+        Endpoint::UdpOut(_) | Endpoint::UdpIn(_) => {
+            let (bind_addr, peer) = match endpoint {
+                Endpoint::UdpOut(addr) => {
+                    let any: SocketAddr = if addr.is_ipv4() {
+                        "0.0.0.0:0"
+                    } else {
+                        "[::]:0"
+                    }
+                    .parse()?;
+                    (any, Some(addr))
+                }
+                Endpoint::UdpIn(addr) => (addr, None),
+                Endpoint::TcpListen(_) => unreachable!("matched above"),
+            };
+            let sock = Arc::new(
+                UdpSocket::bind(bind_addr)
+                    .await
+                    .with_context(|| format!("bind UDP {bind_addr}"))?,
+            );
+            let local_addr = sock.local_addr()?;
+            let rsock = sock.clone();
+            tokio::spawn(async move {
+                let mut buf = vec![0u8; 65536];
+                loop {
+                    let Ok((n, from)) = rsock.recv_from(&mut buf).await else {
+                        // ICMP port-unreachable surfaces as an error on some OSes; keep listening.
+                        tokio::task::yield_now().await;
+                        continue;
+                    };
+                    let mut reader = MavlinkReader::new(&buf[..n]);
+                    for _ in 0..64 {
+                        match reader.read_any_message::<MavMessage>() {
+                            Ok((header, msg)) => {
+                                if tx
+                                    .send(Inbound {
+                                        header,
+                                        msg,
+                                        from: Some(from),
+                                    })
+                                    .await
+                                    .is_err()
+                                {
+                                    return;
+                                }
+                            }
+                            Err(mavlink::error::MessageReadError::Io(_)) => break,
+                            Err(_) => continue,
+                        }
+                    }
+                }
+            });
+            Ok(Bound {
+                local_addr,
+                link: Link::Udp { sock, peer },
+                inbound: rx,
+                accepted: None,
+            })
+        }
+        Endpoint::TcpListen(addr) => {
+            let listener = TcpListener::bind(addr)
+                .await
+                .with_context(|| format!("listen TCP {addr}"))?;
+            let local_addr = listener.local_addr()?;
+            let (acc_tx, acc_rx) = mpsc::channel(4);
+            tokio::spawn(async move {
+                loop {
+                    let Ok((stream, _)) = listener.accept().await else {
+                        continue;
+                    };
+                    let _ = stream.set_nodelay(true);
+                    let (r, w) = stream.into_split();
+                    if acc_tx.send(w).await.is_err() {
+                        return;
+                    }
+                    let tx = tx.clone();
+                    tokio::spawn(read_tcp(r, tx));
+                }
+            });
+            Ok(Bound {
+                local_addr,
+                link: Link::Tcp { writer: None },
+                inbound: rx,
+                accepted: Some(acc_rx),
+            })
+        }
+    }
+}
+
+async fn read_tcp(r: tokio::net::tcp::OwnedReadHalf, tx: mpsc::Sender<Inbound>) {
+    let mut reader = AsyncMavlinkReader::new(r);
+    loop {
+        match reader.read_any_message::<MavMessage>().await {
+            Ok((header, msg)) => {
+                if tx
+                    .send(Inbound {
+                        header,
+                        msg,
+                        from: None,
+                    })
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+            }
+            Err(mavlink::error::MessageReadError::Io(_)) => return,
+            Err(_) => continue,
+        }
+    }
+}
+
+/// Runs a vehicle until `shutdown` fires (or its sender is dropped).
+pub async fn run(
+    cfg: SimConfig,
+    endpoint: Endpoint,
+    shutdown: oneshot::Receiver<()>,
+) -> anyhow::Result<SimSummary> {
+    let bound = bind(endpoint).await?;
+    let sim = Sim::new(&cfg);
+    let (state_tx, _state_rx) = watch::channel(sim.snapshot());
+    drive(cfg, bound, sim, shutdown, state_tx).await
+}
+
+/// Binds the endpoint and runs the vehicle in a background task.
+pub async fn spawn(cfg: SimConfig, endpoint: Endpoint) -> anyhow::Result<SimHandle> {
+    let bound = bind(endpoint).await?;
+    let local_addr = bound.local_addr;
+    let sim = Sim::new(&cfg);
+    let (state_tx, state_rx) = watch::channel(sim.snapshot());
+    let (stop_tx, stop_rx) = oneshot::channel();
+    let join = tokio::spawn(drive(cfg, bound, sim, stop_rx, state_tx));
+    Ok(SimHandle {
+        local_addr,
+        state: state_rx,
+        stop: Some(stop_tx),
+        join,
+    })
+}
+
+struct Counters {
+    rx: u64,
+    tx: u64,
+    seq: u8,
+}
+
+async fn send_all(
+    link: &mut Link,
+    msgs: Vec<MavMessage>,
+    faults: &mut LinkFaults,
+    now_s: f64,
+    c: &mut Counters,
+) {
+    for msg in msgs {
+        let header = MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: c.seq,
+        };
+        c.seq = c.seq.wrapping_add(1);
+        if faults.drops(Direction::Downlink, now_s) {
+            continue;
+        }
+        let mut buf = Vec::with_capacity(280);
+        if mavlink::write_v2_msg(&mut buf, header, &msg).is_err() {
+            continue;
+        }
+        match link {
+            Link::Udp {
+                sock,
+                peer: Some(peer),
+            } => {
+                if sock.send_to(&buf, *peer).await.is_ok() {
+                    c.tx += 1;
+                }
+            }
+            Link::Udp { peer: None, .. } => {}
+            Link::Tcp { writer } => {
+                if let Some(w) = writer {
+                    if w.write_all(&buf).await.is_ok() {
+                        c.tx += 1;
+                    } else {
+                        *writer = None;
+                    }
+                }
+            }
+        }
+    }
+}
+
+async fn drive(
+    cfg: SimConfig,
+    mut bound: Bound,
+    mut sim: Sim,
+    mut shutdown: oneshot::Receiver<()>,
+    state_tx: watch::Sender<Snapshot>,
+) -> anyhow::Result<SimSummary> {
+    let mut faults = LinkFaults::new(&cfg.scenario.link, cfg.seed);
+    let mut c = Counters {
+        rx: 0,
+        tx: 0,
+        seq: 0,
+    };
+    let speedup = if cfg.speedup > 0.0 { cfg.speedup } else { 1.0 };
+    let wall_start = std::time::Instant::now();
+
+    // TCP: the vehicle does not boot until a client connects.
+    if let Some(acc) = bound.accepted.as_mut() {
+        tokio::select! {
+            w = acc.recv() => {
+                if let (Some(w), Link::Tcp { writer }) = (w, &mut bound.link) {
+                    *writer = Some(w);
+                }
+            }
+            _ = &mut shutdown => return Ok(summary(&sim, &faults, &c, wall_start)),
+        }
+    }
+    let boot = Instant::now();
+    let boot_msgs = sim.drain_outbox();
+    send_all(
+        &mut bound.link,
+        boot_msgs,
+        &mut faults,
+        sim.time_s(),
+        &mut c,
+    )
+    .await;
+
+    loop {
+        // Catch sim time up with wall time × speedup (bounded batch so I/O keeps flowing).
+        let target_ms = if speedup.is_infinite() {
+            sim.time_ms() + 50 * STEP_MS
+        } else {
+            (boot.elapsed().as_secs_f64() * speedup * 1000.0) as u64
+        };
+        let mut batch = 0;
+        while sim.time_ms() + STEP_MS <= target_ms && batch < 500 {
+            sim.step();
+            batch += 1;
+            let out = sim.drain_outbox();
+            if !out.is_empty() {
+                send_all(&mut bound.link, out, &mut faults, sim.time_s(), &mut c).await;
+            }
+            if sim.time_ms().is_multiple_of(5 * STEP_MS) {
+                state_tx.send_replace(sim.snapshot());
+            }
+        }
+        let next_wall = if speedup.is_infinite() {
+            Instant::now()
+        } else {
+            boot + Duration::from_secs_f64((sim.time_ms() + STEP_MS) as f64 / 1000.0 / speedup)
+        };
+        let accepted = async {
+            match bound.accepted.as_mut() {
+                Some(a) => a.recv().await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            biased;
+            _ = &mut shutdown => break,
+            w = accepted => {
+                if let (Some(w), Link::Tcp { writer }) = (w, &mut bound.link) {
+                    *writer = Some(w);
+                }
+            }
+            m = bound.inbound.recv() => {
+                let Some(m) = m else { break };
+                if faults.drops(Direction::Uplink, sim.time_s()) {
+                    continue;
+                }
+                c.rx += 1;
+                if let (Link::Udp { peer, .. }, Some(from)) = (&mut bound.link, m.from) {
+                    *peer = Some(from);
+                }
+                sim.handle(m.header, &m.msg);
+                let out = sim.drain_outbox();
+                send_all(&mut bound.link, out, &mut faults, sim.time_s(), &mut c).await;
+            }
+            _ = tokio::time::sleep_until(next_wall) => {}
+        }
+        if speedup.is_infinite() {
+            tokio::task::yield_now().await;
+        }
+    }
+    state_tx.send_replace(sim.snapshot());
+    Ok(summary(&sim, &faults, &c, wall_start))
+}
+
+fn summary(
+    sim: &Sim,
+    faults: &LinkFaults,
+    c: &Counters,
+    wall_start: std::time::Instant,
+) -> SimSummary {
+    SimSummary {
+        sim_time_s: sim.time_s(),
+        wall_time_s: wall_start.elapsed().as_secs_f64(),
+        rx_messages: c.rx,
+        tx_messages: c.tx,
+        dropped_uplink: faults.dropped_uplink,
+        dropped_downlink: faults.dropped_downlink,
+        final_state: sim.snapshot(),
+    }
+}

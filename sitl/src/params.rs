@@ -1,0 +1,131 @@
+//! A small ArduPilot/PX4 parameter table. The values are the firmware defaults
+//! that change behaviour the daemon can see (speeds, RTL altitude, failsafes,
+//! battery capacity), so a PARAM_SET really changes how the vehicle flies.
+
+use crate::config::Profile;
+
+#[derive(Debug, Clone)]
+pub struct Param {
+    pub name: &'static str,
+    pub value: f32,
+    /// true for integer-typed parameters (sent as INT32 like ArduPilot's ints).
+    pub integer: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct Params {
+    table: Vec<Param>,
+}
+
+const fn i(name: &'static str, value: f32) -> Param {
+    Param {
+        name,
+        value,
+        integer: true,
+    }
+}
+const fn f(name: &'static str, value: f32) -> Param {
+    Param {
+        name,
+        value,
+        integer: false,
+    }
+}
+
+impl Params {
+    pub fn defaults(profile: Profile, capacity_mah: f64) -> Self {
+        let mut table = match profile {
+            Profile::ArduCopter => vec![
+                i("MAV_SYSID", 1.0),
+                i("MAV_GCS_SYSID", 255.0),
+                f("WPNAV_SPEED", 1000.0),
+                f("WPNAV_SPEED_UP", 250.0),
+                f("WPNAV_SPEED_DN", 150.0),
+                f("WPNAV_ACCEL", 250.0),
+                f("WPNAV_RADIUS", 200.0),
+                i("LAND_SPEED", 50.0),
+                i("RTL_ALT", 1500.0),
+                i("RTL_ALT_FINAL", 0.0),
+                i("RTL_LOIT_TIME", 5000.0),
+                i("DISARM_DELAY", 10.0),
+                i("FS_GCS_ENABLE", 0.0),
+                f("FS_GCS_TIMEOUT", 5.0),
+                i("FENCE_ENABLE", 1.0),
+                i("FENCE_ACTION", 1.0),
+                i("RALLY_INCL_HOME", 1.0),
+                i("ARMING_CHECK", 1.0),
+            ],
+            Profile::ArduPlane => vec![
+                i("MAV_SYSID", 1.0),
+                i("MAV_GCS_SYSID", 255.0),
+                f("AIRSPEED_CRUISE", 22.0),
+                f("AIRSPEED_MIN", 10.0),
+                f("AIRSPEED_MAX", 30.0),
+                i("WP_RADIUS", 90.0),
+                i("WP_LOITER_RAD", 80.0),
+                i("RTL_RADIUS", 0.0),
+                i("RTL_AUTOLAND", 0.0),
+                i("ALT_HOLD_RTL", 10000.0),
+                i("ROLL_LIMIT_DEG", 45.0),
+                f("LAND_DISARMDELAY", 20.0),
+                i("FS_GCS_ENABL", 0.0),
+                f("FS_LONG_TIMEOUT", 5.0),
+                i("FENCE_ENABLE", 1.0),
+                i("FENCE_ACTION", 1.0),
+                i("ARMING_CHECK", 1.0),
+            ],
+            Profile::Px4Quad => vec![
+                i("MAV_SYS_ID", 1.0),
+                f("MPC_XY_CRUISE", 5.0),
+                f("MPC_Z_VEL_MAX_UP", 3.0),
+                f("MPC_Z_VEL_MAX_DN", 1.5),
+                f("MPC_LAND_SPEED", 0.7),
+                f("RTL_RETURN_ALT", 60.0),
+                f("MIS_TAKEOFF_ALT", 2.5),
+                f("NAV_ACC_RAD", 2.0),
+                f("COM_DISARM_LAND", 2.0),
+                f("COM_DISARM_PRFLT", 10.0),
+            ],
+        };
+        let cap = if profile == Profile::Px4Quad {
+            f("BAT1_CAPACITY", capacity_mah as f32)
+        } else {
+            i("BATT_CAPACITY", capacity_mah as f32)
+        };
+        table.push(cap);
+        Params { table }
+    }
+
+    pub fn get(&self, name: &str) -> Option<f32> {
+        self.table.iter().find(|p| p.name == name).map(|p| p.value)
+    }
+
+    /// Looks up `name`, falling back to `default` when this profile has no such parameter.
+    pub fn get_or(&self, name: &str, default: f64) -> f64 {
+        self.get(name).map_or(default, f64::from)
+    }
+
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.table.iter().position(|p| p.name == name)
+    }
+
+    pub fn by_index(&self, index: usize) -> Option<&Param> {
+        self.table.get(index)
+    }
+
+    pub fn len(&self) -> usize {
+        self.table.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.table.is_empty()
+    }
+
+    /// Sets an existing parameter; unknown names are ignored like ArduPilot does.
+    pub fn set(&mut self, name: &str, value: f32) -> Option<usize> {
+        let idx = self.index_of(name)?;
+        let p = &mut self.table[idx];
+        p.value = if p.integer { value.round() } else { value };
+        Some(idx)
+    }
+}

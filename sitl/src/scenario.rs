@@ -1,0 +1,325 @@
+//! Fault-injection scenarios read from TOML (`sitl/scenarios/*.toml`, format in
+//! `sitl/README.md`). A scenario is data, not code, so a failing integration
+//! test can be replayed by anyone with the file and the seed. Times are sim time.
+
+use std::time::Duration;
+
+use serde::Deserialize;
+
+/// A parsed scenario. Every field is optional; the default has no faults.
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Overrides the timing profile's boot-to-ready time.
+    #[serde(default, with = "humantime_serde")]
+    pub ready_after: Option<Duration>,
+    #[serde(default)]
+    pub link: LinkFaultSpec,
+    #[serde(default)]
+    pub mission_reject: Vec<MissionReject>,
+    #[serde(default)]
+    pub deny_command: Vec<DenyCommand>,
+    #[serde(default)]
+    pub gps_loss: Vec<Window>,
+    #[serde(default)]
+    pub battery: BatterySpec,
+    #[serde(default)]
+    pub wind: Option<Wind>,
+    #[serde(default)]
+    pub push: Vec<Push>,
+    #[serde(default)]
+    pub pilot: Vec<PilotAction>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct LinkFaultSpec {
+    /// Percentage of datagrams dropped, independently in each direction.
+    #[serde(default)]
+    pub loss_percent: f64,
+    #[serde(default)]
+    pub outage: Vec<Window>,
+}
+
+/// A half-open interval of sim time `[start, start + duration)`.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Window {
+    #[serde(with = "humantime_serde")]
+    pub start: Duration,
+    #[serde(with = "humantime_serde")]
+    pub duration: Duration,
+}
+
+impl Window {
+    pub fn contains(&self, now_s: f64) -> bool {
+        let start = self.start.as_secs_f64();
+        now_s >= start && now_s < start + self.duration.as_secs_f64()
+    }
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MissionKind {
+    #[default]
+    Mission,
+    Fence,
+    Rally,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum RejectStage {
+    /// Answer the MISSION_COUNT itself with the code.
+    Count,
+    /// Ask for every item, then answer the last one with the code (nothing is stored).
+    #[default]
+    End,
+}
+
+/// Reject the next `times` uploads of `kind` with MISSION_ACK `ack` (a MAV_MISSION_RESULT number).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MissionReject {
+    #[serde(default)]
+    pub kind: MissionKind,
+    pub times: u32,
+    pub ack: u8,
+    #[serde(default)]
+    pub stage: RejectStage,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum DenyResult {
+    Denied,
+    Failed,
+    #[serde(rename = "temporarily_rejected")]
+    TemporarilyRejected,
+}
+
+/// Answer the next `times` COMMAND_LONG/COMMAND_INT with id `command` by `result`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DenyCommand {
+    pub command: u16,
+    pub times: u32,
+    pub result: DenyResult,
+}
+
+#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct BatterySpec {
+    /// BATT_CAPACITY in mAh (default 3300).
+    pub capacity_mah: Option<f64>,
+    /// Multiplies the modelled current draw (default 1).
+    pub drain_multiplier: Option<f64>,
+    /// Charge already consumed at boot, in mAh.
+    pub consumed_at_boot_mah: Option<f64>,
+    /// Voltage sags with current and depth of discharge when true.
+    #[serde(default)]
+    pub voltage_sag: bool,
+}
+
+/// Steady wind. `from_deg` is where it blows from (meteorological, 0 = north).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Wind {
+    pub speed_m_s: f64,
+    pub from_deg: f64,
+}
+
+/// Push the vehicle at `speed_m_s` towards (`lat`, `lon`) from sim time `at` until it is there,
+/// overriding its own navigation (an "intruder" event: used to breach a fence).
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Push {
+    #[serde(with = "humantime_serde")]
+    pub at: Duration,
+    pub lat: f64,
+    pub lon: f64,
+    pub speed_m_s: f64,
+}
+
+/// When a pilot action fires: an event plus a delay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Trigger {
+    /// Sim time since boot.
+    Boot(Duration),
+    /// After the vehicle became ready to arm.
+    Ready(Duration),
+    /// After the vehicle accepted a complete (non-empty) mission upload.
+    MissionUploaded(Duration),
+    /// After the vehicle armed.
+    Armed(Duration),
+}
+
+impl Trigger {
+    pub fn delay(&self) -> Duration {
+        match *self {
+            Trigger::Boot(d)
+            | Trigger::Ready(d)
+            | Trigger::MissionUploaded(d)
+            | Trigger::Armed(d) => d,
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Trigger {
+    fn deserialize<D: serde::Deserializer<'de>>(de: D) -> Result<Self, D::Error> {
+        let s = String::deserialize(de)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+impl std::str::FromStr for Trigger {
+    type Err = ScenarioError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let s = s.trim();
+        let (event, delay) = match s.split_once('+') {
+            Some((e, d)) => (e.trim(), d.trim()),
+            None if s.chars().next().is_some_and(|c| c.is_ascii_digit()) => ("boot", s),
+            None => (s, "0s"),
+        };
+        let delay = humantime::parse_duration(delay)
+            .map_err(|e| ScenarioError::BadTrigger(s.to_string(), e.to_string()))?;
+        match event {
+            "boot" => Ok(Trigger::Boot(delay)),
+            "ready" => Ok(Trigger::Ready(delay)),
+            "mission_uploaded" => Ok(Trigger::MissionUploaded(delay)),
+            "armed" => Ok(Trigger::Armed(delay)),
+            other => Err(ScenarioError::BadTrigger(
+                s.to_string(),
+                format!("unknown event {other:?}: expected boot, ready, mission_uploaded or armed"),
+            )),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum PilotKind {
+    Arm,
+    Disarm,
+    Mode,
+}
+
+/// Something a pilot does on the RC transmitter, e.g. switch to AUTO.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct PilotAction {
+    pub at: Trigger,
+    pub action: PilotKind,
+    /// Mode name for `action = "mode"` (AUTO, GUIDED, LOITER, RTL, LAND, STABILIZE, MANUAL).
+    pub mode: Option<String>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("cannot read scenario {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("bad scenario {path}: {source}")]
+    Parse {
+        path: String,
+        source: toml::de::Error,
+    },
+    #[error("bad trigger {0:?}: {1}")]
+    BadTrigger(String, String),
+    #[error("bad scenario: {0}")]
+    Invalid(String),
+}
+
+impl Scenario {
+    pub fn from_toml(text: &str) -> Result<Self, ScenarioError> {
+        let sc: Scenario = toml::from_str(text).map_err(|source| ScenarioError::Parse {
+            path: "<string>".into(),
+            source,
+        })?;
+        sc.validate()?;
+        Ok(sc)
+    }
+
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let sc: Scenario = toml::from_str(&text).map_err(|source| ScenarioError::Parse {
+            path: path.display().to_string(),
+            source,
+        })?;
+        sc.validate()?;
+        Ok(sc)
+    }
+
+    fn validate(&self) -> Result<(), ScenarioError> {
+        if !(0.0..=100.0).contains(&self.link.loss_percent) {
+            return Err(ScenarioError::Invalid(format!(
+                "link.loss_percent {} is not within 0..=100",
+                self.link.loss_percent
+            )));
+        }
+        if let Some(c) = self.battery.capacity_mah
+            && c <= 0.0
+        {
+            return Err(ScenarioError::Invalid(format!(
+                "battery.capacity_mah {c} must be positive"
+            )));
+        }
+        for p in &self.pilot {
+            if p.action == PilotKind::Mode && p.mode.is_none() {
+                return Err(ScenarioError::Invalid(
+                    "pilot action \"mode\" needs a mode = \"...\"".into(),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_documented_example() {
+        let sc = Scenario::from_toml(
+            r#"
+ready_after = "3s"
+[link]
+loss_percent = 5.0
+outage = [{ start = "60s", duration = "10s" }]
+[[mission_reject]]
+times = 2
+ack = 1
+[[deny_command]]
+command = 400
+times = 1
+result = "failed"
+[[pilot]]
+at = "mission_uploaded+2s"
+action = "mode"
+mode = "AUTO"
+[[pilot]]
+at = "30s"
+action = "arm"
+"#,
+        )
+        .unwrap();
+        assert_eq!(
+            sc.pilot[0].at,
+            Trigger::MissionUploaded(Duration::from_secs(2))
+        );
+        assert_eq!(sc.pilot[1].at, Trigger::Boot(Duration::from_secs(30)));
+        assert_eq!(sc.mission_reject[0].stage, RejectStage::End);
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let err = Scenario::from_toml("lossy = 3").unwrap_err().to_string();
+        assert!(err.contains("lossy"), "{err}");
+    }
+}
