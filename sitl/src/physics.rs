@@ -281,7 +281,6 @@ pub fn step_fixed_wing(
                 );
                 touch_down(k);
             }
-            return;
         }
         Guidance::Takeoff { alt_m } => {
             if k.on_ground {
@@ -301,7 +300,6 @@ pub fn step_fixed_wing(
                 k.vu_m_s = (err * 0.5).clamp(-lim.descent_m_s, lim.climb_m_s);
                 fly(k, k.heading_rad, cruise, lim, drift, dt_s);
             }
-            return;
         }
         Guidance::GoTo {
             north_m,
@@ -360,7 +358,11 @@ pub fn step_fixed_wing(
             } else {
                 lim.descent_m_s
             };
-            k.vu_m_s = (err * 0.5).clamp(-sink, lim.climb_m_s);
+            k.vu_m_s = if mem.final_course_rad.is_some() {
+                -sink
+            } else {
+                (err * 0.5).clamp(-sink, lim.climb_m_s)
+            };
             fly(k, course, approach_speed, lim, drift, dt_s);
             touch_down(k);
         }

@@ -4,6 +4,9 @@
 //! `step` advances sim time by one fixed physics tick, and everything the
 //! vehicle says is collected in an outbox. The network shell owns the clock.
 
+// Guarding each message arm with `if targets_us(..)` reads better than match guards here.
+#![allow(clippy::collapsible_match)]
+
 use std::collections::HashMap;
 
 use mavlink::MavHeader;

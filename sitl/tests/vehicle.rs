@@ -1,0 +1,633 @@
+//! Behaviour of the pure simulated vehicle, driven by stepping sim time.
+//! Index: arming/readiness, takeoff, mission protocol, AUTO flights (copter,
+//! plane, PX4), RTL/LAND, battery, streams, scenario faults.
+#![allow(deprecated)]
+
+mod util;
+
+use mavlink::dialects::ardupilotmega::*;
+use mxd_sitl::faults::{Direction, LinkFaults};
+use mxd_sitl::{FlightMode, LandedState, Profile, Scenario, SimConfig};
+use util::*;
+
+const T: MavMissionType = MavMissionType::MAV_MISSION_TYPE_MISSION;
+
+#[test]
+fn copter_refuses_arming_before_ekf_uses_gps_then_accepts() {
+    let mut rig = Rig::new(SimConfig::new(Profile::ArduCopter));
+    rig.run(30.0);
+    assert_eq!(rig.set_mode(4), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let out = rig.command(
+        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0., 0., 0., 0., 0., 0.],
+    );
+    let text_pos = out.iter().position(|m| matches!(m, MavMessage::STATUSTEXT(s) if s.text.to_str().unwrap().contains("Need Position Estimate")));
+    let ack_pos = out.iter().position(
+        |m| matches!(m, MavMessage::COMMAND_ACK(a) if a.result == MavResult::MAV_RESULT_FAILED),
+    );
+    assert!(
+        text_pos.is_some() && ack_pos.is_some() && text_pos < ack_pos,
+        "{out:?}"
+    );
+    assert!(!rig.sim.snapshot().armed);
+    rig.run(14.0);
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert!(rig.sim.snapshot().armed);
+}
+
+#[test]
+fn plane_ready_at_24_s() {
+    let mut rig = Rig::new(SimConfig::new(Profile::ArduPlane));
+    rig.run(20.0);
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_FAILED));
+    rig.run(5.0);
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
+}
+
+#[test]
+fn takeoff_refused_unless_armed_in_guided_and_reaches_altitude() {
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    rig.run(3.0);
+    assert_eq!(rig.takeoff(10.0), Some(MavResult::MAV_RESULT_FAILED));
+    rig.set_mode(4);
+    rig.arm();
+    assert_eq!(rig.takeoff(10.0), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert!(rig.run_until(30.0, |s| s.snapshot().alt_rel_m > 9.7));
+    let snap = rig.sim.snapshot();
+    assert!(snap.alt_rel_m < 10.5, "overshoot {}", snap.alt_rel_m);
+    assert_eq!(snap.landed, LandedState::InAir);
+}
+
+#[test]
+fn copter_disarms_itself_when_armed_without_takeoff() {
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    rig.run(3.0);
+    rig.set_mode(4);
+    rig.arm();
+    rig.run(9.0);
+    assert!(rig.sim.snapshot().armed);
+    rig.run(2.0);
+    assert!(!rig.sim.snapshot().armed);
+}
+
+#[test]
+fn uploaded_home_is_replaced_by_real_home_on_download() {
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    let items = copter_mission();
+    assert_eq!(
+        rig.upload(T, &items),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    let down = rig.download(T);
+    assert_eq!(down.len(), items.len());
+    assert_eq!(down[0].x, mxd_sitl::geo::deg_to_e7(-35.363261));
+    assert_eq!(down[0].y, mxd_sitl::geo::deg_to_e7(149.165230));
+    assert_eq!(down[2].x, items[2].x);
+    assert_eq!(down[3].z, 25.0);
+}
+
+#[test]
+fn mission_protocol_asks_with_mission_request_and_gives_up_after_8_s() {
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    let out = rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 3,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }));
+    assert!(
+        matches!(
+            out[..],
+            [MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
+                seq: 0,
+                ..
+            })]
+        ),
+        "{out:?}"
+    );
+    let resent = rig.run(2.5);
+    assert_eq!(
+        resent
+            .iter()
+            .filter(|m| matches!(m, MavMessage::MISSION_REQUEST(_)))
+            .count(),
+        2
+    );
+    let later = rig.run(6.0);
+    let acks: Vec<_> = later
+        .iter()
+        .filter_map(|m| match m {
+            MavMessage::MISSION_ACK(a) => Some(a.mavtype),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        acks,
+        vec![MavMissionResult::MAV_MISSION_OPERATION_CANCELLED]
+    );
+}
+
+#[test]
+fn mission_ack_codes() {
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    let out = rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 10000,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }));
+    assert!(
+        matches!(&out[0], MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_NO_SPACE)
+    );
+    // Wrong seq: INVALID_SEQUENCE, upload continues.
+    rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 2,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }));
+    let mut bad = wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 0.0, 0.0, 10.0);
+    bad.seq = 1;
+    let out = rig.send(MavMessage::MISSION_ITEM_INT(bad));
+    assert!(
+        matches!(&out[0], MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_INVALID_SEQUENCE)
+    );
+    // Unknown command: UNSUPPORTED.
+    let mut items = copter_mission();
+    items[2].command = MavCmd::MAV_CMD_COMPONENT_ARM_DISARM;
+    assert_eq!(
+        rig.upload(T, &items),
+        MavMissionResult::MAV_MISSION_UNSUPPORTED
+    );
+    let mut items = copter_mission();
+    items[2].frame = MavFrame::MAV_FRAME_LOCAL_NED;
+    assert_eq!(
+        rig.upload(T, &items),
+        MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME
+    );
+    assert_eq!(rig.upload(T, &[]), MavMissionResult::MAV_MISSION_ACCEPTED);
+    // Fence vertex-count mismatch: ERROR.
+    let f = MavMissionType::MAV_MISSION_TYPE_FENCE;
+    let mut poly: Vec<_> = [(0.0, 0.0), (0.0, 100.0), (100.0, 100.0)]
+        .iter()
+        .map(|&(n, e)| {
+            let mut v = wp(
+                MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                n,
+                e,
+                0.0,
+            );
+            v.param1 = 4.0;
+            v
+        })
+        .collect();
+    assert_eq!(rig.upload(f, &poly), MavMissionResult::MAV_MISSION_ERROR);
+    for v in &mut poly {
+        v.param1 = 3.0;
+    }
+    assert_eq!(rig.upload(f, &poly), MavMissionResult::MAV_MISSION_ACCEPTED);
+}
+
+#[test]
+fn copter_auto_mission_reaches_every_item_in_order_and_hovers() {
+    let mut rig = copter_airborne();
+    assert_eq!(
+        rig.upload(T, &copter_mission()),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    assert_eq!(rig.set_mode(3), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert!(rig.run_until(300.0, |s| s.snapshot().mission_complete));
+    assert_eq!(rig.reached(), vec![1, 2, 3, 4]);
+    rig.run(20.0);
+    let s = rig.sim.snapshot();
+    assert!(
+        s.armed && s.mode == FlightMode::Auto && (s.alt_rel_m - 20.0).abs() < 1.0,
+        "{s:?}"
+    );
+    let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, s.lat_deg, s.lon_deg);
+    assert!(
+        n.abs() < 3.0 && (e - 100.0).abs() < 3.0,
+        "hovering at last wp: {n} {e}"
+    );
+    let currents: Vec<u16> = rig
+        .log
+        .iter()
+        .filter_map(|(_, m)| match m {
+            MavMessage::MISSION_CURRENT(c) => Some(c.seq),
+            _ => None,
+        })
+        .collect();
+    assert!(currents.windows(2).all(|w| w[0] <= w[1]), "{currents:?}");
+}
+
+#[test]
+fn clear_all_refused_in_auto_and_mission_keeps_flying() {
+    let mut rig = copter_airborne();
+    rig.upload(T, &copter_mission());
+    rig.set_mode(3);
+    rig.run(5.0);
+    let out = rig.send(MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
+        target_system: 1,
+        target_component: 1,
+        mission_type: T,
+    }));
+    assert!(
+        matches!(&out[0], MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_ERROR)
+    );
+    assert!(rig.run_until(300.0, |s| s.snapshot().mission_complete));
+    assert_eq!(rig.reached(), vec![1, 2, 3, 4]);
+}
+
+#[test]
+fn reupload_in_auto_keeps_current_item() {
+    let mut rig = copter_airborne();
+    rig.upload(T, &copter_mission());
+    rig.set_mode(3);
+    assert!(rig.run_until(100.0, |s| s.snapshot().mission_current == 3));
+    assert_eq!(
+        rig.upload(T, &copter_mission()),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    assert_eq!(rig.sim.snapshot().mission_current, 3);
+    // MISSION_SET_CURRENT out of range: silently ignored.
+    let out = rig.send(MavMessage::MISSION_SET_CURRENT(MISSION_SET_CURRENT_DATA {
+        seq: 99,
+        target_system: 1,
+        target_component: 1,
+    }));
+    assert!(out.is_empty());
+    let out = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
+        [99.0, 0., 0., 0., 0., 0., 0.],
+    );
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT),
+        Some(MavResult::MAV_RESULT_DENIED)
+    );
+    let out = rig.command(
+        MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
+        [2.0, 0., 0., 0., 0., 0., 0.],
+    );
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(rig.sim.snapshot().mission_current, 2);
+}
+
+#[test]
+fn rtl_lands_at_home_and_disarms() {
+    let mut rig = copter_airborne();
+    rig.upload(T, &copter_mission());
+    rig.set_mode(3);
+    assert!(rig.run_until(100.0, |s| s.snapshot().mission_current == 3));
+    assert_eq!(rig.set_mode(6), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let mut max_alt: f64 = 0.0;
+    let done = rig.run_until(300.0, |s| {
+        max_alt = max_alt.max(s.snapshot().alt_rel_m);
+        !s.snapshot().armed
+    });
+    assert!(done);
+    let s = rig.sim.snapshot();
+    let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, s.lat_deg, s.lon_deg);
+    assert!(
+        n.hypot(e) < 2.0 && s.alt_rel_m.abs() < 0.1,
+        "{n} {e} {}",
+        s.alt_rel_m
+    );
+    assert!((20.0..26.0).contains(&max_alt), "{max_alt}");
+    assert_eq!(s.landed, LandedState::OnGround);
+}
+
+#[test]
+fn land_mode_descends_and_disarms() {
+    let mut rig = copter_airborne();
+    assert_eq!(rig.set_mode(9), Some(MavResult::MAV_RESULT_ACCEPTED));
+    rig.run(1.0);
+    assert_eq!(rig.sim.snapshot().landed, LandedState::Landing);
+    assert!(rig.run_until(60.0, |s| !s.snapshot().armed));
+}
+
+fn plane_mission(with_landing: bool) -> Vec<MISSION_ITEM_INT_DATA> {
+    let mut v = vec![
+        home_placeholder(),
+        wp(MavCmd::MAV_CMD_NAV_TAKEOFF, 0.0, 0.0, 50.0),
+        wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 800.0, 0.0, 80.0),
+        wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 800.0, 800.0, 80.0),
+    ];
+    if with_landing {
+        v.push(wp(MavCmd::MAV_CMD_DO_LAND_START, 0.0, 0.0, 0.0));
+        v.push(wp(MavCmd::MAV_CMD_NAV_WAYPOINT, -600.0, 0.0, 40.0));
+        v.push(wp(MavCmd::MAV_CMD_NAV_LAND, 0.0, 0.0, 0.0));
+    }
+    v
+}
+
+#[test]
+fn plane_mission_ends_in_rtl_loiter_via_pilot_scenario() {
+    let sc = Scenario::from_toml("[[pilot]]\nat = \"mission_uploaded+2s\"\naction = \"arm\"\n[[pilot]]\nat = \"mission_uploaded+3s\"\naction = \"mode\"\nmode = \"AUTO\"\n").unwrap();
+    let mut cfg = SimConfig::fast(Profile::ArduPlane);
+    cfg.scenario = sc;
+    let mut rig = Rig::new(cfg);
+    rig.run(3.0);
+    assert_eq!(
+        rig.upload(T, &plane_mission(false)),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    rig.run(4.0);
+    assert_eq!(rig.sim.snapshot().mode, FlightMode::Auto);
+    assert!(
+        rig.run_until(400.0, |s| s.snapshot().mode == FlightMode::Rtl),
+        "{:?}",
+        rig.sim.snapshot()
+    );
+    assert!(
+        rig.statustexts()
+            .iter()
+            .any(|t| t == "Mission complete, changing mode to RTL")
+    );
+    assert_eq!(rig.reached(), vec![1, 2, 3]);
+    rig.run(300.0);
+    let s = rig.sim.snapshot();
+    let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, s.lat_deg, s.lon_deg);
+    assert!(
+        s.armed && s.mode == FlightMode::Rtl && s.alt_rel_m > 90.0,
+        "{s:?}"
+    );
+    assert!(
+        (n.hypot(e) - 80.0).abs() < 25.0,
+        "circling home at r={}",
+        n.hypot(e)
+    );
+}
+
+#[test]
+fn plane_landing_sequence_lands_and_disarms() {
+    let mut rig = Rig::fast(Profile::ArduPlane);
+    rig.run(3.0);
+    rig.upload(T, &plane_mission(true));
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(rig.set_mode(10), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert!(rig.run_until(400.0, |s| s.snapshot().mission_current >= 5));
+    assert!(
+        rig.run_until(400.0, |s| !s.snapshot().armed),
+        "{:?}",
+        rig.sim.snapshot()
+    );
+    let s = rig.sim.snapshot();
+    assert_eq!(s.landed, LandedState::OnGround);
+    assert!(rig.reached().contains(&6));
+    let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, s.lat_deg, s.lon_deg);
+    assert!(
+        n.hypot(e) < 400.0,
+        "touched down {n:.0} N {e:.0} E of the land point"
+    );
+}
+
+#[test]
+fn battery_drains_per_capacity_formula() {
+    let mut rig = copter_airborne();
+    let before = rig.sim.snapshot().consumed_mah;
+    rig.run(60.0);
+    let s = rig.sim.snapshot();
+    let drawn = s.consumed_mah - before;
+    assert!((drawn - 28.0 * 60.0 / 3.6).abs() < 1.0, "{drawn}");
+    let expected = (100.0 * (1.0 - s.consumed_mah / 3300.0)).floor() as u8;
+    assert_eq!(s.battery_remaining_pct, expected);
+}
+
+#[test]
+fn copter_streams_nothing_until_asked_and_honours_intervals() {
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    let out = rig.run(10.0);
+    assert!(
+        out.iter().all(|m| matches!(
+            m,
+            MavMessage::HEARTBEAT(_) | MavMessage::STATUSTEXT(_) | MavMessage::TIMESYNC(_)
+        )),
+        "{out:?}"
+    );
+    let hb = out
+        .iter()
+        .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
+        .count();
+    assert!((10..=11).contains(&hb), "{hb}");
+    let out = rig.command(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [33.0, 200_000.0, 0., 0., 0., 0., 0.],
+    );
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    let out = rig.run(10.0);
+    let n = out
+        .iter()
+        .filter(|m| matches!(m, MavMessage::GLOBAL_POSITION_INT(_)))
+        .count();
+    assert!((49..=51).contains(&n), "{n}");
+    let out = rig.command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [245.0, 0., 0., 0., 0., 0., 0.],
+    );
+    assert!(
+        matches!(
+            out[..],
+            [
+                MavMessage::COMMAND_ACK(_),
+                MavMessage::EXTENDED_SYS_STATE(_)
+            ]
+        ),
+        "{out:?}"
+    );
+}
+
+#[test]
+fn plane_streams_by_default() {
+    let mut rig = Rig::fast(Profile::ArduPlane);
+    let out = rig.run(10.0);
+    let n = out
+        .iter()
+        .filter(|m| matches!(m, MavMessage::SYS_STATUS(_)))
+        .count();
+    assert!((9..=11).contains(&n), "{n}");
+}
+
+#[test]
+fn scenario_rejects_next_two_uploads_then_accepts() {
+    let mut cfg = SimConfig::fast(Profile::ArduCopter);
+    cfg.scenario = Scenario::from_toml("[[mission_reject]]\ntimes = 2\nack = 1\n").unwrap();
+    let mut rig = Rig::new(cfg);
+    let items = copter_mission();
+    assert_eq!(rig.upload(T, &items), MavMissionResult::MAV_MISSION_ERROR);
+    assert_eq!(rig.upload(T, &items), MavMissionResult::MAV_MISSION_ERROR);
+    assert_eq!(rig.download(T).len(), 1, "a rejected upload stores nothing");
+    assert_eq!(
+        rig.upload(T, &items),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+}
+
+#[test]
+fn scenario_denies_command_n_times() {
+    let mut cfg = SimConfig::fast(Profile::ArduCopter);
+    cfg.scenario =
+        Scenario::from_toml("[[deny_command]]\ncommand = 176\ntimes = 1\nresult = \"denied\"\n")
+            .unwrap();
+    let mut rig = Rig::new(cfg);
+    rig.run(3.0);
+    assert_eq!(rig.set_mode(4), Some(MavResult::MAV_RESULT_DENIED));
+    assert_eq!(rig.set_mode(4), Some(MavResult::MAV_RESULT_ACCEPTED));
+}
+
+#[test]
+fn packet_loss_is_deterministic_per_seed() {
+    let spec = mxd_sitl::scenario::LinkFaultSpec {
+        loss_percent: 30.0,
+        outage: vec![],
+    };
+    let pattern = |seed| {
+        let mut f = LinkFaults::new(&spec, seed);
+        (0..500)
+            .map(|i| f.drops(Direction::Uplink, f64::from(i)))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(pattern(7), pattern(7));
+    assert_ne!(pattern(7), pattern(8));
+    let lost = pattern(7).iter().filter(|&&d| d).count();
+    assert!((100..200).contains(&lost), "{lost}");
+}
+
+#[test]
+fn fence_refuses_reposition_outside_and_breach_triggers_rtl() {
+    let mut cfg = SimConfig::fast(Profile::ArduCopter);
+    let (lat, lon) = mxd_sitl::geo::to_global_deg(&mxd_sitl::GeoPoint::CMAC, 0.0, 300.0);
+    cfg.scenario = Scenario::from_toml(&format!(
+        "[[push]]\nat = \"40s\"\nlat = {lat}\nlon = {lon}\nspeed_m_s = 5.0\n"
+    ))
+    .unwrap();
+    let mut rig = Rig::new(cfg);
+    rig.run(3.0);
+    let mut circle = wp(MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 0.0, 300.0, 0.0);
+    circle.param1 = 50.0;
+    assert_eq!(
+        rig.upload(MavMissionType::MAV_MISSION_TYPE_FENCE, &[circle]),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    rig.set_mode(4);
+    rig.arm();
+    rig.takeoff(10.0);
+    rig.run(15.0);
+    let out = rig.send(MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+        param1: -1.0,
+        x: mxd_sitl::geo::deg_to_e7(lat),
+        y: mxd_sitl::geo::deg_to_e7(lon),
+        z: 10.0,
+        command: MavCmd::MAV_CMD_DO_REPOSITION,
+        target_system: 1,
+        target_component: 1,
+        frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        ..Default::default()
+    }));
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_DO_REPOSITION),
+        Some(MavResult::MAV_RESULT_FAILED)
+    );
+    assert!(rig.run_until(120.0, |s| s.snapshot().mode == FlightMode::Rtl));
+    assert!(rig.statustexts().iter().any(|t| t.contains("Fence")));
+}
+
+#[test]
+fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
+    let mut rig = Rig::fast(Profile::Px4Quad);
+    let hb = rig
+        .run(3.0)
+        .into_iter()
+        .find_map(|m| match m {
+            MavMessage::HEARTBEAT(h) => Some(h),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(hb.autopilot, MavAutopilot::MAV_AUTOPILOT_PX4);
+    assert_eq!(hb.custom_mode, 0x0304_0000);
+    assert_eq!(hb.base_mode.bits(), 0x1d);
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(
+        rig.takeoff(584.0 + 15.0),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(rig.sim.snapshot().custom_mode, 0x0204_0000);
+    assert!(rig.run_until(30.0, |s| s.snapshot().custom_mode == 0x0304_0000));
+    assert!((rig.sim.snapshot().alt_rel_m - 15.0).abs() < 0.5);
+    // PX4: no home item; first request is MISSION_REQUEST, then MISSION_REQUEST_INT.
+    let items = [
+        wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 50.0, 0.0, 15.0),
+        wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 50.0, 50.0, 15.0),
+    ];
+    let out = rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+        count: 2,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    }));
+    assert!(matches!(out[..], [MavMessage::MISSION_REQUEST(_)]));
+    let mut i0 = items[0].clone();
+    i0.seq = 0;
+    let out = rig.send(MavMessage::MISSION_ITEM_INT(i0));
+    assert!(
+        matches!(
+            out[..],
+            [MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+                seq: 1,
+                ..
+            })]
+        ),
+        "{out:?}"
+    );
+    let mut i1 = items[1].clone();
+    i1.seq = 1;
+    let out = rig.send(MavMessage::MISSION_ITEM_INT(i1));
+    assert!(
+        matches!(&out[0], MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)
+    );
+    let out = rig.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_MISSION_START),
+        Some(MavResult::MAV_RESULT_DENIED)
+    );
+    rig.run(1.1);
+    let out = rig.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_MISSION_START),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(rig.sim.snapshot().custom_mode, 0x0404_0000);
+    assert!(rig.run_until(120.0, |s| s.snapshot().custom_mode == 0x0304_0000));
+    rig.run(3.5);
+    let reached = rig.reached();
+    assert_eq!(&reached[..2], &[0, 1]);
+    assert!(
+        reached.len() >= 4 && reached[2..].iter().all(|&s| s == 1),
+        "{reached:?}"
+    );
+    assert!(rig.statustexts().is_empty());
+    // AUTO.LAND lands and disarms.
+    let out = rig.command(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 4.0, 6.0, 0., 0., 0., 0.]);
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_DO_SET_MODE),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert!(rig.run_until(120.0, |s| !s.snapshot().armed));
+}
+
+#[test]
+fn same_seed_same_flight() {
+    let fly = || {
+        let mut rig = copter_airborne();
+        rig.upload(T, &copter_mission());
+        rig.set_mode(3);
+        rig.run(60.0);
+        rig.sim.snapshot()
+    };
+    assert_eq!(fly(), fly());
+}
