@@ -631,3 +631,20 @@ fn same_seed_same_flight() {
     };
     assert_eq!(fly(), fly());
 }
+
+/// Throughput of the pure sim: `cargo test -p mxd-sitl --release --test vehicle -- --ignored --nocapture`.
+#[test]
+#[ignore = "benchmark"]
+fn bench_copter_mission_sim_seconds_per_wall_second() {
+    let wall = std::time::Instant::now();
+    let mut rig = copter_airborne();
+    rig.upload(T, &copter_mission());
+    rig.command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [33.0, 100_000.0, 0., 0., 0., 0., 0.]);
+    rig.set_mode(3);
+    assert!(rig.run_until(300.0, |s| s.snapshot().mission_complete));
+    rig.set_mode(6);
+    assert!(rig.run_until(300.0, |s| !s.snapshot().armed));
+    let sim_s = rig.sim.time_s();
+    let wall_s = wall.elapsed().as_secs_f64();
+    println!("copter mission: {sim_s:.0} sim-s in {wall_s:.3} wall-s = {:.0}x", sim_s / wall_s);
+}
