@@ -639,12 +639,30 @@ fn bench_copter_mission_sim_seconds_per_wall_second() {
     let wall = std::time::Instant::now();
     let mut rig = copter_airborne();
     rig.upload(T, &copter_mission());
-    rig.command(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL, [33.0, 100_000.0, 0., 0., 0., 0., 0.]);
+    rig.command(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [33.0, 100_000.0, 0., 0., 0., 0., 0.],
+    );
     rig.set_mode(3);
     assert!(rig.run_until(300.0, |s| s.snapshot().mission_complete));
     rig.set_mode(6);
     assert!(rig.run_until(300.0, |s| !s.snapshot().armed));
     let sim_s = rig.sim.time_s();
     let wall_s = wall.elapsed().as_secs_f64();
-    println!("copter mission: {sim_s:.0} sim-s in {wall_s:.3} wall-s = {:.0}x", sim_s / wall_s);
+    println!(
+        "copter mission: {sim_s:.0} sim-s in {wall_s:.3} wall-s = {:.0}x",
+        sim_s / wall_s
+    );
+}
+
+#[test]
+fn checked_in_scenarios_parse() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    let mut n = 0;
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        Scenario::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
+        n += 1;
+    }
+    assert!(n >= 2);
 }
