@@ -15,12 +15,26 @@
 //! - [`mission`]: mission / fence / rally upload, download and clear.
 //! - [`telemetry`]: stream requests, folding messages into `Telemetry`, events.
 //! - [`tlog`]: the frame log.
+//! - [`transport`]: UDP, TCP, serial and in-memory byte transports.
+//! - [`link`]: the receive loop and the `LinkHandle` API the actor wraps.
 
 pub mod command;
 pub mod conn;
 pub mod frame;
 pub mod identity;
+pub mod link;
 pub mod mission;
 pub mod modes;
 pub mod telemetry;
 pub mod tlog;
+pub mod transport;
+
+pub use command::{CommandDenial, CommandResult, NotSentReason, VehicleCommand};
+pub use conn::{ConnSpecError, ConnectionSpec};
+pub use link::{
+    Link, LinkConfig, LinkError, LinkEvents, LinkHandle, LinkState, LinkStats, PatchError,
+    UploadError, UploadReport, UploadResult,
+};
+pub use mission::{MissionAckError, MissionError, MissionKind};
+pub use modes::VehicleClass;
+pub use telemetry::{LinkEvent, Severity};

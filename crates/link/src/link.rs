@@ -1,0 +1,815 @@
+//! The async shell: one receive loop per link, and a cloneable handle.
+//!
+//! The receive loop owns the transport and never waits on a caller: it
+//! frames bytes, writes the tlog, keeps the heartbeat and stream requests
+//! going, folds telemetry into a `watch` channel and fans every message out
+//! on a broadcast channel. Protocol calls (`command`, `upload_plan`, ...) run
+//! in the caller's task: each drives one of the pure state machines from
+//! `command`/`mission` with messages from that broadcast and tokio timers,
+//! so dropping a call's future cancels only that call. Calls are serialised
+//! per mission_type and per command id, because the protocols cannot tell
+//! two concurrent transfers of the same kind apart.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use mavlink::dialects::ardupilotmega::MavMessage;
+use mavlink::{MavHeader, Message};
+use mxd_core::mission::plan::{MissionPlan, PlanItem};
+use mxd_core::telemetry::Telemetry;
+use mxd_core::time::MonoTime;
+use tokio::sync::{broadcast, mpsc, watch};
+use tokio::time::Instant;
+
+use crate::command::{
+    CommandConfig, CommandContext, CommandResult, CommandTransaction, NotSentReason, TimeoutStep,
+    VehicleCommand, plan_command, retry_after_denial,
+};
+use crate::conn::ConnectionSpec;
+use crate::frame::{FrameCounters, FrameEncoder, FrameParser};
+use crate::identity::{
+    LinkMonitor, LinkTransition, OUR_COMPONENT_ID, VehicleIdentity, our_heartbeat,
+};
+use crate::mission::{
+    Clear, Download, MissionConfig, MissionError, MissionKind, PlanMismatch, Step, Upload,
+    compare_plans, decode_mission, encode_fences, encode_mission, encode_rally,
+};
+use crate::telemetry::{
+    LinkEvent, StreamConfig, StreamRate, StreamRequester, TelemetryFolder, default_streams,
+};
+use crate::tlog::{TlogWriter, unix_now_us};
+use crate::transport::{MemoryTransport, Received, ReconnectConfig, Transport};
+
+/// Everything the link can be tuned with; defaults follow the MAVLink spec and ArduPilot's behaviour.
+#[derive(Clone, Debug)]
+pub struct LinkConfig {
+    /// Our system id until the vehicle's heartbeat tells us its own.
+    pub default_system_id: u8,
+    pub component_id: u8,
+    pub heartbeat_interval: Duration,
+    pub heartbeat_timeout: Duration,
+    pub command: CommandConfig,
+    pub mission: MissionConfig,
+    pub streams: Vec<StreamRate>,
+    pub stream_config: StreamConfig,
+    pub reconnect: ReconnectConfig,
+    /// Write every frame to this tlog.
+    pub tlog_path: Option<PathBuf>,
+    pub tlog_flush_interval: Duration,
+    /// Events beyond this many unread are dropped (and counted).
+    pub event_capacity: usize,
+}
+
+impl Default for LinkConfig {
+    fn default() -> LinkConfig {
+        LinkConfig {
+            default_system_id: 1,
+            component_id: OUR_COMPONENT_ID,
+            heartbeat_interval: Duration::from_secs(1),
+            heartbeat_timeout: Duration::from_secs(3),
+            command: CommandConfig::default(),
+            mission: MissionConfig::default(),
+            streams: default_streams(),
+            stream_config: StreamConfig::default(),
+            reconnect: ReconnectConfig::default(),
+            tlog_path: None,
+            tlog_flush_interval: Duration::from_secs(1),
+            event_capacity: 1024,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    #[error("opening {spec}: {source}")]
+    Open {
+        spec: String,
+        source: std::io::Error,
+    },
+    #[error("creating tlog {path}: {source}")]
+    Tlog {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+}
+
+/// Counters for both directions.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+pub struct LinkStats {
+    pub rx: FrameCounters,
+    pub tx_frames: u64,
+    /// Frames that could not be sent (no peer yet, disconnected, full).
+    pub tx_failed: u64,
+    pub events_dropped: u64,
+    pub connects: u64,
+    pub disconnects: u64,
+    pub tlog_frames: u64,
+    pub tlog_errors: u64,
+}
+
+/// Whether the vehicle is there, and who it is.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+pub struct LinkState {
+    pub up: bool,
+    /// The last vehicle seen (kept while the link is lost).
+    pub vehicle: Option<VehicleIdentity>,
+}
+
+/// What a successful `upload_plan` put on the vehicle.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct UploadReport {
+    pub mission_items: usize,
+    pub fence_items: usize,
+    pub rally_items: usize,
+    /// The mission was downloaded back and matched.
+    pub verified: bool,
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum UploadError {
+    #[error(transparent)]
+    Transfer(#[from] MissionError),
+    #[error("vehicle's mission differs from the upload at plan index {}: expected {:?}, found {:?}", .0.plan_index, .0.expected, .0.found)]
+    Mismatch(Box<PlanMismatch>),
+}
+
+pub type UploadResult = Result<UploadReport, UploadError>;
+
+/// Events from the link; read them or they are dropped past `event_capacity`.
+pub type LinkEvents = mpsc::Receiver<LinkEvent>;
+
+type Inbound = Arc<(MavHeader, MavMessage)>;
+
+enum Outgoing {
+    Message(Box<MavMessage>),
+    MissionReplaced,
+    Shutdown,
+}
+
+#[derive(Debug)]
+struct Shared {
+    origin: Instant,
+    config: LinkConfig,
+    inbound: broadcast::Sender<Inbound>,
+    telemetry: watch::Receiver<Telemetry>,
+    state: watch::Receiver<LinkState>,
+    home: Mutex<Option<mxd_core::position::Location>>,
+    stats: Mutex<LinkStats>,
+    mission_locks: [tokio::sync::Mutex<()>; 3],
+    command_locks: Mutex<HashMap<u32, Arc<tokio::sync::Mutex<()>>>>,
+}
+
+/// `Outgoing` behind a newtype so `Shared` can derive Debug.
+struct OutgoingBox(Outgoing);
+
+impl std::fmt::Debug for OutgoingBox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Outgoing")
+    }
+}
+
+impl Shared {
+    fn now(&self) -> MonoTime {
+        MonoTime::from_ms(self.origin.elapsed().as_millis() as u64)
+    }
+
+    fn instant(&self, t: MonoTime) -> Instant {
+        self.origin + Duration::from_millis(t.as_ms())
+    }
+}
+
+/// Opens links.
+#[derive(Debug)]
+pub struct Link;
+
+impl Link {
+    /// Opens `spec` and starts the receive loop. Must be called inside a tokio runtime.
+    pub async fn connect(
+        spec: &ConnectionSpec,
+        config: LinkConfig,
+    ) -> Result<(LinkHandle, LinkEvents), LinkError> {
+        let transport = Transport::open(spec, config.reconnect)
+            .await
+            .map_err(|source| LinkError::Open {
+                spec: spec.to_string(),
+                source,
+            })?;
+        Link::start(transport, config)
+    }
+
+    /// Starts the receive loop on an in-memory transport (tests, simulations).
+    pub fn connect_memory(
+        link: MemoryTransport,
+        config: LinkConfig,
+    ) -> Result<(LinkHandle, LinkEvents), LinkError> {
+        Link::start(Transport::memory(link), config)
+    }
+
+    /// Starts the receive loop on an already open transport.
+    pub fn start(
+        transport: Transport,
+        config: LinkConfig,
+    ) -> Result<(LinkHandle, LinkEvents), LinkError> {
+        let tlog = match &config.tlog_path {
+            Some(path) => Some(
+                TlogWriter::create(path, config.tlog_flush_interval).map_err(|source| {
+                    LinkError::Tlog {
+                        path: path.clone(),
+                        source,
+                    }
+                })?,
+            ),
+            None => None,
+        };
+        let (out_tx, out_rx) = mpsc::channel(256);
+        let (events_tx, events_rx) = mpsc::channel(config.event_capacity.max(1));
+        let (inbound, _) = broadcast::channel(1024);
+        let (telemetry_tx, telemetry_rx) = watch::channel(Telemetry::default());
+        let (state_tx, state_rx) = watch::channel(LinkState::default());
+        let shared = Arc::new(Shared {
+            origin: Instant::now(),
+            config: config.clone(),
+            inbound: inbound.clone(),
+            telemetry: telemetry_rx,
+            state: state_rx,
+            home: Mutex::new(None),
+            stats: Mutex::new(LinkStats::default()),
+            mission_locks: Default::default(),
+            command_locks: Mutex::new(HashMap::new()),
+        });
+        let io = IoLoop {
+            shared: Arc::clone(&shared),
+            transport,
+            parser: FrameParser::new(),
+            encoder: FrameEncoder::new(),
+            monitor: LinkMonitor::new(config.heartbeat_timeout, config.default_system_id),
+            folder: TelemetryFolder::new(),
+            streams: StreamRequester::new(config.streams.clone(), config.stream_config),
+            tlog,
+            events: events_tx,
+            inbound,
+            telemetry: telemetry_tx,
+            state: state_tx,
+        };
+        tokio::spawn(io.run(out_rx));
+        Ok((
+            LinkHandle {
+                shared,
+                out: out_tx,
+            },
+            events_rx,
+        ))
+    }
+}
+
+struct IoLoop {
+    shared: Arc<Shared>,
+    transport: Transport,
+    parser: FrameParser,
+    encoder: FrameEncoder,
+    monitor: LinkMonitor,
+    folder: TelemetryFolder,
+    streams: StreamRequester,
+    tlog: Option<TlogWriter>,
+    events: mpsc::Sender<LinkEvent>,
+    inbound: broadcast::Sender<Inbound>,
+    telemetry: watch::Sender<Telemetry>,
+    state: watch::Sender<LinkState>,
+}
+
+impl IoLoop {
+    async fn run(mut self, mut out_rx: mpsc::Receiver<OutgoingBox>) {
+        let mut buf = vec![0u8; 64 * 1024];
+        let mut next_heartbeat = self.shared.now();
+        loop {
+            let now = self.shared.now();
+            let mut wake = next_heartbeat;
+            for t in [self.monitor.deadline(), self.streams.deadline()]
+                .into_iter()
+                .flatten()
+            {
+                wake = wake.min(t);
+            }
+            let wake_at = self.shared.instant(wake.max(now));
+            tokio::select! {
+                got = self.transport.recv(&mut buf) => self.on_received(got, &buf).await,
+                out = out_rx.recv() => match out {
+                    Some(OutgoingBox(Outgoing::Message(m))) => self.send(&m).await,
+                    Some(OutgoingBox(Outgoing::MissionReplaced)) => self.folder.on_mission_replaced(),
+                    Some(OutgoingBox(Outgoing::Shutdown)) | None => break,
+                },
+                _ = tokio::time::sleep_until(wake_at) => {
+                    let now = self.shared.now();
+                    if now >= next_heartbeat {
+                        self.send(&our_heartbeat()).await;
+                        next_heartbeat = now + self.shared.config.heartbeat_interval;
+                    }
+                    if let Some(LinkTransition::Lost) = self.monitor.tick(now) {
+                        tracing::warn!("autopilot heartbeat lost");
+                        self.streams.on_link_lost();
+                        self.state.send_modify(|s| s.up = false);
+                        self.emit(LinkEvent::Lost);
+                    }
+                    for cmd in self.streams.tick(now) {
+                        self.send_command(cmd).await;
+                    }
+                }
+            }
+        }
+        if let Some(tlog) = self.tlog.take()
+            && let Err(e) = tlog.close()
+        {
+            tracing::warn!("closing tlog: {e}");
+        }
+    }
+
+    fn stats(&self) -> std::sync::MutexGuard<'_, LinkStats> {
+        self.shared.stats.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn emit(&self, event: LinkEvent) {
+        if self.events.try_send(event).is_err() {
+            self.stats().events_dropped += 1;
+        }
+    }
+
+    fn log_frame(&mut self, frame: &[u8]) {
+        let Some(tlog) = &mut self.tlog else { return };
+        let ok = tlog.write_frame(unix_now_us(), frame).is_ok();
+        let mut stats = self.shared.stats.lock().unwrap_or_else(|p| p.into_inner());
+        if ok {
+            stats.tlog_frames += 1
+        } else {
+            stats.tlog_errors += 1
+        }
+    }
+
+    async fn send(&mut self, msg: &MavMessage) {
+        let sysid = self.monitor.our_system_id();
+        let bytes = self
+            .encoder
+            .encode(sysid, self.shared.config.component_id, msg)
+            .to_vec();
+        self.log_frame(&bytes);
+        let ok = self.transport.send(&bytes).await;
+        let mut stats = self.stats();
+        if ok {
+            stats.tx_frames += 1
+        } else {
+            stats.tx_failed += 1
+        }
+    }
+
+    async fn send_command(&mut self, cmd: crate::command::OutgoingCommand) {
+        let Some(v) = self.monitor.vehicle() else {
+            return;
+        };
+        self.send(&cmd.to_message(v.system_id, v.component_id, 0))
+            .await;
+    }
+
+    async fn on_received(&mut self, got: Received, buf: &[u8]) {
+        let (n, datagram) = match got {
+            Received::Bytes { n, datagram } => (n, datagram),
+            Received::Connected => {
+                self.stats().connects += 1;
+                return;
+            }
+            Received::Disconnected => {
+                self.stats().disconnects += 1;
+                return;
+            }
+        };
+        self.parser.push(&buf[..n]);
+        let mut messages = Vec::new();
+        let mut raws: Vec<Vec<u8>> = Vec::new();
+        while let Some(frame) = self.parser.next_frame() {
+            if self.tlog.is_some() {
+                raws.push(frame.raw.to_vec());
+            }
+            if let Ok(hm) = frame.result {
+                messages.push(hm);
+            }
+        }
+        if datagram {
+            self.parser.end_of_datagram();
+        }
+        for raw in raws {
+            self.log_frame(&raw);
+        }
+        self.stats().rx = self.parser.counters();
+        for (header, msg) in messages {
+            for cmd in self.on_message(header, msg) {
+                self.send_command(cmd).await;
+            }
+        }
+    }
+
+    /// Folds one message; returns stream requests to send.
+    fn on_message(
+        &mut self,
+        header: MavHeader,
+        msg: MavMessage,
+    ) -> Vec<crate::command::OutgoingCommand> {
+        let now = self.shared.now();
+        let mut requests = Vec::new();
+        if let MavMessage::HEARTBEAT(hb) = &msg
+            && let Some(LinkTransition::Up(v)) = self.monitor.on_heartbeat(&header, hb, now)
+        {
+            tracing::info!(
+                sysid = v.system_id,
+                "autopilot {:?} {:?} link up",
+                v.autopilot,
+                v.vehicle
+            );
+            self.folder.set_vehicle(Some(v));
+            self.state.send_replace(LinkState {
+                up: true,
+                vehicle: Some(v),
+            });
+            self.emit(LinkEvent::Up {
+                autopilot: v.autopilot,
+                vehicle: v.vehicle,
+                sysid: v.system_id,
+            });
+            requests = self.streams.on_link_up(now);
+        }
+        if let Some(v) = self.monitor.vehicle()
+            && header.system_id == u32::from(v.system_id)
+        {
+            self.streams.on_message(msg.message_id(), now);
+        }
+        let (changed, event) = self.folder.on_message(&header, &msg);
+        if changed {
+            self.telemetry.send_replace(self.folder.telemetry().clone());
+        }
+        if matches!(msg, MavMessage::HOME_POSITION(_)) {
+            *self.shared.home.lock().unwrap_or_else(|p| p.into_inner()) = self.folder.home();
+        }
+        if let Some(e) = event {
+            self.emit(e);
+        }
+        if self.inbound.receiver_count() > 0 {
+            let _ = self.inbound.send(Arc::new((header, msg)));
+        }
+        requests
+    }
+}
+
+/// A protocol state machine the handle can drive.
+trait Transaction {
+    type Output;
+    fn start(&mut self, now: MonoTime) -> MavMessage;
+    fn deadline(&self) -> MonoTime;
+    fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now: MonoTime,
+    ) -> Step<Self::Output>;
+    fn on_timeout(&mut self, now: MonoTime) -> Step<Self::Output>;
+}
+
+macro_rules! mission_transaction {
+    ($t:ty, $out:ty) => {
+        impl Transaction for $t {
+            type Output = $out;
+            fn start(&mut self, now: MonoTime) -> MavMessage {
+                <$t>::start(self, now)
+            }
+            fn deadline(&self) -> MonoTime {
+                <$t>::deadline(self)
+            }
+            fn on_message(
+                &mut self,
+                header: &MavHeader,
+                msg: &MavMessage,
+                now: MonoTime,
+            ) -> Step<$out> {
+                <$t>::on_message(self, header, msg, now)
+            }
+            fn on_timeout(&mut self, now: MonoTime) -> Step<$out> {
+                <$t>::on_timeout(self, now)
+            }
+        }
+    };
+}
+
+mission_transaction!(Upload, Result<(), MissionError>);
+mission_transaction!(
+    Download,
+    Result<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>, MissionError>
+);
+mission_transaction!(Clear, Result<(), MissionError>);
+
+impl Transaction for CommandTransaction {
+    type Output = CommandResult;
+    fn start(&mut self, now: MonoTime) -> MavMessage {
+        CommandTransaction::start(self, now)
+    }
+    fn deadline(&self) -> MonoTime {
+        CommandTransaction::deadline(self)
+    }
+    fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now: MonoTime,
+    ) -> Step<CommandResult> {
+        CommandTransaction::on_message(self, header, msg, now).map_or(Step::Wait, Step::Finish)
+    }
+    fn on_timeout(&mut self, now: MonoTime) -> Step<CommandResult> {
+        match CommandTransaction::on_timeout(self, now) {
+            TimeoutStep::Resend(m) => Step::Send(m),
+            TimeoutStep::Done(r) => Step::Finish(r),
+        }
+    }
+}
+
+/// The cloneable API the link actor wraps.
+#[derive(Clone, Debug)]
+pub struct LinkHandle {
+    shared: Arc<Shared>,
+    /// The receive loop stops when the last handle (and so this sender) is dropped.
+    out: mpsc::Sender<OutgoingBox>,
+}
+
+impl LinkHandle {
+    async fn send(&self, msg: MavMessage) -> bool {
+        self.out
+            .send(OutgoingBox(Outgoing::Message(Box::new(msg))))
+            .await
+            .is_ok()
+    }
+
+    /// Runs one transaction; `None` if the receive loop has stopped.
+    async fn run<T: Transaction>(&self, mut tx: T) -> Option<T::Output> {
+        let mut rx = self.shared.inbound.subscribe();
+        if !self.send(tx.start(self.shared.now())).await {
+            return None;
+        }
+        loop {
+            let deadline = self.shared.instant(tx.deadline());
+            let step = tokio::select! {
+                got = rx.recv() => match got {
+                    Ok(m) => tx.on_message(&m.0, &m.1, self.shared.now()),
+                    Err(broadcast::error::RecvError::Lagged(n)) => {
+                        tracing::warn!("protocol call lagged {n} messages behind");
+                        Step::Wait
+                    }
+                    Err(broadcast::error::RecvError::Closed) => return None,
+                },
+                _ = tokio::time::sleep_until(deadline) => tx.on_timeout(self.shared.now()),
+            };
+            match step {
+                Step::Wait => {}
+                Step::Send(m) => {
+                    if !self.send(m).await {
+                        return None;
+                    }
+                }
+                Step::SendAndFinish(m, out) => {
+                    self.send(m).await;
+                    return Some(out);
+                }
+                Step::Finish(out) => return Some(out),
+            }
+        }
+    }
+
+    fn vehicle(&self) -> Option<VehicleIdentity> {
+        self.shared.state.borrow().vehicle
+    }
+
+    fn command_context(&self, vehicle: VehicleIdentity) -> CommandContext {
+        let telemetry = self.shared.telemetry.borrow();
+        let home = *self.shared.home.lock().unwrap_or_else(|p| p.into_inner());
+        CommandContext {
+            vehicle,
+            home_amsl_m: home
+                .map(|h| h.alt_m)
+                .or_else(|| telemetry.position.map(|p| p.alt_amsl_m - p.alt_rel_m)),
+            position_deg: telemetry.position.map(|p| (p.lat_deg, p.lon_deg)),
+        }
+    }
+
+    async fn command_once(&self, cmd: VehicleCommand, vehicle: VehicleIdentity) -> CommandResult {
+        let out = match plan_command(cmd, &self.command_context(vehicle)) {
+            Ok(out) => out,
+            Err(reason) => return CommandResult::NotSent(reason),
+        };
+        let lock = {
+            let mut locks = self
+                .shared
+                .command_locks
+                .lock()
+                .unwrap_or_else(|p| p.into_inner());
+            Arc::clone(locks.entry(out.command() as u32).or_default())
+        };
+        let _guard = lock.lock().await;
+        let tx = CommandTransaction::new(
+            out,
+            vehicle.system_id,
+            vehicle.component_id,
+            self.shared.config.command,
+        );
+        self.run(tx)
+            .await
+            .unwrap_or(CommandResult::NotSent(NotSentReason::LinkClosed))
+    }
+
+    /// Sends one command and waits for its final ACK (with resends and, on
+    /// PX4, bounded retries of a mission start refused right after an upload).
+    pub async fn command(&self, cmd: VehicleCommand) -> CommandResult {
+        let Some(vehicle) = self.vehicle() else {
+            return CommandResult::NotSent(NotSentReason::NoVehicle);
+        };
+        let mut retries = 0;
+        loop {
+            let result = self.command_once(cmd, vehicle).await;
+            match retry_after_denial(
+                cmd,
+                vehicle.autopilot,
+                &result,
+                retries,
+                &self.shared.config.command,
+            ) {
+                Some(wait) => {
+                    tracing::info!("{cmd:?} refused ({result:?}); retrying in {wait:?}");
+                    tokio::time::sleep(wait).await;
+                    retries += 1;
+                }
+                None => return result,
+            }
+        }
+    }
+
+    /// MAV_CMD_DO_SET_MISSION_CURRENT for a plan index (home offset applied).
+    pub async fn set_current(&self, plan_index: u16) -> CommandResult {
+        self.command(VehicleCommand::SetCurrent { plan_index })
+            .await
+    }
+
+    async fn upload_list(
+        &self,
+        kind: MissionKind,
+        items: Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>,
+        vehicle: VehicleIdentity,
+    ) -> Result<(), MissionError> {
+        let cfg = self.shared.config.mission;
+        let _guard = self.shared.mission_locks[kind.index()].lock().await;
+        let mut last = Err(MissionError::TimedOut {
+            kind,
+            stage: crate::mission::MissionStage::Count,
+        });
+        for attempt in 0..cfg.upload_attempts.max(1) {
+            let up = Upload::new(
+                kind,
+                items.clone(),
+                vehicle.system_id,
+                vehicle.component_id,
+                cfg,
+            )?;
+            last = self.run(up).await.unwrap_or(Err(MissionError::LinkClosed));
+            let transient = matches!(
+                &last,
+                Err(MissionError::TimedOut { .. })
+                    | Err(MissionError::Nack {
+                        code: crate::mission::MissionAckError::OperationCancelled,
+                        ..
+                    })
+            );
+            if !transient {
+                break;
+            }
+            tracing::warn!("{kind:?} upload attempt {} failed: {last:?}", attempt + 1);
+        }
+        last
+    }
+
+    /// Uploads only the mission list (no verification). Never clears first, so it is safe in AUTO.
+    pub async fn upload_mission(&self, items: &[PlanItem]) -> Result<(), MissionError> {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        let home = *self.shared.home.lock().unwrap_or_else(|p| p.into_inner());
+        let wire = encode_mission(items, vehicle.autopilot, home);
+        let result = self.upload_list(MissionKind::Mission, wire, vehicle).await;
+        if result.is_ok() {
+            let _ = self.out.send(OutgoingBox(Outgoing::MissionReplaced)).await;
+        }
+        result
+    }
+
+    /// Uploads the mission, the fences (if any) and the rally points (if any),
+    /// then downloads the mission back and compares it item by item.
+    pub async fn upload_plan(&self, plan: &MissionPlan) -> UploadResult {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        self.upload_mission(&plan.items).await?;
+        let fence = encode_fences(&plan.fences);
+        let fence_items = fence.len();
+        if !fence.is_empty() {
+            self.upload_list(MissionKind::Fence, fence, vehicle).await?;
+        }
+        let rally = encode_rally(&plan.rally);
+        let rally_items = rally.len();
+        if !rally.is_empty() {
+            self.upload_list(MissionKind::Rally, rally, vehicle).await?;
+        }
+        self.verify_mission(&plan.items).await?;
+        Ok(UploadReport {
+            mission_items: plan.items.len(),
+            fence_items,
+            rally_items,
+            verified: true,
+        })
+    }
+
+    async fn verify_mission(&self, items: &[PlanItem]) -> UploadResult {
+        let back = self.download_mission().await?;
+        compare_plans(items, &back).map_err(UploadError::Mismatch)?;
+        Ok(UploadReport {
+            mission_items: items.len(),
+            fence_items: 0,
+            rally_items: 0,
+            verified: true,
+        })
+    }
+
+    /// The in-flight patch: upload the full replacement (no MISSION_CLEAR_ALL,
+    /// which ArduPilot refuses in AUTO), make `resume_at` current, verify.
+    pub async fn replace_mission_in_flight(
+        &self,
+        items: &[PlanItem],
+        resume_at: u16,
+    ) -> Result<UploadReport, PatchError> {
+        self.upload_mission(items)
+            .await
+            .map_err(|e| PatchError::Upload(UploadError::Transfer(e)))?;
+        match self.set_current(resume_at).await {
+            CommandResult::Accepted => {}
+            other => return Err(PatchError::SetCurrent(other)),
+        }
+        self.verify_mission(items).await.map_err(PatchError::Upload)
+    }
+
+    /// Downloads the mission as plan items (ArduPilot's home stripped).
+    pub async fn download_mission(&self) -> Result<Vec<PlanItem>, MissionError> {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        let wire = {
+            let _guard = self.shared.mission_locks[MissionKind::Mission.index()]
+                .lock()
+                .await;
+            let dl = Download::new(
+                MissionKind::Mission,
+                vehicle.system_id,
+                vehicle.component_id,
+                self.shared.config.mission,
+            );
+            self.run(dl)
+                .await
+                .unwrap_or(Err(MissionError::LinkClosed))?
+        };
+        decode_mission(&wire, vehicle.autopilot)
+    }
+
+    /// MISSION_CLEAR_ALL for one list. Not for use in flight: ArduPilot refuses it in AUTO.
+    pub async fn clear(&self, kind: MissionKind) -> Result<(), MissionError> {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        let _guard = self.shared.mission_locks[kind.index()].lock().await;
+        let clear = Clear::new(
+            kind,
+            vehicle.system_id,
+            vehicle.component_id,
+            self.shared.config.mission,
+        );
+        self.run(clear)
+            .await
+            .unwrap_or(Err(MissionError::LinkClosed))
+    }
+
+    pub fn telemetry(&self) -> watch::Receiver<Telemetry> {
+        self.shared.telemetry.clone()
+    }
+
+    pub fn link_state(&self) -> watch::Receiver<LinkState> {
+        self.shared.state.clone()
+    }
+
+    pub fn stats(&self) -> LinkStats {
+        *self.shared.stats.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Stops the receive loop (and closes the tlog with an fsync).
+    pub async fn shutdown(&self) {
+        let _ = self.out.send(OutgoingBox(Outgoing::Shutdown)).await;
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum PatchError {
+    #[error(transparent)]
+    Upload(UploadError),
+    #[error("setting the current item was not accepted: {0:?}")]
+    SetCurrent(CommandResult),
+}
