@@ -236,12 +236,38 @@ impl PreparedPolygon {
     }
 
     /// Distance from `p` to the nearest edge, in metres; infinite for an
-    /// empty polygon.
+    /// empty polygon. Bands are scanned outwards from `p`'s latitude until
+    /// the next band is farther away than the nearest edge found.
     pub(crate) fn distance_to_boundary_m(&self, p: Xy) -> f64 {
-        (0..self.edge_count()).fold(f64::INFINITY, |best, i| {
-            let (a, b) = self.edge(i);
-            best.min(point_segment_distance(p, a, b))
-        })
+        if self.edge_count() == 0 {
+            return f64::INFINITY;
+        }
+        let bands = self.band_count();
+        let start = self.band_of(p.y, bands);
+        let gap_to = |k: usize| {
+            let lo = self.min.y + k as f64 * self.band_height_m;
+            (lo - p.y).max(p.y - (lo + self.band_height_m)).max(0.0)
+        };
+        let mut best = f64::INFINITY;
+        for step in 0..bands {
+            let below = start.checked_sub(step);
+            let above = Some(start + step).filter(|&k| k < bands && step > 0);
+            let nearest_gap = below
+                .into_iter()
+                .chain(above)
+                .map(gap_to)
+                .fold(f64::INFINITY, f64::min);
+            if step > 0 && nearest_gap > best {
+                break;
+            }
+            for k in below.into_iter().chain(above) {
+                for &i in self.band(k) {
+                    let (a, b) = self.edge(i as usize);
+                    best = best.min(point_segment_distance(p, a, b));
+                }
+            }
+        }
+        best
     }
 
     /// Whether any two non-adjacent edges meet: the polygon is not simple.
@@ -415,6 +441,34 @@ mod tests {
         ]);
         assert!(notched.contains_segment(Xy::new(10.0, 50.0), Xy::new(90.0, 50.0)));
         assert!(!notched.contains_segment(Xy::new(10.0, 40.0), Xy::new(90.0, 40.0)));
+    }
+
+    #[test]
+    fn banded_distance_matches_a_full_scan() {
+        let n = 2000;
+        let ring: Vec<Xy> = (0..n)
+            .map(|i| {
+                let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                let r = 1000.0 + 40.0 * ((i * 7919) % 13) as f64 / 13.0;
+                Xy::new(r * a.cos(), r * a.sin())
+            })
+            .collect();
+        let polygon = PreparedPolygon::new(&ring);
+        for p in [
+            Xy::new(0.0, 0.0),
+            Xy::new(990.0, 10.0),
+            Xy::new(-3000.0, 2500.0),
+            Xy::new(10.0, -1100.0),
+            Xy::new(0.0, 5000.0),
+        ] {
+            let full = (0..polygon.edge_count())
+                .map(|i| {
+                    let (a, b) = polygon.edge(i);
+                    point_segment_distance(p, a, b)
+                })
+                .fold(f64::INFINITY, f64::min);
+            assert_eq!(polygon.distance_to_boundary_m(p), full, "{p:?}");
+        }
     }
 
     #[test]
