@@ -7,6 +7,7 @@
 //! Module map:
 //! - [`geo`]: flat-earth degrees ↔ metres, point-in-polygon.
 //! - [`physics`]: multirotor and fixed-wing kinematics, stepped with `dt`.
+//! - [`ekf`]: the estimator stage model behind EKF_STATUS_REPORT and the AHRS health bit.
 //! - [`mode`]: flight modes and their `custom_mode` / `base_mode` encoding.
 //! - [`mission`]: the mission/fence/rally item protocol server.
 //! - [`streams`]: telemetry stream scheduler (SET_MESSAGE_INTERVAL).
@@ -23,6 +24,7 @@
 #![allow(deprecated)]
 
 pub mod config;
+pub mod ekf;
 pub mod faults;
 pub mod geo;
 pub mod mission;

@@ -13,6 +13,7 @@ use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::*;
 
 use crate::config::{Profile, Readiness, SimConfig};
+use crate::ekf;
 use crate::geo::{self, GeoPoint, deg_to_e7, dist_m, point_in_polygon, to_global_deg, to_local_m};
 use crate::mission::{self, Ctx, Flavor, Item, ListKind, MissionEvent, MissionServer};
 use crate::mode::FlightMode;
@@ -363,6 +364,27 @@ impl Sim {
     fn gps_ok(&self) -> bool {
         let t = self.time_s();
         !self.scenario.gps_loss.iter().any(|w| w.contains(t))
+    }
+
+    /// How long the current scenario GPS outage has lasted, if GPS is out now.
+    fn gps_lost_for_s(&self) -> Option<f64> {
+        let t = self.time_s();
+        self.scenario
+            .gps_loss
+            .iter()
+            .filter(|w| w.contains(t))
+            .map(|w| t - w.start.as_secs_f64())
+            .reduce(f64::max)
+    }
+
+    /// The estimator's state as EKF_STATUS_REPORT shows it.
+    pub fn ekf_report(&self) -> ekf::EkfReport {
+        ekf::report(&ekf::EkfInputs {
+            time_s: self.time_s(),
+            readiness: self.readiness,
+            gps_lost_for_s: self.gps_lost_for_s(),
+            airspeed_aiding: self.profile == Profile::ArduPlane && !self.kin.on_ground,
+        })
     }
 
     fn home_local(&self) -> (f64, f64) {
@@ -931,7 +953,7 @@ impl Sim {
                 }
             }
             MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
-                if streams::STREAMABLE.contains(&(c.p[0] as u32)) {
+                if self.streams.can_send(c.p[0] as u32) {
                     MAV_RESULT_ACCEPTED
                 } else {
                     MAV_RESULT_FAILED
@@ -939,7 +961,7 @@ impl Sim {
             }
             MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let id = c.p[0] as u32;
-                if streams::STREAMABLE.contains(&id) || id == streams::ID_AUTOPILOT_VERSION {
+                if self.streams.can_send(id) || id == streams::ID_AUTOPILOT_VERSION {
                     MAV_RESULT_ACCEPTED
                 } else {
                     MAV_RESULT_FAILED
@@ -2237,7 +2259,8 @@ impl Sim {
         if !self.gps_ok() {
             health.remove(S::MAV_SYS_STATUS_SENSOR_GPS);
         }
-        if !self.prearm_ready() {
+        // AHRS health is the EKF's own health (`AP_AHRS::healthy`), which GPS loss does not touch.
+        if self.ekf_report().stage == ekf::EkfStage::Uninitialised {
             health.remove(S::MAV_SYS_STATUS_AHRS);
         }
         let prearm_ok = self.armed
@@ -2425,6 +2448,21 @@ impl Sim {
                         LandedState::InAir => MavLandedState::MAV_LANDED_STATE_IN_AIR,
                         LandedState::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
                     },
+                })
+            }
+            streams::ID_EKF_STATUS_REPORT => {
+                if !self.is_ap() {
+                    return None;
+                }
+                let r = self.ekf_report();
+                MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
+                    velocity_variance: r.velocity_variance,
+                    pos_horiz_variance: r.pos_horiz_variance,
+                    pos_vert_variance: r.pos_vert_variance,
+                    compass_variance: r.compass_variance,
+                    terrain_alt_variance: 0.0,
+                    flags: r.flags,
+                    airspeed_variance: r.airspeed_variance,
                 })
             }
             streams::ID_AUTOPILOT_VERSION => {

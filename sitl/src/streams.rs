@@ -17,11 +17,13 @@ pub const ID_MISSION_CURRENT: u32 = 42;
 pub const ID_VFR_HUD: u32 = 74;
 pub const ID_AUTOPILOT_VERSION: u32 = 148;
 pub const ID_BATTERY_STATUS: u32 = 147;
+pub const ID_EKF_STATUS_REPORT: u32 = 193;
 pub const ID_HOME_POSITION: u32 = 242;
 pub const ID_EXTENDED_SYS_STATE: u32 = 245;
 
 /// Message ids the vehicle can stream (SET_MESSAGE_INTERVAL) or send once (REQUEST_MESSAGE).
-pub const STREAMABLE: [u32; 11] = [
+/// EKF_STATUS_REPORT is ArduPilot-only; the sim refuses it on PX4 (see [`Streams::set_interval`]).
+pub const STREAMABLE: [u32; 12] = [
     ID_HEARTBEAT,
     ID_SYS_STATUS,
     ID_SYSTEM_TIME,
@@ -33,6 +35,7 @@ pub const STREAMABLE: [u32; 11] = [
     ID_BATTERY_STATUS,
     ID_HOME_POSITION,
     ID_EXTENDED_SYS_STATE,
+    ID_EKF_STATUS_REPORT,
 ];
 
 #[derive(Debug, Clone, Copy)]
@@ -43,6 +46,7 @@ struct Entry {
 
 #[derive(Debug, Clone)]
 pub struct Streams {
+    profile: Profile,
     defaults: BTreeMap<u32, u64>,
     active: BTreeMap<u32, Entry>,
 }
@@ -63,6 +67,7 @@ impl Streams {
                     ID_MISSION_CURRENT,
                     ID_VFR_HUD,
                     ID_BATTERY_STATUS,
+                    ID_EKF_STATUS_REPORT,
                 ] {
                     defaults.insert(id, 1000);
                 }
@@ -96,13 +101,17 @@ impl Streams {
                 )
             })
             .collect();
-        Streams { defaults, active }
+        Streams {
+            profile,
+            defaults,
+            active,
+        }
     }
 
     /// Applies MAV_CMD_SET_MESSAGE_INTERVAL semantics: `interval_us` -1 stops,
     /// 0 restores the default, >0 sets. Returns false for an id that cannot stream.
     pub fn set_interval(&mut self, id: u32, interval_us: f32, now_ms: u64) -> bool {
-        if !STREAMABLE.contains(&id) {
+        if !self.can_send(id) {
             return false;
         }
         if interval_us < 0.0 {
@@ -133,6 +142,11 @@ impl Streams {
             );
         }
         true
+    }
+
+    /// Whether this firmware can stream or send `id` at all.
+    pub fn can_send(&self, id: u32) -> bool {
+        STREAMABLE.contains(&id) && (id != ID_EKF_STATUS_REPORT || self.profile.is_ardupilot())
     }
 
     /// The interval in µs currently in force for `id` (-1 if not streamed) — MESSAGE_INTERVAL.
