@@ -1,1 +1,21 @@
-//! (to be written)
+//! Ractor actors: the thin shells around the flight core and the MAVLink
+//! link.
+//!
+//! No flight rule lives here. Each actor turns the messages it receives into
+//! `mxd_core` events, steps the pure machine, and turns the commands that
+//! come back into messages for other actors. That keeps every decision
+//! replayable in `mxd-core`'s tests, and leaves the actors with only the
+//! plumbing: timers, tasks for slow I/O, and who talks to whom.
+//!
+//! - [`executor`]: owns the `mxd_core::executor::Executor` state machine.
+//! - [`link`]: owns the `mxd_link` connection to the flight controller.
+//! - [`services`]: what the executor needs from the rest of the daemon
+//!   (BIT facts, post-flight sync), as a trait the shell implements.
+//! - [`flight`]: starts the link and executor under one supervisor.
+//! - [`clock`]: the shell's monotonic clock, the only place `now` is read.
+
+pub mod clock;
+pub mod executor;
+pub mod flight;
+pub mod link;
+pub mod services;

@@ -98,7 +98,15 @@ pub struct SimConfig {
     /// Boot position = EKF origin = initial home.
     pub home: GeoPoint,
     pub scenario: Scenario,
+    /// GPS (SYSTEM_TIME) wall-clock time at boot, in µs since the Unix epoch.
+    /// Fixed by default so a seed reproduces a flight byte for byte; the
+    /// network shell's callers set it to the host clock, as ArduPilot SITL
+    /// does, when the companion's wall-clock check should pass.
+    pub boot_unix_us: u64,
 }
+
+/// 2026-01-01T00:00:00Z.
+pub const DEFAULT_BOOT_UNIX_US: u64 = 1_767_225_600_000_000;
 
 impl SimConfig {
     /// Defaults: ArduPilot timing, real time, seed 1, CMAC home, no faults.
@@ -110,6 +118,7 @@ impl SimConfig {
             seed: 1,
             home: GeoPoint::CMAC,
             scenario: Scenario::default(),
+            boot_unix_us: DEFAULT_BOOT_UNIX_US,
         }
     }
 

@@ -25,8 +25,6 @@ use crate::streams::{self, Streams};
 /// Fixed physics step: 50 Hz in sim time.
 pub const STEP_MS: u64 = 20;
 const STEP_S: f64 = STEP_MS as f64 / 1000.0;
-/// SYSTEM_TIME's wall clock at boot (2026-01-01T00:00:00Z), fixed for determinism.
-const BOOT_UNIX_US: u64 = 1_767_225_600_000_000;
 const FORCE_DISARM_MAGIC: f32 = 21196.0;
 const PLANE_INIT_MS: u64 = 2000;
 
@@ -140,6 +138,7 @@ struct Push {
 /// One simulated vehicle.
 #[derive(Debug)]
 pub struct Sim {
+    boot_unix_us: u64,
     profile: Profile,
     readiness: Readiness,
     origin: GeoPoint,
@@ -238,6 +237,7 @@ impl Sim {
         let mut sim = Sim {
             profile: cfg.profile,
             readiness: cfg.readiness(),
+            boot_unix_us: cfg.boot_unix_us,
             origin: cfg.home,
             home: cfg.home,
             scenario: sc.clone(),
@@ -2320,7 +2320,7 @@ impl Sim {
                 })
             }
             streams::ID_SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: BOOT_UNIX_US + self.now_ms * 1000,
+                time_unix_usec: self.boot_unix_us + self.now_ms * 1000,
                 time_boot_ms,
             }),
             streams::ID_GPS_RAW_INT => {

@@ -117,6 +117,20 @@ pub struct LinkState {
     pub vehicle: Option<VehicleIdentity>,
 }
 
+impl LinkConfig {
+    /// Sets the rate asked for GLOBAL_POSITION_INT, the stream the geofence
+    /// check runs on, leaving the other streams as they are.
+    pub fn with_position_rate_hz(mut self, rate_hz: f64) -> LinkConfig {
+        use mavlink::MessageData;
+        for stream in &mut self.streams {
+            if stream.message_id == mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA::ID {
+                stream.rate_hz = rate_hz;
+            }
+        }
+        self
+    }
+}
+
 /// What a successful `upload_plan` put on the vehicle.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub struct UploadReport {

@@ -1,0 +1,171 @@
+//! The executor actor: the flight state machine as an actor.
+//!
+//! Each message becomes one `Executor::step(now, event)`; each command that
+//! comes back goes where it belongs: autopilot commands and uploads to the
+//! link actor, BIT and post-flight requests to the daemon's services (in a
+//! task, answered later by message), and every command, notifications
+//! included, to the notice channel the daemon logs and reports from. The
+//! 10 Hz tick is a ractor interval timer, never a sleep in a handler.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState};
+use mxd_core::telemetry::Telemetry;
+use mxd_core::time::MonoTime;
+use ractor::concurrency::JoinHandle;
+use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+use tokio::sync::mpsc;
+
+use crate::clock::ShellClock;
+use crate::link::LinkMsg;
+use crate::services::FlightServices;
+
+/// Messages the executor actor accepts.
+#[derive(Debug)]
+pub enum ExecutorMsg {
+    /// Anything that happened: from the link, the operator, the services.
+    Event(Event),
+    Metrics(RpcReplyPort<ExecutorMetrics>),
+    State(RpcReplyPort<FlightState>),
+}
+
+/// One command the executor produced, with when.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FlightNotice {
+    pub at: MonoTime,
+    pub command: Command,
+}
+
+pub struct ExecutorArgs {
+    pub executor: Executor,
+    pub link: ActorRef<LinkMsg>,
+    pub services: Arc<dyn FlightServices>,
+    pub notices: mpsc::UnboundedSender<FlightNotice>,
+    pub clock: ShellClock,
+    /// How often `Event::Tick` is fed in.
+    pub tick: Duration,
+}
+
+impl std::fmt::Debug for ExecutorArgs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ExecutorArgs")
+            .field("tick", &self.tick)
+            .finish_non_exhaustive()
+    }
+}
+
+#[derive(Debug)]
+pub struct ExecutorActor;
+
+pub struct ExecutorState {
+    executor: Executor,
+    link: ActorRef<LinkMsg>,
+    services: Arc<dyn FlightServices>,
+    notices: mpsc::UnboundedSender<FlightNotice>,
+    clock: ShellClock,
+    latest_telemetry: Telemetry,
+    ticker: JoinHandle<()>,
+}
+
+impl std::fmt::Debug for ExecutorState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ExecutorState")
+            .field("state", &self.executor.state())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Actor for ExecutorActor {
+    type Msg = ExecutorMsg;
+    type State = ExecutorState;
+    type Arguments = ExecutorArgs;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<ExecutorMsg>,
+        args: ExecutorArgs,
+    ) -> Result<ExecutorState, ActorProcessingErr> {
+        let ticker = myself.send_interval(args.tick, || ExecutorMsg::Event(Event::Tick));
+        Ok(ExecutorState {
+            executor: args.executor,
+            link: args.link,
+            services: args.services,
+            notices: args.notices,
+            clock: args.clock,
+            latest_telemetry: Telemetry::default(),
+            ticker,
+        })
+    }
+
+    async fn post_stop(
+        &self,
+        _myself: ActorRef<ExecutorMsg>,
+        state: &mut ExecutorState,
+    ) -> Result<(), ActorProcessingErr> {
+        state.ticker.abort();
+        Ok(())
+    }
+
+    async fn handle(
+        &self,
+        myself: ActorRef<ExecutorMsg>,
+        msg: ExecutorMsg,
+        state: &mut ExecutorState,
+    ) -> Result<(), ActorProcessingErr> {
+        match msg {
+            ExecutorMsg::Metrics(reply) => {
+                let _ = reply.send(state.executor.metrics());
+            }
+            ExecutorMsg::State(reply) => {
+                let _ = reply.send(state.executor.state());
+            }
+            ExecutorMsg::Event(event) => {
+                if let Event::Telemetry(t) = &event {
+                    state.latest_telemetry = (**t).clone();
+                }
+                let now = state.clock.now();
+                let commands = state.executor.step(now, event);
+                for command in commands {
+                    state.dispatch(&myself, now, command);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl ExecutorState {
+    fn dispatch(&self, myself: &ActorRef<ExecutorMsg>, at: MonoTime, command: Command) {
+        let _ = self.notices.send(FlightNotice {
+            at,
+            command: command.clone(),
+        });
+        match command {
+            Command::UploadMission(plan) => {
+                let _ = self.link.cast(LinkMsg::Upload(plan));
+            }
+            Command::RequestBitEnvironment => {
+                let services = Arc::clone(&self.services);
+                let telemetry = self.latest_telemetry.clone();
+                let myself = myself.clone();
+                tokio::spawn(async move {
+                    let env = services.bit_environment(telemetry).await;
+                    let _ = myself.cast(ExecutorMsg::Event(Event::BitEnvironment(Box::new(env))));
+                });
+            }
+            Command::PushMapObjects { mission_id } => {
+                let services = Arc::clone(&self.services);
+                let myself = myself.clone();
+                tokio::spawn(async move {
+                    let outcome = services.push_map_objects(mission_id).await;
+                    let _ = myself.cast(ExecutorMsg::Event(Event::PostFlightSync(outcome)));
+                });
+            }
+            other if other.kind().is_some() => {
+                let _ = self.link.cast(LinkMsg::Command(other));
+            }
+            _ => {}
+        }
+    }
+}

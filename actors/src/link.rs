@@ -1,0 +1,384 @@
+//! The link actor: the flight-controller connection as an actor.
+//!
+//! It owns an `mxd_link` connection and does three things: forwards what the
+//! vehicle says (link up/lost, telemetry snapshots, waypoint reached) to its
+//! subscribers as executor events; runs the executor's autopilot commands
+//! and uploads, each in its own task so a slow mission transfer never holds
+//! up telemetry; and answers every one of them with a typed outcome. The
+//! translation between the executor's intents and `mxd_link`'s calls is the
+//! only logic here.
+
+use std::sync::Arc;
+
+use mxd_core::executor::{Command, CommandOutcome, Event, MissionRejection, UploadOutcome};
+use mxd_core::mission::MissionPlan;
+use mxd_core::telemetry::Telemetry;
+use mxd_link::{
+    CommandResult, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
+    MissionAckError, MissionError, MissionKind, UploadError, UploadResult, VehicleCommand,
+};
+use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+use tokio::sync::mpsc;
+use tokio::task::JoinHandle;
+
+use crate::executor::ExecutorMsg;
+
+/// Messages the link actor accepts.
+#[derive(Debug)]
+pub enum LinkMsg {
+    /// Send this subscriber every vehicle event and telemetry snapshot, and
+    /// the outcome of every command and upload.
+    Subscribe(ActorRef<ExecutorMsg>),
+    /// An autopilot-facing executor command (one with a `CommandKind`).
+    Command(Command),
+    /// Upload mission, fence and rally, then read the mission back.
+    Upload(Arc<MissionPlan>),
+    /// Also send every raw link event (including STATUSTEXT) here, for
+    /// progress displays and flight records.
+    Observe(mpsc::UnboundedSender<LinkEvent>),
+    /// The underlying handle, for callers that watch telemetry or stats.
+    Handle(RpcReplyPort<LinkHandle>),
+    /// From the actor's own forwarding task.
+    Inbound(Inbound),
+}
+
+/// What the forwarding task hands to the actor.
+#[derive(Debug)]
+pub enum Inbound {
+    Vehicle(LinkEvent),
+    Telemetry(Box<Telemetry>),
+    /// The link's event channel closed: the receive loop has stopped.
+    Closed,
+}
+
+/// How to open the connection.
+#[derive(Clone, Debug)]
+pub struct LinkArgs {
+    pub spec: ConnectionSpec,
+    pub config: LinkConfig,
+}
+
+#[derive(Debug)]
+pub struct LinkActor;
+
+#[derive(Debug)]
+pub struct LinkState {
+    handle: LinkHandle,
+    subscribers: Vec<ActorRef<ExecutorMsg>>,
+    observers: Vec<mpsc::UnboundedSender<LinkEvent>>,
+    /// What the vehicle said before anyone subscribed (the first HEARTBEAT
+    /// can beat the executor's subscription), delivered on `Subscribe`.
+    early: Vec<Event>,
+    forwarder: JoinHandle<()>,
+}
+
+/// Early events kept at most; telemetry snapshots supersede each other, so
+/// only link and waypoint events really need the room.
+const EARLY_EVENTS_MAX: usize = 256;
+
+impl Actor for LinkActor {
+    type Msg = LinkMsg;
+    type State = LinkState;
+    type Arguments = LinkArgs;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<LinkMsg>,
+        args: LinkArgs,
+    ) -> Result<LinkState, ActorProcessingErr> {
+        let (handle, events) = Link::connect(&args.spec, args.config).await?;
+        let forwarder = tokio::spawn(forward(handle.clone(), events, myself));
+        Ok(LinkState {
+            handle,
+            subscribers: Vec::new(),
+            observers: Vec::new(),
+            early: Vec::new(),
+            forwarder,
+        })
+    }
+
+    async fn post_stop(
+        &self,
+        _myself: ActorRef<LinkMsg>,
+        state: &mut LinkState,
+    ) -> Result<(), ActorProcessingErr> {
+        state.forwarder.abort();
+        state.handle.shutdown().await;
+        Ok(())
+    }
+
+    async fn handle(
+        &self,
+        _myself: ActorRef<LinkMsg>,
+        msg: LinkMsg,
+        state: &mut LinkState,
+    ) -> Result<(), ActorProcessingErr> {
+        match msg {
+            LinkMsg::Subscribe(subscriber) => {
+                for event in state.early.drain(..) {
+                    let _ = subscriber.cast(ExecutorMsg::Event(event));
+                }
+                state.subscribers.push(subscriber);
+            }
+            LinkMsg::Observe(observer) => state.observers.push(observer),
+            LinkMsg::Handle(reply) => {
+                let _ = reply.send(state.handle.clone());
+            }
+            LinkMsg::Inbound(Inbound::Closed) => {
+                return Err("the MAVLink receive loop stopped".into());
+            }
+            LinkMsg::Inbound(inbound) => {
+                if let Inbound::Vehicle(event) = &inbound {
+                    state.observers.retain(|o| o.send(event.clone()).is_ok());
+                }
+                if let Some(event) = vehicle_event(inbound) {
+                    state.publish(event);
+                }
+            }
+            LinkMsg::Command(command) => {
+                let Some(kind) = command.kind() else {
+                    tracing::warn!(?command, "not an autopilot command; ignored");
+                    return Ok(());
+                };
+                let handle = state.handle.clone();
+                let subscribers = state.subscribers.clone();
+                tokio::spawn(async move {
+                    let outcome = run_command(&handle, &command).await;
+                    publish_to(
+                        &subscribers,
+                        Event::CommandFinished {
+                            command: kind,
+                            outcome,
+                        },
+                    );
+                });
+            }
+            LinkMsg::Upload(plan) => {
+                let handle = state.handle.clone();
+                let subscribers = state.subscribers.clone();
+                tokio::spawn(async move {
+                    let outcome = upload_outcome(handle.upload_plan(&plan).await);
+                    publish_to(&subscribers, Event::MissionUploadFinished { outcome });
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl LinkState {
+    fn publish(&mut self, event: Event) {
+        if !self.subscribers.is_empty() {
+            publish_to(&self.subscribers, event);
+            return;
+        }
+        if matches!(event, Event::Telemetry(_)) {
+            self.early.retain(|e| !matches!(e, Event::Telemetry(_)));
+        }
+        if self.early.len() < EARLY_EVENTS_MAX {
+            self.early.push(event);
+        }
+    }
+}
+
+fn publish_to(subscribers: &[ActorRef<ExecutorMsg>], event: Event) {
+    for subscriber in subscribers {
+        let _ = subscriber.cast(ExecutorMsg::Event(event.clone()));
+    }
+}
+
+/// Reads the link's events and telemetry and hands them to the actor, so
+/// the actor's mailbox is the one ordered stream of what the vehicle said.
+async fn forward(handle: LinkHandle, mut events: LinkEvents, myself: ActorRef<LinkMsg>) {
+    let mut telemetry = handle.telemetry();
+    loop {
+        let inbound = tokio::select! {
+            event = events.recv() => match event {
+                Some(event) => Inbound::Vehicle(event),
+                None => Inbound::Closed,
+            },
+            changed = telemetry.changed() => match changed {
+                Ok(()) => Inbound::Telemetry(Box::new(telemetry.borrow_and_update().clone())),
+                Err(_) => Inbound::Closed,
+            },
+        };
+        let closed = matches!(inbound, Inbound::Closed);
+        if myself.cast(LinkMsg::Inbound(inbound)).is_err() || closed {
+            return;
+        }
+    }
+}
+
+fn vehicle_event(inbound: Inbound) -> Option<Event> {
+    match inbound {
+        Inbound::Telemetry(t) => Some(Event::Telemetry(t)),
+        Inbound::Vehicle(LinkEvent::Up { autopilot, .. }) => {
+            Some(Event::AutopilotLinkUp { autopilot })
+        }
+        Inbound::Vehicle(LinkEvent::Lost) => Some(Event::AutopilotLinkLost),
+        Inbound::Vehicle(LinkEvent::WaypointReached { plan_index }) => {
+            Some(Event::WaypointReached { plan_index })
+        }
+        Inbound::Vehicle(LinkEvent::StatusText { severity, text }) => {
+            tracing::info!(target: "autopilot", ?severity, "{text}");
+            None
+        }
+        Inbound::Closed => None,
+    }
+}
+
+/// The executor's intent as the link's command, where it is one.
+pub fn vehicle_command(command: &Command) -> Option<VehicleCommand> {
+    Some(match *command {
+        Command::Arm => VehicleCommand::Arm,
+        Command::SetMode(mode) => VehicleCommand::SetMode(mode),
+        Command::Takeoff { alt_m } => VehicleCommand::Takeoff { alt_m },
+        Command::ChangeSpeed { speed_m_s } => VehicleCommand::ChangeSpeed { speed_m_s },
+        Command::ChangeAltitude { alt_m } => VehicleCommand::ChangeAltitude { alt_m },
+        Command::SetCurrent { plan_index } => VehicleCommand::SetCurrent { plan_index },
+        Command::StartLanding => VehicleCommand::StartLanding,
+        Command::ReturnToLaunch => VehicleCommand::ReturnToLaunch,
+        Command::Land => VehicleCommand::Land,
+        _ => return None,
+    })
+}
+
+async fn run_command(handle: &LinkHandle, command: &Command) -> CommandOutcome {
+    if let Command::ClearMission = command {
+        return match handle.clear(MissionKind::Mission).await {
+            Ok(()) => CommandOutcome::Accepted,
+            Err(MissionError::Nack { code, .. }) => CommandOutcome::Denied {
+                reason: Some(format!("MISSION_ACK {code:?}")),
+            },
+            Err(MissionError::TimedOut { .. }) => CommandOutcome::TimedOut,
+            Err(other) => CommandOutcome::Failed {
+                reason: other.to_string(),
+            },
+        };
+    }
+    match vehicle_command(command) {
+        Some(cmd) => command_outcome(handle.command(cmd).await),
+        None => CommandOutcome::Failed {
+            reason: format!("{command:?} is not an autopilot command"),
+        },
+    }
+}
+
+fn command_outcome(result: CommandResult) -> CommandOutcome {
+    match result {
+        CommandResult::Accepted => CommandOutcome::Accepted,
+        CommandResult::Denied {
+            result,
+            status_text,
+        } => CommandOutcome::Denied {
+            reason: Some(match status_text {
+                Some(text) => format!("{result:?}: {text}"),
+                None => format!("{result:?}"),
+            }),
+        },
+        CommandResult::TimedOut => CommandOutcome::TimedOut,
+        CommandResult::NotSent(reason) => CommandOutcome::Failed {
+            reason: reason.to_string(),
+        },
+    }
+}
+
+fn upload_outcome(result: UploadResult) -> UploadOutcome {
+    let error = match result {
+        Ok(_) => return UploadOutcome::Verified,
+        Err(error) => error,
+    };
+    let reason = match error {
+        UploadError::Mismatch(_) => MissionRejection::VerifyMismatch,
+        UploadError::Transfer(MissionError::Nack { code, .. }) => rejection(code),
+        UploadError::Transfer(MissionError::TooManyItems { .. }) => MissionRejection::NoSpace,
+        UploadError::Transfer(MissionError::Decode { .. }) => MissionRejection::VerifyMismatch,
+        UploadError::Transfer(
+            MissionError::TimedOut { .. } | MissionError::NoVehicle | MissionError::LinkClosed,
+        ) => return UploadOutcome::TimedOut,
+    };
+    UploadOutcome::Rejected { reason }
+}
+
+fn rejection(code: MissionAckError) -> MissionRejection {
+    match code {
+        MissionAckError::Error => MissionRejection::Error,
+        MissionAckError::UnsupportedFrame => MissionRejection::UnsupportedFrame,
+        MissionAckError::Unsupported => MissionRejection::Unsupported,
+        MissionAckError::NoSpace => MissionRejection::NoSpace,
+        MissionAckError::InvalidSequence => MissionRejection::InvalidSequence,
+        MissionAckError::Denied => MissionRejection::Denied,
+        MissionAckError::OperationCancelled => MissionRejection::Cancelled,
+        MissionAckError::Invalid => MissionRejection::Other(5),
+        MissionAckError::InvalidParam { param } => MissionRejection::Other(5 + param),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_autopilot_command_maps_to_a_link_command() {
+        let commands = [
+            Command::Arm,
+            Command::SetMode(mxd_core::telemetry::FlightMode::Auto),
+            Command::Takeoff { alt_m: 20.0 },
+            Command::ChangeSpeed { speed_m_s: 5.0 },
+            Command::ChangeAltitude { alt_m: 30.0 },
+            Command::SetCurrent { plan_index: 2 },
+            Command::StartLanding,
+            Command::ReturnToLaunch,
+            Command::Land,
+        ];
+        for command in commands {
+            assert!(command.kind().is_some());
+            assert!(
+                vehicle_command(&command).is_some(),
+                "{command:?} has no link command"
+            );
+        }
+        assert_eq!(vehicle_command(&Command::RequestBitEnvironment), None);
+    }
+
+    #[test]
+    fn nacks_keep_their_meaning() {
+        let nack = |code| {
+            upload_outcome(Err(UploadError::Transfer(MissionError::Nack {
+                kind: MissionKind::Mission,
+                code,
+            })))
+        };
+        assert_eq!(
+            nack(MissionAckError::NoSpace),
+            UploadOutcome::Rejected {
+                reason: MissionRejection::NoSpace
+            }
+        );
+        assert_eq!(
+            nack(MissionAckError::OperationCancelled),
+            UploadOutcome::Rejected {
+                reason: MissionRejection::Cancelled
+            }
+        );
+        assert_eq!(
+            upload_outcome(Err(UploadError::Transfer(MissionError::NoVehicle))),
+            UploadOutcome::TimedOut
+        );
+    }
+
+    #[test]
+    fn denial_reason_carries_the_autopilot_text() {
+        let outcome = command_outcome(CommandResult::Denied {
+            result: mxd_link::CommandDenial::Failed,
+            status_text: Some("Arm: Need Position Estimate".into()),
+        });
+        let CommandOutcome::Denied {
+            reason: Some(reason),
+        } = outcome
+        else {
+            panic!("{outcome:?}")
+        };
+        assert!(reason.contains("Need Position Estimate"), "{reason}");
+    }
+}

@@ -1,0 +1,61 @@
+//! Loading the configuration file and the mission it names.
+//!
+//! The core parses text; this module reads the files, resolves the mission
+//! path against the configuration's folder, and picks the mission format by
+//! extension (`.plan` is QGroundControl, anything else the project's JSON).
+//! Errors carry the file name so an operator knows which file to fix.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use mxd_core::config::Config;
+use mxd_core::mission::{Mission, import_plan, parse_json};
+
+/// A configuration together with the mission it names.
+#[derive(Clone, Debug)]
+pub struct Loaded {
+    pub config: Config,
+    pub config_path: PathBuf,
+    pub mission: Mission,
+    pub mission_path: PathBuf,
+}
+
+/// Reads and validates `config_path`, then the mission (or `mission_override`).
+pub fn load(config_path: &Path, mission_override: Option<&Path>) -> Result<Loaded> {
+    let text = std::fs::read_to_string(config_path)
+        .with_context(|| format!("reading configuration {}", config_path.display()))?;
+    let config =
+        Config::from_toml_str(&text).with_context(|| format!("in {}", config_path.display()))?;
+    let base = config_path.parent().unwrap_or(Path::new("."));
+    let mission_path = match mission_override {
+        Some(path) => path.to_path_buf(),
+        None => base.join(&config.mission.path),
+    };
+    let mission = load_mission(&mission_path, &config)?;
+    Ok(Loaded {
+        config,
+        config_path: config_path.to_path_buf(),
+        mission,
+        mission_path,
+    })
+}
+
+/// Reads one mission file in either format and validates it.
+pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading mission {}", path.display()))?;
+    let limits = &config.executor.mission_limits;
+    let parsed = if path.extension().is_some_and(|e| e == "plan") {
+        let id = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("qgc-plan");
+        import_plan(&text, id, limits)
+    } else {
+        parse_json(&text, limits)
+    };
+    match parsed {
+        Ok(mission) => Ok(mission),
+        Err(errors) => bail!("mission {} is not valid:\n{errors}", path.display()),
+    }
+}

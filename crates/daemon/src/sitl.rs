@@ -1,0 +1,514 @@
+//! `mxd sitl`: fly one whole mission and judge it.
+//!
+//! The runner starts the simulated vehicle (or connects to an external
+//! autopilot SITL), starts the daemon's flight actors against it exactly as
+//! the daemon would, plays the operator console (ground-station heartbeats
+//! for the lost-link ladder), prints live progress, and at the end writes
+//! the flight report. A flight passes only if the executor reached DONE and
+//! the autopilot reported every mission waypoint reached, in order.
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use mxd_actors::clock::ShellClock;
+use mxd_actors::executor::ExecutorMsg;
+use mxd_actors::flight::{Flight, FlightSpec};
+use mxd_actors::link::LinkMsg;
+use mxd_core::config::Config;
+use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState, Variant};
+use mxd_core::mission::build::build_plan;
+use mxd_core::mission::{Mission, MissionPlan};
+use mxd_core::telemetry::Telemetry;
+use mxd_link::{ConnectionSpec, LinkConfig, LinkEvent, LinkStats};
+use mxd_sitl::{Endpoint, Profile, Scenario, SimConfig, SimSummary, Timing};
+use ractor::call_t;
+use tokio::sync::mpsc;
+
+use crate::load::{load, load_mission};
+use crate::report::{FlightRecord, TimelineEntry, TrackPoint, write_report};
+use crate::services::{DaemonServices, PeerReadiness};
+
+/// Which simulated vehicle to fly.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum SitlVehicle {
+    Copter,
+    Plane,
+    Px4,
+}
+
+impl FromStr for SitlVehicle {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Ok(match s {
+            "copter" | "multirotor" => SitlVehicle::Copter,
+            "plane" | "fixed_wing" => SitlVehicle::Plane,
+            "px4" => SitlVehicle::Px4,
+            other => bail!("unknown vehicle {other:?}: expected copter, plane or px4"),
+        })
+    }
+}
+
+impl SitlVehicle {
+    fn name(self) -> &'static str {
+        match self {
+            SitlVehicle::Copter => "copter",
+            SitlVehicle::Plane => "plane",
+            SitlVehicle::Px4 => "px4",
+        }
+    }
+
+    fn default_config(self) -> &'static str {
+        match self {
+            SitlVehicle::Copter | SitlVehicle::Px4 => "config/sitl-copter.toml",
+            SitlVehicle::Plane => "config/sitl-plane.toml",
+        }
+    }
+
+    fn profile(self) -> Profile {
+        match self {
+            SitlVehicle::Copter => Profile::ArduCopter,
+            SitlVehicle::Plane => Profile::ArduPlane,
+            SitlVehicle::Px4 => Profile::Px4Quad,
+        }
+    }
+}
+
+/// Everything `mxd sitl` can be told.
+#[derive(Clone, Debug)]
+pub struct SitlOptions {
+    pub vehicle: SitlVehicle,
+    /// Fly an external autopilot SITL at this connection instead of ours.
+    pub connect: Option<String>,
+    pub config: Option<PathBuf>,
+    pub mission: Option<PathBuf>,
+    /// Simulated vehicle: sim seconds per wall second.
+    pub speedup: f64,
+    pub seed: u64,
+    pub timing: Timing,
+    pub scenario: Option<PathBuf>,
+    /// Report folder; by default `<flight_log.dir>/<mission>-<vehicle>`.
+    pub out_dir: Option<PathBuf>,
+    /// Give up after this much wall time.
+    pub timeout: Duration,
+    /// Print a progress line every second.
+    pub progress: bool,
+    /// Folder the default config paths are relative to.
+    pub root: PathBuf,
+}
+
+impl SitlOptions {
+    pub fn new(vehicle: SitlVehicle) -> SitlOptions {
+        SitlOptions {
+            vehicle,
+            connect: None,
+            config: None,
+            mission: None,
+            speedup: 10.0,
+            seed: 1,
+            timing: Timing::ArduPilot,
+            scenario: None,
+            out_dir: None,
+            timeout: Duration::from_secs(600),
+            progress: true,
+            root: PathBuf::from("."),
+        }
+    }
+}
+
+/// How a flight ended.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Outcome {
+    /// DONE with every waypoint reached in order.
+    Completed,
+    /// DONE, but not every waypoint was reported reached in order.
+    MissedWaypoints {
+        reached: Vec<u32>,
+        planned: Vec<u32>,
+    },
+    /// The executor ran out of retries somewhere and is waiting for an operator.
+    Halted(String),
+    /// A flight actor stopped.
+    Stopped(String),
+    TimedOut {
+        state: FlightState,
+    },
+}
+
+impl Outcome {
+    pub fn passed(&self) -> bool {
+        *self == Outcome::Completed
+    }
+
+    fn describe(&self) -> String {
+        match self {
+            Outcome::Completed => "completed: DONE, every waypoint reached".into(),
+            Outcome::MissedWaypoints { reached, planned } => {
+                format!("DONE but waypoints reached {reached:?} of planned {planned:?}")
+            }
+            Outcome::Halted(reason) => format!("halted: {reason}"),
+            Outcome::Stopped(reason) => format!("stopped: {reason}"),
+            Outcome::TimedOut { state } => format!("timed out in {state:?}"),
+        }
+    }
+}
+
+/// What one flight produced.
+#[derive(Debug)]
+pub struct FlightResult {
+    pub outcome: Outcome,
+    pub timeline: Vec<TimelineEntry>,
+    /// Waypoint ids in the order the autopilot reported them reached.
+    pub waypoints_reached: Vec<u32>,
+    pub commands: Vec<(u64, Command)>,
+    pub metrics: Option<ExecutorMetrics>,
+    pub final_telemetry: Telemetry,
+    pub track: Vec<TrackPoint>,
+    pub link_stats: LinkStats,
+    pub sim: Option<SimSummary>,
+    pub report_dir: PathBuf,
+}
+
+impl FlightResult {
+    pub fn states(&self) -> Vec<FlightState> {
+        self.timeline.iter().map(|e| e.state).collect()
+    }
+}
+
+fn scenario_for(opts: &SitlOptions) -> Result<Scenario> {
+    if let Some(path) = &opts.scenario {
+        return Scenario::from_file(path).with_context(|| format!("scenario {}", path.display()));
+    }
+    if opts.vehicle == SitlVehicle::Plane {
+        let path = opts.root.join("sitl/scenarios/plane_wait_auto.toml");
+        return Scenario::from_file(&path).with_context(|| format!("scenario {}", path.display()));
+    }
+    Ok(Scenario::default())
+}
+
+/// The link settings the configuration asks for.
+pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
+    let mut link = LinkConfig::default();
+    if let Some(id) = config.link.system_id {
+        link.default_system_id = id;
+    }
+    link.component_id = config.link.component_id;
+    link.heartbeat_timeout = config.link.heartbeat_timeout;
+    link.command.ack_timeout = config.link.command_ack_timeout;
+    link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
+    link.tlog_path = tlog;
+    link.with_position_rate_hz(config.link.position_rate_hz)
+}
+
+/// Flies one mission and writes its report.
+pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
+    let config_path = opts
+        .config
+        .clone()
+        .unwrap_or_else(|| opts.root.join(opts.vehicle.default_config()));
+    let loaded = load(&config_path, opts.mission.as_deref())?;
+    let (config, mission) = (loaded.config, loaded.mission);
+    let variant = config.executor.variant;
+
+    let report_dir = opts.out_dir.clone().unwrap_or_else(|| {
+        opts.root.join(&config.flight_log.dir).join(format!(
+            "{}-{}",
+            mission.id.0,
+            opts.vehicle.name()
+        ))
+    });
+    std::fs::create_dir_all(&report_dir)
+        .with_context(|| format!("creating {}", report_dir.display()))?;
+    let tlog = config
+        .flight_log
+        .tlog
+        .then(|| report_dir.join("flight.tlog"));
+
+    let (sim, connection) = match &opts.connect {
+        Some(spec) => (None, ConnectionSpec::parse(spec)?),
+        None => {
+            let sim_config = SimConfig {
+                profile: opts.vehicle.profile(),
+                timing: opts.timing,
+                speedup: opts.speedup,
+                seed: opts.seed,
+                home: mxd_sitl::GeoPoint::CMAC,
+                scenario: scenario_for(&opts)?,
+                // GPS time from the host clock, as ArduPilot SITL does.
+                boot_unix_us: std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_micros() as u64)
+                    .unwrap_or(mxd_sitl::config::DEFAULT_BOOT_UNIX_US),
+            };
+            let sim = mxd_sitl::spawn(sim_config, Endpoint::UdpIn("127.0.0.1:0".parse()?)).await?;
+            let spec = ConnectionSpec::parse(&format!("udpout:{}", sim.local_addr()))?;
+            (Some(sim), spec)
+        }
+    };
+    if opts.progress {
+        println!(
+            "mxd sitl: mission {} ({} waypoints), {:?} via {}, report in {}",
+            mission.id.0,
+            mission.waypoints.len(),
+            variant,
+            connection,
+            report_dir.display()
+        );
+    }
+
+    let clock = ShellClock::start();
+    let services = DaemonServices {
+        store_dir: report_dir.clone(),
+        map_objects_source: Some(opts.root.join("config/map-objects.json")),
+        peers: PeerReadiness {
+            operator_link_up: true,
+            scan_controller_ready: true,
+            telemetry_stream_ready: true,
+        },
+    };
+    let spec = FlightSpec {
+        connection,
+        link: link_config(&config, tlog),
+        executor: Executor::new(config.executor.clone(), mission.clone(), clock.now()),
+        services: Arc::new(services),
+        clock,
+        tick: Duration::from_millis(100),
+    };
+    let flight = Flight::start(spec)
+        .await
+        .context("starting the flight actors")?;
+    let run = supervise(flight, &mission, variant, &opts, clock).await;
+    let sim = match sim {
+        Some(sim) => Some(sim.stop().await?),
+        None => None,
+    };
+    let mut result = run?;
+    result.sim = sim;
+    result.report_dir = report_dir.clone();
+
+    let description = result.outcome.describe();
+    let record = FlightRecord {
+        mission: &mission,
+        home: None,
+        timeline: &result.timeline,
+        track: &result.track,
+        waypoints_reached: &result.waypoints_reached,
+        outcome: &description,
+    };
+    write_report(&report_dir, &record)?;
+    if opts.progress {
+        println!("mxd sitl: {description}");
+        println!("mxd sitl: report written to {}", report_dir.display());
+    }
+    Ok(result)
+}
+
+/// Plays the operator console and watches the flight until it ends.
+async fn supervise(
+    mut flight: Flight,
+    mission: &Mission,
+    variant: Variant,
+    opts: &SitlOptions,
+    clock: ShellClock,
+) -> Result<FlightResult> {
+    let planned: Vec<u32> = mission.waypoints.iter().map(|w| w.id).collect();
+    let mut plan: MissionPlan = build_plan(mission, variant);
+    let (observer, mut link_events) = mpsc::unbounded_channel();
+    flight
+        .link
+        .cast(LinkMsg::Observe(observer))
+        .context("observing the link")?;
+
+    let mut timeline = vec![TimelineEntry {
+        t_ms: 0,
+        state: FlightState::Disconnected,
+    }];
+    let mut reached: Vec<u32> = Vec::new();
+    let mut commands = Vec::new();
+    let mut track: Vec<TrackPoint> = Vec::new();
+    let mut link_up = false;
+    let mut ticker = tokio::time::interval(Duration::from_millis(100));
+    let started = tokio::time::Instant::now();
+    let mut last_heartbeat: Option<tokio::time::Instant> = None;
+    let mut last_status: Option<tokio::time::Instant> = None;
+    let mut halted_reason: Option<String> = None;
+
+    let outcome = loop {
+        ticker.tick().await;
+        let wall = tokio::time::Instant::now();
+        if last_heartbeat.is_none_or(|t| wall - t >= Duration::from_secs(1)) {
+            last_heartbeat = Some(wall);
+            let _ = flight
+                .executor
+                .cast(ExecutorMsg::Event(Event::OperatorHeartbeat));
+        }
+        while let Ok(notice) = flight.notices.try_recv() {
+            match &notice.command {
+                Command::StateChanged { to, at, .. } => {
+                    timeline.push(TimelineEntry {
+                        t_ms: at.as_ms(),
+                        state: *to,
+                    });
+                    if opts.progress {
+                        println!("[{:>7.1} s] state {:?}", at.as_ms() as f64 / 1000.0, to);
+                    }
+                }
+                Command::UploadMission(new_plan) => plan = (**new_plan).clone(),
+                Command::Alert(alert) if opts.progress => {
+                    println!(
+                        "[{:>7.1} s] alert {:?} {:?}: {}",
+                        notice.at.as_ms() as f64 / 1000.0,
+                        alert.severity,
+                        alert.kind,
+                        alert.message
+                    );
+                }
+                Command::HealthChanged { color, reason } if opts.progress => {
+                    println!(
+                        "[{:>7.1} s] health {color:?}: {reason}",
+                        notice.at.as_ms() as f64 / 1000.0
+                    );
+                }
+                _ => {}
+            }
+            commands.push((notice.at.as_ms(), notice.command));
+        }
+        while let Ok(event) = link_events.try_recv() {
+            match event {
+                LinkEvent::WaypointReached { plan_index } => {
+                    let id = plan
+                        .items
+                        .get(usize::from(plan_index))
+                        .and_then(|item| item.waypoint_id());
+                    if let Some(id) = id
+                        && reached.last() != Some(&id)
+                    {
+                        reached.push(id);
+                    }
+                }
+                LinkEvent::StatusText { text, .. } if opts.progress => {
+                    println!(
+                        "[{:>7.1} s] autopilot: {text}",
+                        clock.now().as_ms() as f64 / 1000.0
+                    );
+                }
+                LinkEvent::Up { .. } => link_up = true,
+                LinkEvent::Lost => link_up = false,
+                _ => {}
+            }
+        }
+        let telemetry = flight.telemetry.borrow().clone();
+        if let Some(p) = telemetry.position {
+            let moved = track.last().is_none_or(|last: &TrackPoint| {
+                let a = mxd_core::position::LatLon::new(last.lat_deg, last.lon_deg);
+                a.distance_m(&mxd_core::position::LatLon::new(p.lat_deg, p.lon_deg)) > 1.0
+                    || (last.alt_rel_m - p.alt_rel_m).abs() > 1.0
+            });
+            if moved {
+                track.push(TrackPoint {
+                    t_ms: clock.now().as_ms(),
+                    lat_deg: p.lat_deg,
+                    lon_deg: p.lon_deg,
+                    alt_rel_m: p.alt_rel_m,
+                });
+            }
+        }
+
+        let state = timeline
+            .last()
+            .map(|e| e.state)
+            .unwrap_or(FlightState::Disconnected);
+        if state == FlightState::Done {
+            break if reached == planned {
+                Outcome::Completed
+            } else {
+                Outcome::MissedWaypoints {
+                    reached: reached.clone(),
+                    planned: planned.clone(),
+                }
+            };
+        }
+        if let Some(reason) = flight.stop_reason.lock().ok().and_then(|r| r.clone()) {
+            break Outcome::Stopped(reason);
+        }
+        if let Some(reason) = halted_reason.take() {
+            break Outcome::Halted(reason);
+        }
+        if wall - started > opts.timeout {
+            break Outcome::TimedOut { state };
+        }
+        if last_status.is_none_or(|t| wall - t >= Duration::from_secs(1)) {
+            last_status = Some(wall);
+            if let Ok(metrics) = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000) {
+                halted_reason = metrics.halted.clone();
+            }
+            if opts.progress {
+                println!(
+                    "{}",
+                    progress_line(
+                        clock,
+                        state,
+                        reached.len(),
+                        planned.len(),
+                        &telemetry,
+                        link_up
+                    )
+                );
+            }
+        }
+    };
+    let metrics = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000).ok();
+    let final_telemetry = flight.telemetry.borrow().clone();
+    let link_stats = flight.link_handle.stats();
+    flight.stop().await;
+    Ok(FlightResult {
+        outcome,
+        timeline,
+        waypoints_reached: reached,
+        commands,
+        metrics,
+        final_telemetry,
+        track,
+        link_stats,
+        sim: None,
+        report_dir: PathBuf::new(),
+    })
+}
+
+fn progress_line(
+    clock: ShellClock,
+    state: FlightState,
+    reached: usize,
+    planned: usize,
+    t: &Telemetry,
+    link_up: bool,
+) -> String {
+    let alt = t
+        .position
+        .map(|p| format!("{:6.1} m", p.alt_rel_m))
+        .unwrap_or_else(|| "     - m".into());
+    let battery = t
+        .battery_remaining_pct
+        .map(|b| format!("{b:3.0} %"))
+        .unwrap_or_else(|| "  - %".into());
+    format!(
+        "[{:>7.1} s] {:<16} wp {reached}/{planned}  alt {alt}  batt {battery}  mode {:<10}  link {}",
+        clock.now().as_ms() as f64 / 1000.0,
+        format!("{state:?}"),
+        t.mode
+            .map(|m| format!("{m:?}"))
+            .unwrap_or_else(|| "-".into()),
+        if link_up { "up" } else { "down" },
+    )
+}
+
+/// Validates one mission file against a configuration's limits.
+pub fn check_mission(path: &Path, config_path: &Path) -> Result<Mission> {
+    let text = std::fs::read_to_string(config_path)
+        .with_context(|| format!("reading {}", config_path.display()))?;
+    let config =
+        Config::from_toml_str(&text).with_context(|| format!("in {}", config_path.display()))?;
+    load_mission(path, &config)
+}
