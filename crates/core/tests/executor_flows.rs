@@ -504,12 +504,22 @@ fn adopting_in_rtl_supervises_the_landing() {
 }
 
 #[test]
-fn armed_on_the_ground_is_not_re_armed() {
+fn armed_on_the_ground_runs_the_bit_and_is_not_re_armed() {
     let mut r = Rig::new(auto_launch(Variant::Multirotor));
     r.at(0, link_up());
     let cmds = r.tel(100, |t| t.armed = true);
+    assert!(has_alert(&cmds, AlertKind::Adopted));
+    assert_eq!(r.state(), FlightState::HealthOk, "the BIT still runs");
+    assert_eq!(actions(&cmds), vec![Command::RequestBitEnvironment]);
+    let cmds = r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
+    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+    let cmds = r.tel(100, |t| t.mode = Some(FlightMode::Guided));
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::Takeoff { alt_m: 30.0 }],
+        "already armed: no Arm"
+    );
     assert_eq!(r.state(), FlightState::Armed);
-    assert_eq!(actions(&cmds), vec![Command::Takeoff { alt_m: 30.0 }]);
     assert!(!r.log.contains(&Command::Arm));
 }
 

@@ -23,8 +23,9 @@ pub enum Adoption {
     /// Airborne under a pilot (MANUAL or an unknown mode): upload our plan
     /// but leave the switch to AUTO to the pilot.
     UploadThenWaitForPilot,
-    /// Armed on the ground: never re-arm; a multirotor goes on from ARMED,
-    /// a plane uploads and waits for AUTO.
+    /// Armed on the ground: not a flight yet. The normal lifecycle runs,
+    /// BIT included; its arming step finds the vehicle armed and sends no
+    /// Arm.
     ArmedOnGround,
 }
 

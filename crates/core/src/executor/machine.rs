@@ -658,10 +658,6 @@ impl Executor {
                 self.launch_granted = true;
                 Ok("arming and taking off".to_string())
             }
-            FlightState::Armed if self.adopted => {
-                self.launch_granted = true;
-                Ok("taking off (vehicle was already armed)".to_string())
-            }
             s => Err(format!("launch is only accepted in BIT_OK, not in {s}")),
         }
     }
@@ -1513,16 +1509,10 @@ impl Executor {
                 self.enter(FlightState::MissionUploaded, now, out);
                 self.start_initial_upload(now, out);
             }
-            Adoption::ArmedOnGround => match self.cfg.variant {
-                Variant::Multirotor => {
-                    self.launch_granted = self.cfg.launch == LaunchPolicy::Auto;
-                    self.enter(FlightState::Armed, now, out);
-                }
-                Variant::FixedWing => {
-                    self.enter(FlightState::MissionUploaded, now, out);
-                    self.start_initial_upload(now, out);
-                }
-            },
+            // Armed on the ground is not a flight yet: the normal lifecycle
+            // runs, BIT included, and its arming step finds the vehicle
+            // armed and sends nothing.
+            Adoption::ArmedOnGround => {}
         }
     }
 

@@ -361,14 +361,33 @@ impl Rig {
     }
 }
 
+/// What delivering a reply does to the vehicle.
+#[derive(Clone, Debug)]
+pub enum Effect {
+    None,
+    Mode(FlightMode),
+    Arm,
+    Climb(f64),
+    Plan(Arc<MissionPlan>),
+    Current(u16),
+    StartLanding,
+}
+
+/// An answer the vehicle will give, and what it does once given.
+#[derive(Clone, Debug)]
+pub struct Reply {
+    pub event: Event,
+    pub effect: Effect,
+}
+
 /// An obliging autopilot: answers commands, flies the plan item by item,
-/// lands and disarms. Used by the property tests to drive runs deep into the
-/// lifecycle, with faults mixed in by the generator.
+/// lands and disarms. The property tests use it to drive runs deep into the
+/// lifecycle and inject faults by denying or dropping its replies.
 #[derive(Clone, Debug)]
 pub struct FakeVehicle {
     pub t: Telemetry,
     pub plan: Option<Arc<MissionPlan>>,
-    pub replies: VecDeque<Event>,
+    pub replies: VecDeque<Reply>,
     pub variant: Variant,
     climbing_to_m: Option<f64>,
 }
@@ -384,61 +403,115 @@ impl FakeVehicle {
         }
     }
 
+    fn reply(&mut self, event: Event, effect: Effect) {
+        self.replies.push_back(Reply { event, effect });
+    }
+
     /// Queue the answers to `cmds`.
     pub fn react(&mut self, cmds: &[Command]) {
         for c in cmds {
             match c {
                 Command::SetMode(m) => {
-                    self.t.mode = Some(*m);
-                    self.replies.push_back(accepted(CommandKind::SetMode(*m)));
+                    self.reply(accepted(CommandKind::SetMode(*m)), Effect::Mode(*m))
                 }
-                Command::Arm => {
-                    self.t.armed = true;
-                    self.replies.push_back(accepted(CommandKind::Arm));
-                }
+                Command::Arm => self.reply(accepted(CommandKind::Arm), Effect::Arm),
                 Command::Takeoff { alt_m } => {
-                    self.climbing_to_m = Some(*alt_m);
-                    self.replies.push_back(accepted(CommandKind::Takeoff));
+                    self.reply(accepted(CommandKind::Takeoff), Effect::Climb(*alt_m))
                 }
                 Command::UploadMission(plan) => {
-                    self.plan = Some(Arc::clone(plan));
-                    self.replies.push_back(verified());
+                    self.reply(verified(), Effect::Plan(Arc::clone(plan)))
                 }
                 Command::SetCurrent { plan_index } => {
-                    self.t.mission_current = Some(*plan_index);
-                    self.replies.push_back(accepted(CommandKind::SetCurrent));
+                    self.reply(
+                        accepted(CommandKind::SetCurrent),
+                        Effect::Current(*plan_index),
+                    );
                 }
                 Command::StartLanding => {
-                    let li = self
-                        .plan
-                        .as_ref()
-                        .and_then(|p| landing_index(p, self.variant))
-                        .unwrap_or(0);
-                    self.t.mode = Some(FlightMode::Auto);
-                    self.t.mission_current = Some(li);
-                    self.replies.push_back(accepted(CommandKind::StartLanding));
+                    self.reply(accepted(CommandKind::StartLanding), Effect::StartLanding)
                 }
                 Command::ReturnToLaunch => {
-                    self.t.mode = Some(FlightMode::Rtl);
-                    self.replies
-                        .push_back(accepted(CommandKind::ReturnToLaunch));
+                    self.reply(
+                        accepted(CommandKind::ReturnToLaunch),
+                        Effect::Mode(FlightMode::Rtl),
+                    );
                 }
                 Command::Land => {
-                    self.t.mode = Some(FlightMode::Land);
-                    self.replies.push_back(accepted(CommandKind::Land));
+                    self.reply(accepted(CommandKind::Land), Effect::Mode(FlightMode::Land))
                 }
                 Command::RequestBitEnvironment => {
-                    self.replies
-                        .push_back(Event::BitEnvironment(Box::new(good_bit_env())));
+                    self.reply(
+                        Event::BitEnvironment(Box::new(good_bit_env())),
+                        Effect::None,
+                    );
                 }
                 Command::PushMapObjects { .. } => {
-                    self.replies.push_back(Event::PostFlightSync(
-                        mxd_core::executor::SyncOutcome::Delivered,
-                    ));
+                    self.reply(
+                        Event::PostFlightSync(mxd_core::executor::SyncOutcome::Delivered),
+                        Effect::None,
+                    );
                 }
                 _ => {}
             }
         }
+    }
+
+    /// Deliver the next reply, applying its effect.
+    pub fn deliver(&mut self) -> Option<Event> {
+        let r = self.replies.pop_front()?;
+        match r.effect {
+            Effect::None => {}
+            Effect::Mode(m) => self.t.mode = Some(m),
+            Effect::Arm => self.t.armed = true,
+            Effect::Climb(alt_m) => self.climbing_to_m = Some(alt_m),
+            Effect::Plan(p) => self.plan = Some(p),
+            Effect::Current(i) => self.t.mission_current = Some(i),
+            Effect::StartLanding => {
+                let li = self
+                    .plan
+                    .as_ref()
+                    .and_then(|p| landing_index(p, self.variant))
+                    .unwrap_or(0);
+                self.t.mode = Some(FlightMode::Auto);
+                self.t.mission_current = Some(li);
+            }
+        }
+        Some(r.event)
+    }
+
+    /// Answer the next reply with a refusal instead; nothing takes effect.
+    pub fn refuse(&mut self) -> Option<Event> {
+        let r = self.replies.pop_front()?;
+        Some(match r.event {
+            Event::CommandFinished { command, .. } => Event::CommandFinished {
+                command,
+                outcome: mxd_core::executor::CommandOutcome::Denied {
+                    reason: Some("fuzz".into()),
+                },
+            },
+            Event::MissionUploadFinished { .. } => Event::MissionUploadFinished {
+                outcome: mxd_core::executor::UploadOutcome::Rejected {
+                    reason: mxd_core::executor::MissionRejection::InvalidSequence,
+                },
+            },
+            Event::BitEnvironment(mut env) => {
+                env.map_objects = mxd_core::bit::MapObjectsPull::Unavailable {
+                    reason: "fuzz".into(),
+                };
+                Event::BitEnvironment(env)
+            }
+            Event::PostFlightSync(_) => {
+                Event::PostFlightSync(mxd_core::executor::SyncOutcome::Persisted {
+                    reason: "fuzz".into(),
+                })
+            }
+            other => other,
+        })
+    }
+
+    /// Lose the next reply: the executor's deadline must notice.
+    pub fn lose(&mut self) {
+        self.replies.pop_front();
     }
 
     /// The fixed-wing pilot: arm and pick AUTO once the executor waits.
@@ -451,16 +524,17 @@ impl FakeVehicle {
     }
 
     /// One slice of flight: climb, fly to the next item, descend, land.
+    /// Returns MISSION_ITEM_REACHED when an item was reached.
     pub fn fly(&mut self) -> Option<Event> {
-        let home_alt = 0.0;
         let pos = self.t.position.unwrap_or(position(HOME, 0.0));
-        if let Some(target) = self.climbing_to_m {
-            self.t.landed = LandedState::InAir;
-            self.t.position = Some(GlobalPosition {
-                alt_rel_m: target,
-                ..pos
-            });
-            self.climbing_to_m = None;
+        if let Some(target) = self.climbing_to_m.take() {
+            if self.t.armed {
+                self.t.landed = LandedState::InAir;
+                self.t.position = Some(GlobalPosition {
+                    alt_rel_m: target,
+                    ..pos
+                });
+            }
             return None;
         }
         if !self.t.armed {
@@ -471,25 +545,24 @@ impl FakeVehicle {
                 let plan = self.plan.clone()?;
                 let current = usize::from(self.t.mission_current.unwrap_or(0));
                 let item = plan.items.get(current)?;
-                let (location, is_land) = match item {
+                let location = match item {
                     PlanItem::Waypoint { location, .. } | PlanItem::LoiterTime { location, .. } => {
-                        (Some(*location), false)
+                        Some(*location)
                     }
-                    PlanItem::Land { location } => (Some(*location), true),
+                    PlanItem::Land { location } => {
+                        self.touch_down(location.lat_lon());
+                        return None;
+                    }
                     PlanItem::Takeoff { alt_m } => {
                         self.t.landed = LandedState::InAir;
                         self.t.position = Some(GlobalPosition {
                             alt_rel_m: *alt_m,
                             ..pos
                         });
-                        (None, false)
+                        None
                     }
-                    _ => (None, false),
+                    _ => None,
                 };
-                if is_land {
-                    self.touch_down(location.map_or(HOME, |l| l.lat_lon()), home_alt);
-                    return None;
-                }
                 if let Some(l) = location {
                     self.t.position = Some(position(l.lat_lon(), l.alt_m));
                 }
@@ -501,21 +574,20 @@ impl FakeVehicle {
                     plan_index: reached,
                 })
             }
-            Some(FlightMode::Rtl) | Some(FlightMode::Land) => {
-                let at = if self.t.mode == Some(FlightMode::Rtl) {
-                    HOME
-                } else {
-                    LatLon::new(pos.lat_deg, pos.lon_deg)
-                };
-                self.touch_down(at, home_alt);
+            Some(FlightMode::Rtl) => {
+                self.touch_down(HOME);
+                None
+            }
+            Some(FlightMode::Land) => {
+                self.touch_down(LatLon::new(pos.lat_deg, pos.lon_deg));
                 None
             }
             _ => None,
         }
     }
 
-    fn touch_down(&mut self, at: LatLon, alt: f64) {
-        self.t.position = Some(position(at, alt));
+    fn touch_down(&mut self, at: LatLon) {
+        self.t.position = Some(position(at, 0.0));
         self.t.landed = LandedState::OnGround;
         self.t.armed = false;
     }
