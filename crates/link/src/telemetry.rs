@@ -12,8 +12,8 @@ use std::time::Duration;
 
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::{
-    GpsFixType as WireFix, MavCmd, MavLandedState, MavMessage, MavModeFlag, MavSeverity,
-    MavSysStatusSensor,
+    EkfStatusFlags, GpsFixType as WireFix, MavCmd, MavLandedState, MavMessage, MavModeFlag,
+    MavSeverity, MavSysStatusSensor,
 };
 use mxd_core::position::{AltFrame, Location};
 use mxd_core::telemetry::{
@@ -86,9 +86,9 @@ pub struct StreamRate {
 pub fn default_streams() -> Vec<StreamRate> {
     use mavlink::MessageData;
     use mavlink::dialects::ardupilotmega::{
-        ATTITUDE_DATA, BATTERY_STATUS_DATA, EXTENDED_SYS_STATE_DATA, GLOBAL_POSITION_INT_DATA,
-        GPS_RAW_INT_DATA, HOME_POSITION_DATA, MISSION_CURRENT_DATA, SYS_STATUS_DATA,
-        SYSTEM_TIME_DATA, VFR_HUD_DATA,
+        ATTITUDE_DATA, BATTERY_STATUS_DATA, EKF_STATUS_REPORT_DATA, EXTENDED_SYS_STATE_DATA,
+        GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, HOME_POSITION_DATA, MISSION_CURRENT_DATA,
+        SYS_STATUS_DATA, SYSTEM_TIME_DATA, VFR_HUD_DATA,
     };
     let s = |message_id: u32, rate_hz: f64| StreamRate {
         message_id,
@@ -105,6 +105,8 @@ pub fn default_streams() -> Vec<StreamRate> {
         s(MISSION_CURRENT_DATA::ID, 2.0),
         s(HOME_POSITION_DATA::ID, 0.5),
         s(SYSTEM_TIME_DATA::ID, 1.0),
+        // ArduPilot only: whether the EKF has an absolute position yet.
+        s(EKF_STATUS_REPORT_DATA::ID, 1.0),
     ]
 }
 
@@ -284,9 +286,23 @@ pub struct TelemetryFolder {
     vehicle: Option<VehicleIdentity>,
     home: Option<Location>,
     last_reached: Option<u16>,
+    /// Sensors SYS_STATUS reports unhealthy, before the EKF report is merged in.
+    sys_status_unhealthy: Vec<Sensor>,
+    /// From EKF_STATUS_REPORT: the EKF has an absolute horizontal position.
+    /// ArduPilot's SYS_STATUS calls the AHRS healthy well before that, and a
+    /// copter refuses to arm in GUIDED ("Need Position Estimate") until it.
+    ekf_absolute_position: Option<bool>,
 }
 
 impl TelemetryFolder {
+    fn merge_unhealthy(&mut self) {
+        let mut unhealthy = self.sys_status_unhealthy.clone();
+        if self.ekf_absolute_position == Some(false) && !unhealthy.contains(&Sensor::Ekf) {
+            unhealthy.push(Sensor::Ekf);
+        }
+        self.telemetry.unhealthy_sensors = unhealthy;
+    }
+
     pub fn new() -> TelemetryFolder {
         TelemetryFolder::default()
     }
@@ -370,17 +386,25 @@ impl TelemetryFolder {
                     yaw_rad: f64::from(a.yaw),
                 });
             }
+            MavMessage::EKF_STATUS_REPORT(e) => {
+                let absolute = e.flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS)
+                    && !e.flags.contains(EkfStatusFlags::EKF_UNINITIALIZED);
+                self.ekf_absolute_position = Some(absolute);
+                self.merge_unhealthy();
+            }
             MavMessage::SYS_STATUS(s) => {
                 t.sys_status_seen = true;
-                t.unhealthy_sensors = unhealthy_sensors(
+                self.sys_status_unhealthy = unhealthy_sensors(
                     s.onboard_control_sensors_present,
                     s.onboard_control_sensors_enabled,
                     s.onboard_control_sensors_health,
                 );
+                let t = &mut self.telemetry;
                 t.battery_remaining_pct =
                     (s.battery_remaining >= 0).then(|| f64::from(s.battery_remaining));
                 t.battery_voltage_v =
                     (s.voltage_battery != u16::MAX).then(|| f64::from(s.voltage_battery) / 1000.0);
+                self.merge_unhealthy();
             }
             MavMessage::BATTERY_STATUS(b) if b.id == 0 => {
                 t.battery_remaining_pct =
@@ -500,6 +524,43 @@ mod tests {
         );
         assert_eq!(t.battery_remaining_pct, None);
         assert_eq!(t.battery_voltage_v, Some(12.6));
+    }
+
+    #[test]
+    fn ekf_without_absolute_position_keeps_the_ekf_unhealthy() {
+        use MavSysStatusSensor as S;
+        let mut f = folder(AutopilotKind::ArduPilot);
+        let all_healthy = MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: S::MAV_SYS_STATUS_AHRS,
+            onboard_control_sensors_enabled: S::MAV_SYS_STATUS_AHRS,
+            onboard_control_sensors_health: S::MAV_SYS_STATUS_AHRS,
+            battery_remaining: 100,
+            ..Default::default()
+        });
+        let ekf = |flags| {
+            MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
+                flags,
+                ..Default::default()
+            })
+        };
+        f.on_message(&h(), &all_healthy);
+        assert!(f.telemetry().unhealthy_sensors.is_empty());
+        // Aligned, constant-position mode: what ArduPilot reports between the
+        // pre-arm bit and the EKF using GPS.
+        let const_pos = EkfStatusFlags::EKF_ATTITUDE
+            | EkfStatusFlags::EKF_VELOCITY_VERT
+            | EkfStatusFlags::EKF_POS_VERT_ABS
+            | EkfStatusFlags::EKF_CONST_POS_MODE;
+        f.on_message(&h(), &ekf(const_pos));
+        assert_eq!(f.telemetry().unhealthy_sensors, vec![Sensor::Ekf]);
+        f.on_message(&h(), &all_healthy);
+        assert_eq!(
+            f.telemetry().unhealthy_sensors,
+            vec![Sensor::Ekf],
+            "a later SYS_STATUS must not hide the EKF report"
+        );
+        f.on_message(&h(), &ekf(const_pos | EkfStatusFlags::EKF_POS_HORIZ_ABS));
+        assert!(f.telemetry().unhealthy_sensors.is_empty());
     }
 
     #[test]
