@@ -771,18 +771,30 @@ impl LinkHandle {
     pub async fn download_mission(&self) -> Result<Vec<PlanItem>, MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
         let wire = {
+            let cfg = self.shared.config.mission;
             let _guard = self.shared.mission_locks[MissionKind::Mission.index()]
                 .lock()
                 .await;
-            let dl = Download::new(
-                MissionKind::Mission,
-                vehicle.system_id,
-                vehicle.component_id,
-                self.shared.config.mission,
-            );
-            self.run(dl)
-                .await
-                .unwrap_or(Err(MissionError::LinkClosed))?
+            // A lossy link can defeat one download's per-step retries; like
+            // uploads, a timed-out download starts again, a bounded number of times.
+            let mut last = Err(MissionError::TimedOut {
+                kind: MissionKind::Mission,
+                stage: crate::mission::MissionStage::Count,
+            });
+            for attempt in 0..cfg.upload_attempts.max(1) {
+                let dl = Download::new(
+                    MissionKind::Mission,
+                    vehicle.system_id,
+                    vehicle.component_id,
+                    cfg,
+                );
+                last = self.run(dl).await.unwrap_or(Err(MissionError::LinkClosed));
+                if !matches!(last, Err(MissionError::TimedOut { .. })) {
+                    break;
+                }
+                tracing::warn!("mission download attempt {} failed: {last:?}", attempt + 1);
+            }
+            last?
         };
         decode_mission(&wire, vehicle.autopilot)
     }
