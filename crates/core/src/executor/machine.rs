@@ -53,6 +53,8 @@ pub struct Executor {
     plan: Arc<MissionPlan>,
     state: FlightState,
     state_since: MonoTime,
+    /// The `now` of the latest step.
+    last_step: MonoTime,
     link: LinkStatus,
     autopilot: Option<AutopilotKind>,
     telemetry: Telemetry,
@@ -184,6 +186,7 @@ impl Executor {
             plan,
             state: FlightState::Disconnected,
             state_since: now,
+            last_step: now,
             link: LinkStatus::NeverUp,
             autopilot: None,
             telemetry: Telemetry::default(),
@@ -219,6 +222,7 @@ impl Executor {
     /// Feed one event at `now`; returns the commands to carry out, in order.
     pub fn step(&mut self, now: MonoTime, event: Event) -> Vec<Command> {
         let mut out = Vec::new();
+        self.last_step = self.last_step.max(now);
         if self.state == FlightState::Done {
             if let Event::Operator(cmd) = event {
                 self.audit(&cmd, false, "the mission is DONE".to_string(), &mut out);
@@ -341,14 +345,7 @@ impl Executor {
 
     /// The metrics with `state_duration_ms` as of the latest step.
     pub fn metrics(&self) -> ExecutorMetrics {
-        self.metrics_at(self.state_since.max(self.last_seen()))
-    }
-
-    fn last_seen(&self) -> MonoTime {
-        self.failsafes
-            .lost_link()
-            .last_heartbeat()
-            .max(self.state_since)
+        self.metrics_at(self.last_step)
     }
 
     // ----- events -------------------------------------------------------
