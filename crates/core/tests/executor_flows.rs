@@ -582,3 +582,28 @@ fn post_flight_sync_without_an_answer_times_out_into_done() {
     // DONE is terminal.
     assert_eq!(r.at(100, Event::Tick), vec![]);
 }
+
+#[test]
+fn px4_multirotor_takes_off_from_hold_because_px4_has_no_guided() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.at(
+        0,
+        Event::AutopilotLinkUp {
+            autopilot: AutopilotKind::Px4,
+        },
+    );
+    r.at(10, Event::OperatorHeartbeat);
+    r.tel(100, |t| t.mode = Some(FlightMode::Manual));
+    let mut cmds = actions(&r.at(50, Event::BitEnvironment(Box::new(good_bit_env()))));
+    cmds.extend(actions(&r.ticks(200)));
+    assert_eq!(r.state(), FlightState::BitOk);
+    assert_eq!(
+        cmds,
+        vec![Command::SetMode(FlightMode::Loiter)],
+        "PX4 launch mode is HOLD"
+    );
+    r.at(50, accepted(CommandKind::SetMode(FlightMode::Loiter)));
+    let cmds = r.tel(100, |t| t.mode = Some(FlightMode::Loiter));
+    assert_eq!(actions(&cmds), vec![Command::Arm]);
+    assert!(!r.log.contains(&Command::SetMode(FlightMode::Guided)));
+}

@@ -1208,7 +1208,7 @@ impl Executor {
     fn effect_holds(&self, t: Transition) -> Option<bool> {
         let tel = &self.telemetry;
         match t {
-            Transition::SetModeGuided => Some(tel.mode == Some(FlightMode::Guided)),
+            Transition::SetModeGuided => Some(tel.mode == Some(self.launch_mode())),
             Transition::SetModeAuto => Some(tel.mode == Some(FlightMode::Auto)),
             Transition::Arm => Some(tel.armed),
             Transition::Takeoff => Some(tel.position.is_some_and(|p| {
@@ -1218,10 +1218,20 @@ impl Executor {
         }
     }
 
+    /// The mode a multirotor arms and takes off in under our control:
+    /// ArduPilot's GUIDED; PX4 has no GUIDED and takes MAV_CMD_NAV_TAKEOFF
+    /// from HOLD (AUTO.LOITER), switching itself to AUTO.TAKEOFF.
+    fn launch_mode(&self) -> FlightMode {
+        match self.autopilot {
+            Some(AutopilotKind::Px4) => FlightMode::Loiter,
+            _ => FlightMode::Guided,
+        }
+    }
+
     fn start_op(&mut self, now: MonoTime, t: Transition, out: &mut Out) {
         let payload = match t {
             Transition::RequestBit => Payload::RequestBit,
-            Transition::SetModeGuided => Payload::Command(Command::SetMode(FlightMode::Guided)),
+            Transition::SetModeGuided => Payload::Command(Command::SetMode(self.launch_mode())),
             Transition::SetModeAuto => Payload::Command(Command::SetMode(FlightMode::Auto)),
             Transition::Arm => Payload::Command(Command::Arm),
             Transition::Takeoff => Payload::Command(Command::Takeoff {
