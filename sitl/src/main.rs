@@ -29,6 +29,10 @@ struct Args {
     /// Home as LAT,LON,ALT_AMSL (default CMAC -35.363261,149.165230,584).
     #[arg(long)]
     home: Option<String>,
+    /// Start GPS time at 2026-01-01 instead of the host clock, so two runs
+    /// with one seed send identical bytes.
+    #[arg(long)]
+    fixed_clock: bool,
     #[arg(long, conflicts_with_all = ["udp_in", "tcp"])]
     udp_out: Option<std::net::SocketAddr>,
     #[arg(long, conflicts_with_all = ["udp_out", "tcp"])]
@@ -47,6 +51,13 @@ async fn main() -> anyhow::Result<()> {
     cfg.timing = args.timing;
     cfg.speedup = args.speedup;
     cfg.seed = args.seed;
+    if !args.fixed_clock {
+        // Like ArduPilot SITL: GPS time starts at the host's clock.
+        cfg.boot_unix_us = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_micros() as u64)
+            .unwrap_or(mxd_sitl::config::DEFAULT_BOOT_UNIX_US);
+    }
     if let Some(path) = &args.scenario {
         cfg.scenario = Scenario::from_file(path)?;
     }
