@@ -48,3 +48,4 @@ purity:
 bench:
     cargo bench -p mxd-core
     cargo bench -p mxd-link
+    cargo bench -p mxd
