@@ -16,7 +16,7 @@ use mxd_core::executor::{
 };
 use mxd_core::health::{Component, ComponentHealth, HealthColor};
 use mxd_core::mission::build::build_plan;
-use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Sensor};
+use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Sensor, Telemetry};
 
 fn link_up() -> Event {
     Event::AutopilotLinkUp {
@@ -606,4 +606,59 @@ fn px4_multirotor_takes_off_from_hold_because_px4_has_no_guided() {
     let cmds = r.tel(100, |t| t.mode = Some(FlightMode::Loiter));
     assert_eq!(actions(&cmds), vec![Command::Arm]);
     assert!(!r.log.contains(&Command::SetMode(FlightMode::Guided)));
+}
+
+/// The first snapshot after link up often carries only the HEARTBEAT (armed,
+/// mode): ArduPilot sends no position until asked. Reading that as "armed on
+/// the ground" ran the ground lifecycle with the failsafes off.
+#[test]
+fn adoption_waits_for_a_position_or_landed_state_before_deciding() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.telemetry = Telemetry::default();
+    r.at(0, link_up());
+    r.at(0, Event::OperatorHeartbeat);
+    r.tel(50, |t| {
+        t.armed = true;
+        t.mode = Some(FlightMode::Auto);
+    });
+    assert_eq!(
+        r.state(),
+        FlightState::Connected,
+        "nothing decided on a heartbeat alone"
+    );
+    let cmds = r.tel(100, |t| {
+        *t = ground_telemetry();
+        t.armed = true;
+        t.mode = Some(FlightMode::Auto);
+        t.landed = LandedState::InAir;
+        t.position = Some(position(offset(300.0, 0.0), 40.0));
+    });
+    assert_eq!(r.state(), FlightState::FlyMission);
+    assert!(has_alert(&cmds, AlertKind::Adopted));
+    assert!(r.ex.failsafes_active());
+    r.ticks(2_000);
+    assert!(
+        !r.log
+            .iter()
+            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+    );
+}
+
+#[test]
+fn adoption_decides_with_what_it_has_after_the_wait() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.at(0, link_up());
+    r.tel(100, |t| {
+        t.armed = true;
+        t.landed = LandedState::Unknown;
+        t.position = None;
+    });
+    assert_eq!(r.state(), FlightState::Connected);
+    r.tel(5_000, |_| {});
+    assert!(r.ex.adopted(), "decided after the bounded wait");
+    assert!(
+        !r.log
+            .iter()
+            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+    );
 }

@@ -48,6 +48,14 @@ pub fn is_airborne(t: &Telemetry, airborne_alt_m: f64) -> bool {
     }
 }
 
+/// Whether `t` holds enough to judge [`is_airborne`]: a disarmed vehicle
+/// needs nothing more; an armed one needs a landed state or a position.
+/// The first snapshot after link up often has only the HEARTBEAT's
+/// armed flag and mode, and must not be read as "armed on the ground".
+pub fn can_tell_airborne(t: &Telemetry) -> bool {
+    !t.armed || t.landed != LandedState::Unknown || t.position.is_some()
+}
+
 /// The adoption the first telemetry after link up calls for.
 pub fn classify(t: &Telemetry, _variant: Variant, airborne_alt_m: f64) -> Adoption {
     if !t.armed {

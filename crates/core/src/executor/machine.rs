@@ -62,8 +62,13 @@ pub struct Executor {
     /// When the latest telemetry arrived: the freshness of the autopilot
     /// link for the BIT.
     last_telemetry_at: Option<MonoTime>,
-    /// The first telemetry after the first link up decides adoption.
+    /// The first telemetry after the first link up that can tell an armed
+    /// vehicle in the air from one on the ground decides adoption.
     adoption_pending: bool,
+    /// Decide adoption with whatever telemetry there is after this: a
+    /// link can come up on a HEARTBEAT (armed, mode) long before the
+    /// position and landed state it asked for arrive.
+    adoption_deadline: Option<MonoTime>,
     peers: BTreeMap<Component, ComponentHealth>,
     /// Health-gate problems already alerted, so each is said once.
     gate_alerted: BTreeSet<GateIssue>,
@@ -169,6 +174,10 @@ enum GateIssue {
 
 type Out = Vec<Command>;
 
+/// How long after the first link up adoption waits for telemetry that can
+/// tell an armed vehicle in the air from one on the ground.
+const ADOPTION_EVIDENCE_WAIT: Duration = Duration::from_secs(5);
+
 impl Executor {
     /// An executor for `mission` on the configured variant, in DISCONNECTED.
     ///
@@ -193,6 +202,7 @@ impl Executor {
             telemetry_seen: false,
             last_telemetry_at: None,
             adoption_pending: true,
+            adoption_deadline: None,
             peers: BTreeMap::new(),
             gate_alerted: BTreeSet::new(),
             bit_awaiting_ack: None,
@@ -380,6 +390,7 @@ impl Executor {
         match self.link {
             LinkStatus::NeverUp => {
                 self.link = LinkStatus::Up;
+                self.adoption_deadline = Some(now + ADOPTION_EVIDENCE_WAIT);
                 self.enter(FlightState::Connected, now, out);
             }
             LinkStatus::Lost => {
@@ -426,7 +437,10 @@ impl Executor {
         self.telemetry = t;
         self.telemetry_seen = true;
         self.last_telemetry_at = Some(now);
-        if self.adoption_pending {
+        let waited_long_enough = self.adoption_deadline.is_some_and(|d| now >= d);
+        if self.adoption_pending
+            && (adopt::can_tell_airborne(&self.telemetry) || waited_long_enough)
+        {
             self.adoption_pending = false;
             if self.state == FlightState::Connected {
                 self.adopt(now, out);
@@ -947,6 +961,10 @@ impl Executor {
 
     fn check_health_gate(&mut self, now: MonoTime, out: &mut Out) {
         if !self.telemetry_seen {
+            return;
+        }
+        if self.adoption_pending {
+            // Not yet known whether this is a flight to adopt.
             return;
         }
         let issues = self.gate_issues();
