@@ -95,6 +95,10 @@ pub struct SitlOptions {
     pub timeout: Duration,
     /// Print a progress line every second.
     pub progress: bool,
+    /// After the executor halts, keep watching (and recording its
+    /// commands) this long before ending the flight, to show what the
+    /// vehicle and the executor do once the retries are spent.
+    pub watch_after_halt: Duration,
     /// Folder the default config paths are relative to.
     pub root: PathBuf,
 }
@@ -113,6 +117,7 @@ impl SitlOptions {
             out_dir: None,
             timeout: Duration::from_secs(600),
             progress: true,
+            watch_after_halt: Duration::ZERO,
             root: PathBuf::from("."),
         }
     }
@@ -333,7 +338,7 @@ async fn supervise(
     let started = tokio::time::Instant::now();
     let mut last_heartbeat: Option<tokio::time::Instant> = None;
     let mut last_status: Option<tokio::time::Instant> = None;
-    let mut halted_reason: Option<String> = None;
+    let mut halted: Option<(String, tokio::time::Instant)> = None;
 
     let outcome = loop {
         ticker.tick().await;
@@ -433,16 +438,21 @@ async fn supervise(
         if let Some(reason) = flight.stop_reason.lock().ok().and_then(|r| r.clone()) {
             break Outcome::Stopped(reason);
         }
-        if let Some(reason) = halted_reason.take() {
-            break Outcome::Halted(reason);
+        if let Some((reason, since)) = &halted
+            && wall - *since >= opts.watch_after_halt
+        {
+            break Outcome::Halted(reason.clone());
         }
         if wall - started > opts.timeout {
             break Outcome::TimedOut { state };
         }
         if last_status.is_none_or(|t| wall - t >= Duration::from_secs(1)) {
             last_status = Some(wall);
-            if let Ok(metrics) = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000) {
-                halted_reason = metrics.halted.clone();
+            if let Ok(metrics) = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000)
+                && halted.is_none()
+                && let Some(reason) = metrics.halted
+            {
+                halted = Some((reason, wall));
             }
             if opts.progress {
                 println!(

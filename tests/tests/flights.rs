@@ -1,0 +1,30 @@
+//! Whole-system tests: the daemon's flight actors fly whole missions against
+//! the simulated vehicle (`mxd-sitl`) over real loopback UDP, in accelerated
+//! sim time, exactly as `mxd sitl` does. Each test runs one flight (or reads
+//! the shared copter flight) under a wall-clock bound, and judges it by what a
+//! drone engineer would check afterwards: the state timeline, what the
+//! executor commanded, where the vehicle ended up, and the report folder.
+//!
+//! One test binary, so the workspace links it once and cargo runs the
+//! flights concurrently. The index:
+
+/// The one harness: flight options with unique report folders, the wall
+/// bound, the shared copter flight, and the assertions every module uses.
+mod util;
+
+/// ArduCopter and PX4 multirotors: the seed's multirotor sequence, every
+/// waypoint in order, landed and disarmed at the return point, and the
+/// report folder's files.
+mod copter;
+
+/// ArduPlane with its pilot (arm and AUTO after the upload): the seed's
+/// fixed-wing sequence through WAIT_AUTO.
+mod plane;
+
+/// Fault injection: 20 % packet loss, rejected mission uploads within and
+/// beyond the retry budget, and a mid-flight MAVLink link outage.
+mod faults;
+
+/// A second, independent MAVLink implementation (pymavlink) reads the
+/// flight's tlog.
+mod interop;

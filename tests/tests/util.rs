@@ -1,0 +1,428 @@
+//! The harness every flight test uses.
+//!
+//! A flight here is `mxd::sitl::fly`, the same runner as `mxd sitl`: the
+//! simulated vehicle on an ephemeral loopback UDP port, the daemon's link and
+//! executor actors against it, the operator console's heartbeats, and the
+//! report folder at the end. Tests differ only in vehicle, configuration,
+//! scenario and speedup, so they build [`SitlOptions`] here (quiet, bounded,
+//! a report folder of their own) and share the assertions, which print the
+//! outcome, the timeline and the report folder when they fail.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use mxd::sitl::{FlightResult, Outcome, SitlOptions, SitlVehicle};
+use mxd_core::config::Config;
+use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
+use mxd_core::health::HealthColor;
+use mxd_core::mission::Mission;
+use mxd_core::position::LatLon;
+use mxd_sitl::{LandedState, Snapshot, Timing};
+
+/// Sim seconds per wall second for most flights: a copter survey takes about
+/// 12 s of wall time, and the executor's wall-clock timeouts (5 s commands,
+/// 30 s uploads) stay far from anything the sim does at this rate.
+pub const SPEEDUP: f64 = 25.0;
+
+/// The runner gives up (Outcome::TimedOut) after this much wall time.
+pub const FLIGHT_TIMEOUT: Duration = Duration::from_secs(90);
+
+/// Beyond the runner's own bound: starting and stopping the sim and the
+/// actors, and writing the report.
+const HARNESS_MARGIN: Duration = Duration::from_secs(30);
+
+/// The repository root, which the runner resolves config and scenario paths against.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ has a parent")
+        .to_path_buf()
+}
+
+pub fn fixture(name: &str) -> PathBuf {
+    root().join("tests/fixtures").join(name)
+}
+
+pub fn scenario(name: &str) -> PathBuf {
+    root().join("sitl/scenarios").join(name)
+}
+
+/// A fresh, empty report folder for one test (and this process).
+pub fn report_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir()
+        .join("mxd-tests")
+        .join(format!("{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// Quiet, bounded options for `vehicle` at [`SPEEDUP`] with the runner's
+/// ArduPilot timing, reporting into a folder named after `test`.
+pub fn options(vehicle: SitlVehicle, test: &str) -> SitlOptions {
+    let mut opts = SitlOptions::new(vehicle);
+    opts.root = root();
+    opts.speedup = SPEEDUP;
+    opts.timing = Timing::ArduPilot;
+    opts.progress = false;
+    opts.timeout = FLIGHT_TIMEOUT;
+    opts.out_dir = Some(report_dir(test));
+    opts
+}
+
+/// A flight and the wall-clock window it ran in.
+#[derive(Debug)]
+pub struct Flown {
+    pub result: FlightResult,
+    pub opts: SitlOptions,
+    pub started_unix_s: f64,
+    pub ended_unix_s: f64,
+}
+
+impl Flown {
+    pub fn final_state(&self) -> &Snapshot {
+        &self
+            .result
+            .sim
+            .as_ref()
+            .expect("the runner flew its own simulated vehicle")
+            .final_state
+    }
+
+    /// The mission the flight flew, as the runner loaded it.
+    pub fn mission(&self) -> Mission {
+        self.loaded().mission
+    }
+
+    pub fn config(&self) -> Config {
+        self.loaded().config
+    }
+
+    fn loaded(&self) -> mxd::load::Loaded {
+        let config = self.opts.config.clone().unwrap_or_else(|| {
+            root().join(match self.opts.vehicle {
+                SitlVehicle::Plane => "config/sitl-plane.toml",
+                SitlVehicle::Copter | SitlVehicle::Px4 => "config/sitl-copter.toml",
+            })
+        });
+        mxd::load::load(&config, self.opts.mission.as_deref()).expect("the flight's config loads")
+    }
+
+    /// Outcome, timeline, last executor commands and the report folder, for
+    /// assertion messages.
+    pub fn describe(&self) -> String {
+        let r = &self.result;
+        let tail: Vec<String> = r
+            .commands
+            .iter()
+            .rev()
+            .take(12)
+            .rev()
+            .map(|(t, c)| format!("  {t:>6} ms {}", short(c)))
+            .collect();
+        format!(
+            "outcome {:?}\nstates {}\nreached {:?}\nlast commands:\n{}\nreport {}",
+            r.outcome,
+            state_names(&r.states()).join(" → "),
+            r.waypoints_reached,
+            tail.join("\n"),
+            r.report_dir.display()
+        )
+    }
+
+    /// Every command of this kind with its time, in order.
+    pub fn commands_where(&self, pick: impl Fn(&Command) -> bool) -> Vec<(u64, &Command)> {
+        self.result
+            .commands
+            .iter()
+            .filter(|(_, c)| pick(c))
+            .map(|(t, c)| (*t, c))
+            .collect()
+    }
+
+    pub fn uploads(&self) -> Vec<u64> {
+        self.commands_where(|c| matches!(c, Command::UploadMission(_)))
+            .into_iter()
+            .map(|(t, _)| t)
+            .collect()
+    }
+
+    pub fn alerts(&self, kind: AlertKind) -> Vec<(u64, &Alert)> {
+        self.result
+            .commands
+            .iter()
+            .filter_map(|(t, c)| match c {
+                Command::Alert(a) if a.kind == kind => Some((*t, a)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    pub fn health_changes(&self) -> Vec<(u64, HealthColor, &str)> {
+        self.result
+            .commands
+            .iter()
+            .filter_map(|(t, c)| match c {
+                Command::HealthChanged { color, reason } => Some((*t, *color, reason.as_str())),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+fn short(c: &Command) -> String {
+    match c {
+        Command::UploadMission(plan) => format!("UploadMission({} items)", plan.items.len()),
+        other => format!("{other:?}"),
+    }
+}
+
+fn unix_now_s() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// Flies `opts` under the wall bound; panics with the runner's error if the
+/// flight could not be flown at all (a judged failure is an `Outcome`).
+pub async fn fly(opts: SitlOptions) -> Flown {
+    let bound = opts.timeout + HARNESS_MARGIN;
+    let started_unix_s = unix_now_s();
+    let result = tokio::time::timeout(bound, mxd::sitl::fly(opts.clone()))
+        .await
+        .unwrap_or_else(|_| panic!("flight still running after {bound:?} of wall time"))
+        .unwrap_or_else(|e| panic!("the runner could not fly: {e:#}"));
+    let flown = Flown {
+        result,
+        opts,
+        started_unix_s,
+        ended_unix_s: unix_now_s(),
+    };
+    // Shown with --nocapture (and on failure): what each flight cost.
+    eprintln!(
+        "flight {} took {:.1} s of wall time: {:?}",
+        flown.result.report_dir.display(),
+        flown.ended_unix_s - flown.started_unix_s,
+        flown.result.outcome
+    );
+    flown
+}
+
+/// The plain copter flight (ArduCopter profile, ArduPilot timing), flown
+/// once per test run and shared by the tests that only read it.
+pub fn copter_flight() -> &'static Flown {
+    static FLIGHT: OnceLock<Result<Flown, String>> = OnceLock::new();
+    let flown = FLIGHT.get_or_init(|| {
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(|e| format!("cannot start a tokio runtime: {e}"))?;
+        let flown = runtime.block_on(fly(options(SitlVehicle::Copter, "copter")));
+        // The actors and the sim are stopped; nothing of the flight outlives
+        // the runtime but its result.
+        Ok(flown)
+    });
+    match flown {
+        Ok(flown) => flown,
+        Err(e) => panic!("the shared copter flight failed: {e}"),
+    }
+}
+
+pub fn state_names(states: &[FlightState]) -> Vec<&'static str> {
+    states.iter().map(|s| s.as_str()).collect()
+}
+
+/// The flight ended as a user would call a success: DONE with every
+/// waypoint reported reached, in order.
+pub fn assert_completed(f: &Flown) {
+    assert_eq!(
+        f.result.outcome,
+        Outcome::Completed,
+        "flight did not complete\n{}",
+        f.describe()
+    );
+    let planned: Vec<u32> = f.mission().waypoints.iter().map(|w| w.id).collect();
+    assert_eq!(
+        f.result.waypoints_reached,
+        planned,
+        "waypoints not reached in order\n{}",
+        f.describe()
+    );
+}
+
+/// The timeline is exactly the seed's sequence for `variant`, nothing
+/// repeated, skipped or reset.
+pub fn assert_sequence(f: &Flown, variant: Variant) {
+    assert_eq!(
+        state_names(&f.result.states()),
+        state_names(variant.sequence()),
+        "timeline is not the seed's {variant:?} sequence\n{}",
+        f.describe()
+    );
+}
+
+/// The sim's own final state: on the ground, disarmed, within `radius_m`
+/// of the mission's return point.
+pub fn assert_landed_disarmed_near_return(f: &Flown, radius_m: f64) {
+    let s = f.final_state();
+    let ret = f.mission().return_point.lat_lon();
+    let off_m = ret.distance_m(&LatLon::new(s.lat_deg, s.lon_deg));
+    assert_eq!(
+        s.landed,
+        LandedState::OnGround,
+        "vehicle not on the ground: {s:?}\n{}",
+        f.describe()
+    );
+    assert!(!s.armed, "vehicle still armed: {s:?}\n{}", f.describe());
+    assert!(
+        s.alt_rel_m.abs() < 1.0,
+        "vehicle {:.1} m above home: {s:?}",
+        s.alt_rel_m
+    );
+    assert!(
+        off_m <= radius_m,
+        "vehicle landed {off_m:.1} m from the return point (allowed {radius_m} m): {s:?}\n{}",
+        f.describe()
+    );
+}
+
+/// The flown track passes within `radius_m` (horizontally) of every
+/// waypoint, in the mission's order: the vehicle went there, whatever the
+/// link reported.
+pub fn assert_track_visits_waypoints_in_order(f: &Flown, radius_m: f64) {
+    let track = &f.result.track;
+    let mut from = 0;
+    for waypoint in &f.mission().waypoints {
+        let target = waypoint.location.lat_lon();
+        let hit = track[from..]
+            .iter()
+            .position(|p| target.distance_m(&LatLon::new(p.lat_deg, p.lon_deg)) <= radius_m);
+        match hit {
+            Some(i) => from += i,
+            None => panic!(
+                "the track ({} samples) does not pass within {radius_m} m of waypoint {} after sample {from}\n{}",
+                track.len(),
+                waypoint.id,
+                f.describe()
+            ),
+        }
+    }
+}
+
+/// The report folder holds every file a reviewer opens, and they say what
+/// the flight did.
+pub fn assert_report(f: &Flown) {
+    let dir = &f.result.report_dir;
+    let read = |name: &str| {
+        std::fs::read_to_string(dir.join(name))
+            .unwrap_or_else(|e| panic!("{} in {}: {e}", name, dir.display()))
+    };
+
+    let timeline: Vec<String> = read("timeline.jsonl")
+        .lines()
+        .map(|line| {
+            let v: serde_json::Value = serde_json::from_str(line)
+                .unwrap_or_else(|e| panic!("timeline line {line:?} is not JSON: {e}"));
+            assert!(v["t_ms"].is_u64(), "timeline line without t_ms: {line}");
+            v["state"].as_str().unwrap_or_default().to_string()
+        })
+        .collect();
+    let expected: Vec<String> = f.result.states().iter().map(|s| format!("{s:?}")).collect();
+    assert_eq!(timeline, expected, "timeline.jsonl differs from the flight");
+
+    let geojson: serde_json::Value =
+        serde_json::from_str(&read("flight.geojson")).expect("flight.geojson is JSON");
+    assert_eq!(geojson["type"], "FeatureCollection");
+    let features = geojson["features"].as_array().expect("features array");
+    let layer = |name: &str| {
+        features
+            .iter()
+            .filter(|feature| feature["properties"]["layer"] == name)
+            .collect::<Vec<_>>()
+    };
+    let mission = f.mission();
+    let fences = layer("fence");
+    assert_eq!(fences.len(), mission.fences.len(), "fence features");
+    for fence in &fences {
+        assert_eq!(fence["geometry"]["type"], "Polygon");
+        let ring = fence["geometry"]["coordinates"][0]
+            .as_array()
+            .expect("fence ring");
+        assert!(ring.len() >= 4, "fence ring too short: {fence}");
+        assert_eq!(ring.first(), ring.last(), "fence ring not closed");
+    }
+    for kind in ["inclusion", "exclusion"] {
+        assert!(
+            fences.iter().any(|x| x["properties"]["kind"] == kind),
+            "no {kind} fence in flight.geojson"
+        );
+    }
+    let route = layer("planned_route");
+    assert_eq!(route.len(), 1, "one planned route");
+    assert_eq!(
+        route[0]["geometry"]["coordinates"].as_array().map(Vec::len),
+        Some(mission.waypoints.len() + 1),
+        "route = waypoints + return point"
+    );
+    let track = layer("flown_track");
+    assert_eq!(track.len(), 1, "one flown track");
+    let samples = track[0]["geometry"]["coordinates"]
+        .as_array()
+        .expect("track coordinates");
+    assert!(samples.len() > 10, "track has {} samples", samples.len());
+    let max_alt_m = samples
+        .iter()
+        .filter_map(|p| p[2].as_f64())
+        .fold(f64::MIN, f64::max);
+    assert!(
+        max_alt_m >= mission.takeoff_alt_m - 2.0,
+        "the track never climbed: max {max_alt_m} m"
+    );
+    let reached_features = layer("waypoint")
+        .iter()
+        .filter(|w| w["properties"]["reached"] == true)
+        .count();
+    assert_eq!(reached_features, f.result.waypoints_reached.len());
+
+    let svg = read("map.svg");
+    assert!(svg.starts_with("<svg"), "map.svg is not an SVG");
+    assert!(svg.trim_end().ends_with("</svg>"), "map.svg is truncated");
+    assert!(
+        svg.contains(&mission.id.0),
+        "map.svg does not name the mission"
+    );
+
+    let summary: serde_json::Value =
+        serde_json::from_str(&read("summary.json")).expect("summary.json is JSON");
+    assert_eq!(summary["mission_id"], mission.id.0.as_str());
+    assert_eq!(
+        summary["waypoints_reached"]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_u64()).collect::<Vec<_>>()),
+        Some(
+            f.result
+                .waypoints_reached
+                .iter()
+                .map(|&id| u64::from(id))
+                .collect()
+        )
+    );
+    assert_eq!(
+        summary["states"].as_array().map(Vec::len),
+        Some(expected.len())
+    );
+
+    let tlog = std::fs::read(dir.join("flight.tlog")).expect("flight.tlog");
+    assert!(tlog.len() > 10_000, "flight.tlog has {} bytes", tlog.len());
+    let first_us = u64::from_be_bytes(tlog[..8].try_into().expect("8 bytes"));
+    let first_s = first_us as f64 / 1e6;
+    assert!(
+        (f.started_unix_s - 5.0..=f.ended_unix_s).contains(&first_s),
+        "first tlog timestamp {first_s} outside the flight's wall window"
+    );
+    assert_eq!(tlog[8], 0xFD, "tlog's first frame is not MAVLink 2");
+}
