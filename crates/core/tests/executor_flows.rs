@@ -662,3 +662,91 @@ fn adoption_decides_with_what_it_has_after_the_wait() {
             .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
     );
 }
+
+/// Found by the 20 % loss flight: the ACCEPTED answer to NAV_TAKEOFF was
+/// lost, the resend reached a copter already climbing, and ArduCopter
+/// refused it. The climb counts, not the late refusal.
+#[test]
+fn takeoff_refused_while_visibly_climbing_counts_as_taken_off() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.reach_bit_ok();
+    r.tel(100, |t| t.mode = Some(FlightMode::Guided));
+    r.tel(100, |t| t.armed = true);
+    assert_eq!(r.state(), FlightState::Armed);
+    r.tel(100, |t| {
+        t.landed = LandedState::Takeoff;
+        t.position = Some(position(HOME, 6.0));
+    });
+    r.at(
+        50,
+        Event::CommandFinished {
+            command: CommandKind::Takeoff,
+            outcome: CommandOutcome::Denied {
+                reason: Some("Failed".into()),
+            },
+        },
+    );
+    let before = r.log.len();
+    r.ticks(3_000);
+    assert!(
+        !r.log[before..]
+            .iter()
+            .any(|c| matches!(c, Command::Takeoff { .. })),
+        "no second take-off while climbing"
+    );
+    assert!(r.ex.halted().is_none());
+    let cmds = r.tel(100, |t| {
+        t.landed = LandedState::InAir;
+        t.position = Some(position(HOME, 29.5));
+    });
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::UploadMission(_))),
+        "{cmds:?}"
+    );
+}
+
+/// A multirotor uploads after take-off (the seed's order). If the upload
+/// gives up, the vehicle must not be left hovering in GUIDED: it comes home.
+#[test]
+fn upload_giving_up_in_the_air_returns_to_launch_and_lands() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.reach_bit_ok();
+    r.tel(100, |t| t.mode = Some(FlightMode::Guided));
+    r.tel(100, |t| t.armed = true);
+    r.at(50, accepted(CommandKind::Takeoff));
+    r.tel(100, |t| {
+        t.landed = LandedState::InAir;
+        t.position = Some(position(HOME, 29.5));
+    });
+    let rejected = || Event::MissionUploadFinished {
+        outcome: UploadOutcome::Rejected {
+            reason: MissionRejection::Error,
+        },
+    };
+    let mut cmds = Vec::new();
+    for _ in 0..3 {
+        cmds = r.at(100, rejected());
+        r.ticks(5_000);
+    }
+    assert!(has_alert(&cmds, AlertKind::TransitionFailed), "{cmds:?}");
+    assert!(cmds.contains(&Command::ReturnToLaunch), "{cmds:?}");
+    assert_eq!(r.state(), FlightState::Land);
+    assert_eq!(r.ex.health(), HealthColor::Red);
+    let uploads = r
+        .log
+        .iter()
+        .filter(|c| matches!(c, Command::UploadMission(_)))
+        .count();
+    assert_eq!(uploads, 3);
+    r.tel(20_000, |t| {
+        t.mode = Some(FlightMode::Rtl);
+        t.landed = LandedState::OnGround;
+        t.armed = false;
+        t.position = Some(position(HOME, 0.0));
+    });
+    assert_eq!(
+        r.state(),
+        FlightState::PostFlightSync,
+        "followed down after the give-up"
+    );
+}

@@ -532,6 +532,16 @@ impl Executor {
         if sent.kind() != Some(command) {
             return;
         }
+        if command == CommandKind::Takeoff
+            && outcome != CommandOutcome::Accepted
+            && self.takeoff_under_way()
+        {
+            // The ACCEPTED answer was lost and the resend came too late:
+            // ArduCopter refuses NAV_TAKEOFF once it is climbing. The climb
+            // is the answer that counts.
+            self.op_accepted(now, out);
+            return;
+        }
         match outcome {
             CommandOutcome::Accepted => self.op_accepted(now, out),
             CommandOutcome::Denied { reason } => {
@@ -879,7 +889,9 @@ impl Executor {
     }
 
     fn progress(&mut self, now: MonoTime, out: &mut Out) {
-        if self.halted.is_some() {
+        // A halted machine makes no further attempts, but a vehicle sent
+        // home after the give-up is still followed down to DONE.
+        if self.halted.is_some() && self.state != FlightState::Land {
             return;
         }
         match self.state {
@@ -1236,6 +1248,15 @@ impl Executor {
         }
     }
 
+    /// Whether telemetry shows our take-off happening, whatever the ACK said.
+    fn takeoff_under_way(&self) -> bool {
+        let t = &self.telemetry;
+        t.armed
+            && (matches!(t.landed, LandedState::Takeoff | LandedState::InAir)
+                || t.position
+                    .is_some_and(|p| p.alt_rel_m > self.cfg.airborne_alt_m))
+    }
+
     /// The mode a multirotor arms and takes off in under our control:
     /// ArduPilot's GUIDED; PX4 has no GUIDED and takes MAV_CMD_NAV_TAKEOFF
     /// from HOLD (AUTO.LOITER), switching itself to AUTO.TAKEOFF.
@@ -1381,6 +1402,20 @@ impl Executor {
                     );
                 }
                 self.halt(message, out);
+                let before_mission = matches!(
+                    state,
+                    FlightState::Armed | FlightState::TakeOff | FlightState::MissionUploaded
+                );
+                if before_mission && adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m) {
+                    // Hovering in GUIDED until someone notices is not a
+                    // plan: without a mission to fly, come home and land.
+                    self.command_failsafe(
+                        FailsafeAction::Rtl,
+                        format!("{t} gave up with the vehicle in the air"),
+                        now,
+                        out,
+                    );
+                }
             }
         }
     }
