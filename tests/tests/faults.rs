@@ -16,7 +16,7 @@ use mxd_core::mission::PlanItem;
 use mxd_core::mission::build::build_plan;
 use mxd_link::{ConnectionSpec, Link, LinkConfig};
 use mxd_sitl::scenario::LinkFaultSpec;
-use mxd_sitl::{Endpoint, FlightMode, LandedState, Profile, Scenario, SimConfig, Timing};
+use mxd_sitl::{Endpoint, LandedState, Profile, Scenario, SimConfig, Timing};
 
 use crate::util::{self, Flown};
 
@@ -35,7 +35,6 @@ fn is_increasing(ids: &[u32]) -> bool {
 // copter that is already climbing, ArduCopter answers FAILED ("can't take off
 // again"), and the executor retries and gives up in ARMED with the vehicle
 // hovering at take-off altitude, instead of seeing the climb in telemetry.
-#[ignore = "executor halts in ARMED when the NAV_TAKEOFF ACK is lost (the re-send is answered FAILED while climbing); about half the runs"]
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn twenty_percent_loss_both_ways_still_uploads_intact_and_completes() {
     let mut opts = util::options(SitlVehicle::Copter, "lossy-20");
@@ -233,7 +232,8 @@ async fn two_mission_rejections_are_retried_with_a_full_reupload() {
 /// The checks shared by both variants when the autopilot rejects every
 /// upload the budget allows: health red, one operator alert naming the
 /// upload, exactly `max_attempts` uploads, none after the give-up.
-fn assert_gave_up_on_upload(f: &Flown, halted_in: FlightState) {
+/// `halted_in`: the state the executor stays in, when it stays in one.
+fn assert_gave_up_on_upload(f: &Flown, halted_in: Option<FlightState>) {
     let max_attempts = f.config().executor.retry.max_attempts;
     assert_eq!(max_attempts, 3, "the seed's default budget");
     let Outcome::Halted(reason) = &f.result.outcome else {
@@ -242,12 +242,14 @@ fn assert_gave_up_on_upload(f: &Flown, halted_in: FlightState) {
     assert!(reason.contains("upload_mission"), "{reason}");
 
     let states = f.result.states();
-    assert_eq!(
-        states.last(),
-        Some(&halted_in),
-        "halted in the wrong state\n{}",
-        f.describe()
-    );
+    if let Some(halted_in) = halted_in {
+        assert_eq!(
+            states.last(),
+            Some(&halted_in),
+            "halted in the wrong state\n{}",
+            f.describe()
+        );
+    }
     assert!(
         !states.contains(&FlightState::MissionUploaded),
         "{}",
@@ -278,8 +280,9 @@ fn assert_gave_up_on_upload(f: &Flown, halted_in: FlightState) {
         "an upload after the give-up: {uploads:?}, gave up at {gave_up_at}"
     );
     let watched_s = f.ended_unix_s - f.started_unix_s;
+    let flight_over = states.last() == Some(&FlightState::Done);
     assert!(
-        watched_s >= gave_up_at as f64 / 1000.0 + WATCH_AFTER_HALT.as_secs_f64(),
+        flight_over || watched_s >= gave_up_at as f64 / 1000.0 + WATCH_AFTER_HALT.as_secs_f64(),
         "the flight was not watched {WATCH_AFTER_HALT:?} past the give-up ({watched_s:.1} s)"
     );
 
@@ -294,7 +297,9 @@ fn assert_gave_up_on_upload(f: &Flown, halted_in: FlightState) {
     );
     let metrics = f.result.metrics.as_ref().expect("metrics");
     assert_eq!(metrics.health, HealthColor::Red, "{metrics:?}");
-    assert_eq!(metrics.state, halted_in);
+    if let Some(halted_in) = halted_in {
+        assert_eq!(metrics.state, halted_in);
+    }
     assert!(metrics.halted.is_some(), "{metrics:?}");
     assert!(
         f.commands_where(|c| matches!(c, Command::SetMode(mxd_core::telemetry::FlightMode::Auto)))
@@ -315,7 +320,7 @@ async fn plane_rejections_beyond_the_budget_halt_on_the_ground_red() {
     opts.scenario = Some(util::scenario("test_reject_five.toml"));
     opts.watch_after_halt = WATCH_AFTER_HALT;
     let f = util::fly(opts).await;
-    assert_gave_up_on_upload(&f, FlightState::BitOk);
+    assert_gave_up_on_upload(&f, Some(FlightState::BitOk));
 
     let s = f.final_state();
     assert!(!s.armed, "the plane armed: {s:?}");
@@ -334,27 +339,39 @@ async fn plane_rejections_beyond_the_budget_halt_on_the_ground_red() {
 }
 
 /// A multirotor arms and climbs before it uploads (the seed's order), so the
-/// same rejections leave it airborne: the executor halts in TAKE_OFF with
-/// the vehicle holding in GUIDED at take-off altitude, and never sends it
-/// into AUTO with no mission. (See the report: landing on the give-up may
-/// be the better rule.)
+/// same rejections find it airborne. It is not left hovering in GUIDED: the
+/// give-up sends it home (RTL) and the executor follows it down, never into
+/// AUTO with no mission.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn copter_rejections_beyond_the_budget_halt_holding_at_altitude_red() {
+async fn copter_rejections_beyond_the_budget_return_home_and_land_red() {
     let mut opts = util::options(SitlVehicle::Copter, "reject-five-copter");
     opts.scenario = Some(util::scenario("test_reject_five.toml"));
     opts.watch_after_halt = WATCH_AFTER_HALT;
     let f = util::fly(opts).await;
-    assert_gave_up_on_upload(&f, FlightState::TakeOff);
+    assert_gave_up_on_upload(&f, None);
 
-    let s = f.final_state();
-    let takeoff_alt_m = f.mission().takeoff_alt_m;
-    assert!(s.armed, "{s:?}");
-    assert_eq!(s.mode, FlightMode::Guided, "{s:?}");
+    let gave_up_at = f.alerts(AlertKind::TransitionFailed)[0].0;
+    let rtl = f.commands_where(|c| matches!(c, Command::ReturnToLaunch));
     assert!(
-        (s.alt_rel_m - takeoff_alt_m).abs() < 2.0,
-        "not holding at take-off altitude: {s:?}"
+        rtl.iter().any(|(t, _)| *t >= gave_up_at),
+        "no RTL after the give-up\n{}",
+        f.describe()
     );
-    assert!(s.ground_speed_m_s < 1.0, "not holding position: {s:?}");
+    let states = f.result.states();
+    let takeoff = states
+        .iter()
+        .position(|s| *s == FlightState::TakeOff)
+        .expect("TAKE_OFF");
+    assert_eq!(
+        states.get(takeoff + 1),
+        Some(&FlightState::Land),
+        "{}",
+        f.describe()
+    );
+    let s = f.final_state();
+    assert!(!s.armed, "still armed after RTL: {s:?}");
+    assert_eq!(s.landed, LandedState::OnGround, "{s:?}");
+    assert!(s.alt_rel_m.abs() < 1.0, "{s:?}");
 }
 
 /// A MAVLink outage in FLY_MISSION, long enough (4 s wall) to exceed the

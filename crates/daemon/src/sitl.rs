@@ -426,7 +426,9 @@ async fn supervise(
             .map(|e| e.state)
             .unwrap_or(FlightState::Disconnected);
         if state == FlightState::Done {
-            break if reached == planned {
+            break if let Some((reason, _)) = &halted {
+                Outcome::Halted(reason.clone())
+            } else if reached == planned {
                 Outcome::Completed
             } else {
                 Outcome::MissedWaypoints {
