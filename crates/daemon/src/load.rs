@@ -3,13 +3,15 @@
 //! The core parses text; this module reads the files, resolves the mission
 //! path against the configuration's folder, and picks the mission format by
 //! extension (`.plan` is QGroundControl, anything else the project's JSON).
-//! Errors carry the file name so an operator knows which file to fix.
+//! Errors carry the file name so an operator knows which file to fix. The
+//! configuration's link section becomes `mxd_link`'s `LinkConfig` here too.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use mxd_core::config::Config;
 use mxd_core::mission::{Mission, import_plan, parse_json};
+use mxd_link::LinkConfig;
 
 /// A configuration together with the mission it names.
 #[derive(Clone, Debug)]
@@ -38,6 +40,32 @@ pub fn load(config_path: &Path, mission_override: Option<&Path>) -> Result<Loade
         mission,
         mission_path,
     })
+}
+
+/// Reads and validates one configuration file.
+pub fn load_config(path: &Path) -> Result<Config> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading configuration {}", path.display()))?;
+    Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+}
+
+/// Validates one mission file against a configuration's limits.
+pub fn check_mission(path: &Path, config_path: &Path) -> Result<Mission> {
+    load_mission(path, &load_config(config_path)?)
+}
+
+/// The link settings the configuration asks for.
+pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
+    let mut link = LinkConfig::default();
+    if let Some(id) = config.link.system_id {
+        link.default_system_id = id;
+    }
+    link.component_id = config.link.component_id;
+    link.heartbeat_timeout = config.link.heartbeat_timeout;
+    link.command.ack_timeout = config.link.command_ack_timeout;
+    link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
+    link.tlog_path = tlog;
+    link.with_position_rate_hz(config.link.position_rate_hz)
 }
 
 /// Reads one mission file in either format and validates it.

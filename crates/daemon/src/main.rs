@@ -7,9 +7,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use mxd::load::load;
+use mxd::load::{check_mission, link_config, load};
 use mxd::services::{DaemonServices, PeerReadiness};
-use mxd::sitl::{SitlOptions, SitlVehicle, check_mission, fly, link_config};
+use mxd::sitl::{SitlOptions, SitlVehicle, fly};
 use mxd_actors::clock::ShellClock;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_core::executor::Executor;

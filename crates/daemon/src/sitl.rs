@@ -7,7 +7,7 @@
 //! the flight report. A flight passes only if the executor reached DONE and
 //! the autopilot reported every mission waypoint reached, in order.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
@@ -17,17 +17,16 @@ use mxd_actors::clock::ShellClock;
 use mxd_actors::executor::ExecutorMsg;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_actors::link::LinkMsg;
-use mxd_core::config::Config;
 use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState, Variant};
 use mxd_core::mission::build::build_plan;
 use mxd_core::mission::{Mission, MissionPlan};
 use mxd_core::telemetry::Telemetry;
-use mxd_link::{ConnectionSpec, LinkConfig, LinkEvent, LinkStats};
+use mxd_link::{ConnectionSpec, LinkEvent, LinkStats};
 use mxd_sitl::{Endpoint, Profile, Scenario, SimConfig, SimSummary, Timing};
 use ractor::call_t;
 use tokio::sync::mpsc;
 
-use crate::load::{load, load_mission};
+use crate::load::{link_config, load};
 use crate::report::{FlightRecord, TimelineEntry, TrackPoint, write_report};
 use crate::services::{DaemonServices, PeerReadiness};
 
@@ -191,20 +190,6 @@ fn scenario_for(opts: &SitlOptions) -> Result<Scenario> {
         return Scenario::from_file(&path).with_context(|| format!("scenario {}", path.display()));
     }
     Ok(Scenario::default())
-}
-
-/// The link settings the configuration asks for.
-pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
-    let mut link = LinkConfig::default();
-    if let Some(id) = config.link.system_id {
-        link.default_system_id = id;
-    }
-    link.component_id = config.link.component_id;
-    link.heartbeat_timeout = config.link.heartbeat_timeout;
-    link.command.ack_timeout = config.link.command_ack_timeout;
-    link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
-    link.tlog_path = tlog;
-    link.with_position_rate_hz(config.link.position_rate_hz)
 }
 
 /// Flies one mission and writes its report.
@@ -514,13 +499,4 @@ fn progress_line(
             .unwrap_or_else(|| "-".into()),
         if link_up { "up" } else { "down" },
     )
-}
-
-/// Validates one mission file against a configuration's limits.
-pub fn check_mission(path: &Path, config_path: &Path) -> Result<Mission> {
-    let text = std::fs::read_to_string(config_path)
-        .with_context(|| format!("reading {}", config_path.display()))?;
-    let config =
-        Config::from_toml_str(&text).with_context(|| format!("in {}", config_path.display()))?;
-    load_mission(path, &config)
 }
