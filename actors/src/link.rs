@@ -289,10 +289,16 @@ fn upload_outcome(result: UploadResult) -> UploadOutcome {
         Err(error) => error,
     };
     let reason = match error {
-        UploadError::Mismatch(_) => MissionRejection::VerifyMismatch,
+        UploadError::Mismatch(m) => MissionRejection::VerifyMismatch {
+            difference: m.to_string(),
+        },
         UploadError::Transfer(MissionError::Nack { code, .. }) => rejection(code),
         UploadError::Transfer(MissionError::TooManyItems { .. }) => MissionRejection::NoSpace,
-        UploadError::Transfer(MissionError::Decode { .. }) => MissionRejection::VerifyMismatch,
+        UploadError::Transfer(e @ MissionError::Decode { .. }) => {
+            MissionRejection::VerifyMismatch {
+                difference: e.to_string(),
+            }
+        }
         UploadError::Transfer(
             MissionError::TimedOut { .. } | MissionError::NoVehicle | MissionError::LinkClosed,
         ) => return UploadOutcome::TimedOut,

@@ -13,6 +13,7 @@
 //! - [`identity`]: our ids, the vehicle's heartbeat, link up / lost.
 //! - [`command`]: intents to COMMAND_LONG/INT, and the ACK state machine.
 //! - [`mission`]: mission / fence / rally upload, download and clear.
+//! - [`stored`]: what each autopilot keeps of an item, for upload verification.
 //! - [`telemetry`]: stream requests, folding messages into `Telemetry`, events.
 //! - [`tlog`]: the frame log.
 //! - [`transport`]: UDP, TCP, serial and in-memory byte transports.
@@ -25,6 +26,7 @@ pub mod identity;
 pub mod link;
 pub mod mission;
 pub mod modes;
+pub mod stored;
 pub mod telemetry;
 pub mod tlog;
 pub mod transport;

@@ -33,9 +33,10 @@ use crate::identity::{
     LinkMonitor, LinkTransition, OUR_COMPONENT_ID, VehicleIdentity, our_heartbeat,
 };
 use crate::mission::{
-    Clear, Download, MissionConfig, MissionError, MissionKind, PlanMismatch, Step, Upload,
-    compare_plans, decode_mission, encode_fences, encode_mission, encode_rally,
+    Clear, Download, MissionConfig, MissionError, MissionKind, Step, Upload, decode_mission,
+    encode_fences, encode_mission, encode_rally,
 };
+use crate::stored::{StorageModel, StoredMismatch, compare_stored};
 use crate::telemetry::{
     LinkEvent, StreamConfig, StreamRate, StreamRequester, TelemetryFolder, default_streams,
 };
@@ -145,8 +146,9 @@ pub struct UploadReport {
 pub enum UploadError {
     #[error(transparent)]
     Transfer(#[from] MissionError),
-    #[error("vehicle's mission differs from the upload at plan index {}: expected {:?}, found {:?}", .0.plan_index, .0.expected, .0.found)]
-    Mismatch(Box<PlanMismatch>),
+    /// The read-back differs from the upload in something the vehicle stores.
+    #[error("the vehicle's mission differs from the upload: {0}")]
+    Mismatch(Box<StoredMismatch>),
 }
 
 pub type UploadResult = Result<UploadReport, UploadError>;
@@ -448,7 +450,7 @@ impl IoLoop {
                 vehicle: v.vehicle,
                 sysid: v.system_id,
             });
-            requests = self.streams.on_link_up(now);
+            requests = self.streams.on_link_up(now, v.autopilot);
         }
         if let Some(v) = self.monitor.vehicle()
             && header.system_id == u32::from(v.system_id)
@@ -706,8 +708,7 @@ impl LinkHandle {
     /// Uploads only the mission list (no verification). Never clears first, so it is safe in AUTO.
     pub async fn upload_mission(&self, items: &[PlanItem]) -> Result<(), MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
-        let home = *self.shared.home.lock().unwrap_or_else(|p| p.into_inner());
-        let wire = encode_mission(items, vehicle.autopilot, home);
+        let wire = encode_mission(items, vehicle.autopilot, self.home());
         let result = self.upload_list(MissionKind::Mission, wire, vehicle).await;
         if result.is_ok() {
             let _ = self.out.send(OutgoingBox(Outgoing::MissionReplaced)).await;
@@ -739,9 +740,16 @@ impl LinkHandle {
         })
     }
 
+    /// Downloads the mission and compares it with what `items` encode to,
+    /// as far as this autopilot stores each field (`stored`).
     async fn verify_mission(&self, items: &[PlanItem]) -> UploadResult {
-        let back = self.download_mission().await?;
-        compare_plans(items, &back).map_err(UploadError::Mismatch)?;
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        let uploaded = encode_mission(items, vehicle.autopilot, self.home());
+        let back = self.download_wire().await?;
+        let model = StorageModel::new(vehicle.autopilot, vehicle.vehicle);
+        let skip = usize::from(vehicle.mission_home_offset());
+        compare_stored(model, &uploaded, &back, skip)
+            .map_err(|m| UploadError::Mismatch(Box::new(m)))?;
         Ok(UploadReport {
             mission_items: items.len(),
             fence_items: 0,
@@ -770,7 +778,16 @@ impl LinkHandle {
     /// Downloads the mission as plan items (ArduPilot's home stripped).
     pub async fn download_mission(&self) -> Result<Vec<PlanItem>, MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
-        let wire = {
+        let wire = self.download_wire().await?;
+        decode_mission(&wire, vehicle.autopilot)
+    }
+
+    /// Downloads the mission list as the vehicle sends it, home included.
+    pub async fn download_wire(
+        &self,
+    ) -> Result<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>, MissionError> {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        {
             let cfg = self.shared.config.mission;
             let _guard = self.shared.mission_locks[MissionKind::Mission.index()]
                 .lock()
@@ -794,9 +811,8 @@ impl LinkHandle {
                 }
                 tracing::warn!("mission download attempt {} failed: {last:?}", attempt + 1);
             }
-            last?
-        };
-        decode_mission(&wire, vehicle.autopilot)
+            last
+        }
     }
 
     /// MISSION_CLEAR_ALL for one list. Not for use in flight: ArduPilot refuses it in AUTO.
@@ -812,6 +828,10 @@ impl LinkHandle {
         self.run(clear)
             .await
             .unwrap_or(Err(MissionError::LinkClosed))
+    }
+
+    fn home(&self) -> Option<mxd_core::position::Location> {
+        *self.shared.home.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     pub fn telemetry(&self) -> watch::Receiver<Telemetry> {

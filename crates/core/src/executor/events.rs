@@ -67,7 +67,7 @@ pub enum CommandOutcome {
 }
 
 /// Why the autopilot refused a mission (MISSION_ACK type).
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum MissionRejection {
     /// MAV_MISSION_ERROR: generic failure.
@@ -84,8 +84,9 @@ pub enum MissionRejection {
     Cancelled,
     /// MAV_MISSION_DENIED.
     Denied,
-    /// The read-back differed from what was uploaded.
-    VerifyMismatch,
+    /// The read-back differed from what was uploaded in something the
+    /// autopilot stores; `difference` names the item and field.
+    VerifyMismatch { difference: String },
     /// Any other MAV_MISSION_RESULT value.
     Other(u8),
 }
@@ -100,8 +101,8 @@ impl std::fmt::Display for MissionRejection {
             MissionRejection::InvalidSequence => f.write_str("invalid item sequence"),
             MissionRejection::Cancelled => f.write_str("upload cancelled"),
             MissionRejection::Denied => f.write_str("upload denied"),
-            MissionRejection::VerifyMismatch => {
-                f.write_str("read-back did not match the uploaded plan")
+            MissionRejection::VerifyMismatch { difference } => {
+                write!(f, "read-back did not match the uploaded plan: {difference}")
             }
             MissionRejection::Other(code) => write!(f, "MISSION_ACK result {code}"),
         }
