@@ -78,7 +78,10 @@ pub struct GpsStatus {
     pub satellites_visible: u8,
 }
 
-/// A sensor the autopilot reports on in SYS_STATUS.
+/// A subsystem the autopilot reports on in SYS_STATUS, one per
+/// MAV_SYS_STATUS_SENSOR bit (the second gyro, accel and mag fold into the
+/// first). The EKF is ArduPilot's AHRS bit, also held unhealthy by the link
+/// until EKF_STATUS_REPORT shows an absolute position.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Sensor {
@@ -86,14 +89,99 @@ pub enum Sensor {
     Accel,
     Mag,
     Baro,
+    /// Differential pressure: the airspeed sensor.
+    Airspeed,
     Gps,
-    Ekf,
-    Battery,
-    RcReceiver,
+    OpticalFlow,
+    VisionPosition,
+    LaserPosition,
+    ExternalGroundTruth,
+    AngularRateControl,
+    AttitudeStabilization,
+    YawPosition,
+    AltitudeControl,
+    PositionControl,
     Motors,
+    RcReceiver,
     Geofence,
+    Ekf,
+    /// Terrain data: ArduPlane reports it unhealthy when it has none, and
+    /// arms anyway.
+    Terrain,
+    ReverseMotor,
+    Logging,
+    Battery,
+    Proximity,
+    Satcom,
     PreArm,
-    Other,
+    ObstacleAvoidance,
+    Propulsion,
+    /// A bit this dialect does not name.
+    Unknown {
+        bit: u8,
+    },
+}
+
+impl Sensor {
+    /// The name operators see in alerts and the BIT (the serde name).
+    pub fn name(self) -> std::borrow::Cow<'static, str> {
+        let name = match self {
+            Sensor::Gyro => "gyro",
+            Sensor::Accel => "accel",
+            Sensor::Mag => "mag",
+            Sensor::Baro => "baro",
+            Sensor::Airspeed => "airspeed",
+            Sensor::Gps => "gps",
+            Sensor::OpticalFlow => "optical_flow",
+            Sensor::VisionPosition => "vision_position",
+            Sensor::LaserPosition => "laser_position",
+            Sensor::ExternalGroundTruth => "external_ground_truth",
+            Sensor::AngularRateControl => "angular_rate_control",
+            Sensor::AttitudeStabilization => "attitude_stabilization",
+            Sensor::YawPosition => "yaw_position",
+            Sensor::AltitudeControl => "altitude_control",
+            Sensor::PositionControl => "position_control",
+            Sensor::Motors => "motors",
+            Sensor::RcReceiver => "rc_receiver",
+            Sensor::Geofence => "geofence",
+            Sensor::Ekf => "ekf",
+            Sensor::Terrain => "terrain",
+            Sensor::ReverseMotor => "reverse_motor",
+            Sensor::Logging => "logging",
+            Sensor::Battery => "battery",
+            Sensor::Proximity => "proximity",
+            Sensor::Satcom => "satcom",
+            Sensor::PreArm => "pre_arm",
+            Sensor::ObstacleAvoidance => "obstacle_avoidance",
+            Sensor::Propulsion => "propulsion",
+            Sensor::Unknown { bit } => return format!("unknown_bit_{bit}").into(),
+        };
+        name.into()
+    }
+
+    /// Whether an unhealthy report of this subsystem keeps the vehicle on
+    /// the ground. The sensors a flight depends on, the EKF, the battery,
+    /// the motors, RC, the autopilot's own fence and its pre-arm verdict
+    /// block; data the autopilot itself arms without (terrain, logging,
+    /// proximity, ...) is reported and does not.
+    pub fn blocks_takeoff(self) -> bool {
+        matches!(
+            self,
+            Sensor::Gyro
+                | Sensor::Accel
+                | Sensor::Mag
+                | Sensor::Baro
+                | Sensor::Airspeed
+                | Sensor::Gps
+                | Sensor::Motors
+                | Sensor::RcReceiver
+                | Sensor::Geofence
+                | Sensor::Ekf
+                | Sensor::Battery
+                | Sensor::PreArm
+                | Sensor::Propulsion
+        )
+    }
 }
 
 /// GLOBAL_POSITION_INT, in SI units.
@@ -129,7 +217,8 @@ pub struct Telemetry {
     pub battery_remaining_pct: Option<f64>,
     pub battery_voltage_v: Option<f64>,
     pub gps: Option<GpsStatus>,
-    /// Sensors SYS_STATUS reports present and enabled but not healthy.
+    /// Subsystems SYS_STATUS reports present and enabled but not healthy,
+    /// sorted, each once.
     pub unhealthy_sensors: Vec<Sensor>,
     /// False until the first SYS_STATUS arrives.
     pub sys_status_seen: bool,

@@ -231,3 +231,34 @@ fn no_failsafe_acts_on_the_ground() {
             .any(|c| matches!(c, Command::ReturnToLaunch | Command::Land))
     );
 }
+
+#[test]
+fn a_breach_during_the_missions_own_landing_still_returns_to_launch() {
+    // LAND entered because the mission reached its landing item (AUTO), not
+    // because of a failsafe: the fences still hold.
+    let mut r = flying(Variant::Multirotor);
+    let landing = r.ex.plan().items.len() as u16 - 1;
+    r.tel(100, |t| t.mission_current = Some(landing));
+    assert_eq!(r.state(), FlightState::Land);
+    let cmds = r.fly_to(100, 0.0, 380.0);
+    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch], "{cmds:?}");
+
+    // Once the autopilot is returning, a second cause sends nothing more.
+    r.tel(100, |t| t.mode = Some(FlightMode::Rtl));
+    assert_eq!(actions(&r.fly_to(100, 1_050.0, 0.0)), vec![]);
+}
+
+#[test]
+fn mission_current_past_the_plan_is_not_taken_for_the_landing() {
+    // PX4 reports seq 65535 while it checks a new mission; the link maps it
+    // to None, and an index past the plan must not start LAND either.
+    let mut r = flying(Variant::Multirotor);
+    r.tel(100, |t| t.mission_current = Some(u16::MAX));
+    assert_eq!(r.state(), FlightState::FlyMission);
+    let cmds = r.fly_to(100, 0.0, 380.0);
+    assert_eq!(
+        actions(&cmds),
+        vec![Command::ReturnToLaunch],
+        "fences enforced"
+    );
+}

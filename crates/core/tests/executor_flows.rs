@@ -365,6 +365,40 @@ fn health_gate_holds_in_connected_and_alerts_once_per_reason() {
 }
 
 #[test]
+fn health_gate_names_what_the_autopilot_flies_without_and_passes() {
+    // Real ArduPlane: terrain present, enabled and unhealthy (no terrain
+    // data), and it arms. The gate says so once and goes on.
+    let mut r = Rig::new(config(Variant::FixedWing));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| t.unhealthy_sensors = vec![Sensor::Terrain]);
+    assert_eq!(r.state(), FlightState::HealthOk, "{cmds:?}");
+    let alert = cmds
+        .iter()
+        .find_map(|c| match c {
+            Command::Alert(a) if a.kind == AlertKind::HealthGate => Some(a),
+            _ => None,
+        })
+        .expect("the terrain report is surfaced");
+    assert_eq!(alert.severity, mxd_core::executor::AlertSeverity::Info);
+    assert!(alert.message.contains("terrain"), "{}", alert.message);
+
+    // The pre-arm verdict does block, and is named.
+    let mut r = Rig::new(config(Variant::FixedWing));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| {
+        t.unhealthy_sensors = vec![Sensor::PreArm, Sensor::Terrain]
+    });
+    assert_eq!(r.state(), FlightState::Connected);
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::HealthGate && a.message == "health gate: unhealthy: pre_arm")),
+        "{cmds:?}"
+    );
+    r.tel(100, |t| t.unhealthy_sensors = vec![Sensor::Terrain]);
+    assert_eq!(r.state(), FlightState::HealthOk);
+}
+
+#[test]
 fn bit_fail_stays_in_health_ok_and_re_requests_with_bounded_retry() {
     let mut r = Rig::new(auto_launch(Variant::Multirotor));
     r.at(0, link_up());

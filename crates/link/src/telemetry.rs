@@ -80,6 +80,8 @@ pub enum LinkEvent {
 pub struct StreamRate {
     pub message_id: u32,
     pub rate_hz: f64,
+    /// Asked for only from this autopilot; `None`: from every one.
+    pub only_from: Option<AutopilotKind>,
 }
 
 /// The default stream set and rates.
@@ -93,6 +95,7 @@ pub fn default_streams() -> Vec<StreamRate> {
     let s = |message_id: u32, rate_hz: f64| StreamRate {
         message_id,
         rate_hz,
+        only_from: None,
     };
     vec![
         s(GLOBAL_POSITION_INT_DATA::ID, 10.0),
@@ -105,8 +108,12 @@ pub fn default_streams() -> Vec<StreamRate> {
         s(MISSION_CURRENT_DATA::ID, 2.0),
         s(HOME_POSITION_DATA::ID, 0.5),
         s(SYSTEM_TIME_DATA::ID, 1.0),
-        // ArduPilot only: whether the EKF has an absolute position yet.
-        s(EKF_STATUS_REPORT_DATA::ID, 1.0),
+        // Whether the EKF has an absolute position yet. PX4 answers a
+        // request for it with UNSUPPORTED: ArduPilot only.
+        StreamRate {
+            only_from: Some(AutopilotKind::ArduPilot),
+            ..s(EKF_STATUS_REPORT_DATA::ID, 1.0)
+        },
     ]
 }
 
@@ -146,6 +153,8 @@ pub struct StreamRequester {
     config: StreamConfig,
     last_seen: Vec<Option<MonoTime>>,
     rerequests: Vec<u8>,
+    /// Streams this autopilot is asked for (see `StreamRate::only_from`).
+    active: Vec<bool>,
     next_check: Option<MonoTime>,
 }
 
@@ -157,15 +166,24 @@ impl StreamRequester {
             config,
             last_seen: vec![None; n],
             rerequests: vec![0; n],
+            active: vec![true; n],
             next_check: None,
         }
     }
 
-    /// All requests, on (re)connection.
-    pub fn on_link_up(&mut self, now: MonoTime) -> Vec<OutgoingCommand> {
+    /// All requests for this autopilot, on (re)connection.
+    pub fn on_link_up(&mut self, now: MonoTime, autopilot: AutopilotKind) -> Vec<OutgoingCommand> {
         self.rerequests.iter_mut().for_each(|r| *r = 0);
         self.next_check = Some(now + self.config.streams_check_interval);
-        self.streams.iter().map(interval_command).collect()
+        for (active, s) in self.active.iter_mut().zip(&self.streams) {
+            *active = s.only_from.is_none_or(|only| only == autopilot);
+        }
+        self.streams
+            .iter()
+            .zip(&self.active)
+            .filter(|(_, active)| **active)
+            .map(|(s, _)| interval_command(s))
+            .collect()
     }
 
     pub fn on_link_lost(&mut self) {
@@ -193,7 +211,7 @@ impl StreamRequester {
         self.next_check = Some(now + self.config.streams_check_interval);
         let mut out = Vec::new();
         for (i, s) in self.streams.iter().enumerate() {
-            if s.rate_hz <= 0.0 {
+            if s.rate_hz <= 0.0 || !self.active[i] {
                 continue;
             }
             let allowed =
@@ -208,46 +226,55 @@ impl StreamRequester {
     }
 }
 
-fn sensor_bits() -> [(MavSysStatusSensor, Sensor); 14] {
-    use MavSysStatusSensor as S;
-    [
-        (S::MAV_SYS_STATUS_SENSOR_3D_GYRO, Sensor::Gyro),
-        (S::MAV_SYS_STATUS_SENSOR_3D_ACCEL, Sensor::Accel),
-        (S::MAV_SYS_STATUS_SENSOR_3D_MAG, Sensor::Mag),
-        (S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, Sensor::Baro),
-        (S::MAV_SYS_STATUS_SENSOR_GPS, Sensor::Gps),
-        (S::MAV_SYS_STATUS_AHRS, Sensor::Ekf),
-        (S::MAV_SYS_STATUS_SENSOR_BATTERY, Sensor::Battery),
-        (S::MAV_SYS_STATUS_SENSOR_RC_RECEIVER, Sensor::RcReceiver),
-        (S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, Sensor::Motors),
-        (S::MAV_SYS_STATUS_GEOFENCE, Sensor::Geofence),
-        (S::MAV_SYS_STATUS_PREARM_CHECK, Sensor::PreArm),
-        (S::MAV_SYS_STATUS_SENSOR_3D_GYRO2, Sensor::Gyro),
-        (S::MAV_SYS_STATUS_SENSOR_3D_ACCEL2, Sensor::Accel),
-        (S::MAV_SYS_STATUS_SENSOR_3D_MAG2, Sensor::Mag),
-    ]
+/// The subsystem of each MAV_SYS_STATUS_SENSOR bit, by bit number.
+fn sensor_of_bit(bit: u8) -> Sensor {
+    match bit {
+        0 | 17 => Sensor::Gyro,
+        1 | 18 => Sensor::Accel,
+        2 | 19 => Sensor::Mag,
+        3 => Sensor::Baro,
+        4 => Sensor::Airspeed,
+        5 => Sensor::Gps,
+        6 => Sensor::OpticalFlow,
+        7 => Sensor::VisionPosition,
+        8 => Sensor::LaserPosition,
+        9 => Sensor::ExternalGroundTruth,
+        10 => Sensor::AngularRateControl,
+        11 => Sensor::AttitudeStabilization,
+        12 => Sensor::YawPosition,
+        13 => Sensor::AltitudeControl,
+        14 => Sensor::PositionControl,
+        15 => Sensor::Motors,
+        16 => Sensor::RcReceiver,
+        20 => Sensor::Geofence,
+        21 => Sensor::Ekf,
+        22 => Sensor::Terrain,
+        23 => Sensor::ReverseMotor,
+        24 => Sensor::Logging,
+        25 => Sensor::Battery,
+        26 => Sensor::Proximity,
+        27 => Sensor::Satcom,
+        28 => Sensor::PreArm,
+        29 => Sensor::ObstacleAvoidance,
+        30 => Sensor::Propulsion,
+        bit => Sensor::Unknown { bit },
+    }
 }
 
-/// Sensors present, enabled and not healthy.
+/// Subsystems present, enabled and not healthy, sorted, each once. Bit 31
+/// (EXTENSION_USED) says SYS_STATUS has a second word, not a sensor.
 pub fn unhealthy_sensors(
     present: MavSysStatusSensor,
     enabled: MavSysStatusSensor,
     health: MavSysStatusSensor,
 ) -> Vec<Sensor> {
-    let bad = present & enabled & !health;
-    let mut known = MavSysStatusSensor::empty();
-    let mut out: Vec<Sensor> = Vec::new();
-    for (bit, sensor) in sensor_bits() {
-        known |= bit;
-        if bad.contains(bit) && !out.contains(&sensor) {
-            out.push(sensor);
-        }
-    }
-    let other = bad & !known & !MavSysStatusSensor::MAV_SYS_STATUS_EXTENSION_USED;
-    if !other.is_empty() {
-        out.push(Sensor::Other);
-    }
+    let bad = (present & enabled & !health).bits();
+    let mut out: Vec<Sensor> = (0..31u8)
+        .filter(|bit| bad & (1 << bit) != 0)
+        .map(sensor_of_bit)
+        .collect();
     out.sort();
+    out.dedup();
     out
 }
 
@@ -292,6 +319,22 @@ pub struct TelemetryFolder {
     /// ArduPilot's SYS_STATUS calls the AHRS healthy well before that, and a
     /// copter refuses to arm in GUIDED ("Need Position Estimate") until it.
     ekf_absolute_position: Option<bool>,
+    /// The EKF has had an absolute position at least once. Before that
+    /// ArduPilot sends positions relative to an origin it does not have
+    /// (lat/lon at or near 0, 0).
+    ekf_had_absolute_position: bool,
+}
+
+/// Within this many degrees of (0, 0) a position is taken for an estimate
+/// without an origin: ArduPilot reports a few metres off Null Island
+/// before its EKF has one.
+const NULL_ISLAND_DEG: f64 = 1e-3;
+
+/// Whether a reported lat/lon (1e-7 degrees) is a position on Earth rather
+/// than an estimate waiting for its origin.
+fn on_earth(lat_e7: i32, lon_e7: i32) -> bool {
+    (f64::from(lat_e7) / 1e7).abs() >= NULL_ISLAND_DEG
+        || (f64::from(lon_e7) / 1e7).abs() >= NULL_ISLAND_DEG
 }
 
 impl TelemetryFolder {
@@ -305,6 +348,11 @@ impl TelemetryFolder {
 
     pub fn new() -> TelemetryFolder {
         TelemetryFolder::default()
+    }
+
+    /// Whether the EKF (if it reports at all) has ever had an absolute position.
+    fn ekf_origin_known(&self) -> bool {
+        self.ekf_absolute_position.is_none() || self.ekf_had_absolute_position
     }
 
     pub fn telemetry(&self) -> &Telemetry {
@@ -354,6 +402,7 @@ impl TelemetryFolder {
         if header.component_id != AUTOPILOT_COMPONENT_ID {
             return (false, None);
         }
+        let origin_known = self.ekf_origin_known();
         let t = &mut self.telemetry;
         let mut event = None;
         match msg {
@@ -368,6 +417,12 @@ impl TelemetryFolder {
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
             }
             MavMessage::GLOBAL_POSITION_INT(p) => {
+                if !(origin_known && on_earth(p.lat, p.lon)) {
+                    // An estimate without an origin: no position at all.
+                    let changed = t.position.is_some();
+                    t.position = None;
+                    return (changed, None);
+                }
                 t.position = Some(GlobalPosition {
                     lat_deg: f64::from(p.lat) / 1e7,
                     lon_deg: f64::from(p.lon) / 1e7,
@@ -390,6 +445,7 @@ impl TelemetryFolder {
                 let absolute = e.flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS)
                     && !e.flags.contains(EkfStatusFlags::EKF_UNINITIALIZED);
                 self.ekf_absolute_position = Some(absolute);
+                self.ekf_had_absolute_position |= absolute;
                 self.merge_unhealthy();
             }
             MavMessage::SYS_STATUS(s) => {
@@ -427,7 +483,12 @@ impl TelemetryFolder {
             }
             MavMessage::EXTENDED_SYS_STATE(e) => t.landed = landed(e.landed_state),
             MavMessage::MISSION_CURRENT(m) => {
-                let plan = SeqMap::for_autopilot(vehicle.autopilot).to_plan(m.seq);
+                // PX4 reports seq 65535 while it has no valid mission (for
+                // a moment after every upload): no current item, not one
+                // past the end.
+                let plan = (m.seq != u16::MAX)
+                    .then(|| SeqMap::for_autopilot(vehicle.autopilot).to_plan(m.seq))
+                    .flatten();
                 if let (Some(p), Some(r)) = (plan, self.last_reached)
                     && p <= r
                 {
@@ -445,6 +506,9 @@ impl TelemetryFolder {
                 return (false, event);
             }
             MavMessage::HOME_POSITION(h) => {
+                if !(origin_known && on_earth(h.latitude, h.longitude)) {
+                    return (false, None);
+                }
                 self.home = Some(Location::new(
                     f64::from(h.latitude) / 1e7,
                     f64::from(h.longitude) / 1e7,
@@ -561,6 +625,77 @@ mod tests {
         );
         f.on_message(&h(), &ekf(const_pos | EkfStatusFlags::EKF_POS_HORIZ_ABS));
         assert!(f.telemetry().unhealthy_sensors.is_empty());
+    }
+
+    #[test]
+    fn every_sys_status_bit_has_a_name_and_terrain_is_one() {
+        use MavSysStatusSensor as S;
+        // What real ArduPlane SITL reports once it is ready to arm.
+        let present = S::MAV_SYS_STATUS_TERRAIN | S::MAV_SYS_STATUS_PREARM_CHECK;
+        let bad = unhealthy_sensors(present, present, S::MAV_SYS_STATUS_PREARM_CHECK);
+        assert_eq!(bad, vec![Sensor::Terrain]);
+        let all = MavSysStatusSensor::all();
+        let named = unhealthy_sensors(all, all, MavSysStatusSensor::empty());
+        assert!(
+            !named.iter().any(|s| matches!(s, Sensor::Unknown { .. })),
+            "{named:?}"
+        );
+        assert_eq!(named.len(), 28, "31 bits, gyro/accel/mag counted once");
+    }
+
+    #[test]
+    fn positions_before_the_ekf_has_an_origin_are_no_position() {
+        let mut f = folder(AutopilotKind::ArduPilot);
+        let at = |lat, lon| {
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                lat,
+                lon,
+                alt: 20,
+                relative_alt: 20,
+                ..Default::default()
+            })
+        };
+        // Real ArduPlane before its fix: a few metres off (0, 0).
+        f.on_message(&h(), &at(990, -343));
+        assert_eq!(f.telemetry().position, None);
+        f.on_message(&h(), &at(0, 0));
+        assert_eq!(f.telemetry().position, None);
+        // An EKF in constant-position mode has no origin either, wherever
+        // it says it is.
+        let ekf = |flags| {
+            MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
+                flags,
+                ..Default::default()
+            })
+        };
+        f.on_message(&h(), &ekf(EkfStatusFlags::EKF_CONST_POS_MODE));
+        f.on_message(&h(), &at(-353_632_610, 1_491_652_300));
+        assert_eq!(f.telemetry().position, None);
+        f.on_message(&h(), &ekf(EkfStatusFlags::EKF_POS_HORIZ_ABS));
+        f.on_message(&h(), &at(-353_632_610, 1_491_652_300));
+        assert!(f.telemetry().position.is_some());
+        // Losing GPS later keeps the dead-reckoned position.
+        f.on_message(&h(), &ekf(EkfStatusFlags::EKF_CONST_POS_MODE));
+        f.on_message(&h(), &at(-353_632_700, 1_491_652_300));
+        assert!(f.telemetry().position.is_some());
+        // But a reset to (0, 0) is never a position.
+        f.on_message(&h(), &at(0, 0));
+        assert_eq!(f.telemetry().position, None);
+    }
+
+    #[test]
+    fn px4_mission_current_65535_is_no_current_item() {
+        let mut f = folder(AutopilotKind::Px4);
+        let current = |seq| {
+            MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+                seq,
+                ..Default::default()
+            })
+        };
+        f.on_message(&h(), &current(4));
+        assert_eq!(f.telemetry().mission_current, Some(4));
+        f.on_message(&h(), &current(u16::MAX));
+        assert_eq!(f.telemetry().mission_current, None);
     }
 
     #[test]
@@ -694,14 +829,19 @@ mod tests {
             StreamRate {
                 message_id: 33,
                 rate_hz: 10.0,
+                only_from: None,
             },
             StreamRate {
                 message_id: 245,
                 rate_hz: 2.0,
+                only_from: None,
             },
         ];
         let mut r = StreamRequester::new(streams, StreamConfig::default());
-        assert_eq!(r.on_link_up(MonoTime::ZERO).len(), 2);
+        assert_eq!(
+            r.on_link_up(MonoTime::ZERO, AutopilotKind::ArduPilot).len(),
+            2
+        );
         let mut t = MonoTime::ZERO;
         let mut rerequested_245 = 0;
         for _ in 0..20 {
@@ -716,5 +856,26 @@ mod tests {
             rerequested_245 += out.len();
         }
         assert_eq!(rerequested_245, 5);
+    }
+
+    #[test]
+    fn px4_is_never_asked_for_ekf_status_report() {
+        use mavlink::MessageData;
+        let ekf = EKF_STATUS_REPORT_DATA::ID as f32;
+        let asks_ekf = |cmds: &[OutgoingCommand]| {
+            cmds.iter()
+                .any(|c| matches!(c, OutgoingCommand::Long { params, .. } if params[0] == ekf))
+        };
+        let mut r = StreamRequester::new(default_streams(), StreamConfig::default());
+        assert!(asks_ekf(
+            &r.on_link_up(MonoTime::ZERO, AutopilotKind::ArduPilot)
+        ));
+        let mut r = StreamRequester::new(default_streams(), StreamConfig::default());
+        assert!(!asks_ekf(&r.on_link_up(MonoTime::ZERO, AutopilotKind::Px4)));
+        let mut t = MonoTime::ZERO;
+        for _ in 0..10 {
+            t = t + Duration::from_secs(5);
+            assert!(!asks_ekf(&r.tick(t)), "re-requested from PX4");
+        }
     }
 }

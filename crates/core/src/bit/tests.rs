@@ -129,7 +129,7 @@ fn a_healthy_vehicle_passes_every_item_in_order() {
     assert_eq!(
         report.to_string(),
         "PASS  fc_link: heartbeat 0.5 s ago\n\
-         PASS  autopilot_sensors: all reported sensors healthy\n\
+         PASS  autopilot_sensors: all sensors the flight needs are healthy\n\
          PASS  gps: 3D fix, 12 satellites\n\
          PASS  battery: 87% remaining (take-off needs 50%)\n\
          PASS  mission: mission survey-1: 2 waypoints, 1 fences\n\
@@ -206,6 +206,24 @@ fn sensors_need_sys_status_and_every_sensor_healthy() {
         s.item(BitItemId::AutopilotSensors),
         BitVerdict::Fail,
         "unhealthy: ekf, mag",
+    );
+}
+
+#[test]
+fn sensors_the_autopilot_flies_without_are_named_and_do_not_fail() {
+    // Real ArduPlane SITL reports terrain unhealthy (no terrain data) and arms.
+    let mut s = Scene::healthy();
+    s.telemetry.unhealthy_sensors = vec![Sensor::Terrain, Sensor::Logging];
+    assert_item(
+        s.item(BitItemId::AutopilotSensors),
+        BitVerdict::Pass,
+        "all sensors the flight needs are healthy (also reported unhealthy, not needed for flight: logging, terrain)",
+    );
+    s.telemetry.unhealthy_sensors = vec![Sensor::Terrain, Sensor::PreArm];
+    assert_item(
+        s.item(BitItemId::AutopilotSensors),
+        BitVerdict::Fail,
+        "unhealthy: pre_arm (also reported unhealthy, not needed for flight: terrain)",
     );
 }
 

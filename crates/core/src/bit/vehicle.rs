@@ -3,24 +3,7 @@
 
 use super::{BitConfig, BitItem, BitItemId};
 use crate::failsafe::BatteryConfig;
-use crate::telemetry::{GpsFixType, Sensor, Telemetry};
-
-fn sensor_name(s: Sensor) -> &'static str {
-    match s {
-        Sensor::Gyro => "gyro",
-        Sensor::Accel => "accel",
-        Sensor::Mag => "mag",
-        Sensor::Baro => "baro",
-        Sensor::Gps => "gps",
-        Sensor::Ekf => "ekf",
-        Sensor::Battery => "battery",
-        Sensor::RcReceiver => "rc_receiver",
-        Sensor::Motors => "motors",
-        Sensor::Geofence => "geofence",
-        Sensor::PreArm => "pre_arm",
-        Sensor::Other => "other",
-    }
-}
+use crate::telemetry::{GpsFixType, Telemetry};
 
 fn fix_name(fix: GpsFixType) -> &'static str {
     match fix {
@@ -33,24 +16,39 @@ fn fix_name(fix: GpsFixType) -> &'static str {
     }
 }
 
-/// SYS_STATUS health bits (and the EKF): every sensor the autopilot reports
-/// present and enabled must be healthy.
+/// SYS_STATUS health bits (and the EKF): every subsystem the flight depends
+/// on ([`Sensor::blocks_takeoff`]) must be healthy; the others are named
+/// without failing the item.
 pub(super) fn autopilot_sensors(telemetry: &Telemetry) -> BitItem {
     let id = BitItemId::AutopilotSensors;
     if !telemetry.sys_status_seen {
         return BitItem::fail(id, "no SYS_STATUS from the autopilot yet");
     }
-    if telemetry.unhealthy_sensors.is_empty() {
-        return BitItem::pass(id, "all reported sensors healthy");
+    let names = |blocking: bool| {
+        let mut names: Vec<String> = telemetry
+            .unhealthy_sensors
+            .iter()
+            .filter(|s| s.blocks_takeoff() == blocking)
+            .map(|s| s.name().into_owned())
+            .collect();
+        names.sort_unstable();
+        names.dedup();
+        names.join(", ")
+    };
+    let (blocking, other) = (names(true), names(false));
+    let also = if other.is_empty() {
+        String::new()
+    } else {
+        format!(" (also reported unhealthy, not needed for flight: {other})")
+    };
+    if blocking.is_empty() {
+        BitItem::pass(
+            id,
+            format!("all sensors the flight needs are healthy{also}"),
+        )
+    } else {
+        BitItem::fail(id, format!("unhealthy: {blocking}{also}"))
     }
-    let mut names: Vec<&str> = telemetry
-        .unhealthy_sensors
-        .iter()
-        .map(|s| sensor_name(*s))
-        .collect();
-    names.sort_unstable();
-    names.dedup();
-    BitItem::fail(id, format!("unhealthy: {}", names.join(", ")))
 }
 
 pub(super) fn gps(telemetry: &Telemetry, cfg: &BitConfig) -> BitItem {

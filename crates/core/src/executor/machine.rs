@@ -170,6 +170,14 @@ enum GateIssue {
     BatteryUnknown,
     BatteryLow,
     PeerRed(Component),
+    /// Reported so the operator knows, never holds the gate.
+    NotBlocking(Vec<Sensor>),
+}
+
+impl GateIssue {
+    fn blocks(&self) -> bool {
+        !matches!(self, GateIssue::NotBlocking(_))
+    }
 }
 
 type Out = Vec<Command>;
@@ -935,6 +943,7 @@ impl Executor {
                         landing_index(&self.plan, self.cfg.variant),
                     )
                     && current >= landing
+                    && usize::from(current) < self.plan.items.len()
                     && self.telemetry.mode == Some(FlightMode::Auto)
                 {
                     if self.cfg.variant == Variant::FixedWing {
@@ -980,20 +989,25 @@ impl Executor {
             return;
         }
         let issues = self.gate_issues();
-        if issues.is_empty() {
-            self.gate_alerted.clear();
-            self.enter(FlightState::HealthOk, now, out);
-            return;
-        }
         for (issue, message) in &issues {
             if !self.gate_alerted.contains(issue) {
+                let severity = if issue.blocks() {
+                    AlertSeverity::Warning
+                } else {
+                    AlertSeverity::Info
+                };
                 self.alert(
-                    AlertSeverity::Warning,
+                    severity,
                     AlertKind::HealthGate,
                     format!("health gate: {message}"),
                     out,
                 );
             }
+        }
+        if !issues.iter().any(|(i, _)| i.blocks()) {
+            self.gate_alerted.clear();
+            self.enter(FlightState::HealthOk, now, out);
+            return;
         }
         self.gate_alerted = issues.into_iter().map(|(i, _)| i).collect();
     }
@@ -1007,12 +1021,25 @@ impl Executor {
                 "no SYS_STATUS from the autopilot yet".to_string(),
             ));
         }
-        if !t.unhealthy_sensors.is_empty() {
-            let mut sensors = t.unhealthy_sensors.clone();
-            sensors.sort();
-            sensors.dedup();
-            let message = format!("unhealthy sensors: {sensors:?}");
-            issues.push((GateIssue::UnhealthySensors(sensors), message));
+        let (blocking, other): (Vec<Sensor>, Vec<Sensor>) =
+            t.unhealthy_sensors.iter().partition(|s| s.blocks_takeoff());
+        let names = |sensors: &[Sensor]| {
+            sensors
+                .iter()
+                .map(|s| s.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        if !blocking.is_empty() {
+            let message = format!("unhealthy: {}", names(&blocking));
+            issues.push((GateIssue::UnhealthySensors(blocking), message));
+        }
+        if !other.is_empty() {
+            let message = format!(
+                "reported unhealthy, not needed for flight (not blocking): {}",
+                names(&other)
+            );
+            issues.push((GateIssue::NotBlocking(other), message));
         }
         let min_pct = self.cfg.battery.takeoff_min_pct;
         match t.battery_remaining_pct {
@@ -1082,7 +1109,15 @@ impl Executor {
         now: MonoTime,
         out: &mut Out,
     ) {
-        let already_landing = self.state == FlightState::Land;
+        // Landing counts only when it is a return or landing already under
+        // way: the mission's own landing in AUTO is no reason to ignore a
+        // breach or a battery floor (the approach can still leave the fence).
+        let already_landing = self.state == FlightState::Land
+            && (self.fs.commanded >= FailsafeAction::Rtl
+                || matches!(
+                    self.telemetry.mode,
+                    Some(FlightMode::Rtl | FlightMode::Land)
+                ));
         let fw = self.cfg.variant == Variant::FixedWing;
         let mut sent = true;
         match action {
