@@ -10,6 +10,7 @@
 use std::sync::Arc;
 use std::time::Duration;
 
+use mxd_core::bit::params::AutopilotParams;
 use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState};
 use mxd_core::telemetry::Telemetry;
 use mxd_core::time::MonoTime;
@@ -135,6 +136,20 @@ impl Actor for ExecutorActor {
     }
 }
 
+/// Reads `names` through the link actor; a name it could not read maps to
+/// `None`, and so does every name if the link actor does not answer.
+async fn read_params(link: &ActorRef<LinkMsg>, names: Vec<String>) -> AutopilotParams {
+    if names.is_empty() {
+        return AutopilotParams::new();
+    }
+    let fallback: AutopilotParams = names.iter().map(|n| (n.clone(), None)).collect();
+    ractor::call_t!(link, LinkMsg::ReadParams, READ_PARAMS_TIMEOUT_MS, names).unwrap_or(fallback)
+}
+
+/// Every parameter read is bounded by the link's own resends; this bounds
+/// the whole call if the link actor is gone.
+const READ_PARAMS_TIMEOUT_MS: u64 = 15_000;
+
 impl ExecutorState {
     fn dispatch(&self, myself: &ActorRef<ExecutorMsg>, at: MonoTime, command: Command) {
         let _ = self.notices.send(FlightNotice {
@@ -149,8 +164,19 @@ impl ExecutorState {
                 let services = Arc::clone(&self.services);
                 let telemetry = self.latest_telemetry.clone();
                 let myself = myself.clone();
+                let link = self.link.clone();
+                let names: Vec<String> = self
+                    .executor
+                    .bit_params_wanted()
+                    .into_iter()
+                    .map(str::to_string)
+                    .collect();
                 tokio::spawn(async move {
-                    let env = services.bit_environment(telemetry).await;
+                    let (mut env, params) = tokio::join!(
+                        services.bit_environment(telemetry),
+                        read_params(&link, names)
+                    );
+                    env.autopilot_params = params;
                     let _ = myself.cast(ExecutorMsg::Event(Event::BitEnvironment(Box::new(env))));
                 });
             }

@@ -10,9 +10,11 @@
 
 use std::sync::Arc;
 
+use mxd_core::bit::params::AutopilotParams;
 use mxd_core::executor::{Command, CommandOutcome, Event, MissionRejection, UploadOutcome};
 use mxd_core::mission::MissionPlan;
 use mxd_core::telemetry::Telemetry;
+use mxd_link::param::ParamName;
 use mxd_link::{
     CommandResult, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
     MissionAckError, MissionError, MissionKind, UploadError, UploadResult, VehicleCommand,
@@ -38,6 +40,9 @@ pub enum LinkMsg {
     Observe(mpsc::UnboundedSender<LinkEvent>),
     /// The underlying handle, for callers that watch telemetry or stats.
     Handle(RpcReplyPort<LinkHandle>),
+    /// Read these autopilot parameters; a name that could not be read (or
+    /// is not a parameter name) comes back as `None`.
+    ReadParams(Vec<String>, RpcReplyPort<AutopilotParams>),
     /// From the actor's own forwarding task.
     Inbound(Inbound),
 }
@@ -151,6 +156,29 @@ impl Actor for LinkActor {
                             outcome,
                         },
                     );
+                });
+            }
+            LinkMsg::ReadParams(names, reply) => {
+                let handle = state.handle.clone();
+                tokio::spawn(async move {
+                    let mut read = AutopilotParams::new();
+                    for name in names {
+                        let value = match ParamName::new(&name) {
+                            Ok(param) => match handle.read_param(&param).await {
+                                Ok(v) => Some(v.value),
+                                Err(e) => {
+                                    tracing::warn!("reading {name}: {e}");
+                                    None
+                                }
+                            },
+                            Err(e) => {
+                                tracing::warn!("{e}");
+                                None
+                            }
+                        };
+                        read.insert(name, value);
+                    }
+                    let _ = reply.send(read);
                 });
             }
             LinkMsg::Upload(plan) => {

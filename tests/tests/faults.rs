@@ -125,9 +125,16 @@ fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
             },
         ) => near(&la, &lb) && ha == hb,
         (PlanItem::Land { location: la }, PlanItem::Land { location: lb }) => near(&la, &lb),
-        (PlanItem::ChangeSpeed { speed_m_s: sa }, PlanItem::ChangeSpeed { speed_m_s: sb }) => {
-            (sa - sb).abs() < 1e-3
-        }
+        (
+            PlanItem::ChangeSpeed {
+                speed_m_s: sa,
+                kind: ka,
+            },
+            PlanItem::ChangeSpeed {
+                speed_m_s: sb,
+                kind: kb,
+            },
+        ) => ka == kb && (sa - sb).abs() < 1e-3,
         (x, y) => x == y,
     }
 }

@@ -63,7 +63,7 @@ pub fn report_dir(test: &str) -> PathBuf {
 /// ArduPilot timing, reporting into a folder named after `test`.
 pub fn options(vehicle: SitlVehicle, test: &str) -> SitlOptions {
     let mut opts = SitlOptions::new(vehicle);
-    opts.root = root();
+    opts.root = Some(root());
     opts.speedup = SPEEDUP;
     opts.timing = Timing::ArduPilot;
     opts.progress = false;

@@ -399,6 +399,32 @@ fn health_gate_names_what_the_autopilot_flies_without_and_passes() {
 }
 
 #[test]
+fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
+    // Real ArduPlane refuses to arm with our DO_LAND_START while
+    // RTL_AUTOLAND is 0; the BIT says so before anyone tries.
+    let mut r = Rig::new(config(Variant::FixedWing));
+    assert_eq!(
+        r.ex.bit_params_wanted(),
+        Vec::<&str>::new(),
+        "autopilot not known yet"
+    );
+    r.at(0, link_up());
+    assert!(r.ex.bit_params_wanted().contains(&"RTL_AUTOLAND"));
+    r.tel(100, |_| {});
+    assert_eq!(r.state(), FlightState::HealthOk);
+    let mut env = good_bit_env();
+    env.autopilot_params
+        .insert("RTL_AUTOLAND".into(), Some(0.0));
+    let cmds = r.at(50, Event::BitEnvironment(Box::new(env)));
+    assert_eq!(r.state(), FlightState::HealthOk, "no transition on FAIL");
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::BitFailed && a.message.contains("set RTL_AUTOLAND to 2"))),
+        "{cmds:?}"
+    );
+}
+
+#[test]
 fn bit_fail_stays_in_health_ok_and_re_requests_with_bounded_retry() {
     let mut r = Rig::new(auto_launch(Variant::Multirotor));
     r.at(0, link_up());

@@ -12,7 +12,7 @@ use mxd_core::executor::{
 };
 use mxd_core::geofence::{BreachKind, FenceSet};
 use mxd_core::mission::build::build_plan;
-use mxd_core::mission::{MissionLimits, MissionPlan, PlanItem};
+use mxd_core::mission::{MissionLimits, MissionPlan, PlanItem, SpeedKind};
 use mxd_core::patch::{PatchRejected, insert_middle_waypoint, resume_after_follow};
 
 fn flying(variant: Variant) -> Rig {
@@ -174,7 +174,10 @@ fn follow_end_resumes_the_original_route_from_the_next_waypoint() {
         );
         assert_eq!(
             plan.items[0],
-            PlanItem::ChangeSpeed { speed_m_s: 8.0 },
+            PlanItem::ChangeSpeed {
+                speed_m_s: 8.0,
+                kind: SpeedKind::Groundspeed
+            },
             "the speed in force is carried over"
         );
         assert_eq!(

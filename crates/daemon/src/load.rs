@@ -68,6 +68,67 @@ pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
     link.with_position_rate_hz(config.link.position_rate_hz)
 }
 
+/// Where a default file named relative to the repository (or install)
+/// root, like `config/sitl-copter.toml`, is looked for: the working folder
+/// and its parents (running from anywhere inside a checkout), the
+/// executable's folder and its parents (`target/debug/mxd` finds the checkout
+/// it was built in), then the checkout this binary was compiled from.
+pub fn default_roots() -> Vec<PathBuf> {
+    let mut roots = Vec::new();
+    let mut push_ancestors = |start: PathBuf| {
+        for dir in start.ancestors() {
+            roots.push(dir.to_path_buf());
+        }
+    };
+    if let Ok(cwd) = std::env::current_dir() {
+        push_ancestors(cwd);
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|exe| exe.parent().map(Path::to_path_buf))
+    {
+        push_ancestors(dir);
+    }
+    if let Some(checkout) = Path::new(env!("CARGO_MANIFEST_DIR")).ancestors().nth(2) {
+        roots.push(checkout.to_path_buf());
+    }
+    roots
+}
+
+/// The first root in [`default_roots`] that holds `relative`; the error
+/// lists every place tried.
+pub fn find_root_holding(relative: &Path) -> Result<PathBuf> {
+    let roots = default_roots();
+    if let Some(root) = roots.iter().find(|r| r.join(relative).is_file()) {
+        return Ok(root.clone());
+    }
+    bail!(not_found(
+        &roots.iter().map(|r| r.join(relative)).collect::<Vec<_>>()
+    ))
+}
+
+/// The daemon's configuration when none is named: `config/mxd.toml` in a
+/// checkout ([`default_roots`]), else the installed `/etc/mxd/mxd.toml`.
+pub fn default_daemon_config() -> Result<PathBuf> {
+    let mut tried: Vec<PathBuf> = default_roots()
+        .iter()
+        .map(|r| r.join("config/mxd.toml"))
+        .collect();
+    tried.push(PathBuf::from("/etc/mxd/mxd.toml"));
+    match tried.iter().find(|p| p.is_file()) {
+        Some(path) => Ok(path.clone()),
+        None => bail!(not_found(&tried)),
+    }
+}
+
+fn not_found(tried: &[PathBuf]) -> String {
+    let tried: Vec<String> = tried.iter().map(|p| p.display().to_string()).collect();
+    format!(
+        "no configuration found; looked for:\n  {}\npass --config to name one",
+        tried.join("\n  ")
+    )
+}
+
 /// Reads one mission file in either format and validates it.
 pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
     let text = std::fs::read_to_string(path)

@@ -31,8 +31,9 @@ struct Cli {
 enum Cmd {
     /// Run the daemon against the flight controller named in the configuration.
     Run {
-        #[arg(long, default_value = "config/mxd.toml")]
-        config: PathBuf,
+        /// Default: `config/mxd.toml` in the checkout or `/etc/mxd/mxd.toml`.
+        #[arg(long)]
+        config: Option<PathBuf>,
         /// Override `link.connection`, e.g. `serial:/dev/ttyACM0:57600`.
         #[arg(long)]
         connect: Option<String>,
@@ -68,13 +69,38 @@ enum Cmd {
         /// Give up after this long (wall time), e.g. `10m`.
         #[arg(long, default_value = "10m", value_parser = humantime_duration)]
         timeout: Duration,
+        /// Set an autopilot parameter before the flight, e.g.
+        /// `--param SIM_BATT_CAP_AH=1` (repeatable; added to the vehicle's
+        /// bench set-up, which for a plane is `RTL_AUTOLAND=2`).
+        #[arg(long = "param", value_parser = param_assignment)]
+        params: Vec<(String, f32)>,
     },
     /// Validate a mission file (JSON or QGroundControl .plan) and print every problem.
     CheckMission {
         path: PathBuf,
-        #[arg(long, default_value = "config/mxd.toml")]
-        config: PathBuf,
+        /// Default: `config/mxd.toml` in the checkout or `/etc/mxd/mxd.toml`.
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
+}
+
+/// `--config`, or the default `load::default_daemon_config` finds.
+fn daemon_config(explicit: Option<PathBuf>) -> Result<PathBuf> {
+    match explicit {
+        Some(path) => Ok(path),
+        None => mxd::load::default_daemon_config(),
+    }
+}
+
+fn param_assignment(s: &str) -> Result<(String, f32), String> {
+    let (name, value) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?}: expected NAME=VALUE, e.g. RTL_AUTOLAND=2"))?;
+    let value: f32 = value
+        .trim()
+        .parse()
+        .map_err(|e| format!("{s:?}: {value:?} is not a number: {e}"))?;
+    Ok((name.trim().to_string(), value))
 }
 
 fn humantime_duration(s: &str) -> Result<Duration, String> {
@@ -94,7 +120,7 @@ async fn main() -> Result<()> {
             config,
             connect,
             mission,
-        } => run_daemon(config, connect, mission).await,
+        } => run_daemon(daemon_config(config)?, connect, mission).await,
         Cmd::Sitl {
             vehicle,
             connect,
@@ -106,6 +132,7 @@ async fn main() -> Result<()> {
             scenario,
             out,
             timeout,
+            params,
         } => {
             let mut opts = SitlOptions::new(vehicle);
             opts.connect = connect;
@@ -117,6 +144,7 @@ async fn main() -> Result<()> {
             opts.scenario = scenario;
             opts.out_dir = out;
             opts.timeout = timeout;
+            opts.vehicle_params.extend(params);
             let result = fly(opts).await?;
             if !result.outcome.passed() {
                 std::process::exit(1);
@@ -124,7 +152,7 @@ async fn main() -> Result<()> {
             Ok(())
         }
         Cmd::CheckMission { path, config } => {
-            let mission = check_mission(&path, &config)?;
+            let mission = check_mission(&path, &daemon_config(config)?)?;
             println!(
                 "{}: mission {} is valid ({} waypoints, {} fences)",
                 path.display(),

@@ -89,6 +89,8 @@ impl DaemonServices {
             operator_link_up: self.peers.operator_link_up,
             scan_controller_ready: self.peers.scan_controller_ready,
             telemetry_stream_ready: self.peers.telemetry_stream_ready,
+            // Read from the autopilot by the executor actor.
+            autopilot_params: Default::default(),
         }
     }
 
@@ -125,6 +127,7 @@ impl FlightServices for DaemonServices {
                     operator_link_up: false,
                     scan_controller_ready: false,
                     telemetry_stream_ready: false,
+                    autopilot_params: Default::default(),
                 })
         })
     }

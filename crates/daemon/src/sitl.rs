@@ -7,7 +7,7 @@
 //! the flight report. A flight passes only if the executor reached DONE and
 //! the autopilot reported every mission waypoint reached, in order.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
@@ -18,7 +18,7 @@ use mxd_actors::executor::ExecutorMsg;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_actors::link::LinkMsg;
 use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState, Variant};
-use mxd_core::mission::build::build_plan;
+use mxd_core::mission::build::{build_plan, reached_navigation_index};
 use mxd_core::mission::{Mission, MissionPlan};
 use mxd_core::telemetry::Telemetry;
 use mxd_link::{ConnectionSpec, LinkEvent, LinkStats};
@@ -26,7 +26,7 @@ use mxd_sitl::{Endpoint, Profile, Scenario, SimConfig, SimSummary, Timing};
 use ractor::call_t;
 use tokio::sync::mpsc;
 
-use crate::load::{link_config, load};
+use crate::load::{find_root_holding, link_config, load};
 use crate::report::{FlightRecord, TimelineEntry, TrackPoint, write_report};
 use crate::services::{DaemonServices, PeerReadiness};
 
@@ -66,6 +66,16 @@ impl SitlVehicle {
         }
     }
 
+    /// The bench set-up each vehicle gets before a `mxd sitl` flight: a
+    /// plane flying our landing sequence needs `RTL_AUTOLAND` set, or
+    /// ArduPlane refuses to arm (the BIT checks it, the runner sets it).
+    pub fn default_params(self) -> Vec<(String, f32)> {
+        match self {
+            SitlVehicle::Plane => vec![("RTL_AUTOLAND".to_string(), 2.0)],
+            SitlVehicle::Copter | SitlVehicle::Px4 => Vec::new(),
+        }
+    }
+
     fn profile(self) -> Profile {
         match self {
             SitlVehicle::Copter => Profile::ArduCopter,
@@ -98,8 +108,13 @@ pub struct SitlOptions {
     /// commands) this long before ending the flight, to show what the
     /// vehicle and the executor do once the retries are spent.
     pub watch_after_halt: Duration,
-    /// Folder the default config paths are relative to.
-    pub root: PathBuf,
+    /// Folder the default config, scenario and map-object paths are
+    /// relative to; `None` looks for the checkout or install
+    /// (`load::find_root_holding`), so `mxd sitl` works from anywhere.
+    pub root: Option<PathBuf>,
+    /// Autopilot parameters the runner sets before the flight, as an
+    /// operator preparing the vehicle would (`mxd run` never sets any).
+    pub vehicle_params: Vec<(String, f32)>,
 }
 
 impl SitlOptions {
@@ -117,7 +132,8 @@ impl SitlOptions {
             timeout: Duration::from_secs(600),
             progress: true,
             watch_after_halt: Duration::ZERO,
-            root: PathBuf::from("."),
+            root: None,
+            vehicle_params: vehicle.default_params(),
         }
     }
 }
@@ -181,12 +197,12 @@ impl FlightResult {
     }
 }
 
-fn scenario_for(opts: &SitlOptions) -> Result<Scenario> {
+fn scenario_for(opts: &SitlOptions, root: &Path) -> Result<Scenario> {
     if let Some(path) = &opts.scenario {
         return Scenario::from_file(path).with_context(|| format!("scenario {}", path.display()));
     }
     if opts.vehicle == SitlVehicle::Plane {
-        let path = opts.root.join("sitl/scenarios/plane_wait_auto.toml");
+        let path = root.join("sitl/scenarios/plane_wait_auto.toml");
         return Scenario::from_file(&path).with_context(|| format!("scenario {}", path.display()));
     }
     Ok(Scenario::default())
@@ -194,20 +210,21 @@ fn scenario_for(opts: &SitlOptions) -> Result<Scenario> {
 
 /// Flies one mission and writes its report.
 pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
+    let root = match &opts.root {
+        Some(root) => root.clone(),
+        None => find_root_holding(Path::new(opts.vehicle.default_config()))?,
+    };
     let config_path = opts
         .config
         .clone()
-        .unwrap_or_else(|| opts.root.join(opts.vehicle.default_config()));
+        .unwrap_or_else(|| root.join(opts.vehicle.default_config()));
     let loaded = load(&config_path, opts.mission.as_deref())?;
     let (config, mission) = (loaded.config, loaded.mission);
     let variant = config.executor.variant;
 
     let report_dir = opts.out_dir.clone().unwrap_or_else(|| {
-        opts.root.join(&config.flight_log.dir).join(format!(
-            "{}-{}",
-            mission.id.0,
-            opts.vehicle.name()
-        ))
+        root.join(&config.flight_log.dir)
+            .join(format!("{}-{}", mission.id.0, opts.vehicle.name()))
     });
     std::fs::create_dir_all(&report_dir)
         .with_context(|| format!("creating {}", report_dir.display()))?;
@@ -225,7 +242,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
                 speedup: opts.speedup,
                 seed: opts.seed,
                 home: mxd_sitl::GeoPoint::CMAC,
-                scenario: scenario_for(&opts)?,
+                scenario: scenario_for(&opts, &root)?,
                 // GPS time from the host clock, as ArduPilot SITL does.
                 boot_unix_us: std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
@@ -251,7 +268,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     let clock = ShellClock::start();
     let services = DaemonServices {
         store_dir: report_dir.clone(),
-        map_objects_source: Some(opts.root.join("config/map-objects.json")),
+        map_objects_source: Some(root.join("config/map-objects.json")),
         peers: PeerReadiness {
             operator_link_up: true,
             scan_controller_ready: true,
@@ -319,6 +336,7 @@ async fn supervise(
     let mut commands = Vec::new();
     let mut track: Vec<TrackPoint> = Vec::new();
     let mut link_up = false;
+    let mut params_set = false;
     let mut ticker = tokio::time::interval(Duration::from_millis(100));
     let started = tokio::time::Instant::now();
     let mut last_heartbeat: Option<tokio::time::Instant> = None;
@@ -368,9 +386,8 @@ async fn supervise(
         while let Ok(event) = link_events.try_recv() {
             match event {
                 LinkEvent::WaypointReached { plan_index } => {
-                    let id = plan
-                        .items
-                        .get(usize::from(plan_index))
+                    let id = reached_navigation_index(&plan, plan_index)
+                        .and_then(|i| plan.items.get(usize::from(i)))
                         .and_then(|item| item.waypoint_id());
                     if let Some(id) = id
                         && reached.last() != Some(&id)
@@ -384,7 +401,17 @@ async fn supervise(
                         clock.now().as_ms() as f64 / 1000.0
                     );
                 }
-                LinkEvent::Up { .. } => link_up = true,
+                LinkEvent::Up { .. } => {
+                    if !params_set && !opts.vehicle_params.is_empty() {
+                        params_set = true;
+                        tokio::spawn(set_vehicle_params(
+                            flight.link_handle.clone(),
+                            opts.vehicle_params.clone(),
+                            opts.progress,
+                        ));
+                    }
+                    link_up = true;
+                }
                 LinkEvent::Lost => link_up = false,
                 _ => {}
             }
@@ -472,6 +499,22 @@ async fn supervise(
         sim: None,
         report_dir: PathBuf::new(),
     })
+}
+
+/// The runner's bench set-up: sets each parameter and says what the
+/// vehicle kept. A failure is only reported; the BIT judges the outcome.
+async fn set_vehicle_params(link: mxd_link::LinkHandle, params: Vec<(String, f32)>, say: bool) {
+    for (name, value) in params {
+        let result = match mxd_link::param::ParamName::new(&name) {
+            Ok(param) => link.set_param(&param, value).await.map(|v| v.value),
+            Err(e) => Err(e),
+        };
+        match result {
+            Ok(kept) if say => println!("mxd sitl: vehicle parameter {name} set to {kept}"),
+            Ok(_) => {}
+            Err(e) => eprintln!("mxd sitl: could not set vehicle parameter {name}: {e}"),
+        }
+    }
 }
 
 fn progress_line(

@@ -13,6 +13,7 @@
 //! - [`identity`]: our ids, the vehicle's heartbeat, link up / lost.
 //! - [`command`]: intents to COMMAND_LONG/INT, and the ACK state machine.
 //! - [`mission`]: mission / fence / rally upload, download and clear.
+//! - [`param`]: reading and setting autopilot parameters.
 //! - [`stored`]: what each autopilot keeps of an item, for upload verification.
 //! - [`telemetry`]: stream requests, folding messages into `Telemetry`, events.
 //! - [`tlog`]: the frame log.
@@ -26,6 +27,7 @@ pub mod identity;
 pub mod link;
 pub mod mission;
 pub mod modes;
+pub mod param;
 pub mod stored;
 pub mod telemetry;
 pub mod tlog;

@@ -36,6 +36,7 @@ use crate::mission::{
     Clear, Download, MissionConfig, MissionError, MissionKind, Step, Upload, decode_mission,
     encode_fences, encode_mission, encode_rally,
 };
+use crate::param::{ParamConfig, ParamError, ParamName, ParamRead, ParamValue, ParamWrite};
 use crate::stored::{StorageModel, StoredMismatch, compare_stored};
 use crate::telemetry::{
     LinkEvent, StreamConfig, StreamRate, StreamRequester, TelemetryFolder, default_streams,
@@ -53,6 +54,7 @@ pub struct LinkConfig {
     pub heartbeat_timeout: Duration,
     pub command: CommandConfig,
     pub mission: MissionConfig,
+    pub param: ParamConfig,
     pub streams: Vec<StreamRate>,
     pub stream_config: StreamConfig,
     pub reconnect: ReconnectConfig,
@@ -72,6 +74,7 @@ impl Default for LinkConfig {
             heartbeat_timeout: Duration::from_secs(3),
             command: CommandConfig::default(),
             mission: MissionConfig::default(),
+            param: ParamConfig::default(),
             streams: default_streams(),
             stream_config: StreamConfig::default(),
             reconnect: ReconnectConfig::default(),
@@ -174,6 +177,8 @@ struct Shared {
     home: Mutex<Option<mxd_core::position::Location>>,
     stats: Mutex<LinkStats>,
     mission_locks: [tokio::sync::Mutex<()>; 3],
+    /// One parameter transaction at a time: answers carry only the name.
+    param_lock: tokio::sync::Mutex<()>,
     command_locks: Mutex<HashMap<u32, Arc<tokio::sync::Mutex<()>>>>,
 }
 
@@ -253,6 +258,7 @@ impl Link {
             home: Mutex::new(None),
             stats: Mutex::new(LinkStats::default()),
             mission_locks: Default::default(),
+            param_lock: Default::default(),
             command_locks: Mutex::new(HashMap::new()),
         });
         let io = IoLoop {
@@ -519,6 +525,8 @@ mission_transaction!(
     Result<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>, MissionError>
 );
 mission_transaction!(Clear, Result<(), MissionError>);
+mission_transaction!(ParamRead, Result<ParamValue, ParamError>);
+mission_transaction!(ParamWrite, Result<ParamValue, ParamError>);
 
 impl Transaction for CommandTransaction {
     type Output = CommandResult;
@@ -828,6 +836,38 @@ impl LinkHandle {
         self.run(clear)
             .await
             .unwrap_or(Err(MissionError::LinkClosed))
+    }
+
+    /// Reads one parameter from the autopilot.
+    pub async fn read_param(&self, name: &ParamName) -> Result<ParamValue, ParamError> {
+        let vehicle = self.vehicle().ok_or(ParamError::NoVehicle)?;
+        let _guard = self.shared.param_lock.lock().await;
+        let read = ParamRead::new(
+            name.clone(),
+            vehicle.system_id,
+            vehicle.component_id,
+            vehicle.autopilot,
+            self.shared.config.param,
+        );
+        self.run(read).await.unwrap_or(Err(ParamError::LinkClosed))
+    }
+
+    /// Sets one parameter (its type read from the vehicle first) and returns
+    /// the value the vehicle confirmed.
+    pub async fn set_param(&self, name: &ParamName, value: f32) -> Result<ParamValue, ParamError> {
+        let current = self.read_param(name).await?;
+        let vehicle = self.vehicle().ok_or(ParamError::NoVehicle)?;
+        let _guard = self.shared.param_lock.lock().await;
+        let write = ParamWrite::new(
+            name.clone(),
+            value,
+            current.param_type,
+            vehicle.system_id,
+            vehicle.component_id,
+            vehicle.autopilot,
+            self.shared.config.param,
+        );
+        self.run(write).await.unwrap_or(Err(ParamError::LinkClosed))
     }
 
     fn home(&self) -> Option<mxd_core::position::Location> {

@@ -23,7 +23,7 @@ use mavlink::dialects::ardupilotmega::{
     MavMissionResult, MavMissionType,
 };
 use mxd_core::mission::model::{Fence, FenceKind, FenceShape};
-use mxd_core::mission::plan::PlanItem;
+use mxd_core::mission::plan::{PlanItem, SpeedKind};
 use mxd_core::position::{AltFrame, LatLon, Location};
 use mxd_core::telemetry::AutopilotKind;
 use mxd_core::time::MonoTime;
@@ -720,10 +720,18 @@ pub fn encode_mission(
                 [hold.as_secs_f32(), 0.0, 0.0, 0.0],
                 location,
             ),
-            PlanItem::ChangeSpeed { speed_m_s } => item(
+            PlanItem::ChangeSpeed { speed_m_s, kind } => item(
                 MavCmd::MAV_CMD_DO_CHANGE_SPEED,
                 mission_frame,
-                [1.0, *speed_m_s as f32, -1.0, 0.0],
+                [
+                    match kind {
+                        SpeedKind::Airspeed => 0.0,
+                        SpeedKind::Groundspeed => 1.0,
+                    },
+                    *speed_m_s as f32,
+                    -1.0,
+                    0.0,
+                ],
                 0,
                 0,
                 0.0,
@@ -797,6 +805,11 @@ pub fn decode_mission(
                 },
                 MavCmd::MAV_CMD_DO_CHANGE_SPEED => PlanItem::ChangeSpeed {
                     speed_m_s: f64::from(it.param2),
+                    kind: if it.param1 == 0.0 {
+                        SpeedKind::Airspeed
+                    } else {
+                        SpeedKind::Groundspeed
+                    },
                 },
                 MavCmd::MAV_CMD_DO_LAND_START => PlanItem::LandStart,
                 MavCmd::MAV_CMD_NAV_LAND => PlanItem::Land {
@@ -978,9 +991,16 @@ pub fn same_item(uploaded: &PlanItem, downloaded: &PlanItem) -> bool {
                 ..
             },
         ) => same_location(&la, &lb) && same_duration(ha, hb),
-        (PlanItem::ChangeSpeed { speed_m_s: a }, PlanItem::ChangeSpeed { speed_m_s: b }) => {
-            close(a, b, F32_TOLERANCE)
-        }
+        (
+            PlanItem::ChangeSpeed {
+                speed_m_s: a,
+                kind: ka,
+            },
+            PlanItem::ChangeSpeed {
+                speed_m_s: b,
+                kind: kb,
+            },
+        ) => ka == kb && close(a, b, F32_TOLERANCE),
         (PlanItem::Land { location: a }, PlanItem::Land { location: b }) => same_location(&a, &b),
         (a, b) => a == b,
     }
@@ -1026,7 +1046,10 @@ mod tests {
         let loc = |lat: f64, lon: f64| Location::new(lat, lon, 30.0, AltFrame::Relative);
         vec![
             PlanItem::Takeoff { alt_m: 30.0 },
-            PlanItem::ChangeSpeed { speed_m_s: 8.5 },
+            PlanItem::ChangeSpeed {
+                speed_m_s: 8.5,
+                kind: SpeedKind::Groundspeed,
+            },
             PlanItem::Waypoint {
                 waypoint_id: Some(7),
                 location: loc(-35.3632621, 149.1652374),

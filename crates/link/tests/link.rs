@@ -23,7 +23,7 @@ use std::time::Duration;
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::*;
 use mxd_core::mission::model::{Fence, FenceKind, FenceShape};
-use mxd_core::mission::plan::{MissionPlan, PlanItem};
+use mxd_core::mission::plan::{MissionPlan, PlanItem, SpeedKind};
 use mxd_core::position::{AltFrame, LatLon, Location};
 use mxd_core::telemetry::{AutopilotKind, FlightMode};
 use mxd_link::frame::encode_frame;
@@ -64,7 +64,10 @@ fn plan() -> MissionPlan {
     MissionPlan {
         items: vec![
             PlanItem::Takeoff { alt_m: 30.0 },
-            PlanItem::ChangeSpeed { speed_m_s: 7.0 },
+            PlanItem::ChangeSpeed {
+                speed_m_s: 7.0,
+                kind: SpeedKind::Groundspeed,
+            },
             PlanItem::Waypoint {
                 waypoint_id: Some(1),
                 location: loc(-35.3630, 149.1650),

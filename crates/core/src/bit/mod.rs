@@ -13,6 +13,7 @@
 mod components;
 mod links;
 mod mission;
+pub mod params;
 mod system;
 mod vehicle;
 
@@ -23,8 +24,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::failsafe::BatteryConfig;
-use crate::mission::{Mission, MissionLimits};
-use crate::telemetry::{GpsFixType, Telemetry};
+use crate::mission::{Mission, MissionLimits, MissionPlan};
+use crate::telemetry::{AutopilotKind, GpsFixType, Telemetry};
 use crate::time::MonoTime;
 
 /// One item's outcome. `Ord` puts the worst last: Pass < Degraded < Fail.
@@ -54,6 +55,7 @@ impl fmt::Display for BitVerdict {
 pub enum BitItemId {
     FcLink,
     AutopilotSensors,
+    AutopilotParams,
     Gps,
     Battery,
     Mission,
@@ -66,9 +68,10 @@ pub enum BitItemId {
 }
 
 impl BitItemId {
-    pub const ALL: [BitItemId; 11] = [
+    pub const ALL: [BitItemId; 12] = [
         BitItemId::FcLink,
         BitItemId::AutopilotSensors,
+        BitItemId::AutopilotParams,
         BitItemId::Gps,
         BitItemId::Battery,
         BitItemId::Mission,
@@ -85,6 +88,7 @@ impl BitItemId {
         match self {
             BitItemId::FcLink => "fc_link",
             BitItemId::AutopilotSensors => "autopilot_sensors",
+            BitItemId::AutopilotParams => "autopilot_params",
             BitItemId::Gps => "gps",
             BitItemId::Battery => "battery",
             BitItemId::Mission => "mission",
@@ -217,6 +221,10 @@ pub struct BitEnvironment {
     pub operator_link_up: bool,
     pub scan_controller_ready: bool,
     pub telemetry_stream_ready: bool,
+    /// The parameters [`params::wanted`] asked for, as the autopilot
+    /// reported them.
+    #[serde(default)]
+    pub autopilot_params: params::AutopilotParams,
 }
 
 /// Everything one BIT run looks at.
@@ -226,7 +234,10 @@ pub struct BitInputs<'a> {
     /// When the latest HEARTBEAT from the autopilot arrived.
     pub last_autopilot_heartbeat: Option<MonoTime>,
     pub telemetry: &'a Telemetry,
+    pub autopilot: Option<AutopilotKind>,
     pub mission: Option<&'a Mission>,
+    /// The plan the mission becomes on this airframe.
+    pub plan: Option<&'a MissionPlan>,
     pub mission_limits: &'a MissionLimits,
     pub env: &'a BitEnvironment,
 }
@@ -293,6 +304,7 @@ pub fn evaluate(inputs: &BitInputs<'_>, cfg: &BitConfig, battery: &BatteryConfig
         items: vec![
             links::fc_link(inputs, cfg),
             vehicle::autopilot_sensors(inputs.telemetry),
+            params::autopilot_params(inputs.autopilot, inputs.plan, &inputs.env.autopilot_params),
             vehicle::gps(inputs.telemetry, cfg),
             vehicle::battery(inputs.telemetry, battery),
             mission::mission(inputs.mission, inputs.mission_limits),

@@ -56,6 +56,10 @@ fn healthy_telemetry() -> Telemetry {
     }
 }
 
+fn autopilot() -> crate::telemetry::AutopilotKind {
+    crate::telemetry::AutopilotKind::ArduPilot
+}
+
 fn good_env() -> BitEnvironment {
     BitEnvironment {
         map_objects: MapObjectsPull::Fresh,
@@ -64,6 +68,7 @@ fn good_env() -> BitEnvironment {
         operator_link_up: true,
         scan_controller_ready: true,
         telemetry_stream_ready: true,
+        autopilot_params: Default::default(),
     }
 }
 
@@ -97,7 +102,9 @@ impl Scene {
             now: self.now,
             last_autopilot_heartbeat: self.heartbeat,
             telemetry: &self.telemetry,
+            autopilot: Some(autopilot()),
             mission: self.mission.as_ref(),
+            plan: None,
             mission_limits: &limits,
             env: &self.env,
         };
@@ -130,6 +137,7 @@ fn a_healthy_vehicle_passes_every_item_in_order() {
         report.to_string(),
         "PASS  fc_link: heartbeat 0.5 s ago\n\
          PASS  autopilot_sensors: all sensors the flight needs are healthy\n\
+         PASS  autopilot_params: no plan, nothing to check\n\
          PASS  gps: 3D fix, 12 satellites\n\
          PASS  battery: 87% remaining (take-off needs 50%)\n\
          PASS  mission: mission survey-1: 2 waypoints, 1 fences\n\

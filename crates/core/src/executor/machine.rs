@@ -36,7 +36,9 @@ use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::{BatteryOverride, FailsafeAction, FailsafeInputs, Failsafes};
 use crate::geofence::FenceSet;
 use crate::health::{Component, ComponentHealth, HealthColor};
-use crate::mission::build::{build_plan, first_nav_index_from, landing_index};
+use crate::mission::build::{
+    build_plan, first_nav_index_from, landing_index, reached_navigation_index,
+};
 use crate::mission::{Mission, MissionPlan, PlanItem};
 use crate::patch::{self, PatchRejected};
 use crate::position::{AltFrame, Location};
@@ -337,6 +339,12 @@ impl Executor {
             .map(|op| (op.transition, op.retry.attempts()))
     }
 
+    /// The autopilot parameters the BIT needs read into
+    /// [`BitEnvironment::autopilot_params`] for this plan.
+    pub fn bit_params_wanted(&self) -> Vec<&'static str> {
+        bit::params::wanted(self.autopilot, &self.plan)
+    }
+
     /// Index into the mission's waypoints of the first one not yet reached.
     pub fn next_waypoint_index(&self) -> usize {
         self.next_waypoint
@@ -493,7 +501,8 @@ impl Executor {
         if self.link != LinkStatus::Up || self.state != FlightState::FlyMission {
             return;
         }
-        let item = self.plan.items.get(usize::from(plan_index));
+        let reached = reached_navigation_index(&self.plan, plan_index);
+        let item = reached.and_then(|i| self.plan.items.get(usize::from(i)));
         if let Some(index) = item
             .and_then(PlanItem::waypoint_id)
             .and_then(|id| self.original_index(id))
@@ -597,7 +606,9 @@ impl Executor {
             now,
             last_autopilot_heartbeat: self.last_telemetry_at,
             telemetry: &self.telemetry,
+            autopilot: self.autopilot,
             mission: Some(&self.original),
+            plan: Some(&self.plan),
             mission_limits: &self.cfg.mission_limits,
             env,
         };

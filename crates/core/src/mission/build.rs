@@ -11,7 +11,7 @@
 
 use crate::executor::Variant;
 use crate::mission::model::{Mission, Waypoint, WaypointAction};
-use crate::mission::plan::{MissionPlan, PlanItem};
+use crate::mission::plan::{MissionPlan, PlanItem, SpeedKind};
 use crate::position::{AltFrame, LatLon, Location};
 
 /// Waypoint acceptance radius for a multirotor, in metres.
@@ -33,6 +33,10 @@ pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
             alt_m: m.takeoff_alt_m,
         });
     }
+    let speed_kind = match variant {
+        Variant::Multirotor => SpeedKind::Groundspeed,
+        Variant::FixedWing => SpeedKind::Airspeed,
+    };
     let acceptance_radius_m = match variant {
         Variant::Multirotor => MULTIROTOR_ACCEPTANCE_RADIUS_M,
         Variant::FixedWing => FIXED_WING_ACCEPTANCE_RADIUS_M,
@@ -47,12 +51,15 @@ pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
         m.waypoints.len()
     };
     for w in &m.waypoints[..route_len] {
-        push_waypoint(&mut items, w, acceptance_radius_m);
+        push_waypoint(&mut items, w, acceptance_radius_m, speed_kind);
     }
     let touchdown = match m.waypoints.last() {
         Some(w) if lands_on_last => {
             if let Some(speed_m_s) = w.speed_m_s {
-                items.push(PlanItem::ChangeSpeed { speed_m_s });
+                items.push(PlanItem::ChangeSpeed {
+                    speed_m_s,
+                    kind: speed_kind,
+                });
             }
             w.location
         }
@@ -103,9 +110,14 @@ pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
     }
 }
 
-fn push_waypoint(items: &mut Vec<PlanItem>, w: &Waypoint, acceptance_radius_m: f64) {
+fn push_waypoint(
+    items: &mut Vec<PlanItem>,
+    w: &Waypoint,
+    acceptance_radius_m: f64,
+    kind: SpeedKind,
+) {
     if let Some(speed_m_s) = w.speed_m_s {
-        items.push(PlanItem::ChangeSpeed { speed_m_s });
+        items.push(PlanItem::ChangeSpeed { speed_m_s, kind });
     }
     let waypoint_id = Some(w.id);
     match w.action {
@@ -160,6 +172,20 @@ fn approach_point(route: &[Waypoint], touchdown: LatLon) -> LatLon {
         }
         None => touchdown,
     }
+}
+
+/// The navigation item a MISSION_ITEM_REACHED for plan index `reported`
+/// stands for: the last navigation item at or before it. ArduCopter and PX4
+/// report the item itself; ArduPlane, when DO items follow a navigation
+/// item, reports the last of those DO items instead (a take-off followed by
+/// DO_CHANGE_SPEED comes back as the speed change's index, a loiter followed
+/// by DO_LAND_START as the DO_LAND_START's).
+pub fn reached_navigation_index(plan: &MissionPlan, reported: u16) -> Option<u16> {
+    let upto = usize::from(reported).min(plan.items.len().checked_sub(1)?);
+    plan.items[..=upto]
+        .iter()
+        .rposition(PlanItem::is_navigation)
+        .and_then(|i| u16::try_from(i).ok())
 }
 
 /// The plan index of the item that flies to operator waypoint `waypoint_id`.
@@ -253,7 +279,13 @@ mod tests {
         ]);
         let plan = build_plan(&m, Variant::Multirotor);
         assert_eq!(plan.items.len(), 5);
-        assert_eq!(plan.items[0], PlanItem::ChangeSpeed { speed_m_s: 8.0 });
+        assert_eq!(
+            plan.items[0],
+            PlanItem::ChangeSpeed {
+                speed_m_s: 8.0,
+                kind: SpeedKind::Groundspeed
+            }
+        );
         assert!(matches!(
             plan.items[1],
             PlanItem::Waypoint {
@@ -352,6 +384,48 @@ mod tests {
         assert_eq!(
             landing_index(&plan, Variant::FixedWing),
             Some(u16::try_from(n - 3).unwrap())
+        );
+        assert!(
+            plan.items.contains(&PlanItem::ChangeSpeed {
+                speed_m_s: 20.0,
+                kind: SpeedKind::Airspeed
+            }),
+            "ArduPlane's cruise is an airspeed"
+        );
+    }
+
+    #[test]
+    fn reached_reports_past_do_items_stand_for_the_navigation_item_before_them() {
+        // The sequence real ArduPlane flew: take-off (1) reported as 2, the
+        // loiter before DO_LAND_START reported as the DO_LAND_START.
+        let m = mission(vec![
+            wp(
+                1,
+                loc(-35.01, 149.0),
+                WaypointAction::FlyThrough,
+                Some(18.0),
+            ),
+            wp(2, loc(-35.02, 149.0), WaypointAction::Loiter, None),
+        ]);
+        let plan = build_plan(&m, Variant::FixedWing);
+        let at = |i: usize| u16::try_from(i).unwrap();
+        let speed = plan
+            .items
+            .iter()
+            .position(|i| matches!(i, PlanItem::ChangeSpeed { .. }))
+            .unwrap();
+        assert_eq!(speed, 1);
+        assert_eq!(
+            reached_navigation_index(&plan, at(speed)),
+            Some(0),
+            "take-off"
+        );
+        let land_start = usize::from(landing_index(&plan, Variant::FixedWing).unwrap());
+        let loiter = reached_navigation_index(&plan, at(land_start)).unwrap();
+        assert_eq!(plan.items[usize::from(loiter)].waypoint_id(), Some(2));
+        assert_eq!(
+            reached_navigation_index(&plan, at(plan.items.len() + 5)),
+            Some(at(plan.items.len() - 1))
         );
     }
 

@@ -41,14 +41,23 @@ pub enum PlanItem {
         location: Location,
         hold: Duration,
     },
-    /// DO_CHANGE_SPEED (ground speed).
-    ChangeSpeed { speed_m_s: f64 },
+    /// DO_CHANGE_SPEED, in the speed a vehicle flies by.
+    ChangeSpeed { speed_m_s: f64, kind: SpeedKind },
     /// DO_LAND_START: marks where a fixed-wing landing sequence begins.
     LandStart,
     /// NAV_LAND at a location.
     Land { location: Location },
     /// NAV_RETURN_TO_LAUNCH.
     ReturnToLaunch,
+}
+
+/// Which speed a DO_CHANGE_SPEED sets (its param1). A multirotor flies
+/// waypoints at a ground speed; ArduPlane's cruise is an airspeed, and a
+/// ground-speed change only sets its minimum ground speed.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum SpeedKind {
+    Airspeed,
+    Groundspeed,
 }
 
 impl PlanItem {
@@ -60,6 +69,19 @@ impl PlanItem {
             }
             _ => None,
         }
+    }
+
+    /// Whether the vehicle flies to this item (as opposed to a DO item it
+    /// runs on the way).
+    pub fn is_navigation(&self) -> bool {
+        matches!(
+            self,
+            PlanItem::Takeoff { .. }
+                | PlanItem::Waypoint { .. }
+                | PlanItem::LoiterTime { .. }
+                | PlanItem::Land { .. }
+                | PlanItem::ReturnToLaunch
+        )
     }
 
     /// The item with its non-wire labels removed, for comparing an uploaded

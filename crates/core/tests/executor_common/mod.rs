@@ -178,6 +178,11 @@ pub fn good_bit_env() -> BitEnvironment {
         operator_link_up: true,
         scan_controller_ready: true,
         telemetry_stream_ready: true,
+        // What a vehicle set up for these missions reports.
+        autopilot_params: [("RTL_AUTOLAND", Some(2.0)), ("FENCE_ENABLE", Some(1.0))]
+            .into_iter()
+            .map(|(n, v)| (n.to_string(), v))
+            .collect(),
     }
 }
 

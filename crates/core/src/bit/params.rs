@@ -1,0 +1,144 @@
+//! The autopilot parameters the mission depends on.
+//!
+//! Some missions need the autopilot configured for them, and the autopilot
+//! only says so at arming time, tersely: ArduPlane refuses to arm with
+//! "DO_LAND_START set and RTL_AUTOLAND disabled" when the plan has a landing
+//! sequence and `RTL_AUTOLAND` is 0. Reading those parameters before the
+//! BIT passes turns that refusal into a report line with the reason and
+//! the fix. Which parameters matter is decided here from the plan and the
+//! autopilot; the shell reads them and hands back what it got.
+
+use std::collections::BTreeMap;
+
+use super::{BitItem, BitItemId};
+use crate::mission::{MissionPlan, PlanItem};
+use crate::telemetry::AutopilotKind;
+
+/// ArduPlane: what RTL does when the mission has a DO_LAND_START.
+pub const RTL_AUTOLAND: &str = "RTL_AUTOLAND";
+/// ArduPilot: whether the autopilot enforces the fence we upload.
+pub const FENCE_ENABLE: &str = "FENCE_ENABLE";
+
+/// The parameters to read for `plan` flown by `autopilot`.
+pub fn wanted(autopilot: Option<AutopilotKind>, plan: &MissionPlan) -> Vec<&'static str> {
+    let mut names = Vec::new();
+    if autopilot != Some(AutopilotKind::ArduPilot) {
+        return names;
+    }
+    if has_landing_sequence(plan) {
+        names.push(RTL_AUTOLAND);
+    }
+    if !plan.fences.is_empty() {
+        names.push(FENCE_ENABLE);
+    }
+    names
+}
+
+fn has_landing_sequence(plan: &MissionPlan) -> bool {
+    plan.items.iter().any(|i| matches!(i, PlanItem::LandStart))
+}
+
+/// Parameter values as read from the autopilot: `None` where the read got
+/// no answer (the autopilot may not have the parameter).
+pub type AutopilotParams = BTreeMap<String, Option<f32>>;
+
+pub(super) fn autopilot_params(
+    autopilot: Option<AutopilotKind>,
+    plan: Option<&MissionPlan>,
+    read: &AutopilotParams,
+) -> BitItem {
+    let id = BitItemId::AutopilotParams;
+    let Some(plan) = plan else {
+        return BitItem::pass(id, "no plan, nothing to check");
+    };
+    let names = wanted(autopilot, plan);
+    if names.is_empty() {
+        return BitItem::pass(id, "no autopilot parameter to check for this mission");
+    }
+    let value = |name: &str| read.get(name).copied().flatten();
+    let mut notes = Vec::new();
+    if names.contains(&RTL_AUTOLAND) {
+        match value(RTL_AUTOLAND) {
+            None => {
+                return BitItem::degraded(
+                    id,
+                    "RTL_AUTOLAND could not be read; ArduPlane refuses to arm with the \
+                     mission's DO_LAND_START while it is 0: operator must acknowledge",
+                );
+            }
+            Some(0.0) => {
+                return BitItem::fail(
+                    id,
+                    "RTL_AUTOLAND is 0: ArduPlane refuses to arm with the mission's \
+                     DO_LAND_START landing sequence; set RTL_AUTOLAND to 2 (RTL flies the \
+                     landing sequence) or 1 (return home first)",
+                );
+            }
+            Some(v) => notes.push(format!(
+                "RTL_AUTOLAND {v}: RTL lands by the landing sequence"
+            )),
+        }
+    }
+    if names.contains(&FENCE_ENABLE) {
+        notes.push(match value(FENCE_ENABLE) {
+            Some(0.0) => {
+                "FENCE_ENABLE 0: the autopilot does not enforce the uploaded fence, mxd does".into()
+            }
+            Some(v) => format!("FENCE_ENABLE {v}: the autopilot enforces the fence too"),
+            None => "FENCE_ENABLE could not be read".into(),
+        });
+    }
+    BitItem::pass(id, notes.join("; "))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mission::PlanItem;
+    use crate::position::{AltFrame, Location};
+
+    fn plan(items: Vec<PlanItem>) -> MissionPlan {
+        MissionPlan {
+            items,
+            fences: vec![],
+            rally: vec![],
+        }
+    }
+
+    fn landing_plan() -> MissionPlan {
+        plan(vec![
+            PlanItem::Takeoff { alt_m: 30.0 },
+            PlanItem::LandStart,
+            PlanItem::Land {
+                location: Location::new(-35.36, 149.16, 0.0, AltFrame::Relative),
+            },
+        ])
+    }
+
+    fn read(pairs: &[(&str, Option<f32>)]) -> AutopilotParams {
+        pairs.iter().map(|(n, v)| (n.to_string(), *v)).collect()
+    }
+
+    #[test]
+    fn a_landing_sequence_on_arduplane_needs_rtl_autoland() {
+        let ap = Some(AutopilotKind::ArduPilot);
+        let p = landing_plan();
+        assert_eq!(wanted(ap, &p), vec![RTL_AUTOLAND]);
+        let item = autopilot_params(ap, Some(&p), &read(&[(RTL_AUTOLAND, Some(0.0))]));
+        assert_eq!(item.verdict, super::super::BitVerdict::Fail);
+        assert!(item.reason.contains("set RTL_AUTOLAND to 2"), "{item}");
+        let item = autopilot_params(ap, Some(&p), &read(&[(RTL_AUTOLAND, None)]));
+        assert_eq!(item.verdict, super::super::BitVerdict::Degraded);
+        let item = autopilot_params(ap, Some(&p), &read(&[(RTL_AUTOLAND, Some(2.0))]));
+        assert_eq!(item.verdict, super::super::BitVerdict::Pass, "{item}");
+    }
+
+    #[test]
+    fn px4_and_plans_without_a_landing_sequence_need_nothing() {
+        assert!(wanted(Some(AutopilotKind::Px4), &landing_plan()).is_empty());
+        let route = plan(vec![PlanItem::ReturnToLaunch]);
+        assert!(wanted(Some(AutopilotKind::ArduPilot), &route).is_empty());
+        let item = autopilot_params(Some(AutopilotKind::Px4), Some(&landing_plan()), &read(&[]));
+        assert_eq!(item.verdict, super::super::BitVerdict::Pass);
+    }
+}
