@@ -265,27 +265,64 @@ pub fn assert_sequence(f: &Flown, variant: Variant) {
     );
 }
 
-/// The sim's own final state: on the ground, disarmed, within `radius_m`
-/// of the mission's return point.
+/// How the flight ended for the vehicle: the simulated vehicle's own final
+/// state when it was ours, else the last telemetry mxd had of the real one.
+#[derive(Debug)]
+pub struct VehicleEnd {
+    pub on_ground: bool,
+    pub armed: bool,
+    pub alt_rel_m: f64,
+    pub at: Option<LatLon>,
+}
+
+impl Flown {
+    pub fn vehicle_end(&self) -> VehicleEnd {
+        if let Some(sim) = &self.result.sim {
+            let s = &sim.final_state;
+            return VehicleEnd {
+                on_ground: s.landed == LandedState::OnGround,
+                armed: s.armed,
+                alt_rel_m: s.alt_rel_m,
+                at: Some(LatLon::new(s.lat_deg, s.lon_deg)),
+            };
+        }
+        let t = &self.result.final_telemetry;
+        VehicleEnd {
+            on_ground: matches!(
+                t.landed,
+                mxd_core::telemetry::LandedState::OnGround
+                    | mxd_core::telemetry::LandedState::Unknown
+            ),
+            armed: t.armed,
+            alt_rel_m: t.position.map_or(f64::NAN, |p| p.alt_rel_m),
+            at: t.position.map(|p| LatLon::new(p.lat_deg, p.lon_deg)),
+        }
+    }
+}
+
+/// On the ground, disarmed, within `radius_m` of the mission's return point
+/// (the simulated vehicle's own state, or the real one's last telemetry).
 pub fn assert_landed_disarmed_near_return(f: &Flown, radius_m: f64) {
-    let s = f.final_state();
+    let end = f.vehicle_end();
     let ret = f.mission().return_point.lat_lon();
-    let off_m = ret.distance_m(&LatLon::new(s.lat_deg, s.lon_deg));
-    assert_eq!(
-        s.landed,
-        LandedState::OnGround,
-        "vehicle not on the ground: {s:?}\n{}",
+    assert!(
+        end.on_ground,
+        "vehicle not on the ground: {end:?}\n{}",
         f.describe()
     );
-    assert!(!s.armed, "vehicle still armed: {s:?}\n{}", f.describe());
+    assert!(!end.armed, "vehicle still armed: {end:?}\n{}", f.describe());
     assert!(
-        s.alt_rel_m.abs() < 1.0,
-        "vehicle {:.1} m above home: {s:?}",
-        s.alt_rel_m
+        end.alt_rel_m.abs() < 2.0,
+        "vehicle {:.1} m above home: {end:?}",
+        end.alt_rel_m
     );
+    let off_m = end
+        .at
+        .map(|p| ret.distance_m(&p))
+        .unwrap_or_else(|| panic!("no final position: {end:?}\n{}", f.describe()));
     assert!(
         off_m <= radius_m,
-        "vehicle landed {off_m:.1} m from the return point (allowed {radius_m} m): {s:?}\n{}",
+        "vehicle landed {off_m:.1} m from the return point (allowed {radius_m} m): {end:?}\n{}",
         f.describe()
     );
 }

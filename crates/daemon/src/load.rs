@@ -59,6 +59,7 @@ pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
     let mut link = LinkConfig::default();
     if let Some(id) = config.link.system_id {
         link.default_system_id = id;
+        link.fixed_system_id = true;
     }
     link.component_id = config.link.component_id;
     link.heartbeat_timeout = config.link.heartbeat_timeout;

@@ -115,6 +115,12 @@ pub struct SitlOptions {
     /// Autopilot parameters the runner sets before the flight, as an
     /// operator preparing the vehicle would (`mxd run` never sets any).
     pub vehicle_params: Vec<(String, f32)>,
+    /// Operator-confirmed targets the runner hands the executor as
+    /// middle-waypoint hints, each once its trigger waypoint is reached.
+    pub hints: Vec<ScriptedHint>,
+    /// Every state the executor enters is also sent here (a scripted
+    /// pilot watching the operator console, for instance).
+    pub state_observer: Option<mpsc::UnboundedSender<FlightState>>,
 }
 
 impl SitlOptions {
@@ -134,8 +140,18 @@ impl SitlOptions {
             watch_after_halt: Duration::ZERO,
             root: None,
             vehicle_params: vehicle.default_params(),
+            hints: Vec::new(),
+            state_observer: None,
         }
     }
+}
+
+/// A middle-waypoint hint the runner plays as the operator's confirm.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScriptedHint {
+    /// Sent once the autopilot reports this mission waypoint reached.
+    pub after_waypoint: u32,
+    pub target: mxd_core::position::Location,
 }
 
 /// How a flight ended.
@@ -337,6 +353,7 @@ async fn supervise(
     let mut track: Vec<TrackPoint> = Vec::new();
     let mut link_up = false;
     let mut params_set = false;
+    let mut hints_sent: Vec<usize> = Vec::new();
     let mut ticker = tokio::time::interval(Duration::from_millis(100));
     let started = tokio::time::Instant::now();
     let mut last_heartbeat: Option<tokio::time::Instant> = None;
@@ -359,6 +376,9 @@ async fn supervise(
                         t_ms: at.as_ms(),
                         state: *to,
                     });
+                    if let Some(observer) = &opts.state_observer {
+                        let _ = observer.send(*to);
+                    }
                     if opts.progress {
                         println!("[{:>7.1} s] state {:?}", at.as_ms() as f64 / 1000.0, to);
                     }
@@ -393,6 +413,17 @@ async fn supervise(
                         && reached.last() != Some(&id)
                     {
                         reached.push(id);
+                        for (n, hint) in opts.hints.iter().enumerate() {
+                            if hint.after_waypoint == id && !hints_sent.contains(&n) {
+                                hints_sent.push(n);
+                                let _ = flight.executor.cast(ExecutorMsg::Event(
+                                    Event::MiddleWaypointHint {
+                                        hint_id: n as u64 + 1,
+                                        target: hint.target,
+                                    },
+                                ));
+                            }
+                        }
                     }
                 }
                 LinkEvent::StatusText { text, .. } if opts.progress => {

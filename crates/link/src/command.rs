@@ -49,6 +49,13 @@ pub enum VehicleCommand {
     },
     /// MAV_CMD_MISSION_START from the first item.
     StartMission,
+    /// Fly to a point and hold there (MAV_CMD_DO_REPOSITION, switching to
+    /// GUIDED on ArduPilot): a ground station taking the vehicle somewhere.
+    Reposition {
+        lat_deg: f64,
+        lon_deg: f64,
+        alt_rel_m: f64,
+    },
 }
 
 /// A command ready for the wire.
@@ -275,10 +282,19 @@ pub fn plan_command(
                 [0., 0., 0., yaw, here, here, alt as f32],
             )
         }
-        VehicleCommand::ChangeSpeed { speed_m_s } => OutgoingCommand::long(
-            MavCmd::MAV_CMD_DO_CHANGE_SPEED,
-            [1.0, speed_m_s as f32, -1.0, 0., 0., 0., 0.],
-        ),
+        VehicleCommand::ChangeSpeed { speed_m_s } => {
+            // ArduPlane flies by airspeed; a ground-speed change only sets
+            // its minimum ground speed.
+            let speed_type = if ctx.vehicle.vehicle == VehicleClass::FixedWing {
+                0.0
+            } else {
+                1.0
+            };
+            OutgoingCommand::long(
+                MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+                [speed_type, speed_m_s as f32, -1.0, 0., 0., 0., 0.],
+            )
+        }
         VehicleCommand::ChangeAltitude { alt_m } => {
             if ap == AutopilotKind::ArduPilot && ctx.vehicle.vehicle == VehicleClass::FixedWing {
                 // ArduPlane changes the target altitude in place; frame 3 = relative.
@@ -320,6 +336,22 @@ pub fn plan_command(
         }
         VehicleCommand::StartMission => {
             OutgoingCommand::long(MavCmd::MAV_CMD_MISSION_START, [0., 0., 0., 0., 0., 0., 0.])
+        }
+        VehicleCommand::Reposition {
+            lat_deg,
+            lon_deg,
+            alt_rel_m,
+        } => {
+            #[allow(deprecated)]
+            let frame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
+            OutgoingCommand::Int {
+                command: MavCmd::MAV_CMD_DO_REPOSITION,
+                frame,
+                params: [-1.0, 1.0, 0.0, nan],
+                x: deg_e7(lat_deg),
+                y: deg_e7(lon_deg),
+                z: alt_rel_m as f32,
+            }
         }
     })
 }

@@ -51,6 +51,8 @@ pub enum LinkTransition {
 pub struct LinkMonitor {
     timeout: Duration,
     default_system_id: u8,
+    /// A companion shares its vehicle's system id (MAVLink's convention).
+    adopt_vehicle_system_id: bool,
     vehicle: Option<VehicleIdentity>,
     last_heartbeat: Option<MonoTime>,
     up: bool,
@@ -61,6 +63,7 @@ impl LinkMonitor {
         LinkMonitor {
             timeout,
             default_system_id,
+            adopt_vehicle_system_id: true,
             vehicle: None,
             last_heartbeat: None,
             up: false,
@@ -77,7 +80,17 @@ impl LinkMonitor {
 
     /// The system id we send as: the vehicle's once known, else the configured default.
     pub fn our_system_id(&self) -> u8 {
+        if !self.adopt_vehicle_system_id {
+            return self.default_system_id;
+        }
         self.vehicle.map_or(self.default_system_id, |v| v.system_id)
+    }
+
+    /// Keep `default_system_id` even once the vehicle is known: a ground
+    /// station (sysid 255), or a companion configured with its own id.
+    pub fn with_fixed_system_id(mut self) -> LinkMonitor {
+        self.adopt_vehicle_system_id = false;
+        self
     }
 
     /// Whether a HEARTBEAT comes from an autopilot (not a GCS, not a companion like us).
@@ -174,6 +187,17 @@ mod tests {
             component_id: comp,
             sequence: 0,
         }
+    }
+
+    #[test]
+    fn a_fixed_system_id_is_kept_when_the_vehicle_is_known() {
+        let mut m = LinkMonitor::new(Duration::from_secs(3), 255).with_fixed_system_id();
+        let quad = hb(
+            MavType::MAV_TYPE_QUADROTOR,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        );
+        m.on_heartbeat(&h(7, 1), &quad, MonoTime::from_ms(0));
+        assert_eq!(m.our_system_id(), 255);
     }
 
     #[test]

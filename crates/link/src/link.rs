@@ -49,6 +49,8 @@ use crate::transport::{MemoryTransport, Received, ReconnectConfig, Transport};
 pub struct LinkConfig {
     /// Our system id until the vehicle's heartbeat tells us its own.
     pub default_system_id: u8,
+    /// Keep `default_system_id` instead of adopting the vehicle's.
+    pub fixed_system_id: bool,
     pub component_id: u8,
     pub heartbeat_interval: Duration,
     pub heartbeat_timeout: Duration,
@@ -69,6 +71,7 @@ impl Default for LinkConfig {
     fn default() -> LinkConfig {
         LinkConfig {
             default_system_id: 1,
+            fixed_system_id: false,
             component_id: OUR_COMPONENT_ID,
             heartbeat_interval: Duration::from_secs(1),
             heartbeat_timeout: Duration::from_secs(3),
@@ -266,7 +269,14 @@ impl Link {
             transport,
             parser: FrameParser::new(),
             encoder: FrameEncoder::new(),
-            monitor: LinkMonitor::new(config.heartbeat_timeout, config.default_system_id),
+            monitor: {
+                let m = LinkMonitor::new(config.heartbeat_timeout, config.default_system_id);
+                if config.fixed_system_id {
+                    m.with_fixed_system_id()
+                } else {
+                    m
+                }
+            },
             folder: TelemetryFolder::new(),
             streams: StreamRequester::new(config.streams.clone(), config.stream_config),
             tlog,

@@ -1,0 +1,145 @@
+//! Whole-flight scenarios that fly on every peer: the simulated vehicle and
+//! the real autopilots. A scenario says what the flight is (vehicle,
+//! mission, bench parameters, operator hints) and what goes wrong; each peer
+//! gets the fault the way it can take it (the simulated vehicle from its
+//! scenario file, a real autopilot from a ground station on its second port
+//! or its `SIM_*` parameters), and both flights are held to the same
+//! judgement and the same state timeline.
+
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use mxd::sitl::{ScriptedHint, SitlOptions, SitlVehicle};
+use mxd_core::executor::FlightState;
+use mxd_core::position::LatLon;
+use tokio::sync::mpsc;
+
+use crate::autopilots::{GroundStation, RealSitl, RealVehicle, SPEEDUP};
+use crate::util::{self, Flown};
+
+/// Who flies the scenario.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Peer {
+    Sim,
+    Real(RealVehicle),
+}
+
+impl Peer {
+    fn tag(self) -> &'static str {
+        match self {
+            Peer::Sim => "sim",
+            Peer::Real(RealVehicle::ArduCopter) => "arducopter",
+            Peer::Real(RealVehicle::ArduPlane) => "arduplane",
+            Peer::Real(RealVehicle::Px4) => "px4",
+        }
+    }
+}
+
+/// A ground station takes the vehicle to `to` once the plan item
+/// `when_current` is current: the real-autopilot side of the simulated
+/// vehicle's `[[push]]`.
+#[derive(Copy, Clone, Debug)]
+pub struct PushOut {
+    pub when_current: u16,
+    pub to: LatLon,
+    pub alt_rel_m: f64,
+}
+
+#[derive(Clone, Debug)]
+pub struct Scenario {
+    pub name: &'static str,
+    pub vehicle: SitlVehicle,
+    pub mission: Option<PathBuf>,
+    /// The simulated vehicle's own script (`sitl/scenarios/*.toml`).
+    pub sim_scenario: Option<PathBuf>,
+    /// Bench set-up for every peer, on top of the vehicle's defaults.
+    pub vehicle_params: Vec<(String, f32)>,
+    pub hints: Vec<ScriptedHint>,
+    pub push_out: Option<PushOut>,
+}
+
+impl Scenario {
+    pub fn new(name: &'static str, vehicle: SitlVehicle) -> Scenario {
+        Scenario {
+            name,
+            vehicle,
+            mission: None,
+            sim_scenario: None,
+            vehicle_params: Vec::new(),
+            hints: Vec::new(),
+            push_out: None,
+        }
+    }
+}
+
+/// Real flights get this much wall time: a mission of a few hundred sim
+/// seconds at [`SPEEDUP`], with room for a loaded machine.
+const REAL_FLIGHT_TIMEOUT: Duration = Duration::from_secs(480);
+
+/// Flies `scenario` on `peer` through the same runner `mxd sitl` uses.
+pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
+    let test = format!("{}-{:?}-{}", scenario.name, scenario.vehicle, peer.tag()).to_lowercase();
+    let mut opts: SitlOptions = util::options(scenario.vehicle, &test);
+    opts.mission = scenario.mission.clone();
+    opts.vehicle_params
+        .extend(scenario.vehicle_params.iter().cloned());
+    opts.hints = scenario.hints.clone();
+    let Peer::Real(real) = peer else {
+        if let Some(s) = &scenario.sim_scenario {
+            opts.scenario = Some(s.clone());
+        }
+        return util::fly(opts).await;
+    };
+    let sitl = RealSitl::start(real, SPEEDUP);
+    opts.connect = Some(sitl.connection());
+    opts.timeout = REAL_FLIGHT_TIMEOUT;
+    let (states_tx, states) = mpsc::unbounded_channel();
+    opts.state_observer = Some(states_tx);
+    let ground = tokio::spawn(ground_station(
+        sitl.gcs_connection(),
+        scenario.vehicle == SitlVehicle::Plane,
+        scenario.push_out,
+        states,
+    ));
+    let flown = util::fly(opts).await;
+    ground.abort();
+    eprintln!(
+        "{test}: real SITL log {}, flight report {}",
+        sitl.log_path().display(),
+        flown.result.report_dir.display()
+    );
+    drop(sitl);
+    flown
+}
+
+/// What the ground station does during a real flight: a plane's pilot arms
+/// and selects AUTO once the executor shows WAIT_AUTO; a push-out takes
+/// the vehicle away in GUIDED after its trigger waypoint.
+async fn ground_station(
+    spec: Option<String>,
+    pilot: bool,
+    push_out: Option<PushOut>,
+    mut states: mpsc::UnboundedReceiver<FlightState>,
+) {
+    if !pilot && push_out.is_none() {
+        return;
+    }
+    let spec = spec.expect("this autopilot has no ground-station port");
+    let gcs = GroundStation::connect(&spec).await;
+    if pilot {
+        while let Some(state) = states.recv().await {
+            if state == FlightState::WaitAuto {
+                tokio::time::sleep(Duration::from_secs(1)).await;
+                gcs.arm_and_auto().await;
+                break;
+            }
+        }
+    }
+    if let Some(push) = push_out {
+        gcs.push_out_after(push).await;
+    }
+    // Stay connected (and heartbeating) until the flight is over.
+    std::future::pending::<()>().await;
+}
