@@ -18,7 +18,7 @@ use mavlink::dialects::ardupilotmega::{
 use mxd_core::telemetry::{AutopilotKind, FlightMode};
 use mxd_core::time::MonoTime;
 
-use crate::identity::VehicleIdentity;
+use crate::identity::{Peers, VehicleIdentity};
 use crate::modes::{ModeError, VehicleClass, set_mode_params};
 
 /// What the executor asks the vehicle to do; maps 1:1 onto its commands.
@@ -377,8 +377,7 @@ pub enum TimeoutStep {
 #[derive(Debug)]
 pub struct CommandTransaction {
     command: OutgoingCommand,
-    target_system: u8,
-    target_component: u8,
+    peers: Peers,
     config: CommandConfig,
     sends: u8,
     phase: Phase,
@@ -388,16 +387,10 @@ pub struct CommandTransaction {
 }
 
 impl CommandTransaction {
-    pub fn new(
-        command: OutgoingCommand,
-        target_system: u8,
-        target_component: u8,
-        config: CommandConfig,
-    ) -> Self {
+    pub fn new(command: OutgoingCommand, peers: Peers, config: CommandConfig) -> Self {
         CommandTransaction {
             command,
-            target_system,
-            target_component,
+            peers,
             config,
             sends: 0,
             phase: Phase::AwaitingAck,
@@ -416,8 +409,11 @@ impl CommandTransaction {
         let confirmation = self.sends;
         self.sends = self.sends.saturating_add(1);
         self.deadline = now + self.config.ack_timeout;
-        self.command
-            .to_message(self.target_system, self.target_component, confirmation)
+        self.command.to_message(
+            self.peers.vehicle_system,
+            self.peers.vehicle_component,
+            confirmation,
+        )
     }
 
     pub fn deadline(&self) -> MonoTime {
@@ -431,7 +427,7 @@ impl CommandTransaction {
         msg: &MavMessage,
         now: MonoTime,
     ) -> Option<CommandResult> {
-        if header.system_id != u32::from(self.target_system) {
+        if header.system_id != u32::from(self.peers.vehicle_system) {
             return None;
         }
         match msg {
@@ -447,9 +443,13 @@ impl CommandTransaction {
                 }
                 None
             }
+            // Matched on the command and on who it is for: a GCS's command
+            // of the same id on a shared link is answered to the GCS.
             MavMessage::COMMAND_ACK(ack)
                 if ack.command == self.command.command()
-                    && header.component_id == self.target_component =>
+                    && self
+                        .peers
+                        .is_reply(header, ack.target_system, ack.target_component) =>
             {
                 if matches!(self.phase, Phase::Refused(_)) {
                     return None;
@@ -550,7 +550,11 @@ mod tests {
 
     fn arm_tx() -> CommandTransaction {
         let out = plan_command(VehicleCommand::Arm, &ctx(AutopilotKind::ArduPilot)).unwrap();
-        CommandTransaction::new(out, 1, 1, CommandConfig::default())
+        CommandTransaction::new(out, peers(), CommandConfig::default())
+    }
+
+    fn peers() -> Peers {
+        Peers::new((1, 1), (1, 191))
     }
 
     fn confirmation(m: &MavMessage) -> u8 {
@@ -608,6 +612,40 @@ mod tests {
         );
         assert_eq!(
             tx.on_message(&h(), &ok, MonoTime::from_ms(20)),
+            Some(CommandResult::Accepted)
+        );
+    }
+
+    #[test]
+    fn ack_addressed_to_another_client_or_from_another_component_is_not_ours() {
+        let mut tx = arm_tx();
+        tx.start(MonoTime::ZERO);
+        let for_gcs = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            result: MavResult::MAV_RESULT_DENIED,
+            target_system: 255,
+            target_component: 190,
+            ..COMMAND_ACK_DATA::default()
+        });
+        assert_eq!(tx.on_message(&h(), &for_gcs, MonoTime::from_ms(5)), None);
+        let gimbal = MavHeader {
+            component_id: 154,
+            ..h()
+        };
+        let ok_for_us = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            result: MavResult::MAV_RESULT_ACCEPTED,
+            target_system: 1,
+            target_component: 191,
+            ..COMMAND_ACK_DATA::default()
+        });
+        assert_eq!(
+            tx.on_message(&gimbal, &ok_for_us, MonoTime::from_ms(6)),
+            None
+        );
+        assert_eq!(tx.deadline(), MonoTime::from_ms(1000), "still waiting");
+        assert_eq!(
+            tx.on_message(&h(), &ok_for_us, MonoTime::from_ms(7)),
             Some(CommandResult::Accepted)
         );
     }

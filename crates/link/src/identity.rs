@@ -39,6 +39,39 @@ impl VehicleIdentity {
     }
 }
 
+/// Both ends of a protocol exchange: the vehicle's ids and ours.
+///
+/// A reply counts only when it comes from the vehicle and is addressed to us
+/// (or to everyone, target 0): on a shared link a GCS's mission transfer or
+/// command must not be taken for ours, because the protocols carry no
+/// transaction id.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct Peers {
+    pub vehicle_system: u8,
+    pub vehicle_component: u8,
+    pub our_system: u8,
+    pub our_component: u8,
+}
+
+impl Peers {
+    pub fn new(vehicle: (u8, u8), us: (u8, u8)) -> Peers {
+        Peers {
+            vehicle_system: vehicle.0,
+            vehicle_component: vehicle.1,
+            our_system: us.0,
+            our_component: us.1,
+        }
+    }
+
+    /// Whether a frame with this header and these target fields is the vehicle talking to us.
+    pub fn is_reply(&self, header: &MavHeader, target_system: u8, target_component: u8) -> bool {
+        header.system_id == u32::from(self.vehicle_system)
+            && header.component_id == self.vehicle_component
+            && (target_system == 0 || target_system == self.our_system)
+            && (target_component == 0 || target_component == self.our_component)
+    }
+}
+
 /// A change of link state.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub enum LinkTransition {

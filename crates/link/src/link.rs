@@ -2,13 +2,15 @@
 //!
 //! The receive loop owns the transport and never waits on a caller: it
 //! frames bytes, writes the tlog, keeps the heartbeat and stream requests
-//! going, folds telemetry into a `watch` channel and fans every message out
-//! on a broadcast channel. Protocol calls (`command`, `upload_plan`, ...) run
-//! in the caller's task: each drives one of the pure state machines from
-//! `command`/`mission` with messages from that broadcast and tokio timers,
-//! so dropping a call's future cancels only that call. Calls are serialised
-//! per mission_type and per command id, because the protocols cannot tell
-//! two concurrent transfers of the same kind apart.
+//! going and folds telemetry into a `watch` channel. Protocol calls
+//! (`command`, `upload_plan`, ...) hand one of the pure state machines from
+//! `command`/`mission` to the loop, which feeds it every message the moment
+//! it is framed and writes its answer in the same poll: a vehicle's
+//! MISSION_REQUEST is answered without a task hop, which is what sets the
+//! upload rate against ArduPilot (see `docs/mission-upload.md`). The caller
+//! awaits the outcome; dropping its future abandons only that call. Calls
+//! are serialised per mission_type and per command id, because the
+//! protocols cannot tell two concurrent transfers of the same kind apart.
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -20,7 +22,7 @@ use mavlink::{MavHeader, Message};
 use mxd_core::mission::plan::{MissionPlan, PlanItem};
 use mxd_core::telemetry::Telemetry;
 use mxd_core::time::MonoTime;
-use tokio::sync::{broadcast, mpsc, watch};
+use tokio::sync::{mpsc, oneshot, watch};
 use tokio::time::Instant;
 
 use crate::command::{
@@ -30,7 +32,7 @@ use crate::command::{
 use crate::conn::ConnectionSpec;
 use crate::frame::{FrameCounters, FrameEncoder, FrameParser};
 use crate::identity::{
-    LinkMonitor, LinkTransition, OUR_COMPONENT_ID, VehicleIdentity, our_heartbeat,
+    LinkMonitor, LinkTransition, OUR_COMPONENT_ID, Peers, VehicleIdentity, our_heartbeat,
 };
 use crate::mission::{
     Clear, Download, MissionConfig, MissionError, MissionKind, PlanMismatch, Step, Upload,
@@ -154,10 +156,9 @@ pub type UploadResult = Result<UploadReport, UploadError>;
 /// Events from the link; read them or they are dropped past `event_capacity`.
 pub type LinkEvents = mpsc::Receiver<LinkEvent>;
 
-type Inbound = Arc<(MavHeader, MavMessage)>;
-
 enum Outgoing {
-    Message(Box<MavMessage>),
+    /// A protocol exchange for the receive loop to drive.
+    Drive(Box<dyn Driven>),
     MissionReplaced,
     Shutdown,
 }
@@ -166,7 +167,6 @@ enum Outgoing {
 struct Shared {
     origin: Instant,
     config: LinkConfig,
-    inbound: broadcast::Sender<Inbound>,
     telemetry: watch::Receiver<Telemetry>,
     state: watch::Receiver<LinkState>,
     home: Mutex<Option<mxd_core::position::Location>>,
@@ -239,13 +239,11 @@ impl Link {
         };
         let (out_tx, out_rx) = mpsc::channel(256);
         let (events_tx, events_rx) = mpsc::channel(config.event_capacity.max(1));
-        let (inbound, _) = broadcast::channel(1024);
         let (telemetry_tx, telemetry_rx) = watch::channel(Telemetry::default());
         let (state_tx, state_rx) = watch::channel(LinkState::default());
         let shared = Arc::new(Shared {
             origin: Instant::now(),
             config: config.clone(),
-            inbound: inbound.clone(),
             telemetry: telemetry_rx,
             state: state_rx,
             home: Mutex::new(None),
@@ -263,7 +261,7 @@ impl Link {
             streams: StreamRequester::new(config.streams.clone(), config.stream_config),
             tlog,
             events: events_tx,
-            inbound,
+            active: Vec::new(),
             telemetry: telemetry_tx,
             state: state_tx,
         };
@@ -288,7 +286,8 @@ struct IoLoop {
     streams: StreamRequester,
     tlog: Option<TlogWriter>,
     events: mpsc::Sender<LinkEvent>,
-    inbound: broadcast::Sender<Inbound>,
+    /// Protocol exchanges in progress, fed every message in arrival order.
+    active: Vec<Box<dyn Driven>>,
     telemetry: watch::Sender<Telemetry>,
     state: watch::Sender<LinkState>,
 }
@@ -298,11 +297,13 @@ impl IoLoop {
         let mut buf = vec![0u8; 64 * 1024];
         let mut next_heartbeat = self.shared.now();
         loop {
+            self.active.retain(|a| !a.abandoned());
             let now = self.shared.now();
             let mut wake = next_heartbeat;
             for t in [self.monitor.deadline(), self.streams.deadline()]
                 .into_iter()
                 .flatten()
+                .chain(self.active.iter().map(|a| a.deadline()))
             {
                 wake = wake.min(t);
             }
@@ -310,7 +311,11 @@ impl IoLoop {
             tokio::select! {
                 got = self.transport.recv(&mut buf) => self.on_received(got, &buf).await,
                 out = out_rx.recv() => match out {
-                    Some(OutgoingBox(Outgoing::Message(m))) => self.send(&m).await,
+                    Some(OutgoingBox(Outgoing::Drive(mut d))) => {
+                        let first = d.start(self.shared.now());
+                        self.send(&first).await;
+                        self.active.push(d);
+                    }
                     Some(OutgoingBox(Outgoing::MissionReplaced)) => self.folder.on_mission_replaced(),
                     Some(OutgoingBox(Outgoing::Shutdown)) | None => break,
                 },
@@ -328,6 +333,16 @@ impl IoLoop {
                     }
                     for cmd in self.streams.tick(now) {
                         self.send_command(cmd).await;
+                    }
+                    let mut replies = Vec::new();
+                    for a in &mut self.active {
+                        if a.deadline() <= now {
+                            replies.extend(a.on_timeout(now));
+                        }
+                    }
+                    self.active.retain(|a| !a.finished());
+                    for m in replies {
+                        self.send(&m).await;
                     }
                 }
             }
@@ -366,8 +381,8 @@ impl IoLoop {
             .encoder
             .encode(sysid, self.shared.config.component_id, msg)
             .to_vec();
-        self.log_frame(&bytes);
         let ok = self.transport.send(&bytes).await;
+        self.log_frame(&bytes);
         let mut stats = self.stats();
         if ok {
             stats.tx_frames += 1
@@ -415,6 +430,18 @@ impl IoLoop {
         }
         self.stats().rx = self.parser.counters();
         for (header, msg) in messages {
+            // Protocol answers first: the vehicle is waiting for them.
+            let now = self.shared.now();
+            let mut replies = Vec::new();
+            for a in &mut self.active {
+                replies.extend(a.on_message(&header, &msg, now));
+            }
+            if !replies.is_empty() {
+                self.active.retain(|a| !a.finished());
+            }
+            for m in replies {
+                self.send(&m).await;
+            }
             for cmd in self.on_message(header, msg) {
                 self.send_command(cmd).await;
             }
@@ -465,9 +492,6 @@ impl IoLoop {
         if let Some(e) = event {
             self.emit(e);
         }
-        if self.inbound.receiver_count() > 0 {
-            let _ = self.inbound.send(Arc::new((header, msg)));
-        }
         requests
     }
 }
@@ -484,6 +508,89 @@ trait Transaction {
         now: MonoTime,
     ) -> Step<Self::Output>;
     fn on_timeout(&mut self, now: MonoTime) -> Step<Self::Output>;
+}
+
+/// A transaction with the caller's reply port, as the receive loop holds it.
+trait Driven: Send {
+    fn start(&mut self, now: MonoTime) -> MavMessage;
+    fn deadline(&self) -> MonoTime;
+    /// The message to send, if any.
+    fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now: MonoTime,
+    ) -> Option<MavMessage>;
+    fn on_timeout(&mut self, now: MonoTime) -> Option<MavMessage>;
+    fn finished(&self) -> bool;
+    /// The caller stopped waiting (its future was dropped).
+    fn abandoned(&self) -> bool;
+}
+
+struct Active<T: Transaction> {
+    tx: T,
+    reply: Option<oneshot::Sender<T::Output>>,
+}
+
+impl<T: Transaction> Active<T> {
+    fn apply(&mut self, step: Step<T::Output>) -> Option<MavMessage> {
+        match step {
+            Step::Wait => None,
+            Step::Send(m) => Some(m),
+            Step::SendAndFinish(m, out) => {
+                self.finish(out);
+                Some(m)
+            }
+            Step::Finish(out) => {
+                self.finish(out);
+                None
+            }
+        }
+    }
+
+    fn finish(&mut self, out: T::Output) {
+        if let Some(reply) = self.reply.take() {
+            let _ = reply.send(out);
+        }
+    }
+}
+
+impl<T> Driven for Active<T>
+where
+    T: Transaction + Send,
+    T::Output: Send,
+{
+    fn start(&mut self, now: MonoTime) -> MavMessage {
+        self.tx.start(now)
+    }
+    fn deadline(&self) -> MonoTime {
+        self.tx.deadline()
+    }
+    fn on_message(
+        &mut self,
+        header: &MavHeader,
+        msg: &MavMessage,
+        now: MonoTime,
+    ) -> Option<MavMessage> {
+        if self.finished() {
+            return None;
+        }
+        let step = self.tx.on_message(header, msg, now);
+        self.apply(step)
+    }
+    fn on_timeout(&mut self, now: MonoTime) -> Option<MavMessage> {
+        if self.finished() {
+            return None;
+        }
+        let step = self.tx.on_timeout(now);
+        self.apply(step)
+    }
+    fn finished(&self) -> bool {
+        self.reply.is_none()
+    }
+    fn abandoned(&self) -> bool {
+        self.reply.as_ref().is_some_and(|r| r.is_closed())
+    }
 }
 
 macro_rules! mission_transaction {
@@ -551,46 +658,29 @@ pub struct LinkHandle {
 }
 
 impl LinkHandle {
-    async fn send(&self, msg: MavMessage) -> bool {
+    /// Runs one transaction in the receive loop; `None` if the loop has stopped.
+    async fn run<T>(&self, tx: T) -> Option<T::Output>
+    where
+        T: Transaction + Send + 'static,
+        T::Output: Send + 'static,
+    {
+        let (reply, outcome) = oneshot::channel();
+        let active = Active {
+            tx,
+            reply: Some(reply),
+        };
         self.out
-            .send(OutgoingBox(Outgoing::Message(Box::new(msg))))
+            .send(OutgoingBox(Outgoing::Drive(Box::new(active))))
             .await
-            .is_ok()
+            .ok()?;
+        outcome.await.ok()
     }
 
-    /// Runs one transaction; `None` if the receive loop has stopped.
-    async fn run<T: Transaction>(&self, mut tx: T) -> Option<T::Output> {
-        let mut rx = self.shared.inbound.subscribe();
-        if !self.send(tx.start(self.shared.now())).await {
-            return None;
-        }
-        loop {
-            let deadline = self.shared.instant(tx.deadline());
-            let step = tokio::select! {
-                got = rx.recv() => match got {
-                    Ok(m) => tx.on_message(&m.0, &m.1, self.shared.now()),
-                    Err(broadcast::error::RecvError::Lagged(n)) => {
-                        tracing::warn!("protocol call lagged {n} messages behind");
-                        Step::Wait
-                    }
-                    Err(broadcast::error::RecvError::Closed) => return None,
-                },
-                _ = tokio::time::sleep_until(deadline) => tx.on_timeout(self.shared.now()),
-            };
-            match step {
-                Step::Wait => {}
-                Step::Send(m) => {
-                    if !self.send(m).await {
-                        return None;
-                    }
-                }
-                Step::SendAndFinish(m, out) => {
-                    self.send(m).await;
-                    return Some(out);
-                }
-                Step::Finish(out) => return Some(out),
-            }
-        }
+    fn peers(&self, vehicle: VehicleIdentity) -> Peers {
+        Peers::new(
+            (vehicle.system_id, vehicle.component_id),
+            (vehicle.system_id, self.shared.config.component_id),
+        )
     }
 
     fn vehicle(&self) -> Option<VehicleIdentity> {
@@ -623,12 +713,7 @@ impl LinkHandle {
             Arc::clone(locks.entry(out.command() as u32).or_default())
         };
         let _guard = lock.lock().await;
-        let tx = CommandTransaction::new(
-            out,
-            vehicle.system_id,
-            vehicle.component_id,
-            self.shared.config.command,
-        );
+        let tx = CommandTransaction::new(out, self.peers(vehicle), self.shared.config.command);
         self.run(tx)
             .await
             .unwrap_or(CommandResult::NotSent(NotSentReason::LinkClosed))
@@ -679,17 +764,13 @@ impl LinkHandle {
             stage: crate::mission::MissionStage::Count,
         });
         for attempt in 0..cfg.upload_attempts.max(1) {
-            let up = Upload::new(
-                kind,
-                items.clone(),
-                vehicle.system_id,
-                vehicle.component_id,
-                cfg,
-            )?;
+            let up = Upload::new(kind, items.clone(), self.peers(vehicle), cfg)?;
             last = self.run(up).await.unwrap_or(Err(MissionError::LinkClosed));
+            // What loss can cause is worth a fresh attempt; a typed refusal is not.
             let transient = matches!(
                 &last,
                 Err(MissionError::TimedOut { .. })
+                    | Err(MissionError::NotStored { .. })
                     | Err(MissionError::Nack {
                         code: crate::mission::MissionAckError::OperationCancelled,
                         ..
@@ -782,12 +863,7 @@ impl LinkHandle {
                 stage: crate::mission::MissionStage::Count,
             });
             for attempt in 0..cfg.upload_attempts.max(1) {
-                let dl = Download::new(
-                    MissionKind::Mission,
-                    vehicle.system_id,
-                    vehicle.component_id,
-                    cfg,
-                );
+                let dl = Download::new(MissionKind::Mission, self.peers(vehicle), cfg);
                 last = self.run(dl).await.unwrap_or(Err(MissionError::LinkClosed));
                 if !matches!(last, Err(MissionError::TimedOut { .. })) {
                     break;
@@ -803,12 +879,7 @@ impl LinkHandle {
     pub async fn clear(&self, kind: MissionKind) -> Result<(), MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
         let _guard = self.shared.mission_locks[kind.index()].lock().await;
-        let clear = Clear::new(
-            kind,
-            vehicle.system_id,
-            vehicle.component_id,
-            self.shared.config.mission,
-        );
+        let clear = Clear::new(kind, self.peers(vehicle), self.shared.config.mission);
         self.run(clear)
             .await
             .unwrap_or(Err(MissionError::LinkClosed))

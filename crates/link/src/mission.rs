@@ -29,6 +29,8 @@ use mxd_core::telemetry::AutopilotKind;
 use mxd_core::time::MonoTime;
 use thiserror::Error;
 
+pub use crate::identity::Peers;
+
 /// Which of the three lists on the autopilot.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
 pub enum MissionKind {
@@ -101,8 +103,10 @@ impl MissionAckError {
 pub enum MissionStage {
     /// Waiting for the first request after MISSION_COUNT.
     Count,
-    /// Waiting for the next request or the final ACK.
+    /// Waiting for the vehicle's next request.
     Items,
+    /// Waiting for the final ACK, or for the vehicle to say what it stored.
+    Ack,
     /// Waiting for MISSION_COUNT after MISSION_REQUEST_LIST.
     List,
     /// Waiting for an ACK to MISSION_CLEAR_ALL.
@@ -121,6 +125,14 @@ pub enum MissionError {
         kind: MissionKind,
         stage: MissionStage,
     },
+    #[error(
+        "{kind:?}: the final ACK was lost and the vehicle does not hold our {sent} items (it reports {stored})"
+    )]
+    NotStored {
+        kind: MissionKind,
+        sent: u16,
+        stored: u16,
+    },
     #[error("{kind:?}: item {seq} cannot be read back: {reason}")]
     Decode {
         kind: MissionKind,
@@ -137,11 +149,19 @@ pub enum MissionError {
 
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub struct MissionConfig {
-    /// Wait for the vehicle's first reply (request after COUNT, COUNT after REQUEST_LIST, ACK after CLEAR).
+    /// Wait for the vehicle's first reply (request after COUNT, COUNT after
+    /// REQUEST_LIST, ACK after CLEAR, an answer to an upload's probe).
     pub first_reply_timeout: Duration,
-    /// Wait for the next step once items flow.
+    /// Download: wait for an item before asking again (the client drives downloads).
     pub item_timeout: Duration,
-    /// Consecutive timeouts tolerated per step.
+    /// Upload: the longest silence mid-transfer before this attempt gives up.
+    /// The vehicle re-asks by itself (ArduPilot every 1 s, cancelling after
+    /// 8 s without progress), so this covers several lost re-requests.
+    pub request_silence: Duration,
+    /// Upload: quiet after the last item before asking the vehicle what it
+    /// stored. ArduPilot sends its final ACK once and never again.
+    pub ack_grace: Duration,
+    /// Consecutive unanswered resends or probes tolerated per step.
     pub retries: u8,
     /// Whole upload attempts `upload_plan` makes for one list.
     pub upload_attempts: u8,
@@ -152,6 +172,8 @@ impl Default for MissionConfig {
         MissionConfig {
             first_reply_timeout: Duration::from_millis(1500),
             item_timeout: Duration::from_millis(250),
+            request_silence: Duration::from_millis(4500),
+            ack_grace: Duration::from_millis(500),
             retries: 5,
             upload_attempts: 3,
         }
@@ -169,33 +191,69 @@ pub enum Step<T> {
     Finish(T),
 }
 
-fn from_vehicle(header: &MavHeader, target_system: u8, target_component: u8) -> bool {
-    header.system_id == u32::from(target_system) && header.component_id == target_component
-}
-
 // ---------------------------------------------------------------------------
 // Upload
 
-/// One upload of one list.
+/// Where an upload stands.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+enum UploadPhase {
+    /// MISSION_COUNT sent, no request yet.
+    Count,
+    /// The vehicle asks for items and we answer; it re-asks on its own timer.
+    Items,
+    /// The last item went out; waiting for the final MISSION_ACK.
+    Finishing,
+    /// The vehicle went quiet after the last item: MISSION_REQUEST_LIST sent
+    /// to learn whether it finished (it answers MISSION_COUNT) or is still
+    /// receiving (ArduPilot answers DENIED, PX4 nothing).
+    ConfirmCount,
+    /// It reported our count; asking for the last item to be sure it is ours.
+    ConfirmLastItem,
+}
+
+/// How an upload learned that the vehicle has the list.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum UploadConfirmation {
+    /// The final MISSION_ACK ACCEPTED.
+    Ack,
+    /// The final ACK was lost: the vehicle reported our count and our last item.
+    Readback,
+}
+
+/// One upload of one list, driven by the vehicle.
+///
+/// The vehicle asks for every item (MISSION_REQUEST or _INT) and re-asks on
+/// its own timer (ArduPilot every second, PX4 faster), so this side answers
+/// each request with the item asked for and sends nothing on its own while
+/// items flow: a resend the vehicle did not ask for only earns a MISSION_ACK
+/// INVALID_SEQUENCE from ArduPilot, which is why that code is not treated as
+/// a rejection mid-transfer. ArduPilot never repeats a lost final ACK, so
+/// when the vehicle stays quiet after the last item the upload asks it what
+/// it stored (count, then the last item) instead of starting over.
 #[derive(Debug)]
 pub struct Upload {
     kind: MissionKind,
     items: Vec<MISSION_ITEM_INT_DATA>,
-    target_system: u8,
-    target_component: u8,
+    peers: Peers,
     config: MissionConfig,
-    requested_any: bool,
-    last_sent: Option<u16>,
-    timeouts_in_a_row: u8,
+    phase: UploadPhase,
+    /// Consecutive COUNT resends or probes without an answer that moved things on.
+    tries: u8,
+    /// Requests answered; bounded so a confused vehicle cannot keep us forever.
+    answered: usize,
+    /// The last item has gone out at least once.
+    last_item_sent: bool,
+    /// A MISSION_REQUEST_LIST went out and its answer has not come back.
+    probe_outstanding: bool,
     deadline: MonoTime,
+    confirmation: Option<UploadConfirmation>,
 }
 
 impl Upload {
     pub fn new(
         kind: MissionKind,
         mut items: Vec<MISSION_ITEM_INT_DATA>,
-        target_system: u8,
-        target_component: u8,
+        peers: Peers,
         config: MissionConfig,
     ) -> Result<Upload, MissionError> {
         if u16::try_from(items.len()).is_err() {
@@ -207,33 +265,67 @@ impl Upload {
         for (seq, item) in items.iter_mut().enumerate() {
             item.seq = seq as u16;
             item.mission_type = kind.wire();
-            item.target_system = target_system;
-            item.target_component = target_component;
+            item.target_system = peers.vehicle_system;
+            item.target_component = peers.vehicle_component;
         }
         Ok(Upload {
             kind,
             items,
-            target_system,
-            target_component,
+            peers,
             config,
-            requested_any: false,
-            last_sent: None,
-            timeouts_in_a_row: 0,
+            phase: UploadPhase::Count,
+            tries: 0,
+            answered: 0,
+            last_item_sent: false,
+            probe_outstanding: false,
             deadline: MonoTime::ZERO,
+            confirmation: None,
         })
+    }
+
+    fn count(&self) -> u16 {
+        self.items.len() as u16
     }
 
     fn count_message(&self) -> MavMessage {
         MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
-            count: self.items.len() as u16,
-            target_system: self.target_system,
-            target_component: self.target_component,
+            count: self.count(),
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
+            mission_type: self.kind.wire(),
+            opaque_id: 0,
+        })
+    }
+
+    fn list_message(&self) -> MavMessage {
+        MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
+            mission_type: self.kind.wire(),
+        })
+    }
+
+    fn last_item_request(&self) -> MavMessage {
+        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
+            seq: self.count().saturating_sub(1),
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
+            mission_type: self.kind.wire(),
+        })
+    }
+
+    fn accepted_ack(&self) -> MavMessage {
+        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
+            mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
             mission_type: self.kind.wire(),
             opaque_id: 0,
         })
     }
 
     pub fn start(&mut self, now: MonoTime) -> MavMessage {
+        self.phase = UploadPhase::Count;
         self.deadline = now + self.config.first_reply_timeout;
         self.count_message()
     }
@@ -242,64 +334,201 @@ impl Upload {
         self.deadline
     }
 
+    /// How the vehicle confirmed the list, once the upload has succeeded.
+    pub fn confirmation(&self) -> Option<UploadConfirmation> {
+        self.confirmation
+    }
+
+    fn done(&mut self, how: UploadConfirmation) -> Result<(), MissionError> {
+        self.confirmation = Some(how);
+        Ok(())
+    }
+
+    fn probe(&mut self, now: MonoTime) -> Step<Result<(), MissionError>> {
+        self.tries = self.tries.saturating_add(1);
+        if self.tries > self.config.retries {
+            return Step::Finish(Err(MissionError::TimedOut {
+                kind: self.kind,
+                stage: MissionStage::Ack,
+            }));
+        }
+        self.phase = UploadPhase::ConfirmCount;
+        self.probe_outstanding = true;
+        self.deadline = now + self.config.first_reply_timeout;
+        Step::Send(self.list_message())
+    }
+
+    fn on_request(&mut self, seq: u16, now: MonoTime) -> Step<Result<(), MissionError>> {
+        let Some(item) = self.items.get(usize::from(seq)) else {
+            // Beyond our count: the vehicle's confusion; its ACK or our bound ends it.
+            return Step::Wait;
+        };
+        let item = item.clone();
+        self.answered += 1;
+        if self.answered > self.request_budget() {
+            return Step::Finish(Err(MissionError::TimedOut {
+                kind: self.kind,
+                stage: MissionStage::Items,
+            }));
+        }
+        self.tries = 0;
+        if seq + 1 == self.count() {
+            self.last_item_sent = true;
+            self.phase = UploadPhase::Finishing;
+            self.deadline = now + self.config.ack_grace;
+        } else {
+            self.phase = UploadPhase::Items;
+            self.deadline = now + self.config.request_silence;
+        }
+        Step::Send(MavMessage::MISSION_ITEM_INT(item))
+    }
+
+    /// Generous: every item asked for four times, plus the retry budget.
+    fn request_budget(&self) -> usize {
+        4 * self.items.len() + 4 * usize::from(self.config.retries) + 8
+    }
+
+    fn on_ack(
+        &mut self,
+        result: MavMissionResult,
+        now: MonoTime,
+    ) -> Step<Result<(), MissionError>> {
+        let code = match MissionAckError::from_wire(result) {
+            None if self.last_item_sent || self.items.is_empty() => {
+                return Step::Finish(self.done(UploadConfirmation::Ack));
+            }
+            // An acceptance before the vehicle had our last item belongs to an
+            // earlier exchange.
+            None => return Step::Wait,
+            Some(code) => code,
+        };
+        match (code, self.phase) {
+            // ArduPilot's answer to an item it did not ask for; it goes on asking.
+            (MissionAckError::InvalidSequence, p) if p != UploadPhase::Count => Step::Wait,
+            // ArduPilot answers MISSION_REQUEST_LIST with DENIED while it is
+            // still receiving: it has not got the last item and will ask again
+            // (possibly before this answer arrives).
+            (MissionAckError::Denied, phase) if self.probe_outstanding => {
+                self.probe_outstanding = false;
+                if phase == UploadPhase::ConfirmCount {
+                    self.phase = UploadPhase::Finishing;
+                    self.deadline = now + self.config.ack_grace;
+                }
+                Step::Wait
+            }
+            // ArduPilot's answer to an item once it is no longer receiving:
+            // finished or given up; the probe tells which.
+            (MissionAckError::Error, UploadPhase::Finishing) => self.probe(now),
+            (MissionAckError::Error, UploadPhase::ConfirmCount | UploadPhase::ConfirmLastItem) => {
+                Step::Wait
+            }
+            (code, _) => Step::Finish(Err(MissionError::Nack {
+                kind: self.kind,
+                code,
+            })),
+        }
+    }
+
     pub fn on_message(
         &mut self,
         header: &MavHeader,
         msg: &MavMessage,
         now: MonoTime,
     ) -> Step<Result<(), MissionError>> {
-        if !from_vehicle(header, self.target_system, self.target_component) {
-            return Step::Wait;
-        }
-        let (seq, mission_type) = match msg {
-            MavMessage::MISSION_REQUEST_INT(r) => (r.seq, r.mission_type),
-            MavMessage::MISSION_REQUEST(r) => (r.seq, r.mission_type),
-            MavMessage::MISSION_ACK(a) if a.mission_type == self.kind.wire() => {
-                return match MissionAckError::from_wire(a.mavtype) {
-                    None => Step::Finish(Ok(())),
-                    Some(code) => Step::Finish(Err(MissionError::Nack {
-                        kind: self.kind,
-                        code,
-                    })),
-                };
+        let ours = |mission_type: MavMissionType, ts: u8, tc: u8| {
+            mission_type == self.kind.wire() && self.peers.is_reply(header, ts, tc)
+        };
+        match msg {
+            MavMessage::MISSION_REQUEST_INT(r)
+                if ours(r.mission_type, r.target_system, r.target_component) =>
+            {
+                self.on_request(r.seq, now)
             }
-            _ => return Step::Wait,
-        };
-        if mission_type != self.kind.wire() {
-            return Step::Wait;
+            MavMessage::MISSION_REQUEST(r)
+                if ours(r.mission_type, r.target_system, r.target_component) =>
+            {
+                self.on_request(r.seq, now)
+            }
+            MavMessage::MISSION_ACK(a)
+                if ours(a.mission_type, a.target_system, a.target_component) =>
+            {
+                self.on_ack(a.mavtype, now)
+            }
+            MavMessage::MISSION_COUNT(c)
+                if self.phase == UploadPhase::ConfirmCount
+                    && ours(c.mission_type, c.target_system, c.target_component) =>
+            {
+                self.probe_outstanding = false;
+                if c.count != self.count() {
+                    return Step::Finish(Err(MissionError::NotStored {
+                        kind: self.kind,
+                        sent: self.count(),
+                        stored: c.count,
+                    }));
+                }
+                if self.items.len() <= 1 {
+                    // Nothing to read back that the vehicle keeps as sent
+                    // (ArduPilot reports its own home at seq 0).
+                    return Step::Finish(self.done(UploadConfirmation::Readback));
+                }
+                self.phase = UploadPhase::ConfirmLastItem;
+                self.deadline = now + self.config.first_reply_timeout;
+                Step::Send(self.last_item_request())
+            }
+            MavMessage::MISSION_ITEM_INT(it)
+                if self.phase == UploadPhase::ConfirmLastItem
+                    && it.seq + 1 == self.count()
+                    && ours(it.mission_type, it.target_system, it.target_component) =>
+            {
+                let sent = &self.items[self.items.len() - 1];
+                let same = it.command == sent.command && it.x == sent.x && it.y == sent.y;
+                let result = if same {
+                    self.done(UploadConfirmation::Readback)
+                } else {
+                    Err(MissionError::NotStored {
+                        kind: self.kind,
+                        sent: self.count(),
+                        stored: self.count(),
+                    })
+                };
+                Step::SendAndFinish(self.accepted_ack(), result)
+            }
+            _ => Step::Wait,
         }
-        let Some(item) = self.items.get(usize::from(seq)) else {
-            // A request beyond our count is the vehicle's confusion; let its ACK or our timeout end it.
-            return Step::Wait;
-        };
-        self.requested_any = true;
-        self.last_sent = Some(seq);
-        self.timeouts_in_a_row = 0;
-        self.deadline = now + self.config.item_timeout;
-        Step::Send(MavMessage::MISSION_ITEM_INT(item.clone()))
     }
 
     pub fn on_timeout(&mut self, now: MonoTime) -> Step<Result<(), MissionError>> {
-        self.timeouts_in_a_row = self.timeouts_in_a_row.saturating_add(1);
-        let stage = if self.requested_any {
-            MissionStage::Items
-        } else {
-            MissionStage::Count
-        };
-        if self.timeouts_in_a_row > self.config.retries {
-            return Step::Finish(Err(MissionError::TimedOut {
-                kind: self.kind,
-                stage,
-            }));
-        }
-        match self.last_sent.and_then(|s| self.items.get(usize::from(s))) {
-            Some(item) => {
-                self.deadline = now + self.config.item_timeout;
-                Step::Send(MavMessage::MISSION_ITEM_INT(item.clone()))
-            }
-            None => {
+        match self.phase {
+            UploadPhase::Count => {
+                self.tries = self.tries.saturating_add(1);
+                if self.tries > self.config.retries {
+                    return Step::Finish(Err(MissionError::TimedOut {
+                        kind: self.kind,
+                        stage: MissionStage::Count,
+                    }));
+                }
                 self.deadline = now + self.config.first_reply_timeout;
                 Step::Send(self.count_message())
+            }
+            // A vehicle asking out of order may have finished after an earlier seq.
+            UploadPhase::Items if self.last_item_sent => self.probe(now),
+            // The vehicle re-asks on its own; this long a silence means it
+            // gave up (its OPERATION_CANCELLED lost) or the link is gone.
+            UploadPhase::Items => Step::Finish(Err(MissionError::TimedOut {
+                kind: self.kind,
+                stage: MissionStage::Items,
+            })),
+            UploadPhase::Finishing | UploadPhase::ConfirmCount => self.probe(now),
+            UploadPhase::ConfirmLastItem => {
+                self.tries = self.tries.saturating_add(1);
+                if self.tries > self.config.retries {
+                    return Step::Finish(Err(MissionError::TimedOut {
+                        kind: self.kind,
+                        stage: MissionStage::Ack,
+                    }));
+                }
+                self.deadline = now + self.config.first_reply_timeout;
+                Step::Send(self.last_item_request())
             }
         }
     }
@@ -311,8 +540,7 @@ impl Upload {
 #[derive(Debug)]
 pub struct Download {
     kind: MissionKind,
-    target_system: u8,
-    target_component: u8,
+    peers: Peers,
     config: MissionConfig,
     count: Option<u16>,
     items: Vec<MISSION_ITEM_INT_DATA>,
@@ -321,16 +549,10 @@ pub struct Download {
 }
 
 impl Download {
-    pub fn new(
-        kind: MissionKind,
-        target_system: u8,
-        target_component: u8,
-        config: MissionConfig,
-    ) -> Download {
+    pub fn new(kind: MissionKind, peers: Peers, config: MissionConfig) -> Download {
         Download {
             kind,
-            target_system,
-            target_component,
+            peers,
             config,
             count: None,
             items: Vec::new(),
@@ -341,8 +563,8 @@ impl Download {
 
     fn list_message(&self) -> MavMessage {
         MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
-            target_system: self.target_system,
-            target_component: self.target_component,
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
             mission_type: self.kind.wire(),
         })
     }
@@ -350,16 +572,16 @@ impl Download {
     fn request(&self, seq: u16) -> MavMessage {
         MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
             seq,
-            target_system: self.target_system,
-            target_component: self.target_component,
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
             mission_type: self.kind.wire(),
         })
     }
 
     fn ack(&self) -> MavMessage {
         MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-            target_system: self.target_system,
-            target_component: self.target_component,
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
             mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
             mission_type: self.kind.wire(),
             opaque_id: 0,
@@ -395,25 +617,33 @@ impl Download {
         msg: &MavMessage,
         now: MonoTime,
     ) -> Step<Result<Vec<MISSION_ITEM_INT_DATA>, MissionError>> {
-        if !from_vehicle(header, self.target_system, self.target_component) {
-            return Step::Wait;
-        }
+        let kind = self.kind.wire();
+        let peers = self.peers;
+        let ours = |mission_type: MavMissionType, ts: u8, tc: u8| {
+            mission_type == kind && peers.is_reply(header, ts, tc)
+        };
         match msg {
-            MavMessage::MISSION_COUNT(c) if c.mission_type == self.kind.wire() => {
+            MavMessage::MISSION_COUNT(c)
+                if ours(c.mission_type, c.target_system, c.target_component) =>
+            {
                 if self.count.is_none() {
                     self.count = Some(c.count);
                     return self.next_or_finish(now);
                 }
                 Step::Wait
             }
-            MavMessage::MISSION_ITEM_INT(item) if item.mission_type == self.kind.wire() => {
+            MavMessage::MISSION_ITEM_INT(item)
+                if ours(item.mission_type, item.target_system, item.target_component) =>
+            {
                 if self.count.is_some() && usize::from(item.seq) == self.items.len() {
                     self.items.push(item.clone());
                     return self.next_or_finish(now);
                 }
                 Step::Wait
             }
-            MavMessage::MISSION_ITEM(item) if item.mission_type == self.kind.wire() => {
+            MavMessage::MISSION_ITEM(item)
+                if ours(item.mission_type, item.target_system, item.target_component) =>
+            {
                 if self.count.is_some() && usize::from(item.seq) == self.items.len() {
                     self.items.push(MISSION_ITEM_INT_DATA {
                         param1: item.param1,
@@ -436,7 +666,9 @@ impl Download {
                 }
                 Step::Wait
             }
-            MavMessage::MISSION_ACK(a) if a.mission_type == self.kind.wire() => {
+            MavMessage::MISSION_ACK(a)
+                if ours(a.mission_type, a.target_system, a.target_component) =>
+            {
                 match MissionAckError::from_wire(a.mavtype) {
                     Some(code) => Step::Finish(Err(MissionError::Nack {
                         kind: self.kind,
@@ -481,24 +713,17 @@ impl Download {
 #[derive(Debug)]
 pub struct Clear {
     kind: MissionKind,
-    target_system: u8,
-    target_component: u8,
+    peers: Peers,
     config: MissionConfig,
     timeouts_in_a_row: u8,
     deadline: MonoTime,
 }
 
 impl Clear {
-    pub fn new(
-        kind: MissionKind,
-        target_system: u8,
-        target_component: u8,
-        config: MissionConfig,
-    ) -> Clear {
+    pub fn new(kind: MissionKind, peers: Peers, config: MissionConfig) -> Clear {
         Clear {
             kind,
-            target_system,
-            target_component,
+            peers,
             config,
             timeouts_in_a_row: 0,
             deadline: MonoTime::ZERO,
@@ -507,8 +732,8 @@ impl Clear {
 
     fn message(&self) -> MavMessage {
         MavMessage::MISSION_CLEAR_ALL(MISSION_CLEAR_ALL_DATA {
-            target_system: self.target_system,
-            target_component: self.target_component,
+            target_system: self.peers.vehicle_system,
+            target_component: self.peers.vehicle_component,
             mission_type: self.kind.wire(),
         })
     }
@@ -531,7 +756,9 @@ impl Clear {
         match msg {
             MavMessage::MISSION_ACK(a)
                 if a.mission_type == self.kind.wire()
-                    && from_vehicle(header, self.target_system, self.target_component) =>
+                    && self
+                        .peers
+                        .is_reply(header, a.target_system, a.target_component) =>
             {
                 match MissionAckError::from_wire(a.mavtype) {
                     None => Step::Finish(Ok(())),
@@ -1079,6 +1306,10 @@ mod tests {
         })
     }
 
+    fn peers() -> Peers {
+        Peers::new((1, 1), (1, 191))
+    }
+
     fn sent_seq(step: &Step<Result<(), MissionError>>) -> u16 {
         match step {
             Step::Send(MavMessage::MISSION_ITEM_INT(i)) => i.seq,
@@ -1166,8 +1397,13 @@ mod tests {
     #[test]
     fn upload_answers_any_requested_seq_in_any_order_and_twice() {
         let wire = encode_mission(&plan(), AutopilotKind::Px4, None);
-        let mut up =
-            Upload::new(MissionKind::Mission, wire, 1, 1, MissionConfig::default()).unwrap();
+        let mut up = Upload::new(
+            MissionKind::Mission,
+            wire,
+            peers(),
+            MissionConfig::default(),
+        )
+        .unwrap();
         let count = up.start(MonoTime::ZERO);
         assert!(matches!(count, MavMessage::MISSION_COUNT(c) if c.count == 7));
         let t = MonoTime::from_ms(10);
@@ -1176,6 +1412,7 @@ mod tests {
         assert_eq!(sent_seq(&up.on_message(&h(), &req_int(1), t)), 1);
         assert_eq!(sent_seq(&up.on_message(&h(), &req_int(1), t)), 1);
         assert_eq!(up.on_message(&h(), &req_int(99), t), Step::Wait);
+        assert_eq!(sent_seq(&up.on_message(&h(), &req(6), t)), 6);
         assert_eq!(
             up.on_message(&h(), &ack(MavMissionResult::MAV_MISSION_ACCEPTED), t),
             Step::Finish(Ok(()))
@@ -1208,8 +1445,13 @@ mod tests {
             ),
         ];
         for (wire, code) in codes {
-            let mut up =
-                Upload::new(MissionKind::Mission, vec![], 1, 1, MissionConfig::default()).unwrap();
+            let mut up = Upload::new(
+                MissionKind::Mission,
+                vec![],
+                peers(),
+                MissionConfig::default(),
+            )
+            .unwrap();
             up.start(MonoTime::ZERO);
             assert_eq!(
                 up.on_message(&h(), &ack(wire), MonoTime::ZERO),
@@ -1224,7 +1466,7 @@ mod tests {
     #[test]
     fn silent_vehicle_gets_count_resent_then_times_out() {
         let cfg = MissionConfig::default();
-        let mut up = Upload::new(MissionKind::Fence, vec![], 1, 1, cfg).unwrap();
+        let mut up = Upload::new(MissionKind::Fence, vec![], peers(), cfg).unwrap();
         up.start(MonoTime::ZERO);
         assert_eq!(up.deadline(), MonoTime::from_ms(1500));
         for _ in 0..cfg.retries {
@@ -1246,7 +1488,7 @@ mod tests {
     #[test]
     fn download_requests_each_item_and_acks() {
         let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None);
-        let mut dl = Download::new(MissionKind::Mission, 1, 1, MissionConfig::default());
+        let mut dl = Download::new(MissionKind::Mission, peers(), MissionConfig::default());
         assert!(matches!(
             dl.start(MonoTime::ZERO),
             MavMessage::MISSION_REQUEST_LIST(_)

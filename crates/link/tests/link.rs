@@ -6,7 +6,10 @@
 //!   start retried after "no valid mission".
 //! - missions: ArduPilot (HOME at 0, MISSION_REQUEST only), PX4 (REQUEST then
 //!   REQUEST_INT), out-of-order and duplicate requests, typed NACKs, 20 %
-//!   random drop in both directions, set-current offset, in-flight patch.
+//!   random drop in both directions, set-current offset, in-flight patch,
+//!   a lost final ACK confirmed by readback (no second upload), an abandoned
+//!   upload leaving the link usable. The upload state machine itself is
+//!   tested in `upload_protocol.rs`.
 //! - link: up / lost / up events, stream requests, telemetry fold, tlog.
 //! - sockets: bad CRC / unknown id / invalid enum counted and skipped over
 //!   real UDP and TCP loopback; udpin replies to the last sender; tcpout
@@ -381,6 +384,54 @@ async fn upload_survives_twenty_percent_random_drop() {
             "seed {seed}: fence intact"
         );
     }
+}
+
+#[tokio::test(start_paused = true)]
+async fn ardupilot_lost_final_ack_is_confirmed_by_readback_not_a_second_upload() {
+    let mut cfg = VehicleConfig::new(Style::ArduPilot);
+    cfg.drop_final_acks = 1;
+    let (link, _events, seen) = start(cfg).await;
+    let t0 = tokio::time::Instant::now();
+    link.upload_mission(&plan().items).await.unwrap();
+    let took = t0.elapsed();
+    let seen = seen.lock().unwrap();
+    assert_eq!(
+        seen.upload_counts, 1,
+        "one MISSION_COUNT: no restarted upload"
+    );
+    assert_eq!(seen.lists[&0].len(), 7);
+    assert!(
+        !seen
+            .acks_sent
+            .contains(&MavMissionResult::MAV_MISSION_ACCEPTED),
+        "the only ACCEPTED was dropped: {:?}",
+        seen.acks_sent
+    );
+    assert!(took < Duration::from_secs(2), "{took:?}");
+}
+
+#[tokio::test(start_paused = true)]
+async fn an_abandoned_upload_leaves_the_link_usable() {
+    let cfg = VehicleConfig::new(Style::ArduPilot);
+    let ignoring = Arc::clone(&cfg.ignore_uploads);
+    *ignoring.lock().unwrap() = true;
+    let (link, _events, seen) = start(cfg).await;
+    let items = plan().items;
+    let cut_short =
+        tokio::time::timeout(Duration::from_millis(100), link.upload_mission(&items)).await;
+    assert!(cut_short.is_err(), "the vehicle never answered");
+    *ignoring.lock().unwrap() = false;
+    // Long past the abandoned upload's COUNT resend time: it must be gone.
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    assert_eq!(
+        seen.lock().unwrap().upload_counts,
+        1,
+        "no resend after abandonment"
+    );
+    link.upload_mission(&items).await.unwrap();
+    let seen = seen.lock().unwrap();
+    assert_eq!(seen.upload_counts, 2);
+    assert_eq!(seen.lists[&0].len(), 7);
 }
 
 #[tokio::test(start_paused = true)]

@@ -3,9 +3,12 @@
 //! It is a test fixture for protocol behaviour, not a simulator: it sends
 //! heartbeats, answers commands from a script, and serves the mission
 //! protocol the way ArduPilot (MISSION_REQUEST only, HOME at seq 0, re-ask
-//! every second, give up after 8 tries) or PX4 (MISSION_REQUEST first, then
-//! MISSION_REQUEST_INT) do, optionally out of order, with NACKs, or with a
-//! seeded random drop rate in both directions.
+//! every second, give up after 8 tries, INVALID_SEQUENCE for an item it did
+//! not ask for, ERROR for one once it is no longer receiving, DENIED to a
+//! list request while receiving, the final ACK sent once) or PX4
+//! (MISSION_REQUEST first, then MISSION_REQUEST_INT, a repeated last item
+//! acknowledged again) do, optionally out of order, with NACKs, with its
+//! final ACKs dropped, or with a seeded random drop rate in both directions.
 
 #![allow(dead_code, deprecated)]
 
@@ -48,6 +51,10 @@ pub struct VehicleConfig {
     pub request_order: Option<Vec<u16>>,
     /// Answer MISSION_COUNT with this ACK.
     pub nack_upload: Option<MavMissionResult>,
+    /// Drop this many final upload ACKs (ACCEPTED after the last item).
+    pub drop_final_acks: u32,
+    /// While true, MISSION_COUNT goes unanswered.
+    pub ignore_uploads: Arc<Mutex<bool>>,
     pub send_heartbeats: Arc<Mutex<bool>>,
 }
 
@@ -61,6 +68,8 @@ impl VehicleConfig {
             seed: 1,
             request_order: None,
             nack_upload: None,
+            drop_final_acks: 0,
+            ignore_uploads: Arc::new(Mutex::new(false)),
             send_heartbeats: Arc::new(Mutex::new(true)),
         }
     }
@@ -77,6 +86,10 @@ pub struct Seen {
     pub lists: HashMap<u8, Vec<MISSION_ITEM_INT_DATA>>,
     pub heartbeats_from_link: Vec<MavHeader>,
     pub requests_sent: Vec<(u16, bool)>,
+    /// MISSION_COUNTs received (upload starts).
+    pub upload_counts: u32,
+    /// MISSION_ACK results sent, in order.
+    pub acks_sent: Vec<MavMissionResult>,
 }
 
 struct Receiving {
@@ -238,6 +251,7 @@ impl Vehicle {
     }
 
     fn ack(&mut self, mission_type: MavMissionType, result: MavMissionResult) {
+        self.seen.lock().unwrap().acks_sent.push(result);
         self.send(&MavMessage::MISSION_ACK(MISSION_ACK_DATA {
             target_system: 1,
             target_component: 191,
@@ -297,6 +311,10 @@ impl Vehicle {
                 self.on_command(c.command);
             }
             MavMessage::MISSION_COUNT(c) => {
+                self.seen.lock().unwrap().upload_counts += 1;
+                if *self.cfg.ignore_uploads.lock().unwrap() {
+                    return;
+                }
                 if let Some(code) = self.cfg.nack_upload {
                     self.ack(c.mission_type, code);
                     return;
@@ -331,13 +349,21 @@ impl Vehicle {
             }
             MavMessage::MISSION_ITEM_INT(item) => {
                 let Some(r) = &mut self.receiving else {
-                    if self.finished_type == Some((item.mission_type, item.seq)) {
-                        let t = item.mission_type;
+                    let t = item.mission_type;
+                    if self.cfg.style == Style::Px4
+                        && self.finished_type == Some((item.mission_type, item.seq))
+                    {
                         self.ack(t, MavMissionResult::MAV_MISSION_ACCEPTED);
+                    } else if self.cfg.style == Style::ArduPilot {
+                        self.ack(t, MavMissionResult::MAV_MISSION_ERROR);
                     }
                     return;
                 };
                 if item.mission_type != r.mission_type || item.seq != r.order[r.next] {
+                    if self.cfg.style == Style::ArduPilot {
+                        let t = r.mission_type;
+                        self.ack(t, MavMissionResult::MAV_MISSION_INVALID_SEQUENCE);
+                    }
                     return;
                 }
                 r.items[usize::from(item.seq)] = Some(item.clone());
@@ -360,9 +386,17 @@ impl Vehicle {
                     .unwrap()
                     .lists
                     .insert(mission_type as u8, items);
+                if self.cfg.drop_final_acks > 0 {
+                    self.cfg.drop_final_acks -= 1;
+                    return;
+                }
                 self.ack(mission_type, MavMissionResult::MAV_MISSION_ACCEPTED);
             }
             MavMessage::MISSION_REQUEST_LIST(r) => {
+                if self.cfg.style == Style::ArduPilot && self.receiving.is_some() {
+                    self.ack(r.mission_type, MavMissionResult::MAV_MISSION_DENIED);
+                    return;
+                }
                 let count = self
                     .seen
                     .lock()
