@@ -32,6 +32,7 @@ pub mod mode;
 pub mod net;
 pub mod params;
 pub mod physics;
+pub mod proxy;
 pub mod scenario;
 pub mod sim;
 pub mod streams;
