@@ -45,7 +45,17 @@ purity:
     scripts/check-core-purity.sh
 
 # Benchmarks print their figures and how they were measured.
-bench:
+bench: bench-ardupilot
     cargo bench -p mxd-core
     cargo bench -p mxd-link
     cargo bench -p mxd
+
+# Mission upload to real ArduCopter SITL, mxd / pymavlink / MAVSDK side by side, then
+# the same through a proxy dropping 20 % of frames each way. Needs /work/shared/autopilots.
+bench-ardupilot *ARGS:
+    @test -x "${MXD_AUTOPILOTS:-/work/shared/autopilots}/ardupilot/start.sh" || { echo "bench-ardupilot: ${MXD_AUTOPILOTS:-/work/shared/autopilots}/ardupilot/start.sh is missing; this benchmark runs real ArduPilot SITL" >&2; exit 1; }
+    python3 -m pip install --quiet --disable-pip-version-check pymavlink mavsdk
+    cargo build --quiet --release -p mxd-link --example upload_client
+    cargo build --quiet --release -p mxd-sitl --bin mxd-proxy
+    python3 scripts/bench/ardupilot_upload.py {{ARGS}}
+    python3 scripts/bench/ardupilot_upload.py --loss 0.2 --sizes 10 --rounds 10 --runs 2 --clients mxd,mxd-noverify,mavsdk

@@ -4,9 +4,12 @@
 //! `verify` times `upload_plan` (upload, then the download that checks every
 //! item), `noverify` times `upload_mission` (the same transfer without the
 //! download). The link is opened once and the vehicle's HOME_POSITION awaited,
-//! so each run is one upload on a warm link, as the executor does it.
+//! so each run is one upload on a warm link, as the executor does it. The
+//! waypoints carry no acceptance radius: ArduCopter does not store one for
+//! NAV_WAYPOINT (it reads back 0), which the verification would report.
 //!
-//! `cargo run --release -p mxd-link --example upload_client -- CONNECT ITEMS RUNS verify|noverify`
+//! `cargo run --release -p mxd-link --example upload_client -- CONNECT SIZES RUNS verify|noverify`
+//! (SIZES comma-separated, e.g. `10,100,500`; RUNS uploads of each).
 
 use std::time::{Duration, Instant};
 
@@ -28,7 +31,7 @@ fn plan(items: usize) -> MissionPlan {
                     AltFrame::Relative,
                 ),
                 hold: Duration::ZERO,
-                acceptance_radius_m: 2.0,
+                acceptance_radius_m: 0.0,
             }
         })
         .collect();
@@ -40,7 +43,7 @@ fn plan(items: usize) -> MissionPlan {
 }
 
 fn usage() -> ! {
-    eprintln!("usage: upload_client CONNECT ITEMS RUNS verify|noverify");
+    eprintln!("usage: upload_client CONNECT SIZES RUNS verify|noverify");
     std::process::exit(2)
 }
 
@@ -54,7 +57,10 @@ async fn main() {
         eprintln!("upload_client: {}: {e}", args[0]);
         std::process::exit(2)
     });
-    let items: usize = args[1].parse().unwrap_or_else(|_| usage());
+    let sizes: Vec<usize> = args[1]
+        .split(',')
+        .map(|s| s.parse().unwrap_or_else(|_| usage()))
+        .collect();
     let runs: usize = args[2].parse().unwrap_or_else(|_| usage());
     let verify = match args[3].as_str() {
         "verify" => true,
@@ -86,9 +92,9 @@ async fn main() {
     tokio::spawn(async move { while events.recv().await.is_some() {} });
     // Let the stream requests settle and HOME_POSITION arrive, as in a flight.
     tokio::time::sleep(Duration::from_secs(2)).await;
-    let plan = plan(items);
     let client = if verify { "mxd" } else { "mxd-noverify" };
-    for _ in 0..runs {
+    for items in sizes.iter().flat_map(|n| std::iter::repeat_n(*n, runs)) {
+        let plan = plan(items);
         let t0 = Instant::now();
         let ok = if verify {
             link.upload_plan(&plan)

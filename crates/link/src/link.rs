@@ -770,7 +770,6 @@ impl LinkHandle {
             let transient = matches!(
                 &last,
                 Err(MissionError::TimedOut { .. })
-                    | Err(MissionError::NotStored { .. })
                     | Err(MissionError::Nack {
                         code: crate::mission::MissionAckError::OperationCancelled,
                         ..

@@ -107,6 +107,9 @@ pub enum MissionStage {
     Items,
     /// Waiting for the final ACK, or for the vehicle to say what it stored.
     Ack,
+    /// The final ACK never came and what the vehicle reports (its count, its
+    /// last item) is not our list: the transfer did not complete.
+    Unconfirmed,
     /// Waiting for MISSION_COUNT after MISSION_REQUEST_LIST.
     List,
     /// Waiting for an ACK to MISSION_CLEAR_ALL.
@@ -124,14 +127,6 @@ pub enum MissionError {
     TimedOut {
         kind: MissionKind,
         stage: MissionStage,
-    },
-    #[error(
-        "{kind:?}: the final ACK was lost and the vehicle does not hold our {sent} items (it reports {stored})"
-    )]
-    NotStored {
-        kind: MissionKind,
-        sent: u16,
-        stored: u16,
     },
     #[error("{kind:?}: item {seq} cannot be read back: {reason}")]
     Decode {
@@ -403,8 +398,10 @@ impl Upload {
             Some(code) => code,
         };
         match (code, self.phase) {
-            // ArduPilot's answer to an item it did not ask for; it goes on asking.
-            (MissionAckError::InvalidSequence, p) if p != UploadPhase::Count => Step::Wait,
+            // ArduPilot's answer to an item it did not ask for (a duplicate, or
+            // one from an earlier attempt); it goes on asking, so this never
+            // ends the upload. A vehicle that means it runs into our bounds.
+            (MissionAckError::InvalidSequence, _) => Step::Wait,
             // ArduPilot answers MISSION_REQUEST_LIST with DENIED while it is
             // still receiving: it has not got the last item and will ask again
             // (possibly before this answer arrives).
@@ -460,10 +457,9 @@ impl Upload {
             {
                 self.probe_outstanding = false;
                 if c.count != self.count() {
-                    return Step::Finish(Err(MissionError::NotStored {
+                    return Step::Finish(Err(MissionError::TimedOut {
                         kind: self.kind,
-                        sent: self.count(),
-                        stored: c.count,
+                        stage: MissionStage::Unconfirmed,
                     }));
                 }
                 if self.items.len() <= 1 {
@@ -485,10 +481,9 @@ impl Upload {
                 let result = if same {
                     self.done(UploadConfirmation::Readback)
                 } else {
-                    Err(MissionError::NotStored {
+                    Err(MissionError::TimedOut {
                         kind: self.kind,
-                        sent: self.count(),
-                        stored: self.count(),
+                        stage: MissionStage::Unconfirmed,
                     })
                 };
                 Step::SendAndFinish(self.accepted_ack(), result)
@@ -1432,10 +1427,6 @@ mod tests {
                 MissionAckError::InvalidParam { param: 5 },
             ),
             (
-                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
-                MissionAckError::InvalidSequence,
-            ),
-            (
                 MavMissionResult::MAV_MISSION_DENIED,
                 MissionAckError::Denied,
             ),
@@ -1461,6 +1452,20 @@ mod tests {
                 }))
             );
         }
+        let mut up = Upload::new(
+            MissionKind::Mission,
+            vec![],
+            peers(),
+            MissionConfig::default(),
+        )
+        .unwrap();
+        up.start(MonoTime::ZERO);
+        let invalid_sequence = ack(MavMissionResult::MAV_MISSION_INVALID_SEQUENCE);
+        assert_eq!(
+            up.on_message(&h(), &invalid_sequence, MonoTime::ZERO),
+            Step::Wait,
+            "INVALID_SEQUENCE never ends an upload"
+        );
     }
 
     #[test]

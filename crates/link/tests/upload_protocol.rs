@@ -232,10 +232,9 @@ fn a_different_stored_count_or_last_item_fails_the_attempt() {
     up.on_timeout(up.deadline());
     assert_eq!(
         up.on_message(&vehicle(), &count(2), ms(600)),
-        Step::Finish(Err(MissionError::NotStored {
+        Step::Finish(Err(MissionError::TimedOut {
             kind: MissionKind::Mission,
-            sent: 4,
-            stored: 2
+            stage: MissionStage::Unconfirmed
         }))
     );
 
@@ -248,7 +247,13 @@ fn a_different_stored_count_or_last_item_fails_the_attempt() {
     assert!(
         matches!(
             step,
-            Step::SendAndFinish(_, Err(MissionError::NotStored { .. }))
+            Step::SendAndFinish(
+                _,
+                Err(MissionError::TimedOut {
+                    stage: MissionStage::Unconfirmed,
+                    ..
+                })
+            )
         ),
         "an older mission of the same length: {step:?}"
     );
