@@ -58,4 +58,4 @@ bench-ardupilot *ARGS:
     cargo build --quiet --release -p mxd-link --example upload_client
     cargo build --quiet --release -p mxd-sitl --bin mxd-proxy
     python3 scripts/bench/ardupilot_upload.py {{ARGS}}
-    python3 scripts/bench/ardupilot_upload.py --loss 0.2 --sizes 10 --rounds 10 --runs 2 --clients mxd,mxd-noverify,mavsdk
+    python3 scripts/bench/ardupilot_upload.py --loss 0.2 --sizes 10 --rounds 8 --runs 2 --clients mxd,mxd-noverify,mavsdk

@@ -179,7 +179,10 @@ def main():
                 if wt:
                     wt.send_signal(signal.SIGTERM)
                     wt.wait(timeout=10)
-                time.sleep(1.0)
+                # A client that gave up mid-transfer leaves ArduPilot receiving
+                # from it, and ArduPilot answers anyone else's MISSION_COUNT
+                # with DENIED until its 8 s timeout: let that pass.
+                time.sleep(9.0 if args.loss else 1.0)
     finally:
         for p in reversed(procs):
             p.terminate()
@@ -196,14 +199,14 @@ def main():
           % (args.rounds, args.runs))
     print("ms from the client's first frame to its end of the upload (mxd: + verification download).")
     print()
-    print("%-13s %5s  %-26s %s" % ("client", "items", "median [min–max] ms", "ok/runs"))
+    print("%-16s %5s  %-26s %s" % ("client", "items", "median [min–max] ms", "ok/runs"))
     for n in sizes:
         for c in clients:
             rs = results.get((c, n), [])
             ok = [r["ms"] for r in rs if "error" not in r]
             cell = spread(ok) if ok else "%8s" % "-"
             errors = sorted({r["error"][:60] for r in rs if "error" in r})
-            print("%-13s %5d  %-26s %d/%d %s" % (c, n, cell, len(ok), len(rs),
+            print("%-16s %5d  %-26s %d/%d %s" % (c, n, cell, len(ok), len(rs),
                                               ("(" + "; ".join(errors) + ")") if errors else ""))
     if proxy_log:
         print()

@@ -236,8 +236,8 @@ pub struct Upload {
     tries: u8,
     /// Requests answered; bounded so a confused vehicle cannot keep us forever.
     answered: usize,
-    /// The last item has gone out at least once.
-    last_item_sent: bool,
+    /// How often the last item has gone out (the vehicle asked that often).
+    last_item_answers: u8,
     /// A MISSION_REQUEST_LIST went out and its answer has not come back.
     probe_outstanding: bool,
     deadline: MonoTime,
@@ -271,7 +271,7 @@ impl Upload {
             phase: UploadPhase::Count,
             tries: 0,
             answered: 0,
-            last_item_sent: false,
+            last_item_answers: 0,
             probe_outstanding: false,
             deadline: MonoTime::ZERO,
             confirmation: None,
@@ -368,7 +368,7 @@ impl Upload {
         }
         self.tries = 0;
         if seq + 1 == self.count() {
-            self.last_item_sent = true;
+            self.last_item_answers = self.last_item_answers.saturating_add(1);
             self.phase = UploadPhase::Finishing;
             self.deadline = now + self.config.ack_grace;
         } else {
@@ -389,7 +389,7 @@ impl Upload {
         now: MonoTime,
     ) -> Step<Result<(), MissionError>> {
         let code = match MissionAckError::from_wire(result) {
-            None if self.last_item_sent || self.items.is_empty() => {
+            None if self.last_item_answers > 0 || self.items.is_empty() => {
                 return Step::Finish(self.done(UploadConfirmation::Ack));
             }
             // An acceptance before the vehicle had our last item belongs to an
@@ -413,10 +413,17 @@ impl Upload {
                 }
                 Step::Wait
             }
-            // ArduPilot's answer to an item once it is no longer receiving:
-            // finished or given up; the probe tells which.
-            (MissionAckError::Error, UploadPhase::Finishing) => self.probe(now),
-            (MissionAckError::Error, UploadPhase::ConfirmCount | UploadPhase::ConfirmLastItem) => {
+            // ERROR after the last item is ArduPilot refusing the list (its
+            // `complete()` or storing failed), unless the vehicle asked for
+            // the last item twice: then it may be the answer to the second
+            // copy once it had finished (no longer receiving), with the
+            // ACCEPTED for the first lost. The probe tells which.
+            (MissionAckError::Error, UploadPhase::Finishing) if self.last_item_answers > 1 => {
+                self.probe(now)
+            }
+            (MissionAckError::Error, UploadPhase::ConfirmCount | UploadPhase::ConfirmLastItem)
+                if self.last_item_answers > 1 =>
+            {
                 Step::Wait
             }
             (code, _) => Step::Finish(Err(MissionError::Nack {
@@ -506,7 +513,7 @@ impl Upload {
                 Step::Send(self.count_message())
             }
             // A vehicle asking out of order may have finished after an earlier seq.
-            UploadPhase::Items if self.last_item_sent => self.probe(now),
+            UploadPhase::Items if self.last_item_answers > 0 => self.probe(now),
             // The vehicle re-asks on its own; this long a silence means it
             // gave up (its OPERATION_CANCELLED lost) or the link is gone.
             UploadPhase::Items => Step::Finish(Err(MissionError::TimedOut {

@@ -260,6 +260,29 @@ fn a_different_stored_count_or_last_item_fails_the_attempt() {
 }
 
 #[test]
+fn error_after_the_last_item_is_a_refusal_unless_it_was_asked_for_twice() {
+    let error = ack(MavMissionResult::MAV_MISSION_ERROR);
+    let mut up = through_last_item(2);
+    assert_eq!(
+        up.on_message(&vehicle(), &error, ms(20)),
+        Step::Finish(Err(MissionError::Nack {
+            kind: MissionKind::Mission,
+            code: MissionAckError::Error
+        })),
+        "ArduPilot refusing the completed list"
+    );
+    let mut up = through_last_item(2);
+    assert_eq!(sent_item(&up.on_message(&vehicle(), &req(2), ms(1010))), 2);
+    assert!(
+        matches!(
+            up.on_message(&vehicle(), &error, ms(1020)),
+            Step::Send(MavMessage::MISSION_REQUEST_LIST(_))
+        ),
+        "a second copy may have reached a vehicle that had finished: ask it"
+    );
+}
+
+#[test]
 fn replies_to_another_client_are_ignored() {
     let mut up = upload(2);
     up.start(ms(0));

@@ -2,7 +2,7 @@
 //!
 //! `mxd-proxy --listen tcp:127.0.0.1:5800 --upstream tcp:127.0.0.1:5760 --loss 0.2`
 //! Commands on stdin: `outage on`, `outage off`, `loss TO FROM`, `stats`.
-//! Prints the counters every `--report` interval and on exit.
+//! Prints the counters every `--report` interval and on exit (SIGINT, SIGTERM).
 
 use std::time::Duration;
 
@@ -93,9 +93,12 @@ async fn main() -> Result<()> {
     };
     let mut report = tokio::time::interval(period);
     report.tick().await;
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("installing the SIGTERM handler")?;
     loop {
         tokio::select! {
             _ = tokio::signal::ctrl_c() => break,
+            _ = term.recv() => break,
             _ = report.tick() => if !args.report.is_zero() { print_stats(&proxy) },
             line = lines.next_line(), if stdin_open => match line {
                 Ok(Some(l)) => if let Err(e) = command(&proxy, &l) { eprintln!("mxd-proxy: {e:#}") },
