@@ -7,11 +7,15 @@ set shell := ["bash", "-euo", "pipefail", "-c"]
 # Property tests run this many sequences per property unless told otherwise.
 proptest_cases := env_var_or_default("PROPTEST_CASES", "2000")
 
+# Real autopilot SITL builds (ardupilot/, px4/), next to the checkout by default.
+autopilots := env_var_or_default("MXD_AUTOPILOTS", justfile_directory() / ".." / "shared" / "autopilots")
+
 # The everyday check: formatting, lints, purity of the core, all tests.
 default: fmt-check lint test
 
-# What CI runs on a clean checkout.
-ci: fmt-check lint test
+# What CI runs on a clean checkout: the everyday check, then every whole
+# flight again against the real autopilots.
+ci: fmt-check lint test test-ardupilot test-px4
 
 # Fly a mission against the simulated vehicle: `just sitl`, `just sitl plane`,
 # `just sitl --connect tcpout:127.0.0.1:5760` for an external autopilot SITL.
@@ -38,7 +42,7 @@ fmt-check:
     cargo fmt --all -- --check
 
 lint: purity
-    cargo clippy --workspace --all-targets -- -D warnings
+    cargo clippy --workspace --all-targets --features mxd-tests/real-autopilots -- -D warnings
 
 # The flight core must stay free of runtimes, I/O and clocks.
 purity:
@@ -51,11 +55,25 @@ bench: bench-ardupilot
     cargo bench -p mxd
 
 # Mission upload to real ArduCopter SITL, mxd / pymavlink / MAVSDK side by side, then
-# the same through a proxy dropping 20 % of frames each way. Needs /work/shared/autopilots.
-bench-ardupilot *ARGS:
-    @test -x "${MXD_AUTOPILOTS:-/work/shared/autopilots}/ardupilot/start.sh" || { echo "bench-ardupilot: ${MXD_AUTOPILOTS:-/work/shared/autopilots}/ardupilot/start.sh is missing; this benchmark runs real ArduPilot SITL" >&2; exit 1; }
+# the same through a proxy dropping 20 % of frames each way. Needs ../shared/autopilots.
+bench-ardupilot *ARGS: (need-autopilot "ardupilot")
     python3 -m pip install --quiet --disable-pip-version-check pymavlink mavsdk
     cargo build --quiet --release -p mxd-link --example upload_client
     cargo build --quiet --release -p mxd-sitl --bin mxd-proxy
     python3 scripts/bench/ardupilot_upload.py {{ARGS}}
     python3 scripts/bench/ardupilot_upload.py --loss 0.2 --sizes 10 --rounds 8 --runs 2 --clients mxd,mxd-noverify,mavsdk
+
+# Whole flights against real ArduPilot SITL (arducopter, arduplane), each
+# flown on the simulated vehicle too and held to the same judgement.
+test-ardupilot: (need-autopilot "ardupilot")
+    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2
+
+# Whole flights against real PX4 SITL (SIH quadrotor), likewise.
+test-px4: (need-autopilot "px4")
+    @command -v bc >/dev/null || { echo "test-px4: PX4's start-up scripts need bc for --speedup (apt-get install bc)" >&2; exit 1; }
+    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test px4 -- --test-threads 2
+
+# Fails with the path it looked in when a real autopilot build is missing.
+[private]
+need-autopilot which:
+    @test -x "{{autopilots}}/{{which}}/start.sh" || { echo "{{autopilots}}/{{which}}/start.sh is missing: this recipe flies real {{which}} SITL (set MXD_AUTOPILOTS to the folder holding ardupilot/ and px4/)" >&2; exit 1; }

@@ -11,7 +11,7 @@ clients, timed inside the client from its first frame to the end:
   pymavlink     the textbook loop (COUNT, answer each request, wait for the ACK)
   mavsdk        MAVSDK MissionRaw.upload_mission (native binding, C++ core in process)
   before*       with --before EXE: another build of the mxd client, for before/after
-With --wire (root, /work/shared/tools/mavlink-wiretap.py) the loopback traffic
+With --wire (root, ../shared/tools/mavlink-wiretap.py) the loopback traffic
 is captured and the per-item turnaround printed per client: how long the
 vehicle took to ask for the next item, how long the client took to answer.
 
@@ -36,8 +36,9 @@ import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
-AUTOPILOTS = os.environ.get("MXD_AUTOPILOTS", "/work/shared/autopilots")
-WIRETAP = os.environ.get("MXD_WIRETAP", "/work/shared/tools/mavlink-wiretap.py")
+SHARED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "..", "shared")
+AUTOPILOTS = os.environ.get("MXD_AUTOPILOTS", os.path.join(SHARED, "autopilots"))
+WIRETAP = os.environ.get("MXD_WIRETAP", os.path.join(SHARED, "tools", "mavlink-wiretap.py"))
 TARGET = os.environ.get("CARGO_TARGET_DIR", os.path.join(ROOT, "target"))
 
 

@@ -5,8 +5,15 @@
 
 #![allow(dead_code)]
 
-use mxd_core::executor::{Command, Variant};
+use std::time::Duration;
+
+use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
+use mxd_core::executor::{AlertKind, AlertSeverity, Command, FlightState, Variant};
+use mxd_core::geofence::FenceSet;
 use mxd_core::health::HealthColor;
+use mxd_core::position::LatLon;
+use mxd_link::frame::FrameParser;
+use mxd_link::tlog::read_tlog;
 
 use crate::util::{self, Flown, state_names};
 
@@ -60,5 +67,294 @@ pub fn same_timeline(sim: &Flown, real: &Flown) {
          sim:\n{}\nreal:\n{}",
         sim.describe(),
         real.describe()
+    );
+}
+
+/// One decoded tlog frame: when it was logged, who sent it, what it was.
+pub struct Logged {
+    pub unix_us: u64,
+    pub sysid: u8,
+    pub compid: u8,
+    pub msg: MavMessage,
+}
+
+/// Every frame of the flight's tlog, in order.
+pub fn tlog(f: &Flown) -> Vec<Logged> {
+    let path = f.result.report_dir.join("flight.tlog");
+    let records = read_tlog(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut out = Vec::with_capacity(records.len());
+    for r in records {
+        let mut parser = FrameParser::new();
+        parser.push(&r.frame);
+        while let Some(frame) = parser.next_frame() {
+            if let Ok((h, msg)) = frame.result {
+                out.push(Logged {
+                    unix_us: r.unix_us,
+                    sysid: h.system_id as u8,
+                    compid: h.component_id,
+                    msg,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// From the first GLOBAL_POSITION_INT in the tlog that shows the vehicle
+/// airborne outside the fences to the first RTL mxd sent after it, on the
+/// wire as logged: the seed's geofence response time.
+pub fn breach_to_rtl_on_the_wire(f: &Flown) -> Duration {
+    let fences = FenceSet::new(&f.mission().fences);
+    let frames = tlog(f);
+    let breach = frames
+        .iter()
+        .find(|l| match &l.msg {
+            MavMessage::GLOBAL_POSITION_INT(p) if l.compid == 1 => {
+                let at = LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7);
+                p.relative_alt > 2_000 && fences.check_point(at).is_err()
+            }
+            _ => false,
+        })
+        .unwrap_or_else(|| panic!("the tlog shows no breach\n{}", f.describe()));
+    let rtl = frames
+        .iter()
+        .filter(|l| l.unix_us >= breach.unix_us && l.compid == 191)
+        .find(|l| {
+            matches!(&l.msg, MavMessage::COMMAND_LONG(c)
+                if c.command == MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        })
+        .unwrap_or_else(|| panic!("no RTL on the wire after the breach\n{}", f.describe()));
+    Duration::from_micros(rtl.unix_us - breach.unix_us)
+}
+
+/// The vehicle left the inclusion fence: RTL within the seed's 500 ms of
+/// the telemetry that showed it, LAND, and down to DONE with health no
+/// worse than yellow.
+pub fn breach_returned_within_500_ms(f: &Flown, label: &str) {
+    let latency = breach_to_rtl_on_the_wire(f);
+    eprintln!("{label}: breach sample -> RTL on the wire: {latency:?}");
+    assert!(
+        latency <= Duration::from_millis(500),
+        "{label}: RTL {latency:?} after the breach\n{}",
+        f.describe()
+    );
+    assert!(
+        f.alerts(AlertKind::Failsafe)
+            .iter()
+            .any(|(_, a)| a.message.contains("RTL")),
+        "{}",
+        f.describe()
+    );
+    ended_down_after(f, FlightState::FlyMission);
+}
+
+/// The timeline ran normally to FLY_MISSION, then LAND, POST_FLIGHT_SYNC
+/// and DONE, and the vehicle is on the ground, disarmed.
+pub fn ended_down_after(f: &Flown, last_normal: FlightState) {
+    let states = f.result.states();
+    let at = states
+        .iter()
+        .position(|s| *s == last_normal)
+        .unwrap_or_else(|| panic!("never reached {last_normal:?}\n{}", f.describe()));
+    assert_eq!(
+        &states[at + 1..],
+        &[
+            FlightState::Land,
+            FlightState::PostFlightSync,
+            FlightState::Done
+        ],
+        "{}",
+        f.describe()
+    );
+    let end = f.vehicle_end();
+    assert!(end.on_ground && !end.armed, "{end:?}\n{}", f.describe());
+}
+
+/// RTL commanded when the battery reached the RTL threshold and a landing
+/// when it reached the hard floor, in that order, each once, and each
+/// promptly after the SYS_STATUS that showed it (read off the wire).
+pub fn battery_ladder(f: &Flown, rtl_pct: i8, floor_pct: i8) {
+    let rtl = f.commands_where(|c| matches!(c, Command::ReturnToLaunch));
+    let land = f.commands_where(|c| matches!(c, Command::Land));
+    assert_eq!(rtl.len(), 1, "RTLs {rtl:?}\n{}", f.describe());
+    assert_eq!(land.len(), 1, "lands {land:?}\n{}", f.describe());
+    assert!(rtl[0].0 < land[0].0, "{}", f.describe());
+    let failsafes: Vec<String> = f
+        .alerts(AlertKind::Failsafe)
+        .iter()
+        .map(|(_, a)| a.message.clone())
+        .collect();
+    assert!(
+        failsafes
+            .iter()
+            .any(|m| m.contains("RTL") && m.contains("battery low")),
+        "{failsafes:?}"
+    );
+    assert!(
+        failsafes
+            .iter()
+            .any(|m| m.contains("land") && m.contains("battery critical")),
+        "{failsafes:?}"
+    );
+    let frames = tlog(f);
+    let sent = |cmd: MavCmd| {
+        frames
+            .iter()
+            .find(|l| {
+                l.compid == 191 && matches!(&l.msg, MavMessage::COMMAND_LONG(c) if c.command == cmd)
+            })
+            .map(|l| l.unix_us)
+            .unwrap_or_else(|| panic!("no {cmd:?} on the wire\n{}", f.describe()))
+    };
+    let first_at_or_below = |pct: i8| {
+        frames
+            .iter()
+            .find(|l| {
+                l.compid == 1
+                    && match &l.msg {
+                        MavMessage::SYS_STATUS(s) => {
+                            s.battery_remaining >= 0 && s.battery_remaining <= pct
+                        }
+                        MavMessage::BATTERY_STATUS(b) if b.id == 0 => {
+                            b.battery_remaining >= 0 && b.battery_remaining <= pct
+                        }
+                        _ => false,
+                    }
+            })
+            .map(|l| l.unix_us)
+            .unwrap_or_else(|| panic!("the battery never reached {pct} %\n{}", f.describe()))
+    };
+    for (cmd, pct) in [
+        (MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, rtl_pct),
+        (MavCmd::MAV_CMD_NAV_LAND, floor_pct),
+    ] {
+        let (shown, acted) = (first_at_or_below(pct), sent(cmd));
+        assert!(
+            acted >= shown && acted - shown <= 500_000,
+            "{cmd:?} sent {} ms after SYS_STATUS showed {pct} %\n{}",
+            (i128::from(acted) - i128::from(shown)) / 1000,
+            f.describe()
+        );
+    }
+    assert!(
+        f.health_changes()
+            .iter()
+            .any(|(_, c, _)| *c == HealthColor::Red),
+        "landing on the hard floor turns health red"
+    );
+    ended_down_after(f, FlightState::FlyMission);
+}
+
+/// The MAVLink link went down in FLY_MISSION and came back: red while it
+/// was down, no state change and no command meanwhile, resumed in the same
+/// state, and the flight completed.
+pub fn outage_paused_and_resumed(f: &Flown) {
+    util::assert_completed(f);
+    let link = f.alerts(AlertKind::AutopilotLink);
+    let (lost_at, lost) = *link
+        .iter()
+        .find(|(_, a)| a.severity == AlertSeverity::Critical)
+        .unwrap_or_else(|| panic!("the outage was not noticed\n{}", f.describe()));
+    assert!(lost.message.contains("FLY_MISSION"), "{lost:?}");
+    let (back_at, back) = *link
+        .iter()
+        .find(|(t, a)| *t >= lost_at && a.severity == AlertSeverity::Info)
+        .unwrap_or_else(|| panic!("the link did not come back\n{}", f.describe()));
+    assert!(back.message.contains("resuming in"), "{back:?}");
+    let during: Vec<_> = f
+        .result
+        .commands
+        .iter()
+        .filter(|(t, c)| {
+            *t > lost_at
+                && *t < back_at
+                && (c.kind().is_some() || matches!(c, Command::StateChanged { .. }))
+        })
+        .collect();
+    assert!(
+        during.is_empty(),
+        "acted while the link was down: {during:?}"
+    );
+    assert!(
+        f.health_changes()
+            .iter()
+            .any(|(t, c, _)| *t >= lost_at && *t <= back_at && *c == HealthColor::Red),
+        "{}",
+        f.describe()
+    );
+}
+
+/// The proxy between mxd and the vehicle dropped frames both ways.
+pub fn frames_were_dropped(f: &Flown) {
+    let stats = f
+        .result
+        .proxy_stats
+        .as_ref()
+        .unwrap_or_else(|| panic!("the flight had no proxy\n{}", f.describe()));
+    assert!(
+        stats.to_vehicle.dropped > 0 && stats.from_vehicle.dropped > 0,
+        "{stats:?}"
+    );
+}
+
+/// An operator's middle waypoint was accepted, uploaded and flown to, and
+/// the rest of the route after it, to DONE.
+pub fn middle_waypoint_flown(f: &Flown, target: mxd_core::position::Location, radius_m: f64) {
+    let resolved: Vec<_> = f
+        .commands_where(|c| matches!(c, Command::HintResolved { .. }))
+        .into_iter()
+        .map(|(t, c)| (t, c.clone()))
+        .collect();
+    assert!(
+        matches!(
+            resolved.as_slice(),
+            [(_, Command::HintResolved { result: Ok(()), .. })]
+        ),
+        "{resolved:?}\n{}",
+        f.describe()
+    );
+    assert_eq!(
+        f.uploads().len(),
+        2,
+        "the mission and its patch\n{}",
+        f.describe()
+    );
+    assert!(
+        !f.commands_where(|c| matches!(c, Command::SetCurrent { .. }))
+            .is_empty(),
+        "{}",
+        f.describe()
+    );
+    let goal = target.lat_lon();
+    let closest_m = f
+        .result
+        .track
+        .iter()
+        .map(|p| goal.distance_m(&LatLon::new(p.lat_deg, p.lon_deg)))
+        .fold(f64::MAX, f64::min);
+    assert!(
+        closest_m <= radius_m,
+        "the vehicle came no closer than {closest_m:.1} m to the middle waypoint\n{}",
+        f.describe()
+    );
+    util::assert_completed(f);
+}
+
+/// Every upload refused, exactly the retry budget of full uploads, the
+/// executor halted with a TransitionFailed alert and red health.
+pub fn rejected_beyond_the_budget(f: &Flown, reason: &str) {
+    assert_eq!(f.uploads().len(), 3, "{}", f.describe());
+    let failed = f.alerts(AlertKind::TransitionFailed);
+    assert!(
+        failed.iter().any(|(_, a)| a.message.contains(reason)),
+        "{failed:?}\n{}",
+        f.describe()
+    );
+    assert!(
+        f.health_changes()
+            .iter()
+            .any(|(_, c, _)| *c == HealthColor::Red),
+        "{}",
+        f.describe()
     );
 }

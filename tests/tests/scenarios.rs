@@ -11,7 +11,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use mxd::sitl::{ScriptedHint, SitlOptions, SitlVehicle};
+use mxd::sitl::{LinkFaults, ScriptedHint, SitlOptions, SitlVehicle};
 use mxd_core::executor::FlightState;
 use mxd_core::position::LatLon;
 use tokio::sync::mpsc;
@@ -58,6 +58,15 @@ pub struct Scenario {
     pub vehicle_params: Vec<(String, f32)>,
     pub hints: Vec<ScriptedHint>,
     pub push_out: Option<PushOut>,
+    /// A lossy proxy between mxd and the vehicle, on every peer.
+    pub link_faults: Option<LinkFaults>,
+    /// The simulated vehicle's speed-up when wall-time faults (an outage)
+    /// must mean the same sim time on both peers; default: the sim tests'.
+    pub sim_speedup: Option<f64>,
+    /// The daemon configuration, if not the vehicle's default.
+    pub config: Option<PathBuf>,
+    /// Keep watching after the executor halts, to see the vehicle home.
+    pub watch_after_halt: Duration,
 }
 
 impl Scenario {
@@ -70,6 +79,10 @@ impl Scenario {
             vehicle_params: Vec::new(),
             hints: Vec::new(),
             push_out: None,
+            link_faults: None,
+            sim_speedup: None,
+            config: None,
+            watch_after_halt: Duration::ZERO,
         }
     }
 }
@@ -86,9 +99,18 @@ pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
     opts.vehicle_params
         .extend(scenario.vehicle_params.iter().cloned());
     opts.hints = scenario.hints.clone();
+    opts.link_faults = scenario.link_faults.clone();
+    opts.watch_after_halt = scenario.watch_after_halt;
+    if scenario.config.is_some() {
+        opts.config = scenario.config.clone();
+    }
     let Peer::Real(real) = peer else {
         if let Some(s) = &scenario.sim_scenario {
             opts.scenario = Some(s.clone());
+        }
+        if let Some(speedup) = scenario.sim_speedup {
+            opts.speedup = speedup;
+            opts.timeout = REAL_FLIGHT_TIMEOUT;
         }
         return util::fly(opts).await;
     };

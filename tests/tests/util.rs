@@ -246,8 +246,17 @@ pub fn assert_completed(f: &Flown) {
         f.describe()
     );
     let planned: Vec<u32> = f.mission().waypoints.iter().map(|w| w.id).collect();
+    // An operator's middle waypoints are flown on the way; the mission's own
+    // must all be reached, in order.
+    let mission_reached: Vec<u32> = f
+        .result
+        .waypoints_reached
+        .iter()
+        .copied()
+        .filter(|id| planned.contains(id))
+        .collect();
     assert_eq!(
-        f.result.waypoints_reached,
+        mission_reached,
         planned,
         "waypoints not reached in order\n{}",
         f.describe()
@@ -423,7 +432,15 @@ pub fn assert_report(f: &Flown) {
         .iter()
         .filter(|w| w["properties"]["reached"] == true)
         .count();
-    assert_eq!(reached_features, f.result.waypoints_reached.len());
+    let mission_ids: Vec<u32> = mission.waypoints.iter().map(|w| w.id).collect();
+    assert_eq!(
+        reached_features,
+        f.result
+            .waypoints_reached
+            .iter()
+            .filter(|id| mission_ids.contains(id))
+            .count()
+    );
 
     let svg = read("map.svg");
     assert!(svg.starts_with("<svg"), "map.svg is not an SVG");

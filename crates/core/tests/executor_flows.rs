@@ -399,6 +399,23 @@ fn health_gate_names_what_the_autopilot_flies_without_and_passes() {
 }
 
 #[test]
+fn health_gate_waits_for_gps_time_the_bit_binds_the_clock_to() {
+    // Under 20 % loss the first SYSTEM_TIME can come after the EKF is
+    // ready; a BIT run before it could only fail on the wall clock.
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| t.gps_time_unix_ms = None);
+    assert_eq!(r.state(), FlightState::Connected);
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::HealthGate && a.message.contains("GPS time"))),
+        "{cmds:?}"
+    );
+    r.tel(100, |t| t.gps_time_unix_ms = Some(1_700_000_000_000));
+    assert_eq!(r.state(), FlightState::HealthOk);
+}
+
+#[test]
 fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
     // Real ArduPlane refuses to arm with our DO_LAND_START while
     // RTL_AUTOLAND is 0; the BIT says so before anyone tries.

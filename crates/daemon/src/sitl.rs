@@ -22,6 +22,7 @@ use mxd_core::mission::build::{build_plan, reached_navigation_index};
 use mxd_core::mission::{Mission, MissionPlan};
 use mxd_core::telemetry::Telemetry;
 use mxd_link::{ConnectionSpec, LinkEvent, LinkStats};
+use mxd_sitl::proxy::{Proxy, ProxyConfig, ProxyEndpoint, ProxyHandle};
 use mxd_sitl::{Endpoint, Profile, Scenario, SimConfig, SimSummary, Timing};
 use ractor::call_t;
 use tokio::sync::mpsc;
@@ -121,6 +122,10 @@ pub struct SitlOptions {
     /// Every state the executor enters is also sent here (a scripted
     /// pilot watching the operator console, for instance).
     pub state_observer: Option<mpsc::UnboundedSender<FlightState>>,
+    /// Fly through a lossy MAVLink proxy (`mxd_sitl::proxy`) between mxd
+    /// and the vehicle, ours or an external SITL reached by `tcpout:` or
+    /// `udpout:`.
+    pub link_faults: Option<LinkFaults>,
 }
 
 impl SitlOptions {
@@ -142,8 +147,28 @@ impl SitlOptions {
             vehicle_params: vehicle.default_params(),
             hints: Vec::new(),
             state_observer: None,
+            link_faults: None,
         }
     }
+}
+
+/// What the proxy between mxd and the vehicle does to the link.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkFaults {
+    /// Probability that a whole frame is dropped, each direction.
+    pub loss_to_vehicle: f64,
+    pub loss_from_vehicle: f64,
+    pub seed: u64,
+    /// Outages (nothing passes either way), each started once its trigger
+    /// waypoint is reported reached.
+    pub outages: Vec<ScriptedOutage>,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct ScriptedOutage {
+    pub after_waypoint: u32,
+    /// Wall time, like the daemon's own link timeout it is meant to trip.
+    pub duration: Duration,
 }
 
 /// A middle-waypoint hint the runner plays as the operator's confirm.
@@ -204,6 +229,8 @@ pub struct FlightResult {
     pub track: Vec<TrackPoint>,
     pub link_stats: LinkStats,
     pub sim: Option<SimSummary>,
+    /// What the link-fault proxy did, when the flight had one.
+    pub proxy_stats: Option<mxd_sitl::proxy::ProxyStats>,
     pub report_dir: PathBuf,
 }
 
@@ -270,6 +297,13 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
             (Some(sim), spec)
         }
     };
+    let (connection, proxy) = match &opts.link_faults {
+        Some(faults) => {
+            let (connection, proxy) = through_proxy(&connection, faults).await?;
+            (connection, Some(proxy))
+        }
+        None => (connection, None),
+    };
     if opts.progress {
         println!(
             "mxd sitl: mission {} ({} waypoints), {:?} via {}, report in {}",
@@ -302,13 +336,25 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     let flight = Flight::start(spec)
         .await
         .context("starting the flight actors")?;
-    let run = supervise(flight, &mission, variant, &opts, clock).await;
+    let run = supervise(flight, &mission, variant, &opts, clock, proxy.as_ref()).await;
+    let proxy_stats = match proxy {
+        Some(proxy) => {
+            let stats = proxy.stats();
+            if opts.progress {
+                println!("mxd sitl: link-fault proxy {stats:?}");
+            }
+            proxy.shutdown().await;
+            Some(stats)
+        }
+        None => None,
+    };
     let sim = match sim {
         Some(sim) => Some(sim.stop().await?),
         None => None,
     };
     let mut result = run?;
     result.sim = sim;
+    result.proxy_stats = proxy_stats;
     result.report_dir = report_dir.clone();
 
     let description = result.outcome.describe();
@@ -328,6 +374,48 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     Ok(result)
 }
 
+/// Puts a lossy proxy in front of the vehicle `connection` reaches;
+/// returns the connection mxd uses instead.
+async fn through_proxy(
+    connection: &ConnectionSpec,
+    faults: &LinkFaults,
+) -> Result<(ConnectionSpec, ProxyHandle)> {
+    let resolve = |hp: &mxd_link::conn::HostPort| -> Result<std::net::SocketAddr> {
+        use std::net::ToSocketAddrs;
+        hp.to_socket_string()
+            .to_socket_addrs()?
+            .next()
+            .with_context(|| format!("{hp} does not resolve"))
+    };
+    let loopback = "127.0.0.1:0".parse()?;
+    let (listen, upstream, scheme) = match connection {
+        ConnectionSpec::TcpOut { remote } => (
+            ProxyEndpoint::Tcp(loopback),
+            ProxyEndpoint::Tcp(resolve(remote)?),
+            "tcpout",
+        ),
+        ConnectionSpec::UdpOut { remote } => (
+            ProxyEndpoint::Udp(loopback),
+            ProxyEndpoint::Udp(resolve(remote)?),
+            "udpout",
+        ),
+        other => {
+            bail!("link faults need a vehicle mxd connects to (tcpout: or udpout:), not {other}")
+        }
+    };
+    let proxy = Proxy::spawn(ProxyConfig {
+        listen,
+        upstream,
+        loss_to_vehicle: faults.loss_to_vehicle,
+        loss_from_vehicle: faults.loss_from_vehicle,
+        seed: faults.seed,
+    })
+    .await
+    .context("starting the link-fault proxy")?;
+    let spec = ConnectionSpec::parse(&format!("{scheme}:{}", proxy.local_addr()))?;
+    Ok((spec, proxy))
+}
+
 /// Plays the operator console and watches the flight until it ends.
 async fn supervise(
     mut flight: Flight,
@@ -335,6 +423,7 @@ async fn supervise(
     variant: Variant,
     opts: &SitlOptions,
     clock: ShellClock,
+    proxy: Option<&ProxyHandle>,
 ) -> Result<FlightResult> {
     let planned: Vec<u32> = mission.waypoints.iter().map(|w| w.id).collect();
     let mut plan: MissionPlan = build_plan(mission, variant);
@@ -354,6 +443,10 @@ async fn supervise(
     let mut link_up = false;
     let mut params_set = false;
     let mut hints_sent: Vec<usize> = Vec::new();
+    // Waypoints newly reached this tick, for the outage triggers.
+    let mut on_reached: Vec<u32> = Vec::new();
+    let mut outages_started: Vec<(usize, tokio::time::Instant)> = Vec::new();
+    let mut progress = MissionProgress::default();
     let mut ticker = tokio::time::interval(Duration::from_millis(100));
     let started = tokio::time::Instant::now();
     let mut last_heartbeat: Option<tokio::time::Instant> = None;
@@ -383,7 +476,10 @@ async fn supervise(
                         println!("[{:>7.1} s] state {:?}", at.as_ms() as f64 / 1000.0, to);
                     }
                 }
-                Command::UploadMission(new_plan) => plan = (**new_plan).clone(),
+                Command::UploadMission(new_plan) => {
+                    plan = (**new_plan).clone();
+                    progress = MissionProgress::default();
+                }
                 Command::Alert(alert) if opts.progress => {
                     println!(
                         "[{:>7.1} s] alert {:?} {:?}: {}",
@@ -410,9 +506,10 @@ async fn supervise(
                         .and_then(|i| plan.items.get(usize::from(i)))
                         .and_then(|item| item.waypoint_id());
                     if let Some(id) = id
-                        && reached.last() != Some(&id)
+                        && !reached.contains(&id)
                     {
                         reached.push(id);
+                        on_reached.push(id);
                         for (n, hint) in opts.hints.iter().enumerate() {
                             if hint.after_waypoint == id && !hints_sent.contains(&n) {
                                 hints_sent.push(n);
@@ -448,6 +545,39 @@ async fn supervise(
             }
         }
         let telemetry = flight.telemetry.borrow().clone();
+        // A MISSION_ITEM_REACHED lost on the link (ArduPilot sends each
+        // once) still shows as MISSION_CURRENT moving past the item.
+        for id in progress.passed(&plan, telemetry.mission_current) {
+            if !reached.contains(&id) {
+                reached.push(id);
+                on_reached.push(id);
+            }
+        }
+        if let (Some(proxy), Some(faults)) = (proxy, &opts.link_faults) {
+            for id in on_reached.drain(..) {
+                for (n, outage) in faults.outages.iter().enumerate() {
+                    if outage.after_waypoint == id && !outages_started.iter().any(|(i, _)| *i == n)
+                    {
+                        proxy.set_outage(true);
+                        outages_started.push((n, wall));
+                        if opts.progress {
+                            println!(
+                                "[{:>7.1} s] link outage for {:?}",
+                                clock.now().as_ms() as f64 / 1000.0,
+                                outage.duration
+                            );
+                        }
+                    }
+                }
+            }
+            let ongoing = outages_started
+                .iter()
+                .any(|(n, at)| wall - *at < faults.outages[*n].duration);
+            if proxy.outage() && !ongoing {
+                proxy.set_outage(false);
+            }
+        }
+        on_reached.clear();
         if let Some(p) = telemetry.position {
             let moved = track.last().is_none_or(|last: &TrackPoint| {
                 let a = mxd_core::position::LatLon::new(last.lat_deg, last.lon_deg);
@@ -471,7 +601,13 @@ async fn supervise(
         if state == FlightState::Done {
             break if let Some((reason, _)) = &halted {
                 Outcome::Halted(reason.clone())
-            } else if reached == planned {
+            } else if reached
+                .iter()
+                .filter(|id| planned.contains(id))
+                .eq(planned.iter())
+            {
+                // Middle waypoints an operator added are flown on the way;
+                // the mission's own are what must all be reached, in order.
                 Outcome::Completed
             } else {
                 Outcome::MissedWaypoints {
@@ -528,6 +664,7 @@ async fn supervise(
         track,
         link_stats,
         sim: None,
+        proxy_stats: None,
         report_dir: PathBuf::new(),
     })
 }
@@ -545,6 +682,38 @@ async fn set_vehicle_params(link: mxd_link::LinkHandle, params: Vec<(String, f32
             Ok(_) => {}
             Err(e) => eprintln!("mxd sitl: could not set vehicle parameter {name}: {e}"),
         }
+    }
+}
+
+/// Mission progress as MISSION_CURRENT shows it.
+#[derive(Debug, Default)]
+struct MissionProgress {
+    current: Option<u16>,
+}
+
+impl MissionProgress {
+    /// The waypoints the current item moved past since the last call:
+    /// every navigation item from the previous current one up to (not
+    /// including) the new one. Going back (a new mission, the end-of-mission
+    /// reset) passes nothing.
+    fn passed(&mut self, plan: &MissionPlan, current: Option<u16>) -> Vec<u32> {
+        let Some(now) = current else {
+            return Vec::new();
+        };
+        let before = self.current.replace(now);
+        let Some(before) = before else {
+            return Vec::new();
+        };
+        if now <= before {
+            return Vec::new();
+        }
+        plan.items
+            .iter()
+            .take(usize::from(now))
+            .skip(usize::from(before))
+            .filter(|i| i.is_navigation())
+            .filter_map(|i| i.waypoint_id())
+            .collect()
     }
 }
 
@@ -573,4 +742,42 @@ fn progress_line(
             .unwrap_or_else(|| "-".into()),
         if link_up { "up" } else { "down" },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use mxd_core::mission::PlanItem;
+    use mxd_core::position::{AltFrame, Location};
+
+    use super::*;
+
+    fn wp(id: u32) -> PlanItem {
+        PlanItem::Waypoint {
+            waypoint_id: Some(id),
+            location: Location::new(-35.36, 149.16, 30.0, AltFrame::Relative),
+            hold: Duration::ZERO,
+            acceptance_radius_m: 2.0,
+        }
+    }
+
+    #[test]
+    fn mission_current_moving_on_passes_the_items_between() {
+        let plan = MissionPlan {
+            items: vec![wp(1), PlanItem::LandStart, wp(2), wp(3), wp(4)],
+            fences: vec![],
+            rally: vec![],
+        };
+        let mut p = MissionProgress::default();
+        assert!(
+            p.passed(&plan, Some(0)).is_empty(),
+            "the first sample only sets the start"
+        );
+        assert!(p.passed(&plan, None).is_empty());
+        // Two reports lost in an outage: current jumps from 0 to 3.
+        assert_eq!(p.passed(&plan, Some(3)), vec![1, 2]);
+        assert!(p.passed(&plan, Some(3)).is_empty());
+        // The end-of-mission reset to the first item passes nothing.
+        assert!(p.passed(&plan, Some(1)).is_empty());
+        assert_eq!(p.passed(&plan, Some(4)), vec![2, 3]);
+    }
 }

@@ -697,9 +697,14 @@ impl LinkHandle {
     }
 
     fn peers(&self, vehicle: VehicleIdentity) -> Peers {
+        let our_system = if self.shared.config.fixed_system_id {
+            self.shared.config.default_system_id
+        } else {
+            vehicle.system_id
+        };
         Peers::new(
             (vehicle.system_id, vehicle.component_id),
-            (vehicle.system_id, self.shared.config.component_id),
+            (our_system, self.shared.config.component_id),
         )
     }
 

@@ -168,6 +168,7 @@ enum Phase {
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
 enum GateIssue {
     NoSysStatus,
+    NoGpsTime,
     UnhealthySensors(Vec<Sensor>),
     BatteryUnknown,
     BatteryLow,
@@ -1051,6 +1052,14 @@ impl Executor {
                 names(&other)
             );
             issues.push((GateIssue::NotBlocking(other), message));
+        }
+        if t.gps_time_unix_ms.is_none() {
+            // The BIT binds the wall clock to GPS time; without it the BIT
+            // can only fail, so the gate waits for it like for the sensors.
+            issues.push((
+                GateIssue::NoGpsTime,
+                "no GPS time from the autopilot yet (SYSTEM_TIME)".to_string(),
+            ));
         }
         let min_pct = self.cfg.battery.takeoff_min_pct;
         match t.battery_remaining_pct {
