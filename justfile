@@ -55,23 +55,25 @@ bench: bench-ardupilot
     cargo bench -p mxd
 
 # Mission upload to real ArduCopter SITL, mxd / pymavlink / MAVSDK side by side, then
-# the same through a proxy dropping 20 % of frames each way. Needs ../shared/autopilots.
+# the same through a proxy dropping 20 % of frames each way, then geofence breach -> RTL
+# through the daemon on real ArduCopter. Needs ../shared/autopilots.
 bench-ardupilot *ARGS: (need-autopilot "ardupilot")
     python3 -m pip install --quiet --disable-pip-version-check pymavlink mavsdk
     cargo build --quiet --release -p mxd-link --example upload_client
     cargo build --quiet --release -p mxd-sitl --bin mxd-proxy
     python3 scripts/bench/ardupilot_upload.py {{ARGS}}
     python3 scripts/bench/ardupilot_upload.py --loss 0.2 --sizes 10 --rounds 8 --runs 2 --clients mxd,mxd-noverify,mavsdk
+    MXD_AUTOPILOTS={{autopilots}} cargo bench -p mxd-tests --features real-autopilots --bench ardupilot_breach
 
 # Whole flights against real ArduPilot SITL (arducopter, arduplane), each
 # flown on the simulated vehicle too and held to the same judgement.
 test-ardupilot: (need-autopilot "ardupilot")
-    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2
+    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
 
 # Whole flights against real PX4 SITL (SIH quadrotor), likewise.
 test-px4: (need-autopilot "px4")
     @command -v bc >/dev/null || { echo "test-px4: PX4's start-up scripts need bc for --speedup (apt-get install bc)" >&2; exit 1; }
-    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test px4 -- --test-threads 2
+    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test px4 -- --test-threads 2 --nocapture
 
 # Fails with the path it looked in when a real autopilot build is missing.
 [private]

@@ -157,3 +157,41 @@ async fn copter_fence_too_big_for_the_autopilot_is_rejected_beyond_the_budget() 
     }
     judge::same_timeline(&sim, &real);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plane_pushed_out_of_the_inclusion_fence_returns_and_lands_by_its_sequence() {
+    let mut s = Scenario::new("breach", SitlVehicle::Plane);
+    // The pilot's arm and AUTO, then a drag east out of the fence between
+    // waypoints 3 and 4.
+    s.sim_scenario = Some(util::scenario("test_plane_push_out.toml"));
+    s.push_out = Some(PushOut {
+        when_current: 5,
+        to: LatLon::new(-35.3578, 149.1850),
+        alt_rel_m: 90.0,
+    });
+    let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
+    judge::breach_returned_within_500_ms(&sim, "sim plane");
+    judge::breach_returned_within_500_ms(&real, "arduplane");
+    for f in [&sim, &real] {
+        assert!(
+            !f.commands_where(|c| matches!(c, mxd_core::executor::Command::StartLanding))
+                .is_empty(),
+            "a plane's RTL is followed by its landing sequence\n{}",
+            f.describe()
+        );
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plane_battery_returns_at_25_and_lands_by_its_sequence() {
+    let mut s = Scenario::new("battery", SitlVehicle::Plane);
+    // 25 % left about a hundred seconds after take-off at cruise current.
+    s.vehicle_params = vec![("BATT_CAPACITY".to_string(), 560.0)];
+    let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
+    for f in [&sim, &real] {
+        judge::battery_ladder_fixed_wing(f, 25);
+        judge::never_armed_by_mxd(f);
+    }
+    judge::same_timeline(&sim, &real);
+}

@@ -170,78 +170,111 @@ pub fn ended_down_after(f: &Flown, last_normal: FlightState) {
     assert!(end.on_ground && !end.armed, "{end:?}\n{}", f.describe());
 }
 
-/// RTL commanded when the battery reached the RTL threshold and a landing
-/// when it reached the hard floor, in that order, each once, and each
-/// promptly after the SYS_STATUS that showed it (read off the wire).
+/// The first frame mxd sent with this command, and the first SYS_STATUS or
+/// BATTERY_STATUS that showed the battery at or below `pct`.
+fn battery_on_the_wire(f: &Flown, cmd: MavCmd, pct: i8) -> (u64, u64) {
+    let frames = tlog(f);
+    let sent = frames
+        .iter()
+        .find(|l| {
+            l.compid == 191 && matches!(&l.msg, MavMessage::COMMAND_LONG(c) if c.command == cmd)
+        })
+        .map(|l| l.unix_us)
+        .unwrap_or_else(|| panic!("no {cmd:?} on the wire\n{}", f.describe()));
+    let shown = frames
+        .iter()
+        .find(|l| {
+            l.compid == 1
+                && match &l.msg {
+                    MavMessage::SYS_STATUS(s) => {
+                        s.battery_remaining >= 0 && s.battery_remaining <= pct
+                    }
+                    MavMessage::BATTERY_STATUS(b) if b.id == 0 => {
+                        b.battery_remaining >= 0 && b.battery_remaining <= pct
+                    }
+                    _ => false,
+                }
+        })
+        .map(|l| l.unix_us)
+        .unwrap_or_else(|| panic!("the battery never reached {pct} %\n{}", f.describe()));
+    (shown, sent)
+}
+
+/// `cmd` went out within 500 ms after the battery was shown at `pct`.
+fn acted_on_battery(f: &Flown, cmd: MavCmd, pct: i8) {
+    let (shown, acted) = battery_on_the_wire(f, cmd, pct);
+    assert!(
+        acted >= shown && acted - shown <= 500_000,
+        "{cmd:?} sent {} ms after the battery showed {pct} %\n{}",
+        (i128::from(acted) - i128::from(shown)) / 1000,
+        f.describe()
+    );
+}
+
+fn failsafe_alerts(f: &Flown) -> Vec<String> {
+    f.alerts(AlertKind::Failsafe)
+        .iter()
+        .map(|(_, a)| a.message.clone())
+        .collect()
+}
+
+/// Multirotor: RTL commanded when the battery reached the RTL threshold and
+/// a landing in place when it reached the hard floor, in that order, each
+/// once, each promptly after the telemetry that showed it (off the wire),
+/// health red, and down to DONE.
 pub fn battery_ladder(f: &Flown, rtl_pct: i8, floor_pct: i8) {
     let rtl = f.commands_where(|c| matches!(c, Command::ReturnToLaunch));
     let land = f.commands_where(|c| matches!(c, Command::Land));
     assert_eq!(rtl.len(), 1, "RTLs {rtl:?}\n{}", f.describe());
     assert_eq!(land.len(), 1, "lands {land:?}\n{}", f.describe());
     assert!(rtl[0].0 < land[0].0, "{}", f.describe());
-    let failsafes: Vec<String> = f
-        .alerts(AlertKind::Failsafe)
-        .iter()
-        .map(|(_, a)| a.message.clone())
-        .collect();
+    let alerts = failsafe_alerts(f);
     assert!(
-        failsafes
+        alerts
             .iter()
             .any(|m| m.contains("RTL") && m.contains("battery low")),
-        "{failsafes:?}"
+        "{alerts:?}"
     );
     assert!(
-        failsafes
+        alerts
             .iter()
             .any(|m| m.contains("land") && m.contains("battery critical")),
-        "{failsafes:?}"
+        "{alerts:?}"
     );
-    let frames = tlog(f);
-    let sent = |cmd: MavCmd| {
-        frames
-            .iter()
-            .find(|l| {
-                l.compid == 191 && matches!(&l.msg, MavMessage::COMMAND_LONG(c) if c.command == cmd)
-            })
-            .map(|l| l.unix_us)
-            .unwrap_or_else(|| panic!("no {cmd:?} on the wire\n{}", f.describe()))
-    };
-    let first_at_or_below = |pct: i8| {
-        frames
-            .iter()
-            .find(|l| {
-                l.compid == 1
-                    && match &l.msg {
-                        MavMessage::SYS_STATUS(s) => {
-                            s.battery_remaining >= 0 && s.battery_remaining <= pct
-                        }
-                        MavMessage::BATTERY_STATUS(b) if b.id == 0 => {
-                            b.battery_remaining >= 0 && b.battery_remaining <= pct
-                        }
-                        _ => false,
-                    }
-            })
-            .map(|l| l.unix_us)
-            .unwrap_or_else(|| panic!("the battery never reached {pct} %\n{}", f.describe()))
-    };
-    for (cmd, pct) in [
-        (MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, rtl_pct),
-        (MavCmd::MAV_CMD_NAV_LAND, floor_pct),
-    ] {
-        let (shown, acted) = (first_at_or_below(pct), sent(cmd));
-        assert!(
-            acted >= shown && acted - shown <= 500_000,
-            "{cmd:?} sent {} ms after SYS_STATUS showed {pct} %\n{}",
-            (i128::from(acted) - i128::from(shown)) / 1000,
-            f.describe()
-        );
-    }
+    acted_on_battery(f, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, rtl_pct);
+    acted_on_battery(f, MavCmd::MAV_CMD_NAV_LAND, floor_pct);
     assert!(
         f.health_changes()
             .iter()
             .any(|(_, c, _)| *c == HealthColor::Red),
         "landing on the hard floor turns health red"
     );
+    ended_down_after(f, FlightState::FlyMission);
+}
+
+/// Fixed-wing: RTL at the threshold, promptly, then straight into the
+/// mission's landing sequence (DO_LAND_START) once the autopilot shows RTL:
+/// a plane lands by its sequence, so the hard floor, if it comes, has
+/// nothing left to add.
+pub fn battery_ladder_fixed_wing(f: &Flown, rtl_pct: i8) {
+    let rtl = f.commands_where(|c| matches!(c, Command::ReturnToLaunch));
+    let landing = f.commands_where(|c| matches!(c, Command::StartLanding));
+    assert_eq!(rtl.len(), 1, "RTLs {rtl:?}\n{}", f.describe());
+    assert_eq!(
+        landing.len(),
+        1,
+        "landing starts {landing:?}\n{}",
+        f.describe()
+    );
+    assert!(rtl[0].0 <= landing[0].0, "{}", f.describe());
+    let alerts = failsafe_alerts(f);
+    assert!(
+        alerts
+            .iter()
+            .any(|m| m.contains("RTL") && m.contains("battery low")),
+        "{alerts:?}"
+    );
+    acted_on_battery(f, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, rtl_pct);
     ended_down_after(f, FlightState::FlyMission);
 }
 

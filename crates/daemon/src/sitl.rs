@@ -529,19 +529,21 @@ async fn supervise(
                         clock.now().as_ms() as f64 / 1000.0
                     );
                 }
-                LinkEvent::Up { .. } => {
-                    if !params_set && !opts.vehicle_params.is_empty() {
-                        params_set = true;
-                        tokio::spawn(set_vehicle_params(
-                            flight.link_handle.clone(),
-                            opts.vehicle_params.clone(),
-                            opts.progress,
-                        ));
-                    }
-                    link_up = true;
-                }
+                LinkEvent::Up { .. } => link_up = true,
                 LinkEvent::Lost => link_up = false,
                 _ => {}
+            }
+        }
+        // The link can be up before this observer was attached, so the
+        // bench set-up keys off the link state, not the Up event.
+        if !params_set && flight.link_handle.link_state().borrow().up {
+            params_set = true;
+            if !opts.vehicle_params.is_empty() {
+                tokio::spawn(set_vehicle_params(
+                    flight.link_handle.clone(),
+                    opts.vehicle_params.clone(),
+                    opts.progress,
+                ));
             }
         }
         let telemetry = flight.telemetry.borrow().clone();
@@ -692,28 +694,28 @@ struct MissionProgress {
 }
 
 impl MissionProgress {
-    /// The waypoints the current item moved past since the last call:
-    /// every navigation item from the previous current one up to (not
-    /// including) the new one. Going back (a new mission, the end-of-mission
-    /// reset) passes nothing.
+    /// The waypoint the current item moved on from, when it moved to the
+    /// next navigation item (past any DO items): a MISSION_ITEM_REACHED
+    /// lost on the link. A jump over navigation items (to the landing
+    /// sequence, a patch's set-current, several reports lost at once) and
+    /// going back (a new mission, the end-of-mission reset) pass nothing.
     fn passed(&mut self, plan: &MissionPlan, current: Option<u16>) -> Vec<u32> {
         let Some(now) = current else {
             return Vec::new();
         };
-        let before = self.current.replace(now);
-        let Some(before) = before else {
+        let Some(before) = self.current.replace(now) else {
             return Vec::new();
         };
-        if now <= before {
+        let (before, now) = (usize::from(before), usize::from(now));
+        if now <= before || now > plan.items.len() {
             return Vec::new();
         }
-        plan.items
-            .iter()
-            .take(usize::from(now))
-            .skip(usize::from(before))
-            .filter(|i| i.is_navigation())
-            .filter_map(|i| i.waypoint_id())
-            .collect()
+        let between = &plan.items[before..now];
+        let navigation = between.iter().filter(|i| i.is_navigation()).count();
+        match (&between[0], navigation) {
+            (item, 1) if item.is_navigation() => item.waypoint_id().into_iter().collect(),
+            _ => Vec::new(),
+        }
     }
 }
 
@@ -761,9 +763,9 @@ mod tests {
     }
 
     #[test]
-    fn mission_current_moving_on_passes_the_items_between() {
+    fn mission_current_moving_to_the_next_item_passes_the_one_before() {
         let plan = MissionPlan {
-            items: vec![wp(1), PlanItem::LandStart, wp(2), wp(3), wp(4)],
+            items: vec![wp(1), PlanItem::LandStart, wp(2), wp(3), wp(4), wp(5)],
             fences: vec![],
             rally: vec![],
         };
@@ -773,11 +775,13 @@ mod tests {
             "the first sample only sets the start"
         );
         assert!(p.passed(&plan, None).is_empty());
-        // Two reports lost in an outage: current jumps from 0 to 3.
-        assert_eq!(p.passed(&plan, Some(3)), vec![1, 2]);
-        assert!(p.passed(&plan, Some(3)).is_empty());
-        // The end-of-mission reset to the first item passes nothing.
+        // Its report lost: current moves from wp 1 past a DO item to wp 2.
+        assert_eq!(p.passed(&plan, Some(2)), vec![1]);
+        assert!(p.passed(&plan, Some(2)).is_empty());
+        assert_eq!(p.passed(&plan, Some(3)), vec![2]);
+        // A jump over wp 4 (a landing sequence, a set-current) reaches nothing.
+        assert!(p.passed(&plan, Some(5)).is_empty());
+        // Nor does the end-of-mission reset to the first item.
         assert!(p.passed(&plan, Some(1)).is_empty());
-        assert_eq!(p.passed(&plan, Some(4)), vec![2, 3]);
     }
 }
