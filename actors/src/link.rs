@@ -12,12 +12,13 @@ use std::sync::Arc;
 
 use mxd_core::bit::params::AutopilotParams;
 use mxd_core::executor::{Command, CommandOutcome, Event, MissionRejection, UploadOutcome};
+use mxd_core::intent::Intent;
 use mxd_core::mission::MissionPlan;
 use mxd_core::telemetry::Telemetry;
 use mxd_link::param::ParamName;
 use mxd_link::{
     CommandResult, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
-    MissionAckError, MissionError, MissionKind, UploadError, UploadResult, VehicleCommand,
+    MissionAckError, MissionError, MissionKind, UploadError, UploadResult,
 };
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use tokio::sync::mpsc;
@@ -256,17 +257,17 @@ fn vehicle_event(inbound: Inbound) -> Option<Event> {
 }
 
 /// The executor's intent as the link's command, where it is one.
-pub fn vehicle_command(command: &Command) -> Option<VehicleCommand> {
+pub fn vehicle_command(command: &Command) -> Option<Intent> {
     Some(match *command {
-        Command::Arm => VehicleCommand::Arm,
-        Command::SetMode(mode) => VehicleCommand::SetMode(mode),
-        Command::Takeoff { alt_m } => VehicleCommand::Takeoff { alt_m },
-        Command::ChangeSpeed { speed_m_s } => VehicleCommand::ChangeSpeed { speed_m_s },
-        Command::ChangeAltitude { alt_m } => VehicleCommand::ChangeAltitude { alt_m },
-        Command::SetCurrent { plan_index } => VehicleCommand::SetCurrent { plan_index },
-        Command::StartLanding => VehicleCommand::StartLanding,
-        Command::ReturnToLaunch => VehicleCommand::ReturnToLaunch,
-        Command::Land => VehicleCommand::Land,
+        Command::Arm => Intent::Arm,
+        Command::SetMode(mode) => Intent::SetMode(mode),
+        Command::Takeoff { alt_m } => Intent::Takeoff { alt_m },
+        Command::ChangeSpeed { speed_m_s } => Intent::ChangeSpeed { speed_m_s },
+        Command::ChangeAltitude { alt_m } => Intent::ChangeAltitude { alt_m },
+        Command::SetCurrent { plan_index } => Intent::SetCurrent { plan_index },
+        Command::StartLanding => Intent::StartLanding,
+        Command::ReturnToLaunch => Intent::ReturnToLaunch,
+        Command::Land => Intent::Land,
         _ => return None,
     })
 }

@@ -26,8 +26,9 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
+use mxd_core::intent::Intent;
 use mxd_core::telemetry::FlightMode;
-use mxd_link::{CommandResult, ConnectionSpec, Link, LinkConfig, LinkHandle, VehicleCommand};
+use mxd_link::{CommandResult, ConnectionSpec, Link, LinkConfig, LinkHandle};
 
 /// Sim seconds per wall second for real-SITL flights.
 pub const SPEEDUP: f64 = 4.0;
@@ -229,8 +230,8 @@ impl GroundStation {
     /// executor's by a moment).
     pub async fn arm_and_auto(&self) {
         for (what, cmd) in [
-            ("arm", VehicleCommand::Arm),
-            ("AUTO", VehicleCommand::SetMode(FlightMode::Auto)),
+            ("arm", Intent::Arm),
+            ("AUTO", Intent::SetMode(FlightMode::Auto)),
         ] {
             let mut last = None;
             for _ in 0..10 {
@@ -257,7 +258,7 @@ impl GroundStation {
             .wait_for(|t| t.mission_current.is_some_and(|c| c >= push.when_current))
             .await
             .expect("ground-station telemetry");
-        let cmd = VehicleCommand::Reposition {
+        let cmd = Intent::Reposition {
             lat_deg: push.to.lat_deg,
             lon_deg: push.to.lon_deg,
             alt_rel_m: push.alt_rel_m,

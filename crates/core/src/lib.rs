@@ -13,6 +13,8 @@
 //!   `.plan` import/export, validation, and the plan uploaded to the
 //!   autopilot.
 //! - [`geofence`]: point and leg checks against INCLUSION/EXCLUSION fences.
+//! - [`intent`]: what mxd asks of an autopilot, and the id of each attempt
+//!   that its outcome echoes.
 //! - [`executor`]: the variant state machine that ties the rules together.
 //! - [`failsafe`]: the lost-link, battery and geofence ladders, combined by
 //!   severity.
@@ -28,6 +30,7 @@ pub mod executor;
 pub mod failsafe;
 pub mod geofence;
 pub mod health;
+pub mod intent;
 pub mod mission;
 pub mod patch;
 pub mod position;

@@ -1,6 +1,6 @@
 //! The command protocol: COMMAND_LONG / COMMAND_INT and their COMMAND_ACK.
 //!
-//! The executor speaks in intents (`VehicleCommand`); this module turns them
+//! The executor speaks in intents (`mxd_core::intent::Intent`); this module turns them
 //! into the parameters each autopilot expects (PX4 wants an AMSL takeoff
 //! altitude, ArduPilot a relative one) and runs one command as a pure state
 //! machine: send, match the ACK on command id, resend with `confirmation`
@@ -15,48 +15,12 @@ use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::{
     COMMAND_INT_DATA, COMMAND_LONG_DATA, MavCmd, MavFrame, MavMessage, MavResult, MavSeverity,
 };
+use mxd_core::intent::Intent;
 use mxd_core::telemetry::{AutopilotKind, FlightMode};
 use mxd_core::time::MonoTime;
 
 use crate::identity::{Peers, VehicleIdentity};
 use crate::modes::{ModeError, VehicleClass, set_mode_params};
-
-/// What the executor asks the vehicle to do; maps 1:1 onto its commands.
-#[derive(Copy, Clone, Debug, PartialEq)]
-pub enum VehicleCommand {
-    Arm,
-    Disarm,
-    SetMode(FlightMode),
-    /// Climb to `alt_m` above home.
-    Takeoff {
-        alt_m: f64,
-    },
-    ChangeSpeed {
-        speed_m_s: f64,
-    },
-    /// Change altitude (above home) at the current position.
-    ChangeAltitude {
-        alt_m: f64,
-    },
-    ReturnToLaunch,
-    /// Land where the vehicle is.
-    Land,
-    /// Jump to the mission's landing sequence (DO_LAND_START).
-    StartLanding,
-    /// Make the plan item `plan_index` the current mission item.
-    SetCurrent {
-        plan_index: u16,
-    },
-    /// MAV_CMD_MISSION_START from the first item.
-    StartMission,
-    /// Fly to a point and hold there (MAV_CMD_DO_REPOSITION, switching to
-    /// GUIDED on ArduPilot): a ground station taking the vehicle somewhere.
-    Reposition {
-        lat_deg: f64,
-        lon_deg: f64,
-        alt_rel_m: f64,
-    },
-}
 
 /// A command ready for the wire.
 #[derive(Copy, Clone, Debug, PartialEq)]
@@ -247,30 +211,30 @@ fn deg_e7(deg: f64) -> i32 {
 
 /// Turns an intent into the command the vehicle's autopilot expects.
 pub fn plan_command(
-    cmd: VehicleCommand,
+    intent: Intent,
     ctx: &CommandContext,
 ) -> Result<OutgoingCommand, NotSentReason> {
     let ap = ctx.vehicle.autopilot;
     let px4 = ap == AutopilotKind::Px4;
     let nan = f32::NAN;
     let here = if px4 { nan } else { 0.0 };
-    Ok(match cmd {
-        VehicleCommand::Arm => OutgoingCommand::long(
+    Ok(match intent {
+        Intent::Arm => OutgoingCommand::long(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [1.0, 0., 0., 0., 0., 0., 0.],
         ),
-        VehicleCommand::Disarm => OutgoingCommand::long(
+        Intent::Disarm => OutgoingCommand::long(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [0.0, 0., 0., 0., 0., 0., 0.],
         ),
-        VehicleCommand::SetMode(mode) => {
+        Intent::SetMode(mode) => {
             let p = set_mode_params(ap, ctx.vehicle.vehicle, mode)?;
             OutgoingCommand::long(
                 MavCmd::MAV_CMD_DO_SET_MODE,
                 [p.param1, p.param2, p.param3, 0., 0., 0., 0.],
             )
         }
-        VehicleCommand::Takeoff { alt_m } => {
+        Intent::Takeoff { alt_m } => {
             let alt = if px4 {
                 ctx.home_amsl_m.ok_or(NotSentReason::NoHomeAltitude)? + alt_m
             } else {
@@ -282,7 +246,7 @@ pub fn plan_command(
                 [0., 0., 0., yaw, here, here, alt as f32],
             )
         }
-        VehicleCommand::ChangeSpeed { speed_m_s } => {
+        Intent::ChangeSpeed { speed_m_s } => {
             // ArduPlane flies by airspeed; a ground-speed change only sets
             // its minimum ground speed.
             let speed_type = if ctx.vehicle.vehicle == VehicleClass::FixedWing {
@@ -295,7 +259,7 @@ pub fn plan_command(
                 [speed_type, speed_m_s as f32, -1.0, 0., 0., 0., 0.],
             )
         }
-        VehicleCommand::ChangeAltitude { alt_m } => {
+        Intent::ChangeAltitude { alt_m } => {
             if ap == AutopilotKind::ArduPilot && ctx.vehicle.vehicle == VehicleClass::FixedWing {
                 // ArduPlane changes the target altitude in place; frame 3 = relative.
                 OutgoingCommand::long(
@@ -317,27 +281,27 @@ pub fn plan_command(
                 }
             }
         }
-        VehicleCommand::ReturnToLaunch => OutgoingCommand::long(
+        Intent::ReturnToLaunch => OutgoingCommand::long(
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
             [0., 0., 0., 0., 0., 0., 0.],
         ),
-        VehicleCommand::Land => {
+        Intent::Land => {
             OutgoingCommand::long(MavCmd::MAV_CMD_NAV_LAND, [0., 0., 0., here, here, here, 0.])
         }
-        VehicleCommand::StartLanding => {
+        Intent::StartLanding => {
             OutgoingCommand::long(MavCmd::MAV_CMD_DO_LAND_START, [0., 0., 0., 0., 0., 0., 0.])
         }
-        VehicleCommand::SetCurrent { plan_index } => {
+        Intent::SetCurrent { plan_index } => {
             let seq = plan_index.saturating_add(ctx.vehicle.mission_home_offset());
             OutgoingCommand::long(
                 MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
                 [f32::from(seq), 0., 0., 0., 0., 0., 0.],
             )
         }
-        VehicleCommand::StartMission => {
+        Intent::StartMission => {
             OutgoingCommand::long(MavCmd::MAV_CMD_MISSION_START, [0., 0., 0., 0., 0., 0., 0.])
         }
-        VehicleCommand::Reposition {
+        Intent::Reposition {
             lat_deg,
             lon_deg,
             alt_rel_m,
@@ -360,15 +324,15 @@ pub fn plan_command(
 /// MISSION_START and AUTO for about a second after an upload while it checks
 /// the new mission.
 pub fn retry_after_denial(
-    cmd: VehicleCommand,
+    intent: Intent,
     autopilot: AutopilotKind,
     result: &CommandResult,
     retries_done: u8,
     config: &CommandConfig,
 ) -> Option<Duration> {
     let starts_mission = matches!(
-        cmd,
-        VehicleCommand::StartMission | VehicleCommand::SetMode(FlightMode::Auto)
+        intent,
+        Intent::StartMission | Intent::SetMode(FlightMode::Auto)
     );
     let refused = matches!(
         result,
@@ -581,7 +545,7 @@ mod tests {
     }
 
     fn arm_tx() -> CommandTransaction {
-        let out = plan_command(VehicleCommand::Arm, &ctx(AutopilotKind::ArduPilot)).unwrap();
+        let out = plan_command(Intent::Arm, &ctx(AutopilotKind::ArduPilot)).unwrap();
         CommandTransaction::new(out, peers(), CommandConfig::default())
     }
 
@@ -599,28 +563,24 @@ mod tests {
     #[test]
     fn takeoff_altitude_is_relative_on_ardupilot_and_amsl_on_px4() {
         let ap = plan_command(
-            VehicleCommand::Takeoff { alt_m: 20.0 },
+            Intent::Takeoff { alt_m: 20.0 },
             &ctx(AutopilotKind::ArduPilot),
         )
         .unwrap();
-        let px = plan_command(
-            VehicleCommand::Takeoff { alt_m: 20.0 },
-            &ctx(AutopilotKind::Px4),
-        )
-        .unwrap();
+        let px = plan_command(Intent::Takeoff { alt_m: 20.0 }, &ctx(AutopilotKind::Px4)).unwrap();
         assert!(matches!(ap, OutgoingCommand::Long { params, .. } if params[6] == 20.0));
         assert!(matches!(px, OutgoingCommand::Long { params, .. } if params[6] == 604.0));
         let mut no_home = ctx(AutopilotKind::Px4);
         no_home.home_amsl_m = None;
         assert_eq!(
-            plan_command(VehicleCommand::Takeoff { alt_m: 20.0 }, &no_home),
+            plan_command(Intent::Takeoff { alt_m: 20.0 }, &no_home),
             Err(NotSentReason::NoHomeAltitude)
         );
     }
 
     #[test]
     fn set_current_adds_ardupilot_home_offset() {
-        let cmd = VehicleCommand::SetCurrent { plan_index: 2 };
+        let cmd = Intent::SetCurrent { plan_index: 2 };
         let ap = plan_command(cmd, &ctx(AutopilotKind::ArduPilot)).unwrap();
         let px = plan_command(cmd, &ctx(AutopilotKind::Px4)).unwrap();
         assert!(matches!(ap, OutgoingCommand::Long { params, .. } if params[0] == 3.0));
@@ -768,7 +728,7 @@ mod tests {
             result: CommandDenial::Denied,
             status_text: None,
         };
-        let cmd = VehicleCommand::StartMission;
+        let cmd = Intent::StartMission;
         assert_eq!(
             retry_after_denial(cmd, AutopilotKind::Px4, &denied, 0, &cfg),
             Some(Duration::from_millis(250))
@@ -786,7 +746,7 @@ mod tests {
             None
         );
         assert_eq!(
-            retry_after_denial(VehicleCommand::Arm, AutopilotKind::Px4, &denied, 0, &cfg),
+            retry_after_denial(Intent::Arm, AutopilotKind::Px4, &denied, 0, &cfg),
             None
         );
     }

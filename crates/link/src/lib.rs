@@ -2,7 +2,7 @@
 //!
 //! It turns frames from the flight controller into domain values
 //! (`mxd_core::telemetry::Telemetry`, link events) and the executor's
-//! intents (`VehicleCommand`, `MissionPlan`) into frames. Protocol logic is
+//! intents (`mxd_core::intent::Intent`, `MissionPlan`) into frames. Protocol logic is
 //! written as pure state machines driven by `(message, now)` so it is tested
 //! without sockets; thin async drivers put them on a transport.
 //!
@@ -33,7 +33,7 @@ pub mod telemetry;
 pub mod tlog;
 pub mod transport;
 
-pub use command::{CommandDenial, CommandResult, NotSentReason, VehicleCommand};
+pub use command::{CommandDenial, CommandResult, NotSentReason};
 pub use conn::{ConnSpecError, ConnectionSpec};
 pub use link::{
     Link, LinkConfig, LinkError, LinkEvents, LinkHandle, LinkState, LinkStats, PatchError,

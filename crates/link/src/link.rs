@@ -19,6 +19,7 @@ use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, Message};
+use mxd_core::intent::Intent;
 use mxd_core::mission::plan::{MissionPlan, PlanItem};
 use mxd_core::telemetry::Telemetry;
 use mxd_core::time::MonoTime;
@@ -27,7 +28,7 @@ use tokio::time::Instant;
 
 use crate::command::{
     CommandConfig, CommandContext, CommandResult, CommandTransaction, NotSentReason, TimeoutStep,
-    VehicleCommand, plan_command, retry_after_denial,
+    plan_command, retry_after_denial,
 };
 use crate::conn::ConnectionSpec;
 use crate::frame::{FrameCounters, FrameEncoder, FrameParser};
@@ -724,8 +725,8 @@ impl LinkHandle {
         }
     }
 
-    async fn command_once(&self, cmd: VehicleCommand, vehicle: VehicleIdentity) -> CommandResult {
-        let out = match plan_command(cmd, &self.command_context(vehicle)) {
+    async fn command_once(&self, intent: Intent, vehicle: VehicleIdentity) -> CommandResult {
+        let out = match plan_command(intent, &self.command_context(vehicle)) {
             Ok(out) => out,
             Err(reason) => return CommandResult::NotSent(reason),
         };
@@ -746,22 +747,22 @@ impl LinkHandle {
 
     /// Sends one command and waits for its final ACK (with resends and, on
     /// PX4, bounded retries of a mission start refused right after an upload).
-    pub async fn command(&self, cmd: VehicleCommand) -> CommandResult {
+    pub async fn command(&self, intent: Intent) -> CommandResult {
         let Some(vehicle) = self.vehicle() else {
             return CommandResult::NotSent(NotSentReason::NoVehicle);
         };
         let mut retries = 0;
         loop {
-            let result = self.command_once(cmd, vehicle).await;
+            let result = self.command_once(intent, vehicle).await;
             match retry_after_denial(
-                cmd,
+                intent,
                 vehicle.autopilot,
                 &result,
                 retries,
                 &self.shared.config.command,
             ) {
                 Some(wait) => {
-                    tracing::info!("{cmd:?} refused ({result:?}); retrying in {wait:?}");
+                    tracing::info!("{intent:?} refused ({result:?}); retrying in {wait:?}");
                     tokio::time::sleep(wait).await;
                     retries += 1;
                 }
@@ -772,8 +773,7 @@ impl LinkHandle {
 
     /// MAV_CMD_DO_SET_MISSION_CURRENT for a plan index (home offset applied).
     pub async fn set_current(&self, plan_index: u16) -> CommandResult {
-        self.command(VehicleCommand::SetCurrent { plan_index })
-            .await
+        self.command(Intent::SetCurrent { plan_index }).await
     }
 
     async fn upload_list(

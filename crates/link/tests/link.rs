@@ -25,6 +25,7 @@ use std::time::Duration;
 
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::*;
+use mxd_core::intent::Intent;
 use mxd_core::mission::model::{Fence, FenceKind, FenceShape};
 use mxd_core::mission::plan::{MissionPlan, PlanItem, SpeedKind};
 use mxd_core::position::{AltFrame, LatLon, Location};
@@ -129,7 +130,7 @@ async fn arm_denied_carries_the_prearm_text_and_takeoff_is_accepted() {
         _ => vec![Reply::Ack(MavResult::MAV_RESULT_ACCEPTED)],
     });
     let (link, _events, seen) = start(cfg).await;
-    let r = link.command(VehicleCommand::Arm).await;
+    let r = link.command(Intent::Arm).await;
     assert_eq!(
         r,
         CommandResult::Denied {
@@ -138,7 +139,7 @@ async fn arm_denied_carries_the_prearm_text_and_takeoff_is_accepted() {
         }
     );
     assert_eq!(
-        link.command(VehicleCommand::Takeoff { alt_m: 25.0 }).await,
+        link.command(Intent::Takeoff { alt_m: 25.0 }).await,
         CommandResult::Accepted
     );
     let seen = seen.lock().unwrap();
@@ -161,7 +162,7 @@ async fn silence_resends_with_confirmation_then_times_out() {
     let (link, _events, seen) = start(cfg).await;
     let t0 = tokio::time::Instant::now();
     assert_eq!(
-        link.command(VehicleCommand::ReturnToLaunch).await,
+        link.command(Intent::ReturnToLaunch).await,
         CommandResult::TimedOut
     );
     let waited = t0.elapsed();
@@ -191,10 +192,7 @@ async fn in_progress_extends_the_wait_without_resending() {
         ]
     });
     let (link, _events, seen) = start(cfg).await;
-    assert_eq!(
-        link.command(VehicleCommand::Land).await,
-        CommandResult::Accepted
-    );
+    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
     let sends = seen
         .lock()
         .unwrap()
@@ -216,7 +214,7 @@ async fn px4_mission_start_denied_right_after_upload_is_retried() {
     });
     let (link, _events, seen) = start(cfg).await;
     assert_eq!(
-        link.command(VehicleCommand::StartMission).await,
+        link.command(Intent::StartMission).await,
         CommandResult::Accepted
     );
     let n = seen
@@ -233,7 +231,7 @@ async fn px4_mission_start_denied_right_after_upload_is_retried() {
 async fn px4_mode_change_uses_main_and_sub_mode() {
     let (link, _events, seen) = start(VehicleConfig::new(Style::Px4)).await;
     assert_eq!(
-        link.command(VehicleCommand::SetMode(FlightMode::Rtl)).await,
+        link.command(Intent::SetMode(FlightMode::Rtl)).await,
         CommandResult::Accepted
     );
     let seen = seen.lock().unwrap();
@@ -586,10 +584,7 @@ async fn tlog_records_frames_in_both_directions() {
         ..LinkConfig::default()
     };
     let (link, _events, _seen) = start_with(VehicleConfig::new(Style::ArduPilot), link_cfg).await;
-    assert_eq!(
-        link.command(VehicleCommand::Arm).await,
-        CommandResult::Accepted
-    );
+    assert_eq!(link.command(Intent::Arm).await, CommandResult::Accepted);
     link.shutdown().await;
     drop(link);
     // The receive loop closes (flush + fsync) the tlog as it stops.
