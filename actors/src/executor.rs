@@ -157,39 +157,37 @@ impl ExecutorState {
             command: command.clone(),
         });
         match command {
-            Command::UploadMission(plan) => {
-                let _ = self.link.cast(LinkMsg::Upload(plan));
+            Command::Autopilot { id, intent } => {
+                let _ = self.link.cast(LinkMsg::Command { id, intent });
             }
-            Command::RequestBitEnvironment => {
+            Command::UploadMission { id, plan } => {
+                let _ = self.link.cast(LinkMsg::Upload { id, plan });
+            }
+            Command::RequestBitEnvironment {
+                id,
+                autopilot_params,
+            } => {
                 let services = Arc::clone(&self.services);
                 let telemetry = self.latest_telemetry.clone();
                 let myself = myself.clone();
                 let link = self.link.clone();
-                let names: Vec<String> = self
-                    .executor
-                    .bit_params_wanted()
-                    .into_iter()
-                    .map(str::to_string)
-                    .collect();
                 tokio::spawn(async move {
                     let (mut env, params) = tokio::join!(
                         services.bit_environment(telemetry),
-                        read_params(&link, names)
+                        read_params(&link, autopilot_params)
                     );
                     env.autopilot_params = params;
-                    let _ = myself.cast(ExecutorMsg::Event(Event::BitEnvironment(Box::new(env))));
+                    let env = Box::new(env);
+                    let _ = myself.cast(ExecutorMsg::Event(Event::BitEnvironment { id, env }));
                 });
             }
-            Command::PushMapObjects { mission_id } => {
+            Command::PushMapObjects { id, mission_id } => {
                 let services = Arc::clone(&self.services);
                 let myself = myself.clone();
                 tokio::spawn(async move {
                     let outcome = services.push_map_objects(mission_id).await;
-                    let _ = myself.cast(ExecutorMsg::Event(Event::PostFlightSync(outcome)));
+                    let _ = myself.cast(ExecutorMsg::Event(Event::PostFlightSync { id, outcome }));
                 });
-            }
-            other if other.kind().is_some() => {
-                let _ = self.link.cast(LinkMsg::Command(other));
             }
             _ => {}
         }

@@ -11,14 +11,14 @@
 use std::sync::Arc;
 
 use mxd_core::bit::params::AutopilotParams;
-use mxd_core::executor::{Command, CommandOutcome, Event, MissionRejection, UploadOutcome};
-use mxd_core::intent::Intent;
+use mxd_core::executor::{CommandOutcome, Event, MissionRejection, UploadOutcome};
+use mxd_core::intent::{Intent, OpId};
 use mxd_core::mission::MissionPlan;
 use mxd_core::telemetry::Telemetry;
 use mxd_link::param::ParamName;
 use mxd_link::{
     CommandResult, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
-    MissionAckError, MissionError, MissionKind, UploadError, UploadResult,
+    MissionAckError, MissionError, UploadError, UploadResult,
 };
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use tokio::sync::mpsc;
@@ -32,10 +32,11 @@ pub enum LinkMsg {
     /// Send this subscriber every vehicle event and telemetry snapshot, and
     /// the outcome of every command and upload.
     Subscribe(ActorRef<ExecutorMsg>),
-    /// An autopilot-facing executor command (one with a `CommandKind`).
-    Command(Command),
-    /// Upload mission, fence and rally, then read the mission back.
-    Upload(Arc<MissionPlan>),
+    /// Ask the autopilot; answered by `Event::CommandFinished` with `id`.
+    Command { id: OpId, intent: Intent },
+    /// Upload mission, fence and rally, then read the mission back;
+    /// answered by `Event::MissionUploadFinished` with `id`.
+    Upload { id: OpId, plan: Arc<MissionPlan> },
     /// Also send every raw link event (including STATUSTEXT) here, for
     /// progress displays and flight records.
     Observe(mpsc::UnboundedSender<LinkEvent>),
@@ -141,22 +142,12 @@ impl Actor for LinkActor {
                     state.publish(event);
                 }
             }
-            LinkMsg::Command(command) => {
-                let Some(kind) = command.kind() else {
-                    tracing::warn!(?command, "not an autopilot command; ignored");
-                    return Ok(());
-                };
+            LinkMsg::Command { id, intent } => {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
                 tokio::spawn(async move {
-                    let outcome = run_command(&handle, &command).await;
-                    publish_to(
-                        &subscribers,
-                        Event::CommandFinished {
-                            command: kind,
-                            outcome,
-                        },
-                    );
+                    let outcome = command_outcome(handle.command(intent).await);
+                    publish_to(&subscribers, Event::CommandFinished { id, outcome });
                 });
             }
             LinkMsg::ReadParams(names, reply) => {
@@ -182,12 +173,12 @@ impl Actor for LinkActor {
                     let _ = reply.send(read);
                 });
             }
-            LinkMsg::Upload(plan) => {
+            LinkMsg::Upload { id, plan } => {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
                 tokio::spawn(async move {
                     let outcome = upload_outcome(handle.upload_plan(&plan).await);
-                    publish_to(&subscribers, Event::MissionUploadFinished { outcome });
+                    publish_to(&subscribers, Event::MissionUploadFinished { id, outcome });
                 });
             }
         }
@@ -256,43 +247,6 @@ fn vehicle_event(inbound: Inbound) -> Option<Event> {
     }
 }
 
-/// The executor's intent as the link's command, where it is one.
-pub fn vehicle_command(command: &Command) -> Option<Intent> {
-    Some(match *command {
-        Command::Arm => Intent::Arm,
-        Command::SetMode(mode) => Intent::SetMode(mode),
-        Command::Takeoff { alt_m } => Intent::Takeoff { alt_m },
-        Command::ChangeSpeed { speed_m_s } => Intent::ChangeSpeed { speed_m_s },
-        Command::ChangeAltitude { alt_m } => Intent::ChangeAltitude { alt_m },
-        Command::SetCurrent { plan_index } => Intent::SetCurrent { plan_index },
-        Command::StartLanding => Intent::StartLanding,
-        Command::ReturnToLaunch => Intent::ReturnToLaunch,
-        Command::Land => Intent::Land,
-        _ => return None,
-    })
-}
-
-async fn run_command(handle: &LinkHandle, command: &Command) -> CommandOutcome {
-    if let Command::ClearMission = command {
-        return match handle.clear(MissionKind::Mission).await {
-            Ok(()) => CommandOutcome::Accepted,
-            Err(MissionError::Nack { code, .. }) => CommandOutcome::Denied {
-                reason: Some(format!("MISSION_ACK {code:?}")),
-            },
-            Err(MissionError::TimedOut { .. }) => CommandOutcome::TimedOut,
-            Err(other) => CommandOutcome::Failed {
-                reason: other.to_string(),
-            },
-        };
-    }
-    match vehicle_command(command) {
-        Some(cmd) => command_outcome(handle.command(cmd).await),
-        None => CommandOutcome::Failed {
-            reason: format!("{command:?} is not an autopilot command"),
-        },
-    }
-}
-
 fn command_outcome(result: CommandResult) -> CommandOutcome {
     match result {
         CommandResult::Accepted => CommandOutcome::Accepted,
@@ -351,30 +305,9 @@ fn rejection(code: MissionAckError) -> MissionRejection {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use mxd_link::MissionKind;
 
-    #[test]
-    fn every_autopilot_command_maps_to_a_link_command() {
-        let commands = [
-            Command::Arm,
-            Command::SetMode(mxd_core::telemetry::FlightMode::Auto),
-            Command::Takeoff { alt_m: 20.0 },
-            Command::ChangeSpeed { speed_m_s: 5.0 },
-            Command::ChangeAltitude { alt_m: 30.0 },
-            Command::SetCurrent { plan_index: 2 },
-            Command::StartLanding,
-            Command::ReturnToLaunch,
-            Command::Land,
-        ];
-        for command in commands {
-            assert!(command.kind().is_some());
-            assert!(
-                vehicle_command(&command).is_some(),
-                "{command:?} has no link command"
-            );
-        }
-        assert_eq!(vehicle_command(&Command::RequestBitEnvironment), None);
-    }
+    use super::*;
 
     #[test]
     fn nacks_keep_their_meaning() {

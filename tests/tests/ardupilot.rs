@@ -22,6 +22,7 @@ use std::time::Duration;
 
 use mxd::sitl::{LinkFaults, ScriptedHint, ScriptedOutage, SitlVehicle};
 use mxd_core::executor::{FlightState, Variant};
+use mxd_core::intent::Intent;
 use mxd_core::position::{AltFrame, LatLon, Location};
 
 use autopilots::{RealVehicle, SPEEDUP};
@@ -174,8 +175,7 @@ async fn plane_pushed_out_of_the_inclusion_fence_returns_and_lands_by_its_sequen
     judge::breach_returned_within_500_ms(&real, "arduplane");
     for f in [&sim, &real] {
         assert!(
-            !f.commands_where(|c| matches!(c, mxd_core::executor::Command::StartLanding))
-                .is_empty(),
+            !f.sent(|i| matches!(i, Intent::StartLanding)).is_empty(),
             "a plane's RTL is followed by its landing sequence\n{}",
             f.describe()
         );

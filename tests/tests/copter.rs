@@ -5,8 +5,9 @@
 //! the return point; the report folder is what a reviewer opens afterwards.
 
 use mxd::sitl::SitlVehicle;
-use mxd_core::executor::{Command, Variant};
+use mxd_core::executor::Variant;
 use mxd_core::health::HealthColor;
+use mxd_core::intent::Intent;
 
 use crate::util::{self, copter_flight};
 
@@ -26,17 +27,17 @@ fn copter_flies_the_seed_sequence_and_lands_at_the_return_point() {
 #[test]
 fn copter_flight_needs_no_retry_and_never_goes_red() {
     let f = copter_flight();
-    let count = |pick: fn(&Command) -> bool| f.commands_where(pick).len();
-    assert_eq!(count(|c| matches!(c, Command::Arm)), 1, "{}", f.describe());
+    let count = |pick: fn(&Intent) -> bool| f.sent(pick).len();
+    assert_eq!(count(|i| matches!(i, Intent::Arm)), 1, "{}", f.describe());
     assert_eq!(
-        count(|c| matches!(c, Command::Takeoff { .. })),
+        count(|i| matches!(i, Intent::Takeoff { .. })),
         1,
         "{}",
         f.describe()
     );
     assert_eq!(f.uploads().len(), 1, "{}", f.describe());
     assert_eq!(
-        count(|c| matches!(c, Command::ReturnToLaunch | Command::Land)),
+        count(|i| matches!(i, Intent::ReturnToLaunch | Intent::Land)),
         0,
         "a clean flight commanded a failsafe\n{}",
         f.describe()

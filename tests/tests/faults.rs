@@ -12,6 +12,7 @@ use std::time::Duration;
 use mxd::sitl::{Outcome, SitlVehicle};
 use mxd_core::executor::{AlertKind, AlertSeverity, Command, FlightState, Transition, Variant};
 use mxd_core::health::HealthColor;
+use mxd_core::intent::Intent;
 use mxd_core::mission::PlanItem;
 use mxd_core::mission::build::build_plan;
 use mxd_link::{ConnectionSpec, Link, LinkConfig};
@@ -208,10 +209,10 @@ async fn two_mission_rejections_are_retried_with_a_full_reupload() {
     let uploads = f.uploads();
     assert_eq!(uploads.len(), 3, "{}", f.describe());
     let plans: Vec<_> = f
-        .commands_where(|c| matches!(c, Command::UploadMission(_)))
+        .commands_where(|c| matches!(c, Command::UploadMission { .. }))
         .into_iter()
         .map(|(_, c)| match c {
-            Command::UploadMission(plan) => plan.items.len(),
+            Command::UploadMission { plan, .. } => plan.items.len(),
             _ => 0,
         })
         .collect();
@@ -309,7 +310,7 @@ fn assert_gave_up_on_upload(f: &Flown, halted_in: Option<FlightState>) {
     }
     assert!(metrics.halted.is_some(), "{metrics:?}");
     assert!(
-        f.commands_where(|c| matches!(c, Command::SetMode(mxd_core::telemetry::FlightMode::Auto)))
+        f.sent(|i| matches!(i, Intent::SetMode(mxd_core::telemetry::FlightMode::Auto)))
             .is_empty(),
         "AUTO commanded without a mission\n{}",
         f.describe()
@@ -333,7 +334,7 @@ async fn plane_rejections_beyond_the_budget_halt_on_the_ground_red() {
     assert!(!s.armed, "the plane armed: {s:?}");
     assert_eq!(s.landed, LandedState::OnGround, "{s:?}");
     assert!(
-        f.commands_where(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+        f.sent(|i| matches!(i, Intent::Arm | Intent::Takeoff { .. }))
             .is_empty(),
         "{}",
         f.describe()
@@ -358,7 +359,7 @@ async fn copter_rejections_beyond_the_budget_return_home_and_land_red() {
     assert_gave_up_on_upload(&f, None);
 
     let gave_up_at = f.alerts(AlertKind::TransitionFailed)[0].0;
-    let rtl = f.commands_where(|c| matches!(c, Command::ReturnToLaunch));
+    let rtl = f.sent(|i| matches!(i, Intent::ReturnToLaunch));
     assert!(
         rtl.iter().any(|(t, _)| *t >= gave_up_at),
         "no RTL after the give-up\n{}",
@@ -467,7 +468,7 @@ async fn link_outage_pauses_red_and_resumes_in_the_same_state() {
         "health did not recover: {health:?}"
     );
     assert!(
-        f.commands_where(|c| matches!(c, Command::ReturnToLaunch | Command::Land))
+        f.sent(|i| matches!(i, Intent::ReturnToLaunch | Intent::Land))
             .is_empty(),
         "the executor overrode the autopilot's failsafe\n{}",
         f.describe()

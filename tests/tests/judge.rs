@@ -11,6 +11,7 @@ use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
 use mxd_core::executor::{AlertKind, AlertSeverity, Command, FlightState, Variant};
 use mxd_core::geofence::FenceSet;
 use mxd_core::health::HealthColor;
+use mxd_core::intent::Intent;
 use mxd_core::position::LatLon;
 use mxd_link::frame::FrameParser;
 use mxd_link::tlog::read_tlog;
@@ -35,7 +36,7 @@ pub fn full_mission(f: &Flown, variant: Variant, landing_radius_m: f64) {
     util::assert_report(f);
     assert_eq!(f.uploads().len(), 1, "{}", f.describe());
     assert!(
-        f.commands_where(|c| matches!(c, Command::ReturnToLaunch | Command::Land))
+        f.sent(|i| matches!(i, Intent::ReturnToLaunch | Intent::Land))
             .is_empty(),
         "a clean flight commanded a failsafe\n{}",
         f.describe()
@@ -51,7 +52,7 @@ pub fn full_mission(f: &Flown, variant: Variant, landing_radius_m: f64) {
 /// A plane is armed by its pilot; the executor never arms it.
 pub fn never_armed_by_mxd(f: &Flown) {
     assert!(
-        f.commands_where(|c| matches!(c, Command::Arm)).is_empty(),
+        f.sent(|i| matches!(i, Intent::Arm)).is_empty(),
         "the executor armed a plane itself\n{}",
         f.describe()
     );
@@ -223,8 +224,8 @@ fn failsafe_alerts(f: &Flown) -> Vec<String> {
 /// once, each promptly after the telemetry that showed it (off the wire),
 /// health red, and down to DONE.
 pub fn battery_ladder(f: &Flown, rtl_pct: i8, floor_pct: i8) {
-    let rtl = f.commands_where(|c| matches!(c, Command::ReturnToLaunch));
-    let land = f.commands_where(|c| matches!(c, Command::Land));
+    let rtl = f.sent(|i| matches!(i, Intent::ReturnToLaunch));
+    let land = f.sent(|i| matches!(i, Intent::Land));
     assert_eq!(rtl.len(), 1, "RTLs {rtl:?}\n{}", f.describe());
     assert_eq!(land.len(), 1, "lands {land:?}\n{}", f.describe());
     assert!(rtl[0].0 < land[0].0, "{}", f.describe());
@@ -257,8 +258,8 @@ pub fn battery_ladder(f: &Flown, rtl_pct: i8, floor_pct: i8) {
 /// a plane lands by its sequence, so the hard floor, if it comes, has
 /// nothing left to add.
 pub fn battery_ladder_fixed_wing(f: &Flown, rtl_pct: i8) {
-    let rtl = f.commands_where(|c| matches!(c, Command::ReturnToLaunch));
-    let landing = f.commands_where(|c| matches!(c, Command::StartLanding));
+    let rtl = f.sent(|i| matches!(i, Intent::ReturnToLaunch));
+    let landing = f.sent(|i| matches!(i, Intent::StartLanding));
     assert_eq!(rtl.len(), 1, "RTLs {rtl:?}\n{}", f.describe());
     assert_eq!(
         landing.len(),
@@ -301,7 +302,7 @@ pub fn outage_paused_and_resumed(f: &Flown) {
         .filter(|(t, c)| {
             *t > lost_at
                 && *t < back_at
-                && (c.kind().is_some() || matches!(c, Command::StateChanged { .. }))
+                && (c.intent().is_some() || matches!(c, Command::StateChanged { .. }))
         })
         .collect();
     assert!(
@@ -353,7 +354,7 @@ pub fn middle_waypoint_flown(f: &Flown, target: mxd_core::position::Location, ra
         f.describe()
     );
     assert!(
-        !f.commands_where(|c| matches!(c, Command::SetCurrent { .. }))
+        !f.sent(|i| matches!(i, Intent::SetCurrent { .. }))
             .is_empty(),
         "{}",
         f.describe()

@@ -7,7 +7,8 @@
 //! arm command of its own.
 
 use mxd::sitl::SitlVehicle;
-use mxd_core::executor::{Command, Variant};
+use mxd_core::executor::Variant;
+use mxd_core::intent::Intent;
 
 use crate::util;
 
@@ -23,7 +24,7 @@ async fn plane_waits_for_auto_flies_the_seed_sequence_and_lands() {
     util::assert_landed_disarmed_near_return(&f, PLANE_LANDING_RADIUS_M);
     util::assert_report(&f);
     assert!(
-        f.commands_where(|c| matches!(c, Command::Arm)).is_empty(),
+        f.sent(|i| matches!(i, Intent::Arm)).is_empty(),
         "the executor armed a plane itself\n{}",
         f.describe()
     );

@@ -18,6 +18,7 @@ use mxd::sitl::{FlightResult, Outcome, SitlOptions, SitlVehicle};
 use mxd_core::config::Config;
 use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
 use mxd_core::health::HealthColor;
+use mxd_core::intent::Intent;
 use mxd_core::mission::Mission;
 use mxd_core::position::LatLon;
 use mxd_sitl::{LandedState, Snapshot, Timing};
@@ -142,8 +143,17 @@ impl Flown {
             .collect()
     }
 
+    /// Every autopilot command `pick` chooses, with its time, in order.
+    pub fn sent(&self, pick: impl Fn(&Intent) -> bool) -> Vec<(u64, &Intent)> {
+        self.result
+            .commands
+            .iter()
+            .filter_map(|(t, c)| c.intent().filter(|i| pick(i)).map(|i| (*t, i)))
+            .collect()
+    }
+
     pub fn uploads(&self) -> Vec<u64> {
-        self.commands_where(|c| matches!(c, Command::UploadMission(_)))
+        self.commands_where(|c| matches!(c, Command::UploadMission { .. }))
             .into_iter()
             .map(|(t, _)| t)
             .collect()
@@ -174,7 +184,9 @@ impl Flown {
 
 fn short(c: &Command) -> String {
     match c {
-        Command::UploadMission(plan) => format!("UploadMission({} items)", plan.items.len()),
+        Command::UploadMission { id, plan } => {
+            format!("UploadMission {{ {id}, {} items }}", plan.items.len())
+        }
         other => format!("{other:?}"),
     }
 }

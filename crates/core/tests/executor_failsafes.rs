@@ -6,10 +6,11 @@ mod executor_common;
 
 use executor_common::*;
 use mxd_core::executor::{
-    AlertKind, Command, CommandKind, Event, FlightState, OperatorAction, TargetFollowEvent, Variant,
+    AlertKind, Command, Event, FlightState, OperatorAction, TargetFollowEvent, Variant,
 };
 use mxd_core::failsafe::FailsafeAction;
 use mxd_core::health::HealthColor;
+use mxd_core::intent::Intent;
 use mxd_core::telemetry::FlightMode;
 
 fn flying(variant: Variant) -> Rig {
@@ -27,7 +28,7 @@ fn inclusion_exit_commands_rtl_in_the_same_step() {
     let mut r = flying(Variant::Multirotor);
     assert_eq!(actions(&r.fly_to(100, 900.0, 0.0)), vec![], "still inside");
     let cmds = r.fly_to(100, 1_050.0, 0.0);
-    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch]);
+    assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch]);
     assert!(cmds.iter().any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::Failsafe && a.message.contains("outside"))));
     assert_eq!(r.state(), FlightState::Land);
     assert_eq!(r.ex.metrics().geofence_violations, 1);
@@ -41,7 +42,7 @@ fn exclusion_entry_commands_rtl_in_the_same_step_for_circles_and_polygons() {
     let cmds = r.fly_to(100, 0.0, 380.0);
     assert_eq!(
         actions(&cmds),
-        vec![Command::ReturnToLaunch],
+        vec![Intent::ReturnToLaunch],
         "inside the exclusion circle"
     );
 
@@ -49,7 +50,7 @@ fn exclusion_entry_commands_rtl_in_the_same_step_for_circles_and_polygons() {
     let cmds = r.fly_to(100, 500.0, -500.0);
     assert_eq!(
         actions(&cmds),
-        vec![Command::ReturnToLaunch],
+        vec![Intent::ReturnToLaunch],
         "inside the exclusion square"
     );
 }
@@ -60,7 +61,12 @@ fn failsafe_rtl_is_resent_only_while_the_mode_shows_it_was_not_obeyed() {
     r.fly_to(100, 1_050.0, 0.0);
     // The autopilot stays in AUTO: after 3 s the RTL is sent again, at most 3 times.
     heartbeat(&mut r);
-    let rtl_count = |c: &[Command]| c.iter().filter(|c| **c == Command::ReturnToLaunch).count();
+    let rtl_count = |c: &[Command]| {
+        actions(c)
+            .iter()
+            .filter(|i| **i == Intent::ReturnToLaunch)
+            .count()
+    };
     let mut resent = 0;
     for _ in 0..5 {
         heartbeat(&mut r);
@@ -91,7 +97,7 @@ fn battery_at_rtl_threshold_returns_and_at_hard_floor_lands() {
         vec![]
     );
     let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(25.0));
-    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch]);
+    assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch]);
     assert_eq!(r.state(), FlightState::Land);
     assert_eq!(
         actions(&r.tel(100, |t| {
@@ -103,7 +109,7 @@ fn battery_at_rtl_threshold_returns_and_at_hard_floor_lands() {
     let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(15.0));
     assert_eq!(
         actions(&cmds),
-        vec![Command::Land],
+        vec![Intent::Land],
         "hard floor: land now, even while returning"
     );
     assert_eq!(r.ex.health(), HealthColor::Red);
@@ -114,7 +120,7 @@ fn battery_at_rtl_threshold_returns_and_at_hard_floor_lands() {
 fn battery_straight_to_hard_floor_lands_without_rtl() {
     let mut r = flying(Variant::Multirotor);
     let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(14.0));
-    assert_eq!(actions(&cmds), vec![Command::Land]);
+    assert_eq!(actions(&cmds), vec![Intent::Land]);
 }
 
 #[test]
@@ -135,7 +141,7 @@ fn signed_battery_override_moves_the_floor_and_is_audited() {
     );
     assert_eq!(
         actions(&r.tel(100, |t| t.battery_remaining_pct = Some(10.0))),
-        vec![Command::Land]
+        vec![Intent::Land]
     );
 }
 
@@ -149,7 +155,7 @@ fn invalid_battery_override_is_refused_and_audited() {
     assert!(cmds.iter().any(|c| matches!(c, Command::Audit(a) if !a.accepted && a.reason.contains("below rtl_threshold"))));
     assert_eq!(
         actions(&r.tel(100, |t| t.battery_remaining_pct = Some(15.0))),
-        vec![Command::Land]
+        vec![Intent::Land]
     );
 }
 
@@ -169,7 +175,7 @@ fn lost_link_ladder_warns_after_5s_and_returns_after_30s() {
     let cmds = r.ticks(200);
     assert_eq!(
         actions(&cmds),
-        vec![Command::ReturnToLaunch],
+        vec![Intent::ReturnToLaunch],
         "RTL just after 30 s of silence"
     );
     // The link coming back does not cancel the latched RTL or re-send it.
@@ -188,7 +194,7 @@ fn lost_link_during_target_follow_gets_a_further_30s_grace() {
     heartbeat(&mut r);
     assert!(r.ex.following_target());
     assert_eq!(actions(&r.ticks(59_900)), vec![]);
-    assert_eq!(actions(&r.ticks(200)), vec![Command::ReturnToLaunch]);
+    assert_eq!(actions(&r.ticks(200)), vec![Intent::ReturnToLaunch]);
     assert!(!r.ex.following_target(), "RTL ends the follow");
 }
 
@@ -196,12 +202,12 @@ fn lost_link_during_target_follow_gets_a_further_30s_grace() {
 fn fixed_wing_failsafe_rtl_is_followed_by_start_landing() {
     let mut r = flying(Variant::FixedWing);
     let cmds = r.fly_to(100, 0.0, 390.0);
-    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch]);
+    assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch]);
     assert_eq!(
-        actions(&r.at(100, accepted(CommandKind::ReturnToLaunch))),
-        vec![Command::StartLanding]
+        actions(&r.accept(100, |i| *i == Intent::ReturnToLaunch)),
+        vec![Intent::StartLanding]
     );
-    r.at(100, accepted(CommandKind::StartLanding));
+    r.accept(100, |i| *i == Intent::StartLanding);
     // Flying the landing sequence in AUTO obeys the RTL: nothing re-sent.
     heartbeat(&mut r);
     assert_eq!(
@@ -214,7 +220,7 @@ fn fixed_wing_failsafe_rtl_is_followed_by_start_landing() {
 fn fixed_wing_hard_floor_jumps_to_the_landing_sequence() {
     let mut r = flying(Variant::FixedWing);
     let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(12.0));
-    assert_eq!(actions(&cmds), vec![Command::StartLanding]);
+    assert_eq!(actions(&cmds), vec![Intent::StartLanding]);
     assert_eq!(r.state(), FlightState::Land);
 }
 
@@ -226,9 +232,9 @@ fn no_failsafe_acts_on_the_ground() {
     cmds.extend(r.fly_to(100, 5_000.0, 0.0));
     cmds.extend(r.tel(100, |t| t.battery_remaining_pct = Some(5.0)));
     assert!(
-        !cmds
+        !actions(&cmds)
             .iter()
-            .any(|c| matches!(c, Command::ReturnToLaunch | Command::Land))
+            .any(|i| matches!(i, Intent::ReturnToLaunch | Intent::Land))
     );
 }
 
@@ -241,7 +247,7 @@ fn a_breach_during_the_missions_own_landing_still_returns_to_launch() {
     r.tel(100, |t| t.mission_current = Some(landing));
     assert_eq!(r.state(), FlightState::Land);
     let cmds = r.fly_to(100, 0.0, 380.0);
-    assert_eq!(actions(&cmds), vec![Command::ReturnToLaunch], "{cmds:?}");
+    assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch], "{cmds:?}");
 
     // Once the autopilot is returning, a second cause sends nothing more.
     r.tel(100, |t| t.mode = Some(FlightMode::Rtl));
@@ -258,7 +264,7 @@ fn mission_current_past_the_plan_is_not_taken_for_the_landing() {
     let cmds = r.fly_to(100, 0.0, 380.0);
     assert_eq!(
         actions(&cmds),
-        vec![Command::ReturnToLaunch],
+        vec![Intent::ReturnToLaunch],
         "fences enforced"
     );
 }

@@ -11,10 +11,11 @@ use std::time::Duration;
 use executor_common::*;
 use mxd_core::bit::MapObjectsPull;
 use mxd_core::executor::{
-    AlertKind, Command, CommandKind, CommandOutcome, Event, FlightState, MissionRejection,
-    OperatorAction, SyncOutcome, Transition, UploadOutcome, Variant,
+    AlertKind, Command, CommandOutcome, Event, FlightState, MissionRejection, OperatorAction,
+    SyncOutcome, Transition, UploadOutcome, Variant,
 };
 use mxd_core::health::{Component, ComponentHealth, HealthColor};
+use mxd_core::intent::Intent;
 use mxd_core::mission::build::build_plan;
 use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Sensor, Telemetry};
 
@@ -32,58 +33,49 @@ fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
     assert_eq!(actions(&r.at(0, link_up())), vec![]);
     assert_eq!(r.state(), FlightState::Connected);
     r.at(10, Event::OperatorHeartbeat);
-    assert_eq!(
-        actions(&r.tel(100, |_| {})),
-        vec![Command::RequestBitEnvironment]
-    );
+    let cmds = r.tel(100, |_| {});
+    assert_eq!(actions(&cmds), vec![]);
+    assert_eq!(bit_requests(&cmds), 1);
     assert_eq!(r.state(), FlightState::HealthOk);
-    assert_eq!(
-        actions(&r.at(50, Event::BitEnvironment(Box::new(good_bit_env())))),
-        vec![]
-    );
+    assert!(no_operations(&r.bit(50, good_bit_env())));
     assert_eq!(r.state(), FlightState::BitOk);
 
     // No arming without the operator's launch.
-    assert_eq!(actions(&r.ticks(2_000)), vec![]);
+    assert!(no_operations(&r.ticks(2_000)));
     assert_eq!(r.state(), FlightState::BitOk);
     r.at(0, Event::OperatorHeartbeat);
     let cmds = r.at(100, operator(OperatorAction::Launch));
-    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+    assert_eq!(actions(&cmds), vec![Intent::SetMode(FlightMode::Guided)]);
     assert!(
         cmds.iter()
             .any(|c| matches!(c, Command::Audit(a) if a.accepted))
     );
 
-    assert_eq!(
-        actions(&r.at(50, accepted(CommandKind::SetMode(FlightMode::Guided)))),
-        vec![]
-    );
+    assert!(no_operations(
+        &r.accept(50, |i| *i == Intent::SetMode(FlightMode::Guided))
+    ));
     assert_eq!(
         actions(&r.tel(100, |t| t.mode = Some(FlightMode::Guided))),
-        vec![Command::Arm]
+        vec![Intent::Arm]
     );
-    assert_eq!(actions(&r.at(50, accepted(CommandKind::Arm))), vec![]);
+    assert!(no_operations(&r.accept(50, |i| *i == Intent::Arm)));
     assert_eq!(
         actions(&r.tel(100, |t| t.armed = true)),
-        vec![Command::Takeoff { alt_m: 30.0 }]
+        vec![Intent::Takeoff { alt_m: 30.0 }]
     );
     assert_eq!(r.state(), FlightState::Armed);
-    r.at(50, accepted(CommandKind::Takeoff));
+    r.accept(50, |i| matches!(i, Intent::Takeoff { .. }));
     assert_eq!(r.state(), FlightState::TakeOff);
+    assert!(no_operations(&r.tel(1_000, |t| {
+        t.landed = LandedState::InAir;
+        t.position = Some(position(HOME, 15.0));
+    })));
+    let cmds = r.tel(1_000, |t| t.position = Some(position(HOME, 29.2)));
+    assert_eq!(actions(&cmds), vec![]);
+    assert_eq!(uploads(&cmds), vec![Arc::clone(&plan)]);
     assert_eq!(
-        actions(&r.tel(1_000, |t| {
-            t.landed = LandedState::InAir;
-            t.position = Some(position(HOME, 15.0));
-        })),
-        vec![]
-    );
-    assert_eq!(
-        actions(&r.tel(1_000, |t| t.position = Some(position(HOME, 29.2)))),
-        vec![Command::UploadMission(Arc::clone(&plan))]
-    );
-    assert_eq!(
-        actions(&r.at(500, verified())),
-        vec![Command::SetMode(FlightMode::Auto)]
+        actions(&r.verify(500)),
+        vec![Intent::SetMode(FlightMode::Auto)]
     );
     assert_eq!(r.state(), FlightState::MissionUploaded);
     r.tel(100, |t| {
@@ -101,14 +93,10 @@ fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
     r.tel(2_000, |t| t.landed = LandedState::OnGround);
     assert_eq!(r.state(), FlightState::Land, "still armed");
     let cmds = r.tel(2_000, |t| t.armed = false);
-    assert_eq!(
-        actions(&cmds),
-        vec![Command::PushMapObjects {
-            mission_id: mission().id
-        }]
-    );
+    assert_eq!(actions(&cmds), vec![]);
+    assert_eq!(pushes(&cmds), vec![mission().id]);
     assert_eq!(r.state(), FlightState::PostFlightSync);
-    r.at(500, Event::PostFlightSync(SyncOutcome::Delivered));
+    r.sync(500, SyncOutcome::Delivered);
     assert_eq!(r.state(), FlightState::Done);
 
     let mut seen = vec![FlightState::Disconnected];
@@ -126,14 +114,12 @@ fn fixed_wing_happy_flight_uploads_then_waits_for_the_pilot() {
     r.at(10, Event::OperatorHeartbeat);
     r.tel(100, |_| {});
     // BIT_OK goes straight to the upload: no launch command, no arming.
-    let cmds = r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
-    assert_eq!(
-        actions(&cmds),
-        vec![Command::UploadMission(Arc::clone(&plan))]
-    );
-    assert_eq!(r.state(), FlightState::BitOk);
-    let cmds = r.at(2_000, verified());
+    let cmds = r.bit(50, good_bit_env());
     assert_eq!(actions(&cmds), vec![]);
+    assert_eq!(uploads(&cmds), vec![Arc::clone(&plan)]);
+    assert_eq!(r.state(), FlightState::BitOk);
+    let cmds = r.verify(2_000);
+    assert!(no_operations(&cmds));
     assert_eq!(
         states_entered(&cmds),
         vec![FlightState::MissionUploaded, FlightState::WaitAuto]
@@ -141,11 +127,12 @@ fn fixed_wing_happy_flight_uploads_then_waits_for_the_pilot() {
 
     // The executor never arms a plane or switches it to AUTO.
     let waited = r.ticks(10_000);
-    assert_eq!(actions(&waited), vec![]);
-    assert!(!r.log.iter().any(|c| matches!(
-        c,
-        Command::Arm | Command::SetMode(_) | Command::Takeoff { .. }
-    )));
+    assert!(no_operations(&waited));
+    assert!(
+        !actions(&r.log)
+            .iter()
+            .any(|i| matches!(i, Intent::Arm | Intent::SetMode(_) | Intent::Takeoff { .. }))
+    );
     r.at(0, Event::OperatorHeartbeat);
     r.tel(100, |t| t.armed = true);
     assert_eq!(
@@ -178,7 +165,7 @@ fn fixed_wing_happy_flight_uploads_then_waits_for_the_pilot() {
         t.armed = false;
     });
     assert_eq!(r.state(), FlightState::PostFlightSync);
-    r.at(100, Event::PostFlightSync(SyncOutcome::Delivered));
+    r.sync(100, SyncOutcome::Delivered);
 
     let mut seen = vec![FlightState::Disconnected];
     seen.extend(states_entered(&r.log));
@@ -190,8 +177,8 @@ fn auto_launch_policy_arms_without_an_operator_command() {
     let mut r = Rig::new(auto_launch(Variant::Multirotor));
     r.at(0, link_up());
     r.tel(100, |_| {});
-    let cmds = r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
-    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+    let cmds = r.bit(50, good_bit_env());
+    assert_eq!(actions(&cmds), vec![Intent::SetMode(FlightMode::Guided)]);
 }
 
 #[test]
@@ -207,8 +194,8 @@ fn launch_before_bit_ok_is_refused_and_audited() {
     assert!(has_alert(&cmds, AlertKind::OperatorCommandRejected));
     // It is not remembered: BIT_OK still waits for a launch.
     r.tel(100, |_| {});
-    r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
-    assert_eq!(actions(&r.ticks(1_000)), vec![]);
+    r.bit(50, good_bit_env());
+    assert!(no_operations(&r.ticks(1_000)));
 }
 
 #[test]
@@ -217,31 +204,29 @@ fn arm_denied_is_retried_with_backoff_then_given_up_with_health_red() {
     r.reach_bit_ok();
     assert_eq!(
         actions(&r.tel(100, |t| t.mode = Some(FlightMode::Guided))),
-        vec![Command::Arm]
+        vec![Intent::Arm]
     );
-    let denied = || Event::CommandFinished {
-        command: CommandKind::Arm,
-        outcome: CommandOutcome::Denied {
-            reason: Some("PreArm: RC not calibrated".into()),
-        },
+    let denied = || CommandOutcome::Denied {
+        reason: Some("PreArm: RC not calibrated".into()),
     };
+    let arm = |i: &Intent| *i == Intent::Arm;
     // Attempt 1 denied at t; default policy: retry after 1 s, then 2 s.
-    assert_eq!(actions(&r.at(100, denied())), vec![]);
+    assert_eq!(actions(&r.answer(100, arm, denied())), vec![]);
     assert_eq!(actions(&r.at(900, Event::Tick)), vec![], "not before 1 s");
     assert_eq!(
         actions(&r.at(100, Event::Tick)),
-        vec![Command::Arm],
+        vec![Intent::Arm],
         "retry 1 at +1 s"
     );
-    assert_eq!(actions(&r.at(100, denied())), vec![]);
+    assert_eq!(actions(&r.answer(100, arm, denied())), vec![]);
     assert_eq!(actions(&r.at(1_900, Event::Tick)), vec![], "not before 2 s");
     assert_eq!(
         actions(&r.at(100, Event::Tick)),
-        vec![Command::Arm],
+        vec![Intent::Arm],
         "retry 2 at +2 s"
     );
     assert_eq!(r.ex.pending_attempts(), Some((Transition::Arm, 3)));
-    let cmds = r.at(100, denied());
+    let cmds = r.answer(100, arm, denied());
     assert!(has_alert(&cmds, AlertKind::TransitionFailed));
     assert!(
         cmds.iter()
@@ -250,7 +235,7 @@ fn arm_denied_is_retried_with_backoff_then_given_up_with_health_red() {
     assert_eq!(r.ex.health(), HealthColor::Red);
     assert!(r.ex.halted().unwrap().contains("PreArm: RC not calibrated"));
     // No further attempts, ever.
-    assert_eq!(actions(&r.ticks(60_000)), vec![]);
+    assert!(no_operations(&r.ticks(60_000)));
     assert_eq!(r.state(), FlightState::BitOk);
     let m = r.ex.metrics();
     assert_eq!(
@@ -267,14 +252,14 @@ fn arm_denied_is_retried_with_backoff_then_given_up_with_health_red() {
 fn a_command_with_no_answer_times_out_and_is_retried() {
     let mut r = Rig::new(auto_launch(Variant::Multirotor));
     r.reach_bit_ok();
-    assert!(r.log.contains(&Command::SetMode(FlightMode::Guided)));
+    assert!(actions(&r.log).contains(&Intent::SetMode(FlightMode::Guided)));
     // No ACK, no mode change: after command_timeout (5 s) the attempt fails,
     // the retry follows 1 s later.
     assert_eq!(actions(&r.ticks(4_900)), vec![]);
     assert_eq!(actions(&r.ticks(100)), vec![]);
     assert_eq!(
         actions(&r.ticks(1_000)),
-        vec![Command::SetMode(FlightMode::Guided)]
+        vec![Intent::SetMode(FlightMode::Guided)]
     );
     assert_eq!(
         r.ex.metrics()
@@ -289,27 +274,16 @@ fn a_command_with_no_answer_times_out_and_is_retried() {
 fn mission_rejection_is_reuploaded_in_full_and_gives_up_after_three_attempts() {
     let mut r = Rig::new(config(Variant::FixedWing));
     r.reach_bit_ok();
-    let rejected = || Event::MissionUploadFinished {
-        outcome: UploadOutcome::Rejected {
-            reason: MissionRejection::NoSpace,
-        },
+    let rejected = || UploadOutcome::Rejected {
+        reason: MissionRejection::NoSpace,
     };
-    let uploads = |c: &[Command]| {
-        c.iter()
-            .filter(|c| matches!(c, Command::UploadMission(_)))
-            .count()
-    };
+    let uploads = |c: &[Command]| uploads(c).len();
     assert_eq!(uploads(&r.log), 1);
-    r.at(100, rejected());
+    r.upload_outcome(100, rejected());
     assert_eq!(uploads(&r.ticks(1_000)), 1);
-    r.at(
-        100,
-        Event::MissionUploadFinished {
-            outcome: UploadOutcome::TimedOut,
-        },
-    );
+    r.upload_outcome(100, UploadOutcome::TimedOut);
     assert_eq!(uploads(&r.ticks(2_000)), 1);
-    let cmds = r.at(100, rejected());
+    let cmds = r.upload_outcome(100, rejected());
     assert!(cmds.iter().any(
         |c| matches!(c, Command::Alert(a) if a.kind == AlertKind::TransitionFailed
         && a.message.contains("upload_mission") && a.message.contains("no space"))
@@ -352,7 +326,7 @@ fn health_gate_holds_in_connected_and_alerts_once_per_reason() {
             .count(),
         1
     );
-    assert!(!r.log.contains(&Command::RequestBitEnvironment));
+    assert_eq!(bit_requests(&r.log), 0);
     r.at(
         100,
         Event::PeerHealth(ComponentHealth::green(Component::ScanController)),
@@ -429,10 +403,17 @@ fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
     assert!(r.ex.bit_params_wanted().contains(&"RTL_AUTOLAND"));
     r.tel(100, |_| {});
     assert_eq!(r.state(), FlightState::HealthOk);
+    assert!(
+        r.log.iter().any(
+            |c| matches!(c, Command::RequestBitEnvironment { autopilot_params, .. }
+            if autopilot_params.iter().any(|p| p == "RTL_AUTOLAND"))
+        ),
+        "the BIT request names the parameters to read"
+    );
     let mut env = good_bit_env();
     env.autopilot_params
         .insert("RTL_AUTOLAND".into(), Some(0.0));
-    let cmds = r.at(50, Event::BitEnvironment(Box::new(env)));
+    let cmds = r.bit(50, env);
     assert_eq!(r.state(), FlightState::HealthOk, "no transition on FAIL");
     assert!(
         cmds.iter().any(|c| matches!(c, Command::Alert(a)
@@ -451,23 +432,19 @@ fn bit_fail_stays_in_health_ok_and_re_requests_with_bounded_retry() {
         env.map_objects = MapObjectsPull::Unavailable {
             reason: "server down, no cache".into(),
         };
-        Event::BitEnvironment(Box::new(env))
+        env
     };
-    let cmds = r.at(100, bad());
+    let cmds = r.bit(100, bad());
     assert!(cmds.iter().any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::BitFailed && a.message.contains("FAIL"))));
     assert_eq!(r.state(), FlightState::HealthOk);
-    assert_eq!(
-        actions(&r.ticks(1_000)),
-        vec![Command::RequestBitEnvironment]
-    );
-    r.at(100, bad());
-    assert_eq!(
-        actions(&r.ticks(2_000)),
-        vec![Command::RequestBitEnvironment]
-    );
-    let cmds = r.at(100, bad());
+    let again = r.ticks(1_000);
+    assert_eq!(bit_requests(&again), 1);
+    assert_eq!(actions(&again), vec![]);
+    r.bit(100, bad());
+    assert_eq!(bit_requests(&r.ticks(2_000)), 1);
+    let cmds = r.bit(100, bad());
     assert!(has_alert(&cmds, AlertKind::TransitionFailed));
-    assert_eq!(actions(&r.ticks(20_000)), vec![]);
+    assert!(no_operations(&r.ticks(20_000)));
     assert_eq!(r.state(), FlightState::HealthOk);
     assert!(!r.ex.bit_passed());
 }
@@ -481,13 +458,12 @@ fn bit_degraded_waits_for_an_audited_acknowledgement() {
     env.map_objects = MapObjectsPull::Cached {
         age: Duration::from_secs(3600),
     };
-    let cmds = r.at(100, Event::BitEnvironment(Box::new(env)));
+    let cmds = r.bit(100, env);
     assert!(has_alert(&cmds, AlertKind::BitDegraded));
     assert_eq!(r.state(), FlightState::HealthOk);
     assert_eq!(r.ex.health(), HealthColor::Yellow);
-    assert_eq!(
-        actions(&r.ticks(5_000)),
-        vec![],
+    assert!(
+        no_operations(&r.ticks(5_000)),
         "no arming while DEGRADED is unacknowledged"
     );
     let cmds = r.at(100, operator(OperatorAction::AcknowledgeDegraded));
@@ -496,7 +472,7 @@ fn bit_degraded_waits_for_an_audited_acknowledgement() {
             .any(|c| matches!(c, Command::Audit(a) if a.accepted && a.operator_id == "op-1"))
     );
     assert_eq!(r.state(), FlightState::BitOk);
-    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+    assert_eq!(actions(&cmds), vec![Intent::SetMode(FlightMode::Guided)]);
     // A second acknowledgement has nothing to acknowledge.
     let cmds = r.at(100, operator(OperatorAction::AcknowledgeDegraded));
     assert!(
@@ -526,10 +502,12 @@ fn adopting_an_airborne_auto_flight_never_arms_or_takes_off() {
         "plan item 4 flies to waypoint 3 (index 2)"
     );
     r.ticks(3_000);
-    assert!(!r.log.iter().any(|c| matches!(
-        c,
-        Command::Arm | Command::Takeoff { .. } | Command::UploadMission(_)
-    )));
+    assert!(
+        !actions(&r.log)
+            .iter()
+            .any(|i| matches!(i, Intent::Arm | Intent::Takeoff { .. }))
+    );
+    assert!(uploads(&r.log).is_empty());
 }
 
 #[test]
@@ -543,17 +521,18 @@ fn adopting_in_guided_uploads_then_switches_to_auto() {
         t.position = Some(position(HOME, 50.0));
     });
     assert_eq!(r.state(), FlightState::MissionUploaded);
-    assert!(matches!(actions(&cmds)[..], [Command::UploadMission(_)]));
+    assert_eq!(actions(&cmds), vec![]);
+    assert_eq!(uploads(&cmds).len(), 1);
     assert_eq!(
-        actions(&r.at(500, verified())),
-        vec![Command::SetMode(FlightMode::Auto)]
+        actions(&r.verify(500)),
+        vec![Intent::SetMode(FlightMode::Auto)]
     );
     r.tel(100, |t| t.mode = Some(FlightMode::Auto));
     assert_eq!(r.state(), FlightState::FlyMission);
     assert!(
-        !r.log
+        !actions(&r.log)
             .iter()
-            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+            .any(|i| matches!(i, Intent::Arm | Intent::Takeoff { .. }))
     );
 }
 
@@ -574,9 +553,9 @@ fn adopting_in_rtl_supervises_the_landing() {
     });
     assert_eq!(r.state(), FlightState::PostFlightSync);
     assert!(
-        !r.log
+        !actions(&r.log)
             .iter()
-            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+            .any(|i| matches!(i, Intent::Arm | Intent::Takeoff { .. }))
     );
 }
 
@@ -587,17 +566,18 @@ fn armed_on_the_ground_runs_the_bit_and_is_not_re_armed() {
     let cmds = r.tel(100, |t| t.armed = true);
     assert!(has_alert(&cmds, AlertKind::Adopted));
     assert_eq!(r.state(), FlightState::HealthOk, "the BIT still runs");
-    assert_eq!(actions(&cmds), vec![Command::RequestBitEnvironment]);
-    let cmds = r.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
-    assert_eq!(actions(&cmds), vec![Command::SetMode(FlightMode::Guided)]);
+    assert_eq!(actions(&cmds), vec![]);
+    assert_eq!(bit_requests(&cmds), 1);
+    let cmds = r.bit(50, good_bit_env());
+    assert_eq!(actions(&cmds), vec![Intent::SetMode(FlightMode::Guided)]);
     let cmds = r.tel(100, |t| t.mode = Some(FlightMode::Guided));
     assert_eq!(
         actions(&cmds),
-        vec![Command::Takeoff { alt_m: 30.0 }],
+        vec![Intent::Takeoff { alt_m: 30.0 }],
         "already armed: no Arm"
     );
     assert_eq!(r.state(), FlightState::Armed);
-    assert!(!r.log.contains(&Command::Arm));
+    assert!(!actions(&r.log).contains(&Intent::Arm));
 }
 
 #[test]
@@ -612,7 +592,7 @@ fn autopilot_link_loss_pauses_without_commands_and_resumes_in_the_same_state() {
     // a breach or the operator-link timeout.
     let mut quiet = r.ticks(40_000);
     quiet.extend(r.fly_to(100, 0.0, 2_000.0));
-    assert_eq!(actions(&quiet), vec![]);
+    assert!(no_operations(&quiet));
     assert_eq!(r.state(), FlightState::FlyMission);
     r.at(100, Event::OperatorHeartbeat);
     let cmds = r.at(100, link_up());
@@ -636,11 +616,11 @@ fn post_flight_sync_failure_still_reaches_done() {
         t.landed = LandedState::OnGround;
     });
     assert_eq!(r.state(), FlightState::PostFlightSync);
-    let cmds = r.at(
+    let cmds = r.sync(
         1_000,
-        Event::PostFlightSync(SyncOutcome::Persisted {
+        SyncOutcome::Persisted {
             reason: "HTTP 503".into(),
-        }),
+        },
     );
     assert_eq!(r.state(), FlightState::Done);
     assert!(has_alert(&cmds, AlertKind::PostFlightSync));
@@ -671,18 +651,18 @@ fn px4_multirotor_takes_off_from_hold_because_px4_has_no_guided() {
     );
     r.at(10, Event::OperatorHeartbeat);
     r.tel(100, |t| t.mode = Some(FlightMode::Manual));
-    let mut cmds = actions(&r.at(50, Event::BitEnvironment(Box::new(good_bit_env()))));
+    let mut cmds = actions(&r.bit(50, good_bit_env()));
     cmds.extend(actions(&r.ticks(200)));
     assert_eq!(r.state(), FlightState::BitOk);
     assert_eq!(
         cmds,
-        vec![Command::SetMode(FlightMode::Loiter)],
+        vec![Intent::SetMode(FlightMode::Loiter)],
         "PX4 launch mode is HOLD"
     );
-    r.at(50, accepted(CommandKind::SetMode(FlightMode::Loiter)));
+    r.accept(50, |i| *i == Intent::SetMode(FlightMode::Loiter));
     let cmds = r.tel(100, |t| t.mode = Some(FlightMode::Loiter));
-    assert_eq!(actions(&cmds), vec![Command::Arm]);
-    assert!(!r.log.contains(&Command::SetMode(FlightMode::Guided)));
+    assert_eq!(actions(&cmds), vec![Intent::Arm]);
+    assert!(!actions(&r.log).contains(&Intent::SetMode(FlightMode::Guided)));
 }
 
 /// The first snapshot after link up often carries only the HEARTBEAT (armed,
@@ -715,9 +695,9 @@ fn adoption_waits_for_a_position_or_landed_state_before_deciding() {
     assert!(r.ex.failsafes_active());
     r.ticks(2_000);
     assert!(
-        !r.log
+        !actions(&r.log)
             .iter()
-            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+            .any(|i| matches!(i, Intent::Arm | Intent::Takeoff { .. }))
     );
 }
 
@@ -734,9 +714,9 @@ fn adoption_decides_with_what_it_has_after_the_wait() {
     r.tel(5_000, |_| {});
     assert!(r.ex.adopted(), "decided after the bounded wait");
     assert!(
-        !r.log
+        !actions(&r.log)
             .iter()
-            .any(|c| matches!(c, Command::Arm | Command::Takeoff { .. }))
+            .any(|i| matches!(i, Intent::Arm | Intent::Takeoff { .. }))
     );
 }
 
@@ -754,21 +734,19 @@ fn takeoff_refused_while_visibly_climbing_counts_as_taken_off() {
         t.landed = LandedState::Takeoff;
         t.position = Some(position(HOME, 6.0));
     });
-    r.at(
+    r.answer(
         50,
-        Event::CommandFinished {
-            command: CommandKind::Takeoff,
-            outcome: CommandOutcome::Denied {
-                reason: Some("Failed".into()),
-            },
+        |i| matches!(i, Intent::Takeoff { .. }),
+        CommandOutcome::Denied {
+            reason: Some("Failed".into()),
         },
     );
     let before = r.log.len();
     r.ticks(3_000);
     assert!(
-        !r.log[before..]
+        !actions(&r.log[before..])
             .iter()
-            .any(|c| matches!(c, Command::Takeoff { .. })),
+            .any(|i| matches!(i, Intent::Takeoff { .. })),
         "no second take-off while climbing"
     );
     assert!(r.ex.halted().is_none());
@@ -776,10 +754,7 @@ fn takeoff_refused_while_visibly_climbing_counts_as_taken_off() {
         t.landed = LandedState::InAir;
         t.position = Some(position(HOME, 29.5));
     });
-    assert!(
-        cmds.iter().any(|c| matches!(c, Command::UploadMission(_))),
-        "{cmds:?}"
-    );
+    assert_eq!(uploads(&cmds).len(), 1, "{cmds:?}");
 }
 
 /// A multirotor uploads after take-off (the seed's order). If the upload
@@ -790,31 +765,24 @@ fn upload_giving_up_in_the_air_returns_to_launch_and_lands() {
     r.reach_bit_ok();
     r.tel(100, |t| t.mode = Some(FlightMode::Guided));
     r.tel(100, |t| t.armed = true);
-    r.at(50, accepted(CommandKind::Takeoff));
+    r.accept(50, |i| matches!(i, Intent::Takeoff { .. }));
     r.tel(100, |t| {
         t.landed = LandedState::InAir;
         t.position = Some(position(HOME, 29.5));
     });
-    let rejected = || Event::MissionUploadFinished {
-        outcome: UploadOutcome::Rejected {
-            reason: MissionRejection::Error,
-        },
+    let rejected = || UploadOutcome::Rejected {
+        reason: MissionRejection::Error,
     };
     let mut cmds = Vec::new();
     for _ in 0..3 {
-        cmds = r.at(100, rejected());
+        cmds = r.upload_outcome(100, rejected());
         r.ticks(5_000);
     }
     assert!(has_alert(&cmds, AlertKind::TransitionFailed), "{cmds:?}");
-    assert!(cmds.contains(&Command::ReturnToLaunch), "{cmds:?}");
+    assert!(actions(&cmds).contains(&Intent::ReturnToLaunch), "{cmds:?}");
     assert_eq!(r.state(), FlightState::Land);
     assert_eq!(r.ex.health(), HealthColor::Red);
-    let uploads = r
-        .log
-        .iter()
-        .filter(|c| matches!(c, Command::UploadMission(_)))
-        .count();
-    assert_eq!(uploads, 3);
+    assert_eq!(uploads(&r.log).len(), 3);
     r.tel(20_000, |t| {
         t.mode = Some(FlightMode::Rtl);
         t.landed = LandedState::OnGround;

@@ -7,10 +7,9 @@ mod executor_common;
 use std::sync::Arc;
 
 use executor_common::*;
-use mxd_core::executor::{
-    AlertKind, Command, CommandKind, Event, FlightState, TargetFollowEvent, Variant,
-};
+use mxd_core::executor::{AlertKind, Command, Event, FlightState, TargetFollowEvent, Variant};
 use mxd_core::geofence::{BreachKind, FenceSet};
+use mxd_core::intent::Intent;
 use mxd_core::mission::build::build_plan;
 use mxd_core::mission::{MissionLimits, MissionPlan, PlanItem, SpeedKind};
 use mxd_core::patch::{PatchRejected, insert_middle_waypoint, resume_after_follow};
@@ -30,10 +29,7 @@ fn hint(north_m: f64, east_m: f64) -> Event {
 }
 
 fn uploaded(cmds: &[Command]) -> Option<Arc<MissionPlan>> {
-    cmds.iter().find_map(|c| match c {
-        Command::UploadMission(p) => Some(Arc::clone(p)),
-        _ => None,
-    })
+    uploads(cmds).into_iter().next()
 }
 
 fn resolved(cmds: &[Command]) -> Option<Result<(), PatchRejected>> {
@@ -52,10 +48,7 @@ fn accepted_hint_uploads_the_patched_plan_then_sets_current_to_it() {
         let cmds = r.at(100, hint(300.0, 150.0));
         assert_eq!(resolved(&cmds), Some(Ok(())));
         let plan = uploaded(&cmds).expect("a full replacement upload");
-        assert!(
-            !cmds.contains(&Command::ClearMission),
-            "never MISSION_CLEAR_ALL in flight"
-        );
+        assert_eq!(actions(&cmds), vec![], "no other command with the upload");
         let first = if variant == Variant::FixedWing { 1 } else { 0 };
         match &plan.items[first] {
             PlanItem::Waypoint { location, .. } => {
@@ -64,13 +57,13 @@ fn accepted_hint_uploads_the_patched_plan_then_sets_current_to_it() {
             other => panic!("{variant:?}: the middle waypoint comes first, got {other:?}"),
         }
         assert_eq!(
-            actions(&r.at(500, verified())),
-            vec![Command::SetCurrent {
+            actions(&r.verify(500)),
+            vec![Intent::SetCurrent {
                 plan_index: u16::try_from(first).unwrap()
             }]
         );
         assert_eq!(r.ex.plan(), &plan);
-        r.at(100, accepted(CommandKind::SetCurrent));
+        r.accept(100, |i| matches!(i, Intent::SetCurrent { .. }));
         assert_eq!(r.state(), FlightState::FlyMission);
     }
 }
@@ -85,7 +78,7 @@ fn hint_outside_the_inclusion_fence_is_refused_and_the_mission_goes_on() {
         Some(Err(PatchRejected::TargetOutsideFences { breach, .. })) if breach.breach == BreachKind::OutsideInclusion
     ));
     assert!(has_alert(&cmds, AlertKind::HintRejected));
-    assert_eq!(actions(&cmds).len(), 1, "only the HintResolved: {cmds:?}");
+    assert!(no_operations(&cmds), "only the HintResolved: {cmds:?}");
     assert_eq!(r.ex.plan(), &before);
     assert_eq!(r.state(), FlightState::FlyMission);
 }
@@ -131,14 +124,13 @@ fn target_follow_before_fly_mission_is_refused_and_changes_nothing() {
     r.reach_bit_ok();
     let cmds = r.at(100, Event::TargetFollow(TargetFollowEvent::Started));
     assert!(has_alert(&cmds, AlertKind::TargetFollowRejected));
-    assert_eq!(actions(&cmds), vec![]);
+    assert!(no_operations(&cmds));
     assert!(!r.ex.following_target());
     assert_eq!(r.state(), FlightState::BitOk);
     // Its release is ignored too.
-    assert_eq!(
-        actions(&r.at(100, Event::TargetFollow(TargetFollowEvent::Released))),
-        vec![]
-    );
+    assert!(no_operations(
+        &r.at(100, Event::TargetFollow(TargetFollowEvent::Released))
+    ));
 }
 
 #[test]
@@ -181,13 +173,13 @@ fn follow_end_resumes_the_original_route_from_the_next_waypoint() {
             "the speed in force is carried over"
         );
         assert_eq!(
-            actions(&r.at(300, verified())),
-            vec![Command::SetCurrent { plan_index: 1 }]
+            actions(&r.verify(300)),
+            vec![Intent::SetCurrent { plan_index: 1 }]
         );
         // The follow left the vehicle in GUIDED: back to AUTO.
         assert_eq!(
-            actions(&r.at(100, accepted(CommandKind::SetCurrent))),
-            vec![Command::SetMode(mxd_core::telemetry::FlightMode::Auto)]
+            actions(&r.accept(100, |i| matches!(i, Intent::SetCurrent { .. }))),
+            vec![Intent::SetMode(mxd_core::telemetry::FlightMode::Auto)]
         );
     }
 }

@@ -26,6 +26,7 @@ use mxd_core::executor::{
 use mxd_core::failsafe::FailsafeAction;
 use mxd_core::geofence::FenceSet;
 use mxd_core::health::{Component, ComponentHealth};
+use mxd_core::intent::Intent;
 use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState};
 use mxd_core::time::MonoTime;
 use proptest::prelude::*;
@@ -263,10 +264,13 @@ fn replay(run: &Run) -> Result<Outcome, String> {
             }
             Step::SyncFails => {
                 v.replies
-                    .retain(|r| !matches!(r.event, Event::PostFlightSync(_)));
-                Event::PostFlightSync(mxd_core::executor::SyncOutcome::Persisted {
-                    reason: "fuzz".into(),
-                })
+                    .retain(|r| !matches!(r.event, Event::PostFlightSync { .. }));
+                Event::PostFlightSync {
+                    id: v.last_push.unwrap_or_default(),
+                    outcome: mxd_core::executor::SyncOutcome::Persisted {
+                        reason: "fuzz".into(),
+                    },
+                }
             }
             Step::UnknownLandedState => {
                 v.t.landed = LandedState::Unknown;
@@ -300,6 +304,8 @@ impl Before {
 
 #[derive(Default)]
 struct Checker {
+    /// Every operation id seen: each attempt must get a fresh one.
+    ids: std::collections::BTreeSet<mxd_core::intent::OpId>,
     adopted_airborne: bool,
     override_granted: bool,
     sync_entered_at: Option<MonoTime>,
@@ -330,7 +336,13 @@ impl Checker {
 
         // Never ARMED / WAIT_AUTO / TAKE_OFF, and never Arm or Takeoff
         // commanded, without BIT_OK, unless the flight was adopted.
+        let arms = |c: &Command| matches!(c.intent(), Some(Intent::Arm | Intent::Takeoff { .. }));
         for c in cmds {
+            if let Some(id) = c.op_id()
+                && !self.ids.insert(id)
+            {
+                return Err(format!("{id} handed out twice, {}", ctx()));
+            }
             match c {
                 Command::StateChanged {
                     to: FlightState::Armed | FlightState::WaitAuto | FlightState::TakeOff,
@@ -338,19 +350,18 @@ impl Checker {
                 } if !ex.bit_passed() && !self.adopted_airborne => {
                     return Err(format!("reached {state} without BIT_OK, {}", ctx()));
                 }
-                Command::Arm | Command::Takeoff { .. } if !ex.bit_passed() => {
+                c if arms(c) && !ex.bit_passed() => {
                     return Err(format!("armed or took off without BIT_OK, {}", ctx()));
                 }
-                Command::Arm | Command::Takeoff { .. } if self.adopted_airborne => {
+                c if arms(c) && self.adopted_airborne => {
                     return Err(format!(
                         "an adopted airborne flight armed or took off, {}",
                         ctx()
                     ));
                 }
-                Command::Arm | Command::Takeoff { .. } if fw => {
+                c if arms(c) && fw => {
                     return Err(format!("the executor armed a fixed-wing, {}", ctx()));
                 }
-                Command::ClearMission => return Err(format!("MISSION_CLEAR_ALL sent, {}", ctx())),
                 Command::Audit(a)
                     if a.accepted
                         && matches!(a.command, OperatorAction::OverrideBattery { .. }) =>
@@ -395,7 +406,8 @@ impl Checker {
         };
         debug_assert!(is_telemetry);
         let active = ex.failsafes_active();
-        let landing_level = |c: &Command| matches!(c, Command::Land | Command::StartLanding);
+        let intents = actions(cmds);
+        let landing_level = |i: &Intent| matches!(i, Intent::Land | Intent::StartLanding);
         let breach = t.position.is_some_and(|p| {
             fences
                 .check_point(mxd_core::position::LatLon::new(p.lat_deg, p.lon_deg))
@@ -406,9 +418,9 @@ impl Checker {
             && before.commanded < FailsafeAction::Rtl
             && before.state != FlightState::Land
         {
-            let answered = cmds
+            let answered = intents
                 .iter()
-                .any(|c| *c == Command::ReturnToLaunch || landing_level(c));
+                .any(|i| *i == Intent::ReturnToLaunch || landing_level(i));
             if !answered {
                 return Err(format!(
                     "a fence breach got no RTL in the same step, {}",
@@ -426,7 +438,7 @@ impl Checker {
             if before.commanded < FailsafeAction::Land
                 && !fw
                 && !already_land_mode
-                && !cmds.contains(&Command::Land)
+                && !intents.contains(&Intent::Land)
             {
                 return Err(format!(
                     "battery at the hard floor: no Land command, {}",

@@ -38,6 +38,7 @@ use mxd_actors::executor::ExecutorMsg;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_core::config::Config;
 use mxd_core::executor::{AlertKind, Command, Event, Executor, FlightState};
+use mxd_core::intent::Intent;
 use mxd_core::mission::{FenceKind, FenceShape, Mission, parse_json};
 use mxd_core::position::LatLon;
 use mxd_link::ConnectionSpec;
@@ -374,13 +375,20 @@ async fn sample(bench: &Bench, breach: LatLon) -> Result<Result<Sample, NotAdopt
                     return Ok(Outcome::NotAdopted(NotAdopted { state: to, alert }));
                 }
                 Command::Alert(a) if a.kind == AlertKind::Adopted => alert = Some(a.message),
-                Command::ReturnToLaunch => bail!("RTL before the breach"),
+                Command::Autopilot {
+                    intent: Intent::ReturnToLaunch,
+                    ..
+                } => bail!("RTL before the breach"),
                 _ => {}
             }
         }
         control.send(Control::Breach(breach))?;
         let decided = loop {
-            if let Command::ReturnToLaunch = next_notice(&mut flight, "the RTL command").await? {
+            if let Command::Autopilot {
+                intent: Intent::ReturnToLaunch,
+                ..
+            } = next_notice(&mut flight, "the RTL command").await?
+            {
                 break Instant::now();
             }
         };

@@ -476,7 +476,7 @@ async fn supervise(
                         println!("[{:>7.1} s] state {:?}", at.as_ms() as f64 / 1000.0, to);
                     }
                 }
-                Command::UploadMission(new_plan) => {
+                Command::UploadMission { plan: new_plan, .. } => {
                     plan = (**new_plan).clone();
                     progress = MissionProgress::default();
                 }

@@ -1,9 +1,12 @@
 //! Everything the executor asks the world to do, as one closed enum.
 //!
-//! Commands are intents, not frames: the MAVLink crate maps `SetMode(Auto)`
-//! to ArduPilot's or PX4's custom mode, `StartLanding` to DO_LAND_START, and
-//! so on. Notifications for the operator, the health aggregator and the
-//! audit log travel in the same list so one step's effects stay in order.
+//! Autopilot commands are [`Intent`]s, not frames: the link maps
+//! `SetMode(Auto)` to ArduPilot's or PX4's custom mode, `StartLanding` to
+//! DO_LAND_START, and so on. Every operation carries the [`OpId`] of that
+//! one attempt, and its outcome event echoes it, so the executor can tell
+//! the answer it waits for from a late answer to an earlier attempt.
+//! Notifications for the operator, the health aggregator and the audit log
+//! travel in the same list so one step's effects stay in order.
 
 use std::sync::Arc;
 
@@ -12,55 +15,32 @@ use serde::{Deserialize, Serialize};
 use crate::executor::events::OperatorAction;
 use crate::executor::state::FlightState;
 use crate::health::HealthColor;
+use crate::intent::{Intent, OpId};
 use crate::mission::{MissionId, MissionPlan};
 use crate::patch::PatchRejected;
-use crate::telemetry::FlightMode;
 use crate::time::MonoTime;
 
 /// One output of [`Executor::step`](crate::executor::Executor::step).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Command {
-    /// MAV_CMD_COMPONENT_ARM_DISARM (arm).
-    Arm,
-    SetMode(FlightMode),
-    /// MAV_CMD_NAV_TAKEOFF in GUIDED, to `alt_m` above home.
-    Takeoff {
-        alt_m: f64,
-    },
-    ChangeSpeed {
-        speed_m_s: f64,
-    },
-    ChangeAltitude {
-        alt_m: f64,
-    },
+    /// Ask the autopilot; answered by `CommandFinished` with this `id`.
+    Autopilot { id: OpId, intent: Intent },
     /// Replace the whole on-board mission (and fence and rally) with this
-    /// plan, set current, read back and answer `MissionUploadFinished`.
-    UploadMission(Arc<MissionPlan>),
-    /// MISSION_CLEAR_ALL. Never sent in flight (ArduPilot refuses it in AUTO).
-    ClearMission,
-    /// MISSION_SET_CURRENT, as a plan index.
-    SetCurrent {
-        plan_index: u16,
+    /// plan, read it back and answer `MissionUploadFinished` with this `id`.
+    UploadMission { id: OpId, plan: Arc<MissionPlan> },
+    /// Gather the BIT's facts, reading these autopilot parameters, and
+    /// answer `BitEnvironment` with this `id`.
+    RequestBitEnvironment {
+        id: OpId,
+        autopilot_params: Vec<String>,
     },
-    /// MAV_CMD_DO_LAND_START: jump to the landing sequence (fixed-wing).
-    StartLanding,
-    /// MAV_CMD_NAV_RETURN_TO_LAUNCH.
-    ReturnToLaunch,
-    /// MAV_CMD_NAV_LAND where the vehicle is.
-    Land,
-    /// Ask the shell to gather the BIT's facts and answer `BitEnvironment`.
-    RequestBitEnvironment,
-    /// Start the post-flight MapObjects push for this mission.
-    PushMapObjects {
-        mission_id: MissionId,
-    },
+    /// Start the post-flight MapObjects push for this mission; answered by
+    /// `PostFlightSync` with this `id`.
+    PushMapObjects { id: OpId, mission_id: MissionId },
     /// Tell the operator.
     Alert(Alert),
     /// The executor's own health colour changed.
-    HealthChanged {
-        color: HealthColor,
-        reason: String,
-    },
+    HealthChanged { color: HealthColor, reason: String },
     /// An operator command was accepted or refused; for the audit log.
     Audit(AuditRecord),
     StateChanged {
@@ -81,40 +61,24 @@ pub enum Command {
     },
 }
 
-/// The autopilot-facing command an outcome answers, so outcomes can be
-/// matched to what was sent.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CommandKind {
-    Arm,
-    SetMode(FlightMode),
-    Takeoff,
-    ChangeSpeed,
-    ChangeAltitude,
-    ClearMission,
-    SetCurrent,
-    StartLanding,
-    ReturnToLaunch,
-    Land,
-}
-
 impl Command {
-    /// The kind an outcome for this command will carry, for autopilot-facing
-    /// commands that are answered by `CommandFinished`.
-    pub fn kind(&self) -> Option<CommandKind> {
-        Some(match self {
-            Command::Arm => CommandKind::Arm,
-            Command::SetMode(m) => CommandKind::SetMode(*m),
-            Command::Takeoff { .. } => CommandKind::Takeoff,
-            Command::ChangeSpeed { .. } => CommandKind::ChangeSpeed,
-            Command::ChangeAltitude { .. } => CommandKind::ChangeAltitude,
-            Command::ClearMission => CommandKind::ClearMission,
-            Command::SetCurrent { .. } => CommandKind::SetCurrent,
-            Command::StartLanding => CommandKind::StartLanding,
-            Command::ReturnToLaunch => CommandKind::ReturnToLaunch,
-            Command::Land => CommandKind::Land,
-            _ => return None,
-        })
+    /// The autopilot intent, for `Autopilot` commands.
+    pub fn intent(&self) -> Option<&Intent> {
+        match self {
+            Command::Autopilot { intent, .. } => Some(intent),
+            _ => None,
+        }
+    }
+
+    /// The id an outcome will echo, for operations.
+    pub fn op_id(&self) -> Option<OpId> {
+        match self {
+            Command::Autopilot { id, .. }
+            | Command::UploadMission { id, .. }
+            | Command::RequestBitEnvironment { id, .. }
+            | Command::PushMapObjects { id, .. } => Some(*id),
+            _ => None,
+        }
     }
 }
 

@@ -2,15 +2,16 @@
 //!
 //! Shells translate MAVLink frames, operator messages, scan-controller
 //! decisions and timer ticks into these events; the executor never sees a
-//! wire format. Operator commands arrive here already verified (signature,
+//! wire format. The outcome of an operation echoes the id of the attempt it
+//! answers (see [`crate::intent`]). Operator commands arrive here already verified (signature,
 //! replay, staleness) by the operator bridge, so the executor only decides
 //! whether they make sense in the current state, and audits either way.
 
 use serde::{Deserialize, Serialize};
 
 use crate::bit::BitEnvironment;
-use crate::executor::commands::CommandKind;
 use crate::health::ComponentHealth;
+use crate::intent::OpId;
 use crate::position::Location;
 use crate::telemetry::{AutopilotKind, Telemetry};
 
@@ -28,17 +29,15 @@ pub enum Event {
     Telemetry(Box<Telemetry>),
     /// MISSION_ITEM_REACHED, as a plan index; the link drops PX4's repeats.
     WaypointReached { plan_index: u16 },
-    /// The autopilot answered (or did not answer) a command.
-    CommandFinished {
-        command: CommandKind,
-        outcome: CommandOutcome,
-    },
-    /// The link finished uploading, setting current and verifying a plan.
-    MissionUploadFinished { outcome: UploadOutcome },
+    /// The autopilot answered (or did not answer) the command sent as `id`.
+    CommandFinished { id: OpId, outcome: CommandOutcome },
+    /// The link finished uploading and verifying the plan sent as `id`.
+    MissionUploadFinished { id: OpId, outcome: UploadOutcome },
     /// A peer component's health changed.
     PeerHealth(ComponentHealth),
-    /// The facts the pre-flight BIT needs, answering `RequestBitEnvironment`.
-    BitEnvironment(Box<BitEnvironment>),
+    /// The facts the pre-flight BIT needs, answering `RequestBitEnvironment`
+    /// `id`.
+    BitEnvironment { id: OpId, env: Box<BitEnvironment> },
     /// A heartbeat from the ground station (drives the lost-link ladder).
     OperatorHeartbeat,
     /// A verified operator command.
@@ -47,8 +46,8 @@ pub enum Event {
     MiddleWaypointHint { hint_id: u64, target: Location },
     /// Target-follow changes from the scan controller.
     TargetFollow(TargetFollowEvent),
-    /// The mission client finished the post-flight MapObjects push.
-    PostFlightSync(SyncOutcome),
+    /// The mission client finished the post-flight MapObjects push `id`.
+    PostFlightSync { id: OpId, outcome: SyncOutcome },
 }
 
 /// How the autopilot answered a command (COMMAND_ACK or its absence).

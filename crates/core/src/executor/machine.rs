@@ -16,6 +16,13 @@
 //! sent when the combined ladder action escalates past what has already been
 //! commanded, and re-sent, a bounded number of times, only when the
 //! autopilot's mode shows they were not obeyed.
+//!
+//! Every attempt, a retry or a re-send included, gets a fresh [`OpId`], and
+//! an outcome is acted on only when it carries the id the executor is
+//! waiting for: the latest attempt of the operation in flight, the latest
+//! failsafe command, the post-flight push. Anything else is a late answer
+//! (the link can still be waiting for an ACK after the executor gave up on
+//! that attempt) and is ignored and counted.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
@@ -23,9 +30,7 @@ use std::time::Duration;
 
 use crate::bit::{self, BitEnvironment, BitInputs, BitVerdict};
 use crate::executor::adopt::{self, Adoption};
-use crate::executor::commands::{
-    Alert, AlertKind, AlertSeverity, AuditRecord, Command, CommandKind,
-};
+use crate::executor::commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command};
 use crate::executor::config::{ExecutorConfig, LaunchPolicy};
 use crate::executor::events::{
     CommandOutcome, Event, OperatorAction, OperatorCommand, SyncOutcome, TargetFollowEvent,
@@ -36,6 +41,7 @@ use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::{BatteryOverride, FailsafeAction, FailsafeInputs, Failsafes};
 use crate::geofence::FenceSet;
 use crate::health::{Component, ComponentHealth, HealthColor};
+use crate::intent::{Intent, OpId, OpIds};
 use crate::mission::build::{
     build_plan, first_nav_index_from, landing_index, reached_navigation_index,
 };
@@ -81,6 +87,11 @@ pub struct Executor {
     /// The operator's Launch was accepted (or the policy is Auto).
     launch_granted: bool,
     op: Option<Op>,
+    /// Where every operation's id comes from.
+    ids: OpIds,
+    /// The latest autopilot command sent outside an operation (a failsafe
+    /// command or its re-send, the mission-end or abort land).
+    direct: Option<OpId>,
     /// Set when an operation ran out of retries.
     halted: Option<String>,
     failsafes: Failsafes,
@@ -95,6 +106,8 @@ pub struct Executor {
     next_waypoint: usize,
     mission_current: Option<u16>,
     sync_deadline: Option<MonoTime>,
+    /// The post-flight push POST_FLIGHT_SYNC waits for.
+    sync_id: Option<OpId>,
     adopted: bool,
     /// Adopted under a pilot: upload, then wait for the pilot to pick AUTO.
     wait_for_pilot_auto: bool,
@@ -104,6 +117,7 @@ pub struct Executor {
     retry_counts: BTreeMap<Transition, u32>,
     last_failure: BTreeMap<Transition, String>,
     failsafe_resends: u32,
+    late_outcomes: u32,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -132,13 +146,15 @@ struct FailsafeCommand {
 struct Op {
     transition: Transition,
     payload: Payload,
+    /// The id of the latest attempt: the only one whose outcome counts.
+    id: OpId,
     retry: crate::retry::RetryState,
     phase: Phase,
 }
 
 #[derive(Clone, Debug)]
 enum Payload {
-    Command(Command),
+    Intent(Intent),
     Upload {
         plan: Arc<MissionPlan>,
         purpose: UploadPurpose,
@@ -220,6 +236,8 @@ impl Executor {
             bit_passed: false,
             launch_granted,
             op: None,
+            ids: OpIds::new(),
+            direct: None,
             halted: None,
             failsafes,
             fs: FailsafeCommand::default(),
@@ -229,6 +247,7 @@ impl Executor {
             next_waypoint: 0,
             mission_current: None,
             sync_deadline: None,
+            sync_id: None,
             adopted: false,
             wait_for_pilot_auto: false,
             health: HealthColor::Green,
@@ -237,6 +256,7 @@ impl Executor {
             retry_counts: BTreeMap::new(),
             last_failure: BTreeMap::new(),
             failsafe_resends: 0,
+            late_outcomes: 0,
         }
     }
 
@@ -362,6 +382,7 @@ impl Executor {
             retry_counts: self.retry_counts.clone(),
             last_failure: self.last_failure.clone(),
             failsafe_resends: self.failsafe_resends,
+            late_outcomes: self.late_outcomes,
             adopted: self.adopted,
             halted: self.halted.clone(),
             autopilot_link_lost: self.link == LinkStatus::Lost,
@@ -384,21 +405,23 @@ impl Executor {
             Event::AutopilotLinkLost => self.on_link_lost(out),
             Event::Telemetry(t) => self.on_telemetry(now, *t, out),
             Event::WaypointReached { plan_index } => self.on_waypoint_reached(now, plan_index, out),
-            Event::CommandFinished { command, outcome } => {
-                self.on_command_finished(now, command, outcome, out)
+            Event::CommandFinished { id, outcome } => {
+                self.on_command_finished(now, id, outcome, out)
             }
-            Event::MissionUploadFinished { outcome } => self.on_upload_finished(now, outcome, out),
+            Event::MissionUploadFinished { id, outcome } => {
+                self.on_upload_finished(now, id, outcome, out)
+            }
             Event::PeerHealth(h) => {
                 self.peers.insert(h.component, h);
             }
-            Event::BitEnvironment(env) => self.on_bit_environment(now, &env, out),
+            Event::BitEnvironment { id, env } => self.on_bit_environment(now, id, &env, out),
             Event::OperatorHeartbeat => self.failsafes.operator_heartbeat(now),
             Event::Operator(cmd) => self.on_operator(now, cmd, out),
             Event::MiddleWaypointHint { hint_id, target } => {
                 self.on_hint(now, hint_id, target, out)
             }
             Event::TargetFollow(e) => self.on_target_follow(now, e, out),
-            Event::PostFlightSync(outcome) => self.on_sync(now, outcome, out),
+            Event::PostFlightSync { id, outcome } => self.on_sync(now, id, outcome, out),
         }
     }
 
@@ -521,7 +544,7 @@ impl Executor {
             && self.cfg.variant == Variant::Multirotor
             && !self.patch_in_progress()
         {
-            out.push(Command::Land);
+            self.command_direct(Intent::Land, out);
             self.enter(FlightState::Land, now, out);
         }
     }
@@ -529,28 +552,26 @@ impl Executor {
     fn on_command_finished(
         &mut self,
         now: MonoTime,
-        command: CommandKind,
+        id: OpId,
         outcome: CommandOutcome,
         out: &mut Out,
     ) {
         if self.link != LinkStatus::Up {
             return;
         }
-        if command == CommandKind::ReturnToLaunch
-            && outcome == CommandOutcome::Accepted
-            && self.fw_landing_pending
-        {
-            self.begin_fw_landing(now, out);
+        if self.direct == Some(id) {
+            // Only a fixed-wing's failsafe RTL waits for its answer: taken,
+            // it is followed by the jump to the landing sequence.
+            if outcome == CommandOutcome::Accepted && self.fw_landing_pending {
+                self.begin_fw_landing(now, out);
+            }
             return;
         }
-        let Some(op) = &self.op else { return };
-        let Payload::Command(sent) = &op.payload else {
+        let Some(Payload::Intent(sent)) = self.awaited_payload(id) else {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
             return;
         };
-        if sent.kind() != Some(command) {
-            return;
-        }
-        if command == CommandKind::Takeoff
+        if matches!(sent, Intent::Takeoff { .. })
             && outcome != CommandOutcome::Accepted
             && self.takeoff_under_way()
         {
@@ -576,12 +597,18 @@ impl Executor {
         }
     }
 
-    fn on_upload_finished(&mut self, now: MonoTime, outcome: UploadOutcome, out: &mut Out) {
+    fn on_upload_finished(
+        &mut self,
+        now: MonoTime,
+        id: OpId,
+        outcome: UploadOutcome,
+        out: &mut Out,
+    ) {
         if self.link != LinkStatus::Up {
             return;
         }
-        let Some(op) = &self.op else { return };
-        if !matches!(op.payload, Payload::Upload { .. }) {
+        if !matches!(self.awaited_payload(id), Some(Payload::Upload { .. })) {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
             return;
         }
         match outcome {
@@ -595,12 +622,15 @@ impl Executor {
         }
     }
 
-    fn on_bit_environment(&mut self, now: MonoTime, env: &BitEnvironment, out: &mut Out) {
-        if self.state != FlightState::HealthOk || self.link != LinkStatus::Up {
+    fn on_bit_environment(&mut self, now: MonoTime, id: OpId, env: &BitEnvironment, out: &mut Out) {
+        if self.link != LinkStatus::Up {
             return;
         }
-        let Some(op) = &self.op else { return };
-        if !matches!(op.payload, Payload::RequestBit) || op.phase == Phase::Backoff {
+        let awaited = self.op.as_ref().is_some_and(|op| {
+            op.id == id && matches!(op.payload, Payload::RequestBit) && op.phase != Phase::Backoff
+        });
+        if self.state != FlightState::HealthOk || !awaited {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
             return;
         }
         let inputs = BitInputs {
@@ -738,7 +768,7 @@ impl Executor {
         self.op = None;
         if self.telemetry.armed {
             if self.cfg.variant == Variant::Multirotor {
-                out.push(Command::Land);
+                self.command_direct(Intent::Land, out);
             }
             self.enter(FlightState::Land, now, out);
             Ok("armed on the ground: landing mode, waiting for disarm".to_string())
@@ -879,8 +909,9 @@ impl Executor {
         }
     }
 
-    fn on_sync(&mut self, now: MonoTime, outcome: SyncOutcome, out: &mut Out) {
-        if self.state != FlightState::PostFlightSync {
+    fn on_sync(&mut self, now: MonoTime, id: OpId, outcome: SyncOutcome, out: &mut Out) {
+        if self.state != FlightState::PostFlightSync || self.sync_id != Some(id) {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
             return;
         }
         if let SyncOutcome::Persisted { reason } = outcome {
@@ -1144,7 +1175,7 @@ impl Executor {
             FailsafeAction::Rtl if already_landing => sent = false,
             FailsafeAction::Rtl => {
                 self.cancel_op();
-                out.push(Command::ReturnToLaunch);
+                self.command_direct(Intent::ReturnToLaunch, out);
                 self.fw_landing_pending = fw;
             }
             FailsafeAction::Land if fw => {
@@ -1161,7 +1192,7 @@ impl Executor {
                     sent = false;
                 } else {
                     self.cancel_op();
-                    out.push(Command::Land);
+                    self.command_direct(Intent::Land, out);
                 }
             }
             _ => return,
@@ -1235,11 +1266,12 @@ impl Executor {
         self.fs.resends += 1;
         self.fs.sent_at = now;
         self.failsafe_resends = self.failsafe_resends.saturating_add(1);
-        match self.fs.commanded {
-            FailsafeAction::Rtl => out.push(Command::ReturnToLaunch),
-            FailsafeAction::Land if fw => out.push(Command::StartLanding),
-            _ => out.push(Command::Land),
-        }
+        let intent = match self.fs.commanded {
+            FailsafeAction::Rtl => Intent::ReturnToLaunch,
+            FailsafeAction::Land if fw => Intent::StartLanding,
+            _ => Intent::Land,
+        };
+        self.command_direct(intent, out);
         self.alert(
             AlertSeverity::Warning,
             AlertKind::FailsafeNotObeyed,
@@ -1252,6 +1284,22 @@ impl Executor {
     }
 
     // ----- operations ---------------------------------------------------
+
+    /// Sends `intent` outside an operation; its outcome is waited for only
+    /// until the next such command.
+    fn command_direct(&mut self, intent: Intent, out: &mut Out) {
+        let id = self.ids.mint();
+        self.direct = Some(id);
+        out.push(Command::Autopilot { id, intent });
+    }
+
+    /// The payload of the operation in flight, if `id` is its latest attempt.
+    fn awaited_payload(&self, id: OpId) -> Option<&Payload> {
+        self.op
+            .as_ref()
+            .filter(|op| op.id == id)
+            .map(|op| &op.payload)
+    }
 
     fn op_is(&self, t: Transition) -> bool {
         self.op.as_ref().is_some_and(|op| op.transition == t)
@@ -1325,13 +1373,13 @@ impl Executor {
     fn start_op(&mut self, now: MonoTime, t: Transition, out: &mut Out) {
         let payload = match t {
             Transition::RequestBit => Payload::RequestBit,
-            Transition::SetModeGuided => Payload::Command(Command::SetMode(self.launch_mode())),
-            Transition::SetModeAuto => Payload::Command(Command::SetMode(FlightMode::Auto)),
-            Transition::Arm => Payload::Command(Command::Arm),
-            Transition::Takeoff => Payload::Command(Command::Takeoff {
+            Transition::SetModeGuided => Payload::Intent(Intent::SetMode(self.launch_mode())),
+            Transition::SetModeAuto => Payload::Intent(Intent::SetMode(FlightMode::Auto)),
+            Transition::Arm => Payload::Intent(Intent::Arm),
+            Transition::Takeoff => Payload::Intent(Intent::Takeoff {
                 alt_m: self.takeoff_alt_m(),
             }),
-            Transition::StartLanding => Payload::Command(Command::StartLanding),
+            Transition::StartLanding => Payload::Intent(Intent::StartLanding),
             Transition::UploadMission | Transition::SetCurrent => return,
         };
         self.start_op_with(now, t, payload, out);
@@ -1347,6 +1395,7 @@ impl Executor {
         let mut op = Op {
             transition: t,
             payload,
+            id: OpId::default(),
             retry: crate::retry::RetryState::with_seed(seed),
             phase: Phase::Backoff,
         };
@@ -1354,13 +1403,27 @@ impl Executor {
         self.op = Some(op);
     }
 
-    fn send(&self, op: &mut Op, now: MonoTime, out: &mut Out) {
+    fn send(&mut self, op: &mut Op, now: MonoTime, out: &mut Out) {
         op.retry.attempt_started(now);
-        match &op.payload {
-            Payload::Command(c) => out.push(c.clone()),
-            Payload::Upload { plan, .. } => out.push(Command::UploadMission(Arc::clone(plan))),
-            Payload::RequestBit => out.push(Command::RequestBitEnvironment),
-        }
+        let id = self.ids.mint();
+        op.id = id;
+        out.push(match &op.payload {
+            Payload::Intent(intent) => Command::Autopilot {
+                id,
+                intent: *intent,
+            },
+            Payload::Upload { plan, .. } => Command::UploadMission {
+                id,
+                plan: Arc::clone(plan),
+            },
+            Payload::RequestBit => Command::RequestBitEnvironment {
+                id,
+                autopilot_params: bit::params::wanted(self.autopilot, &self.plan)
+                    .into_iter()
+                    .map(str::to_string)
+                    .collect(),
+            },
+        });
         op.phase = Phase::Answer {
             deadline: now + self.timeout_of(op.transition),
         };
@@ -1548,7 +1611,7 @@ impl Executor {
                         self.start_op_with(
                             now,
                             Transition::SetCurrent,
-                            Payload::Command(Command::SetCurrent {
+                            Payload::Intent(Intent::SetCurrent {
                                 plan_index: set_current,
                             }),
                             out,
@@ -1660,7 +1723,10 @@ impl Executor {
             FlightState::PostFlightSync => {
                 self.op = None;
                 self.sync_deadline = Some(now + self.cfg.post_flight_sync_timeout);
+                let id = self.ids.mint();
+                self.sync_id = Some(id);
                 out.push(Command::PushMapObjects {
+                    id,
                     mission_id: self.original.id.clone(),
                 });
             }

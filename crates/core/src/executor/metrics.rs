@@ -68,6 +68,11 @@ pub struct ExecutorMetrics {
     pub last_failure: BTreeMap<Transition, String>,
     /// Failsafe commands re-sent because the autopilot's mode did not obey.
     pub failsafe_resends: u32,
+    /// Outcomes that did not carry the id the executor was waiting for (a
+    /// late answer to an earlier attempt, a cancelled upload, a superseded
+    /// failsafe command) and were ignored.
+    #[serde(default)]
+    pub late_outcomes: u32,
     /// The executor took over a flight already in progress at start.
     pub adopted: bool,
     /// Set when a transition ran out of retries: the executor waits for an

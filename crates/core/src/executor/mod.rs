@@ -20,7 +20,7 @@ pub mod machine;
 pub mod metrics;
 pub mod state;
 
-pub use commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command, CommandKind};
+pub use commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command};
 pub use config::{ExecutorConfig, ExecutorConfigError, LaunchPolicy};
 pub use events::{
     CommandOutcome, Event, MissionRejection, OperatorAction, OperatorCommand, SyncOutcome,

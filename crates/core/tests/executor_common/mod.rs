@@ -5,6 +5,10 @@
 //!
 //! The vehicle is deliberately simple (it teleports from item to item) so
 //! tests read as "the autopilot did X" rather than as physics.
+//!
+//! Answers echo the id of the command they answer; the rig finds the
+//! latest matching command in its log (`r.accept(50, |i| matches!(i,
+//! Intent::Arm))`), so a test names what it answers, not an id.
 
 #![allow(dead_code)]
 
@@ -14,9 +18,10 @@ use std::time::Duration;
 
 use mxd_core::bit::{BitEnvironment, MapObjectsPull};
 use mxd_core::executor::{
-    Command, CommandKind, CommandOutcome, Event, Executor, ExecutorConfig, FlightState,
-    LaunchPolicy, OperatorAction, OperatorCommand, UploadOutcome, Variant,
+    Command, CommandOutcome, Event, Executor, ExecutorConfig, FlightState, LaunchPolicy,
+    OperatorAction, OperatorCommand, SyncOutcome, UploadOutcome, Variant,
 };
+use mxd_core::intent::{Intent, OpId};
 use mxd_core::mission::build::landing_index;
 use mxd_core::mission::{
     Fence, FenceKind, FenceShape, Mission, MissionId, MissionPlan, PlanItem, Waypoint,
@@ -194,15 +199,16 @@ pub fn operator(action: OperatorAction) -> Event {
     })
 }
 
-pub fn accepted(command: CommandKind) -> Event {
+pub fn accepted(id: OpId) -> Event {
     Event::CommandFinished {
-        command,
+        id,
         outcome: CommandOutcome::Accepted,
     }
 }
 
-pub fn verified() -> Event {
+pub fn verified(id: OpId) -> Event {
     Event::MissionUploadFinished {
+        id,
         outcome: UploadOutcome::Verified,
     }
 }
@@ -221,22 +227,47 @@ pub fn states_entered(cmds: &[Command]) -> Vec<FlightState> {
         .collect()
 }
 
-/// The autopilot-facing and lifecycle commands in `cmds`, without alerts,
-/// audits, health and state notifications: what a test usually asserts.
-pub fn actions(cmds: &[Command]) -> Vec<Command> {
+/// What `cmds` ask of the autopilot, in order: what a test usually asserts.
+pub fn actions(cmds: &[Command]) -> Vec<Intent> {
+    cmds.iter().filter_map(Command::intent).copied().collect()
+}
+
+/// The plans `cmds` upload, in order.
+pub fn uploads(cmds: &[Command]) -> Vec<Arc<MissionPlan>> {
     cmds.iter()
-        .filter(|c| {
-            !matches!(
-                c,
-                Command::Alert(_)
-                    | Command::Audit(_)
-                    | Command::HealthChanged { .. }
-                    | Command::StateChanged { .. }
-                    | Command::MissionProgress { .. }
-            )
+        .filter_map(|c| match c {
+            Command::UploadMission { plan, .. } => Some(Arc::clone(plan)),
+            _ => None,
         })
-        .cloned()
         .collect()
+}
+
+/// How many BIT requests `cmds` make.
+pub fn bit_requests(cmds: &[Command]) -> usize {
+    cmds.iter()
+        .filter(|c| matches!(c, Command::RequestBitEnvironment { .. }))
+        .count()
+}
+
+/// The missions whose post-flight push `cmds` start.
+pub fn pushes(cmds: &[Command]) -> Vec<MissionId> {
+    cmds.iter()
+        .filter_map(|c| match c {
+            Command::PushMapObjects { mission_id, .. } => Some(mission_id.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Whether `cmds` start no operation at all: no intent, upload, BIT
+/// request or push.
+pub fn no_operations(cmds: &[Command]) -> bool {
+    !cmds.iter().any(|c| c.op_id().is_some())
+}
+
+/// The id of the latest command in `cmds` that `pick` chooses.
+pub fn latest_id(cmds: &[Command], pick: impl Fn(&Command) -> bool) -> Option<OpId> {
+    cmds.iter().rev().find(|c| pick(c)).and_then(Command::op_id)
 }
 
 pub fn has_alert(cmds: &[Command], kind: mxd_core::executor::AlertKind) -> bool {
@@ -289,6 +320,67 @@ impl Rig {
         self.at(ms, Event::Telemetry(Box::new(t)))
     }
 
+    /// The id of the latest autopilot command whose intent `pick` chooses.
+    pub fn id_of(&self, pick: impl Fn(&Intent) -> bool) -> OpId {
+        latest_id(&self.log, |c| c.intent().is_some_and(&pick))
+            .unwrap_or_else(|| panic!("no such command was sent: {:#?}", self.log))
+    }
+
+    /// The id of the latest upload.
+    pub fn upload_id(&self) -> OpId {
+        latest_id(&self.log, |c| matches!(c, Command::UploadMission { .. }))
+            .unwrap_or_else(|| panic!("no upload was sent: {:#?}", self.log))
+    }
+
+    /// After `ms`, answer the latest command whose intent `pick` chooses.
+    pub fn answer(
+        &mut self,
+        ms: u64,
+        pick: impl Fn(&Intent) -> bool,
+        outcome: CommandOutcome,
+    ) -> Vec<Command> {
+        let id = self.id_of(pick);
+        self.at(ms, Event::CommandFinished { id, outcome })
+    }
+
+    /// After `ms`, accept the latest command whose intent `pick` chooses.
+    pub fn accept(&mut self, ms: u64, pick: impl Fn(&Intent) -> bool) -> Vec<Command> {
+        self.answer(ms, pick, CommandOutcome::Accepted)
+    }
+
+    /// After `ms`, end the latest upload with `outcome`.
+    pub fn upload_outcome(&mut self, ms: u64, outcome: UploadOutcome) -> Vec<Command> {
+        let id = self.upload_id();
+        self.at(ms, Event::MissionUploadFinished { id, outcome })
+    }
+
+    /// After `ms`, the latest upload was verified.
+    pub fn verify(&mut self, ms: u64) -> Vec<Command> {
+        self.upload_outcome(ms, UploadOutcome::Verified)
+    }
+
+    /// After `ms`, answer the latest BIT request with `env`.
+    pub fn bit(&mut self, ms: u64, env: BitEnvironment) -> Vec<Command> {
+        let id = latest_id(&self.log, |c| {
+            matches!(c, Command::RequestBitEnvironment { .. })
+        })
+        .unwrap_or_else(|| panic!("no BIT request was sent: {:#?}", self.log));
+        self.at(
+            ms,
+            Event::BitEnvironment {
+                id,
+                env: Box::new(env),
+            },
+        )
+    }
+
+    /// After `ms`, the latest post-flight push ended with `outcome`.
+    pub fn sync(&mut self, ms: u64, outcome: SyncOutcome) -> Vec<Command> {
+        let id = latest_id(&self.log, |c| matches!(c, Command::PushMapObjects { .. }))
+            .unwrap_or_else(|| panic!("no post-flight push was started: {:#?}", self.log));
+        self.at(ms, Event::PostFlightSync { id, outcome })
+    }
+
     /// Ticks every 100 ms for `ms`; returns everything emitted.
     pub fn ticks(&mut self, ms: u64) -> Vec<Command> {
         let mut all = vec![];
@@ -308,11 +400,12 @@ impl Rig {
         );
         self.at(10, Event::OperatorHeartbeat);
         let cmds = self.tel(100, |_| {});
-        assert!(
-            cmds.contains(&Command::RequestBitEnvironment),
+        assert_eq!(
+            bit_requests(&cmds),
+            1,
             "HEALTH_OK requests the BIT: {cmds:?}"
         );
-        self.at(50, Event::BitEnvironment(Box::new(good_bit_env())));
+        self.bit(50, good_bit_env());
         assert_eq!(self.state(), FlightState::BitOk, "{:#?}", self.log);
     }
 
@@ -326,19 +419,19 @@ impl Rig {
                 }
                 self.tel(100, |t| t.mode = Some(FlightMode::Guided));
                 self.tel(100, |t| t.armed = true);
-                self.at(50, accepted(CommandKind::Takeoff));
+                self.accept(50, |i| matches!(i, Intent::Takeoff { .. }));
                 self.tel(100, |t| {
                     t.landed = LandedState::InAir;
                     t.position = Some(position(HOME, 29.5));
                 });
-                self.at(100, verified());
+                self.verify(100);
                 self.tel(100, |t| {
                     t.mode = Some(FlightMode::Auto);
                     t.mission_current = Some(0);
                 });
             }
             Variant::FixedWing => {
-                self.at(100, verified());
+                self.verify(100);
                 assert_eq!(self.state(), FlightState::WaitAuto);
                 self.tel(100, |t| t.armed = true);
                 self.tel(100, |t| {
@@ -394,6 +487,8 @@ pub struct FakeVehicle {
     pub plan: Option<Arc<MissionPlan>>,
     pub replies: VecDeque<Reply>,
     pub variant: Variant,
+    /// The latest post-flight push started, answered or not.
+    pub last_push: Option<OpId>,
     climbing_to_m: Option<f64>,
 }
 
@@ -404,6 +499,7 @@ impl FakeVehicle {
             plan: None,
             replies: VecDeque::new(),
             variant,
+            last_push: None,
             climbing_to_m: None,
         }
     }
@@ -416,43 +512,38 @@ impl FakeVehicle {
     pub fn react(&mut self, cmds: &[Command]) {
         for c in cmds {
             match c {
-                Command::SetMode(m) => {
-                    self.reply(accepted(CommandKind::SetMode(*m)), Effect::Mode(*m))
+                Command::Autopilot { id, intent } => {
+                    let effect = match *intent {
+                        Intent::SetMode(m) => Effect::Mode(m),
+                        Intent::Arm => Effect::Arm,
+                        Intent::Takeoff { alt_m } => Effect::Climb(alt_m),
+                        Intent::SetCurrent { plan_index } => Effect::Current(plan_index),
+                        Intent::StartLanding => Effect::StartLanding,
+                        Intent::ReturnToLaunch => Effect::Mode(FlightMode::Rtl),
+                        Intent::Land => Effect::Mode(FlightMode::Land),
+                        _ => continue,
+                    };
+                    self.reply(accepted(*id), effect);
                 }
-                Command::Arm => self.reply(accepted(CommandKind::Arm), Effect::Arm),
-                Command::Takeoff { alt_m } => {
-                    self.reply(accepted(CommandKind::Takeoff), Effect::Climb(*alt_m))
+                Command::UploadMission { id, plan } => {
+                    self.reply(verified(*id), Effect::Plan(Arc::clone(plan)))
                 }
-                Command::UploadMission(plan) => {
-                    self.reply(verified(), Effect::Plan(Arc::clone(plan)))
-                }
-                Command::SetCurrent { plan_index } => {
+                Command::RequestBitEnvironment { id, .. } => {
                     self.reply(
-                        accepted(CommandKind::SetCurrent),
-                        Effect::Current(*plan_index),
-                    );
-                }
-                Command::StartLanding => {
-                    self.reply(accepted(CommandKind::StartLanding), Effect::StartLanding)
-                }
-                Command::ReturnToLaunch => {
-                    self.reply(
-                        accepted(CommandKind::ReturnToLaunch),
-                        Effect::Mode(FlightMode::Rtl),
-                    );
-                }
-                Command::Land => {
-                    self.reply(accepted(CommandKind::Land), Effect::Mode(FlightMode::Land))
-                }
-                Command::RequestBitEnvironment => {
-                    self.reply(
-                        Event::BitEnvironment(Box::new(good_bit_env())),
+                        Event::BitEnvironment {
+                            id: *id,
+                            env: Box::new(good_bit_env()),
+                        },
                         Effect::None,
                     );
                 }
-                Command::PushMapObjects { .. } => {
+                Command::PushMapObjects { id, .. } => {
+                    self.last_push = Some(*id);
                     self.reply(
-                        Event::PostFlightSync(mxd_core::executor::SyncOutcome::Delivered),
+                        Event::PostFlightSync {
+                            id: *id,
+                            outcome: SyncOutcome::Delivered,
+                        },
                         Effect::None,
                     );
                 }
@@ -488,28 +579,30 @@ impl FakeVehicle {
     pub fn refuse(&mut self) -> Option<Event> {
         let r = self.replies.pop_front()?;
         Some(match r.event {
-            Event::CommandFinished { command, .. } => Event::CommandFinished {
-                command,
-                outcome: mxd_core::executor::CommandOutcome::Denied {
+            Event::CommandFinished { id, .. } => Event::CommandFinished {
+                id,
+                outcome: CommandOutcome::Denied {
                     reason: Some("fuzz".into()),
                 },
             },
-            Event::MissionUploadFinished { .. } => Event::MissionUploadFinished {
-                outcome: mxd_core::executor::UploadOutcome::Rejected {
+            Event::MissionUploadFinished { id, .. } => Event::MissionUploadFinished {
+                id,
+                outcome: UploadOutcome::Rejected {
                     reason: mxd_core::executor::MissionRejection::InvalidSequence,
                 },
             },
-            Event::BitEnvironment(mut env) => {
+            Event::BitEnvironment { id, mut env } => {
                 env.map_objects = mxd_core::bit::MapObjectsPull::Unavailable {
                     reason: "fuzz".into(),
                 };
-                Event::BitEnvironment(env)
+                Event::BitEnvironment { id, env }
             }
-            Event::PostFlightSync(_) => {
-                Event::PostFlightSync(mxd_core::executor::SyncOutcome::Persisted {
+            Event::PostFlightSync { id, .. } => Event::PostFlightSync {
+                id,
+                outcome: SyncOutcome::Persisted {
                     reason: "fuzz".into(),
-                })
-            }
+                },
+            },
             other => other,
         })
     }
