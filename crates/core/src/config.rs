@@ -110,6 +110,19 @@ pub enum ConfigError {
     Executor(#[from] ExecutorConfigError),
     #[error("{field}: {reason}")]
     Invalid { field: &'static str, reason: String },
+    /// The link would still be resending a command when the executor gives
+    /// up on it and sends the next attempt.
+    #[error(
+        "link.command_ack_timeout ({ack_timeout:?}) × link.command_attempts ({attempts}) = \
+         {link_total:?} must be below executor.command_timeout ({command_timeout:?}): \
+         the executor would give up on a command the link is still resending"
+    )]
+    CommandTimeouts {
+        ack_timeout: Duration,
+        attempts: u32,
+        link_total: Duration,
+        command_timeout: Duration,
+    },
 }
 
 impl Config {
@@ -146,6 +159,17 @@ impl Config {
             return Err(ConfigError::Invalid {
                 field: "link.command_attempts",
                 reason: format!("{} is outside 1..=10", link.command_attempts),
+            });
+        }
+        let link_total = link
+            .command_ack_timeout
+            .saturating_mul(link.command_attempts);
+        if link_total >= self.executor.command_timeout {
+            return Err(ConfigError::CommandTimeouts {
+                ack_timeout: link.command_ack_timeout,
+                attempts: link.command_attempts,
+                link_total,
+                command_timeout: self.executor.command_timeout,
             });
         }
         if !(link.position_rate_hz.is_finite() && (1.0..=50.0).contains(&link.position_rate_hz)) {
@@ -263,6 +287,31 @@ mod tests {
             err.to_string().starts_with("link.heartbeat_timeout"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn link_resends_must_end_before_the_executor_gives_up() {
+        let err =
+            Config::from_toml_str("[link]\ncommand_ack_timeout = \"2s\"\ncommand_attempts = 3\n")
+                .unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("link.command_ack_timeout")
+                && text.contains("link.command_attempts")
+                && text.contains("executor.command_timeout")
+                && text.contains("6s")
+                && text.contains("5s"),
+            "{text}"
+        );
+        let err = Config::from_toml_str(
+            "[link]\ncommand_attempts = 5\n[executor]\ncommand_timeout = \"5s\"\n",
+        )
+        .unwrap_err();
+        assert!(matches!(err, ConfigError::CommandTimeouts { .. }), "{err}");
+        Config::from_toml_str(
+            "[link]\ncommand_ack_timeout = \"2s\"\ncommand_attempts = 3\n[executor]\ncommand_timeout = \"7s\"\n",
+        )
+        .expect("a longer executor timeout covers the link's resends");
     }
 
     #[test]

@@ -173,7 +173,10 @@ pub struct CommandConfig {
     pub ack_timeout: Duration,
     /// Sends in total, the first included.
     pub attempts: u8,
-    /// How long to wait for the final ACK after IN_PROGRESS.
+    /// How long to wait for the final ACK after IN_PROGRESS. Kept below the
+    /// executor's default command timeout (5 s) so the link has given its
+    /// answer before the executor sends the next attempt; a later answer
+    /// would be ignored anyway, as it carries the earlier attempt's id.
     pub in_progress_timeout: Duration,
     /// STATUSTEXT this close before or after a refusal is attached to it.
     pub status_text_window: Duration,
@@ -187,7 +190,7 @@ impl Default for CommandConfig {
         CommandConfig {
             ack_timeout: Duration::from_millis(1000),
             attempts: 3,
-            in_progress_timeout: Duration::from_secs(10),
+            in_progress_timeout: Duration::from_secs(3),
             status_text_window: Duration::from_millis(300),
             mission_start_retries: 4,
             mission_start_backoff: Duration::from_millis(250),
@@ -710,13 +713,13 @@ mod tests {
             MavResult::MAV_RESULT_IN_PROGRESS,
         );
         assert_eq!(tx.on_message(&h(), &progress, MonoTime::from_ms(500)), None);
-        assert_eq!(tx.deadline(), MonoTime::from_ms(10_500));
+        assert_eq!(tx.deadline(), MonoTime::from_ms(3_500));
         let ok = ack(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             MavResult::MAV_RESULT_ACCEPTED,
         );
         assert_eq!(
-            tx.on_message(&h(), &ok, MonoTime::from_ms(4000)),
+            tx.on_message(&h(), &ok, MonoTime::from_ms(3_000)),
             Some(CommandResult::Accepted)
         );
     }

@@ -42,7 +42,9 @@ pub struct ExecutorConfig {
     pub bit: BitConfig,
     pub mission_limits: MissionLimits,
     /// How long to wait for COMMAND_ACK, and after an accepted arm or mode
-    /// change for telemetry to show it.
+    /// change for telemetry to show it. The daemon's configuration requires
+    /// it to exceed the link's ACK timeout times its sends, so the link has
+    /// answered an attempt before the executor makes the next one.
     #[serde(with = "humantime_serde")]
     pub command_timeout: Duration,
     /// How long a whole upload (with set-current and read-back) may take.
