@@ -31,6 +31,25 @@ pub enum ExecutorMsg {
     State(RpcReplyPort<FlightState>),
 }
 
+/// Core events reach the executor through a `DerivedActorRef<Event>`, so
+/// the link actor publishes them without knowing this message type.
+impl From<Event> for ExecutorMsg {
+    fn from(event: Event) -> ExecutorMsg {
+        ExecutorMsg::Event(event)
+    }
+}
+
+impl TryFrom<ExecutorMsg> for Event {
+    type Error = ExecutorMsg;
+
+    fn try_from(msg: ExecutorMsg) -> Result<Event, ExecutorMsg> {
+        match msg {
+            ExecutorMsg::Event(event) => Ok(event),
+            other => Err(other),
+        }
+    }
+}
+
 /// One command the executor produced, with when.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FlightNotice {

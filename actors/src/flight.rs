@@ -2,10 +2,11 @@
 //!
 //! The supervisor starts the link first (so a bad connection string or a
 //! busy port fails the start with its reason), then the executor wired to
-//! it, and subscribes the executor to the link. A child that fails or stops
-//! stops the flight with the reason recorded: restarting a flight-critical
-//! actor mid-air is a policy decision, and that policy is written once, in
-//! the pure core, not improvised here.
+//! it, and subscribes the executor to the link's core events (as a
+//! `DerivedActorRef<Event>`, so the link never names the executor). A child
+//! that fails or stops stops the flight with the reason recorded:
+//! restarting a flight-critical actor mid-air is a policy decision, and that
+//! policy is written once, in the pure core, not improvised here.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -147,7 +148,7 @@ impl Actor for FlightSupervisor {
         };
         let (executor, _) =
             Actor::spawn_linked(None, ExecutorActor, executor_args, myself.get_cell()).await?;
-        link.cast(LinkMsg::Subscribe(executor.clone()))?;
+        link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
         if let Some(ready) = args.ready.lock().map_err(|_| "ready lock poisoned")?.take() {
             let _ = ready.send((link, executor));
         }

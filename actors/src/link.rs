@@ -2,11 +2,21 @@
 //!
 //! It owns an `mxd_link` connection and does three things: forwards what the
 //! vehicle says (link up/lost, telemetry snapshots, waypoint reached) to its
-//! subscribers as executor events; runs the executor's autopilot commands
-//! and uploads, each in its own task so a slow mission transfer never holds
-//! up telemetry; and answers every one of them with a typed outcome. The
-//! translation between the executor's intents and `mxd_link`'s calls is the
-//! only logic here.
+//! subscribers as core `Event`s; runs autopilot commands and uploads, each in
+//! its own task so a slow mission transfer never holds up telemetry; and
+//! answers every one of them with a typed outcome that echoes the request's
+//! id. The translation between intents and `mxd_link`'s calls is the only
+//! logic here.
+//!
+//! Subscribers are `DerivedActorRef<Event>`s: the link knows that someone
+//! takes core events, not who, so it does not depend on the executor actor
+//! (the executor sending `LinkMsg` here is the one allowed direction). A
+//! derived ref rather than a channel because the event lands straight in
+//! the subscriber's own mailbox, unbounded and in order with its timer
+//! ticks and operator messages, with no forwarding task to keep alive, and
+//! a stopped subscriber shows up as a failed send and is dropped. Nothing
+//! goes through ractor's `OutputPort`, which drops messages for a slow
+//! subscriber.
 
 use std::sync::Arc;
 
@@ -20,18 +30,16 @@ use mxd_link::{
     CommandResult, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
     MissionAckError, MissionError, UploadError, UploadResult,
 };
-use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+use ractor::{Actor, ActorProcessingErr, ActorRef, DerivedActorRef, RpcReplyPort};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
-
-use crate::executor::ExecutorMsg;
 
 /// Messages the link actor accepts.
 #[derive(Debug)]
 pub enum LinkMsg {
     /// Send this subscriber every vehicle event and telemetry snapshot, and
     /// the outcome of every command and upload.
-    Subscribe(ActorRef<ExecutorMsg>),
+    Subscribe(DerivedActorRef<Event>),
     /// Ask the autopilot; answered by `Event::CommandFinished` with `id`.
     Command { id: OpId, intent: Intent },
     /// Upload mission, fence and rally, then read the mission back;
@@ -71,7 +79,7 @@ pub struct LinkActor;
 #[derive(Debug)]
 pub struct LinkState {
     handle: LinkHandle,
-    subscribers: Vec<ActorRef<ExecutorMsg>>,
+    subscribers: Vec<DerivedActorRef<Event>>,
     observers: Vec<mpsc::UnboundedSender<LinkEvent>>,
     /// What the vehicle said before anyone subscribed (the first HEARTBEAT
     /// can beat the executor's subscription), delivered on `Subscribe`.
@@ -123,7 +131,7 @@ impl Actor for LinkActor {
         match msg {
             LinkMsg::Subscribe(subscriber) => {
                 for event in state.early.drain(..) {
-                    let _ = subscriber.cast(ExecutorMsg::Event(event));
+                    let _ = subscriber.send_message(event);
                 }
                 state.subscribers.push(subscriber);
             }
@@ -189,7 +197,8 @@ impl Actor for LinkActor {
 impl LinkState {
     fn publish(&mut self, event: Event) {
         if !self.subscribers.is_empty() {
-            publish_to(&self.subscribers, event);
+            self.subscribers
+                .retain(|s| s.send_message(event.clone()).is_ok());
             return;
         }
         if matches!(event, Event::Telemetry(_)) {
@@ -201,9 +210,9 @@ impl LinkState {
     }
 }
 
-fn publish_to(subscribers: &[ActorRef<ExecutorMsg>], event: Event) {
+fn publish_to(subscribers: &[DerivedActorRef<Event>], event: Event) {
     for subscriber in subscribers {
-        let _ = subscriber.cast(ExecutorMsg::Event(event.clone()));
+        let _ = subscriber.send_message(event.clone());
     }
 }
 
