@@ -1,0 +1,188 @@
+//! The pre-flight gate: the health gate that holds CONNECTED, and the BIT
+//! verdict that moves HEALTH_OK on (or waits for an acknowledgement).
+
+use crate::bit::{self, BitEnvironment, BitInputs, BitVerdict};
+use crate::executor::commands::{AlertKind, AlertSeverity};
+use crate::executor::state::FlightState;
+use crate::health::{Component, HealthColor};
+use crate::intent::OpId;
+use crate::telemetry::Sensor;
+use crate::time::MonoTime;
+
+use super::ops::{Payload, Phase};
+use super::{Executor, LinkStatus, Out};
+
+/// Why the pre-takeoff health gate does not pass.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(super) enum GateIssue {
+    NoSysStatus,
+    NoGpsTime,
+    UnhealthySensors(Vec<Sensor>),
+    BatteryUnknown,
+    BatteryLow,
+    PeerRed(Component),
+    /// Reported so the operator knows, never holds the gate.
+    NotBlocking(Vec<Sensor>),
+}
+
+impl GateIssue {
+    fn blocks(&self) -> bool {
+        !matches!(self, GateIssue::NotBlocking(_))
+    }
+}
+
+impl Executor {
+    pub(super) fn check_health_gate(&mut self, now: MonoTime, out: &mut Out) {
+        if !self.telemetry_seen {
+            return;
+        }
+        if self.adoption_pending {
+            // Not yet known whether this is a flight to adopt.
+            return;
+        }
+        let issues = self.gate_issues();
+        for (issue, message) in &issues {
+            if !self.gate_alerted.contains(issue) {
+                let severity = if issue.blocks() {
+                    AlertSeverity::Warning
+                } else {
+                    AlertSeverity::Info
+                };
+                self.alert(
+                    severity,
+                    AlertKind::HealthGate,
+                    format!("health gate: {message}"),
+                    out,
+                );
+            }
+        }
+        if !issues.iter().any(|(i, _)| i.blocks()) {
+            self.gate_alerted.clear();
+            self.enter(FlightState::HealthOk, now, out);
+            return;
+        }
+        self.gate_alerted = issues.into_iter().map(|(i, _)| i).collect();
+    }
+
+    fn gate_issues(&self) -> Vec<(GateIssue, String)> {
+        let t = &self.telemetry;
+        let mut issues = Vec::new();
+        if !t.sys_status_seen {
+            issues.push((
+                GateIssue::NoSysStatus,
+                "no SYS_STATUS from the autopilot yet".to_string(),
+            ));
+        }
+        let (blocking, other): (Vec<Sensor>, Vec<Sensor>) =
+            t.unhealthy_sensors.iter().partition(|s| s.blocks_takeoff());
+        let names = |sensors: &[Sensor]| {
+            sensors
+                .iter()
+                .map(|s| s.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        if !blocking.is_empty() {
+            let message = format!("unhealthy: {}", names(&blocking));
+            issues.push((GateIssue::UnhealthySensors(blocking), message));
+        }
+        if !other.is_empty() {
+            let message = format!(
+                "reported unhealthy, not needed for flight (not blocking): {}",
+                names(&other)
+            );
+            issues.push((GateIssue::NotBlocking(other), message));
+        }
+        if t.gps_time_unix_ms.is_none() {
+            // The BIT binds the wall clock to GPS time; without it the BIT
+            // can only fail, so the gate waits for it like for the sensors.
+            issues.push((
+                GateIssue::NoGpsTime,
+                "no GPS time from the autopilot yet (SYSTEM_TIME)".to_string(),
+            ));
+        }
+        let min_pct = self.cfg.battery.takeoff_min_pct;
+        match t.battery_remaining_pct {
+            None => issues.push((
+                GateIssue::BatteryUnknown,
+                "battery remaining not reported".to_string(),
+            )),
+            Some(pct) if pct.is_nan() || pct < min_pct => issues.push((
+                GateIssue::BatteryLow,
+                format!("battery {pct:.0} % is below the take-off minimum of {min_pct:.0} %"),
+            )),
+            Some(_) => {}
+        }
+        for h in self.peers.values().filter(|h| h.color == HealthColor::Red) {
+            issues.push((
+                GateIssue::PeerRed(h.component),
+                format!(
+                    "{} is red: {}",
+                    h.component,
+                    h.reason.as_deref().unwrap_or("no reason given")
+                ),
+            ));
+        }
+        issues
+    }
+
+    pub(super) fn on_bit_environment(
+        &mut self,
+        now: MonoTime,
+        id: OpId,
+        env: &BitEnvironment,
+        out: &mut Out,
+    ) {
+        if self.link != LinkStatus::Up {
+            return;
+        }
+        let awaited = self.op.as_ref().is_some_and(|op| {
+            op.id == id && matches!(op.payload, Payload::RequestBit) && op.phase != Phase::Backoff
+        });
+        if self.state != FlightState::HealthOk || !awaited {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
+            return;
+        }
+        let inputs = BitInputs {
+            now,
+            last_autopilot_heartbeat: self.last_telemetry_at,
+            telemetry: &self.telemetry,
+            autopilot: self.autopilot,
+            mission: Some(&self.original),
+            plan: Some(&self.plan),
+            mission_limits: &self.cfg.mission_limits,
+            env,
+        };
+        let report = bit::evaluate(&inputs, &self.cfg.bit, &self.cfg.battery);
+        match report.overall() {
+            BitVerdict::Pass => {
+                self.op = None;
+                self.enter(FlightState::BitOk, now, out);
+            }
+            BitVerdict::Degraded => {
+                self.op = None;
+                self.alert(
+                    AlertSeverity::Warning,
+                    AlertKind::BitDegraded,
+                    format!("pre-flight BIT DEGRADED; waiting for a signed operator acknowledgement\n{report}"),
+                    out,
+                );
+                self.bit_awaiting_ack = Some(report.to_string());
+            }
+            BitVerdict::Fail => {
+                self.alert(
+                    AlertSeverity::Warning,
+                    AlertKind::BitFailed,
+                    format!("pre-flight BIT FAIL\n{report}"),
+                    out,
+                );
+                let failed = report
+                    .failures()
+                    .map(|i| i.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ");
+                self.op_failed_answer(now, format!("BIT FAIL: {failed}"), out);
+            }
+        }
+    }
+}

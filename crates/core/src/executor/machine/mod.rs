@@ -1,0 +1,649 @@
+//! The executor state machine: `(state, event, now) -> (state, commands)`.
+//!
+//! One [`Executor`] supervises one mission from the first heartbeat to DONE.
+//! Each [`Executor::step`] first folds the event into what the executor knows
+//! (telemetry, answers, operator intent), then re-evaluates every rule
+//! against `now`: failsafe ladders, command deadlines and retries, and the
+//! condition that moves the current state on. Re-evaluating on every step
+//! (the shell ticks at ~10 Hz) means a rule never depends on an event
+//! arriving in a particular order, and deadlines need no timers.
+//!
+//! Commands that move the lifecycle on (set mode, arm, take off, upload, set
+//! current, start landing, the BIT request) are *operations*: sent, answered
+//! or timed out, retried with the configured backoff, and given up for good
+//! after the last attempt, which halts the executor with health red until an
+//! operator abort. Failsafe commands (RTL, land) are not operations: they are
+//! sent when the combined ladder action escalates past what has already been
+//! commanded, and re-sent, a bounded number of times, only when the
+//! autopilot's mode shows they were not obeyed.
+//!
+//! Every attempt, a retry or a re-send included, gets a fresh [`OpId`], and
+//! an outcome is acted on only when it carries the id the executor is
+//! waiting for: the latest attempt of the operation in flight, the latest
+//! failsafe command, the post-flight push. Anything else is a late answer
+//! (the link can still be waiting for an ACK after the executor gave up on
+//! that attempt) and is ignored and counted.
+//!
+//! This file is the spine: the state, `new`, `step`, the vehicle's events,
+//! `advance`, `progress`, `enter` and the accessors. Each seam is a child
+//! module adding its part to `Executor` (children see its private fields):
+//! - `ops`: the operation engine (send, answer by id, effect, retry, give up).
+//! - `failsafe`: RTL / Land from the ladders, obedience, fixed-wing landing.
+//! - `operator`: operator commands and their audit records.
+//! - `patching`: middle-waypoint hints, target-follow, patch uploads.
+//! - `gate`: the pre-takeoff health gate and the BIT verdict.
+//! - `adoption`: taking over a flight already in progress.
+//! - `health`: the executor's own health colour.
+
+mod adoption;
+mod failsafe;
+mod gate;
+mod health;
+mod operator;
+mod ops;
+mod patching;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+
+use crate::bit;
+use crate::executor::adopt;
+use crate::executor::commands::{Alert, AlertKind, AlertSeverity, Command};
+use crate::executor::config::{ExecutorConfig, LaunchPolicy};
+use crate::executor::events::{Event, SyncOutcome};
+use crate::executor::metrics::{ExecutorMetrics, Transition};
+use crate::executor::state::{FlightState, Variant};
+use crate::failsafe::{FailsafeAction, Failsafes};
+use crate::geofence::FenceSet;
+use crate::health::{Component, ComponentHealth, HealthColor};
+use crate::intent::{Intent, OpId, OpIds};
+use crate::mission::build::{build_plan, landing_index, reached_navigation_index};
+use crate::mission::{Mission, MissionPlan, PlanItem};
+use crate::position::{AltFrame, Location};
+use crate::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
+use crate::time::MonoTime;
+
+use adoption::ADOPTION_EVIDENCE_WAIT;
+use failsafe::FailsafeCommand;
+use gate::GateIssue;
+use ops::{Op, Phase};
+
+/// The mission executor. See the module documentation.
+#[derive(Clone, Debug)]
+pub struct Executor {
+    cfg: ExecutorConfig,
+    fences: FenceSet,
+    original: Mission,
+    /// The plan believed to be on board (the one `mission_current` indexes).
+    plan: Arc<MissionPlan>,
+    state: FlightState,
+    state_since: MonoTime,
+    /// The `now` of the latest step.
+    last_step: MonoTime,
+    link: LinkStatus,
+    autopilot: Option<AutopilotKind>,
+    telemetry: Telemetry,
+    telemetry_seen: bool,
+    /// When the latest telemetry arrived: the freshness of the autopilot
+    /// link for the BIT.
+    last_telemetry_at: Option<MonoTime>,
+    /// The first telemetry after the first link up that can tell an armed
+    /// vehicle in the air from one on the ground decides adoption.
+    adoption_pending: bool,
+    /// Decide adoption with whatever telemetry there is after this: a
+    /// link can come up on a HEARTBEAT (armed, mode) long before the
+    /// position and landed state it asked for arrive.
+    adoption_deadline: Option<MonoTime>,
+    peers: BTreeMap<Component, ComponentHealth>,
+    /// Health-gate problems already alerted, so each is said once.
+    gate_alerted: BTreeSet<GateIssue>,
+    /// A DEGRADED BIT report waiting for the operator's acknowledgement.
+    bit_awaiting_ack: Option<String>,
+    /// BIT_OK was reached (by PASS or an acknowledged DEGRADED).
+    bit_passed: bool,
+    /// The operator's Launch was accepted (or the policy is Auto).
+    launch_granted: bool,
+    op: Option<Op>,
+    /// Where every operation's id comes from.
+    ids: OpIds,
+    /// The latest autopilot command sent outside an operation (a failsafe
+    /// command or its re-send, the mission-end or abort land).
+    direct: Option<OpId>,
+    /// Set when an operation ran out of retries.
+    halted: Option<String>,
+    failsafes: Failsafes,
+    fs: FailsafeCommand,
+    /// Fixed-wing: a failsafe RTL was sent; jump to the landing sequence as
+    /// soon as the autopilot shows it took the RTL.
+    fw_landing_pending: bool,
+    /// Fixed-wing: the landing sequence is being flown.
+    landing_started: bool,
+    following: bool,
+    /// Index into `original.waypoints` of the first waypoint not yet reached.
+    next_waypoint: usize,
+    mission_current: Option<u16>,
+    sync_deadline: Option<MonoTime>,
+    /// The post-flight push POST_FLIGHT_SYNC waits for.
+    sync_id: Option<OpId>,
+    adopted: bool,
+    /// Adopted under a pilot: upload, then wait for the pilot to pick AUTO.
+    wait_for_pilot_auto: bool,
+    health: HealthColor,
+    health_reason: String,
+    transition_failures_by_state: BTreeMap<FlightState, u32>,
+    retry_counts: BTreeMap<Transition, u32>,
+    last_failure: BTreeMap<Transition, String>,
+    failsafe_resends: u32,
+    late_outcomes: u32,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+enum LinkStatus {
+    NeverUp,
+    Up,
+    Lost,
+}
+
+type Out = Vec<Command>;
+
+impl Executor {
+    /// An executor for `mission` on the configured variant, in DISCONNECTED.
+    ///
+    /// `mission` must have passed [`crate::mission::validate`]; the plan is
+    /// built from it here so the first upload needs no further work.
+    pub fn new(cfg: ExecutorConfig, mission: Mission, now: MonoTime) -> Executor {
+        let fences = FenceSet::new(&mission.fences);
+        let plan = Arc::new(build_plan(&mission, cfg.variant));
+        let failsafes = Failsafes::new(cfg.failsafe(), now);
+        let launch_granted = cfg.launch == LaunchPolicy::Auto;
+        Executor {
+            cfg,
+            fences,
+            original: mission,
+            plan,
+            state: FlightState::Disconnected,
+            state_since: now,
+            last_step: now,
+            link: LinkStatus::NeverUp,
+            autopilot: None,
+            telemetry: Telemetry::default(),
+            telemetry_seen: false,
+            last_telemetry_at: None,
+            adoption_pending: true,
+            adoption_deadline: None,
+            peers: BTreeMap::new(),
+            gate_alerted: BTreeSet::new(),
+            bit_awaiting_ack: None,
+            bit_passed: false,
+            launch_granted,
+            op: None,
+            ids: OpIds::new(),
+            direct: None,
+            halted: None,
+            failsafes,
+            fs: FailsafeCommand::default(),
+            fw_landing_pending: false,
+            landing_started: false,
+            following: false,
+            next_waypoint: 0,
+            mission_current: None,
+            sync_deadline: None,
+            sync_id: None,
+            adopted: false,
+            wait_for_pilot_auto: false,
+            health: HealthColor::Green,
+            health_reason: "starting".to_string(),
+            transition_failures_by_state: BTreeMap::new(),
+            retry_counts: BTreeMap::new(),
+            last_failure: BTreeMap::new(),
+            failsafe_resends: 0,
+            late_outcomes: 0,
+        }
+    }
+
+    /// Feed one event at `now`; returns the commands to carry out, in order.
+    pub fn step(&mut self, now: MonoTime, event: Event) -> Vec<Command> {
+        let mut out = Vec::new();
+        self.last_step = self.last_step.max(now);
+        if self.state == FlightState::Done {
+            if let Event::Operator(cmd) = event {
+                self.audit(&cmd, false, "the mission is DONE".to_string(), &mut out);
+            }
+            return out;
+        }
+        self.on_event(now, event, &mut out);
+        self.advance(now, &mut out);
+        self.update_health(&mut out);
+        out
+    }
+
+    pub fn state(&self) -> FlightState {
+        self.state
+    }
+
+    pub fn variant(&self) -> Variant {
+        self.cfg.variant
+    }
+
+    pub fn config(&self) -> &ExecutorConfig {
+        &self.cfg
+    }
+
+    pub fn health(&self) -> HealthColor {
+        self.health
+    }
+
+    /// The mission as loaded (not patched).
+    pub fn mission(&self) -> &Mission {
+        &self.original
+    }
+
+    /// The plan believed to be on board.
+    pub fn plan(&self) -> &Arc<MissionPlan> {
+        &self.plan
+    }
+
+    /// BIT_OK has been reached on this flight (never true for an adopted
+    /// flight that skipped the BIT).
+    pub fn bit_passed(&self) -> bool {
+        self.bit_passed
+    }
+
+    pub fn adopted(&self) -> bool {
+        self.adopted
+    }
+
+    /// Target-follow is in progress (only ever in FLY_MISSION).
+    pub fn following_target(&self) -> bool {
+        self.following
+    }
+
+    /// The reason the executor halted after a transition ran out of retries.
+    pub fn halted(&self) -> Option<&str> {
+        self.halted.as_deref()
+    }
+
+    /// The most severe failsafe action commanded (or absorbed) this flight.
+    pub fn failsafe_commanded(&self) -> FailsafeAction {
+        self.fs.commanded
+    }
+
+    pub fn failsafes(&self) -> &Failsafes {
+        &self.failsafes
+    }
+
+    /// Whether the failsafe ladders are enforced right now: the autopilot
+    /// link is up, the lifecycle is at ARMED / WAIT_AUTO or later, and the
+    /// vehicle is in the air.
+    pub fn failsafes_active(&self) -> bool {
+        self.link == LinkStatus::Up
+            && matches!(
+                self.state,
+                FlightState::Armed
+                    | FlightState::TakeOff
+                    | FlightState::MissionUploaded
+                    | FlightState::WaitAuto
+                    | FlightState::FlyMission
+                    | FlightState::Land
+            )
+            && adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m)
+    }
+
+    /// The MAVLink link to the autopilot is down and the machine is paused.
+    pub fn autopilot_link_lost(&self) -> bool {
+        self.link == LinkStatus::Lost
+    }
+
+    /// Attempts made so far by the operation in flight, if any.
+    pub fn pending_attempts(&self) -> Option<(Transition, u32)> {
+        self.op
+            .as_ref()
+            .map(|op| (op.transition, op.retry.attempts()))
+    }
+
+    /// The autopilot parameters the BIT needs read into
+    /// [`BitEnvironment::autopilot_params`] for this plan.
+    pub fn bit_params_wanted(&self) -> Vec<&'static str> {
+        bit::params::wanted(self.autopilot, &self.plan)
+    }
+
+    /// Index into the mission's waypoints of the first one not yet reached.
+    pub fn next_waypoint_index(&self) -> usize {
+        self.next_waypoint
+    }
+
+    pub fn metrics_at(&self, now: MonoTime) -> ExecutorMetrics {
+        ExecutorMetrics {
+            variant: self.cfg.variant,
+            state: self.state,
+            state_duration_ms: u64::try_from(now.saturating_since(self.state_since).as_millis())
+                .unwrap_or(u64::MAX),
+            transition_failures_by_state: self.transition_failures_by_state.clone(),
+            geofence_violations: self.failsafes.geofence().violations(),
+            retry_counts: self.retry_counts.clone(),
+            last_failure: self.last_failure.clone(),
+            failsafe_resends: self.failsafe_resends,
+            late_outcomes: self.late_outcomes,
+            adopted: self.adopted,
+            halted: self.halted.clone(),
+            autopilot_link_lost: self.link == LinkStatus::Lost,
+            health: self.health,
+            health_reason: self.health_reason.clone(),
+        }
+    }
+
+    /// The metrics with `state_duration_ms` as of the latest step.
+    pub fn metrics(&self) -> ExecutorMetrics {
+        self.metrics_at(self.last_step)
+    }
+
+    fn on_event(&mut self, now: MonoTime, event: Event, out: &mut Out) {
+        match event {
+            Event::Tick => {}
+            Event::AutopilotLinkUp { autopilot } => self.on_link_up(now, autopilot, out),
+            Event::AutopilotLinkLost => self.on_link_lost(out),
+            Event::Telemetry(t) => self.on_telemetry(now, *t, out),
+            Event::WaypointReached { plan_index } => self.on_waypoint_reached(now, plan_index, out),
+            Event::CommandFinished { id, outcome } => {
+                self.on_command_finished(now, id, outcome, out)
+            }
+            Event::MissionUploadFinished { id, outcome } => {
+                self.on_upload_finished(now, id, outcome, out)
+            }
+            Event::PeerHealth(h) => {
+                self.peers.insert(h.component, h);
+            }
+            Event::BitEnvironment { id, env } => self.on_bit_environment(now, id, &env, out),
+            Event::OperatorHeartbeat => self.failsafes.operator_heartbeat(now),
+            Event::Operator(cmd) => self.on_operator(now, cmd, out),
+            Event::MiddleWaypointHint { hint_id, target } => {
+                self.on_hint(now, hint_id, target, out)
+            }
+            Event::TargetFollow(e) => self.on_target_follow(now, e, out),
+            Event::PostFlightSync { id, outcome } => self.on_sync(now, id, outcome, out),
+        }
+    }
+
+    fn on_link_up(&mut self, now: MonoTime, autopilot: AutopilotKind, out: &mut Out) {
+        self.autopilot = Some(autopilot);
+        match self.link {
+            LinkStatus::NeverUp => {
+                self.link = LinkStatus::Up;
+                self.adoption_deadline = Some(now + ADOPTION_EVIDENCE_WAIT);
+                self.enter(FlightState::Connected, now, out);
+            }
+            LinkStatus::Lost => {
+                self.link = LinkStatus::Up;
+                // Resume where we were. An answer lost with the link will not
+                // come: give the operation in flight a fresh deadline.
+                let timeout = self.op.as_ref().map(|op| self.timeout_of(op.transition));
+                if let (Some(op), Some(timeout)) = (self.op.as_mut(), timeout)
+                    && matches!(op.phase, Phase::Answer { .. } | Phase::Effect { .. })
+                {
+                    op.phase = Phase::Answer {
+                        deadline: now + timeout,
+                    };
+                }
+                self.alert(
+                    AlertSeverity::Info,
+                    AlertKind::AutopilotLink,
+                    format!("autopilot link is back; resuming in {}", self.state),
+                    out,
+                );
+            }
+            LinkStatus::Up => {}
+        }
+    }
+
+    fn on_link_lost(&mut self, out: &mut Out) {
+        if self.link != LinkStatus::Up {
+            return;
+        }
+        self.link = LinkStatus::Lost;
+        self.alert(
+            AlertSeverity::Critical,
+            AlertKind::AutopilotLink,
+            format!("MAVLink link to the autopilot lost in {}; the autopilot's own failsafe is in charge", self.state),
+            out,
+        );
+    }
+
+    fn on_telemetry(&mut self, now: MonoTime, t: Telemetry, out: &mut Out) {
+        if self.link != LinkStatus::Up {
+            return;
+        }
+        let previous_current = self.mission_current;
+        self.telemetry = t;
+        self.telemetry_seen = true;
+        self.last_telemetry_at = Some(now);
+        let waited_long_enough = self.adoption_deadline.is_some_and(|d| now >= d);
+        if self.adoption_pending
+            && (adopt::can_tell_airborne(&self.telemetry) || waited_long_enough)
+        {
+            self.adoption_pending = false;
+            if self.state == FlightState::Connected {
+                self.adopt(now, out);
+            }
+        }
+        if let Some(current) = self.telemetry.mission_current
+            && previous_current != Some(current)
+        {
+            self.mission_current = Some(current);
+            self.on_mission_current(current, out);
+        }
+        if self.fw_landing_pending && self.telemetry.mode == Some(FlightMode::Rtl) {
+            self.begin_fw_landing(now, out);
+        }
+    }
+
+    fn on_mission_current(&mut self, current: u16, out: &mut Out) {
+        let waypoint_id = self
+            .plan
+            .items
+            .get(usize::from(current))
+            .and_then(PlanItem::waypoint_id);
+        if let Some(index) = waypoint_id.and_then(|id| self.original_index(id)) {
+            self.next_waypoint = index;
+        }
+        if matches!(self.state, FlightState::FlyMission | FlightState::Land) {
+            out.push(Command::MissionProgress {
+                plan_index: current,
+                waypoint_id,
+            });
+        }
+    }
+
+    fn original_index(&self, waypoint_id: u32) -> Option<usize> {
+        self.original
+            .waypoints
+            .iter()
+            .position(|w| w.id == waypoint_id)
+    }
+
+    fn on_waypoint_reached(&mut self, now: MonoTime, plan_index: u16, out: &mut Out) {
+        if self.link != LinkStatus::Up || self.state != FlightState::FlyMission {
+            return;
+        }
+        let reached = reached_navigation_index(&self.plan, plan_index);
+        let item = reached.and_then(|i| self.plan.items.get(usize::from(i)));
+        if let Some(index) = item
+            .and_then(PlanItem::waypoint_id)
+            .and_then(|id| self.original_index(id))
+        {
+            self.next_waypoint = self.next_waypoint.max(index + 1);
+        }
+        let is_last = usize::from(plan_index) + 1 >= self.plan.items.len();
+        let has_land = self
+            .plan
+            .items
+            .iter()
+            .any(|i| matches!(i, PlanItem::Land { .. }));
+        if is_last
+            && !has_land
+            && self.cfg.variant == Variant::Multirotor
+            && !self.patch_in_progress()
+        {
+            self.command_direct(Intent::Land, out);
+            self.enter(FlightState::Land, now, out);
+        }
+    }
+
+    fn on_sync(&mut self, now: MonoTime, id: OpId, outcome: SyncOutcome, out: &mut Out) {
+        if self.state != FlightState::PostFlightSync || self.sync_id != Some(id) {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
+            return;
+        }
+        if let SyncOutcome::Persisted { reason } = outcome {
+            self.alert(
+                AlertSeverity::Warning,
+                AlertKind::PostFlightSync,
+                format!("post-flight MapObjects push not delivered ({reason}); the diff is kept for a later start"),
+                out,
+            );
+        }
+        self.enter(FlightState::Done, now, out);
+    }
+
+    fn advance(&mut self, now: MonoTime, out: &mut Out) {
+        if self.link != LinkStatus::Up {
+            if self.state == FlightState::PostFlightSync {
+                self.check_sync_deadline(now, out);
+            }
+            return;
+        }
+        self.run_failsafes(now, out);
+        self.drive_op(now, out);
+        self.progress(now, out);
+    }
+
+    fn progress(&mut self, now: MonoTime, out: &mut Out) {
+        // A halted machine makes no further attempts, but a vehicle sent
+        // home after the give-up is still followed down to DONE.
+        if self.halted.is_some() && self.state != FlightState::Land {
+            return;
+        }
+        match self.state {
+            FlightState::Disconnected | FlightState::Done => {}
+            FlightState::Connected => self.check_health_gate(now, out),
+            FlightState::HealthOk => {}
+            FlightState::BitOk => {
+                if self.op.is_none() {
+                    match self.cfg.variant {
+                        Variant::Multirotor if self.launch_granted => {
+                            self.start_op(now, Transition::SetModeGuided, out);
+                        }
+                        Variant::Multirotor => {}
+                        Variant::FixedWing => self.start_initial_upload(now, out),
+                    }
+                }
+            }
+            FlightState::Armed => {
+                if self.op.is_none() && self.launch_granted {
+                    self.start_op(now, Transition::Takeoff, out);
+                }
+            }
+            FlightState::TakeOff => {}
+            FlightState::MissionUploaded => {
+                if self.wait_for_pilot_auto
+                    && self.op.is_none()
+                    && self.telemetry.mode == Some(FlightMode::Auto)
+                {
+                    self.enter(FlightState::FlyMission, now, out);
+                }
+            }
+            FlightState::WaitAuto => {
+                if self.telemetry.armed && self.telemetry.mode == Some(FlightMode::Auto) {
+                    self.enter(FlightState::FlyMission, now, out);
+                }
+            }
+            FlightState::FlyMission => {
+                if !self.patch_in_progress()
+                    && let (Some(current), Some(landing)) = (
+                        self.mission_current,
+                        landing_index(&self.plan, self.cfg.variant),
+                    )
+                    && current >= landing
+                    && usize::from(current) < self.plan.items.len()
+                    && self.telemetry.mode == Some(FlightMode::Auto)
+                {
+                    if self.cfg.variant == Variant::FixedWing {
+                        self.landing_started = true;
+                    }
+                    self.enter(FlightState::Land, now, out);
+                }
+            }
+            FlightState::Land => {
+                let on_ground = matches!(
+                    self.telemetry.landed,
+                    LandedState::OnGround | LandedState::Unknown
+                );
+                if !self.telemetry.armed && on_ground && self.telemetry_seen {
+                    self.enter(FlightState::PostFlightSync, now, out);
+                }
+            }
+            FlightState::PostFlightSync => self.check_sync_deadline(now, out),
+        }
+    }
+
+    fn check_sync_deadline(&mut self, now: MonoTime, out: &mut Out) {
+        if self.sync_deadline.is_some_and(|d| now >= d) {
+            self.alert(
+                AlertSeverity::Warning,
+                AlertKind::PostFlightSync,
+                format!(
+                    "post-flight MapObjects push gave no answer within {:?}; finishing the mission",
+                    self.cfg.post_flight_sync_timeout
+                ),
+                out,
+            );
+            self.enter(FlightState::Done, now, out);
+        }
+    }
+
+    fn current_location(&self) -> Option<Location> {
+        let p = self.telemetry.position?;
+        Some(Location::new(
+            p.lat_deg,
+            p.lon_deg,
+            p.alt_rel_m,
+            AltFrame::Relative,
+        ))
+    }
+
+    fn enter(&mut self, to: FlightState, now: MonoTime, out: &mut Out) {
+        if to == self.state {
+            return;
+        }
+        let from = self.state;
+        out.push(Command::StateChanged { from, to, at: now });
+        self.state = to;
+        self.state_since = now;
+        if to != FlightState::FlyMission {
+            self.stop_following(now);
+        }
+        match to {
+            FlightState::HealthOk => self.start_op(now, Transition::RequestBit, out),
+            FlightState::BitOk => self.bit_passed = true,
+            FlightState::PostFlightSync => {
+                self.op = None;
+                self.sync_deadline = Some(now + self.cfg.post_flight_sync_timeout);
+                let id = self.ids.mint();
+                self.sync_id = Some(id);
+                out.push(Command::PushMapObjects {
+                    id,
+                    mission_id: self.original.id.clone(),
+                });
+            }
+            FlightState::Done => self.op = None,
+            _ => {}
+        }
+    }
+
+    fn alert(&self, severity: AlertSeverity, kind: AlertKind, message: String, out: &mut Out) {
+        out.push(Command::Alert(Alert {
+            severity,
+            kind,
+            message,
+        }));
+    }
+}

@@ -1,0 +1,477 @@
+//! The operation engine: lifecycle commands sent, answered or timed out,
+//! retried with backoff and given up after the last attempt.
+//!
+//! An operation is one transition's command (set mode, arm, take off,
+//! upload, set current, start landing, the BIT request). Each attempt gets a
+//! fresh id; only an outcome carrying the latest attempt's id moves it on,
+//! and telemetry showing the effect counts as much as an ACCEPTED. Commands
+//! sent outside an operation (failsafe, mission-end land) are `direct`.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use crate::bit;
+use crate::executor::adopt;
+use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::events::{CommandOutcome, UploadOutcome};
+use crate::executor::metrics::Transition;
+use crate::executor::state::{FlightState, Variant};
+use crate::failsafe::FailsafeAction;
+use crate::intent::{Intent, OpId};
+use crate::mission::MissionPlan;
+use crate::telemetry::{AutopilotKind, FlightMode, LandedState};
+use crate::time::MonoTime;
+
+use super::{Executor, LinkStatus, Out};
+
+/// A lifecycle command in flight, with its retry bookkeeping.
+#[derive(Clone, Debug)]
+pub(super) struct Op {
+    pub(super) transition: Transition,
+    pub(super) payload: Payload,
+    /// The id of the latest attempt: the only one whose outcome counts.
+    pub(super) id: OpId,
+    pub(super) retry: crate::retry::RetryState,
+    pub(super) phase: Phase,
+}
+
+#[derive(Clone, Debug)]
+pub(super) enum Payload {
+    Intent(Intent),
+    Upload {
+        plan: Arc<MissionPlan>,
+        purpose: UploadPurpose,
+    },
+    RequestBit,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub(super) enum UploadPurpose {
+    /// The mission itself, before (or, when adopting, instead of) take-off.
+    Initial,
+    /// A middle-waypoint or resume patch: set current to this item after.
+    Patch { set_current: u16 },
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub(super) enum Phase {
+    /// Sent; waiting for the answer until `deadline`.
+    Answer { deadline: MonoTime },
+    /// Accepted; waiting until `deadline` for telemetry to show the effect.
+    Effect { deadline: MonoTime },
+    /// Failed; the retry is due at the RetryState's next attempt time.
+    Backoff,
+}
+
+impl Executor {
+    pub(super) fn on_command_finished(
+        &mut self,
+        now: MonoTime,
+        id: OpId,
+        outcome: CommandOutcome,
+        out: &mut Out,
+    ) {
+        if self.link != LinkStatus::Up {
+            return;
+        }
+        if self.direct == Some(id) {
+            // Only a fixed-wing's failsafe RTL waits for its answer: taken,
+            // it is followed by the jump to the landing sequence.
+            if outcome == CommandOutcome::Accepted && self.fw_landing_pending {
+                self.begin_fw_landing(now, out);
+            }
+            return;
+        }
+        let Some(Payload::Intent(sent)) = self.awaited_payload(id) else {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
+            return;
+        };
+        if matches!(sent, Intent::Takeoff { .. })
+            && outcome != CommandOutcome::Accepted
+            && self.takeoff_under_way()
+        {
+            // The ACCEPTED answer was lost and the resend came too late:
+            // ArduCopter refuses NAV_TAKEOFF once it is climbing. The climb
+            // is the answer that counts.
+            self.op_accepted(now, out);
+            return;
+        }
+        match outcome {
+            CommandOutcome::Accepted => self.op_accepted(now, out),
+            CommandOutcome::Denied { reason } => {
+                let reason =
+                    reason.map_or_else(|| "denied".to_string(), |r| format!("denied: {r}"));
+                self.op_failed_answer(now, reason, out);
+            }
+            CommandOutcome::TimedOut => {
+                self.op_failed_answer(now, "no COMMAND_ACK".to_string(), out)
+            }
+            CommandOutcome::Failed { reason } => {
+                self.op_failed_answer(now, format!("failed: {reason}"), out)
+            }
+        }
+    }
+
+    pub(super) fn on_upload_finished(
+        &mut self,
+        now: MonoTime,
+        id: OpId,
+        outcome: UploadOutcome,
+        out: &mut Out,
+    ) {
+        if self.link != LinkStatus::Up {
+            return;
+        }
+        if !matches!(self.awaited_payload(id), Some(Payload::Upload { .. })) {
+            self.late_outcomes = self.late_outcomes.saturating_add(1);
+            return;
+        }
+        match outcome {
+            UploadOutcome::Verified => self.op_accepted(now, out),
+            UploadOutcome::Rejected { reason } => {
+                self.op_failed_answer(now, format!("rejected: {reason}"), out)
+            }
+            UploadOutcome::TimedOut => {
+                self.op_failed_answer(now, "upload timed out".to_string(), out)
+            }
+        }
+    }
+
+    /// Sends `intent` outside an operation; its outcome is waited for only
+    /// until the next such command.
+    pub(super) fn command_direct(&mut self, intent: Intent, out: &mut Out) {
+        let id = self.ids.mint();
+        self.direct = Some(id);
+        out.push(Command::Autopilot { id, intent });
+    }
+
+    /// The payload of the operation in flight, if `id` is its latest attempt.
+    fn awaited_payload(&self, id: OpId) -> Option<&Payload> {
+        self.op
+            .as_ref()
+            .filter(|op| op.id == id)
+            .map(|op| &op.payload)
+    }
+
+    pub(super) fn op_is(&self, t: Transition) -> bool {
+        self.op.as_ref().is_some_and(|op| op.transition == t)
+    }
+
+    pub(super) fn cancel_op(&mut self) {
+        if !self.op_is(Transition::StartLanding) {
+            self.op = None;
+        }
+    }
+
+    pub(super) fn timeout_of(&self, t: Transition) -> Duration {
+        match t {
+            Transition::UploadMission => self.cfg.upload_timeout,
+            Transition::RequestBit => self.cfg.bit_timeout,
+            _ => self.cfg.command_timeout,
+        }
+    }
+
+    fn takeoff_alt_m(&self) -> f64 {
+        self.original.takeoff_alt_m
+    }
+
+    /// `Some(true)` when telemetry shows the operation's effect, `Some(false)`
+    /// when it does not yet, `None` for operations with no visible effect.
+    fn effect_holds(&self, t: Transition) -> Option<bool> {
+        let tel = &self.telemetry;
+        match t {
+            Transition::SetModeGuided => Some(tel.mode == Some(self.launch_mode())),
+            Transition::SetModeAuto => Some(tel.mode == Some(FlightMode::Auto)),
+            Transition::Arm => Some(tel.armed),
+            Transition::Takeoff => Some(tel.position.is_some_and(|p| {
+                tel.armed && p.alt_rel_m >= self.takeoff_alt_m() - self.cfg.takeoff_alt_tolerance_m
+            })),
+            _ => None,
+        }
+    }
+
+    /// Whether telemetry shows our take-off happening, whatever the ACK said.
+    fn takeoff_under_way(&self) -> bool {
+        let t = &self.telemetry;
+        t.armed
+            && (matches!(t.landed, LandedState::Takeoff | LandedState::InAir)
+                || t.position
+                    .is_some_and(|p| p.alt_rel_m > self.cfg.airborne_alt_m))
+    }
+
+    /// The mode a multirotor arms and takes off in under our control:
+    /// ArduPilot's GUIDED; PX4 has no GUIDED and takes MAV_CMD_NAV_TAKEOFF
+    /// from HOLD (AUTO.LOITER), switching itself to AUTO.TAKEOFF.
+    fn launch_mode(&self) -> FlightMode {
+        match self.autopilot {
+            Some(AutopilotKind::Px4) => FlightMode::Loiter,
+            _ => FlightMode::Guided,
+        }
+    }
+
+    pub(super) fn start_op(&mut self, now: MonoTime, t: Transition, out: &mut Out) {
+        let payload = match t {
+            Transition::RequestBit => Payload::RequestBit,
+            Transition::SetModeGuided => Payload::Intent(Intent::SetMode(self.launch_mode())),
+            Transition::SetModeAuto => Payload::Intent(Intent::SetMode(FlightMode::Auto)),
+            Transition::Arm => Payload::Intent(Intent::Arm),
+            Transition::Takeoff => Payload::Intent(Intent::Takeoff {
+                alt_m: self.takeoff_alt_m(),
+            }),
+            Transition::StartLanding => Payload::Intent(Intent::StartLanding),
+            Transition::UploadMission | Transition::SetCurrent => return,
+        };
+        self.start_op_with(now, t, payload, out);
+    }
+
+    pub(super) fn start_op_with(
+        &mut self,
+        now: MonoTime,
+        t: Transition,
+        payload: Payload,
+        out: &mut Out,
+    ) {
+        if self.effect_holds(t) == Some(true) {
+            self.op = None;
+            self.op_done(now, t, payload, out);
+            return;
+        }
+        let seed = (t as u64) ^ (now.as_ms() << 8);
+        let mut op = Op {
+            transition: t,
+            payload,
+            id: OpId::default(),
+            retry: crate::retry::RetryState::with_seed(seed),
+            phase: Phase::Backoff,
+        };
+        self.send(&mut op, now, out);
+        self.op = Some(op);
+    }
+
+    fn send(&mut self, op: &mut Op, now: MonoTime, out: &mut Out) {
+        op.retry.attempt_started(now);
+        let id = self.ids.mint();
+        op.id = id;
+        out.push(match &op.payload {
+            Payload::Intent(intent) => Command::Autopilot {
+                id,
+                intent: *intent,
+            },
+            Payload::Upload { plan, .. } => Command::UploadMission {
+                id,
+                plan: Arc::clone(plan),
+            },
+            Payload::RequestBit => Command::RequestBitEnvironment {
+                id,
+                autopilot_params: bit::params::wanted(self.autopilot, &self.plan)
+                    .into_iter()
+                    .map(str::to_string)
+                    .collect(),
+            },
+        });
+        op.phase = Phase::Answer {
+            deadline: now + self.timeout_of(op.transition),
+        };
+    }
+
+    pub(super) fn start_initial_upload(&mut self, now: MonoTime, out: &mut Out) {
+        let plan = Arc::clone(&self.plan);
+        self.start_op_with(
+            now,
+            Transition::UploadMission,
+            Payload::Upload {
+                plan,
+                purpose: UploadPurpose::Initial,
+            },
+            out,
+        );
+    }
+
+    fn op_accepted(&mut self, now: MonoTime, out: &mut Out) {
+        let Some(op) = &self.op else { return };
+        if matches!(op.phase, Phase::Effect { .. }) {
+            return;
+        }
+        let t = op.transition;
+        if t == Transition::Takeoff && self.state == FlightState::Armed {
+            self.enter(FlightState::TakeOff, now, out);
+        }
+        match self.effect_holds(t) {
+            Some(false) => {
+                let wait = if t == Transition::Takeoff {
+                    self.cfg.takeoff_timeout
+                } else {
+                    self.cfg.command_timeout
+                };
+                if let Some(op) = self.op.as_mut() {
+                    op.phase = Phase::Effect {
+                        deadline: now + wait,
+                    };
+                }
+            }
+            Some(true) | None => self.finish_op(now, out),
+        }
+    }
+
+    fn finish_op(&mut self, now: MonoTime, out: &mut Out) {
+        if let Some(op) = self.op.take() {
+            self.op_done(now, op.transition, op.payload, out);
+        }
+    }
+
+    pub(super) fn op_failed_answer(&mut self, now: MonoTime, reason: String, out: &mut Out) {
+        if self
+            .op
+            .as_ref()
+            .is_some_and(|op| matches!(op.phase, Phase::Answer { .. }))
+        {
+            self.fail_op(now, reason, out);
+        }
+    }
+
+    fn fail_op(&mut self, now: MonoTime, reason: String, out: &mut Out) {
+        let state = self.state;
+        let policy = self.cfg.retry.clone();
+        let Some(op) = self.op.as_mut() else { return };
+        let t = op.transition;
+        *self.transition_failures_by_state.entry(state).or_insert(0) += 1;
+        self.last_failure.insert(t, reason.clone());
+        match op.retry.failed(&policy, reason.clone(), now) {
+            crate::retry::RetryDecision::RetryAt(_) => op.phase = Phase::Backoff,
+            crate::retry::RetryDecision::GiveUp { attempts } => {
+                self.op = None;
+                let message = format!("{t} failed in {state} after {attempts} attempts: {reason}");
+                if matches!(state, FlightState::FlyMission) && t != Transition::StartLanding {
+                    self.alert(
+                        AlertSeverity::Critical,
+                        AlertKind::PatchFailed,
+                        message.clone(),
+                        out,
+                    );
+                }
+                self.halt(message, out);
+                let before_mission = matches!(
+                    state,
+                    FlightState::Armed | FlightState::TakeOff | FlightState::MissionUploaded
+                );
+                if before_mission && adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m) {
+                    // Hovering in GUIDED until someone notices is not a
+                    // plan: without a mission to fly, come home and land.
+                    self.command_failsafe(
+                        FailsafeAction::Rtl,
+                        format!("{t} gave up with the vehicle in the air"),
+                        now,
+                        out,
+                    );
+                }
+            }
+        }
+    }
+
+    fn halt(&mut self, message: String, out: &mut Out) {
+        self.alert(
+            AlertSeverity::Critical,
+            AlertKind::TransitionFailed,
+            format!("{message}; no further attempts, waiting for an operator abort"),
+            out,
+        );
+        self.halted = Some(message);
+    }
+
+    pub(super) fn drive_op(&mut self, now: MonoTime, out: &mut Out) {
+        let Some(op) = &self.op else { return };
+        let t = op.transition;
+        let phase = op.phase;
+        let due = op.retry.due(now);
+        if self.effect_holds(t) == Some(true) && t != Transition::Takeoff {
+            self.finish_op(now, out);
+            return;
+        }
+        match phase {
+            Phase::Answer { deadline } if now >= deadline => {
+                self.fail_op(
+                    now,
+                    format!("no answer within {:?}", self.timeout_of(t)),
+                    out,
+                );
+            }
+            Phase::Effect { deadline } if self.effect_holds(t) == Some(true) => {
+                let _ = deadline;
+                self.finish_op(now, out);
+            }
+            Phase::Effect { deadline } if now >= deadline => {
+                self.fail_op(
+                    now,
+                    format!("accepted, but telemetry did not show {t} take effect"),
+                    out,
+                );
+            }
+            Phase::Backoff if due => {
+                *self.retry_counts.entry(t).or_insert(0) += 1;
+                if let Some(mut op) = self.op.take() {
+                    self.send(&mut op, now, out);
+                    self.op = Some(op);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// What follows a completed operation.
+    fn op_done(&mut self, now: MonoTime, t: Transition, payload: Payload, out: &mut Out) {
+        match t {
+            Transition::RequestBit => {}
+            Transition::SetModeGuided => self.start_op(now, Transition::Arm, out),
+            Transition::Arm => {
+                self.enter(FlightState::Armed, now, out);
+                self.start_op(now, Transition::Takeoff, out);
+            }
+            Transition::Takeoff => {
+                self.enter(FlightState::TakeOff, now, out);
+                self.start_initial_upload(now, out);
+            }
+            Transition::UploadMission => {
+                let Payload::Upload { plan, purpose } = payload else {
+                    return;
+                };
+                self.plan = plan;
+                match purpose {
+                    UploadPurpose::Initial => self.initial_upload_done(now, out),
+                    UploadPurpose::Patch { set_current } => {
+                        self.start_op_with(
+                            now,
+                            Transition::SetCurrent,
+                            Payload::Intent(Intent::SetCurrent {
+                                plan_index: set_current,
+                            }),
+                            out,
+                        );
+                    }
+                }
+            }
+            Transition::SetModeAuto => {
+                if self.state == FlightState::MissionUploaded {
+                    self.enter(FlightState::FlyMission, now, out);
+                }
+            }
+            Transition::SetCurrent => {
+                if self.state == FlightState::FlyMission
+                    && self.telemetry.mode != Some(FlightMode::Auto)
+                {
+                    self.start_op(now, Transition::SetModeAuto, out);
+                }
+            }
+            Transition::StartLanding => self.landing_started = true,
+        }
+    }
+
+    fn initial_upload_done(&mut self, now: MonoTime, out: &mut Out) {
+        self.enter(FlightState::MissionUploaded, now, out);
+        let airborne = adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m);
+        match self.cfg.variant {
+            Variant::FixedWing if !airborne => self.enter(FlightState::WaitAuto, now, out),
+            _ if self.wait_for_pilot_auto => {}
+            _ => self.start_op(now, Transition::SetModeAuto, out),
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! In-flight mission changes: middle-waypoint hints, target-follow and the
+//! resume after it, each a validated patch uploaded in full and followed by
+//! set-current.
+
+use std::sync::Arc;
+
+use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::events::TargetFollowEvent;
+use crate::executor::metrics::Transition;
+use crate::executor::state::{FlightState, Variant};
+use crate::mission::Mission;
+use crate::mission::build::{build_plan, first_nav_index_from};
+use crate::patch::{self, PatchRejected};
+use crate::position::Location;
+use crate::time::MonoTime;
+
+use super::ops::{Payload, UploadPurpose};
+use super::{Executor, LinkStatus, Out};
+
+impl Executor {
+    pub(super) fn on_hint(&mut self, now: MonoTime, hint_id: u64, target: Location, out: &mut Out) {
+        let result = self.try_hint(now, target, out);
+        if let Err(reason) = &result {
+            self.alert(
+                AlertSeverity::Warning,
+                AlertKind::HintRejected,
+                format!(
+                    "middle waypoint {hint_id} refused: {reason}; the mission goes on unchanged"
+                ),
+                out,
+            );
+        }
+        out.push(Command::HintResolved { hint_id, result });
+    }
+
+    fn try_hint(
+        &mut self,
+        now: MonoTime,
+        target: Location,
+        out: &mut Out,
+    ) -> Result<(), PatchRejected> {
+        if self.state != FlightState::FlyMission {
+            return Err(PatchRejected::NotFlyingMission {
+                state: self.state.as_str(),
+            });
+        }
+        if self.halted.is_some() {
+            return Err(PatchRejected::Halted);
+        }
+        if self.following {
+            return Err(PatchRejected::FollowingTarget);
+        }
+        if self.link != LinkStatus::Up || self.patch_in_progress() {
+            return Err(PatchRejected::UploadInProgress);
+        }
+        let current = self.current_location().ok_or(PatchRejected::NoPosition)?;
+        let patched = patch::insert_middle_waypoint(
+            &self.original,
+            self.next_waypoint,
+            current,
+            target,
+            &self.fences,
+            &self.cfg.mission_limits,
+        )?;
+        self.start_patch_upload(now, &patched, out);
+        Ok(())
+    }
+
+    pub(super) fn on_target_follow(&mut self, now: MonoTime, e: TargetFollowEvent, out: &mut Out) {
+        match e {
+            TargetFollowEvent::Started => {
+                if self.state != FlightState::FlyMission || self.link != LinkStatus::Up {
+                    self.alert(
+                        AlertSeverity::Warning,
+                        AlertKind::TargetFollowRejected,
+                        format!(
+                            "target-follow refused: only allowed in FLY_MISSION, not in {}",
+                            self.state
+                        ),
+                        out,
+                    );
+                    return;
+                }
+                if !self.following {
+                    self.following = true;
+                    self.failsafes.set_target_follow(true, now);
+                }
+            }
+            TargetFollowEvent::Released | TargetFollowEvent::Lost | TargetFollowEvent::TimedOut => {
+                if !self.following {
+                    return;
+                }
+                self.stop_following(now);
+                if self.state != FlightState::FlyMission || self.link != LinkStatus::Up {
+                    return;
+                }
+                let Some(current) = self.current_location() else {
+                    self.alert(
+                        AlertSeverity::Critical,
+                        AlertKind::PatchFailed,
+                        "target-follow ended but there is no position to resume from".to_string(),
+                        out,
+                    );
+                    return;
+                };
+                match patch::resume_after_follow(
+                    &self.original,
+                    self.next_waypoint,
+                    current,
+                    &self.fences,
+                    &self.cfg.mission_limits,
+                ) {
+                    Ok(resumed) => {
+                        self.op = None;
+                        self.start_patch_upload(now, &resumed, out);
+                    }
+                    Err(reason) => self.alert(
+                        AlertSeverity::Critical,
+                        AlertKind::PatchFailed,
+                        format!(
+                            "target-follow ended ({e:?}) but the route cannot be resumed: {reason}"
+                        ),
+                        out,
+                    ),
+                }
+            }
+        }
+    }
+
+    pub(super) fn stop_following(&mut self, now: MonoTime) {
+        if self.following {
+            self.following = false;
+            self.failsafes.set_target_follow(false, now);
+        }
+    }
+
+    fn start_patch_upload(&mut self, now: MonoTime, patched: &Mission, out: &mut Out) {
+        let plan = build_plan(patched, self.cfg.variant);
+        let first = usize::from(self.cfg.variant == Variant::FixedWing);
+        let set_current = first_nav_index_from(&plan, first).unwrap_or(0);
+        self.start_op_with(
+            now,
+            Transition::UploadMission,
+            Payload::Upload {
+                plan: Arc::new(plan),
+                purpose: UploadPurpose::Patch { set_current },
+            },
+            out,
+        );
+    }
+
+    /// A patch upload or its set-current is in flight.
+    pub(super) fn patch_in_progress(&self) -> bool {
+        self.op.as_ref().is_some_and(|op| {
+            matches!(
+                op.payload,
+                Payload::Upload {
+                    purpose: UploadPurpose::Patch { .. },
+                    ..
+                }
+            ) || op.transition == Transition::SetCurrent
+        })
+    }
+}
