@@ -49,3 +49,14 @@ bench:
     cargo bench -p mxd-core
     cargo bench -p mxd-link
     cargo bench -p mxd
+
+# Re-record the conformance fixtures (sitl/conformance/fixtures) from the real autopilot SITL
+# binaries in /work/shared/autopilots (or $MXD_AUTOPILOTS); fails if they are missing.
+# `just conformance-record --profile px4` records one.
+conformance-record *ARGS:
+    cargo run --quiet -p mxd-sitl --bin mxd-conformance -- record {{ARGS}}
+
+# Run the conformance probes against the real autopilots and diff against the committed
+# fixtures: catches drift of the real autopilots (about 2 minutes for all three on 2 cores).
+conformance-live *ARGS:
+    cargo run --quiet -p mxd-sitl --bin mxd-conformance -- live {{ARGS}}

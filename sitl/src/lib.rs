@@ -15,6 +15,8 @@
 //! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
 //! - [`scenario`], [`faults`]: fault injection from TOML; seeded link loss.
 //! - [`net`]: the UDP/TCP network shell with accelerated sim time.
+//! - [`conformance`]: probes that record what a vehicle (real or simulated) answers, and the diff
+//!   that holds the simulated vehicle to the real autopilots' recordings.
 //!
 //! Architecture invariant: everything except [`net`] is pure and driven by sim
 //! time, so a seed and a scenario reproduce a flight exactly.
@@ -24,6 +26,7 @@
 #![allow(deprecated)]
 
 pub mod config;
+pub mod conformance;
 pub mod ekf;
 pub mod faults;
 pub mod geo;

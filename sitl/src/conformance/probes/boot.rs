@@ -1,0 +1,440 @@
+//! Boot to ready: what streams unasked, what SET_MESSAGE_INTERVAL does, how the estimator flags,
+//! SYS_STATUS bits, GPS fix, position and home appear over boot, when arming first succeeds and
+//! what the vehicle says when it refuses earlier.
+
+use std::collections::BTreeMap;
+
+use mavlink::dialects::ardupilotmega::*;
+use serde_json::{Map, Value, json};
+
+use super::super::conv::{Conversation, Result, name};
+use super::super::record::*;
+use super::{Modes, is_refusal_text};
+use crate::config::Profile;
+
+/// Messages a probe asks for, at these intervals. SYSTEM_TIME at 20 Hz is the probes' clock.
+pub const STREAMS: [(u32, &str, f32); 9] = [
+    (2, "SYSTEM_TIME", 50_000.0),
+    (1, "SYS_STATUS", 500_000.0),
+    (24, "GPS_RAW_INT", 500_000.0),
+    (33, "GLOBAL_POSITION_INT", 250_000.0),
+    (193, "EKF_STATUS_REPORT", 500_000.0),
+    (242, "HOME_POSITION", 1_000_000.0),
+    (42, "MISSION_CURRENT", 1_000_000.0),
+    (245, "EXTENDED_SYS_STATE", 250_000.0),
+    (30, "ATTITUDE", 250_000.0),
+];
+
+/// The periodic messages a companion uses; the rates of others are kept as information only.
+const STREAMS_OF_INTEREST: [&str; 13] = [
+    "HEARTBEAT",
+    "SYS_STATUS",
+    "SYSTEM_TIME",
+    "GPS_RAW_INT",
+    "ATTITUDE",
+    "GLOBAL_POSITION_INT",
+    "VFR_HUD",
+    "MISSION_CURRENT",
+    "BATTERY_STATUS",
+    "HOME_POSITION",
+    "EXTENDED_SYS_STATE",
+    "EKF_STATUS_REPORT",
+    "LOCAL_POSITION_NED",
+];
+
+const UNASKED_WINDOW_MS: u64 = 5000;
+const READY_DEADLINE_MS: u64 = 150_000;
+const ARM_RETRY_MS: u64 = 2000;
+
+fn rates(log: &[(u64, MavMessage)], from_ms: u64, to_ms: u64) -> Value {
+    // Per message: count, first and last arrival; the rate is (count − 1) / (last − first).
+    let mut counts: BTreeMap<&str, (usize, u64, u64)> = BTreeMap::new();
+    for (t, m) in log {
+        if *t >= from_ms && *t < to_ms {
+            let e = counts.entry(name(m)).or_insert((0, *t, *t));
+            e.0 += 1;
+            e.2 = *t;
+        }
+    }
+    let mut out = Map::new();
+    let mut others = Vec::new();
+    for (n, (c, first, last)) in counts {
+        if c < 3 || last <= first {
+            continue;
+        }
+        if STREAMS_OF_INTEREST.contains(&n) {
+            out.insert(n.to_string(), rate_hz(c - 1, last - first));
+        } else if !matches!(n, "STATUSTEXT" | "PARAM_VALUE" | "COMMAND_ACK" | "TIMESYNC") {
+            others.push(n.to_string());
+        }
+    }
+    out.insert("info_other_streams".into(), json!(others));
+    Value::Object(out)
+}
+
+pub fn run(c: &mut Conversation, modes: &Modes, rec: &mut Map<String, Value>) -> Result<()> {
+    c.clear_log();
+    let first = c.wait_for(60_000, |m| {
+        matches!(m, MavMessage::HEARTBEAT(_)).then_some(())
+    })?;
+    if first.is_none() {
+        rec.insert("error".into(), json!("no HEARTBEAT within 60 s"));
+        return Ok(());
+    }
+    let t0 = c.now_ms();
+    rec.insert("first_heartbeat_s".into(), secs(t0));
+
+    // Unasked: listen only. Then one arm attempt well before the vehicle can be ready.
+    c.idle(UNASKED_WINDOW_MS)?;
+    rec.insert(
+        "unasked_hz".into(),
+        rates(c.since(0), t0 + 1000, t0 + UNASKED_WINDOW_MS),
+    );
+    let early = c.arm(true)?;
+    rec.insert(
+        "arm_too_early".into(),
+        json!({"result": result_name(early.result), "texts": refusals(&early.texts)}),
+    );
+    if early.result == Some(MavResult::MAV_RESULT_ACCEPTED) {
+        c.arm(false)?;
+    }
+    let home_req = c.command(
+        MavCmd::MAV_CMD_REQUEST_MESSAGE,
+        [242.0, 0., 0., 0., 0., 0., 0.],
+    )?;
+    let home_sent = home_req
+        .also
+        .iter()
+        .any(|m| matches!(m, MavMessage::HOME_POSITION(_)));
+    rec.insert(
+        "early_home_request".into(),
+        json!({"t_s": secs(c.now_ms()), "result": result_name(home_req.result), "home_position_sent": home_sent}),
+    );
+
+    let mut set = Map::new();
+    for (id, n, us) in STREAMS {
+        let out = c.set_interval(id, us)?;
+        set.insert(n.to_string(), result_name(out.result));
+    }
+    rec.insert("set_message_interval".into(), Value::Object(set));
+    let asked_at = c.now_ms();
+    c.idle(5000)?;
+    rec.insert(
+        "asked_hz".into(),
+        rates(c.since(0), asked_at + 1000, asked_at + 5000),
+    );
+
+    // Wait for readiness, trying to arm every few seconds once SYS_STATUS says pre-arm passes.
+    let deadline = t0 + READY_DEADLINE_MS;
+    let mut armable_ms = None;
+    let mut refused: Vec<(u64, String)> = Vec::new();
+    let mut mode_refusals: Vec<(u64, String)> = Vec::new();
+    let mut next_try = c.now_ms();
+    while c.now_ms() < deadline {
+        c.idle(next_try.saturating_sub(c.now_ms()))?;
+        next_try = c.now_ms() + ARM_RETRY_MS;
+        if !prearm_healthy(c.since(0)) && c.now_ms() < t0 + 60_000 {
+            continue;
+        }
+        if let Some(m) = modes.arm_mode
+            && c.mode().map(|(cm, _)| cm) != Some(m)
+        {
+            let out = c.set_mode(m)?;
+            if out.result != Some(MavResult::MAV_RESULT_ACCEPTED) {
+                let t = c.now_ms();
+                push_new(&mut mode_refusals, t, &out.texts, &out.result);
+                continue;
+            }
+        }
+        let out = c.arm(true)?;
+        if out.result == Some(MavResult::MAV_RESULT_ACCEPTED) {
+            armable_ms = Some(c.now_ms());
+            c.arm(false)?;
+            break;
+        }
+        let t = c.now_ms();
+        push_new(&mut refused, t, &out.texts, &out.result);
+    }
+    rec.insert("armable_s".into(), armable_ms.map_or(Value::Null, secs));
+    rec.insert(
+        "arm_refusals".into(),
+        json!(
+            refused
+                .iter()
+                .map(|(t, s)| json!({"first_s": secs(*t), "text": s}))
+                .collect::<Vec<_>>()
+        ),
+    );
+    rec.insert(
+        "mode_refusals".into(),
+        json!(
+            mode_refusals
+                .iter()
+                .map(|(t, s)| json!({"first_s": secs(*t), "text": s}))
+                .collect::<Vec<_>>()
+        ),
+    );
+    c.idle(3000)?;
+    summarise(c.since(0), c, rec);
+    Ok(())
+}
+
+/// Adds each refusal text (or the bare result when the vehicle said nothing) not seen before.
+fn push_new(seen: &mut Vec<(u64, String)>, t: u64, texts: &[String], result: &Option<MavResult>) {
+    let mut said = refusals(texts);
+    if said.is_empty() {
+        said.push(format!("(no text; {})", result_name(*result)));
+    }
+    for s in said {
+        if !seen.iter().any(|(_, x)| *x == s) {
+            seen.push((t, s));
+        }
+    }
+}
+
+/// The texts that explain a refusal, in order, without repeats, periodic PreArm reports or chatter.
+pub fn refusals(texts: &[String]) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for t in texts {
+        if is_refusal_text(t) && !t.starts_with("PreArm:") && !out.contains(t) {
+            out.push(t.clone());
+        }
+    }
+    out
+}
+
+fn prearm_healthy(log: &[(u64, MavMessage)]) -> bool {
+    log.iter()
+        .rev()
+        .find_map(|(_, m)| match m {
+            MavMessage::SYS_STATUS(s) => Some(
+                s.onboard_control_sensors_health
+                    .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK),
+            ),
+            _ => None,
+        })
+        .unwrap_or(false)
+}
+
+/// Facts read back from the whole boot log.
+fn summarise(log: &[(u64, MavMessage)], c: &Conversation, rec: &mut Map<String, Value>) {
+    let mut ekf: Vec<(u64, Vec<String>)> = Vec::new();
+    // Per sensor bit: when it became (or stopped being) present, enabled, healthy.
+    let mut sys: BTreeMap<String, BTreeMap<&str, Vec<Value>>> = BTreeMap::new();
+    let mut last_sys: Option<(MavSysStatusSensor, MavSysStatusSensor, MavSysStatusSensor)> = None;
+    let mut fix: Vec<(u64, String)> = Vec::new();
+    let mut fix_now = GpsFixType::GPS_FIX_TYPE_NO_GPS;
+    let mut pos_before_fix: Option<GLOBAL_POSITION_INT_DATA> = None;
+    let mut pos_before_fix_nonzero = false;
+    let mut first_pos_ms = None;
+    let mut home: Option<(u64, HOME_POSITION_DATA)> = None;
+    let mut prearm_ms = None;
+    let mut gpi_seen = false;
+    for (t, m) in log {
+        match m {
+            MavMessage::EKF_STATUS_REPORT(e) => {
+                let names = ekf_names(e.flags);
+                if ekf.last().map(|(_, n)| n) != Some(&names) {
+                    ekf.push((*t, names));
+                }
+            }
+            // A vehicle whose modules are still starting reports nothing present; skip that.
+            MavMessage::SYS_STATUS(s) if s.onboard_control_sensors_present.is_empty() => {}
+            MavMessage::SYS_STATUS(s) => {
+                let bits = (
+                    s.onboard_control_sensors_present,
+                    s.onboard_control_sensors_enabled,
+                    s.onboard_control_sensors_health,
+                );
+                if last_sys != Some(bits) {
+                    let all = bits.0
+                        | bits.1
+                        | bits.2
+                        | last_sys.map_or(MavSysStatusSensor::empty(), |l| l.0 | l.1 | l.2);
+                    for (name, bit) in all.iter_names() {
+                        let n = name
+                            .strip_prefix("MAV_SYS_STATUS_SENSOR_")
+                            .or_else(|| name.strip_prefix("MAV_SYS_STATUS_"))
+                            .unwrap_or(name)
+                            .to_string();
+                        // Logging starts and stops with arming and log rotation: noise here.
+                        let n = if n == "LOGGING" {
+                            "info_LOGGING".to_string()
+                        } else {
+                            n
+                        };
+                        for (field, now, before) in [
+                            (
+                                "present",
+                                bits.0.contains(bit),
+                                last_sys.map(|l| l.0.contains(bit)),
+                            ),
+                            (
+                                "enabled",
+                                bits.1.contains(bit),
+                                last_sys.map(|l| l.1.contains(bit)),
+                            ),
+                            (
+                                "healthy",
+                                bits.2.contains(bit),
+                                last_sys.map(|l| l.2.contains(bit)),
+                            ),
+                        ] {
+                            if before != Some(now) {
+                                sys.entry(n.clone())
+                                    .or_default()
+                                    .entry(field)
+                                    .or_default()
+                                    .push(json!({"t_s": secs(*t), "v": now}));
+                            }
+                        }
+                    }
+                    last_sys = Some(bits);
+                }
+                if prearm_ms.is_none()
+                    && s.onboard_control_sensors_health
+                        .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK)
+                {
+                    prearm_ms = Some(*t);
+                }
+            }
+            MavMessage::GPS_RAW_INT(g) => {
+                fix_now = g.fix_type;
+                let n = format!("{:?}", g.fix_type);
+                let n = n.strip_prefix("GPS_FIX_TYPE_").unwrap_or(&n).to_string();
+                if fix.last().map(|(_, x)| x) != Some(&n) {
+                    fix.push((*t, n));
+                }
+            }
+            MavMessage::GLOBAL_POSITION_INT(p) => {
+                let fixed = matches!(
+                    fix_now,
+                    GpsFixType::GPS_FIX_TYPE_3D_FIX
+                        | GpsFixType::GPS_FIX_TYPE_DGPS
+                        | GpsFixType::GPS_FIX_TYPE_RTK_FLOAT
+                        | GpsFixType::GPS_FIX_TYPE_RTK_FIXED
+                );
+                if !fixed {
+                    if pos_before_fix.is_none() {
+                        pos_before_fix = Some(p.clone());
+                    }
+                    if p.lat != 0 || p.lon != 0 {
+                        pos_before_fix_nonzero = true;
+                    }
+                }
+                if first_pos_ms.is_none() && (p.lat != 0 || p.lon != 0) {
+                    first_pos_ms = Some(*t);
+                }
+                gpi_seen = true;
+            }
+            MavMessage::HOME_POSITION(h) if home.is_none() => home = Some((*t, h.clone())),
+            _ => {}
+        }
+    }
+    rec.insert(
+        "ekf_flags".into(),
+        json!(
+            ekf.iter()
+                .map(|(t, n)| json!({"t_s": secs(*t), "flags": n}))
+                .collect::<Vec<_>>()
+        ),
+    );
+    // Per bit and field: the first value, when it first turned true, the value at the end of
+    // boot; the full list of changes only as information (PX4's GPS health flickers).
+    let mut by_bit = Map::new();
+    for (bit, fields) in sys {
+        let mut f = Map::new();
+        for (field, changes) in fields {
+            let first = changes.first().and_then(|c| c["v"].as_bool());
+            let turned_true = changes
+                .iter()
+                .skip(1)
+                .find(|c| c["v"] == true)
+                .map(|c| c["t_s"].clone());
+            let last = changes.last().and_then(|c| c["v"].as_bool());
+            f.insert(
+                field.to_string(),
+                json!({
+                    "first": first,
+                    "true_from_s": turned_true,
+                    "last": last,
+                    "info_changes": changes,
+                }),
+            );
+        }
+        by_bit.insert(bit, Value::Object(f));
+    }
+    rec.insert("sys_status".into(), Value::Object(by_bit));
+    rec.insert(
+        "sys_status_last".into(),
+        match last_sys {
+            Some((p, e, h)) => json!({
+                "present": sensor_names(p),
+                "present_enabled_unhealthy": sensor_names(p & e & !h),
+                "present_not_enabled": sensor_names(p & !e),
+            }),
+            None => Value::Null,
+        },
+    );
+    let first_3d = fix
+        .iter()
+        .find(|(_, n)| matches!(n.as_str(), "3D_FIX" | "DGPS" | "RTK_FLOAT" | "RTK_FIXED"));
+    rec.insert(
+        "gps".into(),
+        json!({
+            "first_3d_fix_s": first_3d.map(|(t, _)| secs(*t)),
+            "fix_type_at_end": fix.last().map(|(_, n)| n.clone()),
+            "info_fix_types": fix.iter().map(|(t, n)| json!([secs(*t), n])).collect::<Vec<_>>(),
+        }),
+    );
+    rec.insert(
+        "position_before_fix".into(),
+        match pos_before_fix {
+            Some(p) => json!({
+                "lat": p.lat, "lon": p.lon,
+                "alt_m": metres(f64::from(p.alt) / 1000.0),
+                "relative_alt_m": metres(f64::from(p.relative_alt) / 1000.0),
+                "info_any_nonzero_lat_lon": pos_before_fix_nonzero,
+            }),
+            None => json!(if gpi_seen {
+                "fix before first GLOBAL_POSITION_INT"
+            } else {
+                "no GLOBAL_POSITION_INT"
+            }),
+        },
+    );
+    rec.insert(
+        "first_position_s".into(),
+        first_pos_ms.map_or(Value::Null, secs),
+    );
+    rec.insert("prearm_ok_s".into(), prearm_ms.map_or(Value::Null, secs));
+    rec.insert(
+        "home".into(),
+        match home {
+            Some((t, h)) => json!({
+                "first_s": secs(t),
+                "dist_from_cmac_m": metres(super::dist_from_home_m(h.latitude, h.longitude)),
+                "alt_m": metres(f64::from(h.altitude) / 1000.0),
+            }),
+            None => Value::Null,
+        },
+    );
+    let texts: Vec<Value> = c
+        .texts
+        .iter()
+        .filter(|(_, t)| is_readiness_text(t))
+        .map(|(t, s)| json!({"t_s": secs(*t), "text": s}))
+        .collect();
+    rec.insert("readiness_texts".into(), json!(texts));
+    if c.profile == Profile::Px4Quad {
+        // PX4 on the onboard port says nothing; keep the fact explicit.
+        rec.insert("info_statustext_count".into(), json!(c.texts.len()));
+    }
+}
+
+/// The boot STATUSTEXTs a companion might wait for (the rest is sensor-driver chatter).
+fn is_readiness_text(t: &str) -> bool {
+    (t.starts_with("EKF3 IMU0") && (t.contains("origin set") || t.contains("is using GPS")))
+        || t.contains("ArduPilot Ready")
+        || t.starts_with("Ready to FLY")
+}
