@@ -211,6 +211,16 @@ pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
     settle(c)?;
     c.send_count(MISSION, 10_000)?;
     let reply = protocol_for(c, 1500)?;
+    if reply.iter().any(|r| r.starts_with("MISSION_REQUEST")) {
+        // It took the count: cancel rather than leave it waiting for 10 000 items.
+        c.send(MavMessage::MISSION_ACK(MISSION_ACK_DATA {
+            target_system: c.sysid,
+            target_component: 1,
+            mavtype: MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+            mission_type: MISSION,
+            opaque_id: 0,
+        }))?;
+    }
     let after = stored_count(c, MISSION)?;
     rec.insert(
         "count_beyond_capacity".into(),
@@ -239,7 +249,8 @@ pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
         json!({"ack": mission_result_name(ack), "count_after": after}),
     );
 
-    // A download asked for in the middle of an upload.
+    // A download asked for in the middle of an upload (with a mission stored).
+    c.upload(MISSION, &items, ItemEncoding::Int)?;
     settle(c)?;
     c.send_count(MISSION, 3)?;
     let first = c.wait_for(3000, request_seq)?;

@@ -1,0 +1,433 @@
+//! Command execution (COMMAND_LONG / COMMAND_INT), arming and mode changes, with the firmware's
+//! refusals and the STATUSTEXTs that explain them.
+
+use super::*;
+
+impl Sim {
+    pub(super) fn command(&mut self, from: MavHeader, c: Command) {
+        let id = c.command as u32 as u16;
+        if let Some(d) = self
+            .deny_commands
+            .iter_mut()
+            .find(|(cmd, times, _)| *cmd == id && *times > 0)
+        {
+            d.1 -= 1;
+            let r = d.2;
+            self.outbox.push(cmd_ack(c.command, r, from));
+            return;
+        }
+        let result = self.execute(from, &c);
+        self.outbox.push(cmd_ack(c.command, result, from));
+        if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE && result == MavResult::MAV_RESULT_ACCEPTED
+        {
+            self.send_message_by_id(c.p[0] as u32);
+        }
+        if c.command == MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+            && result == MavResult::MAV_RESULT_ACCEPTED
+        {
+            self.send_message_by_id(streams::ID_AUTOPILOT_VERSION);
+        }
+        if c.command == MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL
+            && result == MavResult::MAV_RESULT_ACCEPTED
+        {
+            let mid = c.p[0] as u32;
+            self.outbox
+                .push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
+                    interval_us: self.streams.interval_us(mid),
+                    message_id: mid as u16,
+                }));
+        }
+    }
+
+    pub(super) fn execute(&mut self, _from: MavHeader, c: &Command) -> MavResult {
+        use MavResult::*;
+        match c.command {
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
+                if c.p[0] >= 0.5 {
+                    match self.try_arm() {
+                        Ok(()) => MAV_RESULT_ACCEPTED,
+                        Err(r) => r,
+                    }
+                } else {
+                    self.try_disarm(c.p[1] == FORCE_DISARM_MAGIC)
+                }
+            }
+            MavCmd::MAV_CMD_DO_SET_MODE => {
+                let mode = if self.profile == Profile::Px4Quad {
+                    let custom = ((c.p[1] as u32) << 16) | ((c.p[2] as u32) << 24);
+                    FlightMode::from_custom(self.profile, custom)
+                } else {
+                    FlightMode::from_custom(self.profile, c.p[1] as u32)
+                };
+                match mode {
+                    Some(m) => match self.set_mode(m) {
+                        Ok(()) => MAV_RESULT_ACCEPTED,
+                        Err(r) => r,
+                    },
+                    None => MAV_RESULT_UNSUPPORTED,
+                }
+            }
+            MavCmd::MAV_CMD_NAV_TAKEOFF => self.cmd_takeoff(c),
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => self
+                .set_mode(FlightMode::Rtl)
+                .map_or_else(|r| r, |()| MAV_RESULT_ACCEPTED),
+            MavCmd::MAV_CMD_NAV_LAND => {
+                if self.profile == Profile::ArduPlane {
+                    return MAV_RESULT_UNSUPPORTED;
+                }
+                self.set_mode(FlightMode::Land)
+                    .map_or_else(|r| r, |()| MAV_RESULT_ACCEPTED)
+            }
+            MavCmd::MAV_CMD_MISSION_START => self.cmd_mission_start(c),
+            MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT => {
+                if self.set_current(c.p[0].max(0.0) as u16) {
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_DENIED
+                }
+            }
+            MavCmd::MAV_CMD_DO_LAND_START => {
+                let idx = self
+                    .missions
+                    .list(ListKind::Mission)
+                    .iter()
+                    .position(|i| i.command == MavCmd::MAV_CMD_DO_LAND_START);
+                match idx {
+                    Some(i) if self.armed && !self.kin.on_ground => {
+                        if self.set_mode(FlightMode::Auto).is_err() {
+                            return MAV_RESULT_FAILED;
+                        }
+                        self.jump_to(i as u16);
+                        MAV_RESULT_ACCEPTED
+                    }
+                    _ => MAV_RESULT_FAILED,
+                }
+            }
+            MavCmd::MAV_CMD_DO_CHANGE_SPEED => {
+                let speed = f64::from(c.p[1]);
+                if speed > 0.0 {
+                    self.auto.speed_override_m_s = Some(speed);
+                    self.guided_speed_m_s = Some(speed);
+                }
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_DO_REPOSITION => self.cmd_reposition(c),
+            MavCmd::MAV_CMD_DO_SET_HOME => {
+                if c.p[0] >= 0.5 {
+                    let (lat, lon) = to_global_deg(&self.origin, self.kin.north_m, self.kin.east_m);
+                    self.home = GeoPoint {
+                        lat_deg: lat,
+                        lon_deg: lon,
+                        alt_amsl_m: self.origin.alt_amsl_m + self.kin.alt_m,
+                    };
+                } else {
+                    self.home = GeoPoint {
+                        lat_deg: c.lat_deg,
+                        lon_deg: c.lon_deg,
+                        alt_amsl_m: f64::from(c.alt),
+                    };
+                }
+                MAV_RESULT_ACCEPTED
+            }
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
+                if self
+                    .streams
+                    .set_interval(c.p[0] as u32, c.p[1], self.now_ms)
+                {
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_FAILED
+                }
+            }
+            MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
+                if self.streams.can_send(c.p[0] as u32) {
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_FAILED
+                }
+            }
+            MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                let id = c.p[0] as u32;
+                if self.streams.can_send(id) || id == streams::ID_AUTOPILOT_VERSION {
+                    MAV_RESULT_ACCEPTED
+                } else {
+                    MAV_RESULT_FAILED
+                }
+            }
+            MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => MAV_RESULT_ACCEPTED,
+            _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    pub(super) fn cmd_takeoff(&mut self, c: &Command) -> MavResult {
+        match self.profile {
+            Profile::ArduCopter => {
+                if !self.armed || self.mode != FlightMode::Guided || !self.kin.on_ground {
+                    return MavResult::MAV_RESULT_FAILED;
+                }
+                let alt = f64::from(c.alt);
+                if alt <= 0.0 {
+                    return MavResult::MAV_RESULT_FAILED;
+                }
+                let alt_m = alt + (self.home.alt_amsl_m - self.origin.alt_amsl_m);
+                self.guided = Some(GuidedTarget::Takeoff { alt_m });
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            Profile::ArduPlane => MavResult::MAV_RESULT_UNSUPPORTED,
+            Profile::Px4Quad => {
+                if !self.armed || !self.kin.on_ground {
+                    return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
+                }
+                let alt_m = if c.alt.is_finite() {
+                    f64::from(c.alt) - self.origin.alt_amsl_m
+                } else {
+                    self.params.get_or("MIS_TAKEOFF_ALT", 2.5)
+                        + (self.home.alt_amsl_m - self.origin.alt_amsl_m)
+                };
+                self.mode = FlightMode::Takeoff;
+                self.guided = Some(GuidedTarget::Takeoff { alt_m });
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+        }
+    }
+
+    pub(super) fn cmd_mission_start(&mut self, c: &Command) -> MavResult {
+        if self.profile == Profile::Px4Quad {
+            let valid = self
+                .px4_mission_valid_at_ms
+                .is_some_and(|t| self.now_ms >= t)
+                && !self.missions.list(ListKind::Mission).is_empty();
+            if !valid {
+                return MavResult::MAV_RESULT_DENIED;
+            }
+        }
+        let first = c.p[0].max(0.0) as u16;
+        if self.auto.complete {
+            self.auto.current = 0;
+            self.auto.complete = false;
+        }
+        match self.set_mode(FlightMode::Auto) {
+            Ok(()) => {
+                if first > 0 {
+                    self.jump_to(first);
+                }
+                MavResult::MAV_RESULT_ACCEPTED
+            }
+            Err(r) => r,
+        }
+    }
+
+    pub(super) fn cmd_reposition(&mut self, c: &Command) -> MavResult {
+        if !self.armed || self.kin.on_ground {
+            return MavResult::MAV_RESULT_FAILED;
+        }
+        let (n, e) = to_local_m(&self.origin, c.lat_deg, c.lon_deg);
+        if !self.fence_allows((n, e)) {
+            self.text(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Guided: destination outside fence",
+            );
+            return MavResult::MAV_RESULT_FAILED;
+        }
+        let alt_m = if c.alt.is_finite() {
+            self.alt_from_frame(c.frame, f64::from(c.alt))
+        } else {
+            self.kin.alt_m
+        };
+        let guided_mode = if self.profile == Profile::Px4Quad {
+            FlightMode::Loiter
+        } else {
+            FlightMode::Guided
+        };
+        if self.mode != guided_mode && self.set_mode(guided_mode).is_err() {
+            return MavResult::MAV_RESULT_FAILED;
+        }
+        if c.p[0] > 0.0 {
+            self.guided_speed_m_s = Some(f64::from(c.p[0]));
+        }
+        self.guided = Some(GuidedTarget::GoTo {
+            north_m: n,
+            east_m: e,
+            alt_m,
+        });
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    pub(super) fn arm_failure_text(&self) -> Option<&'static str> {
+        if !self.gps_ok() {
+            return Some("PreArm: GPS 1: Bad fix");
+        }
+        match self.profile {
+            Profile::ArduCopter => {
+                if !self.prearm_ready() {
+                    return Some("PreArm: AHRS: waiting for home");
+                }
+                match self.mode {
+                    FlightMode::Auto | FlightMode::Rtl | FlightMode::Land => {
+                        Some("Arm: Mode not armable")
+                    }
+                    FlightMode::Guided | FlightMode::Loiter if !self.position_ready() => {
+                        Some("Arm: Need Position Estimate")
+                    }
+                    _ => None,
+                }
+            }
+            Profile::ArduPlane => {
+                if !self.position_ready() || self.mode == FlightMode::Initialising {
+                    Some("PreArm: AHRS: waiting for home")
+                } else {
+                    None
+                }
+            }
+            Profile::Px4Quad => {
+                if !self.position_ready() {
+                    Some("Preflight Fail: GPS not ready")
+                } else {
+                    None
+                }
+            }
+        }
+    }
+
+    pub(super) fn try_arm(&mut self) -> Result<(), MavResult> {
+        if self.armed {
+            return Ok(());
+        }
+        if let Some(reason) = self.arm_failure_text() {
+            self.text(MavSeverity::MAV_SEVERITY_CRITICAL, reason);
+            return Err(if self.profile == Profile::Px4Quad {
+                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+            } else {
+                MavResult::MAV_RESULT_FAILED
+            });
+        }
+        self.armed = true;
+        self.armed_at_ms = self.now_ms;
+        self.airborne_since_arm = false;
+        self.touchdown_ms = None;
+        self.guided = None;
+        if self.first_arm_ms.is_none() {
+            self.first_arm_ms = Some(self.now_ms);
+        }
+        if self.profile == Profile::ArduPlane {
+            self.kin.heading_rad = 0.0;
+        }
+        Ok(())
+    }
+
+    pub(super) fn try_disarm(&mut self, force: bool) -> MavResult {
+        if !self.armed {
+            return MavResult::MAV_RESULT_ACCEPTED;
+        }
+        if !self.kin.on_ground && !force {
+            self.text(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Disarm: vehicle is flying",
+            );
+            return MavResult::MAV_RESULT_FAILED;
+        }
+        self.disarm();
+        MavResult::MAV_RESULT_ACCEPTED
+    }
+
+    pub(super) fn disarm(&mut self) {
+        self.armed = false;
+        self.guided = None;
+        self.touchdown_ms = None;
+        self.airborne_since_arm = false;
+        if self.auto.run.is_some()
+            && matches!(
+                self.auto.run,
+                Some(ItemRun::Rtl) | Some(ItemRun::Active(Guidance::Land { .. }))
+            )
+        {
+            self.auto.run = None;
+        }
+    }
+
+    /// Changes mode with the firmware's rules. Refusals speak a STATUSTEXT.
+    pub(super) fn set_mode(&mut self, mode: FlightMode) -> Result<(), MavResult> {
+        let needs_position = matches!(
+            mode,
+            FlightMode::Guided | FlightMode::Auto | FlightMode::Loiter | FlightMode::Rtl
+        );
+        match self.profile {
+            Profile::ArduCopter | Profile::Px4Quad => {
+                if needs_position && !self.prearm_ready() {
+                    self.text(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        &format!("Mode change to {} failed: requires position", mode.name()),
+                    );
+                    return Err(if self.profile == Profile::Px4Quad {
+                        MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                    } else {
+                        MavResult::MAV_RESULT_FAILED
+                    });
+                }
+            }
+            Profile::ArduPlane => {
+                if self.mode == FlightMode::Initialising {
+                    return Err(MavResult::MAV_RESULT_FAILED);
+                }
+            }
+        }
+        if mode == FlightMode::Auto {
+            if self.profile == Profile::ArduCopter
+                && self.armed
+                && self.kin.on_ground
+                && !self.mission_starts_with_takeoff()
+            {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_WARNING,
+                    "Auto: Missing Takeoff Cmd",
+                );
+                return Err(MavResult::MAV_RESULT_FAILED);
+            }
+            if self.profile == Profile::Px4Quad {
+                let valid = self
+                    .px4_mission_valid_at_ms
+                    .is_some_and(|t| self.now_ms >= t);
+                if !valid {
+                    return Err(MavResult::MAV_RESULT_DENIED);
+                }
+            }
+        }
+        if mode == self.mode {
+            return Ok(());
+        }
+        self.enter_mode(mode);
+        Ok(())
+    }
+
+    pub(super) fn mission_starts_with_takeoff(&self) -> bool {
+        let first = if self.is_ap() { 1 } else { 0 };
+        self.missions
+            .list(ListKind::Mission)
+            .iter()
+            .skip(first)
+            .find(|i| is_nav(i.command as u32))
+            .is_some_and(|i| i.command == MavCmd::MAV_CMD_NAV_TAKEOFF)
+    }
+
+    pub(super) fn enter_mode(&mut self, mode: FlightMode) {
+        self.mode = mode;
+        self.hold_point = (self.kin.north_m, self.kin.east_m, self.kin.alt_m);
+        self.rtl = None;
+        if mode != FlightMode::Takeoff {
+            self.guided = None;
+        }
+        self.plane_mem = PlaneMemory::default();
+        match mode {
+            FlightMode::Rtl => self.rtl = Some(self.new_rtl()),
+            FlightMode::Auto => {
+                if self.auto.complete {
+                    self.auto.current = 0;
+                    self.auto.complete = false;
+                }
+                self.auto.run = None;
+                self.auto.px4_repeat_reached = None;
+            }
+            _ => {}
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! Fences, the GCS and GPS-loss failsafes, the land detector's auto-disarm and the battery.
+
+use super::*;
+
+impl Sim {
+    pub(super) fn parse_fence(&self) -> Vec<FenceShape> {
+        let items = self.missions.list(ListKind::Fence);
+        let mut out = Vec::new();
+        let mut i = 0;
+        while i < items.len() {
+            let it = &items[i];
+            let ne = to_local_m(&self.origin, geo::e7_to_deg(it.x), geo::e7_to_deg(it.y));
+            match it.command {
+                MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+                | MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION => {
+                    let n = (it.param1 as usize).max(1);
+                    let vertices = items[i..(i + n).min(items.len())]
+                        .iter()
+                        .map(|v| to_local_m(&self.origin, geo::e7_to_deg(v.x), geo::e7_to_deg(v.y)))
+                        .collect();
+                    out.push(FenceShape::Polygon {
+                        inclusion: it.command == MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                        vertices,
+                    });
+                    i += n;
+                }
+                MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION
+                | MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION => {
+                    out.push(FenceShape::Circle {
+                        inclusion: it.command == MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                        centre: ne,
+                        radius_m: f64::from(it.param1),
+                    });
+                    i += 1;
+                }
+                _ => i += 1,
+            }
+        }
+        out
+    }
+
+    pub(super) fn fence_enabled(&self) -> bool {
+        !self.fence.is_empty() && self.params.get_or("FENCE_ENABLE", 1.0) != 0.0
+    }
+
+    /// True when `p` violates no fence (inside every inclusion zone, outside every exclusion zone).
+    pub(super) fn fence_allows(&self, p: (f64, f64)) -> bool {
+        if !self.fence_enabled() {
+            return true;
+        }
+        self.fence.iter().all(|f| match f {
+            FenceShape::Polygon {
+                inclusion,
+                vertices,
+            } => point_in_polygon(p, vertices) == *inclusion,
+            FenceShape::Circle {
+                inclusion,
+                centre,
+                radius_m,
+            } => (dist_m(p, *centre) <= *radius_m) == *inclusion,
+        })
+    }
+
+    pub(super) fn failsafes(&mut self) {
+        let flying = self.armed && !self.kin.on_ground;
+        // Fence.
+        if flying && self.fence_enabled() {
+            let ok = self.fence_allows(self.kin.pos_ne());
+            if !ok && !self.fence_breached {
+                self.fence_breached = true;
+                self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Fence Breached");
+                let action = self.params.get_or("FENCE_ACTION", 1.0);
+                if action != 0.0 && !matches!(self.mode, FlightMode::Rtl | FlightMode::Land) {
+                    let target = if self.profile == Profile::Px4Quad {
+                        FlightMode::Loiter
+                    } else {
+                        FlightMode::Rtl
+                    };
+                    self.enter_mode(target);
+                }
+            } else if ok {
+                self.fence_breached = false;
+            }
+        }
+        // GCS heartbeat failsafe: only MAV_GCS_SYSID traffic counts.
+        let fs_name = if self.profile == Profile::ArduPlane {
+            "FS_GCS_ENABL"
+        } else {
+            "FS_GCS_ENABLE"
+        };
+        if self.is_ap() && flying && self.params.get_or(fs_name, 0.0) != 0.0 {
+            let timeout_s = self
+                .params
+                .get_or("FS_GCS_TIMEOUT", self.params.get_or("FS_LONG_TIMEOUT", 5.0));
+            if let Some(last) = self.last_gcs_heartbeat_ms {
+                let lost = self.now_ms.saturating_sub(last) as f64 > timeout_s * 1000.0;
+                if lost && !self.gcs_failsafe {
+                    self.gcs_failsafe = true;
+                    self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe On");
+                    if !matches!(self.mode, FlightMode::Rtl | FlightMode::Land) {
+                        self.enter_mode(FlightMode::Rtl);
+                    }
+                } else if !lost && self.gcs_failsafe {
+                    self.gcs_failsafe = false;
+                    self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe Cleared");
+                }
+            }
+        }
+        // GPS loss: multirotors lose position hold and land after 5 s without GPS.
+        if self.gps_ok() {
+            self.gps_lost_since_ms = None;
+        } else {
+            let since = *self.gps_lost_since_ms.get_or_insert(self.now_ms);
+            if flying
+                && self.profile.is_multirotor()
+                && self.now_ms >= since + 5000
+                && self.mode != FlightMode::Land
+            {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "EKF Failsafe: changed to LAND Mode",
+                );
+                self.enter_mode(FlightMode::Land);
+            }
+        }
+    }
+
+    pub(super) fn after_physics(&mut self) {
+        if !self.armed {
+            return;
+        }
+        if self.kin.alt_m > 1.0 && !self.kin.on_ground {
+            self.airborne_since_arm = true;
+        }
+        // Touchdown after flight: disarm like ArduPilot's land detector / PX4 COM_DISARM_LAND.
+        if self.kin.on_ground && self.airborne_since_arm {
+            let stopped = self.kin.ground_speed_m_s() < 0.5;
+            if stopped && self.touchdown_ms.is_none() {
+                self.touchdown_ms = Some(self.now_ms);
+            }
+            let delay_ms = match self.profile {
+                Profile::ArduCopter => 1000,
+                Profile::ArduPlane => {
+                    (self.params.get_or("LAND_DISARMDELAY", 20.0) * 1000.0) as u64
+                }
+                Profile::Px4Quad => (self.params.get_or("COM_DISARM_LAND", 2.0) * 1000.0) as u64,
+            };
+            if let Some(t) = self.touchdown_ms
+                && self.now_ms >= t + delay_ms
+            {
+                if self.profile == Profile::ArduPlane
+                    && let Some(ItemRun::Active(Guidance::Land { .. })) = self.auto.run
+                {
+                    // Let the NAV_LAND item complete first.
+                    return;
+                }
+                self.disarm();
+                if self.is_ap() {
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors");
+                }
+            }
+            return;
+        }
+        // Armed on the ground without taking off: DISARM_DELAY (copter) / COM_DISARM_PRFLT (PX4).
+        if self.kin.on_ground && !self.airborne_since_arm && self.kin.vu_m_s <= 0.0 {
+            let delay_s = match self.profile {
+                Profile::ArduCopter => self.params.get_or("DISARM_DELAY", 10.0),
+                Profile::Px4Quad => self.params.get_or("COM_DISARM_PRFLT", 10.0),
+                Profile::ArduPlane => 0.0,
+            };
+            let taking_off = matches!(self.guided, Some(GuidedTarget::Takeoff { .. }))
+                || (self.mode == FlightMode::Auto && self.auto.run.is_some());
+            if taking_off {
+                self.armed_at_ms = self.now_ms;
+            }
+            if delay_s > 0.0 && self.now_ms >= self.armed_at_ms + (delay_s * 1000.0) as u64 {
+                self.disarm();
+                if self.is_ap() {
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors");
+                }
+            }
+        }
+    }
+
+    pub(super) fn battery(&mut self) {
+        let base_a = if !self.armed {
+            0.0
+        } else if self.kin.on_ground {
+            if self.profile == Profile::ArduPlane && self.kin.airspeed_m_s > 0.5 {
+                25.0
+            } else {
+                2.0
+            }
+        } else if self.profile == Profile::ArduPlane {
+            15.0
+        } else {
+            28.0
+        };
+        self.current_a = base_a * self.scenario.battery.drain_multiplier.unwrap_or(1.0);
+        self.consumed_mah += self.current_a * STEP_S / 3.6;
+    }
+}

@@ -1,0 +1,840 @@
+//! The simulated autopilot: arming, modes, commands, mission execution, RTL,
+//! fences, failsafes, battery, streams and scenario faults, on top of the
+//! kinematic model. Pure and deterministic: `handle` takes a decoded message,
+//! `step` advances sim time by one fixed physics tick, and everything the
+//! vehicle says is collected in an outbox. The network shell owns the clock.
+
+// Guarding each message arm with `if targets_us(..)` reads better than match guards here.
+#![allow(clippy::collapsible_match)]
+
+mod auto;
+mod commands;
+mod failsafe;
+mod guidance;
+mod rtl;
+mod scripted;
+mod telemetry;
+
+use std::collections::HashMap;
+
+use mavlink::MavHeader;
+use mavlink::dialects::ardupilotmega::*;
+
+use crate::config::{Profile, Readiness, SimConfig};
+use crate::ekf;
+use crate::geo::{self, GeoPoint, deg_to_e7, dist_m, point_in_polygon, to_global_deg, to_local_m};
+use crate::mission::{self, Ctx, Flavor, Item, ListKind, MissionEvent, MissionServer};
+use crate::mode::FlightMode;
+use crate::params::Params;
+use crate::physics::{self, Drift, Guidance, Kinematics, Limits, PlaneMemory};
+use crate::scenario::{DenyResult, MissionKind, PilotKind, Scenario, Trigger};
+use crate::streams::{self, Streams};
+
+/// Fixed physics step: 50 Hz in sim time.
+pub const STEP_MS: u64 = 20;
+const STEP_S: f64 = STEP_MS as f64 / 1000.0;
+const FORCE_DISARM_MAGIC: f32 = 21196.0;
+const PLANE_INIT_MS: u64 = 2000;
+
+/// EXTENDED_SYS_STATE landed state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LandedState {
+    OnGround,
+    Takeoff,
+    InAir,
+    Landing,
+}
+
+/// What the vehicle is doing, for tests and the runner (not sent on the wire).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub time_s: f64,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    /// Height above home.
+    pub alt_rel_m: f64,
+    pub alt_amsl_m: f64,
+    pub ground_speed_m_s: f64,
+    pub heading_deg: f64,
+    pub armed: bool,
+    pub mode: FlightMode,
+    pub custom_mode: u32,
+    pub landed: LandedState,
+    pub battery_remaining_pct: u8,
+    pub consumed_mah: f64,
+    pub mission_current: u16,
+    pub mission_count: u16,
+    pub mission_complete: bool,
+    pub fence_breached: bool,
+    pub home: GeoPoint,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum RtlStage {
+    Climb,
+    Return,
+    LoiterAbove {
+        until_ms: u64,
+    },
+    Descend,
+    /// Fixed-wing: circle the return point forever.
+    Circle,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Rtl {
+    stage: RtlStage,
+    target: (f64, f64),
+    alt_m: f64,
+    start: (f64, f64),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum GuidedTarget {
+    Takeoff {
+        alt_m: f64,
+    },
+    GoTo {
+        north_m: f64,
+        east_m: f64,
+        alt_m: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum ItemRun {
+    /// Flying to / doing the item.
+    Active(Guidance),
+    /// Arrived; waiting until the hold time is over.
+    Holding { until_ms: u64, g: Guidance },
+    /// Copter NAV_LAND with a position: fly there first, then descend.
+    Approach { n: f64, e: f64 },
+    /// Nested RTL (NAV_RETURN_TO_LAUNCH).
+    Rtl,
+}
+
+#[derive(Debug, Clone, Default)]
+struct AutoExec {
+    current: u16,
+    run: Option<ItemRun>,
+    complete: bool,
+    jumps_done: HashMap<u16, u16>,
+    speed_override_m_s: Option<f64>,
+    px4_repeat_reached: Option<u16>,
+    px4_last_repeat_ms: u64,
+}
+
+#[derive(Debug, Clone)]
+enum FenceShape {
+    Polygon {
+        inclusion: bool,
+        vertices: Vec<(f64, f64)>,
+    },
+    Circle {
+        inclusion: bool,
+        centre: (f64, f64),
+        radius_m: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Push {
+    target: (f64, f64),
+    speed_m_s: f64,
+}
+
+/// One simulated vehicle.
+#[derive(Debug)]
+pub struct Sim {
+    boot_unix_us: u64,
+    profile: Profile,
+    readiness: Readiness,
+    origin: GeoPoint,
+    home: GeoPoint,
+    scenario: Scenario,
+    now_ms: u64,
+    kin: Kinematics,
+    plane_mem: PlaneMemory,
+    limits: Limits,
+    armed: bool,
+    mode: FlightMode,
+    params: Params,
+    missions: MissionServer,
+    streams: Streams,
+    outbox: Vec<MavMessage>,
+    guided: Option<GuidedTarget>,
+    hold_point: (f64, f64, f64),
+    rtl: Option<Rtl>,
+    auto: AutoExec,
+    fence: Vec<FenceShape>,
+    fence_breached: bool,
+    consumed_mah: f64,
+    current_a: f64,
+    armed_at_ms: u64,
+    airborne_since_arm: bool,
+    touchdown_ms: Option<u64>,
+    guided_speed_m_s: Option<f64>,
+    px4_mission_valid_at_ms: Option<u64>,
+    last_gcs_heartbeat_ms: Option<u64>,
+    gcs_failsafe: bool,
+    gps_lost_since_ms: Option<u64>,
+    reject_uploads: Vec<(
+        MissionKind,
+        u32,
+        MavMissionResult,
+        crate::scenario::RejectStage,
+    )>,
+    deny_commands: Vec<(u16, u32, MavResult)>,
+    pending_pushes: Vec<crate::scenario::Push>,
+    push: Option<Push>,
+    pilot_fired: Vec<bool>,
+    first_upload_ms: Option<u64>,
+    first_arm_ms: Option<u64>,
+    announced_prearm: bool,
+    announced_position: bool,
+    last_reported_current: Option<u16>,
+}
+
+fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: text.into(),
+        ..Default::default()
+    })
+}
+
+fn cmd_ack(command: MavCmd, result: MavResult, to: MavHeader) -> MavMessage {
+    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+        command,
+        result,
+        target_system: to.system_id as u8,
+        target_component: to.component_id,
+        ..Default::default()
+    })
+}
+
+/// A command in either COMMAND_LONG or COMMAND_INT form; lat/lon already in degrees.
+#[derive(Debug, Clone, Copy)]
+struct Command {
+    command: MavCmd,
+    p: [f32; 4],
+    lat_deg: f64,
+    lon_deg: f64,
+    alt: f32,
+    frame: MavFrame,
+}
+
+fn is_nav(cmd: u32) -> bool {
+    matches!(cmd, 16..=22 | 31 | 93)
+}
+
+impl Sim {
+    pub fn new(cfg: &SimConfig) -> Self {
+        let capacity_mah = cfg.scenario.battery.capacity_mah.unwrap_or(3300.0);
+        let flavor = if cfg.profile == Profile::Px4Quad {
+            Flavor::Px4
+        } else {
+            Flavor::ArduPilot
+        };
+        let mode = match cfg.profile {
+            Profile::ArduCopter => FlightMode::Stabilize,
+            Profile::ArduPlane => FlightMode::Initialising,
+            Profile::Px4Quad => FlightMode::Loiter,
+        };
+        let sc = &cfg.scenario;
+        let mut sim = Sim {
+            profile: cfg.profile,
+            readiness: cfg.readiness(),
+            boot_unix_us: cfg.boot_unix_us,
+            origin: cfg.home,
+            home: cfg.home,
+            scenario: sc.clone(),
+            now_ms: 0,
+            kin: Kinematics::at_origin(),
+            plane_mem: PlaneMemory::default(),
+            limits: if cfg.profile == Profile::ArduPlane {
+                Limits::plane()
+            } else {
+                Limits::copter()
+            },
+            armed: false,
+            mode,
+            params: Params::defaults(cfg.profile, capacity_mah),
+            missions: MissionServer::new(flavor),
+            streams: Streams::new(cfg.profile),
+            outbox: Vec::new(),
+            guided: None,
+            hold_point: (0.0, 0.0, 0.0),
+            rtl: None,
+            auto: AutoExec::default(),
+            fence: Vec::new(),
+            fence_breached: false,
+            consumed_mah: sc.battery.consumed_at_boot_mah.unwrap_or(0.0),
+            current_a: 0.0,
+            armed_at_ms: 0,
+            airborne_since_arm: false,
+            touchdown_ms: None,
+            guided_speed_m_s: None,
+            px4_mission_valid_at_ms: None,
+            last_gcs_heartbeat_ms: None,
+            gcs_failsafe: false,
+            gps_lost_since_ms: None,
+            reject_uploads: sc
+                .mission_reject
+                .iter()
+                .map(|r| (r.kind, r.times, mission_result_from_u8(r.ack), r.stage))
+                .collect(),
+            deny_commands: sc
+                .deny_command
+                .iter()
+                .map(|d| {
+                    let r = match d.result {
+                        DenyResult::Denied => MavResult::MAV_RESULT_DENIED,
+                        DenyResult::Failed => MavResult::MAV_RESULT_FAILED,
+                        DenyResult::TemporarilyRejected => {
+                            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
+                        }
+                    };
+                    (d.command, d.times, r)
+                })
+                .collect(),
+            pending_pushes: sc.push.clone(),
+            push: None,
+            pilot_fired: vec![false; sc.pilot.len()],
+            first_upload_ms: None,
+            first_arm_ms: None,
+            announced_prearm: false,
+            announced_position: false,
+            last_reported_current: None,
+        };
+        sim.boot_messages();
+        sim
+    }
+
+    fn is_ap(&self) -> bool {
+        self.profile.is_ardupilot()
+    }
+
+    fn text(&mut self, severity: MavSeverity, text: &str) {
+        // PX4 sends no STATUSTEXT on this link.
+        if self.is_ap() {
+            self.outbox.push(statustext(severity, text));
+        }
+    }
+
+    fn boot_messages(&mut self) {
+        match self.profile {
+            Profile::ArduCopter => {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "ArduCopter V4.7.0-dev (mxd-sitl)",
+                );
+                self.text(MavSeverity::MAV_SEVERITY_INFO, "Frame: QUAD/X");
+            }
+            Profile::ArduPlane => {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "ArduPlane V4.7.0-dev (mxd-sitl)",
+                );
+            }
+            Profile::Px4Quad => {}
+        }
+        if self.is_ap() {
+            for i in 0..self.params.len() {
+                self.push_param(i);
+            }
+        }
+    }
+
+    // ----- time and state accessors -----
+
+    pub fn time_ms(&self) -> u64 {
+        self.now_ms
+    }
+    pub fn time_s(&self) -> f64 {
+        self.now_ms as f64 / 1000.0
+    }
+    pub fn profile(&self) -> Profile {
+        self.profile
+    }
+
+    /// Takes everything the vehicle has said since the last call.
+    pub fn drain_outbox(&mut self) -> Vec<MavMessage> {
+        std::mem::take(&mut self.outbox)
+    }
+
+    fn position_ready(&self) -> bool {
+        self.time_s() >= self.readiness.position_s && self.gps_ok()
+    }
+    fn prearm_ready(&self) -> bool {
+        self.time_s() >= self.readiness.prearm_s && self.gps_ok()
+    }
+    fn gps_ok(&self) -> bool {
+        let t = self.time_s();
+        !self.scenario.gps_loss.iter().any(|w| w.contains(t))
+    }
+
+    /// How long the current scenario GPS outage has lasted, if GPS is out now.
+    fn gps_lost_for_s(&self) -> Option<f64> {
+        let t = self.time_s();
+        self.scenario
+            .gps_loss
+            .iter()
+            .filter(|w| w.contains(t))
+            .map(|w| t - w.start.as_secs_f64())
+            .reduce(f64::max)
+    }
+
+    /// The estimator's state as EKF_STATUS_REPORT shows it.
+    pub fn ekf_report(&self) -> ekf::EkfReport {
+        ekf::report(&ekf::EkfInputs {
+            time_s: self.time_s(),
+            readiness: self.readiness,
+            gps_lost_for_s: self.gps_lost_for_s(),
+            airspeed_aiding: self.profile == Profile::ArduPlane && !self.kin.on_ground,
+        })
+    }
+
+    fn home_local(&self) -> (f64, f64) {
+        to_local_m(&self.origin, self.home.lat_deg, self.home.lon_deg)
+    }
+    /// Converts an item/command altitude to height above the origin.
+    fn alt_from_frame(&self, frame: MavFrame, z: f64) -> f64 {
+        match frame {
+            MavFrame::MAV_FRAME_GLOBAL | MavFrame::MAV_FRAME_GLOBAL_INT => {
+                z - self.origin.alt_amsl_m
+            }
+            _ => z + (self.home.alt_amsl_m - self.origin.alt_amsl_m),
+        }
+    }
+    fn rel_home_alt(&self) -> f64 {
+        self.kin.alt_m + self.origin.alt_amsl_m - self.home.alt_amsl_m
+    }
+
+    pub fn landed_state(&self) -> LandedState {
+        if self.kin.on_ground {
+            return LandedState::OnGround;
+        }
+        let landing = match self.mode {
+            FlightMode::Land => true,
+            FlightMode::Rtl => matches!(
+                self.rtl,
+                Some(Rtl {
+                    stage: RtlStage::Descend,
+                    ..
+                })
+            ),
+            FlightMode::Auto => {
+                matches!(self.auto.run, Some(ItemRun::Active(Guidance::Land { .. })))
+                    || matches!(
+                        self.rtl,
+                        Some(Rtl {
+                            stage: RtlStage::Descend,
+                            ..
+                        })
+                    )
+            }
+            _ => false,
+        };
+        if landing {
+            return LandedState::Landing;
+        }
+        if !self.airborne_since_arm {
+            return LandedState::Takeoff;
+        }
+        LandedState::InAir
+    }
+
+    pub fn battery_remaining_pct(&self) -> u8 {
+        let cap = self
+            .params
+            .get_or("BATT_CAPACITY", self.params.get_or("BAT1_CAPACITY", 3300.0));
+        (100.0 * (1.0 - self.consumed_mah / cap))
+            .clamp(0.0, 100.0)
+            .floor() as u8
+    }
+
+    fn battery_voltage_v(&self) -> f64 {
+        if self.scenario.battery.voltage_sag {
+            let cap = self.params.get_or("BATT_CAPACITY", 3300.0);
+            12.6 - 0.01 * self.current_a - 1.5 * (self.consumed_mah / cap).min(1.0)
+        } else {
+            12.6
+        }
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        let (lat, lon) = to_global_deg(&self.origin, self.kin.north_m, self.kin.east_m);
+        Snapshot {
+            time_s: self.time_s(),
+            lat_deg: lat,
+            lon_deg: lon,
+            alt_rel_m: self.rel_home_alt(),
+            alt_amsl_m: self.origin.alt_amsl_m + self.kin.alt_m,
+            ground_speed_m_s: self.kin.ground_speed_m_s(),
+            heading_deg: self.kin.heading_rad.to_degrees().rem_euclid(360.0),
+            armed: self.armed,
+            mode: self.mode,
+            custom_mode: self.mode.custom_mode(self.profile),
+            landed: self.landed_state(),
+            battery_remaining_pct: self.battery_remaining_pct(),
+            consumed_mah: self.consumed_mah,
+            mission_current: self.auto.current,
+            mission_count: self.missions.wire_count(ListKind::Mission),
+            mission_complete: self.auto.complete,
+            fence_breached: self.fence_breached,
+            home: self.home,
+        }
+    }
+
+    // ----- inbound -----
+
+    /// Handles one decoded message from `from`. Replies land in the outbox.
+    pub fn handle(&mut self, from: MavHeader, msg: &MavMessage) {
+        let ctx = self.mission_ctx();
+        match msg {
+            MavMessage::HEARTBEAT(_) => {
+                let gcs_sysid = self.params.get_or("MAV_GCS_SYSID", 255.0) as u32;
+                if from.system_id == gcs_sysid {
+                    self.last_gcs_heartbeat_ms = Some(self.now_ms);
+                }
+            }
+            MavMessage::COMMAND_LONG(c) => {
+                if !self.targets_us(c.target_system) {
+                    return;
+                }
+                let cmd = Command {
+                    command: c.command,
+                    p: [c.param1, c.param2, c.param3, c.param4],
+                    lat_deg: f64::from(c.param5),
+                    lon_deg: f64::from(c.param6),
+                    alt: c.param7,
+                    frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                };
+                self.command(from, cmd);
+            }
+            MavMessage::COMMAND_INT(c) => {
+                if !self.targets_us(c.target_system) {
+                    return;
+                }
+                let cmd = Command {
+                    command: c.command,
+                    p: [c.param1, c.param2, c.param3, c.param4],
+                    lat_deg: geo::e7_to_deg(c.x),
+                    lon_deg: geo::e7_to_deg(c.y),
+                    alt: c.z,
+                    frame: c.frame,
+                };
+                self.command(from, cmd);
+            }
+            MavMessage::SET_MODE(m) => {
+                if let Some(mode) = FlightMode::from_custom(self.profile, m.custom_mode) {
+                    let _ = self.set_mode(mode);
+                }
+            }
+            MavMessage::MISSION_COUNT(m) => {
+                if !self.targets_us(m.target_system) {
+                    return;
+                }
+                let inject = ListKind::from_wire(m.mission_type).and_then(|k| self.take_reject(k));
+                let mut out = Vec::new();
+                let ev = self.missions.on_count(from, m, &ctx, inject, &mut out);
+                self.outbox.extend(out);
+                if let Some(ev) = ev {
+                    self.mission_event(ev);
+                }
+            }
+            MavMessage::MISSION_ITEM_INT(m) => {
+                if !self.targets_us(m.target_system) {
+                    return;
+                }
+                let mut out = Vec::new();
+                let ev = self.missions.on_item(from, m, true, &ctx, &mut out);
+                self.outbox.extend(out);
+                if let Some(ev) = ev {
+                    self.mission_event(ev);
+                }
+            }
+            MavMessage::MISSION_ITEM(m) => {
+                if !self.targets_us(m.target_system) {
+                    return;
+                }
+                let item = mission::item_from_float(m);
+                let mut out = Vec::new();
+                let ev = self.missions.on_item(from, &item, false, &ctx, &mut out);
+                self.outbox.extend(out);
+                if let Some(ev) = ev {
+                    self.mission_event(ev);
+                }
+            }
+            MavMessage::MISSION_REQUEST_LIST(m) => {
+                if self.targets_us(m.target_system) {
+                    self.missions
+                        .on_request_list(from, m.mission_type, &mut self.outbox);
+                }
+            }
+            MavMessage::MISSION_REQUEST_INT(m) => {
+                if self.targets_us(m.target_system) {
+                    self.missions.on_request_item(
+                        from,
+                        m.mission_type,
+                        m.seq,
+                        true,
+                        &ctx,
+                        &mut self.outbox,
+                    );
+                }
+            }
+            MavMessage::MISSION_REQUEST(m) => {
+                if self.targets_us(m.target_system) {
+                    self.missions.on_request_item(
+                        from,
+                        m.mission_type,
+                        m.seq,
+                        false,
+                        &ctx,
+                        &mut self.outbox,
+                    );
+                }
+            }
+            MavMessage::MISSION_CLEAR_ALL(m) => {
+                if self.targets_us(m.target_system) {
+                    let events =
+                        self.missions
+                            .on_clear_all(from, m.mission_type, &ctx, &mut self.outbox);
+                    for ev in events {
+                        self.mission_event(ev);
+                    }
+                }
+            }
+            MavMessage::MISSION_SET_CURRENT(m) => {
+                if self.targets_us(m.target_system) {
+                    let _ = self.set_current(m.seq);
+                }
+            }
+            MavMessage::MISSION_ACK(_) => {}
+            MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => {
+                if self.targets_us(m.target_system) && self.mode == FlightMode::Guided && self.armed
+                {
+                    let (n, e) = to_local_m(
+                        &self.origin,
+                        geo::e7_to_deg(m.lat_int),
+                        geo::e7_to_deg(m.lon_int),
+                    );
+                    let alt = self.alt_from_frame(m.coordinate_frame, f64::from(m.alt));
+                    if !self.fence_allows((n, e)) {
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            "Guided: destination outside fence",
+                        );
+                        return;
+                    }
+                    self.guided = Some(GuidedTarget::GoTo {
+                        north_m: n,
+                        east_m: e,
+                        alt_m: alt,
+                    });
+                }
+            }
+            MavMessage::PARAM_REQUEST_LIST(m) => {
+                if self.targets_us(m.target_system) {
+                    for i in 0..self.params.len() {
+                        self.push_param(i);
+                    }
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(m) => {
+                if self.targets_us(m.target_system) {
+                    let idx = if m.param_index >= 0 {
+                        Some(m.param_index as usize)
+                    } else {
+                        m.param_id
+                            .to_str()
+                            .ok()
+                            .and_then(|n| self.params.index_of(n))
+                    };
+                    if let Some(i) = idx.filter(|&i| i < self.params.len()) {
+                        self.push_param(i);
+                    }
+                }
+            }
+            MavMessage::PARAM_SET(m) => {
+                if self.targets_us(m.target_system)
+                    && let Ok(name) = m.param_id.to_str()
+                    && let Some(i) = self.params.set(name, m.param_value)
+                {
+                    self.push_param(i);
+                }
+            }
+            MavMessage::TIMESYNC(t) => {
+                if t.tc1 == 0 {
+                    self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+                        tc1: (self.now_ms * 1_000_000) as i64,
+                        ts1: t.ts1,
+                        target_system: from.system_id as u8,
+                        target_component: from.component_id,
+                    }));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn targets_us(&self, target_system: u8) -> bool {
+        target_system == 0 || target_system == 1
+    }
+
+    fn mission_ctx(&self) -> Ctx {
+        Ctx {
+            now_ms: self.now_ms,
+            home: self.home,
+            mission_running: self.mode == FlightMode::Auto && self.armed && !self.auto.complete,
+        }
+    }
+
+    fn mission_event(&mut self, ev: MissionEvent) {
+        match ev {
+            MissionEvent::Uploaded {
+                kind: ListKind::Mission,
+                ..
+            } => {
+                if self.first_upload_ms.is_none() {
+                    self.first_upload_ms = Some(self.now_ms);
+                }
+                self.auto.run = None;
+                self.auto.jumps_done.clear();
+                self.auto.px4_repeat_reached = None;
+                if self.profile == Profile::Px4Quad {
+                    self.px4_mission_valid_at_ms = Some(self.now_ms + 1000);
+                    self.auto.current = 0;
+                    self.auto.complete = false;
+                }
+            }
+            MissionEvent::Cleared {
+                kind: ListKind::Mission,
+            } => {
+                self.auto = AutoExec::default();
+                self.px4_mission_valid_at_ms = None;
+            }
+            MissionEvent::Uploaded {
+                kind: ListKind::Fence,
+                ..
+            }
+            | MissionEvent::Cleared {
+                kind: ListKind::Fence,
+            } => {
+                self.fence = self.parse_fence();
+                self.fence_breached = false;
+            }
+            _ => {}
+        }
+    }
+
+    // ----- commands -----
+
+    // ----- mission navigation -----
+
+    // ----- stepping -----
+
+    /// Advances sim time by whole physics steps covering `dt_s`.
+    pub fn advance(&mut self, dt_s: f64) {
+        let steps = (dt_s * 1000.0 / STEP_MS as f64).round() as u64;
+        for _ in 0..steps {
+            self.step();
+        }
+    }
+
+    /// One fixed physics step of [`STEP_MS`].
+    pub fn step(&mut self) {
+        self.now_ms += STEP_MS;
+        let ctx = self.mission_ctx();
+        let mut out = Vec::new();
+        self.missions.update(&ctx, &mut out);
+        self.outbox.extend(out);
+
+        self.readiness_events();
+        self.pilot_actions();
+        self.scenario_pushes();
+
+        let g = self.guidance();
+        let drift = self.drift();
+        if let Some(p) = self.push {
+            let here = self.kin.pos_ne();
+            let d = dist_m(here, p.target);
+            if d <= 1.0 {
+                self.push = None;
+            } else {
+                let b = geo::bearing_rad(here, p.target);
+                let step = (p.speed_m_s * STEP_S).min(d);
+                self.kin.north_m += step * b.cos();
+                self.kin.east_m += step * b.sin();
+                self.kin.vn_m_s = p.speed_m_s * b.cos();
+                self.kin.ve_m_s = p.speed_m_s * b.sin();
+            }
+        } else if self.profile == Profile::ArduPlane {
+            let cruise = self
+                .auto
+                .speed_override_m_s
+                .unwrap_or_else(|| self.cruise_speed());
+            physics::step_fixed_wing(
+                &mut self.kin,
+                &mut self.plane_mem,
+                &g,
+                &self.limits,
+                cruise,
+                drift,
+                STEP_S,
+            );
+        } else {
+            let mut lim = self.limits;
+            if self.profile == Profile::ArduCopter {
+                lim.climb_m_s = self.params.get_or("WPNAV_SPEED_UP", 250.0) / 100.0;
+                lim.descent_m_s = self.params.get_or("WPNAV_SPEED_DN", 150.0) / 100.0;
+                lim.land_speed_m_s = self.params.get_or("LAND_SPEED", 50.0) / 100.0;
+                lim.accel_m_s2 = self.params.get_or("WPNAV_ACCEL", 250.0) / 100.0;
+            } else {
+                lim.climb_m_s = self.params.get_or("MPC_Z_VEL_MAX_UP", 3.0);
+                lim.descent_m_s = self.params.get_or("MPC_Z_VEL_MAX_DN", 1.5);
+                lim.land_speed_m_s = self.params.get_or("MPC_LAND_SPEED", 0.7);
+            }
+            let g = match g {
+                Guidance::GoTo {
+                    north_m,
+                    east_m,
+                    alt_m,
+                    speed_m_s,
+                } => Guidance::GoTo {
+                    north_m,
+                    east_m,
+                    alt_m,
+                    speed_m_s: speed_m_s.min(20.0),
+                },
+                other => other,
+            };
+            physics::step_multirotor(&mut self.kin, &g, &lim, drift, STEP_S);
+        }
+
+        self.after_physics();
+        self.battery();
+        self.failsafes();
+        self.report_current();
+        self.periodic();
+    }
+
+    // ----- outbound message builders -----
+}
+
+fn mission_result_from_u8(code: u8) -> MavMissionResult {
+    use MavMissionResult::*;
+    match code {
+        0 => MAV_MISSION_ACCEPTED,
+        2 => MAV_MISSION_UNSUPPORTED_FRAME,
+        3 => MAV_MISSION_UNSUPPORTED,
+        4 => MAV_MISSION_NO_SPACE,
+        5 => MAV_MISSION_INVALID,
+        13 => MAV_MISSION_INVALID_SEQUENCE,
+        14 => MAV_MISSION_DENIED,
+        15 => MAV_MISSION_OPERATION_CANCELLED,
+        _ => MAV_MISSION_ERROR,
+    }
+}

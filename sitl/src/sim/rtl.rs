@@ -1,0 +1,126 @@
+//! Return to launch: the climb, return, loiter-above and descent stages (a plane circles).
+
+use super::*;
+
+impl Sim {
+    pub(super) fn new_rtl(&self) -> Rtl {
+        let here = self.kin.pos_ne();
+        let mut target = self.home_local();
+        if self.is_ap() {
+            let include_home = self.params.get_or("RALLY_INCL_HOME", 1.0) != 0.0;
+            let mut best = if include_home {
+                Some(dist_m(here, target))
+            } else {
+                None
+            };
+            for r in self.missions.list(ListKind::Rally) {
+                let p = to_local_m(&self.origin, geo::e7_to_deg(r.x), geo::e7_to_deg(r.y));
+                let d = dist_m(here, p);
+                if best.is_none_or(|b| d < b) {
+                    best = Some(d);
+                    target = p;
+                }
+            }
+        }
+        let home_off = self.home.alt_amsl_m - self.origin.alt_amsl_m;
+        let (alt_m, stage) = match self.profile {
+            Profile::ArduCopter => (
+                (self.params.get_or("RTL_ALT", 1500.0) / 100.0 + home_off).max(self.kin.alt_m),
+                RtlStage::Climb,
+            ),
+            Profile::Px4Quad => (
+                (self.params.get_or("RTL_RETURN_ALT", 60.0) + home_off).max(self.kin.alt_m),
+                RtlStage::Climb,
+            ),
+            Profile::ArduPlane => {
+                let p = self.params.get_or("ALT_HOLD_RTL", 10000.0);
+                let alt = if p < 0.0 {
+                    self.kin.alt_m
+                } else {
+                    p / 100.0 + home_off
+                };
+                (alt, RtlStage::Circle)
+            }
+        };
+        Rtl {
+            stage,
+            target,
+            alt_m,
+            start: here,
+        }
+    }
+
+    pub(super) fn rtl_guidance(&mut self) -> Guidance {
+        let Some(mut rtl) = self.rtl else {
+            return self.mode_guidance_simple();
+        };
+        let speed = self.cruise_speed();
+        let g = loop {
+            match rtl.stage {
+                RtlStage::Climb => {
+                    if self.kin.alt_m >= rtl.alt_m - 0.5 {
+                        rtl.stage = RtlStage::Return;
+                        continue;
+                    }
+                    break Guidance::GoTo {
+                        north_m: rtl.start.0,
+                        east_m: rtl.start.1,
+                        alt_m: rtl.alt_m,
+                        speed_m_s: speed,
+                    };
+                }
+                RtlStage::Return => {
+                    if dist_m(self.kin.pos_ne(), rtl.target) <= 2.0 {
+                        let loiter_ms = if self.profile == Profile::ArduCopter {
+                            self.params.get_or("RTL_LOIT_TIME", 5000.0) as u64
+                        } else {
+                            0
+                        };
+                        rtl.stage = RtlStage::LoiterAbove {
+                            until_ms: self.now_ms + loiter_ms,
+                        };
+                        continue;
+                    }
+                    break Guidance::GoTo {
+                        north_m: rtl.target.0,
+                        east_m: rtl.target.1,
+                        alt_m: rtl.alt_m,
+                        speed_m_s: speed,
+                    };
+                }
+                RtlStage::LoiterAbove { until_ms } => {
+                    if self.now_ms >= until_ms {
+                        rtl.stage = RtlStage::Descend;
+                        continue;
+                    }
+                    break Guidance::GoTo {
+                        north_m: rtl.target.0,
+                        east_m: rtl.target.1,
+                        alt_m: rtl.alt_m,
+                        speed_m_s: speed,
+                    };
+                }
+                RtlStage::Descend => {
+                    break Guidance::Land {
+                        north_m: rtl.target.0,
+                        east_m: rtl.target.1,
+                    };
+                }
+                RtlStage::Circle => {
+                    let r = match self.params.get_or("RTL_RADIUS", 0.0) {
+                        x if x.abs() > 1.0 => x.abs(),
+                        _ => self.params.get_or("WP_LOITER_RAD", 80.0),
+                    };
+                    break Guidance::Loiter {
+                        north_m: rtl.target.0,
+                        east_m: rtl.target.1,
+                        alt_m: rtl.alt_m,
+                        radius_m: r,
+                    };
+                }
+            }
+        };
+        self.rtl = Some(rtl);
+        g
+    }
+}

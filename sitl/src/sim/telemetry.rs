@@ -1,0 +1,304 @@
+//! Outgoing telemetry: the stream scheduler's due messages and each message's builder.
+
+use super::*;
+
+impl Sim {
+    pub(super) fn periodic(&mut self) {
+        for id in self.streams.due(self.now_ms) {
+            self.send_message_by_id(id);
+        }
+        if self.is_ap() && self.now_ms.is_multiple_of(10_000) {
+            self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 0,
+                ts1: (self.now_ms * 1_000_000) as i64,
+                target_system: 0,
+                target_component: 0,
+            }));
+        }
+    }
+
+    pub(super) fn send_message_by_id(&mut self, id: u32) {
+        if let Some(m) = self.build(id) {
+            self.outbox.push(m);
+        }
+    }
+
+    pub(super) fn sensors(&self) -> (MavSysStatusSensor, MavSysStatusSensor, MavSysStatusSensor) {
+        use MavSysStatusSensor as S;
+        let mut present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S::MAV_SYS_STATUS_SENSOR_3D_MAG
+            | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | S::MAV_SYS_STATUS_SENSOR_GPS
+            | S::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | S::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | S::MAV_SYS_STATUS_AHRS
+            | S::MAV_SYS_STATUS_SENSOR_BATTERY
+            | S::MAV_SYS_STATUS_PREARM_CHECK;
+        if self.profile == Profile::ArduPlane {
+            present |= S::MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE;
+        }
+        if !self.fence.is_empty() {
+            present |= S::MAV_SYS_STATUS_GEOFENCE;
+        }
+        let mut enabled = present;
+        if !self.armed {
+            enabled.remove(S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS);
+        }
+        if !self.fence_enabled() {
+            enabled.remove(S::MAV_SYS_STATUS_GEOFENCE);
+        }
+        let mut health = present;
+        if !self.gps_ok() {
+            health.remove(S::MAV_SYS_STATUS_SENSOR_GPS);
+        }
+        // AHRS health is the EKF's own health (`AP_AHRS::healthy`), which GPS loss does not touch.
+        if self.ekf_report().stage == ekf::EkfStage::Uninitialised {
+            health.remove(S::MAV_SYS_STATUS_AHRS);
+        }
+        let prearm_ok = self.armed
+            || (self.prearm_ready()
+                && self
+                    .arm_failure_text()
+                    .is_none_or(|t| t.starts_with("Arm:")));
+        if !prearm_ok {
+            health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
+        }
+        if self.fence_breached {
+            health.remove(S::MAV_SYS_STATUS_GEOFENCE);
+        }
+        (present, enabled, health)
+    }
+
+    pub(super) fn build(&self, id: u32) -> Option<MavMessage> {
+        let (lat, lon) = to_global_deg(&self.origin, self.kin.north_m, self.kin.east_m);
+        let alt_amsl = self.origin.alt_amsl_m + self.kin.alt_m;
+        let heading_deg = self.kin.heading_rad.to_degrees().rem_euclid(360.0);
+        let time_boot_ms = self.now_ms as u32;
+        let remaining = self.battery_remaining_pct() as i8;
+        let voltage_mv = (self.battery_voltage_v() * 1000.0) as u16;
+        let current_ca = (self.current_a * 100.0) as i16;
+        Some(match id {
+            streams::ID_HEARTBEAT => MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: self.mode.custom_mode(self.profile),
+                mavtype: if self.profile == Profile::ArduPlane {
+                    MavType::MAV_TYPE_FIXED_WING
+                } else {
+                    MavType::MAV_TYPE_QUADROTOR
+                },
+                autopilot: if self.profile == Profile::Px4Quad {
+                    MavAutopilot::MAV_AUTOPILOT_PX4
+                } else {
+                    MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
+                },
+                base_mode: self.mode.base_mode(self.profile, self.armed),
+                system_status: if self.armed {
+                    MavState::MAV_STATE_ACTIVE
+                } else {
+                    MavState::MAV_STATE_STANDBY
+                },
+                mavlink_version: 3,
+            }),
+            streams::ID_SYS_STATUS => {
+                let (present, enabled, health) = self.sensors();
+                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                    onboard_control_sensors_present: present,
+                    onboard_control_sensors_enabled: enabled,
+                    onboard_control_sensors_health: health,
+                    load: 200,
+                    voltage_battery: voltage_mv,
+                    current_battery: current_ca,
+                    battery_remaining: remaining,
+                    ..Default::default()
+                })
+            }
+            streams::ID_SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
+                time_unix_usec: self.boot_unix_us + self.now_ms * 1000,
+                time_boot_ms,
+            }),
+            streams::ID_GPS_RAW_INT => {
+                let ok = self.gps_ok();
+                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                    time_usec: self.now_ms * 1000,
+                    lat: if ok { deg_to_e7(lat) } else { 0 },
+                    lon: if ok { deg_to_e7(lon) } else { 0 },
+                    alt: if ok { (alt_amsl * 1000.0) as i32 } else { 0 },
+                    eph: if ok { 121 } else { u16::MAX },
+                    epv: if ok { 200 } else { u16::MAX },
+                    vel: (self.kin.ground_speed_m_s() * 100.0) as u16,
+                    cog: (self
+                        .kin
+                        .ve_m_s
+                        .atan2(self.kin.vn_m_s)
+                        .to_degrees()
+                        .rem_euclid(360.0)
+                        * 100.0) as u16,
+                    fix_type: if ok {
+                        GpsFixType::GPS_FIX_TYPE_3D_FIX
+                    } else {
+                        GpsFixType::GPS_FIX_TYPE_NO_FIX
+                    },
+                    satellites_visible: if ok { 10 } else { 0 },
+                    ..Default::default()
+                })
+            }
+            streams::ID_ATTITUDE => MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms,
+                roll: self.kin.roll_rad as f32,
+                pitch: self.kin.pitch_rad as f32,
+                yaw: geo::wrap_pi(self.kin.heading_rad) as f32,
+                rollspeed: 0.0,
+                pitchspeed: 0.0,
+                yawspeed: self.kin.yaw_rate_rad_s as f32,
+            }),
+            streams::ID_GLOBAL_POSITION_INT => {
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms,
+                    lat: deg_to_e7(lat),
+                    lon: deg_to_e7(lon),
+                    alt: (alt_amsl * 1000.0).round() as i32,
+                    relative_alt: (self.rel_home_alt() * 1000.0).round() as i32,
+                    vx: (self.kin.vn_m_s * 100.0) as i16,
+                    vy: (self.kin.ve_m_s * 100.0) as i16,
+                    vz: (-self.kin.vu_m_s * 100.0) as i16,
+                    hdg: (heading_deg * 100.0) as u16,
+                })
+            }
+            streams::ID_MISSION_CURRENT => {
+                let count = self.missions.wire_count(ListKind::Mission);
+                let state = if count == 0 || (self.is_ap() && count <= 1) {
+                    MissionState::MISSION_STATE_NO_MISSION
+                } else if self.auto.complete {
+                    MissionState::MISSION_STATE_COMPLETE
+                } else if self.mode == FlightMode::Auto && self.armed {
+                    MissionState::MISSION_STATE_ACTIVE
+                } else if self.auto.current > self.first_index() {
+                    MissionState::MISSION_STATE_PAUSED
+                } else {
+                    MissionState::MISSION_STATE_NOT_STARTED
+                };
+                MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+                    seq: self.auto.current,
+                    total: count,
+                    mission_state: state,
+                    mission_mode: u8::from(self.mode == FlightMode::Auto),
+                    ..Default::default()
+                })
+            }
+            streams::ID_VFR_HUD => MavMessage::VFR_HUD(VFR_HUD_DATA {
+                airspeed: self.kin.airspeed_m_s as f32,
+                groundspeed: self.kin.ground_speed_m_s() as f32,
+                alt: alt_amsl as f32,
+                climb: self.kin.vu_m_s as f32,
+                heading: heading_deg as i16,
+                throttle: if self.armed && !self.kin.on_ground {
+                    45
+                } else {
+                    0
+                },
+            }),
+            streams::ID_BATTERY_STATUS => {
+                let mut voltages = [u16::MAX; 10];
+                voltages[0] = voltage_mv;
+                MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+                    current_consumed: self.consumed_mah as i32,
+                    energy_consumed: (self.consumed_mah * 12.6 * 3.6 / 100.0) as i32,
+                    temperature: i16::MAX,
+                    voltages,
+                    current_battery: current_ca,
+                    id: 0,
+                    battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+                    mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+                    battery_remaining: remaining,
+                    charge_state: match remaining {
+                        r if r <= 10 => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_CRITICAL,
+                        r if r <= 20 => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_LOW,
+                        _ => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+                    },
+                    ..Default::default()
+                })
+            }
+            streams::ID_HOME_POSITION => {
+                let (hn, he) = self.home_local();
+                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                    latitude: deg_to_e7(self.home.lat_deg),
+                    longitude: deg_to_e7(self.home.lon_deg),
+                    altitude: (self.home.alt_amsl_m * 1000.0).round() as i32,
+                    x: hn as f32,
+                    y: he as f32,
+                    z: -(self.home.alt_amsl_m - self.origin.alt_amsl_m) as f32,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    time_usec: self.now_ms * 1000,
+                    ..Default::default()
+                })
+            }
+            streams::ID_EXTENDED_SYS_STATE => {
+                MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                    vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                    landed_state: match self.landed_state() {
+                        LandedState::OnGround => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+                        LandedState::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
+                        LandedState::InAir => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                        LandedState::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
+                    },
+                })
+            }
+            streams::ID_EKF_STATUS_REPORT => {
+                if !self.is_ap() {
+                    return None;
+                }
+                let r = self.ekf_report();
+                MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
+                    velocity_variance: r.velocity_variance,
+                    pos_horiz_variance: r.pos_horiz_variance,
+                    pos_vert_variance: r.pos_vert_variance,
+                    compass_variance: r.compass_variance,
+                    terrain_alt_variance: 0.0,
+                    flags: r.flags,
+                    airspeed_variance: r.airspeed_variance,
+                })
+            }
+            streams::ID_AUTOPILOT_VERSION => {
+                use MavProtocolCapability as C;
+                MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+                    capabilities: C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                        | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                        | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                        | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                        | C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                        | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                        | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
+                    flight_sw_version: if self.is_ap() {
+                        0x0407_00ff
+                    } else {
+                        0x010f_00ff
+                    },
+                    ..Default::default()
+                })
+            }
+            _ => return None,
+        })
+    }
+
+    pub(super) fn push_param(&mut self, index: usize) {
+        let Some(p) = self.params.by_index(index) else {
+            return;
+        };
+        let msg = MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
+            param_value: p.value,
+            param_count: self.params.len() as u16,
+            param_index: index as u16,
+            param_id: p.name.into(),
+            param_type: if p.integer {
+                MavParamType::MAV_PARAM_TYPE_INT32
+            } else {
+                MavParamType::MAV_PARAM_TYPE_REAL32
+            },
+        });
+        self.outbox.push(msg);
+    }
+}
