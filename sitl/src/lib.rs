@@ -10,6 +10,7 @@
 //! - [`ekf`]: the estimator stage model behind EKF_STATUS_REPORT and the AHRS health bit.
 //! - [`mode`]: flight modes and their `custom_mode` / `base_mode` encoding.
 //! - [`mission`]: the mission/fence/rally item protocol server.
+//! - [`storage`]: what each autopilot keeps of an item, and what a download gives back.
 //! - [`streams`]: telemetry stream scheduler (SET_MESSAGE_INTERVAL).
 //! - [`params`]: the small parameter table.
 //! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
@@ -37,6 +38,7 @@ pub mod params;
 pub mod physics;
 pub mod scenario;
 pub mod sim;
+pub mod storage;
 pub mod streams;
 
 pub use config::{ConfigError, Profile, Readiness, SimConfig, Timing};

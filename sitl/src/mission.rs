@@ -1,30 +1,34 @@
-//! The mission item protocol server (MAVLink "mission microservice") for the
-//! mission, fence and rally lists, with ArduPilot's and PX4's observable quirks:
-//! which request message they send, how they time out, what seq 0 means and
-//! which MISSION_ACK code answers each mistake. Pure: time is passed in.
+//! The mission item protocol server (MAVLink "mission microservice") for the mission, fence and
+//! rally lists, the way each autopilot runs it: ArduPilot (`MissionItemProtocol`) asks with
+//! MISSION_REQUEST, resends after 1 s, gives up after 8 s with OPERATION_CANCELLED, answers a
+//! wrong seq with INVALID_SEQUENCE and overwrites its stored list as items arrive; PX4
+//! (`MavlinkMissionManager`) asks in whatever form the peer last used, resends every 250 ms,
+//! gives up after 5 s with only a STATUSTEXT, ignores a wrong seq, keeps the old list until an
+//! upload completes, and runs one transfer at a time, downloads included. What is stored of each
+//! item is [`crate::storage`]'s business. Pure: time is passed in.
 
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::{
     MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA,
-    MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA, MavCmd, MavFrame, MavMessage, MavMissionResult,
-    MavMissionType,
+    MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA, MavCmd, MavMessage, MavMissionResult,
+    MavMissionType, MavSeverity, STATUSTEXT_DATA,
 };
 
+use crate::config::Profile;
 use crate::geo::{GeoPoint, deg_to_e7};
 use crate::scenario::RejectStage;
+use crate::storage;
 
 pub type Item = MISSION_ITEM_INT_DATA;
 
-/// Resend the current request after this long without an answer (ArduPilot: 1 s + slowdown).
-pub const REQUEST_RESEND_MS: u64 = 1000;
-/// Give up an upload after this long without an item (ArduPilot `upload_timeout_ms`).
-pub const UPLOAD_TIMEOUT_MS: u64 = 8000;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Flavor {
-    ArduPilot,
-    Px4,
-}
+/// ArduPilot: resend the current request after this long without an answer.
+pub const AP_REQUEST_RESEND_MS: u64 = 1000;
+/// ArduPilot: give an upload up after this long without an item (`upload_timeout_ms`).
+pub const AP_UPLOAD_TIMEOUT_MS: u64 = 8000;
+/// PX4: `MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT`.
+pub const PX4_REQUEST_RESEND_MS: u64 = 250;
+/// PX4: `MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT`, for uploads and downloads alike.
+pub const PX4_PROTOCOL_TIMEOUT_MS: u64 = 5000;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ListKind {
@@ -49,11 +53,13 @@ impl ListKind {
             ListKind::Rally => MavMissionType::MAV_MISSION_TYPE_RALLY,
         }
     }
-    fn capacity(self) -> usize {
-        match self {
-            ListKind::Mission => 724,
-            ListKind::Fence => 200,
-            ListKind::Rally => 100,
+    fn capacity(self, profile: Profile) -> usize {
+        match (profile, self) {
+            // PX4 took a count of 10 000 on real SITL.
+            (Profile::Px4Quad, _) => 65_534,
+            (_, ListKind::Mission) => 724,
+            (_, ListKind::Fence) => 200,
+            (_, ListKind::Rally) => 100,
         }
     }
 }
@@ -76,8 +82,31 @@ pub struct Ctx {
     pub mission_running: bool,
 }
 
+/// An uploaded item in either encoding.
+#[derive(Debug, Clone, Copy)]
+pub enum ItemMsg<'a> {
+    Int(&'a Item),
+    Float(&'a MISSION_ITEM_DATA),
+}
+
+impl ItemMsg<'_> {
+    fn seq(&self) -> u16 {
+        match self {
+            ItemMsg::Int(i) => i.seq,
+            ItemMsg::Float(i) => i.seq,
+        }
+    }
+    fn mission_type(&self) -> MavMissionType {
+        match self {
+            ItemMsg::Int(i) => i.mission_type,
+            ItemMsg::Float(i) => i.mission_type,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 struct Upload {
+    kind: ListKind,
     count: u16,
     next_seq: u16,
     staged: Vec<Item>,
@@ -85,78 +114,44 @@ struct Upload {
     peer: MavHeader,
     last_rx_ms: u64,
     last_request_ms: u64,
-    px4_got_int: bool,
     inject: Option<MavMissionResult>,
+}
+
+/// PX4's SENDLIST state: a download in progress.
+#[derive(Debug, Clone, Copy)]
+struct Download {
+    kind: ListKind,
+    peer: MavHeader,
+    next_seq: u16,
+    count: u16,
+    last_rx_ms: u64,
 }
 
 #[derive(Debug, Clone)]
 pub struct MissionServer {
-    flavor: Flavor,
+    profile: Profile,
     /// Mission list. On ArduPilot index 0 is the home slot.
     pub mission: Vec<Item>,
     pub fence: Vec<Item>,
     pub rally: Vec<Item>,
     uploads: [Option<Upload>; 3],
+    download: Option<Download>,
+    /// PX4: whether the peer speaks MISSION_ITEM_INT (follows the last item or request it sent).
+    int_mode: bool,
+    /// PX4: the last completed upload, so a repeated final item gets its ACK again.
+    last_completed: Option<(ListKind, u16)>,
 }
 
-fn is_global_frame(f: MavFrame) -> bool {
-    matches!(
-        f,
-        MavFrame::MAV_FRAME_GLOBAL
-            | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
-            | MavFrame::MAV_FRAME_GLOBAL_INT
-            | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-            | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT
-            | MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT_INT
-    )
+fn same_peer(a: &MavHeader, b: &MavHeader) -> bool {
+    a.system_id == b.system_id && a.component_id == b.component_id
 }
 
-/// Mission commands ArduPilot's AP_Mission can store (anything else is MAV_MISSION_UNSUPPORTED).
-fn mission_command_supported(cmd: u32) -> bool {
-    matches!(
-        cmd,
-        16..=22
-            | 30
-            | 31
-            | 82..=85
-            | 92..=94
-            | 112..=115
-            | 176..=184
-            | 186
-            | 189
-            | 191
-            | 194..=223
-            | 2000
-            | 2500
-            | 2501
-            | 3000
-            | 42600
-            | 42602..=42603
-    )
-}
-
-fn nav_with_location(cmd: u32) -> bool {
-    matches!(cmd, 16..=19 | 21 | 22 | 31 | 82 | 84 | 85)
-}
-
-fn validate_item(kind: ListKind, item: &Item) -> MavMissionResult {
-    let cmd = item.command as u32;
-    let ok = match kind {
-        ListKind::Mission => mission_command_supported(cmd),
-        ListKind::Fence => (5000..=5004).contains(&cmd),
-        ListKind::Rally => cmd == 5100,
-    };
-    if !ok {
-        return MavMissionResult::MAV_MISSION_UNSUPPORTED;
-    }
-    let needs_location = match kind {
-        ListKind::Mission => nav_with_location(cmd),
-        ListKind::Fence | ListKind::Rally => true,
-    };
-    if needs_location && !is_global_frame(item.frame) {
-        return MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME;
-    }
-    MavMissionResult::MAV_MISSION_ACCEPTED
+fn text(severity: MavSeverity, s: &str) -> MavMessage {
+    MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+        severity,
+        text: s.into(),
+        ..Default::default()
+    })
 }
 
 /// Checks that every polygon vertex run has exactly `param1` vertices (ArduPilot: MAV_MISSION_ERROR).
@@ -192,66 +187,22 @@ pub fn validate_fence(items: &[Item]) -> Result<(), String> {
     Ok(())
 }
 
-/// Converts a float MISSION_ITEM to the int form used internally.
-pub fn item_from_float(m: &MISSION_ITEM_DATA) -> Item {
-    let (x, y) = if is_global_frame(m.frame) {
-        (deg_to_e7(f64::from(m.x)), deg_to_e7(f64::from(m.y)))
-    } else {
-        (m.x as i32, m.y as i32)
-    };
-    Item {
-        param1: m.param1,
-        param2: m.param2,
-        param3: m.param3,
-        param4: m.param4,
-        x,
-        y,
-        z: m.z,
-        seq: m.seq,
-        command: m.command,
-        target_system: m.target_system,
-        target_component: m.target_component,
-        frame: m.frame,
-        current: m.current,
-        autocontinue: m.autocontinue,
-        mission_type: m.mission_type,
-    }
-}
-
-fn item_to_float(m: &Item) -> MISSION_ITEM_DATA {
-    let (x, y) = if is_global_frame(m.frame) {
-        ((f64::from(m.x) / 1e7) as f32, (f64::from(m.y) / 1e7) as f32)
-    } else {
-        (m.x as f32, m.y as f32)
-    };
-    MISSION_ITEM_DATA {
-        param1: m.param1,
-        param2: m.param2,
-        param3: m.param3,
-        param4: m.param4,
-        x,
-        y,
-        z: m.z,
-        seq: m.seq,
-        command: m.command,
-        target_system: m.target_system,
-        target_component: m.target_component,
-        frame: m.frame,
-        current: m.current,
-        autocontinue: m.autocontinue,
-        mission_type: m.mission_type,
-    }
-}
-
 impl MissionServer {
-    pub fn new(flavor: Flavor) -> Self {
+    pub fn new(profile: Profile) -> Self {
         MissionServer {
-            flavor,
+            profile,
             mission: Vec::new(),
             fence: Vec::new(),
             rally: Vec::new(),
             uploads: [None, None, None],
+            download: None,
+            int_mode: true,
+            last_completed: None,
         }
+    }
+
+    fn px4(&self) -> bool {
+        self.profile == Profile::Px4Quad
     }
 
     pub fn list(&self, kind: ListKind) -> &[Item] {
@@ -274,10 +225,15 @@ impl MissionServer {
         self.uploads[kind as usize].is_some()
     }
 
-    /// Items counted on the wire: ArduPilot's mission list always has its home slot.
+    fn any_upload(&self) -> Option<&Upload> {
+        self.uploads.iter().flatten().next()
+    }
+
+    /// Items counted on the wire. ArduPlane writes its home back into slot 0 whenever it updates
+    /// home (so a cleared plane mission still counts 1); ArduCopter's cleared list counts 0.
     pub fn wire_count(&self, kind: ListKind) -> u16 {
         let n = self.list(kind).len();
-        let n = if kind == ListKind::Mission && self.flavor == Flavor::ArduPilot {
+        let n = if kind == ListKind::Mission && self.profile == Profile::ArduPlane {
             n.max(1)
         } else {
             n
@@ -295,22 +251,22 @@ impl MissionServer {
         })
     }
 
-    fn request(&self, up: &Upload, kind: ListKind) -> MavMessage {
+    fn request(&self, up: &Upload) -> MavMessage {
         let target_system = up.peer.system_id as u8;
         let target_component = up.peer.component_id;
-        if self.flavor == Flavor::Px4 && up.px4_got_int {
+        if self.px4() && self.int_mode {
             MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
                 seq: up.next_seq,
                 target_system,
                 target_component,
-                mission_type: kind.wire(),
+                mission_type: up.kind.wire(),
             })
         } else {
             MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
                 seq: up.next_seq,
                 target_system,
                 target_component,
-                mission_type: kind.wire(),
+                mission_type: up.kind.wire(),
             })
         }
     }
@@ -332,8 +288,38 @@ impl MissionServer {
             ));
             return None;
         };
-        if let Some(up) = &self.uploads[kind as usize]
-            && (up.peer.system_id != peer.system_id || up.peer.component_id != peer.component_id)
+        if self.px4() {
+            if let Some(d) = self.download {
+                out.push(text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "WPM: IGN MISSION_COUNT: Busy",
+                ));
+                out.push(Self::ack(d.peer, kind, MavMissionResult::MAV_MISSION_ERROR));
+                return None;
+            }
+            if let Some(up) = self.any_upload().cloned() {
+                if up.next_seq == 0 && up.kind == kind {
+                    // Our request was lost, says PX4: ask again.
+                    out.push(self.request(&up));
+                    if let Some(u) = self.uploads[kind as usize].as_mut() {
+                        u.last_rx_ms = ctx.now_ms;
+                        u.last_request_ms = ctx.now_ms;
+                    }
+                } else {
+                    out.push(text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "WPM: REJ. CMD: Busy",
+                    ));
+                    out.push(Self::ack(
+                        up.peer,
+                        kind,
+                        MavMissionResult::MAV_MISSION_ERROR,
+                    ));
+                }
+                return None;
+            }
+        } else if let Some(up) = &self.uploads[kind as usize]
+            && !same_peer(&up.peer, &peer)
         {
             out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_DENIED));
             return None;
@@ -342,7 +328,7 @@ impl MissionServer {
             out.push(Self::ack(peer, kind, code));
             return None;
         }
-        if usize::from(m.count) > kind.capacity() {
+        if usize::from(m.count) > kind.capacity(self.profile) {
             out.push(Self::ack(
                 peer,
                 kind,
@@ -366,11 +352,11 @@ impl MissionServer {
             return Some(MissionEvent::Cleared { kind });
         }
         // ArduPilot truncates the stored mission at once and overwrites it item by item.
-        let progressive = self.flavor == Flavor::ArduPilot && kind != ListKind::Fence;
-        if progressive {
+        if self.progressive(kind) {
             self.list_mut(kind).truncate(usize::from(m.count));
         }
         let up = Upload {
+            kind,
             count: m.count,
             next_seq: 0,
             staged: Vec::with_capacity(usize::from(m.count)),
@@ -378,56 +364,104 @@ impl MissionServer {
             peer,
             last_rx_ms: ctx.now_ms,
             last_request_ms: ctx.now_ms,
-            px4_got_int: false,
             inject: inject.map(|(c, _)| c),
         };
-        out.push(self.request(&up, kind));
+        out.push(self.request(&up));
         self.uploads[kind as usize] = Some(up);
         None
     }
 
-    /// MISSION_ITEM_INT (or a converted MISSION_ITEM) during an upload.
+    fn progressive(&self, kind: ListKind) -> bool {
+        !self.px4() && kind != ListKind::Fence
+    }
+
+    /// MISSION_ITEM_INT or MISSION_ITEM during an upload.
     pub fn on_item(
         &mut self,
         peer: MavHeader,
-        item: &Item,
-        was_int: bool,
+        msg: ItemMsg,
         ctx: &Ctx,
         out: &mut Vec<MavMessage>,
     ) -> Option<MissionEvent> {
-        let kind = ListKind::from_wire(item.mission_type)?;
-        let flavor = self.flavor;
-        let progressive = flavor == Flavor::ArduPilot && kind != ListKind::Fence;
-        let up = self.uploads[kind as usize].as_mut()?;
-        if item.seq != up.next_seq {
-            out.push(Self::ack(
-                peer,
-                kind,
-                MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
-            ));
+        let kind = ListKind::from_wire(msg.mission_type())?;
+        if self.px4() {
+            self.int_mode = matches!(msg, ItemMsg::Int(_));
+            if self.download.is_some() {
+                out.push(text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "IGN MISSION_ITEM: Busy",
+                ));
+                out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_ERROR));
+                return None;
+            }
+            if let Some(up) = self.any_upload()
+                && up.kind != kind
+            {
+                out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_ERROR));
+                return None;
+            }
+        }
+        let Some(up) = self.uploads[kind as usize].as_mut() else {
+            if self.px4() {
+                if self.last_completed == Some((kind, msg.seq() + 1)) {
+                    out.push(Self::ack(
+                        peer,
+                        kind,
+                        MavMissionResult::MAV_MISSION_ACCEPTED,
+                    ));
+                } else {
+                    out.push(text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "IGN MISSION_ITEM: No transfer",
+                    ));
+                    out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_ERROR));
+                }
+            }
+            return None;
+        };
+        if msg.seq() != up.next_seq {
+            if self.profile == Profile::Px4Quad {
+                // Not the item PX4 asked for: ignored, the request timer asks again.
+                up.last_rx_ms = ctx.now_ms;
+            } else {
+                out.push(Self::ack(
+                    peer,
+                    kind,
+                    MavMissionResult::MAV_MISSION_INVALID_SEQUENCE,
+                ));
+            }
             return None;
         }
-        if peer.system_id != up.peer.system_id || peer.component_id != up.peer.component_id {
+        if !same_peer(&peer, &up.peer) {
             out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_DENIED));
             return None;
         }
-        let verdict = validate_item(kind, item);
-        if verdict != MavMissionResult::MAV_MISSION_ACCEPTED {
-            out.push(Self::ack(peer, kind, verdict));
-            self.uploads[kind as usize] = None;
-            return None;
-        }
-        if was_int {
-            up.px4_got_int = true;
-        }
+        let converted = match msg {
+            ItemMsg::Int(i) => Ok(i.clone()),
+            ItemMsg::Float(f) => storage::from_float(self.profile, f),
+        };
+        let stored = converted.and_then(|i| storage::accept(self.profile, kind, &i, self.int_mode));
+        let stored = match stored {
+            Ok(s) => s,
+            Err(code) => {
+                if self.px4() {
+                    out.push(text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "IGN MISSION_ITEM: Invalid item",
+                    ));
+                }
+                out.push(Self::ack(peer, kind, code));
+                self.uploads[kind as usize] = None;
+                return None;
+            }
+        };
+        let up = self.uploads[kind as usize].as_mut()?;
         up.last_rx_ms = ctx.now_ms;
-        let mut stored = item.clone();
-        stored.current = 0;
         up.staged.push(stored.clone());
         up.next_seq += 1;
         let done = up.next_seq >= up.count;
-        if progressive {
-            let seq = usize::from(item.seq);
+        if self.progressive(kind) {
+            let seq = usize::from(msg.seq());
             let list = self.list_mut(kind);
             if seq < list.len() {
                 list[seq] = stored;
@@ -437,7 +471,7 @@ impl MissionServer {
         }
         if !done {
             let up = self.uploads[kind as usize].as_ref()?;
-            let req = self.request(up, kind);
+            let req = self.request(up);
             if let Some(up) = self.uploads[kind as usize].as_mut() {
                 up.last_request_ms = ctx.now_ms;
             }
@@ -450,13 +484,15 @@ impl MissionServer {
             out.push(Self::ack(peer, kind, code));
             return None;
         }
-        if kind == ListKind::Fence
+        if !self.px4()
+            && kind == ListKind::Fence
             && let Err(_reason) = validate_fence(&up.staged)
         {
             out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_ERROR));
             return None;
         }
         *self.list_mut(kind) = up.staged;
+        self.last_completed = Some((kind, up.count));
         out.push(Self::ack(
             peer,
             kind,
@@ -468,30 +504,83 @@ impl MissionServer {
         })
     }
 
-    /// Resends requests and times uploads out. Call every step.
+    /// MISSION_ACK from the peer: PX4 ends a download with it, or cancels an upload.
+    pub fn on_ack(&mut self, peer: MavHeader, m: &MISSION_ACK_DATA) {
+        if !self.px4() {
+            return;
+        }
+        let Some(kind) = ListKind::from_wire(m.mission_type) else {
+            return;
+        };
+        if let Some(d) = self.download
+            && same_peer(&d.peer, &peer)
+            && d.kind == kind
+        {
+            self.download = None;
+        }
+        if let Some(up) = &self.uploads[kind as usize]
+            && same_peer(&up.peer, &peer)
+            && m.mavtype == MavMissionResult::MAV_MISSION_OPERATION_CANCELLED
+        {
+            self.uploads[kind as usize] = None;
+        }
+    }
+
+    /// Resends requests and times transfers out. Call every step.
     pub fn update(&mut self, ctx: &Ctx, out: &mut Vec<MavMessage>) {
+        let (resend_ms, timeout_ms) = if self.px4() {
+            (PX4_REQUEST_RESEND_MS, PX4_PROTOCOL_TIMEOUT_MS)
+        } else {
+            (AP_REQUEST_RESEND_MS, AP_UPLOAD_TIMEOUT_MS)
+        };
         for kind in [ListKind::Mission, ListKind::Fence, ListKind::Rally] {
             let Some(up) = self.uploads[kind as usize].as_ref() else {
                 continue;
             };
-            if ctx.now_ms.saturating_sub(up.last_rx_ms) > UPLOAD_TIMEOUT_MS {
-                out.push(Self::ack(
-                    up.peer,
-                    kind,
-                    MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
-                ));
+            if ctx.now_ms.saturating_sub(up.last_rx_ms) > timeout_ms {
+                if self.px4() {
+                    out.push(text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "Operation timeout",
+                    ));
+                } else {
+                    out.push(text(
+                        MavSeverity::MAV_SEVERITY_WARNING,
+                        "Mission upload timeout",
+                    ));
+                    out.push(Self::ack(
+                        up.peer,
+                        kind,
+                        MavMissionResult::MAV_MISSION_OPERATION_CANCELLED,
+                    ));
+                }
                 self.uploads[kind as usize] = None;
-            } else if ctx.now_ms.saturating_sub(up.last_request_ms) > REQUEST_RESEND_MS {
-                out.push(self.request(up, kind));
+            } else if ctx.now_ms.saturating_sub(up.last_request_ms) >= resend_ms {
+                out.push(self.request(up));
                 if let Some(up) = self.uploads[kind as usize].as_mut() {
                     up.last_request_ms = ctx.now_ms;
                 }
             }
         }
+        if let Some(d) = self.download
+            && ctx.now_ms.saturating_sub(d.last_rx_ms) > PX4_PROTOCOL_TIMEOUT_MS
+        {
+            out.push(text(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "Operation timeout",
+            ));
+            self.download = None;
+        }
     }
 
     /// MISSION_REQUEST_LIST: answer with the count.
-    pub fn on_request_list(&self, peer: MavHeader, t: MavMissionType, out: &mut Vec<MavMessage>) {
+    pub fn on_request_list(
+        &mut self,
+        peer: MavHeader,
+        t: MavMissionType,
+        ctx: &Ctx,
+        out: &mut Vec<MavMessage>,
+    ) {
         let Some(kind) = ListKind::from_wire(t) else {
             out.push(Self::ack(
                 peer,
@@ -500,7 +589,36 @@ impl MissionServer {
             ));
             return;
         };
-        if self.receiving(kind) {
+        if self.px4() {
+            if let Some(up) = self.any_upload().cloned() {
+                if usize::from(up.next_seq) == self.list(kind).len() {
+                    // PX4 takes a transfer whose seq equals the stored count as finished.
+                    self.uploads = [None, None, None];
+                } else {
+                    out.push(text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        "Mission download request ignored, already active",
+                    ));
+                    return;
+                }
+            }
+            if let Some(d) = self.download
+                && d.kind != kind
+            {
+                out.push(text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    "Mission download request ignored, already active",
+                ));
+                return;
+            }
+            self.download = Some(Download {
+                kind,
+                peer,
+                next_seq: 0,
+                count: self.wire_count(kind),
+                last_rx_ms: ctx.now_ms,
+            });
+        } else if self.receiving(kind) {
             out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_DENIED));
             return;
         }
@@ -515,25 +633,24 @@ impl MissionServer {
 
     /// The stored item at `seq` as it downloads (ArduPilot: seq 0 is the real home).
     pub fn download_item(&self, kind: ListKind, seq: u16, home: &GeoPoint) -> Option<Item> {
-        if kind == ListKind::Mission && self.flavor == Flavor::ArduPilot && seq == 0 {
-            return Some(Item {
-                x: deg_to_e7(home.lat_deg),
-                y: deg_to_e7(home.lon_deg),
-                z: home.alt_amsl_m as f32,
-                seq: 0,
-                command: MavCmd::MAV_CMD_NAV_WAYPOINT,
-                frame: MavFrame::MAV_FRAME_GLOBAL,
-                autocontinue: 1,
-                mission_type: kind.wire(),
-                ..Default::default()
-            });
+        if kind == ListKind::Mission && !self.px4() && seq == 0 {
+            if usize::from(seq) >= usize::from(self.wire_count(kind)) {
+                return None;
+            }
+            let mut h = storage::ap_home_item(
+                deg_to_e7(home.lat_deg),
+                deg_to_e7(home.lon_deg),
+                home.alt_amsl_m,
+            );
+            h.mission_type = kind.wire();
+            return Some(h);
         }
         self.list(kind).get(usize::from(seq)).cloned()
     }
 
     /// MISSION_REQUEST_INT / MISSION_REQUEST during a download.
     pub fn on_request_item(
-        &self,
+        &mut self,
         peer: MavHeader,
         t: MavMissionType,
         seq: u16,
@@ -549,7 +666,35 @@ impl MissionServer {
             ));
             return;
         };
-        if self.receiving(kind) {
+        if self.px4() {
+            self.int_mode = want_int;
+            let Some(mut d) = self.download else {
+                if self.any_upload().is_some() {
+                    out.push(text(
+                        MavSeverity::MAV_SEVERITY_CRITICAL,
+                        "WPM: REJ. CMD: Busy",
+                    ));
+                }
+                // Outside a download PX4 ignores requests silently.
+                return;
+            };
+            if !same_peer(&d.peer, &peer) || d.kind != kind {
+                return;
+            }
+            d.last_rx_ms = ctx.now_ms;
+            if seq == d.next_seq && seq < d.count {
+                d.next_seq += 1;
+            } else if seq + 1 != d.next_seq || seq >= d.count {
+                self.download = None;
+                out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_ERROR));
+                out.push(text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "WPM: REJ. CMD: Req. WP was unexpected",
+                ));
+                return;
+            }
+            self.download = Some(d);
+        } else if self.receiving(kind) {
             out.push(Self::ack(peer, kind, MavMissionResult::MAV_MISSION_DENIED));
             return;
         }
@@ -566,9 +711,15 @@ impl MissionServer {
         item.target_component = peer.component_id;
         item.mission_type = kind.wire();
         if want_int {
-            out.push(MavMessage::MISSION_ITEM_INT(item));
+            out.push(MavMessage::MISSION_ITEM_INT(storage::download_int(
+                self.profile,
+                &item,
+            )));
         } else {
-            out.push(MavMessage::MISSION_ITEM(item_to_float(&item)));
+            out.push(MavMessage::MISSION_ITEM(storage::download_float(
+                self.profile,
+                &item,
+            )));
         }
     }
 
@@ -589,14 +740,19 @@ impl MissionServer {
                 None => return Vec::new(),
             },
         };
+        if self.px4() && (self.download.is_some() || self.any_upload().is_some()) {
+            out.push(text(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "WPM: IGN CLEAR CMD: Busy",
+            ));
+            return Vec::new();
+        }
         let mut events = Vec::new();
         let ack_kind = kinds[0];
         let mut ok = true;
         for kind in kinds {
             let refused = self.receiving(kind)
-                || (kind == ListKind::Mission
-                    && ctx.mission_running
-                    && self.flavor == Flavor::ArduPilot);
+                || (kind == ListKind::Mission && ctx.mission_running && !self.px4());
             if refused {
                 ok = false;
                 continue;

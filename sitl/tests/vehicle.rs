@@ -461,7 +461,11 @@ fn scenario_rejects_next_two_uploads_then_accepts() {
     let items = copter_mission();
     assert_eq!(rig.upload(T, &items), MavMissionResult::MAV_MISSION_ERROR);
     assert_eq!(rig.upload(T, &items), MavMissionResult::MAV_MISSION_ERROR);
-    assert_eq!(rig.download(T).len(), 1, "a rejected upload stores nothing");
+    assert_eq!(
+        rig.download(T).len(),
+        0,
+        "a rejected upload stores nothing (an empty copter list has no home slot)"
+    );
     assert_eq!(
         rig.upload(T, &items),
         MavMissionResult::MAV_MISSION_ACCEPTED
@@ -559,7 +563,7 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
     assert_eq!(rig.sim.snapshot().custom_mode, 0x0204_0000);
     assert!(rig.run_until(30.0, |s| s.snapshot().custom_mode == 0x0304_0000));
     assert!((rig.sim.snapshot().alt_rel_m - 15.0).abs() < 0.5);
-    // PX4: no home item; first request is MISSION_REQUEST, then MISSION_REQUEST_INT.
+    // PX4: no home item; it asks with MISSION_REQUEST_INT (the form the peer last used).
     let items = [
         wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 50.0, 0.0, 15.0),
         wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 50.0, 50.0, 15.0),
@@ -570,7 +574,7 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
         target_component: 1,
         ..Default::default()
     }));
-    assert!(matches!(out[..], [MavMessage::MISSION_REQUEST(_)]));
+    assert!(matches!(out[..], [MavMessage::MISSION_REQUEST_INT(_)]));
     let mut i0 = items[0].clone();
     i0.seq = 0;
     let out = rig.send(MavMessage::MISSION_ITEM_INT(i0));

@@ -31,7 +31,8 @@ except ImportError:
 HOME_LAT_DEG = -35.363261
 HOME_LON_DEG = 149.165230
 PER_MESSAGE_TIMEOUT_S = 1.5
-ALT_TOLERANCE_M = 1e-3
+# ArduPilot keeps altitudes in whole centimetres (truncated): 18.125 m comes back as 18.12 m.
+ALT_TOLERANCE_M = 0.0101
 
 
 class Failure(Exception):
@@ -145,15 +146,22 @@ def vehicle_home(conn, deadline, sysid, compid):
     raise Failure(2, "no HOME_POSITION after 3 MAV_CMD_REQUEST_MESSAGE")
 
 
+# MAV_FRAME_GLOBAL_INT → GLOBAL, GLOBAL_RELATIVE_ALT_INT → GLOBAL_RELATIVE_ALT, TERRAIN_ALT_INT → TERRAIN_ALT.
+NON_INT = {5: 0, 6: 3, 11: 10}
+
+
 def compare(sent, got, home):
     problems = []
     if len(got) != len(sent):
         problems.append(f"downloaded {len(got)} items, uploaded {len(sent)}")
     for want, have in zip(sent[1:], got[1:]):
         seq = want["seq"]
-        for field in ("x", "y", "command", "frame"):
+        for field in ("x", "y", "command"):
             if getattr(have, field) != want[field]:
                 problems.append(f"seq {seq} {field}: sent {want[field]}, got {getattr(have, field)}")
+        # ArduPilot gives frames back without _INT (GLOBAL_RELATIVE_ALT_INT 6 comes back as 3).
+        if NON_INT.get(have.frame, have.frame) != NON_INT.get(want["frame"], want["frame"]):
+            problems.append(f"seq {seq} frame: sent {want['frame']}, got {have.frame}")
         if abs(have.z - want["z"]) > ALT_TOLERANCE_M:
             problems.append(f"seq {seq} alt: sent {want['z']}, got {have.z}")
     if got:

@@ -23,7 +23,7 @@ use mavlink::dialects::ardupilotmega::*;
 use crate::config::{Profile, Readiness, SimConfig};
 use crate::ekf;
 use crate::geo::{self, GeoPoint, deg_to_e7, dist_m, point_in_polygon, to_global_deg, to_local_m};
-use crate::mission::{self, Ctx, Flavor, Item, ListKind, MissionEvent, MissionServer};
+use crate::mission::{self, Ctx, Item, ListKind, MissionEvent, MissionServer};
 use crate::mode::FlightMode;
 use crate::params::Params;
 use crate::physics::{self, Drift, Guidance, Kinematics, Limits, PlaneMemory};
@@ -231,11 +231,6 @@ fn is_nav(cmd: u32) -> bool {
 impl Sim {
     pub fn new(cfg: &SimConfig) -> Self {
         let capacity_mah = cfg.scenario.battery.capacity_mah.unwrap_or(3300.0);
-        let flavor = if cfg.profile == Profile::Px4Quad {
-            Flavor::Px4
-        } else {
-            Flavor::ArduPilot
-        };
         let mode = match cfg.profile {
             Profile::ArduCopter => FlightMode::Stabilize,
             Profile::ArduPlane => FlightMode::Initialising,
@@ -260,7 +255,7 @@ impl Sim {
             armed: false,
             mode,
             params: Params::defaults(cfg.profile, capacity_mah),
-            missions: MissionServer::new(flavor),
+            missions: MissionServer::new(cfg.profile),
             streams: Streams::new(cfg.profile),
             outbox: Vec::new(),
             guided: None,
@@ -549,7 +544,9 @@ impl Sim {
                     return;
                 }
                 let mut out = Vec::new();
-                let ev = self.missions.on_item(from, m, true, &ctx, &mut out);
+                let ev = self
+                    .missions
+                    .on_item(from, mission::ItemMsg::Int(m), &ctx, &mut out);
                 self.outbox.extend(out);
                 if let Some(ev) = ev {
                     self.mission_event(ev);
@@ -559,9 +556,10 @@ impl Sim {
                 if !self.targets_us(m.target_system) {
                     return;
                 }
-                let item = mission::item_from_float(m);
                 let mut out = Vec::new();
-                let ev = self.missions.on_item(from, &item, false, &ctx, &mut out);
+                let ev = self
+                    .missions
+                    .on_item(from, mission::ItemMsg::Float(m), &ctx, &mut out);
                 self.outbox.extend(out);
                 if let Some(ev) = ev {
                     self.mission_event(ev);
@@ -570,7 +568,7 @@ impl Sim {
             MavMessage::MISSION_REQUEST_LIST(m) => {
                 if self.targets_us(m.target_system) {
                     self.missions
-                        .on_request_list(from, m.mission_type, &mut self.outbox);
+                        .on_request_list(from, m.mission_type, &ctx, &mut self.outbox);
                 }
             }
             MavMessage::MISSION_REQUEST_INT(m) => {
@@ -612,7 +610,11 @@ impl Sim {
                     let _ = self.set_current(m.seq);
                 }
             }
-            MavMessage::MISSION_ACK(_) => {}
+            MavMessage::MISSION_ACK(m) => {
+                if self.targets_us(m.target_system) {
+                    self.missions.on_ack(from, m);
+                }
+            }
             MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => {
                 if self.targets_us(m.target_system) && self.mode == FlightMode::Guided && self.armed
                 {

@@ -593,7 +593,13 @@ pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
         let got = c.request_item(MISSION, seq, false)?;
         float_rows.push(match got {
             Some(MavMessage::MISSION_ITEM(i)) => {
-                json!({"seq": seq, "reply": "MISSION_ITEM", "got": float_item_json(&i)})
+                let mut got = float_item_json(&i);
+                if seq == 0 {
+                    // ArduPilot's home slot: its real home, which moves by centimetres.
+                    got["z"] = json!("see z_m");
+                    got["z_m"] = metres(f64::from(i.z));
+                }
+                json!({"seq": seq, "reply": "MISSION_ITEM", "got": got})
             }
             Some(MavMessage::MISSION_ITEM_INT(i)) => {
                 json!({"seq": seq, "reply": "MISSION_ITEM_INT", "got": item_json(&i)})
