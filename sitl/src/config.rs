@@ -54,35 +54,12 @@ impl std::str::FromStr for Timing {
     }
 }
 
-/// Sim times (seconds after boot) at which the vehicle's estimator reaches each stage.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Readiness {
-    /// SYS_STATUS pre-arm bit healthy, STABILIZE arming and position-mode changes allowed.
-    pub prearm_s: f64,
-    /// EKF uses GPS: arming in GUIDED/LOITER (and plane/PX4 arming) allowed.
-    pub position_s: f64,
-}
+pub use crate::firmware::Readiness;
 
 impl Timing {
+    /// Each start-up stage's time for this firmware (see [`crate::firmware::readiness`]).
     pub fn readiness(self, profile: Profile) -> Readiness {
-        match (self, profile) {
-            (Timing::Fast, _) => Readiness {
-                prearm_s: 2.0,
-                position_s: 2.0,
-            },
-            (Timing::ArduPilot, Profile::ArduCopter) => Readiness {
-                prearm_s: 24.0,
-                position_s: 43.0,
-            },
-            (Timing::ArduPilot, Profile::ArduPlane) => Readiness {
-                prearm_s: 24.0,
-                position_s: 24.0,
-            },
-            (Timing::ArduPilot, Profile::Px4Quad) => Readiness {
-                prearm_s: 5.0,
-                position_s: 5.0,
-            },
-        }
+        crate::firmware::readiness(self, profile)
     }
 }
 
@@ -134,13 +111,7 @@ impl SimConfig {
     pub fn readiness(&self) -> Readiness {
         let base = self.timing.readiness(self.profile);
         match self.scenario.ready_after {
-            Some(d) => {
-                let s = d.as_secs_f64();
-                Readiness {
-                    prearm_s: s.min(base.prearm_s),
-                    position_s: s,
-                }
-            }
+            Some(d) => base.ready_at(d.as_secs_f64()),
             None => base,
         }
     }

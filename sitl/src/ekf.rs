@@ -37,8 +37,10 @@ pub struct EkfInputs {
 /// Which of EKF3's aiding situations the vehicle is in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EkfStage {
-    /// Tilt/yaw not aligned yet: only UNINITIALIZED.
+    /// Not started: only UNINITIALIZED.
     Uninitialised,
+    /// Started, tilt and yaw not aligned yet: no flags at all (ArduPlane shows this for a second).
+    Aligning,
     /// Aligned without an origin (AID_NONE): constant-position mode, no horizontal position.
     ConstPos,
     /// Using GPS (AID_ABSOLUTE): absolute position, predicted positions valid.
@@ -71,8 +73,11 @@ impl EkfReport {
 }
 
 pub fn stage(inp: &EkfInputs) -> EkfStage {
-    if inp.time_s < inp.readiness.prearm_s {
+    if inp.time_s < inp.readiness.ekf_start_s {
         return EkfStage::Uninitialised;
+    }
+    if inp.time_s < inp.readiness.ekf_aligned_s {
+        return EkfStage::Aligning;
     }
     let using_gps_from_s = inp.readiness.position_s;
     match inp.gps_lost_for_s {
@@ -110,6 +115,7 @@ pub fn report(inp: &EkfInputs) -> EkfReport {
         | F::EKF_PRED_POS_HORIZ_ABS;
     let flags = match stage {
         EkfStage::Uninitialised => F::EKF_UNINITIALIZED,
+        EkfStage::Aligning => F::empty(),
         EkfStage::ConstPos => aligned | F::EKF_VELOCITY_HORIZ | F::EKF_CONST_POS_MODE,
         EkfStage::Absolute | EkfStage::GpsLostCoasting => absolute,
         EkfStage::DeadReckoning => {
@@ -122,7 +128,7 @@ pub fn report(inp: &EkfInputs) -> EkfReport {
         (base + VARIANCE_GROWTH_PER_S * lost_s).min(VARIANCE_MAX)
     };
     let (velocity_variance, pos_horiz_variance) = match stage {
-        EkfStage::Uninitialised => (0.0, 0.0),
+        EkfStage::Uninitialised | EkfStage::Aligning => (0.0, 0.0),
         EkfStage::ConstPos | EkfStage::Absolute => {
             (HEALTHY_VELOCITY_VARIANCE, HEALTHY_POS_HORIZ_VARIANCE)
         }
@@ -131,7 +137,7 @@ pub fn report(inp: &EkfInputs) -> EkfReport {
             grown(HEALTHY_POS_HORIZ_VARIANCE),
         ),
     };
-    let initialised = stage != EkfStage::Uninitialised;
+    let initialised = !matches!(stage, EkfStage::Uninitialised | EkfStage::Aligning);
     EkfReport {
         stage,
         flags,
@@ -163,8 +169,13 @@ mod tests {
         report(&EkfInputs {
             time_s,
             readiness: Readiness {
-                prearm_s: 24.0,
+                ekf_start_s: 3.5,
+                ekf_aligned_s: 4.8,
                 position_s: 43.0,
+                ..crate::firmware::readiness(
+                    crate::config::Timing::ArduPilot,
+                    crate::config::Profile::ArduCopter,
+                )
             },
             gps_lost_for_s: lost,
             airspeed_aiding: airspeed,
@@ -174,6 +185,7 @@ mod tests {
     #[test]
     fn stages_match_the_values_ardupilot_sitl_shows() {
         assert_eq!(at(1.0, None, false).flags.bits(), 0x400);
+        assert_eq!(at(4.0, None, false).flags.bits(), 0);
         assert_eq!(at(30.0, None, false).flags.bits(), 0xA7);
         assert_eq!(at(50.0, None, false).flags.bits(), 0x33F);
         assert!(at(50.0, None, false).has_absolute_position());

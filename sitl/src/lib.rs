@@ -7,7 +7,8 @@
 //! Module map:
 //! - [`geo`]: flat-earth degrees ↔ metres, point-in-polygon.
 //! - [`physics`]: multirotor and fixed-wing kinematics, stepped with `dt`.
-//! - [`ekf`]: the estimator stage model behind EKF_STATUS_REPORT and the AHRS health bit.
+//! - [`firmware`]: each autopilot's quirks (start-up timeline, SYS_STATUS, arming checks).
+//! - [`ekf`]: the estimator stage model behind EKF_STATUS_REPORT.
 //! - [`mode`]: flight modes and their `custom_mode` / `base_mode` encoding.
 //! - [`mission`]: the mission/fence/rally item protocol server.
 //! - [`storage`]: what each autopilot keeps of an item, and what a download gives back.
@@ -30,6 +31,7 @@ pub mod config;
 pub mod conformance;
 pub mod ekf;
 pub mod faults;
+pub mod firmware;
 pub mod geo;
 pub mod mission;
 pub mod mode;

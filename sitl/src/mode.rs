@@ -23,9 +23,12 @@ pub enum FlightMode {
     Land,
     /// PX4 AUTO.TAKEOFF.
     Takeoff,
+    /// PX4 POSCTL (position hold under the pilot's sticks; with none, a hold).
+    Position,
 }
 
 const PX4_AUTO: u32 = 4;
+const PX4_POSCTL: u32 = 3;
 fn px4(sub: u32) -> u32 {
     (PX4_AUTO << 16) | (sub << 24)
 }
@@ -37,7 +40,7 @@ impl FlightMode {
                 FlightMode::Stabilize | FlightMode::Manual | FlightMode::Initialising => 0,
                 FlightMode::Auto => 3,
                 FlightMode::Guided | FlightMode::Takeoff => 4,
-                FlightMode::Loiter => 5,
+                FlightMode::Loiter | FlightMode::Position => 5,
                 FlightMode::Rtl => 6,
                 FlightMode::Land => 9,
             },
@@ -45,11 +48,12 @@ impl FlightMode {
                 FlightMode::Manual | FlightMode::Stabilize => 0,
                 FlightMode::Auto | FlightMode::Land => 10,
                 FlightMode::Rtl => 11,
-                FlightMode::Loiter => 12,
+                FlightMode::Loiter | FlightMode::Position => 12,
                 FlightMode::Guided | FlightMode::Takeoff => 15,
                 FlightMode::Initialising => 16,
             },
             Profile::Px4Quad => match self {
+                FlightMode::Position => PX4_POSCTL << 16,
                 FlightMode::Takeoff => px4(2),
                 FlightMode::Auto => px4(4),
                 FlightMode::Rtl => px4(5),
@@ -81,6 +85,9 @@ impl FlightMode {
             Profile::Px4Quad => {
                 let main = (custom_mode >> 16) & 0xff;
                 let sub = (custom_mode >> 24) & 0xff;
+                if main == PX4_POSCTL {
+                    return Some(FlightMode::Position);
+                }
                 if main != PX4_AUTO {
                     return None;
                 }
@@ -107,6 +114,7 @@ impl FlightMode {
             "RTL" | "AUTO.RTL" => Some(FlightMode::Rtl),
             "LAND" | "AUTO.LAND" => Some(FlightMode::Land),
             "TAKEOFF" | "AUTO.TAKEOFF" => Some(FlightMode::Takeoff),
+            "POSCTL" | "POSITION" => Some(FlightMode::Position),
             _ => None,
         }
     }
@@ -122,6 +130,7 @@ impl FlightMode {
             FlightMode::Rtl => "RTL",
             FlightMode::Land => "LAND",
             FlightMode::Takeoff => "TAKEOFF",
+            FlightMode::Position => "POSCTL",
         }
     }
 

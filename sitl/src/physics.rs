@@ -71,6 +71,8 @@ pub enum Guidance {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Limits {
     pub climb_m_s: f64,
+    /// Climb rate of a take-off (multirotor: the take-off speed; plane: its take-off climb).
+    pub takeoff_climb_m_s: f64,
     pub descent_m_s: f64,
     pub land_speed_m_s: f64,
     /// Below this height a multirotor lands at `land_speed_m_s`.
@@ -85,6 +87,7 @@ impl Limits {
     pub fn copter() -> Self {
         Limits {
             climb_m_s: 2.5,
+            takeoff_climb_m_s: 2.5,
             descent_m_s: 1.5,
             land_speed_m_s: 0.5,
             land_slow_below_m: 10.0,
@@ -97,6 +100,7 @@ impl Limits {
     pub fn plane() -> Self {
         Limits {
             climb_m_s: 5.0,
+            takeoff_climb_m_s: 9.0,
             descent_m_s: 5.0,
             land_speed_m_s: 2.0,
             land_slow_below_m: 0.0,
@@ -204,7 +208,12 @@ pub fn step_multirotor(k: &mut Kinematics, g: &Guidance, lim: &Limits, drift: Dr
         let v = (2.0 * lim.accel_m_s2 * err.abs())
             .sqrt()
             .min(err.abs() / dt_s);
-        (v * err.signum()).clamp(-lim.descent_m_s, lim.climb_m_s)
+        let climb = if matches!(g, Guidance::Takeoff { .. }) {
+            lim.takeoff_climb_m_s
+        } else {
+            lim.climb_m_s
+        };
+        (v * err.signum()).clamp(-lim.descent_m_s, climb)
     };
     k.vu_m_s = approach(k.vu_m_s, vu_des, lim.accel_m_s2 * dt_s);
     if k.on_ground && k.vu_m_s > 0.0 {
@@ -246,7 +255,17 @@ fn integrate(k: &mut Kinematics, dt_s: f64) {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PlaneMemory {
     pub final_course_rad: Option<f64>,
+    /// Where the landing's glide began: distance to the aim point and height.
+    pub glide_from: Option<(f64, f64)>,
 }
+
+/// ArduPlane aims its glide slope this far short of the landing point, flares below
+/// [`PLANE_FLARE_ALT_M`] and touches down about 60 m short (real SITL), then rolls out.
+pub const PLANE_AIM_SHORT_M: f64 = 25.0;
+pub const PLANE_FLARE_ALT_M: f64 = 3.0;
+const PLANE_FLARE_SINK_M_S: f64 = 2.0;
+const PLANE_ROLLOUT_DECEL_M_S2: f64 = 2.9;
+const PLANE_APPROACH_M_S: f64 = 17.0;
 
 /// One fixed-wing step. `drift` (wind) always acts: a plane flies through the air mass.
 pub fn step_fixed_wing(
@@ -288,7 +307,7 @@ pub fn step_fixed_wing(
                 let course = k.heading_rad;
                 if k.airspeed_m_s >= lim.stall_m_s * 1.3 {
                     k.on_ground = false;
-                    k.vu_m_s = lim.climb_m_s;
+                    k.vu_m_s = lim.takeoff_climb_m_s;
                 }
                 k.vn_m_s = k.airspeed_m_s * course.cos();
                 k.ve_m_s = k.airspeed_m_s * course.sin();
@@ -297,7 +316,7 @@ pub fn step_fixed_wing(
                 k.alt_m += k.vu_m_s * dt_s;
             } else {
                 let err = alt_m - k.alt_m;
-                k.vu_m_s = (err * 0.5).clamp(-lim.descent_m_s, lim.climb_m_s);
+                k.vu_m_s = (err * 0.5).clamp(-lim.descent_m_s, lim.takeoff_climb_m_s);
                 fly(k, k.heading_rad, cruise, lim, drift, dt_s);
             }
         }
@@ -329,7 +348,7 @@ pub fn step_fixed_wing(
         }
         Guidance::Land { north_m, east_m } => {
             if k.on_ground {
-                k.airspeed_m_s = approach(k.airspeed_m_s, 0.0, lim.accel_m_s2 * dt_s);
+                k.airspeed_m_s = approach(k.airspeed_m_s, 0.0, PLANE_ROLLOUT_DECEL_M_S2 * dt_s);
                 let course = mem.final_course_rad.unwrap_or(k.heading_rad);
                 k.vn_m_s = k.airspeed_m_s * course.cos();
                 k.ve_m_s = k.airspeed_m_s * course.sin();
@@ -339,31 +358,24 @@ pub fn step_fixed_wing(
                 return;
             }
             let d = dist_m(k.pos_ne(), (north_m, east_m));
-            let approach_speed = (lim.stall_m_s * 1.3).max(cruise * 0.7);
+            let to_aim = (d - PLANE_AIM_SHORT_M).max(1.0);
+            let (from_d, from_alt) = *mem.glide_from.get_or_insert((to_aim, k.alt_m.max(1.0)));
             let course = if d < 40.0 || mem.final_course_rad.is_some() {
                 *mem.final_course_rad.get_or_insert(k.heading_rad)
             } else {
                 bearing_rad(k.pos_ne(), (north_m, east_m))
             };
-            // A ~4.6° glide slope ending at the touchdown point.
-            let slope_alt = d * 0.08;
-            let target_alt = if mem.final_course_rad.is_some() {
-                0.0
+            if k.alt_m <= PLANE_FLARE_ALT_M {
+                mem.final_course_rad.get_or_insert(k.heading_rad);
+                k.vu_m_s = -PLANE_FLARE_SINK_M_S;
             } else {
-                slope_alt.min(k.alt_m)
-            };
-            let err = target_alt - k.alt_m;
-            let sink = if mem.final_course_rad.is_some() {
-                lim.land_speed_m_s
-            } else {
-                lim.descent_m_s
-            };
-            k.vu_m_s = if mem.final_course_rad.is_some() {
-                -sink
-            } else {
-                (err * 0.5).clamp(-sink, lim.climb_m_s)
-            };
-            fly(k, course, approach_speed, lim, drift, dt_s);
+                // A straight glide from where the landing began to the aim point.
+                let target_alt = from_alt * (to_aim / from_d).min(1.0);
+                let err = target_alt - k.alt_m;
+                k.vu_m_s = (err * 0.5 - from_alt / from_d * PLANE_APPROACH_M_S)
+                    .clamp(-lim.descent_m_s, lim.climb_m_s);
+            }
+            fly(k, course, PLANE_APPROACH_M_S, lim, drift, dt_s);
             touch_down(k);
         }
     }

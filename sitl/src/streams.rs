@@ -12,6 +12,7 @@ pub const ID_SYS_STATUS: u32 = 1;
 pub const ID_SYSTEM_TIME: u32 = 2;
 pub const ID_GPS_RAW_INT: u32 = 24;
 pub const ID_ATTITUDE: u32 = 30;
+pub const ID_LOCAL_POSITION_NED: u32 = 32;
 pub const ID_GLOBAL_POSITION_INT: u32 = 33;
 pub const ID_MISSION_CURRENT: u32 = 42;
 pub const ID_VFR_HUD: u32 = 74;
@@ -23,12 +24,13 @@ pub const ID_EXTENDED_SYS_STATE: u32 = 245;
 
 /// Message ids the vehicle can stream (SET_MESSAGE_INTERVAL) or send once (REQUEST_MESSAGE).
 /// EKF_STATUS_REPORT is ArduPilot-only; the sim refuses it on PX4 (see [`Streams::set_interval`]).
-pub const STREAMABLE: [u32; 12] = [
+pub const STREAMABLE: [u32; 13] = [
     ID_HEARTBEAT,
     ID_SYS_STATUS,
     ID_SYSTEM_TIME,
     ID_GPS_RAW_INT,
     ID_ATTITUDE,
+    ID_LOCAL_POSITION_NED,
     ID_GLOBAL_POSITION_INT,
     ID_MISSION_CURRENT,
     ID_VFR_HUD,
@@ -63,6 +65,7 @@ impl Streams {
                     ID_SYSTEM_TIME,
                     ID_GPS_RAW_INT,
                     ID_ATTITUDE,
+                    ID_LOCAL_POSITION_NED,
                     ID_GLOBAL_POSITION_INT,
                     ID_MISSION_CURRENT,
                     ID_VFR_HUD,
@@ -72,18 +75,20 @@ impl Streams {
                     defaults.insert(id, 1000);
                 }
             }
+            // PX4's onboard link (mavlink mode "onboard"), as measured.
             Profile::Px4Quad => {
                 for (id, ms) in [
-                    (ID_SYS_STATUS, 1000),
+                    (ID_SYS_STATUS, 200),
                     (ID_SYSTEM_TIME, 1000),
-                    (ID_GPS_RAW_INT, 1000),
-                    (ID_ATTITUDE, 50),
-                    (ID_GLOBAL_POSITION_INT, 200),
-                    (ID_MISSION_CURRENT, 2000),
-                    (ID_VFR_HUD, 250),
+                    (ID_GPS_RAW_INT, 125),
+                    (ID_ATTITUDE, 10),
+                    (ID_LOCAL_POSITION_NED, 33),
+                    (ID_GLOBAL_POSITION_INT, 20),
+                    (ID_MISSION_CURRENT, 1000),
+                    (ID_VFR_HUD, 100),
                     (ID_BATTERY_STATUS, 2000),
                     (ID_HOME_POSITION, 2000),
-                    (ID_EXTENDED_SYS_STATE, 1000),
+                    (ID_EXTENDED_SYS_STATE, 200),
                 ] {
                     defaults.insert(id, ms);
                 }
@@ -111,7 +116,8 @@ impl Streams {
     /// Applies MAV_CMD_SET_MESSAGE_INTERVAL semantics: `interval_us` -1 stops,
     /// 0 restores the default, >0 sets. Returns false for an id that cannot stream.
     pub fn set_interval(&mut self, id: u32, interval_us: f32, now_ms: u64) -> bool {
-        if !self.can_send(id) {
+        // PX4 sends MISSION_CURRENT from its mission manager, not as a configurable stream.
+        if !self.can_send(id) || (self.profile == Profile::Px4Quad && id == ID_MISSION_CURRENT) {
             return false;
         }
         if interval_us < 0.0 {
@@ -156,17 +162,23 @@ impl Streams {
             .map_or(-1, |e| (e.interval_ms * 1000) as i32)
     }
 
-    /// Ids due at `now_ms`, advancing their schedules.
+    /// Ids due at `now_ms`, advancing their schedules; a stream faster than the caller's step
+    /// is due several times (PX4 streams ATTITUDE at 100 Hz).
     pub fn due(&mut self, now_ms: u64) -> Vec<u32> {
         let mut out = Vec::new();
         for (&id, e) in self.active.iter_mut() {
-            if now_ms >= e.next_due_ms {
+            if now_ms < e.next_due_ms {
+                continue;
+            }
+            if now_ms - e.next_due_ms > 4 * e.interval_ms.max(20) {
+                // Far behind (a new interval, a long gap): send once and restart the schedule.
                 out.push(id);
-                e.next_due_ms = if now_ms - e.next_due_ms > e.interval_ms {
-                    now_ms + e.interval_ms
-                } else {
-                    e.next_due_ms + e.interval_ms
-                };
+                e.next_due_ms = now_ms + e.interval_ms;
+                continue;
+            }
+            while now_ms >= e.next_due_ms {
+                out.push(id);
+                e.next_due_ms += e.interval_ms;
             }
         }
         out

@@ -49,7 +49,7 @@ fn request_ekf_stream(rig: &mut Rig) -> Option<MavResult> {
 #[test]
 fn copter_sends_ekf_status_only_when_asked() {
     let mut rig = Rig::new(SimConfig::new(Profile::ArduCopter));
-    let out = rig.run(5.0);
+    let out = rig.run(3.0);
     assert!(
         reports(&out).is_empty(),
         "copter streamed EKF status unasked"
@@ -87,19 +87,20 @@ fn copter_flags_progress_with_sim_time_and_gate_guided_arming() {
         MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
         [1.0, 1_000_000.0, 0., 0., 0., 0., 0.],
     );
-    let out = rig.run(20.0);
+    let out = rig.run(3.0);
     let r = last_report(&out);
     assert!(
         r.flags.contains(F::EKF_UNINITIALIZED),
-        "{:?} at 20 s",
+        "{:?} at 3 s",
         r.flags
     );
+    let out = rig.run(17.0);
     assert!(
         !ahrs_healthy(&out),
-        "AHRS healthy before the EKF is aligned"
+        "AHRS healthy at 20 s (real ArduCopter: from 22.8 s)"
     );
 
-    // 24 s pre-arm: aligned, constant-position mode, no absolute position yet.
+    // 30 s, after pre-arm: aligned, constant-position mode, no absolute position yet.
     let out = rig.run(10.0);
     let r = last_report(&out);
     assert!(
@@ -224,7 +225,7 @@ fn px4_has_no_ekf_status_report() {
     );
     assert_eq!(
         Rig::ack_of(&out, MavCmd::MAV_CMD_REQUEST_MESSAGE),
-        Some(MavResult::MAV_RESULT_FAILED)
+        Some(MavResult::MAV_RESULT_DENIED)
     );
     assert!(reports(&rig.run(10.0)).is_empty());
 }

@@ -217,7 +217,10 @@ fn copter_auto_mission_reaches_every_item_in_order_and_hovers() {
             _ => None,
         })
         .collect();
-    assert!(currents.windows(2).all(|w| w[0] <= w[1]), "{currents:?}");
+    // MISSION_CURRENT only moves forward, then reads 0 once ArduCopter's mission is complete.
+    let (last, flown) = currents.split_last().unwrap();
+    assert_eq!(*last, 0, "{currents:?}");
+    assert!(flown.windows(2).all(|w| w[0] <= w[1]), "{currents:?}");
 }
 
 #[test]
@@ -366,6 +369,20 @@ fn plane_landing_sequence_lands_and_disarms() {
     let mut rig = Rig::fast(Profile::ArduPlane);
     rig.run(3.0);
     rig.upload(T, &plane_mission(true));
+    // With DO_LAND_START in the mission ArduPlane arms only when RTL_AUTOLAND is set.
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_FAILED));
+    assert!(
+        rig.statustexts()
+            .iter()
+            .any(|t| t == "Arm: DO_LAND_START set and RTL_AUTOLAND disabled")
+    );
+    rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: 2.0,
+        target_system: 1,
+        target_component: 1,
+        param_id: "RTL_AUTOLAND".into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+    }));
     assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
     assert_eq!(rig.set_mode(10), Some(MavResult::MAV_RESULT_ACCEPTED));
     assert!(rig.run_until(400.0, |s| s.snapshot().mission_current >= 5));
@@ -376,7 +393,10 @@ fn plane_landing_sequence_lands_and_disarms() {
     );
     let s = rig.sim.snapshot();
     assert_eq!(s.landed, LandedState::OnGround);
-    assert!(rig.reached().contains(&6));
+    // The approach is reached; ArduPlane's NAV_LAND never reports reached, it stays current.
+    assert!(rig.reached().contains(&5));
+    assert!(!rig.reached().contains(&6));
+    assert_eq!(s.mission_current, 6);
     let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, s.lat_deg, s.lon_deg);
     assert!(
         n.hypot(e) < 400.0,
@@ -608,13 +628,14 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
     assert_eq!(rig.sim.snapshot().custom_mode, 0x0404_0000);
     assert!(rig.run_until(120.0, |s| s.snapshot().custom_mode == 0x0304_0000));
     rig.run(3.5);
+    // PX4 repeats each REACHED at 1 Hz (up to ten times).
     let reached = rig.reached();
-    assert_eq!(&reached[..2], &[0, 1]);
-    assert!(
-        reached.len() >= 4 && reached[2..].iter().all(|&s| s == 1),
-        "{reached:?}"
-    );
-    assert!(rig.statustexts().is_empty());
+    let mut distinct = reached.clone();
+    distinct.dedup();
+    assert_eq!(distinct, [0, 1], "{reached:?}");
+    assert!(reached.len() >= 4, "{reached:?}");
+    // PX4's STATUSTEXTs end with a tab.
+    assert!(rig.statustexts().iter().all(|t| t.ends_with('\t')));
     // AUTO.LAND lands and disarms.
     let out = rig.command(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 4.0, 6.0, 0., 0., 0., 0.]);
     assert_eq!(

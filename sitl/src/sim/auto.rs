@@ -21,7 +21,9 @@ impl Sim {
         self.auto.current = seq;
         self.auto.run = None;
         self.auto.complete = false;
-        self.auto.px4_repeat_reached = None;
+        self.auto.started = false;
+        self.auto.do_queue.clear();
+        self.auto.do_active = None;
         self.rtl = None;
     }
 
@@ -85,94 +87,26 @@ impl Sim {
         }
     }
 
-    pub(super) fn send_reached(&mut self, seq: u16) {
-        self.outbox.push(MavMessage::MISSION_ITEM_REACHED(
-            MISSION_ITEM_REACHED_DATA { seq },
-        ));
-    }
-
-    pub(super) fn auto_guidance(&mut self) -> Guidance {
-        if !self.armed {
-            return Guidance::Idle;
-        }
-        let items: Vec<Item> = self.missions.list(ListKind::Mission).to_vec();
-        if self.auto.current < self.first_index() {
-            self.auto.current = self.first_index();
-        }
-        for _ in 0..64 {
-            if self.auto.complete {
-                return self.hold_guidance(
-                    self.hold_point.0,
-                    self.hold_point.1,
-                    self.hold_point.2,
-                    None,
-                );
-            }
-            let cur = self.auto.current;
-            let Some(it) = items.get(usize::from(cur)).cloned() else {
-                self.mission_end(items.len());
-                if self.mode != FlightMode::Auto {
-                    return self.mode_guidance_simple();
-                }
-                continue;
-            };
-            let cmd = it.command as u32;
-            if !is_nav(cmd) {
-                self.do_command(&it);
-                if self.auto.current == cur {
-                    self.auto.current = cur + 1;
-                }
-                continue;
-            }
-            if self.auto.run.is_none() {
-                let run = self.start_item(&it);
-                self.auto.run = Some(run);
-            }
-            match self.verify_item(&it) {
-                Some(g) => return g,
-                None => {
-                    self.send_reached(cur);
-                    self.auto.run = None;
-                    self.rtl = None;
-                    if self.auto.current == cur {
-                        self.auto.current = cur + 1;
-                    }
-                    if !self.armed {
-                        return Guidance::Idle;
-                    }
-                }
-            }
-        }
-        self.hold_guidance(self.kin.north_m, self.kin.east_m, self.kin.alt_m, None)
-    }
-
     pub(super) fn mode_guidance_simple(&self) -> Guidance {
         self.hold_guidance(self.kin.north_m, self.kin.east_m, self.kin.alt_m, None)
     }
 
-    pub(super) fn do_command(&mut self, it: &Item) {
-        match it.command {
-            MavCmd::MAV_CMD_DO_CHANGE_SPEED => {
-                if it.param2 > 0.0 {
-                    self.auto.speed_override_m_s = Some(f64::from(it.param2));
-                }
-            }
-            MavCmd::MAV_CMD_DO_JUMP => {
-                let target = it.param1.max(0.0) as u16;
-                let repeat = it.param2 as i32;
-                let done = self.auto.jumps_done.entry(it.seq).or_insert(0);
-                if repeat < 0 || i32::from(*done) < repeat {
-                    *done += 1;
-                    self.auto.current = target.max(self.first_index());
-                    self.auto.run = None;
-                }
-            }
-            _ => {}
-        }
-    }
-
     pub(super) fn start_item(&mut self, it: &Item) -> ItemRun {
         let (n, e, alt) = self.item_target(it);
+        self.auto_leg_start = self.kin.pos_ne();
+        self.leg_start_alt_m = self.kin.alt_m;
+        if self.profile == Profile::Px4Quad
+            && !self.kin.on_ground
+            && matches!(it.command as u32, 16 | 17 | 19 | 31)
+            && dist_m(self.kin.pos_ne(), (n, e)) > 1.0
+        {
+            // PX4 turns to face the next waypoint before it flies there (MPC_YAWRAUTO_MAX 45°/s).
+            let turn =
+                geo::wrap_pi(geo::bearing_rad(self.kin.pos_ne(), (n, e)) - self.px4_heading_rad)
+                    .abs();
+            self.px4_yaw_until_ms = self.now_ms + (turn.to_degrees() / 45.0 * 1000.0) as u64;
+            self.px4_heading_rad = geo::bearing_rad(self.kin.pos_ne(), (n, e));
+        }
         let speed = self
             .auto
             .speed_override_m_s
@@ -180,11 +114,29 @@ impl Sim {
         match it.command {
             MavCmd::MAV_CMD_NAV_TAKEOFF => {
                 self.plane_mem = PlaneMemory::default();
+                if self.kin.on_ground {
+                    self.spool_until_ms =
+                        self.now_ms + (firmware::takeoff_spool_s(self.profile) * 1000.0) as u64;
+                }
                 let alt = self.alt_from_frame(it.frame, f64::from(it.z));
                 ItemRun::Active(Guidance::Takeoff { alt_m: alt })
             }
             MavCmd::MAV_CMD_NAV_LAND => {
                 self.plane_mem = PlaneMemory::default();
+                if self.profile == Profile::ArduPlane {
+                    let alt = self.rel_home_alt();
+                    let d =
+                        (dist_m(self.kin.pos_ne(), (n, e)) - physics::PLANE_AIM_SHORT_M).max(1.0);
+                    let slope = (alt / d).atan().to_degrees();
+                    self.text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        &format!("Landing approach start at {alt:.1}m"),
+                    );
+                    self.text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        &format!("Landing glide slope {slope:.1} degrees"),
+                    );
+                }
                 if self.profile.is_multirotor() && dist_m(self.kin.pos_ne(), (n, e)) > 2.0 {
                     ItemRun::Approach { n, e }
                 } else {
@@ -196,6 +148,12 @@ impl Sim {
             }
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
                 self.rtl = Some(self.new_rtl());
+                if self.profile == Profile::Px4Quad {
+                    // PX4 flies the item in its RTL mode.
+                    self.mode = FlightMode::Rtl;
+                    self.auto.px4_rtl_item = true;
+                    self.px4_rtl_texts();
+                }
                 ItemRun::Rtl
             }
             MavCmd::MAV_CMD_NAV_LOITER_UNLIM
@@ -242,14 +200,9 @@ impl Sim {
                     }
                 }
                 MavCmd::MAV_CMD_NAV_LAND => {
-                    if self.kin.on_ground
-                        && self.airborne_since_arm
-                        && self.kin.ground_speed_m_s() < 0.5
-                    {
-                        None
-                    } else {
-                        Some(g)
-                    }
+                    // ArduPlane's landing never completes: the mission stops when it disarms.
+                    // A multirotor's completes when the land detector disarms it.
+                    Some(g)
                 }
                 MavCmd::MAV_CMD_NAV_LOITER_UNLIM => {
                     if self.arrived(it, n, e, alt) {
@@ -374,15 +327,287 @@ impl Sim {
         }
     }
 
+    pub(super) fn send_reached(&mut self, seq: u16) {
+        self.outbox.push(MavMessage::MISSION_ITEM_REACHED(
+            MISSION_ITEM_REACHED_DATA { seq },
+        ));
+    }
+
+    /// Queues MISSION_ITEM_REACHED for the end of this step (one slot: the last one wins).
+    fn reach(&mut self, seq: u16) {
+        self.auto.reached_slot = Some(seq);
+    }
+
+    pub(super) fn auto_guidance(&mut self) -> Guidance {
+        if !self.armed {
+            return Guidance::Idle;
+        }
+        if self.auto.complete {
+            return self.hold_guidance(
+                self.hold_point.0,
+                self.hold_point.1,
+                self.hold_point.2,
+                None,
+            );
+        }
+        if self.auto.started {
+            self.run_do_items();
+        } else {
+            let from = self.auto.current.max(self.first_index());
+            self.advance_nav(from);
+            self.verify_do_item();
+        }
+        for _ in 0..4 {
+            if !self.auto.started {
+                break;
+            }
+            let cur = self.auto.current;
+            let Some(it) = self
+                .missions
+                .list(ListKind::Mission)
+                .get(usize::from(cur))
+                .cloned()
+            else {
+                break;
+            };
+            if let Some(g) = self.verify_item(&it) {
+                return self.along_leg(g, &it);
+            }
+            self.nav_completed(&it);
+            if !self.armed {
+                return Guidance::Idle;
+            }
+            self.advance_nav(cur + 1);
+            self.verify_do_item();
+        }
+        if self.mode != FlightMode::Auto {
+            return self.mode_guidance_simple();
+        }
+        self.hold_guidance(
+            self.hold_point.0,
+            self.hold_point.1,
+            self.hold_point.2,
+            None,
+        )
+    }
+
+    /// Finds the next NAV item from `from` on (following DO_JUMPs) and starts it. ArduPilot
+    /// starts the first DO item on the way at once and queues the others; PX4 runs them all as
+    /// it passes them.
+    fn advance_nav(&mut self, from: u16) {
+        let items: Vec<Item> = self.missions.list(ListKind::Mission).to_vec();
+        self.auto.do_queue.clear();
+        self.auto.do_active = None;
+        let first = usize::from(self.first_index());
+        let mut i = usize::from(from);
+        for _ in 0..256 {
+            let Some(it) = items.get(i) else {
+                self.mission_end(items.len());
+                return;
+            };
+            let cmd = it.command as u32;
+            if cmd == 177 {
+                let target = it.param1.max(0.0) as usize;
+                let times = it.param2 as i32;
+                let done = self.auto.jumps_done.entry(i as u16).or_insert(0);
+                if times < 0 || i32::from(*done) < times {
+                    *done += 1;
+                    let d = *done;
+                    if self.is_ap() {
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_INFO,
+                            &format!("Mission: {i} Jump {d}/{times}"),
+                        );
+                    }
+                    i = target.max(first);
+                } else {
+                    i += 1;
+                }
+                continue;
+            }
+            if is_nav(cmd) {
+                self.auto.current = i as u16;
+                self.auto.started = true;
+                if self.is_ap() {
+                    let name = firmware::ap_item_name(cmd);
+                    self.text(
+                        MavSeverity::MAV_SEVERITY_INFO,
+                        &format!("Mission: {i} {name}"),
+                    );
+                }
+                let run = self.start_item(it);
+                self.auto.run = Some(run);
+                return;
+            }
+            if !self.is_ap() {
+                self.do_item_effect(it);
+                self.reach(i as u16);
+            } else if self.auto.do_active.is_none() {
+                self.start_do_item(i as u16, it);
+            } else {
+                self.auto.do_queue.push_back(i as u16);
+            }
+            i += 1;
+        }
+        self.mission_end(items.len());
+    }
+
+    fn start_do_item(&mut self, seq: u16, it: &Item) {
+        let name = firmware::ap_item_name(it.command as u32);
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("Mission: {seq} {name}"),
+        );
+        self.do_item_effect(it);
+        let until_ms = (it.command == MavCmd::MAV_CMD_CONDITION_DELAY)
+            .then(|| self.now_ms + (it.param1.max(0.0) * 1000.0) as u64);
+        let within_m =
+            (it.command == MavCmd::MAV_CMD_CONDITION_DISTANCE).then(|| f64::from(it.param1));
+        self.auto.do_active = Some(DoRun {
+            seq,
+            until_ms,
+            within_m,
+        });
+    }
+
+    fn do_item_effect(&mut self, it: &Item) {
+        if it.command == MavCmd::MAV_CMD_DO_CHANGE_SPEED && it.param2 > 0.0 {
+            self.auto.speed_override_m_s = Some(f64::from(it.param2));
+            if self.profile == Profile::ArduPlane && it.param1 == 0.0 {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("Set airspeed {} m/s", it.param2 as i32),
+                );
+            }
+        }
+    }
+
+    /// Verifies the DO item started, reporting it when done.
+    fn verify_do_item(&mut self) {
+        let Some(d) = self.auto.do_active else {
+            return;
+        };
+        let done = match (d.until_ms, d.within_m) {
+            (Some(t), _) => self.now_ms >= t,
+            (_, Some(m)) => {
+                let target = self
+                    .missions
+                    .list(ListKind::Mission)
+                    .get(usize::from(self.auto.current))
+                    .cloned()
+                    .map(|it| self.item_target_fixed(&it));
+                target.is_some_and(|(n, e, _)| dist_m(self.kin.pos_ne(), (n, e)) <= m)
+            }
+            _ => true,
+        };
+        if done {
+            self.auto.do_active = None;
+            let cmd = self
+                .missions
+                .list(ListKind::Mission)
+                .get(usize::from(d.seq))
+                .map_or(0, |i| i.command as u32);
+            if firmware::do_item_reports_reached(self.profile, cmd) {
+                self.reach(d.seq);
+            }
+        }
+    }
+
+    /// One step of the DO items queued behind the current NAV item.
+    fn run_do_items(&mut self) {
+        if self.auto.do_active.is_some() {
+            self.verify_do_item();
+        } else if let Some(seq) = self.auto.do_queue.pop_front()
+            && let Some(it) = self
+                .missions
+                .list(ListKind::Mission)
+                .get(usize::from(seq))
+                .cloned()
+        {
+            self.start_do_item(seq, &it);
+        }
+    }
+
+    /// A NAV item finished: the firmware's texts and REACHED.
+    fn nav_completed(&mut self, it: &Item) {
+        let cmd = it.command as u32;
+        let seq = it.seq;
+        match (self.profile, cmd) {
+            (Profile::ArduCopter, 16 | 82) => {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("Reached command #{seq}"),
+                );
+            }
+            (Profile::ArduPlane, 16) => {
+                let (n, e, _) = self.item_target_fixed(it);
+                let d = dist_m(self.kin.pos_ne(), (n, e));
+                let verb = if d <= self.plane_acceptance_m(it) + 1.0 {
+                    "Reached"
+                } else {
+                    "Passed"
+                };
+                self.text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("{verb} waypoint #{seq} dist {}m", d.round() as i64),
+                );
+            }
+            (Profile::ArduPlane, 22) => {
+                let alt = self.rel_home_alt();
+                self.text(
+                    MavSeverity::MAV_SEVERITY_INFO,
+                    &format!("Takeoff complete at {alt:.2}m"),
+                );
+            }
+            _ => {}
+        }
+        if firmware::nav_item_reports_reached(self.profile, cmd) {
+            self.reach(seq);
+        }
+        self.auto.run = None;
+        self.auto.started = false;
+        self.auto.do_queue.clear();
+        self.auto.do_active = None;
+        if cmd == 20 {
+            self.rtl = None;
+        }
+    }
+
+    /// The land detector disarmed the vehicle: a multirotor's RTL or LAND item is done with it.
+    pub(super) fn landed_in_auto(&mut self) {
+        if self.auto.px4_rtl_item {
+            self.auto.px4_rtl_item = false;
+            self.mode = FlightMode::Auto;
+        }
+        if !self.profile.is_multirotor() || !self.auto.started {
+            return;
+        }
+        let cur = self.auto.current;
+        let Some(it) = self
+            .missions
+            .list(ListKind::Mission)
+            .get(usize::from(cur))
+            .cloned()
+        else {
+            return;
+        };
+        if matches!(
+            it.command,
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH | MavCmd::MAV_CMD_NAV_LAND
+        ) {
+            self.nav_completed(&it);
+            self.advance_nav(cur + 1);
+        }
+    }
+
     pub(super) fn mission_end(&mut self, len: usize) {
         self.auto.complete = true;
         self.auto.run = None;
+        self.auto.started = false;
         self.hold_point = (self.kin.north_m, self.kin.east_m, self.kin.alt_m);
-        if self.auto.current as usize >= len && len > 0 {
-            self.auto.current = (len - 1) as u16;
-        }
         match self.profile {
-            Profile::ArduCopter => {}
+            // ArduCopter reports seq 0 once its mission is complete.
+            Profile::ArduCopter => self.auto.current = 0,
             Profile::ArduPlane => {
                 if self.armed && !self.kin.on_ground {
                     self.text(
@@ -393,9 +618,8 @@ impl Sim {
                 }
             }
             Profile::Px4Quad => {
-                if len > 0 {
-                    self.auto.px4_repeat_reached = Some((len - 1) as u16);
-                    self.auto.px4_last_repeat_ms = self.now_ms;
+                if len > 0 && usize::from(self.auto.current) >= len {
+                    self.auto.current = (len - 1) as u16;
                 }
                 if self.armed && !self.kin.on_ground {
                     self.enter_mode(FlightMode::Loiter);
@@ -404,7 +628,19 @@ impl Sim {
         }
     }
 
+    /// End of step: REACHED (and PX4's repeats of it), MISSION_CURRENT when it changed.
     pub(super) fn report_current(&mut self) {
+        if let Some(seq) = self.auto.reached_slot.take() {
+            self.send_reached(seq);
+            if self.profile == Profile::Px4Quad {
+                self.auto.reached_repeat = Some((seq, 0, self.now_ms + 1000));
+            }
+        } else if let Some((seq, sent, next)) = self.auto.reached_repeat
+            && self.now_ms >= next
+        {
+            self.send_reached(seq);
+            self.auto.reached_repeat = (sent + 1 < 10).then_some((seq, sent + 1, next + 1000));
+        }
         let cur = self.auto.current;
         if self.last_reported_current != Some(cur) {
             self.last_reported_current = Some(cur);
@@ -412,11 +648,72 @@ impl Sim {
                 self.send_message_by_id(streams::ID_MISSION_CURRENT);
             }
         }
-        if let Some(seq) = self.auto.px4_repeat_reached
-            && self.now_ms >= self.auto.px4_last_repeat_ms + 1000
+    }
+
+    /// ArduPlane's waypoint acceptance: its L1 turn distance, the WP_RADIUS for a turn of 90°
+    /// or more and less in proportion; a straight-through waypoint is only "passed".
+    pub(super) fn plane_acceptance_m(&self, it: &Item) -> f64 {
+        let radius = self.wp_radius(it);
+        let Some(turn) = self.turn_angle_at(it) else {
+            return radius;
+        };
+        radius * (turn / std::f64::consts::FRAC_PI_2).min(1.0)
+    }
+
+    /// The turn at a waypoint, from the leg that arrives to the leg to the next NAV item.
+    fn turn_angle_at(&self, it: &Item) -> Option<f64> {
+        let items = self.missions.list(ListKind::Mission);
+        let next = items
+            .iter()
+            .skip(usize::from(it.seq) + 1)
+            .find(|i| is_nav(i.command as u32) && (i.x != 0 || i.y != 0))?;
+        let here = to_local_m(&self.origin, geo::e7_to_deg(it.x), geo::e7_to_deg(it.y));
+        let there = to_local_m(&self.origin, geo::e7_to_deg(next.x), geo::e7_to_deg(next.y));
+        let inbound = geo::bearing_rad(self.auto_leg_start, here);
+        let outbound = geo::bearing_rad(here, there);
+        Some(geo::wrap_pi(outbound - inbound).abs())
+    }
+
+    /// All three autopilots fly a leg as a straight line in 3-D: the altitude target moves from
+    /// the leg's start to its end in step with the horizontal progress.
+    fn along_leg(&self, g: Guidance, it: &Item) -> Guidance {
+        let Guidance::GoTo {
+            north_m,
+            east_m,
+            alt_m,
+            speed_m_s,
+        } = g
+        else {
+            return g;
+        };
+        if !matches!(it.command as u32, 16 | 17 | 18 | 19 | 82)
+            || !matches!(self.auto.run, Some(ItemRun::Active(_)))
         {
-            self.auto.px4_last_repeat_ms = self.now_ms;
-            self.send_reached(seq);
+            return g;
+        }
+        if self.now_ms < self.px4_yaw_until_ms {
+            let (hn, he) = self.auto_leg_start;
+            return Guidance::GoTo {
+                north_m: hn,
+                east_m: he,
+                alt_m: self.leg_start_alt_m,
+                speed_m_s,
+            };
+        }
+        let total = dist_m(self.auto_leg_start, (north_m, east_m));
+        if total < 1.0 {
+            return g;
+        }
+        let left = dist_m(self.kin.pos_ne(), (north_m, east_m));
+        let progress = (1.0 - left / total).clamp(0.0, 1.0);
+        // Aim a little ahead so the climb keeps pace with the track.
+        let ahead = (progress + 0.1).min(1.0);
+        let alt = self.leg_start_alt_m + (alt_m - self.leg_start_alt_m) * ahead;
+        Guidance::GoTo {
+            north_m,
+            east_m,
+            alt_m: alt,
+            speed_m_s,
         }
     }
 }

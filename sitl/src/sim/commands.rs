@@ -53,18 +53,25 @@ impl Sim {
                 }
             }
             MavCmd::MAV_CMD_DO_SET_MODE => {
-                let mode = if self.profile == Profile::Px4Quad {
-                    let custom = ((c.p[1] as u32) << 16) | ((c.p[2] as u32) << 24);
-                    FlightMode::from_custom(self.profile, custom)
+                let custom = if self.profile == Profile::Px4Quad {
+                    ((c.p[1] as u32) << 16) | ((c.p[2] as u32) << 24)
                 } else {
-                    FlightMode::from_custom(self.profile, c.p[1] as u32)
+                    c.p[1] as u32
                 };
-                match mode {
+                match FlightMode::from_custom(self.profile, custom) {
                     Some(m) => match self.set_mode(m) {
                         Ok(()) => MAV_RESULT_ACCEPTED,
                         Err(r) => r,
                     },
-                    None => MAV_RESULT_UNSUPPORTED,
+                    // PX4 acknowledges a mode it does not have and stays where it is.
+                    None if self.profile == Profile::Px4Quad => MAV_RESULT_ACCEPTED,
+                    None => {
+                        self.text(
+                            MavSeverity::MAV_SEVERITY_WARNING,
+                            &format!("No such mode {custom}"),
+                        );
+                        MAV_RESULT_FAILED
+                    }
                 }
             }
             MavCmd::MAV_CMD_NAV_TAKEOFF => self.cmd_takeoff(c),
@@ -151,7 +158,7 @@ impl Sim {
                 if self.streams.can_send(id) || id == streams::ID_AUTOPILOT_VERSION {
                     MAV_RESULT_ACCEPTED
                 } else {
-                    MAV_RESULT_FAILED
+                    firmware::cannot_send_result(self.profile)
                 }
             }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => MAV_RESULT_ACCEPTED,
@@ -171,11 +178,14 @@ impl Sim {
                 }
                 let alt_m = alt + (self.home.alt_amsl_m - self.origin.alt_amsl_m);
                 self.guided = Some(GuidedTarget::Takeoff { alt_m });
+                self.spool_until_ms =
+                    self.now_ms + (firmware::takeoff_spool_s(self.profile) * 1000.0) as u64;
                 MavResult::MAV_RESULT_ACCEPTED
             }
-            Profile::ArduPlane => MavResult::MAV_RESULT_UNSUPPORTED,
+            Profile::ArduPlane => MavResult::MAV_RESULT_FAILED,
             Profile::Px4Quad => {
-                if !self.armed || !self.kin.on_ground {
+                // PX4 takes the command as a switch to AUTO.TAKEOFF, armed or not.
+                if self.armed && !self.kin.on_ground {
                     return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
                 }
                 let alt_m = if c.alt.is_finite() {
@@ -186,6 +196,8 @@ impl Sim {
                 };
                 self.mode = FlightMode::Takeoff;
                 self.guided = Some(GuidedTarget::Takeoff { alt_m });
+                self.spool_until_ms =
+                    self.now_ms + (firmware::takeoff_spool_s(self.profile) * 1000.0) as u64;
                 MavResult::MAV_RESULT_ACCEPTED
             }
         }
@@ -198,6 +210,10 @@ impl Sim {
                 .is_some_and(|t| self.now_ms >= t)
                 && !self.missions.list(ListKind::Mission).is_empty();
             if !valid {
+                self.text(
+                    MavSeverity::MAV_SEVERITY_CRITICAL,
+                    "Mission start denied! No valid mission",
+                );
                 return MavResult::MAV_RESULT_DENIED;
             }
         }
@@ -253,64 +269,56 @@ impl Sim {
         MavResult::MAV_RESULT_ACCEPTED
     }
 
-    pub(super) fn arm_failure_text(&self) -> Option<&'static str> {
-        if !self.gps_ok() {
-            return Some("PreArm: GPS 1: Bad fix");
+    /// What the firmware's arming checks look at now.
+    pub(super) fn arm_check(&self) -> firmware::ArmCheck {
+        let list = self.missions.list(ListKind::Mission);
+        let mission_items = if self.is_ap() {
+            usize::from(self.missions.wire_count(ListKind::Mission)).saturating_sub(1)
+        } else {
+            list.len()
+        };
+        firmware::ArmCheck {
+            time_s: self.time_s(),
+            readiness: self.readiness,
+            mode: self.mode,
+            gps_ok: self.gps_ok(),
+            mission_items,
+            mission_has_land_start: list
+                .iter()
+                .any(|i| i.command == MavCmd::MAV_CMD_DO_LAND_START),
+            rtl_autoland: self.params.get_or("RTL_AUTOLAND", 0.0),
         }
-        match self.profile {
-            Profile::ArduCopter => {
-                if !self.prearm_ready() {
-                    return Some("PreArm: AHRS: waiting for home");
-                }
-                match self.mode {
-                    FlightMode::Auto | FlightMode::Rtl | FlightMode::Land => {
-                        Some("Arm: Mode not armable")
-                    }
-                    FlightMode::Guided | FlightMode::Loiter if !self.position_ready() => {
-                        Some("Arm: Need Position Estimate")
-                    }
-                    _ => None,
-                }
-            }
-            Profile::ArduPlane => {
-                if !self.position_ready() || self.mode == FlightMode::Initialising {
-                    Some("PreArm: AHRS: waiting for home")
-                } else {
-                    None
-                }
-            }
-            Profile::Px4Quad => {
-                if !self.position_ready() {
-                    Some("Preflight Fail: GPS not ready")
-                } else {
-                    None
-                }
-            }
-        }
+    }
+
+    /// The texts of the arming checks that fail now, if any.
+    pub(super) fn arm_refusal(&self) -> Option<Vec<&'static str>> {
+        firmware::arm_refusal(self.profile, &self.arm_check())
     }
 
     pub(super) fn try_arm(&mut self) -> Result<(), MavResult> {
         if self.armed {
             return Ok(());
         }
-        if let Some(reason) = self.arm_failure_text() {
-            self.text(MavSeverity::MAV_SEVERITY_CRITICAL, reason);
-            return Err(if self.profile == Profile::Px4Quad {
-                MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-            } else {
-                MavResult::MAV_RESULT_FAILED
-            });
+        if let Some(reasons) = self.arm_refusal() {
+            for r in reasons {
+                self.text(MavSeverity::MAV_SEVERITY_CRITICAL, r);
+            }
+            return Err(firmware::arm_refused_result(self.profile));
         }
         self.armed = true;
         self.armed_at_ms = self.now_ms;
         self.airborne_since_arm = false;
         self.touchdown_ms = None;
+        self.landed_ms = None;
         self.guided = None;
         if self.first_arm_ms.is_none() {
             self.first_arm_ms = Some(self.now_ms);
         }
         if self.profile == Profile::ArduPlane {
             self.kin.heading_rad = 0.0;
+        }
+        if let Some(t) = firmware::armed_text(self.profile) {
+            self.text(MavSeverity::MAV_SEVERITY_INFO, t);
         }
         Ok(())
     }
@@ -332,6 +340,7 @@ impl Sim {
 
     pub(super) fn disarm(&mut self) {
         self.armed = false;
+        self.disarmed_once = true;
         self.guided = None;
         self.touchdown_ms = None;
         self.airborne_since_arm = false;
@@ -371,31 +380,33 @@ impl Sim {
                 }
             }
         }
-        if mode == FlightMode::Auto {
-            if self.profile == Profile::ArduCopter
-                && self.armed
-                && self.kin.on_ground
-                && !self.mission_starts_with_takeoff()
-            {
-                self.text(
-                    MavSeverity::MAV_SEVERITY_WARNING,
-                    "Auto: Missing Takeoff Cmd",
-                );
-                return Err(MavResult::MAV_RESULT_FAILED);
-            }
-            if self.profile == Profile::Px4Quad {
-                let valid = self
-                    .px4_mission_valid_at_ms
-                    .is_some_and(|t| self.now_ms >= t);
-                if !valid {
-                    return Err(MavResult::MAV_RESULT_DENIED);
-                }
-            }
+        if mode == FlightMode::Auto
+            && self.profile == Profile::ArduCopter
+            && self.armed
+            && self.kin.on_ground
+            && !self.mission_starts_with_takeoff()
+        {
+            self.text(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Auto: Missing Takeoff Cmd",
+            );
+            return Err(MavResult::MAV_RESULT_FAILED);
         }
         if mode == self.mode {
             return Ok(());
         }
         self.enter_mode(mode);
+        if mode == FlightMode::Auto
+            && self.profile == Profile::ArduPlane
+            && self.missions.wire_count(ListKind::Mission) <= 1
+        {
+            // A plane in AUTO with nothing to fly ends the mission at once, armed or not.
+            self.text(
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Mission complete, changing mode to RTL",
+            );
+            self.enter_mode(FlightMode::Rtl);
+        }
         Ok(())
     }
 
@@ -418,14 +429,21 @@ impl Sim {
         }
         self.plane_mem = PlaneMemory::default();
         match mode {
-            FlightMode::Rtl => self.rtl = Some(self.new_rtl()),
+            FlightMode::Rtl => {
+                self.rtl = Some(self.new_rtl());
+                if self.profile == Profile::Px4Quad && self.armed && !self.kin.on_ground {
+                    self.px4_rtl_texts();
+                }
+            }
             FlightMode::Auto => {
                 if self.auto.complete {
                     self.auto.current = 0;
                     self.auto.complete = false;
                 }
                 self.auto.run = None;
-                self.auto.px4_repeat_reached = None;
+                self.auto.started = false;
+                self.auto.do_queue.clear();
+                self.auto.do_active = None;
             }
             _ => {}
         }

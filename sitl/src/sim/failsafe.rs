@@ -129,35 +129,51 @@ impl Sim {
         if !self.armed {
             return;
         }
-        if self.kin.alt_m > 1.0 && !self.kin.on_ground {
+        if self.kin.alt_m > 1.0 && !self.kin.on_ground && !self.airborne_since_arm {
             self.airborne_since_arm = true;
+            if self.profile == Profile::Px4Quad {
+                self.text(MavSeverity::MAV_SEVERITY_INFO, "Takeoff detected");
+            }
         }
-        // Touchdown after flight: disarm like ArduPilot's land detector / PX4 COM_DISARM_LAND.
+        // Touchdown after flight: the land detector says landed a moment after the vehicle
+        // stops, and disarms a moment (ArduPlane: LAND_DISARMDELAY) after that.
         if self.kin.on_ground && self.airborne_since_arm {
             let stopped = self.kin.ground_speed_m_s() < 0.5;
             if stopped && self.touchdown_ms.is_none() {
                 self.touchdown_ms = Some(self.now_ms);
             }
-            let delay_ms = match self.profile {
-                Profile::ArduCopter => 1000,
-                Profile::ArduPlane => {
-                    (self.params.get_or("LAND_DISARMDELAY", 20.0) * 1000.0) as u64
-                }
-                Profile::Px4Quad => (self.params.get_or("COM_DISARM_LAND", 2.0) * 1000.0) as u64,
+            let (detect_s, disarm_s) = firmware::land_detect_s(self.profile);
+            let disarm_s = match self.profile {
+                Profile::ArduPlane => self.params.get_or("LAND_DISARMDELAY", disarm_s),
+                Profile::Px4Quad => self.params.get_or("COM_DISARM_LAND", 2.0) + 0.5,
+                Profile::ArduCopter => disarm_s,
             };
             if let Some(t) = self.touchdown_ms
-                && self.now_ms >= t + delay_ms
+                && self.landed_ms.is_none()
+                && self.now_ms >= t + (detect_s * 1000.0) as u64
             {
-                if self.profile == Profile::ArduPlane
-                    && let Some(ItemRun::Active(Guidance::Land { .. })) = self.auto.run
-                {
-                    // Let the NAV_LAND item complete first.
-                    return;
+                self.landed_ms = Some(self.now_ms);
+                if self.profile == Profile::Px4Quad {
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Landing detected");
                 }
+            }
+            if let Some(l) = self.landed_ms
+                && self.now_ms >= l + (disarm_s * 1000.0) as u64
+            {
                 self.disarm();
-                if self.is_ap() {
-                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors");
+                match self.profile {
+                    Profile::ArduCopter => {
+                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors")
+                    }
+                    Profile::ArduPlane => {
+                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Throttle disarmed");
+                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Auto disarmed");
+                    }
+                    Profile::Px4Quad => {
+                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed by landing")
+                    }
                 }
+                self.landed_in_auto();
             }
             return;
         }

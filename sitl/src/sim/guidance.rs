@@ -34,7 +34,10 @@ impl Sim {
                     }
                 }
             }
-            FlightMode::Guided | FlightMode::Loiter | FlightMode::Takeoff => match self.guided {
+            FlightMode::Guided
+            | FlightMode::Loiter
+            | FlightMode::Takeoff
+            | FlightMode::Position => match self.guided {
                 Some(GuidedTarget::Takeoff { alt_m }) => {
                     if !self.kin.on_ground && self.kin.alt_m >= alt_m - 0.3 {
                         self.guided = None;

@@ -22,6 +22,7 @@ use mavlink::dialects::ardupilotmega::*;
 
 use crate::config::{Profile, Readiness, SimConfig};
 use crate::ekf;
+use crate::firmware;
 use crate::geo::{self, GeoPoint, deg_to_e7, dist_m, point_in_polygon, to_global_deg, to_local_m};
 use crate::mission::{self, Ctx, Item, ListKind, MissionEvent, MissionServer};
 use crate::mode::FlightMode;
@@ -115,13 +116,34 @@ enum ItemRun {
 
 #[derive(Debug, Clone, Default)]
 struct AutoExec {
+    /// The NAV item being flown (what MISSION_CURRENT reports); DO items never become current.
     current: u16,
     run: Option<ItemRun>,
+    /// A NAV item is loaded (ArduPilot `nav_cmd_loaded`); false until AUTO starts or resumes.
+    started: bool,
     complete: bool,
     jumps_done: HashMap<u16, u16>,
     speed_override_m_s: Option<f64>,
-    px4_repeat_reached: Option<u16>,
-    px4_last_repeat_ms: u64,
+    /// DO items after the first one between two NAV items: started one per step.
+    do_queue: std::collections::VecDeque<u16>,
+    /// The DO / CONDITION item started and not yet verified.
+    do_active: Option<DoRun>,
+    /// MISSION_ITEM_REACHED to send at the end of this step: one slot, the last one wins
+    /// (ArduPilot's deferred message; PX4's mission_result).
+    reached_slot: Option<u16>,
+    /// PX4 repeats the last REACHED at 1 Hz, ten times: (seq, sent, next send).
+    reached_repeat: Option<(u16, u8, u64)>,
+    /// PX4 flies a mission RTL item in RTL mode and shows MISSION again once it has landed.
+    px4_rtl_item: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct DoRun {
+    seq: u16,
+    /// CONDITION_DELAY: done at this time.
+    until_ms: Option<u64>,
+    /// CONDITION_DISTANCE: done within this distance of the NAV item's target.
+    within_m: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -190,9 +212,22 @@ pub struct Sim {
     pilot_fired: Vec<bool>,
     first_upload_ms: Option<u64>,
     first_arm_ms: Option<u64>,
+    announced_boot: bool,
     announced_prearm: bool,
     announced_position: bool,
     last_reported_current: Option<u16>,
+    text_id: u16,
+    disarmed_once: bool,
+    /// Where the current mission leg began (horizontal position, altitude above the origin).
+    auto_leg_start: (f64, f64),
+    leg_start_alt_m: f64,
+    /// A multirotor's take-off holds on the ground until its motors have spooled up.
+    spool_until_ms: u64,
+    /// When the land detector declared the vehicle landed after its last flight.
+    landed_ms: Option<u64>,
+    /// PX4 holds while it yaws towards a new waypoint; the heading it last faced.
+    px4_yaw_until_ms: u64,
+    px4_heading_rad: f64,
 }
 
 fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
@@ -298,9 +333,18 @@ impl Sim {
             pilot_fired: vec![false; sc.pilot.len()],
             first_upload_ms: None,
             first_arm_ms: None,
+            announced_boot: false,
             announced_prearm: false,
             announced_position: false,
             last_reported_current: None,
+            text_id: 0,
+            disarmed_once: false,
+            auto_leg_start: (0.0, 0.0),
+            leg_start_alt_m: 0.0,
+            spool_until_ms: 0,
+            landed_ms: None,
+            px4_yaw_until_ms: 0,
+            px4_heading_rad: 0.0,
         };
         sim.boot_messages();
         sim
@@ -310,10 +354,27 @@ impl Sim {
         self.profile.is_ardupilot()
     }
 
+    /// A STATUSTEXT; one longer than 50 characters goes out in chunks sharing an id.
     fn text(&mut self, severity: MavSeverity, text: &str) {
-        // PX4 sends no STATUSTEXT on this link.
-        if self.is_ap() {
-            self.outbox.push(statustext(severity, text));
+        // PX4 ends the texts it translates from events with a tab.
+        let text = if self.is_ap() {
+            text.to_string()
+        } else {
+            format!("{text}\t")
+        };
+        if text.len() <= 50 {
+            self.outbox.push(statustext(severity, &text));
+            return;
+        }
+        self.text_id = self.text_id.wrapping_add(1).max(1);
+        let bytes = text.as_bytes();
+        for (i, chunk) in bytes.chunks(50).enumerate() {
+            self.outbox.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity,
+                text: String::from_utf8_lossy(chunk).as_ref().into(),
+                id: self.text_id,
+                chunk_seq: i as u8,
+            }));
         }
     }
 
@@ -353,14 +414,17 @@ impl Sim {
         self.profile
     }
 
+    /// Before its first message the vehicle neither talks nor listens (PX4's MAVLink module
+    /// starts after the others).
+    fn silent(&self) -> bool {
+        self.time_s() < self.readiness.first_message_s
+    }
+
     /// Takes everything the vehicle has said since the last call.
     pub fn drain_outbox(&mut self) -> Vec<MavMessage> {
         std::mem::take(&mut self.outbox)
     }
 
-    fn position_ready(&self) -> bool {
-        self.time_s() >= self.readiness.position_s && self.gps_ok()
-    }
     fn prearm_ready(&self) -> bool {
         self.time_s() >= self.readiness.prearm_s && self.gps_ok()
     }
@@ -408,6 +472,10 @@ impl Sim {
 
     pub fn landed_state(&self) -> LandedState {
         if self.kin.on_ground {
+            // Touched down but not yet declared landed: still landing.
+            if self.armed && self.airborne_since_arm && self.landed_ms.is_none() {
+                return LandedState::Landing;
+            }
             return LandedState::OnGround;
         }
         let landing = match self.mode {
@@ -486,6 +554,9 @@ impl Sim {
 
     /// Handles one decoded message from `from`. Replies land in the outbox.
     pub fn handle(&mut self, from: MavHeader, msg: &MavMessage) {
+        if self.silent() {
+            return;
+        }
         let ctx = self.mission_ctx();
         match msg {
             MavMessage::HEARTBEAT(_) => {
@@ -525,6 +596,14 @@ impl Sim {
             MavMessage::SET_MODE(m) => {
                 if let Some(mode) = FlightMode::from_custom(self.profile, m.custom_mode) {
                     let _ = self.set_mode(mode);
+                }
+                if self.profile == Profile::Px4Quad {
+                    // PX4 handles the message as a DO_SET_MODE and acknowledges it so.
+                    self.outbox.push(cmd_ack(
+                        MavCmd::MAV_CMD_DO_SET_MODE,
+                        MavResult::MAV_RESULT_ACCEPTED,
+                        from,
+                    ));
                 }
             }
             MavMessage::MISSION_COUNT(m) => {
@@ -704,10 +783,13 @@ impl Sim {
                     self.first_upload_ms = Some(self.now_ms);
                 }
                 self.auto.run = None;
+                self.auto.started = false;
                 self.auto.jumps_done.clear();
-                self.auto.px4_repeat_reached = None;
+                self.auto.do_queue.clear();
+                self.auto.do_active = None;
                 if self.profile == Profile::Px4Quad {
-                    self.px4_mission_valid_at_ms = Some(self.now_ms + 1000);
+                    // Real PX4 took the new mission for MISSION_START within 0.8 s.
+                    self.px4_mission_valid_at_ms = Some(self.now_ms + 600);
                     self.auto.current = 0;
                     self.auto.complete = false;
                 }
@@ -758,7 +840,14 @@ impl Sim {
         self.pilot_actions();
         self.scenario_pushes();
 
-        let g = self.guidance();
+        let mut g = self.guidance();
+        if matches!(g, Guidance::Takeoff { .. })
+            && self.now_ms < self.spool_until_ms
+            && self.kin.on_ground
+        {
+            // Motors spooling up: still on the ground.
+            g = Guidance::Idle;
+        }
         let drift = self.drift();
         if let Some(p) = self.push {
             let here = self.kin.pos_ne();
@@ -791,11 +880,15 @@ impl Sim {
             let mut lim = self.limits;
             if self.profile == Profile::ArduCopter {
                 lim.climb_m_s = self.params.get_or("WPNAV_SPEED_UP", 250.0) / 100.0;
+                lim.takeoff_climb_m_s = lim.climb_m_s;
                 lim.descent_m_s = self.params.get_or("WPNAV_SPEED_DN", 150.0) / 100.0;
                 lim.land_speed_m_s = self.params.get_or("LAND_SPEED", 50.0) / 100.0;
                 lim.accel_m_s2 = self.params.get_or("WPNAV_ACCEL", 250.0) / 100.0;
             } else {
-                lim.climb_m_s = self.params.get_or("MPC_Z_VEL_MAX_UP", 3.0);
+                // The climbs real PX4 SIH flies in AUTO (about 1 m/s; 1.5 m/s taking off).
+                lim.climb_m_s = self.params.get_or("MPC_Z_V_AUTO_UP", 1.0);
+                lim.takeoff_climb_m_s = self.params.get_or("MPC_TKO_SPEED", 1.5);
+                lim.accel_m_s2 = self.params.get_or("MPC_ACC_HOR", 1.5);
                 lim.descent_m_s = self.params.get_or("MPC_Z_VEL_MAX_DN", 1.5);
                 lim.land_speed_m_s = self.params.get_or("MPC_LAND_SPEED", 0.7);
             }
@@ -821,6 +914,9 @@ impl Sim {
         self.failsafes();
         self.report_current();
         self.periodic();
+        if self.silent() {
+            self.outbox.clear();
+        }
     }
 
     // ----- outbound message builders -----

@@ -55,6 +55,7 @@ impl Sim {
             return self.mode_guidance_simple();
         };
         let speed = self.cruise_speed();
+        let mut descending = false;
         let g = loop {
             match rtl.stage {
                 RtlStage::Climb => {
@@ -91,6 +92,7 @@ impl Sim {
                 RtlStage::LoiterAbove { until_ms } => {
                     if self.now_ms >= until_ms {
                         rtl.stage = RtlStage::Descend;
+                        descending = true;
                         continue;
                     }
                     break Guidance::GoTo {
@@ -121,6 +123,22 @@ impl Sim {
             }
         };
         self.rtl = Some(rtl);
+        if descending && self.profile == Profile::Px4Quad {
+            self.text(MavSeverity::MAV_SEVERITY_INFO, "RTL: land at destination");
+        }
         g
+    }
+
+    /// PX4's RTL announcements.
+    pub(super) fn px4_rtl_texts(&mut self) {
+        let Some(rtl) = self.rtl else { return };
+        let home_off = self.home.alt_amsl_m - self.origin.alt_amsl_m;
+        let above = (rtl.alt_m - home_off).round() as i64;
+        let amsl = (self.origin.alt_amsl_m + rtl.alt_m).round() as i64;
+        self.text(MavSeverity::MAV_SEVERITY_INFO, "Returning to launch");
+        self.text(
+            MavSeverity::MAV_SEVERITY_INFO,
+            &format!("RTL: start return at {amsl} m ({above} m above destination)"),
+        );
     }
 }

@@ -77,11 +77,19 @@ impl Sim {
         {
             self.mode = FlightMode::Manual;
         }
-        if !self.announced_prearm && self.time_s() >= self.readiness.prearm_s {
+        if !self.is_ap() {
+            return;
+        }
+        let t = self.time_s();
+        if !self.announced_boot && self.readiness.boot_text_s.is_some_and(|b| t >= b) {
+            self.announced_boot = true;
+            self.text(MavSeverity::MAV_SEVERITY_INFO, "ArduPilot Ready");
+        }
+        if !self.announced_prearm && t >= self.readiness.origin_s {
             self.announced_prearm = true;
             self.text(MavSeverity::MAV_SEVERITY_INFO, "EKF3 IMU0 origin set");
         }
-        if !self.announced_position && self.time_s() >= self.readiness.position_s {
+        if !self.announced_position && t >= self.readiness.position_s {
             self.announced_position = true;
             self.text(MavSeverity::MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS");
         }

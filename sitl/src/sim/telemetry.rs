@@ -24,54 +24,21 @@ impl Sim {
     }
 
     pub(super) fn sensors(&self) -> (MavSysStatusSensor, MavSysStatusSensor, MavSysStatusSensor) {
-        use MavSysStatusSensor as S;
-        let mut present = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
-            | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | S::MAV_SYS_STATUS_SENSOR_3D_MAG
-            | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | S::MAV_SYS_STATUS_SENSOR_GPS
-            | S::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-            | S::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-            | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION
-            | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-            | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-            | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | S::MAV_SYS_STATUS_AHRS
-            | S::MAV_SYS_STATUS_SENSOR_BATTERY
-            | S::MAV_SYS_STATUS_PREARM_CHECK;
-        if self.profile == Profile::ArduPlane {
-            present |= S::MAV_SYS_STATUS_SENSOR_DIFFERENTIAL_PRESSURE;
-        }
-        if !self.fence.is_empty() {
-            present |= S::MAV_SYS_STATUS_GEOFENCE;
-        }
-        let mut enabled = present;
-        if !self.armed {
-            enabled.remove(S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS);
-        }
-        if !self.fence_enabled() {
-            enabled.remove(S::MAV_SYS_STATUS_GEOFENCE);
-        }
-        let mut health = present;
-        if !self.gps_ok() {
-            health.remove(S::MAV_SYS_STATUS_SENSOR_GPS);
-        }
-        // AHRS health is the EKF's own health (`AP_AHRS::healthy`), which GPS loss does not touch.
-        if self.ekf_report().stage == ekf::EkfStage::Uninitialised {
-            health.remove(S::MAV_SYS_STATUS_AHRS);
-        }
-        let prearm_ok = self.armed
-            || (self.prearm_ready()
-                && self
-                    .arm_failure_text()
-                    .is_none_or(|t| t.starts_with("Arm:")));
-        if !prearm_ok {
-            health.remove(S::MAV_SYS_STATUS_PREARM_CHECK);
-        }
-        if self.fence_breached {
-            health.remove(S::MAV_SYS_STATUS_GEOFENCE);
-        }
-        (present, enabled, health)
+        firmware::sys_status(
+            self.profile,
+            &firmware::SensorInputs {
+                time_s: self.time_s(),
+                readiness: self.readiness,
+                gps_lost: !self.gps_ok(),
+                mode: self.mode,
+                armed: self.armed,
+                prearm_ok: self.arm_refusal().is_none(),
+                fence_uploaded: !self.fence.is_empty(),
+                fence_enabled: self.fence_enabled(),
+                fence_breached: self.fence_breached,
+                logging: self.armed || !self.disarmed_once,
+            },
+        )
     }
 
     pub(super) fn build(&self, id: u32) -> Option<MavMessage> {
@@ -121,7 +88,13 @@ impl Sim {
                 time_boot_ms,
             }),
             streams::ID_GPS_RAW_INT => {
-                let ok = self.gps_ok();
+                let fix = firmware::gps_fix_type(
+                    self.profile,
+                    self.time_s(),
+                    &self.readiness,
+                    !self.gps_ok(),
+                );
+                let ok = fix as u8 >= GpsFixType::GPS_FIX_TYPE_3D_FIX as u8;
                 MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
                     time_usec: self.now_ms * 1000,
                     lat: if ok { deg_to_e7(lat) } else { 0 },
@@ -137,11 +110,7 @@ impl Sim {
                         .to_degrees()
                         .rem_euclid(360.0)
                         * 100.0) as u16,
-                    fix_type: if ok {
-                        GpsFixType::GPS_FIX_TYPE_3D_FIX
-                    } else {
-                        GpsFixType::GPS_FIX_TYPE_NO_FIX
-                    },
+                    fix_type: fix,
                     satellites_visible: if ok { 10 } else { 0 },
                     ..Default::default()
                 })
@@ -155,6 +124,19 @@ impl Sim {
                 pitchspeed: 0.0,
                 yawspeed: self.kin.yaw_rate_rad_s as f32,
             }),
+            // Before it has a position PX4 sends nothing, ArduPilot zeros.
+            streams::ID_GLOBAL_POSITION_INT
+                if self.time_s() < self.readiness.position_shown_s && !self.is_ap() =>
+            {
+                return None;
+            }
+            streams::ID_GLOBAL_POSITION_INT if self.time_s() < self.readiness.position_shown_s => {
+                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                    time_boot_ms,
+                    hdg: u16::MAX,
+                    ..Default::default()
+                })
+            }
             streams::ID_GLOBAL_POSITION_INT => {
                 MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
                     time_boot_ms,
@@ -170,11 +152,14 @@ impl Sim {
             }
             streams::ID_MISSION_CURRENT => {
                 let count = self.missions.wire_count(ListKind::Mission);
-                let state = if count == 0 || (self.is_ap() && count <= 1) {
+                let state = if !self.is_ap() {
+                    // PX4 leaves the state unfilled.
+                    MissionState::MISSION_STATE_UNKNOWN
+                } else if count <= 1 {
                     MissionState::MISSION_STATE_NO_MISSION
                 } else if self.auto.complete {
                     MissionState::MISSION_STATE_COMPLETE
-                } else if self.mode == FlightMode::Auto && self.armed {
+                } else if self.mode == FlightMode::Auto && self.auto.started {
                     MissionState::MISSION_STATE_ACTIVE
                 } else if self.auto.current > self.first_index() {
                     MissionState::MISSION_STATE_PAUSED
@@ -220,6 +205,21 @@ impl Sim {
                         _ => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
                     },
                     ..Default::default()
+                })
+            }
+            streams::ID_HOME_POSITION if self.time_s() < self.readiness.home_s => return None,
+            streams::ID_LOCAL_POSITION_NED if self.time_s() < self.readiness.position_shown_s => {
+                return None;
+            }
+            streams::ID_LOCAL_POSITION_NED => {
+                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                    time_boot_ms,
+                    x: self.kin.north_m as f32,
+                    y: self.kin.east_m as f32,
+                    z: -self.kin.alt_m as f32,
+                    vx: self.kin.vn_m_s as f32,
+                    vy: self.kin.ve_m_s as f32,
+                    vz: -self.kin.vu_m_s as f32,
                 })
             }
             streams::ID_HOME_POSITION => {

@@ -46,7 +46,8 @@ const UNASKED_WINDOW_MS: u64 = 5000;
 const READY_DEADLINE_MS: u64 = 150_000;
 const ARM_RETRY_MS: u64 = 2000;
 
-fn rates(log: &[(u64, MavMessage)], from_ms: u64, to_ms: u64) -> Value {
+/// Rates of the streams in `[from_ms, to_ms)` that delivered at least `min_count` messages.
+fn rates(log: &[(u64, MavMessage)], from_ms: u64, to_ms: u64, min_count: usize) -> Value {
     // Per message: count, first and last arrival; the rate is (count − 1) / (last − first).
     let mut counts: BTreeMap<&str, (usize, u64, u64)> = BTreeMap::new();
     for (t, m) in log {
@@ -59,7 +60,7 @@ fn rates(log: &[(u64, MavMessage)], from_ms: u64, to_ms: u64) -> Value {
     let mut out = Map::new();
     let mut others = Vec::new();
     for (n, (c, first, last)) in counts {
-        if c < 3 || last <= first {
+        if c < min_count || last <= first {
             continue;
         }
         if STREAMS_OF_INTEREST.contains(&n) {
@@ -88,7 +89,8 @@ pub fn run(c: &mut Conversation, modes: &Modes, rec: &mut Map<String, Value>) ->
     c.idle(UNASKED_WINDOW_MS)?;
     rec.insert(
         "unasked_hz".into(),
-        rates(c.since(0), t0 + 1000, t0 + UNASKED_WINDOW_MS),
+        // From 2.5 s: ArduCopter doubles its heartbeats for the first two seconds after boot.
+        rates(c.since(0), t0 + 2500, t0 + UNASKED_WINDOW_MS, 2),
     );
     let early = c.arm(true)?;
     rec.insert(
@@ -121,7 +123,7 @@ pub fn run(c: &mut Conversation, modes: &Modes, rec: &mut Map<String, Value>) ->
     c.idle(5000)?;
     rec.insert(
         "asked_hz".into(),
-        rates(c.since(0), asked_at + 1000, asked_at + 5000),
+        rates(c.since(0), asked_at + 1000, asked_at + 5000, 3),
     );
 
     // Wait for readiness, trying to arm every few seconds once SYS_STATUS says pre-arm passes.
