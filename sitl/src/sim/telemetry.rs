@@ -208,7 +208,15 @@ impl Sim {
                 })
             }
             streams::ID_HOME_POSITION if self.time_s() < self.readiness.home_s => return None,
-            streams::ID_LOCAL_POSITION_NED if self.time_s() < self.readiness.position_shown_s => {
+            // A local position once there is a position fix (ArduPilot: its GPS fix).
+            streams::ID_LOCAL_POSITION_NED
+                if self.time_s()
+                    < self.readiness.position_shown_s.max(if self.is_ap() {
+                        self.readiness.gps_fix_s
+                    } else {
+                        0.0
+                    }) =>
+            {
                 return None;
             }
             streams::ID_LOCAL_POSITION_NED => {
