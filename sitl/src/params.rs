@@ -99,6 +99,13 @@ impl Params {
         Params { table }
     }
 
+    /// Whether any profile has a parameter of this name.
+    pub fn known_anywhere(name: &str) -> bool {
+        [Profile::ArduCopter, Profile::ArduPlane, Profile::Px4Quad]
+            .into_iter()
+            .any(|p| Params::defaults(p, 3300.0).index_of(name).is_some())
+    }
+
     pub fn get(&self, name: &str) -> Option<f32> {
         self.table.iter().find(|p| p.name == name).map(|p| p.value)
     }

@@ -29,6 +29,9 @@ pub struct Scenario {
     pub push: Vec<Push>,
     #[serde(default)]
     pub pilot: Vec<PilotAction>,
+    /// Parameters set before boot, as a vehicle's setup would (`RTL_AUTOLAND = 2`).
+    #[serde(default)]
+    pub params: std::collections::BTreeMap<String, f32>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, PartialEq)]
@@ -269,6 +272,13 @@ impl Scenario {
                 "battery.capacity_mah {c} must be positive"
             )));
         }
+        for name in self.params.keys() {
+            if !crate::params::Params::known_anywhere(name) {
+                return Err(ScenarioError::Invalid(format!(
+                    "params.{name}: no simulated vehicle has this parameter"
+                )));
+            }
+        }
         for p in &self.pilot {
             if p.action == PilotKind::Mode && p.mode.is_none() {
                 return Err(ScenarioError::Invalid(
@@ -321,5 +331,13 @@ action = "arm"
     fn unknown_key_is_named() {
         let err = Scenario::from_toml("lossy = 3").unwrap_err().to_string();
         assert!(err.contains("lossy"), "{err}");
+    }
+
+    #[test]
+    fn params_are_checked_by_name() {
+        let sc = Scenario::from_toml("[params]\nRTL_AUTOLAND = 2\n").unwrap();
+        assert_eq!(sc.params.get("RTL_AUTOLAND"), Some(&2.0));
+        let err = Scenario::from_toml("[params]\nNO_SUCH_PARAM = 1\n").unwrap_err();
+        assert!(err.to_string().contains("NO_SUCH_PARAM"), "{err}");
     }
 }

@@ -346,6 +346,9 @@ impl Sim {
             px4_yaw_until_ms: 0,
             px4_heading_rad: 0.0,
         };
+        for (name, value) in &cfg.scenario.params {
+            sim.params.set(name, *value);
+        }
         sim.boot_messages();
         sim
     }
