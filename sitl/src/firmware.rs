@@ -4,10 +4,14 @@
 //! asks here instead of testing the profile itself. Every value was measured on real SITL (see
 //! `sitl/conformance/fixtures/<profile>/recording.json`) unless its comment says otherwise.
 
-use mavlink::dialects::ardupilotmega::{GpsFixType, MavResult, MavSysStatusSensor as S};
+use mavlink::dialects::ardupilotmega::{
+    GpsFixType, MavAutopilot, MavResult, MavSysStatusSensor as S, MavType,
+};
 
 use crate::config::{Profile, Timing};
 use crate::mode::FlightMode;
+use crate::params::Params;
+use crate::physics::Limits;
 
 /// Sim times (seconds after boot) at which the vehicle reaches each stage of its start-up.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -447,12 +451,181 @@ pub fn takeoff_spool_s(profile: Profile) -> f64 {
     }
 }
 
-/// Ground-detection delay: from touchdown to the autopilot's own "landed" (EXTENDED_SYS_STATE
-/// ON_GROUND), and from there to the automatic disarm.
-pub fn land_detect_s(profile: Profile) -> (f64, f64) {
+// ----- identity, parameters and tunables -----
+
+/// The mode the vehicle boots in.
+pub fn boot_mode(profile: Profile) -> FlightMode {
+    match profile {
+        Profile::ArduCopter => FlightMode::Stabilize,
+        Profile::ArduPlane => FlightMode::Initialising,
+        Profile::Px4Quad => FlightMode::Loiter,
+    }
+}
+
+/// STATUSTEXTs at boot (ArduPilot's version banner; PX4 says nothing on this link).
+pub fn boot_texts(profile: Profile) -> &'static [&'static str] {
+    match profile {
+        Profile::ArduCopter => &["ArduCopter V4.7.0-dev (mxd-sitl)", "Frame: QUAD/X"],
+        Profile::ArduPlane => &["ArduPlane V4.7.0-dev (mxd-sitl)"],
+        Profile::Px4Quad => &[],
+    }
+}
+
+/// HEARTBEAT type and autopilot, and AUTOPILOT_VERSION's flight_sw_version.
+pub fn identity(profile: Profile) -> (MavType, MavAutopilot, u32) {
+    match profile {
+        Profile::ArduCopter => (
+            MavType::MAV_TYPE_QUADROTOR,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            0x0407_00ff,
+        ),
+        Profile::ArduPlane => (
+            MavType::MAV_TYPE_FIXED_WING,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+            0x0407_00ff,
+        ),
+        Profile::Px4Quad => (
+            MavType::MAV_TYPE_QUADROTOR,
+            MavAutopilot::MAV_AUTOPILOT_PX4,
+            0x010f_00ff,
+        ),
+    }
+}
+
+/// The first flyable mission seq: ArduPilot's seq 0 is its home.
+pub fn first_mission_seq(profile: Profile) -> u16 {
+    u16::from(profile.is_ardupilot())
+}
+
+/// Cruise speed in AUTO, m/s.
+pub fn cruise_speed_m_s(profile: Profile, p: &Params) -> f64 {
+    match profile {
+        Profile::ArduCopter => p.get_or("WPNAV_SPEED", 1000.0) / 100.0,
+        Profile::ArduPlane => p.get_or("AIRSPEED_CRUISE", 22.0),
+        Profile::Px4Quad => p.get_or("MPC_XY_CRUISE", 5.0),
+    }
+}
+
+/// Waypoint acceptance radius: the item's param2 where the firmware keeps one, else the default.
+pub fn wp_radius_m(profile: Profile, p: &Params, item_param2: f32) -> f64 {
+    if item_param2 > 0.0 && profile != Profile::Px4Quad {
+        return f64::from(item_param2);
+    }
+    match profile {
+        Profile::ArduCopter => p.get_or("WPNAV_RADIUS", 200.0) / 100.0,
+        Profile::ArduPlane => p.get_or("WP_RADIUS", 50.0),
+        Profile::Px4Quad => p.get_or("NAV_ACC_RAD", 2.0),
+    }
+}
+
+/// A multirotor's speed limits from its parameters.
+pub fn multirotor_limits(profile: Profile, p: &Params, base: Limits) -> Limits {
+    let mut lim = base;
+    if profile == Profile::ArduCopter {
+        lim.climb_m_s = p.get_or("WPNAV_SPEED_UP", 250.0) / 100.0;
+        lim.takeoff_climb_m_s = lim.climb_m_s;
+        lim.descent_m_s = p.get_or("WPNAV_SPEED_DN", 150.0) / 100.0;
+        lim.land_speed_m_s = p.get_or("LAND_SPEED", 50.0) / 100.0;
+        lim.accel_m_s2 = p.get_or("WPNAV_ACCEL", 250.0) / 100.0;
+    } else {
+        // The climbs real PX4 SIH flies in AUTO (about 1 m/s; 1.5 m/s taking off).
+        lim.climb_m_s = p.get_or("MPC_Z_V_AUTO_UP", 1.0);
+        lim.takeoff_climb_m_s = p.get_or("MPC_TKO_SPEED", 1.5);
+        lim.accel_m_s2 = p.get_or("MPC_ACC_HOR", 1.5);
+        lim.descent_m_s = p.get_or("MPC_Z_VEL_MAX_DN", 1.5);
+        lim.land_speed_m_s = p.get_or("MPC_LAND_SPEED", 0.7);
+    }
+    lim
+}
+
+/// RTL: the altitude above the origin to return at (`home_off` = home above origin) and whether
+/// the vehicle circles at the end instead of landing (ArduPlane without an auto-landing).
+pub fn rtl_altitude_m(profile: Profile, p: &Params, home_off: f64, alt_now: f64) -> (f64, bool) {
+    match profile {
+        Profile::ArduCopter => (
+            (p.get_or("RTL_ALT", 1500.0) / 100.0 + home_off).max(alt_now),
+            false,
+        ),
+        Profile::Px4Quad => (
+            (p.get_or("RTL_RETURN_ALT", 30.0) + home_off).max(alt_now),
+            false,
+        ),
+        Profile::ArduPlane => {
+            let a = p.get_or("ALT_HOLD_RTL", 10000.0);
+            (
+                if a < 0.0 {
+                    alt_now
+                } else {
+                    a / 100.0 + home_off
+                },
+                true,
+            )
+        }
+    }
+}
+
+/// How long RTL hovers above home before descending.
+pub fn rtl_loiter_ms(profile: Profile, p: &Params) -> u64 {
+    if profile == Profile::ArduCopter {
+        p.get_or("RTL_LOIT_TIME", 5000.0) as u64
+    } else {
+        0
+    }
+}
+
+/// The land detector: from touchdown to "landed", and from there to the automatic disarm.
+pub fn landed_disarm_s(profile: Profile, p: &Params) -> (f64, f64) {
     match profile {
         Profile::ArduCopter => (1.0, 0.3),
-        Profile::Px4Quad => (1.0, 2.5),
-        Profile::ArduPlane => (1.0, 20.0),
+        Profile::ArduPlane => (1.0, p.get_or("LAND_DISARMDELAY", 20.0)),
+        Profile::Px4Quad => (1.0, p.get_or("COM_DISARM_LAND", 2.0) + 0.5),
+    }
+}
+
+/// Armed on the ground without taking off: disarm after this long (0: never).
+pub fn preflight_disarm_s(profile: Profile, p: &Params) -> f64 {
+    match profile {
+        Profile::ArduCopter => p.get_or("DISARM_DELAY", 10.0),
+        Profile::Px4Quad => p.get_or("COM_DISARM_PRFLT", 10.0),
+        Profile::ArduPlane => 0.0,
+    }
+}
+
+/// The texts of an automatic disarm after landing (and ArduPilot's on the ground).
+pub fn auto_disarm_texts(profile: Profile, after_landing: bool) -> &'static [&'static str] {
+    match profile {
+        Profile::ArduCopter => &["Disarming motors"],
+        Profile::ArduPlane => &["Throttle disarmed", "Auto disarmed"],
+        Profile::Px4Quad if after_landing => &["Disarmed by landing"],
+        Profile::Px4Quad => &[],
+    }
+}
+
+/// The GCS heartbeat failsafe's timeout when it is enabled (ArduPilot only).
+pub fn gcs_failsafe_timeout_s(profile: Profile, p: &Params) -> Option<f64> {
+    let enable = match profile {
+        Profile::ArduCopter => "FS_GCS_ENABLE",
+        Profile::ArduPlane => "FS_GCS_ENABL",
+        Profile::Px4Quad => return None,
+    };
+    (p.get_or(enable, 0.0) != 0.0)
+        .then(|| p.get_or("FS_GCS_TIMEOUT", p.get_or("FS_LONG_TIMEOUT", 5.0)))
+}
+
+/// The mode a fence breach switches to.
+pub fn fence_breach_mode(profile: Profile) -> FlightMode {
+    if profile == Profile::Px4Quad {
+        FlightMode::Loiter
+    } else {
+        FlightMode::Rtl
+    }
+}
+
+/// The mode DO_REPOSITION flies in.
+pub fn reposition_mode(profile: Profile) -> FlightMode {
+    if profile == Profile::Px4Quad {
+        FlightMode::Loiter
+    } else {
+        FlightMode::Guided
     }
 }

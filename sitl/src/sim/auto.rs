@@ -5,7 +5,7 @@ use super::*;
 
 impl Sim {
     pub(super) fn first_index(&self) -> u16 {
-        if self.is_ap() { 1 } else { 0 }
+        firmware::first_mission_seq(self.profile)
     }
 
     pub(super) fn set_current(&mut self, seq: u16) -> bool {
@@ -42,22 +42,11 @@ impl Sim {
     }
 
     pub(super) fn cruise_speed(&self) -> f64 {
-        match self.profile {
-            Profile::ArduCopter => self.params.get_or("WPNAV_SPEED", 1000.0) / 100.0,
-            Profile::ArduPlane => self.params.get_or("AIRSPEED_CRUISE", 22.0),
-            Profile::Px4Quad => self.params.get_or("MPC_XY_CRUISE", 5.0),
-        }
+        firmware::cruise_speed_m_s(self.profile, &self.params)
     }
 
     pub(super) fn wp_radius(&self, it: &Item) -> f64 {
-        if it.param2 > 0.0 && self.profile != Profile::Px4Quad {
-            return f64::from(it.param2);
-        }
-        match self.profile {
-            Profile::ArduCopter => self.params.get_or("WPNAV_RADIUS", 200.0) / 100.0,
-            Profile::ArduPlane => self.params.get_or("WP_RADIUS", 90.0),
-            Profile::Px4Quad => self.params.get_or("NAV_ACC_RAD", 2.0),
-        }
+        firmware::wp_radius_m(self.profile, &self.params, it.param2)
     }
 
     pub(super) fn loiter_radius(&self, it: Option<&Item>) -> f64 {

@@ -250,11 +250,7 @@ impl Sim {
         } else {
             self.kin.alt_m
         };
-        let guided_mode = if self.profile == Profile::Px4Quad {
-            FlightMode::Loiter
-        } else {
-            FlightMode::Guided
-        };
+        let guided_mode = firmware::reposition_mode(self.profile);
         if self.mode != guided_mode && self.set_mode(guided_mode).is_err() {
             return MavResult::MAV_RESULT_FAILED;
         }
@@ -411,7 +407,7 @@ impl Sim {
     }
 
     pub(super) fn mission_starts_with_takeoff(&self) -> bool {
-        let first = if self.is_ap() { 1 } else { 0 };
+        let first = usize::from(firmware::first_mission_seq(self.profile));
         self.missions
             .list(ListKind::Mission)
             .iter()

@@ -71,39 +71,27 @@ impl Sim {
                 self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Fence Breached");
                 let action = self.params.get_or("FENCE_ACTION", 1.0);
                 if action != 0.0 && !matches!(self.mode, FlightMode::Rtl | FlightMode::Land) {
-                    let target = if self.profile == Profile::Px4Quad {
-                        FlightMode::Loiter
-                    } else {
-                        FlightMode::Rtl
-                    };
-                    self.enter_mode(target);
+                    self.enter_mode(firmware::fence_breach_mode(self.profile));
                 }
             } else if ok {
                 self.fence_breached = false;
             }
         }
         // GCS heartbeat failsafe: only MAV_GCS_SYSID traffic counts.
-        let fs_name = if self.profile == Profile::ArduPlane {
-            "FS_GCS_ENABL"
-        } else {
-            "FS_GCS_ENABLE"
-        };
-        if self.is_ap() && flying && self.params.get_or(fs_name, 0.0) != 0.0 {
-            let timeout_s = self
-                .params
-                .get_or("FS_GCS_TIMEOUT", self.params.get_or("FS_LONG_TIMEOUT", 5.0));
-            if let Some(last) = self.last_gcs_heartbeat_ms {
-                let lost = self.now_ms.saturating_sub(last) as f64 > timeout_s * 1000.0;
-                if lost && !self.gcs_failsafe {
-                    self.gcs_failsafe = true;
-                    self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe On");
-                    if !matches!(self.mode, FlightMode::Rtl | FlightMode::Land) {
-                        self.enter_mode(FlightMode::Rtl);
-                    }
-                } else if !lost && self.gcs_failsafe {
-                    self.gcs_failsafe = false;
-                    self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe Cleared");
+        if flying
+            && let Some(timeout_s) = firmware::gcs_failsafe_timeout_s(self.profile, &self.params)
+            && let Some(last) = self.last_gcs_heartbeat_ms
+        {
+            let lost = self.now_ms.saturating_sub(last) as f64 > timeout_s * 1000.0;
+            if lost && !self.gcs_failsafe {
+                self.gcs_failsafe = true;
+                self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe On");
+                if !matches!(self.mode, FlightMode::Rtl | FlightMode::Land) {
+                    self.enter_mode(FlightMode::Rtl);
                 }
+            } else if !lost && self.gcs_failsafe {
+                self.gcs_failsafe = false;
+                self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "GCS Failsafe Cleared");
             }
         }
         // GPS loss: multirotors lose position hold and land after 5 s without GPS.
@@ -142,12 +130,7 @@ impl Sim {
             if stopped && self.touchdown_ms.is_none() {
                 self.touchdown_ms = Some(self.now_ms);
             }
-            let (detect_s, disarm_s) = firmware::land_detect_s(self.profile);
-            let disarm_s = match self.profile {
-                Profile::ArduPlane => self.params.get_or("LAND_DISARMDELAY", disarm_s),
-                Profile::Px4Quad => self.params.get_or("COM_DISARM_LAND", 2.0) + 0.5,
-                Profile::ArduCopter => disarm_s,
-            };
+            let (detect_s, disarm_s) = firmware::landed_disarm_s(self.profile, &self.params);
             if let Some(t) = self.touchdown_ms
                 && self.landed_ms.is_none()
                 && self.now_ms >= t + (detect_s * 1000.0) as u64
@@ -161,17 +144,8 @@ impl Sim {
                 && self.now_ms >= l + (disarm_s * 1000.0) as u64
             {
                 self.disarm();
-                match self.profile {
-                    Profile::ArduCopter => {
-                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors")
-                    }
-                    Profile::ArduPlane => {
-                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Throttle disarmed");
-                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Auto disarmed");
-                    }
-                    Profile::Px4Quad => {
-                        self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarmed by landing")
-                    }
+                for t in firmware::auto_disarm_texts(self.profile, true) {
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, t);
                 }
                 self.landed_in_auto();
             }
@@ -179,11 +153,7 @@ impl Sim {
         }
         // Armed on the ground without taking off: DISARM_DELAY (copter) / COM_DISARM_PRFLT (PX4).
         if self.kin.on_ground && !self.airborne_since_arm && self.kin.vu_m_s <= 0.0 {
-            let delay_s = match self.profile {
-                Profile::ArduCopter => self.params.get_or("DISARM_DELAY", 10.0),
-                Profile::Px4Quad => self.params.get_or("COM_DISARM_PRFLT", 10.0),
-                Profile::ArduPlane => 0.0,
-            };
+            let delay_s = firmware::preflight_disarm_s(self.profile, &self.params);
             let taking_off = matches!(self.guided, Some(GuidedTarget::Takeoff { .. }))
                 || (self.mode == FlightMode::Auto && self.auto.run.is_some());
             if taking_off {
@@ -191,8 +161,8 @@ impl Sim {
             }
             if delay_s > 0.0 && self.now_ms >= self.armed_at_ms + (delay_s * 1000.0) as u64 {
                 self.disarm();
-                if self.is_ap() {
-                    self.text(MavSeverity::MAV_SEVERITY_INFO, "Disarming motors");
+                for t in firmware::auto_disarm_texts(self.profile, false) {
+                    self.text(MavSeverity::MAV_SEVERITY_INFO, t);
                 }
             }
         }

@@ -266,11 +266,7 @@ fn is_nav(cmd: u32) -> bool {
 impl Sim {
     pub fn new(cfg: &SimConfig) -> Self {
         let capacity_mah = cfg.scenario.battery.capacity_mah.unwrap_or(3300.0);
-        let mode = match cfg.profile {
-            Profile::ArduCopter => FlightMode::Stabilize,
-            Profile::ArduPlane => FlightMode::Initialising,
-            Profile::Px4Quad => FlightMode::Loiter,
-        };
+        let mode = firmware::boot_mode(cfg.profile);
         let sc = &cfg.scenario;
         let mut sim = Sim {
             profile: cfg.profile,
@@ -382,21 +378,8 @@ impl Sim {
     }
 
     fn boot_messages(&mut self) {
-        match self.profile {
-            Profile::ArduCopter => {
-                self.text(
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    "ArduCopter V4.7.0-dev (mxd-sitl)",
-                );
-                self.text(MavSeverity::MAV_SEVERITY_INFO, "Frame: QUAD/X");
-            }
-            Profile::ArduPlane => {
-                self.text(
-                    MavSeverity::MAV_SEVERITY_INFO,
-                    "ArduPlane V4.7.0-dev (mxd-sitl)",
-                );
-            }
-            Profile::Px4Quad => {}
+        for t in firmware::boot_texts(self.profile) {
+            self.text(MavSeverity::MAV_SEVERITY_INFO, t);
         }
         if self.is_ap() {
             for i in 0..self.params.len() {
@@ -880,21 +863,7 @@ impl Sim {
                 STEP_S,
             );
         } else {
-            let mut lim = self.limits;
-            if self.profile == Profile::ArduCopter {
-                lim.climb_m_s = self.params.get_or("WPNAV_SPEED_UP", 250.0) / 100.0;
-                lim.takeoff_climb_m_s = lim.climb_m_s;
-                lim.descent_m_s = self.params.get_or("WPNAV_SPEED_DN", 150.0) / 100.0;
-                lim.land_speed_m_s = self.params.get_or("LAND_SPEED", 50.0) / 100.0;
-                lim.accel_m_s2 = self.params.get_or("WPNAV_ACCEL", 250.0) / 100.0;
-            } else {
-                // The climbs real PX4 SIH flies in AUTO (about 1 m/s; 1.5 m/s taking off).
-                lim.climb_m_s = self.params.get_or("MPC_Z_V_AUTO_UP", 1.0);
-                lim.takeoff_climb_m_s = self.params.get_or("MPC_TKO_SPEED", 1.5);
-                lim.accel_m_s2 = self.params.get_or("MPC_ACC_HOR", 1.5);
-                lim.descent_m_s = self.params.get_or("MPC_Z_VEL_MAX_DN", 1.5);
-                lim.land_speed_m_s = self.params.get_or("MPC_LAND_SPEED", 0.7);
-            }
+            let lim = firmware::multirotor_limits(self.profile, &self.params, self.limits);
             let g = match g {
                 Guidance::GoTo {
                     north_m,

@@ -23,24 +23,12 @@ impl Sim {
             }
         }
         let home_off = self.home.alt_amsl_m - self.origin.alt_amsl_m;
-        let (alt_m, stage) = match self.profile {
-            Profile::ArduCopter => (
-                (self.params.get_or("RTL_ALT", 1500.0) / 100.0 + home_off).max(self.kin.alt_m),
-                RtlStage::Climb,
-            ),
-            Profile::Px4Quad => (
-                (self.params.get_or("RTL_RETURN_ALT", 60.0) + home_off).max(self.kin.alt_m),
-                RtlStage::Climb,
-            ),
-            Profile::ArduPlane => {
-                let p = self.params.get_or("ALT_HOLD_RTL", 10000.0);
-                let alt = if p < 0.0 {
-                    self.kin.alt_m
-                } else {
-                    p / 100.0 + home_off
-                };
-                (alt, RtlStage::Circle)
-            }
+        let (alt_m, circles) =
+            firmware::rtl_altitude_m(self.profile, &self.params, home_off, self.kin.alt_m);
+        let stage = if circles {
+            RtlStage::Circle
+        } else {
+            RtlStage::Climb
         };
         Rtl {
             stage,
@@ -72,11 +60,7 @@ impl Sim {
                 }
                 RtlStage::Return => {
                     if dist_m(self.kin.pos_ne(), rtl.target) <= 2.0 {
-                        let loiter_ms = if self.profile == Profile::ArduCopter {
-                            self.params.get_or("RTL_LOIT_TIME", 5000.0) as u64
-                        } else {
-                            0
-                        };
+                        let loiter_ms = firmware::rtl_loiter_ms(self.profile, &self.params);
                         rtl.stage = RtlStage::LoiterAbove {
                             until_ms: self.now_ms + loiter_ms,
                         };

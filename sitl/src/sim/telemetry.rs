@@ -52,16 +52,8 @@ impl Sim {
         Some(match id {
             streams::ID_HEARTBEAT => MavMessage::HEARTBEAT(HEARTBEAT_DATA {
                 custom_mode: self.mode.custom_mode(self.profile),
-                mavtype: if self.profile == Profile::ArduPlane {
-                    MavType::MAV_TYPE_FIXED_WING
-                } else {
-                    MavType::MAV_TYPE_QUADROTOR
-                },
-                autopilot: if self.profile == Profile::Px4Quad {
-                    MavAutopilot::MAV_AUTOPILOT_PX4
-                } else {
-                    MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA
-                },
+                mavtype: firmware::identity(self.profile).0,
+                autopilot: firmware::identity(self.profile).1,
                 base_mode: self.mode.base_mode(self.profile, self.armed),
                 system_status: if self.armed {
                     MavState::MAV_STATE_ACTIVE
@@ -280,11 +272,7 @@ impl Sim {
                         | C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
                         | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
                         | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
-                    flight_sw_version: if self.is_ap() {
-                        0x0407_00ff
-                    } else {
-                        0x010f_00ff
-                    },
+                    flight_sw_version: firmware::identity(self.profile).2,
                     ..Default::default()
                 })
             }
