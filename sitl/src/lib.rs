@@ -17,11 +17,13 @@
 //! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
 //! - [`scenario`], [`faults`]: fault injection from TOML; seeded link loss.
 //! - [`net`]: the UDP/TCP network shell with accelerated sim time.
+//! - [`proxy`]: a lossy frame-aware MAVLink proxy between a client and a vehicle.
 //! - [`conformance`]: probes that record what a vehicle (real or simulated) answers, and the diff
 //!   that holds the simulated vehicle to the real autopilots' recordings.
 //!
-//! Architecture invariant: everything except [`net`] is pure and driven by sim
-//! time, so a seed and a scenario reproduce a flight exactly.
+//! Architecture invariant: the vehicle (everything but [`net`], [`proxy`] and the
+//! conformance runner's links) is pure and driven by sim time, so a seed and a
+//! scenario reproduce a flight exactly.
 
 // ArduPilot still speaks MISSION_REQUEST, MISSION_ITEM, SET_MODE and the *_INT frames that
 // MAVLink marks deprecated; matching it on the wire means using them.
@@ -38,6 +40,7 @@ pub mod mode;
 pub mod net;
 pub mod params;
 pub mod physics;
+pub mod proxy;
 pub mod scenario;
 pub mod sim;
 pub mod storage;

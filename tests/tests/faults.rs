@@ -36,7 +36,6 @@ fn is_increasing(ids: &[u32]) -> bool {
 // again"), and the executor retries and gives up in ARMED with the vehicle
 // hovering at take-off altitude, instead of seeing the climb in telemetry.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "mxd bug (upload verification): against the conformant simulated vehicle the read-back of the copter plan never matches, because ArduCopter keeps only whole seconds of NAV_WAYPOINT hold (param1) and drops its acceptance radius (param2); see sitl/README.md, what each autopilot stores"]
 async fn twenty_percent_loss_both_ways_still_uploads_intact_and_completes() {
     let mut opts = util::options(SitlVehicle::Copter, "lossy-20");
     opts.scenario = Some(util::scenario("test_lossy_20.toml"));
@@ -81,21 +80,24 @@ async fn twenty_percent_loss_both_ways_still_uploads_intact_and_completes() {
         "the vehicle holds a different mission (home + {} items expected)",
         plan.items.len()
     );
-    assert_eq!(
-        sim.final_state.mission_current + 1,
-        sim.final_state.mission_count,
+    // ArduCopter reports MISSION_CURRENT 0 (state COMPLETE) once the mission is done, so the
+    // current item does not show the end (sitl/conformance/fixtures/arducopter, flight).
+    assert!(
+        sim.final_state.mission_complete,
         "the vehicle did not get to the mission's last item: {:?}",
         sim.final_state
     );
 }
 
-/// Same item on the wire: positions to the 1e-7° of MISSION_ITEM_INT,
-/// altitudes to the float's millimetre, everything else exactly.
+/// The item ArduCopter hands back for `a` on the wire: positions to the 1e-7° of
+/// MISSION_ITEM_INT, altitudes to the centimetre (it stores them in cm), a waypoint's hold
+/// in whole seconds and its acceptance radius dropped (measured on real ArduCopter:
+/// sitl/conformance/fixtures/arducopter, items.every_kind), everything else exactly.
 fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
     let near = |x: &mxd_core::position::Location, y: &mxd_core::position::Location| {
         (x.lat_deg - y.lat_deg).abs() < 1.5e-7
             && (x.lon_deg - y.lon_deg).abs() < 1.5e-7
-            && (x.alt_m - y.alt_m).abs() < 1e-3
+            && (x.alt_m - y.alt_m).abs() < 0.011
             && x.frame == y.frame
     };
     match (a.without_labels(), b.without_labels()) {
@@ -103,7 +105,6 @@ fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
             PlanItem::Waypoint {
                 location: la,
                 hold: ha,
-                acceptance_radius_m: ra,
                 ..
             },
             PlanItem::Waypoint {
@@ -112,7 +113,7 @@ fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
                 acceptance_radius_m: rb,
                 ..
             },
-        ) => near(&la, &lb) && ha == hb && (ra - rb).abs() < 1e-3,
+        ) => near(&la, &lb) && hb == Duration::from_secs(ha.as_secs()) && rb == 0.0,
         (
             PlanItem::LoiterTime {
                 location: la,
@@ -126,18 +127,24 @@ fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
             },
         ) => near(&la, &lb) && ha == hb,
         (PlanItem::Land { location: la }, PlanItem::Land { location: lb }) => near(&la, &lb),
-        (PlanItem::ChangeSpeed { speed_m_s: sa }, PlanItem::ChangeSpeed { speed_m_s: sb }) => {
-            (sa - sb).abs() < 1e-3
-        }
+        (
+            PlanItem::ChangeSpeed {
+                speed_m_s: sa,
+                kind: ka,
+            },
+            PlanItem::ChangeSpeed {
+                speed_m_s: sb,
+                kind: kb,
+            },
+        ) => ka == kb && (sa - sb).abs() < 1e-3,
         (x, y) => x == y,
     }
 }
 
 /// The mission protocol itself under 20 % loss each way: the link uploads
 /// the whole plan (mission, fence, rally) to the vehicle, and a separate
-/// download afterwards hands back exactly what was sent.
+/// download afterwards hands back what ArduCopter keeps of what was sent.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "mxd bug (upload verification): against the conformant simulated vehicle the read-back of the copter plan never matches, because ArduCopter keeps only whole seconds of NAV_WAYPOINT hold (param1) and drops its acceptance radius (param2); see sitl/README.md, what each autopilot stores"]
 async fn twenty_percent_loss_upload_downloads_back_item_for_item() {
     let mut cfg = SimConfig::fast(Profile::ArduCopter);
     cfg.speedup = util::SPEEDUP;
@@ -192,7 +199,6 @@ async fn twenty_percent_loss_upload_downloads_back_item_for_item() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "mxd bug (upload verification): against the conformant simulated vehicle the read-back of the copter plan never matches, because ArduCopter keeps only whole seconds of NAV_WAYPOINT hold (param1) and drops its acceptance radius (param2); see sitl/README.md, what each autopilot stores"]
 async fn two_mission_rejections_are_retried_with_a_full_reupload() {
     let mut opts = util::options(SitlVehicle::Copter, "reject-twice");
     opts.scenario = Some(util::scenario("test_reject_twice.toml"));
@@ -318,7 +324,6 @@ fn assert_gave_up_on_upload(f: &Flown, halted_in: Option<FlightState>) {
 /// take stops the flight on the ground: the pilot (who arms only after an
 /// accepted upload) never gets the chance.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "mxd bug (health gate): real ArduPlane reports TERRAIN present, enabled and unhealthy all along in SITL without it blocking arming, and mxd waits in CONNECTED for it"]
 async fn plane_rejections_beyond_the_budget_halt_on_the_ground_red() {
     let mut opts = util::options(SitlVehicle::Plane, "reject-five-plane");
     opts.scenario = Some(util::scenario("test_reject_five.toml"));
@@ -383,7 +388,6 @@ async fn copter_rejections_beyond_the_budget_return_home_and_land_red() {
 /// the executor pauses with health red and the autopilot in charge, keeps
 /// its state, and carries on in FLY_MISSION when the link is back.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "mxd bug (upload verification): against the conformant simulated vehicle the read-back of the copter plan never matches, because ArduCopter keeps only whole seconds of NAV_WAYPOINT hold (param1) and drops its acceptance radius (param2); see sitl/README.md, what each autopilot stores; then (waypoint judging) REACHED lost in the outage is never repeated by ArduPilot"]
 async fn link_outage_pauses_red_and_resumes_in_the_same_state() {
     let mut opts = util::options(SitlVehicle::Copter, "link-outage");
     opts.config = Some(util::fixture("sitl-copter-link-outage.toml"));

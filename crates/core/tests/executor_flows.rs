@@ -365,6 +365,83 @@ fn health_gate_holds_in_connected_and_alerts_once_per_reason() {
 }
 
 #[test]
+fn health_gate_names_what_the_autopilot_flies_without_and_passes() {
+    // Real ArduPlane: terrain present, enabled and unhealthy (no terrain
+    // data), and it arms. The gate says so once and goes on.
+    let mut r = Rig::new(config(Variant::FixedWing));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| t.unhealthy_sensors = vec![Sensor::Terrain]);
+    assert_eq!(r.state(), FlightState::HealthOk, "{cmds:?}");
+    let alert = cmds
+        .iter()
+        .find_map(|c| match c {
+            Command::Alert(a) if a.kind == AlertKind::HealthGate => Some(a),
+            _ => None,
+        })
+        .expect("the terrain report is surfaced");
+    assert_eq!(alert.severity, mxd_core::executor::AlertSeverity::Info);
+    assert!(alert.message.contains("terrain"), "{}", alert.message);
+
+    // The pre-arm verdict does block, and is named.
+    let mut r = Rig::new(config(Variant::FixedWing));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| {
+        t.unhealthy_sensors = vec![Sensor::PreArm, Sensor::Terrain]
+    });
+    assert_eq!(r.state(), FlightState::Connected);
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::HealthGate && a.message == "health gate: unhealthy: pre_arm")),
+        "{cmds:?}"
+    );
+    r.tel(100, |t| t.unhealthy_sensors = vec![Sensor::Terrain]);
+    assert_eq!(r.state(), FlightState::HealthOk);
+}
+
+#[test]
+fn health_gate_waits_for_gps_time_the_bit_binds_the_clock_to() {
+    // Under 20 % loss the first SYSTEM_TIME can come after the EKF is
+    // ready; a BIT run before it could only fail on the wall clock.
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(0, link_up());
+    let cmds = r.tel(100, |t| t.gps_time_unix_ms = None);
+    assert_eq!(r.state(), FlightState::Connected);
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::HealthGate && a.message.contains("GPS time"))),
+        "{cmds:?}"
+    );
+    r.tel(100, |t| t.gps_time_unix_ms = Some(1_700_000_000_000));
+    assert_eq!(r.state(), FlightState::HealthOk);
+}
+
+#[test]
+fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
+    // Real ArduPlane refuses to arm with our DO_LAND_START while
+    // RTL_AUTOLAND is 0; the BIT says so before anyone tries.
+    let mut r = Rig::new(config(Variant::FixedWing));
+    assert_eq!(
+        r.ex.bit_params_wanted(),
+        Vec::<&str>::new(),
+        "autopilot not known yet"
+    );
+    r.at(0, link_up());
+    assert!(r.ex.bit_params_wanted().contains(&"RTL_AUTOLAND"));
+    r.tel(100, |_| {});
+    assert_eq!(r.state(), FlightState::HealthOk);
+    let mut env = good_bit_env();
+    env.autopilot_params
+        .insert("RTL_AUTOLAND".into(), Some(0.0));
+    let cmds = r.at(50, Event::BitEnvironment(Box::new(env)));
+    assert_eq!(r.state(), FlightState::HealthOk, "no transition on FAIL");
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::BitFailed && a.message.contains("set RTL_AUTOLAND to 2"))),
+        "{cmds:?}"
+    );
+}
+
+#[test]
 fn bit_fail_stays_in_health_ok_and_re_requests_with_bounded_retry() {
     let mut r = Rig::new(auto_launch(Variant::Multirotor));
     r.at(0, link_up());

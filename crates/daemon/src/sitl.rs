@@ -7,7 +7,7 @@
 //! the flight report. A flight passes only if the executor reached DONE and
 //! the autopilot reported every mission waypoint reached, in order.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
@@ -18,15 +18,16 @@ use mxd_actors::executor::ExecutorMsg;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_actors::link::LinkMsg;
 use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState, Variant};
-use mxd_core::mission::build::build_plan;
+use mxd_core::mission::build::{build_plan, reached_navigation_index};
 use mxd_core::mission::{Mission, MissionPlan};
 use mxd_core::telemetry::Telemetry;
 use mxd_link::{ConnectionSpec, LinkEvent, LinkStats};
+use mxd_sitl::proxy::{Proxy, ProxyConfig, ProxyEndpoint, ProxyHandle};
 use mxd_sitl::{Endpoint, Profile, Scenario, SimConfig, SimSummary, Timing};
 use ractor::call_t;
 use tokio::sync::mpsc;
 
-use crate::load::{link_config, load};
+use crate::load::{find_root_holding, link_config, load};
 use crate::report::{FlightRecord, TimelineEntry, TrackPoint, write_report};
 use crate::services::{DaemonServices, PeerReadiness};
 
@@ -66,6 +67,16 @@ impl SitlVehicle {
         }
     }
 
+    /// The bench set-up each vehicle gets before a `mxd sitl` flight: a
+    /// plane flying our landing sequence needs `RTL_AUTOLAND` set, or
+    /// ArduPlane refuses to arm (the BIT checks it, the runner sets it).
+    pub fn default_params(self) -> Vec<(String, f32)> {
+        match self {
+            SitlVehicle::Plane => vec![("RTL_AUTOLAND".to_string(), 2.0)],
+            SitlVehicle::Copter | SitlVehicle::Px4 => Vec::new(),
+        }
+    }
+
     fn profile(self) -> Profile {
         match self {
             SitlVehicle::Copter => Profile::ArduCopter,
@@ -98,8 +109,23 @@ pub struct SitlOptions {
     /// commands) this long before ending the flight, to show what the
     /// vehicle and the executor do once the retries are spent.
     pub watch_after_halt: Duration,
-    /// Folder the default config paths are relative to.
-    pub root: PathBuf,
+    /// Folder the default config, scenario and map-object paths are
+    /// relative to; `None` looks for the checkout or install
+    /// (`load::find_root_holding`), so `mxd sitl` works from anywhere.
+    pub root: Option<PathBuf>,
+    /// Autopilot parameters the runner sets before the flight, as an
+    /// operator preparing the vehicle would (`mxd run` never sets any).
+    pub vehicle_params: Vec<(String, f32)>,
+    /// Operator-confirmed targets the runner hands the executor as
+    /// middle-waypoint hints, each once its trigger waypoint is reached.
+    pub hints: Vec<ScriptedHint>,
+    /// Every state the executor enters is also sent here (a scripted
+    /// pilot watching the operator console, for instance).
+    pub state_observer: Option<mpsc::UnboundedSender<FlightState>>,
+    /// Fly through a lossy MAVLink proxy (`mxd_sitl::proxy`) between mxd
+    /// and the vehicle, ours or an external SITL reached by `tcpout:` or
+    /// `udpout:`.
+    pub link_faults: Option<LinkFaults>,
 }
 
 impl SitlOptions {
@@ -117,9 +143,40 @@ impl SitlOptions {
             timeout: Duration::from_secs(600),
             progress: true,
             watch_after_halt: Duration::ZERO,
-            root: PathBuf::from("."),
+            root: None,
+            vehicle_params: vehicle.default_params(),
+            hints: Vec::new(),
+            state_observer: None,
+            link_faults: None,
         }
     }
+}
+
+/// What the proxy between mxd and the vehicle does to the link.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkFaults {
+    /// Probability that a whole frame is dropped, each direction.
+    pub loss_to_vehicle: f64,
+    pub loss_from_vehicle: f64,
+    pub seed: u64,
+    /// Outages (nothing passes either way), each started once its trigger
+    /// waypoint is reported reached.
+    pub outages: Vec<ScriptedOutage>,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct ScriptedOutage {
+    pub after_waypoint: u32,
+    /// Wall time, like the daemon's own link timeout it is meant to trip.
+    pub duration: Duration,
+}
+
+/// A middle-waypoint hint the runner plays as the operator's confirm.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScriptedHint {
+    /// Sent once the autopilot reports this mission waypoint reached.
+    pub after_waypoint: u32,
+    pub target: mxd_core::position::Location,
 }
 
 /// How a flight ended.
@@ -172,6 +229,8 @@ pub struct FlightResult {
     pub track: Vec<TrackPoint>,
     pub link_stats: LinkStats,
     pub sim: Option<SimSummary>,
+    /// What the link-fault proxy did, when the flight had one.
+    pub proxy_stats: Option<mxd_sitl::proxy::ProxyStats>,
     pub report_dir: PathBuf,
 }
 
@@ -181,12 +240,12 @@ impl FlightResult {
     }
 }
 
-fn scenario_for(opts: &SitlOptions) -> Result<Scenario> {
+fn scenario_for(opts: &SitlOptions, root: &Path) -> Result<Scenario> {
     if let Some(path) = &opts.scenario {
         return Scenario::from_file(path).with_context(|| format!("scenario {}", path.display()));
     }
     if opts.vehicle == SitlVehicle::Plane {
-        let path = opts.root.join("sitl/scenarios/plane_wait_auto.toml");
+        let path = root.join("sitl/scenarios/plane_wait_auto.toml");
         return Scenario::from_file(&path).with_context(|| format!("scenario {}", path.display()));
     }
     Ok(Scenario::default())
@@ -194,20 +253,21 @@ fn scenario_for(opts: &SitlOptions) -> Result<Scenario> {
 
 /// Flies one mission and writes its report.
 pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
+    let root = match &opts.root {
+        Some(root) => root.clone(),
+        None => find_root_holding(Path::new(opts.vehicle.default_config()))?,
+    };
     let config_path = opts
         .config
         .clone()
-        .unwrap_or_else(|| opts.root.join(opts.vehicle.default_config()));
+        .unwrap_or_else(|| root.join(opts.vehicle.default_config()));
     let loaded = load(&config_path, opts.mission.as_deref())?;
     let (config, mission) = (loaded.config, loaded.mission);
     let variant = config.executor.variant;
 
     let report_dir = opts.out_dir.clone().unwrap_or_else(|| {
-        opts.root.join(&config.flight_log.dir).join(format!(
-            "{}-{}",
-            mission.id.0,
-            opts.vehicle.name()
-        ))
+        root.join(&config.flight_log.dir)
+            .join(format!("{}-{}", mission.id.0, opts.vehicle.name()))
     });
     std::fs::create_dir_all(&report_dir)
         .with_context(|| format!("creating {}", report_dir.display()))?;
@@ -225,7 +285,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
                 speedup: opts.speedup,
                 seed: opts.seed,
                 home: mxd_sitl::GeoPoint::CMAC,
-                scenario: scenario_for(&opts)?,
+                scenario: scenario_for(&opts, &root)?,
                 // GPS time from the host clock, as ArduPilot SITL does.
                 boot_unix_us: std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
@@ -236,6 +296,13 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
             let spec = ConnectionSpec::parse(&format!("udpout:{}", sim.local_addr()))?;
             (Some(sim), spec)
         }
+    };
+    let (connection, proxy) = match &opts.link_faults {
+        Some(faults) => {
+            let (connection, proxy) = through_proxy(&connection, faults).await?;
+            (connection, Some(proxy))
+        }
+        None => (connection, None),
     };
     if opts.progress {
         println!(
@@ -251,7 +318,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     let clock = ShellClock::start();
     let services = DaemonServices {
         store_dir: report_dir.clone(),
-        map_objects_source: Some(opts.root.join("config/map-objects.json")),
+        map_objects_source: Some(root.join("config/map-objects.json")),
         peers: PeerReadiness {
             operator_link_up: true,
             scan_controller_ready: true,
@@ -269,13 +336,25 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     let flight = Flight::start(spec)
         .await
         .context("starting the flight actors")?;
-    let run = supervise(flight, &mission, variant, &opts, clock).await;
+    let run = supervise(flight, &mission, variant, &opts, clock, proxy.as_ref()).await;
+    let proxy_stats = match proxy {
+        Some(proxy) => {
+            let stats = proxy.stats();
+            if opts.progress {
+                println!("mxd sitl: link-fault proxy {stats:?}");
+            }
+            proxy.shutdown().await;
+            Some(stats)
+        }
+        None => None,
+    };
     let sim = match sim {
         Some(sim) => Some(sim.stop().await?),
         None => None,
     };
     let mut result = run?;
     result.sim = sim;
+    result.proxy_stats = proxy_stats;
     result.report_dir = report_dir.clone();
 
     let description = result.outcome.describe();
@@ -295,6 +374,48 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     Ok(result)
 }
 
+/// Puts a lossy proxy in front of the vehicle `connection` reaches;
+/// returns the connection mxd uses instead.
+async fn through_proxy(
+    connection: &ConnectionSpec,
+    faults: &LinkFaults,
+) -> Result<(ConnectionSpec, ProxyHandle)> {
+    let resolve = |hp: &mxd_link::conn::HostPort| -> Result<std::net::SocketAddr> {
+        use std::net::ToSocketAddrs;
+        hp.to_socket_string()
+            .to_socket_addrs()?
+            .next()
+            .with_context(|| format!("{hp} does not resolve"))
+    };
+    let loopback = "127.0.0.1:0".parse()?;
+    let (listen, upstream, scheme) = match connection {
+        ConnectionSpec::TcpOut { remote } => (
+            ProxyEndpoint::Tcp(loopback),
+            ProxyEndpoint::Tcp(resolve(remote)?),
+            "tcpout",
+        ),
+        ConnectionSpec::UdpOut { remote } => (
+            ProxyEndpoint::Udp(loopback),
+            ProxyEndpoint::Udp(resolve(remote)?),
+            "udpout",
+        ),
+        other => {
+            bail!("link faults need a vehicle mxd connects to (tcpout: or udpout:), not {other}")
+        }
+    };
+    let proxy = Proxy::spawn(ProxyConfig {
+        listen,
+        upstream,
+        loss_to_vehicle: faults.loss_to_vehicle,
+        loss_from_vehicle: faults.loss_from_vehicle,
+        seed: faults.seed,
+    })
+    .await
+    .context("starting the link-fault proxy")?;
+    let spec = ConnectionSpec::parse(&format!("{scheme}:{}", proxy.local_addr()))?;
+    Ok((spec, proxy))
+}
+
 /// Plays the operator console and watches the flight until it ends.
 async fn supervise(
     mut flight: Flight,
@@ -302,6 +423,7 @@ async fn supervise(
     variant: Variant,
     opts: &SitlOptions,
     clock: ShellClock,
+    proxy: Option<&ProxyHandle>,
 ) -> Result<FlightResult> {
     let planned: Vec<u32> = mission.waypoints.iter().map(|w| w.id).collect();
     let mut plan: MissionPlan = build_plan(mission, variant);
@@ -319,6 +441,12 @@ async fn supervise(
     let mut commands = Vec::new();
     let mut track: Vec<TrackPoint> = Vec::new();
     let mut link_up = false;
+    let mut params_set = false;
+    let mut hints_sent: Vec<usize> = Vec::new();
+    // Waypoints newly reached this tick, for the outage triggers.
+    let mut on_reached: Vec<u32> = Vec::new();
+    let mut outages_started: Vec<(usize, tokio::time::Instant)> = Vec::new();
+    let mut progress = MissionProgress::default();
     let mut ticker = tokio::time::interval(Duration::from_millis(100));
     let started = tokio::time::Instant::now();
     let mut last_heartbeat: Option<tokio::time::Instant> = None;
@@ -341,11 +469,17 @@ async fn supervise(
                         t_ms: at.as_ms(),
                         state: *to,
                     });
+                    if let Some(observer) = &opts.state_observer {
+                        let _ = observer.send(*to);
+                    }
                     if opts.progress {
                         println!("[{:>7.1} s] state {:?}", at.as_ms() as f64 / 1000.0, to);
                     }
                 }
-                Command::UploadMission(new_plan) => plan = (**new_plan).clone(),
+                Command::UploadMission(new_plan) => {
+                    plan = (**new_plan).clone();
+                    progress = MissionProgress::default();
+                }
                 Command::Alert(alert) if opts.progress => {
                     println!(
                         "[{:>7.1} s] alert {:?} {:?}: {}",
@@ -368,14 +502,25 @@ async fn supervise(
         while let Ok(event) = link_events.try_recv() {
             match event {
                 LinkEvent::WaypointReached { plan_index } => {
-                    let id = plan
-                        .items
-                        .get(usize::from(plan_index))
+                    let id = reached_navigation_index(&plan, plan_index)
+                        .and_then(|i| plan.items.get(usize::from(i)))
                         .and_then(|item| item.waypoint_id());
                     if let Some(id) = id
-                        && reached.last() != Some(&id)
+                        && !reached.contains(&id)
                     {
                         reached.push(id);
+                        on_reached.push(id);
+                        for (n, hint) in opts.hints.iter().enumerate() {
+                            if hint.after_waypoint == id && !hints_sent.contains(&n) {
+                                hints_sent.push(n);
+                                let _ = flight.executor.cast(ExecutorMsg::Event(
+                                    Event::MiddleWaypointHint {
+                                        hint_id: n as u64 + 1,
+                                        target: hint.target,
+                                    },
+                                ));
+                            }
+                        }
                     }
                 }
                 LinkEvent::StatusText { text, .. } if opts.progress => {
@@ -384,12 +529,55 @@ async fn supervise(
                         clock.now().as_ms() as f64 / 1000.0
                     );
                 }
-                LinkEvent::Up { .. } => link_up = true,
+                LinkEvent::Up { .. } => {
+                    if !params_set && !opts.vehicle_params.is_empty() {
+                        params_set = true;
+                        tokio::spawn(set_vehicle_params(
+                            flight.link_handle.clone(),
+                            opts.vehicle_params.clone(),
+                            opts.progress,
+                        ));
+                    }
+                    link_up = true;
+                }
                 LinkEvent::Lost => link_up = false,
                 _ => {}
             }
         }
         let telemetry = flight.telemetry.borrow().clone();
+        // A MISSION_ITEM_REACHED lost on the link (ArduPilot sends each
+        // once) still shows as MISSION_CURRENT moving past the item.
+        for id in progress.passed(&plan, telemetry.mission_current) {
+            if !reached.contains(&id) {
+                reached.push(id);
+                on_reached.push(id);
+            }
+        }
+        if let (Some(proxy), Some(faults)) = (proxy, &opts.link_faults) {
+            for id in on_reached.drain(..) {
+                for (n, outage) in faults.outages.iter().enumerate() {
+                    if outage.after_waypoint == id && !outages_started.iter().any(|(i, _)| *i == n)
+                    {
+                        proxy.set_outage(true);
+                        outages_started.push((n, wall));
+                        if opts.progress {
+                            println!(
+                                "[{:>7.1} s] link outage for {:?}",
+                                clock.now().as_ms() as f64 / 1000.0,
+                                outage.duration
+                            );
+                        }
+                    }
+                }
+            }
+            let ongoing = outages_started
+                .iter()
+                .any(|(n, at)| wall - *at < faults.outages[*n].duration);
+            if proxy.outage() && !ongoing {
+                proxy.set_outage(false);
+            }
+        }
+        on_reached.clear();
         if let Some(p) = telemetry.position {
             let moved = track.last().is_none_or(|last: &TrackPoint| {
                 let a = mxd_core::position::LatLon::new(last.lat_deg, last.lon_deg);
@@ -413,7 +601,13 @@ async fn supervise(
         if state == FlightState::Done {
             break if let Some((reason, _)) = &halted {
                 Outcome::Halted(reason.clone())
-            } else if reached == planned {
+            } else if reached
+                .iter()
+                .filter(|id| planned.contains(id))
+                .eq(planned.iter())
+            {
+                // Middle waypoints an operator added are flown on the way;
+                // the mission's own are what must all be reached, in order.
                 Outcome::Completed
             } else {
                 Outcome::MissedWaypoints {
@@ -470,8 +664,57 @@ async fn supervise(
         track,
         link_stats,
         sim: None,
+        proxy_stats: None,
         report_dir: PathBuf::new(),
     })
+}
+
+/// The runner's bench set-up: sets each parameter and says what the
+/// vehicle kept. A failure is only reported; the BIT judges the outcome.
+async fn set_vehicle_params(link: mxd_link::LinkHandle, params: Vec<(String, f32)>, say: bool) {
+    for (name, value) in params {
+        let result = match mxd_link::param::ParamName::new(&name) {
+            Ok(param) => link.set_param(&param, value).await.map(|v| v.value),
+            Err(e) => Err(e),
+        };
+        match result {
+            Ok(kept) if say => println!("mxd sitl: vehicle parameter {name} set to {kept}"),
+            Ok(_) => {}
+            Err(e) => eprintln!("mxd sitl: could not set vehicle parameter {name}: {e}"),
+        }
+    }
+}
+
+/// Mission progress as MISSION_CURRENT shows it.
+#[derive(Debug, Default)]
+struct MissionProgress {
+    current: Option<u16>,
+}
+
+impl MissionProgress {
+    /// The waypoints the current item moved past since the last call:
+    /// every navigation item from the previous current one up to (not
+    /// including) the new one. Going back (a new mission, the end-of-mission
+    /// reset) passes nothing.
+    fn passed(&mut self, plan: &MissionPlan, current: Option<u16>) -> Vec<u32> {
+        let Some(now) = current else {
+            return Vec::new();
+        };
+        let before = self.current.replace(now);
+        let Some(before) = before else {
+            return Vec::new();
+        };
+        if now <= before {
+            return Vec::new();
+        }
+        plan.items
+            .iter()
+            .take(usize::from(now))
+            .skip(usize::from(before))
+            .filter(|i| i.is_navigation())
+            .filter_map(|i| i.waypoint_id())
+            .collect()
+    }
 }
 
 fn progress_line(
@@ -499,4 +742,42 @@ fn progress_line(
             .unwrap_or_else(|| "-".into()),
         if link_up { "up" } else { "down" },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use mxd_core::mission::PlanItem;
+    use mxd_core::position::{AltFrame, Location};
+
+    use super::*;
+
+    fn wp(id: u32) -> PlanItem {
+        PlanItem::Waypoint {
+            waypoint_id: Some(id),
+            location: Location::new(-35.36, 149.16, 30.0, AltFrame::Relative),
+            hold: Duration::ZERO,
+            acceptance_radius_m: 2.0,
+        }
+    }
+
+    #[test]
+    fn mission_current_moving_on_passes_the_items_between() {
+        let plan = MissionPlan {
+            items: vec![wp(1), PlanItem::LandStart, wp(2), wp(3), wp(4)],
+            fences: vec![],
+            rally: vec![],
+        };
+        let mut p = MissionProgress::default();
+        assert!(
+            p.passed(&plan, Some(0)).is_empty(),
+            "the first sample only sets the start"
+        );
+        assert!(p.passed(&plan, None).is_empty());
+        // Two reports lost in an outage: current jumps from 0 to 3.
+        assert_eq!(p.passed(&plan, Some(3)), vec![1, 2]);
+        assert!(p.passed(&plan, Some(3)).is_empty());
+        // The end-of-mission reset to the first item passes nothing.
+        assert!(p.passed(&plan, Some(1)).is_empty());
+        assert_eq!(p.passed(&plan, Some(4)), vec![2, 3]);
+    }
 }

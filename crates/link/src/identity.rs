@@ -39,6 +39,39 @@ impl VehicleIdentity {
     }
 }
 
+/// Both ends of a protocol exchange: the vehicle's ids and ours.
+///
+/// A reply counts only when it comes from the vehicle and is addressed to us
+/// (or to everyone, target 0): on a shared link a GCS's mission transfer or
+/// command must not be taken for ours, because the protocols carry no
+/// transaction id.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct Peers {
+    pub vehicle_system: u8,
+    pub vehicle_component: u8,
+    pub our_system: u8,
+    pub our_component: u8,
+}
+
+impl Peers {
+    pub fn new(vehicle: (u8, u8), us: (u8, u8)) -> Peers {
+        Peers {
+            vehicle_system: vehicle.0,
+            vehicle_component: vehicle.1,
+            our_system: us.0,
+            our_component: us.1,
+        }
+    }
+
+    /// Whether a frame with this header and these target fields is the vehicle talking to us.
+    pub fn is_reply(&self, header: &MavHeader, target_system: u8, target_component: u8) -> bool {
+        header.system_id == u32::from(self.vehicle_system)
+            && header.component_id == self.vehicle_component
+            && (target_system == 0 || target_system == self.our_system)
+            && (target_component == 0 || target_component == self.our_component)
+    }
+}
+
 /// A change of link state.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub enum LinkTransition {
@@ -51,6 +84,8 @@ pub enum LinkTransition {
 pub struct LinkMonitor {
     timeout: Duration,
     default_system_id: u8,
+    /// A companion shares its vehicle's system id (MAVLink's convention).
+    adopt_vehicle_system_id: bool,
     vehicle: Option<VehicleIdentity>,
     last_heartbeat: Option<MonoTime>,
     up: bool,
@@ -61,6 +96,7 @@ impl LinkMonitor {
         LinkMonitor {
             timeout,
             default_system_id,
+            adopt_vehicle_system_id: true,
             vehicle: None,
             last_heartbeat: None,
             up: false,
@@ -77,7 +113,17 @@ impl LinkMonitor {
 
     /// The system id we send as: the vehicle's once known, else the configured default.
     pub fn our_system_id(&self) -> u8 {
+        if !self.adopt_vehicle_system_id {
+            return self.default_system_id;
+        }
         self.vehicle.map_or(self.default_system_id, |v| v.system_id)
+    }
+
+    /// Keep `default_system_id` even once the vehicle is known: a ground
+    /// station (sysid 255), or a companion configured with its own id.
+    pub fn with_fixed_system_id(mut self) -> LinkMonitor {
+        self.adopt_vehicle_system_id = false;
+        self
     }
 
     /// Whether a HEARTBEAT comes from an autopilot (not a GCS, not a companion like us).
@@ -174,6 +220,17 @@ mod tests {
             component_id: comp,
             sequence: 0,
         }
+    }
+
+    #[test]
+    fn a_fixed_system_id_is_kept_when_the_vehicle_is_known() {
+        let mut m = LinkMonitor::new(Duration::from_secs(3), 255).with_fixed_system_id();
+        let quad = hb(
+            MavType::MAV_TYPE_QUADROTOR,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        );
+        m.on_heartbeat(&h(7, 1), &quad, MonoTime::from_ms(0));
+        assert_eq!(m.our_system_id(), 255);
     }
 
     #[test]

@@ -36,7 +36,9 @@ use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::{BatteryOverride, FailsafeAction, FailsafeInputs, Failsafes};
 use crate::geofence::FenceSet;
 use crate::health::{Component, ComponentHealth, HealthColor};
-use crate::mission::build::{build_plan, first_nav_index_from, landing_index};
+use crate::mission::build::{
+    build_plan, first_nav_index_from, landing_index, reached_navigation_index,
+};
 use crate::mission::{Mission, MissionPlan, PlanItem};
 use crate::patch::{self, PatchRejected};
 use crate::position::{AltFrame, Location};
@@ -166,10 +168,19 @@ enum Phase {
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
 enum GateIssue {
     NoSysStatus,
+    NoGpsTime,
     UnhealthySensors(Vec<Sensor>),
     BatteryUnknown,
     BatteryLow,
     PeerRed(Component),
+    /// Reported so the operator knows, never holds the gate.
+    NotBlocking(Vec<Sensor>),
+}
+
+impl GateIssue {
+    fn blocks(&self) -> bool {
+        !matches!(self, GateIssue::NotBlocking(_))
+    }
 }
 
 type Out = Vec<Command>;
@@ -329,6 +340,12 @@ impl Executor {
             .map(|op| (op.transition, op.retry.attempts()))
     }
 
+    /// The autopilot parameters the BIT needs read into
+    /// [`BitEnvironment::autopilot_params`] for this plan.
+    pub fn bit_params_wanted(&self) -> Vec<&'static str> {
+        bit::params::wanted(self.autopilot, &self.plan)
+    }
+
     /// Index into the mission's waypoints of the first one not yet reached.
     pub fn next_waypoint_index(&self) -> usize {
         self.next_waypoint
@@ -485,7 +502,8 @@ impl Executor {
         if self.link != LinkStatus::Up || self.state != FlightState::FlyMission {
             return;
         }
-        let item = self.plan.items.get(usize::from(plan_index));
+        let reached = reached_navigation_index(&self.plan, plan_index);
+        let item = reached.and_then(|i| self.plan.items.get(usize::from(i)));
         if let Some(index) = item
             .and_then(PlanItem::waypoint_id)
             .and_then(|id| self.original_index(id))
@@ -589,7 +607,9 @@ impl Executor {
             now,
             last_autopilot_heartbeat: self.last_telemetry_at,
             telemetry: &self.telemetry,
+            autopilot: self.autopilot,
             mission: Some(&self.original),
+            plan: Some(&self.plan),
             mission_limits: &self.cfg.mission_limits,
             env,
         };
@@ -935,6 +955,7 @@ impl Executor {
                         landing_index(&self.plan, self.cfg.variant),
                     )
                     && current >= landing
+                    && usize::from(current) < self.plan.items.len()
                     && self.telemetry.mode == Some(FlightMode::Auto)
                 {
                     if self.cfg.variant == Variant::FixedWing {
@@ -980,20 +1001,25 @@ impl Executor {
             return;
         }
         let issues = self.gate_issues();
-        if issues.is_empty() {
-            self.gate_alerted.clear();
-            self.enter(FlightState::HealthOk, now, out);
-            return;
-        }
         for (issue, message) in &issues {
             if !self.gate_alerted.contains(issue) {
+                let severity = if issue.blocks() {
+                    AlertSeverity::Warning
+                } else {
+                    AlertSeverity::Info
+                };
                 self.alert(
-                    AlertSeverity::Warning,
+                    severity,
                     AlertKind::HealthGate,
                     format!("health gate: {message}"),
                     out,
                 );
             }
+        }
+        if !issues.iter().any(|(i, _)| i.blocks()) {
+            self.gate_alerted.clear();
+            self.enter(FlightState::HealthOk, now, out);
+            return;
         }
         self.gate_alerted = issues.into_iter().map(|(i, _)| i).collect();
     }
@@ -1007,12 +1033,33 @@ impl Executor {
                 "no SYS_STATUS from the autopilot yet".to_string(),
             ));
         }
-        if !t.unhealthy_sensors.is_empty() {
-            let mut sensors = t.unhealthy_sensors.clone();
-            sensors.sort();
-            sensors.dedup();
-            let message = format!("unhealthy sensors: {sensors:?}");
-            issues.push((GateIssue::UnhealthySensors(sensors), message));
+        let (blocking, other): (Vec<Sensor>, Vec<Sensor>) =
+            t.unhealthy_sensors.iter().partition(|s| s.blocks_takeoff());
+        let names = |sensors: &[Sensor]| {
+            sensors
+                .iter()
+                .map(|s| s.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        if !blocking.is_empty() {
+            let message = format!("unhealthy: {}", names(&blocking));
+            issues.push((GateIssue::UnhealthySensors(blocking), message));
+        }
+        if !other.is_empty() {
+            let message = format!(
+                "reported unhealthy, not needed for flight (not blocking): {}",
+                names(&other)
+            );
+            issues.push((GateIssue::NotBlocking(other), message));
+        }
+        if t.gps_time_unix_ms.is_none() {
+            // The BIT binds the wall clock to GPS time; without it the BIT
+            // can only fail, so the gate waits for it like for the sensors.
+            issues.push((
+                GateIssue::NoGpsTime,
+                "no GPS time from the autopilot yet (SYSTEM_TIME)".to_string(),
+            ));
         }
         let min_pct = self.cfg.battery.takeoff_min_pct;
         match t.battery_remaining_pct {
@@ -1082,7 +1129,15 @@ impl Executor {
         now: MonoTime,
         out: &mut Out,
     ) {
-        let already_landing = self.state == FlightState::Land;
+        // Landing counts only when it is a return or landing already under
+        // way: the mission's own landing in AUTO is no reason to ignore a
+        // breach or a battery floor (the approach can still leave the fence).
+        let already_landing = self.state == FlightState::Land
+            && (self.fs.commanded >= FailsafeAction::Rtl
+                || matches!(
+                    self.telemetry.mode,
+                    Some(FlightMode::Rtl | FlightMode::Land)
+                ));
         let fw = self.cfg.variant == Variant::FixedWing;
         let mut sent = true;
         match action {
