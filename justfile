@@ -79,3 +79,14 @@ test-px4: (need-autopilot "px4")
 [private]
 need-autopilot which:
     @test -x "{{autopilots}}/{{which}}/start.sh" || { echo "{{autopilots}}/{{which}}/start.sh is missing: this recipe flies real {{which}} SITL (set MXD_AUTOPILOTS to the folder holding ardupilot/ and px4/)" >&2; exit 1; }
+
+# Re-record the conformance fixtures (sitl/conformance/fixtures) from the real autopilot SITL
+# binaries in /work/shared/autopilots (or $MXD_AUTOPILOTS); fails if they are missing.
+# `just conformance-record --profile px4` records one.
+conformance-record *ARGS:
+    cargo run --quiet -p mxd-sitl --bin mxd-conformance -- record {{ARGS}}
+
+# Run the conformance probes against the real autopilots and diff against the committed
+# fixtures: catches drift of the real autopilots (about 2 minutes for all three on 2 cores).
+conformance-live *ARGS:
+    cargo run --quiet -p mxd-sitl --bin mxd-conformance -- live {{ARGS}}

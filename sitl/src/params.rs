@@ -61,12 +61,12 @@ impl Params {
                 f("AIRSPEED_CRUISE", 22.0),
                 f("AIRSPEED_MIN", 10.0),
                 f("AIRSPEED_MAX", 30.0),
-                i("WP_RADIUS", 90.0),
+                i("WP_RADIUS", 50.0),
                 i("WP_LOITER_RAD", 80.0),
                 i("RTL_RADIUS", 0.0),
                 i("RTL_AUTOLAND", 0.0),
                 i("ALT_HOLD_RTL", 10000.0),
-                i("ROLL_LIMIT_DEG", 45.0),
+                i("ROLL_LIMIT_DEG", 65.0),
                 f("LAND_DISARMDELAY", 20.0),
                 i("FS_GCS_ENABL", 0.0),
                 f("FS_LONG_TIMEOUT", 5.0),
@@ -80,7 +80,10 @@ impl Params {
                 f("MPC_Z_VEL_MAX_UP", 3.0),
                 f("MPC_Z_VEL_MAX_DN", 1.5),
                 f("MPC_LAND_SPEED", 0.7),
-                f("RTL_RETURN_ALT", 60.0),
+                f("RTL_RETURN_ALT", 30.0),
+                f("MPC_Z_V_AUTO_UP", 1.0),
+                f("MPC_TKO_SPEED", 1.5),
+                f("MPC_ACC_HOR", 1.5),
                 f("MIS_TAKEOFF_ALT", 2.5),
                 f("NAV_ACC_RAD", 2.0),
                 f("COM_DISARM_LAND", 2.0),
@@ -94,6 +97,13 @@ impl Params {
         };
         table.push(cap);
         Params { table }
+    }
+
+    /// Whether any profile has a parameter of this name.
+    pub fn known_anywhere(name: &str) -> bool {
+        [Profile::ArduCopter, Profile::ArduPlane, Profile::Px4Quad]
+            .into_iter()
+            .any(|p| Params::defaults(p, 3300.0).index_of(name).is_some())
     }
 
     pub fn get(&self, name: &str) -> Option<f32> {
