@@ -67,12 +67,14 @@ bench-ardupilot *ARGS: (need-autopilot "ardupilot")
 
 # Whole flights against real ArduPilot SITL (arducopter, arduplane), each
 # flown on the simulated vehicle too and held to the same judgement.
-test-ardupilot: (need-autopilot "ardupilot")
+# Starts with the conformance probes against both (drift of the fixtures).
+test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arducopter --profile arduplane")
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
 
 # Whole flights against real PX4 SITL (SIH quadrotor), likewise.
 test-px4: (need-autopilot "px4")
     @command -v bc >/dev/null || { echo "test-px4: PX4's start-up scripts need bc for --speedup (apt-get install bc)" >&2; exit 1; }
+    just conformance-live --profile px4
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test px4 -- --test-threads 2 --nocapture
 
 # Fails with the path it looked in when a real autopilot build is missing.
@@ -84,9 +86,9 @@ need-autopilot which:
 # binaries in /work/shared/autopilots (or $MXD_AUTOPILOTS); fails if they are missing.
 # `just conformance-record --profile px4` records one.
 conformance-record *ARGS:
-    cargo run --quiet -p mxd-sitl --bin mxd-conformance -- record {{ARGS}}
+    MXD_AUTOPILOTS={{autopilots}} cargo run --quiet -p mxd-sitl --bin mxd-conformance -- record {{ARGS}}
 
 # Run the conformance probes against the real autopilots and diff against the committed
 # fixtures: catches drift of the real autopilots (about 2 minutes for all three on 2 cores).
 conformance-live *ARGS:
-    cargo run --quiet -p mxd-sitl --bin mxd-conformance -- live {{ARGS}}
+    MXD_AUTOPILOTS={{autopilots}} cargo run --quiet -p mxd-sitl --bin mxd-conformance -- live {{ARGS}}

@@ -112,7 +112,13 @@ impl RealSitl {
             RealVehicle::Px4 => 10,
             _ => 40,
         };
-        for n in 0..max {
+        // Where the search starts, to keep clear of instances another
+        // session on the machine uses by number.
+        let first: u16 = std::env::var("MXD_SITL_FIRST_INSTANCE")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
+        for n in first..max {
             let claim_path =
                 std::env::temp_dir().join(format!("mxd-sitl-{}-{n}.claim", vehicle.family()));
             let Ok(claim) = File::create(&claim_path) else {
@@ -162,7 +168,7 @@ impl RealSitl {
                 _claim: claim,
             };
         }
-        panic!("no free {vehicle:?} SITL instance among 0..{max}");
+        panic!("no free {vehicle:?} SITL instance among {first}..{max}");
     }
 
     /// The connection string mxd flies it with, as a user would type it.

@@ -32,33 +32,29 @@ enum Kept {
     Float,
     /// Stored as an unsigned integer: the fraction is cut off (2.5 s → 2 s).
     Integer,
+    /// Stored as a signed integer, the fraction cut off (a throttle or a
+    /// repeat count of -1 stays -1).
+    SignedInteger,
     /// Stored as a flag: anything above zero comes back as 1.
     Flag,
+    /// Only the sign is kept (a loiter's direction): ±1.
+    Sign,
+    /// ArduPilot's loiter radius: whole metres, signed (the direction), in
+    /// tens of metres above 255 m.
+    LoiterRadius,
+    /// PX4's yaw: wrapped into 0..360 degrees (NaN kept).
+    Yaw360,
     /// Not stored: whatever comes back says nothing about the upload.
     Dropped,
 }
 
-/// How the altitude (z) is stored.
+/// How the altitude (z) of a positioned item is stored.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 enum Altitude {
-    /// ArduPilot's `Location`: integer centimetres.
+    /// ArduPilot's `Location`: whole centimetres, cut off.
     Centimetres,
     /// A float, as sent.
     Float,
-    /// Not a position item: z carries nothing.
-    None,
-}
-
-/// What one autopilot keeps of one command.
-#[derive(Copy, Clone, Debug, PartialEq, Eq)]
-struct Storage {
-    params: [Kept; 4],
-    /// x/y are latitude/longitude in 1e-7 degrees and kept exactly.
-    position: bool,
-    altitude: Altitude,
-    /// Whether the frame comes back as sent (PX4) or only as its
-    /// altitude reference (ArduPilot maps INT frames to their float twins).
-    exact_frame: bool,
 }
 
 /// The autopilot as far as item storage goes: ArduCopter and ArduPlane
@@ -82,77 +78,68 @@ impl StorageModel {
         }
     }
 
-    fn storage(self, command: MavCmd) -> Storage {
-        use Kept::{Dropped, Flag, Float, Integer};
+    fn ardupilot(self) -> bool {
+        matches!(self, StorageModel::ArduCopter | StorageModel::ArduPlane)
+    }
+
+    /// What is kept of params 1..4 of `command`.
+    fn params(self, command: MavCmd) -> [Kept; 4] {
+        use Kept::{Dropped, Flag, Float, Integer, LoiterRadius, Sign, SignedInteger, Yaw360};
         use MavCmd::*;
-        let located = |params| Storage {
-            params,
-            position: true,
-            altitude: Altitude::Centimetres,
-            exact_frame: false,
-        };
-        let unlocated = |params| Storage {
-            params,
-            position: false,
-            altitude: Altitude::None,
-            exact_frame: false,
-        };
         match self {
-            StorageModel::ArduCopter | StorageModel::ArduPlane => {
-                let plane = self == StorageModel::ArduPlane;
-                match command {
-                    MAV_CMD_NAV_WAYPOINT if plane => located([Dropped, Integer, Integer, Dropped]),
-                    MAV_CMD_NAV_WAYPOINT => located([Integer, Dropped, Dropped, Dropped]),
-                    MAV_CMD_NAV_TAKEOFF => located([Integer, Dropped, Dropped, Dropped]),
-                    MAV_CMD_NAV_LOITER_TIME => located([Integer, Dropped, Dropped, Flag]),
-                    MAV_CMD_NAV_LAND => located([Integer, Dropped, Dropped, Dropped]),
-                    MAV_CMD_NAV_LOITER_UNLIM => located([Dropped, Dropped, Float, Dropped]),
-                    MAV_CMD_NAV_LOITER_TURNS => located([Integer, Dropped, Float, Dropped]),
-                    MAV_CMD_NAV_LOITER_TO_ALT => located([Dropped, Float, Dropped, Flag]),
-                    MAV_CMD_NAV_SPLINE_WAYPOINT => located([Integer, Dropped, Dropped, Dropped]),
-                    MAV_CMD_NAV_RETURN_TO_LAUNCH | MAV_CMD_DO_LAND_START => unlocated([Dropped; 4]),
-                    MAV_CMD_DO_CHANGE_SPEED => unlocated([Integer, Float, Float, Dropped]),
-                    MAV_CMD_DO_JUMP => unlocated([Integer, Integer, Dropped, Dropped]),
-                    MAV_CMD_CONDITION_DELAY => unlocated([Integer, Dropped, Dropped, Dropped]),
-                    MAV_CMD_DO_SET_CAM_TRIGG_DIST => unlocated([Float, Dropped, Integer, Dropped]),
-                    MAV_CMD_DO_SET_ROI => located([Dropped; 4]),
-                    // Not yet recorded: trust the location and every param.
-                    _ => located([Float; 4]),
+            StorageModel::ArduCopter | StorageModel::ArduPlane => match command {
+                MAV_CMD_NAV_WAYPOINT if self == StorageModel::ArduPlane => {
+                    [Dropped, Integer, Integer, Dropped]
                 }
-            }
-            StorageModel::Px4 => {
-                let exact = |params, position| Storage {
-                    params,
-                    position,
-                    altitude: if position {
-                        Altitude::Float
-                    } else {
-                        Altitude::None
-                    },
-                    exact_frame: true,
-                };
-                match command {
-                    // PX4's mission_item has no pass-by distance.
-                    MAV_CMD_NAV_WAYPOINT => exact([Float, Float, Dropped, Float], true),
-                    MAV_CMD_NAV_RETURN_TO_LAUNCH
-                    | MAV_CMD_DO_LAND_START
-                    | MAV_CMD_DO_CHANGE_SPEED
-                    | MAV_CMD_DO_JUMP => exact([Float; 4], false),
-                    _ => exact([Float; 4], true),
+                MAV_CMD_NAV_WAYPOINT => [Integer, Dropped, Dropped, Dropped],
+                MAV_CMD_NAV_TAKEOFF | MAV_CMD_NAV_LAND | MAV_CMD_NAV_SPLINE_WAYPOINT => {
+                    [Integer, Dropped, Dropped, Dropped]
                 }
-            }
-            StorageModel::Exact => Storage {
-                params: [Float; 4],
-                position: true,
-                altitude: Altitude::Float,
-                exact_frame: true,
+                MAV_CMD_NAV_LOITER_UNLIM => [Dropped, Dropped, LoiterRadius, Dropped],
+                MAV_CMD_NAV_LOITER_TURNS => [Integer, Dropped, LoiterRadius, Flag],
+                MAV_CMD_NAV_LOITER_TIME => [Integer, Dropped, Sign, Flag],
+                MAV_CMD_NAV_LOITER_TO_ALT => [Dropped, LoiterRadius, Dropped, Flag],
+                MAV_CMD_NAV_VTOL_TAKEOFF | MAV_CMD_NAV_RETURN_TO_LAUNCH | MAV_CMD_DO_LAND_START => {
+                    [Dropped; 4]
+                }
+                MAV_CMD_NAV_VTOL_LAND => [Float, Dropped, Dropped, Dropped],
+                MAV_CMD_DO_JUMP => [Integer, SignedInteger, Dropped, Dropped],
+                MAV_CMD_DO_CHANGE_SPEED => [Integer, Float, SignedInteger, Dropped],
+                MAV_CMD_DO_MOUNT_CONTROL => [Float, Float, Float, Dropped],
+                // The probed DO and CONDITION items keep what they get.
+                _ => [Float; 4],
             },
+            StorageModel::Px4 => match command {
+                // PX4's mission_item has no pass-by distance.
+                MAV_CMD_NAV_WAYPOINT => [Float, Float, Dropped, Yaw360],
+                MAV_CMD_NAV_TAKEOFF | MAV_CMD_NAV_LAND => [Dropped, Float, Float, Yaw360],
+                MAV_CMD_NAV_LOITER_TIME => [Float, Flag, Float, Flag],
+                MAV_CMD_NAV_LOITER_TO_ALT => [Flag, Float, Float, Flag],
+                MAV_CMD_DO_SET_ROI => [Dropped, Float, Float, Float],
+                _ => [Float; 4],
+            },
+            StorageModel::Exact => [Float; 4],
+        }
+    }
+
+    /// ArduPilot stores a DO_LAND_START's position with a relative frame
+    /// whatever frame it came in.
+    fn frame_kept(self, command: MavCmd) -> bool {
+        !(self.ardupilot() && command == MavCmd::MAV_CMD_DO_LAND_START)
+    }
+
+    fn altitude(self) -> Altitude {
+        if self.ardupilot() {
+            Altitude::Centimetres
+        } else {
+            Altitude::Float
         }
     }
 }
 
 /// The altitude reference of a global frame, which is all ArduPilot keeps
-/// of a frame.
+/// of a frame (and all that matters of PX4's INT/float twins); `None` for a
+/// frame without a global position.
 fn altitude_reference(frame: MavFrame) -> Option<u8> {
     use MavFrame::*;
     match frame {
@@ -263,7 +250,7 @@ impl fmt::Display for StoredMismatch {
 
 fn param_kept(kept: Kept, uploaded: f32, stored: f32) -> bool {
     // ArduPilot cannot store NaN ("use the default"): it comes back as 0.
-    let clean = |v: f32| if v.is_nan() { 0.0 } else { v };
+    let clean = if uploaded.is_nan() { 0.0 } else { uploaded };
     match kept {
         Kept::Dropped => true,
         Kept::Float => {
@@ -272,20 +259,43 @@ fn param_kept(kept: Kept, uploaded: f32, stored: f32) -> bool {
                 || (f64::from(uploaded) - f64::from(stored)).abs()
                     <= 1e-6 * f64::from(uploaded.abs()).max(1.0)
         }
-        Kept::Integer => clean(uploaded).max(0.0).trunc() == stored,
-        Kept::Flag => (clean(uploaded) > 0.0) == (stored > 0.0),
+        Kept::Integer => clean.max(0.0).trunc() == stored,
+        Kept::SignedInteger => clean.trunc() == stored,
+        Kept::Flag => (clean > 0.0) == (stored > 0.0),
+        Kept::Sign => {
+            if clean == 0.0 {
+                stored.abs() <= 1.0
+            } else {
+                clean.signum() == stored
+            }
+        }
+        Kept::LoiterRadius => {
+            let metres = clean.trunc();
+            let expected = if metres.abs() > 255.0 {
+                (metres / 10.0).trunc() * 10.0
+            } else {
+                metres
+            };
+            (expected - stored).abs() <= 10.0 * f32::EPSILON * expected.abs().max(1.0)
+        }
+        Kept::Yaw360 => {
+            if uploaded.is_nan() {
+                stored.is_nan()
+            } else {
+                (f64::from(uploaded).rem_euclid(360.0) - f64::from(stored)).abs() <= 1e-3
+            }
+        }
     }
 }
 
 fn altitude_kept(altitude: Altitude, uploaded: f32, stored: f32) -> bool {
     match altitude {
-        Altitude::None => true,
         Altitude::Float => uploaded == stored || (uploaded.is_nan() && stored.is_nan()),
-        // Half a centimetre for the rounding, plus the f32 representation
-        // of an altitude in the hundreds of metres.
+        // Cut off to the centimetre, plus the f32 representation of an
+        // altitude in the hundreds of metres.
         Altitude::Centimetres => {
             (f64::from(uploaded) - f64::from(stored)).abs()
-                <= 0.005 + 1e-6 * f64::from(uploaded.abs())
+                < 0.01 + 1e-6 * f64::from(uploaded.abs())
         }
     }
 }
@@ -302,13 +312,11 @@ pub fn item_mismatch(
             stored: stored.command,
         });
     }
-    let storage = model.storage(uploaded.command);
-    let frame_kept = if storage.exact_frame {
-        uploaded.frame == stored.frame
-    } else if storage.position {
-        altitude_reference(uploaded.frame) == altitude_reference(stored.frame)
-    } else {
-        true
+    let positioned = altitude_reference(uploaded.frame).is_some();
+    let frame_kept = match model {
+        StorageModel::Exact => uploaded.frame == stored.frame,
+        _ if !positioned || !model.frame_kept(uploaded.command) => true,
+        _ => altitude_reference(uploaded.frame) == altitude_reference(stored.frame),
     };
     if !frame_kept {
         return Some(Field::Frame {
@@ -322,7 +330,11 @@ pub fn item_mismatch(
         (uploaded.param3, stored.param3),
         (uploaded.param4, stored.param4),
     ];
-    for (i, ((up, st), kept)) in params.into_iter().zip(storage.params).enumerate() {
+    for (i, ((up, st), kept)) in params
+        .into_iter()
+        .zip(model.params(uploaded.command))
+        .enumerate()
+    {
         if !param_kept(kept, up, st) {
             return Some(Field::Param {
                 number: i as u8 + 1,
@@ -331,27 +343,32 @@ pub fn item_mismatch(
             });
         }
     }
-    if storage.position {
-        if uploaded.x != stored.x {
-            return Some(Field::Latitude {
-                uploaded: uploaded.x,
-                stored: stored.x,
-            });
-        }
-        if uploaded.y != stored.y {
-            return Some(Field::Longitude {
-                uploaded: uploaded.y,
-                stored: stored.y,
-            });
-        }
+    if uploaded.x != stored.x {
+        return Some(Field::Latitude {
+            uploaded: uploaded.x,
+            stored: stored.x,
+        });
     }
-    if !altitude_kept(storage.altitude, uploaded.z, stored.z) {
+    if uploaded.y != stored.y {
+        return Some(Field::Longitude {
+            uploaded: uploaded.y,
+            stored: stored.y,
+        });
+    }
+    // Without a position, z is a seventh parameter, kept as a float.
+    let altitude = if positioned {
+        model.altitude()
+    } else {
+        Altitude::Float
+    };
+    if !altitude_kept(altitude, uploaded.z, stored.z) {
         return Some(Field::Altitude {
             uploaded: uploaded.z,
             stored: stored.z,
         });
     }
-    if uploaded.autocontinue != stored.autocontinue {
+    // ArduPilot keeps no autocontinue flag: every item comes back as 1.
+    if !model.ardupilot() && uploaded.autocontinue != stored.autocontinue {
         return Some(Field::Autocontinue {
             uploaded: uploaded.autocontinue,
             stored: stored.autocontinue,
@@ -574,9 +591,9 @@ mod tests {
             item_mismatch(StorageModel::ArduCopter, &up, &st),
             Some(Field::Altitude { .. })
         ));
-        // PX4 keeps the frame as sent: the float twin is a difference there.
+        // A different altitude reference is a difference on every autopilot.
         let mut st = up.clone();
-        st.frame = MAV_FRAME_GLOBAL_RELATIVE_ALT;
+        st.frame = MAV_FRAME_GLOBAL_INT;
         assert!(matches!(
             item_mismatch(StorageModel::Px4, &up, &st),
             Some(Field::Frame { .. })
