@@ -186,8 +186,9 @@ async fn plane_pushed_out_of_the_inclusion_fence_returns_and_lands_by_its_sequen
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plane_battery_returns_at_25_and_lands_by_its_sequence() {
     let mut s = Scenario::new("battery", SitlVehicle::Plane);
-    // 25 % left about a hundred seconds after take-off at cruise current.
-    s.vehicle_params = vec![("BATT_CAPACITY".to_string(), 560.0)];
+    // Real ArduPlane cruises on about 5 A: 25 % left of 270 mAh about
+    // half-way through the mission.
+    s.vehicle_params = vec![("BATT_CAPACITY".to_string(), 270.0)];
     let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
     for f in [&sim, &real] {
         judge::battery_ladder_fixed_wing(f, 25);

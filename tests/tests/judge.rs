@@ -58,8 +58,17 @@ pub fn never_armed_by_mxd(f: &Flown) {
 }
 
 /// The simulated vehicle and the real autopilot led the executor through
-/// the same states in the same order.
+/// the same states in the same order, and the flights were judged alike
+/// (completed, missed waypoints, halted).
 pub fn same_timeline(sim: &Flown, real: &Flown) {
+    assert_eq!(
+        std::mem::discriminant(&sim.result.outcome),
+        std::mem::discriminant(&real.result.outcome),
+        "the simulated vehicle and the real autopilot were judged differently\n\
+         sim:\n{}\nreal:\n{}",
+        sim.describe(),
+        real.describe()
+    );
     assert_eq!(
         state_names(&sim.result.states()),
         state_names(&real.result.states()),

@@ -502,7 +502,7 @@ async fn supervise(
         while let Ok(event) = link_events.try_recv() {
             match event {
                 LinkEvent::WaypointReached { plan_index } => {
-                    let id = reached_navigation_index(&plan, plan_index)
+                    let id = reached_navigation_index(&plan, plan_index, progress.current)
                         .and_then(|i| plan.items.get(usize::from(i)))
                         .and_then(|item| item.waypoint_id());
                     if let Some(id) = id

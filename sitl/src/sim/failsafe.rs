@@ -168,17 +168,20 @@ impl Sim {
         }
     }
 
+    /// Battery current as real SITL draws it (BATTERY_STATUS of recorded
+    /// flights): ArduCopter ~28 A in the air; ArduPlane ~47 A on its
+    /// take-off run, ~5.2 A in level cruise and up to ~11 A climbing.
     pub(super) fn battery(&mut self) {
         let base_a = if !self.armed {
             0.0
         } else if self.kin.on_ground {
             if self.profile == Profile::ArduPlane && self.kin.airspeed_m_s > 0.5 {
-                25.0
+                47.0
             } else {
                 2.0
             }
         } else if self.profile == Profile::ArduPlane {
-            15.0
+            5.2 + 6.0 * (self.kin.vu_m_s / 3.0).clamp(0.0, 1.0)
         } else {
             28.0
         };

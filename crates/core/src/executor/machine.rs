@@ -502,7 +502,7 @@ impl Executor {
         if self.link != LinkStatus::Up || self.state != FlightState::FlyMission {
             return;
         }
-        let reached = reached_navigation_index(&self.plan, plan_index);
+        let reached = reached_navigation_index(&self.plan, plan_index, self.mission_current);
         let item = reached.and_then(|i| self.plan.items.get(usize::from(i)));
         if let Some(index) = item
             .and_then(PlanItem::waypoint_id)

@@ -175,17 +175,28 @@ fn approach_point(route: &[Waypoint], touchdown: LatLon) -> LatLon {
 }
 
 /// The navigation item a MISSION_ITEM_REACHED for plan index `reported`
-/// stands for: the last navigation item at or before it. ArduCopter and PX4
-/// report the item itself; ArduPlane, when DO items follow a navigation
-/// item, reports the last of those DO items instead (a take-off followed by
-/// DO_CHANGE_SPEED comes back as the speed change's index, a loiter followed
-/// by DO_LAND_START as the DO_LAND_START's).
-pub fn reached_navigation_index(plan: &MissionPlan, reported: u16) -> Option<u16> {
-    let upto = usize::from(reported).min(plan.items.len().checked_sub(1)?);
-    plan.items[..=upto]
+/// stands for, given the item that was current before it. ArduCopter and
+/// PX4 report the navigation item itself. ArduPilot keeps one "reached"
+/// slot that a DO item verified after a navigation item overwrites, so a
+/// take-off followed by DO_CHANGE_SPEED comes back as the speed change's
+/// index and a loiter followed by DO_LAND_START as the DO_LAND_START's: a
+/// DO item's report stands for the navigation item before it, but only if
+/// that item was the one being flown. A jump (to the landing sequence, a
+/// set-current) reports its DO item too, and reaches nothing.
+pub fn reached_navigation_index(
+    plan: &MissionPlan,
+    reported: u16,
+    current: Option<u16>,
+) -> Option<u16> {
+    let item = plan.items.get(usize::from(reported))?;
+    if item.is_navigation() {
+        return Some(reported);
+    }
+    let before = plan.items[..usize::from(reported)]
         .iter()
         .rposition(PlanItem::is_navigation)
-        .and_then(|i| u16::try_from(i).ok())
+        .and_then(|i| u16::try_from(i).ok())?;
+    (current == Some(before)).then_some(before)
 }
 
 /// The plan index of the item that flies to operator waypoint `waypoint_id`.
@@ -416,16 +427,25 @@ mod tests {
             .unwrap();
         assert_eq!(speed, 1);
         assert_eq!(
-            reached_navigation_index(&plan, at(speed)),
+            reached_navigation_index(&plan, at(speed), Some(0)),
             Some(0),
             "take-off"
         );
         let land_start = usize::from(landing_index(&plan, Variant::FixedWing).unwrap());
-        let loiter = reached_navigation_index(&plan, at(land_start)).unwrap();
+        let loiter_index = at(land_start - 1);
+        let loiter = reached_navigation_index(&plan, at(land_start), Some(loiter_index)).unwrap();
         assert_eq!(plan.items[usize::from(loiter)].waypoint_id(), Some(2));
+        // A jump to the landing sequence from earlier in the route reports
+        // DO_LAND_START too: the loiter was never flown.
         assert_eq!(
-            reached_navigation_index(&plan, at(plan.items.len() + 5)),
-            Some(at(plan.items.len() - 1))
+            reached_navigation_index(&plan, at(land_start), Some(at(2))),
+            None
+        );
+        // A navigation item's own report is always itself; past the plan, nothing.
+        assert_eq!(reached_navigation_index(&plan, at(2), None), Some(at(2)));
+        assert_eq!(
+            reached_navigation_index(&plan, at(plan.items.len() + 5), None),
+            None
         );
     }
 
