@@ -1,0 +1,440 @@
+//! The audit log: every command decision, one JSON line each, appended and
+//! fsync'd before the decision has any effect, and hash-chained.
+//!
+//! Line `n` (1-based) carries `"n": n` and `"prev"`: the lower-case hex
+//! SHA-256 of the exact bytes of line `n - 1` without its newline (64 zeros
+//! for line 1). So an edited byte, a deleted, inserted or reordered line, or
+//! a cut in the middle breaks the chain or the numbering at the first line
+//! after the damage, and [`verify_audit`] names that line. A crash can leave
+//! the last line unfinished; that is reported as a torn tail, and
+//! [`AuditLog::open`] cuts it off, keeping its bytes in a note record.
+//! Removing whole lines from the end, or rewriting every line after an edit,
+//! leaves a valid chain: that needs an anchor from elsewhere, which is why
+//! each `command_result` carries the hash of the line that recorded it.
+
+use std::fs::{self, File, OpenOptions};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use thiserror::Error;
+
+use crate::command::{Action, CommandId};
+use crate::events::Stage;
+use crate::keys::hex_encode;
+use crate::verify::{Rejection, VerifiedCommand};
+
+/// `prev` of the first line.
+pub const GENESIS: &str = "0000000000000000000000000000000000000000000000000000000000000000";
+
+/// What a line records.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AuditKind {
+    /// A command decision.
+    Command,
+    /// A crash left an unfinished last line; its bytes are in `detail`
+    /// (base64) and it was cut off.
+    TornTailRecovered,
+    /// The file did not verify; it was moved aside (`detail` names where)
+    /// and a new chain started.
+    ChainRestarted,
+}
+
+/// One record, without its position in the chain.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AuditRecord {
+    /// Unix time of the decision.
+    pub time_ms: u64,
+    pub kind: AuditKind,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage: Option<Stage>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub accepted: Option<bool>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command_id: Option<CommandId>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub operator_id: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub counter: Option<u64>,
+    /// The command's own time stamp.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timestamp_ms: Option<u64>,
+    /// The command and its arguments.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<Action>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rationale: Option<String>,
+    /// Why it was refused, or what accepting it did.
+    pub reason: String,
+    /// Machine-readable reason of a bridge rejection.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub code: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+impl AuditRecord {
+    fn note(time_ms: u64, kind: AuditKind, reason: String, detail: String) -> AuditRecord {
+        AuditRecord {
+            time_ms,
+            kind,
+            stage: None,
+            accepted: None,
+            command_id: None,
+            operator_id: None,
+            counter: None,
+            timestamp_ms: None,
+            command: None,
+            rationale: None,
+            reason,
+            code: None,
+            detail: Some(detail),
+        }
+    }
+
+    /// The bridge refused a command.
+    pub fn bridge_rejected(time_ms: u64, rejection: &Rejection) -> AuditRecord {
+        let claimed = rejection.claimed.as_deref();
+        AuditRecord {
+            time_ms,
+            kind: AuditKind::Command,
+            stage: Some(Stage::Bridge),
+            accepted: Some(false),
+            command_id: claimed.map(|c| c.id()),
+            operator_id: claimed.map(|c| c.operator_id.clone()),
+            counter: claimed.map(|c| c.counter),
+            timestamp_ms: claimed.map(|c| c.timestamp_ms),
+            command: claimed.map(|c| c.action.clone()),
+            rationale: claimed.map(|c| c.rationale.clone()),
+            reason: rejection.reason.to_string(),
+            code: Some(rejection.reason.code().to_string()),
+            detail: None,
+        }
+    }
+
+    /// The bridge verified a command and passed it to the executor.
+    pub fn bridge_verified(time_ms: u64, command: &VerifiedCommand) -> AuditRecord {
+        Self::decided(
+            time_ms,
+            Stage::Bridge,
+            command,
+            true,
+            "signature, counter and time verified; passed to the executor".into(),
+        )
+    }
+
+    /// A stage decided about a verified command.
+    pub fn decided(
+        time_ms: u64,
+        stage: Stage,
+        command: &VerifiedCommand,
+        accepted: bool,
+        reason: String,
+    ) -> AuditRecord {
+        AuditRecord {
+            time_ms,
+            kind: AuditKind::Command,
+            stage: Some(stage),
+            accepted: Some(accepted),
+            command_id: Some(command.id().clone()),
+            operator_id: Some(command.operator_id().to_string()),
+            counter: Some(command.counter()),
+            timestamp_ms: Some(command.timestamp_ms()),
+            command: Some(command.action().clone()),
+            rationale: Some(command.rationale().to_string()),
+            reason,
+            code: None,
+            detail: None,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct LineOut<'a> {
+    n: u64,
+    prev: &'a str,
+    #[serde(flatten)]
+    record: &'a AuditRecord,
+}
+
+#[derive(Deserialize)]
+struct LineIn {
+    n: u64,
+    prev: String,
+    #[serde(flatten)]
+    record: AuditRecord,
+}
+
+/// What a verified log holds.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AuditSummary {
+    pub lines: u64,
+    pub accepted: u64,
+    pub rejected: u64,
+    /// Torn-tail and chain-restart notes.
+    pub notes: u64,
+    /// Hash of the last line (the value the next line's `prev` will carry).
+    pub head: String,
+}
+
+/// Why a log does not verify. Line numbers are 1-based.
+#[derive(Debug, Error)]
+pub enum AuditError {
+    #[error("audit log {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("line {line}: not an audit record ({reason})")]
+    BadLine { line: u64, reason: String },
+    #[error("line {line} carries number {found}: a line before it was deleted, inserted or moved")]
+    Misnumbered { line: u64, found: u64 },
+    #[error(
+        "line {line} does not follow line {}: its prev is {found}, line {} hashes to {expected} (one of them was edited, or lines between were removed or reordered)",
+        line - 1, line - 1
+    )]
+    BrokenChain {
+        line: u64,
+        expected: String,
+        found: String,
+    },
+    #[error(
+        "line {line} is torn: {bytes} bytes without a newline at the end of the file (a crash during the last append, or a cut)"
+    )]
+    TornLastLine { line: u64, bytes: usize },
+    #[error("audit log is unusable after a failed write; restart to recover it")]
+    Poisoned,
+}
+
+struct Scan {
+    summary: AuditSummary,
+    /// Bytes of complete, verified lines.
+    good_len: usize,
+    head: String,
+}
+
+fn line_hash(line: &[u8]) -> String {
+    hex_encode(&Sha256::digest(line))
+}
+
+fn scan(bytes: &[u8]) -> Result<Scan, (AuditError, usize, String, u64)> {
+    let mut summary = AuditSummary {
+        lines: 0,
+        accepted: 0,
+        rejected: 0,
+        notes: 0,
+        head: GENESIS.to_string(),
+    };
+    let mut head = GENESIS.to_string();
+    let mut start = 0usize;
+    while start < bytes.len() {
+        let line_no = summary.lines + 1;
+        let Some(len) = bytes[start..].iter().position(|&b| b == b'\n') else {
+            return Err((
+                AuditError::TornLastLine {
+                    line: line_no,
+                    bytes: bytes.len() - start,
+                },
+                start,
+                head,
+                summary.lines,
+            ));
+        };
+        let line = &bytes[start..start + len];
+        let fail = |e| (e, start, head.clone(), summary.lines);
+        let parsed: LineIn = serde_json::from_slice(line).map_err(|e| {
+            fail(AuditError::BadLine {
+                line: line_no,
+                reason: e.to_string(),
+            })
+        })?;
+        if parsed.n != line_no {
+            return Err(fail(AuditError::Misnumbered {
+                line: line_no,
+                found: parsed.n,
+            }));
+        }
+        if parsed.prev != head {
+            return Err(fail(AuditError::BrokenChain {
+                line: line_no,
+                expected: head.clone(),
+                found: parsed.prev,
+            }));
+        }
+        match (parsed.record.kind, parsed.record.accepted) {
+            (AuditKind::Command, Some(true)) => summary.accepted += 1,
+            (AuditKind::Command, _) => summary.rejected += 1,
+            _ => summary.notes += 1,
+        }
+        head = line_hash(line);
+        summary.lines += 1;
+        start += len + 1;
+    }
+    summary.head = head.clone();
+    Ok(Scan {
+        summary,
+        good_len: start,
+        head,
+    })
+}
+
+/// Checks a whole log; the error names the first bad line.
+pub fn verify_audit(path: &Path) -> Result<AuditSummary, AuditError> {
+    let bytes = fs::read(path).map_err(|source| AuditError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    scan(&bytes).map(|s| s.summary).map_err(|(e, ..)| e)
+}
+
+/// What [`AuditLog::open`] had to repair.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum AuditRecovery {
+    /// An unfinished last line of this many bytes was cut off (kept in a note).
+    TornTail { bytes: usize },
+    /// The log did not verify; it was moved to `moved_to` and a new chain began.
+    ChainRestarted { moved_to: PathBuf, reason: String },
+}
+
+/// The append side of the log.
+#[derive(Debug)]
+pub struct AuditLog {
+    path: PathBuf,
+    file: File,
+    len: u64,
+    next_n: u64,
+    head: String,
+    poisoned: bool,
+}
+
+impl AuditLog {
+    /// Opens (or creates) the log and verifies it. A torn tail is cut off
+    /// into a note; a log that does not verify is moved aside and a new
+    /// chain begins with a note naming the reason and the old file, so the
+    /// daemon can still record decisions (an abort must never fail for want
+    /// of an audit log) and the evidence is kept.
+    pub fn open(path: &Path, now_ms: u64) -> Result<(AuditLog, Option<AuditRecovery>), AuditError> {
+        let io = |source| AuditError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let bytes = match fs::read(path) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
+            Err(e) => return Err(io(e)),
+        };
+        let (good_len, head, lines, recovery, torn) = match scan(&bytes) {
+            Ok(s) => (s.good_len, s.head, s.summary.lines, None, None),
+            Err((AuditError::TornLastLine { bytes: n, .. }, good_len, head, lines)) => (
+                good_len,
+                head,
+                lines,
+                Some(AuditRecovery::TornTail { bytes: n }),
+                Some(bytes[good_len..].to_vec()),
+            ),
+            Err((error, ..)) => {
+                let moved_to = path.with_extension(format!("broken-{now_ms}.jsonl"));
+                fs::rename(path, &moved_to).map_err(io)?;
+                let reason = error.to_string();
+                let (mut log, _) = AuditLog::open(path, now_ms)?;
+                log.append(&AuditRecord::note(
+                    now_ms,
+                    AuditKind::ChainRestarted,
+                    format!("the previous log did not verify: {reason}"),
+                    moved_to.display().to_string(),
+                ))?;
+                return Ok((
+                    log,
+                    Some(AuditRecovery::ChainRestarted { moved_to, reason }),
+                ));
+            }
+        };
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io)?;
+        if torn.is_some() {
+            file.set_len(good_len as u64).map_err(io)?;
+            file.sync_all().map_err(io)?;
+        }
+        if bytes.is_empty()
+            && let Some(dir) = path.parent()
+            && !dir.as_os_str().is_empty()
+        {
+            File::open(dir).and_then(|d| d.sync_all()).map_err(io)?;
+        }
+        let mut log = AuditLog {
+            path: path.to_path_buf(),
+            file,
+            len: good_len as u64,
+            next_n: lines + 1,
+            head,
+            poisoned: false,
+        };
+        if let Some(torn) = torn {
+            log.append(&AuditRecord::note(
+                now_ms,
+                AuditKind::TornTailRecovered,
+                format!(
+                    "a crash left {} bytes of an unfinished line; cut off, kept here in base64",
+                    torn.len()
+                ),
+                BASE64.encode(&torn),
+            ))?;
+        }
+        Ok((log, recovery))
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The hash of the last line.
+    pub fn head(&self) -> &str {
+        &self.head
+    }
+
+    /// Appends one record and fsyncs it; returns the new line's hash.
+    pub fn append(&mut self, record: &AuditRecord) -> Result<String, AuditError> {
+        if self.poisoned {
+            return Err(AuditError::Poisoned);
+        }
+        let mut line = serde_json::to_vec(&LineOut {
+            n: self.next_n,
+            prev: &self.head,
+            record,
+        })
+        .expect("audit records serialise");
+        let hash = line_hash(&line);
+        line.push(b'\n');
+        let result = self
+            .file
+            .write_all(&line)
+            .and_then(|()| self.file.sync_data());
+        if let Err(source) = result {
+            // Take back a partial line so the chain stays appendable.
+            if self
+                .file
+                .set_len(self.len)
+                .and_then(|()| self.file.sync_data())
+                .is_err()
+            {
+                self.poisoned = true;
+            }
+            return Err(AuditError::Io {
+                path: self.path.clone(),
+                source,
+            });
+        }
+        self.len += line.len() as u64;
+        self.next_n += 1;
+        self.head = hash.clone();
+        Ok(hash)
+    }
+}

@@ -1,0 +1,404 @@
+//! Operator commands and the exact bytes an operator signs.
+//!
+//! JSON is how a command travels, not what is signed: two encoders may
+//! order keys, escape strings or print numbers differently, so the
+//! signature covers [`canonical_bytes`], a fixed-order, length-prefixed
+//! byte string defined in `docs/operator-protocol.md` ("Canonical
+//! encoding"). A verifier rebuilds it from the parsed fields, so any change
+//! of operator, counter, time, action, argument or rationale breaks the
+//! signature.
+
+use std::fmt;
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use ed25519_dalek::{Signer, SigningKey};
+use serde::{Deserialize, Serialize};
+
+use crate::wire::PROTOCOL_VERSION;
+
+/// The domain-separation prefix of every signed byte string, so a
+/// signature made for anything else can never pass as a command.
+pub const SIGNING_DOMAIN: &[u8] = b"mxd-operator-command\0";
+
+/// What an operator asks the daemon to do.
+///
+/// On the wire an object `{"kind": NAME, ...arguments}`; an argument the
+/// action does not take, or one missing, is refused by name.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "RawAction", into = "RawAction")]
+pub enum Action {
+    /// Arm and take off (multirotor; needed unless `launch = "auto"`).
+    Launch,
+    /// Accept a DEGRADED BIT report and go on.
+    AcknowledgeDegradedBit,
+    /// Lower the battery land-now floor to `floor_pct` for this flight.
+    OverrideBattery { floor_pct: f64 },
+    /// Stop the mission: return to launch and land.
+    Abort,
+    /// Return to launch now.
+    Rtl,
+    /// Fly to this target candidate, then resume the route.
+    ConfirmTarget { candidate_id: String },
+    /// This candidate is not a target.
+    RejectTarget { candidate_id: String },
+    /// Follow this candidate.
+    Follow { candidate_id: String },
+    /// Stop following and resume the original mission.
+    Release,
+}
+
+/// The wire form of an [`Action`], checked by `TryFrom`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAction {
+    kind: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    floor_pct: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    candidate_id: Option<String>,
+}
+
+impl TryFrom<RawAction> for Action {
+    type Error = String;
+
+    fn try_from(raw: RawAction) -> Result<Action, String> {
+        let RawAction {
+            kind,
+            floor_pct,
+            candidate_id,
+        } = raw;
+        let no_args = |action: Action| match (&floor_pct, &candidate_id) {
+            (None, None) => Ok(action),
+            (Some(_), _) => Err(format!("{kind} takes no floor_pct")),
+            (_, Some(_)) => Err(format!("{kind} takes no candidate_id")),
+        };
+        let candidate = |make: fn(String) -> Action| match (&floor_pct, &candidate_id) {
+            (Some(_), _) => Err(format!("{kind} takes no floor_pct")),
+            (None, None) => Err(format!("{kind} needs candidate_id")),
+            (None, Some(id)) => Ok(make(id.clone())),
+        };
+        match kind.as_str() {
+            "launch" => no_args(Action::Launch),
+            "acknowledge_degraded_bit" => no_args(Action::AcknowledgeDegradedBit),
+            "abort" => no_args(Action::Abort),
+            "rtl" => no_args(Action::Rtl),
+            "release" => no_args(Action::Release),
+            "override_battery" => match (floor_pct, &candidate_id) {
+                (_, Some(_)) => Err(format!("{kind} takes no candidate_id")),
+                (None, None) => Err(format!("{kind} needs floor_pct")),
+                (Some(floor_pct), None) => Ok(Action::OverrideBattery { floor_pct }),
+            },
+            "confirm_target" => candidate(|candidate_id| Action::ConfirmTarget { candidate_id }),
+            "reject_target" => candidate(|candidate_id| Action::RejectTarget { candidate_id }),
+            "follow" => candidate(|candidate_id| Action::Follow { candidate_id }),
+            other => Err(format!("unknown action {other:?}")),
+        }
+    }
+}
+
+impl From<Action> for RawAction {
+    fn from(action: Action) -> RawAction {
+        let kind = action.name().to_string();
+        match action {
+            Action::OverrideBattery { floor_pct } => RawAction {
+                kind,
+                floor_pct: Some(floor_pct),
+                candidate_id: None,
+            },
+            Action::ConfirmTarget { candidate_id }
+            | Action::RejectTarget { candidate_id }
+            | Action::Follow { candidate_id } => RawAction {
+                kind,
+                floor_pct: None,
+                candidate_id: Some(candidate_id),
+            },
+            _ => RawAction {
+                kind,
+                ..RawAction::default()
+            },
+        }
+    }
+}
+
+impl Action {
+    /// The protocol's name of the action, e.g. `"override_battery"`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Action::Launch => "launch",
+            Action::AcknowledgeDegradedBit => "acknowledge_degraded_bit",
+            Action::OverrideBattery { .. } => "override_battery",
+            Action::Abort => "abort",
+            Action::Rtl => "rtl",
+            Action::ConfirmTarget { .. } => "confirm_target",
+            Action::RejectTarget { .. } => "reject_target",
+            Action::Follow { .. } => "follow",
+            Action::Release => "release",
+        }
+    }
+
+    /// Checks the arguments; `Err((field, reason))` names the bad one.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        match self {
+            Action::OverrideBattery { floor_pct } => {
+                if !floor_pct.is_finite() || !(0.0..=100.0).contains(floor_pct) {
+                    return Err((
+                        "action.floor_pct",
+                        format!("{floor_pct} is outside 0..=100"),
+                    ));
+                }
+            }
+            Action::ConfirmTarget { candidate_id }
+            | Action::RejectTarget { candidate_id }
+            | Action::Follow { candidate_id } => {
+                if candidate_id.is_empty() || candidate_id.len() > MAX_CANDIDATE_ID_BYTES {
+                    return Err((
+                        "action.candidate_id",
+                        format!(
+                            "must be 1..={MAX_CANDIDATE_ID_BYTES} bytes, got {}",
+                            candidate_id.len()
+                        ),
+                    ));
+                }
+            }
+            Action::Launch
+            | Action::AcknowledgeDegradedBit
+            | Action::Abort
+            | Action::Rtl
+            | Action::Release => {}
+        }
+        Ok(())
+    }
+
+    fn encode_arguments(&self, out: &mut Vec<u8>) {
+        match self {
+            Action::OverrideBattery { floor_pct } => {
+                // -0.0 and 0.0 are one percentage; sign one of them.
+                let value = if *floor_pct == 0.0 { 0.0 } else { *floor_pct };
+                out.extend_from_slice(&value.to_bits().to_be_bytes());
+            }
+            Action::ConfirmTarget { candidate_id }
+            | Action::RejectTarget { candidate_id }
+            | Action::Follow { candidate_id } => put_field(out, candidate_id.as_bytes()),
+            Action::Launch
+            | Action::AcknowledgeDegradedBit
+            | Action::Abort
+            | Action::Rtl
+            | Action::Release => {}
+        }
+    }
+}
+
+impl fmt::Display for Action {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Action::OverrideBattery { floor_pct } => {
+                write!(f, "override_battery(floor_pct={floor_pct})")
+            }
+            Action::ConfirmTarget { candidate_id }
+            | Action::RejectTarget { candidate_id }
+            | Action::Follow { candidate_id } => write!(f, "{}({candidate_id})", self.name()),
+            other => f.write_str(other.name()),
+        }
+    }
+}
+
+/// Longest operator id, in bytes.
+pub const MAX_OPERATOR_ID_BYTES: usize = 64;
+/// Longest rationale, in bytes.
+pub const MAX_RATIONALE_BYTES: usize = 1000;
+/// Longest target candidate id, in bytes.
+pub const MAX_CANDIDATE_ID_BYTES: usize = 128;
+
+/// Checks an operator id: 1..=64 bytes of ASCII letters, digits, `-`, `_`, `.`.
+pub fn validate_operator_id(id: &str) -> Result<(), String> {
+    if id.is_empty() || id.len() > MAX_OPERATOR_ID_BYTES {
+        return Err(format!(
+            "must be 1..={MAX_OPERATOR_ID_BYTES} bytes, got {}",
+            id.len()
+        ));
+    }
+    if let Some(c) = id
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')))
+    {
+        return Err(format!(
+            "{c:?} is not allowed (letters, digits, '-', '_', '.')"
+        ));
+    }
+    Ok(())
+}
+
+/// A command's identity: the operator and their counter. Counters are per
+/// operator, so the pair is unique, and a replay reuses it.
+#[derive(Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CommandId {
+    pub operator_id: String,
+    pub counter: u64,
+}
+
+impl fmt::Display for CommandId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}#{}", self.operator_id, self.counter)
+    }
+}
+
+/// The fields an operator signs, before signing.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CommandBody {
+    pub operator_id: String,
+    pub counter: u64,
+    pub timestamp_ms: u64,
+    pub action: Action,
+    pub rationale: String,
+}
+
+impl CommandBody {
+    /// The byte string the signature covers (see the module docs).
+    pub fn canonical_bytes(&self) -> Vec<u8> {
+        canonical_bytes(
+            &self.operator_id,
+            self.counter,
+            self.timestamp_ms,
+            &self.action,
+            &self.rationale,
+        )
+    }
+
+    /// Signs the body into the wire form.
+    pub fn sign(self, key: &SigningKey) -> SignedCommand {
+        let signature = key.sign(&self.canonical_bytes());
+        SignedCommand {
+            v: PROTOCOL_VERSION,
+            operator_id: self.operator_id,
+            counter: self.counter,
+            timestamp_ms: self.timestamp_ms,
+            action: self.action,
+            rationale: self.rationale,
+            signature: BASE64.encode(signature.to_bytes()),
+        }
+    }
+}
+
+/// `SIGNING_DOMAIN || u8 version || field(operator_id) || u64be counter ||
+/// u64be timestamp_ms || field(action name) || arguments || field(rationale)`,
+/// where `field(b) = u32be len(b) || b`, and the arguments are the action's:
+/// `override_battery` the IEEE-754 binary64 bits of `floor_pct` (big-endian,
+/// -0 as +0); `confirm_target`, `reject_target`, `follow`
+/// `field(candidate_id)`; the others nothing.
+pub fn canonical_bytes(
+    operator_id: &str,
+    counter: u64,
+    timestamp_ms: u64,
+    action: &Action,
+    rationale: &str,
+) -> Vec<u8> {
+    let mut out = Vec::with_capacity(
+        SIGNING_DOMAIN.len() + 1 + 4 + operator_id.len() + 16 + 4 + 24 + 16 + 4 + rationale.len(),
+    );
+    out.extend_from_slice(SIGNING_DOMAIN);
+    out.push(PROTOCOL_VERSION as u8);
+    put_field(&mut out, operator_id.as_bytes());
+    out.extend_from_slice(&counter.to_be_bytes());
+    out.extend_from_slice(&timestamp_ms.to_be_bytes());
+    put_field(&mut out, action.name().as_bytes());
+    action.encode_arguments(&mut out);
+    put_field(&mut out, rationale.as_bytes());
+    out
+}
+
+fn put_field(out: &mut Vec<u8>, bytes: &[u8]) {
+    // Every field is bounded far below 4 GiB by the message size limit.
+    out.extend_from_slice(&(bytes.len() as u32).to_be_bytes());
+    out.extend_from_slice(bytes);
+}
+
+/// A signed command as it travels (`"type": "command"`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SignedCommand {
+    pub v: u64,
+    pub operator_id: String,
+    pub counter: u64,
+    pub timestamp_ms: u64,
+    pub action: Action,
+    pub rationale: String,
+    /// Base64 (standard alphabet, padded) of the 64-byte ed25519 signature.
+    pub signature: String,
+}
+
+impl SignedCommand {
+    pub fn id(&self) -> CommandId {
+        CommandId {
+            operator_id: self.operator_id.clone(),
+            counter: self.counter,
+        }
+    }
+
+    /// The signed fields, without the signature.
+    pub fn body(&self) -> CommandBody {
+        CommandBody {
+            operator_id: self.operator_id.clone(),
+            counter: self.counter,
+            timestamp_ms: self.timestamp_ms,
+            action: self.action.clone(),
+            rationale: self.rationale.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn canonical_bytes_are_the_documented_layout() {
+        let bytes = canonical_bytes(
+            "al",
+            1,
+            2,
+            &Action::OverrideBattery { floor_pct: 10.0 },
+            "r",
+        );
+        let mut want = b"mxd-operator-command\0".to_vec();
+        want.push(1);
+        want.extend_from_slice(&[0, 0, 0, 2, b'a', b'l']);
+        want.extend_from_slice(&1u64.to_be_bytes());
+        want.extend_from_slice(&2u64.to_be_bytes());
+        want.extend_from_slice(&16u32.to_be_bytes());
+        want.extend_from_slice(b"override_battery");
+        want.extend_from_slice(&10.0f64.to_bits().to_be_bytes());
+        want.extend_from_slice(&[0, 0, 0, 1, b'r']);
+        assert_eq!(bytes, want);
+    }
+
+    #[test]
+    fn length_prefixes_keep_fields_apart() {
+        let a = canonical_bytes("ab", 1, 1, &Action::Launch, "c");
+        let b = canonical_bytes("a", 1, 1, &Action::Launch, "bc");
+        assert_ne!(a, b);
+    }
+
+    #[test]
+    fn negative_zero_signs_as_zero() {
+        let a = canonical_bytes("a", 1, 1, &Action::OverrideBattery { floor_pct: 0.0 }, "r");
+        let b = canonical_bytes("a", 1, 1, &Action::OverrideBattery { floor_pct: -0.0 }, "r");
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn actions_travel_as_tagged_objects() {
+        let json = serde_json::to_string(&Action::OverrideBattery { floor_pct: 12.5 }).unwrap();
+        assert_eq!(json, r#"{"kind":"override_battery","floor_pct":12.5}"#);
+        let back: Action = serde_json::from_str(r#"{"kind":"acknowledge_degraded_bit"}"#).unwrap();
+        assert_eq!(back, Action::AcknowledgeDegradedBit);
+        assert!(serde_json::from_str::<Action>(r#"{"kind":"launch","x":1}"#).is_err());
+        let err = serde_json::from_str::<Action>(r#"{"kind":"launch","floor_pct":1}"#)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("launch takes no floor_pct"), "{err}");
+        assert!(serde_json::from_str::<Action>(r#"{"kind":"override_battery"}"#).is_err());
+        assert!(serde_json::from_str::<Action>(r#"{"kind":"fly_away"}"#).is_err());
+    }
+}

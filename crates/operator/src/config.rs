@@ -1,0 +1,247 @@
+//! The `[operator]` section of the daemon's TOML, parsed then validated
+//! into the [`ServerConfig`] the server runs with.
+//!
+//! As elsewhere in the daemon, serde refuses unknown keys by name and
+//! every default is a working value; [`OperatorSection::validate`] checks
+//! what parsing cannot (addresses, keys, limits) and names the key.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::keys::AuthorizedOperator;
+use crate::queue::QueueConfig;
+use crate::verify::{ReplayState, Verifier, VerifyPolicy};
+
+/// The section as written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorSection {
+    /// Where ground stations connect (`ws://ADDR/`).
+    pub listen: String,
+    /// Holds `replay.json`, `audit.jsonl` and `queue/`.
+    pub state_dir: PathBuf,
+    /// Who may command: `[[operator.operators]]` with `id` and `public_key`.
+    pub operators: Vec<AuthorizedOperator>,
+    /// A command stamped longer ago than this is refused as stale.
+    #[serde(with = "humantime_serde")]
+    pub command_max_age: Duration,
+    /// A command stamped further ahead of the daemon's clock is refused.
+    #[serde(with = "humantime_serde")]
+    pub command_max_future: Duration,
+    /// Any client message longer than this is refused before parsing.
+    pub max_message_bytes: usize,
+    /// Unacknowledged events kept at most (telemetry is never queued).
+    pub queue_capacity: usize,
+    /// Unacknowledged events in flight per connection.
+    pub window: u32,
+    /// Telemetry overlays go out at most this often per connection.
+    #[serde(with = "humantime_serde")]
+    pub telemetry_interval: Duration,
+    /// How often clients are told to send heartbeats.
+    #[serde(with = "humantime_serde")]
+    pub heartbeat_interval: Duration,
+    /// A connection that sends no `hello` within this is closed.
+    #[serde(with = "humantime_serde")]
+    pub hello_timeout: Duration,
+    /// A connection silent for this long is closed.
+    #[serde(with = "humantime_serde")]
+    pub idle_timeout: Duration,
+    /// Verified commands waiting for the executor's answer, at most.
+    pub max_pending_commands: usize,
+}
+
+impl Default for OperatorSection {
+    fn default() -> Self {
+        OperatorSection {
+            listen: "127.0.0.1:7700".into(),
+            state_dir: PathBuf::from("/var/lib/mxd/operator"),
+            operators: Vec::new(),
+            command_max_age: Duration::from_secs(30),
+            command_max_future: Duration::from_secs(5),
+            max_message_bytes: 16 * 1024,
+            queue_capacity: 10_000,
+            window: 64,
+            telemetry_interval: Duration::from_secs(1),
+            heartbeat_interval: Duration::from_secs(1),
+            hello_timeout: Duration::from_secs(5),
+            idle_timeout: Duration::from_secs(10),
+            max_pending_commands: 64,
+        }
+    }
+}
+
+/// What the server runs with.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ServerConfig {
+    pub listen: SocketAddr,
+    pub state_dir: PathBuf,
+    pub operators: Vec<AuthorizedOperator>,
+    pub policy: VerifyPolicy,
+    pub queue: QueueConfig,
+    pub window: u32,
+    pub telemetry_interval: Duration,
+    pub heartbeat_interval: Duration,
+    pub hello_timeout: Duration,
+    pub idle_timeout: Duration,
+    pub max_pending_commands: usize,
+    /// Capacity of the `Inbound` channel.
+    pub inbound_capacity: usize,
+}
+
+impl ServerConfig {
+    /// The defaults, with these essentials.
+    pub fn new(
+        listen: SocketAddr,
+        state_dir: impl Into<PathBuf>,
+        operators: Vec<AuthorizedOperator>,
+    ) -> ServerConfig {
+        let mut section = OperatorSection {
+            state_dir: state_dir.into(),
+            operators,
+            ..OperatorSection::default()
+        };
+        section.listen = listen.to_string();
+        section.validate().expect("the defaults are valid")
+    }
+}
+
+/// Why the section was refused.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("operator section is not valid TOML: {0}")]
+    Parse(#[from] toml::de::Error),
+    #[error("operator.{field}: {reason}")]
+    Invalid { field: &'static str, reason: String },
+}
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        reason: reason.into(),
+    }
+}
+
+impl OperatorSection {
+    /// Parses the section's own TOML text (without the `[operator]` header).
+    pub fn from_toml_str(text: &str) -> Result<OperatorSection, ConfigError> {
+        Ok(toml::from_str(text)?)
+    }
+
+    pub fn validate(&self) -> Result<ServerConfig, ConfigError> {
+        let listen: SocketAddr = self.listen.parse().map_err(|e| {
+            invalid(
+                "listen",
+                format!("{:?} is not ADDR:PORT ({e})", self.listen),
+            )
+        })?;
+        if self.state_dir.as_os_str().is_empty() {
+            return Err(invalid("state_dir", "must not be empty"));
+        }
+        let policy = VerifyPolicy {
+            max_age: self.command_max_age,
+            max_future: self.command_max_future,
+            max_message_bytes: self.max_message_bytes,
+        };
+        Verifier::new(&self.operators, policy.clone(), ReplayState::default())
+            .map_err(|e| invalid("operators", e.to_string()))?;
+        if !(256..=1 << 20).contains(&self.max_message_bytes) {
+            return Err(invalid(
+                "max_message_bytes",
+                format!("{} is outside 256..=1048576", self.max_message_bytes),
+            ));
+        }
+        if self.command_max_age.is_zero() {
+            return Err(invalid("command_max_age", "must be greater than zero"));
+        }
+        if self.queue_capacity == 0 {
+            return Err(invalid("queue_capacity", "must be at least 1"));
+        }
+        if self.window == 0 {
+            return Err(invalid("window", "must be at least 1"));
+        }
+        for (field, d) in [
+            ("telemetry_interval", self.telemetry_interval),
+            ("heartbeat_interval", self.heartbeat_interval),
+            ("hello_timeout", self.hello_timeout),
+            ("idle_timeout", self.idle_timeout),
+        ] {
+            if d.is_zero() {
+                return Err(invalid(field, "must be greater than zero"));
+            }
+        }
+        if self.idle_timeout <= self.heartbeat_interval {
+            return Err(invalid(
+                "idle_timeout",
+                "must be longer than heartbeat_interval, or every client is cut off",
+            ));
+        }
+        if self.max_pending_commands == 0 {
+            return Err(invalid("max_pending_commands", "must be at least 1"));
+        }
+        Ok(ServerConfig {
+            listen,
+            state_dir: self.state_dir.clone(),
+            operators: self.operators.clone(),
+            policy,
+            queue: QueueConfig {
+                capacity: self.queue_capacity,
+                ..QueueConfig::default()
+            },
+            window: self.window,
+            telemetry_interval: self.telemetry_interval,
+            heartbeat_interval: self.heartbeat_interval,
+            hello_timeout: self.hello_timeout,
+            idle_timeout: self.idle_timeout,
+            max_pending_commands: self.max_pending_commands,
+            inbound_capacity: 256,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_section_parses_and_validates() {
+        let text = r#"
+listen = "127.0.0.1:7701"
+state_dir = "/tmp/x"
+command_max_age = "10s"
+[[operators]]
+id = "alice"
+public_key = "ea4a6c63e29c520abef5507b132ec5f9954776aebebe7b92421eea691446d22c"
+"#;
+        let config = OperatorSection::from_toml_str(text)
+            .unwrap()
+            .validate()
+            .unwrap();
+        assert_eq!(config.listen.port(), 7701);
+        assert_eq!(config.policy.max_age, Duration::from_secs(10));
+        assert_eq!(config.operators[0].id, "alice");
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_keys_are_named() {
+        let err = OperatorSection::from_toml_str("lisen = \"x\"")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("lisen"), "{err}");
+        let section = OperatorSection {
+            operators: vec![AuthorizedOperator {
+                id: "bob".into(),
+                public_key: "zz".into(),
+            }],
+            ..OperatorSection::default()
+        };
+        let err = section.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("operator.operators") && err.contains("zz"),
+            "{err}"
+        );
+    }
+}

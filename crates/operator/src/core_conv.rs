@@ -1,0 +1,238 @@
+//! Conversions between the operator link and `mxd-core`'s executor types,
+//! the only place the two meet.
+//!
+//! The core's command and audit types are about to gain a command id.
+//! These conversions go through the core types' serde form instead of
+//! struct literals, so they compile and work both before and after: an
+//! `id` field is filled with the command's counter when the core has one,
+//! and read back when present.
+
+use mxd_core::bit::BitReport;
+use mxd_core::executor::{
+    AlertSeverity, AuditRecord as CoreAuditRecord, Command, FlightState, OperatorAction,
+    OperatorCommand,
+};
+use mxd_core::health::ComponentHealth;
+use mxd_core::telemetry::Telemetry;
+use serde::Serialize;
+use serde_json::{Value, json};
+use thiserror::Error;
+
+use crate::command::{Action, CommandId};
+use crate::events::{BitLine, OutboundEvent, Severity, TelemetryOverlay};
+use crate::server::ExecutorDecision;
+use crate::verify::VerifiedCommand;
+
+/// A conversion the core cannot take yet, or a core value we cannot read.
+#[derive(Debug, Error, PartialEq, Eq)]
+pub enum ConversionError {
+    #[error("the executor has no equivalent of {0:?} yet")]
+    NotInCore(&'static str),
+    #[error("unexpected core value: {0}")]
+    Unexpected(String),
+}
+
+/// The serde name of a core enum value, e.g. `"geofence_breach"`.
+fn serde_name<T: Serialize>(value: &T) -> String {
+    match serde_json::to_value(value) {
+        Ok(Value::String(s)) => s,
+        Ok(other) => other.to_string(),
+        Err(e) => format!("<{e}>"),
+    }
+}
+
+/// Our action as the core's, when it has one.
+pub fn core_action(action: &Action) -> Result<OperatorAction, ConversionError> {
+    Ok(match action {
+        Action::Launch => OperatorAction::Launch,
+        Action::AcknowledgeDegradedBit => OperatorAction::AcknowledgeDegraded,
+        Action::OverrideBattery { floor_pct } => OperatorAction::OverrideBattery {
+            floor_pct: *floor_pct,
+        },
+        Action::Abort => OperatorAction::Abort,
+        Action::Rtl => OperatorAction::ReturnToLaunch,
+        other => return Err(ConversionError::NotInCore(other.name())),
+    })
+}
+
+/// The core's action as ours.
+pub fn action_from_core(action: &OperatorAction) -> Action {
+    match action {
+        OperatorAction::Launch => Action::Launch,
+        OperatorAction::AcknowledgeDegraded => Action::AcknowledgeDegradedBit,
+        OperatorAction::OverrideBattery { floor_pct } => Action::OverrideBattery {
+            floor_pct: *floor_pct,
+        },
+        OperatorAction::Abort => Action::Abort,
+        OperatorAction::ReturnToLaunch => Action::Rtl,
+    }
+}
+
+impl TryFrom<&VerifiedCommand> for OperatorCommand {
+    type Error = ConversionError;
+
+    /// The counter becomes the core's `id` once it has one.
+    fn try_from(command: &VerifiedCommand) -> Result<Self, Self::Error> {
+        let action = core_action(command.action())?;
+        serde_json::from_value(json!({
+            "id": command.counter(),
+            "operator_id": command.operator_id(),
+            "rationale": command.rationale(),
+            "action": action,
+        }))
+        .map_err(|e| ConversionError::Unexpected(e.to_string()))
+    }
+}
+
+impl TryFrom<&CoreAuditRecord> for ExecutorDecision {
+    type Error = ConversionError;
+
+    /// The record's `id`, when the core has one, is the command's counter.
+    fn try_from(record: &CoreAuditRecord) -> Result<Self, Self::Error> {
+        let value =
+            serde_json::to_value(record).map_err(|e| ConversionError::Unexpected(e.to_string()))?;
+        let command_id = value
+            .get("id")
+            .and_then(Value::as_u64)
+            .map(|counter| CommandId {
+                operator_id: record.operator_id.clone(),
+                counter,
+            });
+        Ok(ExecutorDecision {
+            command_id,
+            operator_id: record.operator_id.clone(),
+            action: Some(action_from_core(&record.command)),
+            accepted: record.accepted,
+            reason: record.reason.clone(),
+        })
+    }
+}
+
+fn severity(s: AlertSeverity) -> Severity {
+    match s {
+        AlertSeverity::Info => Severity::Info,
+        AlertSeverity::Warning => Severity::Warning,
+        AlertSeverity::Critical => Severity::Critical,
+    }
+}
+
+/// The operator-facing event for an executor command, if it is one
+/// (state changes, alerts, the executor's health). `Audit` goes to
+/// [`OperatorHandle::audit`](crate::server::OperatorHandle::audit) instead.
+pub fn event_from_command(command: &Command) -> Option<OutboundEvent> {
+    Some(match command {
+        Command::StateChanged { from, to, .. } => OutboundEvent::StateChanged {
+            from: from.as_str().into(),
+            to: to.as_str().into(),
+        },
+        Command::Alert(alert) => OutboundEvent::Alert {
+            severity: severity(alert.severity),
+            alert: serde_name(&alert.kind),
+            message: alert.message.clone(),
+        },
+        Command::HealthChanged { color, reason } => OutboundEvent::HealthChanged {
+            component: "executor".into(),
+            color: serde_name(color),
+            reason: reason.clone(),
+        },
+        _ => return None,
+    })
+}
+
+/// A BIT report as an event.
+pub fn bit_report_event(report: &BitReport) -> OutboundEvent {
+    OutboundEvent::BitReport {
+        overall: report.overall().to_string(),
+        lines: report
+            .items
+            .iter()
+            .map(|i| BitLine {
+                item: serde_name(&i.id),
+                verdict: i.verdict.to_string(),
+                reason: i.reason.clone(),
+            })
+            .collect(),
+    }
+}
+
+/// A peer's health change as an event.
+pub fn health_event(health: &ComponentHealth) -> OutboundEvent {
+    OutboundEvent::HealthChanged {
+        component: serde_name(&health.component),
+        color: serde_name(&health.color),
+        reason: health.reason.clone().unwrap_or_default(),
+    }
+}
+
+/// The overlay for a telemetry snapshot and the executor's state.
+pub fn overlay_from_core(telemetry: &Telemetry, state: Option<FlightState>) -> TelemetryOverlay {
+    let p = telemetry.position.as_ref();
+    TelemetryOverlay {
+        lat_deg: p.map(|p| p.lat_deg),
+        lon_deg: p.map(|p| p.lon_deg),
+        alt_amsl_m: p.map(|p| p.alt_amsl_m),
+        alt_rel_m: p.map(|p| p.alt_rel_m),
+        mode: telemetry.mode.as_ref().map(serde_name),
+        armed: telemetry.armed,
+        battery_pct: telemetry.battery_remaining_pct,
+        state: state.map(|s| s.as_str().to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mxd_core::executor::{Alert, AlertKind};
+
+    #[test]
+    fn every_core_action_maps_both_ways() {
+        for a in [
+            OperatorAction::Launch,
+            OperatorAction::AcknowledgeDegraded,
+            OperatorAction::OverrideBattery { floor_pct: 9.5 },
+            OperatorAction::Abort,
+            OperatorAction::ReturnToLaunch,
+        ] {
+            assert_eq!(core_action(&action_from_core(&a)).unwrap(), a);
+        }
+        assert_eq!(
+            core_action(&Action::Release),
+            Err(ConversionError::NotInCore("release"))
+        );
+    }
+
+    #[test]
+    fn a_core_audit_record_becomes_a_decision() {
+        let record = CoreAuditRecord {
+            operator_id: "alice".into(),
+            command: OperatorAction::OverrideBattery { floor_pct: 10.0 },
+            rationale: "r".into(),
+            accepted: false,
+            reason: "not airborne".into(),
+        };
+        let d = ExecutorDecision::try_from(&record).unwrap();
+        assert_eq!(d.operator_id, "alice");
+        assert_eq!(d.action, Some(Action::OverrideBattery { floor_pct: 10.0 }));
+        assert!(!d.accepted);
+        assert_eq!(d.reason, "not airborne");
+    }
+
+    #[test]
+    fn core_commands_become_events() {
+        let e = event_from_command(&Command::Alert(Alert {
+            severity: AlertSeverity::Critical,
+            kind: AlertKind::GeofenceBreach,
+            message: "out".into(),
+        }))
+        .unwrap();
+        assert_eq!(
+            e,
+            OutboundEvent::Alert {
+                severity: Severity::Critical,
+                alert: "geofence_breach".into(),
+                message: "out".into()
+            }
+        );
+        assert!(event_from_command(&Command::Arm).is_none());
+    }
+}

@@ -1,0 +1,444 @@
+//! Command verification: a pure function of (verifier state, message
+//! bytes, now).
+//!
+//! [`Verifier::verify`] changes nothing; only [`Verifier::commit`] raises
+//! an operator's counter, and the server persists the raised counter
+//! ([`ReplayStore`], fsync'd) before the command goes anywhere, so a
+//! restart cannot reopen a counter for a replay. Checks run cheapest and
+//! most basic first: size (before parsing), JSON, version, shape, operator,
+//! signature, time window, counter, arguments.
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use ed25519_dalek::{Signature, VerifyingKey};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::command::{
+    Action, CommandId, MAX_RATIONALE_BYTES, SignedCommand, canonical_bytes, validate_operator_id,
+};
+use crate::keys::{AuthorizedOperator, KeyError, parse_public_key};
+use crate::wire::{ClientMessage, FrameError, parse_client_message, peek_envelope};
+
+/// The limits a command is held to.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct VerifyPolicy {
+    /// A command stamped longer ago than this is stale.
+    pub max_age: Duration,
+    /// A command stamped further ahead of our clock than this is refused.
+    pub max_future: Duration,
+    /// Messages longer than this are refused before parsing.
+    pub max_message_bytes: usize,
+}
+
+impl Default for VerifyPolicy {
+    fn default() -> Self {
+        VerifyPolicy {
+            max_age: Duration::from_secs(30),
+            max_future: Duration::from_secs(5),
+            max_message_bytes: 16 * 1024,
+        }
+    }
+}
+
+/// A command whose signature, operator, counter and time were checked.
+/// Only [`Verifier::verify`] makes one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VerifiedCommand {
+    id: CommandId,
+    timestamp_ms: u64,
+    action: Action,
+    rationale: String,
+}
+
+impl VerifiedCommand {
+    pub fn id(&self) -> &CommandId {
+        &self.id
+    }
+    pub fn operator_id(&self) -> &str {
+        &self.id.operator_id
+    }
+    pub fn counter(&self) -> u64 {
+        self.id.counter
+    }
+    pub fn timestamp_ms(&self) -> u64 {
+        self.timestamp_ms
+    }
+    pub fn action(&self) -> &Action {
+        &self.action
+    }
+    pub fn rationale(&self) -> &str {
+        &self.rationale
+    }
+}
+
+/// What a refused command claimed to be (unverified), for the audit log
+/// and the reply.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ClaimedCommand {
+    pub operator_id: String,
+    pub counter: u64,
+    pub timestamp_ms: u64,
+    pub action: Action,
+    pub rationale: String,
+}
+
+impl ClaimedCommand {
+    pub fn id(&self) -> CommandId {
+        CommandId {
+            operator_id: self.operator_id.clone(),
+            counter: self.counter,
+        }
+    }
+}
+
+/// A refused command: why, and what it claimed to be when that much parsed.
+#[derive(Clone, Debug, PartialEq, Error)]
+#[error("{reason}")]
+pub struct Rejection {
+    pub claimed: Option<Box<ClaimedCommand>>,
+    #[source]
+    pub reason: RejectReason,
+}
+
+impl Rejection {
+    fn bare(reason: RejectReason) -> Rejection {
+        Rejection {
+            claimed: None,
+            reason,
+        }
+    }
+}
+
+/// Why a command was refused.
+#[derive(Clone, Debug, PartialEq, Error)]
+pub enum RejectReason {
+    #[error("message of {bytes} bytes exceeds the limit of {limit} bytes")]
+    Oversize { bytes: usize, limit: usize },
+    #[error("malformed command: {0}")]
+    Malformed(String),
+    #[error("protocol version {found} is not supported (this daemon speaks 1)")]
+    UnsupportedVersion { found: String },
+    #[error("operator {operator_id:?} is not authorised")]
+    UnknownOperator { operator_id: String },
+    #[error("signature does not verify for operator {operator_id:?}: {reason}")]
+    BadSignature { operator_id: String, reason: String },
+    #[error(
+        "command stamped {timestamp_ms} is {age_ms} ms old, more than the {max_age_ms} ms allowed"
+    )]
+    Stale {
+        timestamp_ms: u64,
+        age_ms: u64,
+        max_age_ms: u64,
+    },
+    #[error(
+        "command stamped {timestamp_ms} is {ahead_ms} ms ahead of the daemon's clock, more than the {max_future_ms} ms allowed"
+    )]
+    FromTheFuture {
+        timestamp_ms: u64,
+        ahead_ms: u64,
+        max_future_ms: u64,
+    },
+    #[error(
+        "counter {counter} is not above {highest}, the highest accepted from {operator_id:?} (replay?)"
+    )]
+    Replayed {
+        operator_id: String,
+        counter: u64,
+        highest: u64,
+    },
+    #[error("{field}: {reason}")]
+    InvalidArgument { field: &'static str, reason: String },
+    /// Raised by the server, not by `verify`: the raised counter could not
+    /// be made durable, so the command is refused rather than risk a replay.
+    #[error("the replay counter could not be persisted: {0}")]
+    NotPersisted(String),
+    /// Raised by the server: too many verified commands wait for the executor.
+    #[error("{pending} commands already wait for the executor; try again")]
+    Busy { pending: usize },
+}
+
+impl RejectReason {
+    /// A stable machine-readable name for the reason.
+    pub fn code(&self) -> &'static str {
+        match self {
+            RejectReason::Oversize { .. } => "oversize",
+            RejectReason::Malformed(_) => "malformed",
+            RejectReason::UnsupportedVersion { .. } => "unsupported_version",
+            RejectReason::UnknownOperator { .. } => "unknown_operator",
+            RejectReason::BadSignature { .. } => "bad_signature",
+            RejectReason::Stale { .. } => "stale",
+            RejectReason::FromTheFuture { .. } => "from_the_future",
+            RejectReason::Replayed { .. } => "replayed",
+            RejectReason::InvalidArgument { .. } => "invalid_argument",
+            RejectReason::NotPersisted(_) => "not_persisted",
+            RejectReason::Busy { .. } => "busy",
+        }
+    }
+}
+
+impl From<FrameError> for RejectReason {
+    fn from(e: FrameError) -> Self {
+        match e {
+            FrameError::Oversize { bytes, limit } => RejectReason::Oversize { bytes, limit },
+            FrameError::Malformed(m) => RejectReason::Malformed(m),
+            FrameError::UnsupportedVersion { found } => RejectReason::UnsupportedVersion { found },
+        }
+    }
+}
+
+/// The highest counter accepted from each operator.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct ReplayState {
+    pub highest: BTreeMap<String, u64>,
+}
+
+/// The keys, the limits and the replay state: everything `verify` reads.
+#[derive(Clone, Debug)]
+pub struct Verifier {
+    keys: BTreeMap<String, VerifyingKey>,
+    policy: VerifyPolicy,
+    replay: ReplayState,
+}
+
+impl Verifier {
+    /// Parses every authorised key; a bad key or a duplicate id is an error
+    /// naming it.
+    pub fn new(
+        operators: &[AuthorizedOperator],
+        policy: VerifyPolicy,
+        replay: ReplayState,
+    ) -> Result<Verifier, KeyError> {
+        let mut keys = BTreeMap::new();
+        for op in operators {
+            validate_operator_id(&op.id).map_err(|reason| KeyError::PublicKey {
+                text: op.id.clone(),
+                reason: format!("operator id: {reason}"),
+            })?;
+            let key = parse_public_key(&op.public_key)?;
+            if keys.insert(op.id.clone(), key).is_some() {
+                return Err(KeyError::PublicKey {
+                    text: op.id.clone(),
+                    reason: "operator listed twice".into(),
+                });
+            }
+        }
+        Ok(Verifier {
+            keys,
+            policy,
+            replay,
+        })
+    }
+
+    pub fn policy(&self) -> &VerifyPolicy {
+        &self.policy
+    }
+
+    pub fn replay_state(&self) -> &ReplayState {
+        &self.replay
+    }
+
+    pub fn is_authorised(&self, operator_id: &str) -> bool {
+        self.keys.contains_key(operator_id)
+    }
+
+    /// Checks one `command` message. Changes nothing.
+    pub fn verify(&self, bytes: &[u8], now_ms: u64) -> Result<VerifiedCommand, Rejection> {
+        let kind = peek_envelope(bytes, self.policy.max_message_bytes)
+            .map_err(|e| Rejection::bare(e.into()))?;
+        if kind != "command" {
+            return Err(Rejection::bare(RejectReason::Malformed(format!(
+                "a {kind:?} message is not a command"
+            ))));
+        }
+        let command = match parse_client_message(bytes).map_err(|e| Rejection::bare(e.into()))? {
+            ClientMessage::Command(c) => c,
+            _ => unreachable!("the envelope said command"),
+        };
+        self.verify_parsed(&command, now_ms)
+    }
+
+    /// The checks after parsing, for a command already parsed.
+    pub fn verify_parsed(
+        &self,
+        command: &SignedCommand,
+        now_ms: u64,
+    ) -> Result<VerifiedCommand, Rejection> {
+        let claimed = ClaimedCommand {
+            operator_id: command.operator_id.clone(),
+            counter: command.counter,
+            timestamp_ms: command.timestamp_ms,
+            action: command.action.clone(),
+            rationale: command.rationale.clone(),
+        };
+        let reject = |reason| Rejection {
+            claimed: Some(Box::new(claimed.clone())),
+            reason,
+        };
+        let operator_id = &command.operator_id;
+        let Some(key) = self.keys.get(operator_id) else {
+            return Err(reject(RejectReason::UnknownOperator {
+                operator_id: operator_id.clone(),
+            }));
+        };
+        let bad_signature = |reason: String| {
+            reject(RejectReason::BadSignature {
+                operator_id: operator_id.clone(),
+                reason,
+            })
+        };
+        let sig_bytes = BASE64
+            .decode(&command.signature)
+            .map_err(|e| bad_signature(format!("not base64 ({e})")))?;
+        let sig_bytes: [u8; 64] = sig_bytes
+            .try_into()
+            .map_err(|b: Vec<u8>| bad_signature(format!("{} bytes, not 64", b.len())))?;
+        let signature = Signature::from_bytes(&sig_bytes);
+        let message = canonical_bytes(
+            operator_id,
+            command.counter,
+            command.timestamp_ms,
+            &command.action,
+            &command.rationale,
+        );
+        key.verify_strict(&message, &signature).map_err(|_| {
+            bad_signature("it was not made by this operator's key over this command".into())
+        })?;
+
+        let max_age_ms = self.policy.max_age.as_millis() as u64;
+        let max_future_ms = self.policy.max_future.as_millis() as u64;
+        if command.timestamp_ms + max_age_ms < now_ms {
+            return Err(reject(RejectReason::Stale {
+                timestamp_ms: command.timestamp_ms,
+                age_ms: now_ms - command.timestamp_ms,
+                max_age_ms,
+            }));
+        }
+        if command.timestamp_ms > now_ms + max_future_ms {
+            return Err(reject(RejectReason::FromTheFuture {
+                timestamp_ms: command.timestamp_ms,
+                ahead_ms: command.timestamp_ms - now_ms,
+                max_future_ms,
+            }));
+        }
+        let highest = self.replay.highest.get(operator_id).copied().unwrap_or(0);
+        if command.counter <= highest {
+            return Err(reject(RejectReason::Replayed {
+                operator_id: operator_id.clone(),
+                counter: command.counter,
+                highest,
+            }));
+        }
+        if command.rationale.trim().is_empty() || command.rationale.len() > MAX_RATIONALE_BYTES {
+            return Err(reject(RejectReason::InvalidArgument {
+                field: "rationale",
+                reason: format!(
+                    "must be 1..={MAX_RATIONALE_BYTES} bytes and not blank, got {}",
+                    command.rationale.len()
+                ),
+            }));
+        }
+        command
+            .action
+            .validate()
+            .map_err(|(field, reason)| reject(RejectReason::InvalidArgument { field, reason }))?;
+        Ok(VerifiedCommand {
+            id: command.id(),
+            timestamp_ms: command.timestamp_ms,
+            action: command.action.clone(),
+            rationale: command.rationale.clone(),
+        })
+    }
+
+    /// The replay state after accepting `command` (not yet applied).
+    pub fn state_after(&self, command: &VerifiedCommand) -> ReplayState {
+        let mut next = self.replay.clone();
+        next.highest
+            .insert(command.operator_id().to_string(), command.counter());
+        next
+    }
+
+    /// Applies a state computed by [`Verifier::state_after`] once it is durable.
+    pub fn commit(&mut self, state: ReplayState) {
+        self.replay = state;
+    }
+}
+
+/// Where the replay state lives on disk: one JSON object, replaced
+/// atomically (write, fsync, rename, fsync the folder).
+#[derive(Debug)]
+pub struct ReplayStore {
+    path: PathBuf,
+}
+
+/// The replay state file could not be read or written.
+#[derive(Debug, Error)]
+pub enum ReplayStoreError {
+    #[error("replay state {path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("replay state {path} is not valid: {reason}")]
+    Corrupt { path: PathBuf, reason: String },
+}
+
+impl ReplayStore {
+    pub fn new(path: impl Into<PathBuf>) -> ReplayStore {
+        ReplayStore { path: path.into() }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The stored state; an absent file is the empty state. A corrupt file
+    /// is an error, never an empty state, which would reopen every counter.
+    pub fn load(&self) -> Result<ReplayState, ReplayStoreError> {
+        match fs::read(&self.path) {
+            Ok(bytes) => serde_json::from_slice(&bytes).map_err(|e| ReplayStoreError::Corrupt {
+                path: self.path.clone(),
+                reason: e.to_string(),
+            }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(ReplayState::default()),
+            Err(source) => Err(ReplayStoreError::Io {
+                path: self.path.clone(),
+                source,
+            }),
+        }
+    }
+
+    pub fn save(&self, state: &ReplayState) -> Result<(), ReplayStoreError> {
+        let bytes = serde_json::to_vec(state).expect("replay state serialises");
+        write_atomically(&self.path, &bytes).map_err(|source| ReplayStoreError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+/// Replaces `path` with `bytes` so a crash leaves the old or the new file.
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let tmp = path.with_extension("tmp");
+    {
+        let mut file = File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+    }
+    fs::rename(&tmp, path)?;
+    File::open(if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    })?
+    .sync_all()
+}
