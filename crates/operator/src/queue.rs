@@ -350,7 +350,8 @@ impl EventQueue {
                 out.push(b'\n');
             };
             put(&Record::Meta {
-                next_seq: self.next_seq,
+                // The seq the next event record (held or new) carries.
+                next_seq: self.events.front().map_or(self.next_seq, |e| e.seq),
                 acked: self.acked,
                 refused: self.refused.clone(),
             });

@@ -1,0 +1,258 @@
+//! The audit chain against tampering and crashes, and the record of a
+//! real session.
+
+use std::fs;
+use std::path::Path;
+
+use mxd_operator::Action;
+use mxd_operator::audit::{AuditError, AuditKind, AuditLog, AuditRecord, verify_audit};
+use mxd_operator::events::Stage;
+use serde_json::Value;
+
+use crate::util::*;
+
+fn record(i: u64) -> AuditRecord {
+    AuditRecord {
+        time_ms: 1_000 + i,
+        kind: AuditKind::Command,
+        stage: Some(Stage::Bridge),
+        accepted: Some(i.is_multiple_of(2)),
+        command_id: None,
+        operator_id: Some("alice".into()),
+        counter: Some(i),
+        timestamp_ms: Some(1_000 + i),
+        command: Some(Action::Launch),
+        rationale: Some(format!("reason {i}")),
+        reason: format!("decision {i}"),
+        code: None,
+        detail: None,
+    }
+}
+
+/// A five-line log; returns its lines.
+fn five_lines(path: &Path) -> Vec<String> {
+    let (mut log, recovered) = AuditLog::open(path, 0).unwrap();
+    assert!(recovered.is_none());
+    for i in 1..=5 {
+        log.append(&record(i)).unwrap();
+    }
+    drop(log);
+    let text = fs::read_to_string(path).unwrap();
+    text.lines().map(str::to_string).collect()
+}
+
+fn write_lines(path: &Path, lines: &[String]) {
+    fs::write(path, lines.join("\n") + "\n").unwrap();
+}
+
+#[test]
+fn an_intact_log_verifies_and_reopens_where_it_left_off() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    five_lines(&path);
+    let s = verify_audit(&path).unwrap();
+    assert_eq!((s.lines, s.accepted, s.rejected, s.notes), (5, 2, 3, 0));
+    let (mut log, _) = AuditLog::open(&path, 0).unwrap();
+    assert_eq!(log.head(), s.head);
+    let head = log.append(&record(6)).unwrap();
+    let s = verify_audit(&path).unwrap();
+    assert_eq!((s.lines, s.head), (6, head));
+    let first: Value =
+        serde_json::from_str(fs::read_to_string(&path).unwrap().lines().next().unwrap()).unwrap();
+    assert_eq!(first["n"], 1);
+    assert_eq!(first["prev"], mxd_operator::audit::GENESIS);
+}
+
+#[test]
+fn an_edited_byte_is_found_at_the_next_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    let mut lines = five_lines(&path);
+    lines[1] = lines[1].replace("decision 2", "decision 3");
+    write_lines(&path, &lines);
+    match verify_audit(&path) {
+        Err(AuditError::BrokenChain { line, .. }) => assert_eq!(line, 3),
+        other => panic!("{other:?}"),
+    }
+    // A byte that breaks the JSON is found at its own line.
+    let mut lines = five_lines(&dir.path().join("b.jsonl"));
+    lines[3].replace_range(0..1, "[");
+    write_lines(&path, &lines);
+    match verify_audit(&path) {
+        Err(AuditError::BadLine { line, .. }) => assert_eq!(line, 4),
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn a_deleted_or_inserted_line_is_found() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    let mut lines = five_lines(&path);
+    lines.remove(2);
+    write_lines(&path, &lines);
+    let err = verify_audit(&path).unwrap_err();
+    assert!(
+        matches!(err, AuditError::Misnumbered { line: 3, found: 4 }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("line 3"), "{err}");
+
+    let mut lines = five_lines(&dir.path().join("c.jsonl"));
+    lines.remove(0);
+    write_lines(&path, &lines);
+    assert!(matches!(
+        verify_audit(&path),
+        Err(AuditError::Misnumbered { line: 1, found: 2 })
+    ));
+
+    let mut lines = five_lines(&dir.path().join("d.jsonl"));
+    let copy = lines[1].clone();
+    lines.insert(2, copy);
+    write_lines(&path, &lines);
+    assert!(matches!(
+        verify_audit(&path),
+        Err(AuditError::Misnumbered { line: 3, found: 2 })
+    ));
+}
+
+#[test]
+fn swapped_lines_are_found() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    let mut lines = five_lines(&path);
+    lines.swap(1, 2);
+    write_lines(&path, &lines);
+    assert!(matches!(
+        verify_audit(&path),
+        Err(AuditError::Misnumbered { line: 2, found: 3 })
+    ));
+    // Renumbered to hide the swap: the chain still breaks.
+    let mut lines = five_lines(&dir.path().join("e.jsonl"));
+    lines.swap(1, 2);
+    lines[1] = lines[1].replacen("\"n\":3", "\"n\":2", 1);
+    lines[2] = lines[2].replacen("\"n\":2", "\"n\":3", 1);
+    write_lines(&path, &lines);
+    assert!(matches!(
+        verify_audit(&path),
+        Err(AuditError::BrokenChain { line: 2, .. })
+    ));
+}
+
+#[test]
+fn a_cut_in_a_line_is_a_torn_tail_which_reopening_repairs_and_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    five_lines(&path);
+    let bytes = fs::read(&path).unwrap();
+    let cut = bytes.len() - 20;
+    fs::write(&path, &bytes[..cut]).unwrap();
+    match verify_audit(&path) {
+        Err(AuditError::TornLastLine { line, bytes }) => {
+            assert_eq!(line, 5);
+            assert!(bytes > 0);
+        }
+        other => panic!("{other:?}"),
+    }
+    let (mut log, recovered) = AuditLog::open(&path, 7).unwrap();
+    assert!(matches!(
+        recovered,
+        Some(mxd_operator::audit::AuditRecovery::TornTail { .. })
+    ));
+    log.append(&record(6)).unwrap();
+    let s = verify_audit(&path).unwrap();
+    assert_eq!((s.lines, s.notes), (6, 1));
+    let text = fs::read_to_string(&path).unwrap();
+    let note: Value = serde_json::from_str(text.lines().nth(4).unwrap()).unwrap();
+    assert_eq!(note["kind"], "torn_tail_recovered");
+    assert!(note["detail"].as_str().is_some_and(|d| !d.is_empty()));
+}
+
+#[test]
+fn a_log_that_does_not_verify_is_moved_aside_and_a_new_chain_names_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    let mut lines = five_lines(&path);
+    lines.remove(1);
+    write_lines(&path, &lines);
+    let (_log, recovered) = AuditLog::open(&path, 42).unwrap();
+    let Some(mxd_operator::audit::AuditRecovery::ChainRestarted { moved_to, reason }) = recovered
+    else {
+        panic!("{recovered:?}")
+    };
+    assert!(reason.contains("line 2"), "{reason}");
+    assert_eq!(
+        fs::read_to_string(&moved_to).unwrap(),
+        lines.join("\n") + "\n"
+    );
+    let s = verify_audit(&path).unwrap();
+    assert_eq!((s.lines, s.notes), (1, 1));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_session_is_audited_and_results_carry_anchors_that_catch_a_cut_tail() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Daemon::start(config(&dir.path().join("state")), |c| match c.action() {
+        Action::Abort => Err("nothing to abort on the ground".into()),
+        _ => Ok("ok".into()),
+    })
+    .await;
+    let alice = signer(dir.path(), "alice", ALICE);
+    let mut c = d.client("alice").await;
+    let launch = signed(&alice, 1, Action::Launch);
+    let accepted = c.command(&launch, RESULT_TIMEOUT).await.unwrap();
+    let replay = c.command(&launch, RESULT_TIMEOUT).await.unwrap();
+    let abort = c
+        .command(&signed(&alice, 2, Action::Abort), RESULT_TIMEOUT)
+        .await
+        .unwrap();
+    assert!(accepted.accepted() && !replay.accepted() && !abort.accepted());
+    assert_eq!(abort.stage, Stage::Executor);
+    let path = d.state_dir.join("audit.jsonl");
+    d.stop().await;
+
+    let text = fs::read_to_string(&path).unwrap();
+    let lines: Vec<Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let summary: Vec<(String, bool, Option<u64>)> = lines
+        .iter()
+        .map(|l| {
+            (
+                l["stage"].as_str().unwrap().to_string(),
+                l["accepted"].as_bool().unwrap(),
+                l["counter"].as_u64(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        summary,
+        [
+            ("bridge".into(), true, Some(1)),
+            ("executor".into(), true, Some(1)),
+            ("bridge".into(), false, Some(1)),
+            ("bridge".into(), true, Some(2)),
+            ("executor".into(), false, Some(2)),
+        ]
+    );
+    let abort_line = &lines[4];
+    assert_eq!(abort_line["command"], serde_json::json!({"kind": "abort"}));
+    assert_eq!(abort_line["rationale"], "test rationale");
+    assert_eq!(abort_line["reason"], "nothing to abort on the ground");
+    assert_eq!(
+        abort_line["command_id"],
+        serde_json::json!({"operator_id": "alice", "counter": 2})
+    );
+    assert!(abort_line["time_ms"].as_u64().is_some());
+
+    let s = verify_audit(&path).unwrap();
+    assert_eq!(Some(&s.head), abort.audit_hash.as_ref());
+    // Cutting whole lines off the end leaves a valid chain, but the head no
+    // longer matches the anchor the ground station kept.
+    let mut kept: Vec<&str> = text.lines().collect();
+    kept.pop();
+    fs::write(&path, kept.join("\n") + "\n").unwrap();
+    let s = verify_audit(&path).unwrap();
+    assert_ne!(Some(&s.head), abort.audit_hash.as_ref());
+}
