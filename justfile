@@ -53,6 +53,7 @@ bench: bench-ardupilot
     cargo bench -p mxd-core
     cargo bench -p mxd-link
     cargo bench -p mxd
+    cargo bench -p mxd-operator
 
 # Mission upload to real ArduCopter SITL, mxd / pymavlink / MAVSDK side by side, then
 # the same through a proxy dropping 20 % of frames each way, then geofence breach -> RTL

@@ -373,6 +373,37 @@ mod tests {
         assert_eq!(bytes, want);
     }
 
+    /// The test vector in `docs/operator-protocol.md`.
+    #[test]
+    fn the_documented_test_vector_holds() {
+        let key = SigningKey::from_bytes(&[1u8; 32]);
+        assert_eq!(
+            crate::keys::public_key_text(&key.verifying_key()),
+            "iojj3XQJ8ZX9UtstPLpdcspnCb8dlBIb83SIAbQPb1w="
+        );
+        let body = CommandBody {
+            operator_id: "alice".into(),
+            counter: 17,
+            timestamp_ms: 1_767_225_600_000,
+            action: Action::OverrideBattery { floor_pct: 12.5 },
+            rationale: "hold the survey".into(),
+        };
+        assert_eq!(
+            crate::keys::hex_encode(&body.canonical_bytes()),
+            "6d78642d6f70657261746f722d636f6d6d616e640001\
+             00000005616c696365\
+             0000000000000011\
+             0000019b76daa800\
+             000000106f766572726964655f62617474657279\
+             4029000000000000\
+             0000000f686f6c642074686520737572766579"
+        );
+        assert_eq!(
+            body.sign(&key).signature,
+            "dkmlfa1wNYMtBAlmwjqA6kv9XeNW+MOmQR1S5TUMRs3nkEvPkEdn7eHKbTLWLO3/1tS6H7ZQECUPcNpirFKHDQ=="
+        );
+    }
+
     #[test]
     fn length_prefixes_keep_fields_apart() {
         let a = canonical_bytes("ab", 1, 1, &Action::Launch, "c");
