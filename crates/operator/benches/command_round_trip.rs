@@ -19,12 +19,12 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use ed25519_dalek::SigningKey;
+use mxd_operator::Action;
 use mxd_operator::client::{Client, CounterFile, Signer};
 use mxd_operator::config::ServerConfig;
 use mxd_operator::keys::{AuthorizedOperator, public_key_text};
 use mxd_operator::server::{Inbound, OperatorServer, unix_ms};
 use mxd_operator::wire::{Hello, PROTOCOL_VERSION};
-use mxd_operator::Action;
 
 const WARM_UP: usize = 50;
 const SAMPLES: usize = 1000;

@@ -202,6 +202,36 @@ mod tests {
     }
 
     #[test]
+    fn a_verified_command_becomes_the_cores() {
+        use crate::command::CommandBody;
+        use crate::keys::{AuthorizedOperator, public_key_text};
+        use crate::verify::{ReplayState, Verifier, VerifyPolicy};
+        let key = ed25519_dalek::SigningKey::from_bytes(&[4; 32]);
+        let ops = [AuthorizedOperator {
+            id: "alice".into(),
+            public_key: public_key_text(&key.verifying_key()),
+        }];
+        let verifier =
+            Verifier::new(&ops, VerifyPolicy::default(), ReplayState::default()).unwrap();
+        let signed = CommandBody {
+            operator_id: "alice".into(),
+            counter: 7,
+            timestamp_ms: 1_000,
+            action: Action::OverrideBattery { floor_pct: 11.0 },
+            rationale: "why".into(),
+        }
+        .sign(&key);
+        let verified = verifier.verify_parsed(&signed, 1_000).unwrap();
+        let core = OperatorCommand::try_from(&verified).unwrap();
+        assert_eq!(core.operator_id, "alice");
+        assert_eq!(core.rationale, "why");
+        assert_eq!(
+            core.action,
+            OperatorAction::OverrideBattery { floor_pct: 11.0 }
+        );
+    }
+
+    #[test]
     fn a_core_audit_record_becomes_a_decision() {
         let record = CoreAuditRecord {
             operator_id: "alice".into(),

@@ -442,3 +442,84 @@ pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()>
     })?
     .sync_all()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::command::CommandBody;
+    use crate::keys::public_key_text;
+    use crate::wire::ClientMessage;
+    use ed25519_dalek::SigningKey;
+
+    const NOW: u64 = 1_800_000_000_000;
+
+    fn verifier() -> (Verifier, SigningKey) {
+        let key = SigningKey::from_bytes(&[5; 32]);
+        let ops = [AuthorizedOperator {
+            id: "op".into(),
+            public_key: public_key_text(&key.verifying_key()),
+        }];
+        let v = Verifier::new(&ops, VerifyPolicy::default(), ReplayState::default()).unwrap();
+        (v, key)
+    }
+
+    fn bytes(key: &SigningKey, counter: u64, timestamp_ms: u64) -> Vec<u8> {
+        let signed = CommandBody {
+            operator_id: "op".into(),
+            counter,
+            timestamp_ms,
+            action: Action::Abort,
+            rationale: "r".into(),
+        }
+        .sign(key);
+        serde_json::to_vec(&ClientMessage::Command(signed)).unwrap()
+    }
+
+    #[test]
+    fn verifying_changes_nothing_until_the_new_state_is_committed() {
+        let (mut v, key) = verifier();
+        let msg = bytes(&key, 3, NOW);
+        let first = v.verify(&msg, NOW).unwrap();
+        assert_eq!(
+            v.verify(&msg, NOW).unwrap(),
+            first,
+            "verify is not repeatable"
+        );
+        assert_eq!(v.replay_state(), &ReplayState::default());
+        v.commit(v.state_after(&first));
+        let err = v.verify(&msg, NOW).unwrap_err();
+        assert_eq!(err.reason.code(), "replayed");
+        assert_eq!(err.claimed.unwrap().counter, 3);
+        assert!(v.verify(&bytes(&key, 4, NOW), NOW).is_ok());
+    }
+
+    #[test]
+    fn the_time_window_is_inclusive_at_both_edges() {
+        let (v, key) = verifier();
+        let age = VerifyPolicy::default().max_age.as_millis() as u64;
+        let ahead = VerifyPolicy::default().max_future.as_millis() as u64;
+        assert!(v.verify(&bytes(&key, 1, NOW - age), NOW).is_ok());
+        let stale = v.verify(&bytes(&key, 1, NOW - age - 1), NOW).unwrap_err();
+        assert_eq!(stale.reason.code(), "stale");
+        assert!(v.verify(&bytes(&key, 1, NOW + ahead), NOW).is_ok());
+        let early = v.verify(&bytes(&key, 1, NOW + ahead + 1), NOW).unwrap_err();
+        assert_eq!(early.reason.code(), "from_the_future");
+    }
+
+    #[test]
+    fn the_replay_store_round_trips_and_refuses_a_corrupt_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = ReplayStore::new(dir.path().join("replay.json"));
+        assert_eq!(store.load().unwrap(), ReplayState::default());
+        let state = ReplayState {
+            highest: [("op".to_string(), 9)].into(),
+        };
+        store.save(&state).unwrap();
+        assert_eq!(store.load().unwrap(), state);
+        fs::write(store.path(), b"{\"op\":").unwrap();
+        assert!(matches!(
+            store.load(),
+            Err(ReplayStoreError::Corrupt { .. })
+        ));
+    }
+}
