@@ -53,6 +53,7 @@ bench: bench-ardupilot
     cargo bench -p mxd-core
     cargo bench -p mxd-link
     cargo bench -p mxd
+    cargo bench -p mxd-operator
 
 # Mission upload to real ArduCopter SITL, mxd / pymavlink / MAVSDK side by side, then
 # the same through a proxy dropping 20 % of frames each way, then geofence breach -> RTL
@@ -67,15 +68,28 @@ bench-ardupilot *ARGS: (need-autopilot "ardupilot")
 
 # Whole flights against real ArduPilot SITL (arducopter, arduplane), each
 # flown on the simulated vehicle too and held to the same judgement.
-test-ardupilot: (need-autopilot "ardupilot")
+# Starts with the conformance probes against both (drift of the fixtures).
+test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arducopter --profile arduplane")
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
 
 # Whole flights against real PX4 SITL (SIH quadrotor), likewise.
 test-px4: (need-autopilot "px4")
     @command -v bc >/dev/null || { echo "test-px4: PX4's start-up scripts need bc for --speedup (apt-get install bc)" >&2; exit 1; }
+    just conformance-live --profile px4
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test px4 -- --test-threads 2 --nocapture
 
 # Fails with the path it looked in when a real autopilot build is missing.
 [private]
 need-autopilot which:
     @test -x "{{autopilots}}/{{which}}/start.sh" || { echo "{{autopilots}}/{{which}}/start.sh is missing: this recipe flies real {{which}} SITL (set MXD_AUTOPILOTS to the folder holding ardupilot/ and px4/)" >&2; exit 1; }
+
+# Re-record the conformance fixtures (sitl/conformance/fixtures) from the real autopilot SITL
+# binaries in /work/shared/autopilots (or $MXD_AUTOPILOTS); fails if they are missing.
+# `just conformance-record --profile px4` records one.
+conformance-record *ARGS:
+    MXD_AUTOPILOTS={{autopilots}} cargo run --quiet -p mxd-sitl --bin mxd-conformance -- record {{ARGS}}
+
+# Run the conformance probes against the real autopilots and diff against the committed
+# fixtures: catches drift of the real autopilots (about 2 minutes for all three on 2 cores).
+conformance-live *ARGS:
+    MXD_AUTOPILOTS={{autopilots}} cargo run --quiet -p mxd-sitl --bin mxd-conformance -- live {{ARGS}}

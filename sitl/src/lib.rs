@@ -7,25 +7,33 @@
 //! Module map:
 //! - [`geo`]: flat-earth degrees ↔ metres, point-in-polygon.
 //! - [`physics`]: multirotor and fixed-wing kinematics, stepped with `dt`.
-//! - [`ekf`]: the estimator stage model behind EKF_STATUS_REPORT and the AHRS health bit.
+//! - [`firmware`]: each autopilot's quirks (start-up timeline, SYS_STATUS, arming checks).
+//! - [`ekf`]: the estimator stage model behind EKF_STATUS_REPORT.
 //! - [`mode`]: flight modes and their `custom_mode` / `base_mode` encoding.
 //! - [`mission`]: the mission/fence/rally item protocol server.
+//! - [`storage`]: what each autopilot keeps of an item, and what a download gives back.
 //! - [`streams`]: telemetry stream scheduler (SET_MESSAGE_INTERVAL).
 //! - [`params`]: the small parameter table.
 //! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
 //! - [`scenario`], [`faults`]: fault injection from TOML; seeded link loss.
 //! - [`net`]: the UDP/TCP network shell with accelerated sim time.
+//! - [`proxy`]: a lossy frame-aware MAVLink proxy between a client and a vehicle.
+//! - [`conformance`]: probes that record what a vehicle (real or simulated) answers, and the diff
+//!   that holds the simulated vehicle to the real autopilots' recordings.
 //!
-//! Architecture invariant: everything except [`net`] is pure and driven by sim
-//! time, so a seed and a scenario reproduce a flight exactly.
+//! Architecture invariant: the vehicle (everything but [`net`], [`proxy`] and the
+//! conformance runner's links) is pure and driven by sim time, so a seed and a
+//! scenario reproduce a flight exactly.
 
 // ArduPilot still speaks MISSION_REQUEST, MISSION_ITEM, SET_MODE and the *_INT frames that
 // MAVLink marks deprecated; matching it on the wire means using them.
 #![allow(deprecated)]
 
 pub mod config;
+pub mod conformance;
 pub mod ekf;
 pub mod faults;
+pub mod firmware;
 pub mod geo;
 pub mod mission;
 pub mod mode;
@@ -35,6 +43,7 @@ pub mod physics;
 pub mod proxy;
 pub mod scenario;
 pub mod sim;
+pub mod storage;
 pub mod streams;
 
 pub use config::{ConfigError, Profile, Readiness, SimConfig, Timing};

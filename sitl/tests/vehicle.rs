@@ -217,7 +217,10 @@ fn copter_auto_mission_reaches_every_item_in_order_and_hovers() {
             _ => None,
         })
         .collect();
-    assert!(currents.windows(2).all(|w| w[0] <= w[1]), "{currents:?}");
+    // MISSION_CURRENT only moves forward, then reads 0 once ArduCopter's mission is complete.
+    let (last, flown) = currents.split_last().unwrap();
+    assert_eq!(*last, 0, "{currents:?}");
+    assert!(flown.windows(2).all(|w| w[0] <= w[1]), "{currents:?}");
 }
 
 #[test]
@@ -366,6 +369,20 @@ fn plane_landing_sequence_lands_and_disarms() {
     let mut rig = Rig::fast(Profile::ArduPlane);
     rig.run(3.0);
     rig.upload(T, &plane_mission(true));
+    // With DO_LAND_START in the mission ArduPlane arms only when RTL_AUTOLAND is set.
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_FAILED));
+    assert!(
+        rig.statustexts()
+            .iter()
+            .any(|t| t == "Arm: DO_LAND_START set and RTL_AUTOLAND disabled")
+    );
+    rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: 2.0,
+        target_system: 1,
+        target_component: 1,
+        param_id: "RTL_AUTOLAND".into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+    }));
     assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
     assert_eq!(rig.set_mode(10), Some(MavResult::MAV_RESULT_ACCEPTED));
     assert!(rig.run_until(400.0, |s| s.snapshot().mission_current >= 5));
@@ -376,7 +393,10 @@ fn plane_landing_sequence_lands_and_disarms() {
     );
     let s = rig.sim.snapshot();
     assert_eq!(s.landed, LandedState::OnGround);
-    assert!(rig.reached().contains(&6));
+    // The approach is reached; ArduPlane's NAV_LAND never reports reached, it stays current.
+    assert!(rig.reached().contains(&5));
+    assert!(!rig.reached().contains(&6));
+    assert_eq!(s.mission_current, 6);
     let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, s.lat_deg, s.lon_deg);
     assert!(
         n.hypot(e) < 400.0,
@@ -461,7 +481,11 @@ fn scenario_rejects_next_two_uploads_then_accepts() {
     let items = copter_mission();
     assert_eq!(rig.upload(T, &items), MavMissionResult::MAV_MISSION_ERROR);
     assert_eq!(rig.upload(T, &items), MavMissionResult::MAV_MISSION_ERROR);
-    assert_eq!(rig.download(T).len(), 1, "a rejected upload stores nothing");
+    assert_eq!(
+        rig.download(T).len(),
+        0,
+        "a rejected upload stores nothing (an empty copter list has no home slot)"
+    );
     assert_eq!(
         rig.upload(T, &items),
         MavMissionResult::MAV_MISSION_ACCEPTED
@@ -559,7 +583,7 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
     assert_eq!(rig.sim.snapshot().custom_mode, 0x0204_0000);
     assert!(rig.run_until(30.0, |s| s.snapshot().custom_mode == 0x0304_0000));
     assert!((rig.sim.snapshot().alt_rel_m - 15.0).abs() < 0.5);
-    // PX4: no home item; first request is MISSION_REQUEST, then MISSION_REQUEST_INT.
+    // PX4: no home item; it asks with MISSION_REQUEST_INT (the form the peer last used).
     let items = [
         wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 50.0, 0.0, 15.0),
         wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 50.0, 50.0, 15.0),
@@ -570,7 +594,7 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
         target_component: 1,
         ..Default::default()
     }));
-    assert!(matches!(out[..], [MavMessage::MISSION_REQUEST(_)]));
+    assert!(matches!(out[..], [MavMessage::MISSION_REQUEST_INT(_)]));
     let mut i0 = items[0].clone();
     i0.seq = 0;
     let out = rig.send(MavMessage::MISSION_ITEM_INT(i0));
@@ -604,13 +628,14 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
     assert_eq!(rig.sim.snapshot().custom_mode, 0x0404_0000);
     assert!(rig.run_until(120.0, |s| s.snapshot().custom_mode == 0x0304_0000));
     rig.run(3.5);
+    // PX4 repeats each REACHED at 1 Hz (up to ten times).
     let reached = rig.reached();
-    assert_eq!(&reached[..2], &[0, 1]);
-    assert!(
-        reached.len() >= 4 && reached[2..].iter().all(|&s| s == 1),
-        "{reached:?}"
-    );
-    assert!(rig.statustexts().is_empty());
+    let mut distinct = reached.clone();
+    distinct.dedup();
+    assert_eq!(distinct, [0, 1], "{reached:?}");
+    assert!(reached.len() >= 4, "{reached:?}");
+    // PX4's STATUSTEXTs end with a tab.
+    assert!(rig.statustexts().iter().all(|t| t.ends_with('\t')));
     // AUTO.LAND lands and disarms.
     let out = rig.command(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 4.0, 6.0, 0., 0., 0., 0.]);
     assert_eq!(

@@ -81,21 +81,24 @@ async fn twenty_percent_loss_both_ways_still_uploads_intact_and_completes() {
         "the vehicle holds a different mission (home + {} items expected)",
         plan.items.len()
     );
-    assert_eq!(
-        sim.final_state.mission_current + 1,
-        sim.final_state.mission_count,
+    // ArduCopter reports MISSION_CURRENT 0 (state COMPLETE) once the mission is done, so the
+    // current item does not show the end (sitl/conformance/fixtures/arducopter, flight).
+    assert!(
+        sim.final_state.mission_complete,
         "the vehicle did not get to the mission's last item: {:?}",
         sim.final_state
     );
 }
 
-/// Same item on the wire: positions to the 1e-7° of MISSION_ITEM_INT,
-/// altitudes to the float's millimetre, everything else exactly.
+/// The item ArduCopter hands back for `a` on the wire: positions to the 1e-7° of
+/// MISSION_ITEM_INT, altitudes to the centimetre (it stores them in cm), a waypoint's hold
+/// in whole seconds and its acceptance radius dropped (measured on real ArduCopter:
+/// sitl/conformance/fixtures/arducopter, items.every_kind), everything else exactly.
 fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
     let near = |x: &mxd_core::position::Location, y: &mxd_core::position::Location| {
         (x.lat_deg - y.lat_deg).abs() < 1.5e-7
             && (x.lon_deg - y.lon_deg).abs() < 1.5e-7
-            && (x.alt_m - y.alt_m).abs() < 1e-3
+            && (x.alt_m - y.alt_m).abs() < 0.011
             && x.frame == y.frame
     };
     match (a.without_labels(), b.without_labels()) {
@@ -103,7 +106,6 @@ fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
             PlanItem::Waypoint {
                 location: la,
                 hold: ha,
-                acceptance_radius_m: ra,
                 ..
             },
             PlanItem::Waypoint {
@@ -112,7 +114,7 @@ fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
                 acceptance_radius_m: rb,
                 ..
             },
-        ) => near(&la, &lb) && ha == hb && (ra - rb).abs() < 1e-3,
+        ) => near(&la, &lb) && hb == Duration::from_secs(ha.as_secs()) && rb == 0.0,
         (
             PlanItem::LoiterTime {
                 location: la,
@@ -142,7 +144,7 @@ fn same_on_the_wire(a: &PlanItem, b: &PlanItem) -> bool {
 
 /// The mission protocol itself under 20 % loss each way: the link uploads
 /// the whole plan (mission, fence, rally) to the vehicle, and a separate
-/// download afterwards hands back exactly what was sent.
+/// download afterwards hands back what ArduCopter keeps of what was sent.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn twenty_percent_loss_upload_downloads_back_item_for_item() {
     let mut cfg = SimConfig::fast(Profile::ArduCopter);
