@@ -302,7 +302,8 @@ impl Executor {
     }
 
     /// The autopilot parameters the BIT needs read into
-    /// [`BitEnvironment::autopilot_params`] for this plan.
+    /// [`autopilot_params`](crate::bit::BitEnvironment::autopilot_params)
+    /// for this plan.
     pub fn bit_params_wanted(&self) -> Vec<&'static str> {
         bit::params::wanted(self.autopilot, &self.plan)
     }
