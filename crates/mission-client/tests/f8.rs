@@ -417,7 +417,7 @@ async fn after_the_last_retry_it_gives_up_and_a_later_start_delivers() {
     };
     s.set_fault(Fault::None).await.unwrap();
     let c = client(&state, Some(&s)).await;
-    assert_eq!(c.recovered().pending, [key.clone()]);
+    assert_eq!(c.recovered().pending, std::slice::from_ref(&key));
     let events = c.retry_due().await;
     assert!(
         matches!(
