@@ -79,3 +79,13 @@ test-px4: (need-autopilot "px4")
 [private]
 need-autopilot which:
     @test -x "{{autopilots}}/{{which}}/start.sh" || { echo "{{autopilots}}/{{which}}/start.sh is missing: this recipe flies real {{which}} SITL (set MXD_AUTOPILOTS to the folder holding ardupilot/ and px4/)" >&2; exit 1; }
+
+# The reference ground server (missions, MapObjects, fault switches):
+# `just ground --missions config/missions --admin 127.0.0.1:8701`.
+ground *ARGS:
+    cargo run --quiet -p mxd-ground -- {{ARGS}}
+
+# The mission client's crash test with more kills and a fresh seed
+# (MXD_CRASH_SEED=N replays one).
+crash-test rounds="200":
+    MXD_CRASH_ROUNDS={{rounds}} cargo test --release -p mxd-mission-client --test crash -- --nocapture
