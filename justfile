@@ -88,4 +88,4 @@ ground *ARGS:
 # The mission client's crash test with more kills and a fresh seed
 # (MXD_CRASH_SEED=N replays one).
 crash-test rounds="200":
-    MXD_CRASH_ROUNDS={{rounds}} cargo test --release -p mxd-mission-client --test crash -- --nocapture
+    MXD_CRASH_ROUNDS={{rounds}} cargo test -p mxd-mission-client --test crash -- --nocapture
