@@ -46,6 +46,7 @@ pub enum Fault {
         delay: Duration,
     },
     /// Answer every request with 500 and do nothing.
+    #[serde(rename = "status_500")]
     Status500,
     /// Read the whole request, then close the connection without answering
     /// and without applying anything.

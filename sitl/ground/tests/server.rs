@@ -488,6 +488,25 @@ async fn the_admin_endpoint_switches_faults() {
         .await
         .unwrap();
     assert_eq!(current, json!({"fault": "down"}));
+    for (text, fault) in [
+        (r#"{"fault": "status_500"}"#, Fault::Status500),
+        (
+            r#"{"fault": "drop_before_commit"}"#,
+            Fault::DropBeforeCommit,
+        ),
+        (r#"{"fault": "drop_after_commit"}"#, Fault::DropAfterCommit),
+        (r#"{"fault": "none"}"#, Fault::None),
+    ] {
+        let r = http().put(&admin).body(text).send().await.unwrap();
+        assert_eq!(r.status(), 200, "{text}");
+        assert_eq!(s.fault(), fault, "{text}");
+    }
+    http()
+        .put(&admin)
+        .body(r#"{"fault": "down"}"#)
+        .send()
+        .await
+        .unwrap();
     let bad = http()
         .put(&admin)
         .body(r#"{"fault": "flaky"}"#)
