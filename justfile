@@ -93,3 +93,13 @@ conformance-record *ARGS:
 # fixtures: catches drift of the real autopilots (about 2 minutes for all three on 2 cores).
 conformance-live *ARGS:
     MXD_AUTOPILOTS={{autopilots}} cargo run --quiet -p mxd-sitl --bin mxd-conformance -- live {{ARGS}}
+
+# The reference ground server (missions, MapObjects, fault switches):
+# `just ground --missions config/missions --admin 127.0.0.1:8701`.
+ground *ARGS:
+    cargo run --quiet -p mxd-ground -- {{ARGS}}
+
+# The mission client's crash test with more kills and a fresh seed
+# (MXD_CRASH_SEED=N replays one).
+crash-test rounds="200":
+    MXD_CRASH_ROUNDS={{rounds}} cargo test -p mxd-mission-client --test crash -- --nocapture
