@@ -2,39 +2,49 @@
 //!
 //! It owns an `mxd_link` connection and does three things: forwards what the
 //! vehicle says (link up/lost, telemetry snapshots, waypoint reached) to its
-//! subscribers as executor events; runs the executor's autopilot commands
-//! and uploads, each in its own task so a slow mission transfer never holds
-//! up telemetry; and answers every one of them with a typed outcome. The
-//! translation between the executor's intents and `mxd_link`'s calls is the
-//! only logic here.
+//! subscribers as core `Event`s; runs autopilot commands and uploads, each in
+//! its own task so a slow mission transfer never holds up telemetry; and
+//! answers every one of them with a typed outcome that echoes the request's
+//! id. The translation between intents and `mxd_link`'s calls is the only
+//! logic here.
+//!
+//! Subscribers are `DerivedActorRef<Event>`s: the link knows that someone
+//! takes core events, not who, so it does not depend on the executor actor
+//! (the executor sending `LinkMsg` here is the one allowed direction). A
+//! derived ref rather than a channel because the event lands straight in
+//! the subscriber's own mailbox, unbounded and in order with its timer
+//! ticks and operator messages, with no forwarding task to keep alive, and
+//! a stopped subscriber shows up as a failed send and is dropped. Nothing
+//! goes through ractor's `OutputPort`, which drops messages for a slow
+//! subscriber.
 
 use std::sync::Arc;
 
 use mxd_core::bit::params::AutopilotParams;
-use mxd_core::executor::{Command, CommandOutcome, Event, MissionRejection, UploadOutcome};
+use mxd_core::executor::{CommandOutcome, Event, MissionRejection, UploadOutcome};
+use mxd_core::intent::{Intent, OpId};
 use mxd_core::mission::MissionPlan;
 use mxd_core::telemetry::Telemetry;
 use mxd_link::param::ParamName;
 use mxd_link::{
     CommandResult, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
-    MissionAckError, MissionError, MissionKind, UploadError, UploadResult, VehicleCommand,
+    MissionAckError, MissionError, UploadError, UploadResult,
 };
-use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+use ractor::{Actor, ActorProcessingErr, ActorRef, DerivedActorRef, RpcReplyPort};
 use tokio::sync::mpsc;
 use tokio::task::JoinHandle;
-
-use crate::executor::ExecutorMsg;
 
 /// Messages the link actor accepts.
 #[derive(Debug)]
 pub enum LinkMsg {
     /// Send this subscriber every vehicle event and telemetry snapshot, and
     /// the outcome of every command and upload.
-    Subscribe(ActorRef<ExecutorMsg>),
-    /// An autopilot-facing executor command (one with a `CommandKind`).
-    Command(Command),
-    /// Upload mission, fence and rally, then read the mission back.
-    Upload(Arc<MissionPlan>),
+    Subscribe(DerivedActorRef<Event>),
+    /// Ask the autopilot; answered by `Event::CommandFinished` with `id`.
+    Command { id: OpId, intent: Intent },
+    /// Upload mission, fence and rally, then read the mission back;
+    /// answered by `Event::MissionUploadFinished` with `id`.
+    Upload { id: OpId, plan: Arc<MissionPlan> },
     /// Also send every raw link event (including STATUSTEXT) here, for
     /// progress displays and flight records.
     Observe(mpsc::UnboundedSender<LinkEvent>),
@@ -69,7 +79,7 @@ pub struct LinkActor;
 #[derive(Debug)]
 pub struct LinkState {
     handle: LinkHandle,
-    subscribers: Vec<ActorRef<ExecutorMsg>>,
+    subscribers: Vec<DerivedActorRef<Event>>,
     observers: Vec<mpsc::UnboundedSender<LinkEvent>>,
     /// What the vehicle said before anyone subscribed (the first HEARTBEAT
     /// can beat the executor's subscription), delivered on `Subscribe`.
@@ -121,7 +131,7 @@ impl Actor for LinkActor {
         match msg {
             LinkMsg::Subscribe(subscriber) => {
                 for event in state.early.drain(..) {
-                    let _ = subscriber.cast(ExecutorMsg::Event(event));
+                    let _ = subscriber.send_message(event);
                 }
                 state.subscribers.push(subscriber);
             }
@@ -140,22 +150,12 @@ impl Actor for LinkActor {
                     state.publish(event);
                 }
             }
-            LinkMsg::Command(command) => {
-                let Some(kind) = command.kind() else {
-                    tracing::warn!(?command, "not an autopilot command; ignored");
-                    return Ok(());
-                };
+            LinkMsg::Command { id, intent } => {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
                 tokio::spawn(async move {
-                    let outcome = run_command(&handle, &command).await;
-                    publish_to(
-                        &subscribers,
-                        Event::CommandFinished {
-                            command: kind,
-                            outcome,
-                        },
-                    );
+                    let outcome = command_outcome(handle.command(intent).await);
+                    publish_to(&subscribers, Event::CommandFinished { id, outcome });
                 });
             }
             LinkMsg::ReadParams(names, reply) => {
@@ -181,12 +181,12 @@ impl Actor for LinkActor {
                     let _ = reply.send(read);
                 });
             }
-            LinkMsg::Upload(plan) => {
+            LinkMsg::Upload { id, plan } => {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
                 tokio::spawn(async move {
                     let outcome = upload_outcome(handle.upload_plan(&plan).await);
-                    publish_to(&subscribers, Event::MissionUploadFinished { outcome });
+                    publish_to(&subscribers, Event::MissionUploadFinished { id, outcome });
                 });
             }
         }
@@ -197,7 +197,8 @@ impl Actor for LinkActor {
 impl LinkState {
     fn publish(&mut self, event: Event) {
         if !self.subscribers.is_empty() {
-            publish_to(&self.subscribers, event);
+            self.subscribers
+                .retain(|s| s.send_message(event.clone()).is_ok());
             return;
         }
         if matches!(event, Event::Telemetry(_)) {
@@ -209,9 +210,9 @@ impl LinkState {
     }
 }
 
-fn publish_to(subscribers: &[ActorRef<ExecutorMsg>], event: Event) {
+fn publish_to(subscribers: &[DerivedActorRef<Event>], event: Event) {
     for subscriber in subscribers {
-        let _ = subscriber.cast(ExecutorMsg::Event(event.clone()));
+        let _ = subscriber.send_message(event.clone());
     }
 }
 
@@ -252,43 +253,6 @@ fn vehicle_event(inbound: Inbound) -> Option<Event> {
             None
         }
         Inbound::Closed => None,
-    }
-}
-
-/// The executor's intent as the link's command, where it is one.
-pub fn vehicle_command(command: &Command) -> Option<VehicleCommand> {
-    Some(match *command {
-        Command::Arm => VehicleCommand::Arm,
-        Command::SetMode(mode) => VehicleCommand::SetMode(mode),
-        Command::Takeoff { alt_m } => VehicleCommand::Takeoff { alt_m },
-        Command::ChangeSpeed { speed_m_s } => VehicleCommand::ChangeSpeed { speed_m_s },
-        Command::ChangeAltitude { alt_m } => VehicleCommand::ChangeAltitude { alt_m },
-        Command::SetCurrent { plan_index } => VehicleCommand::SetCurrent { plan_index },
-        Command::StartLanding => VehicleCommand::StartLanding,
-        Command::ReturnToLaunch => VehicleCommand::ReturnToLaunch,
-        Command::Land => VehicleCommand::Land,
-        _ => return None,
-    })
-}
-
-async fn run_command(handle: &LinkHandle, command: &Command) -> CommandOutcome {
-    if let Command::ClearMission = command {
-        return match handle.clear(MissionKind::Mission).await {
-            Ok(()) => CommandOutcome::Accepted,
-            Err(MissionError::Nack { code, .. }) => CommandOutcome::Denied {
-                reason: Some(format!("MISSION_ACK {code:?}")),
-            },
-            Err(MissionError::TimedOut { .. }) => CommandOutcome::TimedOut,
-            Err(other) => CommandOutcome::Failed {
-                reason: other.to_string(),
-            },
-        };
-    }
-    match vehicle_command(command) {
-        Some(cmd) => command_outcome(handle.command(cmd).await),
-        None => CommandOutcome::Failed {
-            reason: format!("{command:?} is not an autopilot command"),
-        },
     }
 }
 
@@ -350,30 +314,9 @@ fn rejection(code: MissionAckError) -> MissionRejection {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
+    use mxd_link::MissionKind;
 
-    #[test]
-    fn every_autopilot_command_maps_to_a_link_command() {
-        let commands = [
-            Command::Arm,
-            Command::SetMode(mxd_core::telemetry::FlightMode::Auto),
-            Command::Takeoff { alt_m: 20.0 },
-            Command::ChangeSpeed { speed_m_s: 5.0 },
-            Command::ChangeAltitude { alt_m: 30.0 },
-            Command::SetCurrent { plan_index: 2 },
-            Command::StartLanding,
-            Command::ReturnToLaunch,
-            Command::Land,
-        ];
-        for command in commands {
-            assert!(command.kind().is_some());
-            assert!(
-                vehicle_command(&command).is_some(),
-                "{command:?} has no link command"
-            );
-        }
-        assert_eq!(vehicle_command(&Command::RequestBitEnvironment), None);
-    }
+    use super::*;
 
     #[test]
     fn nacks_keep_their_meaning() {

@@ -263,6 +263,10 @@ mod tests {
                 message: "out".into()
             }
         );
-        assert!(event_from_command(&Command::Arm).is_none());
+        let arm = Command::Autopilot {
+            id: mxd_core::intent::OpId(1),
+            intent: mxd_core::intent::Intent::Arm,
+        };
+        assert!(event_from_command(&arm).is_none());
     }
 }
