@@ -21,6 +21,8 @@
 //! - [`retry`]: bounded retry with exponential backoff.
 //! - [`bit`]: the pre-flight built-in test (F9).
 //! - [`patch`]: middle-waypoint insertion and resume after target-follow.
+//! - [`scan`]: detections to target candidates, operator decisions to
+//!   middle-waypoint hints and target-follow.
 //! - [`health`]: health colours and the executor's metrics.
 //! - [`config`]: the daemon's TOML configuration, parsed and validated.
 
@@ -35,5 +37,6 @@ pub mod mission;
 pub mod patch;
 pub mod position;
 pub mod retry;
+pub mod scan;
 pub mod telemetry;
 pub mod time;
