@@ -19,11 +19,14 @@
 //! - [`failsafe`]: the lost-link, battery and geofence ladders, combined by
 //!   severity.
 //! - [`retry`]: bounded retry with exponential backoff.
+//! - [`restart`]: when a supervisor restarts a failed actor and when it
+//!   gives up (escalates).
 //! - [`bit`]: the pre-flight built-in test (F9).
 //! - [`patch`]: middle-waypoint insertion and resume after target-follow.
 //! - [`scan`]: detections to target candidates, operator decisions to
 //!   middle-waypoint hints and target-follow.
-//! - [`health`]: health colours and the executor's metrics.
+//! - [`health`]: health colours, per-component reports and their
+//!   aggregate, staleness included.
 //! - [`config`]: the daemon's TOML configuration, parsed and validated.
 
 pub mod bit;
@@ -36,6 +39,7 @@ pub mod intent;
 pub mod mission;
 pub mod patch;
 pub mod position;
+pub mod restart;
 pub mod retry;
 pub mod scan;
 pub mod telemetry;

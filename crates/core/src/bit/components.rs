@@ -7,9 +7,14 @@
 
 use super::{BitItem, BitItemId};
 
-pub(super) fn scan_controller(ready: bool) -> BitItem {
+pub(super) fn scan_controller(ready: bool, required: bool) -> BitItem {
     let id = BitItemId::ScanController;
-    if ready {
+    if !required {
+        BitItem::pass(
+            id,
+            "not required on this airframe (bit.require_scan_controller = false)",
+        )
+    } else if ready {
         BitItem::pass(id, "ready")
     } else {
         BitItem::fail(id, "scan controller not ready")

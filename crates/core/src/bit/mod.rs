@@ -255,6 +255,9 @@ pub struct BitConfig {
     /// How far the wall clock may be from GPS time.
     #[serde(with = "humantime_serde")]
     pub clock_tolerance: Duration,
+    /// The mission needs a scan controller. `false` for an airframe that
+    /// flies without one: the item passes, saying so.
+    pub require_scan_controller: bool,
 }
 
 impl Default for BitConfig {
@@ -265,6 +268,7 @@ impl Default for BitConfig {
             min_fix: GpsFixType::Fix3d,
             min_free_bytes: 100 * 1024 * 1024,
             clock_tolerance: Duration::from_secs(2),
+            require_scan_controller: true,
         }
     }
 }
@@ -312,7 +316,10 @@ pub fn evaluate(inputs: &BitInputs<'_>, cfg: &BitConfig, battery: &BatteryConfig
             system::store_free_space(inputs.env.store_free_bytes, cfg),
             system::wall_clock(inputs.env.wall_clock_offset_ms, inputs.telemetry, cfg),
             links::operator_link(inputs.env.operator_link_up),
-            components::scan_controller(inputs.env.scan_controller_ready),
+            components::scan_controller(
+                inputs.env.scan_controller_ready,
+                cfg.require_scan_controller,
+            ),
             components::telemetry_stream(inputs.env.telemetry_stream_ready),
         ],
     }

@@ -508,6 +508,18 @@ fn other_actors_must_be_ready() {
 }
 
 #[test]
+fn an_airframe_without_a_scan_controller_can_say_so() {
+    let mut s = Scene::healthy();
+    s.env.scan_controller_ready = false;
+    s.cfg.require_scan_controller = false;
+    assert_item(
+        s.item(BitItemId::ScanController),
+        BitVerdict::Pass,
+        "not required on this airframe (bit.require_scan_controller = false)",
+    );
+}
+
+#[test]
 fn config_defaults_toml_and_validation() {
     assert_eq!(BitConfig::default().validate(), Ok(()));
     let cfg: BitConfig =

@@ -12,6 +12,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use crate::bit::BitReport;
 use crate::executor::events::OperatorAction;
 use crate::executor::state::FlightState;
 use crate::health::HealthColor;
@@ -39,6 +40,9 @@ pub enum Command {
     PushMapObjects { id: OpId, mission_id: MissionId },
     /// Tell the operator.
     Alert(Alert),
+    /// A pre-flight BIT ran; the whole report, one line per item, for the
+    /// operator (its verdict also comes as an alert when it is not PASS).
+    BitReported(BitReport),
     /// The executor's own health colour changed.
     HealthChanged { color: HealthColor, reason: String },
     /// An operator command was accepted or refused; for the audit log.

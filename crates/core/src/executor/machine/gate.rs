@@ -2,7 +2,7 @@
 //! verdict that moves HEALTH_OK on (or waits for an acknowledgement).
 
 use crate::bit::{self, BitEnvironment, BitInputs, BitVerdict};
-use crate::executor::commands::{AlertKind, AlertSeverity};
+use crate::executor::commands::{AlertKind, AlertSeverity, Command};
 use crate::executor::state::FlightState;
 use crate::health::{Component, HealthColor};
 use crate::intent::OpId;
@@ -154,6 +154,7 @@ impl Executor {
             env,
         };
         let report = bit::evaluate(&inputs, &self.cfg.bit, &self.cfg.battery);
+        out.push(Command::BitReported(report.clone()));
         match report.overall() {
             BitVerdict::Pass => {
                 self.op = None;
