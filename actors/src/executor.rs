@@ -7,11 +7,14 @@
 //! included, to the notice channel the daemon logs and reports from. The
 //! 10 Hz tick is a ractor interval timer, never a sleep in a handler.
 
-use std::sync::Arc;
+use std::sync::{Arc, RwLock};
 use std::time::Duration;
 
 use mxd_core::bit::params::AutopilotParams;
-use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState};
+use mxd_core::executor::{
+    Command, CommandOutcome, Event, Executor, ExecutorMetrics, FlightState, UploadOutcome,
+};
+use mxd_core::health::{Component, ComponentHealth};
 use mxd_core::telemetry::Telemetry;
 use mxd_core::time::MonoTime;
 use ractor::concurrency::JoinHandle;
@@ -29,6 +32,31 @@ pub enum ExecutorMsg {
     Event(Event),
     Metrics(RpcReplyPort<ExecutorMetrics>),
     State(RpcReplyPort<FlightState>),
+    /// The executor's health and metrics now (the health aggregator asks
+    /// periodically; an executor that does not answer goes stale).
+    Health(RpcReplyPort<(ComponentHealth, ExecutorMetrics)>),
+    /// Fault injection: panic in the handler, as a bug would.
+    Crash(String),
+}
+
+/// Where the executor sends autopilot work: the link actor of the moment.
+/// The supervisor swaps it when the link restarts; while it is empty the
+/// executor's operations fail at once (and are retried by its own rules).
+#[derive(Clone, Debug, Default)]
+pub struct LinkRef(Arc<RwLock<Option<ActorRef<LinkMsg>>>>);
+
+impl LinkRef {
+    pub fn new(link: Option<ActorRef<LinkMsg>>) -> LinkRef {
+        LinkRef(Arc::new(RwLock::new(link)))
+    }
+
+    pub fn set(&self, link: Option<ActorRef<LinkMsg>>) {
+        *self.0.write().unwrap_or_else(|p| p.into_inner()) = link;
+    }
+
+    pub fn get(&self) -> Option<ActorRef<LinkMsg>> {
+        self.0.read().unwrap_or_else(|p| p.into_inner()).clone()
+    }
 }
 
 /// Core events reach the executor through a `DerivedActorRef<Event>`, so
@@ -59,7 +87,7 @@ pub struct FlightNotice {
 
 pub struct ExecutorArgs {
     pub executor: Executor,
-    pub link: ActorRef<LinkMsg>,
+    pub link: LinkRef,
     pub services: Arc<dyn FlightServices>,
     pub notices: mpsc::UnboundedSender<FlightNotice>,
     pub clock: ShellClock,
@@ -80,7 +108,7 @@ pub struct ExecutorActor;
 
 pub struct ExecutorState {
     executor: Executor,
-    link: ActorRef<LinkMsg>,
+    link: LinkRef,
     services: Arc<dyn FlightServices>,
     notices: mpsc::UnboundedSender<FlightNotice>,
     clock: ShellClock,
@@ -140,6 +168,18 @@ impl Actor for ExecutorActor {
             ExecutorMsg::State(reply) => {
                 let _ = reply.send(state.executor.state());
             }
+            ExecutorMsg::Health(reply) => {
+                let now = state.clock.now();
+                let color = state.executor.health();
+                let reason = state.executor.health_reason().to_string();
+                let health = ComponentHealth {
+                    component: Component::Executor,
+                    color,
+                    reason: Some(reason),
+                };
+                let _ = reply.send((health, state.executor.metrics_at(now)));
+            }
+            ExecutorMsg::Crash(why) => panic!("injected fault: {why}"),
             ExecutorMsg::Event(event) => {
                 if let Event::Telemetry(t) = &event {
                     state.latest_telemetry = (**t).clone();
@@ -157,11 +197,14 @@ impl Actor for ExecutorActor {
 
 /// Reads `names` through the link actor; a name it could not read maps to
 /// `None`, and so does every name if the link actor does not answer.
-async fn read_params(link: &ActorRef<LinkMsg>, names: Vec<String>) -> AutopilotParams {
+async fn read_params(link: &LinkRef, names: Vec<String>) -> AutopilotParams {
     if names.is_empty() {
         return AutopilotParams::new();
     }
     let fallback: AutopilotParams = names.iter().map(|n| (n.clone(), None)).collect();
+    let Some(link) = link.get() else {
+        return fallback;
+    };
     ractor::call_t!(link, LinkMsg::ReadParams, READ_PARAMS_TIMEOUT_MS, names).unwrap_or(fallback)
 }
 
@@ -177,10 +220,29 @@ impl ExecutorState {
         });
         match command {
             Command::Autopilot { id, intent } => {
-                let _ = self.link.cast(LinkMsg::Command { id, intent });
+                let sent = self
+                    .link
+                    .get()
+                    .is_some_and(|l| l.cast(LinkMsg::Command { id, intent }).is_ok());
+                if !sent {
+                    let outcome = CommandOutcome::Failed {
+                        reason: "the MAVLink link actor is restarting".into(),
+                    };
+                    let _ = myself.cast(ExecutorMsg::Event(Event::CommandFinished { id, outcome }));
+                }
             }
             Command::UploadMission { id, plan } => {
-                let _ = self.link.cast(LinkMsg::Upload { id, plan });
+                let sent = self
+                    .link
+                    .get()
+                    .is_some_and(|l| l.cast(LinkMsg::Upload { id, plan }).is_ok());
+                if !sent {
+                    let outcome = UploadOutcome::TimedOut;
+                    let _ = myself.cast(ExecutorMsg::Event(Event::MissionUploadFinished {
+                        id,
+                        outcome,
+                    }));
+                }
             }
             Command::RequestBitEnvironment {
                 id,

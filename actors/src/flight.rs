@@ -140,7 +140,7 @@ impl Actor for FlightSupervisor {
         let (link, _) = Actor::spawn_linked(None, LinkActor, link_args, myself.get_cell()).await?;
         let executor_args = ExecutorArgs {
             executor: spec.executor,
-            link: link.clone(),
+            link: crate::executor::LinkRef::new(Some(link.clone())),
             services: spec.services,
             notices: args.notices,
             clock: spec.clock,

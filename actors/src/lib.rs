@@ -11,11 +11,21 @@
 //! - [`link`]: owns the `mxd_link` connection to the flight controller.
 //! - [`services`]: what the executor needs from the rest of the daemon
 //!   (BIT facts, post-flight sync), as a trait the shell implements.
-//! - [`flight`]: starts the link and executor under one supervisor.
+//! - [`tree`]: the daemon's supervision tree (root supervisor, restart
+//!   policy carried out, peers' addresses).
+//! - [`health`]: the health aggregator, `/health` and `/metrics`.
+//! - [`telemetry`]: the telemetry stream, per-subscriber rates.
+//! - [`operator`]: the operator bridge (ground-station link).
+//! - [`flight`]: the link and executor alone under one supervisor that
+//!   stops the flight on any failure (the SITL runner's).
 //! - [`clock`]: the shell's monotonic clock, the only place `now` is read.
 
 pub mod clock;
 pub mod executor;
 pub mod flight;
+pub mod health;
 pub mod link;
+pub mod operator;
 pub mod services;
+pub mod telemetry;
+pub mod tree;

@@ -55,6 +55,11 @@ pub enum LinkMsg {
     ReadParams(Vec<String>, RpcReplyPort<AutopilotParams>),
     /// From the actor's own forwarding task.
     Inbound(Inbound),
+    /// Answered at once: the health aggregator's liveness probe, with the
+    /// last autopilot command's round trip.
+    Ping(RpcReplyPort<LinkProbe>),
+    /// Fault injection: panic in the handler, as a bug would.
+    Crash(String),
 }
 
 /// What the forwarding task hands to the actor.
@@ -64,6 +69,14 @@ pub enum Inbound {
     Telemetry(Box<Telemetry>),
     /// The link's event channel closed: the receive loop has stopped.
     Closed,
+}
+
+/// The link actor's answer to a probe.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkProbe {
+    /// Request to final answer of the last autopilot command the autopilot
+    /// accepted (COMMAND_LONG out, COMMAND_ACK ACCEPTED in), milliseconds.
+    pub command_rtt_ms_last: Option<u64>,
 }
 
 /// How to open the connection.
@@ -85,6 +98,8 @@ pub struct LinkState {
     /// can beat the executor's subscription), delivered on `Subscribe`.
     early: Vec<Event>,
     forwarder: JoinHandle<()>,
+    /// Milliseconds + 1 of the last accepted command's round trip (0: none yet).
+    rtt_ms_plus_one: Arc<std::sync::atomic::AtomicU64>,
 }
 
 /// Early events kept at most; telemetry snapshots supersede each other, so
@@ -109,6 +124,7 @@ impl Actor for LinkActor {
             observers: Vec::new(),
             early: Vec::new(),
             forwarder,
+            rtt_ms_plus_one: Arc::default(),
         })
     }
 
@@ -139,6 +155,15 @@ impl Actor for LinkActor {
             LinkMsg::Handle(reply) => {
                 let _ = reply.send(state.handle.clone());
             }
+            LinkMsg::Ping(reply) => {
+                let v = state
+                    .rtt_ms_plus_one
+                    .load(std::sync::atomic::Ordering::Relaxed);
+                let _ = reply.send(LinkProbe {
+                    command_rtt_ms_last: v.checked_sub(1),
+                });
+            }
+            LinkMsg::Crash(why) => panic!("injected fault: {why}"),
             LinkMsg::Inbound(Inbound::Closed) => {
                 return Err("the MAVLink receive loop stopped".into());
             }
@@ -153,8 +178,14 @@ impl Actor for LinkActor {
             LinkMsg::Command { id, intent } => {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
+                let rtt = Arc::clone(&state.rtt_ms_plus_one);
                 tokio::spawn(async move {
+                    let sent = tokio::time::Instant::now();
                     let outcome = command_outcome(handle.command(intent).await);
+                    if outcome == CommandOutcome::Accepted {
+                        let ms = u64::try_from(sent.elapsed().as_millis()).unwrap_or(u64::MAX);
+                        rtt.store(ms.saturating_add(1), std::sync::atomic::Ordering::Relaxed);
+                    }
                     publish_to(&subscribers, Event::CommandFinished { id, outcome });
                 });
             }
@@ -191,6 +222,18 @@ impl Actor for LinkActor {
             }
         }
         Ok(())
+    }
+}
+
+/// A link actor that fails ends without `post_stop`: its state is dropped
+/// instead, and with it the connection (so a restart can bind again).
+impl Drop for LinkState {
+    fn drop(&mut self) {
+        self.forwarder.abort();
+        let handle = self.handle.clone();
+        if let Ok(rt) = tokio::runtime::Handle::try_current() {
+            rt.spawn(async move { handle.shutdown().await });
+        }
     }
 }
 

@@ -122,6 +122,8 @@ pub enum AlertKind {
     PostFlightSync,
     /// A mission patch upload failed; the original plan is still on board.
     PatchFailed,
+    /// A daemon component failed and was restarted, or was given up on.
+    Supervision,
 }
 
 /// A message for the operator.

@@ -233,6 +233,11 @@ impl Executor {
         self.health
     }
 
+    /// Why the executor's health is what it is.
+    pub fn health_reason(&self) -> &str {
+        &self.health_reason
+    }
+
     /// The mission as loaded (not patched).
     pub fn mission(&self) -> &Mission {
         &self.original

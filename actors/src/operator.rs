@@ -1,0 +1,336 @@
+//! The operator bridge actor: the ground-station link
+//! (`mxd_operator::OperatorServer`) as a child of the tree.
+//!
+//! Inbound, it turns what the server verified into executor events: a
+//! heartbeat feeds the lost-link ladder (F10), a verified command becomes
+//! the core's `OperatorCommand`, and one the core has no equivalent for yet
+//! is answered (refused, audited) here. Signature, counter, time window and
+//! size checks, and the audit of every refusal, happen in the server before
+//! anything reaches this actor.
+//!
+//! Outbound, everything that must not be lost (state transitions, BIT
+//! reports, alerts, health changes, command decisions) arrives through one
+//! unbounded channel that the tree owns and that outlives any one bridge:
+//! the running bridge drains it into the server's on-disk queue, which
+//! delivers in order, exactly once, whenever a ground station is there. A
+//! bridge that fails leaves what it had not taken in the channel for the
+//! next one. Telemetry is different: the overlay is a 5 Hz sample from the
+//! telemetry stream, newest wins, never queued.
+
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use mxd_core::executor::{Command, Event, FlightState, OperatorCommand};
+use mxd_core::health::{Component, ComponentHealth};
+use mxd_core::telemetry::Telemetry;
+use mxd_operator::core_conv::{
+    bit_report_event, event_from_command, health_event, overlay_from_core,
+};
+use mxd_operator::events::Severity;
+use mxd_operator::{
+    ExecutorDecision, Inbound, OperatorHandle, OperatorServer, OutboundEvent, ServerConfig,
+};
+use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
+use tokio::sync::{Mutex, mpsc};
+use tokio::task::JoinHandle;
+
+use crate::executor::ExecutorMsg;
+use crate::telemetry::TelemetryMsg;
+use crate::tree::Peers;
+
+/// What goes to the ground station without loss.
+#[derive(Clone, Debug)]
+pub enum BridgeEvent {
+    /// An executor command: state changes, alerts, BIT reports, health and
+    /// audit records go out; the rest is not the operator's business.
+    Executor(Command),
+    /// A component's health changed.
+    Health(ComponentHealth),
+    /// From the supervisor (restarts, escalations).
+    Alert {
+        severity: Severity,
+        alert: String,
+        message: String,
+    },
+}
+
+/// The tree's end of the lossless outbound path, shared by every bridge
+/// incarnation.
+pub type BridgeEvents = Arc<Mutex<mpsc::UnboundedReceiver<BridgeEvent>>>;
+
+/// Messages the bridge accepts.
+#[derive(Debug)]
+pub enum OperatorMsg {
+    Inbound(Inbound),
+    /// Its health: green with a ground station connected, yellow without.
+    Health(RpcReplyPort<ComponentHealth>),
+    /// Where ground stations connect.
+    Url(RpcReplyPort<String>),
+    /// Fault injection: panic in the handler, as a bug would.
+    Crash(String),
+}
+
+pub struct OperatorArgs {
+    pub config: ServerConfig,
+    pub peers: Peers,
+    pub events: BridgeEvents,
+    pub overlay_rate_hz: f64,
+}
+
+impl std::fmt::Debug for OperatorArgs {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OperatorArgs")
+            .field("listen", &self.config.listen)
+            .finish_non_exhaustive()
+    }
+}
+
+#[derive(Debug)]
+pub struct OperatorActor;
+
+#[derive(Debug)]
+pub struct OperatorState {
+    handle: OperatorHandle,
+    peers: Peers,
+    connections: u32,
+    tasks: Vec<JoinHandle<()>>,
+    /// `post_stop` shut the server down cleanly; otherwise `Drop` does.
+    shut_down: bool,
+}
+
+impl Drop for OperatorState {
+    fn drop(&mut self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+        self.peers.operator_link_up.store(false, Ordering::Relaxed);
+        if !self.shut_down {
+            let handle = self.handle.clone();
+            if let Ok(rt) = tokio::runtime::Handle::try_current() {
+                rt.spawn(async move { handle.shutdown().await });
+            }
+        }
+    }
+}
+
+/// How long a restarting bridge waits for its predecessor to release the
+/// state directory (the old server flushes and unlocks in a task).
+const STATE_LOCK_WAIT: Duration = Duration::from_secs(3);
+
+impl Actor for OperatorActor {
+    type Msg = OperatorMsg;
+    type State = OperatorState;
+    type Arguments = OperatorArgs;
+
+    async fn pre_start(
+        &self,
+        myself: ActorRef<OperatorMsg>,
+        args: OperatorArgs,
+    ) -> Result<OperatorState, ActorProcessingErr> {
+        let started = tokio::time::Instant::now();
+        let (handle, mut inbound) = loop {
+            match OperatorServer::start(args.config.clone()).await {
+                Ok(v) => break v,
+                Err(
+                    e @ (mxd_operator::server::StartError::Locked { .. }
+                    | mxd_operator::server::StartError::Bind { .. }),
+                ) if started.elapsed() < STATE_LOCK_WAIT => {
+                    tracing::debug!("operator bridge waiting for its predecessor: {e}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                Err(e) => return Err(e.into()),
+            }
+        };
+        tracing::info!(url = %handle.url(), "operator link listening");
+        let me = myself.clone();
+        let pump_in = tokio::spawn(async move {
+            while let Some(i) = inbound.recv().await {
+                if me.cast(OperatorMsg::Inbound(i)).is_err() {
+                    return;
+                }
+            }
+        });
+        let state_now = Arc::new(std::sync::Mutex::new(None::<FlightState>));
+        let pump_out = tokio::spawn(drain(
+            Arc::clone(&args.events),
+            handle.clone(),
+            Arc::clone(&state_now),
+        ));
+        let overlay = tokio::spawn(overlay(
+            args.peers.clone(),
+            handle.clone(),
+            state_now,
+            args.overlay_rate_hz,
+        ));
+        Ok(OperatorState {
+            handle,
+            peers: args.peers,
+            connections: 0,
+            tasks: vec![pump_in, pump_out, overlay],
+            shut_down: false,
+        })
+    }
+
+    async fn post_stop(
+        &self,
+        _myself: ActorRef<OperatorMsg>,
+        state: &mut OperatorState,
+    ) -> Result<(), ActorProcessingErr> {
+        // Let the drain take what is already in the channel, then flush.
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        for t in &state.tasks {
+            t.abort();
+        }
+        state.handle.shutdown().await;
+        state.shut_down = true;
+        Ok(())
+    }
+
+    async fn handle(
+        &self,
+        _myself: ActorRef<OperatorMsg>,
+        msg: OperatorMsg,
+        state: &mut OperatorState,
+    ) -> Result<(), ActorProcessingErr> {
+        match msg {
+            OperatorMsg::Inbound(inbound) => state.on_inbound(inbound),
+            OperatorMsg::Health(reply) => {
+                let h = if state.connections > 0 {
+                    ComponentHealth::green(Component::OperatorBridge)
+                } else {
+                    ComponentHealth::yellow(
+                        Component::OperatorBridge,
+                        "no ground station connected",
+                    )
+                };
+                let _ = reply.send(h);
+            }
+            OperatorMsg::Url(reply) => {
+                let _ = reply.send(state.handle.url());
+            }
+            OperatorMsg::Crash(why) => panic!("injected fault: {why}"),
+        }
+        Ok(())
+    }
+}
+
+impl OperatorState {
+    fn to_executor(&self, event: Event) {
+        if let Some(executor) = self.peers.executor() {
+            let _ = executor.cast(ExecutorMsg::Event(event));
+        }
+    }
+
+    fn on_inbound(&mut self, inbound: Inbound) {
+        match inbound {
+            Inbound::Connected { operator_id, .. } => {
+                self.connections += 1;
+                self.peers.operator_link_up.store(true, Ordering::Relaxed);
+                tracing::info!(%operator_id, "ground station connected");
+            }
+            Inbound::Disconnected {
+                operator_id,
+                reason,
+                ..
+            } => {
+                self.connections = self.connections.saturating_sub(1);
+                if self.connections == 0 {
+                    self.peers.operator_link_up.store(false, Ordering::Relaxed);
+                }
+                tracing::warn!(%operator_id, %reason, "ground station disconnected");
+            }
+            Inbound::Heartbeat { .. } => self.to_executor(Event::OperatorHeartbeat),
+            Inbound::Command(verified) => match OperatorCommand::try_from(&verified) {
+                Ok(command) => {
+                    tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
+                    self.to_executor(Event::Operator(command));
+                }
+                Err(e) => {
+                    let _ = self
+                        .handle
+                        .command_result(verified.id().clone(), Err(e.to_string()));
+                }
+            },
+        }
+    }
+}
+
+/// Takes the lossless events one by one and hands each to the server's
+/// queue. `publish` fixes the event's place synchronously, so an abort
+/// between two events loses neither.
+async fn drain(
+    events: BridgeEvents,
+    handle: OperatorHandle,
+    state_now: Arc<std::sync::Mutex<Option<FlightState>>>,
+) {
+    let mut events = events.lock().await;
+    while let Some(event) = events.recv().await {
+        match event {
+            BridgeEvent::Executor(Command::Audit(record)) => {
+                match ExecutorDecision::try_from(&record) {
+                    Ok(decision) => drop(handle.audit(decision)),
+                    Err(e) => tracing::error!("audit record {record:?}: {e}"),
+                }
+            }
+            BridgeEvent::Executor(Command::BitReported(report)) => {
+                drop(handle.publish(bit_report_event(&report)));
+            }
+            BridgeEvent::Executor(command) => {
+                if let Command::StateChanged { to, .. } = &command
+                    && let Ok(mut s) = state_now.lock()
+                {
+                    *s = Some(*to);
+                }
+                if let Some(event) = event_from_command(&command) {
+                    drop(handle.publish(event));
+                }
+            }
+            BridgeEvent::Health(h) => drop(handle.publish(health_event(&h))),
+            BridgeEvent::Alert {
+                severity,
+                alert,
+                message,
+            } => drop(handle.publish(OutboundEvent::Alert {
+                severity,
+                alert,
+                message,
+            })),
+        }
+    }
+}
+
+/// The overlay: a sample of the telemetry stream at `rate_hz` with the
+/// executor's state, handed to the server (newest wins). Resubscribes when
+/// the telemetry stream restarts.
+async fn overlay(
+    peers: Peers,
+    handle: OperatorHandle,
+    state_now: Arc<std::sync::Mutex<Option<FlightState>>>,
+    rate_hz: f64,
+) {
+    loop {
+        let sub = match peers.telemetry() {
+            Some(t) => ractor::call_t!(
+                t,
+                |reply| TelemetryMsg::Subscribe {
+                    name: "operator_overlay".into(),
+                    rate_hz,
+                    reply
+                },
+                1_000
+            )
+            .ok(),
+            None => None,
+        };
+        let Some(mut rx) = sub else {
+            tokio::time::sleep(Duration::from_millis(200)).await;
+            continue;
+        };
+        while rx.changed().await.is_ok() {
+            let t: Telemetry = rx.borrow_and_update().clone();
+            let state = state_now.lock().ok().and_then(|s| *s);
+            handle.telemetry(overlay_from_core(&t, state));
+        }
+    }
+}
