@@ -113,6 +113,9 @@ pub struct TreeSpec {
     pub operator: Option<ServerConfig>,
     /// The overlay's rate over the operator link.
     pub overlay_rate_hz: f64,
+    /// Set by the operator bridge while a ground station is connected; the
+    /// services read it for the BIT.
+    pub operator_link_up: Arc<AtomicBool>,
 }
 
 impl std::fmt::Debug for TreeSpec {
@@ -253,7 +256,7 @@ impl Tree {
         let peers = Peers {
             refs: Arc::default(),
             link_ref: LinkRef::default(),
-            operator_link_up: Arc::new(AtomicBool::new(false)),
+            operator_link_up: Arc::clone(&spec.operator_link_up),
             events: with_operator.then_some(events_tx),
             restarts: Arc::default(),
         };

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::executor::{ExecutorConfig, ExecutorConfigError};
+use crate::restart::{RestartPolicy, RestartPolicyError};
 
 /// The whole daemon configuration.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -25,6 +26,57 @@ pub struct Config {
     pub mission: MissionSection,
     pub link: LinkSection,
     pub flight_log: FlightLogSection,
+    /// How the daemon's supervisor restarts a failed component.
+    pub supervisor: RestartPolicy,
+    /// The health aggregator and its HTTP endpoints.
+    pub health: HealthSection,
+    /// The telemetry stream's operator overlay.
+    pub telemetry: TelemetrySection,
+    /// The operator link (`[operator]`), kept as TOML here: its keys are
+    /// the operator link crate's to parse and validate (by name, like
+    /// these).
+    pub operator: Option<toml::Table>,
+}
+
+/// The health aggregator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HealthSection {
+    /// `/health` (JSON) and `/metrics` (Prometheus text) are served here;
+    /// empty: not served.
+    pub listen: String,
+    /// How often every component is asked for its health.
+    #[serde(with = "humantime_serde")]
+    pub poll: Duration,
+    /// A component silent this long turns yellow; twice as long, red.
+    #[serde(with = "humantime_serde")]
+    pub report_deadline: Duration,
+}
+
+impl Default for HealthSection {
+    fn default() -> Self {
+        HealthSection {
+            listen: "127.0.0.1:9464".into(),
+            poll: Duration::from_secs(1),
+            report_deadline: Duration::from_secs(3),
+        }
+    }
+}
+
+/// The telemetry stream.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TelemetrySection {
+    /// Rate of the telemetry overlay sent over the operator link.
+    pub overlay_rate_hz: f64,
+}
+
+impl Default for TelemetrySection {
+    fn default() -> Self {
+        TelemetrySection {
+            overlay_rate_hz: 5.0,
+        }
+    }
 }
 
 /// Where the mission comes from.
@@ -108,6 +160,8 @@ pub enum ConfigError {
     Parse(#[from] toml::de::Error),
     #[error(transparent)]
     Executor(#[from] ExecutorConfigError),
+    #[error(transparent)]
+    Supervisor(#[from] RestartPolicyError),
     #[error("{field}: {reason}")]
     Invalid { field: &'static str, reason: String },
     /// The link would still be resending a command when the executor gives
@@ -185,6 +239,23 @@ impl Config {
             return Err(ConfigError::Invalid {
                 field: "link.component_id",
                 reason: "0 is the broadcast id".into(),
+            });
+        }
+        self.supervisor.validate()?;
+        if self.health.poll.is_zero() || self.health.report_deadline < self.health.poll {
+            return Err(ConfigError::Invalid {
+                field: "health.report_deadline",
+                reason: format!(
+                    "{:?} must be at least health.poll ({:?}), which must be above zero",
+                    self.health.report_deadline, self.health.poll
+                ),
+            });
+        }
+        let rate = self.telemetry.overlay_rate_hz;
+        if !(rate.is_finite() && (0.1..=50.0).contains(&rate)) {
+            return Err(ConfigError::Invalid {
+                field: "telemetry.overlay_rate_hz",
+                reason: format!("{rate} is outside 0.1..=50 Hz"),
             });
         }
         if self.mission.path.as_os_str().is_empty() {

@@ -290,7 +290,7 @@ fn load(root: &Path) -> Result<Bench> {
         store_dir: std::env::temp_dir(),
         map_objects_source: None,
         peers: PeerReadiness {
-            operator_link_up: true,
+            operator_link_up: true.into(),
             scan_controller_ready: true,
             telemetry_stream_ready: true,
         },

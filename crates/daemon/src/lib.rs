@@ -1,12 +1,15 @@
 //! The `mxd` daemon: configuration loading, the services the executor
 //! needs from the machine, the SITL flight runner and its report.
 //!
+//! - [`daemon`]: `mxd run`, the configuration as a running supervision
+//!   tree, stopped in order on a signal.
 //! - [`load`]: the TOML configuration and the mission it names.
 //! - [`services`]: BIT facts from this machine and the post-flight push.
 //! - [`sitl`]: `mxd sitl`, one whole flight against the simulated vehicle
 //!   or an external autopilot SITL, judged at the end.
 //! - [`report`]: the flight report folder.
 
+pub mod daemon;
 pub mod load;
 pub mod report;
 pub mod services;

@@ -1,19 +1,21 @@
 //! The `mxd` binary: the daemon (`mxd run`), the SITL flight runner
-//! (`mxd sitl`) and a mission checker (`mxd check-mission`).
+//! (`mxd sitl`), a mission checker (`mxd check-mission`) and the audit log
+//! verifier (`mxd audit verify`).
+//!
+//! Exit codes (sysexits): 0 stopped by SIGTERM/SIGINT or check passed;
+//! 1 a SITL flight was judged failed; 2 bad command line (clap); 65 the
+//! audit chain does not verify; 69 something needed is unavailable (a port
+//! in use, a locked state folder, a missing device); 70 the supervision
+//! tree stopped by itself; 78 the configuration is wrong.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
-use mxd::load::{check_mission, link_config, load};
-use mxd::services::{DaemonServices, PeerReadiness};
+use mxd::daemon::{Ended, Overrides, StartFailure};
+use mxd::load::{check_mission, load};
 use mxd::sitl::{SitlOptions, SitlVehicle, fly};
-use mxd_actors::clock::ShellClock;
-use mxd_actors::flight::{Flight, FlightSpec};
-use mxd_core::executor::Executor;
-use mxd_link::ConnectionSpec;
 use mxd_sitl::Timing;
 
 #[derive(Parser, Debug)]
@@ -23,8 +25,23 @@ use mxd_sitl::Timing;
     about = "Mission executor daemon for ArduPilot / PX4 companion computers"
 )]
 struct Cli {
+    /// `human` (default on a terminal) or `json` (one object per line).
+    #[arg(long, global = true)]
+    log_format: Option<LogFormat>,
     #[command(subcommand)]
     command: Cmd,
+}
+
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum LogFormat {
+    Human,
+    Json,
+}
+
+#[derive(Subcommand, Debug)]
+enum AuditCmd {
+    /// Check the hash chain of an audit log; prints the summary.
+    Verify { file: PathBuf },
 }
 
 #[derive(Subcommand, Debug)]
@@ -39,6 +56,23 @@ enum Cmd {
         connect: Option<String>,
         #[arg(long)]
         mission: Option<PathBuf>,
+        /// Override `health.listen` (`/health`, `/metrics`).
+        #[arg(long)]
+        health_listen: Option<String>,
+        /// Override `operator.listen`.
+        #[arg(long)]
+        operator_listen: Option<String>,
+        /// Override `flight_log.dir` (and the default operator state folder under it).
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// MapObjects file for the pre-flight pull (until the mission client joins the tree).
+        #[arg(long)]
+        map_objects: Option<PathBuf>,
+    },
+    /// The operator audit log.
+    Audit {
+        #[command(subcommand)]
+        command: AuditCmd,
     },
     /// Fly one mission against the simulated vehicle (or an external SITL) and judge it.
     Sitl {
@@ -107,20 +141,67 @@ fn humantime_duration(s: &str) -> Result<Duration, String> {
     humantime::parse_duration(s).map_err(|e| e.to_string())
 }
 
+fn init_logging(format: Option<LogFormat>) {
+    use std::io::IsTerminal;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| "warn,mxd=info,mxd_actors=info".into());
+    let format = format.unwrap_or(if std::io::stderr().is_terminal() {
+        LogFormat::Human
+    } else {
+        LogFormat::Json
+    });
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false);
+    match format {
+        LogFormat::Human => builder.init(),
+        LogFormat::Json => builder.json().flatten_event(true).init(),
+    }
+}
+
+/// sysexits codes.
+const EX_DATAERR: i32 = 65;
+const EX_UNAVAILABLE: i32 = 69;
+const EX_SOFTWARE: i32 = 70;
+const EX_CONFIG: i32 = 78;
+
 #[tokio::main]
 async fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
-        )
-        .with_target(false)
-        .init();
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    init_logging(cli.log_format);
+    match cli.command {
         Cmd::Run {
             config,
             connect,
             mission,
-        } => run_daemon(daemon_config(config)?, connect, mission).await,
+            health_listen,
+            operator_listen,
+            data_dir,
+            map_objects,
+        } => {
+            let overrides = Overrides {
+                connect,
+                health_listen,
+                operator_listen,
+                data_dir,
+                map_objects,
+            };
+            let code = run_daemon(config, mission, overrides).await;
+            std::process::exit(code);
+        }
+        Cmd::Audit {
+            command: AuditCmd::Verify { file },
+        } => match mxd_operator::verify_audit(&file) {
+            Ok(summary) => {
+                println!("{}: chain verifies: {summary:?}", file.display());
+                Ok(())
+            }
+            Err(e) => {
+                eprintln!("{}: {e}", file.display());
+                std::process::exit(EX_DATAERR);
+            }
+        },
         Cmd::Sitl {
             vehicle,
             connect,
@@ -165,54 +246,42 @@ async fn main() -> Result<()> {
     }
 }
 
+/// Runs the daemon until a signal; the exit code says how it ended.
 async fn run_daemon(
-    config_path: PathBuf,
-    connect: Option<String>,
+    config: Option<PathBuf>,
     mission: Option<PathBuf>,
-) -> Result<()> {
-    let loaded = load(&config_path, mission.as_deref())?;
-    let config = loaded.config;
-    let connection = connect.unwrap_or_else(|| config.link.connection.clone());
-    let connection = ConnectionSpec::parse(&connection).context("link.connection")?;
-    let flight_dir = config.flight_log.dir.clone();
-    std::fs::create_dir_all(&flight_dir)
-        .with_context(|| format!("creating {}", flight_dir.display()))?;
-    let tlog = config
-        .flight_log
-        .tlog
-        .then(|| flight_dir.join("flight.tlog"));
-    let clock = ShellClock::start();
-    // The operator bridge, scan controller and telemetry stream are not part
-    // of this build yet, so the BIT reports them as not ready and the daemon
-    // never arms on its own; it still adopts and supervises a flight in progress.
-    let services = DaemonServices {
-        store_dir: flight_dir,
-        map_objects_source: None,
-        peers: PeerReadiness {
-            operator_link_up: false,
-            scan_controller_ready: false,
-            telemetry_stream_ready: false,
-        },
+    overrides: Overrides,
+) -> i32 {
+    let loaded = match daemon_config(config).and_then(|path| load(&path, mission.as_deref())) {
+        Ok(loaded) => loaded,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            return EX_CONFIG;
+        }
     };
-    let spec = FlightSpec {
-        connection,
-        link: link_config(&config, tlog),
-        executor: Executor::new(config.executor.clone(), loaded.mission, clock.now()),
-        services: Arc::new(services),
-        clock,
-        tick: Duration::from_millis(100),
+    let daemon = match mxd::daemon::start(loaded, overrides).await {
+        Ok(d) => d,
+        Err(e) => {
+            let code = match e {
+                StartFailure::Config(_) => EX_CONFIG,
+                StartFailure::Unavailable(_) => EX_UNAVAILABLE,
+            };
+            tracing::error!("{e}");
+            return code;
+        }
     };
-    let mut flight = Flight::start(spec).await?;
-    tracing::warn!("mxd running; Ctrl-C to stop");
-    loop {
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => break,
-            notice = flight.notices.recv() => match notice {
-                Some(notice) => tracing::info!(at_ms = notice.at.as_ms(), "{:?}", notice.command),
-                None => break,
-            },
+    tracing::info!(
+        flight_dir = %daemon.flight_dir.display(),
+        health = ?daemon.tree.peers.health_addr(),
+        operator = daemon.operator_url.as_deref().unwrap_or("none"),
+        "mxd running"
+    );
+    match daemon.run_until_signal().await {
+        Ok(Ended::Signal(_)) => 0,
+        Ok(Ended::TreeStopped) => EX_SOFTWARE,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            EX_SOFTWARE
         }
     }
-    flight.stop().await;
-    Ok(())
 }

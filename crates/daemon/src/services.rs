@@ -10,6 +10,8 @@
 //! stays pending and the outcome says so.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use mxd_actors::services::{BoxFuture, FlightServices};
@@ -19,11 +21,28 @@ use mxd_core::mission::MissionId;
 use mxd_core::telemetry::Telemetry;
 use serde_json::json;
 
+/// A readiness fact that may change while the daemon runs (the operator
+/// bridge sets it as ground stations come and go).
+#[derive(Clone, Debug, Default)]
+pub struct Readiness(pub Arc<AtomicBool>);
+
+impl Readiness {
+    pub fn get(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+impl From<bool> for Readiness {
+    fn from(v: bool) -> Readiness {
+        Readiness(Arc::new(AtomicBool::new(v)))
+    }
+}
+
 /// Which peers answer for themselves in this run.
 #[derive(Clone, Debug)]
 pub struct PeerReadiness {
     /// An operator console is connected and sending heartbeats.
-    pub operator_link_up: bool,
+    pub operator_link_up: Readiness,
     pub scan_controller_ready: bool,
     pub telemetry_stream_ready: bool,
 }
@@ -86,7 +105,7 @@ impl DaemonServices {
             map_objects: self.pull_map_objects(),
             store_free_bytes: fs4::available_space(&self.store_dir).ok(),
             wall_clock_offset_ms,
-            operator_link_up: self.peers.operator_link_up,
+            operator_link_up: self.peers.operator_link_up.get(),
             scan_controller_ready: self.peers.scan_controller_ready,
             telemetry_stream_ready: self.peers.telemetry_stream_ready,
             // Read from the autopilot by the executor actor.
@@ -175,7 +194,7 @@ mod tests {
             store_dir: dir.to_path_buf(),
             map_objects_source: source,
             peers: PeerReadiness {
-                operator_link_up: true,
+                operator_link_up: true.into(),
                 scan_controller_ready: true,
                 telemetry_stream_ready: true,
             },

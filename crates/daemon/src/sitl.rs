@@ -320,7 +320,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
         store_dir: report_dir.clone(),
         map_objects_source: Some(root.join("config/map-objects.json")),
         peers: PeerReadiness {
-            operator_link_up: true,
+            operator_link_up: true.into(),
             scan_controller_ready: true,
             telemetry_stream_ready: true,
         },

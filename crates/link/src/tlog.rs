@@ -27,9 +27,13 @@ pub struct TlogWriter {
 }
 
 impl TlogWriter {
-    /// Creates (truncates) `path`.
+    /// Creates `path`, or appends to it: a link that restarts within one
+    /// daemon run keeps writing the same record instead of erasing it.
     pub fn create(path: &Path, flush_interval: Duration) -> io::Result<TlogWriter> {
-        let file = File::create(path)?;
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)?;
         Ok(TlogWriter {
             out: BufWriter::with_capacity(64 * 1024, file),
             flush_interval,

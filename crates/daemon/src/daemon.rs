@@ -1,0 +1,264 @@
+//! `mxd run`: the configuration turned into a running supervision tree.
+//!
+//! [`start`] builds the tree's specification from the loaded configuration
+//! (link, executor, restart policy, health endpoints, telemetry overlay,
+//! the `[operator]` section) and starts it; [`Daemon::run_until_signal`]
+//! logs what the executor does and stops everything in order on SIGTERM or
+//! SIGINT, so the tlog, the audit log and the event queue are flushed and
+//! closed, never left half-written. The same function runs under `mxd
+//! run`, in the end-to-end tests, and under the SITL daemon scenario.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use mxd_actors::clock::ShellClock;
+use mxd_actors::executor::FlightNotice;
+use mxd_actors::tree::{HealthSpec, Tree, TreeSpec};
+use mxd_core::executor::{Command, Executor};
+use mxd_link::ConnectionSpec;
+use mxd_operator::{OperatorSection, ServerConfig};
+
+use crate::load::{Loaded, link_config};
+use crate::services::{DaemonServices, PeerReadiness, Readiness};
+
+/// What `mxd run` may override on the command line.
+#[derive(Clone, Debug, Default)]
+pub struct Overrides {
+    pub connect: Option<String>,
+    /// Replaces `health.listen` (`127.0.0.1:0` picks a free port).
+    pub health_listen: Option<String>,
+    /// Replaces `operator.listen`.
+    pub operator_listen: Option<String>,
+    /// Replaces `flight_log.dir` and, unless the section names one,
+    /// the operator state folder (`<dir>/operator`).
+    pub data_dir: Option<PathBuf>,
+    /// The MapObjects file the pre-flight pull reads, until the mission
+    /// client joins the tree (without one the BIT item fails unless a
+    /// cache is there).
+    pub map_objects: Option<PathBuf>,
+}
+
+/// Why the daemon could not start, sorted for the exit code.
+#[derive(Debug, thiserror::Error)]
+pub enum StartFailure {
+    /// The configuration is wrong (exit 78, EX_CONFIG).
+    #[error("{0:#}")]
+    Config(anyhow::Error),
+    /// Something it needs is not there (exit 69, EX_UNAVAILABLE): a port
+    /// in use, a serial device missing, a locked state folder.
+    #[error("{0:#}")]
+    Unavailable(anyhow::Error),
+}
+
+/// A running daemon.
+#[derive(Debug)]
+pub struct Daemon {
+    pub tree: Tree,
+    pub flight_dir: PathBuf,
+    /// The operator link's URL, when there is one.
+    pub operator_url: Option<String>,
+}
+
+/// The `[operator]` section, validated, with its state folder resolved
+/// against the configuration's folder.
+pub fn operator_config(
+    loaded: &Loaded,
+    overrides: &Overrides,
+) -> Result<Option<ServerConfig>, StartFailure> {
+    let Some(table) = &loaded.config.operator else {
+        return Ok(None);
+    };
+    let explicit_dir = table.contains_key("state_dir");
+    let mut section: OperatorSection = table
+        .clone()
+        .try_into()
+        .map_err(|e| StartFailure::Config(anyhow::anyhow!("[operator]: {e}")))?;
+    if let Some(listen) = &overrides.operator_listen {
+        section.listen = listen.clone();
+    }
+    let base = loaded.config_path.parent().unwrap_or(Path::new("."));
+    if !explicit_dir {
+        section.state_dir = flight_dir(loaded, overrides).join("operator");
+    } else if section.state_dir.is_relative() {
+        section.state_dir = base.join(&section.state_dir);
+    }
+    let config = section
+        .validate()
+        .map_err(|e| StartFailure::Config(anyhow::anyhow!("{e}")))?;
+    Ok(Some(config))
+}
+
+fn flight_dir(loaded: &Loaded, overrides: &Overrides) -> PathBuf {
+    let base = loaded.config_path.parent().unwrap_or(Path::new("."));
+    match &overrides.data_dir {
+        Some(dir) => dir.clone(),
+        None if loaded.config.flight_log.dir.is_relative() => {
+            base.join(&loaded.config.flight_log.dir)
+        }
+        None => loaded.config.flight_log.dir.clone(),
+    }
+}
+
+fn parse_addr(key: &str, s: &str) -> Result<Option<SocketAddr>, StartFailure> {
+    if s.trim().is_empty() {
+        return Ok(None);
+    }
+    s.parse()
+        .map(Some)
+        .map_err(|e| StartFailure::Config(anyhow::anyhow!("{key} = {s:?}: {e}")))
+}
+
+/// Starts the supervision tree the configuration describes.
+pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, StartFailure> {
+    let config = loaded.config.clone();
+    let connection = overrides
+        .connect
+        .clone()
+        .unwrap_or_else(|| config.link.connection.clone());
+    let connection = ConnectionSpec::parse(&connection)
+        .context("link.connection")
+        .map_err(StartFailure::Config)?;
+    let operator = operator_config(&loaded, &overrides)?;
+    let health_listen = parse_addr(
+        "health.listen",
+        overrides
+            .health_listen
+            .as_deref()
+            .unwrap_or(&config.health.listen),
+    )?;
+    let flight_dir = flight_dir(&loaded, &overrides);
+    std::fs::create_dir_all(&flight_dir)
+        .with_context(|| format!("creating flight_log.dir {}", flight_dir.display()))
+        .map_err(StartFailure::Unavailable)?;
+    let tlog = config.flight_log.tlog.then(|| tlog_path(&flight_dir));
+    let clock = ShellClock::start();
+    let operator_link_up = Arc::new(AtomicBool::new(false));
+    let services = DaemonServices {
+        store_dir: flight_dir.clone(),
+        map_objects_source: overrides.map_objects.clone(),
+        peers: PeerReadiness {
+            operator_link_up: Readiness(Arc::clone(&operator_link_up)),
+            // The scan controller joins the tree in the next step; until
+            // then an airframe that needs one fails BIT on it.
+            scan_controller_ready: false,
+            telemetry_stream_ready: true,
+        },
+    };
+    let executor_config = config.executor.clone();
+    let mission = loaded.mission.clone();
+    let spec = TreeSpec {
+        connection,
+        link: link_config(&config, tlog),
+        executor: Arc::new(move |now| Executor::new(executor_config.clone(), mission.clone(), now)),
+        services: Arc::new(services),
+        clock,
+        tick: Duration::from_millis(100),
+        restart: config.supervisor.clone(),
+        health: HealthSpec {
+            listen: health_listen,
+            poll: config.health.poll,
+            deadline: config.health.report_deadline,
+        },
+        operator,
+        overlay_rate_hz: config.telemetry.overlay_rate_hz,
+        operator_link_up,
+    };
+    let tree = Tree::start(spec)
+        .await
+        .map_err(|e| StartFailure::Unavailable(anyhow::anyhow!("{e}: {}", root_cause(&e))))?;
+    let operator_url = match tree.peers.operator() {
+        Some(op) => ractor::call_t!(op, mxd_actors::operator::OperatorMsg::Url, 2_000).ok(),
+        None => None,
+    };
+    Ok(Daemon {
+        tree,
+        flight_dir,
+        operator_url,
+    })
+}
+
+fn root_cause(e: &dyn std::error::Error) -> String {
+    let mut cause = e.to_string();
+    let mut source = e.source();
+    while let Some(s) = source {
+        cause = s.to_string();
+        source = s.source();
+    }
+    cause
+}
+
+/// A new tlog per start, so a restart after a crash never overwrites the
+/// record of the flight it interrupted.
+fn tlog_path(dir: &Path) -> PathBuf {
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis());
+    dir.join(format!("flight-{stamp}.tlog"))
+}
+
+/// How the daemon ended.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Ended {
+    /// SIGTERM or SIGINT: everything stopped in order (exit 0).
+    Signal(&'static str),
+    /// The tree stopped by itself (exit 70, EX_SOFTWARE).
+    TreeStopped,
+}
+
+impl Daemon {
+    /// Logs the executor's notices until SIGTERM/SIGINT, then stops every
+    /// child in order.
+    pub async fn run_until_signal(mut self) -> Result<Ended> {
+        #[cfg(unix)]
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .context("installing the SIGTERM handler")?;
+        let ended = loop {
+            #[cfg(unix)]
+            let sigterm = term.recv();
+            #[cfg(not(unix))]
+            let sigterm = std::future::pending::<Option<()>>();
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => break Ended::Signal("SIGINT"),
+                _ = sigterm => break Ended::Signal("SIGTERM"),
+                notice = self.tree.notices.recv() => match notice {
+                    Some(notice) => log_notice(&notice),
+                    None => break Ended::TreeStopped,
+                },
+            }
+        };
+        tracing::info!(?ended, "stopping");
+        self.tree.stop().await;
+        tracing::info!("stopped; tlog, audit log and event queue closed");
+        Ok(ended)
+    }
+}
+
+/// One notice as a log line: what an operator reading the journal needs.
+pub fn log_notice(notice: &FlightNotice) {
+    let at_ms = notice.at.as_ms();
+    match &notice.command {
+        Command::StateChanged { from, to, .. } => {
+            tracing::info!(at_ms, from = from.as_str(), to = to.as_str(), "state")
+        }
+        Command::Alert(a) => {
+            tracing::warn!(at_ms, kind = ?a.kind, severity = ?a.severity, "{}", a.message)
+        }
+        Command::HealthChanged { color, reason } => {
+            tracing::info!(at_ms, %color, "executor health: {reason}")
+        }
+        Command::BitReported(r) => tracing::info!(at_ms, overall = %r.overall(), "BIT report"),
+        Command::Audit(a) => tracing::info!(
+            at_ms,
+            operator = a.operator_id,
+            accepted = a.accepted,
+            "operator command {:?}: {}",
+            a.command,
+            a.reason
+        ),
+        other => tracing::debug!(at_ms, "{other:?}"),
+    }
+}
