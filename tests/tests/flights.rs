@@ -28,3 +28,9 @@ mod faults;
 /// A second, independent MAVLink implementation (pymavlink) reads the
 /// flight's tlog.
 mod interop;
+
+/// The whole daemon tree (`mxd run`'s) with a scripted ground station on the
+/// real operator link: signed launch, operator-link outage and loss, BIT
+/// FAIL and DEGRADED with signed and forged acknowledgements, battery
+/// thresholds and the signed override, injected panics, restart storms.
+mod tree;

@@ -8,9 +8,11 @@
 //! - [`sitl`]: `mxd sitl`, one whole flight against the simulated vehicle
 //!   or an external autopilot SITL, judged at the end.
 //! - [`report`]: the flight report folder.
+//! - [`station`]: a scripted ground station over the operator link.
 
 pub mod daemon;
 pub mod load;
 pub mod report;
 pub mod services;
 pub mod sitl;
+pub mod station;
