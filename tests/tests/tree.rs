@@ -736,3 +736,55 @@ async fn battery_thresholds_and_the_signed_override() {
     );
     mxd_operator::verify_audit(&dir.join("data/operator/audit.jsonl")).unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mavlink_link_lost_turns_health_red_pauses_the_executor_and_it_resumes() {
+    let scenario: Scenario = toml_scenario(
+        r#"[link]
+outage = [{ start = "100s", duration = "120s" }]"#,
+    );
+    let rig = Rig::start(
+        "mavlost",
+        Setup {
+            scenario,
+            launch: LaunchPolicy::Auto,
+            ..Setup::default()
+        },
+    )
+    .await;
+    let station = rig.station().await;
+    let deadline = tokio::time::Instant::now() + FLIGHT;
+    while rig.alerts(AlertKind::AutopilotLink).is_empty() {
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "no link loss; states {:?}",
+            rig.states()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let lost_in = rig.executor_state().await;
+    tokio::time::sleep(Duration::from_millis(1_000)).await;
+    let (status, health) = rig.health_json().await;
+    assert_eq!(component_color(&health, "mavlink_link"), "red", "{health}");
+    assert_eq!(component_color(&health, "executor"), "red", "{health}");
+    assert_eq!(status, 503);
+    // Paused, not reset: the same state, nothing commanded into the void.
+    assert_eq!(rig.executor_state().await, lost_in);
+    let done = station.wait_state("DONE", FLIGHT).await;
+    assert!(done.is_ok(), "{done:?}; states {:?}", rig.states());
+    let states = rig.states();
+    assert_eq!(
+        states
+            .iter()
+            .filter(|s| **s == FlightState::Connected)
+            .count(),
+        1,
+        "the executor went back to CONNECTED: {states:?}"
+    );
+    station.stop().await;
+    rig.stop().await;
+}
+
+fn toml_scenario(text: &str) -> Scenario {
+    toml::from_str(text).expect("scenario parses")
+}

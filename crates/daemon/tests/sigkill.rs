@@ -1,0 +1,172 @@
+//! The daemon process (`mxd run`) killed with SIGKILL mid-flight and
+//! started again: it adopts the airborne vehicle (never re-arms or takes
+//! off again), the operator's event queue resumes with nothing lost or
+//! repeated, and the audit chain verifies. Against the simulated vehicle
+//! here; `tests/tests/ardupilot.rs` flies the same against real ArduCopter.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::Duration;
+
+use mxd::station::{Station, accepted};
+use mxd_operator::client::{CounterFile, Signer};
+use mxd_operator::keys::read_key_file;
+use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl::{Endpoint, SimConfig, Timing};
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .nth(2)
+        .unwrap()
+        .to_path_buf()
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Starts `mxd run` as a child process; its log goes to `dir/mxd-N.log`.
+pub fn spawn_daemon(dir: &Path, connect: &str, operator_port: u16, n: u32) -> Child {
+    let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
+    Command::new(env!("CARGO_BIN_EXE_mxd"))
+        .args(["run", "--log-format", "json", "--config"])
+        .arg(root().join("config/sitl-daemon.toml"))
+        .args(["--connect", connect])
+        .args(["--health-listen", "127.0.0.1:0"])
+        .args(["--operator-listen", &format!("127.0.0.1:{operator_port}")])
+        .arg("--data-dir")
+        .arg(dir.join("data"))
+        .arg("--map-objects")
+        .arg(root().join("config/map-objects.json"))
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .expect("mxd runs")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive() {
+    let dir = std::env::temp_dir().join(format!("mxd-sigkill-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let sim = mxd_sitl::spawn(
+        SimConfig {
+            profile: mxd_sitl::Profile::ArduCopter,
+            timing: Timing::ArduPilot,
+            speedup: 10.0,
+            seed: 3,
+            home: mxd_sitl::GeoPoint::CMAC,
+            scenario: Default::default(),
+            boot_unix_us: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_micros() as u64,
+        },
+        Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()),
+    )
+    .await
+    .unwrap();
+    // Count every disarmed → armed edge of the vehicle itself.
+    let arms = Arc::new(AtomicU32::new(0));
+    let mut state = sim.state();
+    let counter = Arc::clone(&arms);
+    let watcher = tokio::spawn(async move {
+        let mut armed = false;
+        while state.changed().await.is_ok() {
+            let now = state.borrow_and_update().armed;
+            if now && !armed {
+                counter.fetch_add(1, Ordering::SeqCst);
+            }
+            armed = now;
+        }
+    });
+    let connect = format!("udpout:{}", sim.local_addr());
+    let port = free_port();
+    let url = format!("ws://127.0.0.1:{port}/");
+    let mut first = spawn_daemon(&dir, &connect, port, 1);
+    let signer = || {
+        let key = read_key_file(&root().join("config/sitl-operator.key")).unwrap();
+        Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
+    };
+    let station = loop {
+        match Station::connect(&url, signer()).await {
+            Ok(s) => break s,
+            Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
+        }
+    };
+    station
+        .wait_state("BIT_OK", Duration::from_secs(90))
+        .await
+        .unwrap();
+    assert!(accepted(
+        &station
+            .command(Action::Launch, "sigkill test")
+            .await
+            .unwrap()
+    ));
+    station
+        .wait_state("FLY_MISSION", Duration::from_secs(60))
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    first.kill().unwrap(); // SIGKILL
+    first.wait().unwrap();
+    let events_before = station.log.lock().unwrap().events.len();
+    assert!(sim.snapshot().armed, "still flying when the daemon died");
+
+    let mut second = spawn_daemon(&dir, &connect, port, 2);
+    let adopted = station
+        .wait_for(
+            "the adoption alert",
+            Duration::from_secs(60),
+            |e| matches!(e, OutboundEvent::Alert { alert, .. } if alert == "adopted"),
+        )
+        .await;
+    assert!(adopted.is_ok(), "{adopted:?}");
+    let done = station.wait_state("DONE", Duration::from_secs(120)).await;
+    assert!(done.is_ok(), "{done:?}");
+    assert_eq!(
+        arms.load(Ordering::SeqCst),
+        1,
+        "the vehicle was armed again"
+    );
+    {
+        let log = station.log.lock().unwrap();
+        assert!(log.events.len() > events_before);
+        assert!(
+            log.gapless(),
+            "{:?}",
+            log.events.iter().map(|r| r.seq).collect::<Vec<_>>()
+        );
+        assert_eq!(log.duplicates, 0);
+        let after: Vec<String> = log.events[events_before..]
+            .iter()
+            .filter_map(|r| match &r.event {
+                OutboundEvent::StateChanged { to, .. } => Some(to.clone()),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            !after.iter().any(|s| s == "ARMED" || s == "TAKEOFF"),
+            "re-armed or took off again: {after:?}"
+        );
+    }
+    station.stop().await;
+    // SIGTERM: a clean stop, exit 0.
+    let pid = second.id().to_string();
+    Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    let status = second.wait().unwrap();
+    assert_eq!(status.code(), Some(0), "SIGTERM exit");
+    watcher.abort();
+    let _ = sim.stop().await;
+    let summary = mxd_operator::verify_audit(&dir.join("data/operator/audit.jsonl"))
+        .expect("the audit chain verifies after SIGKILL");
+    assert!(summary.accepted >= 1, "{summary:?}");
+}
