@@ -7,6 +7,8 @@
 //! - [`services`]: BIT facts from this machine and the post-flight push.
 //! - [`sitl`]: `mxd sitl`, one whole flight against the simulated vehicle
 //!   or an external autopilot SITL, judged at the end.
+//! - [`sitl_daemon`]: `just sitl`: the daemon process, the simulated
+//!   vehicle and a scripted operator.
 //! - [`report`]: the flight report folder.
 //! - [`station`]: a scripted ground station over the operator link.
 
@@ -15,4 +17,5 @@ pub mod load;
 pub mod report;
 pub mod services;
 pub mod sitl;
+pub mod sitl_daemon;
 pub mod station;

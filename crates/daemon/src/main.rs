@@ -109,6 +109,18 @@ enum Cmd {
         #[arg(long = "param", value_parser = param_assignment)]
         params: Vec<(String, f32)>,
     },
+    /// `just sitl`: the daemon process against the simulated vehicle, with a
+    /// scripted operator (signed launch, an operator-link outage, DONE).
+    SitlDaemon {
+        /// Simulated vehicle: sim seconds per wall second.
+        #[arg(long, default_value_t = 5.0)]
+        speedup: f64,
+        /// The scripted operator-link outage (wall time; degraded after 5 s, lost after 30 s).
+        #[arg(long, default_value = "8s", value_parser = humantime_duration)]
+        outage: Duration,
+        #[arg(long, default_value = "10m", value_parser = humantime_duration)]
+        timeout: Duration,
+    },
     /// Validate a mission file (JSON or QGroundControl .plan) and print every problem.
     CheckMission {
         path: PathBuf,
@@ -231,6 +243,21 @@ async fn main() -> Result<()> {
                 std::process::exit(1);
             }
             Ok(())
+        }
+        Cmd::SitlDaemon {
+            speedup,
+            outage,
+            timeout,
+        } => {
+            let root =
+                mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
+            mxd::sitl_daemon::run(mxd::sitl_daemon::SitlDaemonOptions {
+                root,
+                speedup,
+                outage,
+                timeout,
+            })
+            .await
         }
         Cmd::CheckMission { path, config } => {
             let mission = check_mission(&path, &daemon_config(config)?)?;
