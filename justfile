@@ -48,7 +48,7 @@ fmt-check:
     cargo fmt --all -- --check
 
 lint: purity
-    cargo clippy --workspace --all-targets --features mxd-tests/real-autopilots -- -D warnings
+    cargo clippy --workspace --all-targets --features mxd-tests/real-autopilots,mxd/real-autopilots -- -D warnings
 
 # The flight core must stay free of runtimes, I/O and clocks.
 purity:
@@ -77,6 +77,7 @@ bench-ardupilot *ARGS: (need-autopilot "ardupilot")
 # Starts with the conformance probes against both (drift of the fixtures).
 test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arducopter --profile arduplane")
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd --features real-autopilots --test real_ardupilot -- --nocapture
 
 # Whole flights against real PX4 SITL (SIH quadrotor), likewise.
 test-px4: (need-autopilot "px4")

@@ -4,8 +4,7 @@
 //! repeated, and the audit chain verifies. Against the simulated vehicle
 //! here; `tests/tests/ardupilot.rs` flies the same against real ArduCopter.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
@@ -16,40 +15,8 @@ use mxd_operator::keys::read_key_file;
 use mxd_operator::{Action, OutboundEvent};
 use mxd_sitl::{Endpoint, SimConfig, Timing};
 
-fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .nth(2)
-        .unwrap()
-        .to_path_buf()
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// Starts `mxd run` as a child process; its log goes to `dir/mxd-N.log`.
-pub fn spawn_daemon(dir: &Path, connect: &str, operator_port: u16, n: u32) -> Child {
-    let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
-    Command::new(env!("CARGO_BIN_EXE_mxd"))
-        .args(["run", "--log-format", "json", "--config"])
-        .arg(root().join("config/sitl-daemon.toml"))
-        .args(["--connect", connect])
-        .args(["--health-listen", "127.0.0.1:0"])
-        .args(["--operator-listen", &format!("127.0.0.1:{operator_port}")])
-        .arg("--data-dir")
-        .arg(dir.join("data"))
-        .arg("--map-objects")
-        .arg(root().join("config/map-objects.json"))
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .expect("mxd runs")
-}
+mod common;
+use common::{free_port, root, spawn_daemon};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive() {
@@ -154,7 +121,7 @@ async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive(
             })
             .collect();
         assert!(
-            !after.iter().any(|s| s == "ARMED" || s == "TAKEOFF"),
+            !after.iter().any(|s| s == "ARMED" || s == "TAKE_OFF"),
             "re-armed or took off again: {after:?}"
         );
     }

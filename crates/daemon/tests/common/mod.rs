@@ -1,0 +1,51 @@
+//! What the process-level tests share: the checkout, free ports, `mxd run`
+//! as a child process, the scripted operator's signer.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use mxd_operator::client::{CounterFile, Signer};
+use mxd_operator::keys::read_key_file;
+
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .nth(2)
+        .unwrap()
+        .to_path_buf()
+}
+
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// Starts `mxd run` as a child process; its log goes to `dir/mxd-N.log`.
+pub fn spawn_daemon(dir: &Path, connect: &str, operator_port: u16, n: u32) -> Child {
+    let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
+    Command::new(env!("CARGO_BIN_EXE_mxd"))
+        .args(["run", "--log-format", "json", "--config"])
+        .arg(root().join("config/sitl-daemon.toml"))
+        .args(["--connect", connect])
+        .args(["--health-listen", "127.0.0.1:0"])
+        .args(["--operator-listen", &format!("127.0.0.1:{operator_port}")])
+        .arg("--data-dir")
+        .arg(dir.join("data"))
+        .arg("--map-objects")
+        .arg(root().join("config/map-objects.json"))
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .expect("mxd runs")
+}
+
+/// The SITL operator's signer, its counter in `dir`.
+pub fn signer(dir: &Path) -> Signer {
+    let key = read_key_file(&root().join("config/sitl-operator.key")).unwrap();
+    Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
+}
