@@ -19,8 +19,12 @@
 //! executor step. The RTL latches (the executor enters LAND), so every
 //! sample is a fresh flight. A flight the executor does not adopt in
 //! FLY_MISSION is no sample; how many there were, and what the executor said
-//! about the first, is printed. Run with
-//! `cargo bench -p mxd --bench geofence_response`.
+//! about the first, is printed. The same is then measured through the
+//! daemon's whole supervision tree (`Tree::start`: the executor and link
+//! under the root supervisor with the health aggregator polling, the
+//! telemetry stream and an operator bridge on loopback), which is what
+//! `mxd run` starts. Run with `cargo bench -p mxd --bench
+//! geofence_response`.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::path::{Path, PathBuf};
@@ -35,7 +39,9 @@ use mxd::load::link_config;
 use mxd::services::{DaemonServices, PeerReadiness};
 use mxd_actors::clock::ShellClock;
 use mxd_actors::executor::ExecutorMsg;
+use mxd_actors::executor::FlightNotice;
 use mxd_actors::flight::{Flight, FlightSpec};
+use mxd_actors::tree::{HealthSpec, Tree, TreeSpec};
 use mxd_core::config::Config;
 use mxd_core::executor::{AlertKind, Command, Event, Executor, FlightState};
 use mxd_core::intent::Intent;
@@ -45,6 +51,40 @@ use mxd_link::ConnectionSpec;
 use tokio::sync::oneshot;
 
 const FLIGHTS: usize = 240;
+/// Fresh trees for the whole-tree figure (each starts five actors and an
+/// operator server).
+const TREE_FLIGHTS: usize = 60;
+
+/// The daemon side of one sample: the flight actors alone, or the tree.
+enum Runner {
+    Flight(Flight),
+    Tree(Tree),
+}
+
+impl Runner {
+    fn notices(&mut self) -> &mut tokio::sync::mpsc::UnboundedReceiver<FlightNotice> {
+        match self {
+            Runner::Flight(f) => &mut f.notices,
+            Runner::Tree(t) => &mut t.notices,
+        }
+    }
+
+    fn heartbeat(&self) -> Result<()> {
+        let executor = match self {
+            Runner::Flight(f) => f.executor.clone(),
+            Runner::Tree(t) => t.peers.executor().context("no executor")?,
+        };
+        executor.cast(ExecutorMsg::Event(Event::OperatorHeartbeat))?;
+        Ok(())
+    }
+
+    async fn stop(self) {
+        match self {
+            Runner::Flight(f) => f.stop().await,
+            Runner::Tree(t) => t.stop().await,
+        }
+    }
+}
 const HOME_AMSL_M: f64 = 584.0;
 const ALT_REL_M: f64 = 30.0;
 const TELEMETRY_PERIOD: Duration = Duration::from_millis(100);
@@ -305,8 +345,8 @@ fn load(root: &Path) -> Result<Bench> {
     })
 }
 
-async fn next_notice(flight: &mut Flight, what: &str) -> Result<Command> {
-    match tokio::time::timeout(STEP_TIMEOUT, flight.notices.recv()).await {
+async fn next_notice(flight: &mut Runner, what: &str) -> Result<Command> {
+    match tokio::time::timeout(STEP_TIMEOUT, flight.notices().recv()).await {
         Ok(Some(notice)) => Ok(notice.command),
         Ok(None) => bail!("the executor stopped while waiting for {what}"),
         Err(_) => bail!("no {what} within {STEP_TIMEOUT:?}"),
@@ -328,7 +368,7 @@ struct NotAdopted {
 
 /// One fresh flight: a measured sample, or the state the executor went to
 /// instead of adopting the flight in FLY_MISSION.
-async fn sample(bench: &Bench, breach: LatLon) -> Result<Result<Sample, NotAdopted>> {
+async fn sample(bench: &Bench, breach: LatLon, tree: bool) -> Result<Result<Sample, NotAdopted>> {
     let sock = UdpSocket::bind("127.0.0.1:0")?;
     let addr = sock.local_addr()?;
     let vehicle = Vehicle {
@@ -343,22 +383,49 @@ async fn sample(bench: &Bench, breach: LatLon) -> Result<Result<Sample, NotAdopt
     let thread = std::thread::spawn(move || vehicle.run(control_rx, measured_tx));
 
     let clock = ShellClock::start();
-    let spec = FlightSpec {
-        connection: ConnectionSpec::parse(&format!("udpout:{addr}"))?,
-        link: link_config(&bench.config, None),
-        executor: Executor::new(
-            bench.config.executor.clone(),
-            bench.mission.clone(),
-            clock.now(),
-        ),
-        services: bench.services.clone(),
-        clock,
-        tick: Duration::from_millis(100),
+    let connection = ConnectionSpec::parse(&format!("udpout:{addr}"))?;
+    let mut flight = if tree {
+        let state_dir = std::env::temp_dir().join(format!(
+            "mxd-bench-tree-{}-{}",
+            std::process::id(),
+            addr.port()
+        ));
+        let operator =
+            mxd_operator::ServerConfig::new("127.0.0.1:0".parse()?, state_dir, Vec::new());
+        let executor_config = bench.config.executor.clone();
+        let mission = bench.mission.clone();
+        let spec = TreeSpec {
+            connection,
+            link: link_config(&bench.config, None),
+            executor: Arc::new(move |now| {
+                Executor::new(executor_config.clone(), mission.clone(), now)
+            }),
+            services: bench.services.clone(),
+            clock,
+            tick: Duration::from_millis(100),
+            restart: bench.config.supervisor.clone(),
+            health: HealthSpec::default(),
+            operator: Some(operator),
+            overlay_rate_hz: 5.0,
+            operator_link_up: Arc::default(),
+        };
+        Runner::Tree(Tree::start(spec).await?)
+    } else {
+        let spec = FlightSpec {
+            connection,
+            link: link_config(&bench.config, None),
+            executor: Executor::new(
+                bench.config.executor.clone(),
+                bench.mission.clone(),
+                clock.now(),
+            ),
+            services: bench.services.clone(),
+            clock,
+            tick: Duration::from_millis(100),
+        };
+        Runner::Flight(Flight::start(spec).await?)
     };
-    let mut flight = Flight::start(spec).await?;
-    flight
-        .executor
-        .cast(ExecutorMsg::Event(Event::OperatorHeartbeat))?;
+    flight.heartbeat()?;
     let measured = async {
         let mut alert = None;
         loop {
@@ -449,7 +516,7 @@ async fn run() -> Result<()> {
         } else {
             (bench.inclusion_exit, &mut inclusion)
         };
-        match sample(&bench, breach)
+        match sample(&bench, breach, false)
             .await
             .with_context(|| format!("flight {i}"))?
         {
@@ -487,6 +554,32 @@ async fn run() -> Result<()> {
         "geofence response, breach sent -> executor's RTL notice seen by the bench: {}",
         summary(decision)
     );
+    let mut tree_samples = Vec::new();
+    let tree_started = Instant::now();
+    for i in 0..TREE_FLIGHTS {
+        let breach = if i % 2 == 0 {
+            bench.exclusion_entry
+        } else {
+            bench.inclusion_exit
+        };
+        if let Ok(s) = sample(&bench, breach, true)
+            .await
+            .with_context(|| format!("tree flight {i}"))?
+        {
+            tree_samples.push(s.socket_to_socket);
+        }
+    }
+    if tree_samples.is_empty() {
+        bail!("no whole-tree samples");
+    }
+    let tree_worst = tree_samples.iter().max().copied().unwrap_or_default();
+    println!(
+        "geofence response through the whole supervision tree (Tree::start: root supervisor, executor, link, health aggregator polling at 1 Hz, telemetry stream, operator bridge; same socket-to-socket measure, {} fresh trees, {:.0} s): {}",
+        tree_samples.len(),
+        tree_started.elapsed().as_secs_f64(),
+        summary(tree_samples)
+    );
+    let worst = worst.max(tree_worst);
     println!(
         "geofence response: seed target 500 ms, worst sample {} ({})",
         ms(worst),
