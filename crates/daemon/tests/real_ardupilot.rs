@@ -175,3 +175,109 @@ async fn real_arducopter_sigkill_mid_flight_restart_adopts_then_operator_link_lo
     let audit = dir.join("data/operator/audit.jsonl");
     mxd_operator::verify_audit(&audit).expect("audit chain verifies");
 }
+
+/// ArduPilot's second MAVLink port (SERIAL1), as a ground station would use.
+async fn gcs(copter: &Copter) -> mxd_link::LinkHandle {
+    let spec = mxd_link::ConnectionSpec::parse(&format!(
+        "tcpout:127.0.0.1:{}",
+        5762 + 10 * copter.instance
+    ))
+    .unwrap();
+    let config = mxd_link::LinkConfig {
+        default_system_id: 255,
+        fixed_system_id: true,
+        component_id: 190,
+        ..mxd_link::LinkConfig::default()
+    };
+    let (link, _events) = mxd_link::Link::connect(&spec, config).await.unwrap();
+    let mut state = link.link_state();
+    tokio::time::timeout(Duration::from_secs(120), state.wait_for(|s| s.up))
+        .await
+        .expect("heartbeat on SERIAL1")
+        .unwrap();
+    link
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refused() {
+    let dir = std::env::temp_dir().join(format!("mxd-real-battery-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let copter = Copter::start(4.0, &dir);
+    let port = free_port();
+    let url = format!("ws://127.0.0.1:{port}/");
+    let mut daemon = spawn_daemon(&dir, &copter.connection(), port, 1);
+    let station = loop {
+        match Station::connect(&url, signer(&dir)).await {
+            Ok(s) => break s,
+            Err(_) => tokio::time::sleep(Duration::from_millis(300)).await,
+        }
+    };
+    station
+        .wait_state("BIT_OK", Duration::from_secs(240))
+        .await
+        .unwrap();
+    // A small pack: ArduPilot's remaining % falls with the mAh it counts.
+    let ground = gcs(&copter).await;
+    let name = mxd_link::param::ParamName::new("BATT_CAPACITY").unwrap();
+    ground
+        .set_param(&name, 300.0)
+        .await
+        .expect("BATT_CAPACITY set");
+    let forged = {
+        let key = ed25519_dalek_key();
+        mxd_operator::client::Signer::new(
+            key,
+            "sitl-operator",
+            mxd_operator::client::CounterFile::new(dir.join("forged")),
+        )
+        .sign(Action::OverrideBattery { floor_pct: 5.0 }, "forged")
+        .unwrap()
+    };
+    assert!(!accepted(&station.send(forged).await.unwrap()));
+    assert!(accepted(
+        &station.command(Action::Launch, "battery").await.unwrap()
+    ));
+    station
+        .wait_state("FLY_MISSION", Duration::from_secs(180))
+        .await
+        .unwrap();
+    let r = station
+        .command(Action::OverrideBattery { floor_pct: 20.0 }, "nearly home")
+        .await
+        .unwrap();
+    assert!(accepted(&r), "{r:?}");
+    let rtl = station
+        .wait_for("the low-battery RTL", Duration::from_secs(300), |e| {
+            matches!(e, OutboundEvent::Alert { alert, message, .. }
+                if alert == "failsafe" && message.to_lowercase().contains("battery"))
+        })
+        .await;
+    assert!(rtl.is_ok(), "{rtl:?}; logs in {}", dir.display());
+    let pct = station
+        .log
+        .lock()
+        .unwrap()
+        .last_overlay
+        .as_ref()
+        .and_then(|o| o.battery_pct)
+        .unwrap();
+    assert!(
+        pct <= 21.0,
+        "RTL at {pct} %: the override put the RTL point at 20 %"
+    );
+    station.stop().await;
+    Command::new("kill")
+        .args(["-TERM", &daemon.id().to_string()])
+        .status()
+        .unwrap();
+    assert_eq!(daemon.wait().unwrap().code(), Some(0));
+    let audit = std::fs::read_to_string(dir.join("data/operator/audit.jsonl")).unwrap();
+    assert!(audit.contains("nearly home") && audit.contains("forged"));
+    mxd_operator::verify_audit(&dir.join("data/operator/audit.jsonl")).unwrap();
+}
+
+/// A key the daemon does not know.
+fn ed25519_dalek_key() -> ed25519_dalek::SigningKey {
+    ed25519_dalek::SigningKey::from_bytes(&[0x66; 32])
+}
