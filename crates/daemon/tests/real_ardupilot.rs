@@ -21,7 +21,7 @@ use mxd::station::{Station, accepted};
 use mxd_operator::{Action, OutboundEvent};
 
 mod common;
-use common::{free_port, root, signer, spawn_daemon};
+use common::{free_port, root, signer, spawn_daemon, spawn_daemon_with_health};
 
 fn autopilots() -> PathBuf {
     std::env::var_os("MXD_AUTOPILOTS")
@@ -280,4 +280,97 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
 /// A key the daemon does not know.
 fn ed25519_dalek_key() -> ed25519_dalek::SigningKey {
     ed25519_dalek::SigningKey::from_bytes(&[0x66; 32])
+}
+
+/// GET `path` on loopback; the status and the body.
+async fn http_get(port: u16, path: &str) -> (u16, String) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = tokio::net::TcpStream::connect(("127.0.0.1", port))
+        .await
+        .unwrap();
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut buf = String::new();
+    s.read_to_string(&mut buf).await.unwrap();
+    let status = buf[9..12].parse().unwrap();
+    (
+        status,
+        buf.split_once("\r\n\r\n")
+            .map_or(String::new(), |(_, b)| b.to_string()),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_arducopter_mavlink_link_lost_turns_health_red_pauses_and_resumes() {
+    let dir = std::env::temp_dir().join(format!("mxd-real-mavlost-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let copter = Copter::start(4.0, &dir);
+    let upstream = format!("127.0.0.1:{}", 5760 + 10 * copter.instance);
+    let proxy = mxd_sitl::proxy::Proxy::spawn(mxd_sitl::proxy::ProxyConfig {
+        listen: mxd_sitl::proxy::ProxyEndpoint::Tcp("127.0.0.1:0".parse().unwrap()),
+        upstream: mxd_sitl::proxy::ProxyEndpoint::Tcp(upstream.parse().unwrap()),
+        loss_to_vehicle: 0.0,
+        loss_from_vehicle: 0.0,
+        seed: 1,
+    })
+    .await
+    .unwrap();
+    let port = free_port();
+    let health = free_port();
+    let url = format!("ws://127.0.0.1:{port}/");
+    let connect = format!("tcpout:{}", proxy.local_addr());
+    let mut daemon = spawn_daemon_with_health(&dir, &connect, port, health, 1);
+    let station = loop {
+        match Station::connect(&url, signer(&dir)).await {
+            Ok(s) => break s,
+            Err(_) => tokio::time::sleep(Duration::from_millis(300)).await,
+        }
+    };
+    station
+        .wait_state("BIT_OK", Duration::from_secs(240))
+        .await
+        .unwrap();
+    assert!(accepted(
+        &station.command(Action::Launch, "link loss").await.unwrap()
+    ));
+    station
+        .wait_state("FLY_MISSION", Duration::from_secs(180))
+        .await
+        .unwrap();
+    proxy.set_outage(true);
+    let lost = station
+        .wait_for(
+            "the autopilot link alert",
+            Duration::from_secs(20),
+            |e| matches!(e, OutboundEvent::Alert { alert, .. } if alert == "autopilot_link"),
+        )
+        .await;
+    assert!(lost.is_ok(), "{lost:?}");
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let (status, body) = http_get(health, "/health").await;
+    assert_eq!(status, 503, "{body}");
+    assert!(
+        body.contains("\"mavlink_link\",\"color\":\"red\""),
+        "{body}"
+    );
+    let states_before = station.log.lock().unwrap().states();
+    tokio::time::sleep(Duration::from_secs(6)).await;
+    proxy.set_outage(false);
+    let done = station.wait_state("DONE", Duration::from_secs(300)).await;
+    assert!(done.is_ok(), "{done:?}; logs in {}", dir.display());
+    let states = station.log.lock().unwrap().states();
+    assert_eq!(
+        states.iter().filter(|s| *s == "CONNECTED").count(),
+        1,
+        "the executor was reset: {states:?} (before the outage {states_before:?})"
+    );
+    station.stop().await;
+    Command::new("kill")
+        .args(["-TERM", &daemon.id().to_string()])
+        .status()
+        .unwrap();
+    assert_eq!(daemon.wait().unwrap().code(), Some(0));
+    proxy.shutdown().await;
 }

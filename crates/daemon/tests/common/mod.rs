@@ -27,12 +27,23 @@ pub fn free_port() -> u16 {
 
 /// Starts `mxd run` as a child process; its log goes to `dir/mxd-N.log`.
 pub fn spawn_daemon(dir: &Path, connect: &str, operator_port: u16, n: u32) -> Child {
+    spawn_daemon_with_health(dir, connect, operator_port, 0, n)
+}
+
+/// As [`spawn_daemon`], with `/health` on `health_port` (0: any).
+pub fn spawn_daemon_with_health(
+    dir: &Path,
+    connect: &str,
+    operator_port: u16,
+    health_port: u16,
+    n: u32,
+) -> Child {
     let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
     Command::new(env!("CARGO_BIN_EXE_mxd"))
         .args(["run", "--log-format", "json", "--config"])
         .arg(root().join("config/sitl-daemon.toml"))
         .args(["--connect", connect])
-        .args(["--health-listen", "127.0.0.1:0"])
+        .args(["--health-listen", &format!("127.0.0.1:{health_port}")])
         .args(["--operator-listen", &format!("127.0.0.1:{operator_port}")])
         .arg("--data-dir")
         .arg(dir.join("data"))
