@@ -788,3 +788,68 @@ outage = [{ start = "100s", duration = "120s" }]"#,
 fn toml_scenario(text: &str) -> Scenario {
     toml::from_str(text).expect("scenario parses")
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn operator_link_lost_during_target_follow_gets_the_grace_then_rtl() {
+    let rig = Rig::start(
+        "follow",
+        Setup {
+            launch: LaunchPolicy::Auto,
+            tweak: Box::new(|l| {
+                l.config.executor.lost_link.lost_after = Duration::from_secs(3);
+                l.config.executor.lost_link.follow_grace = Duration::from_secs(4);
+            }),
+            ..Setup::default()
+        },
+    )
+    .await;
+    let station = rig.station().await;
+    station
+        .wait_state("FLY_MISSION", Duration::from_secs(60))
+        .await
+        .unwrap();
+    // The scan controller's place in the tree is still empty: its
+    // follow-started report goes to the executor directly.
+    rig.daemon()
+        .tree
+        .peers
+        .executor()
+        .unwrap()
+        .cast(ExecutorMsg::Event(mxd_core::executor::Event::TargetFollow(
+            mxd_core::executor::TargetFollowEvent::Started,
+        )))
+        .unwrap();
+    let silent_from = tokio::time::Instant::now();
+    let outage = tokio::spawn({
+        let s = station;
+        async move {
+            s.outage(Duration::from_secs(12)).await.unwrap();
+            s
+        }
+    });
+    let rtl = |rig: &Rig| rig.intents().contains(&Intent::ReturnToLaunch);
+    // Past lost_after (3 s) but inside the grace (3 + 4 s): no RTL yet.
+    tokio::time::sleep(Duration::from_millis(5_500)).await;
+    assert!(
+        !rtl(&rig),
+        "RTL inside the follow grace; alerts {:?}",
+        rig.alerts(AlertKind::OperatorLink)
+    );
+    while !rtl(&rig) {
+        assert!(
+            silent_from.elapsed() < Duration::from_secs(11),
+            "no RTL after the grace"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // The ladder counts from the last heartbeat, up to one heartbeat
+    // interval (1 s) before the outage began.
+    let after = silent_from.elapsed();
+    assert!(
+        after >= Duration::from_secs(6),
+        "RTL after {after:?}, before lost_after + follow_grace"
+    );
+    let station = outage.await.unwrap();
+    station.stop().await;
+    rig.stop().await;
+}
