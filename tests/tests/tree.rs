@@ -53,6 +53,14 @@ impl Default for Setup {
     }
 }
 
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 fn scratch(test: &str) -> PathBuf {
     let dir = std::env::temp_dir()
         .join("mxd-tests")
@@ -114,7 +122,8 @@ impl Rig {
         let overrides = Overrides {
             connect: Some(format!("udpout:{}", sim.local_addr())),
             health_listen: Some("127.0.0.1:0".into()),
-            operator_listen: Some("127.0.0.1:0".into()),
+            // A fixed port: a restarted bridge listens where the old one did.
+            operator_listen: Some(format!("127.0.0.1:{}", free_port())),
             data_dir: Some(self.dir.join("data")),
             map_objects,
         };
@@ -423,6 +432,13 @@ async fn injected_panics_restart_the_actor_and_the_flight_goes_on() {
         .unwrap()
         .cast(TelemetryMsg::Crash("e2e".into()))
         .unwrap();
+    // The operator bridge too: the ground station reconnects to its
+    // successor and misses nothing published in between.
+    peers
+        .operator()
+        .unwrap()
+        .cast(mxd_actors::operator::OperatorMsg::Crash("e2e".into()))
+        .unwrap();
     tokio::time::sleep(Duration::from_secs(2)).await;
     let new_link = peers.link().expect("link restarted").get_id();
     assert_ne!(old_link, new_link);
@@ -453,7 +469,7 @@ async fn injected_panics_restart_the_actor_and_the_flight_goes_on() {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
     let supervision = rig.alerts(AlertKind::Supervision);
-    assert_eq!(supervision.len(), 3, "{supervision:?}");
+    assert_eq!(supervision.len(), 4, "{supervision:?}");
     assert!(
         supervision
             .iter()
@@ -483,6 +499,30 @@ async fn injected_panics_restart_the_actor_and_the_flight_goes_on() {
         text.contains("mxd_supervisor_restarts_total{child=\"executor\"} 1"),
         "{text}"
     );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    {
+        let log = station.log.lock().unwrap();
+        assert!(
+            log.connections >= 2,
+            "the station reconnected to the new bridge"
+        );
+        assert!(
+            log.gapless(),
+            "{:?}",
+            log.events.iter().map(|r| r.seq).collect::<Vec<_>>()
+        );
+        assert_eq!(log.duplicates, 0);
+        let states: Vec<String> = rig
+            .states()
+            .iter()
+            .map(|s| s.as_str().to_string())
+            .collect();
+        assert_eq!(
+            log.states(),
+            states,
+            "every state change reached the ground station"
+        );
+    }
     station.stop().await;
     rig.stop().await;
 }
@@ -666,14 +706,14 @@ async fn battery_thresholds_and_the_signed_override() {
         "battery",
         Setup {
             scenario,
-            launch: LaunchPolicy::Auto,
             ..Setup::default()
         },
     )
     .await;
     let station = rig.station().await;
+    // Before launch, so the fast drain cannot beat the override to 25 %.
     station
-        .wait_state("FLY_MISSION", Duration::from_secs(60))
+        .wait_state("BIT_OK", Duration::from_secs(60))
         .await
         .unwrap();
     // A forged override is refused and audited; a signed one (RTL at 20 %
@@ -687,6 +727,8 @@ async fn battery_thresholds_and_the_signed_override() {
         .command(Action::OverrideBattery { floor_pct: 20.0 }, "nearly home")
         .await
         .unwrap();
+    assert!(accepted(&r), "{r:?}");
+    let r = station.command(Action::Launch, "battery").await.unwrap();
     assert!(accepted(&r), "{r:?}");
     let deadline = tokio::time::Instant::now() + FLIGHT;
     while !rig
