@@ -254,3 +254,89 @@ fn patch_functions_check_fences_and_keep_the_original() {
         Err(PatchRejected::LegResumingRoute { .. })
     ));
 }
+
+fn follow_target(north_m: f64, east_m: f64) -> Event {
+    Event::FollowTarget {
+        target: loc(north_m, east_m, 0.0),
+    }
+}
+
+fn repositions(cmds: &[Command]) -> Vec<(f64, f64, f64)> {
+    actions(cmds)
+        .into_iter()
+        .filter_map(|i| match i {
+            Intent::Reposition {
+                lat_deg,
+                lon_deg,
+                alt_rel_m,
+            } => Some((lat_deg, lon_deg, alt_rel_m)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn follow_target_updates_reposition_the_vehicle_at_its_own_altitude() {
+    let mut r = flying(Variant::Multirotor);
+    r.tel(100, |t| {
+        t.position = Some(position(offset(250.0, 0.0), 40.0))
+    });
+    assert!(
+        repositions(&r.at(100, follow_target(300.0, 50.0))).is_empty(),
+        "no follow without a Started"
+    );
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+    for (n, e) in [(300.0, 50.0), (320.0, 60.0)] {
+        let cmds = r.at(500, follow_target(n, e));
+        let to = loc(n, e, 0.0);
+        let sent = repositions(&cmds);
+        assert_eq!(sent.len(), 1, "{cmds:?}");
+        let (lat, lon, alt) = sent[0];
+        assert!((lat - to.lat_deg).abs() < 1e-9 && (lon - to.lon_deg).abs() < 1e-9);
+        assert_eq!(alt, 40.0, "the target's 0 m is not an altitude to fly at");
+    }
+    // The autopilot's answer is not a retried operation, and a refusal is news.
+    let id = r.id_of(|i| matches!(i, Intent::Reposition { .. }));
+    let cmds = r.at(
+        50,
+        Event::CommandFinished {
+            id,
+            outcome: mxd_core::executor::CommandOutcome::Denied { reason: None },
+        },
+    );
+    assert!(has_alert(&cmds, AlertKind::TargetFollowRejected));
+    assert!(no_operations(&cmds));
+    assert_eq!(r.state(), FlightState::FlyMission);
+}
+
+#[test]
+fn follow_target_outside_the_fences_is_not_flown_and_the_vehicle_holds() {
+    let mut r = flying(Variant::Multirotor);
+    r.fly_to(100, 0.0, 0.0);
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+    // Outside the inclusion fence, inside the exclusion circle, and a leg
+    // through it: each refused with an alert and no command.
+    for (n, e) in [(1_500.0, 0.0), (0.0, 400.0), (0.0, 800.0)] {
+        let cmds = r.at(500, follow_target(n, e));
+        assert!(repositions(&cmds).is_empty(), "({n}, {e}) flown: {cmds:?}");
+        assert!(has_alert(&cmds, AlertKind::TargetFollowRejected));
+    }
+    assert!(r.ex.following_target(), "the follow goes on");
+    assert_eq!(repositions(&r.at(500, follow_target(100.0, 50.0))).len(), 1);
+}
+
+#[test]
+fn follow_targets_after_the_follow_ended_or_in_a_failsafe_are_ignored() {
+    let mut r = flying(Variant::Multirotor);
+    r.fly_to(100, 0.0, 0.0);
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Released));
+    assert!(repositions(&r.at(500, follow_target(100.0, 50.0))).is_empty());
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+    r.at(
+        0,
+        operator(mxd_core::executor::OperatorAction::ReturnToLaunch),
+    );
+    assert_ne!(r.state(), FlightState::FlyMission);
+    assert!(repositions(&r.at(500, follow_target(100.0, 50.0))).is_empty());
+}

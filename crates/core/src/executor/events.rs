@@ -46,6 +46,9 @@ pub enum Event {
     MiddleWaypointHint { hint_id: u64, target: Location },
     /// Target-follow changes from the scan controller.
     TargetFollow(TargetFollowEvent),
+    /// While following: the scan controller's latest position of the
+    /// target (already throttled to its update interval and distance).
+    FollowTarget { target: Location },
     /// The mission client finished the post-flight MapObjects push `id`.
     PostFlightSync { id: OpId, outcome: SyncOutcome },
 }

@@ -119,6 +119,8 @@ pub struct Executor {
     /// Fixed-wing: the landing sequence is being flown.
     landing_started: bool,
     following: bool,
+    /// The latest follow reposition sent: its answer is only reported.
+    follow_command: Option<OpId>,
     /// Index into `original.waypoints` of the first waypoint not yet reached.
     next_waypoint: usize,
     mission_current: Option<u16>,
@@ -185,6 +187,7 @@ impl Executor {
             fw_landing_pending: false,
             landing_started: false,
             following: false,
+            follow_command: None,
             next_waypoint: 0,
             mission_current: None,
             sync_deadline: None,
@@ -361,6 +364,7 @@ impl Executor {
                 self.on_hint(now, hint_id, target, out)
             }
             Event::TargetFollow(e) => self.on_target_follow(now, e, out),
+            Event::FollowTarget { target } => self.on_follow_target(target, out),
             Event::PostFlightSync { id, outcome } => self.on_sync(now, id, outcome, out),
         }
     }

@@ -82,6 +82,11 @@ impl Executor {
             }
             return;
         }
+        if self.follow_command == Some(id) {
+            self.follow_command = None;
+            self.on_follow_answer(outcome, out);
+            return;
+        }
         let Some(Payload::Intent(sent)) = self.awaited_payload(id) else {
             self.late_outcomes = self.late_outcomes.saturating_add(1);
             return;

@@ -5,9 +5,10 @@
 use std::sync::Arc;
 
 use crate::executor::commands::{AlertKind, AlertSeverity, Command};
-use crate::executor::events::TargetFollowEvent;
+use crate::executor::events::{CommandOutcome, TargetFollowEvent};
 use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
+use crate::intent::Intent;
 use crate::mission::Mission;
 use crate::mission::build::{build_plan, first_nav_index_from};
 use crate::patch::{self, PatchRejected};
@@ -127,7 +128,62 @@ impl Executor {
         }
     }
 
+    /// Flies toward the followed target's latest position at the vehicle's
+    /// own altitude (a reposition: GUIDED on ArduPilot, the loiter centre
+    /// for a plane), unless the target or the leg to it leaves the fences;
+    /// then the vehicle holds at the last good target and the operator is
+    /// told why.
+    pub(super) fn on_follow_target(&mut self, target: Location, out: &mut Out) {
+        if !self.following || self.state != FlightState::FlyMission || self.link != LinkStatus::Up {
+            return;
+        }
+        let Some(current) = self.current_location() else {
+            return;
+        };
+        let to = target.lat_lon();
+        let breach = self
+            .fences
+            .check_point(to)
+            .and_then(|()| self.fences.check_leg(current.lat_lon(), to));
+        if let Err(breach) = breach {
+            self.alert(
+                AlertSeverity::Warning,
+                AlertKind::TargetFollowRejected,
+                format!(
+                    "follow target at {:.6}, {:.6} not flown: {breach}; holding at the last target",
+                    to.lat_deg, to.lon_deg
+                ),
+                out,
+            );
+            return;
+        }
+        let id = self.ids.mint();
+        self.follow_command = Some(id);
+        out.push(Command::Autopilot {
+            id,
+            intent: Intent::Reposition {
+                lat_deg: to.lat_deg,
+                lon_deg: to.lon_deg,
+                alt_rel_m: current.alt_m,
+            },
+        });
+    }
+
+    /// The autopilot's answer to a follow reposition: only a refusal is
+    /// news (the next target update is the retry).
+    pub(super) fn on_follow_answer(&mut self, outcome: CommandOutcome, out: &mut Out) {
+        if outcome != CommandOutcome::Accepted {
+            self.alert(
+                AlertSeverity::Warning,
+                AlertKind::TargetFollowRejected,
+                format!("the autopilot did not take the follow reposition: {outcome:?}"),
+                out,
+            );
+        }
+    }
+
     pub(super) fn stop_following(&mut self, now: MonoTime) {
+        self.follow_command = None;
         if self.following {
             self.following = false;
             self.failsafes.set_target_follow(false, now);
