@@ -19,6 +19,8 @@
 //! diff. Like the executor, this is a pure function of (state, input, now):
 //! the actor feeds it and routes its outputs.
 
+pub mod feed;
+
 use std::collections::BTreeMap;
 use std::time::Duration;
 
