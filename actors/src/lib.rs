@@ -11,6 +11,8 @@
 //! - [`link`]: owns the `mxd_link` connection to the flight controller.
 //! - [`services`]: what the executor needs from the rest of the daemon
 //!   (BIT facts, post-flight sync), as a trait the shell implements.
+//! - [`mission`]: the mission client: pre-flight pull, the flight's diff,
+//!   the post-flight push and its retries.
 //! - [`scan`]: the scan controller: detection feed in, hints and
 //!   target-follow out.
 //! - [`flight`]: starts the link and executor under one supervisor.
@@ -20,5 +22,6 @@ pub mod clock;
 pub mod executor;
 pub mod flight;
 pub mod link;
+pub mod mission;
 pub mod scan;
 pub mod services;
