@@ -17,6 +17,7 @@
 //! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
 //! - [`scenario`], [`faults`]: fault injection from TOML; seeded link loss.
 //! - [`net`]: the UDP/TCP network shell with accelerated sim time.
+//! - [`detector`]: a scripted detector: a scenario's targets as detection-feed lines.
 //! - [`proxy`]: a lossy frame-aware MAVLink proxy between a client and a vehicle.
 //! - [`conformance`]: probes that record what a vehicle (real or simulated) answers, and the diff
 //!   that holds the simulated vehicle to the real autopilots' recordings.
@@ -31,6 +32,7 @@
 
 pub mod config;
 pub mod conformance;
+pub mod detector;
 pub mod ekf;
 pub mod faults;
 pub mod firmware;
