@@ -16,7 +16,7 @@
 //! - [`params`]: the small parameter table.
 //! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
 //! - [`scenario`], [`faults`]: fault injection from TOML; seeded link loss.
-//! - [`net`]: the UDP/TCP network shell with accelerated sim time.
+//! - [`net`]: the shell: UDP, TCP or in-memory channels, paced in accelerated sim time.
 //! - [`proxy`]: a lossy frame-aware MAVLink proxy between a client and a vehicle.
 //! - [`conformance`]: probes that record what a vehicle (real or simulated) answers, and the diff
 //!   that holds the simulated vehicle to the real autopilots' recordings.
@@ -49,6 +49,6 @@ pub mod streams;
 pub use config::{ConfigError, Profile, Readiness, SimConfig, Timing};
 pub use geo::GeoPoint;
 pub use mode::FlightMode;
-pub use net::{Endpoint, SimHandle, SimSummary, run, spawn};
+pub use net::{Endpoint, SimHandle, SimSummary, run, spawn, spawn_memory};
 pub use scenario::Scenario;
 pub use sim::{LandedState, STEP_MS, Sim, Snapshot};

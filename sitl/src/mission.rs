@@ -115,6 +115,22 @@ struct Upload {
     last_rx_ms: u64,
     last_request_ms: u64,
     inject: Option<MavMissionResult>,
+    /// Scenario: the seqs to ask for, in this order (empty: 0, 1, 2, …), and how many were
+    /// received; `slots` holds the items by seq meanwhile.
+    order: Vec<u16>,
+    asked: usize,
+    slots: Vec<Option<Item>>,
+}
+
+impl Upload {
+    /// The seq asked for now.
+    fn expected(&self) -> u16 {
+        if self.order.is_empty() {
+            self.next_seq
+        } else {
+            self.order[self.asked.min(self.order.len() - 1)]
+        }
+    }
 }
 
 /// PX4's SENDLIST state: a download in progress.
@@ -140,6 +156,8 @@ pub struct MissionServer {
     int_mode: bool,
     /// PX4: the last completed upload, so a repeated final item gets its ACK again.
     last_completed: Option<(ListKind, u16)>,
+    /// Scenario: the order to ask for items in, per list and item count.
+    request_orders: Vec<(ListKind, Vec<u16>)>,
 }
 
 fn same_peer(a: &MavHeader, b: &MavHeader) -> bool {
@@ -198,7 +216,14 @@ impl MissionServer {
             download: None,
             int_mode: true,
             last_completed: None,
+            request_orders: Vec::new(),
         }
+    }
+
+    /// Uploads of `kind` with `max(order) + 1` items ask for them in `order` (see
+    /// [`crate::scenario::MissionRequestOrder`]).
+    pub fn set_request_order(&mut self, kind: ListKind, order: Vec<u16>) {
+        self.request_orders.push((kind, order));
     }
 
     fn px4(&self) -> bool {
@@ -256,14 +281,14 @@ impl MissionServer {
         let target_component = up.peer.component_id;
         if self.px4() && self.int_mode {
             MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
-                seq: up.next_seq,
+                seq: up.expected(),
                 target_system,
                 target_component,
                 mission_type: up.kind.wire(),
             })
         } else {
             MavMessage::MISSION_REQUEST(MISSION_REQUEST_DATA {
-                seq: up.next_seq,
+                seq: up.expected(),
                 target_system,
                 target_component,
                 mission_type: up.kind.wire(),
@@ -355,7 +380,20 @@ impl MissionServer {
         if self.progressive(kind) {
             self.list_mut(kind).truncate(usize::from(m.count));
         }
+        let order = self
+            .request_orders
+            .iter()
+            .find(|(k, o)| *k == kind && o.iter().max().map(|s| s + 1) == Some(m.count))
+            .map(|(_, o)| o.clone())
+            .unwrap_or_default();
         let up = Upload {
+            slots: if order.is_empty() {
+                Vec::new()
+            } else {
+                vec![None; usize::from(m.count)]
+            },
+            order,
+            asked: 0,
             kind,
             count: m.count,
             next_seq: 0,
@@ -419,7 +457,7 @@ impl MissionServer {
             }
             return None;
         };
-        if msg.seq() != up.next_seq {
+        if msg.seq() != up.expected() {
             if self.profile == Profile::Px4Quad {
                 // Not the item PX4 asked for: ignored, the request timer asks again.
                 up.last_rx_ms = ctx.now_ms;
@@ -457,15 +495,29 @@ impl MissionServer {
         };
         let up = self.uploads[kind as usize].as_mut()?;
         up.last_rx_ms = ctx.now_ms;
-        up.staged.push(stored.clone());
-        up.next_seq += 1;
-        let done = up.next_seq >= up.count;
+        let seq = usize::from(msg.seq());
+        let done = if up.order.is_empty() {
+            up.staged.push(stored.clone());
+            up.next_seq += 1;
+            up.next_seq >= up.count
+        } else {
+            if up.slots[seq].is_none() {
+                up.next_seq += 1;
+            }
+            up.slots[seq] = Some(stored.clone());
+            up.asked += 1;
+            if up.asked >= up.order.len() {
+                up.staged = up.slots.iter().flatten().cloned().collect();
+                true
+            } else {
+                false
+            }
+        };
         if self.progressive(kind) {
-            let seq = usize::from(msg.seq());
             let list = self.list_mut(kind);
             if seq < list.len() {
                 list[seq] = stored;
-            } else {
+            } else if seq == list.len() {
                 list.push(stored);
             }
         }

@@ -1,7 +1,9 @@
-//! The network shell: binds UDP or TCP like ArduPilot SITL does, paces the
-//! pure [`Sim`] in accelerated sim time (`speedup`), applies the scenario's
-//! link faults and encodes/decodes MAVLink 2 with the `mavlink` crate. This is
-//! the only module with sockets or a wall clock.
+//! The network shell: binds UDP or TCP like ArduPilot SITL does (or takes a pair of in-memory
+//! byte-chunk channels), paces the pure [`Sim`] in accelerated sim time (`speedup`), applies the
+//! scenario's link faults and encodes/decodes MAVLink 2 with the `mavlink` crate. This is the
+//! only module with sockets or a clock, and the clock is tokio's: under a paused tokio clock
+//! (`#[tokio::test(start_paused = true)]`) a vehicle on the in-memory transport boots and flies
+//! in virtual time, step by step, with no wall-clock wait.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -17,6 +19,7 @@ use tokio::time::Instant;
 
 use crate::config::SimConfig;
 use crate::faults::{Direction, LinkFaults};
+use crate::mission::{Item, ListKind};
 use crate::sim::{STEP_MS, Sim, Snapshot};
 
 /// Where the vehicle talks.
@@ -60,19 +63,50 @@ pub struct SimSummary {
     pub final_state: Snapshot,
 }
 
-/// A vehicle running in the background (see [`spawn`]).
+/// A vehicle running in the background (see [`spawn`] and [`spawn_memory`]).
 #[derive(Debug)]
 pub struct SimHandle {
-    local_addr: SocketAddr,
+    /// `None` on the in-memory transport.
+    local_addr: Option<SocketAddr>,
     state: watch::Receiver<Snapshot>,
+    queries: mpsc::Sender<Query>,
     stop: Option<oneshot::Sender<()>>,
     join: tokio::task::JoinHandle<anyhow::Result<SimSummary>>,
 }
 
+/// A question for the running vehicle, answered between two steps.
+#[derive(Debug)]
+enum Query {
+    Stored {
+        kind: ListKind,
+        reply: oneshot::Sender<Vec<Item>>,
+    },
+}
+
 impl SimHandle {
     /// The address the vehicle's socket is bound to (connect or send here).
+    ///
+    /// # Panics
+    ///
+    /// On a vehicle started with [`spawn_memory`], which has no socket.
     pub fn local_addr(&self) -> SocketAddr {
         self.local_addr
+            .expect("a vehicle on the in-memory transport has no socket address")
+    }
+
+    /// The list of `kind` as the vehicle stores it now (ArduPilot's mission slot 0 holds what
+    /// was uploaded there; a download shows the home instead). Empty once the vehicle stopped.
+    pub async fn stored(&self, kind: ListKind) -> Vec<Item> {
+        let (reply, answer) = oneshot::channel();
+        if self
+            .queries
+            .send(Query::Stored { kind, reply })
+            .await
+            .is_err()
+        {
+            return Vec::new();
+        }
+        answer.await.unwrap_or_default()
     }
     /// A receiver of state snapshots, updated every few sim steps.
     pub fn state(&self) -> watch::Receiver<Snapshot> {
@@ -98,6 +132,8 @@ enum Link {
     Tcp {
         writer: Option<tokio::net::tcp::OwnedWriteHalf>,
     },
+    /// One chunk per frame, like a datagram; a full channel drops the frame.
+    Memory { to_client: mpsc::Sender<Vec<u8>> },
 }
 
 struct Inbound {
@@ -107,7 +143,7 @@ struct Inbound {
 }
 
 struct Bound {
-    local_addr: SocketAddr,
+    local_addr: Option<SocketAddr>,
     link: Link,
     inbound: mpsc::Receiver<Inbound>,
     /// TCP only: new client connections.
@@ -146,30 +182,15 @@ async fn bind(endpoint: Endpoint) -> anyhow::Result<Bound> {
                         tokio::task::yield_now().await;
                         continue;
                     };
-                    let mut reader = MavlinkReader::new(&buf[..n]);
-                    for _ in 0..64 {
-                        match reader.read_any_message::<MavMessage>() {
-                            Ok((header, msg)) => {
-                                if tx
-                                    .send(Inbound {
-                                        header,
-                                        msg,
-                                        from: Some(from),
-                                    })
-                                    .await
-                                    .is_err()
-                                {
-                                    return;
-                                }
-                            }
-                            Err(mavlink::error::MessageReadError::Io(_)) => break,
-                            Err(_) => continue,
+                    for inbound in decode_datagram(&buf[..n], Some(from)) {
+                        if tx.send(inbound).await.is_err() {
+                            return;
                         }
                     }
                 }
             });
             Ok(Bound {
-                local_addr,
+                local_addr: Some(local_addr),
                 link: Link::Udp { sock, peer },
                 inbound: rx,
                 accepted: None,
@@ -196,12 +217,49 @@ async fn bind(endpoint: Endpoint) -> anyhow::Result<Bound> {
                 }
             });
             Ok(Bound {
-                local_addr,
+                local_addr: Some(local_addr),
                 link: Link::Tcp { writer: None },
                 inbound: rx,
                 accepted: Some(acc_rx),
             })
         }
+    }
+}
+
+/// The frames of one datagram (or in-memory chunk); undecodable ones are skipped, as the
+/// autopilots skip them.
+fn decode_datagram(bytes: &[u8], from: Option<SocketAddr>) -> Vec<Inbound> {
+    let mut reader = MavlinkReader::new(bytes);
+    let mut out = Vec::new();
+    for _ in 0..64 {
+        match reader.read_any_message::<MavMessage>() {
+            Ok((header, msg)) => out.push(Inbound { header, msg, from }),
+            Err(mavlink::error::MessageReadError::Io(_)) => break,
+            Err(_) => continue,
+        }
+    }
+    out
+}
+
+fn bind_memory(
+    mut from_client: mpsc::Receiver<Vec<u8>>,
+    to_client: mpsc::Sender<Vec<u8>>,
+) -> Bound {
+    let (tx, rx) = mpsc::channel::<Inbound>(1024);
+    tokio::spawn(async move {
+        while let Some(chunk) = from_client.recv().await {
+            for inbound in decode_datagram(&chunk, None) {
+                if tx.send(inbound).await.is_err() {
+                    return;
+                }
+            }
+        }
+    });
+    Bound {
+        local_addr: None,
+        link: Link::Memory { to_client },
+        inbound: rx,
+        accepted: None,
     }
 }
 
@@ -237,23 +295,44 @@ pub async fn run(
     let bound = bind(endpoint).await?;
     let sim = Sim::new(&cfg);
     let (state_tx, _state_rx) = watch::channel(sim.snapshot());
-    drive(cfg, bound, sim, shutdown, state_tx).await
+    let (_queries, queries_rx) = mpsc::channel(1);
+    drive(cfg, bound, sim, shutdown, state_tx, queries_rx).await
 }
 
 /// Binds the endpoint and runs the vehicle in a background task.
 pub async fn spawn(cfg: SimConfig, endpoint: Endpoint) -> anyhow::Result<SimHandle> {
     let bound = bind(endpoint).await?;
+    Ok(spawn_bound(cfg, bound))
+}
+
+/// Runs the vehicle in a background task on a pair of in-memory channels: every chunk from
+/// `from_client` is one or more whole MAVLink frames (as a datagram is), and every frame the
+/// vehicle sends is one chunk on `to_client` (dropped, as on a lossy link, when the channel is
+/// full). The vehicle boots at once and stops when `from_client` closes or on
+/// [`SimHandle::stop`]. With `speedup` 1 under a paused tokio clock it runs in virtual time.
+/// Must be called inside a tokio runtime.
+pub fn spawn_memory(
+    cfg: SimConfig,
+    from_client: mpsc::Receiver<Vec<u8>>,
+    to_client: mpsc::Sender<Vec<u8>>,
+) -> SimHandle {
+    spawn_bound(cfg, bind_memory(from_client, to_client))
+}
+
+fn spawn_bound(cfg: SimConfig, bound: Bound) -> SimHandle {
     let local_addr = bound.local_addr;
     let sim = Sim::new(&cfg);
     let (state_tx, state_rx) = watch::channel(sim.snapshot());
     let (stop_tx, stop_rx) = oneshot::channel();
-    let join = tokio::spawn(drive(cfg, bound, sim, stop_rx, state_tx));
-    Ok(SimHandle {
+    let (queries, queries_rx) = mpsc::channel(8);
+    let join = tokio::spawn(drive(cfg, bound, sim, stop_rx, state_tx, queries_rx));
+    SimHandle {
         local_addr,
         state: state_rx,
+        queries,
         stop: Some(stop_tx),
         join,
-    })
+    }
 }
 
 struct Counters {
@@ -276,13 +355,15 @@ async fn send_all(
             sequence: c.seq,
         };
         c.seq = c.seq.wrapping_add(1);
-        if faults.drops(Direction::Downlink, now_s) {
+        let id = mavlink::Message::message_id(&msg);
+        if faults.drops(Direction::Downlink, now_s, id) {
             continue;
         }
         let mut buf = Vec::with_capacity(280);
         if mavlink::write_v2_msg(&mut buf, header, &msg).is_err() {
             continue;
         }
+        faults.corrupt(id, &mut buf);
         match link {
             Link::Udp {
                 sock,
@@ -302,6 +383,11 @@ async fn send_all(
                     }
                 }
             }
+            Link::Memory { to_client } => {
+                if to_client.try_send(buf).is_ok() {
+                    c.tx += 1;
+                }
+            }
         }
     }
 }
@@ -312,6 +398,7 @@ async fn drive(
     mut sim: Sim,
     mut shutdown: oneshot::Receiver<()>,
     state_tx: watch::Sender<Snapshot>,
+    mut queries: mpsc::Receiver<Query>,
 ) -> anyhow::Result<SimSummary> {
     let mut faults = LinkFaults::new(&cfg.scenario.link, cfg.seed);
     let mut c = Counters {
@@ -349,7 +436,9 @@ async fn drive(
         let target_ms = if speedup.is_infinite() {
             sim.time_ms() + 50 * STEP_MS
         } else {
-            (boot.elapsed().as_secs_f64() * speedup * 1000.0) as u64
+            // A microsecond of slack: the wake-up at `next_wall` below must step even when
+            // float rounding puts it a hair early (under a paused clock no later wake-up comes).
+            (boot.elapsed().as_secs_f64() * speedup * 1000.0 + 1e-3) as u64
         };
         let mut batch = 0;
         while sim.time_ms() + STEP_MS <= target_ms && batch < 500 {
@@ -361,6 +450,12 @@ async fn drive(
             }
             if sim.time_ms().is_multiple_of(5 * STEP_MS) {
                 state_tx.send_replace(sim.snapshot());
+            }
+            if faults.disconnect_due(sim.time_s())
+                && let Link::Tcp { writer } = &mut bound.link
+            {
+                // Dropping the write half sends FIN; the client's next read sees the end.
+                *writer = None;
             }
         }
         let next_wall = if speedup.is_infinite() {
@@ -382,9 +477,14 @@ async fn drive(
                     *writer = Some(w);
                 }
             }
+            Some(q) = queries.recv() => match q {
+                Query::Stored { kind, reply } => {
+                    let _ = reply.send(sim.stored(kind).to_vec());
+                }
+            },
             m = bound.inbound.recv() => {
                 let Some(m) = m else { break };
-                if faults.drops(Direction::Uplink, sim.time_s()) {
+                if faults.drops(Direction::Uplink, sim.time_s(), mavlink::Message::message_id(&m.msg)) {
                     continue;
                 }
                 c.rx += 1;

@@ -20,6 +20,12 @@ pub struct Scenario {
     #[serde(default)]
     pub deny_command: Vec<DenyCommand>,
     #[serde(default)]
+    pub command_ack_lost: Vec<CommandAckLost>,
+    #[serde(default)]
+    pub command_in_progress: Vec<CommandInProgress>,
+    #[serde(default)]
+    pub mission_request_order: Vec<MissionRequestOrder>,
+    #[serde(default)]
     pub gps_loss: Vec<Window>,
     #[serde(default)]
     pub battery: BatterySpec,
@@ -42,6 +48,65 @@ pub struct LinkFaultSpec {
     pub loss_percent: f64,
     #[serde(default)]
     pub outage: Vec<Window>,
+    /// Frames of one message lost on the way (after the random loss), the next `times` of them.
+    #[serde(default)]
+    pub drop: Vec<DropFrames>,
+    /// Downlink frames sent damaged, as a noisy radio or a buggy bridge would pass them on.
+    #[serde(default)]
+    pub corrupt: Vec<CorruptFrames>,
+    /// TCP: the vehicle closes its client's connection at these sim times (and accepts the next).
+    #[serde(default)]
+    pub disconnect: Vec<At>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum LinkDirection {
+    /// Client → vehicle.
+    Uplink,
+    /// Vehicle → client.
+    Downlink,
+}
+
+/// Lose the next `times` frames with MAVLink message id `message` going `direction`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DropFrames {
+    pub message: u32,
+    pub direction: LinkDirection,
+    pub times: u32,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Corruption {
+    /// One checksum byte flipped.
+    Crc,
+    /// The message id changed to one no dialect defines (the checksum cannot be checked).
+    UnknownId,
+    /// Payload byte `byte` set to `value` and the checksum recomputed: a well-formed frame
+    /// whose content does not decode (an enum value out of range).
+    Payload,
+}
+
+/// Damage the next `times` downlink frames with message id `message`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CorruptFrames {
+    pub message: u32,
+    pub times: u32,
+    pub how: Corruption,
+    /// `how = "payload"`: which payload byte, and its new value.
+    pub byte: Option<usize>,
+    pub value: Option<u8>,
+}
+
+/// A moment in sim time.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct At {
+    #[serde(with = "humantime_serde")]
+    pub at: Duration,
 }
 
 /// A half-open interval of sim time `[start, start + duration)`.
@@ -108,6 +173,38 @@ pub struct DenyCommand {
     pub command: u16,
     pub times: u32,
     pub result: DenyResult,
+}
+
+/// The vehicle acts on the next `times` commands with id `command`, but their COMMAND_ACK is
+/// lost on the way back.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CommandAckLost {
+    pub command: u16,
+    pub times: u32,
+}
+
+/// The next `times` commands with id `command` are answered IN_PROGRESS at once and carried out
+/// `after` later, when their real answer follows (the MAVLink command protocol's long-running
+/// commands; ArduPilot does this for calibrations).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CommandInProgress {
+    pub command: u16,
+    pub times: u32,
+    #[serde(with = "humantime_serde")]
+    pub after: Duration,
+}
+
+/// Every upload of `kind` with `max(order) + 1` items asks for the items in `order` (repeats
+/// allowed, every seq at least once) instead of 0, 1, 2, …; an item it did not ask for next is
+/// treated as a wrong seq. The MAVLink mission protocol lets a vehicle request items in any order.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MissionRequestOrder {
+    #[serde(default)]
+    pub kind: MissionKind,
+    pub order: Vec<u16>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, PartialEq)]
@@ -276,6 +373,23 @@ impl Scenario {
             if !crate::params::Params::known_anywhere(name) {
                 return Err(ScenarioError::Invalid(format!(
                     "params.{name}: no simulated vehicle has this parameter"
+                )));
+            }
+        }
+        for c in &self.link.corrupt {
+            if c.how == Corruption::Payload && (c.byte.is_none() || c.value.is_none()) {
+                return Err(ScenarioError::Invalid(format!(
+                    "link.corrupt of message {} with how = \"payload\" needs byte and value",
+                    c.message
+                )));
+            }
+        }
+        for r in &self.mission_request_order {
+            let n = r.order.iter().max().map_or(0, |m| usize::from(*m) + 1);
+            if n == 0 || (0..n).any(|s| !r.order.contains(&(s as u16))) {
+                return Err(ScenarioError::Invalid(format!(
+                    "mission_request_order {:?} must ask for every seq from 0 to its largest",
+                    r.order
                 )));
             }
         }

@@ -508,12 +508,12 @@ fn scenario_denies_command_n_times() {
 fn packet_loss_is_deterministic_per_seed() {
     let spec = mxd_sitl::scenario::LinkFaultSpec {
         loss_percent: 30.0,
-        outage: vec![],
+        ..Default::default()
     };
     let pattern = |seed| {
         let mut f = LinkFaults::new(&spec, seed);
         (0..500)
-            .map(|i| f.drops(Direction::Uplink, f64::from(i)))
+            .map(|i| f.drops(Direction::Uplink, f64::from(i), 0))
             .collect::<Vec<_>>()
     };
     assert_eq!(pattern(7), pattern(7));

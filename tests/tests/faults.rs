@@ -153,7 +153,7 @@ async fn twenty_percent_loss_upload_downloads_back_item_for_item() {
     cfg.scenario = Scenario {
         link: LinkFaultSpec {
             loss_percent: 20.0,
-            outage: Vec::new(),
+            ..LinkFaultSpec::default()
         },
         ..Scenario::default()
     };

@@ -16,8 +16,33 @@ impl Sim {
             self.outbox.push(cmd_ack(c.command, r, from));
             return;
         }
+        if let Some(d) = self
+            .in_progress
+            .iter_mut()
+            .find(|(cmd, times, _)| *cmd == id && *times > 0)
+        {
+            d.1 -= 1;
+            let due = self.now_ms + d.2;
+            self.outbox
+                .push(cmd_ack(c.command, MavResult::MAV_RESULT_IN_PROGRESS, from));
+            self.slow_commands.push((due, from, c));
+            return;
+        }
+        self.execute_and_answer(from, c);
+    }
+
+    /// Carries out a command and answers it (unless the scenario loses the answer).
+    fn execute_and_answer(&mut self, from: MavHeader, c: Command) {
+        let id = c.command as u32 as u16;
         let result = self.execute(from, &c);
-        self.outbox.push(cmd_ack(c.command, result, from));
+        match self
+            .acks_lost
+            .iter_mut()
+            .find(|(cmd, times)| *cmd == id && *times > 0)
+        {
+            Some(lost) => lost.1 -= 1,
+            None => self.outbox.push(cmd_ack(c.command, result, from)),
+        }
         if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE && result == MavResult::MAV_RESULT_ACCEPTED
         {
             self.send_message_by_id(c.p[0] as u32);
@@ -163,6 +188,18 @@ impl Sim {
             }
             MavCmd::MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES => MAV_RESULT_ACCEPTED,
             _ => MAV_RESULT_UNSUPPORTED,
+        }
+    }
+
+    /// Carries out the IN_PROGRESS commands whose time has come.
+    pub(super) fn slow_commands_due(&mut self) {
+        let now = self.now_ms;
+        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.slow_commands)
+            .into_iter()
+            .partition(|(t, _, _)| *t <= now);
+        self.slow_commands = later;
+        for (_, from, c) in due {
+            self.execute_and_answer(from, c);
         }
     }
 

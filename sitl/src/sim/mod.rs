@@ -207,6 +207,12 @@ pub struct Sim {
         crate::scenario::RejectStage,
     )>,
     deny_commands: Vec<(u16, u32, MavResult)>,
+    /// Scenario: (command, times) whose COMMAND_ACK is lost.
+    acks_lost: Vec<(u16, u32)>,
+    /// Scenario: (command, times, delay ms) answered IN_PROGRESS first.
+    in_progress: Vec<(u16, u32, u64)>,
+    /// Commands answered IN_PROGRESS, carried out at the time given.
+    slow_commands: Vec<(u64, MavHeader, Command)>,
     pending_pushes: Vec<crate::scenario::Push>,
     push: Option<Push>,
     pilot_fired: Vec<bool>,
@@ -324,6 +330,17 @@ impl Sim {
                     (d.command, d.times, r)
                 })
                 .collect(),
+            acks_lost: sc
+                .command_ack_lost
+                .iter()
+                .map(|c| (c.command, c.times))
+                .collect(),
+            in_progress: sc
+                .command_in_progress
+                .iter()
+                .map(|c| (c.command, c.times, c.after.as_millis() as u64))
+                .collect(),
+            slow_commands: Vec::new(),
             pending_pushes: sc.push.clone(),
             push: None,
             pilot_fired: vec![false; sc.pilot.len()],
@@ -342,6 +359,14 @@ impl Sim {
             px4_yaw_until_ms: 0,
             px4_heading_rad: 0.0,
         };
+        for r in &cfg.scenario.mission_request_order {
+            let kind = match r.kind {
+                MissionKind::Mission => ListKind::Mission,
+                MissionKind::Fence => ListKind::Fence,
+                MissionKind::Rally => ListKind::Rally,
+            };
+            sim.missions.set_request_order(kind, r.order.clone());
+        }
         for (name, value) in &cfg.scenario.params {
             sim.params.set(name, *value);
         }
@@ -398,6 +423,12 @@ impl Sim {
     }
     pub fn profile(&self) -> Profile {
         self.profile
+    }
+
+    /// The mission, fence or rally list as stored (ArduPilot's mission slot 0 holds what was
+    /// uploaded there; a download shows the home instead).
+    pub fn stored(&self, kind: ListKind) -> &[Item] {
+        self.missions.list(kind)
     }
 
     /// Before its first message the vehicle neither talks nor listens (PX4's MAVLink module
@@ -823,6 +854,7 @@ impl Sim {
         self.outbox.extend(out);
 
         self.readiness_events();
+        self.slow_commands_due();
         self.pilot_actions();
         self.scenario_pushes();
 
@@ -898,10 +930,18 @@ fn mission_result_from_u8(code: u8) -> MavMissionResult {
     use MavMissionResult::*;
     match code {
         0 => MAV_MISSION_ACCEPTED,
+        1 => MAV_MISSION_ERROR,
         2 => MAV_MISSION_UNSUPPORTED_FRAME,
         3 => MAV_MISSION_UNSUPPORTED,
         4 => MAV_MISSION_NO_SPACE,
         5 => MAV_MISSION_INVALID,
+        6 => MAV_MISSION_INVALID_PARAM1,
+        7 => MAV_MISSION_INVALID_PARAM2,
+        8 => MAV_MISSION_INVALID_PARAM3,
+        9 => MAV_MISSION_INVALID_PARAM4,
+        10 => MAV_MISSION_INVALID_PARAM5_X,
+        11 => MAV_MISSION_INVALID_PARAM6_Y,
+        12 => MAV_MISSION_INVALID_PARAM7,
         13 => MAV_MISSION_INVALID_SEQUENCE,
         14 => MAV_MISSION_DENIED,
         15 => MAV_MISSION_OPERATION_CANCELLED,
