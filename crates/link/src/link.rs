@@ -810,20 +810,28 @@ impl LinkHandle {
 
     /// Uploads only the mission list (no verification). Never clears first, so it is safe in AUTO.
     pub async fn upload_mission(&self, items: &[PlanItem]) -> Result<(), MissionError> {
+        self.upload_mission_wire(items).await.map(|_| ())
+    }
+
+    /// Uploads the mission list and returns it as it went on the wire: what a later
+    /// verification compares with, since the home the encoding used may change meanwhile.
+    async fn upload_mission_wire(
+        &self,
+        items: &[PlanItem],
+    ) -> Result<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>, MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
         let wire = encode_mission(items, vehicle.autopilot, self.home());
-        let result = self.upload_list(MissionKind::Mission, wire, vehicle).await;
-        if result.is_ok() {
-            let _ = self.out.send(OutgoingBox(Outgoing::MissionReplaced)).await;
-        }
-        result
+        self.upload_list(MissionKind::Mission, wire.clone(), vehicle)
+            .await?;
+        let _ = self.out.send(OutgoingBox(Outgoing::MissionReplaced)).await;
+        Ok(wire)
     }
 
     /// Uploads the mission, the fences (if any) and the rally points (if any),
     /// then downloads the mission back and compares it item by item.
     pub async fn upload_plan(&self, plan: &MissionPlan) -> UploadResult {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
-        self.upload_mission(&plan.items).await?;
+        let uploaded = self.upload_mission_wire(&plan.items).await?;
         let fence = encode_fences(&plan.fences);
         let fence_items = fence.len();
         if !fence.is_empty() {
@@ -834,7 +842,7 @@ impl LinkHandle {
         if !rally.is_empty() {
             self.upload_list(MissionKind::Rally, rally, vehicle).await?;
         }
-        self.verify_mission(&plan.items).await?;
+        self.verify_mission(&uploaded).await?;
         Ok(UploadReport {
             mission_items: plan.items.len(),
             fence_items,
@@ -843,18 +851,20 @@ impl LinkHandle {
         })
     }
 
-    /// Downloads the mission and compares it with what `items` encode to,
-    /// as far as this autopilot stores each field (`stored`).
-    async fn verify_mission(&self, items: &[PlanItem]) -> UploadResult {
+    /// Downloads the mission and compares it with what was uploaded, as far
+    /// as this autopilot stores each field (`stored`).
+    async fn verify_mission(
+        &self,
+        uploaded: &[mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA],
+    ) -> UploadResult {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
-        let uploaded = encode_mission(items, vehicle.autopilot, self.home());
         let back = self.download_wire().await?;
         let model = StorageModel::new(vehicle.autopilot, vehicle.vehicle);
         let skip = usize::from(vehicle.mission_home_offset());
-        compare_stored(model, &uploaded, &back, skip)
+        compare_stored(model, uploaded, &back, skip)
             .map_err(|m| UploadError::Mismatch(Box::new(m)))?;
         Ok(UploadReport {
-            mission_items: items.len(),
+            mission_items: uploaded.len().saturating_sub(skip),
             fence_items: 0,
             rally_items: 0,
             verified: true,
@@ -868,14 +878,17 @@ impl LinkHandle {
         items: &[PlanItem],
         resume_at: u16,
     ) -> Result<UploadReport, PatchError> {
-        self.upload_mission(items)
+        let uploaded = self
+            .upload_mission_wire(items)
             .await
             .map_err(|e| PatchError::Upload(UploadError::Transfer(e)))?;
         match self.set_current(resume_at).await {
             CommandResult::Accepted => {}
             other => return Err(PatchError::SetCurrent(other)),
         }
-        self.verify_mission(items).await.map_err(PatchError::Upload)
+        self.verify_mission(&uploaded)
+            .await
+            .map_err(PatchError::Upload)
     }
 
     /// Downloads the mission as plan items (ArduPilot's home stripped).
