@@ -1,67 +1,52 @@
-//! Black-box tests of `mxd-link` through its public API.
+//! Black-box tests of `mxd-link` through its public API, against the simulated vehicle
+//! (`mxd-sitl`: ArduCopter, ArduPlane or PX4 as each test needs, held to the real autopilots
+//! by its conformance check) with the scenario faults a test needs.
 //!
 //! Index:
-//! - commands: accepted, denied with STATUSTEXT reason, silence → resend with
-//!   confirmation+1 → TimedOut, IN_PROGRESS extends the wait, PX4 mission
-//!   start retried after "no valid mission".
-//! - missions: ArduPilot (HOME at 0, MISSION_REQUEST only), PX4 (REQUEST then
-//!   REQUEST_INT), out-of-order and duplicate requests, typed NACKs, 20 %
-//!   random drop in both directions, set-current offset, in-flight patch,
-//!   a lost final ACK confirmed by readback (no second upload), an abandoned
-//!   upload leaving the link usable. The upload state machine itself is
-//!   tested in `upload_protocol.rs`.
-//! - link: up / lost / up events, stream requests, telemetry fold, tlog.
-//! - sockets: bad CRC / unknown id / invalid enum counted and skipped over
-//!   real UDP and TCP loopback; udpin replies to the last sender; tcpout
-//!   reconnects.
+//! - commands: a refused arm carries the vehicle's own reason and a take-off then climbs to
+//!   the relative altitude asked for; unanswered commands are resent with confirmation+1 and
+//!   time out; IN_PROGRESS extends the wait; PX4's MISSION_START refused right after an
+//!   upload is retried; PX4 mode changes use main and sub mode.
+//! - missions: ArduPilot (HOME at 0, MISSION_REQUEST only), PX4 (no home, MISSION_REQUEST_INT),
+//!   out-of-order and duplicate requests, typed NACKs, 20 % random loss both ways, set-current
+//!   offset, an in-flight patch, a lost final ACK confirmed by readback (no second upload), an
+//!   abandoned upload leaving the link usable. The upload state machine itself is tested in
+//!   `upload_protocol.rs`.
+//! - link: lost / up again across an outage, stream requests, telemetry fold and events from a
+//!   flight, tlog.
+//! - sockets: damaged frames counted and skipped over real UDP and TCP loopback; udpin replies
+//!   to the last sender; tcpout reconnects after the vehicle drops it.
 //!
-//! In-memory tests run under tokio's paused clock (no sleeps); socket tests
-//! use real loopback sockets and wait only for events.
+//! In-memory tests run under tokio's paused clock (the vehicle steps in virtual time, no
+//! sleeps); socket tests use real loopback sockets, the vehicle at a speed-up, and wait only
+//! for events.
 
-mod support;
+mod vehicle;
 
-use std::sync::Arc;
 use std::time::Duration;
 
-use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::*;
 use mxd_core::intent::Intent;
 use mxd_core::mission::model::{Fence, FenceKind, FenceShape};
 use mxd_core::mission::plan::{MissionPlan, PlanItem, SpeedKind};
 use mxd_core::position::{AltFrame, LatLon, Location};
 use mxd_core::telemetry::{AutopilotKind, FlightMode};
-use mxd_link::frame::encode_frame;
-use mxd_link::transport::{ReconnectConfig, Transport, memory_pair};
+use mxd_link::transport::{ReconnectConfig, Transport};
 use mxd_link::*;
-use support::{Reply, Style, VehicleConfig};
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use mxd_sitl::mission::ListKind;
+use mxd_sitl::{Endpoint, FlightMode as SimMode, Profile, Scenario, SimConfig};
+use vehicle::start;
 
-async fn start(
-    cfg: VehicleConfig,
-) -> (LinkHandle, LinkEvents, Arc<std::sync::Mutex<support::Seen>>) {
-    start_with(cfg, LinkConfig::default()).await
+const MISSION: MavMissionType = MavMissionType::MAV_MISSION_TYPE_MISSION;
+
+/// The vehicle with everything ready after 2 s and the given scenario (TOML).
+fn fast(profile: Profile, scenario: &str) -> SimConfig {
+    let mut cfg = SimConfig::fast(profile);
+    cfg.scenario = Scenario::from_toml(scenario).unwrap();
+    cfg
 }
 
-async fn start_with(
-    cfg: VehicleConfig,
-    link_cfg: LinkConfig,
-) -> (LinkHandle, LinkEvents, Arc<std::sync::Mutex<support::Seen>>) {
-    let (link, peer) = memory_pair(4096);
-    let seen = support::spawn(cfg, peer);
-    let (handle, mut events) = Link::connect_memory(link, link_cfg).unwrap();
-    loop {
-        match tokio::time::timeout(Duration::from_secs(10), events.recv()).await {
-            Ok(Some(LinkEvent::Up { .. })) => break,
-            Ok(Some(_)) => continue,
-            other => panic!("no link up: {other:?}"),
-        }
-    }
-    (handle, events, seen)
-}
-
-fn script(f: impl Fn(MavCmd, u32) -> Vec<Reply> + Send + Sync + 'static) -> support::Script {
-    Arc::new(f)
-}
+const MINUTE: Duration = Duration::from_secs(60);
 
 fn plan() -> MissionPlan {
     let loc = |lat: f64, lon: f64| Location::new(lat, lon, 40.0, AltFrame::Relative);
@@ -118,48 +103,60 @@ fn plan() -> MissionPlan {
 // --- commands ---------------------------------------------------------------
 
 #[tokio::test(start_paused = true)]
-async fn arm_denied_carries_the_prearm_text_and_takeoff_is_accepted() {
-    let mut cfg = VehicleConfig::new(Style::ArduPilot);
-    cfg.script = script(|cmd, _| match cmd {
-        MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
-            vec![
-                Reply::Text("PreArm: Need 3D Fix"),
-                Reply::Ack(MavResult::MAV_RESULT_FAILED),
-            ]
-        }
-        _ => vec![Reply::Ack(MavResult::MAV_RESULT_ACCEPTED)],
-    });
-    let (link, _events, seen) = start(cfg).await;
-    let r = link.command(Intent::Arm).await;
-    assert_eq!(
-        r,
-        CommandResult::Denied {
-            result: CommandDenial::Failed,
-            status_text: Some("PreArm: Need 3D Fix".into())
-        }
-    );
+async fn arm_refused_carries_the_vehicles_reason_and_takeoff_climbs_to_the_relative_altitude() {
+    // ArduPilot's own start-up timing: arming is refused for its first 24 s.
+    let (link, _events, v) = start(SimConfig::new(Profile::ArduCopter)).await;
+    let CommandResult::Denied {
+        result,
+        status_text,
+    } = link.command(Intent::Arm).await
+    else {
+        panic!("arming a copter that is still starting up must be refused");
+    };
+    assert_eq!(result, CommandDenial::Failed);
+    let reason = status_text.expect("the refusal's STATUSTEXT is attached");
+    assert!(reason.starts_with("Arm: "), "{reason}");
+    let said = v.wire().texts();
+    for part in reason.split("; ") {
+        assert!(
+            said.iter().any(|t| t == part),
+            "the vehicle's own words: {part}"
+        );
+    }
+
+    v.ready().await;
+    for intent in [Intent::SetMode(FlightMode::Guided), Intent::Arm] {
+        assert_eq!(
+            link.command(intent).await,
+            CommandResult::Accepted,
+            "{intent:?}"
+        );
+    }
     assert_eq!(
         link.command(Intent::Takeoff { alt_m: 25.0 }).await,
         CommandResult::Accepted
     );
-    let seen = seen.lock().unwrap();
-    let takeoff = seen
-        .command_longs
-        .iter()
-        .find(|c| c.command == MavCmd::MAV_CMD_NAV_TAKEOFF)
-        .unwrap();
+    let takeoff = v.wire().command_longs(MavCmd::MAV_CMD_NAV_TAKEOFF)[0].clone();
     assert_eq!(
         takeoff.param7, 25.0,
         "ArduPilot takeoff altitude is relative"
     );
     assert_eq!((takeoff.target_system, takeoff.target_component), (1, 1));
+    v.until("25 m above home", MINUTE, |s| s.alt_rel_m >= 24.5)
+        .await;
+    tokio::time::sleep(Duration::from_secs(5)).await;
+    let hover = v.sim.snapshot().alt_rel_m;
+    assert!((hover - 25.0).abs() < 0.5, "holds 25 m above home: {hover}");
 }
 
 #[tokio::test(start_paused = true)]
-async fn silence_resends_with_confirmation_then_times_out() {
-    let mut cfg = VehicleConfig::new(Style::ArduPilot);
-    cfg.script = script(|_, _| vec![]);
-    let (link, _events, seen) = start(cfg).await;
+async fn unanswered_command_is_resent_with_confirmation_then_times_out() {
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[[command_ack_lost]]\ncommand = 20\ntimes = 3\n",
+    );
+    let (link, _events, v) = start(cfg).await;
+    v.ready().await;
     let t0 = tokio::time::Instant::now();
     assert_eq!(
         link.command(Intent::ReturnToLaunch).await,
@@ -170,84 +167,99 @@ async fn silence_resends_with_confirmation_then_times_out() {
         waited >= Duration::from_secs(3) && waited < Duration::from_millis(3200),
         "{waited:?}"
     );
-    let confirmations: Vec<u8> = seen
-        .lock()
-        .unwrap()
-        .commands
+    let confirmations: Vec<u8> = v
+        .wire()
+        .command_longs(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
         .iter()
-        .filter(|(c, _)| *c == MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
-        .map(|(_, n)| *n)
+        .map(|c| c.confirmation)
         .collect();
     assert_eq!(confirmations, vec![0, 1, 2]);
+    assert!(
+        v.wire()
+            .acks(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
+            .is_empty()
+    );
+    // The commands arrived; only their answers were lost.
+    v.until("RTL", MINUTE, |s| s.mode == SimMode::Rtl).await;
 }
 
 #[tokio::test(start_paused = true)]
 async fn in_progress_extends_the_wait_without_resending() {
-    let mut cfg = VehicleConfig::new(Style::ArduPilot);
-    cfg.script = script(|_, _| {
-        vec![
-            Reply::Ack(MavResult::MAV_RESULT_IN_PROGRESS),
-            Reply::Delay(Duration::from_millis(2500)),
-            Reply::Ack(MavResult::MAV_RESULT_ACCEPTED),
-        ]
-    });
-    let (link, _events, seen) = start(cfg).await;
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[[command_in_progress]]\ncommand = 21\ntimes = 1\nafter = \"2500ms\"\n",
+    );
+    let (link, _events, v) = start(cfg).await;
+    let t0 = tokio::time::Instant::now();
     assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
-    let sends = seen
-        .lock()
-        .unwrap()
-        .commands
-        .iter()
-        .filter(|(c, _)| *c == MavCmd::MAV_CMD_NAV_LAND)
-        .count();
-    assert_eq!(sends, 1);
+    assert!(
+        t0.elapsed() >= Duration::from_millis(2500),
+        "{:?}",
+        t0.elapsed()
+    );
+    assert_eq!(v.wire().command_longs(MavCmd::MAV_CMD_NAV_LAND).len(), 1);
+    assert_eq!(
+        v.wire().acks(MavCmd::MAV_CMD_NAV_LAND),
+        vec![
+            MavResult::MAV_RESULT_IN_PROGRESS,
+            MavResult::MAV_RESULT_ACCEPTED
+        ]
+    );
+    v.until("LAND", MINUTE, |s| s.mode == SimMode::Land).await;
 }
 
 #[tokio::test(start_paused = true)]
 async fn px4_mission_start_denied_right_after_upload_is_retried() {
-    let mut cfg = VehicleConfig::new(Style::Px4);
-    cfg.script = script(|cmd, attempt| match cmd {
-        MavCmd::MAV_CMD_MISSION_START if attempt <= 2 => {
-            vec![Reply::Ack(MavResult::MAV_RESULT_DENIED)]
-        }
-        _ => vec![Reply::Ack(MavResult::MAV_RESULT_ACCEPTED)],
-    });
-    let (link, _events, seen) = start(cfg).await;
+    let (link, _events, v) = start(SimConfig::fast(Profile::Px4Quad)).await;
+    v.ready().await;
+    link.upload_mission(&plan().items).await.unwrap();
     assert_eq!(
         link.command(Intent::StartMission).await,
         CommandResult::Accepted
     );
-    let n = seen
-        .lock()
-        .unwrap()
-        .commands
+    let sent = v.wire().command_longs(MavCmd::MAV_CMD_MISSION_START).len();
+    let acks = v.wire().acks(MavCmd::MAV_CMD_MISSION_START);
+    let denied = acks
         .iter()
-        .filter(|(c, _)| *c == MavCmd::MAV_CMD_MISSION_START)
+        .filter(|r| **r == MavResult::MAV_RESULT_DENIED)
         .count();
-    assert_eq!(n, 3);
+    assert!(
+        denied >= 1,
+        "PX4 refuses a mission it is still checking: {acks:?}"
+    );
+    assert_eq!(
+        sent,
+        denied + 1,
+        "every refusal retried, then accepted: {acks:?}"
+    );
+    assert!(
+        v.wire()
+            .texts()
+            .iter()
+            .any(|t| t.starts_with("Mission start denied! No valid mission"))
+    );
+    v.until("AUTO", MINUTE, |s| s.mode == SimMode::Auto).await;
 }
 
 #[tokio::test(start_paused = true)]
 async fn px4_mode_change_uses_main_and_sub_mode() {
-    let (link, _events, seen) = start(VehicleConfig::new(Style::Px4)).await;
+    let (link, _events, v) = start(SimConfig::fast(Profile::Px4Quad)).await;
+    v.ready().await;
     assert_eq!(
         link.command(Intent::SetMode(FlightMode::Rtl)).await,
         CommandResult::Accepted
     );
-    let seen = seen.lock().unwrap();
-    let c = seen
-        .command_longs
-        .iter()
-        .find(|c| c.command == MavCmd::MAV_CMD_DO_SET_MODE)
-        .unwrap();
+    let c = v.wire().command_longs(MavCmd::MAV_CMD_DO_SET_MODE)[0].clone();
     assert_eq!((c.param1, c.param2, c.param3), (1.0, 4.0, 5.0));
+    v.until("RTL", MINUTE, |s| s.mode == SimMode::Rtl).await;
 }
 
 // --- missions ---------------------------------------------------------------
 
 #[tokio::test(start_paused = true)]
 async fn ardupilot_upload_puts_home_at_seq_zero_and_download_strips_it() {
-    let (link, _events, seen) = start(VehicleConfig::new(Style::ArduPilot)).await;
+    // ArduPilot's own timing: no home for 20 s, so the upload right after boot has none.
+    let (link, _events, v) = start(SimConfig::new(Profile::ArduCopter)).await;
     let p = plan();
     let report = link.upload_plan(&p).await.unwrap();
     assert_eq!(
@@ -259,112 +271,143 @@ async fn ardupilot_upload_puts_home_at_seq_zero_and_download_strips_it() {
             verified: true
         }
     );
-    {
-        let seen = seen.lock().unwrap();
-        let mission = &seen.lists[&0];
-        assert_eq!(mission.len(), 7, "home + 6 items");
-        assert_eq!(mission[0].command, MavCmd::MAV_CMD_NAV_WAYPOINT);
-        assert_eq!(
-            mission[0].x, -353_630_000,
-            "no HOME_POSITION yet: first waypoint stands in"
-        );
-        assert_eq!(mission[1].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
-        assert!(
-            seen.requests_sent.iter().all(|(_, int)| !int),
-            "ArduPilot asks with MISSION_REQUEST only"
-        );
-        assert_eq!(seen.lists[&1].len(), 5);
-        assert_eq!(
-            seen.lists[&1][0].command,
-            MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
-        );
-        assert_eq!(seen.lists[&2][0].command, MavCmd::MAV_CMD_NAV_RALLY_POINT);
-    }
+    let mission = v.stored(ListKind::Mission).await;
+    assert_eq!(mission.len(), 7, "home + 6 items");
+    assert_eq!(mission[0].command, MavCmd::MAV_CMD_NAV_WAYPOINT);
+    assert_eq!(
+        mission[0].x, -353_630_000,
+        "no HOME_POSITION yet: first waypoint stands in"
+    );
+    assert_eq!(mission[1].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+    let requests = v.wire().requests(MISSION);
+    assert_eq!(requests.len(), 7);
+    assert!(
+        requests.iter().all(|(_, int)| !int),
+        "ArduPilot asks with MISSION_REQUEST only"
+    );
+    let fence = v.stored(ListKind::Fence).await;
+    assert_eq!(fence.len(), 5);
+    assert_eq!(
+        fence[0].command,
+        MavCmd::MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION
+    );
+    let rally = v.stored(ListKind::Rally).await;
+    assert_eq!(rally[0].command, MavCmd::MAV_CMD_NAV_RALLY_POINT);
+
     let back = link.download_mission().await.unwrap();
     assert_eq!(back.len(), 6);
     assert_eq!(back[0], PlanItem::Takeoff { alt_m: 30.0 });
 
     assert_eq!(link.set_current(2).await, CommandResult::Accepted);
-    let seen = seen.lock().unwrap();
-    let sc = seen
-        .command_longs
-        .iter()
-        .find(|c| c.command == MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT)
-        .unwrap();
+    let sc = v
+        .wire()
+        .command_longs(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT)[0]
+        .clone();
     assert_eq!(sc.param1, 3.0, "plan index 2 is wire seq 3 on ArduPilot");
+    v.until("seq 3 current", MINUTE, |s| s.mission_current == 3)
+        .await;
 }
 
 #[tokio::test(start_paused = true)]
-async fn px4_upload_has_no_home_and_answers_both_request_kinds() {
-    let (link, _events, seen) = start(VehicleConfig::new(Style::Px4)).await;
+async fn px4_upload_has_no_home_and_is_asked_for_in_int_form() {
+    let (link, _events, v) = start(SimConfig::fast(Profile::Px4Quad)).await;
     link.upload_plan(&plan()).await.unwrap();
-    let seen = seen.lock().unwrap();
-    assert_eq!(seen.lists[&0].len(), 6);
-    assert_eq!(seen.lists[&0][0].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+    let mission = v.stored(ListKind::Mission).await;
+    assert_eq!(mission.len(), 6);
+    assert_eq!(mission[0].command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+    let requests = v.wire().requests(MISSION);
     assert_eq!(
-        seen.requests_sent[0],
-        (0, false),
-        "first request is MISSION_REQUEST"
+        requests,
+        (0..6).map(|s| (s, true)).collect::<Vec<_>>(),
+        "PX4 asks a client that sends MISSION_ITEM_INT with MISSION_REQUEST_INT"
     );
-    assert!(seen.requests_sent[1..].iter().any(|(_, int)| *int));
+    assert_eq!(v.stored(ListKind::Fence).await.len(), 5);
+    assert_eq!(v.stored(ListKind::Rally).await.len(), 1);
 }
 
 #[tokio::test(start_paused = true)]
 async fn out_of_order_and_duplicate_requests_are_answered() {
-    let mut cfg = VehicleConfig::new(Style::Px4);
-    cfg.request_order = Some(vec![0, 3, 1, 1, 2, 5, 4, 4, 3]);
-    let (link, _events, seen) = start(cfg).await;
+    let order = [0, 3, 1, 1, 2, 5, 4, 4, 3];
+    let cfg = fast(
+        Profile::Px4Quad,
+        &format!("[[mission_request_order]]\norder = {order:?}\n"),
+    );
+    let (link, _events, v) = start(cfg).await;
     link.upload_mission(&plan().items).await.unwrap();
-    let stored = seen.lock().unwrap().lists[&0].clone();
+    let asked: Vec<u16> = v.wire().requests(MISSION).iter().map(|(s, _)| *s).collect();
+    assert_eq!(asked, order, "the vehicle asked in its own order");
+    let stored = v.stored(ListKind::Mission).await;
     assert_eq!(
         stored.iter().map(|i| i.seq).collect::<Vec<_>>(),
         vec![0, 1, 2, 3, 4, 5]
     );
-    assert_eq!(stored[3].command, MavCmd::MAV_CMD_NAV_WAYPOINT);
+    assert_eq!(
+        stored.iter().map(|i| i.command).collect::<Vec<_>>(),
+        vec![
+            MavCmd::MAV_CMD_NAV_TAKEOFF,
+            MavCmd::MAV_CMD_DO_CHANGE_SPEED,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            MavCmd::MAV_CMD_NAV_WAYPOINT,
+            MavCmd::MAV_CMD_NAV_LOITER_TIME,
+            MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+        ]
+    );
+    assert_eq!(stored[3].x, -353_640_000, "seq 3 holds the second waypoint");
 }
 
 #[tokio::test(start_paused = true)]
 async fn mission_nacks_are_typed() {
+    // (MAV_MISSION_RESULT, where the vehicle refuses, what the link reports)
     let cases = [
-        (
-            MavMissionResult::MAV_MISSION_NO_SPACE,
-            MissionAckError::NoSpace,
-        ),
-        (
-            MavMissionResult::MAV_MISSION_UNSUPPORTED_FRAME,
-            MissionAckError::UnsupportedFrame,
-        ),
-        (
-            MavMissionResult::MAV_MISSION_INVALID_PARAM7,
-            MissionAckError::InvalidParam { param: 7 },
-        ),
-        (
-            MavMissionResult::MAV_MISSION_DENIED,
-            MissionAckError::Denied,
-        ),
+        (4, "count", MissionAckError::NoSpace),
+        (2, "end", MissionAckError::UnsupportedFrame),
+        (12, "end", MissionAckError::InvalidParam { param: 7 }),
+        (14, "count", MissionAckError::Denied),
     ];
-    for (wire, code) in cases {
-        let mut cfg = VehicleConfig::new(Style::ArduPilot);
-        cfg.nack_upload = Some(wire);
-        let (link, _events, _seen) = start(cfg).await;
+    for (wire, stage, code) in cases {
+        let cfg = fast(
+            Profile::ArduCopter,
+            &format!("[[mission_reject]]\ntimes = 1\nack = {wire}\nstage = \"{stage}\"\n"),
+        );
+        let (link, _events, v) = start(cfg).await;
         let err = link.upload_plan(&plan()).await.unwrap_err();
         assert_eq!(
             err,
             UploadError::Transfer(MissionError::Nack {
                 kind: MissionKind::Mission,
                 code
-            })
+            }),
+            "MAV_MISSION_RESULT {wire} at {stage}"
         );
+        assert_eq!(v.wire().counts_sent(MISSION), 1, "a refusal is not retried");
+    }
+}
+
+/// An item as ArduCopter stores it (`sitl/README.md`, measured on real ArduCopter): a
+/// waypoint's hold in whole seconds, its acceptance radius dropped.
+fn as_arducopter_stores(item: &PlanItem) -> PlanItem {
+    match item.clone() {
+        PlanItem::Waypoint {
+            waypoint_id,
+            location,
+            hold,
+            ..
+        } => PlanItem::Waypoint {
+            waypoint_id,
+            location,
+            hold: Duration::from_secs(hold.as_secs()),
+            acceptance_radius_m: 0.0,
+        },
+        other => other,
     }
 }
 
 #[tokio::test(start_paused = true)]
 async fn upload_survives_twenty_percent_random_drop() {
     for seed in 1..=5 {
-        let mut cfg = VehicleConfig::new(Style::ArduPilot);
-        cfg.drop_rate = 0.2;
+        let mut cfg = fast(Profile::ArduCopter, "[link]\nloss_percent = 20.0\n");
         cfg.seed = seed;
-        let (link, _events, seen) = start(cfg).await;
+        let (link, _events, v) = start(cfg).await;
         let p = plan();
         let report = link
             .upload_plan(&p)
@@ -377,68 +420,97 @@ async fn upload_survives_twenty_percent_random_drop() {
             .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
         assert_eq!(back.len(), p.items.len());
         for (a, b) in p.items.iter().zip(&back) {
-            assert!(mission::same_item(a, b), "seed {seed}: {a:?} vs {b:?}");
+            let a = as_arducopter_stores(a);
+            assert!(mission::same_item(&a, b), "seed {seed}: {a:?} vs {b:?}");
         }
         assert_eq!(
-            seen.lock().unwrap().lists[&1].len(),
+            v.stored(ListKind::Fence).await.len(),
             5,
             "seed {seed}: fence intact"
+        );
+        assert_eq!(v.stored(ListKind::Rally).await.len(), 1, "seed {seed}");
+        let (summary, _) = v.stop().await;
+        assert!(
+            summary.dropped_uplink > 0 && summary.dropped_downlink > 0,
+            "seed {seed}: frames were lost both ways: {summary:?}"
         );
     }
 }
 
 #[tokio::test(start_paused = true)]
 async fn ardupilot_lost_final_ack_is_confirmed_by_readback_not_a_second_upload() {
-    let mut cfg = VehicleConfig::new(Style::ArduPilot);
-    cfg.drop_final_acks = 1;
-    let (link, _events, seen) = start(cfg).await;
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[[link.drop]]\nmessage = 47\ndirection = \"downlink\"\ntimes = 1\n",
+    );
+    let (link, _events, v) = start(cfg).await;
     let t0 = tokio::time::Instant::now();
     link.upload_mission(&plan().items).await.unwrap();
     let took = t0.elapsed();
-    let seen = seen.lock().unwrap();
     assert_eq!(
-        seen.upload_counts, 1,
+        v.wire().counts_sent(MISSION),
+        1,
         "one MISSION_COUNT: no restarted upload"
     );
-    assert_eq!(seen.lists[&0].len(), 7);
     assert!(
-        !seen
-            .acks_sent
-            .contains(&MavMissionResult::MAV_MISSION_ACCEPTED),
-        "the only ACCEPTED was dropped: {:?}",
-        seen.acks_sent
+        v.wire()
+            .sent(|m| matches!(m, MavMessage::MISSION_REQUEST_LIST(_)))
+            >= 1,
+        "confirmed by reading the list back"
+    );
+    assert_eq!(v.stored(ListKind::Mission).await.len(), 7);
+    let acks = v.wire().mission_acks();
+    assert!(
+        !acks.contains(&MavMissionResult::MAV_MISSION_ACCEPTED),
+        "the only ACCEPTED was lost: {acks:?}"
     );
     assert!(took < Duration::from_secs(2), "{took:?}");
 }
 
 #[tokio::test(start_paused = true)]
 async fn an_abandoned_upload_leaves_the_link_usable() {
-    let cfg = VehicleConfig::new(Style::ArduPilot);
-    let ignoring = Arc::clone(&cfg.ignore_uploads);
-    *ignoring.lock().unwrap() = true;
-    let (link, _events, seen) = start(cfg).await;
+    // The first MISSION_COUNT never reaches the vehicle.
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[[link.drop]]\nmessage = 44\ndirection = \"uplink\"\ntimes = 1\n",
+    );
+    let (link, _events, v) = start(cfg).await;
     let items = plan().items;
     let cut_short =
         tokio::time::timeout(Duration::from_millis(100), link.upload_mission(&items)).await;
     assert!(cut_short.is_err(), "the vehicle never answered");
-    *ignoring.lock().unwrap() = false;
     // Long past the abandoned upload's COUNT resend time: it must be gone.
     tokio::time::sleep(Duration::from_secs(5)).await;
     assert_eq!(
-        seen.lock().unwrap().upload_counts,
+        v.wire().counts_sent(MISSION),
         1,
         "no resend after abandonment"
     );
     link.upload_mission(&items).await.unwrap();
-    let seen = seen.lock().unwrap();
-    assert_eq!(seen.upload_counts, 2);
-    assert_eq!(seen.lists[&0].len(), 7);
+    assert_eq!(v.wire().counts_sent(MISSION), 2);
+    assert_eq!(v.stored(ListKind::Mission).await.len(), 7);
 }
 
 #[tokio::test(start_paused = true)]
 async fn in_flight_patch_uploads_sets_current_and_verifies_without_clearing() {
-    let (link, _events, seen) = start(VehicleConfig::new(Style::ArduPilot)).await;
+    let (link, _events, v) = start(SimConfig::fast(Profile::ArduCopter)).await;
     link.upload_plan(&plan()).await.unwrap();
+    v.ready().await;
+    for intent in [
+        Intent::SetMode(FlightMode::Guided),
+        Intent::Arm,
+        Intent::StartMission,
+    ] {
+        assert_eq!(
+            link.command(intent).await,
+            CommandResult::Accepted,
+            "{intent:?}"
+        );
+    }
+    v.until("flying to the first waypoint", MINUTE, |s| {
+        s.mode == SimMode::Auto && s.mission_current >= 3 && s.alt_rel_m > 20.0
+    })
+    .await;
     let mut patched = plan().items;
     patched.insert(
         3,
@@ -451,44 +523,76 @@ async fn in_flight_patch_uploads_sets_current_and_verifies_without_clearing() {
     );
     let report = link.replace_mission_in_flight(&patched, 3).await.unwrap();
     assert!(report.verified);
-    assert_eq!(seen.lock().unwrap().lists[&0].len(), patched.len() + 1);
+    assert_eq!(v.stored(ListKind::Mission).await.len(), patched.len() + 1);
+    assert_eq!(
+        v.wire()
+            .sent(|m| matches!(m, MavMessage::MISSION_CLEAR_ALL(_))),
+        0,
+        "ArduPilot refuses MISSION_CLEAR_ALL in AUTO"
+    );
+    let sc = v
+        .wire()
+        .command_longs(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT)[0]
+        .clone();
+    assert_eq!(sc.param1, 4.0, "plan index 3 is wire seq 4");
+    let s = v
+        .until("flying the patched waypoint", MINUTE, |s| {
+            s.mission_current == 4
+        })
+        .await;
+    assert_eq!(s.mode, SimMode::Auto);
+    assert!(s.armed);
 }
 
 // --- link, telemetry, tlog -------------------------------------------------
 
 #[tokio::test(start_paused = true)]
 async fn heartbeat_loss_reports_lost_then_up_again() {
-    let cfg = VehicleConfig::new(Style::ArduPilot);
-    let beating = Arc::clone(&cfg.send_heartbeats);
-    let (link, mut events, seen) = start(cfg).await;
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[link]\noutage = [{ start = \"10s\", duration = \"6s\" }]\n",
+    );
+    let (link, mut events, v) = start(cfg).await;
     assert!(link.link_state().borrow().up);
-    *beating.lock().unwrap() = false;
-    let t0 = tokio::time::Instant::now();
+    let silent_from = v.booted + Duration::from_secs(10);
+    let back_at = v.booted + Duration::from_secs(16);
     loop {
         if let Some(LinkEvent::Lost) = events.recv().await {
             break;
         }
     }
-    let lost_after = t0.elapsed();
+    let lost_after = tokio::time::Instant::now() - silent_from;
     assert!(
         lost_after >= Duration::from_secs(2) && lost_after <= Duration::from_millis(3100),
         "{lost_after:?}"
     );
     assert!(!link.link_state().borrow().up);
-    *beating.lock().unwrap() = true;
     loop {
-        if let Some(LinkEvent::Up { autopilot, .. }) = events.recv().await {
+        if let Some(LinkEvent::Up {
+            autopilot, vehicle, ..
+        }) = events.recv().await
+        {
             assert_eq!(autopilot, AutopilotKind::ArduPilot);
+            assert_eq!(vehicle, VehicleClass::Copter);
             break;
         }
     }
-    let seen = seen.lock().unwrap();
-    let ours = seen.heartbeats_from_link.last().unwrap();
-    assert_eq!((ours.system_id, ours.component_id), (1, 191));
-    let requested: Vec<f32> = seen
-        .command_longs
+    assert!(
+        tokio::time::Instant::now() >= back_at,
+        "up only once heartbeats return"
+    );
+    let wire = v.wire();
+    let ours = wire
+        .up
         .iter()
-        .filter(|c| c.command == MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+        .rev()
+        .find(|(_, m)| matches!(m, MavMessage::HEARTBEAT(_)))
+        .map(|(h, _)| *h)
+        .unwrap();
+    assert_eq!((ours.system_id, ours.component_id), (1, 191));
+    let requested: Vec<f32> = wire
+        .command_longs(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+        .iter()
         .map(|c| c.param1)
         .collect();
     assert!(
@@ -496,82 +600,98 @@ async fn heartbeat_loss_reports_lost_then_up_again() {
         "EXTENDED_SYS_STATE requested: {requested:?}"
     );
     assert!(requested.contains(&33.0));
+    assert_eq!(
+        wire.acks(MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+            .iter()
+            .filter(|r| **r != MavResult::MAV_RESULT_ACCEPTED)
+            .count(),
+        0,
+        "ArduCopter streams what was asked for"
+    );
+}
+
+/// A short fixed-wing mission: take-off, then two waypoints 400 m apart.
+fn plane_mission() -> Vec<PlanItem> {
+    let wp = |id: u32, lat: f64, lon: f64| PlanItem::Waypoint {
+        waypoint_id: Some(id),
+        location: Location::new(lat, lon, 60.0, AltFrame::Relative),
+        hold: Duration::ZERO,
+        acceptance_radius_m: 30.0,
+    };
+    vec![
+        PlanItem::Takeoff { alt_m: 40.0 },
+        wp(1, -35.3595, 149.1652),
+        wp(2, -35.3595, 149.1696),
+    ]
 }
 
 #[tokio::test(start_paused = true)]
-async fn telemetry_and_events_flow_from_the_vehicle() {
-    let (link, vehicle_side) = memory_pair(1024);
-    let (handle, mut events) = Link::connect_memory(link, LinkConfig::default()).unwrap();
-    let send = |m: MavMessage| {
-        let tx = vehicle_side.tx.clone();
-        async move {
-            tx.send(encode_frame(
-                MavHeader {
-                    system_id: 3,
-                    component_id: 1,
-                    sequence: 0,
-                },
-                &m,
-            ))
-            .await
-            .unwrap()
+async fn telemetry_and_events_flow_from_a_flying_plane() {
+    // A pilot arms the plane and selects AUTO once the mission is in.
+    let cfg = fast(
+        Profile::ArduPlane,
+        r#"
+[[pilot]]
+at = "mission_uploaded+3s"
+action = "arm"
+[[pilot]]
+at = "mission_uploaded+4s"
+action = "mode"
+mode = "AUTO"
+"#,
+    );
+    let (link, mut events, v) = start(cfg).await;
+    assert_eq!(
+        link.link_state().borrow().vehicle.map(|id| id.vehicle),
+        Some(VehicleClass::FixedWing)
+    );
+    link.upload_mission(&plane_mission()).await.unwrap();
+    let mut reached = Vec::new();
+    let mut texts = Vec::new();
+    while reached.last() != Some(&2) {
+        match tokio::time::timeout(Duration::from_secs(300), events.recv()).await {
+            Ok(Some(LinkEvent::WaypointReached { plan_index })) => {
+                reached.push(plan_index);
+                if plan_index == 1 {
+                    let t = link.telemetry().borrow().clone();
+                    let s = v.sim.snapshot();
+                    assert_eq!(t.mode, Some(FlightMode::Auto));
+                    assert!(t.armed);
+                    let p = t.position.expect("a position");
+                    let north_m = (p.lat_deg - s.lat_deg) * 111_000.0;
+                    let east_m = (p.lon_deg - s.lon_deg) * 111_000.0 * s.lat_deg.to_radians().cos();
+                    assert!(north_m.hypot(east_m) < 40.0, "{p:?} vs {s:?}");
+                    assert!((p.alt_rel_m - s.alt_rel_m).abs() < 5.0, "{p:?} vs {s:?}");
+                    assert_eq!(
+                        t.mission_current,
+                        Some(2),
+                        "on the way to the second waypoint"
+                    );
+                }
+            }
+            Ok(Some(LinkEvent::StatusText { text, .. })) => texts.push(text),
+            Ok(Some(_)) => {}
+            other => panic!("mission did not progress: reached {reached:?}, {other:?}"),
         }
-    };
-    send(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        custom_mode: 10,
-        mavtype: MavType::MAV_TYPE_FIXED_WING,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-        ..Default::default()
-    }))
-    .await;
-    assert_eq!(
-        events.recv().await,
-        Some(LinkEvent::Up {
-            autopilot: AutopilotKind::ArduPilot,
-            vehicle: VehicleClass::FixedWing,
-            sysid: 3
-        })
-    );
-    send(MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-        lat: 10_000_000,
-        relative_alt: 5_000,
-        ..Default::default()
-    }))
-    .await;
-    for seq in [1, 1, 2] {
-        send(MavMessage::MISSION_ITEM_REACHED(
-            MISSION_ITEM_REACHED_DATA { seq },
-        ))
-        .await;
-    }
-    send(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
-        severity: MavSeverity::MAV_SEVERITY_INFO,
-        text: "hello".into(),
-        ..Default::default()
-    }))
-    .await;
-    let mut got = Vec::new();
-    while got.len() < 3 {
-        got.push(events.recv().await.unwrap());
     }
     assert_eq!(
-        got,
-        vec![
-            LinkEvent::WaypointReached { plan_index: 0 },
-            LinkEvent::WaypointReached { plan_index: 1 },
-            LinkEvent::StatusText {
-                severity: Severity::Info,
-                text: "hello".into()
-            },
-        ]
+        reached,
+        vec![0, 1, 2],
+        "each item once, home offset removed"
     );
-    let t = handle.telemetry().borrow().clone();
-    assert_eq!(t.mode, Some(FlightMode::Auto));
+    let sent = v.wire().texts();
+    assert!(!texts.is_empty());
+    for t in &texts {
+        assert!(sent.contains(t), "{t:?} is what the vehicle said");
+    }
+    let (summary, wire) = v.stop().await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let stats = link.stats();
     assert_eq!(
-        t.position.map(|p| (p.lat_deg, p.alt_rel_m)),
-        Some((1.0, 5.0))
+        stats.rx.frames_ok, summary.tx_messages,
+        "every frame the vehicle sent was decoded: {stats:?}"
     );
-    assert_eq!(handle.stats().rx.frames_ok, 6);
+    assert_eq!(stats.rx.frames_ok, wire.lock().unwrap().down.len() as u64);
 }
 
 #[tokio::test(start_paused = true)]
@@ -583,7 +703,9 @@ async fn tlog_records_frames_in_both_directions() {
         tlog_path: Some(path.clone()),
         ..LinkConfig::default()
     };
-    let (link, _events, _seen) = start_with(VehicleConfig::new(Style::ArduPilot), link_cfg).await;
+    let (link, _events, v) =
+        vehicle::start_with(SimConfig::fast(Profile::ArduCopter), link_cfg).await;
+    v.ready().await;
     assert_eq!(link.command(Intent::Arm).await, CommandResult::Accepted);
     link.shutdown().await;
     drop(link);
@@ -596,62 +718,61 @@ async fn tlog_records_frames_in_both_directions() {
             break;
         }
     }
-    let mut ours = 0;
-    let mut theirs = 0;
+    let mut ours = Vec::new();
+    let mut theirs = Vec::new();
     for r in &records {
         let mut p = frame::FrameParser::new();
         p.push(&r.frame);
-        let (h, _) = p.next_frame().unwrap().result.unwrap();
+        let (h, m) = p.next_frame().unwrap().result.unwrap();
         if h.component_id == 191 {
-            ours += 1
+            ours.push(m)
         } else {
-            theirs += 1
+            theirs.push(m)
         }
         assert!(r.unix_us > 1_600_000_000_000_000);
     }
-    assert!(ours >= 2 && theirs >= 2, "ours {ours}, theirs {theirs}");
+    assert!(
+        ours.len() >= 2 && theirs.len() >= 2,
+        "ours {}, theirs {}",
+        ours.len(),
+        theirs.len()
+    );
+    assert!(ours.iter().any(|m| matches!(m, MavMessage::COMMAND_LONG(c)
+        if c.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)));
+    assert!(theirs.iter().any(|m| matches!(m, MavMessage::COMMAND_ACK(a)
+        if a.command == MavCmd::MAV_CMD_COMPONENT_ARM_DISARM
+            && a.result == MavResult::MAV_RESULT_ACCEPTED)));
+    assert_eq!(ours.len(), v.wire().up.len(), "every frame sent is logged");
+    assert!(theirs.len() <= v.wire().down.len());
     std::fs::remove_dir_all(&dir).ok();
 }
 
 // --- real sockets -----------------------------------------------------------
 
-fn bad_frames() -> Vec<u8> {
-    let h = MavHeader {
-        system_id: 1,
-        component_id: 1,
-        sequence: 0,
-    };
-    let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-        mavtype: MavType::MAV_TYPE_QUADROTOR,
-        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
-        ..Default::default()
-    });
-    let good = encode_frame(h, &hb);
-    let mut bad_crc = good.clone();
-    let n = bad_crc.len();
-    bad_crc[n - 2] ^= 0x55;
-    let mut unknown = good.clone();
-    unknown[8] = 0x7f;
-    // SYS_STATUS is fine; EXTENDED_SYS_STATE with landed_state 9 is an invalid enum.
-    let mut bad_enum = encode_frame(
-        h,
-        &MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-            landed_state: MavLandedState::MAV_LANDED_STATE_IN_AIR,
-            ..Default::default()
-        }),
-    );
-    bad_enum[11] = 9;
-    let m = bad_enum.len();
-    let crc = mavlink::calculate_crc(
-        &bad_enum[1..m - 2],
-        <MavMessage as mavlink::Message>::extra_crc(245),
-    );
-    bad_enum[m - 2..].copy_from_slice(&crc.to_le_bytes());
-    let mut out = vec![0x42, 0x00, 0x17];
-    for f in [&bad_crc, &unknown, &bad_enum, &good] {
-        out.extend_from_slice(f);
-    }
-    out
+/// The vehicle's first three heartbeats arrive damaged: a flipped checksum byte, an unknown
+/// message id, and an autopilot type out of range (well-formed, checksum right, undecodable).
+const DAMAGED_HEARTBEATS: &str = r#"
+[[link.corrupt]]
+message = 0
+times = 1
+how = "crc"
+[[link.corrupt]]
+message = 0
+times = 1
+how = "unknown_id"
+[[link.corrupt]]
+message = 0
+times = 1
+how = "payload"
+byte = 4
+value = 200
+"#;
+
+/// The simulated vehicle for a socket test: sim time 10 times the wall clock.
+fn socket_vehicle(scenario: &str) -> SimConfig {
+    let mut cfg = fast(Profile::ArduCopter, scenario);
+    cfg.speedup = 10.0;
+    cfg
 }
 
 async fn wait_up(events: &mut LinkEvents) {
@@ -664,11 +785,30 @@ async fn wait_up(events: &mut LinkEvents) {
     }
 }
 
-fn assert_counted(stats: LinkStats) {
-    assert_eq!(stats.rx.frames_ok, 1, "{stats:?}");
+fn assert_damage_counted(stats: LinkStats) {
     assert_eq!(stats.rx.bad_crc, 1, "{stats:?}");
     assert_eq!(stats.rx.unknown_id, 1, "{stats:?}");
     assert_eq!(stats.rx.undecodable, 1, "{stats:?}");
+}
+
+/// Stops the vehicle, lets its last frames land, and checks that every frame it sent but the
+/// three damaged ones was decoded.
+async fn assert_rest_decoded(link: &LinkHandle, sim: mxd_sitl::SimHandle) {
+    let summary = sim.stop().await.unwrap();
+    let mut stats = link.stats();
+    for _ in 0..50 {
+        if stats.rx.frames_ok + 3 >= summary.tx_messages {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        stats = link.stats();
+    }
+    assert_damage_counted(stats);
+    assert_eq!(
+        stats.rx.frames_ok + 3,
+        summary.tx_messages,
+        "{stats:?} {summary:?}"
+    );
 }
 
 #[tokio::test]
@@ -682,48 +822,49 @@ async fn udp_bad_frames_are_counted_skipped_and_replies_go_to_the_sender() {
         .unwrap();
     let addr = transport.local_addr().unwrap();
     let (link, mut events) = Link::start(transport, LinkConfig::default()).unwrap();
-    let peer = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    // Datagrams: each bad frame alone, then the good heartbeat.
-    let bytes = bad_frames();
-    peer.send_to(&bytes, addr).await.unwrap();
-    wait_up(&mut events).await;
-    assert_counted(link.stats());
-    let mut buf = [0u8; 512];
-    let (n, _) = tokio::time::timeout(Duration::from_secs(3), peer.recv_from(&mut buf))
+    let sim = mxd_sitl::spawn(socket_vehicle(DAMAGED_HEARTBEATS), Endpoint::UdpOut(addr))
         .await
-        .unwrap()
         .unwrap();
-    let mut p = frame::FrameParser::new();
-    p.push(&buf[..n]);
-    let (h, _) = p.next_frame().unwrap().result.unwrap();
-    assert_eq!(h.component_id, 191);
+    wait_up(&mut events).await;
+    assert_damage_counted(link.stats());
+    // The link answers the address the vehicle sends from: a command goes there and back.
+    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    let mut state = sim.state();
+    tokio::time::timeout(
+        Duration::from_secs(5),
+        state.wait_for(|s| s.mode == SimMode::Land),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    assert_rest_decoded(&link, sim).await;
 }
 
 #[tokio::test]
 async fn tcp_bad_frames_are_counted_and_the_link_keeps_reading() {
-    let spec = ConnectionSpec::TcpIn {
-        bind: conn::HostPort::new("127.0.0.1", 0),
-    };
-    let transport = Transport::open(&spec, ReconnectConfig::default())
-        .await
-        .unwrap();
-    let addr = transport.local_addr().unwrap();
-    let (link, mut events) = Link::start(transport, LinkConfig::default()).unwrap();
-    let mut peer = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let bytes = bad_frames();
-    // Dribble the stream in small pieces to exercise reassembly.
-    for chunk in bytes.chunks(7) {
-        peer.write_all(chunk).await.unwrap();
-    }
+    let sim = mxd_sitl::spawn(
+        socket_vehicle(DAMAGED_HEARTBEATS),
+        Endpoint::TcpListen("127.0.0.1:0".parse().unwrap()),
+    )
+    .await
+    .unwrap();
+    let spec = ConnectionSpec::parse(&format!("tcp://{}", sim.local_addr())).unwrap();
+    let (link, mut events) = Link::connect(&spec, LinkConfig::default()).await.unwrap();
     wait_up(&mut events).await;
-    assert_counted(link.stats());
+    assert_damage_counted(link.stats());
+    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    assert_rest_decoded(&link, sim).await;
 }
 
 #[tokio::test]
-async fn tcpout_reconnects_after_the_server_drops_it() {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let spec = ConnectionSpec::parse(&format!("tcp://{addr}")).unwrap();
+async fn tcpout_reconnects_after_the_vehicle_drops_it() {
+    let sim = mxd_sitl::spawn(
+        socket_vehicle("[link]\ndisconnect = [{ at = \"1s\" }]\n"),
+        Endpoint::TcpListen("127.0.0.1:0".parse().unwrap()),
+    )
+    .await
+    .unwrap();
+    let spec = ConnectionSpec::parse(&format!("tcp://{}", sim.local_addr())).unwrap();
     let cfg = LinkConfig {
         reconnect: ReconnectConfig {
             initial: Duration::from_millis(20),
@@ -731,18 +872,26 @@ async fn tcpout_reconnects_after_the_server_drops_it() {
         },
         ..LinkConfig::default()
     };
-    let (link, _events) = Link::connect(&spec, cfg).await.unwrap();
-    let (first, _) = listener.accept().await.unwrap();
-    drop(first);
-    let (mut second, _) = tokio::time::timeout(Duration::from_secs(5), listener.accept())
-        .await
-        .unwrap()
-        .unwrap();
-    let mut buf = [0u8; 64];
-    let n = tokio::time::timeout(Duration::from_secs(3), second.read(&mut buf))
-        .await
-        .unwrap()
-        .unwrap();
-    assert!(n > 0, "our heartbeat arrives on the new connection");
-    assert!(link.stats().connects >= 2);
+    let (link, mut events) = Link::connect(&spec, cfg).await.unwrap();
+    wait_up(&mut events).await;
+    let mut stats = link.stats();
+    for _ in 0..250 {
+        if stats.connects >= 2 {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        stats = link.stats();
+    }
+    assert!(stats.connects >= 2 && stats.disconnects >= 1, "{stats:?}");
+    // Both ways work on the new connection: the command arrives and its answer comes back.
+    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    let mut state = sim.state();
+    tokio::time::timeout(
+        Duration::from_secs(5),
+        state.wait_for(|s| s.mode == SimMode::Land),
+    )
+    .await
+    .unwrap()
+    .unwrap();
+    sim.stop().await.unwrap();
 }
