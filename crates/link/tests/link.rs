@@ -309,6 +309,38 @@ async fn ardupilot_upload_puts_home_at_seq_zero_and_download_strips_it() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn verification_compares_with_the_upload_when_home_arrives_in_between() {
+    // The mission is encoded at once, before the vehicle knows its home (1 s after boot), but
+    // its first MISSION_COUNTs are lost: home reaches the link before the upload goes through
+    // and the check follows.
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[[link.drop]]\nmessage = 44\ndirection = \"uplink\"\ntimes = 2\n",
+    );
+    let (link, _events, v) = start(cfg).await;
+    let report = link.upload_plan(&plan()).await.unwrap();
+    assert!(report.verified);
+    let (home_at, first_request) = {
+        let wire = v.wire();
+        let first = |pred: fn(&MavMessage) -> bool| wire.down.iter().position(|(_, m)| pred(m));
+        (
+            first(|m| matches!(m, MavMessage::HOME_POSITION(_))).expect("HOME_POSITION arrived"),
+            first(vehicle::is_item_request).expect("the upload went through"),
+        )
+    };
+    assert!(
+        home_at < first_request,
+        "home came before the upload went through"
+    );
+    let takeoff = &v.stored(ListKind::Mission).await[1];
+    assert_eq!(
+        (takeoff.x, takeoff.y),
+        (0, 0),
+        "encoded before home was known"
+    );
+}
+
+#[tokio::test(start_paused = true)]
 async fn px4_upload_has_no_home_and_is_asked_for_in_int_form() {
     let (link, _events, v) = start(SimConfig::fast(Profile::Px4Quad)).await;
     link.upload_plan(&plan()).await.unwrap();

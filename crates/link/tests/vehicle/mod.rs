@@ -22,6 +22,14 @@ use mxd_sitl::{SimConfig, SimHandle, Snapshot};
 use tokio::sync::mpsc;
 use tokio::time::Instant;
 
+/// MISSION_REQUEST or MISSION_REQUEST_INT.
+pub fn is_item_request(m: &MavMessage) -> bool {
+    matches!(
+        m,
+        MavMessage::MISSION_REQUEST(_) | MavMessage::MISSION_REQUEST_INT(_)
+    )
+}
+
 /// Every frame that crossed the tap, in order.
 #[derive(Default, Debug)]
 pub struct Wire {
