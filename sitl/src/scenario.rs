@@ -448,6 +448,20 @@ action = "arm"
     }
 
     #[test]
+    fn incomplete_faults_are_refused_with_what_is_missing() {
+        let err =
+            Scenario::from_toml("[[link.corrupt]]\nmessage = 0\ntimes = 1\nhow = \"payload\"\n")
+                .unwrap_err()
+                .to_string();
+        assert!(err.contains("byte and value"), "{err}");
+        let err = Scenario::from_toml("[[mission_request_order]]\norder = [0, 2]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("every seq"), "{err}");
+        assert!(Scenario::from_toml("[[mission_request_order]]\norder = []\n").is_err());
+    }
+
+    #[test]
     fn params_are_checked_by_name() {
         let sc = Scenario::from_toml("[params]\nRTL_AUTOLAND = 2\n").unwrap();
         assert_eq!(sc.params.get("RTL_AUTOLAND"), Some(&2.0));

@@ -505,6 +505,167 @@ fn scenario_denies_command_n_times() {
 }
 
 #[test]
+fn scenario_loses_command_acks_but_the_command_acts() {
+    let mut cfg = SimConfig::fast(Profile::ArduCopter);
+    cfg.scenario = Scenario::from_toml("[[command_ack_lost]]\ncommand = 176\ntimes = 1\n").unwrap();
+    let mut rig = Rig::new(cfg);
+    rig.run(3.0);
+    assert_eq!(rig.set_mode(4), None, "the answer is lost");
+    assert_eq!(
+        rig.sim.snapshot().mode,
+        FlightMode::Guided,
+        "the command acted"
+    );
+    assert_eq!(rig.set_mode(5), Some(MavResult::MAV_RESULT_ACCEPTED));
+}
+
+#[test]
+fn scenario_answers_in_progress_then_the_result_later() {
+    let mut cfg = SimConfig::fast(Profile::ArduCopter);
+    cfg.scenario = Scenario::from_toml(
+        "[[command_in_progress]]\ncommand = 176\ntimes = 1\nafter = \"1500ms\"\n",
+    )
+    .unwrap();
+    let mut rig = Rig::new(cfg);
+    rig.run(3.0);
+    assert_eq!(rig.set_mode(4), Some(MavResult::MAV_RESULT_IN_PROGRESS));
+    let early = rig.run(1.4);
+    assert_eq!(Rig::ack_of(&early, MavCmd::MAV_CMD_DO_SET_MODE), None);
+    assert_eq!(
+        rig.sim.snapshot().mode,
+        FlightMode::Stabilize,
+        "not yet carried out"
+    );
+    let later = rig.run(0.2);
+    assert_eq!(
+        Rig::ack_of(&later, MavCmd::MAV_CMD_DO_SET_MODE),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    assert_eq!(rig.sim.snapshot().mode, FlightMode::Guided);
+    assert_eq!(
+        rig.set_mode(5),
+        Some(MavResult::MAV_RESULT_ACCEPTED),
+        "once only"
+    );
+}
+
+#[test]
+fn scenario_asks_for_items_in_its_own_order() {
+    let order = [0u16, 2, 1, 1, 3, 2];
+    for profile in [Profile::ArduCopter, Profile::Px4Quad] {
+        let mut cfg = SimConfig::fast(profile);
+        cfg.scenario =
+            Scenario::from_toml(&format!("[[mission_request_order]]\norder = {order:?}\n"))
+                .unwrap();
+        let mut rig = Rig::new(cfg);
+        rig.run(3.0);
+        let items: Vec<_> = (0..4)
+            .map(|i| {
+                wp(
+                    MavCmd::MAV_CMD_NAV_WAYPOINT,
+                    100.0 * f64::from(i),
+                    0.0,
+                    20.0,
+                )
+            })
+            .collect();
+        let mut out = rig.send(MavMessage::MISSION_COUNT(MISSION_COUNT_DATA {
+            count: 4,
+            target_system: 1,
+            target_component: 1,
+            ..Default::default()
+        }));
+        let mut asked = Vec::new();
+        let ack = loop {
+            let next = out.iter().find_map(|m| match m {
+                MavMessage::MISSION_REQUEST(r) => Some(r.seq),
+                MavMessage::MISSION_REQUEST_INT(r) => Some(r.seq),
+                _ => None,
+            });
+            if let Some(a) = out.iter().find_map(|m| match m {
+                MavMessage::MISSION_ACK(a) => Some(a.mavtype),
+                _ => None,
+            }) {
+                break a;
+            }
+            let seq = next.expect("a request or the ACK");
+            asked.push(seq);
+            let mut it = items[usize::from(seq)].clone();
+            it.seq = seq;
+            out = rig.send(MavMessage::MISSION_ITEM_INT(it));
+        };
+        assert_eq!(ack, MavMissionResult::MAV_MISSION_ACCEPTED, "{profile:?}");
+        assert_eq!(asked, order, "{profile:?}");
+        let stored = rig.sim.stored(mxd_sitl::mission::ListKind::Mission);
+        assert_eq!(
+            stored.iter().map(|i| i.x).collect::<Vec<_>>(),
+            items.iter().map(|i| i.x).collect::<Vec<_>>(),
+            "{profile:?}: each item at its own seq"
+        );
+        // An upload of another length asks in the usual order.
+        let three = rig.upload(MavMissionType::MAV_MISSION_TYPE_MISSION, &items[..3]);
+        assert_eq!(three, MavMissionResult::MAV_MISSION_ACCEPTED, "{profile:?}");
+    }
+}
+
+#[test]
+fn scenario_drops_and_damages_frames_of_one_message() {
+    let spec = Scenario::from_toml(
+        r#"
+[[link.drop]]
+message = 44
+direction = "uplink"
+times = 2
+[[link.corrupt]]
+message = 0
+times = 1
+how = "crc"
+[[link.corrupt]]
+message = 0
+times = 1
+how = "payload"
+byte = 4
+value = 200
+"#,
+    )
+    .unwrap()
+    .link;
+    let mut f = LinkFaults::new(&spec, 1);
+    let drops: Vec<bool> = [44, 0, 44, 44]
+        .iter()
+        .map(|id| f.drops(Direction::Uplink, 1.0, *id))
+        .collect();
+    assert_eq!(drops, [true, false, true, false]);
+    assert!(!f.drops(Direction::Downlink, 1.0, 44), "uplink only");
+
+    let heartbeat = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        mavtype: MavType::MAV_TYPE_QUADROTOR,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        mavlink_version: 3,
+        ..Default::default()
+    });
+    let header = mavlink::MavHeader::default();
+    let decode = |frame: &[u8]| mavlink::MavlinkReader::new(frame).read_any_message::<MavMessage>();
+    let mut frames = Vec::new();
+    for _ in 0..3 {
+        let mut buf = Vec::new();
+        mavlink::write_v2_msg(&mut buf, header, &heartbeat).unwrap();
+        f.corrupt(0, &mut buf);
+        frames.push(buf);
+    }
+    assert!(decode(&frames[0]).is_err(), "bad checksum");
+    let payload = decode(&frames[1]);
+    assert!(
+        payload.is_err(),
+        "valid checksum, type 200 out of range: {payload:?}"
+    );
+    assert!(
+        matches!(decode(&frames[2]), Ok((_, MavMessage::HEARTBEAT(_)))),
+        "only once each"
+    );
+}
+
+#[test]
 fn packet_loss_is_deterministic_per_seed() {
     let spec = mxd_sitl::scenario::LinkFaultSpec {
         loss_percent: 30.0,
