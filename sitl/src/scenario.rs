@@ -442,6 +442,17 @@ action = "arm"
     }
 
     #[test]
+    fn the_readme_example_parses() {
+        let readme = include_str!("../README.md");
+        let from = readme.find("## Scenario format").unwrap();
+        let start = from + readme[from..].find("```toml\n").unwrap() + "```toml\n".len();
+        let end = start + readme[start..].find("```").unwrap();
+        let sc = Scenario::from_toml(&readme[start..end]).unwrap();
+        assert_eq!(sc.link.corrupt[0].how, Corruption::Payload);
+        assert_eq!(sc.mission_request_order[0].order.len(), 9);
+    }
+
+    #[test]
     fn unknown_key_is_named() {
         let err = Scenario::from_toml("lossy = 3").unwrap_err().to_string();
         assert!(err.contains("lossy"), "{err}");
