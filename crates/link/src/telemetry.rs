@@ -489,8 +489,12 @@ impl TelemetryFolder {
                 let plan = (m.seq != u16::MAX)
                     .then(|| SeqMap::for_autopilot(vehicle.autopilot).to_plan(m.seq))
                     .flatten();
+                // The vehicle went back to an item already reached (a restart or a jump
+                // back): it may be reached again. Staying on it is not going back: PX4
+                // reports its last item current while it repeats that item's REACHED.
                 if let (Some(p), Some(r)) = (plan, self.last_reached)
                     && p <= r
+                    && self.telemetry.mission_current != plan
                 {
                     self.last_reached = None;
                 }
@@ -791,6 +795,47 @@ mod tests {
         assert_eq!(
             ap.on_message(&h(), &reached(1)).1,
             Some(LinkEvent::WaypointReached { plan_index: 0 })
+        );
+    }
+
+    #[test]
+    fn a_repeated_reached_of_the_current_item_is_not_a_new_event() {
+        let mut f = folder(AutopilotKind::Px4);
+        let reached = |seq| MavMessage::MISSION_ITEM_REACHED(MISSION_ITEM_REACHED_DATA { seq });
+        let current = |seq| {
+            MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+                seq,
+                ..Default::default()
+            })
+        };
+        // PX4 at the end of a mission: the last item stays current, its REACHED repeats.
+        let mut events = Vec::new();
+        for m in [
+            current(1),
+            reached(1),
+            current(2),
+            reached(2),
+            current(2),
+            reached(2),
+            current(2),
+            reached(2),
+        ] {
+            if let (_, Some(e)) = f.on_message(&h(), &m) {
+                events.push(e);
+            }
+        }
+        assert_eq!(
+            events,
+            vec![
+                LinkEvent::WaypointReached { plan_index: 1 },
+                LinkEvent::WaypointReached { plan_index: 2 },
+            ]
+        );
+        // Going back to an item already reached makes it new again.
+        assert_eq!(f.on_message(&h(), &current(1)).1, None);
+        assert_eq!(
+            f.on_message(&h(), &reached(1)).1,
+            Some(LinkEvent::WaypointReached { plan_index: 1 })
         );
     }
 
