@@ -727,6 +727,58 @@ mode = "AUTO"
 }
 
 #[tokio::test(start_paused = true)]
+async fn px4_repeated_reached_reports_each_item_once() {
+    let (link, mut events, v) = start(SimConfig::fast(Profile::Px4Quad)).await;
+    v.ready().await;
+    let wp = |id: u32, lat: f64| PlanItem::Waypoint {
+        waypoint_id: Some(id),
+        location: Location::new(lat, 149.16523, 20.0, AltFrame::Relative),
+        hold: Duration::ZERO,
+        acceptance_radius_m: 2.0,
+    };
+    let items = vec![
+        PlanItem::Takeoff { alt_m: 20.0 },
+        wp(1, -35.3628),
+        wp(2, -35.3624),
+    ];
+    link.upload_mission(&items).await.unwrap();
+    for intent in [Intent::Arm, Intent::StartMission] {
+        assert_eq!(
+            link.command(intent).await,
+            CommandResult::Accepted,
+            "{intent:?}"
+        );
+    }
+    let mut reached = Vec::new();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(180);
+    // Past the last item's ten 1 Hz repeats.
+    let mut quiet_after = None;
+    loop {
+        let until = quiet_after.unwrap_or(deadline);
+        match tokio::time::timeout_at(until, events.recv()).await {
+            Ok(Some(LinkEvent::WaypointReached { plan_index })) => {
+                reached.push(plan_index);
+                if plan_index == 2 {
+                    quiet_after = Some(tokio::time::Instant::now() + Duration::from_secs(12));
+                }
+            }
+            Ok(Some(_)) => {}
+            Err(_) if quiet_after.is_some() => break,
+            other => panic!("mission did not progress: reached {reached:?}, {other:?}"),
+        }
+    }
+    assert_eq!(
+        reached,
+        vec![0, 1, 2],
+        "each item once, PX4 has no home at seq 0"
+    );
+    let reports = v
+        .wire()
+        .received(|m| matches!(m, MavMessage::MISSION_ITEM_REACHED(_)));
+    assert!(reports > 6, "PX4 repeated its reports: {reports}");
+}
+
+#[tokio::test(start_paused = true)]
 async fn tlog_records_frames_in_both_directions() {
     let dir = std::env::temp_dir().join(format!("mxd-link-it-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
