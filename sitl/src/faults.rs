@@ -26,6 +26,8 @@ pub struct LinkFaults {
     corrupt: Vec<CorruptFrames>,
     /// Sim times (s) at which a TCP client is cut off, earliest first.
     disconnects: Vec<f64>,
+    /// TCP: write each frame in pieces of this many bytes.
+    pub write_chunk_bytes: Option<usize>,
     uplink_rng: SmallRng,
     downlink_rng: SmallRng,
     pub dropped_uplink: u64,
@@ -46,6 +48,7 @@ impl LinkFaults {
             drop: spec.drop.clone(),
             corrupt: spec.corrupt.clone(),
             disconnects,
+            write_chunk_bytes: spec.write_chunk_bytes,
             uplink_rng: SmallRng::seed_from_u64(seed ^ 0x5eed_0001),
             downlink_rng: SmallRng::seed_from_u64(seed ^ 0x5eed_0002),
             dropped_uplink: 0,

@@ -341,6 +341,23 @@ struct Counters {
     seq: u8,
 }
 
+/// Writes one frame, in pieces of `chunk` bytes when a scenario asks for it.
+async fn write_frame(
+    w: &mut tokio::net::tcp::OwnedWriteHalf,
+    frame: &[u8],
+    chunk: Option<usize>,
+) -> std::io::Result<()> {
+    let Some(n) = chunk else {
+        return w.write_all(frame).await;
+    };
+    for piece in frame.chunks(n) {
+        w.write_all(piece).await?;
+        w.flush().await?;
+        tokio::task::yield_now().await;
+    }
+    Ok(())
+}
+
 async fn send_all(
     link: &mut Link,
     msgs: Vec<MavMessage>,
@@ -376,7 +393,7 @@ async fn send_all(
             Link::Udp { peer: None, .. } => {}
             Link::Tcp { writer } => {
                 if let Some(w) = writer {
-                    if w.write_all(&buf).await.is_ok() {
+                    if write_frame(w, &buf, faults.write_chunk_bytes).await.is_ok() {
                         c.tx += 1;
                     } else {
                         *writer = None;

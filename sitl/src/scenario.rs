@@ -57,6 +57,9 @@ pub struct LinkFaultSpec {
     /// TCP: the vehicle closes its client's connection at these sim times (and accepts the next).
     #[serde(default)]
     pub disconnect: Vec<At>,
+    /// TCP: each frame is written in pieces of this many bytes, each flushed on its own, as a
+    /// slow serial bridge passes a stream on.
+    pub write_chunk_bytes: Option<usize>,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
@@ -375,6 +378,11 @@ impl Scenario {
                     "params.{name}: no simulated vehicle has this parameter"
                 )));
             }
+        }
+        if self.link.write_chunk_bytes == Some(0) {
+            return Err(ScenarioError::Invalid(
+                "link.write_chunk_bytes must be at least 1".into(),
+            ));
         }
         for c in &self.link.corrupt {
             if c.how == Corruption::Payload && (c.byte.is_none() || c.value.is_none()) {

@@ -926,8 +926,10 @@ async fn udp_bad_frames_are_counted_skipped_and_replies_go_to_the_sender() {
 
 #[tokio::test]
 async fn tcp_bad_frames_are_counted_and_the_link_keeps_reading() {
+    // The stream arrives in 7-byte pieces, to exercise reassembly across reads.
+    let scenario = format!("{DAMAGED_HEARTBEATS}\n[link]\nwrite_chunk_bytes = 7\n");
     let sim = mxd_sitl::spawn(
-        socket_vehicle(DAMAGED_HEARTBEATS),
+        socket_vehicle(&scenario),
         Endpoint::TcpListen("127.0.0.1:0".parse().unwrap()),
     )
     .await
