@@ -189,7 +189,7 @@ pub struct CommandAckLost {
 
 /// The next `times` commands with id `command` are answered IN_PROGRESS at once and carried out
 /// `after` later, when their real answer follows (the MAVLink command protocol's long-running
-/// commands; ArduPilot does this for calibrations).
+/// commands: IN_PROGRESS, then the final result).
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct CommandInProgress {
@@ -201,7 +201,9 @@ pub struct CommandInProgress {
 
 /// Every upload of `kind` with `max(order) + 1` items asks for the items in `order` (repeats
 /// allowed, every seq at least once) instead of 0, 1, 2, …; an item it did not ask for next is
-/// treated as a wrong seq. The MAVLink mission protocol lets a vehicle request items in any order.
+/// treated as a wrong seq. Neither recorded autopilot does this on a clean link; it stands for
+/// a receiver that asks again for items or asks out of order, which a client must answer
+/// whatever it asks for.
 #[derive(Debug, Clone, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct MissionRequestOrder {
