@@ -20,6 +20,12 @@ pub struct Scenario {
     #[serde(default)]
     pub deny_command: Vec<DenyCommand>,
     #[serde(default)]
+    pub command_ack_lost: Vec<CommandAckLost>,
+    #[serde(default)]
+    pub command_in_progress: Vec<CommandInProgress>,
+    #[serde(default)]
+    pub mission_request_order: Vec<MissionRequestOrder>,
+    #[serde(default)]
     pub gps_loss: Vec<Window>,
     #[serde(default)]
     pub battery: BatterySpec,
@@ -42,6 +48,68 @@ pub struct LinkFaultSpec {
     pub loss_percent: f64,
     #[serde(default)]
     pub outage: Vec<Window>,
+    /// Frames of one message lost on the way (after the random loss), the next `times` of them.
+    #[serde(default)]
+    pub drop: Vec<DropFrames>,
+    /// Downlink frames sent damaged, as a noisy radio or a buggy bridge would pass them on.
+    #[serde(default)]
+    pub corrupt: Vec<CorruptFrames>,
+    /// TCP: the vehicle closes its client's connection at these sim times (and accepts the next).
+    #[serde(default)]
+    pub disconnect: Vec<At>,
+    /// TCP: each frame is written in pieces of this many bytes, each flushed on its own, as a
+    /// slow serial bridge passes a stream on.
+    pub write_chunk_bytes: Option<usize>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum LinkDirection {
+    /// Client → vehicle.
+    Uplink,
+    /// Vehicle → client.
+    Downlink,
+}
+
+/// Lose the next `times` frames with MAVLink message id `message` going `direction`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct DropFrames {
+    pub message: u32,
+    pub direction: LinkDirection,
+    pub times: u32,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "snake_case")]
+pub enum Corruption {
+    /// One checksum byte flipped.
+    Crc,
+    /// The message id changed to one no dialect defines (the checksum cannot be checked).
+    UnknownId,
+    /// Payload byte `byte` set to `value` and the checksum recomputed: a well-formed frame
+    /// whose content does not decode (an enum value out of range).
+    Payload,
+}
+
+/// Damage the next `times` downlink frames with message id `message`.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CorruptFrames {
+    pub message: u32,
+    pub times: u32,
+    pub how: Corruption,
+    /// `how = "payload"`: which payload byte, and its new value.
+    pub byte: Option<usize>,
+    pub value: Option<u8>,
+}
+
+/// A moment in sim time.
+#[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct At {
+    #[serde(with = "humantime_serde")]
+    pub at: Duration,
 }
 
 /// A half-open interval of sim time `[start, start + duration)`.
@@ -108,6 +176,40 @@ pub struct DenyCommand {
     pub command: u16,
     pub times: u32,
     pub result: DenyResult,
+}
+
+/// The vehicle acts on the next `times` commands with id `command`, but their COMMAND_ACK is
+/// lost on the way back.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CommandAckLost {
+    pub command: u16,
+    pub times: u32,
+}
+
+/// The next `times` commands with id `command` are answered IN_PROGRESS at once and carried out
+/// `after` later, when their real answer follows (the MAVLink command protocol's long-running
+/// commands: IN_PROGRESS, then the final result).
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CommandInProgress {
+    pub command: u16,
+    pub times: u32,
+    #[serde(with = "humantime_serde")]
+    pub after: Duration,
+}
+
+/// Every upload of `kind` with `max(order) + 1` items asks for the items in `order` (repeats
+/// allowed, every seq at least once) instead of 0, 1, 2, …; an item it did not ask for next is
+/// treated as a wrong seq. Neither recorded autopilot does this on a clean link; it stands for
+/// a receiver that asks again for items or asks out of order, which a client must answer
+/// whatever it asks for.
+#[derive(Debug, Clone, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MissionRequestOrder {
+    #[serde(default)]
+    pub kind: MissionKind,
+    pub order: Vec<u16>,
 }
 
 #[derive(Debug, Clone, Default, Deserialize, PartialEq)]
@@ -279,6 +381,28 @@ impl Scenario {
                 )));
             }
         }
+        if self.link.write_chunk_bytes == Some(0) {
+            return Err(ScenarioError::Invalid(
+                "link.write_chunk_bytes must be at least 1".into(),
+            ));
+        }
+        for c in &self.link.corrupt {
+            if c.how == Corruption::Payload && (c.byte.is_none() || c.value.is_none()) {
+                return Err(ScenarioError::Invalid(format!(
+                    "link.corrupt of message {} with how = \"payload\" needs byte and value",
+                    c.message
+                )));
+            }
+        }
+        for r in &self.mission_request_order {
+            let n = r.order.iter().max().map_or(0, |m| usize::from(*m) + 1);
+            if n == 0 || (0..n).any(|s| !r.order.contains(&(s as u16))) {
+                return Err(ScenarioError::Invalid(format!(
+                    "mission_request_order {:?} must ask for every seq from 0 to its largest",
+                    r.order
+                )));
+            }
+        }
         for p in &self.pilot {
             if p.action == PilotKind::Mode && p.mode.is_none() {
                 return Err(ScenarioError::Invalid(
@@ -328,9 +452,34 @@ action = "arm"
     }
 
     #[test]
+    fn the_readme_example_parses() {
+        let readme = include_str!("../README.md");
+        let from = readme.find("## Scenario format").unwrap();
+        let start = from + readme[from..].find("```toml\n").unwrap() + "```toml\n".len();
+        let end = start + readme[start..].find("```").unwrap();
+        let sc = Scenario::from_toml(&readme[start..end]).unwrap();
+        assert_eq!(sc.link.corrupt[0].how, Corruption::Payload);
+        assert_eq!(sc.mission_request_order[0].order.len(), 9);
+    }
+
+    #[test]
     fn unknown_key_is_named() {
         let err = Scenario::from_toml("lossy = 3").unwrap_err().to_string();
         assert!(err.contains("lossy"), "{err}");
+    }
+
+    #[test]
+    fn incomplete_faults_are_refused_with_what_is_missing() {
+        let err =
+            Scenario::from_toml("[[link.corrupt]]\nmessage = 0\ntimes = 1\nhow = \"payload\"\n")
+                .unwrap_err()
+                .to_string();
+        assert!(err.contains("byte and value"), "{err}");
+        let err = Scenario::from_toml("[[mission_request_order]]\norder = [0, 2]\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("every seq"), "{err}");
+        assert!(Scenario::from_toml("[[mission_request_order]]\norder = []\n").is_err());
     }
 
     #[test]
