@@ -497,6 +497,9 @@ pub fn every_kind() -> Vec<(&'static str, Item)> {
     ]
 }
 
+/// Vehicle time between an upload's ACK and the download that checks it.
+const SETTLE_MS: u64 = 300;
+
 /// The home slot comes back as whatever the vehicle holds there (ArduPilot: its real home, which
 /// moves by centimetres between runs), so it is compared by distance from what was sent.
 fn home_slot_json(sent: &Item, got: &Item) -> Value {
@@ -550,6 +553,7 @@ fn round_trip(
         list.remove(usize::from(seq));
     }
     let list = &list[..];
+    c.idle(SETTLE_MS)?;
     let down = c.download(MISSION)?;
     let mut out = Map::new();
     out.insert("refused".into(), json!(refused));
@@ -794,6 +798,10 @@ pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
         ];
         let items = items_of(&list);
         let up = c.upload(MISSION, &items, ItemEncoding::Int)?;
+        // Real PX4 has answered a download started right after its upload
+        // ACK with the list it held before (once in five live runs); the
+        // probe asks what was stored, so it lets the vehicle settle first.
+        c.idle(SETTLE_MS)?;
         let stored = c.download(MISSION)?;
         rec.insert(
             label.into(),
