@@ -18,6 +18,10 @@
 //! - [`operator`]: the operator bridge (ground-station link).
 //! - [`flight`]: the link and executor alone under one supervisor that
 //!   stops the flight on any failure (the SITL runner's).
+//! - [`mission`]: the mission client: pre-flight pull, the flight's diff,
+//!   the post-flight push and its retries.
+//! - [`scan`]: the scan controller: detection feed in, hints and
+//!   target-follow out.
 //! - [`clock`]: the shell's monotonic clock, the only place `now` is read.
 
 pub mod clock;
@@ -26,6 +30,8 @@ pub mod flight;
 pub mod health;
 pub mod link;
 pub mod operator;
+pub mod mission;
+pub mod scan;
 pub mod services;
 pub mod telemetry;
 pub mod tree;
