@@ -322,6 +322,29 @@ async fn poll(peers: Peers, health: ActorRef<HealthMsg>, interval: Duration) {
     {
         let _ = health.cast(HealthMsg::Report(h));
     }
+    if let Some(scan) = peers.scan()
+        && call_t!(scan, crate::scan::ScanMsg::FeedStats, ms).is_ok()
+    {
+        let _ = health.cast(HealthMsg::Report(ComponentHealth::green(
+            Component::ScanController,
+        )));
+    }
+    if let Some(mc) = peers.mission_client()
+        && let Ok(pending) = call_t!(mc, crate::mission::MissionMsg::Pending, ms)
+    {
+        // A diff given up on waits for the next start: worth a look, not a
+        // reason to stop flying.
+        let given_up = pending.iter().filter(|p| p.gave_up).count();
+        let h = if given_up == 0 {
+            ComponentHealth::green(Component::MissionClient)
+        } else {
+            ComponentHealth::yellow(
+                Component::MissionClient,
+                format!("{given_up} map objects diff(s) undelivered after every retry"),
+            )
+        };
+        let _ = health.cast(HealthMsg::Report(h));
+    }
     let _ = health.cast(HealthMsg::Polled(Box::new(polled)));
 }
 

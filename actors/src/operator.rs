@@ -3,8 +3,9 @@
 //!
 //! Inbound, it turns what the server verified into executor events: a
 //! heartbeat feeds the lost-link ladder (F10), a verified command becomes
-//! the core's `OperatorCommand`, and one the core has no equivalent for yet
-//! is answered (refused, audited) here. Signature, counter, time window and
+//! the core's `OperatorCommand`, and a decision about a target candidate
+//! (confirm, reject, follow, release) goes to the scan controller, whose
+//! answer (taken, or refused and why) is sent back and audited here. Signature, counter, time window and
 //! size checks, and the audit of every refusal, happen in the server before
 //! anything reaches this actor.
 //!
@@ -36,8 +37,11 @@ use tokio::sync::{Mutex, mpsc};
 use tokio::task::JoinHandle;
 
 use crate::executor::ExecutorMsg;
+use crate::scan::ScanMsg;
 use crate::telemetry::TelemetryMsg;
 use crate::tree::Peers;
+use mxd_core::scan::{CandidateId, CandidateStatus, Decision};
+use mxd_operator::{Action, VerifiedCommand};
 
 /// What goes to the ground station without loss.
 #[derive(Clone, Debug)]
@@ -47,6 +51,8 @@ pub enum BridgeEvent {
     Executor(Command),
     /// A component's health changed.
     Health(ComponentHealth),
+    /// A target candidate from the scan controller (proposed or confirmed).
+    Target(Box<mxd_core::scan::Candidate>),
     /// From the supervisor (restarts, escalations).
     Alert {
         severity: Severity,
@@ -241,6 +247,9 @@ impl OperatorState {
                 tracing::warn!(%operator_id, %reason, "ground station disconnected");
             }
             Inbound::Heartbeat { .. } => self.to_executor(Event::OperatorHeartbeat),
+            Inbound::Command(verified) if target_decision(verified.action()).is_some() => {
+                self.decide_target(verified);
+            }
             Inbound::Command(verified) => match OperatorCommand::try_from(&verified) {
                 Ok(command) => {
                     tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
@@ -254,6 +263,70 @@ impl OperatorState {
             },
         }
     }
+}
+
+/// The scan controller's decision a target action asks for; `Err` holds
+/// why the candidate id is not one.
+fn target_decision(action: &Action) -> Option<Result<Decision, String>> {
+    let id = |text: &str| {
+        text.parse::<u64>()
+            .map(CandidateId)
+            .map_err(|_| format!("candidate_id {text:?} is not a candidate this daemon proposed"))
+    };
+    Some(match action {
+        Action::ConfirmTarget { candidate_id } => id(candidate_id).map(Decision::Confirm),
+        Action::RejectTarget { candidate_id } => id(candidate_id).map(Decision::Reject),
+        Action::Follow { candidate_id } => id(candidate_id).map(Decision::Follow),
+        Action::Release => Ok(Decision::Release),
+        _ => return None,
+    })
+}
+
+impl OperatorState {
+    /// Hands a target decision to the scan controller off the bridge's
+    /// mailbox and answers the operator with its verdict.
+    fn decide_target(&self, verified: VerifiedCommand) {
+        let handle = self.handle.clone();
+        let scan = self.peers.scan();
+        let id = verified.id().clone();
+        let decision = target_decision(verified.action());
+        tokio::spawn(async move {
+            let result = match (decision, scan) {
+                (Some(Err(e)), _) => Err(e),
+                (_, None) => Err("no scan controller is running on this airframe".to_string()),
+                (Some(Ok(decision)), Some(scan)) => {
+                    match ractor::call_t!(scan, |reply| ScanMsg::Decide { decision, reply }, 2_000)
+                    {
+                        Ok(Ok(())) => Ok(format!("{decision:?} taken")),
+                        Ok(Err(reason)) => Err(reason),
+                        Err(e) => Err(format!("the scan controller did not answer: {e}")),
+                    }
+                }
+                (None, _) => Err("not a target decision".to_string()),
+            };
+            drop(handle.command_result(id, result));
+        });
+    }
+}
+
+/// A candidate as the protocol shows it.
+fn candidate_event(c: &mxd_core::scan::Candidate) -> OutboundEvent {
+    OutboundEvent::TargetCandidate(mxd_operator::events::TargetCandidate {
+        candidate_id: c.id.0.to_string(),
+        class: c.class.clone(),
+        lat_deg: c.position.lat_deg,
+        lon_deg: c.position.lon_deg,
+        alt_amsl_m: None,
+        confidence: c.confidence,
+        first_seen_ms: c.first_seen.as_ms(),
+        last_seen_ms: c.last_seen.as_ms(),
+        status: match c.status {
+            CandidateStatus::Confirmed | CandidateStatus::Following => "confirmed",
+            CandidateStatus::Rejected => "rejected",
+            CandidateStatus::Proposed => "candidate",
+        }
+        .to_string(),
+    })
 }
 
 /// Takes the lossless events one by one and hands each to the server's
@@ -287,6 +360,7 @@ async fn drain(
                 }
             }
             BridgeEvent::Health(h) => drop(handle.publish(health_event(&h))),
+            BridgeEvent::Target(c) => drop(handle.publish(candidate_event(&c))),
             BridgeEvent::Alert {
                 severity,
                 alert,

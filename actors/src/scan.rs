@@ -5,15 +5,16 @@
 //! UDP socket of the detection feed (`docs/detection-feed.md`), decodes each
 //! datagram with the core's decoder (a bad line is logged and counted, the
 //! feed goes on), reads the clocks, and routes what the controller asks
-//! for: hints and follow changes to the executor as core `Event`s through a
-//! `DerivedActorRef<Event>` (so this actor does not know the executor's
-//! message type), and candidates, refusals and confirmed targets to a
+//! for: hints and follow changes to the executor as core `Event`s through an
+//! [`EventSink`] (so this actor does not know the executor's message type,
+//! and the tree can route to whichever executor is running), and candidates, refusals and confirmed targets to a
 //! notice channel for the operator bridge and the post-flight diff. It
 //! takes core events too, so it can subscribe to the link for the vehicle's
 //! position. Nothing goes through a lossy broadcast: a proposal or a
 //! confirmed target must reach the operator and the diff.
 
 use std::net::SocketAddr;
+use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use mxd_core::executor::{Event, FlightState};
@@ -22,7 +23,7 @@ use mxd_core::scan::{
     Candidate, Decision, KnownObject, ScanConfig, ScanController, ScanInput, ScanOutput,
 };
 use ractor::concurrency::JoinHandle;
-use ractor::{Actor, ActorProcessingErr, ActorRef, DerivedActorRef, RpcReplyPort};
+use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
@@ -38,6 +39,12 @@ pub enum ScanMsg {
     FlightState(FlightState),
     /// A verified operator decision.
     Decision(Decision),
+    /// A verified operator decision, answered with whether the scan
+    /// controller took it (and why not).
+    Decide {
+        decision: Decision,
+        reply: RpcReplyPort<Result<(), String>>,
+    },
     /// The map objects pulled for the mission.
     KnownObjects(Vec<KnownObject>),
     /// One datagram of the detection feed, with the wall clock (Unix ms)
@@ -94,6 +101,9 @@ pub struct FeedStats {
     pub rejected: u64,
 }
 
+/// Where events for the executor go; `false` when nobody took it.
+pub type EventSink = Arc<dyn Fn(Event) -> bool + Send + Sync>;
+
 pub struct ScanArgs {
     pub config: ScanConfig,
     /// Where the detection feed is received; `None` for none (the feed
@@ -101,7 +111,7 @@ pub struct ScanArgs {
     pub feed: Option<SocketAddr>,
     pub limits: FeedLimits,
     /// Hints and follow changes go here.
-    pub executor: DerivedActorRef<Event>,
+    pub executor: EventSink,
     pub notices: mpsc::UnboundedSender<ScanNotice>,
     pub clock: ShellClock,
     /// How often follow timeouts and target loss are checked.
@@ -122,7 +132,7 @@ pub struct ScanActor;
 pub struct ScanState {
     controller: ScanController,
     limits: FeedLimits,
-    executor: DerivedActorRef<Event>,
+    executor: EventSink,
     notices: mpsc::UnboundedSender<ScanNotice>,
     clock: ShellClock,
     stats: FeedStats,
@@ -211,9 +221,19 @@ impl Actor for ScanActor {
                 }
             }
             ScanMsg::Event(_) => {}
-            ScanMsg::FlightState(s) => state.step(now, ScanInput::FlightState(s)),
-            ScanMsg::Decision(d) => state.step(now, ScanInput::Decision(d)),
-            ScanMsg::KnownObjects(k) => state.step(now, ScanInput::KnownObjects(k)),
+            ScanMsg::FlightState(s) => {
+                state.step(now, ScanInput::FlightState(s));
+            }
+            ScanMsg::Decision(d) => {
+                state.step(now, ScanInput::Decision(d));
+            }
+            ScanMsg::Decide { decision, reply } => {
+                let refused = state.step(now, ScanInput::Decision(decision));
+                let _ = reply.send(refused.map_or(Ok(()), Err));
+            }
+            ScanMsg::KnownObjects(k) => {
+                state.step(now, ScanInput::KnownObjects(k));
+            }
             ScanMsg::Feed {
                 bytes,
                 received_unix_ms,
@@ -241,14 +261,19 @@ impl Actor for ScanActor {
             ScanMsg::FeedAddr(reply) => {
                 let _ = reply.send(state.feed_addr);
             }
-            ScanMsg::Tick => state.step(now, ScanInput::Tick),
+            ScanMsg::Tick => {
+                state.step(now, ScanInput::Tick);
+            }
         }
         Ok(())
     }
 }
 
 impl ScanState {
-    fn step(&mut self, now: mxd_core::time::MonoTime, input: ScanInput) {
+    /// Steps the controller and routes its outputs; returns the reason a
+    /// decision was refused, if one was.
+    fn step(&mut self, now: mxd_core::time::MonoTime, input: ScanInput) -> Option<String> {
+        let mut refused = None;
         for output in self.controller.step(now, input) {
             let to_executor = match output {
                 ScanOutput::Hint { hint_id, target } => {
@@ -261,6 +286,7 @@ impl ScanState {
                     None
                 }
                 ScanOutput::DecisionRefused { decision, reason } => {
+                    refused = Some(reason.clone());
                     let _ = self
                         .notices
                         .send(ScanNotice::DecisionRefused { decision, reason });
@@ -272,13 +298,14 @@ impl ScanState {
                 }
             };
             if let Some(event) = to_executor
-                && self.executor.send_message(event).is_err()
+                && !(self.executor)(event)
             {
                 tracing::error!(
-                    "scan controller: the executor is gone; a hint or follow change was not delivered"
+                    "scan controller: no executor; a hint or follow change was not delivered"
                 );
             }
         }
+        refused
     }
 }
 

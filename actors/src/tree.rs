@@ -1,8 +1,8 @@
 //! The daemon's supervision tree: one root supervisor and its children.
 //!
 //! Children: the executor, the MAVLink link, the health aggregator, the
-//! telemetry stream and the operator bridge (the mission client and the
-//! scan controller take their places in [`Child`] in the next step). Each
+//! telemetry stream, the operator bridge, and where configured the mission
+//! client and the scan controller. Each
 //! child is meant to run for the daemon's life, so when one fails (a panic,
 //! an error) or stops, the root asks `mxd_core::restart` what to do: start
 //! it again with its arguments after a growing backoff, or, after too many
@@ -41,9 +41,18 @@ use crate::clock::ShellClock;
 use crate::executor::{ExecutorActor, ExecutorArgs, ExecutorMsg, FlightNotice, LinkRef};
 use crate::health::{ChildRestarts, HealthActor, HealthArgs, HealthMsg};
 use crate::link::{LinkActor, LinkArgs, LinkMsg};
+use crate::mission::{MissionArgs, MissionClientActor, MissionMsg, MissionNotice};
 use crate::operator::{BridgeEvent, BridgeEvents, OperatorActor, OperatorArgs, OperatorMsg};
-use crate::services::FlightServices;
+use crate::scan::{EventSink, ScanActor, ScanArgs, ScanMsg, ScanNotice};
+use crate::services::{BoxFuture, FlightServices};
 use crate::telemetry::{TelemetryActor, TelemetryMsg};
+use mxd_core::bit::BitEnvironment;
+use mxd_core::executor::{FlightState, SyncOutcome};
+use mxd_core::mission::{Mission, MissionId};
+use mxd_core::scan::feed::FeedLimits;
+use mxd_core::scan::{Candidate, KnownObject, ScanConfig};
+use mxd_core::telemetry::Telemetry;
+use mxd_mission_client::{MissionClient, PushEvent};
 
 /// The root's children.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -53,7 +62,8 @@ pub enum Child {
     HealthAggregator,
     TelemetryStream,
     OperatorBridge,
-    // Places left for the next issue: MissionClient, ScanController.
+    MissionClient,
+    ScanController,
 }
 
 impl Child {
@@ -64,6 +74,8 @@ impl Child {
             Child::HealthAggregator => Component::HealthAggregator,
             Child::TelemetryStream => Component::TelemetryStream,
             Child::OperatorBridge => Component::OperatorBridge,
+            Child::MissionClient => Component::MissionClient,
+            Child::ScanController => Component::ScanController,
         }
     }
 
@@ -97,6 +109,24 @@ impl Default for HealthSpec {
     }
 }
 
+/// The scan controller's settings.
+#[derive(Clone, Debug)]
+pub struct ScanSpec {
+    pub config: ScanConfig,
+    /// The detection feed's UDP address; `None`: no socket.
+    pub feed: Option<SocketAddr>,
+    pub limits: FeedLimits,
+}
+
+/// The mission client and the mission it pulls and pushes for.
+#[derive(Clone, Debug)]
+pub struct MissionClientSpec {
+    pub client: Arc<MissionClient>,
+    pub mission: Arc<Mission>,
+    /// How often pending diffs are checked for a due retry.
+    pub retry_check: Duration,
+}
+
 /// Everything the tree needs; kept by the root so a child restarted gets
 /// its arguments again.
 pub struct TreeSpec {
@@ -116,6 +146,10 @@ pub struct TreeSpec {
     /// Set by the operator bridge while a ground station is connected; the
     /// services read it for the BIT.
     pub operator_link_up: Arc<AtomicBool>,
+    /// The scan controller; `None`: this airframe flies without one.
+    pub scan: Option<ScanSpec>,
+    /// The mission client; `None`: the services pull and push themselves.
+    pub mission_client: Option<MissionClientSpec>,
 }
 
 impl std::fmt::Debug for TreeSpec {
@@ -135,7 +169,15 @@ struct Refs {
     health: Option<ActorRef<HealthMsg>>,
     telemetry: Option<ActorRef<TelemetryMsg>>,
     operator: Option<ActorRef<OperatorMsg>>,
+    scan: Option<ActorRef<ScanMsg>>,
+    mission: Option<ActorRef<MissionMsg>>,
     health_addr: Option<SocketAddr>,
+    /// What a restarted scan controller or mission client must be told
+    /// again: the executor's state, the pulled map objects, the targets
+    /// confirmed this flight.
+    state: Option<FlightState>,
+    known: Vec<KnownObject>,
+    confirmed: Vec<Candidate>,
 }
 
 /// The children's current addresses, and what they share. Cheap to clone;
@@ -178,6 +220,20 @@ impl Peers {
 
     pub fn operator(&self) -> Option<ActorRef<OperatorMsg>> {
         self.refs().operator.clone()
+    }
+
+    pub fn scan(&self) -> Option<ActorRef<ScanMsg>> {
+        self.refs().scan.clone()
+    }
+
+    pub fn mission_client(&self) -> Option<ActorRef<MissionMsg>> {
+        self.refs().mission.clone()
+    }
+
+    /// Sends `event` to whichever executor is running.
+    pub fn to_executor(&self, event: Event) -> bool {
+        self.executor()
+            .is_some_and(|e| e.cast(ExecutorMsg::Event(event)).is_ok())
     }
 
     /// Where `/health` and `/metrics` are served, once they are.
@@ -303,6 +359,9 @@ struct Root;
 
 struct RootState {
     spec: TreeSpec,
+    scan_notices: mpsc::UnboundedSender<ScanNotice>,
+    mission_notices: mpsc::UnboundedSender<MissionNotice>,
+    notice_tasks: Vec<tokio::task::JoinHandle<()>>,
     peers: Peers,
     out: mpsc::UnboundedSender<FlightNotice>,
     events: BridgeEvents,
@@ -317,6 +376,9 @@ struct RootState {
 impl Drop for RootState {
     fn drop(&mut self) {
         self.fanout.abort();
+        for t in &self.notice_tasks {
+            t.abort();
+        }
     }
 }
 
@@ -332,7 +394,21 @@ impl Actor for Root {
     ) -> Result<RootState, ActorProcessingErr> {
         let (notices, notices_rx) = mpsc::unbounded_channel();
         let fanout = tokio::spawn(fan_out(notices_rx, args.out.clone(), args.peers.clone()));
+        let (scan_notices, scan_rx) = mpsc::unbounded_channel();
+        let (mission_notices, mission_rx) = mpsc::unbounded_channel();
+        let notice_tasks = vec![
+            tokio::spawn(route_scan_notices(scan_rx, args.peers.clone())),
+            tokio::spawn(route_mission_notices(
+                mission_rx,
+                args.out.clone(),
+                args.peers.clone(),
+                args.spec.clock,
+            )),
+        ];
         let mut state = RootState {
+            scan_notices,
+            mission_notices,
+            notice_tasks,
             spec: args.spec,
             peers: args.peers,
             out: args.out,
@@ -343,12 +419,14 @@ impl Actor for Root {
             history: BTreeMap::new(),
             stopping: false,
         };
-        let mut order = vec![
-            Child::TelemetryStream,
-            Child::MavlinkLink,
-            Child::Executor,
-            Child::HealthAggregator,
-        ];
+        let mut order = vec![Child::TelemetryStream, Child::MavlinkLink, Child::Executor];
+        if state.spec.mission_client.is_some() {
+            order.push(Child::MissionClient);
+        }
+        if state.spec.scan.is_some() {
+            order.push(Child::ScanController);
+        }
+        order.push(Child::HealthAggregator);
         if state.spec.operator.is_some() {
             order.push(Child::OperatorBridge);
         }
@@ -387,7 +465,9 @@ impl Actor for Root {
             TreeMsg::Shutdown(reply) => {
                 state.stopping = true;
                 for child in [
+                    Child::ScanController,
                     Child::Executor,
+                    Child::MissionClient,
                     Child::MavlinkLink,
                     Child::TelemetryStream,
                     Child::HealthAggregator,
@@ -441,6 +521,8 @@ impl RootState {
             Child::HealthAggregator => p.health().map(|a| a.get_cell()),
             Child::TelemetryStream => p.telemetry().map(|a| a.get_cell()),
             Child::OperatorBridge => p.operator().map(|a| a.get_cell()),
+            Child::MissionClient => p.mission_client().map(|a| a.get_cell()),
+            Child::ScanController => p.scan().map(|a| a.get_cell()),
         }
     }
 
@@ -464,6 +546,8 @@ impl RootState {
             }
             Child::TelemetryStream => refs.telemetry = None,
             Child::OperatorBridge => refs.operator = None,
+            Child::MissionClient => refs.mission = None,
+            Child::ScanController => refs.scan = None,
         }
     }
 
@@ -561,6 +645,9 @@ impl RootState {
                 if let Some(executor) = self.peers.executor() {
                     link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
                 }
+                if let Some(scan) = self.peers.scan() {
+                    link.cast(LinkMsg::Subscribe(scan.get_derived()))?;
+                }
                 if let Some(t) = self.peers.telemetry() {
                     let _ = t.cast(TelemetryMsg::Source(handle.telemetry()));
                 }
@@ -570,10 +657,19 @@ impl RootState {
                 refs.link_handle = Some(handle);
             }
             Child::Executor => {
+                let services: Arc<dyn FlightServices> = match &self.spec.mission_client {
+                    Some(m) => Arc::new(TreeServices {
+                        inner: Arc::clone(&self.spec.services),
+                        peers: self.peers.clone(),
+                        mission: Arc::clone(&m.mission),
+                        with_scan: self.spec.scan.is_some(),
+                    }),
+                    None => Arc::clone(&self.spec.services),
+                };
                 let args = ExecutorArgs {
                     executor: (self.spec.executor)(self.now()),
                     link: self.peers.link_ref.clone(),
-                    services: Arc::clone(&self.spec.services),
+                    services,
                     notices: self.notices.clone(),
                     clock: self.spec.clock,
                     tick: self.spec.tick,
@@ -603,6 +699,12 @@ impl RootState {
                 ];
                 if self.spec.operator.is_some() {
                     expected.push((Component::OperatorBridge, self.spec.health.deadline));
+                }
+                if self.spec.mission_client.is_some() {
+                    expected.push((Component::MissionClient, self.spec.health.deadline));
+                }
+                if self.spec.scan.is_some() {
+                    expected.push((Component::ScanController, self.spec.health.deadline));
                 }
                 let args = HealthArgs {
                     peers: self.peers.clone(),
@@ -644,6 +746,57 @@ impl RootState {
                 self.running.insert(op.get_id(), child);
                 self.peers.refs().operator = Some(op);
             }
+            Child::MissionClient => {
+                let Some(m) = self.spec.mission_client.clone() else {
+                    return Ok(());
+                };
+                let args = MissionArgs {
+                    client: m.client,
+                    notices: self.mission_notices.clone(),
+                    clock: self.spec.clock,
+                    retry_check: m.retry_check,
+                };
+                let (mc, _) = Actor::spawn_linked(None, MissionClientActor, args, sup).await?;
+                self.running.insert(mc.get_id(), child);
+                // A fresh diff for this flight, with what a predecessor had.
+                mc.cast(MissionMsg::BeginFlight(m.mission.id.clone()))?;
+                for c in self.peers.refs().confirmed.clone() {
+                    mc.cast(MissionMsg::Confirmed(Box::new(c)))?;
+                }
+                self.peers.refs().mission = Some(mc);
+            }
+            Child::ScanController => {
+                let Some(scan) = self.spec.scan.clone() else {
+                    return Ok(());
+                };
+                let peers = self.peers.clone();
+                let executor: EventSink = Arc::new(move |event| peers.to_executor(event));
+                let args = ScanArgs {
+                    config: scan.config,
+                    feed: scan.feed,
+                    limits: scan.limits,
+                    executor,
+                    notices: self.scan_notices.clone(),
+                    clock: self.spec.clock,
+                    tick: Duration::from_millis(200),
+                };
+                let (sc, _) = Actor::spawn_linked(None, ScanActor, args, sup).await?;
+                self.running.insert(sc.get_id(), child);
+                if let Some(link) = self.peers.link() {
+                    link.cast(LinkMsg::Subscribe(sc.get_derived()))?;
+                }
+                let (state, known) = {
+                    let refs = self.peers.refs();
+                    (refs.state, refs.known.clone())
+                };
+                if !known.is_empty() {
+                    sc.cast(ScanMsg::KnownObjects(known))?;
+                }
+                if let Some(s) = state {
+                    sc.cast(ScanMsg::FlightState(s))?;
+                }
+                self.peers.refs().scan = Some(sc);
+            }
         }
         Ok(())
     }
@@ -668,14 +821,157 @@ async fn fan_out(
                 }
                 peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
             }
-            Command::StateChanged { .. }
-            | Command::Alert(_)
-            | Command::BitReported(_)
-            | Command::Audit(_) => {
+            Command::StateChanged { to, .. } => {
+                peers.refs().state = Some(*to);
+                if let Some(scan) = peers.scan() {
+                    let _ = scan.cast(ScanMsg::FlightState(*to));
+                }
+                peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
+            }
+            Command::Alert(_) | Command::BitReported(_) | Command::Audit(_) => {
                 peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
             }
             _ => {}
         }
         let _ = out.send(notice);
+    }
+}
+
+/// The scan controller's notices: candidates to the operator, confirmed
+/// targets to the flight's diff (kept here too, for a restarted mission
+/// client).
+async fn route_scan_notices(mut rx: mpsc::UnboundedReceiver<ScanNotice>, peers: Peers) {
+    while let Some(notice) = rx.recv().await {
+        match notice {
+            ScanNotice::Proposed(c) => peers.tell_operator(BridgeEvent::Target(Box::new(c))),
+            ScanNotice::Confirmed(c) => {
+                peers.refs().confirmed.push(c.clone());
+                if let Some(mc) = peers.mission_client() {
+                    let _ = mc.cast(MissionMsg::Confirmed(Box::new(c.clone())));
+                }
+                peers.tell_operator(BridgeEvent::Target(Box::new(c)));
+            }
+            ScanNotice::DecisionRefused { .. } | ScanNotice::FeedRejected(_) => {}
+        }
+    }
+}
+
+/// The mission client's notices: a diff given up on or refused is the
+/// operator's business (and the log's); the rest is the log's.
+async fn route_mission_notices(
+    mut rx: mpsc::UnboundedReceiver<MissionNotice>,
+    out: mpsc::UnboundedSender<FlightNotice>,
+    peers: Peers,
+    clock: ShellClock,
+) {
+    while let Some(notice) = rx.recv().await {
+        let message = match &notice {
+            MissionNotice::Push(PushEvent::GaveUp {
+                key,
+                attempts,
+                reason,
+                path,
+            }) => format!(
+                "map objects diff {key} not delivered after {attempts} attempts ({reason}); kept at {} and tried again on the next start",
+                path.display()
+            ),
+            MissionNotice::Push(PushEvent::Rejected { key, reason, path }) => format!(
+                "map objects diff {key} refused by the server ({reason}); kept at {}",
+                path.display()
+            ),
+            MissionNotice::ObjectRefused { candidate, reason } => {
+                format!("confirmed target {candidate} left out of the diff: {reason}")
+            }
+            MissionNotice::Push(_) => continue,
+        };
+        let alert = Alert {
+            severity: AlertSeverity::Warning,
+            kind: AlertKind::PostFlightSync,
+            message: message.clone(),
+        };
+        let _ = out.send(FlightNotice {
+            at: clock.now(),
+            command: Command::Alert(alert),
+        });
+        peers.tell_operator(BridgeEvent::Alert {
+            severity: Severity::Warning,
+            alert: "map_objects_sync".into(),
+            message,
+        });
+    }
+}
+
+/// The daemon's services with the mission client's part done by the
+/// mission client actor: the pre-flight pull (its result is the BIT's
+/// MapObjects line, its objects the scan controller's known ones) and the
+/// post-flight push.
+struct TreeServices {
+    inner: Arc<dyn FlightServices>,
+    peers: Peers,
+    mission: Arc<Mission>,
+    with_scan: bool,
+}
+
+/// How long the post-flight step waits for the mission client's answer
+/// (one attempt; the diff is durable before it is sent).
+const PUSH_ANSWER: Duration = Duration::from_secs(60);
+
+impl FlightServices for TreeServices {
+    fn bit_environment(&self, telemetry: Telemetry) -> BoxFuture<'_, BitEnvironment> {
+        Box::pin(async move {
+            let mut env = self.inner.bit_environment(telemetry).await;
+            if self.with_scan {
+                env.scan_controller_ready = self.peers.scan().is_some();
+            }
+            let Some(mc) = self.peers.mission_client() else {
+                env.map_objects = mxd_core::bit::MapObjectsPull::Unavailable {
+                    reason: "the mission client is not running".into(),
+                };
+                return env;
+            };
+            let mission = Box::new((*self.mission).clone());
+            match ractor::call!(mc, |reply| MissionMsg::Pull { mission, reply }) {
+                Ok(report) => {
+                    let known: Vec<KnownObject> = report
+                        .objects
+                        .iter()
+                        .map(|o| KnownObject {
+                            id: o.id.clone(),
+                            class: o.class.clone(),
+                            position: mxd_core::position::LatLon::new(
+                                o.position.lat,
+                                o.position.lon,
+                            ),
+                        })
+                        .collect();
+                    self.peers.refs().known = known.clone();
+                    if let Some(scan) = self.peers.scan() {
+                        let _ = scan.cast(ScanMsg::KnownObjects(known));
+                    }
+                    env.map_objects = report.pull;
+                }
+                Err(e) => {
+                    env.map_objects = mxd_core::bit::MapObjectsPull::Unavailable {
+                        reason: format!("the mission client did not answer: {e}"),
+                    };
+                }
+            }
+            env
+        })
+    }
+
+    fn push_map_objects(&self, mission_id: MissionId) -> BoxFuture<'_, SyncOutcome> {
+        Box::pin(async move {
+            let Some(mc) = self.peers.mission_client() else {
+                return self.inner.push_map_objects(mission_id).await;
+            };
+            let ms = u64::try_from(PUSH_ANSWER.as_millis()).unwrap_or(u64::MAX);
+            match call_t!(mc, MissionMsg::Push, ms) {
+                Ok(outcome) => outcome,
+                Err(e) => SyncOutcome::Persisted {
+                    reason: format!("the mission client did not answer the push: {e}"),
+                },
+            }
+        })
     }
 }

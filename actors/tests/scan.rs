@@ -42,6 +42,11 @@ impl Actor for Collector {
     }
 }
 
+fn sink(collector: &ActorRef<Event>) -> mxd_actors::scan::EventSink {
+    let collector = collector.clone();
+    std::sync::Arc::new(move |e| collector.send_message(e).is_ok())
+}
+
 const WAIT: Duration = Duration::from_secs(5);
 
 async fn next<T>(rx: &mut mpsc::UnboundedReceiver<T>) -> T {
@@ -91,7 +96,7 @@ async fn feed_lines_become_proposals_and_decisions_reach_the_executor() {
             },
             feed: Some("127.0.0.1:0".parse().unwrap()),
             limits: FeedLimits::default(),
-            executor: collector.get_derived(),
+            executor: sink(&collector),
             notices: notices_tx,
             clock: ShellClock::start(),
             tick: Duration::from_millis(100),
@@ -172,7 +177,7 @@ async fn follow_before_fly_mission_is_refused_to_the_operator_and_the_executor_h
             config: ScanConfig::default(),
             feed: None,
             limits: FeedLimits::default(),
-            executor: collector.get_derived(),
+            executor: sink(&collector),
             notices: notices_tx,
             clock: ShellClock::start(),
             tick: Duration::from_millis(100),
@@ -190,8 +195,15 @@ async fn follow_before_fly_mission_is_refused_to_the_operator_and_the_executor_h
     let ScanNotice::Proposed(c) = next(&mut notices).await else {
         panic!("proposed")
     };
-    scan.send_message(ScanMsg::Decision(Decision::Follow(c.id)))
-        .unwrap();
+    let answer = call!(scan, |reply| ScanMsg::Decide {
+        decision: Decision::Follow(c.id),
+        reply
+    })
+    .unwrap();
+    assert!(
+        answer.is_err_and(|r| r.contains("FLY_MISSION")),
+        "the reason goes back"
+    );
     assert!(matches!(
         next(&mut notices).await,
         ScanNotice::DecisionRefused { .. }

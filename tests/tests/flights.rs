@@ -34,3 +34,10 @@ mod interop;
 /// FAIL and DEGRADED with signed and forged acknowledgements, battery
 /// thresholds and the signed override, injected panics, restart storms.
 mod tree;
+
+/// Targets through the whole daemon: the detection feed, candidates to the
+/// ground station, a signed confirm to a middle waypoint (confirm →
+/// MISSION_CURRENT on it, measured), signed follow and release, the
+/// confirmed target in the post-flight diff, delivered exactly once to the
+/// reference ground server after it was down at landing.
+mod targets;

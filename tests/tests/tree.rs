@@ -26,7 +26,7 @@ const SPEEDUP: f64 = 20.0;
 const OPERATOR: &str = "sitl-operator";
 
 /// One daemon, its simulated vehicle, and a place for its files.
-struct Rig {
+pub(crate) struct Rig {
     sim: Option<SimHandle>,
     daemon: Option<Daemon>,
     dir: PathBuf,
@@ -34,12 +34,12 @@ struct Rig {
     collector: tokio::task::JoinHandle<()>,
 }
 
-struct Setup {
-    scenario: Scenario,
-    launch: LaunchPolicy,
+pub(crate) struct Setup {
+    pub(crate) scenario: Scenario,
+    pub(crate) launch: LaunchPolicy,
     /// `None`: the config's file (`config/map-objects.json`).
-    map_objects: Option<PathBuf>,
-    tweak: Box<dyn FnOnce(&mut mxd::load::Loaded) + Send>,
+    pub(crate) map_objects: Option<PathBuf>,
+    pub(crate) tweak: Box<dyn FnOnce(&mut mxd::load::Loaded) + Send>,
 }
 
 impl Default for Setup {
@@ -89,7 +89,7 @@ async fn start_sim(scenario: Scenario) -> SimHandle {
 }
 
 impl Rig {
-    async fn start(test: &str, setup: Setup) -> Rig {
+    pub(crate) async fn start(test: &str, setup: Setup) -> Rig {
         let dir = scratch(test);
         let sim = start_sim(setup.scenario).await;
         let mut rig = Rig {
@@ -126,6 +126,7 @@ impl Rig {
             operator_listen: Some(format!("127.0.0.1:{}", free_port())),
             data_dir: Some(self.dir.join("data")),
             map_objects,
+            ..Overrides::default()
         };
         let mut daemon = mxd::daemon::start(loaded, overrides)
             .await
@@ -143,7 +144,7 @@ impl Rig {
         self.daemon = Some(daemon);
     }
 
-    fn daemon(&self) -> &Daemon {
+    pub(crate) fn daemon(&self) -> &Daemon {
         self.daemon.as_ref().expect("daemon running")
     }
 
@@ -152,7 +153,7 @@ impl Rig {
     }
 
     fn signer(&self) -> Signer {
-        let key = read_key_file(&root().join("config/sitl-operator.key")).unwrap();
+        let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
         Signer::new(key, OPERATOR, CounterFile::new(self.dir.join("counter")))
     }
 
@@ -166,13 +167,13 @@ impl Rig {
         )
     }
 
-    async fn station(&self) -> Station {
+    pub(crate) async fn station(&self) -> Station {
         Station::connect(&self.url(), self.signer())
             .await
             .expect("ground station connects")
     }
 
-    fn notices(&self) -> Vec<FlightNotice> {
+    pub(crate) fn notices(&self) -> Vec<FlightNotice> {
         self.notices.lock().unwrap().clone()
     }
 
@@ -186,14 +187,14 @@ impl Rig {
             .collect()
     }
 
-    fn intents(&self) -> Vec<Intent> {
+    pub(crate) fn intents(&self) -> Vec<Intent> {
         self.notices()
             .into_iter()
             .filter_map(|n| n.command.intent().cloned())
             .collect()
     }
 
-    fn states(&self) -> Vec<FlightState> {
+    pub(crate) fn states(&self) -> Vec<FlightState> {
         self.notices()
             .into_iter()
             .filter_map(|n| match n.command {
@@ -223,7 +224,7 @@ impl Rig {
         http_get(addr, "/health").await
     }
 
-    async fn stop(mut self) -> PathBuf {
+    pub(crate) async fn stop(mut self) -> PathBuf {
         if let Some(d) = self.daemon.take() {
             d.tree.stop().await;
         }
@@ -268,7 +269,7 @@ fn audit_lines(path: &Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
-const FLIGHT: Duration = Duration::from_secs(90);
+pub(crate) const FLIGHT: Duration = Duration::from_secs(90);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn signed_launch_flies_the_mission_through_an_operator_link_outage_and_no_event_is_lost() {

@@ -36,6 +36,34 @@ pub struct Config {
     /// the operator link crate's to parse and validate (by name, like
     /// these).
     pub operator: Option<toml::Table>,
+    /// The scan controller (`[scan]`); absent: this airframe flies
+    /// without one.
+    pub scan: Option<ScanSection>,
+    /// The mission client (`[mission_client]`: `server`, `state_dir`,
+    /// timeouts, `push_retry`), kept as TOML here like `[operator]`: its
+    /// keys are the mission client crate's to parse; absent: map objects
+    /// come from the `--map-objects` file and diffs stay pending on disk.
+    pub mission_client: Option<toml::Table>,
+}
+
+/// The scan controller.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScanSection {
+    /// The detection feed's UDP address (`docs/detection-feed.md`); empty:
+    /// no feed socket.
+    pub feed: String,
+    /// Confidence floor, de-duplication radius, follow limits.
+    pub rules: crate::scan::ScanConfig,
+}
+
+impl Default for ScanSection {
+    fn default() -> Self {
+        ScanSection {
+            feed: "127.0.0.1:14590".into(),
+            rules: crate::scan::ScanConfig::default(),
+        }
+    }
 }
 
 /// The health aggregator.

@@ -408,6 +408,8 @@ async fn sample(bench: &Bench, breach: LatLon, tree: bool) -> Result<Result<Samp
             operator: Some(operator),
             overlay_rate_hz: 5.0,
             operator_link_up: Arc::default(),
+            scan: None,
+            mission_client: None,
         };
         Runner::Tree(Tree::start(spec).await?)
     } else {

@@ -17,9 +17,11 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use mxd_actors::clock::ShellClock;
 use mxd_actors::executor::FlightNotice;
-use mxd_actors::tree::{HealthSpec, Tree, TreeSpec};
+use mxd_actors::tree::{HealthSpec, MissionClientSpec, ScanSpec, Tree, TreeSpec};
 use mxd_core::executor::{Command, Executor};
+use mxd_core::scan::feed::FeedLimits;
 use mxd_link::ConnectionSpec;
+use mxd_mission_client::{MissionClient, MissionClientConfig};
 use mxd_operator::{OperatorSection, ServerConfig};
 
 use crate::load::{Loaded, link_config};
@@ -40,6 +42,59 @@ pub struct Overrides {
     /// client joins the tree (without one the BIT item fails unless a
     /// cache is there).
     pub map_objects: Option<PathBuf>,
+    /// Replaces `scan.feed` (`127.0.0.1:0` picks a free port).
+    pub scan_feed: Option<String>,
+    /// Replaces `mission_client.server`.
+    pub ground_server: Option<String>,
+}
+
+/// The `[scan]` section as the tree takes it.
+fn scan_spec(loaded: &Loaded, overrides: &Overrides) -> Result<Option<ScanSpec>, StartFailure> {
+    let Some(section) = &loaded.config.scan else {
+        return Ok(None);
+    };
+    let feed = overrides.scan_feed.as_deref().unwrap_or(&section.feed);
+    Ok(Some(ScanSpec {
+        config: section.rules.clone(),
+        feed: parse_addr("scan.feed", feed)?,
+        limits: FeedLimits::default(),
+    }))
+}
+
+/// The `[mission_client]` section: its state folder defaults to
+/// `<data dir>/mission-client`; the client is opened (folder locked,
+/// interrupted writes swept, pending diffs loaded) before the tree starts.
+async fn mission_client_spec(
+    loaded: &Loaded,
+    overrides: &Overrides,
+) -> Result<Option<MissionClientSpec>, StartFailure> {
+    let Some(table) = &loaded.config.mission_client else {
+        return Ok(None);
+    };
+    let mut table = table.clone();
+    let base = loaded.config_path.parent().unwrap_or(Path::new("."));
+    let state_dir = match table.get("state_dir").and_then(|v| v.as_str()) {
+        Some(dir) => base.join(dir),
+        None => flight_dir(loaded, overrides).join("mission-client"),
+    };
+    table.insert(
+        "state_dir".into(),
+        toml::Value::String(state_dir.display().to_string()),
+    );
+    if let Some(server) = &overrides.ground_server {
+        table.insert("server".into(), toml::Value::String(server.clone()));
+    }
+    let config: MissionClientConfig = table
+        .try_into()
+        .map_err(|e| StartFailure::Config(anyhow::anyhow!("[mission_client]: {e}")))?;
+    let client = MissionClient::open(config)
+        .await
+        .map_err(|e| StartFailure::Unavailable(anyhow::anyhow!("mission client: {e}")))?;
+    Ok(Some(MissionClientSpec {
+        client: Arc::new(client),
+        mission: Arc::new(loaded.mission.clone()),
+        retry_check: Duration::from_secs(1),
+    }))
 }
 
 /// Why the daemon could not start, sorted for the exit code.
@@ -123,6 +178,8 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         .context("link.connection")
         .map_err(StartFailure::Config)?;
     let operator = operator_config(&loaded, &overrides)?;
+    let scan = scan_spec(&loaded, &overrides)?;
+    let mission_client = mission_client_spec(&loaded, &overrides).await?;
     let health_listen = parse_addr(
         "health.listen",
         overrides
@@ -142,8 +199,7 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         map_objects_source: overrides.map_objects.clone(),
         peers: PeerReadiness {
             operator_link_up: Readiness(Arc::clone(&operator_link_up)),
-            // The scan controller joins the tree in the next step; until
-            // then an airframe that needs one fails BIT on it.
+            // The tree answers for its scan controller when it has one.
             scan_controller_ready: false,
             telemetry_stream_ready: true,
         },
@@ -166,6 +222,8 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         operator,
         overlay_rate_hz: config.telemetry.overlay_rate_hz,
         operator_link_up,
+        scan,
+        mission_client,
     };
     let tree = Tree::start(spec)
         .await

@@ -68,6 +68,12 @@ enum Cmd {
         /// MapObjects file for the pre-flight pull (until the mission client joins the tree).
         #[arg(long)]
         map_objects: Option<PathBuf>,
+        /// Replaces `scan.feed`: where the detection feed is received.
+        #[arg(long)]
+        scan_feed: Option<String>,
+        /// Replaces `mission_client.server`: the ground server's base URL.
+        #[arg(long)]
+        ground_server: Option<String>,
     },
     /// The operator audit log.
     Audit {
@@ -191,6 +197,8 @@ async fn main() -> Result<()> {
             operator_listen,
             data_dir,
             map_objects,
+            scan_feed,
+            ground_server,
         } => {
             let overrides = Overrides {
                 connect,
@@ -198,6 +206,8 @@ async fn main() -> Result<()> {
                 operator_listen,
                 data_dir,
                 map_objects,
+                scan_feed,
+                ground_server,
             };
             let code = run_daemon(config, mission, overrides).await;
             std::process::exit(code);

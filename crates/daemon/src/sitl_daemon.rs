@@ -137,7 +137,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
 async fn script(opts: &SitlDaemonOptions, url: &str, data: &Path) -> Result<String> {
     let started = Instant::now();
     let signer = || -> Result<Signer> {
-        let key = read_key_file(&opts.root.join("config/sitl-operator.key"))?;
+        let key = read_key_file(&sitl_operator_key(&opts.root)?)?;
         Ok(Signer::new(
             key,
             OPERATOR,
@@ -199,4 +199,18 @@ async fn script(opts: &SitlDaemonOptions, url: &str, data: &Path) -> Result<Stri
     };
     station.stop().await;
     Ok(summary)
+}
+
+/// The SITL-only operator key, private to this user as the key reader
+/// demands: git keeps no mode but the executable bit, so a fresh clone has
+/// it world-readable. It signs nothing but simulated flights.
+pub fn sitl_operator_key(root: &Path) -> Result<PathBuf> {
+    let path = root.join("config/sitl-operator.key");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("making {} private", path.display()))?;
+    }
+    Ok(path)
 }
