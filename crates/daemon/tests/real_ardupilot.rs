@@ -221,7 +221,7 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
     let ground = gcs(&copter).await;
     let name = mxd_link::param::ParamName::new("BATT_CAPACITY").unwrap();
     ground
-        .set_param(&name, 300.0)
+        .set_param(&name, 1200.0)
         .await
         .expect("BATT_CAPACITY set");
     let forged = {
@@ -250,7 +250,7 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
     let rtl = station
         .wait_for("the low-battery RTL", Duration::from_secs(300), |e| {
             matches!(e, OutboundEvent::Alert { alert, message, .. }
-                if alert == "failsafe" && message.to_lowercase().contains("battery"))
+                if alert == "failsafe" && message.contains("commanding RTL"))
         })
         .await;
     assert!(rtl.is_ok(), "{rtl:?}; logs in {}", dir.display());
@@ -262,8 +262,9 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
         .as_ref()
         .and_then(|o| o.battery_pct)
         .unwrap();
+    // The overlay is a 5 Hz sample: it may lag the decision by a sample or two.
     assert!(
-        pct <= 21.0,
+        pct <= 22.0,
         "RTL at {pct} %: the override put the RTL point at 20 %"
     );
     station.stop().await;

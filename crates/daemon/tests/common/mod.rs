@@ -26,7 +26,35 @@ pub fn free_port() -> u16 {
 }
 
 /// Starts `mxd run` as a child process; its log goes to `dir/mxd-N.log`.
-pub fn spawn_daemon(dir: &Path, connect: &str, operator_port: u16, n: u32) -> Child {
+/// `mxd run` as a child process, killed (SIGKILL) on drop if still
+/// running: a test that fails must not leave a daemon behind that would
+/// reconnect to the next test's vehicle on the same port.
+#[derive(Debug)]
+pub struct DaemonProcess(pub Child);
+
+impl std::ops::Deref for DaemonProcess {
+    type Target = Child;
+    fn deref(&self) -> &Child {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for DaemonProcess {
+    fn deref_mut(&mut self) -> &mut Child {
+        &mut self.0
+    }
+}
+
+impl Drop for DaemonProcess {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+pub fn spawn_daemon(dir: &Path, connect: &str, operator_port: u16, n: u32) -> DaemonProcess {
     spawn_daemon_with_health(dir, connect, operator_port, 0, n)
 }
 
@@ -37,7 +65,7 @@ pub fn spawn_daemon_with_health(
     operator_port: u16,
     health_port: u16,
     n: u32,
-) -> Child {
+) -> DaemonProcess {
     let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
     Command::new(env!("CARGO_BIN_EXE_mxd"))
         .args(["run", "--log-format", "json", "--config"])
@@ -52,6 +80,7 @@ pub fn spawn_daemon_with_health(
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
+        .map(DaemonProcess)
         .expect("mxd runs")
 }
 
