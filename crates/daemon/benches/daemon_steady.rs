@@ -77,6 +77,18 @@ async fn metric(addr: &str, name: &str) -> Result<f64> {
         .with_context(|| format!("{name} not in /metrics"))
 }
 
+/// Kills the daemon if the bench stops early.
+struct Guard(std::process::Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 fn percentile(sorted: &[Duration], p: f64) -> Duration {
     let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
     sorted[rank.clamp(1, sorted.len()) - 1]
@@ -132,8 +144,9 @@ async fn run() -> Result<()> {
         .env("RUST_LOG", "warn")
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(dir.join("mxd.log"))?)
-        .spawn()?;
-    let pid = daemon.id();
+        .spawn()
+        .map(Guard)?;
+    let pid = daemon.0.id();
     let url = format!("ws://127.0.0.1:{operator_port}/");
     let signer = || -> Result<Signer> {
         Ok(Signer::new(
@@ -216,7 +229,7 @@ async fn run() -> Result<()> {
     Command::new("kill")
         .args(["-TERM", &pid.to_string()])
         .status()?;
-    let status = daemon.wait()?;
+    let status = daemon.0.wait()?;
     let _ = sim.stop().await;
     if status.code() != Some(0) {
         bail!("mxd run exited with {status}");
