@@ -150,7 +150,7 @@ async fn run() -> Result<()> {
     let url = format!("ws://127.0.0.1:{operator_port}/");
     let signer = || -> Result<Signer> {
         Ok(Signer::new(
-            read_key_file(&root().join("config/sitl-operator.key"))?,
+            read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root())?)?,
             "sitl-operator",
             CounterFile::new(dir.join("counter")),
         ))

@@ -320,3 +320,30 @@ pub fn log_notice(notice: &FlightNotice) {
         other => tracing::debug!(at_ms, "{other:?}"),
     }
 }
+
+#[cfg(test)]
+mod section_tests {
+    use super::*;
+
+    #[test]
+    fn the_drone_configs_scan_and_mission_client_sections_parse() {
+        let text = include_str!("../../../config/mxd.toml");
+        let config = mxd_core::config::Config::from_toml_str(text).unwrap();
+        let scan = config.scan.expect("[scan]");
+        assert!(parse_addr("scan.feed", &scan.feed).unwrap().is_some());
+        let mc: MissionClientConfig = config
+            .mission_client
+            .expect("[mission_client]")
+            .try_into()
+            .expect("[mission_client] is the mission client's");
+        assert!(mc.server.is_some());
+        let mut bad = toml::Table::new();
+        bad.insert("state_dir".into(), "x".into());
+        bad.insert("servr".into(), "http://x/".into());
+        let err = bad
+            .try_into::<MissionClientConfig>()
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("servr"), "{err}");
+    }
+}

@@ -59,7 +59,7 @@ async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive(
     let url = format!("ws://127.0.0.1:{port}/");
     let mut first = spawn_daemon(&dir, &connect, port, 1);
     let signer = || {
-        let key = read_key_file(&root().join("config/sitl-operator.key")).unwrap();
+        let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
         Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
     };
     let station = loop {

@@ -86,6 +86,6 @@ pub fn spawn_daemon_with_health(
 
 /// The SITL operator's signer, its counter in `dir`.
 pub fn signer(dir: &Path) -> Signer {
-    let key = read_key_file(&root().join("config/sitl-operator.key")).unwrap();
+    let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
     Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
 }
