@@ -286,7 +286,7 @@ fn upload_outcome(result: UploadResult) -> UploadOutcome {
         },
         UploadError::Transfer(MissionError::Nack { code, .. }) => rejection(code),
         UploadError::Transfer(MissionError::TooManyItems { .. }) => MissionRejection::NoSpace,
-        UploadError::Transfer(e @ MissionError::Decode { .. }) => {
+        UploadError::Transfer(e @ (MissionError::Decode { .. } | MissionError::Encode { .. })) => {
             MissionRejection::VerifyMismatch {
                 difference: e.to_string(),
             }

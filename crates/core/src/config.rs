@@ -34,12 +34,28 @@ pub struct MissionSection {
     /// A mission JSON file, or a QGroundControl `.plan` file (by extension).
     /// Relative paths are relative to the configuration file's folder.
     pub path: PathBuf,
+    /// Upload plan items whose command mxd does not know unchanged, instead
+    /// of refusing the plan. mxd then cannot tell what such an item does to
+    /// the route, so the fence checks do not cover it.
+    pub pass_through_unknown: bool,
+}
+
+impl Config {
+    /// The limits missions are checked against, with the mission section's
+    /// pass-through choice.
+    pub fn mission_limits(&self) -> crate::mission::MissionLimits {
+        crate::mission::MissionLimits {
+            pass_through_unknown: self.mission.pass_through_unknown,
+            ..self.executor.mission_limits.clone()
+        }
+    }
 }
 
 impl Default for MissionSection {
     fn default() -> Self {
         MissionSection {
             path: PathBuf::from("missions/copter-survey.json"),
+            pass_through_unknown: false,
         }
     }
 }
@@ -128,7 +144,10 @@ pub enum ConfigError {
 impl Config {
     /// Parses and validates a configuration file's text.
     pub fn from_toml_str(text: &str) -> Result<Config, ConfigError> {
-        let config: Config = toml::from_str(text)?;
+        let mut config: Config = toml::from_str(text)?;
+        // One switch, read where the mission is named, held where missions
+        // are checked (import, BIT, patches).
+        config.executor.mission_limits.pass_through_unknown = config.mission.pass_through_unknown;
         config.validate()?;
         Ok(config)
     }

@@ -58,6 +58,10 @@ pub enum PatchRejected {
     NoPosition,
     #[error("a failsafe ({action}) is in command")]
     FailsafeActive { action: &'static str },
+    #[error(
+        "the mission flies its planned items as they are; mxd does not patch planned items in flight"
+    )]
+    PlannedItems,
 }
 
 /// The route current position → `target` → the original route from waypoint
@@ -129,6 +133,9 @@ pub fn resume_after_follow(
 }
 
 fn check_index(original: &Mission, next_index: usize) -> Result<(), PatchRejected> {
+    if original.is_planned() {
+        return Err(PatchRejected::PlannedItems);
+    }
     if next_index > original.waypoints.len() {
         return Err(PatchRejected::NextIndexOutOfRange {
             next_index,
@@ -200,6 +207,9 @@ fn finish(
         waypoints,
         fences: original.fences.clone(),
         return_point: original.return_point,
+        items: Vec::new(),
+        areas: Vec::new(),
+        planned_home: original.planned_home,
     };
     if let Err(errors) = validate(&patched, limits) {
         let relevant: Vec<_> = errors

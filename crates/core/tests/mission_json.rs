@@ -283,6 +283,7 @@ fn counts_and_limits_are_enforced() {
         max_waypoints: 4,
         max_fence_vertices: 4,
         max_alt_m: 100.0,
+        ..MissionLimits::default()
     };
     assert_eq!(
         problems_with(&copter_value(), &limits),
@@ -445,7 +446,8 @@ fn mission_limits_read_from_toml_with_defaults() {
         MissionLimits {
             max_waypoints: 500,
             max_fence_vertices: 10_000,
-            max_alt_m: 500.0
+            max_alt_m: 500.0,
+            pass_through_unknown: false,
         }
     );
     assert!(toml::from_str::<MissionLimits>("max_waypionts = 50").is_err());

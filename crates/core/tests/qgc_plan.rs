@@ -25,19 +25,28 @@ fn limits() -> MissionLimits {
 
 #[test]
 fn an_ardupilot_copter_plan_imports_item_by_item() {
-    let m = import_plan(
-        &fixture("qgc-copter-ardupilot.plan"),
-        "qgc-copter",
-        &limits(),
-    )
-    .unwrap();
+    let text = fixture("qgc-copter-ardupilot.plan");
+    let m = import_plan(&text, "qgc-copter", &limits()).unwrap();
     assert_eq!(m.id.0, "qgc-copter");
     assert_eq!(m.takeoff_alt_m, 15.0);
+    // Every item is kept as planned: command, frame, all seven params.
+    let plan: Value = serde_json::from_str(&text).unwrap();
+    let planned = plan["mission"]["items"].as_array().unwrap();
+    assert_eq!(m.items.len(), planned.len());
+    for (it, p) in m.items.iter().zip(planned) {
+        assert_eq!(u64::from(it.command), p["command"].as_u64().unwrap());
+        assert_eq!(u64::from(it.frame), p["frame"].as_u64().unwrap());
+        for (mine, theirs) in it.params.iter().zip(p["params"].as_array().unwrap()) {
+            match theirs.as_f64() {
+                Some(v) => assert_eq!(*mine, v),
+                None => assert!(mine.is_nan()),
+            }
+        }
+        assert!(it.autocontinue);
+    }
+    // The waypoints are the positioned navigation items, named by item number.
     let ids: Vec<u32> = m.waypoints.iter().map(|w| w.id).collect();
-    assert_eq!(ids, [1, 2, 3, 4, 5, 6]);
-    // DO_CHANGE_SPEED applies from the next waypoint on, so it lands on that one only.
-    let speeds: Vec<Option<f64>> = m.waypoints.iter().map(|w| w.speed_m_s).collect();
-    assert_eq!(speeds, [Some(5.0), None, None, Some(7.5), None, None]);
+    assert_eq!(ids, [3, 4, 5, 7, 8, 9]);
     assert_eq!(m.waypoints[2].hold, Duration::from_secs(3));
     assert_eq!(m.waypoints[2].action, WaypointAction::FlyThrough);
     assert_eq!(m.waypoints[5].action, WaypointAction::Loiter);
@@ -102,24 +111,40 @@ fn positions_are_read_lat_first() {
     );
 }
 
+fn without_terrain(name: &str) -> String {
+    let mut plan: Value = serde_json::from_str(&fixture(name)).unwrap();
+    for item in plan["mission"]["items"].as_array_mut().unwrap() {
+        if item["frame"] == 10 {
+            item["frame"] = json!(3);
+        }
+    }
+    plan.to_string()
+}
+
 #[test]
 fn a_px4_plan_with_mixed_frames_and_a_landing_imports() {
-    let m = import_plan(&fixture("qgc-px4-land.plan"), "px4-land", &limits()).unwrap();
+    // mxd has no terrain data: the terrain-relative item is refused, by path.
+    let errors = import_plan(&fixture("qgc-px4-land.plan"), "px4-land", &limits()).unwrap_err();
+    assert_eq!(
+        errors.to_string(),
+        "mission.items[2].frame: a terrain-relative altitude (frame 10) needs terrain data, and \
+         mxd has none here: the height above ground of this item cannot be checked; plan it \
+         relative to home or AMSL"
+    );
+    let m = import_plan(&without_terrain("qgc-px4-land.plan"), "px4-land", &limits()).unwrap();
     let frames: Vec<AltFrame> = m.waypoints.iter().map(|w| w.location.frame).collect();
     assert_eq!(
         frames,
-        [
-            AltFrame::Amsl,
-            AltFrame::Terrain,
-            AltFrame::Relative,
-            AltFrame::Relative
-        ]
+        [AltFrame::Amsl, AltFrame::Relative, AltFrame::Relative]
     );
-    let last = m.waypoints.last().unwrap();
-    assert_eq!(last.action, WaypointAction::Land);
-    // NAV_LAND without a position lands where the previous waypoint was.
-    assert_eq!(last.location.lat_lon(), m.waypoints[2].location.lat_lon());
-    assert_eq!(last.location.alt_m, 0.0);
+    // NAV_LAND without a position lands where the vehicle is: it stays as
+    // planned (null lat/lon), and the route ends where the last waypoint was.
+    let land = m.items.last().unwrap();
+    assert_eq!(land.command, 21);
+    assert!(land.params[4].is_nan() && land.params[5].is_nan());
+    assert_eq!(land.location(), None);
+    // PX4 reads null params as "unset": a PX4 plan keeps them.
+    assert!(m.items[0].params[3].is_nan());
     // No rally point: home, at the take-off altitude.
     assert_eq!(
         m.return_point,
@@ -131,7 +156,12 @@ fn a_px4_plan_with_mixed_frames_and_a_landing_imports() {
 #[test]
 fn plans_survive_export_and_import() {
     for name in ["qgc-copter-ardupilot.plan", "qgc-px4-land.plan"] {
-        let first = import_plan(&fixture(name), "round-trip", &limits()).unwrap();
+        let text = if name.contains("px4") {
+            without_terrain(name)
+        } else {
+            fixture(name)
+        };
+        let first = import_plan(&text, "round-trip", &limits()).unwrap();
         let exported = export_plan(&first);
         let second = import_plan(&exported, "round-trip", &limits())
             .unwrap_or_else(|e| panic!("{name}:\n{e}"));
@@ -152,13 +182,20 @@ fn the_shipped_json_missions_export_to_plans_that_fly_the_same_route() {
             .join(name);
         let m = parse_json(&std::fs::read_to_string(path).unwrap(), &limits()).unwrap();
         let back = import_plan(&export_plan(&m), &m.id.0, &limits()).unwrap();
-        // Waypoint ids become 1, 2, ... in QGC; everything else is kept.
+        // Waypoint ids become item numbers in QGC, and a speed is the
+        // DO_CHANGE_SPEED item before its waypoint; everything else is kept.
         assert_eq!(back.waypoints.len(), m.waypoints.len());
         for (a, b) in m.waypoints.iter().zip(&back.waypoints) {
             assert_eq!(
-                (a.location, a.speed_m_s, a.hold, a.action),
-                (b.location, b.speed_m_s, b.hold, b.action)
+                (a.location, a.hold, a.action),
+                (b.location, b.hold, b.action)
             );
+            let k = b.id as usize - 1;
+            let speed = (k > 0)
+                .then(|| &back.items[k - 1])
+                .filter(|i| i.command == 178)
+                .map(|i| i.params[1]);
+            assert_eq!(speed, a.speed_m_s, "{name}: speed into {}", b.id);
         }
         assert_eq!(
             (back.fences, back.return_point, back.takeoff_alt_m),
@@ -181,6 +218,7 @@ fn the_exported_plan_has_qgc_shape() {
         .iter()
         .map(|i| i["command"].as_u64().unwrap())
         .collect();
+    // As planned: the DO_CHANGE_SPEED items stay where they were.
     assert_eq!(commands, [22, 178, 16, 16, 16, 178, 16, 16, 19, 20]);
     let jump_ids: Vec<u64> = items
         .iter()
@@ -189,7 +227,7 @@ fn the_exported_plan_has_qgc_shape() {
     assert_eq!(jump_ids, (1..=10).collect::<Vec<u64>>());
     assert_eq!(
         items[2]["params"],
-        json!([0.0, 0, 0, null, -35.3628113, 149.1656711, 25.0])
+        json!([0.0, 0.0, 0.0, null, -35.3628113, 149.1656711, 25.0])
     );
     assert_eq!(items[2]["frame"], 3);
     assert_eq!(
@@ -205,10 +243,9 @@ fn items_the_executor_cannot_fly_are_refused_by_index_and_command() {
     assert_eq!(
         lines,
         [
-            "mission.items[2].command: command 183 is not supported (supported: 16, 19, 20, 21, 22, 178)",
-            "mission.items[3]: item type \"ComplexItem/survey\" is not supported (only \"SimpleItem\"; convert surveys and other complex items in QGC first)",
-            "mission.items[4].frame: frame 6 is not supported (supported: 0 global, 3 relative, 10 terrain)",
-            "mission.items[6]: item after NAV_RETURN_TO_LAUNCH or NAV_LAND: the route has ended",
+            // DO_SET_SERVO (183) passes through; items after an RTL are kept.
+            "mission.items[3]: complex item \"survey\" has no generated items (TransectStyleComplexItem.Items)",
+            "mission.items[4].frame: frame 6 is not supported (supported: 0 global, 2 mission, 3 relative, 10 terrain)",
         ]
     );
 }
@@ -236,9 +273,9 @@ fn wrong_files_and_bad_values_are_refused_with_plan_paths() {
     assert_eq!(
         lines,
         [
-            "mission.items[4].params[0]: -2 is negative",
             "(mission id): \"bad values\" must be 1 to 64 letters, digits, '.', '_' or '-'",
             "mission.items[0].params[6]: NaN is not a finite number",
+            "mission.items[4].params[0]: -2 is negative",
             "mission.items[5].params[1]: 0 must be greater than 0",
             "geoFence.circles[0].circle.radius: -5 must be greater than 0",
         ]
@@ -247,7 +284,7 @@ fn wrong_files_and_bad_values_are_refused_with_plan_paths() {
 
 #[test]
 fn a_plan_without_a_takeoff_or_a_return_point_is_refused() {
-    let mut plan: Value = serde_json::from_str(&fixture("qgc-px4-land.plan")).unwrap();
+    let mut plan: Value = serde_json::from_str(&without_terrain("qgc-px4-land.plan")).unwrap();
     plan["mission"]["items"].as_array_mut().unwrap().remove(0);
     plan["mission"]
         .as_object_mut()

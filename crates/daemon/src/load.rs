@@ -134,7 +134,7 @@ fn not_found(tried: &[PathBuf]) -> String {
 pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading mission {}", path.display()))?;
-    let limits = &config.executor.mission_limits;
+    let limits = &config.mission_limits();
     let parsed = if path.extension().is_some_and(|e| e == "plan") {
         let id = path
             .file_stem()

@@ -811,7 +811,7 @@ impl LinkHandle {
     /// Uploads only the mission list (no verification). Never clears first, so it is safe in AUTO.
     pub async fn upload_mission(&self, items: &[PlanItem]) -> Result<(), MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
-        let wire = encode_mission(items, vehicle.autopilot, self.home());
+        let wire = encode_mission(items, vehicle.autopilot, self.home())?;
         let result = self.upload_list(MissionKind::Mission, wire, vehicle).await;
         if result.is_ok() {
             let _ = self.out.send(OutgoingBox(Outgoing::MissionReplaced)).await;
@@ -847,7 +847,7 @@ impl LinkHandle {
     /// as far as this autopilot stores each field (`stored`).
     async fn verify_mission(&self, items: &[PlanItem]) -> UploadResult {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
-        let uploaded = encode_mission(items, vehicle.autopilot, self.home());
+        let uploaded = encode_mission(items, vehicle.autopilot, self.home())?;
         let back = self.download_wire().await?;
         let model = StorageModel::new(vehicle.autopilot, vehicle.vehicle);
         let skip = usize::from(vehicle.mission_home_offset());

@@ -22,6 +22,7 @@ use mavlink::dialects::ardupilotmega::{
     MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA, MavCmd, MavFrame, MavMessage,
     MavMissionResult, MavMissionType,
 };
+use mxd_core::mission::item::MissionItem;
 use mxd_core::mission::model::{Fence, FenceKind, FenceShape};
 use mxd_core::mission::plan::{PlanItem, SpeedKind};
 use mxd_core::position::{AltFrame, LatLon, Location};
@@ -134,6 +135,8 @@ pub enum MissionError {
         seq: u16,
         reason: String,
     },
+    #[error("plan item {index}: {reason}")]
+    Encode { index: usize, reason: String },
     #[error("{kind:?}: {count} items do not fit the protocol's u16 count")]
     TooManyItems { kind: MissionKind, count: usize },
     #[error("no vehicle heartbeat seen yet")]
@@ -887,8 +890,94 @@ fn first_location(items: &[PlanItem]) -> Option<Location> {
         PlanItem::Waypoint { location, .. }
         | PlanItem::LoiterTime { location, .. }
         | PlanItem::Land { location } => Some(*location),
+        PlanItem::Planned { item, .. } if item.is_navigation() => item.location(),
         _ => None,
     })
+}
+
+/// A planned item on the wire, as planned: its command and params, its
+/// frame (a global frame as its `_INT` twin, which is what MISSION_ITEM_INT
+/// carries), its position in 1e-7 degrees, its autocontinue flag. A null
+/// (NaN) latitude or longitude is "here" and goes out as 0. PX4 counts a
+/// DO_JUMP's target from 0 (it has no home item), ArduPilot from 1 like the plan.
+fn planned_item(
+    index: usize,
+    it: &MissionItem,
+    autopilot: AutopilotKind,
+) -> Result<MISSION_ITEM_INT_DATA, MissionError> {
+    use num_traits::FromPrimitive;
+    let command = MavCmd::from_u16(it.command).ok_or_else(|| MissionError::Encode {
+        index,
+        reason: format!(
+            "command {} is not in the MAVLink dialect mxd speaks",
+            it.command
+        ),
+    })?;
+    let wire_frame = match it.frame {
+        mxd_core::mission::item::frame::GLOBAL => mxd_core::mission::item::frame::GLOBAL_INT,
+        mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT => {
+            mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT_INT
+        }
+        mxd_core::mission::item::frame::GLOBAL_TERRAIN_ALT => {
+            mxd_core::mission::item::frame::GLOBAL_TERRAIN_ALT_INT
+        }
+        other => other,
+    };
+    let frame = MavFrame::from_u8(wire_frame).ok_or_else(|| MissionError::Encode {
+        index,
+        reason: format!("frame {} is not a MAVLink frame", it.frame),
+    })?;
+    let global = alt_frame(frame).is_some();
+    let int_param = |x: f64| if x.is_finite() { x.round() as i32 } else { 0 };
+    let (x, y) = if global {
+        let e7 = |d: f64| if d.is_finite() { deg_e7(d) } else { 0 };
+        (e7(it.params[4]), e7(it.params[5]))
+    } else {
+        (int_param(it.params[4]), int_param(it.params[5]))
+    };
+    let mut p = [
+        it.params[0] as f32,
+        it.params[1] as f32,
+        it.params[2] as f32,
+        it.params[3] as f32,
+    ];
+    if it.command == mxd_core::mission::item::cmd::DO_JUMP && autopilot == AutopilotKind::Px4 {
+        p[0] -= 1.0;
+    }
+    let mut out = item(command, frame, p, x, y, it.params[6] as f32);
+    out.autocontinue = u8::from(it.autocontinue);
+    Ok(out)
+}
+
+/// A downloaded item the typed plan items do not cover, as a planned item.
+fn decoded_planned(it: &MISSION_ITEM_INT_DATA, autopilot: AutopilotKind) -> PlanItem {
+    let global = alt_frame(it.frame).is_some();
+    let (lat, lon) = if global {
+        (e7_deg(it.x), e7_deg(it.y))
+    } else {
+        (f64::from(it.x), f64::from(it.y))
+    };
+    let mut params = [
+        f64::from(it.param1),
+        f64::from(it.param2),
+        f64::from(it.param3),
+        f64::from(it.param4),
+        lat,
+        lon,
+        f64::from(it.z),
+    ];
+    if it.command == MavCmd::MAV_CMD_DO_JUMP && autopilot == AutopilotKind::Px4 {
+        params[0] += 1.0;
+    }
+    PlanItem::Planned {
+        waypoint_id: None,
+        item: MissionItem {
+            command: it.command as u16,
+            frame: it.frame as u8,
+            params,
+            autocontinue: it.autocontinue != 0,
+        },
+    }
 }
 
 /// The wire items for a plan: ArduPilot gets a HOME item at seq 0 (the
@@ -897,7 +986,7 @@ pub fn encode_mission(
     items: &[PlanItem],
     autopilot: AutopilotKind,
     home: Option<Location>,
-) -> Vec<MISSION_ITEM_INT_DATA> {
+) -> Result<Vec<MISSION_ITEM_INT_DATA>, MissionError> {
     let px4 = autopilot == AutopilotKind::Px4;
     // PX4 reads a 0 yaw as "face north"; NaN keeps its own heading logic.
     let yaw = if px4 { f32::NAN } else { 0.0 };
@@ -919,8 +1008,9 @@ pub fn encode_mission(
     }
     #[allow(deprecated)]
     let mission_frame = MavFrame::MAV_FRAME_MISSION;
-    for plan_item in items {
+    for (index, plan_item) in items.iter().enumerate() {
         out.push(match plan_item {
+            PlanItem::Planned { item, .. } => planned_item(index, item, autopilot)?,
             PlanItem::Takeoff { alt_m } => {
                 let (x, y) = home.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
                 #[allow(deprecated)]
@@ -986,7 +1076,7 @@ pub fn encode_mission(
             ),
         });
     }
-    out
+    Ok(out)
 }
 
 fn secs_to_duration(secs: f32) -> Duration {
@@ -1045,13 +1135,7 @@ pub fn decode_mission(
                     location: location_of(kind, it)?,
                 },
                 MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => PlanItem::ReturnToLaunch,
-                other => {
-                    return Err(MissionError::Decode {
-                        kind,
-                        seq: it.seq,
-                        reason: format!("command {other:?} has no plan item"),
-                    });
-                }
+                _ => decoded_planned(it, autopilot),
             })
         })
         .collect()
@@ -1346,13 +1430,13 @@ mod tests {
     fn plan_survives_the_wire_round_trip_on_both_autopilots() {
         let home = Location::new(-35.3632, 149.1652, 584.0, AltFrame::Amsl);
         for ap in [AutopilotKind::ArduPilot, AutopilotKind::Px4] {
-            let wire = encode_mission(&plan(), ap, Some(home));
+            let wire = encode_mission(&plan(), ap, Some(home)).unwrap();
             let offset = usize::from(SeqMap::for_autopilot(ap).home_offset);
             assert_eq!(wire.len(), plan().len() + offset);
             let back = decode_mission(&wire, ap).unwrap();
             assert_eq!(compare_plans(&plan(), &back), Ok(()), "{ap:?}");
         }
-        let ap_wire = encode_mission(&plan(), AutopilotKind::ArduPilot, Some(home));
+        let ap_wire = encode_mission(&plan(), AutopilotKind::ArduPilot, Some(home)).unwrap();
         assert_eq!(
             (ap_wire[0].x, ap_wire[0].z),
             (-353_632_000, 584.0),
@@ -1364,7 +1448,7 @@ mod tests {
 
     #[test]
     fn ardupilot_home_falls_back_to_first_location() {
-        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None);
+        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None).unwrap();
         assert_eq!(wire[0].x, deg_e7(-35.3632621));
     }
 
@@ -1421,7 +1505,7 @@ mod tests {
 
     #[test]
     fn upload_answers_any_requested_seq_in_any_order_and_twice() {
-        let wire = encode_mission(&plan(), AutopilotKind::Px4, None);
+        let wire = encode_mission(&plan(), AutopilotKind::Px4, None).unwrap();
         let mut up = Upload::new(
             MissionKind::Mission,
             wire,
@@ -1522,7 +1606,7 @@ mod tests {
 
     #[test]
     fn download_requests_each_item_and_acks() {
-        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None);
+        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None).unwrap();
         let mut dl = Download::new(MissionKind::Mission, peers(), MissionConfig::default());
         assert!(matches!(
             dl.start(MonoTime::ZERO),

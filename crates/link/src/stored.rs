@@ -106,6 +106,30 @@ impl StorageModel {
                 MAV_CMD_DO_JUMP => [Integer, SignedInteger, Dropped, Dropped],
                 MAV_CMD_DO_CHANGE_SPEED => [Integer, Float, SignedInteger, Dropped],
                 MAV_CMD_DO_MOUNT_CONTROL => [Float, Float, Float, Dropped],
+                // One whole number each (`AP_Mission`'s packed command has
+                // room for nothing else).
+                MAV_CMD_DO_SET_HOME
+                | MAV_CMD_DO_SET_ROI
+                | MAV_CMD_DO_FENCE_ENABLE
+                | MAV_CMD_DO_PARACHUTE
+                | MAV_CMD_DO_INVERTED_FLIGHT
+                | MAV_CMD_DO_AUTOTUNE_ENABLE
+                | MAV_CMD_DO_SET_RESUME_REPEAT_DIST
+                | MAV_CMD_DO_SPRAYER
+                | MAV_CMD_DO_PAUSE_CONTINUE
+                | MAV_CMD_DO_SET_REVERSE
+                | MAV_CMD_NAV_CONTINUE_AND_CHANGE_ALT
+                | MAV_CMD_NAV_GUIDED_ENABLE => [Integer, Dropped, Dropped, Dropped],
+                MAV_CMD_DO_SET_RELAY | MAV_CMD_DO_SET_SERVO | MAV_CMD_DO_GRIPPER => {
+                    [Integer, Integer, Dropped, Dropped]
+                }
+                MAV_CMD_DO_REPEAT_RELAY => [Integer, Integer, Float, Dropped],
+                MAV_CMD_DO_SET_ROI_LOCATION | MAV_CMD_DO_SET_ROI_NONE => [Dropped; 4],
+                MAV_CMD_CONDITION_DELAY | MAV_CMD_CONDITION_DISTANCE => {
+                    [Float, Dropped, Dropped, Dropped]
+                }
+                MAV_CMD_DO_SET_CAM_TRIGG_DIST => [Float, Dropped, Integer, Dropped],
+                MAV_CMD_DO_ENGINE_CONTROL => [Float, Float, Float, Dropped],
                 // The probed DO and CONDITION items keep what they get.
                 _ => [Float; 4],
             },

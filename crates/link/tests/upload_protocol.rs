@@ -66,7 +66,7 @@ fn wire(n: usize) -> Vec<MISSION_ITEM_INT_DATA> {
         })
         .collect();
     let home = Location::new(-35.363261, 149.16523, 584.0, AltFrame::Amsl);
-    encode_mission(&items, AutopilotKind::ArduPilot, Some(home))
+    encode_mission(&items, AutopilotKind::ArduPilot, Some(home)).unwrap()
 }
 
 fn upload(n: usize) -> Upload {

@@ -181,6 +181,7 @@ impl Db {
                     max_waypoints: usize::MAX,
                     max_fence_vertices: usize::MAX,
                     max_alt_m: f64::MAX,
+                    ..MissionLimits::default()
                 };
                 match parse_json(&body, &generous) {
                     Ok(m) => return StoredMission::Checked(m),

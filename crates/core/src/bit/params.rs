@@ -35,7 +35,7 @@ pub fn wanted(autopilot: Option<AutopilotKind>, plan: &MissionPlan) -> Vec<&'sta
 }
 
 fn has_landing_sequence(plan: &MissionPlan) -> bool {
-    plan.items.iter().any(|i| matches!(i, PlanItem::LandStart))
+    plan.items.iter().any(PlanItem::is_land_start)
 }
 
 /// Parameter values as read from the autopilot: `None` where the read got

@@ -40,6 +40,9 @@ fn mission() -> Mission {
         ],
         fences: vec![square(FenceKind::Inclusion, HOME, 500.0)],
         return_point: Location::new(HOME.lat_deg, HOME.lon_deg, 0.0, AltFrame::Relative),
+        items: Vec::new(),
+        areas: Vec::new(),
+        planned_home: None,
     }
 }
 

@@ -10,6 +10,7 @@
 //! own fence and rally layers match what the executor enforces.
 
 use crate::executor::Variant;
+use crate::mission::item::{Nav, cmd};
 use crate::mission::model::{Mission, Waypoint, WaypointAction};
 use crate::mission::plan::{MissionPlan, PlanItem, SpeedKind};
 use crate::position::{AltFrame, LatLon, Location};
@@ -27,6 +28,9 @@ pub const FIXED_WING_APPROACH_ALT_M: f64 = 30.0;
 /// The plan `m` becomes on `variant`. Never fails: a validated mission always
 /// has a well-defined plan.
 pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
+    if m.is_planned() {
+        return build_planned(m, variant);
+    }
     let mut items = Vec::with_capacity(m.waypoints.len() * 2 + 4);
     if variant == Variant::FixedWing {
         items.push(PlanItem::Takeoff {
@@ -102,6 +106,69 @@ pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
                 location: touchdown,
             });
         }
+    }
+    MissionPlan {
+        items,
+        fences: m.fences.clone(),
+        rally: vec![m.return_point],
+    }
+}
+
+/// A planned mission flies its items as they are. The one thing mxd adds is
+/// what a fixed-wing flight needs and the plan lacks: a take-off first (the
+/// plane takes off inside AUTO) and a landing sequence at the end (see
+/// [`build_plan`]); DO_JUMP targets move with the items after an added
+/// take-off.
+fn build_planned(m: &Mission, variant: Variant) -> MissionPlan {
+    let waypoint_ids: Vec<u32> = m.waypoints.iter().map(|w| w.id).collect();
+    let mut items = Vec::with_capacity(m.items.len() + 4);
+    let takes_off = m
+        .items
+        .iter()
+        .find(|i| i.is_navigation())
+        .is_some_and(|i| matches!(i.nav(), Some(Nav::Takeoff | Nav::VtolTakeoff)));
+    let shift = if variant == Variant::FixedWing && !takes_off {
+        items.push(PlanItem::Takeoff {
+            alt_m: m.takeoff_alt_m,
+        });
+        1.0
+    } else {
+        0.0
+    };
+    for (k, it) in m.items.iter().enumerate() {
+        let id = u32::try_from(k + 1)
+            .ok()
+            .filter(|id| waypoint_ids.contains(id));
+        let mut item = it.clone();
+        if item.command == cmd::DO_JUMP {
+            item.params[0] += shift;
+        }
+        items.push(PlanItem::Planned {
+            waypoint_id: id,
+            item,
+        });
+    }
+    let lands = m
+        .items
+        .iter()
+        .any(|i| matches!(i.nav(), Some(Nav::Land | Nav::VtolLand)));
+    if variant == Variant::FixedWing && !lands {
+        items.push(PlanItem::LandStart);
+        let approach = approach_point(&m.waypoints, m.return_point.lat_lon());
+        items.push(PlanItem::Waypoint {
+            waypoint_id: None,
+            location: Location::new(
+                approach.lat_deg,
+                approach.lon_deg,
+                FIXED_WING_APPROACH_ALT_M,
+                AltFrame::Relative,
+            ),
+            hold: std::time::Duration::ZERO,
+            acceptance_radius_m: FIXED_WING_ACCEPTANCE_RADIUS_M,
+        });
+        items.push(PlanItem::Land {
+            location: m.return_point,
+        });
     }
     MissionPlan {
         items,
@@ -207,18 +274,19 @@ pub fn plan_index_of_waypoint(plan: &MissionPlan, waypoint_id: u32) -> Option<u1
         .and_then(|i| u16::try_from(i).ok())
 }
 
-/// The plan index where landing begins: the first `Land` item on a
-/// multirotor, the `LandStart` marker on a plane.
+/// The plan index where landing begins: the first landing item on a
+/// multirotor, the DO_LAND_START marker on a plane (or, for a plan that
+/// lands without one, its landing item).
 pub fn landing_index(plan: &MissionPlan, variant: Variant) -> Option<u16> {
+    let first_land = || plan.items.iter().position(PlanItem::is_land);
     let pos = match variant {
-        Variant::Multirotor => plan
-            .items
-            .iter()
-            .position(|i| matches!(i, PlanItem::Land { .. })),
+        Variant::Multirotor => first_land(),
+        // A plan's own landing without a DO_LAND_START begins at its NAV_LAND.
         Variant::FixedWing => plan
             .items
             .iter()
-            .position(|i| matches!(i, PlanItem::LandStart)),
+            .position(PlanItem::is_land_start)
+            .or_else(first_land),
     };
     pos.and_then(|i| u16::try_from(i).ok())
 }
@@ -231,12 +299,7 @@ pub fn first_nav_index_from(plan: &MissionPlan, from: usize) -> Option<u16> {
         .iter()
         .enumerate()
         .skip(from)
-        .find(|(_, i)| {
-            matches!(
-                i,
-                PlanItem::Waypoint { .. } | PlanItem::LoiterTime { .. } | PlanItem::Land { .. }
-            )
-        })
+        .find(|(_, i)| i.flies_to_location())
         .and_then(|(i, _)| u16::try_from(i).ok())
 }
 
@@ -274,6 +337,9 @@ mod tests {
                 },
             }],
             return_point: Location::new(-35.0, 149.0, 0.0, AltFrame::Relative),
+            items: Vec::new(),
+            areas: Vec::new(),
+            planned_home: None,
         }
     }
 

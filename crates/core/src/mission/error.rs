@@ -127,6 +127,34 @@ pub enum MissionErrorKind {
     LegCrossesExclusion { from: String, fence: usize },
     #[error("{0}")]
     Plan(#[from] PlanImportError),
+    #[error(
+        "{command} is not known to mxd; set mission.pass_through_unknown = true to upload it unchanged"
+    )]
+    UnknownCommand { command: String },
+    #[error("param {number} of {command} is null (NaN), which the autopilot cannot store")]
+    NullParam { number: u8, command: String },
+    #[error(
+        "frame {frame} is not a global frame; a positioned item needs 0 (AMSL), 3 (relative) or 10 (terrain)"
+    )]
+    NotGlobalFrame { frame: u8 },
+    #[error(
+        "a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL"
+    )]
+    TerrainWithoutData,
+    #[error("{command} has no position (lat/lon 0 or null)")]
+    NoPosition { command: String },
+    #[error("DO_JUMP to item {target}, but the mission has items 1..={count}")]
+    JumpTargetOutOfRange { target: f64, count: usize },
+    #[error("DO_JUMP repeat count {0} must be a whole number, -1 (for ever) or more")]
+    BadRepeatCount(f64),
+    #[error("{alt_m} m AMSL is {above_home_m} m above the planned home; allowed 0..={max_m}")]
+    AmslOutsideLimits {
+        alt_m: f64,
+        above_home_m: f64,
+        max_m: f64,
+    },
+    #[error("{0}")]
+    Route(#[from] crate::mission::route::RouteError),
 }
 
 fn inclusion_name(fence: Option<usize>) -> String {
@@ -139,13 +167,21 @@ fn inclusion_name(fence: Option<usize>) -> String {
 /// Problems particular to QGroundControl `.plan` files.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum PlanImportError {
-    #[error("command {command} is not supported (supported: 16, 19, 20, 21, 22, 178)")]
+    #[error("command {command} is not a MAVLink command number (0..=65535)")]
     UnsupportedCommand { command: u64 },
     #[error(
-        "item type {0:?} is not supported (only \"SimpleItem\"; convert surveys and other complex items in QGC first)"
+        "AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either"
+    )]
+    TerrainAltitudeNotComputed,
+    #[error("complex item {0:?} has no generated items (TransectStyleComplexItem.Items)")]
+    ComplexWithoutItems(String),
+    #[error(
+        "item type {0:?} is not supported (\"SimpleItem\", or a \"ComplexItem\" survey, CorridorScan or StructureScan)"
     )]
     UnsupportedItemType(String),
-    #[error("frame {frame} is not supported (supported: 0 global, 3 relative, 10 terrain)")]
+    #[error(
+        "frame {frame} is not supported (supported: 0 global, 2 mission, 3 relative, 10 terrain)"
+    )]
     UnsupportedFrame { frame: u64 },
     #[error("item after NAV_RETURN_TO_LAUNCH or NAV_LAND: the route has ended")]
     ItemAfterEnd,

@@ -1,6 +1,7 @@
 //! Missions: the model, its JSON and QGroundControl forms, and validation.
 //!
 //! - [`model`]: the validated mission the executor flies.
+//! - [`item`]: mission items kept as planned, and what the executor makes of each command.
 //! - [`json`]: the project's own versioned mission file.
 //! - [`qgc`]: QGroundControl `.plan` import and export.
 //! - [`validate`](mod@validate): the semantic checks every mission passes,
@@ -10,10 +11,12 @@
 
 pub mod build;
 pub mod error;
+pub mod item;
 pub mod json;
 pub mod model;
 pub mod plan;
 pub mod qgc;
+pub mod route;
 pub mod validate;
 
 pub use error::{Bounds, MissionError, MissionErrorKind, MissionErrors, PlanImportError};

@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use crate::mission::item::MissionItem;
 use crate::position::{LatLon, Location};
 
 /// The operator-facing identifier of a mission.
@@ -26,6 +27,36 @@ pub struct Mission {
     pub fences: Vec<Fence>,
     /// Where the vehicle returns and lands at the end of the mission.
     pub return_point: Location,
+    /// The mission items exactly as planned (QGC, Mission Planner), uploaded
+    /// as they are. Empty for a mission that is only a route (the project's
+    /// JSON), whose items `build_plan` makes. When not empty, `waypoints`
+    /// are the positioned navigation items among them (ids: the item's
+    /// 1-based number), kept for the fence checks, progress and the report.
+    pub items: Vec<MissionItem>,
+    /// The areas of QGC complex items (survey polygons, corridor lines,
+    /// structure outlines) whose generated items are among `items`.
+    pub areas: Vec<PlannedArea>,
+    /// The planned home (AMSL) the plan was made for, when it names one.
+    pub planned_home: Option<Location>,
+}
+
+/// Where a QGC complex item came from, for the report.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannedArea {
+    /// `survey`, `CorridorScan` or `StructureScan`.
+    pub kind: String,
+    /// The polygon (or, for a corridor, the centre line) as planned.
+    pub outline: Vec<LatLon>,
+    /// The first generated item's index in `items`, and how many there are.
+    pub first_item: usize,
+    pub item_count: usize,
+}
+
+impl Mission {
+    /// Whether the mission flies planned items rather than a built route.
+    pub fn is_planned(&self) -> bool {
+        !self.items.is_empty()
+    }
 }
 
 /// One waypoint of the operator's route.

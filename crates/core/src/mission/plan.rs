@@ -8,6 +8,7 @@
 
 use std::time::Duration;
 
+use crate::mission::item::{ItemKind, MissionItem, Nav, cmd};
 use crate::mission::model::Fence;
 use crate::position::Location;
 
@@ -49,6 +50,12 @@ pub enum PlanItem {
     Land { location: Location },
     /// NAV_RETURN_TO_LAUNCH.
     ReturnToLaunch,
+    /// An item as the operator planned it, uploaded unchanged.
+    /// `waypoint_id` is the operator waypoint it flies to, as above.
+    Planned {
+        waypoint_id: Option<u32>,
+        item: MissionItem,
+    },
 }
 
 /// Which speed a DO_CHANGE_SPEED sets (its param1). A multirotor flies
@@ -64,9 +71,9 @@ impl PlanItem {
     /// The operator waypoint this item flies to, if any.
     pub fn waypoint_id(&self) -> Option<u32> {
         match self {
-            PlanItem::Waypoint { waypoint_id, .. } | PlanItem::LoiterTime { waypoint_id, .. } => {
-                *waypoint_id
-            }
+            PlanItem::Waypoint { waypoint_id, .. }
+            | PlanItem::LoiterTime { waypoint_id, .. }
+            | PlanItem::Planned { waypoint_id, .. } => *waypoint_id,
             _ => None,
         }
     }
@@ -74,14 +81,68 @@ impl PlanItem {
     /// Whether the vehicle flies to this item (as opposed to a DO item it
     /// runs on the way).
     pub fn is_navigation(&self) -> bool {
-        matches!(
-            self,
-            PlanItem::Takeoff { .. }
-                | PlanItem::Waypoint { .. }
-                | PlanItem::LoiterTime { .. }
-                | PlanItem::Land { .. }
-                | PlanItem::ReturnToLaunch
-        )
+        match self {
+            PlanItem::Planned { item, .. } => item.is_navigation(),
+            other => matches!(
+                other,
+                PlanItem::Takeoff { .. }
+                    | PlanItem::Waypoint { .. }
+                    | PlanItem::LoiterTime { .. }
+                    | PlanItem::Land { .. }
+                    | PlanItem::ReturnToLaunch
+            ),
+        }
+    }
+
+    /// Whether the vehicle lands at this item (NAV_LAND, NAV_VTOL_LAND).
+    pub fn is_land(&self) -> bool {
+        match self {
+            PlanItem::Land { .. } => true,
+            PlanItem::Planned { item, .. } => {
+                matches!(item.nav(), Some(Nav::Land | Nav::VtolLand))
+            }
+            _ => false,
+        }
+    }
+
+    /// Whether this item ends the flight on its own: a landing or an RTL.
+    pub fn ends_flight(&self) -> bool {
+        self.is_land()
+            || matches!(self, PlanItem::ReturnToLaunch)
+            || matches!(self, PlanItem::Planned { item, .. } if item.nav() == Some(Nav::ReturnToLaunch))
+    }
+
+    /// Whether this is a DO_LAND_START.
+    pub fn is_land_start(&self) -> bool {
+        match self {
+            PlanItem::LandStart => true,
+            PlanItem::Planned { item, .. } => item.kind() == ItemKind::LandStart,
+            _ => false,
+        }
+    }
+
+    /// Whether the vehicle flies to a location at this item (a waypoint,
+    /// loiter or landing; not a take-off, RTL or DO item).
+    pub fn flies_to_location(&self) -> bool {
+        match self {
+            PlanItem::Waypoint { .. } | PlanItem::LoiterTime { .. } | PlanItem::Land { .. } => true,
+            PlanItem::Planned { item, .. } => {
+                item.location().is_some()
+                    && !matches!(item.nav(), None | Some(Nav::Takeoff | Nav::VtolTakeoff))
+            }
+            _ => false,
+        }
+    }
+
+    /// A DO_JUMP's target as a plan index, if this is one.
+    pub fn jump_target(&self) -> Option<usize> {
+        match self {
+            PlanItem::Planned { item, .. } if item.command == cmd::DO_JUMP => {
+                let n = item.params[0];
+                (n.is_finite() && n >= 1.0).then(|| n as usize - 1)
+            }
+            _ => None,
+        }
     }
 
     /// The item with its non-wire labels removed, for comparing an uploaded
@@ -103,6 +164,10 @@ impl PlanItem {
                 waypoint_id: None,
                 location,
                 hold,
+            },
+            PlanItem::Planned { item, .. } => PlanItem::Planned {
+                waypoint_id: None,
+                item,
             },
             other => other,
         }

@@ -27,27 +27,30 @@
 //! the plan's own paths (`mission.items[4].params[4]`), though fence numbers
 //! in reasons (`geofences[1]`) count in that polygons-then-circles order.
 
-use std::time::Duration;
-
 use serde_json::{Map, Value, json};
 
 use super::error::{MissionError, MissionErrorKind as K, MissionErrors, PlanImportError as P};
+use super::item::{MissionItem, Nav, alt_frame_of, cmd, waypoints_of};
 use super::json::{as_array, as_number, as_object, type_name};
-use super::model::{Fence, FenceKind, FenceShape, Mission, Waypoint, WaypointAction};
-use super::validate::{Draft, MAX_HOLD_S, MissionLimits};
+use super::model::{Fence, FenceKind, FenceShape, Mission, PlannedArea, WaypointAction};
+use super::validate::{Draft, MissionLimits, check_nan_params};
 use crate::position::{AltFrame, LatLon, Location};
 
-const CMD_NAV_WAYPOINT: u64 = 16;
-const CMD_NAV_LOITER_TIME: u64 = 19;
-const CMD_NAV_RETURN_TO_LAUNCH: u64 = 20;
-const CMD_NAV_LAND: u64 = 21;
-const CMD_NAV_TAKEOFF: u64 = 22;
-const CMD_DO_CHANGE_SPEED: u64 = 178;
+const CMD_NAV_WAYPOINT: u64 = cmd::NAV_WAYPOINT as u64;
+const CMD_NAV_LOITER_TIME: u64 = cmd::NAV_LOITER_TIME as u64;
+const CMD_NAV_RETURN_TO_LAUNCH: u64 = cmd::NAV_RETURN_TO_LAUNCH as u64;
+const CMD_NAV_LAND: u64 = cmd::NAV_LAND as u64;
+const CMD_NAV_TAKEOFF: u64 = cmd::NAV_TAKEOFF as u64;
+const CMD_DO_CHANGE_SPEED: u64 = cmd::DO_CHANGE_SPEED as u64;
 
-const FRAME_GLOBAL: u64 = 0;
-const FRAME_MISSION: u64 = 2;
-const FRAME_GLOBAL_RELATIVE_ALT: u64 = 3;
-const FRAME_GLOBAL_TERRAIN_ALT: u64 = 10;
+const FRAME_GLOBAL: u8 = 0;
+const FRAME_MISSION: u8 = 2;
+const FRAME_GLOBAL_RELATIVE_ALT: u8 = 3;
+const FRAME_GLOBAL_TERRAIN_ALT: u8 = 10;
+/// `firmwareType` of a PX4 plan (MAV_AUTOPILOT_PX4).
+const FIRMWARE_PX4: u64 = 12;
+/// QGC's AltitudeMode for "calculated above terrain" (written as AMSL).
+const ALTITUDE_MODE_CALC_ABOVE_TERRAIN: u64 = 3;
 
 /// `firmwareType` written on export: MAV_AUTOPILOT_ARDUPILOTMEGA.
 pub const EXPORT_FIRMWARE_TYPE: u64 = 3;
@@ -58,9 +61,13 @@ pub const EXPORT_VEHICLE_TYPE: u64 = 2;
 /// validation problems at the plan's own paths.
 #[derive(Default)]
 struct Origins {
+    /// Index into the mission's items of the take-off item.
     takeoff_item: Option<usize>,
-    /// Per waypoint: its item, and the DO_CHANGE_SPEED item that set its speed.
-    waypoint_items: Vec<(usize, Option<usize>)>,
+    /// Per mission item: its path in the plan (complex items' generated
+    /// items are under their complex item).
+    item_paths: Vec<String>,
+    /// Per waypoint: the index of its item.
+    waypoint_items: Vec<usize>,
     /// Per fence: its path in the plan.
     fences: Vec<String>,
     return_point: &'static str,
@@ -119,10 +126,36 @@ fn read_plan(
     let home = mission
         .get("plannedHomePosition")
         .map(|v| read_position(v, "mission.plannedHomePosition", errors));
-    draft.waypoints =
-        items.map(|items| read_items(items, &mut draft.takeoff_alt_m, origins, errors));
-    if draft.takeoff_alt_m.is_none() && origins.takeoff_item.is_none() && items.is_some() {
-        errors.push(MissionError::new("mission.items", K::Plan(P::NoTakeoff)));
+    let home_amsl_m = home.flatten().map(|[_, _, alt]| alt);
+    draft.home_amsl_m = home_amsl_m;
+    draft.planned_home = home
+        .flatten()
+        .map(|[lat, lon, alt]| Location::new(lat, lon, alt, AltFrame::Amsl));
+    if let Some(items) = items {
+        read_items(items, &mut draft, origins, errors);
+        if mission.get("firmwareType").and_then(Value::as_u64) != Some(FIRMWARE_PX4) {
+            for (it, path) in draft.items.iter().zip(&origins.item_paths) {
+                check_nan_params(path, it, errors);
+            }
+        }
+        let takeoff = draft
+            .items
+            .iter()
+            .position(|i| matches!(i.nav(), Some(Nav::Takeoff | Nav::VtolTakeoff)));
+        match takeoff {
+            Some(k) => {
+                origins.takeoff_item = Some(k);
+                let it = &draft.items[k];
+                draft.takeoff_alt_m = match alt_frame_of(it.frame) {
+                    Some(AltFrame::Amsl) => home_amsl_m.map(|h| it.params[6] - h),
+                    _ => Some(it.params[6]),
+                };
+            }
+            None => errors.push(MissionError::new("mission.items", K::Plan(P::NoTakeoff))),
+        }
+        let waypoints = waypoints_of(&draft.items);
+        origins.waypoint_items = waypoints.iter().map(|w| w.id as usize - 1).collect();
+        draft.waypoints = Some(waypoints.into_iter().map(Some).collect());
     }
     if let Some(fence) = top.get("geoFence") {
         draft.fences = read_fences(fence, origins, errors);
@@ -249,48 +282,87 @@ fn read_params(v: Option<&Value>, path: &str, errors: &mut Vec<MissionError>) ->
     Some(params)
 }
 
+/// Reads every item of the plan as planned, complex items expanded into the
+/// items QGC generated for them.
 fn read_items(
     items: &[Value],
-    takeoff_alt_m: &mut Option<f64>,
+    draft: &mut Draft,
     origins: &mut Origins,
     errors: &mut Vec<MissionError>,
-) -> Vec<Option<Waypoint>> {
-    let mut waypoints: Vec<Option<Waypoint>> = Vec::new();
-    let mut pending_speed: Option<(f64, usize)> = None;
-    let mut ended = false;
+) {
+    // QGC's DO_JUMP names its target by doJumpId; on the wire it is the
+    // target's item number. Top-level simple items are the jump targets.
+    let mut jump_ids: Vec<(u64, usize)> = Vec::new();
     for (k, item) in items.iter().enumerate() {
         let path = format!("mission.items[{k}]");
         let Some(obj) = as_object(item, &path, errors) else {
-            waypoints.push(None);
-            origins.waypoint_items.push((k, None));
             continue;
         };
         match obj.get("type") {
-            Some(Value::String(t)) if t == "SimpleItem" => {}
+            Some(Value::String(t)) if t == "SimpleItem" => {
+                if let Some(id) = obj.get("doJumpId").and_then(Value::as_u64) {
+                    jump_ids.push((id, draft.items.len()));
+                }
+                if let Some(it) = read_simple(obj, &path, errors) {
+                    draft.items.push(it);
+                    origins.item_paths.push(path);
+                }
+            }
+            Some(Value::String(t)) if t == "ComplexItem" => {
+                read_complex(obj, &path, draft, origins, errors);
+            }
             Some(Value::String(t)) => {
-                let name = obj
-                    .get("complexItemType")
-                    .and_then(Value::as_str)
-                    .map_or(t.clone(), |c| format!("{t}/{c}"));
                 errors.push(MissionError::new(
                     &path,
-                    K::Plan(P::UnsupportedItemType(name)),
+                    K::Plan(P::UnsupportedItemType(t.clone())),
                 ));
-                continue;
             }
             other => {
                 let found = other.map_or("nothing".to_string(), type_name);
                 errors.push(MissionError::new(
                     format!("{path}.type"),
                     K::WrongType {
-                        expected: "\"SimpleItem\"",
+                        expected: "\"SimpleItem\" or \"ComplexItem\"",
                         found,
                     },
                 ));
-                continue;
             }
         }
-        let Some(command) = obj.get("command").and_then(Value::as_u64) else {
+    }
+    for (k, it) in draft.items.iter_mut().enumerate() {
+        if it.command != cmd::DO_JUMP || !it.params[0].is_finite() {
+            continue;
+        }
+        let target = it.params[0];
+        if let Some(&(_, index)) = jump_ids.iter().find(|(id, _)| *id as f64 == target) {
+            it.params[0] = (index + 1) as f64;
+        } else {
+            errors.push(MissionError::new(
+                format!("{}.params[0]", origins.item_paths[k]),
+                K::JumpTargetOutOfRange {
+                    target,
+                    count: jump_ids.len(),
+                },
+            ));
+        }
+    }
+}
+
+/// A `SimpleItem`: command, frame, params (`null` is NaN), autoContinue.
+fn read_simple(
+    obj: &Map<String, Value>,
+    path: &str,
+    errors: &mut Vec<MissionError>,
+) -> Option<MissionItem> {
+    let command = match obj.get("command").and_then(Value::as_u64) {
+        Some(c) => u16::try_from(c).ok().or_else(|| {
+            errors.push(MissionError::new(
+                format!("{path}.command"),
+                K::Plan(P::UnsupportedCommand { command: c }),
+            ));
+            None
+        }),
+        None => {
             let found = obj.get("command").map_or("nothing".to_string(), type_name);
             errors.push(MissionError::new(
                 format!("{path}.command"),
@@ -299,117 +371,141 @@ fn read_items(
                     found,
                 },
             ));
+            None
+        }
+    };
+    let frame = match obj.get("frame").and_then(Value::as_u64) {
+        Some(f) => match u8::try_from(f) {
+            Ok(f)
+                if matches!(
+                    f,
+                    FRAME_GLOBAL
+                        | FRAME_MISSION
+                        | FRAME_GLOBAL_RELATIVE_ALT
+                        | FRAME_GLOBAL_TERRAIN_ALT
+                ) =>
+            {
+                Some(f)
+            }
+            _ => {
+                errors.push(MissionError::new(
+                    format!("{path}.frame"),
+                    K::Plan(P::UnsupportedFrame { frame: f }),
+                ));
+                None
+            }
+        },
+        None => {
+            let found = obj.get("frame").map_or("nothing".to_string(), type_name);
+            errors.push(MissionError::new(
+                format!("{path}.frame"),
+                K::WrongType {
+                    expected: "a frame number",
+                    found,
+                },
+            ));
+            None
+        }
+    };
+    let autocontinue = match obj.get("autoContinue") {
+        None => true,
+        Some(Value::Bool(b)) => *b,
+        Some(other) => {
+            errors.push(MissionError::new(
+                format!("{path}.autoContinue"),
+                K::WrongType {
+                    expected: "true or false",
+                    found: type_name(other),
+                },
+            ));
+            true
+        }
+    };
+    let params = read_params(obj.get("params"), path, errors);
+    // AltitudeMode 3: QGC computes the AMSL altitude from its terrain data;
+    // null means it had none.
+    if obj.get("AltitudeMode").and_then(Value::as_u64) == Some(ALTITUDE_MODE_CALC_ABOVE_TERRAIN)
+        && params.is_some_and(|p| p[6].is_nan())
+    {
+        errors.push(MissionError::new(
+            format!("{path}.params[6]"),
+            K::Plan(P::TerrainAltitudeNotComputed),
+        ));
+        return None;
+    }
+    Some(MissionItem {
+        command: command?,
+        frame: frame?,
+        params: params?,
+        autocontinue,
+    })
+}
+
+/// A `ComplexItem` (survey, corridor or structure scan): the items QGC
+/// generated (`TransectStyleComplexItem.Items`) and the area for the report.
+fn read_complex(
+    obj: &Map<String, Value>,
+    path: &str,
+    draft: &mut Draft,
+    origins: &mut Origins,
+    errors: &mut Vec<MissionError>,
+) {
+    let kind = obj
+        .get("complexItemType")
+        .and_then(Value::as_str)
+        .unwrap_or("")
+        .to_string();
+    if !matches!(kind.as_str(), "survey" | "CorridorScan" | "StructureScan") {
+        errors.push(MissionError::new(
+            path,
+            K::Plan(P::UnsupportedItemType(format!("ComplexItem/{kind}"))),
+        ));
+        return;
+    }
+    let generated = obj
+        .get("TransectStyleComplexItem")
+        .and_then(Value::as_object)
+        .and_then(|t| t.get("Items"))
+        .and_then(Value::as_array);
+    let Some(generated) = generated.filter(|g| !g.is_empty()) else {
+        errors.push(MissionError::new(
+            path,
+            K::Plan(P::ComplexWithoutItems(kind)),
+        ));
+        return;
+    };
+    let first_item = draft.items.len();
+    for (j, item) in generated.iter().enumerate() {
+        let item_path = format!("{path}.TransectStyleComplexItem.Items[{j}]");
+        let Some(inner) = as_object(item, &item_path, errors) else {
             continue;
         };
-        if ended {
-            errors.push(MissionError::new(&path, K::Plan(P::ItemAfterEnd)));
-            continue;
-        }
-        let params = read_params(obj.get("params"), &path, errors);
-        match command {
-            CMD_NAV_TAKEOFF => {
-                origins.takeoff_item = Some(k);
-                *takeoff_alt_m = params.map(|p| p[6]);
-            }
-            CMD_DO_CHANGE_SPEED => {
-                if let Some(p) = params {
-                    if p[0] != 0.0 && p[0] != 1.0 {
-                        errors.push(MissionError::new(
-                            format!("{path}.params[0]"),
-                            K::Plan(P::UnsupportedSpeedType(p[0])),
-                        ));
-                    } else if p[1] != -1.0 {
-                        pending_speed = Some((p[1], k));
-                    }
-                }
-            }
-            CMD_NAV_RETURN_TO_LAUNCH => ended = true,
-            CMD_NAV_WAYPOINT | CMD_NAV_LOITER_TIME | CMD_NAV_LAND => {
-                let action = match command {
-                    CMD_NAV_WAYPOINT => WaypointAction::FlyThrough,
-                    CMD_NAV_LOITER_TIME => WaypointAction::Loiter,
-                    _ => WaypointAction::Land,
-                };
-                ended = action == WaypointAction::Land;
-                let frame = match obj.get("frame").and_then(Value::as_u64) {
-                    Some(FRAME_GLOBAL_RELATIVE_ALT) => Some(AltFrame::Relative),
-                    Some(FRAME_GLOBAL) => Some(AltFrame::Amsl),
-                    Some(FRAME_GLOBAL_TERRAIN_ALT) => Some(AltFrame::Terrain),
-                    Some(frame) => {
-                        errors.push(MissionError::new(
-                            format!("{path}.frame"),
-                            K::Plan(P::UnsupportedFrame { frame }),
-                        ));
-                        None
-                    }
-                    None => {
-                        let found = obj.get("frame").map_or("nothing".to_string(), type_name);
-                        errors.push(MissionError::new(
-                            format!("{path}.frame"),
-                            K::WrongType {
-                                expected: "a frame number",
-                                found,
-                            },
-                        ));
-                        None
-                    }
-                };
-                let speed = pending_speed.take();
-                origins.waypoint_items.push((k, speed.map(|(_, at)| at)));
-                let waypoint = (|| {
-                    let p = params?;
-                    let (mut lat_deg, mut lon_deg) = (p[4], p[5]);
-                    let unset = |x: f64| x.is_nan() || x == 0.0;
-                    if action == WaypointAction::Land && unset(lat_deg) && unset(lon_deg) {
-                        let Some(previous) = waypoints.iter().rev().flatten().next() else {
-                            errors.push(MissionError::new(&path, K::Plan(P::LandWithoutPosition)));
-                            return None;
-                        };
-                        (lat_deg, lon_deg) = (previous.location.lat_deg, previous.location.lon_deg);
-                    }
-                    let hold_s = if action == WaypointAction::Land || p[0].is_nan() {
-                        0.0
-                    } else {
-                        p[0]
-                    };
-                    let hold = if hold_s < 0.0 {
-                        errors.push(MissionError::new(
-                            format!("{path}.params[0]"),
-                            K::Negative(hold_s),
-                        ));
-                        None
-                    } else if hold_s > MAX_HOLD_S {
-                        errors.push(MissionError::new(
-                            format!("{path}.params[0]"),
-                            K::HoldTooLong(hold_s),
-                        ));
-                        None
-                    } else {
-                        Duration::try_from_secs_f64(hold_s).ok()
-                    };
-                    let id = u32::try_from(waypoints.len() + 1).ok()?;
-                    Some(Waypoint {
-                        id,
-                        location: Location {
-                            lat_deg,
-                            lon_deg,
-                            alt_m: p[6],
-                            frame: frame?,
-                        },
-                        speed_m_s: speed.map(|(s, _)| s),
-                        hold: hold?,
-                        action,
-                    })
-                })();
-                waypoints.push(waypoint);
-            }
-            other => errors.push(MissionError::new(
-                format!("{path}.command"),
-                K::Plan(P::UnsupportedCommand { command: other }),
-            )),
+        if let Some(it) = read_simple(inner, &item_path, errors) {
+            draft.items.push(it);
+            origins.item_paths.push(item_path);
         }
     }
-    waypoints
+    let outline_key = if kind == "CorridorScan" {
+        "polyline"
+    } else {
+        "polygon"
+    };
+    let mut outline = Vec::new();
+    if let Some(points) = obj.get(outline_key).and_then(Value::as_array) {
+        for (i, p) in points.iter().enumerate() {
+            if let Some([lat, lon, _]) =
+                read_position(p, &format!("{path}.{outline_key}[{i}]"), errors)
+            {
+                outline.push(LatLon::new(lat, lon));
+            }
+        }
+    }
+    draft.areas.push(PlannedArea {
+        kind,
+        outline,
+        first_item,
+        item_count: draft.items.len() - first_item,
+    });
 }
 
 fn read_fences(
@@ -524,15 +620,26 @@ impl Origins {
                 .and_then(|s| s.parse::<usize>().ok())
         };
         if let Some(i) = indexed("waypoints[")
-            && let Some(&(item, speed_item)) = self.waypoint_items.get(i)
+            && let Some(item) = self
+                .waypoint_items
+                .get(i)
+                .and_then(|k| self.item_paths.get(*k))
         {
             return match rest {
-                "lat" => format!("mission.items[{item}].params[4]"),
-                "lon" => format!("mission.items[{item}].params[5]"),
-                "alt_m" => format!("mission.items[{item}].params[6]"),
-                "hold_s" => format!("mission.items[{item}].params[0]"),
-                "speed_m_s" => format!("mission.items[{}].params[1]", speed_item.unwrap_or(item)),
-                _ => format!("mission.items[{item}]"),
+                "lat" => format!("{item}.params[4]"),
+                "lon" => format!("{item}.params[5]"),
+                "alt_m" => format!("{item}.params[6]"),
+                "hold_s" => format!("{item}.params[0]"),
+                _ => item.clone(),
+            };
+        }
+        if let Some(k) = indexed("items[")
+            && let Some(item) = self.item_paths.get(k)
+        {
+            return if rest.is_empty() {
+                item.clone()
+            } else {
+                format!("{item}.{rest}")
             };
         }
         if let Some(i) = indexed("geofences[")
@@ -548,10 +655,11 @@ impl Origins {
             return format!("{fence}{rest}");
         }
         match (head, rest) {
-            ("waypoints", _) => "mission.items".to_string(),
-            ("takeoff_alt_m", _) => self.takeoff_item.map_or("mission.items".to_string(), |k| {
-                format!("mission.items[{k}].params[6]")
-            }),
+            ("waypoints" | "items", _) => "mission.items".to_string(),
+            ("takeoff_alt_m", _) => self
+                .takeoff_item
+                .and_then(|k| self.item_paths.get(k))
+                .map_or("mission.items".to_string(), |p| format!("{p}.params[6]")),
             ("return_point", field) if !self.return_point.is_empty() => {
                 let index = match field {
                     "lat" => "[0]",
@@ -570,7 +678,7 @@ impl Origins {
 fn simple_item(
     do_jump_id: usize,
     command: u64,
-    frame: u64,
+    frame: u8,
     params: [Value; 7],
     alt_mode: Option<(f64, u8)>,
 ) -> Value {
@@ -595,7 +703,7 @@ fn param(x: f64) -> Value {
     if x.is_finite() { json!(x) } else { Value::Null }
 }
 
-fn located(l: &Location) -> (u64, Option<(f64, u8)>) {
+fn located(l: &Location) -> (u8, Option<(f64, u8)>) {
     match l.frame {
         AltFrame::Relative => (FRAME_GLOBAL_RELATIVE_ALT, Some((l.alt_m, 1))),
         AltFrame::Amsl => (FRAME_GLOBAL, Some((l.alt_m, 2))),
@@ -610,6 +718,9 @@ fn located(l: &Location) -> (u64, Option<(f64, u8)>) {
 /// ([`EXPORT_FIRMWARE_TYPE`], [`EXPORT_VEHICLE_TYPE`]); the planned home is the
 /// return point at 0 m AMSL, since the mission does not know the ground height.
 pub fn export_plan(m: &Mission) -> String {
+    if m.is_planned() {
+        return export_planned(m);
+    }
     let rp = &m.return_point;
     let mut items = Vec::new();
     items.push(simple_item(
@@ -662,7 +773,12 @@ pub fn export_plan(m: &Mission) -> String {
                 param(wp.hold.as_secs_f64()),
                 json!(0),
                 json!(0),
-                Value::Null,
+                // ArduPilot takes a null yaw only on waypoints and landings.
+                if command == CMD_NAV_LOITER_TIME {
+                    json!(0)
+                } else {
+                    Value::Null
+                },
                 param(l.lat_deg),
                 param(l.lon_deg),
                 param(l.alt_m),
@@ -683,23 +799,7 @@ pub fn export_plan(m: &Mission) -> String {
             None,
         ));
     }
-    let mut polygons = Vec::new();
-    let mut circles = Vec::new();
-    for f in &m.fences {
-        let inclusion = f.kind == FenceKind::Inclusion;
-        match &f.shape {
-            FenceShape::Polygon { vertices } => polygons.push(json!({
-                "inclusion": inclusion,
-                "polygon": vertices.iter().map(|v| [param(v.lat_deg), param(v.lon_deg)]).collect::<Vec<_>>(),
-                "version": 1,
-            })),
-            FenceShape::Circle { center, radius_m } => circles.push(json!({
-                "circle": { "center": [param(center.lat_deg), param(center.lon_deg)], "radius": param(*radius_m) },
-                "inclusion": inclusion,
-                "version": 1,
-            })),
-        }
-    }
+    let (polygons, circles) = fences_json(&m.fences);
     let cruise_speed = m
         .waypoints
         .iter()
@@ -725,4 +825,95 @@ pub fn export_plan(m: &Mission) -> String {
     let mut text = serde_json::to_string_pretty(&plan).unwrap_or_default();
     text.push('\n');
     text
+}
+
+/// A planned mission as a plan: every item as planned, one `SimpleItem`
+/// each (complex items' generated items included, so the plan is what was
+/// flown), with QGC's altitude fields for the positioned ones; the fences,
+/// the planned home and, when it is not the planned home, the return point
+/// as the only rally point.
+fn export_planned(m: &Mission) -> String {
+    let items: Vec<Value> = m
+        .items
+        .iter()
+        .enumerate()
+        .map(|(k, it)| {
+            let alt_mode = it.has_position().then(|| match alt_frame_of(it.frame) {
+                Some(AltFrame::Amsl) => Some((it.params[6], 2)),
+                Some(AltFrame::Relative) => Some((it.params[6], 1)),
+                Some(AltFrame::Terrain) => Some((it.params[6], 4)),
+                None => None,
+            });
+            let mut item = simple_item(
+                k + 1,
+                u64::from(it.command),
+                it.frame,
+                it.params.map(param),
+                alt_mode.flatten(),
+            );
+            if let Value::Object(map) = &mut item {
+                map.insert("autoContinue".to_string(), json!(it.autocontinue));
+            }
+            item
+        })
+        .collect();
+    let (polygons, circles) = fences_json(&m.fences);
+    let rp = &m.return_point;
+    let home = m
+        .planned_home
+        .unwrap_or(Location::new(rp.lat_deg, rp.lon_deg, 0.0, AltFrame::Amsl));
+    let return_is_home = m.planned_home.is_some()
+        && rp.frame == AltFrame::Relative
+        && rp.lat_lon() == home.lat_lon()
+        && rp.alt_m == m.takeoff_alt_m;
+    let rally: Vec<Value> = if return_is_home {
+        Vec::new()
+    } else {
+        vec![json!([
+            param(rp.lat_deg),
+            param(rp.lon_deg),
+            param(rp.alt_m)
+        ])]
+    };
+    let plan = json!({
+        "fileType": "Plan",
+        "geoFence": { "circles": circles, "polygons": polygons, "version": 2 },
+        "groundStation": "QGroundControl",
+        "mission": {
+            "cruiseSpeed": 15,
+            "firmwareType": EXPORT_FIRMWARE_TYPE,
+            "globalPlanAltitudeMode": 0,
+            "hoverSpeed": 5,
+            "items": items,
+            "plannedHomePosition": [param(home.lat_deg), param(home.lon_deg), param(home.alt_m)],
+            "vehicleType": EXPORT_VEHICLE_TYPE,
+            "version": 2,
+        },
+        "rallyPoints": { "points": rally, "version": 2 },
+        "version": 1,
+    });
+    let mut text = serde_json::to_string_pretty(&plan).unwrap_or_default();
+    text.push('\n');
+    text
+}
+
+fn fences_json(fences: &[Fence]) -> (Vec<Value>, Vec<Value>) {
+    let mut polygons = Vec::new();
+    let mut circles = Vec::new();
+    for f in fences {
+        let inclusion = f.kind == FenceKind::Inclusion;
+        match &f.shape {
+            FenceShape::Polygon { vertices } => polygons.push(json!({
+                "inclusion": inclusion,
+                "polygon": vertices.iter().map(|v| [param(v.lat_deg), param(v.lon_deg)]).collect::<Vec<_>>(),
+                "version": 1,
+            })),
+            FenceShape::Circle { center, radius_m } => circles.push(json!({
+                "circle": { "center": [param(center.lat_deg), param(center.lon_deg)], "radius": param(*radius_m) },
+                "inclusion": inclusion,
+                "version": 1,
+            })),
+        }
+    }
+    (polygons, circles)
 }

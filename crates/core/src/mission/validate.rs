@@ -22,7 +22,9 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 
 use super::error::{Bounds, MissionError, MissionErrorKind as K, MissionErrors};
+use super::item::{ItemKind, MissionItem, Nav, alt_frame_of};
 use super::model::{Fence, FenceShape, Mission, MissionId, Waypoint, WaypointAction};
+use super::route::flown_route;
 use crate::geofence::{BreachKind, FenceSet, polygon_self_intersection};
 use crate::position::{AltFrame, LatLon, Location};
 
@@ -35,6 +37,10 @@ pub struct MissionLimits {
     pub max_fence_vertices: usize,
     /// The highest altitude allowed above home or terrain, in metres.
     pub max_alt_m: f64,
+    /// Upload commands mxd does not know unchanged instead of refusing them.
+    /// Set from the configuration's `mission.pass_through_unknown`, not here.
+    #[serde(skip)]
+    pub pass_through_unknown: bool,
 }
 
 impl Default for MissionLimits {
@@ -43,6 +49,7 @@ impl Default for MissionLimits {
             max_waypoints: 500,
             max_fence_vertices: 10_000,
             max_alt_m: 500.0,
+            pass_through_unknown: false,
         }
     }
 }
@@ -72,6 +79,13 @@ pub(crate) struct Draft {
     /// `None` when the waypoint list itself could not be read.
     pub waypoints: Option<Vec<Option<Waypoint>>>,
     pub fences: Vec<Option<Fence>>,
+    /// The planned items, for a mission that flies them as planned.
+    pub items: Vec<MissionItem>,
+    /// The planned home's altitude AMSL, when the file gives one: AMSL
+    /// altitudes are then checked against the limits above home.
+    pub home_amsl_m: Option<f64>,
+    pub areas: Vec<super::model::PlannedArea>,
+    pub planned_home: Option<Location>,
 }
 
 impl Draft {
@@ -82,6 +96,10 @@ impl Draft {
             return_point: Some(m.return_point),
             waypoints: Some(m.waypoints.iter().cloned().map(Some).collect()),
             fences: m.fences.iter().cloned().map(Some).collect(),
+            items: m.items.clone(),
+            home_amsl_m: None,
+            areas: m.areas.clone(),
+            planned_home: m.planned_home,
         }
     }
 
@@ -93,6 +111,9 @@ impl Draft {
             waypoints: self.waypoints?.into_iter().collect::<Option<Vec<_>>>()?,
             fences: self.fences.into_iter().collect::<Option<Vec<_>>>()?,
             return_point: self.return_point?,
+            items: self.items,
+            areas: self.areas,
+            planned_home: self.planned_home,
         })
     }
 
@@ -107,9 +128,138 @@ impl Draft {
             .return_point
             .map(|rp| check_location("return_point", &rp, limits, errors));
         let waypoints_ok = self.check_waypoints(limits, errors);
+        let items_ok = self.check_items(limits, errors);
         let fences_ok = self.check_fences(limits, errors);
         if fences_ok && return_ok == Some(true) {
-            self.check_containment(&waypoints_ok, errors);
+            if self.items.is_empty() {
+                self.check_containment(&waypoints_ok, errors);
+            } else if items_ok && waypoints_ok.iter().all(|ok| *ok) {
+                self.check_route_containment(errors);
+            }
+        }
+    }
+
+    /// Checks planned items one by one; returns whether they are sound
+    /// enough to walk their route.
+    fn check_items(&self, limits: &MissionLimits, errors: &mut Vec<MissionError>) -> bool {
+        let before = errors.len();
+        if self.items.len() > limits.max_waypoints {
+            errors.push(MissionError::new(
+                "items",
+                K::TooManyWaypoints {
+                    count: self.items.len(),
+                    max: limits.max_waypoints,
+                },
+            ));
+        }
+        for (k, it) in self.items.iter().enumerate() {
+            check_item(&format!("items[{k}]"), it, self.items.len(), limits, errors);
+            if let (Some(home), Some(super::item::frame::GLOBAL | super::item::frame::GLOBAL_INT)) =
+                (self.home_amsl_m, it.has_position().then_some(it.frame))
+                && it.params[6].is_finite()
+                && !it.position_unset()
+            {
+                let above_home_m = it.params[6] - home;
+                if !(0.0..=limits.max_alt_m).contains(&above_home_m) {
+                    errors.push(MissionError::new(
+                        format!("items[{k}].params[6]"),
+                        K::AmslOutsideLimits {
+                            alt_m: it.params[6],
+                            above_home_m: round3(above_home_m),
+                            max_m: limits.max_alt_m,
+                        },
+                    ));
+                }
+            }
+        }
+        errors.len() == before
+    }
+
+    /// Planned items: every leg of the route they fly (loops unrolled,
+    /// loiter circles and spline curves sampled) keeps to the fences. One
+    /// problem per item, fence and kind, however many samples show it.
+    fn check_route_containment(&self, errors: &mut Vec<MissionError>) {
+        let Some(return_point) = self.return_point else {
+            return;
+        };
+        let fences: Vec<Fence> = self.fences.iter().flatten().cloned().collect();
+        let route = match flown_route(&self.items, return_point.lat_lon(), return_point.lat_lon()) {
+            Ok(route) => route,
+            Err(e) => {
+                errors.push(MissionError::new("items", K::Route(e)));
+                return;
+            }
+        };
+        if fences.is_empty() {
+            return;
+        }
+        let set = FenceSet::new(&fences);
+        let path_of = |item: Option<usize>| {
+            item.map_or("return_point".to_string(), |k| format!("items[{k}]"))
+        };
+        let mut seen: Vec<(String, usize, u8)> = Vec::new();
+        let mut report =
+            |errors: &mut Vec<MissionError>, path: String, fence: usize, tag: u8, kind: K| {
+                if !seen
+                    .iter()
+                    .any(|(p, f, t)| *p == path && *f == fence && *t == tag)
+                {
+                    seen.push((path.clone(), fence, tag));
+                    errors.push(MissionError::new(path, kind));
+                }
+            };
+        let mut outside = vec![false; route.points.len()];
+        let mut inside: Vec<Vec<usize>> = vec![Vec::new(); route.points.len()];
+        for (n, point) in route.points.iter().enumerate() {
+            for breach in set.point_breaches(point.position) {
+                let path = path_of(point.item);
+                match breach.breach {
+                    BreachKind::OutsideInclusion => {
+                        outside[n] = true;
+                        report(
+                            errors,
+                            path,
+                            breach.fence_index.unwrap_or(usize::MAX),
+                            0,
+                            K::OutsideInclusion {
+                                fence: breach.fence_index,
+                            },
+                        );
+                    }
+                    _ => {
+                        let fence = breach.fence_index.unwrap_or(usize::MAX);
+                        inside[n].push(fence);
+                        report(errors, path, fence, 1, K::InsideExclusion { fence });
+                    }
+                }
+            }
+        }
+        for n in 1..route.points.len() {
+            let (a, b) = (&route.points[n - 1], &route.points[n]);
+            for breach in set.leg_breaches(a.position, b.position) {
+                let from = path_of(a.item);
+                let to = path_of(b.item);
+                match breach.breach {
+                    BreachKind::LegLeavesInclusion => {
+                        if !outside[n - 1] && !outside[n] {
+                            let fence = breach.fence_index;
+                            report(
+                                errors,
+                                to,
+                                fence.unwrap_or(usize::MAX),
+                                2,
+                                K::LegLeavesInclusion { from, fence },
+                            );
+                        }
+                    }
+                    _ => {
+                        let fence = breach.fence_index.unwrap_or(usize::MAX);
+                        if !inside[n - 1].contains(&fence) && !inside[n].contains(&fence) {
+                            report(errors, to, fence, 3, K::LegCrossesExclusion { from, fence });
+                        }
+                    }
+                }
+            }
         }
     }
 
@@ -164,7 +314,7 @@ impl Draft {
                     K::HoldTooLong(wp.hold.as_secs_f64()),
                 ));
             }
-            if wp.action == WaypointAction::Land && i != last {
+            if wp.action == WaypointAction::Land && i != last && self.items.is_empty() {
                 errors.push(MissionError::new(format!("{path}.action"), K::LandNotLast));
             }
         }
@@ -295,6 +445,129 @@ impl Draft {
                     }
                 }
             }
+        }
+    }
+}
+
+/// One planned item on its own: a known command (or pass-through allowed),
+/// params the autopilot can store, a global frame and a sound position where
+/// it has one, terrain frames refused (mxd has no terrain data), and a
+/// DO_JUMP that lands on an item.
+fn check_item(
+    path: &str,
+    it: &MissionItem,
+    count: usize,
+    limits: &MissionLimits,
+    errors: &mut Vec<MissionError>,
+) {
+    let kind = it.kind();
+    if kind == ItemKind::Unknown && !limits.pass_through_unknown {
+        errors.push(MissionError::new(
+            format!("{path}.command"),
+            K::UnknownCommand { command: it.name() },
+        ));
+        return;
+    }
+    let nav = it.nav();
+    let positioned = it.has_position();
+    for (i, p) in it.params.iter().enumerate() {
+        if p.is_infinite() {
+            errors.push(MissionError::new(
+                format!("{path}.params[{i}]"),
+                K::NotFinite(*p),
+            ));
+        }
+    }
+    if positioned {
+        match alt_frame_of(it.frame) {
+            None if kind == ItemKind::PassThrough && it.position_unset() => {}
+            None => errors.push(MissionError::new(
+                format!("{path}.frame"),
+                K::NotGlobalFrame { frame: it.frame },
+            )),
+            Some(AltFrame::Terrain) => errors.push(MissionError::new(
+                format!("{path}.frame"),
+                K::TerrainWithoutData,
+            )),
+            Some(_) => {}
+        }
+        let needs_position = matches!(nav, Some(Nav::Waypoint | Nav::SplineWaypoint));
+        if needs_position && it.position_unset() {
+            errors.push(MissionError::new(
+                path,
+                K::NoPosition { command: it.name() },
+            ));
+        }
+    }
+    let seconds = match nav {
+        Some(Nav::Waypoint | Nav::LoiterTime | Nav::Delay) => Some(it.params[0]),
+        _ if it.command == super::item::cmd::CONDITION_DELAY => Some(it.params[0]),
+        _ => None,
+    };
+    if let Some(s) = seconds.filter(|s| s.is_finite()) {
+        if s < 0.0 && !(nav == Some(Nav::Delay) && s == -1.0) {
+            errors.push(MissionError::new(
+                format!("{path}.params[0]"),
+                K::Negative(s),
+            ));
+        } else if s > MAX_HOLD_S {
+            errors.push(MissionError::new(
+                format!("{path}.params[0]"),
+                K::HoldTooLong(s),
+            ));
+        }
+    }
+    if it.command == super::item::cmd::DO_CHANGE_SPEED {
+        // -1 keeps the speed, -2 returns to the default.
+        let speed = it.params[1];
+        if speed.is_finite() && speed <= 0.0 && speed != -1.0 && speed != -2.0 {
+            errors.push(MissionError::new(
+                format!("{path}.params[1]"),
+                K::NotPositive(speed),
+            ));
+        }
+    }
+    if kind == ItemKind::Jump {
+        let (target, repeat) = (it.params[0], it.params[1]);
+        if !(target.fract() == 0.0 && target >= 1.0 && target <= count as f64) {
+            errors.push(MissionError::new(
+                format!("{path}.params[0]"),
+                K::JumpTargetOutOfRange { target, count },
+            ));
+        }
+        if !(repeat.fract() == 0.0 && repeat >= -1.0) {
+            errors.push(MissionError::new(
+                format!("{path}.params[1]"),
+                K::BadRepeatCount(repeat),
+            ));
+        }
+    }
+}
+
+/// The NaN (QGC `null`) params ArduPilot refuses (`AP_Mission`'s
+/// `sanity_check_params`: NaN only as the yaw of a waypoint, take-off or
+/// landing, and a VTOL landing's approach altitude). Positions are checked
+/// as positions. PX4 reads NaN as "unset", so PX4 plans skip this check.
+pub(crate) fn check_nan_params(path: &str, it: &MissionItem, errors: &mut Vec<MissionError>) {
+    let nav = it.nav();
+    if it.kind() == ItemKind::Unknown {
+        return;
+    }
+    let yaw_may_be_nan = matches!(
+        nav,
+        Some(Nav::Waypoint | Nav::Takeoff | Nav::Land | Nav::VtolTakeoff | Nav::VtolLand)
+    );
+    let last = if it.has_position() { 4 } else { 7 };
+    for (i, p) in it.params.iter().enumerate().take(last) {
+        let allowed = (i == 3 && yaw_may_be_nan) || (i == 2 && nav == Some(Nav::VtolLand));
+        if p.is_nan() && !allowed {
+            errors.push(MissionError::new(
+                format!("{path}.params[{i}]"),
+                K::NullParam {
+                    number: i as u8 + 1,
+                    command: it.name(),
+                },
+            ));
         }
     }
 }

@@ -99,6 +99,9 @@ pub fn mission() -> Mission {
             },
         ],
         return_point: Location::new(HOME.lat_deg, HOME.lon_deg, 0.0, AltFrame::Relative),
+        items: Vec::new(),
+        areas: Vec::new(),
+        planned_home: None,
     }
 }
 

@@ -474,11 +474,7 @@ impl Executor {
             self.next_waypoint = self.next_waypoint.max(index + 1);
         }
         let is_last = usize::from(plan_index) + 1 >= self.plan.items.len();
-        let has_land = self
-            .plan
-            .items
-            .iter()
-            .any(|i| matches!(i, PlanItem::Land { .. }));
+        let has_land = self.plan.items.iter().any(PlanItem::ends_flight);
         if is_last
             && !has_land
             && self.cfg.variant == Variant::Multirotor
