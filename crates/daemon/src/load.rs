@@ -2,7 +2,8 @@
 //!
 //! The core parses text; this module reads the files, resolves the mission
 //! path against the configuration's folder, and picks the mission format by
-//! extension (`.plan` is QGroundControl, anything else the project's JSON).
+//! extension (`.plan` is QGroundControl, `.waypoints` Mission Planner,
+//! anything else the project's JSON).
 //! Errors carry the file name so an operator knows which file to fix. The
 //! configuration's link section becomes `mxd_link`'s `LinkConfig` here too.
 
@@ -10,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use mxd_core::config::Config;
-use mxd_core::mission::{Mission, import_plan, parse_json};
+use mxd_core::mission::{Mission, import_plan, import_waypoints, parse_json};
 use mxd_link::LinkConfig;
 
 /// A configuration together with the mission it names.
@@ -135,12 +136,14 @@ pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading mission {}", path.display()))?;
     let limits = &config.mission_limits();
+    let id = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("qgc-plan");
     let parsed = if path.extension().is_some_and(|e| e == "plan") {
-        let id = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("qgc-plan");
         import_plan(&text, id, limits)
+    } else if path.extension().is_some_and(|e| e == "waypoints") {
+        import_waypoints(&text, id, limits)
     } else {
         parse_json(&text, limits)
     };

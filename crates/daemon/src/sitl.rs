@@ -425,8 +425,14 @@ async fn supervise(
     clock: ShellClock,
     proxy: Option<&ProxyHandle>,
 ) -> Result<FlightResult> {
-    let planned: Vec<u32> = mission.waypoints.iter().map(|w| w.id).collect();
     let mut plan: MissionPlan = build_plan(mission, variant);
+    // The waypoints the plan flies to; a landing ends the flight instead.
+    let planned: Vec<u32> = mission
+        .waypoints
+        .iter()
+        .map(|w| w.id)
+        .filter(|id| plan.items.iter().any(|i| i.waypoint_id() == Some(*id)))
+        .collect();
     let (observer, mut link_events) = mpsc::unbounded_channel();
     flight
         .link

@@ -208,7 +208,9 @@ impl Sim {
                 _ => {
                     if self.arrived(it, n, e, alt) {
                         let hold_s = match it.command {
-                            MavCmd::MAV_CMD_NAV_WAYPOINT if self.profile != Profile::ArduPlane => {
+                            MavCmd::MAV_CMD_NAV_WAYPOINT | MavCmd::MAV_CMD_NAV_SPLINE_WAYPOINT
+                                if self.profile != Profile::ArduPlane =>
+                            {
                                 f64::from(it.param1.max(0.0))
                             }
                             MavCmd::MAV_CMD_NAV_LOITER_TIME => f64::from(it.param1.max(0.0)),

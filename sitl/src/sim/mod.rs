@@ -259,8 +259,10 @@ struct Command {
     frame: MavFrame,
 }
 
+/// ArduCopter flies a spline waypoint (82) like a waypoint on a curve; it
+/// is a navigation item, never run on the way like a DO item.
 fn is_nav(cmd: u32) -> bool {
-    matches!(cmd, 16..=22 | 31 | 93)
+    matches!(cmd, 16..=22 | 31 | 82 | 93)
 }
 
 impl Sim {

@@ -235,6 +235,7 @@ pub struct BitInputs<'a> {
     pub last_autopilot_heartbeat: Option<MonoTime>,
     pub telemetry: &'a Telemetry,
     pub autopilot: Option<AutopilotKind>,
+    pub variant: crate::executor::Variant,
     pub mission: Option<&'a Mission>,
     /// The plan the mission becomes on this airframe.
     pub plan: Option<&'a MissionPlan>,
@@ -304,7 +305,12 @@ pub fn evaluate(inputs: &BitInputs<'_>, cfg: &BitConfig, battery: &BatteryConfig
         items: vec![
             links::fc_link(inputs, cfg),
             vehicle::autopilot_sensors(inputs.telemetry),
-            params::autopilot_params(inputs.autopilot, inputs.plan, &inputs.env.autopilot_params),
+            params::autopilot_params(
+                inputs.autopilot,
+                inputs.variant,
+                inputs.plan,
+                &inputs.env.autopilot_params,
+            ),
             vehicle::gps(inputs.telemetry, cfg),
             vehicle::battery(inputs.telemetry, battery),
             mission::mission(inputs.mission, inputs.mission_limits),

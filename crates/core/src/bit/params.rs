@@ -11,6 +11,7 @@
 use std::collections::BTreeMap;
 
 use super::{BitItem, BitItemId};
+use crate::executor::Variant;
 use crate::mission::{MissionPlan, PlanItem};
 use crate::telemetry::AutopilotKind;
 
@@ -19,13 +20,18 @@ pub const RTL_AUTOLAND: &str = "RTL_AUTOLAND";
 /// ArduPilot: whether the autopilot enforces the fence we upload.
 pub const FENCE_ENABLE: &str = "FENCE_ENABLE";
 
-/// The parameters to read for `plan` flown by `autopilot`.
-pub fn wanted(autopilot: Option<AutopilotKind>, plan: &MissionPlan) -> Vec<&'static str> {
+/// The parameters to read for `plan` flown by `autopilot` on `variant`.
+/// RTL_AUTOLAND is ArduPlane's: a copter plan's own DO_LAND_START needs nothing.
+pub fn wanted(
+    autopilot: Option<AutopilotKind>,
+    variant: Variant,
+    plan: &MissionPlan,
+) -> Vec<&'static str> {
     let mut names = Vec::new();
     if autopilot != Some(AutopilotKind::ArduPilot) {
         return names;
     }
-    if has_landing_sequence(plan) {
+    if variant == Variant::FixedWing && has_landing_sequence(plan) {
         names.push(RTL_AUTOLAND);
     }
     if !plan.fences.is_empty() {
@@ -44,6 +50,7 @@ pub type AutopilotParams = BTreeMap<String, Option<f32>>;
 
 pub(super) fn autopilot_params(
     autopilot: Option<AutopilotKind>,
+    variant: Variant,
     plan: Option<&MissionPlan>,
     read: &AutopilotParams,
 ) -> BitItem {
@@ -51,7 +58,7 @@ pub(super) fn autopilot_params(
     let Some(plan) = plan else {
         return BitItem::pass(id, "no plan, nothing to check");
     };
-    let names = wanted(autopilot, plan);
+    let names = wanted(autopilot, variant, plan);
     if names.is_empty() {
         return BitItem::pass(id, "no autopilot parameter to check for this mission");
     }
@@ -123,22 +130,58 @@ mod tests {
     fn a_landing_sequence_on_arduplane_needs_rtl_autoland() {
         let ap = Some(AutopilotKind::ArduPilot);
         let p = landing_plan();
-        assert_eq!(wanted(ap, &p), vec![RTL_AUTOLAND]);
-        let item = autopilot_params(ap, Some(&p), &read(&[(RTL_AUTOLAND, Some(0.0))]));
+        assert_eq!(wanted(ap, Variant::FixedWing, &p), vec![RTL_AUTOLAND]);
+        let item = autopilot_params(
+            ap,
+            Variant::FixedWing,
+            Some(&p),
+            &read(&[(RTL_AUTOLAND, Some(0.0))]),
+        );
         assert_eq!(item.verdict, super::super::BitVerdict::Fail);
         assert!(item.reason.contains("set RTL_AUTOLAND to 2"), "{item}");
-        let item = autopilot_params(ap, Some(&p), &read(&[(RTL_AUTOLAND, None)]));
+        let item = autopilot_params(
+            ap,
+            Variant::FixedWing,
+            Some(&p),
+            &read(&[(RTL_AUTOLAND, None)]),
+        );
         assert_eq!(item.verdict, super::super::BitVerdict::Degraded);
-        let item = autopilot_params(ap, Some(&p), &read(&[(RTL_AUTOLAND, Some(2.0))]));
+        let item = autopilot_params(
+            ap,
+            Variant::FixedWing,
+            Some(&p),
+            &read(&[(RTL_AUTOLAND, Some(2.0))]),
+        );
         assert_eq!(item.verdict, super::super::BitVerdict::Pass, "{item}");
     }
 
     #[test]
     fn px4_and_plans_without_a_landing_sequence_need_nothing() {
-        assert!(wanted(Some(AutopilotKind::Px4), &landing_plan()).is_empty());
+        assert!(
+            wanted(
+                Some(AutopilotKind::Px4),
+                Variant::FixedWing,
+                &landing_plan()
+            )
+            .is_empty()
+        );
+        // A copter's plan may carry a DO_LAND_START of its own.
+        assert!(
+            wanted(
+                Some(AutopilotKind::ArduPilot),
+                Variant::Multirotor,
+                &landing_plan()
+            )
+            .is_empty()
+        );
         let route = plan(vec![PlanItem::ReturnToLaunch]);
-        assert!(wanted(Some(AutopilotKind::ArduPilot), &route).is_empty());
-        let item = autopilot_params(Some(AutopilotKind::Px4), Some(&landing_plan()), &read(&[]));
+        assert!(wanted(Some(AutopilotKind::ArduPilot), Variant::FixedWing, &route).is_empty());
+        let item = autopilot_params(
+            Some(AutopilotKind::Px4),
+            Variant::FixedWing,
+            Some(&landing_plan()),
+            &read(&[]),
+        );
         assert_eq!(item.verdict, super::super::BitVerdict::Pass);
     }
 }

@@ -106,6 +106,7 @@ impl Scene {
             last_autopilot_heartbeat: self.heartbeat,
             telemetry: &self.telemetry,
             autopilot: Some(autopilot()),
+            variant: crate::executor::Variant::Multirotor,
             mission: self.mission.as_ref(),
             plan: None,
             mission_limits: &limits,

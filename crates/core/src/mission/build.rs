@@ -136,9 +136,12 @@ fn build_planned(m: &Mission, variant: Variant) -> MissionPlan {
         0.0
     };
     for (k, it) in m.items.iter().enumerate() {
+        // A landing is the end of the flight, not a waypoint to reach (an
+        // ArduPlane landing never reports reached), as in a built plan.
+        let lands_here = matches!(it.nav(), Some(Nav::Land | Nav::VtolLand));
         let id = u32::try_from(k + 1)
             .ok()
-            .filter(|id| waypoint_ids.contains(id));
+            .filter(|id| waypoint_ids.contains(id) && !lands_here);
         let mut item = it.clone();
         if item.command == cmd::DO_JUMP {
             item.params[0] += shift;

@@ -173,6 +173,8 @@ pub enum PlanImportError {
         "AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either"
     )]
     TerrainAltitudeNotComputed,
+    #[error("expected the header \"QGC WPL 110\", found {0:?}")]
+    NotWaypointsFile(String),
     #[error("complex item {0:?} has no generated items (TransectStyleComplexItem.Items)")]
     ComplexWithoutItems(String),
     #[error(

@@ -8,6 +8,8 @@
 //!   wherever it came from.
 //! - [`error`]: every problem found, each with its JSON path.
 //! - [`plan`]: the item list uploaded to the autopilot.
+//! - [`route`]: the route planned items fly, for the fence checks.
+//! - [`wpl`]: Mission Planner's `.waypoints` files.
 
 pub mod build;
 pub mod error;
@@ -18,6 +20,7 @@ pub mod plan;
 pub mod qgc;
 pub mod route;
 pub mod validate;
+pub mod wpl;
 
 pub use error::{Bounds, MissionError, MissionErrorKind, MissionErrors, PlanImportError};
 pub use json::{parse_json, to_json};
@@ -25,3 +28,4 @@ pub use model::*;
 pub use plan::*;
 pub use qgc::{export_plan, import_plan};
 pub use validate::{MissionLimits, validate};
+pub use wpl::import_waypoints;

@@ -329,21 +329,14 @@ fn read_items(
             }
         }
     }
-    for (k, it) in draft.items.iter_mut().enumerate() {
+    // A target no item has is left as written, for validation to refuse.
+    for it in draft.items.iter_mut() {
         if it.command != cmd::DO_JUMP || !it.params[0].is_finite() {
             continue;
         }
         let target = it.params[0];
         if let Some(&(_, index)) = jump_ids.iter().find(|(id, _)| *id as f64 == target) {
             it.params[0] = (index + 1) as f64;
-        } else {
-            errors.push(MissionError::new(
-                format!("{}.params[0]", origins.item_paths[k]),
-                K::JumpTargetOutOfRange {
-                    target,
-                    count: jump_ids.len(),
-                },
-            ));
         }
     }
 }

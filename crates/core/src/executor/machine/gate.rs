@@ -148,6 +148,7 @@ impl Executor {
             last_autopilot_heartbeat: self.last_telemetry_at,
             telemetry: &self.telemetry,
             autopilot: self.autopilot,
+            variant: self.cfg.variant,
             mission: Some(&self.original),
             plan: Some(&self.plan),
             mission_limits: &self.cfg.mission_limits,

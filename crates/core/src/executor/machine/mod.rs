@@ -305,7 +305,7 @@ impl Executor {
     /// [`autopilot_params`](crate::bit::BitEnvironment::autopilot_params)
     /// for this plan.
     pub fn bit_params_wanted(&self) -> Vec<&'static str> {
-        bit::params::wanted(self.autopilot, &self.plan)
+        bit::params::wanted(self.autopilot, self.cfg.variant, &self.plan)
     }
 
     /// Index into the mission's waypoints of the first one not yet reached.

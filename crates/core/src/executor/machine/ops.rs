@@ -263,7 +263,7 @@ impl Executor {
             },
             Payload::RequestBit => Command::RequestBitEnvironment {
                 id,
-                autopilot_params: bit::params::wanted(self.autopilot, &self.plan)
+                autopilot_params: bit::params::wanted(self.autopilot, self.cfg.variant, &self.plan)
                     .into_iter()
                     .map(str::to_string)
                     .collect(),

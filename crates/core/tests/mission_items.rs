@@ -1,0 +1,455 @@
+//! Planned items fly as planned: every item kind a QGC plan carries is kept
+//! param by param into the uploaded plan, the route the fence checks follow
+//! is the one the items fly (loops, loiter circles, splines), terrain frames
+//! are refused without terrain data, and unknown commands are refused or
+//! passed through by configuration.
+
+use std::path::Path;
+
+use mxd_core::executor::Variant;
+use mxd_core::mission::build::build_plan;
+use mxd_core::mission::item::{ItemKind, MissionItem, Nav, cmd};
+use mxd_core::mission::route::{RouteEnd, flown_route};
+use mxd_core::mission::{MissionLimits, PlanItem, export_plan, import_plan, validate};
+use mxd_core::position::LatLon;
+use serde_json::{Value, json};
+
+fn fixture(name: &str) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures")
+        .join(name);
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+fn limits() -> MissionLimits {
+    MissionLimits::default()
+}
+
+fn lines(text: &str, limits: &MissionLimits) -> Vec<String> {
+    import_plan(text, "plan", limits)
+        .unwrap_err()
+        .to_string()
+        .lines()
+        .map(str::to_string)
+        .collect()
+}
+
+/// The plan's simple items as (command, frame, params, autoContinue), nulls as NaN.
+fn planned(plan: &Value) -> Vec<MissionItem> {
+    plan["mission"]["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|i| match i["type"].as_str() {
+            Some("ComplexItem") => i["TransectStyleComplexItem"]["Items"]
+                .as_array()
+                .unwrap()
+                .clone(),
+            _ => vec![i.clone()],
+        })
+        .map(|i| {
+            let p: Vec<f64> = i["params"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap_or(f64::NAN))
+                .collect();
+            MissionItem {
+                command: i["command"].as_u64().unwrap() as u16,
+                frame: i["frame"].as_u64().unwrap() as u8,
+                params: p.try_into().unwrap(),
+                autocontinue: i["autoContinue"].as_bool().unwrap(),
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn every_item_kind_is_kept_and_uploaded_as_planned() {
+    let text = fixture("qgc-every-kind.plan");
+    let m = import_plan(&text, "every-kind", &limits()).unwrap();
+    let plan: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(m.items, planned(&plan), "every param of every item");
+    let kinds: Vec<ItemKind> = m.items.iter().map(MissionItem::kind).collect();
+    assert!(kinds.contains(&ItemKind::Jump));
+    assert!(kinds.contains(&ItemKind::LandStart));
+    assert_eq!(
+        kinds
+            .iter()
+            .filter(|k| **k == ItemKind::PassThrough)
+            .count(),
+        16
+    );
+    for nav in [
+        Nav::Takeoff,
+        Nav::Waypoint,
+        Nav::SplineWaypoint,
+        Nav::LoiterTurns,
+        Nav::LoiterTime,
+        Nav::LoiterToAlt,
+        Nav::Land,
+    ] {
+        assert!(kinds.contains(&ItemKind::Navigation(nav)), "{nav:?}");
+    }
+    assert_eq!(validate(&m, &limits()), Ok(()));
+    // Both airframes upload the items unchanged: the plan takes off and
+    // lands by itself, so mxd adds nothing.
+    for variant in [Variant::Multirotor, Variant::FixedWing] {
+        let p = build_plan(&m, variant);
+        let uploaded: Vec<MissionItem> = p
+            .items
+            .iter()
+            .map(|i| match i {
+                PlanItem::Planned { item, .. } => item.clone(),
+                other => panic!("{variant:?}: mxd added {other:?}"),
+            })
+            .collect();
+        assert_eq!(uploaded, m.items, "{variant:?}");
+        // Progress names the planned item: waypoint ids are item numbers.
+        assert_eq!(p.items[2].waypoint_id(), Some(3));
+        assert_eq!(p.items[1].waypoint_id(), None);
+    }
+}
+
+#[test]
+fn a_plan_round_trips_through_the_mission_item_by_item() {
+    for name in [
+        "qgc-every-kind.plan",
+        "qgc-survey.plan",
+        "qgc-copter-ardupilot.plan",
+    ] {
+        let text = fixture(name);
+        let m = import_plan(&text, "round-trip", &limits()).unwrap();
+        let exported = export_plan(&m);
+        let back: Value = serde_json::from_str(&exported).unwrap();
+        // Same items and params; a complex item comes back as the items it flew.
+        assert_eq!(
+            planned(&back),
+            planned(&serde_json::from_str(&text).unwrap()),
+            "{name}"
+        );
+        let again = import_plan(&exported, "round-trip", &limits()).unwrap();
+        assert_eq!(again.items, m.items, "{name}");
+        assert_eq!(again.fences, m.fences, "{name}");
+        assert_eq!(again.return_point, m.return_point, "{name}");
+        assert_eq!(export_plan(&again), exported, "{name}: deterministic");
+    }
+}
+
+#[test]
+fn a_survey_flies_its_generated_items_with_the_camera_and_keeps_its_polygon() {
+    let m = import_plan(&fixture("qgc-survey.plan"), "survey", &limits()).unwrap();
+    let commands: Vec<u16> = m.items.iter().map(|i| i.command).collect();
+    assert_eq!(commands, [22, 178, 206, 16, 16, 16, 16, 16, 16, 206, 21]);
+    assert_eq!(m.items[2].params[0], 20.0, "camera triggers every 20 m");
+    assert_eq!(
+        m.items[9].params[0], 0.0,
+        "and stops after the last transect"
+    );
+    assert_eq!(m.areas.len(), 1);
+    let area = &m.areas[0];
+    assert_eq!(area.kind, "survey");
+    assert_eq!(area.outline.len(), 4);
+    assert_eq!((area.first_item, area.item_count), (2, 8));
+    assert_eq!(m.waypoints.len(), 7, "six transect ends and the landing");
+    // An error inside the survey is reported at its place in the plan.
+    let mut plan: Value = serde_json::from_str(&fixture("qgc-survey.plan")).unwrap();
+    plan["mission"]["items"][2]["TransectStyleComplexItem"]["Items"][1]["params"][4] = json!(95.0);
+    assert_eq!(
+        lines(&plan.to_string(), &limits()),
+        ["mission.items[2].TransectStyleComplexItem.Items[1].params[4]: 95 is outside -90..=90"]
+    );
+    // A complex item QGC saved without its items cannot be flown.
+    plan["mission"]["items"][2]["TransectStyleComplexItem"]
+        .as_object_mut()
+        .unwrap()
+        .remove("Items");
+    assert_eq!(
+        lines(&plan.to_string(), &limits()),
+        [
+            "mission.items[2]: complex item \"survey\" has no generated items (TransectStyleComplexItem.Items)"
+        ]
+    );
+}
+
+/// Home, and a point `north_m`, `east_m` from it.
+fn offset(north_m: f64, east_m: f64) -> LatLon {
+    let home = LatLon::new(-35.363261, 149.16523);
+    let p = home.destination(0.0, north_m);
+    p.destination(90.0, east_m)
+}
+
+fn waypoint(jump_id: usize, north_m: f64, east_m: f64) -> Value {
+    let p = offset(north_m, east_m);
+    json!({"type": "SimpleItem", "command": 16, "frame": 3, "doJumpId": jump_id, "autoContinue": true,
+           "params": [0, 0, 0, null, p.lat_deg, p.lon_deg, 30]})
+}
+
+fn plan_with(items: Vec<Value>, circles: Vec<Value>, polygons: Vec<Value>) -> String {
+    let mut all = vec![
+        json!({"type": "SimpleItem", "command": 22, "frame": 3, "doJumpId": 0,
+        "autoContinue": true, "params": [0, 0, 0, null, 0, 0, 30]}),
+    ];
+    all.extend(items);
+    json!({"fileType": "Plan", "version": 1,
+           "geoFence": {"version": 2, "circles": circles, "polygons": polygons},
+           "mission": {"version": 2, "firmwareType": 3, "items": all,
+                       "plannedHomePosition": [-35.363261, 149.16523, 584.0]},
+           "rallyPoints": {"version": 2, "points": []}})
+    .to_string()
+}
+
+fn exclusion(center: LatLon, radius_m: f64) -> Value {
+    json!({"inclusion": false, "version": 1,
+           "circle": {"center": [center.lat_deg, center.lon_deg], "radius": radius_m}})
+}
+
+#[test]
+fn a_do_jump_loop_is_checked_on_the_leg_only_the_jump_flies() {
+    // A, B, C then back to A: the C→A diagonal crosses the circle, the
+    // legs in item order (A→B, B→C, C→D) do not.
+    let loop_plan = |repeat: i64| {
+        plan_with(
+            vec![
+                waypoint(1, 200.0, 0.0),
+                waypoint(2, 200.0, 200.0),
+                waypoint(3, 0.0, 200.0),
+                json!({"type": "SimpleItem", "command": 177, "frame": 2, "doJumpId": 4,
+                       "autoContinue": true, "params": [1, repeat, 0, 0, 0, 0, 0]}),
+                waypoint(5, 0.0, 250.0),
+            ],
+            vec![exclusion(offset(100.0, 100.0), 20.0)],
+            vec![],
+        )
+    };
+    assert_eq!(
+        lines(&loop_plan(2), &limits()),
+        [
+            "mission.items[1]: the leg from mission.items[3] crosses the exclusion fence geofences[0]"
+        ]
+    );
+    // Zero repeats: the jump is never taken, and the route is fine.
+    let m = import_plan(&loop_plan(0), "no-loop", &limits()).unwrap();
+    // The jump target became the item number on the wire (doJumpId 1 is item 2).
+    assert_eq!(m.items[4].params[0], 2.0);
+    let route = flown_route(&m.items, offset(0.0, 0.0), offset(0.0, 0.0)).unwrap();
+    assert_eq!(route.end, RouteEnd::Finished);
+    // A jump to an item that is not there is refused.
+    let mut bad: Value = serde_json::from_str(&loop_plan(1)).unwrap();
+    bad["mission"]["items"][4]["params"][0] = json!(42);
+    assert_eq!(
+        lines(&bad.to_string(), &limits()),
+        ["mission.items[4].params[0]: DO_JUMP to item 42, but the mission has items 1..=6"]
+    );
+}
+
+#[test]
+fn a_spline_route_is_checked_along_its_curve() {
+    let spline = |command: u16| {
+        let p = offset(0.0, 300.0);
+        let route = vec![
+            waypoint(1, 300.0, 0.0),
+            json!({"type": "SimpleItem", "command": command, "frame": 3, "doJumpId": 2,
+                   "autoContinue": true, "params": [0, 0, 0, 0, p.lat_deg, p.lon_deg, 30]}),
+            waypoint(3, -300.0, 300.0),
+        ];
+        (route, p)
+    };
+    // Where the curve bulges out from the straight leg.
+    let (route, _) = spline(cmd::NAV_SPLINE_WAYPOINT);
+    let m = import_plan(&plan_with(route.clone(), vec![], vec![]), "s", &limits()).unwrap();
+    let flown = flown_route(&m.items, offset(0.0, 0.0), offset(0.0, 0.0)).unwrap();
+    let bulge = flown
+        .points
+        .iter()
+        .filter(|p| p.item == Some(2))
+        .map(|p| p.position)
+        .nth(3)
+        .unwrap();
+    let chord_mid = offset(150.0, 150.0);
+    assert!(
+        bulge.distance_m(&chord_mid) > 20.0,
+        "the curve leaves the chord"
+    );
+    let fence = vec![exclusion(bulge, 8.0)];
+    assert_eq!(
+        lines(&plan_with(route, fence.clone(), vec![]), &limits()),
+        ["mission.items[2]: inside the exclusion fence geofences[0]"]
+    );
+    // The same positions as straight waypoints pass by the circle.
+    let (straight, _) = spline(cmd::NAV_WAYPOINT);
+    assert!(import_plan(&plan_with(straight, fence, vec![]), "w", &limits()).is_ok());
+}
+
+#[test]
+fn a_loiter_circle_must_fit_inside_the_fence() {
+    let square = |half_m: f64| {
+        json!({"inclusion": true, "version": 1, "polygon": [
+            [offset(-half_m, -half_m).lat_deg, offset(-half_m, -half_m).lon_deg],
+            [offset(-half_m, half_m).lat_deg, offset(-half_m, half_m).lon_deg],
+            [offset(half_m, half_m).lat_deg, offset(half_m, half_m).lon_deg],
+            [offset(half_m, -half_m).lat_deg, offset(half_m, -half_m).lon_deg]]})
+    };
+    let loiter = |radius_m: f64| {
+        let c = offset(100.0, 0.0);
+        plan_with(
+            vec![
+                json!({"type": "SimpleItem", "command": 18, "frame": 3, "doJumpId": 1,
+                "autoContinue": true, "params": [2, 0, radius_m, 1, c.lat_deg, c.lon_deg, 30]}),
+            ],
+            vec![],
+            vec![square(150.0)],
+        )
+    };
+    assert!(import_plan(&loiter(30.0), "small", &limits()).is_ok());
+    assert_eq!(
+        lines(&loiter(80.0), &limits()),
+        ["mission.items[1]: outside the inclusion fence geofences[0]"]
+    );
+}
+
+#[test]
+fn terrain_relative_items_are_refused_without_terrain_data() {
+    assert_eq!(
+        lines(
+            &fixture("qgc-upstream/ArduPilotSITL-ArduCopter.plan"),
+            &limits()
+        ),
+        [
+            "mission.items[5].params[6]: AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either",
+            "mission.items[7].frame: a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL",
+        ]
+    );
+    assert_eq!(
+        lines(
+            &fixture("qgc-upstream/ArduPilotSITL-ArduPlane.plan"),
+            &limits()
+        ),
+        [
+            "mission.items[3].params[6]: AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either",
+            "mission.items[4].frame: a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL",
+        ]
+    );
+}
+
+#[test]
+fn amsl_altitudes_are_checked_above_the_planned_home() {
+    let p = offset(100.0, 0.0);
+    let amsl = |alt: f64| {
+        plan_with(
+            vec![
+                json!({"type": "SimpleItem", "command": 16, "frame": 0, "doJumpId": 1,
+                "autoContinue": true, "params": [0, 0, 0, null, p.lat_deg, p.lon_deg, alt]}),
+            ],
+            vec![],
+            vec![],
+        )
+    };
+    assert!(import_plan(&amsl(634.0), "ok", &limits()).is_ok());
+    assert_eq!(
+        lines(&amsl(570.0), &limits()),
+        ["mission.items[1].params[6]: 570 m AMSL is -14 m above the planned home; allowed 0..=500"]
+    );
+}
+
+#[test]
+fn unknown_commands_are_refused_unless_passed_through() {
+    let text = plan_with(
+        vec![
+            waypoint(1, 100.0, 0.0),
+            json!({"type": "SimpleItem", "command": 31010, "frame": 2, "doJumpId": 2,
+                   "autoContinue": false, "params": [1, 2, 3, 4, 5, 6, 7]}),
+        ],
+        vec![],
+        vec![],
+    );
+    assert_eq!(
+        lines(&text, &limits()),
+        [
+            "mission.items[2].command: command 31010 is not known to mxd; set mission.pass_through_unknown = true to upload it unchanged"
+        ]
+    );
+    let open = MissionLimits {
+        pass_through_unknown: true,
+        ..limits()
+    };
+    let m = import_plan(&text, "open", &open).unwrap();
+    assert_eq!(
+        m.items[2],
+        MissionItem {
+            command: 31010,
+            frame: 2,
+            params: [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0],
+            autocontinue: false,
+        }
+    );
+    assert!(matches!(
+        build_plan(&m, Variant::Multirotor).items[2],
+        PlanItem::Planned { .. }
+    ));
+    // The configuration key is `mission.pass_through_unknown`.
+    let config =
+        mxd_core::config::Config::from_toml_str("[mission]\npass_through_unknown = true\n")
+            .unwrap();
+    assert!(config.executor.mission_limits.pass_through_unknown);
+}
+
+#[test]
+fn null_params_the_autopilot_cannot_store_are_refused_for_ardupilot() {
+    let p = offset(100.0, 0.0);
+    let text = plan_with(
+        vec![
+            json!({"type": "SimpleItem", "command": 19, "frame": 3, "doJumpId": 1,
+            "autoContinue": true, "params": [10, 0, 0, null, p.lat_deg, p.lon_deg, 30]}),
+        ],
+        vec![],
+        vec![],
+    );
+    assert_eq!(
+        lines(&text, &limits()),
+        [
+            "mission.items[1].params[3]: param 4 of NAV_LOITER_TIME (19) is null (NaN), which the autopilot cannot store"
+        ]
+    );
+    // PX4 reads null as "unset".
+    let mut px4: Value = serde_json::from_str(&text).unwrap();
+    px4["mission"]["firmwareType"] = json!(12);
+    assert!(import_plan(&px4.to_string(), "px4", &limits()).is_ok());
+}
+
+#[test]
+fn vtol_rtl_and_endless_loiter_items_import_and_end_the_route() {
+    let p = offset(100.0, 0.0);
+    let item = |id: usize, command: u16, frame: u8, pos: bool| {
+        let (lat, lon) = if pos {
+            (p.lat_deg, p.lon_deg)
+        } else {
+            (0.0, 0.0)
+        };
+        json!({"type": "SimpleItem", "command": command, "frame": frame, "doJumpId": id,
+               "autoContinue": true, "params": [0, 0, 0, 0, lat, lon, 30]})
+    };
+    let text = plan_with(
+        vec![
+            item(1, cmd::NAV_VTOL_TAKEOFF, 3, true),
+            item(2, cmd::NAV_LOITER_UNLIM, 3, true),
+        ],
+        vec![],
+        vec![],
+    );
+    let m = import_plan(&text, "vtol", &limits()).unwrap();
+    let route = flown_route(&m.items, offset(0.0, 0.0), offset(0.0, 0.0)).unwrap();
+    assert_eq!(route.end, RouteEnd::LoiterForever);
+    let text = plan_with(
+        vec![
+            item(1, cmd::NAV_RETURN_TO_LAUNCH, 2, false),
+            item(2, cmd::NAV_VTOL_LAND, 3, true),
+        ],
+        vec![],
+        vec![],
+    );
+    let m = import_plan(&text, "rtl", &limits()).unwrap();
+    let route = flown_route(&m.items, offset(0.0, 0.0), offset(0.0, 0.0)).unwrap();
+    assert_eq!(route.end, RouteEnd::ReturnToLaunch);
+    assert_eq!(m.items[2].nav(), Some(Nav::VtolLand));
+}
