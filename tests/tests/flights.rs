@@ -21,6 +21,10 @@ mod copter;
 /// fixed-wing sequence through WAIT_AUTO.
 mod plane;
 
+/// Plans flown as planned: every QGC item kind, a survey, the flown plan in
+/// the report.
+mod planned;
+
 /// Fault injection: 20 % packet loss, rejected mission uploads within and
 /// beyond the retry budget, and a mid-flight MAVLink link outage.
 mod faults;

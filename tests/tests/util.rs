@@ -257,7 +257,14 @@ pub fn assert_completed(f: &Flown) {
         "flight did not complete\n{}",
         f.describe()
     );
-    let planned: Vec<u32> = f.mission().waypoints.iter().map(|w| w.id).collect();
+    // A landing ends the flight rather than being reached.
+    let planned: Vec<u32> = f
+        .mission()
+        .waypoints
+        .iter()
+        .filter(|w| w.action != mxd_core::mission::WaypointAction::Land)
+        .map(|w| w.id)
+        .collect();
     // An operator's middle waypoints are flown on the way; the mission's own
     // must all be reached, in order.
     let mission_reached: Vec<u32> = f
@@ -421,10 +428,21 @@ pub fn assert_report(f: &Flown) {
     }
     let route = layer("planned_route");
     assert_eq!(route.len(), 1, "one planned route");
+    // A planned mission's route is the one its items fly (loops unrolled,
+    // loiter circles and splines sampled); a built one's its waypoints and home.
+    let route_points = if mission.is_planned() {
+        let home = mission.return_point.lat_lon();
+        mxd_core::mission::route::flown_route(&mission.items, home, home)
+            .expect("the route of a validated mission")
+            .points
+            .len()
+    } else {
+        mission.waypoints.len() + 1
+    };
     assert_eq!(
         route[0]["geometry"]["coordinates"].as_array().map(Vec::len),
-        Some(mission.waypoints.len() + 1),
-        "route = waypoints + return point"
+        Some(route_points),
+        "route = the flown route"
     );
     let track = layer("flown_track");
     assert_eq!(track.len(), 1, "one flown track");

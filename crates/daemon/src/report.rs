@@ -2,8 +2,9 @@
 //!
 //! A flight is judged afterwards by people, so the report is plain files a
 //! reviewer can open without our tools: a state timeline (JSON lines), the
-//! tlog (written by the link), a GeoJSON of mission, fences and flown track
-//! for any GIS viewer, and a self-contained SVG map. Output is deterministic
+//! tlog (written by the link), a GeoJSON of mission, fences, planned survey
+//! areas and flown track for any GIS viewer, a self-contained SVG map, and
+//! the flown mission as a QGroundControl plan (`flown.plan`) that QGC opens. Output is deterministic
 //! for the same inputs (fixed float formatting, no timestamps of its own), so
 //! two runs of the same seeded flight can be compared byte for byte.
 
@@ -14,7 +15,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use mxd_core::executor::FlightState;
-use mxd_core::mission::{FenceKind, FenceShape, Mission};
+use mxd_core::mission::route::flown_route;
+use mxd_core::mission::{FenceKind, FenceShape, Mission, export_plan};
 use mxd_core::position::LatLon;
 use serde_json::{Value, json};
 
@@ -45,8 +47,9 @@ pub struct FlightRecord<'a> {
     pub outcome: &'a str,
 }
 
-/// Writes `timeline.jsonl`, `flight.geojson`, `map.svg` and `summary.json`
-/// into `dir` (created if needed) and returns the paths written.
+/// Writes `timeline.jsonl`, `flight.geojson`, `map.svg`, `summary.json`
+/// and `flown.plan` into `dir` (created if needed) and returns the paths
+/// written.
 pub fn write_report(dir: &Path, record: &FlightRecord<'_>) -> Result<Vec<PathBuf>> {
     fs::create_dir_all(dir).with_context(|| format!("creating report folder {}", dir.display()))?;
     let mut written = Vec::new();
@@ -73,6 +76,11 @@ pub fn write_report(dir: &Path, record: &FlightRecord<'_>) -> Result<Vec<PathBuf
     });
     let summary = serde_json::to_string_pretty(&summary).context("encoding summary")?;
     written.push(write_file(dir, "summary.json", summary.as_bytes())?);
+    written.push(write_file(
+        dir,
+        "flown.plan",
+        export_plan(record.mission).as_bytes(),
+    )?);
     Ok(written)
 }
 
@@ -116,7 +124,16 @@ fn lon_lat(p: LatLon) -> Value {
     json!([round7(p.lon_deg), round7(p.lat_deg)])
 }
 
+/// The route the mission flies: a planned mission's items walked as the
+/// autopilot flies them (loops, loiter circles, splines), else the
+/// waypoints and the way home.
 fn planned_route(mission: &Mission) -> Vec<LatLon> {
+    if mission.is_planned() {
+        let home = mission.return_point.lat_lon();
+        if let Ok(route) = flown_route(&mission.items, home, home) {
+            return route.points.iter().map(|p| p.position).collect();
+        }
+    }
     let mut route: Vec<LatLon> = mission
         .waypoints
         .iter()
@@ -138,6 +155,28 @@ fn geojson(record: &FlightRecord<'_>) -> Value {
             "type": "Feature",
             "properties": { "layer": "fence", "kind": kind_name(fence.kind), "index": index },
             "geometry": { "type": "Polygon", "coordinates": [ring] },
+        }));
+    }
+    for (index, area) in mission.areas.iter().enumerate() {
+        let mut ring: Vec<Value> = area.outline.iter().copied().map(lon_lat).collect();
+        let geometry = if area.kind == "CorridorScan" {
+            json!({ "type": "LineString", "coordinates": ring })
+        } else {
+            if let Some(first) = ring.first().cloned() {
+                ring.push(first);
+            }
+            json!({ "type": "Polygon", "coordinates": [ring] })
+        };
+        features.push(json!({
+            "type": "Feature",
+            "properties": {
+                "layer": "planned_area",
+                "kind": area.kind,
+                "index": index,
+                "first_item": area.first_item,
+                "item_count": area.item_count,
+            },
+            "geometry": geometry,
         }));
     }
     let route: Vec<Value> = planned_route(mission).into_iter().map(lon_lat).collect();
@@ -264,6 +303,9 @@ fn svg_map(record: &FlightRecord<'_>) -> String {
     for fence in &mission.fences {
         all.extend(fence_ring(&fence.shape));
     }
+    for area in &mission.areas {
+        all.extend(area.outline.iter().copied());
+    }
     all.extend(track.iter().copied());
     all.extend(record.home);
     let canvas = Canvas::fit(&all);
@@ -293,6 +335,14 @@ fn svg_map(record: &FlightRecord<'_>) -> String {
             }
         };
         let _ = writeln!(svg, r#"<path d="{d}" {style}/>"#);
+    }
+    for area in &mission.areas {
+        let d = canvas.path(&area.outline, area.kind != "CorridorScan");
+        let _ = writeln!(
+            svg,
+            r##"<path d="{d}" fill="#6a1b9a" fill-opacity="0.08" stroke="#6a1b9a" stroke-width="1"><title>{}</title></path>"##,
+            xml_escape(&area.kind)
+        );
     }
     let _ = writeln!(
         svg,
