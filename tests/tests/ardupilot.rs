@@ -196,3 +196,32 @@ async fn plane_battery_returns_at_25_and_lands_by_its_sequence() {
     }
     judge::same_timeline(&sim, &real);
 }
+
+/// A QGC plan with every item kind the executor flies or carries (spline,
+/// loiter turns/time/to-altitude, ROI, mount and gimbal, camera, servo,
+/// relay, conditions, set-home, a DO_JUMP loop, DO_LAND_START … NAV_LAND),
+/// uploaded unchanged: one upload, verified against what ArduCopter stored.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_every_planned_item_kind() {
+    let mut s = Scenario::new("every-kind", SitlVehicle::Copter);
+    s.mission = Some(util::plan_fixture("qgc-every-kind.plan"));
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+/// A QGC survey (its generated transects and camera triggers) flown by
+/// ArduPlane to the plan's own landing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plane_flies_a_qgc_survey_to_its_own_landing() {
+    let mut s = Scenario::new("survey", SitlVehicle::Plane);
+    s.mission = Some(util::plan_fixture("qgc-survey.plan"));
+    let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::FixedWing, judge::PLANE_LANDING_RADIUS_M);
+    }
+    judge::same_timeline(&sim, &real);
+}
+

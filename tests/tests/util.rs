@@ -19,7 +19,7 @@ use mxd_core::config::Config;
 use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
-use mxd_core::mission::Mission;
+use mxd_core::mission::{Mission, MissionLimits, import_plan};
 use mxd_core::position::LatLon;
 use mxd_sitl::{LandedState, Snapshot, Timing};
 
@@ -509,4 +509,26 @@ pub fn assert_report(f: &Flown) {
         "first tlog timestamp {first_s} outside the flight's wall window"
     );
     assert_eq!(tlog[8], 0xFD, "tlog's first frame is not MAVLink 2");
+}
+
+/// A plan's fixture from the core's test data.
+pub fn plan_fixture(name: &str) -> PathBuf {
+    root().join("crates/core/tests/fixtures").join(name)
+}
+
+/// The flight flew its plan: DONE with every waypoint in order, one
+/// verified upload, and `flown.plan` holding the planned items unchanged.
+pub fn flew_the_plan(f: &Flown, variant: Variant, landing_radius_m: f64) {
+    assert_completed(f);
+    assert_sequence(f, variant);
+    assert_landed_disarmed_near_return(f, landing_radius_m);
+    assert_report(f);
+    assert_eq!(f.uploads().len(), 1, "{}", f.describe());
+    let mission = f.mission();
+    assert!(mission.is_planned(), "the plan's items are what flew");
+    let flown = std::fs::read_to_string(f.result.report_dir.join("flown.plan"))
+        .expect("flown.plan in the report");
+    let back = import_plan(&flown, "flown", &MissionLimits::default())
+        .unwrap_or_else(|e| panic!("flown.plan does not import: {e}"));
+    assert_eq!(back.items, mission.items, "flown.plan is the plan");
 }
