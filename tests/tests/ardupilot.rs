@@ -224,4 +224,3 @@ async fn plane_flies_a_qgc_survey_to_its_own_landing() {
     }
     judge::same_timeline(&sim, &real);
 }
-

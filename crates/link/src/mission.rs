@@ -1427,6 +1427,60 @@ mod tests {
     }
 
     #[test]
+    fn planned_items_go_out_as_planned_and_come_back_the_same() {
+        use mxd_core::mission::item::{MissionItem, cmd, frame};
+        let mut wp = MissionItem::new(cmd::NAV_WAYPOINT, frame::GLOBAL_RELATIVE_ALT);
+        wp.params = [2.0, 1.0, 0.0, f64::NAN, -35.3627, 149.1658, 30.5];
+        let mut land = MissionItem::new(cmd::NAV_LAND, frame::GLOBAL_RELATIVE_ALT);
+        land.params[4] = f64::NAN;
+        land.params[5] = f64::NAN;
+        let mut jump = MissionItem::new(cmd::DO_JUMP, frame::MISSION);
+        jump.params[0] = 1.0;
+        jump.params[1] = 3.0;
+        jump.autocontinue = false;
+        let items: Vec<PlanItem> = [wp, jump, land]
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect();
+        let ap = encode_mission(&items, AutopilotKind::ArduPilot, None).unwrap();
+        let w = &ap[1];
+        assert_eq!(w.frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT);
+        assert_eq!((w.param1, w.param2), (2.0, 1.0));
+        assert!(w.param4.is_nan(), "a null yaw goes out as NaN");
+        assert_eq!((w.x, w.y, w.z), (-353_627_000, 1_491_658_000, 30.5));
+        assert_eq!(
+            (ap[2].param1, ap[2].param2, ap[2].autocontinue),
+            (1.0, 3.0, 0)
+        );
+        assert_eq!((ap[3].x, ap[3].y), (0, 0), "a null position is here");
+        // PX4 has no home item: the jump's target counts from 0.
+        let px4 = encode_mission(&items, AutopilotKind::Px4, None).unwrap();
+        assert_eq!(px4[1].param1, 0.0);
+        for (wire, autopilot) in [(ap, AutopilotKind::ArduPilot), (px4, AutopilotKind::Px4)] {
+            let back = decode_mission(&wire, autopilot).unwrap();
+            let PlanItem::Planned { item, .. } = &back[1] else {
+                panic!("{:?}", back[1]);
+            };
+            assert_eq!(
+                (item.command, item.params[0], item.autocontinue),
+                (177, 1.0, false)
+            );
+        }
+        // A command outside the dialect cannot go on the wire.
+        let unknown = vec![PlanItem::Planned {
+            waypoint_id: None,
+            item: MissionItem::new(31_999, frame::MISSION),
+        }];
+        assert!(matches!(
+            encode_mission(&unknown, AutopilotKind::ArduPilot, None),
+            Err(MissionError::Encode { index: 0, .. })
+        ));
+    }
+
+    #[test]
     fn plan_survives_the_wire_round_trip_on_both_autopilots() {
         let home = Location::new(-35.3632, 149.1652, 584.0, AltFrame::Amsl);
         for ap in [AutopilotKind::ArduPilot, AutopilotKind::Px4] {
