@@ -201,12 +201,15 @@ fn ap_mission_item(profile: Profile, it: &Item) -> Result<Item, MavMissionResult
         85 => [u16f(p1), 0.0, 0.0, 0.0],
         112 | 114 => [p1, 0.0, 0.0, 0.0],
         177 => [u16f(p1), p2.trunc(), 0.0, 0.0],
-        178 => [u8f(p1), p2, p3.trunc(), 0.0],
+        // The throttle is a float in 4.7 (measured: 40.7 % came back 40.7).
+        178 => [u8f(p1), p2, p3, 0.0],
         181 | 183 | 211 | 218 => [u16f(p1), u16f(p2), 0.0, 0.0],
         182 => [u16f(p1), u16f(p2), p3, 0.0],
         205 => [p1, p2, p3, 0.0],
         206 => [p1, 0.0, u8f(p3), 0.0],
         213 => [p1, p2, p3, 0.0],
+        // Gimbal pitch/yaw in whole degrees and degrees per second (measured).
+        1000 => [p1.trunc(), p2.trunc(), p3.trunc(), p4.trunc()],
         _ => [p1, p2, p3, p4],
     };
     let mut out = it.clone();

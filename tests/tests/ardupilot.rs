@@ -224,3 +224,129 @@ async fn plane_flies_a_qgc_survey_to_its_own_landing() {
     }
     judge::same_timeline(&sim, &real);
 }
+
+/// Every pass-through kind, with params a packed command cannot hold
+/// (fractions, values in params it drops), uploaded to the vehicle on its
+/// own: the read-back must be what the storage model (`stored.rs`) says
+/// ArduPilot keeps, on the simulated vehicle and on real ArduCopter and
+/// ArduPlane alike.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
+    use mxd_core::mission::PlanItem;
+    use mxd_core::mission::item::MissionItem;
+    use mxd_link::{ConnectionSpec, Link, LinkConfig};
+    use mxd_sitl::{Endpoint, Profile, SimConfig};
+
+    let home = LatLon::new(-35.363261, 149.16523);
+    let near = home.destination(0.0, 80.0);
+    let located = |command: u16, p: [f64; 4], alt: f64| MissionItem {
+        command,
+        frame: 3,
+        params: [p[0], p[1], p[2], p[3], near.lat_deg, near.lon_deg, alt],
+        autocontinue: true,
+    };
+    let plain = |command: u16, p: [f64; 7]| MissionItem {
+        command,
+        frame: 2,
+        params: p,
+        autocontinue: true,
+    };
+    let items = vec![
+        located(16, [0.0, 0.0, 0.0, 0.0], 30.0),
+        plain(178, [1.0, 7.5, 40.7, 3.0, 0.0, 0.0, 0.0]),
+        located(201, [2.5, 4.0, 5.0, 6.0], 12.34),
+        located(195, [1.0, 2.0, 3.0, 4.0], 5.0),
+        plain(197, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(205, [-45.5, 10.25, 90.75, 3.0, 0.0, 0.0, 2.0]),
+        plain(1000, [-30.5, 45.25, 1.5, 2.5, 0.0, 0.0, 0.0]),
+        plain(206, [25.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(202, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]),
+        plain(203, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.0]),
+        plain(2000, [0.0, 2.5, 5.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(2001, [0.0; 7]),
+        plain(2500, [0.0; 7]),
+        plain(2501, [0.0; 7]),
+        plain(183, [9.0, 1500.0, 7.0, 8.0, 0.0, 0.0, 0.0]),
+        plain(184, [9.0, 1500.0, 3.0, 2.5, 0.0, 0.0, 0.0]),
+        plain(181, [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(182, [1.0, 3.0, 2.5, 0.0, 0.0, 0.0, 0.0]),
+        plain(112, [3.5, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0]),
+        plain(114, [20.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(115, [90.0, 20.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+        MissionItem {
+            command: 179,
+            frame: 0,
+            params: [0.0, 0.0, 0.0, 0.0, home.lat_deg, home.lon_deg, 584.0],
+            autocontinue: true,
+        },
+        plain(207, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(208, [0.0; 7]),
+        plain(211, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(215, [5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(216, [0.0; 7]),
+        plain(222, [10.0, 5.0, 100.0, 200.0, 0.0, 0.0, 0.0]),
+        plain(223, [1.0, 0.0, 5.5, 0.0, 0.0, 0.0, 0.0]),
+        plain(189, [0.0; 7]),
+        located(21, [0.0; 4], 0.0),
+    ];
+    let plan = mxd_core::mission::MissionPlan {
+        items: items
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect(),
+        fences: Vec::new(),
+        rally: Vec::new(),
+    };
+    let upload = |connection: String, who: String| {
+        let plan = plan.clone();
+        async move {
+            let spec = ConnectionSpec::parse(&connection).expect("spec");
+            let (link, _events) = Link::connect(&spec, LinkConfig::default())
+                .await
+                .expect("link opens");
+            let exchange = async {
+                link.link_state()
+                    .wait_for(|s| s.up)
+                    .await
+                    .expect("link state");
+                // A booting ArduPilot answers NO_SPACE until its storage is
+                // up; a position fix comes well after that.
+                link.telemetry()
+                    .wait_for(|t| t.position.is_some())
+                    .await
+                    .expect("telemetry");
+                link.upload_plan(&plan).await
+            };
+            let report = tokio::time::timeout(Duration::from_secs(120), exchange)
+                .await
+                .unwrap_or_else(|_| panic!("{who}: no upload within 120 s"));
+            link.shutdown().await;
+            let report = report.unwrap_or_else(|e| panic!("{who}: {e}"));
+            assert!(report.verified, "{who}");
+        }
+    };
+    for (profile, real) in [
+        (Profile::ArduCopter, RealVehicle::ArduCopter),
+        (Profile::ArduPlane, RealVehicle::ArduPlane),
+    ] {
+        let sim = mxd_sitl::spawn(
+            SimConfig::fast(profile),
+            Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()),
+        )
+        .await
+        .expect("sim spawns");
+        let sitl = autopilots::RealSitl::start(real, SPEEDUP);
+        tokio::join!(
+            upload(
+                format!("udpout:{}", sim.local_addr()),
+                format!("sim {profile:?}")
+            ),
+            upload(sitl.connection(), format!("{real:?}")),
+        );
+        sim.stop().await.expect("sim stops");
+        drop(sitl);
+    }
+}

@@ -104,7 +104,8 @@ impl StorageModel {
                 }
                 MAV_CMD_NAV_VTOL_LAND => [Float, Dropped, Dropped, Dropped],
                 MAV_CMD_DO_JUMP => [Integer, SignedInteger, Dropped, Dropped],
-                MAV_CMD_DO_CHANGE_SPEED => [Integer, Float, SignedInteger, Dropped],
+                // ArduPilot 4.7 keeps the throttle as a float (40.7 % came back 40.7).
+                MAV_CMD_DO_CHANGE_SPEED => [Integer, Float, Float, Dropped],
                 MAV_CMD_DO_MOUNT_CONTROL => [Float, Float, Float, Dropped],
                 // One whole number each (`AP_Mission`'s packed command has
                 // room for nothing else).
@@ -130,6 +131,8 @@ impl StorageModel {
                 }
                 MAV_CMD_DO_SET_CAM_TRIGG_DIST => [Float, Dropped, Integer, Dropped],
                 MAV_CMD_DO_ENGINE_CONTROL => [Float, Float, Float, Dropped],
+                // Whole degrees and degrees per second (-30.5° came back -30).
+                MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW => [SignedInteger; 4],
                 // The probed DO and CONDITION items keep what they get.
                 _ => [Float; 4],
             },
