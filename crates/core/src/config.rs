@@ -38,6 +38,10 @@ pub struct MissionSection {
     /// of refusing the plan. mxd then cannot tell what such an item does to
     /// the route, so the fence checks do not cover it.
     pub pass_through_unknown: bool,
+    /// What is known of the ground: `none` (terrain-relative items are
+    /// refused) or `flat` (the operator declares the ground flat at home's
+    /// height; mxd also serves that height to the autopilot's terrain requests).
+    pub terrain: crate::mission::Terrain,
 }
 
 impl Config {
@@ -46,6 +50,7 @@ impl Config {
     pub fn mission_limits(&self) -> crate::mission::MissionLimits {
         crate::mission::MissionLimits {
             pass_through_unknown: self.mission.pass_through_unknown,
+            terrain: self.mission.terrain,
             ..self.executor.mission_limits.clone()
         }
     }
@@ -56,6 +61,7 @@ impl Default for MissionSection {
         MissionSection {
             path: PathBuf::from("missions/copter-survey.json"),
             pass_through_unknown: false,
+            terrain: crate::mission::Terrain::None,
         }
     }
 }
@@ -148,6 +154,7 @@ impl Config {
         // One switch, read where the mission is named, held where missions
         // are checked (import, BIT, patches).
         config.executor.mission_limits.pass_through_unknown = config.mission.pass_through_unknown;
+        config.executor.mission_limits.terrain = config.mission.terrain;
         config.validate()?;
         Ok(config)
     }

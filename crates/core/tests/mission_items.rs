@@ -453,3 +453,36 @@ fn vtol_rtl_and_endless_loiter_items_import_and_end_the_route() {
     assert_eq!(route.end, RouteEnd::ReturnToLaunch);
     assert_eq!(m.items[2].nav(), Some(Nav::VtolLand));
 }
+
+#[test]
+fn with_the_ground_declared_flat_the_qgc_test_plans_import() {
+    let flat = MissionLimits {
+        terrain: mxd_core::mission::Terrain::Flat,
+        ..limits()
+    };
+    for (name, item, above_ground_m) in [
+        ("qgc-upstream/ArduPilotSITL-ArduCopter.plan", 5, 80.0),
+        ("qgc-upstream/ArduPilotSITL-ArduPlane.plan", 3, 150.0),
+    ] {
+        let text = fixture(name);
+        let m = import_plan(&text, "qgc-sitl", &flat).unwrap_or_else(|e| panic!("{name}: {e}"));
+        // Every item as planned, but the AMSL altitude QGC could not compute
+        // without terrain data: the flat ground's height plus the planned
+        // height above it, as QGC would have written it.
+        let mut expected = planned(&serde_json::from_str(&text).unwrap());
+        assert!(expected[item].params[6].is_nan());
+        expected[item].params[6] = 584.0 + above_ground_m;
+        assert_eq!(m.items, expected, "{name}");
+        assert_eq!(validate(&m, &flat), Ok(()), "{name}");
+    }
+    let config =
+        mxd_core::config::Config::from_toml_str("[mission]\nterrain = \"flat\"\n").unwrap();
+    assert_eq!(
+        config.mission_limits().terrain,
+        mxd_core::mission::Terrain::Flat
+    );
+    assert_eq!(
+        config.executor.mission_limits.terrain,
+        mxd_core::mission::Terrain::Flat
+    );
+}

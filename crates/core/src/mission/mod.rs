@@ -27,5 +27,5 @@ pub use json::{parse_json, to_json};
 pub use model::*;
 pub use plan::*;
 pub use qgc::{export_plan, import_plan};
-pub use validate::{MissionLimits, validate};
+pub use validate::{MissionLimits, Terrain, validate};
 pub use wpl::import_waypoints;

@@ -33,7 +33,7 @@ use super::error::{MissionError, MissionErrorKind as K, MissionErrors, PlanImpor
 use super::item::{MissionItem, Nav, alt_frame_of, cmd, waypoints_of};
 use super::json::{as_array, as_number, as_object, type_name};
 use super::model::{Fence, FenceKind, FenceShape, Mission, PlannedArea, WaypointAction};
-use super::validate::{Draft, MissionLimits, check_nan_params};
+use super::validate::{Draft, MissionLimits, Terrain, check_nan_params};
 use crate::position::{AltFrame, LatLon, Location};
 
 const CMD_NAV_WAYPOINT: u64 = cmd::NAV_WAYPOINT as u64;
@@ -79,7 +79,7 @@ pub fn import_plan(text: &str, id: &str, limits: &MissionLimits) -> Result<Missi
         .map_err(|e| MissionErrors(vec![MissionError::new("", K::Syntax(e.to_string()))]))?;
     let mut errors = Vec::new();
     let mut origins = Origins::default();
-    let Some(draft) = read_plan(&root, id, &mut origins, &mut errors) else {
+    let Some(draft) = read_plan(&root, id, limits, &mut origins, &mut errors) else {
         return Err(MissionErrors(errors));
     };
     let mut checked = Vec::new();
@@ -96,6 +96,7 @@ pub fn import_plan(text: &str, id: &str, limits: &MissionLimits) -> Result<Missi
 fn read_plan(
     root: &Value,
     id: &str,
+    limits: &MissionLimits,
     origins: &mut Origins,
     errors: &mut Vec<MissionError>,
 ) -> Option<Draft> {
@@ -132,7 +133,9 @@ fn read_plan(
         .flatten()
         .map(|[lat, lon, alt]| Location::new(lat, lon, alt, AltFrame::Amsl));
     if let Some(items) = items {
-        read_items(items, &mut draft, origins, errors);
+        // The ground's AMSL height, when the configuration declares it flat.
+        let ground = home_amsl_m.filter(|_| limits.terrain == Terrain::Flat);
+        read_items(items, ground, &mut draft, origins, errors);
         if mission.get("firmwareType").and_then(Value::as_u64) != Some(FIRMWARE_PX4) {
             for (it, path) in draft.items.iter().zip(&origins.item_paths) {
                 check_nan_params(path, it, errors);
@@ -286,6 +289,7 @@ fn read_params(v: Option<&Value>, path: &str, errors: &mut Vec<MissionError>) ->
 /// items QGC generated for them.
 fn read_items(
     items: &[Value],
+    ground: Option<f64>,
     draft: &mut Draft,
     origins: &mut Origins,
     errors: &mut Vec<MissionError>,
@@ -303,13 +307,13 @@ fn read_items(
                 if let Some(id) = obj.get("doJumpId").and_then(Value::as_u64) {
                     jump_ids.push((id, draft.items.len()));
                 }
-                if let Some(it) = read_simple(obj, &path, errors) {
+                if let Some(it) = read_simple(obj, &path, ground, errors) {
                     draft.items.push(it);
                     origins.item_paths.push(path);
                 }
             }
             Some(Value::String(t)) if t == "ComplexItem" => {
-                read_complex(obj, &path, draft, origins, errors);
+                read_complex(obj, &path, ground, draft, origins, errors);
             }
             Some(Value::String(t)) => {
                 errors.push(MissionError::new(
@@ -345,6 +349,7 @@ fn read_items(
 fn read_simple(
     obj: &Map<String, Value>,
     path: &str,
+    ground: Option<f64>,
     errors: &mut Vec<MissionError>,
 ) -> Option<MissionItem> {
     let command = match obj.get("command").and_then(Value::as_u64) {
@@ -414,17 +419,25 @@ fn read_simple(
             true
         }
     };
-    let params = read_params(obj.get("params"), path, errors);
-    // AltitudeMode 3: QGC computes the AMSL altitude from its terrain data;
-    // null means it had none.
+    let mut params = read_params(obj.get("params"), path, errors);
+    // AltitudeMode 3: QGC computes the AMSL altitude (param 7) from its
+    // terrain data and the height above ground (`Altitude`); null means it
+    // had none. With the ground known, mxd computes it the same way.
     if obj.get("AltitudeMode").and_then(Value::as_u64) == Some(ALTITUDE_MODE_CALC_ABOVE_TERRAIN)
-        && params.is_some_and(|p| p[6].is_nan())
+        && let Some(p) = params.as_mut()
+        && p[6].is_nan()
     {
-        errors.push(MissionError::new(
-            format!("{path}.params[6]"),
-            K::Plan(P::TerrainAltitudeNotComputed),
-        ));
-        return None;
+        let above_ground = obj.get("Altitude").and_then(Value::as_f64);
+        match (ground, above_ground) {
+            (Some(ground), Some(above)) => p[6] = ground + above,
+            _ => {
+                errors.push(MissionError::new(
+                    format!("{path}.params[6]"),
+                    K::Plan(P::TerrainAltitudeNotComputed),
+                ));
+                return None;
+            }
+        }
     }
     Some(MissionItem {
         command: command?,
@@ -439,6 +452,7 @@ fn read_simple(
 fn read_complex(
     obj: &Map<String, Value>,
     path: &str,
+    ground: Option<f64>,
     draft: &mut Draft,
     origins: &mut Origins,
     errors: &mut Vec<MissionError>,
@@ -473,7 +487,7 @@ fn read_complex(
         let Some(inner) = as_object(item, &item_path, errors) else {
             continue;
         };
-        if let Some(it) = read_simple(inner, &item_path, errors) {
+        if let Some(it) = read_simple(inner, &item_path, ground, errors) {
             draft.items.push(it);
             origins.item_paths.push(item_path);
         }

@@ -41,6 +41,22 @@ pub struct MissionLimits {
     /// Set from the configuration's `mission.pass_through_unknown`, not here.
     #[serde(skip)]
     pub pass_through_unknown: bool,
+    /// What is known of the ground; from the configuration's `mission.terrain`.
+    #[serde(skip)]
+    pub terrain: Terrain,
+}
+
+/// What mxd knows of the ground under the mission.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Terrain {
+    /// No terrain data: terrain-relative altitudes are refused.
+    #[default]
+    None,
+    /// The operator declares the ground flat at the home's height (a flat
+    /// field, a simulator): a height above terrain is a height above home,
+    /// and mxd answers the autopilot's terrain requests with that height.
+    Flat,
 }
 
 impl Default for MissionLimits {
@@ -50,6 +66,7 @@ impl Default for MissionLimits {
             max_fence_vertices: 10_000,
             max_alt_m: 500.0,
             pass_through_unknown: false,
+            terrain: Terrain::None,
         }
     }
 }
@@ -485,10 +502,9 @@ fn check_item(
                 format!("{path}.frame"),
                 K::NotGlobalFrame { frame: it.frame },
             )),
-            Some(AltFrame::Terrain) => errors.push(MissionError::new(
-                format!("{path}.frame"),
-                K::TerrainWithoutData,
-            )),
+            Some(AltFrame::Terrain) if limits.terrain == Terrain::None => errors.push(
+                MissionError::new(format!("{path}.frame"), K::TerrainWithoutData),
+            ),
             Some(_) => {}
         }
         let needs_position = matches!(nav, Some(Nav::Waypoint | Nav::SplineWaypoint));
