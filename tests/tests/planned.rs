@@ -44,3 +44,46 @@ async fn plane_flies_a_qgc_survey_and_the_report_shows_its_polygon() {
         5
     );
 }
+
+/// How far from the QGC plane plan's landing point the plane may stop.
+pub const QGC_PLANE_LANDING_RADIUS_M: f64 = 300.0;
+
+/// QGroundControl's own ArduPilot SITL test plans, with the ground declared
+/// flat (their terrain-relative items need terrain data) and a scripted
+/// operator accepting that they have no fence.
+pub fn qgc_sitl_plan(vehicle: SitlVehicle, test: &str) -> mxd::sitl::SitlOptions {
+    let mut opts = util::options(vehicle, test);
+    let (config, plan) = match vehicle {
+        SitlVehicle::Plane => (
+            "sitl-plane-flat-terrain.toml",
+            "ArduPilotSITL-ArduPlane.plan",
+        ),
+        _ => (
+            "sitl-copter-flat-terrain.toml",
+            "ArduPilotSITL-ArduCopter.plan",
+        ),
+    };
+    opts.config = Some(util::fixture(config));
+    opts.mission = Some(plan_fixture(&format!("qgc-upstream/{plan}")));
+    opts.acknowledge_degraded = true;
+    // Some 40 min of copter flight at 10 m/s: longer than the usual bound.
+    opts.timeout = std::time::Duration::from_secs(300);
+    // Some 20 km of route: a battery that lasts it.
+    opts.vehicle_params
+        .extend([("BATT_CAPACITY".to_string(), 60_000.0)]);
+    opts
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_qgroundcontrols_own_sitl_test_plan() {
+    let f = util::fly(qgc_sitl_plan(SitlVehicle::Copter, "qgc-sitl-copter")).await;
+    flew_the_plan(&f, Variant::Multirotor, 5.0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plane_flies_qgroundcontrols_own_sitl_test_plan() {
+    let f = util::fly(qgc_sitl_plan(SitlVehicle::Plane, "qgc-sitl-plane")).await;
+    // The plan lands straight from its last waypoint, 3.3 km out at 40 m:
+    // a 0.7° glide that touches down (and rolls out) short of or past the point.
+    flew_the_plan(&f, Variant::FixedWing, QGC_PLANE_LANDING_RADIUS_M);
+}

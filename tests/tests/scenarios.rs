@@ -67,6 +67,10 @@ pub struct Scenario {
     pub config: Option<PathBuf>,
     /// Keep watching after the executor halts, to see the vehicle home.
     pub watch_after_halt: Duration,
+    /// A scripted operator accepts a DEGRADED BIT (a plan without fences).
+    pub acknowledge_degraded: bool,
+    /// Wall time for a real flight, if longer than the default.
+    pub real_timeout: Option<Duration>,
 }
 
 impl Scenario {
@@ -83,6 +87,8 @@ impl Scenario {
             sim_speedup: None,
             config: None,
             watch_after_halt: Duration::ZERO,
+            acknowledge_degraded: false,
+            real_timeout: None,
         }
     }
 }
@@ -101,6 +107,7 @@ pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
     opts.hints = scenario.hints.clone();
     opts.link_faults = scenario.link_faults.clone();
     opts.watch_after_halt = scenario.watch_after_halt;
+    opts.acknowledge_degraded = scenario.acknowledge_degraded;
     if scenario.config.is_some() {
         opts.config = scenario.config.clone();
     }
@@ -116,7 +123,7 @@ pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
     };
     let sitl = RealSitl::start(real, SPEEDUP);
     opts.connect = Some(sitl.connection());
-    opts.timeout = REAL_FLIGHT_TIMEOUT;
+    opts.timeout = scenario.real_timeout.unwrap_or(REAL_FLIGHT_TIMEOUT);
     let (states_tx, states) = mpsc::unbounded_channel();
     opts.state_observer = Some(states_tx);
     let ground = tokio::spawn(ground_station(

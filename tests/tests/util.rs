@@ -19,7 +19,7 @@ use mxd_core::config::Config;
 use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
-use mxd_core::mission::{Mission, MissionLimits, import_plan};
+use mxd_core::mission::{Mission, import_plan};
 use mxd_core::position::LatLon;
 use mxd_sitl::{LandedState, Snapshot, Timing};
 
@@ -331,8 +331,12 @@ impl Flown {
 /// On the ground, disarmed, within `radius_m` of the mission's return point
 /// (the simulated vehicle's own state, or the real one's last telemetry).
 pub fn assert_landed_disarmed_near_return(f: &Flown, radius_m: f64) {
+    assert_landed_disarmed_near(f, f.mission().return_point.lat_lon(), radius_m);
+}
+
+/// On the ground, disarmed, within `radius_m` of `ret`.
+pub fn assert_landed_disarmed_near(f: &Flown, ret: LatLon, radius_m: f64) {
     let end = f.vehicle_end();
-    let ret = f.mission().return_point.lat_lon();
     assert!(
         end.on_ground,
         "vehicle not on the ground: {end:?}\n{}",
@@ -350,7 +354,7 @@ pub fn assert_landed_disarmed_near_return(f: &Flown, radius_m: f64) {
         .unwrap_or_else(|| panic!("no final position: {end:?}\n{}", f.describe()));
     assert!(
         off_m <= radius_m,
-        "vehicle landed {off_m:.1} m from the return point (allowed {radius_m} m): {end:?}\n{}",
+        "vehicle landed {off_m:.1} m from {ret:?} (allowed {radius_m} m): {end:?}\n{}",
         f.describe()
     );
 }
@@ -420,7 +424,14 @@ pub fn assert_report(f: &Flown) {
         assert!(ring.len() >= 4, "fence ring too short: {fence}");
         assert_eq!(ring.first(), ring.last(), "fence ring not closed");
     }
-    for kind in ["inclusion", "exclusion"] {
+    // Every kind of fence the mission has (QGC's test plans have none).
+    for (kind, fence_kind) in [
+        ("inclusion", mxd_core::mission::FenceKind::Inclusion),
+        ("exclusion", mxd_core::mission::FenceKind::Exclusion),
+    ] {
+        if !mission.fences.iter().any(|f| f.kind == fence_kind) {
+            continue;
+        }
         assert!(
             fences.iter().any(|x| x["properties"]["kind"] == kind),
             "no {kind} fence in flight.geojson"
@@ -521,14 +532,23 @@ pub fn plan_fixture(name: &str) -> PathBuf {
 pub fn flew_the_plan(f: &Flown, variant: Variant, landing_radius_m: f64) {
     assert_completed(f);
     assert_sequence(f, variant);
-    assert_landed_disarmed_near_return(f, landing_radius_m);
+    // Where the plan lands: its own landing item's position, else home.
+    let mission = f.mission();
+    let touchdown = mission
+        .items
+        .iter()
+        .rev()
+        .find(|i| i.command == 21)
+        .and_then(|i| i.location())
+        .map_or(mission.return_point.lat_lon(), |l| l.lat_lon());
+    assert_landed_disarmed_near(f, touchdown, landing_radius_m);
     assert_report(f);
     assert_eq!(f.uploads().len(), 1, "{}", f.describe());
     let mission = f.mission();
     assert!(mission.is_planned(), "the plan's items are what flew");
     let flown = std::fs::read_to_string(f.result.report_dir.join("flown.plan"))
         .expect("flown.plan in the report");
-    let back = import_plan(&flown, "flown", &MissionLimits::default())
+    let back = import_plan(&flown, "flown", &f.config().mission_limits())
         .unwrap_or_else(|e| panic!("flown.plan does not import: {e}"));
     assert_eq!(back.items, mission.items, "flown.plan is the plan");
 }

@@ -67,6 +67,7 @@ pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
     link.command.ack_timeout = config.link.command_ack_timeout;
     link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
     link.tlog_path = tlog;
+    link.flat_terrain = config.mission.terrain == mxd_core::mission::Terrain::Flat;
     link.with_position_rate_hz(config.link.position_rate_hz)
 }
 

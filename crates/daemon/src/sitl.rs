@@ -17,7 +17,10 @@ use mxd_actors::clock::ShellClock;
 use mxd_actors::executor::ExecutorMsg;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_actors::link::LinkMsg;
-use mxd_core::executor::{Command, Event, Executor, ExecutorMetrics, FlightState, Variant};
+use mxd_core::executor::{
+    AlertKind, Command, Event, Executor, ExecutorMetrics, FlightState, OperatorAction,
+    OperatorCommand, Variant,
+};
 use mxd_core::mission::build::{build_plan, reached_navigation_index};
 use mxd_core::mission::{Mission, MissionPlan};
 use mxd_core::telemetry::Telemetry;
@@ -126,6 +129,9 @@ pub struct SitlOptions {
     /// and the vehicle, ours or an external SITL reached by `tcpout:` or
     /// `udpout:`.
     pub link_faults: Option<LinkFaults>,
+    /// A scripted operator accepts a DEGRADED pre-flight BIT (a plan
+    /// without an inclusion fence, say), as the console's operator would.
+    pub acknowledge_degraded: bool,
 }
 
 impl SitlOptions {
@@ -148,6 +154,7 @@ impl SitlOptions {
             hints: Vec::new(),
             state_observer: None,
             link_faults: None,
+            acknowledge_degraded: false,
         }
     }
 }
@@ -469,6 +476,19 @@ async fn supervise(
                 .cast(ExecutorMsg::Event(Event::OperatorHeartbeat));
         }
         while let Ok(notice) = flight.notices.try_recv() {
+            if opts.acknowledge_degraded
+                && let Command::Alert(alert) = &notice.command
+                && alert.kind == AlertKind::BitDegraded
+            {
+                let _ =
+                    flight
+                        .executor
+                        .cast(ExecutorMsg::Event(Event::Operator(OperatorCommand {
+                            operator_id: "sitl-runner".to_string(),
+                            rationale: "scripted operator: accepts the DEGRADED BIT".to_string(),
+                            action: OperatorAction::AcknowledgeDegraded,
+                        })));
+            }
             match &notice.command {
                 Command::StateChanged { to, at, .. } => {
                     timeline.push(TimelineEntry {

@@ -16,6 +16,7 @@
 //! - [`param`]: reading and setting autopilot parameters.
 //! - [`stored`]: what each autopilot keeps of an item, for upload verification.
 //! - [`telemetry`]: stream requests, folding messages into `Telemetry`, events.
+//! - [`terrain`]: terrain heights for the autopilot when the ground is declared flat.
 //! - [`tlog`]: the frame log.
 //! - [`transport`]: UDP, TCP, serial and in-memory byte transports.
 //! - [`link`]: the receive loop and the `LinkHandle` API the actor wraps.
@@ -30,6 +31,7 @@ pub mod modes;
 pub mod param;
 pub mod stored;
 pub mod telemetry;
+pub mod terrain;
 pub mod tlog;
 pub mod transport;
 

@@ -68,6 +68,9 @@ pub struct LinkConfig {
     pub tlog_flush_interval: Duration,
     /// Events beyond this many unread are dropped (and counted).
     pub event_capacity: usize,
+    /// Answer the autopilot's terrain requests with the home's height: the
+    /// operator declared the ground flat (`mission.terrain = "flat"`).
+    pub flat_terrain: bool,
 }
 
 impl Default for LinkConfig {
@@ -87,6 +90,7 @@ impl Default for LinkConfig {
             tlog_path: None,
             tlog_flush_interval: Duration::from_secs(1),
             event_capacity: 1024,
+            flat_terrain: false,
         }
     }
 }
@@ -460,6 +464,14 @@ impl IoLoop {
             }
             for m in replies {
                 self.send(&m).await;
+            }
+            if self.shared.config.flat_terrain
+                && let MavMessage::TERRAIN_REQUEST(request) = &msg
+                && let Some(height) = self.folder.home_amsl_m()
+            {
+                for m in crate::terrain::flat_answers(request, height) {
+                    self.send(&m).await;
+                }
             }
             for cmd in self.on_message(header, msg) {
                 self.send_command(cmd).await;
