@@ -448,6 +448,7 @@ fn mission_limits_read_from_toml_with_defaults() {
             max_fence_vertices: 10_000,
             max_alt_m: 500.0,
             pass_through_unknown: false,
+            terrain: mxd_core::mission::Terrain::None,
         }
     );
     assert!(toml::from_str::<MissionLimits>("max_waypionts = 50").is_err());
