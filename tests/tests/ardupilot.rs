@@ -350,3 +350,52 @@ async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
         drop(sitl);
     }
 }
+
+/// QGroundControl's own ArduPilot SITL test plans (`test/plans/`), unchanged:
+/// terrain-relative items flown with the ground declared flat (mxd serves
+/// ArduPilot's terrain requests), no fence (the scripted operator accepts
+/// the DEGRADED BIT), a battery for their 20-odd km.
+fn qgc_sitl_scenario(vehicle: SitlVehicle) -> Scenario {
+    let (name, config, plan) = match vehicle {
+        SitlVehicle::Plane => (
+            "qgc-sitl",
+            "sitl-plane-flat-terrain.toml",
+            "ArduPilotSITL-ArduPlane.plan",
+        ),
+        _ => (
+            "qgc-sitl",
+            "sitl-copter-flat-terrain.toml",
+            "ArduPilotSITL-ArduCopter.plan",
+        ),
+    };
+    let mut s = Scenario::new(name, vehicle);
+    s.config = Some(util::fixture(config));
+    s.mission = Some(util::plan_fixture(&format!("qgc-upstream/{plan}")));
+    s.acknowledge_degraded = true;
+    s.vehicle_params = vec![
+        ("BATT_CAPACITY".to_string(), 60_000.0),
+        ("SIM_BATT_CAP_AH".to_string(), 60.0),
+    ];
+    s.real_timeout = Some(Duration::from_secs(900));
+    s
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_qgroundcontrols_own_sitl_test_plan() {
+    let s = qgc_sitl_scenario(SitlVehicle::Copter);
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plane_flies_qgroundcontrols_own_sitl_test_plan() {
+    let s = qgc_sitl_scenario(SitlVehicle::Plane);
+    let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::FixedWing, 300.0);
+    }
+    judge::same_timeline(&sim, &real);
+}

@@ -69,7 +69,7 @@ pub struct Scenario {
     pub watch_after_halt: Duration,
     /// A scripted operator accepts a DEGRADED BIT (a plan without fences).
     pub acknowledge_degraded: bool,
-    /// Wall time for a real flight, if longer than the default.
+    /// Wall time for the flight on every peer, if longer than the default.
     pub real_timeout: Option<Duration>,
 }
 
@@ -118,6 +118,9 @@ pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
         if let Some(speedup) = scenario.sim_speedup {
             opts.speedup = speedup;
             opts.timeout = REAL_FLIGHT_TIMEOUT;
+        }
+        if let Some(timeout) = scenario.real_timeout {
+            opts.timeout = timeout;
         }
         return util::fly(opts).await;
     };
