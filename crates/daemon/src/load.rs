@@ -68,6 +68,9 @@ pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
     link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
     link.tlog_path = tlog;
     link.flat_terrain = config.mission.terrain == mxd_core::mission::Terrain::Flat;
+    if link.flat_terrain {
+        link.streams.push(mxd_link::terrain::request_stream());
+    }
     link.with_position_rate_hz(config.link.position_rate_hz)
 }
 

@@ -8,7 +8,24 @@
 //! grid is answered with the home's height, so the autopilot flies what mxd
 //! checked.
 
+use mavlink::MessageData;
 use mavlink::dialects::ardupilotmega::{MavMessage, TERRAIN_DATA_DATA, TERRAIN_REQUEST_DATA};
+use mxd_core::telemetry::AutopilotKind;
+
+use crate::telemetry::StreamRate;
+
+/// ArduPilot sends its terrain requests as a message stream (MSG_TERRAIN):
+/// on a channel that has not asked for it, ArduCopter never asks, and flies
+/// a terrain-relative waypoint without terrain data (measured: it descended
+/// into the ground on ArduCopter 4.7 SITL). Asked for at this rate when the
+/// ground is declared flat.
+pub fn request_stream() -> StreamRate {
+    StreamRate {
+        message_id: TERRAIN_REQUEST_DATA::ID,
+        rate_hz: 5.0,
+        only_from: Some(AutopilotKind::ArduPilot),
+    }
+}
 
 /// The TERRAIN_DATA answers to `request`: one per requested grid, every
 /// point at `height_amsl_m`.
