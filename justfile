@@ -79,6 +79,11 @@ test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arduco
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd --features real-autopilots --test real_ardupilot -- --nocapture
 
+# QGroundControl's own ArduPilot SITL test plans on real ArduCopter and
+# ArduPlane (and the simulated vehicle): 5-10 minutes each, so not in `ci`.
+test-ardupilot-qgc: (need-autopilot "ardupilot")
+    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot qgroundcontrols_own_sitl_test_plan -- --ignored --test-threads 2 --nocapture
+
 # Whole flights against real PX4 SITL (SIH quadrotor), likewise.
 test-px4: (need-autopilot "px4")
     @command -v bc >/dev/null || { echo "test-px4: PX4's start-up scripts need bc for --speedup (apt-get install bc)" >&2; exit 1; }

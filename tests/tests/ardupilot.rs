@@ -196,3 +196,208 @@ async fn plane_battery_returns_at_25_and_lands_by_its_sequence() {
     }
     judge::same_timeline(&sim, &real);
 }
+
+/// A QGC plan with every item kind the executor flies or carries (spline,
+/// loiter turns/time/to-altitude, ROI, mount and gimbal, camera, servo,
+/// relay, conditions, set-home, a DO_JUMP loop, DO_LAND_START … NAV_LAND),
+/// uploaded unchanged: one upload, verified against what ArduCopter stored.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_every_planned_item_kind() {
+    let mut s = Scenario::new("every-kind", SitlVehicle::Copter);
+    s.mission = Some(util::plan_fixture("qgc-every-kind.plan"));
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+/// A QGC survey (its generated transects and camera triggers) flown by
+/// ArduPlane to the plan's own landing.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plane_flies_a_qgc_survey_to_its_own_landing() {
+    let mut s = Scenario::new("survey", SitlVehicle::Plane);
+    s.mission = Some(util::plan_fixture("qgc-survey.plan"));
+    let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::FixedWing, judge::PLANE_LANDING_RADIUS_M);
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+/// Every pass-through kind, with params a packed command cannot hold
+/// (fractions, values in params it drops), uploaded to the vehicle on its
+/// own: the read-back must be what the storage model (`stored.rs`) says
+/// ArduPilot keeps, on the simulated vehicle and on real ArduCopter and
+/// ArduPlane alike.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
+    use mxd_core::mission::PlanItem;
+    use mxd_core::mission::item::MissionItem;
+    use mxd_link::{ConnectionSpec, Link, LinkConfig};
+    use mxd_sitl::{Endpoint, Profile, SimConfig};
+
+    let home = LatLon::new(-35.363261, 149.16523);
+    let near = home.destination(0.0, 80.0);
+    let located = |command: u16, p: [f64; 4], alt: f64| MissionItem {
+        command,
+        frame: 3,
+        params: [p[0], p[1], p[2], p[3], near.lat_deg, near.lon_deg, alt],
+        autocontinue: true,
+    };
+    let plain = |command: u16, p: [f64; 7]| MissionItem {
+        command,
+        frame: 2,
+        params: p,
+        autocontinue: true,
+    };
+    let items = vec![
+        located(16, [0.0, 0.0, 0.0, 0.0], 30.0),
+        plain(178, [1.0, 7.5, 40.7, 3.0, 0.0, 0.0, 0.0]),
+        located(201, [2.5, 4.0, 5.0, 6.0], 12.34),
+        located(195, [1.0, 2.0, 3.0, 4.0], 5.0),
+        plain(197, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(205, [-45.5, 10.25, 90.75, 3.0, 0.0, 0.0, 2.0]),
+        plain(1000, [-30.5, 45.25, 1.5, 2.5, 0.0, 0.0, 0.0]),
+        plain(206, [25.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(202, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]),
+        plain(203, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.0]),
+        plain(2000, [0.0, 2.5, 5.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(2001, [0.0; 7]),
+        plain(2500, [0.0; 7]),
+        plain(2501, [0.0; 7]),
+        plain(183, [9.0, 1500.0, 7.0, 8.0, 0.0, 0.0, 0.0]),
+        plain(184, [9.0, 1500.0, 3.0, 2.5, 0.0, 0.0, 0.0]),
+        plain(181, [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(182, [1.0, 3.0, 2.5, 0.0, 0.0, 0.0, 0.0]),
+        plain(112, [3.5, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0]),
+        plain(114, [20.5, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(115, [90.0, 20.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+        MissionItem {
+            command: 179,
+            frame: 0,
+            params: [0.0, 0.0, 0.0, 0.0, home.lat_deg, home.lon_deg, 584.0],
+            autocontinue: true,
+        },
+        plain(207, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(208, [0.0; 7]),
+        plain(211, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(215, [5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(216, [0.0; 7]),
+        plain(222, [10.0, 5.0, 100.0, 200.0, 0.0, 0.0, 0.0]),
+        plain(223, [1.0, 0.0, 5.5, 0.0, 0.0, 0.0, 0.0]),
+        plain(189, [0.0; 7]),
+        located(21, [0.0; 4], 0.0),
+    ];
+    let plan = mxd_core::mission::MissionPlan {
+        items: items
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect(),
+        fences: Vec::new(),
+        rally: Vec::new(),
+    };
+    let upload = |connection: String, who: String| {
+        let plan = plan.clone();
+        async move {
+            let spec = ConnectionSpec::parse(&connection).expect("spec");
+            let (link, _events) = Link::connect(&spec, LinkConfig::default())
+                .await
+                .expect("link opens");
+            let exchange = async {
+                link.link_state()
+                    .wait_for(|s| s.up)
+                    .await
+                    .expect("link state");
+                // A booting ArduPilot answers NO_SPACE until its storage is
+                // up; a position fix comes well after that.
+                link.telemetry()
+                    .wait_for(|t| t.position.is_some())
+                    .await
+                    .expect("telemetry");
+                link.upload_plan(&plan).await
+            };
+            let report = tokio::time::timeout(Duration::from_secs(120), exchange)
+                .await
+                .unwrap_or_else(|_| panic!("{who}: no upload within 120 s"));
+            link.shutdown().await;
+            let report = report.unwrap_or_else(|e| panic!("{who}: {e}"));
+            assert!(report.verified, "{who}");
+        }
+    };
+    for (profile, real) in [
+        (Profile::ArduCopter, RealVehicle::ArduCopter),
+        (Profile::ArduPlane, RealVehicle::ArduPlane),
+    ] {
+        let sim = mxd_sitl::spawn(
+            SimConfig::fast(profile),
+            Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()),
+        )
+        .await
+        .expect("sim spawns");
+        let sitl = autopilots::RealSitl::start(real, SPEEDUP);
+        tokio::join!(
+            upload(
+                format!("udpout:{}", sim.local_addr()),
+                format!("sim {profile:?}")
+            ),
+            upload(sitl.connection(), format!("{real:?}")),
+        );
+        sim.stop().await.expect("sim stops");
+        drop(sitl);
+    }
+}
+
+/// QGroundControl's own ArduPilot SITL test plans (`test/plans/`), unchanged:
+/// terrain-relative items flown with the ground declared flat (mxd serves
+/// ArduPilot's terrain requests), no fence (the scripted operator accepts
+/// the DEGRADED BIT), a battery for their 20-odd km.
+fn qgc_sitl_scenario(vehicle: SitlVehicle) -> Scenario {
+    let (name, config, plan) = match vehicle {
+        SitlVehicle::Plane => (
+            "qgc-sitl",
+            "sitl-plane-flat-terrain.toml",
+            "ArduPilotSITL-ArduPlane.plan",
+        ),
+        _ => (
+            "qgc-sitl",
+            "sitl-copter-flat-terrain.toml",
+            "ArduPilotSITL-ArduCopter.plan",
+        ),
+    };
+    let mut s = Scenario::new(name, vehicle);
+    s.config = Some(util::fixture(config));
+    s.mission = Some(util::plan_fixture(&format!("qgc-upstream/{plan}")));
+    s.acknowledge_degraded = true;
+    s.vehicle_params = vec![
+        ("BATT_CAPACITY".to_string(), 60_000.0),
+        ("SIM_BATT_CAP_AH".to_string(), 60.0),
+    ];
+    s.real_timeout = Some(Duration::from_secs(900));
+    s
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "5-10 minutes of real SITL: `just test-ardupilot-qgc` flies it (outside CI's 30-minute budget)"]
+async fn copter_flies_qgroundcontrols_own_sitl_test_plan() {
+    let s = qgc_sitl_scenario(SitlVehicle::Copter);
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "5-10 minutes of real SITL: `just test-ardupilot-qgc` flies it (outside CI's 30-minute budget)"]
+async fn plane_flies_qgroundcontrols_own_sitl_test_plan() {
+    let s = qgc_sitl_scenario(SitlVehicle::Plane);
+    let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::FixedWing, 300.0);
+    }
+    judge::same_timeline(&sim, &real);
+}

@@ -2,7 +2,8 @@
 //!
 //! The core parses text; this module reads the files, resolves the mission
 //! path against the configuration's folder, and picks the mission format by
-//! extension (`.plan` is QGroundControl, anything else the project's JSON).
+//! extension (`.plan` is QGroundControl, `.waypoints` Mission Planner,
+//! anything else the project's JSON).
 //! Errors carry the file name so an operator knows which file to fix. The
 //! configuration's link section becomes `mxd_link`'s `LinkConfig` here too.
 
@@ -10,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use mxd_core::config::Config;
-use mxd_core::mission::{Mission, import_plan, parse_json};
+use mxd_core::mission::{Mission, import_plan, import_waypoints, parse_json};
 use mxd_link::LinkConfig;
 
 /// A configuration together with the mission it names.
@@ -66,6 +67,10 @@ pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
     link.command.ack_timeout = config.link.command_ack_timeout;
     link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
     link.tlog_path = tlog;
+    link.flat_terrain = config.mission.terrain == mxd_core::mission::Terrain::Flat;
+    if link.flat_terrain {
+        link.streams.push(mxd_link::terrain::request_stream());
+    }
     link.with_position_rate_hz(config.link.position_rate_hz)
 }
 
@@ -134,13 +139,15 @@ fn not_found(tried: &[PathBuf]) -> String {
 pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading mission {}", path.display()))?;
-    let limits = &config.executor.mission_limits;
+    let limits = &config.mission_limits();
+    let id = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("qgc-plan");
     let parsed = if path.extension().is_some_and(|e| e == "plan") {
-        let id = path
-            .file_stem()
-            .and_then(|s| s.to_str())
-            .unwrap_or("qgc-plan");
         import_plan(&text, id, limits)
+    } else if path.extension().is_some_and(|e| e == "waypoints") {
+        import_waypoints(&text, id, limits)
     } else {
         parse_json(&text, limits)
     };

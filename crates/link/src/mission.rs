@@ -22,6 +22,7 @@ use mavlink::dialects::ardupilotmega::{
     MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA, MavCmd, MavFrame, MavMessage,
     MavMissionResult, MavMissionType,
 };
+use mxd_core::mission::item::MissionItem;
 use mxd_core::mission::model::{Fence, FenceKind, FenceShape};
 use mxd_core::mission::plan::{PlanItem, SpeedKind};
 use mxd_core::position::{AltFrame, LatLon, Location};
@@ -134,6 +135,8 @@ pub enum MissionError {
         seq: u16,
         reason: String,
     },
+    #[error("plan item {index}: {reason}")]
+    Encode { index: usize, reason: String },
     #[error("{kind:?}: {count} items do not fit the protocol's u16 count")]
     TooManyItems { kind: MissionKind, count: usize },
     #[error("no vehicle heartbeat seen yet")]
@@ -887,8 +890,94 @@ fn first_location(items: &[PlanItem]) -> Option<Location> {
         PlanItem::Waypoint { location, .. }
         | PlanItem::LoiterTime { location, .. }
         | PlanItem::Land { location } => Some(*location),
+        PlanItem::Planned { item, .. } if item.is_navigation() => item.location(),
         _ => None,
     })
+}
+
+/// A planned item on the wire, as planned: its command and params, its
+/// frame (a global frame as its `_INT` twin, which is what MISSION_ITEM_INT
+/// carries), its position in 1e-7 degrees, its autocontinue flag. A null
+/// (NaN) latitude or longitude is "here" and goes out as 0. PX4 counts a
+/// DO_JUMP's target from 0 (it has no home item), ArduPilot from 1 like the plan.
+fn planned_item(
+    index: usize,
+    it: &MissionItem,
+    autopilot: AutopilotKind,
+) -> Result<MISSION_ITEM_INT_DATA, MissionError> {
+    use num_traits::FromPrimitive;
+    let command = MavCmd::from_u16(it.command).ok_or_else(|| MissionError::Encode {
+        index,
+        reason: format!(
+            "command {} is not in the MAVLink dialect mxd speaks",
+            it.command
+        ),
+    })?;
+    let wire_frame = match it.frame {
+        mxd_core::mission::item::frame::GLOBAL => mxd_core::mission::item::frame::GLOBAL_INT,
+        mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT => {
+            mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT_INT
+        }
+        mxd_core::mission::item::frame::GLOBAL_TERRAIN_ALT => {
+            mxd_core::mission::item::frame::GLOBAL_TERRAIN_ALT_INT
+        }
+        other => other,
+    };
+    let frame = MavFrame::from_u8(wire_frame).ok_or_else(|| MissionError::Encode {
+        index,
+        reason: format!("frame {} is not a MAVLink frame", it.frame),
+    })?;
+    let global = alt_frame(frame).is_some();
+    let int_param = |x: f64| if x.is_finite() { x.round() as i32 } else { 0 };
+    let (x, y) = if global {
+        let e7 = |d: f64| if d.is_finite() { deg_e7(d) } else { 0 };
+        (e7(it.params[4]), e7(it.params[5]))
+    } else {
+        (int_param(it.params[4]), int_param(it.params[5]))
+    };
+    let mut p = [
+        it.params[0] as f32,
+        it.params[1] as f32,
+        it.params[2] as f32,
+        it.params[3] as f32,
+    ];
+    if it.command == mxd_core::mission::item::cmd::DO_JUMP && autopilot == AutopilotKind::Px4 {
+        p[0] -= 1.0;
+    }
+    let mut out = item(command, frame, p, x, y, it.params[6] as f32);
+    out.autocontinue = u8::from(it.autocontinue);
+    Ok(out)
+}
+
+/// A downloaded item the typed plan items do not cover, as a planned item.
+fn decoded_planned(it: &MISSION_ITEM_INT_DATA, autopilot: AutopilotKind) -> PlanItem {
+    let global = alt_frame(it.frame).is_some();
+    let (lat, lon) = if global {
+        (e7_deg(it.x), e7_deg(it.y))
+    } else {
+        (f64::from(it.x), f64::from(it.y))
+    };
+    let mut params = [
+        f64::from(it.param1),
+        f64::from(it.param2),
+        f64::from(it.param3),
+        f64::from(it.param4),
+        lat,
+        lon,
+        f64::from(it.z),
+    ];
+    if it.command == MavCmd::MAV_CMD_DO_JUMP && autopilot == AutopilotKind::Px4 {
+        params[0] += 1.0;
+    }
+    PlanItem::Planned {
+        waypoint_id: None,
+        item: MissionItem {
+            command: it.command as u16,
+            frame: it.frame as u8,
+            params,
+            autocontinue: it.autocontinue != 0,
+        },
+    }
 }
 
 /// The wire items for a plan: ArduPilot gets a HOME item at seq 0 (the
@@ -897,7 +986,7 @@ pub fn encode_mission(
     items: &[PlanItem],
     autopilot: AutopilotKind,
     home: Option<Location>,
-) -> Vec<MISSION_ITEM_INT_DATA> {
+) -> Result<Vec<MISSION_ITEM_INT_DATA>, MissionError> {
     let px4 = autopilot == AutopilotKind::Px4;
     // PX4 reads a 0 yaw as "face north"; NaN keeps its own heading logic.
     let yaw = if px4 { f32::NAN } else { 0.0 };
@@ -919,8 +1008,9 @@ pub fn encode_mission(
     }
     #[allow(deprecated)]
     let mission_frame = MavFrame::MAV_FRAME_MISSION;
-    for plan_item in items {
+    for (index, plan_item) in items.iter().enumerate() {
         out.push(match plan_item {
+            PlanItem::Planned { item, .. } => planned_item(index, item, autopilot)?,
             PlanItem::Takeoff { alt_m } => {
                 let (x, y) = home.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
                 #[allow(deprecated)]
@@ -986,7 +1076,7 @@ pub fn encode_mission(
             ),
         });
     }
-    out
+    Ok(out)
 }
 
 fn secs_to_duration(secs: f32) -> Duration {
@@ -1045,13 +1135,7 @@ pub fn decode_mission(
                     location: location_of(kind, it)?,
                 },
                 MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => PlanItem::ReturnToLaunch,
-                other => {
-                    return Err(MissionError::Decode {
-                        kind,
-                        seq: it.seq,
-                        reason: format!("command {other:?} has no plan item"),
-                    });
-                }
+                _ => decoded_planned(it, autopilot),
             })
         })
         .collect()
@@ -1343,16 +1427,70 @@ mod tests {
     }
 
     #[test]
+    fn planned_items_go_out_as_planned_and_come_back_the_same() {
+        use mxd_core::mission::item::{MissionItem, cmd, frame};
+        let mut wp = MissionItem::new(cmd::NAV_WAYPOINT, frame::GLOBAL_RELATIVE_ALT);
+        wp.params = [2.0, 1.0, 0.0, f64::NAN, -35.3627, 149.1658, 30.5];
+        let mut land = MissionItem::new(cmd::NAV_LAND, frame::GLOBAL_RELATIVE_ALT);
+        land.params[4] = f64::NAN;
+        land.params[5] = f64::NAN;
+        let mut jump = MissionItem::new(cmd::DO_JUMP, frame::MISSION);
+        jump.params[0] = 1.0;
+        jump.params[1] = 3.0;
+        jump.autocontinue = false;
+        let items: Vec<PlanItem> = [wp, jump, land]
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect();
+        let ap = encode_mission(&items, AutopilotKind::ArduPilot, None).unwrap();
+        let w = &ap[1];
+        assert_eq!(w.frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT);
+        assert_eq!((w.param1, w.param2), (2.0, 1.0));
+        assert!(w.param4.is_nan(), "a null yaw goes out as NaN");
+        assert_eq!((w.x, w.y, w.z), (-353_627_000, 1_491_658_000, 30.5));
+        assert_eq!(
+            (ap[2].param1, ap[2].param2, ap[2].autocontinue),
+            (1.0, 3.0, 0)
+        );
+        assert_eq!((ap[3].x, ap[3].y), (0, 0), "a null position is here");
+        // PX4 has no home item: the jump's target counts from 0.
+        let px4 = encode_mission(&items, AutopilotKind::Px4, None).unwrap();
+        assert_eq!(px4[1].param1, 0.0);
+        for (wire, autopilot) in [(ap, AutopilotKind::ArduPilot), (px4, AutopilotKind::Px4)] {
+            let back = decode_mission(&wire, autopilot).unwrap();
+            let PlanItem::Planned { item, .. } = &back[1] else {
+                panic!("{:?}", back[1]);
+            };
+            assert_eq!(
+                (item.command, item.params[0], item.autocontinue),
+                (177, 1.0, false)
+            );
+        }
+        // A command outside the dialect cannot go on the wire.
+        let unknown = vec![PlanItem::Planned {
+            waypoint_id: None,
+            item: MissionItem::new(31_999, frame::MISSION),
+        }];
+        assert!(matches!(
+            encode_mission(&unknown, AutopilotKind::ArduPilot, None),
+            Err(MissionError::Encode { index: 0, .. })
+        ));
+    }
+
+    #[test]
     fn plan_survives_the_wire_round_trip_on_both_autopilots() {
         let home = Location::new(-35.3632, 149.1652, 584.0, AltFrame::Amsl);
         for ap in [AutopilotKind::ArduPilot, AutopilotKind::Px4] {
-            let wire = encode_mission(&plan(), ap, Some(home));
+            let wire = encode_mission(&plan(), ap, Some(home)).unwrap();
             let offset = usize::from(SeqMap::for_autopilot(ap).home_offset);
             assert_eq!(wire.len(), plan().len() + offset);
             let back = decode_mission(&wire, ap).unwrap();
             assert_eq!(compare_plans(&plan(), &back), Ok(()), "{ap:?}");
         }
-        let ap_wire = encode_mission(&plan(), AutopilotKind::ArduPilot, Some(home));
+        let ap_wire = encode_mission(&plan(), AutopilotKind::ArduPilot, Some(home)).unwrap();
         assert_eq!(
             (ap_wire[0].x, ap_wire[0].z),
             (-353_632_000, 584.0),
@@ -1364,7 +1502,7 @@ mod tests {
 
     #[test]
     fn ardupilot_home_falls_back_to_first_location() {
-        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None);
+        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None).unwrap();
         assert_eq!(wire[0].x, deg_e7(-35.3632621));
     }
 
@@ -1421,7 +1559,7 @@ mod tests {
 
     #[test]
     fn upload_answers_any_requested_seq_in_any_order_and_twice() {
-        let wire = encode_mission(&plan(), AutopilotKind::Px4, None);
+        let wire = encode_mission(&plan(), AutopilotKind::Px4, None).unwrap();
         let mut up = Upload::new(
             MissionKind::Mission,
             wire,
@@ -1522,7 +1660,7 @@ mod tests {
 
     #[test]
     fn download_requests_each_item_and_acks() {
-        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None);
+        let wire = encode_mission(&plan(), AutopilotKind::ArduPilot, None).unwrap();
         let mut dl = Download::new(MissionKind::Mission, peers(), MissionConfig::default());
         assert!(matches!(
             dl.start(MonoTime::ZERO),

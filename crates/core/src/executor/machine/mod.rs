@@ -313,7 +313,7 @@ impl Executor {
     /// [`autopilot_params`](crate::bit::BitEnvironment::autopilot_params)
     /// for this plan.
     pub fn bit_params_wanted(&self) -> Vec<&'static str> {
-        bit::params::wanted(self.autopilot, &self.plan)
+        bit::params::wanted(self.autopilot, self.cfg.variant, &self.plan)
     }
 
     /// Index into the mission's waypoints of the first one not yet reached.
@@ -483,11 +483,7 @@ impl Executor {
             self.next_waypoint = self.next_waypoint.max(index + 1);
         }
         let is_last = usize::from(plan_index) + 1 >= self.plan.items.len();
-        let has_land = self
-            .plan
-            .items
-            .iter()
-            .any(|i| matches!(i, PlanItem::Land { .. }));
+        let has_land = self.plan.items.iter().any(PlanItem::ends_flight);
         if is_last
             && !has_land
             && self.cfg.variant == Variant::Multirotor
