@@ -92,10 +92,14 @@ pub fn run(c: &mut Conversation, modes: &Modes, rec: &mut Map<String, Value>) ->
         // From 2.5 s: ArduCopter doubles its heartbeats for the first two seconds after boot.
         rates(c.since(0), t0 + 2500, t0 + UNASKED_WINDOW_MS, 2),
     );
+    let asked_arm = c.now_ms();
     let early = c.arm(true)?;
+    // ArduCopter can queue the last of its refusal texts behind the ACK (seen
+    // live under load), so the texts are read a moment after the answer.
+    c.idle(500)?;
     rec.insert(
         "arm_too_early".into(),
-        json!({"result": result_name(early.result), "texts": refusals(&early.texts)}),
+        json!({"result": result_name(early.result), "texts": refusals(&c.texts_since(asked_arm))}),
     );
     if early.result == Some(MavResult::MAV_RESULT_ACCEPTED) {
         c.arm(false)?;
