@@ -79,22 +79,25 @@ fn line(track: u64, lat: f64, lon: f64) -> String {
     )
 }
 
-#[tokio::test]
-async fn feed_lines_become_proposals_and_decisions_reach_the_executor() {
-    let (events_tx, mut events) = mpsc::unbounded_channel();
+/// A scan controller whose executor is a collector: its actor, the events
+/// the executor would get, and the operator's notices.
+struct Running {
+    scan: ActorRef<ScanMsg>,
+    collector: ActorRef<Event>,
+    events: mpsc::UnboundedReceiver<Event>,
+    notices: mpsc::UnboundedReceiver<ScanNotice>,
+}
+
+async fn start(config: ScanConfig, feed: Option<std::net::SocketAddr>) -> Running {
+    let (events_tx, events) = mpsc::unbounded_channel();
     let (collector, _) = Actor::spawn(None, Collector, events_tx).await.unwrap();
-    let (notices_tx, mut notices) = mpsc::unbounded_channel();
+    let (notices_tx, notices) = mpsc::unbounded_channel();
     let (scan, _) = Actor::spawn(
         None,
         ScanActor,
         ScanArgs {
-            // Every sighting moves the follow target (the rate limit is the
-            // core's, tested there).
-            config: ScanConfig {
-                follow_update_interval: Duration::ZERO,
-                ..ScanConfig::default()
-            },
-            feed: Some("127.0.0.1:0".parse().unwrap()),
+            config,
+            feed,
             limits: FeedLimits::default(),
             executor: sink(&collector),
             notices: notices_tx,
@@ -104,6 +107,28 @@ async fn feed_lines_become_proposals_and_decisions_reach_the_executor() {
     )
     .await
     .unwrap();
+    Running {
+        scan,
+        collector,
+        events,
+        notices,
+    }
+}
+
+#[tokio::test]
+async fn feed_lines_become_proposals_and_decisions_reach_the_executor() {
+    // Every sighting moves the follow target (the rate limit is the core's,
+    // tested there).
+    let config = ScanConfig {
+        follow_update_interval: Duration::ZERO,
+        ..ScanConfig::default()
+    };
+    let Running {
+        scan,
+        collector,
+        mut events,
+        mut notices,
+    } = start(config, Some("127.0.0.1:0".parse().unwrap())).await;
     let addr = call!(scan, ScanMsg::FeedAddr).unwrap().expect("bound");
     scan.send_message(ScanMsg::FlightState(FlightState::FlyMission))
         .unwrap();
@@ -167,24 +192,12 @@ async fn feed_lines_become_proposals_and_decisions_reach_the_executor() {
 
 #[tokio::test]
 async fn follow_before_fly_mission_is_refused_to_the_operator_and_the_executor_hears_nothing() {
-    let (events_tx, mut events) = mpsc::unbounded_channel();
-    let (collector, _) = Actor::spawn(None, Collector, events_tx).await.unwrap();
-    let (notices_tx, mut notices) = mpsc::unbounded_channel();
-    let (scan, _) = Actor::spawn(
-        None,
-        ScanActor,
-        ScanArgs {
-            config: ScanConfig::default(),
-            feed: None,
-            limits: FeedLimits::default(),
-            executor: sink(&collector),
-            notices: notices_tx,
-            clock: ShellClock::start(),
-            tick: Duration::from_millis(100),
-        },
-    )
-    .await
-    .unwrap();
+    let Running {
+        scan,
+        collector,
+        mut events,
+        mut notices,
+    } = start(ScanConfig::default(), None).await;
     scan.send_message(ScanMsg::FlightState(FlightState::TakeOff))
         .unwrap();
     scan.send_message(ScanMsg::Feed {
