@@ -26,8 +26,7 @@ use ractor::concurrency::JoinHandle;
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use tokio::sync::mpsc;
 
-use crate::clock::ShellClock;
-use crate::scan::unix_now_ms;
+use crate::clock::{ShellClock, unix_now_ms};
 
 /// Messages the mission client actor accepts.
 #[derive(Debug)]

@@ -247,19 +247,19 @@ impl OperatorState {
                 tracing::warn!(%operator_id, %reason, "ground station disconnected");
             }
             Inbound::Heartbeat { .. } => self.to_executor(Event::OperatorHeartbeat),
-            Inbound::Command(verified) if target_decision(verified.action()).is_some() => {
-                self.decide_target(verified);
-            }
-            Inbound::Command(verified) => match OperatorCommand::try_from(&verified) {
-                Ok(command) => {
-                    tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
-                    self.to_executor(Event::Operator(command));
-                }
-                Err(e) => {
-                    let _ = self
-                        .handle
-                        .command_result(verified.id().clone(), Err(e.to_string()));
-                }
+            Inbound::Command(verified) => match target_decision(verified.action()) {
+                Some(decision) => self.decide_target(&verified, decision),
+                None => match OperatorCommand::try_from(&verified) {
+                    Ok(command) => {
+                        tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
+                        self.to_executor(Event::Operator(command));
+                    }
+                    Err(e) => {
+                        let _ = self
+                            .handle
+                            .command_result(verified.id().clone(), Err(e.to_string()));
+                    }
+                },
             },
         }
     }
@@ -285,16 +285,15 @@ fn target_decision(action: &Action) -> Option<Result<Decision, String>> {
 impl OperatorState {
     /// Hands a target decision to the scan controller off the bridge's
     /// mailbox and answers the operator with its verdict.
-    fn decide_target(&self, verified: VerifiedCommand) {
+    fn decide_target(&self, verified: &VerifiedCommand, decision: Result<Decision, String>) {
         let handle = self.handle.clone();
         let scan = self.peers.scan();
         let id = verified.id().clone();
-        let decision = target_decision(verified.action());
         tokio::spawn(async move {
             let result = match (decision, scan) {
-                (Some(Err(e)), _) => Err(e),
+                (Err(e), _) => Err(e),
                 (_, None) => Err("no scan controller is running on this airframe".to_string()),
-                (Some(Ok(decision)), Some(scan)) => {
+                (Ok(decision), Some(scan)) => {
                     match ractor::call_t!(scan, |reply| ScanMsg::Decide { decision, reply }, 2_000)
                     {
                         Ok(Ok(())) => Ok(format!("{decision:?} taken")),
@@ -302,7 +301,6 @@ impl OperatorState {
                         Err(e) => Err(format!("the scan controller did not answer: {e}")),
                     }
                 }
-                (None, _) => Err("not a target decision".to_string()),
             };
             drop(handle.command_result(id, result));
         });

@@ -15,7 +15,7 @@
 
 use std::net::SocketAddr;
 use std::sync::Arc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use mxd_core::executor::{Event, FlightState};
 use mxd_core::scan::feed::{FeedError, FeedLimits, decode_datagram};
@@ -27,7 +27,7 @@ use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort};
 use tokio::net::UdpSocket;
 use tokio::sync::mpsc;
 
-use crate::clock::ShellClock;
+use crate::clock::{ShellClock, unix_now_ms};
 
 /// Messages the scan controller actor accepts.
 #[derive(Debug)]
@@ -148,13 +148,6 @@ impl std::fmt::Debug for ScanState {
             .field("stats", &self.stats)
             .finish_non_exhaustive()
     }
-}
-
-/// The wall clock, for the feed's `seen_unix_ms`.
-pub fn unix_now_ms() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_millis()).unwrap_or(u64::MAX))
 }
 
 impl Actor for ScanActor {

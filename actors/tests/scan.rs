@@ -4,8 +4,8 @@
 
 use std::time::Duration;
 
-use mxd_actors::clock::ShellClock;
-use mxd_actors::scan::{ScanActor, ScanArgs, ScanMsg, ScanNotice, unix_now_ms};
+use mxd_actors::clock::{ShellClock, unix_now_ms};
+use mxd_actors::scan::{ScanActor, ScanArgs, ScanMsg, ScanNotice};
 use mxd_core::executor::{Event, FlightState, TargetFollowEvent};
 use mxd_core::scan::feed::{FeedError, FeedLimits};
 use mxd_core::scan::{Decision, ScanConfig};

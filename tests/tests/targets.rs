@@ -7,12 +7,14 @@ use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use mxd::station::{Station, accepted};
+use mxd_actors::clock::unix_now_ms;
 use mxd_actors::scan::ScanMsg;
 use mxd_core::config::ScanSection;
 use mxd_core::executor::{Command, FlightState};
 use mxd_core::intent::Intent;
 use mxd_ground::{Fault, GroundConfig, GroundHandle, GroundServer};
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl::detector::Sighting;
 use tokio::net::UdpSocket;
 
 use crate::tree::{FLIGHT, Rig, Setup};
@@ -71,20 +73,15 @@ async fn feed_addr(rig: &Rig) -> SocketAddr {
         .expect("feed bound")
 }
 
-fn unix_ms() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .unwrap()
-        .as_millis() as u64
-}
-
 async fn sight(feed: SocketAddr, track: u64, at: (f64, f64)) {
-    let line = format!(
-        r#"{{"v":1,"track_id":{track},"class":"vehicle","confidence":0.9,"position":{{"kind":"at","lat_deg":{},"lon_deg":{}}},"seen_unix_ms":{}}}"#,
-        at.0,
-        at.1,
-        unix_ms()
-    );
+    let line = Sighting {
+        track_id: track,
+        class: "vehicle".into(),
+        confidence: 0.9,
+        lat_deg: at.0,
+        lon_deg: at.1,
+    }
+    .feed_line(unix_now_ms());
     let s = UdpSocket::bind("127.0.0.1:0").await.unwrap();
     s.send_to(line.as_bytes(), feed).await.unwrap();
 }
