@@ -312,3 +312,275 @@ async fn follow_moves_the_vehicle_with_the_target_and_release_resumes_the_route(
     station.stop().await;
     rig.stop().await;
 }
+
+/// The mission's exclusion circle (`config/missions/copter-survey.json`).
+const EXCLUSION: (f64, f64) = (-35.3616422, 149.1668842);
+
+/// The executor's alerts of one kind, in order.
+fn alerts(rig: &Rig, kind: mxd_core::executor::AlertKind) -> Vec<String> {
+    rig.notices()
+        .into_iter()
+        .filter_map(|n| match n.command {
+            Command::Alert(a) if a.kind == kind => Some(a.message),
+            _ => None,
+        })
+        .collect()
+}
+
+fn uploads(rig: &Rig) -> usize {
+    rig.notices()
+        .iter()
+        .filter(|n| matches!(n.command, Command::UploadMission { .. }))
+        .count()
+}
+
+/// Sights `track` at `at`, waits for its candidate and confirms it; the
+/// scan controller takes the confirm, and the executor's verdict on the
+/// middle waypoint comes as an alert when it refuses it.
+async fn confirm_at(rig: &Rig, station: &Station, feed: SocketAddr, track: u64, at: (f64, f64)) {
+    let before = station.log.lock().unwrap().events.len();
+    sight(feed, track, at).await;
+    let r = station
+        .wait_for("target candidate", Duration::from_secs(10), |e| {
+            matches!(e, OutboundEvent::TargetCandidate(c) if (c.lat_deg - at.0).abs() < 1e-7 && c.status == "candidate")
+        })
+        .await
+        .unwrap();
+    assert!(r.seq as usize > before);
+    let OutboundEvent::TargetCandidate(c) = r.event else {
+        unreachable!()
+    };
+    let r = station
+        .command(
+            Action::ConfirmTarget {
+                candidate_id: c.candidate_id,
+            },
+            "inspect it",
+        )
+        .await
+        .unwrap();
+    assert!(accepted(&r), "{r:?}; states {:?}", rig.states());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn middle_waypoints_outside_the_fences_are_refused_and_the_mission_goes_on() {
+    use mxd_core::executor::AlertKind;
+    let dir = std::env::temp_dir().join(format!("mxd-tests/targets-fence-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let server = ground(&dir).await;
+    let rig = rig("targets-fence", server.base_url()).await;
+    let feed = feed_addr(&rig).await;
+    let station = launch(&rig).await;
+    let uploaded = uploads(&rig);
+    let refused = |n: usize| {
+        let rig = &rig;
+        async move {
+            let deadline = Instant::now() + Duration::from_secs(5);
+            loop {
+                let a = alerts(rig, AlertKind::HintRejected);
+                if a.len() >= n {
+                    return a[n - 1].clone();
+                }
+                assert!(Instant::now() < deadline, "no refusal {n}: {a:?}");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+    };
+
+    // 100 m south of the inclusion fence's southern edge.
+    confirm_at(&rig, &station, feed, 21, (-35.3650, 149.1668)).await;
+    let reason = refused(1).await;
+    assert!(reason.contains("outside the inclusion fence"), "{reason}");
+    // The exclusion circle's centre.
+    confirm_at(&rig, &station, feed, 22, EXCLUSION).await;
+    let reason = refused(2).await;
+    assert!(
+        reason.contains("inside exclusion fence geofences[1]"),
+        "{reason}"
+    );
+    // Inside the fences, but straight across the exclusion circle from
+    // where the vehicle is now.
+    let here = {
+        let link = rig.daemon().tree.peers.link_handle().expect("link");
+        link.telemetry().borrow().position.expect("position")
+    };
+    let beyond = {
+        let (dn, de) = (
+            (EXCLUSION.0 - here.lat_deg) * 111_320.0,
+            (EXCLUSION.1 - here.lon_deg) * 111_320.0 * EXCLUSION.0.to_radians().cos(),
+        );
+        let k = 60.0 / dn.hypot(de);
+        (
+            EXCLUSION.0 + (EXCLUSION.0 - here.lat_deg) * k,
+            EXCLUSION.1 + (EXCLUSION.1 - here.lon_deg) * k,
+        )
+    };
+    confirm_at(&rig, &station, feed, 23, beyond).await;
+    let reason = refused(3).await;
+    assert!(
+        reason.contains("crosses exclusion fence geofences[1]"),
+        "{reason}"
+    );
+
+    // Each refusal reached the operator with its reason, nothing was
+    // uploaded, and the original mission was flown to the end.
+    station
+        .wait_state("DONE", FLIGHT)
+        .await
+        .unwrap_or_else(|e| panic!("{e}; states {:?}", rig.states()));
+    let shown = station
+        .log
+        .lock()
+        .unwrap()
+        .events
+        .iter()
+        .filter(|r| matches!(&r.event, OutboundEvent::Alert { message, .. } if message.contains("refused") && message.contains("mission goes on unchanged")))
+        .count();
+    assert_eq!(shown, 3);
+    assert_eq!(uploads(&rig), uploaded, "no patch was uploaded");
+    assert!(
+        !rig.intents()
+            .iter()
+            .any(|i| matches!(i, Intent::SetCurrent { .. } | Intent::ReturnToLaunch)),
+        "{:?}",
+        rig.intents()
+    );
+    station.stop().await;
+    rig.stop().await;
+}
+
+/// Waits until the executor has resumed the route `n` times (an info
+/// alert, a patch, AUTO again); returns the alerts.
+async fn resumed(rig: &Rig, n: usize) -> Vec<String> {
+    use mxd_core::executor::AlertKind;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let ended = alerts(rig, AlertKind::TargetFollowEnded);
+        let autos = rig
+            .intents()
+            .iter()
+            .filter(|i| matches!(i, Intent::SetMode(mxd_core::telemetry::FlightMode::Auto)))
+            .count();
+        // One AUTO for the mission's start, one per resume.
+        if ended.len() >= n && autos > n {
+            return ended;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "resume {n} missing: ended {ended:?}; intents {:?}",
+            rig.intents()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_follow_ended_by_a_lost_target_or_by_its_timeout_resumes_the_route() {
+    let dir = std::env::temp_dir().join(format!("mxd-tests/targets-lost-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let server = ground(&dir).await;
+    let rig = Rig::start(
+        "targets-lost",
+        Setup {
+            tweak: Box::new({
+                let server = server.base_url();
+                move |loaded| {
+                    let mut scan = ScanSection {
+                        feed: "127.0.0.1:0".into(),
+                        ..ScanSection::default()
+                    };
+                    scan.rules.follow_update_interval = Duration::from_millis(100);
+                    // Wall time, against a vehicle 20x faster.
+                    scan.rules.lost_after = Duration::from_millis(800);
+                    scan.rules.follow_timeout = Duration::from_millis(1_500);
+                    loaded.config.scan = Some(scan);
+                    let mut mc = toml::Table::new();
+                    mc.insert("server".into(), toml::Value::String(server));
+                    loaded.config.mission_client = Some(mc);
+                }
+            }),
+            // Two follows make a long flight: a battery that lasts it.
+            scenario: toml::from_str("[battery]\ncapacity_mah = 10000.0\n").unwrap(),
+            ..Setup::default()
+        },
+    )
+    .await;
+    let feed = feed_addr(&rig).await;
+    let station = launch(&rig).await;
+
+    // Lost: seen twice, then never again.
+    sight(feed, 31, TARGET).await;
+    let id = candidate(&station).await;
+    let r = station
+        .command(Action::Follow { candidate_id: id }, "follow it")
+        .await
+        .unwrap();
+    assert!(accepted(&r), "{r:?}");
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    sight(feed, 31, (TARGET.0, TARGET.1 + 0.0001)).await;
+    let ended = resumed(&rig, 1).await;
+    assert!(ended[0].contains("the target was lost"), "{ended:?}");
+
+    // Timed out: seen all along, the follow ends at follow_timeout.
+    let second = (TARGET.0 + 0.0006, TARGET.1);
+    sight(feed, 32, second).await;
+    let r = station
+        .wait_for("second candidate", Duration::from_secs(10), |e| {
+            matches!(e, OutboundEvent::TargetCandidate(c) if (c.lat_deg - second.0).abs() < 1e-7 && c.status == "candidate")
+        })
+        .await
+        .unwrap();
+    let OutboundEvent::TargetCandidate(c) = r.event else {
+        unreachable!()
+    };
+    let r = station
+        .command(
+            Action::Follow {
+                candidate_id: c.candidate_id,
+            },
+            "follow the other one",
+        )
+        .await
+        .unwrap();
+    assert!(accepted(&r), "{r:?}");
+    let sighting = tokio::spawn(async move {
+        for _ in 0..40 {
+            sight(feed, 32, second).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    });
+    let ended = resumed(&rig, 2).await;
+    assert!(ended[1].contains("the follow timed out"), "{ended:?}");
+    sighting.abort();
+
+    // Both resumes went on with the route to the end, no RTL.
+    station
+        .wait_state("DONE", FLIGHT)
+        .await
+        .unwrap_or_else(|e| panic!("{e}; states {:?}", rig.states()));
+    assert!(
+        !rig.intents().contains(&Intent::ReturnToLaunch),
+        "{:?}; alerts {:?}",
+        rig.intents(),
+        rig.notices()
+            .into_iter()
+            .filter_map(|n| match n.command {
+                Command::Alert(a) => Some(a.message),
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+    );
+    let shown = station
+        .log
+        .lock()
+        .unwrap()
+        .events
+        .iter()
+        .filter(|r| matches!(&r.event, OutboundEvent::Alert { message, .. } if message.contains("target-follow ended")))
+        .count();
+    assert_eq!(shown, 2, "the operator was told each time");
+    station.stop().await;
+    rig.stop().await;
+}

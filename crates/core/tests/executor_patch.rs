@@ -153,6 +153,24 @@ fn follow_end_resumes_the_original_route_from_the_next_waypoint() {
         });
         let cmds = r.at(100, Event::TargetFollow(end));
         assert!(!r.ex.following_target());
+        let told: Vec<_> = cmds
+            .iter()
+            .filter_map(|c| match c {
+                Command::Alert(a) if a.kind == AlertKind::TargetFollowEnded => {
+                    Some(a.message.clone())
+                }
+                _ => None,
+            })
+            .collect();
+        let why = match end {
+            TargetFollowEvent::Lost => "the target was lost",
+            TargetFollowEvent::TimedOut => "the follow timed out",
+            _ => "released by the operator",
+        };
+        assert!(
+            told.len() == 1 && told[0].contains(why) && told[0].contains("waypoint id 2"),
+            "{end:?}: the operator is told why and where the route resumes: {told:?}"
+        );
         let plan = uploaded(&cmds).expect("resume upload");
         let ids: Vec<_> = plan
             .items

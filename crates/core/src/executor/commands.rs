@@ -115,6 +115,9 @@ pub enum AlertKind {
     FailsafeNotObeyed,
     HintRejected,
     TargetFollowRejected,
+    /// A target-follow ended (released, target lost, timed out) and the
+    /// route is resumed.
+    TargetFollowEnded,
     /// An operator command made no sense in the current state.
     OperatorCommandRejected,
     /// The executor took over a flight already in progress.

@@ -112,6 +112,23 @@ impl Executor {
                     &self.cfg.mission_limits,
                 ) {
                     Ok(resumed) => {
+                        let why = match e {
+                            TargetFollowEvent::Lost => "the target was lost",
+                            TargetFollowEvent::TimedOut => "the follow timed out",
+                            _ => "released by the operator",
+                        };
+                        self.alert(
+                            AlertSeverity::Info,
+                            AlertKind::TargetFollowEnded,
+                            format!(
+                                "target-follow ended ({why}); resuming the route at waypoint id {} from the current position",
+                                self.original
+                                    .waypoints
+                                    .get(self.next_waypoint)
+                                    .map_or(0, |w| w.id)
+                            ),
+                            out,
+                        );
                         self.op = None;
                         self.start_patch_upload(now, &resumed, out);
                     }
