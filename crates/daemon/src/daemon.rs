@@ -18,6 +18,7 @@ use anyhow::{Context, Result};
 use mxd_actors::clock::ShellClock;
 use mxd_actors::executor::FlightNotice;
 use mxd_actors::tree::{HealthSpec, MissionClientSpec, ScanSpec, Tree, TreeSpec};
+use mxd_core::config::ScanSection;
 use mxd_core::executor::{Command, Executor};
 use mxd_core::scan::feed::FeedLimits;
 use mxd_link::ConnectionSpec;
@@ -42,16 +43,22 @@ pub struct Overrides {
     /// client joins the tree (without one the BIT item fails unless a
     /// cache is there).
     pub map_objects: Option<PathBuf>,
-    /// Replaces `scan.feed` (`127.0.0.1:0` picks a free port).
+    /// Replaces `scan.feed` (`127.0.0.1:0` picks a free port); without a
+    /// `[scan]` section, runs the scan controller with default rules.
     pub scan_feed: Option<String>,
-    /// Replaces `mission_client.server`.
+    /// Replaces `mission_client.server`; without a `[mission_client]`
+    /// section, runs the mission client with its defaults.
     pub ground_server: Option<String>,
 }
 
 /// The `[scan]` section as the tree takes it.
 fn scan_spec(loaded: &Loaded, overrides: &Overrides) -> Result<Option<ScanSpec>, StartFailure> {
-    let Some(section) = &loaded.config.scan else {
-        return Ok(None);
+    let default = ScanSection::default();
+    let section = match (&loaded.config.scan, &overrides.scan_feed) {
+        (Some(section), _) => section,
+        // `--scan-feed` alone runs the scan controller with default rules.
+        (None, Some(_)) => &default,
+        (None, None) => return Ok(None),
     };
     let feed = overrides.scan_feed.as_deref().unwrap_or(&section.feed);
     Ok(Some(ScanSpec {
@@ -68,10 +75,12 @@ async fn mission_client_spec(
     loaded: &Loaded,
     overrides: &Overrides,
 ) -> Result<Option<MissionClientSpec>, StartFailure> {
-    let Some(table) = &loaded.config.mission_client else {
-        return Ok(None);
+    // `--ground-server` alone runs the mission client with its defaults.
+    let mut table = match (&loaded.config.mission_client, &overrides.ground_server) {
+        (Some(table), _) => table.clone(),
+        (None, Some(_)) => toml::Table::new(),
+        (None, None) => return Ok(None),
     };
-    let mut table = table.clone();
     let base = loaded.config_path.parent().unwrap_or(Path::new("."));
     let state_dir = match table.get("state_dir").and_then(|v| v.as_str()) {
         Some(dir) => base.join(dir),

@@ -68,10 +68,12 @@ enum Cmd {
         /// MapObjects file for the pre-flight pull (until the mission client joins the tree).
         #[arg(long)]
         map_objects: Option<PathBuf>,
-        /// Replaces `scan.feed`: where the detection feed is received.
+        /// Replaces `scan.feed`: where the detection feed is received (runs the
+        /// scan controller with default rules when the config has no `[scan]`).
         #[arg(long)]
         scan_feed: Option<String>,
-        /// Replaces `mission_client.server`: the ground server's base URL.
+        /// Replaces `mission_client.server`: the ground server's base URL (runs
+        /// the mission client with its defaults when the config has none).
         #[arg(long)]
         ground_server: Option<String>,
     },
