@@ -9,6 +9,9 @@
 //!   or an external autopilot SITL, judged at the end.
 //! - [`sitl_daemon`]: `just sitl`: the daemon process, the simulated
 //!   vehicle and a scripted operator.
+//! - [`sitl_scenario`]: the target scenario file of `sitl-daemon --scenario`.
+//! - [`sitl_targets`]: plays a target scenario (detector, operator
+//!   decisions) and judges it.
 //! - [`report`]: the flight report folder.
 //! - [`station`]: a scripted ground station over the operator link.
 
@@ -18,4 +21,6 @@ pub mod report;
 pub mod services;
 pub mod sitl;
 pub mod sitl_daemon;
+pub mod sitl_scenario;
+pub mod sitl_targets;
 pub mod station;

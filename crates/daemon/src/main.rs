@@ -115,8 +115,10 @@ enum Cmd {
         #[arg(long = "param", value_parser = param_assignment)]
         params: Vec<(String, f32)>,
     },
-    /// `just sitl`: the daemon process against the simulated vehicle, with a
-    /// scripted operator (signed launch, an operator-link outage, DONE).
+    /// `just sitl`: the daemon process against the simulated vehicle and the
+    /// reference ground server, with a scripted operator (signed launch, an
+    /// operator-link outage, DONE), or with `--scenario` a scripted detector
+    /// and the operator's target decisions.
     SitlDaemon {
         /// Simulated vehicle: sim seconds per wall second.
         #[arg(long, default_value_t = 5.0)]
@@ -126,6 +128,14 @@ enum Cmd {
         outage: Duration,
         #[arg(long, default_value = "10m", value_parser = humantime_duration)]
         timeout: Duration,
+        /// A target scenario: `target-follow`, `inspect-target`
+        /// (`sitl/scenarios/NAME.toml`) or a path to one.
+        #[arg(long)]
+        scenario: Option<String>,
+        /// The run's folder (emptied first; default `flights/daemon`, or
+        /// `flights/NAME` for a scenario).
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
     },
     /// Validate a mission file (JSON or QGroundControl .plan) and print every problem.
     CheckMission {
@@ -258,6 +268,8 @@ async fn main() -> Result<()> {
             speedup,
             outage,
             timeout,
+            scenario,
+            data_dir,
         } => {
             let root =
                 mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
@@ -266,6 +278,8 @@ async fn main() -> Result<()> {
                 speedup,
                 outage,
                 timeout,
+                scenario,
+                data_dir,
             })
             .await
         }

@@ -29,39 +29,84 @@ use crate::station::{Station, accepted};
 pub struct SitlDaemonOptions {
     pub root: PathBuf,
     pub speedup: f64,
-    /// The scripted operator-link outage, wall time.
+    /// The scripted operator-link outage, wall time (the plain run only).
     pub outage: Duration,
     pub timeout: Duration,
+    /// A target scenario, `NAME` (`sitl/scenarios/NAME.toml`) or a path.
+    pub scenario: Option<String>,
+    /// The run's folder; default `flights/daemon`, or `flights/<scenario>`.
+    pub data_dir: Option<PathBuf>,
 }
 
 /// The operator id and key checked in for SITL only.
 const OPERATOR: &str = "sitl-operator";
 
-pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
-    let config = opts.root.join("config/sitl-daemon.toml");
-    let loaded = crate::load::load(&config, None)?;
-    let health = loaded.config.health.listen.clone();
-    let operator_listen = loaded
-        .config
-        .operator
-        .as_ref()
-        .and_then(|t| t.get("listen"))
-        .and_then(|v| v.as_str())
-        .unwrap_or("127.0.0.1:7700")
-        .to_string();
-    let url = format!("ws://{operator_listen}/");
-    let data = opts.root.join("flights/daemon");
-    // A fresh run: last run's queue and audit log would be replayed to us.
-    let _ = std::fs::remove_dir_all(&data);
-    std::fs::create_dir_all(&data)?;
+/// A file that marks a folder as a run's, so that a fresh run may empty it.
+const RUN_MARKER: &str = ".mxd-sitl-run";
 
+pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
+    let scenario = match &opts.scenario {
+        Some(name) => {
+            let path = crate::sitl_scenario::resolve(&opts.root, name)?;
+            let scenario = crate::sitl_scenario::load(&path)?;
+            Some((path, scenario))
+        }
+        None => None,
+    };
+    let data = match (&opts.data_dir, &scenario) {
+        (Some(dir), _) => dir.clone(),
+        (None, Some((path, _))) => opts.root.join("flights").join(
+            path.file_stem()
+                .map_or("scenario".into(), |s| s.to_string_lossy().into_owned()),
+        ),
+        (None, None) => opts.root.join("flights/daemon"),
+    };
+    fresh_run_dir(&data)?;
+    let mission = scenario
+        .as_ref()
+        .and_then(|(_, s)| s.mission.as_ref())
+        .map(|m| opts.root.join(m));
+    let config = write_config(
+        &opts.root,
+        &data,
+        scenario.as_ref().map(|(_, s)| s),
+    )?;
+    let loaded = crate::load::load(&config, mission.as_deref())?;
+    // The plain run keeps the configuration's well-known ports (the README
+    // watches them); a scenario takes free ones so runs can share a machine.
+    let (operator_listen, health) = if scenario.is_some() {
+        (free_tcp_port()?, "127.0.0.1:0".to_string())
+    } else {
+        let operator = loaded
+            .config
+            .operator
+            .as_ref()
+            .and_then(|t| t.get("listen"))
+            .and_then(|v| v.as_str())
+            .unwrap_or("127.0.0.1:7700")
+            .to_string();
+        (operator, loaded.config.health.listen.clone())
+    };
+    let url = format!("ws://{operator_listen}/");
+
+    let ground = mxd_ground::GroundServer::start(mxd_ground::GroundConfig::loopback(
+        data.join("ground.sqlite"),
+    ))
+    .await
+    .context("starting the ground server")?;
+    println!(
+        "mxd sitl: ground server at {} ({})",
+        ground.base_url(),
+        data.join("ground.sqlite").display()
+    );
+    let home = mxd_sitl::GeoPoint::CMAC;
     let sim = mxd_sitl::spawn(
         SimConfig {
             profile: mxd_sitl::Profile::ArduCopter,
             timing: Timing::ArduPilot,
             speedup: opts.speedup,
             seed: 1,
-            home: mxd_sitl::GeoPoint::CMAC,
+            home,
             scenario: Default::default(),
             boot_unix_us: std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
@@ -76,16 +121,31 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         sim.local_addr(),
         opts.speedup
     );
+    let feed = match scenario {
+        Some(_) => Some(free_udp_port()?),
+        None => None,
+    };
     let exe = std::env::current_exe().context("finding the mxd binary")?;
     let log_path = data.join("mxd.log");
     let log = std::fs::File::create(&log_path)?;
-    let mut daemon = tokio::process::Command::new(exe)
+    let mut command = tokio::process::Command::new(exe);
+    command
         .args(["run", "--log-format", "json", "--config"])
         .arg(&config)
         .args(["--connect", &connect, "--data-dir"])
         .arg(&data)
         .arg("--map-objects")
         .arg(opts.root.join("config/map-objects.json"))
+        .args(["--ground-server", &ground.base_url()])
+        .args(["--operator-listen", &operator_listen])
+        .args(["--health-listen", &health]);
+    if let Some(mission) = &mission {
+        command.arg("--mission").arg(mission);
+    }
+    if let Some(feed) = feed {
+        command.args(["--scan-feed", &feed.to_string()]);
+    }
+    let mut daemon = command
         .stdout(Stdio::null())
         .stderr(log)
         .kill_on_drop(true)
@@ -99,11 +159,28 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
     println!(
         "mxd sitl: watch live:  cargo run -p mxd-operator -- watch {url} --operator {OPERATOR}"
     );
-    println!(
-        "mxd sitl: health:      curl http://{health}/health   metrics: curl http://{health}/metrics"
-    );
+    if scenario.is_none() {
+        println!(
+            "mxd sitl: health:      curl http://{health}/health   metrics: curl http://{health}/metrics"
+        );
+    }
 
-    let result = script(&opts, &url, &data).await;
+    let result = match (&scenario, feed) {
+        (Some((path, s)), Some(feed)) => {
+            println!("mxd sitl: scenario {}: {}", path.display(), s.description);
+            let play = Targets {
+                opts: &opts,
+                scenario: s,
+                mission: &loaded.mission,
+                home,
+                sim: &sim,
+                feed,
+                ground: &ground,
+            };
+            script_targets(play, &url, &data).await
+        }
+        _ => script(&opts, &url, &data, &ground).await,
+    };
     // SIGTERM, as systemd would.
     if let Some(pid) = daemon.id() {
         let _ = std::process::Command::new("kill")
@@ -114,7 +191,8 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         .await
         .context("the daemon did not stop within 20 s of SIGTERM")??;
     let _ = sim.stop().await;
-    let summary = result?;
+    ground.stop().await;
+    let summary = result.with_context(|| format!("the daemon's log is {}", log_path.display()))?;
     println!("mxd sitl: daemon exited with {status} after SIGTERM");
     let audit = data.join("operator/audit.jsonl");
     let verified = mxd_operator::verify_audit(&audit)
@@ -133,8 +211,98 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
     Ok(())
 }
 
-/// The operator's part; returns a one-line summary.
-async fn script(opts: &SitlDaemonOptions, url: &str, data: &Path) -> Result<String> {
+/// Empties the run's folder for a fresh run (last run's queue and audit log
+/// would be replayed to us), but only a folder an earlier run made.
+fn fresh_run_dir(data: &Path) -> Result<()> {
+    let ours = data.join(RUN_MARKER).is_file();
+    let empty = std::fs::read_dir(data).map_or(true, |mut d| d.next().is_none());
+    // `flights/daemon` predates the marker: a run made it.
+    let legacy = data.ends_with("flights/daemon") && data.join("mxd.log").is_file();
+    if !(ours || empty || legacy) {
+        bail!(
+            "{} is not empty and was not made by `mxd sitl-daemon` (no {RUN_MARKER}): refusing to empty it",
+            data.display()
+        );
+    }
+    let _ = std::fs::remove_dir_all(data);
+    std::fs::create_dir_all(data).with_context(|| format!("creating {}", data.display()))?;
+    std::fs::write(data.join(RUN_MARKER), b"")?;
+    Ok(())
+}
+
+/// The run's configuration: `config/sitl-daemon.toml` with its mission
+/// path made absolute, a mission client for the ground server, and for a
+/// scenario the scan controller with the scenario's rules (its feed port
+/// comes on the command line). Written into the run's folder.
+fn write_config(
+    root: &Path,
+    data: &Path,
+    scenario: Option<&crate::sitl_scenario::TargetScenario>,
+) -> Result<PathBuf> {
+    let base = root.join("config/sitl-daemon.toml");
+    let text =
+        std::fs::read_to_string(&base).with_context(|| format!("reading {}", base.display()))?;
+    let mut table: toml::Table =
+        toml::from_str(&text).with_context(|| format!("in {}", base.display()))?;
+    if let Some(toml::Value::Table(mission)) = table.get_mut("mission")
+        && let Some(toml::Value::String(path)) = mission.get_mut("path")
+    {
+        *path = root.join("config").join(&*path).display().to_string();
+    }
+    let mut client = toml::Table::new();
+    // Replaced by --ground-server.
+    client.insert("server".into(), "http://127.0.0.1:1/".into());
+    client.insert("connect_timeout".into(), "1s".into());
+    client.insert("request_timeout".into(), "5s".into());
+    table.insert("mission_client".into(), toml::Value::Table(client));
+    if let Some(s) = scenario {
+        let mut scan = toml::Table::new();
+        scan.insert("feed".into(), "127.0.0.1:0".into());
+        scan.insert(
+            "rules".into(),
+            toml::Value::try_from(&s.scan).context("the scenario's [scan] rules")?,
+        );
+        table.insert("scan".into(), toml::Value::Table(scan));
+        if let Some(toml::Value::Table(executor)) = table.get_mut("executor")
+            && let Some(toml::Value::Table(bit)) = executor.get_mut("bit")
+        {
+            bit.insert("require_scan_controller".into(), true.into());
+        }
+    }
+    let path = data.join("mxd.toml");
+    let header = format!(
+        "# Written by `mxd sitl-daemon` from {} for this run.\n",
+        base.display()
+    );
+    std::fs::write(&path, header + &toml::to_string(&table)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(path)
+}
+
+/// A loopback TCP port nobody holds right now.
+fn free_tcp_port() -> Result<String> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
+    Ok(l.local_addr()?.to_string())
+}
+
+/// A loopback UDP port nobody holds right now.
+fn free_udp_port() -> Result<std::net::SocketAddr> {
+    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?)
+}
+
+/// What the target scenario's operator needs.
+struct Targets<'a> {
+    opts: &'a SitlDaemonOptions,
+    scenario: &'a crate::sitl_scenario::TargetScenario,
+    mission: &'a mxd_core::mission::Mission,
+    home: mxd_sitl::GeoPoint,
+    sim: &'a mxd_sitl::SimHandle,
+    feed: std::net::SocketAddr,
+    ground: &'a mxd_ground::GroundHandle,
+}
+
+/// The station's connection, retried while the daemon starts.
+async fn connect_station(opts: &SitlDaemonOptions, url: &str, data: &Path) -> Result<Station> {
     let started = Instant::now();
     let signer = || -> Result<Signer> {
         let key = read_key_file(&sitl_operator_key(&opts.root)?)?;
@@ -144,15 +312,78 @@ async fn script(opts: &SitlDaemonOptions, url: &str, data: &Path) -> Result<Stri
             CounterFile::new(data.join("operator.counter")),
         ))
     };
-    let station = loop {
+    loop {
         match Station::connect(url, signer()?).await {
-            Ok(s) => break s,
+            Ok(s) => return Ok(s),
             Err(_) if started.elapsed() < Duration::from_secs(20) => {
                 tokio::time::sleep(Duration::from_millis(200)).await;
             }
             Err(e) => return Err(e),
         }
-    };
+    }
+}
+
+/// The scenario's operator: launch, then the scenario's decisions on the
+/// candidates until DONE, then the judgement.
+async fn script_targets(t: Targets<'_>, url: &str, data: &Path) -> Result<String> {
+    let started = Instant::now();
+    let deadline = started + t.opts.timeout;
+    let station = connect_station(t.opts, url, data).await?;
+    let left = || deadline.saturating_duration_since(Instant::now());
+    println!("mxd sitl: operator connected, waiting for BIT_OK");
+    station.wait_state("BIT_OK", left()).await?;
+    let r = station.command(Action::Launch, "just sitl --scenario").await?;
+    if !accepted(&r) {
+        bail!("launch refused: {}", r.reason);
+    }
+    station.wait_state("FLY_MISSION", left()).await?;
+    println!("mxd sitl: FLY_MISSION: the detector starts (t+0 s, vehicle time)");
+    let verdict = crate::sitl_targets::play(crate::sitl_targets::Play {
+        scenario: t.scenario,
+        mission: t.mission,
+        home: t.home,
+        vehicle: t.sim.state(),
+        feed: t.feed,
+        station: &station,
+        ground: t.ground,
+        speedup: t.opts.speedup,
+        deadline,
+    })
+    .await;
+    let states = station
+        .log
+        .lock()
+        .map(|l| l.states().join(" → "))
+        .unwrap_or_default();
+    station.stop().await;
+    let verdict = verdict?;
+    for line in &verdict.lines {
+        println!("mxd sitl: {line}");
+    }
+    if !verdict.failures.is_empty() {
+        for line in &verdict.failures {
+            eprintln!("mxd sitl: FAILED: {line}");
+        }
+        bail!(
+            "scenario failed: {}; states {states}",
+            verdict.failures.join("; ")
+        );
+    }
+    Ok(format!(
+        "scenario passed: DONE in {:.0} s; states {states}",
+        started.elapsed().as_secs_f64()
+    ))
+}
+
+/// The operator's part; returns a one-line summary.
+async fn script(
+    opts: &SitlDaemonOptions,
+    url: &str,
+    data: &Path,
+    ground: &mxd_ground::GroundHandle,
+) -> Result<String> {
+    let started = Instant::now();
+    let station = connect_station(opts, url, data).await?;
     let left = |o: &SitlDaemonOptions| o.timeout.saturating_sub(started.elapsed());
     println!("mxd sitl: operator connected, waiting for BIT_OK");
     station.wait_state("BIT_OK", left(opts)).await?;
@@ -198,7 +429,27 @@ async fn script(opts: &SitlDaemonOptions, url: &str, data: &Path) -> Result<Stri
         )
     };
     station.stop().await;
-    Ok(summary)
+    Ok(format!("{summary}; {}", diff_delivered(ground).await?))
+}
+
+/// The post-flight diff as the ground server has it: exactly once, or an error.
+async fn diff_delivered(ground: &mxd_ground::GroundHandle) -> Result<String> {
+    let waited = Instant::now();
+    loop {
+        let records = ground.key_records()?;
+        match records.as_slice() {
+            [r] if r.applications == 1 => {
+                return Ok(format!(
+                    "post-flight diff applied once by the ground server ({} object(s))",
+                    r.receipt.as_ref().map_or(0, |x| x.created + x.updated)
+                ));
+            }
+            [] if waited.elapsed() < Duration::from_secs(10) => {
+                tokio::time::sleep(Duration::from_millis(100)).await;
+            }
+            other => bail!("the ground server's diffs after the flight: {other:?}"),
+        }
+    }
 }
 
 /// The SITL-only operator key, private to this user as the key reader
