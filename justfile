@@ -17,16 +17,20 @@ default: fmt-check lint test
 # flight again against the real autopilots.
 ci: fmt-check lint test test-ardupilot test-px4
 
-# `just sitl`: the daemon process (`mxd run`) against the simulated vehicle,
-# with a scripted operator on the operator link (signed launch, an 8 s
-# operator-link outage, DONE); watch it with `mxd-operator watch` and
-# `curl 127.0.0.1:9464/metrics` while it flies.
-# With arguments, the in-process flight runner and its judgement:
-# `just sitl plane`, `just sitl --connect tcpout:127.0.0.1:5760` for an
+# `just sitl`: the daemon process (`mxd run`) against the simulated vehicle
+# and the reference ground server, with a scripted operator on the operator
+# link (signed launch, an 8 s operator-link outage, DONE); watch it with
+# `mxd-operator watch` and `curl 127.0.0.1:9464/metrics` while it flies.
+# `just sitl --scenario target-follow` / `--scenario inspect-target`: the
+# same daemon with a scripted detector and the operator's target decisions
+# (sitl/scenarios/NAME.toml), judged at the end.
+# With other arguments, the in-process flight runner and its judgement:
+# `just sitl plane`, `just sitl copter --scenario sitl/scenarios/lossy_link.toml`
+# (a fault scenario), `just sitl --connect tcpout:127.0.0.1:5760` for an
 # external autopilot SITL.
 sitl *ARGS:
     cargo build --quiet -p mxd -p mxd-operator
-    if [ -z "{{ARGS}}" ]; then cargo run --quiet -p mxd -- sitl-daemon; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
+    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
 
 # Python peers used by the interoperability tests (pymavlink).
 deps:

@@ -5,9 +5,11 @@
 //! A target is seen while it is within the detector's range of the vehicle
 //! and the scenario says it exists; a moving target moves at its constant
 //! velocity from the moment it appears. Each sighting is one feed line.
-//! This is data and geometry only: the runner reads the vehicle's position,
-//! calls [`Detector::sightings`] at the detector's rate, and sends the
-//! lines over UDP.
+//! This is data and geometry only: the runner (`mxd sitl-daemon
+//! --scenario`) reads the simulated vehicle's position and sim time, calls
+//! [`Detector::sightings`] at the detector's rate, and sends the lines over
+//! UDP. Its times are the vehicle's sim time, so a target moves at its
+//! stated speed next to the vehicle at any speed-up.
 
 use std::time::Duration;
 
@@ -30,7 +32,8 @@ pub struct TargetScript {
     pub velocity_east_m_s: f64,
     #[serde(default = "default_confidence")]
     pub confidence: f64,
-    /// Seconds of flight (from the detector's start) before it exists.
+    /// Sim time from the detector's start (the runner starts it when the
+    /// executor enters FLY_MISSION) before it exists.
     #[serde(default, with = "humantime_serde")]
     pub appears_after: Duration,
     /// And when it is gone again (a target that drives away, or hides).
@@ -48,7 +51,7 @@ fn default_confidence() -> f64 {
 pub struct DetectorSpec {
     /// Targets further than this from the vehicle are not seen.
     pub range_m: f64,
-    /// Sightings per second of each visible target.
+    /// Sightings per second (sim time) of each visible target.
     pub rate_hz: f64,
 }
 

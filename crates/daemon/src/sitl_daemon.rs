@@ -66,11 +66,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         .as_ref()
         .and_then(|(_, s)| s.mission.as_ref())
         .map(|m| opts.root.join(m));
-    let config = write_config(
-        &opts.root,
-        &data,
-        scenario.as_ref().map(|(_, s)| s),
-    )?;
+    let config = write_config(&opts.root, &data, scenario.as_ref().map(|(_, s)| s))?;
     let loaded = crate::load::load(&config, mission.as_deref())?;
     // The plain run keeps the configuration's well-known ports (the README
     // watches them); a scenario takes free ones so runs can share a machine.
@@ -192,7 +188,10 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         .context("the daemon did not stop within 20 s of SIGTERM")??;
     let _ = sim.stop().await;
     ground.stop().await;
-    let summary = result.with_context(|| format!("the daemon's log is {}", log_path.display()))?;
+    let summary = match result {
+        Ok(summary) => summary,
+        Err(e) => bail!("{e:#} (the daemon's log: {})", log_path.display()),
+    };
     println!("mxd sitl: daemon exited with {status} after SIGTERM");
     let audit = data.join("operator/audit.jsonl");
     let verified = mxd_operator::verify_audit(&audit)
@@ -332,7 +331,9 @@ async fn script_targets(t: Targets<'_>, url: &str, data: &Path) -> Result<String
     let left = || deadline.saturating_duration_since(Instant::now());
     println!("mxd sitl: operator connected, waiting for BIT_OK");
     station.wait_state("BIT_OK", left()).await?;
-    let r = station.command(Action::Launch, "just sitl --scenario").await?;
+    let r = station
+        .command(Action::Launch, "just sitl --scenario")
+        .await?;
     if !accepted(&r) {
         bail!("launch refused: {}", r.reason);
     }
@@ -350,12 +351,27 @@ async fn script_targets(t: Targets<'_>, url: &str, data: &Path) -> Result<String
         deadline,
     })
     .await;
-    let states = station
+    let (states, alerts) = station
         .log
         .lock()
-        .map(|l| l.states().join(" → "))
+        .map(|l| {
+            let alerts: Vec<String> = l
+                .events
+                .iter()
+                .filter_map(|r| match &r.event {
+                    OutboundEvent::Alert { alert, message, .. } => {
+                        Some(format!("{alert}: {message}"))
+                    }
+                    _ => None,
+                })
+                .collect();
+            (l.states().join(" → "), alerts)
+        })
         .unwrap_or_default();
     station.stop().await;
+    for alert in &alerts {
+        println!("mxd sitl: daemon alert: {alert}");
+    }
     let verdict = verdict?;
     for line in &verdict.lines {
         println!("mxd sitl: {line}");

@@ -108,9 +108,7 @@ pub fn resolve(root: &Path, name_or_path: &str) -> Result<PathBuf, ScenarioError
     if as_path.is_file() {
         return Ok(as_path);
     }
-    let named = root
-        .join(SCENARIO_DIR)
-        .join(format!("{name_or_path}.toml"));
+    let named = root.join(SCENARIO_DIR).join(format!("{name_or_path}.toml"));
     if named.is_file() {
         return Ok(named);
     }
@@ -320,7 +318,10 @@ release_after = "20s"
         )
         .unwrap_err()
         .to_string();
-        assert!(never_ends.contains("decision[0].release_after"), "{never_ends}");
+        assert!(
+            never_ends.contains("decision[0].release_after"),
+            "{never_ends}"
+        );
 
         let bad_action = parse_text(&GOOD.replace("\"follow\"", "\"circle\""))
             .unwrap_err()

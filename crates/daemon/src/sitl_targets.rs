@@ -127,9 +127,7 @@ pub async fn play(p: Play<'_>) -> Result<Verdict> {
     let _ = task.await;
     let (shown, decided) = played?;
     let objects = ground_objects(&p).await?;
-    let observed = observed
-        .lock()
-        .map_err(|_| anyhow::anyhow!("observer"))?;
+    let observed = observed.lock().map_err(|_| anyhow::anyhow!("observer"))?;
     Ok(judge(&p, &detector, &observed, &shown, &decided, objects))
 }
 
@@ -217,7 +215,11 @@ async fn operate(
             (fresh, done)
         };
         for c in fresh {
-            if c.status != "candidate" || shown.iter().any(|s| s.candidate.candidate_id == c.candidate_id) {
+            if c.status != "candidate"
+                || shown
+                    .iter()
+                    .any(|s| s.candidate.candidate_id == c.candidate_id)
+            {
                 continue;
             }
             let track_id = track_of(&p.home, observed, c.lat_deg, c.lon_deg)?;
@@ -235,9 +237,9 @@ async fn operate(
                 track_id,
                 t_s,
             });
-            let Some(decision) = track_id.and_then(|t| {
-                p.scenario.decisions.iter().find(|d| d.track_id == t)
-            }) else {
+            let Some(decision) =
+                track_id.and_then(|t| p.scenario.decisions.iter().find(|d| d.track_id == t))
+            else {
                 continue;
             };
             if decided.iter().any(|d| d.track_id == decision.track_id) {
@@ -255,7 +257,13 @@ async fn operate(
                 .station
                 .command(action, "sitl scenario")
                 .await
-                .with_context(|| format!("sending {} for track {}", decision.action.as_str(), decision.track_id))?;
+                .with_context(|| {
+                    format!(
+                        "sending {} for track {}",
+                        decision.action.as_str(),
+                        decision.track_id
+                    )
+                })?;
             let ok = accepted(&r);
             println!(
                 "mxd sitl: t+{t_s:.1} s {} candidate {} (track {}): {}{}",
@@ -263,7 +271,11 @@ async fn operate(
                 c.candidate_id,
                 decision.track_id,
                 if ok { "accepted" } else { "refused" },
-                if r.reason.is_empty() { String::new() } else { format!(" ({})", r.reason) }
+                if r.reason.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", r.reason)
+                }
             );
             if ok
                 && decision.action == DecisionAction::Follow
@@ -290,7 +302,11 @@ async fn operate(
             println!(
                 "mxd sitl: t+{t_s:.1} s release: {}{}",
                 if ok { "accepted" } else { "refused" },
-                if r.reason.is_empty() { String::new() } else { format!(" ({})", r.reason) }
+                if r.reason.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", r.reason)
+                }
             );
             decided.push(Decided {
                 track_id,
@@ -349,11 +365,7 @@ fn last_sighting(observed: &Mutex<Observed>, track_id: u64) -> Result<Option<(f6
 async fn ground_objects(p: &Play<'_>) -> Result<ObjectsInArea> {
     let waited = Instant::now();
     while waited.elapsed() < Duration::from_secs(10) {
-        if p.ground
-            .key_records()?
-            .iter()
-            .any(|r| r.applications > 0)
-        {
+        if p.ground.key_records()?.iter().any(|r| r.applications > 0) {
             break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
@@ -481,7 +493,11 @@ fn judge(
             .iter()
             .find(|x| x.track_id == d.track_id && x.action == d.action.as_str())
         else {
-            v.fail(format!("no {} was sent for target {}", d.action.as_str(), d.track_id));
+            v.fail(format!(
+                "no {} was sent for target {}",
+                d.action.as_str(),
+                d.track_id
+            ));
             continue;
         };
         if !dec.accepted {
@@ -491,7 +507,10 @@ fn judge(
             ));
             continue;
         }
-        v.say(format!("{} of target {} accepted at t+{:.1} s", dec.action, d.track_id, dec.t_s));
+        v.say(format!(
+            "{} of target {} accepted at t+{:.1} s",
+            dec.action, d.track_id, dec.t_s
+        ));
         let at = dec.at.map(|(lat, lon)| local(lat, lon));
         match d.action {
             DecisionAction::Reject => {
@@ -517,7 +536,16 @@ fn judge(
                 }
             }
             DecisionAction::Follow => {
-                judge_follow(&mut v, p, detector, o, d.track_id, dec, decided, &route_after);
+                judge_follow(
+                    &mut v,
+                    p,
+                    detector,
+                    o,
+                    d.track_id,
+                    dec,
+                    decided,
+                    &route_after,
+                );
             }
         }
     }
