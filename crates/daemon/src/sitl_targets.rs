@@ -655,7 +655,7 @@ fn judge_follow(
             v.fail(format!("release refused: {}", r.reason));
             return;
         }
-        (None, Some(g)) => (g, format!("target lost (gone at t+{g:.1} s)")),
+        (None, Some(g)) => (g, format!("target lost: gone at t+{g:.1} s")),
         (None, None) => {
             v.fail("the follow had no end scripted".into());
             return;
