@@ -11,6 +11,12 @@
 //! daemon with SIGTERM, checks its exit code and the audit chain, and
 //! says what happened. While it runs, anyone can watch with
 //! `mxd-operator watch` and read `/metrics`.
+//!
+//! The reference ground server runs in-process beside it (the mission
+//! client's pull and post-flight push go there; the diff must arrive once).
+//! With `--scenario` the operator plays a target scenario instead of the
+//! outage (`crate::sitl_scenario`, `crate::sitl_targets`), on free ports
+//! and in the scenario's own folder.
 
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
