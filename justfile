@@ -67,7 +67,8 @@ bench: bench-ardupilot
 
 # Mission upload to real ArduCopter SITL, mxd / pymavlink / MAVSDK side by side, then
 # the same through a proxy dropping 20 % of frames each way, then geofence breach -> RTL
-# through the daemon on real ArduCopter. Needs ../shared/autopilots.
+# through the daemon on real ArduCopter, then operator confirm -> MISSION_CURRENT on the
+# middle waypoint for 10/50/200-waypoint missions (speed-up 1). Needs ../shared/autopilots.
 bench-ardupilot *ARGS: (need-autopilot "ardupilot")
     python3 -m pip install --quiet --disable-pip-version-check pymavlink mavsdk
     cargo build --quiet --release -p mxd-link --example upload_client
@@ -75,6 +76,7 @@ bench-ardupilot *ARGS: (need-autopilot "ardupilot")
     python3 scripts/bench/ardupilot_upload.py {{ARGS}}
     python3 scripts/bench/ardupilot_upload.py --loss 0.2 --sizes 10 --rounds 8 --runs 2 --clients mxd,mxd-noverify,mavsdk
     MXD_AUTOPILOTS={{autopilots}} cargo bench -p mxd-tests --features real-autopilots --bench ardupilot_breach
+    MXD_AUTOPILOTS={{autopilots}} cargo bench -p mxd-tests --features real-autopilots --bench middle_waypoint
 
 # Whole flights against real ArduPilot SITL (arducopter, arduplane), each
 # flown on the simulated vehicle too and held to the same judgement.

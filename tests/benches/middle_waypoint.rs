@@ -17,19 +17,15 @@
 //! (`just bench-ardupilot`); `BENCH_MIDDLE_SAMPLES` per size (default 20).
 
 #[path = "../tests/util.rs"]
-#[allow(dead_code)]
 mod util;
 
 #[path = "../tests/autopilots.rs"]
-#[allow(dead_code)]
 mod autopilots;
 
 #[path = "../tests/scenarios.rs"]
-#[allow(dead_code)]
 mod scenarios;
 
 #[path = "../tests/judge.rs"]
-#[allow(dead_code)]
 mod judge;
 
 use std::path::{Path, PathBuf};

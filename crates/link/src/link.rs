@@ -545,14 +545,14 @@ trait Transaction {
 trait Driven: Send {
     fn start(&mut self, now: MonoTime) -> MavMessage;
     fn deadline(&self) -> MonoTime;
-    /// The message to send, if any.
+    /// The messages to send, if any.
     fn on_message(
         &mut self,
         header: &MavHeader,
         msg: &MavMessage,
         now: MonoTime,
-    ) -> Option<MavMessage>;
-    fn on_timeout(&mut self, now: MonoTime) -> Option<MavMessage>;
+    ) -> Vec<MavMessage>;
+    fn on_timeout(&mut self, now: MonoTime) -> Vec<MavMessage>;
     fn finished(&self) -> bool;
     /// The caller stopped waiting (its future was dropped).
     fn abandoned(&self) -> bool;
@@ -564,17 +564,18 @@ struct Active<T: Transaction> {
 }
 
 impl<T: Transaction> Active<T> {
-    fn apply(&mut self, step: Step<T::Output>) -> Option<MavMessage> {
+    fn apply(&mut self, step: Step<T::Output>) -> Vec<MavMessage> {
         match step {
-            Step::Wait => None,
-            Step::Send(m) => Some(m),
+            Step::Wait => Vec::new(),
+            Step::Send(m) => vec![m],
+            Step::SendAll(ms) => ms,
             Step::SendAndFinish(m, out) => {
                 self.finish(out);
-                Some(m)
+                vec![m]
             }
             Step::Finish(out) => {
                 self.finish(out);
-                None
+                Vec::new()
             }
         }
     }
@@ -602,16 +603,16 @@ where
         header: &MavHeader,
         msg: &MavMessage,
         now: MonoTime,
-    ) -> Option<MavMessage> {
+    ) -> Vec<MavMessage> {
         if self.finished() {
-            return None;
+            return Vec::new();
         }
         let step = self.tx.on_message(header, msg, now);
         self.apply(step)
     }
-    fn on_timeout(&mut self, now: MonoTime) -> Option<MavMessage> {
+    fn on_timeout(&mut self, now: MonoTime) -> Vec<MavMessage> {
         if self.finished() {
-            return None;
+            return Vec::new();
         }
         let step = self.tx.on_timeout(now);
         self.apply(step)
@@ -926,6 +927,10 @@ impl LinkHandle {
                 kind: MissionKind::Mission,
                 stage: crate::mission::MissionStage::Count,
             });
+            let mut cfg = cfg;
+            if vehicle.autopilot == mxd_core::telemetry::AutopilotKind::Px4 {
+                cfg.download_window = 1;
+            }
             for attempt in 0..cfg.upload_attempts.max(1) {
                 let dl = Download::new(MissionKind::Mission, self.peers(vehicle), cfg);
                 last = self.run(dl).await.unwrap_or(Err(MissionError::LinkClosed));

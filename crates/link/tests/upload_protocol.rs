@@ -552,6 +552,12 @@ fn run_attempt(
                 frames_to_vehicle += 1;
                 send(&mut to_vehicle, m, now, rng);
             }
+            Step::SendAll(ms) => {
+                for m in ms {
+                    frames_to_vehicle += 1;
+                    send(&mut to_vehicle, m, now, rng);
+                }
+            }
             Step::SendAndFinish(m, r) => {
                 frames_to_vehicle += 1;
                 send(&mut to_vehicle, m, now, rng);
