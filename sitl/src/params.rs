@@ -61,6 +61,13 @@ impl Params {
                 f("AIRSPEED_CRUISE", 22.0),
                 f("AIRSPEED_MIN", 10.0),
                 f("AIRSPEED_MAX", 30.0),
+                // The landing's: ArduPlane's defaults, LAND_FLARE_SEC as
+                // its SITL parameter file sets it.
+                f("TECS_LAND_ARSPD", -1.0),
+                f("TECS_SINK_MAX", 5.0),
+                f("TECS_LAND_SINK", 0.25),
+                f("LAND_FLARE_ALT", 3.0),
+                f("LAND_FLARE_SEC", 3.0),
                 i("WP_RADIUS", 50.0),
                 i("WP_LOITER_RAD", 80.0),
                 i("RTL_RADIUS", 0.0),

@@ -352,6 +352,7 @@ pub fn assert_landed_disarmed_near(f: &Flown, ret: LatLon, radius_m: f64) {
         .at
         .map(|p| ret.distance_m(&p))
         .unwrap_or_else(|| panic!("no final position: {end:?}\n{}", f.describe()));
+    eprintln!("landed and disarmed {off_m:.1} m from the landing point");
     assert!(
         off_m <= radius_m,
         "vehicle landed {off_m:.1} m from {ret:?} (allowed {radius_m} m): {end:?}\n{}",

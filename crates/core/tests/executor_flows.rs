@@ -795,3 +795,54 @@ fn upload_giving_up_in_the_air_returns_to_launch_and_lands() {
         "followed down after the give-up"
     );
 }
+
+#[test]
+fn a_planes_added_landing_gets_the_approach_its_parameters_call_for() {
+    use mxd_core::mission::PlanItem;
+    let mut r = Rig::new(auto_launch(Variant::FixedWing));
+    r.at(0, link_up());
+    let wanted = r.ex.bit_params_wanted();
+    for p in mxd_core::mission::landing::PARAMS {
+        assert!(wanted.contains(&p), "{p} asked for: {wanted:?}");
+    }
+    r.tel(100, |_| {});
+    let approach_of = |plan: &mxd_core::mission::MissionPlan| {
+        let start = plan
+            .items
+            .iter()
+            .position(|i| matches!(i, PlanItem::LandStart))
+            .unwrap();
+        match (&plan.items[start + 1], &plan.items[start + 2]) {
+            (PlanItem::Waypoint { location: a, .. }, PlanItem::Land { location: t }) => {
+                (a.lat_lon().distance_m(&t.lat_lon()), a.alt_m)
+            }
+            other => panic!("{other:?}"),
+        }
+    };
+    let mut env = good_bit_env();
+    // A plane that may sink 6 m/s at 15.5 m/s: half of it on the approach
+    // would be 11°, held at 10°: 170 m from 30 m up.
+    env.autopilot_params
+        .insert("TECS_SINK_MAX".into(), Some(6.0));
+    let cmds = r.bit(50, env);
+    let report = cmds
+        .iter()
+        .find_map(|c| match c {
+            Command::BitReported(b) => Some(b.to_string()),
+            _ => None,
+        })
+        .expect("a BIT report");
+    assert!(report.contains("approach 170 m at 10.0°"), "{report}");
+    let cmds = r.ticks(500);
+    let plan = cmds
+        .iter()
+        .chain(r.log.iter())
+        .find_map(|c| match c {
+            Command::UploadMission { plan, .. } => Some(Arc::clone(plan)),
+            _ => None,
+        })
+        .expect("the mission is uploaded");
+    let (length, alt) = approach_of(&plan);
+    assert!((length - 170.1).abs() < 1.0, "{length}");
+    assert_eq!(alt, 30.0);
+}

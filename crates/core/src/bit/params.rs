@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 
 use super::{BitItem, BitItemId};
 use crate::executor::Variant;
+use crate::mission::landing;
 use crate::mission::{MissionPlan, PlanItem};
 use crate::telemetry::AutopilotKind;
 
@@ -34,6 +35,9 @@ pub fn wanted(
     if variant == Variant::FixedWing && has_landing_sequence(plan) {
         names.push(RTL_AUTOLAND);
     }
+    if variant == Variant::FixedWing && added_landing(plan).is_some() {
+        names.extend(landing::PARAMS);
+    }
     if !plan.fences.is_empty() {
         names.push(FENCE_ENABLE);
     }
@@ -42,6 +46,29 @@ pub fn wanted(
 
 fn has_landing_sequence(plan: &MissionPlan) -> bool {
     plan.items.iter().any(PlanItem::is_land_start)
+}
+
+/// The approach leg of the landing sequence mxd added (not the plan's
+/// own): its length and the height lost along it.
+pub fn added_landing(plan: &MissionPlan) -> Option<(f64, f64)> {
+    let start = plan
+        .items
+        .iter()
+        .position(|i| matches!(i, PlanItem::LandStart))?;
+    match plan.items.get(start + 1..start + 3)? {
+        [
+            PlanItem::Waypoint {
+                location: approach, ..
+            },
+            PlanItem::Land {
+                location: touchdown,
+            },
+        ] => Some((
+            approach.lat_lon().distance_m(&touchdown.lat_lon()),
+            approach.alt_m - touchdown.alt_m,
+        )),
+        _ => None,
+    }
 }
 
 /// Parameter values as read from the autopilot: `None` where the read got
@@ -94,6 +121,35 @@ pub(super) fn autopilot_params(
             Some(v) => format!("FENCE_ENABLE {v}: the autopilot enforces the fence too"),
             None => "FENCE_ENABLE could not be read".into(),
         });
+    }
+    if names.contains(&landing::TECS_SINK_MAX)
+        && let Some((length_m, height_m)) = added_landing(plan)
+    {
+        match landing::approach(read, height_m) {
+            Err(e) => {
+                return BitItem::fail(
+                    id,
+                    format!("the landing mxd adds cannot be sized for this plane: {e}"),
+                );
+            }
+            Ok(a) => match a.check_leg(length_m) {
+                Err(why) => {
+                    return BitItem::degraded(
+                        id,
+                        format!(
+                            "{why}; lengthen the last leg or plan a landing sequence: \
+                             operator must acknowledge"
+                        ),
+                    );
+                }
+                Ok(()) if (length_m - a.length_m).abs() > 1.0 => notes.push(format!(
+                    "{}; the last leg leaves {length_m:.0} m: flown at {:.1}°",
+                    a.reason,
+                    (height_m / length_m).atan().to_degrees()
+                )),
+                Ok(()) => notes.push(a.reason),
+            },
+        }
     }
     BitItem::pass(id, notes.join("; "))
 }

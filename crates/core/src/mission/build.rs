@@ -11,6 +11,7 @@
 
 use crate::executor::Variant;
 use crate::mission::item::{Nav, cmd};
+use crate::mission::landing::Approach;
 use crate::mission::model::{Mission, Waypoint, WaypointAction};
 use crate::mission::plan::{MissionPlan, PlanItem, SpeedKind};
 use crate::position::{AltFrame, LatLon, Location};
@@ -26,10 +27,19 @@ pub const FIXED_WING_APPROACH_DISTANCE_M: f64 = 300.0;
 pub const FIXED_WING_APPROACH_ALT_M: f64 = 30.0;
 
 /// The plan `m` becomes on `variant`. Never fails: a validated mission always
-/// has a well-defined plan.
+/// has a well-defined plan. A landing sequence mxd adds for a plane has the
+/// default approach ([`FIXED_WING_APPROACH_DISTANCE_M`]); see
+/// [`build_plan_with`].
 pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
+    build_plan_with(m, variant, None)
+}
+
+/// As [`build_plan`], with the approach of an added plane landing sized for
+/// the plane (`landing::approach`) when there is one.
+pub fn build_plan_with(m: &Mission, variant: Variant, approach: Option<&Approach>) -> MissionPlan {
+    let approach = ApproachLeg::of(approach);
     if m.is_planned() {
-        return build_planned(m, variant);
+        return build_planned(m, variant, approach);
     }
     let mut items = Vec::with_capacity(m.waypoints.len() * 2 + 4);
     if variant == Variant::FixedWing {
@@ -90,15 +100,10 @@ pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
         }
         Variant::FixedWing => {
             items.push(PlanItem::LandStart);
-            let approach = approach_point(&m.waypoints[..route_len], touchdown.lat_lon());
+            let (point, alt_m) = approach.point(&m.waypoints[..route_len], touchdown.lat_lon());
             items.push(PlanItem::Waypoint {
                 waypoint_id: None,
-                location: Location::new(
-                    approach.lat_deg,
-                    approach.lon_deg,
-                    FIXED_WING_APPROACH_ALT_M,
-                    AltFrame::Relative,
-                ),
+                location: Location::new(point.lat_deg, point.lon_deg, alt_m, AltFrame::Relative),
                 hold: std::time::Duration::ZERO,
                 acceptance_radius_m,
             });
@@ -119,7 +124,7 @@ pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
 /// plane takes off inside AUTO) and a landing sequence at the end (see
 /// [`build_plan`]); DO_JUMP targets move with the items after an added
 /// take-off.
-fn build_planned(m: &Mission, variant: Variant) -> MissionPlan {
+fn build_planned(m: &Mission, variant: Variant, approach: ApproachLeg) -> MissionPlan {
     let waypoint_ids: Vec<u32> = m.waypoints.iter().map(|w| w.id).collect();
     let mut items = Vec::with_capacity(m.items.len() + 4);
     let takes_off = m
@@ -157,15 +162,10 @@ fn build_planned(m: &Mission, variant: Variant) -> MissionPlan {
         .any(|i| matches!(i.nav(), Some(Nav::Land | Nav::VtolLand)));
     if variant == Variant::FixedWing && !lands {
         items.push(PlanItem::LandStart);
-        let approach = approach_point(&m.waypoints, m.return_point.lat_lon());
+        let (point, alt_m) = approach.point(&m.waypoints, m.return_point.lat_lon());
         items.push(PlanItem::Waypoint {
             waypoint_id: None,
-            location: Location::new(
-                approach.lat_deg,
-                approach.lon_deg,
-                FIXED_WING_APPROACH_ALT_M,
-                AltFrame::Relative,
-            ),
+            location: Location::new(point.lat_deg, point.lon_deg, alt_m, AltFrame::Relative),
             hold: std::time::Duration::ZERO,
             acceptance_radius_m: FIXED_WING_ACCEPTANCE_RADIUS_M,
         });
@@ -224,23 +224,49 @@ fn transit_altitude(m: &Mission) -> Location {
     }
 }
 
-/// A point on the last leg into `touchdown`, at most
-/// [`FIXED_WING_APPROACH_DISTANCE_M`] before it and never past the leg's
-/// midpoint. Lying on a leg the route already flies keeps it inside every
-/// fence the route was validated against.
-fn approach_point(route: &[Waypoint], touchdown: LatLon) -> LatLon {
-    let from = route
-        .iter()
-        .rev()
-        .map(|w| w.location.lat_lon())
-        .find(|p| p.distance_m(&touchdown) > 1.0);
-    match from {
-        Some(from) => {
-            let leg_m = from.distance_m(&touchdown);
-            let back_m = FIXED_WING_APPROACH_DISTANCE_M.min(leg_m / 2.0);
-            touchdown.destination(touchdown.bearing_deg(&from), back_m)
+/// The approach leg an added plane landing is built with.
+#[derive(Copy, Clone, Debug)]
+struct ApproachLeg {
+    length_m: f64,
+    height_m: f64,
+}
+
+impl ApproachLeg {
+    fn of(approach: Option<&Approach>) -> ApproachLeg {
+        match approach {
+            Some(a) => ApproachLeg {
+                length_m: a.length_m,
+                height_m: a.height_m,
+            },
+            None => ApproachLeg {
+                length_m: FIXED_WING_APPROACH_DISTANCE_M,
+                height_m: FIXED_WING_APPROACH_ALT_M,
+            },
         }
-        None => touchdown,
+    }
+
+    /// The approach waypoint on the last leg into `touchdown`, `length_m`
+    /// before it and never past the leg's midpoint, and its altitude. Lying
+    /// on a leg the route already flies keeps it inside every fence the
+    /// route was validated against. Where the leg is too short the slope
+    /// steepens; the BIT says so (`bit::params`).
+    fn point(self, route: &[Waypoint], touchdown: LatLon) -> (LatLon, f64) {
+        let from = route
+            .iter()
+            .rev()
+            .map(|w| w.location.lat_lon())
+            .find(|p| p.distance_m(&touchdown) > 1.0);
+        match from {
+            Some(from) => {
+                let leg_m = from.distance_m(&touchdown);
+                let back_m = self.length_m.min(leg_m / 2.0);
+                (
+                    touchdown.destination(touchdown.bearing_deg(&from), back_m),
+                    self.height_m,
+                )
+            }
+            None => (touchdown, self.height_m),
+        }
     }
 }
 

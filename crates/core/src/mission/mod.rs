@@ -3,6 +3,7 @@
 //! - [`model`]: the validated mission the executor flies.
 //! - [`item`]: mission items kept as planned, and what the executor makes of each command.
 //! - [`json`]: the project's own versioned mission file.
+//! - [`landing`]: a plane's approach leg, sized from its parameters.
 //! - [`qgc`]: QGroundControl `.plan` import and export.
 //! - [`validate`](mod@validate): the semantic checks every mission passes,
 //!   wherever it came from.
@@ -15,6 +16,7 @@ pub mod build;
 pub mod error;
 pub mod item;
 pub mod json;
+pub mod landing;
 pub mod model;
 pub mod plan;
 pub mod qgc;

@@ -1,9 +1,11 @@
 //! The pre-flight gate: the health gate that holds CONNECTED, and the BIT
 //! verdict that moves HEALTH_OK on (or waits for an acknowledgement).
 
+use std::sync::Arc;
+
 use crate::bit::{self, BitEnvironment, BitInputs, BitVerdict};
 use crate::executor::commands::{AlertKind, AlertSeverity, Command};
-use crate::executor::state::FlightState;
+use crate::executor::state::{FlightState, Variant};
 use crate::health::{Component, HealthColor};
 use crate::intent::OpId;
 use crate::telemetry::Sensor;
@@ -126,6 +128,31 @@ impl Executor {
         issues
     }
 
+    /// A plane's added landing gets the approach its parameters call for
+    /// before the BIT judges the plan (and before it is uploaded).
+    fn size_approach(&mut self, env: &BitEnvironment) {
+        if self.cfg.variant != Variant::FixedWing {
+            return;
+        }
+        let Some((_, height_m)) = bit::params::added_landing(&self.plan) else {
+            return;
+        };
+        if !env
+            .autopilot_params
+            .contains_key(crate::mission::landing::TECS_SINK_MAX)
+        {
+            return;
+        }
+        if let Ok(a) = crate::mission::landing::approach(&env.autopilot_params, height_m) {
+            self.plan = Arc::new(crate::mission::build::build_plan_with(
+                &self.original,
+                self.cfg.variant,
+                Some(&a),
+            ));
+            self.approach = Some(a);
+        }
+    }
+
     pub(super) fn on_bit_environment(
         &mut self,
         now: MonoTime,
@@ -143,6 +170,7 @@ impl Executor {
             self.late_outcomes = self.late_outcomes.saturating_add(1);
             return;
         }
+        self.size_approach(env);
         let inputs = BitInputs {
             now,
             last_autopilot_heartbeat: self.last_telemetry_at,

@@ -119,6 +119,9 @@ pub struct Executor {
     /// Fixed-wing: the landing sequence is being flown.
     landing_started: bool,
     following: bool,
+    /// A plane's approach, sized from its parameters at the BIT, for the
+    /// landing sequence mxd adds (`mission::landing`).
+    approach: Option<crate::mission::landing::Approach>,
     /// The latest follow reposition sent: its answer is only reported.
     follow_command: Option<OpId>,
     /// Index into `original.waypoints` of the first waypoint not yet reached.
@@ -187,6 +190,7 @@ impl Executor {
             fw_landing_pending: false,
             landing_started: false,
             following: false,
+            approach: None,
             follow_command: None,
             next_waypoint: 0,
             mission_current: None,

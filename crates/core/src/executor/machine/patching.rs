@@ -10,7 +10,7 @@ use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
 use crate::intent::Intent;
 use crate::mission::Mission;
-use crate::mission::build::{build_plan, first_nav_index_from};
+use crate::mission::build::{build_plan_with, first_nav_index_from};
 use crate::patch::{self, PatchRejected};
 use crate::position::Location;
 use crate::time::MonoTime;
@@ -208,7 +208,7 @@ impl Executor {
     }
 
     fn start_patch_upload(&mut self, now: MonoTime, patched: &Mission, out: &mut Out) {
-        let plan = build_plan(patched, self.cfg.variant);
+        let plan = build_plan_with(patched, self.cfg.variant, self.approach.as_ref());
         let first = usize::from(self.cfg.variant == Variant::FixedWing);
         let set_current = first_nav_index_from(&plan, first).unwrap_or(0);
         self.start_op_with(
