@@ -78,6 +78,7 @@ bench-ardupilot *ARGS: (need-autopilot "ardupilot")
 test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arducopter --profile arduplane")
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd --features real-autopilots --test real_ardupilot -- --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd --features real-autopilots --test real_targets -- --test-threads 2 --nocapture
 
 # QGroundControl's own ArduPilot SITL test plans on real ArduCopter and
 # ArduPlane (and the simulated vehicle): 5-10 minutes each, so not in `ci`.

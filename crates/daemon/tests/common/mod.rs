@@ -89,3 +89,7 @@ pub fn signer(dir: &Path) -> Signer {
     let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
     Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
 }
+
+pub mod ardupilot;
+pub mod pilot;
+pub mod targets;
