@@ -188,6 +188,34 @@ struct Shared {
     /// One parameter transaction at a time: answers carry only the name.
     param_lock: tokio::sync::Mutex<()>,
     command_locks: Mutex<HashMap<u32, Arc<tokio::sync::Mutex<()>>>>,
+    on_board: Mutex<OnBoard>,
+}
+
+/// The fence and rally lists this connection last uploaded and the vehicle
+/// acknowledged. An in-flight patch changes only the mission items, so its
+/// fences and rally points are these again: sending them once more would
+/// only delay the patch's set-current (over a telemetry radio, by a second
+/// or more). Forgotten when the link is lost (the vehicle may have
+/// rebooted), when another vehicle answers, and before any upload or clear
+/// of that list (one that fails leaves it unknown).
+#[derive(Debug, Default)]
+struct OnBoard {
+    vehicle: Option<VehicleIdentity>,
+    fence: Option<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>>,
+    rally: Option<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>>,
+}
+
+impl OnBoard {
+    fn list(
+        &mut self,
+        kind: MissionKind,
+    ) -> Option<&mut Option<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>>> {
+        match kind {
+            MissionKind::Fence => Some(&mut self.fence),
+            MissionKind::Rally => Some(&mut self.rally),
+            MissionKind::Mission => None,
+        }
+    }
 }
 
 /// `Outgoing` behind a newtype so `Shared` can derive Debug.
@@ -266,6 +294,7 @@ impl Link {
             mission_locks: Default::default(),
             param_lock: Default::default(),
             command_locks: Mutex::new(HashMap::new()),
+            on_board: Mutex::new(OnBoard::default()),
         });
         let io = IoLoop {
             shared: Arc::clone(&shared),
@@ -352,6 +381,8 @@ impl IoLoop {
                         tracing::warn!("autopilot heartbeat lost");
                         self.streams.on_link_lost();
                         self.state.send_modify(|s| s.up = false);
+                        *self.shared.on_board.lock().expect("on-board lists") =
+                            OnBoard::default();
                         self.emit(LinkEvent::Lost);
                     }
                     for cmd in self.streams.tick(now) {
@@ -840,19 +871,23 @@ impl LinkHandle {
     }
 
     /// Uploads the mission, the fences (if any) and the rally points (if any),
-    /// then downloads the mission back and compares it item by item.
+    /// then downloads the mission back and compares it item by item. Fence
+    /// and rally lists this connection already put on this vehicle
+    /// (`OnBoard`) are not sent again.
     pub async fn upload_plan(&self, plan: &MissionPlan) -> UploadResult {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
         let uploaded = self.upload_mission_wire(&plan.items).await?;
         let fence = encode_fences(&plan.fences);
         let fence_items = fence.len();
         if !fence.is_empty() {
-            self.upload_list(MissionKind::Fence, fence, vehicle).await?;
+            self.upload_list_once(MissionKind::Fence, fence, vehicle)
+                .await?;
         }
         let rally = encode_rally(&plan.rally);
         let rally_items = rally.len();
         if !rally.is_empty() {
-            self.upload_list(MissionKind::Rally, rally, vehicle).await?;
+            self.upload_list_once(MissionKind::Rally, rally, vehicle)
+                .await?;
         }
         self.verify_mission(&uploaded).await?;
         Ok(UploadReport {
@@ -861,6 +896,39 @@ impl LinkHandle {
             rally_items,
             verified: true,
         })
+    }
+
+    /// Uploads a fence or rally list unless this connection already put
+    /// exactly this list on this vehicle.
+    async fn upload_list_once(
+        &self,
+        kind: MissionKind,
+        items: Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>,
+        vehicle: VehicleIdentity,
+    ) -> Result<(), MissionError> {
+        {
+            let mut on_board = self.shared.on_board.lock().expect("on-board lists");
+            if on_board.vehicle != Some(vehicle) {
+                *on_board = OnBoard {
+                    vehicle: Some(vehicle),
+                    ..OnBoard::default()
+                };
+            }
+            if let Some(list) = on_board.list(kind) {
+                if list.as_ref() == Some(&items) {
+                    return Ok(());
+                }
+                *list = None;
+            }
+        }
+        self.upload_list(kind, items.clone(), vehicle).await?;
+        let mut on_board = self.shared.on_board.lock().expect("on-board lists");
+        if on_board.vehicle == Some(vehicle)
+            && let Some(list) = on_board.list(kind)
+        {
+            *list = Some(items);
+        }
+        Ok(())
     }
 
     /// Downloads the mission and compares it with what was uploaded, as far
@@ -942,6 +1010,15 @@ impl LinkHandle {
     pub async fn clear(&self, kind: MissionKind) -> Result<(), MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
         let _guard = self.shared.mission_locks[kind.index()].lock().await;
+        if let Some(list) = self
+            .shared
+            .on_board
+            .lock()
+            .expect("on-board lists")
+            .list(kind)
+        {
+            *list = None;
+        }
         let clear = Clear::new(kind, self.peers(vehicle), self.shared.config.mission);
         self.run(clear)
             .await

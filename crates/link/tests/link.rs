@@ -524,6 +524,45 @@ async fn an_abandoned_upload_leaves_the_link_usable() {
 }
 
 #[tokio::test(start_paused = true)]
+async fn fence_and_rally_already_on_board_are_not_sent_again_until_changed_or_the_link_was_lost() {
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[link]\noutage = [{ start = \"20s\", duration = \"6s\" }]\n",
+    );
+    let (link, mut events, v) = start(cfg).await;
+    const FENCE: MavMissionType = MavMissionType::MAV_MISSION_TYPE_FENCE;
+    const RALLY: MavMissionType = MavMissionType::MAV_MISSION_TYPE_RALLY;
+    let sent = |v: &vehicle::Vehicle| {
+        let w = v.wire();
+        (w.counts_sent(MISSION), w.counts_sent(FENCE), w.counts_sent(RALLY))
+    };
+    link.upload_plan(&plan()).await.unwrap();
+    assert_eq!(sent(&v), (1, 1, 1));
+    // An in-flight patch: new mission items, the same fences and rally point.
+    let mut patched = plan();
+    patched.items.remove(2);
+    let report = link.upload_plan(&patched).await.unwrap();
+    assert_eq!(sent(&v), (2, 1, 1), "only the mission is sent again");
+    assert_eq!((report.fence_items, report.rally_items), (5, 1));
+    assert_eq!(v.stored(ListKind::Mission).await.len(), patched.items.len() + 1);
+    // A changed fence is sent; the unchanged rally point is not.
+    let mut fewer = patched.clone();
+    fewer.fences.pop();
+    link.upload_plan(&fewer).await.unwrap();
+    assert_eq!(sent(&v), (3, 2, 1));
+    assert_eq!(v.stored(ListKind::Fence).await.len(), 4);
+    // The link is lost (the vehicle may have rebooted): everything again.
+    loop {
+        if let Some(LinkEvent::Lost) = events.recv().await {
+            break;
+        }
+    }
+    wait_up(&mut events).await;
+    link.upload_plan(&fewer).await.unwrap();
+    assert_eq!(sent(&v), (4, 3, 2));
+}
+
+#[tokio::test(start_paused = true)]
 async fn in_flight_patch_uploads_sets_current_and_verifies_without_clearing() {
     let (link, _events, v) = start(SimConfig::fast(Profile::ArduCopter)).await;
     link.upload_plan(&plan()).await.unwrap();
