@@ -75,6 +75,9 @@ bench-ardupilot *ARGS: (need-autopilot "ardupilot")
 # Whole flights against real ArduPilot SITL (arducopter, arduplane), each
 # flown on the simulated vehicle too and held to the same judgement.
 # Starts with the conformance probes against both (drift of the fixtures).
+# Then the daemon process against real ArduCopter (kill -9 and adopt, links
+# lost) and, on both, a confirmed target's middle waypoint and a follow that
+# resumes the route (real_targets).
 test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arducopter --profile arduplane")
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
     MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd --features real-autopilots --test real_ardupilot -- --nocapture

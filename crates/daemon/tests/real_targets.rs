@@ -314,6 +314,13 @@ async fn fly(p: Profile) {
         p.follow_s
     );
     assert!(guided, "the vehicle never showed GUIDED while following");
+    // One reposition to where the target was first seen would leave the
+    // vehicle near there; it went on with the target.
+    let driven = p.mover_m_s * p.follow_s;
+    assert!(
+        moved >= 0.6 * driven,
+        "the vehicle moved {moved:.0} m while the target drove {driven:.0} m; {context}"
+    );
     assert!(
         apart <= p.follow_near_m,
         "the vehicle is {apart:.0} m from the followed target; {context}"

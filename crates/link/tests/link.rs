@@ -534,7 +534,11 @@ async fn fence_and_rally_already_on_board_are_not_sent_again_until_changed_or_th
     const RALLY: MavMissionType = MavMissionType::MAV_MISSION_TYPE_RALLY;
     let sent = |v: &vehicle::Vehicle| {
         let w = v.wire();
-        (w.counts_sent(MISSION), w.counts_sent(FENCE), w.counts_sent(RALLY))
+        (
+            w.counts_sent(MISSION),
+            w.counts_sent(FENCE),
+            w.counts_sent(RALLY),
+        )
     };
     link.upload_plan(&plan()).await.unwrap();
     assert_eq!(sent(&v), (1, 1, 1));
@@ -544,7 +548,10 @@ async fn fence_and_rally_already_on_board_are_not_sent_again_until_changed_or_th
     let report = link.upload_plan(&patched).await.unwrap();
     assert_eq!(sent(&v), (2, 1, 1), "only the mission is sent again");
     assert_eq!((report.fence_items, report.rally_items), (5, 1));
-    assert_eq!(v.stored(ListKind::Mission).await.len(), patched.items.len() + 1);
+    assert_eq!(
+        v.stored(ListKind::Mission).await.len(),
+        patched.items.len() + 1
+    );
     // A changed fence is sent; the unchanged rally point is not.
     let mut fewer = patched.clone();
     fewer.fences.pop();
