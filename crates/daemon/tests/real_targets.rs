@@ -98,13 +98,13 @@ async fn real_arduplane_middle_waypoint_then_follow_lost_resumes_the_route() {
         vehicle: Vehicle::Plane,
         speedup: 5.0,
         target_offset_m: 150.0,
-        reached_m: 60.0,
+        reached_m: 70.0,
         loiter_m: 95.0,
         follow_alt_m: 15.0,
         mover_m_s: 8.0,
         mover_bearing_deg: 90.0,
         follow_s: 40.0,
-        follow_near_m: 250.0,
+        follow_near_m: 150.0,
         end: End::Lost,
     })
     .await;
