@@ -142,12 +142,8 @@ pub(super) fn autopilot_params(
                         ),
                     );
                 }
-                Ok(()) if (length_m - a.length_m).abs() > 1.0 => notes.push(format!(
-                    "{}; the last leg leaves {length_m:.0} m: flown at {:.1}°",
-                    a.reason,
-                    (height_m / length_m).atan().to_degrees()
-                )),
-                Ok(()) => notes.push(a.reason),
+                Ok(None) => notes.push(a.reason),
+                Ok(Some(short)) => notes.push(format!("{}; {short}", a.reason)),
             },
         }
     }

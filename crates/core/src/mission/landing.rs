@@ -40,10 +40,7 @@ const SINK_SHARE: f64 = 0.5;
 /// Glide slopes outside these are not flown: shallower wastes the leg and
 /// floats, steeper dives the plane at its flare.
 const MIN_SLOPE_DEG: f64 = 3.0;
-pub const MAX_SLOPE_DEG: f64 = 10.0;
-/// A leg shorter than planned may ask for up to this share of
-/// TECS_SINK_MAX before the BIT calls it unflyable.
-pub const LEG_SINK_SHARE: f64 = 0.8;
+const MAX_SLOPE_DEG: f64 = 10.0;
 /// ArduPlane's LAND_FLARE_AIM default: the flare's sink rate is taken as
 /// half-way between the approach's and TECS_LAND_SINK.
 const FLARE_AIM: f64 = 0.5;
@@ -161,29 +158,36 @@ pub fn approach(read: &AutopilotParams, height_m: f64) -> Result<Approach, Landi
 
 impl Approach {
     /// Whether the plane can fly this landing down a leg of `length_m`
-    /// (the approach waypoint may sit closer than [`Approach::length_m`]
-    /// where the route's last leg is short): its sink rate within
-    /// [`LEG_SINK_SHARE`] of TECS_SINK_MAX, the slope at most
-    /// [`MAX_SLOPE_DEG`], the leg at least twice the flare.
-    pub fn check_leg(&self, length_m: f64) -> Result<(), String> {
+    /// (the approach waypoint sits closer than [`Approach::length_m`] where
+    /// the route's last leg is short): `Err` when the glide slope asks for
+    /// more sink than TECS_SINK_MAX, so the plane would arrive high and
+    /// float past the landing point; otherwise what changes, if anything.
+    /// A leg shorter than twice the flare is flown too: ArduPlane starts
+    /// the flare at half-way.
+    pub fn check_leg(&self, length_m: f64) -> Result<Option<String>, String> {
         let length_m = length_m.max(1.0);
+        if (length_m - self.length_m).abs() <= 1.0 {
+            return Ok(None);
+        }
         let slope_deg = (self.height_m / length_m).atan().to_degrees();
         let sink = self.airspeed_m_s * self.height_m / length_m;
-        if sink > LEG_SINK_SHARE * self.sink_max_m_s || slope_deg > MAX_SLOPE_DEG + 0.5 {
-            return Err(format!(
-                "the last leg leaves {length_m:.0} m for the landing approach: {slope_deg:.1}° and \
-                 {sink:.1} m/s of sink at {:.1} m/s (TECS_SINK_MAX {}); it needs {:.0} m",
-                self.airspeed_m_s, self.sink_max_m_s, self.length_m
-            ));
+        let said = format!(
+            "the last leg leaves {length_m:.0} m of the {:.0} m approach: {slope_deg:.1}° and \
+             {sink:.1} m/s of sink at {:.1} m/s (TECS_SINK_MAX {})",
+            self.length_m, self.airspeed_m_s, self.sink_max_m_s
+        );
+        if sink > self.sink_max_m_s {
+            return Err(said);
         }
-        if length_m < 2.0 * self.flare_distance_m {
-            return Err(format!(
-                "the last leg leaves {length_m:.0} m for the landing approach, less than twice \
-                 the {:.0} m flare; ArduPlane would start the flare half-way along it",
+        let flare = if length_m < 2.0 * self.flare_distance_m {
+            format!(
+                ", the flare ({:.0} m) starting at half-way",
                 self.flare_distance_m
-            ));
-        }
-        Ok(())
+            )
+        } else {
+            String::new()
+        };
+        Ok(Some(format!("{said}{flare}")))
     }
 }
 
@@ -253,16 +257,17 @@ mod tests {
     }
 
     #[test]
-    fn a_short_last_leg_is_flown_while_the_sink_stays_within_the_margin() {
-        let a = approach(&AutopilotParams::new(), 30.0).unwrap();
-        assert_eq!(a.check_leg(a.length_m), Ok(()));
-        assert_eq!(
-            a.check_leg(a.length_m - 20.0),
-            Ok(()),
-            "a little steeper is fine"
-        );
-        let e = a.check_leg(100.0).unwrap_err();
-        assert!(e.contains("leaves 100 m"), "{e}");
+    fn a_short_last_leg_is_flown_unless_it_needs_more_sink_than_the_plane_has() {
+        // ArduPlane SITL's parameters.
+        let a = approach(&read(&[(AIRSPEED_MIN, 10.0), (LAND_FLARE_SEC, 3.0)]), 30.0).unwrap();
+        assert_eq!(a.check_leg(a.length_m), Ok(None));
+        // 120 m at 16 m/s from 30 m: 4 m/s of sink, within 5.
+        let note = a.check_leg(120.0).unwrap().expect("a note");
+        assert!(note.contains("leaves 120 m"), "{note}");
+        assert!(note.contains("half-way"), "{note}");
+        // 80 m: 6 m/s, more than TECS_SINK_MAX.
+        let e = a.check_leg(80.0).unwrap_err();
+        assert!(e.contains("6.0 m/s of sink"), "{e}");
         assert!(e.contains("TECS_SINK_MAX 5"), "{e}");
     }
 }
