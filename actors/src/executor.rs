@@ -231,11 +231,19 @@ impl ExecutorState {
                     let _ = myself.cast(ExecutorMsg::Event(Event::CommandFinished { id, outcome }));
                 }
             }
-            Command::UploadMission { id, plan } => {
-                let sent = self
-                    .link
-                    .get()
-                    .is_some_and(|l| l.cast(LinkMsg::Upload { id, plan }).is_ok());
+            Command::UploadMission {
+                id,
+                plan,
+                current_first,
+            } => {
+                let sent = self.link.get().is_some_and(|l| {
+                    l.cast(LinkMsg::Upload {
+                        id,
+                        plan,
+                        current_first,
+                    })
+                    .is_ok()
+                });
                 if !sent {
                     let outcome = UploadOutcome::TimedOut;
                     let _ = myself.cast(ExecutorMsg::Event(Event::MissionUploadFinished {

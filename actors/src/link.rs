@@ -44,7 +44,12 @@ pub enum LinkMsg {
     Command { id: OpId, intent: Intent },
     /// Upload mission, fence and rally, then read the mission back;
     /// answered by `Event::MissionUploadFinished` with `id`.
-    Upload { id: OpId, plan: Arc<MissionPlan> },
+    Upload {
+        id: OpId,
+        plan: Arc<MissionPlan>,
+        /// Make this plan index current before the read-back (a patch).
+        current_first: Option<u16>,
+    },
     /// Also send every raw link event (including STATUSTEXT) here, for
     /// progress displays and flight records.
     Observe(mpsc::UnboundedSender<LinkEvent>),
@@ -212,11 +217,17 @@ impl Actor for LinkActor {
                     let _ = reply.send(read);
                 });
             }
-            LinkMsg::Upload { id, plan } => {
+            LinkMsg::Upload {
+                id,
+                plan,
+                current_first,
+            } => {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
                 tokio::spawn(async move {
-                    let outcome = upload_outcome(handle.upload_plan(&plan).await);
+                    let outcome = upload_outcome(
+                        handle.upload_plan_current_first(&plan, current_first).await,
+                    );
                     publish_to(&subscribers, Event::MissionUploadFinished { id, outcome });
                 });
             }

@@ -184,7 +184,7 @@ impl Flown {
 
 fn short(c: &Command) -> String {
     match c {
-        Command::UploadMission { id, plan } => {
+        Command::UploadMission { id, plan, .. } => {
             format!("UploadMission {{ {id}, {} items }}", plan.items.len())
         }
         other => format!("{other:?}"),

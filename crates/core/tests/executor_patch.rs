@@ -358,3 +358,49 @@ fn follow_targets_after_the_follow_ended_or_in_a_failsafe_are_ignored() {
     assert_ne!(r.state(), FlightState::FlyMission);
     assert!(repositions(&r.at(500, follow_target(100.0, 50.0))).is_empty());
 }
+
+#[test]
+fn a_patch_asks_for_its_current_item_first_and_progress_waits_for_the_upload() {
+    let mut r = flying(Variant::Multirotor);
+    r.fly_to(100, 250.0, 0.0);
+    // Waypoint 1 reached, flying to waypoint 2 (plan item 2).
+    r.tel(100, |t| t.mission_current = Some(2));
+    assert_eq!(r.ex.next_waypoint_index(), 1);
+    let cmds = r.at(100, hint(300.0, 150.0));
+    let first = cmds
+        .iter()
+        .find_map(|c| match c {
+            Command::UploadMission { current_first, .. } => Some(*current_first),
+            _ => None,
+        })
+        .expect("an upload");
+    let new = uploaded(&cmds).unwrap();
+    let middle = new.items[0].waypoint_id();
+    assert!(middle.is_some());
+    assert_eq!(first, Some(0), "the middle waypoint is made current first");
+    // The link set it before the read-back: MISSION_CURRENT 0 arrives
+    // while the old plan (where item 0 is another item) is still ours.
+    let progress = |cmds: &[Command]| {
+        cmds.iter()
+            .filter_map(|c| match c {
+                Command::MissionProgress {
+                    plan_index,
+                    waypoint_id,
+                } => Some((*plan_index, *waypoint_id)),
+                _ => None,
+            })
+            .collect::<Vec<_>>()
+    };
+    let cmds = r.tel(50, |t| t.mission_current = Some(0));
+    assert_eq!(progress(&cmds), vec![], "not read against the old plan");
+    assert_eq!(r.ex.next_waypoint_index(), 1);
+    let cmds = r.verify(100);
+    assert_eq!(
+        progress(&cmds),
+        vec![(0, middle)],
+        "read against the new plan once it is ours: the middle waypoint"
+    );
+    assert_eq!(r.ex.next_waypoint_index(), 1, "then waypoint 2");
+    r.accept(100, |i| matches!(i, Intent::SetCurrent { .. }));
+    assert_eq!(r.state(), FlightState::FlyMission);
+}

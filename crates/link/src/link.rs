@@ -876,8 +876,31 @@ impl LinkHandle {
     /// and rally lists this connection already put on this vehicle
     /// (`OnBoard`) are not sent again.
     pub async fn upload_plan(&self, plan: &MissionPlan) -> UploadResult {
+        self.upload_plan_current_first(plan, None).await
+    }
+
+    /// As [`LinkHandle::upload_plan`]; with `current_first`, that plan
+    /// index is made current as soon as the vehicle has acknowledged the
+    /// mission, before fences, rally and the read-back: an autopilot flies
+    /// a list replaced in AUTO from its ACK on, keeping the old current
+    /// seq, which now names another item. A refused set-current is only
+    /// logged: the executor sets current after the upload in any case.
+    pub async fn upload_plan_current_first(
+        &self,
+        plan: &MissionPlan,
+        current_first: Option<u16>,
+    ) -> UploadResult {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
         let uploaded = self.upload_mission_wire(&plan.items).await?;
+        if let Some(index) = current_first {
+            match self.set_current(index).await {
+                CommandResult::Accepted => {}
+                other => tracing::warn!(
+                    "set-current {index} right after the patch upload: {other:?}; \
+                     the executor sets it again"
+                ),
+            }
+        }
         let fence = encode_fences(&plan.fences);
         let fence_items = fence.len();
         if !fence.is_empty() {

@@ -28,7 +28,16 @@ pub enum Command {
     Autopilot { id: OpId, intent: Intent },
     /// Replace the whole on-board mission (and fence and rally) with this
     /// plan, read it back and answer `MissionUploadFinished` with this `id`.
-    UploadMission { id: OpId, plan: Arc<MissionPlan> },
+    UploadMission {
+        id: OpId,
+        plan: Arc<MissionPlan>,
+        /// An in-flight patch: the plan index to make current as soon as
+        /// the vehicle holds the new list, before it is read back (the
+        /// vehicle flies the new items from the ACK on, so the old current
+        /// index would point it at the wrong one meanwhile). The
+        /// executor's own set-current follows the upload all the same.
+        current_first: Option<u16>,
+    },
     /// Gather the BIT's facts, reading these autopilot parameters, and
     /// answer `BitEnvironment` with this `id`.
     RequestBitEnvironment {

@@ -528,7 +528,7 @@ impl FakeVehicle {
                     };
                     self.reply(accepted(*id), effect);
                 }
-                Command::UploadMission { id, plan } => {
+                Command::UploadMission { id, plan, .. } => {
                     self.reply(verified(*id), Effect::Plan(Arc::clone(plan)))
                 }
                 Command::RequestBitEnvironment { id, .. } => {

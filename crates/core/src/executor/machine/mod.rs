@@ -450,7 +450,12 @@ impl Executor {
         }
     }
 
-    fn on_mission_current(&mut self, current: u16, out: &mut Out) {
+    pub(super) fn on_mission_current(&mut self, current: u16, out: &mut Out) {
+        // During a patch upload the vehicle's index may already name an
+        // item of the new list: progress waits for the upload's end.
+        if self.patch_upload_in_progress() {
+            return;
+        }
         let waypoint_id = self
             .plan
             .items

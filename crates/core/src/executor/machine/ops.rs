@@ -262,9 +262,13 @@ impl Executor {
                 id,
                 intent: *intent,
             },
-            Payload::Upload { plan, .. } => Command::UploadMission {
+            Payload::Upload { plan, purpose } => Command::UploadMission {
                 id,
                 plan: Arc::clone(plan),
+                current_first: match purpose {
+                    UploadPurpose::Patch { set_current } => Some(*set_current),
+                    _ => None,
+                },
             },
             Payload::RequestBit => Command::RequestBitEnvironment {
                 id,
@@ -443,6 +447,12 @@ impl Executor {
                 match purpose {
                     UploadPurpose::Initial => self.initial_upload_done(now, out),
                     UploadPurpose::Patch { set_current } => {
+                        // The link made it current before the read-back,
+                        // while the old plan was still ours: read it again
+                        // against the new one.
+                        if let Some(current) = self.mission_current {
+                            self.on_mission_current(current, out);
+                        }
                         self.start_op_with(
                             now,
                             Transition::SetCurrent,

@@ -222,6 +222,19 @@ impl Executor {
         );
     }
 
+    /// A patch's upload (not yet its set-current) is in flight.
+    pub(super) fn patch_upload_in_progress(&self) -> bool {
+        self.op.as_ref().is_some_and(|op| {
+            matches!(
+                op.payload,
+                Payload::Upload {
+                    purpose: UploadPurpose::Patch { .. },
+                    ..
+                }
+            )
+        })
+    }
+
     /// A patch upload or its set-current is in flight.
     pub(super) fn patch_in_progress(&self) -> bool {
         self.op.as_ref().is_some_and(|op| {
