@@ -23,7 +23,7 @@ ci: fmt-check lint test test-ardupilot test-px4
 # `mxd-operator watch` and `curl 127.0.0.1:9464/metrics` while it flies.
 # `just sitl --scenario target-follow` / `--scenario inspect-target`: the
 # same daemon with a scripted detector and the operator's target decisions
-# (sitl/scenarios/NAME.toml), judged at the end.
+# (sitl/targets/NAME.toml), judged at the end.
 # With other arguments, the in-process flight runner and its judgement:
 # `just sitl plane`, `just sitl copter --scenario sitl/scenarios/lossy_link.toml`
 # (a fault scenario), `just sitl --connect tcpout:127.0.0.1:5760` for an

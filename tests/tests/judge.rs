@@ -23,7 +23,8 @@ use crate::util::{self, Flown, state_names};
 pub const COPTER_LANDING_RADIUS_M: f64 = 5.0;
 
 /// A plane touches down on its glide slope and rolls out; real ArduPlane
-/// stopped 53 m past the landing point on the default mission.
+/// 4.7 stopped 139 m from the landing point on the plane survey (the
+/// simulated one 134 m).
 pub const PLANE_LANDING_RADIUS_M: f64 = 150.0;
 
 /// A healthy flight: the seed's exact sequence, every waypoint in order,

@@ -131,7 +131,7 @@ enum Cmd {
         #[arg(long, default_value = "10m", value_parser = humantime_duration)]
         timeout: Duration,
         /// A target scenario: `target-follow`, `inspect-target`
-        /// (`sitl/scenarios/NAME.toml`) or a path to one.
+        /// (`sitl/targets/NAME.toml`) or a path to one.
         #[arg(long)]
         scenario: Option<String>,
         /// The run's folder (emptied first; default `flights/daemon`, or

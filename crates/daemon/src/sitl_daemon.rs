@@ -38,7 +38,7 @@ pub struct SitlDaemonOptions {
     /// The scripted operator-link outage, wall time (the plain run only).
     pub outage: Duration,
     pub timeout: Duration,
-    /// A target scenario, `NAME` (`sitl/scenarios/NAME.toml`) or a path.
+    /// A target scenario, `NAME` (`sitl/targets/NAME.toml`) or a path.
     pub scenario: Option<String>,
     /// The run's folder; default `flights/daemon`, or `flights/<scenario>`.
     pub data_dir: Option<PathBuf>,

@@ -100,9 +100,9 @@ pub enum ScenarioError {
 }
 
 /// The folder of the named scenarios, under the repository root.
-pub const SCENARIO_DIR: &str = "sitl/scenarios";
+pub const SCENARIO_DIR: &str = "sitl/targets";
 
-/// `NAME` (`sitl/scenarios/NAME.toml`) or a path to a file.
+/// `NAME` (`sitl/targets/NAME.toml`) or a path to a file.
 pub fn resolve(root: &Path, name_or_path: &str) -> Result<PathBuf, ScenarioError> {
     let as_path = PathBuf::from(name_or_path);
     if as_path.is_file() {
@@ -257,7 +257,7 @@ mod tests {
     use super::*;
 
     fn parse_text(text: &str) -> Result<TargetScenario, ScenarioError> {
-        parse(Path::new("sitl/scenarios/x.toml"), text)
+        parse(Path::new("sitl/targets/x.toml"), text)
     }
 
     const GOOD: &str = r#"
@@ -294,7 +294,7 @@ release_after = "20s"
     fn errors_name_the_file_and_the_field() {
         let unknown = parse_text(&GOOD.replace("range_m", "range")).unwrap_err();
         let text = unknown.to_string();
-        assert!(text.contains("sitl/scenarios/x.toml"), "{text}");
+        assert!(text.contains("sitl/targets/x.toml"), "{text}");
         assert!(text.contains("range"), "{text}");
 
         let bad_duration =
