@@ -11,96 +11,22 @@
 
 #![cfg(feature = "real-autopilots")]
 
-use std::fs::File;
-use std::net::TcpListener;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 use mxd::station::{Station, accepted};
 use mxd_operator::{Action, OutboundEvent};
 
 mod common;
-use common::{free_port, root, signer, spawn_daemon, spawn_daemon_with_health};
-
-fn autopilots() -> PathBuf {
-    std::env::var_os("MXD_AUTOPILOTS")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| root().join("../shared/autopilots"))
-}
-
-/// Real ArduCopter SITL on the first free instance; killed on drop.
-struct Copter {
-    child: Child,
-    instance: u16,
-    _claim: File,
-}
-
-impl Drop for Copter {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Copter {
-    fn start(speedup: f64, run: &std::path::Path) -> Copter {
-        let script = autopilots().join("ardupilot/start.sh");
-        assert!(
-            script.is_file(),
-            "real ArduPilot SITL not found: {} must exist (set MXD_AUTOPILOTS)",
-            script.display()
-        );
-        let first: u16 = std::env::var("MXD_SITL_FIRST_INSTANCE")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(20);
-        for n in first..first + 10 {
-            let claim =
-                File::create(std::env::temp_dir().join(format!("mxd-sitl-ardupilot-{n}.claim")))
-                    .unwrap();
-            let base = 5760 + 10 * n;
-            if claim.try_lock().is_err()
-                || ![base, base + 2, base + 3]
-                    .iter()
-                    .all(|p| TcpListener::bind(("127.0.0.1", *p)).is_ok())
-            {
-                continue;
-            }
-            let log = File::create(run.join("sitl.log")).unwrap();
-            let child = Command::new("bash")
-                .arg(&script)
-                .args(["copter", &n.to_string(), &speedup.to_string()])
-                .env("ARDUPILOT_RUN_DIR", run.join("vehicle"))
-                .stdin(Stdio::null())
-                .stdout(log.try_clone().unwrap())
-                .stderr(log)
-                .spawn()
-                .unwrap();
-            eprintln!("real ArduCopter instance {n}, pid {}", child.id());
-            return Copter {
-                child,
-                instance: n,
-                _claim: claim,
-            };
-        }
-        panic!(
-            "no free ArduCopter SITL instance in {first}..{}",
-            first + 10
-        );
-    }
-
-    fn connection(&self) -> String {
-        format!("tcpout:127.0.0.1:{}", 5760 + 10 * self.instance)
-    }
-}
+use common::ardupilot::{ArduPilot, Vehicle};
+use common::{free_port, signer, spawn_daemon, spawn_daemon_with_health};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn real_arducopter_sigkill_mid_flight_restart_adopts_then_operator_link_lost_rtl() {
     let dir = std::env::temp_dir().join(format!("mxd-real-sigkill-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let copter = Copter::start(4.0, &dir);
+    let copter = ArduPilot::start(Vehicle::Copter, 4.0, &dir);
     let port = free_port();
     let url = format!("ws://127.0.0.1:{port}/");
     let mut first = spawn_daemon(&dir, &copter.connection(), port, 1);
@@ -177,12 +103,8 @@ async fn real_arducopter_sigkill_mid_flight_restart_adopts_then_operator_link_lo
 }
 
 /// ArduPilot's second MAVLink port (SERIAL1), as a ground station would use.
-async fn gcs(copter: &Copter) -> mxd_link::LinkHandle {
-    let spec = mxd_link::ConnectionSpec::parse(&format!(
-        "tcpout:127.0.0.1:{}",
-        5762 + 10 * copter.instance
-    ))
-    .unwrap();
+async fn gcs(copter: &ArduPilot) -> mxd_link::LinkHandle {
+    let spec = mxd_link::ConnectionSpec::parse(&copter.gcs_connection()).unwrap();
     let config = mxd_link::LinkConfig {
         default_system_id: 255,
         fixed_system_id: true,
@@ -203,7 +125,7 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
     let dir = std::env::temp_dir().join(format!("mxd-real-battery-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let copter = Copter::start(4.0, &dir);
+    let copter = ArduPilot::start(Vehicle::Copter, 4.0, &dir);
     let port = free_port();
     let url = format!("ws://127.0.0.1:{port}/");
     let mut daemon = spawn_daemon(&dir, &copter.connection(), port, 1);
@@ -307,7 +229,7 @@ async fn real_arducopter_mavlink_link_lost_turns_health_red_pauses_and_resumes()
     let dir = std::env::temp_dir().join(format!("mxd-real-mavlost-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let copter = Copter::start(4.0, &dir);
+    let copter = ArduPilot::start(Vehicle::Copter, 4.0, &dir);
     let upstream = format!("127.0.0.1:{}", 5760 + 10 * copter.instance);
     let proxy = mxd_sitl::proxy::Proxy::spawn(mxd_sitl::proxy::ProxyConfig {
         listen: mxd_sitl::proxy::ProxyEndpoint::Tcp("127.0.0.1:0".parse().unwrap()),
