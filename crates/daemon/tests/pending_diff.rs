@@ -4,16 +4,18 @@
 //! to try again, and the next `mxd run` delivers the diff from disk. The
 //! server holds it exactly once, and nothing is left pending.
 
+use std::net::SocketAddr;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 use mxd::station::{Station, accepted};
+use mxd_core::position::LatLon;
 use mxd_ground::{Fault, GroundConfig, GroundServer};
 use mxd_operator::{Action, OutboundEvent};
-use mxd_sitl::{Endpoint, SimConfig, Timing};
 
 mod common;
-use common::{DaemonProcess, free_port, root, signer};
+use common::targets::{Detector, free_udp};
+use common::{DaemonProcess, free_port, root, signer, simulated_copter};
 
 /// Near the survey's first leg.
 const TARGET: (f64, f64) = (-35.36290, 149.16680);
@@ -22,7 +24,7 @@ fn spawn(
     dir: &Path,
     connect: &str,
     operator_port: u16,
-    feed: &str,
+    feed: SocketAddr,
     server: &str,
     n: u32,
 ) -> DaemonProcess {
@@ -35,7 +37,7 @@ fn spawn(
         .args(["--operator-listen", &format!("127.0.0.1:{operator_port}")])
         .arg("--data-dir")
         .arg(dir.join("data"))
-        .args(["--scan-feed", feed, "--ground-server", server])
+        .args(["--scan-feed", &feed.to_string(), "--ground-server", server])
         .stdout(std::process::Stdio::null())
         .stderr(log)
         .spawn()
@@ -62,31 +64,12 @@ async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
     let server = GroundServer::start(GroundConfig::loopback(dir.join("ground.sqlite")))
         .await
         .expect("ground server starts");
-    let sim = mxd_sitl::spawn(
-        SimConfig {
-            profile: mxd_sitl::Profile::ArduCopter,
-            timing: Timing::ArduPilot,
-            speedup: 20.0,
-            seed: 4,
-            home: mxd_sitl::GeoPoint::CMAC,
-            scenario: Default::default(),
-            boot_unix_us: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .unwrap()
-                .as_micros() as u64,
-        },
-        Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()),
-    )
-    .await
-    .unwrap();
+    let sim = simulated_copter(20.0, 4).await;
     let connect = format!("udpout:{}", sim.local_addr());
     let port = free_port();
-    let feed = {
-        let s = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-        s.local_addr().unwrap().to_string()
-    };
+    let feed = free_udp();
     let url = format!("ws://127.0.0.1:{port}/");
-    let mut first = spawn(&dir, &connect, port, &feed, &server.base_url(), 1);
+    let mut first = spawn(&dir, &connect, port, feed, &server.base_url(), 1);
     let station = loop {
         match Station::connect(&url, signer(&dir)).await {
             Ok(s) => break s,
@@ -108,16 +91,10 @@ async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
         .unwrap();
 
     // A target is seen and confirmed: it goes into this flight's diff.
-    let line = mxd_sitl::detector::Sighting {
-        track_id: 5,
-        class: "vehicle".into(),
-        confidence: 0.9,
-        lat_deg: TARGET.0,
-        lon_deg: TARGET.1,
-    }
-    .feed_line(mxd_actors::clock::unix_now_ms());
-    let udp = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
-    udp.send_to(line.as_bytes(), &feed).await.unwrap();
+    Detector::new(feed)
+        .await
+        .sight(5, "vehicle", LatLon::new(TARGET.0, TARGET.1))
+        .await;
     let shown = station
         .wait_for("target candidate", Duration::from_secs(10), |e| {
             matches!(e, OutboundEvent::TargetCandidate(_))
@@ -165,7 +142,7 @@ async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
     );
 
     server.set_fault(Fault::None).await.unwrap();
-    let mut second = spawn(&dir, &connect, port, &feed, &server.base_url(), 2);
+    let mut second = spawn(&dir, &connect, port, feed, &server.base_url(), 2);
     let deadline = Instant::now() + Duration::from_secs(30);
     while !pending(&dir).is_empty() {
         assert!(

@@ -19,6 +19,7 @@ use mxd_operator::{Action, OutboundEvent};
 
 mod common;
 use common::ardupilot::{ArduPilot, Vehicle};
+use common::pilot::Pilot;
 use common::{free_port, signer, spawn_daemon, spawn_daemon_with_health};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -102,24 +103,6 @@ async fn real_arducopter_sigkill_mid_flight_restart_adopts_then_operator_link_lo
     mxd_operator::verify_audit(&audit).expect("audit chain verifies");
 }
 
-/// ArduPilot's second MAVLink port (SERIAL1), as a ground station would use.
-async fn gcs(copter: &ArduPilot) -> mxd_link::LinkHandle {
-    let spec = mxd_link::ConnectionSpec::parse(&copter.gcs_connection()).unwrap();
-    let config = mxd_link::LinkConfig {
-        default_system_id: 255,
-        fixed_system_id: true,
-        component_id: 190,
-        ..mxd_link::LinkConfig::default()
-    };
-    let (link, _events) = mxd_link::Link::connect(&spec, config).await.unwrap();
-    let mut state = link.link_state();
-    tokio::time::timeout(Duration::from_secs(120), state.wait_for(|s| s.up))
-        .await
-        .expect("heartbeat on SERIAL1")
-        .unwrap();
-    link
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refused() {
     let dir = std::env::temp_dir().join(format!("mxd-real-battery-{}", std::process::id()));
@@ -140,12 +123,8 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
         .await
         .unwrap();
     // A small pack: ArduPilot's remaining % falls with the mAh it counts.
-    let ground = gcs(&copter).await;
-    let name = mxd_link::param::ParamName::new("BATT_CAPACITY").unwrap();
-    ground
-        .set_param(&name, 1200.0)
-        .await
-        .expect("BATT_CAPACITY set");
+    let ground = Pilot::connect(&copter.gcs_connection()).await;
+    ground.set_param("BATT_CAPACITY", 1200.0).await;
     let forged = {
         let key = ed25519_dalek_key();
         mxd_operator::client::Signer::new(

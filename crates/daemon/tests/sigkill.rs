@@ -10,36 +10,17 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
 use mxd::station::{Station, accepted};
-use mxd_operator::client::{CounterFile, Signer};
-use mxd_operator::keys::read_key_file;
 use mxd_operator::{Action, OutboundEvent};
-use mxd_sitl::{Endpoint, SimConfig, Timing};
 
 mod common;
-use common::{free_port, root, spawn_daemon};
+use common::{free_port, signer, simulated_copter, spawn_daemon};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive() {
     let dir = std::env::temp_dir().join(format!("mxd-sigkill-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    let sim = mxd_sitl::spawn(
-        SimConfig {
-            profile: mxd_sitl::Profile::ArduCopter,
-            timing: Timing::ArduPilot,
-            speedup: 10.0,
-            seed: 3,
-            home: mxd_sitl::GeoPoint::CMAC,
-            scenario: Default::default(),
-            boot_unix_us: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .unwrap()
-                .as_micros() as u64,
-        },
-        Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()),
-    )
-    .await
-    .unwrap();
+    let sim = simulated_copter(10.0, 3).await;
     // Count every disarmed → armed edge of the vehicle itself.
     let arms = Arc::new(AtomicU32::new(0));
     let mut state = sim.state();
@@ -58,12 +39,8 @@ async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive(
     let port = free_port();
     let url = format!("ws://127.0.0.1:{port}/");
     let mut first = spawn_daemon(&dir, &connect, port, 1);
-    let signer = || {
-        let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
-        Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
-    };
     let station = loop {
-        match Station::connect(&url, signer()).await {
+        match Station::connect(&url, signer(&dir)).await {
             Ok(s) => break s,
             Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
         }

@@ -93,3 +93,25 @@ pub fn signer(dir: &Path) -> Signer {
 pub mod ardupilot;
 pub mod pilot;
 pub mod targets;
+
+/// The simulated ArduCopter on a loopback UDP port, at `speedup`, its GPS
+/// clock at the host's as ArduPilot SITL's is.
+pub async fn simulated_copter(speedup: f64, seed: u64) -> mxd_sitl::SimHandle {
+    mxd_sitl::spawn(
+        mxd_sitl::SimConfig {
+            profile: mxd_sitl::Profile::ArduCopter,
+            timing: mxd_sitl::Timing::ArduPilot,
+            speedup,
+            seed,
+            home: mxd_sitl::GeoPoint::CMAC,
+            scenario: Default::default(),
+            boot_unix_us: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap()
+                .as_micros() as u64,
+        },
+        mxd_sitl::Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()),
+    )
+    .await
+    .expect("simulated vehicle starts")
+}
