@@ -12,8 +12,10 @@ use mxd_actors::scan::ScanMsg;
 use mxd_core::config::ScanSection;
 use mxd_core::executor::{Command, FlightState};
 use mxd_core::intent::Intent;
+use mxd_core::scan::ScanConfig;
 use mxd_ground::{Fault, GroundConfig, GroundHandle, GroundServer};
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl::Scenario;
 use mxd_sitl::detector::Sighting;
 use tokio::net::UdpSocket;
 
@@ -22,7 +24,12 @@ use crate::tree::{FLIGHT, Rig, Setup};
 /// Between the survey's first two waypoints, a little south of the leg.
 const TARGET: (f64, f64) = (-35.36290, 149.16680);
 
-async fn ground(dir: &std::path::Path) -> GroundHandle {
+/// The reference ground server on loopback, its database in a fresh
+/// scratch folder named after `test`.
+async fn ground(test: &str) -> GroundHandle {
+    let dir = std::env::temp_dir().join(format!("mxd-tests/{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
     GroundServer::start(GroundConfig::loopback(dir.join("ground.sqlite")))
         .await
         .expect("ground server starts")
@@ -31,9 +38,21 @@ async fn ground(dir: &std::path::Path) -> GroundHandle {
 /// A daemon with a scan controller (feed on a free port) and a mission
 /// client talking to `server`.
 async fn rig(test: &str, server: String) -> Rig {
+    rig_with(test, server, |_| {}, Scenario::default()).await
+}
+
+/// As [`rig`], with the scan rules changed by `rules` and the simulated
+/// vehicle running `scenario`.
+async fn rig_with(
+    test: &str,
+    server: String,
+    rules: impl FnOnce(&mut ScanConfig) + Send + 'static,
+    scenario: Scenario,
+) -> Rig {
     Rig::start(
         test,
         Setup {
+            scenario,
             tweak: Box::new(move |loaded| {
                 loaded.config.executor.bit.require_scan_controller = true;
                 let mut scan = ScanSection {
@@ -43,6 +62,7 @@ async fn rig(test: &str, server: String) -> Rig {
                 // The vehicle runs 20x faster than the wall clock: follow
                 // updates as fast as the test sends sightings.
                 scan.rules.follow_update_interval = Duration::from_millis(100);
+                rules(&mut scan.rules);
                 loaded.config.scan = Some(scan);
                 let mut mc = toml::Table::new();
                 mc.insert("server".into(), toml::Value::String(server));
@@ -130,10 +150,7 @@ fn patch_set_current(rig: &Rig) -> Option<u16> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_confirmed_target_is_flown_to_and_pushed_after_the_flight_exactly_once() {
-    let dir = std::env::temp_dir().join(format!("mxd-tests/targets-ground-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let server = ground(&dir).await;
+    let server = ground("targets-ground").await;
     let rig = rig("targets-confirm", server.base_url()).await;
     let feed = feed_addr(&rig).await;
 
@@ -240,10 +257,7 @@ async fn a_confirmed_target_is_flown_to_and_pushed_after_the_flight_exactly_once
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn follow_moves_the_vehicle_with_the_target_and_release_resumes_the_route() {
-    let dir = std::env::temp_dir().join(format!("mxd-tests/targets-follow-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let server = ground(&dir).await;
+    let server = ground("targets-follow").await;
     let rig = rig("targets-follow", server.base_url()).await;
     let feed = feed_addr(&rig).await;
     let station = launch(&rig).await;
@@ -316,22 +330,25 @@ async fn follow_moves_the_vehicle_with_the_target_and_release_resumes_the_route(
 /// The mission's exclusion circle (`config/missions/copter-survey.json`).
 const EXCLUSION: (f64, f64) = (-35.3616422, 149.1668842);
 
-/// The executor's alerts of one kind, in order.
-fn alerts(rig: &Rig, kind: mxd_core::executor::AlertKind) -> Vec<String> {
-    rig.notices()
-        .into_iter()
-        .filter_map(|n| match n.command {
-            Command::Alert(a) if a.kind == kind => Some(a.message),
-            _ => None,
-        })
-        .collect()
-}
-
 fn uploads(rig: &Rig) -> usize {
     rig.notices()
         .iter()
         .filter(|n| matches!(n.command, Command::UploadMission { .. }))
         .count()
+}
+
+/// The event seq and candidate id of the candidate shown at `at`.
+async fn candidate_at(station: &Station, at: (f64, f64)) -> (u64, String) {
+    let r = station
+        .wait_for("target candidate", Duration::from_secs(10), |e| {
+            matches!(e, OutboundEvent::TargetCandidate(c) if (c.lat_deg - at.0).abs() < 1e-7 && c.status == "candidate")
+        })
+        .await
+        .unwrap();
+    let OutboundEvent::TargetCandidate(c) = r.event else {
+        unreachable!()
+    };
+    (r.seq, c.candidate_id)
 }
 
 /// Sights `track` at `at`, waits for its candidate and confirms it; the
@@ -340,23 +357,10 @@ fn uploads(rig: &Rig) -> usize {
 async fn confirm_at(rig: &Rig, station: &Station, feed: SocketAddr, track: u64, at: (f64, f64)) {
     let before = station.log.lock().unwrap().events.len();
     sight(feed, track, at).await;
+    let (seq, candidate_id) = candidate_at(station, at).await;
+    assert!(seq as usize > before);
     let r = station
-        .wait_for("target candidate", Duration::from_secs(10), |e| {
-            matches!(e, OutboundEvent::TargetCandidate(c) if (c.lat_deg - at.0).abs() < 1e-7 && c.status == "candidate")
-        })
-        .await
-        .unwrap();
-    assert!(r.seq as usize > before);
-    let OutboundEvent::TargetCandidate(c) = r.event else {
-        unreachable!()
-    };
-    let r = station
-        .command(
-            Action::ConfirmTarget {
-                candidate_id: c.candidate_id,
-            },
-            "inspect it",
-        )
+        .command(Action::ConfirmTarget { candidate_id }, "inspect it")
         .await
         .unwrap();
     assert!(accepted(&r), "{r:?}; states {:?}", rig.states());
@@ -365,10 +369,7 @@ async fn confirm_at(rig: &Rig, station: &Station, feed: SocketAddr, track: u64, 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn middle_waypoints_outside_the_fences_are_refused_and_the_mission_goes_on() {
     use mxd_core::executor::AlertKind;
-    let dir = std::env::temp_dir().join(format!("mxd-tests/targets-fence-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let server = ground(&dir).await;
+    let server = ground("targets-fence").await;
     let rig = rig("targets-fence", server.base_url()).await;
     let feed = feed_addr(&rig).await;
     let station = launch(&rig).await;
@@ -378,7 +379,7 @@ async fn middle_waypoints_outside_the_fences_are_refused_and_the_mission_goes_on
         async move {
             let deadline = Instant::now() + Duration::from_secs(5);
             loop {
-                let a = alerts(rig, AlertKind::HintRejected);
+                let a = rig.alerts(AlertKind::HintRejected);
                 if a.len() >= n {
                     return a[n - 1].clone();
                 }
@@ -456,7 +457,7 @@ async fn resumed(rig: &Rig, n: usize) -> Vec<String> {
     use mxd_core::executor::AlertKind;
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
-        let ended = alerts(rig, AlertKind::TargetFollowEnded);
+        let ended = rig.alerts(AlertKind::TargetFollowEnded);
         let autos = rig
             .intents()
             .iter()
@@ -477,34 +478,17 @@ async fn resumed(rig: &Rig, n: usize) -> Vec<String> {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_follow_ended_by_a_lost_target_or_by_its_timeout_resumes_the_route() {
-    let dir = std::env::temp_dir().join(format!("mxd-tests/targets-lost-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let server = ground(&dir).await;
-    let rig = Rig::start(
+    let server = ground("targets-lost").await;
+    let rig = rig_with(
         "targets-lost",
-        Setup {
-            tweak: Box::new({
-                let server = server.base_url();
-                move |loaded| {
-                    let mut scan = ScanSection {
-                        feed: "127.0.0.1:0".into(),
-                        ..ScanSection::default()
-                    };
-                    scan.rules.follow_update_interval = Duration::from_millis(100);
-                    // Wall time, against a vehicle 20x faster.
-                    scan.rules.lost_after = Duration::from_millis(800);
-                    scan.rules.follow_timeout = Duration::from_millis(1_500);
-                    loaded.config.scan = Some(scan);
-                    let mut mc = toml::Table::new();
-                    mc.insert("server".into(), toml::Value::String(server));
-                    loaded.config.mission_client = Some(mc);
-                }
-            }),
-            // Two follows make a long flight: a battery that lasts it.
-            scenario: toml::from_str("[battery]\ncapacity_mah = 10000.0\n").unwrap(),
-            ..Setup::default()
+        server.base_url(),
+        |rules| {
+            // Wall time, against a vehicle 20x faster.
+            rules.lost_after = Duration::from_millis(800);
+            rules.follow_timeout = Duration::from_millis(1_500);
         },
+        // Two follows make a long flight: a battery that lasts it.
+        toml::from_str("[battery]\ncapacity_mah = 10000.0\n").unwrap(),
     )
     .await;
     let feed = feed_addr(&rig).await;
@@ -526,22 +510,9 @@ async fn a_follow_ended_by_a_lost_target_or_by_its_timeout_resumes_the_route() {
     // Timed out: seen all along, the follow ends at follow_timeout.
     let second = (TARGET.0 + 0.0006, TARGET.1);
     sight(feed, 32, second).await;
+    let (_, candidate_id) = candidate_at(&station, second).await;
     let r = station
-        .wait_for("second candidate", Duration::from_secs(10), |e| {
-            matches!(e, OutboundEvent::TargetCandidate(c) if (c.lat_deg - second.0).abs() < 1e-7 && c.status == "candidate")
-        })
-        .await
-        .unwrap();
-    let OutboundEvent::TargetCandidate(c) = r.event else {
-        unreachable!()
-    };
-    let r = station
-        .command(
-            Action::Follow {
-                candidate_id: c.candidate_id,
-            },
-            "follow the other one",
-        )
+        .command(Action::Follow { candidate_id }, "follow the other one")
         .await
         .unwrap();
     assert!(accepted(&r), "{r:?}");

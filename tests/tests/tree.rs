@@ -177,7 +177,7 @@ impl Rig {
         self.notices.lock().unwrap().clone()
     }
 
-    fn alerts(&self, kind: AlertKind) -> Vec<String> {
+    pub(crate) fn alerts(&self, kind: AlertKind) -> Vec<String> {
         self.notices()
             .into_iter()
             .filter_map(|n| match n.command {
