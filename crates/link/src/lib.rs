@@ -38,8 +38,8 @@ pub mod transport;
 pub use command::{CommandDenial, CommandResult, NotSentReason};
 pub use conn::{ConnSpecError, ConnectionSpec};
 pub use link::{
-    Link, LinkConfig, LinkError, LinkEvents, LinkHandle, LinkState, LinkStats, PatchError,
-    UploadError, UploadReport, UploadResult,
+    Link, LinkConfig, LinkError, LinkEvents, LinkHandle, LinkState, LinkStats, UploadError,
+    UploadReport, UploadResult,
 };
 pub use mission::{MissionAckError, MissionError, MissionKind};
 pub use modes::VehicleClass;

@@ -975,26 +975,6 @@ impl LinkHandle {
         })
     }
 
-    /// The in-flight patch: upload the full replacement (no MISSION_CLEAR_ALL,
-    /// which ArduPilot refuses in AUTO), make `resume_at` current, verify.
-    pub async fn replace_mission_in_flight(
-        &self,
-        items: &[PlanItem],
-        resume_at: u16,
-    ) -> Result<UploadReport, PatchError> {
-        let uploaded = self
-            .upload_mission_wire(items)
-            .await
-            .map_err(|e| PatchError::Upload(UploadError::Transfer(e)))?;
-        match self.set_current(resume_at).await {
-            CommandResult::Accepted => {}
-            other => return Err(PatchError::SetCurrent(other)),
-        }
-        self.verify_mission(&uploaded)
-            .await
-            .map_err(PatchError::Upload)
-    }
-
     /// Downloads the mission as plan items (ArduPilot's home stripped).
     pub async fn download_mission(&self) -> Result<Vec<PlanItem>, MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
@@ -1105,12 +1085,4 @@ impl LinkHandle {
     pub async fn shutdown(&self) {
         let _ = self.out.send(OutgoingBox(Outgoing::Shutdown)).await;
     }
-}
-
-#[derive(Clone, Debug, PartialEq, thiserror::Error)]
-pub enum PatchError {
-    #[error(transparent)]
-    Upload(UploadError),
-    #[error("setting the current item was not accepted: {0:?}")]
-    SetCurrent(CommandResult),
 }

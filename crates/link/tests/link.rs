@@ -599,7 +599,16 @@ async fn in_flight_patch_uploads_sets_current_and_verifies_without_clearing() {
             acceptance_radius_m: 2.0,
         },
     );
-    let report = link.replace_mission_in_flight(&patched, 3).await.unwrap();
+    let report = link
+        .upload_plan_current_first(
+            &MissionPlan {
+                items: patched.clone(),
+                ..plan()
+            },
+            Some(3),
+        )
+        .await
+        .unwrap();
     assert!(report.verified);
     assert_eq!(v.stored(ListKind::Mission).await.len(), patched.len() + 1);
     assert_eq!(
