@@ -237,14 +237,10 @@ impl Executor {
 
     /// A patch upload or its set-current is in flight.
     pub(super) fn patch_in_progress(&self) -> bool {
-        self.op.as_ref().is_some_and(|op| {
-            matches!(
-                op.payload,
-                Payload::Upload {
-                    purpose: UploadPurpose::Patch { .. },
-                    ..
-                }
-            ) || op.transition == Transition::SetCurrent
-        })
+        self.patch_upload_in_progress()
+            || self
+                .op
+                .as_ref()
+                .is_some_and(|op| op.transition == Transition::SetCurrent)
     }
 }
