@@ -37,9 +37,11 @@ deps:
     python3 -m pip install --quiet --disable-pip-version-check pymavlink
 
 # All tests; property tests run `proptest_cases` sequences per property with a
-# fixed seed so a CI failure reproduces locally.
+# fixed seed so a CI failure reproduces locally. Four at a time: the
+# whole-flight tests mostly wait on the simulated vehicle's clock, so two
+# cores keep up with four.
 test: deps
-    PROPTEST_CASES={{proptest_cases}} PROPTEST_RNG_SEED=${PROPTEST_RNG_SEED:-20261213} cargo test --workspace
+    PROPTEST_CASES={{proptest_cases}} PROPTEST_RNG_SEED=${PROPTEST_RNG_SEED:-20261213} cargo test --workspace -- --test-threads 4
 
 # Longer property-based fuzzing of the state machines with a fresh seed.
 fuzz cases="50000":
