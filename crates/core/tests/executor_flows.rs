@@ -846,3 +846,160 @@ fn a_planes_added_landing_gets_the_approach_its_parameters_call_for() {
     assert!((length - 170.1).abs() < 1.0, "{length}");
     assert_eq!(alt, 30.0);
 }
+
+/// The plan a plane's flight uploads after a BIT with `env`, and the report.
+fn planes_upload(
+    cfg: mxd_core::executor::ExecutorConfig,
+    m: mxd_core::mission::Mission,
+    env: mxd_core::bit::BitEnvironment,
+) -> (Arc<mxd_core::mission::MissionPlan>, String, Rig) {
+    let mut r = Rig::with_mission(cfg, m);
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    let cmds = r.bit(50, env);
+    let report = cmds
+        .iter()
+        .find_map(|c| match c {
+            Command::BitReported(b) => Some(b.to_string()),
+            _ => None,
+        })
+        .expect("a BIT report");
+    r.ticks(500);
+    let plan = r
+        .log
+        .iter()
+        .find_map(|c| match c {
+            Command::UploadMission { plan, .. } => Some(Arc::clone(plan)),
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("nothing uploaded\n{report}"));
+    (plan, report, r)
+}
+
+/// The added landing's waypoints after DO_LAND_START, as offsets from
+/// the landing point (metres north, east), and the landing point.
+fn added_landing_legs(plan: &mxd_core::mission::MissionPlan) -> Vec<(f64, f64)> {
+    use mxd_core::mission::PlanItem;
+    let start = plan
+        .items
+        .iter()
+        .position(|i| matches!(i, PlanItem::LandStart))
+        .expect("a landing sequence");
+    let Some(PlanItem::Land { location: t }) = plan.items.last() else {
+        panic!("the plan ends in {:?}", plan.items.last());
+    };
+    plan.items[start + 1..plan.items.len() - 1]
+        .iter()
+        .map(|i| match i {
+            PlanItem::Waypoint { location: a, .. } => {
+                let (d, b) = (
+                    t.lat_lon().distance_m(&a.lat_lon()),
+                    t.lat_lon().bearing_deg(&a.lat_lon()).to_radians(),
+                );
+                (d * b.cos(), d * b.sin())
+            }
+            other => panic!("{other:?} in the added landing"),
+        })
+        .collect()
+}
+
+fn windy(from_deg: f64, speed_m_s: f64) -> mxd_core::executor::ExecutorConfig {
+    let mut cfg = auto_launch(Variant::FixedWing);
+    cfg.landing.wind = Some(mxd_core::mission::landing::Wind {
+        from_deg,
+        speed_m_s,
+    });
+    cfg
+}
+
+fn sized_plane_env() -> mxd_core::bit::BitEnvironment {
+    let mut env = good_bit_env();
+    env.autopilot_params
+        .insert("TECS_SINK_MAX".into(), Some(6.0));
+    env.autopilot_params
+        .insert("WP_LOITER_RAD".into(), Some(80.0));
+    env
+}
+
+#[test]
+fn a_planes_added_landing_is_turned_into_the_forecast_wind() {
+    // The route ends 600 m north and comes home heading south; the wind
+    // blows from the north, a tailwind on that leg.
+    let (plan, report, _) = planes_upload(windy(0.0, 6.0), mission(), sized_plane_env());
+    let legs = added_landing_legs(&plan);
+    assert_eq!(legs.len(), 2, "entry and approach waypoints: {legs:?}");
+    // Entry 170 + 2 x 80 m south, approach 170 m south: a final heading north.
+    let [(entry_n, entry_e), (approach_n, approach_e)] = [legs[0], legs[1]];
+    assert!(
+        (entry_n + 330.0).abs() < 1.5 && entry_e.abs() < 1.0,
+        "{legs:?}"
+    );
+    assert!(
+        (approach_n + 170.1).abs() < 1.5 && approach_e.abs() < 1.0,
+        "{legs:?}"
+    );
+    assert!(
+        report.contains("landing heading 000° into the 6.0 m/s wind"),
+        "{report}"
+    );
+    // Without the forecast the same plane lands on the last leg, downwind.
+    let (plan, report, _) = planes_upload(
+        auto_launch(Variant::FixedWing),
+        mission(),
+        sized_plane_env(),
+    );
+    let legs = added_landing_legs(&plan);
+    assert_eq!(legs.len(), 1, "{legs:?}");
+    assert!((legs[0].0 - 170.1).abs() < 1.5, "{legs:?}");
+    assert!(
+        report.contains("on the route's last leg (no wind known)"),
+        "{report}"
+    );
+}
+
+#[test]
+fn a_tailwind_landing_the_fences_leave_no_way_round_needs_the_operator() {
+    use mxd_core::mission::{Fence, FenceKind, FenceShape};
+    // The inclusion fence ends 100 m south of home: no room for an
+    // into-wind final from the south.
+    let mut m = mission();
+    m.fences[0] = Fence {
+        kind: FenceKind::Inclusion,
+        shape: FenceShape::Polygon {
+            vertices: vec![
+                offset(-100.0, -1000.0),
+                offset(-100.0, 1000.0),
+                offset(1000.0, 1000.0),
+                offset(1000.0, -1000.0),
+            ],
+        },
+    };
+    let mut r = Rig::with_mission(windy(0.0, 6.0), m.clone());
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    let cmds = r.bit(50, sized_plane_env());
+    let report = cmds
+        .iter()
+        .find_map(|c| match c {
+            Command::BitReported(b) => Some(b.to_string()),
+            _ => None,
+        })
+        .expect("a BIT report");
+    assert!(report.contains("DEGRADED"), "{report}");
+    assert!(report.contains("a 6.0 m/s tailwind"), "{report}");
+    assert!(
+        report.contains("an approach into the wind from 000° does not fit"),
+        "{report}"
+    );
+    assert!(report.contains("landing.max_tailwind_m_s 3"), "{report}");
+    assert!(
+        !r.log
+            .iter()
+            .any(|c| matches!(c, Command::UploadMission { .. })),
+        "uploaded before the operator acknowledged"
+    );
+    // A light wind from the same side is within the limit: flown as planned.
+    let (plan, report, _) = planes_upload(windy(0.0, 2.5), m, sized_plane_env());
+    assert_eq!(added_landing_legs(&plan).len(), 1);
+    assert!(report.contains("a 2.5 m/s tailwind"), "{report}");
+}

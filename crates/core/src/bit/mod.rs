@@ -240,6 +240,9 @@ pub struct BitInputs<'a> {
     /// The plan the mission becomes on this airframe.
     pub plan: Option<&'a MissionPlan>,
     pub mission_limits: &'a MissionLimits,
+    /// The wind a plane's added landing was placed for, and the tailwind
+    /// it may land with.
+    pub landing: &'a crate::mission::landing::LandingConfig,
     pub env: &'a BitEnvironment,
 }
 
@@ -314,6 +317,7 @@ pub fn evaluate(inputs: &BitInputs<'_>, cfg: &BitConfig, battery: &BatteryConfig
                 inputs.variant,
                 inputs.plan,
                 &inputs.env.autopilot_params,
+                inputs.mission.map(|m| (m, inputs.landing)),
             ),
             vehicle::gps(inputs.telemetry, cfg),
             vehicle::battery(inputs.telemetry, battery),

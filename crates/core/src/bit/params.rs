@@ -12,8 +12,9 @@ use std::collections::BTreeMap;
 
 use super::{BitItem, BitItemId};
 use crate::executor::Variant;
-use crate::mission::landing;
-use crate::mission::{MissionPlan, PlanItem};
+use crate::mission::build;
+use crate::mission::landing::{self, LandingConfig};
+use crate::mission::{Mission, MissionPlan, PlanItem};
 use crate::telemetry::AutopilotKind;
 
 /// ArduPlane: what RTL does when the mission has a DO_LAND_START.
@@ -49,13 +50,25 @@ fn has_landing_sequence(plan: &MissionPlan) -> bool {
 }
 
 /// The approach leg of the landing sequence mxd added (not the plan's
-/// own): its length and the height lost along it.
-pub fn added_landing(plan: &MissionPlan) -> Option<(f64, f64)> {
+/// own): its length and the height lost along it. The sequence is
+/// DO_LAND_START, an entry waypoint when turned into the wind, the approach
+/// waypoint and NAV_LAND.
+pub fn added_landing(plan: &MissionPlan) -> Option<ApproachLeg> {
     let start = plan
         .items
         .iter()
         .position(|i| matches!(i, PlanItem::LandStart))?;
-    match plan.items.get(start + 1..start + 3)? {
+    let approach_at = match plan.items.get(start + 1..)? {
+        [PlanItem::Waypoint { .. }, PlanItem::Land { .. }, ..] => start + 1,
+        [
+            PlanItem::Waypoint { .. },
+            PlanItem::Waypoint { .. },
+            PlanItem::Land { .. },
+            ..,
+        ] => start + 2,
+        _ => return None,
+    };
+    match plan.items.get(approach_at..approach_at + 2)? {
         [
             PlanItem::Waypoint {
                 location: approach, ..
@@ -63,23 +76,37 @@ pub fn added_landing(plan: &MissionPlan) -> Option<(f64, f64)> {
             PlanItem::Land {
                 location: touchdown,
             },
-        ] => Some((
-            approach.lat_lon().distance_m(&touchdown.lat_lon()),
-            approach.alt_m - touchdown.alt_m,
-        )),
+        ] => Some(ApproachLeg {
+            length_m: approach.lat_lon().distance_m(&touchdown.lat_lon()),
+            height_m: approach.alt_m - touchdown.alt_m,
+            heading_deg: approach.lat_lon().bearing_deg(&touchdown.lat_lon()),
+        }),
         _ => None,
     }
+}
+
+/// The last leg of an added landing, as uploaded.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct ApproachLeg {
+    pub length_m: f64,
+    /// Lost from the approach waypoint to the landing point.
+    pub height_m: f64,
+    /// From the approach waypoint to the landing point.
+    pub heading_deg: f64,
 }
 
 /// Parameter values as read from the autopilot: `None` where the read got
 /// no answer (the autopilot may not have the parameter).
 pub type AutopilotParams = BTreeMap<String, Option<f32>>;
 
+/// `landing`: the mission and how its added landing meets the wind, when
+/// the plan was built for them.
 pub(super) fn autopilot_params(
     autopilot: Option<AutopilotKind>,
     variant: Variant,
     plan: Option<&MissionPlan>,
     read: &AutopilotParams,
+    landing: Option<(&Mission, &LandingConfig)>,
 ) -> BitItem {
     let id = BitItemId::AutopilotParams;
     let Some(plan) = plan else {
@@ -123,28 +150,51 @@ pub(super) fn autopilot_params(
         });
     }
     if names.contains(&landing::TECS_SINK_MAX)
-        && let Some((length_m, height_m)) = added_landing(plan)
+        && let Some(leg) = added_landing(plan)
     {
-        match landing::approach(read, height_m) {
+        let a = match landing::approach(read, leg.height_m) {
             Err(e) => {
                 return BitItem::fail(
                     id,
                     format!("the landing mxd adds cannot be sized for this plane: {e}"),
                 );
             }
-            Ok(a) => match a.check_leg(length_m) {
-                Err(why) => {
+            Ok(a) => a,
+        };
+        match a.check_leg(leg.length_m) {
+            Err(why) => {
+                return BitItem::degraded(
+                    id,
+                    format!(
+                        "{why}; lengthen the last leg or plan a landing sequence: \
+                         operator must acknowledge"
+                    ),
+                );
+            }
+            Ok(None) => notes.push(a.reason.clone()),
+            Ok(Some(short)) => notes.push(format!("{}; {short}", a.reason)),
+        }
+        if let Some((mission, cfg)) = landing {
+            let said = build::added_landing(mission, variant, Some(&a), cfg.wind)
+                .map(|added| added.placement.note)
+                .unwrap_or_default();
+            if let Some(w) = cfg.wind {
+                let (headwind, _) = w.components(leg.heading_deg);
+                if -headwind > cfg.max_tailwind_m_s {
                     return BitItem::degraded(
                         id,
                         format!(
-                            "{why}; lengthen the last leg or plan a landing sequence: \
-                             operator must acknowledge"
+                            "{said}: a {:.1} m/s tailwind is more than landing.max_tailwind_m_s \
+                             {}; plan a landing into the wind or acknowledge: operator must \
+                             acknowledge",
+                            -headwind, cfg.max_tailwind_m_s
                         ),
                     );
                 }
-                Ok(None) => notes.push(a.reason),
-                Ok(Some(short)) => notes.push(format!("{}; {short}", a.reason)),
-            },
+            }
+            if !said.is_empty() {
+                notes.push(said);
+            }
         }
     }
     BitItem::pass(id, notes.join("; "))
@@ -188,6 +238,7 @@ mod tests {
             Variant::FixedWing,
             Some(&p),
             &read(&[(RTL_AUTOLAND, Some(0.0))]),
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Fail);
         assert!(item.reason.contains("set RTL_AUTOLAND to 2"), "{item}");
@@ -196,6 +247,7 @@ mod tests {
             Variant::FixedWing,
             Some(&p),
             &read(&[(RTL_AUTOLAND, None)]),
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Degraded);
         let item = autopilot_params(
@@ -203,6 +255,7 @@ mod tests {
             Variant::FixedWing,
             Some(&p),
             &read(&[(RTL_AUTOLAND, Some(2.0))]),
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Pass, "{item}");
     }
@@ -233,6 +286,7 @@ mod tests {
             Variant::FixedWing,
             Some(&landing_plan()),
             &read(&[]),
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Pass);
     }

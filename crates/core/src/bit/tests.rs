@@ -110,6 +110,7 @@ impl Scene {
             mission: self.mission.as_ref(),
             plan: None,
             mission_limits: &limits,
+            landing: &crate::mission::landing::LandingConfig::default(),
             env: &self.env,
         };
         evaluate(&inputs, &self.cfg, &self.battery)

@@ -16,6 +16,7 @@ use crate::failsafe::{
     BatteryConfig, BatteryConfigError, FailsafeConfig, LostLinkConfig, LostLinkConfigError,
 };
 use crate::mission::MissionLimits;
+use crate::mission::landing::{LandingConfig, LandingConfigError};
 use crate::retry::{RetryPolicy, RetryPolicyError};
 
 /// Who decides when a multirotor arms and takes off.
@@ -41,6 +42,9 @@ pub struct ExecutorConfig {
     pub battery: BatteryConfig,
     pub bit: BitConfig,
     pub mission_limits: MissionLimits,
+    /// The wind a plane's added landing is flown into, and the tailwind
+    /// the BIT accepts.
+    pub landing: LandingConfig,
     /// How long to wait for COMMAND_ACK, and after an accepted arm or mode
     /// change for telemetry to show it. The daemon's configuration requires
     /// it to exceed the link's ACK timeout times its sends, so the link has
@@ -82,6 +86,7 @@ impl Default for ExecutorConfig {
             battery: BatteryConfig::default(),
             bit: BitConfig::default(),
             mission_limits: MissionLimits::default(),
+            landing: LandingConfig::default(),
             command_timeout: Duration::from_secs(5),
             upload_timeout: Duration::from_secs(30),
             bit_timeout: Duration::from_secs(10),
@@ -106,6 +111,8 @@ pub enum ExecutorConfigError {
     Battery(#[from] BatteryConfigError),
     #[error(transparent)]
     Bit(#[from] BitConfigError),
+    #[error("executor.{0}")]
+    Landing(#[from] LandingConfigError),
     #[error("executor.{field} must be greater than zero")]
     ZeroDuration { field: &'static str },
     #[error("executor.{field} ({value}) must be a finite number of metres, zero or more")]
@@ -118,6 +125,7 @@ impl ExecutorConfig {
         self.lost_link.validate()?;
         self.battery.validate()?;
         self.bit.validate()?;
+        self.landing.validate()?;
         for (field, d) in [
             ("command_timeout", self.command_timeout),
             ("upload_timeout", self.upload_timeout),

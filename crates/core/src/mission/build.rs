@@ -10,11 +10,12 @@
 //! own fence and rally layers match what the executor enforces.
 
 use crate::executor::Variant;
+use crate::geofence::FenceSet;
 use crate::mission::item::{Nav, cmd};
-use crate::mission::landing::Approach;
+use crate::mission::landing::{self, Approach, Placement, Wind};
 use crate::mission::model::{Mission, Waypoint, WaypointAction};
 use crate::mission::plan::{MissionPlan, PlanItem, SpeedKind};
-use crate::position::{AltFrame, LatLon, Location};
+use crate::position::{AltFrame, Location};
 
 /// Waypoint acceptance radius for a multirotor, in metres.
 pub const MULTIROTOR_ACCEPTANCE_RADIUS_M: f64 = 2.0;
@@ -25,21 +26,30 @@ pub const FIXED_WING_ACCEPTANCE_RADIUS_M: f64 = 0.0;
 pub const FIXED_WING_APPROACH_DISTANCE_M: f64 = 300.0;
 /// Altitude above home of the fixed-wing approach waypoint.
 pub const FIXED_WING_APPROACH_ALT_M: f64 = 30.0;
+/// ArduPlane's default WP_LOITER_RAD, the turn an into-wind final allows
+/// for when the plane's own was not read.
+pub const FIXED_WING_TURN_RADIUS_M: f64 = 60.0;
 
 /// The plan `m` becomes on `variant`. Never fails: a validated mission always
 /// has a well-defined plan. A landing sequence mxd adds for a plane has the
 /// default approach ([`FIXED_WING_APPROACH_DISTANCE_M`]); see
 /// [`build_plan_with`].
 pub fn build_plan(m: &Mission, variant: Variant) -> MissionPlan {
-    build_plan_with(m, variant, None)
+    build_plan_with(m, variant, None, None)
 }
 
 /// As [`build_plan`], with the approach of an added plane landing sized for
-/// the plane (`landing::approach`) when there is one.
-pub fn build_plan_with(m: &Mission, variant: Variant, approach: Option<&Approach>) -> MissionPlan {
-    let approach = ApproachLeg::of(approach);
+/// the plane (`landing::approach`) when there is one, and turned into
+/// `wind` where it fits (`landing::place`).
+pub fn build_plan_with(
+    m: &Mission,
+    variant: Variant,
+    approach: Option<&Approach>,
+    wind: Option<Wind>,
+) -> MissionPlan {
+    let landing = added_landing(m, variant, approach, wind);
     if m.is_planned() {
-        return build_planned(m, variant, approach);
+        return build_planned(m, variant, landing);
     }
     let mut items = Vec::with_capacity(m.waypoints.len() * 2 + 4);
     if variant == Variant::FixedWing {
@@ -99,17 +109,9 @@ pub fn build_plan_with(m: &Mission, variant: Variant, approach: Option<&Approach
             });
         }
         Variant::FixedWing => {
-            items.push(PlanItem::LandStart);
-            let (point, alt_m) = approach.point(&m.waypoints[..route_len], touchdown.lat_lon());
-            items.push(PlanItem::Waypoint {
-                waypoint_id: None,
-                location: Location::new(point.lat_deg, point.lon_deg, alt_m, AltFrame::Relative),
-                hold: std::time::Duration::ZERO,
-                acceptance_radius_m,
-            });
-            items.push(PlanItem::Land {
-                location: touchdown,
-            });
+            if let Some(landing) = landing {
+                landing.push(&mut items);
+            }
         }
     }
     MissionPlan {
@@ -124,7 +126,7 @@ pub fn build_plan_with(m: &Mission, variant: Variant, approach: Option<&Approach
 /// plane takes off inside AUTO) and a landing sequence at the end (see
 /// [`build_plan`]); DO_JUMP targets move with the items after an added
 /// take-off.
-fn build_planned(m: &Mission, variant: Variant, approach: ApproachLeg) -> MissionPlan {
+fn build_planned(m: &Mission, variant: Variant, landing: Option<AddedLanding>) -> MissionPlan {
     let waypoint_ids: Vec<u32> = m.waypoints.iter().map(|w| w.id).collect();
     let mut items = Vec::with_capacity(m.items.len() + 4);
     let takes_off = m
@@ -156,22 +158,8 @@ fn build_planned(m: &Mission, variant: Variant, approach: ApproachLeg) -> Missio
             item,
         });
     }
-    let lands = m
-        .items
-        .iter()
-        .any(|i| matches!(i.nav(), Some(Nav::Land | Nav::VtolLand)));
-    if variant == Variant::FixedWing && !lands {
-        items.push(PlanItem::LandStart);
-        let (point, alt_m) = approach.point(&m.waypoints, m.return_point.lat_lon());
-        items.push(PlanItem::Waypoint {
-            waypoint_id: None,
-            location: Location::new(point.lat_deg, point.lon_deg, alt_m, AltFrame::Relative),
-            hold: std::time::Duration::ZERO,
-            acceptance_radius_m: FIXED_WING_ACCEPTANCE_RADIUS_M,
-        });
-        items.push(PlanItem::Land {
-            location: m.return_point,
-        });
+    if let Some(landing) = landing {
+        landing.push(&mut items);
     }
     MissionPlan {
         items,
@@ -224,50 +212,114 @@ fn transit_altitude(m: &Mission) -> Location {
     }
 }
 
-/// The approach leg an added plane landing is built with.
-#[derive(Copy, Clone, Debug)]
-struct ApproachLeg {
-    length_m: f64,
-    height_m: f64,
+/// The landing sequence mxd adds at the end of a plane's plan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AddedLanding {
+    pub placement: Placement,
+    /// The approach waypoints' height above the landing point.
+    pub height_m: f64,
+    /// Where the wheels meet the ground: see [`plane_touchdown`].
+    pub touchdown: Location,
 }
 
-impl ApproachLeg {
-    fn of(approach: Option<&Approach>) -> ApproachLeg {
-        match approach {
-            Some(a) => ApproachLeg {
-                length_m: a.length_m,
-                height_m: a.height_m,
-            },
-            None => ApproachLeg {
-                length_m: FIXED_WING_APPROACH_DISTANCE_M,
-                height_m: FIXED_WING_APPROACH_ALT_M,
-            },
-        }
-    }
-
-    /// The approach waypoint on the last leg into `touchdown`, `length_m`
-    /// before it and never past the leg's midpoint, and its altitude. Lying
-    /// on a leg the route already flies keeps it inside every fence the
-    /// route was validated against. Where the leg is too short the slope
-    /// steepens; the BIT says so (`bit::params`).
-    fn point(self, route: &[Waypoint], touchdown: LatLon) -> (LatLon, f64) {
-        let from = route
+impl AddedLanding {
+    /// DO_LAND_START, the entry waypoint when the approach is turned into
+    /// the wind, the approach waypoint, NAV_LAND.
+    fn push(&self, items: &mut Vec<PlanItem>) {
+        items.push(PlanItem::LandStart);
+        for point in self
+            .placement
+            .entry
             .iter()
-            .rev()
-            .map(|w| w.location.lat_lon())
-            .find(|p| p.distance_m(&touchdown) > 1.0);
-        match from {
-            Some(from) => {
-                let leg_m = from.distance_m(&touchdown);
-                let back_m = self.length_m.min(leg_m / 2.0);
-                (
-                    touchdown.destination(touchdown.bearing_deg(&from), back_m),
-                    self.height_m,
-                )
-            }
-            None => (touchdown, self.height_m),
+            .chain([&self.placement.approach])
+        {
+            items.push(PlanItem::Waypoint {
+                waypoint_id: None,
+                location: Location {
+                    lat_deg: point.lat_deg,
+                    lon_deg: point.lon_deg,
+                    alt_m: self.touchdown.alt_m + self.height_m,
+                    ..self.touchdown
+                },
+                hold: std::time::Duration::ZERO,
+                acceptance_radius_m: FIXED_WING_ACCEPTANCE_RADIUS_M,
+            });
         }
+        items.push(PlanItem::Land {
+            location: self.touchdown,
+        });
     }
+}
+
+/// A plane's landing point on the ground. ArduPlane glides down to the
+/// NAV_LAND's altitude and flares above it, so it must be the ground's,
+/// not the return point's altitude (the height a multirotor flies home at,
+/// 60 m in the plane survey: a landing aimed there glides to 60 m and an
+/// approach 30 m below it flies into the ground). In the relative frame
+/// that is 0 m, home's ground height; AMSL and terrain altitudes are the
+/// operator's own statement of the ground and stand.
+pub fn plane_touchdown(at: Location) -> Location {
+    match at.frame {
+        AltFrame::Relative => Location { alt_m: 0.0, ..at },
+        AltFrame::Amsl | AltFrame::Terrain => at,
+    }
+}
+
+/// The landing sequence mxd adds to `m` on `variant`, if it adds one: a
+/// plane's plan without its own landing. Its approach is `approach` (the
+/// default leg when not sized), on the route's last leg or into `wind`
+/// (`landing::place`); the BIT reports what this says.
+pub fn added_landing(
+    m: &Mission,
+    variant: Variant,
+    approach: Option<&Approach>,
+    wind: Option<Wind>,
+) -> Option<AddedLanding> {
+    if variant != Variant::FixedWing {
+        return None;
+    }
+    let (route, touchdown) = if m.is_planned() {
+        let lands = m
+            .items
+            .iter()
+            .any(|i| matches!(i.nav(), Some(Nav::Land | Nav::VtolLand)));
+        if lands {
+            return None;
+        }
+        (&m.waypoints[..], m.return_point)
+    } else {
+        match m.waypoints.split_last() {
+            Some((last, route)) if last.action == WaypointAction::Land => (route, last.location),
+            _ => (&m.waypoints[..], m.return_point),
+        }
+    };
+    let touchdown = plane_touchdown(touchdown);
+    let (length_m, height_m, turn_radius_m) = match approach {
+        Some(a) => (a.length_m, a.height_m, a.turn_radius_m),
+        None => (
+            FIXED_WING_APPROACH_DISTANCE_M,
+            FIXED_WING_APPROACH_ALT_M,
+            FIXED_WING_TURN_RADIUS_M,
+        ),
+    };
+    let from = route
+        .iter()
+        .rev()
+        .map(|w| w.location.lat_lon())
+        .find(|p| p.distance_m(&touchdown.lat_lon()) > 1.0);
+    let placement = landing::place(
+        length_m,
+        turn_radius_m,
+        from,
+        touchdown.lat_lon(),
+        wind,
+        &FenceSet::new(&m.fences),
+    );
+    Some(AddedLanding {
+        placement,
+        height_m,
+        touchdown,
+    })
 }
 
 /// The navigation item a MISSION_ITEM_REACHED for plan index `reported`
@@ -338,6 +390,7 @@ mod tests {
 
     use super::*;
     use crate::mission::model::{Fence, FenceKind, FenceShape, MissionId};
+    use crate::position::LatLon;
 
     fn loc(lat_deg: f64, lon_deg: f64) -> Location {
         Location::new(lat_deg, lon_deg, 40.0, AltFrame::Relative)
@@ -565,6 +618,53 @@ mod tests {
             .distance_m(&m.return_point.lat_lon());
         let d = approach.lat_lon().distance_m(&m.return_point.lat_lon());
         assert!((d - leg / 2.0).abs() < 1.0);
+    }
+
+    #[test]
+    fn a_planes_landing_aims_at_the_ground_not_the_return_altitude() {
+        // The plane survey returns at 60 m: its landing still glides from
+        // 30 m above the ground to the ground.
+        let mut m = mission(vec![wp(
+            1,
+            loc(-35.01, 149.0),
+            WaypointAction::FlyThrough,
+            None,
+        )]);
+        m.return_point.alt_m = 60.0;
+        let plan = build_plan(&m, Variant::FixedWing);
+        let n = plan.items.len();
+        let PlanItem::Land {
+            location: touchdown,
+        } = plan.items[n - 1]
+        else {
+            panic!("{:?}", plan.items[n - 1]);
+        };
+        assert_eq!(touchdown.alt_m, 0.0);
+        assert_eq!(touchdown.lat_lon(), m.return_point.lat_lon());
+        let PlanItem::Waypoint {
+            location: approach, ..
+        } = plan.items[n - 2]
+        else {
+            panic!("{:?}", plan.items[n - 2]);
+        };
+        assert_eq!(approach.alt_m, FIXED_WING_APPROACH_ALT_M);
+        // An AMSL landing point is the operator's ground height.
+        m.return_point = Location::new(-35.0, 149.0, 584.0, AltFrame::Amsl);
+        let plan = build_plan(&m, Variant::FixedWing);
+        let n = plan.items.len();
+        assert_eq!(
+            plan.items[n - 1],
+            PlanItem::Land {
+                location: m.return_point
+            }
+        );
+        let PlanItem::Waypoint {
+            location: approach, ..
+        } = plan.items[n - 2]
+        else {
+            panic!("{:?}", plan.items[n - 2]);
+        };
+        assert_eq!((approach.alt_m, approach.frame), (614.0, AltFrame::Amsl));
     }
 
     #[test]

@@ -11,8 +11,20 @@
 //! for more than half its `TECS_SINK_MAX`, and that is at least twice as
 //! long as the flare. A fixed 300 m leg was too shallow for some planes and
 //! too short for fast ones; this derives it.
+//!
+//! Which way the leg points is the other half. On the route's last leg the
+//! approach stays inside every fence the route was checked against, but it
+//! may land downwind, and a tailwind adds its speed to the touchdown and the
+//! roll-out. When the wind at the landing site is known (the operator's
+//! forecast), [`place`] turns the approach into it, on an extended final
+//! long enough for the plane to line up, if that leg and its turn stay
+//! inside the fences; otherwise it keeps the last leg and says why.
+
+use serde::{Deserialize, Serialize};
 
 use crate::bit::params::AutopilotParams;
+use crate::geofence::FenceSet;
+use crate::position::LatLon;
 
 /// The parameters read for the approach, ArduPlane's names.
 pub const TECS_LAND_ARSPD: &str = "TECS_LAND_ARSPD";
@@ -22,9 +34,10 @@ pub const TECS_SINK_MAX: &str = "TECS_SINK_MAX";
 pub const TECS_LAND_SINK: &str = "TECS_LAND_SINK";
 pub const LAND_FLARE_ALT: &str = "LAND_FLARE_ALT";
 pub const LAND_FLARE_SEC: &str = "LAND_FLARE_SEC";
+pub const WP_LOITER_RAD: &str = "WP_LOITER_RAD";
 
 /// Every parameter [`approach`] reads.
-pub const PARAMS: [&str; 7] = [
+pub const PARAMS: [&str; 8] = [
     TECS_LAND_ARSPD,
     AIRSPEED_CRUISE,
     AIRSPEED_MIN,
@@ -32,6 +45,7 @@ pub const PARAMS: [&str; 7] = [
     TECS_LAND_SINK,
     LAND_FLARE_ALT,
     LAND_FLARE_SEC,
+    WP_LOITER_RAD,
 ];
 
 /// Of `TECS_SINK_MAX`, what the approach may use: the rest is TECS's margin
@@ -58,6 +72,10 @@ pub struct Approach {
     pub flare_distance_m: f64,
     /// TECS_SINK_MAX as read (or defaulted).
     pub sink_max_m_s: f64,
+    /// The radius the plane turns at (WP_LOITER_RAD): an approach turned
+    /// into the wind starts with twice this in line before the approach
+    /// waypoint, and keeps this far from every fence.
+    pub turn_radius_m: f64,
     /// How it was derived, for the BIT report.
     pub reason: String,
 }
@@ -91,6 +109,7 @@ pub fn approach(read: &AutopilotParams, height_m: f64) -> Result<Approach, Landi
     let land_sink = get(TECS_LAND_SINK, 0.25);
     let flare_alt = get(LAND_FLARE_ALT, 3.0);
     let flare_sec = get(LAND_FLARE_SEC, 2.0);
+    let loiter_rad = get(WP_LOITER_RAD, 60.0);
     let positive = |name, value: f32, why| {
         if value > 0.0 && value.is_finite() {
             Ok(f64::from(value))
@@ -104,6 +123,8 @@ pub fn approach(read: &AutopilotParams, height_m: f64) -> Result<Approach, Landi
         "the plane could not descend on the approach",
     )?;
     let cruise = positive(AIRSPEED_CRUISE, cruise, "no approach airspeed")?;
+    // ArduPlane takes a negative radius as the same circle flown the other way.
+    let turn_radius_m = positive(WP_LOITER_RAD, loiter_rad.abs(), "no turn radius")?;
     // ArduPlane's approach airspeed: TECS_LAND_ARSPD, else half-way between
     // cruise and minimum.
     let (airspeed, from) = if land_arspd >= 0.0 && land_arspd.is_finite() {
@@ -152,6 +173,7 @@ pub fn approach(read: &AutopilotParams, height_m: f64) -> Result<Approach, Landi
         airspeed_m_s: airspeed,
         flare_distance_m,
         sink_max_m_s: sink_max,
+        turn_radius_m,
         reason,
     })
 }
@@ -188,6 +210,207 @@ impl Approach {
             String::new()
         };
         Ok(Some(format!("{said}{flare}")))
+    }
+}
+
+/// Wind at the landing site: where it blows from (degrees true, 0 = north,
+/// as forecasts and ArduPilot's `SIM_WIND_DIR` give it) and how hard.
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Wind {
+    pub from_deg: f64,
+    pub speed_m_s: f64,
+}
+
+impl Wind {
+    /// Along a landing heading: the headwind (negative: a tailwind) and
+    /// the crosswind's size.
+    pub fn components(&self, heading_deg: f64) -> (f64, f64) {
+        let off = (self.from_deg - heading_deg).to_radians();
+        (
+            self.speed_m_s * off.cos(),
+            (self.speed_m_s * off.sin()).abs(),
+        )
+    }
+}
+
+/// How a landing mxd adds for a plane takes the wind into account.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LandingConfig {
+    /// The forecast wind at the landing site; without it the approach is
+    /// on the route's last leg.
+    pub wind: Option<Wind>,
+    /// A landing with more tailwind than this needs the operator's
+    /// acknowledgement at the BIT.
+    pub max_tailwind_m_s: f64,
+}
+
+impl Default for LandingConfig {
+    fn default() -> Self {
+        LandingConfig {
+            wind: None,
+            max_tailwind_m_s: 3.0,
+        }
+    }
+}
+
+/// What is wrong with a [`LandingConfig`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum LandingConfigError {
+    #[error(
+        "landing.wind (from {from_deg}°, {speed_m_s} m/s): from_deg must be within 0..360 and \
+         speed_m_s a finite speed, zero or more"
+    )]
+    Wind { from_deg: f64, speed_m_s: f64 },
+    #[error("landing.max_tailwind_m_s ({0}) must be a finite speed, zero or more")]
+    MaxTailwind(f64),
+}
+
+impl LandingConfig {
+    pub fn validate(&self) -> Result<(), LandingConfigError> {
+        if let Some(w) = self.wind
+            && !((0.0..360.0).contains(&w.from_deg)
+                && w.speed_m_s.is_finite()
+                && w.speed_m_s >= 0.0)
+        {
+            return Err(LandingConfigError::Wind {
+                from_deg: w.from_deg,
+                speed_m_s: w.speed_m_s,
+            });
+        }
+        if !(self.max_tailwind_m_s.is_finite() && self.max_tailwind_m_s >= 0.0) {
+            return Err(LandingConfigError::MaxTailwind(self.max_tailwind_m_s));
+        }
+        Ok(())
+    }
+}
+
+/// Below this the wind does not choose the landing direction.
+const CALM_M_S: f64 = 2.0;
+/// A last leg this close to the wind is landed on as it is: the turn onto
+/// an into-wind final would buy little headwind.
+const ALIGNED_DEG: f64 = 45.0;
+
+/// Where an added landing's approach goes.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Placement {
+    /// A waypoint in line before the approach waypoint, when the approach
+    /// is turned into the wind: the plane turns here, not at the approach.
+    pub entry: Option<LatLon>,
+    pub approach: LatLon,
+    /// The heading from the approach waypoint to the landing point.
+    pub heading_deg: f64,
+    /// Why it points where it does, for the BIT report.
+    pub note: String,
+}
+
+/// The approach, `length_m` long, of a landing at `touchdown` that the
+/// route reaches from `from` (its last position, if any).
+///
+/// On the last leg, the approach waypoint is `length_m` out along it, never
+/// past its midpoint. Into a known wind that is not calm and not already
+/// within 45° of that leg, the approach is turned into it: approach
+/// waypoint `length_m` downwind of the landing point and an entry waypoint
+/// a further `2 × turn_radius_m` out, so the plane has lined up before the
+/// glide slope starts. That is only taken when every leg of it (from
+/// `from`, entry → approach → landing) is inside `fences` and the entry
+/// keeps `turn_radius_m` from every fence line, for the turn.
+pub fn place(
+    length_m: f64,
+    turn_radius_m: f64,
+    from: Option<LatLon>,
+    touchdown: LatLon,
+    wind: Option<Wind>,
+    fences: &FenceSet,
+) -> Placement {
+    let last_leg = |why: String| {
+        let approach = match from {
+            Some(from) => {
+                let back_m = length_m.min(from.distance_m(&touchdown) / 2.0);
+                touchdown.destination(touchdown.bearing_deg(&from), back_m)
+            }
+            None => touchdown,
+        };
+        let heading_deg = if approach.distance_m(&touchdown) > 1.0 {
+            approach.bearing_deg(&touchdown)
+        } else {
+            0.0
+        };
+        Placement {
+            entry: None,
+            approach,
+            heading_deg,
+            note: format!("landing heading {heading_deg:03.0}° on the route's last leg{why}"),
+        }
+    };
+    let Some(w) = wind else {
+        return last_leg(" (no wind known)".to_string());
+    };
+    if w.speed_m_s < CALM_M_S {
+        return last_leg(format!(
+            " (wind {:.1} m/s from {:03.0}°: calm)",
+            w.speed_m_s, w.from_deg
+        ));
+    }
+    let on_last_leg = last_leg(String::new());
+    let (headwind, _) = w.components(on_last_leg.heading_deg);
+    let off_deg = (w.from_deg - on_last_leg.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
+    if from.is_some() && off_deg.abs() <= ALIGNED_DEG {
+        return last_leg(format!(
+            ", {:.0}° off the {:.1} m/s wind from {:03.0}° ({headwind:.1} m/s of headwind)",
+            off_deg.abs(),
+            w.speed_m_s,
+            w.from_deg
+        ));
+    }
+    let heading_deg = w.from_deg.rem_euclid(360.0);
+    let downwind = (heading_deg + 180.0).rem_euclid(360.0);
+    let approach = touchdown.destination(downwind, length_m);
+    let entry = approach.destination(downwind, 2.0 * turn_radius_m);
+    let refused = |why: String| {
+        let mut p = last_leg(String::new());
+        let (hw, _) = w.components(p.heading_deg);
+        let wind_said = if hw < 0.0 {
+            format!("a {:.1} m/s tailwind", -hw)
+        } else {
+            format!("{hw:.1} m/s of headwind")
+        };
+        p.note.push_str(&format!(
+            " with {wind_said}: an approach into the wind from {:03.0}° does not fit, {why}",
+            w.from_deg
+        ));
+        p
+    };
+    let legs = from
+        .map(|f| ("the leg to the entry waypoint", f, entry))
+        .into_iter()
+        .chain([
+            ("the entry leg", entry, approach),
+            ("the approach leg", approach, touchdown),
+        ]);
+    for (name, a, b) in legs {
+        if let Err(breach) = fences.check_leg(a, b) {
+            return refused(format!("{name}: {breach}"));
+        }
+    }
+    if let Some(clear) = fences.distance_to_boundary_m(entry)
+        && clear < turn_radius_m
+    {
+        return refused(format!(
+            "the turn onto final would come within {clear:.0} m of a fence (turn radius {turn_radius_m:.0} m)"
+        ));
+    }
+    Placement {
+        entry: Some(entry),
+        approach,
+        heading_deg,
+        note: format!(
+            "landing heading {heading_deg:03.0}° into the {:.1} m/s wind, on a final of {:.0} m \
+             (twice the {turn_radius_m:.0} m turn radius in line before the approach)",
+            w.speed_m_s,
+            length_m + 2.0 * turn_radius_m
+        ),
     }
 }
 
@@ -269,5 +492,210 @@ mod tests {
         let e = a.check_leg(80.0).unwrap_err();
         assert!(e.contains("6.0 m/s of sink"), "{e}");
         assert!(e.contains("TECS_SINK_MAX 5"), "{e}");
+    }
+
+    mod into_the_wind {
+        use super::super::*;
+        use crate::mission::{Fence, FenceKind, FenceShape};
+
+        const TOUCHDOWN: LatLon = LatLon {
+            lat_deg: -35.363261,
+            lon_deg: 149.16523,
+        };
+        const LENGTH_M: f64 = 192.0;
+        const TURN_M: f64 = 80.0;
+
+        /// The last route position, 1 km south: the last leg lands heading north.
+        fn from_south() -> Option<LatLon> {
+            Some(TOUCHDOWN.destination(180.0, 1000.0))
+        }
+
+        fn circle(kind: FenceKind, center: LatLon, radius_m: f64) -> Fence {
+            Fence {
+                kind,
+                shape: FenceShape::Circle { center, radius_m },
+            }
+        }
+
+        fn inside(radius_m: f64) -> FenceSet {
+            FenceSet::new(&[circle(FenceKind::Inclusion, TOUCHDOWN, radius_m)])
+        }
+
+        fn wind(from_deg: f64, speed_m_s: f64) -> Option<Wind> {
+            Some(Wind {
+                from_deg,
+                speed_m_s,
+            })
+        }
+
+        fn heading_close(p: &Placement, deg: f64) {
+            let off = (p.heading_deg - deg + 540.0).rem_euclid(360.0) - 180.0;
+            assert!(
+                off.abs() < 0.5,
+                "heading {} not {deg}: {p:?}",
+                p.heading_deg
+            );
+        }
+
+        #[test]
+        fn without_a_wind_or_in_a_calm_the_approach_stays_on_the_last_leg() {
+            for (w, said) in [(None, "no wind known"), (wind(180.0, 1.5), "calm")] {
+                let p = place(
+                    LENGTH_M,
+                    TURN_M,
+                    from_south(),
+                    TOUCHDOWN,
+                    w,
+                    &inside(5000.0),
+                );
+                assert_eq!(p.entry, None, "{p:?}");
+                heading_close(&p, 0.0);
+                assert!((p.approach.distance_m(&TOUCHDOWN) - LENGTH_M).abs() < 0.5);
+                assert!(p.note.contains(said), "{}", p.note);
+            }
+        }
+
+        #[test]
+        fn a_last_leg_within_45_degrees_of_the_wind_is_kept() {
+            let p = place(
+                LENGTH_M,
+                TURN_M,
+                from_south(),
+                TOUCHDOWN,
+                wind(30.0, 6.0),
+                &inside(5000.0),
+            );
+            assert_eq!(p.entry, None);
+            heading_close(&p, 0.0);
+            assert!(p.note.contains("30° off the 6.0 m/s wind"), "{}", p.note);
+        }
+
+        #[test]
+        fn a_tailwind_turns_the_approach_into_the_wind_on_an_extended_final() {
+            let p = place(
+                LENGTH_M,
+                TURN_M,
+                from_south(),
+                TOUCHDOWN,
+                wind(180.0, 6.0),
+                &inside(5000.0),
+            );
+            heading_close(&p, 180.0);
+            let entry = p.entry.expect("an entry waypoint");
+            // Approach waypoint north of the landing point, the entry a
+            // further two turn radii out, all three in a line.
+            assert!(
+                (p.approach.distance_m(&TOUCHDOWN) - LENGTH_M).abs() < 0.5,
+                "{p:?}"
+            );
+            assert!((TOUCHDOWN.bearing_deg(&p.approach) - 0.0).abs() < 0.5);
+            assert!((entry.distance_m(&TOUCHDOWN) - (LENGTH_M + 2.0 * TURN_M)).abs() < 0.5);
+            assert!((entry.bearing_deg(&p.approach) - 180.0).abs() < 0.5);
+            let (headwind, crosswind) = wind(180.0, 6.0).unwrap().components(p.heading_deg);
+            assert!((headwind - 6.0).abs() < 1e-6 && crosswind < 1e-6);
+            assert!(p.note.contains("into the 6.0 m/s wind"), "{}", p.note);
+        }
+
+        #[test]
+        fn an_into_wind_final_that_leaves_the_fence_is_not_flown_and_says_why() {
+            // 352 m of final from the landing point; the fence is 300 m round it.
+            let p = place(
+                LENGTH_M,
+                TURN_M,
+                Some(TOUCHDOWN.destination(180.0, 250.0)),
+                TOUCHDOWN,
+                wind(180.0, 6.0),
+                &inside(300.0),
+            );
+            assert_eq!(p.entry, None, "{p:?}");
+            heading_close(&p, 0.0);
+            assert!(p.note.contains("a 6.0 m/s tailwind"), "{}", p.note);
+            assert!(
+                p.note
+                    .contains("the leg to the entry waypoint: leg leaves the inclusion fence"),
+                "{}",
+                p.note
+            );
+            // Inside, but too close to the fence line to turn onto final.
+            let p = place(
+                LENGTH_M,
+                TURN_M,
+                Some(TOUCHDOWN.destination(180.0, 250.0)),
+                TOUCHDOWN,
+                wind(180.0, 6.0),
+                &inside(400.0),
+            );
+            assert_eq!(p.entry, None, "{p:?}");
+            assert!(p.note.contains("within 48 m of a fence"), "{}", p.note);
+            // An exclusion on the final.
+            let fences = FenceSet::new(&[
+                circle(FenceKind::Inclusion, TOUCHDOWN, 5000.0),
+                circle(
+                    FenceKind::Exclusion,
+                    TOUCHDOWN.destination(0.0, 300.0),
+                    40.0,
+                ),
+            ]);
+            let from_east = Some(TOUCHDOWN.destination(90.0, 1000.0));
+            let p = place(
+                LENGTH_M,
+                TURN_M,
+                from_east,
+                TOUCHDOWN,
+                wind(180.0, 6.0),
+                &fences,
+            );
+            assert_eq!(p.entry, None, "{p:?}");
+            assert!(
+                p.note
+                    .contains("the entry leg: leg crosses exclusion fence geofences[1]"),
+                "{}",
+                p.note
+            );
+        }
+
+        #[test]
+        fn a_wind_the_configuration_cannot_mean_is_refused_by_name() {
+            let bad = |w: Wind| LandingConfig {
+                wind: Some(w),
+                ..LandingConfig::default()
+            };
+            for w in [
+                Wind {
+                    from_deg: 360.0,
+                    speed_m_s: 5.0,
+                },
+                Wind {
+                    from_deg: -10.0,
+                    speed_m_s: 5.0,
+                },
+                Wind {
+                    from_deg: 90.0,
+                    speed_m_s: -1.0,
+                },
+                Wind {
+                    from_deg: 90.0,
+                    speed_m_s: f64::NAN,
+                },
+            ] {
+                let e = bad(w).validate().unwrap_err();
+                assert!(e.to_string().starts_with("landing.wind"), "{e}");
+            }
+            assert!(
+                bad(Wind {
+                    from_deg: 0.0,
+                    speed_m_s: 0.0
+                })
+                .validate()
+                .is_ok()
+            );
+            let e = LandingConfig {
+                max_tailwind_m_s: -1.0,
+                ..LandingConfig::default()
+            }
+            .validate()
+            .unwrap_err();
+            assert!(e.to_string().contains("max_tailwind_m_s"), "{e}");
+        }
     }
 }

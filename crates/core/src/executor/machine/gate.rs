@@ -128,29 +128,32 @@ impl Executor {
         issues
     }
 
-    /// A plane's added landing gets the approach its parameters call for
-    /// before the BIT judges the plan (and before it is uploaded).
+    /// A plane's added landing gets the approach its parameters call for,
+    /// turned into the forecast wind where it fits, before the BIT judges
+    /// the plan (and before it is uploaded).
     fn size_approach(&mut self, env: &BitEnvironment) {
         if self.cfg.variant != Variant::FixedWing {
             return;
         }
-        let Some((_, height_m)) = bit::params::added_landing(&self.plan) else {
+        let Some(leg) = bit::params::added_landing(&self.plan) else {
             return;
         };
-        if !env
+        let height_m = leg.height_m;
+        let sized = env
             .autopilot_params
             .contains_key(crate::mission::landing::TECS_SINK_MAX)
-        {
+            .then(|| crate::mission::landing::approach(&env.autopilot_params, height_m).ok())
+            .flatten();
+        if sized.is_none() && self.cfg.landing.wind.is_none() {
             return;
         }
-        if let Ok(a) = crate::mission::landing::approach(&env.autopilot_params, height_m) {
-            self.plan = Arc::new(crate::mission::build::build_plan_with(
-                &self.original,
-                self.cfg.variant,
-                Some(&a),
-            ));
-            self.approach = Some(a);
-        }
+        self.plan = Arc::new(crate::mission::build::build_plan_with(
+            &self.original,
+            self.cfg.variant,
+            sized.as_ref(),
+            self.cfg.landing.wind,
+        ));
+        self.approach = sized;
     }
 
     pub(super) fn on_bit_environment(
@@ -180,6 +183,7 @@ impl Executor {
             mission: Some(&self.original),
             plan: Some(&self.plan),
             mission_limits: &self.cfg.mission_limits,
+            landing: &self.cfg.landing,
             env,
         };
         let report = bit::evaluate(&inputs, &self.cfg.bit, &self.cfg.battery);

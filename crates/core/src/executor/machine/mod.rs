@@ -57,7 +57,7 @@ use crate::failsafe::{FailsafeAction, Failsafes};
 use crate::geofence::FenceSet;
 use crate::health::{Component, ComponentHealth, HealthColor};
 use crate::intent::{Intent, OpId, OpIds};
-use crate::mission::build::{build_plan, landing_index, reached_navigation_index};
+use crate::mission::build::{build_plan_with, landing_index, reached_navigation_index};
 use crate::mission::{Mission, MissionPlan, PlanItem};
 use crate::position::{AltFrame, Location};
 use crate::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
@@ -158,7 +158,12 @@ impl Executor {
     /// built from it here so the first upload needs no further work.
     pub fn new(cfg: ExecutorConfig, mission: Mission, now: MonoTime) -> Executor {
         let fences = FenceSet::new(&mission.fences);
-        let plan = Arc::new(build_plan(&mission, cfg.variant));
+        let plan = Arc::new(build_plan_with(
+            &mission,
+            cfg.variant,
+            None,
+            cfg.landing.wind,
+        ));
         let failsafes = Failsafes::new(cfg.failsafe(), now);
         let launch_granted = cfg.launch == LaunchPolicy::Auto;
         Executor {

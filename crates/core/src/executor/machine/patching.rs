@@ -208,7 +208,12 @@ impl Executor {
     }
 
     fn start_patch_upload(&mut self, now: MonoTime, patched: &Mission, out: &mut Out) {
-        let plan = build_plan_with(patched, self.cfg.variant, self.approach.as_ref());
+        let plan = build_plan_with(
+            patched,
+            self.cfg.variant,
+            self.approach.as_ref(),
+            self.cfg.landing.wind,
+        );
         let first = usize::from(self.cfg.variant == Variant::FixedWing);
         let set_current = first_nav_index_from(&plan, first).unwrap_or(0);
         self.start_op_with(
