@@ -54,6 +54,9 @@ impl Params {
                 i("FENCE_ACTION", 1.0),
                 i("RALLY_INCL_HOME", 1.0),
                 i("ARMING_CHECK", 1.0),
+                // ArduPilot SITL's wind: speed, and where it blows from.
+                f("SIM_WIND_SPD", 0.0),
+                f("SIM_WIND_DIR", 180.0),
             ],
             Profile::ArduPlane => vec![
                 i("MAV_SYSID", 1.0),
@@ -80,6 +83,8 @@ impl Params {
                 i("FENCE_ENABLE", 1.0),
                 i("FENCE_ACTION", 1.0),
                 i("ARMING_CHECK", 1.0),
+                f("SIM_WIND_SPD", 0.0),
+                f("SIM_WIND_DIR", 180.0),
             ],
             Profile::Px4Quad => vec![
                 i("MAV_SYS_ID", 1.0),
