@@ -210,6 +210,7 @@ fn finish(
         items: Vec::new(),
         areas: Vec::new(),
         planned_home: original.planned_home,
+        plan_meta: original.plan_meta,
     };
     if let Err(errors) = validate(&patched, limits) {
         let relevant: Vec<_> = errors

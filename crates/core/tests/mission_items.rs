@@ -111,29 +111,88 @@ fn every_item_kind_is_kept_and_uploaded_as_planned() {
     }
 }
 
+/// Every plan fixture mxd accepts.
+const PLANS: [&str; 6] = [
+    "qgc-every-kind.plan",
+    "qgc-survey.plan",
+    "qgc-copter-ardupilot.plan",
+    "qgc-px4-land.plan",
+    "qgc-upstream/ArduPilotSITL-ArduCopter.plan",
+    "qgc-upstream/ArduPilotSITL-ArduPlane.plan",
+];
+
+/// The ground declared flat, for the terrain items of the upstream plans.
+fn flat() -> MissionLimits {
+    MissionLimits {
+        terrain: mxd_core::mission::Terrain::Flat,
+        ..limits()
+    }
+}
+
+/// The plan-level settings QGC reads, as numbers.
+fn plan_settings(plan: &Value) -> Vec<Option<f64>> {
+    [
+        "firmwareType",
+        "vehicleType",
+        "cruiseSpeed",
+        "hoverSpeed",
+        "globalPlanAltitudeMode",
+    ]
+    .iter()
+    .map(|k| plan["mission"][k].as_f64())
+    .collect()
+}
+
+fn doc(text: &str) -> Value {
+    serde_json::from_str(text).unwrap()
+}
+
 #[test]
 fn a_plan_round_trips_through_the_mission_item_by_item() {
-    for name in [
-        "qgc-every-kind.plan",
-        "qgc-survey.plan",
-        "qgc-copter-ardupilot.plan",
-    ] {
+    for name in PLANS {
         let text = fixture(name);
-        let m = import_plan(&text, "round-trip", &limits()).unwrap();
+        let original = doc(&text);
+        let m = import_plan(&text, "round-trip", &flat()).unwrap_or_else(|e| panic!("{name}: {e}"));
         let exported = export_plan(&m);
-        let back: Value = serde_json::from_str(&exported).unwrap();
-        // Same items and params; a complex item comes back as the items it flew.
-        assert_eq!(
-            planned(&back),
-            planned(&serde_json::from_str(&text).unwrap()),
-            "{name}"
-        );
-        let again = import_plan(&exported, "round-trip", &limits()).unwrap();
+        let back = doc(&exported);
+        // Every item and param as planned; a null AltitudeMode 3 altitude
+        // (the upstream plans) is the one mxd computed and flew, written
+        // as AMSL.
+        assert_eq!(planned(&back), m.items, "{name}: items and params");
+        if !name.starts_with("qgc-upstream") {
+            assert_eq!(planned(&original), m.items, "{name}");
+        }
+        // A complex item comes back as the items it flew, and QGC gets
+        // back the plan's vehicle and speeds.
+        assert_eq!(plan_settings(&back), plan_settings(&original), "{name}");
+        let again = import_plan(&exported, "round-trip", &flat()).unwrap();
         assert_eq!(again.items, m.items, "{name}");
         assert_eq!(again.fences, m.fences, "{name}");
         assert_eq!(again.return_point, m.return_point, "{name}");
+        assert_eq!(again.plan_meta, m.plan_meta, "{name}");
         assert_eq!(export_plan(&again), exported, "{name}: deterministic");
     }
+}
+
+#[test]
+fn an_exported_plan_is_for_the_vehicle_it_was_planned_for() {
+    let mut m = import_plan(
+        &fixture("qgc-upstream/ArduPilotSITL-ArduPlane.plan"),
+        "p",
+        &flat(),
+    )
+    .unwrap();
+    let plan = doc(&export_plan(&m));
+    assert_eq!(
+        plan_settings(&plan),
+        [Some(3.0), Some(1.0), Some(15.0), Some(5.0), Some(0.0)]
+    );
+    m.plan_meta = None;
+    let plan = doc(&export_plan(&m));
+    assert_eq!(
+        plan_settings(&plan),
+        [Some(3.0), Some(2.0), Some(15.0), Some(5.0), Some(0.0)]
+    );
 }
 
 #[test]

@@ -43,6 +43,7 @@ fn mission() -> Mission {
         items: Vec::new(),
         areas: Vec::new(),
         planned_home: None,
+        plan_meta: None,
     }
 }
 

@@ -369,6 +369,7 @@ mod tests {
             items: Vec::new(),
             areas: Vec::new(),
             planned_home: None,
+            plan_meta: None,
         }
     }
 

@@ -38,6 +38,24 @@ pub struct Mission {
     pub areas: Vec<PlannedArea>,
     /// The planned home (AMSL) the plan was made for, when it names one.
     pub planned_home: Option<Location>,
+    /// The QGC plan's own settings, when the mission came from a `.plan`:
+    /// an export writes them back, so QGC reopens it for the same vehicle.
+    pub plan_meta: Option<PlanMeta>,
+}
+
+/// The plan-level fields of a QGC `.plan` (`mission.firmwareType`, ...),
+/// each as the plan gave it; a field it lacked (or gave as anything but a
+/// number) is `None`.
+#[derive(Copy, Clone, Debug, Default, PartialEq)]
+pub struct PlanMeta {
+    /// MAV_AUTOPILOT: 3 ArduPilot, 12 PX4.
+    pub firmware_type: Option<u64>,
+    /// MAV_TYPE: 1 fixed wing, 2 quadrotor, ...
+    pub vehicle_type: Option<u64>,
+    pub cruise_speed_m_s: Option<f64>,
+    pub hover_speed_m_s: Option<f64>,
+    /// QGC's altitude mode for new items (`globalPlanAltitudeMode`).
+    pub altitude_mode: Option<u64>,
 }
 
 /// Where a QGC complex item came from, for the report.

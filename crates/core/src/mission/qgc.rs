@@ -22,6 +22,9 @@
 //! | first rally point         | return point (relative altitude)                          |
 //! | else plannedHomePosition  | return point, at the take-off altitude above home         |
 //!
+//! The export writes back the plan's firmware, vehicle and speeds, so QGC
+//! plans for the same vehicle.
+//!
 //! Waypoint ids are numbered 1, 2, ... in route order. Fences come in the
 //! order polygons, then circles. Problems found by validation are reported at
 //! the plan's own paths (`mission.items[4].params[4]`), though fence numbers
@@ -32,7 +35,7 @@ use serde_json::{Map, Value, json};
 use super::error::{MissionError, MissionErrorKind as K, MissionErrors, PlanImportError as P};
 use super::item::{MissionItem, Nav, alt_frame_of, cmd, waypoints_of};
 use super::json::{as_array, as_number, as_object, type_name};
-use super::model::{Fence, FenceKind, FenceShape, Mission, PlannedArea, WaypointAction};
+use super::model::{Fence, FenceKind, FenceShape, Mission, PlanMeta, PlannedArea, WaypointAction};
 use super::validate::{Draft, MissionLimits, Terrain, check_nan_params};
 use crate::position::{AltFrame, LatLon, Location};
 
@@ -118,8 +121,18 @@ fn read_plan(
         return None;
     }
     let mission = mission?;
+    let whole = |key: &str| mission.get(key).and_then(Value::as_u64);
+    let speed = |key: &str| mission.get(key).and_then(Value::as_f64);
+    let meta = PlanMeta {
+        firmware_type: whole("firmwareType"),
+        vehicle_type: whole("vehicleType"),
+        cruise_speed_m_s: speed("cruiseSpeed"),
+        hover_speed_m_s: speed("hoverSpeed"),
+        altitude_mode: whole("globalPlanAltitudeMode"),
+    };
     let mut draft = Draft {
         id: Some(id.to_string()),
+        plan_meta: Some(meta),
         ..Draft::default()
     };
     let items = field(mission, "mission", "items", errors)
@@ -136,7 +149,7 @@ fn read_plan(
         // The ground's AMSL height, when the configuration declares it flat.
         let ground = home_amsl_m.filter(|_| limits.terrain == Terrain::Flat);
         read_items(items, ground, &mut draft, origins, errors);
-        if mission.get("firmwareType").and_then(Value::as_u64) != Some(FIRMWARE_PX4) {
+        if meta.firmware_type != Some(FIRMWARE_PX4) {
             for (it, path) in draft.items.iter().zip(&origins.item_paths) {
                 check_nan_params(path, it, errors);
             }
@@ -721,9 +734,11 @@ fn located(l: &Location) -> (u8, Option<(f64, u8)>) {
 /// The mission as a QGroundControl plan that [`import_plan`] reads back into
 /// the same mission (given the same id), as long as its return point is in
 /// the relative frame, its waypoint ids are 1, 2, ... and its polygons come
-/// before its circles. The plan is marked ArduPilot / quadrotor
-/// ([`EXPORT_FIRMWARE_TYPE`], [`EXPORT_VEHICLE_TYPE`]); the planned home is the
-/// return point at 0 m AMSL, since the mission does not know the ground height.
+/// before its circles. A mission imported from a plan keeps that plan's
+/// firmware, vehicle, speeds and altitude mode; any other is marked
+/// ArduPilot / quadrotor ([`EXPORT_FIRMWARE_TYPE`], [`EXPORT_VEHICLE_TYPE`]).
+/// The planned home is the return point at 0 m AMSL, since the mission does
+/// not know the ground height.
 pub fn export_plan(m: &Mission) -> String {
     if m.is_planned() {
         return export_planned(m);
@@ -812,26 +827,20 @@ pub fn export_plan(m: &Mission) -> String {
         .iter()
         .find_map(|wp| wp.speed_m_s)
         .unwrap_or(15.0);
-    let plan = json!({
-        "fileType": "Plan",
-        "geoFence": { "circles": circles, "polygons": polygons, "version": 2 },
-        "groundStation": "QGroundControl",
-        "mission": {
-            "cruiseSpeed": param(cruise_speed),
-            "firmwareType": EXPORT_FIRMWARE_TYPE,
-            "globalPlanAltitudeMode": 1,
-            "hoverSpeed": param(cruise_speed),
-            "items": items,
-            "plannedHomePosition": [param(rp.lat_deg), param(rp.lon_deg), 0],
-            "vehicleType": EXPORT_VEHICLE_TYPE,
-            "version": 2,
-        },
-        "rallyPoints": { "points": [[param(rp.lat_deg), param(rp.lon_deg), param(rp.alt_m)]], "version": 2 },
-        "version": 1,
-    });
-    let mut text = serde_json::to_string_pretty(&plan).unwrap_or_default();
-    text.push('\n');
-    text
+    let defaults = PlanMeta {
+        firmware_type: Some(EXPORT_FIRMWARE_TYPE),
+        vehicle_type: Some(EXPORT_VEHICLE_TYPE),
+        cruise_speed_m_s: Some(cruise_speed),
+        hover_speed_m_s: Some(cruise_speed),
+        altitude_mode: Some(1),
+    };
+    let home = [param(rp.lat_deg), param(rp.lon_deg), json!(0)];
+    let rally = vec![json!([
+        param(rp.lat_deg),
+        param(rp.lon_deg),
+        param(rp.alt_m)
+    ])];
+    plan_text(m, defaults, items, home, (polygons, circles), rally)
 }
 
 /// A planned mission as a plan: every item as planned, one `SimpleItem`
@@ -840,31 +849,6 @@ pub fn export_plan(m: &Mission) -> String {
 /// the planned home and, when it is not the planned home, the return point
 /// as the only rally point.
 fn export_planned(m: &Mission) -> String {
-    let items: Vec<Value> = m
-        .items
-        .iter()
-        .enumerate()
-        .map(|(k, it)| {
-            let alt_mode = it.has_position().then(|| match alt_frame_of(it.frame) {
-                Some(AltFrame::Amsl) => Some((it.params[6], 2)),
-                Some(AltFrame::Relative) => Some((it.params[6], 1)),
-                Some(AltFrame::Terrain) => Some((it.params[6], 4)),
-                None => None,
-            });
-            let mut item = simple_item(
-                k + 1,
-                u64::from(it.command),
-                it.frame,
-                it.params.map(param),
-                alt_mode.flatten(),
-            );
-            if let Value::Object(map) = &mut item {
-                map.insert("autoContinue".to_string(), json!(it.autocontinue));
-            }
-            item
-        })
-        .collect();
-    let (polygons, circles) = fences_json(&m.fences);
     let rp = &m.return_point;
     let home = m
         .planned_home
@@ -882,26 +866,86 @@ fn export_planned(m: &Mission) -> String {
             param(rp.alt_m)
         ])]
     };
+    let defaults = PlanMeta {
+        firmware_type: Some(EXPORT_FIRMWARE_TYPE),
+        vehicle_type: Some(EXPORT_VEHICLE_TYPE),
+        cruise_speed_m_s: Some(15.0),
+        hover_speed_m_s: Some(5.0),
+        altitude_mode: Some(0),
+    };
+    let home = [param(home.lat_deg), param(home.lon_deg), param(home.alt_m)];
+    let fences = fences_json(&m.fences);
+    let items = m
+        .items
+        .iter()
+        .enumerate()
+        .map(|(k, it)| planned_simple_item(k, it))
+        .collect();
+    plan_text(m, defaults, items, home, fences, rally)
+}
+
+/// The plan's text. Its plan-level fields are the ones the mission was
+/// imported with (a field that plan lacked stays out, except `firmwareType`,
+/// which QGC requires), else `defaults`.
+fn plan_text(
+    m: &Mission,
+    defaults: PlanMeta,
+    items: Vec<Value>,
+    home: [Value; 3],
+    (polygons, circles): (Vec<Value>, Vec<Value>),
+    rally: Vec<Value>,
+) -> String {
+    let meta = m.plan_meta.unwrap_or(defaults);
+    let mut mission = Map::new();
+    let mut put = |key: &str, v: Option<Value>| {
+        if let Some(v) = v {
+            mission.insert(key.to_string(), v);
+        }
+    };
+    let firmware_type = meta.firmware_type.or(defaults.firmware_type);
+    put("firmwareType", firmware_type.map(|t| json!(t)));
+    put("vehicleType", meta.vehicle_type.map(|t| json!(t)));
+    put("cruiseSpeed", meta.cruise_speed_m_s.map(param));
+    put("hoverSpeed", meta.hover_speed_m_s.map(param));
+    put(
+        "globalPlanAltitudeMode",
+        meta.altitude_mode.map(|a| json!(a)),
+    );
+    put("items", Some(Value::Array(items)));
+    put("plannedHomePosition", Some(json!(home)));
+    put("version", Some(json!(2)));
     let plan = json!({
         "fileType": "Plan",
         "geoFence": { "circles": circles, "polygons": polygons, "version": 2 },
         "groundStation": "QGroundControl",
-        "mission": {
-            "cruiseSpeed": 15,
-            "firmwareType": EXPORT_FIRMWARE_TYPE,
-            "globalPlanAltitudeMode": 0,
-            "hoverSpeed": 5,
-            "items": items,
-            "plannedHomePosition": [param(home.lat_deg), param(home.lon_deg), param(home.alt_m)],
-            "vehicleType": EXPORT_VEHICLE_TYPE,
-            "version": 2,
-        },
+        "mission": mission,
         "rallyPoints": { "points": rally, "version": 2 },
         "version": 1,
     });
     let mut text = serde_json::to_string_pretty(&plan).unwrap_or_default();
     text.push('\n');
     text
+}
+
+/// Item `k` (0-based) as a `SimpleItem`, `doJumpId` its item number.
+fn planned_simple_item(k: usize, it: &MissionItem) -> Value {
+    let alt_mode = it.has_position().then(|| match alt_frame_of(it.frame) {
+        Some(AltFrame::Amsl) => Some((it.params[6], 2)),
+        Some(AltFrame::Relative) => Some((it.params[6], 1)),
+        Some(AltFrame::Terrain) => Some((it.params[6], 4)),
+        None => None,
+    });
+    let mut item = simple_item(
+        k + 1,
+        u64::from(it.command),
+        it.frame,
+        it.params.map(param),
+        alt_mode.flatten(),
+    );
+    if let Value::Object(map) = &mut item {
+        map.insert("autoContinue".to_string(), json!(it.autocontinue));
+    }
+    item
 }
 
 fn fences_json(fences: &[Fence]) -> (Vec<Value>, Vec<Value>) {

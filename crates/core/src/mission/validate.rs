@@ -103,6 +103,7 @@ pub(crate) struct Draft {
     pub home_amsl_m: Option<f64>,
     pub areas: Vec<super::model::PlannedArea>,
     pub planned_home: Option<Location>,
+    pub plan_meta: Option<super::model::PlanMeta>,
 }
 
 impl Draft {
@@ -117,6 +118,7 @@ impl Draft {
             home_amsl_m: None,
             areas: m.areas.clone(),
             planned_home: m.planned_home,
+            plan_meta: m.plan_meta,
         }
     }
 
@@ -131,6 +133,7 @@ impl Draft {
             items: self.items,
             areas: self.areas,
             planned_home: self.planned_home,
+            plan_meta: self.plan_meta,
         })
     }
 

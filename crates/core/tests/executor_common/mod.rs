@@ -102,6 +102,7 @@ pub fn mission() -> Mission {
         items: Vec::new(),
         areas: Vec::new(),
         planned_home: None,
+        plan_meta: None,
     }
 }
 
