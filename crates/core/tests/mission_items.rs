@@ -1,8 +1,9 @@
 //! Planned items fly as planned: every item kind a QGC plan carries is kept
 //! param by param into the uploaded plan, the route the fence checks follow
 //! is the one the items fly (loops, loiter circles, splines), terrain frames
-//! are refused without terrain data, and unknown commands are refused or
-//! passed through by configuration.
+//! are refused without terrain data, unknown commands are refused or
+//! passed through by configuration, and a plan exports back as QGC wrote
+//! it, complex items included.
 
 use std::path::Path;
 
@@ -10,7 +11,7 @@ use mxd_core::executor::Variant;
 use mxd_core::mission::build::build_plan;
 use mxd_core::mission::item::{ItemKind, MissionItem, Nav, cmd};
 use mxd_core::mission::route::{RouteEnd, flown_route};
-use mxd_core::mission::{MissionLimits, PlanItem, export_plan, import_plan, validate};
+use mxd_core::mission::{Mission, MissionLimits, PlanItem, export_plan, import_plan, validate};
 use mxd_core::position::LatLon;
 use serde_json::{Value, json};
 
@@ -111,14 +112,15 @@ fn every_item_kind_is_kept_and_uploaded_as_planned() {
     }
 }
 
-/// Every plan fixture mxd accepts.
-const PLANS: [&str; 6] = [
-    "qgc-every-kind.plan",
-    "qgc-survey.plan",
-    "qgc-copter-ardupilot.plan",
-    "qgc-px4-land.plan",
-    "qgc-upstream/ArduPilotSITL-ArduCopter.plan",
-    "qgc-upstream/ArduPilotSITL-ArduPlane.plan",
+/// Every plan fixture mxd accepts, and whether it has complex items.
+const PLANS: [(&str, bool); 7] = [
+    ("qgc-every-kind.plan", false),
+    ("qgc-survey.plan", true),
+    ("qgc-plane-survey-corridor.plan", true),
+    ("qgc-copter-ardupilot.plan", false),
+    ("qgc-px4-land.plan", false),
+    ("qgc-upstream/ArduPilotSITL-ArduCopter.plan", false),
+    ("qgc-upstream/ArduPilotSITL-ArduPlane.plan", false),
 ];
 
 /// The ground declared flat, for the terrain items of the upstream plans.
@@ -127,6 +129,29 @@ fn flat() -> MissionLimits {
         terrain: mxd_core::mission::Terrain::Flat,
         ..limits()
     }
+}
+
+/// Each top-level item's `type`, and `complexItemType` for a complex one.
+fn item_types(plan: &Value) -> Vec<String> {
+    plan["mission"]["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| match i["complexItemType"].as_str() {
+            Some(kind) => format!("ComplexItem/{kind}"),
+            None => i["type"].as_str().unwrap().to_string(),
+        })
+        .collect()
+}
+
+fn complex_items(plan: &Value) -> Vec<Value> {
+    plan["mission"]["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|i| i["type"] == "ComplexItem")
+        .cloned()
+        .collect()
 }
 
 /// The plan-level settings QGC reads, as numbers.
@@ -149,7 +174,7 @@ fn doc(text: &str) -> Value {
 
 #[test]
 fn a_plan_round_trips_through_the_mission_item_by_item() {
-    for name in PLANS {
+    for (name, has_complex) in PLANS {
         let text = fixture(name);
         let original = doc(&text);
         let m = import_plan(&text, "round-trip", &flat()).unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -162,16 +187,124 @@ fn a_plan_round_trips_through_the_mission_item_by_item() {
         if !name.starts_with("qgc-upstream") {
             assert_eq!(planned(&original), m.items, "{name}");
         }
-        // A complex item comes back as the items it flew, and QGC gets
-        // back the plan's vehicle and speeds.
+        // QGC gets back the plan it wrote: its complex items as it saved
+        // them, in their place, and its vehicle and speeds.
+        assert_eq!(item_types(&back), item_types(&original), "{name}");
+        assert_eq!(complex_items(&back), complex_items(&original), "{name}");
+        assert_eq!(complex_items(&back).is_empty(), !has_complex, "{name}");
         assert_eq!(plan_settings(&back), plan_settings(&original), "{name}");
         let again = import_plan(&exported, "round-trip", &flat()).unwrap();
-        assert_eq!(again.items, m.items, "{name}");
-        assert_eq!(again.fences, m.fences, "{name}");
-        assert_eq!(again.return_point, m.return_point, "{name}");
-        assert_eq!(again.plan_meta, m.plan_meta, "{name}");
+        assert_eq!(again, m, "{name}");
         assert_eq!(export_plan(&again), exported, "{name}: deterministic");
     }
+}
+
+#[test]
+fn items_after_a_complex_item_are_numbered_as_qgc_numbers_them() {
+    let text = fixture("qgc-plane-survey-corridor.plan");
+    let m = import_plan(&text, "numbers", &limits()).unwrap();
+    let back = doc(&export_plan(&m));
+    // The survey's eight items and the corridor's six take a sequence
+    // number each, as QGC counts them; the DO_JUMP names its target by it.
+    let jump_ids: Vec<u64> = back["mission"]["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|i| i["doJumpId"].as_u64())
+        .collect();
+    assert_eq!(jump_ids, [1, 2, 11, 18, 19, 20]);
+    assert_eq!(back["mission"]["items"][6]["command"], 177);
+    assert_eq!(back["mission"]["items"][6]["params"][0], 11.0);
+    assert_eq!(m.items[18].params[0], 11.0, "item 11 is waypoint A");
+    assert_eq!(m.items[10].command, 16);
+    // One more item before them: the complex items' generated items, and
+    // every item after them, number one further on.
+    let mut shifted = m.clone();
+    shifted.items.insert(1, m.items[1].clone());
+    for area in &mut shifted.areas {
+        area.first_item += 1;
+    }
+    shifted.items[19].params[0] = 12.0;
+    let back = doc(&export_plan(&shifted));
+    let items = back["mission"]["items"].as_array().unwrap();
+    let generated_ids = |i: &Value| -> Vec<u64> {
+        i["TransectStyleComplexItem"]["Items"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|g| g["doJumpId"].as_u64().unwrap())
+            .collect()
+    };
+    assert_eq!(generated_ids(&items[3]), (4..=11).collect::<Vec<_>>());
+    assert_eq!(generated_ids(&items[5]), (13..=18).collect::<Vec<_>>());
+    let jump_ids: Vec<u64> = items
+        .iter()
+        .filter_map(|i| i["doJumpId"].as_u64())
+        .collect();
+    assert_eq!(jump_ids, [1, 2, 3, 12, 19, 20, 21]);
+    let again = import_plan(&back.to_string(), "numbers", &limits()).unwrap();
+    assert_eq!(again.items, shifted.items);
+    let areas = |m: &Mission| -> Vec<(String, usize, usize)> {
+        m.areas
+            .iter()
+            .map(|a| (a.kind.clone(), a.first_item, a.item_count))
+            .collect()
+    };
+    assert_eq!(areas(&again), areas(&shifted));
+}
+
+#[test]
+fn a_complex_item_whose_items_changed_is_written_as_the_items_flown() {
+    let text = fixture("qgc-plane-survey-corridor.plan");
+    let mut m = import_plan(&text, "patched", &limits()).unwrap();
+    // A transect end moved (as a patch in flight would): the survey no
+    // longer describes what is flown; the corridor still does.
+    let moved = m.areas[0].first_item + 2;
+    m.items[moved].params[4] += 0.0001;
+    let back = doc(&export_plan(&m));
+    let mut types = vec!["SimpleItem"; 2 + 8];
+    types.extend([
+        "SimpleItem",
+        "ComplexItem/CorridorScan",
+        "SimpleItem",
+        "SimpleItem",
+        "SimpleItem",
+    ]);
+    assert_eq!(item_types(&back), types);
+    assert_eq!(complex_items(&back), complex_items(&doc(&text))[1..]);
+    let again = import_plan(&back.to_string(), "patched", &limits()).unwrap();
+    assert_eq!(again.items, m.items);
+    assert_eq!(again.areas.len(), 1);
+    assert_eq!(again.areas[0].kind, "CorridorScan");
+    assert_eq!(again.areas[0].first_item, m.areas[1].first_item);
+}
+
+#[test]
+fn a_complex_item_a_do_jump_jumps_into_is_written_as_simple_items() {
+    // QGC resolves a jump only to a simple item, so a plan jumping into the
+    // corridor's items is written with them as simple items.
+    let text = fixture("qgc-plane-survey-corridor.plan");
+    let mut m = import_plan(&text, "jump", &limits()).unwrap();
+    let corridor = &m.areas[1];
+    let target = corridor.first_item + 2;
+    let jump = m
+        .items
+        .iter()
+        .position(|i| i.command == cmd::DO_JUMP)
+        .unwrap();
+    m.items[jump].params[0] = (target + 1) as f64;
+    let back = doc(&export_plan(&m));
+    let kinds = item_types(&back);
+    assert_eq!(
+        kinds
+            .iter()
+            .filter(|k| k.starts_with("ComplexItem"))
+            .count(),
+        1
+    );
+    assert_eq!(kinds[2], "ComplexItem/survey");
+    let again = import_plan(&back.to_string(), "jump", &limits()).unwrap();
+    assert_eq!(again.items, m.items);
 }
 
 #[test]

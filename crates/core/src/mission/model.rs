@@ -58,7 +58,7 @@ pub struct PlanMeta {
     pub altitude_mode: Option<u64>,
 }
 
-/// Where a QGC complex item came from, for the report.
+/// Where a QGC complex item came from, for the report and the export.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlannedArea {
     /// `survey`, `CorridorScan` or `StructureScan`.
@@ -68,6 +68,10 @@ pub struct PlannedArea {
     /// The first generated item's index in `items`, and how many there are.
     pub first_item: usize,
     pub item_count: usize,
+    /// The `ComplexItem` object as the plan wrote it. The export writes it
+    /// back while the items it generated are still the mission's, so QGC
+    /// edits the survey as a survey again.
+    pub plan_item: serde_json::Value,
 }
 
 impl Mission {

@@ -22,8 +22,11 @@
 //! | first rally point         | return point (relative altitude)                          |
 //! | else plannedHomePosition  | return point, at the take-off altitude above home         |
 //!
-//! The export writes back the plan's firmware, vehicle and speeds, so QGC
-//! plans for the same vehicle.
+//! The export gives QGC back what it wrote: a complex item goes back as
+//! QGC saved it while the mission still flies the items it generated, so it
+//! is edited as a survey again rather than as loose waypoints, and the
+//! plan's firmware, vehicle and speeds go back so QGC plans for the same
+//! vehicle.
 //!
 //! Waypoint ids are numbered 1, 2, ... in route order. Fences come in the
 //! order polygons, then circles. Problems found by validation are reported at
@@ -495,15 +498,9 @@ fn read_complex(
         return;
     };
     let first_item = draft.items.len();
-    for (j, item) in generated.iter().enumerate() {
-        let item_path = format!("{path}.TransectStyleComplexItem.Items[{j}]");
-        let Some(inner) = as_object(item, &item_path, errors) else {
-            continue;
-        };
-        if let Some(it) = read_simple(inner, &item_path, ground, errors) {
-            draft.items.push(it);
-            origins.item_paths.push(item_path);
-        }
+    for (it, item_path) in read_generated(generated, path, ground, errors) {
+        draft.items.push(it);
+        origins.item_paths.push(item_path);
     }
     let outline_key = if kind == "CorridorScan" {
         "polyline"
@@ -525,7 +522,29 @@ fn read_complex(
         outline,
         first_item,
         item_count: draft.items.len() - first_item,
+        plan_item: Value::Object(obj.clone()),
     });
+}
+
+/// A complex item's generated items (`TransectStyleComplexItem.Items`),
+/// each with its path in the plan.
+fn read_generated(
+    generated: &[Value],
+    path: &str,
+    ground: Option<f64>,
+    errors: &mut Vec<MissionError>,
+) -> Vec<(MissionItem, String)> {
+    let mut items = Vec::new();
+    for (j, item) in generated.iter().enumerate() {
+        let item_path = format!("{path}.TransectStyleComplexItem.Items[{j}]");
+        let Some(inner) = as_object(item, &item_path, errors) else {
+            continue;
+        };
+        if let Some(it) = read_simple(inner, &item_path, ground, errors) {
+            items.push((it, item_path));
+        }
+    }
+    items
 }
 
 fn read_fences(
@@ -843,11 +862,9 @@ pub fn export_plan(m: &Mission) -> String {
     plan_text(m, defaults, items, home, (polygons, circles), rally)
 }
 
-/// A planned mission as a plan: every item as planned, one `SimpleItem`
-/// each (complex items' generated items included, so the plan is what was
-/// flown), with QGC's altitude fields for the positioned ones; the fences,
-/// the planned home and, when it is not the planned home, the return point
-/// as the only rally point.
+/// A planned mission as a plan: its items as planned (see
+/// [`planned_items`]), the fences, the planned home and, when it is not the
+/// planned home, the return point as the only rally point.
 fn export_planned(m: &Mission) -> String {
     let rp = &m.return_point;
     let home = m
@@ -875,13 +892,7 @@ fn export_planned(m: &Mission) -> String {
     };
     let home = [param(home.lat_deg), param(home.lon_deg), param(home.alt_m)];
     let fences = fences_json(&m.fences);
-    let items = m
-        .items
-        .iter()
-        .enumerate()
-        .map(|(k, it)| planned_simple_item(k, it))
-        .collect();
-    plan_text(m, defaults, items, home, fences, rally)
+    plan_text(m, defaults, planned_items(m), home, fences, rally)
 }
 
 /// The plan's text. Its plan-level fields are the ones the mission was
@@ -925,6 +936,92 @@ fn plan_text(
     let mut text = serde_json::to_string_pretty(&plan).unwrap_or_default();
     text.push('\n');
     text
+}
+
+/// A planned mission's `mission.items`. A complex item whose generated items
+/// the mission still flies, unchanged and in their place, is written back as
+/// the plan had it, so QGC edits it as a survey (or corridor) again. Its
+/// generated items take a sequence number each, as in QGC, so the
+/// items after it keep `doJumpId` = item number.
+///
+/// A complex item falls back to one `SimpleItem` per item it covers when
+/// those items are no longer the ones it generated (an in-flight patch
+/// changed them: its survey settings no longer describe what was flown), or
+/// when a DO_JUMP jumps into them (QGC resolves jumps to simple items only).
+/// Every other item is a `SimpleItem` with QGC's altitude fields when it has
+/// a position.
+fn planned_items(m: &Mission) -> Vec<Value> {
+    let ground = m.planned_home.map(|h| h.alt_m);
+    let mut items = Vec::new();
+    let mut k = 0;
+    while let Some(it) = m.items.get(k) {
+        let intact = m
+            .areas
+            .iter()
+            .find(|a| a.first_item == k && flies_as_generated(m, a, ground));
+        match intact {
+            Some(area) => {
+                items.push(renumbered(&area.plan_item, k));
+                k += area.item_count;
+            }
+            None => {
+                items.push(planned_simple_item(k, it));
+                k += 1;
+            }
+        }
+    }
+    items
+}
+
+/// Whether the mission's items in `area`'s range are the ones its complex
+/// item generates, read as the import reads them, and no DO_JUMP targets one
+/// of them. The ground is the planned home's height: a null AltitudeMode 3
+/// altitude only imports with the ground declared flat there.
+fn flies_as_generated(m: &Mission, area: &PlannedArea, ground: Option<f64>) -> bool {
+    let range = area.first_item..area.first_item + area.item_count;
+    let Some(flown) = m.items.get(range.clone()) else {
+        return false;
+    };
+    let jumped_into = m.items.iter().any(|it| {
+        let target = it.params[0];
+        it.command == cmd::DO_JUMP
+            && target.is_finite()
+            && target >= 1.0
+            && range.contains(&(target as usize - 1))
+    });
+    let Some(generated) = area
+        .plan_item
+        .get("TransectStyleComplexItem")
+        .and_then(|t| t.get("Items"))
+        .and_then(Value::as_array)
+    else {
+        return false;
+    };
+    let mut errors = Vec::new();
+    let regenerated = read_generated(generated, "", ground, &mut errors);
+    !flown.is_empty()
+        && !jumped_into
+        && errors.is_empty()
+        && regenerated.len() == flown.len()
+        && regenerated.iter().zip(flown).all(|((g, _), f)| g == f)
+}
+
+/// The complex item `plan_item` starting at item `first` (0-based): its
+/// generated items' `doJumpId`s are their item numbers, as QGC saves them.
+fn renumbered(plan_item: &Value, first: usize) -> Value {
+    let mut item = plan_item.clone();
+    if let Some(generated) = item
+        .get_mut("TransectStyleComplexItem")
+        .and_then(|t| t.get_mut("Items"))
+        .and_then(Value::as_array_mut)
+    {
+        for (j, g) in generated.iter_mut().enumerate() {
+            if let Some(id) = g.get_mut("doJumpId") {
+                *id = json!(first + j + 1);
+            }
+        }
+    }
+    item
 }
 
 /// Item `k` (0-based) as a `SimpleItem`, `doJumpId` its item number.
