@@ -125,7 +125,7 @@ pub fn import_waypoints(
         m.insert("plannedHomePosition".to_string(), home);
     }
     let plan = json!({"fileType": "Plan", "version": 1, "mission": mission});
-    import_plan(&plan.to_string(), id, limits).map_err(|e| {
+    let mut m = import_plan(&plan.to_string(), id, limits).map_err(|e| {
         MissionErrors(
             e.0.into_iter()
                 .map(|mut e| {
@@ -134,7 +134,11 @@ pub fn import_waypoints(
                 })
                 .collect(),
         )
-    })
+    })?;
+    // The file names no vehicle or speeds, and the plan's firmwareType is
+    // made up here: exported, the mission is marked as one not from a plan.
+    m.plan_meta = None;
+    Ok(m)
 }
 
 /// `mission.items[k].params[4]` → `line N (param 5)`.
@@ -182,6 +186,10 @@ mod tests {
         assert_eq!(m.items[3].params[0], 2.0, "jump to the first waypoint");
         assert_eq!(m.takeoff_alt_m, 20.0);
         assert_eq!(m.planned_home.map(|h| h.alt_m), Some(584.0));
+        assert_eq!(
+            m.plan_meta, None,
+            "exported as any mission not from a .plan"
+        );
         assert_eq!(m.items[1].params[4], -35.362);
     }
 
