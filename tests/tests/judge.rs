@@ -27,6 +27,10 @@ pub const COPTER_LANDING_RADIUS_M: f64 = 5.0;
 /// simulated one 134 m).
 pub const PLANE_LANDING_RADIUS_M: f64 = 150.0;
 
+/// Where a plane's wheels meet the ground: ArduPlane aims its flare to end
+/// at the landing point.
+pub const PLANE_TOUCHDOWN_RADIUS_M: f64 = 80.0;
+
 /// A healthy flight: the seed's exact sequence, every waypoint in order,
 /// landed and disarmed near the return point, one upload, no failsafe, no
 /// red, and the report folder complete.
@@ -78,6 +82,65 @@ pub fn same_timeline(sim: &Flown, real: &Flown) {
          sim:\n{}\nreal:\n{}",
         sim.describe(),
         real.describe()
+    );
+}
+
+/// Where and which way a plane touched down: the first GLOBAL_POSITION_INT
+/// within 1 m of the ground after its last time above 15 m, from the tlog.
+pub struct Touchdown {
+    pub at: LatLon,
+    /// Ground track, degrees true.
+    pub track_deg: f64,
+    pub ground_speed_m_s: f64,
+}
+
+pub fn touchdown(f: &Flown) -> Touchdown {
+    let positions: Vec<_> = tlog(f)
+        .into_iter()
+        .filter_map(|l| match l.msg {
+            MavMessage::GLOBAL_POSITION_INT(p) if l.compid == 1 => Some(p),
+            _ => None,
+        })
+        .collect();
+    let last_high = positions
+        .iter()
+        .rposition(|p| p.relative_alt > 15_000)
+        .unwrap_or_else(|| panic!("the tlog never shows the plane up\n{}", f.describe()));
+    let p = positions[last_high..]
+        .iter()
+        .find(|p| p.relative_alt < 1_000)
+        .unwrap_or_else(|| panic!("the tlog shows no touchdown\n{}", f.describe()));
+    let (vn, ve) = (f64::from(p.vx) / 100.0, f64::from(p.vy) / 100.0);
+    Touchdown {
+        at: LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7),
+        track_deg: ve.atan2(vn).to_degrees().rem_euclid(360.0),
+        ground_speed_m_s: vn.hypot(ve),
+    }
+}
+
+/// A plane's added landing was flown into the wind blowing from
+/// `wind_from_deg`: it touched down tracking within 30° of it, within
+/// `radius_m` of the landing point.
+pub fn landed_into_the_wind(f: &Flown, wind_from_deg: f64, radius_m: f64) {
+    let t = touchdown(f);
+    let ret = f.mission().return_point.lat_lon();
+    let off_m = ret.distance_m(&t.at);
+    let off_deg = ((t.track_deg - wind_from_deg + 540.0).rem_euclid(360.0) - 180.0).abs();
+    eprintln!(
+        "touched down {off_m:.1} m from the landing point tracking {:.0}° at {:.1} m/s \
+         (wind from {wind_from_deg:.0}°)",
+        t.track_deg, t.ground_speed_m_s
+    );
+    assert!(
+        off_deg <= 30.0,
+        "touched down tracking {:.0}°, {off_deg:.0}° off the wind from {wind_from_deg:.0}°\n{}",
+        t.track_deg,
+        f.describe()
+    );
+    assert!(
+        off_m <= radius_m,
+        "touched down {off_m:.1} m from the landing point (allowed {radius_m} m)\n{}",
+        f.describe()
     );
 }
 
