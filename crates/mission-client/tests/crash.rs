@@ -245,7 +245,7 @@ async fn sigkill_at_random_points_loses_no_diff_and_applies_none_twice() {
     let text = std::fs::read_to_string(repo().join("config/missions/copter-survey.json")).unwrap();
     let mission = parse_json(&text, &MissionLimits::default()).unwrap();
     server
-        .put_mission(&StoredMission::Checked(mission), "copter-survey")
+        .put_mission(&StoredMission::Checked(Box::new(mission)), "copter-survey")
         .unwrap();
     let state = dir.path().join("state");
     let url = server.base_url();

@@ -181,7 +181,7 @@ async fn a_corrupt_cache_is_not_trusted() {
 async fn missions_load_from_the_server_in_both_formats_and_from_files() {
     let dir = tempfile::tempdir().unwrap();
     let s = server(dir.path()).await;
-    s.put_mission(&StoredMission::Checked(survey()), "copter-survey")
+    s.put_mission(&StoredMission::Checked(Box::new(survey())), "copter-survey")
         .unwrap();
     let c = client(&dir.path().join("state"), Some(&s)).await;
 
@@ -218,7 +218,7 @@ async fn missions_load_from_the_server_in_both_formats_and_from_files() {
 async fn a_bad_mission_is_rejected_with_the_validators_errors_and_the_good_one_stays() {
     let dir = tempfile::tempdir().unwrap();
     let s = server(dir.path()).await;
-    s.put_mission(&StoredMission::Checked(survey()), "copter-survey")
+    s.put_mission(&StoredMission::Checked(Box::new(survey())), "copter-survey")
         .unwrap();
     let c = client(&dir.path().join("state"), Some(&s)).await;
     let source = MissionSource::parse(&format!("{}/missions/copter-survey", s.base_url())).unwrap();
@@ -252,7 +252,7 @@ async fn a_bad_mission_is_rejected_with_the_validators_errors_and_the_good_one_s
     assert_eq!(c.last_good_mission().unwrap(), Some(survey()));
 
     // Valid for the server, too high for this drone's limits.
-    s.put_mission(&StoredMission::Checked(survey()), "copter-survey")
+    s.put_mission(&StoredMission::Checked(Box::new(survey())), "copter-survey")
         .unwrap();
     let mut strict = config(&dir.path().join("strict-state"), Some(&s));
     strict.mission_limits.max_alt_m = 25.0;

@@ -62,7 +62,7 @@ CREATE TABLE IF NOT EXISTS requests (
 #[derive(Clone, Debug, PartialEq)]
 pub enum StoredMission {
     /// Validated when stored.
-    Checked(Mission),
+    Checked(Box<Mission>),
     /// Stored as given (`?unchecked=true`), for testing clients' own checks.
     Unchecked { body: String, format: MissionFormat },
 }
@@ -184,7 +184,7 @@ impl Db {
                     ..MissionLimits::default()
                 };
                 match parse_json(&body, &generous) {
-                    Ok(m) => return StoredMission::Checked(m),
+                    Ok(m) => return StoredMission::Checked(Box::new(m)),
                     Err(_) => return StoredMission::Unchecked { body, format },
                 }
             }

@@ -245,7 +245,7 @@ fn store_mission(
         "waypoints": mission.waypoints.len(),
         "geofences": mission.fences.len(),
     });
-    s.db.put_mission(&id, &StoredMission::Checked(mission))
+    s.db.put_mission(&id, &StoredMission::Checked(Box::new(mission)))
         .map_err(internal)?;
     Ok((StatusCode::OK, summary))
 }

@@ -332,7 +332,7 @@ fn load_missions_dir(db: &db::Db, dir: &Path, limits: &MissionLimits) -> Result<
     for path in paths {
         let mission = read_mission_file(&path, limits)?;
         let id = mission.id.0.clone();
-        db.put_mission(&id, &StoredMission::Checked(mission))
+        db.put_mission(&id, &StoredMission::Checked(Box::new(mission)))
             .map_err(|source| GroundError::Database {
                 path: path.clone(),
                 source,
