@@ -21,10 +21,11 @@ pub const ID_BATTERY_STATUS: u32 = 147;
 pub const ID_EKF_STATUS_REPORT: u32 = 193;
 pub const ID_HOME_POSITION: u32 = 242;
 pub const ID_EXTENDED_SYS_STATE: u32 = 245;
+pub const ID_WIND: u32 = 168;
 
 /// Message ids the vehicle can stream (SET_MESSAGE_INTERVAL) or send once (REQUEST_MESSAGE).
-/// EKF_STATUS_REPORT is ArduPilot-only; the sim refuses it on PX4 (see [`Streams::set_interval`]).
-pub const STREAMABLE: [u32; 13] = [
+/// EKF_STATUS_REPORT and WIND are ArduPilot-only; the sim refuses them on PX4 (see [`Streams::set_interval`]).
+pub const STREAMABLE: [u32; 14] = [
     ID_HEARTBEAT,
     ID_SYS_STATUS,
     ID_SYSTEM_TIME,
@@ -38,6 +39,7 @@ pub const STREAMABLE: [u32; 13] = [
     ID_HOME_POSITION,
     ID_EXTENDED_SYS_STATE,
     ID_EKF_STATUS_REPORT,
+    ID_WIND,
 ];
 
 #[derive(Debug, Clone, Copy)]
@@ -152,7 +154,8 @@ impl Streams {
 
     /// Whether this firmware can stream or send `id` at all.
     pub fn can_send(&self, id: u32) -> bool {
-        STREAMABLE.contains(&id) && (id != ID_EKF_STATUS_REPORT || self.profile.is_ardupilot())
+        STREAMABLE.contains(&id)
+            && (!matches!(id, ID_EKF_STATUS_REPORT | ID_WIND) || self.profile.is_ardupilot())
     }
 
     /// The interval in µs currently in force for `id` (-1 if not streamed) — MESSAGE_INTERVAL.

@@ -229,4 +229,7 @@ pub struct Telemetry {
     pub climb_m_s: Option<f64>,
     /// GPS time (SYSTEM_TIME.time_unix_usec / 1000) for the wall-clock BIT item.
     pub gps_time_unix_ms: Option<u64>,
+    /// The autopilot's wind estimate (ArduPilot's WIND), meaningful once
+    /// the vehicle has flown a while.
+    pub wind: Option<crate::mission::landing::Wind>,
 }

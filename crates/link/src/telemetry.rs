@@ -15,6 +15,7 @@ use mavlink::dialects::ardupilotmega::{
     EkfStatusFlags, GpsFixType as WireFix, MavCmd, MavLandedState, MavMessage, MavModeFlag,
     MavSeverity, MavSysStatusSensor,
 };
+use mxd_core::mission::landing::Wind;
 use mxd_core::position::{AltFrame, Location};
 use mxd_core::telemetry::{
     Attitude, AutopilotKind, GlobalPosition, GpsFixType, GpsStatus, LandedState, Sensor, Telemetry,
@@ -90,7 +91,7 @@ pub fn default_streams() -> Vec<StreamRate> {
     use mavlink::dialects::ardupilotmega::{
         ATTITUDE_DATA, BATTERY_STATUS_DATA, EKF_STATUS_REPORT_DATA, EXTENDED_SYS_STATE_DATA,
         GLOBAL_POSITION_INT_DATA, GPS_RAW_INT_DATA, HOME_POSITION_DATA, MISSION_CURRENT_DATA,
-        SYS_STATUS_DATA, SYSTEM_TIME_DATA, VFR_HUD_DATA,
+        SYS_STATUS_DATA, SYSTEM_TIME_DATA, VFR_HUD_DATA, WIND_DATA,
     };
     let s = |message_id: u32, rate_hz: f64| StreamRate {
         message_id,
@@ -113,6 +114,11 @@ pub fn default_streams() -> Vec<StreamRate> {
         StreamRate {
             only_from: Some(AutopilotKind::ArduPilot),
             ..s(EKF_STATUS_REPORT_DATA::ID, 1.0)
+        },
+        // The wind a plane's landing is turned into; ArduPilot's dialect.
+        StreamRate {
+            only_from: Some(AutopilotKind::ArduPilot),
+            ..s(WIND_DATA::ID, 1.0)
         },
     ]
 }
@@ -524,6 +530,16 @@ impl TelemetryFolder {
             MavMessage::SYSTEM_TIME(s) => {
                 t.gps_time_unix_ms = (s.time_unix_usec > 0).then_some(s.time_unix_usec / 1000);
             }
+            // Where the wind comes from, degrees (ArduPilot sends -180..180).
+            MavMessage::WIND(w) => {
+                let (from_deg, speed_m_s) = (f64::from(w.direction), f64::from(w.speed));
+                t.wind = (from_deg.is_finite() && speed_m_s.is_finite() && speed_m_s >= 0.0).then(
+                    || Wind {
+                        from_deg: from_deg.rem_euclid(360.0),
+                        speed_m_s,
+                    },
+                );
+            }
             _ => return (false, None),
         }
         (true, event)
@@ -685,6 +701,25 @@ mod tests {
         // But a reset to (0, 0) is never a position.
         f.on_message(&h(), &at(0, 0));
         assert_eq!(f.telemetry().position, None);
+    }
+
+    #[test]
+    fn ardupilots_wind_is_where_it_blows_from_in_0_to_360() {
+        let mut f = folder(AutopilotKind::ArduPilot);
+        let wind = |direction, speed| {
+            MavMessage::WIND(WIND_DATA {
+                direction,
+                speed,
+                speed_z: 0.0,
+            })
+        };
+        // ArduPilot reports -180..180: a wind from 236° comes as -124.
+        f.on_message(&h(), &wind(-124.0, 5.8));
+        let w = f.telemetry().wind.expect("a wind");
+        assert!((w.from_deg - 236.0).abs() < 1e-3, "{w:?}");
+        assert!((w.speed_m_s - 5.8).abs() < 1e-6);
+        f.on_message(&h(), &wind(10.0, f32::NAN));
+        assert_eq!(f.telemetry().wind, None, "a speed that is no speed");
     }
 
     #[test]

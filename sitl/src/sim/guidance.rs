@@ -116,13 +116,17 @@ impl Sim {
 
     /// The scenario's wind, else ArduPilot SITL's SIM_WIND_SPD and
     /// SIM_WIND_DIR as the bench set them.
-    pub(super) fn drift(&self) -> Drift {
+    pub(super) fn wind(&self) -> Option<crate::scenario::Wind> {
         let from_params = Some(crate::scenario::Wind {
             speed_m_s: self.params.get_or("SIM_WIND_SPD", 0.0),
             from_deg: self.params.get_or("SIM_WIND_DIR", 180.0),
         })
         .filter(|w| w.speed_m_s > 0.0);
-        let Some(w) = self.scenario.wind.or(from_params) else {
+        self.scenario.wind.or(from_params)
+    }
+
+    pub(super) fn drift(&self) -> Drift {
+        let Some(w) = self.wind() else {
             return Drift::default();
         };
         let to = (w.from_deg + 180.0).to_radians();

@@ -262,6 +262,20 @@ impl Sim {
                     airspeed_variance: r.airspeed_variance,
                 })
             }
+            // ArduPilot's estimate: nothing to go on until it flies, then
+            // the wind itself, as the direction it blows from in -180..180.
+            streams::ID_WIND => {
+                if !self.is_ap() {
+                    return None;
+                }
+                let w = self.wind().filter(|_| !self.kin.on_ground);
+                let from = w.map_or(0.0, |w| w.from_deg);
+                MavMessage::WIND(WIND_DATA {
+                    direction: (if from > 180.0 { from - 360.0 } else { from }) as f32,
+                    speed: w.map_or(0.0, |w| w.speed_m_s) as f32,
+                    speed_z: 0.0,
+                })
+            }
             streams::ID_AUTOPILOT_VERSION => {
                 use MavProtocolCapability as C;
                 MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
