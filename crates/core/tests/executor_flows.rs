@@ -1003,3 +1003,118 @@ fn a_tailwind_landing_the_fences_leave_no_way_round_needs_the_operator() {
     assert_eq!(added_landing_legs(&plan).len(), 1);
     assert!(report.contains("a 2.5 m/s tailwind"), "{report}");
 }
+
+/// A plane in FLY_MISSION for `flown_s` seconds (the operator link kept
+/// up), then on the route's last item with the autopilot measuring `wind`.
+/// Returns what that step sent and the plane's uploaded plan.
+fn plane_on_its_last_route_item(
+    wind: mxd_core::mission::landing::Wind,
+    flown_s: u64,
+) -> (Rig, Vec<Command>, Arc<mxd_core::mission::MissionPlan>, u16) {
+    use mxd_core::mission::PlanItem;
+    let mut r = Rig::new(config(Variant::FixedWing));
+    r.reach_fly_mission();
+    let plan = uploads(&r.log).last().cloned().expect("the mission upload");
+    let land_start = plan.items.iter().position(PlanItem::is_land_start).unwrap();
+    let last = plan.items[..land_start]
+        .iter()
+        .rposition(PlanItem::flies_to_location)
+        .unwrap();
+    r.tel(100, |t| t.wind = Some(wind));
+    for _ in 0..flown_s {
+        r.at(1_000, Event::OperatorHeartbeat);
+    }
+    let last = u16::try_from(last).unwrap();
+    let cmds = r.tel(100, |t| t.mission_current = Some(last));
+    (r, cmds, plan, last)
+}
+
+#[test]
+fn in_flight_a_planes_landing_is_turned_into_the_wind_the_autopilot_measures() {
+    use mxd_core::mission::landing::Wind;
+    // No forecast: the plane was sent off to land on the last leg, heading
+    // south; the autopilot measures 6 m/s from the north.
+    let north = Wind {
+        from_deg: 0.0,
+        speed_m_s: 6.0,
+    };
+    let (mut r, cmds, before, last) = plane_on_its_last_route_item(north, 61);
+    assert_eq!(
+        added_landing_legs(&before).len(),
+        1,
+        "uploaded on the last leg"
+    );
+    let replan = cmds
+        .iter()
+        .find_map(|c| match c {
+            Command::UploadMission {
+                plan,
+                current_first,
+                ..
+            } => Some((Arc::clone(plan), *current_first)),
+            _ => None,
+        })
+        .unwrap_or_else(|| panic!("no re-plan: {cmds:?}"));
+    let (after, current_first) = replan;
+    assert_eq!(
+        current_first,
+        Some(last),
+        "the vehicle keeps flying its item"
+    );
+    let land_start = before
+        .items
+        .iter()
+        .position(mxd_core::mission::PlanItem::is_land_start)
+        .unwrap();
+    assert_eq!(
+        after.items[..land_start],
+        before.items[..land_start],
+        "the route is uploaded as it was"
+    );
+    let legs = added_landing_legs(&after);
+    assert_eq!(legs.len(), 2, "entry and approach: {legs:?}");
+    assert!(
+        legs[1].0 < -100.0,
+        "approach south of the landing point: {legs:?}"
+    );
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::LandingReplanned
+                && a.message.contains("measures 6.0 m/s of wind from 000°"))),
+        "{cmds:?}"
+    );
+    // Once per flight: a later estimate changes nothing.
+    r.verify(100);
+    r.tel(100, |t| {
+        t.wind = Some(Wind {
+            from_deg: 90.0,
+            speed_m_s: 8.0,
+        })
+    });
+    let again = r.tel(100, |t| t.mission_current = Some(last - 1));
+    let again_too = r.tel(100, |t| t.mission_current = Some(last));
+    assert!(
+        uploads(&again).is_empty() && uploads(&again_too).is_empty(),
+        "{again:?} {again_too:?}"
+    );
+}
+
+#[test]
+fn a_measured_wind_that_agrees_with_the_landing_or_comes_too_early_changes_nothing() {
+    use mxd_core::mission::landing::Wind;
+    // A headwind on the last leg home (from the south): the landing stands.
+    let south = Wind {
+        from_deg: 180.0,
+        speed_m_s: 6.0,
+    };
+    let (_, cmds, _, _) = plane_on_its_last_route_item(south, 61);
+    assert!(uploads(&cmds).is_empty(), "{cmds:?}");
+    assert!(!has_alert(&cmds, AlertKind::LandingReplanned), "{cmds:?}");
+    // A tailwind measured before the estimate has had a minute of flight.
+    let north = Wind {
+        from_deg: 0.0,
+        speed_m_s: 6.0,
+    };
+    let (_, cmds, _, _) = plane_on_its_last_route_item(north, 30);
+    assert!(uploads(&cmds).is_empty(), "{cmds:?}");
+}

@@ -134,6 +134,9 @@ pub enum AlertKind {
     PostFlightSync,
     /// A mission patch upload failed; the original plan is still on board.
     PatchFailed,
+    /// A plane's added landing was placed again for the wind the autopilot
+    /// measures, or could not be turned into it.
+    LandingReplanned,
     /// A daemon component failed and was restarted, or was given up on.
     Supervision,
 }

@@ -294,14 +294,7 @@ pub fn added_landing(
         }
     };
     let touchdown = plane_touchdown(touchdown);
-    let (length_m, height_m, turn_radius_m) = match approach {
-        Some(a) => (a.length_m, a.height_m, a.turn_radius_m),
-        None => (
-            FIXED_WING_APPROACH_DISTANCE_M,
-            FIXED_WING_APPROACH_ALT_M,
-            FIXED_WING_TURN_RADIUS_M,
-        ),
-    };
+    let (length_m, height_m, turn_radius_m) = approach_dimensions(approach);
     let from = route
         .iter()
         .rev()
@@ -320,6 +313,76 @@ pub fn added_landing(
         height_m,
         touchdown,
     })
+}
+
+/// The approach's length, height and turn radius: `approach`'s, else the
+/// defaults.
+fn approach_dimensions(approach: Option<&Approach>) -> (f64, f64, f64) {
+    match approach {
+        Some(a) => (a.length_m, a.height_m, a.turn_radius_m),
+        None => (
+            FIXED_WING_APPROACH_DISTANCE_M,
+            FIXED_WING_APPROACH_ALT_M,
+            FIXED_WING_TURN_RADIUS_M,
+        ),
+    }
+}
+
+/// `plan` with the landing mxd added to it placed again for `wind` (the
+/// autopilot's own estimate, in flight): every item before DO_LAND_START
+/// as it was, so the item being flown keeps its index, then the landing
+/// sequence `landing::place` makes for that wind from the last position
+/// before it. `None` when the plan has no landing mxd added.
+pub fn replace_added_landing(
+    plan: &MissionPlan,
+    approach: Option<&Approach>,
+    wind: Option<Wind>,
+    fences: &FenceSet,
+) -> Option<(MissionPlan, AddedLanding)> {
+    let leg = crate::bit::params::added_landing(plan)?;
+    let start = plan.items.iter().position(PlanItem::is_land_start)?;
+    let Some(PlanItem::Land {
+        location: touchdown,
+    }) = plan.items.last()
+    else {
+        return None;
+    };
+    let from = plan.items[..start]
+        .iter()
+        .rev()
+        .filter(|i| i.flies_to_location())
+        .filter_map(|i| match i {
+            PlanItem::Waypoint { location, .. } | PlanItem::LoiterTime { location, .. } => {
+                Some(location.lat_lon())
+            }
+            PlanItem::Planned { item, .. } => item.location().map(|l| l.lat_lon()),
+            _ => None,
+        })
+        .find(|p| p.distance_m(&touchdown.lat_lon()) > 1.0);
+    let (length_m, _, turn_radius_m) = approach_dimensions(approach);
+    let placement = landing::place(
+        length_m,
+        turn_radius_m,
+        from,
+        touchdown.lat_lon(),
+        wind,
+        fences,
+    );
+    let added = AddedLanding {
+        placement,
+        height_m: leg.height_m,
+        touchdown: *touchdown,
+    };
+    let mut items = plan.items[..start].to_vec();
+    added.push(&mut items);
+    Some((
+        MissionPlan {
+            items,
+            fences: plan.fences.clone(),
+            rally: plan.rally.clone(),
+        },
+        added,
+    ))
 }
 
 /// The navigation item a MISSION_ITEM_REACHED for plan index `reported`

@@ -244,6 +244,10 @@ pub struct LandingConfig {
     /// A landing with more tailwind than this needs the operator's
     /// acknowledgement at the BIT.
     pub max_tailwind_m_s: f64,
+    /// How long a plane flies its mission before the autopilot's wind
+    /// estimate is trusted to re-place the landing in flight.
+    #[serde(with = "humantime_serde")]
+    pub measured_wind_after: std::time::Duration,
 }
 
 impl Default for LandingConfig {
@@ -251,6 +255,7 @@ impl Default for LandingConfig {
         LandingConfig {
             wind: None,
             max_tailwind_m_s: 3.0,
+            measured_wind_after: std::time::Duration::from_secs(60),
         }
     }
 }
@@ -265,6 +270,8 @@ pub enum LandingConfigError {
     Wind { from_deg: f64, speed_m_s: f64 },
     #[error("landing.max_tailwind_m_s ({0}) must be a finite speed, zero or more")]
     MaxTailwind(f64),
+    #[error("landing.measured_wind_after must be greater than zero")]
+    ZeroSettle,
 }
 
 impl LandingConfig {
@@ -281,6 +288,9 @@ impl LandingConfig {
         }
         if !(self.max_tailwind_m_s.is_finite() && self.max_tailwind_m_s >= 0.0) {
             return Err(LandingConfigError::MaxTailwind(self.max_tailwind_m_s));
+        }
+        if self.measured_wind_after.is_zero() {
+            return Err(LandingConfigError::ZeroSettle);
         }
         Ok(())
     }

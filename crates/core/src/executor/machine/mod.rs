@@ -42,6 +42,7 @@ mod health;
 mod operator;
 mod ops;
 mod patching;
+mod wind;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
@@ -122,6 +123,9 @@ pub struct Executor {
     /// A plane's approach, sized from its parameters at the BIT, for the
     /// landing sequence mxd adds (`mission::landing`).
     approach: Option<crate::mission::landing::Approach>,
+    /// The added landing was held against the autopilot's wind estimate
+    /// (`wind.rs`): once per flight.
+    landing_wind_checked: bool,
     /// The latest follow reposition sent: its answer is only reported.
     follow_command: Option<OpId>,
     /// Index into `original.waypoints` of the first waypoint not yet reached.
@@ -196,6 +200,7 @@ impl Executor {
             landing_started: false,
             following: false,
             approach: None,
+            landing_wind_checked: false,
             follow_command: None,
             next_waypoint: 0,
             mission_current: None,
@@ -453,6 +458,7 @@ impl Executor {
         if self.fw_landing_pending && self.telemetry.mode == Some(FlightMode::Rtl) {
             self.begin_fw_landing(now, out);
         }
+        self.consider_landing_wind(now, out);
     }
 
     pub(super) fn on_mission_current(&mut self, current: u16, out: &mut Out) {

@@ -1,0 +1,109 @@
+//! A plane's added landing held against the wind the autopilot measures.
+//!
+//! Before take-off only a forecast can say where the wind comes from
+//! (`executor.landing.wind`); once the plane has flown a while, ArduPilot's
+//! own estimate (WIND) does, and it is the better of the two. On the
+//! route's last item, before the landing begins, the executor places the
+//! landing again for the measured wind (`build::replace_added_landing`)
+//! and, when that turns the final by more than 30°, uploads the plan with
+//! the new landing. The items before DO_LAND_START keep their indices, so
+//! the vehicle goes on flying the item it is on. Once per flight: a
+//! wandering estimate must not re-plan the landing over and over.
+
+use std::sync::Arc;
+
+use crate::bit::params::added_landing;
+use crate::executor::commands::{AlertKind, AlertSeverity};
+use crate::executor::metrics::Transition;
+use crate::executor::state::{FlightState, Variant};
+use crate::failsafe::FailsafeAction;
+use crate::mission::PlanItem;
+use crate::mission::build::{landing_index, replace_added_landing};
+use crate::time::MonoTime;
+
+use super::ops::{Payload, UploadPurpose};
+use super::{Executor, LinkStatus, Out};
+
+/// A final turned by less than this is left as uploaded.
+const REPLAN_DEG: f64 = 30.0;
+
+impl Executor {
+    pub(super) fn consider_landing_wind(&mut self, now: MonoTime, out: &mut Out) {
+        if self.landing_wind_checked
+            || self.cfg.variant != Variant::FixedWing
+            || self.state != FlightState::FlyMission
+            || self.link != LinkStatus::Up
+            || self.op.is_some()
+            || self.following
+            || self.halted.is_some()
+            || self.failsafes.latched() > FailsafeAction::Warn
+            || now.saturating_since(self.state_since) < self.cfg.landing.measured_wind_after
+        {
+            return;
+        }
+        let (Some(current), Some(wind)) = (self.mission_current, self.telemetry.wind) else {
+            return;
+        };
+        let Some(start) = landing_index(&self.plan, self.cfg.variant) else {
+            return;
+        };
+        let last_route_item = self.plan.items[..usize::from(start)]
+            .iter()
+            .rposition(PlanItem::flies_to_location);
+        if last_route_item != Some(usize::from(current)) {
+            return;
+        }
+        self.landing_wind_checked = true;
+        let Some(leg) = added_landing(&self.plan) else {
+            return;
+        };
+        let Some((plan, added)) =
+            replace_added_landing(&self.plan, self.approach.as_ref(), Some(wind), &self.fences)
+        else {
+            return;
+        };
+        let turned = ((added.placement.heading_deg - leg.heading_deg + 540.0).rem_euclid(360.0)
+            - 180.0)
+            .abs();
+        let measured = format!(
+            "the autopilot measures {:.1} m/s of wind from {:03.0}°",
+            wind.speed_m_s, wind.from_deg
+        );
+        if turned <= REPLAN_DEG {
+            let (headwind, _) = wind.components(leg.heading_deg);
+            if -headwind > self.cfg.landing.max_tailwind_m_s {
+                self.alert(
+                    AlertSeverity::Warning,
+                    AlertKind::LandingReplanned,
+                    format!(
+                        "{measured}, a {:.1} m/s tailwind on the landing as uploaded, which \
+                         cannot be turned: {}",
+                        -headwind, added.placement.note
+                    ),
+                    out,
+                );
+            }
+            return;
+        }
+        self.alert(
+            AlertSeverity::Info,
+            AlertKind::LandingReplanned,
+            format!(
+                "{measured}: {}; the landing sequence is uploaded again, the route goes on",
+                added.placement.note
+            ),
+            out,
+        );
+        self.start_op_with(
+            now,
+            Transition::UploadMission,
+            Payload::Upload {
+                plan: Arc::new(plan),
+                purpose: UploadPurpose::Patch {
+                    set_current: current,
+                },
+            },
+            out,
+        );
+    }
+}
