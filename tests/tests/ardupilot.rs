@@ -46,21 +46,24 @@ async fn copter_full_mission() {
     judge::same_timeline(&sim, &real);
 }
 
-/// On a windy day: the forecast (`sitl-plane-wind.toml`) and the
-/// simulator's wind are a 6 m/s wind from 056°, a tailwind on the route's
-/// last leg home, so the landing mxd adds is turned into it.
+/// On a windy day with no forecast: the simulator blows 6 m/s from 056°,
+/// a tailwind on the route's last leg home, so the landing mxd uploaded on
+/// that leg is placed again in flight, into the wind the autopilot measures
+/// (`sitl-plane-measured-wind.toml` trusts the estimate after 10 s, 40 s of
+/// the plane's flight at the speed-up).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn plane_full_mission_through_wait_auto_with_a_pilot_lands_into_the_wind() {
+async fn plane_full_mission_through_wait_auto_with_a_pilot_lands_into_the_measured_wind() {
     let mut s = Scenario::new("full", SitlVehicle::Plane);
-    s.config = Some(util::fixture("sitl-plane-wind.toml"));
+    s.config = Some(util::fixture("sitl-plane-measured-wind.toml"));
     s.vehicle_params = vec![
         ("SIM_WIND_SPD".to_string(), 6.0),
         ("SIM_WIND_DIR".to_string(), 56.0),
     ];
     let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
     for f in [&sim, &real] {
-        judge::full_mission(f, Variant::FixedWing, judge::PLANE_LANDING_RADIUS_M);
+        judge::full_mission_with_uploads(f, Variant::FixedWing, judge::PLANE_LANDING_RADIUS_M, 2);
         judge::never_armed_by_mxd(f);
+        judge::landing_replanned_for_the_measured_wind(f);
         judge::landed_into_the_wind(f, 56.0, judge::PLANE_TOUCHDOWN_RADIUS_M);
     }
     judge::same_timeline(&sim, &real);

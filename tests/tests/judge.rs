@@ -35,11 +35,22 @@ pub const PLANE_TOUCHDOWN_RADIUS_M: f64 = 80.0;
 /// landed and disarmed near the return point, one upload, no failsafe, no
 /// red, and the report folder complete.
 pub fn full_mission(f: &Flown, variant: Variant, landing_radius_m: f64) {
+    full_mission_with_uploads(f, variant, landing_radius_m, 1);
+}
+
+/// As [`full_mission`], with `uploads` uploads of the plan (a landing
+/// placed again in flight is one more).
+pub fn full_mission_with_uploads(
+    f: &Flown,
+    variant: Variant,
+    landing_radius_m: f64,
+    uploads: usize,
+) {
     util::assert_completed(f);
     util::assert_sequence(f, variant);
     util::assert_landed_disarmed_near_return(f, landing_radius_m);
     util::assert_report(f);
-    assert_eq!(f.uploads().len(), 1, "{}", f.describe());
+    assert_eq!(f.uploads().len(), uploads, "{}", f.describe());
     assert!(
         f.sent(|i| matches!(i, Intent::ReturnToLaunch | Intent::Land))
             .is_empty(),
@@ -141,6 +152,19 @@ pub fn landed_into_the_wind(f: &Flown, wind_from_deg: f64, radius_m: f64) {
         off_m <= radius_m,
         "touched down {off_m:.1} m from the landing point (allowed {radius_m} m)\n{}",
         f.describe()
+    );
+}
+
+/// The executor placed the landing again for the wind the autopilot
+/// measured, and told the operator so, once.
+pub fn landing_replanned_for_the_measured_wind(f: &Flown) {
+    let said = f.alerts(AlertKind::LandingReplanned);
+    assert_eq!(said.len(), 1, "{said:?}\n{}", f.describe());
+    eprintln!("{}", said[0].1.message);
+    assert!(
+        said[0].1.message.contains("into the") && said[0].1.message.contains("uploaded again"),
+        "{}",
+        said[0].1.message
     );
 }
 
