@@ -232,7 +232,7 @@ async fn plane_flies_a_qgc_survey_to_its_own_landing() {
     s.mission = Some(util::plan_fixture("qgc-survey.plan"));
     let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
     for f in [&sim, &real] {
-        util::flew_the_plan(f, Variant::FixedWing, judge::PLANE_LANDING_RADIUS_M);
+        util::flew_the_plan(f, Variant::FixedWing, judge::PLANNED_PLANE_LANDING_RADIUS_M);
     }
     judge::same_timeline(&sim, &real);
 }

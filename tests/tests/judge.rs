@@ -22,10 +22,14 @@ use crate::util::{self, Flown, state_names};
 /// plus the drift of the descent.
 pub const COPTER_LANDING_RADIUS_M: f64 = 5.0;
 
-/// A plane touches down on its glide slope and rolls out; real ArduPlane
-/// 4.7 stopped 139 m from the landing point on the plane survey (the
-/// simulated one 134 m).
-pub const PLANE_LANDING_RADIUS_M: f64 = 150.0;
+/// A plane touches down on its glide slope and rolls out to a stop: on
+/// the landing mxd adds, real ArduPlane 4.7 stopped 15 m from the landing
+/// point on the windy plane survey (the simulated one 8 m). Before its
+/// landing point was put on the ground it stopped 139 m away.
+pub const PLANE_LANDING_RADIUS_M: f64 = 50.0;
+
+/// A plan's own landing sequence, flown as planned (the QGC survey's).
+pub const PLANNED_PLANE_LANDING_RADIUS_M: f64 = 150.0;
 
 /// Where a plane's wheels meet the ground: ArduPlane aims its flare to end
 /// at the landing point.

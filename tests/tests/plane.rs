@@ -12,9 +12,10 @@ use mxd_core::intent::Intent;
 
 use crate::util;
 
-/// The plan ends with a NAV_LAND at the return point; a plane touches down
-/// on its glide slope and rolls out, so it stops short of or past the point.
-const PLANE_LANDING_RADIUS_M: f64 = 150.0;
+/// The plan ends with a NAV_LAND on the ground at the return point; a plane
+/// touches down on its glide slope and rolls out, so it stops short of or
+/// past the point (the simulated plane: 8 m on the windy survey).
+const PLANE_LANDING_RADIUS_M: f64 = 50.0;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plane_waits_for_auto_flies_the_seed_sequence_and_lands() {

@@ -449,16 +449,18 @@ impl Executor {
                 self.adopt(now, out);
             }
         }
+        let mut current_changed = false;
         if let Some(current) = self.telemetry.mission_current
             && previous_current != Some(current)
         {
+            current_changed = true;
             self.mission_current = Some(current);
             self.on_mission_current(current, out);
         }
         if self.fw_landing_pending && self.telemetry.mode == Some(FlightMode::Rtl) {
             self.begin_fw_landing(now, out);
         }
-        self.consider_landing_wind(now, out);
+        self.consider_landing_wind(now, current_changed, out);
     }
 
     pub(super) fn on_mission_current(&mut self, current: u16, out: &mut Out) {

@@ -2,12 +2,14 @@
 //!
 //! Before take-off only a forecast can say where the wind comes from
 //! (`executor.landing.wind`); once the plane has flown a while, ArduPilot's
-//! own estimate (WIND) does, and it is the better of the two. On the
-//! route's last item, before the landing begins, the executor places the
-//! landing again for the measured wind (`build::replace_added_landing`)
-//! and, when that turns the final by more than 30°, uploads the plan with
-//! the new landing. The items before DO_LAND_START keep their indices, so
-//! the vehicle goes on flying the item it is on. Once per flight: a
+//! own estimate (WIND) does, and it is the better of the two. When the
+//! route's last item becomes current, the executor places the landing
+//! again for the measured wind (`build::replace_added_landing`) and, when
+//! that turns the final by more than 30°, uploads the plan with the new
+//! landing. The items before DO_LAND_START keep their indices, so the
+//! vehicle goes on flying the item it is on; ArduPlane restarts that item
+//! when its mission changes, which is why this happens as the item begins
+//! (a loiter's time would start again) and not later. Once per flight: a
 //! wandering estimate must not re-plan the landing over and over.
 
 use std::sync::Arc;
@@ -28,8 +30,15 @@ use super::{Executor, LinkStatus, Out};
 const REPLAN_DEG: f64 = 30.0;
 
 impl Executor {
-    pub(super) fn consider_landing_wind(&mut self, now: MonoTime, out: &mut Out) {
-        if self.landing_wind_checked
+    /// `current_changed`: this step's telemetry made a new item current.
+    pub(super) fn consider_landing_wind(
+        &mut self,
+        now: MonoTime,
+        current_changed: bool,
+        out: &mut Out,
+    ) {
+        if !current_changed
+            || self.landing_wind_checked
             || self.cfg.variant != Variant::FixedWing
             || self.state != FlightState::FlyMission
             || self.link != LinkStatus::Up
