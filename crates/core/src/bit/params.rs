@@ -51,23 +51,22 @@ fn has_landing_sequence(plan: &MissionPlan) -> bool {
 
 /// The approach leg of the landing sequence mxd added (not the plan's
 /// own): its length and the height lost along it. The sequence is
-/// DO_LAND_START, an entry waypoint when turned into the wind, the approach
-/// waypoint and NAV_LAND.
+/// DO_LAND_START, a base waypoint when flown as a pattern, an entry
+/// waypoint when turned into the wind, the approach waypoint and NAV_LAND:
+/// the approach is the waypoint right before NAV_LAND.
 pub fn added_landing(plan: &MissionPlan) -> Option<ApproachLeg> {
     let start = plan
         .items
         .iter()
         .position(|i| matches!(i, PlanItem::LandStart))?;
-    let approach_at = match plan.items.get(start + 1..)? {
-        [PlanItem::Waypoint { .. }, PlanItem::Land { .. }, ..] => start + 1,
-        [
-            PlanItem::Waypoint { .. },
-            PlanItem::Waypoint { .. },
-            PlanItem::Land { .. },
-            ..,
-        ] => start + 2,
-        _ => return None,
-    };
+    let waypoints = plan.items[start + 1..]
+        .iter()
+        .take_while(|i| matches!(i, PlanItem::Waypoint { .. }))
+        .count();
+    if !(1..=3).contains(&waypoints) {
+        return None;
+    }
+    let approach_at = start + waypoints;
     match plan.items.get(approach_at..approach_at + 2)? {
         [
             PlanItem::Waypoint {
@@ -226,6 +225,36 @@ mod tests {
 
     fn read(pairs: &[(&str, Option<f32>)]) -> AutopilotParams {
         pairs.iter().map(|(n, v)| (n.to_string(), *v)).collect()
+    }
+
+    #[test]
+    fn the_approach_leg_is_the_waypoint_right_before_nav_land() {
+        let at = |lat_deg: f64, alt_m: f64| PlanItem::Waypoint {
+            waypoint_id: None,
+            location: Location::new(lat_deg, 149.16, alt_m, AltFrame::Relative),
+            hold: std::time::Duration::ZERO,
+            acceptance_radius_m: 0.0,
+        };
+        let land = PlanItem::Land {
+            location: Location::new(-35.36, 149.16, 0.0, AltFrame::Relative),
+        };
+        // Approach 0.002° (222 m) south; entry and base further out.
+        let approach = at(-35.362, 30.0);
+        for before in [vec![], vec![at(-35.364, 30.0)], vec![at(-35.364, 30.0); 2]] {
+            let mut items = vec![PlanItem::Takeoff { alt_m: 30.0 }, PlanItem::LandStart];
+            items.extend(before.clone());
+            items.extend([approach.clone(), land.clone()]);
+            let leg = added_landing(&plan(items)).expect("an approach leg");
+            assert!((leg.length_m - 222.4).abs() < 0.5, "{leg:?}");
+            assert!((leg.height_m - 30.0).abs() < 1e-9, "{leg:?}");
+            assert!(leg.heading_deg.abs() < 0.5, "{leg:?}");
+        }
+        // Not a sequence mxd adds: four waypoints, or none.
+        let mut items = vec![PlanItem::LandStart];
+        items.extend(vec![at(-35.364, 30.0); 3]);
+        items.extend([approach, land.clone()]);
+        assert_eq!(added_landing(&plan(items)), None);
+        assert_eq!(added_landing(&plan(vec![PlanItem::LandStart, land])), None);
     }
 
     #[test]
