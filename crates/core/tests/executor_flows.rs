@@ -918,6 +918,7 @@ fn sized_plane_env() -> mxd_core::bit::BitEnvironment {
         .insert("TECS_SINK_MAX".into(), Some(6.0));
     env.autopilot_params
         .insert("WP_LOITER_RAD".into(), Some(80.0));
+    env.autopilot_params.insert("WP_RADIUS".into(), Some(50.0));
     env
 }
 
@@ -927,11 +928,25 @@ fn a_planes_added_landing_is_turned_into_the_forecast_wind() {
     // blows from the north, a tailwind on that leg.
     let (plan, report, _) = planes_upload(windy(0.0, 6.0), mission(), sized_plane_env());
     let legs = added_landing_legs(&plan);
-    assert_eq!(legs.len(), 2, "entry and approach waypoints: {legs:?}");
-    // Entry 170 + 2 x 80 m south, approach 170 m south: a final heading north.
-    let [(entry_n, entry_e), (approach_n, approach_e)] = [legs[0], legs[1]];
+    assert_eq!(
+        legs.len(),
+        3,
+        "base, entry and approach waypoints: {legs:?}"
+    );
+    // Final heading north, back the way the route came: a pattern. Entry
+    // 170 + 2 x 80 + 50 m (WP_RADIUS) south, approach 170 m south, the
+    // base 2 x 80 m to one side of the entry.
+    let [
+        (base_n, base_e),
+        (entry_n, entry_e),
+        (approach_n, approach_e),
+    ] = [legs[0], legs[1], legs[2]];
     assert!(
-        (entry_n + 330.0).abs() < 1.5 && entry_e.abs() < 1.0,
+        (base_n + 380.0).abs() < 1.5 && (base_e.abs() - 160.0).abs() < 1.0,
+        "{legs:?}"
+    );
+    assert!(
+        (entry_n + 380.0).abs() < 1.5 && entry_e.abs() < 1.0,
         "{legs:?}"
     );
     assert!(
@@ -939,7 +954,7 @@ fn a_planes_added_landing_is_turned_into_the_forecast_wind() {
         "{legs:?}"
     );
     assert!(
-        report.contains("landing heading 000° into the 6.0 m/s wind"),
+        report.contains("landing heading 000° into the 6.0 m/s wind, flown as a pattern"),
         "{report}"
     );
     // Without the forecast the same plane lands on the last leg, downwind.

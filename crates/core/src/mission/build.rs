@@ -29,6 +29,9 @@ pub const FIXED_WING_APPROACH_ALT_M: f64 = 30.0;
 /// ArduPlane's default WP_LOITER_RAD, the turn an into-wind final allows
 /// for when the plane's own was not read.
 pub const FIXED_WING_TURN_RADIUS_M: f64 = 60.0;
+/// ArduPlane's default WP_RADIUS, how early it takes a waypoint at a turn,
+/// when the plane's own was not read.
+pub const FIXED_WING_WP_RADIUS_M: f64 = 90.0;
 
 /// The plan `m` becomes on `variant`. Never fails: a validated mission always
 /// has a well-defined plan. A landing sequence mxd adds for a plane has the
@@ -223,16 +226,13 @@ pub struct AddedLanding {
 }
 
 impl AddedLanding {
-    /// DO_LAND_START, the entry waypoint when the approach is turned into
-    /// the wind, the approach waypoint, NAV_LAND.
+    /// DO_LAND_START, the base waypoint when the approach is flown as a
+    /// pattern, the entry waypoint when it is turned into the wind, the
+    /// approach waypoint, NAV_LAND.
     fn push(&self, items: &mut Vec<PlanItem>) {
         items.push(PlanItem::LandStart);
-        for point in self
-            .placement
-            .entry
-            .iter()
-            .chain([&self.placement.approach])
-        {
+        let p = &self.placement;
+        for point in p.base.iter().chain(&p.entry).chain([&p.approach]) {
             items.push(PlanItem::Waypoint {
                 waypoint_id: None,
                 location: Location {
@@ -294,12 +294,13 @@ pub fn added_landing(
         }
     };
     let touchdown = plane_touchdown(touchdown);
-    let (length_m, height_m, turn_radius_m) = match approach {
-        Some(a) => (a.length_m, a.height_m, a.turn_radius_m),
+    let (length_m, height_m, turn_radius_m, acceptance_m) = match approach {
+        Some(a) => (a.length_m, a.height_m, a.turn_radius_m, a.acceptance_m),
         None => (
             FIXED_WING_APPROACH_DISTANCE_M,
             FIXED_WING_APPROACH_ALT_M,
             FIXED_WING_TURN_RADIUS_M,
+            FIXED_WING_WP_RADIUS_M,
         ),
     };
     let from = route
@@ -310,6 +311,7 @@ pub fn added_landing(
     let placement = landing::place(
         length_m,
         turn_radius_m,
+        acceptance_m,
         from,
         touchdown.lat_lon(),
         wind,

@@ -19,6 +19,17 @@
 //! forecast), [`place`] turns the approach into it, on an extended final
 //! long enough for the plane to line up, if that leg and its turn stay
 //! inside the fences; otherwise it keeps the last leg and says why.
+//!
+//! Turning into the wind often means turning back: the last leg had the
+//! wind behind it, so the final points back the way the plane came.
+//! ArduPlane takes a waypoint early (up to WP_RADIUS before it) and turns
+//! through whatever angle the next leg asks; through 180° it swung wide of
+//! the final and was still turning at the approach waypoint, 19° off the
+//! final, with the glide slope already started. So a turn onto final of
+//! more than 90° is flown as a pattern instead, as pilots fly one:
+//! downwind beside the final, a base leg square to it, and a 90° turn onto
+//! a final that leaves room after the early turn for the plane to settle
+//! on the line.
 
 use serde::{Deserialize, Serialize};
 
@@ -35,9 +46,10 @@ pub const TECS_LAND_SINK: &str = "TECS_LAND_SINK";
 pub const LAND_FLARE_ALT: &str = "LAND_FLARE_ALT";
 pub const LAND_FLARE_SEC: &str = "LAND_FLARE_SEC";
 pub const WP_LOITER_RAD: &str = "WP_LOITER_RAD";
+pub const WP_RADIUS: &str = "WP_RADIUS";
 
 /// Every parameter [`approach`] reads.
-pub const PARAMS: [&str; 8] = [
+pub const PARAMS: [&str; 9] = [
     TECS_LAND_ARSPD,
     AIRSPEED_CRUISE,
     AIRSPEED_MIN,
@@ -46,6 +58,7 @@ pub const PARAMS: [&str; 8] = [
     LAND_FLARE_ALT,
     LAND_FLARE_SEC,
     WP_LOITER_RAD,
+    WP_RADIUS,
 ];
 
 /// Of `TECS_SINK_MAX`, what the approach may use: the rest is TECS's margin
@@ -74,8 +87,13 @@ pub struct Approach {
     pub sink_max_m_s: f64,
     /// The radius the plane turns at (WP_LOITER_RAD): an approach turned
     /// into the wind starts with twice this in line before the approach
-    /// waypoint, and keeps this far from every fence.
+    /// waypoint, a base leg is twice this long, and every turn keeps this
+    /// far from every fence.
     pub turn_radius_m: f64,
+    /// How early ArduPlane takes a waypoint it turns 90° or more at
+    /// (WP_RADIUS): the final an approach turned into the wind starts
+    /// with is this much longer, for the turn onto it starts this early.
+    pub acceptance_m: f64,
     /// How it was derived, for the BIT report.
     pub reason: String,
 }
@@ -110,6 +128,7 @@ pub fn approach(read: &AutopilotParams, height_m: f64) -> Result<Approach, Landi
     let flare_alt = get(LAND_FLARE_ALT, 3.0);
     let flare_sec = get(LAND_FLARE_SEC, 2.0);
     let loiter_rad = get(WP_LOITER_RAD, 60.0);
+    let wp_radius = get(WP_RADIUS, 90.0);
     let positive = |name, value: f32, why| {
         if value > 0.0 && value.is_finite() {
             Ok(f64::from(value))
@@ -125,6 +144,7 @@ pub fn approach(read: &AutopilotParams, height_m: f64) -> Result<Approach, Landi
     let cruise = positive(AIRSPEED_CRUISE, cruise, "no approach airspeed")?;
     // ArduPlane takes a negative radius as the same circle flown the other way.
     let turn_radius_m = positive(WP_LOITER_RAD, loiter_rad.abs(), "no turn radius")?;
+    let acceptance_m = positive(WP_RADIUS, wp_radius, "no waypoint is ever reached")?;
     // ArduPlane's approach airspeed: TECS_LAND_ARSPD, else half-way between
     // cruise and minimum.
     let (airspeed, from) = if land_arspd >= 0.0 && land_arspd.is_finite() {
@@ -174,6 +194,7 @@ pub fn approach(read: &AutopilotParams, height_m: f64) -> Result<Approach, Landi
         flare_distance_m,
         sink_max_m_s: sink_max,
         turn_radius_m,
+        acceptance_m,
         reason,
     })
 }
@@ -291,10 +312,22 @@ const CALM_M_S: f64 = 2.0;
 /// A last leg this close to the wind is landed on as it is: the turn onto
 /// an into-wind final would buy little headwind.
 const ALIGNED_DEG: f64 = 45.0;
+/// The most the plane is asked to turn at one waypoint of the pattern.
+/// Turning further, ArduPlane swings wide of the next leg.
+const MAX_TURN_DEG: f64 = 90.0;
+/// A route position this close to the extended centreline is on it: the
+/// base fits on either side, and the turn onto it differs by a degree or
+/// two between them.
+const ON_LINE_M: f64 = 5.0;
 
 /// Where an added landing's approach goes.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Placement {
+    /// A waypoint abeam the entry, when the plane would otherwise turn
+    /// more than 90° onto final there: it flies downwind past the landing
+    /// point, turns here onto a base leg square to the final, and turns
+    /// 90° onto final at the entry.
+    pub base: Option<LatLon>,
     /// A waypoint in line before the approach waypoint, when the approach
     /// is turned into the wind: the plane turns here, not at the approach.
     pub entry: Option<LatLon>,
@@ -305,20 +338,31 @@ pub struct Placement {
     pub note: String,
 }
 
+/// How far a heading turns to reach another, either way round.
+fn turn_deg(from_deg: f64, to_deg: f64) -> f64 {
+    ((to_deg - from_deg + 540.0).rem_euclid(360.0) - 180.0).abs()
+}
+
 /// The approach, `length_m` long, of a landing at `touchdown` that the
-/// route reaches from `from` (its last position, if any).
+/// route reaches from `from` (its last position, if any), for a plane that
+/// turns at `turn_radius_m` and takes a waypoint up to `acceptance_m` before
+/// it.
 ///
 /// On the last leg, the approach waypoint is `length_m` out along it, never
 /// past its midpoint. Into a known wind that is not calm and not already
 /// within 45° of that leg, the approach is turned into it: approach
 /// waypoint `length_m` downwind of the landing point and an entry waypoint
-/// a further `2 × turn_radius_m` out, so the plane has lined up before the
-/// glide slope starts. That is only taken when every leg of it (from
-/// `from`, entry → approach → landing) is inside `fences` and the entry
-/// keeps `turn_radius_m` from every fence line, for the turn.
+/// a further `2 × turn_radius_m + acceptance_m` out, so the plane has lined
+/// up before the glide slope starts. Where the plane would turn more than
+/// 90° at the entry, a base waypoint abeam it, `2 × turn_radius_m` to the
+/// side `from` is on, makes that two turns of 90° at most. That is only
+/// taken when every leg of it (from `from`, base → entry → approach →
+/// landing) is inside `fences` and the base and entry keep `turn_radius_m`
+/// from every fence line, for the turns.
 pub fn place(
     length_m: f64,
     turn_radius_m: f64,
+    acceptance_m: f64,
     from: Option<LatLon>,
     touchdown: LatLon,
     wind: Option<Wind>,
@@ -338,6 +382,7 @@ pub fn place(
             0.0
         };
         Placement {
+            base: None,
             entry: None,
             approach,
             heading_deg,
@@ -367,7 +412,8 @@ pub fn place(
     let heading_deg = w.from_deg.rem_euclid(360.0);
     let downwind = (heading_deg + 180.0).rem_euclid(360.0);
     let approach = touchdown.destination(downwind, length_m);
-    let entry = approach.destination(downwind, 2.0 * turn_radius_m);
+    let in_line_m = 2.0 * turn_radius_m + acceptance_m;
+    let entry = approach.destination(downwind, in_line_m);
     let refused = |why: String| {
         let mut p = last_leg(String::new());
         let (hw, _) = w.components(p.heading_deg);
@@ -382,36 +428,98 @@ pub fn place(
         ));
         p
     };
-    let legs = from
-        .map(|f| ("the leg to the entry waypoint", f, entry))
-        .into_iter()
-        .chain([
-            ("the entry leg", entry, approach),
-            ("the approach leg", approach, touchdown),
-        ]);
-    for (name, a, b) in legs {
-        if let Err(breach) = fences.check_leg(a, b) {
-            return refused(format!("{name}: {breach}"));
+    let turn_clear = |name: &str, at: LatLon| match fences.distance_to_boundary_m(at) {
+        Some(clear) if clear < turn_radius_m => Err(format!(
+            "the turn at the {name} would come within {clear:.0} m of a fence \
+             (turn radius {turn_radius_m:.0} m)"
+        )),
+        _ => Ok(()),
+    };
+    let fits = |legs: &[(&str, LatLon, LatLon)]| {
+        legs.iter().try_for_each(|(name, a, b)| {
+            fences
+                .check_leg(*a, *b)
+                .map_err(|breach| format!("{name}: {breach}"))
+        })
+    };
+    if let Err(why) = fits(&[
+        ("the entry leg", entry, approach),
+        ("the approach leg", approach, touchdown),
+    ])
+    .and_then(|()| turn_clear("entry waypoint", entry))
+    {
+        return refused(why);
+    }
+    let final_said = format!(
+        "a final of {:.0} m ({in_line_m:.0} m in line before the approach: twice the \
+         {turn_radius_m:.0} m turn radius and the {acceptance_m:.0} m the plane takes a waypoint early by)",
+        length_m + in_line_m
+    );
+    let into_wind = format!(
+        "landing heading {heading_deg:03.0}° into the {:.1} m/s wind",
+        w.speed_m_s
+    );
+    let Some(from) = from.filter(|f| turn_deg(f.bearing_deg(&entry), heading_deg) > MAX_TURN_DEG)
+    else {
+        if let Some(f) = from
+            && let Err(why) = fits(&[("the leg to the entry waypoint", f, entry)])
+        {
+            return refused(why);
+        }
+        return Placement {
+            base: None,
+            entry: Some(entry),
+            approach,
+            heading_deg,
+            note: format!("{into_wind}, on {final_said}"),
+        };
+    };
+    let reversal_deg = turn_deg(from.bearing_deg(&entry), heading_deg);
+    // Positive: `from` is to the right of the final, looking along it.
+    let cross_m = touchdown.distance_m(&from)
+        * (touchdown.bearing_deg(&from) - heading_deg)
+            .to_radians()
+            .sin();
+    let right = (heading_deg + 90.0, "right");
+    let left = (heading_deg - 90.0, "left");
+    let mut sides = if cross_m >= 0.0 {
+        vec![right, left]
+    } else {
+        vec![left, right]
+    };
+    if cross_m.abs() > ON_LINE_M {
+        sides.truncate(1);
+    }
+    let mut refusals = Vec::new();
+    for (side_deg, side) in sides {
+        let base = entry.destination(side_deg.rem_euclid(360.0), 2.0 * turn_radius_m);
+        let fitted = fits(&[
+            ("the leg to the base waypoint", from, base),
+            ("the base leg", base, entry),
+        ])
+        .and_then(|()| turn_clear("base waypoint", base));
+        match fitted {
+            Ok(()) => {
+                return Placement {
+                    base: Some(base),
+                    entry: Some(entry),
+                    approach,
+                    heading_deg,
+                    note: format!(
+                        "{into_wind}, flown as a pattern (not a {reversal_deg:.0}° turn onto final): \
+                         downwind, a base leg {:.0} m to the {side} of the final (twice the turn \
+                         radius), turning 90° onto {final_said}",
+                        2.0 * turn_radius_m
+                    ),
+                };
+            }
+            Err(why) => refusals.push(format!("on the {side} {why}")),
         }
     }
-    if let Some(clear) = fences.distance_to_boundary_m(entry)
-        && clear < turn_radius_m
-    {
-        return refused(format!(
-            "the turn onto final would come within {clear:.0} m of a fence (turn radius {turn_radius_m:.0} m)"
-        ));
-    }
-    Placement {
-        entry: Some(entry),
-        approach,
-        heading_deg,
-        note: format!(
-            "landing heading {heading_deg:03.0}° into the {:.1} m/s wind, on a final of {:.0} m \
-             (twice the {turn_radius_m:.0} m turn radius in line before the approach)",
-            w.speed_m_s,
-            length_m + 2.0 * turn_radius_m
-        ),
-    }
+    refused(format!(
+        "a {reversal_deg:.0}° turn onto final needs a base waypoint, and {}",
+        refusals.join("; ")
+    ))
 }
 
 #[cfg(test)]
@@ -504,6 +612,16 @@ mod tests {
         };
         const LENGTH_M: f64 = 192.0;
         const TURN_M: f64 = 80.0;
+        const ACCEPT_M: f64 = 50.0;
+        /// From the landing point to the entry waypoint, into the wind.
+        const FINAL_M: f64 = LENGTH_M + 2.0 * TURN_M + ACCEPT_M;
+
+        /// `north_m` and `east_m` from the landing point.
+        fn at(north_m: f64, east_m: f64) -> LatLon {
+            TOUCHDOWN
+                .destination(0.0, north_m)
+                .destination(90.0, east_m)
+        }
 
         /// The last route position, 1 km south: the last leg lands heading north.
         fn from_south() -> Option<LatLon> {
@@ -543,6 +661,7 @@ mod tests {
                 let p = place(
                     LENGTH_M,
                     TURN_M,
+                    ACCEPT_M,
                     from_south(),
                     TOUCHDOWN,
                     w,
@@ -560,6 +679,7 @@ mod tests {
             let p = place(
                 LENGTH_M,
                 TURN_M,
+                ACCEPT_M,
                 from_south(),
                 TOUCHDOWN,
                 wind(30.0, 6.0),
@@ -570,81 +690,164 @@ mod tests {
             assert!(p.note.contains("30° off the 6.0 m/s wind"), "{}", p.note);
         }
 
-        #[test]
-        fn a_tailwind_turns_the_approach_into_the_wind_on_an_extended_final() {
-            let p = place(
+        /// Into a wind from the south (a final heading south, the entry
+        /// north of the landing point) from `from`.
+        fn from_the_south_wind(from: LatLon, fences: &FenceSet) -> Placement {
+            place(
                 LENGTH_M,
                 TURN_M,
-                from_south(),
+                ACCEPT_M,
+                Some(from),
                 TOUCHDOWN,
                 wind(180.0, 6.0),
-                &inside(5000.0),
-            );
+                fences,
+            )
+        }
+
+        #[test]
+        fn a_turn_of_90_degrees_or_less_onto_final_needs_no_base() {
+            // The route ends north-east, beyond the entry: from there to the
+            // entry is 79° off the final heading south.
+            let p = from_the_south_wind(at(600.0, 1000.0), &inside(5000.0));
             heading_close(&p, 180.0);
+            assert_eq!(p.base, None, "{p:?}");
             let entry = p.entry.expect("an entry waypoint");
             // Approach waypoint north of the landing point, the entry a
-            // further two turn radii out, all three in a line.
+            // further two turn radii and the waypoint radius out, all three
+            // in a line.
             assert!(
                 (p.approach.distance_m(&TOUCHDOWN) - LENGTH_M).abs() < 0.5,
                 "{p:?}"
             );
             assert!((TOUCHDOWN.bearing_deg(&p.approach) - 0.0).abs() < 0.5);
-            assert!((entry.distance_m(&TOUCHDOWN) - (LENGTH_M + 2.0 * TURN_M)).abs() < 0.5);
+            assert!((entry.distance_m(&TOUCHDOWN) - FINAL_M).abs() < 0.5);
             assert!((entry.bearing_deg(&p.approach) - 180.0).abs() < 0.5);
             let (headwind, crosswind) = wind(180.0, 6.0).unwrap().components(p.heading_deg);
             assert!((headwind - 6.0).abs() < 1e-6 && crosswind < 1e-6);
             assert!(p.note.contains("into the 6.0 m/s wind"), "{}", p.note);
+            assert!(p.note.contains("a final of 402 m"), "{}", p.note);
+        }
+
+        #[test]
+        fn a_reversal_onto_final_gets_a_base_on_the_side_the_route_comes_from() {
+            // From 1 km south and 100 m east: a tailwind on the last leg, a
+            // 174° turn at the entry. Looking along the final (south), east
+            // is the left.
+            let p = from_the_south_wind(at(-1000.0, 100.0), &inside(5000.0));
+            heading_close(&p, 180.0);
+            let entry = p.entry.expect("an entry waypoint");
+            let base = p.base.expect("a base waypoint");
+            assert!((entry.distance_m(&TOUCHDOWN) - FINAL_M).abs() < 0.5);
+            assert!(
+                (base.distance_m(&entry) - 2.0 * TURN_M).abs() < 0.5,
+                "{p:?}"
+            );
+            assert!((base.bearing_deg(&entry) - 270.0).abs() < 0.5, "{p:?}");
+            assert!(
+                p.note.contains("not a 176° turn onto final")
+                    && p.note.contains("160 m to the left of the final"),
+                "{}",
+                p.note
+            );
+            // The same from the west: the base is on the right.
+            let p = from_the_south_wind(at(-1000.0, -100.0), &inside(5000.0));
+            let base = p.base.expect("a base waypoint");
+            assert!((base.bearing_deg(&p.entry.unwrap()) - 90.0).abs() < 0.5);
+            assert!(p.note.contains("to the right"), "{}", p.note);
+        }
+
+        #[test]
+        fn from_on_the_centreline_the_base_goes_on_the_side_that_fits() {
+            let p = from_the_south_wind(at(-1000.0, 0.0), &inside(5000.0));
+            assert!(p.base.is_some(), "{p:?}");
+            // An exclusion west of the entry: the base goes east.
+            let fences = FenceSet::new(&[
+                circle(FenceKind::Inclusion, TOUCHDOWN, 5000.0),
+                circle(FenceKind::Exclusion, at(FINAL_M, -2.0 * TURN_M), 40.0),
+            ]);
+            let p = from_the_south_wind(at(-1000.0, 0.0), &fences);
+            let base = p.base.expect("a base waypoint");
+            assert!((base.bearing_deg(&p.entry.unwrap()) - 270.0).abs() < 0.5);
+            assert!(p.note.contains("to the left"), "{}", p.note);
+        }
+
+        #[test]
+        fn a_base_that_would_leave_the_fence_falls_back_to_the_last_leg_and_says_why() {
+            // The fence's east side is 100 m east of the centreline: the
+            // entry turns 100 m from it, the base would be 60 m outside.
+            let fences = FenceSet::new(&[Fence {
+                kind: FenceKind::Inclusion,
+                shape: FenceShape::Polygon {
+                    vertices: vec![
+                        at(-1500.0, -1000.0),
+                        at(-1500.0, 100.0),
+                        at(1000.0, 100.0),
+                        at(1000.0, -1000.0),
+                    ],
+                },
+            }]);
+            let p = from_the_south_wind(at(-1000.0, 50.0), &fences);
+            assert_eq!((p.base, p.entry), (None, None), "{p:?}");
+            assert!(p.note.contains("on the route's last leg"), "{}", p.note);
+            assert!(p.note.contains("a 6.0 m/s tailwind"), "{}", p.note);
+            assert!(
+                p.note.contains(
+                    "a 178° turn onto final needs a base waypoint, and on the left \
+                     the leg to the base waypoint: leg leaves the inclusion fence"
+                ),
+                "{}",
+                p.note
+            );
+            // Inside, but too close to the fence line to turn there.
+            let fences = FenceSet::new(&[Fence {
+                kind: FenceKind::Inclusion,
+                shape: FenceShape::Polygon {
+                    vertices: vec![
+                        at(-1500.0, -1000.0),
+                        at(-1500.0, 200.0),
+                        at(1000.0, 200.0),
+                        at(1000.0, -1000.0),
+                    ],
+                },
+            }]);
+            let p = from_the_south_wind(at(-1000.0, 50.0), &fences);
+            assert_eq!(p.base, None, "{p:?}");
+            assert!(
+                p.note
+                    .contains("the turn at the base waypoint would come within 40 m of a fence"),
+                "{}",
+                p.note
+            );
         }
 
         #[test]
         fn an_into_wind_final_that_leaves_the_fence_is_not_flown_and_says_why() {
-            // 352 m of final from the landing point; the fence is 300 m round it.
-            let p = place(
-                LENGTH_M,
-                TURN_M,
-                Some(TOUCHDOWN.destination(180.0, 250.0)),
-                TOUCHDOWN,
-                wind(180.0, 6.0),
-                &inside(300.0),
-            );
+            // 402 m of final from the landing point; the fence is 300 m round it.
+            let p = from_the_south_wind(at(-250.0, 0.0), &inside(300.0));
             assert_eq!(p.entry, None, "{p:?}");
             heading_close(&p, 0.0);
             assert!(p.note.contains("a 6.0 m/s tailwind"), "{}", p.note);
             assert!(
                 p.note
-                    .contains("the leg to the entry waypoint: leg leaves the inclusion fence"),
+                    .contains("the entry leg: leg leaves the inclusion fence"),
                 "{}",
                 p.note
             );
             // Inside, but too close to the fence line to turn onto final.
-            let p = place(
-                LENGTH_M,
-                TURN_M,
-                Some(TOUCHDOWN.destination(180.0, 250.0)),
-                TOUCHDOWN,
-                wind(180.0, 6.0),
-                &inside(400.0),
-            );
+            let p = from_the_south_wind(at(-250.0, 0.0), &inside(450.0));
             assert_eq!(p.entry, None, "{p:?}");
-            assert!(p.note.contains("within 48 m of a fence"), "{}", p.note);
+            assert!(
+                p.note
+                    .contains("the turn at the entry waypoint would come within 48 m of a fence"),
+                "{}",
+                p.note
+            );
             // An exclusion on the final.
             let fences = FenceSet::new(&[
                 circle(FenceKind::Inclusion, TOUCHDOWN, 5000.0),
-                circle(
-                    FenceKind::Exclusion,
-                    TOUCHDOWN.destination(0.0, 300.0),
-                    40.0,
-                ),
+                circle(FenceKind::Exclusion, at(300.0, 0.0), 40.0),
             ]);
-            let from_east = Some(TOUCHDOWN.destination(90.0, 1000.0));
-            let p = place(
-                LENGTH_M,
-                TURN_M,
-                from_east,
-                TOUCHDOWN,
-                wind(180.0, 6.0),
-                &fences,
-            );
+            let p = from_the_south_wind(at(0.0, 1000.0), &fences);
             assert_eq!(p.entry, None, "{p:?}");
             assert!(
                 p.note
