@@ -53,7 +53,8 @@ fn uploaded_final_heading(f: &util::Flown) -> (usize, f64) {
 
 /// A forecast of 6 m/s from 056° (`sitl-plane-wind.toml`; the simulator
 /// blows the same) is a tailwind on the plane survey's last leg home: the
-/// landing is uploaded turned into it, and flown without a second upload.
+/// landing is uploaded turned into it (a pattern: the route comes home
+/// downwind), and flown without a second upload.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plane_lands_into_the_forecast_wind() {
     let mut opts = util::options(SitlVehicle::Plane, "plane-forecast-wind");
@@ -66,7 +67,8 @@ async fn plane_lands_into_the_forecast_wind() {
     util::assert_completed(&f);
     util::assert_landed_disarmed_near_return(&f, PLANE_LANDING_RADIUS_M);
     let (waypoints, heading) = uploaded_final_heading(&f);
-    assert_eq!(waypoints, 2, "entry and approach\n{}", f.describe());
+    // The route comes home downwind: a pattern onto the final.
+    assert_eq!(waypoints, 3, "base, entry and approach\n{}", f.describe());
     assert!((heading - 56.0).abs() < 1.0, "final heading {heading}");
     assert_eq!(f.uploads().len(), 1, "{}", f.describe());
 }
