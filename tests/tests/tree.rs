@@ -742,8 +742,12 @@ async fn battery_thresholds_and_the_signed_override() {
             "no RTL on a low battery; alerts {:?}",
             rig.alerts(AlertKind::Battery)
         );
+        // The sim's own charge runs ahead of the telemetry the executor
+        // decides on: at 20x and this drain 1 % is under 20 ms of wall
+        // time, so a busy machine gets 3 % of lag before this counts as
+        // no RTL (RTL at 25 % would still fail the check below).
         let pct = f64::from(rig.sim.as_ref().unwrap().snapshot().battery_remaining_pct);
-        assert!(pct > 19.0, "battery {pct} % and still no RTL");
+        assert!(pct > 17.0, "battery {pct} % and still no RTL");
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
     let pct = f64::from(rig.sim.as_ref().unwrap().snapshot().battery_remaining_pct);
