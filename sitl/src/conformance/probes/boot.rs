@@ -95,8 +95,9 @@ pub fn run(c: &mut Conversation, modes: &Modes, rec: &mut Map<String, Value>) ->
     let asked_arm = c.now_ms();
     let early = c.arm(true)?;
     // ArduCopter can queue the last of its refusal texts behind the ACK (seen
-    // live under load), so the texts are read a moment after the answer.
-    c.idle(500)?;
+    // live under load, once more than half a second of vehicle time late), so
+    // the texts are read a while after the answer.
+    c.idle(1500)?;
     rec.insert(
         "arm_too_early".into(),
         json!({"result": result_name(early.result), "texts": refusals(&c.texts_since(asked_arm))}),
