@@ -49,8 +49,8 @@ async fn copter_full_mission() {
 /// On a windy day with no forecast: the simulator blows 6 m/s from 056°,
 /// a tailwind on the route's last leg home, so the landing mxd uploaded on
 /// that leg is placed again in flight, into the wind the autopilot measures
-/// (`sitl-plane-measured-wind.toml` trusts the estimate after 10 s, 40 s of
-/// the plane's flight at the speed-up).
+/// (`sitl-plane-measured-wind.toml` trusts the estimate after 2 s of wall
+/// time: the executor's clock is the wall's, the vehicles run faster).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plane_full_mission_through_wait_auto_with_a_pilot_lands_into_the_measured_wind() {
     let mut s = Scenario::new("full", SitlVehicle::Plane);
@@ -61,9 +61,9 @@ async fn plane_full_mission_through_wait_auto_with_a_pilot_lands_into_the_measur
     ];
     let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
     for f in [&sim, &real] {
+        judge::landing_replanned_for_the_measured_wind(f);
         judge::full_mission_with_uploads(f, Variant::FixedWing, judge::PLANE_LANDING_RADIUS_M, 2);
         judge::never_armed_by_mxd(f);
-        judge::landing_replanned_for_the_measured_wind(f);
         judge::landed_into_the_wind(f, 56.0, judge::PLANE_TOUCHDOWN_RADIUS_M);
     }
     judge::same_timeline(&sim, &real);

@@ -325,10 +325,10 @@ const ALIGNED_DEG: f64 = 45.0;
 /// The most the plane is asked to turn at one waypoint of the pattern.
 /// Turning further, ArduPlane swings wide of the next leg.
 const MAX_TURN_DEG: f64 = 90.0;
-/// A route position this close to the extended centreline is on it: the
-/// base fits on either side, and the turn onto it differs by a degree or
-/// two between them.
-const ON_LINE_M: f64 = 5.0;
+/// The base goes on the side the route comes from, else on the other one
+/// if the turn onto it is no more than this: a route a few metres to one
+/// side of the centreline turns about 98° onto a base on the other side.
+const MAX_BASE_TURN_DEG: f64 = 110.0;
 
 /// Where an added landing's approach goes.
 #[derive(Clone, Debug, PartialEq)]
@@ -492,22 +492,24 @@ pub fn place(
             .sin();
     let right = (heading_deg + 90.0, "right");
     let left = (heading_deg - 90.0, "left");
-    let mut sides = if cross_m >= 0.0 {
-        vec![right, left]
+    let sides = if cross_m >= 0.0 {
+        [right, left]
     } else {
-        vec![left, right]
+        [left, right]
     };
-    if cross_m.abs() > ON_LINE_M {
-        sides.truncate(1);
-    }
     let mut refusals = Vec::new();
     for (side_deg, side) in sides {
         let base = entry.destination(side_deg.rem_euclid(360.0), 2.0 * turn_radius_m);
-        let fitted = fits(&[
-            ("the leg to the base waypoint", from, base),
-            ("the base leg", base, entry),
-        ])
-        .and_then(|()| turn_clear("base waypoint", base));
+        let onto_base_deg = turn_deg(from.bearing_deg(&base), base.bearing_deg(&entry));
+        let fitted = if onto_base_deg > MAX_BASE_TURN_DEG {
+            Err(format!("the turn onto base would be {onto_base_deg:.0}°"))
+        } else {
+            fits(&[
+                ("the leg to the base waypoint", from, base),
+                ("the base leg", base, entry),
+            ])
+            .and_then(|()| turn_clear("base waypoint", base))
+        };
         match fitted {
             Ok(()) => {
                 return Placement {
@@ -782,9 +784,10 @@ mod tests {
         }
 
         #[test]
-        fn a_base_that_would_leave_the_fence_falls_back_to_the_last_leg_and_says_why() {
-            // The fence's east side is 100 m east of the centreline: the
-            // entry turns 100 m from it, the base would be 60 m outside.
+        fn a_base_that_does_not_fit_on_the_routes_side_goes_on_the_other() {
+            // The route comes 20 m east of the centreline (the left, looking
+            // south); the fence's east side leaves no room for a base there.
+            // Real ArduPlane's wind estimate put its route this way round.
             let fences = FenceSet::new(&[Fence {
                 kind: FenceKind::Inclusion,
                 shape: FenceShape::Polygon {
@@ -796,7 +799,43 @@ mod tests {
                     ],
                 },
             }]);
-            let p = from_the_south_wind(at(-1000.0, 50.0), &fences);
+            let p = from_the_south_wind(at(-1000.0, 20.0), &fences);
+            let base = p.base.expect("a base on the right");
+            assert!(
+                (base.bearing_deg(&p.entry.unwrap()) - 90.0).abs() < 0.5,
+                "{p:?}"
+            );
+            assert!(p.note.contains("to the right"), "{}", p.note);
+            // Far off to the left, the turn onto a base on the right is too
+            // sharp: the pattern is not flown.
+            let p = from_the_south_wind(at(-200.0, 95.0), &fences);
+            assert_eq!(p.base, None, "{p:?}");
+            assert!(
+                p.note.contains("on the right the turn onto base would be"),
+                "{}",
+                p.note
+            );
+        }
+
+        #[test]
+        fn a_base_that_would_leave_the_fence_falls_back_to_the_last_leg_and_says_why() {
+            // The fence's east side is 100 m east of the centreline: the
+            // entry turns 100 m from it, the base would be 60 m outside.
+            let corridor = |half_width_m: f64| {
+                FenceSet::new(&[Fence {
+                    kind: FenceKind::Inclusion,
+                    shape: FenceShape::Polygon {
+                        vertices: vec![
+                            at(-1500.0, -half_width_m),
+                            at(-1500.0, half_width_m),
+                            at(1000.0, half_width_m),
+                            at(1000.0, -half_width_m),
+                        ],
+                    },
+                }])
+            };
+            // 100 m either side of the centreline: no base fits on either.
+            let p = from_the_south_wind(at(-1000.0, 50.0), &corridor(100.0));
             assert_eq!((p.base, p.entry), (None, None), "{p:?}");
             assert!(p.note.contains("on the route's last leg"), "{}", p.note);
             assert!(p.note.contains("a 6.0 m/s tailwind"), "{}", p.note);
@@ -808,19 +847,14 @@ mod tests {
                 "{}",
                 p.note
             );
-            // Inside, but too close to the fence line to turn there.
-            let fences = FenceSet::new(&[Fence {
-                kind: FenceKind::Inclusion,
-                shape: FenceShape::Polygon {
-                    vertices: vec![
-                        at(-1500.0, -1000.0),
-                        at(-1500.0, 200.0),
-                        at(1000.0, 200.0),
-                        at(1000.0, -1000.0),
-                    ],
-                },
-            }]);
-            let p = from_the_south_wind(at(-1000.0, 50.0), &fences);
+            assert!(
+                p.note
+                    .contains("; on the right the leg to the base waypoint"),
+                "{}",
+                p.note
+            );
+            // Inside, but too close to the fence lines to turn there.
+            let p = from_the_south_wind(at(-1000.0, 50.0), &corridor(200.0));
             assert_eq!(p.base, None, "{p:?}");
             assert!(
                 p.note
