@@ -349,7 +349,7 @@ pub struct Placement {
 }
 
 /// How far a heading turns to reach another, either way round.
-fn turn_deg(from_deg: f64, to_deg: f64) -> f64 {
+pub fn turn_deg(from_deg: f64, to_deg: f64) -> f64 {
     ((to_deg - from_deg + 540.0).rem_euclid(360.0) - 180.0).abs()
 }
 
@@ -410,13 +410,11 @@ pub fn place(
     }
     let on_last_leg = last_leg(String::new());
     let (headwind, _) = w.components(on_last_leg.heading_deg);
-    let off_deg = (w.from_deg - on_last_leg.heading_deg + 540.0).rem_euclid(360.0) - 180.0;
-    if from.is_some() && off_deg.abs() <= ALIGNED_DEG {
+    let off_deg = turn_deg(on_last_leg.heading_deg, w.from_deg);
+    if from.is_some() && off_deg <= ALIGNED_DEG {
         return last_leg(format!(
-            ", {:.0}° off the {:.1} m/s wind from {:03.0}° ({headwind:.1} m/s of headwind)",
-            off_deg.abs(),
-            w.speed_m_s,
-            w.from_deg
+            ", {off_deg:.0}° off the {:.1} m/s wind from {:03.0}° ({headwind:.1} m/s of headwind)",
+            w.speed_m_s, w.from_deg
         ));
     }
     let heading_deg = w.from_deg.rem_euclid(360.0);

@@ -21,6 +21,7 @@ use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::FailsafeAction;
 use crate::mission::PlanItem;
 use crate::mission::build::{landing_index, replace_added_landing};
+use crate::mission::landing::turn_deg;
 use crate::time::MonoTime;
 
 use super::ops::{Payload, UploadPurpose};
@@ -71,9 +72,7 @@ impl Executor {
         else {
             return;
         };
-        let turned = ((added.placement.heading_deg - leg.heading_deg + 540.0).rem_euclid(360.0)
-            - 180.0)
-            .abs();
+        let turned = turn_deg(leg.heading_deg, added.placement.heading_deg);
         let measured = format!(
             "the autopilot measures {:.1} m/s of wind from {:03.0}°",
             wind.speed_m_s, wind.from_deg
