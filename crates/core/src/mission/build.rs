@@ -15,7 +15,7 @@ use crate::mission::item::{Nav, cmd};
 use crate::mission::landing::{self, Approach, Placement, Wind};
 use crate::mission::model::{Mission, Waypoint, WaypointAction};
 use crate::mission::plan::{MissionPlan, PlanItem, SpeedKind};
-use crate::position::{AltFrame, Location};
+use crate::position::{AltFrame, LatLon, Location};
 
 /// Waypoint acceptance radius for a multirotor, in metres.
 pub const MULTIROTOR_ACCEPTANCE_RADIUS_M: f64 = 2.0;
@@ -294,11 +294,40 @@ pub fn added_landing(
         }
     };
     let touchdown = plane_touchdown(touchdown);
-    let (length_m, height_m, turn_radius_m, acceptance_m) = approach_dimensions(approach);
+    let route = route.iter().map(|w| w.location.lat_lon());
+    let height_m = approach.map_or(FIXED_WING_APPROACH_ALT_M, |a| a.height_m);
+    Some(place_landing(
+        approach,
+        height_m,
+        route,
+        touchdown,
+        wind,
+        &FenceSet::new(&m.fences),
+    ))
+}
+
+/// The landing at `touchdown`, its approach `height_m` up, for a route
+/// whose positions are `route` (in order): placed by `landing::place` from
+/// the route's last position away from the landing point, with
+/// `approach`'s dimensions, else the defaults.
+fn place_landing(
+    approach: Option<&Approach>,
+    height_m: f64,
+    route: impl DoubleEndedIterator<Item = LatLon>,
+    touchdown: Location,
+    wind: Option<Wind>,
+    fences: &FenceSet,
+) -> AddedLanding {
+    let (length_m, turn_radius_m, acceptance_m) = match approach {
+        Some(a) => (a.length_m, a.turn_radius_m, a.acceptance_m),
+        None => (
+            FIXED_WING_APPROACH_DISTANCE_M,
+            FIXED_WING_TURN_RADIUS_M,
+            FIXED_WING_WP_RADIUS_M,
+        ),
+    };
     let from = route
-        .iter()
         .rev()
-        .map(|w| w.location.lat_lon())
         .find(|p| p.distance_m(&touchdown.lat_lon()) > 1.0);
     let placement = landing::place(
         length_m,
@@ -307,26 +336,12 @@ pub fn added_landing(
         from,
         touchdown.lat_lon(),
         wind,
-        &FenceSet::new(&m.fences),
+        fences,
     );
-    Some(AddedLanding {
+    AddedLanding {
         placement,
         height_m,
         touchdown,
-    })
-}
-
-/// The approach's length, height, turn radius and waypoint acceptance:
-/// `approach`'s, else the defaults.
-fn approach_dimensions(approach: Option<&Approach>) -> (f64, f64, f64, f64) {
-    match approach {
-        Some(a) => (a.length_m, a.height_m, a.turn_radius_m, a.acceptance_m),
-        None => (
-            FIXED_WING_APPROACH_DISTANCE_M,
-            FIXED_WING_APPROACH_ALT_M,
-            FIXED_WING_TURN_RADIUS_M,
-            FIXED_WING_WP_RADIUS_M,
-        ),
     }
 }
 
@@ -349,9 +364,8 @@ pub fn replace_added_landing(
     else {
         return None;
     };
-    let from = plan.items[..start]
+    let route = plan.items[..start]
         .iter()
-        .rev()
         .filter(|i| i.flies_to_location())
         .filter_map(|i| match i {
             PlanItem::Waypoint { location, .. } | PlanItem::LoiterTime { location, .. } => {
@@ -359,23 +373,8 @@ pub fn replace_added_landing(
             }
             PlanItem::Planned { item, .. } => item.location().map(|l| l.lat_lon()),
             _ => None,
-        })
-        .find(|p| p.distance_m(&touchdown.lat_lon()) > 1.0);
-    let (length_m, _, turn_radius_m, acceptance_m) = approach_dimensions(approach);
-    let placement = landing::place(
-        length_m,
-        turn_radius_m,
-        acceptance_m,
-        from,
-        touchdown.lat_lon(),
-        wind,
-        fences,
-    );
-    let added = AddedLanding {
-        placement,
-        height_m: leg.height_m,
-        touchdown: *touchdown,
-    };
+        });
+    let added = place_landing(approach, leg.height_m, route, *touchdown, wind, fences);
     let mut items = plan.items[..start].to_vec();
     added.push(&mut items);
     Some((
@@ -456,7 +455,6 @@ mod tests {
 
     use super::*;
     use crate::mission::model::{Fence, FenceKind, FenceShape, MissionId};
-    use crate::position::LatLon;
 
     fn loc(lat_deg: f64, lon_deg: f64) -> Location {
         Location::new(lat_deg, lon_deg, 40.0, AltFrame::Relative)
