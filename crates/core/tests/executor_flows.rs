@@ -825,13 +825,7 @@ fn a_planes_added_landing_gets_the_approach_its_parameters_call_for() {
     env.autopilot_params
         .insert("TECS_SINK_MAX".into(), Some(6.0));
     let cmds = r.bit(50, env);
-    let report = cmds
-        .iter()
-        .find_map(|c| match c {
-            Command::BitReported(b) => Some(b.to_string()),
-            _ => None,
-        })
-        .expect("a BIT report");
+    let report = bit_report(&cmds);
     assert!(report.contains("approach 170 m at 10.0°"), "{report}");
     let cmds = r.ticks(500);
     let plan = cmds
@@ -847,23 +841,36 @@ fn a_planes_added_landing_gets_the_approach_its_parameters_call_for() {
     assert_eq!(alt, 30.0);
 }
 
+/// The BIT report among `cmds`.
+fn bit_report(cmds: &[Command]) -> String {
+    cmds.iter()
+        .find_map(|c| match c {
+            Command::BitReported(b) => Some(b.to_string()),
+            _ => None,
+        })
+        .expect("a BIT report")
+}
+
+/// A plane flying `m` with `cfg` up to its BIT with `env`, and the report.
+fn plane_bit(
+    cfg: mxd_core::executor::ExecutorConfig,
+    m: mxd_core::mission::Mission,
+    env: mxd_core::bit::BitEnvironment,
+) -> (Rig, String) {
+    let mut r = Rig::with_mission(cfg, m);
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    let cmds = r.bit(50, env);
+    (r, bit_report(&cmds))
+}
+
 /// The plan a plane's flight uploads after a BIT with `env`, and the report.
 fn planes_upload(
     cfg: mxd_core::executor::ExecutorConfig,
     m: mxd_core::mission::Mission,
     env: mxd_core::bit::BitEnvironment,
 ) -> (Arc<mxd_core::mission::MissionPlan>, String, Rig) {
-    let mut r = Rig::with_mission(cfg, m);
-    r.at(0, link_up());
-    r.tel(100, |_| {});
-    let cmds = r.bit(50, env);
-    let report = cmds
-        .iter()
-        .find_map(|c| match c {
-            Command::BitReported(b) => Some(b.to_string()),
-            _ => None,
-        })
-        .expect("a BIT report");
+    let (mut r, report) = plane_bit(cfg, m, env);
     r.ticks(500);
     let plan = r
         .log
@@ -989,17 +996,7 @@ fn a_tailwind_landing_the_fences_leave_no_way_round_needs_the_operator() {
             ],
         },
     };
-    let mut r = Rig::with_mission(windy(0.0, 6.0), m.clone());
-    r.at(0, link_up());
-    r.tel(100, |_| {});
-    let cmds = r.bit(50, sized_plane_env());
-    let report = cmds
-        .iter()
-        .find_map(|c| match c {
-            Command::BitReported(b) => Some(b.to_string()),
-            _ => None,
-        })
-        .expect("a BIT report");
+    let (r, report) = plane_bit(windy(0.0, 6.0), m.clone(), sized_plane_env());
     assert!(report.contains("DEGRADED"), "{report}");
     assert!(report.contains("a 6.0 m/s tailwind"), "{report}");
     assert!(
