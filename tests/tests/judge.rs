@@ -140,7 +140,7 @@ pub fn landed_into_the_wind(f: &Flown, wind_from_deg: f64, radius_m: f64) {
     let t = touchdown(f);
     let ret = f.mission().return_point.lat_lon();
     let off_m = ret.distance_m(&t.at);
-    let off_deg = ((t.track_deg - wind_from_deg + 540.0).rem_euclid(360.0) - 180.0).abs();
+    let off_deg = mxd_core::mission::landing::turn_deg(wind_from_deg, t.track_deg);
     eprintln!(
         "touched down {off_m:.1} m from the landing point tracking {:.0}° at {:.1} m/s \
          (wind from {wind_from_deg:.0}°)",
