@@ -122,6 +122,10 @@ pub enum StartError {
     Queue(#[from] QueueError),
 }
 
+/// How often, and how far apart, a held state-directory lock is tried.
+const LOCK_TRIES: u32 = 50;
+const LOCK_RETRY: std::time::Duration = std::time::Duration::from_millis(10);
+
 /// The server's entry point.
 #[derive(Debug)]
 pub struct OperatorServer;
@@ -147,8 +151,18 @@ impl OperatorServer {
             .write(true)
             .open(&lock_path)
             .map_err(state_err)?;
-        lock.try_lock()
-            .map_err(|_| StartError::Locked { path: dir.clone() })?;
+        // A server stopped a moment ago in this process can still hold the
+        // lock through a child forked meanwhile (flock is shared with it
+        // until its exec closes the descriptor), so a held lock is tried
+        // again for a short while before another server is assumed.
+        let mut tries = 0;
+        while lock.try_lock().is_err() {
+            tries += 1;
+            if tries >= LOCK_TRIES {
+                return Err(StartError::Locked { path: dir.clone() });
+            }
+            tokio::time::sleep(LOCK_RETRY).await;
+        }
 
         let replay_store = ReplayStore::new(dir.join("replay.json"));
         let replay = replay_store.load()?;

@@ -321,3 +321,19 @@ async fn a_silent_client_is_cut_off_and_reported_disconnected() {
     .await;
     d.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_second_server_on_a_state_directory_in_use_is_refused_and_a_stopped_ones_is_free() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Daemon::start(config(dir.path()), accept_all).await;
+    match mxd_operator::server::OperatorServer::start(config(dir.path())).await {
+        Err(mxd_operator::server::StartError::Locked { path }) => assert_eq!(path, dir.path()),
+        other => panic!("expected Locked, got {:?}", other.map(|_| ())),
+    }
+    // Stopped, its directory is free at once for the next start.
+    d.stop().await;
+    Daemon::start(config(dir.path()), accept_all)
+        .await
+        .stop()
+        .await;
+}
