@@ -15,6 +15,7 @@ use mxd_core::executor::{
     Command, CommandOutcome, Event, Executor, ExecutorMetrics, FlightState, UploadOutcome,
 };
 use mxd_core::health::{Component, ComponentHealth};
+use mxd_core::mission::Mission;
 use mxd_core::telemetry::Telemetry;
 use mxd_core::time::MonoTime;
 use ractor::concurrency::JoinHandle;
@@ -32,6 +33,8 @@ pub enum ExecutorMsg {
     Event(Event),
     Metrics(RpcReplyPort<ExecutorMetrics>),
     State(RpcReplyPort<FlightState>),
+    /// The mission as flown so far, patches worked in (the flight report's).
+    Flown(RpcReplyPort<Mission>),
     /// The executor's health and metrics now (the health aggregator asks
     /// periodically; an executor that does not answer goes stale).
     Health(RpcReplyPort<(ComponentHealth, ExecutorMetrics)>),
@@ -167,6 +170,9 @@ impl Actor for ExecutorActor {
             }
             ExecutorMsg::State(reply) => {
                 let _ = reply.send(state.executor.state());
+            }
+            ExecutorMsg::Flown(reply) => {
+                let _ = reply.send(state.executor.flown().clone());
             }
             ExecutorMsg::Health(reply) => {
                 let now = state.clock.now();

@@ -212,14 +212,26 @@ async fn plane_battery_returns_at_25_and_lands_by_its_sequence() {
 /// A QGC plan with every item kind the executor flies or carries (spline,
 /// loiter turns/time/to-altitude, ROI, mount and gimbal, camera, servo,
 /// relay, conditions, set-home, a DO_JUMP loop, DO_LAND_START … NAV_LAND),
-/// uploaded unchanged: one upload, verified against what ArduCopter stored.
+/// uploaded unchanged and verified against what ArduCopter stored; on the
+/// way the operator adds a middle waypoint, which goes in as one more item
+/// (a second verified upload), every planned item kept.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn copter_flies_every_planned_item_kind() {
+async fn copter_flies_every_planned_item_kind_and_takes_a_middle_waypoint_into_the_plan() {
     let mut s = Scenario::new("every-kind", SitlVehicle::Copter);
     s.mission = Some(util::plan_fixture("qgc-every-kind.plan"));
+    let target = Location::new(-35.36180, 149.16760, 25.0, AltFrame::Relative);
+    s.hints = vec![ScriptedHint {
+        after_waypoint: 4,
+        target,
+    }];
     let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
     for f in [&sim, &real] {
-        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
+        util::flew_the_plan_with_a_middle_waypoint(
+            f,
+            Variant::Multirotor,
+            judge::COPTER_LANDING_RADIUS_M,
+            target,
+        );
     }
     judge::same_timeline(&sim, &real);
 }

@@ -4,10 +4,11 @@
 //! stored (one upload: the stored-form check passed for every item), and the
 //! report carries the flown plan, item for item, and the survey's polygon.
 
-use mxd::sitl::SitlVehicle;
+use mxd::sitl::{ScriptedHint, SitlVehicle};
 use mxd_core::executor::Variant;
+use mxd_core::position::{AltFrame, Location};
 
-use crate::util::{self, flew_the_plan, plan_fixture};
+use crate::util::{self, flew_the_plan, flew_the_plan_with_a_middle_waypoint, plan_fixture};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn copter_flies_every_item_kind_as_planned() {
@@ -16,6 +17,25 @@ async fn copter_flies_every_item_kind_as_planned() {
     let f = util::fly(opts).await;
     flew_the_plan(&f, Variant::Multirotor, 5.0);
 }
+
+/// An operator's middle waypoint once the spline (item 4) is reached: it
+/// goes in before the loiter (item 5) as one more item, the DO_JUMP loop
+/// after it keeps jumping to its own item, and `flown.plan` shows it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_takes_a_middle_waypoint_into_its_plan_as_one_more_item() {
+    let mut opts = util::options(SitlVehicle::Copter, "planned-hint");
+    opts.mission = Some(plan_fixture("qgc-every-kind.plan"));
+    opts.hints = vec![ScriptedHint {
+        after_waypoint: 4,
+        target: EVERY_KIND_HINT,
+    }];
+    let f = util::fly(opts).await;
+    flew_the_plan_with_a_middle_waypoint(&f, Variant::Multirotor, 5.0, EVERY_KIND_HINT);
+}
+
+/// Where the operator sends the copter flying `qgc-every-kind.plan`: 140 m
+/// north-east of the loiter it was heading for, inside the fence.
+pub const EVERY_KIND_HINT: Location = Location::new(-35.36180, 149.16760, 25.0, AltFrame::Relative);
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plane_flies_a_qgc_survey_and_the_report_shows_its_polygon() {

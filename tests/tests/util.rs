@@ -20,7 +20,7 @@ use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::mission::{Mission, import_plan};
-use mxd_core::position::LatLon;
+use mxd_core::position::{LatLon, Location};
 use mxd_sitl::{LandedState, Snapshot, Timing};
 
 /// Sim seconds per wall second for most flights: a copter survey takes about
@@ -531,6 +531,29 @@ pub fn plan_fixture(name: &str) -> PathBuf {
 /// The flight flew its plan: DONE with every waypoint in order, one
 /// verified upload, and `flown.plan` holding the planned items unchanged.
 pub fn flew_the_plan(f: &Flown, variant: Variant, landing_radius_m: f64) {
+    flew_the_plan_with(f, variant, landing_radius_m, None);
+}
+
+/// As [`flew_the_plan`], with an operator's middle waypoint at `target`
+/// patched in on the way: the hint taken, a second verified upload, the
+/// vehicle within `landing_radius_m` of the target, and `flown.plan` the
+/// plan with one NAV_WAYPOINT more there, every planned item kept (a
+/// DO_JUMP's target moved with its item).
+pub fn flew_the_plan_with_a_middle_waypoint(
+    f: &Flown,
+    variant: Variant,
+    landing_radius_m: f64,
+    target: Location,
+) {
+    flew_the_plan_with(f, variant, landing_radius_m, Some(target));
+}
+
+fn flew_the_plan_with(
+    f: &Flown,
+    variant: Variant,
+    landing_radius_m: f64,
+    middle: Option<Location>,
+) {
     assert_completed(f);
     assert_sequence(f, variant);
     // Where the plan lands: its own landing item's position, else home.
@@ -544,12 +567,65 @@ pub fn flew_the_plan(f: &Flown, variant: Variant, landing_radius_m: f64) {
         .map_or(mission.return_point.lat_lon(), |l| l.lat_lon());
     assert_landed_disarmed_near(f, touchdown, landing_radius_m);
     assert_report(f);
-    assert_eq!(f.uploads().len(), 1, "{}", f.describe());
+    assert_eq!(
+        f.uploads().len(),
+        1 + usize::from(middle.is_some()),
+        "{}",
+        f.describe()
+    );
     let mission = f.mission();
     assert!(mission.is_planned(), "the plan's items are what flew");
     let flown = std::fs::read_to_string(f.result.report_dir.join("flown.plan"))
         .expect("flown.plan in the report");
     let back = import_plan(&flown, "flown", &f.config().mission_limits())
         .unwrap_or_else(|e| panic!("flown.plan does not import: {e}"));
-    assert_eq!(back.items, mission.items, "flown.plan is the plan");
+    let Some(target) = middle else {
+        assert_eq!(back.items, mission.items, "flown.plan is the plan");
+        return;
+    };
+    let hints: Vec<_> = f
+        .commands_where(|c| matches!(c, Command::HintResolved { .. }))
+        .into_iter()
+        .map(|(_, c)| c.clone())
+        .collect();
+    assert!(
+        matches!(
+            hints.as_slice(),
+            [Command::HintResolved { result: Ok(()), .. }]
+        ),
+        "{hints:?}\n{}",
+        f.describe()
+    );
+    let goal = target.lat_lon();
+    let closest_m = f
+        .result
+        .track
+        .iter()
+        .map(|p| goal.distance_m(&LatLon::new(p.lat_deg, p.lon_deg)))
+        .fold(f64::MAX, f64::min);
+    assert!(
+        closest_m <= landing_radius_m,
+        "the vehicle came no closer than {closest_m:.1} m to the middle waypoint\n{}",
+        f.describe()
+    );
+    let at = back
+        .items
+        .iter()
+        .position(|i| {
+            i.command == 16
+                && (i.params[4] - target.lat_deg).abs() < 1e-6
+                && (i.params[5] - target.lon_deg).abs() < 1e-6
+        })
+        .unwrap_or_else(|| panic!("no middle waypoint in flown.plan: {:?}", back.items));
+    let mut expected = mission.items.clone();
+    for it in &mut expected {
+        if it.command == 177 && it.params[0] >= (at + 1) as f64 {
+            it.params[0] += 1.0;
+        }
+    }
+    expected.insert(at, back.items[at].clone());
+    assert_eq!(
+        back.items, expected,
+        "flown.plan is the plan and the middle waypoint"
+    );
 }

@@ -2,7 +2,12 @@
 //! target, and the route resumed after target-follow.
 //!
 //! Both are pure functions from the original mission and where the vehicle
-//! is to a new mission, or a typed reason why not. A patch must pass the same
+//! is to a new mission, or a typed reason why not. A route mxd built is
+//! patched into the rest of the route flown from where the vehicle is. A
+//! planned mission keeps every item as planned: the middle waypoint goes in
+//! as one more item, and the resume only makes the next waypoint's item
+//! current again, so the camera, speed and jump items the operator planned
+//! stay in place and numbered as planned. A patch must pass the same
 //! fence and validation rules as the mission it replaces, plus the legs only
 //! it flies (current position → target, target → route): a hint that would
 //! take the vehicle out of the inclusion fence or through an exclusion fence
@@ -11,6 +16,7 @@
 use thiserror::Error;
 
 use crate::geofence::{FenceBreach, FenceSet};
+use crate::mission::item::{MissionItem, cmd};
 use crate::mission::{
     Mission, MissionErrorKind, MissionErrors, MissionLimits, Waypoint, WaypointAction, validate,
 };
@@ -59,9 +65,9 @@ pub enum PatchRejected {
     #[error("a failsafe ({action}) is in command")]
     FailsafeActive { action: &'static str },
     #[error(
-        "the mission flies its planned items as they are; mxd does not patch planned items in flight"
+        "the middle waypoint would go inside the loop that the DO_JUMP at item {jump_item} repeats, and be flown on every pass"
     )]
-    PlannedItems,
+    InsideJumpLoop { jump_item: usize },
 }
 
 /// The route current position → `target` → the original route from waypoint
@@ -109,14 +115,111 @@ pub fn insert_middle_waypoint(
         hold: std::time::Duration::ZERO,
         action: WaypointAction::FlyThrough,
     };
+    if original.is_planned() {
+        return insert_planned(original, next_index, middle, limits);
+    }
     let mut waypoints = Vec::with_capacity(original.waypoints.len() - next_index + 1);
     waypoints.push(middle);
     waypoints.extend(rest_of_route(original, next_index));
     finish(original, waypoints, limits, false)
 }
 
+/// The middle waypoint as one more NAV_WAYPOINT item of a planned mission,
+/// just before the item of waypoint `next_index`: the DO items before that
+/// item ran when the vehicle left the previous one, and run again only if
+/// they followed the new item. With every waypoint reached it goes before
+/// the navigation item that ends the flight (an RTL), or last. DO_JUMP
+/// targets at or after it move up by one; so do the areas after it, and an
+/// area it lands in now holds one more item (its export falls back to
+/// simple items). Yaw is NaN: the autopilot's own heading rule.
+fn insert_planned(
+    original: &Mission,
+    next_index: usize,
+    middle: Waypoint,
+    limits: &MissionLimits,
+) -> Result<Mission, PatchRejected> {
+    let at = insertion_item(&original.items, next_index);
+    if let Some(jump) = jump_loop_around(&original.items, at) {
+        return Err(PatchRejected::InsideJumpLoop {
+            jump_item: jump + 1,
+        });
+    }
+    let mut items = original.items.clone();
+    let number = (at + 1) as f64;
+    for it in &mut items {
+        if it.command == cmd::DO_JUMP && it.params[0].is_finite() && it.params[0] >= number {
+            it.params[0] += 1.0;
+        }
+    }
+    items.insert(
+        at,
+        MissionItem::located(
+            cmd::NAV_WAYPOINT,
+            [0.0, 0.0, 0.0, f64::NAN],
+            &middle.location,
+        ),
+    );
+    let mut areas = original.areas.clone();
+    for area in &mut areas {
+        if area.first_item >= at {
+            area.first_item += 1;
+        } else if at < area.first_item + area.item_count {
+            area.item_count += 1;
+        }
+    }
+    let mut waypoints = original.waypoints.clone();
+    waypoints.insert(next_index, middle);
+    let patched = Mission {
+        waypoints,
+        items,
+        areas,
+        ..original.clone()
+    };
+    validate(&patched, limits).map_err(|errors| PatchRejected::InvalidMission {
+        reason: errors.to_string(),
+    })?;
+    Ok(patched)
+}
+
+/// Where a middle waypoint goes among planned `items`: the index of the
+/// item of waypoint `next_index`, or with none left the first navigation
+/// item after the last waypoint's, or the end.
+fn insertion_item(items: &[MissionItem], next_index: usize) -> usize {
+    let waypoint_items: Vec<usize> = items
+        .iter()
+        .enumerate()
+        .filter(|(_, it)| it.is_waypoint())
+        .map(|(k, _)| k)
+        .collect();
+    if let Some(&k) = waypoint_items.get(next_index) {
+        return k;
+    }
+    let after = waypoint_items.last().map_or(0, |k| k + 1);
+    items[after..]
+        .iter()
+        .position(MissionItem::is_navigation)
+        .map_or(items.len(), |k| after + k)
+}
+
+/// The DO_JUMP (its index) whose loop an item inserted at `at` would sit
+/// in: a jump back to `at` or before, from `at` or after. A jump that
+/// repeats 0 times never jumps.
+fn jump_loop_around(items: &[MissionItem], at: usize) -> Option<usize> {
+    items.iter().enumerate().position(|(j, it)| {
+        let target = it.params[0];
+        it.command == cmd::DO_JUMP
+            && target.is_finite()
+            && target >= 1.0
+            && it.params[1] != 0.0
+            && (target as usize - 1) < at
+            && at <= j
+    })
+}
+
 /// The original route from waypoint `next_index` on, flown straight from
-/// `current`: what the vehicle returns to when target-follow ends.
+/// `current`: what the vehicle returns to when target-follow ends. A
+/// planned mission comes back unchanged: its next waypoint's item is made
+/// current again.
 pub fn resume_after_follow(
     original: &Mission,
     next_index: usize,
@@ -129,13 +232,13 @@ pub fn resume_after_follow(
     fences
         .check_leg(current.lat_lon(), rejoin_point(original, next_index))
         .map_err(|breach| PatchRejected::LegResumingRoute { breach })?;
+    if original.is_planned() {
+        return Ok(original.clone());
+    }
     finish(original, rest_of_route(original, next_index), limits, true)
 }
 
 fn check_index(original: &Mission, next_index: usize) -> Result<(), PatchRejected> {
-    if original.is_planned() {
-        return Err(PatchRejected::PlannedItems);
-    }
     if next_index > original.waypoints.len() {
         return Err(PatchRejected::NextIndexOutOfRange {
             next_index,
@@ -180,8 +283,17 @@ fn rest_of_route(original: &Mission, next_index: usize) -> Vec<Waypoint> {
     rest
 }
 
+/// One more than any waypoint id and, for a planned mission, than any item
+/// number, so a middle waypoint is never named like a planned item.
 fn fresh_waypoint_id(original: &Mission) -> u32 {
-    let max = original.waypoints.iter().map(|w| w.id).max().unwrap_or(0);
+    let items = u32::try_from(original.items.len()).unwrap_or(u32::MAX);
+    let max = original
+        .waypoints
+        .iter()
+        .map(|w| w.id)
+        .max()
+        .unwrap_or(0)
+        .max(items);
     match max.checked_add(1) {
         Some(id) => id,
         None => (0..=u32::MAX)

@@ -404,3 +404,146 @@ fn a_patch_asks_for_its_current_item_first_and_progress_waits_for_the_upload() {
     r.accept(100, |i| matches!(i, Intent::SetCurrent { .. }));
     assert_eq!(r.state(), FlightState::FlyMission);
 }
+
+fn flying_planned() -> Rig {
+    let mut r = Rig::with_mission(config(Variant::Multirotor), planned_mission());
+    r.reach_fly_mission();
+    r.at(0, Event::OperatorHeartbeat);
+    r
+}
+
+/// The commands of a plan's planned items, in order.
+fn commands(plan: &MissionPlan) -> Vec<u16> {
+    plan.items
+        .iter()
+        .filter_map(|i| match i {
+            PlanItem::Planned { item, .. } => Some(item.command),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn a_hint_on_a_planned_mission_goes_in_as_one_more_item_and_every_planned_item_is_kept() {
+    let mut r = flying_planned();
+    let before = build_plan(&planned_mission(), Variant::Multirotor);
+    // Item 2 (plan index 1) reached; flying to item 4, the loop's first.
+    r.fly_to(100, 250.0, 0.0);
+    r.tel(100, |t| t.mission_current = Some(3));
+    assert_eq!(r.ex.next_waypoint_index(), 1);
+    let cmds = r.at(100, hint(300.0, 150.0));
+    assert_eq!(resolved(&cmds), Some(Ok(())));
+    let plan = uploaded(&cmds).expect("the patched plan is uploaded");
+    assert_eq!(commands(&plan), vec![178, 16, 206, 16, 16, 16, 177, 16]);
+    let item = |plan: &MissionPlan, k: usize| match &plan.items[k] {
+        PlanItem::Planned { item, .. } => item.clone(),
+        other => panic!("item {k} is not planned: {other:?}"),
+    };
+    let middle = item(&plan, 3);
+    assert!((middle.params[4] - loc(300.0, 150.0, 0.0).lat_deg).abs() < 1e-9);
+    assert_eq!(middle.params[6], 35.0);
+    // Every planned item keeps its params; the jump follows its target.
+    for (k, was) in [(0, 0), (1, 1), (2, 2), (4, 3), (5, 4), (7, 6)] {
+        assert_eq!(item(&plan, k), item(&before, was), "item {k} as planned");
+    }
+    assert_eq!(
+        item(&plan, 6).params[..2],
+        [5.0, 1.0],
+        "DO_JUMP to item 4, now 5"
+    );
+    let ids: Vec<_> = plan.items.iter().map(PlanItem::waypoint_id).collect();
+    assert_eq!(
+        ids,
+        vec![
+            None,
+            Some(2),
+            None,
+            Some(8),
+            Some(4),
+            Some(5),
+            None,
+            Some(7)
+        ],
+        "planned items keep their numbers; the middle one is named past them"
+    );
+    let cmds = r.verify(300);
+    assert_eq!(actions(&cmds), vec![Intent::SetCurrent { plan_index: 3 }]);
+    assert_eq!(r.ex.next_waypoint_index(), 1, "the middle waypoint is next");
+    r.accept(100, |i| matches!(i, Intent::SetCurrent { .. }));
+    assert_eq!(r.ex.mission().items.len(), 8);
+    assert_eq!(
+        r.ex.flown(),
+        r.ex.mission(),
+        "the report exports the patched plan"
+    );
+    // The middle waypoint reached, the route goes on at item 4.
+    r.at(100, Event::WaypointReached { plan_index: 3 });
+    r.tel(100, |t| t.mission_current = Some(4));
+    assert_eq!(r.ex.next_waypoint_index(), 2);
+    assert_eq!(r.state(), FlightState::FlyMission);
+}
+
+#[test]
+fn a_hint_inside_a_planned_jump_loop_is_refused_and_nothing_is_uploaded() {
+    let mut r = flying_planned();
+    r.fly_to(100, 450.0, 0.0);
+    // Item 4 reached; flying to item 5, inside the loop items 4-6 repeat.
+    r.tel(100, |t| t.mission_current = Some(4));
+    let cmds = r.at(100, hint(450.0, 150.0));
+    assert_eq!(
+        resolved(&cmds),
+        Some(Err(PatchRejected::InsideJumpLoop { jump_item: 6 }))
+    );
+    assert!(uploads(&cmds).is_empty());
+    assert!(has_alert(&cmds, AlertKind::HintRejected));
+    assert_eq!(r.ex.mission().items.len(), 7);
+}
+
+#[test]
+fn follow_end_on_a_planned_mission_sets_the_next_items_current_without_an_upload() {
+    let mut r = flying_planned();
+    r.fly_to(100, 550.0, 0.0);
+    // Past the loop: flying to item 7 (plan index 6).
+    r.tel(100, |t| t.mission_current = Some(6));
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+    r.tel(100, |t| {
+        t.position = Some(position(offset(550.0, 200.0), 40.0));
+        t.mode = Some(mxd_core::telemetry::FlightMode::Guided);
+    });
+    let cmds = r.at(100, Event::TargetFollow(TargetFollowEvent::Released));
+    assert!(
+        uploads(&cmds).is_empty(),
+        "the planned items are still on board"
+    );
+    assert_eq!(actions(&cmds), vec![Intent::SetCurrent { plan_index: 6 }]);
+    assert_eq!(
+        actions(&r.accept(100, |i| matches!(i, Intent::SetCurrent { .. }))),
+        vec![Intent::SetMode(mxd_core::telemetry::FlightMode::Auto)]
+    );
+    assert_eq!(r.ex.mission(), &planned_mission());
+}
+
+#[test]
+fn a_routes_flown_mission_keeps_the_waypoints_reached_before_a_patch() {
+    let mut r = flying(Variant::Multirotor);
+    r.fly_to(100, 250.0, 0.0);
+    r.tel(100, |t| t.mission_current = Some(2));
+    r.at(100, hint(300.0, 150.0));
+    assert_eq!(
+        r.ex.flown().waypoints.len(),
+        3,
+        "not before the vehicle holds it"
+    );
+    r.verify(100);
+    let ids: Vec<u32> = r.ex.flown().waypoints.iter().map(|w| w.id).collect();
+    assert_eq!(
+        ids,
+        vec![1, 4, 2, 3],
+        "waypoint 1, the middle one, the rest"
+    );
+    assert_eq!(
+        r.ex.mission(),
+        &mission(),
+        "patches are made from the route"
+    );
+}

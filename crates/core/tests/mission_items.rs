@@ -678,3 +678,133 @@ fn with_the_ground_declared_flat_the_qgc_test_plans_import() {
         mxd_core::mission::Terrain::Flat
     );
 }
+
+/// A middle waypoint patched in flight into the plane plan: `next` is the
+/// waypoint it goes before, the target half way along the leg to it.
+fn patched_before(m: &Mission, next: usize) -> Result<Mission, mxd_core::patch::PatchRejected> {
+    let (from, to) = (m.waypoints[next - 1].location, m.waypoints[next].location);
+    let target = mxd_core::position::Location {
+        lat_deg: (from.lat_deg + to.lat_deg) / 2.0,
+        lon_deg: (from.lon_deg + to.lon_deg) / 2.0,
+        ..to
+    };
+    let fences = mxd_core::geofence::FenceSet::new(&m.fences);
+    mxd_core::patch::insert_middle_waypoint(m, next, from, target, &fences, &limits())
+}
+
+#[test]
+fn a_middle_waypoint_between_complex_items_exports_both_as_qgc_planned_them() {
+    let text = fixture("qgc-plane-survey-corridor.plan");
+    let m = import_plan(&text, "patched", &limits()).unwrap();
+    // Before item 11, the waypoint between the survey and the corridor.
+    let patched = patched_before(&m, 6).unwrap();
+    assert_eq!(patched.items.len(), m.items.len() + 1);
+    assert_eq!(patched.items[10].command, cmd::NAV_WAYPOINT);
+    assert_eq!(patched.items[11], m.items[10]);
+    assert_eq!(
+        patched.items[19].params[0], 12.0,
+        "the DO_JUMP still jumps to item 11's"
+    );
+    let back = doc(&export_plan(&patched));
+    assert_eq!(
+        item_types(&back),
+        [
+            "SimpleItem",
+            "SimpleItem",
+            "ComplexItem/survey",
+            "SimpleItem",
+            "SimpleItem",
+            "ComplexItem/CorridorScan",
+            "SimpleItem",
+            "SimpleItem",
+            "SimpleItem",
+        ]
+    );
+    assert_eq!(complex_items(&back).len(), 2);
+    let again = import_plan(&back.to_string(), "patched", &limits()).unwrap();
+    assert_eq!(again.items, patched.items);
+    assert_eq!(again.areas[1].first_item, 12);
+}
+
+#[test]
+fn a_middle_waypoint_inside_a_survey_exports_the_survey_as_the_items_flown() {
+    let text = fixture("qgc-plane-survey-corridor.plan");
+    let m = import_plan(&text, "patched", &limits()).unwrap();
+    // Before item 6, the survey's third waypoint.
+    let patched = patched_before(&m, 2).unwrap();
+    assert_eq!(patched.areas[0].item_count, 9);
+    let back = doc(&export_plan(&patched));
+    let mut types = vec!["SimpleItem"; 2 + 9];
+    types.extend([
+        "SimpleItem",
+        "ComplexItem/CorridorScan",
+        "SimpleItem",
+        "SimpleItem",
+        "SimpleItem",
+    ]);
+    assert_eq!(item_types(&back), types);
+    // Inside the DO_JUMP loop (items 11-19) it would be flown on every pass.
+    assert_eq!(
+        patched_before(&m, 8).unwrap_err(),
+        mxd_core::patch::PatchRejected::InsideJumpLoop { jump_item: 19 }
+    );
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::test_runner::Config::default())]
+
+    /// A middle waypoint patched into a planned mission, anywhere along its
+    /// route, changes no planned item: taking it out again (and moving the
+    /// DO_JUMP targets back) gives the plan's items, the planned waypoints
+    /// keep their ids, the new item sits just before the next waypoint's,
+    /// and the patched mission validates. Or the patch is refused.
+    #[test]
+    fn a_planned_patch_changes_no_planned_item(
+        plan in proptest::sample::select(vec!["qgc-every-kind.plan", "qgc-plane-survey-corridor.plan"]),
+        pick in 0.0f64..1.0,
+        along in 0.0f64..1.0,
+        aside_m in -60.0f64..60.0,
+    ) {
+        let m = import_plan(&fixture(plan), "prop", &flat()).unwrap();
+        let next = 1 + ((m.waypoints.len() - 1) as f64 * pick) as usize;
+        let from = m.waypoints[next - 1].location;
+        let to = m.waypoints.get(next).map_or(m.return_point, |w| w.location);
+        let on_leg = LatLon::new(
+            from.lat_deg + (to.lat_deg - from.lat_deg) * along,
+            from.lon_deg + (to.lon_deg - from.lon_deg) * along,
+        );
+        let aside = on_leg.destination(from.lat_lon().bearing_deg(&to.lat_lon()) + 90.0, aside_m);
+        let target = mxd_core::position::Location {
+            lat_deg: aside.lat_deg,
+            lon_deg: aside.lon_deg,
+            ..to
+        };
+        let fences = mxd_core::geofence::FenceSet::new(&m.fences);
+        let Ok(patched) =
+            mxd_core::patch::insert_middle_waypoint(&m, next, from, target, &fences, &flat())
+        else {
+            return Ok(());
+        };
+        proptest::prop_assert!(validate(&patched, &flat()).is_ok());
+        let middle = patched.waypoints[next].id;
+        let at = patched
+            .items
+            .iter()
+            .position(|i| i.command == cmd::NAV_WAYPOINT && i.params[4] == target.lat_deg)
+            .unwrap();
+        let mut undone = patched.items.clone();
+        undone.remove(at);
+        for it in &mut undone {
+            if it.command == cmd::DO_JUMP && it.params[0] > (at + 1) as f64 {
+                it.params[0] -= 1.0;
+            }
+        }
+        proptest::prop_assert_eq!(&undone, &m.items);
+        let kept: Vec<_> = patched.waypoints.iter().filter(|w| w.id != middle).cloned().collect();
+        proptest::prop_assert_eq!(&kept, &m.waypoints);
+        proptest::prop_assert!(middle as usize > m.items.len());
+        if let Some(w) = m.waypoints.get(next) {
+            proptest::prop_assert_eq!(Some(&m.items[w.id as usize - 1]), patched.items.get(at + 1));
+        }
+    }
+}

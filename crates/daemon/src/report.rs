@@ -39,7 +39,10 @@ pub struct TimelineEntry {
 /// Everything the report is made from.
 #[derive(Debug)]
 pub struct FlightRecord<'a> {
+    /// The mission as planned: the map's route and waypoints.
     pub mission: &'a Mission,
+    /// The mission as flown, in-flight patches worked in: `flown.plan`.
+    pub flown: &'a Mission,
     pub home: Option<LatLon>,
     pub timeline: &'a [TimelineEntry],
     pub track: &'a [TrackPoint],
@@ -79,7 +82,7 @@ pub fn write_report(dir: &Path, record: &FlightRecord<'_>) -> Result<Vec<PathBuf
     written.push(write_file(
         dir,
         "flown.plan",
-        export_plan(record.mission).as_bytes(),
+        export_plan(record.flown).as_bytes(),
     )?);
     Ok(written)
 }

@@ -239,6 +239,9 @@ pub struct FlightResult {
     /// What the link-fault proxy did, when the flight had one.
     pub proxy_stats: Option<mxd_sitl::proxy::ProxyStats>,
     pub report_dir: PathBuf,
+    /// The mission as flown, with any in-flight patch worked in (as the
+    /// executor tells it when the flight ends).
+    pub flown: Option<Mission>,
 }
 
 impl FlightResult {
@@ -367,6 +370,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     let description = result.outcome.describe();
     let record = FlightRecord {
         mission: &mission,
+        flown: result.flown.as_ref().unwrap_or(&mission),
         home: None,
         timeline: &result.timeline,
         track: &result.track,
@@ -679,6 +683,7 @@ async fn supervise(
         }
     };
     let metrics = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000).ok();
+    let flown = call_t!(flight.executor, ExecutorMsg::Flown, 1_000).ok();
     let final_telemetry = flight.telemetry.borrow().clone();
     let link_stats = flight.link_handle.stats();
     flight.stop().await;
@@ -694,6 +699,7 @@ async fn supervise(
         sim: None,
         proxy_stats: None,
         report_dir: PathBuf::new(),
+        flown,
     })
 }
 

@@ -130,7 +130,9 @@ pub fn build_plan_with(
 /// [`build_plan`]); DO_JUMP targets move with the items after an added
 /// take-off.
 fn build_planned(m: &Mission, variant: Variant, landing: Option<AddedLanding>) -> MissionPlan {
-    let waypoint_ids: Vec<u32> = m.waypoints.iter().map(|w| w.id).collect();
+    // The waypoints are the waypoint items in order: an item's id is its
+    // number as planned, a middle waypoint's the fresh one it was given.
+    let mut waypoint_ids = m.waypoints.iter().map(|w| w.id);
     let mut items = Vec::with_capacity(m.items.len() + 4);
     let takes_off = m
         .items
@@ -145,13 +147,15 @@ fn build_planned(m: &Mission, variant: Variant, landing: Option<AddedLanding>) -
     } else {
         0.0
     };
-    for (k, it) in m.items.iter().enumerate() {
+    for it in &m.items {
         // A landing is the end of the flight, not a waypoint to reach (an
         // ArduPlane landing never reports reached), as in a built plan.
         let lands_here = matches!(it.nav(), Some(Nav::Land | Nav::VtolLand));
-        let id = u32::try_from(k + 1)
-            .ok()
-            .filter(|id| waypoint_ids.contains(id) && !lands_here);
+        let id = it
+            .is_waypoint()
+            .then(|| waypoint_ids.next())
+            .flatten()
+            .filter(|_| !lands_here);
         let mut item = it.clone();
         if item.command == cmd::DO_JUMP {
             item.params[0] += shift;

@@ -302,6 +302,14 @@ impl MissionItem {
         }
     }
 
+    /// Whether a planned mission counts this item among its waypoints: a
+    /// navigation item with a position, other than a take-off. A planned
+    /// mission's waypoints are these items, in order (`waypoints_of`).
+    pub fn is_waypoint(&self) -> bool {
+        self.location().is_some()
+            && !matches!(self.nav(), None | Some(Nav::Takeoff | Nav::VtolTakeoff))
+    }
+
     /// A human name for error messages: `NAV_WAYPOINT (16)`.
     pub fn name(&self) -> String {
         command_name(self.command)
@@ -316,10 +324,7 @@ pub fn waypoints_of(items: &[MissionItem]) -> Vec<Waypoint> {
         .iter()
         .enumerate()
         .filter_map(|(k, it)| {
-            let nav = it.nav()?;
-            if matches!(nav, Nav::Takeoff | Nav::VtolTakeoff) {
-                return None;
-            }
+            let nav = it.nav().filter(|_| it.is_waypoint())?;
             let location = it.location()?;
             let action = match nav {
                 Nav::Land | Nav::VtolLand => WaypointAction::Land,

@@ -126,10 +126,7 @@ impl PlanItem {
     pub fn flies_to_location(&self) -> bool {
         match self {
             PlanItem::Waypoint { .. } | PlanItem::LoiterTime { .. } | PlanItem::Land { .. } => true,
-            PlanItem::Planned { item, .. } => {
-                item.location().is_some()
-                    && !matches!(item.nav(), None | Some(Nav::Takeoff | Nav::VtolTakeoff))
-            }
+            PlanItem::Planned { item, .. } => item.is_waypoint(),
             _ => false,
         }
     }

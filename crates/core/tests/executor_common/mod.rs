@@ -106,6 +106,42 @@ pub fn mission() -> Mission {
     }
 }
 
+/// [`mission`]'s fences and route flown as planned items (numbers 1-7):
+/// a speed change, the waypoint 200 m north, a camera trigger distance,
+/// waypoints 400 m and 500 m north that a DO_JUMP (item 6) flies once more,
+/// and the last waypoint 600 m north. Its waypoints are items 2, 4, 5, 7.
+pub fn planned_mission() -> Mission {
+    use mxd_core::mission::item::{MissionItem, cmd, waypoints_of};
+    let waypoint = |north_m| {
+        MissionItem::located(
+            cmd::NAV_WAYPOINT,
+            [0.0, 0.0, 0.0, f64::NAN],
+            &loc(north_m, 0.0, 40.0),
+        )
+    };
+    let mut speed = MissionItem::new(cmd::DO_CHANGE_SPEED, 2);
+    speed.params[..3].copy_from_slice(&[1.0, 8.0, -1.0]);
+    let mut camera = MissionItem::new(cmd::DO_SET_CAM_TRIGG_DIST, 2);
+    camera.params[..3].copy_from_slice(&[20.0, 0.0, 1.0]);
+    let mut jump = MissionItem::new(cmd::DO_JUMP, 2);
+    jump.params[..2].copy_from_slice(&[4.0, 1.0]);
+    let items = vec![
+        speed,
+        waypoint(200.0),
+        camera,
+        waypoint(400.0),
+        waypoint(500.0),
+        jump,
+        waypoint(600.0),
+    ];
+    Mission {
+        id: MissionId("planned-mission".into()),
+        waypoints: waypoints_of(&items),
+        items,
+        ..mission()
+    }
+}
+
 fn wp(id: u32, location: Location, speed_m_s: Option<f64>) -> Waypoint {
     Waypoint {
         id,

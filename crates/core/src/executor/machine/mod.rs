@@ -74,7 +74,14 @@ use ops::{Op, Phase};
 pub struct Executor {
     cfg: ExecutorConfig,
     fences: FenceSet,
+    /// The mission being flown: as loaded, or a planned mission as its last
+    /// patch left it (a planned patch keeps every item, so progress still
+    /// indexes its waypoints). A route's patches fly only the rest of it
+    /// and are made from this one.
     original: Mission,
+    /// What the vehicle was sent to fly, for the flight report: the
+    /// mission with every patch the vehicle took worked in.
+    flown: Mission,
     /// The plan believed to be on board (the one `mission_current` indexes).
     plan: Arc<MissionPlan>,
     state: FlightState,
@@ -173,6 +180,7 @@ impl Executor {
         Executor {
             cfg,
             fences,
+            flown: mission.clone(),
             original: mission,
             plan,
             state: FlightState::Disconnected,
@@ -255,9 +263,16 @@ impl Executor {
         &self.health_reason
     }
 
-    /// The mission as loaded (not patched).
+    /// The mission as loaded, or for a planned mission as last patched.
     pub fn mission(&self) -> &Mission {
         &self.original
+    }
+
+    /// The mission as flown so far: the waypoints reached before each
+    /// patch, then the patch's (see `take_on_patch`). What `flown.plan`
+    /// exports.
+    pub fn flown(&self) -> &Mission {
+        &self.flown
     }
 
     /// The plan believed to be on board.

@@ -18,7 +18,7 @@ use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::FailsafeAction;
 use crate::intent::{Intent, OpId};
-use crate::mission::MissionPlan;
+use crate::mission::{Mission, MissionPlan};
 use crate::telemetry::{AutopilotKind, FlightMode, LandedState};
 use crate::time::MonoTime;
 
@@ -41,6 +41,9 @@ pub(super) enum Payload {
     Upload {
         plan: Arc<MissionPlan>,
         purpose: UploadPurpose,
+        /// The mission the plan flies, when a patch replaces the one in
+        /// flight; taken on once the vehicle holds the plan.
+        mission: Option<Arc<Mission>>,
     },
     RequestBit,
 }
@@ -262,7 +265,7 @@ impl Executor {
                 id,
                 intent: *intent,
             },
-            Payload::Upload { plan, purpose } => Command::UploadMission {
+            Payload::Upload { plan, purpose, .. } => Command::UploadMission {
                 id,
                 plan: Arc::clone(plan),
                 current_first: match purpose {
@@ -291,6 +294,7 @@ impl Executor {
             Payload::Upload {
                 plan,
                 purpose: UploadPurpose::Initial,
+                mission: None,
             },
             out,
         );
@@ -440,10 +444,18 @@ impl Executor {
                 self.start_initial_upload(now, out);
             }
             Transition::UploadMission => {
-                let Payload::Upload { plan, purpose } = payload else {
+                let Payload::Upload {
+                    plan,
+                    purpose,
+                    mission,
+                } = payload
+                else {
                     return;
                 };
                 self.plan = plan;
+                if let Some(mission) = mission {
+                    self.take_on_patch(&mission);
+                }
                 match purpose {
                     UploadPurpose::Initial => self.initial_upload_done(now, out),
                     UploadPurpose::Patch { set_current } => {

@@ -10,7 +10,7 @@ use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
 use crate::intent::Intent;
 use crate::mission::Mission;
-use crate::mission::build::{build_plan_with, first_nav_index_from};
+use crate::mission::build::{build_plan_with, first_nav_index_from, plan_index_of_waypoint};
 use crate::patch::{self, PatchRejected};
 use crate::position::Location;
 use crate::time::MonoTime;
@@ -63,7 +63,13 @@ impl Executor {
             &self.fences,
             &self.cfg.mission_limits,
         )?;
-        self.start_patch_upload(now, &patched, out);
+        // A planned mission goes on at its new item; a patched route at
+        // its first waypoint, the middle one.
+        let resume = patched
+            .is_planned()
+            .then(|| patched.waypoints.get(self.next_waypoint).map(|w| w.id))
+            .flatten();
+        self.start_patch_upload(now, patched, resume, out);
         Ok(())
     }
 
@@ -130,7 +136,11 @@ impl Executor {
                             out,
                         );
                         self.op = None;
-                        self.start_patch_upload(now, &resumed, out);
+                        if resumed.is_planned() {
+                            self.resume_planned(now, out);
+                        } else {
+                            self.start_patch_upload(now, resumed, None, out);
+                        }
                     }
                     Err(reason) => self.alert(
                         AlertSeverity::Critical,
@@ -207,24 +217,107 @@ impl Executor {
         }
     }
 
-    fn start_patch_upload(&mut self, now: MonoTime, patched: &Mission, out: &mut Out) {
+    /// Uploads `patched` and then makes current the item of waypoint
+    /// `resume`, or without one the plan's first item that flies somewhere.
+    fn start_patch_upload(
+        &mut self,
+        now: MonoTime,
+        patched: Mission,
+        resume: Option<u32>,
+        out: &mut Out,
+    ) {
         let plan = build_plan_with(
-            patched,
+            &patched,
             self.cfg.variant,
             self.approach.as_ref(),
             self.cfg.landing.wind,
         );
         let first = usize::from(self.cfg.variant == Variant::FixedWing);
-        let set_current = first_nav_index_from(&plan, first).unwrap_or(0);
+        let set_current = resume
+            .and_then(|id| plan_index_of_waypoint(&plan, id))
+            .or_else(|| first_nav_index_from(&plan, first))
+            .unwrap_or(0);
         self.start_op_with(
             now,
             Transition::UploadMission,
             Payload::Upload {
                 plan: Arc::new(plan),
                 purpose: UploadPurpose::Patch { set_current },
+                mission: Some(Arc::new(patched)),
             },
             out,
         );
+    }
+
+    /// A planned mission after target-follow: its items are still on
+    /// board, so the vehicle is only sent back to the next waypoint's item
+    /// (or, with every waypoint reached, the navigation item after the
+    /// last), in AUTO. Nothing is uploaded, so the autopilot's DO_JUMP
+    /// counts carry on.
+    fn resume_planned(&mut self, now: MonoTime, out: &mut Out) {
+        let next = self
+            .original
+            .waypoints
+            .get(self.next_waypoint)
+            .and_then(|w| plan_index_of_waypoint(&self.plan, w.id));
+        let after_last = || {
+            let last = self
+                .original
+                .waypoints
+                .last()
+                .and_then(|w| plan_index_of_waypoint(&self.plan, w.id))?;
+            self.plan
+                .items
+                .iter()
+                .enumerate()
+                .skip(usize::from(last) + 1)
+                .find(|(_, i)| i.is_navigation())
+                .and_then(|(i, _)| u16::try_from(i).ok())
+        };
+        let Some(plan_index) = next.or_else(after_last) else {
+            self.alert(
+                AlertSeverity::Critical,
+                AlertKind::PatchFailed,
+                "target-follow ended but the planned mission has no item left to resume at"
+                    .to_string(),
+                out,
+            );
+            return;
+        };
+        self.start_op_with(
+            now,
+            Transition::SetCurrent,
+            Payload::Intent(Intent::SetCurrent { plan_index }),
+            out,
+        );
+    }
+
+    /// A patch the vehicle now holds: a planned one becomes the mission
+    /// flown (every item kept, the middle waypoint among them, which the
+    /// vehicle was just sent to), a route's is worked into what the report
+    /// says was flown.
+    pub(super) fn take_on_patch(&mut self, patched: &Mission) {
+        if patched.is_planned() {
+            if let Some(middle) = patched
+                .waypoints
+                .iter()
+                .position(|w| !self.original.waypoints.iter().any(|o| o.id == w.id))
+            {
+                self.next_waypoint = middle;
+            }
+            self.original = patched.clone();
+            self.flown = patched.clone();
+            return;
+        }
+        let cut = patched
+            .waypoints
+            .iter()
+            .find_map(|p| self.flown.waypoints.iter().position(|w| w.id == p.id))
+            .unwrap_or(self.flown.waypoints.len());
+        self.flown.waypoints.truncate(cut);
+        self.flown
+            .waypoints
+            .extend(patched.waypoints.iter().cloned());
     }
 
     /// A patch's upload (not yet its set-current) is in flight.

@@ -110,6 +110,7 @@ impl Executor {
                 purpose: UploadPurpose::Patch {
                     set_current: current,
                 },
+                mission: None,
             },
             out,
         );
