@@ -236,6 +236,22 @@ async fn copter_flies_every_planned_item_kind_and_takes_a_middle_waypoint_into_t
     judge::same_timeline(&sim, &real);
 }
 
+/// A QGC structure scan, which QGC saves without its items: mxd builds
+/// them as QGC does (the camera pointed with DO_SET_ROI_LOCATION, as
+/// ArduPilot refuses QGC's DO_SET_ROI_WPNEXT_OFFSET), ArduCopter stores
+/// them as uploaded and flies two orbits round the building, and the plan
+/// ends with the copter's own RTL.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_a_qgc_structure_scan_round_the_building_and_home() {
+    let mut s = Scenario::new("structure", SitlVehicle::Copter);
+    s.mission = Some(util::plan_fixture("qgc-structure-scan.plan"));
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    for f in [&sim, &real] {
+        util::flew_a_structure_scan(f);
+    }
+    judge::same_timeline(&sim, &real);
+}
+
 /// A QGC survey (its generated transects and camera triggers) flown by
 /// ArduPlane to the plan's own landing.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

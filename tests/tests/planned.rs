@@ -33,6 +33,17 @@ async fn copter_takes_a_middle_waypoint_into_its_plan_as_one_more_item() {
     flew_the_plan_with_a_middle_waypoint(&f, Variant::Multirotor, 5.0, EVERY_KIND_HINT);
 }
 
+/// A QGC structure scan, saved (as QGC saves it) without its items: the
+/// copter flies the items mxd builds as QGC does, two orbits round the
+/// building, and `flown.plan` gives the scan back as saved.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_a_qgc_structure_scan_round_the_building() {
+    let mut opts = util::options(SitlVehicle::Copter, "planned-structure");
+    opts.mission = Some(plan_fixture("qgc-structure-scan.plan"));
+    let f = util::fly(opts).await;
+    util::flew_a_structure_scan(&f);
+}
+
 /// Where the operator sends the copter flying `qgc-every-kind.plan`: 140 m
 /// north-east of the loiter it was heading for, inside the fence.
 pub const EVERY_KIND_HINT: Location = Location::new(-35.36180, 149.16760, 25.0, AltFrame::Relative);

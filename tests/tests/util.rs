@@ -534,6 +534,89 @@ pub fn flew_the_plan(f: &Flown, variant: Variant, landing_radius_m: f64) {
     flew_the_plan_with(f, variant, landing_radius_m, None);
 }
 
+/// The copter flew `qgc-structure-scan.plan` as planned (see
+/// [`flew_the_plan`]), and went round the building at each layer: its
+/// track came within 3 m of every orbit corner (a waypoint is taken 2 m out), at the layer's height, and
+/// never nearer the building than the scan's 8 m less 2 m. `flown.plan`
+/// holds the structure scan as QGC saved it.
+pub fn flew_a_structure_scan(f: &Flown) {
+    flew_the_plan(f, Variant::Multirotor, 5.0);
+    let mission = f.mission();
+    let area = &mission.areas[0];
+    let corners: Vec<&mxd_core::mission::item::MissionItem> = mission.items
+        [area.first_item..area.first_item + area.item_count]
+        .iter()
+        .filter(|i| i.command == 16)
+        .collect();
+    let positions = tlog_positions(f);
+    for c in &corners {
+        let corner = LatLon::new(c.params[4], c.params[5]);
+        let closest = positions
+            .iter()
+            .filter(|(_, alt_rel_m)| (alt_rel_m - c.params[6]).abs() < 1.5)
+            .map(|(p, _)| corner.distance_m(p))
+            .fold(f64::MAX, f64::min);
+        assert!(
+            closest < 3.0,
+            "never within 3 m of the corner at {corner:?}, {} m up: {closest:.1} m\n{}",
+            c.params[6],
+            f.describe()
+        );
+    }
+    let building = mxd_core::geofence::FenceSet::new(&[mxd_core::mission::Fence {
+        kind: mxd_core::mission::FenceKind::Exclusion,
+        shape: mxd_core::mission::FenceShape::Polygon {
+            vertices: area.outline.clone(),
+        },
+    }]);
+    let nearest = positions
+        .iter()
+        .filter(|(_, alt_rel_m)| *alt_rel_m > 2.0)
+        .map(|(p, _)| building.distance_to_boundary_m(*p).unwrap_or(f64::MAX))
+        .fold(f64::MAX, f64::min);
+    assert!(
+        nearest > 6.0,
+        "flew {nearest:.1} m from the building\n{}",
+        f.describe()
+    );
+    let flown = std::fs::read_to_string(f.result.report_dir.join("flown.plan")).unwrap();
+    let flown: serde_json::Value = serde_json::from_str(&flown).unwrap();
+    let planned: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(plan_fixture("qgc-structure-scan.plan")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        flown["mission"]["items"][1], planned["mission"]["items"][1],
+        "flown.plan holds the structure scan as saved"
+    );
+}
+
+/// The vehicle's positions as it reported them (GLOBAL_POSITION_INT in
+/// the tlog, at its stream rate rather than the harness's sampling), with
+/// the height above home.
+fn tlog_positions(f: &Flown) -> Vec<(LatLon, f64)> {
+    use mavlink::dialects::ardupilotmega::MavMessage;
+    let path = f.result.report_dir.join("flight.tlog");
+    let records =
+        mxd_link::tlog::read_tlog(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut out = Vec::new();
+    for r in records {
+        let mut parser = mxd_link::frame::FrameParser::new();
+        parser.push(&r.frame);
+        while let Some(frame) = parser.next_frame() {
+            if let Ok((h, MavMessage::GLOBAL_POSITION_INT(p))) = frame.result
+                && h.component_id == 1
+            {
+                out.push((
+                    LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7),
+                    f64::from(p.relative_alt) / 1000.0,
+                ));
+            }
+        }
+    }
+    out
+}
+
 /// As [`flew_the_plan`], with an operator's middle waypoint at `target`
 /// patched in on the way: the hint taken, a second verified upload, the
 /// vehicle within `landing_radius_m` of the target, and `flown.plan` the

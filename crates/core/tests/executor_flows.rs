@@ -1132,3 +1132,34 @@ fn a_measured_wind_that_agrees_with_the_landing_or_comes_too_early_changes_nothi
     let (_, cmds, _, _) = plane_on_its_last_route_item(north, 30);
     assert!(uploads(&cmds).is_empty(), "{cmds:?}");
 }
+
+/// A planned mission that ends with NAV_RETURN_TO_LAUNCH: ArduCopter flies
+/// it home and lands in AUTO, so the RTL item becoming current is LAND and
+/// the flight ends at DONE once the copter is down and disarmed.
+#[test]
+fn a_planned_copter_mission_ending_in_rtl_lands_by_it_to_done() {
+    use mxd_core::mission::item::{MissionItem, cmd, frame};
+    let mut m = planned_mission();
+    m.items
+        .push(MissionItem::new(cmd::NAV_RETURN_TO_LAUNCH, frame::MISSION));
+    let mut r = Rig::with_mission(config(Variant::Multirotor), m);
+    r.reach_fly_mission();
+    let rtl = u16::try_from(r.ex.plan().items.len() - 1).unwrap();
+    for i in 1..rtl {
+        r.at(100, Event::OperatorHeartbeat);
+        r.tel(900, |t| t.mission_current = Some(i));
+    }
+    assert_eq!(r.state(), FlightState::FlyMission);
+    let cmds = r.tel(900, |t| t.mission_current = Some(rtl));
+    assert_eq!(r.state(), FlightState::Land);
+    assert_eq!(
+        actions(&cmds),
+        vec![],
+        "the vehicle's own RTL, nothing sent"
+    );
+    r.tel(2_000, |t| t.landed = LandedState::OnGround);
+    r.tel(2_000, |t| t.armed = false);
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    r.sync(500, SyncOutcome::Delivered);
+    assert_eq!(r.state(), FlightState::Done);
+}

@@ -808,3 +808,66 @@ proptest::proptest! {
         }
     }
 }
+
+/// QGC saves a structure scan without its items; mxd builds the ones QGC
+/// builds (`mission::structure`): 4 + 2 layers × (4 corners + 3) between
+/// the take-off and the RTL, flown round the building 8 m out, and exports
+/// the scan back as QGC saved it.
+#[test]
+fn a_structure_scan_flies_the_items_qgc_builds_for_it_and_exports_as_saved() {
+    let text = fixture("qgc-structure-scan.plan");
+    let m = import_plan(&text, "structure", &limits()).unwrap();
+    assert_eq!(m.items.len(), 1 + 18 + 1);
+    assert_eq!(m.areas.len(), 1);
+    assert_eq!(m.areas[0].kind, "StructureScan");
+    assert_eq!((m.areas[0].first_item, m.areas[0].item_count), (1, 18));
+    assert_eq!(m.areas[0].outline.len(), 4);
+    assert_eq!(
+        m.items[2].command,
+        cmd::DO_SET_ROI_LOCATION,
+        "an ArduPilot plan points the camera by location"
+    );
+    let building = &m.areas[0].outline;
+    let orbit: Vec<LatLon> = m.items[3..17]
+        .iter()
+        .filter(|i| i.command == cmd::NAV_WAYPOINT)
+        .map(|i| LatLon::new(i.params[4], i.params[5]))
+        .collect();
+    assert_eq!(orbit.len(), 10);
+    for p in &orbit {
+        let nearest = building
+            .iter()
+            .map(|b| b.distance_m(p))
+            .fold(f64::MAX, f64::min);
+        assert!(
+            (nearest - 8.0 * 2f64.sqrt()).abs() < 0.1,
+            "a corner 8 m out on both edges: {nearest}"
+        );
+    }
+    let back = doc(&export_plan(&m));
+    assert_eq!(
+        item_types(&back),
+        ["SimpleItem", "ComplexItem/StructureScan", "SimpleItem"]
+    );
+    assert_eq!(complex_items(&back), complex_items(&doc(&text)));
+    assert_eq!(back["mission"]["items"][2]["doJumpId"], 20);
+    let again = import_plan(&back.to_string(), "structure", &limits()).unwrap();
+    assert_eq!(again, m);
+}
+
+#[test]
+fn a_structure_scan_planned_for_px4_points_the_camera_as_qgc_does() {
+    let mut plan = doc(&fixture("qgc-structure-scan.plan"));
+    plan["mission"]["firmwareType"] = json!(12);
+    let m = import_plan(&plan.to_string(), "structure", &limits()).unwrap();
+    assert_eq!(m.items[2].command, cmd::DO_SET_ROI_WPNEXT_OFFSET);
+    assert_eq!(m.items[2].params, [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 90.0]);
+    plan["mission"]["items"][1]["Layers"] = json!(3);
+    let refused = lines(&plan.to_string(), &limits());
+    assert_eq!(
+        refused[..1],
+        [
+            "mission.items[1]: StructureScan: Layers is 3, but StructureHeight, ScanBottomAlt and CameraCalc.AdjustedFootprintFrontal give 2 layers, which is what QGC shows on loading it"
+        ]
+    );
+}

@@ -425,12 +425,13 @@ pub fn plan_index_of_waypoint(plan: &MissionPlan, waypoint_id: u32) -> Option<u1
 }
 
 /// The plan index where landing begins: the first landing item on a
-/// multirotor, the DO_LAND_START marker on a plane (or, for a plan that
+/// multirotor, or its NAV_RETURN_TO_LAUNCH (ArduCopter flies it home and
+/// lands in AUTO); the DO_LAND_START marker on a plane (or, for a plan that
 /// lands without one, its landing item).
 pub fn landing_index(plan: &MissionPlan, variant: Variant) -> Option<u16> {
     let first_land = || plan.items.iter().position(PlanItem::is_land);
     let pos = match variant {
-        Variant::Multirotor => first_land(),
+        Variant::Multirotor => plan.items.iter().position(PlanItem::ends_flight),
         // A plan's own landing without a DO_LAND_START begins at its NAV_LAND.
         Variant::FixedWing => plan
             .items

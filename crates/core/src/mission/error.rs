@@ -177,6 +177,8 @@ pub enum PlanImportError {
     NotWaypointsFile(String),
     #[error("complex item {0:?} has no generated items (TransectStyleComplexItem.Items)")]
     ComplexWithoutItems(String),
+    #[error("StructureScan: {0}")]
+    StructureScan(#[from] crate::mission::structure::StructureScanError),
     #[error(
         "item type {0:?} is not supported (\"SimpleItem\", or a \"ComplexItem\" survey, CorridorScan or StructureScan)"
     )]

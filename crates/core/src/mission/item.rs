@@ -71,6 +71,7 @@ pub mod cmd {
     pub const DO_REPEAT_SERVO: u16 = 184;
     pub const DO_LAND_START: u16 = 189;
     pub const DO_SET_ROI_LOCATION: u16 = 195;
+    pub const DO_SET_ROI_WPNEXT_OFFSET: u16 = 196;
     pub const DO_SET_ROI_NONE: u16 = 197;
     pub const DO_SET_ROI: u16 = 201;
     pub const DO_DIGICAM_CONFIGURE: u16 = 202;
@@ -141,7 +142,9 @@ pub enum ItemKind {
 
 /// The kind of item `command` makes. Pass-through commands are those both
 /// the autopilots' mission storage carries and the project has seen stored
-/// on real ArduPilot (`sitl/conformance/`).
+/// on real ArduPilot (`sitl/conformance/`), and DO_SET_ROI_WPNEXT_OFFSET,
+/// which QGC's structure scan sends PX4 and ArduPilot refuses
+/// (`mission::structure`).
 pub fn kind_of(command: u16) -> ItemKind {
     use cmd::*;
     match command {
@@ -169,6 +172,7 @@ pub fn kind_of(command: u16) -> ItemKind {
         | DO_SET_SERVO
         | DO_REPEAT_SERVO
         | DO_SET_ROI_LOCATION
+        | DO_SET_ROI_WPNEXT_OFFSET
         | DO_SET_ROI_NONE
         | DO_SET_ROI
         | DO_DIGICAM_CONFIGURE
@@ -370,6 +374,7 @@ pub fn command_name(command: u16) -> String {
         DO_CHANGE_SPEED => "DO_CHANGE_SPEED",
         DO_LAND_START => "DO_LAND_START",
         DO_SET_ROI => "DO_SET_ROI",
+        DO_SET_ROI_WPNEXT_OFFSET => "DO_SET_ROI_WPNEXT_OFFSET",
         _ => return format!("command {command}"),
     };
     format!("{name} ({command})")

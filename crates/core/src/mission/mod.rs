@@ -10,6 +10,7 @@
 //! - [`error`]: every problem found, each with its JSON path.
 //! - [`plan`]: the item list uploaded to the autopilot.
 //! - [`route`]: the route planned items fly, for the fence checks.
+//! - [`structure`]: QGC's structure scan, built into items as QGC builds them.
 //! - [`wpl`]: Mission Planner's `.waypoints` files.
 
 pub mod build;
@@ -21,6 +22,7 @@ pub mod model;
 pub mod plan;
 pub mod qgc;
 pub mod route;
+pub mod structure;
 pub mod validate;
 pub mod wpl;
 

@@ -39,6 +39,7 @@ use super::error::{MissionError, MissionErrorKind as K, MissionErrors, PlanImpor
 use super::item::{MissionItem, Nav, alt_frame_of, cmd, waypoints_of};
 use super::json::{as_array, as_number, as_object, type_name};
 use super::model::{Fence, FenceKind, FenceShape, Mission, PlanMeta, PlannedArea, WaypointAction};
+use super::structure::{StructureScan, StructureScanError};
 use super::validate::{Draft, MissionLimits, Terrain, check_nan_params};
 use crate::position::{AltFrame, LatLon, Location};
 
@@ -55,6 +56,8 @@ const FRAME_GLOBAL_RELATIVE_ALT: u8 = 3;
 const FRAME_GLOBAL_TERRAIN_ALT: u8 = 10;
 /// `firmwareType` of a PX4 plan (MAV_AUTOPILOT_PX4).
 const FIRMWARE_PX4: u64 = 12;
+/// `mission.firmwareType` of a plan made for ArduPilot.
+const FIRMWARE_ARDUPILOT: u64 = 3;
 /// QGC's AltitudeMode for "calculated above terrain" (written as AMSL).
 const ALTITUDE_MODE_CALC_ABOVE_TERRAIN: u64 = 3;
 
@@ -485,28 +488,12 @@ fn read_complex(
         ));
         return;
     }
-    let generated = obj
-        .get("TransectStyleComplexItem")
-        .and_then(Value::as_object)
-        .and_then(|t| t.get("Items"))
-        .and_then(Value::as_array);
-    let Some(generated) = generated.filter(|g| !g.is_empty()) else {
-        errors.push(MissionError::new(
-            path,
-            K::Plan(P::ComplexWithoutItems(kind)),
-        ));
-        return;
-    };
-    let first_item = draft.items.len();
-    for (it, item_path) in read_generated(generated, path, ground, errors) {
-        draft.items.push(it);
-        origins.item_paths.push(item_path);
-    }
     let outline_key = if kind == "CorridorScan" {
         "polyline"
     } else {
         "polygon"
     };
+    let before = errors.len();
     let mut outline = Vec::new();
     if let Some(points) = obj.get(outline_key).and_then(Value::as_array) {
         for (i, p) in points.iter().enumerate() {
@@ -517,6 +504,42 @@ fn read_complex(
             }
         }
     }
+    let generated = if kind == "StructureScan" {
+        if errors.len() > before {
+            return;
+        }
+        let ardupilot = draft.plan_meta.and_then(|m| m.firmware_type) == Some(FIRMWARE_ARDUPILOT);
+        match structure_items(obj, &outline, ardupilot) {
+            Ok(items) => items
+                .into_iter()
+                .enumerate()
+                .map(|(j, it)| (it, format!("{path}.generated[{j}]")))
+                .collect(),
+            Err(e) => {
+                errors.push(MissionError::new(path, K::Plan(P::StructureScan(e))));
+                return;
+            }
+        }
+    } else {
+        let items = obj
+            .get("TransectStyleComplexItem")
+            .and_then(Value::as_object)
+            .and_then(|t| t.get("Items"))
+            .and_then(Value::as_array);
+        let Some(items) = items.filter(|g| !g.is_empty()) else {
+            errors.push(MissionError::new(
+                path,
+                K::Plan(P::ComplexWithoutItems(kind)),
+            ));
+            return;
+        };
+        read_generated(items, path, ground, errors)
+    };
+    let first_item = draft.items.len();
+    for (it, item_path) in generated {
+        draft.items.push(it);
+        origins.item_paths.push(item_path);
+    }
     draft.areas.push(PlannedArea {
         kind,
         outline,
@@ -524,6 +547,16 @@ fn read_complex(
         item_count: draft.items.len() - first_item,
         plan_item: Value::Object(obj.clone()),
     });
+}
+
+/// The items a structure scan flies, built as QGC builds them (QGC saves
+/// none; `mission::structure`).
+fn structure_items(
+    obj: &Map<String, Value>,
+    outline: &[LatLon],
+    ardupilot: bool,
+) -> Result<Vec<MissionItem>, StructureScanError> {
+    StructureScan::read(obj, outline.to_vec())?.items(ardupilot)
 }
 
 /// A complex item's generated items (`TransectStyleComplexItem.Items`),
@@ -989,21 +1022,32 @@ fn flies_as_generated(m: &Mission, area: &PlannedArea, ground: Option<f64>) -> b
             && target >= 1.0
             && range.contains(&(target as usize - 1))
     });
-    let Some(generated) = area
-        .plan_item
-        .get("TransectStyleComplexItem")
-        .and_then(|t| t.get("Items"))
-        .and_then(Value::as_array)
-    else {
-        return false;
+    let regenerated = if area.kind == "StructureScan" {
+        let ardupilot = m.plan_meta.and_then(|meta| meta.firmware_type) == Some(FIRMWARE_ARDUPILOT);
+        let Some(obj) = area.plan_item.as_object() else {
+            return false;
+        };
+        match structure_items(obj, &area.outline, ardupilot) {
+            Ok(items) => items,
+            Err(_) => return false,
+        }
+    } else {
+        let Some(generated) = area
+            .plan_item
+            .get("TransectStyleComplexItem")
+            .and_then(|t| t.get("Items"))
+            .and_then(Value::as_array)
+        else {
+            return false;
+        };
+        let mut errors = Vec::new();
+        let items = read_generated(generated, "", ground, &mut errors);
+        if !errors.is_empty() {
+            return false;
+        }
+        items.into_iter().map(|(it, _)| it).collect()
     };
-    let mut errors = Vec::new();
-    let regenerated = read_generated(generated, "", ground, &mut errors);
-    !flown.is_empty()
-        && !jumped_into
-        && errors.is_empty()
-        && regenerated.len() == flown.len()
-        && regenerated.iter().zip(flown).all(|((g, _), f)| g == f)
+    !flown.is_empty() && !jumped_into && regenerated.as_slice() == flown
 }
 
 /// The complex item `plan_item` starting at item `first` (0-based): its
