@@ -269,7 +269,8 @@ async fn plane_flies_a_qgc_survey_to_its_own_landing() {
 /// (fractions, values in params it drops), uploaded to the vehicle on its
 /// own: the read-back must be what the storage model (`stored.rs`) says
 /// ArduPilot keeps, on the simulated vehicle and on real ArduCopter and
-/// ArduPlane alike.
+/// ArduPlane alike; and DO_SET_ROI_WPNEXT_OFFSET, which PX4 takes, refused
+/// by all of them as unsupported.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
     use mxd_core::mission::PlanItem;
@@ -340,8 +341,24 @@ async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
         fences: Vec::new(),
         rally: Vec::new(),
     };
+    let roi_offset = mxd_core::mission::MissionPlan {
+        items: [
+            located(16, [0.0; 4], 20.0),
+            plain(196, [0.0, 0.0, 0.0, 0.0, -30.0, 0.0, 90.0]),
+            located(16, [0.0; 4], 20.0),
+        ]
+        .into_iter()
+        .map(|item| PlanItem::Planned {
+            waypoint_id: None,
+            item,
+        })
+        .collect(),
+        fences: Vec::new(),
+        rally: Vec::new(),
+    };
     let upload = |connection: String, who: String| {
         let plan = plan.clone();
+        let roi_offset = roi_offset.clone();
         async move {
             let spec = ConnectionSpec::parse(&connection).expect("spec");
             let (link, _events) = Link::connect(&spec, LinkConfig::default())
@@ -363,9 +380,20 @@ async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
             let report = tokio::time::timeout(Duration::from_secs(120), exchange)
                 .await
                 .unwrap_or_else(|_| panic!("{who}: no upload within 120 s"));
-            link.shutdown().await;
             let report = report.unwrap_or_else(|e| panic!("{who}: {e}"));
             assert!(report.verified, "{who}");
+            // QGC's structure scan points the camera with
+            // DO_SET_ROI_WPNEXT_OFFSET; ArduPilot does not store it, which
+            // is why mxd builds ArduPilot's scans with DO_SET_ROI_LOCATION.
+            let refused = link.upload_plan(&roi_offset).await;
+            link.shutdown().await;
+            match refused {
+                Err(e) => assert!(
+                    e.to_string().ends_with("MISSION_ACK Unsupported"),
+                    "{who}: DO_SET_ROI_WPNEXT_OFFSET refused, but not as unsupported: {e}"
+                ),
+                Ok(r) => panic!("{who}: DO_SET_ROI_WPNEXT_OFFSET was stored: {r:?}"),
+            }
         }
     };
     for (profile, real) in [
