@@ -547,3 +547,30 @@ fn a_routes_flown_mission_keeps_the_waypoints_reached_before_a_patch() {
         "patches are made from the route"
     );
 }
+
+#[test]
+fn follow_end_with_only_a_planned_landing_left_resumes_at_the_landing() {
+    use mxd_core::mission::item::{MissionItem, cmd, waypoints_of};
+    let mut m = planned_mission();
+    m.items.push(MissionItem::located(
+        cmd::NAV_LAND,
+        [0.0, 0.0, 0.0, f64::NAN],
+        &loc(0.0, 0.0, 0.0),
+    ));
+    m.waypoints = waypoints_of(&m.items);
+    let mut r = Rig::with_mission(config(Variant::Multirotor), m);
+    r.reach_fly_mission();
+    r.at(0, Event::OperatorHeartbeat);
+    // The last waypoint (item 7, plan index 6) reached: the landing is next.
+    r.fly_to(100, 600.0, 0.0);
+    r.tel(100, |t| t.mission_current = Some(6));
+    r.at(100, Event::WaypointReached { plan_index: 6 });
+    assert_eq!(r.ex.next_waypoint_index(), 4);
+    r.at(0, Event::TargetFollow(TargetFollowEvent::Started));
+    r.tel(100, |t| {
+        t.position = Some(position(offset(550.0, 200.0), 40.0));
+        t.mode = Some(mxd_core::telemetry::FlightMode::Guided);
+    });
+    let cmds = r.at(100, Event::TargetFollow(TargetFollowEvent::Lost));
+    assert_eq!(actions(&cmds), vec![Intent::SetCurrent { plan_index: 7 }]);
+}

@@ -424,6 +424,17 @@ pub fn plan_index_of_waypoint(plan: &MissionPlan, waypoint_id: u32) -> Option<u1
         .and_then(|i| u16::try_from(i).ok())
 }
 
+/// The plan index of a planned mission's waypoint `k` (its `k`-th
+/// waypoint item, a landing included, whatever mxd added around them).
+pub fn planned_waypoint_index(plan: &MissionPlan, k: usize) -> Option<u16> {
+    plan.items
+        .iter()
+        .enumerate()
+        .filter(|(_, i)| matches!(i, PlanItem::Planned { item, .. } if item.is_waypoint()))
+        .nth(k)
+        .and_then(|(i, _)| u16::try_from(i).ok())
+}
+
 /// The plan index where landing begins: the first landing item on a
 /// multirotor, or its NAV_RETURN_TO_LAUNCH (ArduCopter flies it home and
 /// lands in AUTO); the DO_LAND_START marker on a plane (or, for a plan that

@@ -10,7 +10,9 @@ use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
 use crate::intent::Intent;
 use crate::mission::Mission;
-use crate::mission::build::{build_plan_with, first_nav_index_from, plan_index_of_waypoint};
+use crate::mission::build::{
+    build_plan_with, first_nav_index_from, plan_index_of_waypoint, planned_waypoint_index,
+};
 use crate::patch::{self, PatchRejected};
 use crate::position::Location;
 use crate::time::MonoTime;
@@ -255,17 +257,10 @@ impl Executor {
     /// last), in AUTO. Nothing is uploaded, so the autopilot's DO_JUMP
     /// counts carry on.
     fn resume_planned(&mut self, now: MonoTime, out: &mut Out) {
-        let next = self
-            .original
-            .waypoints
-            .get(self.next_waypoint)
-            .and_then(|w| plan_index_of_waypoint(&self.plan, w.id));
+        let next = planned_waypoint_index(&self.plan, self.next_waypoint);
         let after_last = || {
-            let last = self
-                .original
-                .waypoints
-                .last()
-                .and_then(|w| plan_index_of_waypoint(&self.plan, w.id))?;
+            let count = self.original.waypoints.len();
+            let last = planned_waypoint_index(&self.plan, count.checked_sub(1)?)?;
             self.plan
                 .items
                 .iter()
