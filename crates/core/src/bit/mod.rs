@@ -321,7 +321,7 @@ pub fn evaluate(inputs: &BitInputs<'_>, cfg: &BitConfig, battery: &BatteryConfig
             ),
             vehicle::gps(inputs.telemetry, cfg),
             vehicle::battery(inputs.telemetry, battery),
-            mission::mission(inputs.mission, inputs.mission_limits),
+            mission::mission(inputs.mission, inputs.mission_limits, inputs.autopilot),
             mission::map_objects(&inputs.env.map_objects),
             system::store_free_space(inputs.env.store_free_bytes, cfg),
             system::wall_clock(inputs.env.wall_clock_offset_ms, inputs.telemetry, cfg),

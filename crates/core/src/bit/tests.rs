@@ -382,6 +382,42 @@ fn mission_inside_an_exclusion_fence_fails() {
 }
 
 #[test]
+fn a_planned_item_ardupilot_does_not_store_fails_before_take_off() {
+    use crate::mission::item::{MissionItem, cmd, frame};
+    let mut s = Scene::healthy();
+    let mut m = mission();
+    let wp = |p: LatLon| {
+        MissionItem::located(
+            cmd::NAV_WAYPOINT,
+            [0.0; 4],
+            &Location::new(p.lat_deg, p.lon_deg, 30.0, AltFrame::Relative),
+        )
+    };
+    let mut roi = MissionItem::new(cmd::DO_SET_ROI_WPNEXT_OFFSET, frame::MISSION);
+    roi.params[6] = 90.0;
+    m.items = vec![
+        MissionItem::located(
+            cmd::NAV_TAKEOFF,
+            [0.0; 4],
+            &Location::new(HOME.lat_deg, HOME.lon_deg, 30.0, AltFrame::Relative),
+        ),
+        wp(HOME.destination(0.0, 100.0)),
+        roi,
+        wp(HOME.destination(90.0, 100.0)),
+    ];
+    m.waypoints = crate::mission::item::waypoints_of(&m.items);
+    s.mission = Some(m);
+    let item = s.item(BitItemId::Mission);
+    assert_eq!(item.verdict, BitVerdict::Fail, "{item}");
+    assert!(
+        item.reason.starts_with(
+            "mission survey-1: items[2] DO_SET_ROI_WPNEXT_OFFSET (196) is not stored by ArduPilot"
+        ),
+        "{item}"
+    );
+}
+
+#[test]
 fn mission_without_inclusion_fence_is_degraded() {
     let mut s = Scene::healthy();
     let mut m = mission();
