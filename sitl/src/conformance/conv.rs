@@ -199,10 +199,17 @@ impl<'l> Conversation<'l> {
         Ok(None)
     }
 
+    /// The texts since `t_ms`, less PX4's health reports ("Preflight: GPS
+    /// Vertical Pos Drift too high"): its commander sends one whenever a
+    /// health check changes state, on its own schedule (SIH's GPS drift
+    /// estimate crosses its threshold now and then under load), so one in a
+    /// command's window says nothing about the command. Refusals ("Arming
+    /// denied: ...", "Preflight Fail: ...") are kept.
     pub fn texts_since(&self, t_ms: u64) -> Vec<String> {
         self.texts
             .iter()
             .filter(|(t, _)| *t >= t_ms)
+            .filter(|(_, s)| !(self.profile == Profile::Px4Quad && s.starts_with("Preflight: ")))
             .map(|(_, s)| s.clone())
             .collect()
     }
