@@ -145,9 +145,8 @@ fn insert_planned(
         });
     }
     let mut items = original.items.clone();
-    let number = (at + 1) as f64;
     for it in &mut items {
-        if it.command == cmd::DO_JUMP && it.params[0].is_finite() && it.params[0] >= number {
+        if it.jump_target().is_some_and(|t| t >= at) {
             it.params[0] += 1.0;
         }
     }
@@ -206,13 +205,7 @@ fn insertion_item(items: &[MissionItem], next_index: usize) -> usize {
 /// repeats 0 times never jumps.
 fn jump_loop_around(items: &[MissionItem], at: usize) -> Option<usize> {
     items.iter().enumerate().position(|(j, it)| {
-        let target = it.params[0];
-        it.command == cmd::DO_JUMP
-            && target.is_finite()
-            && target >= 1.0
-            && it.params[1] != 0.0
-            && (target as usize - 1) < at
-            && at <= j
+        it.jump_target().is_some_and(|t| t < at) && it.params[1] != 0.0 && at <= j
     })
 }
 

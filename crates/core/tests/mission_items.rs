@@ -253,6 +253,20 @@ fn items_after_a_complex_item_are_numbered_as_qgc_numbers_them() {
     assert_eq!(areas(&again), areas(&shifted));
 }
 
+/// The plane fixture's item types exported with its survey's `flown` items
+/// as simple items, the corridor still a complex item.
+fn survey_as_simple_items(flown: usize) -> Vec<&'static str> {
+    let mut types = vec!["SimpleItem"; 2 + flown];
+    types.extend([
+        "SimpleItem",
+        "ComplexItem/CorridorScan",
+        "SimpleItem",
+        "SimpleItem",
+        "SimpleItem",
+    ]);
+    types
+}
+
 #[test]
 fn a_complex_item_whose_items_changed_is_written_as_the_items_flown() {
     let text = fixture("qgc-plane-survey-corridor.plan");
@@ -262,15 +276,7 @@ fn a_complex_item_whose_items_changed_is_written_as_the_items_flown() {
     let moved = m.areas[0].first_item + 2;
     m.items[moved].params[4] += 0.0001;
     let back = doc(&export_plan(&m));
-    let mut types = vec!["SimpleItem"; 2 + 8];
-    types.extend([
-        "SimpleItem",
-        "ComplexItem/CorridorScan",
-        "SimpleItem",
-        "SimpleItem",
-        "SimpleItem",
-    ]);
-    assert_eq!(item_types(&back), types);
+    assert_eq!(item_types(&back), survey_as_simple_items(8));
     assert_eq!(complex_items(&back), complex_items(&doc(&text))[1..]);
     let again = import_plan(&back.to_string(), "patched", &limits()).unwrap();
     assert_eq!(again.items, m.items);
@@ -734,15 +740,7 @@ fn a_middle_waypoint_inside_a_survey_exports_the_survey_as_the_items_flown() {
     let patched = patched_before(&m, 2).unwrap();
     assert_eq!(patched.areas[0].item_count, 9);
     let back = doc(&export_plan(&patched));
-    let mut types = vec!["SimpleItem"; 2 + 9];
-    types.extend([
-        "SimpleItem",
-        "ComplexItem/CorridorScan",
-        "SimpleItem",
-        "SimpleItem",
-        "SimpleItem",
-    ]);
-    assert_eq!(item_types(&back), types);
+    assert_eq!(item_types(&back), survey_as_simple_items(9));
     // Inside the DO_JUMP loop (items 11-19) it would be flown on every pass.
     assert_eq!(
         patched_before(&m, 8).unwrap_err(),

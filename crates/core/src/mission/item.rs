@@ -314,6 +314,13 @@ impl MissionItem {
             && !matches!(self.nav(), None | Some(Nav::Takeoff | Nav::VtolTakeoff))
     }
 
+    /// A DO_JUMP's target as a 0-based item index (param1 is the 1-based
+    /// item number), if this is one with a usable target.
+    pub fn jump_target(&self) -> Option<usize> {
+        let n = self.params[0];
+        (self.command == cmd::DO_JUMP && n.is_finite() && n >= 1.0).then(|| n as usize - 1)
+    }
+
     /// A human name for error messages: `NAV_WAYPOINT (16)`.
     pub fn name(&self) -> String {
         command_name(self.command)

@@ -8,7 +8,7 @@
 
 use std::time::Duration;
 
-use crate::mission::item::{ItemKind, MissionItem, Nav, cmd};
+use crate::mission::item::{ItemKind, MissionItem, Nav};
 use crate::mission::model::Fence;
 use crate::position::Location;
 
@@ -134,10 +134,7 @@ impl PlanItem {
     /// A DO_JUMP's target as a plan index, if this is one.
     pub fn jump_target(&self) -> Option<usize> {
         match self {
-            PlanItem::Planned { item, .. } if item.command == cmd::DO_JUMP => {
-                let n = item.params[0];
-                (n.is_finite() && n >= 1.0).then(|| n as usize - 1)
-            }
+            PlanItem::Planned { item, .. } => item.jump_target(),
             _ => None,
         }
     }

@@ -508,8 +508,7 @@ fn read_complex(
         if errors.len() > before {
             return;
         }
-        let ardupilot = draft.plan_meta.and_then(|m| m.firmware_type) == Some(FIRMWARE_ARDUPILOT);
-        match structure_items(obj, &outline, ardupilot) {
+        match structure_items(obj, &outline, draft.plan_meta) {
             Ok(items) => items
                 .into_iter()
                 .enumerate()
@@ -550,12 +549,13 @@ fn read_complex(
 }
 
 /// The items a structure scan flies, built as QGC builds them (QGC saves
-/// none; `mission::structure`).
+/// none; `mission::structure`), for the autopilot the plan was made for.
 fn structure_items(
     obj: &Map<String, Value>,
     outline: &[LatLon],
-    ardupilot: bool,
+    meta: Option<PlanMeta>,
 ) -> Result<Vec<MissionItem>, StructureScanError> {
+    let ardupilot = meta.and_then(|m| m.firmware_type) == Some(FIRMWARE_ARDUPILOT);
     StructureScan::read(obj, outline.to_vec())?.items(ardupilot)
 }
 
@@ -1015,19 +1015,15 @@ fn flies_as_generated(m: &Mission, area: &PlannedArea, ground: Option<f64>) -> b
     let Some(flown) = m.items.get(range.clone()) else {
         return false;
     };
-    let jumped_into = m.items.iter().any(|it| {
-        let target = it.params[0];
-        it.command == cmd::DO_JUMP
-            && target.is_finite()
-            && target >= 1.0
-            && range.contains(&(target as usize - 1))
-    });
+    let jumped_into = m
+        .items
+        .iter()
+        .any(|it| it.jump_target().is_some_and(|t| range.contains(&t)));
     let regenerated = if area.kind == "StructureScan" {
-        let ardupilot = m.plan_meta.and_then(|meta| meta.firmware_type) == Some(FIRMWARE_ARDUPILOT);
         let Some(obj) = area.plan_item.as_object() else {
             return false;
         };
-        match structure_items(obj, &area.outline, ardupilot) {
+        match structure_items(obj, &area.outline, m.plan_meta) {
             Ok(items) => items,
             Err(_) => return false,
         }
