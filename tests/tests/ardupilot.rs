@@ -330,7 +330,7 @@ async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
         plain(189, [0.0; 7]),
         located(21, [0.0; 4], 0.0),
     ];
-    let plan = mxd_core::mission::MissionPlan {
+    let as_plan = |items: Vec<MissionItem>| mxd_core::mission::MissionPlan {
         items: items
             .into_iter()
             .map(|item| PlanItem::Planned {
@@ -341,21 +341,12 @@ async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
         fences: Vec::new(),
         rally: Vec::new(),
     };
-    let roi_offset = mxd_core::mission::MissionPlan {
-        items: [
-            located(16, [0.0; 4], 20.0),
-            plain(196, [0.0, 0.0, 0.0, 0.0, -30.0, 0.0, 90.0]),
-            located(16, [0.0; 4], 20.0),
-        ]
-        .into_iter()
-        .map(|item| PlanItem::Planned {
-            waypoint_id: None,
-            item,
-        })
-        .collect(),
-        fences: Vec::new(),
-        rally: Vec::new(),
-    };
+    let plan = as_plan(items);
+    let roi_offset = as_plan(vec![
+        located(16, [0.0; 4], 20.0),
+        plain(196, [0.0, 0.0, 0.0, 0.0, -30.0, 0.0, 90.0]),
+        located(16, [0.0; 4], 20.0),
+    ]);
     let upload = |connection: String, who: String| {
         let plan = plan.clone();
         let roi_offset = roi_offset.clone();

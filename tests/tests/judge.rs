@@ -13,10 +13,8 @@ use mxd_core::geofence::FenceSet;
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::position::LatLon;
-use mxd_link::frame::FrameParser;
-use mxd_link::tlog::read_tlog;
 
-use crate::util::{self, Flown, state_names};
+use crate::util::{self, Flown, state_names, tlog};
 
 /// A multirotor lands at the return point itself: its acceptance radius
 /// plus the drift of the descent.
@@ -170,36 +168,6 @@ pub fn landing_replanned_for_the_measured_wind(f: &Flown) {
         "{}",
         said[0].1.message
     );
-}
-
-/// One decoded tlog frame: when it was logged, who sent it, what it was.
-pub struct Logged {
-    pub unix_us: u64,
-    pub sysid: u8,
-    pub compid: u8,
-    pub msg: MavMessage,
-}
-
-/// Every frame of the flight's tlog, in order.
-pub fn tlog(f: &Flown) -> Vec<Logged> {
-    let path = f.result.report_dir.join("flight.tlog");
-    let records = read_tlog(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut out = Vec::with_capacity(records.len());
-    for r in records {
-        let mut parser = FrameParser::new();
-        parser.push(&r.frame);
-        while let Some(frame) = parser.next_frame() {
-            if let Ok((h, msg)) = frame.result {
-                out.push(Logged {
-                    unix_us: r.unix_us,
-                    sysid: h.system_id as u8,
-                    compid: h.component_id,
-                    msg,
-                });
-            }
-        }
-    }
-    out
 }
 
 /// From the first GLOBAL_POSITION_INT in the tlog that shows the vehicle
@@ -435,19 +403,7 @@ pub fn frames_were_dropped(f: &Flown) {
 /// An operator's middle waypoint was accepted, uploaded and flown to, and
 /// the rest of the route after it, to DONE.
 pub fn middle_waypoint_flown(f: &Flown, target: mxd_core::position::Location, radius_m: f64) {
-    let resolved: Vec<_> = f
-        .commands_where(|c| matches!(c, Command::HintResolved { .. }))
-        .into_iter()
-        .map(|(t, c)| (t, c.clone()))
-        .collect();
-    assert!(
-        matches!(
-            resolved.as_slice(),
-            [(_, Command::HintResolved { result: Ok(()), .. })]
-        ),
-        "{resolved:?}\n{}",
-        f.describe()
-    );
+    util::took_the_middle_waypoint(f, target, radius_m);
     assert_eq!(
         f.uploads().len(),
         2,
@@ -458,18 +414,6 @@ pub fn middle_waypoint_flown(f: &Flown, target: mxd_core::position::Location, ra
         !f.sent(|i| matches!(i, Intent::SetCurrent { .. }))
             .is_empty(),
         "{}",
-        f.describe()
-    );
-    let goal = target.lat_lon();
-    let closest_m = f
-        .result
-        .track
-        .iter()
-        .map(|p| goal.distance_m(&LatLon::new(p.lat_deg, p.lon_deg)))
-        .fold(f64::MAX, f64::min);
-    assert!(
-        closest_m <= radius_m,
-        "the vehicle came no closer than {closest_m:.1} m to the middle waypoint\n{}",
         f.describe()
     );
     util::assert_completed(f);

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+use mavlink::dialects::ardupilotmega::MavMessage;
 use mxd::sitl::{FlightResult, Outcome, SitlOptions, SitlVehicle};
 use mxd_core::config::Config;
 use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
@@ -21,6 +22,8 @@ use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::mission::{Mission, import_plan};
 use mxd_core::position::{LatLon, Location};
+use mxd_link::frame::FrameParser;
+use mxd_link::tlog::read_tlog;
 use mxd_sitl::{LandedState, Snapshot, Timing};
 
 /// Sim seconds per wall second for most flights: a copter survey takes about
@@ -591,30 +594,80 @@ pub fn flew_a_structure_scan(f: &Flown) {
     );
 }
 
-/// The vehicle's positions as it reported them (GLOBAL_POSITION_INT in
-/// the tlog, at its stream rate rather than the harness's sampling), with
-/// the height above home.
-fn tlog_positions(f: &Flown) -> Vec<(LatLon, f64)> {
-    use mavlink::dialects::ardupilotmega::MavMessage;
+/// One decoded tlog frame: when it was logged, who sent it, what it was.
+pub struct Logged {
+    pub unix_us: u64,
+    pub sysid: u8,
+    pub compid: u8,
+    pub msg: MavMessage,
+}
+
+/// Every frame of the flight's tlog, in order.
+pub fn tlog(f: &Flown) -> Vec<Logged> {
     let path = f.result.report_dir.join("flight.tlog");
-    let records =
-        mxd_link::tlog::read_tlog(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut out = Vec::new();
+    let records = read_tlog(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut out = Vec::with_capacity(records.len());
     for r in records {
-        let mut parser = mxd_link::frame::FrameParser::new();
+        let mut parser = FrameParser::new();
         parser.push(&r.frame);
         while let Some(frame) = parser.next_frame() {
-            if let Ok((h, MavMessage::GLOBAL_POSITION_INT(p))) = frame.result
-                && h.component_id == 1
-            {
-                out.push((
-                    LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7),
-                    f64::from(p.relative_alt) / 1000.0,
-                ));
+            if let Ok((h, msg)) = frame.result {
+                out.push(Logged {
+                    unix_us: r.unix_us,
+                    sysid: h.system_id as u8,
+                    compid: h.component_id,
+                    msg,
+                });
             }
         }
     }
     out
+}
+
+/// The vehicle's positions as it reported them (GLOBAL_POSITION_INT in
+/// the tlog, at its stream rate rather than the harness's sampling), with
+/// the height above home.
+fn tlog_positions(f: &Flown) -> Vec<(LatLon, f64)> {
+    tlog(f)
+        .into_iter()
+        .filter_map(|l| match l.msg {
+            MavMessage::GLOBAL_POSITION_INT(p) if l.compid == 1 => Some((
+                LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7),
+                f64::from(p.relative_alt) / 1000.0,
+            )),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The one middle-waypoint hint was taken and the vehicle came within
+/// `radius_m` of its `target`.
+pub fn took_the_middle_waypoint(f: &Flown, target: Location, radius_m: f64) {
+    let resolved: Vec<_> = f
+        .commands_where(|c| matches!(c, Command::HintResolved { .. }))
+        .into_iter()
+        .map(|(t, c)| (t, c.clone()))
+        .collect();
+    assert!(
+        matches!(
+            resolved.as_slice(),
+            [(_, Command::HintResolved { result: Ok(()), .. })]
+        ),
+        "{resolved:?}\n{}",
+        f.describe()
+    );
+    let goal = target.lat_lon();
+    let closest_m = f
+        .result
+        .track
+        .iter()
+        .map(|p| goal.distance_m(&LatLon::new(p.lat_deg, p.lon_deg)))
+        .fold(f64::MAX, f64::min);
+    assert!(
+        closest_m <= radius_m,
+        "the vehicle came no closer than {closest_m:.1} m to the middle waypoint\n{}",
+        f.describe()
+    );
 }
 
 /// As [`flew_the_plan`], with an operator's middle waypoint at `target`
@@ -666,31 +719,7 @@ fn flew_the_plan_with(
         assert_eq!(back.items, mission.items, "flown.plan is the plan");
         return;
     };
-    let hints: Vec<_> = f
-        .commands_where(|c| matches!(c, Command::HintResolved { .. }))
-        .into_iter()
-        .map(|(_, c)| c.clone())
-        .collect();
-    assert!(
-        matches!(
-            hints.as_slice(),
-            [Command::HintResolved { result: Ok(()), .. }]
-        ),
-        "{hints:?}\n{}",
-        f.describe()
-    );
-    let goal = target.lat_lon();
-    let closest_m = f
-        .result
-        .track
-        .iter()
-        .map(|p| goal.distance_m(&LatLon::new(p.lat_deg, p.lon_deg)))
-        .fold(f64::MAX, f64::min);
-    assert!(
-        closest_m <= landing_radius_m,
-        "the vehicle came no closer than {closest_m:.1} m to the middle waypoint\n{}",
-        f.describe()
-    );
+    took_the_middle_waypoint(f, target, landing_radius_m);
     let at = back
         .items
         .iter()
