@@ -612,6 +612,13 @@ pub fn gcs_failsafe_timeout_s(profile: Profile, p: &Params) -> Option<f64> {
         .then(|| p.get_or("FS_GCS_TIMEOUT", p.get_or("FS_LONG_TIMEOUT", 5.0)))
 }
 
+/// How often a disarmed vehicle sends HOME_POSITION on its own, besides the stream. ArduPlane
+/// re-sets home from the GPS while disarmed (its one-second loop, once more than 5 s have
+/// passed) and sends it each time, unchanged or not: every 6.0 s on live ArduPlane 4.7.
+pub fn disarmed_home_resend_ms(profile: Profile) -> Option<u64> {
+    (profile == Profile::ArduPlane).then_some(6000)
+}
+
 /// The mode a fence breach switches to.
 pub fn fence_breach_mode(profile: Profile) -> FlightMode {
     if profile == Profile::Px4Quad {

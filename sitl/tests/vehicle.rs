@@ -474,6 +474,31 @@ fn plane_streams_by_default() {
 }
 
 #[test]
+fn a_disarmed_plane_sends_home_every_6_s_besides_its_stream_and_stops_once_armed() {
+    let mut rig = Rig::new(SimConfig::new(Profile::ArduPlane));
+    rig.run(30.0);
+    let out = rig.command(
+        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+        [242.0, 1_000_000.0, 0., 0., 0., 0., 0.],
+    );
+    assert_eq!(
+        Rig::ack_of(&out, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL),
+        Some(MavResult::MAV_RESULT_ACCEPTED)
+    );
+    let homes = |out: &[MavMessage]| {
+        out.iter()
+            .filter(|m| matches!(m, MavMessage::HOME_POSITION(_)))
+            .count()
+    };
+    // Live ArduPlane: 60 at 1 Hz and 10 re-sets in a minute.
+    let n = homes(&rig.run(60.0));
+    assert!((69..=71).contains(&n), "{n}");
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let n = homes(&rig.run(30.0));
+    assert!((29..=31).contains(&n), "armed, only the stream: {n}");
+}
+
+#[test]
 fn scenario_rejects_next_two_uploads_then_accepts() {
     let mut cfg = SimConfig::fast(Profile::ArduCopter);
     cfg.scenario = Scenario::from_toml("[[mission_reject]]\ntimes = 2\nack = 1\n").unwrap();

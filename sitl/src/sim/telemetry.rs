@@ -7,6 +7,13 @@ impl Sim {
         for id in self.streams.due(self.now_ms) {
             self.send_message_by_id(id);
         }
+        if let Some(every) = firmware::disarmed_home_resend_ms(self.profile)
+            && !self.armed
+            && self.time_s() >= self.readiness.home_s
+            && self.now_ms.is_multiple_of(every)
+        {
+            self.send_message_by_id(streams::ID_HOME_POSITION);
+        }
         if self.is_ap() && self.now_ms.is_multiple_of(10_000) {
             self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
                 tc1: 0,

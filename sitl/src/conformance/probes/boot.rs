@@ -48,29 +48,55 @@ const ARM_RETRY_MS: u64 = 2000;
 
 /// Rates of the streams in `[from_ms, to_ms)` that delivered at least `min_count` messages.
 fn rates(log: &[(u64, MavMessage)], from_ms: u64, to_ms: u64, min_count: usize) -> Value {
-    // Per message: count, first and last arrival; the rate is (count − 1) / (last − first).
-    let mut counts: BTreeMap<&str, (usize, u64, u64)> = BTreeMap::new();
+    let mut arrivals: BTreeMap<&str, Vec<u64>> = BTreeMap::new();
     for (t, m) in log {
         if *t >= from_ms && *t < to_ms {
-            let e = counts.entry(name(m)).or_insert((0, *t, *t));
-            e.0 += 1;
-            e.2 = *t;
+            arrivals.entry(name(m)).or_default().push(*t);
         }
     }
     let mut out = Map::new();
     let mut others = Vec::new();
-    for (n, (c, first, last)) in counts {
-        if c < min_count || last <= first {
-            continue;
-        }
+    for (n, times) in arrivals {
         if STREAMS_OF_INTEREST.contains(&n) {
-            out.insert(n.to_string(), rate_hz(c - 1, last - first));
-        } else if !matches!(n, "STATUSTEXT" | "PARAM_VALUE" | "COMMAND_ACK" | "TIMESYNC") {
+            let periodic = periodic_arrivals(&times);
+            if let (Some(first), Some(last)) = (periodic.first(), periodic.last())
+                && periodic.len() >= min_count
+                && last > first
+            {
+                out.insert(n.to_string(), rate_hz(periodic.len() - 1, last - first));
+            }
+        } else if times.len() >= min_count
+            && !matches!(n, "STATUSTEXT" | "PARAM_VALUE" | "COMMAND_ACK" | "TIMESYNC")
+        {
             others.push(n.to_string());
         }
     }
     out.insert("info_other_streams".into(), json!(others));
     Value::Object(out)
+}
+
+/// Streams slower than this period are checked for event-driven extras.
+const SLOW_STREAM_MS: u64 = 200;
+
+/// The arrivals that belong to the stream's schedule. ArduPilot also sends some streamed
+/// messages when what they report changes (ArduPlane moves home while disarmed and sends
+/// HOME_POSITION each time), so on a slow stream an arrival within half the usual period of the
+/// one before is an extra, not the rate. Fast streams are left whole: their arrival times are
+/// quantised by the 20 Hz clock the probes read, and halving their median would drop real ones.
+fn periodic_arrivals(times: &[u64]) -> Vec<u64> {
+    let mut gaps: Vec<u64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+    gaps.sort_unstable();
+    let median = gaps.get(gaps.len() / 2).copied().unwrap_or(0);
+    if median < SLOW_STREAM_MS {
+        return times.to_vec();
+    }
+    let mut kept: Vec<u64> = Vec::with_capacity(times.len());
+    for &t in times {
+        if kept.last().is_none_or(|&k| t - k >= median / 2) {
+            kept.push(t);
+        }
+    }
+    kept
 }
 
 pub fn run(c: &mut Conversation, modes: &Modes, rec: &mut Map<String, Value>) -> Result<()> {
@@ -444,4 +470,37 @@ fn is_readiness_text(t: &str) -> bool {
     (t.starts_with("EKF3 IMU0") && (t.contains("origin set") || t.contains("is using GPS")))
         || t.contains("ArduPilot Ready")
         || t.starts_with("Ready to FLY")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn home_at(times: &[u64]) -> Vec<(u64, MavMessage)> {
+        times
+            .iter()
+            .map(|&t| (t, MavMessage::HOME_POSITION(HOME_POSITION_DATA::default())))
+            .collect()
+    }
+
+    #[test]
+    fn a_home_sent_because_it_moved_is_not_counted_in_the_1_hz_stream() {
+        // What live ArduPlane did in one CI run: the 1 Hz stream and one extra when home moved.
+        let log = home_at(&[1000, 2000, 2300, 3000, 4000]);
+        assert_eq!(rates(&log, 1000, 5000, 3)["HOME_POSITION"], json!(1.0));
+    }
+
+    #[test]
+    fn a_fast_stream_keeps_every_arrival_even_when_the_clock_bunches_them() {
+        // 30 Hz timed by a 20 Hz clock: pairs share a timestamp.
+        let times: Vec<u64> = (0..60)
+            .map(|i| 1000 + (i / 3) * 100 + (i % 3).min(1) * 50)
+            .collect();
+        let log: Vec<(u64, MavMessage)> = times
+            .iter()
+            .map(|&t| (t, MavMessage::ATTITUDE(ATTITUDE_DATA::default())))
+            .collect();
+        let hz = rates(&log, 0, 10_000, 3)["ATTITUDE"].as_f64().unwrap();
+        assert!((hz - 30.0).abs() < 2.0, "{hz}");
+    }
 }
