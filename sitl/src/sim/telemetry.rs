@@ -9,9 +9,9 @@ impl Sim {
         }
         if let Some(every) = firmware::disarmed_home_resend_ms(self.profile)
             && !self.armed
-            && self.time_s() >= self.readiness.home_s
             && self.now_ms.is_multiple_of(every)
         {
+            // Before home is set the builder sends nothing, as for the stream.
             self.send_message_by_id(streams::ID_HOME_POSITION);
         }
         if self.is_ap() && self.now_ms.is_multiple_of(10_000) {
