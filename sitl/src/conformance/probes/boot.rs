@@ -379,11 +379,7 @@ fn summarise(log: &[(u64, MavMessage)], c: &Conversation, rec: &mut Map<String, 
         let mut f = Map::new();
         for (field, changes) in fields {
             let first = changes.first().and_then(|c| c["v"].as_bool());
-            let turned_true = changes
-                .iter()
-                .skip(1)
-                .find(|c| c["v"] == true)
-                .map(|c| c["t_s"].clone());
+            let turned_true = turned_true(&changes);
             let last = changes.last().and_then(|c| c["v"].as_bool());
             f.insert(
                 field.to_string(),
@@ -472,6 +468,19 @@ fn is_readiness_text(t: &str) -> bool {
         || t.starts_with("Ready to FLY")
 }
 
+/// When a bit that started false first turned true. A bit that started true has no such time:
+/// PX4 SIH sometimes drops GPS health for a few seconds (its GPS drift checks trip, seen in
+/// CI), and coming back from that is not part of the boot's timeline.
+fn turned_true(changes: &[Value]) -> Option<Value> {
+    if changes.first()?["v"] == true {
+        return None;
+    }
+    changes
+        .iter()
+        .find(|c| c["v"] == true)
+        .map(|c| c["t_s"].clone())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -502,5 +511,23 @@ mod tests {
             .collect();
         let hz = rates(&log, 0, 10_000, 3)["ATTITUDE"].as_f64().unwrap();
         assert!((hz - 30.0).abs() < 2.0, "{hz}");
+    }
+
+    fn changes(c: &[(f64, bool)]) -> Vec<Value> {
+        c.iter().map(|(t, v)| json!({"t_s": t, "v": v})).collect()
+    }
+
+    #[test]
+    fn a_bit_that_started_healthy_and_flickered_has_no_turn_true_time() {
+        // Live PX4 SIH in one CI run: GPS healthy from the first SYS_STATUS, lost, back at 13.81 s.
+        let c = changes(&[(2.26, true), (9.0, false), (13.81, true)]);
+        assert_eq!(turned_true(&c), None);
+    }
+
+    #[test]
+    fn a_bit_that_started_false_turns_true_at_its_first_true_sample() {
+        let c = changes(&[(2.26, false), (4.26, true), (8.0, false), (9.0, true)]);
+        assert_eq!(turned_true(&c), Some(json!(4.26)));
+        assert_eq!(turned_true(&changes(&[(2.0, false)])), None);
     }
 }
