@@ -346,7 +346,16 @@ fn on_earth(lat_e7: i32, lon_e7: i32) -> bool {
 impl TelemetryFolder {
     fn merge_unhealthy(&mut self) {
         let mut unhealthy = self.sys_status_unhealthy.clone();
-        if self.ekf_absolute_position == Some(false) && !unhealthy.contains(&Sensor::Ekf) {
+        // ArduPilot streams EKF_STATUS_REPORT only once asked, and the request can be lost:
+        // until a report shows an absolute position, its EKF is held unhealthy, or the gate
+        // would pass minutes before a copter can arm in GUIDED. PX4 sends none.
+        let ekf_without_position = match self.ekf_absolute_position {
+            Some(absolute) => !absolute,
+            None => self
+                .vehicle
+                .is_some_and(|v| v.autopilot == AutopilotKind::ArduPilot),
+        };
+        if ekf_without_position && !unhealthy.contains(&Sensor::Ekf) {
             unhealthy.push(Sensor::Ekf);
         }
         self.telemetry.unhealthy_sensors = unhealthy;
@@ -628,7 +637,11 @@ mod tests {
             })
         };
         f.on_message(&h(), &all_healthy);
-        assert!(f.telemetry().unhealthy_sensors.is_empty());
+        assert_eq!(
+            f.telemetry().unhealthy_sensors,
+            vec![Sensor::Ekf],
+            "no EKF report yet (its stream request lost on a lossy link): not known good"
+        );
         // Aligned, constant-position mode: what ArduPilot reports between the
         // pre-arm bit and the EKF using GPS.
         let const_pos = EkfStatusFlags::EKF_ATTITUDE
@@ -644,6 +657,24 @@ mod tests {
             "a later SYS_STATUS must not hide the EKF report"
         );
         f.on_message(&h(), &ekf(const_pos | EkfStatusFlags::EKF_POS_HORIZ_ABS));
+        assert!(f.telemetry().unhealthy_sensors.is_empty());
+    }
+
+    #[test]
+    fn a_px4_vehicle_needs_no_ekf_report_to_be_healthy() {
+        use MavSysStatusSensor as S;
+        // PX4 refuses the EKF_STATUS_REPORT stream; its SYS_STATUS health is the whole story.
+        let mut f = folder(AutopilotKind::Px4);
+        f.on_message(
+            &h(),
+            &MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                onboard_control_sensors_present: S::MAV_SYS_STATUS_AHRS,
+                onboard_control_sensors_enabled: S::MAV_SYS_STATUS_AHRS,
+                onboard_control_sensors_health: S::MAV_SYS_STATUS_AHRS,
+                battery_remaining: 100,
+                ..Default::default()
+            }),
+        );
         assert!(f.telemetry().unhealthy_sensors.is_empty());
     }
 
