@@ -10,6 +10,11 @@ proptest_cases := env_var_or_default("PROPTEST_CASES", "2000")
 # Real autopilot SITL builds (ardupilot/, px4/), next to the checkout by default.
 autopilots := env_var_or_default("MXD_AUTOPILOTS", justfile_directory() / ".." / "shared" / "autopilots")
 
+# The real-autopilot tests select the whole workspace, as `just test` does, so cargo resolves
+# the dependencies' features the same way and reuses that build (only two crates' own feature
+# differs). Selecting one package resolves them anew and builds tokio and all above it again.
+real := "--workspace --features mxd-tests/real-autopilots,mxd/real-autopilots"
+
 # The everyday check: formatting, lints, purity of the core, all tests.
 default: fmt-check lint test
 
@@ -54,7 +59,7 @@ fmt-check:
     cargo fmt --all -- --check
 
 lint: purity
-    cargo clippy --workspace --all-targets --features mxd-tests/real-autopilots,mxd/real-autopilots -- -D warnings
+    cargo clippy {{real}} --all-targets -- -D warnings
 
 # The flight core must stay free of runtimes, I/O and clocks.
 purity:
@@ -87,20 +92,20 @@ bench-ardupilot *ARGS: (need-autopilot "ardupilot")
 # lost) and, on both, a confirmed target's middle waypoint and a follow that
 # resumes the route (real_targets).
 test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arducopter --profile arduplane")
-    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot -- --test-threads 2 --nocapture
-    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd --features real-autopilots --test real_ardupilot -- --nocapture
-    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd --features real-autopilots --test real_targets -- --test-threads 2 --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test ardupilot -- --test-threads 2 --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test real_ardupilot -- --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test real_targets -- --test-threads 2 --nocapture
 
 # QGroundControl's own ArduPilot SITL test plans on real ArduCopter and
 # ArduPlane (and the simulated vehicle): 5-10 minutes each, so not in `ci`.
 test-ardupilot-qgc: (need-autopilot "ardupilot")
-    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test ardupilot qgroundcontrols_own_sitl_test_plan -- --ignored --test-threads 2 --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test ardupilot qgroundcontrols_own_sitl_test_plan -- --ignored --test-threads 2 --nocapture
 
 # Whole flights against real PX4 SITL (SIH quadrotor), likewise.
 test-px4: (need-autopilot "px4")
     @command -v bc >/dev/null || { echo "test-px4: PX4's start-up scripts need bc for --speedup (apt-get install bc)" >&2; exit 1; }
     just conformance-live --profile px4
-    MXD_AUTOPILOTS={{autopilots}} cargo test -p mxd-tests --features real-autopilots --test px4 -- --test-threads 2 --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test px4 -- --test-threads 2 --nocapture
 
 # Fails with the path it looked in when a real autopilot build is missing.
 [private]
