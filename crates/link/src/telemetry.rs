@@ -348,7 +348,7 @@ impl TelemetryFolder {
         let mut unhealthy = self.sys_status_unhealthy.clone();
         // ArduPilot streams EKF_STATUS_REPORT only once asked, and the request can be lost:
         // until a report shows an absolute position, its EKF is held unhealthy, or the gate
-        // would pass minutes before a copter can arm in GUIDED. PX4 sends none.
+        // would pass on SYS_STATUS, well before a copter can arm in GUIDED. PX4 sends none.
         let ekf_without_position = match self.ekf_absolute_position {
             Some(absolute) => !absolute,
             None => self

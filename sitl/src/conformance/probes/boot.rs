@@ -518,7 +518,7 @@ mod tests {
     }
 
     #[test]
-    fn a_bit_that_started_healthy_and_flickered_has_no_turn_true_time() {
+    fn a_bit_that_started_healthy_and_flickered_has_no_turned_true_time() {
         // Live PX4 SIH in one CI run: GPS healthy from the first SYS_STATUS, lost, back at 13.81 s.
         let c = changes(&[(2.26, true), (9.0, false), (13.81, true)]);
         assert_eq!(turned_true(&c), None);
