@@ -619,17 +619,22 @@ mod tests {
         assert_eq!(t.battery_voltage_v, Some(12.6));
     }
 
-    #[test]
-    fn ekf_without_absolute_position_keeps_the_ekf_unhealthy() {
+    /// SYS_STATUS with the AHRS (the EKF's bit) present, enabled and healthy.
+    fn ahrs_healthy() -> MavMessage {
         use MavSysStatusSensor as S;
-        let mut f = folder(AutopilotKind::ArduPilot);
-        let all_healthy = MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
             onboard_control_sensors_present: S::MAV_SYS_STATUS_AHRS,
             onboard_control_sensors_enabled: S::MAV_SYS_STATUS_AHRS,
             onboard_control_sensors_health: S::MAV_SYS_STATUS_AHRS,
             battery_remaining: 100,
             ..Default::default()
-        });
+        })
+    }
+
+    #[test]
+    fn ekf_without_absolute_position_keeps_the_ekf_unhealthy() {
+        let mut f = folder(AutopilotKind::ArduPilot);
+        let all_healthy = ahrs_healthy();
         let ekf = |flags| {
             MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
                 flags,
@@ -662,19 +667,9 @@ mod tests {
 
     #[test]
     fn a_px4_vehicle_needs_no_ekf_report_to_be_healthy() {
-        use MavSysStatusSensor as S;
         // PX4 refuses the EKF_STATUS_REPORT stream; its SYS_STATUS health is the whole story.
         let mut f = folder(AutopilotKind::Px4);
-        f.on_message(
-            &h(),
-            &MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                onboard_control_sensors_present: S::MAV_SYS_STATUS_AHRS,
-                onboard_control_sensors_enabled: S::MAV_SYS_STATUS_AHRS,
-                onboard_control_sensors_health: S::MAV_SYS_STATUS_AHRS,
-                battery_remaining: 100,
-                ..Default::default()
-            }),
-        );
+        f.on_message(&h(), &ahrs_healthy());
         assert!(f.telemetry().unhealthy_sensors.is_empty());
     }
 
