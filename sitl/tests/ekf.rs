@@ -219,12 +219,11 @@ fn px4_has_no_ekf_status_report() {
         request_ekf_stream(&mut rig),
         Some(MavResult::MAV_RESULT_FAILED)
     );
-    let out = rig.command(
-        MavCmd::MAV_CMD_REQUEST_MESSAGE,
-        [EKF_ID, 0., 0., 0., 0., 0., 0.],
-    );
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_REQUEST_MESSAGE),
+        rig.command_ack(
+            MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            [EKF_ID, 0., 0., 0., 0., 0., 0.]
+        ),
         Some(MavResult::MAV_RESULT_DENIED)
     );
     assert!(reports(&rig.run(10.0)).is_empty());

@@ -79,19 +79,22 @@ impl Rig {
             _ => None,
         })
     }
+    /// Sends a command and returns the result of its immediate COMMAND_ACK.
+    pub fn command_ack(&mut self, command: MavCmd, p: [f32; 7]) -> Option<MavResult> {
+        let out = self.command(command, p);
+        Self::ack_of(&out, command)
+    }
     pub fn arm(&mut self) -> Option<MavResult> {
-        let out = self.command(
+        self.command_ack(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [1.0, 0., 0., 0., 0., 0., 0.],
-        );
-        Self::ack_of(&out, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM)
+        )
     }
     pub fn set_mode(&mut self, custom: u32) -> Option<MavResult> {
-        let out = self.command(
+        self.command_ack(
             MavCmd::MAV_CMD_DO_SET_MODE,
             [1.0, custom as f32, 0., 0., 0., 0., 0.],
-        );
-        Self::ack_of(&out, MavCmd::MAV_CMD_DO_SET_MODE)
+        )
     }
     pub fn takeoff(&mut self, alt: f32) -> Option<MavResult> {
         let out = self.command(MavCmd::MAV_CMD_NAV_TAKEOFF, [0., 0., 0., 0., 0., 0., alt]);

@@ -259,20 +259,18 @@ fn reupload_in_auto_keeps_current_item() {
         target_component: 1,
     }));
     assert!(out.is_empty());
-    let out = rig.command(
-        MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
-        [99.0, 0., 0., 0., 0., 0., 0.],
-    );
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT),
+        rig.command_ack(
+            MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
+            [99.0, 0., 0., 0., 0., 0., 0.]
+        ),
         Some(MavResult::MAV_RESULT_DENIED)
     );
-    let out = rig.command(
-        MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
-        [2.0, 0., 0., 0., 0., 0., 0.],
-    );
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT),
+        rig.command_ack(
+            MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT,
+            [2.0, 0., 0., 0., 0., 0., 0.]
+        ),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     assert_eq!(rig.sim.snapshot().mission_current, 2);
@@ -432,12 +430,11 @@ fn copter_streams_nothing_until_asked_and_honours_intervals() {
         .filter(|m| matches!(m, MavMessage::HEARTBEAT(_)))
         .count();
     assert!((10..=11).contains(&hb), "{hb}");
-    let out = rig.command(
-        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        [33.0, 200_000.0, 0., 0., 0., 0., 0.],
-    );
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL),
+        rig.command_ack(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [33.0, 200_000.0, 0., 0., 0., 0., 0.]
+        ),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     let out = rig.run(10.0);
@@ -477,12 +474,11 @@ fn plane_streams_by_default() {
 fn a_disarmed_plane_sends_home_every_6_s_besides_its_stream_and_stops_once_armed() {
     let mut rig = Rig::new(SimConfig::new(Profile::ArduPlane));
     rig.run(30.0);
-    let out = rig.command(
-        MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
-        [242.0, 1_000_000.0, 0., 0., 0., 0., 0.],
-    );
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL),
+        rig.command_ack(
+            MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+            [242.0, 1_000_000.0, 0., 0., 0., 0., 0.]
+        ),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     let homes = |out: &[MavMessage]| {
@@ -800,15 +796,13 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
     assert!(
         matches!(&out[0], MavMessage::MISSION_ACK(a) if a.mavtype == MavMissionResult::MAV_MISSION_ACCEPTED)
     );
-    let out = rig.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_MISSION_START),
+        rig.command_ack(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
         Some(MavResult::MAV_RESULT_DENIED)
     );
     rig.run(1.1);
-    let out = rig.command(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]);
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_MISSION_START),
+        rig.command_ack(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     assert_eq!(rig.sim.snapshot().custom_mode, 0x0404_0000);
@@ -823,9 +817,8 @@ fn px4_modes_takeoff_amsl_and_mission_start_denied_then_accepted() {
     // PX4's STATUSTEXTs end with a tab.
     assert!(rig.statustexts().iter().all(|t| t.ends_with('\t')));
     // AUTO.LAND lands and disarms.
-    let out = rig.command(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 4.0, 6.0, 0., 0., 0., 0.]);
     assert_eq!(
-        Rig::ack_of(&out, MavCmd::MAV_CMD_DO_SET_MODE),
+        rig.command_ack(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 4.0, 6.0, 0., 0., 0., 0.]),
         Some(MavResult::MAV_RESULT_ACCEPTED)
     );
     assert!(rig.run_until(120.0, |s| !s.snapshot().armed));
