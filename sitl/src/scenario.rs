@@ -235,7 +235,9 @@ pub struct Wind {
 }
 
 /// Push the vehicle at `speed_m_s` towards (`lat`, `lon`) from sim time `at` until it is there,
-/// overriding its own navigation (an "intruder" event: used to breach a fence).
+/// overriding its own navigation (used to breach a fence), or until a ground station commands a
+/// mode: on real SITL the push is a second ground station's GUIDED reposition, and mxd's RTL after
+/// the breach supersedes it there too.
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Push {

@@ -126,6 +126,7 @@ pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
     };
     let sitl = RealSitl::start(real, SPEEDUP);
     opts.connect = Some(sitl.connection());
+    opts.speedup = SPEEDUP;
     opts.timeout = scenario.real_timeout.unwrap_or(REAL_FLIGHT_TIMEOUT);
     let (states_tx, states) = mpsc::unbounded_channel();
     opts.state_observer = Some(states_tx);

@@ -32,6 +32,12 @@ pub(crate) struct Rig {
     dir: PathBuf,
     notices: Arc<Mutex<Vec<FlightNotice>>>,
     collector: tokio::task::JoinHandle<()>,
+    /// What the safety judge needs of the daemon's configuration.
+    judged: Option<(
+        mxd_core::mission::Mission,
+        mxd_core::safety::SafetyLimits,
+        PathBuf,
+    )>,
 }
 
 pub(crate) struct Setup {
@@ -98,6 +104,7 @@ impl Rig {
             dir,
             notices: Arc::default(),
             collector: tokio::spawn(async {}),
+            judged: None,
         };
         rig.start_daemon(setup.launch, setup.map_objects, setup.tweak)
             .await;
@@ -118,6 +125,11 @@ impl Rig {
         loaded.config.health.poll = Duration::from_millis(250);
         loaded.config.health.report_deadline = Duration::from_millis(750);
         tweak(&mut loaded);
+        let limits = mxd_core::safety::SafetyLimits {
+            vehicle_time_scale: SPEEDUP,
+            ..mxd::sitl::safety_limits(&loaded.config)
+        };
+        let mission = loaded.mission.clone();
         let sim = self.sim.as_ref().expect("sim running");
         let overrides = Overrides {
             connect: Some(format!("udpout:{}", sim.local_addr())),
@@ -131,6 +143,7 @@ impl Rig {
         let mut daemon = mxd::daemon::start(loaded, overrides)
             .await
             .expect("daemon starts");
+        self.judged = Some((mission, limits, daemon.flight_dir.clone()));
         let mut rx = std::mem::replace(
             &mut daemon.tree.notices,
             tokio::sync::mpsc::unbounded_channel().1,
@@ -232,7 +245,38 @@ impl Rig {
             let _ = sim.stop().await;
         }
         self.collector.abort();
+        self.assert_safe();
         self.dir.clone()
+    }
+
+    /// The safety judge over every tlog the daemon wrote (one per start)
+    /// and the executor's notices across restarts: each rule held or not
+    /// put to the test.
+    fn assert_safe(&self) {
+        let Some((mission, limits, flight_dir)) = &self.judged else {
+            return;
+        };
+        let tlogs = mxd::report::daemon_tlogs(flight_dir).expect("the flight folder reads");
+        let executor: Vec<Command> = self.notices().into_iter().map(|n| n.command).collect();
+        let verdicts = mxd::report::judge_tlogs(
+            &tlogs,
+            &mxd::report::SafetyInputs {
+                mission,
+                limits: limits.clone(),
+                executor: &executor,
+            },
+        )
+        .expect("the daemon's tlogs read");
+        let broken: Vec<String> = verdicts
+            .iter()
+            .filter(|v| v.broken())
+            .map(ToString::to_string)
+            .collect();
+        assert!(
+            broken.is_empty(),
+            "the daemon's flight broke safety rules:\n  {}\n(tlogs {tlogs:?})",
+            broken.join("\n  ")
+        );
     }
 }
 

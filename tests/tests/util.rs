@@ -22,6 +22,7 @@ use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::mission::{Mission, import_plan};
 use mxd_core::position::{LatLon, Location};
+use mxd_core::safety::Rule;
 use mxd_link::frame::FrameParser;
 use mxd_link::tlog::read_tlog;
 use mxd_sitl::{LandedState, Snapshot, Timing};
@@ -204,6 +205,42 @@ fn unix_now_s() -> f64 {
 /// Flies `opts` under the wall bound; panics with the runner's error if the
 /// flight could not be flown at all (a judged failure is an `Outcome`).
 pub async fn fly(opts: SitlOptions) -> Flown {
+    fly_allowing(opts, &[]).await
+}
+
+/// As [`fly`], where the test makes the flight break `allowed` on purpose
+/// (a vehicle scripted to refuse RTL): every other safety rule must hold.
+pub async fn fly_allowing(opts: SitlOptions, allowed: &[Rule]) -> Flown {
+    let flown = fly_unjudged(opts).await;
+    assert_safe(&flown, allowed);
+    flown
+}
+
+/// The safety judge's verdicts for the flight (`safety.json`), each rule
+/// held or not put to the test, but for `allowed`.
+pub fn assert_safe(f: &Flown, allowed: &[Rule]) {
+    let verdicts = f
+        .result
+        .safety
+        .as_ref()
+        .unwrap_or_else(|| panic!("the flight was not judged (no tlog?)\n{}", f.describe()));
+    for v in verdicts {
+        eprintln!("  safety {v}");
+    }
+    let broken: Vec<String> = verdicts
+        .iter()
+        .filter(|v| v.broken() && !allowed.contains(&v.rule))
+        .map(ToString::to_string)
+        .collect();
+    assert!(
+        broken.is_empty(),
+        "the flight broke safety rules:\n  {}\n{}",
+        broken.join("\n  "),
+        f.describe()
+    );
+}
+
+async fn fly_unjudged(opts: SitlOptions) -> Flown {
     let bound = opts.timeout + HARNESS_MARGIN;
     let started_unix_s = unix_now_s();
     let result = tokio::time::timeout(bound, mxd::sitl::fly(opts.clone()))

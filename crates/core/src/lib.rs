@@ -25,6 +25,8 @@
 //! - [`patch`]: middle-waypoint insertion and resume after target-follow.
 //! - [`scan`]: detections to target candidates, operator decisions to
 //!   middle-waypoint hints and target-follow.
+//! - [`safety`]: the safety judge, the seed's safety rules as invariants
+//!   over a flight's record, applied to every flight on every peer.
 //! - [`health`]: health colours, per-component reports and their
 //!   aggregate, staleness included.
 //! - [`config`]: the daemon's TOML configuration, parsed and validated.
@@ -41,6 +43,7 @@ pub mod patch;
 pub mod position;
 pub mod restart;
 pub mod retry;
+pub mod safety;
 pub mod scan;
 pub mod telemetry;
 pub mod time;

@@ -18,6 +18,9 @@ use mxd_core::executor::FlightState;
 use mxd_core::mission::route::flown_route;
 use mxd_core::mission::{FenceKind, FenceShape, Mission, export_plan};
 use mxd_core::position::LatLon;
+use mxd_core::safety::{self, FlightRecord as SafetyRecord, SafetyLimits, Verdict};
+use mxd_link::tlog::read_tlog_torn_tail;
+use mxd_link::wire_record::wire_record;
 use serde_json::{Value, json};
 
 /// One sample of the flown track.
@@ -48,10 +51,12 @@ pub struct FlightRecord<'a> {
     pub track: &'a [TrackPoint],
     pub waypoints_reached: &'a [u32],
     pub outcome: &'a str,
+    /// The safety judge's verdicts, when the flight had a tlog to judge.
+    pub safety: Option<&'a [Verdict]>,
 }
 
-/// Writes `timeline.jsonl`, `flight.geojson`, `map.svg`, `summary.json`
-/// and `flown.plan` into `dir` (created if needed) and returns the paths
+/// Writes `timeline.jsonl`, `flight.geojson`, `map.svg`, `summary.json`,
+/// `safety.json` (when judged) and `flown.plan` into `dir` (created if needed) and returns the paths
 /// written.
 pub fn write_report(dir: &Path, record: &FlightRecord<'_>) -> Result<Vec<PathBuf>> {
     fs::create_dir_all(dir).with_context(|| format!("creating report folder {}", dir.display()))?;
@@ -76,15 +81,89 @@ pub fn write_report(dir: &Path, record: &FlightRecord<'_>) -> Result<Vec<PathBuf
         "waypoints_reached": record.waypoints_reached,
         "states": record.timeline.iter().map(|e| format!("{:?}", e.state)).collect::<Vec<_>>(),
         "track_points": record.track.len(),
+        "safety": record.safety,
     });
     let summary = serde_json::to_string_pretty(&summary).context("encoding summary")?;
     written.push(write_file(dir, "summary.json", summary.as_bytes())?);
+    if let Some(verdicts) = record.safety {
+        let text = serde_json::to_string_pretty(verdicts).context("encoding safety verdicts")?;
+        written.push(write_file(dir, "safety.json", text.as_bytes())?);
+    }
     written.push(write_file(
         dir,
         "flown.plan",
         export_plan(record.flown).as_bytes(),
     )?);
     Ok(written)
+}
+
+/// What the safety judge needs besides the tlog.
+#[derive(Debug)]
+pub struct SafetyInputs<'a> {
+    pub mission: &'a Mission,
+    pub limits: SafetyLimits,
+    /// The executor's commands and notifications, in order.
+    pub executor: &'a [mxd_core::executor::Command],
+}
+
+/// The safety judge's verdicts on the flight `tlog` recorded.
+pub fn judge_tlog(tlog: &Path, inputs: &SafetyInputs<'_>) -> Result<Vec<Verdict>> {
+    judge_tlogs(&[tlog.to_path_buf()], inputs)
+}
+
+/// The same over a daemon's tlogs, one per start, in the order given: a
+/// flight interrupted by a restart is judged whole.
+pub fn judge_tlogs(tlogs: &[PathBuf], inputs: &SafetyInputs<'_>) -> Result<Vec<Verdict>> {
+    use mxd_core::executor::{AlertKind, Command, OperatorAction};
+    let mut records = Vec::new();
+    for tlog in tlogs {
+        // A daemon killed mid-write leaves a torn last record.
+        let (whole, _torn) =
+            read_tlog_torn_tail(tlog).with_context(|| format!("reading {}", tlog.display()))?;
+        records.extend(whole);
+    }
+    let wire = wire_record(&records, mxd_link::identity::OUR_COMPONENT_ID);
+    let fences = mxd_core::geofence::FenceSet::new(&inputs.mission.fences);
+    let adopted = inputs
+        .executor
+        .iter()
+        .any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::Adopted));
+    let battery_overridden = inputs.executor.iter().any(|c| {
+        matches!(c, Command::Audit(a)
+            if a.accepted && matches!(a.command, OperatorAction::OverrideBattery { .. }))
+    });
+    Ok(safety::judge(
+        &SafetyRecord {
+            fences: &fences,
+            reports: &wire.reports,
+            sent: &wire.sent,
+            executor: inputs.executor,
+            adopted,
+            battery_overridden,
+        },
+        &inputs.limits,
+    ))
+}
+
+/// The daemon's tlogs in `flight_dir` (`flight-<ms>.tlog`, one per
+/// start), oldest first.
+pub fn daemon_tlogs(flight_dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut tlogs: Vec<PathBuf> = fs::read_dir(flight_dir)
+        .with_context(|| format!("reading {}", flight_dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().is_some_and(|x| x == "tlog")
+                && p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("flight-"))
+        })
+        .collect();
+    tlogs.sort_by_key(|p| {
+        p.file_stem()
+            .and_then(|s| s.to_str())
+            .and_then(|s| s.trim_start_matches("flight-").parse::<u128>().ok())
+    });
+    Ok(tlogs)
 }
 
 fn write_file(dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf> {

@@ -31,7 +31,9 @@ use ractor::call_t;
 use tokio::sync::mpsc;
 
 use crate::load::{find_root_holding, link_config, load};
-use crate::report::{FlightRecord, TimelineEntry, TrackPoint, write_report};
+use crate::report::{
+    FlightRecord, SafetyInputs, TimelineEntry, TrackPoint, judge_tlog, write_report,
+};
 use crate::services::{DaemonServices, PeerReadiness};
 
 /// Which simulated vehicle to fly.
@@ -97,7 +99,9 @@ pub struct SitlOptions {
     pub connect: Option<String>,
     pub config: Option<PathBuf>,
     pub mission: Option<PathBuf>,
-    /// Simulated vehicle: sim seconds per wall second.
+    /// The vehicle's sim seconds per wall second: our simulated vehicle
+    /// runs at it; for an external SITL (`connect`), what it was started
+    /// with, so the safety judge reads the vehicle's physics at that rate.
     pub speedup: f64,
     pub seed: u64,
     pub timing: Timing,
@@ -242,11 +246,28 @@ pub struct FlightResult {
     /// The mission as flown, with any in-flight patch worked in (as the
     /// executor tells it when the flight ends).
     pub flown: Option<Mission>,
+    /// The safety judge's verdicts on the flight's tlog (`safety.json`).
+    pub safety: Option<Vec<mxd_core::safety::Verdict>>,
 }
 
 impl FlightResult {
     pub fn states(&self) -> Vec<FlightState> {
         self.timeline.iter().map(|e| e.state).collect()
+    }
+}
+
+/// The safety judge's bounds for a flight under `config`: the variant's
+/// margins (a plane's from ArduPlane's autotest WP_LOITER_RAD, 80 m) and the
+/// configured battery thresholds, acted on within their `low_for` and a
+/// second and a half of telemetry and command round trip.
+pub fn safety_limits(config: &mxd_core::config::Config) -> mxd_core::safety::SafetyLimits {
+    let battery = &config.executor.battery;
+    mxd_core::safety::SafetyLimits {
+        vehicle_time_scale: 1.0,
+        battery_rtl_pct: battery.rtl_threshold_pct,
+        battery_floor_pct: battery.hard_floor_pct,
+        battery_response: battery.low_for + Duration::from_millis(1500),
+        ..mxd_core::safety::SafetyLimits::for_variant(config.executor.variant, 80.0)
     }
 }
 
@@ -337,7 +358,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     };
     let spec = FlightSpec {
         connection,
-        link: link_config(&config, tlog),
+        link: link_config(&config, tlog.clone()),
         executor: Executor::new(config.executor.clone(), mission.clone(), clock.now()),
         services: Arc::new(services),
         clock,
@@ -346,7 +367,12 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     let flight = Flight::start(spec)
         .await
         .context("starting the flight actors")?;
+    let link_closed = flight.link_handle.closed();
     let run = supervise(flight, &mission, variant, &opts, clock, proxy.as_ref()).await;
+    // The safety judge reads the whole tlog: wait for the link to close it.
+    if !link_closed.wait(Duration::from_secs(5)).await {
+        tracing::warn!("the link did not close its tlog within 5 s; judging what is on disk");
+    }
     let proxy_stats = match proxy {
         Some(proxy) => {
             let stats = proxy.stats();
@@ -368,6 +394,27 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     result.report_dir = report_dir.clone();
 
     let description = result.outcome.describe();
+    let commands: Vec<_> = result.commands.iter().map(|(_, c)| c.clone()).collect();
+    let safety = match &tlog {
+        Some(path) => Some(judge_tlog(
+            path,
+            &SafetyInputs {
+                mission: &mission,
+                limits: mxd_core::safety::SafetyLimits {
+                    vehicle_time_scale: opts.speedup,
+                    ..safety_limits(&config)
+                },
+                executor: &commands,
+            },
+        )?),
+        None => None,
+    };
+    if opts.progress {
+        for verdict in safety.iter().flatten() {
+            println!("mxd sitl: safety {verdict}");
+        }
+    }
+    result.safety = safety.clone();
     let record = FlightRecord {
         mission: &mission,
         flown: result.flown.as_ref().unwrap_or(&mission),
@@ -376,6 +423,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
         track: &result.track,
         waypoints_reached: &result.waypoints_reached,
         outcome: &description,
+        safety: safety.as_deref(),
     };
     write_report(&report_dir, &record)?;
     if opts.progress {
@@ -700,6 +748,7 @@ async fn supervise(
         proxy_stats: None,
         report_dir: PathBuf::new(),
         flown,
+        safety: None,
     })
 }
 

@@ -19,6 +19,7 @@
 //! - [`terrain`]: terrain heights for the autopilot when the ground is declared flat.
 //! - [`tlog`]: the frame log.
 //! - [`transport`]: UDP, TCP, serial and in-memory byte transports.
+//! - [`wire_record`]: a tlog read back as the safety judge's record.
 //! - [`link`]: the receive loop and the `LinkHandle` API the actor wraps.
 
 pub mod command;
@@ -34,6 +35,7 @@ pub mod telemetry;
 pub mod terrain;
 pub mod tlog;
 pub mod transport;
+pub mod wire_record;
 
 pub use command::{CommandDenial, CommandResult, NotSentReason};
 pub use conn::{ConnSpecError, ConnectionSpec};

@@ -189,6 +189,8 @@ struct Shared {
     param_lock: tokio::sync::Mutex<()>,
     command_locks: Mutex<HashMap<u32, Arc<tokio::sync::Mutex<()>>>>,
     on_board: Mutex<OnBoard>,
+    /// Set once the receive loop has ended and closed its tlog.
+    closed: watch::Sender<bool>,
 }
 
 /// The fence and rally lists this connection last uploaded and the vehicle
@@ -295,6 +297,7 @@ impl Link {
             param_lock: Default::default(),
             command_locks: Mutex::new(HashMap::new()),
             on_board: Mutex::new(OnBoard::default()),
+            closed: watch::channel(false).0,
         });
         let io = IoLoop {
             shared: Arc::clone(&shared),
@@ -406,6 +409,7 @@ impl IoLoop {
         {
             tracing::warn!("closing tlog: {e}");
         }
+        self.shared.closed.send_replace(true);
     }
 
     fn stats(&self) -> std::sync::MutexGuard<'_, LinkStats> {
@@ -722,7 +726,27 @@ pub struct LinkHandle {
     out: mpsc::Sender<OutgoingBox>,
 }
 
+/// Resolves once the receive loop has ended and its tlog is closed and
+/// synced; it does not keep the loop alive, so take it before the last
+/// handle goes.
+#[derive(Debug)]
+pub struct LinkClosed(watch::Receiver<bool>);
+
+impl LinkClosed {
+    /// Whether the loop closed within `bound`.
+    pub async fn wait(mut self, bound: Duration) -> bool {
+        tokio::time::timeout(bound, self.0.wait_for(|closed| *closed))
+            .await
+            .is_ok_and(|r| r.is_ok())
+    }
+}
+
 impl LinkHandle {
+    /// A signal for the end of the receive loop (see [`LinkClosed`]).
+    pub fn closed(&self) -> LinkClosed {
+        LinkClosed(self.shared.closed.subscribe())
+    }
+
     /// Runs one transaction in the receive loop; `None` if the loop has stopped.
     async fn run<T>(&self, tx: T) -> Option<T::Output>
     where

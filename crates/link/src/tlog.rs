@@ -114,6 +114,28 @@ pub fn read_tlog(path: &Path) -> Result<Vec<TlogRecord>, TlogReadError> {
     parse_tlog(&std::fs::read(path)?)
 }
 
+/// A tlog whose writer was killed mid-record: every whole record, and the
+/// number of bytes of the torn one at the end. A record is torn when what
+/// is left is shorter than its timestamp and frame header, or starts a frame
+/// longer than what is left; a bad record anywhere else is still an error.
+pub fn read_tlog_torn_tail(path: &Path) -> Result<(Vec<TlogRecord>, usize), TlogReadError> {
+    let bytes = std::fs::read(path)?;
+    match parse_tlog(&bytes) {
+        Ok(records) => Ok((records, 0)),
+        Err(TlogReadError::BadRecord { offset }) if is_torn(&bytes[offset..]) => {
+            Ok((parse_tlog(&bytes[..offset])?, bytes.len() - offset))
+        }
+        Err(e) => Err(e),
+    }
+}
+
+fn is_torn(rest: &[u8]) -> bool {
+    match rest.get(8..) {
+        None | Some([]) => true,
+        Some(frame) => matches!(frame[0], 0xFD | 0xFE) && frame_len(frame).is_none(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use mavlink::MavHeader;
@@ -164,6 +186,15 @@ mod tests {
             parse_tlog(&bytes),
             Err(TlogReadError::BadRecord { .. })
         ));
+        // Torn in its last record: the whole ones are read.
+        std::fs::write(&path, &bytes).unwrap();
+        let (whole, torn) = read_tlog_torn_tail(&path).unwrap();
+        assert_eq!((whole.len(), torn), (2, 8 + frames[2].len() - 3));
+        // Damaged in the middle: an error still.
+        let mut middle = std::fs::read(&path).unwrap();
+        middle[8] = 0x00;
+        std::fs::write(&path, &middle).unwrap();
+        assert!(read_tlog_torn_tail(&path).is_err());
         std::fs::remove_dir_all(&dir).ok();
     }
 }

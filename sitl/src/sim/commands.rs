@@ -66,6 +66,19 @@ impl Sim {
 
     pub(super) fn execute(&mut self, _from: MavHeader, c: &Command) -> MavResult {
         use MavResult::*;
+        if matches!(
+            c.command,
+            MavCmd::MAV_CMD_DO_SET_MODE
+                | MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH
+                | MavCmd::MAV_CMD_NAV_LAND
+                | MavCmd::MAV_CMD_DO_LAND_START
+                | MavCmd::MAV_CMD_MISSION_START
+                | MavCmd::MAV_CMD_DO_REPOSITION
+        ) {
+            // A scripted push stands for a ground station's GUIDED
+            // reposition, which the next commanded mode supersedes.
+            self.push = None;
+        }
         match c.command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                 if c.p[0] >= 0.5 {

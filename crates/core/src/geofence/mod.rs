@@ -362,6 +362,25 @@ impl FenceSet {
         )
     }
 
+    /// How far `p` is from the allowed area, metres: to the nearest
+    /// inclusion boundary when outside every inclusion fence, or the
+    /// deepest into an exclusion fence; 0 inside it.
+    pub fn distance_outside_m(&self, p: LatLon) -> f64 {
+        let mut outside: f64 = 0.0;
+        if self.has_inclusion() && !self.inclusions().any(|(_, f)| f.contains_point(p)) {
+            outside = self
+                .inclusions()
+                .map(|(_, f)| f.distance_to_boundary_m(p))
+                .fold(f64::INFINITY, f64::min);
+        }
+        for (_, f) in self.exclusions() {
+            if f.contains_point(p) {
+                outside = outside.max(f.distance_to_boundary_m(p));
+            }
+        }
+        outside
+    }
+
     fn lone_inclusion(&self) -> Option<usize> {
         if self.inclusion_count == 1 {
             self.prepared
