@@ -11,9 +11,13 @@
 //! Removing whole lines from the end, or rewriting every line after an edit,
 //! leaves a valid chain: that needs an anchor from elsewhere, which is why
 //! each `command_result` carries the hash of the line that recorded it.
+//!
+//! A failed append (a full disk) is cut back to the previous length, so the
+//! chain stays appendable. The server keeps a record the disk refused in
+//! memory and appends it when the disk allows, marked [`AuditRecord::late`]
+//! (the abort lane, `server.rs`).
 
 use std::fs::{self, File, OpenOptions};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use base64::Engine;
@@ -23,6 +27,7 @@ use sha2::{Digest, Sha256};
 use thiserror::Error;
 
 use crate::command::{Action, CommandId};
+use crate::disk::Disk;
 use crate::events::Stage;
 use crate::keys::hex_encode;
 use crate::verify::{Rejection, VerifiedCommand};
@@ -75,6 +80,17 @@ pub struct AuditRecord {
     pub code: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,
+    /// Written after its decision took effect, because the disk refused it
+    /// then.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub late: Option<LateWrite>,
+}
+
+/// When a late record reached the disk, and why it could not at first.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LateWrite {
+    pub written_ms: u64,
+    pub first_error: String,
 }
 
 impl AuditRecord {
@@ -93,6 +109,7 @@ impl AuditRecord {
             reason,
             code: None,
             detail: Some(detail),
+            late: None,
         }
     }
 
@@ -113,6 +130,7 @@ impl AuditRecord {
             reason: rejection.reason.to_string(),
             code: Some(rejection.reason.code().to_string()),
             detail: None,
+            late: None,
         }
     }
 
@@ -149,6 +167,7 @@ impl AuditRecord {
             reason,
             code: None,
             detail: None,
+            late: None,
         }
     }
 }
@@ -207,8 +226,10 @@ pub enum AuditError {
         "line {line} is torn: {bytes} bytes without a newline at the end of the file (a crash during the last append, or a cut)"
     )]
     TornLastLine { line: u64, bytes: usize },
-    #[error("audit log is unusable after a failed write; restart to recover it")]
+    #[error("audit log still holds part of a failed write and cannot cut it off")]
     Poisoned,
+    #[error("{0} earlier audit records still wait for the disk")]
+    Backlog(usize),
 }
 
 struct Scan {
@@ -306,6 +327,7 @@ pub enum AuditRecovery {
 pub struct AuditLog {
     path: PathBuf,
     file: File,
+    disk: Disk,
     len: u64,
     next_n: u64,
     head: String,
@@ -319,6 +341,15 @@ impl AuditLog {
     /// daemon can still record decisions (an abort must never fail for want
     /// of an audit log) and the evidence is kept.
     pub fn open(path: &Path, now_ms: u64) -> Result<(AuditLog, Option<AuditRecovery>), AuditError> {
+        Self::open_with(path, now_ms, Disk::default())
+    }
+
+    /// [`AuditLog::open`], writing through `disk`.
+    pub fn open_with(
+        path: &Path,
+        now_ms: u64,
+        disk: Disk,
+    ) -> Result<(AuditLog, Option<AuditRecovery>), AuditError> {
         let io = |source| AuditError::Io {
             path: path.to_path_buf(),
             source,
@@ -341,7 +372,7 @@ impl AuditLog {
                 let moved_to = path.with_extension(format!("broken-{now_ms}.jsonl"));
                 fs::rename(path, &moved_to).map_err(io)?;
                 let reason = error.to_string();
-                let (mut log, _) = AuditLog::open(path, now_ms)?;
+                let (mut log, _) = AuditLog::open_with(path, now_ms, disk)?;
                 log.append(&AuditRecord::note(
                     now_ms,
                     AuditKind::ChainRestarted,
@@ -372,6 +403,7 @@ impl AuditLog {
         let mut log = AuditLog {
             path: path.to_path_buf(),
             file,
+            disk,
             len: good_len as u64,
             next_n: lines + 1,
             head,
@@ -403,7 +435,12 @@ impl AuditLog {
     /// Appends one record and fsyncs it; returns the new line's hash.
     pub fn append(&mut self, record: &AuditRecord) -> Result<String, AuditError> {
         if self.poisoned {
-            return Err(AuditError::Poisoned);
+            // A failed append could not be cut back then; try again now.
+            self.file
+                .set_len(self.len)
+                .and_then(|()| self.file.sync_data())
+                .map_err(|_| AuditError::Poisoned)?;
+            self.poisoned = false;
         }
         let mut line = serde_json::to_vec(&LineOut {
             n: self.next_n,
@@ -414,8 +451,8 @@ impl AuditLog {
         let hash = line_hash(&line);
         line.push(b'\n');
         let result = self
-            .file
-            .write_all(&line)
+            .disk
+            .write(&mut self.file, &line)
             .and_then(|()| self.file.sync_data());
         if let Err(source) = result {
             // Take back a partial line so the chain stays appendable.

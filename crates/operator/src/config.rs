@@ -90,6 +90,8 @@ pub struct ServerConfig {
     pub max_pending_commands: usize,
     /// Capacity of the `Inbound` channel.
     pub inbound_capacity: usize,
+    /// What the state folder is written through; a test fills it.
+    pub disk: crate::disk::Disk,
 }
 
 impl ServerConfig {
@@ -198,6 +200,7 @@ impl OperatorSection {
             idle_timeout: self.idle_timeout,
             max_pending_commands: self.max_pending_commands,
             inbound_capacity: 256,
+            disk: crate::disk::Disk::default(),
         })
     }
 }

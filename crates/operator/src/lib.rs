@@ -17,6 +17,8 @@
 //!   time window and the replay counters; the persisted counters.
 //! - [`keys`]: public keys from configuration, private key files.
 //! - [`audit`]: the append-only, hash-chained audit log and its verifier.
+//! - [`disk`]: the state folder's writes, quarantine of unreadable files,
+//!   and the full-disk switch tests use.
 //! - [`queue`]: the on-disk event queue, bounded, resumable.
 //! - [`events`]: what the daemon tells the ground station.
 //! - [`server`]: the WebSocket server and its handle.
@@ -27,12 +29,16 @@
 //!
 //! **Invariant:** a command that fails any check changes nothing — no
 //! counter moves, nothing reaches [`Inbound`] — and is audited as refused.
+//! A verified `abort` or `rtl` is never refused for the disk, the audit log
+//! or back-pressure: it reaches [`Inbound`] first and is recorded as soon
+//! as the disk allows.
 
 pub mod audit;
 pub mod client;
 pub mod command;
 pub mod config;
 pub mod core_conv;
+pub mod disk;
 pub mod events;
 pub mod keys;
 pub mod queue;

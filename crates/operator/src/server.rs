@@ -11,11 +11,26 @@
 //! newest overlay sits in a `watch` channel and each connection samples it
 //! at `telemetry_interval`.
 //!
+//! Safety commands have a lane of their own. A verified `abort` or `rtl`
+//! is never refused as `busy`, `not_persisted` or `not_audited`: its
+//! counter is raised in memory (a replay is refused from that instant),
+//! it goes to [`Inbound`] first, and then its counter and audit line are
+//! written. What the disk refuses is kept in memory, retried every
+//! [`RETRY_DISK`] and before anything else is audited, and written marked
+//! `late`, in its place in the chain. Every executor decision, of any
+//! command, is kept the same way: it has already taken effect. A counter
+//! that could not be made durable before a crash can be reopened for the
+//! time window (`max_age`) at most; the replay would be an abort again.
+//!
+//! At start an unreadable replay file, audit log or event queue is moved
+//! aside and the server starts anyway, with a critical alert to the
+//! operator and the log (`verify`, `audit`, `queue` say how each recovers).
+//!
 //! The server knows nothing of the executor or of ractor: it hands out
 //! [`Inbound`] messages and takes [`OutboundEvent`]s, telemetry and
 //! decisions through [`OperatorHandle`]; `core_conv` maps the core's types.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::fs::{File, OpenOptions};
 use std::future::{Future, IntoFuture};
 use std::net::SocketAddr;
@@ -35,15 +50,15 @@ use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 use tokio_tungstenite::tungstenite::{Error as WsError, Message};
 use tracing::{debug, info, warn};
 
-use crate::audit::{AuditError, AuditLog, AuditRecord, AuditRecovery};
+use crate::audit::{AuditError, AuditLog, AuditRecord, AuditRecovery, LateWrite};
 use crate::command::{Action, CommandId};
 use crate::config::ServerConfig;
 use crate::events::{CommandStatus, OutboundEvent, Severity, Stage, TelemetryOverlay};
 use crate::keys::KeyError;
-use crate::queue::{EventQueue, PublishError, QueueError};
+use crate::queue::{EventQueue, PublishError, QueueError, QueueRecovery};
 use crate::verify::{
-    ClaimedCommand, RejectReason, Rejection, ReplayStore, ReplayStoreError, VerifiedCommand,
-    Verifier,
+    ClaimedCommand, RejectReason, Rejection, ReplayRecovery, ReplayStore, ReplayStoreError,
+    VerifiedCommand, Verifier,
 };
 use crate::wire::{
     self, Ack, ClientMessage, CommandResult, ErrorMessage, EventMessage, FrameError, Hello,
@@ -122,6 +137,46 @@ pub enum StartError {
     Queue(#[from] QueueError),
 }
 
+/// How often records the disk refused are tried again.
+pub const RETRY_DISK: Duration = Duration::from_millis(250);
+
+/// Commands that no disk, audit or back-pressure failure may refuse.
+pub fn is_safety(action: &Action) -> bool {
+    matches!(action, Action::Abort | Action::Rtl)
+}
+
+/// The critical alert for a quarantined replay file.
+fn replay_alert(path: &std::path::Path, r: &ReplayRecovery) -> String {
+    let kept = match &r.kept_at {
+        Some(p) => format!("kept at {}", p.display()),
+        None => "could not be copied aside".to_string(),
+    };
+    let saved = match &r.save_error {
+        None => String::new(),
+        Some(e) => format!(" (the fence is in memory only: {e})"),
+    };
+    format!(
+        "replay counters {} unreadable ({}); {kept}. Counters start again, and every command stamped at or before {} is refused as possibly replayed: sign commands again{saved}",
+        path.display(),
+        r.reason,
+        r.not_before_ms
+    )
+}
+
+/// The critical alert for a quarantined event queue.
+fn queue_alert(path: &std::path::Path, r: &QueueRecovery) -> String {
+    format!(
+        "event queue {} line {} unreadable ({}); {} bad line(s), file kept at {}. Numbering resumes at seq {}; {} readable unacknowledged event(s) queued again, events before that seq may be missing",
+        path.display(),
+        r.line,
+        r.reason,
+        r.bad_lines,
+        r.moved_to.display(),
+        r.resumed_at,
+        r.requeued
+    )
+}
+
 /// How often, and how far apart, a held state-directory lock is tried.
 const LOCK_TRIES: u32 = 50;
 const LOCK_RETRY: std::time::Duration = std::time::Duration::from_millis(10);
@@ -164,12 +219,29 @@ impl OperatorServer {
             tokio::time::sleep(LOCK_RETRY).await;
         }
 
-        let replay_store = ReplayStore::new(dir.join("replay.json"));
-        let replay = replay_store.load()?;
-        let verifier = Verifier::new(&config.operators, config.policy.clone(), replay)?;
         let now = unix_ms();
-        let (audit, recovery) = AuditLog::open(&dir.join("audit.jsonl"), now)?;
-        let mut queue = EventQueue::open(&dir.join("queue"), config.queue)?;
+        let mut alerts = Vec::new();
+        let replay_store = ReplayStore::with_disk(dir.join("replay.json"), config.disk.clone());
+        let (replay, replay_recovery) = replay_store.load_or_quarantine(now)?;
+        if let Some(r) = replay_recovery {
+            alerts.push((
+                Severity::Critical,
+                "state_file",
+                replay_alert(replay_store.path(), &r),
+            ));
+        }
+        let verifier = Verifier::new(&config.operators, config.policy.clone(), replay)?;
+        let (audit, recovery) =
+            AuditLog::open_with(&dir.join("audit.jsonl"), now, config.disk.clone())?;
+        let (mut queue, queue_recovery) =
+            EventQueue::open_with(&dir.join("queue"), config.queue, config.disk.clone())?;
+        if let Some(r) = queue_recovery {
+            alerts.push((
+                Severity::Critical,
+                "state_file",
+                queue_alert(queue.path(), &r),
+            ));
+        }
         if let Some(recovery) = recovery {
             let (severity, message) = match recovery {
                 AuditRecovery::TornTail { bytes } => (
@@ -186,12 +258,18 @@ impl OperatorServer {
                     ),
                 ),
             };
-            warn!("{message}");
+            alerts.push((severity, "audit_log", message));
+        }
+        for (severity, alert, message) in alerts {
+            match severity {
+                Severity::Critical => tracing::error!(alert, "{message}"),
+                _ => warn!(alert, "{message}"),
+            }
             let _ = queue.publish(
                 now,
                 OutboundEvent::Alert {
                     severity,
-                    alert: "audit_log".into(),
+                    alert: alert.into(),
                     message,
                 },
             );
@@ -225,6 +303,8 @@ impl OperatorServer {
             conns: BTreeMap::new(),
             pending: BTreeMap::new(),
             inbound: inbound_tx,
+            late: VecDeque::new(),
+            replay_dirty: false,
             _lock: lock,
         };
         std::thread::Builder::new()
@@ -442,6 +522,10 @@ struct Hub {
     conns: BTreeMap<ConnectionId, Conn>,
     pending: BTreeMap<CommandId, Pending>,
     inbound: mpsc::Sender<Inbound>,
+    /// Audit records the disk refused, oldest first, with the first error.
+    late: VecDeque<(AuditRecord, String)>,
+    /// The verifier's counters are ahead of `replay.json`.
+    replay_dirty: bool,
     _lock: File,
 }
 
@@ -455,7 +539,22 @@ fn error_text(code: &str, reason: String) -> String {
 
 impl Hub {
     fn run(mut self, rx: std_mpsc::Receiver<HubMsg>) {
-        while let Ok(msg) = rx.recv() {
+        loop {
+            let msg = if self.late.is_empty() && !self.replay_dirty {
+                match rx.recv() {
+                    Ok(m) => m,
+                    Err(_) => break,
+                }
+            } else {
+                match rx.recv_timeout(RETRY_DISK) {
+                    Ok(m) => m,
+                    Err(std_mpsc::RecvTimeoutError::Timeout) => {
+                        self.catch_up();
+                        continue;
+                    }
+                    Err(std_mpsc::RecvTimeoutError::Disconnected) => break,
+                }
+            };
             match msg {
                 HubMsg::Hello { conn, hello, out } => self.on_hello(conn, hello, out),
                 HubMsg::Heartbeat { conn } => {
@@ -500,7 +599,69 @@ impl Hub {
                 } => {
                     let _ = reply.send(self.on_decision(time_ms, decision));
                 }
-                HubMsg::Shutdown => break,
+                HubMsg::Shutdown => {
+                    self.catch_up();
+                    if !self.late.is_empty() {
+                        tracing::error!(
+                            "{} audit records never reached the disk: {:?}",
+                            self.late.len(),
+                            self.late
+                        );
+                    }
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Writes what the disk refused before, oldest first; stops at the
+    /// first failure.
+    fn catch_up(&mut self) {
+        if self.replay_dirty && self.replay_store.save(self.verifier.replay_state()).is_ok() {
+            self.replay_dirty = false;
+            info!("replay counters written late");
+        }
+        while let Some((record, first_error)) = self.late.front() {
+            let mut record = record.clone();
+            record.late = Some(LateWrite {
+                written_ms: unix_ms(),
+                first_error: first_error.clone(),
+            });
+            match self.audit.append(&record) {
+                Ok(_) => {
+                    info!(command = ?record.command_id, "audit record written late");
+                    self.late.pop_front();
+                }
+                Err(_) => return,
+            }
+        }
+    }
+
+    /// Appends `record` after any that wait for the disk.
+    fn record(&mut self, record: &AuditRecord) -> Result<String, AuditError> {
+        self.catch_up();
+        if !self.late.is_empty() {
+            return Err(AuditError::Backlog(self.late.len()));
+        }
+        self.audit.append(record)
+    }
+
+    /// Appends `record`, or keeps it to write when the disk allows.
+    fn record_or_keep(&mut self, record: AuditRecord) -> Result<String, String> {
+        match self.record(&record) {
+            Ok(hash) => Ok(hash),
+            Err(e) => {
+                // Behind a record the disk refused, this one waits for the
+                // same reason.
+                let error = match (&e, self.late.front()) {
+                    (AuditError::Backlog(_), Some((_, first))) => first.clone(),
+                    _ => e.to_string(),
+                };
+                tracing::error!(
+                    "audit log: {error}; the record is kept in memory and written when the disk allows"
+                );
+                self.late.push_back((record, error.clone()));
+                Err(error)
             }
         }
     }
@@ -629,10 +790,7 @@ impl Hub {
 
     fn reject(&mut self, conn: ConnectionId, now: u64, rejection: Rejection) {
         info!("operator command rejected: {rejection}");
-        let hash = match self
-            .audit
-            .append(&AuditRecord::bridge_rejected(now, &rejection))
-        {
+        let hash = match self.record(&AuditRecord::bridge_rejected(now, &rejection)) {
             Ok(h) => Some(h),
             Err(e) => {
                 warn!("audit log: {e}");
@@ -673,6 +831,9 @@ impl Hub {
             Ok(c) => c,
             Err(rejection) => return self.reject(conn, now, rejection),
         };
+        if is_safety(command.action()) {
+            return self.on_safety_command(conn, now, command);
+        }
         let claimed = |c: &VerifiedCommand| {
             Some(Box::new(ClaimedCommand {
                 operator_id: c.operator_id().into(),
@@ -700,10 +861,8 @@ impl Hub {
             return self.reject(conn, now, rejection);
         }
         self.verifier.commit(next);
-        if let Err(e) = self
-            .audit
-            .append(&AuditRecord::bridge_verified(now, &command))
-        {
+        self.replay_dirty = false;
+        if let Err(e) = self.record(&AuditRecord::bridge_verified(now, &command)) {
             // Not recorded, so not acted on; the counter stays used.
             warn!("audit log: {e}");
             self.reply(
@@ -728,6 +887,33 @@ impl Hub {
             },
         );
         let _ = self.inbound.blocking_send(Inbound::Command(command));
+    }
+
+    /// The safety lane: acted on first, recorded as soon as the disk allows.
+    fn on_safety_command(&mut self, conn: ConnectionId, now: u64, command: VerifiedCommand) {
+        let next = self.verifier.state_after(&command);
+        self.verifier.commit(next);
+        self.pending.insert(
+            command.id().clone(),
+            Pending {
+                command: command.clone(),
+                conn,
+            },
+        );
+        info!(command = ?command.id(), action = ?command.action(), "safety command verified");
+        let _ = self
+            .inbound
+            .blocking_send(Inbound::Command(command.clone()));
+        match self.replay_store.save(self.verifier.replay_state()) {
+            Ok(()) => self.replay_dirty = false,
+            Err(e) => {
+                tracing::error!(
+                    "{e}; the safety command goes on, the counter is written when the disk allows"
+                );
+                self.replay_dirty = true;
+            }
+        }
+        let _ = self.record_or_keep(AuditRecord::bridge_verified(now, &command));
     }
 
     fn on_decision(&mut self, time_ms: u64, d: ExecutorDecision) -> Result<String, String> {
@@ -765,12 +951,12 @@ impl Hub {
                 reason: d.reason.clone(),
                 code: None,
                 detail: Some("no waiting command matched this decision".into()),
+                late: None,
             },
         };
-        let hash = self.audit.append(&record).map_err(|e| {
-            warn!("audit log: {e}");
-            e.to_string()
-        })?;
+        // The decision has taken effect: keep its record if the disk
+        // refuses it now, and answer the operator either way.
+        let hash = self.record_or_keep(record);
         let status = if d.accepted {
             CommandStatus::Accepted
         } else {
@@ -787,7 +973,7 @@ impl Hub {
                         stage: Stage::Executor,
                         reason: d.reason.clone(),
                         code: None,
-                        audit_hash: Some(hash.clone()),
+                        audit_hash: hash.clone().ok(),
                     },
                 );
             }
@@ -802,7 +988,7 @@ impl Hub {
             }
             self.pump_all();
         }
-        Ok(hash)
+        hash.map_err(|e| format!("not audited yet ({e}); written when the disk allows"))
     }
 }
 

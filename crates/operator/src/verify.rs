@@ -6,11 +6,20 @@
 //! ([`ReplayStore`], fsync'd) before the command goes anywhere, so a
 //! restart cannot reopen a counter for a replay. Checks run cheapest and
 //! most basic first: size (before parsing), JSON, version, shape, operator,
-//! signature, time window, counter, arguments.
+//! signature, time window, counter reset, counter, arguments.
+//!
+//! A replay file that does not read back must neither ground the drone nor
+//! reopen the counters. [`ReplayStore::load_or_quarantine`] keeps the bad
+//! file aside and starts from no counters with a fence: every command
+//! stamped at or before the moment the counters were lost is refused
+//! (`before_counter_reset`), whatever its counter. Any command accepted
+//! before the loss was stamped before it, so none can be replayed; a command
+//! signed afterwards is checked against the counters from then on. The
+//! fence is persisted with the counters, so a second restart keeps it, and
+//! once `max_age` has passed it refuses nothing the time window would not.
 
 use std::collections::BTreeMap;
 use std::fs::{self, File};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -23,6 +32,7 @@ use thiserror::Error;
 use crate::command::{
     Action, CommandId, MAX_RATIONALE_BYTES, SignedCommand, canonical_bytes, validate_operator_id,
 };
+use crate::disk::{Disk, quarantine_path, sync_parent};
 use crate::keys::{AuthorizedOperator, KeyError, parse_public_key};
 use crate::wire::{ClientMessage, FrameError, parse_client_message, peek_envelope};
 
@@ -146,6 +156,13 @@ pub enum RejectReason {
         max_future_ms: u64,
     },
     #[error(
+        "command stamped {timestamp_ms} is not after {not_before_ms}, when the replay counters were lost; sign it again"
+    )]
+    BeforeCounterReset {
+        timestamp_ms: u64,
+        not_before_ms: u64,
+    },
+    #[error(
         "counter {counter} is not above {highest}, the highest accepted from {operator_id:?} (replay?)"
     )]
     Replayed {
@@ -175,6 +192,7 @@ impl RejectReason {
             RejectReason::BadSignature { .. } => "bad_signature",
             RejectReason::Stale { .. } => "stale",
             RejectReason::FromTheFuture { .. } => "from_the_future",
+            RejectReason::BeforeCounterReset { .. } => "before_counter_reset",
             RejectReason::Replayed { .. } => "replayed",
             RejectReason::InvalidArgument { .. } => "invalid_argument",
             RejectReason::NotPersisted(_) => "not_persisted",
@@ -195,9 +213,54 @@ impl From<FrameError> for RejectReason {
 
 /// The highest counter accepted from each operator.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(from = "ReplayFile", into = "ReplayFile")]
 pub struct ReplayState {
     pub highest: BTreeMap<String, u64>,
+    /// The counters were lost at this time: commands stamped at or before
+    /// it are refused (see the module documentation).
+    pub not_before_ms: Option<u64>,
+}
+
+/// `replay.json`: the bare map of counters, or, after a loss, the map with
+/// its fence.
+#[derive(Clone, Serialize, Deserialize)]
+#[serde(untagged)]
+enum ReplayFile {
+    Fenced {
+        highest: BTreeMap<String, u64>,
+        not_before_ms: u64,
+    },
+    Counters(BTreeMap<String, u64>),
+}
+
+impl From<ReplayFile> for ReplayState {
+    fn from(f: ReplayFile) -> ReplayState {
+        match f {
+            ReplayFile::Fenced {
+                highest,
+                not_before_ms,
+            } => ReplayState {
+                highest,
+                not_before_ms: Some(not_before_ms),
+            },
+            ReplayFile::Counters(highest) => ReplayState {
+                highest,
+                not_before_ms: None,
+            },
+        }
+    }
+}
+
+impl From<ReplayState> for ReplayFile {
+    fn from(s: ReplayState) -> ReplayFile {
+        match s.not_before_ms {
+            Some(not_before_ms) => ReplayFile::Fenced {
+                highest: s.highest,
+                not_before_ms,
+            },
+            None => ReplayFile::Counters(s.highest),
+        }
+    }
 }
 
 /// The keys, the limits and the replay state: everything `verify` reads.
@@ -328,6 +391,14 @@ impl Verifier {
                 max_future_ms,
             }));
         }
+        if let Some(not_before_ms) = self.replay.not_before_ms
+            && command.timestamp_ms <= not_before_ms
+        {
+            return Err(reject(RejectReason::BeforeCounterReset {
+                timestamp_ms: command.timestamp_ms,
+                not_before_ms,
+            }));
+        }
         let highest = self.replay.highest.get(operator_id).copied().unwrap_or(0);
         if command.counter <= highest {
             return Err(reject(RejectReason::Replayed {
@@ -376,6 +447,7 @@ impl Verifier {
 #[derive(Debug)]
 pub struct ReplayStore {
     path: PathBuf,
+    disk: Disk,
 }
 
 /// The replay state file could not be read or written.
@@ -391,9 +463,29 @@ pub enum ReplayStoreError {
     Corrupt { path: PathBuf, reason: String },
 }
 
+/// A replay file that did not read back, and what was made of it.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ReplayRecovery {
+    pub reason: String,
+    /// Where its bytes were kept (`None`: they could not be copied, the
+    /// file was left where it is and is tried again at the next start).
+    pub kept_at: Option<PathBuf>,
+    /// Commands stamped at or before this are refused.
+    pub not_before_ms: u64,
+    /// Writing the fenced state failed: the fence holds in memory only.
+    pub save_error: Option<String>,
+}
+
 impl ReplayStore {
     pub fn new(path: impl Into<PathBuf>) -> ReplayStore {
-        ReplayStore { path: path.into() }
+        Self::with_disk(path, Disk::default())
+    }
+
+    pub fn with_disk(path: impl Into<PathBuf>, disk: Disk) -> ReplayStore {
+        ReplayStore {
+            path: path.into(),
+            disk,
+        }
     }
 
     pub fn path(&self) -> &Path {
@@ -416,9 +508,45 @@ impl ReplayStore {
         }
     }
 
+    /// [`ReplayStore::load`], except that a corrupt file is copied aside
+    /// (`replay.corrupt-TIME.json`) and replaced by the empty state fenced
+    /// at `now_ms`. The copy is made before the replacement, so a crash in
+    /// between leaves the corrupt file, quarantined again at the next start.
+    pub fn load_or_quarantine(
+        &self,
+        now_ms: u64,
+    ) -> Result<(ReplayState, Option<ReplayRecovery>), ReplayStoreError> {
+        let reason = match self.load() {
+            Err(ReplayStoreError::Corrupt { reason, .. }) => reason,
+            other => return other.map(|s| (s, None)),
+        };
+        let state = ReplayState {
+            highest: BTreeMap::new(),
+            not_before_ms: Some(now_ms),
+        };
+        let kept = fs::read(&self.path).and_then(|bytes| {
+            let to = quarantine_path(&self.path, "corrupt");
+            write_atomically(&to, &bytes, &self.disk)?;
+            Ok(to)
+        });
+        let (kept_at, save_error) = match kept {
+            Ok(to) => (Some(to), self.save(&state).err().map(|e| e.to_string())),
+            Err(e) => (None, Some(format!("keeping a copy: {e}"))),
+        };
+        Ok((
+            state,
+            Some(ReplayRecovery {
+                reason,
+                kept_at,
+                not_before_ms: now_ms,
+                save_error,
+            }),
+        ))
+    }
+
     pub fn save(&self, state: &ReplayState) -> Result<(), ReplayStoreError> {
         let bytes = serde_json::to_vec(state).expect("replay state serialises");
-        write_atomically(&self.path, &bytes).map_err(|source| ReplayStoreError::Io {
+        write_atomically(&self.path, &bytes, &self.disk).map_err(|source| ReplayStoreError::Io {
             path: self.path.clone(),
             source,
         })
@@ -426,21 +554,18 @@ impl ReplayStore {
 }
 
 /// Replaces `path` with `bytes` so a crash leaves the old or the new file.
-pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8], disk: &Disk) -> std::io::Result<()> {
     let tmp = path.with_extension("tmp");
-    {
-        let mut file = File::create(&tmp)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
+    let written = File::create(&tmp).and_then(|mut file| {
+        disk.write(&mut file, bytes)?;
+        file.sync_all()
+    });
+    if let Err(e) = written {
+        let _ = fs::remove_file(&tmp);
+        return Err(e);
     }
     fs::rename(&tmp, path)?;
-    File::open(if dir.as_os_str().is_empty() {
-        Path::new(".")
-    } else {
-        dir
-    })?
-    .sync_all()
+    sync_parent(path)
 }
 
 #[cfg(test)]
@@ -513,6 +638,7 @@ mod tests {
         assert_eq!(store.load().unwrap(), ReplayState::default());
         let state = ReplayState {
             highest: [("op".to_string(), 9)].into(),
+            not_before_ms: None,
         };
         store.save(&state).unwrap();
         assert_eq!(store.load().unwrap(), state);
@@ -521,5 +647,81 @@ mod tests {
             store.load(),
             Err(ReplayStoreError::Corrupt { .. })
         ));
+    }
+
+    fn corrupt_copies(dir: &Path) -> Vec<PathBuf> {
+        fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.to_string_lossy().contains("replay.corrupt-"))
+            .collect()
+    }
+
+    #[test]
+    fn an_unreadable_replay_file_is_kept_aside_and_replaced_by_a_fence() {
+        let good = ReplayState {
+            highest: [("op".to_string(), 9), ("other".to_string(), 41)].into(),
+            not_before_ms: None,
+        };
+        let good_bytes = serde_json::to_vec(&good).unwrap();
+        let mut flipped = good_bytes.clone();
+        let colon = flipped.iter().position(|&b| b == b':').unwrap();
+        flipped[colon] ^= 0x01;
+        let cases: [(&str, Vec<u8>); 4] = [
+            ("flipped byte", flipped),
+            ("torn", good_bytes[..good_bytes.len() - 3].to_vec()),
+            ("garbage", b"\x00\xff\x13 not json".to_vec()),
+            ("empty", Vec::new()),
+        ];
+        for (what, bytes) in cases {
+            let dir = tempfile::tempdir().unwrap();
+            let store = ReplayStore::new(dir.path().join("replay.json"));
+            fs::write(store.path(), &bytes).unwrap();
+            let (state, recovery) = store.load_or_quarantine(NOW).unwrap();
+            let r = recovery.unwrap_or_else(|| panic!("{what}: not quarantined"));
+            assert_eq!(state.not_before_ms, Some(NOW), "{what}");
+            assert!(state.highest.is_empty(), "{what}");
+            assert_eq!(r.save_error, None, "{what}");
+            let kept = r.kept_at.clone().unwrap();
+            assert_eq!(corrupt_copies(dir.path()), vec![kept.clone()], "{what}");
+            assert_eq!(fs::read(&kept).unwrap(), bytes, "{what}: kept whole");
+            // The fence is on disk: a second start keeps it.
+            let (again, none) = store.load_or_quarantine(NOW + 1).unwrap();
+            assert!(none.is_none(), "{what}");
+            assert_eq!(again, state, "{what}");
+        }
+        // A readable file, old form or fenced, is taken as it is.
+        let dir = tempfile::tempdir().unwrap();
+        let store = ReplayStore::new(dir.path().join("replay.json"));
+        fs::write(store.path(), br#"{"op":9}"#).unwrap();
+        let (state, none) = store.load_or_quarantine(NOW).unwrap();
+        assert!(none.is_none());
+        assert_eq!(state.highest["op"], 9);
+        assert!(corrupt_copies(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn after_the_counters_were_lost_only_commands_signed_since_are_taken() {
+        let (v, key) = verifier();
+        let fenced = ReplayState {
+            highest: Default::default(),
+            not_before_ms: Some(NOW),
+        };
+        let mut v = Verifier {
+            replay: fenced,
+            ..v
+        };
+        // Counter 1 was surely used before: a capture of it is refused.
+        let old = v
+            .verify(&bytes(&key, 1, NOW - 1_000), NOW + 10)
+            .unwrap_err();
+        assert_eq!(old.reason.code(), "before_counter_reset");
+        let at = v.verify(&bytes(&key, 1, NOW), NOW + 10).unwrap_err();
+        assert_eq!(at.reason.code(), "before_counter_reset");
+        let fresh = v.verify(&bytes(&key, 1, NOW + 5), NOW + 10).unwrap();
+        v.commit(v.state_after(&fresh));
+        assert_eq!(v.replay_state().not_before_ms, Some(NOW), "the fence stays");
+        let replayed = v.verify(&bytes(&key, 1, NOW + 5), NOW + 10).unwrap_err();
+        assert_eq!(replayed.reason.code(), "replayed");
     }
 }

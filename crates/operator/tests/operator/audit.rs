@@ -26,6 +26,7 @@ fn record(i: u64) -> AuditRecord {
         reason: format!("decision {i}"),
         code: None,
         detail: None,
+        late: None,
     }
 }
 
@@ -187,6 +188,54 @@ fn a_log_that_does_not_verify_is_moved_aside_and_a_new_chain_names_it() {
     );
     let s = verify_audit(&path).unwrap();
     assert_eq!((s.lines, s.notes), (1, 1));
+}
+
+#[test]
+fn a_flipped_byte_or_garbage_restarts_the_chain_and_an_empty_log_is_a_new_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    five_lines(&path);
+    let mut bytes = fs::read(&path).unwrap();
+    let line_3: usize = bytes
+        .split(|&b| b == b'\n')
+        .take(2)
+        .map(|l| l.len() + 1)
+        .sum();
+    bytes[line_3 + 3] ^= 0x01;
+    let garbage = b"\x00\xff not an audit log\n".to_vec();
+    for (what, content) in [("flipped byte", bytes), ("garbage", garbage)] {
+        fs::write(&path, &content).unwrap();
+        let (_log, recovered) = AuditLog::open(&path, 42).unwrap();
+        let Some(mxd_operator::audit::AuditRecovery::ChainRestarted { moved_to, .. }) = recovered
+        else {
+            panic!("{what}: {recovered:?}")
+        };
+        assert_eq!(fs::read(&moved_to).unwrap(), content, "{what}: kept whole");
+        let s = verify_audit(&path).unwrap();
+        assert_eq!((s.lines, s.notes), (1, 1), "{what}");
+    }
+    fs::write(&path, b"").unwrap();
+    let (mut log, recovered) = AuditLog::open(&path, 42).unwrap();
+    assert!(recovered.is_none());
+    log.append(&record(1)).unwrap();
+    assert_eq!(verify_audit(&path).unwrap().lines, 1);
+}
+
+#[test]
+fn a_failed_append_is_cut_back_and_the_chain_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    let disk = mxd_operator::disk::Disk::default();
+    let (mut log, _) = AuditLog::open_with(&path, 0, disk.clone()).unwrap();
+    log.append(&record(1)).unwrap();
+    let good = fs::read(&path).unwrap();
+    disk.fill_after(17);
+    let err = log.append(&record(2)).unwrap_err();
+    assert!(err.to_string().contains("No space left"), "{err}");
+    assert_eq!(fs::read(&path).unwrap(), good, "no torn line left");
+    disk.heal();
+    log.append(&record(3)).unwrap();
+    assert_eq!(verify_audit(&path).unwrap().lines, 2);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

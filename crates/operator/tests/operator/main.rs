@@ -19,4 +19,5 @@ mod cli;
 mod queue_props;
 mod rejections;
 mod session;
+mod state_files;
 mod util;
