@@ -419,6 +419,20 @@ impl Actor for Root {
             history: BTreeMap::new(),
             stopping: false,
         };
+        // State files the mission client found unreadable and moved aside
+        // at open (it logged each): the operator hears of them first.
+        if let Some(mc) = &state.spec.mission_client {
+            for (path, reason) in &mc.client.recovered().quarantined {
+                state.peers.tell_operator(BridgeEvent::Alert {
+                    severity: Severity::Critical,
+                    alert: "state_file".into(),
+                    message: format!(
+                        "mission client state file unreadable ({reason}); moved to {}",
+                        path.display()
+                    ),
+                });
+            }
+        }
         let mut order = vec![Child::TelemetryStream, Child::MavlinkLink, Child::Executor];
         if state.spec.mission_client.is_some() {
             order.push(Child::MissionClient);

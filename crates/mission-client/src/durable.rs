@@ -68,6 +68,36 @@ pub fn move_durably(from: &Path, to: &Path) -> std::io::Result<()> {
     sync_dir(from.parent().unwrap_or(Path::new(".")))
 }
 
+/// Moves a state file that does not read back aside, beside itself, as
+/// `NAME.corrupt-UNIXMS.EXT` (kept for forensics, never deleted), durably;
+/// returns where it went.
+pub fn quarantine(path: &Path) -> std::io::Result<PathBuf> {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let ext = path
+        .extension()
+        .map(|e| format!(".{}", e.to_string_lossy()))
+        .unwrap_or_default();
+    let ms = crate::recorder::now_unix_ms();
+    let mut n = 0;
+    let to = loop {
+        let suffix = if n == 0 {
+            String::new()
+        } else {
+            format!("-{n}")
+        };
+        let to = path.with_file_name(format!("{stem}.corrupt-{ms}{suffix}{ext}"));
+        if !to.exists() {
+            break to;
+        }
+        n += 1;
+    };
+    move_durably(path, &to)?;
+    Ok(to)
+}
+
 /// Creates `dir` (and its parents) and makes its entry durable.
 pub fn create_dir_durably(dir: &Path) -> std::io::Result<()> {
     if dir.is_dir() {

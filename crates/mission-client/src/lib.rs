@@ -22,6 +22,13 @@
 //! On-disk layout under the state folder: `mission/last-good.json`,
 //! `map-objects/cache.json`, `pending/<key>.json`, `rejected/<key>.json`
 //! (+ `.reason.txt`), and `lock`, held while a client has the folder open.
+//!
+//! A file that does not read back at open (a flipped bit, garbage, an empty
+//! file) never stops the client: the cache and the last good mission are
+//! moved aside as `NAME.corrupt-TIME.json`, a pending diff to `rejected/`,
+//! and [`MissionClient::recovered`] lists each with the reason, for the
+//! daemon's critical alert. Without its cache the pull answers as if there
+//! never was one.
 
 pub mod durable;
 mod http;
@@ -214,37 +221,53 @@ impl MissionClient {
         let layout = StateLayout {
             root: config.state_dir.clone(),
         };
-        let lock = {
+        let (lock, quarantined) = {
             let layout = layout.clone();
-            tokio::task::spawn_blocking(move || -> Result<std::fs::File, OpenError> {
-                durable::create_dir_durably(&layout.root).map_err(io_at(&layout.root))?;
-                let lock_path = layout.lock();
-                let lock = std::fs::OpenOptions::new()
-                    .create(true)
-                    .truncate(false)
-                    .write(true)
-                    .open(&lock_path)
-                    .map_err(io_at(&lock_path))?;
-                match lock.try_lock() {
-                    Ok(()) => {}
-                    Err(std::fs::TryLockError::WouldBlock) => {
-                        return Err(OpenError::Locked { path: layout.root });
+            tokio::task::spawn_blocking(
+                move || -> Result<(std::fs::File, Vec<(PathBuf, String)>), OpenError> {
+                    durable::create_dir_durably(&layout.root).map_err(io_at(&layout.root))?;
+                    let lock_path = layout.lock();
+                    let lock = std::fs::OpenOptions::new()
+                        .create(true)
+                        .truncate(false)
+                        .write(true)
+                        .open(&lock_path)
+                        .map_err(io_at(&lock_path))?;
+                    match lock.try_lock() {
+                        Ok(()) => {}
+                        Err(std::fs::TryLockError::WouldBlock) => {
+                            return Err(OpenError::Locked { path: layout.root });
+                        }
+                        Err(std::fs::TryLockError::Error(e)) => return Err(io_at(&lock_path)(e)),
                     }
-                    Err(std::fs::TryLockError::Error(e)) => return Err(io_at(&lock_path)(e)),
-                }
-                for dir in [layout.root.join("mission"), layout.root.join("map-objects")] {
-                    durable::create_dir_durably(&dir).map_err(io_at(&dir))?;
-                    durable::sweep_temporaries(&dir).map_err(io_at(&dir))?;
-                }
-                Ok(lock)
-            })
+                    for dir in [layout.root.join("mission"), layout.root.join("map-objects")] {
+                        durable::create_dir_durably(&dir).map_err(io_at(&dir))?;
+                        durable::sweep_temporaries(&dir).map_err(io_at(&dir))?;
+                    }
+                    let mut quarantined = Vec::new();
+                    let unreadable = [
+                        (layout.cache(), pull::check_cache(&layout.cache())),
+                        (
+                            layout.last_good_mission(),
+                            mission::check_last_good(&layout.last_good_mission()),
+                        ),
+                    ];
+                    for (path, check) in unreadable {
+                        if let Err(reason) = check {
+                            let kept = durable::quarantine(&path).map_err(io_at(&path))?;
+                            quarantined.push((kept, reason));
+                        }
+                    }
+                    Ok((lock, quarantined))
+                },
+            )
             .await
             .map_err(|e| OpenError::Http(e.to_string()))??
         };
         let http =
             http::client(config.connect_timeout).map_err(|e| OpenError::Http(e.to_string()))?;
         let delivery = HttpDelivery::new(http.clone(), server.as_ref(), config.request_timeout);
-        let (pusher, recovered) = Pusher::open(
+        let (pusher, mut recovered) = Pusher::open(
             layout.pending_dir(),
             layout.rejected_dir(),
             config.push_retry.clone(),
@@ -258,9 +281,10 @@ impl MissionClient {
                 recovered.pending.len()
             );
         }
+        recovered.quarantined.extend(quarantined);
         for (path, reason) in &recovered.quarantined {
-            tracing::warn!(
-                "unreadable pending diff moved to {}: {reason}",
+            tracing::error!(
+                "unreadable mission client state moved to {}: {reason}",
                 path.display()
             );
         }

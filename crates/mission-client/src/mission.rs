@@ -159,6 +159,18 @@ pub(crate) fn store_last_good(path: &Path, mission: &Mission) -> std::io::Result
     durable::write_atomically(path, to_json(mission).as_bytes())
 }
 
+/// `Err(why)` when the last good mission is there but is not JSON any
+/// more (a file damaged on disk). JSON that no longer validates, as after
+/// a change of limits, is left for [`read_last_good`] to report.
+pub(crate) fn check_last_good(path: &Path) -> Result<(), String> {
+    let Ok(bytes) = std::fs::read(path) else {
+        return Ok(());
+    };
+    serde_json::from_slice::<serde_json::Value>(&bytes)
+        .map(|_| ())
+        .map_err(|e| format!("not a mission file: {e}"))
+}
+
 pub(crate) fn read_last_good(
     path: &Path,
     limits: &MissionLimits,

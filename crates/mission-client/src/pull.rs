@@ -65,6 +65,14 @@ pub(crate) fn read_cache(path: &Path) -> Result<Option<MapObjectsCache>, String>
     Ok(Some(cache))
 }
 
+/// `Err(why)` when the cache file is there but does not read back as one.
+pub(crate) fn check_cache(path: &Path) -> Result<(), String> {
+    match std::fs::read(path) {
+        Err(_) => Ok(()),
+        Ok(_) => read_cache(path).map(|_| ()),
+    }
+}
+
 pub(crate) async fn fetch_area(
     client: &reqwest::Client,
     server: Option<&Url>,

@@ -251,7 +251,9 @@ fn pending_diff(diff: &MapObjectsDiff, body: Vec<u8>) -> PendingDiff {
 pub struct Recovered {
     /// Diffs found pending, to deliver now.
     pub pending: Vec<String>,
-    /// Files that could not be read as diffs, moved to `rejected/`.
+    /// State files that did not read back, where each was moved and why:
+    /// pending diffs to `rejected/`, the cache and the last good mission
+    /// beside themselves (`NAME.corrupt-TIME.json`).
     pub quarantined: Vec<(PathBuf, String)>,
     /// Temporary files of interrupted writes, removed.
     pub temporaries_swept: usize,

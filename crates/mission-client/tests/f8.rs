@@ -528,3 +528,97 @@ async fn one_process_per_state_folder() {
         other => panic!("expected Locked, got {other:?}"),
     }
 }
+
+/// Damage done to a file's bytes.
+type Damage = fn(&[u8]) -> Vec<u8>;
+
+/// Flips one bit of the first `:` in the file, as SD-card rot does.
+fn flip_colon(bytes: &[u8]) -> Vec<u8> {
+    let mut b = bytes.to_vec();
+    let at = b.iter().position(|&c| c == b':').unwrap();
+    b[at] ^= 0x01;
+    b
+}
+
+#[tokio::test]
+async fn damaged_state_files_are_moved_aside_at_open_and_the_client_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = server(dir.path()).await;
+    s.put_mission(&StoredMission::Checked(Box::new(survey())), "copter-survey")
+        .unwrap();
+    let state = dir.path().join("state");
+    let (cache, last_good, pending) = {
+        let c = client(&state, None).await;
+        c.push_flight(flight_diff(&c, "car-1")).await;
+        drop(c);
+        let c = client(&state, Some(&s)).await;
+        assert_eq!(
+            c.pull_map_objects(&survey()).await.pull,
+            MapObjectsPull::Fresh
+        );
+        let source =
+            MissionSource::parse(&format!("{}/missions/copter-survey", s.base_url())).unwrap();
+        c.load_mission(&source).await.unwrap();
+        let l = c.layout().clone();
+        // The pending diff was delivered on this start; put one back.
+        let diff = flight_diff(&c, "car-2");
+        let key = diff.idempotency_key.clone();
+        let body = serde_json::to_vec(&diff).unwrap();
+        drop(c);
+        let pending = l.pending_dir().join(format!("{key}.json"));
+        std::fs::write(&pending, &body).unwrap();
+        (l.cache(), l.last_good_mission(), pending)
+    };
+    let good: Vec<Vec<u8>> = [&cache, &last_good, &pending]
+        .iter()
+        .map(|p| std::fs::read(p).unwrap())
+        .collect();
+    let damages: [(&str, Damage); 4] = [
+        ("flipped byte", flip_colon),
+        ("torn", |b| b[..b.len() / 2].to_vec()),
+        ("garbage", |_| b"\x00\xff\x13 not json".to_vec()),
+        ("empty", |_| Vec::new()),
+    ];
+    for (what, damage) in damages {
+        for (path, bytes) in [&cache, &last_good, &pending].iter().zip(&good) {
+            std::fs::write(path, damage(bytes)).unwrap();
+        }
+        let c = client(&state, None).await;
+        let q = &c.recovered().quarantined;
+        assert_eq!(q.len(), 3, "{what}: {q:?}");
+        for (kept, reason) in q {
+            assert!(!reason.is_empty(), "{what}");
+            assert!(kept.exists(), "{what}: {}", kept.display());
+        }
+        let names: Vec<String> = q
+            .iter()
+            .map(|(p, _)| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        for prefix in ["cache.corrupt-", "last-good.corrupt-"] {
+            assert!(
+                names.iter().any(|n| n.starts_with(prefix)),
+                "{what}: {names:?}"
+            );
+        }
+        assert!(
+            q.iter()
+                .any(|(p, _)| p.starts_with(c.layout().rejected_dir())),
+            "{what}: {names:?}"
+        );
+        assert!(
+            !cache.exists() && !last_good.exists() && !pending.exists(),
+            "{what}"
+        );
+        assert_eq!(c.last_good_mission().unwrap(), None, "{what}");
+        match c.pull_map_objects(&survey()).await.pull {
+            MapObjectsPull::Unavailable { reason } => {
+                assert!(reason.contains("no cache"), "{what}: {reason}")
+            }
+            other => panic!("{what}: {other:?}"),
+        }
+        drop(c);
+        // Nothing more to recover on the next start.
+        let c = client(&state, None).await;
+        assert!(c.recovered().quarantined.is_empty(), "{what}");
+    }
+}
