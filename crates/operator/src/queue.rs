@@ -3,8 +3,8 @@
 //!
 //! One append-only JSON-lines file, fsync'd after every record: `event`
 //! records (each with the next `seq`), `ack` records (the highest
-//! acknowledged `seq`), `refused` records, and a `meta` line first after a
-//! compaction (which rewrites the file with only the unacknowledged events,
+//! acknowledged `seq`), `refused` records, and a `meta` line first (twice)
+//! after a compaction (which rewrites the file with only the unacknowledged events,
 //! through a temporary file and a rename). Reopening replays the file, so a
 //! daemon restart keeps every unacknowledged event and never reuses a
 //! `seq`. A crash can leave the last record unfinished; its append never
@@ -551,12 +551,16 @@ impl EventQueue {
                 out.extend(serde_json::to_vec(r).expect("queue records serialise"));
                 out.push(b'\n');
             };
-            put(&Record::Meta {
+            let meta = Record::Meta {
                 // The seq the next event record (held or new) carries.
                 next_seq: self.events.front().map_or(self.next_seq, |e| e.seq),
                 acked: self.acked,
                 refused: self.refused.clone(),
-            });
+            };
+            // Twice: with nothing held it is the only record of the
+            // numbering, and one flipped bit must not lose it.
+            put(&meta);
+            put(&meta);
             for e in &self.events {
                 put(&Record::Event(e.clone()));
             }
@@ -742,6 +746,22 @@ mod tests {
         assert_eq!(r.line, 30);
         assert!(r.resumed_at > 30, "{r:?}");
         assert_eq!(q.len(), 30, "every readable event is queued again");
+    }
+
+    #[test]
+    fn a_compacted_file_keeps_its_numbering_through_a_flipped_meta_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = written(dir.path(), 50, 50);
+        let mut q = EventQueue::open(dir.path(), QueueConfig::default()).unwrap();
+        q.compact().unwrap();
+        drop(q);
+        assert_eq!(fs::read_to_string(&path).unwrap().lines().count(), 2);
+        flip(&path, 1, b':');
+        let (mut q, recovery) =
+            EventQueue::open_with(dir.path(), QueueConfig::default(), Disk::default()).unwrap();
+        let r = recovery.expect("quarantined");
+        assert!(r.resumed_at > 50, "{r:?}");
+        assert!(q.publish(1, state(51)).unwrap() > 50);
     }
 
     #[test]
