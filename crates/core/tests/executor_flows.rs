@@ -1163,3 +1163,61 @@ fn a_planned_copter_mission_ending_in_rtl_lands_by_it_to_done() {
     r.sync(500, SyncOutcome::Delivered);
     assert_eq!(r.state(), FlightState::Done);
 }
+
+#[test]
+fn an_autopilot_failsafe_landing_in_fly_mission_is_followed_down_to_done() {
+    // Seen in chaos seed 2: GPS lost on the last leg, ArduCopter's EKF
+    // failsafe switched to LAND and disarmed on the ground while mxd kept
+    // waiting in FLY_MISSION for the rest of the route.
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_fly_mission();
+    r.tel(900, |t| t.mission_current = Some(2));
+    let cmds = r.tel(100, |t| t.mode = Some(FlightMode::Land));
+    assert_eq!(r.state(), FlightState::Land);
+    assert_eq!(
+        actions(&cmds),
+        vec![],
+        "nothing is sent against the autopilot's own landing"
+    );
+    assert!(has_alert(&cmds, mxd_core::executor::AlertKind::Failsafe));
+    r.tel(2_000, |t| t.landed = LandedState::OnGround);
+    r.tel(2_000, |t| t.armed = false);
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    r.sync(500, SyncOutcome::Delivered);
+    assert_eq!(r.state(), FlightState::Done);
+}
+
+#[test]
+fn a_vehicle_landed_and_disarmed_by_its_autopilot_during_take_off_ends_the_flight() {
+    // Chaos seed 4: GPS lost while climbing; the EKF failsafe landed and
+    // disarmed the copter before the mission upload ended, and mxd then
+    // switched the disarmed vehicle to AUTO and waited in FLY_MISSION.
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_bit_ok();
+    r.at(0, operator(OperatorAction::Launch));
+    r.accept(100, |i| matches!(i, Intent::SetMode(FlightMode::Guided)));
+    r.tel(100, |t| t.mode = Some(FlightMode::Guided));
+    r.accept(100, |i| *i == Intent::Arm);
+    r.tel(100, |t| t.armed = true);
+    assert_eq!(r.state(), FlightState::Armed);
+    r.accept(100, |i| matches!(i, Intent::Takeoff { .. }));
+    assert_eq!(r.state(), FlightState::TakeOff);
+    r.tel(1_000, |t| {
+        t.landed = LandedState::InAir;
+        t.position = Some(position(offset(0.0, 0.0), 8.0));
+    });
+    r.tel(1_000, |t| {
+        t.landed = LandedState::OnGround;
+        t.armed = false;
+        t.position = Some(position(offset(0.0, 0.0), 0.0));
+    });
+    assert_eq!(r.state(), FlightState::PostFlightSync);
+    let cmds = r.ticks(2_000);
+    assert!(
+        !actions(&cmds)
+            .iter()
+            .any(|i| matches!(i, Intent::SetMode(_))),
+        "nothing is sent to the landed vehicle: {:?}",
+        actions(&cmds)
+    );
+}

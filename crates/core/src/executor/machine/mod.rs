@@ -126,6 +126,8 @@ pub struct Executor {
     fw_landing_pending: bool,
     /// Fixed-wing: the landing sequence is being flown.
     landing_started: bool,
+    /// The vehicle has been airborne since take-off (or adoption) began.
+    flew: bool,
     following: bool,
     /// A plane's approach, sized from its parameters at the BIT, for the
     /// landing sequence mxd adds (`mission::landing`).
@@ -206,6 +208,7 @@ impl Executor {
             fs: FailsafeCommand::default(),
             fw_landing_pending: false,
             landing_started: false,
+            flew: false,
             following: false,
             approach: None,
             landing_wind_checked: false,
@@ -565,6 +568,9 @@ impl Executor {
         if self.halted.is_some() && self.state != FlightState::Land {
             return;
         }
+        // Entering LAND here lets the LAND arm below see a vehicle already
+        // down in the same step.
+        self.follow_the_autopilot_down(now, out);
         match self.state {
             FlightState::Disconnected | FlightState::Done => {}
             FlightState::Connected => self.check_health_gate(now, out),
@@ -651,6 +657,45 @@ impl Executor {
             p.alt_rel_m,
             AltFrame::Relative,
         ))
+    }
+
+    /// The autopilot's own failsafe (an EKF, GPS or radio failsafe) took
+    /// the vehicle into RTL or LAND, or it is back on the ground disarmed,
+    /// while mxd was taking off or flying the mission: mxd follows it down
+    /// to DONE instead of waiting for waypoints that will not come, and
+    /// commands nothing (chaos seeds 2 and 4: GPS lost, ArduCopter's EKF
+    /// failsafe landed it, and mxd then set AUTO on the disarmed vehicle).
+    fn follow_the_autopilot_down(&mut self, now: MonoTime, out: &mut Out) {
+        let flying = match self.cfg.variant {
+            Variant::Multirotor => matches!(
+                self.state,
+                FlightState::TakeOff | FlightState::MissionUploaded | FlightState::FlyMission
+            ),
+            Variant::FixedWing => self.state == FlightState::FlyMission,
+        };
+        if !flying {
+            return;
+        }
+        if adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m) {
+            self.flew = true;
+        }
+        let why = match self.telemetry.mode {
+            Some(mode @ (FlightMode::Rtl | FlightMode::Land)) if !self.patch_in_progress() => {
+                format!("the autopilot switched to {mode:?} on its own")
+            }
+            _ if self.flew && !self.telemetry.armed => {
+                "the vehicle is disarmed after flying".to_string()
+            }
+            _ => return,
+        };
+        self.cancel_op();
+        self.alert(
+            AlertSeverity::Warning,
+            AlertKind::Failsafe,
+            format!("{why}; following it down"),
+            out,
+        );
+        self.enter(FlightState::Land, now, out);
     }
 
     fn enter(&mut self, to: FlightState, now: MonoTime, out: &mut Out) {
