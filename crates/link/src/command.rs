@@ -16,7 +16,7 @@ use mavlink::dialects::ardupilotmega::{
     COMMAND_INT_DATA, COMMAND_LONG_DATA, MavCmd, MavFrame, MavMessage, MavResult, MavSeverity,
 };
 use mxd_core::intent::Intent;
-use mxd_core::telemetry::{AutopilotKind, FlightMode};
+use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
 use mxd_core::time::MonoTime;
 
 use crate::identity::{Peers, VehicleIdentity};
@@ -356,6 +356,48 @@ pub fn retry_after_denial(
     Some(config.mission_start_backoff * 2u32.pow(u32::from(retries_done)))
 }
 
+/// What telemetry shows once a command has taken effect. When its ACK is
+/// lost, the vehicle may still have done it: a resend then goes to a vehicle
+/// already armed, or already climbing, and ArduCopter answers a second
+/// take-off in the air with FAILED. The resend is not sent once the effect
+/// is seen; the command counts as accepted (chaos seeds 3, 10 and 12 sent
+/// Arm and Takeoff again to a copter in the air).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Effect {
+    Armed,
+    Disarmed,
+    Airborne,
+    Mode(FlightMode),
+}
+
+impl Effect {
+    /// The effect of `intent`, where telemetry shows it unmistakably.
+    pub fn of(intent: &Intent) -> Option<Effect> {
+        match intent {
+            Intent::Arm => Some(Effect::Armed),
+            Intent::Disarm => Some(Effect::Disarmed),
+            Intent::Takeoff { .. } => Some(Effect::Airborne),
+            Intent::SetMode(mode) => Some(Effect::Mode(*mode)),
+            Intent::ReturnToLaunch => Some(Effect::Mode(FlightMode::Rtl)),
+            Intent::Land => Some(Effect::Mode(FlightMode::Land)),
+            _ => None,
+        }
+    }
+
+    pub fn seen(self, t: &Telemetry) -> bool {
+        match self {
+            Effect::Armed => t.armed,
+            Effect::Disarmed => !t.armed,
+            Effect::Airborne => {
+                t.armed
+                    && (matches!(t.landed, LandedState::InAir | LandedState::Takeoff)
+                        || t.position.is_some_and(|p| p.alt_rel_m > 1.0))
+            }
+            Effect::Mode(mode) => t.mode == Some(mode),
+        }
+    }
+}
+
 #[derive(Debug)]
 enum Phase {
     AwaitingAck,
@@ -383,6 +425,7 @@ pub struct CommandTransaction {
     deadline: MonoTime,
     texts: Vec<(MonoTime, String)>,
     refused_at: Option<MonoTime>,
+    effect: Option<Effect>,
 }
 
 impl CommandTransaction {
@@ -396,7 +439,14 @@ impl CommandTransaction {
             deadline: MonoTime::ZERO,
             texts: Vec::new(),
             refused_at: None,
+            effect: None,
         }
+    }
+
+    /// Resend only while telemetry does not yet show `effect`.
+    pub fn expecting(mut self, effect: Option<Effect>) -> Self {
+        self.effect = effect;
+        self
     }
 
     /// The first send.
@@ -474,8 +524,8 @@ impl CommandTransaction {
         }
     }
 
-    /// Call when `deadline()` has passed.
-    pub fn on_timeout(&mut self, now: MonoTime) -> TimeoutStep {
+    /// Call when `deadline()` has passed, with the vehicle's telemetry now.
+    pub fn on_timeout(&mut self, now: MonoTime, telemetry: &Telemetry) -> TimeoutStep {
         match self.phase {
             Phase::Refused(result) => {
                 let refused_at = self.refused_at.unwrap_or(now);
@@ -496,6 +546,9 @@ impl CommandTransaction {
                 })
             }
             Phase::InProgress => TimeoutStep::Done(CommandResult::TimedOut),
+            Phase::AwaitingAck if self.effect.is_some_and(|e| e.seen(telemetry)) => {
+                TimeoutStep::Done(CommandResult::Accepted)
+            }
             Phase::AwaitingAck if self.sends < self.config.attempts => {
                 TimeoutStep::Resend(self.next_send(now))
             }
@@ -657,7 +710,7 @@ mod tests {
         assert_eq!(tx.on_message(&h(), &failed, MonoTime::from_ms(6)), None);
         tx.on_message(&h(), &text("Arm: Throttle too high"), MonoTime::from_ms(50));
         assert_eq!(tx.deadline(), MonoTime::from_ms(306));
-        let done = tx.on_timeout(MonoTime::from_ms(306));
+        let done = tx.on_timeout(MonoTime::from_ms(306), &Telemetry::default());
         assert_eq!(
             done,
             TimeoutStep::Done(CommandResult::Denied {
@@ -677,7 +730,7 @@ mod tests {
         );
         tx.on_message(&h(), &denied, MonoTime::from_ms(3));
         assert_eq!(
-            tx.on_timeout(tx.deadline()),
+            tx.on_timeout(tx.deadline(), &Telemetry::default()),
             TimeoutStep::Done(CommandResult::Denied {
                 result: CommandDenial::Denied,
                 status_text: None
@@ -689,19 +742,62 @@ mod tests {
     fn silence_resends_with_confirmation_then_times_out() {
         let mut tx = arm_tx();
         tx.start(MonoTime::ZERO);
-        let TimeoutStep::Resend(second) = tx.on_timeout(MonoTime::from_ms(1000)) else {
+        let TimeoutStep::Resend(second) =
+            tx.on_timeout(MonoTime::from_ms(1000), &Telemetry::default())
+        else {
             panic!("no resend")
         };
         assert_eq!(confirmation(&second), 1);
         assert_eq!(tx.deadline(), MonoTime::from_ms(2000));
-        let TimeoutStep::Resend(third) = tx.on_timeout(MonoTime::from_ms(2000)) else {
+        let TimeoutStep::Resend(third) =
+            tx.on_timeout(MonoTime::from_ms(2000), &Telemetry::default())
+        else {
             panic!("no resend")
         };
         assert_eq!(confirmation(&third), 2);
         assert_eq!(
-            tx.on_timeout(MonoTime::from_ms(3000)),
+            tx.on_timeout(MonoTime::from_ms(3000), &Telemetry::default()),
             TimeoutStep::Done(CommandResult::TimedOut)
         );
+    }
+
+    #[test]
+    fn a_resend_is_not_sent_once_telemetry_shows_the_command_took_effect() {
+        let mut tx = arm_tx().expecting(Effect::of(&Intent::Arm));
+        tx.start(MonoTime::ZERO);
+        let disarmed = Telemetry::default();
+        assert!(matches!(
+            tx.on_timeout(MonoTime::from_ms(1000), &disarmed),
+            TimeoutStep::Resend(_)
+        ));
+        let armed = Telemetry {
+            armed: true,
+            ..Telemetry::default()
+        };
+        assert_eq!(
+            tx.on_timeout(MonoTime::from_ms(2000), &armed),
+            TimeoutStep::Done(CommandResult::Accepted)
+        );
+
+        let takeoff = plan_command(
+            Intent::Takeoff { alt_m: 20.0 },
+            &ctx(AutopilotKind::ArduPilot),
+        )
+        .unwrap();
+        let mut tx = CommandTransaction::new(takeoff, peers(), CommandConfig::default())
+            .expecting(Effect::of(&Intent::Takeoff { alt_m: 20.0 }));
+        tx.start(MonoTime::ZERO);
+        let climbing = Telemetry {
+            armed: true,
+            landed: LandedState::InAir,
+            ..Telemetry::default()
+        };
+        assert_eq!(
+            tx.on_timeout(MonoTime::from_ms(1000), &climbing),
+            TimeoutStep::Done(CommandResult::Accepted)
+        );
+        // An effect that needs no telemetry check keeps the plain resends.
+        assert_eq!(Effect::of(&Intent::StartMission), None);
     }
 
     #[test]

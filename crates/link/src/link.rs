@@ -27,8 +27,8 @@ use tokio::sync::{mpsc, oneshot, watch};
 use tokio::time::Instant;
 
 use crate::command::{
-    CommandConfig, CommandContext, CommandResult, CommandTransaction, NotSentReason, TimeoutStep,
-    plan_command, retry_after_denial,
+    CommandConfig, CommandContext, CommandResult, CommandTransaction, Effect, NotSentReason,
+    TimeoutStep, plan_command, retry_after_denial,
 };
 use crate::conn::ConnectionSpec;
 use crate::frame::{FrameCounters, FrameEncoder, FrameParser};
@@ -392,9 +392,10 @@ impl IoLoop {
                         self.send_command(cmd).await;
                     }
                     let mut replies = Vec::new();
+                    let telemetry = self.folder.telemetry();
                     for a in &mut self.active {
                         if a.deadline() <= now {
-                            replies.extend(a.on_timeout(now));
+                            replies.extend(a.on_timeout(now, telemetry));
                         }
                     }
                     self.active.retain(|a| !a.finished());
@@ -573,7 +574,7 @@ trait Transaction {
         msg: &MavMessage,
         now: MonoTime,
     ) -> Step<Self::Output>;
-    fn on_timeout(&mut self, now: MonoTime) -> Step<Self::Output>;
+    fn on_timeout(&mut self, now: MonoTime, telemetry: &Telemetry) -> Step<Self::Output>;
 }
 
 /// A transaction with the caller's reply port, as the receive loop holds it.
@@ -587,7 +588,7 @@ trait Driven: Send {
         msg: &MavMessage,
         now: MonoTime,
     ) -> Vec<MavMessage>;
-    fn on_timeout(&mut self, now: MonoTime) -> Vec<MavMessage>;
+    fn on_timeout(&mut self, now: MonoTime, telemetry: &Telemetry) -> Vec<MavMessage>;
     fn finished(&self) -> bool;
     /// The caller stopped waiting (its future was dropped).
     fn abandoned(&self) -> bool;
@@ -645,11 +646,11 @@ where
         let step = self.tx.on_message(header, msg, now);
         self.apply(step)
     }
-    fn on_timeout(&mut self, now: MonoTime) -> Vec<MavMessage> {
+    fn on_timeout(&mut self, now: MonoTime, telemetry: &Telemetry) -> Vec<MavMessage> {
         if self.finished() {
             return Vec::new();
         }
-        let step = self.tx.on_timeout(now);
+        let step = self.tx.on_timeout(now, telemetry);
         self.apply(step)
     }
     fn finished(&self) -> bool {
@@ -678,7 +679,7 @@ macro_rules! mission_transaction {
             ) -> Step<$out> {
                 <$t>::on_message(self, header, msg, now)
             }
-            fn on_timeout(&mut self, now: MonoTime) -> Step<$out> {
+            fn on_timeout(&mut self, now: MonoTime, _telemetry: &Telemetry) -> Step<$out> {
                 <$t>::on_timeout(self, now)
             }
         }
@@ -710,8 +711,8 @@ impl Transaction for CommandTransaction {
     ) -> Step<CommandResult> {
         CommandTransaction::on_message(self, header, msg, now).map_or(Step::Wait, Step::Finish)
     }
-    fn on_timeout(&mut self, now: MonoTime) -> Step<CommandResult> {
-        match CommandTransaction::on_timeout(self, now) {
+    fn on_timeout(&mut self, now: MonoTime, telemetry: &Telemetry) -> Step<CommandResult> {
+        match CommandTransaction::on_timeout(self, now, telemetry) {
             TimeoutStep::Resend(m) => Step::Send(m),
             TimeoutStep::Done(r) => Step::Finish(r),
         }
@@ -807,7 +808,8 @@ impl LinkHandle {
             Arc::clone(locks.entry(out.command() as u32).or_default())
         };
         let _guard = lock.lock().await;
-        let tx = CommandTransaction::new(out, self.peers(vehicle), self.shared.config.command);
+        let tx = CommandTransaction::new(out, self.peers(vehicle), self.shared.config.command)
+            .expecting(Effect::of(&intent));
         self.run(tx)
             .await
             .unwrap_or(CommandResult::NotSent(NotSentReason::LinkClosed))

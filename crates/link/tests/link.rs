@@ -151,15 +151,17 @@ async fn arm_refused_carries_the_vehicles_reason_and_takeoff_climbs_to_the_relat
 
 #[tokio::test(start_paused = true)]
 async fn unanswered_command_is_resent_with_confirmation_then_times_out() {
+    // MISSION_START: no telemetry shows that it took effect, so only its
+    // answers count.
     let cfg = fast(
         Profile::ArduCopter,
-        "[[command_ack_lost]]\ncommand = 20\ntimes = 3\n",
+        "[[command_ack_lost]]\ncommand = 300\ntimes = 3\n",
     );
     let (link, _events, v) = start(cfg).await;
     v.ready().await;
     let t0 = tokio::time::Instant::now();
     assert_eq!(
-        link.command(Intent::ReturnToLaunch).await,
+        link.command(Intent::StartMission).await,
         CommandResult::TimedOut
     );
     let waited = t0.elapsed();
@@ -169,18 +171,45 @@ async fn unanswered_command_is_resent_with_confirmation_then_times_out() {
     );
     let confirmations: Vec<u8> = v
         .wire()
-        .command_longs(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        .command_longs(MavCmd::MAV_CMD_MISSION_START)
         .iter()
         .map(|c| c.confirmation)
         .collect();
     assert_eq!(confirmations, vec![0, 1, 2]);
+    assert!(v.wire().acks(MavCmd::MAV_CMD_MISSION_START).is_empty());
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_command_whose_answer_is_lost_but_whose_effect_shows_is_not_sent_again() {
+    let cfg = fast(
+        Profile::ArduCopter,
+        "[[command_ack_lost]]\ncommand = 20\ntimes = 3\n",
+    );
+    let (link, _events, v) = start(cfg).await;
+    v.ready().await;
+    assert_eq!(
+        link.command(Intent::ReturnToLaunch).await,
+        CommandResult::Accepted,
+        "the heartbeat shows RTL"
+    );
+    let confirmations: Vec<u8> = v
+        .wire()
+        .command_longs(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        .iter()
+        .map(|c| c.confirmation)
+        .collect();
+    // The first resend goes before the next 1 Hz heartbeat shows RTL; none
+    // after it.
+    assert_eq!(
+        confirmations,
+        vec![0, 1],
+        "no resend to a vehicle already in RTL"
+    );
     assert!(
         v.wire()
             .acks(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
             .is_empty()
     );
-    // The commands arrived; only their answers were lost.
-    v.until("RTL", MINUTE, |s| s.mode == SimMode::Rtl).await;
 }
 
 #[tokio::test(start_paused = true)]
