@@ -45,3 +45,8 @@ mod tree;
 /// confirmed target in the post-flight diff, delivered exactly once to the
 /// reference ground server after it was down at landing.
 mod targets;
+
+/// Seeded chaos: a plan and faults drawn from each seed (`MXD_CHAOS_SEEDS`,
+/// default 1-50), flown on the simulated vehicle and held to the safety
+/// judge; a failure prints `just chaos SEED`.
+mod chaos;

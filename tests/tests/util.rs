@@ -240,7 +240,7 @@ pub fn assert_safe(f: &Flown, allowed: &[Rule]) {
     );
 }
 
-async fn fly_unjudged(opts: SitlOptions) -> Flown {
+pub async fn fly_unjudged(opts: SitlOptions) -> Flown {
     let bound = opts.timeout + HARNESS_MARGIN;
     let started_unix_s = unix_now_s();
     let result = tokio::time::timeout(bound, mxd::sitl::fly(opts.clone()))
