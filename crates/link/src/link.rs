@@ -907,7 +907,7 @@ impl LinkHandle {
             self.upload_list_once(MissionKind::Fence, fence, vehicle)
                 .await?;
         }
-        let rally = encode_rally(&plan.rally);
+        let rally = encode_rally(&plan.rally, vehicle.autopilot)?;
         let rally_items = rally.len();
         if !rally.is_empty() {
             self.upload_list_once(MissionKind::Rally, rally, vehicle)

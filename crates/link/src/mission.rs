@@ -959,7 +959,10 @@ fn first_location(items: &[PlanItem]) -> Option<Location> {
 
 /// A planned item on the wire, as planned: its command and params, its
 /// frame (a global frame as its `_INT` twin, which is what MISSION_ITEM_INT
-/// carries), its position in 1e-7 degrees, its autocontinue flag. A null
+/// carries; frame MISSION for a command the autopilot keeps no position
+/// for, `stored::stores_position`, since PX4 refuses a DO item in a global
+/// frame and ArduPilot ignores its frame), its position in 1e-7 degrees,
+/// its autocontinue flag. A null
 /// (NaN) latitude or longitude is "here" and goes out as 0. PX4 counts a
 /// DO_JUMP's target from 0 (it has no home item), ArduPilot from 1 like the plan.
 fn planned_item(
@@ -975,7 +978,9 @@ fn planned_item(
             it.command
         ),
     })?;
+    let positioned = crate::stored::stores_position(autopilot, it.command, it.params[0]);
     let wire_frame = match it.frame {
+        _ if positioned == Some(false) => mxd_core::mission::item::frame::MISSION,
         mxd_core::mission::item::frame::GLOBAL => mxd_core::mission::item::frame::GLOBAL_INT,
         mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT => {
             mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT_INT
@@ -1304,10 +1309,41 @@ pub fn decode_fences(items: &[MISSION_ITEM_INT_DATA]) -> Result<Vec<Fence>, Miss
     Ok(out)
 }
 
-pub fn encode_rally(points: &[Location]) -> Vec<MISSION_ITEM_INT_DATA> {
+/// Rally points in the float frames (GLOBAL_RELATIVE_ALT 3, GLOBAL 0), in
+/// MISSION_ITEM_INT: PX4 keeps a rally point's frame as sent and its RTL
+/// reads only frames 0 and 3; with any other ("RTL: unsupported MAV_FRAME")
+/// it flies to a destination it never set. ArduPilot's AP_Rally takes 0, 3
+/// and 10 alike. A terrain-relative rally point has no form PX4's RTL
+/// reads, so it is refused before anything is sent.
+pub fn encode_rally(
+    points: &[Location],
+    autopilot: AutopilotKind,
+) -> Result<Vec<MISSION_ITEM_INT_DATA>, MissionError> {
+    #[allow(deprecated)]
     points
         .iter()
-        .map(|p| located(MavCmd::MAV_CMD_NAV_RALLY_POINT, [0.0; 4], p))
+        .enumerate()
+        .map(|(index, p)| {
+            let frame = match p.frame {
+                AltFrame::Relative => MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                AltFrame::Amsl => MavFrame::MAV_FRAME_GLOBAL,
+                AltFrame::Terrain if autopilot != AutopilotKind::Px4 => {
+                    MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT
+                }
+                AltFrame::Terrain => {
+                    return Err(MissionError::Encode {
+                        index,
+                        reason: "PX4's RTL reads a rally point only relative to home \
+                                 or above sea level, not above terrain"
+                            .into(),
+                    });
+                }
+            };
+            Ok(MISSION_ITEM_INT_DATA {
+                frame,
+                ..located(MavCmd::MAV_CMD_NAV_RALLY_POINT, [0.0; 4], p)
+            })
+        })
         .collect()
 }
 
@@ -1486,6 +1522,62 @@ mod tests {
             Step::Send(MavMessage::MISSION_ITEM_INT(i)) => i.seq,
             other => panic!("expected an item, got {other:?}"),
         }
+    }
+
+    /// A Mission Planner file gives DO items a global frame; PX4 refuses a
+    /// DO item in one, so it goes out in frame MISSION to both autopilots.
+    #[test]
+    fn a_do_item_planned_in_a_global_frame_goes_out_in_frame_mission() {
+        use mxd_core::mission::item::{MissionItem, cmd, frame};
+        let mut speed = MissionItem::new(cmd::DO_CHANGE_SPEED, frame::GLOBAL_RELATIVE_ALT);
+        speed.params = [1.0, 15.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut wp = MissionItem::new(cmd::NAV_WAYPOINT, frame::GLOBAL_RELATIVE_ALT);
+        wp.params = [0.0, 0.0, 0.0, 0.0, -35.3627, 149.1658, 20.0];
+        let mut land_start = MissionItem::new(cmd::DO_LAND_START, frame::GLOBAL_RELATIVE_ALT);
+        land_start.params = [0.0, 0.0, 0.0, 0.0, -35.3627, 149.1658, 0.0];
+        let items: Vec<PlanItem> = [speed, wp, land_start]
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect();
+        let ap = encode_mission(&items, AutopilotKind::ArduPilot, None).unwrap();
+        let px4 = encode_mission(&items, AutopilotKind::Px4, None).unwrap();
+        for wire in [&ap[1..], &px4[..]] {
+            assert_eq!(wire[0].frame, MavFrame::MAV_FRAME_MISSION);
+            assert_eq!((wire[0].param1, wire[0].param2), (1.0, 15.0));
+            assert_eq!(wire[1].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT);
+        }
+        // ArduPilot keeps DO_LAND_START's position, PX4 takes it only in frame MISSION.
+        assert_eq!(ap[3].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT);
+        assert_eq!(px4[2].frame, MavFrame::MAV_FRAME_MISSION);
+    }
+
+    /// PX4's RTL reads a rally point only in frame 0 or 3 (it flew away from
+    /// a frame 6 one); ArduPilot reads those too.
+    #[test]
+    fn rally_points_go_out_in_the_frames_an_rtl_reads() {
+        let rel = Location::new(-35.3625, 149.1650, 30.0, AltFrame::Relative);
+        let amsl = Location::new(-35.3625, 149.1650, 614.0, AltFrame::Amsl);
+        let terrain = Location::new(-35.3625, 149.1650, 30.0, AltFrame::Terrain);
+        for autopilot in [AutopilotKind::ArduPilot, AutopilotKind::Px4] {
+            let wire = encode_rally(&[rel, amsl], autopilot).unwrap();
+            assert_eq!(wire[0].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);
+            assert_eq!(wire[1].frame, MavFrame::MAV_FRAME_GLOBAL);
+            assert_eq!(
+                (wire[0].x, wire[0].y, wire[0].z),
+                (-353_625_000, 1_491_650_000, 30.0)
+            );
+            assert_eq!(wire[0].command, MavCmd::MAV_CMD_NAV_RALLY_POINT);
+        }
+        let ap = encode_rally(&[terrain], AutopilotKind::ArduPilot).unwrap();
+        assert_eq!(ap[0].frame, MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT);
+        let err = encode_rally(&[rel, terrain], AutopilotKind::Px4).unwrap_err();
+        assert!(
+            matches!(err, MissionError::Encode { index: 1, .. }),
+            "{err}"
+        );
     }
 
     #[test]
