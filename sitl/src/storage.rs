@@ -397,7 +397,8 @@ fn px4_item(kind: ListKind, it: &Item, int_mode: bool) -> Result<Item, MavMissio
         out.param2 = params[1];
         out.param3 = params[2];
         out.param4 = params[3];
-        out.frame = with_int(it.frame);
+        // Kept as sent (PX4's RTL reads a rally point's frame); a download
+        // gives it in the download's form.
     } else if it.frame == MavFrame::MAV_FRAME_MISSION {
         if !px4_mission_frame_cmd(cmd) {
             return Err(MAV_MISSION_UNSUPPORTED);

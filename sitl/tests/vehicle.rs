@@ -300,6 +300,75 @@ fn rtl_lands_at_home_and_disarms() {
     assert_eq!(s.landed, LandedState::OnGround);
 }
 
+/// PX4's RTL goes to a rally point kept in frame GLOBAL_RELATIVE_ALT and
+/// lands there; one in frame GLOBAL_RELATIVE_ALT_INT it cannot read
+/// ("RTL: unsupported MAV_FRAME"), and the vehicle does not land there.
+#[test]
+fn px4_rtl_lands_at_a_rally_point_only_in_a_frame_it_reads() {
+    for (frame, lands_at_rally) in [
+        (MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT, true),
+        (MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, false),
+    ] {
+        let mut rig = Rig::fast(Profile::Px4Quad);
+        rig.run(7.0);
+        let rally = MISSION_ITEM_INT_DATA {
+            frame,
+            ..wp(MavCmd::MAV_CMD_NAV_RALLY_POINT, 60.0, -40.0, 20.0)
+        };
+        let kind = MavMissionType::MAV_MISSION_TYPE_RALLY;
+        assert_eq!(
+            rig.upload(kind, &[rally]),
+            MavMissionResult::MAV_MISSION_ACCEPTED
+        );
+        assert_eq!(
+            rig.download(kind)[0].frame,
+            MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+        );
+        assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
+        assert_eq!(
+            rig.takeoff(584.0 + 15.0),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        assert!(rig.run_until(30.0, |s| s.snapshot().alt_rel_m > 14.5));
+        // Out past the rally point, so that it is nearer than home.
+        let out = [wp(MavCmd::MAV_CMD_NAV_WAYPOINT, 120.0, -80.0, 15.0)];
+        assert_eq!(rig.upload(T, &out), MavMissionResult::MAV_MISSION_ACCEPTED);
+        rig.run(1.1);
+        assert_eq!(
+            rig.command_ack(MavCmd::MAV_CMD_MISSION_START, [0.0; 7]),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        assert!(rig.run_until(120.0, |s| {
+            let p = s.snapshot();
+            let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, p.lat_deg, p.lon_deg);
+            (n - 120.0).hypot(e + 80.0) < 3.0
+        }));
+        // AUTO.RTL
+        assert_eq!(
+            rig.command_ack(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 4.0, 5.0, 0., 0., 0., 0.]),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        assert!(rig.run_until(200.0, |s| !s.snapshot().armed), "{frame:?}");
+        let s = rig.sim.snapshot();
+        let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, s.lat_deg, s.lon_deg);
+        let from_rally = (n - 60.0).hypot(e + 40.0);
+        let unsupported = rig
+            .statustexts()
+            .iter()
+            .any(|t| t.starts_with("RTL: unsupported MAV_FRAME"));
+        if lands_at_rally {
+            assert!(
+                from_rally < 2.0,
+                "{frame:?}: landed {from_rally:.1} m from the rally point"
+            );
+            assert!(!unsupported, "{frame:?}");
+        } else {
+            assert!(from_rally > 50.0, "{frame:?}: landed at the rally point");
+            assert!(unsupported, "{frame:?}: {:?}", rig.statustexts());
+        }
+    }
+}
+
 #[test]
 fn land_mode_descends_and_disarms() {
     let mut rig = copter_airborne();

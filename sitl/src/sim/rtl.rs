@@ -3,9 +3,10 @@
 use super::*;
 
 impl Sim {
-    pub(super) fn new_rtl(&self) -> Rtl {
+    pub(super) fn new_rtl(&mut self) -> Rtl {
         let here = self.kin.pos_ne();
         let mut target = self.home_local();
+        let mut dest_off = self.home.alt_amsl_m - self.origin.alt_amsl_m;
         if self.is_ap() {
             let include_home = self.params.get_or("RALLY_INCL_HOME", 1.0) != 0.0;
             let mut best = if include_home {
@@ -21,10 +22,11 @@ impl Sim {
                     target = p;
                 }
             }
+        } else if let Some((p, off)) = self.px4_safe_point(here, target) {
+            (target, dest_off) = (p, off);
         }
-        let home_off = self.home.alt_amsl_m - self.origin.alt_amsl_m;
         let (alt_m, circles) =
-            firmware::rtl_altitude_m(self.profile, &self.params, home_off, self.kin.alt_m);
+            firmware::rtl_altitude_m(self.profile, &self.params, dest_off, self.kin.alt_m);
         let stage = if circles {
             RtlStage::Circle
         } else {
@@ -111,6 +113,49 @@ impl Sim {
             self.text(MavSeverity::MAV_SEVERITY_INFO, "RTL: land at destination");
         }
         g
+    }
+
+    /// PX4's RTL (`RTL::findRtlDestination`, RTL_TYPE 0): the nearest rally
+    /// point more than 10 m from home wins when it is 2 m nearer than home.
+    /// PX4 reads a rally point's position only in frame GLOBAL or
+    /// GLOBAL_RELATIVE_ALT, as stored from the upload; for any other frame it
+    /// says "RTL: unsupported MAV_FRAME" for each such point it weighs, and
+    /// when that point wins it flies to a destination it never set (real PX4
+    /// flew 1.3 km off). The simulated vehicle cannot follow stale memory: it
+    /// says the same and goes home, so a flight that expected the rally point
+    /// still fails. Returns the destination and its altitude above the origin.
+    fn px4_safe_point(&mut self, here: (f64, f64), home: (f64, f64)) -> Option<((f64, f64), f64)> {
+        let mut best = dist_m(here, home);
+        let mut chosen = None;
+        let mut unsupported = 0;
+        for r in self.missions.list(ListKind::Rally).to_vec() {
+            if r.command != MavCmd::MAV_CMD_NAV_RALLY_POINT {
+                continue;
+            }
+            let p = to_local_m(&self.origin, geo::e7_to_deg(r.x), geo::e7_to_deg(r.y));
+            if dist_m(p, home) <= 10.0 {
+                continue;
+            }
+            let readable = matches!(
+                r.frame,
+                MavFrame::MAV_FRAME_GLOBAL | MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT
+            );
+            if !readable {
+                unsupported += 1;
+            }
+            let d = dist_m(here, p);
+            if d + 2.0 < best {
+                best = d;
+                chosen = readable.then(|| (p, self.alt_from_frame(r.frame, f64::from(r.z))));
+            }
+        }
+        for _ in 0..unsupported {
+            self.text(
+                MavSeverity::MAV_SEVERITY_CRITICAL,
+                "RTL: unsupported MAV_FRAME",
+            );
+        }
+        chosen
     }
 
     /// PX4's RTL announcements.
