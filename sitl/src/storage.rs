@@ -246,8 +246,20 @@ fn ap_mission_item(profile: Profile, it: &Item) -> Result<Item, MavMissionResult
         out.z = ((it.z * 100.0) as i32) as f32 * 0.01;
     } else {
         out.frame = MavFrame::MAV_FRAME_GLOBAL;
+        // x, y, z of an item without a location come back 0 unless the
+        // command has a field for them (measured: a DO_SET_SERVO's x/y/z
+        // zeroed, DO_MOUNT_CONTROL's z and DO_DIGICAM_CONTROL's x kept).
+        if !ap_keeps_xyz(cmd) {
+            (out.x, out.y, out.z) = (0, 0, 0.0);
+        }
     }
     Ok(out)
+}
+
+/// Commands without a location whose x, y or z `AP_Mission` keeps in a field of its own
+/// (digicam settings, the gimbal's flags and id, an attitude's climb rate, the mount's).
+fn ap_keeps_xyz(cmd: u32) -> bool {
+    matches!(cmd, 202 | 203 | 205 | 1000 | 42703)
 }
 
 fn ap_fence_item(it: &Item) -> Result<Item, MavMissionResult> {

@@ -63,13 +63,19 @@ fn item(v: &Value) -> MISSION_ITEM_INT_DATA {
     }
 }
 
-/// (what, uploaded, stored) for every item the vehicle accepted, home slot excepted.
+/// (what, uploaded, stored) for every item the vehicle accepted, home slot
+/// excepted: every kind, and DO items in the frames ground stations give them.
 fn pairs(profile: &str) -> Vec<(String, MISSION_ITEM_INT_DATA, MISSION_ITEM_INT_DATA)> {
     let r = recording(profile);
-    let items = r["items"]["every_kind"]["items"]
-        .as_array()
-        .expect("every_kind items");
-    items
+    ["every_kind", "do_item_frames"]
+        .into_iter()
+        .flat_map(|section| {
+            r["items"][section]["items"]
+                .as_array()
+                .unwrap_or_else(|| panic!("{profile}: no items.{section}"))
+                .clone()
+        })
+        .collect::<Vec<_>>()
         .iter()
         .filter(|i| i["what"] != "home slot")
         .map(|i| {

@@ -497,6 +497,104 @@ pub fn every_kind() -> Vec<(&'static str, Item)> {
     ]
 }
 
+/// DO and CONDITION items in the frames ground stations give them: Mission
+/// Planner files (ArduPilot's own autotest missions among them) use 0 and 3,
+/// QGC 2, mxd's encoder the `_INT` twins before it learnt better; one with
+/// x/y/z set, to see what a DO item keeps of them.
+pub fn do_item_frames() -> Vec<(&'static str, Item)> {
+    use MavCmd::*;
+    use MavFrame::*;
+    let (la, lo) = (HOME_LAT, HOME_LON);
+    let speed = |frame| {
+        item(
+            MAV_CMD_DO_CHANGE_SPEED,
+            frame,
+            [1.0, 15.0, 0.0, 0.],
+            0,
+            0,
+            0.0,
+        )
+    };
+    vec![
+        (
+            "home slot",
+            item(
+                MAV_CMD_NAV_WAYPOINT,
+                MAV_FRAME_GLOBAL_INT,
+                [0.; 4],
+                la,
+                lo,
+                584.0,
+            ),
+        ),
+        (
+            "takeoff",
+            item(
+                MAV_CMD_NAV_TAKEOFF,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                [0.; 4],
+                la,
+                lo,
+                20.0,
+            ),
+        ),
+        ("change speed, frame global", speed(MAV_FRAME_GLOBAL)),
+        (
+            "change speed, frame relative",
+            speed(MAV_FRAME_GLOBAL_RELATIVE_ALT),
+        ),
+        (
+            "change speed, frame relative int",
+            speed(MAV_FRAME_GLOBAL_RELATIVE_ALT_INT),
+        ),
+        ("change speed, frame mission", speed(MAV_FRAME_MISSION)),
+        (
+            "jump, frame relative",
+            item(
+                MAV_CMD_DO_JUMP,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                [1.0, 2.0, 0., 0.],
+                0,
+                0,
+                0.0,
+            ),
+        ),
+        (
+            "condition delay, frame global",
+            item(
+                MAV_CMD_CONDITION_DELAY,
+                MAV_FRAME_GLOBAL,
+                [4.0, 0., 0., 0.],
+                0,
+                0,
+                0.0,
+            ),
+        ),
+        (
+            "set servo, frame relative, x/y/z set",
+            item(
+                MAV_CMD_DO_SET_SERVO,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                [9.0, 1500.0, 0., 0.],
+                la + 4000,
+                lo + 4000,
+                12.0,
+            ),
+        ),
+        (
+            "waypoint",
+            item(
+                MAV_CMD_NAV_WAYPOINT,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                [0.; 4],
+                la + 5000,
+                lo,
+                20.0,
+            ),
+        ),
+    ]
+}
+
 /// Vehicle time between an upload's ACK and the download that checks it.
 const SETTLE_MS: u64 = 300;
 
@@ -816,5 +914,11 @@ pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
             }),
         );
     }
+    // Last, after int uploads as when it was recorded: PX4 asks in the form
+    // the peer last used.
+    rec.insert(
+        "do_item_frames".into(),
+        round_trip(c, &do_item_frames(), ItemEncoding::Int)?,
+    );
     Ok(())
 }

@@ -439,6 +439,48 @@ fn fence_and_rally(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result
     ];
     rec.insert("rally".into(), list_round_trip(c, RALLY, &rally)?);
 
+    // The float frames and the absolute one: PX4's RTL reads a rally point
+    // only in frame 0 or 3, so what each autopilot keeps of the frame.
+    let rally_frames = vec![
+        (
+            "rally point, relative",
+            item(
+                MAV_CMD_NAV_RALLY_POINT,
+                MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                [0.; 4],
+                HOME_LAT + 3000,
+                HOME_LON - 3000,
+                35.0,
+            ),
+        ),
+        (
+            "rally point, absolute",
+            item(
+                MAV_CMD_NAV_RALLY_POINT,
+                MAV_FRAME_GLOBAL,
+                [0.; 4],
+                HOME_LAT - 3000,
+                HOME_LON + 3000,
+                620.0,
+            ),
+        ),
+        (
+            "rally point, absolute int",
+            item(
+                MAV_CMD_NAV_RALLY_POINT,
+                MAV_FRAME_GLOBAL_INT,
+                [0.; 4],
+                HOME_LAT - 3000,
+                HOME_LON - 3000,
+                625.0,
+            ),
+        ),
+    ];
+    rec.insert(
+        "rally_frames".into(),
+        list_round_trip(c, RALLY, &rally_frames)?,
+    );
+
     let fence_clear = c.clear_all(FENCE)?;
     let rally_clear = c.clear_all(RALLY)?;
     rec.insert(
