@@ -402,7 +402,6 @@ fn px4_item(kind: ListKind, it: &Item, int_mode: bool) -> Result<Item, MavMissio
             31 => [bool01(p1), p2, 0.0, bool01(p4)],
             5001 | 5002 => [(p1 + 0.5).trunc(), 0.0, 0.0, 0.0],
             5003 | 5004 => [p1, 0.0, 0.0, 0.0],
-            195 => [p1, p2, p3, p4],
             _ => [0.0; 4],
         };
         out.param1 = params[0];

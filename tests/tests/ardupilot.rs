@@ -328,6 +328,20 @@ async fn every_pass_through_kind_is_stored_as_the_storage_model_says() {
         plain(222, [10.0, 5.0, 100.0, 200.0, 0.0, 0.0, 0.0]),
         plain(223, [1.0, 0.0, 5.5, 0.0, 0.0, 0.0, 0.0]),
         plain(189, [0.0; 7]),
+        // DO items as a Mission Planner file gives them, in frames 0 and 3
+        // (mxd sends them in frame MISSION; ArduPilot hands them back in 0).
+        MissionItem {
+            frame: 0,
+            ..plain(178, [1.0, 15.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        },
+        MissionItem {
+            frame: 3,
+            ..plain(178, [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+        },
+        MissionItem {
+            frame: 3,
+            ..plain(115, [90.0, 20.0, 1.0, 0.0, 0.0, 0.0, 0.0])
+        },
         located(21, [0.0; 4], 0.0),
     ];
     let as_plan = |items: Vec<MissionItem>| mxd_core::mission::MissionPlan {
@@ -457,6 +471,68 @@ async fn plane_flies_qgroundcontrols_own_sitl_test_plan() {
     let (sim, real) = both(&s, RealVehicle::ArduPlane).await;
     for f in [&sim, &real] {
         util::flew_the_plan(f, Variant::FixedWing, 300.0);
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+/// ArduPilot's own autotest mission for DO_CHANGE_SPEED
+/// (`tests/fixtures/missions/ardupilot-autotest-do-change-speed.waypoints`,
+/// a Mission Planner file read by mxd's `.waypoints` importer) with an
+/// inclusion fence round it, as a `.plan` the runner loads. Its DO items are
+/// in frames 3 and 0 (ArduCopter hands them back in frame 0, which once
+/// aborted the upload after take-off): the mission as imported keeps them.
+fn do_change_speed_autotest_plan(test: &str) -> std::path::PathBuf {
+    use mxd_core::mission::{Fence, FenceKind, FenceShape, MissionLimits};
+    let path = util::fixture("missions/ardupilot-autotest-do-change-speed.waypoints");
+    let text = std::fs::read_to_string(&path).expect("the autotest mission");
+    let mut mission = mxd_core::mission::import_waypoints(&text, test, &MissionLimits::default())
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let frames: Vec<(u16, u8)> = mission.items.iter().map(|i| (i.command, i.frame)).collect();
+    assert_eq!(
+        frames,
+        [
+            (22, 3),
+            (178, 3),
+            (16, 3),
+            (178, 0),
+            (16, 3),
+            (178, 0),
+            (16, 3),
+            (178, 0),
+            (16, 3),
+            (20, 0)
+        ],
+        "the autotest mission as ArduPilot's file has it"
+    );
+    let corner = |lat_deg: f64, lon_deg: f64| LatLon::new(lat_deg, lon_deg);
+    mission.fences = vec![Fence {
+        kind: FenceKind::Inclusion,
+        shape: FenceShape::Polygon {
+            vertices: vec![
+                corner(-35.3660, 149.1625),
+                corner(-35.3660, 149.1715),
+                corner(-35.3585, 149.1715),
+                corner(-35.3585, 149.1625),
+            ],
+        },
+    }];
+    let dir = util::report_dir(&format!("{test}-plan"));
+    std::fs::create_dir_all(&dir).expect("plan folder");
+    let plan = dir.join("do-change-speed.plan");
+    std::fs::write(&plan, mxd_core::mission::export_plan(&mission)).expect("plan written");
+    plan
+}
+
+/// ArduPilot's DO_CHANGE_SPEED autotest mission, fenced, flown to DONE on
+/// real ArduCopter and the simulated vehicle: the upload verifies although
+/// ArduCopter keeps its DO items in frame 0, and every waypoint is reached.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_ardupilots_do_change_speed_autotest_mission_inside_a_fence() {
+    let mut s = Scenario::new("do-change-speed", SitlVehicle::Copter);
+    s.mission = Some(do_change_speed_autotest_plan("do-change-speed"));
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    for f in [&sim, &real] {
+        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
     }
     judge::same_timeline(&sim, &real);
 }

@@ -35,3 +35,160 @@ async fn px4_full_mission() {
     }
     judge::same_timeline(&sim, &real);
 }
+
+/// A QGC plan for PX4 with an inclusion fence, a rally point, five
+/// waypoints and a final RETURN_TO_LAUNCH
+/// (`tests/fixtures/missions/qgc-px4-rally-rtl.plan`): at the RTL item PX4
+/// is nearer the rally point than home, so it returns there and lands, and
+/// never leaves the fence. (Uploaded in frame 6, PX4's RTL could not read
+/// the rally point and flew 1289 m outside the fence.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_px4_mission_ending_in_rtl_with_a_rally_point_lands_at_it_inside_the_fence() {
+    use mavlink::dialects::ardupilotmega::MavMessage;
+    use mxd_core::geofence::FenceSet;
+    use mxd_core::position::LatLon;
+
+    let mut s = Scenario::new("rally-rtl", SitlVehicle::Px4);
+    s.mission = Some(util::fixture("missions/qgc-px4-rally-rtl.plan"));
+    let (sim, real) = tokio::join!(
+        fly_on(&s, Peer::Sim),
+        fly_on(&s, Peer::Real(RealVehicle::Px4))
+    );
+    let rally = LatLon::new(-35.3622, 149.1678);
+    for f in [&sim, &real] {
+        let mission = f.mission();
+        assert!(
+            mission.return_point.lat_lon().distance_m(&rally) < 0.5,
+            "the plan's rally point is its return point"
+        );
+        // Lands at the rally point (the plan's return point), DONE.
+        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
+        let log = util::tlog(f);
+        assert!(
+            !log.iter()
+                .any(|l| matches!(&l.msg, MavMessage::STATUSTEXT(t)
+                if t.text.to_str().unwrap_or("").contains("unsupported MAV_FRAME"))),
+            "PX4 could not read the rally point\n{}",
+            f.describe()
+        );
+        let fences = FenceSet::new(&mission.fences);
+        let outside = log
+            .iter()
+            .filter_map(|l| match &l.msg {
+                MavMessage::GLOBAL_POSITION_INT(p) if l.compid == 1 && p.lat != 0 => {
+                    Some(LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7))
+                }
+                _ => None,
+            })
+            .find(|p| fences.check_point(*p).is_err());
+        assert_eq!(outside, None, "left the fence\n{}", f.describe());
+    }
+    judge::same_timeline(&sim, &real);
+}
+
+/// The pass-through kinds PX4 takes, DO items among them as QGC (frame 2)
+/// and Mission Planner (frames 0 and 3) give them, uploaded on their own:
+/// mxd sends every item without a stored position in frame MISSION (PX4
+/// refuses a DO item in a global frame), and the read-back must be what the
+/// storage model (`stored.rs`) says PX4 keeps, on the simulated vehicle and
+/// on real PX4 alike.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_pass_through_kind_px4_takes_is_stored_as_the_storage_model_says() {
+    use std::time::Duration;
+
+    use mxd_core::mission::PlanItem;
+    use mxd_core::mission::item::MissionItem;
+    use mxd_core::position::LatLon;
+    use mxd_link::{ConnectionSpec, Link, LinkConfig};
+    use mxd_sitl::{Endpoint, Profile, SimConfig};
+
+    let home = LatLon::new(-35.363261, 149.16523);
+    let near = home.destination(0.0, 80.0);
+    let located = |command: u16, p: [f64; 4], alt: f64| MissionItem {
+        command,
+        frame: 3,
+        params: [p[0], p[1], p[2], p[3], near.lat_deg, near.lon_deg, alt],
+        autocontinue: true,
+    };
+    let plain = |command: u16, frame: u8, p: [f64; 7]| MissionItem {
+        command,
+        frame,
+        params: p,
+        autocontinue: true,
+    };
+    let items = vec![
+        located(16, [0.0, 0.0, 0.0, 0.0], 30.0),
+        plain(178, 2, [1.0, 7.5, 40.7, 0.0, 0.0, 0.0, 0.0]),
+        plain(178, 0, [1.0, 15.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(178, 3, [1.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        located(19, [5.0, 0.0, 0.0, 0.0], 30.0),
+        located(195, [1.0, 2.0, 3.0, 4.0], 5.0),
+        plain(197, 2, [0.0; 7]),
+        plain(205, 2, [-45.5, 10.25, 90.75, 3.0, 0.0, 0.0, 2.0]),
+        plain(1000, 2, [-30.5, 45.25, 1.5, 2.5, 0.0, 0.0, 0.0]),
+        plain(206, 2, [25.5, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(203, 2, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.0]),
+        plain(2000, 2, [0.0, 2.5, 5.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(2001, 2, [0.0; 7]),
+        plain(2500, 2, [0.0; 7]),
+        plain(2501, 2, [0.0; 7]),
+        plain(112, 0, [3.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(114, 3, [20.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        plain(93, 2, [5.0, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0]),
+        plain(189, 3, [0.0; 7]),
+        located(21, [0.0; 4], 0.0),
+    ];
+    let plan = mxd_core::mission::MissionPlan {
+        items: items
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect(),
+        fences: Vec::new(),
+        rally: Vec::new(),
+    };
+    let upload = |connection: String, who: String| {
+        let plan = plan.clone();
+        async move {
+            let spec = ConnectionSpec::parse(&connection).expect("spec");
+            let (link, _events) = Link::connect(&spec, LinkConfig::default())
+                .await
+                .expect("link opens");
+            let exchange = async {
+                link.link_state()
+                    .wait_for(|s| s.up)
+                    .await
+                    .expect("link state");
+                link.telemetry()
+                    .wait_for(|t| t.position.is_some())
+                    .await
+                    .expect("telemetry");
+                link.upload_plan(&plan).await
+            };
+            let report = tokio::time::timeout(Duration::from_secs(120), exchange)
+                .await
+                .unwrap_or_else(|_| panic!("{who}: no upload within 120 s"));
+            link.shutdown().await;
+            let report = report.unwrap_or_else(|e| panic!("{who}: {e}"));
+            assert!(report.verified, "{who}");
+        }
+    };
+    let sim = mxd_sitl::spawn(
+        SimConfig::fast(Profile::Px4Quad),
+        Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()),
+    )
+    .await
+    .expect("sim spawns");
+    let sitl = autopilots::RealSitl::start(RealVehicle::Px4, autopilots::SPEEDUP);
+    tokio::join!(
+        upload(
+            format!("udpout:{}", sim.local_addr()),
+            "sim PX4".to_string()
+        ),
+        upload(sitl.connection(), "real PX4".to_string()),
+    );
+    sim.stop().await.expect("sim stops");
+    drop(sitl);
+}

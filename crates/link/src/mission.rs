@@ -1077,7 +1077,25 @@ pub fn encode_mission(
     let mission_frame = MavFrame::MAV_FRAME_MISSION;
     for (index, plan_item) in items.iter().enumerate() {
         out.push(match plan_item {
-            PlanItem::Planned { item, .. } => planned_item(index, item, autopilot)?,
+            PlanItem::Planned { item, .. } => {
+                let mut wire = planned_item(index, item, autopilot)?;
+                // PX4 flies a take-off on to its position after the climb: a
+                // take-off planned "here" (null or 0, 0: QGC's, Mission
+                // Planner's) sent as 0, 0 took real PX4 towards null island.
+                let takeoff = matches!(
+                    item.command,
+                    mxd_core::mission::item::cmd::NAV_TAKEOFF
+                        | mxd_core::mission::item::cmd::NAV_VTOL_TAKEOFF
+                );
+                if px4
+                    && takeoff
+                    && (wire.x, wire.y) == (0, 0)
+                    && let Some(h) = home
+                {
+                    (wire.x, wire.y) = (deg_e7(h.lat_deg), deg_e7(h.lon_deg));
+                }
+                wire
+            }
             PlanItem::Takeoff { alt_m } => {
                 let (x, y) = home.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
                 #[allow(deprecated)]
@@ -1521,6 +1539,30 @@ mod tests {
         match step {
             Step::Send(MavMessage::MISSION_ITEM_INT(i)) => i.seq,
             other => panic!("expected an item, got {other:?}"),
+        }
+    }
+
+    /// A take-off planned "here" goes to PX4 at home: PX4 flies on to a
+    /// take-off's position, and 0, 0 is null island.
+    #[test]
+    fn a_takeoff_planned_here_goes_to_px4_at_home() {
+        use mxd_core::mission::item::{MissionItem, cmd, frame};
+        let home = Location::new(-35.363261, 149.16523, 584.0, AltFrame::Amsl);
+        for (lat, lon) in [(0.0, 0.0), (f64::NAN, f64::NAN)] {
+            let mut takeoff = MissionItem::new(cmd::NAV_TAKEOFF, frame::GLOBAL_RELATIVE_ALT);
+            takeoff.params = [0.0, 0.0, 0.0, f64::NAN, lat, lon, 20.0];
+            let items = [PlanItem::Planned {
+                waypoint_id: None,
+                item: takeoff,
+            }];
+            let px4 = encode_mission(&items, AutopilotKind::Px4, Some(home)).unwrap();
+            assert_eq!((px4[0].x, px4[0].y), (-353_632_610, 1_491_652_300));
+            let ap = encode_mission(&items, AutopilotKind::ArduPilot, Some(home)).unwrap();
+            assert_eq!(
+                (ap[1].x, ap[1].y),
+                (0, 0),
+                "ArduPilot takes off where it is"
+            );
         }
     }
 

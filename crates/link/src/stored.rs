@@ -275,7 +275,8 @@ fn px4_form(command: MavCmd, frame: MavFrame, param1: f32) -> Option<Form> {
         MAV_CMD_NAV_ROI | MAV_CMD_DO_SET_ROI if px4_roi_location(param1) => {
             at([Dropped, Float, Float, Float])
         }
-        MAV_CMD_DO_SET_ROI_LOCATION => at([Float; 4]),
+        // Real PX4 gave 1, 2, 3, 4 back as 0s.
+        MAV_CMD_DO_SET_ROI_LOCATION => at([Dropped; 4]),
         MAV_CMD_CONDITION_GATE => at([Dropped; 4]),
         _ => return None,
     })

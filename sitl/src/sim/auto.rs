@@ -183,6 +183,23 @@ impl Sim {
                         0.3
                     };
                     if !self.kin.on_ground && self.kin.alt_m >= alt_m - tol {
+                        if self.profile == Profile::Px4Quad {
+                            // PX4 flies on to the take-off's position once it has
+                            // climbed (real PX4 headed for null island from 0, 0).
+                            let to = to_local_m(
+                                &self.origin,
+                                geo::e7_to_deg(it.x),
+                                geo::e7_to_deg(it.y),
+                            );
+                            if dist_m(self.kin.pos_ne(), to) > self.wp_radius(it) {
+                                return Some(Guidance::GoTo {
+                                    north_m: to.0,
+                                    east_m: to.1,
+                                    alt_m,
+                                    speed_m_s: self.cruise_speed(),
+                                });
+                            }
+                        }
                         None
                     } else {
                         Some(g)
