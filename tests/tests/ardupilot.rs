@@ -536,3 +536,38 @@ async fn copter_flies_ardupilots_do_change_speed_autotest_mission_inside_a_fence
     }
     judge::same_timeline(&sim, &real);
 }
+
+/// The rally-point mission of `px4.rs` for ArduCopter
+/// (`tests/fixtures/missions/qgc-copter-rally-rtl.plan`: an inclusion fence,
+/// a rally point, five waypoints, a final RETURN_TO_LAUNCH): the rally point
+/// goes up in frame 3, ArduCopter's RTL takes it as the nearest return
+/// point and lands there, inside the fence, on the real autopilot and the
+/// simulated vehicle alike.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_mission_ending_in_rtl_with_a_rally_point_lands_at_it_inside_the_fence() {
+    use mxd_core::geofence::FenceSet;
+
+    let mut s = Scenario::new("rally-rtl", SitlVehicle::Copter);
+    s.mission = Some(util::fixture("missions/qgc-copter-rally-rtl.plan"));
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    let rally = LatLon::new(-35.3622, 149.1678);
+    for f in [&sim, &real] {
+        let mission = f.mission();
+        assert!(mission.return_point.lat_lon().distance_m(&rally) < 0.5);
+        util::flew_the_plan(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
+        let fences = FenceSet::new(&mission.fences);
+        let outside = util::tlog(f)
+            .into_iter()
+            .filter_map(|l| match l.msg {
+                mavlink::dialects::ardupilotmega::MavMessage::GLOBAL_POSITION_INT(p)
+                    if l.compid == 1 && p.lat != 0 =>
+                {
+                    Some(LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7))
+                }
+                _ => None,
+            })
+            .find(|p| fences.check_point(*p).is_err());
+        assert_eq!(outside, None, "left the fence\n{}", f.describe());
+    }
+    judge::same_timeline(&sim, &real);
+}
