@@ -192,3 +192,26 @@ async fn every_pass_through_kind_px4_takes_is_stored_as_the_storage_model_says()
     sim.stop().await.expect("sim stops");
     drop(sitl);
 }
+
+/// A QGC plan whose landing is planned "here" (null latitude and
+/// longitude), fenced: PX4 reads a position of 0, 0 as null island (it
+/// refused the mission, "Geofence violation for waypoint 7"), so mxd sends
+/// the position before the landing, and PX4 lands there
+/// (`tests/fixtures/missions/qgc-px4-land-here.plan`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_px4_landing_planned_here_lands_at_the_last_waypoint() {
+    use mxd_core::position::LatLon;
+
+    let mut s = Scenario::new("land-here", SitlVehicle::Px4);
+    s.mission = Some(util::fixture("missions/qgc-px4-land-here.plan"));
+    let (sim, real) = tokio::join!(
+        fly_on(&s, Peer::Sim),
+        fly_on(&s, Peer::Real(RealVehicle::Px4))
+    );
+    let last_waypoint = LatLon::new(-35.3618, 149.1686);
+    for f in [&sim, &real] {
+        util::assert_completed(f);
+        util::assert_landed_disarmed_near(f, last_waypoint, judge::COPTER_LANDING_RADIUS_M);
+    }
+    judge::same_timeline(&sim, &real);
+}

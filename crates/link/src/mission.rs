@@ -1075,24 +1075,31 @@ pub fn encode_mission(
     }
     #[allow(deprecated)]
     let mission_frame = MavFrame::MAV_FRAME_MISSION;
+    // Where the vehicle is when an item planned "here" comes up.
+    let mut last_position = home.map(|h| (h.lat_deg, h.lon_deg));
     for (index, plan_item) in items.iter().enumerate() {
         out.push(match plan_item {
             PlanItem::Planned { item, .. } => {
                 let mut wire = planned_item(index, item, autopilot)?;
-                // PX4 flies a take-off on to its position after the climb: a
-                // take-off planned "here" (null or 0, 0: QGC's, Mission
-                // Planner's) sent as 0, 0 took real PX4 towards null island.
-                let takeoff = matches!(
-                    item.command,
-                    mxd_core::mission::item::cmd::NAV_TAKEOFF
-                        | mxd_core::mission::item::cmd::NAV_VTOL_TAKEOFF
-                );
+                // PX4 reads 0, 0 as null island, not "here": a take-off
+                // planned here (null or 0, 0) took real PX4 towards it after
+                // the climb, and a landing planned here made it refuse a
+                // fenced mission ("Geofence violation for waypoint"). Here
+                // is home for a take-off, the position before for a landing.
+                use mxd_core::mission::item::cmd;
+                let here = match item.command {
+                    cmd::NAV_TAKEOFF | cmd::NAV_VTOL_TAKEOFF => {
+                        home.map(|h| (h.lat_deg, h.lon_deg))
+                    }
+                    cmd::NAV_LAND | cmd::NAV_VTOL_LAND => last_position,
+                    _ => None,
+                };
                 if px4
-                    && takeoff
                     && (wire.x, wire.y) == (0, 0)
-                    && let Some(h) = home
+                    && alt_frame(wire.frame).is_some()
+                    && let Some((lat, lon)) = here
                 {
-                    (wire.x, wire.y) = (deg_e7(h.lat_deg), deg_e7(h.lon_deg));
+                    (wire.x, wire.y) = (deg_e7(lat), deg_e7(lon));
                 }
                 wire
             }
@@ -1160,6 +1167,12 @@ pub fn encode_mission(
                 0.0,
             ),
         });
+        if let Some(p) = out
+            .last()
+            .filter(|p| alt_frame(p.frame).is_some() && (p.x, p.y) != (0, 0))
+        {
+            last_position = Some((e7_deg(p.x), e7_deg(p.y)));
+        }
     }
     Ok(out)
 }
@@ -1542,10 +1555,10 @@ mod tests {
         }
     }
 
-    /// A take-off planned "here" goes to PX4 at home: PX4 flies on to a
-    /// take-off's position, and 0, 0 is null island.
+    /// A take-off planned "here" goes to PX4 at home, a landing at the
+    /// position before it: PX4 reads 0, 0 as null island.
     #[test]
-    fn a_takeoff_planned_here_goes_to_px4_at_home() {
+    fn a_takeoff_or_landing_planned_here_goes_to_px4_where_here_is() {
         use mxd_core::mission::item::{MissionItem, cmd, frame};
         let home = Location::new(-35.363261, 149.16523, 584.0, AltFrame::Amsl);
         for (lat, lon) in [(0.0, 0.0), (f64::NAN, f64::NAN)] {
@@ -1564,6 +1577,24 @@ mod tests {
                 "ArduPilot takes off where it is"
             );
         }
+        // A landing planned here lands where the item before it is.
+        let mut wp = MissionItem::new(cmd::NAV_WAYPOINT, frame::GLOBAL_RELATIVE_ALT);
+        wp.params = [0.0, 0.0, 0.0, 0.0, -35.3618, 149.1686, 20.0];
+        let mut speed = MissionItem::new(cmd::DO_CHANGE_SPEED, frame::MISSION);
+        speed.params[1] = 5.0;
+        let mut land = MissionItem::new(cmd::NAV_LAND, frame::GLOBAL_RELATIVE_ALT);
+        (land.params[4], land.params[5]) = (f64::NAN, f64::NAN);
+        let items: Vec<PlanItem> = [wp, speed, land]
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect();
+        let px4 = encode_mission(&items, AutopilotKind::Px4, Some(home)).unwrap();
+        assert_eq!((px4[2].x, px4[2].y), (-353_618_000, 1_491_686_000));
+        let ap = encode_mission(&items, AutopilotKind::ArduPilot, Some(home)).unwrap();
+        assert_eq!((ap[3].x, ap[3].y), (0, 0), "ArduPilot lands where it is");
     }
 
     /// A Mission Planner file gives DO items a global frame; PX4 refuses a
