@@ -20,7 +20,7 @@
 //! ArduCopter 4.7-dev, ArduPlane 4.7-dev and PX4 1.16-dev SITL
 //! (`sitl/conformance/fixtures`, `crates/link/tests/stored_fixtures.rs`).
 //! Where a field's width was not measured it is compared as "the value or
-//! its whole part" ([`Kept::Number`]), which still catches a corrupted item.
+//! its whole part" (`Kept::Number`), which still catches a corrupted item.
 //!
 //! A command with no known stored form (a pass-through the table does not
 //! list) is compared by command and position in the list only, and logged:
