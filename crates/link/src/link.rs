@@ -864,7 +864,21 @@ impl LinkHandle {
         items: &[PlanItem],
     ) -> Result<Vec<mavlink::dialects::ardupilotmega::MISSION_ITEM_INT_DATA>, MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
-        let wire = encode_mission(items, vehicle.autopilot, self.home())?;
+        // PX4 has no home item and flies on to a take-off's position: before
+        // its home is known, here is where the vehicle is.
+        let here = self.home().or_else(|| {
+            let px4 = vehicle.autopilot == mxd_core::telemetry::AutopilotKind::Px4;
+            let at = self.shared.telemetry.borrow().position;
+            at.filter(|_| px4).map(|p| {
+                mxd_core::position::Location::new(
+                    p.lat_deg,
+                    p.lon_deg,
+                    p.alt_amsl_m,
+                    mxd_core::position::AltFrame::Amsl,
+                )
+            })
+        });
+        let wire = encode_mission(items, vehicle.autopilot, here)?;
         self.upload_list(MissionKind::Mission, wire.clone(), vehicle)
             .await?;
         let _ = self.out.send(OutgoingBox(Outgoing::MissionReplaced)).await;

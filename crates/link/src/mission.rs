@@ -1075,8 +1075,11 @@ pub fn encode_mission(
     }
     #[allow(deprecated)]
     let mission_frame = MavFrame::MAV_FRAME_MISSION;
-    // Where the vehicle is when an item planned "here" comes up.
+    // Where the vehicle is when an item planned "here" comes up. PX4 flies
+    // on to a take-off's position: before home is known, the first place
+    // the plan goes, never 0, 0.
     let mut last_position = home.map(|h| (h.lat_deg, h.lon_deg));
+    let takeoff_here = home.or_else(|| first_location(items));
     for (index, plan_item) in items.iter().enumerate() {
         out.push(match plan_item {
             PlanItem::Planned { item, .. } => {
@@ -1089,7 +1092,7 @@ pub fn encode_mission(
                 use mxd_core::mission::item::cmd;
                 let here = match item.command {
                     cmd::NAV_TAKEOFF | cmd::NAV_VTOL_TAKEOFF => {
-                        home.map(|h| (h.lat_deg, h.lon_deg))
+                        takeoff_here.map(|h| (h.lat_deg, h.lon_deg))
                     }
                     cmd::NAV_LAND | cmd::NAV_VTOL_LAND => last_position,
                     _ => None,
@@ -1104,7 +1107,8 @@ pub fn encode_mission(
                 wire
             }
             PlanItem::Takeoff { alt_m } => {
-                let (x, y) = home.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
+                let at = if px4 { takeoff_here } else { home };
+                let (x, y) = at.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
                 #[allow(deprecated)]
                 let f = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
                 item(
