@@ -246,8 +246,20 @@ fn ap_mission_item(profile: Profile, it: &Item) -> Result<Item, MavMissionResult
         out.z = ((it.z * 100.0) as i32) as f32 * 0.01;
     } else {
         out.frame = MavFrame::MAV_FRAME_GLOBAL;
+        // x, y, z of an item without a location come back 0 unless the
+        // command has a field for them (measured: a DO_SET_SERVO's x/y/z
+        // zeroed, DO_MOUNT_CONTROL's z and DO_DIGICAM_CONTROL's x kept).
+        if !ap_keeps_xyz(cmd) {
+            (out.x, out.y, out.z) = (0, 0, 0.0);
+        }
     }
     Ok(out)
+}
+
+/// Commands without a location whose x, y or z `AP_Mission` keeps in a field of its own
+/// (digicam settings, the gimbal's flags and id, an attitude's climb rate, the mount's).
+fn ap_keeps_xyz(cmd: u32) -> bool {
+    matches!(cmd, 202 | 203 | 205 | 1000 | 42703)
 }
 
 fn ap_fence_item(it: &Item) -> Result<Item, MavMissionResult> {
@@ -390,14 +402,14 @@ fn px4_item(kind: ListKind, it: &Item, int_mode: bool) -> Result<Item, MavMissio
             31 => [bool01(p1), p2, 0.0, bool01(p4)],
             5001 | 5002 => [(p1 + 0.5).trunc(), 0.0, 0.0, 0.0],
             5003 | 5004 => [p1, 0.0, 0.0, 0.0],
-            195 => [p1, p2, p3, p4],
             _ => [0.0; 4],
         };
         out.param1 = params[0];
         out.param2 = params[1];
         out.param3 = params[2];
         out.param4 = params[3];
-        out.frame = with_int(it.frame);
+        // Kept as sent (PX4's RTL reads a rally point's frame); a download
+        // gives it in the download's form.
     } else if it.frame == MavFrame::MAV_FRAME_MISSION {
         if !px4_mission_frame_cmd(cmd) {
             return Err(MAV_MISSION_UNSUPPORTED);

@@ -959,7 +959,10 @@ fn first_location(items: &[PlanItem]) -> Option<Location> {
 
 /// A planned item on the wire, as planned: its command and params, its
 /// frame (a global frame as its `_INT` twin, which is what MISSION_ITEM_INT
-/// carries), its position in 1e-7 degrees, its autocontinue flag. A null
+/// carries; frame MISSION for a command the autopilot keeps no position
+/// for, `stored::stores_position`, since PX4 refuses a DO item in a global
+/// frame and ArduPilot ignores its frame), its position in 1e-7 degrees,
+/// its autocontinue flag. A null
 /// (NaN) latitude or longitude is "here" and goes out as 0. PX4 counts a
 /// DO_JUMP's target from 0 (it has no home item), ArduPilot from 1 like the plan.
 fn planned_item(
@@ -975,7 +978,9 @@ fn planned_item(
             it.command
         ),
     })?;
+    let positioned = crate::stored::stores_position(autopilot, it.command, it.params[0]);
     let wire_frame = match it.frame {
+        _ if positioned == Some(false) => mxd_core::mission::item::frame::MISSION,
         mxd_core::mission::item::frame::GLOBAL => mxd_core::mission::item::frame::GLOBAL_INT,
         mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT => {
             mxd_core::mission::item::frame::GLOBAL_RELATIVE_ALT_INT
@@ -1070,11 +1075,40 @@ pub fn encode_mission(
     }
     #[allow(deprecated)]
     let mission_frame = MavFrame::MAV_FRAME_MISSION;
+    // Where the vehicle is when an item planned "here" comes up. PX4 flies
+    // on to a take-off's position: before home is known, the first place
+    // the plan goes, never 0, 0.
+    let mut last_position = home.map(|h| (h.lat_deg, h.lon_deg));
+    let takeoff_here = home.or_else(|| first_location(items));
     for (index, plan_item) in items.iter().enumerate() {
         out.push(match plan_item {
-            PlanItem::Planned { item, .. } => planned_item(index, item, autopilot)?,
+            PlanItem::Planned { item, .. } => {
+                let mut wire = planned_item(index, item, autopilot)?;
+                // PX4 reads 0, 0 as null island, not "here": a take-off
+                // planned here (null or 0, 0) took real PX4 towards it after
+                // the climb, and a landing planned here made it refuse a
+                // fenced mission ("Geofence violation for waypoint"). Here
+                // is home for a take-off, the position before for a landing.
+                use mxd_core::mission::item::cmd;
+                let here = match item.command {
+                    cmd::NAV_TAKEOFF | cmd::NAV_VTOL_TAKEOFF => {
+                        takeoff_here.map(|h| (h.lat_deg, h.lon_deg))
+                    }
+                    cmd::NAV_LAND | cmd::NAV_VTOL_LAND => last_position,
+                    _ => None,
+                };
+                if px4
+                    && (wire.x, wire.y) == (0, 0)
+                    && alt_frame(wire.frame).is_some()
+                    && let Some((lat, lon)) = here
+                {
+                    (wire.x, wire.y) = (deg_e7(lat), deg_e7(lon));
+                }
+                wire
+            }
             PlanItem::Takeoff { alt_m } => {
-                let (x, y) = home.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
+                let at = if px4 { takeoff_here } else { home };
+                let (x, y) = at.map_or((0, 0), |h| (deg_e7(h.lat_deg), deg_e7(h.lon_deg)));
                 #[allow(deprecated)]
                 let f = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
                 item(
@@ -1137,6 +1171,12 @@ pub fn encode_mission(
                 0.0,
             ),
         });
+        if let Some(p) = out
+            .last()
+            .filter(|p| alt_frame(p.frame).is_some() && (p.x, p.y) != (0, 0))
+        {
+            last_position = Some((e7_deg(p.x), e7_deg(p.y)));
+        }
     }
     Ok(out)
 }
@@ -1304,10 +1344,41 @@ pub fn decode_fences(items: &[MISSION_ITEM_INT_DATA]) -> Result<Vec<Fence>, Miss
     Ok(out)
 }
 
-pub fn encode_rally(points: &[Location]) -> Vec<MISSION_ITEM_INT_DATA> {
+/// Rally points in the float frames (GLOBAL_RELATIVE_ALT 3, GLOBAL 0), in
+/// MISSION_ITEM_INT: PX4 keeps a rally point's frame as sent and its RTL
+/// reads only frames 0 and 3; with any other ("RTL: unsupported MAV_FRAME")
+/// it flies to a destination it never set. ArduPilot's AP_Rally takes 0, 3
+/// and 10 alike. A terrain-relative rally point has no form PX4's RTL
+/// reads, so it is refused before anything is sent.
+pub fn encode_rally(
+    points: &[Location],
+    autopilot: AutopilotKind,
+) -> Result<Vec<MISSION_ITEM_INT_DATA>, MissionError> {
+    #[allow(deprecated)]
     points
         .iter()
-        .map(|p| located(MavCmd::MAV_CMD_NAV_RALLY_POINT, [0.0; 4], p))
+        .enumerate()
+        .map(|(index, p)| {
+            let frame = match p.frame {
+                AltFrame::Relative => MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                AltFrame::Amsl => MavFrame::MAV_FRAME_GLOBAL,
+                AltFrame::Terrain if autopilot != AutopilotKind::Px4 => {
+                    MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT
+                }
+                AltFrame::Terrain => {
+                    return Err(MissionError::Encode {
+                        index,
+                        reason: "PX4's RTL reads a rally point only relative to home \
+                                 or above sea level, not above terrain"
+                            .into(),
+                    });
+                }
+            };
+            Ok(MISSION_ITEM_INT_DATA {
+                frame,
+                ..located(MavCmd::MAV_CMD_NAV_RALLY_POINT, [0.0; 4], p)
+            })
+        })
         .collect()
 }
 
@@ -1486,6 +1557,104 @@ mod tests {
             Step::Send(MavMessage::MISSION_ITEM_INT(i)) => i.seq,
             other => panic!("expected an item, got {other:?}"),
         }
+    }
+
+    /// A take-off planned "here" goes to PX4 at home, a landing at the
+    /// position before it: PX4 reads 0, 0 as null island.
+    #[test]
+    fn a_takeoff_or_landing_planned_here_goes_to_px4_where_here_is() {
+        use mxd_core::mission::item::{MissionItem, cmd, frame};
+        let home = Location::new(-35.363261, 149.16523, 584.0, AltFrame::Amsl);
+        for (lat, lon) in [(0.0, 0.0), (f64::NAN, f64::NAN)] {
+            let mut takeoff = MissionItem::new(cmd::NAV_TAKEOFF, frame::GLOBAL_RELATIVE_ALT);
+            takeoff.params = [0.0, 0.0, 0.0, f64::NAN, lat, lon, 20.0];
+            let items = [PlanItem::Planned {
+                waypoint_id: None,
+                item: takeoff,
+            }];
+            let px4 = encode_mission(&items, AutopilotKind::Px4, Some(home)).unwrap();
+            assert_eq!((px4[0].x, px4[0].y), (-353_632_610, 1_491_652_300));
+            let ap = encode_mission(&items, AutopilotKind::ArduPilot, Some(home)).unwrap();
+            assert_eq!(
+                (ap[1].x, ap[1].y),
+                (0, 0),
+                "ArduPilot takes off where it is"
+            );
+        }
+        // A landing planned here lands where the item before it is.
+        let mut wp = MissionItem::new(cmd::NAV_WAYPOINT, frame::GLOBAL_RELATIVE_ALT);
+        wp.params = [0.0, 0.0, 0.0, 0.0, -35.3618, 149.1686, 20.0];
+        let mut speed = MissionItem::new(cmd::DO_CHANGE_SPEED, frame::MISSION);
+        speed.params[1] = 5.0;
+        let mut land = MissionItem::new(cmd::NAV_LAND, frame::GLOBAL_RELATIVE_ALT);
+        (land.params[4], land.params[5]) = (f64::NAN, f64::NAN);
+        let items: Vec<PlanItem> = [wp, speed, land]
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect();
+        let px4 = encode_mission(&items, AutopilotKind::Px4, Some(home)).unwrap();
+        assert_eq!((px4[2].x, px4[2].y), (-353_618_000, 1_491_686_000));
+        let ap = encode_mission(&items, AutopilotKind::ArduPilot, Some(home)).unwrap();
+        assert_eq!((ap[3].x, ap[3].y), (0, 0), "ArduPilot lands where it is");
+    }
+
+    /// A Mission Planner file gives DO items a global frame; PX4 refuses a
+    /// DO item in one, so it goes out in frame MISSION to both autopilots.
+    #[test]
+    fn a_do_item_planned_in_a_global_frame_goes_out_in_frame_mission() {
+        use mxd_core::mission::item::{MissionItem, cmd, frame};
+        let mut speed = MissionItem::new(cmd::DO_CHANGE_SPEED, frame::GLOBAL_RELATIVE_ALT);
+        speed.params = [1.0, 15.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let mut wp = MissionItem::new(cmd::NAV_WAYPOINT, frame::GLOBAL_RELATIVE_ALT);
+        wp.params = [0.0, 0.0, 0.0, 0.0, -35.3627, 149.1658, 20.0];
+        let mut land_start = MissionItem::new(cmd::DO_LAND_START, frame::GLOBAL_RELATIVE_ALT);
+        land_start.params = [0.0, 0.0, 0.0, 0.0, -35.3627, 149.1658, 0.0];
+        let items: Vec<PlanItem> = [speed, wp, land_start]
+            .into_iter()
+            .map(|item| PlanItem::Planned {
+                waypoint_id: None,
+                item,
+            })
+            .collect();
+        let ap = encode_mission(&items, AutopilotKind::ArduPilot, None).unwrap();
+        let px4 = encode_mission(&items, AutopilotKind::Px4, None).unwrap();
+        for wire in [&ap[1..], &px4[..]] {
+            assert_eq!(wire[0].frame, MavFrame::MAV_FRAME_MISSION);
+            assert_eq!((wire[0].param1, wire[0].param2), (1.0, 15.0));
+            assert_eq!(wire[1].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT);
+        }
+        // ArduPilot keeps DO_LAND_START's position, PX4 takes it only in frame MISSION.
+        assert_eq!(ap[3].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT);
+        assert_eq!(px4[2].frame, MavFrame::MAV_FRAME_MISSION);
+    }
+
+    /// PX4's RTL reads a rally point only in frame 0 or 3 (it flew away from
+    /// a frame 6 one); ArduPilot reads those too.
+    #[test]
+    fn rally_points_go_out_in_the_frames_an_rtl_reads() {
+        let rel = Location::new(-35.3625, 149.1650, 30.0, AltFrame::Relative);
+        let amsl = Location::new(-35.3625, 149.1650, 614.0, AltFrame::Amsl);
+        let terrain = Location::new(-35.3625, 149.1650, 30.0, AltFrame::Terrain);
+        for autopilot in [AutopilotKind::ArduPilot, AutopilotKind::Px4] {
+            let wire = encode_rally(&[rel, amsl], autopilot).unwrap();
+            assert_eq!(wire[0].frame, MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT);
+            assert_eq!(wire[1].frame, MavFrame::MAV_FRAME_GLOBAL);
+            assert_eq!(
+                (wire[0].x, wire[0].y, wire[0].z),
+                (-353_625_000, 1_491_650_000, 30.0)
+            );
+            assert_eq!(wire[0].command, MavCmd::MAV_CMD_NAV_RALLY_POINT);
+        }
+        let ap = encode_rally(&[terrain], AutopilotKind::ArduPilot).unwrap();
+        assert_eq!(ap[0].frame, MavFrame::MAV_FRAME_GLOBAL_TERRAIN_ALT);
+        let err = encode_rally(&[rel, terrain], AutopilotKind::Px4).unwrap_err();
+        assert!(
+            matches!(err, MissionError::Encode { index: 1, .. }),
+            "{err}"
+        );
     }
 
     #[test]
