@@ -48,6 +48,17 @@ deps:
 test: deps
     PROPTEST_CASES={{proptest_cases}} PROPTEST_RNG_SEED=${PROPTEST_RNG_SEED:-20261213} cargo test --workspace -- --test-threads 4
 
+# Seeded chaos flights on the simulated vehicle, each held to the safety judge: a plan
+# and faults drawn from each seed (`just chaos 17` replays one, `just chaos 1-500` flies
+# more). `just test` flies 1-50; a failing seed prints the command that flies it again.
+chaos seeds="1-50":
+    MXD_CHAOS_SEEDS={{seeds}} PROPTEST_CASES={{proptest_cases}} cargo test --workspace --test flights -- chaos_sim:: --nocapture
+
+# The same draws on real ArduCopter, ArduPlane and PX4 (what their SITL can stage);
+# `just test-ardupilot` and `just test-px4` fly seeds 1-2 on each.
+chaos-real seeds="1-2": (need-autopilot "ardupilot") (need-autopilot "px4")
+    MXD_CHAOS_REAL_SEEDS={{seeds}} MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test ardupilot --test px4 -- chaos_seeds --test-threads 3 --nocapture
+
 # Longer property-based fuzzing of the state machines with a fresh seed.
 fuzz cases="50000":
     PROPTEST_CASES={{cases}} cargo test --release -p mxd-core --test fuzz_executor

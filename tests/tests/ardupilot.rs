@@ -18,6 +18,10 @@ mod scenarios;
 /// The judgements shared by every peer.
 mod judge;
 
+/// Seeded chaos: the draw, and its real-autopilot leg.
+mod chaos;
+mod chaos_real;
+
 use std::time::Duration;
 
 use mxd::sitl::{LinkFaults, ScriptedHint, ScriptedOutage, SitlVehicle};
@@ -570,4 +574,18 @@ async fn copter_mission_ending_in_rtl_with_a_rally_point_lands_at_it_inside_the_
         assert_eq!(outside, None, "left the fence\n{}", f.describe());
     }
     judge::same_timeline(&sim, &real);
+}
+
+/// Two chaos seeds on real ArduCopter and two on ArduPlane
+/// (`MXD_CHAOS_REAL_SEEDS`, default 1-2), each held to every safety rule.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn chaos_seeds_on_real_arducopter_keep_every_safety_rule() {
+    let seeds = chaos::seeds_from("MXD_CHAOS_REAL_SEEDS", "1-2");
+    chaos_real::fly_real_seeds(RealVehicle::ArduCopter, SitlVehicle::Copter, &seeds).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn chaos_seeds_on_real_arduplane_keep_every_safety_rule() {
+    let seeds = chaos::seeds_from("MXD_CHAOS_REAL_SEEDS", "1-2");
+    chaos_real::fly_real_seeds(RealVehicle::ArduPlane, SitlVehicle::Plane, &seeds).await;
 }

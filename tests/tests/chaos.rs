@@ -73,14 +73,14 @@ fn offset(from: LatLon, bearing_deg: f64, distance_m: f64) -> LatLon {
 }
 
 /// The vehicle's scale: fence radius, waypoint distances and heights.
-struct Scale {
-    fence_m: (f64, f64),
-    alt_m: (f64, f64),
-    min_wp_m: f64,
-    takeoff_alt_m: f64,
+pub struct Scale {
+    pub fence_m: (f64, f64),
+    pub alt_m: (f64, f64),
+    pub min_wp_m: f64,
+    pub takeoff_alt_m: f64,
 }
 
-fn scale(vehicle: SitlVehicle) -> Scale {
+pub fn scale(vehicle: SitlVehicle) -> Scale {
     match vehicle {
         SitlVehicle::Plane => Scale {
             fence_m: (900.0, 1300.0),
@@ -425,7 +425,7 @@ pub fn sim_options(draw: &Draw) -> SitlOptions {
     opts.scenario = Some(scenario);
     opts.seed = draw.seed;
     opts.hints = draw.hints.clone();
-    opts.timeout = std::time::Duration::from_secs(120);
+    opts.timeout = std::time::Duration::from_secs(60);
     opts
 }
 
@@ -475,7 +475,12 @@ pub fn judge(draw: &Draw, flown: &Flown) {
 /// The seeds to fly: `MXD_CHAOS_SEEDS` ("7", "1-50" or "3,9,12"), else
 /// `default`.
 pub fn seeds(default: &str) -> Vec<u64> {
-    let spec = std::env::var("MXD_CHAOS_SEEDS").unwrap_or_else(|_| default.to_string());
+    seeds_from("MXD_CHAOS_SEEDS", default)
+}
+
+/// The seeds `var` names, else `default`.
+pub fn seeds_from(var: &str, default: &str) -> Vec<u64> {
+    let spec = std::env::var(var).unwrap_or_else(|_| default.to_string());
     spec.split(',')
         .flat_map(|part| match part.trim().split_once('-') {
             Some((a, b)) => {
@@ -487,86 +492,3 @@ pub fn seeds(default: &str) -> Vec<u64> {
         .collect()
 }
 
-#[test]
-fn a_seed_is_one_draw() {
-    for seed in [1, 2, 17] {
-        let a = Draw::new(seed, sim_vehicle(seed), false);
-        let b = Draw::new(seed, sim_vehicle(seed), false);
-        assert_eq!(a.mission, b.mission);
-        assert_eq!(a.sim_scenario, b.sim_scenario);
-        assert_eq!(a.faults, b.faults);
-    }
-    assert_ne!(
-        Draw::new(3, SitlVehicle::Copter, false).mission,
-        Draw::new(4, SitlVehicle::Copter, false).mission
-    );
-}
-
-#[test]
-fn every_draw_of_the_first_hundred_seeds_is_a_valid_sim_scenario() {
-    for seed in 1..=100 {
-        let d = Draw::new(seed, sim_vehicle(seed), false);
-        let parsed = mxd_sitl::Scenario::from_toml(&d.sim_scenario);
-        assert!(
-            parsed.is_ok(),
-            "seed {seed}: {parsed:?}\n{}",
-            d.sim_scenario
-        );
-    }
-}
-
-/// `MXD_CHAOS_SEEDS` (default 1-50) on the simulated vehicle, three at a
-/// time; every seed is flown and judged, then the failures are listed.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn seeded_chaos_flights_keep_every_safety_rule() {
-    let seeds = seeds("1-50");
-    let mut failures = Vec::new();
-    let mut by_kind = std::collections::BTreeMap::<Fault, usize>::new();
-    let mut longest = (0.0, 0);
-    for chunk in seeds.chunks(3) {
-        let mut set = tokio::task::JoinSet::new();
-        for &seed in chunk {
-            set.spawn(async move {
-                let draw = Draw::new(seed, sim_vehicle(seed), false);
-                let opts = sim_options(&draw);
-                let flown = util::fly_unjudged(opts).await;
-                let verdict =
-                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| judge(&draw, &flown)));
-                (
-                    draw,
-                    flown.ended_unix_s - flown.started_unix_s,
-                    verdict.err(),
-                )
-            });
-        }
-        while let Some(joined) = set.join_next().await {
-            let (draw, wall_s, failed) = joined.expect("a chaos flight task");
-            for f in &draw.faults {
-                *by_kind.entry(*f).or_default() += 1;
-            }
-            if wall_s > longest.0 {
-                longest = (wall_s, draw.seed);
-            }
-            if let Some(panic) = failed {
-                let text = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .unwrap_or_else(|| "chaos judge failed".into());
-                failures.push(text);
-            }
-        }
-    }
-    eprintln!(
-        "chaos: {} seeds, faults by kind {by_kind:?}, longest {:.1} s (seed {})",
-        seeds.len(),
-        longest.0,
-        longest.1
-    );
-    assert!(
-        failures.is_empty(),
-        "{} of {} chaos seeds failed:\n\n{}",
-        failures.len(),
-        seeds.len(),
-        failures.join("\n\n")
-    );
-}

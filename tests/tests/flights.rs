@@ -46,7 +46,10 @@ mod tree;
 /// reference ground server after it was down at landing.
 mod targets;
 
-/// Seeded chaos: a plan and faults drawn from each seed (`MXD_CHAOS_SEEDS`,
-/// default 1-50), flown on the simulated vehicle and held to the safety
-/// judge; a failure prints `just chaos SEED`.
+/// Seeded chaos: a plan and faults drawn from each seed, the generator
+/// shared with the real-autopilot binaries.
 mod chaos;
+
+/// `MXD_CHAOS_SEEDS` (default 1-50) flown on the simulated vehicle and held
+/// to the safety judge; a failure prints `just chaos SEED`.
+mod chaos_sim;

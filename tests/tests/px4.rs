@@ -17,6 +17,10 @@ mod scenarios;
 /// The judgements shared by every peer.
 mod judge;
 
+/// Seeded chaos: the draw, and its real-autopilot leg.
+mod chaos;
+mod chaos_real;
+
 use mxd::sitl::SitlVehicle;
 use mxd_core::executor::Variant;
 
@@ -214,4 +218,12 @@ async fn a_px4_landing_planned_here_lands_at_the_last_waypoint() {
         util::assert_landed_disarmed_near(f, last_waypoint, judge::COPTER_LANDING_RADIUS_M);
     }
     judge::same_timeline(&sim, &real);
+}
+
+/// Two chaos seeds on real PX4 SIH (`MXD_CHAOS_REAL_SEEDS`, default 1-2),
+/// each held to every safety rule.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn chaos_seeds_on_real_px4_keep_every_safety_rule() {
+    let seeds = chaos::seeds_from("MXD_CHAOS_REAL_SEEDS", "1-2");
+    chaos_real::fly_real_seeds(RealVehicle::Px4, SitlVehicle::Px4, &seeds).await;
 }
