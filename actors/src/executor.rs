@@ -6,6 +6,10 @@
 //! task, answered later by message), and every command, notifications
 //! included, to the notice channel the daemon logs and reports from. The
 //! 10 Hz tick is a ractor interval timer, never a sleep in a handler.
+//!
+//! With a flight record (`record`), the plan the vehicle holds is written
+//! whenever the executor's changes, and an upload's plan before the upload
+//! is sent, so a restart adopts the mission the vehicle flies.
 
 use std::sync::{Arc, RwLock};
 use std::time::Duration;
@@ -24,6 +28,7 @@ use tokio::sync::mpsc;
 
 use crate::clock::ShellClock;
 use crate::link::LinkMsg;
+use crate::record::RecordStore;
 use crate::services::FlightServices;
 
 /// Messages the executor actor accepts.
@@ -96,6 +101,8 @@ pub struct ExecutorArgs {
     pub clock: ShellClock,
     /// How often `Event::Tick` is fed in.
     pub tick: Duration,
+    /// Where the plan on board is recorded; `None`: nowhere.
+    pub record: Option<RecordStore>,
 }
 
 impl std::fmt::Debug for ExecutorArgs {
@@ -117,6 +124,9 @@ pub struct ExecutorState {
     clock: ShellClock,
     latest_telemetry: Telemetry,
     ticker: JoinHandle<()>,
+    record: Option<RecordStore>,
+    /// The executor's `on_board_version` last written to the record.
+    recorded: u64,
 }
 
 impl std::fmt::Debug for ExecutorState {
@@ -146,6 +156,8 @@ impl Actor for ExecutorActor {
             clock: args.clock,
             latest_telemetry: Telemetry::default(),
             ticker,
+            record: args.record,
+            recorded: 0,
         })
     }
 
@@ -192,7 +204,11 @@ impl Actor for ExecutorActor {
                 }
                 let now = state.clock.now();
                 let commands = state.executor.step(now, event);
+                state.record_on_board();
                 for command in commands {
+                    if matches!(command, Command::UploadMission { .. }) {
+                        state.record_uploading();
+                    }
                     state.dispatch(&myself, now, command);
                 }
             }
@@ -219,6 +235,34 @@ async fn read_params(link: &LinkRef, names: Vec<String>) -> AutopilotParams {
 const READ_PARAMS_TIMEOUT_MS: u64 = 15_000;
 
 impl ExecutorState {
+    /// Writes the plan on board when it changed. A failed write cannot
+    /// stop the flight: it is logged, and a restart then finds the older
+    /// record (or none) and reads the vehicle where it must.
+    fn record_on_board(&mut self) {
+        let version = self.executor.on_board_version();
+        let Some(record) = self.record.as_mut() else {
+            return;
+        };
+        if version == self.recorded {
+            return;
+        }
+        self.recorded = version;
+        if let Err(e) = record.on_board(self.executor.on_board()) {
+            tracing::error!("writing the flight record {}: {e}", record.path().display());
+        }
+    }
+
+    /// Writes the plan about to be uploaded, before it is sent.
+    fn record_uploading(&mut self) {
+        let (Some(record), Some(uploading)) = (self.record.as_mut(), self.executor.uploading())
+        else {
+            return;
+        };
+        if let Err(e) = record.uploading(uploading) {
+            tracing::error!("writing the flight record {}: {e}", record.path().display());
+        }
+    }
+
     fn dispatch(&self, myself: &ActorRef<ExecutorMsg>, at: MonoTime, command: Command) {
         let _ = self.notices.send(FlightNotice {
             at,
@@ -256,6 +300,22 @@ impl ExecutorState {
                         id,
                         outcome,
                     }));
+                }
+            }
+            Command::IdentifyMission { id, candidates } => {
+                let sent = self
+                    .link
+                    .get()
+                    .is_some_and(|l| l.cast(LinkMsg::Identify { id, candidates }).is_ok());
+                if !sent {
+                    let matched = Err("the MAVLink link actor is restarting".to_string());
+                    let _ =
+                        myself.cast(ExecutorMsg::Event(Event::MissionIdentified { id, matched }));
+                }
+            }
+            Command::Cancel { id } => {
+                if let Some(l) = self.link.get() {
+                    let _ = l.cast(LinkMsg::Cancel { id });
                 }
             }
             Command::RequestBitEnvironment {

@@ -145,6 +145,7 @@ impl Actor for FlightSupervisor {
             notices: args.notices,
             clock: spec.clock,
             tick: spec.tick,
+            record: None,
         };
         let (executor, _) =
             Actor::spawn_linked(None, ExecutorActor, executor_args, myself.get_cell()).await?;

@@ -22,6 +22,7 @@
 //!   the post-flight push and its retries.
 //! - [`scan`]: the scan controller: detection feed in, hints and
 //!   target-follow out.
+//! - [`record`]: the flight record, which mission the vehicle holds.
 //! - [`clock`]: the shell's monotonic clock, the only place `now` is read.
 
 pub mod clock;
@@ -31,6 +32,7 @@ pub mod health;
 pub mod link;
 pub mod mission;
 pub mod operator;
+pub mod record;
 pub mod scan;
 pub mod services;
 pub mod telemetry;

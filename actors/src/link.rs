@@ -50,6 +50,16 @@ pub enum LinkMsg {
         /// Make this plan index current before the read-back (a patch).
         current_first: Option<u16>,
     },
+    /// Read the vehicle's mission and say which of these plans it is;
+    /// answered by `Event::MissionIdentified` with `id`.
+    Identify {
+        id: OpId,
+        candidates: Vec<Arc<MissionPlan>>,
+    },
+    /// The requester gave up on operation `id`: abort its task, which
+    /// drops its protocol transaction (no more frames for it), and send
+    /// no outcome for it.
+    Cancel { id: OpId },
     /// Also send every raw link event (including STATUSTEXT) here, for
     /// progress displays and flight records.
     Observe(mpsc::UnboundedSender<LinkEvent>),
@@ -105,6 +115,8 @@ pub struct LinkState {
     forwarder: JoinHandle<()>,
     /// Milliseconds + 1 of the last accepted command's round trip (0: none yet).
     rtt_ms_plus_one: Arc<std::sync::atomic::AtomicU64>,
+    /// The task of every operation still running, by id, for `Cancel`.
+    tasks: std::collections::HashMap<OpId, tokio::task::AbortHandle>,
 }
 
 /// Early events kept at most; telemetry snapshots supersede each other, so
@@ -130,6 +142,7 @@ impl Actor for LinkActor {
             early: Vec::new(),
             forwarder,
             rtt_ms_plus_one: Arc::default(),
+            tasks: std::collections::HashMap::new(),
         })
     }
 
@@ -184,7 +197,7 @@ impl Actor for LinkActor {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
                 let rtt = Arc::clone(&state.rtt_ms_plus_one);
-                tokio::spawn(async move {
+                let task = tokio::spawn(async move {
                     let sent = tokio::time::Instant::now();
                     let outcome = command_outcome(handle.command(intent).await);
                     if outcome == CommandOutcome::Accepted {
@@ -193,6 +206,7 @@ impl Actor for LinkActor {
                     }
                     publish_to(&subscribers, Event::CommandFinished { id, outcome });
                 });
+                state.track(id, &task);
             }
             LinkMsg::ReadParams(names, reply) => {
                 let handle = state.handle.clone();
@@ -224,12 +238,32 @@ impl Actor for LinkActor {
             } => {
                 let handle = state.handle.clone();
                 let subscribers = state.subscribers.clone();
-                tokio::spawn(async move {
+                let task = tokio::spawn(async move {
                     let outcome = upload_outcome(
                         handle.upload_plan_current_first(&plan, current_first).await,
                     );
                     publish_to(&subscribers, Event::MissionUploadFinished { id, outcome });
                 });
+                state.track(id, &task);
+            }
+            LinkMsg::Identify { id, candidates } => {
+                let handle = state.handle.clone();
+                let subscribers = state.subscribers.clone();
+                let task = tokio::spawn(async move {
+                    let plans: Vec<&MissionPlan> = candidates.iter().map(AsRef::as_ref).collect();
+                    let matched = handle
+                        .identify_mission(&plans)
+                        .await
+                        .map_err(|e| e.to_string());
+                    publish_to(&subscribers, Event::MissionIdentified { id, matched });
+                });
+                state.track(id, &task);
+            }
+            LinkMsg::Cancel { id } => {
+                if let Some(task) = state.tasks.remove(&id) {
+                    task.abort();
+                    tracing::info!("operation {id:?} cancelled by the executor");
+                }
             }
         }
         Ok(())
@@ -249,6 +283,11 @@ impl Drop for LinkState {
 }
 
 impl LinkState {
+    fn track(&mut self, id: OpId, task: &JoinHandle<()>) {
+        self.tasks.retain(|_, t| !t.is_finished());
+        self.tasks.insert(id, task.abort_handle());
+    }
+
     fn publish(&mut self, event: Event) {
         if !self.subscribers.is_empty() {
             self.subscribers

@@ -16,7 +16,9 @@
 //! flight state lives in the executor alone and is untouched when another
 //! child restarts. A link restart pauses it (`AutopilotLinkLost`; it
 //! resumes on the new link's first heartbeat); an executor restart starts
-//! a fresh machine that adopts the flight from the vehicle (never re-arms).
+//! a fresh machine that adopts the flight from the vehicle (never re-arms),
+//! against the mission the flight record says the vehicle holds (a patch
+//! included), as the daemon's own restart does.
 //! Events that must not be lost travel on unbounded channels the tree owns
 //! (the executor's notices, the operator's outbound events), never on
 //! ractor's lossy `OutputPort`.
@@ -27,7 +29,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use mxd_core::executor::{Alert, AlertKind, AlertSeverity, Command, Event, Executor};
+use mxd_core::executor::{Alert, AlertKind, AlertSeverity, Command, Event, Executor, on_board};
 use mxd_core::health::Component;
 use mxd_core::restart::{ChildExit, RestartDecision, RestartPolicy, RestartState};
 use mxd_core::time::MonoTime;
@@ -43,6 +45,7 @@ use crate::health::{ChildRestarts, HealthActor, HealthArgs, HealthMsg};
 use crate::link::{LinkActor, LinkArgs, LinkMsg};
 use crate::mission::{MissionArgs, MissionClientActor, MissionMsg, MissionNotice};
 use crate::operator::{BridgeEvent, BridgeEvents, OperatorActor, OperatorArgs, OperatorMsg};
+use crate::record::RecordStore;
 use crate::scan::{EventSink, ScanActor, ScanArgs, ScanMsg, ScanNotice};
 use crate::services::{BoxFuture, FlightServices};
 use crate::telemetry::{TelemetryActor, TelemetryMsg};
@@ -150,6 +153,10 @@ pub struct TreeSpec {
     pub scan: Option<ScanSpec>,
     /// The mission client; `None`: the services pull and push themselves.
     pub mission_client: Option<MissionClientSpec>,
+    /// The flight record (`record`): which mission the vehicle holds, read
+    /// by every executor start so a restart adopts the flight against it;
+    /// `None`: not kept (a restart reads progress against the loaded one).
+    pub flight_record: Option<std::path::PathBuf>,
 }
 
 impl std::fmt::Debug for TreeSpec {
@@ -666,8 +673,18 @@ impl RootState {
                     }),
                     None => Arc::clone(&self.spec.services),
                 };
+                let mut executor = (self.spec.executor)(self.now());
+                let record = self.spec.flight_record.as_ref().map(|path| {
+                    let (store, read) = RecordStore::open(path.clone(), &executor.mission().id);
+                    if let Err(why) = &read {
+                        tracing::warn!("flight record unreadable ({why}); an adopted flight reads the vehicle's mission");
+                    }
+                    executor.resume_with(on_board::resume(read, executor.mission()));
+                    store
+                });
                 let args = ExecutorArgs {
-                    executor: (self.spec.executor)(self.now()),
+                    executor,
+                    record,
                     link: self.peers.link_ref.clone(),
                     services,
                     notices: self.notices.clone(),

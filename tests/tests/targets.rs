@@ -555,3 +555,93 @@ async fn a_follow_ended_by_a_lost_target_or_by_its_timeout_resumes_the_route() {
     station.stop().await;
     rig.stop().await;
 }
+
+/// The executor actor panics right after a middle-waypoint patch reached
+/// the vehicle: the one the tree starts again adopts the flight against
+/// the patched mission (the flight record), so every progress it reports
+/// names the patched plan's waypoint and the flight lands to DONE.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_executor_restarted_after_a_patch_adopts_the_patched_mission() {
+    let server = ground("targets-restart").await;
+    let rig = rig("targets-restart", server.base_url()).await;
+    let feed = feed_addr(&rig).await;
+    let station = launch(&rig).await;
+    sight(feed, 7, TARGET).await;
+    let id = candidate(&station).await;
+    let link = rig.daemon().tree.peers.link_handle().expect("link");
+    let r = station
+        .command(Action::ConfirmTarget { candidate_id: id }, "inspect it")
+        .await
+        .unwrap();
+    assert!(accepted(&r), "{r:?}");
+    let since = Instant::now();
+    while patch_set_current(&rig)
+        .is_none_or(|i| link.telemetry().borrow().mission_current != Some(i))
+    {
+        assert!(
+            since.elapsed() < Duration::from_secs(10),
+            "{:?}",
+            rig.intents()
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let patch = rig
+        .notices()
+        .into_iter()
+        .rev()
+        .find_map(|n| match n.command {
+            Command::UploadMission { plan, .. } => Some(plan),
+            _ => None,
+        })
+        .expect("a patch upload");
+    let crashed_at = rig.notices().len();
+    let executor = rig.daemon().tree.peers.executor().expect("executor");
+    executor
+        .cast(mxd_actors::executor::ExecutorMsg::Crash(
+            "after the patch".into(),
+        ))
+        .unwrap();
+    station
+        .wait_state("DONE", FLIGHT)
+        .await
+        .unwrap_or_else(|e| panic!("{e}; states {:?}", rig.states()));
+    let after = &rig.notices()[crashed_at..];
+    let adopted: Vec<String> = after
+        .iter()
+        .filter_map(|n| match &n.command {
+            Command::Alert(a) if a.kind == mxd_core::executor::AlertKind::Adopted => {
+                Some(a.message.clone())
+            }
+            _ => None,
+        })
+        .collect();
+    assert!(
+        adopted.iter().any(|m| m.contains("last uploaded")),
+        "{adopted:?}"
+    );
+    let progress: Vec<(u16, Option<u32>)> = after
+        .iter()
+        .filter_map(|n| match n.command {
+            Command::MissionProgress {
+                plan_index,
+                waypoint_id,
+            } => Some((plan_index, waypoint_id)),
+            _ => None,
+        })
+        .collect();
+    assert!(!progress.is_empty());
+    for (index, id) in &progress {
+        let want = patch
+            .items
+            .get(usize::from(*index))
+            .and_then(|i| i.waypoint_id());
+        assert_eq!(*id, want, "progress at plan item {index}: {progress:?}");
+    }
+    assert!(
+        rig.states().contains(&FlightState::Land),
+        "{:?}",
+        rig.states()
+    );
+    station.stop().await;
+    rig.stop().await;
+}

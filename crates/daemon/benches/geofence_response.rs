@@ -410,6 +410,7 @@ async fn sample(bench: &Bench, breach: LatLon, tree: bool) -> Result<Result<Samp
             operator_link_up: Arc::default(),
             scan: None,
             mission_client: None,
+            flight_record: None,
         };
         Runner::Tree(Tree::start(spec).await?)
     } else {

@@ -176,6 +176,10 @@ fn parse_addr(key: &str, s: &str) -> Result<Option<SocketAddr>, StartFailure> {
         .map_err(|e| StartFailure::Config(anyhow::anyhow!("{key} = {s:?}: {e}")))
 }
 
+/// The flight record's file in the flight-log folder: which mission the
+/// vehicle holds, for an executor or daemon restart (`mxd_actors::record`).
+pub const FLIGHT_RECORD: &str = "flight-record.json";
+
 /// Starts the supervision tree the configuration describes.
 pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, StartFailure> {
     let config = loaded.config.clone();
@@ -233,6 +237,7 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         operator_link_up,
         scan,
         mission_client,
+        flight_record: Some(flight_dir.join(FLIGHT_RECORD)),
     };
     let tree = Tree::start(spec)
         .await
@@ -318,6 +323,10 @@ pub fn log_notice(notice: &FlightNotice) {
             tracing::info!(at_ms, %color, "executor health: {reason}")
         }
         Command::BitReported(r) => tracing::info!(at_ms, overall = %r.overall(), "BIT report"),
+        Command::MissionProgress {
+            plan_index,
+            waypoint_id,
+        } => tracing::info!(at_ms, plan_index, waypoint_id = ?waypoint_id, "mission progress"),
         Command::Audit(a) => tracing::info!(
             at_ms,
             operator = a.operator_id,

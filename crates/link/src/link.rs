@@ -19,6 +19,7 @@ use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, Message};
+use mxd_core::executor::Identified;
 use mxd_core::intent::Intent;
 use mxd_core::mission::plan::{MissionPlan, PlanItem};
 use mxd_core::telemetry::Telemetry;
@@ -108,6 +109,10 @@ pub enum LinkError {
         source: std::io::Error,
     },
 }
+
+/// How many times a read that the vehicle denies while busy is asked
+/// again, a second apart: past ArduPilot's 8 s transfer timeout.
+const IDENTIFY_BUSY_RETRIES: u32 = 12;
 
 /// Counters for both directions.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
@@ -972,6 +977,48 @@ impl LinkHandle {
             fence_items: 0,
             rally_items: 0,
             verified: true,
+        })
+    }
+
+    /// Downloads the mission once and says which of `candidates` it is
+    /// (the first that matches as this autopilot stores each field), or
+    /// when none, the list itself: a restarted executor's way to tell
+    /// which plan it adopts.
+    pub async fn identify_mission(
+        &self,
+        candidates: &[&MissionPlan],
+    ) -> Result<Identified, MissionError> {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        // A vehicle still receiving a list from a ground station that died
+        // mid-upload (ours, before the restart) denies the read until its
+        // transfer times out (ArduPilot: 8 s without an item).
+        let mut busy = 0;
+        let back = loop {
+            match self.download_wire().await {
+                Err(MissionError::Nack {
+                    code: crate::mission::MissionAckError::Denied,
+                    ..
+                }) if busy < IDENTIFY_BUSY_RETRIES => {
+                    busy += 1;
+                    tracing::info!("mission read denied (a transfer in progress); again in 1 s");
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                }
+                other => break other?,
+            }
+        };
+        let model = StorageModel::new(vehicle.autopilot, vehicle.vehicle);
+        let skip = usize::from(vehicle.mission_home_offset());
+        let found = candidates.iter().position(|plan| {
+            encode_mission(&plan.items, vehicle.autopilot, self.home())
+                .is_ok_and(|wire| compare_stored(model, &wire, &back, skip).is_ok())
+        });
+        Ok(match found {
+            Some(i) => Identified::Candidate(i),
+            None => Identified::Other(Box::new(MissionPlan {
+                items: decode_mission(&back, vehicle.autopilot)?,
+                fences: Vec::new(),
+                rally: Vec::new(),
+            })),
         })
     }
 

@@ -44,6 +44,17 @@ pub enum Command {
         id: OpId,
         autopilot_params: Vec<String>,
     },
+    /// Read the vehicle's mission and say which of these plans it is
+    /// (compared as that autopilot stores each item); answered by
+    /// `MissionIdentified` with this `id`. Adoption after a restart asks
+    /// when the record of what is on board cannot be exact.
+    IdentifyMission {
+        id: OpId,
+        candidates: Vec<Arc<MissionPlan>>,
+    },
+    /// The operation sent as `id` was given up on: stop it (no more
+    /// frames for it), and never report its outcome.
+    Cancel { id: OpId },
     /// Start the post-flight MapObjects push for this mission; answered by
     /// `PostFlightSync` with this `id`.
     PushMapObjects { id: OpId, mission_id: MissionId },
@@ -89,6 +100,7 @@ impl Command {
             Command::Autopilot { id, .. }
             | Command::UploadMission { id, .. }
             | Command::RequestBitEnvironment { id, .. }
+            | Command::IdentifyMission { id, .. }
             | Command::PushMapObjects { id, .. } => Some(*id),
             _ => None,
         }

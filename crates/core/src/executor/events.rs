@@ -49,8 +49,24 @@ pub enum Event {
     /// While following: the scan controller's latest position of the
     /// target (already throttled to its update interval and distance).
     FollowTarget { target: Location },
+    /// The vehicle's mission was read for `IdentifyMission` `id`: which
+    /// candidate it is, or the list itself when it is none of them, or why
+    /// it could not be read.
+    MissionIdentified {
+        id: OpId,
+        matched: Result<Identified, String>,
+    },
     /// The mission client finished the post-flight MapObjects push `id`.
     PostFlightSync { id: OpId, outcome: SyncOutcome },
+}
+
+/// What the vehicle's mission turned out to be.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Identified {
+    /// This candidate (its index in `IdentifyMission::candidates`).
+    Candidate(usize),
+    /// None of them: the list the vehicle holds, as read back.
+    Other(Box<crate::mission::MissionPlan>),
 }
 
 /// How the autopilot answered a command (COMMAND_ACK or its absence).

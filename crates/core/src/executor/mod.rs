@@ -7,6 +7,7 @@
 //! - [`machine`]: [`Executor`], a pure `(state, event, now) -> commands`.
 //! - [`adopt`]: taking over a flight already in progress after a restart.
 //! - [`metrics`]: the health metric the aggregator publishes.
+//! - [`on_board`]: which mission the vehicle holds, across a restart.
 //!
 //! Architecture invariant: nothing here does I/O or reads a clock. The actor
 //! shell turns messages into [`Event`]s and the returned [`Command`]s into
@@ -18,14 +19,16 @@ pub mod config;
 pub mod events;
 pub mod machine;
 pub mod metrics;
+pub mod on_board;
 pub mod state;
 
 pub use commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command};
 pub use config::{ExecutorConfig, ExecutorConfigError, LaunchPolicy};
 pub use events::{
-    CommandOutcome, Event, MissionRejection, OperatorAction, OperatorCommand, SyncOutcome,
-    TargetFollowEvent, UploadOutcome,
+    CommandOutcome, Event, Identified, MissionRejection, OperatorAction, OperatorCommand,
+    SyncOutcome, TargetFollowEvent, UploadOutcome,
 };
 pub use machine::Executor;
 pub use metrics::{ExecutorMetrics, Transition};
+pub use on_board::{FlightRecord, OnBoard, Resume};
 pub use state::{FlightState, Variant};

@@ -28,6 +28,9 @@ pub struct MissionItem {
     pub command: u16,
     /// MAV_FRAME number as planned (QGC writes 0, 2, 3 or 10).
     pub frame: u8,
+    /// Serialised NaN is JSON `null` (serde_json writes it so); read back
+    /// as NaN.
+    #[serde(deserialize_with = "params_null_is_nan")]
     pub params: [f64; 7],
     pub autocontinue: bool,
 }
@@ -43,6 +46,11 @@ impl PartialEq for MissionItem {
                 .zip(&other.params)
                 .all(|(a, b)| a == b || (a.is_nan() && b.is_nan()))
     }
+}
+
+fn params_null_is_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 7], D::Error> {
+    let read: [Option<f64>; 7] = Deserialize::deserialize(d)?;
+    Ok(read.map(|p| p.unwrap_or(f64::NAN)))
 }
 
 /// MAV_CMD numbers the core names.

@@ -17,7 +17,7 @@ use crate::position::{LatLon, Location};
 pub struct MissionId(pub String);
 
 /// A mission as the executor flies it.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Mission {
     pub id: MissionId,
     /// Take-off altitude above home, in metres.
@@ -46,7 +46,7 @@ pub struct Mission {
 /// The plan-level fields of a QGC `.plan` (`mission.firmwareType`, ...),
 /// each as the plan gave it; a field it lacked (or gave as anything but a
 /// number) is `None`.
-#[derive(Copy, Clone, Debug, Default, PartialEq)]
+#[derive(Copy, Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PlanMeta {
     /// MAV_AUTOPILOT: 3 ArduPilot, 12 PX4.
     pub firmware_type: Option<u64>,
@@ -59,7 +59,7 @@ pub struct PlanMeta {
 }
 
 /// Where a QGC complex item came from, for the report and the export.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PlannedArea {
     /// `survey`, `CorridorScan` or `StructureScan`.
     pub kind: String,
@@ -82,7 +82,7 @@ impl Mission {
 }
 
 /// One waypoint of the operator's route.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Waypoint {
     /// Unique within the mission.
     pub id: u32,
@@ -117,7 +117,7 @@ pub enum FenceKind {
 }
 
 /// The area a fence covers.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum FenceShape {
     /// A simple polygon; the closing edge from the last vertex back to the
     /// first is implied, so the first vertex is not repeated.
@@ -131,7 +131,7 @@ pub enum FenceShape {
 }
 
 /// One geofence.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Fence {
     pub kind: FenceKind,
     pub shape: FenceShape,

@@ -8,12 +8,14 @@
 
 use std::time::Duration;
 
+use serde::{Deserialize, Serialize};
+
 use crate::mission::item::{ItemKind, MissionItem, Nav};
 use crate::mission::model::Fence;
 use crate::position::Location;
 
 /// The full set of things uploaded to the autopilot for one flight.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MissionPlan {
     pub items: Vec<PlanItem>,
     /// Uploaded as the autopilot's own fence (mission_type FENCE): a second
@@ -24,7 +26,7 @@ pub struct MissionPlan {
 }
 
 /// One mission item.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum PlanItem {
     /// NAV_TAKEOFF to `alt_m` above home.
     Takeoff { alt_m: f64 },
@@ -61,7 +63,7 @@ pub enum PlanItem {
 /// Which speed a DO_CHANGE_SPEED sets (its param1). A multirotor flies
 /// waypoints at a ground speed; ArduPlane's cruise is an airspeed, and a
 /// ground-speed change only sets its minimum ground speed.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum SpeedKind {
     Airspeed,
     Groundspeed,

@@ -142,6 +142,15 @@ pub struct Executor {
     /// The post-flight push POST_FLIGHT_SYNC waits for.
     sync_id: Option<OpId>,
     adopted: bool,
+    /// What a restart knows of the mission on board, used when the flight
+    /// is adopted in AUTO, RTL or LAND (`adoption.rs`).
+    resume: crate::executor::on_board::Resume,
+    /// The vehicle's mission is being read to tell which plan it flies:
+    /// progress and the landing check wait for it.
+    identifying: Option<adoption::Identify>,
+    /// Bumped whenever the plan known to be on board changes (an upload
+    /// verified, a restart's record taken on): the shell persists it then.
+    on_board_version: u64,
     /// Adopted under a pilot: upload, then wait for the pilot to pick AUTO.
     wait_for_pilot_auto: bool,
     health: HealthColor,
@@ -215,6 +224,9 @@ impl Executor {
             sync_deadline: None,
             sync_id: None,
             adopted: false,
+            resume: crate::executor::on_board::Resume::Loaded,
+            identifying: None,
+            on_board_version: 0,
             wait_for_pilot_auto: false,
             health: HealthColor::Green,
             health_reason: "starting".to_string(),
@@ -278,6 +290,32 @@ impl Executor {
     /// The plan believed to be on board.
     pub fn plan(&self) -> &Arc<MissionPlan> {
         &self.plan
+    }
+
+    /// Tells a starting executor what a restart knows of the mission on
+    /// board (the shell's record); used only if the flight is adopted.
+    pub fn resume_with(&mut self, resume: crate::executor::on_board::Resume) {
+        self.resume = resume;
+    }
+
+    /// The mission and plan progress is read against now.
+    pub fn on_board(&self) -> crate::executor::on_board::OnBoard {
+        crate::executor::on_board::OnBoard {
+            mission: self.original.clone(),
+            flown: self.flown.clone(),
+            plan: (*self.plan).clone(),
+        }
+    }
+
+    /// Changes whenever the plan known to be on board does (0: none yet
+    /// this run); the shell persists [`Executor::on_board`] then.
+    pub fn on_board_version(&self) -> u64 {
+        self.on_board_version
+    }
+
+    /// The vehicle's mission is being read after a restart.
+    pub fn identifying_mission(&self) -> bool {
+        self.identifying.is_some()
     }
 
     /// BIT_OK has been reached on this flight (never true for an adopted
@@ -400,6 +438,7 @@ impl Executor {
             Event::TargetFollow(e) => self.on_target_follow(now, e, out),
             Event::FollowTarget { target } => self.on_follow_target(target, out),
             Event::PostFlightSync { id, outcome } => self.on_sync(now, id, outcome, out),
+            Event::MissionIdentified { id, matched } => self.on_identified(id, matched, out),
         }
     }
 
@@ -480,8 +519,9 @@ impl Executor {
 
     pub(super) fn on_mission_current(&mut self, current: u16, out: &mut Out) {
         // During a patch upload the vehicle's index may already name an
-        // item of the new list: progress waits for the upload's end.
-        if self.patch_upload_in_progress() {
+        // item of the new list: progress waits for the upload's end, and
+        // after a restart for the vehicle's mission to be identified.
+        if self.patch_upload_in_progress() || self.identifying.is_some() {
             return;
         }
         let waypoint_id = self
@@ -508,7 +548,10 @@ impl Executor {
     }
 
     fn on_waypoint_reached(&mut self, now: MonoTime, plan_index: u16, out: &mut Out) {
-        if self.link != LinkStatus::Up || self.state != FlightState::FlyMission {
+        if self.link != LinkStatus::Up
+            || self.state != FlightState::FlyMission
+            || self.identifying.is_some()
+        {
             return;
         }
         let reached = reached_navigation_index(&self.plan, plan_index, self.mission_current);
@@ -555,6 +598,7 @@ impl Executor {
             return;
         }
         self.run_failsafes(now, out);
+        self.check_identify_deadline(now, out);
         self.drive_op(now, out);
         self.progress(now, out);
     }
@@ -601,6 +645,7 @@ impl Executor {
             }
             FlightState::FlyMission => {
                 if !self.patch_in_progress()
+                    && self.identifying.is_none()
                     && let (Some(current), Some(landing)) = (
                         self.mission_current,
                         landing_index(&self.plan, self.cfg.variant),

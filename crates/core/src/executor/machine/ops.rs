@@ -153,6 +153,11 @@ impl Executor {
         out.push(Command::Autopilot { id, intent });
     }
 
+    /// Tells the shell to stop the operation sent as `id`.
+    pub(super) fn out_cancel(&self, id: OpId, out: &mut Out) {
+        out.push(Command::Cancel { id });
+    }
+
     /// The payload of the operation in flight, if `id` is its latest attempt.
     fn awaited_payload(&self, id: OpId) -> Option<&Payload> {
         self.op
@@ -394,6 +399,7 @@ impl Executor {
     pub(super) fn drive_op(&mut self, now: MonoTime, out: &mut Out) {
         let Some(op) = &self.op else { return };
         let t = op.transition;
+        let id = op.id;
         let phase = op.phase;
         let due = op.retry.due(now);
         if self.effect_holds(t) == Some(true) && t != Transition::Takeoff {
@@ -402,6 +408,9 @@ impl Executor {
         }
         match phase {
             Phase::Answer { deadline } if now >= deadline => {
+                // The link may still be at it: stop it, so it sends no
+                // more for this attempt and a late success changes nothing.
+                self.out_cancel(id, out);
                 self.fail_op(
                     now,
                     format!("no answer within {:?}", self.timeout_of(t)),
@@ -453,6 +462,7 @@ impl Executor {
                     return;
                 };
                 self.plan = plan;
+                self.on_board_version += 1;
                 if let Some(mission) = mission {
                     self.take_on_patch(&mission);
                 }

@@ -7,6 +7,7 @@ use std::sync::Arc;
 use crate::executor::commands::{AlertKind, AlertSeverity, Command};
 use crate::executor::events::{CommandOutcome, TargetFollowEvent};
 use crate::executor::metrics::Transition;
+use crate::executor::on_board::OnBoard;
 use crate::executor::state::{FlightState, Variant};
 use crate::intent::Intent;
 use crate::mission::Mission;
@@ -53,7 +54,7 @@ impl Executor {
         if self.following {
             return Err(PatchRejected::FollowingTarget);
         }
-        if self.link != LinkStatus::Up || self.patch_in_progress() {
+        if self.link != LinkStatus::Up || self.patch_in_progress() || self.identifying.is_some() {
             return Err(PatchRejected::UploadInProgress);
         }
         let current = self.current_location().ok_or(PatchRejected::NoPosition)?;
@@ -292,27 +293,52 @@ impl Executor {
     /// vehicle was just sent to), a route's is worked into what the report
     /// says was flown.
     pub(super) fn take_on_patch(&mut self, patched: &Mission) {
-        if patched.is_planned() {
-            if let Some(middle) = patched
+        if patched.is_planned()
+            && let Some(middle) = patched
                 .waypoints
                 .iter()
                 .position(|w| !self.original.waypoints.iter().any(|o| o.id == w.id))
-            {
-                self.next_waypoint = middle;
-            }
-            self.original = patched.clone();
-            self.flown = patched.clone();
-            return;
+        {
+            self.next_waypoint = middle;
         }
+        let (mission, flown) = self.after_patch(patched);
+        self.original = mission;
+        self.flown = flown;
+    }
+
+    /// The mission progress indexes and the mission flown once the vehicle
+    /// holds `patched`.
+    fn after_patch(&self, patched: &Mission) -> (Mission, Mission) {
+        if patched.is_planned() {
+            return (patched.clone(), patched.clone());
+        }
+        let mut flown = self.flown.clone();
         let cut = patched
             .waypoints
             .iter()
-            .find_map(|p| self.flown.waypoints.iter().position(|w| w.id == p.id))
-            .unwrap_or(self.flown.waypoints.len());
-        self.flown.waypoints.truncate(cut);
-        self.flown
-            .waypoints
-            .extend(patched.waypoints.iter().cloned());
+            .find_map(|p| flown.waypoints.iter().position(|w| w.id == p.id))
+            .unwrap_or(flown.waypoints.len());
+        flown.waypoints.truncate(cut);
+        flown.waypoints.extend(patched.waypoints.iter().cloned());
+        (self.original.clone(), flown)
+    }
+
+    /// The plan an upload in flight puts on the vehicle, as it will be
+    /// flown once verified: what the shell records before sending it.
+    pub fn uploading(&self) -> Option<OnBoard> {
+        let Some(Payload::Upload { plan, mission, .. }) = self.op.as_ref().map(|op| &op.payload)
+        else {
+            return None;
+        };
+        let (mission, flown) = match mission {
+            Some(patched) => self.after_patch(patched),
+            None => (self.original.clone(), self.flown.clone()),
+        };
+        Some(OnBoard {
+            mission,
+            flown,
+            plan: (**plan).clone(),
+        })
     }
 
     /// A patch's upload (not yet its set-current) is in flight.
