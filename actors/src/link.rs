@@ -6,7 +6,10 @@
 //! its own task so a slow mission transfer never holds up telemetry; and
 //! answers every one of them with a typed outcome that echoes the request's
 //! id. The translation between intents and `mxd_link`'s calls is the only
-//! logic here.
+//! logic here. An operation the requester gave up on is cancelled by its
+//! id: its task is aborted, which drops the protocol transaction inside
+//! the receive loop, so the vehicle is sent nothing more for it and a late
+//! success is never reported.
 //!
 //! Subscribers are `DerivedActorRef<Event>`s: the link knows that someone
 //! takes core events, not who, so it does not depend on the executor actor
@@ -19,9 +22,10 @@
 //! subscriber.
 
 use std::sync::Arc;
+use std::time::Duration;
 
 use mxd_core::bit::params::AutopilotParams;
-use mxd_core::executor::{CommandOutcome, Event, MissionRejection, UploadOutcome};
+use mxd_core::executor::{CommandOutcome, Event, LinkQuality, MissionRejection, UploadOutcome};
 use mxd_core::intent::{Intent, OpId};
 use mxd_core::mission::MissionPlan;
 use mxd_core::telemetry::Telemetry;
@@ -82,6 +86,8 @@ pub enum LinkMsg {
 pub enum Inbound {
     Vehicle(LinkEvent),
     Telemetry(Box<Telemetry>),
+    /// What the link measured of itself over the last window.
+    Quality(LinkQuality),
     /// The link's event channel closed: the receive loop has stopped.
     Closed,
 }
@@ -134,14 +140,20 @@ impl Actor for LinkActor {
         args: LinkArgs,
     ) -> Result<LinkState, ActorProcessingErr> {
         let (handle, events) = Link::connect(&args.spec, args.config).await?;
-        let forwarder = tokio::spawn(forward(handle.clone(), events, myself));
+        let rtt_ms_plus_one = Arc::default();
+        let forwarder = tokio::spawn(forward(
+            handle.clone(),
+            events,
+            myself,
+            Arc::clone(&rtt_ms_plus_one),
+        ));
         Ok(LinkState {
             handle,
             subscribers: Vec::new(),
             observers: Vec::new(),
             early: Vec::new(),
             forwarder,
-            rtt_ms_plus_one: Arc::default(),
+            rtt_ms_plus_one,
             tasks: std::collections::HashMap::new(),
         })
     }
@@ -311,10 +323,32 @@ fn publish_to(subscribers: &[DerivedActorRef<Event>], event: Event) {
 
 /// Reads the link's events and telemetry and hands them to the actor, so
 /// the actor's mailbox is the one ordered stream of what the vehicle said.
-async fn forward(handle: LinkHandle, mut events: LinkEvents, myself: ActorRef<LinkMsg>) {
+/// How often the link's round trip and loss are reported.
+const QUALITY_EVERY: Duration = Duration::from_secs(2);
+
+async fn forward(
+    handle: LinkHandle,
+    mut events: LinkEvents,
+    myself: ActorRef<LinkMsg>,
+    rtt_ms_plus_one: Arc<std::sync::atomic::AtomicU64>,
+) {
     let mut telemetry = handle.telemetry();
+    let mut quality = tokio::time::interval(QUALITY_EVERY);
+    let mut window = handle.stats();
     loop {
         let inbound = tokio::select! {
+            _ = quality.tick() => {
+                let now = handle.stats();
+                let Some(loss) = now.loss_since(&window) else { continue };
+                window = now;
+                let rtt_ms = rtt_ms_plus_one
+                    .load(std::sync::atomic::Ordering::Relaxed)
+                    .saturating_sub(1);
+                Inbound::Quality(LinkQuality {
+                    rtt: Duration::from_millis(rtt_ms),
+                    loss,
+                })
+            }
             event = events.recv() => match event {
                 Some(event) => Inbound::Vehicle(event),
                 None => Inbound::Closed,
@@ -334,6 +368,7 @@ async fn forward(handle: LinkHandle, mut events: LinkEvents, myself: ActorRef<Li
 fn vehicle_event(inbound: Inbound) -> Option<Event> {
     match inbound {
         Inbound::Telemetry(t) => Some(Event::Telemetry(t)),
+        Inbound::Quality(q) => Some(Event::LinkQuality(q)),
         Inbound::Vehicle(LinkEvent::Up { autopilot, .. }) => {
             Some(Event::AutopilotLinkUp { autopilot })
         }

@@ -187,7 +187,9 @@ fn a_vehicle_that_cannot_be_read_or_matches_nothing_is_said_and_flown_on_a_guess
     // known on board (here the loaded one: the record held only the upload).
     let (mut r, cmds) = restarted(uncertain(), landing);
     let (id, _) = identify_request(&cmds).unwrap();
-    let timeout = r.ex.config().upload_timeout;
+    let cfg = r.ex.config();
+    let items = patched.plan.items.len().max(r.ex.plan().items.len());
+    let timeout = mxd_core::executor::upload_timeout(cfg.upload_timeout, &cfg.upload, items, None);
     let cmds = r.ticks(u64::try_from(timeout.as_millis()).unwrap() + 200);
     assert!(cmds.contains(&Command::Cancel { id }), "{cmds:#?}");
     assert!(!alert_text(&cmds, AlertKind::Adopted).is_empty());

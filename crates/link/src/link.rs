@@ -126,7 +126,26 @@ pub struct LinkStats {
     pub disconnects: u64,
     pub tlog_frames: u64,
     pub tlog_errors: u64,
+    /// Frames received, and frames missing by their senders' sequence
+    /// numbers: the link's loss on the way in, as an estimate of it both
+    /// ways (upload timeouts grow with it).
+    pub rx_seq_seen: u64,
+    pub rx_seq_lost: u64,
 }
+
+impl LinkStats {
+    /// The share of frames lost on the way in between `earlier` and these
+    /// counts; `None` with too few frames to tell.
+    pub fn loss_since(&self, earlier: &LinkStats) -> Option<f64> {
+        let seen = self.rx_seq_seen.saturating_sub(earlier.rx_seq_seen);
+        let lost = self.rx_seq_lost.saturating_sub(earlier.rx_seq_lost);
+        let total = seen + lost;
+        (total >= MIN_FRAMES_FOR_LOSS).then(|| lost as f64 / total as f64)
+    }
+}
+
+/// Frames a loss estimate needs at least.
+const MIN_FRAMES_FOR_LOSS: u64 = 20;
 
 /// Whether the vehicle is there, and who it is.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
@@ -319,6 +338,7 @@ impl Link {
             tlog,
             events: events_tx,
             active: Vec::new(),
+            last_seq: HashMap::new(),
             telemetry: telemetry_tx,
             state: state_tx,
         };
@@ -345,6 +365,9 @@ struct IoLoop {
     events: mpsc::Sender<LinkEvent>,
     /// Protocol exchanges in progress, fed every message in arrival order.
     active: Vec<Box<dyn Driven>>,
+    /// The last sequence number from each (system, component): gaps count
+    /// as frames lost.
+    last_seq: HashMap<(u32, u8), u8>,
     telemetry: watch::Sender<Telemetry>,
     state: watch::Sender<LinkState>,
 }
@@ -410,6 +433,18 @@ impl IoLoop {
             && let Err(e) = tlog.close()
         {
             tracing::warn!("closing tlog: {e}");
+        }
+    }
+
+    /// A gap of under half the sequence space is frames lost; a larger one
+    /// is a reordering or the sender's restart and counts nothing.
+    fn count_sequence(&mut self, system: u32, component: u8, seq: u8) {
+        let last = self.last_seq.insert((system, component), seq);
+        let gap = last.map_or(0, |l| seq.wrapping_sub(l).wrapping_sub(1));
+        let mut stats = self.stats();
+        stats.rx_seq_seen += 1;
+        if gap < 128 {
+            stats.rx_seq_lost += u64::from(gap);
         }
     }
 
@@ -488,6 +523,9 @@ impl IoLoop {
             self.log_frame(&raw);
         }
         self.stats().rx = self.parser.counters();
+        for (header, _) in &messages {
+            self.count_sequence(header.system_id, header.component_id, header.sequence);
+        }
         for (header, msg) in messages {
             // Protocol answers first: the vehicle is waiting for them.
             let now = self.shared.now();

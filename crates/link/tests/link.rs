@@ -1036,3 +1036,115 @@ async fn tcpout_reconnects_after_the_vehicle_drops_it() {
     .unwrap();
     sim.stop().await.unwrap();
 }
+
+// --- upload timing and cancellation -----------------------------------------
+
+/// A survey of `n` waypoints inside [`plan`]'s fences.
+fn long_plan(n: usize) -> MissionPlan {
+    let items = (0..n)
+        .map(|i| PlanItem::Waypoint {
+            waypoint_id: Some(u32::try_from(i).unwrap() + 1),
+            location: Location::new(
+                -35.3630 - 0.0001 * (i / 10) as f64,
+                149.1650 + 0.0001 * (i % 10) as f64,
+                40.0,
+                AltFrame::Relative,
+            ),
+            hold: Duration::ZERO,
+            acceptance_radius_m: 3.0,
+        })
+        .collect();
+    MissionPlan { items, ..plan() }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_fifty_item_upload_through_twenty_percent_loss_fits_its_scaled_timeout() {
+    use mxd_core::executor::{ExecutorConfig, LinkQuality, upload_timeout};
+    let cfg = ExecutorConfig::default();
+    let p = long_plan(50);
+    for seed in 1..=5 {
+        let mut sim = fast(Profile::ArduCopter, "[link]\nloss_percent = 20.0\n");
+        sim.seed = seed;
+        let (link, _events, v) = start(sim).await;
+        let before = link.stats();
+        let t0 = tokio::time::Instant::now();
+        let report = link
+            .upload_plan(&p)
+            .await
+            .unwrap_or_else(|e| panic!("seed {seed}: {e}"));
+        let took = t0.elapsed();
+        assert!(report.verified);
+        let loss = link.stats().loss_since(&before).expect("enough frames");
+        assert!(
+            (0.1..0.3).contains(&loss),
+            "seed {seed}: measured loss {loss:.2} at 20 %"
+        );
+        let measured = LinkQuality {
+            rtt: Duration::ZERO,
+            loss,
+        };
+        let timeout = upload_timeout(
+            cfg.upload_timeout,
+            &cfg.upload,
+            p.items.len(),
+            Some(measured),
+        );
+        eprintln!(
+            "seed {seed}: 50 items through 20 % loss took {took:?} (measured loss {loss:.2}); \
+             scaled timeout {timeout:?}, the fixed one was {:?}",
+            cfg.upload_timeout
+        );
+        assert!(took < timeout, "seed {seed}: {took:?} against {timeout:?}");
+        let _ = v.stop().await;
+    }
+}
+
+#[tokio::test(start_paused = true)]
+async fn a_cancelled_upload_stops_sending_frames() {
+    // Lossy, so the transfer takes a while (about 30 s, as above).
+    let (link, _events, v) =
+        start(fast(Profile::ArduCopter, "[link]\nloss_percent = 20.0\n")).await;
+    let p = long_plan(50);
+    let upload = {
+        let link = link.clone();
+        let p = p.clone();
+        tokio::spawn(async move { link.upload_plan(&p).await })
+    };
+    let items = |v: &vehicle::Vehicle| {
+        v.wire()
+            .sent(|m| matches!(m, MavMessage::MISSION_ITEM_INT(_)))
+    };
+    while items(&v) < 10 {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    // What the link actor does with the executor's cancel.
+    upload.abort();
+    assert!(upload.await.unwrap_err().is_cancelled());
+    let at_cancel = items(&v);
+    let frames_at_cancel = v.wire().sent(|_| true);
+    tokio::time::sleep(Duration::from_secs(30)).await;
+    assert!(
+        items(&v) <= at_cancel + 1,
+        "items went on after the cancel: {at_cancel} then {}",
+        items(&v)
+    );
+    let protocol = v.wire().sent(|m| {
+        matches!(
+            m,
+            MavMessage::MISSION_ITEM_INT(_)
+                | MavMessage::MISSION_COUNT(_)
+                | MavMessage::MISSION_REQUEST_LIST(_)
+                | MavMessage::MISSION_REQUEST_INT(_)
+        )
+    });
+    eprintln!(
+        "cancelled after {at_cancel} of 50 items; {} frames then, {} after 30 s (heartbeats and \
+         stream requests only), {protocol} mission frames in all",
+        frames_at_cancel,
+        v.wire().sent(|_| true)
+    );
+    assert!(at_cancel < 50, "cancelled mid-transfer");
+    // The link is free for the next upload.
+    link.upload_plan(&p).await.unwrap();
+    assert_eq!(v.stored(ListKind::Mission).await.len(), 51);
+}

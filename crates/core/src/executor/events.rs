@@ -56,6 +56,9 @@ pub enum Event {
         id: OpId,
         matched: Result<Identified, String>,
     },
+    /// What the link measures of itself (round trip, loss), from time to
+    /// time: upload timeouts grow with it.
+    LinkQuality(crate::executor::config::LinkQuality),
     /// The mission client finished the post-flight MapObjects push `id`.
     PostFlightSync { id: OpId, outcome: SyncOutcome },
 }

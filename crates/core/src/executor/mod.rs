@@ -23,7 +23,9 @@ pub mod on_board;
 pub mod state;
 
 pub use commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command};
-pub use config::{ExecutorConfig, ExecutorConfigError, LaunchPolicy};
+pub use config::{
+    ExecutorConfig, ExecutorConfigError, LaunchPolicy, LinkQuality, UploadTiming, upload_timeout,
+};
 pub use events::{
     CommandOutcome, Event, Identified, MissionRejection, OperatorAction, OperatorCommand,
     SyncOutcome, TargetFollowEvent, UploadOutcome,

@@ -130,11 +130,15 @@ impl Executor {
                     id,
                     candidates: all.iter().map(|c| Arc::new(c.plan.clone())).collect(),
                 });
+                let deadline = now
+                    + self.transfer_timeout(
+                        all.iter().map(|c| c.plan.items.len()).max().unwrap_or(0),
+                    );
                 self.identifying = Some(Identify {
                     id,
                     candidates: all,
                     best_guess,
-                    deadline: now + self.timeout_of(crate::executor::Transition::UploadMission),
+                    deadline,
                 });
             }
         }

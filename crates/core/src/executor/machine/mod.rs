@@ -148,6 +148,8 @@ pub struct Executor {
     /// The vehicle's mission is being read to tell which plan it flies:
     /// progress and the landing check wait for it.
     identifying: Option<adoption::Identify>,
+    /// What the link last measured, for upload timeouts.
+    link_quality: Option<crate::executor::config::LinkQuality>,
     /// Bumped whenever the plan known to be on board changes (an upload
     /// verified, a restart's record taken on): the shell persists it then.
     on_board_version: u64,
@@ -227,6 +229,7 @@ impl Executor {
             resume: crate::executor::on_board::Resume::Loaded,
             identifying: None,
             on_board_version: 0,
+            link_quality: None,
             wait_for_pilot_auto: false,
             health: HealthColor::Green,
             health_reason: "starting".to_string(),
@@ -439,6 +442,7 @@ impl Executor {
             Event::FollowTarget { target } => self.on_follow_target(target, out),
             Event::PostFlightSync { id, outcome } => self.on_sync(now, id, outcome, out),
             Event::MissionIdentified { id, matched } => self.on_identified(id, matched, out),
+            Event::LinkQuality(q) => self.link_quality = Some(q),
         }
     }
 
@@ -454,7 +458,7 @@ impl Executor {
                 self.link = LinkStatus::Up;
                 // Resume where we were. An answer lost with the link will not
                 // come: give the operation in flight a fresh deadline.
-                let timeout = self.op.as_ref().map(|op| self.timeout_of(op.transition));
+                let timeout = self.op.as_ref().map(|op| self.timeout_of(op));
                 if let (Some(op), Some(timeout)) = (self.op.as_mut(), timeout)
                     && matches!(op.phase, Phase::Answer { .. } | Phase::Effect { .. })
                 {

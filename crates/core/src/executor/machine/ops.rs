@@ -13,6 +13,7 @@ use std::time::Duration;
 use crate::bit;
 use crate::executor::adopt;
 use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::config::upload_timeout;
 use crate::executor::events::{CommandOutcome, UploadOutcome};
 use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
@@ -176,12 +177,24 @@ impl Executor {
         }
     }
 
-    pub(super) fn timeout_of(&self, t: Transition) -> Duration {
-        match t {
-            Transition::UploadMission => self.cfg.upload_timeout,
-            Transition::RequestBit => self.cfg.bit_timeout,
+    /// How long `op`'s attempt waits for its answer. An upload's grows
+    /// with its items and with what the link measured (`upload_timeout`).
+    pub(super) fn timeout_of(&self, op: &Op) -> Duration {
+        match (&op.payload, op.transition) {
+            (Payload::Upload { plan, .. }, _) => self.transfer_timeout(plan.items.len()),
+            (_, Transition::RequestBit) => self.cfg.bit_timeout,
             _ => self.cfg.command_timeout,
         }
+    }
+
+    /// How long moving `items` mission items over this link may take.
+    pub(super) fn transfer_timeout(&self, items: usize) -> Duration {
+        upload_timeout(
+            self.cfg.upload_timeout,
+            &self.cfg.upload,
+            items,
+            self.link_quality,
+        )
     }
 
     fn takeoff_alt_m(&self) -> f64 {
@@ -287,7 +300,7 @@ impl Executor {
             },
         });
         op.phase = Phase::Answer {
-            deadline: now + self.timeout_of(op.transition),
+            deadline: now + self.timeout_of(op),
         };
     }
 
@@ -400,6 +413,7 @@ impl Executor {
         let Some(op) = &self.op else { return };
         let t = op.transition;
         let id = op.id;
+        let timeout = self.timeout_of(op);
         let phase = op.phase;
         let due = op.retry.due(now);
         if self.effect_holds(t) == Some(true) && t != Transition::Takeoff {
@@ -411,11 +425,7 @@ impl Executor {
                 // The link may still be at it: stop it, so it sends no
                 // more for this attempt and a late success changes nothing.
                 self.out_cancel(id, out);
-                self.fail_op(
-                    now,
-                    format!("no answer within {:?}", self.timeout_of(t)),
-                    out,
-                );
+                self.fail_op(now, format!("no answer within {timeout:?}"), out);
             }
             Phase::Effect { deadline } if self.effect_holds(t) == Some(true) => {
                 let _ = deadline;
