@@ -3,7 +3,10 @@
 //! SIGKILL mid-flight and started again, it adopts the airborne vehicle and
 //! never arms or takes off again; the event queue resumes with nothing lost
 //! or repeated and the audit chain verifies. Then the operator link is cut
-//! for longer than `lost_after`: the daemon commands RTL.
+//! for longer than `lost_after`: the daemon commands RTL. And killed
+//! right after a middle-waypoint patch, the restarted daemon adopts the
+//! patched mission (`common::patch_restart`, as `sigkill_patch.rs` on the
+//! simulated copter).
 //!
 //! Built with `--features real-autopilots` (`just test-ardupilot`); fails
 //! with the path it looked in when the binaries are missing, never skips.
@@ -101,6 +104,16 @@ async fn real_arducopter_sigkill_mid_flight_restart_adopts_then_operator_link_lo
     assert_eq!(second.wait().unwrap().code(), Some(0));
     let audit = dir.join("data/operator/audit.jsonl");
     mxd_operator::verify_audit(&audit).expect("audit chain verifies");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_arducopter_sigkill_right_after_a_patch_adopts_the_patched_mission() {
+    let dir = std::env::temp_dir().join(format!("mxd-real-patch-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let copter = ArduPilot::start(Vehicle::Copter, 5.0, &dir);
+    let flyer = common::patch_restart::Flyer::Real(copter, None);
+    common::patch_restart::fly("real-copter", flyer, false).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -91,6 +91,7 @@ pub fn signer(dir: &Path) -> Signer {
 }
 
 pub mod ardupilot;
+pub mod patch_restart;
 pub mod pilot;
 pub mod targets;
 
