@@ -84,3 +84,27 @@ fn an_uploads_deadline_follows_the_measured_link_and_a_timed_out_attempt_is_canc
     assert_eq!(r.ex.metrics().late_outcomes, late + 1);
     assert_eq!(r.state(), FlightState::TakeOff);
 }
+
+#[test]
+fn a_failsafe_during_a_patch_upload_cancels_the_upload() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_fly_mission();
+    r.at(0, Event::OperatorHeartbeat);
+    r.fly_to(100, 250.0, 0.0);
+    let cmds = r.at(
+        100,
+        Event::MiddleWaypointHint {
+            hint_id: 1,
+            target: loc(300.0, 150.0, 35.0),
+        },
+    );
+    assert_eq!(uploads(&cmds).len(), 1);
+    let upload = r.upload_id();
+    // Out of the inclusion fence: RTL in the same step, the patch stopped.
+    let cmds = r.fly_to(100, 1_200.0, 0.0);
+    assert!(
+        actions(&cmds).contains(&Intent::ReturnToLaunch),
+        "{cmds:#?}"
+    );
+    assert!(cmds.contains(&Command::Cancel { id: upload }), "{cmds:#?}");
+}

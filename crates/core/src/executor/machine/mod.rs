@@ -148,6 +148,9 @@ pub struct Executor {
     /// The vehicle's mission is being read to tell which plan it flies:
     /// progress and the landing check wait for it.
     identifying: Option<adoption::Identify>,
+    /// Attempts dropped this step while the link was still at them: each
+    /// leaves the step as a `Command::Cancel`.
+    cancels: Vec<OpId>,
     /// What the link last measured, for upload timeouts.
     link_quality: Option<crate::executor::config::LinkQuality>,
     /// Bumped whenever the plan known to be on board changes (an upload
@@ -230,6 +233,7 @@ impl Executor {
             identifying: None,
             on_board_version: 0,
             link_quality: None,
+            cancels: Vec::new(),
             wait_for_pilot_auto: false,
             health: HealthColor::Green,
             health_reason: "starting".to_string(),
@@ -254,6 +258,7 @@ impl Executor {
         self.on_event(now, event, &mut out);
         self.advance(now, &mut out);
         self.update_health(&mut out);
+        out.extend(self.cancels.drain(..).map(|id| Command::Cancel { id }));
         out
     }
 

@@ -171,9 +171,17 @@ impl Executor {
         self.op.as_ref().is_some_and(|op| op.transition == t)
     }
 
+    /// Drops the operation in flight (a failsafe took over); an attempt
+    /// still waiting for its answer is cancelled on the link at the end of
+    /// the step, so a patch upload stops instead of landing mid-RTL.
     pub(super) fn cancel_op(&mut self) {
-        if !self.op_is(Transition::StartLanding) {
-            self.op = None;
+        if self.op_is(Transition::StartLanding) {
+            return;
+        }
+        if let Some(op) = self.op.take()
+            && matches!(op.phase, Phase::Answer { .. })
+        {
+            self.cancels.push(op.id);
         }
     }
 
