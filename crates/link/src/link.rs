@@ -19,6 +19,7 @@ use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mavlink::{MavHeader, Message};
+use mxd_core::executor::Identified;
 use mxd_core::intent::Intent;
 use mxd_core::mission::plan::{MissionPlan, PlanItem};
 use mxd_core::telemetry::Telemetry;
@@ -109,6 +110,10 @@ pub enum LinkError {
     },
 }
 
+/// How many times a read that the vehicle denies while busy is asked
+/// again, a second apart: past ArduPilot's 8 s transfer timeout.
+const IDENTIFY_BUSY_RETRIES: u32 = 12;
+
 /// Counters for both directions.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
 pub struct LinkStats {
@@ -121,7 +126,26 @@ pub struct LinkStats {
     pub disconnects: u64,
     pub tlog_frames: u64,
     pub tlog_errors: u64,
+    /// Frames received, and frames missing by their senders' sequence
+    /// numbers: the link's loss on the way in, as an estimate of it both
+    /// ways (upload timeouts grow with it).
+    pub rx_seq_seen: u64,
+    pub rx_seq_lost: u64,
 }
+
+impl LinkStats {
+    /// The share of frames lost on the way in between `earlier` and these
+    /// counts; `None` with too few frames to tell.
+    pub fn loss_since(&self, earlier: &LinkStats) -> Option<f64> {
+        let seen = self.rx_seq_seen.saturating_sub(earlier.rx_seq_seen);
+        let lost = self.rx_seq_lost.saturating_sub(earlier.rx_seq_lost);
+        let total = seen + lost;
+        (total >= MIN_FRAMES_FOR_LOSS).then(|| lost as f64 / total as f64)
+    }
+}
+
+/// Frames a loss estimate needs at least.
+const MIN_FRAMES_FOR_LOSS: u64 = 20;
 
 /// Whether the vehicle is there, and who it is.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
@@ -317,6 +341,7 @@ impl Link {
             tlog,
             events: events_tx,
             active: Vec::new(),
+            last_seq: HashMap::new(),
             telemetry: telemetry_tx,
             state: state_tx,
         };
@@ -343,6 +368,9 @@ struct IoLoop {
     events: mpsc::Sender<LinkEvent>,
     /// Protocol exchanges in progress, fed every message in arrival order.
     active: Vec<Box<dyn Driven>>,
+    /// The last sequence number from each (system, component): gaps count
+    /// as frames lost.
+    last_seq: HashMap<(u32, u8), u8>,
     telemetry: watch::Sender<Telemetry>,
     state: watch::Sender<LinkState>,
 }
@@ -411,6 +439,18 @@ impl IoLoop {
             tracing::warn!("closing tlog: {e}");
         }
         self.shared.closed.send_replace(true);
+    }
+
+    /// A gap of under half the sequence space is frames lost; a larger one
+    /// is a reordering or the sender's restart and counts nothing.
+    fn count_sequence(&mut self, system: u32, component: u8, seq: u8) {
+        let last = self.last_seq.insert((system, component), seq);
+        let gap = last.map_or(0, |l| seq.wrapping_sub(l).wrapping_sub(1));
+        let mut stats = self.stats();
+        stats.rx_seq_seen += 1;
+        if gap < 128 {
+            stats.rx_seq_lost += u64::from(gap);
+        }
     }
 
     fn stats(&self) -> std::sync::MutexGuard<'_, LinkStats> {
@@ -488,6 +528,9 @@ impl IoLoop {
             self.log_frame(&raw);
         }
         self.stats().rx = self.parser.counters();
+        for (header, _) in &messages {
+            self.count_sequence(header.system_id, header.component_id, header.sequence);
+        }
         for (header, msg) in messages {
             // Protocol answers first: the vehicle is waiting for them.
             let now = self.shared.now();
@@ -1012,6 +1055,48 @@ impl LinkHandle {
             fence_items: 0,
             rally_items: 0,
             verified: true,
+        })
+    }
+
+    /// Downloads the mission once and says which of `candidates` it is
+    /// (the first that matches as this autopilot stores each field), or
+    /// when none, the list itself: a restarted executor's way to tell
+    /// which plan it adopts.
+    pub async fn identify_mission(
+        &self,
+        candidates: &[&MissionPlan],
+    ) -> Result<Identified, MissionError> {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        // A vehicle still receiving a list from a ground station that died
+        // mid-upload (ours, before the restart) denies the read until its
+        // transfer times out (ArduPilot: 8 s without an item).
+        let mut busy = 0;
+        let back = loop {
+            match self.download_wire().await {
+                Err(MissionError::Nack {
+                    code: crate::mission::MissionAckError::Denied,
+                    ..
+                }) if busy < IDENTIFY_BUSY_RETRIES => {
+                    busy += 1;
+                    tracing::info!("mission read denied (a transfer in progress); again in 1 s");
+                    tokio::time::sleep(Duration::from_secs(1)).await;
+                }
+                other => break other?,
+            }
+        };
+        let model = StorageModel::new(vehicle.autopilot, vehicle.vehicle);
+        let skip = usize::from(vehicle.mission_home_offset());
+        let found = candidates.iter().position(|plan| {
+            encode_mission(&plan.items, vehicle.autopilot, self.home())
+                .is_ok_and(|wire| compare_stored(model, &wire, &back, skip).is_ok())
+        });
+        Ok(match found {
+            Some(i) => Identified::Candidate(i),
+            None => Identified::Other(Box::new(MissionPlan {
+                items: decode_mission(&back, vehicle.autopilot)?,
+                fences: Vec::new(),
+                rally: Vec::new(),
+            })),
         })
     }
 

@@ -13,6 +13,7 @@ use std::time::Duration;
 use crate::bit;
 use crate::executor::adopt;
 use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::config::upload_timeout;
 use crate::executor::events::{CommandOutcome, UploadOutcome};
 use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
@@ -153,6 +154,11 @@ impl Executor {
         out.push(Command::Autopilot { id, intent });
     }
 
+    /// Tells the shell to stop the operation sent as `id`.
+    pub(super) fn out_cancel(&self, id: OpId, out: &mut Out) {
+        out.push(Command::Cancel { id });
+    }
+
     /// The payload of the operation in flight, if `id` is its latest attempt.
     fn awaited_payload(&self, id: OpId) -> Option<&Payload> {
         self.op
@@ -165,18 +171,38 @@ impl Executor {
         self.op.as_ref().is_some_and(|op| op.transition == t)
     }
 
+    /// Drops the operation in flight (a failsafe took over); an attempt
+    /// still waiting for its answer is cancelled on the link at the end of
+    /// the step, so a patch upload stops instead of landing mid-RTL.
     pub(super) fn cancel_op(&mut self) {
-        if !self.op_is(Transition::StartLanding) {
-            self.op = None;
+        if self.op_is(Transition::StartLanding) {
+            return;
+        }
+        if let Some(op) = self.op.take()
+            && matches!(op.phase, Phase::Answer { .. })
+        {
+            self.cancels.push(op.id);
         }
     }
 
-    pub(super) fn timeout_of(&self, t: Transition) -> Duration {
-        match t {
-            Transition::UploadMission => self.cfg.upload_timeout,
-            Transition::RequestBit => self.cfg.bit_timeout,
+    /// How long `op`'s attempt waits for its answer. An upload's grows
+    /// with its items and with what the link measured (`upload_timeout`).
+    pub(super) fn timeout_of(&self, op: &Op) -> Duration {
+        match (&op.payload, op.transition) {
+            (Payload::Upload { plan, .. }, _) => self.transfer_timeout(plan.items.len()),
+            (_, Transition::RequestBit) => self.cfg.bit_timeout,
             _ => self.cfg.command_timeout,
         }
+    }
+
+    /// How long moving `items` mission items over this link may take.
+    pub(super) fn transfer_timeout(&self, items: usize) -> Duration {
+        upload_timeout(
+            self.cfg.upload_timeout,
+            &self.cfg.upload,
+            items,
+            self.link_quality,
+        )
     }
 
     fn takeoff_alt_m(&self) -> f64 {
@@ -282,7 +308,7 @@ impl Executor {
             },
         });
         op.phase = Phase::Answer {
-            deadline: now + self.timeout_of(op.transition),
+            deadline: now + self.timeout_of(op),
         };
     }
 
@@ -394,6 +420,8 @@ impl Executor {
     pub(super) fn drive_op(&mut self, now: MonoTime, out: &mut Out) {
         let Some(op) = &self.op else { return };
         let t = op.transition;
+        let id = op.id;
+        let timeout = self.timeout_of(op);
         let phase = op.phase;
         let due = op.retry.due(now);
         if self.effect_holds(t) == Some(true) && t != Transition::Takeoff {
@@ -402,11 +430,10 @@ impl Executor {
         }
         match phase {
             Phase::Answer { deadline } if now >= deadline => {
-                self.fail_op(
-                    now,
-                    format!("no answer within {:?}", self.timeout_of(t)),
-                    out,
-                );
+                // The link may still be at it: stop it, so it sends no
+                // more for this attempt and a late success changes nothing.
+                self.out_cancel(id, out);
+                self.fail_op(now, format!("no answer within {timeout:?}"), out);
             }
             Phase::Effect { deadline } if self.effect_holds(t) == Some(true) => {
                 let _ = deadline;
@@ -453,6 +480,7 @@ impl Executor {
                     return;
                 };
                 self.plan = plan;
+                self.on_board_version += 1;
                 if let Some(mission) = mission {
                     self.take_on_patch(&mission);
                 }
