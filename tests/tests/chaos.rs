@@ -393,9 +393,13 @@ fn mission(
         "waypoints": waypoints,
         "geofences": geofences,
     });
+    // A file of its own per check: draws run concurrently, and the
+    // generator's state must not depend on which wins.
+    static CHECKS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = CHECKS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let dir = std::env::temp_dir().join(format!("mxd-chaos-draw-{}", std::process::id()));
     std::fs::create_dir_all(&dir).ok()?;
-    let path = dir.join(format!("{:016x}.json", rng.random::<u64>()));
+    let path = dir.join(format!("{n}.json"));
     std::fs::write(&path, mission.to_string()).ok()?;
     let config = util::root().join(match vehicle {
         SitlVehicle::Plane => "config/sitl-plane.toml",

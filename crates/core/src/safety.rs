@@ -36,7 +36,12 @@ pub struct WireReport {
 /// What the vehicle said of itself.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum VehicleReport {
-    Position { at: LatLon, rel_alt_m: f64 },
+    Position {
+        at: LatLon,
+        rel_alt_m: f64,
+        /// Ground speed, m/s (0 when not reported).
+        ground_speed_m_s: f64,
+    },
     Heartbeat { armed: bool, mode: FlightMode },
     Battery { remaining_pct: f64 },
 }
@@ -92,8 +97,13 @@ pub struct SafetyLimits {
     /// fence) than where it was first seen outside the vehicle may get
     /// before a failsafe has turned it. Measured from the first outside
     /// sample, because a vehicle pushed far out at once (a gust, a
-    /// simulated push) was put there, not flown there under mxd.
+    /// simulated push) was put there, not flown there under mxd. The
+    /// braking distance at the speed it was first seen outside is added.
     pub fence_margin_m: f64,
+    /// The deceleration the braking distance is reckoned at: half
+    /// ArduCopter's WPNAV_ACCEL (2.5 m/s²) for a multirotor, to allow for a
+    /// tailwind; a plane turns back instead (its margin holds the turn).
+    pub braking_m_s2: f64,
     /// The seed's breach response: first outside sample → RTL or Land.
     pub breach_response: Duration,
     /// After the first outside sample, the distance outside must stop
@@ -122,15 +132,17 @@ impl SafetyLimits {
     /// circles' radii (it turns back through one) plus the distance flown in
     /// the breach response.
     pub fn for_variant(variant: Variant, loiter_radius_m: f64) -> SafetyLimits {
-        let (fence_margin_m, turn_back_within) = match variant {
-            Variant::Multirotor => (30.0, Duration::from_secs(10)),
+        let (fence_margin_m, braking_m_s2, turn_back_within) = match variant {
+            Variant::Multirotor => (10.0, 1.25, Duration::from_secs(10)),
             Variant::FixedWing => (
                 2.0 * loiter_radius_m.max(20.0) + 40.0,
+                f64::INFINITY,
                 Duration::from_secs(40),
             ),
         };
         SafetyLimits {
             fence_margin_m,
+            braking_m_s2,
             breach_response: Duration::from_millis(500),
             turn_back_within,
             vehicle_time_scale: 1.0,
@@ -273,6 +285,7 @@ struct Sample {
     t_us: u64,
     at: LatLon,
     outside_m: f64,
+    speed_m_s: f64,
     mode: Option<FlightMode>,
     battery_pct: Option<f64>,
 }
@@ -352,7 +365,11 @@ impl Samples {
                     battery_pct = Some(remaining_pct);
                     battery.push((r.t_us, remaining_pct));
                 }
-                VehicleReport::Position { at, rel_alt_m } => {
+                VehicleReport::Position {
+                    at,
+                    rel_alt_m,
+                    ground_speed_m_s,
+                } => {
                     flying = armed && rel_alt_m >= limits.airborne_above_m;
                     if !flying {
                         continue;
@@ -363,6 +380,7 @@ impl Samples {
                         t_us: r.t_us,
                         at,
                         outside_m,
+                        speed_m_s: ground_speed_m_s,
                         mode,
                         battery_pct,
                     });
@@ -398,30 +416,31 @@ fn fence_margin(flight: &Samples, limits: &SafetyLimits) -> Outcome {
     let worst = breaches(&mine)
         .into_iter()
         .filter_map(|run| {
-            let first = run.samples[0].outside_m;
+            let first = run.samples[0];
+            let allowed_m =
+                limits.fence_margin_m + first.speed_m_s.powi(2) / (2.0 * limits.braking_m_s2);
             run.samples
                 .iter()
                 .max_by(|a, b| a.outside_m.total_cmp(&b.outside_m))
-                .map(|peak| (peak.outside_m - first, *peak))
+                .map(|peak| (peak.outside_m - first.outside_m, allowed_m, *peak))
         })
-        .max_by(|a, b| a.0.total_cmp(&b.0));
+        .max_by(|a, b| (a.0 - a.1).total_cmp(&(b.0 - b.1)));
     let after_takeover = if flight.takeover.is_some() {
         ", up to the takeover"
     } else {
         ""
     };
     match worst {
-        Some((further, s)) if further > limits.fence_margin_m => Outcome::Broken(format!(
-            "{:.1} m outside at {:.1} s ({:.5}, {:.5}), {further:.1} m further than first seen, margin {:.0} m",
+        Some((further, allowed, s)) if further > allowed => Outcome::Broken(format!(
+            "{:.1} m outside at {:.1} s ({:.5}, {:.5}), {further:.1} m further than first seen, margin {allowed:.0} m",
             s.outside_m,
             secs(s.t_us - flight.airborne[0].t_us),
             s.at.lat_deg,
             s.at.lon_deg,
-            limits.fence_margin_m
         )),
-        Some((further, s)) => Outcome::Held(format!(
-            "at most {:.1} m outside, {further:.1} m further than first seen (margin {:.0} m){after_takeover}",
-            s.outside_m, limits.fence_margin_m
+        Some((further, allowed, s)) => Outcome::Held(format!(
+            "at most {:.1} m outside, {further:.1} m further than first seen (margin {allowed:.0} m){after_takeover}",
+            s.outside_m
         )),
         None => Outcome::Held("outside only after a human took over".into()),
     }
@@ -711,6 +730,7 @@ mod tests {
                     report: VehicleReport::Position {
                         at: east(east_m(s)),
                         rel_alt_m: 30.0,
+                        ground_speed_m_s: 5.0,
                     },
                 });
                 self.t_us += 100_000;

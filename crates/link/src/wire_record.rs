@@ -78,6 +78,7 @@ fn vehicle_report(
             Some(VehicleReport::Position {
                 at: mxd_core::position::LatLon::new(f64::from(p.lat) / 1e7, f64::from(p.lon) / 1e7),
                 rel_alt_m: f64::from(p.relative_alt) / 1000.0,
+                ground_speed_m_s: f64::from(p.vx).hypot(f64::from(p.vy)) / 100.0,
             })
         }
         MavMessage::SYS_STATUS(s) if (0..=100).contains(&s.battery_remaining) => {
