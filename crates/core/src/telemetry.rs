@@ -45,6 +45,142 @@ pub enum FlightMode {
     },
 }
 
+/// ArduCopter's custom modes by number (`ArduCopter/mode.h`), for names.
+const COPTER_MODE_NAMES: &[(u32, &str)] = &[
+    (0, "STABILIZE"),
+    (1, "ACRO"),
+    (2, "ALT_HOLD"),
+    (3, "AUTO"),
+    (4, "GUIDED"),
+    (5, "LOITER"),
+    (6, "RTL"),
+    (7, "CIRCLE"),
+    (9, "LAND"),
+    (11, "DRIFT"),
+    (13, "SPORT"),
+    (14, "FLIP"),
+    (15, "AUTOTUNE"),
+    (16, "POSHOLD"),
+    (17, "BRAKE"),
+    (18, "THROW"),
+    (19, "AVOID_ADSB"),
+    (20, "GUIDED_NOGPS"),
+    (21, "SMART_RTL"),
+    (22, "FLOWHOLD"),
+    (23, "FOLLOW"),
+    (24, "ZIGZAG"),
+    (25, "SYSTEMID"),
+    (26, "AUTOROTATE"),
+    (27, "AUTO_RTL"),
+    (28, "TURTLE"),
+];
+
+/// ArduPlane's custom modes by number (`ArduPlane/mode.h`).
+const PLANE_MODE_NAMES: &[(u32, &str)] = &[
+    (0, "MANUAL"),
+    (1, "CIRCLE"),
+    (2, "STABILIZE"),
+    (3, "TRAINING"),
+    (4, "ACRO"),
+    (5, "FBWA"),
+    (6, "FBWB"),
+    (7, "CRUISE"),
+    (8, "AUTOTUNE"),
+    (10, "AUTO"),
+    (11, "RTL"),
+    (12, "LOITER"),
+    (13, "TAKEOFF"),
+    (14, "AVOID_ADSB"),
+    (15, "GUIDED"),
+    (16, "INITIALISING"),
+    (17, "QSTABILIZE"),
+    (18, "QHOVER"),
+    (19, "QLOITER"),
+    (20, "QLAND"),
+    (21, "QRTL"),
+    (22, "QAUTOTUNE"),
+    (23, "QACRO"),
+    (24, "THERMAL"),
+    (25, "LOITER_ALT_QLAND"),
+    (26, "AUTOLAND"),
+];
+
+/// PX4's main modes (custom_mode byte 2) and AUTO's sub modes (byte 3), as
+/// QGroundControl names them.
+const PX4_MAIN_NAMES: &[(u32, &str)] = &[
+    (1, "MANUAL"),
+    (2, "ALTITUDE"),
+    (3, "POSITION"),
+    (5, "ACRO"),
+    (6, "OFFBOARD"),
+    (7, "STABILIZED"),
+];
+const PX4_AUTO_NAMES: &[(u32, &str)] = &[
+    (1, "READY"),
+    (2, "TAKEOFF"),
+    (3, "HOLD"),
+    (4, "MISSION"),
+    (5, "RETURN"),
+    (6, "LAND"),
+    (8, "FOLLOW ME"),
+    (9, "PRECISION LAND"),
+    (10, "VTOL TAKEOFF"),
+];
+
+fn lookup(table: &[(u32, &'static str)], n: u32) -> Option<&'static str> {
+    table.iter().find(|(k, _)| *k == n).map(|(_, name)| *name)
+}
+
+impl FlightMode {
+    /// The mode as the autopilot's own ground station names it ("BRAKE",
+    /// "HOLD", "LOITER"), for alerts; a mode no table knows is said as its
+    /// number. `fixed_wing` picks ArduPlane's numbering over ArduCopter's.
+    pub fn name(self, autopilot: Option<AutopilotKind>, fixed_wing: bool) -> String {
+        let px4 = autopilot == Some(AutopilotKind::Px4);
+        let ardupilot = autopilot == Some(AutopilotKind::ArduPilot);
+        let named = match self {
+            FlightMode::Manual if px4 => "MANUAL",
+            FlightMode::Manual if ardupilot && !fixed_wing => "STABILIZE",
+            FlightMode::Manual => "MANUAL",
+            FlightMode::Initialising => "INITIALISING",
+            FlightMode::Guided if px4 => "OFFBOARD",
+            FlightMode::Guided => "GUIDED",
+            FlightMode::Takeoff => "TAKEOFF",
+            FlightMode::Auto if px4 => "MISSION",
+            FlightMode::Auto => "AUTO",
+            FlightMode::Loiter if px4 => "HOLD",
+            FlightMode::Loiter => "LOITER",
+            FlightMode::Rtl if px4 => "RETURN",
+            FlightMode::Rtl => "RTL",
+            FlightMode::Land => "LAND",
+            FlightMode::Other { custom_mode } => {
+                let known = match autopilot {
+                    Some(AutopilotKind::ArduPilot) if fixed_wing => {
+                        lookup(PLANE_MODE_NAMES, custom_mode)
+                    }
+                    Some(AutopilotKind::ArduPilot) => lookup(COPTER_MODE_NAMES, custom_mode),
+                    Some(AutopilotKind::Px4) => {
+                        let main = (custom_mode >> 16) & 0xff;
+                        let sub = (custom_mode >> 24) & 0xff;
+                        if main == 4 {
+                            lookup(PX4_AUTO_NAMES, sub)
+                        } else {
+                            lookup(PX4_MAIN_NAMES, main)
+                        }
+                    }
+                    _ => None,
+                };
+                return match known {
+                    Some(name) => name.to_string(),
+                    None if px4 => format!("custom mode {custom_mode:#010x}"),
+                    None => format!("custom mode {custom_mode}"),
+                };
+            }
+        };
+        named.to_string()
+    }
+}
+
 /// EXTENDED_SYS_STATE.landed_state.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -232,4 +368,32 @@ pub struct Telemetry {
     /// The autopilot's wind estimate (ArduPilot's WIND), meaningful once
     /// the vehicle has flown a while.
     pub wind: Option<crate::mission::landing::Wind>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn modes_are_named_as_each_autopilot_names_them() {
+        let ap = Some(AutopilotKind::ArduPilot);
+        let px4 = Some(AutopilotKind::Px4);
+        let other = |custom_mode| FlightMode::Other { custom_mode };
+        assert_eq!(other(17).name(ap, false), "BRAKE");
+        assert_eq!(other(16).name(ap, false), "POSHOLD");
+        assert_eq!(other(5).name(ap, true), "FBWA");
+        assert_eq!(FlightMode::Loiter.name(ap, false), "LOITER");
+        assert_eq!(FlightMode::Manual.name(ap, false), "STABILIZE");
+        assert_eq!(FlightMode::Manual.name(ap, true), "MANUAL");
+        assert_eq!(FlightMode::Loiter.name(px4, false), "HOLD");
+        assert_eq!(FlightMode::Rtl.name(px4, false), "RETURN");
+        assert_eq!(other(0x0003_0000).name(px4, false), "POSITION");
+        assert_eq!(other(0x0804_0000).name(px4, false), "FOLLOW ME");
+        assert_eq!(other(99).name(ap, false), "custom mode 99");
+        assert_eq!(other(17).name(None, false), "custom mode 17");
+        assert_eq!(
+            other(0x0c04_0000).name(px4, false),
+            "custom mode 0x0c040000"
+        );
+    }
 }

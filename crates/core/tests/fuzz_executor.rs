@@ -61,6 +61,10 @@ enum Step {
     PeerRed,
     SyncFails,
     UnknownLandedState,
+    /// A pilot at another ground station selects this mode, once the
+    /// executor is landing the vehicle (after a failsafe, or the mission's
+    /// own landing).
+    PilotMode(FlightMode),
 }
 
 #[derive(Clone, Debug)]
@@ -112,6 +116,13 @@ fn step() -> impl Strategy<Value = Step> {
         1 => Just(Step::PeerRed),
         1 => Just(Step::SyncFails),
         1 => Just(Step::UnknownLandedState),
+        6 => prop_oneof![
+            Just(FlightMode::Loiter),
+            Just(FlightMode::Other { custom_mode: 17 }),
+            Just(FlightMode::Manual),
+            Just(FlightMode::Guided),
+        ]
+        .prop_map(Step::PilotMode),
     ]
 }
 
@@ -152,6 +163,7 @@ struct Outcome {
     deepest: Vec<FlightState>,
     reached_fly_mission: bool,
     reached_done: bool,
+    saw_takeover: bool,
 }
 
 /// Replays `run`, checking every property after every step. Returns the
@@ -276,11 +288,18 @@ fn replay(run: &Run) -> Result<Outcome, String> {
                 v.t.landed = LandedState::Unknown;
                 tel(&v.t)
             }
+            Step::PilotMode(mode) => {
+                if ex.state() == FlightState::Land {
+                    v.t.mode = Some(*mode);
+                }
+                tel(&v.t)
+            }
         };
         feed(&mut ex, &mut v, &mut checker, now, event)?;
         out.deepest.push(ex.state());
         out.reached_fly_mission |= ex.state() == FlightState::FlyMission;
         out.reached_done |= ex.state() == FlightState::Done;
+        out.saw_takeover |= ex.failsafe_taken_over().is_some();
     }
     Ok(out)
 }
@@ -290,6 +309,7 @@ struct Before {
     state: FlightState,
     commanded: FailsafeAction,
     latched: FailsafeAction,
+    taken_over: Option<FlightMode>,
 }
 
 impl Before {
@@ -298,6 +318,7 @@ impl Before {
             state: ex.state(),
             commanded: ex.failsafe_commanded(),
             latched: ex.failsafes().latched(),
+            taken_over: ex.failsafe_taken_over(),
         }
     }
 }
@@ -401,6 +422,34 @@ impl Checker {
             ));
         }
 
+        // After a takeover of an obeyed failsafe, a mode is commanded only
+        // on a worse event: a breach (past the backup distance, or anew) or
+        // a more severe failsafe.
+        let breach = match event {
+            Event::Telemetry(t) => t.position.is_some_and(|p| {
+                fences
+                    .check_point(mxd_core::position::LatLon::new(p.lat_deg, p.lon_deg))
+                    .is_err()
+            }),
+            _ => false,
+        };
+        let changes_mode = |i: &Intent| {
+            matches!(
+                i,
+                Intent::SetMode(_) | Intent::ReturnToLaunch | Intent::Land | Intent::StartLanding
+            )
+        };
+        if let Some(mode) = before.taken_over
+            && actions(cmds).iter().any(changes_mode)
+            && !breach
+            && ex.failsafe_commanded() <= before.commanded
+        {
+            return Err(format!(
+                "a mode was commanded over a takeover in {mode:?} without a worse event, {}",
+                ctx()
+            ));
+        }
+
         let Event::Telemetry(t) = event else {
             return self.check_sync(ex, now, sync_timeout, &ctx);
         };
@@ -408,11 +457,6 @@ impl Checker {
         let active = ex.failsafes_active();
         let intents = actions(cmds);
         let landing_level = |i: &Intent| matches!(i, Intent::Land | Intent::StartLanding);
-        let breach = t.position.is_some_and(|p| {
-            fences
-                .check_point(mxd_core::position::LatLon::new(p.lat_deg, p.lon_deg))
-                .is_err()
-        });
         if breach
             && active
             && before.commanded < FailsafeAction::Rtl
@@ -520,7 +564,7 @@ fn generated_runs_reach_deep_states() {
     let mut runner = TestRunner::deterministic();
     let strategy = run();
     let samples = 400;
-    let (mut fly, mut done, mut fw_fly) = (0, 0, 0);
+    let (mut fly, mut done, mut fw_fly, mut takeovers) = (0, 0, 0, 0);
     let mut last_states = std::collections::BTreeMap::<(Variant, FlightState), usize>::new();
     for _ in 0..samples {
         let r = strategy.new_tree(&mut runner).expect("a value").current();
@@ -530,11 +574,16 @@ fn generated_runs_reach_deep_states() {
         }
         fly += usize::from(o.reached_fly_mission);
         done += usize::from(o.reached_done);
+        takeovers += usize::from(o.saw_takeover);
         fw_fly += usize::from(o.reached_fly_mission && r.variant == Variant::FixedWing);
     }
     eprintln!("final states: {last_states:?}");
     eprintln!(
-        "of {samples} runs: {fly} reached FLY_MISSION ({fw_fly} fixed-wing), {done} reached DONE"
+        "of {samples} runs: {fly} reached FLY_MISSION ({fw_fly} fixed-wing), {done} reached DONE, {takeovers} saw a failsafe taken over"
+    );
+    assert!(
+        takeovers * 100 >= samples * 2,
+        "only {takeovers}/{samples} runs saw a failsafe taken over"
     );
     assert!(
         fly * 100 >= samples * 40,

@@ -122,6 +122,10 @@ pub enum AlertKind {
     Failsafe,
     /// The autopilot's mode shows a failsafe command was not obeyed.
     FailsafeNotObeyed,
+    /// After the autopilot obeyed a failsafe command, a mode mxd did not
+    /// command replaced it (a pilot, or the autopilot's own failsafe): mxd
+    /// stops commanding modes until something gets worse.
+    FailsafeTakenOver,
     HintRejected,
     TargetFollowRejected,
     /// A target-follow ended (released, target lost, timed out) and the

@@ -14,6 +14,7 @@ use crate::bit::{BitConfig, BitConfigError};
 use crate::executor::state::Variant;
 use crate::failsafe::{
     BatteryConfig, BatteryConfigError, FailsafeConfig, LostLinkConfig, LostLinkConfigError,
+    RecoveryConfig, RecoveryConfigError,
 };
 use crate::mission::MissionLimits;
 use crate::mission::landing::{LandingConfig, LandingConfigError};
@@ -74,6 +75,10 @@ pub struct ExecutorConfig {
     pub failsafe_resend_after: Duration,
     /// How many times a failsafe command is sent again at most.
     pub failsafe_max_resends: u32,
+    /// After an obeyed failsafe: when a takeover is followed by mxd acting
+    /// again, and when an RTL getting further out becomes a Land
+    /// (`failsafe::recovery`).
+    pub failsafe_recovery: RecoveryConfig,
 }
 
 impl Default for ExecutorConfig {
@@ -96,6 +101,7 @@ impl Default for ExecutorConfig {
             airborne_alt_m: 2.0,
             failsafe_resend_after: Duration::from_secs(3),
             failsafe_max_resends: 3,
+            failsafe_recovery: RecoveryConfig::default(),
         }
     }
 }
@@ -113,6 +119,8 @@ pub enum ExecutorConfigError {
     Bit(#[from] BitConfigError),
     #[error("executor.{0}")]
     Landing(#[from] LandingConfigError),
+    #[error("executor.{0}")]
+    Recovery(#[from] RecoveryConfigError),
     #[error("executor.{field} must be greater than zero")]
     ZeroDuration { field: &'static str },
     #[error("executor.{field} ({value}) must be a finite number of metres, zero or more")]
@@ -126,6 +134,7 @@ impl ExecutorConfig {
         self.battery.validate()?;
         self.bit.validate()?;
         self.landing.validate()?;
+        self.failsafe_recovery.validate()?;
         for (field, d) in [
             ("command_timeout", self.command_timeout),
             ("upload_timeout", self.upload_timeout),

@@ -17,17 +17,20 @@
 //! long as their cause. A latched action can still be raised (RTL to Land),
 //! never lowered. Nothing here issues commands: the executor turns a
 //! decision that [escalated](FailsafeDecision::escalated) into the matching
-//! MAVLink command.
+//! MAVLink command, and [`recovery`] watches what the autopilot does with
+//! it: obeyed, refused, taken over by someone else, or getting worse.
 
 pub mod battery;
 pub mod geofence_monitor;
 pub mod lost_link;
+pub mod recovery;
 
 pub use battery::{
     BatteryConfig, BatteryConfigError, BatteryLadder, BatteryOverride, OverrideRejected,
 };
 pub use geofence_monitor::{GEOFENCE_HISTORY_LEN, GeofenceMonitor, GeofenceViolation};
 pub use lost_link::{LinkRung, LostLinkConfig, LostLinkConfigError, LostLinkLadder};
+pub use recovery::{Recovery, RecoveryConfig, RecoveryConfigError, RecoveryLimits, Verdict};
 
 use std::fmt;
 

@@ -362,6 +362,27 @@ impl FenceSet {
         )
     }
 
+    /// How far `p` is outside the allowed area, metres; 0 where the fences
+    /// allow it. Outside every inclusion fence it is the distance to the
+    /// nearest one; inside exclusion fences, the distance out of the
+    /// deepest. The failsafes compare it over time (getting further out or
+    /// not), so it is the size of the breach, not an exact way back.
+    pub fn distance_outside_m(&self, p: LatLon) -> f64 {
+        let mut outside = 0.0;
+        if self.has_inclusion() && !self.inclusions().any(|(_, f)| f.contains_point(p)) {
+            outside = self
+                .inclusions()
+                .map(|(_, f)| f.distance_to_boundary_m(p))
+                .fold(f64::INFINITY, f64::min);
+        }
+        for (_, f) in self.exclusions() {
+            if f.contains_point(p) {
+                outside = f64::max(outside, f.distance_to_boundary_m(p));
+            }
+        }
+        outside
+    }
+
     fn lone_inclusion(&self) -> Option<usize> {
         if self.inclusion_count == 1 {
             self.prepared

@@ -1,13 +1,17 @@
 //! Failsafe commanding: the combined ladder action turned into RTL or
 //! Land, the obedience check that re-sends what the autopilot's mode shows
-//! was not taken, and the fixed-wing's jump to its landing sequence after an
-//! RTL.
+//! was not taken, the takeover that is left alone once it was taken and the
+//! escalation of an RTL that leads further out (`failsafe::recovery` decides
+//! which), and the fixed-wing's jump to its landing sequence after an RTL.
 
 use crate::executor::commands::{AlertKind, AlertSeverity};
 use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
-use crate::failsafe::{FailsafeAction, FailsafeInputs};
+use crate::failsafe::recovery::{Observation, outward_speed_m_s};
+use crate::failsafe::{FailsafeAction, FailsafeInputs, Verdict};
 use crate::intent::Intent;
+use crate::mission::build::FIXED_WING_TURN_RADIUS_M;
+use crate::position::LatLon;
 use crate::telemetry::FlightMode;
 use crate::time::MonoTime;
 
@@ -57,7 +61,7 @@ impl Executor {
                 out,
             );
         } else if self.fs.commanded >= FailsafeAction::Rtl {
-            self.check_obeyed(now, out);
+            self.supervise_failsafe(now, out);
         }
     }
 
@@ -69,10 +73,24 @@ impl Executor {
         now: MonoTime,
         out: &mut Out,
     ) {
+        self.send_failsafe(action, reason, false, now, out);
+    }
+
+    /// `again`: the same action once more, after a takeover, so the return
+    /// already commanded is no reason to hold it back.
+    fn send_failsafe(
+        &mut self,
+        action: FailsafeAction,
+        reason: String,
+        again: bool,
+        now: MonoTime,
+        out: &mut Out,
+    ) {
         // Landing counts only when it is a return or landing already under
         // way: the mission's own landing in AUTO is no reason to ignore a
         // breach or a battery floor (the approach can still leave the fence).
-        let already_landing = self.state == FlightState::Land
+        let already_landing = !again
+            && self.state == FlightState::Land
             && (self.fs.commanded >= FailsafeAction::Rtl
                 || matches!(
                     self.telemetry.mode,
@@ -113,6 +131,7 @@ impl Executor {
             gave_up: false,
             sent,
         };
+        self.recovery.commanded();
         let what = if sent {
             format!("commanding {action}")
         } else {
@@ -136,36 +155,142 @@ impl Executor {
         }
     }
 
-    /// Re-send the failsafe command if the autopilot's mode shows it was not
-    /// taken, at most `failsafe_max_resends` times.
-    fn check_obeyed(&mut self, now: MonoTime, out: &mut Out) {
-        if !self.fs.sent || self.fs.gave_up || self.op_is(Transition::StartLanding) {
-            return;
-        }
-        let Some(mode) = self.telemetry.mode else {
-            return;
-        };
+    /// The mode that took over from an obeyed failsafe command (a pilot's,
+    /// or the autopilot's own failsafe's), while mxd leaves it in charge.
+    pub fn failsafe_taken_over(&self) -> Option<FlightMode> {
+        self.recovery.taken_over()
+    }
+
+    /// A mode as the connected autopilot names it, for alerts.
+    pub(super) fn mode_name(&self, mode: FlightMode) -> String {
+        mode.name(self.autopilot, self.cfg.variant == Variant::FixedWing)
+    }
+
+    /// Whether `mode` is the autopilot flying the commanded failsafe.
+    fn follows_failsafe(&self, mode: FlightMode) -> bool {
         let fw = self.cfg.variant == Variant::FixedWing;
         let landing_auto =
             fw && mode == FlightMode::Auto && (self.landing_started || self.fw_landing_pending);
-        let obeyed = match self.fs.commanded {
+        match self.fs.commanded {
             FailsafeAction::Rtl => {
                 matches!(mode, FlightMode::Rtl | FlightMode::Land) || landing_auto
             }
             FailsafeAction::Land if fw => mode == FlightMode::Land || landing_auto,
             FailsafeAction::Land => mode == FlightMode::Land,
             _ => true,
-        };
-        if obeyed || now.saturating_since(self.fs.sent_at) < self.cfg.failsafe_resend_after {
+        }
+    }
+
+    /// Watch what the autopilot does with the failsafe command
+    /// (`failsafe::recovery`): re-send a refusal, leave a takeover alone,
+    /// act again on a worse breach, land an RTL that leads further out.
+    fn supervise_failsafe(&mut self, now: MonoTime, out: &mut Out) {
+        if !self.fs.sent || self.fs.gave_up || self.op_is(Transition::StartLanding) {
             return;
         }
+        let Some(mode) = self.telemetry.mode else {
+            return;
+        };
+        // A plane told to RTL is still in the mission's AUTO until the RTL
+        // shows: not obeyed yet, and not re-sent either, since its landing
+        // sequence (AUTO too) follows at once.
+        let awaiting_rtl = self.cfg.variant == Variant::FixedWing
+            && mode == FlightMode::Auto
+            && self.fw_landing_pending
+            && !self.landing_started;
+        let position = self.telemetry.position;
+        let observation = Observation {
+            following: self.follows_failsafe(mode) && !awaiting_rtl,
+            mode,
+            outside_m: position
+                .filter(|p| p.lat_deg.is_finite() && p.lon_deg.is_finite())
+                .map(|p| {
+                    self.fences
+                        .distance_outside_m(LatLon::new(p.lat_deg, p.lon_deg))
+                }),
+            outward_m_s: position.and_then(|p| outward_speed_m_s(&self.fences, &p)),
+            watch_worsening: self.fs.commanded == FailsafeAction::Rtl,
+        };
+        let turn_radius = (self.cfg.variant == Variant::FixedWing).then(|| {
+            self.approach
+                .as_ref()
+                .map_or(FIXED_WING_TURN_RADIUS_M, |a| a.turn_radius_m)
+        });
+        let limits = self.cfg.failsafe_recovery.limits(turn_radius);
+        match self.recovery.update(&observation, &limits, now) {
+            Verdict::Steady => {}
+            Verdict::NotObeyed if awaiting_rtl => {}
+            Verdict::NotObeyed => self.resend_if_due(mode, now, out),
+            Verdict::TakenOver { mode, outside_m } => {
+                // The landing sequence is no longer being flown: a plane
+                // commanded again starts it again.
+                self.landing_started = false;
+                self.fw_landing_pending = false;
+                let whose =
+                    "a pilot (another ground station or RC) or the autopilot's own failsafe";
+                let where_ = if outside_m > 0.0 {
+                    format!(
+                        "{outside_m:.0} m outside the fences; acting again {:.0} m further out",
+                        limits.backup_distance_m
+                    )
+                } else {
+                    "inside the fences; acting again on a new breach".to_string()
+                };
+                self.alert(
+                    AlertSeverity::Warning,
+                    AlertKind::FailsafeTakenOver,
+                    format!(
+                        "the autopilot obeyed the failsafe {}, then {whose} selected {}: leaving it in charge and commanding no mode change; {where_} or at the battery floor",
+                        self.fs.commanded,
+                        self.mode_name(mode)
+                    ),
+                    out,
+                );
+            }
+            Verdict::FurtherBreach { outside_m, limit_m } => {
+                let what = self.fs.commanded;
+                let reason = if limit_m > 0.0 {
+                    format!(
+                        "{outside_m:.0} m outside the fences after a takeover, past the backup distance ({limit_m:.0} m)"
+                    )
+                } else {
+                    format!("a new breach ({outside_m:.0} m outside) after a takeover")
+                };
+                self.send_failsafe(what, reason, true, now, out);
+            }
+            Verdict::Worsening {
+                outside_m,
+                grew_m,
+                over,
+            } => {
+                let reason = format!(
+                    "the RTL took the vehicle {grew_m:.0} m further outside{} (now {outside_m:.0} m out); never sending it again",
+                    if over.is_zero() {
+                        String::new()
+                    } else {
+                        format!(" over {:.0} s", over.as_secs_f64())
+                    }
+                );
+                self.send_failsafe(FailsafeAction::Land, reason, false, now, out);
+            }
+        }
+    }
+
+    /// Re-send the failsafe command the autopilot's mode shows it has not
+    /// taken, at most `failsafe_max_resends` times.
+    fn resend_if_due(&mut self, mode: FlightMode, now: MonoTime, out: &mut Out) {
+        if now.saturating_since(self.fs.sent_at) < self.cfg.failsafe_resend_after {
+            return;
+        }
+        let fw = self.cfg.variant == Variant::FixedWing;
+        let shown = self.mode_name(mode);
         if self.fs.resends >= self.cfg.failsafe_max_resends {
             self.fs.gave_up = true;
             self.alert(
                 AlertSeverity::Critical,
                 AlertKind::FailsafeNotObeyed,
                 format!(
-                    "the autopilot still shows {mode:?} after {} re-sends of {}; not sending again",
+                    "the autopilot still shows {shown} after {} re-sends of {}; not sending again",
                     self.fs.resends, self.fs.commanded
                 ),
                 out,
@@ -185,7 +310,7 @@ impl Executor {
             AlertSeverity::Warning,
             AlertKind::FailsafeNotObeyed,
             format!(
-                "the autopilot shows {mode:?}, not {}; re-sending ({})",
+                "the autopilot shows {shown}, not {}; re-sending ({})",
                 self.fs.commanded, self.fs.resends
             ),
             out,

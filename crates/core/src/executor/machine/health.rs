@@ -25,6 +25,21 @@ impl Executor {
                 format!("autopilot did not obey {}", self.fs.commanded),
             );
         }
+        if let Some(mode) = self.recovery.taken_over() {
+            let color = if self.fs.commanded == FailsafeAction::Land {
+                HealthColor::Red
+            } else {
+                HealthColor::Yellow
+            };
+            return (
+                color,
+                format!(
+                    "failsafe {} taken over in {}; commanding no mode change",
+                    self.fs.commanded,
+                    self.mode_name(mode)
+                ),
+            );
+        }
         if self.fs.commanded == FailsafeAction::Land {
             return (HealthColor::Red, "landing now on a failsafe".to_string());
         }

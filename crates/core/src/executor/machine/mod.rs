@@ -54,7 +54,7 @@ use crate::executor::config::{ExecutorConfig, LaunchPolicy};
 use crate::executor::events::{Event, SyncOutcome};
 use crate::executor::metrics::{ExecutorMetrics, Transition};
 use crate::executor::state::{FlightState, Variant};
-use crate::failsafe::{FailsafeAction, Failsafes};
+use crate::failsafe::{FailsafeAction, Failsafes, Recovery};
 use crate::geofence::FenceSet;
 use crate::health::{Component, ComponentHealth, HealthColor};
 use crate::intent::{Intent, OpId, OpIds};
@@ -121,6 +121,9 @@ pub struct Executor {
     halted: Option<String>,
     failsafes: Failsafes,
     fs: FailsafeCommand,
+    /// What the autopilot does with the failsafe command (`fs`): obeyed,
+    /// taken over, getting worse.
+    recovery: Recovery,
     /// Fixed-wing: a failsafe RTL was sent; jump to the landing sequence as
     /// soon as the autopilot shows it took the RTL.
     fw_landing_pending: bool,
@@ -204,6 +207,7 @@ impl Executor {
             halted: None,
             failsafes,
             fs: FailsafeCommand::default(),
+            recovery: Recovery::new(),
             fw_landing_pending: false,
             landing_started: false,
             following: false,
