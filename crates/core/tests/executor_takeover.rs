@@ -179,6 +179,32 @@ fn a_mode_change_before_the_rtl_was_ever_shown_is_a_refusal_re_sent() {
     assert!(said.iter().all(|m| m.contains("BRAKE")), "{said:?}");
 }
 
+#[test]
+fn a_landing_taken_over_is_left_alone_and_sent_again_only_past_the_backup_distance() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_fly_mission();
+    r.fly_to(100, 900.0, 0.0);
+    assert_eq!(
+        actions(&r.tel(100, |t| t.battery_remaining_pct = Some(14.0))),
+        vec![Intent::Land]
+    );
+    r.tel(200, |t| t.mode = Some(FlightMode::Land));
+    let cmds = r.tel(500, |t| t.mode = Some(FlightMode::Loiter));
+    let said = alerts(&cmds, AlertKind::FailsafeTakenOver);
+    assert!(said[0].contains("failsafe land, then"), "{}", said[0]);
+    assert!(said[0].contains("inside the fences"), "{}", said[0]);
+    assert!(!said[0].contains("battery floor"), "{}", said[0]);
+    assert_eq!(r.ex.health(), HealthColor::Red);
+    assert_eq!(
+        mode_changes(&hold_in(&mut r, FlightMode::Loiter, 10)),
+        vec![]
+    );
+    // Inside at the takeover: the first breach is the worse event.
+    r.at(0, Event::OperatorHeartbeat);
+    let cmds = r.fly_to(1_000, 1_001.0, 0.0);
+    assert_eq!(actions(&cmds), vec![Intent::Land], "{cmds:?}");
+}
+
 /// Telemetry at `north_m`, moving north at `vn`.
 fn moving(r: &mut Rig, ms: u64, north_m: f64, vn: f64) -> Vec<Command> {
     r.at(0, Event::OperatorHeartbeat);

@@ -228,7 +228,7 @@ impl Executor {
                 self.fw_landing_pending = false;
                 let whose =
                     "a pilot (another ground station or RC) or the autopilot's own failsafe";
-                let where_ = if outside_m > 0.0 {
+                let mut where_ = if outside_m > 0.0 {
                     format!(
                         "{outside_m:.0} m outside the fences; acting again {:.0} m further out",
                         limits.backup_distance_m
@@ -236,11 +236,14 @@ impl Executor {
                 } else {
                     "inside the fences; acting again on a new breach".to_string()
                 };
+                if self.fs.commanded < FailsafeAction::Land {
+                    where_.push_str(" or at the battery floor");
+                }
                 self.alert(
                     AlertSeverity::Warning,
                     AlertKind::FailsafeTakenOver,
                     format!(
-                        "the autopilot obeyed the failsafe {}, then {whose} selected {}: leaving it in charge and commanding no mode change; {where_} or at the battery floor",
+                        "the autopilot obeyed the failsafe {}, then {whose} selected {}: leaving it in charge and commanding no mode change; {where_}",
                         self.fs.commanded,
                         self.mode_name(mode)
                     ),
