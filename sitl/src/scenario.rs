@@ -257,6 +257,8 @@ pub enum Trigger {
     MissionUploaded(Duration),
     /// After the vehicle armed.
     Armed(Duration),
+    /// After the vehicle first entered RTL (a failsafe it was sent into).
+    Rtl(Duration),
 }
 
 impl Trigger {
@@ -265,7 +267,8 @@ impl Trigger {
             Trigger::Boot(d)
             | Trigger::Ready(d)
             | Trigger::MissionUploaded(d)
-            | Trigger::Armed(d) => d,
+            | Trigger::Armed(d)
+            | Trigger::Rtl(d) => d,
         }
     }
 }
@@ -293,9 +296,12 @@ impl std::str::FromStr for Trigger {
             "ready" => Ok(Trigger::Ready(delay)),
             "mission_uploaded" => Ok(Trigger::MissionUploaded(delay)),
             "armed" => Ok(Trigger::Armed(delay)),
+            "rtl" => Ok(Trigger::Rtl(delay)),
             other => Err(ScenarioError::BadTrigger(
                 s.to_string(),
-                format!("unknown event {other:?}: expected boot, ready, mission_uploaded or armed"),
+                format!(
+                    "unknown event {other:?}: expected boot, ready, mission_uploaded, armed or rtl"
+                ),
             )),
         }
     }

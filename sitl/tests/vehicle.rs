@@ -870,3 +870,36 @@ fn checked_in_scenarios_parse() {
     }
     assert!(n >= 2);
 }
+
+#[test]
+fn a_commanded_mode_ends_a_push_and_rtl_triggers_the_pilot() {
+    let mut cfg = SimConfig::fast(Profile::ArduCopter);
+    let (lat, lon) = mxd_sitl::geo::to_global_deg(&mxd_sitl::GeoPoint::CMAC, 300.0, 0.0);
+    cfg.scenario = Scenario::from_toml(&format!(
+        "[[push]]\nat = \"20s\"\nlat = {lat}\nlon = {lon}\nspeed_m_s = 5.0\n\
+         [[pilot]]\nat = \"rtl+3s\"\naction = \"mode\"\nmode = \"LOITER\"\n"
+    ))
+    .unwrap();
+    let mut rig = Rig::new(cfg);
+    rig.run(3.0);
+    rig.set_mode(4);
+    rig.arm();
+    rig.takeoff(10.0);
+    assert!(rig.run_until(40.0, |s| s.snapshot().time_s >= 25.0));
+    let dragged = rig.sim.snapshot();
+    assert!(dragged.ground_speed_m_s > 4.0, "{dragged:?}");
+    // mxd's RTL, as a ground station's command: the drag ends, the RTL flies.
+    assert_eq!(rig.set_mode(6), Some(MavResult::MAV_RESULT_ACCEPTED));
+    rig.run(2.0);
+    let returning = rig.sim.snapshot();
+    assert_eq!(returning.mode, FlightMode::Rtl);
+    // Stopping from 5 m/s takes it 5 m on; dragged, it would go 10.
+    let north_m = (returning.lat_deg - dragged.lat_deg) * 111_320.0;
+    assert!(north_m < 7.5, "dragged on {north_m:.1} m north in 2 s");
+    rig.run(1.5);
+    assert_eq!(
+        rig.sim.snapshot().mode,
+        FlightMode::Loiter,
+        "the pilot, 3 s after the RTL"
+    );
+}

@@ -425,6 +425,11 @@ impl Sim {
             );
             return Err(MavResult::MAV_RESULT_FAILED);
         }
+        // A push stands for a ground station's GUIDED reposition on the
+        // real vehicles (mxd-tests' push-outs), which a mode someone selects
+        // replaces: mxd's RTL flies home instead of being dragged on out of
+        // the fence. The vehicle's own failsafes do not end it.
+        self.push = None;
         if mode == self.mode {
             return Ok(());
         }
@@ -463,6 +468,7 @@ impl Sim {
         self.plane_mem = PlaneMemory::default();
         match mode {
             FlightMode::Rtl => {
+                self.first_rtl_ms.get_or_insert(self.now_ms);
                 self.rtl = Some(self.new_rtl());
                 if self.profile == Profile::Px4Quad && self.armed && !self.kin.on_ground {
                     self.px4_rtl_texts();

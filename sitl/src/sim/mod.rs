@@ -218,6 +218,8 @@ pub struct Sim {
     pilot_fired: Vec<bool>,
     first_upload_ms: Option<u64>,
     first_arm_ms: Option<u64>,
+    /// When the vehicle first entered RTL, for `rtl+…` triggers.
+    first_rtl_ms: Option<u64>,
     announced_boot: bool,
     announced_prearm: bool,
     announced_position: bool,
@@ -348,6 +350,7 @@ impl Sim {
             pilot_fired: vec![false; sc.pilot.len()],
             first_upload_ms: None,
             first_arm_ms: None,
+            first_rtl_ms: None,
             announced_boot: false,
             announced_prearm: false,
             announced_position: false,

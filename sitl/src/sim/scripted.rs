@@ -32,6 +32,7 @@ impl Sim {
                 Trigger::Ready(_) => Some((self.readiness.position_s * 1000.0) as u64),
                 Trigger::MissionUploaded(_) => self.first_upload_ms,
                 Trigger::Armed(_) => self.first_arm_ms,
+                Trigger::Rtl(_) => self.first_rtl_ms,
             };
             let Some(base) = base_ms else { continue };
             if self.now_ms < base + action.at.delay().as_millis() as u64 {
