@@ -134,12 +134,18 @@ fn a_breach_past_the_backup_distance_after_a_takeover_returns_again() {
 }
 
 #[test]
-fn leaving_the_fences_again_after_coming_back_in_returns_again() {
+fn hovering_on_the_fence_line_after_a_takeover_is_no_new_breach() {
+    // Real PX4 in HOLD on the fence line read 0.3 m outside a second
+    // after it read inside.
     let mut r = rtl_obeyed(Variant::Multirotor);
     r.tel(500, |t| t.mode = Some(BRAKE));
-    r.at(0, Event::OperatorHeartbeat);
-    assert_eq!(mode_changes(&r.fly_to(1_000, 990.0, 0.0)), vec![]);
-    let cmds = r.fly_to(1_000, 1_002.0, 0.0);
+    let mut cmds = vec![];
+    for north in [990.0, 1_000.3, 999.9, 1_000.5, 1_069.5] {
+        r.at(0, Event::OperatorHeartbeat);
+        cmds.extend(r.fly_to(1_000, north, 0.0));
+    }
+    assert_eq!(mode_changes(&cmds), vec![], "{cmds:?}");
+    let cmds = r.fly_to(1_000, 1_070.5, 0.0);
     assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch], "{cmds:?}");
 }
 
@@ -192,16 +198,21 @@ fn a_landing_taken_over_is_left_alone_and_sent_again_only_past_the_backup_distan
     let cmds = r.tel(500, |t| t.mode = Some(FlightMode::Loiter));
     let said = alerts(&cmds, AlertKind::FailsafeTakenOver);
     assert!(said[0].contains("failsafe land, then"), "{}", said[0]);
-    assert!(said[0].contains("inside the fences"), "{}", said[0]);
+    assert!(
+        said[0].contains("inside the fences; acting again 20 m outside them"),
+        "{}",
+        said[0]
+    );
     assert!(!said[0].contains("battery floor"), "{}", said[0]);
     assert_eq!(r.ex.health(), HealthColor::Red);
     assert_eq!(
         mode_changes(&hold_in(&mut r, FlightMode::Loiter, 10)),
         vec![]
     );
-    // Inside at the takeover: the first breach is the worse event.
+    // Inside at the takeover: 20 m outside the fences is the worse event.
     r.at(0, Event::OperatorHeartbeat);
-    let cmds = r.fly_to(1_000, 1_001.0, 0.0);
+    assert_eq!(mode_changes(&r.fly_to(1_000, 1_019.0, 0.0)), vec![]);
+    let cmds = r.fly_to(1_000, 1_021.0, 0.0);
     assert_eq!(actions(&cmds), vec![Intent::Land], "{cmds:?}");
 }
 
@@ -369,16 +380,12 @@ proptest! {
         let mut r = rtl_obeyed(Variant::Multirotor);
         r.tel(500, |t| t.mode = Some(BRAKE));
         prop_assert!(r.ex.failsafe_taken_over().is_some());
-        let mut inside_since_takeover = false;
         for (dt, s) in steps {
             let cmds = match s {
                 PilotStep::Tick => r.at(dt, Event::Tick),
                 PilotStep::Heartbeat => r.at(dt, Event::OperatorHeartbeat),
                 PilotStep::Mode(m) => r.tel(dt, |t| t.mode = Some(m)),
                 PilotStep::Position(n, v) => {
-                    // Once back inside, any new breach counts: stay in.
-                    let n = if inside_since_takeover { n.min(999.0) } else { n };
-                    inside_since_takeover |= n <= 1_000.0;
                     r.tel(dt, |t| {
                         let mut p = position(offset(n, 0.0), 40.0);
                         p.vel_north_m_s = v;

@@ -423,8 +423,8 @@ impl Checker {
         }
 
         // After a takeover of an obeyed failsafe, a mode is commanded only
-        // on a worse event: a breach (past the backup distance, or anew) or
-        // a more severe failsafe.
+        // on a worse event: a breach (past the backup distance) or a more
+        // severe failsafe.
         let breach = match event {
             Event::Telemetry(t) => t.position.is_some_and(|p| {
                 fences

@@ -10,9 +10,11 @@
 //! operator is told once, and mxd acts again only on something worse. From
 //! the failsafe ladders that is a more severe action (the battery floor's
 //! Land); from here, a breach `backup_distance_m` further out than the
-//! vehicle was at the takeover, or any new breach after it came back inside,
-//! as ArduPilot's own fence moves its trigger out for a pilot who takes
-//! over. A mode change before the autopilot ever showed the command is a
+//! vehicle was at the takeover (inside then: that far outside), as
+//! ArduPilot's own fence moves its trigger out for a pilot who takes over.
+//! Coming back inside does not pull the trigger in again: real PX4 holding
+//! a vehicle on the fence line read 0.3 m outside a second after it read
+//! inside, and that is no reason to overrule the pilot. A mode change before the autopilot ever showed the command is a
 //! refusal, which the executor re-sends, bounded.
 //!
 //! While an obeyed RTL is flown the distance outside the allowed area is
@@ -146,8 +148,8 @@ pub enum Verdict {
     /// Someone else's mode replaced the obeyed command, just now. Said
     /// once per takeover.
     TakenOver { mode: FlightMode, outside_m: f64 },
-    /// Since the takeover the vehicle went past the backup distance (or
-    /// left the allowed area again): command the failsafe again.
+    /// Since the takeover the vehicle went past the backup distance:
+    /// command the failsafe again.
     FurtherBreach { outside_m: f64, limit_m: f64 },
     /// The obeyed RTL takes the vehicle further out: land.
     Worsening {
@@ -222,7 +224,7 @@ impl Recovery {
                 let outside_m = o.outside_m.unwrap_or(0.0);
                 self.phase = Phase::TakenOver {
                     mode: o.mode,
-                    limit_m: backup_limit(outside_m, limits),
+                    limit_m: outside_m + limits.backup_distance_m,
                 };
                 Verdict::TakenOver {
                     mode: o.mode,
@@ -276,11 +278,6 @@ impl Recovery {
                 let Some(d) = o.outside_m else {
                     return Verdict::Steady;
                 };
-                if d <= 0.0 {
-                    // Back inside: leaving again is a breach of its own.
-                    *limit_m = 0.0;
-                    return Verdict::Steady;
-                }
                 if d > *limit_m {
                     let limit_m = *limit_m;
                     self.phase = Phase::Waiting;
@@ -292,14 +289,6 @@ impl Recovery {
                 Verdict::Steady
             }
         }
-    }
-}
-
-fn backup_limit(outside_m: f64, limits: &RecoveryLimits) -> f64 {
-    if outside_m > 0.0 {
-        outside_m + limits.backup_distance_m
-    } else {
-        0.0
     }
 }
 
@@ -382,18 +371,33 @@ mod tests {
     }
 
     #[test]
-    fn after_coming_back_inside_any_new_breach_counts() {
+    fn coming_back_inside_does_not_pull_the_backup_distance_in() {
         let mut r = Recovery::new();
         let l = limits();
         r.update(&seen(true, FlightMode::Rtl, 10.0, 0.0), &l, t(0));
         r.update(&seen(false, BRAKE, 10.0, 0.0), &l, t(100));
+        for (i, d) in [0.0, 0.3, 0.0, 29.9].into_iter().enumerate() {
+            assert_eq!(
+                r.update(&seen(false, BRAKE, d, 0.0), &l, t(200 + 100 * i as u64)),
+                Verdict::Steady,
+                "{d} m out"
+            );
+        }
+        assert!(matches!(
+            r.update(&seen(false, BRAKE, 30.1, 0.0), &l, t(700)),
+            Verdict::FurtherBreach { .. }
+        ));
+        // Taken over inside: the backup distance outside the fences.
+        let mut r = Recovery::new();
+        r.update(&seen(true, FlightMode::Rtl, 0.0, 0.0), &l, t(0));
+        r.update(&seen(false, BRAKE, 0.0, 0.0), &l, t(100));
         assert_eq!(
-            r.update(&seen(false, BRAKE, 0.0, 0.0), &l, t(200)),
+            r.update(&seen(false, BRAKE, 19.9, 0.0), &l, t(200)),
             Verdict::Steady
         );
         assert!(matches!(
-            r.update(&seen(false, BRAKE, 0.5, 0.0), &l, t(300)),
-            Verdict::FurtherBreach { .. }
+            r.update(&seen(false, BRAKE, 20.1, 0.0), &l, t(300)),
+            Verdict::FurtherBreach { limit_m, .. } if limit_m == 20.0
         ));
     }
 

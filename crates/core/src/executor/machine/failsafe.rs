@@ -183,7 +183,8 @@ impl Executor {
 
     /// Watch what the autopilot does with the failsafe command
     /// (`failsafe::recovery`): re-send a refusal, leave a takeover alone,
-    /// act again on a worse breach, land an RTL that leads further out.
+    /// act again past the backup distance, land an RTL that leads further
+    /// out.
     fn supervise_failsafe(&mut self, now: MonoTime, out: &mut Out) {
         if !self.fs.sent || self.fs.gave_up || self.op_is(Transition::StartLanding) {
             return;
@@ -234,7 +235,10 @@ impl Executor {
                         limits.backup_distance_m
                     )
                 } else {
-                    "inside the fences; acting again on a new breach".to_string()
+                    format!(
+                        "inside the fences; acting again {:.0} m outside them",
+                        limits.backup_distance_m
+                    )
                 };
                 if self.fs.commanded < FailsafeAction::Land {
                     where_.push_str(" or at the battery floor");
@@ -251,15 +255,10 @@ impl Executor {
                 );
             }
             Verdict::FurtherBreach { outside_m, limit_m } => {
-                let what = self.fs.commanded;
-                let reason = if limit_m > 0.0 {
-                    format!(
-                        "{outside_m:.0} m outside the fences after a takeover, past the backup distance ({limit_m:.0} m)"
-                    )
-                } else {
-                    format!("a new breach ({outside_m:.0} m outside) after a takeover")
-                };
-                self.send_failsafe(what, reason, true, now, out);
+                let reason = format!(
+                    "{outside_m:.0} m outside the fences after a takeover, past the backup distance ({limit_m:.0} m)"
+                );
+                self.send_failsafe(self.fs.commanded, reason, true, now, out);
             }
             Verdict::Worsening {
                 outside_m,
