@@ -26,7 +26,8 @@ use mxd_core::intent::Intent;
 use mxd_core::position::{AltFrame, LatLon, Location};
 
 use autopilots::{RealVehicle, SPEEDUP};
-use scenarios::{Peer, PushOut, Scenario, fly_on};
+use mxd_core::telemetry::{AutopilotKind, FlightMode};
+use scenarios::{Peer, PushOut, Scenario, Takeover, fly_on};
 
 /// Flies `scenario` on the simulated vehicle and on `real` at once.
 async fn both(scenario: &Scenario, real: RealVehicle) -> (util::Flown, util::Flown) {
@@ -126,6 +127,31 @@ async fn copter_pushed_out_of_the_inclusion_fence_returns_within_500_ms() {
     let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
     judge::breach_returned_within_500_ms(&sim, "sim");
     judge::breach_returned_within_500_ms(&real, "arducopter");
+    judge::same_timeline(&sim, &real);
+}
+
+/// Pushed out of the fence, mxd's RTL obeyed, then a pilot at a second
+/// ground station selects BRAKE (the simulated copter's RC pilot LOITER)
+/// and holds it 10 s of wall time: mxd says so once by name and commands
+/// nothing over the pilot, who then lands it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_taken_over_by_a_second_ground_station_after_a_breach_is_left_to_the_pilot() {
+    let mut s = Scenario::new("takeover", SitlVehicle::Copter);
+    s.sim_scenario = Some(util::scenario("test_push_out_takeover.toml"));
+    s.sim_speedup = Some(SPEEDUP);
+    s.push_out = Some(PushOut {
+        when_current: 2,
+        to: LatLon::new(-35.35957, 149.16688),
+        alt_rel_m: 30.0,
+    });
+    s.takeover = Some(Takeover {
+        mode: FlightMode::Other { custom_mode: 17 },
+        hold: Duration::from_secs(10),
+    });
+    let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
+    let held = Duration::from_secs(9);
+    judge::takeover_left_alone(&sim, AutopilotKind::ArduPilot, "LOITER", held);
+    judge::takeover_left_alone(&real, AutopilotKind::ArduPilot, "BRAKE", held);
     judge::same_timeline(&sim, &real);
 }
 

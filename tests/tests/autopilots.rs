@@ -182,14 +182,15 @@ impl RealSitl {
         }
     }
 
-    /// A second MAVLink port for a ground station (ArduPilot's SERIAL1),
-    /// open once mxd holds SERIAL0.
+    /// A second MAVLink port for a ground station: ArduPilot's SERIAL1,
+    /// open once mxd holds SERIAL0; PX4's GCS link, which answers whoever
+    /// sends to it.
     pub fn gcs_connection(&self) -> Option<String> {
         match self.vehicle {
             RealVehicle::ArduCopter | RealVehicle::ArduPlane => {
                 Some(format!("tcpout:127.0.0.1:{}", 5762 + 10 * self.instance))
             }
-            RealVehicle::Px4 => None,
+            RealVehicle::Px4 => Some(format!("udpout:127.0.0.1:{}", 18570 + self.instance)),
         }
     }
 
@@ -253,6 +254,29 @@ impl GroundStation {
                 panic!("the pilot could not {what}: {result:?}");
             }
         }
+    }
+
+    /// Once the vehicle shows mxd's failsafe RTL, takes it over in
+    /// `t.mode` as a pilot at this ground station would, holds that for
+    /// `t.hold` (wall time) and lands it.
+    pub async fn take_over_after_rtl(&self, t: crate::scenarios::Takeover) {
+        let mut telemetry = self.link.telemetry();
+        telemetry
+            .wait_for(|t| t.mode == Some(FlightMode::Rtl))
+            .await
+            .expect("ground-station telemetry");
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let result = self.link.command(Intent::SetMode(t.mode)).await;
+        assert_eq!(
+            result,
+            CommandResult::Accepted,
+            "the pilot could not select {:?}",
+            t.mode
+        );
+        eprintln!("ground station: took over in {:?}", t.mode);
+        tokio::time::sleep(t.hold).await;
+        let result = self.link.command(Intent::SetMode(FlightMode::Land)).await;
+        assert_eq!(result, CommandResult::Accepted, "the pilot could not land");
     }
 
     /// Waits until the vehicle's current mission item is at least

@@ -13,6 +13,8 @@ use mxd_core::geofence::FenceSet;
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::position::LatLon;
+use mxd_core::telemetry::{AutopilotKind, FlightMode};
+use mxd_link::modes::{VehicleClass, decode_mode};
 
 use crate::util::{self, Flown, state_names, tlog};
 
@@ -213,6 +215,95 @@ pub fn breach_returned_within_500_ms(f: &Flown, label: &str) {
             .iter()
             .any(|(_, a)| a.message.contains("RTL")),
         "{}",
+        f.describe()
+    );
+    ended_down_after(f, FlightState::FlyMission);
+}
+
+/// After the failsafe RTL the autopilot obeyed, a pilot took the vehicle
+/// over in another mode: mxd said so once, naming the mode as the
+/// autopilot does (`mode_name`), and put nothing on the wire that changes
+/// a mode while the pilot held it, at least `held` by the vehicle's own
+/// heartbeats; then the pilot's landing is followed down to DONE.
+pub fn takeover_left_alone(f: &Flown, autopilot: AutopilotKind, mode_name: &str, held: Duration) {
+    let said = f.alerts(AlertKind::FailsafeTakenOver);
+    assert_eq!(said.len(), 1, "one takeover alert\n{}", f.describe());
+    assert!(
+        said[0].1.message.contains(mode_name),
+        "the alert names {mode_name}: {}",
+        said[0].1.message
+    );
+    let frames = tlog(f);
+    let mode_of = |l: &util::Logged| match &l.msg {
+        MavMessage::HEARTBEAT(h) if l.compid == 1 => {
+            Some(decode_mode(autopilot, VehicleClass::Copter, h.custom_mode))
+        }
+        _ => None,
+    };
+    let failsafe_mode = |m: FlightMode| matches!(m, FlightMode::Rtl | FlightMode::Land);
+    let rtl_sent = frames
+        .iter()
+        .position(|l| {
+            l.compid == 191
+                && matches!(&l.msg, MavMessage::COMMAND_LONG(c)
+                    if c.command == MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        })
+        .unwrap_or_else(|| panic!("no RTL on the wire\n{}", f.describe()));
+    let obeyed = rtl_sent
+        + frames[rtl_sent..]
+            .iter()
+            .position(|l| mode_of(l) == Some(FlightMode::Rtl))
+            .unwrap_or_else(|| panic!("the vehicle never showed RTL\n{}", f.describe()));
+    let start = obeyed
+        + frames[obeyed..]
+            .iter()
+            .position(|l| mode_of(l).is_some_and(|m| !failsafe_mode(m)))
+            .unwrap_or_else(|| panic!("no takeover on the wire\n{}", f.describe()));
+    let end = start
+        + frames[start..]
+            .iter()
+            .position(|l| mode_of(l).is_some_and(failsafe_mode))
+            .unwrap_or(frames.len() - 1 - start);
+    let window = Duration::from_micros(frames[end].unix_us - frames[start].unix_us);
+    eprintln!(
+        "taken over in {:?} for {window:?}: {}",
+        mode_of(&frames[start]),
+        said[0].1.message
+    );
+    assert!(
+        window >= held,
+        "the pilot held {window:?}, not {held:?}\n{}",
+        f.describe()
+    );
+    let mode_changing = frames[start..=end].iter().filter(|l| {
+        l.compid == 191
+            && match &l.msg {
+                MavMessage::COMMAND_LONG(c) => matches!(
+                    c.command,
+                    MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH
+                        | MavCmd::MAV_CMD_DO_SET_MODE
+                        | MavCmd::MAV_CMD_NAV_LAND
+                        | MavCmd::MAV_CMD_DO_LAND_START
+                ),
+                _ => false,
+            }
+    });
+    assert_eq!(
+        mode_changing.count(),
+        0,
+        "mxd changed the mode over the pilot's\n{}",
+        f.describe()
+    );
+    assert_eq!(
+        f.sent(|i| matches!(
+            i,
+            Intent::ReturnToLaunch | Intent::Land | Intent::SetMode(_) | Intent::StartLanding
+        ))
+        .iter()
+        .filter(|(t, _)| *t >= said[0].0)
+        .count(),
+        0,
+        "no mode commanded after the takeover\n{}",
         f.describe()
     );
     ended_down_after(f, FlightState::FlyMission);

@@ -14,6 +14,7 @@ use std::time::Duration;
 use mxd::sitl::{LinkFaults, ScriptedHint, SitlOptions, SitlVehicle};
 use mxd_core::executor::FlightState;
 use mxd_core::position::LatLon;
+use mxd_core::telemetry::FlightMode;
 use tokio::sync::mpsc;
 
 use crate::autopilots::{GroundStation, RealSitl, RealVehicle, SPEEDUP};
@@ -47,6 +48,15 @@ pub struct PushOut {
     pub alt_rel_m: f64,
 }
 
+/// After the push-out, once the vehicle shows mxd's RTL, a pilot at the
+/// ground station selects `mode`, holds it for `hold` (wall time), then
+/// lands: the real-autopilot side of the simulated vehicle's `[[pilot]]`.
+#[derive(Copy, Clone, Debug)]
+pub struct Takeover {
+    pub mode: FlightMode,
+    pub hold: Duration,
+}
+
 #[derive(Clone, Debug)]
 pub struct Scenario {
     pub name: &'static str,
@@ -58,6 +68,7 @@ pub struct Scenario {
     pub vehicle_params: Vec<(String, f32)>,
     pub hints: Vec<ScriptedHint>,
     pub push_out: Option<PushOut>,
+    pub takeover: Option<Takeover>,
     /// A lossy proxy between mxd and the vehicle, on every peer.
     pub link_faults: Option<LinkFaults>,
     /// The simulated vehicle's speed-up when wall-time faults (an outage)
@@ -83,6 +94,7 @@ impl Scenario {
             vehicle_params: Vec::new(),
             hints: Vec::new(),
             push_out: None,
+            takeover: None,
             link_faults: None,
             sim_speedup: None,
             config: None,
@@ -133,6 +145,7 @@ pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
         sitl.gcs_connection(),
         scenario.vehicle == SitlVehicle::Plane,
         scenario.push_out,
+        scenario.takeover,
         states,
     ));
     let flown = util::fly(opts).await;
@@ -148,11 +161,13 @@ pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
 
 /// What the ground station does during a real flight: a plane's pilot arms
 /// and selects AUTO once the executor shows WAIT_AUTO; a push-out takes
-/// the vehicle away in GUIDED after its trigger waypoint.
+/// the vehicle away in GUIDED after its trigger waypoint; a takeover
+/// overrules mxd's RTL after it.
 async fn ground_station(
     spec: Option<String>,
     pilot: bool,
     push_out: Option<PushOut>,
+    takeover: Option<Takeover>,
     mut states: mpsc::UnboundedReceiver<FlightState>,
 ) {
     if !pilot && push_out.is_none() {
@@ -171,6 +186,9 @@ async fn ground_station(
     }
     if let Some(push) = push_out {
         gcs.push_out_after(push).await;
+    }
+    if let Some(t) = takeover {
+        gcs.take_over_after_rtl(t).await;
     }
     // Stay connected (and heartbeating) until the flight is over.
     std::future::pending::<()>().await;
