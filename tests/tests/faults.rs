@@ -5,7 +5,8 @@
 //! failure-mode table: bounded retry with a full re-upload on MISSION_ACK
 //! rejection, health red and an operator alert when the budget is spent and
 //! no attempt after that, and on a MAVLink link loss a pause (not a reset)
-//! with red health, then a resume in the same state.
+//! with red health, then a resume in the same state; a pilot who takes over
+//! from a failsafe is left in charge.
 
 use std::time::Duration;
 
@@ -15,6 +16,7 @@ use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::mission::PlanItem;
 use mxd_core::mission::build::build_plan;
+use mxd_core::telemetry::AutopilotKind;
 use mxd_link::{ConnectionSpec, Link, LinkConfig};
 use mxd_sitl::scenario::LinkFaultSpec;
 use mxd_sitl::{Endpoint, LandedState, Profile, Scenario, SimConfig, Timing};
@@ -474,5 +476,23 @@ async fn link_outage_pauses_red_and_resumes_in_the_same_state() {
             .is_empty(),
         "the executor overrode the autopilot's failsafe\n{}",
         f.describe()
+    );
+}
+
+/// Out of the fence, mxd's RTL obeyed, then the pilot takes over in LOITER
+/// (the simulated vehicle's RC, 4 s after the RTL), holds it 40 s of sim
+/// time and lands. At 10x that hold is 4 s of wall time, past the 3 s after
+/// which mxd used to send its RTL again over the pilot.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pilot_taking_over_from_the_fence_rtl_is_left_in_charge() {
+    let mut opts = util::options(SitlVehicle::Copter, "takeover");
+    opts.scenario = Some(util::scenario("test_push_out_takeover.toml"));
+    opts.speedup = 10.0;
+    let f = util::fly(opts).await;
+    crate::judge::takeover_left_alone(
+        &f,
+        AutopilotKind::ArduPilot,
+        "LOITER",
+        Duration::from_millis(3_500),
     );
 }

@@ -26,8 +26,13 @@ mod plane;
 mod planned;
 
 /// Fault injection: 20 % packet loss, rejected mission uploads within and
-/// beyond the retry budget, and a mid-flight MAVLink link outage.
+/// beyond the retry budget, a mid-flight MAVLink link outage, and a pilot
+/// taking over from mxd's fence RTL.
 mod faults;
+
+/// The judgements the real-autopilot tests share, for the flights here
+/// that match theirs.
+mod judge;
 
 /// A second, independent MAVLink implementation (pymavlink) reads the
 /// flight's tlog.
