@@ -235,9 +235,9 @@ pub struct Wind {
 }
 
 /// Push the vehicle at `speed_m_s` towards (`lat`, `lon`) from sim time `at` until it is there,
-/// overriding its own navigation (used to breach a fence), or until a ground station commands a
-/// mode: on real SITL the push is a second ground station's GUIDED reposition, and mxd's RTL after
-/// the breach supersedes it there too.
+/// overriding its own navigation (used to breach a fence), or until someone selects a mode: on
+/// real SITL the push is a second ground station's GUIDED reposition, and mxd's RTL after the
+/// breach supersedes it there too.
 #[derive(Debug, Clone, Copy, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct Push {
@@ -259,6 +259,8 @@ pub enum Trigger {
     MissionUploaded(Duration),
     /// After the vehicle armed.
     Armed(Duration),
+    /// After the vehicle first entered RTL (a failsafe it was sent into).
+    Rtl(Duration),
 }
 
 impl Trigger {
@@ -267,7 +269,8 @@ impl Trigger {
             Trigger::Boot(d)
             | Trigger::Ready(d)
             | Trigger::MissionUploaded(d)
-            | Trigger::Armed(d) => d,
+            | Trigger::Armed(d)
+            | Trigger::Rtl(d) => d,
         }
     }
 }
@@ -295,9 +298,12 @@ impl std::str::FromStr for Trigger {
             "ready" => Ok(Trigger::Ready(delay)),
             "mission_uploaded" => Ok(Trigger::MissionUploaded(delay)),
             "armed" => Ok(Trigger::Armed(delay)),
+            "rtl" => Ok(Trigger::Rtl(delay)),
             other => Err(ScenarioError::BadTrigger(
                 s.to_string(),
-                format!("unknown event {other:?}: expected boot, ready, mission_uploaded or armed"),
+                format!(
+                    "unknown event {other:?}: expected boot, ready, mission_uploaded, armed or rtl"
+                ),
             )),
         }
     }

@@ -66,19 +66,6 @@ impl Sim {
 
     pub(super) fn execute(&mut self, _from: MavHeader, c: &Command) -> MavResult {
         use MavResult::*;
-        if matches!(
-            c.command,
-            MavCmd::MAV_CMD_DO_SET_MODE
-                | MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH
-                | MavCmd::MAV_CMD_NAV_LAND
-                | MavCmd::MAV_CMD_DO_LAND_START
-                | MavCmd::MAV_CMD_MISSION_START
-                | MavCmd::MAV_CMD_DO_REPOSITION
-        ) {
-            // A scripted push stands for a ground station's GUIDED
-            // reposition, which the next commanded mode supersedes.
-            self.push = None;
-        }
         match c.command {
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM => {
                 if c.p[0] >= 0.5 {
@@ -438,6 +425,11 @@ impl Sim {
             );
             return Err(MavResult::MAV_RESULT_FAILED);
         }
+        // A push stands for a ground station's GUIDED reposition on the
+        // real vehicles (mxd-tests' push-outs), which a mode someone selects
+        // replaces: mxd's RTL flies home instead of being dragged on out of
+        // the fence. The vehicle's own failsafes do not end it.
+        self.push = None;
         if mode == self.mode {
             return Ok(());
         }
@@ -476,6 +468,7 @@ impl Sim {
         self.plane_mem = PlaneMemory::default();
         match mode {
             FlightMode::Rtl => {
+                self.first_rtl_ms.get_or_insert(self.now_ms);
                 self.rtl = Some(self.new_rtl());
                 if self.profile == Profile::Px4Quad && self.armed && !self.kin.on_ground {
                     self.px4_rtl_texts();

@@ -14,6 +14,7 @@ use crate::bit::{BitConfig, BitConfigError};
 use crate::executor::state::Variant;
 use crate::failsafe::{
     BatteryConfig, BatteryConfigError, FailsafeConfig, LostLinkConfig, LostLinkConfigError,
+    RecoveryConfig, RecoveryConfigError,
 };
 use crate::mission::MissionLimits;
 use crate::mission::landing::{LandingConfig, LandingConfigError};
@@ -77,6 +78,10 @@ pub struct ExecutorConfig {
     /// How an upload's timeout grows with its items and the link
     /// (`[executor.upload]`; `upload_timeout` is its fixed part).
     pub upload: UploadTiming,
+    /// After an obeyed failsafe: when a takeover is followed by mxd acting
+    /// again, and when an RTL getting further out becomes a Land
+    /// (`failsafe::recovery`).
+    pub failsafe_recovery: RecoveryConfig,
 }
 
 // --- upload timing -----------------------------------------------------------
@@ -193,6 +198,7 @@ impl Default for ExecutorConfig {
             failsafe_resend_after: Duration::from_secs(3),
             failsafe_max_resends: 3,
             upload: UploadTiming::default(),
+            failsafe_recovery: RecoveryConfig::default(),
         }
     }
 }
@@ -210,6 +216,8 @@ pub enum ExecutorConfigError {
     Bit(#[from] BitConfigError),
     #[error("executor.{0}")]
     Landing(#[from] LandingConfigError),
+    #[error("executor.{0}")]
+    Recovery(#[from] RecoveryConfigError),
     #[error("executor.{field} must be greater than zero")]
     ZeroDuration { field: &'static str },
     #[error("executor.{field} ({value}) must be a finite number of metres, zero or more")]
@@ -238,6 +246,7 @@ impl ExecutorConfig {
         self.battery.validate()?;
         self.bit.validate()?;
         self.landing.validate()?;
+        self.failsafe_recovery.validate()?;
         for (field, d) in [
             ("command_timeout", self.command_timeout),
             ("upload_timeout", self.upload_timeout),

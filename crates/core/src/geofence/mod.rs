@@ -362,11 +362,13 @@ impl FenceSet {
         )
     }
 
-    /// How far `p` is from the allowed area, metres: to the nearest
-    /// inclusion boundary when outside every inclusion fence, or the
-    /// deepest into an exclusion fence; 0 inside it.
+    /// How far `p` is outside the allowed area, metres; 0 where the fences
+    /// allow it. Outside every inclusion fence it is the distance to the
+    /// nearest one; inside exclusion fences, the distance out of the
+    /// deepest. The failsafes compare it over time (getting further out or
+    /// not), so it is the size of the breach, not an exact way back.
     pub fn distance_outside_m(&self, p: LatLon) -> f64 {
-        let mut outside: f64 = 0.0;
+        let mut outside = 0.0;
         if self.has_inclusion() && !self.inclusions().any(|(_, f)| f.contains_point(p)) {
             outside = self
                 .inclusions()
@@ -375,7 +377,7 @@ impl FenceSet {
         }
         for (_, f) in self.exclusions() {
             if f.contains_point(p) {
-                outside = outside.max(f.distance_to_boundary_m(p));
+                outside = f64::max(outside, f.distance_to_boundary_m(p));
             }
         }
         outside
