@@ -42,8 +42,13 @@ pub enum VehicleReport {
         /// Ground speed, m/s (0 when not reported).
         ground_speed_m_s: f64,
     },
-    Heartbeat { armed: bool, mode: FlightMode },
-    Battery { remaining_pct: f64 },
+    Heartbeat {
+        armed: bool,
+        mode: FlightMode,
+    },
+    Battery {
+        remaining_pct: f64,
+    },
 }
 
 /// One command mxd sent the vehicle, with the time it was logged.

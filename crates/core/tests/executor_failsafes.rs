@@ -268,3 +268,25 @@ fn mission_current_past_the_plan_is_not_taken_for_the_landing() {
         "fences enforced"
     );
 }
+
+#[test]
+fn a_breach_on_a_planes_landing_approach_returns_and_lands_by_the_sequence_again() {
+    // Chaos seeds 11 and 26: the added landing's approach drifted outside
+    // the fence, mxd's RTL interrupted the landing sequence, and the plane
+    // circled home at 100 m until the runner gave up, the battery floor
+    // answered with "already landing".
+    let mut r = flying(Variant::FixedWing);
+    let last = u16::try_from(r.ex.plan().items.len() - 1).unwrap();
+    r.tel(100, |t| {
+        t.mode = Some(FlightMode::Auto);
+        t.mission_current = Some(last);
+    });
+    assert_eq!(r.state(), FlightState::Land, "the plan's own landing");
+    let cmds = r.fly_to(100, 0.0, 390.0);
+    assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch]);
+    assert_eq!(
+        actions(&r.accept(100, |i| *i == Intent::ReturnToLaunch)),
+        vec![Intent::StartLanding],
+        "the landing sequence is flown again after the RTL"
+    );
+}

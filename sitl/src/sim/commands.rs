@@ -428,7 +428,7 @@ impl Sim {
         // A push stands for a ground station's GUIDED reposition on the
         // real vehicles (mxd-tests' push-outs), which a mode someone selects
         // replaces: mxd's RTL flies home instead of being dragged on out of
-        // the fence. The vehicle's own failsafes do not end it.
+        // the fence. So does every mode the vehicle enters (`enter_mode`).
         self.push = None;
         if mode == self.mode {
             return Ok(());
@@ -459,6 +459,11 @@ impl Sim {
     }
 
     pub(super) fn enter_mode(&mut self, mode: FlightMode) {
+        // The vehicle's own failsafes (fence, EKF, GCS) replace a ground
+        // station's GUIDED reposition on real ArduPilot as a selected mode
+        // does: chaos seed 24's copter was dragged 200 m out in the sim's
+        // own fence RTL.
+        self.push = None;
         self.mode = mode;
         self.hold_point = (self.kin.north_m, self.kin.east_m, self.kin.alt_m);
         self.rtl = None;

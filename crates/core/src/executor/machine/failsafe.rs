@@ -104,6 +104,11 @@ impl Executor {
                 self.cancel_op();
                 self.command_direct(Intent::ReturnToLaunch, out);
                 self.fw_landing_pending = fw;
+                // An RTL interrupts a landing sequence being flown: the
+                // plane must jump to it again once the RTL shows, or it
+                // circles home until the battery is gone (chaos seeds 11 and
+                // 26: a breach on the added landing's approach).
+                self.landing_started = false;
             }
             FailsafeAction::Land if fw => {
                 if self.landing_started || self.op_is(Transition::StartLanding) {

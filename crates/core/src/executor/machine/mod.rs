@@ -739,6 +739,21 @@ impl Executor {
         }
         let why = match self.telemetry.mode {
             Some(mode @ (FlightMode::Rtl | FlightMode::Land)) if !self.patch_in_progress() => {
+                // Taken as a failsafe of mxd's own that the vehicle already
+                // flies: a breach asks for nothing more, the battery floor
+                // still lands it, and a pilot who then takes over is left
+                // in charge.
+                self.fs = failsafe::FailsafeCommand {
+                    commanded: if mode == FlightMode::Land {
+                        FailsafeAction::Land
+                    } else {
+                        FailsafeAction::Rtl
+                    },
+                    sent_at: now,
+                    resends: 0,
+                    gave_up: false,
+                    sent: false,
+                };
                 format!("the autopilot switched to {mode:?} on its own")
             }
             _ if self.flew && !self.telemetry.armed => {
