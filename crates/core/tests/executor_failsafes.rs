@@ -290,3 +290,15 @@ fn a_breach_on_a_planes_landing_approach_returns_and_lands_by_the_sequence_again
         "the landing sequence is flown again after the RTL"
     );
 }
+
+#[test]
+fn a_plane_the_autopilot_takes_home_itself_is_landed_by_its_sequence() {
+    // Chaos seed 6: the plane's own fence RTL in the mission; mxd followed
+    // it down to LAND and the plane circled home until the time-out.
+    let mut r = flying(Variant::FixedWing);
+    let cmds = r.tel(100, |t| t.mode = Some(FlightMode::Rtl));
+    assert_eq!(r.state(), FlightState::Land);
+    let mut sent = actions(&cmds);
+    sent.extend(actions(&r.tel(100, |t| t.mode = Some(FlightMode::Rtl))));
+    assert_eq!(sent, vec![Intent::StartLanding]);
+}

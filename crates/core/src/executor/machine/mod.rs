@@ -754,6 +754,14 @@ impl Executor {
                     gave_up: false,
                     sent: false,
                 };
+                if self.cfg.variant == Variant::FixedWing && mode == FlightMode::Rtl {
+                    // A plane in RTL circles home: mxd lands it by its
+                    // landing sequence, as after an RTL of its own (chaos
+                    // seed 6: the sim's own fence RTL circled until the
+                    // time-out).
+                    self.fw_landing_pending = true;
+                    self.landing_started = false;
+                }
                 format!("the autopilot switched to {mode:?} on its own")
             }
             _ if self.flew && !self.telemetry.armed => {
