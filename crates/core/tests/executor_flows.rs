@@ -1221,3 +1221,37 @@ fn a_vehicle_landed_and_disarmed_by_its_autopilot_during_take_off_ends_the_fligh
         actions(&cmds)
     );
 }
+
+#[test]
+fn a_vehicle_disarmed_on_the_ground_after_a_refused_take_off_is_not_sent_another() {
+    // Chaos seed 35 (PX4 profile): the take-off was refused, PX4 disarmed
+    // the idle vehicle, and the retried take-off switched the disarmed
+    // vehicle into AUTO.TAKEOFF, where it waited until the runner gave up.
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_bit_ok();
+    r.at(0, operator(OperatorAction::Launch));
+    r.accept(100, |i| matches!(i, Intent::SetMode(FlightMode::Guided)));
+    r.tel(100, |t| t.mode = Some(FlightMode::Guided));
+    r.accept(100, |i| *i == Intent::Arm);
+    r.tel(100, |t| t.armed = true);
+    r.answer(
+        100,
+        |i| matches!(i, Intent::Takeoff { .. }),
+        CommandOutcome::Denied {
+            reason: Some("Failed".into()),
+        },
+    );
+    r.tel(400, |t| t.armed = false);
+    let cmds = r.ticks(30_000);
+    assert!(
+        !actions(&cmds)
+            .iter()
+            .any(|i| matches!(i, Intent::Takeoff { .. })),
+        "{:?}",
+        actions(&cmds)
+    );
+    assert!(has_alert(
+        &cmds,
+        mxd_core::executor::AlertKind::TransitionFailed
+    ));
+}

@@ -446,6 +446,22 @@ impl Executor {
                     out,
                 );
             }
+            Phase::Backoff
+                if due
+                    && t == Transition::Takeoff
+                    && self.telemetry_seen
+                    && !self.telemetry.armed =>
+            {
+                // PX4 disarms a vehicle left on the ground after a refused
+                // take-off (COM_DISARM_PRFLT): a take-off now would switch
+                // a disarmed vehicle's mode and wait for ever (chaos seed
+                // 35). Arming again is the operator's call.
+                self.op = None;
+                self.halt(
+                    "the vehicle disarmed on the ground before take-off".to_string(),
+                    out,
+                );
+            }
             Phase::Backoff if due => {
                 *self.retry_counts.entry(t).or_insert(0) += 1;
                 if let Some(mut op) = self.op.take() {
