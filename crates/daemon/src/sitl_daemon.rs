@@ -210,8 +210,44 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         verified.rejected
     );
     println!("mxd sitl: {summary}");
+    judge_safety(&data, &loaded, opts.speedup)?;
     if status.code() != Some(0) {
         bail!("mxd run exited with {status}");
+    }
+    Ok(())
+}
+
+/// The safety judge over the daemon's tlogs (one per start): each verdict
+/// printed and written to `safety.json`, and the run fails on a broken
+/// rule. The daemon's own command stream is not at hand here, so the
+/// arm-after-BIT_OK ordering reads "not exercised"; every wire rule is
+/// judged.
+fn judge_safety(data: &Path, loaded: &crate::load::Loaded, speedup: f64) -> Result<()> {
+    let tlogs = crate::report::daemon_tlogs(data)?;
+    let verdicts = crate::report::judge_tlogs(
+        &tlogs,
+        &crate::report::SafetyInputs {
+            mission: &loaded.mission,
+            limits: mxd_core::safety::SafetyLimits {
+                vehicle_time_scale: speedup,
+                ..crate::sitl::safety_limits(&loaded.config)
+            },
+            executor: &[],
+        },
+    )?;
+    for verdict in &verdicts {
+        println!("mxd sitl: safety {verdict}");
+    }
+    let path = data.join("safety.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&verdicts)?)
+        .with_context(|| format!("writing {}", path.display()))?;
+    let broken: Vec<String> = verdicts
+        .iter()
+        .filter(|v| v.broken())
+        .map(ToString::to_string)
+        .collect();
+    if !broken.is_empty() {
+        bail!("the flight broke safety rules: {}", broken.join("; "));
     }
     Ok(())
 }
