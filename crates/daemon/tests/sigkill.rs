@@ -113,4 +113,10 @@ async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive(
     let summary = mxd_operator::verify_audit(&dir.join("data/operator/audit.jsonl"))
         .expect("the audit chain verifies after SIGKILL");
     assert!(summary.accepted >= 1, "{summary:?}");
+    // Both starts' tlogs, judged as one flight.
+    common::assert_flight_safe(
+        &dir.join("data"),
+        &common::root().join("config/sitl-daemon.toml"),
+        10.0,
+    );
 }

@@ -110,5 +110,10 @@ async fn a_flipped_bit_in_the_event_queue_is_quarantined_and_the_drone_flies() {
     Command::new("kill").args(["-TERM", &pid]).status().unwrap();
     assert_eq!(daemon.wait().unwrap().code(), Some(0), "SIGTERM exit");
     let _ = sim.stop().await;
+    common::assert_flight_safe(
+        &dir.join("data"),
+        &common::root().join("config/sitl-daemon.toml"),
+        10.0,
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -116,3 +116,39 @@ pub async fn simulated_copter(speedup: f64, seed: u64) -> mxd_sitl::SimHandle {
     .await
     .expect("simulated vehicle starts")
 }
+
+/// The safety judge over every tlog the daemon wrote in `data` (one per
+/// start) for a flight of `config` at `speedup`, the simulated vehicle's:
+/// every wire rule held or not put to the test. The daemon's own command
+/// stream is in another process, so the arm-after-BIT_OK ordering reads
+/// "not exercised" here; the in-process tests judge it.
+pub fn assert_flight_safe(data: &Path, config: &Path, speedup: f64) {
+    let loaded = mxd::load::load(config, None).expect("the flight's config loads");
+    let tlogs = mxd::report::daemon_tlogs(data).expect("the flight folder reads");
+    assert!(!tlogs.is_empty(), "no tlog in {}", data.display());
+    let verdicts = mxd::report::judge_tlogs(
+        &tlogs,
+        &mxd::report::SafetyInputs {
+            mission: &loaded.mission,
+            limits: mxd_core::safety::SafetyLimits {
+                vehicle_time_scale: speedup,
+                ..mxd::sitl::safety_limits(&loaded.config)
+            },
+            executor: &[],
+        },
+    )
+    .expect("the daemon's tlogs read");
+    for v in &verdicts {
+        eprintln!("  safety {v}");
+    }
+    let broken: Vec<String> = verdicts
+        .iter()
+        .filter(|v| v.broken())
+        .map(ToString::to_string)
+        .collect();
+    assert!(
+        broken.is_empty(),
+        "the daemon's flight broke safety rules:\n  {}",
+        broken.join("\n  ")
+    );
+}
