@@ -141,11 +141,15 @@ impl Streams {
             }
         } else {
             let ms = ((f64::from(interval_us) / 1000.0).round() as u64).max(1);
+            // The first goes out at the next step, one period before the
+            // second: due at the command's own step, it went out with the
+            // next one as a pair of the same time_boot_ms, which real
+            // ArduCopter never sends (measured at 10, 50 and 100 Hz).
             self.active.insert(
                 id,
                 Entry {
                     interval_ms: ms,
-                    next_due_ms: now_ms,
+                    next_due_ms: now_ms + 1,
                 },
             );
         }

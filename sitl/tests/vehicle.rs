@@ -528,6 +528,44 @@ fn copter_streams_nothing_until_asked_and_honours_intervals() {
     );
 }
 
+/// Real ArduCopter 4.7 SITL asked for GLOBAL_POSITION_INT at 10, 50 and
+/// 100 Hz on its TCP port delivered exactly that (100, 501 and 1000 in
+/// 10 s), each `time_boot_ms` one period after the last, at speed-up 1 and
+/// 4 alike (50 a second of its own time, 200 a wall second at 4). The link
+/// asks for 50 Hz while armed.
+#[test]
+fn copter_sends_the_armed_position_rate_one_period_apart_and_goes_back_to_10_hz() {
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    rig.run(2.0);
+    let times = |out: &[MavMessage]| -> Vec<u32> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::GLOBAL_POSITION_INT(p) => Some(p.time_boot_ms),
+                _ => None,
+            })
+            .collect()
+    };
+    for (interval_us, per_10_s, gap_ms) in [(20_000.0, 500, 20), (100_000.0, 100, 100)] {
+        assert_eq!(
+            rig.command_ack(
+                MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                [33.0, interval_us, 0., 0., 0., 0., 0.]
+            ),
+            Some(MavResult::MAV_RESULT_ACCEPTED)
+        );
+        let t = times(&rig.run(10.0));
+        assert!(
+            (per_10_s - 1..=per_10_s + 1).contains(&t.len()),
+            "{} at {interval_us} us",
+            t.len()
+        );
+        assert!(
+            t.windows(2).all(|w| w[1] - w[0] == gap_ms),
+            "{gap_ms} ms apart: {t:?}"
+        );
+    }
+}
+
 #[test]
 fn plane_streams_by_default() {
     let mut rig = Rig::fast(Profile::ArduPlane);

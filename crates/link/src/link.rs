@@ -43,7 +43,8 @@ use crate::mission::{
 use crate::param::{ParamConfig, ParamError, ParamName, ParamRead, ParamValue, ParamWrite};
 use crate::stored::{StorageModel, StoredMismatch, compare_stored};
 use crate::telemetry::{
-    LinkEvent, StreamConfig, StreamRate, StreamRequester, TelemetryFolder, default_streams,
+    Carrier, LinkEvent, StreamConfig, StreamRate, StreamRequester, TelemetryFolder,
+    armed_position_rate_hz, default_streams,
 };
 use crate::tlog::{TlogWriter, unix_now_us};
 use crate::transport::{MemoryTransport, Received, ReconnectConfig, Transport};
@@ -156,13 +157,29 @@ pub struct LinkState {
 }
 
 impl LinkConfig {
-    /// Sets the rate asked for GLOBAL_POSITION_INT, the stream the geofence
-    /// check runs on, leaving the other streams as they are.
+    /// Sets the rate asked for GLOBAL_POSITION_INT on the ground, the stream
+    /// the geofence check runs on, leaving the other streams as they are
+    /// (the armed rate is never below it).
     pub fn with_position_rate_hz(mut self, rate_hz: f64) -> LinkConfig {
         use mavlink::MessageData;
         for stream in &mut self.streams {
             if stream.message_id == mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA::ID {
                 stream.rate_hz = rate_hz;
+                stream.armed_rate_hz = stream.armed_rate_hz.map(|hz| hz.max(rate_hz));
+            }
+        }
+        self
+    }
+
+    /// Fits the armed GLOBAL_POSITION_INT rate to what `carrier` takes
+    /// ([`armed_position_rate_hz`]); `Link::connect` applies it for its spec.
+    pub fn for_carrier(mut self, carrier: Carrier) -> LinkConfig {
+        use mavlink::MessageData;
+        for stream in &mut self.streams {
+            if stream.message_id == mavlink::dialects::ardupilotmega::GLOBAL_POSITION_INT_DATA::ID
+                && let Some(hz) = &mut stream.armed_rate_hz
+            {
+                *hz = hz.min(armed_position_rate_hz(carrier, stream.rate_hz));
             }
         }
         self
@@ -279,7 +296,7 @@ impl Link {
                 spec: spec.to_string(),
                 source,
             })?;
-        Link::start(transport, config)
+        Link::start(transport, config.for_carrier(Carrier::of(spec)))
     }
 
     /// Starts the receive loop on an in-memory transport (tests, simulations).
@@ -595,6 +612,7 @@ impl IoLoop {
         let (changed, event) = self.folder.on_message(&header, &msg);
         if changed {
             self.telemetry.send_replace(self.folder.telemetry().clone());
+            requests.extend(self.streams.on_armed(self.folder.telemetry().armed));
         }
         if matches!(msg, MavMessage::HOME_POSITION(_)) {
             *self.shared.home.lock().unwrap_or_else(|p| p.into_inner()) = self.folder.home();
@@ -1209,5 +1227,36 @@ impl LinkHandle {
     /// Stops the receive loop (and closes the tlog with an fsync).
     pub async fn shutdown(&self) {
         let _ = self.out.send(OutgoingBox(Outgoing::Shutdown)).await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn armed_position_hz(config: &LinkConfig) -> Option<f64> {
+        config
+            .streams
+            .iter()
+            .find(|s| s.message_id == 33)
+            .and_then(|s| s.armed_rate_hz)
+    }
+
+    #[test]
+    fn a_slow_serial_link_gets_a_lower_armed_position_rate() {
+        let config = LinkConfig::default();
+        assert_eq!(armed_position_hz(&config), Some(50.0));
+        let slow = config.clone().for_carrier(Carrier::Serial { baud: 57_600 });
+        assert_eq!(armed_position_hz(&slow), Some(36.0));
+        let fast = config.for_carrier(Carrier::Serial { baud: 115_200 });
+        assert_eq!(armed_position_hz(&fast), Some(50.0));
+    }
+
+    #[test]
+    fn the_armed_position_rate_is_never_below_the_configured_ground_rate() {
+        let config = LinkConfig::default()
+            .with_position_rate_hz(20.0)
+            .for_carrier(Carrier::Serial { baud: 9_600 });
+        assert_eq!(armed_position_hz(&config), Some(20.0));
     }
 }

@@ -7,6 +7,12 @@
 //! (units converted, "unknown" sentinels turned into `None`, wire seqs turned
 //! into plan indices) and into discrete events: a waypoint reached once per
 //! item even though PX4 repeats the last one, and every STATUSTEXT.
+//!
+//! The geofence check runs on GLOBAL_POSITION_INT, so its period bounds how
+//! late mxd sees a crossing. While the vehicle is armed the link asks for as
+//! much of it as the carrier takes ([`armed_position_rate_hz`]: 50 Hz on
+//! UDP/TCP and on a serial link of 80 000 baud or more, a quarter of a slower
+//! link's bytes), and for the ground rate (10 Hz) again once it disarms.
 
 use std::time::Duration;
 
@@ -81,8 +87,65 @@ pub enum LinkEvent {
 pub struct StreamRate {
     pub message_id: u32,
     pub rate_hz: f64,
+    /// The rate while the vehicle is armed, if different.
+    pub armed_rate_hz: Option<f64>,
     /// Asked for only from this autopilot; `None`: from every one.
     pub only_from: Option<AutopilotKind>,
+}
+
+impl StreamRate {
+    /// The rate to ask for with the vehicle armed or not.
+    pub fn rate_for(&self, armed: bool) -> f64 {
+        match self.armed_rate_hz {
+            Some(hz) if armed => hz,
+            _ => self.rate_hz,
+        }
+    }
+}
+
+/// What carries the link, as far as its bandwidth goes.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Carrier {
+    /// UDP, TCP or in memory: more than any stream set needs.
+    Network,
+    /// A serial line at this baud rate (8N1: ten bits a byte).
+    Serial { baud: u32 },
+}
+
+impl Carrier {
+    pub fn of(spec: &crate::conn::ConnectionSpec) -> Carrier {
+        match spec {
+            crate::conn::ConnectionSpec::Serial { baud, .. } => Carrier::Serial { baud: *baud },
+            _ => Carrier::Network,
+        }
+    }
+}
+
+/// The most GLOBAL_POSITION_INT mxd asks for: ArduCopter checks its own
+/// fence at 25 Hz, and the simulated vehicle and ArduPilot's SITL step at
+/// 50 Hz or faster.
+pub const MAX_POSITION_RATE_HZ: f64 = 50.0;
+
+/// Bytes of one GLOBAL_POSITION_INT frame on the wire (MAVLink 2, unsigned,
+/// 28-byte payload).
+const POSITION_FRAME_BYTES: f64 = 40.0;
+
+/// The GLOBAL_POSITION_INT rate while armed: [`MAX_POSITION_RATE_HZ`] on a
+/// network, and on a serial line at most a quarter of its bytes (the rest
+/// stays for the other streams, commands and a mission upload in flight):
+/// 50 Hz from 80 000 baud (115 200 and up), 36 Hz at 57 600, 12 Hz at 19 200;
+/// never below the ground rate.
+pub fn armed_position_rate_hz(carrier: Carrier, ground_rate_hz: f64) -> f64 {
+    let cap = match carrier {
+        Carrier::Network => MAX_POSITION_RATE_HZ,
+        Carrier::Serial { baud } => {
+            let bytes_per_s = f64::from(baud) / 10.0;
+            (bytes_per_s / 4.0 / POSITION_FRAME_BYTES)
+                .floor()
+                .min(MAX_POSITION_RATE_HZ)
+        }
+    };
+    cap.max(ground_rate_hz)
 }
 
 /// The default stream set and rates.
@@ -96,10 +159,14 @@ pub fn default_streams() -> Vec<StreamRate> {
     let s = |message_id: u32, rate_hz: f64| StreamRate {
         message_id,
         rate_hz,
+        armed_rate_hz: None,
         only_from: None,
     };
     vec![
-        s(GLOBAL_POSITION_INT_DATA::ID, 10.0),
+        StreamRate {
+            armed_rate_hz: Some(armed_position_rate_hz(Carrier::Network, 10.0)),
+            ..s(GLOBAL_POSITION_INT_DATA::ID, 10.0)
+        },
         s(ATTITUDE_DATA::ID, 10.0),
         s(SYS_STATUS_DATA::ID, 2.0),
         s(BATTERY_STATUS_DATA::ID, 1.0),
@@ -123,10 +190,10 @@ pub fn default_streams() -> Vec<StreamRate> {
     ]
 }
 
-/// The SET_MESSAGE_INTERVAL command for a stream.
-pub fn interval_command(stream: &StreamRate) -> OutgoingCommand {
-    let interval_us = if stream.rate_hz > 0.0 {
-        (1e6 / stream.rate_hz) as f32
+/// The SET_MESSAGE_INTERVAL command for a stream at `rate_hz`.
+pub fn interval_command(stream: &StreamRate, rate_hz: f64) -> OutgoingCommand {
+    let interval_us = if rate_hz > 0.0 {
+        (1e6 / rate_hz) as f32
     } else {
         -1.0
     };
@@ -162,6 +229,9 @@ pub struct StreamRequester {
     /// Streams this autopilot is asked for (see `StreamRate::only_from`).
     active: Vec<bool>,
     next_check: Option<MonoTime>,
+    /// The vehicle was armed at the last look: the rates asked for are the armed ones.
+    armed: bool,
+    up: bool,
 }
 
 impl StreamRequester {
@@ -174,12 +244,43 @@ impl StreamRequester {
             rerequests: vec![0; n],
             active: vec![true; n],
             next_check: None,
+            armed: false,
+            up: false,
         }
+    }
+
+    /// The rate asked for now for a message id, if it is a stream this autopilot is asked for.
+    pub fn rate_hz(&self, message_id: u32) -> Option<f64> {
+        self.streams
+            .iter()
+            .zip(&self.active)
+            .find(|(s, active)| s.message_id == message_id && **active)
+            .map(|(s, _)| s.rate_for(self.armed))
+    }
+
+    /// The vehicle's armed state as the latest HEARTBEAT says: on a change,
+    /// the requests for the streams whose rate depends on it.
+    pub fn on_armed(&mut self, armed: bool) -> Vec<OutgoingCommand> {
+        if armed == self.armed {
+            return Vec::new();
+        }
+        self.armed = armed;
+        if !self.up {
+            return Vec::new();
+        }
+        let mut out = Vec::new();
+        for (i, s) in self.streams.iter().enumerate() {
+            if self.active[i] && s.armed_rate_hz.is_some_and(|hz| hz != s.rate_hz) {
+                out.push(interval_command(s, s.rate_for(armed)));
+            }
+        }
+        out
     }
 
     /// All requests for this autopilot, on (re)connection.
     pub fn on_link_up(&mut self, now: MonoTime, autopilot: AutopilotKind) -> Vec<OutgoingCommand> {
         self.rerequests.iter_mut().for_each(|r| *r = 0);
+        self.up = true;
         self.next_check = Some(now + self.config.streams_check_interval);
         for (active, s) in self.active.iter_mut().zip(&self.streams) {
             *active = s.only_from.is_none_or(|only| only == autopilot);
@@ -188,11 +289,12 @@ impl StreamRequester {
             .iter()
             .zip(&self.active)
             .filter(|(_, active)| **active)
-            .map(|(s, _)| interval_command(s))
+            .map(|(s, _)| interval_command(s, s.rate_for(self.armed)))
             .collect()
     }
 
     pub fn on_link_lost(&mut self) {
+        self.up = false;
         self.next_check = None;
     }
 
@@ -217,15 +319,16 @@ impl StreamRequester {
         self.next_check = Some(now + self.config.streams_check_interval);
         let mut out = Vec::new();
         for (i, s) in self.streams.iter().enumerate() {
-            if s.rate_hz <= 0.0 || !self.active[i] {
+            let rate_hz = s.rate_for(self.armed);
+            if rate_hz <= 0.0 || !self.active[i] {
                 continue;
             }
             let allowed =
-                Duration::from_secs_f64(3.0 / s.rate_hz).max(self.config.streams_check_interval);
+                Duration::from_secs_f64(3.0 / rate_hz).max(self.config.streams_check_interval);
             let silent = self.last_seen[i].is_none_or(|t| now.saturating_since(t) > allowed);
             if silent && self.rerequests[i] < self.config.max_rerequests {
                 self.rerequests[i] += 1;
-                out.push(interval_command(s));
+                out.push(interval_command(s, rate_hz));
             }
         }
         out
@@ -935,11 +1038,13 @@ mod tests {
             StreamRate {
                 message_id: 33,
                 rate_hz: 10.0,
+                armed_rate_hz: None,
                 only_from: None,
             },
             StreamRate {
                 message_id: 245,
                 rate_hz: 2.0,
+                armed_rate_hz: None,
                 only_from: None,
             },
         ];
@@ -983,5 +1088,81 @@ mod tests {
             t = t + Duration::from_secs(5);
             assert!(!asks_ekf(&r.tick(t)), "re-requested from PX4");
         }
+    }
+
+    #[test]
+    fn the_armed_position_rate_is_what_the_carrier_takes() {
+        assert_eq!(armed_position_rate_hz(Carrier::Network, 10.0), 50.0);
+        assert_eq!(
+            armed_position_rate_hz(Carrier::Serial { baud: 921_600 }, 10.0),
+            50.0
+        );
+        assert_eq!(
+            armed_position_rate_hz(Carrier::Serial { baud: 115_200 }, 10.0),
+            50.0
+        );
+        assert_eq!(
+            armed_position_rate_hz(Carrier::Serial { baud: 57_600 }, 10.0),
+            36.0
+        );
+        assert_eq!(
+            armed_position_rate_hz(Carrier::Serial { baud: 19_200 }, 10.0),
+            12.0
+        );
+        assert_eq!(
+            armed_position_rate_hz(Carrier::Serial { baud: 9_600 }, 10.0),
+            10.0
+        );
+        let spec = crate::conn::ConnectionSpec::parse("serial:/dev/ttyAMA0:57600").unwrap();
+        assert_eq!(Carrier::of(&spec), Carrier::Serial { baud: 57_600 });
+        let spec = crate::conn::ConnectionSpec::parse("udpin:0.0.0.0:14550").unwrap();
+        assert_eq!(Carrier::of(&spec), Carrier::Network);
+    }
+
+    fn position_interval_us(cmds: &[OutgoingCommand]) -> Option<f32> {
+        cmds.iter().find_map(|c| match c {
+            OutgoingCommand::Long { params, .. } if params[0] == 33.0 => Some(params[1]),
+            _ => None,
+        })
+    }
+
+    #[test]
+    fn the_position_stream_goes_to_50_hz_when_armed_and_back_to_10_on_disarm() {
+        let mut r = StreamRequester::new(default_streams(), StreamConfig::default());
+        let up = r.on_link_up(MonoTime::ZERO, AutopilotKind::ArduPilot);
+        assert_eq!(position_interval_us(&up), Some(100_000.0));
+        assert!(r.on_armed(false).is_empty());
+        let armed = r.on_armed(true);
+        assert_eq!(
+            armed.len(),
+            1,
+            "only the position stream changes: {armed:?}"
+        );
+        assert_eq!(position_interval_us(&armed), Some(20_000.0));
+        assert_eq!(r.rate_hz(33), Some(50.0));
+        assert!(r.on_armed(true).is_empty(), "asked once per change");
+        // A reconnection while armed asks for the armed rate at once.
+        r.on_link_lost();
+        let up = r.on_link_up(MonoTime::ZERO, AutopilotKind::ArduPilot);
+        assert_eq!(position_interval_us(&up), Some(20_000.0));
+        assert_eq!(position_interval_us(&r.on_armed(false)), Some(100_000.0));
+        assert_eq!(r.rate_hz(33), Some(10.0));
+    }
+
+    #[test]
+    fn a_silent_armed_position_stream_is_asked_again_at_the_armed_rate() {
+        let mut r = StreamRequester::new(default_streams(), StreamConfig::default());
+        r.on_link_up(MonoTime::ZERO, AutopilotKind::ArduPilot);
+        r.on_armed(true);
+        let out = r.tick(MonoTime::ZERO + Duration::from_secs(5));
+        assert_eq!(position_interval_us(&out), Some(20_000.0));
+    }
+
+    #[test]
+    fn arming_before_the_link_is_up_sends_nothing_until_it_is() {
+        let mut r = StreamRequester::new(default_streams(), StreamConfig::default());
+        assert!(r.on_armed(true).is_empty());
+        let up = r.on_link_up(MonoTime::ZERO, AutopilotKind::Px4);
+        assert_eq!(position_interval_us(&up), Some(20_000.0));
     }
 }

@@ -23,6 +23,7 @@ pub fn request_stream() -> StreamRate {
     StreamRate {
         message_id: TERRAIN_REQUEST_DATA::ID,
         rate_hz: 5.0,
+        armed_rate_hz: None,
         only_from: Some(AutopilotKind::ArduPilot),
     }
 }
