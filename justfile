@@ -84,8 +84,10 @@ bench: bench-ardupilot
     cargo bench -p mxd-operator
 
 # Mission upload to real ArduCopter SITL, mxd / pymavlink / MAVSDK side by side, then
-# the same through a proxy dropping 20 % of frames each way, then geofence breach -> RTL
-# through the daemon on real ArduCopter, then operator confirm -> MISSION_CURRENT on the
+# the same through a proxy dropping 20 % of frames each way, then fence crossing -> RTL on
+# real ArduCopter, through the daemon (30 flights, 3 at a time) beside ArduPilot's own fence
+# on the same polygon (30 crossings), p50/p99 (BENCH_BREACH_FLIGHTS, BENCH_BREACH_PARALLEL,
+# BENCH_FENCE_CROSSINGS; about 15 minutes), then operator confirm -> MISSION_CURRENT on the
 # middle waypoint for 10/50/200-waypoint missions (speed-up 1). Needs ../shared/autopilots.
 bench-ardupilot *ARGS: (need-autopilot "ardupilot")
     python3 -m pip install --quiet --disable-pip-version-check pymavlink mavsdk
