@@ -495,4 +495,3 @@ pub fn seeds_from(var: &str, default: &str) -> Vec<u64> {
         })
         .collect()
 }
-

@@ -17,20 +17,29 @@ pub fn real_scenario(draw: &Draw, dir: &Path) -> crate::scenarios::Scenario {
     s.vehicle_params = draw.vehicle_params.clone();
     s.hints = draw.hints.clone();
     s.link_faults = draw.link_faults.clone();
-    s.push_out = draw.push.map(|(when_current, to)| crate::scenarios::PushOut {
-        when_current,
-        to,
-        alt_rel_m: crate::chaos::scale(draw.vehicle).alt_m.0,
-    });
+    s.push_out = draw
+        .push
+        .map(|(when_current, to)| crate::scenarios::PushOut {
+            when_current,
+            to,
+            alt_rel_m: crate::chaos::scale(draw.vehicle).alt_m.0,
+        });
     s
 }
 
 /// Flies `seeds` on `real`, one after another, and reports each.
-pub async fn fly_real_seeds(real: crate::autopilots::RealVehicle, vehicle: mxd::sitl::SitlVehicle, seeds: &[u64]) {
+pub async fn fly_real_seeds(
+    real: crate::autopilots::RealVehicle,
+    vehicle: mxd::sitl::SitlVehicle,
+    seeds: &[u64],
+) {
     let dir = std::env::temp_dir().join(format!("mxd-chaos-real-{}", std::process::id()));
     for &seed in seeds {
         let draw = Draw::new(seed, vehicle, true);
-        eprintln!("chaos seed {seed} on real {real:?}: faults {:?}", draw.faults);
+        eprintln!(
+            "chaos seed {seed} on real {real:?}: faults {:?}",
+            draw.faults
+        );
         let scenario = real_scenario(&draw, &dir);
         let flown = crate::scenarios::fly_on(&scenario, crate::scenarios::Peer::Real(real)).await;
         crate::chaos::judge(&draw, &flown);
