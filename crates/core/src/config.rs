@@ -165,7 +165,9 @@ pub struct LinkSection {
     pub command_ack_timeout: Duration,
     /// Sends of one command (the first plus resends) before it times out.
     pub command_attempts: u32,
-    /// Rate asked for GLOBAL_POSITION_INT, which drives the geofence check.
+    /// Rate asked for GLOBAL_POSITION_INT on the ground; while armed the
+    /// link asks for what the transport carries (50 Hz on UDP, TCP and fast
+    /// serial), since that stream drives the geofence check.
     pub position_rate_hz: f64,
 }
 
