@@ -302,3 +302,27 @@ fn a_plane_the_autopilot_takes_home_itself_is_landed_by_its_sequence() {
     sent.extend(actions(&r.tel(100, |t| t.mode = Some(FlightMode::Rtl))));
     assert_eq!(sent, vec![Intent::StartLanding]);
 }
+
+#[test]
+fn a_pilot_taking_over_from_the_autopilots_own_rtl_is_left_in_charge() {
+    // The simulated copter's own fence switched to RTL before mxd saw the
+    // breach; the pilot then chose LOITER: mxd must say so once and not
+    // put the vehicle back into RTL.
+    let mut r = flying(Variant::Multirotor);
+    r.tel(100, |t| t.mode = Some(FlightMode::Rtl));
+    assert_eq!(r.state(), FlightState::Land);
+    let mut cmds = r.tel(500, |t| t.mode = Some(FlightMode::Loiter));
+    cmds.extend(r.ticks(10_000));
+    assert!(
+        !actions(&cmds).iter().any(|i| matches!(
+            i,
+            Intent::ReturnToLaunch | Intent::Land | Intent::SetMode(_)
+        )),
+        "{:?}",
+        actions(&cmds)
+    );
+    assert!(has_alert(
+        &cmds,
+        mxd_core::executor::AlertKind::FailsafeTakenOver
+    ));
+}

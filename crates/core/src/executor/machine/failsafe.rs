@@ -190,7 +190,7 @@ impl Executor {
     /// (`failsafe::recovery`): re-send a refusal, leave a takeover alone,
     /// act again past the backup distance, land an RTL that leads further
     /// out.
-    fn supervise_failsafe(&mut self, now: MonoTime, out: &mut Out) {
+    pub(super) fn supervise_failsafe(&mut self, now: MonoTime, out: &mut Out) {
         if !self.fs.sent || self.fs.gave_up || self.op_is(Transition::StartLanding) {
             return;
         }

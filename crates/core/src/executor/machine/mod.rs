@@ -741,8 +741,9 @@ impl Executor {
             Some(mode @ (FlightMode::Rtl | FlightMode::Land)) if !self.patch_in_progress() => {
                 // Taken as a failsafe of mxd's own that the vehicle already
                 // flies: a breach asks for nothing more, the battery floor
-                // still lands it, and a pilot who then takes over is left
-                // in charge.
+                // still lands it, a pilot who then takes over is left in
+                // charge, and an RTL that leads further out is landed
+                // (`failsafe::recovery` watches it as if mxd had sent it).
                 self.fs = failsafe::FailsafeCommand {
                     commanded: if mode == FlightMode::Land {
                         FailsafeAction::Land
@@ -752,8 +753,11 @@ impl Executor {
                     sent_at: now,
                     resends: 0,
                     gave_up: false,
-                    sent: false,
+                    sent: true,
                 };
+                self.recovery.commanded();
+                // Seen flying it now, so a later mode is a takeover.
+                self.supervise_failsafe(now, out);
                 if self.cfg.variant == Variant::FixedWing && mode == FlightMode::Rtl {
                     // A plane in RTL circles home: mxd lands it by its
                     // landing sequence, as after an RTL of its own (chaos
