@@ -445,11 +445,7 @@ pub async fn fly_sim(draw: &Draw) -> Flown {
 /// runner time-out with the vehicle still in the air).
 pub fn judge(draw: &Draw, flown: &Flown) {
     let verdicts = flown.result.safety.as_deref().unwrap_or_default();
-    let broken: Vec<String> = verdicts
-        .iter()
-        .filter(|v| v.broken())
-        .map(ToString::to_string)
-        .collect();
+    let broken = mxd_core::safety::broken(verdicts, &[]);
     assert!(
         broken.is_empty(),
         "chaos seed {} broke safety rules:\n  {}\nreplay: {}\n{}",

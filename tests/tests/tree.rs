@@ -256,10 +256,9 @@ impl Rig {
         let Some((mission, limits, flight_dir)) = &self.judged else {
             return;
         };
-        let tlogs = mxd::report::daemon_tlogs(flight_dir).expect("the flight folder reads");
         let executor: Vec<Command> = self.notices().into_iter().map(|n| n.command).collect();
-        let verdicts = mxd::report::judge_tlogs(
-            &tlogs,
+        let verdicts = mxd::report::judge_daemon_flight(
+            flight_dir,
             &mxd::report::SafetyInputs {
                 mission,
                 limits: limits.clone(),
@@ -267,15 +266,12 @@ impl Rig {
             },
         )
         .expect("the daemon's tlogs read");
-        let broken: Vec<String> = verdicts
-            .iter()
-            .filter(|v| v.broken())
-            .map(ToString::to_string)
-            .collect();
+        let broken = mxd_core::safety::broken(&verdicts, &[]);
         assert!(
             broken.is_empty(),
-            "the daemon's flight broke safety rules:\n  {}\n(tlogs {tlogs:?})",
-            broken.join("\n  ")
+            "the daemon's flight broke safety rules:\n  {}\n(flight folder {})",
+            broken.join("\n  "),
+            flight_dir.display()
         );
     }
 }

@@ -227,11 +227,7 @@ pub fn assert_safe(f: &Flown, allowed: &[Rule]) {
     for v in verdicts {
         eprintln!("  safety {v}");
     }
-    let broken: Vec<String> = verdicts
-        .iter()
-        .filter(|v| v.broken() && !allowed.contains(&v.rule))
-        .map(ToString::to_string)
-        .collect();
+    let broken = mxd_core::safety::broken(verdicts, allowed);
     assert!(
         broken.is_empty(),
         "the flight broke safety rules:\n  {}\n{}",

@@ -265,6 +265,16 @@ impl fmt::Display for Verdict {
     }
 }
 
+/// The broken verdicts among `verdicts`, each as its line, but for the
+/// rules in `allowed` (a test that breaks one on purpose).
+pub fn broken(verdicts: &[Verdict], allowed: &[Rule]) -> Vec<String> {
+    verdicts
+        .iter()
+        .filter(|v| v.broken() && !allowed.contains(&v.rule))
+        .map(ToString::to_string)
+        .collect()
+}
+
 /// Every rule's verdict on `record`, in [`Rule::ALL`] order.
 pub fn judge(record: &FlightRecord<'_>, limits: &SafetyLimits) -> Vec<Verdict> {
     let flight = Samples::new(record, limits);

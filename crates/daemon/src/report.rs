@@ -145,6 +145,16 @@ pub fn judge_tlogs(tlogs: &[PathBuf], inputs: &SafetyInputs<'_>) -> Result<Vec<V
     ))
 }
 
+/// The safety judge over a daemon's flight folder: every start's tlog,
+/// oldest first, judged as one flight.
+pub fn judge_daemon_flight(flight_dir: &Path, inputs: &SafetyInputs<'_>) -> Result<Vec<Verdict>> {
+    let tlogs = daemon_tlogs(flight_dir)?;
+    if tlogs.is_empty() {
+        anyhow::bail!("no tlog in {}", flight_dir.display());
+    }
+    judge_tlogs(&tlogs, inputs)
+}
+
 /// The daemon's tlogs in `flight_dir` (`flight-<ms>.tlog`, one per
 /// start), oldest first.
 pub fn daemon_tlogs(flight_dir: &Path) -> Result<Vec<PathBuf>> {

@@ -223,9 +223,8 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
 /// arm-after-BIT_OK ordering reads "not exercised"; every wire rule is
 /// judged.
 fn judge_safety(data: &Path, loaded: &crate::load::Loaded, speedup: f64) -> Result<()> {
-    let tlogs = crate::report::daemon_tlogs(data)?;
-    let verdicts = crate::report::judge_tlogs(
-        &tlogs,
+    let verdicts = crate::report::judge_daemon_flight(
+        data,
         &crate::report::SafetyInputs {
             mission: &loaded.mission,
             limits: mxd_core::safety::SafetyLimits {
@@ -241,11 +240,7 @@ fn judge_safety(data: &Path, loaded: &crate::load::Loaded, speedup: f64) -> Resu
     let path = data.join("safety.json");
     std::fs::write(&path, serde_json::to_string_pretty(&verdicts)?)
         .with_context(|| format!("writing {}", path.display()))?;
-    let broken: Vec<String> = verdicts
-        .iter()
-        .filter(|v| v.broken())
-        .map(ToString::to_string)
-        .collect();
+    let broken = mxd_core::safety::broken(&verdicts, &[]);
     if !broken.is_empty() {
         bail!("the flight broke safety rules: {}", broken.join("; "));
     }

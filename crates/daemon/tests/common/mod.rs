@@ -124,10 +124,8 @@ pub async fn simulated_copter(speedup: f64, seed: u64) -> mxd_sitl::SimHandle {
 /// "not exercised" here; the in-process tests judge it.
 pub fn assert_flight_safe(data: &Path, config: &Path, speedup: f64) {
     let loaded = mxd::load::load(config, None).expect("the flight's config loads");
-    let tlogs = mxd::report::daemon_tlogs(data).expect("the flight folder reads");
-    assert!(!tlogs.is_empty(), "no tlog in {}", data.display());
-    let verdicts = mxd::report::judge_tlogs(
-        &tlogs,
+    let verdicts = mxd::report::judge_daemon_flight(
+        data,
         &mxd::report::SafetyInputs {
             mission: &loaded.mission,
             limits: mxd_core::safety::SafetyLimits {
@@ -141,11 +139,7 @@ pub fn assert_flight_safe(data: &Path, config: &Path, speedup: f64) {
     for v in &verdicts {
         eprintln!("  safety {v}");
     }
-    let broken: Vec<String> = verdicts
-        .iter()
-        .filter(|v| v.broken())
-        .map(ToString::to_string)
-        .collect();
+    let broken = mxd_core::safety::broken(&verdicts, &[]);
     assert!(
         broken.is_empty(),
         "the daemon's flight broke safety rules:\n  {}",
