@@ -217,9 +217,13 @@ impl Actor for ExecutorActor {
     }
 }
 
-/// Reads `names` through the link actor; a name it could not read maps to
+/// Sets `set`, then reads `names`, through the link actor; a name it could not read maps to
 /// `None`, and so does every name if the link actor does not answer.
-async fn read_params(link: &LinkRef, names: Vec<String>) -> AutopilotParams {
+async fn read_params(
+    link: &LinkRef,
+    set: Vec<(String, f32)>,
+    names: Vec<String>,
+) -> AutopilotParams {
     if names.is_empty() {
         return AutopilotParams::new();
     }
@@ -227,7 +231,14 @@ async fn read_params(link: &LinkRef, names: Vec<String>) -> AutopilotParams {
     let Some(link) = link.get() else {
         return fallback;
     };
-    ractor::call_t!(link, LinkMsg::ReadParams, READ_PARAMS_TIMEOUT_MS, names).unwrap_or(fallback)
+    ractor::call_t!(
+        link,
+        LinkMsg::ReadParams,
+        READ_PARAMS_TIMEOUT_MS,
+        set,
+        names
+    )
+    .unwrap_or(fallback)
 }
 
 /// Every parameter read is bounded by the link's own resends; this bounds
@@ -321,6 +332,7 @@ impl ExecutorState {
             Command::RequestBitEnvironment {
                 id,
                 autopilot_params,
+                set_params,
             } => {
                 let services = Arc::clone(&self.services);
                 let telemetry = self.latest_telemetry.clone();
@@ -329,7 +341,7 @@ impl ExecutorState {
                 tokio::spawn(async move {
                     let (mut env, params) = tokio::join!(
                         services.bit_environment(telemetry),
-                        read_params(&link, autopilot_params)
+                        read_params(&link, set_params, autopilot_params)
                     );
                     env.autopilot_params = params;
                     let env = Box::new(env);

@@ -69,9 +69,14 @@ pub enum LinkMsg {
     Observe(mpsc::UnboundedSender<LinkEvent>),
     /// The underlying handle, for callers that watch telemetry or stats.
     Handle(RpcReplyPort<LinkHandle>),
-    /// Read these autopilot parameters; a name that could not be read (or
-    /// is not a parameter name) comes back as `None`.
-    ReadParams(Vec<String>, RpcReplyPort<AutopilotParams>),
+    /// Set the first list's parameters (a refusal is logged: the read
+    /// says what the vehicle kept), then read the second's; a name that
+    /// could not be read (or is not a parameter name) comes back as `None`.
+    ReadParams(
+        Vec<(String, f32)>,
+        Vec<String>,
+        RpcReplyPort<AutopilotParams>,
+    ),
     /// From the actor's own forwarding task.
     Inbound(Inbound),
     /// Answered at once: the health aggregator's liveness probe, with the
@@ -220,9 +225,19 @@ impl Actor for LinkActor {
                 });
                 state.track(id, &task);
             }
-            LinkMsg::ReadParams(names, reply) => {
+            LinkMsg::ReadParams(set, names, reply) => {
                 let handle = state.handle.clone();
                 tokio::spawn(async move {
+                    for (name, value) in set {
+                        let done = match ParamName::new(&name) {
+                            Ok(param) => handle.set_param(&param, value).await.map(|_| ()),
+                            Err(e) => Err(e),
+                        };
+                        match done {
+                            Ok(()) => tracing::info!("set {name} to {value}"),
+                            Err(e) => tracing::warn!("setting {name} to {value}: {e}"),
+                        }
+                    }
                     let mut read = AutopilotParams::new();
                     for name in names {
                         let value = match ParamName::new(&name) {

@@ -423,6 +423,67 @@ fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
 }
 
 #[test]
+fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
+    // ArduCopter (the rig's link_up): the BIT request carries the values
+    // to set, and names them among the parameters to read back.
+    let mut cfg = config(Variant::Multirotor);
+    cfg.bit.backup_fence = true;
+    let mut r = Rig::new(cfg);
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    assert_eq!(r.state(), FlightState::HealthOk);
+    let asked = r
+        .log
+        .iter()
+        .find_map(|c| match c {
+            Command::RequestBitEnvironment {
+                autopilot_params,
+                set_params,
+                ..
+            } => Some((autopilot_params.clone(), set_params.clone())),
+            _ => None,
+        })
+        .expect("a BIT request");
+    let set: Vec<(&str, f32)> = asked.1.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+    assert_eq!(
+        set,
+        vec![
+            ("FENCE_ENABLE", 1.0),
+            ("FENCE_TYPE", 4.0),
+            ("FENCE_ACTION", 1.0)
+        ]
+    );
+    for (name, _) in &set {
+        assert!(asked.0.iter().any(|p| p == name), "{name} read back");
+    }
+    // The autopilot kept FENCE_TYPE 7: no second layer, no flight.
+    let mut env = good_bit_env();
+    env.autopilot_params.insert("FENCE_TYPE".into(), Some(7.0));
+    let cmds = r.bit(50, env);
+    assert_eq!(r.state(), FlightState::HealthOk, "no transition on FAIL");
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::BitFailed && a.message.contains("FENCE_TYPE reads 7, not 4"))),
+        "{cmds:?}"
+    );
+
+    let mut plan = r.ex.plan().as_ref().clone();
+    plan.fences = mxd_core::geofence::backup::expanded(&mission().fences, 100.0);
+    assert_eq!(r.ex.plan().as_ref(), &plan, "the autopilot's copy goes up");
+
+    // Off (the default), nothing is set and FENCE_ENABLE is only read.
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    assert!(r.log.iter().any(|c| matches!(c,
+        Command::RequestBitEnvironment { set_params, autopilot_params, .. }
+        if set_params.is_empty() && autopilot_params == &vec!["FENCE_ENABLE".to_string()])));
+    let mut plan = r.ex.plan().as_ref().clone();
+    plan.fences = mission().fences;
+    assert_eq!(r.ex.plan().as_ref(), &plan, "mxd's own fences go up");
+}
+
+#[test]
 fn bit_fail_stays_in_health_ok_and_re_requests_with_bounded_retry() {
     let mut r = Rig::new(auto_launch(Variant::Multirotor));
     r.at(0, link_up());

@@ -262,6 +262,13 @@ pub struct BitConfig {
     /// The mission needs a scan controller. `false` for an airframe that
     /// flies without one: the item passes, saying so.
     pub require_scan_controller: bool,
+    /// The autopilot enforces the fences too, as a second layer should mxd
+    /// or the companion computer die: the BIT sets its fence parameters
+    /// ([`params::backup_fence`]) and fails if they do not read back.
+    pub backup_fence: bool,
+    /// How much looser than mxd's the autopilot's copy of the fences is
+    /// ([`crate::geofence::backup`]), so mxd's own RTL always acts first.
+    pub backup_fence_margin_m: f64,
 }
 
 impl Default for BitConfig {
@@ -273,17 +280,24 @@ impl Default for BitConfig {
             min_free_bytes: 100 * 1024 * 1024,
             clock_tolerance: Duration::from_secs(2),
             require_scan_controller: true,
+            backup_fence: false,
+            backup_fence_margin_m: 100.0,
         }
     }
 }
 
 /// What is wrong with a [`BitConfig`].
-#[derive(Clone, Debug, PartialEq, Eq, Error)]
+#[derive(Clone, Debug, PartialEq, Error)]
 pub enum BitConfigError {
     #[error("bit.{field} must be greater than zero")]
     ZeroDuration { field: &'static str },
     #[error("bit.min_fix must be at least fix2d; no_fix would let a vehicle without GPS take off")]
     MinFixNone,
+    #[error(
+        "bit.backup_fence_margin_m must be a positive number of metres, not {0}: the autopilot's \
+         fence must lie outside mxd's"
+    )]
+    BackupMargin(f64),
 }
 
 impl BitConfig {
@@ -300,6 +314,10 @@ impl BitConfig {
         }
         if self.min_fix == GpsFixType::NoFix {
             return Err(BitConfigError::MinFixNone);
+        }
+        let margin = self.backup_fence_margin_m;
+        if self.backup_fence && !(margin.is_finite() && margin > 0.0) {
+            return Err(BitConfigError::BackupMargin(margin));
         }
         Ok(())
     }
@@ -318,6 +336,7 @@ pub fn evaluate(inputs: &BitInputs<'_>, cfg: &BitConfig, battery: &BatteryConfig
                 inputs.plan,
                 &inputs.env.autopilot_params,
                 inputs.mission.map(|m| (m, inputs.landing)),
+                cfg.backup_fence,
             ),
             vehicle::gps(inputs.telemetry, cfg),
             vehicle::battery(inputs.telemetry, battery),

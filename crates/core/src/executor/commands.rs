@@ -38,11 +38,14 @@ pub enum Command {
         /// executor's own set-current follows the upload all the same.
         current_first: Option<u16>,
     },
-    /// Gather the BIT's facts, reading these autopilot parameters, and
-    /// answer `BitEnvironment` with this `id`.
+    /// Gather the BIT's facts, setting `set_params` on the autopilot first
+    /// (the backup fence) and then reading `autopilot_params` (which names
+    /// them too, so the BIT sees what the autopilot kept), and answer
+    /// `BitEnvironment` with this `id`.
     RequestBitEnvironment {
         id: OpId,
         autopilot_params: Vec<String>,
+        set_params: Vec<(String, f32)>,
     },
     /// Read the vehicle's mission and say which of these plans it is
     /// (compared as that autopilot stores each item); answered by

@@ -46,6 +46,7 @@
 //! those in its latitude range. [`FenceSet::distance_to_boundary_m`] is a plain
 //! scan of every edge.
 
+pub mod backup;
 mod local;
 mod polygon;
 

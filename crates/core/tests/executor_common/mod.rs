@@ -223,11 +223,19 @@ pub fn good_bit_env() -> BitEnvironment {
         operator_link_up: true,
         scan_controller_ready: true,
         telemetry_stream_ready: true,
-        // What a vehicle set up for these missions reports.
-        autopilot_params: [("RTL_AUTOLAND", Some(2.0)), ("FENCE_ENABLE", Some(1.0))]
-            .into_iter()
-            .map(|(n, v)| (n.to_string(), v))
-            .collect(),
+        // What a vehicle set up for these missions reports, the backup
+        // fence's values taken.
+        autopilot_params: [
+            ("RTL_AUTOLAND", Some(2.0)),
+            ("FENCE_ENABLE", Some(1.0)),
+            ("FENCE_TYPE", Some(4.0)),
+            ("FENCE_ACTION", Some(1.0)),
+            ("GF_ACTION", Some(3.0)),
+            ("GF_PREDICT", Some(0.0)),
+        ]
+        .into_iter()
+        .map(|(n, v)| (n.to_string(), v))
+        .collect(),
     }
 }
 

@@ -147,12 +147,7 @@ impl Executor {
         if sized.is_none() && self.cfg.landing.wind.is_none() {
             return;
         }
-        self.plan = Arc::new(crate::mission::build::build_plan_with(
-            &self.original,
-            self.cfg.variant,
-            sized.as_ref(),
-            self.cfg.landing.wind,
-        ));
+        self.plan = Arc::new(super::plan_for(&self.cfg, &self.original, sized.as_ref()));
         self.approach = sized;
     }
 

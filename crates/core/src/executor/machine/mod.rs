@@ -181,6 +181,22 @@ enum LinkStatus {
 
 type Out = Vec<Command>;
 
+/// The plan `m` becomes on the vehicle: with the backup fence, its fences
+/// are the autopilot's looser copy (`geofence::backup`); mxd itself always
+/// judges against the mission's own.
+fn plan_for(
+    cfg: &ExecutorConfig,
+    m: &Mission,
+    approach: Option<&crate::mission::landing::Approach>,
+) -> crate::mission::MissionPlan {
+    let mut plan = build_plan_with(m, cfg.variant, approach, cfg.landing.wind);
+    if cfg.bit.backup_fence {
+        plan.fences =
+            crate::geofence::backup::expanded(&plan.fences, cfg.bit.backup_fence_margin_m);
+    }
+    plan
+}
+
 impl Executor {
     /// An executor for `mission` on the configured variant, in DISCONNECTED.
     ///
@@ -188,12 +204,7 @@ impl Executor {
     /// built from it here so the first upload needs no further work.
     pub fn new(cfg: ExecutorConfig, mission: Mission, now: MonoTime) -> Executor {
         let fences = FenceSet::new(&mission.fences);
-        let plan = Arc::new(build_plan_with(
-            &mission,
-            cfg.variant,
-            None,
-            cfg.landing.wind,
-        ));
+        let plan = Arc::new(plan_for(&cfg, &mission, None));
         let failsafes = Failsafes::new(cfg.failsafe(), now);
         let launch_granted = cfg.launch == LaunchPolicy::Auto;
         Executor {
@@ -395,7 +406,12 @@ impl Executor {
     /// [`autopilot_params`](crate::bit::BitEnvironment::autopilot_params)
     /// for this plan.
     pub fn bit_params_wanted(&self) -> Vec<&'static str> {
-        bit::params::wanted(self.autopilot, self.cfg.variant, &self.plan)
+        bit::params::wanted(
+            self.autopilot,
+            self.cfg.variant,
+            &self.plan,
+            self.cfg.bit.backup_fence,
+        )
     }
 
     /// Index into the mission's waypoints of the first one not yet reached.

@@ -301,10 +301,23 @@ impl Executor {
             },
             Payload::RequestBit => Command::RequestBitEnvironment {
                 id,
-                autopilot_params: bit::params::wanted(self.autopilot, self.cfg.variant, &self.plan)
-                    .into_iter()
-                    .map(str::to_string)
-                    .collect(),
+                autopilot_params: bit::params::wanted(
+                    self.autopilot,
+                    self.cfg.variant,
+                    &self.plan,
+                    self.cfg.bit.backup_fence,
+                )
+                .into_iter()
+                .map(str::to_string)
+                .collect(),
+                set_params: bit::params::to_set(
+                    self.autopilot,
+                    &self.plan,
+                    self.cfg.bit.backup_fence,
+                )
+                .into_iter()
+                .map(|(n, v)| (n.to_string(), v))
+                .collect(),
             },
         });
         op.phase = Phase::Answer {

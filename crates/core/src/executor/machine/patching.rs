@@ -11,9 +11,7 @@ use crate::executor::on_board::OnBoard;
 use crate::executor::state::{FlightState, Variant};
 use crate::intent::Intent;
 use crate::mission::Mission;
-use crate::mission::build::{
-    build_plan_with, first_nav_index_from, plan_index_of_waypoint, planned_waypoint_index,
-};
+use crate::mission::build::{first_nav_index_from, plan_index_of_waypoint, planned_waypoint_index};
 use crate::patch::{self, PatchRejected};
 use crate::position::Location;
 use crate::time::MonoTime;
@@ -229,12 +227,7 @@ impl Executor {
         resume: Option<u32>,
         out: &mut Out,
     ) {
-        let plan = build_plan_with(
-            &patched,
-            self.cfg.variant,
-            self.approach.as_ref(),
-            self.cfg.landing.wind,
-        );
+        let plan = super::plan_for(&self.cfg, &patched, self.approach.as_ref());
         let first = usize::from(self.cfg.variant == Variant::FixedWing);
         let set_current = resume
             .and_then(|id| plan_index_of_waypoint(&plan, id))
