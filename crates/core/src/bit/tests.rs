@@ -589,3 +589,19 @@ fn config_defaults_toml_and_validation() {
     };
     assert_eq!(bad.validate(), Err(BitConfigError::MinFixNone));
 }
+
+#[test]
+fn a_backup_fence_needs_a_positive_margin() {
+    let mut cfg = BitConfig {
+        backup_fence: true,
+        ..BitConfig::default()
+    };
+    assert_eq!(cfg.validate(), Ok(()));
+    for bad in [0.0, -5.0, f64::NAN] {
+        cfg.backup_fence_margin_m = bad;
+        let err = cfg.validate().unwrap_err();
+        assert!(err.to_string().contains("backup_fence_margin_m"), "{err}");
+    }
+    cfg.backup_fence = false;
+    assert_eq!(cfg.validate(), Ok(()), "no margin needed when off");
+}
