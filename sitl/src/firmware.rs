@@ -620,11 +620,24 @@ pub fn disarmed_home_resend_ms(profile: Profile) -> Option<u64> {
 }
 
 /// The mode a fence breach switches to.
-pub fn fence_breach_mode(profile: Profile) -> FlightMode {
+/// The mode a breach selects for the autopilot's fence action (PX4
+/// GF_ACTION, ArduPilot FENCE_ACTION); `None` where it only reports.
+pub fn fence_breach_mode(profile: Profile, action: u32) -> Option<FlightMode> {
     if profile == Profile::Px4Quad {
-        FlightMode::Loiter
-    } else {
-        FlightMode::Rtl
+        return match action {
+            0 | 1 => None,
+            3 => Some(FlightMode::Rtl),
+            4 | 5 => Some(FlightMode::Land),
+            _ => Some(FlightMode::Loiter),
+        };
+    }
+    match action {
+        0 => None,
+        // ArduCopter's Land; ArduPlane's 2 is also a (held) landing here.
+        2 => Some(FlightMode::Land),
+        // ArduCopter's Brake (or Land): a hold where it is.
+        4 => Some(FlightMode::Loiter),
+        _ => Some(FlightMode::Rtl),
     }
 }
 

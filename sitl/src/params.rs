@@ -50,7 +50,10 @@ impl Params {
                 i("DISARM_DELAY", 10.0),
                 i("FS_GCS_ENABLE", 0.0),
                 f("FS_GCS_TIMEOUT", 5.0),
-                i("FENCE_ENABLE", 1.0),
+                // Real ArduCopter 4.7 SITL: fence off, all three kinds
+                // (altitude, home circle, polygons) selected, RTL on breach.
+                i("FENCE_ENABLE", 0.0),
+                i("FENCE_TYPE", 7.0),
                 i("FENCE_ACTION", 1.0),
                 i("RALLY_INCL_HOME", 1.0),
                 i("ARMING_CHECK", 1.0),
@@ -80,7 +83,9 @@ impl Params {
                 f("LAND_DISARMDELAY", 20.0),
                 i("FS_GCS_ENABL", 0.0),
                 f("FS_LONG_TIMEOUT", 5.0),
-                i("FENCE_ENABLE", 1.0),
+                // Real ArduPlane 4.7 SITL: fence off, polygons only, RTL.
+                i("FENCE_ENABLE", 0.0),
+                i("FENCE_TYPE", 4.0),
                 i("FENCE_ACTION", 1.0),
                 i("ARMING_CHECK", 1.0),
                 f("SIM_WIND_SPD", 0.0),
@@ -100,6 +105,10 @@ impl Params {
                 f("NAV_ACC_RAD", 2.0),
                 f("COM_DISARM_LAND", 2.0),
                 f("COM_DISARM_PRFLT", 10.0),
+                // PX4's geofence: hold on a breach, at the line.
+                i("GF_ACTION", 2.0),
+                i("GF_PREDICT", 0.0),
+                i("GF_SOURCE", 0.0),
             ],
         };
         let cap = if profile == Profile::Px4Quad {

@@ -811,6 +811,99 @@ fn packet_loss_is_deterministic_per_seed() {
     assert!((100..200).contains(&lost), "{lost}");
 }
 
+fn set_param(rig: &mut Rig, name: &str, value: f32) -> Option<f32> {
+    rig.send(MavMessage::PARAM_SET(PARAM_SET_DATA {
+        param_value: value,
+        target_system: 1,
+        target_component: 1,
+        param_id: name.into(),
+        param_type: MavParamType::MAV_PARAM_TYPE_INT32,
+    }))
+    .into_iter()
+    .find_map(|m| match m {
+        MavMessage::PARAM_VALUE(v) if v.param_id.to_str().ok() == Some(name) => Some(v.param_value),
+        _ => None,
+    })
+}
+
+/// Pushed 300 m north through a fence circle of 200 m round home: what
+/// the vehicle's own fence does with `params` set (PX4's integers go
+/// bytewise, as real PX4 takes them).
+fn pushed_out_with(profile: Profile, params: &[(&str, f32)]) -> (FlightMode, f64, f64) {
+    let mut cfg = SimConfig::fast(profile);
+    let (lat, lon) = mxd_sitl::geo::to_global_deg(&mxd_sitl::GeoPoint::CMAC, 300.0, 0.0);
+    cfg.scenario = Scenario::from_toml(&format!(
+        "[[push]]\nat = \"25s\"\nlat = {lat}\nlon = {lon}\nspeed_m_s = 5.0\n"
+    ))
+    .unwrap();
+    let mut rig = Rig::new(cfg);
+    rig.run(3.0);
+    for (name, value) in params {
+        let encoded = if profile == Profile::Px4Quad {
+            f32::from_bits(*value as i32 as u32)
+        } else {
+            *value
+        };
+        let echoed = set_param(&mut rig, name, encoded);
+        assert_eq!(echoed, Some(encoded), "{name} echoed as sent");
+    }
+    let mut circle = wp(MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, 0.0, 0.0, 0.0);
+    circle.param1 = 200.0;
+    assert_eq!(
+        rig.upload(MavMissionType::MAV_MISSION_TYPE_FENCE, &[circle]),
+        MavMissionResult::MAV_MISSION_ACCEPTED
+    );
+    if profile == Profile::Px4Quad {
+        // PX4 takes the take-off altitude as AMSL.
+        rig.arm();
+        rig.takeoff(584.0 + 10.0);
+    } else {
+        rig.set_mode(4);
+        rig.arm();
+        rig.takeoff(10.0);
+    }
+    let mut furthest: f64 = 0.0;
+    for _ in 0..150 {
+        rig.run(1.0);
+        let snap = rig.sim.snapshot();
+        let (n, e) =
+            mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, snap.lat_deg, snap.lon_deg);
+        furthest = furthest.max(n.hypot(e));
+    }
+    let snap = rig.sim.snapshot();
+    let (n, e) = mxd_sitl::geo::to_local_m(&mxd_sitl::GeoPoint::CMAC, snap.lat_deg, snap.lon_deg);
+    (snap.mode, furthest, n.hypot(e))
+}
+
+#[test]
+fn the_autopilots_own_fence_acts_as_its_parameters_say() {
+    // ArduCopter as mxd's backup fence sets it: RTL once out of the fence.
+    let (mode, furthest, _) = pushed_out_with(
+        Profile::ArduCopter,
+        &[
+            ("FENCE_ENABLE", 1.0),
+            ("FENCE_TYPE", 4.0),
+            ("FENCE_ACTION", 1.0),
+        ],
+    );
+    assert_eq!(mode, FlightMode::Rtl);
+    assert!(furthest > 200.0, "{furthest:.0} m from home");
+    // FENCE_ENABLE 0 (real ArduCopter's boot value), or FENCE_TYPE
+    // without the polygon bit: the uploaded fences do nothing.
+    for params in [
+        &[("FENCE_ENABLE", 0.0)][..],
+        &[("FENCE_ENABLE", 1.0), ("FENCE_TYPE", 3.0)][..],
+    ] {
+        let (mode, _, _) = pushed_out_with(Profile::ArduCopter, params);
+        assert_ne!(mode, FlightMode::Rtl, "{params:?}");
+    }
+    // PX4: GF_ACTION 3 returns, its default 2 holds.
+    let (mode, _, _) = pushed_out_with(Profile::Px4Quad, &[("GF_ACTION", 3.0)]);
+    assert_eq!(mode, FlightMode::Rtl);
+    let (mode, _, _) = pushed_out_with(Profile::Px4Quad, &[]);
+    assert_eq!(mode, FlightMode::Loiter);
+}
+
 #[test]
 fn fence_refuses_reposition_outside_and_breach_triggers_rtl() {
     let mut cfg = SimConfig::fast(Profile::ArduCopter);
@@ -821,6 +914,9 @@ fn fence_refuses_reposition_outside_and_breach_triggers_rtl() {
     .unwrap();
     let mut rig = Rig::new(cfg);
     rig.run(3.0);
+    // The uploaded fence acts with FENCE_ENABLE 1 (FENCE_TYPE 7 includes
+    // the polygon bit).
+    set_param(&mut rig, "FENCE_ENABLE", 1.0);
     let mut circle = wp(MavCmd::MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION, 0.0, 300.0, 0.0);
     circle.param1 = 50.0;
     assert_eq!(

@@ -39,8 +39,18 @@ impl Sim {
         out
     }
 
+    /// ArduPilot enforces the uploaded fences with FENCE_ENABLE and
+    /// FENCE_TYPE's polygon bit (4, which covers uploaded circles too);
+    /// PX4 whenever GF_ACTION is not 0 (none).
     pub(super) fn fence_enabled(&self) -> bool {
-        !self.fence.is_empty() && self.params.get_or("FENCE_ENABLE", 1.0) != 0.0
+        if self.fence.is_empty() {
+            return false;
+        }
+        if self.profile == Profile::Px4Quad {
+            return self.params.get_or("GF_ACTION", 2.0) != 0.0;
+        }
+        self.params.get_or("FENCE_ENABLE", 0.0) != 0.0
+            && (self.params.get_or("FENCE_TYPE", 7.0) as u32) & 4 != 0
     }
 
     /// True when `p` violates no fence (inside every inclusion zone, outside every exclusion zone).
@@ -69,9 +79,15 @@ impl Sim {
             if !ok && !self.fence_breached {
                 self.fence_breached = true;
                 self.text(MavSeverity::MAV_SEVERITY_CRITICAL, "Fence Breached");
-                let action = self.params.get_or("FENCE_ACTION", 1.0);
-                if action != 0.0 && !matches!(self.mode, FlightMode::Rtl | FlightMode::Land) {
-                    self.enter_mode(firmware::fence_breach_mode(self.profile));
+                let action = if self.profile == Profile::Px4Quad {
+                    self.params.get_or("GF_ACTION", 2.0)
+                } else {
+                    self.params.get_or("FENCE_ACTION", 1.0)
+                };
+                if let Some(mode) = firmware::fence_breach_mode(self.profile, action as u32)
+                    && !matches!(self.mode, FlightMode::Rtl | FlightMode::Land)
+                {
+                    self.enter_mode(mode);
                 }
             } else if ok {
                 self.fence_breached = false;

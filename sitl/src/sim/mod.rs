@@ -764,9 +764,21 @@ impl Sim {
             MavMessage::PARAM_SET(m) => {
                 if self.targets_us(m.target_system)
                     && let Ok(name) = m.param_id.to_str()
-                    && let Some(i) = self.params.set(name, m.param_value)
                 {
-                    self.push_param(i);
+                    // PX4 carries an integer's bits in the float field.
+                    let integer = self
+                        .params
+                        .index_of(name)
+                        .and_then(|i| self.params.by_index(i))
+                        .is_some_and(|p| p.integer);
+                    let value = if self.profile == Profile::Px4Quad && integer {
+                        m.param_value.to_bits() as i32 as f32
+                    } else {
+                        m.param_value
+                    };
+                    if let Some(i) = self.params.set(name, value) {
+                        self.push_param(i);
+                    }
                 }
             }
             MavMessage::TIMESYNC(t) => {

@@ -61,6 +61,17 @@ impl Sim {
         while i < self.pending_pushes.len() {
             if now >= self.pending_pushes[i].at.as_millis() as u64 {
                 let p = self.pending_pushes.remove(i);
+                // A ground station's reposition selects the mode it flies
+                // in (ArduPilot GUIDED, PX4 Hold), so mxd sees someone else
+                // take the vehicle, as on the real ones.
+                let reposition = if self.profile == Profile::Px4Quad {
+                    FlightMode::Loiter
+                } else {
+                    FlightMode::Guided
+                };
+                if self.armed && !self.kin.on_ground && self.mode != reposition {
+                    self.enter_mode(reposition);
+                }
                 self.push = Some(Push {
                     target: to_local_m(&self.origin, p.lat, p.lon),
                     speed_m_s: p.speed_m_s.max(0.1),

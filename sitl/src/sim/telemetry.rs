@@ -305,8 +305,15 @@ impl Sim {
         let Some(p) = self.params.by_index(index) else {
             return;
         };
+        // PX4 sends an integer bytewise (PARAM_ENCODE_BYTEWISE), ArduPilot
+        // the number.
+        let param_value = if self.profile == Profile::Px4Quad && p.integer {
+            f32::from_bits(p.value as i32 as u32)
+        } else {
+            p.value
+        };
         let msg = MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value: p.value,
+            param_value,
             param_count: self.params.len() as u16,
             param_index: index as u16,
             param_id: p.name.into(),
