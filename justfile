@@ -108,6 +108,7 @@ test-ardupilot: (need-autopilot "ardupilot") (conformance-live "--profile arduco
     MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test ardupilot -- --test-threads 2 --nocapture
     MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test real_ardupilot -- --nocapture
     MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test real_targets -- --test-threads 2 --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test real_backup_fence -- arducopter --nocapture
 
 # QGroundControl's own ArduPilot SITL test plans on real ArduCopter and
 # ArduPlane (and the simulated vehicle): 5-10 minutes each, so not in `ci`.
@@ -119,6 +120,7 @@ test-px4: (need-autopilot "px4")
     @command -v bc >/dev/null || { echo "test-px4: PX4's start-up scripts need bc for --speedup (apt-get install bc)" >&2; exit 1; }
     just conformance-live --profile px4
     MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test px4 -- --test-threads 2 --nocapture
+    MXD_AUTOPILOTS={{autopilots}} cargo test {{real}} --test real_backup_fence -- px4 --nocapture
 
 # Fails with the path it looked in when a real autopilot build is missing.
 [private]

@@ -19,7 +19,7 @@ use mxd_core::executor::{
     Command, CommandOutcome, Event, Executor, ExecutorMetrics, FlightState, UploadOutcome,
 };
 use mxd_core::health::{Component, ComponentHealth};
-use mxd_core::mission::Mission;
+use mxd_core::mission::{Mission, MissionPlan};
 use mxd_core::telemetry::Telemetry;
 use mxd_core::time::MonoTime;
 use ractor::concurrency::JoinHandle;
@@ -221,24 +221,26 @@ impl Actor for ExecutorActor {
 /// `None`, and so does every name if the link actor does not answer.
 async fn read_params(
     link: &LinkRef,
+    fences: Option<Arc<MissionPlan>>,
     set: Vec<(String, f32)>,
     names: Vec<String>,
-) -> AutopilotParams {
+) -> (AutopilotParams, Option<String>) {
     if names.is_empty() {
-        return AutopilotParams::new();
+        return (AutopilotParams::new(), None);
     }
     let fallback: AutopilotParams = names.iter().map(|n| (n.clone(), None)).collect();
     let Some(link) = link.get() else {
-        return fallback;
+        return (fallback, None);
     };
     ractor::call_t!(
         link,
         LinkMsg::ReadParams,
         READ_PARAMS_TIMEOUT_MS,
+        fences,
         set,
         names
     )
-    .unwrap_or(fallback)
+    .unwrap_or((fallback, None))
 }
 
 /// Every parameter read is bounded by the link's own resends; this bounds
@@ -333,17 +335,19 @@ impl ExecutorState {
                 id,
                 autopilot_params,
                 set_params,
+                fences,
             } => {
                 let services = Arc::clone(&self.services);
                 let telemetry = self.latest_telemetry.clone();
                 let myself = myself.clone();
                 let link = self.link.clone();
                 tokio::spawn(async move {
-                    let (mut env, params) = tokio::join!(
+                    let (mut env, (params, refused)) = tokio::join!(
                         services.bit_environment(telemetry),
-                        read_params(&link, set_params, autopilot_params)
+                        read_params(&link, fences, set_params, autopilot_params)
                     );
                     env.autopilot_params = params;
+                    env.backup_fence_refused = refused;
                     let env = Box::new(env);
                     let _ = myself.cast(ExecutorMsg::Event(Event::BitEnvironment { id, env }));
                 });

@@ -69,13 +69,17 @@ pub enum LinkMsg {
     Observe(mpsc::UnboundedSender<LinkEvent>),
     /// The underlying handle, for callers that watch telemetry or stats.
     Handle(RpcReplyPort<LinkHandle>),
-    /// Set the first list's parameters (a refusal is logged: the read
-    /// says what the vehicle kept), then read the second's; a name that
-    /// could not be read (or is not a parameter name) comes back as `None`.
+    /// Put the plan's fence and rally lists on the vehicle, if one is
+    /// given, and only then set the first list's parameters (a refusal is
+    /// logged: the read says what the vehicle kept); then read the second's.
+    /// A name that could not be read (or is not a parameter name) comes
+    /// back as `None`; a list that did not go up, as its reason, with
+    /// nothing set.
     ReadParams(
+        Option<Arc<MissionPlan>>,
         Vec<(String, f32)>,
         Vec<String>,
-        RpcReplyPort<AutopilotParams>,
+        RpcReplyPort<(AutopilotParams, Option<String>)>,
     ),
     /// From the actor's own forwarding task.
     Inbound(Inbound),
@@ -225,9 +229,24 @@ impl Actor for LinkActor {
                 });
                 state.track(id, &task);
             }
-            LinkMsg::ReadParams(set, names, reply) => {
+            LinkMsg::ReadParams(fences, mut set, names, reply) => {
                 let handle = state.handle.clone();
                 tokio::spawn(async move {
+                    let mut refused = None;
+                    if let Some(plan) = fences {
+                        match handle.upload_fence_and_rally(&plan).await {
+                            Ok(()) => tracing::info!(
+                                "{} fence and {} rally items on the vehicle for its own fence",
+                                plan.fences.len(),
+                                plan.rally.len()
+                            ),
+                            Err(e) => {
+                                tracing::warn!("the backup fence's lists: {e}");
+                                refused = Some(e.to_string());
+                                set.clear();
+                            }
+                        }
+                    }
                     for (name, value) in set {
                         let done = match ParamName::new(&name) {
                             Ok(param) => handle.set_param(&param, value).await.map(|_| ()),
@@ -255,7 +274,7 @@ impl Actor for LinkActor {
                         };
                         read.insert(name, value);
                     }
-                    let _ = reply.send(read);
+                    let _ = reply.send((read, refused));
                 });
             }
             LinkMsg::Upload {

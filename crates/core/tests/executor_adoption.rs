@@ -259,9 +259,12 @@ fn a_record_is_ignored_when_the_flight_is_not_adopted_in_auto() {
     let mut r = Rig::new(config(Variant::Multirotor));
     r.ex.resume_with(Resume::Known(Box::new(patched)));
     r.reach_bit_ok();
+    let mut fresh = build_plan(&mission(), Variant::Multirotor);
+    fresh.fences = mxd_core::geofence::backup::expanded(&fresh.fences, 100.0);
     assert_eq!(
         r.ex.plan().as_ref(),
-        &build_plan(&mission(), Variant::Multirotor)
+        &fresh,
+        "the loaded mission, the autopilot's fences looser"
     );
     assert_eq!(r.ex.on_board_version(), 0);
 }

@@ -16,7 +16,6 @@ use mxd_core::executor::{
 };
 use mxd_core::health::{Component, ComponentHealth, HealthColor};
 use mxd_core::intent::Intent;
-use mxd_core::mission::build::build_plan;
 use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Sensor, Telemetry};
 
 fn link_up() -> Event {
@@ -28,7 +27,7 @@ fn link_up() -> Event {
 #[test]
 fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
     let mut r = Rig::new(config(Variant::Multirotor));
-    let plan = Arc::new(build_plan(&mission(), Variant::Multirotor));
+    let plan = Arc::new(vehicle_plan(Variant::Multirotor));
 
     assert_eq!(actions(&r.at(0, link_up())), vec![]);
     assert_eq!(r.state(), FlightState::Connected);
@@ -109,7 +108,7 @@ fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
 #[test]
 fn fixed_wing_happy_flight_uploads_then_waits_for_the_pilot() {
     let mut r = Rig::new(config(Variant::FixedWing));
-    let plan = Arc::new(build_plan(&mission(), Variant::FixedWing));
+    let plan = Arc::new(vehicle_plan(Variant::FixedWing));
     r.at(0, link_up());
     r.at(10, Event::OperatorHeartbeat);
     r.tel(100, |_| {});
@@ -426,8 +425,8 @@ fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
 fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
     // ArduCopter (the rig's link_up): the BIT request carries the values
     // to set, and names them among the parameters to read back.
-    let mut cfg = config(Variant::Multirotor);
-    cfg.bit.backup_fence = true;
+    let cfg = config(Variant::Multirotor);
+    assert!(cfg.bit.backup_fence, "on by default");
     let mut r = Rig::new(cfg);
     r.at(0, link_up());
     r.tel(100, |_| {});
@@ -439,11 +438,23 @@ fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
             Command::RequestBitEnvironment {
                 autopilot_params,
                 set_params,
+                fences,
                 ..
-            } => Some((autopilot_params.clone(), set_params.clone())),
+            } => Some((autopilot_params.clone(), set_params.clone(), fences.clone())),
             _ => None,
         })
         .expect("a BIT request");
+    // The fences go up with the BIT, before take-off, as the copy the
+    // autopilot enforces: ArduCopter refuses to arm with FENCE_TYPE 4 and
+    // no polygon on board.
+    assert_eq!(
+        asked.2.as_ref().map(|p| p.fences.clone()),
+        Some(mxd_core::geofence::backup::expanded(
+            &mission().fences,
+            100.0
+        )),
+        "the backup fence's lists go up before the BIT reads"
+    );
     let set: Vec<(&str, f32)> = asked.1.iter().map(|(n, v)| (n.as_str(), *v)).collect();
     assert_eq!(
         set,
@@ -471,13 +482,16 @@ fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
     plan.fences = mxd_core::geofence::backup::expanded(&mission().fences, 100.0);
     assert_eq!(r.ex.plan().as_ref(), &plan, "the autopilot's copy goes up");
 
-    // Off (the default), nothing is set and FENCE_ENABLE is only read.
-    let mut r = Rig::new(config(Variant::Multirotor));
+    // Off, nothing is set and FENCE_ENABLE is only read.
+    let mut cfg = config(Variant::Multirotor);
+    cfg.bit.backup_fence = false;
+    let mut r = Rig::new(cfg);
     r.at(0, link_up());
     r.tel(100, |_| {});
     assert!(r.log.iter().any(|c| matches!(c,
-        Command::RequestBitEnvironment { set_params, autopilot_params, .. }
-        if set_params.is_empty() && autopilot_params == &vec!["FENCE_ENABLE".to_string()])));
+        Command::RequestBitEnvironment { set_params, autopilot_params, fences, .. }
+        if set_params.is_empty() && fences.is_none()
+            && autopilot_params == &vec!["FENCE_ENABLE".to_string()])));
     let mut plan = r.ex.plan().as_ref().clone();
     plan.fences = mission().fences;
     assert_eq!(r.ex.plan().as_ref(), &plan, "mxd's own fences go up");

@@ -110,6 +110,7 @@ impl DaemonServices {
             telemetry_stream_ready: self.peers.telemetry_stream_ready,
             // Read from the autopilot by the executor actor.
             autopilot_params: Default::default(),
+            backup_fence_refused: None,
         }
     }
 
@@ -147,6 +148,7 @@ impl FlightServices for DaemonServices {
                     scan_controller_ready: false,
                     telemetry_stream_ready: false,
                     autopilot_params: Default::default(),
+                    backup_fence_refused: None,
                 })
         })
     }

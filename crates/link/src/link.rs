@@ -1023,6 +1023,25 @@ impl LinkHandle {
         })
     }
 
+    /// Puts `plan`'s fence and rally lists on the vehicle, not its mission:
+    /// the autopilot's own fence needs its polygons before arming, while a
+    /// multirotor's mission goes up after take-off. The later whole upload
+    /// finds them already there.
+    pub async fn upload_fence_and_rally(&self, plan: &MissionPlan) -> Result<(), MissionError> {
+        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        let fence = encode_fences(&plan.fences);
+        if !fence.is_empty() {
+            self.upload_list_once(MissionKind::Fence, fence, vehicle)
+                .await?;
+        }
+        let rally = encode_rally(&plan.rally, vehicle.autopilot)?;
+        if !rally.is_empty() {
+            self.upload_list_once(MissionKind::Rally, rally, vehicle)
+                .await?;
+        }
+        Ok(())
+    }
+
     /// Uploads a fence or rally list unless this connection already put
     /// exactly this list on this vehicle.
     async fn upload_list_once(

@@ -225,6 +225,10 @@ pub struct BitEnvironment {
     /// reported them.
     #[serde(default)]
     pub autopilot_params: params::AutopilotParams,
+    /// Why the backup fence's lists did not go up, when they were asked for
+    /// and did not; the parameters are then left alone.
+    #[serde(default)]
+    pub backup_fence_refused: Option<String>,
 }
 
 /// Everything one BIT run looks at.
@@ -280,7 +284,7 @@ impl Default for BitConfig {
             min_free_bytes: 100 * 1024 * 1024,
             clock_tolerance: Duration::from_secs(2),
             require_scan_controller: true,
-            backup_fence: false,
+            backup_fence: true,
             backup_fence_margin_m: 100.0,
         }
     }
@@ -337,6 +341,7 @@ pub fn evaluate(inputs: &BitInputs<'_>, cfg: &BitConfig, battery: &BatteryConfig
                 &inputs.env.autopilot_params,
                 inputs.mission.map(|m| (m, inputs.landing)),
                 cfg.backup_fence,
+                inputs.env.backup_fence_refused.as_deref(),
             ),
             vehicle::gps(inputs.telemetry, cfg),
             vehicle::battery(inputs.telemetry, battery),

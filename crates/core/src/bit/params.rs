@@ -155,6 +155,7 @@ pub(super) fn autopilot_params(
     read: &AutopilotParams,
     landing: Option<(&Mission, &LandingConfig)>,
     backup: bool,
+    refused: Option<&str>,
 ) -> BitItem {
     let id = BitItemId::AutopilotParams;
     let Some(plan) = plan else {
@@ -167,6 +168,19 @@ pub(super) fn autopilot_params(
     let value = |name: &str| read.get(name).copied().flatten();
     let mut notes = Vec::new();
     let set = to_set(autopilot, plan, backup);
+    if !set.is_empty()
+        && let Some(why) = refused
+    {
+        return BitItem::fail(
+            id,
+            format!(
+                "the backup fence's lists did not go up to the autopilot ({why}); with \
+                 its fence enabled and no polygon ArduCopter refuses to arm, and nothing would \
+                 enforce the fences if mxd stopped. Fix the link, or set bit.backup_fence = \
+                 false to fly with mxd's fence alone"
+            ),
+        );
+    }
     if !set.is_empty() {
         let wrong: Vec<String> = set
             .iter()
@@ -349,6 +363,7 @@ mod tests {
             &read(&[(RTL_AUTOLAND, Some(0.0))]),
             None,
             false,
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Fail);
         assert!(item.reason.contains("set RTL_AUTOLAND to 2"), "{item}");
@@ -359,6 +374,7 @@ mod tests {
             &read(&[(RTL_AUTOLAND, None)]),
             None,
             false,
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Degraded);
         let item = autopilot_params(
@@ -368,6 +384,7 @@ mod tests {
             &read(&[(RTL_AUTOLAND, Some(2.0))]),
             None,
             false,
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Pass, "{item}");
     }
@@ -410,6 +427,7 @@ mod tests {
             &read(&[]),
             None,
             false,
+            None,
         );
         assert_eq!(item.verdict, super::super::BitVerdict::Pass);
     }
@@ -436,6 +454,7 @@ mod tests {
             read_back,
             None,
             true,
+            None,
         )
     }
 
@@ -480,6 +499,28 @@ mod tests {
     }
 
     #[test]
+    fn a_backup_fence_whose_lists_did_not_go_up_fails_the_bit_even_with_its_parameters_set() {
+        use super::super::BitVerdict;
+        let taken = read(&[
+            (FENCE_ENABLE, Some(1.0)),
+            (FENCE_TYPE, Some(4.0)),
+            (FENCE_ACTION, Some(1.0)),
+        ]);
+        let item = autopilot_params(
+            Some(AutopilotKind::ArduPilot),
+            Variant::Multirotor,
+            Some(&fenced()),
+            &taken,
+            None,
+            true,
+            Some("fence upload: no MISSION_ACK"),
+        );
+        assert_eq!(item.verdict, BitVerdict::Fail, "{item}");
+        assert!(item.reason.contains("no MISSION_ACK"), "{item}");
+        assert!(item.reason.contains("bit.backup_fence = false"), "{item}");
+    }
+
+    #[test]
     fn a_backup_fence_the_autopilot_did_not_take_fails_the_bit() {
         use super::super::BitVerdict;
         // ArduCopter keeping its default FENCE_TYPE 7 (altitude and home circle too).
@@ -510,6 +551,7 @@ mod tests {
             &read(&[(FENCE_ENABLE, Some(0.0))]),
             None,
             false,
+            None,
         );
         assert_eq!(item.verdict, BitVerdict::Pass, "{item}");
         assert!(item.reason.contains("does not enforce"), "{item}");

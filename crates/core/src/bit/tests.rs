@@ -73,6 +73,7 @@ fn good_env() -> BitEnvironment {
         scan_controller_ready: true,
         telemetry_stream_ready: true,
         autopilot_params: Default::default(),
+        backup_fence_refused: None,
     }
 }
 

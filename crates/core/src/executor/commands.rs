@@ -38,14 +38,17 @@ pub enum Command {
         /// executor's own set-current follows the upload all the same.
         current_first: Option<u16>,
     },
-    /// Gather the BIT's facts, setting `set_params` on the autopilot first
-    /// (the backup fence) and then reading `autopilot_params` (which names
-    /// them too, so the BIT sees what the autopilot kept), and answer
-    /// `BitEnvironment` with this `id`.
+    /// Gather the BIT's facts, putting `fences`' fence and rally lists on
+    /// the vehicle and setting `set_params` first (the backup fence: ArduCopter
+    /// refuses to arm with FENCE_TYPE 4 and no polygon, and a multirotor's
+    /// mission goes up only after take-off), then reading `autopilot_params`
+    /// (which names them too, so the BIT sees what the autopilot kept), and
+    /// answer `BitEnvironment` with this `id`.
     RequestBitEnvironment {
         id: OpId,
         autopilot_params: Vec<String>,
         set_params: Vec<(String, f32)>,
+        fences: Option<Arc<MissionPlan>>,
     },
     /// Read the vehicle's mission and say which of these plans it is
     /// (compared as that autopilot stores each item); answered by

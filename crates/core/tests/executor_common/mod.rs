@@ -173,6 +173,14 @@ pub fn config(variant: Variant) -> ExecutorConfig {
     }
 }
 
+/// The plan the default configuration puts on the vehicle for
+/// [`mission`]: the autopilot's backup copy of the fences, 100 m looser.
+pub fn vehicle_plan(variant: Variant) -> mxd_core::mission::MissionPlan {
+    let mut plan = mxd_core::mission::build::build_plan(&mission(), variant);
+    plan.fences = mxd_core::geofence::backup::expanded(&plan.fences, 100.0);
+    plan
+}
+
 pub fn auto_launch(variant: Variant) -> ExecutorConfig {
     ExecutorConfig {
         variant,
@@ -236,6 +244,7 @@ pub fn good_bit_env() -> BitEnvironment {
         .into_iter()
         .map(|(n, v)| (n.to_string(), v))
         .collect(),
+        backup_fence_refused: None,
     }
 }
 

@@ -66,10 +66,29 @@ pub fn spawn_daemon_with_health(
     health_port: u16,
     n: u32,
 ) -> DaemonProcess {
+    spawn_daemon_with_config(
+        dir,
+        &root().join("config/sitl-daemon.toml"),
+        connect,
+        operator_port,
+        health_port,
+        n,
+    )
+}
+
+/// As [`spawn_daemon_with_health`], with another configuration file.
+pub fn spawn_daemon_with_config(
+    dir: &Path,
+    config: &Path,
+    connect: &str,
+    operator_port: u16,
+    health_port: u16,
+    n: u32,
+) -> DaemonProcess {
     let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
     Command::new(env!("CARGO_BIN_EXE_mxd"))
         .args(["run", "--log-format", "json", "--config"])
-        .arg(root().join("config/sitl-daemon.toml"))
+        .arg(config)
         .args(["--connect", connect])
         .args(["--health-listen", &format!("127.0.0.1:{health_port}")])
         .args(["--operator-listen", &format!("127.0.0.1:{operator_port}")])
@@ -93,6 +112,7 @@ pub fn signer(dir: &Path) -> Signer {
 pub mod ardupilot;
 pub mod patch_restart;
 pub mod pilot;
+pub mod px4;
 pub mod targets;
 
 /// The simulated ArduCopter on a loopback UDP port, at `speedup`, its GPS

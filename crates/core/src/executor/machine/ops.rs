@@ -318,6 +318,8 @@ impl Executor {
                 .into_iter()
                 .map(|(n, v)| (n.to_string(), v))
                 .collect(),
+                fences: (self.cfg.bit.backup_fence && !self.plan.fences.is_empty())
+                    .then(|| Arc::clone(&self.plan)),
             },
         });
         op.phase = Phase::Answer {
