@@ -168,6 +168,11 @@ async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
     );
     let _ = second.kill();
     let _ = second.wait();
+    common::assert_flight_safe(
+        &dir.join("data"),
+        &root().join("config/sitl-daemon.toml"),
+        20.0,
+    );
     let _ = sim.stop().await;
     server.stop().await;
 }

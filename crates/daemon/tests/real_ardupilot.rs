@@ -104,6 +104,7 @@ async fn real_arducopter_sigkill_mid_flight_restart_adopts_then_operator_link_lo
     assert_eq!(second.wait().unwrap().code(), Some(0));
     let audit = dir.join("data/operator/audit.jsonl");
     mxd_operator::verify_audit(&audit).expect("audit chain verifies");
+    common::assert_flight_safe(&dir.join("data"), &sitl_config(), 4.0);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -113,7 +114,7 @@ async fn real_arducopter_sigkill_right_after_a_patch_adopts_the_patched_mission(
     std::fs::create_dir_all(&dir).unwrap();
     let copter = ArduPilot::start(Vehicle::Copter, 5.0, &dir);
     let flyer = common::patch_restart::Flyer::Real(copter, None);
-    common::patch_restart::fly("real-copter", flyer, false).await;
+    common::patch_restart::fly("real-copter", flyer, 5.0, false).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -288,4 +289,10 @@ async fn real_arducopter_mavlink_link_lost_turns_health_red_pauses_and_resumes()
         .unwrap();
     assert_eq!(daemon.wait().unwrap().code(), Some(0));
     proxy.shutdown().await;
+    common::assert_flight_safe(&dir.join("data"), &sitl_config(), 4.0);
+}
+
+/// The configuration `spawn_daemon` flies with.
+fn sitl_config() -> std::path::PathBuf {
+    common::root().join("config/sitl-daemon.toml")
 }

@@ -410,6 +410,7 @@ async fn fly(p: Profile) {
         .status()
         .unwrap();
     assert_eq!(daemon.wait().unwrap().code(), Some(0));
+    common::assert_flight_safe(&dir.join("data"), &config, p.speedup);
     let wire = on_the_wire(&dir.join("data"), confirmed_unix_us, middle);
     eprintln!("{name}: confirm -> MISSION_CURRENT as the daemon's link saw it (its tlog): {wire}");
     ground.stop().await;

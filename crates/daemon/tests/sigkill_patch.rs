@@ -18,6 +18,7 @@ async fn sigkill_right_after_a_patch_then_restart_adopts_the_patched_mission() {
     fly(
         "record",
         Flyer::Sim(simulated_copter(10.0, 11).await),
+        10.0,
         false,
     )
     .await;
@@ -28,6 +29,7 @@ async fn sigkill_after_a_patch_with_the_record_corrupted_reads_the_vehicles_miss
     fly(
         "corrupt",
         Flyer::Sim(simulated_copter(10.0, 11).await),
+        10.0,
         true,
     )
     .await;

@@ -91,7 +91,8 @@ impl Flyer {
 /// soon as the vehicle flies the patch's middle waypoint, makes the flight
 /// record unreadable if `corrupt`, starts the daemon again and judges what
 /// it adopted: the patched mission's progress, its landing, DONE.
-pub async fn fly(name: &str, mut flyer: Flyer, corrupt: bool) {
+/// `speedup` is the vehicle's clock against the wall's, for the safety judge.
+pub async fn fly(name: &str, mut flyer: Flyer, speedup: f64, corrupt: bool) {
     let dir = std::env::temp_dir().join(format!("mxd-sigkill-patch-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
@@ -251,6 +252,7 @@ pub async fn fly(name: &str, mut flyer: Flyer, corrupt: bool) {
         .status()
         .unwrap();
     assert_eq!(second.wait().unwrap().code(), Some(0));
+    super::assert_flight_safe(&dir.join("data"), &config, speedup);
     if let Flyer::Sim(sim) = flyer {
         let _ = sim.stop().await;
     }
