@@ -54,6 +54,13 @@ test: deps
 chaos seeds="1-50":
     MXD_CHAOS_SEEDS={{seeds}} PROPTEST_CASES={{proptest_cases}} cargo test --workspace --test flights -- chaos_sim:: --nocapture
 
+# Seeded chaos of the whole daemon process on the simulated copter: SIGKILL at take-off,
+# upload, route or landing with a restart, operator-link and ground-server outages, each
+# flight held to DONE, gapless events, the audit chain and the safety judge (`just test`
+# flies 1-8; `just chaos-daemon 7` replays one).
+chaos-daemon seeds="1-8":
+    MXD_DAEMON_CHAOS_SEEDS={{seeds}} cargo test --workspace --test chaos_daemon -- --nocapture
+
 # The same draws on real ArduCopter, ArduPlane and PX4 (what their SITL can stage);
 # `just test-ardupilot` and `just test-px4` fly seeds 1-2 on each.
 chaos-real seeds="1-2": (need-autopilot "ardupilot") (need-autopilot "px4")

@@ -268,3 +268,75 @@ fn a_record_is_ignored_when_the_flight_is_not_adopted_in_auto() {
     );
     assert_eq!(r.ex.on_board_version(), 0);
 }
+
+#[test]
+fn a_restart_during_the_take_off_adopts_the_climb_instead_of_waiting_for_a_launch() {
+    // Restarted right after the take-off command: armed on the ground in
+    // GUIDED, motors spooling. The lifecycle runs its BIT again...
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(
+        0,
+        Event::AutopilotLinkUp {
+            autopilot: AutopilotKind::ArduPilot,
+        },
+    );
+    r.at(0, Event::OperatorHeartbeat);
+    let cmds = r.tel(100, |t| {
+        t.armed = true;
+        t.landed = LandedState::OnGround;
+        t.mode = Some(FlightMode::Guided);
+    });
+    assert!(
+        alert_text(&cmds, AlertKind::Adopted)
+            .iter()
+            .any(|a| a.contains("ArmedOnGround")),
+        "{cmds:?}"
+    );
+    assert_eq!(r.state(), FlightState::HealthOk);
+    assert!(actions(&cmds).is_empty(), "no arm, no take-off: {cmds:?}");
+    // ...while the vehicle climbs away on the take-off it was given: that is
+    // the airborne flight to adopt, its mission uploaded, never a second
+    // arm or take-off.
+    let cmds = r.tel(300, |t| {
+        t.landed = LandedState::InAir;
+        t.position = Some(position(HOME, 6.0));
+    });
+    assert_eq!(r.state(), FlightState::MissionUploaded, "{cmds:?}");
+    assert_eq!(uploads(&cmds).len(), 1, "{cmds:?}");
+    assert!(
+        alert_text(&cmds, AlertKind::Adopted)
+            .iter()
+            .any(|a| a.contains("airborne")),
+        "{cmds:?}"
+    );
+    let cmds = r.verify(500);
+    assert_eq!(
+        actions(&cmds),
+        vec![mxd_core::intent::Intent::SetMode(FlightMode::Auto)]
+    );
+    assert!(
+        !r.log.iter().any(|c| matches!(c, Command::Autopilot { intent, .. }
+            if matches!(intent, mxd_core::intent::Intent::Arm | mxd_core::intent::Intent::Takeoff { .. }))),
+        "armed or took off again"
+    );
+}
+
+#[test]
+fn a_vehicle_armed_on_the_ground_that_stays_there_runs_the_lifecycle() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.at(
+        0,
+        Event::AutopilotLinkUp {
+            autopilot: AutopilotKind::ArduPilot,
+        },
+    );
+    r.at(0, Event::OperatorHeartbeat);
+    r.tel(100, |t| {
+        t.armed = true;
+        t.landed = LandedState::OnGround;
+        t.mode = Some(FlightMode::Guided);
+    });
+    let cmds = r.tel(5_000, |_| {});
+    assert_eq!(r.state(), FlightState::HealthOk, "{cmds:?}");
+    assert!(uploads(&cmds).is_empty());
+}

@@ -91,6 +91,26 @@ impl Executor {
         }
     }
 
+    /// A vehicle adopted armed on the ground may have been taking off: a
+    /// restart right after the take-off command finds it spooling up in
+    /// GUIDED, and it climbs away while the lifecycle runs its BIT again
+    /// (chaos-daemon seed 7: BIT_OK, and the copter hovering at take-off
+    /// height with nobody flying the mission). Once it is airborne before
+    /// mxd launched it, it is adopted as the airborne flight it is.
+    pub(super) fn adopt_a_takeoff_under_way(&mut self, now: MonoTime, out: &mut Out) {
+        if !self.adopted
+            || !matches!(
+                self.state,
+                FlightState::Connected | FlightState::HealthOk | FlightState::BitOk
+            )
+            || !adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m)
+        {
+            return;
+        }
+        self.cancel_op();
+        self.adopt(now, out);
+    }
+
     /// Takes on what the restart's record says is on board, or asks for
     /// the vehicle's mission when it cannot say exactly.
     fn adopt_on_board(&mut self, now: MonoTime, out: &mut Out) {

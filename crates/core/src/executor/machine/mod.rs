@@ -535,6 +535,7 @@ impl Executor {
                 self.adopt(now, out);
             }
         }
+        self.adopt_a_takeoff_under_way(now, out);
         let mut current_changed = false;
         if let Some(current) = self.telemetry.mission_current
             && previous_current != Some(current)
