@@ -326,3 +326,25 @@ fn a_pilot_taking_over_from_the_autopilots_own_rtl_is_left_in_charge() {
         mxd_core::executor::AlertKind::FailsafeTakenOver
     ));
 }
+
+#[test]
+fn a_breach_while_the_battery_rtl_has_not_shown_sends_it_again_at_once() {
+    let mut r = flying(Variant::Multirotor);
+    heartbeat(&mut r);
+    let cmds = r.tel(100, |t| t.battery_remaining_pct = Some(25.0));
+    assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch], "battery RTL");
+    // The RTL was lost: the vehicle flies on in AUTO and leaves the fence
+    // well before the 3 s resend timer.
+    heartbeat(&mut r);
+    let cmds = r.fly_to(500, 1_050.0, 0.0);
+    assert_eq!(
+        actions(&cmds),
+        vec![Intent::ReturnToLaunch],
+        "the breach sends the RTL again now"
+    );
+    assert_eq!(r.ex.metrics().failsafe_resends, 1);
+    // Once it shows, a breach that goes on asks nothing more.
+    r.tel(100, |t| t.mode = Some(FlightMode::Rtl));
+    heartbeat(&mut r);
+    assert_eq!(actions(&r.fly_to(100, 1_060.0, 0.0)), vec![]);
+}

@@ -138,6 +138,10 @@ pub struct FailsafeDecision {
     /// True exactly on the update where `action` became more severe than
     /// the previous update's: the moment to command it.
     pub escalated: bool,
+    /// True on the update where a cause asking for RTL or Land appeared
+    /// that the previous update did not have (a breach during a battery
+    /// RTL): a moment to make sure the command already sent has taken.
+    pub new_cause: bool,
 }
 
 /// The failsafe section of the configuration.
@@ -278,6 +282,18 @@ impl Failsafes {
                 .map_or(FailsafeAction::None, |(a, _)| *a),
         ]);
 
+        let new_cause = [
+            (link_action, &link_cause),
+            (battery_action, &battery_cause),
+            (geofence_action, &geofence_cause),
+        ]
+        .iter()
+        .any(|(action, cause)| {
+            *action >= FailsafeAction::Rtl
+                && cause
+                    .as_ref()
+                    .is_some_and(|c| !self.last.causes.iter().any(|l| same_kind(l, c)))
+        });
         let mut causes = Vec::new();
         for (current, latched) in [
             (link_cause, self.link_latch.as_ref()),
@@ -297,6 +313,7 @@ impl Failsafes {
             action,
             causes,
             escalated: action > self.last.action,
+            new_cause,
         };
         self.last = decision.clone();
         decision

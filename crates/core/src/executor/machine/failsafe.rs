@@ -53,6 +53,22 @@ impl Executor {
             .join("; ");
         if decision.action >= FailsafeAction::Rtl && decision.action > self.fs.commanded {
             self.command_failsafe(decision.action, causes, now, out);
+        } else if decision.new_cause
+            && self.fs.commanded >= FailsafeAction::Rtl
+            && self.fs.sent
+            && !self.fs.gave_up
+            && self
+                .telemetry
+                .mode
+                .is_some_and(|m| !self.follows_failsafe(m))
+            && self.recovery.taken_over().is_none()
+        {
+            // A new reason for the failsafe while the one sent has not shown
+            // yet (a breach during a battery RTL whose command was lost):
+            // send it again now, not at the resend timer, while the vehicle
+            // flies on outside (chaos seed 18: 117 m out in the 3 s wait).
+            let mode = self.telemetry.mode.unwrap_or(FlightMode::Auto);
+            self.resend(mode, now, out);
         } else if decision.escalated && decision.action == FailsafeAction::Warn {
             self.alert(
                 AlertSeverity::Warning,
@@ -289,6 +305,12 @@ impl Executor {
         if now.saturating_since(self.fs.sent_at) < self.cfg.failsafe_resend_after {
             return;
         }
+        self.resend(mode, now, out);
+    }
+
+    /// Re-sends the failsafe command, or gives up after
+    /// `failsafe_max_resends`.
+    fn resend(&mut self, mode: FlightMode, now: MonoTime, out: &mut Out) {
         let fw = self.cfg.variant == Variant::FixedWing;
         let shown = self.mode_name(mode);
         if self.fs.resends >= self.cfg.failsafe_max_resends {
