@@ -125,7 +125,7 @@ async fn copter_pushed_out_of_the_inclusion_fence_returns_within_500_ms() {
     s.sim_scenario = Some(util::scenario("test_push_out.toml"));
     s.push_out = Some(PushOut {
         when_current: 4,
-        to: LatLon::new(-35.3585, 149.1667),
+        to: LatLon::new(-35.3593, 149.1667),
         alt_rel_m: 30.0,
     });
     let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
@@ -192,6 +192,9 @@ async fn copter_fence_too_big_for_the_autopilot_is_rejected_beyond_the_budget() 
     let mut s = Scenario::new("rejected", SitlVehicle::Copter);
     s.mission = Some(util::fixture("copter-survey-big-fence.json"));
     s.sim_scenario = Some(util::scenario("test_fence_no_space.toml"));
+    // The default backup fence would refuse this at the BIT, on the ground
+    // (real ArduCopter: "the backup fence's lists did not go up ... NoSpace").
+    s.config = Some(util::fixture("sitl-copter-mxd-fence-only.toml"));
     s.watch_after_halt = Duration::from_secs(300);
     let (sim, real) = both(&s, RealVehicle::ArduCopter).await;
     for f in [&sim, &real] {
@@ -209,7 +212,7 @@ async fn plane_pushed_out_of_the_inclusion_fence_returns_and_lands_by_its_sequen
     s.sim_scenario = Some(util::scenario("test_plane_push_out.toml"));
     s.push_out = Some(PushOut {
         when_current: 5,
-        to: LatLon::new(-35.3578, 149.1850),
+        to: LatLon::new(-35.3578, 149.1825),
         alt_rel_m: 90.0,
     });
     let (sim, real) = both(&s, RealVehicle::ArduPlane).await;

@@ -65,6 +65,28 @@ pub struct Draw {
     pub push: Option<(u16, LatLon)>,
 }
 
+/// On `bearing_deg` from home, the first point 40 m outside the mission's
+/// inclusion fence: a real autopilot refuses a ground station's reposition
+/// beyond its own (backup) fence, 100 m out, and the push is there to cross
+/// mxd's line, not the autopilot's.
+fn just_outside(mission: &serde_json::Value, bearing_deg: f64) -> LatLon {
+    use mxd_core::mission::{Fence, FenceKind, FenceShape};
+    let vertices = mission["geofences"][0]["polygon"]
+        .as_array()
+        .expect("the draw's inclusion polygon")
+        .iter()
+        .map(|p| LatLon::new(p[0].as_f64().unwrap(), p[1].as_f64().unwrap()))
+        .collect();
+    let fences = mxd_core::geofence::FenceSet::new(&[Fence {
+        kind: FenceKind::Inclusion,
+        shape: FenceShape::Polygon { vertices },
+    }]);
+    (1..)
+        .map(|step| offset(HOME, bearing_deg, 5.0 * f64::from(step)))
+        .find(|p| fences.distance_outside_m(*p) >= 40.0)
+        .expect("a point outside the fence")
+}
+
 fn offset(from: LatLon, bearing_deg: f64, distance_m: f64) -> LatLon {
     let b = bearing_deg.to_radians();
     let d_lat = distance_m * b.cos() / 111_320.0;
@@ -226,11 +248,12 @@ impl Draw {
         }
         if rng.random_bool(0.3) {
             faults.push(Fault::PushOutOfFence);
-            let target = offset(HOME, rng.random_range(0.0..360.0), radius_m * 1.4);
+            let bearing = rng.random_range(0.0..360.0);
+            let target = offset(HOME, bearing, radius_m * 1.4);
             let at_s = in_flight(&mut rng).round();
             if real {
                 let item = rng.random_range(1..route.len().max(2)) as u16;
-                push = Some((item, target));
+                push = Some((item, just_outside(&mission, bearing)));
             } else {
                 let speed = match vehicle {
                     SitlVehicle::Plane => 22.0,

@@ -109,8 +109,14 @@ fn pymavlink_reads_the_copter_tlog_cleanly() {
     let uploaded = summary["mission_item_int"][format!("1:{OUR_COMPONENT_ID}")]
         .as_u64()
         .unwrap_or(0);
-    // Home + the mission, the fence, the rally point, each at least once.
-    let fence_items = 6;
+    // Home + the mission, the fence (the autopilot's backup copy, 100 m
+    // looser: the small exclusion circle is gone from it), the rally point,
+    // each at least once.
+    let fence_items = mxd_link::mission::encode_fences(&mxd_core::geofence::backup::expanded(
+        &plan.fences,
+        100.0,
+    ))
+    .len();
     let minimum = plan.items.len() + 1 + fence_items + plan.rally.len();
     assert!(
         uploaded as usize >= minimum,
