@@ -514,8 +514,8 @@ fn terrain_relative_items_are_refused_without_terrain_data() {
             &limits()
         ),
         [
-            "mission.items[5].params[6]: AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either",
-            "mission.items[7].frame: a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL",
+            "mission.items[5].params[6]: AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either; where the ground is flat at home's height, declare it with `[mission] terrain = \"flat\"` in the daemon's configuration, else plan the item relative to home or AMSL",
+            "mission.items[7].frame: a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL, or, where the ground really is flat at home's height (a flat field, a simulator), declare it with `[mission] terrain = \"flat\"` in the daemon's configuration",
         ]
     );
     assert_eq!(
@@ -524,8 +524,8 @@ fn terrain_relative_items_are_refused_without_terrain_data() {
             &limits()
         ),
         [
-            "mission.items[3].params[6]: AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either",
-            "mission.items[4].frame: a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL",
+            "mission.items[3].params[6]: AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either; where the ground is flat at home's height, declare it with `[mission] terrain = \"flat\"` in the daemon's configuration, else plan the item relative to home or AMSL",
+            "mission.items[4].frame: a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL, or, where the ground really is flat at home's height (a flat field, a simulator), declare it with `[mission] terrain = \"flat\"` in the daemon's configuration",
         ]
     );
 }

@@ -129,7 +129,9 @@ fn a_px4_plan_with_mixed_frames_and_a_landing_imports() {
         errors.to_string(),
         "mission.items[2].frame: a terrain-relative altitude (frame 10) needs terrain data, and \
          mxd has none here: the height above ground of this item cannot be checked; plan it \
-         relative to home or AMSL"
+         relative to home or AMSL, or, where the ground really is flat at home's height (a flat \
+         field, a simulator), declare it with `[mission] terrain = \"flat\"` in the daemon's \
+         configuration"
     );
     let m = import_plan(&without_terrain("qgc-px4-land.plan"), "px4-land", &limits()).unwrap();
     let frames: Vec<AltFrame> = m.waypoints.iter().map(|w| w.location.frame).collect();

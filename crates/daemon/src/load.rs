@@ -1,9 +1,9 @@
 //! Loading the configuration file and the mission it names.
 //!
 //! The core parses text; this module reads the files, resolves the mission
-//! path against the configuration's folder, and picks the mission format by
-//! extension (`.plan` is QGroundControl, `.waypoints` Mission Planner,
-//! anything else the project's JSON).
+//! path against the configuration's folder, and leaves the mission format to
+//! the file's content (`mxd_core::mission::import`: a `QGC WPL 110` header,
+//! a QGroundControl plan or the project's JSON, whatever the file's name).
 //! Errors carry the file name so an operator knows which file to fix. The
 //! configuration's link section becomes `mxd_link`'s `LinkConfig` here too.
 
@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use mxd_core::config::Config;
-use mxd_core::mission::{Mission, import_plan, import_waypoints, parse_json};
+use mxd_core::mission::{Mission, import_mission};
 use mxd_link::LinkConfig;
 
 /// A configuration together with the mission it names.
@@ -144,13 +144,7 @@ pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or("qgc-plan");
-    let parsed = if path.extension().is_some_and(|e| e == "plan") {
-        import_plan(&text, id, limits)
-    } else if path.extension().is_some_and(|e| e == "waypoints") {
-        import_waypoints(&text, id, limits)
-    } else {
-        parse_json(&text, limits)
-    };
+    let parsed = import_mission(&text, id, limits).map(|(_, mission)| mission);
     match parsed {
         Ok(mission) => Ok(mission),
         Err(errors) => bail!("mission {} is not valid:\n{errors}", path.display()),

@@ -116,6 +116,10 @@ enum Cmd {
         /// bench set-up, which for a plane is `RTL_AUTOLAND=2`).
         #[arg(long = "param", value_parser = param_assignment)]
         params: Vec<(String, f32)>,
+        /// Accept a DEGRADED pre-flight BIT (a plan without an inclusion
+        /// fence, say) as the operator would with `mxd-operator ack-bit`.
+        #[arg(long)]
+        acknowledge_degraded: bool,
     },
     /// `just sitl`: the daemon process against the simulated vehicle and the
     /// reference ground server, with a scripted operator (signed launch, an
@@ -139,7 +143,8 @@ enum Cmd {
         #[arg(long)]
         data_dir: Option<PathBuf>,
     },
-    /// Validate a mission file (JSON or QGroundControl .plan) and print every problem.
+    /// Validate a mission file (mxd JSON, QGroundControl .plan or QGC WPL 110,
+    /// told by its content) and print every problem.
     CheckMission {
         path: PathBuf,
         /// Default: `config/mxd.toml` in the checkout or `/etc/mxd/mxd.toml`.
@@ -248,6 +253,7 @@ async fn main() -> Result<()> {
             out,
             timeout,
             params,
+            acknowledge_degraded,
         } => {
             let mut opts = SitlOptions::new(vehicle);
             opts.connect = connect;
@@ -260,6 +266,7 @@ async fn main() -> Result<()> {
             opts.out_dir = out;
             opts.timeout = timeout;
             opts.vehicle_params.extend(params);
+            opts.acknowledge_degraded = acknowledge_degraded;
             let result = fly(opts).await?;
             if !result.outcome.passed() {
                 std::process::exit(1);

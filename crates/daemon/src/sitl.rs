@@ -163,6 +163,12 @@ impl SitlOptions {
     }
 }
 
+/// Said when a DEGRADED BIT waits for an acknowledgement nobody here will
+/// give: this runner is the operator console, so only its flag can.
+pub const DEGRADED_HINT: &str = "mxd sitl: the BIT is DEGRADED and waits for the operator's \
+acknowledgement; run again with --acknowledge-degraded to accept it (under `mxd run` the \
+operator sends `mxd-operator ack-bit URL --key KEY --operator ID --rationale WHY`)";
+
 /// What the proxy between mxd and the vehicle does to the link.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LinkFaults {
@@ -517,6 +523,7 @@ async fn supervise(
     let mut last_heartbeat: Option<tokio::time::Instant> = None;
     let mut last_status: Option<tokio::time::Instant> = None;
     let mut halted: Option<(String, tokio::time::Instant)> = None;
+    let mut hinted = false;
 
     let outcome = loop {
         ticker.tick().await;
@@ -528,6 +535,14 @@ async fn supervise(
                 .cast(ExecutorMsg::Event(Event::OperatorHeartbeat));
         }
         while let Ok(notice) = flight.notices.try_recv() {
+            if let Command::Alert(alert) = &notice.command
+                && alert.kind == AlertKind::BitDegraded
+                && !opts.acknowledge_degraded
+                && !hinted
+            {
+                hinted = true;
+                println!("{DEGRADED_HINT}");
+            }
             if opts.acknowledge_degraded
                 && let Command::Alert(alert) = &notice.command
                 && alert.kind == AlertKind::BitDegraded

@@ -66,6 +66,10 @@ impl fmt::Display for Bounds {
 pub enum MissionErrorKind {
     #[error("not valid JSON: {0}")]
     Syntax(String),
+    #[error(
+        "not a mission file: it starts {0:?}; mxd reads its own JSON, a QGroundControl plan (JSON with \"fileType\": \"Plan\") or a \"QGC WPL 110\" waypoints file, whatever the file is called"
+    )]
+    NotAMissionFile(String),
     #[error("unknown field `{field}`; expected one of: {expected}")]
     UnknownField { field: String, expected: String },
     #[error("missing field `{0}`")]
@@ -138,10 +142,12 @@ pub enum MissionErrorKind {
     )]
     NotGlobalFrame { frame: u8 },
     #[error(
-        "a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL"
+        "a terrain-relative altitude (frame 10) needs terrain data, and mxd has none here: the height above ground of this item cannot be checked; plan it relative to home or AMSL, or, where the ground really is flat at home's height (a flat field, a simulator), declare it with `[mission] terrain = \"flat\"` in the daemon's configuration"
     )]
     TerrainWithoutData,
-    #[error("{command} has no position (lat/lon 0 or null)")]
+    #[error(
+        "{command} has no position (lat/lon 0 or null): ArduPilot would fly it wherever the vehicle is when the item starts and PX4 does not read it so, so mxd refuses it for every item the vehicle flies to (waypoints, spline waypoints, loiters); give it its position (only a take-off or a landing may be \"here\")"
+    )]
     NoPosition { command: String },
     #[error("DO_JUMP to item {target}, but the mission has items 1..={count}")]
     JumpTargetOutOfRange { target: f64, count: usize },
@@ -170,7 +176,7 @@ pub enum PlanImportError {
     #[error("command {command} is not a MAVLink command number (0..=65535)")]
     UnsupportedCommand { command: u64 },
     #[error(
-        "AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either"
+        "AltitudeMode 3 (calculated above terrain) with a null altitude: QGC had no terrain data to compute the AMSL altitude, and mxd has none either; where the ground is flat at home's height, declare it with `[mission] terrain = \"flat\"` in the daemon's configuration, else plan the item relative to home or AMSL"
     )]
     TerrainAltitudeNotComputed,
     #[error("expected the header \"QGC WPL 110\", found {0:?}")]

@@ -2,6 +2,7 @@
 //!
 //! - [`model`]: the validated mission the executor flies.
 //! - [`item`]: mission items kept as planned, and what the executor makes of each command.
+//! - [`import`]: a mission file's format told by its content, and read.
 //! - [`json`]: the project's own versioned mission file.
 //! - [`landing`]: a plane's approach leg, sized from its parameters.
 //! - [`qgc`]: QGroundControl `.plan` import and export.
@@ -15,6 +16,7 @@
 
 pub mod build;
 pub mod error;
+pub mod import;
 pub mod item;
 pub mod json;
 pub mod landing;
@@ -27,6 +29,7 @@ pub mod validate;
 pub mod wpl;
 
 pub use error::{Bounds, MissionError, MissionErrorKind, MissionErrors, PlanImportError};
+pub use import::{MissionFormat, detect_format, import_mission};
 pub use json::{parse_json, to_json};
 pub use model::*;
 pub use plan::*;

@@ -510,7 +510,20 @@ fn check_item(
             ),
             Some(_) => {}
         }
-        let needs_position = matches!(nav, Some(Nav::Waypoint | Nav::SplineWaypoint));
+        // One rule for lat/lon 0 (or null): "here" only where ArduPilot
+        // and PX4 both read it so, a take-off or a landing; anywhere the
+        // vehicle flies to, PX4 would take it as a position.
+        let needs_position = matches!(
+            nav,
+            Some(
+                Nav::Waypoint
+                    | Nav::SplineWaypoint
+                    | Nav::LoiterUnlimited
+                    | Nav::LoiterTurns
+                    | Nav::LoiterTime
+                    | Nav::LoiterToAlt
+            )
+        );
         if needs_position && it.position_unset() {
             errors.push(MissionError::new(
                 path,
