@@ -24,6 +24,7 @@
 //! - [`server`]: the WebSocket server and its handle.
 //! - [`client`]: signing, a connection, a resuming watcher (the CLI's,
 //!   the tests' and the SITL runner's).
+//! - [`console`]: how `mxd-operator watch` shows events and telemetry to a person.
 //! - [`config`]: the `[operator]` TOML section.
 //! - [`core_conv`]: conversions with `mxd-core`.
 //!
@@ -37,6 +38,7 @@ pub mod audit;
 pub mod client;
 pub mod command;
 pub mod config;
+pub mod console;
 pub mod core_conv;
 pub mod disk;
 pub mod events;

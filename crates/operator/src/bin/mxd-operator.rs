@@ -1,11 +1,13 @@
 //! `mxd-operator`: the operator's command line, a thin shell over
-//! `mxd_operator::client` and `mxd_operator::audit`.
+//! `mxd_operator::client`, `mxd_operator::console` (what `watch` prints)
+//! and `mxd_operator::audit`.
 //!
 //! Exit codes: 0 accepted (or the audit log is intact), 1 rejected (or the
 //! log was tampered with), 2 usage, 3 connection failed or refused, 4 no
 //! result in time, 5 a local file (key, counter) unusable, 6 the audit log's
 //! last line is torn (a crash) and everything before it intact.
 
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -14,7 +16,7 @@ use clap::{Args, Parser, Subcommand};
 use mxd_operator::audit::{AuditError, verify_audit};
 use mxd_operator::client::{Client, ClientError, Signer, WatchItem, Watcher};
 use mxd_operator::command::Action;
-use mxd_operator::events::OutboundEvent;
+use mxd_operator::console::Console;
 use mxd_operator::keys::{generate_key, public_key_text, write_key_file};
 use mxd_operator::wire::{CommandResult, Hello, PROTOCOL_VERSION};
 
@@ -47,7 +49,9 @@ enum Cmd {
         #[arg(long, default_value = "operator")]
         operator: String,
     },
-    /// Print events live; reconnects and resumes after drops.
+    /// Print events live (local time, units, the commands that answer each
+    /// target candidate) under a telemetry line redrawn in place on a
+    /// terminal; reconnects and resumes after drops.
     Watch {
         /// ws://HOST:PORT/ or HOST:PORT.
         url: String,
@@ -75,8 +79,25 @@ enum Cmd {
     Rtl(CommandArgs),
     /// Stop the mission: return to launch and land.
     Abort(CommandArgs),
+    /// Fly to a target candidate `watch` showed, then resume the route.
+    ConfirmTarget(TargetArgs),
+    /// Say a target candidate is not a target.
+    RejectTarget(TargetArgs),
+    /// Follow a target candidate (in FLY_MISSION).
+    Follow(TargetArgs),
+    /// Stop following and resume the mission.
+    Release(CommandArgs),
     /// Check an audit log's hash chain; names the first bad line.
     AuditVerify { file: PathBuf },
+}
+
+#[derive(Args, Debug)]
+struct TargetArgs {
+    /// The candidate's id, as `watch` shows it ("target candidate ID: …").
+    #[arg(long, value_name = "ID")]
+    candidate: String,
+    #[command(flatten)]
+    common: CommandArgs,
 }
 
 #[derive(Args, Debug)]
@@ -114,6 +135,19 @@ async fn main() -> ExitCode {
         }
         Cmd::Rtl(c) => command(Action::Rtl, c).await,
         Cmd::Abort(c) => command(Action::Abort, c).await,
+        Cmd::ConfirmTarget(t) => {
+            let candidate_id = t.candidate;
+            command(Action::ConfirmTarget { candidate_id }, t.common).await
+        }
+        Cmd::RejectTarget(t) => {
+            let candidate_id = t.candidate;
+            command(Action::RejectTarget { candidate_id }, t.common).await
+        }
+        Cmd::Follow(t) => {
+            let candidate_id = t.candidate;
+            command(Action::Follow { candidate_id }, t.common).await
+        }
+        Cmd::Release(c) => command(Action::Release, c).await,
         Cmd::AuditVerify { file } => audit_verify(&file),
     })
 }
@@ -214,47 +248,14 @@ fn print_result(r: &CommandResult) {
     }
 }
 
-fn describe(event: &OutboundEvent) -> String {
-    match event {
-        OutboundEvent::StateChanged { from, to } => format!("state {from} -> {to}"),
-        OutboundEvent::BitReport { overall, lines } => {
-            let mut s = format!("BIT {overall}");
-            for l in lines {
-                s.push_str(&format!(
-                    "\n    {:<20} {:<9} {}",
-                    l.item, l.verdict, l.reason
-                ));
-            }
-            s
-        }
-        OutboundEvent::Alert {
-            severity,
-            alert,
-            message,
-        } => format!("alert {severity:?} {alert}: {message}"),
-        OutboundEvent::HealthChanged {
-            component,
-            color,
-            reason,
-        } => format!("health {component} {color}: {reason}"),
-        OutboundEvent::CommandResult {
-            command_id,
-            status,
-            stage,
-            reason,
-        } => format!("command {command_id} {status:?} by {stage:?}: {reason}"),
-        OutboundEvent::TargetCandidate(c) => format!(
-            "target candidate {} {} at {:.6},{:.6} confidence {:.2} ({})",
-            c.candidate_id, c.class, c.lat_deg, c.lon_deg, c.confidence, c.status
-        ),
-        OutboundEvent::Overflow { refused, kinds, .. } => {
-            format!("OVERFLOW: {refused} events were refused while the queue was full: {kinds:?}")
-        }
-    }
-}
-
 async fn watch(url: &str, operator: &str, after: Option<u64>, json: bool) -> u8 {
     let mut watcher = Watcher::new(url, operator, after);
+    let mut console = Console::new(
+        std::io::stdout().is_terminal(),
+        &mxd_operator::client::normalise_url(url),
+        operator,
+    );
+    let mut out = std::io::stdout();
     let mut backoff = Duration::from_millis(250);
     loop {
         match watcher.next().await {
@@ -264,43 +265,34 @@ async fn watch(url: &str, operator: &str, after: Option<u64>, json: bool) -> u8 
                     print_json(&item);
                     continue;
                 }
-                match item {
+                let text = match item {
                     WatchItem::Connected(w) => {
-                        println!(
+                        let mut text = format!(
                             "connected: resuming from seq {} (daemon has up to {}, acked {})",
                             w.resume_from, w.last_seq, w.acked
                         );
                         if let Some((a, b)) = w.skipped {
-                            println!(
-                                "note: seq {a}..={b} were acknowledged by another ground station and are not re-sent"
-                            );
+                            text.push_str(&format!(
+                                "\nnote: seq {a}..={b} were acknowledged by another ground station and are not re-sent"
+                            ));
                         }
                         if w.refused_pending > 0 {
-                            println!(
-                                "OVERFLOW: {} events refused while the queue was full (report follows when there is room)",
+                            text.push_str(&format!(
+                                "\nOVERFLOW: {} events refused while the queue was full (report follows when there is room)",
                                 w.refused_pending
-                            );
+                            ));
                         }
+                        console.message(&text)
                     }
-                    WatchItem::Event(e) => {
-                        println!("#{:<6} {} {}", e.seq, e.time_ms, describe(&e.event))
-                    }
-                    WatchItem::Telemetry(t) => {
-                        let o = &t.overlay;
-                        println!(
-                            "        telemetry {} {} {} alt {:?} m battery {:?} %",
-                            o.state.as_deref().unwrap_or("-"),
-                            o.mode.as_deref().unwrap_or("-"),
-                            if o.armed { "armed" } else { "disarmed" },
-                            o.alt_rel_m,
-                            o.battery_pct
-                        );
-                    }
-                    WatchItem::CommandResult(r) => print_result(&r),
+                    WatchItem::Event(e) => console.event(&e),
+                    WatchItem::Telemetry(t) => console.telemetry(&t),
+                    WatchItem::CommandResult(r) => console.command_result(&r),
                     WatchItem::Disconnected(reason) => {
-                        println!("disconnected ({reason}); reconnecting");
+                        console.message(&format!("disconnected ({reason}); reconnecting"))
                     }
-                }
+                };
+                let _ = out.write_all(text.as_bytes());
+                let _ = out.flush();
             }
             Err(ClientError::Refused { code, reason }) => {
                 eprintln!("the daemon refused: {reason} ({code})");

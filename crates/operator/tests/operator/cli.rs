@@ -248,3 +248,174 @@ async fn watch_prints_events_live_and_resumes_after_a_daemon_restart() {
     let _ = child.wait();
     d.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn target_commands_are_signed_and_reach_the_executor_side() {
+    let dir = tempfile::tempdir().unwrap();
+    let (key, public_key) = keygen(dir.path());
+    let mut cfg = config(&dir.path().join("state"));
+    cfg.operators = vec![AuthorizedOperator {
+        id: "alice".into(),
+        public_key,
+    }];
+    let d = Daemon::start(cfg, |c| match c.action() {
+        Action::Follow { candidate_id } if candidate_id == "9" => {
+            Err("candidate 9 is not proposed".into())
+        }
+        a => Ok(format!("{a} taken")),
+    })
+    .await;
+    let url = d.url();
+    let cmd = |name: &str, candidate: Option<&str>| {
+        let mut a = args(&[
+            name,
+            &url,
+            "--key",
+            &key,
+            "--operator",
+            "alice",
+            "--rationale",
+            "seen on camera",
+        ]);
+        if let Some(c) = candidate {
+            a.extend(args(&["--candidate", c]));
+        }
+        a
+    };
+    for (name, candidate, reply) in [
+        ("confirm-target", Some("7"), "confirm_target(7) taken"),
+        ("reject-target", Some("8"), "reject_target(8) taken"),
+        ("follow", Some("7"), "follow(7) taken"),
+        ("release", None, "release taken"),
+    ] {
+        let out = run(cmd(name, candidate)).await;
+        assert_eq!(out.status.code(), Some(0), "{name}: {out:?}");
+        assert!(
+            stdout(&out).contains(&format!("accepted by the executor: {reply}")),
+            "{name}: {out:?}"
+        );
+    }
+    let actions: Vec<Action> = d.commands().iter().map(|c| c.action().clone()).collect();
+    assert_eq!(
+        actions,
+        [
+            Action::ConfirmTarget {
+                candidate_id: "7".into()
+            },
+            Action::RejectTarget {
+                candidate_id: "8".into()
+            },
+            Action::Follow {
+                candidate_id: "7".into()
+            },
+            Action::Release,
+        ]
+    );
+    // Refused by the executor side: exit 1, the reason shown.
+    let out = run(cmd("follow", Some("9"))).await;
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(
+        stdout(&out).contains("candidate 9 is not proposed"),
+        "{out:?}"
+    );
+    // No candidate named: usage, nothing sent.
+    let out = run(cmd("confirm-target", None)).await;
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    // An empty id is refused by the bridge (invalid_argument) before the executor.
+    let out = run(cmd("reject-target", Some(""))).await;
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert!(stdout(&out).contains("[invalid_argument]"), "{out:?}");
+    assert_eq!(d.commands().len(), 5);
+    d.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn watch_shows_candidates_and_telemetry_in_local_time_and_units() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = Daemon::start(config(&dir.path().join("state")), accept_all).await;
+    let url = d.url();
+    let mut child = Command::new(BIN)
+        .args(["watch", &url, "--operator", "alice"])
+        .env("TZ", "Asia/Kolkata")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let (tx, lines) = mpsc::channel::<String>();
+    let out = child.stdout.take().unwrap();
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut seen = Vec::new();
+    let mut wait_for = |needle: &str| {
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        loop {
+            let left = deadline.saturating_duration_since(std::time::Instant::now());
+            match lines.recv_timeout(left) {
+                Ok(l) => {
+                    seen.push(l.clone());
+                    if l.contains(needle) {
+                        return l;
+                    }
+                }
+                Err(_) => panic!("watch never printed {needle}; printed {seen:#?}"),
+            }
+        }
+    };
+    wait_for("connected");
+    // 2026-12-24 21:31:05.360 UTC is 03:01:05.360 in India (UTC+05:30).
+    let t = 1_798_147_865_360;
+    d.handle
+        .publish(mxd_operator::OutboundEvent::TargetCandidate(
+            mxd_operator::events::TargetCandidate {
+                candidate_id: "7".into(),
+                class: "vehicle".into(),
+                lat_deg: -35.362261,
+                lon_deg: 149.16523,
+                alt_amsl_m: None,
+                confidence: 0.874,
+                first_seen_ms: t - 3000,
+                last_seen_ms: t,
+                status: "candidate".into(),
+            },
+        ))
+        .await
+        .unwrap();
+    let line = wait_for("target candidate 7");
+    assert!(
+        line.contains("vehicle at -35.362261, 149.165230; confidence 87 %, seen 03:01:02.360 to 03:01:05.360; proposed"),
+        "{line}"
+    );
+    assert!(!line.contains(&t.to_string()), "{line}");
+    let hint = wait_for("confirm-target");
+    assert!(
+        hint.contains(&format!("mxd-operator confirm-target {url} --candidate 7")),
+        "{hint}"
+    );
+    d.handle.telemetry(mxd_operator::TelemetryOverlay {
+        lat_deg: Some(-35.363261),
+        lon_deg: Some(149.16523),
+        alt_amsl_m: Some(596.3),
+        alt_rel_m: Some(12.34),
+        mode: Some("auto".into()),
+        armed: true,
+        battery_pct: Some(87.4),
+        state: Some("FLY_MISSION".into()),
+    });
+    let status = wait_for("FLY_MISSION |");
+    assert!(
+        status.ends_with("FLY_MISSION | auto | ARMED | alt 12.3 m above home | battery 87 % | -35.363261, 149.165230"),
+        "{status}"
+    );
+    assert!(
+        !status.contains('\x1b'),
+        "piped output has no terminal codes: {status:?}"
+    );
+    child.kill().unwrap();
+    let _ = child.wait();
+    d.stop().await;
+}
