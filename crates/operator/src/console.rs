@@ -3,7 +3,8 @@
 //! candidate with the commands that answer it, and the live telemetry as
 //! one status line. On a terminal that line is redrawn in place (an event
 //! is printed above it); anywhere else (a pipe, a log file, a test) it is a
-//! plain line, written only when it reads differently from the last one.
+//! plain line, written when the state, mode or arming changes and otherwise
+//! at most once a second, and only when it reads differently.
 //! `--json` bypasses all of this.
 
 use crate::events::{
@@ -104,9 +105,22 @@ pub struct Console {
     url: String,
     operator: String,
     status: Option<String>,
+    plain_last: Option<PlainLast>,
     position: Option<(f64, f64)>,
     offset_s: i64,
 }
+
+/// The last telemetry line written as a plain line.
+#[derive(Debug)]
+struct PlainLast {
+    phase: (Option<String>, Option<String>, bool),
+    body: String,
+    time_ms: u64,
+}
+
+/// How often a plain telemetry line may repeat a changed altitude, battery
+/// or position (the overlay comes at 5 Hz).
+pub const PLAIN_TELEMETRY_EVERY_MS: u64 = 1000;
 
 impl Console {
     /// `in_place`: redraw the telemetry line (stdout is a terminal).
@@ -117,6 +131,7 @@ impl Console {
             url: url.to_string(),
             operator: operator.to_string(),
             status: None,
+            plain_last: None,
             position: None,
             offset_s: local_offset_s(),
         }
@@ -172,15 +187,31 @@ impl Console {
             self.status = Some(line.clone());
             return format!("{CLEAR_LINE}{line}");
         }
-        // Plain lines say only what changed; the time alone is no change.
-        let unchanged = self
-            .status
-            .as_deref()
-            .map(|s| s.split_once(' ').map(|x| x.1))
-            == Some(line.split_once(' ').map(|x| x.1));
-        if unchanged {
+        // Plain lines say only what changed: a new state, mode or arming at
+        // once, anything else (altitude, battery, position) at most once a
+        // second; the time alone is no change.
+        let phase = (
+            t.overlay.state.clone(),
+            t.overlay.mode.clone(),
+            t.overlay.armed,
+        );
+        let body = telemetry_line(&t.overlay);
+        let due = match &self.plain_last {
+            None => true,
+            Some(last) => {
+                last.phase != phase
+                    || (last.body != body
+                        && t.time_ms.saturating_sub(last.time_ms) >= PLAIN_TELEMETRY_EVERY_MS)
+            }
+        };
+        if !due {
             return String::new();
         }
+        self.plain_last = Some(PlainLast {
+            phase,
+            body,
+            time_ms: t.time_ms,
+        });
         self.status = Some(line.clone());
         format!("{line}\n")
     }
@@ -421,12 +452,20 @@ mod tests {
         );
         // Five times a second the same: nothing more.
         assert_eq!(c.telemetry(&telemetry(T + 200, overlay())), "");
-        let mut lower = overlay();
-        lower.battery_pct = Some(80.0);
-        let changed = c.telemetry(&telemetry(T + 400, lower));
-        assert!(
-            changed.ends_with("battery 80 % | -35.363261, 149.165230\n"),
-            "{changed:?}"
+        // Climbing: at most a line a second.
+        let mut higher = overlay();
+        higher.alt_rel_m = Some(14.0);
+        assert_eq!(c.telemetry(&telemetry(T + 400, higher.clone())), "");
+        let climbed = c.telemetry(&telemetry(T + 1000, higher));
+        assert!(climbed.contains("alt 14.0 m"), "{climbed:?}");
+        // A new state at once.
+        let mut rtl = overlay();
+        rtl.state = Some("LAND".into());
+        rtl.mode = Some("rtl".into());
+        let changed = c.telemetry(&telemetry(T + 1200, rtl));
+        assert_eq!(
+            changed,
+            "22:31:06.560 LAND | rtl | ARMED | alt 12.3 m above home | battery 87 % | -35.363261, 149.165230\n"
         );
         assert!(!changed.contains('\x1b'));
         let e = c.event(&event(
