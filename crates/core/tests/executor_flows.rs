@@ -16,7 +16,6 @@ use mxd_core::executor::{
 };
 use mxd_core::health::{Component, ComponentHealth, HealthColor};
 use mxd_core::intent::Intent;
-use mxd_core::mission::build::build_plan;
 use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Sensor, Telemetry};
 
 fn link_up() -> Event {
@@ -28,7 +27,7 @@ fn link_up() -> Event {
 #[test]
 fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
     let mut r = Rig::new(config(Variant::Multirotor));
-    let plan = Arc::new(build_plan(&mission(), Variant::Multirotor));
+    let plan = Arc::new(vehicle_plan(Variant::Multirotor));
 
     assert_eq!(actions(&r.at(0, link_up())), vec![]);
     assert_eq!(r.state(), FlightState::Connected);
@@ -109,7 +108,7 @@ fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
 #[test]
 fn fixed_wing_happy_flight_uploads_then_waits_for_the_pilot() {
     let mut r = Rig::new(config(Variant::FixedWing));
-    let plan = Arc::new(build_plan(&mission(), Variant::FixedWing));
+    let plan = Arc::new(vehicle_plan(Variant::FixedWing));
     r.at(0, link_up());
     r.at(10, Event::OperatorHeartbeat);
     r.tel(100, |_| {});
@@ -420,6 +419,82 @@ fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
             if a.kind == AlertKind::BitFailed && a.message.contains("set RTL_AUTOLAND to 2"))),
         "{cmds:?}"
     );
+}
+
+#[test]
+fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
+    // ArduCopter (the rig's link_up): the BIT request carries the values
+    // to set, and names them among the parameters to read back.
+    let cfg = config(Variant::Multirotor);
+    assert!(cfg.bit.backup_fence, "on by default");
+    let mut r = Rig::new(cfg);
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    assert_eq!(r.state(), FlightState::HealthOk);
+    let asked = r
+        .log
+        .iter()
+        .find_map(|c| match c {
+            Command::RequestBitEnvironment {
+                autopilot_params,
+                set_params,
+                fences,
+                ..
+            } => Some((autopilot_params.clone(), set_params.clone(), fences.clone())),
+            _ => None,
+        })
+        .expect("a BIT request");
+    // The fences go up with the BIT, before take-off, as the copy the
+    // autopilot enforces: ArduCopter refuses to arm with FENCE_TYPE 4 and
+    // no polygon on board.
+    assert_eq!(
+        asked.2.as_ref().map(|p| p.fences.clone()),
+        Some(mxd_core::geofence::backup::expanded(
+            &mission().fences,
+            100.0
+        )),
+        "the backup fence's lists go up before the BIT reads"
+    );
+    let set: Vec<(&str, f32)> = asked.1.iter().map(|(n, v)| (n.as_str(), *v)).collect();
+    assert_eq!(
+        set,
+        vec![
+            ("FENCE_ENABLE", 1.0),
+            ("FENCE_TYPE", 4.0),
+            ("FENCE_ACTION", 1.0)
+        ]
+    );
+    for (name, _) in &set {
+        assert!(asked.0.iter().any(|p| p == name), "{name} read back");
+    }
+    // The autopilot kept FENCE_TYPE 7: no second layer, no flight.
+    let mut env = good_bit_env();
+    env.autopilot_params.insert("FENCE_TYPE".into(), Some(7.0));
+    let cmds = r.bit(50, env);
+    assert_eq!(r.state(), FlightState::HealthOk, "no transition on FAIL");
+    assert!(
+        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+            if a.kind == AlertKind::BitFailed && a.message.contains("FENCE_TYPE reads 7, not 4"))),
+        "{cmds:?}"
+    );
+
+    let mut plan = r.ex.plan().as_ref().clone();
+    plan.fences = mxd_core::geofence::backup::expanded(&mission().fences, 100.0);
+    assert_eq!(r.ex.plan().as_ref(), &plan, "the autopilot's copy goes up");
+
+    // Off, nothing is set and FENCE_ENABLE is only read.
+    let mut cfg = config(Variant::Multirotor);
+    cfg.bit.backup_fence = false;
+    let mut r = Rig::new(cfg);
+    r.at(0, link_up());
+    r.tel(100, |_| {});
+    assert!(r.log.iter().any(|c| matches!(c,
+        Command::RequestBitEnvironment { set_params, autopilot_params, fences, .. }
+        if set_params.is_empty() && fences.is_none()
+            && autopilot_params == &vec!["FENCE_ENABLE".to_string()])));
+    let mut plan = r.ex.plan().as_ref().clone();
+    plan.fences = mission().fences;
+    assert_eq!(r.ex.plan().as_ref(), &plan, "mxd's own fences go up");
 }
 
 #[test]
