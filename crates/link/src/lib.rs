@@ -18,12 +18,14 @@
 //! - [`telemetry`]: stream requests, folding messages into `Telemetry`, events.
 //! - [`terrain`]: terrain heights for the autopilot when the ground is declared flat.
 //! - [`tlog`]: the frame log.
+//! - [`flight_log`]: a tlog read back as what the vehicle did, for the flight report.
 //! - [`transport`]: UDP, TCP, serial and in-memory byte transports.
 //! - [`wire_record`]: a tlog read back as the safety judge's record.
 //! - [`link`]: the receive loop and the `LinkHandle` API the actor wraps.
 
 pub mod command;
 pub mod conn;
+pub mod flight_log;
 pub mod frame;
 pub mod identity;
 pub mod link;
