@@ -49,6 +49,83 @@ async fn copter_full_mission() {
         judge::full_mission(f, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
     }
     judge::same_timeline(&sim, &real);
+    report_from_the_tlog(&real);
+}
+
+/// `mxd report` on the tlog real ArduCopter's flight left, with nothing
+/// but the tlog: the mission as uploaded, a track with no (0, 0) sample
+/// (ArduPilot sends them before its EKF has an origin), and every item the
+/// autopilot reported reached on the map within a few metres of the track.
+fn report_from_the_tlog(f: &util::Flown) {
+    let out = f.result.report_dir.join("from-tlog");
+    let report = mxd::report::from_tlog::write_tlog_report(
+        &out,
+        &mxd::report::from_tlog::TlogReportInput {
+            tlogs: vec![f.result.report_dir.join("flight.tlog")],
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    eprintln!("mxd report on real ArduCopter's tlog: {}", report.summary);
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(out.join(name)).unwrap()).unwrap()
+    };
+    let geojson = read("flight.geojson");
+    let features = geojson["features"].as_array().unwrap();
+    let track: Vec<LatLon> = features
+        .iter()
+        .find(|f| f["properties"]["layer"] == "flown_track")
+        .expect("a track")["geometry"]["coordinates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| LatLon::new(c[1].as_f64().unwrap(), c[0].as_f64().unwrap()))
+        .collect();
+    assert!(track.len() > 100, "{} samples", track.len());
+    assert!(
+        track.iter().all(|p| p.lat_deg != 0.0 || p.lon_deg != 0.0),
+        "a (0, 0) sample on the map"
+    );
+    let off_track = |at: LatLon| {
+        track
+            .iter()
+            .map(|p| p.distance_m(&at))
+            .fold(f64::INFINITY, f64::min)
+    };
+    let waypoints: Vec<&serde_json::Value> = features
+        .iter()
+        .filter(|f| f["properties"]["layer"] == "waypoint")
+        .collect();
+    assert!(
+        waypoints.len() >= f.result.waypoints_reached.len(),
+        "the uploaded mission's waypoints: {waypoints:?}"
+    );
+    for w in &waypoints {
+        let c = &w["geometry"]["coordinates"];
+        let at = LatLon::new(c[1].as_f64().unwrap(), c[0].as_f64().unwrap());
+        assert_eq!(w["properties"]["reached"], true, "{w}");
+        assert!(
+            off_track(at) < 5.0,
+            "waypoint {w} {:.1} m off the track",
+            off_track(at)
+        );
+    }
+    let summary = read("summary.json");
+    let reached = summary["items_reached"].as_array().unwrap();
+    assert!(
+        reached.len() >= f.result.waypoints_reached.len(),
+        "{reached:?}"
+    );
+    for r in reached {
+        let at = LatLon::new(r["lat"].as_f64().unwrap(), r["lon"].as_f64().unwrap());
+        assert!(
+            off_track(at) < 5.0,
+            "reached item {r} {:.1} m off the track",
+            off_track(at)
+        );
+    }
+    assert_eq!(summary["mission_from"], "tlog");
+    assert!(out.join("map.svg").is_file());
 }
 
 /// On a windy day with no forecast: the simulator blows 6 m/s from 056°,

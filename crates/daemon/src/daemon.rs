@@ -19,7 +19,7 @@ use mxd_actors::clock::ShellClock;
 use mxd_actors::executor::FlightNotice;
 use mxd_actors::tree::{HealthSpec, MissionClientSpec, ScanSpec, Tree, TreeSpec};
 use mxd_core::config::ScanSection;
-use mxd_core::executor::{Command, Executor};
+use mxd_core::executor::{Command, Executor, FlightState};
 use mxd_core::scan::feed::FeedLimits;
 use mxd_link::ConnectionSpec;
 use mxd_mission_client::{MissionClient, MissionClientConfig};
@@ -125,6 +125,16 @@ pub struct Daemon {
     pub flight_dir: PathBuf,
     /// The operator link's URL, when there is one.
     pub operator_url: Option<String>,
+    report: ReportSpec,
+}
+
+/// What the flight report written at DONE needs besides the flight folder.
+#[derive(Clone, Debug)]
+struct ReportSpec {
+    mission: mxd_core::mission::Mission,
+    limits: mxd_core::safety::SafetyLimits,
+    /// How long the tlog may hold frames unwritten.
+    tlog_flush: Duration,
 }
 
 /// The `[operator]` section, validated, with its state folder resolved
@@ -205,6 +215,11 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         .with_context(|| format!("creating flight_log.dir {}", flight_dir.display()))
         .map_err(StartFailure::Unavailable)?;
     let tlog = config.flight_log.tlog.then(|| tlog_path(&flight_dir));
+    let report = ReportSpec {
+        mission: loaded.mission.clone(),
+        limits: crate::sitl::safety_limits(&config),
+        tlog_flush: link_config(&config, None).tlog_flush_interval,
+    };
     let clock = ShellClock::start();
     let operator_link_up = Arc::new(AtomicBool::new(false));
     let services = DaemonServices {
@@ -250,6 +265,7 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         tree,
         flight_dir,
         operator_url,
+        report,
     })
 }
 
@@ -283,8 +299,14 @@ pub enum Ended {
 
 impl Daemon {
     /// Logs the executor's notices until SIGTERM/SIGINT, then stops every
-    /// child in order.
+    /// child in order. States and alerts also go to the flight folder's
+    /// record (`report::events`), and at DONE the flight report is written
+    /// there from the tlogs, beside the flight: a failure to write either
+    /// is a warning.
     pub async fn run_until_signal(mut self) -> Result<Ended> {
+        let mut events = crate::report::events::EventLog::new(&self.flight_dir);
+        let mut events_failed = false;
+        let mut report: Option<tokio::task::JoinHandle<()>> = None;
         #[cfg(unix)]
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
             .context("installing the SIGTERM handler")?;
@@ -297,15 +319,56 @@ impl Daemon {
                 _ = tokio::signal::ctrl_c() => break Ended::Signal("SIGINT"),
                 _ = sigterm => break Ended::Signal("SIGTERM"),
                 notice = self.tree.notices.recv() => match notice {
-                    Some(notice) => log_notice(&notice),
+                    Some(notice) => {
+                        log_notice(&notice);
+                        if let Err(e) = events.record(mxd_link::tlog::unix_now_us(), &notice.command)
+                            && !std::mem::replace(&mut events_failed, true)
+                        {
+                            tracing::warn!("the flight's event record: {e}");
+                        }
+                        if matches!(notice.command, Command::StateChanged { to: FlightState::Done, .. }) {
+                            report = Some(self.spawn_report());
+                        }
+                    }
                     None => break Ended::TreeStopped,
                 },
             }
         };
         tracing::info!(?ended, "stopping");
         self.tree.stop().await;
+        if let Some(task) = report
+            && tokio::time::timeout(Duration::from_secs(15), task)
+                .await
+                .is_err()
+        {
+            tracing::warn!("the flight report was not written within 15 s of stopping");
+        }
         tracing::info!("stopped; tlog, audit log and event queue closed");
         Ok(ended)
+    }
+}
+
+impl Daemon {
+    /// Writes the flight report once the tlog has had time to flush what
+    /// the flight's end sent, on a blocking thread.
+    fn spawn_report(&self) -> tokio::task::JoinHandle<()> {
+        let dir = self.flight_dir.clone();
+        let spec = self.report.clone();
+        tokio::spawn(async move {
+            tokio::time::sleep(spec.tlog_flush + Duration::from_millis(200)).await;
+            let written = tokio::task::spawn_blocking(move || {
+                crate::report::from_tlog::write_daemon_report(&dir, &spec.mission, spec.limits)
+                    .map(|r| (dir, r))
+            })
+            .await;
+            match written {
+                Ok(Ok((dir, r))) => {
+                    tracing::info!(dir = %dir.display(), "flight report written: {}", r.summary)
+                }
+                Ok(Err(e)) => tracing::warn!("the flight report was not written: {e:#}"),
+                Err(e) => tracing::warn!("the flight report was not written: {e}"),
+            }
+        })
     }
 }
 

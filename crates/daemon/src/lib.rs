@@ -12,7 +12,7 @@
 //! - [`sitl_scenario`]: the target scenario file of `sitl-daemon --scenario`.
 //! - [`sitl_targets`]: plays a target scenario (detector, operator
 //!   decisions) and judges it.
-//! - [`report`]: the flight report folder.
+//! - [`report`]: the flight report folder, from a flight or from tlogs.
 //! - [`station`]: a scripted ground station over the operator link.
 
 pub mod daemon;

@@ -1,6 +1,6 @@
 //! The `mxd` binary: the daemon (`mxd run`), the SITL flight runner
-//! (`mxd sitl`), a mission checker (`mxd check-mission`) and the audit log
-//! verifier (`mxd audit verify`).
+//! (`mxd sitl`), a mission checker (`mxd check-mission`), the flight report
+//! from a tlog (`mxd report`) and the audit log verifier (`mxd audit verify`).
 //!
 //! Exit codes (sysexits): 0 stopped by SIGTERM/SIGINT or check passed;
 //! 1 a SITL flight was judged failed; 2 bad command line (clap); 65 the
@@ -138,6 +138,21 @@ enum Cmd {
         /// `flights/NAME` for a scenario).
         #[arg(long)]
         data_dir: Option<PathBuf>,
+    },
+    /// Build the flight report (map, GeoJSON, timeline, safety verdicts) from a
+    /// tlog: mxd's, QGroundControl's or MAVProxy's.
+    Report {
+        tlog: PathBuf,
+        /// The mission as planned (JSON, .plan, .waypoints), for a tlog
+        /// that does not carry its upload.
+        #[arg(long)]
+        mission: Option<PathBuf>,
+        /// Its mission limits (default: as `check-mission`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Default: `NAME.report/` beside the tlog.
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Validate a mission file (JSON or QGroundControl .plan) and print every problem.
     CheckMission {
@@ -284,6 +299,26 @@ async fn main() -> Result<()> {
                 data_dir,
             })
             .await
+        }
+        Cmd::Report {
+            tlog,
+            mission,
+            config,
+            out,
+        } => {
+            let (dir, report) = mxd::report::from_tlog::report_command(
+                &tlog,
+                mission.as_deref(),
+                config.as_deref(),
+                out,
+            )?;
+            println!(
+                "{}: report in {}: {}",
+                tlog.display(),
+                dir.display(),
+                report.summary
+            );
+            Ok(())
         }
         Cmd::CheckMission { path, config } => {
             let mission = check_mission(&path, &daemon_config(config)?)?;

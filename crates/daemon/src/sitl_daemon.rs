@@ -8,8 +8,9 @@
 //! Launch, goes silent for longer than `lost_link.degraded_after` but
 //! shorter than `lost_after` in the middle of the mission (events queue,
 //! nothing is lost), comes back, and waits for DONE. Then it stops the
-//! daemon with SIGTERM, checks its exit code and the audit chain, and
-//! says what happened. While it runs, anyone can watch with
+//! daemon with SIGTERM, checks its exit code and the audit chain, checks
+//! the flight report the daemon wrote at DONE is there, judges the flight
+//! at the vehicle's speed-up, and says what happened and where the map is. While it runs, anyone can watch with
 //! `mxd-operator watch` and read `/metrics`.
 //!
 //! The reference ground server runs in-process beside it (the mission
@@ -217,30 +218,41 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
     Ok(())
 }
 
-/// The safety judge over the daemon's tlogs (one per start): each verdict
-/// printed and written to `safety.json`, and the run fails on a broken
-/// rule. The daemon's own command stream is not at hand here, so the
-/// arm-after-BIT_OK ordering reads "not exercised"; every wire rule is
-/// judged.
+/// The flight report the daemon wrote at DONE, written again with the
+/// safety judge at the simulated vehicle's speed-up (the daemon judges on
+/// wall time): its path printed, each verdict printed, and the run fails
+/// on a broken rule or a report the daemon did not write. The daemon's own
+/// command stream is not at hand here, so the arm-after-BIT_OK ordering
+/// reads "not exercised"; every wire rule is judged.
 fn judge_safety(data: &Path, loaded: &crate::load::Loaded, speedup: f64) -> Result<()> {
-    let verdicts = crate::report::judge_daemon_flight(
+    let missing: Vec<&str> = ["flight.geojson", "map.svg", "summary.json"]
+        .into_iter()
+        .filter(|f| !data.join(f).is_file())
+        .collect();
+    if !missing.is_empty() {
+        bail!(
+            "the daemon wrote no flight report at DONE ({} missing in {}; its log says why)",
+            missing.join(", "),
+            data.display()
+        );
+    }
+    let report = crate::report::from_tlog::write_daemon_report(
         data,
-        &crate::report::SafetyInputs {
-            mission: &loaded.mission,
-            limits: mxd_core::safety::SafetyLimits {
-                vehicle_time_scale: speedup,
-                ..crate::sitl::safety_limits(&loaded.config)
-            },
-            executor: &[],
+        &loaded.mission,
+        mxd_core::safety::SafetyLimits {
+            vehicle_time_scale: speedup,
+            ..crate::sitl::safety_limits(&loaded.config)
         },
     )?;
-    for verdict in &verdicts {
+    for verdict in &report.verdicts {
         println!("mxd sitl: safety {verdict}");
     }
-    let path = data.join("safety.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&verdicts)?)
-        .with_context(|| format!("writing {}", path.display()))?;
-    let broken = mxd_core::safety::broken(&verdicts, &[]);
+    println!(
+        "mxd sitl: flight report {} (flight.geojson, summary.json, timeline.jsonl beside it): {}",
+        data.join("map.svg").display(),
+        report.summary
+    );
+    let broken = mxd_core::safety::broken(&report.verdicts, &[]);
     if !broken.is_empty() {
         bail!("the flight broke safety rules: {}", broken.join("; "));
     }

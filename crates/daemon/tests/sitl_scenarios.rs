@@ -63,6 +63,62 @@ fn target_follow_follows_the_moving_target_then_resumes_the_route_to_done() {
     says(&text, "scenario passed: DONE");
     says(&text, "POST_FLIGHT_SYNC → DONE");
     assert!(data.join("operator/audit.jsonl").is_file());
+    the_daemon_left_a_flight_report(&data, &text);
+}
+
+/// The daemon wrote the flight report at DONE into its flight folder,
+/// beside its tlog, and `just sitl` said where: a GeoJSON whose track has
+/// no (0, 0) sample and every waypoint reached, and a map with a scale
+/// bar, north and a profile of the flight.
+fn the_daemon_left_a_flight_report(data: &Path, text: &str) {
+    says(
+        text,
+        &format!("flight report {}", data.join("map.svg").display()),
+    );
+    let tlogs = mxd::report::daemon_tlogs(data).unwrap();
+    assert_eq!(tlogs.len(), 1, "{tlogs:?}");
+    let geojson: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("flight.geojson")).unwrap())
+            .unwrap();
+    let features = geojson["features"].as_array().unwrap();
+    let layer = |name: &str| {
+        features
+            .iter()
+            .filter(|f| f["properties"]["layer"] == name)
+            .collect::<Vec<_>>()
+    };
+    let track = layer("flown_track");
+    assert_eq!(track.len(), 1);
+    let samples = track[0]["geometry"]["coordinates"].as_array().unwrap();
+    assert!(samples.len() > 100, "{} samples", samples.len());
+    assert!(
+        samples
+            .iter()
+            .all(|c| c[0].as_f64() != Some(0.0) || c[1].as_f64() != Some(0.0)),
+        "a (0, 0) sample in the track"
+    );
+    let waypoints = layer("waypoint");
+    assert!(!waypoints.is_empty());
+    assert!(
+        waypoints.iter().all(|w| w["properties"]["reached"] == true),
+        "{waypoints:?}"
+    );
+    assert_eq!(layer("fence").len(), 2, "the mission's fences on the map");
+    let svg = std::fs::read_to_string(data.join("map.svg")).unwrap();
+    for part in [
+        r#"id="scale-bar""#,
+        r#"id="north-arrow""#,
+        r#"id="profile""#,
+        r#"class="altitude""#,
+    ] {
+        assert!(svg.contains(part), "no {part} in the map");
+    }
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(data.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["outcome"], "mxd DONE");
+    let timeline = std::fs::read_to_string(data.join("timeline.jsonl")).unwrap();
+    assert!(timeline.contains(r#""state":"FLY_MISSION""#), "{timeline}");
+    assert!(timeline.contains(r#""mode":"AUTO""#), "{timeline}");
 }
 
 #[test]
