@@ -52,23 +52,75 @@ async fn copter_full_mission() {
     report_from_the_tlog(&real);
 }
 
-/// `mxd report` on the tlog real ArduCopter's flight left, with nothing
-/// but the tlog: the mission as uploaded, a track with no (0, 0) sample
-/// (ArduPilot sends them before its EKF has an origin), and every item the
-/// autopilot reported reached on the map within a few metres of the track.
-fn report_from_the_tlog(f: &util::Flown) {
-    let out = f.result.report_dir.join("from-tlog");
+/// A ground station's tlog, not ours: pymavlink as the ground station
+/// (system 255, its frames MAVLink 1, the vehicle's MAVLink 2) uploads a
+/// mission with MISSION_ITEM, flies it on real ArduCopter and logs every
+/// frame both ways as MAVProxy does (`tests/interop/gcs_flight.py`). `mxd
+/// report` maps it from the tlog alone: the ground station's traffic left
+/// out, the mission as uploaded, every reached item on the track.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ground_stations_tlog_of_a_real_arducopter_flight_maps_from_the_tlog_alone() {
+    let sitl = autopilots::RealSitl::start(RealVehicle::ArduCopter, SPEEDUP);
+    let port = sitl.connection().rsplit(':').next().unwrap().to_string();
+    let dir = std::env::temp_dir().join(format!("mxd-tests/gcs-tlog-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let tlog = dir.join("gcs.tlog");
+    let script = util::root().join("tests/interop/gcs_flight.py");
+    let started = std::time::Instant::now();
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(format!("tcp:127.0.0.1:{port}"))
+        .arg(&tlog)
+        .arg("150")
+        .output()
+        .expect("python3 runs (pymavlink: `just deps`)");
+    drop(sitl);
+    let said = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "gcs_flight.py: {said}");
+    eprintln!(
+        "the ground station flew real ArduCopter in {:.0} s: {}",
+        started.elapsed().as_secs_f64(),
+        said.trim()
+    );
+    let records = mxd_link::tlog::read_tlog(&tlog).unwrap();
+    let v1 = records.iter().filter(|r| r.frame[0] == 0xFE).count();
+    assert!(
+        v1 > 10 && v1 < records.len(),
+        "{v1} MAVLink 1 frames of {}",
+        records.len()
+    );
+    let report_dir = dir.join("report");
     let report = mxd::report::from_tlog::write_tlog_report(
-        &out,
+        &report_dir,
         &mxd::report::from_tlog::TlogReportInput {
-            tlogs: vec![f.result.report_dir.join("flight.tlog")],
+            tlogs: vec![tlog],
             ..Default::default()
         },
     )
     .unwrap();
-    eprintln!("mxd report on real ArduCopter's tlog: {}", report.summary);
+    eprintln!(
+        "mxd report on the ground station's tlog: {}",
+        report.summary
+    );
+    let summary = map_has_the_flight(&report_dir, 3);
+    assert_eq!(
+        summary["vehicle"]["system_id"], 1,
+        "the vehicle, not the ground station"
+    );
+    assert_eq!(summary["modes"][0], "STABILIZE");
+}
+
+/// The report in `dir` maps the flight: a track with no (0, 0) sample,
+/// at least `waypoints` waypoints all reached and within a few metres of
+/// the track, and every reached item too; returns the summary.
+fn map_has_the_flight(dir: &std::path::Path, waypoints: usize) -> serde_json::Value {
     let read = |name: &str| -> serde_json::Value {
-        serde_json::from_str(&std::fs::read_to_string(out.join(name)).unwrap()).unwrap()
+        serde_json::from_str(&std::fs::read_to_string(dir.join(name)).unwrap()).unwrap()
     };
     let geojson = read("flight.geojson");
     let features = geojson["features"].as_array().unwrap();
@@ -92,15 +144,15 @@ fn report_from_the_tlog(f: &util::Flown) {
             .map(|p| p.distance_m(&at))
             .fold(f64::INFINITY, f64::min)
     };
-    let waypoints: Vec<&serde_json::Value> = features
+    let shown: Vec<&serde_json::Value> = features
         .iter()
         .filter(|f| f["properties"]["layer"] == "waypoint")
         .collect();
     assert!(
-        waypoints.len() >= f.result.waypoints_reached.len(),
-        "the uploaded mission's waypoints: {waypoints:?}"
+        shown.len() >= waypoints,
+        "the mission's waypoints: {shown:?}"
     );
-    for w in &waypoints {
+    for w in &shown {
         let c = &w["geometry"]["coordinates"];
         let at = LatLon::new(c[1].as_f64().unwrap(), c[0].as_f64().unwrap());
         assert_eq!(w["properties"]["reached"], true, "{w}");
@@ -112,10 +164,7 @@ fn report_from_the_tlog(f: &util::Flown) {
     }
     let summary = read("summary.json");
     let reached = summary["items_reached"].as_array().unwrap();
-    assert!(
-        reached.len() >= f.result.waypoints_reached.len(),
-        "{reached:?}"
-    );
+    assert!(reached.len() >= waypoints, "{reached:?}");
     for r in reached {
         let at = LatLon::new(r["lat"].as_f64().unwrap(), r["lon"].as_f64().unwrap());
         assert!(
@@ -125,7 +174,26 @@ fn report_from_the_tlog(f: &util::Flown) {
         );
     }
     assert_eq!(summary["mission_from"], "tlog");
-    assert!(out.join("map.svg").is_file());
+    assert!(dir.join("map.svg").is_file());
+    summary
+}
+
+/// `mxd report` on the tlog real ArduCopter's flight left, with nothing
+/// but the tlog: the mission as uploaded, a track with no (0, 0) sample
+/// (ArduPilot sends them before its EKF has an origin), and every item the
+/// autopilot reported reached on the map within a few metres of the track.
+fn report_from_the_tlog(f: &util::Flown) {
+    let out = f.result.report_dir.join("from-tlog");
+    let report = mxd::report::from_tlog::write_tlog_report(
+        &out,
+        &mxd::report::from_tlog::TlogReportInput {
+            tlogs: vec![f.result.report_dir.join("flight.tlog")],
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    eprintln!("mxd report on real ArduCopter's tlog: {}", report.summary);
+    map_has_the_flight(&out, f.result.waypoints_reached.len());
 }
 
 /// On a windy day with no forecast: the simulator blows 6 m/s from 056°,

@@ -216,6 +216,10 @@ struct Canvas {
 
 const SVG_SIZE_PX: f64 = 800.0;
 const SVG_MARGIN_PX: f64 = 40.0;
+/// The map keeps clear of the legend and the north arrow above it.
+const MAP_TOP_PX: f64 = 90.0;
+const MAP_WIDTH_PX: f64 = SVG_SIZE_PX - 2.0 * SVG_MARGIN_PX;
+const MAP_HEIGHT_PX: f64 = SVG_SIZE_PX - MAP_TOP_PX - SVG_MARGIN_PX;
 /// The profile plot's band below the map.
 const PROFILE_TOP_PX: f64 = SVG_SIZE_PX + 10.0;
 const PROFILE_HEIGHT_PX: f64 = 180.0;
@@ -241,10 +245,10 @@ impl Canvas {
         if points.is_empty() {
             (min_x, max_x, min_y, max_y) = (0.0, 1.0, 0.0, 1.0);
         }
-        let span_m = (max_x - min_x).max(max_y - min_y).max(1.0);
         canvas.min_x_m = min_x;
         canvas.max_y_m = max_y;
-        canvas.scale_px_per_m = (SVG_SIZE_PX - 2.0 * SVG_MARGIN_PX) / span_m;
+        canvas.scale_px_per_m =
+            (MAP_WIDTH_PX / (max_x - min_x).max(1.0)).min(MAP_HEIGHT_PX / (max_y - min_y).max(1.0));
         canvas
     }
 
@@ -261,7 +265,7 @@ impl Canvas {
         let (x, y) = self.metres(p);
         (
             SVG_MARGIN_PX + (x - self.min_x_m) * self.scale_px_per_m,
-            SVG_MARGIN_PX + (self.max_y_m - y) * self.scale_px_per_m,
+            MAP_TOP_PX + (self.max_y_m - y) * self.scale_px_per_m,
         )
     }
 
@@ -474,7 +478,7 @@ fn north_arrow(svg: &mut String) {
 
 /// A bar of a round length, about a quarter of the map's width at most.
 fn scale_bar(svg: &mut String, px_per_m: f64) {
-    let length_m = nice_length((SVG_SIZE_PX - 2.0 * SVG_MARGIN_PX) / 4.0 / px_per_m);
+    let length_m = nice_length(MAP_WIDTH_PX / 4.0 / px_per_m);
     let length_px = length_m * px_per_m;
     let (x, y) = (SVG_SIZE_PX - SVG_MARGIN_PX - length_px, SVG_SIZE_PX - 20.0);
     let _ = writeln!(
@@ -519,9 +523,10 @@ fn profile(svg: &mut String, record: &FlightRecord<'_>, notes: &Annotations) {
     let t0 = track[0].t_ms;
     let span_ms = track.last().map_or(1, |p| p.t_ms.saturating_sub(t0)).max(1) as f64;
     let speeds = speeds(track, notes);
-    let max_alt = track.iter().map(|p| p.alt_rel_m).fold(1.0, f64::max);
+    // A tenth of headroom, so neither line runs along the frame.
+    let max_alt = track.iter().map(|p| p.alt_rel_m).fold(1.0, f64::max) * 1.1;
     let min_alt = track.iter().map(|p| p.alt_rel_m).fold(0.0, f64::min);
-    let max_speed = speeds.iter().copied().fold(1.0, f64::max);
+    let max_speed = speeds.iter().copied().fold(1.0, f64::max) * 1.1;
     let x_of = |t_ms: u64| left + (t_ms.saturating_sub(t0) as f64 / span_ms) * (right - left);
     let y_of = |v: f64, lo: f64, hi: f64| bottom - (v - lo) / (hi - lo) * (bottom - top);
     let line = |values: &mut dyn Iterator<Item = (u64, f64)>, lo: f64, hi: f64| {
@@ -571,7 +576,7 @@ fn profile(svg: &mut String, record: &FlightRecord<'_>, notes: &Annotations) {
         max_alt,
         left - 3.0,
         bottom,
-        min_alt
+        min_alt.round() + 0.0
     );
     let _ = writeln!(
         svg,
