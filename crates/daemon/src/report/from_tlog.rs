@@ -498,7 +498,8 @@ fn failsafe_alert(kind: AlertKind) -> bool {
 /// command on the wire just before, else the autopilot itself) and why
 /// (mxd's alert, else the autopilot's warning). With mxd's record at hand,
 /// a mode mxd commanded with no failsafe alert (the end of a mission) is
-/// not a failsafe.
+/// not a failsafe, nor one the autopilot chose right after reaching an
+/// item with nothing to say (its mission's own end).
 fn failsafes(
     log: &FlightLog,
     wire: &WireRecord,
@@ -542,12 +543,23 @@ fn failsafes(
         if (by_mxd && alert.is_none() && !events.is_empty()) || done {
             continue;
         }
-        let text = || {
+        let reason = alert.or_else(|| {
             log.texts
                 .iter()
                 .rfind(|t| t.severity <= 4 && t.t_us <= m.t_us && near(t.t_us, m.t_us))
                 .map(|t| t.text.clone())
-        };
+        });
+        // A mission whose last item hands over to RTL or LAND (PX4 switches
+        // mode for it) ends that way: no failsafe.
+        let mission_handover = !by_mxd
+            && reason.is_none()
+            && log
+                .reached
+                .iter()
+                .any(|r| r.t_us <= m.t_us && near(r.t_us, m.t_us));
+        if mission_handover {
+            continue;
+        }
         let t_ms = m.t_us.saturating_sub(t0_us) / 1000;
         let Some(at) = track
             .iter()
@@ -561,7 +573,7 @@ fn failsafes(
             at,
             label: m.name.clone(),
             by: if by_mxd { "mxd" } else { "autopilot" }.to_string(),
-            reason: alert.or_else(text),
+            reason,
         });
     }
     out
