@@ -1,6 +1,6 @@
 //! The `mxd` binary: the daemon (`mxd run`), the SITL flight runner
-//! (`mxd sitl`), a mission checker (`mxd check-mission`) and the audit log
-//! verifier (`mxd audit verify`).
+//! (`mxd sitl`), a mission checker (`mxd check-mission`), the flight report
+//! from a tlog (`mxd report`) and the audit log verifier (`mxd audit verify`).
 //!
 //! Exit codes (sysexits): 0 stopped by SIGTERM/SIGINT or check passed;
 //! 1 a SITL flight was judged failed; 2 bad command line (clap); 65 the
@@ -116,6 +116,10 @@ enum Cmd {
         /// bench set-up, which for a plane is `RTL_AUTOLAND=2`).
         #[arg(long = "param", value_parser = param_assignment)]
         params: Vec<(String, f32)>,
+        /// Accept a DEGRADED pre-flight BIT (a plan without an inclusion
+        /// fence, say) as the operator would with `mxd-operator ack-bit`.
+        #[arg(long)]
+        acknowledge_degraded: bool,
     },
     /// `just sitl`: the daemon process against the simulated vehicle and the
     /// reference ground server, with a scripted operator (signed launch, an
@@ -139,7 +143,23 @@ enum Cmd {
         #[arg(long)]
         data_dir: Option<PathBuf>,
     },
-    /// Validate a mission file (JSON or QGroundControl .plan) and print every problem.
+    /// Build the flight report (map, GeoJSON, timeline, safety verdicts) from a
+    /// tlog: mxd's, QGroundControl's or MAVProxy's.
+    Report {
+        tlog: PathBuf,
+        /// The mission as planned (JSON, .plan, .waypoints), for a tlog
+        /// that does not carry its upload.
+        #[arg(long)]
+        mission: Option<PathBuf>,
+        /// Its mission limits (default: as `check-mission`).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Default: `NAME.report/` beside the tlog.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Validate a mission file (mxd JSON, QGroundControl .plan or QGC WPL 110,
+    /// told by its content) and print every problem.
     CheckMission {
         path: PathBuf,
         /// Default: `config/mxd.toml` in the checkout or `/etc/mxd/mxd.toml`.
@@ -248,6 +268,7 @@ async fn main() -> Result<()> {
             out,
             timeout,
             params,
+            acknowledge_degraded,
         } => {
             let mut opts = SitlOptions::new(vehicle);
             opts.connect = connect;
@@ -260,6 +281,7 @@ async fn main() -> Result<()> {
             opts.out_dir = out;
             opts.timeout = timeout;
             opts.vehicle_params.extend(params);
+            opts.acknowledge_degraded = acknowledge_degraded;
             let result = fly(opts).await?;
             if !result.outcome.passed() {
                 std::process::exit(1);
@@ -284,6 +306,26 @@ async fn main() -> Result<()> {
                 data_dir,
             })
             .await
+        }
+        Cmd::Report {
+            tlog,
+            mission,
+            config,
+            out,
+        } => {
+            let (dir, report) = mxd::report::from_tlog::report_command(
+                &tlog,
+                mission.as_deref(),
+                config.as_deref(),
+                out,
+            )?;
+            println!(
+                "{}: report in {}: {}",
+                tlog.display(),
+                dir.display(),
+                report.summary
+            );
+            Ok(())
         }
         Cmd::CheckMission { path, config } => {
             let mission = check_mission(&path, &daemon_config(config)?)?;
