@@ -379,7 +379,7 @@ impl Upload {
             }));
         }
         self.tries = 0;
-        if seq + 1 == self.count() {
+        if seq.checked_add(1) == Some(self.count()) {
             self.last_item_answers = self.last_item_answers.saturating_add(1);
             self.phase = UploadPhase::Finishing;
             self.deadline = now + self.config.ack_grace;
@@ -492,7 +492,7 @@ impl Upload {
             }
             MavMessage::MISSION_ITEM_INT(it)
                 if self.phase == UploadPhase::ConfirmLastItem
-                    && it.seq + 1 == self.count()
+                    && it.seq.checked_add(1) == Some(self.count())
                     && ours(it.mission_type, it.target_system, it.target_component) =>
             {
                 let sent = &self.items[self.items.len() - 1];
@@ -1301,7 +1301,7 @@ pub fn decode_fences(items: &[MISSION_ITEM_INT_DATA]) -> Result<Vec<Fence>, Miss
         if let Some(fk) = polygon_kind {
             let n = it.param1.max(0.0) as usize;
             if n < 3
-                || i + n > items.len()
+                || i.checked_add(n).is_none_or(|end| end > items.len())
                 || items[i..i + n].iter().any(|v| v.command != it.command)
             {
                 return Err(MissionError::Decode {

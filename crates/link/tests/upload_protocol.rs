@@ -203,6 +203,27 @@ fn lost_final_ack_is_confirmed_by_count_and_last_item() {
     assert_eq!(up.confirmation(), Some(UploadConfirmation::Readback));
 }
 
+/// Sequence numbers are the sender's: a spoofed read-back item at seq 65535
+/// is not our last item, and `seq + 1` must not overflow on it.
+#[test]
+fn a_read_back_item_at_seq_65535_is_not_ours_and_does_not_overflow() {
+    let mut up = through_last_item(4);
+    let t = up.deadline();
+    up.on_timeout(t);
+    up.on_message(&vehicle(), &count(5), t + Duration::from_millis(6));
+    let mut spoofed = wire(4)[4].clone();
+    spoofed.seq = u16::MAX;
+    spoofed.target_system = US.0;
+    spoofed.target_component = US.1;
+    let step = up.on_message(
+        &vehicle(),
+        &MavMessage::MISSION_ITEM_INT(spoofed),
+        t + Duration::from_millis(12),
+    );
+    assert_eq!(step, Step::Wait);
+    assert_eq!(up.confirmation(), None);
+}
+
 #[test]
 fn a_probe_while_the_vehicle_still_receives_waits_for_its_re_ask() {
     let mut up = through_last_item(2);
