@@ -380,6 +380,10 @@ fn vehicle_event(inbound: Inbound) -> Option<Event> {
             tracing::info!(target: "autopilot", ?severity, "{text}");
             None
         }
+        Inbound::Vehicle(LinkEvent::Refused { what }) => {
+            tracing::warn!(target: "autopilot", "refused on the autopilot link: {what}");
+            None
+        }
         Inbound::Closed => None,
     }
 }

@@ -6,7 +6,15 @@
 //! or our own echo on a shared UDP port must not keep a dead link looking
 //! alive. Link liveness is a pure function of heartbeat arrival times, so
 //! the LinkLost/LinkUp transitions are tested by arithmetic on `MonoTime`.
+//!
+//! The first autopilot heartbeat names the vehicle for the daemon's life
+//! ([`VehicleLock`], shared by every link the daemon opens): a heartbeat
+//! from any other system, autopilot or airframe is an impostor, while the
+//! link is down as much as while it is up, since otherwise whoever speaks
+//! first after a loss becomes the vehicle mxd commands.
 
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use mavlink::MavHeader;
@@ -77,6 +85,55 @@ impl Peers {
 pub enum LinkTransition {
     Up(VehicleIdentity),
     Lost,
+    /// An autopilot heartbeat that is not the locked vehicle's: ignored.
+    Impostor(VehicleIdentity),
+}
+
+/// What a daemon learned of its vehicle and keeps for its life: the
+/// vehicle's identity from its first heartbeat and, over `udpin`, the
+/// address that heartbeat came from. Clones share one lock, so a link the
+/// supervisor restarts (its `LinkConfig` cloned again) keeps both.
+#[derive(Clone, Debug, Default)]
+pub struct VehicleLock(Arc<Mutex<Locked>>);
+
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+struct Locked {
+    vehicle: Option<VehicleIdentity>,
+    udp_peer: Option<SocketAddr>,
+}
+
+impl VehicleLock {
+    fn get(&self) -> Locked {
+        *self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn update(&self, f: impl FnOnce(&mut Locked)) {
+        f(&mut self.0.lock().unwrap_or_else(|p| p.into_inner()));
+    }
+
+    /// The vehicle, once its first heartbeat came.
+    pub fn vehicle(&self) -> Option<VehicleIdentity> {
+        self.get().vehicle
+    }
+
+    /// Locks `vehicle` unless one is locked already; returns the locked one.
+    pub fn lock_vehicle(&self, vehicle: VehicleIdentity) -> VehicleIdentity {
+        let mut locked = vehicle;
+        self.update(|l| locked = *l.vehicle.get_or_insert(vehicle));
+        locked
+    }
+
+    /// The UDP address the vehicle's first heartbeat came from (`udpin`).
+    pub fn udp_peer(&self) -> Option<SocketAddr> {
+        self.get().udp_peer
+    }
+
+    /// Pins `addr` unless one is pinned already; returns the pinned one.
+    pub fn pin_udp_peer(&self, addr: SocketAddr) -> SocketAddr {
+        let mut pinned = addr;
+        self.update(|l| pinned = *l.udp_peer.get_or_insert(addr));
+        pinned
+    }
 }
 
 /// Tracks the vehicle's heartbeats.
@@ -89,6 +146,7 @@ pub struct LinkMonitor {
     vehicle: Option<VehicleIdentity>,
     last_heartbeat: Option<MonoTime>,
     up: bool,
+    lock: VehicleLock,
 }
 
 impl LinkMonitor {
@@ -100,7 +158,16 @@ impl LinkMonitor {
             vehicle: None,
             last_heartbeat: None,
             up: false,
+            lock: VehicleLock::default(),
         }
+    }
+
+    /// Takes the vehicle from `lock` (a restarted link's) and locks the
+    /// first one seen there.
+    pub fn with_lock(mut self, lock: VehicleLock) -> LinkMonitor {
+        self.vehicle = lock.vehicle();
+        self.lock = lock;
+        self
     }
 
     pub fn is_up(&self) -> bool {
@@ -148,22 +215,18 @@ impl LinkMonitor {
         let Ok(system_id) = u8::try_from(header.system_id) else {
             return None;
         };
-        if self.up
-            && let Some(v) = self.vehicle
-            && v.system_id != system_id
-        {
-            return None;
-        }
         let identity = VehicleIdentity {
             system_id,
             component_id: AUTOPILOT_COMPONENT_ID,
             autopilot: autopilot_kind(hb.autopilot),
             vehicle: vehicle_class(hb.mavtype),
         };
+        if self.lock.lock_vehicle(identity) != identity {
+            return Some(LinkTransition::Impostor(identity));
+        }
         self.last_heartbeat = Some(now);
-        let changed = self.vehicle != Some(identity);
         self.vehicle = Some(identity);
-        if !self.up || changed {
+        if !self.up {
             self.up = true;
             return Some(LinkTransition::Up(identity));
         }
@@ -280,10 +343,55 @@ mod tests {
         );
         assert!(!m.is_up());
         assert!(m.on_heartbeat(&h(1, 1), &quad, MonoTime::ZERO).is_some());
-        assert_eq!(
-            m.on_heartbeat(&h(2, 1), &quad, MonoTime::ZERO),
-            None,
+        assert!(
+            matches!(
+                m.on_heartbeat(&h(2, 1), &quad, MonoTime::ZERO),
+                Some(LinkTransition::Impostor(v)) if v.system_id == 2
+            ),
             "a second vehicle is ignored while up"
         );
+    }
+
+    #[test]
+    fn the_first_vehicle_stays_the_vehicle_after_a_loss_and_across_links() {
+        let lock = VehicleLock::default();
+        let quad = hb(
+            MavType::MAV_TYPE_QUADROTOR,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        );
+        let plane = hb(
+            MavType::MAV_TYPE_FIXED_WING,
+            MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA,
+        );
+        let mut m = LinkMonitor::new(Duration::from_secs(3), 1).with_lock(lock.clone());
+        assert!(matches!(
+            m.on_heartbeat(&h(1, 1), &quad, MonoTime::ZERO),
+            Some(LinkTransition::Up(_))
+        ));
+        assert_eq!(m.tick(MonoTime::from_ms(5000)), Some(LinkTransition::Lost));
+        for (who, header, hb) in [
+            ("another system id", h(9, 1), &quad),
+            ("the same id as another airframe", h(1, 1), &plane),
+        ] {
+            assert!(
+                matches!(
+                    m.on_heartbeat(&header, hb, MonoTime::from_ms(5100)),
+                    Some(LinkTransition::Impostor(_))
+                ),
+                "{who} does not become the vehicle while the link is down"
+            );
+            assert!(!m.is_up());
+        }
+        // The supervisor's new link shares the lock.
+        let mut restarted = LinkMonitor::new(Duration::from_secs(3), 1).with_lock(lock);
+        assert_eq!(restarted.our_system_id(), 1);
+        assert!(matches!(
+            restarted.on_heartbeat(&h(9, 1), &quad, MonoTime::ZERO),
+            Some(LinkTransition::Impostor(_))
+        ));
+        assert!(matches!(
+            restarted.on_heartbeat(&h(1, 1), &quad, MonoTime::ZERO),
+            Some(LinkTransition::Up(v)) if v.system_id == 1
+        ));
     }
 }

@@ -39,6 +39,7 @@ pub mod wire_record;
 
 pub use command::{CommandDenial, CommandResult, NotSentReason};
 pub use conn::{ConnSpecError, ConnectionSpec};
+pub use identity::VehicleLock;
 pub use link::{
     Link, LinkConfig, LinkError, LinkEvents, LinkHandle, LinkState, LinkStats, UploadError,
     UploadReport, UploadResult,

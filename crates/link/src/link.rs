@@ -34,7 +34,8 @@ use crate::command::{
 use crate::conn::ConnectionSpec;
 use crate::frame::{FrameCounters, FrameEncoder, FrameParser};
 use crate::identity::{
-    LinkMonitor, LinkTransition, OUR_COMPONENT_ID, Peers, VehicleIdentity, our_heartbeat,
+    LinkMonitor, LinkTransition, OUR_COMPONENT_ID, Peers, VehicleIdentity, VehicleLock,
+    our_heartbeat,
 };
 use crate::mission::{
     Clear, Download, MissionConfig, MissionError, MissionKind, Step, Upload, decode_mission,
@@ -73,6 +74,9 @@ pub struct LinkConfig {
     /// Answer the autopilot's terrain requests with the home's height: the
     /// operator declared the ground flat (`mission.terrain = "flat"`).
     pub flat_terrain: bool,
+    /// The vehicle and its UDP address, learned once and kept by every
+    /// link opened with a clone of this configuration.
+    pub lock: VehicleLock,
 }
 
 impl Default for LinkConfig {
@@ -93,6 +97,7 @@ impl Default for LinkConfig {
             tlog_flush_interval: Duration::from_secs(1),
             event_capacity: 1024,
             flat_terrain: false,
+            lock: VehicleLock::default(),
         }
     }
 }
@@ -132,6 +137,10 @@ pub struct LinkStats {
     /// ways (upload timeouts grow with it).
     pub rx_seq_seen: u64,
     pub rx_seq_lost: u64,
+    /// Datagrams from another address than the pinned UDP peer.
+    pub rx_refused_datagrams: u64,
+    /// Autopilot heartbeats from another vehicle than the locked one.
+    pub impostor_heartbeats: u64,
 }
 
 impl LinkStats {
@@ -346,7 +355,8 @@ impl Link {
             parser: FrameParser::new(),
             encoder: FrameEncoder::new(),
             monitor: {
-                let m = LinkMonitor::new(config.heartbeat_timeout, config.default_system_id);
+                let m = LinkMonitor::new(config.heartbeat_timeout, config.default_system_id)
+                    .with_lock(config.lock.clone());
                 if config.fixed_system_id {
                     m.with_fixed_system_id()
                 } else {
@@ -359,9 +369,14 @@ impl Link {
             events: events_tx,
             active: Vec::new(),
             last_seq: HashMap::new(),
+            refused_said: std::collections::HashSet::new(),
             telemetry: telemetry_tx,
             state: state_tx,
         };
+        let mut io = io;
+        if let Some(addr) = config.lock.udp_peer() {
+            io.transport.pin_udp_peer(addr);
+        }
         tokio::spawn(io.run(out_rx));
         Ok((
             LinkHandle {
@@ -388,6 +403,8 @@ struct IoLoop {
     /// The last sequence number from each (system, component): gaps count
     /// as frames lost.
     last_seq: HashMap<(u32, u8), u8>,
+    /// Sources already reported as refused (each is said once).
+    refused_said: std::collections::HashSet<String>,
     telemetry: watch::Sender<Telemetry>,
     state: watch::Sender<LinkState>,
 }
@@ -526,6 +543,19 @@ impl IoLoop {
                 self.stats().disconnects += 1;
                 return;
             }
+            Received::Refused { from } => {
+                self.stats().rx_refused_datagrams += 1;
+                let pinned = self.transport.udp_peer();
+                self.refuse(
+                    format!("udp {from}"),
+                    format!(
+                        "a datagram from {from}: the autopilot link is pinned to {} since the \
+                         autopilot's first heartbeat (to move it, configure `udpout:{from}`)",
+                        pinned.map_or_else(|| "?".to_string(), |p| p.to_string())
+                    ),
+                );
+                return;
+            }
         };
         self.parser.push(&buf[..n]);
         let mut messages = Vec::new();
@@ -575,6 +605,14 @@ impl IoLoop {
         }
     }
 
+    /// Says once per source that something claiming to be the autopilot was refused.
+    fn refuse(&mut self, source: String, what: String) {
+        if self.refused_said.len() < 64 && self.refused_said.insert(source) {
+            tracing::warn!("autopilot link: refused {what}");
+            self.emit(LinkEvent::Refused { what });
+        }
+    }
+
     /// Folds one message; returns stream requests to send.
     fn on_message(
         &mut self,
@@ -583,9 +621,25 @@ impl IoLoop {
     ) -> Vec<crate::command::OutgoingCommand> {
         let now = self.shared.now();
         let mut requests = Vec::new();
-        if let MavMessage::HEARTBEAT(hb) = &msg
-            && let Some(LinkTransition::Up(v)) = self.monitor.on_heartbeat(&header, hb, now)
-        {
+        let transition = match &msg {
+            MavMessage::HEARTBEAT(hb) => self.monitor.on_heartbeat(&header, hb, now),
+            _ => None,
+        };
+        if let Some(LinkTransition::Impostor(other)) = transition {
+            self.stats().impostor_heartbeats += 1;
+            let locked = self.monitor.vehicle();
+            self.refuse(
+                format!("vehicle {other:?}"),
+                format!(
+                    "a heartbeat from {other:?}: the vehicle is {locked:?} for this daemon's life"
+                ),
+            );
+        }
+        if let Some(LinkTransition::Up(v)) = transition {
+            if let Some(from) = self.transport.udp_peer() {
+                let pinned = self.shared.config.lock.pin_udp_peer(from);
+                self.transport.pin_udp_peer(pinned);
+            }
             tracing::info!(
                 sysid = v.system_id,
                 "autopilot {:?} {:?} link up",

@@ -80,6 +80,14 @@ pub enum LinkEvent {
         severity: Severity,
         text: String,
     },
+    /// Something that claimed to be the autopilot was refused: a datagram
+    /// from another address than the pinned peer, a heartbeat from another
+    /// vehicle than the locked one, or an unsigned or badly signed frame
+    /// once signing is on. Said once per source; the counts are in
+    /// `LinkStats`.
+    Refused {
+        what: String,
+    },
 }
 
 /// One requested stream.

@@ -9,6 +9,12 @@
 //! its timers; connection attempts run in their own task for that reason.
 //! The in-memory transport carries datagram-like chunks so tests can drop,
 //! duplicate or corrupt frames under tokio's paused clock.
+//!
+//! `udpin` answers whoever sent last only until the autopilot's first
+//! heartbeat: then the link pins that address ([`Transport::pin_udp_peer`])
+//! and a datagram from anywhere else is refused before it is parsed, so one
+//! spoofed packet cannot take the link's commands and missions. Moving the
+//! vehicle to another address needs that address configured (`udpout:`).
 
 use std::io;
 use std::net::SocketAddr;
@@ -54,6 +60,10 @@ pub(crate) enum Received {
     },
     Connected,
     Disconnected,
+    /// A datagram from another address than the pinned peer; dropped unread.
+    Refused {
+        from: SocketAddr,
+    },
 }
 
 /// The far end of an in-memory transport, for tests and simulations.
@@ -222,7 +232,11 @@ impl Transport {
             } => loop {
                 match socket.recv_from(buf).await {
                     Ok((n, from)) => {
-                        if !*fixed_peer {
+                        if *fixed_peer {
+                            if *peer != Some(from) {
+                                return Received::Refused { from };
+                            }
+                        } else {
                             *peer = Some(from);
                         }
                         return Received::Bytes { n, datagram: true };
@@ -247,6 +261,32 @@ impl Transport {
                 }
             }
             Inner::Stream(r) => r.recv(buf).await,
+        }
+    }
+
+    /// From now on take datagrams only from `addr` and send only there (a
+    /// `udpin` link, once the autopilot's heartbeat came from it); an
+    /// `udpout` link is pinned from the start. Returns the peer now pinned.
+    pub(crate) fn pin_udp_peer(&mut self, addr: SocketAddr) -> Option<SocketAddr> {
+        match &mut self.inner {
+            Inner::Udp {
+                peer, fixed_peer, ..
+            } => {
+                if !*fixed_peer {
+                    *peer = Some(addr);
+                    *fixed_peer = true;
+                }
+                *peer
+            }
+            _ => None,
+        }
+    }
+
+    /// The address the last datagram came from (`udpin`) or goes to (`udpout`).
+    pub(crate) fn udp_peer(&self) -> Option<SocketAddr> {
+        match &self.inner {
+            Inner::Udp { peer, .. } => *peer,
+            _ => None,
         }
     }
 
