@@ -147,6 +147,13 @@ impl Default for MissionSection {
 }
 
 /// The MAVLink connection to the flight controller.
+///
+/// These defaults are the only ones: `mxd_link::LinkConfig`'s default is
+/// built from them, and `config/mxd.toml`, which says its values are the
+/// defaults, is held to them by a test. The connection is the drone's UART
+/// (a Raspberry Pi's), not a UDP port open to every interface: an empty
+/// file must not leave the autopilot link to whoever on the network
+/// speaks first.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LinkSection {
@@ -174,7 +181,7 @@ pub struct LinkSection {
 impl Default for LinkSection {
     fn default() -> Self {
         LinkSection {
-            connection: "udpin:0.0.0.0:14550".to_string(),
+            connection: "serial:/dev/ttyAMA0:921600".to_string(),
             system_id: None,
             component_id: 191,
             heartbeat_timeout: Duration::from_secs(3),
@@ -382,6 +389,23 @@ mod tests {
         let err =
             Config::from_toml_str("[lnk]\nconnection = \"udpin:0.0.0.0:14550\"\n").unwrap_err();
         assert!(err.to_string().contains("lnk"), "{err}");
+    }
+
+    /// `config/mxd.toml` says every value it shows is the default.
+    #[test]
+    fn the_drone_configurations_link_section_is_the_default() {
+        let text = include_str!("../../../config/mxd.toml");
+        let file: toml::Table = toml::from_str(text).unwrap();
+        let link: LinkSection = file["link"].clone().try_into().unwrap();
+        assert_eq!(link, LinkSection::default());
+        let shown: Vec<&String> = file["link"].as_table().unwrap().keys().collect();
+        let all = toml::Table::try_from(LinkSection::default()).unwrap();
+        for key in all.keys() {
+            assert!(
+                shown.contains(&key),
+                "config/mxd.toml does not show link.{key}"
+            );
+        }
     }
 
     #[test]

@@ -57,21 +57,13 @@ pub fn check_mission(path: &Path, config_path: &Path) -> Result<Mission> {
 
 /// The link settings the configuration asks for.
 pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
-    let mut link = LinkConfig::default();
-    if let Some(id) = config.link.system_id {
-        link.default_system_id = id;
-        link.fixed_system_id = true;
-    }
-    link.component_id = config.link.component_id;
-    link.heartbeat_timeout = config.link.heartbeat_timeout;
-    link.command.ack_timeout = config.link.command_ack_timeout;
-    link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
+    let mut link = LinkConfig::from_section(&config.link);
     link.tlog_path = tlog;
     link.flat_terrain = config.mission.terrain == mxd_core::mission::Terrain::Flat;
     if link.flat_terrain {
         link.streams.push(mxd_link::terrain::request_stream());
     }
-    link.with_position_rate_hz(config.link.position_rate_hz)
+    link
 }
 
 /// Where a default file named relative to the repository (or install)

@@ -80,14 +80,28 @@ pub struct LinkConfig {
 }
 
 impl Default for LinkConfig {
+    /// The daemon's `[link]` defaults (`mxd_core::config::LinkSection`),
+    /// and the protocol's for everything `[link]` does not set.
     fn default() -> LinkConfig {
+        LinkConfig::from_section(&mxd_core::config::LinkSection::default())
+    }
+}
+
+impl LinkConfig {
+    /// The link as a daemon's `[link]` section configures it; the rest
+    /// (stream set, mission and parameter timing) is the protocol's.
+    pub fn from_section(section: &mxd_core::config::LinkSection) -> LinkConfig {
         LinkConfig {
-            default_system_id: 1,
-            fixed_system_id: false,
-            component_id: OUR_COMPONENT_ID,
+            default_system_id: section.system_id.unwrap_or(1),
+            fixed_system_id: section.system_id.is_some(),
+            component_id: section.component_id,
             heartbeat_interval: Duration::from_secs(1),
-            heartbeat_timeout: Duration::from_secs(3),
-            command: CommandConfig::default(),
+            heartbeat_timeout: section.heartbeat_timeout,
+            command: CommandConfig {
+                ack_timeout: section.command_ack_timeout,
+                attempts: u8::try_from(section.command_attempts).unwrap_or(u8::MAX),
+                ..CommandConfig::default()
+            },
             mission: MissionConfig::default(),
             param: ParamConfig::default(),
             streams: default_streams(),
@@ -99,6 +113,7 @@ impl Default for LinkConfig {
             flat_terrain: false,
             lock: VehicleLock::default(),
         }
+        .with_position_rate_hz(section.position_rate_hz)
     }
 }
 
