@@ -176,6 +176,25 @@ pub struct LinkSection {
     /// link asks for what the transport carries (50 Hz on UDP, TCP and fast
     /// serial), since that stream drives the geofence check.
     pub position_rate_hz: f64,
+    /// MAVLink 2 signing: the key file (a passphrase, as Mission Planner and
+    /// MAVProxy take it, or 64 hex digits; mode 0600, refused if others may
+    /// read it). With a key every frame mxd sends is signed and every
+    /// unsigned or badly signed frame is refused. Absent: no signing.
+    pub signing_key_file: Option<PathBuf>,
+    /// Where the signing timestamps are kept across restarts (fsync'd);
+    /// absent: next to the key file, `KEY_FILE.timestamps`.
+    pub signing_timestamps: Option<PathBuf>,
+}
+
+impl LinkSection {
+    /// The signing timestamps' file for this key file.
+    pub fn signing_timestamp_file(&self, key_file: &std::path::Path) -> PathBuf {
+        self.signing_timestamps.clone().unwrap_or_else(|| {
+            let mut name = key_file.as_os_str().to_os_string();
+            name.push(".timestamps");
+            PathBuf::from(name)
+        })
+    }
 }
 
 impl Default for LinkSection {
@@ -188,6 +207,8 @@ impl Default for LinkSection {
             command_ack_timeout: Duration::from_millis(1000),
             command_attempts: 3,
             position_rate_hz: 10.0,
+            signing_key_file: None,
+            signing_timestamps: None,
         }
     }
 }

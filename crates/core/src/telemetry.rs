@@ -342,6 +342,20 @@ pub struct Attitude {
     pub yaw_rad: f64,
 }
 
+/// Whether the autopilot link is signed (MAVLink 2 signing), as the
+/// flight-controller BIT line reports it.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LinkSigning {
+    /// No key configured: frames go and come unsigned, so anything on the
+    /// link can speak as the vehicle or as mxd.
+    #[default]
+    Off,
+    /// Every frame taken from the autopilot carried a valid signature.
+    Signed,
+    /// Signing is on and the autopilot's frames arrive unsigned: all refused.
+    AutopilotUnsigned,
+}
+
 /// The latest known state of the vehicle.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Telemetry {
@@ -368,6 +382,9 @@ pub struct Telemetry {
     /// The autopilot's wind estimate (ArduPilot's WIND), meaningful once
     /// the vehicle has flown a while.
     pub wind: Option<crate::mission::landing::Wind>,
+    /// Set by the link, not by any message.
+    #[serde(default)]
+    pub link_signing: LinkSigning,
 }
 
 #[cfg(test)]

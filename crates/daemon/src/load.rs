@@ -30,6 +30,8 @@ pub fn load(config_path: &Path, mission_override: Option<&Path>) -> Result<Loade
     let config =
         Config::from_toml_str(&text).with_context(|| format!("in {}", config_path.display()))?;
     let base = config_path.parent().unwrap_or(Path::new("."));
+    let config = with_link_files_checked(config, base)
+        .with_context(|| format!("in {}", config_path.display()))?;
     let mission_path = match mission_override {
         Some(path) => path.to_path_buf(),
         None => base.join(&config.mission.path),
@@ -47,7 +49,28 @@ pub fn load(config_path: &Path, mission_override: Option<&Path>) -> Result<Loade
 pub fn load_config(path: &Path) -> Result<Config> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading configuration {}", path.display()))?;
-    Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+    let config = Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?;
+    with_link_files_checked(config, path.parent().unwrap_or(Path::new(".")))
+        .with_context(|| format!("in {}", path.display()))
+}
+
+/// Resolves the signing key and timestamp files against the configuration's
+/// folder and reads them now, so a key others can read or a damaged
+/// timestamp file stops the start with the file's name instead of failing
+/// the link later.
+fn with_link_files_checked(mut config: Config, base: &Path) -> Result<Config> {
+    let Some(key_file) = config.link.signing_key_file.take() else {
+        return Ok(config);
+    };
+    let key_file = base.join(key_file);
+    let timestamps = base.join(config.link.signing_timestamp_file(&key_file));
+    mxd_link::signing::SigningKey::load(&key_file).context("link.signing_key_file")?;
+    mxd_link::signing::TimestampFile::new(timestamps.clone())
+        .read()
+        .context("link.signing_timestamps")?;
+    config.link.signing_key_file = Some(key_file);
+    config.link.signing_timestamps = Some(timestamps);
+    Ok(config)
 }
 
 /// Validates one mission file against a configuration's limits.

@@ -14,6 +14,7 @@
 //! - [`command`]: intents to COMMAND_LONG/INT, and the ACK state machine.
 //! - [`mission`]: mission / fence / rally upload, download and clear.
 //! - [`param`]: reading and setting autopilot parameters.
+//! - [`signing`]: MAVLink 2 signing: the key, the timestamps, sign and check.
 //! - [`stored`]: what each autopilot keeps of an item, for upload verification.
 //! - [`telemetry`]: stream requests, folding messages into `Telemetry`, events.
 //! - [`terrain`]: terrain heights for the autopilot when the ground is declared flat.
@@ -30,6 +31,7 @@ pub mod link;
 pub mod mission;
 pub mod modes;
 pub mod param;
+pub mod signing;
 pub mod stored;
 pub mod telemetry;
 pub mod terrain;

@@ -34,14 +34,14 @@ use crate::command::{
 use crate::conn::ConnectionSpec;
 use crate::frame::{FrameCounters, FrameEncoder, FrameParser};
 use crate::identity::{
-    LinkMonitor, LinkTransition, OUR_COMPONENT_ID, Peers, VehicleIdentity, VehicleLock,
-    our_heartbeat,
+    LinkMonitor, LinkTransition, Peers, VehicleIdentity, VehicleLock, our_heartbeat,
 };
 use crate::mission::{
     Clear, Download, MissionConfig, MissionError, MissionKind, Step, Upload, decode_mission,
     encode_fences, encode_mission, encode_rally,
 };
 use crate::param::{ParamConfig, ParamError, ParamName, ParamRead, ParamValue, ParamWrite};
+use crate::signing::{Refusal, Signer, SigningError, SigningSetup, timestamp_now};
 use crate::stored::{StorageModel, StoredMismatch, compare_stored};
 use crate::telemetry::{
     Carrier, LinkEvent, StreamConfig, StreamRate, StreamRequester, TelemetryFolder,
@@ -77,6 +77,9 @@ pub struct LinkConfig {
     /// The vehicle and its UDP address, learned once and kept by every
     /// link opened with a clone of this configuration.
     pub lock: VehicleLock,
+    /// MAVLink 2 signing: every frame out signed, only validly signed
+    /// frames taken (`signing`).
+    pub signing: Option<SigningSetup>,
 }
 
 impl Default for LinkConfig {
@@ -112,6 +115,13 @@ impl LinkConfig {
             event_capacity: 1024,
             flat_terrain: false,
             lock: VehicleLock::default(),
+            signing: section
+                .signing_key_file
+                .as_ref()
+                .map(|key_file| SigningSetup {
+                    key_file: key_file.clone(),
+                    timestamp_file: section.signing_timestamp_file(key_file),
+                }),
         }
         .with_position_rate_hz(section.position_rate_hz)
     }
@@ -129,6 +139,12 @@ pub enum LinkError {
         path: PathBuf,
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Signing(#[from] SigningError),
+    #[error("no vehicle on the link yet")]
+    NoVehicle,
+    #[error("the link's receive loop has stopped")]
+    Closed,
 }
 
 /// How many times a read that the vehicle denies while busy is asked
@@ -156,6 +172,11 @@ pub struct LinkStats {
     pub rx_refused_datagrams: u64,
     /// Autopilot heartbeats from another vehicle than the locked one.
     pub impostor_heartbeats: u64,
+    /// With signing on: frames refused unsigned (MAVLink 1 included), with
+    /// a wrong signature, or replayed (a timestamp already used).
+    pub rx_unsigned_refused: u64,
+    pub rx_bad_signature: u64,
+    pub rx_replayed: u64,
 }
 
 impl LinkStats {
@@ -237,6 +258,8 @@ pub type LinkEvents = mpsc::Receiver<LinkEvent>;
 enum Outgoing {
     /// A protocol exchange for the receive loop to drive.
     Drive(Box<dyn Driven>),
+    /// One message with no answer.
+    Send(Box<MavMessage>),
     MissionReplaced,
     Shutdown,
 }
@@ -347,6 +370,7 @@ impl Link {
             ),
             None => None,
         };
+        let signer = config.signing.as_ref().map(Signer::open).transpose()?;
         let (out_tx, out_rx) = mpsc::channel(256);
         let (events_tx, events_rx) = mpsc::channel(config.event_capacity.max(1));
         let (telemetry_tx, telemetry_rx) = watch::channel(Telemetry::default());
@@ -385,6 +409,7 @@ impl Link {
             active: Vec::new(),
             last_seq: HashMap::new(),
             refused_said: std::collections::HashSet::new(),
+            signer,
             telemetry: telemetry_tx,
             state: state_tx,
         };
@@ -420,6 +445,7 @@ struct IoLoop {
     last_seq: HashMap<(u32, u8), u8>,
     /// Sources already reported as refused (each is said once).
     refused_said: std::collections::HashSet<String>,
+    signer: Option<Signer>,
     telemetry: watch::Sender<Telemetry>,
     state: watch::Sender<LinkState>,
 }
@@ -448,6 +474,7 @@ impl IoLoop {
                         self.send(&first).await;
                         self.active.push(d);
                     }
+                    Some(OutgoingBox(Outgoing::Send(m))) => self.send(&m).await,
                     Some(OutgoingBox(Outgoing::MissionReplaced)) => self.folder.on_mission_replaced(),
                     Some(OutgoingBox(Outgoing::Shutdown)) | None => break,
                 },
@@ -456,6 +483,11 @@ impl IoLoop {
                     if now >= next_heartbeat {
                         self.send(&our_heartbeat()).await;
                         next_heartbeat = now + self.shared.config.heartbeat_interval;
+                        if let Some(signer) = &mut self.signer
+                            && let Err(e) = signer.save_received(false)
+                        {
+                            tracing::warn!("saving the signing timestamps: {e}");
+                        }
                     }
                     if let Some(LinkTransition::Lost) = self.monitor.tick(now) {
                         tracing::warn!("autopilot heartbeat lost");
@@ -481,6 +513,11 @@ impl IoLoop {
                     }
                 }
             }
+        }
+        if let Some(signer) = &mut self.signer
+            && let Err(e) = signer.save_received(true)
+        {
+            tracing::warn!("saving the signing timestamps: {e}");
         }
         if let Some(tlog) = self.tlog.take()
             && let Err(e) = tlog.close()
@@ -525,10 +562,21 @@ impl IoLoop {
 
     async fn send(&mut self, msg: &MavMessage) {
         let sysid = self.monitor.our_system_id();
-        let bytes = self
+        let mut bytes = self
             .encoder
             .encode(sysid, self.shared.config.component_id, msg)
             .to_vec();
+        if let Some(signer) = &mut self.signer {
+            match signer.sign(&bytes, timestamp_now()) {
+                Ok(signed) => bytes = signed,
+                Err(e) => {
+                    // Never unsigned, never with a timestamp a restart could reuse.
+                    tracing::error!("not sending {}: {e}", msg.message_name());
+                    self.stats().tx_failed += 1;
+                    return;
+                }
+            }
+        }
         let ok = self.transport.send(&bytes).await;
         self.log_frame(&bytes);
         let mut stats = self.stats();
@@ -575,7 +623,14 @@ impl IoLoop {
         self.parser.push(&buf[..n]);
         let mut messages = Vec::new();
         let mut raws: Vec<Vec<u8>> = Vec::new();
+        let mut refusals = Vec::new();
         while let Some(frame) = self.parser.next_frame() {
+            if let (Some(signer), Ok((header, _))) = (&mut self.signer, &frame.result)
+                && let Err(refusal) = signer.check(frame.raw)
+            {
+                refusals.push((*header, refusal));
+                continue;
+            }
             if self.tlog.is_some() {
                 raws.push(frame.raw.to_vec());
             }
@@ -590,6 +645,12 @@ impl IoLoop {
             self.log_frame(&raw);
         }
         self.stats().rx = self.parser.counters();
+        for (header, refusal) in refusals {
+            self.on_refused_frame(&header, refusal);
+        }
+        if self.signer.is_some() && messages.iter().any(|(h, _)| self.is_the_autopilot(h)) {
+            self.set_signing(mxd_core::telemetry::LinkSigning::Signed);
+        }
         for (header, _) in &messages {
             self.count_sequence(header.system_id, header.component_id, header.sequence);
         }
@@ -618,6 +679,55 @@ impl IoLoop {
                 self.send_command(cmd).await;
             }
         }
+    }
+
+    /// Whether a frame's header is the autopilot's (the locked vehicle's, or
+    /// any autopilot component before one is known).
+    fn is_the_autopilot(&self, header: &MavHeader) -> bool {
+        header.component_id == crate::identity::AUTOPILOT_COMPONENT_ID
+            && self
+                .monitor
+                .vehicle()
+                .is_none_or(|v| header.system_id == u32::from(v.system_id))
+    }
+
+    fn set_signing(&mut self, signing: mxd_core::telemetry::LinkSigning) {
+        if self.folder.set_signing(signing) {
+            self.telemetry.send_replace(self.folder.telemetry().clone());
+        }
+    }
+
+    fn on_refused_frame(&mut self, header: &MavHeader, refusal: Refusal) {
+        let who = format!(
+            "system {} component {}",
+            header.system_id, header.component_id
+        );
+        let autopilot = self.is_the_autopilot(header);
+        let what = match refusal {
+            Refusal::Unsigned => {
+                self.stats().rx_unsigned_refused += 1;
+                if autopilot {
+                    self.set_signing(mxd_core::telemetry::LinkSigning::AutopilotUnsigned);
+                    format!(
+                        "unsigned frames from the autopilot ({who}): link signing is on, so \
+                         nothing it sends is taken. Set mxd's key on the autopilot \
+                         (SETUP_SIGNING: Mission Planner, MAVProxy `signing setup`, ArduPilot \
+                         only; PX4 does not sign) or remove link.signing_key_file"
+                    )
+                } else {
+                    format!("unsigned frames from {who} (link signing is on)")
+                }
+            }
+            Refusal::BadSignature => {
+                self.stats().rx_bad_signature += 1;
+                format!("frames from {who} with a wrong signature (another key, or forged)")
+            }
+            Refusal::Replayed => {
+                self.stats().rx_replayed += 1;
+                format!("frames from {who} with a signing timestamp already used (a replay)")
+            }
+        };
+        self.refuse(format!("{refusal:?} {who}"), what);
     }
 
     /// Says once per source that something claiming to be the autopilot was refused.
@@ -1291,6 +1401,25 @@ impl LinkHandle {
 
     pub fn stats(&self) -> LinkStats {
         *self.shared.stats.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Sets `key` on the vehicle (SETUP_SIGNING; ArduPilot keeps it and
+    /// signs every link from then on, PX4 ignores it). The protocol has no
+    /// answer: the vehicle's next frames are signed, or not. Not while armed:
+    /// ArduPilot refuses it then.
+    pub async fn setup_signing(&self, key: &crate::signing::SigningKey) -> Result<(), LinkError> {
+        use mavlink::dialects::ardupilotmega::SETUP_SIGNING_DATA;
+        let vehicle = self.vehicle().ok_or(LinkError::NoVehicle)?;
+        let msg = MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+            initial_timestamp: timestamp_now(),
+            target_system: vehicle.system_id,
+            target_component: vehicle.component_id,
+            secret_key: *key.bytes(),
+        });
+        self.out
+            .send(OutgoingBox(Outgoing::Send(Box::new(msg))))
+            .await
+            .map_err(|_| LinkError::Closed)
     }
 
     /// Stops the receive loop (and closes the tlog with an fsync).

@@ -490,6 +490,13 @@ impl TelemetryFolder {
         self.home
     }
 
+    /// Whether the link's frames are signed; returns whether that changed.
+    pub fn set_signing(&mut self, signing: mxd_core::telemetry::LinkSigning) -> bool {
+        let changed = self.telemetry.link_signing != signing;
+        self.telemetry.link_signing = signing;
+        changed
+    }
+
     pub fn set_vehicle(&mut self, vehicle: Option<VehicleIdentity>) {
         self.vehicle = vehicle;
     }

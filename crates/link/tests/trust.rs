@@ -2,7 +2,10 @@
 //! MAVLink frames: the UDP peer is pinned at the autopilot's first
 //! heartbeat, so a spoofed datagram from another address redirects nothing,
 //! and the vehicle that heartbeat named stays the vehicle for every link
-//! opened with the same configuration (a supervisor's restart).
+//! opened with the same configuration (a supervisor's restart). With
+//! MAVLink 2 signing on, an unsigned frame, even from the pinned address,
+//! is refused, as are a forged signature and a replay; what mxd sends is
+//! signed.
 
 use std::time::Duration;
 
@@ -64,6 +67,113 @@ async fn hears_nothing(socket: &UdpSocket, wait: Duration) -> bool {
     tokio::time::timeout(wait, socket.recv_from(&mut buf))
         .await
         .is_err()
+}
+
+fn heartbeat_in(mode: u32, armed: bool) -> MavMessage {
+    let MavMessage::HEARTBEAT(mut hb) = vehicle_heartbeat() else {
+        unreachable!()
+    };
+    hb.custom_mode = mode;
+    if armed {
+        hb.base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+    }
+    MavMessage::HEARTBEAT(hb)
+}
+
+#[tokio::test]
+async fn a_spoofed_unsigned_frame_is_ignored_once_signing_is_on() {
+    use mxd_link::signing::{Signer, SigningKey, SigningSetup, TimestampFile};
+    use std::os::unix::fs::PermissionsExt;
+
+    let dir = std::env::temp_dir().join(format!("mxd-trust-signing-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let key_file = dir.join("signing.key");
+    std::fs::write(&key_file, "a long shared passphrase\n").unwrap();
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+    let config = LinkConfig {
+        signing: Some(SigningSetup {
+            key_file,
+            timestamp_file: dir.join("signing.timestamps"),
+        }),
+        ..LinkConfig::default()
+    };
+    let (link, mut events, addr) = udpin(config).await;
+    // The vehicle signs with the same key (its own timestamps).
+    let mut vehicle_signer = Signer::with_key(
+        SigningKey::from_passphrase("a long shared passphrase"),
+        TimestampFile::new(dir.join("vehicle.timestamps")),
+    )
+    .unwrap();
+    let vehicle = UdpSocket::bind("127.0.0.1:0").await.unwrap();
+    let now = mxd_link::signing::timestamp_now();
+    let loiter = vehicle_signer
+        .sign(
+            &encode_frame(as_the_vehicle(0), &heartbeat_in(5, false)),
+            now,
+        )
+        .unwrap();
+    vehicle.send_to(&loiter, addr).await.unwrap();
+    next_event(&mut events, |e| matches!(e, LinkEvent::Up { sysid: 1, .. })).await;
+    let mut telemetry = link.telemetry();
+    telemetry
+        .wait_for(|t| t.link_signing == mxd_core::telemetry::LinkSigning::Signed)
+        .await
+        .unwrap();
+    assert_eq!(
+        telemetry.borrow().mode,
+        Some(mxd_core::telemetry::FlightMode::Loiter)
+    );
+
+    // What mxd sends is signed with the key: its heartbeat verifies.
+    let mut buf = [0u8; 512];
+    let (n, _) = tokio::time::timeout(Duration::from_secs(3), vehicle.recv_from(&mut buf))
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        vehicle_signer.check(&buf[..n]),
+        Ok(()),
+        "{:02x?}",
+        &buf[..n]
+    );
+
+    // From the vehicle's own address: an unsigned heartbeat saying
+    // "armed, RTL", the same with a forged signature, and a replay of the
+    // first signed frame. None of them is taken.
+    let spoof = encode_frame(as_the_vehicle(1), &heartbeat_in(6, true));
+    vehicle.send_to(&spoof, addr).await.unwrap();
+    let mut forged = vehicle_signer
+        .sign(&spoof, mxd_link::signing::timestamp_now())
+        .unwrap();
+    let last = forged.len() - 1;
+    forged[last] ^= 0x5a;
+    vehicle.send_to(&forged, addr).await.unwrap();
+    vehicle.send_to(&loiter, addr).await.unwrap();
+    let refused = next_event(&mut events, |e| matches!(e, LinkEvent::Refused { .. })).await;
+    assert!(
+        matches!(&refused, LinkEvent::Refused { what } if what.contains("unsigned frames from the autopilot")),
+        "{refused:?}"
+    );
+    let wait_for_counts = async {
+        loop {
+            let s = link.stats();
+            if (s.rx_unsigned_refused, s.rx_bad_signature, s.rx_replayed) == (1, 1, 1) {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    };
+    tokio::time::timeout(Duration::from_secs(5), wait_for_counts)
+        .await
+        .unwrap_or_else(|_| panic!("{:?}", link.stats()));
+    let now = telemetry.borrow().clone();
+    assert!(
+        !now.armed,
+        "the spoof did not arm the vehicle in mxd's eyes"
+    );
+    assert_eq!(now.mode, Some(mxd_core::telemetry::FlightMode::Loiter));
+    link.shutdown().await;
 }
 
 #[tokio::test]

@@ -2,11 +2,25 @@
 //! and the operator's ground-station link.
 
 use super::{BitConfig, BitInputs, BitItem, BitItemId, human_duration};
+use crate::telemetry::LinkSigning;
 
 /// The autopilot's latest HEARTBEAT must be fresh: without it nothing we
-/// command reaches the vehicle.
+/// command reaches the vehicle. The line says whether the link is signed:
+/// unsigned, anything on it can speak as the vehicle; with signing on and
+/// an autopilot that does not sign, nothing it says is taken.
 pub(super) fn fc_link(inputs: &BitInputs<'_>, cfg: &BitConfig) -> BitItem {
     let id = BitItemId::FcLink;
+    let signing = match inputs.telemetry.link_signing {
+        LinkSigning::Off => "unsigned (no link.signing_key_file)",
+        LinkSigning::Signed => "signed",
+        LinkSigning::AutopilotUnsigned => {
+            return BitItem::fail(
+                id,
+                "the autopilot does not sign its frames and link signing is on: they are \
+                 refused; set mxd's key on it (SETUP_SIGNING) or remove link.signing_key_file",
+            );
+        }
+    };
     let Some(last) = inputs.last_autopilot_heartbeat else {
         return BitItem::fail(id, "no heartbeat from the flight controller yet");
     };
@@ -21,7 +35,10 @@ pub(super) fn fc_link(inputs: &BitInputs<'_>, cfg: &BitConfig) -> BitItem {
             ),
         )
     } else {
-        BitItem::pass(id, format!("heartbeat {} ago", human_duration(age)))
+        BitItem::pass(
+            id,
+            format!("heartbeat {} ago, {signing}", human_duration(age)),
+        )
     }
 }
 

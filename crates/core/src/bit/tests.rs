@@ -141,7 +141,7 @@ fn a_healthy_vehicle_passes_every_item_in_order() {
     assert_eq!(report.failures().count(), 0);
     assert_eq!(
         report.to_string(),
-        "PASS  fc_link: heartbeat 0.5 s ago\n\
+        "PASS  fc_link: heartbeat 0.5 s ago, unsigned (no link.signing_key_file)\n\
          PASS  autopilot_sensors: all sensors the flight needs are healthy\n\
          PASS  autopilot_params: no plan, nothing to check\n\
          PASS  gps: 3D fix, 12 satellites\n\
@@ -189,7 +189,7 @@ fn fc_link_needs_a_fresh_heartbeat() {
     assert_item(
         s.item(BitItemId::FcLink),
         BitVerdict::Pass,
-        "heartbeat 3.0 s ago",
+        "heartbeat 3.0 s ago, unsigned (no link.signing_key_file)",
     );
     s.heartbeat = Some(MonoTime::from_ms(96_999));
     assert_item(
@@ -201,7 +201,27 @@ fn fc_link_needs_a_fresh_heartbeat() {
     assert_item(
         s.item(BitItemId::FcLink),
         BitVerdict::Pass,
-        "heartbeat 0.0 s ago",
+        "heartbeat 0.0 s ago, unsigned (no link.signing_key_file)",
+    );
+}
+
+#[test]
+fn fc_link_says_whether_the_link_is_signed() {
+    use crate::telemetry::LinkSigning;
+    let mut s = Scene::healthy();
+    s.telemetry.link_signing = LinkSigning::Signed;
+    assert_item(
+        s.item(BitItemId::FcLink),
+        BitVerdict::Pass,
+        "heartbeat 0.5 s ago, signed",
+    );
+    s.telemetry.link_signing = LinkSigning::AutopilotUnsigned;
+    let item = s.item(BitItemId::FcLink);
+    assert_eq!(item.verdict, BitVerdict::Fail, "{item}");
+    assert!(
+        item.reason
+            .starts_with("the autopilot does not sign its frames"),
+        "{item}"
     );
 }
 
