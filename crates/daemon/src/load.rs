@@ -171,3 +171,36 @@ pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
         Err(errors) => bail!("mission {} is not valid:\n{errors}", path.display()),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+
+    /// A signing key others may read stops the start, naming the key and
+    /// the setting; a relative key path is the configuration folder's.
+    #[test]
+    fn a_signing_key_others_can_read_is_refused_at_load() {
+        let dir = std::env::temp_dir().join(format!("mxd-load-signing-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = dir.join("mxd.toml");
+        std::fs::write(&config, "[link]\nsigning_key_file = \"signing.key\"\n").unwrap();
+        let key = dir.join("signing.key");
+        std::fs::write(&key, "passphrase\n").unwrap();
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o640)).unwrap();
+        let err = format!("{:#}", load_config(&config).unwrap_err());
+        assert!(
+            err.contains("link.signing_key_file") && err.contains("chmod 600"),
+            "{err}"
+        );
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let loaded = load_config(&config).unwrap();
+        assert_eq!(loaded.link.signing_key_file, Some(key.clone()));
+        let link = link_config(&loaded, None);
+        let signing = link.signing.expect("signing on");
+        assert_eq!(signing.key_file, key);
+        assert_eq!(signing.timestamp_file, dir.join("signing.key.timestamps"));
+    }
+}
