@@ -17,7 +17,9 @@
 //! the highest it accepted: after a restart mxd signs above the first and
 //! refuses anything at or below the second, so neither a replay of mxd's
 //! frames to the vehicle nor of the vehicle's to mxd works, even on a
-//! computer without a real-time clock.
+//! computer without a real-time clock. The accepted one is written every
+//! 10 s of the autopilot's clock and on close, so after a crash the
+//! autopilot's frames of those last seconds are the replay window.
 //!
 //! The key file holds a passphrase (the key is its SHA-256, as in Mission
 //! Planner and MAVProxy) or 64 hex digits (the key itself), and must not be
@@ -262,10 +264,14 @@ pub struct Signer {
 const STREAMS_MAX: usize = 256;
 
 impl Signer {
-    /// Opens the key and the timestamps of `setup`.
+    /// Opens the key and the timestamps of `setup`, and writes the
+    /// timestamps back once: a file that cannot be written fails the start,
+    /// not every frame after it.
     pub fn open(setup: &SigningSetup) -> Result<Signer, SigningError> {
         let key = SigningKey::load(&setup.key_file)?;
-        Signer::with_key(key, TimestampFile::new(setup.timestamp_file.clone()))
+        let signer = Signer::with_key(key, TimestampFile::new(setup.timestamp_file.clone()))?;
+        signer.file.write(signer.saved)?;
+        Ok(signer)
     }
 
     pub fn with_key(key: SigningKey, file: TimestampFile) -> Result<Signer, SigningError> {
@@ -524,6 +530,21 @@ mod tests {
             SigningKey::load(&path),
             Err(SigningError::EmptyKey { .. })
         ));
+    }
+
+    #[test]
+    fn timestamps_that_cannot_be_written_fail_the_open() {
+        use std::os::unix::fs::PermissionsExt;
+        let d = dir("unwritable");
+        let key_file = d.join("key");
+        std::fs::write(&key_file, "k").unwrap();
+        std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let setup = SigningSetup {
+            key_file,
+            timestamp_file: d.join("no-such-folder").join("ts"),
+        };
+        let err = Signer::open(&setup).unwrap_err();
+        assert!(matches!(err, SigningError::Timestamps { .. }), "{err}");
     }
 
     #[test]
