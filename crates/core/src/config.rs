@@ -147,6 +147,13 @@ impl Default for MissionSection {
 }
 
 /// The MAVLink connection to the flight controller.
+///
+/// These defaults are the only ones: `mxd_link::LinkConfig`'s default is
+/// built from them, and `config/mxd.toml`, which says its values are the
+/// defaults, is held to them by a test. The connection is the drone's UART
+/// (a Raspberry Pi's), not a UDP port open to every interface: an empty
+/// file must not leave the autopilot link to whoever on the network
+/// speaks first.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LinkSection {
@@ -169,18 +176,39 @@ pub struct LinkSection {
     /// link asks for what the transport carries (50 Hz on UDP, TCP and fast
     /// serial), since that stream drives the geofence check.
     pub position_rate_hz: f64,
+    /// MAVLink 2 signing: the key file (a passphrase, as Mission Planner and
+    /// MAVProxy take it, or 64 hex digits; mode 0600, refused if others may
+    /// read it). With a key every frame mxd sends is signed and every
+    /// unsigned or badly signed frame is refused. Absent: no signing.
+    pub signing_key_file: Option<PathBuf>,
+    /// Where the signing timestamps are kept across restarts (fsync'd);
+    /// absent: next to the key file, `KEY_FILE.timestamps`.
+    pub signing_timestamps: Option<PathBuf>,
+}
+
+impl LinkSection {
+    /// The signing timestamps' file for this key file.
+    pub fn signing_timestamp_file(&self, key_file: &std::path::Path) -> PathBuf {
+        self.signing_timestamps.clone().unwrap_or_else(|| {
+            let mut name = key_file.as_os_str().to_os_string();
+            name.push(".timestamps");
+            PathBuf::from(name)
+        })
+    }
 }
 
 impl Default for LinkSection {
     fn default() -> Self {
         LinkSection {
-            connection: "udpin:0.0.0.0:14550".to_string(),
+            connection: "serial:/dev/ttyAMA0:921600".to_string(),
             system_id: None,
             component_id: 191,
             heartbeat_timeout: Duration::from_secs(3),
             command_ack_timeout: Duration::from_millis(1000),
             command_attempts: 3,
             position_rate_hz: 10.0,
+            signing_key_file: None,
+            signing_timestamps: None,
         }
     }
 }
@@ -382,6 +410,23 @@ mod tests {
         let err =
             Config::from_toml_str("[lnk]\nconnection = \"udpin:0.0.0.0:14550\"\n").unwrap_err();
         assert!(err.to_string().contains("lnk"), "{err}");
+    }
+
+    /// `config/mxd.toml` says every value it shows is the default.
+    #[test]
+    fn the_drone_configurations_link_section_is_the_default() {
+        let text = include_str!("../../../config/mxd.toml");
+        let file: toml::Table = toml::from_str(text).unwrap();
+        let link: LinkSection = file["link"].clone().try_into().unwrap();
+        assert_eq!(link, LinkSection::default());
+        let shown: Vec<&String> = file["link"].as_table().unwrap().keys().collect();
+        let all = toml::Table::try_from(LinkSection::default()).unwrap();
+        for key in all.keys() {
+            assert!(
+                shown.contains(&key),
+                "config/mxd.toml does not show link.{key}"
+            );
+        }
     }
 
     #[test]

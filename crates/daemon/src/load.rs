@@ -30,6 +30,8 @@ pub fn load(config_path: &Path, mission_override: Option<&Path>) -> Result<Loade
     let config =
         Config::from_toml_str(&text).with_context(|| format!("in {}", config_path.display()))?;
     let base = config_path.parent().unwrap_or(Path::new("."));
+    let config = with_link_files_checked(config, base)
+        .with_context(|| format!("in {}", config_path.display()))?;
     let mission_path = match mission_override {
         Some(path) => path.to_path_buf(),
         None => base.join(&config.mission.path),
@@ -47,7 +49,28 @@ pub fn load(config_path: &Path, mission_override: Option<&Path>) -> Result<Loade
 pub fn load_config(path: &Path) -> Result<Config> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading configuration {}", path.display()))?;
-    Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))
+    let config = Config::from_toml_str(&text).with_context(|| format!("in {}", path.display()))?;
+    with_link_files_checked(config, path.parent().unwrap_or(Path::new(".")))
+        .with_context(|| format!("in {}", path.display()))
+}
+
+/// Resolves the signing key and timestamp files against the configuration's
+/// folder and reads them now, so a key others can read or a damaged
+/// timestamp file stops the start with the file's name instead of failing
+/// the link later.
+fn with_link_files_checked(mut config: Config, base: &Path) -> Result<Config> {
+    let Some(key_file) = config.link.signing_key_file.take() else {
+        return Ok(config);
+    };
+    let key_file = base.join(key_file);
+    let timestamps = base.join(config.link.signing_timestamp_file(&key_file));
+    mxd_link::signing::SigningKey::load(&key_file).context("link.signing_key_file")?;
+    mxd_link::signing::TimestampFile::new(timestamps.clone())
+        .read()
+        .context("link.signing_timestamps")?;
+    config.link.signing_key_file = Some(key_file);
+    config.link.signing_timestamps = Some(timestamps);
+    Ok(config)
 }
 
 /// Validates one mission file against a configuration's limits.
@@ -57,21 +80,13 @@ pub fn check_mission(path: &Path, config_path: &Path) -> Result<Mission> {
 
 /// The link settings the configuration asks for.
 pub fn link_config(config: &Config, tlog: Option<PathBuf>) -> LinkConfig {
-    let mut link = LinkConfig::default();
-    if let Some(id) = config.link.system_id {
-        link.default_system_id = id;
-        link.fixed_system_id = true;
-    }
-    link.component_id = config.link.component_id;
-    link.heartbeat_timeout = config.link.heartbeat_timeout;
-    link.command.ack_timeout = config.link.command_ack_timeout;
-    link.command.attempts = u8::try_from(config.link.command_attempts).unwrap_or(u8::MAX);
+    let mut link = LinkConfig::from_section(&config.link);
     link.tlog_path = tlog;
     link.flat_terrain = config.mission.terrain == mxd_core::mission::Terrain::Flat;
     if link.flat_terrain {
         link.streams.push(mxd_link::terrain::request_stream());
     }
-    link.with_position_rate_hz(config.link.position_rate_hz)
+    link
 }
 
 /// Where a default file named relative to the repository (or install)
@@ -148,5 +163,38 @@ pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
     match parsed {
         Ok(mission) => Ok(mission),
         Err(errors) => bail!("mission {} is not valid:\n{errors}", path.display()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+
+    use super::*;
+
+    /// A signing key others may read stops the start, naming the key and
+    /// the setting; a relative key path is the configuration folder's.
+    #[test]
+    fn a_signing_key_others_can_read_is_refused_at_load() {
+        let dir = std::env::temp_dir().join(format!("mxd-load-signing-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let config = dir.join("mxd.toml");
+        std::fs::write(&config, "[link]\nsigning_key_file = \"signing.key\"\n").unwrap();
+        let key = dir.join("signing.key");
+        std::fs::write(&key, "passphrase\n").unwrap();
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o640)).unwrap();
+        let err = format!("{:#}", load_config(&config).unwrap_err());
+        assert!(
+            err.contains("link.signing_key_file") && err.contains("chmod 600"),
+            "{err}"
+        );
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let loaded = load_config(&config).unwrap();
+        assert_eq!(loaded.link.signing_key_file, Some(key.clone()));
+        let link = link_config(&loaded, None);
+        let signing = link.signing.expect("signing on");
+        assert_eq!(signing.key_file, key);
+        assert_eq!(signing.timestamp_file, dir.join("signing.key.timestamps"));
     }
 }

@@ -80,6 +80,14 @@ pub enum LinkEvent {
         severity: Severity,
         text: String,
     },
+    /// Something that claimed to be the autopilot was refused: a datagram
+    /// from another address than the pinned peer, a heartbeat from another
+    /// vehicle than the locked one, or an unsigned or badly signed frame
+    /// once signing is on. Said once per source; the counts are in
+    /// `LinkStats`.
+    Refused {
+        what: String,
+    },
 }
 
 /// One requested stream.
@@ -480,6 +488,13 @@ impl TelemetryFolder {
     /// HOME_POSITION, AMSL.
     pub fn home(&self) -> Option<Location> {
         self.home
+    }
+
+    /// Whether the link's frames are signed; returns whether that changed.
+    pub fn set_signing(&mut self, signing: mxd_core::telemetry::LinkSigning) -> bool {
+        let changed = self.telemetry.link_signing != signing;
+        self.telemetry.link_signing = signing;
+        changed
     }
 
     pub fn set_vehicle(&mut self, vehicle: Option<VehicleIdentity>) {
