@@ -44,9 +44,11 @@ async fn twenty_percent_loss_both_ways_still_uploads_intact_and_completes() {
     opts.scenario = Some(util::scenario("test_lossy_20.toml"));
     // Slower than the other flights: a lost COMMAND_LONG is re-sent after the
     // link's 1 s (wall) ACK timeout, and at 25x that is 25 s of sim time, past
-    // ArduCopter's 10 s DISARM_DELAY; at 8x the retry lands in time, as it
-    // would on a real vehicle.
-    opts.speedup = 8.0;
+    // ArduCopter's 10 s DISARM_DELAY. At 8x only one re-send of the take-off
+    // landed in time (CI: two lost in a row, one run in about 25, and the
+    // copter disarmed); at 4x two do, as more would on a real vehicle.
+    opts.speedup = 4.0;
+    opts.timeout = Duration::from_secs(240);
     let f = util::fly(opts).await;
 
     // DONE with the seed's sequence: the upload was verified by a read-back
