@@ -33,11 +33,11 @@ fn is_increasing(ids: &[u32]) -> bool {
     ids.windows(2).all(|w| w[0] < w[1])
 }
 
-// Fails in about half the runs on an executor bug this test found: when the
-// COMMAND_ACK (ACCEPTED) of NAV_TAKEOFF is lost, the link's re-send reaches a
-// copter that is already climbing, ArduCopter answers FAILED ("can't take off
-// again"), and the executor retries and gives up in ARMED with the vehicle
-// hovering at take-off altitude, instead of seeing the climb in telemetry.
+// This flight found an executor bug, since fixed (the link's `command::Effect`):
+// when the COMMAND_ACK (ACCEPTED) of NAV_TAKEOFF was lost, the link's re-send
+// reached a copter already climbing, ArduCopter answered FAILED ("can't take
+// off again"), and the executor gave up in ARMED with the vehicle hovering at
+// take-off altitude. A re-send now stops once telemetry shows the climb.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn twenty_percent_loss_both_ways_still_uploads_intact_and_completes() {
     let mut opts = util::options(SitlVehicle::Copter, "lossy-20");

@@ -39,9 +39,9 @@ pub struct Overrides {
     /// Replaces `flight_log.dir` and, unless the section names one,
     /// the operator state folder (`<dir>/operator`).
     pub data_dir: Option<PathBuf>,
-    /// The MapObjects file the pre-flight pull reads, until the mission
-    /// client joins the tree (without one the BIT item fails unless a
-    /// cache is there).
+    /// The MapObjects file the BIT's pre-flight pull reads and caches when
+    /// no `[mission_client]` is configured (without either, the BIT item
+    /// fails unless a cache is there).
     pub map_objects: Option<PathBuf>,
     /// Replaces `scan.feed` (`127.0.0.1:0` picks a free port); without a
     /// `[scan]` section, runs the scan controller with default rules.

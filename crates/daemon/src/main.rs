@@ -65,7 +65,7 @@ enum Cmd {
         /// Override `flight_log.dir` (and the default operator state folder under it).
         #[arg(long)]
         data_dir: Option<PathBuf>,
-        /// MapObjects file for the pre-flight pull (until the mission client joins the tree).
+        /// MapObjects file for the BIT's pre-flight pull when no `[mission_client]` is configured.
         #[arg(long)]
         map_objects: Option<PathBuf>,
         /// Replaces `scan.feed`: where the detection feed is received (runs the
