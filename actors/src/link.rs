@@ -235,10 +235,8 @@ impl Actor for LinkActor {
                     let mut refused = None;
                     if let Some(plan) = fences {
                         match handle.upload_fence_and_rally(&plan).await {
-                            Ok(()) => tracing::info!(
-                                "{} fence and {} rally items on the vehicle for its own fence",
-                                plan.fences.len(),
-                                plan.rally.len()
+                            Ok((fence, rally)) => tracing::info!(
+                                "{fence} fence and {rally} rally items on the vehicle for its own fence"
                             ),
                             Err(e) => {
                                 tracing::warn!("the backup fence's lists: {e}");

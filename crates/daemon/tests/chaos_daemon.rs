@@ -13,7 +13,6 @@
 //! seeds; a failing seed prints the command that flies it again
 //! (`just chaos-daemon N`).
 
-use std::path::Path;
 use std::time::Duration;
 
 use mxd::station::{Station, accepted};
@@ -239,20 +238,10 @@ async fn fly(draw: Draw) {
         "a map diff applied twice: {records:?}; {replay}"
     );
     assert!(
-        records.iter().any(|r| r.applications == 1) || pending(&dir) > 0,
+        records.iter().any(|r| r.applications == 1) || !common::pending_diffs(&dir).is_empty(),
         "the map diff neither delivered nor kept: {records:?}; {replay}"
     );
     common::assert_flight_safe(&dir.join("data"), &config, SPEEDUP);
     let _ = sim.stop().await;
     ground.stop().await;
-}
-
-fn pending(dir: &Path) -> usize {
-    std::fs::read_dir(dir.join("data/mission-client/pending"))
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .filter(|e| !e.file_name().to_string_lossy().starts_with('.'))
-                .count()
-        })
-        .unwrap_or(0)
 }

@@ -45,17 +45,6 @@ fn spawn(
         .expect("mxd runs")
 }
 
-fn pending(dir: &Path) -> Vec<String> {
-    std::fs::read_dir(dir.join("data/mission-client/pending"))
-        .map(|d| {
-            d.filter_map(|e| e.ok())
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| !n.starts_with('.'))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
     let dir = std::env::temp_dir().join(format!("mxd-pending-diff-{}", std::process::id()));
@@ -130,13 +119,18 @@ async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
         assert!(Instant::now() < deadline, "no push reached the server");
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
-    assert_eq!(pending(&dir).len(), 1, "kept on disk: {:?}", pending(&dir));
+    assert_eq!(
+        common::pending_diffs(&dir).len(),
+        1,
+        "kept on disk: {:?}",
+        common::pending_diffs(&dir)
+    );
     // Killed between attempts (the next is 2 s after the first).
     first.kill().unwrap();
     first.wait().unwrap();
     station.stop().await;
     assert_eq!(
-        pending(&dir).len(),
+        common::pending_diffs(&dir).len(),
         1,
         "the pending diff outlived the SIGKILL"
     );
@@ -144,11 +138,11 @@ async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
     server.set_fault(Fault::None).await.unwrap();
     let mut second = spawn(&dir, &connect, port, feed, &server.base_url(), 2);
     let deadline = Instant::now() + Duration::from_secs(30);
-    while !pending(&dir).is_empty() {
+    while !common::pending_diffs(&dir).is_empty() {
         assert!(
             Instant::now() < deadline,
             "not delivered after the restart: {:?}",
-            pending(&dir)
+            common::pending_diffs(&dir)
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }

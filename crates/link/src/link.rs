@@ -1170,7 +1170,7 @@ impl LinkHandle {
         plan: &MissionPlan,
         current_first: Option<u16>,
     ) -> UploadResult {
-        let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
+        self.vehicle().ok_or(MissionError::NoVehicle)?;
         let uploaded = self.upload_mission_wire(&plan.items).await?;
         if let Some(index) = current_first {
             match self.set_current(index).await {
@@ -1181,18 +1181,7 @@ impl LinkHandle {
                 ),
             }
         }
-        let fence = encode_fences(&plan.fences);
-        let fence_items = fence.len();
-        if !fence.is_empty() {
-            self.upload_list_once(MissionKind::Fence, fence, vehicle)
-                .await?;
-        }
-        let rally = encode_rally(&plan.rally, vehicle.autopilot)?;
-        let rally_items = rally.len();
-        if !rally.is_empty() {
-            self.upload_list_once(MissionKind::Rally, rally, vehicle)
-                .await?;
-        }
+        let (fence_items, rally_items) = self.upload_fence_and_rally(plan).await?;
         self.verify_mission(&uploaded).await?;
         Ok(UploadReport {
             mission_items: plan.items.len(),
@@ -1205,20 +1194,25 @@ impl LinkHandle {
     /// Puts `plan`'s fence and rally lists on the vehicle, not its mission:
     /// the autopilot's own fence needs its polygons before arming, while a
     /// multirotor's mission goes up after take-off. The later whole upload
-    /// finds them already there.
-    pub async fn upload_fence_and_rally(&self, plan: &MissionPlan) -> Result<(), MissionError> {
+    /// finds them already there. The lists' item counts.
+    pub async fn upload_fence_and_rally(
+        &self,
+        plan: &MissionPlan,
+    ) -> Result<(usize, usize), MissionError> {
         let vehicle = self.vehicle().ok_or(MissionError::NoVehicle)?;
         let fence = encode_fences(&plan.fences);
+        let fence_items = fence.len();
         if !fence.is_empty() {
             self.upload_list_once(MissionKind::Fence, fence, vehicle)
                 .await?;
         }
         let rally = encode_rally(&plan.rally, vehicle.autopilot)?;
+        let rally_items = rally.len();
         if !rally.is_empty() {
             self.upload_list_once(MissionKind::Rally, rally, vehicle)
                 .await?;
         }
-        Ok(())
+        Ok((fence_items, rally_items))
     }
 
     /// Uploads a fence or rally list unless this connection already put

@@ -109,6 +109,19 @@ pub fn signer(dir: &Path) -> Signer {
     Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
 }
 
+/// The post-flight diffs a daemon with its data in `dir/data` keeps on
+/// disk until the ground server takes them.
+pub fn pending_diffs(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir.join("data/mission-client/pending"))
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| !n.starts_with('.'))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 pub mod ardupilot;
 pub mod patch_restart;
 pub mod pilot;

@@ -57,17 +57,14 @@ impl Executor {
             && self.fs.commanded >= FailsafeAction::Rtl
             && self.fs.sent
             && !self.fs.gave_up
-            && self
-                .telemetry
-                .mode
-                .is_some_and(|m| !self.follows_failsafe(m))
+            && let Some(mode) = self.telemetry.mode
+            && !self.follows_failsafe(mode)
             && self.recovery.taken_over().is_none()
         {
             // A new reason for the failsafe while the one sent has not shown
             // yet (a breach during a battery RTL whose command was lost):
             // send it again now, not at the resend timer, while the vehicle
             // flies on outside (chaos seed 18: 117 m out in the 3 s wait).
-            let mode = self.telemetry.mode.unwrap_or(FlightMode::Auto);
             self.resend(mode, now, out);
         } else if decision.escalated && decision.action == FailsafeAction::Warn {
             self.alert(

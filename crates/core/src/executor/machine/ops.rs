@@ -299,28 +299,26 @@ impl Executor {
                     _ => None,
                 },
             },
-            Payload::RequestBit => Command::RequestBitEnvironment {
-                id,
-                autopilot_params: bit::params::wanted(
-                    self.autopilot,
-                    self.cfg.variant,
-                    &self.plan,
-                    self.cfg.bit.backup_fence,
-                )
-                .into_iter()
-                .map(str::to_string)
-                .collect(),
-                set_params: bit::params::to_set(
-                    self.autopilot,
-                    &self.plan,
-                    self.cfg.bit.backup_fence,
-                )
-                .into_iter()
-                .map(|(n, v)| (n.to_string(), v))
-                .collect(),
-                fences: (self.cfg.bit.backup_fence && !self.plan.fences.is_empty())
-                    .then(|| Arc::clone(&self.plan)),
-            },
+            Payload::RequestBit => {
+                let set =
+                    bit::params::to_set(self.autopilot, &self.plan, self.cfg.bit.backup_fence);
+                Command::RequestBitEnvironment {
+                    id,
+                    autopilot_params: bit::params::wanted(
+                        self.autopilot,
+                        self.cfg.variant,
+                        &self.plan,
+                        self.cfg.bit.backup_fence,
+                    )
+                    .into_iter()
+                    .map(str::to_string)
+                    .collect(),
+                    // The lists go up exactly when the backup fence's
+                    // parameters are set.
+                    fences: (!set.is_empty()).then(|| Arc::clone(&self.plan)),
+                    set_params: set.into_iter().map(|(n, v)| (n.to_string(), v)).collect(),
+                }
+            }
         });
         op.phase = Phase::Answer {
             deadline: now + self.timeout_of(op),
