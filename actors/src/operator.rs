@@ -7,7 +7,11 @@
 //! (confirm, reject, follow, release) goes to the scan controller, whose
 //! answer (taken, or refused and why) is sent back and audited here. Signature, counter, time window and
 //! size checks, and the audit of every refusal, happen in the server before
-//! anything reaches this actor.
+//! anything reaches this actor. What a signature is bound to is checked
+//! here, before the executor: a launch must name the mission the daemon
+//! flies (its file's SHA-256, [`Bindings`]), an acknowledgement the BIT
+//! report last published, and a target decision a candidate id of this
+//! vehicle and this flight (`VEHICLE/FLIGHT-N`).
 //!
 //! Outbound, everything that must not be lost (state transitions, BIT
 //! reports, alerts, health changes, command decisions) arrives through one
@@ -40,7 +44,9 @@ use crate::executor::ExecutorMsg;
 use crate::scan::ScanMsg;
 use crate::telemetry::TelemetryMsg;
 use crate::tree::Peers;
-use mxd_core::scan::{CandidateId, CandidateStatus, Decision};
+use mxd_core::scan::{
+    CandidateId, CandidateStatus, Decision, candidate_id_text, parse_candidate_id,
+};
 use mxd_operator::{Action, VerifiedCommand};
 
 /// What goes to the ground station without loss.
@@ -75,6 +81,12 @@ pub enum OperatorMsg {
     Url(RpcReplyPort<String>),
     /// Fault injection: panic in the handler, as a bug would.
     Crash(String),
+    /// Replace the operator list (SIGHUP): what is in force now, or why
+    /// the list was refused and the old one kept.
+    ReplaceOperators(
+        Vec<mxd_operator::keys::AuthorizedOperator>,
+        RpcReplyPort<Result<String, String>>,
+    ),
 }
 
 pub struct OperatorArgs {
@@ -82,6 +94,57 @@ pub struct OperatorArgs {
     pub peers: Peers,
     pub events: BridgeEvents,
     pub overlay_rate_hz: f64,
+    pub bindings: Arc<Bindings>,
+}
+
+/// What a launch and an acknowledgement must name; shared by every bridge
+/// incarnation, so a restarted bridge still knows the report it published.
+#[derive(Debug)]
+pub struct Bindings {
+    /// SHA-256 (hex) of the mission file the daemon flies.
+    pub mission_sha256: String,
+    /// Makes BIT report ids unique to this daemon run.
+    started_ms: u64,
+    last_report: std::sync::Mutex<Option<String>>,
+}
+
+impl Bindings {
+    pub fn new(mission_sha256: impl Into<String>) -> Arc<Bindings> {
+        Arc::new(Bindings {
+            mission_sha256: mission_sha256.into(),
+            started_ms: crate::clock::unix_now_ms(),
+            last_report: std::sync::Mutex::new(None),
+        })
+    }
+
+    fn salt(&self, vehicle_id: &str) -> String {
+        format!("{vehicle_id}/{}", self.started_ms)
+    }
+
+    /// Why `action` is not bound to what this vehicle holds, if it is not.
+    fn check(&self, action: &Action) -> Result<(), String> {
+        match action {
+            Action::Launch { mission_sha256 } if *mission_sha256 != self.mission_sha256 => {
+                Err(format!(
+                    "launch signed for mission sha256 {mission_sha256}; this vehicle flies {} (the BIT report names it): nothing was done",
+                    self.mission_sha256
+                ))
+            }
+            Action::AcknowledgeDegradedBit { bit_report_id } => {
+                let last = self.last_report.lock().ok().and_then(|l| l.clone());
+                match last {
+                    Some(last) if last == *bit_report_id => Ok(()),
+                    Some(last) => Err(format!(
+                        "acknowledgement signed for BIT report {bit_report_id}; the report waiting is {last}: nothing was acknowledged"
+                    )),
+                    None => Err(format!(
+                        "acknowledgement signed for BIT report {bit_report_id}; no BIT report has been published"
+                    )),
+                }
+            }
+            _ => Ok(()),
+        }
+    }
 }
 
 impl std::fmt::Debug for OperatorArgs {
@@ -99,6 +162,8 @@ pub struct OperatorActor;
 pub struct OperatorState {
     handle: OperatorHandle,
     peers: Peers,
+    vehicle_id: String,
+    bindings: Arc<Bindings>,
     connections: u32,
     tasks: Vec<JoinHandle<()>>,
     /// `post_stop` shut the server down cleanly; otherwise `Drop` does.
@@ -158,10 +223,13 @@ impl Actor for OperatorActor {
             }
         });
         let state_now = Arc::new(std::sync::Mutex::new(None::<FlightState>));
+        let vehicle_id = args.config.policy.vehicle_id.clone();
         let pump_out = tokio::spawn(drain(
             Arc::clone(&args.events),
             handle.clone(),
             Arc::clone(&state_now),
+            Arc::clone(&args.bindings),
+            vehicle_id.clone(),
         ));
         let overlay = tokio::spawn(overlay(
             args.peers.clone(),
@@ -172,6 +240,8 @@ impl Actor for OperatorActor {
         Ok(OperatorState {
             handle,
             peers: args.peers,
+            vehicle_id,
+            bindings: args.bindings,
             connections: 0,
             tasks: vec![pump_in, pump_out, overlay],
             shut_down: false,
@@ -216,6 +286,12 @@ impl Actor for OperatorActor {
                 let _ = reply.send(state.handle.url());
             }
             OperatorMsg::Crash(why) => panic!("injected fault: {why}"),
+            OperatorMsg::ReplaceOperators(operators, reply) => {
+                let handle = state.handle.clone();
+                tokio::spawn(async move {
+                    let _ = reply.send(handle.replace_operators(operators).await);
+                });
+            }
         }
         Ok(())
     }
@@ -247,37 +323,51 @@ impl OperatorState {
                 tracing::warn!(%operator_id, %reason, "ground station disconnected");
             }
             Inbound::Heartbeat { .. } => self.to_executor(Event::OperatorHeartbeat),
-            Inbound::Command(verified) => match target_decision(verified.action()) {
-                Some(decision) => self.decide_target(&verified, decision),
-                None => match OperatorCommand::try_from(&verified) {
-                    Ok(command) => {
-                        tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
-                        self.to_executor(Event::Operator(command));
-                    }
-                    Err(e) => {
-                        let _ = self
-                            .handle
-                            .command_result(verified.id().clone(), Err(e.to_string()));
-                    }
-                },
-            },
+            Inbound::Command(verified) => {
+                match target_decision(&self.vehicle_id, verified.action()) {
+                    Some(decision) => self.decide_target(&verified, decision),
+                    None => match self.bindings.check(verified.action()).and_then(|()| {
+                        OperatorCommand::try_from(&verified).map_err(|e| e.to_string())
+                    }) {
+                        Ok(command) => {
+                            tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
+                            self.to_executor(Event::Operator(command));
+                        }
+                        Err(e) => {
+                            tracing::warn!(command = %verified.id(), "operator command refused: {e}");
+                            let _ = self.handle.command_result(verified.id().clone(), Err(e));
+                        }
+                    },
+                }
+            }
         }
     }
 }
 
+/// A target decision: the flight its candidate id names (`None` for
+/// release) and the scan controller's decision.
+type TargetDecision = (Option<u64>, Decision);
+
 /// The scan controller's decision a target action asks for; `Err` holds
-/// why the candidate id is not one.
-fn target_decision(action: &Action) -> Option<Result<Decision, String>> {
-    let id = |text: &str| {
-        text.parse::<u64>()
-            .map(CandidateId)
-            .map_err(|_| format!("candidate_id {text:?} is not a candidate this daemon proposed"))
+/// why the candidate id is not one of this vehicle's.
+fn target_decision(vehicle_id: &str, action: &Action) -> Option<Result<TargetDecision, String>> {
+    let id = |text: &str| -> Result<(u64, CandidateId), String> {
+        let rest = text
+            .strip_prefix(vehicle_id)
+            .and_then(|r| r.strip_prefix('/'))
+            .ok_or_else(|| {
+                format!("candidate_id {text:?} is not a candidate vehicle {vehicle_id:?} proposed")
+            })?;
+        parse_candidate_id(rest)
+    };
+    let with = |text: &str, make: fn(CandidateId) -> Decision| {
+        id(text).map(|(flight, n)| (Some(flight), make(n)))
     };
     Some(match action {
-        Action::ConfirmTarget { candidate_id } => id(candidate_id).map(Decision::Confirm),
-        Action::RejectTarget { candidate_id } => id(candidate_id).map(Decision::Reject),
-        Action::Follow { candidate_id } => id(candidate_id).map(Decision::Follow),
-        Action::Release => Ok(Decision::Release),
+        Action::ConfirmTarget { candidate_id } => with(candidate_id, Decision::Confirm),
+        Action::RejectTarget { candidate_id } => with(candidate_id, Decision::Reject),
+        Action::Follow { candidate_id } => with(candidate_id, Decision::Follow),
+        Action::Release => Ok((None, Decision::Release)),
         _ => return None,
     })
 }
@@ -285,7 +375,7 @@ fn target_decision(action: &Action) -> Option<Result<Decision, String>> {
 impl OperatorState {
     /// Hands a target decision to the scan controller off the bridge's
     /// mailbox and answers the operator with its verdict.
-    fn decide_target(&self, verified: &VerifiedCommand, decision: Result<Decision, String>) {
+    fn decide_target(&self, verified: &VerifiedCommand, decision: Result<TargetDecision, String>) {
         let handle = self.handle.clone();
         let scan = self.peers.scan();
         let id = verified.id().clone();
@@ -293,9 +383,16 @@ impl OperatorState {
             let result = match (decision, scan) {
                 (Err(e), _) => Err(e),
                 (_, None) => Err("no scan controller is running on this airframe".to_string()),
-                (Ok(decision), Some(scan)) => {
-                    match ractor::call_t!(scan, |reply| ScanMsg::Decide { decision, reply }, 2_000)
-                    {
+                (Ok((flight, decision)), Some(scan)) => {
+                    match ractor::call_t!(
+                        scan,
+                        |reply| ScanMsg::Decide {
+                            flight,
+                            decision,
+                            reply
+                        },
+                        2_000
+                    ) {
                         Ok(Ok(())) => Ok(format!("{decision:?} taken")),
                         Ok(Err(reason)) => Err(reason),
                         Err(e) => Err(format!("the scan controller did not answer: {e}")),
@@ -307,10 +404,10 @@ impl OperatorState {
     }
 }
 
-/// A candidate as the protocol shows it.
-fn candidate_event(c: &mxd_core::scan::Candidate) -> OutboundEvent {
+/// A candidate as the protocol shows it: `VEHICLE/FLIGHT-N`.
+fn candidate_event(vehicle_id: &str, c: &mxd_core::scan::Candidate) -> OutboundEvent {
     OutboundEvent::TargetCandidate(mxd_operator::events::TargetCandidate {
-        candidate_id: c.id.0.to_string(),
+        candidate_id: format!("{vehicle_id}/{}", candidate_id_text(c.flight, c.id)),
         class: c.class.clone(),
         lat_deg: c.position.lat_deg,
         lon_deg: c.position.lon_deg,
@@ -334,7 +431,10 @@ async fn drain(
     events: BridgeEvents,
     handle: OperatorHandle,
     state_now: Arc<std::sync::Mutex<Option<FlightState>>>,
+    bindings: Arc<Bindings>,
+    vehicle_id: String,
 ) {
+    let salt = bindings.salt(&vehicle_id);
     let mut events = events.lock().await;
     while let Some(event) = events.recv().await {
         match event {
@@ -345,7 +445,13 @@ async fn drain(
                 }
             }
             BridgeEvent::Executor(Command::BitReported(report)) => {
-                drop(handle.publish(bit_report_event(&report)));
+                let event = bit_report_event(&report, &bindings.mission_sha256, &salt);
+                if let OutboundEvent::BitReport { report_id, .. } = &event
+                    && let Ok(mut last) = bindings.last_report.lock()
+                {
+                    *last = Some(report_id.clone());
+                }
+                drop(handle.publish(event));
             }
             BridgeEvent::Executor(command) => {
                 if let Command::StateChanged { to, .. } = &command
@@ -358,7 +464,7 @@ async fn drain(
                 }
             }
             BridgeEvent::Health(h) => drop(handle.publish(health_event(&h))),
-            BridgeEvent::Target(c) => drop(handle.publish(candidate_event(&c))),
+            BridgeEvent::Target(c) => drop(handle.publish(candidate_event(&vehicle_id, &c))),
             BridgeEvent::Alert {
                 severity,
                 alert,

@@ -40,8 +40,10 @@ pub enum ScanMsg {
     /// A verified operator decision.
     Decision(Decision),
     /// A verified operator decision, answered with whether the scan
-    /// controller took it (and why not).
+    /// controller took it (and why not). `flight` is the flight its
+    /// candidate id named (`None`: release).
     Decide {
+        flight: Option<u64>,
         decision: Decision,
         reply: RpcReplyPort<Result<(), String>>,
     },
@@ -172,7 +174,9 @@ impl Actor for ScanActor {
         };
         let ticker = myself.send_interval(args.tick, || ScanMsg::Tick);
         Ok(ScanState {
-            controller: ScanController::new(args.config),
+            // Each incarnation numbers its candidates as a new flight, so an
+            // id from before a restart names nothing now.
+            controller: ScanController::for_flight(args.config, unix_now_ms()),
             limits: args.limits,
             executor: args.executor,
             notices: args.notices,
@@ -220,8 +224,13 @@ impl Actor for ScanActor {
             ScanMsg::Decision(d) => {
                 state.step(now, ScanInput::Decision(d));
             }
-            ScanMsg::Decide { decision, reply } => {
-                let refused = state.step(now, ScanInput::Decision(decision));
+            ScanMsg::Decide {
+                flight,
+                decision,
+                reply,
+            } => {
+                let outputs = state.controller.decide(now, flight, decision);
+                let refused = state.route(outputs);
                 let _ = reply.send(refused.map_or(Ok(()), Err));
             }
             ScanMsg::KnownObjects(k) => {
@@ -266,8 +275,13 @@ impl ScanState {
     /// Steps the controller and routes its outputs; returns the reason a
     /// decision was refused, if one was.
     fn step(&mut self, now: mxd_core::time::MonoTime, input: ScanInput) -> Option<String> {
+        let outputs = self.controller.step(now, input);
+        self.route(outputs)
+    }
+
+    fn route(&mut self, outputs: Vec<ScanOutput>) -> Option<String> {
         let mut refused = None;
-        for output in self.controller.step(now, input) {
+        for output in outputs {
             let to_executor = match output {
                 ScanOutput::Hint { hint_id, target } => {
                     Some(Event::MiddleWaypointHint { hint_id, target })

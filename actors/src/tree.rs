@@ -146,6 +146,8 @@ pub struct TreeSpec {
     pub operator: Option<ServerConfig>,
     /// The overlay's rate over the operator link.
     pub overlay_rate_hz: f64,
+    /// What a signed launch and acknowledgement must name.
+    pub bindings: Arc<crate::operator::Bindings>,
     /// Set by the operator bridge while a ground station is connected; the
     /// services read it for the BIT.
     pub operator_link_up: Arc<AtomicBool>,
@@ -772,6 +774,7 @@ impl RootState {
                     peers: self.peers.clone(),
                     events: Arc::clone(&self.events),
                     overlay_rate_hz: self.spec.overlay_rate_hz,
+                    bindings: Arc::clone(&self.spec.bindings),
                 };
                 let (op, _) = Actor::spawn_linked(None, OperatorActor, args, sup).await?;
                 self.running.insert(op.get_id(), child);

@@ -24,6 +24,7 @@ use tokio::time::timeout;
 fn candidate(id: u64) -> Candidate {
     Candidate {
         id: CandidateId(id),
+        flight: 0,
         class: "vehicle".into(),
         confidence: 0.9,
         position: LatLon::new(-35.3620, 149.1650),

@@ -209,6 +209,7 @@ async fn follow_before_fly_mission_is_refused_to_the_operator_and_the_executor_h
         panic!("proposed")
     };
     let answer = call!(scan, |reply| ScanMsg::Decide {
+        flight: Some(c.flight),
         decision: Decision::Follow(c.id),
         reply
     })

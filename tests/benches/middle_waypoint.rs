@@ -136,6 +136,7 @@ async fn fly(waypoints: usize, samples: usize) -> (Vec<Duration>, usize) {
         operator_listen: Some(format!("127.0.0.1:{port}")),
         data_dir: Some(dir.join("data")),
         map_objects: Some(root().join("config/map-objects.json")),
+        sitl: true,
         ..Overrides::default()
     };
     let mut daemon = mxd::daemon::start(loaded, overrides)

@@ -128,10 +128,7 @@ async fn launch(rig: &Rig) -> Station {
         .wait_state("BIT_OK", Duration::from_secs(60))
         .await
         .unwrap_or_else(|e| panic!("{e}; states {:?}", rig.states()));
-    let r = station
-        .command(Action::Launch, "targets e2e")
-        .await
-        .unwrap();
+    let r = station.launch("targets e2e").await.unwrap();
     assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(60))

@@ -138,6 +138,7 @@ impl Rig {
             operator_listen: Some(format!("127.0.0.1:{}", free_port())),
             data_dir: Some(self.dir.join("data")),
             map_objects,
+            sitl: true,
             ..Overrides::default()
         };
         let mut daemon = mxd::daemon::start(loaded, overrides)
@@ -322,15 +323,35 @@ async fn signed_launch_flies_the_mission_through_an_operator_link_outage_and_no_
 
     // A forged launch (a key the daemon does not hold) is refused by the
     // bridge, audited, and nothing moves.
-    let forged = rig.forger().sign(Action::Launch, "forged").unwrap();
+    let launch = station.launch_action().await.unwrap();
+    let forged = rig.forger().sign(launch.clone(), "forged").unwrap();
     let r = station.send(forged).await.unwrap();
     assert!(!accepted(&r), "{r:?}");
     assert_eq!(r.code.as_deref(), Some("bad_signature"), "{r:?}");
+    // The right key, signed for another vehicle (a capture off its link):
+    // refused by the bridge.
+    let elsewhere = rig
+        .signer()
+        .with_vehicle("another-drone")
+        .sign(launch, "read off another drone's link")
+        .unwrap();
+    let r = station.send(elsewhere).await.unwrap();
+    assert_eq!(r.code.as_deref(), Some("wrong_vehicle"), "{r:?}");
+    // The right key and vehicle, signed for another mission: refused.
+    let other_mission = Action::Launch {
+        mission_sha256: "0".repeat(64),
+    };
+    let r = station
+        .command(other_mission, "another plan")
+        .await
+        .unwrap();
+    assert!(!accepted(&r), "{r:?}");
+    assert!(r.reason.contains("this vehicle flies"), "{r:?}");
     tokio::time::sleep(Duration::from_millis(500)).await;
     assert_eq!(rig.executor_state().await, FlightState::BitOk);
     assert!(!rig.intents().contains(&Intent::Arm));
 
-    let r = station.command(Action::Launch, "e2e").await.unwrap();
+    let r = station.launch("e2e").await.unwrap();
     assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(60))
@@ -681,16 +702,26 @@ async fn a_degraded_bit_waits_for_a_signed_acknowledgement_and_a_forged_one_does
             .any(|l| l.item == "map_objects" && l.verdict == "DEGRADED"),
         "{lines:?}"
     );
-    let forged = rig
-        .forger()
-        .sign(Action::AcknowledgeDegradedBit, "forged")
-        .unwrap();
+    let ack = station.acknowledge_action().await.unwrap();
+    let forged = rig.forger().sign(ack, "forged").unwrap();
     let r = station.send(forged).await.unwrap();
     assert!(!accepted(&r));
+    // An acknowledgement of another report acknowledges nothing.
+    let r = station
+        .command(
+            Action::AcknowledgeDegradedBit {
+                bit_report_id: "0123456789abcdef".into(),
+            },
+            "some other report",
+        )
+        .await
+        .unwrap();
+    assert!(!accepted(&r), "{r:?}");
+    assert!(r.reason.contains("the report waiting is"), "{r:?}");
     tokio::time::sleep(Duration::from_secs(1)).await;
     assert_eq!(rig.executor_state().await, FlightState::HealthOk);
     let r = station
-        .command(Action::AcknowledgeDegradedBit, "cache is from this morning")
+        .acknowledge_bit("cache is from this morning")
         .await
         .unwrap();
     assert!(accepted(&r), "{r:?}");
@@ -728,7 +759,7 @@ async fn a_failed_bit_moves_nothing() {
         )
         .await
         .unwrap();
-    let r = station.command(Action::Launch, "try anyway").await.unwrap();
+    let r = station.launch("try anyway").await.unwrap();
     assert!(!accepted(&r), "{r:?}");
     tokio::time::sleep(Duration::from_secs(1)).await;
     assert_eq!(rig.executor_state().await, FlightState::HealthOk);
@@ -769,7 +800,7 @@ async fn battery_thresholds_and_the_signed_override() {
         .await
         .unwrap();
     assert!(accepted(&r), "{r:?}");
-    let r = station.command(Action::Launch, "battery").await.unwrap();
+    let r = station.launch("battery").await.unwrap();
     assert!(accepted(&r), "{r:?}");
     let deadline = tokio::time::Instant::now() + FLIGHT;
     while !rig

@@ -132,7 +132,7 @@ async fn run() -> Result<()> {
     let health_port = free_port()?;
     let health = format!("127.0.0.1:{health_port}");
     let mut daemon = Command::new(env!("CARGO_BIN_EXE_mxd"))
-        .args(["run", "--log-format", "json", "--config"])
+        .args(["run", "--sitl", "--log-format", "json", "--config"])
         .arg(&config)
         .args(["--connect", &format!("udpout:{}", sim.local_addr())])
         .args(["--health-listen", &health])

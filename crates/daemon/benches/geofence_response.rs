@@ -407,6 +407,7 @@ async fn sample(bench: &Bench, breach: LatLon, tree: bool) -> Result<Result<Samp
             health: HealthSpec::default(),
             operator: Some(operator),
             overlay_rate_hz: 5.0,
+            bindings: mxd_actors::operator::Bindings::new(""),
             operator_link_up: Arc::default(),
             scan: None,
             mission_client: None,

@@ -5,7 +5,10 @@
 //! the `[operator]` section) and starts it; [`Daemon::run_until_signal`]
 //! logs what the executor does and stops everything in order on SIGTERM or
 //! SIGINT, so the tlog, the audit log and the event queue are flushed and
-//! closed, never left half-written. The same function runs under `mxd
+//! closed, never left half-written. SIGHUP reloads the operator list from
+//! the configuration file (revocation, expiry, roles) without a restart; a
+//! file that does not load is refused with the reason and the old list
+//! stays. The same function runs under `mxd
 //! run`, in the end-to-end tests, and under the SITL daemon scenario.
 
 use std::net::SocketAddr;
@@ -49,6 +52,9 @@ pub struct Overrides {
     /// Replaces `mission_client.server`; without a `[mission_client]`
     /// section, runs the mission client with its defaults.
     pub ground_server: Option<String>,
+    /// `mxd run --sitl`: against the simulator, so the simulator's
+    /// checked-in operator keys may be enrolled. Never set on a vehicle.
+    pub sitl: bool,
 }
 
 /// The `[scan]` section as the tree takes it.
@@ -126,6 +132,17 @@ pub struct Daemon {
     /// The operator link's URL, when there is one.
     pub operator_url: Option<String>,
     report: ReportSpec,
+    /// Where SIGHUP reads the operator list again.
+    reload: Reload,
+}
+
+/// What a reload needs: the file and the command line it was read with,
+/// and the vehicle id in force (a reload may not rename the vehicle).
+#[derive(Clone, Debug)]
+struct Reload {
+    config_path: PathBuf,
+    overrides: Overrides,
+    vehicle_id: Option<String>,
 }
 
 /// What the flight report written at DONE needs besides the flight folder.
@@ -143,7 +160,15 @@ pub fn operator_config(
     loaded: &Loaded,
     overrides: &Overrides,
 ) -> Result<Option<ServerConfig>, StartFailure> {
-    let Some(table) = &loaded.config.operator else {
+    operator_config_of(&loaded.config, &loaded.config_path, overrides)
+}
+
+fn operator_config_of(
+    config: &mxd_core::config::Config,
+    config_path: &Path,
+    overrides: &Overrides,
+) -> Result<Option<ServerConfig>, StartFailure> {
+    let Some(table) = &config.operator else {
         return Ok(None);
     };
     let explicit_dir = table.contains_key("state_dir");
@@ -154,9 +179,10 @@ pub fn operator_config(
     if let Some(listen) = &overrides.operator_listen {
         section.listen = listen.clone();
     }
-    let base = loaded.config_path.parent().unwrap_or(Path::new("."));
+    section.sitl = overrides.sitl;
+    let base = config_path.parent().unwrap_or(Path::new("."));
     if !explicit_dir {
-        section.state_dir = flight_dir(loaded, overrides).join("operator");
+        section.state_dir = flight_dir_of(config, config_path, overrides).join("operator");
     } else if section.state_dir.is_relative() {
         section.state_dir = base.join(&section.state_dir);
     }
@@ -167,13 +193,19 @@ pub fn operator_config(
 }
 
 fn flight_dir(loaded: &Loaded, overrides: &Overrides) -> PathBuf {
-    let base = loaded.config_path.parent().unwrap_or(Path::new("."));
+    flight_dir_of(&loaded.config, &loaded.config_path, overrides)
+}
+
+fn flight_dir_of(
+    config: &mxd_core::config::Config,
+    config_path: &Path,
+    overrides: &Overrides,
+) -> PathBuf {
+    let base = config_path.parent().unwrap_or(Path::new("."));
     match &overrides.data_dir {
         Some(dir) => dir.clone(),
-        None if loaded.config.flight_log.dir.is_relative() => {
-            base.join(&loaded.config.flight_log.dir)
-        }
-        None => loaded.config.flight_log.dir.clone(),
+        None if config.flight_log.dir.is_relative() => base.join(&config.flight_log.dir),
+        None => config.flight_log.dir.clone(),
     }
 }
 
@@ -201,6 +233,11 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         .context("link.connection")
         .map_err(StartFailure::Config)?;
     let operator = operator_config(&loaded, &overrides)?;
+    let reload = Reload {
+        config_path: loaded.config_path.clone(),
+        overrides: overrides.clone(),
+        vehicle_id: operator.as_ref().map(|o| o.policy.vehicle_id.clone()),
+    };
     let scan = scan_spec(&loaded, &overrides)?;
     let mission_client = mission_client_spec(&loaded, &overrides).await?;
     let health_listen = parse_addr(
@@ -249,6 +286,7 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         },
         operator,
         overlay_rate_hz: config.telemetry.overlay_rate_hz,
+        bindings: mxd_actors::operator::Bindings::new(loaded.mission_sha256.clone()),
         operator_link_up,
         scan,
         mission_client,
@@ -266,6 +304,7 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
         flight_dir,
         operator_url,
         report,
+        reload,
     })
 }
 
@@ -298,6 +337,42 @@ pub enum Ended {
 }
 
 impl Daemon {
+    /// Reads the configuration file again and puts its operator list in
+    /// force (what SIGHUP does). Anything wrong with the file, or a renamed
+    /// vehicle, refuses the reload and the list in force stays.
+    pub async fn reload_operators(&self) -> Result<String> {
+        let refused = "operator list not reloaded, the old one stays";
+        let path = &self.reload.config_path;
+        let config = crate::load::load_config(path).with_context(|| refused.to_string())?;
+        let fresh = operator_config_of(&config, path, &self.reload.overrides)
+            .map_err(|e| anyhow::anyhow!("{refused}: {e}"))?;
+        let Some(fresh) = fresh else {
+            anyhow::bail!(
+                "{refused}: {} has no [operator] section now",
+                path.display()
+            );
+        };
+        if self.reload.vehicle_id.as_deref() != Some(fresh.policy.vehicle_id.as_str()) {
+            anyhow::bail!(
+                "{refused}: operator.vehicle_id changed to {:?}; renaming the vehicle needs a restart",
+                fresh.policy.vehicle_id
+            );
+        }
+        let Some(op) = self.tree.peers.operator() else {
+            anyhow::bail!("{refused}: the operator bridge is not running");
+        };
+        let operators = fresh.operators;
+        match ractor::call_t!(
+            op,
+            |reply| mxd_actors::operator::OperatorMsg::ReplaceOperators(operators, reply),
+            5_000
+        ) {
+            Ok(Ok(summary)) => Ok(summary),
+            Ok(Err(e)) => Err(anyhow::anyhow!(e)),
+            Err(e) => Err(anyhow::anyhow!("{refused}: the bridge did not answer: {e}")),
+        }
+    }
+
     /// Logs the executor's notices until SIGTERM/SIGINT, then stops every
     /// child in order. States and alerts also go to the flight folder's
     /// record (`report::events`), and at DONE the flight report is written
@@ -310,14 +385,25 @@ impl Daemon {
         #[cfg(unix)]
         let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
             .context("installing the SIGTERM handler")?;
+        #[cfg(unix)]
+        let mut hup = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::hangup())
+            .context("installing the SIGHUP handler")?;
         let ended = loop {
             #[cfg(unix)]
             let sigterm = term.recv();
             #[cfg(not(unix))]
             let sigterm = std::future::pending::<Option<()>>();
+            #[cfg(unix)]
+            let sighup = hup.recv();
+            #[cfg(not(unix))]
+            let sighup = std::future::pending::<Option<()>>();
             tokio::select! {
                 _ = tokio::signal::ctrl_c() => break Ended::Signal("SIGINT"),
                 _ = sigterm => break Ended::Signal("SIGTERM"),
+                _ = sighup => match self.reload_operators().await {
+                    Ok(summary) => tracing::info!("SIGHUP: operator list reloaded: {summary}"),
+                    Err(e) => tracing::error!("SIGHUP: {e:#}"),
+                },
                 notice = self.tree.notices.recv() => match notice {
                     Some(notice) => {
                         log_notice(&notice);

@@ -21,6 +21,8 @@ pub struct Loaded {
     pub config_path: PathBuf,
     pub mission: Mission,
     pub mission_path: PathBuf,
+    /// SHA-256 of the mission file as read: what a signed launch names.
+    pub mission_sha256: String,
 }
 
 /// Reads and validates `config_path`, then the mission (or `mission_override`).
@@ -36,12 +38,13 @@ pub fn load(config_path: &Path, mission_override: Option<&Path>) -> Result<Loade
         Some(path) => path.to_path_buf(),
         None => base.join(&config.mission.path),
     };
-    let mission = load_mission(&mission_path, &config)?;
+    let (mission, mission_sha256) = load_mission_hashed(&mission_path, &config)?;
     Ok(Loaded {
         config,
         config_path: config_path.to_path_buf(),
         mission,
         mission_path,
+        mission_sha256,
     })
 }
 
@@ -152,8 +155,16 @@ fn not_found(tried: &[PathBuf]) -> String {
 
 /// Reads one mission file in either format and validates it.
 pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading mission {}", path.display()))?;
+    load_mission_hashed(path, config).map(|(mission, _)| mission)
+}
+
+/// [`load_mission`] and the SHA-256 of the bytes it parsed, read once.
+pub fn load_mission_hashed(path: &Path, config: &Config) -> Result<(Mission, String)> {
+    let bytes =
+        std::fs::read(path).with_context(|| format!("reading mission {}", path.display()))?;
+    let hash = mxd_operator::command::mission_sha256(&bytes);
+    let text = String::from_utf8(bytes)
+        .with_context(|| format!("reading mission {}: not UTF-8", path.display()))?;
     let limits = &config.mission_limits();
     let id = path
         .file_stem()
@@ -161,7 +172,7 @@ pub fn load_mission(path: &Path, config: &Config) -> Result<Mission> {
         .unwrap_or("qgc-plan");
     let parsed = import_mission(&text, id, limits).map(|(_, mission)| mission);
     match parsed {
-        Ok(mission) => Ok(mission),
+        Ok(mission) => Ok((mission, hash)),
         Err(errors) => bail!("mission {} is not valid:\n{errors}", path.display()),
     }
 }

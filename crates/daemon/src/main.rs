@@ -40,8 +40,17 @@ enum LogFormat {
 
 #[derive(Subcommand, Debug)]
 enum AuditCmd {
-    /// Check the hash chain of an audit log; prints the summary.
-    Verify { file: PathBuf },
+    /// Check the hash chain of an audit log (every segment); prints the summary.
+    Verify {
+        /// The active file, `<state_dir>/audit.jsonl`; its rotated
+        /// segments beside it are read too.
+        file: PathBuf,
+        /// `N:HEAD` from an event's `audit` field (kept by the ground):
+        /// the log must hold line N with that hash, so nothing the ground
+        /// was told of was rewritten or removed.
+        #[arg(long, value_name = "N:HEAD")]
+        anchor: Option<mxd_operator::audit::AuditAnchor>,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -76,6 +85,11 @@ enum Cmd {
         /// the mission client with its defaults when the config has none).
         #[arg(long)]
         ground_server: Option<String>,
+        /// Against the simulator only: lets the configuration enrol the
+        /// simulator's operator keys, whose private halves are in the
+        /// repository. A vehicle's daemon never gets this flag.
+        #[arg(long)]
+        sitl: bool,
     },
     /// The operator audit log.
     Audit {
@@ -231,6 +245,7 @@ async fn main() -> Result<()> {
             map_objects,
             scan_feed,
             ground_server,
+            sitl,
         } => {
             let overrides = Overrides {
                 connect,
@@ -240,15 +255,25 @@ async fn main() -> Result<()> {
                 map_objects,
                 scan_feed,
                 ground_server,
+                sitl,
             };
             let code = run_daemon(config, mission, overrides).await;
             std::process::exit(code);
         }
         Cmd::Audit {
-            command: AuditCmd::Verify { file },
-        } => match mxd_operator::verify_audit(&file) {
+            command: AuditCmd::Verify { file, anchor },
+        } => match mxd_operator::audit::verify_audit_to(&file, anchor.as_ref()) {
             Ok(summary) => {
-                println!("{}: chain verifies: {summary:?}", file.display());
+                let anchored = anchor.map_or(String::new(), |a| {
+                    format!("; line {} matches the anchor {a}", a.n)
+                });
+                println!(
+                    "{}: chain verifies: {} lines in {} segment(s), head {}{anchored}",
+                    file.display(),
+                    summary.lines,
+                    summary.segments,
+                    summary.head
+                );
                 Ok(())
             }
             Err(e) => {

@@ -24,9 +24,9 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
+use mxd_operator::OutboundEvent;
 use mxd_operator::client::{CounterFile, Signer};
 use mxd_operator::keys::read_key_file;
-use mxd_operator::{Action, OutboundEvent};
 use mxd_sitl::{Endpoint, SimConfig, Timing};
 
 use crate::station::{Station, accepted};
@@ -133,7 +133,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
     let log = std::fs::File::create(&log_path)?;
     let mut command = tokio::process::Command::new(exe);
     command
-        .args(["run", "--log-format", "json", "--config"])
+        .args(["run", "--sitl", "--log-format", "json", "--config"])
         .arg(&config)
         .args(["--connect", &connect, "--data-dir"])
         .arg(&data)
@@ -380,9 +380,7 @@ async fn script_targets(t: Targets<'_>, url: &str, data: &Path) -> Result<String
     let left = || deadline.saturating_duration_since(Instant::now());
     println!("mxd sitl: operator connected, waiting for BIT_OK");
     station.wait_state("BIT_OK", left()).await?;
-    let r = station
-        .command(Action::Launch, "just sitl --scenario")
-        .await?;
+    let r = station.launch("just sitl --scenario").await?;
     if !accepted(&r) {
         bail!("launch refused: {}", r.reason);
     }
@@ -452,7 +450,7 @@ async fn script(
     let left = |o: &SitlDaemonOptions| o.timeout.saturating_sub(started.elapsed());
     println!("mxd sitl: operator connected, waiting for BIT_OK");
     station.wait_state("BIT_OK", left(opts)).await?;
-    let r = station.command(Action::Launch, "just sitl").await?;
+    let r = station.launch("just sitl").await?;
     if !accepted(&r) {
         bail!("launch refused: {}", r.reason);
     }

@@ -7,7 +7,9 @@
 //! operator-link outage: no heartbeats, connection closed) and come back
 //! resuming after the last event it saw, as a ground station would. What
 //! it received is kept in order so a caller can check that nothing was
-//! lost or delivered twice.
+//! lost or delivered twice. It signs for the vehicle that answered (unless
+//! its signer names one), and launches and acknowledges what the last BIT
+//! report names: the mission's hash and the report's id.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -87,6 +89,10 @@ impl Station {
     pub async fn connect(url: &str, signer: Signer) -> Result<Station> {
         let operator_id = signer.operator_id().to_string();
         let client = connect(url, &operator_id, None).await?;
+        let signer = match signer.vehicle_id() {
+            Some(_) => signer,
+            None => signer.with_vehicle(client.welcome().vehicle_id.clone()),
+        };
         let log = Arc::new(Mutex::new(StationLog {
             connections: 1,
             ..StationLog::default()
@@ -111,6 +117,59 @@ impl Station {
     pub async fn command(&self, action: Action, rationale: &str) -> Result<CommandResult> {
         let signed = self.signer.sign(action, rationale)?;
         self.send(signed).await
+    }
+
+    /// The last BIT report received: its id and the mission hash it names.
+    pub fn last_bit_report(&self) -> Option<(String, String)> {
+        self.log
+            .lock()
+            .expect("station log")
+            .events
+            .iter()
+            .rev()
+            .find_map(|r| match &r.event {
+                OutboundEvent::BitReport {
+                    report_id,
+                    mission_sha256,
+                    ..
+                } => Some((report_id.clone(), mission_sha256.clone())),
+                _ => None,
+            })
+    }
+
+    /// A launch of the mission the last BIT report names (waits up to 10 s
+    /// for one).
+    pub async fn launch_action(&self) -> Result<Action> {
+        let (_, mission_sha256) = self.bit_report().await?;
+        Ok(Action::Launch { mission_sha256 })
+    }
+
+    /// An acknowledgement of the last BIT report (waits up to 10 s for one).
+    pub async fn acknowledge_action(&self) -> Result<Action> {
+        let (bit_report_id, _) = self.bit_report().await?;
+        Ok(Action::AcknowledgeDegradedBit { bit_report_id })
+    }
+
+    async fn bit_report(&self) -> Result<(String, String)> {
+        self.wait_for("BIT report", Duration::from_secs(10), |e| {
+            matches!(e, OutboundEvent::BitReport { .. })
+        })
+        .await?;
+        self.last_bit_report()
+            .context("a BIT report arrived and was not kept")
+    }
+
+    /// Signs a launch of the mission the BIT report named and waits for
+    /// its result.
+    pub async fn launch(&self, rationale: &str) -> Result<CommandResult> {
+        let action = self.launch_action().await?;
+        self.command(action, rationale).await
+    }
+
+    /// Acknowledges the last BIT report and waits for the result.
+    pub async fn acknowledge_bit(&self, rationale: &str) -> Result<CommandResult> {
+        let action = self.acknowledge_action().await?;
+        self.command(action, rationale).await
     }
 
     /// Sends a command as it is (forged, replayed …) and waits for its result.

@@ -17,7 +17,6 @@ use std::time::Duration;
 
 use mxd::station::{Station, accepted};
 use mxd_ground::{Fault, GroundConfig, GroundServer};
-use mxd_operator::Action;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
@@ -141,9 +140,7 @@ async fn fly(draw: Draw) {
     };
     let bit = station.wait_state("BIT_OK", Duration::from_secs(90)).await;
     assert!(bit.is_ok(), "{bit:?}; {replay}; logs in {}", dir.display());
-    assert!(accepted(
-        &station.command(Action::Launch, "chaos").await.unwrap()
-    ));
+    assert!(accepted(&station.launch("chaos").await.unwrap()));
 
     let killer = async {
         let k = draw.kill?;

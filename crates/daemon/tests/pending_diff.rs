@@ -30,7 +30,7 @@ fn spawn(
 ) -> DaemonProcess {
     let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
     std::process::Command::new(env!("CARGO_BIN_EXE_mxd"))
-        .args(["run", "--log-format", "json", "--config"])
+        .args(["run", "--sitl", "--log-format", "json", "--config"])
         .arg(root().join("config/sitl-daemon.toml"))
         .args(["--connect", connect])
         .args(["--health-listen", "127.0.0.1:0"])
@@ -69,10 +69,7 @@ async fn a_pending_diff_survives_a_sigkill_and_is_applied_exactly_once() {
         .wait_state("BIT_OK", Duration::from_secs(90))
         .await
         .unwrap();
-    let r = station
-        .command(Action::Launch, "pending diff")
-        .await
-        .unwrap();
+    let r = station.launch("pending diff").await.unwrap();
     assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(60))

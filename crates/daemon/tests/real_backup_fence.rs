@@ -20,7 +20,7 @@ use std::time::Duration;
 use mxd::station::{Station, accepted};
 use mxd_core::geofence::FenceSet;
 use mxd_core::position::LatLon;
-use mxd_operator::{Action, OutboundEvent};
+use mxd_operator::OutboundEvent;
 
 mod common;
 use common::ardupilot::{ArduPilot, Vehicle};
@@ -182,12 +182,7 @@ async fn killed_mid_flight_and_pushed_out_turns_back_at_the_autopilots_fence(
         });
     let backup_line = backup_line.expect("the BIT reports the backup fence set and read back");
     eprintln!("BIT: {backup_line}");
-    assert!(accepted(
-        &station
-            .command(Action::Launch, "backup fence")
-            .await
-            .unwrap()
-    ));
+    assert!(accepted(&station.launch("backup fence").await.unwrap()));
     station
         .wait_state("FLY_MISSION", Duration::from_secs(180))
         .await

@@ -159,10 +159,7 @@ async fn fly(p: Profile) {
     let bit = station.wait_state("BIT_OK", Duration::from_secs(240)).await;
     assert!(bit.is_ok(), "{bit:?}; {context}");
     if p.vehicle == Vehicle::Copter {
-        let r = station
-            .command(Action::Launch, "real targets")
-            .await
-            .unwrap();
+        let r = station.launch("real targets").await.unwrap();
         assert!(accepted(&r), "{r:?}");
     } else {
         let wait = station

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
 use mxd::station::{Station, accepted};
-use mxd_operator::{Action, OutboundEvent};
+use mxd_operator::OutboundEvent;
 
 mod common;
 use common::{free_port, signer, simulated_copter, spawn_daemon};
@@ -49,12 +49,7 @@ async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive(
         .wait_state("BIT_OK", Duration::from_secs(90))
         .await
         .unwrap();
-    assert!(accepted(
-        &station
-            .command(Action::Launch, "sigkill test")
-            .await
-            .unwrap()
-    ));
+    assert!(accepted(&station.launch("sigkill test").await.unwrap()));
     station
         .wait_state("FLY_MISSION", Duration::from_secs(60))
         .await

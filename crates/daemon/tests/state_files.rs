@@ -8,9 +8,9 @@ use std::process::Command;
 use std::time::Duration;
 
 use mxd::station::{Station, accepted};
+use mxd_operator::OutboundEvent;
 use mxd_operator::events::Severity;
 use mxd_operator::queue::EventQueue;
-use mxd_operator::{Action, OutboundEvent};
 
 mod common;
 use common::{free_port, signer, simulated_copter, spawn_daemon};
@@ -92,12 +92,7 @@ async fn a_flipped_bit_in_the_event_queue_is_quarantined_and_the_drone_flies() {
         .wait_state("BIT_OK", Duration::from_secs(90))
         .await
         .unwrap();
-    assert!(accepted(
-        &station
-            .command(Action::Launch, "state files test")
-            .await
-            .unwrap()
-    ));
+    assert!(accepted(&station.launch("state files test").await.unwrap()));
     let done = station.wait_state("DONE", Duration::from_secs(120)).await;
     assert!(done.is_ok(), "{done:?}");
     {

@@ -40,10 +40,11 @@ async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
     let config = ServerConfig::new(
         "127.0.0.1:0".parse()?,
         dir.path().join("state"),
-        vec![AuthorizedOperator {
-            id: "bench".into(),
-            public_key: public_key_text(&key.verifying_key()),
-        }],
+        vec![AuthorizedOperator::new(
+            "bench",
+            public_key_text(&key.verifying_key()),
+            mxd_operator::keys::Role::Pilot,
+        )],
     );
     let (handle, mut inbound) = OperatorServer::start(config).await?;
     let h = handle.clone();
@@ -54,7 +55,8 @@ async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
             }
         }
     });
-    let signer = Signer::new(key, "bench", CounterFile::new(dir.path().join("counter")));
+    let signer = Signer::new(key, "bench", CounterFile::new(dir.path().join("counter")))
+        .with_vehicle(mxd_operator::config::TEST_VEHICLE);
     let mut client = Client::connect(
         &handle.url(),
         Hello {

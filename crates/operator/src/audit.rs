@@ -9,8 +9,18 @@
 //! the last line unfinished; that is reported as a torn tail, and
 //! [`AuditLog::open`] cuts it off, keeping its bytes in a note record.
 //! Removing whole lines from the end, or rewriting every line after an edit,
-//! leaves a valid chain: that needs an anchor from elsewhere, which is why
-//! each `command_result` carries the hash of the line that recorded it.
+//! leaves a valid chain: that needs an anchor from elsewhere. Every event the
+//! ground receives carries one ([`AuditAnchor`]: the line count and the head
+//! hash when it was sent), and each `command_result` the hash of the line
+//! that recorded it; [`verify_audit_to`] proves the log up to an anchor, so a
+//! consistent rewrite of anything the ground has seen is caught.
+//!
+//! The log is a chain of segments: `audit.jsonl` is written, and once it
+//! passes `segment_bytes` it is renamed `audit.<first line, 12 digits>.jsonl`
+//! and a new `audit.jsonl` continues the numbering and the chain. Opening
+//! reads only the newest segment (its first line carries `n` and `prev`, or,
+//! with an empty active file, the last rotated segment's end), so start-up
+//! costs one segment however long the log is; the verifier reads them all.
 //!
 //! A failed append (a full disk) is cut back to the previous length, so the
 //! chain stays appendable. The server keeps a record the disk refused in
@@ -47,6 +57,9 @@ pub enum AuditKind {
     /// The file did not verify; it was moved aside (`detail` names where)
     /// and a new chain started.
     ChainRestarted,
+    /// The operator list was replaced (a reload); `detail` lists who may
+    /// do what from here on.
+    OperatorsChanged,
 }
 
 /// One record, without its position in the chain.
@@ -94,6 +107,11 @@ pub struct LateWrite {
 }
 
 impl AuditRecord {
+    /// The operator list now in force, after a reload.
+    pub fn operators_changed(time_ms: u64, reason: String, detail: String) -> AuditRecord {
+        Self::note(time_ms, AuditKind::OperatorsChanged, reason, detail)
+    }
+
     fn note(time_ms: u64, kind: AuditKind, reason: String, detail: String) -> AuditRecord {
         AuditRecord {
             time_ms,
@@ -191,13 +209,50 @@ struct LineIn {
 /// What a verified log holds.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct AuditSummary {
+    /// The number of the last line (every line from 1 is there).
     pub lines: u64,
     pub accepted: u64,
     pub rejected: u64,
-    /// Torn-tail and chain-restart notes.
+    /// Torn-tail, chain-restart and operator-list notes.
     pub notes: u64,
     /// Hash of the last line (the value the next line's `prev` will carry).
     pub head: String,
+    /// Files read, rotated segments and the active one.
+    pub segments: usize,
+}
+
+/// A point of the chain held outside the daemon: after line `n` the head
+/// was `head`. Written `N:HASH`.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AuditAnchor {
+    pub n: u64,
+    pub head: String,
+}
+
+impl std::str::FromStr for AuditAnchor {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<AuditAnchor, String> {
+        let (n, head) = text.split_once(':').ok_or_else(|| {
+            format!("{text:?} is not N:HASH (the line count and head of an event's audit anchor)")
+        })?;
+        let n = n
+            .trim()
+            .parse()
+            .map_err(|e| format!("{n:?} is not a line count ({e})"))?;
+        let head = head.trim().to_ascii_lowercase();
+        if head.len() != 64 || !head.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(format!("{head:?} is not 64 hex digits"));
+        }
+        Ok(AuditAnchor { n, head })
+    }
+}
+
+impl std::fmt::Display for AuditAnchor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}:{}", self.n, self.head)
+    }
 }
 
 /// Why a log does not verify. Line numbers are 1-based.
@@ -226,10 +281,38 @@ pub enum AuditError {
         "line {line} is torn: {bytes} bytes without a newline at the end of the file (a crash during the last append, or a cut)"
     )]
     TornLastLine { line: u64, bytes: usize },
+    #[error(
+        "the log ends at line {lines}, before the anchor's line {anchor}: lines the ground was told of were removed"
+    )]
+    ShorterThanAnchor { lines: u64, anchor: u64 },
+    #[error(
+        "line {line} hashes to {found}, the anchor says {expected}: the log was rewritten after the ground saw it"
+    )]
+    AnchorMismatch {
+        line: u64,
+        expected: String,
+        found: String,
+    },
     #[error("audit log still holds part of a failed write and cannot cut it off")]
     Poisoned,
     #[error("{0} earlier audit records still wait for the disk")]
     Backlog(usize),
+}
+
+/// Where a scan starts: the lines before it and the head after them.
+#[derive(Clone, Debug)]
+struct Start {
+    lines: u64,
+    head: String,
+}
+
+impl Start {
+    fn genesis() -> Start {
+        Start {
+            lines: 0,
+            head: GENESIS.to_string(),
+        }
+    }
 }
 
 struct Scan {
@@ -237,21 +320,28 @@ struct Scan {
     /// Bytes of complete, verified lines.
     good_len: usize,
     head: String,
+    /// The hash of each line wanted by `hash_of`, when it was scanned.
+    wanted: Option<String>,
 }
+
+/// A failed scan: the error, the verified length, head and line count.
+type ScanFailure = (AuditError, usize, String, u64);
 
 fn line_hash(line: &[u8]) -> String {
     hex_encode(&Sha256::digest(line))
 }
 
-fn scan(bytes: &[u8]) -> Result<Scan, (AuditError, usize, String, u64)> {
+fn scan(bytes: &[u8], from: Start, hash_of: Option<u64>) -> Result<Scan, ScanFailure> {
     let mut summary = AuditSummary {
-        lines: 0,
+        lines: from.lines,
         accepted: 0,
         rejected: 0,
         notes: 0,
-        head: GENESIS.to_string(),
+        head: from.head.clone(),
+        segments: 1,
     };
-    let mut head = GENESIS.to_string();
+    let mut head = from.head;
+    let mut wanted = None;
     let mut start = 0usize;
     while start < bytes.len() {
         let line_no = summary.lines + 1;
@@ -293,6 +383,9 @@ fn scan(bytes: &[u8]) -> Result<Scan, (AuditError, usize, String, u64)> {
             _ => summary.notes += 1,
         }
         head = line_hash(line);
+        if hash_of == Some(line_no) {
+            wanted = Some(head.clone());
+        }
         summary.lines += 1;
         start += len + 1;
     }
@@ -301,16 +394,139 @@ fn scan(bytes: &[u8]) -> Result<Scan, (AuditError, usize, String, u64)> {
         summary,
         good_len: start,
         head,
+        wanted,
     })
 }
 
-/// Checks a whole log; the error names the first bad line.
+/// The first line's place in the chain (`n - 1` lines before it, `prev`).
+fn start_of(bytes: &[u8]) -> Option<Start> {
+    let end = bytes.iter().position(|&b| b == b'\n')?;
+    let first: LineIn = serde_json::from_slice(&bytes[..end]).ok()?;
+    Some(Start {
+        lines: first.n.checked_sub(1)?,
+        head: first.prev,
+    })
+}
+
+/// The rotated segments next to the active file `path`, oldest first, with
+/// the number of their first line.
+pub fn segments(path: &Path) -> Result<Vec<(u64, PathBuf)>, AuditError> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let entries = match fs::read_dir(&dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(source) => return Err(AuditError::Io { path: dir, source }),
+    };
+    let mut found = Vec::new();
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(number) = name
+            .strip_prefix(&format!("{stem}."))
+            .and_then(|rest| rest.strip_suffix(".jsonl"))
+        else {
+            continue;
+        };
+        if number.len() == 12
+            && number.bytes().all(|b| b.is_ascii_digit())
+            && let Ok(first) = number.parse()
+        {
+            found.push((first, entry.path()));
+        }
+    }
+    found.sort();
+    Ok(found)
+}
+
+fn segment_path(path: &Path, first: u64) -> PathBuf {
+    path.with_extension(format!("{first:012}.jsonl"))
+}
+
+fn read_or_empty(path: &Path) -> Result<Vec<u8>, AuditError> {
+    match fs::read(path) {
+        Ok(b) => Ok(b),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
+        Err(source) => Err(AuditError::Io {
+            path: path.to_path_buf(),
+            source,
+        }),
+    }
+}
+
+/// Checks a whole log, every segment; the error names the first bad line.
 pub fn verify_audit(path: &Path) -> Result<AuditSummary, AuditError> {
-    let bytes = fs::read(path).map_err(|source| AuditError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    scan(&bytes).map(|s| s.summary).map_err(|(e, ..)| e)
+    verify_audit_to(path, None)
+}
+
+/// [`verify_audit`], and that line `anchor.n` hashes to `anchor.head`: the
+/// log the ground was told of is this one, and nothing of it was removed.
+pub fn verify_audit_to(
+    path: &Path,
+    anchor: Option<&AuditAnchor>,
+) -> Result<AuditSummary, AuditError> {
+    let mut files: Vec<PathBuf> = segments(path)?.into_iter().map(|(_, p)| p).collect();
+    let active = read_or_empty(path)?;
+    if files.is_empty() && active.is_empty() && !path.exists() {
+        return Err(AuditError::Io {
+            path: path.to_path_buf(),
+            source: std::io::Error::from(std::io::ErrorKind::NotFound),
+        });
+    }
+    files.push(path.to_path_buf());
+    let want = anchor.map(|a| a.n).filter(|&n| n > 0);
+    let mut at = Start::genesis();
+    let mut total = AuditSummary {
+        lines: 0,
+        accepted: 0,
+        rejected: 0,
+        notes: 0,
+        head: GENESIS.to_string(),
+        segments: 0,
+    };
+    let mut found = None;
+    let last = files.len() - 1;
+    for (i, file) in files.iter().enumerate() {
+        let bytes = if i == last {
+            active.clone()
+        } else {
+            read_or_empty(file)?
+        };
+        let s = scan(&bytes, at, want).map_err(|(e, ..)| e)?;
+        total.lines = s.summary.lines;
+        total.accepted += s.summary.accepted;
+        total.rejected += s.summary.rejected;
+        total.notes += s.summary.notes;
+        total.head = s.head.clone();
+        total.segments += 1;
+        found = found.or(s.wanted);
+        at = Start {
+            lines: s.summary.lines,
+            head: s.head,
+        };
+    }
+    if let Some(anchor) = anchor {
+        if anchor.n > total.lines {
+            return Err(AuditError::ShorterThanAnchor {
+                lines: total.lines,
+                anchor: anchor.n,
+            });
+        }
+        let found = found.unwrap_or_else(|| GENESIS.to_string());
+        if found != anchor.head {
+            return Err(AuditError::AnchorMismatch {
+                line: anchor.n,
+                expected: anchor.head.clone(),
+                found,
+            });
+        }
+    }
+    Ok(total)
 }
 
 /// What [`AuditLog::open`] had to repair.
@@ -332,14 +548,18 @@ pub struct AuditLog {
     next_n: u64,
     head: String,
     poisoned: bool,
+    /// The number of the active segment's first line.
+    first_n: u64,
+    segment_bytes: u64,
 }
 
 impl AuditLog {
-    /// Opens (or creates) the log and verifies it. A torn tail is cut off
-    /// into a note; a log that does not verify is moved aside and a new
-    /// chain begins with a note naming the reason and the old file, so the
-    /// daemon can still record decisions (an abort must never fail for want
-    /// of an audit log) and the evidence is kept.
+    /// Opens (or creates) the log and verifies its newest segment. A torn
+    /// tail is cut off into a note; a segment that does not verify is moved
+    /// aside with the rest of the log and a new chain begins with a note
+    /// naming the reason and the old file, so the daemon can still record
+    /// decisions (an abort must never fail for want of an audit log) and the
+    /// evidence is kept.
     pub fn open(path: &Path, now_ms: u64) -> Result<(AuditLog, Option<AuditRecovery>), AuditError> {
         Self::open_with(path, now_ms, Disk::default())
     }
@@ -350,16 +570,58 @@ impl AuditLog {
         now_ms: u64,
         disk: Disk,
     ) -> Result<(AuditLog, Option<AuditRecovery>), AuditError> {
+        Self::open_segmented(
+            path,
+            now_ms,
+            disk,
+            crate::config::DEFAULT_AUDIT_SEGMENT_BYTES,
+        )
+    }
+
+    /// [`AuditLog::open_with`], starting a new segment past `segment_bytes`.
+    pub fn open_segmented(
+        path: &Path,
+        now_ms: u64,
+        disk: Disk,
+        segment_bytes: u64,
+    ) -> Result<(AuditLog, Option<AuditRecovery>), AuditError> {
         let io = |source| AuditError::Io {
             path: path.to_path_buf(),
             source,
         };
-        let bytes = match fs::read(path) {
-            Ok(b) => b,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-            Err(e) => return Err(io(e)),
+        let bytes = read_or_empty(path)?;
+        let rotated = segments(path)?;
+        let from = if bytes.is_empty() {
+            match rotated.last() {
+                // An empty active file (a crash right after a rotation):
+                // the chain goes on from the newest segment's end.
+                Some((_, newest)) => {
+                    let b = read_or_empty(newest)?;
+                    start_of(&b)
+                        .and_then(|from| scan(&b, from, None).ok())
+                        .map(|s| Start {
+                            lines: s.summary.lines,
+                            head: s.head,
+                        })
+                }
+                None => Some(Start::genesis()),
+            }
+        } else {
+            start_of(&bytes)
         };
-        let (good_len, head, lines, recovery, torn) = match scan(&bytes) {
+        let scanned = match from {
+            Some(from) => scan(&bytes, from, None),
+            None => Err((
+                AuditError::BadLine {
+                    line: 1,
+                    reason: "the segment's first line does not say where it is in the chain".into(),
+                },
+                0,
+                GENESIS.to_string(),
+                0,
+            )),
+        };
+        let (good_len, head, lines, recovery, torn) = match scanned {
             Ok(s) => (s.good_len, s.head, s.summary.lines, None, None),
             Err((AuditError::TornLastLine { bytes: n, .. }, good_len, head, lines)) => (
                 good_len,
@@ -370,9 +632,16 @@ impl AuditLog {
             ),
             Err((error, ..)) => {
                 let moved_to = path.with_extension(format!("broken-{now_ms}.jsonl"));
-                fs::rename(path, &moved_to).map_err(io)?;
+                if path.exists() {
+                    fs::rename(path, &moved_to).map_err(io)?;
+                }
+                // The older segments belong to the chain that broke.
+                for (first, segment) in &rotated {
+                    let aside = path.with_extension(format!("broken-{now_ms}.{first:012}"));
+                    fs::rename(segment, &aside).map_err(io)?;
+                }
                 let reason = error.to_string();
-                let (mut log, _) = AuditLog::open_with(path, now_ms, disk)?;
+                let (mut log, _) = AuditLog::open_segmented(path, now_ms, disk, segment_bytes)?;
                 log.append(&AuditRecord::note(
                     now_ms,
                     AuditKind::ChainRestarted,
@@ -394,12 +663,10 @@ impl AuditLog {
             file.set_len(good_len as u64).map_err(io)?;
             file.sync_all().map_err(io)?;
         }
-        if bytes.is_empty()
-            && let Some(dir) = path.parent()
-            && !dir.as_os_str().is_empty()
-        {
-            File::open(dir).and_then(|d| d.sync_all()).map_err(io)?;
+        if bytes.is_empty() {
+            sync_dir(path).map_err(io)?;
         }
+        let first_n = start_of(&bytes).map_or(lines + 1, |s| s.lines + 1);
         let mut log = AuditLog {
             path: path.to_path_buf(),
             file,
@@ -408,6 +675,8 @@ impl AuditLog {
             next_n: lines + 1,
             head,
             poisoned: false,
+            first_n,
+            segment_bytes,
         };
         if let Some(torn) = torn {
             log.append(&AuditRecord::note(
@@ -430,6 +699,14 @@ impl AuditLog {
     /// The hash of the last line.
     pub fn head(&self) -> &str {
         &self.head
+    }
+
+    /// Where the chain stands: the last line's number and hash.
+    pub fn anchor(&self) -> AuditAnchor {
+        AuditAnchor {
+            n: self.next_n - 1,
+            head: self.head.clone(),
+        }
     }
 
     /// Appends one record and fsyncs it; returns the new line's hash.
@@ -472,6 +749,42 @@ impl AuditLog {
         self.len += line.len() as u64;
         self.next_n += 1;
         self.head = hash.clone();
+        if self.len >= self.segment_bytes
+            && let Err(e) = self.rotate()
+        {
+            // The line is on disk; the segment just grows until a
+            // rotation succeeds.
+            tracing::warn!("audit log: starting a new segment failed: {e}");
+        }
         Ok(hash)
+    }
+
+    /// Renames the active file to its segment name and starts a new one.
+    fn rotate(&mut self) -> std::io::Result<()> {
+        let segment = segment_path(&self.path, self.first_n);
+        fs::rename(&self.path, &segment)?;
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.path);
+        let file = match file {
+            Ok(f) => f,
+            Err(e) => {
+                let _ = fs::rename(&segment, &self.path);
+                return Err(e);
+            }
+        };
+        sync_dir(&self.path)?;
+        self.file = file;
+        self.len = 0;
+        self.first_n = self.next_n;
+        Ok(())
+    }
+}
+
+fn sync_dir(path: &Path) -> std::io::Result<()> {
+    match path.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => File::open(dir).and_then(|d| d.sync_all()),
+        _ => Ok(()),
     }
 }

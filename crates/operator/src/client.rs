@@ -110,21 +110,36 @@ impl CounterFile {
     }
 }
 
-/// Signs commands as one operator.
+/// Signs commands as one operator, for one vehicle.
 #[derive(Debug)]
 pub struct Signer {
     key: SigningKey,
     operator_id: String,
     counter: CounterFile,
+    vehicle_id: Option<String>,
 }
 
 impl Signer {
+    /// A signer with no vehicle yet: [`Signer::with_vehicle`] names it (a
+    /// connection's welcome says which vehicle answered).
     pub fn new(key: SigningKey, operator_id: impl Into<String>, counter: CounterFile) -> Signer {
         Signer {
             key,
             operator_id: operator_id.into(),
             counter,
+            vehicle_id: None,
         }
+    }
+
+    /// Signs for `vehicle_id` from now on.
+    pub fn with_vehicle(mut self, vehicle_id: impl Into<String>) -> Signer {
+        self.vehicle_id = Some(vehicle_id.into());
+        self
+    }
+
+    /// The vehicle commands are signed for, once named.
+    pub fn vehicle_id(&self) -> Option<&str> {
+        self.vehicle_id.as_deref()
     }
 
     /// Reads a key file; the counter lives next to it.
@@ -158,6 +173,7 @@ impl Signer {
         rationale: &str,
     ) -> SignedCommand {
         CommandBody {
+            vehicle_id: self.vehicle_id.clone().unwrap_or_default(),
             operator_id: self.operator_id.clone(),
             counter,
             timestamp_ms,

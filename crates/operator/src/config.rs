@@ -12,9 +12,10 @@ use std::time::Duration;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::keys::AuthorizedOperator;
+use crate::command::validate_operator_id;
+use crate::keys::{AuthorizedOperator, is_sitl_key, parse_public_key};
 use crate::queue::QueueConfig;
-use crate::verify::{ReplayState, Verifier, VerifyPolicy};
+use crate::verify::{DEFAULT_BATTERY_OVERRIDE_FLOOR_PCT, ReplayState, Verifier, VerifyPolicy};
 
 /// The section as written.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -24,8 +25,20 @@ pub struct OperatorSection {
     pub listen: String,
     /// Holds `replay.json`, `audit.jsonl` and `queue/`.
     pub state_dir: PathBuf,
-    /// Who may command: `[[operator.operators]]` with `id` and `public_key`.
+    /// This vehicle's name, which every signed command carries, so a
+    /// command for one drone is refused by another. Empty: the host name.
+    pub vehicle_id: String,
+    /// Who may command: `[[operator.operators]]` with `id`, `public_key`,
+    /// `role` and optionally `expires`. Reloaded on SIGHUP.
     pub operators: Vec<AuthorizedOperator>,
+    /// No battery override lowers the floor below this percentage.
+    pub battery_override_floor_pct: f64,
+    /// The audit log starts a new segment past this size.
+    pub audit_segment_bytes: u64,
+    /// Set by `mxd run --sitl` only (never from a file): the simulator's
+    /// keys, whose private halves are in the repository, may be enrolled.
+    #[serde(skip)]
+    pub sitl: bool,
     /// A command stamped longer ago than this is refused as stale.
     #[serde(with = "humantime_serde")]
     pub command_max_age: Duration,
@@ -59,7 +72,11 @@ impl Default for OperatorSection {
         OperatorSection {
             listen: "127.0.0.1:7700".into(),
             state_dir: PathBuf::from("/var/lib/mxd/operator"),
+            vehicle_id: String::new(),
             operators: Vec::new(),
+            battery_override_floor_pct: DEFAULT_BATTERY_OVERRIDE_FLOOR_PCT,
+            audit_segment_bytes: DEFAULT_AUDIT_SEGMENT_BYTES,
+            sitl: false,
             command_max_age: Duration::from_secs(30),
             command_max_future: Duration::from_secs(5),
             max_message_bytes: 16 * 1024,
@@ -88,14 +105,32 @@ pub struct ServerConfig {
     pub hello_timeout: Duration,
     pub idle_timeout: Duration,
     pub max_pending_commands: usize,
+    /// The audit log starts a new segment past this size.
+    pub audit_segment_bytes: u64,
     /// Capacity of the `Inbound` channel.
     pub inbound_capacity: usize,
     /// What the state folder is written through; a test fills it.
     pub disk: crate::disk::Disk,
 }
 
+/// `operator.audit_segment_bytes` unless configured.
+pub const DEFAULT_AUDIT_SEGMENT_BYTES: u64 = 4 << 20;
+
+/// The host name, the default vehicle id.
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
+        .map(|s| s.trim().to_string())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "mxd".to_string())
+}
+
+/// The vehicle id [`ServerConfig::new`] gives.
+pub const TEST_VEHICLE: &str = "test-vehicle";
+
 impl ServerConfig {
-    /// The defaults, with these essentials.
+    /// The defaults, with these essentials (the vehicle is [`TEST_VEHICLE`]).
     pub fn new(
         listen: SocketAddr,
         state_dir: impl Into<PathBuf>,
@@ -103,6 +138,7 @@ impl ServerConfig {
     ) -> ServerConfig {
         let mut section = OperatorSection {
             state_dir: state_dir.into(),
+            vehicle_id: TEST_VEHICLE.into(),
             operators,
             ..OperatorSection::default()
         };
@@ -143,7 +179,47 @@ impl OperatorSection {
         if self.state_dir.as_os_str().is_empty() {
             return Err(invalid("state_dir", "must not be empty"));
         }
+        let vehicle_id = if self.vehicle_id.is_empty() {
+            host_name()
+        } else {
+            self.vehicle_id.clone()
+        };
+        validate_operator_id(&vehicle_id).map_err(|reason| {
+            invalid(
+                "vehicle_id",
+                format!("{vehicle_id:?}: {reason} (each drone its own name)"),
+            )
+        })?;
+        if !self.sitl
+            && let Some(op) = self
+                .operators
+                .iter()
+                .find(|op| parse_public_key(&op.public_key).is_ok_and(|k| is_sitl_key(&k)))
+        {
+            return Err(invalid(
+                "operators",
+                format!(
+                    "operator {:?} enrols a simulator key (config/sitl-*.key, whose private half is in the repository): anyone could sign as it. Only `mxd run --sitl` takes it; enrol a key from `mxd-operator keygen`",
+                    op.id
+                ),
+            ));
+        }
+        let floor = self.battery_override_floor_pct;
+        if !floor.is_finite() || !(0.0..=100.0).contains(&floor) {
+            return Err(invalid(
+                "battery_override_floor_pct",
+                format!("{floor} is outside 0..=100"),
+            ));
+        }
+        if self.audit_segment_bytes < 4096 {
+            return Err(invalid(
+                "audit_segment_bytes",
+                format!("{} is below 4096", self.audit_segment_bytes),
+            ));
+        }
         let policy = VerifyPolicy {
+            vehicle_id,
+            battery_override_floor_pct: floor,
             max_age: self.command_max_age,
             max_future: self.command_max_future,
             max_message_bytes: self.max_message_bytes,
@@ -199,6 +275,7 @@ impl OperatorSection {
             hello_timeout: self.hello_timeout,
             idle_timeout: self.idle_timeout,
             max_pending_commands: self.max_pending_commands,
+            audit_segment_bytes: self.audit_segment_bytes,
             inbound_capacity: 256,
             disk: crate::disk::Disk::default(),
         })
@@ -214,10 +291,13 @@ mod tests {
         let text = r#"
 listen = "127.0.0.1:7701"
 state_dir = "/tmp/x"
+vehicle_id = "drone-7"
 command_max_age = "10s"
 [[operators]]
 id = "alice"
 public_key = "ea4a6c63e29c520abef5507b132ec5f9954776aebebe7b92421eea691446d22c"
+role = "pilot"
+expires = "2030-01-01T00:00:00Z"
 "#;
         let config = OperatorSection::from_toml_str(text)
             .unwrap()
@@ -226,6 +306,70 @@ public_key = "ea4a6c63e29c520abef5507b132ec5f9954776aebebe7b92421eea691446d22c"
         assert_eq!(config.listen.port(), 7701);
         assert_eq!(config.policy.max_age, Duration::from_secs(10));
         assert_eq!(config.operators[0].id, "alice");
+        assert_eq!(config.operators[0].role, crate::keys::Role::Pilot);
+        assert_eq!(config.policy.vehicle_id, "drone-7");
+        // An enrolment without a role says so.
+        let err = OperatorSection::from_toml_str(
+            "[[operators]]\nid = \"a\"\npublic_key = \"ea4a6c63e29c520abef5507b132ec5f9954776aebebe7b92421eea691446d22c\"\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(err.contains("role"), "{err}");
+    }
+
+    fn enrolling(public_key: &str) -> OperatorSection {
+        OperatorSection {
+            vehicle_id: "drone-7".into(),
+            operators: vec![AuthorizedOperator::new(
+                "sim",
+                public_key,
+                crate::keys::Role::Command,
+            )],
+            ..OperatorSection::default()
+        }
+    }
+
+    #[test]
+    fn the_simulator_keys_are_refused_outside_the_simulator() {
+        for key in crate::keys::SITL_PUBLIC_KEYS {
+            let err = enrolling(key).validate().unwrap_err().to_string();
+            assert!(
+                err.contains("operator.operators") && err.contains("mxd run --sitl"),
+                "{err}"
+            );
+            let sitl = OperatorSection {
+                sitl: true,
+                ..enrolling(key)
+            };
+            assert!(sitl.validate().is_ok());
+        }
+        let other = "ea4a6c63e29c520abef5507b132ec5f9954776aebebe7b92421eea691446d22c";
+        assert!(enrolling(other).validate().is_ok());
+    }
+
+    #[test]
+    fn the_vehicle_id_is_a_name_and_the_floor_a_percentage() {
+        let other = "ea4a6c63e29c520abef5507b132ec5f9954776aebebe7b92421eea691446d22c";
+        let bad_vehicle = OperatorSection {
+            vehicle_id: "drone 7".into(),
+            ..enrolling(other)
+        };
+        let err = bad_vehicle.validate().unwrap_err().to_string();
+        assert!(err.contains("operator.vehicle_id"), "{err}");
+        let floor = OperatorSection {
+            battery_override_floor_pct: 120.0,
+            ..enrolling(other)
+        };
+        let err = floor.validate().unwrap_err().to_string();
+        assert!(err.contains("battery_override_floor_pct"), "{err}");
+        let unnamed = OperatorSection {
+            vehicle_id: String::new(),
+            ..enrolling(other)
+        };
+        assert!(
+            !unnamed.validate().unwrap().policy.vehicle_id.is_empty(),
+            "the host name"
+        );
     }
 
     #[test]
@@ -235,10 +379,12 @@ public_key = "ea4a6c63e29c520abef5507b132ec5f9954776aebebe7b92421eea691446d22c"
             .to_string();
         assert!(err.contains("lisen"), "{err}");
         let section = OperatorSection {
-            operators: vec![AuthorizedOperator {
-                id: "bob".into(),
-                public_key: "zz".into(),
-            }],
+            vehicle_id: "v".into(),
+            operators: vec![AuthorizedOperator::new(
+                "bob",
+                "zz",
+                crate::keys::Role::Pilot,
+            )],
             ..OperatorSection::default()
         };
         let err = section.validate().unwrap_err().to_string();

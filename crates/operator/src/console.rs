@@ -241,8 +241,15 @@ impl Console {
     fn describe(&self, event: &OutboundEvent) -> String {
         match event {
             OutboundEvent::StateChanged { from, to } => format!("state {from} -> {to}"),
-            OutboundEvent::BitReport { overall, lines } => {
-                let mut s = format!("pre-flight BIT {overall}");
+            OutboundEvent::BitReport {
+                overall,
+                lines,
+                report_id,
+                mission_sha256,
+            } => {
+                let mut s = format!(
+                    "pre-flight BIT {overall} (report {report_id}, mission sha256 {mission_sha256})"
+                );
                 for l in lines {
                     s.push_str(&format!(
                         "\n      {:<20} {:<9} {}",
@@ -252,7 +259,7 @@ impl Console {
                 if overall == "DEGRADED" {
                     s.push_str(&format!(
                         "\n      the daemon waits for an acknowledgement: {}",
-                        self.command_hint("ack-bit", "")
+                        self.command_hint("ack-bit", &format!(" --report {report_id}"))
                     ));
                 }
                 s
@@ -379,6 +386,10 @@ mod tests {
             seq,
             time_ms: T,
             event,
+            audit: crate::audit::AuditAnchor {
+                n: 0,
+                head: crate::audit::GENESIS.into(),
+            },
         }
     }
 
@@ -539,12 +550,19 @@ mod tests {
                     verdict: "DEGRADED".into(),
                     reason: "no inclusion fence".into(),
                 }],
+                report_id: "r1".into(),
+                mission_sha256: "m1".into(),
             },
         ));
-        assert!(text.contains("pre-flight BIT DEGRADED\n"), "{text}");
+        assert!(
+            text.contains("pre-flight BIT DEGRADED (report r1"),
+            "{text}"
+        );
         assert!(text.contains("geofence"), "{text}");
         assert!(
-            text.contains("mxd-operator ack-bit ws://127.0.0.1:7700/ --key KEY --operator alice"),
+            text.contains(
+                "mxd-operator ack-bit ws://127.0.0.1:7700/ --report r1 --key KEY --operator alice"
+            ),
             "{text}"
         );
         let pass = c.event(&event(
@@ -552,6 +570,8 @@ mod tests {
             OutboundEvent::BitReport {
                 overall: "PASS".into(),
                 lines: vec![],
+                report_id: "r2".into(),
+                mission_sha256: "m1".into(),
             },
         ));
         assert!(!pass.contains("ack-bit"), "{pass}");

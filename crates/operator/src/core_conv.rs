@@ -20,8 +20,10 @@ use thiserror::Error;
 
 use crate::command::{Action, CommandId};
 use crate::events::{BitLine, OutboundEvent, Severity, TelemetryOverlay};
+use crate::keys::hex_encode;
 use crate::server::ExecutorDecision;
 use crate::verify::VerifiedCommand;
+use sha2::{Digest, Sha256};
 
 /// A conversion the core cannot take yet, or a core value we cannot read.
 #[derive(Debug, Error, PartialEq, Eq)]
@@ -44,8 +46,8 @@ fn serde_name<T: Serialize>(value: &T) -> String {
 /// Our action as the core's, when it has one.
 pub fn core_action(action: &Action) -> Result<OperatorAction, ConversionError> {
     Ok(match action {
-        Action::Launch => OperatorAction::Launch,
-        Action::AcknowledgeDegradedBit => OperatorAction::AcknowledgeDegraded,
+        Action::Launch { .. } => OperatorAction::Launch,
+        Action::AcknowledgeDegradedBit { .. } => OperatorAction::AcknowledgeDegraded,
         Action::OverrideBattery { floor_pct } => OperatorAction::OverrideBattery {
             floor_pct: *floor_pct,
         },
@@ -55,11 +57,17 @@ pub fn core_action(action: &Action) -> Result<OperatorAction, ConversionError> {
     })
 }
 
-/// The core's action as ours.
+/// The core's action as ours. The core does not keep what a launch or an
+/// acknowledgement was bound to (the bridge checked it), so those come back
+/// with an empty binding: match them by [`Action::name`].
 pub fn action_from_core(action: &OperatorAction) -> Action {
     match action {
-        OperatorAction::Launch => Action::Launch,
-        OperatorAction::AcknowledgeDegraded => Action::AcknowledgeDegradedBit,
+        OperatorAction::Launch => Action::Launch {
+            mission_sha256: String::new(),
+        },
+        OperatorAction::AcknowledgeDegraded => Action::AcknowledgeDegradedBit {
+            bit_report_id: String::new(),
+        },
         OperatorAction::OverrideBattery { floor_pct } => Action::OverrideBattery {
             floor_pct: *floor_pct,
         },
@@ -139,19 +147,32 @@ pub fn event_from_command(command: &Command) -> Option<OutboundEvent> {
     })
 }
 
-/// A BIT report as an event.
-pub fn bit_report_event(report: &BitReport) -> OutboundEvent {
+/// A BIT report as an event, with the mission it judged and its id: the
+/// first 16 hex digits of SHA-256 over `salt` (the bridge's: vehicle and
+/// start time, so two flights never share an id), NUL and the report's
+/// lines, so an acknowledgement names exactly this report.
+pub fn bit_report_event(report: &BitReport, mission_sha256: &str, salt: &str) -> OutboundEvent {
+    let lines: Vec<BitLine> = report
+        .items
+        .iter()
+        .map(|i| BitLine {
+            item: serde_name(&i.id),
+            verdict: i.verdict.to_string(),
+            reason: i.reason.clone(),
+        })
+        .collect();
+    let overall = report.overall().to_string();
+    let mut hasher = Sha256::new();
+    hasher.update(salt.as_bytes());
+    hasher.update([0]);
+    hasher.update(overall.as_bytes());
+    hasher.update(serde_json::to_vec(&lines).expect("BIT lines serialise"));
+    let report_id = hex_encode(&hasher.finalize()[..8]);
     OutboundEvent::BitReport {
-        overall: report.overall().to_string(),
-        lines: report
-            .items
-            .iter()
-            .map(|i| BitLine {
-                item: serde_name(&i.id),
-                verdict: i.verdict.to_string(),
-                reason: i.reason.clone(),
-            })
-            .collect(),
+        overall,
+        lines,
+        report_id,
+        mission_sha256: mission_sha256.to_string(),
     }
 }
 
@@ -207,13 +228,15 @@ mod tests {
         use crate::keys::{AuthorizedOperator, public_key_text};
         use crate::verify::{ReplayState, Verifier, VerifyPolicy};
         let key = ed25519_dalek::SigningKey::from_bytes(&[4; 32]);
-        let ops = [AuthorizedOperator {
-            id: "alice".into(),
-            public_key: public_key_text(&key.verifying_key()),
-        }];
+        let ops = [AuthorizedOperator::new(
+            "alice",
+            public_key_text(&key.verifying_key()),
+            crate::keys::Role::Command,
+        )];
         let verifier =
             Verifier::new(&ops, VerifyPolicy::default(), ReplayState::default()).unwrap();
         let signed = CommandBody {
+            vehicle_id: String::new(),
             operator_id: "alice".into(),
             counter: 7,
             timestamp_ms: 1_000,

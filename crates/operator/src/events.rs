@@ -82,9 +82,13 @@ pub enum OutboundEvent {
         to: String,
     },
     /// A pre-flight BIT report; `overall` is the worst line's verdict.
+    /// `acknowledge_degraded_bit` names `report_id`; `mission_sha256` is
+    /// the SHA-256 of the mission file it judged, which `launch` names.
     BitReport {
         overall: String,
         lines: Vec<BitLine>,
+        report_id: String,
+        mission_sha256: String,
     },
     Alert {
         severity: Severity,

@@ -25,6 +25,90 @@ pub struct AuthorizedOperator {
     pub id: String,
     /// 64 hex digits or 44 characters of base64.
     pub public_key: String,
+    /// What this operator may do (no default: an enrolment says it).
+    pub role: Role,
+    /// RFC 3339 UTC time (`2027-01-31T00:00:00Z`) after which the key
+    /// signs nothing the daemon takes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expires: Option<String>,
+}
+
+impl AuthorizedOperator {
+    /// An enrolment without expiry.
+    pub fn new(id: impl Into<String>, public_key: impl Into<String>, role: Role) -> Self {
+        AuthorizedOperator {
+            id: id.into(),
+            public_key: public_key.into(),
+            role,
+            expires: None,
+        }
+    }
+
+    /// `expires` as Unix milliseconds.
+    pub fn expires_ms(&self) -> Result<Option<u64>, KeyError> {
+        let Some(text) = &self.expires else {
+            return Ok(None);
+        };
+        let at = humantime::parse_rfc3339(text).map_err(|e| KeyError::PublicKey {
+            text: self.id.clone(),
+            reason: format!(
+                "expires {text:?} is not an RFC 3339 UTC time like 2027-01-31T00:00:00Z ({e})"
+            ),
+        })?;
+        let ms = at
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_millis() as u64);
+        Ok(Some(ms))
+    }
+}
+
+/// What an operator may do, each role all of the one before it and more
+/// (the table is in `docs/operator-protocol.md`, "Roles").
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Watches events and telemetry; commands nothing.
+    Observe,
+    /// Flies the mission: launch, target decisions, follow and release,
+    /// RTL and abort.
+    Pilot,
+    /// Also accepts risk for the flight: acknowledges a DEGRADED BIT and
+    /// overrides the battery floor.
+    Command,
+}
+
+impl Role {
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Observe => "observe",
+            Role::Pilot => "pilot",
+            Role::Command => "command",
+        }
+    }
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The public halves of the private keys checked in for the simulator
+/// (`config/sitl-operator.key`, `config/sitl-observer.key`).
+pub const SITL_PUBLIC_KEYS: &[&str] = &[
+    "ooSppr4WAXSAEP3Qb9Ns8q2GCGuGRh+4zHZzJXnkfHI=",
+    SITL_OBSERVER_PUBLIC_KEY,
+];
+
+/// `config/sitl-observer.key`'s public key.
+pub const SITL_OBSERVER_PUBLIC_KEY: &str = "hKuiGPaQQbHg2WwdgUP2t7zZgbxiu2LJhZTHMYXpDjY=";
+
+/// Whether `key` is one of [`SITL_PUBLIC_KEYS`].
+pub fn is_sitl_key(key: &VerifyingKey) -> bool {
+    SITL_PUBLIC_KEYS
+        .iter()
+        .filter_map(|k| parse_public_key(k).ok())
+        .any(|k| &k == key)
 }
 
 /// Why a key could not be used.

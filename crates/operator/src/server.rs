@@ -231,8 +231,12 @@ impl OperatorServer {
             ));
         }
         let verifier = Verifier::new(&config.operators, config.policy.clone(), replay)?;
-        let (audit, recovery) =
-            AuditLog::open_with(&dir.join("audit.jsonl"), now, config.disk.clone())?;
+        let (audit, recovery) = AuditLog::open_segmented(
+            &dir.join("audit.jsonl"),
+            now,
+            config.disk.clone(),
+            config.audit_segment_bytes,
+        )?;
         let (mut queue, queue_recovery) =
             EventQueue::open_with(&dir.join("queue"), config.queue, config.disk.clone())?;
         if let Some(r) = queue_recovery {
@@ -442,6 +446,20 @@ impl OperatorHandle {
         Decided(rx)
     }
 
+    /// Replaces the operator list (a reload: revocation, expiry, roles)
+    /// without a restart. A list that does not load is refused with the
+    /// reason and the old one stays; otherwise the change is audited and
+    /// sessions of operators no longer enrolled (or expired) are closed.
+    pub async fn replace_operators(
+        &self,
+        operators: Vec<crate::keys::AuthorizedOperator>,
+    ) -> Result<String, String> {
+        let (reply, rx) = oneshot::channel();
+        let _ = self.hub.send(HubMsg::ReplaceOperators { operators, reply });
+        rx.await
+            .unwrap_or_else(|_| Err("the operator server has stopped".into()))
+    }
+
     /// Closes every connection, stops listening and releases the state
     /// directory once everything is on disk. Idempotent.
     pub async fn shutdown(&self) {
@@ -493,6 +511,10 @@ enum HubMsg {
     Decide {
         time_ms: u64,
         decision: ExecutorDecision,
+        reply: oneshot::Sender<Result<String, String>>,
+    },
+    ReplaceOperators {
+        operators: Vec<crate::keys::AuthorizedOperator>,
         reply: oneshot::Sender<Result<String, String>>,
     },
     Shutdown,
@@ -599,6 +621,9 @@ impl Hub {
                 } => {
                     let _ = reply.send(self.on_decision(time_ms, decision));
                 }
+                HubMsg::ReplaceOperators { operators, reply } => {
+                    let _ = reply.send(self.on_replace_operators(operators));
+                }
                 HubMsg::Shutdown => {
                     self.catch_up();
                     if !self.late.is_empty() {
@@ -666,8 +691,45 @@ impl Hub {
         }
     }
 
+    fn on_replace_operators(
+        &mut self,
+        operators: Vec<crate::keys::AuthorizedOperator>,
+    ) -> Result<String, String> {
+        self.verifier
+            .replace_operators(&operators)
+            .map_err(|e| format!("operator list refused, the old one stays: {e}"))?;
+        let now = unix_ms();
+        let listing: Vec<String> = operators
+            .iter()
+            .map(|o| match &o.expires {
+                Some(t) => format!("{} {} until {t}", o.id, o.role),
+                None => format!("{} {}", o.id, o.role),
+            })
+            .collect();
+        let summary = format!("{} operator(s): {}", operators.len(), listing.join(", "));
+        let _ = self.record_or_keep(AuditRecord::operators_changed(
+            now,
+            "operator list reloaded".into(),
+            summary.clone(),
+        ));
+        let gone: Vec<ConnectionId> = self
+            .conns
+            .iter()
+            .filter(|(_, c)| !self.verifier.is_current(&c.operator_id, now))
+            .map(|(id, _)| *id)
+            .collect();
+        for id in gone {
+            if let Some(c) = self.conns.get(&id) {
+                let reason = format!("operator {:?} is no longer authorised", c.operator_id);
+                let _ = c.out.send(Outgoing::Close(CloseCode::Policy, reason));
+            }
+        }
+        info!("{summary}");
+        Ok(summary)
+    }
+
     fn on_hello(&mut self, conn: ConnectionId, hello: Hello, out: mpsc::UnboundedSender<Outgoing>) {
-        if !self.verifier.is_authorised(&hello.operator_id) {
+        if !self.verifier.is_current(&hello.operator_id, unix_ms()) {
             let reason = format!("operator {:?} is not authorised", hello.operator_id);
             let _ = out.send(Outgoing::Text(error_text(
                 "unknown_operator",
@@ -694,6 +756,7 @@ impl Hub {
         let welcome = Welcome {
             v: PROTOCOL_VERSION,
             operator_id: hello.operator_id.clone(),
+            vehicle_id: self.config.policy.vehicle_id.clone(),
             resume_from: after + 1,
             last_seq: last,
             acked: self.queue.acked(),
@@ -770,6 +833,7 @@ impl Hub {
                 seq: e.seq,
                 time_ms: e.time_ms,
                 event: e.event.clone(),
+                audit: self.audit.anchor(),
             }));
             if c.out.send(Outgoing::Text(text)).is_err() {
                 break;
@@ -924,7 +988,9 @@ impl Hub {
                 .iter()
                 .find(|(id, p)| {
                     id.operator_id == d.operator_id
-                        && d.action.as_ref().is_none_or(|a| a == p.command.action())
+                        && d.action
+                            .as_ref()
+                            .is_none_or(|a| a.name() == p.command.action().name())
                 })
                 .map(|(id, _)| id.clone()),
         };

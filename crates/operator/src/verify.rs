@@ -6,7 +6,10 @@
 //! ([`ReplayStore`], fsync'd) before the command goes anywhere, so a
 //! restart cannot reopen a counter for a replay. Checks run cheapest and
 //! most basic first: size (before parsing), JSON, version, shape, operator,
-//! signature, time window, counter reset, counter, arguments.
+//! signature, vehicle, key expiry, role, time window, counter reset,
+//! counter, arguments, the battery override's floor. What an operator may
+//! do is read from the operator's [`Role`] alone (`permits`), so the table
+//! in `docs/operator-protocol.md` is this one function.
 //!
 //! A replay file that does not read back must neither ground the drone nor
 //! reopen the counters. [`ReplayStore::load_or_quarantine`] keeps the bad
@@ -33,12 +36,16 @@ use crate::command::{
     Action, CommandId, MAX_RATIONALE_BYTES, SignedCommand, canonical_bytes, validate_operator_id,
 };
 use crate::disk::{Disk, quarantine_path, sync_parent};
-use crate::keys::{AuthorizedOperator, KeyError, parse_public_key};
+use crate::keys::{AuthorizedOperator, KeyError, Role, parse_public_key};
 use crate::wire::{ClientMessage, FrameError, parse_client_message, peek_envelope};
 
 /// The limits a command is held to.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct VerifyPolicy {
+    /// This vehicle: a command signed for any other is refused.
+    pub vehicle_id: String,
+    /// No battery override may lower the floor below this percentage.
+    pub battery_override_floor_pct: f64,
     /// A command stamped longer ago than this is stale.
     pub max_age: Duration,
     /// A command stamped further ahead of our clock than this is refused.
@@ -50,11 +57,36 @@ pub struct VerifyPolicy {
 impl Default for VerifyPolicy {
     fn default() -> Self {
         VerifyPolicy {
+            vehicle_id: String::new(),
+            battery_override_floor_pct: DEFAULT_BATTERY_OVERRIDE_FLOOR_PCT,
             max_age: Duration::from_secs(30),
             max_future: Duration::from_secs(5),
             max_message_bytes: 16 * 1024,
         }
     }
+}
+
+/// `operator.battery_override_floor_pct` unless configured.
+pub const DEFAULT_BATTERY_OVERRIDE_FLOOR_PCT: f64 = 10.0;
+
+/// The lowest role that may take `action`: the role table of
+/// `docs/operator-protocol.md`.
+pub fn required_role(action: &Action) -> Role {
+    match action {
+        Action::AcknowledgeDegradedBit { .. } | Action::OverrideBattery { .. } => Role::Command,
+        Action::Launch { .. }
+        | Action::ConfirmTarget { .. }
+        | Action::RejectTarget { .. }
+        | Action::Follow { .. }
+        | Action::Release
+        | Action::Rtl
+        | Action::Abort => Role::Pilot,
+    }
+}
+
+/// Whether `role` may take `action`.
+pub fn permits(role: Role, action: &Action) -> bool {
+    role >= required_role(action)
 }
 
 /// A command whose signature, operator, counter and time were checked.
@@ -139,6 +171,24 @@ pub enum RejectReason {
     UnknownOperator { operator_id: String },
     #[error("signature does not verify for operator {operator_id:?}: {reason}")]
     BadSignature { operator_id: String, reason: String },
+    #[error("signed for vehicle {signed_for:?}; this is {this:?}")]
+    WrongVehicle { signed_for: String, this: String },
+    #[error("operator {operator_id:?}'s key expired at {expires}")]
+    KeyExpired {
+        operator_id: String,
+        expires: String,
+    },
+    #[error("operator {operator_id:?} has role {role}; {action} needs {needs}")]
+    NotPermitted {
+        operator_id: String,
+        role: Role,
+        action: &'static str,
+        needs: Role,
+    },
+    #[error(
+        "battery override to {floor_pct} % is below this vehicle's floor of {floor_min_pct} % (operator.battery_override_floor_pct)"
+    )]
+    BelowOverrideFloor { floor_pct: f64, floor_min_pct: f64 },
     #[error(
         "command stamped {timestamp_ms} is {age_ms} ms old, more than the {max_age_ms} ms allowed"
     )]
@@ -190,6 +240,10 @@ impl RejectReason {
             RejectReason::UnsupportedVersion { .. } => "unsupported_version",
             RejectReason::UnknownOperator { .. } => "unknown_operator",
             RejectReason::BadSignature { .. } => "bad_signature",
+            RejectReason::WrongVehicle { .. } => "wrong_vehicle",
+            RejectReason::KeyExpired { .. } => "key_expired",
+            RejectReason::NotPermitted { .. } => "not_permitted",
+            RejectReason::BelowOverrideFloor { .. } => "below_override_floor",
             RejectReason::Stale { .. } => "stale",
             RejectReason::FromTheFuture { .. } => "from_the_future",
             RejectReason::BeforeCounterReset { .. } => "before_counter_reset",
@@ -263,41 +317,56 @@ impl From<ReplayState> for ReplayFile {
     }
 }
 
+/// One enrolled operator as `verify` reads it.
+#[derive(Clone, Debug, PartialEq)]
+struct Enrolled {
+    key: VerifyingKey,
+    role: Role,
+    expires_ms: Option<u64>,
+    expires: Option<String>,
+}
+
 /// The keys, the limits and the replay state: everything `verify` reads.
 #[derive(Clone, Debug)]
 pub struct Verifier {
-    keys: BTreeMap<String, VerifyingKey>,
+    keys: BTreeMap<String, Enrolled>,
     policy: VerifyPolicy,
     replay: ReplayState,
 }
 
 impl Verifier {
-    /// Parses every authorised key; a bad key or a duplicate id is an error
-    /// naming it.
+    /// Parses every authorised key; a bad key, expiry or a duplicate id is
+    /// an error naming it.
     pub fn new(
         operators: &[AuthorizedOperator],
         policy: VerifyPolicy,
         replay: ReplayState,
     ) -> Result<Verifier, KeyError> {
-        let mut keys = BTreeMap::new();
-        for op in operators {
-            validate_operator_id(&op.id).map_err(|reason| KeyError::PublicKey {
-                text: op.id.clone(),
-                reason: format!("operator id: {reason}"),
-            })?;
-            let key = parse_public_key(&op.public_key)?;
-            if keys.insert(op.id.clone(), key).is_some() {
-                return Err(KeyError::PublicKey {
-                    text: op.id.clone(),
-                    reason: "operator listed twice".into(),
-                });
-            }
-        }
+        let keys = enrol(operators)?;
         Ok(Verifier {
             keys,
             policy,
             replay,
         })
+    }
+
+    /// Replaces the operator list (a reload), keeping the counters; on an
+    /// error nothing changes.
+    pub fn replace_operators(&mut self, operators: &[AuthorizedOperator]) -> Result<(), KeyError> {
+        self.keys = enrol(operators)?;
+        Ok(())
+    }
+
+    /// The operator's role, if enrolled.
+    pub fn role(&self, operator_id: &str) -> Option<Role> {
+        self.keys.get(operator_id).map(|e| e.role)
+    }
+
+    /// Whether the operator is enrolled and its key has not expired.
+    pub fn is_current(&self, operator_id: &str, now_ms: u64) -> bool {
+        self.keys
+            .get(operator_id)
+            .is_some_and(|e| e.expires_ms.is_none_or(|t| now_ms < t))
     }
 
     pub fn policy(&self) -> &VerifyPolicy {
@@ -346,7 +415,7 @@ impl Verifier {
             reason,
         };
         let operator_id = &command.operator_id;
-        let Some(key) = self.keys.get(operator_id) else {
+        let Some(enrolled) = self.keys.get(operator_id) else {
             return Err(reject(RejectReason::UnknownOperator {
                 operator_id: operator_id.clone(),
             }));
@@ -365,15 +434,41 @@ impl Verifier {
             .map_err(|b: Vec<u8>| bad_signature(format!("{} bytes, not 64", b.len())))?;
         let signature = Signature::from_bytes(&sig_bytes);
         let message = canonical_bytes(
+            &command.vehicle_id,
             operator_id,
             command.counter,
             command.timestamp_ms,
             &command.action,
             &command.rationale,
         );
-        key.verify_strict(&message, &signature).map_err(|_| {
-            bad_signature("it was not made by this operator's key over this command".into())
-        })?;
+        enrolled
+            .key
+            .verify_strict(&message, &signature)
+            .map_err(|_| {
+                bad_signature("it was not made by this operator's key over this command".into())
+            })?;
+        if command.vehicle_id != self.policy.vehicle_id {
+            return Err(reject(RejectReason::WrongVehicle {
+                signed_for: command.vehicle_id.clone(),
+                this: self.policy.vehicle_id.clone(),
+            }));
+        }
+        if let Some(expires_ms) = enrolled.expires_ms
+            && now_ms >= expires_ms
+        {
+            return Err(reject(RejectReason::KeyExpired {
+                operator_id: operator_id.clone(),
+                expires: enrolled.expires.clone().unwrap_or_default(),
+            }));
+        }
+        if !permits(enrolled.role, &command.action) {
+            return Err(reject(RejectReason::NotPermitted {
+                operator_id: operator_id.clone(),
+                role: enrolled.role,
+                action: command.action.name(),
+                needs: required_role(&command.action),
+            }));
+        }
 
         let max_age_ms = self.policy.max_age.as_millis() as u64;
         let max_future_ms = self.policy.max_future.as_millis() as u64;
@@ -420,6 +515,14 @@ impl Verifier {
             .action
             .validate()
             .map_err(|(field, reason)| reject(RejectReason::InvalidArgument { field, reason }))?;
+        if let Action::OverrideBattery { floor_pct } = command.action
+            && floor_pct < self.policy.battery_override_floor_pct
+        {
+            return Err(reject(RejectReason::BelowOverrideFloor {
+                floor_pct,
+                floor_min_pct: self.policy.battery_override_floor_pct,
+            }));
+        }
         Ok(VerifiedCommand {
             id: command.id(),
             timestamp_ms: command.timestamp_ms,
@@ -440,6 +543,29 @@ impl Verifier {
     pub fn commit(&mut self, state: ReplayState) {
         self.replay = state;
     }
+}
+
+fn enrol(operators: &[AuthorizedOperator]) -> Result<BTreeMap<String, Enrolled>, KeyError> {
+    let mut keys = BTreeMap::new();
+    for op in operators {
+        validate_operator_id(&op.id).map_err(|reason| KeyError::PublicKey {
+            text: op.id.clone(),
+            reason: format!("operator id: {reason}"),
+        })?;
+        let enrolled = Enrolled {
+            key: parse_public_key(&op.public_key)?,
+            role: op.role,
+            expires_ms: op.expires_ms()?,
+            expires: op.expires.clone(),
+        };
+        if keys.insert(op.id.clone(), enrolled).is_some() {
+            return Err(KeyError::PublicKey {
+                text: op.id.clone(),
+                reason: "operator listed twice".into(),
+            });
+        }
+    }
+    Ok(keys)
 }
 
 /// Where the replay state lives on disk: one JSON object, replaced
@@ -578,26 +704,178 @@ mod tests {
 
     const NOW: u64 = 1_800_000_000_000;
 
+    fn policy() -> VerifyPolicy {
+        VerifyPolicy {
+            vehicle_id: "drone-a".into(),
+            ..VerifyPolicy::default()
+        }
+    }
+
     fn verifier() -> (Verifier, SigningKey) {
         let key = SigningKey::from_bytes(&[5; 32]);
-        let ops = [AuthorizedOperator {
-            id: "op".into(),
-            public_key: public_key_text(&key.verifying_key()),
-        }];
-        let v = Verifier::new(&ops, VerifyPolicy::default(), ReplayState::default()).unwrap();
+        let ops = [AuthorizedOperator::new(
+            "op",
+            public_key_text(&key.verifying_key()),
+            Role::Command,
+        )];
+        let v = Verifier::new(&ops, policy(), ReplayState::default()).unwrap();
         (v, key)
     }
 
-    fn bytes(key: &SigningKey, counter: u64, timestamp_ms: u64) -> Vec<u8> {
+    fn signed(
+        key: &SigningKey,
+        vehicle: &str,
+        counter: u64,
+        timestamp_ms: u64,
+        action: Action,
+    ) -> Vec<u8> {
         let signed = CommandBody {
+            vehicle_id: vehicle.into(),
             operator_id: "op".into(),
             counter,
             timestamp_ms,
-            action: Action::Abort,
+            action,
             rationale: "r".into(),
         }
         .sign(key);
         serde_json::to_vec(&ClientMessage::Command(signed)).unwrap()
+    }
+
+    fn bytes(key: &SigningKey, counter: u64, timestamp_ms: u64) -> Vec<u8> {
+        signed(key, "drone-a", counter, timestamp_ms, Action::Abort)
+    }
+
+    fn code(v: &Verifier, msg: &[u8], now: u64) -> &'static str {
+        match v.verify(msg, now) {
+            Ok(_) => "accepted",
+            Err(e) => e.reason.code(),
+        }
+    }
+
+    /// A genuine signature for drone A, replayed to drone B that enrols the
+    /// same key, is refused by B and still taken by A.
+    #[test]
+    fn a_command_signed_for_another_vehicle_is_refused() {
+        let (a, key) = verifier();
+        let b = Verifier {
+            policy: VerifyPolicy {
+                vehicle_id: "drone-b".into(),
+                ..policy()
+            },
+            ..a.clone()
+        };
+        let launch = signed(&key, "drone-a", 1, NOW, Action::Abort);
+        assert_eq!(code(&a, &launch, NOW), "accepted");
+        let err = b.verify(&launch, NOW).unwrap_err();
+        assert_eq!(err.reason.code(), "wrong_vehicle");
+        assert!(err.to_string().contains("drone-a"), "{err}");
+        // Rewriting the vehicle in the JSON breaks the signature instead.
+        let mut forged: serde_json::Value = serde_json::from_slice(&launch).unwrap();
+        forged["vehicle_id"] = "drone-b".into();
+        let forged = serde_json::to_vec(&forged).unwrap();
+        assert_eq!(code(&b, &forged, NOW), "bad_signature");
+    }
+
+    /// The role table, rule by rule: observe takes nothing, pilot flies,
+    /// command also accepts risk.
+    #[test]
+    fn each_role_may_take_its_actions_only() {
+        let key = SigningKey::from_bytes(&[5; 32]);
+        let launch = Action::Launch {
+            mission_sha256: "a".repeat(64),
+        };
+        let ack = Action::AcknowledgeDegradedBit {
+            bit_report_id: "b".into(),
+        };
+        let cases: [(Action, [bool; 3]); 9] = [
+            (launch, [false, true, true]),
+            (ack, [false, false, true]),
+            (
+                Action::OverrideBattery { floor_pct: 12.0 },
+                [false, false, true],
+            ),
+            (Action::Rtl, [false, true, true]),
+            (Action::Abort, [false, true, true]),
+            (
+                Action::ConfirmTarget {
+                    candidate_id: "c".into(),
+                },
+                [false, true, true],
+            ),
+            (
+                Action::RejectTarget {
+                    candidate_id: "c".into(),
+                },
+                [false, true, true],
+            ),
+            (
+                Action::Follow {
+                    candidate_id: "c".into(),
+                },
+                [false, true, true],
+            ),
+            (Action::Release, [false, true, true]),
+        ];
+        for (action, allowed) in cases {
+            for (role, allowed) in [Role::Observe, Role::Pilot, Role::Command]
+                .into_iter()
+                .zip(allowed)
+            {
+                let ops = [AuthorizedOperator::new(
+                    "op",
+                    public_key_text(&key.verifying_key()),
+                    role,
+                )];
+                let v = Verifier::new(&ops, policy(), ReplayState::default()).unwrap();
+                let got = code(&v, &signed(&key, "drone-a", 1, NOW, action.clone()), NOW);
+                let want = if allowed { "accepted" } else { "not_permitted" };
+                assert_eq!(got, want, "{role} {action}");
+            }
+        }
+    }
+
+    #[test]
+    fn no_battery_override_goes_below_the_configured_floor() {
+        let (v, key) = verifier();
+        let floor = |pct| {
+            signed(
+                &key,
+                "drone-a",
+                1,
+                NOW,
+                Action::OverrideBattery { floor_pct: pct },
+            )
+        };
+        let err = v.verify(&floor(0.0), NOW).unwrap_err();
+        assert_eq!(err.reason.code(), "below_override_floor");
+        assert!(err.to_string().contains("10 %"), "{err}");
+        assert_eq!(code(&v, &floor(9.99), NOW), "below_override_floor");
+        assert_eq!(code(&v, &floor(10.0), NOW), "accepted");
+    }
+
+    #[test]
+    fn an_expired_key_signs_nothing_and_a_reload_revokes_without_restart() {
+        let key = SigningKey::from_bytes(&[5; 32]);
+        let mut op =
+            AuthorizedOperator::new("op", public_key_text(&key.verifying_key()), Role::Command);
+        op.expires = Some("2030-01-01T00:00:00Z".into());
+        let expires_ms = op.expires_ms().unwrap().unwrap();
+        let mut v = Verifier::new(&[op], policy(), ReplayState::default()).unwrap();
+        let at = |t| signed(&key, "drone-a", 1, t, Action::Rtl);
+        assert_eq!(code(&v, &at(expires_ms - 1), expires_ms - 1), "accepted");
+        assert_eq!(code(&v, &at(expires_ms), expires_ms), "key_expired");
+        // A bad list changes nothing; a good one without the operator
+        // revokes it.
+        let bad = [AuthorizedOperator::new("op", "zz", Role::Pilot)];
+        assert!(v.replace_operators(&bad).is_err());
+        assert_eq!(code(&v, &at(NOW), NOW), "accepted");
+        v.replace_operators(&[]).unwrap();
+        assert_eq!(code(&v, &at(NOW), NOW), "unknown_operator");
+        let mut bad_time =
+            AuthorizedOperator::new("x", public_key_text(&key.verifying_key()), Role::Pilot);
+        bad_time.expires = Some("next tuesday".into());
+        let err = Verifier::new(&[bad_time], policy(), ReplayState::default()).unwrap_err();
+        assert!(err.to_string().contains("RFC 3339"), "{err}");
     }
 
     #[test]

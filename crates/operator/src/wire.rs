@@ -9,6 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::audit::AuditAnchor;
 use crate::command::{CommandId, SignedCommand};
 use crate::events::{CommandStatus, OutboundEvent, Stage, TelemetryOverlay};
 
@@ -79,6 +80,8 @@ pub enum ServerMessage {
 pub struct Welcome {
     pub v: u64,
     pub operator_id: String,
+    /// The vehicle that answered: commands must be signed for it.
+    pub vehicle_id: String,
     /// The first `seq` this connection will receive, if one is waiting.
     pub resume_from: u64,
     /// The highest `seq` published so far (0: none yet).
@@ -108,6 +111,9 @@ pub struct EventMessage {
     /// Unix time the daemon published it.
     pub time_ms: u64,
     pub event: OutboundEvent,
+    /// The audit chain when this was sent: keep it, and `mxd audit verify
+    /// --anchor N:HEAD` proves the log the daemon keeps is the one it was.
+    pub audit: AuditAnchor,
 }
 
 /// The newest telemetry snapshot (not queued, no `seq`).
@@ -225,12 +231,17 @@ mod tests {
     #[test]
     fn a_signed_command_parses_with_its_tag() {
         let text = r#"{"type":"command","v":1,"operator_id":"a","counter":1,"timestamp_ms":2,
-            "action":{"kind":"launch"},"rationale":"r","signature":"x"}"#;
+            "vehicle_id":"v","action":{"kind":"launch","mission_sha256":"ab"},"rationale":"r","signature":"x"}"#;
         assert_eq!(peek_envelope(text.as_bytes(), 4096).unwrap(), "command");
         let ClientMessage::Command(c) = parse_client_message(text.as_bytes()).unwrap() else {
             panic!("not a command")
         };
-        assert_eq!(c.action, Action::Launch);
+        assert_eq!(
+            c.action,
+            Action::Launch {
+                mission_sha256: "ab".into()
+            }
+        );
     }
 
     #[test]

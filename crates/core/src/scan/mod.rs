@@ -30,8 +30,10 @@ use crate::executor::{FlightState, TargetFollowEvent};
 use crate::position::{AltFrame, LatLon, Location};
 use crate::time::MonoTime;
 
-/// A target candidate's id, stable for the flight; also the hint id of its
-/// middle waypoint.
+/// A target candidate's number, stable for the flight; also the hint id of
+/// its middle waypoint. The operator sees it with the flight's number
+/// ([`candidate_id_text`]), so a decision about a candidate of another
+/// flight (a scan controller started since) names no candidate of this one.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub struct CandidateId(pub u64);
 
@@ -82,6 +84,8 @@ pub enum CandidateStatus {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Candidate {
     pub id: CandidateId,
+    /// The flight (scan controller) that proposed it.
+    pub flight: u64,
     pub class: String,
     /// The highest confidence any sighting had.
     pub confidence: f64,
@@ -194,6 +198,7 @@ struct FollowState {
 #[derive(Clone, Debug, Default)]
 pub struct ScanController {
     cfg: ScanConfig,
+    flight: u64,
     candidates: BTreeMap<CandidateId, Candidate>,
     next_id: u64,
     known: Vec<KnownObject>,
@@ -203,12 +208,60 @@ pub struct ScanController {
     follow: Option<FollowState>,
 }
 
+/// `FLIGHT-N`: a candidate as the operator names it.
+pub fn candidate_id_text(flight: u64, id: CandidateId) -> String {
+    format!("{flight}-{}", id.0)
+}
+
+/// The flight and number of a [`candidate_id_text`].
+pub fn parse_candidate_id(text: &str) -> Result<(u64, CandidateId), String> {
+    let bad = || format!("candidate_id {text:?} is not FLIGHT-N");
+    let (flight, n) = text.split_once('-').ok_or_else(bad)?;
+    Ok((
+        flight.parse().map_err(|_| bad())?,
+        CandidateId(n.parse().map_err(|_| bad())?),
+    ))
+}
+
 impl ScanController {
+    /// A controller for flight 0 (tests, benches).
     pub fn new(cfg: ScanConfig) -> ScanController {
+        Self::for_flight(cfg, 0)
+    }
+
+    /// A controller whose candidates belong to `flight` (the shell picks a
+    /// number no earlier controller of this vehicle had).
+    pub fn for_flight(cfg: ScanConfig, flight: u64) -> ScanController {
         ScanController {
             cfg,
+            flight,
             next_id: 1,
             ..ScanController::default()
+        }
+    }
+
+    pub fn flight(&self) -> u64 {
+        self.flight
+    }
+
+    /// An operator's decision naming its candidate as [`candidate_id_text`]
+    /// (`None` for release): one of another flight is refused, whatever
+    /// this flight's candidate of the same number is.
+    pub fn decide(
+        &mut self,
+        now: MonoTime,
+        flight: Option<u64>,
+        decision: Decision,
+    ) -> Vec<ScanOutput> {
+        match flight {
+            Some(f) if f != self.flight => vec![ScanOutput::DecisionRefused {
+                decision,
+                reason: format!(
+                    "the candidate is from flight {f}, not this one ({}); nothing was decided",
+                    self.flight
+                ),
+            }],
+            _ => self.step(now, ScanInput::Decision(decision)),
         }
     }
 
@@ -335,6 +388,7 @@ impl ScanController {
                 self.next_id += 1;
                 let candidate = Candidate {
                     id,
+                    flight: self.flight,
                     class: d.class,
                     confidence: d.confidence,
                     position: at,
@@ -388,10 +442,19 @@ impl ScanController {
         match decision {
             Decision::Confirm(id) => {
                 let Some(c) = candidate_of(id) else {
-                    return refuse(format!("no candidate {}", id.0), out);
+                    return refuse(
+                        format!("no candidate {}", candidate_id_text(self.flight, id)),
+                        out,
+                    );
                 };
                 if c.status == CandidateStatus::Rejected {
-                    return refuse(format!("candidate {} was rejected", id.0), out);
+                    return refuse(
+                        format!(
+                            "candidate {} was rejected",
+                            candidate_id_text(self.flight, id)
+                        ),
+                        out,
+                    );
                 }
                 let target = self.target_location(c.position);
                 if let Some(c) = self.candidates.get_mut(&id) {
@@ -405,11 +468,17 @@ impl ScanController {
             }
             Decision::Reject(id) => match self.candidates.get_mut(&id) {
                 Some(c) if c.status == CandidateStatus::Following => refuse(
-                    format!("candidate {} is being followed; release it first", id.0),
+                    format!(
+                        "candidate {} is being followed; release it first",
+                        candidate_id_text(self.flight, id)
+                    ),
                     out,
                 ),
                 Some(c) => c.status = CandidateStatus::Rejected,
-                None => refuse(format!("no candidate {}", id.0), out),
+                None => refuse(
+                    format!("no candidate {}", candidate_id_text(self.flight, id)),
+                    out,
+                ),
             },
             Decision::Follow(id) => {
                 if self.state != Some(FlightState::FlyMission) {
@@ -423,13 +492,17 @@ impl ScanController {
                     return refuse("already following a target; release it first".into(), out);
                 }
                 let Some(c) = candidate_of(id) else {
-                    return refuse(format!("no candidate {}", id.0), out);
+                    return refuse(
+                        format!("no candidate {}", candidate_id_text(self.flight, id)),
+                        out,
+                    );
                 };
                 if now.saturating_since(c.last_seen) > self.cfg.lost_after {
                     return refuse(
                         format!(
                             "candidate {} has not been seen for over {:?}",
-                            id.0, self.cfg.lost_after
+                            candidate_id_text(self.flight, id),
+                            self.cfg.lost_after
                         ),
                         out,
                     );
@@ -758,5 +831,53 @@ mod tests {
             s.candidate(id).map(|c| c.status),
             Some(CandidateStatus::Proposed)
         );
+    }
+
+    /// A confirm for candidate 1 of an earlier flight does not confirm
+    /// this flight's candidate 1.
+    #[test]
+    fn a_decision_about_another_flights_candidate_is_refused() {
+        let mut s = ScanController::for_flight(ScanConfig::default(), 7);
+        s.step(
+            MonoTime::from_ms(0),
+            ScanInput::Vehicle {
+                position: LatLon::new(-35.36, 149.16),
+                alt_rel_m: 30.0,
+            },
+        );
+        let out = s.step(
+            MonoTime::from_ms(10),
+            ScanInput::Detection(Detection {
+                track_id: 1,
+                class: "vehicle".into(),
+                confidence: 0.9,
+                position: DetectionPosition::At {
+                    lat_deg: -35.3601,
+                    lon_deg: 149.1601,
+                },
+                seen_at: MonoTime::from_ms(10),
+            }),
+        );
+        let [ScanOutput::Proposed(c)] = out.as_slice() else {
+            panic!("{out:?}")
+        };
+        assert_eq!(candidate_id_text(c.flight, c.id), "7-1");
+        let (flight, id) = parse_candidate_id("6-1").unwrap();
+        let out = s.decide(MonoTime::from_ms(20), Some(flight), Decision::Confirm(id));
+        assert!(
+            matches!(&out[..], [ScanOutput::DecisionRefused { reason, .. }] if reason.contains("flight 6")),
+            "{out:?}"
+        );
+        assert_eq!(s.candidate(id).unwrap().status, CandidateStatus::Proposed);
+        let (flight, id) = parse_candidate_id("7-1").unwrap();
+        let out = s.decide(MonoTime::from_ms(20), Some(flight), Decision::Confirm(id));
+        assert!(
+            matches!(
+                &out[..],
+                [ScanOutput::Confirmed(_), ScanOutput::Hint { .. }]
+            ),
+            "{out:?}"
+        );
+        assert!(parse_candidate_id("1").is_err());
     }
 }

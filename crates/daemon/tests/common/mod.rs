@@ -87,7 +87,7 @@ pub fn spawn_daemon_with_config(
 ) -> DaemonProcess {
     let log = std::fs::File::create(dir.join(format!("mxd-{n}.log"))).unwrap();
     Command::new(env!("CARGO_BIN_EXE_mxd"))
-        .args(["run", "--log-format", "json", "--config"])
+        .args(["run", "--sitl", "--log-format", "json", "--config"])
         .arg(config)
         .args(["--connect", connect])
         .args(["--health-listen", &format!("127.0.0.1:{health_port}")])

@@ -118,7 +118,7 @@ pub async fn fly(name: &str, mut flyer: Flyer, speedup: f64, corrupt: bool) {
     let detector = Detector::new(feed).await;
     let bit = station.wait_state("BIT_OK", Duration::from_secs(90)).await;
     assert!(bit.is_ok(), "{bit:?}");
-    let r = station.command(Action::Launch, "sigkill patch").await;
+    let r = station.launch("sigkill patch").await;
     assert!(accepted(&r.unwrap()));
     let fly = station
         .wait_state("FLY_MISSION", Duration::from_secs(60))

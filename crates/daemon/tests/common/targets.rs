@@ -96,7 +96,7 @@ pub fn spawn(
 ) -> DaemonProcess {
     let log = std::fs::File::create(dir.join("mxd.log")).unwrap();
     Command::new(env!("CARGO_BIN_EXE_mxd"))
-        .args(["run", "--log-format", "json", "--config"])
+        .args(["run", "--sitl", "--log-format", "json", "--config"])
         .arg(config)
         .args(["--connect", connect])
         .args(["--health-listen", "127.0.0.1:0"])

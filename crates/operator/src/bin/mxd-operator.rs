@@ -13,7 +13,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
-use mxd_operator::audit::{AuditError, verify_audit};
+use mxd_operator::audit::{AuditAnchor, AuditError, verify_audit_to};
 use mxd_operator::client::{Client, ClientError, Signer, WatchItem, Watcher};
 use mxd_operator::command::Action;
 use mxd_operator::console::Console;
@@ -64,10 +64,30 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
-    /// Arm and take off.
-    Launch(CommandArgs),
-    /// Acknowledge a DEGRADED BIT report.
-    AckBit(CommandArgs),
+    /// Arm and take off with the mission the daemon holds; the signature
+    /// names it (its file's SHA-256), so it launches that mission only.
+    Launch {
+        /// The mission file planned (hashed here).
+        #[arg(
+            long,
+            value_name = "FILE",
+            conflicts_with = "mission_sha256",
+            required_unless_present = "mission_sha256"
+        )]
+        mission: Option<PathBuf>,
+        /// Or its SHA-256, as the BIT report shows it.
+        #[arg(long, value_name = "HEX")]
+        mission_sha256: Option<String>,
+        #[command(flatten)]
+        common: CommandArgs,
+    },
+    /// Acknowledge a DEGRADED BIT report (the id `watch` shows).
+    AckBit {
+        #[arg(long, value_name = "ID")]
+        report: String,
+        #[command(flatten)]
+        common: CommandArgs,
+    },
     /// Lower the battery land-now floor for this flight.
     OverrideBattery {
         #[arg(long, value_name = "PCT")]
@@ -87,8 +107,14 @@ enum Cmd {
     Follow(TargetArgs),
     /// Stop following and resume the mission.
     Release(CommandArgs),
-    /// Check an audit log's hash chain; names the first bad line.
-    AuditVerify { file: PathBuf },
+    /// Check an audit log's hash chain (every segment); names the first bad line.
+    AuditVerify {
+        file: PathBuf,
+        /// N:HEAD from an event's `audit` field: the log must hold line N
+        /// with that hash.
+        #[arg(long, value_name = "N:HEAD")]
+        anchor: Option<AuditAnchor>,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -109,6 +135,10 @@ struct CommandArgs {
     key: PathBuf,
     #[arg(long)]
     operator: String,
+    /// The vehicle to sign for; by default the one that answers. Given,
+    /// the command is signed for it whatever answers.
+    #[arg(long, value_name = "ID")]
+    vehicle: Option<String>,
     /// Why: recorded in the audit log.
     #[arg(long)]
     rationale: String,
@@ -128,8 +158,33 @@ async fn main() -> ExitCode {
             after,
             json,
         } => watch(&url, &operator, after, json).await,
-        Cmd::Launch(c) => command(Action::Launch, c).await,
-        Cmd::AckBit(c) => command(Action::AcknowledgeDegradedBit, c).await,
+        Cmd::Launch {
+            mission,
+            mission_sha256,
+            common,
+        } => {
+            let mission_sha256 = match (mission, mission_sha256) {
+                (Some(path), _) => match std::fs::read(&path) {
+                    Ok(bytes) => mxd_operator::command::mission_sha256(&bytes),
+                    Err(e) => {
+                        eprintln!("mission {}: {e}", path.display());
+                        return ExitCode::from(LOCAL);
+                    }
+                },
+                (None, Some(hash)) => hash.to_ascii_lowercase(),
+                (None, None) => unreachable!("clap requires one"),
+            };
+            command(Action::Launch { mission_sha256 }, common).await
+        }
+        Cmd::AckBit { report, common } => {
+            command(
+                Action::AcknowledgeDegradedBit {
+                    bit_report_id: report,
+                },
+                common,
+            )
+            .await
+        }
         Cmd::OverrideBattery { floor, common } => {
             command(Action::OverrideBattery { floor_pct: floor }, common).await
         }
@@ -148,7 +203,7 @@ async fn main() -> ExitCode {
             command(Action::Follow { candidate_id }, t.common).await
         }
         Cmd::Release(c) => command(Action::Release, c).await,
-        Cmd::AuditVerify { file } => audit_verify(&file),
+        Cmd::AuditVerify { file, anchor } => audit_verify(&file, anchor.as_ref()),
     })
 }
 
@@ -206,6 +261,11 @@ async fn command(action: Action, args: CommandArgs) -> u8 {
             return client_code(&e);
         }
     };
+    let vehicle = args
+        .vehicle
+        .clone()
+        .unwrap_or_else(|| client.welcome().vehicle_id.clone());
+    let signer = signer.with_vehicle(vehicle);
     // Signed after connecting, so the time stamp is fresh when it arrives.
     let signed = match signer.sign(action, &args.rationale) {
         Ok(s) => s,
@@ -320,13 +380,17 @@ fn print_json(item: &WatchItem) {
     println!("{}", text.unwrap_or_default());
 }
 
-fn audit_verify(file: &Path) -> u8 {
-    match verify_audit(file) {
+fn audit_verify(file: &Path, anchor: Option<&AuditAnchor>) -> u8 {
+    match verify_audit_to(file, anchor) {
         Ok(s) => {
+            let anchored = anchor.map_or(String::new(), |a| {
+                format!("; line {} matches the anchor", a.n)
+            });
             println!(
-                "{}: intact, {} lines ({} accepted, {} rejected, {} notes); head sha256 {}",
+                "{}: intact, {} lines in {} segment(s) ({} accepted, {} rejected, {} notes); head sha256 {}{anchored}",
                 file.display(),
                 s.lines,
+                s.segments,
                 s.accepted,
                 s.rejected,
                 s.notes,

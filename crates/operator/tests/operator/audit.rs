@@ -21,7 +21,7 @@ fn record(i: u64) -> AuditRecord {
         operator_id: Some("alice".into()),
         counter: Some(i),
         timestamp_ms: Some(1_000 + i),
-        command: Some(Action::Launch),
+        command: Some(launch()),
         rationale: Some(format!("reason {i}")),
         reason: format!("decision {i}"),
         code: None,
@@ -248,7 +248,7 @@ async fn a_session_is_audited_and_results_carry_anchors_that_catch_a_cut_tail() 
     .await;
     let alice = signer(dir.path(), "alice", ALICE);
     let mut c = d.client("alice").await;
-    let launch = signed(&alice, 1, Action::Launch);
+    let launch = signed(&alice, 1, launch());
     let accepted = c.command(&launch, RESULT_TIMEOUT).await.unwrap();
     let replay = c.command(&launch, RESULT_TIMEOUT).await.unwrap();
     let abort = c
@@ -304,4 +304,59 @@ async fn a_session_is_audited_and_results_carry_anchors_that_catch_a_cut_tail() 
     fs::write(&path, kept.join("\n") + "\n").unwrap();
     let s = verify_audit(&path).unwrap();
     assert_ne!(Some(&s.head), abort.audit_hash.as_ref());
+}
+
+/// Past `segment_bytes` the log continues in a new file; the chain runs
+/// across segments, opening reads only the newest (a damaged old segment
+/// does not stop the daemon), and the verifier reads them all.
+#[test]
+fn the_log_rotates_and_the_chain_continues_across_segments() {
+    use mxd_operator::audit::{AuditAnchor, segments, verify_audit_to};
+    use mxd_operator::disk::Disk;
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    let (mut log, _) = AuditLog::open_segmented(&path, 0, Disk::default(), 4096).unwrap();
+    let mut anchors = Vec::new();
+    for i in 1..=60 {
+        log.append(&record(i)).unwrap();
+        anchors.push(log.anchor());
+    }
+    drop(log);
+    let segs = segments(&path).unwrap();
+    assert!(segs.len() >= 3, "{segs:?}");
+    assert_eq!(segs[0].0, 1);
+    assert!(
+        segs.iter()
+            .all(|(_, p)| fs::metadata(p).unwrap().len() < 4096 + 1024),
+        "{segs:?}"
+    );
+    let s = verify_audit(&path).unwrap();
+    assert_eq!((s.lines, s.segments), (60, segs.len() + 1));
+    for a in &anchors {
+        verify_audit_to(&path, Some(a)).unwrap();
+    }
+
+    // Reopening goes on from the newest segment.
+    let (mut log, recovered) = AuditLog::open_segmented(&path, 0, Disk::default(), 4096).unwrap();
+    assert!(recovered.is_none());
+    assert_eq!(log.anchor(), anchors[59]);
+    log.append(&record(61)).unwrap();
+    drop(log);
+
+    // Damage in the oldest segment: start-up does not read it (no chain
+    // restart), the verifier names the line.
+    let oldest = &segs[0].1;
+    let text = fs::read_to_string(oldest).unwrap();
+    fs::write(oldest, text.replacen("decision 2", "decision X", 1)).unwrap();
+    let (log, recovered) = AuditLog::open_segmented(&path, 0, Disk::default(), 4096).unwrap();
+    assert!(recovered.is_none(), "{recovered:?}");
+    assert_eq!(log.anchor().n, 61);
+    drop(log);
+    match verify_audit(&path) {
+        Err(AuditError::BrokenChain { line: 3, .. }) => {}
+        other => panic!("{other:?}"),
+    }
+    // An anchor written N:HASH parses back.
+    let a: AuditAnchor = anchors[9].to_string().parse().unwrap();
+    assert_eq!(a, anchors[9]);
 }

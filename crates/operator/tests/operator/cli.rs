@@ -65,10 +65,11 @@ async fn keygen_commands_and_exit_codes() {
     let dir = tempfile::tempdir().unwrap();
     let (key, public_key) = keygen(dir.path());
     let mut cfg = config(&dir.path().join("state"));
-    cfg.operators = vec![AuthorizedOperator {
-        id: "alice".into(),
+    cfg.operators = vec![AuthorizedOperator::new(
+        "alice",
         public_key,
-    }];
+        mxd_operator::keys::Role::Command,
+    )];
     let d = Daemon::start(cfg, |c| match c.action() {
         Action::Abort => Err("nothing to abort on the ground".into()),
         _ => Ok("launching".into()),
@@ -76,7 +77,7 @@ async fn keygen_commands_and_exit_codes() {
     .await;
     let url = d.url();
     let common = |cmd: &str| {
-        args(&[
+        let mut a = args(&[
             cmd,
             &url,
             "--key",
@@ -85,7 +86,13 @@ async fn keygen_commands_and_exit_codes() {
             "alice",
             "--rationale",
             "checked",
-        ])
+        ]);
+        match cmd {
+            "launch" => a.extend(args(&["--mission-sha256", MISSION])),
+            "ack-bit" => a.extend(args(&["--report", "report-1"])),
+            _ => {}
+        }
+        a
     };
 
     let out = run(common("launch")).await;
@@ -172,7 +179,7 @@ async fn keygen_commands_and_exit_codes() {
     let out = run(args(&["audit-verify", audit.to_str().unwrap()])).await;
     assert_eq!(out.status.code(), Some(0), "{out:?}");
     assert!(
-        stdout(&out).contains("intact, 10 lines (9 accepted, 1 rejected"),
+        stdout(&out).contains("intact, 10 lines in 1 segment(s) (9 accepted, 1 rejected"),
         "{out:?}"
     );
 
@@ -254,10 +261,11 @@ async fn target_commands_are_signed_and_reach_the_executor_side() {
     let dir = tempfile::tempdir().unwrap();
     let (key, public_key) = keygen(dir.path());
     let mut cfg = config(&dir.path().join("state"));
-    cfg.operators = vec![AuthorizedOperator {
-        id: "alice".into(),
+    cfg.operators = vec![AuthorizedOperator::new(
+        "alice",
         public_key,
-    }];
+        mxd_operator::keys::Role::Command,
+    )];
     let d = Daemon::start(cfg, |c| match c.action() {
         Action::Follow { candidate_id } if candidate_id == "9" => {
             Err("candidate 9 is not proposed".into())

@@ -13,8 +13,11 @@
 //!   the whole server: random publish / ack / disconnect / restart
 //!   sequences deliver every event exactly once, in order.
 //! - `cli`: the `mxd-operator` binary end to end, with its exit codes.
+//! - `authz`: roles, the vehicle binding, the override floor, reloads, and
+//!   the audit anchor every event carries.
 
 mod audit;
+mod authz;
 mod cli;
 mod queue_props;
 mod rejections;

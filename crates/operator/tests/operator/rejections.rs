@@ -51,29 +51,26 @@ async fn unknown_operator_bad_signatures_and_tampered_fields_are_refused() {
     let mut c = d.client("alice").await;
 
     let r = c
-        .command(&signed(&mallory, 100, Action::Launch), RESULT_TIMEOUT)
+        .command(&signed(&mallory, 100, launch()), RESULT_TIMEOUT)
         .await
         .unwrap();
     assert_rejected(&r, "unknown_operator");
     assert!(r.reason.contains("mallory"), "{}", r.reason);
 
     let r = c
-        .command(
-            &signed(&alice_with_bobs_key, 100, Action::Launch),
-            RESULT_TIMEOUT,
-        )
+        .command(&signed(&alice_with_bobs_key, 100, launch()), RESULT_TIMEOUT)
         .await
         .unwrap();
     assert_rejected(&r, "bad_signature");
 
     // Alice's valid signature, then the operator id changed to Bob's.
-    let mut as_bob = signed(&alice, 100, Action::Launch);
+    let mut as_bob = signed(&alice, 100, launch());
     as_bob.operator_id = "bob".into();
     let r = c.command(&as_bob, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "bad_signature");
 
     // Alice's valid signature over launch, the action changed to abort.
-    let mut changed = signed(&alice, 100, Action::Launch);
+    let mut changed = signed(&alice, 100, launch());
     changed.action = Action::Abort;
     let r = c.command(&changed, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "bad_signature");
@@ -90,13 +87,13 @@ async fn unknown_operator_bad_signatures_and_tampered_fields_are_refused() {
         |c: &mut mxd_operator::SignedCommand| c.counter += 1,
         |c: &mut mxd_operator::SignedCommand| c.timestamp_ms -= 1,
     ] {
-        let mut changed = signed(&alice, 100, Action::Launch);
+        let mut changed = signed(&alice, 100, launch());
         tamper(&mut changed);
         let r = c.command(&changed, RESULT_TIMEOUT).await.unwrap();
         assert_rejected(&r, "bad_signature");
     }
 
-    let mut garbage = signed(&alice, 100, Action::Launch);
+    let mut garbage = signed(&alice, 100, launch());
     garbage.signature = "not base64!".into();
     let r = c.command(&garbage, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "bad_signature");
@@ -126,10 +123,10 @@ async fn replays_and_old_counters_are_refused_even_after_a_restart() {
     let d = Daemon::start(config(&state), accept_all).await;
     let mut c = d.client("alice").await;
 
-    let launch = signed(&alice, 10, Action::Launch);
-    let r = c.command(&launch, RESULT_TIMEOUT).await.unwrap();
+    let launch_ten = signed(&alice, 10, launch());
+    let r = c.command(&launch_ten, RESULT_TIMEOUT).await.unwrap();
     assert!(r.accepted(), "{r:?}");
-    let r = c.command(&launch, RESULT_TIMEOUT).await.unwrap();
+    let r = c.command(&launch_ten, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "replayed");
     assert!(r.reason.contains("10"), "{}", r.reason);
     let r = c
@@ -157,10 +154,10 @@ async fn replays_and_old_counters_are_refused_even_after_a_restart() {
     // A restart must not reopen counter 10: the state was fsync'd.
     let d = Daemon::start(config(&state), accept_all).await;
     let mut c = d.client("alice").await;
-    let fresh_ten = signed(&alice, 10, Action::Launch);
+    let fresh_ten = signed(&alice, 10, launch());
     let r = c.command(&fresh_ten, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "replayed");
-    let r = c.command(&launch, RESULT_TIMEOUT).await.unwrap();
+    let r = c.command(&launch_ten, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "replayed");
     assert!(d.commands().is_empty());
     nothing_changed(&d, &mut c, &alice, 11).await;
@@ -174,10 +171,10 @@ async fn stale_future_and_invalid_commands_are_refused_without_using_their_count
     let alice = signer(dir.path(), "alice", ALICE);
     let mut c = d.client("alice").await;
 
-    let stale = alice.sign_with(100, unix_ms() - 31_000, Action::Launch, "late");
+    let stale = alice.sign_with(100, unix_ms() - 31_000, launch(), "late");
     let r = c.command(&stale, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "stale");
-    let future = alice.sign_with(100, unix_ms() + 6_000, Action::Launch, "early");
+    let future = alice.sign_with(100, unix_ms() + 6_000, launch(), "early");
     let r = c.command(&future, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "from_the_future");
     let r = c
@@ -189,7 +186,7 @@ async fn stale_future_and_invalid_commands_are_refused_without_using_their_count
         .unwrap();
     assert_rejected(&r, "invalid_argument");
     assert!(r.reason.contains("floor_pct"), "{}", r.reason);
-    let blank = alice.sign_with(100, unix_ms(), Action::Launch, "  ");
+    let blank = alice.sign_with(100, unix_ms(), launch(), "  ");
     let r = c.command(&blank, RESULT_TIMEOUT).await.unwrap();
     assert_rejected(&r, "invalid_argument");
     assert!(d.commands().is_empty());
@@ -227,7 +224,7 @@ async fn malformed_unknown_version_and_oversize_messages_get_an_error_and_change
     let mut v2 = serde_json::to_value(mxd_operator::wire::ClientMessage::Command(signed(
         &alice,
         100,
-        Action::Launch,
+        launch(),
     )))
     .unwrap();
     v2["v"] = 2.into();
@@ -239,7 +236,7 @@ async fn malformed_unknown_version_and_oversize_messages_get_an_error_and_change
     let mut extra = serde_json::to_value(mxd_operator::wire::ClientMessage::Command(signed(
         &alice,
         100,
-        Action::Launch,
+        launch(),
     )))
     .unwrap();
     extra["priority"] = "high".into();
@@ -254,7 +251,7 @@ async fn malformed_unknown_version_and_oversize_messages_get_an_error_and_change
         "{reason}"
     );
     // A signed command padded over the limit.
-    let big = alice.sign_with(100, unix_ms(), Action::Launch, &"r".repeat(1100));
+    let big = alice.sign_with(100, unix_ms(), launch(), &"r".repeat(1100));
     c.send(&mxd_operator::wire::ClientMessage::Command(big))
         .await
         .unwrap();

@@ -5,11 +5,11 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
+use mxd_operator::Inbound;
 use mxd_operator::client::{Client, WatchItem, Watcher};
 use mxd_operator::events::{CommandStatus, OutboundEvent, Stage, TelemetryOverlay};
 use mxd_operator::queue::PublishError;
 use mxd_operator::wire::{Hello, PROTOCOL_VERSION, ServerMessage};
-use mxd_operator::{Action, Inbound};
 
 use crate::util::*;
 
@@ -61,16 +61,16 @@ async fn a_full_session_heartbeats_a_signed_launch_and_ordered_events() {
     for n in 1..=3 {
         assert_eq!(d.handle.publish(state(n)).await.unwrap(), n);
     }
-    let launch = alice.sign(Action::Launch, "go").unwrap();
-    let r = console.command(&launch, RESULT_TIMEOUT).await.unwrap();
+    let go = alice.sign(launch(), "go").unwrap();
+    let r = console.command(&go, RESULT_TIMEOUT).await.unwrap();
     assert!(r.accepted(), "{r:?}");
     assert_eq!(r.stage, Stage::Executor);
-    assert_eq!(r.command_id, launch.id());
+    assert_eq!(r.command_id, go.id());
     assert_eq!(r.reason, "launch done");
     assert!(r.audit_hash.is_some());
     let commands = d.commands();
     assert_eq!(commands.len(), 1);
-    assert_eq!(commands[0].action(), &Action::Launch);
+    assert_eq!(commands[0].action(), &launch());
     assert_eq!(commands[0].rationale(), "go");
 
     let mut seen = Vec::new();
@@ -83,7 +83,7 @@ async fn a_full_session_heartbeats_a_signed_launch_and_ordered_events() {
     assert_eq!(
         seen[3].event,
         OutboundEvent::CommandResult {
-            command_id: launch.id(),
+            command_id: go.id(),
             status: CommandStatus::Accepted,
             stage: Stage::Executor,
             reason: "launch done".into()

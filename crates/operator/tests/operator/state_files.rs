@@ -117,7 +117,7 @@ async fn a_flipped_byte_in_the_queue_is_alerted_and_numbering_stays_above_what_t
     let alice = signer(dir.path(), "alice", ALICE);
     let mut cmd = d.client("alice").await;
     let r = cmd
-        .command(&signed(&alice, 1, Action::Launch), RESULT_TIMEOUT)
+        .command(&signed(&alice, 1, launch()), RESULT_TIMEOUT)
         .await
         .unwrap();
     assert!(r.accepted(), "{r:?}");
@@ -162,7 +162,7 @@ async fn an_abort_on_a_full_disk_is_acted_on_answered_and_audited_late() {
     let alice = signer(dir.path(), "alice", ALICE);
     let mut c = d.client("alice").await;
     let r = c
-        .command(&signed(&alice, 1, Action::Launch), RESULT_TIMEOUT)
+        .command(&signed(&alice, 1, launch()), RESULT_TIMEOUT)
         .await
         .unwrap();
     assert!(r.accepted());
@@ -171,10 +171,7 @@ async fn an_abort_on_a_full_disk_is_acted_on_answered_and_audited_late() {
     disk.fill_after(0);
     // An ordinary command is refused: its counter could not be made durable.
     let r = c
-        .command(
-            &signed(&alice, 2, Action::AcknowledgeDegradedBit),
-            RESULT_TIMEOUT,
-        )
+        .command(&signed(&alice, 2, ack_bit()), RESULT_TIMEOUT)
         .await
         .unwrap();
     assert_eq!(r.code.as_deref(), Some("not_persisted"), "{r:?}");
@@ -253,15 +250,12 @@ async fn an_abort_is_never_busy() {
     c.send(&mxd_operator::wire::ClientMessage::Command(signed(
         &alice,
         1,
-        Action::Launch,
+        launch(),
     )))
     .await
     .unwrap();
     let r = c
-        .command(
-            &signed(&alice, 2, Action::AcknowledgeDegradedBit),
-            RESULT_TIMEOUT,
-        )
+        .command(&signed(&alice, 2, ack_bit()), RESULT_TIMEOUT)
         .await
         .unwrap();
     assert_eq!(r.code.as_deref(), Some("busy"), "{r:?}");
@@ -279,5 +273,5 @@ async fn an_abort_is_never_busy() {
     handle.shutdown().await;
     drop(handle);
     let actions = seen.await.unwrap();
-    assert_eq!(actions, [Action::Launch, Action::Abort, Action::Rtl]);
+    assert_eq!(actions, [launch(), Action::Abort, Action::Rtl]);
 }

@@ -10,7 +10,8 @@ use ed25519_dalek::SigningKey;
 use mxd_operator::client::{Client, CounterFile, Signer};
 use mxd_operator::command::SignedCommand;
 use mxd_operator::config::ServerConfig;
-use mxd_operator::keys::{AuthorizedOperator, public_key_text};
+use mxd_operator::config::TEST_VEHICLE;
+use mxd_operator::keys::{AuthorizedOperator, Role, public_key_text};
 use mxd_operator::server::{Inbound, OperatorHandle, OperatorServer};
 use mxd_operator::verify::VerifiedCommand;
 use mxd_operator::wire::{Hello, PROTOCOL_VERSION};
@@ -24,27 +25,54 @@ pub const ALICE: u8 = 1;
 pub const BOB: u8 = 2;
 pub const MALLORY: u8 = 3;
 
-/// Alice and Bob are authorised; Mallory is not.
+pub const OLGA: u8 = 4;
+
+/// Alice and Bob may command; Olga only observes; Mallory is not enrolled.
 pub fn authorised() -> Vec<AuthorizedOperator> {
     vec![
-        AuthorizedOperator {
-            id: "alice".into(),
-            public_key: public_key_text(&key(ALICE).verifying_key()),
-        },
-        AuthorizedOperator {
-            id: "bob".into(),
-            public_key: public_key_text(&key(BOB).verifying_key()),
-        },
+        AuthorizedOperator::new(
+            "alice",
+            public_key_text(&key(ALICE).verifying_key()),
+            Role::Command,
+        ),
+        AuthorizedOperator::new(
+            "bob",
+            public_key_text(&key(BOB).verifying_key()),
+            Role::Command,
+        ),
+        AuthorizedOperator::new(
+            "olga",
+            public_key_text(&key(OLGA).verifying_key()),
+            Role::Observe,
+        ),
     ]
 }
 
-/// A signer for `id` with key `seed`, its counter in `dir`.
+/// A signer for `id` with key `seed`, its counter in `dir`, signing for
+/// the test server's vehicle.
 pub fn signer(dir: &Path, id: &str, seed: u8) -> Signer {
     Signer::new(
         key(seed),
         id,
         CounterFile::new(dir.join(format!("{id}-{seed}.counter"))),
     )
+    .with_vehicle(TEST_VEHICLE)
+}
+
+/// The mission hash the tests launch with (the server does not check it;
+/// the daemon's bridge does).
+pub const MISSION: &str = "5a6f0c1d2e3f405162738495a6b7c8d9eafb0c1d2e3f405162738495a6b7c8d9";
+
+pub fn launch() -> Action {
+    Action::Launch {
+        mission_sha256: MISSION.into(),
+    }
+}
+
+pub fn ack_bit() -> Action {
+    Action::AcknowledgeDegradedBit {
+        bit_report_id: "report-1".into(),
+    }
 }
 
 /// A signed command with explicit counter, stamped now.
