@@ -10,7 +10,8 @@
 //! anything reaches this actor.
 //!
 //! Outbound, everything that must not be lost (state transitions, BIT
-//! reports, alerts, health changes, command decisions) arrives through one
+//! reports, alerts, health changes, command decisions, the plan for the
+//! operator's map at start and after every upload) arrives through one
 //! unbounded channel that the tree owns and that outlives any one bridge:
 //! the running bridge drains it into the server's on-disk queue, which
 //! delivers in order, exactly once, whenever a ground station is there. A
@@ -26,7 +27,7 @@ use mxd_core::executor::{Command, Event, FlightState, OperatorCommand};
 use mxd_core::health::{Component, ComponentHealth};
 use mxd_core::telemetry::Telemetry;
 use mxd_operator::core_conv::{
-    bit_report_event, event_from_command, health_event, overlay_from_core,
+    bit_report_event, event_from_command, health_event, overlay_from_core, plan_event,
 };
 use mxd_operator::events::Severity;
 use mxd_operator::{
@@ -53,6 +54,13 @@ pub enum BridgeEvent {
     Health(ComponentHealth),
     /// A target candidate from the scan controller (proposed or confirmed).
     Target(Box<mxd_core::scan::Candidate>),
+    /// The mission and a plan for the operator's map: `source` is
+    /// `"planned"` when an executor starts, `"uploading"` for each upload as it starts.
+    Plan {
+        mission: Arc<mxd_core::mission::Mission>,
+        plan: Arc<mxd_core::mission::MissionPlan>,
+        source: &'static str,
+    },
     /// From the supervisor (restarts, escalations).
     Alert {
         severity: Severity,
@@ -359,6 +367,11 @@ async fn drain(
             }
             BridgeEvent::Health(h) => drop(handle.publish(health_event(&h))),
             BridgeEvent::Target(c) => drop(handle.publish(candidate_event(&c))),
+            BridgeEvent::Plan {
+                mission,
+                plan,
+                source,
+            } => drop(handle.publish(plan_event(&mission, &plan, source))),
             BridgeEvent::Alert {
                 severity,
                 alert,

@@ -183,6 +183,8 @@ struct Refs {
     /// again: the executor's state, the pulled map objects, the targets
     /// confirmed this flight.
     state: Option<FlightState>,
+    /// The running executor's mission, for the plan each upload publishes.
+    flying: Option<Arc<Mission>>,
     known: Vec<KnownObject>,
     confirmed: Vec<Candidate>,
 }
@@ -696,6 +698,13 @@ impl RootState {
                     executor.resume_with(on_board::resume(read, executor.mission()));
                     store
                 });
+                let mission = Arc::new(executor.mission().clone());
+                self.peers.refs().flying = Some(Arc::clone(&mission));
+                self.peers.tell_operator(BridgeEvent::Plan {
+                    mission,
+                    plan: Arc::clone(executor.plan()),
+                    source: "planned",
+                });
                 let args = ExecutorArgs {
                     executor,
                     record,
@@ -861,6 +870,16 @@ async fn fan_out(
             }
             Command::Alert(_) | Command::BitReported(_) | Command::Audit(_) => {
                 peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
+            }
+            Command::UploadMission { plan, .. } => {
+                let mission = peers.refs().flying.clone();
+                if let Some(mission) = mission {
+                    peers.tell_operator(BridgeEvent::Plan {
+                        mission,
+                        plan: Arc::clone(plan),
+                        source: "uploading",
+                    });
+                }
             }
             _ => {}
         }

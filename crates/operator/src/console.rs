@@ -290,6 +290,15 @@ impl Console {
                 )
             }
             OutboundEvent::TargetCandidate(c) => self.candidate(c),
+            OutboundEvent::Plan(p) => format!(
+                "plan {} ({}): {} waypoints, a route of {} points, {} fences, {} rally points",
+                p.mission_id,
+                p.source,
+                p.waypoints.len(),
+                p.route.len(),
+                p.fences.len(),
+                p.rally.len()
+            ),
             OutboundEvent::Overflow {
                 refused,
                 first_refused_ms,

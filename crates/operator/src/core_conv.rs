@@ -13,13 +13,17 @@ use mxd_core::executor::{
     OperatorCommand,
 };
 use mxd_core::health::ComponentHealth;
+use mxd_core::mission::{FenceShape, Mission, MissionPlan, PlanItem};
+use mxd_core::position::Location;
 use mxd_core::telemetry::Telemetry;
 use serde::Serialize;
 use serde_json::{Value, json};
 use thiserror::Error;
 
 use crate::command::{Action, CommandId};
-use crate::events::{BitLine, OutboundEvent, Severity, TelemetryOverlay};
+use crate::events::{
+    BitLine, OutboundEvent, PlanFence, PlanGeometry, PlanPoint, Severity, TelemetryOverlay,
+};
 use crate::server::ExecutorDecision;
 use crate::verify::VerifiedCommand;
 
@@ -155,6 +159,67 @@ pub fn bit_report_event(report: &BitReport) -> OutboundEvent {
     }
 }
 
+/// The map's part of a mission and the plan the vehicle holds (or will):
+/// `source` says which (`"planned"`, `"uploading"`).
+pub fn plan_event(mission: &Mission, plan: &MissionPlan, source: &str) -> OutboundEvent {
+    let point = |id: Option<u32>, l: &Location| PlanPoint {
+        id,
+        lat_deg: l.lat_deg,
+        lon_deg: l.lon_deg,
+        alt_m: Some(l.alt_m),
+    };
+    let route = plan
+        .items
+        .iter()
+        .filter_map(|item| {
+            let id = item.waypoint_id();
+            match item {
+                PlanItem::Waypoint { location, .. }
+                | PlanItem::LoiterTime { location, .. }
+                | PlanItem::Land { location } => Some(point(id, location)),
+                PlanItem::Planned { item, .. } if item.is_waypoint() => {
+                    item.location().map(|l| point(id, &l))
+                }
+                PlanItem::ReturnToLaunch => Some(point(None, &mission.return_point)),
+                _ => None,
+            }
+        })
+        .collect();
+    OutboundEvent::Plan(PlanGeometry {
+        mission_id: mission.id.0.clone(),
+        source: source.to_string(),
+        waypoints: mission
+            .waypoints
+            .iter()
+            .map(|w| point(Some(w.id), &w.location))
+            .collect(),
+        route,
+        fences: mission
+            .fences
+            .iter()
+            .map(|f| {
+                let kind = serde_name(&f.kind);
+                match &f.shape {
+                    FenceShape::Polygon { vertices } => PlanFence {
+                        kind,
+                        vertices: Some(vertices.iter().map(|v| [v.lat_deg, v.lon_deg]).collect()),
+                        center: None,
+                        radius_m: None,
+                    },
+                    FenceShape::Circle { center, radius_m } => PlanFence {
+                        kind,
+                        vertices: None,
+                        center: Some([center.lat_deg, center.lon_deg]),
+                        radius_m: Some(*radius_m),
+                    },
+                }
+            })
+            .collect(),
+        return_point: point(None, &mission.return_point),
+        rally: plan.rally.iter().map(|l| point(None, l)).collect(),
+    })
+}
+
 /// A peer's health change as an event.
 pub fn health_event(health: &ComponentHealth) -> OutboundEvent {
     OutboundEvent::HealthChanged {
@@ -183,6 +248,41 @@ pub fn overlay_from_core(telemetry: &Telemetry, state: Option<FlightState>) -> T
 mod tests {
     use super::*;
     use mxd_core::executor::{Alert, AlertKind};
+
+    #[test]
+    fn a_plan_carries_both_fence_kinds_and_the_route_flown() {
+        use mxd_core::executor::Variant;
+        use mxd_core::mission::{MissionLimits, build::build_plan, parse_json};
+        let text = include_str!("../../../config/missions/copter-survey.json");
+        let mission = parse_json(text, &MissionLimits::default()).unwrap();
+        let plan = build_plan(&mission, Variant::Multirotor);
+        let OutboundEvent::Plan(p) = plan_event(&mission, &plan, "planned") else {
+            panic!("not a plan")
+        };
+        assert_eq!(p.mission_id, "copter-survey");
+        let kinds: Vec<&str> = p.fences.iter().map(|f| f.kind.as_str()).collect();
+        assert_eq!(kinds, ["inclusion", "exclusion"]);
+        assert_eq!(p.fences[0].vertices.as_ref().map(Vec::len), Some(5));
+        assert_eq!(p.fences[1].radius_m, Some(25.0));
+        assert_eq!(p.waypoints.len(), 6);
+        // Every waypoint in order, then the way home.
+        let ids: Vec<Option<u32>> = p.route.iter().map(|q| q.id).collect();
+        assert_eq!(
+            &ids[..6],
+            &[Some(1), Some(2), Some(3), Some(4), Some(5), Some(6)]
+        );
+        let last = p.route.last().unwrap();
+        assert_eq!(
+            (last.lat_deg, last.lon_deg),
+            (p.return_point.lat_deg, p.return_point.lon_deg)
+        );
+        let text = serde_json::to_string(&OutboundEvent::Plan(p.clone())).unwrap();
+        assert!(text.starts_with(r#"{"kind":"plan""#), "{text}");
+        assert_eq!(
+            serde_json::from_str::<OutboundEvent>(&text).unwrap(),
+            OutboundEvent::Plan(p)
+        );
+    }
 
     #[test]
     fn every_core_action_maps_both_ways() {

@@ -72,6 +72,51 @@ pub struct TargetCandidate {
     pub status: String,
 }
 
+/// A point of the plan; `alt_m` in the frame the mission gave it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanPoint {
+    /// The operator's waypoint id, where the point is one.
+    pub id: Option<u32>,
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub alt_m: Option<f64>,
+}
+
+/// One fence: a polygon (`vertices`, closing edge implied) or a circle
+/// (`center` and `radius_m`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanFence {
+    /// `"inclusion"` or `"exclusion"`.
+    pub kind: String,
+    /// `[lat_deg, lon_deg]` pairs.
+    pub vertices: Option<Vec<[f64; 2]>>,
+    pub center: Option<[f64; 2]>,
+    pub radius_m: Option<f64>,
+}
+
+/// What a map of the flight needs that telemetry does not carry.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlanGeometry {
+    pub mission_id: String,
+    /// `"planned"` (the mission as loaded, when an executor starts) or
+    /// `"uploading"` (an upload of these items has begun: the initial
+    /// one, or a patch).
+    pub source: String,
+    /// The operator's waypoints as planned.
+    pub waypoints: Vec<PlanPoint>,
+    /// The positioned items of the plan, in flying order.
+    pub route: Vec<PlanPoint>,
+    /// The fences mxd enforces (the mission's own, not the autopilot's
+    /// looser backup copy).
+    pub fences: Vec<PlanFence>,
+    pub return_point: PlanPoint,
+    /// The rally points uploaded with the plan.
+    pub rally: Vec<PlanPoint>,
+}
+
 /// A durable event for the ground station.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
@@ -107,6 +152,9 @@ pub enum OutboundEvent {
         reason: String,
     },
     TargetCandidate(TargetCandidate),
+    /// The mission's geometry and the route on the vehicle: at start, and
+    /// again with every upload (a patch changes the route).
+    Plan(PlanGeometry),
     /// Events were refused while the queue was full; inserted where they
     /// would have been, as soon as there is room again.
     Overflow {
@@ -128,6 +176,7 @@ impl OutboundEvent {
             OutboundEvent::HealthChanged { .. } => "health_changed",
             OutboundEvent::CommandResult { .. } => "command_result",
             OutboundEvent::TargetCandidate(_) => "target_candidate",
+            OutboundEvent::Plan(_) => "plan",
             OutboundEvent::Overflow { .. } => "overflow",
         }
     }
