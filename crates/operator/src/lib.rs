@@ -25,6 +25,8 @@
 //! - [`client`]: signing, a connection, a resuming watcher (the CLI's,
 //!   the tests' and the SITL runner's).
 //! - [`console`]: how `mxd-operator watch` shows events and telemetry to a person.
+//! - [`web`]: `mxd-operator console`, the same in a browser, with the
+//!   buttons signed by this process (the page never holds the key).
 //! - [`config`]: the `[operator]` TOML section.
 //! - [`core_conv`]: conversions with `mxd-core`.
 //!
@@ -46,6 +48,7 @@ pub mod keys;
 pub mod queue;
 pub mod server;
 pub mod verify;
+pub mod web;
 pub mod wire;
 
 pub use audit::{AuditError, AuditLog, AuditRecord, AuditSummary, verify_audit};

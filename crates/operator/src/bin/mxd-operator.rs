@@ -1,6 +1,6 @@
 //! `mxd-operator`: the operator's command line, a thin shell over
-//! `mxd_operator::client`, `mxd_operator::console` (what `watch` prints)
-//! and `mxd_operator::audit`.
+//! `mxd_operator::client`, `mxd_operator::console` (what `watch` prints),
+//! `mxd_operator::web` (the browser console) and `mxd_operator::audit`.
 //!
 //! Exit codes: 0 accepted (or the audit log is intact), 1 rejected (or the
 //! log was tampered with), 2 usage, 3 connection failed or refused, 4 no
@@ -18,6 +18,7 @@ use mxd_operator::client::{Client, ClientError, Signer, WatchItem, Watcher};
 use mxd_operator::command::Action;
 use mxd_operator::console::Console;
 use mxd_operator::keys::{generate_key, public_key_text, write_key_file};
+use mxd_operator::web::{ConsoleConfig, ConsoleServer};
 use mxd_operator::wire::{CommandResult, Hello, PROTOCOL_VERSION};
 
 const ACCEPTED: u8 = 0;
@@ -63,6 +64,27 @@ enum Cmd {
         /// Print each message as its JSON.
         #[arg(long)]
         json: bool,
+    },
+    /// The console in a browser: serves a page on localhost that shows the
+    /// flight (map, state, health, BIT, alerts, events) and signs its
+    /// button presses with the key here; open the address it prints.
+    Console {
+        /// ws://HOST:PORT/ or HOST:PORT of the daemon.
+        url: String,
+        /// The private key file (from keygen); its counter lives in FILE.counter.
+        #[arg(long)]
+        key: PathBuf,
+        #[arg(long)]
+        operator: String,
+        /// Where to serve the page (keep it on loopback: the page can sign).
+        #[arg(long, default_value = "127.0.0.1:8700")]
+        listen: std::net::SocketAddr,
+        /// A folder of map tiles Z/X/Y.png to draw under the map (none: a metric grid).
+        #[arg(long)]
+        tiles: Option<PathBuf>,
+        /// How long a command waits for its result.
+        #[arg(long, default_value = "10s", value_parser = humantime::parse_duration)]
+        timeout: Duration,
     },
     /// Arm and take off.
     Launch(CommandArgs),
@@ -128,6 +150,14 @@ async fn main() -> ExitCode {
             after,
             json,
         } => watch(&url, &operator, after, json).await,
+        Cmd::Console {
+            url,
+            key,
+            operator,
+            listen,
+            tiles,
+            timeout,
+        } => console(url, &key, operator, listen, tiles, timeout).await,
         Cmd::Launch(c) => command(Action::Launch, c).await,
         Cmd::AckBit(c) => command(Action::AcknowledgeDegradedBit, c).await,
         Cmd::OverrideBattery { floor, common } => {
@@ -226,6 +256,42 @@ async fn command(action: Action, args: CommandArgs) -> u8 {
             client_code(&e)
         }
     }
+}
+
+async fn console(
+    url: String,
+    key: &Path,
+    operator: String,
+    listen: std::net::SocketAddr,
+    tiles: Option<PathBuf>,
+    timeout: Duration,
+) -> u8 {
+    let signer = match Signer::from_key_file(key, &operator) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("{e}");
+            return client_code(&e);
+        }
+    };
+    let server = match ConsoleServer::start(ConsoleConfig {
+        url,
+        signer,
+        listen,
+        tiles,
+        command_timeout: timeout,
+    })
+    .await
+    {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("console: {e}");
+            return LOCAL;
+        }
+    };
+    println!("console: open http://{}/", server.local_addr());
+    let _ = std::io::stdout().flush();
+    server.wait().await;
+    CONNECTION
 }
 
 fn print_result(r: &CommandResult) {
