@@ -20,7 +20,7 @@ default: fmt-check lint test
 
 # What CI runs on a clean checkout: the everyday check, then every whole
 # flight again against the real autopilots.
-ci: fmt-check lint test test-ardupilot test-px4
+ci: fmt-check lint test browser test-ardupilot test-px4
 
 # `just sitl`: the daemon process (`mxd run`) against the simulated vehicle
 # and the reference ground server, with a scripted operator on the operator
@@ -28,14 +28,29 @@ ci: fmt-check lint test test-ardupilot test-px4
 # `mxd-operator watch` and `curl 127.0.0.1:9464/metrics` while it flies.
 # `just sitl --scenario target-follow` / `--scenario inspect-target`: the
 # same daemon with a scripted detector and the operator's target decisions
-# (sitl/targets/NAME.toml), judged at the end.
+# (sitl/targets/NAME.toml), judged at the end. `just sitl --console` (any of
+# these, e.g. `just sitl --scenario console --console`): also serves the
+# browser console on http://127.0.0.1:8700/ and leaves the operator's part
+# (BIT acknowledgement, launch, targets, RTL) to whoever clicks.
 # With other arguments, the in-process flight runner and its judgement:
 # `just sitl plane`, `just sitl copter --scenario sitl/scenarios/lossy_link.toml`
 # (a fault scenario), `just sitl --connect tcpout:127.0.0.1:5760` for an
 # external autopilot SITL.
 sitl *ARGS:
     cargo build --quiet -p mxd -p mxd-operator
-    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
+    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* || "$args" == *" --console "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
+
+# The browser console (`mxd-operator console`) in a real browser: Debian's
+# Chromium, headless, driven by Playwright for Python, clicks through
+# `mxd sitl-daemon --scenario console --console` (acknowledge a DEGRADED BIT,
+# launch, confirm a target and see the route change, RTL); screenshots in
+# flights/console/. Installs chromium (apt) and playwright (pip) when
+# missing; reuses the debug build `just test` made (same selection).
+browser:
+    command -v chromium >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; }
+    python3 -c "import playwright" 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check playwright
+    cargo test --workspace --no-run --quiet --test operator --test operator_cli
+    python3 tests/browser/console_test.py --mxd target/debug/mxd --out flights/console
 
 # Python peers used by the interoperability tests (pymavlink).
 deps:

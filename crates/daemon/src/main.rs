@@ -134,7 +134,7 @@ enum Cmd {
         outage: Duration,
         #[arg(long, default_value = "10m", value_parser = humantime_duration)]
         timeout: Duration,
-        /// A target scenario: `target-follow`, `inspect-target`
+        /// A target scenario: `target-follow`, `inspect-target`, `console`
         /// (`sitl/targets/NAME.toml`) or a path to one.
         #[arg(long)]
         scenario: Option<String>,
@@ -142,6 +142,11 @@ enum Cmd {
         /// `flights/NAME` for a scenario).
         #[arg(long)]
         data_dir: Option<PathBuf>,
+        /// Serve the browser console here (`mxd-operator console`; default
+        /// 127.0.0.1:8700) and leave the operator's decisions to it: BIT
+        /// acknowledgement, launch, target decisions, RTL.
+        #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8700")]
+        console: Option<String>,
     },
     /// Build the flight report (map, GeoJSON, timeline, safety verdicts) from a
     /// tlog: mxd's, QGroundControl's or MAVProxy's.
@@ -294,6 +299,7 @@ async fn main() -> Result<()> {
             timeout,
             scenario,
             data_dir,
+            console,
         } => {
             let root =
                 mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
@@ -304,6 +310,7 @@ async fn main() -> Result<()> {
                 timeout,
                 scenario,
                 data_dir,
+                console,
             })
             .await
         }

@@ -17,7 +17,12 @@
 //! client's pull and post-flight push go there; the diff must arrive once).
 //! With `--scenario` the operator plays a target scenario instead of the
 //! outage (`crate::sitl_scenario`, `crate::sitl_targets`), on free ports
-//! and in the scenario's own folder.
+//! and in the scenario's own folder. A DEGRADED BIT is acknowledged by the
+//! scripted operator. With `--console ADDR` the browser console
+//! (`mxd-operator console`) is served there and the scripted operator
+//! does nothing: the BIT acknowledgement, the launch, the target decisions
+//! and RTL are whoever clicks; the station only waits for DONE (the
+//! detector still plays the scenario's targets).
 
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
@@ -43,6 +48,9 @@ pub struct SitlDaemonOptions {
     pub scenario: Option<String>,
     /// The run's folder; default `flights/daemon`, or `flights/<scenario>`.
     pub data_dir: Option<PathBuf>,
+    /// Serve the browser console (`mxd-operator console`) here, and leave
+    /// every operator decision to whoever clicks in it.
+    pub console: Option<String>,
 }
 
 /// The operator id and key checked in for SITL only.
@@ -168,6 +176,10 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         );
     }
 
+    let mut console = match &opts.console {
+        Some(listen) => Some(start_console(&opts.root, &data, &url, listen).await?),
+        None => None,
+    };
     let result = match (&scenario, feed) {
         (Some((path, s)), Some(feed)) => {
             println!("mxd sitl: scenario {}: {}", path.display(), s.description);
@@ -182,8 +194,13 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
             };
             script_targets(play, &url, &data).await
         }
+        _ if console.is_some() => script_console(&opts, &url, &data).await,
         _ => script(&opts, &url, &data, &ground).await,
     };
+    if console.is_some() {
+        // Long enough for the person at the console to see DONE arrive.
+        tokio::time::sleep(Duration::from_secs(3)).await;
+    }
     // SIGTERM, as systemd would.
     if let Some(pid) = daemon.id() {
         let _ = std::process::Command::new("kill")
@@ -211,6 +228,9 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         verified.rejected
     );
     println!("mxd sitl: {summary}");
+    if let Some(c) = console.as_mut() {
+        let _ = c.kill().await;
+    }
     judge_safety(&data, &loaded, opts.speedup)?;
     if status.code() != Some(0) {
         bail!("mxd run exited with {status}");
@@ -378,13 +398,20 @@ async fn script_targets(t: Targets<'_>, url: &str, data: &Path) -> Result<String
     let deadline = started + t.opts.timeout;
     let station = connect_station(t.opts, url, data).await?;
     let left = || deadline.saturating_duration_since(Instant::now());
-    println!("mxd sitl: operator connected, waiting for BIT_OK");
-    station.wait_state("BIT_OK", left()).await?;
-    let r = station
-        .command(Action::Launch, "just sitl --scenario")
-        .await?;
-    if !accepted(&r) {
-        bail!("launch refused: {}", r.reason);
+    let decide = t.opts.console.is_none();
+    if decide {
+        println!("mxd sitl: operator connected, waiting for BIT_OK");
+        wait_bit_ok(&station, left()).await?;
+        let r = station
+            .command(Action::Launch, "just sitl --scenario")
+            .await?;
+        if !accepted(&r) {
+            bail!("launch refused: {}", r.reason);
+        }
+    } else {
+        println!(
+            "mxd sitl: waiting for the console's operator (BIT acknowledgement, launch, targets, RTL)"
+        );
     }
     station.wait_state("FLY_MISSION", left()).await?;
     println!("mxd sitl: FLY_MISSION: the detector starts (t+0 s, vehicle time)");
@@ -398,6 +425,7 @@ async fn script_targets(t: Targets<'_>, url: &str, data: &Path) -> Result<String
         ground: t.ground,
         speedup: t.opts.speedup,
         deadline,
+        decide,
     })
     .await;
     let (states, alerts) = station
@@ -451,7 +479,7 @@ async fn script(
     let station = connect_station(opts, url, data).await?;
     let left = |o: &SitlDaemonOptions| o.timeout.saturating_sub(started.elapsed());
     println!("mxd sitl: operator connected, waiting for BIT_OK");
-    station.wait_state("BIT_OK", left(opts)).await?;
+    wait_bit_ok(&station, left(opts)).await?;
     let r = station.command(Action::Launch, "just sitl").await?;
     if !accepted(&r) {
         bail!("launch refused: {}", r.reason);
@@ -495,6 +523,144 @@ async fn script(
     };
     station.stop().await;
     Ok(format!("{summary}; {}", diff_delivered(ground).await?))
+}
+
+/// Waits for BIT_OK; a DEGRADED report on the way is acknowledged, signed,
+/// as the operator running `just sitl` would (and said so).
+async fn wait_bit_ok(station: &Station, timeout: Duration) -> Result<()> {
+    let deadline = Instant::now() + timeout;
+    let mut acked = 0;
+    loop {
+        let (bit_ok, degraded) = {
+            let log = station
+                .log
+                .lock()
+                .map_err(|_| anyhow::anyhow!("station log"))?;
+            let degraded: Vec<String> = log
+                .events
+                .iter()
+                .filter_map(|r| match &r.event {
+                    OutboundEvent::BitReport { overall, lines } if overall == "DEGRADED" => Some(
+                        lines
+                            .iter()
+                            .filter(|l| l.verdict == "DEGRADED")
+                            .map(|l| format!("{}: {}", l.item, l.reason))
+                            .collect::<Vec<_>>()
+                            .join("; "),
+                    ),
+                    _ => None,
+                })
+                .collect();
+            (log.states().iter().any(|s| s == "BIT_OK"), degraded)
+        };
+        if bit_ok {
+            return Ok(());
+        }
+        if degraded.len() > acked {
+            acked = degraded.len();
+            let r = station
+                .command(
+                    Action::AcknowledgeDegradedBit,
+                    "just sitl: scripted operator",
+                )
+                .await?;
+            println!(
+                "mxd sitl: BIT DEGRADED ({}); the scripted operator acknowledged it: {}",
+                degraded[acked - 1],
+                if accepted(&r) { "accepted" } else { &r.reason }
+            );
+        }
+        if Instant::now() >= deadline {
+            bail!("no BIT_OK within {timeout:?}");
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// The console's run without a scenario: the person at the console flies
+/// it; the station only waits for DONE.
+async fn script_console(opts: &SitlDaemonOptions, url: &str, data: &Path) -> Result<String> {
+    let started = Instant::now();
+    let station = connect_station(opts, url, data).await?;
+    println!(
+        "mxd sitl: waiting for the console's operator (BIT acknowledgement, launch, RTL, …) and DONE"
+    );
+    station.wait_state("DONE", opts.timeout).await?;
+    let states = station
+        .log
+        .lock()
+        .map(|l| l.states().join(" → "))
+        .unwrap_or_default();
+    station.stop().await;
+    Ok(format!(
+        "DONE in {:.0} s; states the station saw {states}",
+        started.elapsed().as_secs_f64()
+    ))
+}
+
+/// Starts `mxd-operator console` (beside this binary) with a private copy
+/// of the SITL operator's key in the run's folder, and waits until its
+/// link to the daemon is up, so it, not the station, gets every event
+/// from the first.
+async fn start_console(
+    root: &Path,
+    data: &Path,
+    url: &str,
+    listen: &str,
+) -> Result<tokio::process::Child> {
+    let exe = std::env::current_exe()
+        .context("finding the mxd binary")?
+        .with_file_name("mxd-operator");
+    if !exe.is_file() {
+        bail!(
+            "{} is missing: build it (cargo build -p mxd-operator)",
+            exe.display()
+        );
+    }
+    let key = data.join("console-operator.key");
+    std::fs::copy(sitl_operator_key(root)?, &key)
+        .with_context(|| format!("copying the SITL key to {}", key.display()))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600))?;
+    }
+    let log = std::fs::File::create(data.join("console.log"))?;
+    let child = tokio::process::Command::new(&exe)
+        .args([
+            "console",
+            url,
+            "--operator",
+            OPERATOR,
+            "--listen",
+            listen,
+            "--key",
+        ])
+        .arg(&key)
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    let link = format!("http://{listen}/api/link");
+    let started = Instant::now();
+    loop {
+        if let Ok(r) = reqwest::get(&link).await
+            && let Ok(v) = r.json::<serde_json::Value>().await
+            && v["connected"] == true
+        {
+            break;
+        }
+        if started.elapsed() > Duration::from_secs(20) {
+            bail!(
+                "the console at {listen} did not reach the daemon within 20 s (its log: {})",
+                data.join("console.log").display()
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    println!("mxd sitl: console: open http://{listen}/ (the operator's decisions are yours)");
+    Ok(child)
 }
 
 /// The post-flight diff as the ground server has it: exactly once, or an error.

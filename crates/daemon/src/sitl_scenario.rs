@@ -115,7 +115,7 @@ pub fn resolve(root: &Path, name_or_path: &str) -> Result<PathBuf, ScenarioError
     Err(ScenarioError::NotFound {
         name: name_or_path.to_string(),
         looked: named,
-        known: "target-follow, inspect-target".to_string(),
+        known: "target-follow, inspect-target, console".to_string(),
     })
 }
 

@@ -49,6 +49,10 @@ pub struct Play<'a> {
     pub ground: &'a GroundHandle,
     pub speedup: f64,
     pub deadline: Instant,
+    /// Whether the scripted operator sends the scenario's decisions; when
+    /// not (the browser console's run) someone else decides and nothing is
+    /// judged but what was shown.
+    pub decide: bool,
 }
 
 /// What the run saw, and what it found wrong.
@@ -126,6 +130,20 @@ pub async fn play(p: Play<'_>) -> Result<Verdict> {
     let _ = stop_tx.send(true);
     let _ = task.await;
     let (shown, decided) = played?;
+    if !p.decide {
+        return Ok(Verdict {
+            lines: shown
+                .iter()
+                .map(|s| {
+                    format!(
+                        "candidate {} ({}) shown at t+{:.1} s; decided at the console",
+                        s.candidate.candidate_id, s.candidate.class, s.t_s
+                    )
+                })
+                .collect(),
+            failures: Vec::new(),
+        });
+    }
     let objects = ground_objects(&p).await?;
     let observed = observed.lock().map_err(|_| anyhow::anyhow!("observer"))?;
     Ok(judge(&p, &detector, &observed, &shown, &decided, objects))
@@ -237,8 +255,9 @@ async fn operate(
                 track_id,
                 t_s,
             });
-            let Some(decision) =
-                track_id.and_then(|t| p.scenario.decisions.iter().find(|d| d.track_id == t))
+            let Some(decision) = track_id
+                .filter(|_| p.decide)
+                .and_then(|t| p.scenario.decisions.iter().find(|d| d.track_id == t))
             else {
                 continue;
             };
