@@ -507,6 +507,81 @@ mod tests {
         );
     }
 
+    /// One HTTP/1.1 request over a fresh connection; the status and body.
+    async fn http(addr: SocketAddr, request: String) -> (u16, String) {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+        s.write_all(request.as_bytes()).await.unwrap();
+        let mut text = String::new();
+        s.read_to_string(&mut text).await.unwrap();
+        let status = text[9..12].parse().unwrap();
+        let body = text
+            .split_once("\r\n\r\n")
+            .map_or("", |(_, b)| b)
+            .to_string();
+        (status, body)
+    }
+
+    fn post(host: &str, token: Option<&str>, body: &str) -> String {
+        let token = token.map_or(String::new(), |t| format!("{TOKEN_HEADER}: {t}\r\n"));
+        format!(
+            "POST /api/command HTTP/1.1\r\nHost: {host}\r\n{token}content-type: application/json\r\ncontent-length: {}\r\nconnection: close\r\n\r\n{body}",
+            body.len()
+        )
+    }
+
+    #[tokio::test]
+    async fn only_the_served_page_can_ask_for_a_signature() {
+        let dir = tempfile::tempdir().unwrap();
+        let key = ed25519_dalek::SigningKey::from_bytes(&[7; 32]);
+        let signer = Signer::new(
+            key,
+            "alice",
+            crate::client::CounterFile::new(dir.path().join("counter")),
+        );
+        // No daemon there: the console keeps trying, the page is served all the same.
+        let server = ConsoleServer::start(ConsoleConfig {
+            url: "ws://127.0.0.1:9/".into(),
+            signer,
+            listen: "127.0.0.1:0".parse().unwrap(),
+            tiles: None,
+            command_timeout: Duration::from_secs(1),
+        })
+        .await
+        .unwrap();
+        let addr = server.local_addr();
+        let host = addr.to_string();
+        let get =
+            |host: &str| format!("GET / HTTP/1.1\r\nHost: {host}\r\nconnection: close\r\n\r\n");
+        let (status, page) = http(addr, get(&host)).await;
+        assert_eq!(status, 200);
+        let token = page
+            .split("name=\"mxd-token\" content=\"")
+            .nth(1)
+            .and_then(|t| t.split('"').next())
+            .unwrap()
+            .to_string();
+        assert_eq!(token.len(), 32, "{page}");
+        // Another name for this address (DNS rebinding) gets nothing.
+        assert_eq!(http(addr, get("mxd.example.com")).await.0, 421);
+        let press = r#"{"action":{"kind":"rtl"},"rationale":"now"}"#;
+        // Without the token, with a wrong one, or from another host: refused
+        // before anything is signed (the counter file is never written).
+        assert_eq!(http(addr, post(&host, None, press)).await.0, 403);
+        assert_eq!(http(addr, post(&host, Some("00"), press)).await.0, 403);
+        assert_eq!(
+            http(addr, post("mxd.example.com", Some(&token), press))
+                .await
+                .0,
+            421
+        );
+        assert!(!dir.path().join("counter").exists());
+        // With it: signed and sent, and the failure to reach the daemon said.
+        let (status, body) = http(addr, post(&host, Some(&token), press)).await;
+        assert_eq!(status, 200);
+        assert!(body.contains("cannot connect"), "{body}");
+    }
+
     #[test]
     fn the_page_holds_no_outside_address() {
         for (name, text) in [("html", PAGE), ("js", SCRIPT), ("css", STYLE)] {
