@@ -47,7 +47,7 @@ sitl *ARGS:
 # flights/console/. Installs chromium (apt) and playwright (pip) when
 # missing; reuses the debug build `just test` made (same selection).
 browser:
-    command -v chromium >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium >/dev/null; }
+    command -v chromium >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium fonts-liberation >/dev/null; }
     python3 -c "import playwright" 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check playwright
     cargo test --workspace --no-run --quiet --test operator --test operator_cli
     python3 tests/browser/console_test.py --mxd target/debug/mxd --out flights/console
