@@ -160,7 +160,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         log_path.display()
     );
     println!(
-        "mxd sitl: watch live:  cargo run -p mxd-operator -- watch {url} --operator {OPERATOR}"
+        "mxd sitl: watch live:  cargo run -p mxd-operator -- watch {url} --operator {OPERATOR} --key config/sitl-operator.key"
     );
     if scenario.is_none() {
         println!(

@@ -1,8 +1,8 @@
 //! A scripted ground station: the operator side of the operator link,
 //! played by a program (`just sitl`'s operator, the end-to-end tests).
 //!
-//! It is a real client of the protocol (`mxd_operator::client`): it says
-//! hello, heartbeats at the daemon's interval, acknowledges every event it
+//! It is a real client of the protocol (`mxd_operator::client`): it signs
+//! its session with its key (hello, heartbeats, acks), heartbeats at the daemon's interval, acknowledges every event it
 //! keeps, signs commands with its key, and can go silent for a while (an
 //! operator-link outage: no heartbeats, connection closed) and come back
 //! resuming after the last event it saw, as a ground station would. What
@@ -86,7 +86,8 @@ impl Station {
     /// Connects as `signer`'s operator and starts heartbeating.
     pub async fn connect(url: &str, signer: Signer) -> Result<Station> {
         let operator_id = signer.operator_id().to_string();
-        let client = connect(url, &operator_id, None).await?;
+        let key = signer.clone();
+        let client = connect(url, &operator_id, &key, None).await?;
         let log = Arc::new(Mutex::new(StationLog {
             connections: 1,
             ..StationLog::default()
@@ -95,6 +96,7 @@ impl Station {
         let task = tokio::spawn(run(
             url.to_string(),
             operator_id,
+            key,
             client,
             rx,
             Arc::clone(&log),
@@ -191,8 +193,13 @@ pub fn accepted(r: &CommandResult) -> bool {
     r.status == CommandStatus::Accepted
 }
 
-async fn connect(url: &str, operator_id: &str, last_seq: Option<u64>) -> Result<Client> {
-    Client::connect(
+async fn connect(
+    url: &str,
+    operator_id: &str,
+    key: &Signer,
+    last_seq: Option<u64>,
+) -> Result<Client> {
+    Client::connect_signed(
         url,
         Hello {
             v: PROTOCOL_VERSION,
@@ -200,6 +207,7 @@ async fn connect(url: &str, operator_id: &str, last_seq: Option<u64>) -> Result<
             last_seq,
             subscribe: true,
         },
+        key.signing_key(),
     )
     .await
     .with_context(|| format!("connecting to {url}"))
@@ -208,6 +216,7 @@ async fn connect(url: &str, operator_id: &str, last_seq: Option<u64>) -> Result<
 async fn run(
     url: String,
     operator_id: String,
+    key: Signer,
     mut client: Client,
     mut orders: mpsc::UnboundedReceiver<Order>,
     log: Arc<Mutex<StationLog>>,
@@ -243,7 +252,7 @@ async fn run(
                     tokio::time::sleep(d).await;
                     let last = log.lock().expect("station log").events.last().map(|r| r.seq);
                     client = loop {
-                        match connect(&url, &operator_id, last).await {
+                        match connect(&url, &operator_id, &key, last).await {
                             Ok(c) => break c,
                             Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
                         }
@@ -279,13 +288,13 @@ async fn run(
                 Ok(ServerMessage::Error(e)) => {
                     tracing::warn!(code = %e.code, "daemon says: {}", e.reason);
                 }
-                Ok(ServerMessage::Welcome(_)) => {}
+                Ok(ServerMessage::Welcome(_) | ServerMessage::Challenge(_)) => {}
                 Err(_) => {
                     // The daemon went away (restart, outage on its side):
                     // come back resuming after the last event.
                     tokio::time::sleep(Duration::from_millis(200)).await;
                     let last = log.lock().expect("station log").events.last().map(|r| r.seq);
-                    if let Ok(c) = connect(&url, &operator_id, last).await {
+                    if let Ok(c) = connect(&url, &operator_id, &key, last).await {
                         client = c;
                         log.lock().expect("station log").connections += 1;
                     }

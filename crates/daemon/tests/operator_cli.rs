@@ -75,7 +75,7 @@ async fn target_commands_from_the_cli_reach_the_daemons_scan_controller() {
     let url = format!("ws://127.0.0.1:{port}/");
 
     let mut watch = Command::new(operator_bin())
-        .args(["watch", &url, "--operator", "sitl-operator"])
+        .args(["watch", &url, "--operator", "sitl-operator", "--key", &key])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()

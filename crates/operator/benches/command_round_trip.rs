@@ -55,7 +55,7 @@ async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
         }
     });
     let signer = Signer::new(key, "bench", CounterFile::new(dir.path().join("counter")));
-    let mut client = Client::connect(
+    let mut client = Client::connect_signed(
         &handle.url(),
         Hello {
             v: PROTOCOL_VERSION,
@@ -63,6 +63,7 @@ async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
             last_seq: None,
             subscribe: false,
         },
+        signer.signing_key(),
     )
     .await?;
     let mut samples = Vec::with_capacity(SAMPLES);

@@ -25,9 +25,10 @@ use tokio_tungstenite::{MaybeTlsStream, WebSocketStream};
 use crate::command::{Action, CommandBody, CommandId, SignedCommand};
 use crate::keys::{KeyError, read_key_file};
 use crate::server::unix_ms;
+use crate::session::{Nonce, SessionKey};
 use crate::wire::{
-    Ack, ClientMessage, CommandResult, EventMessage, Heartbeat, Hello, PROTOCOL_VERSION,
-    ServerMessage, TelemetryMessage, Welcome,
+    Ack, ClientMessage, CommandResult, EventMessage, Heartbeat, Hello, HelloMessage,
+    PROTOCOL_VERSION, ServerMessage, TelemetryMessage, Welcome,
 };
 
 /// What went wrong on the client side.
@@ -111,7 +112,7 @@ impl CounterFile {
 }
 
 /// Signs commands as one operator.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct Signer {
     key: SigningKey,
     operator_id: String,
@@ -141,6 +142,11 @@ impl Signer {
 
     pub fn operator_id(&self) -> &str {
         &self.operator_id
+    }
+
+    /// The key, for [`Client::connect_signed`] and [`Watcher::with_key`].
+    pub fn signing_key(&self) -> &SigningKey {
+        &self.key
     }
 
     /// A signed command stamped now with the next counter.
@@ -175,6 +181,10 @@ type Ws = WebSocketStream<MaybeTlsStream<TcpStream>>;
 pub struct Client {
     ws: Ws,
     welcome: Welcome,
+    /// Signs heartbeats and acks; `None` for a session that never
+    /// authenticated (the daemon refuses those at the hello).
+    session: Option<SessionKey>,
+    vehicle_id: String,
     buffered: VecDeque<ServerMessage>,
     heartbeat_interval: Duration,
 }
@@ -189,8 +199,28 @@ pub fn normalise_url(url: &str) -> String {
 }
 
 impl Client {
-    /// Connects, says hello and waits for the welcome.
+    /// Connects and says an unsigned hello. The daemon refuses it
+    /// (`unauthenticated`): use [`Client::connect_signed`]. Kept for tests
+    /// of that refusal.
     pub async fn connect(url: &str, hello: Hello) -> Result<Client, ClientError> {
+        Client::open(url, hello, None).await
+    }
+
+    /// Connects, signs the hello over the daemon's challenge with the
+    /// operator's key, and waits for the welcome.
+    pub async fn connect_signed(
+        url: &str,
+        hello: Hello,
+        key: &SigningKey,
+    ) -> Result<Client, ClientError> {
+        Client::open(url, hello, Some(key)).await
+    }
+
+    async fn open(
+        url: &str,
+        hello: Hello,
+        key: Option<&SigningKey>,
+    ) -> Result<Client, ClientError> {
         let url = normalise_url(url);
         let (mut ws, _) = tokio_tungstenite::connect_async_with_config(url.as_str(), None, true)
             .await
@@ -198,7 +228,34 @@ impl Client {
                 url: url.clone(),
                 reason: e.to_string(),
             })?;
-        let text = serde_json::to_string(&ClientMessage::Hello(hello)).expect("hello serialises");
+        let challenge = match read(&mut ws).await? {
+            ServerMessage::Challenge(c) => c,
+            ServerMessage::Error(e) => {
+                return Err(ClientError::Refused {
+                    code: e.code,
+                    reason: e.reason,
+                });
+            }
+            other => {
+                return Err(ClientError::Protocol(format!(
+                    "expected the daemon's challenge first, got {other:?}"
+                )));
+            }
+        };
+        let nonce = Nonce::from_text(&challenge.nonce)
+            .map_err(|e| ClientError::Protocol(format!("challenge nonce: {e}")))?;
+        let mut message = HelloMessage::unsigned(hello);
+        if let Some(key) = key {
+            let bytes = crate::session::hello_bytes(
+                &nonce,
+                &challenge.vehicle_id,
+                &message.operator_id,
+                message.last_seq,
+                message.subscribe,
+            );
+            message.signature = Some(crate::session::sign(key, &bytes));
+        }
+        let text = serde_json::to_string(&ClientMessage::Hello(message)).expect("hello serialises");
         ws.send(Message::text(text))
             .await
             .map_err(|e| ClientError::Closed(e.to_string()))?;
@@ -219,8 +276,15 @@ impl Client {
             heartbeat_interval: Duration::from_millis(welcome.heartbeat_interval_ms.max(50)),
             ws,
             welcome,
+            session: key.map(|k| SessionKey::new(k.clone(), nonce)),
+            vehicle_id: challenge.vehicle_id,
             buffered,
         })
+    }
+
+    /// The vehicle id the daemon named in its challenge.
+    pub fn vehicle_id(&self) -> &str {
+        &self.vehicle_id
     }
 
     pub fn welcome(&self) -> &Welcome {
@@ -240,17 +304,31 @@ impl Client {
             .map_err(|e| ClientError::Closed(e.to_string()))
     }
 
+    /// The next message number and its signature (unsigned without a key).
+    fn next_signed(&mut self, ack_seq: Option<u64>) -> (u64, String) {
+        match self.session.as_mut() {
+            Some(s) => s.next(ack_seq),
+            None => (0, String::new()),
+        }
+    }
+
     pub async fn heartbeat(&mut self) -> Result<(), ClientError> {
+        let (n, signature) = self.next_signed(None);
         self.send(&ClientMessage::Heartbeat(Heartbeat {
             v: PROTOCOL_VERSION,
+            n,
+            signature,
         }))
         .await
     }
 
     pub async fn ack(&mut self, seq: u64) -> Result<(), ClientError> {
+        let (n, signature) = self.next_signed(Some(seq));
         self.send(&ClientMessage::Ack(Ack {
             v: PROTOCOL_VERSION,
             seq,
+            n,
+            signature,
         }))
         .await
     }
@@ -361,6 +439,7 @@ pub enum WatchItem {
 pub struct Watcher {
     url: String,
     operator_id: String,
+    key: Option<SigningKey>,
     last_seq: Option<u64>,
     to_ack: Option<u64>,
     client: Option<Client>,
@@ -370,15 +449,31 @@ pub struct Watcher {
 }
 
 impl Watcher {
+    /// A watcher without a key: the daemon refuses its hello. Use
+    /// [`Watcher::with_key`].
     pub fn new(url: &str, operator_id: &str, last_seq: Option<u64>) -> Watcher {
         Watcher {
             url: url.to_string(),
             operator_id: operator_id.to_string(),
+            key: None,
             last_seq,
             to_ack: None,
             client: None,
             beat: None,
             duplicates: 0,
+        }
+    }
+
+    /// A watcher whose sessions are signed with the operator's key.
+    pub fn with_key(
+        url: &str,
+        operator_id: &str,
+        last_seq: Option<u64>,
+        key: SigningKey,
+    ) -> Watcher {
+        Watcher {
+            key: Some(key),
+            ..Watcher::new(url, operator_id, last_seq)
         }
     }
 
@@ -402,16 +497,13 @@ impl Watcher {
     /// the connection failed: call again to retry).
     pub async fn next(&mut self) -> Result<WatchItem, ClientError> {
         let Some(client) = self.client.as_mut() else {
-            let client = Client::connect(
-                &self.url,
-                Hello {
-                    v: PROTOCOL_VERSION,
-                    operator_id: self.operator_id.clone(),
-                    last_seq: self.last_seq,
-                    subscribe: true,
-                },
-            )
-            .await?;
+            let hello = Hello {
+                v: PROTOCOL_VERSION,
+                operator_id: self.operator_id.clone(),
+                last_seq: self.last_seq,
+                subscribe: true,
+            };
+            let client = Client::open(&self.url, hello, self.key.as_ref()).await?;
             let welcome = client.welcome().clone();
             if self.last_seq.is_some_and(|s| s > welcome.last_seq) {
                 // The daemon's queue started again: follow its numbering.
@@ -450,8 +542,10 @@ impl Watcher {
                 }
                 Ok(ServerMessage::Telemetry(t)) => return Ok(WatchItem::Telemetry(t)),
                 Ok(ServerMessage::CommandResult(r)) => return Ok(WatchItem::CommandResult(r)),
-                Ok(ServerMessage::Welcome(_)) => {
-                    return Err(ClientError::Protocol("a second welcome".into()));
+                Ok(ServerMessage::Welcome(_) | ServerMessage::Challenge(_)) => {
+                    return Err(ClientError::Protocol(
+                        "a second welcome or challenge".into(),
+                    ));
                 }
                 Ok(ServerMessage::Error(e)) => {
                     return Err(ClientError::Refused {

@@ -52,6 +52,40 @@ pub struct OperatorSection {
     pub idle_timeout: Duration,
     /// Verified commands waiting for the executor's answer, at most.
     pub max_pending_commands: usize,
+    /// This vehicle's name, which every session's hello signs so a hello
+    /// for one drone is refused by another. Empty: the host name.
+    pub vehicle_id: String,
+    /// Web pages (their `Origin` header, e.g. `https://gcs.example`) that
+    /// may open the link from a browser; non-browser clients send none.
+    /// Empty: no browser page may connect.
+    pub allowed_origins: Vec<String>,
+    /// Connections not yet authenticated at most; a newer one closes the
+    /// oldest, so a flood cannot lock a ground station out.
+    pub max_pending_connections: usize,
+    /// The same from one IP address.
+    pub max_pending_per_address: usize,
+    /// Authenticated sessions at most; a hello beyond is refused (`busy`).
+    pub max_sessions: usize,
+    /// Messages per second one connection may send on average …
+    pub message_rate: f64,
+    /// … and in one burst; beyond that the connection is closed.
+    pub message_burst: u32,
+    /// Messages of one connection waiting for the hub at most; beyond that
+    /// the connection is closed (abort and RTL are never counted).
+    pub max_queued_per_connection: usize,
+    /// Frames waiting to be written to one connection at most; a client
+    /// that reads slower than that is closed.
+    pub outbound_capacity: usize,
+    /// A write that does not complete within this closes the connection.
+    #[serde(with = "humantime_serde")]
+    pub write_timeout: Duration,
+    /// One operator's heartbeats reach the executor at most this often.
+    #[serde(with = "humantime_serde")]
+    pub heartbeat_coalesce: Duration,
+    /// Refused input (connections, hellos, messages, unsigned commands) is
+    /// counted and written to the audit log as one summary line per interval.
+    #[serde(with = "humantime_serde")]
+    pub refused_summary_interval: Duration,
 }
 
 impl Default for OperatorSection {
@@ -70,6 +104,18 @@ impl Default for OperatorSection {
             hello_timeout: Duration::from_secs(5),
             idle_timeout: Duration::from_secs(10),
             max_pending_commands: 64,
+            vehicle_id: String::new(),
+            allowed_origins: Vec::new(),
+            max_pending_connections: 16,
+            max_pending_per_address: 4,
+            max_sessions: 8,
+            message_rate: 20.0,
+            message_burst: 100,
+            max_queued_per_connection: 32,
+            outbound_capacity: 256,
+            write_timeout: Duration::from_secs(5),
+            heartbeat_coalesce: Duration::from_millis(200),
+            refused_summary_interval: Duration::from_secs(10),
         }
     }
 }
@@ -92,6 +138,34 @@ pub struct ServerConfig {
     pub inbound_capacity: usize,
     /// What the state folder is written through; a test fills it.
     pub disk: crate::disk::Disk,
+    pub vehicle_id: String,
+    pub allowed_origins: Vec<String>,
+    pub limits: Limits,
+}
+
+/// What one peer may cost the daemon (the `[operator]` keys of the same names).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Limits {
+    pub max_pending_connections: usize,
+    pub max_pending_per_address: usize,
+    pub max_sessions: usize,
+    pub message_rate: f64,
+    pub message_burst: u32,
+    pub max_queued_per_connection: usize,
+    pub outbound_capacity: usize,
+    pub write_timeout: Duration,
+    pub heartbeat_coalesce: Duration,
+    pub refused_summary_interval: Duration,
+}
+
+/// The host name, the default vehicle id.
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
+        .map(|s| s.trim().to_string())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "mxd".to_string())
 }
 
 impl ServerConfig {
@@ -184,6 +258,68 @@ impl OperatorSection {
         if self.max_pending_commands == 0 {
             return Err(invalid("max_pending_commands", "must be at least 1"));
         }
+        let vehicle_id = if self.vehicle_id.is_empty() {
+            host_name()
+        } else {
+            self.vehicle_id.clone()
+        };
+        crate::command::validate_operator_id(&vehicle_id)
+            .map_err(|e| invalid("vehicle_id", format!("{vehicle_id:?}: {e}")))?;
+        for origin in &self.allowed_origins {
+            if !(origin.starts_with("http://") || origin.starts_with("https://"))
+                || origin.ends_with('/')
+            {
+                return Err(invalid(
+                    "allowed_origins",
+                    format!("{origin:?} is not an origin like \"https://gcs.example\""),
+                ));
+            }
+        }
+        for (field, n) in [
+            ("max_pending_connections", self.max_pending_connections),
+            ("max_pending_per_address", self.max_pending_per_address),
+            ("max_sessions", self.max_sessions),
+            ("max_queued_per_connection", self.max_queued_per_connection),
+            ("outbound_capacity", self.outbound_capacity),
+            ("message_burst", self.message_burst as usize),
+        ] {
+            if n == 0 {
+                return Err(invalid(field, "must be at least 1"));
+            }
+        }
+        if self.max_pending_per_address > self.max_pending_connections {
+            return Err(invalid(
+                "max_pending_per_address",
+                "must not exceed max_pending_connections",
+            ));
+        }
+        if !(self.message_rate.is_finite() && self.message_rate > 0.0) {
+            return Err(invalid("message_rate", "must be a positive number"));
+        }
+        if (self.window as usize) > self.outbound_capacity / 2 {
+            return Err(invalid(
+                "outbound_capacity",
+                format!(
+                    "must be at least twice window ({}), or a client catching up is cut off",
+                    self.window
+                ),
+            ));
+        }
+        for (field, d) in [
+            ("write_timeout", self.write_timeout),
+            ("heartbeat_coalesce", self.heartbeat_coalesce),
+            ("refused_summary_interval", self.refused_summary_interval),
+        ] {
+            if d.is_zero() {
+                return Err(invalid(field, "must be greater than zero"));
+            }
+        }
+        if self.heartbeat_coalesce >= self.heartbeat_interval {
+            return Err(invalid(
+                "heartbeat_coalesce",
+                "must be shorter than heartbeat_interval, or heartbeats are lost",
+            ));
+        }
         Ok(ServerConfig {
             listen,
             state_dir: self.state_dir.clone(),
@@ -201,6 +337,20 @@ impl OperatorSection {
             max_pending_commands: self.max_pending_commands,
             inbound_capacity: 256,
             disk: crate::disk::Disk::default(),
+            vehicle_id,
+            allowed_origins: self.allowed_origins.clone(),
+            limits: Limits {
+                max_pending_connections: self.max_pending_connections,
+                max_pending_per_address: self.max_pending_per_address,
+                max_sessions: self.max_sessions,
+                message_rate: self.message_rate,
+                message_burst: self.message_burst,
+                max_queued_per_connection: self.max_queued_per_connection,
+                outbound_capacity: self.outbound_capacity,
+                write_timeout: self.write_timeout,
+                heartbeat_coalesce: self.heartbeat_coalesce,
+                refused_summary_interval: self.refused_summary_interval,
+            },
         })
     }
 }

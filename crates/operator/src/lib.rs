@@ -21,7 +21,10 @@
 //!   and the full-disk switch tests use.
 //! - [`queue`]: the on-disk event queue, bounded, resumable.
 //! - [`events`]: what the daemon tells the ground station.
-//! - [`server`]: the WebSocket server and its handle.
+//! - [`server`]: the WebSocket server and its handle: the limits every
+//!   connection lives within, the hub, the safety lane.
+//! - [`session`]: the challenge and what a session signs (hello,
+//!   heartbeats, acks).
 //! - [`client`]: signing, a connection, a resuming watcher (the CLI's,
 //!   the tests' and the SITL runner's).
 //! - [`console`]: how `mxd-operator watch` shows events and telemetry to a person.
@@ -45,6 +48,7 @@ pub mod events;
 pub mod keys;
 pub mod queue;
 pub mod server;
+pub mod session;
 pub mod verify;
 pub mod wire;
 
@@ -52,5 +56,5 @@ pub use audit::{AuditError, AuditLog, AuditRecord, AuditSummary, verify_audit};
 pub use command::{Action, CommandId, SignedCommand};
 pub use config::{OperatorSection, ServerConfig};
 pub use events::{OutboundEvent, TelemetryOverlay};
-pub use server::{ExecutorDecision, Inbound, OperatorHandle, OperatorServer};
+pub use server::{ExecutorDecision, Inbound, OperatorHandle, OperatorServer, Refused};
 pub use verify::{Rejection, VerifiedCommand, Verifier};

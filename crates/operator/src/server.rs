@@ -35,6 +35,7 @@ use std::fs::{File, OpenOptions};
 use std::future::{Future, IntoFuture};
 use std::net::SocketAddr;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc as std_mpsc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
@@ -61,7 +62,7 @@ use crate::verify::{
     VerifiedCommand, Verifier,
 };
 use crate::wire::{
-    self, Ack, ClientMessage, CommandResult, ErrorMessage, EventMessage, FrameError, Hello,
+    self, Challenge, ClientMessage, CommandResult, ErrorMessage, EventMessage, HelloMessage,
     PROTOCOL_VERSION, ServerMessage, TelemetryMessage, Welcome,
 };
 
@@ -290,6 +291,8 @@ impl OperatorServer {
 
         let (inbound_tx, inbound_rx) = mpsc::channel(config.inbound_capacity);
         let (hub_tx, hub_rx) = std_mpsc::channel();
+        let (safety_tx, safety_rx) = std_mpsc::channel();
+        let counts = std::sync::Arc::new(Counters::default());
         let (telemetry_tx, telemetry_rx) = watch::channel(None);
         let (shutdown_tx, shutdown_rx) = watch::channel(false);
         let (hub_done_tx, hub_done_rx) = oneshot::channel();
@@ -305,25 +308,36 @@ impl OperatorServer {
             inbound: inbound_tx,
             late: VecDeque::new(),
             replay_dirty: false,
+            counts: counts.clone(),
+            last_beat: BTreeMap::new(),
+            summarised: Refused::default(),
+            summary_due: std::time::Instant::now() + config.limits.refused_summary_interval,
             _lock: lock,
         };
         std::thread::Builder::new()
             .name("operator-hub".into())
             .spawn(move || {
-                hub.run(hub_rx);
+                hub.run(hub_rx, safety_rx);
                 let _ = hub_done_tx.send(());
             })
             .map_err(state_err)?;
 
         let accept = tokio::spawn(accept_loop(
             listener,
-            hub_tx.clone(),
-            config,
-            telemetry_rx,
-            shutdown_rx,
+            Ctx {
+                hub: HubTx {
+                    main: hub_tx.clone(),
+                    safety: safety_tx,
+                },
+                config: std::sync::Arc::new(config),
+                counts: counts.clone(),
+                telemetry: telemetry_rx,
+                shutdown: shutdown_rx,
+            },
         ));
         let handle = OperatorHandle {
             hub: hub_tx,
+            counts,
             telemetry: std::sync::Arc::new(telemetry_tx),
             local_addr,
             stop: std::sync::Arc::new(std::sync::Mutex::new(Some(Stop {
@@ -347,6 +361,7 @@ struct Stop {
 #[derive(Clone, Debug)]
 pub struct OperatorHandle {
     hub: std_mpsc::Sender<HubMsg>,
+    counts: std::sync::Arc<Counters>,
     telemetry: std::sync::Arc<watch::Sender<Option<TelemetryMessage>>>,
     local_addr: SocketAddr,
     stop: std::sync::Arc<std::sync::Mutex<Option<Stop>>>,
@@ -391,6 +406,11 @@ impl OperatorHandle {
     /// The URL ground stations connect to.
     pub fn url(&self) -> String {
         format!("ws://{}/", self.local_addr)
+    }
+
+    /// Refused input and coalesced heartbeats since the start.
+    pub fn refused(&self) -> Refused {
+        self.counts.snapshot()
     }
 
     /// Queues a durable event for every ground station.
@@ -458,17 +478,145 @@ impl OperatorHandle {
 #[derive(Debug)]
 enum Outgoing {
     Text(String),
-    /// The welcome: the session is open from here on.
-    Welcome(String),
+    /// The welcome: the session is open from here on, and what the
+    /// client sends must be signed by this key.
+    Welcome(String, Box<ed25519_dalek::VerifyingKey>),
     Close(CloseCode, String),
 }
+
+/// Refused input, by kind, since the server started. Counted, never
+/// written line by line: a flood must not cost an fsync per message.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Refused {
+    /// Unauthenticated connections closed for a newer one (the caps).
+    pub evicted: u64,
+    /// Browser pages from an origin not allowed.
+    pub origins: u64,
+    /// WebSocket handshakes that failed or no hello in time.
+    pub handshakes: u64,
+    /// Hellos that did not verify (no or a bad signature, unknown
+    /// operator, another vehicle's) or found every session taken.
+    pub hellos: u64,
+    /// Messages before the session was authenticated.
+    pub unauthenticated: u64,
+    /// Heartbeats and acks not signed for the session, or replayed.
+    pub session_signatures: u64,
+    /// Connections closed for their message rate.
+    pub rate_limited: u64,
+    /// Connections closed for filling their queue to the hub or from it.
+    pub overflowed: u64,
+    /// Connections closed because a write did not complete in time.
+    pub write_timeouts: u64,
+    /// Malformed or oversize messages on an authenticated session.
+    pub messages: u64,
+    /// Commands refused before their signature verified (malformed,
+    /// unknown operator, bad signature).
+    pub commands: u64,
+    /// Heartbeats not passed on, because one of the same operator's went
+    /// to the executor less than `heartbeat_coalesce` before.
+    pub heartbeats_coalesced: u64,
+}
+
+/// The atomic form of [`Refused`], shared by the connection tasks and the hub.
+#[derive(Debug, Default)]
+struct Counters {
+    evicted: AtomicU64,
+    origins: AtomicU64,
+    handshakes: AtomicU64,
+    hellos: AtomicU64,
+    unauthenticated: AtomicU64,
+    session_signatures: AtomicU64,
+    rate_limited: AtomicU64,
+    overflowed: AtomicU64,
+    write_timeouts: AtomicU64,
+    messages: AtomicU64,
+    commands: AtomicU64,
+    heartbeats_coalesced: AtomicU64,
+}
+
+impl Counters {
+    fn bump(counter: &AtomicU64) {
+        counter.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn snapshot(&self) -> Refused {
+        let get = |c: &AtomicU64| c.load(Ordering::Relaxed);
+        Refused {
+            evicted: get(&self.evicted),
+            origins: get(&self.origins),
+            handshakes: get(&self.handshakes),
+            hellos: get(&self.hellos),
+            unauthenticated: get(&self.unauthenticated),
+            session_signatures: get(&self.session_signatures),
+            rate_limited: get(&self.rate_limited),
+            overflowed: get(&self.overflowed),
+            write_timeouts: get(&self.write_timeouts),
+            messages: get(&self.messages),
+            commands: get(&self.commands),
+            heartbeats_coalesced: get(&self.heartbeats_coalesced),
+        }
+    }
+}
+
+impl Refused {
+    /// Everything refused (coalesced heartbeats are not refusals).
+    pub fn total(&self) -> u64 {
+        self.evicted
+            + self.origins
+            + self.handshakes
+            + self.hellos
+            + self.unauthenticated
+            + self.session_signatures
+            + self.rate_limited
+            + self.overflowed
+            + self.write_timeouts
+            + self.messages
+            + self.commands
+    }
+}
+
+/// The connection tasks' way into the hub: abort and RTL take a lane the
+/// hub drains before anything else.
+#[derive(Clone, Debug)]
+struct HubTx {
+    main: std_mpsc::Sender<HubMsg>,
+    safety: std_mpsc::Sender<HubMsg>,
+}
+
+impl HubTx {
+    fn send(&self, msg: HubMsg) {
+        let _ = self.main.send(msg);
+    }
+
+    fn send_safety(&self, msg: HubMsg) {
+        let _ = self.safety.send(msg);
+        // Wakes a hub blocked on the main lane.
+        let _ = self.main.send(HubMsg::Wake);
+    }
+}
+
+/// Rejection codes raised before a command's signature verified: junk
+/// anyone can send, counted rather than audited one by one.
+const UNSIGNED_CODES: &[&str] = &[
+    "oversize",
+    "malformed",
+    "unsupported_version",
+    "unknown_operator",
+    "bad_signature",
+];
+
+/// Room kept in the inbound channel for what heartbeats must never crowd
+/// out (commands, abort and RTL above all).
+const INBOUND_RESERVE: usize = 64;
 
 #[derive(Debug)]
 enum HubMsg {
     Hello {
         conn: ConnectionId,
-        hello: Hello,
-        out: mpsc::UnboundedSender<Outgoing>,
+        hello: HelloMessage,
+        nonce: crate::session::Nonce,
+        out: mpsc::Sender<Outgoing>,
+        queued: std::sync::Arc<AtomicUsize>,
     },
     Heartbeat {
         conn: ConnectionId,
@@ -495,12 +643,16 @@ enum HubMsg {
         decision: ExecutorDecision,
         reply: oneshot::Sender<Result<String, String>>,
     },
+    /// Something waits in the safety lane.
+    Wake,
     Shutdown,
 }
 
 struct Conn {
     operator_id: String,
-    out: mpsc::UnboundedSender<Outgoing>,
+    out: mpsc::Sender<Outgoing>,
+    /// This connection's messages waiting in the hub's lanes.
+    queued: std::sync::Arc<AtomicUsize>,
     subscribe: bool,
     /// The last `seq` handed to this connection.
     sent: u64,
@@ -526,6 +678,12 @@ struct Hub {
     late: VecDeque<(AuditRecord, String)>,
     /// The verifier's counters are ahead of `replay.json`.
     replay_dirty: bool,
+    counts: std::sync::Arc<Counters>,
+    /// When each operator's last heartbeat went to the executor.
+    last_beat: BTreeMap<String, std::time::Instant>,
+    /// The counts the last summary line reported.
+    summarised: Refused,
+    summary_due: std::time::Instant,
     _lock: File,
 }
 
@@ -538,79 +696,216 @@ fn error_text(code: &str, reason: String) -> String {
 }
 
 impl Hub {
-    fn run(mut self, rx: std_mpsc::Receiver<HubMsg>) {
+    fn run(mut self, rx: std_mpsc::Receiver<HubMsg>, safety: std_mpsc::Receiver<HubMsg>) {
         loop {
-            let msg = if self.late.is_empty() && !self.replay_dirty {
-                match rx.recv() {
-                    Ok(m) => m,
-                    Err(_) => break,
-                }
-            } else {
-                match rx.recv_timeout(RETRY_DISK) {
-                    Ok(m) => m,
-                    Err(std_mpsc::RecvTimeoutError::Timeout) => {
-                        self.catch_up();
-                        continue;
-                    }
-                    Err(std_mpsc::RecvTimeoutError::Disconnected) => break,
-                }
-            };
-            match msg {
-                HubMsg::Hello { conn, hello, out } => self.on_hello(conn, hello, out),
-                HubMsg::Heartbeat { conn } => {
-                    if let Some(c) = self.conns.get(&conn) {
-                        let operator_id = c.operator_id.clone();
-                        if self
-                            .inbound
-                            .try_send(Inbound::Heartbeat { operator_id })
-                            .is_err()
-                        {
-                            debug!("inbound channel full: heartbeat dropped");
-                        }
-                    }
-                }
-                HubMsg::Ack { conn, seq } => self.on_ack(conn, seq),
-                HubMsg::Command { conn, bytes } => self.on_command(conn, &bytes),
-                HubMsg::Closed { conn, reason } => {
-                    if let Some(c) = self.conns.remove(&conn) {
-                        let _ = self.inbound.blocking_send(Inbound::Disconnected {
-                            connection: conn,
-                            operator_id: c.operator_id,
-                            reason,
-                        });
-                    }
-                }
-                HubMsg::Publish {
-                    time_ms,
-                    event,
-                    reply,
-                } => {
-                    let result = self.queue.publish(time_ms, event);
-                    if let Err(e) = &result {
-                        warn!("operator event not queued: {e}");
-                    }
-                    let _ = reply.send(result);
-                    self.pump_all();
-                }
-                HubMsg::Decide {
-                    time_ms,
-                    decision,
-                    reply,
-                } => {
-                    let _ = reply.send(self.on_decision(time_ms, decision));
-                }
-                HubMsg::Shutdown => {
-                    self.catch_up();
-                    if !self.late.is_empty() {
-                        tracing::error!(
-                            "{} audit records never reached the disk: {:?}",
-                            self.late.len(),
-                            self.late
-                        );
-                    }
-                    break;
-                }
+            while let Ok(m) = safety.try_recv() {
+                self.handle(m);
             }
+            let now = std::time::Instant::now();
+            if now >= self.summary_due {
+                self.summarise();
+            }
+            let mut wait = self.summary_due.saturating_duration_since(now);
+            if !self.late.is_empty() || self.replay_dirty {
+                wait = wait.min(RETRY_DISK);
+            }
+            let msg = match rx.recv_timeout(wait) {
+                Ok(m) => m,
+                Err(std_mpsc::RecvTimeoutError::Timeout) => {
+                    self.catch_up();
+                    continue;
+                }
+                Err(std_mpsc::RecvTimeoutError::Disconnected) => break,
+            };
+            // A safety command that came in meanwhile goes first.
+            while let Ok(m) = safety.try_recv() {
+                self.handle(m);
+            }
+            if let HubMsg::Shutdown = msg {
+                self.summarise();
+                self.catch_up();
+                if !self.late.is_empty() {
+                    tracing::error!(
+                        "{} audit records never reached the disk: {:?}",
+                        self.late.len(),
+                        self.late
+                    );
+                }
+                break;
+            }
+            self.handle(msg);
+        }
+    }
+
+    /// One message from a lane; `Shutdown` is the caller's.
+    fn handle(&mut self, msg: HubMsg) {
+        match msg {
+            HubMsg::Hello {
+                conn,
+                hello,
+                nonce,
+                out,
+                queued,
+            } => self.on_hello(conn, hello, nonce, out, queued),
+            HubMsg::Heartbeat { conn } => {
+                self.dequeued(conn);
+                self.on_heartbeat(conn);
+            }
+            HubMsg::Ack { conn, seq } => {
+                self.dequeued(conn);
+                self.on_ack(conn, seq);
+            }
+            HubMsg::Command { conn, bytes } => {
+                self.dequeued(conn);
+                self.on_command(conn, &bytes);
+            }
+            HubMsg::Closed { conn, reason } => self.drop_conn(conn, reason),
+            HubMsg::Publish {
+                time_ms,
+                event,
+                reply,
+            } => {
+                let result = self.queue.publish(time_ms, event);
+                if let Err(e) = &result {
+                    warn!("operator event not queued: {e}");
+                }
+                let _ = reply.send(result);
+                self.pump_all();
+            }
+            HubMsg::Decide {
+                time_ms,
+                decision,
+                reply,
+            } => {
+                let _ = reply.send(self.on_decision(time_ms, decision));
+            }
+            HubMsg::Wake | HubMsg::Shutdown => {}
+        }
+    }
+
+    fn dequeued(&self, conn: ConnectionId) {
+        if let Some(c) = self.conns.get(&conn) {
+            c.queued.fetch_sub(1, Ordering::AcqRel);
+        }
+    }
+
+    fn drop_conn(&mut self, conn: ConnectionId, reason: String) {
+        if let Some(c) = self.conns.remove(&conn) {
+            let _ = self.inbound.blocking_send(Inbound::Disconnected {
+                connection: conn,
+                operator_id: c.operator_id,
+                reason,
+            });
+        }
+    }
+
+    /// Queues a frame for a connection; one that cannot take it (it reads
+    /// slower than it is sent to) is closed.
+    fn send_out(&mut self, conn: ConnectionId, out: Outgoing) -> bool {
+        let Some(c) = self.conns.get(&conn) else {
+            return false;
+        };
+        match c.out.try_send(out) {
+            Ok(()) => true,
+            Err(mpsc::error::TrySendError::Closed(_)) => false,
+            Err(mpsc::error::TrySendError::Full(_)) => {
+                Counters::bump(&self.counts.overflowed);
+                let capacity = self.config.limits.outbound_capacity;
+                warn!(conn, "operator connection closed: {capacity} frames unread");
+                // Dropping its sender ends the connection task.
+                self.drop_conn(
+                    conn,
+                    format!("{capacity} frames waiting to be written: the client reads too slowly"),
+                );
+                false
+            }
+        }
+    }
+
+    /// Passes an authenticated operator's heartbeat on, at most one per
+    /// `heartbeat_coalesce`, and never into the room kept for commands.
+    fn on_heartbeat(&mut self, conn: ConnectionId) {
+        let Some(c) = self.conns.get(&conn) else {
+            return;
+        };
+        let now = std::time::Instant::now();
+        let due = self
+            .last_beat
+            .get(&c.operator_id)
+            .is_none_or(|t| now.duration_since(*t) >= self.config.limits.heartbeat_coalesce);
+        let room = self.inbound.capacity() > INBOUND_RESERVE.min(self.config.inbound_capacity / 2);
+        if !due || !room {
+            Counters::bump(&self.counts.heartbeats_coalesced);
+            return;
+        }
+        let operator_id = c.operator_id.clone();
+        if self
+            .inbound
+            .try_send(Inbound::Heartbeat {
+                operator_id: operator_id.clone(),
+            })
+            .is_ok()
+        {
+            self.last_beat.insert(operator_id, now);
+        }
+    }
+
+    /// One audit line and one log line for what was refused since the last.
+    fn summarise(&mut self) {
+        self.summary_due = std::time::Instant::now() + self.config.limits.refused_summary_interval;
+        let now = self.counts.snapshot();
+        if now.total() == self.summarised.total() {
+            return;
+        }
+        let before = std::mem::replace(&mut self.summarised, now.clone());
+        let delta = |a: u64, b: u64| a.saturating_sub(b);
+        let parts: Vec<String> = [
+            ("evicted", delta(now.evicted, before.evicted)),
+            ("origins", delta(now.origins, before.origins)),
+            ("handshakes", delta(now.handshakes, before.handshakes)),
+            ("hellos", delta(now.hellos, before.hellos)),
+            (
+                "unauthenticated",
+                delta(now.unauthenticated, before.unauthenticated),
+            ),
+            (
+                "session_signatures",
+                delta(now.session_signatures, before.session_signatures),
+            ),
+            ("rate_limited", delta(now.rate_limited, before.rate_limited)),
+            ("overflowed", delta(now.overflowed, before.overflowed)),
+            (
+                "write_timeouts",
+                delta(now.write_timeouts, before.write_timeouts),
+            ),
+            ("messages", delta(now.messages, before.messages)),
+            ("commands", delta(now.commands, before.commands)),
+        ]
+        .into_iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(k, n)| format!("{k}={n}"))
+        .collect();
+        let text = format!(
+            "refused in the last {:?}: {}",
+            self.config.limits.refused_summary_interval,
+            parts.join(" ")
+        );
+        warn!(alert = "refused_input", "operator link {text}");
+        let mut record = AuditRecord::bridge_rejected(
+            unix_ms(),
+            &Rejection {
+                claimed: None,
+                reason: RejectReason::Malformed(text),
+            },
+        );
+        record.reason = record
+            .reason
+            .trim_start_matches("malformed command: ")
+            .to_string();
+        record.code = Some("refused_summary".into());
+        record.detail = serde_json::to_string(&now).ok();
+        if let Err(e) = self.record(&record) {
+            warn!("audit log: refused-input summary not written: {e}");
         }
     }
 
@@ -666,15 +961,56 @@ impl Hub {
         }
     }
 
-    fn on_hello(&mut self, conn: ConnectionId, hello: Hello, out: mpsc::UnboundedSender<Outgoing>) {
-        if !self.verifier.is_authorised(&hello.operator_id) {
-            let reason = format!("operator {:?} is not authorised", hello.operator_id);
-            let _ = out.send(Outgoing::Text(error_text(
-                "unknown_operator",
-                reason.clone(),
-            )));
-            let _ = out.send(Outgoing::Close(CloseCode::Policy, reason));
-            return;
+    fn on_hello(
+        &mut self,
+        conn: ConnectionId,
+        hello: HelloMessage,
+        nonce: crate::session::Nonce,
+        out: mpsc::Sender<Outgoing>,
+        queued: std::sync::Arc<AtomicUsize>,
+    ) {
+        let refuse = |code: &str, reason: String| {
+            Counters::bump(&self.counts.hellos);
+            debug!(conn, "hello refused: {reason}");
+            let _ = out.try_send(Outgoing::Text(error_text(code, reason.clone())));
+            let _ = out.try_send(Outgoing::Close(CloseCode::Policy, reason));
+        };
+        // One answer for an unknown operator, a missing or a bad
+        // signature: ids are not secrets, but they are not confirmed either.
+        let bytes = crate::session::hello_bytes(
+            &nonce,
+            &self.config.vehicle_id,
+            &hello.operator_id,
+            hello.last_seq,
+            hello.subscribe,
+        );
+        let key = match (
+            &hello.signature,
+            self.verifier.public_key(&hello.operator_id),
+        ) {
+            (Some(signature), Some(key))
+                if crate::session::verify(key, &bytes, signature).is_ok() =>
+            {
+                *key
+            }
+            _ => {
+                return refuse(
+                    "unauthenticated",
+                    format!(
+                        "hello not signed over this connection's challenge by an authorised operator's key for vehicle {:?}",
+                        self.config.vehicle_id
+                    ),
+                );
+            }
+        };
+        if self.conns.len() >= self.config.limits.max_sessions {
+            return refuse(
+                "busy",
+                format!(
+                    "{} sessions are open, the most this daemon takes",
+                    self.conns.len()
+                ),
+            );
         }
         let last = self.queue.last_seq();
         let first_available = self.queue.first_held().unwrap_or(last + 1);
@@ -703,14 +1039,16 @@ impl Hub {
             max_message_bytes: self.config.policy.max_message_bytes as u32,
             heartbeat_interval_ms: self.config.heartbeat_interval.as_millis() as u64,
         };
-        let _ = out.send(Outgoing::Welcome(wire::encode(&ServerMessage::Welcome(
-            welcome,
-        ))));
+        let _ = out.try_send(Outgoing::Welcome(
+            wire::encode(&ServerMessage::Welcome(welcome)),
+            Box::new(key),
+        ));
         self.conns.insert(
             conn,
             Conn {
                 operator_id: hello.operator_id.clone(),
                 out,
+                queued,
                 subscribe: hello.subscribe,
                 sent: after,
                 acked: after,
@@ -728,13 +1066,14 @@ impl Hub {
             return;
         };
         if seq > c.sent {
-            let _ = c.out.send(Outgoing::Text(error_text(
+            let text = error_text(
                 "protocol",
                 format!(
                     "ack of seq {seq}, but this connection was sent up to {}",
                     c.sent
                 ),
-            )));
+            );
+            self.send_out(conn, Outgoing::Text(text));
             return;
         }
         c.acked = c.acked.max(seq);
@@ -761,6 +1100,7 @@ impl Hub {
             return;
         }
         let window = u64::from(self.config.window);
+        let mut overflowed = false;
         for e in self.queue.events_after(c.sent) {
             if e.seq - c.acked > window {
                 break;
@@ -771,30 +1111,44 @@ impl Hub {
                 time_ms: e.time_ms,
                 event: e.event.clone(),
             }));
-            if c.out.send(Outgoing::Text(text)).is_err() {
-                break;
+            match c.out.try_send(Outgoing::Text(text)) {
+                Ok(()) => c.sent = e.seq,
+                Err(mpsc::error::TrySendError::Full(_)) => {
+                    overflowed = true;
+                    break;
+                }
+                Err(mpsc::error::TrySendError::Closed(_)) => break,
             }
-            c.sent = e.seq;
+        }
+        if overflowed {
+            Counters::bump(&self.counts.overflowed);
+            self.drop_conn(
+                conn,
+                "the outbound queue is full: the client reads too slowly".into(),
+            );
         }
     }
 
-    fn reply(&self, conn: ConnectionId, result: CommandResult) {
-        if let Some(c) = self.conns.get(&conn) {
-            let _ = c
-                .out
-                .send(Outgoing::Text(wire::encode(&ServerMessage::CommandResult(
-                    result,
-                ))));
-        }
+    fn reply(&mut self, conn: ConnectionId, result: CommandResult) {
+        let text = wire::encode(&ServerMessage::CommandResult(result));
+        self.send_out(conn, Outgoing::Text(text));
     }
 
     fn reject(&mut self, conn: ConnectionId, now: u64, rejection: Rejection) {
-        info!("operator command rejected: {rejection}");
-        let hash = match self.record(&AuditRecord::bridge_rejected(now, &rejection)) {
-            Ok(h) => Some(h),
-            Err(e) => {
-                warn!("audit log: {e}");
-                None
+        let code = rejection.reason.code();
+        let hash = if UNSIGNED_CODES.contains(&code) {
+            // Anyone can send these: counted, summarised once per interval.
+            debug!("operator command rejected: {rejection}");
+            Counters::bump(&self.counts.commands);
+            None
+        } else {
+            info!("operator command rejected: {rejection}");
+            match self.record(&AuditRecord::bridge_rejected(now, &rejection)) {
+                Ok(h) => Some(h),
+                Err(e) => {
+                    warn!("audit log: {e}");
+                    None
+                }
             }
         };
         match rejection.claimed {
@@ -811,12 +1165,8 @@ impl Hub {
                 },
             ),
             None => {
-                if let Some(c) = self.conns.get(&conn) {
-                    let _ = c.out.send(Outgoing::Text(error_text(
-                        rejection.reason.code(),
-                        rejection.reason.to_string(),
-                    )));
-                }
+                let text = error_text(rejection.reason.code(), rejection.reason.to_string());
+                self.send_out(conn, Outgoing::Text(text));
             }
         }
     }
@@ -992,29 +1342,63 @@ impl Hub {
     }
 }
 
-async fn accept_loop(
-    listener: TcpListener,
-    hub: std_mpsc::Sender<HubMsg>,
-    config: ServerConfig,
+/// What every connection task shares.
+#[derive(Clone, Debug)]
+struct Ctx {
+    hub: HubTx,
+    config: std::sync::Arc<ServerConfig>,
+    counts: std::sync::Arc<Counters>,
     telemetry: watch::Receiver<Option<TelemetryMessage>>,
-    mut shutdown: watch::Receiver<bool>,
-) {
+    shutdown: watch::Receiver<bool>,
+}
+
+/// What a connection task tells the accept loop about its slot.
+#[derive(Debug)]
+enum SlotEvent {
+    Authenticated(ConnectionId),
+    Closed(ConnectionId),
+}
+
+/// A connection that has not yet authenticated; the oldest is evicted
+/// when a newcomer finds every slot taken.
+#[derive(Debug)]
+struct Slot {
+    id: ConnectionId,
+    ip: std::net::IpAddr,
+    evict: std::sync::Arc<tokio::sync::Notify>,
+}
+
+async fn accept_loop(listener: TcpListener, ctx: Ctx) {
+    let mut shutdown = ctx.shutdown.clone();
     let mut tasks = JoinSet::new();
+    let (slot_tx, mut slot_rx) = mpsc::unbounded_channel();
+    let mut pending: VecDeque<Slot> = VecDeque::new();
     let mut next_id: ConnectionId = 1;
+    let limits = ctx.config.limits.clone();
     loop {
         tokio::select! {
             accepted = listener.accept() => match accepted {
                 Ok((stream, peer)) => {
                     let _ = stream.set_nodelay(true);
-                    debug!(%peer, conn = next_id, "ground station connected");
-                    tasks.spawn(connection(
-                        stream,
-                        next_id,
-                        hub.clone(),
-                        config.clone(),
-                        telemetry.clone(),
-                        shutdown.clone(),
-                    ));
+                    // Unauthenticated connections are capped per address and
+                    // in all; a newcomer evicts the oldest, so a flood cannot
+                    // keep a ground station from connecting, only make it
+                    // hurry (a hello takes one round trip).
+                    let same = pending.iter().filter(|s| s.ip == peer.ip()).count();
+                    let victim = if same >= limits.max_pending_per_address {
+                        pending.iter().position(|s| s.ip == peer.ip())
+                    } else if pending.len() >= limits.max_pending_connections {
+                        Some(0)
+                    } else {
+                        None
+                    };
+                    if let Some(slot) = victim.and_then(|i| pending.remove(i)) {
+                        Counters::bump(&ctx.counts.evicted);
+                        slot.evict.notify_one();
+                    }
+                    let evict = std::sync::Arc::new(tokio::sync::Notify::new());
+                    pending.push_back(Slot { id: next_id, ip: peer.ip(), evict: evict.clone() });
+                    tasks.spawn(connection(stream, peer, next_id, ctx.clone(), evict, slot_tx.clone()));
                     next_id += 1;
                 }
                 Err(e) => {
@@ -1022,6 +1406,10 @@ async fn accept_loop(
                     tokio::time::sleep(Duration::from_millis(100)).await;
                 }
             },
+            Some(event) = slot_rx.recv() => {
+                let (SlotEvent::Authenticated(id) | SlotEvent::Closed(id)) = event;
+                pending.retain(|s| s.id != id);
+            }
             Some(_) = tasks.join_next(), if !tasks.is_empty() => {}
             _ = shutdown.changed() => break,
         }
@@ -1036,164 +1424,419 @@ fn transport_limit(max_message_bytes: usize) -> usize {
     max_message_bytes.saturating_mul(4).max(64 * 1024)
 }
 
+/// Refuses a browser page from an origin not configured; clients that
+/// are not browsers send no `Origin`.
+fn check_origin(
+    allowed: &[String],
+    request: &tokio_tungstenite::tungstenite::handshake::server::Request,
+) -> Result<(), String> {
+    let Some(origin) = request.headers().get("origin") else {
+        return Ok(());
+    };
+    let origin = origin.to_str().unwrap_or("(not text)");
+    if allowed.iter().any(|a| a.eq_ignore_ascii_case(origin)) {
+        Ok(())
+    } else {
+        Err(format!(
+            "origin {origin:?} may not open the operator link (operator.allowed_origins)"
+        ))
+    }
+}
+
+/// Writes one frame, or says why not within `timeout`.
+async fn write<S>(sink: &mut S, message: Message, timeout: Duration) -> Result<(), String>
+where
+    S: futures_util::Sink<Message, Error = WsError> + Unpin,
+{
+    match tokio::time::timeout(timeout, sink.send(message)).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(e)) => Err(format!("write failed: {e}")),
+        Err(_) => Err(format!("write did not complete within {timeout:?}")),
+    }
+}
+
+/// A token bucket: `burst` messages at once, `rate` per second on average.
+#[derive(Debug)]
+struct Bucket {
+    tokens: f64,
+    rate: f64,
+    burst: f64,
+    at: Instant,
+}
+
+impl Bucket {
+    fn new(rate: f64, burst: u32) -> Bucket {
+        Bucket {
+            tokens: f64::from(burst),
+            rate,
+            burst: f64::from(burst),
+            at: Instant::now(),
+        }
+    }
+
+    fn take(&mut self) -> bool {
+        let now = Instant::now();
+        self.tokens = (self.tokens + (now - self.at).as_secs_f64() * self.rate).min(self.burst);
+        self.at = now;
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Where a connection is in its session.
+#[derive(Debug)]
+enum Phase {
+    /// Challenge sent; the first message must be a signed hello.
+    Challenged,
+    /// The hello is with the hub.
+    Verifying,
+    /// Authenticated as this key; heartbeats and acks must be signed by it.
+    Open {
+        key: Box<ed25519_dalek::VerifyingKey>,
+        last_n: u64,
+    },
+}
+
+/// Whether a command frame asks for abort or RTL (read before the hub
+/// verifies it, to choose its lane; the hub checks everything again).
+fn asks_for_safety(bytes: &[u8]) -> bool {
+    #[derive(serde::Deserialize)]
+    struct Peek {
+        action: Option<PeekAction>,
+    }
+    #[derive(serde::Deserialize)]
+    struct PeekAction {
+        kind: Option<String>,
+    }
+    serde_json::from_slice::<Peek>(bytes)
+        .ok()
+        .and_then(|p| p.action)
+        .and_then(|a| a.kind)
+        .is_some_and(|k| k == Action::Abort.name() || k == Action::Rtl.name())
+}
+
 async fn connection(
     stream: TcpStream,
+    peer: SocketAddr,
     conn: ConnectionId,
-    hub: std_mpsc::Sender<HubMsg>,
-    config: ServerConfig,
-    mut telemetry: watch::Receiver<Option<TelemetryMessage>>,
-    mut shutdown: watch::Receiver<bool>,
+    ctx: Ctx,
+    evict: std::sync::Arc<tokio::sync::Notify>,
+    slots: mpsc::UnboundedSender<SlotEvent>,
 ) {
+    let mut authenticated = false;
+    let reason = serve(stream, conn, &ctx, &evict, &slots, &mut authenticated).await;
+    let _ = slots.send(SlotEvent::Closed(conn));
+    debug!(conn, %peer, %reason, "ground station disconnected");
+    if authenticated {
+        ctx.hub.send(HubMsg::Closed { conn, reason });
+    }
+}
+
+async fn serve(
+    stream: TcpStream,
+    conn: ConnectionId,
+    ctx: &Ctx,
+    evict: &tokio::sync::Notify,
+    slots: &mpsc::UnboundedSender<SlotEvent>,
+    authenticated: &mut bool,
+) -> String {
+    let config = &ctx.config;
+    let counts = &ctx.counts;
+    let limits = &config.limits;
     let limit = config.policy.max_message_bytes;
     let ws_config = WebSocketConfig::default()
         .max_message_size(Some(transport_limit(limit)))
         .max_frame_size(Some(transport_limit(limit)));
-    let ws = match tokio::time::timeout(
+    let mut origin_refused = None;
+    let callback = |request: &tokio_tungstenite::tungstenite::handshake::server::Request,
+                    response| {
+        match check_origin(&config.allowed_origins, request) {
+            Ok(()) => Ok(response),
+            Err(reason) => {
+                origin_refused = Some(reason.clone());
+                let mut refusal =
+                    tokio_tungstenite::tungstenite::handshake::server::ErrorResponse::new(Some(
+                        reason,
+                    ));
+                *refusal.status_mut() = tokio_tungstenite::tungstenite::http::StatusCode::FORBIDDEN;
+                Err(refusal)
+            }
+        }
+    };
+    let handshake = tokio::time::timeout(
         config.hello_timeout,
-        tokio_tungstenite::accept_async_with_config(stream, Some(ws_config)),
+        tokio_tungstenite::accept_hdr_async_with_config(stream, callback, Some(ws_config)),
     )
-    .await
-    {
+    .await;
+    let ws = match handshake {
         Ok(Ok(ws)) => ws,
-        Ok(Err(e)) => return debug!(conn, "websocket handshake failed: {e}"),
-        Err(_) => return debug!(conn, "websocket handshake timed out"),
+        Ok(Err(e)) => {
+            if let Some(reason) = origin_refused {
+                Counters::bump(&counts.origins);
+                return reason;
+            }
+            Counters::bump(&counts.handshakes);
+            return format!("websocket handshake failed: {e}");
+        }
+        Err(_) => {
+            Counters::bump(&counts.handshakes);
+            return "websocket handshake timed out".into();
+        }
     };
     let (mut sink, mut source) = ws.split();
-    let (out_tx, mut out_rx) = mpsc::unbounded_channel();
-    let mut said_hello = false;
-    let mut open = false;
-    let mut subscribed = false;
-    let mut deadline = Instant::now() + config.hello_timeout;
-    let mut tick = tokio::time::interval(config.telemetry_interval);
-    tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
-    telemetry.mark_changed();
-
-    let close = |code: CloseCode, reason: String| {
+    let write_timeout = limits.write_timeout;
+    let close = |code: CloseCode, reason: &str| {
         Message::Close(Some(CloseFrame {
             code,
             reason: reason.chars().take(120).collect::<String>().into(),
         }))
     };
-    let reason: String = loop {
+    let nonce = match crate::session::Nonce::fresh() {
+        Ok(n) => n,
+        Err(e) => {
+            let reason = format!("no random challenge: {e}");
+            let _ = write(&mut sink, close(CloseCode::Error, &reason), write_timeout).await;
+            return reason;
+        }
+    };
+    let challenge = wire::encode(&ServerMessage::Challenge(Challenge {
+        v: PROTOCOL_VERSION,
+        vehicle_id: config.vehicle_id.clone(),
+        nonce: nonce.to_text(),
+    }));
+    if let Err(e) = write(&mut sink, Message::text(challenge), write_timeout).await {
+        return e;
+    }
+    let (out_tx, mut out_rx) = mpsc::channel(limits.outbound_capacity);
+    // Handed to the hub with the hello: once the hub drops it, the
+    // connection is done.
+    let mut out_tx = Some(out_tx);
+    let queued = std::sync::Arc::new(AtomicUsize::new(0));
+    let mut bucket = Bucket::new(limits.message_rate, limits.message_burst);
+    let mut phase = Phase::Challenged;
+    let mut subscribed = false;
+    let mut deadline = Instant::now() + config.hello_timeout;
+    let mut tick = tokio::time::interval(config.telemetry_interval);
+    tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    let mut telemetry = ctx.telemetry.clone();
+    let mut shutdown = ctx.shutdown.clone();
+    telemetry.mark_changed();
+
+    // Sends to the hub within this connection's share of its queue.
+    let to_hub = |msg: HubMsg, safety: bool| -> Result<(), String> {
+        let waiting = queued.fetch_add(1, Ordering::AcqRel);
+        if safety {
+            ctx.hub.send_safety(msg);
+            return Ok(());
+        }
+        if waiting >= limits.max_queued_per_connection {
+            queued.fetch_sub(1, Ordering::AcqRel);
+            Counters::bump(&counts.overflowed);
+            return Err(format!(
+                "more than {} messages of this connection wait for the daemon",
+                limits.max_queued_per_connection
+            ));
+        }
+        ctx.hub.send(msg);
+        Ok(())
+    };
+
+    loop {
         tokio::select! {
             frame = source.next() => {
                 let frame = match frame {
                     Some(Ok(f)) => f,
                     Some(Err(WsError::Capacity(e))) => {
                         let reason = format!("message larger than the transport limit of {} bytes: {e}", transport_limit(limit));
-                        let _ = sink.send(close(CloseCode::Size, reason.clone())).await;
-                        break reason;
+                        let _ = write(&mut sink, close(CloseCode::Size, &reason), write_timeout).await;
+                        return reason;
                     }
-                    Some(Err(e)) => break format!("websocket error: {e}"),
-                    None => break "connection closed".into(),
+                    Some(Err(e)) => return format!("websocket error: {e}"),
+                    None => return "connection closed".into(),
                 };
-                if open {
-                    deadline = Instant::now() + config.idle_timeout;
+                if !bucket.take() {
+                    Counters::bump(&counts.rate_limited);
+                    let reason = format!(
+                        "more than {} messages at once or {}/s on average",
+                        limits.message_burst, limits.message_rate
+                    );
+                    let _ = write(&mut sink, Message::text(error_text("rate_limited", reason.clone())), write_timeout).await;
+                    let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
+                    return reason;
                 }
                 let text = match frame {
                     Message::Text(t) => t,
-                    Message::Close(_) => break "client closed the connection".into(),
-                    Message::Binary(_) => {
-                        let _ = sink.send(Message::text(error_text("protocol", "binary frames are not part of the protocol; send JSON text".into()))).await;
+                    Message::Close(_) => return "client closed the connection".into(),
+                    Message::Binary(_) if matches!(phase, Phase::Open { .. }) => {
+                        Counters::bump(&counts.messages);
+                        if let Err(e) = write(&mut sink, Message::text(error_text("protocol", "binary frames are not part of the protocol; send JSON text".into())), write_timeout).await {
+                            return e;
+                        }
                         continue;
                     }
+                    Message::Binary(_) => String::new().into(),
                     _ => continue,
                 };
                 let bytes = text.as_bytes();
                 let kind = match wire::peek_envelope(bytes, limit) {
                     Ok(k) => k,
                     Err(e) => {
-                        let _ = sink.send(Message::text(error_text(e.code(), e.to_string()))).await;
+                        if !matches!(phase, Phase::Open { .. }) {
+                            Counters::bump(&counts.unauthenticated);
+                            let reason = format!("the first message must be a signed hello ({e})");
+                            let _ = write(&mut sink, Message::text(error_text("unauthenticated", reason.clone())), write_timeout).await;
+                            let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
+                            return reason;
+                        }
+                        Counters::bump(&counts.messages);
+                        if let Err(e) = write(&mut sink, Message::text(error_text(e.code(), e.to_string())), write_timeout).await {
+                            return e;
+                        }
                         continue;
                     }
                 };
-                if kind == "command" {
-                    if !said_hello {
-                        let _ = sink.send(Message::text(error_text("protocol", "say hello first".into()))).await;
-                        continue;
+                match &mut phase {
+                    Phase::Challenged => {
+                        let hello = match (kind.as_str(), wire::parse_client_message(bytes)) {
+                            ("hello", Ok(ClientMessage::Hello(h))) => h,
+                            (_, parsed) => {
+                                Counters::bump(&counts.unauthenticated);
+                                let reason = match parsed {
+                                    Err(e) => format!("the first message must be a signed hello ({e})"),
+                                    Ok(_) => format!("the first message must be a signed hello, not {kind:?}"),
+                                };
+                                let _ = write(&mut sink, Message::text(error_text("unauthenticated", reason.clone())), write_timeout).await;
+                                let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
+                                return reason;
+                            }
+                        };
+                        subscribed = hello.subscribe;
+                        let Some(out) = out_tx.take() else { return "hello twice".into() };
+                        ctx.hub.send(HubMsg::Hello { conn, hello, nonce, out, queued: queued.clone() });
+                        phase = Phase::Verifying;
                     }
-                    let _ = hub.send(HubMsg::Command { conn, bytes: bytes.to_vec() });
-                    continue;
-                }
-                let message = match wire::parse_client_message(bytes) {
-                    Ok(m) => m,
-                    Err(e) => {
-                        let _ = sink.send(Message::text(error_text(e.code(), e.to_string()))).await;
-                        continue;
+                    Phase::Verifying => {
+                        // Nothing counts before the welcome.
+                        Counters::bump(&counts.unauthenticated);
                     }
-                };
-                match message {
-                    ClientMessage::Hello(hello) if !said_hello => {
-                        if let Err(reason) = crate::command::validate_operator_id(&hello.operator_id) {
-                            let e = FrameError::Malformed(format!("operator_id: {reason}"));
-                            let _ = sink.send(Message::text(error_text(e.code(), e.to_string()))).await;
+                    Phase::Open { key, last_n } => {
+                        if kind == "command" {
+                            if let Err(reason) = to_hub(HubMsg::Command { conn, bytes: bytes.to_vec() }, asks_for_safety(bytes)) {
+                                let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
+                                return reason;
+                            }
                             continue;
                         }
-                        said_hello = true;
-                        subscribed = hello.subscribe;
-                        let _ = hub.send(HubMsg::Hello { conn, hello, out: out_tx.clone() });
+                        let message = match wire::parse_client_message(bytes) {
+                            Ok(m) => m,
+                            Err(e) => {
+                                Counters::bump(&counts.messages);
+                                if let Err(e) = write(&mut sink, Message::text(error_text(e.code(), e.to_string())), write_timeout).await {
+                                    return e;
+                                }
+                                continue;
+                            }
+                        };
+                        let (n, signature, ack) = match &message {
+                            ClientMessage::Heartbeat(h) => (h.n, &h.signature, None),
+                            ClientMessage::Ack(a) => (a.n, &a.signature, Some(a.seq)),
+                            ClientMessage::Hello(_) => {
+                                Counters::bump(&counts.messages);
+                                if let Err(e) = write(&mut sink, Message::text(error_text("protocol", "hello was already received on this connection".into())), write_timeout).await {
+                                    return e;
+                                }
+                                continue;
+                            }
+                            ClientMessage::Command(_) => unreachable!("commands are forwarded above"),
+                        };
+                        let checked = if n <= *last_n {
+                            Err(format!("message number {n} is not above {last_n}"))
+                        } else {
+                            crate::session::verify(key, &crate::session::beat_bytes(&nonce, n, ack), signature)
+                        };
+                        if let Err(why) = checked {
+                            // Only an attacker on the path sends these.
+                            Counters::bump(&counts.session_signatures);
+                            let reason = format!("unsigned or replayed session message: {why}");
+                            let _ = write(&mut sink, Message::text(error_text("unauthenticated", reason.clone())), write_timeout).await;
+                            let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
+                            return reason;
+                        }
+                        *last_n = n;
+                        let msg = match ack {
+                            None => HubMsg::Heartbeat { conn },
+                            Some(seq) => HubMsg::Ack { conn, seq },
+                        };
+                        if let Err(reason) = to_hub(msg, false) {
+                            let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
+                            return reason;
+                        }
                     }
-                    ClientMessage::Hello(_) => {
-                        let _ = sink.send(Message::text(error_text("protocol", "hello was already received on this connection".into()))).await;
-                    }
-                    _ if !said_hello => {
-                        let _ = sink.send(Message::text(error_text("protocol", "say hello first".into()))).await;
-                    }
-                    ClientMessage::Heartbeat(_) => {
-                        let _ = hub.send(HubMsg::Heartbeat { conn });
-                    }
-                    ClientMessage::Ack(Ack { seq, .. }) => {
-                        let _ = hub.send(HubMsg::Ack { conn, seq });
-                    }
-                    ClientMessage::Command(_) => unreachable!("commands are forwarded above"),
+                }
+                if matches!(phase, Phase::Open { .. }) {
+                    deadline = Instant::now() + config.idle_timeout;
                 }
             }
             out = out_rx.recv() => {
-                let Some(out) = out else { break "server stopped".into() };
+                let Some(out) = out else {
+                    return "closed by the daemon: the client did not keep up with what it was sent".into();
+                };
                 match out {
                     Outgoing::Text(t) => {
-                        if let Err(e) = sink.send(Message::text(t)).await {
-                            break format!("write failed: {e}");
+                        if let Err(e) = write(&mut sink, Message::text(t), write_timeout).await {
+                            Counters::bump(&counts.write_timeouts);
+                            return e;
                         }
                     }
-                    Outgoing::Welcome(t) => {
-                        if let Err(e) = sink.send(Message::text(t)).await {
-                            break format!("write failed: {e}");
+                    Outgoing::Welcome(t, key) => {
+                        if let Err(e) = write(&mut sink, Message::text(t), write_timeout).await {
+                            return e;
                         }
-                        open = true;
+                        phase = Phase::Open { key, last_n: 0 };
+                        *authenticated = true;
+                        let _ = slots.send(SlotEvent::Authenticated(conn));
                         deadline = Instant::now() + config.idle_timeout;
                     }
                     Outgoing::Close(code, reason) => {
-                        let _ = sink.send(close(code, reason.clone())).await;
-                        break reason;
+                        let _ = write(&mut sink, close(code, &reason), write_timeout).await;
+                        return reason;
                     }
                 }
             }
-            _ = tick.tick(), if open && subscribed => {
+            _ = tick.tick(), if subscribed && matches!(phase, Phase::Open { .. }) => {
                 if telemetry.has_changed().unwrap_or(false) {
                     let latest = telemetry.borrow_and_update().clone();
                     if let Some(t) = latest
-                        && let Err(e) = sink.send(Message::text(wire::encode(&ServerMessage::Telemetry(t)))).await
+                        && let Err(e) = write(&mut sink, Message::text(wire::encode(&ServerMessage::Telemetry(t))), write_timeout).await
                     {
-                        break format!("write failed: {e}");
+                        Counters::bump(&counts.write_timeouts);
+                        return e;
                     }
                 }
             }
             _ = tokio::time::sleep_until(deadline) => {
-                let reason = if open {
+                let reason = if matches!(phase, Phase::Open { .. }) {
                     format!("nothing received for {:?}", config.idle_timeout)
                 } else {
-                    format!("no hello within {:?}", config.hello_timeout)
+                    Counters::bump(&counts.handshakes);
+                    format!("no signed hello within {:?}", config.hello_timeout)
                 };
-                let _ = sink.send(close(CloseCode::Policy, reason.clone())).await;
-                break reason;
+                let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
+                return reason;
+            }
+            _ = evict.notified(), if !matches!(phase, Phase::Open { .. }) => {
+                let reason = "too many unauthenticated connections: the oldest is closed".to_string();
+                let _ = write(&mut sink, close(CloseCode::Again, &reason), write_timeout).await;
+                return reason;
             }
             _ = shutdown.changed() => {
-                let _ = sink.send(close(CloseCode::Away, "daemon shutting down".into())).await;
-                break "daemon shutting down".into();
+                let _ = write(&mut sink, close(CloseCode::Away, "daemon shutting down"), write_timeout).await;
+                return "daemon shutting down".into();
             }
         }
-    };
-    debug!(conn, %reason, "ground station disconnected");
-    let _ = hub.send(HubMsg::Closed { conn, reason });
+    }
 }

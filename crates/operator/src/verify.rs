@@ -312,6 +312,11 @@ impl Verifier {
         self.keys.contains_key(operator_id)
     }
 
+    /// The key an authorised operator signs with (sessions sign with it too).
+    pub fn public_key(&self, operator_id: &str) -> Option<&VerifyingKey> {
+        self.keys.get(operator_id)
+    }
+
     /// Checks one `command` message. Changes nothing.
     pub fn verify(&self, bytes: &[u8], now_ms: u64) -> Result<VerifiedCommand, Rejection> {
         let kind = peek_envelope(bytes, self.policy.max_message_bytes)

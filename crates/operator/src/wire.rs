@@ -19,13 +19,14 @@ pub const PROTOCOL_VERSION: u64 = 1;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ClientMessage {
-    Hello(Hello),
+    Hello(HelloMessage),
     Heartbeat(Heartbeat),
     Command(SignedCommand),
     Ack(Ack),
 }
 
-/// The first message on a connection.
+/// What a client asks for in its `hello` (the message itself, with its
+/// signature, is [`HelloMessage`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Hello {
@@ -46,31 +47,83 @@ fn yes() -> bool {
     true
 }
 
+/// The first message a client sends: its [`Hello`] signed over the
+/// connection's [`Challenge`] (`crate::session::hello_bytes`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HelloMessage {
+    pub v: u64,
+    pub operator_id: String,
+    #[serde(default)]
+    pub last_seq: Option<u64>,
+    #[serde(default = "yes")]
+    pub subscribe: bool,
+    /// ed25519 (base64) with the operator's command key. A hello without
+    /// one is refused as `unauthenticated`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub signature: Option<String>,
+}
+
+impl HelloMessage {
+    pub fn unsigned(hello: Hello) -> HelloMessage {
+        HelloMessage {
+            v: hello.v,
+            operator_id: hello.operator_id,
+            last_seq: hello.last_seq,
+            subscribe: hello.subscribe,
+            signature: None,
+        }
+    }
+}
+
 /// "I am still here"; drives the lost-link ladder. Send one every second.
+/// `n` is the session's message number (heartbeats and acks share it,
+/// from 1, always rising) and `signature` covers it with the challenge
+/// (`crate::session::beat_bytes`).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Heartbeat {
     pub v: u64,
+    #[serde(default)]
+    pub n: u64,
+    #[serde(default)]
+    pub signature: String,
 }
 
 /// Every event up to and including `seq` has been processed by the client
-/// and may be forgotten by the daemon.
+/// and may be forgotten by the daemon. Signed as a heartbeat is.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Ack {
     pub v: u64,
     pub seq: u64,
+    #[serde(default)]
+    pub n: u64,
+    #[serde(default)]
+    pub signature: String,
 }
 
 /// Daemon → client.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum ServerMessage {
+    Challenge(Challenge),
     Welcome(Welcome),
     Event(EventMessage),
     Telemetry(TelemetryMessage),
     CommandResult(CommandResult),
     Error(ErrorMessage),
+}
+
+/// The first message on every connection, before anything else.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Challenge {
+    pub v: u64,
+    /// This daemon's vehicle (`[operator] vehicle_id`); the hello signs it.
+    pub vehicle_id: String,
+    /// 32 fresh random bytes, hex; the hello and every heartbeat sign them.
+    pub nonce: String,
 }
 
 /// The answer to `hello`.
@@ -142,7 +195,7 @@ pub struct CommandResult {
 pub struct ErrorMessage {
     pub v: u64,
     /// Machine-readable: `"oversize"`, `"malformed"`, `"unsupported_version"`,
-    /// `"unknown_operator"`, `"protocol"`.
+    /// `"unauthenticated"`, `"rate_limited"`, `"protocol"`.
     pub code: String,
     pub reason: String,
 }

@@ -57,6 +57,9 @@ enum Cmd {
         url: String,
         #[arg(long)]
         operator: String,
+        /// The operator's private key file: the session is signed with it.
+        #[arg(long)]
+        key: PathBuf,
         /// Resume after this seq instead of everything the daemon holds.
         #[arg(long)]
         after: Option<u64>,
@@ -125,9 +128,10 @@ async fn main() -> ExitCode {
         Cmd::Watch {
             url,
             operator,
+            key,
             after,
             json,
-        } => watch(&url, &operator, after, json).await,
+        } => watch(&url, &operator, &key, after, json).await,
         Cmd::Launch(c) => command(Action::Launch, c).await,
         Cmd::AckBit(c) => command(Action::AcknowledgeDegradedBit, c).await,
         Cmd::OverrideBattery { floor, common } => {
@@ -199,7 +203,7 @@ async fn command(action: Action, args: CommandArgs) -> u8 {
         last_seq: None,
         subscribe: false,
     };
-    let mut client = match Client::connect(&args.url, hello).await {
+    let mut client = match Client::connect_signed(&args.url, hello, signer.signing_key()).await {
         Ok(c) => c,
         Err(e) => {
             eprintln!("{e}");
@@ -248,8 +252,15 @@ fn print_result(r: &CommandResult) {
     }
 }
 
-async fn watch(url: &str, operator: &str, after: Option<u64>, json: bool) -> u8 {
-    let mut watcher = Watcher::new(url, operator, after);
+async fn watch(url: &str, operator: &str, key: &Path, after: Option<u64>, json: bool) -> u8 {
+    let key = match mxd_operator::keys::read_key_file(key) {
+        Ok(k) => k,
+        Err(e) => {
+            eprintln!("{e}");
+            return LOCAL;
+        }
+    };
+    let mut watcher = Watcher::with_key(url, operator, after, key);
     let mut console = Console::new(
         std::io::stdout().is_terminal(),
         &mxd_operator::client::normalise_url(url),

@@ -60,6 +60,13 @@ fn keygen(dir: &Path) -> (String, String) {
     (key.to_str().unwrap().to_string(), public_key)
 }
 
+/// Alice's fixed test key as a key file.
+fn alice_key_file(dir: &std::path::Path) -> String {
+    let path = dir.join("alice.key");
+    mxd_operator::keys::write_key_file(&path, &key(ALICE)).unwrap();
+    path.to_str().unwrap().to_string()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn keygen_commands_and_exit_codes() {
     let dir = tempfile::tempdir().unwrap();
@@ -171,8 +178,9 @@ async fn keygen_commands_and_exit_codes() {
 
     let out = run(args(&["audit-verify", audit.to_str().unwrap()])).await;
     assert_eq!(out.status.code(), Some(0), "{out:?}");
+    // The last line is the summary of refused input (Mallory's hello).
     assert!(
-        stdout(&out).contains("intact, 10 lines (9 accepted, 1 rejected"),
+        stdout(&out).contains("intact, 11 lines (9 accepted, 2 rejected"),
         "{out:?}"
     );
 
@@ -188,7 +196,7 @@ async fn keygen_commands_and_exit_codes() {
     std::fs::write(&audit, &text[..text.len() - 10]).unwrap();
     let out = run(args(&["audit-verify", audit.to_str().unwrap()])).await;
     assert_eq!(out.status.code(), Some(6), "{out:?}");
-    assert!(stdout(&out).contains("line 10 is torn"), "{out:?}");
+    assert!(stdout(&out).contains("line 11 is torn"), "{out:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -199,8 +207,10 @@ async fn watch_prints_events_live_and_resumes_after_a_daemon_restart() {
     let addr = d.handle.local_addr();
     d.handle.publish(state(1)).await.unwrap();
 
+    let alice_key = alice_key_file(dir.path());
     let mut child = Command::new(BIN)
         .args(["watch", &addr.to_string(), "--operator", "alice", "--json"])
+        .args(["--key", &alice_key])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -334,8 +344,10 @@ async fn watch_shows_candidates_and_telemetry_in_local_time_and_units() {
     let dir = tempfile::tempdir().unwrap();
     let d = Daemon::start(config(&dir.path().join("state")), accept_all).await;
     let url = d.url();
+    let alice_key = alice_key_file(dir.path());
     let mut child = Command::new(BIN)
         .args(["watch", &url, "--operator", "alice"])
+        .args(["--key", &alice_key])
         .env("TZ", "Asia/Kolkata")
         .stdout(Stdio::piped())
         .stderr(Stdio::null())

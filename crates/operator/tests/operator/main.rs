@@ -12,9 +12,13 @@
 //! - `queue_props`: property tests (fixed seed) of the queue alone and of
 //!   the whole server: random publish / ack / disconnect / restart
 //!   sequences deliver every event exactly once, in order.
+//! - `auth`: sessions (challenge, signed hello, signed heartbeats and
+//!   acks), the Origin check, and the limits: connection and session caps,
+//!   message rate, coalesced heartbeats.
 //! - `cli`: the `mxd-operator` binary end to end, with its exit codes.
 
 mod audit;
+mod auth;
 mod cli;
 mod queue_props;
 mod rejections;

@@ -170,7 +170,7 @@ async fn check_session(ops: Vec<SessionOp>) -> Result<(), TestCaseError> {
     let mut cfg = config(&state_dir);
     cfg.window = 4;
     let mut d = Daemon::start(cfg.clone(), accept_all).await;
-    let mut w = Watcher::new(&d.url(), "alice", None);
+    let mut w = Watcher::with_key(&d.url(), "alice", None, key(ALICE));
     let mut published = 0u64;
     let mut got = Vec::new();
     for op in ops {
@@ -192,7 +192,7 @@ async fn check_session(ops: Vec<SessionOp>) -> Result<(), TestCaseError> {
                 d.stop().await;
                 d = Daemon::start(cfg.clone(), accept_all).await;
                 // The client keeps what it has processed, as a real one would.
-                w = Watcher::new(&d.url(), "alice", w.last_seq());
+                w = Watcher::with_key(&d.url(), "alice", w.last_seq(), key(ALICE));
             }
         }
     }

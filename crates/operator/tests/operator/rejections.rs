@@ -107,14 +107,29 @@ async fn unknown_operator_bad_signatures_and_tampered_fields_are_refused() {
     );
     nothing_changed(&d, &mut c, &alice, 50).await;
 
+    // Anyone can send these, so none costs an audit line of its own: they
+    // are counted, and summarised in one line per interval (at the stop here).
     let lines = audit_lines(&d);
-    let refused: Vec<&Value> = lines.iter().filter(|l| l["accepted"] == false).collect();
-    assert_eq!(refused.len(), 9, "{lines:#?}");
-    assert_eq!(refused[0]["operator_id"], "mallory");
-    assert_eq!(refused[0]["code"], "unknown_operator");
-    assert!(refused.iter().all(|l| l["stage"] == "bridge"));
-    verify_audit(&d.state_dir.join("audit.jsonl")).unwrap();
+    assert!(lines.iter().all(|l| l["accepted"] != false), "{lines:#?}");
+    assert_eq!(d.handle.refused().commands, 9);
+    let state_dir = d.state_dir.clone();
     d.stop().await;
+    let lines: Vec<Value> = std::fs::read_to_string(state_dir.join("audit.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let refused: Vec<&Value> = lines.iter().filter(|l| l["accepted"] == false).collect();
+    assert_eq!(refused.len(), 1, "{lines:#?}");
+    assert_eq!(refused[0]["code"], "refused_summary");
+    assert!(
+        refused[0]["reason"]
+            .as_str()
+            .unwrap()
+            .contains("commands=9"),
+        "{refused:#?}"
+    );
+    verify_audit(&state_dir.join("audit.jsonl")).unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -294,12 +309,44 @@ async fn a_hello_from_an_unknown_operator_is_refused() {
     )
     .await
     .unwrap_err();
-    match err {
+    // Signed or not, known or not: one answer, which confirms no id.
+    let unsigned = match err {
         ClientError::Refused { code, reason } => {
-            assert_eq!(code, "unknown_operator");
-            assert!(reason.contains("mallory"));
+            assert_eq!(code, "unauthenticated");
+            reason
         }
         other => panic!("{other}"),
+    };
+    let signed_by_mallory = Client::connect_signed(
+        &d.url(),
+        Hello {
+            v: PROTOCOL_VERSION,
+            operator_id: "mallory".into(),
+            last_seq: None,
+            subscribe: true,
+        },
+        &key(MALLORY),
+    )
+    .await
+    .unwrap_err();
+    let alice_unsigned = Client::connect(
+        &d.url(),
+        Hello {
+            v: PROTOCOL_VERSION,
+            operator_id: "alice".into(),
+            last_seq: None,
+            subscribe: true,
+        },
+    )
+    .await
+    .unwrap_err();
+    for other in [signed_by_mallory, alice_unsigned] {
+        match other {
+            ClientError::Refused { code, reason } => {
+                assert_eq!((code.as_str(), &reason), ("unauthenticated", &unsigned));
+            }
+            other => panic!("{other}"),
+        }
     }
     // The hub takes hellos in order: had Mallory's counted, it would be first.
     let _alice = d.client("alice").await;

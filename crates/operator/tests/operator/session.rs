@@ -48,13 +48,15 @@ async fn a_full_session_heartbeats_a_signed_launch_and_ordered_events() {
     let d = Daemon::start(config(&dir.path().join("state")), accept_all).await;
     let alice = signer(dir.path(), "alice", ALICE);
 
-    let mut watcher = Watcher::new(&d.url(), "alice", None);
+    let mut watcher = Watcher::with_key(&d.url(), "alice", None, key(ALICE));
     let welcome = connected(&mut watcher).await;
     assert_eq!((welcome.resume_from, welcome.last_seq), (1, 0));
 
     let mut console = d.client("alice").await;
     for _ in 0..3 {
         console.heartbeat().await.unwrap();
+        // Heartbeats closer than `heartbeat_coalesce` count as one.
+        tokio::time::sleep(Duration::from_millis(250)).await;
     }
     wait_until("three heartbeats", || d.heartbeats("alice") == 3).await;
 
@@ -109,7 +111,7 @@ async fn after_a_drop_the_client_resumes_and_gets_every_event_exactly_once_in_or
     for n in 1..=3 {
         d.handle.publish(state(n)).await.unwrap();
     }
-    let mut w = Watcher::new(&d.url(), "alice", None);
+    let mut w = Watcher::with_key(&d.url(), "alice", None, key(ALICE));
     connected(&mut w).await;
     let mut got = vec![next_event(&mut w).await.seq, next_event(&mut w).await.seq];
     // Event 2 was processed but not acknowledged; 3 may be in flight.
@@ -137,7 +139,7 @@ async fn a_daemon_restart_keeps_undelivered_events_and_the_numbering() {
         d.handle.publish(state(n)).await.unwrap();
     }
     // A ground station takes three and acknowledges them.
-    let mut w = Watcher::new(&d.url(), "alice", None);
+    let mut w = Watcher::with_key(&d.url(), "alice", None, key(ALICE));
     connected(&mut w).await;
     for _ in 0..3 {
         next_event(&mut w).await;
@@ -154,7 +156,7 @@ async fn a_daemon_restart_keeps_undelivered_events_and_the_numbering() {
 
     let d = Daemon::start(config(&state_dir), accept_all).await;
     assert_eq!(d.handle.publish(state(6)).await.unwrap(), 6);
-    let mut fresh = Watcher::new(&d.url(), "bob", None);
+    let mut fresh = Watcher::with_key(&d.url(), "bob", None, key(BOB));
     let welcome = connected(&mut fresh).await;
     assert_eq!(
         (welcome.acked, welcome.resume_from, welcome.last_seq),
@@ -173,7 +175,7 @@ async fn a_daemon_restart_keeps_undelivered_events_and_the_numbering() {
 }
 
 async fn raw_subscriber(d: &Daemon) -> Client {
-    Client::connect(
+    Client::connect_signed(
         &d.url(),
         Hello {
             v: PROTOCOL_VERSION,
@@ -181,6 +183,7 @@ async fn raw_subscriber(d: &Daemon) -> Client {
             last_seq: None,
             subscribe: true,
         },
+        &key(ALICE),
     )
     .await
     .unwrap()

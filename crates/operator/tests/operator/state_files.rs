@@ -22,7 +22,7 @@ use serde_json::Value;
 use crate::util::*;
 
 async fn subscriber(url: &str, last_seq: Option<u64>) -> Client {
-    Client::connect(
+    Client::connect_signed(
         url,
         Hello {
             v: PROTOCOL_VERSION,
@@ -30,6 +30,7 @@ async fn subscriber(url: &str, last_seq: Option<u64>) -> Client {
             last_seq,
             subscribe: true,
         },
+        &key(ALICE),
     )
     .await
     .unwrap()
@@ -238,7 +239,7 @@ async fn an_abort_is_never_busy() {
         actions
     });
     let alice = signer(dir.path(), "alice", ALICE);
-    let mut c = Client::connect(
+    let mut c = Client::connect_signed(
         &handle.url(),
         Hello {
             v: PROTOCOL_VERSION,
@@ -246,6 +247,7 @@ async fn an_abort_is_never_busy() {
             last_seq: None,
             subscribe: false,
         },
+        &key(ALICE),
     )
     .await
     .unwrap();

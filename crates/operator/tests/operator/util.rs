@@ -38,6 +38,15 @@ pub fn authorised() -> Vec<AuthorizedOperator> {
     ]
 }
 
+/// The fixed key of a test operator by name (Mallory's for anyone else).
+pub fn key_of(operator: &str) -> SigningKey {
+    key(match operator {
+        "alice" => ALICE,
+        "bob" => BOB,
+        _ => MALLORY,
+    })
+}
+
 /// A signer for `id` with key `seed`, its counter in `dir`.
 pub fn signer(dir: &Path, id: &str, seed: u8) -> Signer {
     Signer::new(
@@ -119,9 +128,10 @@ impl Daemon {
             .count()
     }
 
-    /// Connects as a command-only client.
+    /// Connects as a command-only client, the session signed with the
+    /// operator's key.
     pub async fn client(&self, operator: &str) -> Client {
-        Client::connect(
+        Client::connect_signed(
             &self.url(),
             Hello {
                 v: PROTOCOL_VERSION,
@@ -129,6 +139,7 @@ impl Daemon {
                 last_seq: None,
                 subscribe: false,
             },
+            &key_of(operator),
         )
         .await
         .expect("client connects")
