@@ -20,7 +20,7 @@ default: fmt-check lint test
 
 # What CI runs on a clean checkout: the everyday check, then every whole
 # flight again against the real autopilots.
-ci: fmt-check lint test test-ardupilot test-px4
+ci: fmt-check lint test attack test-ardupilot test-px4
 
 # `just sitl`: the daemon process (`mxd run`) against the simulated vehicle
 # and the reference ground server, with a scripted operator on the operator
@@ -36,6 +36,18 @@ ci: fmt-check lint test test-ardupilot test-px4
 sitl *ARGS:
     cargo build --quiet -p mxd -p mxd-operator
     args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
+
+# The attack suite (tests/attack/, contract in tests/attack/README.md): every
+# attack_*.py at once against the daemon as `just sitl` runs it (`mxd
+# sitl-daemon` on free ports), each held to its verdict: a keyless session
+# gets nothing and cannot keep LinkOk; a flood of connections and refused
+# commands leaves a signed RTL on time (p99 quiet vs under flood printed).
+# Builds with `cargo test {{real}} --no-run`: the build `just test-ardupilot` needs
+# anyway (bins and examples included), so in `ci` it costs the run alone.
+attack:
+    python3 -m pip install --quiet --disable-pip-version-check pymavlink websockets cryptography
+    cargo test --quiet {{real}} --no-run
+    python3 tests/attack/run.py
 
 # Python peers used by the interoperability tests (pymavlink).
 deps:

@@ -251,7 +251,7 @@ impl OperatorState {
                 Some(decision) => self.decide_target(&verified, decision),
                 None => match OperatorCommand::try_from(&verified) {
                     Ok(command) => {
-                        tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
+                        tracing::info!(operator = command.operator_id, counter = verified.counter(), action = ?command.action, "operator command");
                         self.to_executor(Event::Operator(command));
                     }
                     Err(e) => {

@@ -142,6 +142,16 @@ enum Cmd {
         /// `flights/NAME` for a scenario).
         #[arg(long)]
         data_dir: Option<PathBuf>,
+        /// The operator link's address instead of the configuration's.
+        #[arg(long)]
+        operator_listen: Option<String>,
+        /// The health endpoint's address instead of the configuration's.
+        #[arg(long)]
+        health_listen: Option<String>,
+        /// A TOML merged over `config/sitl-daemon.toml` for this run (tables
+        /// merge, arrays append, values replace): `just attack`'s daemon.
+        #[arg(long)]
+        config_overlay: Option<PathBuf>,
     },
     /// Build the flight report (map, GeoJSON, timeline, safety verdicts) from a
     /// tlog: mxd's, QGroundControl's or MAVProxy's.
@@ -294,6 +304,9 @@ async fn main() -> Result<()> {
             timeout,
             scenario,
             data_dir,
+            operator_listen,
+            health_listen,
+            config_overlay,
         } => {
             let root =
                 mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
@@ -304,6 +317,9 @@ async fn main() -> Result<()> {
                 timeout,
                 scenario,
                 data_dir,
+                operator_listen,
+                health_listen,
+                config_overlay,
             })
             .await
         }

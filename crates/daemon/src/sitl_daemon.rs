@@ -43,6 +43,12 @@ pub struct SitlDaemonOptions {
     pub scenario: Option<String>,
     /// The run's folder; default `flights/daemon`, or `flights/<scenario>`.
     pub data_dir: Option<PathBuf>,
+    /// The operator link's and the health endpoint's addresses instead of
+    /// the configuration's (`just attack` takes free ones).
+    pub operator_listen: Option<String>,
+    pub health_listen: Option<String>,
+    /// Merged over `config/sitl-daemon.toml` (`merge_overlay`).
+    pub config_overlay: Option<PathBuf>,
 }
 
 /// The operator id and key checked in for SITL only.
@@ -73,23 +79,31 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         .as_ref()
         .and_then(|(_, s)| s.mission.as_ref())
         .map(|m| opts.root.join(m));
-    let config = write_config(&opts.root, &data, scenario.as_ref().map(|(_, s)| s))?;
+    let config = write_config(
+        &opts.root,
+        &data,
+        scenario.as_ref().map(|(_, s)| s),
+        opts.config_overlay.as_deref(),
+    )?;
     let loaded = crate::load::load(&config, mission.as_deref())?;
     // The plain run keeps the configuration's well-known ports (the README
     // watches them); a scenario takes free ones so runs can share a machine.
-    let (operator_listen, health) = if scenario.is_some() {
-        (free_tcp_port()?, "127.0.0.1:0".to_string())
-    } else {
-        let operator = loaded
-            .config
-            .operator
-            .as_ref()
-            .and_then(|t| t.get("listen"))
-            .and_then(|v| v.as_str())
-            .unwrap_or("127.0.0.1:7700")
-            .to_string();
-        (operator, loaded.config.health.listen.clone())
-    };
+    let (operator_listen, health) =
+        if let (Some(op), Some(health)) = (&opts.operator_listen, &opts.health_listen) {
+            (op.clone(), health.clone())
+        } else if scenario.is_some() {
+            (free_tcp_port()?, "127.0.0.1:0".to_string())
+        } else {
+            let operator = loaded
+                .config
+                .operator
+                .as_ref()
+                .and_then(|t| t.get("listen"))
+                .and_then(|v| v.as_str())
+                .unwrap_or("127.0.0.1:7700")
+                .to_string();
+            (operator, loaded.config.health.listen.clone())
+        };
     let url = format!("ws://{operator_listen}/");
 
     let ground = mxd_ground::GroundServer::start(mxd_ground::GroundConfig::loopback(
@@ -286,6 +300,7 @@ fn write_config(
     root: &Path,
     data: &Path,
     scenario: Option<&crate::sitl_scenario::TargetScenario>,
+    overlay: Option<&Path>,
 ) -> Result<PathBuf> {
     let base = root.join("config/sitl-daemon.toml");
     let text =
@@ -317,6 +332,13 @@ fn write_config(
             bit.insert("require_scan_controller".into(), true.into());
         }
     }
+    if let Some(overlay) = overlay {
+        let text = std::fs::read_to_string(overlay)
+            .with_context(|| format!("reading {}", overlay.display()))?;
+        let over: toml::Table =
+            toml::from_str(&text).with_context(|| format!("in {}", overlay.display()))?;
+        merge_overlay(&mut table, over);
+    }
     let path = data.join("mxd.toml");
     let header = format!(
         "# Written by `mxd sitl-daemon` from {} for this run.\n",
@@ -325,6 +347,19 @@ fn write_config(
     std::fs::write(&path, header + &toml::to_string(&table)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(path)
+}
+
+/// Tables merge key by key, arrays append, anything else replaces.
+fn merge_overlay(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_overlay(b, o),
+            (Some(toml::Value::Array(b)), toml::Value::Array(o)) => b.extend(o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
 }
 
 /// A loopback TCP port nobody holds right now.
@@ -464,8 +499,40 @@ async fn script(
     tokio::time::sleep(Duration::from_secs(2)).await;
     let queued_from = station.log.lock().map(|l| l.events.len()).unwrap_or(0);
     println!("mxd sitl: operator link outage for {:?}", opts.outage);
+    let outage_from = mxd_operator::server::unix_ms();
     station.outage(opts.outage).await?;
     println!("mxd sitl: operator link back");
+    // F10 must have noticed the silence, whoever else is connected.
+    let waited = Instant::now();
+    let degraded_at = loop {
+        let found = station.log.lock().ok().and_then(|l| {
+            l.events.iter().find_map(|r| match &r.event {
+                OutboundEvent::Alert { message, .. }
+                    if message.contains("degraded") && r.time_ms >= outage_from =>
+                {
+                    Some(r.time_ms)
+                }
+                _ => None,
+            })
+        });
+        if found.is_some() || waited.elapsed() > Duration::from_secs(5) {
+            break found;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    match degraded_at {
+        Some(t) => println!(
+            "mxd sitl: LinkDegraded {:.1} s into the outage",
+            (t - outage_from) as f64 / 1000.0
+        ),
+        None => {
+            println!("mxd sitl: LinkDegraded missing during the outage");
+            bail!(
+                "the operator-link outage of {:?} raised no LinkDegraded alert",
+                opts.outage
+            );
+        }
+    }
     station.wait_state("DONE", left(opts)).await?;
     tokio::time::sleep(Duration::from_millis(500)).await;
     let summary = {

@@ -23,6 +23,8 @@ use tokio::sync::{mpsc, oneshot};
 #[derive(Clone, Debug, PartialEq)]
 pub struct Received {
     pub seq: u64,
+    /// When the daemon published it (unix ms).
+    pub time_ms: u64,
     pub event: OutboundEvent,
 }
 
@@ -269,7 +271,7 @@ async fn run(
                         if l.events.last().is_some_and(|r| r.seq >= seq) {
                             l.duplicates += 1;
                         } else {
-                            l.events.push(Received { seq, event: e.event });
+                            l.events.push(Received { seq, time_ms: e.time_ms, event: e.event });
                         }
                     }
                     let _ = client.ack(seq).await;

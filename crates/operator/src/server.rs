@@ -1359,13 +1359,15 @@ enum SlotEvent {
     Closed(ConnectionId),
 }
 
-/// A connection that has not yet authenticated; the oldest is evicted
-/// when a newcomer finds every slot taken.
+/// A connection that has not yet authenticated; the oldest that has not
+/// sent its hello is evicted when a newcomer finds every slot taken.
 #[derive(Debug)]
 struct Slot {
     id: ConnectionId,
     ip: std::net::IpAddr,
     evict: std::sync::Arc<tokio::sync::Notify>,
+    /// Its hello is with the hub: not evicted, it is about to be decided.
+    hello_sent: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 async fn accept_loop(listener: TcpListener, ctx: Ctx) {
@@ -1384,21 +1386,39 @@ async fn accept_loop(listener: TcpListener, ctx: Ctx) {
                     // in all; a newcomer evicts the oldest, so a flood cannot
                     // keep a ground station from connecting, only make it
                     // hurry (a hello takes one round trip).
+                    let evictable = |s: &Slot| !s.hello_sent.load(Ordering::Acquire);
                     let same = pending.iter().filter(|s| s.ip == peer.ip()).count();
-                    let victim = if same >= limits.max_pending_per_address {
-                        pending.iter().position(|s| s.ip == peer.ip())
+                    let full = if same >= limits.max_pending_per_address {
+                        Some(pending.iter().position(|s| s.ip == peer.ip() && evictable(s)))
                     } else if pending.len() >= limits.max_pending_connections {
-                        Some(0)
+                        Some(pending.iter().position(evictable))
                     } else {
                         None
                     };
-                    if let Some(slot) = victim.and_then(|i| pending.remove(i)) {
-                        Counters::bump(&ctx.counts.evicted);
-                        slot.evict.notify_one();
+                    match full {
+                        Some(Some(i)) => {
+                            if let Some(slot) = pending.remove(i) {
+                                slot.evict.notify_one();
+                            }
+                            Counters::bump(&ctx.counts.evicted);
+                        }
+                        Some(None) => {
+                            // Every slot holds a hello being verified.
+                            Counters::bump(&ctx.counts.evicted);
+                            drop(stream);
+                            continue;
+                        }
+                        None => {}
                     }
                     let evict = std::sync::Arc::new(tokio::sync::Notify::new());
-                    pending.push_back(Slot { id: next_id, ip: peer.ip(), evict: evict.clone() });
-                    tasks.spawn(connection(stream, peer, next_id, ctx.clone(), evict, slot_tx.clone()));
+                    let hello_sent = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+                    pending.push_back(Slot {
+                        id: next_id,
+                        ip: peer.ip(),
+                        evict: evict.clone(),
+                        hello_sent: hello_sent.clone(),
+                    });
+                    tasks.spawn(connection(stream, peer, next_id, ctx.clone(), evict, hello_sent, slot_tx.clone()));
                     next_id += 1;
                 }
                 Err(e) => {
@@ -1525,10 +1545,20 @@ async fn connection(
     conn: ConnectionId,
     ctx: Ctx,
     evict: std::sync::Arc<tokio::sync::Notify>,
+    hello_sent: std::sync::Arc<std::sync::atomic::AtomicBool>,
     slots: mpsc::UnboundedSender<SlotEvent>,
 ) {
     let mut authenticated = false;
-    let reason = serve(stream, conn, &ctx, &evict, &slots, &mut authenticated).await;
+    let reason = serve(
+        stream,
+        conn,
+        &ctx,
+        &evict,
+        &hello_sent,
+        &slots,
+        &mut authenticated,
+    )
+    .await;
     let _ = slots.send(SlotEvent::Closed(conn));
     debug!(conn, %peer, %reason, "ground station disconnected");
     if authenticated {
@@ -1541,6 +1571,7 @@ async fn serve(
     conn: ConnectionId,
     ctx: &Ctx,
     evict: &tokio::sync::Notify,
+    hello_sent: &std::sync::atomic::AtomicBool,
     slots: &mpsc::UnboundedSender<SlotEvent>,
     authenticated: &mut bool,
 ) -> String {
@@ -1716,6 +1747,7 @@ async fn serve(
                         };
                         subscribed = hello.subscribe;
                         let Some(out) = out_tx.take() else { return "hello twice".into() };
+                        hello_sent.store(true, Ordering::Release);
                         ctx.hub.send(HubMsg::Hello { conn, hello, nonce, out, queued: queued.clone() });
                         phase = Phase::Verifying;
                     }
@@ -1828,7 +1860,7 @@ async fn serve(
                 let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
                 return reason;
             }
-            _ = evict.notified(), if !matches!(phase, Phase::Open { .. }) => {
+            _ = evict.notified(), if matches!(phase, Phase::Challenged) => {
                 let reason = "too many unauthenticated connections: the oldest is closed".to_string();
                 let _ = write(&mut sink, close(CloseCode::Again, &reason), write_timeout).await;
                 return reason;
