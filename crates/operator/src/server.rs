@@ -231,7 +231,11 @@ impl OperatorServer {
                 replay_alert(replay_store.path(), &r),
             ));
         }
-        let verifier = Verifier::new(&config.operators, config.policy.clone(), replay)?;
+        let verifier = std::sync::Arc::new(std::sync::Mutex::new(Verifier::new(
+            &config.operators,
+            config.policy.clone(),
+            replay,
+        )?));
         let (audit, recovery) =
             AuditLog::open_with(&dir.join("audit.jsonl"), now, config.disk.clone())?;
         let (mut queue, queue_recovery) =
@@ -297,9 +301,10 @@ impl OperatorServer {
         let (shutdown_tx, shutdown_rx) = watch::channel(false);
         let (hub_done_tx, hub_done_rx) = oneshot::channel();
 
+        let inbound_for_tasks = inbound_tx.clone();
         let hub = Hub {
             config: config.clone(),
-            verifier,
+            verifier: verifier.clone(),
             replay_store,
             audit,
             queue,
@@ -330,6 +335,8 @@ impl OperatorServer {
                     safety: safety_tx,
                 },
                 config: std::sync::Arc::new(config),
+                verifier,
+                inbound: inbound_for_tasks,
                 counts: counts.clone(),
                 telemetry: telemetry_rx,
                 shutdown: shutdown_rx,
@@ -472,6 +479,12 @@ impl OperatorHandle {
         let _ = self.hub.send(HubMsg::Shutdown);
         let _ = stop.hub_done.await;
     }
+}
+
+type SharedVerifier = std::sync::Arc<std::sync::Mutex<Verifier>>;
+
+fn lock(v: &SharedVerifier) -> std::sync::MutexGuard<'_, Verifier> {
+    v.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// What a connection task is told to write.
@@ -643,6 +656,13 @@ enum HubMsg {
         decision: ExecutorDecision,
         reply: oneshot::Sender<Result<String, String>>,
     },
+    /// An abort or RTL a connection task verified and passed on itself:
+    /// the hub records it (pending, counter, audit) as soon as it can.
+    SafetyVerified {
+        conn: ConnectionId,
+        time_ms: u64,
+        command: VerifiedCommand,
+    },
     /// Something waits in the safety lane.
     Wake,
     Shutdown,
@@ -667,7 +687,9 @@ struct Pending {
 
 struct Hub {
     config: ServerConfig,
-    verifier: Verifier,
+    /// Shared with the connection tasks, which verify abort and RTL
+    /// themselves so they never wait behind the hub's disk writes.
+    verifier: SharedVerifier,
     replay_store: ReplayStore,
     audit: AuditLog,
     queue: EventQueue,
@@ -760,6 +782,11 @@ impl Hub {
                 self.on_command(conn, &bytes);
             }
             HubMsg::Closed { conn, reason } => self.drop_conn(conn, reason),
+            HubMsg::SafetyVerified {
+                conn,
+                time_ms,
+                command,
+            } => self.record_safety(conn, time_ms, command),
             HubMsg::Publish {
                 time_ms,
                 event,
@@ -912,7 +939,8 @@ impl Hub {
     /// Writes what the disk refused before, oldest first; stops at the
     /// first failure.
     fn catch_up(&mut self) {
-        if self.replay_dirty && self.replay_store.save(self.verifier.replay_state()).is_ok() {
+        let state = lock(&self.verifier).replay_state().clone();
+        if self.replay_dirty && self.replay_store.save(&state).is_ok() {
             self.replay_dirty = false;
             info!("replay counters written late");
         }
@@ -984,10 +1012,8 @@ impl Hub {
             hello.last_seq,
             hello.subscribe,
         );
-        let key = match (
-            &hello.signature,
-            self.verifier.public_key(&hello.operator_id),
-        ) {
+        let known = lock(&self.verifier).public_key(&hello.operator_id).copied();
+        let key = match (&hello.signature, known.as_ref()) {
             (Some(signature), Some(key))
                 if crate::session::verify(key, &bytes, signature).is_ok() =>
             {
@@ -1177,7 +1203,8 @@ impl Hub {
             return;
         }
         let now = unix_ms();
-        let command = match self.verifier.verify(bytes, now) {
+        let verified = lock(&self.verifier).verify(bytes, now);
+        let command = match verified {
             Ok(c) => c,
             Err(rejection) => return self.reject(conn, now, rejection),
         };
@@ -1202,7 +1229,7 @@ impl Hub {
             };
             return self.reject(conn, now, rejection);
         }
-        let next = self.verifier.state_after(&command);
+        let next = lock(&self.verifier).state_after(&command);
         if let Err(e) = self.replay_store.save(&next) {
             let rejection = Rejection {
                 claimed: claimed(&command),
@@ -1210,8 +1237,14 @@ impl Hub {
             };
             return self.reject(conn, now, rejection);
         }
-        self.verifier.commit(next);
-        self.replay_dirty = false;
+        {
+            // An abort or RTL verified by a connection task meanwhile has
+            // raised its counter in memory: keep it, and write it again.
+            let mut v = lock(&self.verifier);
+            let merged = v.state_after(&command);
+            self.replay_dirty = merged != next;
+            v.commit(merged);
+        }
         if let Err(e) = self.record(&AuditRecord::bridge_verified(now, &command)) {
             // Not recorded, so not acted on; the counter stays used.
             warn!("audit log: {e}");
@@ -1241,8 +1274,19 @@ impl Hub {
 
     /// The safety lane: acted on first, recorded as soon as the disk allows.
     fn on_safety_command(&mut self, conn: ConnectionId, now: u64, command: VerifiedCommand) {
-        let next = self.verifier.state_after(&command);
-        self.verifier.commit(next);
+        {
+            let mut v = lock(&self.verifier);
+            let next = v.state_after(&command);
+            v.commit(next);
+        }
+        let _ = self
+            .inbound
+            .blocking_send(Inbound::Command(command.clone()));
+        self.record_safety(conn, now, command);
+    }
+
+    /// Records an abort or RTL already passed on to the executor.
+    fn record_safety(&mut self, conn: ConnectionId, now: u64, command: VerifiedCommand) {
         self.pending.insert(
             command.id().clone(),
             Pending {
@@ -1251,10 +1295,8 @@ impl Hub {
             },
         );
         info!(command = ?command.id(), action = ?command.action(), "safety command verified");
-        let _ = self
-            .inbound
-            .blocking_send(Inbound::Command(command.clone()));
-        match self.replay_store.save(self.verifier.replay_state()) {
+        let state = lock(&self.verifier).replay_state().clone();
+        match self.replay_store.save(&state) {
             Ok(()) => self.replay_dirty = false,
             Err(e) => {
                 tracing::error!(
@@ -1347,6 +1389,8 @@ impl Hub {
 struct Ctx {
     hub: HubTx,
     config: std::sync::Arc<ServerConfig>,
+    verifier: SharedVerifier,
+    inbound: mpsc::Sender<Inbound>,
     counts: std::sync::Arc<Counters>,
     telemetry: watch::Receiver<Option<TelemetryMessage>>,
     shutdown: watch::Receiver<bool>,
@@ -1537,6 +1581,35 @@ fn asks_for_safety(bytes: &[u8]) -> bool {
         .and_then(|p| p.action)
         .and_then(|a| a.kind)
         .is_some_and(|k| k == Action::Abort.name() || k == Action::Rtl.name())
+}
+
+/// Verifies an abort or RTL here and passes it to the executor at once,
+/// then to the hub to record: it never waits behind the hub's fsyncs.
+/// `false` when it does not verify (the hub then refuses it with its reason).
+async fn safety_lane(ctx: &Ctx, conn: ConnectionId, bytes: &[u8]) -> bool {
+    let now = unix_ms();
+    let command = {
+        let mut v = lock(&ctx.verifier);
+        match v.verify(bytes, now) {
+            Ok(c) if is_safety(c.action()) => {
+                let next = v.state_after(&c);
+                v.commit(next);
+                c
+            }
+            _ => return false,
+        }
+    };
+    // The hub learns of it first, so the executor's decision finds it waiting.
+    ctx.hub.send_safety(HubMsg::SafetyVerified {
+        conn,
+        time_ms: now,
+        command: command.clone(),
+    });
+    if let Err(mpsc::error::TrySendError::Full(m)) = ctx.inbound.try_send(Inbound::Command(command))
+    {
+        let _ = ctx.inbound.send(m).await;
+    }
+    true
 }
 
 async fn connection(
@@ -1756,6 +1829,9 @@ async fn serve(
                         Counters::bump(&counts.unauthenticated);
                     }
                     Phase::Open { key, last_n } => {
+                        if kind == "command" && asks_for_safety(bytes) && safety_lane(ctx, conn, bytes).await {
+                            continue;
+                        }
                         if kind == "command" {
                             if let Err(reason) = to_hub(HubMsg::Command { conn, bytes: bytes.to_vec() }, asks_for_safety(bytes)) {
                                 let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
