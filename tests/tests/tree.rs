@@ -757,8 +757,9 @@ async fn battery_thresholds_and_the_signed_override() {
         .wait_state("BIT_OK", Duration::from_secs(60))
         .await
         .unwrap();
-    // A forged override is refused and audited; a signed one (RTL at 20 %
-    // instead of 25 %, the 15 % hard floor unchanged) is accepted and audited.
+    // A forged override is refused and counted (one summary audit line, as
+    // anyone can send one); a signed one (RTL at 20 % instead of 25 %, the
+    // 15 % hard floor unchanged) is accepted and audited.
     let forged = rig
         .forger()
         .sign(Action::OverrideBattery { floor_pct: 5.0 }, "forged")
@@ -818,7 +819,10 @@ async fn battery_thresholds_and_the_signed_override() {
     let lines = audit_lines(&dir.join("data/operator/audit.jsonl"));
     let text = serde_json::to_string(&lines).unwrap();
     assert!(
-        text.contains("nearly home") && text.contains("forged") && text.contains("one more leg"),
+        text.contains("nearly home")
+            && text.contains("one more leg")
+            && !text.contains("forged")
+            && text.contains("refused_summary"),
         "{text}"
     );
     mxd_operator::verify_audit(&dir.join("data/operator/audit.jsonl")).unwrap();

@@ -189,7 +189,13 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
         .unwrap();
     assert_eq!(daemon.wait().unwrap().code(), Some(0));
     let audit = std::fs::read_to_string(dir.join("data/operator/audit.jsonl")).unwrap();
-    assert!(audit.contains("nearly home") && audit.contains("forged"));
+    // The forged one is counted in the refused-input summary, not a line of its own.
+    assert!(
+        audit.contains("nearly home")
+            && !audit.contains("forged")
+            && audit.contains("refused_summary"),
+        "{audit}"
+    );
     mxd_operator::verify_audit(&dir.join("data/operator/audit.jsonl")).unwrap();
 }
 
