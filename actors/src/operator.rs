@@ -338,7 +338,7 @@ impl OperatorState {
                         OperatorCommand::try_from(&verified).map_err(|e| e.to_string())
                     }) {
                         Ok(command) => {
-                            tracing::info!(operator = command.operator_id, action = ?command.action, "operator command");
+                            tracing::info!(operator = command.operator_id, counter = verified.counter(), action = ?command.action, "operator command");
                             self.to_executor(Event::Operator(command));
                         }
                         Err(e) => {

@@ -161,6 +161,16 @@ enum Cmd {
         /// acknowledgement, launch, target decisions, RTL.
         #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8700")]
         console: Option<String>,
+        /// The operator link's address instead of the configuration's.
+        #[arg(long)]
+        operator_listen: Option<String>,
+        /// The health endpoint's address instead of the configuration's.
+        #[arg(long)]
+        health_listen: Option<String>,
+        /// A TOML merged over `config/sitl-daemon.toml` for this run (tables
+        /// merge, arrays append, values replace): `just attack`'s daemon.
+        #[arg(long)]
+        config_overlay: Option<PathBuf>,
     },
     /// Build the flight report (map, GeoJSON, timeline, safety verdicts) from a
     /// tlog: mxd's, QGroundControl's or MAVProxy's.
@@ -325,6 +335,9 @@ async fn main() -> Result<()> {
             scenario,
             data_dir,
             console,
+            operator_listen,
+            health_listen,
+            config_overlay,
         } => {
             let root =
                 mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
@@ -336,6 +349,9 @@ async fn main() -> Result<()> {
                 scenario,
                 data_dir,
                 console,
+                operator_listen,
+                health_listen,
+                config_overlay,
             })
             .await
         }

@@ -1,8 +1,8 @@
 //! A scripted ground station: the operator side of the operator link,
 //! played by a program (`just sitl`'s operator, the end-to-end tests).
 //!
-//! It is a real client of the protocol (`mxd_operator::client`): it says
-//! hello, heartbeats at the daemon's interval, acknowledges every event it
+//! It is a real client of the protocol (`mxd_operator::client`): it signs
+//! its session with its key (hello, heartbeats, acks), heartbeats at the daemon's interval, acknowledges every event it
 //! keeps, signs commands with its key, and can go silent for a while (an
 //! operator-link outage: no heartbeats, connection closed) and come back
 //! resuming after the last event it saw, as a ground station would. What
@@ -25,6 +25,8 @@ use tokio::sync::{mpsc, oneshot};
 #[derive(Clone, Debug, PartialEq)]
 pub struct Received {
     pub seq: u64,
+    /// When the daemon published it (unix ms).
+    pub time_ms: u64,
     pub event: OutboundEvent,
 }
 
@@ -88,7 +90,8 @@ impl Station {
     /// Connects as `signer`'s operator and starts heartbeating.
     pub async fn connect(url: &str, signer: Signer) -> Result<Station> {
         let operator_id = signer.operator_id().to_string();
-        let client = connect(url, &operator_id, None).await?;
+        let key = signer.clone();
+        let client = connect(url, &operator_id, &key, None).await?;
         let signer = match signer.vehicle_id() {
             Some(_) => signer,
             None => signer.with_vehicle(client.welcome().vehicle_id.clone()),
@@ -101,6 +104,7 @@ impl Station {
         let task = tokio::spawn(run(
             url.to_string(),
             operator_id,
+            key,
             client,
             rx,
             Arc::clone(&log),
@@ -250,8 +254,13 @@ pub fn accepted(r: &CommandResult) -> bool {
     r.status == CommandStatus::Accepted
 }
 
-async fn connect(url: &str, operator_id: &str, last_seq: Option<u64>) -> Result<Client> {
-    Client::connect(
+async fn connect(
+    url: &str,
+    operator_id: &str,
+    key: &Signer,
+    last_seq: Option<u64>,
+) -> Result<Client> {
+    Client::connect_signed(
         url,
         Hello {
             v: PROTOCOL_VERSION,
@@ -259,6 +268,7 @@ async fn connect(url: &str, operator_id: &str, last_seq: Option<u64>) -> Result<
             last_seq,
             subscribe: true,
         },
+        key.signing_key(),
     )
     .await
     .with_context(|| format!("connecting to {url}"))
@@ -267,6 +277,7 @@ async fn connect(url: &str, operator_id: &str, last_seq: Option<u64>) -> Result<
 async fn run(
     url: String,
     operator_id: String,
+    key: Signer,
     mut client: Client,
     mut orders: mpsc::UnboundedReceiver<Order>,
     log: Arc<Mutex<StationLog>>,
@@ -302,7 +313,7 @@ async fn run(
                     tokio::time::sleep(d).await;
                     let last = log.lock().expect("station log").events.last().map(|r| r.seq);
                     client = loop {
-                        match connect(&url, &operator_id, last).await {
+                        match connect(&url, &operator_id, &key, last).await {
                             Ok(c) => break c,
                             Err(_) => tokio::time::sleep(Duration::from_millis(200)).await,
                         }
@@ -319,7 +330,7 @@ async fn run(
                         if l.events.last().is_some_and(|r| r.seq >= seq) {
                             l.duplicates += 1;
                         } else {
-                            l.events.push(Received { seq, event: e.event });
+                            l.events.push(Received { seq, time_ms: e.time_ms, event: e.event });
                         }
                     }
                     let _ = client.ack(seq).await;
@@ -338,13 +349,13 @@ async fn run(
                 Ok(ServerMessage::Error(e)) => {
                     tracing::warn!(code = %e.code, "daemon says: {}", e.reason);
                 }
-                Ok(ServerMessage::Welcome(_)) => {}
+                Ok(ServerMessage::Welcome(_) | ServerMessage::Challenge(_)) => {}
                 Err(_) => {
                     // The daemon went away (restart, outage on its side):
                     // come back resuming after the last event.
                     tokio::time::sleep(Duration::from_millis(200)).await;
                     let last = log.lock().expect("station log").events.last().map(|r| r.seq);
-                    if let Ok(c) = connect(&url, &operator_id, last).await {
+                    if let Ok(c) = connect(&url, &operator_id, &key, last).await {
                         client = c;
                         log.lock().expect("station log").connections += 1;
                     }

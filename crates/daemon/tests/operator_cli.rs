@@ -84,7 +84,7 @@ async fn target_commands_from_the_cli_reach_the_daemons_scan_controller() {
     let url = format!("ws://127.0.0.1:{port}/");
 
     let mut watch = Command::new(operator_bin())
-        .args(["watch", &url, "--operator", "sitl-operator"])
+        .args(["watch", &url, "--operator", "sitl-operator", "--key", &key])
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -403,7 +403,8 @@ fn sighup_reloads_the_operator_list_and_a_bad_file_changes_nothing() {
     hup("operator list reloaded");
     let (code, text) = rtl();
     assert_eq!(code, Some(3), "{text}");
-    assert!(text.contains("not authorised"), "{text}");
+    // A revoked key cannot even open a session (one answer for every bad hello).
+    assert!(text.contains("unauthenticated"), "{text}");
     assert!(
         daemon.try_wait().unwrap().is_none(),
         "the daemon kept running"

@@ -57,7 +57,7 @@ async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
     });
     let signer = Signer::new(key, "bench", CounterFile::new(dir.path().join("counter")))
         .with_vehicle(mxd_operator::config::TEST_VEHICLE);
-    let mut client = Client::connect(
+    let mut client = Client::connect_signed(
         &handle.url(),
         Hello {
             v: PROTOCOL_VERSION,
@@ -65,6 +65,7 @@ async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
             last_seq: None,
             subscribe: false,
         },
+        signer.signing_key(),
     )
     .await?;
     let mut samples = Vec::with_capacity(SAMPLES);

@@ -207,7 +207,12 @@ impl ConsoleServer {
 /// Follows the daemon for as long as the console runs: reconnects and
 /// resumes after drops, as `watch` does.
 async fn follow(shared: Arc<Shared>) {
-    let mut watcher = Watcher::new(&shared.url, &shared.operator_id, None);
+    let mut watcher = Watcher::with_key(
+        &shared.url,
+        &shared.operator_id,
+        None,
+        shared.signer.signing_key().clone(),
+    );
     let mut backoff = Duration::from_millis(250);
     loop {
         match watcher.next().await {
@@ -456,7 +461,8 @@ async fn sign_and_send(
         last_seq: None,
         subscribe: false,
     };
-    let mut client = Client::connect(&shared.url, hello).await?;
+    let mut client =
+        Client::connect_signed(&shared.url, hello, shared.signer.signing_key()).await?;
     let signer = Arc::clone(&shared.signer);
     let rationale = rationale.to_string();
     let signed = tokio::task::spawn_blocking(move || signer.sign(action, &rationale))

@@ -167,7 +167,7 @@ async fn every_event_carries_an_anchor_that_proves_the_log() {
         assert!(r.accepted(), "{r:?}");
     }
     d.handle.publish(state(1)).await.unwrap();
-    let mut w = Watcher::new(&d.url(), "bob", None);
+    let mut w = Watcher::with_key(&d.url(), "bob", None, key_of("bob"));
     let mut anchor = None;
     while anchor.is_none() {
         let e = next_event(&mut w).await;

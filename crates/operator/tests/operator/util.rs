@@ -48,6 +48,16 @@ pub fn authorised() -> Vec<AuthorizedOperator> {
     ]
 }
 
+/// The fixed key of a test operator by name (Mallory's for anyone else).
+pub fn key_of(operator: &str) -> SigningKey {
+    key(match operator {
+        "alice" => ALICE,
+        "bob" => BOB,
+        "olga" => OLGA,
+        _ => MALLORY,
+    })
+}
+
 /// A signer for `id` with key `seed`, its counter in `dir`, signing for
 /// the test server's vehicle.
 pub fn signer(dir: &Path, id: &str, seed: u8) -> Signer {
@@ -147,9 +157,10 @@ impl Daemon {
             .count()
     }
 
-    /// Connects as a command-only client.
+    /// Connects as a command-only client, the session signed with the
+    /// operator's key.
     pub async fn client(&self, operator: &str) -> Client {
-        Client::connect(
+        Client::connect_signed(
             &self.url(),
             Hello {
                 v: PROTOCOL_VERSION,
@@ -157,6 +168,7 @@ impl Daemon {
                 last_seq: None,
                 subscribe: false,
             },
+            &key_of(operator),
         )
         .await
         .expect("client connects")
