@@ -32,10 +32,11 @@ ci: fmt-check lint test test-ardupilot test-px4
 # With other arguments, the in-process flight runner and its judgement:
 # `just sitl plane`, `just sitl copter --scenario sitl/scenarios/lossy_link.toml`
 # (a fault scenario), `just sitl --connect tcpout:127.0.0.1:5760` for an
-# external autopilot SITL.
+# external autopilot SITL. Both are `mxd-sitl` (sitl/runner), the tooling
+# kept out of the flight binary; `mxd-sitl daemon` runs the `mxd` beside it.
 sitl *ARGS:
-    cargo build --quiet -p mxd -p mxd-operator
-    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
+    cargo build --quiet -p mxd -p mxd-operator -p mxd-sitl-runner
+    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd-sitl-runner -- daemon {{ARGS}}; else cargo run --quiet -p mxd-sitl-runner -- fly {{ARGS}}; fi
 
 # Python peers used by the interoperability tests (pymavlink).
 deps:

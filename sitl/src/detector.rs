@@ -5,7 +5,7 @@
 //! A target is seen while it is within the detector's range of the vehicle
 //! and the scenario says it exists; a moving target moves at its constant
 //! velocity from the moment it appears. Each sighting is one feed line.
-//! This is data and geometry only: the runner (`mxd sitl-daemon
+//! This is data and geometry only: the runner (`mxd-sitl daemon
 //! --scenario`) reads the simulated vehicle's position and sim time, calls
 //! [`Detector::sightings`] at the detector's rate, and sends the lines over
 //! UDP. Its times are the vehicle's sim time, so a target moves at its

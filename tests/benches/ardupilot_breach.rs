@@ -42,7 +42,6 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
-use mxd::sitl::SitlVehicle;
 use mxd_core::executor::Variant;
 use mxd_core::geofence::FenceSet;
 use mxd_core::intent::Intent;
@@ -53,6 +52,7 @@ use mxd_link::frame::FrameParser;
 use mxd_link::telemetry::StreamRate;
 use mxd_link::tlog::read_tlog;
 use mxd_link::{CommandResult, ConnectionSpec, Link, LinkConfig};
+use mxd_sitl_runner::sitl::SitlVehicle;
 
 use autopilots::{RealSitl, RealVehicle};
 use scenarios::{Peer, PushOut, Scenario, fly_on};

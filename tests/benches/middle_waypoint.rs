@@ -34,7 +34,6 @@ use std::time::{Duration, Instant};
 
 use autopilots::{RealSitl, RealVehicle};
 use mxd::daemon::Overrides;
-use mxd::station::{Station, accepted};
 use mxd_actors::executor::FlightNotice;
 use mxd_actors::scan::ScanMsg;
 use mxd_core::config::ScanSection;
@@ -44,6 +43,7 @@ use mxd_operator::client::{CounterFile, Signer};
 use mxd_operator::keys::read_key_file;
 use mxd_operator::{Action, OutboundEvent};
 use mxd_sitl::detector::Sighting;
+use mxd_sitl_runner::station::{Station, accepted};
 
 const HOME: (f64, f64) = (-35.363261, 149.165230);
 const M_PER_DEG: f64 = 111_320.0;
@@ -154,7 +154,8 @@ async fn fly(waypoints: usize, samples: usize) -> (Vec<Duration>, usize) {
             }
         }
     });
-    let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
+    let key =
+        read_key_file(&mxd_sitl_runner::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
     let signer = Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")));
     let station = Station::connect(daemon.operator_url.as_deref().unwrap(), signer)
         .await

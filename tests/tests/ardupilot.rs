@@ -24,10 +24,10 @@ mod chaos_real;
 
 use std::time::Duration;
 
-use mxd::sitl::{LinkFaults, ScriptedHint, ScriptedOutage, SitlVehicle};
 use mxd_core::executor::{FlightState, Variant};
 use mxd_core::intent::Intent;
 use mxd_core::position::{AltFrame, LatLon, Location};
+use mxd_sitl_runner::sitl::{LinkFaults, ScriptedHint, ScriptedOutage, SitlVehicle};
 
 use autopilots::{RealVehicle, SPEEDUP};
 use mxd_core::telemetry::{AutopilotKind, FlightMode};

@@ -1,5 +1,5 @@
 //! Seeded chaos flights: a plan and a set of faults drawn from one seed,
-//! flown through the same runner `mxd sitl` uses and held to the safety
+//! flown through the same runner `mxd-sitl fly` uses and held to the safety
 //! judge (`mxd_core::safety`) rather than to a scripted outcome.
 //!
 //! Nobody wrote the situation a seed produces, so what it tests is that
@@ -16,8 +16,8 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use mxd::sitl::{LinkFaults, ScriptedHint, SitlOptions, SitlVehicle};
 use mxd_core::position::{AltFrame, LatLon, Location};
+use mxd_sitl_runner::sitl::{LinkFaults, ScriptedHint, SitlOptions, SitlVehicle};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 
@@ -483,7 +483,7 @@ pub fn judge(draw: &Draw, flown: &Flown) {
         draw.seed,
         draw.replay()
     );
-    if let mxd::sitl::Outcome::TimedOut { state } = &flown.result.outcome {
+    if let mxd_sitl_runner::sitl::Outcome::TimedOut { state } = &flown.result.outcome {
         let end = flown.vehicle_end();
         assert!(
             end.on_ground && !end.armed,

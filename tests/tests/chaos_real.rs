@@ -30,7 +30,7 @@ pub fn real_scenario(draw: &Draw, dir: &Path) -> crate::scenarios::Scenario {
 /// Flies `seeds` on `real`, one after another, and reports each.
 pub async fn fly_real_seeds(
     real: crate::autopilots::RealVehicle,
-    vehicle: mxd::sitl::SitlVehicle,
+    vehicle: mxd_sitl_runner::sitl::SitlVehicle,
     seeds: &[u64],
 ) {
     let dir = std::env::temp_dir().join(format!("mxd-chaos-real-{}", std::process::id()));

@@ -4,7 +4,7 @@
 
 use crate::chaos::{Draw, Fault, judge, seeds, sim_options, sim_vehicle};
 use crate::util;
-use mxd::sitl::SitlVehicle;
+use mxd_sitl_runner::sitl::SitlVehicle;
 
 #[test]
 fn a_seed_is_one_draw() {

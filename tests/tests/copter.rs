@@ -4,10 +4,10 @@
 //! every waypoint in order, and the vehicle back on the ground, disarmed, at
 //! the return point; the report folder is what a reviewer opens afterwards.
 
-use mxd::sitl::SitlVehicle;
 use mxd_core::executor::Variant;
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
+use mxd_sitl_runner::sitl::SitlVehicle;
 
 use crate::util::{self, copter_flight};
 

@@ -10,7 +10,6 @@
 
 use std::time::Duration;
 
-use mxd::sitl::{Outcome, SitlVehicle};
 use mxd_core::executor::{AlertKind, AlertSeverity, Command, FlightState, Transition, Variant};
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
@@ -20,6 +19,7 @@ use mxd_core::telemetry::AutopilotKind;
 use mxd_link::{ConnectionSpec, Link, LinkConfig};
 use mxd_sitl::scenario::LinkFaultSpec;
 use mxd_sitl::{Endpoint, LandedState, Profile, Scenario, SimConfig, Timing};
+use mxd_sitl_runner::sitl::{Outcome, SitlVehicle};
 
 use crate::util::{self, Flown};
 

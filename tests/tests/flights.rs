@@ -1,6 +1,6 @@
 //! Whole-system tests: the daemon's flight actors fly whole missions against
 //! the simulated vehicle (`mxd-sitl`) over real loopback UDP, in accelerated
-//! sim time, exactly as `mxd sitl` does. Each test runs one flight (or reads
+//! sim time, exactly as `mxd-sitl fly` does. Each test runs one flight (or reads
 //! the shared copter flight) under a wall-clock bound, and judges it by what a
 //! drone engineer would check afterwards: the state timeline, what the
 //! executor commanded, where the vehicle ended up, and the report folder.

@@ -6,9 +6,9 @@
 //! anyone arms, waits in WAIT_AUTO for the pilot's AUTO, and never sends an
 //! arm command of its own.
 
-use mxd::sitl::SitlVehicle;
 use mxd_core::executor::Variant;
 use mxd_core::intent::Intent;
+use mxd_sitl_runner::sitl::SitlVehicle;
 
 use crate::util;
 

@@ -4,9 +4,9 @@
 //! stored (one upload: the stored-form check passed for every item), and the
 //! report carries the flown plan, item for item, and the survey's polygon.
 
-use mxd::sitl::{ScriptedHint, SitlVehicle};
 use mxd_core::executor::Variant;
 use mxd_core::position::{AltFrame, Location};
+use mxd_sitl_runner::sitl::{ScriptedHint, SitlVehicle};
 
 use crate::util::{self, flew_the_plan, flew_the_plan_with_a_middle_waypoint, plan_fixture};
 
@@ -82,7 +82,7 @@ pub const QGC_PLANE_LANDING_RADIUS_M: f64 = 300.0;
 /// QGroundControl's own ArduPilot SITL test plans, with the ground declared
 /// flat (their terrain-relative items need terrain data) and a scripted
 /// operator accepting that they have no fence.
-pub fn qgc_sitl_plan(vehicle: SitlVehicle, test: &str) -> mxd::sitl::SitlOptions {
+pub fn qgc_sitl_plan(vehicle: SitlVehicle, test: &str) -> mxd_sitl_runner::sitl::SitlOptions {
     let mut opts = util::options(vehicle, test);
     let (config, plan) = match vehicle {
         SitlVehicle::Plane => (

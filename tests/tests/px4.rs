@@ -23,10 +23,10 @@ mod chaos_real;
 
 use std::time::Duration;
 
-use mxd::sitl::SitlVehicle;
 use mxd_core::executor::Variant;
 use mxd_core::position::LatLon;
 use mxd_core::telemetry::{AutopilotKind, FlightMode};
+use mxd_sitl_runner::sitl::SitlVehicle;
 
 use autopilots::{RealVehicle, SPEEDUP};
 use scenarios::{Peer, PushOut, Scenario, Takeover, fly_on};

@@ -11,10 +11,10 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use mxd::sitl::{LinkFaults, ScriptedHint, SitlOptions, SitlVehicle};
 use mxd_core::executor::FlightState;
 use mxd_core::position::LatLon;
 use mxd_core::telemetry::FlightMode;
+use mxd_sitl_runner::sitl::{LinkFaults, ScriptedHint, SitlOptions, SitlVehicle};
 use tokio::sync::mpsc;
 
 use crate::autopilots::{GroundStation, RealSitl, RealVehicle, SPEEDUP};
@@ -109,7 +109,7 @@ impl Scenario {
 /// seconds at [`SPEEDUP`], with room for a loaded machine.
 const REAL_FLIGHT_TIMEOUT: Duration = Duration::from_secs(480);
 
-/// Flies `scenario` on `peer` through the same runner `mxd sitl` uses.
+/// Flies `scenario` on `peer` through the same runner `mxd-sitl fly` uses.
 pub async fn fly_on(scenario: &Scenario, peer: Peer) -> Flown {
     let test = format!("{}-{:?}-{}", scenario.name, scenario.vehicle, peer.tag()).to_lowercase();
     let mut opts: SitlOptions = util::options(scenario.vehicle, &test);

@@ -6,7 +6,6 @@
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-use mxd::station::{Station, accepted};
 use mxd_actors::clock::unix_now_ms;
 use mxd_actors::scan::ScanMsg;
 use mxd_core::config::ScanSection;
@@ -17,6 +16,7 @@ use mxd_ground::{Fault, GroundConfig, GroundHandle, GroundServer};
 use mxd_operator::{Action, OutboundEvent};
 use mxd_sitl::Scenario;
 use mxd_sitl::detector::Sighting;
+use mxd_sitl_runner::station::{Station, accepted};
 use tokio::net::UdpSocket;
 
 use crate::tree::{FLIGHT, Rig, Setup};

@@ -8,7 +8,6 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use mxd::daemon::{Daemon, Overrides};
-use mxd::station::{Station, accepted};
 use mxd_actors::executor::{ExecutorMsg, FlightNotice};
 use mxd_actors::link::LinkMsg;
 use mxd_actors::telemetry::TelemetryMsg;
@@ -19,6 +18,7 @@ use mxd_operator::keys::read_key_file;
 use mxd_operator::{Action, OutboundEvent};
 use mxd_sitl::scenario::Scenario;
 use mxd_sitl::{Endpoint, SimConfig, SimHandle, Timing};
+use mxd_sitl_runner::station::{Station, accepted};
 
 use crate::util::root;
 
@@ -127,7 +127,7 @@ impl Rig {
         tweak(&mut loaded);
         let limits = mxd_core::safety::SafetyLimits {
             vehicle_time_scale: SPEEDUP,
-            ..mxd::sitl::safety_limits(&loaded.config)
+            ..mxd::report::safety_limits(&loaded.config)
         };
         let mission = loaded.mission.clone();
         let sim = self.sim.as_ref().expect("sim running");
@@ -166,7 +166,8 @@ impl Rig {
     }
 
     fn signer(&self) -> Signer {
-        let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
+        let key = read_key_file(&mxd_sitl_runner::sitl_daemon::sitl_operator_key(&root()).unwrap())
+            .unwrap();
         Signer::new(key, OPERATOR, CounterFile::new(self.dir.join("counter")))
     }
 

@@ -1,6 +1,6 @@
 //! The harness every flight test uses.
 //!
-//! A flight here is `mxd::sitl::fly`, the same runner as `mxd sitl`: the
+//! A flight here is `mxd_sitl_runner::sitl::fly`, the same runner as `mxd-sitl fly`: the
 //! simulated vehicle on an ephemeral loopback UDP port, the daemon's link and
 //! executor actors against it, the operator console's heartbeats, and the
 //! report folder at the end. Tests differ only in vehicle, configuration,
@@ -15,7 +15,6 @@ use std::sync::OnceLock;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use mavlink::dialects::ardupilotmega::MavMessage;
-use mxd::sitl::{FlightResult, Outcome, SitlOptions, SitlVehicle};
 use mxd_core::config::Config;
 use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
 use mxd_core::health::HealthColor;
@@ -26,6 +25,7 @@ use mxd_core::safety::Rule;
 use mxd_link::frame::FrameParser;
 use mxd_link::tlog::read_tlog;
 use mxd_sitl::{LandedState, Snapshot, Timing};
+use mxd_sitl_runner::sitl::{FlightResult, Outcome, SitlOptions, SitlVehicle};
 
 /// Sim seconds per wall second for most flights: a copter survey takes about
 /// 12 s of wall time, and the executor's wall-clock timeouts (5 s commands,
@@ -239,7 +239,7 @@ pub fn assert_safe(f: &Flown, allowed: &[Rule]) {
 pub async fn fly_unjudged(opts: SitlOptions) -> Flown {
     let bound = opts.timeout + HARNESS_MARGIN;
     let started_unix_s = unix_now_s();
-    let result = tokio::time::timeout(bound, mxd::sitl::fly(opts.clone()))
+    let result = tokio::time::timeout(bound, mxd_sitl_runner::sitl::fly(opts.clone()))
         .await
         .unwrap_or_else(|_| panic!("flight still running after {bound:?} of wall time"))
         .unwrap_or_else(|e| panic!("the runner could not fly: {e:#}"));

@@ -27,11 +27,11 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
-use mxd::station::Station;
 use mxd_operator::Action;
 use mxd_operator::client::{CounterFile, Signer};
 use mxd_operator::keys::read_key_file;
 use mxd_sitl::{Endpoint, SimConfig, Timing};
+use mxd_sitl_runner::station::Station;
 
 const WINDOW: Duration = Duration::from_secs(60);
 const COMMANDS: usize = 300;
@@ -150,7 +150,7 @@ async fn run() -> Result<()> {
     let url = format!("ws://127.0.0.1:{operator_port}/");
     let signer = || -> Result<Signer> {
         Ok(Signer::new(
-            read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root())?)?,
+            read_key_file(&mxd_sitl_runner::sitl_daemon::sitl_operator_key(&root())?)?,
             "sitl-operator",
             CounterFile::new(dir.join("counter")),
         ))

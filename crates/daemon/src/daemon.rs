@@ -217,7 +217,7 @@ pub async fn start(loaded: Loaded, overrides: Overrides) -> Result<Daemon, Start
     let tlog = config.flight_log.tlog.then(|| tlog_path(&flight_dir));
     let report = ReportSpec {
         mission: loaded.mission.clone(),
-        limits: crate::sitl::safety_limits(&config),
+        limits: crate::report::safety_limits(&config),
         tlog_flush: link_config(&config, None).tlog_flush_interval,
     };
     let clock = ShellClock::start();

@@ -1,26 +1,15 @@
 //! The `mxd` daemon: configuration loading, the services the executor
-//! needs from the machine, the SITL flight runner and its report.
+//! needs from the machine, and the flight report. This is what runs on the
+//! drone; the SITL runner, the scripted station and the judges that fly it
+//! on the bench are `mxd-sitl` (`sitl/runner`).
 //!
 //! - [`daemon`]: `mxd run`, the configuration as a running supervision
 //!   tree, stopped in order on a signal.
 //! - [`load`]: the TOML configuration and the mission it names.
 //! - [`services`]: BIT facts from this machine and the post-flight push.
-//! - [`sitl`]: `mxd sitl`, one whole flight against the simulated vehicle
-//!   or an external autopilot SITL, judged at the end.
-//! - [`sitl_daemon`]: `just sitl`: the daemon process, the simulated
-//!   vehicle and a scripted operator.
-//! - [`sitl_scenario`]: the target scenario file of `sitl-daemon --scenario`.
-//! - [`sitl_targets`]: plays a target scenario (detector, operator
-//!   decisions) and judges it.
 //! - [`report`]: the flight report folder, from a flight or from tlogs.
-//! - [`station`]: a scripted ground station over the operator link.
 
 pub mod daemon;
 pub mod load;
 pub mod report;
 pub mod services;
-pub mod sitl;
-pub mod sitl_daemon;
-pub mod sitl_scenario;
-pub mod sitl_targets;
-pub mod station;

@@ -1,22 +1,20 @@
-//! The `mxd` binary: the daemon (`mxd run`), the SITL flight runner
-//! (`mxd sitl`), a mission checker (`mxd check-mission`), the flight report
-//! from a tlog (`mxd report`) and the audit log verifier (`mxd audit verify`).
+//! The `mxd` binary, what runs on the drone: the daemon (`mxd run`), a
+//! mission checker (`mxd check-mission`), the flight report from a tlog
+//! (`mxd report`) and the audit log verifier (`mxd audit verify`). The SITL
+//! tooling is `mxd-sitl` (`sitl/runner`), so none of it is linked in here.
 //!
 //! Exit codes (sysexits): 0 stopped by SIGTERM/SIGINT or check passed;
-//! 1 a SITL flight was judged failed; 2 bad command line (clap); 65 the
+//! 2 bad command line (clap); 65 the
 //! audit chain does not verify; 69 something needed is unavailable (a port
 //! in use, a locked state folder, a missing device); 70 the supervision
 //! tree stopped by itself; 78 the configuration is wrong.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use mxd::daemon::{Ended, Overrides, StartFailure};
 use mxd::load::{check_mission, load};
-use mxd::sitl::{SitlOptions, SitlVehicle, fly};
-use mxd_sitl::Timing;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -82,67 +80,6 @@ enum Cmd {
         #[command(subcommand)]
         command: AuditCmd,
     },
-    /// Fly one mission against the simulated vehicle (or an external SITL) and judge it.
-    Sitl {
-        /// copter, plane or px4.
-        #[arg(default_value = "copter")]
-        vehicle: SitlVehicle,
-        /// Fly an external autopilot SITL instead, e.g. `tcpout:127.0.0.1:5760`.
-        #[arg(long)]
-        connect: Option<String>,
-        #[arg(long)]
-        config: Option<PathBuf>,
-        #[arg(long)]
-        mission: Option<PathBuf>,
-        /// Simulated vehicle: sim seconds per wall second.
-        #[arg(long, default_value_t = 10.0)]
-        speedup: f64,
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// ardupilot (real boot-to-ready times) or fast.
-        #[arg(long, default_value = "ardupilot")]
-        timing: Timing,
-        /// Fault-injection scenario for the simulated vehicle (sitl/scenarios/*.toml).
-        #[arg(long)]
-        scenario: Option<PathBuf>,
-        /// Report folder.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Give up after this long (wall time), e.g. `10m`.
-        #[arg(long, default_value = "10m", value_parser = humantime_duration)]
-        timeout: Duration,
-        /// Set an autopilot parameter before the flight, e.g.
-        /// `--param SIM_BATT_CAP_AH=1` (repeatable; added to the vehicle's
-        /// bench set-up, which for a plane is `RTL_AUTOLAND=2`).
-        #[arg(long = "param", value_parser = param_assignment)]
-        params: Vec<(String, f32)>,
-        /// Accept a DEGRADED pre-flight BIT (a plan without an inclusion
-        /// fence, say) as the operator would with `mxd-operator ack-bit`.
-        #[arg(long)]
-        acknowledge_degraded: bool,
-    },
-    /// `just sitl`: the daemon process against the simulated vehicle and the
-    /// reference ground server, with a scripted operator (signed launch, an
-    /// operator-link outage, DONE), or with `--scenario` a scripted detector
-    /// and the operator's target decisions.
-    SitlDaemon {
-        /// Simulated vehicle: sim seconds per wall second.
-        #[arg(long, default_value_t = 5.0)]
-        speedup: f64,
-        /// The scripted operator-link outage (wall time; degraded after 5 s, lost after 30 s).
-        #[arg(long, default_value = "8s", value_parser = humantime_duration)]
-        outage: Duration,
-        #[arg(long, default_value = "10m", value_parser = humantime_duration)]
-        timeout: Duration,
-        /// A target scenario: `target-follow`, `inspect-target`
-        /// (`sitl/targets/NAME.toml`) or a path to one.
-        #[arg(long)]
-        scenario: Option<String>,
-        /// The run's folder (emptied first; default `flights/daemon`, or
-        /// `flights/NAME` for a scenario).
-        #[arg(long)]
-        data_dir: Option<PathBuf>,
-    },
     /// Build the flight report (map, GeoJSON, timeline, safety verdicts) from a
     /// tlog: mxd's, QGroundControl's or MAVProxy's.
     Report {
@@ -174,21 +111,6 @@ fn daemon_config(explicit: Option<PathBuf>) -> Result<PathBuf> {
         Some(path) => Ok(path),
         None => mxd::load::default_daemon_config(),
     }
-}
-
-fn param_assignment(s: &str) -> Result<(String, f32), String> {
-    let (name, value) = s
-        .split_once('=')
-        .ok_or_else(|| format!("{s:?}: expected NAME=VALUE, e.g. RTL_AUTOLAND=2"))?;
-    let value: f32 = value
-        .trim()
-        .parse()
-        .map_err(|e| format!("{s:?}: {value:?} is not a number: {e}"))?;
-    Ok((name.trim().to_string(), value))
-}
-
-fn humantime_duration(s: &str) -> Result<Duration, String> {
-    humantime::parse_duration(s).map_err(|e| e.to_string())
 }
 
 fn init_logging(format: Option<LogFormat>) {
@@ -256,57 +178,6 @@ async fn main() -> Result<()> {
                 std::process::exit(EX_DATAERR);
             }
         },
-        Cmd::Sitl {
-            vehicle,
-            connect,
-            config,
-            mission,
-            speedup,
-            seed,
-            timing,
-            scenario,
-            out,
-            timeout,
-            params,
-            acknowledge_degraded,
-        } => {
-            let mut opts = SitlOptions::new(vehicle);
-            opts.connect = connect;
-            opts.config = config;
-            opts.mission = mission;
-            opts.speedup = speedup;
-            opts.seed = seed;
-            opts.timing = timing;
-            opts.scenario = scenario;
-            opts.out_dir = out;
-            opts.timeout = timeout;
-            opts.vehicle_params.extend(params);
-            opts.acknowledge_degraded = acknowledge_degraded;
-            let result = fly(opts).await?;
-            if !result.outcome.passed() {
-                std::process::exit(1);
-            }
-            Ok(())
-        }
-        Cmd::SitlDaemon {
-            speedup,
-            outage,
-            timeout,
-            scenario,
-            data_dir,
-        } => {
-            let root =
-                mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
-            mxd::sitl_daemon::run(mxd::sitl_daemon::SitlDaemonOptions {
-                root,
-                speedup,
-                outage,
-                timeout,
-                scenario,
-                data_dir,
-            })
-            .await
-        }
         Cmd::Report {
             tlog,
             mission,

@@ -15,9 +15,9 @@
 
 use std::time::Duration;
 
-use mxd::station::{Station, accepted};
 use mxd_ground::{Fault, GroundConfig, GroundServer};
 use mxd_operator::Action;
+use mxd_sitl_runner::station::{Station, accepted};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 

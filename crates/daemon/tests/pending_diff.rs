@@ -8,10 +8,10 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use mxd::station::{Station, accepted};
 use mxd_core::position::LatLon;
 use mxd_ground::{Fault, GroundConfig, GroundServer};
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl_runner::station::{Station, accepted};
 
 mod common;
 use common::targets::{Detector, free_udp};

@@ -17,8 +17,8 @@
 use std::process::Command;
 use std::time::Duration;
 
-use mxd::station::{Station, accepted};
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl_runner::station::{Station, accepted};
 
 mod common;
 use common::ardupilot::{ArduPilot, Vehicle};

@@ -17,10 +17,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use mxd::station::{Station, accepted};
 use mxd_core::geofence::FenceSet;
 use mxd_core::position::LatLon;
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl_runner::station::{Station, accepted};
 
 mod common;
 use common::ardupilot::{ArduPilot, Vehicle};

@@ -23,7 +23,6 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use mxd::station::{Station, accepted};
 use mxd_core::executor::Variant;
 use mxd_core::geofence::FenceSet;
 use mxd_core::mission::build::{build_plan, first_nav_index_from};
@@ -32,6 +31,7 @@ use mxd_core::position::LatLon;
 use mxd_core::telemetry::FlightMode;
 use mxd_ground::{GroundConfig, GroundServer};
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl_runner::station::{Station, accepted};
 
 mod common;
 use common::ardupilot::{ArduPilot, Vehicle};
@@ -149,7 +149,7 @@ async fn fly(p: Profile) {
     };
     let pilot = Pilot::connect(&sitl.gcs_connection()).await;
     if p.vehicle == Vehicle::Plane {
-        // The bench set-up `mxd sitl` gives a plane: RTL flies the
+        // The bench set-up `mxd-sitl fly` gives a plane: RTL flies the
         // mission's own landing sequence (ArduPlane refuses to arm with a
         // DO_LAND_START otherwise).
         pilot.set_param("RTL_AUTOLAND", 2.0).await;

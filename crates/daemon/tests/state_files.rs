@@ -7,10 +7,10 @@
 use std::process::Command;
 use std::time::Duration;
 
-use mxd::station::{Station, accepted};
 use mxd_operator::events::Severity;
 use mxd_operator::queue::EventQueue;
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl_runner::station::{Station, accepted};
 
 mod common;
 use common::{free_port, signer, simulated_copter, spawn_daemon};

@@ -1,4 +1,4 @@
-//! The flight report folder, written after every flight: by `mxd sitl`
+//! The flight report folder, written after every flight: by `mxd-sitl fly`
 //! from what its runner saw, by the daemon (`mxd run`) at the end of each
 //! flight from its own tlog, and by `mxd report` from any tlog.
 //!
@@ -264,4 +264,19 @@ fn write_file(dir: &Path, name: &str, bytes: &[u8]) -> Result<PathBuf> {
     file.sync_all()
         .with_context(|| format!("syncing {}", path.display()))?;
     Ok(path)
+}
+
+/// The safety judge's bounds for a flight under `config`: the variant's
+/// margins (a plane's from ArduPlane's autotest WP_LOITER_RAD, 80 m) and the
+/// configured battery thresholds, acted on within their `low_for` and a
+/// second and a half of telemetry and command round trip.
+pub fn safety_limits(config: &mxd_core::config::Config) -> mxd_core::safety::SafetyLimits {
+    let battery = &config.executor.battery;
+    mxd_core::safety::SafetyLimits {
+        vehicle_time_scale: 1.0,
+        battery_rtl_pct: battery.rtl_threshold_pct,
+        battery_floor_pct: battery.hard_floor_pct,
+        battery_response: battery.low_for + std::time::Duration::from_millis(1500),
+        ..mxd_core::safety::SafetyLimits::for_variant(config.executor.variant, 80.0)
+    }
 }

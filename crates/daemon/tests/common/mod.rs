@@ -105,7 +105,8 @@ pub fn spawn_daemon_with_config(
 
 /// The SITL operator's signer, its counter in `dir`.
 pub fn signer(dir: &Path) -> Signer {
-    let key = read_key_file(&mxd::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
+    let key =
+        read_key_file(&mxd_sitl_runner::sitl_daemon::sitl_operator_key(&root()).unwrap()).unwrap();
     Signer::new(key, "sitl-operator", CounterFile::new(dir.join("counter")))
 }
 
@@ -163,7 +164,7 @@ pub fn assert_flight_safe(data: &Path, config: &Path, speedup: f64) {
             mission: &loaded.mission,
             limits: mxd_core::safety::SafetyLimits {
                 vehicle_time_scale: speedup,
-                ..mxd::sitl::safety_limits(&loaded.config)
+                ..mxd::report::safety_limits(&loaded.config)
             },
             executor: &[],
         },

@@ -6,7 +6,6 @@
 
 use std::time::{Duration, Instant};
 
-use mxd::station::{Station, accepted};
 use mxd_core::executor::Variant;
 use mxd_core::geofence::FenceSet;
 use mxd_core::mission::build::{build_plan, first_nav_index_from, landing_index};
@@ -14,6 +13,7 @@ use mxd_core::mission::{Mission, MissionLimits, MissionPlan};
 use mxd_core::position::{AltFrame, LatLon, Location};
 use mxd_ground::{GroundConfig, GroundServer};
 use mxd_operator::{Action, OutboundEvent};
+use mxd_sitl_runner::station::{Station, accepted};
 
 use super::ardupilot::{ArduPilot, Vehicle};
 use super::pilot::Pilot;

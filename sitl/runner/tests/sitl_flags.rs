@@ -1,4 +1,4 @@
-//! What a new user types, through the real `mxd` binary: `mxd sitl
+//! What a new user types, through the real binaries: `mxd-sitl fly
 //! --acknowledge-degraded` flying QGroundControl's own ArduCopter SITL test
 //! plan (no fence, so the BIT is DEGRADED) to DONE, the hint it gives
 //! without the flag, and `mxd check-mission` reading ArduPilot's own
@@ -21,12 +21,28 @@ fn run_dir(name: &str) -> PathBuf {
     dir
 }
 
-fn mxd(args: &[&str]) -> (Output, String) {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mxd"))
+/// The flight binary, built beside `mxd-sitl` by the workspace (`just test`,
+/// `cargo test --workspace`).
+fn mxd_bin() -> PathBuf {
+    let bin = Path::new(env!("CARGO_BIN_EXE_mxd-sitl")).with_file_name("mxd");
+    assert!(
+        bin.is_file(),
+        "{} is missing: run the workspace's tests (cargo test --workspace)",
+        bin.display()
+    );
+    bin
+}
+
+fn mxd_sitl(args: &[&str]) -> (Output, String) {
+    run(Path::new(env!("CARGO_BIN_EXE_mxd-sitl")), args)
+}
+
+fn run(bin: &Path, args: &[&str]) -> (Output, String) {
+    let out = std::process::Command::new(bin)
         .current_dir(root())
         .args(args)
         .output()
-        .expect("mxd runs");
+        .expect("the binary runs");
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
@@ -40,10 +56,10 @@ const QGC_COPTER_PLAN: &str =
 /// The flat field declared, so the plan's terrain-relative items are flown.
 const FLAT_CONFIG: &str = "tests/fixtures/sitl-copter-flat-terrain.toml";
 
-/// `mxd sitl copter` with QGC's plan; some 20 km of route at 10 m/s.
+/// `mxd-sitl fly copter` with QGC's plan; some 20 km of route at 10 m/s.
 fn sitl_args<'a>(out: &'a str, timeout: &'a str) -> Vec<&'a str> {
     vec![
-        "sitl",
+        "fly",
         "copter",
         "--config",
         FLAT_CONFIG,
@@ -69,7 +85,7 @@ fn acknowledge_degraded_flies_qgroundcontrols_own_plan_to_done() {
     let mut args = sitl_args(out, "3m");
     args.push("--acknowledge-degraded");
     let started = std::time::Instant::now();
-    let (status, text) = mxd(&args);
+    let (status, text) = mxd_sitl(&args);
     assert!(status.status.success(), "{text}");
     assert!(
         text.contains("state BitDegraded") || text.contains("DEGRADED"),
@@ -89,7 +105,7 @@ fn acknowledge_degraded_flies_qgroundcontrols_own_plan_to_done() {
 #[test]
 fn without_the_flag_a_degraded_bit_names_the_flag_and_the_operator_command() {
     let dir = run_dir("noack");
-    let (status, text) = mxd(&sitl_args(dir.to_str().unwrap(), "15s"));
+    let (status, text) = mxd_sitl(&sitl_args(dir.to_str().unwrap(), "15s"));
     assert!(!status.status.success(), "{text}");
     assert!(text.contains("--acknowledge-degraded"), "{text}");
     assert!(text.contains("mxd-operator ack-bit"), "{text}");
@@ -105,12 +121,15 @@ fn check_mission_reads_a_qgc_wpl_file_whatever_its_name() {
         &txt,
     )
     .unwrap();
-    let (status, text) = mxd(&[
-        "check-mission",
-        txt.to_str().unwrap(),
-        "--config",
-        "config/mxd.toml",
-    ]);
+    let (status, text) = run(
+        &mxd_bin(),
+        &[
+            "check-mission",
+            txt.to_str().unwrap(),
+            "--config",
+            "config/mxd.toml",
+        ],
+    );
     assert!(status.status.success(), "{text}");
     assert!(text.contains("is valid"), "{text}");
     assert!(!text.contains("not valid JSON"), "{text}");

@@ -1,4 +1,4 @@
-//! `just sitl --scenario …` through the real `mxd` binary: `mxd sitl-daemon
+//! `just sitl --scenario …` through the real binaries: `mxd-sitl daemon
 //! --scenario NAME` starts the simulated vehicle, the ground server and
 //! `mxd run` as a child process, plays the scripted detector and operator,
 //! and judges the flight; these tests read its exit code and what it says.
@@ -21,15 +21,15 @@ fn run_dir(name: &str) -> PathBuf {
     dir
 }
 
-/// `mxd sitl-daemon --scenario SCENARIO` at 20x, from the checkout.
+/// `mxd-sitl daemon --scenario SCENARIO` at 20x, from the checkout.
 fn fly(scenario: &str, data: &Path) -> (Output, String) {
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mxd"))
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mxd-sitl"))
         .current_dir(root())
-        .args(["sitl-daemon", "--speedup", "20", "--timeout", "2m"])
+        .args(["daemon", "--speedup", "20", "--timeout", "2m"])
         .args(["--scenario", scenario, "--data-dir"])
         .arg(data)
         .output()
-        .expect("mxd runs");
+        .expect("mxd-sitl runs");
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),

@@ -1,9 +1,9 @@
-//! `mxd sitl-daemon` (what `just sitl` runs): the daemon as a process
+//! `mxd-sitl daemon` (what `just sitl` runs): the daemon as a process
 //! against the simulated vehicle, with a scripted ground station.
 //!
 //! It starts the simulated vehicle, then `mxd run --config
-//! config/sitl-daemon.toml` as a child process (the same binary, the same
-//! code path as on the drone), and plays the operator over the real
+//! config/sitl-daemon.toml` as a child process (the flight binary beside
+//! this one, the same code path as on the drone), and plays the operator over the real
 //! operator link (`crate::station`): waits for BIT_OK, sends a signed
 //! Launch, goes silent for longer than `lost_link.degraded_after` but
 //! shorter than `lost_after` in the middle of the mission (events queue,
@@ -48,6 +48,24 @@ pub struct SitlDaemonOptions {
 /// The operator id and key checked in for SITL only.
 const OPERATOR: &str = "sitl-operator";
 
+/// The flight binary this tool runs: `$MXD_BIN`, or `mxd` beside this
+/// executable (cargo builds both into the same `target/` folder).
+fn daemon_binary() -> Result<PathBuf> {
+    let exe = match std::env::var_os("MXD_BIN") {
+        Some(path) => PathBuf::from(path),
+        None => std::env::current_exe()
+            .context("finding the mxd binary")?
+            .with_file_name("mxd"),
+    };
+    if !exe.is_file() {
+        bail!(
+            "{} is missing: build the flight binary first (`cargo build -p mxd`) or set MXD_BIN",
+            exe.display()
+        );
+    }
+    Ok(exe)
+}
+
 /// A file that marks a folder as a run's, so that a fresh run may empty it.
 const RUN_MARKER: &str = ".mxd-sitl-run";
 
@@ -74,7 +92,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         .and_then(|(_, s)| s.mission.as_ref())
         .map(|m| opts.root.join(m));
     let config = write_config(&opts.root, &data, scenario.as_ref().map(|(_, s)| s))?;
-    let loaded = crate::load::load(&config, mission.as_deref())?;
+    let loaded = mxd::load::load(&config, mission.as_deref())?;
     // The plain run keeps the configuration's well-known ports (the README
     // watches them); a scenario takes free ones so runs can share a machine.
     let (operator_listen, health) = if scenario.is_some() {
@@ -128,7 +146,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         Some(_) => Some(free_udp_port()?),
         None => None,
     };
-    let exe = std::env::current_exe().context("finding the mxd binary")?;
+    let exe = daemon_binary()?;
     let log_path = data.join("mxd.log");
     let log = std::fs::File::create(&log_path)?;
     let mut command = tokio::process::Command::new(exe);
@@ -224,7 +242,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
 /// on a broken rule or a report the daemon did not write. The daemon's own
 /// command stream is not at hand here, so the arm-after-BIT_OK ordering
 /// reads "not exercised"; every wire rule is judged.
-fn judge_safety(data: &Path, loaded: &crate::load::Loaded, speedup: f64) -> Result<()> {
+fn judge_safety(data: &Path, loaded: &mxd::load::Loaded, speedup: f64) -> Result<()> {
     let missing: Vec<&str> = ["flight.geojson", "map.svg", "summary.json"]
         .into_iter()
         .filter(|f| !data.join(f).is_file())
@@ -236,12 +254,12 @@ fn judge_safety(data: &Path, loaded: &crate::load::Loaded, speedup: f64) -> Resu
             data.display()
         );
     }
-    let report = crate::report::from_tlog::write_daemon_report(
+    let report = mxd::report::from_tlog::write_daemon_report(
         data,
         &loaded.mission,
         mxd_core::safety::SafetyLimits {
             vehicle_time_scale: speedup,
-            ..crate::sitl::safety_limits(&loaded.config)
+            ..mxd::report::safety_limits(&loaded.config)
         },
     )?;
     for verdict in &report.verdicts {
@@ -268,7 +286,7 @@ fn fresh_run_dir(data: &Path) -> Result<()> {
     let legacy = data.ends_with("flights/daemon") && data.join("mxd.log").is_file();
     if !(ours || empty || legacy) {
         bail!(
-            "{} is not empty and was not made by `mxd sitl-daemon` (no {RUN_MARKER}): refusing to empty it",
+            "{} is not empty and was not made by `mxd-sitl daemon` (no {RUN_MARKER}): refusing to empty it",
             data.display()
         );
     }
@@ -319,7 +337,7 @@ fn write_config(
     }
     let path = data.join("mxd.toml");
     let header = format!(
-        "# Written by `mxd sitl-daemon` from {} for this run.\n",
+        "# Written by `mxd-sitl daemon` from {} for this run.\n",
         base.display()
     );
     std::fs::write(&path, header + &toml::to_string(&table)?)

@@ -1,4 +1,4 @@
-//! `mxd sitl`: fly one whole mission and judge it.
+//! `mxd-sitl fly`: fly one whole mission and judge it.
 //!
 //! The runner starts the simulated vehicle (or connects to an external
 //! autopilot SITL), starts the daemon's flight actors against it exactly as
@@ -30,11 +30,11 @@ use mxd_sitl::{Endpoint, Profile, Scenario, SimConfig, SimSummary, Timing};
 use ractor::call_t;
 use tokio::sync::mpsc;
 
-use crate::load::{find_root_holding, link_config, load};
-use crate::report::{
-    FlightRecord, SafetyInputs, TimelineEntry, TrackPoint, judge_tlog, write_report,
+use mxd::load::{find_root_holding, link_config, load};
+use mxd::report::{
+    FlightRecord, SafetyInputs, TimelineEntry, TrackPoint, judge_tlog, safety_limits, write_report,
 };
-use crate::services::{DaemonServices, PeerReadiness};
+use mxd::services::{DaemonServices, PeerReadiness};
 
 /// Which simulated vehicle to fly.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -72,7 +72,7 @@ impl SitlVehicle {
         }
     }
 
-    /// The bench set-up each vehicle gets before a `mxd sitl` flight: a
+    /// The bench set-up each vehicle gets before a `mxd-sitl fly` flight: a
     /// plane flying our landing sequence needs `RTL_AUTOLAND` set, or
     /// ArduPlane refuses to arm (the BIT checks it, the runner sets it).
     pub fn default_params(self) -> Vec<(String, f32)> {
@@ -91,7 +91,7 @@ impl SitlVehicle {
     }
 }
 
-/// Everything `mxd sitl` can be told.
+/// Everything `mxd-sitl fly` can be told.
 #[derive(Clone, Debug)]
 pub struct SitlOptions {
     pub vehicle: SitlVehicle,
@@ -118,7 +118,7 @@ pub struct SitlOptions {
     pub watch_after_halt: Duration,
     /// Folder the default config, scenario and map-object paths are
     /// relative to; `None` looks for the checkout or install
-    /// (`load::find_root_holding`), so `mxd sitl` works from anywhere.
+    /// (`load::find_root_holding`), so `mxd-sitl fly` works from anywhere.
     pub root: Option<PathBuf>,
     /// Autopilot parameters the runner sets before the flight, as an
     /// operator preparing the vehicle would (`mxd run` never sets any).
@@ -259,21 +259,6 @@ pub struct FlightResult {
 impl FlightResult {
     pub fn states(&self) -> Vec<FlightState> {
         self.timeline.iter().map(|e| e.state).collect()
-    }
-}
-
-/// The safety judge's bounds for a flight under `config`: the variant's
-/// margins (a plane's from ArduPlane's autotest WP_LOITER_RAD, 80 m) and the
-/// configured battery thresholds, acted on within their `low_for` and a
-/// second and a half of telemetry and command round trip.
-pub fn safety_limits(config: &mxd_core::config::Config) -> mxd_core::safety::SafetyLimits {
-    let battery = &config.executor.battery;
-    mxd_core::safety::SafetyLimits {
-        vehicle_time_scale: 1.0,
-        battery_rtl_pct: battery.rtl_threshold_pct,
-        battery_floor_pct: battery.hard_floor_pct,
-        battery_response: battery.low_for + Duration::from_millis(1500),
-        ..mxd_core::safety::SafetyLimits::for_variant(config.executor.variant, 80.0)
     }
 }
 

@@ -1,4 +1,4 @@
-//! The target scenario file of `mxd sitl-daemon --scenario` (what `just sitl
+//! The target scenario file of `mxd-sitl daemon --scenario` (what `just sitl
 //! --scenario NAME` flies): the targets a scripted detector sees, and what
 //! the scripted operator decides about each one.
 //!
