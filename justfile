@@ -80,9 +80,11 @@ fmt-check:
 lint: purity
     cargo clippy {{real}} --all-targets -- -D warnings
 
-# The flight core must stay free of runtimes, I/O and clocks.
+# The flight core must stay free of runtimes, I/O and clocks, and its files
+# free of import circles (the shared words live in `mxd_core::vocab`).
 purity:
     scripts/check-core-purity.sh
+    scripts/check-core-imports.py
 
 # Benchmarks print their figures and how they were measured.
 bench: bench-ardupilot

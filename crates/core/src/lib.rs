@@ -8,7 +8,10 @@
 //! deterministically.
 //!
 //! Module map:
-//! - [`time`], [`position`], [`telemetry`]: the vocabulary.
+//! - [`vocab`], [`time`], [`position`]: the floor, the words every room
+//!   shares (airframe, autopilot, its parameters, wind, locations and
+//!   frames); they import nothing else of the crate.
+//! - [`telemetry`]: the vehicle as the executor sees it.
 //! - [`mission`]: the mission model, its JSON form and QGroundControl
 //!   `.plan` import/export, validation, and the plan uploaded to the
 //!   autopilot.
@@ -47,3 +50,4 @@ pub mod safety;
 pub mod scan;
 pub mod telemetry;
 pub mod time;
+pub mod vocab;

@@ -8,14 +8,8 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Which flight stack is on the other end of the link.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AutopilotKind {
-    ArduPilot,
-    Px4,
-    Other,
-}
+pub use crate::vocab::AutopilotKind;
+use crate::vocab::Wind;
 
 /// The vehicle's flight mode, mapped from the autopilot's custom mode.
 ///
@@ -381,7 +375,7 @@ pub struct Telemetry {
     pub gps_time_unix_ms: Option<u64>,
     /// The autopilot's wind estimate (ArduPilot's WIND), meaningful once
     /// the vehicle has flown a while.
-    pub wind: Option<crate::mission::landing::Wind>,
+    pub wind: Option<Wind>,
     /// Set by the link, not by any message.
     #[serde(default)]
     pub link_signing: LinkSigning,

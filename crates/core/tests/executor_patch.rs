@@ -550,7 +550,8 @@ fn a_routes_flown_mission_keeps_the_waypoints_reached_before_a_patch() {
 
 #[test]
 fn follow_end_with_only_a_planned_landing_left_resumes_at_the_landing() {
-    use mxd_core::mission::item::{MissionItem, cmd, waypoints_of};
+    use mxd_core::mission::item::{MissionItem, cmd};
+    use mxd_core::mission::waypoints_of;
     let mut m = planned_mission();
     m.items.push(MissionItem::located(
         cmd::NAV_LAND,

@@ -3,7 +3,7 @@
 use super::{BitItem, BitItemId, MapObjectsPull, human_duration};
 use crate::mission::item::{MissionItem, cmd};
 use crate::mission::{FenceKind, Mission, MissionLimits, validate};
-use crate::telemetry::AutopilotKind;
+use crate::vocab::AutopilotKind;
 
 /// How many validation errors the one-line reason quotes before "and N more".
 const QUOTED_ERRORS: usize = 2;

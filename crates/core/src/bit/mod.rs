@@ -25,8 +25,9 @@ use thiserror::Error;
 
 use crate::failsafe::BatteryConfig;
 use crate::mission::{Mission, MissionLimits, MissionPlan};
-use crate::telemetry::{AutopilotKind, GpsFixType, Telemetry};
+use crate::telemetry::{GpsFixType, Telemetry};
 use crate::time::MonoTime;
+use crate::vocab::AutopilotKind;
 
 /// One item's outcome. `Ord` puts the worst last: Pass < Degraded < Fail.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

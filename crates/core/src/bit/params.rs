@@ -13,14 +13,11 @@
 //! reads, and this item fails unless every one reads back as set, since
 //! without them nothing enforces the fences once mxd is gone.
 
-use std::collections::BTreeMap;
-
 use super::{BitItem, BitItemId};
-use crate::executor::Variant;
 use crate::mission::build;
 use crate::mission::landing::{self, LandingConfig};
 use crate::mission::{Mission, MissionPlan, PlanItem};
-use crate::telemetry::AutopilotKind;
+use crate::vocab::{AutopilotKind, Variant};
 
 /// ArduPlane: what RTL does when the mission has a DO_LAND_START.
 pub const RTL_AUTOLAND: &str = "RTL_AUTOLAND";
@@ -84,7 +81,7 @@ pub fn wanted(
     if variant == Variant::FixedWing && has_landing_sequence(plan) {
         names.push(RTL_AUTOLAND);
     }
-    if variant == Variant::FixedWing && added_landing(plan).is_some() {
+    if variant == Variant::FixedWing && build::added_approach_leg(plan).is_some() {
         names.extend(landing::PARAMS);
     }
     if !plan.fences.is_empty() && !names.contains(&FENCE_ENABLE) {
@@ -97,54 +94,7 @@ fn has_landing_sequence(plan: &MissionPlan) -> bool {
     plan.items.iter().any(PlanItem::is_land_start)
 }
 
-/// The approach leg of the landing sequence mxd added (not the plan's
-/// own): its length and the height lost along it. The sequence is
-/// DO_LAND_START, a base waypoint when flown as a pattern, an entry
-/// waypoint when turned into the wind, the approach waypoint and NAV_LAND:
-/// the approach is the waypoint right before NAV_LAND.
-pub fn added_landing(plan: &MissionPlan) -> Option<ApproachLeg> {
-    let start = plan
-        .items
-        .iter()
-        .position(|i| matches!(i, PlanItem::LandStart))?;
-    let waypoints = plan.items[start + 1..]
-        .iter()
-        .take_while(|i| matches!(i, PlanItem::Waypoint { .. }))
-        .count();
-    if !(1..=3).contains(&waypoints) {
-        return None;
-    }
-    let approach_at = start + waypoints;
-    match plan.items.get(approach_at..approach_at + 2)? {
-        [
-            PlanItem::Waypoint {
-                location: approach, ..
-            },
-            PlanItem::Land {
-                location: touchdown,
-            },
-        ] => Some(ApproachLeg {
-            length_m: approach.lat_lon().distance_m(&touchdown.lat_lon()),
-            height_m: approach.alt_m - touchdown.alt_m,
-            heading_deg: approach.lat_lon().bearing_deg(&touchdown.lat_lon()),
-        }),
-        _ => None,
-    }
-}
-
-/// The last leg of an added landing, as uploaded.
-#[derive(Copy, Clone, Debug, PartialEq)]
-pub struct ApproachLeg {
-    pub length_m: f64,
-    /// Lost from the approach waypoint to the landing point.
-    pub height_m: f64,
-    /// From the approach waypoint to the landing point.
-    pub heading_deg: f64,
-}
-
-/// Parameter values as read from the autopilot: `None` where the read got
-/// no answer (the autopilot may not have the parameter).
-pub type AutopilotParams = BTreeMap<String, Option<f32>>;
+pub use crate::vocab::AutopilotParams;
 
 /// `landing`: the mission and how its added landing meets the wind, when
 /// the plan was built for them.
@@ -240,7 +190,7 @@ pub(super) fn autopilot_params(
         });
     }
     if names.contains(&landing::TECS_SINK_MAX)
-        && let Some(leg) = added_landing(plan)
+        && let Some(leg) = build::added_approach_leg(plan)
     {
         let a = match landing::approach(read, leg.height_m) {
             Err(e) => {
@@ -335,7 +285,7 @@ mod tests {
             let mut items = vec![PlanItem::Takeoff { alt_m: 30.0 }, PlanItem::LandStart];
             items.extend(before.clone());
             items.extend([approach.clone(), land.clone()]);
-            let leg = added_landing(&plan(items)).expect("an approach leg");
+            let leg = build::added_approach_leg(&plan(items)).expect("an approach leg");
             assert!((leg.length_m - 222.4).abs() < 0.5, "{leg:?}");
             assert!((leg.height_m - 30.0).abs() < 1e-9, "{leg:?}");
             assert!(leg.heading_deg.abs() < 0.5, "{leg:?}");
@@ -344,8 +294,11 @@ mod tests {
         let mut items = vec![PlanItem::LandStart];
         items.extend(vec![at(-35.364, 30.0); 3]);
         items.extend([approach, land.clone()]);
-        assert_eq!(added_landing(&plan(items)), None);
-        assert_eq!(added_landing(&plan(vec![PlanItem::LandStart, land])), None);
+        assert_eq!(build::added_approach_leg(&plan(items)), None);
+        assert_eq!(
+            build::added_approach_leg(&plan(vec![PlanItem::LandStart, land])),
+            None
+        );
     }
 
     #[test]

@@ -426,7 +426,7 @@ fn a_planned_item_ardupilot_does_not_store_fails_before_take_off() {
         roi,
         wp(HOME.destination(90.0, 100.0)),
     ];
-    m.waypoints = crate::mission::item::waypoints_of(&m.items);
+    m.waypoints = crate::mission::waypoints_of(&m.items);
     s.mission = Some(m);
     let item = s.item(BitItemId::Mission);
     assert_eq!(item.verdict, BitVerdict::Fail, "{item}");

@@ -7,16 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Which kind of airframe the executor flies.
-#[derive(
-    Copy, Clone, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum Variant {
-    #[default]
-    Multirotor,
-    FixedWing,
-}
+pub use crate::vocab::Variant;
 
 /// Where the executor is in the mission lifecycle (seed §4).
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]

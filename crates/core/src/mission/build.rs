@@ -9,13 +9,13 @@
 //! to. Fences and the return point travel with the plan so the autopilot's
 //! own fence and rally layers match what the executor enforces.
 
-use crate::executor::Variant;
 use crate::geofence::FenceSet;
 use crate::mission::item::{Nav, cmd};
 use crate::mission::landing::{self, Approach, Placement, Wind};
 use crate::mission::model::{Mission, Waypoint, WaypointAction};
 use crate::mission::plan::{MissionPlan, PlanItem, SpeedKind};
 use crate::position::{AltFrame, LatLon, Location};
+use crate::vocab::Variant;
 
 /// Waypoint acceptance radius for a multirotor, in metres.
 pub const MULTIROTOR_ACCEPTANCE_RADIUS_M: f64 = 2.0;
@@ -349,6 +349,51 @@ fn place_landing(
     }
 }
 
+/// The approach leg of the landing sequence mxd added to `plan` (not the
+/// plan's own): its length and the height lost along it. The sequence is
+/// DO_LAND_START, a base waypoint when flown as a pattern, an entry
+/// waypoint when turned into the wind, the approach waypoint and NAV_LAND:
+/// the approach is the waypoint right before NAV_LAND.
+pub fn added_approach_leg(plan: &MissionPlan) -> Option<ApproachLeg> {
+    let start = plan
+        .items
+        .iter()
+        .position(|i| matches!(i, PlanItem::LandStart))?;
+    let waypoints = plan.items[start + 1..]
+        .iter()
+        .take_while(|i| matches!(i, PlanItem::Waypoint { .. }))
+        .count();
+    if !(1..=3).contains(&waypoints) {
+        return None;
+    }
+    let approach_at = start + waypoints;
+    match plan.items.get(approach_at..approach_at + 2)? {
+        [
+            PlanItem::Waypoint {
+                location: approach, ..
+            },
+            PlanItem::Land {
+                location: touchdown,
+            },
+        ] => Some(ApproachLeg {
+            length_m: approach.lat_lon().distance_m(&touchdown.lat_lon()),
+            height_m: approach.alt_m - touchdown.alt_m,
+            heading_deg: approach.lat_lon().bearing_deg(&touchdown.lat_lon()),
+        }),
+        _ => None,
+    }
+}
+
+/// The last leg of an added landing, as uploaded.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct ApproachLeg {
+    pub length_m: f64,
+    /// Lost from the approach waypoint to the landing point.
+    pub height_m: f64,
+    /// From the approach waypoint to the landing point.
+    pub heading_deg: f64,
+}
+
 /// `plan` with the landing mxd added to it placed again for `wind` (the
 /// autopilot's own estimate, in flight): every item before DO_LAND_START
 /// as it was, so the item being flown keeps its index, then the landing
@@ -360,7 +405,7 @@ pub fn replace_added_landing(
     wind: Option<Wind>,
     fences: &FenceSet,
 ) -> Option<(MissionPlan, AddedLanding)> {
-    let leg = crate::bit::params::added_landing(plan)?;
+    let leg = added_approach_leg(plan)?;
     let start = plan.items.iter().position(PlanItem::is_land_start)?;
     let Some(PlanItem::Land {
         location: touchdown,

@@ -13,9 +13,6 @@
 
 use serde::{Deserialize, Serialize};
 
-use std::time::Duration;
-
-use crate::mission::model::{Waypoint, WaypointAction};
 use crate::position::{AltFrame, Location};
 
 /// One mission item, as planned. `params[4]`/`params[5]` are latitude and
@@ -316,7 +313,7 @@ impl MissionItem {
 
     /// Whether a planned mission counts this item among its waypoints: a
     /// navigation item with a position, other than a take-off. A planned
-    /// mission's waypoints are these items, in order (`waypoints_of`).
+    /// mission's waypoints are these items, in order (`model::waypoints_of`).
     pub fn is_waypoint(&self) -> bool {
         self.location().is_some()
             && !matches!(self.nav(), None | Some(Nav::Takeoff | Nav::VtolTakeoff))
@@ -333,40 +330,6 @@ impl MissionItem {
     pub fn name(&self) -> String {
         command_name(self.command)
     }
-}
-
-/// The operator waypoints of a planned mission: its positioned navigation
-/// items other than take-offs, each with the item's 1-based number as its
-/// id, so progress and reports name the planned item.
-pub fn waypoints_of(items: &[MissionItem]) -> Vec<Waypoint> {
-    items
-        .iter()
-        .enumerate()
-        .filter_map(|(k, it)| {
-            let nav = it.nav().filter(|_| it.is_waypoint())?;
-            let location = it.location()?;
-            let action = match nav {
-                Nav::Land | Nav::VtolLand => WaypointAction::Land,
-                Nav::LoiterUnlimited | Nav::LoiterTurns | Nav::LoiterTime | Nav::LoiterToAlt => {
-                    WaypointAction::Loiter
-                }
-                _ => WaypointAction::FlyThrough,
-            };
-            let hold_s = match nav {
-                Nav::Waypoint | Nav::LoiterTime if it.params[0].is_finite() => {
-                    it.params[0].max(0.0)
-                }
-                _ => 0.0,
-            };
-            Some(Waypoint {
-                id: u32::try_from(k + 1).ok()?,
-                location,
-                speed_m_s: None,
-                hold: Duration::try_from_secs_f64(hold_s).unwrap_or(Duration::ZERO),
-                action,
-            })
-        })
-        .collect()
 }
 
 /// `NAME (number)` for a command the core knows, else the number.

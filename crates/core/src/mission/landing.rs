@@ -33,9 +33,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::bit::params::AutopilotParams;
 use crate::geofence::FenceSet;
 use crate::position::LatLon;
+use crate::vocab::AutopilotParams;
+pub use crate::vocab::Wind;
 
 /// The parameters read for the approach, ArduPlane's names.
 pub const TECS_LAND_ARSPD: &str = "TECS_LAND_ARSPD";
@@ -231,27 +232,6 @@ impl Approach {
             String::new()
         };
         Ok(Some(format!("{said}{flare}")))
-    }
-}
-
-/// Wind at the landing site: where it blows from (degrees true, 0 = north,
-/// as forecasts and ArduPilot's `SIM_WIND_DIR` give it) and how hard.
-#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Wind {
-    pub from_deg: f64,
-    pub speed_m_s: f64,
-}
-
-impl Wind {
-    /// Along a landing heading: the headwind (negative: a tailwind) and
-    /// the crosswind's size.
-    pub fn components(&self, heading_deg: f64) -> (f64, f64) {
-        let off = (self.from_deg - heading_deg).to_radians();
-        (
-            self.speed_m_s * off.cos(),
-            (self.speed_m_s * off.sin()).abs(),
-        )
     }
 }
 

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::mission::item::MissionItem;
+use crate::mission::item::{MissionItem, Nav};
 use crate::position::{LatLon, Location};
 
 /// The operator-facing identifier of a mission.
@@ -135,4 +135,38 @@ pub enum FenceShape {
 pub struct Fence {
     pub kind: FenceKind,
     pub shape: FenceShape,
+}
+
+/// The operator waypoints of a planned mission: its positioned navigation
+/// items other than take-offs, each with the item's 1-based number as its
+/// id, so progress and reports name the planned item.
+pub fn waypoints_of(items: &[MissionItem]) -> Vec<Waypoint> {
+    items
+        .iter()
+        .enumerate()
+        .filter_map(|(k, it)| {
+            let nav = it.nav().filter(|_| it.is_waypoint())?;
+            let location = it.location()?;
+            let action = match nav {
+                Nav::Land | Nav::VtolLand => WaypointAction::Land,
+                Nav::LoiterUnlimited | Nav::LoiterTurns | Nav::LoiterTime | Nav::LoiterToAlt => {
+                    WaypointAction::Loiter
+                }
+                _ => WaypointAction::FlyThrough,
+            };
+            let hold_s = match nav {
+                Nav::Waypoint | Nav::LoiterTime if it.params[0].is_finite() => {
+                    it.params[0].max(0.0)
+                }
+                _ => 0.0,
+            };
+            Some(Waypoint {
+                id: u32::try_from(k + 1).ok()?,
+                location,
+                speed_m_s: None,
+                hold: Duration::try_from_secs_f64(hold_s).unwrap_or(Duration::ZERO),
+                action,
+            })
+        })
+        .collect()
 }

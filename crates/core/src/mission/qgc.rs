@@ -36,8 +36,9 @@
 use serde_json::{Map, Value, json};
 
 use super::error::{MissionError, MissionErrorKind as K, MissionErrors, PlanImportError as P};
-use super::item::{MissionItem, Nav, alt_frame_of, cmd, waypoints_of};
+use super::item::{MissionItem, Nav, alt_frame_of, cmd};
 use super::json::{as_array, as_number, as_object, type_name};
+use super::model::waypoints_of;
 use super::model::{Fence, FenceKind, FenceShape, Mission, PlanMeta, PlannedArea, WaypointAction};
 use super::structure::{StructureScan, StructureScanError};
 use super::validate::{Draft, MissionLimits, Terrain, check_nan_params};

@@ -111,7 +111,8 @@ pub fn mission() -> Mission {
 /// waypoints 400 m and 500 m north that a DO_JUMP (item 6) flies once more,
 /// and the last waypoint 600 m north. Its waypoints are items 2, 4, 5, 7.
 pub fn planned_mission() -> Mission {
-    use mxd_core::mission::item::{MissionItem, cmd, waypoints_of};
+    use mxd_core::mission::item::{MissionItem, cmd};
+    use mxd_core::mission::waypoints_of;
     let waypoint = |north_m| {
         MissionItem::located(
             cmd::NAV_WAYPOINT,

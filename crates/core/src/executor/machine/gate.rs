@@ -135,7 +135,7 @@ impl Executor {
         if self.cfg.variant != Variant::FixedWing {
             return;
         }
-        let Some(leg) = bit::params::added_landing(&self.plan) else {
+        let Some(leg) = crate::mission::build::added_approach_leg(&self.plan) else {
             return;
         };
         let height_m = leg.height_m;

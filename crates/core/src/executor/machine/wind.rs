@@ -14,13 +14,12 @@
 
 use std::sync::Arc;
 
-use crate::bit::params::added_landing;
 use crate::executor::commands::{AlertKind, AlertSeverity};
 use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::FailsafeAction;
 use crate::mission::PlanItem;
-use crate::mission::build::{landing_index, replace_added_landing};
+use crate::mission::build::{added_approach_leg, landing_index, replace_added_landing};
 use crate::mission::landing::turn_deg;
 use crate::time::MonoTime;
 
@@ -64,7 +63,7 @@ impl Executor {
             return;
         }
         self.landing_wind_checked = true;
-        let Some(leg) = added_landing(&self.plan) else {
+        let Some(leg) = added_approach_leg(&self.plan) else {
             return;
         };
         let Some((plan, added)) =
