@@ -31,7 +31,7 @@ use mxd_core::mission::MissionPlan;
 use mxd_core::telemetry::Telemetry;
 use mxd_link::param::ParamName;
 use mxd_link::{
-    CommandResult, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
+    CommandReply, ConnectionSpec, Link, LinkConfig, LinkEvent, LinkEvents, LinkHandle,
     MissionAckError, MissionError, UploadError, UploadResult,
 };
 use ractor::{Actor, ActorProcessingErr, ActorRef, DerivedActorRef, RpcReplyPort};
@@ -120,7 +120,7 @@ pub struct LinkArgs {
 pub struct LinkActor;
 
 #[derive(Debug)]
-pub struct LinkState {
+pub struct LinkActorState {
     handle: LinkHandle,
     subscribers: Vec<DerivedActorRef<Event>>,
     observers: Vec<mpsc::UnboundedSender<LinkEvent>>,
@@ -140,14 +140,14 @@ const EARLY_EVENTS_MAX: usize = 256;
 
 impl Actor for LinkActor {
     type Msg = LinkMsg;
-    type State = LinkState;
+    type State = LinkActorState;
     type Arguments = LinkArgs;
 
     async fn pre_start(
         &self,
         myself: ActorRef<LinkMsg>,
         args: LinkArgs,
-    ) -> Result<LinkState, ActorProcessingErr> {
+    ) -> Result<LinkActorState, ActorProcessingErr> {
         let (handle, events) = Link::connect(&args.spec, args.config).await?;
         let rtt_ms_plus_one = Arc::default();
         let forwarder = tokio::spawn(forward(
@@ -156,7 +156,7 @@ impl Actor for LinkActor {
             myself,
             Arc::clone(&rtt_ms_plus_one),
         ));
-        Ok(LinkState {
+        Ok(LinkActorState {
             handle,
             subscribers: Vec::new(),
             observers: Vec::new(),
@@ -170,7 +170,7 @@ impl Actor for LinkActor {
     async fn post_stop(
         &self,
         _myself: ActorRef<LinkMsg>,
-        state: &mut LinkState,
+        state: &mut LinkActorState,
     ) -> Result<(), ActorProcessingErr> {
         state.forwarder.abort();
         state.handle.shutdown().await;
@@ -181,7 +181,7 @@ impl Actor for LinkActor {
         &self,
         _myself: ActorRef<LinkMsg>,
         msg: LinkMsg,
-        state: &mut LinkState,
+        state: &mut LinkActorState,
     ) -> Result<(), ActorProcessingErr> {
         match msg {
             LinkMsg::Subscribe(subscriber) => {
@@ -316,7 +316,7 @@ impl Actor for LinkActor {
 
 /// A link actor that fails ends without `post_stop`: its state is dropped
 /// instead, and with it the connection (so a restart can bind again).
-impl Drop for LinkState {
+impl Drop for LinkActorState {
     fn drop(&mut self) {
         self.forwarder.abort();
         let handle = self.handle.clone();
@@ -326,7 +326,7 @@ impl Drop for LinkState {
     }
 }
 
-impl LinkState {
+impl LinkActorState {
     fn track(&mut self, id: OpId, task: &JoinHandle<()>) {
         self.tasks.retain(|_, t| !t.is_finished());
         self.tasks.insert(id, task.abort_handle());
@@ -420,10 +420,10 @@ fn vehicle_event(inbound: Inbound) -> Option<Event> {
     }
 }
 
-fn command_outcome(result: CommandResult) -> CommandOutcome {
+fn command_outcome(result: CommandReply) -> CommandOutcome {
     match result {
-        CommandResult::Accepted => CommandOutcome::Accepted,
-        CommandResult::Denied {
+        CommandReply::Accepted => CommandOutcome::Accepted,
+        CommandReply::Denied {
             result,
             status_text,
         } => CommandOutcome::Denied {
@@ -432,8 +432,8 @@ fn command_outcome(result: CommandResult) -> CommandOutcome {
                 None => format!("{result:?}"),
             }),
         },
-        CommandResult::TimedOut => CommandOutcome::TimedOut,
-        CommandResult::NotSent(reason) => CommandOutcome::Failed {
+        CommandReply::TimedOut => CommandOutcome::TimedOut,
+        CommandReply::NotSent(reason) => CommandOutcome::Failed {
             reason: reason.to_string(),
         },
     }
@@ -510,7 +510,7 @@ mod tests {
 
     #[test]
     fn denial_reason_carries_the_autopilot_text() {
-        let outcome = command_outcome(CommandResult::Denied {
+        let outcome = command_outcome(CommandReply::Denied {
             result: mxd_link::CommandDenial::Failed,
             status_text: Some("Arm: Need Position Estimate".into()),
         });

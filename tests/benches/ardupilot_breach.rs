@@ -51,7 +51,7 @@ use mxd_core::telemetry::FlightMode;
 use mxd_link::frame::FrameParser;
 use mxd_link::telemetry::StreamRate;
 use mxd_link::tlog::read_tlog;
-use mxd_link::{CommandResult, ConnectionSpec, Link, LinkConfig};
+use mxd_link::{CommandReply, ConnectionSpec, Link, LinkConfig};
 use mxd_sitl_runner::sitl::SitlVehicle;
 
 use autopilots::{RealSitl, RealVehicle};
@@ -243,7 +243,7 @@ async fn ardupilot_fence(mission: mxd_core::mission::Mission, n: usize) -> Vec<f
         let link = &link;
         async move {
             for _ in 0..60 {
-                if link.command(intent).await == CommandResult::Accepted {
+                if link.command(intent).await == CommandReply::Accepted {
                     return;
                 }
                 tokio::time::sleep(Duration::from_secs(1)).await;

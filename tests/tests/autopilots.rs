@@ -28,7 +28,7 @@ use std::time::Duration;
 
 use mxd_core::intent::Intent;
 use mxd_core::telemetry::FlightMode;
-use mxd_link::{CommandResult, ConnectionSpec, Link, LinkConfig, LinkHandle};
+use mxd_link::{CommandReply, ConnectionSpec, Link, LinkConfig, LinkHandle};
 
 /// Sim seconds per wall second for real-SITL flights.
 pub const SPEEDUP: f64 = 4.0;
@@ -243,7 +243,7 @@ impl GroundStation {
             let mut last = None;
             for _ in 0..10 {
                 let result = self.link.command(cmd).await;
-                if result == CommandResult::Accepted {
+                if result == CommandReply::Accepted {
                     last = None;
                     break;
                 }
@@ -269,14 +269,14 @@ impl GroundStation {
         let result = self.link.command(Intent::SetMode(t.mode)).await;
         assert_eq!(
             result,
-            CommandResult::Accepted,
+            CommandReply::Accepted,
             "the pilot could not select {:?}",
             t.mode
         );
         eprintln!("ground station: took over in {:?}", t.mode);
         tokio::time::sleep(t.hold).await;
         let result = self.link.command(Intent::SetMode(FlightMode::Land)).await;
-        assert_eq!(result, CommandResult::Accepted, "the pilot could not land");
+        assert_eq!(result, CommandReply::Accepted, "the pilot could not land");
     }
 
     /// Waits until the vehicle's current mission item is at least
@@ -296,7 +296,7 @@ impl GroundStation {
         let result = self.link.command(cmd).await;
         assert_eq!(
             result,
-            CommandResult::Accepted,
+            CommandReply::Accepted,
             "the ground station could not take the vehicle away"
         );
     }

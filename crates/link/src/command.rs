@@ -19,7 +19,7 @@ use mxd_core::intent::Intent;
 use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
 use mxd_core::time::MonoTime;
 
-use crate::identity::{Peers, VehicleIdentity};
+use crate::identity::{Endpoints, VehicleIdentity};
 use crate::modes::{ModeError, VehicleClass, set_mode_params};
 
 /// A command ready for the wire.
@@ -150,7 +150,7 @@ pub enum NotSentReason {
 
 /// The outcome of one command.
 #[derive(Clone, Debug, PartialEq)]
-pub enum CommandResult {
+pub enum CommandReply {
     Accepted,
     Denied {
         result: CommandDenial,
@@ -161,9 +161,9 @@ pub enum CommandResult {
     NotSent(NotSentReason),
 }
 
-impl CommandResult {
+impl CommandReply {
     pub fn is_accepted(&self) -> bool {
-        matches!(self, CommandResult::Accepted)
+        matches!(self, CommandReply::Accepted)
     }
 }
 
@@ -329,7 +329,7 @@ pub fn plan_command(
 pub fn retry_after_denial(
     intent: Intent,
     autopilot: AutopilotKind,
-    result: &CommandResult,
+    result: &CommandReply,
     retries_done: u8,
     config: &CommandConfig,
 ) -> Option<Duration> {
@@ -339,7 +339,7 @@ pub fn retry_after_denial(
     );
     let refused = matches!(
         result,
-        CommandResult::Denied {
+        CommandReply::Denied {
             result: CommandDenial::Denied
                 | CommandDenial::TemporarilyRejected
                 | CommandDenial::Failed,
@@ -411,14 +411,14 @@ enum Phase {
 #[derive(Clone, Debug, PartialEq)]
 pub enum TimeoutStep {
     Resend(MavMessage),
-    Done(CommandResult),
+    Done(CommandReply),
 }
 
 /// One command in flight.
 #[derive(Debug)]
 pub struct CommandTransaction {
     command: OutgoingCommand,
-    peers: Peers,
+    peers: Endpoints,
     config: CommandConfig,
     sends: u8,
     phase: Phase,
@@ -429,7 +429,7 @@ pub struct CommandTransaction {
 }
 
 impl CommandTransaction {
-    pub fn new(command: OutgoingCommand, peers: Peers, config: CommandConfig) -> Self {
+    pub fn new(command: OutgoingCommand, peers: Endpoints, config: CommandConfig) -> Self {
         CommandTransaction {
             command,
             peers,
@@ -475,7 +475,7 @@ impl CommandTransaction {
         header: &MavHeader,
         msg: &MavMessage,
         now: MonoTime,
-    ) -> Option<CommandResult> {
+    ) -> Option<CommandReply> {
         if header.system_id != u32::from(self.peers.vehicle_system) {
             return None;
         }
@@ -504,7 +504,7 @@ impl CommandTransaction {
                     return None;
                 }
                 match ack.result {
-                    MavResult::MAV_RESULT_ACCEPTED => Some(CommandResult::Accepted),
+                    MavResult::MAV_RESULT_ACCEPTED => Some(CommandReply::Accepted),
                     MavResult::MAV_RESULT_IN_PROGRESS => {
                         self.phase = Phase::InProgress;
                         self.deadline = now + self.config.in_progress_timeout;
@@ -540,19 +540,19 @@ impl CommandTransaction {
                     .map(|(_, s)| s.as_str())
                     .collect();
                 let status_text = (!texts.is_empty()).then(|| texts.join("; "));
-                TimeoutStep::Done(CommandResult::Denied {
+                TimeoutStep::Done(CommandReply::Denied {
                     result,
                     status_text,
                 })
             }
-            Phase::InProgress => TimeoutStep::Done(CommandResult::TimedOut),
+            Phase::InProgress => TimeoutStep::Done(CommandReply::TimedOut),
             Phase::AwaitingAck if self.effect.is_some_and(|e| e.seen(telemetry)) => {
-                TimeoutStep::Done(CommandResult::Accepted)
+                TimeoutStep::Done(CommandReply::Accepted)
             }
             Phase::AwaitingAck if self.sends < self.config.attempts => {
                 TimeoutStep::Resend(self.next_send(now))
             }
-            Phase::AwaitingAck => TimeoutStep::Done(CommandResult::TimedOut),
+            Phase::AwaitingAck => TimeoutStep::Done(CommandReply::TimedOut),
         }
     }
 }
@@ -605,8 +605,8 @@ mod tests {
         CommandTransaction::new(out, peers(), CommandConfig::default())
     }
 
-    fn peers() -> Peers {
-        Peers::new((1, 1), (1, 191))
+    fn peers() -> Endpoints {
+        Endpoints::new((1, 1), (1, 191))
     }
 
     fn confirmation(m: &MavMessage) -> u8 {
@@ -660,7 +660,7 @@ mod tests {
         );
         assert_eq!(
             tx.on_message(&h(), &ok, MonoTime::from_ms(20)),
-            Some(CommandResult::Accepted)
+            Some(CommandReply::Accepted)
         );
     }
 
@@ -694,7 +694,7 @@ mod tests {
         assert_eq!(tx.deadline(), MonoTime::from_ms(1000), "still waiting");
         assert_eq!(
             tx.on_message(&h(), &ok_for_us, MonoTime::from_ms(7)),
-            Some(CommandResult::Accepted)
+            Some(CommandReply::Accepted)
         );
     }
 
@@ -713,7 +713,7 @@ mod tests {
         let done = tx.on_timeout(MonoTime::from_ms(306), &Telemetry::default());
         assert_eq!(
             done,
-            TimeoutStep::Done(CommandResult::Denied {
+            TimeoutStep::Done(CommandReply::Denied {
                 result: CommandDenial::Failed,
                 status_text: Some("PreArm: Need 3D Fix; Arm: Throttle too high".into()),
             })
@@ -731,7 +731,7 @@ mod tests {
         tx.on_message(&h(), &denied, MonoTime::from_ms(3));
         assert_eq!(
             tx.on_timeout(tx.deadline(), &Telemetry::default()),
-            TimeoutStep::Done(CommandResult::Denied {
+            TimeoutStep::Done(CommandReply::Denied {
                 result: CommandDenial::Denied,
                 status_text: None
             })
@@ -757,7 +757,7 @@ mod tests {
         assert_eq!(confirmation(&third), 2);
         assert_eq!(
             tx.on_timeout(MonoTime::from_ms(3000), &Telemetry::default()),
-            TimeoutStep::Done(CommandResult::TimedOut)
+            TimeoutStep::Done(CommandReply::TimedOut)
         );
     }
 
@@ -776,7 +776,7 @@ mod tests {
         };
         assert_eq!(
             tx.on_timeout(MonoTime::from_ms(2000), &armed),
-            TimeoutStep::Done(CommandResult::Accepted)
+            TimeoutStep::Done(CommandReply::Accepted)
         );
 
         let takeoff = plan_command(
@@ -794,7 +794,7 @@ mod tests {
         };
         assert_eq!(
             tx.on_timeout(MonoTime::from_ms(1000), &climbing),
-            TimeoutStep::Done(CommandResult::Accepted)
+            TimeoutStep::Done(CommandReply::Accepted)
         );
         // An effect that needs no telemetry check keeps the plain resends.
         assert_eq!(Effect::of(&Intent::StartMission), None);
@@ -816,14 +816,14 @@ mod tests {
         );
         assert_eq!(
             tx.on_message(&h(), &ok, MonoTime::from_ms(3_000)),
-            Some(CommandResult::Accepted)
+            Some(CommandReply::Accepted)
         );
     }
 
     #[test]
     fn px4_mission_start_denials_retry_with_bounded_backoff() {
         let cfg = CommandConfig::default();
-        let denied = CommandResult::Denied {
+        let denied = CommandReply::Denied {
             result: CommandDenial::Denied,
             status_text: None,
         };

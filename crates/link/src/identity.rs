@@ -54,16 +54,16 @@ impl VehicleIdentity {
 /// command must not be taken for ours, because the protocols carry no
 /// transaction id.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
-pub struct Peers {
+pub struct Endpoints {
     pub vehicle_system: u8,
     pub vehicle_component: u8,
     pub our_system: u8,
     pub our_component: u8,
 }
 
-impl Peers {
-    pub fn new(vehicle: (u8, u8), us: (u8, u8)) -> Peers {
-        Peers {
+impl Endpoints {
+    pub fn new(vehicle: (u8, u8), us: (u8, u8)) -> Endpoints {
+        Endpoints {
             vehicle_system: vehicle.0,
             vehicle_component: vehicle.1,
             our_system: us.0,

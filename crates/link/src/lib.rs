@@ -41,7 +41,7 @@ pub mod tlog;
 pub mod transport;
 pub mod wire_record;
 
-pub use command::{CommandDenial, CommandResult, NotSentReason};
+pub use command::{CommandDenial, CommandReply, NotSentReason};
 pub use conn::{ConnSpecError, ConnectionSpec};
 pub use identity::VehicleLock;
 pub use link::{

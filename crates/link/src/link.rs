@@ -28,13 +28,13 @@ use tokio::sync::{mpsc, oneshot, watch};
 use tokio::time::Instant;
 
 use crate::command::{
-    CommandConfig, CommandContext, CommandResult, CommandTransaction, Effect, NotSentReason,
+    CommandConfig, CommandContext, CommandReply, CommandTransaction, Effect, NotSentReason,
     TimeoutStep, plan_command, retry_after_denial,
 };
 use crate::conn::ConnectionSpec;
 use crate::frame::{FrameCounters, FrameEncoder, FrameParser};
 use crate::identity::{
-    LinkMonitor, LinkTransition, Peers, VehicleIdentity, VehicleLock, our_heartbeat,
+    Endpoints, LinkMonitor, LinkTransition, VehicleIdentity, VehicleLock, our_heartbeat,
 };
 use crate::mission::{
     Clear, Download, MissionConfig, MissionError, MissionKind, Step, Upload, decode_mission,
@@ -936,7 +936,7 @@ mission_transaction!(ParamRead, Result<ParamValue, ParamError>);
 mission_transaction!(ParamWrite, Result<ParamValue, ParamError>);
 
 impl Transaction for CommandTransaction {
-    type Output = CommandResult;
+    type Output = CommandReply;
     fn start(&mut self, now: MonoTime) -> MavMessage {
         CommandTransaction::start(self, now)
     }
@@ -948,10 +948,10 @@ impl Transaction for CommandTransaction {
         header: &MavHeader,
         msg: &MavMessage,
         now: MonoTime,
-    ) -> Step<CommandResult> {
+    ) -> Step<CommandReply> {
         CommandTransaction::on_message(self, header, msg, now).map_or(Step::Wait, Step::Finish)
     }
-    fn on_timeout(&mut self, now: MonoTime, telemetry: &Telemetry) -> Step<CommandResult> {
+    fn on_timeout(&mut self, now: MonoTime, telemetry: &Telemetry) -> Step<CommandReply> {
         match CommandTransaction::on_timeout(self, now, telemetry) {
             TimeoutStep::Resend(m) => Step::Send(m),
             TimeoutStep::Done(r) => Step::Finish(r),
@@ -1006,13 +1006,13 @@ impl LinkHandle {
         outcome.await.ok()
     }
 
-    fn peers(&self, vehicle: VehicleIdentity) -> Peers {
+    fn peers(&self, vehicle: VehicleIdentity) -> Endpoints {
         let our_system = if self.shared.config.fixed_system_id {
             self.shared.config.default_system_id
         } else {
             vehicle.system_id
         };
-        Peers::new(
+        Endpoints::new(
             (vehicle.system_id, vehicle.component_id),
             (our_system, self.shared.config.component_id),
         )
@@ -1034,10 +1034,10 @@ impl LinkHandle {
         }
     }
 
-    async fn command_once(&self, intent: Intent, vehicle: VehicleIdentity) -> CommandResult {
+    async fn command_once(&self, intent: Intent, vehicle: VehicleIdentity) -> CommandReply {
         let out = match plan_command(intent, &self.command_context(vehicle)) {
             Ok(out) => out,
-            Err(reason) => return CommandResult::NotSent(reason),
+            Err(reason) => return CommandReply::NotSent(reason),
         };
         let lock = {
             let mut locks = self
@@ -1052,14 +1052,14 @@ impl LinkHandle {
             .expecting(Effect::of(&intent));
         self.run(tx)
             .await
-            .unwrap_or(CommandResult::NotSent(NotSentReason::LinkClosed))
+            .unwrap_or(CommandReply::NotSent(NotSentReason::LinkClosed))
     }
 
     /// Sends one command and waits for its final ACK (with resends and, on
     /// PX4, bounded retries of a mission start refused right after an upload).
-    pub async fn command(&self, intent: Intent) -> CommandResult {
+    pub async fn command(&self, intent: Intent) -> CommandReply {
         let Some(vehicle) = self.vehicle() else {
-            return CommandResult::NotSent(NotSentReason::NoVehicle);
+            return CommandReply::NotSent(NotSentReason::NoVehicle);
         };
         let mut retries = 0;
         loop {
@@ -1082,7 +1082,7 @@ impl LinkHandle {
     }
 
     /// MAV_CMD_DO_SET_MISSION_CURRENT for a plan index (home offset applied).
-    pub async fn set_current(&self, plan_index: u16) -> CommandResult {
+    pub async fn set_current(&self, plan_index: u16) -> CommandReply {
         self.command(Intent::SetCurrent { plan_index }).await
     }
 
@@ -1174,7 +1174,7 @@ impl LinkHandle {
         let uploaded = self.upload_mission_wire(&plan.items).await?;
         if let Some(index) = current_first {
             match self.set_current(index).await {
-                CommandResult::Accepted => {}
+                CommandReply::Accepted => {}
                 other => tracing::warn!(
                     "set-current {index} right after the patch upload: {other:?}; \
                      the executor sets it again"

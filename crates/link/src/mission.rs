@@ -30,7 +30,7 @@ use mxd_core::telemetry::AutopilotKind;
 use mxd_core::time::MonoTime;
 use thiserror::Error;
 
-pub use crate::identity::Peers;
+pub use crate::identity::Endpoints;
 
 /// Which of the three lists on the autopilot.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
@@ -241,7 +241,7 @@ pub enum UploadConfirmation {
 pub struct Upload {
     kind: MissionKind,
     items: Vec<MISSION_ITEM_INT_DATA>,
-    peers: Peers,
+    peers: Endpoints,
     config: MissionConfig,
     phase: UploadPhase,
     /// Consecutive COUNT resends or probes without an answer that moved things on.
@@ -260,7 +260,7 @@ impl Upload {
     pub fn new(
         kind: MissionKind,
         mut items: Vec<MISSION_ITEM_INT_DATA>,
-        peers: Peers,
+        peers: Endpoints,
         config: MissionConfig,
     ) -> Result<Upload, MissionError> {
         if u16::try_from(items.len()).is_err() {
@@ -556,7 +556,7 @@ type DownloadStep = Step<Result<Vec<MISSION_ITEM_INT_DATA>, MissionError>>;
 #[derive(Debug)]
 pub struct Download {
     kind: MissionKind,
-    peers: Peers,
+    peers: Endpoints,
     config: MissionConfig,
     count: Option<u16>,
     items: Vec<MISSION_ITEM_INT_DATA>,
@@ -570,7 +570,7 @@ pub struct Download {
 
 impl Download {
     /// `config.download_window` requests in flight at once (at least one).
-    pub fn new(kind: MissionKind, peers: Peers, config: MissionConfig) -> Download {
+    pub fn new(kind: MissionKind, peers: Endpoints, config: MissionConfig) -> Download {
         Download {
             kind,
             peers,
@@ -780,14 +780,14 @@ impl Download {
 #[derive(Debug)]
 pub struct Clear {
     kind: MissionKind,
-    peers: Peers,
+    peers: Endpoints,
     config: MissionConfig,
     timeouts_in_a_row: u8,
     deadline: MonoTime,
 }
 
 impl Clear {
-    pub fn new(kind: MissionKind, peers: Peers, config: MissionConfig) -> Clear {
+    pub fn new(kind: MissionKind, peers: Endpoints, config: MissionConfig) -> Clear {
         Clear {
             kind,
             peers,
@@ -1548,8 +1548,8 @@ mod tests {
         })
     }
 
-    fn peers() -> Peers {
-        Peers::new((1, 1), (1, 191))
+    fn peers() -> Endpoints {
+        Endpoints::new((1, 1), (1, 191))
     }
 
     fn sent_seq(step: &Step<Result<(), MissionError>>) -> u16 {

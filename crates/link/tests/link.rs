@@ -106,7 +106,7 @@ fn plan() -> MissionPlan {
 async fn arm_refused_carries_the_vehicles_reason_and_takeoff_climbs_to_the_relative_altitude() {
     // ArduPilot's own start-up timing: arming is refused for its first 24 s.
     let (link, _events, v) = start(SimConfig::new(Profile::ArduCopter)).await;
-    let CommandResult::Denied {
+    let CommandReply::Denied {
         result,
         status_text,
     } = link.command(Intent::Arm).await
@@ -128,13 +128,13 @@ async fn arm_refused_carries_the_vehicles_reason_and_takeoff_climbs_to_the_relat
     for intent in [Intent::SetMode(FlightMode::Guided), Intent::Arm] {
         assert_eq!(
             link.command(intent).await,
-            CommandResult::Accepted,
+            CommandReply::Accepted,
             "{intent:?}"
         );
     }
     assert_eq!(
         link.command(Intent::Takeoff { alt_m: 25.0 }).await,
-        CommandResult::Accepted
+        CommandReply::Accepted
     );
     let takeoff = v.wire().command_longs(MavCmd::MAV_CMD_NAV_TAKEOFF)[0].clone();
     assert_eq!(
@@ -162,7 +162,7 @@ async fn unanswered_command_is_resent_with_confirmation_then_times_out() {
     let t0 = tokio::time::Instant::now();
     assert_eq!(
         link.command(Intent::StartMission).await,
-        CommandResult::TimedOut
+        CommandReply::TimedOut
     );
     let waited = t0.elapsed();
     assert!(
@@ -189,7 +189,7 @@ async fn a_command_whose_answer_is_lost_but_whose_effect_shows_is_not_sent_again
     v.ready().await;
     assert_eq!(
         link.command(Intent::ReturnToLaunch).await,
-        CommandResult::Accepted,
+        CommandReply::Accepted,
         "the heartbeat shows RTL"
     );
     let confirmations: Vec<u8> = v
@@ -220,7 +220,7 @@ async fn in_progress_extends_the_wait_without_resending() {
     );
     let (link, _events, v) = start(cfg).await;
     let t0 = tokio::time::Instant::now();
-    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    assert_eq!(link.command(Intent::Land).await, CommandReply::Accepted);
     assert!(
         t0.elapsed() >= Duration::from_millis(2500),
         "{:?}",
@@ -244,7 +244,7 @@ async fn px4_mission_start_denied_right_after_upload_is_retried() {
     link.upload_mission(&plan().items).await.unwrap();
     assert_eq!(
         link.command(Intent::StartMission).await,
-        CommandResult::Accepted
+        CommandReply::Accepted
     );
     let sent = v.wire().command_longs(MavCmd::MAV_CMD_MISSION_START).len();
     let acks = v.wire().acks(MavCmd::MAV_CMD_MISSION_START);
@@ -276,7 +276,7 @@ async fn px4_mode_change_uses_main_and_sub_mode() {
     v.ready().await;
     assert_eq!(
         link.command(Intent::SetMode(FlightMode::Rtl)).await,
-        CommandResult::Accepted
+        CommandReply::Accepted
     );
     let c = v.wire().command_longs(MavCmd::MAV_CMD_DO_SET_MODE)[0].clone();
     assert_eq!((c.param1, c.param2, c.param3), (1.0, 4.0, 5.0));
@@ -327,7 +327,7 @@ async fn ardupilot_upload_puts_home_at_seq_zero_and_download_strips_it() {
     assert_eq!(back.len(), 6);
     assert_eq!(back[0], PlanItem::Takeoff { alt_m: 30.0 });
 
-    assert_eq!(link.set_current(2).await, CommandResult::Accepted);
+    assert_eq!(link.set_current(2).await, CommandReply::Accepted);
     let sc = v
         .wire()
         .command_longs(MavCmd::MAV_CMD_DO_SET_MISSION_CURRENT)[0]
@@ -610,7 +610,7 @@ async fn in_flight_patch_uploads_sets_current_and_verifies_without_clearing() {
     ] {
         assert_eq!(
             link.command(intent).await,
-            CommandResult::Accepted,
+            CommandReply::Accepted,
             "{intent:?}"
         );
     }
@@ -829,7 +829,7 @@ async fn px4_repeated_reached_reports_each_item_once() {
     for intent in [Intent::Arm, Intent::StartMission] {
         assert_eq!(
             link.command(intent).await,
-            CommandResult::Accepted,
+            CommandReply::Accepted,
             "{intent:?}"
         );
     }
@@ -874,7 +874,7 @@ async fn tlog_records_frames_in_both_directions() {
     let (link, _events, v) =
         vehicle::start_with(SimConfig::fast(Profile::ArduCopter), link_cfg).await;
     v.ready().await;
-    assert_eq!(link.command(Intent::Arm).await, CommandResult::Accepted);
+    assert_eq!(link.command(Intent::Arm).await, CommandReply::Accepted);
     link.shutdown().await;
     drop(link);
     // The receive loop closes (flush + fsync) the tlog as it stops.
@@ -996,7 +996,7 @@ async fn udp_bad_frames_are_counted_skipped_and_replies_go_to_the_sender() {
     wait_up(&mut events).await;
     assert_damage_counted(link.stats());
     // The link answers the address the vehicle sends from: a command goes there and back.
-    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    assert_eq!(link.command(Intent::Land).await, CommandReply::Accepted);
     let mut state = sim.state();
     tokio::time::timeout(
         Duration::from_secs(5),
@@ -1022,7 +1022,7 @@ async fn tcp_bad_frames_are_counted_and_the_link_keeps_reading() {
     let (link, mut events) = Link::connect(&spec, LinkConfig::default()).await.unwrap();
     wait_up(&mut events).await;
     assert_damage_counted(link.stats());
-    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    assert_eq!(link.command(Intent::Land).await, CommandReply::Accepted);
     assert_rest_decoded(&link, sim).await;
 }
 
@@ -1054,7 +1054,7 @@ async fn tcpout_reconnects_after_the_vehicle_drops_it() {
     }
     assert!(stats.connects >= 2 && stats.disconnects >= 1, "{stats:?}");
     // Both ways work on the new connection: the command arrives and its answer comes back.
-    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    assert_eq!(link.command(Intent::Land).await, CommandReply::Accepted);
     let mut state = sim.state();
     tokio::time::timeout(
         Duration::from_secs(5),

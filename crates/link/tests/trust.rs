@@ -200,7 +200,7 @@ async fn a_spoofed_udp_datagram_does_not_redirect_the_link() {
 
     // The link still talks to the vehicle: a command goes there and back,
     // and not one frame (not even a heartbeat) goes to the spoofer.
-    assert_eq!(link.command(Intent::Land).await, CommandResult::Accepted);
+    assert_eq!(link.command(Intent::Land).await, CommandReply::Accepted);
     let mut state = sim.state();
     tokio::time::timeout(
         Duration::from_secs(5),

@@ -28,7 +28,7 @@ use mxd_core::telemetry::AutopilotKind;
 use mxd_core::time::MonoTime;
 use mxd_link::MissionAckError;
 use mxd_link::mission::{
-    MissionConfig, MissionError, MissionKind, MissionStage, Peers, Step, Upload,
+    Endpoints, MissionConfig, MissionError, MissionKind, MissionStage, Step, Upload,
     UploadConfirmation, encode_mission,
 };
 use rand::rngs::SmallRng;
@@ -39,8 +39,8 @@ type UpStep = Step<Result<(), MissionError>>;
 const VEHICLE: (u8, u8) = (1, 1);
 const US: (u8, u8) = (1, 191);
 
-fn peers() -> Peers {
-    Peers::new(VEHICLE, US)
+fn peers() -> Endpoints {
+    Endpoints::new(VEHICLE, US)
 }
 
 fn vehicle() -> MavHeader {

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use mxd_core::intent::Intent;
 use mxd_core::position::LatLon;
 use mxd_core::telemetry::{FlightMode, Telemetry};
-use mxd_link::{CommandResult, ConnectionSpec, Link, LinkConfig, LinkHandle};
+use mxd_link::{CommandReply, ConnectionSpec, Link, LinkConfig, LinkHandle};
 
 /// One telemetry change as the ground station saw it.
 #[derive(Clone, Debug)]
@@ -91,7 +91,7 @@ impl Pilot {
             let mut last = None;
             for _ in 0..15 {
                 let result = self.link.command(cmd).await;
-                if result == CommandResult::Accepted {
+                if result == CommandReply::Accepted {
                     last = None;
                     break;
                 }
