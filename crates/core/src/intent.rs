@@ -17,17 +17,9 @@ use crate::telemetry::FlightMode;
 #[serde(rename_all = "snake_case")]
 pub enum Intent {
     Arm,
-    Disarm,
     SetMode(FlightMode),
     /// Climb to `alt_m` in GUIDED (ArduPilot) or from HOLD (PX4).
     Takeoff {
-        alt_m: f64,
-    },
-    ChangeSpeed {
-        speed_m_s: f64,
-    },
-    /// Change altitude at the current position.
-    ChangeAltitude {
         alt_m: f64,
     },
     ReturnToLaunch,

@@ -78,10 +78,10 @@ impl Flight {
 #[test]
 fn more_severe_always_wins() {
     use FailsafeAction::*;
-    assert!(None < Warn && Warn < Hold && Hold < Rtl && Rtl < Land);
+    assert!(None < Warn && Warn < Rtl && Rtl < Land);
     assert_eq!(most_severe([Warn, Land, Rtl]), Land);
     assert_eq!(most_severe([]), None);
-    assert!(Rtl.latches() && Land.latches() && !Hold.latches() && !Warn.latches());
+    assert!(Rtl.latches() && Land.latches() && !Warn.latches());
 }
 
 #[test]

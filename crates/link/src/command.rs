@@ -20,7 +20,7 @@ use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
 use mxd_core::time::MonoTime;
 
 use crate::identity::{Endpoints, VehicleIdentity};
-use crate::modes::{ModeError, VehicleClass, set_mode_params};
+use crate::modes::{ModeError, set_mode_params};
 
 /// A command ready for the wire.
 #[derive(Copy, Clone, Debug, PartialEq)]
@@ -142,8 +142,6 @@ pub enum NotSentReason {
         "PX4 takeoff needs the home altitude (HOME_POSITION or GLOBAL_POSITION_INT) and none has arrived"
     )]
     NoHomeAltitude,
-    #[error("changing altitude needs the current position and none has arrived")]
-    NoPosition,
     #[error("the link task has stopped")]
     LinkClosed,
 }
@@ -204,8 +202,6 @@ pub struct CommandContext {
     pub vehicle: VehicleIdentity,
     /// Home altitude above mean sea level, if known.
     pub home_amsl_m: Option<f64>,
-    /// Current lat/lon, if known.
-    pub position_deg: Option<(f64, f64)>,
 }
 
 fn deg_e7(deg: f64) -> i32 {
@@ -226,10 +222,6 @@ pub fn plan_command(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [1.0, 0., 0., 0., 0., 0., 0.],
         ),
-        Intent::Disarm => OutgoingCommand::long(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [0.0, 0., 0., 0., 0., 0., 0.],
-        ),
         Intent::SetMode(mode) => {
             let p = set_mode_params(ap, ctx.vehicle.vehicle, mode)?;
             OutgoingCommand::long(
@@ -248,41 +240,6 @@ pub fn plan_command(
                 MavCmd::MAV_CMD_NAV_TAKEOFF,
                 [0., 0., 0., yaw, here, here, alt as f32],
             )
-        }
-        Intent::ChangeSpeed { speed_m_s } => {
-            // ArduPlane flies by airspeed; a ground-speed change only sets
-            // its minimum ground speed.
-            let speed_type = if ctx.vehicle.vehicle == VehicleClass::FixedWing {
-                0.0
-            } else {
-                1.0
-            };
-            OutgoingCommand::long(
-                MavCmd::MAV_CMD_DO_CHANGE_SPEED,
-                [speed_type, speed_m_s as f32, -1.0, 0., 0., 0., 0.],
-            )
-        }
-        Intent::ChangeAltitude { alt_m } => {
-            if ap == AutopilotKind::ArduPilot && ctx.vehicle.vehicle == VehicleClass::FixedWing {
-                // ArduPlane changes the target altitude in place; frame 3 = relative.
-                OutgoingCommand::long(
-                    MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE,
-                    [alt_m as f32, 3.0, 0., 0., 0., 0., 0.],
-                )
-            } else {
-                let (lat, lon) = ctx.position_deg.ok_or(NotSentReason::NoPosition)?;
-                #[allow(deprecated)]
-                let frame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
-                OutgoingCommand::Int {
-                    command: MavCmd::MAV_CMD_DO_REPOSITION,
-                    frame,
-                    // param2 bit 0: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (ArduPilot denies otherwise outside GUIDED).
-                    params: [-1.0, 1.0, 0.0, nan],
-                    x: deg_e7(lat),
-                    y: deg_e7(lon),
-                    z: alt_m as f32,
-                }
-            }
         }
         Intent::ReturnToLaunch => OutgoingCommand::long(
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
@@ -365,7 +322,6 @@ pub fn retry_after_denial(
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub enum Effect {
     Armed,
-    Disarmed,
     Airborne,
     Mode(FlightMode),
 }
@@ -375,7 +331,6 @@ impl Effect {
     pub fn of(intent: &Intent) -> Option<Effect> {
         match intent {
             Intent::Arm => Some(Effect::Armed),
-            Intent::Disarm => Some(Effect::Disarmed),
             Intent::Takeoff { .. } => Some(Effect::Airborne),
             Intent::SetMode(mode) => Some(Effect::Mode(*mode)),
             Intent::ReturnToLaunch => Some(Effect::Mode(FlightMode::Rtl)),
@@ -387,7 +342,6 @@ impl Effect {
     pub fn seen(self, t: &Telemetry) -> bool {
         match self {
             Effect::Armed => t.armed,
-            Effect::Disarmed => !t.armed,
             Effect::Airborne => {
                 t.armed
                     && (matches!(t.landed, LandedState::InAir | LandedState::Takeoff)
@@ -562,6 +516,7 @@ mod tests {
     use mavlink::dialects::ardupilotmega::{COMMAND_ACK_DATA, STATUSTEXT_DATA};
 
     use super::*;
+    use crate::modes::VehicleClass;
 
     fn ctx(autopilot: AutopilotKind) -> CommandContext {
         CommandContext {
@@ -572,7 +527,6 @@ mod tests {
                 vehicle: VehicleClass::Copter,
             },
             home_amsl_m: Some(584.0),
-            position_deg: Some((-35.0, 149.0)),
         }
     }
 

@@ -1030,7 +1030,6 @@ impl LinkHandle {
             home_amsl_m: home
                 .map(|h| h.alt_m)
                 .or_else(|| telemetry.position.map(|p| p.alt_amsl_m - p.alt_rel_m)),
-            position_deg: telemetry.position.map(|p| (p.lat_deg, p.lon_deg)),
         }
     }
 

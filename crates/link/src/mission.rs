@@ -1405,7 +1405,10 @@ fn same_duration(a: Duration, b: Duration) -> bool {
     a.abs_diff(b) <= Duration::from_millis(1)
 }
 
-/// Whether a downloaded item is the uploaded one, up to wire precision.
+/// Whether a downloaded item is the uploaded one, up to wire precision: for
+/// a caller of [`crate::LinkHandle::download_mission`] comparing what came
+/// back with what it sent (upload verification itself compares the wire
+/// items as the autopilot stores them, `crate::stored`).
 pub fn same_item(uploaded: &PlanItem, downloaded: &PlanItem) -> bool {
     match (uploaded.without_labels(), downloaded.without_labels()) {
         (PlanItem::Takeoff { alt_m: a }, PlanItem::Takeoff { alt_m: b }) => {
@@ -1452,41 +1455,41 @@ pub fn same_item(uploaded: &PlanItem, downloaded: &PlanItem) -> bool {
     }
 }
 
-/// The first plan index where the vehicle's mission differs from ours.
-#[derive(Clone, Debug, PartialEq)]
-pub struct PlanMismatch {
-    pub plan_index: usize,
-    pub expected: Option<PlanItem>,
-    pub found: Option<PlanItem>,
-}
-
-pub fn compare_plans(
-    uploaded: &[PlanItem],
-    downloaded: &[PlanItem],
-) -> Result<(), Box<PlanMismatch>> {
-    let n = uploaded.len().max(downloaded.len());
-    for i in 0..n {
-        let (a, b) = (uploaded.get(i), downloaded.get(i));
-        let same = match (a, b) {
-            (Some(a), Some(b)) => same_item(a, b),
-            _ => false,
-        };
-        if !same {
-            return Err(Box::new(PlanMismatch {
-                plan_index: i,
-                expected: a.cloned(),
-                found: b.cloned(),
-            }));
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use mavlink::dialects::ardupilotmega::{MISSION_REQUEST_DATA, MavMissionResult};
 
     use super::*;
+
+    /// The first plan index where the vehicle's mission differs from ours.
+    #[derive(Clone, Debug, PartialEq)]
+    struct PlanMismatch {
+        plan_index: usize,
+        expected: Option<PlanItem>,
+        found: Option<PlanItem>,
+    }
+
+    fn compare_plans(
+        uploaded: &[PlanItem],
+        downloaded: &[PlanItem],
+    ) -> Result<(), Box<PlanMismatch>> {
+        let n = uploaded.len().max(downloaded.len());
+        for i in 0..n {
+            let (a, b) = (uploaded.get(i), downloaded.get(i));
+            let same = match (a, b) {
+                (Some(a), Some(b)) => same_item(a, b),
+                _ => false,
+            };
+            if !same {
+                return Err(Box::new(PlanMismatch {
+                    plan_index: i,
+                    expected: a.cloned(),
+                    found: b.cloned(),
+                }));
+            }
+        }
+        Ok(())
+    }
 
     fn plan() -> Vec<PlanItem> {
         let loc = |lat: f64, lon: f64| Location::new(lat, lon, 30.0, AltFrame::Relative);

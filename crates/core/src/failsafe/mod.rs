@@ -52,8 +52,6 @@ pub enum FailsafeAction {
     None,
     /// Tell the operator; the flight goes on.
     Warn,
-    /// Stop forward progress and hold position.
-    Hold,
     /// Return to the launch / return point.
     Rtl,
     /// Land where the vehicle is.
@@ -72,7 +70,6 @@ impl fmt::Display for FailsafeAction {
         f.write_str(match self {
             FailsafeAction::None => "none",
             FailsafeAction::Warn => "warn",
-            FailsafeAction::Hold => "hold",
             FailsafeAction::Rtl => "RTL",
             FailsafeAction::Land => "land",
         })
