@@ -35,22 +35,23 @@ ci: fmt-check lint test attack browser test-ardupilot test-px4
 # With other arguments, the in-process flight runner and its judgement:
 # `just sitl plane`, `just sitl copter --scenario sitl/scenarios/lossy_link.toml`
 # (a fault scenario), `just sitl --connect tcpout:127.0.0.1:5760` for an
-# external autopilot SITL.
+# external autopilot SITL. Both are `mxd-sitl` (sitl/runner), the tooling
+# kept out of the flight binary; `mxd-sitl daemon` runs the `mxd` beside it.
 sitl *ARGS:
-    cargo build --quiet -p mxd -p mxd-operator
-    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* || "$args" == *" --console "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
+    cargo build --quiet -p mxd -p mxd-operator -p mxd-sitl-runner
+    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* || "$args" == *" --console "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd-sitl-runner -- daemon {{ARGS}}; else cargo run --quiet -p mxd-sitl-runner -- fly {{ARGS}}; fi
 
 # The browser console (`mxd-operator console`) in a real browser: Debian's
 # Chromium, headless, driven by Playwright for Python, clicks through
-# `mxd sitl-daemon --scenario console --console` (acknowledge a DEGRADED BIT,
+# `mxd-sitl daemon --scenario console --console` (acknowledge a DEGRADED BIT,
 # launch, confirm a target and see the route change, RTL); screenshots in
 # flights/console/. Installs chromium (apt) and playwright (pip) when
 # missing; reuses the debug build `just test` made (same selection).
 browser:
     command -v chromium >/dev/null || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends chromium fonts-liberation >/dev/null; }
     python3 -c "import playwright" 2>/dev/null || python3 -m pip install --quiet --disable-pip-version-check playwright
-    cargo test --workspace --no-run --quiet --test operator --test operator_cli
-    python3 tests/browser/console_test.py --mxd target/debug/mxd --out flights/console
+    cargo test --workspace --no-run --quiet --test operator --test operator_cli --test sitl_flags
+    python3 tests/browser/console_test.py --mxd target/debug/mxd --sitl target/debug/mxd-sitl --out flights/console
 
 # The attack suite (tests/attack/, contract in tests/attack/README.md): every
 # attack_*.py at once against the daemon as `just sitl` runs it (`mxd
@@ -106,9 +107,11 @@ fmt-check:
 lint: purity
     cargo clippy {{real}} --all-targets -- -D warnings
 
-# The flight core must stay free of runtimes, I/O and clocks.
+# The flight core must stay free of runtimes, I/O and clocks, and its files
+# free of import circles (the shared words live in `mxd_core::vocab`).
 purity:
     scripts/check-core-purity.sh
+    scripts/check-core-imports.py
 
 # Benchmarks print their figures and how they were measured.
 bench: bench-ardupilot

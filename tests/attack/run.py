@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """`just attack`: the attack scripts against the daemon as `just sitl` runs it.
 
-Starts `target/debug/mxd sitl-daemon` (the daemon process against the
+Starts `target/debug/mxd-sitl daemon` (the daemon process against the
 simulated copter, the scripted ground station: signed launch, an 8 s
 operator-link outage, DONE) on free ports with `daemon-overlay.toml` merged
 into its configuration, and once the station is connected starts every
@@ -55,7 +55,7 @@ def main():
     cmd = [
         # 2x rather than `just sitl`'s 5x: the RTL the flood attack sends
         # must leave the vehicle in the air long enough to time 60 more.
-        str(BIN / "mxd"), "sitl-daemon", "--speedup", "2", "--data-dir", str(DATA),
+        str(BIN / "mxd-sitl"), "daemon", "--speedup", "2", "--data-dir", str(DATA),
         "--operator-listen", f"127.0.0.1:{op_port}", "--health-listen", f"127.0.0.1:{health_port}",
         "--config-overlay", str(HERE / "daemon-overlay.toml"),
     ]
@@ -134,7 +134,7 @@ def main():
         results.append((name, code, time.monotonic() - t0))
     print("[attack] ----", flush=True)
     ok = sitl_code == 0
-    print(f"[attack] scripted flight (mxd sitl-daemon): {'passed' if ok else f'FAILED ({sitl_code})'}", flush=True)
+    print(f"[attack] scripted flight (mxd-sitl daemon): {'passed' if ok else f'FAILED ({sitl_code})'}", flush=True)
     for name, code, took in results:
         print(f"[attack] {name}: {CODES.get(code, f'exit {code}')} ({took:.0f} s)", flush=True)
         ok = ok and code in (0, 77)

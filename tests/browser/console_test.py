@@ -2,16 +2,16 @@
 """The browser console in a real browser (Debian's Chromium, headless,
 driven by Playwright) against the daemon as `just sitl` runs it.
 
-`mxd sitl-daemon --scenario console --console ADDR` flies the survey
+`mxd-sitl daemon --scenario console --console ADDR` flies the survey
 without its inclusion fence beside a parked vehicle, with the scripted
 operator leaving every decision to the console. This test is the operator:
 it acknowledges the DEGRADED BIT, launches, watches the live position move
 across the map, confirms the candidate and sees the route change, and sends
 RTL, each by clicking, each answered with an audit hash; then the flight
-must end DONE and `mxd sitl-daemon` exit 0. Screenshots go to the flight
+must end DONE and `mxd-sitl daemon` exit 0. Screenshots go to the flight
 folder. Nothing is loaded from outside the console's own address.
 
-Usage: console_test.py [--mxd target/debug/mxd] [--out flights/console]
+Usage: console_test.py [--mxd target/debug/mxd] [--sitl target/debug/mxd-sitl] [--out flights/console]
 """
 
 import argparse
@@ -55,7 +55,7 @@ def metres(a, b):
 
 
 class Run:
-    """`mxd sitl-daemon` with its output echoed and kept."""
+    """`mxd-sitl daemon` with its output echoed and kept."""
 
     def __init__(self, cmd):
         self.lines = queue.Queue()
@@ -80,7 +80,7 @@ class Run:
                 line = self.lines.get(timeout=0.5)
             except queue.Empty:
                 if self.proc.poll() is not None:
-                    raise AssertionError(f"mxd sitl-daemon exited {self.proc.returncode} before {pattern!r}")
+                    raise AssertionError(f"mxd-sitl daemon exited {self.proc.returncode} before {pattern!r}")
                 continue
             m = re.search(pattern, line)
             if m:
@@ -226,13 +226,14 @@ def on_the_ground(ctx, mxd, out, procs):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--mxd", default="target/debug/mxd")
+    ap.add_argument("--sitl", default="target/debug/mxd-sitl")
     ap.add_argument("--out", default="flights/console")
     ap.add_argument("--chromium", default=shutil.which("chromium") or "/usr/bin/chromium")
     args = ap.parse_args()
     started = time.time()
     port = free_port()
     run = Run([
-        args.mxd, "sitl-daemon", "--scenario", "console", "--console", f"127.0.0.1:{port}",
+        args.sitl, "daemon", "--scenario", "console", "--console", f"127.0.0.1:{port}",
         "--data-dir", args.out, "--timeout", "6m",
     ])
     failures = []
@@ -342,7 +343,7 @@ def main():
         shutil.rmtree(profile, ignore_errors=True)
         assert not outside, f"the page loaded from outside the console: {outside}"
         code = run.proc.wait(timeout=90)
-        assert code == 0, f"mxd sitl-daemon exited {code}"
+        assert code == 0, f"mxd-sitl daemon exited {code}"
     except Exception as e:  # noqa: BLE001 - the report names it
         failures.append(f"{type(e).__name__}: {e}")
     finally:

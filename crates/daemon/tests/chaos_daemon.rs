@@ -15,8 +15,8 @@
 
 use std::time::Duration;
 
-use mxd::station::{Station, accepted};
 use mxd_ground::{Fault, GroundConfig, GroundServer};
+use mxd_sitl_runner::station::{Station, accepted};
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 

@@ -19,8 +19,8 @@ use mxd_core::intent::Intent;
 use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
 use mxd_core::time::MonoTime;
 
-use crate::identity::{Peers, VehicleIdentity};
-use crate::modes::{ModeError, VehicleClass, set_mode_params};
+use crate::identity::{Endpoints, VehicleIdentity};
+use crate::modes::{ModeError, set_mode_params};
 
 /// A command ready for the wire.
 #[derive(Copy, Clone, Debug, PartialEq)]
@@ -142,15 +142,13 @@ pub enum NotSentReason {
         "PX4 takeoff needs the home altitude (HOME_POSITION or GLOBAL_POSITION_INT) and none has arrived"
     )]
     NoHomeAltitude,
-    #[error("changing altitude needs the current position and none has arrived")]
-    NoPosition,
     #[error("the link task has stopped")]
     LinkClosed,
 }
 
 /// The outcome of one command.
 #[derive(Clone, Debug, PartialEq)]
-pub enum CommandResult {
+pub enum CommandReply {
     Accepted,
     Denied {
         result: CommandDenial,
@@ -161,9 +159,9 @@ pub enum CommandResult {
     NotSent(NotSentReason),
 }
 
-impl CommandResult {
+impl CommandReply {
     pub fn is_accepted(&self) -> bool {
-        matches!(self, CommandResult::Accepted)
+        matches!(self, CommandReply::Accepted)
     }
 }
 
@@ -204,8 +202,6 @@ pub struct CommandContext {
     pub vehicle: VehicleIdentity,
     /// Home altitude above mean sea level, if known.
     pub home_amsl_m: Option<f64>,
-    /// Current lat/lon, if known.
-    pub position_deg: Option<(f64, f64)>,
 }
 
 fn deg_e7(deg: f64) -> i32 {
@@ -226,10 +222,6 @@ pub fn plan_command(
             MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             [1.0, 0., 0., 0., 0., 0., 0.],
         ),
-        Intent::Disarm => OutgoingCommand::long(
-            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
-            [0.0, 0., 0., 0., 0., 0., 0.],
-        ),
         Intent::SetMode(mode) => {
             let p = set_mode_params(ap, ctx.vehicle.vehicle, mode)?;
             OutgoingCommand::long(
@@ -248,41 +240,6 @@ pub fn plan_command(
                 MavCmd::MAV_CMD_NAV_TAKEOFF,
                 [0., 0., 0., yaw, here, here, alt as f32],
             )
-        }
-        Intent::ChangeSpeed { speed_m_s } => {
-            // ArduPlane flies by airspeed; a ground-speed change only sets
-            // its minimum ground speed.
-            let speed_type = if ctx.vehicle.vehicle == VehicleClass::FixedWing {
-                0.0
-            } else {
-                1.0
-            };
-            OutgoingCommand::long(
-                MavCmd::MAV_CMD_DO_CHANGE_SPEED,
-                [speed_type, speed_m_s as f32, -1.0, 0., 0., 0., 0.],
-            )
-        }
-        Intent::ChangeAltitude { alt_m } => {
-            if ap == AutopilotKind::ArduPilot && ctx.vehicle.vehicle == VehicleClass::FixedWing {
-                // ArduPlane changes the target altitude in place; frame 3 = relative.
-                OutgoingCommand::long(
-                    MavCmd::MAV_CMD_DO_CHANGE_ALTITUDE,
-                    [alt_m as f32, 3.0, 0., 0., 0., 0., 0.],
-                )
-            } else {
-                let (lat, lon) = ctx.position_deg.ok_or(NotSentReason::NoPosition)?;
-                #[allow(deprecated)]
-                let frame = MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT_INT;
-                OutgoingCommand::Int {
-                    command: MavCmd::MAV_CMD_DO_REPOSITION,
-                    frame,
-                    // param2 bit 0: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (ArduPilot denies otherwise outside GUIDED).
-                    params: [-1.0, 1.0, 0.0, nan],
-                    x: deg_e7(lat),
-                    y: deg_e7(lon),
-                    z: alt_m as f32,
-                }
-            }
         }
         Intent::ReturnToLaunch => OutgoingCommand::long(
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
@@ -329,7 +286,7 @@ pub fn plan_command(
 pub fn retry_after_denial(
     intent: Intent,
     autopilot: AutopilotKind,
-    result: &CommandResult,
+    result: &CommandReply,
     retries_done: u8,
     config: &CommandConfig,
 ) -> Option<Duration> {
@@ -339,7 +296,7 @@ pub fn retry_after_denial(
     );
     let refused = matches!(
         result,
-        CommandResult::Denied {
+        CommandReply::Denied {
             result: CommandDenial::Denied
                 | CommandDenial::TemporarilyRejected
                 | CommandDenial::Failed,
@@ -365,7 +322,6 @@ pub fn retry_after_denial(
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub enum Effect {
     Armed,
-    Disarmed,
     Airborne,
     Mode(FlightMode),
 }
@@ -375,7 +331,6 @@ impl Effect {
     pub fn of(intent: &Intent) -> Option<Effect> {
         match intent {
             Intent::Arm => Some(Effect::Armed),
-            Intent::Disarm => Some(Effect::Disarmed),
             Intent::Takeoff { .. } => Some(Effect::Airborne),
             Intent::SetMode(mode) => Some(Effect::Mode(*mode)),
             Intent::ReturnToLaunch => Some(Effect::Mode(FlightMode::Rtl)),
@@ -387,7 +342,6 @@ impl Effect {
     pub fn seen(self, t: &Telemetry) -> bool {
         match self {
             Effect::Armed => t.armed,
-            Effect::Disarmed => !t.armed,
             Effect::Airborne => {
                 t.armed
                     && (matches!(t.landed, LandedState::InAir | LandedState::Takeoff)
@@ -411,14 +365,14 @@ enum Phase {
 #[derive(Clone, Debug, PartialEq)]
 pub enum TimeoutStep {
     Resend(MavMessage),
-    Done(CommandResult),
+    Done(CommandReply),
 }
 
 /// One command in flight.
 #[derive(Debug)]
 pub struct CommandTransaction {
     command: OutgoingCommand,
-    peers: Peers,
+    peers: Endpoints,
     config: CommandConfig,
     sends: u8,
     phase: Phase,
@@ -429,7 +383,7 @@ pub struct CommandTransaction {
 }
 
 impl CommandTransaction {
-    pub fn new(command: OutgoingCommand, peers: Peers, config: CommandConfig) -> Self {
+    pub fn new(command: OutgoingCommand, peers: Endpoints, config: CommandConfig) -> Self {
         CommandTransaction {
             command,
             peers,
@@ -475,7 +429,7 @@ impl CommandTransaction {
         header: &MavHeader,
         msg: &MavMessage,
         now: MonoTime,
-    ) -> Option<CommandResult> {
+    ) -> Option<CommandReply> {
         if header.system_id != u32::from(self.peers.vehicle_system) {
             return None;
         }
@@ -504,7 +458,7 @@ impl CommandTransaction {
                     return None;
                 }
                 match ack.result {
-                    MavResult::MAV_RESULT_ACCEPTED => Some(CommandResult::Accepted),
+                    MavResult::MAV_RESULT_ACCEPTED => Some(CommandReply::Accepted),
                     MavResult::MAV_RESULT_IN_PROGRESS => {
                         self.phase = Phase::InProgress;
                         self.deadline = now + self.config.in_progress_timeout;
@@ -540,19 +494,19 @@ impl CommandTransaction {
                     .map(|(_, s)| s.as_str())
                     .collect();
                 let status_text = (!texts.is_empty()).then(|| texts.join("; "));
-                TimeoutStep::Done(CommandResult::Denied {
+                TimeoutStep::Done(CommandReply::Denied {
                     result,
                     status_text,
                 })
             }
-            Phase::InProgress => TimeoutStep::Done(CommandResult::TimedOut),
+            Phase::InProgress => TimeoutStep::Done(CommandReply::TimedOut),
             Phase::AwaitingAck if self.effect.is_some_and(|e| e.seen(telemetry)) => {
-                TimeoutStep::Done(CommandResult::Accepted)
+                TimeoutStep::Done(CommandReply::Accepted)
             }
             Phase::AwaitingAck if self.sends < self.config.attempts => {
                 TimeoutStep::Resend(self.next_send(now))
             }
-            Phase::AwaitingAck => TimeoutStep::Done(CommandResult::TimedOut),
+            Phase::AwaitingAck => TimeoutStep::Done(CommandReply::TimedOut),
         }
     }
 }
@@ -562,6 +516,7 @@ mod tests {
     use mavlink::dialects::ardupilotmega::{COMMAND_ACK_DATA, STATUSTEXT_DATA};
 
     use super::*;
+    use crate::modes::VehicleClass;
 
     fn ctx(autopilot: AutopilotKind) -> CommandContext {
         CommandContext {
@@ -572,7 +527,6 @@ mod tests {
                 vehicle: VehicleClass::Copter,
             },
             home_amsl_m: Some(584.0),
-            position_deg: Some((-35.0, 149.0)),
         }
     }
 
@@ -605,8 +559,8 @@ mod tests {
         CommandTransaction::new(out, peers(), CommandConfig::default())
     }
 
-    fn peers() -> Peers {
-        Peers::new((1, 1), (1, 191))
+    fn peers() -> Endpoints {
+        Endpoints::new((1, 1), (1, 191))
     }
 
     fn confirmation(m: &MavMessage) -> u8 {
@@ -660,7 +614,7 @@ mod tests {
         );
         assert_eq!(
             tx.on_message(&h(), &ok, MonoTime::from_ms(20)),
-            Some(CommandResult::Accepted)
+            Some(CommandReply::Accepted)
         );
     }
 
@@ -694,7 +648,7 @@ mod tests {
         assert_eq!(tx.deadline(), MonoTime::from_ms(1000), "still waiting");
         assert_eq!(
             tx.on_message(&h(), &ok_for_us, MonoTime::from_ms(7)),
-            Some(CommandResult::Accepted)
+            Some(CommandReply::Accepted)
         );
     }
 
@@ -713,7 +667,7 @@ mod tests {
         let done = tx.on_timeout(MonoTime::from_ms(306), &Telemetry::default());
         assert_eq!(
             done,
-            TimeoutStep::Done(CommandResult::Denied {
+            TimeoutStep::Done(CommandReply::Denied {
                 result: CommandDenial::Failed,
                 status_text: Some("PreArm: Need 3D Fix; Arm: Throttle too high".into()),
             })
@@ -731,7 +685,7 @@ mod tests {
         tx.on_message(&h(), &denied, MonoTime::from_ms(3));
         assert_eq!(
             tx.on_timeout(tx.deadline(), &Telemetry::default()),
-            TimeoutStep::Done(CommandResult::Denied {
+            TimeoutStep::Done(CommandReply::Denied {
                 result: CommandDenial::Denied,
                 status_text: None
             })
@@ -757,7 +711,7 @@ mod tests {
         assert_eq!(confirmation(&third), 2);
         assert_eq!(
             tx.on_timeout(MonoTime::from_ms(3000), &Telemetry::default()),
-            TimeoutStep::Done(CommandResult::TimedOut)
+            TimeoutStep::Done(CommandReply::TimedOut)
         );
     }
 
@@ -776,7 +730,7 @@ mod tests {
         };
         assert_eq!(
             tx.on_timeout(MonoTime::from_ms(2000), &armed),
-            TimeoutStep::Done(CommandResult::Accepted)
+            TimeoutStep::Done(CommandReply::Accepted)
         );
 
         let takeoff = plan_command(
@@ -794,7 +748,7 @@ mod tests {
         };
         assert_eq!(
             tx.on_timeout(MonoTime::from_ms(1000), &climbing),
-            TimeoutStep::Done(CommandResult::Accepted)
+            TimeoutStep::Done(CommandReply::Accepted)
         );
         // An effect that needs no telemetry check keeps the plain resends.
         assert_eq!(Effect::of(&Intent::StartMission), None);
@@ -816,14 +770,14 @@ mod tests {
         );
         assert_eq!(
             tx.on_message(&h(), &ok, MonoTime::from_ms(3_000)),
-            Some(CommandResult::Accepted)
+            Some(CommandReply::Accepted)
         );
     }
 
     #[test]
     fn px4_mission_start_denials_retry_with_bounded_backoff() {
         let cfg = CommandConfig::default();
-        let denied = CommandResult::Denied {
+        let denied = CommandReply::Denied {
             result: CommandDenial::Denied,
             status_text: None,
         };

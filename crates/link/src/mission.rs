@@ -30,7 +30,7 @@ use mxd_core::telemetry::AutopilotKind;
 use mxd_core::time::MonoTime;
 use thiserror::Error;
 
-pub use crate::identity::Peers;
+pub use crate::identity::Endpoints;
 
 /// Which of the three lists on the autopilot.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
@@ -241,7 +241,7 @@ pub enum UploadConfirmation {
 pub struct Upload {
     kind: MissionKind,
     items: Vec<MISSION_ITEM_INT_DATA>,
-    peers: Peers,
+    peers: Endpoints,
     config: MissionConfig,
     phase: UploadPhase,
     /// Consecutive COUNT resends or probes without an answer that moved things on.
@@ -260,7 +260,7 @@ impl Upload {
     pub fn new(
         kind: MissionKind,
         mut items: Vec<MISSION_ITEM_INT_DATA>,
-        peers: Peers,
+        peers: Endpoints,
         config: MissionConfig,
     ) -> Result<Upload, MissionError> {
         if u16::try_from(items.len()).is_err() {
@@ -556,7 +556,7 @@ type DownloadStep = Step<Result<Vec<MISSION_ITEM_INT_DATA>, MissionError>>;
 #[derive(Debug)]
 pub struct Download {
     kind: MissionKind,
-    peers: Peers,
+    peers: Endpoints,
     config: MissionConfig,
     count: Option<u16>,
     items: Vec<MISSION_ITEM_INT_DATA>,
@@ -570,7 +570,7 @@ pub struct Download {
 
 impl Download {
     /// `config.download_window` requests in flight at once (at least one).
-    pub fn new(kind: MissionKind, peers: Peers, config: MissionConfig) -> Download {
+    pub fn new(kind: MissionKind, peers: Endpoints, config: MissionConfig) -> Download {
         Download {
             kind,
             peers,
@@ -780,14 +780,14 @@ impl Download {
 #[derive(Debug)]
 pub struct Clear {
     kind: MissionKind,
-    peers: Peers,
+    peers: Endpoints,
     config: MissionConfig,
     timeouts_in_a_row: u8,
     deadline: MonoTime,
 }
 
 impl Clear {
-    pub fn new(kind: MissionKind, peers: Peers, config: MissionConfig) -> Clear {
+    pub fn new(kind: MissionKind, peers: Endpoints, config: MissionConfig) -> Clear {
         Clear {
             kind,
             peers,
@@ -1405,7 +1405,10 @@ fn same_duration(a: Duration, b: Duration) -> bool {
     a.abs_diff(b) <= Duration::from_millis(1)
 }
 
-/// Whether a downloaded item is the uploaded one, up to wire precision.
+/// Whether a downloaded item is the uploaded one, up to wire precision: for
+/// a caller of [`crate::LinkHandle::download_mission`] comparing what came
+/// back with what it sent (upload verification itself compares the wire
+/// items as the autopilot stores them, `crate::stored`).
 pub fn same_item(uploaded: &PlanItem, downloaded: &PlanItem) -> bool {
     match (uploaded.without_labels(), downloaded.without_labels()) {
         (PlanItem::Takeoff { alt_m: a }, PlanItem::Takeoff { alt_m: b }) => {
@@ -1452,41 +1455,41 @@ pub fn same_item(uploaded: &PlanItem, downloaded: &PlanItem) -> bool {
     }
 }
 
-/// The first plan index where the vehicle's mission differs from ours.
-#[derive(Clone, Debug, PartialEq)]
-pub struct PlanMismatch {
-    pub plan_index: usize,
-    pub expected: Option<PlanItem>,
-    pub found: Option<PlanItem>,
-}
-
-pub fn compare_plans(
-    uploaded: &[PlanItem],
-    downloaded: &[PlanItem],
-) -> Result<(), Box<PlanMismatch>> {
-    let n = uploaded.len().max(downloaded.len());
-    for i in 0..n {
-        let (a, b) = (uploaded.get(i), downloaded.get(i));
-        let same = match (a, b) {
-            (Some(a), Some(b)) => same_item(a, b),
-            _ => false,
-        };
-        if !same {
-            return Err(Box::new(PlanMismatch {
-                plan_index: i,
-                expected: a.cloned(),
-                found: b.cloned(),
-            }));
-        }
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use mavlink::dialects::ardupilotmega::{MISSION_REQUEST_DATA, MavMissionResult};
 
     use super::*;
+
+    /// The first plan index where the vehicle's mission differs from ours.
+    #[derive(Clone, Debug, PartialEq)]
+    struct PlanMismatch {
+        plan_index: usize,
+        expected: Option<PlanItem>,
+        found: Option<PlanItem>,
+    }
+
+    fn compare_plans(
+        uploaded: &[PlanItem],
+        downloaded: &[PlanItem],
+    ) -> Result<(), Box<PlanMismatch>> {
+        let n = uploaded.len().max(downloaded.len());
+        for i in 0..n {
+            let (a, b) = (uploaded.get(i), downloaded.get(i));
+            let same = match (a, b) {
+                (Some(a), Some(b)) => same_item(a, b),
+                _ => false,
+            };
+            if !same {
+                return Err(Box::new(PlanMismatch {
+                    plan_index: i,
+                    expected: a.cloned(),
+                    found: b.cloned(),
+                }));
+            }
+        }
+        Ok(())
+    }
 
     fn plan() -> Vec<PlanItem> {
         let loc = |lat: f64, lon: f64| Location::new(lat, lon, 30.0, AltFrame::Relative);
@@ -1548,8 +1551,8 @@ mod tests {
         })
     }
 
-    fn peers() -> Peers {
-        Peers::new((1, 1), (1, 191))
+    fn peers() -> Endpoints {
+        Endpoints::new((1, 1), (1, 191))
     }
 
     fn sent_seq(step: &Step<Result<(), MissionError>>) -> u16 {
