@@ -20,7 +20,7 @@ default: fmt-check lint test
 
 # What CI runs on a clean checkout: the everyday check, then every whole
 # flight again against the real autopilots.
-ci: fmt-check lint test test-ardupilot test-px4
+ci: fmt-check lint test systemd-check test-ardupilot test-px4
 
 # `just sitl`: the daemon process (`mxd run`) against the simulated vehicle
 # and the reference ground server, with a scripted operator on the operator
@@ -154,3 +154,10 @@ ground *ARGS:
 # (MXD_CRASH_SEED=N replays one).
 crash-test rounds="200":
     MXD_CRASH_ROUNDS={{rounds}} cargo test -p mxd-mission-client --test crash -- --nocapture
+
+# The systemd unit verified by `systemd-analyze` with the drop-ins `mxd systemd-drop-in`
+# writes for the drone's and the SITL configuration (seconds: the debug `mxd` of `just test`).
+systemd-check:
+    cargo test --quiet --workspace --no-run
+    scripts/check-systemd.sh target/debug/mxd
+

@@ -288,6 +288,9 @@ pub enum TreeMsg {
     /// the operator bridge, so the last events reach its queue), then the
     /// root.
     Shutdown(ractor::RpcReplyPort<()>),
+    /// Answered at once: the root's mailbox is being served (systemd's
+    /// watchdog, `mxd::notify`).
+    Ping(ractor::RpcReplyPort<()>),
 }
 
 /// A running tree.
@@ -500,6 +503,9 @@ impl Actor for Root {
                             .await;
                     }
                 }
+                let _ = reply.send(());
+            }
+            TreeMsg::Ping(reply) => {
                 let _ = reply.send(());
             }
         }

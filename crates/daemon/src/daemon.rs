@@ -304,6 +304,7 @@ impl Daemon {
     /// there from the tlogs, beside the flight: a failure to write either
     /// is a warning.
     pub async fn run_until_signal(mut self) -> Result<Ended> {
+        let mut systemd = crate::notify::Systemd::ready(&self.tree.root, &self.tree.peers);
         let mut events = crate::report::events::EventLog::new(&self.flight_dir);
         let mut events_failed = false;
         let mut report: Option<tokio::task::JoinHandle<()>> = None;
@@ -326,6 +327,9 @@ impl Daemon {
                         {
                             tracing::warn!("the flight's event record: {e}");
                         }
+                        if let Command::StateChanged { to, .. } = &notice.command {
+                            systemd.status(&format!("flight state {}", to.as_str()));
+                        }
                         if matches!(notice.command, Command::StateChanged { to: FlightState::Done, .. }) {
                             report = Some(self.spawn_report());
                         }
@@ -335,6 +339,7 @@ impl Daemon {
             }
         };
         tracing::info!(?ended, "stopping");
+        systemd.stopping();
         self.tree.stop().await;
         if let Some(task) = report
             && tokio::time::timeout(Duration::from_secs(15), task)

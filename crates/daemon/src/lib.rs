@@ -4,6 +4,8 @@
 //! - [`daemon`]: `mxd run`, the configuration as a running supervision
 //!   tree, stopped in order on a signal.
 //! - [`load`]: the TOML configuration and the mission it names.
+//! - [`notify`]: systemd's readiness, watchdog and stopping notifications.
+//! - [`systemd`]: the unit's drop-in from the configuration (`mxd systemd-drop-in`).
 //! - [`services`]: BIT facts from this machine and the post-flight push.
 //! - [`sitl`]: `mxd sitl`, one whole flight against the simulated vehicle
 //!   or an external autopilot SITL, judged at the end.
@@ -17,6 +19,7 @@
 
 pub mod daemon;
 pub mod load;
+pub mod notify;
 pub mod report;
 pub mod services;
 pub mod sitl;
@@ -24,3 +27,4 @@ pub mod sitl_daemon;
 pub mod sitl_scenario;
 pub mod sitl_targets;
 pub mod station;
+pub mod systemd;

@@ -158,6 +158,22 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The systemd unit's drop-in for a configuration: `IPAddressAllow=` for
+    /// each peer it names, `ReadWritePaths=` for state folders outside
+    /// `/var/lib/mxd` (`config/systemd/mxd.service`).
+    SystemdDropIn {
+        /// Default: `config/mxd.toml` in the checkout or `/etc/mxd/mxd.toml`.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// A network the configuration's listeners (a wildcard operator
+        /// link, say) are reached from: an address or CIDR (repeatable).
+        #[arg(long)]
+        allow: Vec<mxd::systemd::Allow>,
+        /// Write it here, e.g. `/etc/systemd/system/mxd.service.d/network.conf`
+        /// (default: standard output).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Validate a mission file (mxd JSON, QGroundControl .plan or QGC WPL 110,
     /// told by its content) and print every problem.
     CheckMission {
@@ -325,6 +341,25 @@ async fn main() -> Result<()> {
                 dir.display(),
                 report.summary
             );
+            Ok(())
+        }
+        Cmd::SystemdDropIn { config, allow, out } => {
+            let path = daemon_config(config)?;
+            let dropin = std::fs::read_to_string(&path)
+                .map_err(|e| e.to_string())
+                .and_then(|text| {
+                    mxd_core::config::Config::from_toml_str(&text).map_err(|e| e.to_string())
+                })
+                .and_then(|c| mxd::systemd::drop_in(&c, &path, &allow).map_err(|e| e.to_string()));
+            match (dropin, out) {
+                (Err(e), _) => {
+                    eprintln!("{}: {e}", path.display());
+                    std::process::exit(EX_CONFIG);
+                }
+                (Ok(text), None) => print!("{text}"),
+                (Ok(text), Some(out)) => std::fs::write(&out, text)
+                    .map_err(|e| anyhow::anyhow!("writing {}: {e}", out.display()))?,
+            }
             Ok(())
         }
         Cmd::CheckMission { path, config } => {
