@@ -161,3 +161,11 @@ systemd-check:
     cargo test --quiet --workspace --no-run
     scripts/check-systemd.sh target/debug/mxd
 
+# The drone's Debian package (cargo-deb: `cargo install cargo-deb --locked`): the
+# release `mxd`, stripped, the systemd unit (config/systemd), the `mxd` user
+# (config/debian) and /etc/mxd/mxd.toml as a conffile. `just deb` builds for this
+# machine, `just deb aarch64-unknown-linux-gnu` for the drone's Pi, which needs
+# rustup's target and Debian's cross linker (gcc-aarch64-linux-gnu); either missing
+# fails naming the command that installs it. A release build: minutes.
+deb target="":
+    scripts/deb.sh {{target}}
