@@ -414,7 +414,7 @@ fn vehicle_event(inbound: Inbound) -> Option<Event> {
         }
         Inbound::Vehicle(LinkEvent::Refused { what }) => {
             tracing::warn!(target: "autopilot", "refused on the autopilot link: {what}");
-            None
+            Some(Event::AutopilotLinkRefused { what })
         }
         Inbound::Closed => None,
     }

@@ -681,6 +681,42 @@ fn autopilot_link_loss_pauses_without_commands_and_resumes_in_the_same_state() {
     )));
 }
 
+/// A spoofed datagram or an unsigned frame the link refused reaches the
+/// operator as a warning and changes nothing in flight.
+#[test]
+fn a_refusal_on_the_autopilot_link_is_an_alert_and_changes_nothing() {
+    let mut r = Rig::new(config(Variant::Multirotor));
+    r.reach_fly_mission();
+    let health = r.ex.health();
+    let cmds = r.at(
+        100,
+        Event::AutopilotLinkRefused {
+            what: "a datagram from 127.0.0.1:40000".into(),
+        },
+    );
+    let alerts: Vec<_> = cmds
+        .iter()
+        .filter_map(|c| match c {
+            Command::Alert(a) => Some(a),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(alerts.len(), 1, "{cmds:?}");
+    assert_eq!(alerts[0].kind, AlertKind::AutopilotLink);
+    assert_eq!(
+        alerts[0].severity,
+        mxd_core::executor::AlertSeverity::Warning
+    );
+    assert!(
+        alerts[0].message.contains("127.0.0.1:40000"),
+        "{}",
+        alerts[0].message
+    );
+    assert!(no_operations(&cmds));
+    assert_eq!(r.state(), FlightState::FlyMission);
+    assert_eq!(r.ex.health(), health);
+}
+
 #[test]
 fn post_flight_sync_failure_still_reaches_done() {
     let mut r = Rig::new(config(Variant::Multirotor));

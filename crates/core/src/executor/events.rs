@@ -25,6 +25,11 @@ pub enum Event {
     AutopilotLinkUp { autopilot: AutopilotKind },
     /// The flight controller's heartbeat timed out.
     AutopilotLinkLost,
+    /// The link refused something that claimed to be the autopilot (a
+    /// datagram from another address than the pinned one, another vehicle's
+    /// heartbeat, an unsigned or badly signed frame once signing is on);
+    /// said once per source. Nothing changes but the operator is told.
+    AutopilotLinkRefused { what: String },
     /// A fresh telemetry snapshot.
     Telemetry(Box<Telemetry>),
     /// MISSION_ITEM_REACHED, as a plan index; the link drops PX4's repeats.

@@ -449,6 +449,12 @@ impl Executor {
             Event::Tick => {}
             Event::AutopilotLinkUp { autopilot } => self.on_link_up(now, autopilot, out),
             Event::AutopilotLinkLost => self.on_link_lost(out),
+            Event::AutopilotLinkRefused { what } => self.alert(
+                AlertSeverity::Warning,
+                AlertKind::AutopilotLink,
+                format!("autopilot link: refused {what}"),
+                out,
+            ),
             Event::Telemetry(t) => self.on_telemetry(now, *t, out),
             Event::WaypointReached { plan_index } => self.on_waypoint_reached(now, plan_index, out),
             Event::CommandFinished { id, outcome } => {
