@@ -32,10 +32,12 @@ ci: fmt-check lint test test-ardupilot test-px4
 # With other arguments, the in-process flight runner and its judgement:
 # `just sitl plane`, `just sitl copter --scenario sitl/scenarios/lossy_link.toml`
 # (a fault scenario), `just sitl --connect tcpout:127.0.0.1:5760` for an
-# external autopilot SITL.
+# external autopilot SITL. `just sitl --signing` signs the autopilot link
+# (MAVLink 2, a fresh key set on the vehicle first); `--link-udpin` has the
+# daemon listen on UDP for the vehicle (the link attacks use both).
 sitl *ARGS:
     cargo build --quiet -p mxd -p mxd-operator
-    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" == *" --scenario "* ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
+    args=" {{ARGS}} "; if [ -z "{{ARGS}}" ] || { [[ "$args" =~ \ (--scenario|--signing|--link-udpin)\  ]] && ! [[ "$args" =~ \ (copter|plane|px4|--connect)\  ]]; }; then cargo run --quiet -p mxd -- sitl-daemon {{ARGS}}; else cargo run --quiet -p mxd -- sitl {{ARGS}}; fi
 
 # Python peers used by the interoperability tests (pymavlink).
 deps:

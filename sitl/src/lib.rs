@@ -16,6 +16,7 @@
 //! - [`params`]: the small parameter table.
 //! - [`sim`]: the autopilot itself — pure `handle(msg)` + `step()`.
 //! - [`scenario`], [`faults`]: fault injection from TOML; seeded link loss.
+//! - [`signing`]: MAVLink 2 signing as ArduPilot does it (SETUP_SIGNING, signed frames both ways).
 //! - [`net`]: the shell: UDP, TCP or in-memory channels, paced in accelerated sim time.
 //! - [`detector`]: a scripted detector: a scenario's targets as detection-feed lines.
 //! - [`proxy`]: a lossy frame-aware MAVLink proxy between a client and a vehicle.
@@ -44,6 +45,7 @@ pub mod params;
 pub mod physics;
 pub mod proxy;
 pub mod scenario;
+pub mod signing;
 pub mod sim;
 pub mod storage;
 pub mod streams;

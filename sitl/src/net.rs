@@ -60,6 +60,8 @@ pub struct SimSummary {
     pub tx_messages: u64,
     pub dropped_uplink: u64,
     pub dropped_downlink: u64,
+    /// Frames refused by MAVLink 2 signing (unsigned or badly signed once a key is set).
+    pub refused_frames: u64,
     pub final_state: Snapshot,
 }
 
@@ -80,6 +82,13 @@ enum Query {
     Stored {
         kind: ListKind,
         reply: oneshot::Sender<Vec<Item>>,
+    },
+    /// A key set over the vehicle's USB port (SERIAL0), where ArduPilot takes
+    /// SETUP_SIGNING unsigned whatever key it holds.
+    SetupSigning {
+        key: [u8; 32],
+        initial_timestamp: u64,
+        reply: oneshot::Sender<()>,
     },
 }
 
@@ -108,6 +117,22 @@ impl SimHandle {
         }
         answer.await.unwrap_or_default()
     }
+    /// Sets a MAVLink 2 signing key as a ground station on the vehicle's USB
+    /// port would (SETUP_SIGNING; refused while armed, as ArduPilot does):
+    /// from then on the vehicle signs every frame and takes only frames
+    /// signed with that key on its link.
+    pub async fn setup_signing(&self, key: [u8; 32], initial_timestamp: u64) {
+        let (reply, done) = oneshot::channel();
+        let query = Query::SetupSigning {
+            key,
+            initial_timestamp,
+            reply,
+        };
+        if self.queries.send(query).await.is_ok() {
+            let _ = done.await;
+        }
+    }
+
     /// A receiver of state snapshots, updated every few sim steps.
     pub fn state(&self) -> watch::Receiver<Snapshot> {
         self.state.clone()
@@ -139,7 +164,31 @@ enum Link {
 struct Inbound {
     header: MavHeader,
     msg: MavMessage,
+    /// The whole frame, for the signature check.
+    raw: Vec<u8>,
     from: Option<SocketAddr>,
+}
+
+/// A CRC-checked frame as a message, if this dialect decodes it.
+fn inbound(raw: &mavlink::MAVLinkMessageRaw, from: Option<SocketAddr>) -> Option<Inbound> {
+    let msg =
+        <MavMessage as mavlink::Message>::parse(raw.version(), raw.message_id(), raw.payload())
+            .ok()?;
+    let header = MavHeader {
+        system_id: raw.system_id(),
+        component_id: raw.component_id(),
+        sequence: raw.sequence(),
+    };
+    let bytes = match raw {
+        mavlink::MAVLinkMessageRaw::V1(r) => r.raw_bytes().to_vec(),
+        mavlink::MAVLinkMessageRaw::V2(r) => r.raw_bytes().to_vec(),
+    };
+    Some(Inbound {
+        header,
+        msg,
+        raw: bytes,
+        from,
+    })
 }
 
 struct Bound {
@@ -232,8 +281,8 @@ fn decode_datagram(bytes: &[u8], from: Option<SocketAddr>) -> Vec<Inbound> {
     let mut reader = MavlinkReader::new(bytes);
     let mut out = Vec::new();
     for _ in 0..64 {
-        match reader.read_any_message::<MavMessage>() {
-            Ok((header, msg)) => out.push(Inbound { header, msg, from }),
+        match reader.read_any_raw_message::<MavMessage>() {
+            Ok(raw) => out.extend(inbound(&raw, from)),
             Err(mavlink::error::MessageReadError::Io(_)) => break,
             Err(_) => continue,
         }
@@ -266,17 +315,12 @@ fn bind_memory(
 async fn read_tcp(r: tokio::net::tcp::OwnedReadHalf, tx: mpsc::Sender<Inbound>) {
     let mut reader = AsyncMavlinkReader::new(r);
     loop {
-        match reader.read_any_message::<MavMessage>().await {
-            Ok((header, msg)) => {
-                if tx
-                    .send(Inbound {
-                        header,
-                        msg,
-                        from: None,
-                    })
-                    .await
-                    .is_err()
-                {
+        match reader.read_any_raw_message::<MavMessage>().await {
+            Ok(raw) => {
+                let Some(m) = inbound(&raw, None) else {
+                    continue;
+                };
+                if tx.send(m).await.is_err() {
                     return;
                 }
             }
@@ -362,9 +406,10 @@ async fn send_all(
     link: &mut Link,
     msgs: Vec<MavMessage>,
     faults: &mut LinkFaults,
-    now_s: f64,
+    sim: &mut Sim,
     c: &mut Counters,
 ) {
+    let now_s = sim.time_s();
     for msg in msgs {
         let header = MavHeader {
             system_id: 1,
@@ -380,6 +425,7 @@ async fn send_all(
         if mavlink::write_v2_msg(&mut buf, header, &msg).is_err() {
             continue;
         }
+        let mut buf = sim.sign_frame(buf);
         faults.corrupt(id, &mut buf);
         match link {
             Link::Udp {
@@ -439,14 +485,7 @@ async fn drive(
     }
     let boot = Instant::now();
     let boot_msgs = sim.drain_outbox();
-    send_all(
-        &mut bound.link,
-        boot_msgs,
-        &mut faults,
-        sim.time_s(),
-        &mut c,
-    )
-    .await;
+    send_all(&mut bound.link, boot_msgs, &mut faults, &mut sim, &mut c).await;
 
     loop {
         // Catch sim time up with wall time × speedup (bounded batch so I/O keeps flowing).
@@ -463,7 +502,7 @@ async fn drive(
             batch += 1;
             let out = sim.drain_outbox();
             if !out.is_empty() {
-                send_all(&mut bound.link, out, &mut faults, sim.time_s(), &mut c).await;
+                send_all(&mut bound.link, out, &mut faults, &mut sim, &mut c).await;
             }
             if sim.time_ms().is_multiple_of(5 * STEP_MS) {
                 state_tx.send_replace(sim.snapshot());
@@ -498,10 +537,21 @@ async fn drive(
                 Query::Stored { kind, reply } => {
                     let _ = reply.send(sim.stored(kind).to_vec());
                 }
+                Query::SetupSigning { key, initial_timestamp, reply } => {
+                    sim.setup_signing(key, initial_timestamp);
+                    let out = sim.drain_outbox();
+                    send_all(&mut bound.link, out, &mut faults, &mut sim, &mut c).await;
+                    let _ = reply.send(());
+                }
             },
             m = bound.inbound.recv() => {
                 let Some(m) = m else { break };
                 if faults.drops(Direction::Uplink, sim.time_s(), mavlink::Message::message_id(&m.msg)) {
+                    continue;
+                }
+                // Refused before it is read, and the sender not learnt: an
+                // unsigned frame does not move the vehicle's replies either.
+                if sim.accept_frame(&m.raw).is_err() {
                     continue;
                 }
                 c.rx += 1;
@@ -510,7 +560,7 @@ async fn drive(
                 }
                 sim.handle(m.header, &m.msg);
                 let out = sim.drain_outbox();
-                send_all(&mut bound.link, out, &mut faults, sim.time_s(), &mut c).await;
+                send_all(&mut bound.link, out, &mut faults, &mut sim, &mut c).await;
             }
             _ = tokio::time::sleep_until(next_wall) => {}
         }
@@ -535,6 +585,7 @@ fn summary(
         tx_messages: c.tx,
         dropped_uplink: faults.dropped_uplink,
         dropped_downlink: faults.dropped_downlink,
+        refused_frames: sim.signing().refused,
         final_state: sim.snapshot(),
     }
 }

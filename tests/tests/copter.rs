@@ -69,3 +69,114 @@ async fn px4_flies_the_seed_sequence_and_lands_at_the_return_point() {
     util::assert_landed_disarmed_near_return(&f, COPTER_LANDING_RADIUS_M);
     util::assert_report(&f);
 }
+
+/// MAVLink 2 signing on the simulated copter, as on real ArduCopter
+/// (`ardupilot.rs`): the key is set over the vehicle's USB port, then mxd
+/// flies the whole mission with `link.signing_key_file`. Every frame in the
+/// tlog, both ways, is signed and mxd refused none; meanwhile a spoofer
+/// without the key sends the vehicle an unsigned NAV_LAND ten times a
+/// second, and the vehicle ignores every one (the flight keeps its whole
+/// sequence and lands at the return point, not where it was).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn copter_flies_a_whole_mission_signed_and_ignores_unsigned_spoofs() {
+    use std::os::unix::fs::PermissionsExt;
+    use std::time::Duration;
+
+    use mavlink::dialects::ardupilotmega::{COMMAND_LONG_DATA, MavCmd, MavMessage};
+    use mxd_sitl::{Endpoint, Profile, SimConfig};
+
+    let keys = util::report_dir("sim-signing-keys");
+    std::fs::create_dir_all(&keys).expect("key folder");
+    let key_file = keys.join("signing.key");
+    std::fs::write(&key_file, "mxd sim signing passphrase\n").expect("key written");
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).expect("key mode");
+    let config = keys.join("sitl-copter-signed.toml");
+    let text = std::fs::read_to_string(util::root().join("config/sitl-copter.toml"))
+        .expect("config/sitl-copter.toml");
+    let text = text.replacen(
+        "[link]\n",
+        &format!(
+            "[link]\nsigning_key_file = {:?}\n",
+            key_file.display().to_string()
+        ),
+        1,
+    );
+    std::fs::write(&config, text).expect("config written");
+
+    let mut cfg = SimConfig::new(Profile::ArduCopter);
+    cfg.speedup = util::SPEEDUP;
+    cfg.boot_unix_us = mxd_link::tlog::unix_now_us();
+    let sim = mxd_sitl::spawn(cfg, Endpoint::UdpIn("127.0.0.1:0".parse().unwrap()))
+        .await
+        .expect("sim spawns");
+    let key = mxd_link::signing::SigningKey::load(&key_file).expect("key");
+    sim.setup_signing(*key.bytes(), mxd_link::signing::timestamp_now())
+        .await;
+
+    let vehicle = sim.local_addr();
+    let spoofer = tokio::spawn(async move {
+        let sock = tokio::net::UdpSocket::bind("127.0.0.1:0").await.unwrap();
+        let land = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_NAV_LAND,
+            target_system: 1,
+            target_component: 1,
+            ..COMMAND_LONG_DATA::default()
+        });
+        for sequence in 0u8.. {
+            let mut frame = Vec::new();
+            let header = mavlink::MavHeader {
+                system_id: 255,
+                component_id: 190,
+                sequence,
+            };
+            mavlink::write_v2_msg(&mut frame, header, &land).unwrap();
+            let _ = sock.send_to(&frame, vehicle).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    });
+
+    let mut opts = util::options(SitlVehicle::Copter, "signing-copter-sim");
+    opts.config = Some(config);
+    opts.mission = Some(util::root().join("config/missions/copter-survey.json"));
+    opts.connect = Some(format!("udpout:{vehicle}"));
+    let f = util::fly(opts).await;
+    spoofer.abort();
+    util::assert_completed(&f);
+    util::assert_sequence(&f, Variant::Multirotor);
+    util::assert_landed_disarmed_near_return(&f, COPTER_LANDING_RADIUS_M);
+    let path = f.result.report_dir.join("flight.tlog");
+    let records = mxd_link::tlog::read_tlog(&path).expect("flight.tlog");
+    let (mut ours, mut vehicle_frames) = (0, 0);
+    for r in &records {
+        let frame = &r.frame;
+        assert!(
+            frame[0] == 0xFD && frame[2] & 0x01 != 0,
+            "an unsigned frame crossed the link: {frame:02x?}"
+        );
+        match frame[6] {
+            191 => ours += 1,
+            1 => vehicle_frames += 1,
+            _ => {}
+        }
+    }
+    assert!(
+        ours > 50 && vehicle_frames > 500,
+        "{ours} / {vehicle_frames}"
+    );
+    let stats = f.result.link_stats;
+    assert_eq!(
+        (
+            stats.rx_unsigned_refused,
+            stats.rx_bad_signature,
+            stats.rx_replayed
+        ),
+        (0, 0, 0),
+        "{stats:?}"
+    );
+    let summary = sim.stop().await.expect("sim stops");
+    assert!(
+        summary.refused_frames >= 20,
+        "the spoofs reached the vehicle unrefused: {} refused",
+        summary.refused_frames
+    );
+}

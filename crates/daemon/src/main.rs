@@ -138,6 +138,12 @@ enum Cmd {
         /// (`sitl/targets/NAME.toml`) or a path to one.
         #[arg(long)]
         scenario: Option<String>,
+        /// MAVLink 2 signing on the autopilot link (a fresh key, set on the vehicle first).
+        #[arg(long)]
+        signing: bool,
+        /// The daemon listens on UDP (`udpin:`) and the vehicle sends to it.
+        #[arg(long)]
+        link_udpin: bool,
         /// The run's folder (emptied first; default `flights/daemon`, or
         /// `flights/NAME` for a scenario).
         #[arg(long)]
@@ -294,6 +300,8 @@ async fn main() -> Result<()> {
             timeout,
             scenario,
             data_dir,
+            signing,
+            link_udpin,
         } => {
             let root =
                 mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
@@ -304,6 +312,8 @@ async fn main() -> Result<()> {
                 timeout,
                 scenario,
                 data_dir,
+                signing,
+                link_udpin,
             })
             .await
         }

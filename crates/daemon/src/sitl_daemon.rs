@@ -43,6 +43,14 @@ pub struct SitlDaemonOptions {
     pub scenario: Option<String>,
     /// The run's folder; default `flights/daemon`, or `flights/<scenario>`.
     pub data_dir: Option<PathBuf>,
+    /// MAVLink 2 signing on the autopilot link: a fresh key in the run's
+    /// folder (`link.signing_key_file`), set on the simulated vehicle as a
+    /// ground station would over its USB port before the daemon starts.
+    pub signing: bool,
+    /// The daemon listens (`udpin:`) and the vehicle sends to it, as a
+    /// companion wired to a telemetry radio's UDP bridge; default the
+    /// daemon connects out to the vehicle (`udpout:`).
+    pub link_udpin: bool,
 }
 
 /// The operator id and key checked in for SITL only.
@@ -74,6 +82,11 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         .and_then(|(_, s)| s.mission.as_ref())
         .map(|m| opts.root.join(m));
     let config = write_config(&opts.root, &data, scenario.as_ref().map(|(_, s)| s))?;
+    let signing_key = if opts.signing {
+        Some(with_signing_key(&config, &data)?)
+    } else {
+        None
+    };
     let loaded = crate::load::load(&config, mission.as_deref())?;
     // The plain run keeps the configuration's well-known ports (the README
     // watches them); a scenario takes free ones so runs can share a machine.
@@ -103,6 +116,12 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         data.join("ground.sqlite").display()
     );
     let home = mxd_sitl::GeoPoint::CMAC;
+    let mxd_udp = free_udp_port()?;
+    let endpoint = if opts.link_udpin {
+        Endpoint::UdpOut(mxd_udp)
+    } else {
+        Endpoint::UdpIn("127.0.0.1:0".parse()?)
+    };
     let sim = mxd_sitl::spawn(
         SimConfig {
             profile: mxd_sitl::Profile::ArduCopter,
@@ -115,10 +134,20 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_micros() as u64),
         },
-        Endpoint::UdpIn("127.0.0.1:0".parse()?),
+        endpoint,
     )
     .await?;
-    let connect = format!("udpout:{}", sim.local_addr());
+    if let Some(key) = &signing_key {
+        sim.setup_signing(*key.bytes(), mxd_link::signing::timestamp_now())
+            .await;
+        println!("mxd sitl: MAVLink 2 signing on (key set on the vehicle)");
+    }
+    let connect = if opts.link_udpin {
+        println!("mxd sitl: autopilot link udpin:{mxd_udp} (the daemon listens)");
+        format!("udpin:{mxd_udp}")
+    } else {
+        format!("udpout:{}", sim.local_addr())
+    };
     println!(
         "mxd sitl: simulated ArduCopter at {} ({}x)",
         sim.local_addr(),
@@ -325,6 +354,39 @@ fn write_config(
     std::fs::write(&path, header + &toml::to_string(&table)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(path)
+}
+
+/// Writes a fresh signing key (mode 0600) into the run's folder and names it
+/// in the run's configuration's `[link]`.
+fn with_signing_key(config: &Path, data: &Path) -> Result<mxd_link::signing::SigningKey> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let secret = mxd_operator::keys::generate_key()
+        .map_err(|e| anyhow::anyhow!("a random signing key: {e}"))?
+        .to_bytes();
+    let key_file = data.join("signing.key");
+    let hex: String = secret.iter().map(|b| format!("{b:02x}")).collect();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&key_file)
+        .and_then(|mut f| writeln!(f, "{hex}"))
+        .with_context(|| format!("writing {}", key_file.display()))?;
+    let text = std::fs::read_to_string(config)?;
+    let mut table: toml::Table = toml::from_str(&text)?;
+    let link = table
+        .entry("link")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    if let toml::Value::Table(link) = link {
+        link.insert(
+            "signing_key_file".into(),
+            key_file.display().to_string().into(),
+        );
+    }
+    std::fs::write(config, toml::to_string(&table)?)?;
+    Ok(mxd_link::signing::SigningKey::from_bytes(secret))
 }
 
 /// A loopback TCP port nobody holds right now.

@@ -236,6 +236,8 @@ pub struct Sim {
     /// PX4 holds while it yaws towards a new waypoint; the heading it last faced.
     px4_yaw_until_ms: u64,
     px4_heading_rad: f64,
+    /// MAVLink 2 signing of the vehicle's link (ArduPilot only).
+    signing: crate::signing::Signing,
 }
 
 fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
@@ -282,6 +284,7 @@ impl Sim {
             profile: cfg.profile,
             readiness: cfg.readiness(),
             boot_unix_us: cfg.boot_unix_us,
+            signing: crate::signing::Signing::default(),
             origin: cfg.home,
             home: cfg.home,
             scenario: sc.clone(),
@@ -416,6 +419,44 @@ impl Sim {
                 self.push_param(i);
             }
         }
+    }
+
+    // ----- MAVLink 2 signing -----
+
+    /// SETUP_SIGNING, from the link or the USB cable: ArduPilot keeps the key
+    /// and signs from then on, but not while armed. PX4 ignores it.
+    pub fn setup_signing(&mut self, key: [u8; 32], initial_timestamp: u64) {
+        if !self.is_ap() {
+            return;
+        }
+        if self.armed {
+            self.text(
+                MavSeverity::MAV_SEVERITY_ALERT,
+                "ERROR: Won't setup signing when armed",
+            );
+            return;
+        }
+        self.signing.setup(key, initial_timestamp);
+    }
+
+    pub fn signing(&self) -> &crate::signing::Signing {
+        &self.signing
+    }
+
+    /// Whether the vehicle takes this frame (STX to the end of its signature)
+    /// before reading it.
+    pub fn accept_frame(&mut self, raw: &[u8]) -> Result<(), crate::signing::Refused> {
+        self.signing.check(raw)
+    }
+
+    /// One frame as the vehicle puts it on the wire: signed once it has a key.
+    pub fn sign_frame(&mut self, frame: Vec<u8>) -> Vec<u8> {
+        if !self.signing.active() {
+            return frame;
+        }
+        self.signing
+            .on_gps_time(self.boot_unix_us + self.now_ms * 1_000);
+        self.signing.sign(frame)
     }
 
     // ----- time and state accessors -----
@@ -614,6 +655,9 @@ impl Sim {
                     frame: c.frame,
                 };
                 self.command(from, cmd);
+            }
+            MavMessage::SETUP_SIGNING(m) if self.is_ap() && self.targets_us(m.target_system) => {
+                self.setup_signing(m.secret_key, m.initial_timestamp);
             }
             MavMessage::SET_MODE(m) => {
                 if let Some(mode) = FlightMode::from_custom(self.profile, m.custom_mode) {
