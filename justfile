@@ -20,7 +20,7 @@ default: fmt-check lint test
 
 # What CI runs on a clean checkout: the everyday check, then every whole
 # flight again against the real autopilots.
-ci: fmt-check lint test test-ardupilot test-px4
+ci: fmt-check lint test fuzz-short test-ardupilot test-px4
 
 # `just sitl`: the daemon process (`mxd run`) against the simulated vehicle
 # and the reference ground server, with a scripted operator on the operator
@@ -71,6 +71,28 @@ chaos-real seeds="1-2": (need-autopilot "ardupilot") (need-autopilot "px4")
 # Longer property-based fuzzing of the state machines with a fresh seed.
 fuzz cases="50000":
     PROPTEST_CASES={{cases}} cargo test --release -p mxd-core --test fuzz_executor
+
+# The cargo-fuzz targets (tests/fuzz: frame ingest, the mission protocol machines,
+# the mission importers, the operator decoder and verification, the config loader,
+# the detection feed, the queue and audit readers), built as `cargo fuzz build -s none
+# --codegen-units 16` builds them, on the stable toolchain and without cargo-fuzz
+# installed (`cargo fuzz run -s none --codegen-units 16 --fuzz-dir tests/fuzz TARGET`
+# reuses the build). A separate instrumented build: about 3 minutes of 2 cores cold.
+fuzz_flags := "-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 -Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table -Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cllvm-args=-simplifycfg-branch-fold-threshold=0 -Cllvm-args=-sanitizer-coverage-stack-depth -Cdebug-assertions -Ccodegen-units=16"
+
+[private]
+fuzz-build:
+    RUSTFLAGS="{{fuzz_flags}}" cargo build --quiet --manifest-path tests/fuzz/Cargo.toml --target "$(rustc -vV | sed -n 's/^host: //p')" --release --config 'profile.release.debug="line-tables-only"' --bins
+
+# Each fuzz target for `seconds` from its seeds (CI); a finding fails with its input
+# in tests/fuzz/artifacts/TARGET/ (`just fuzz-short 60 frame_ingest` runs one longer).
+fuzz-short seconds="8" *TARGETS: fuzz-build
+    scripts/fuzz.sh {{seconds}} {{TARGETS}}
+
+# Hours of fuzzing: each target for `hours`, one after the other, growing its corpus
+# in tests/fuzz/target/corpus (kept between runs, never committed).
+fuzz-long hours="1" *TARGETS: fuzz-build
+    scripts/fuzz.sh $(( {{hours}} * 3600 )) {{TARGETS}}
 
 fmt:
     cargo fmt --all

@@ -189,6 +189,11 @@ fn read_lines(bytes: &[u8]) -> (Vec<Line>, usize) {
 
 const FILE_NAME: &str = "events.jsonl";
 
+/// The highest sequence number a file may claim: the largest integer every
+/// JSON reader (a JavaScript ground station's included) keeps exactly. A
+/// record above it is corrupt, and numbering resumed above it would overflow.
+const MAX_SEQ: u64 = (1 << 53) - 1;
+
 impl EventQueue {
     /// Opens the queue in `dir` (created if missing), replaying its file;
     /// an unreadable file is moved aside and only logged. See
@@ -288,6 +293,14 @@ impl EventQueue {
             match l {
                 Line::Bad(_) => bad_lines += 1,
                 Line::Good(Record::Meta {
+                    next_seq, acked, ..
+                }) if *next_seq > MAX_SEQ + 1 || *acked > MAX_SEQ => bad_lines += 1,
+                Line::Good(Record::Event(StoredEvent { seq, .. }) | Record::Ack { seq })
+                    if *seq > MAX_SEQ =>
+                {
+                    bad_lines += 1
+                }
+                Line::Good(Record::Meta {
                     next_seq,
                     acked: a,
                     refused: r,
@@ -373,6 +386,11 @@ impl EventQueue {
                 acked,
                 refused,
             } => {
+                if next_seq == 0 || next_seq > MAX_SEQ + 1 || acked >= next_seq {
+                    return Err(format!(
+                        "meta record: next seq {next_seq}, acknowledged {acked}"
+                    ));
+                }
                 self.next_seq = next_seq;
                 self.acked = acked;
                 self.refused = refused;
@@ -395,6 +413,12 @@ impl EventQueue {
                 }
             }
             Record::Ack { seq } => {
+                if seq >= self.next_seq {
+                    return Err(format!(
+                        "ack of seq {seq}, beyond the last event {}",
+                        self.next_seq - 1
+                    ));
+                }
                 self.acked = self.acked.max(seq);
                 self.drop_acked();
                 self.dead += 1;
@@ -778,6 +802,46 @@ mod tests {
         assert!(quarantined(dir.path()).is_empty());
         assert_eq!(fs::read(&path).unwrap(), good);
         assert_eq!((q.last_seq(), q.acked(), q.len()), (5, 2, 3));
+    }
+
+    /// Found by the queue_reader fuzz target: a record claiming seq
+    /// u64::MAX overflowed the resumed numbering (a panic at start-up), and
+    /// an ack beyond every event was taken, so the next events counted as
+    /// acknowledged and were never delivered.
+    #[test]
+    fn a_huge_seq_or_an_ack_beyond_the_last_event_is_quarantined() {
+        let line = |seq: u64| {
+            format!(
+                "{{\"t\":\"event\",\"seq\":{seq},\"time_ms\":1,\"event\":{{\"kind\":\"state_changed\",\"from\":\"A\",\"to\":\"B\"}}}}\n"
+            )
+        };
+        for text in [
+            line(1) + &line(u64::MAX),
+            line(u64::MAX) + "not json\n",
+            line(1) + "{\"t\":\"ack\",\"seq\":18446744073709551615}\n",
+        ] {
+            let dir = tempfile::tempdir().unwrap();
+            fs::write(dir.path().join(FILE_NAME), &text).unwrap();
+            let (mut q, recovery) =
+                EventQueue::open_with(dir.path(), QueueConfig::default(), Disk::default()).unwrap();
+            let r = recovery.expect("quarantined");
+            assert!(
+                r.resumed_at <= MAX_SEQ,
+                "{text}: resumed at {}",
+                r.resumed_at
+            );
+            assert!(q.acked() < r.resumed_at);
+            let seq = q.publish(1, state(1)).unwrap();
+            assert!(
+                seq >= r.resumed_at && seq <= MAX_SEQ,
+                "{text}: published as {seq}"
+            );
+            assert_eq!(
+                q.events_after(q.acked()).count(),
+                r.requeued + 1,
+                "the new event is held"
+            );
+        }
     }
 
     #[test]
