@@ -78,3 +78,57 @@ def wait_for_alert(queue, needle, seconds):
                 return event
         time.sleep(0.2)
     return None
+
+
+def daemon_udp_ports(pid):
+    """The UDP ports the process `pid` holds (from /proc: its socket inodes
+    in /proc/net/udp)."""
+    import os
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = []
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = open(table).read().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            cols = line.split()
+            if cols[9] in inodes:
+                ports.append(int(cols[1].split(":")[1], 16))
+    return ports
+
+
+def harness_defaults(args):
+    """Under `just attack` (tests/attack/README.md's contract) the addresses
+    come from the environment: the vehicle from MXD_ATTACK_SIM, the daemon's
+    autopilot-link socket from MXD_ATTACK_DAEMON_PID, the event queue from
+    MXD_ATTACK_DATA. Returns the names of what is still missing."""
+    import os
+    env = os.environ
+    if getattr(args, "vehicle", None) is None and env.get("MXD_ATTACK_SIM"):
+        args.vehicle = addr(env["MXD_ATTACK_SIM"].replace("0.0.0.0", "127.0.0.1"))
+    if args.mxd_udp is None and env.get("MXD_ATTACK_DAEMON_PID"):
+        ports = daemon_udp_ports(env["MXD_ATTACK_DAEMON_PID"])
+        # The daemon's only UDP socket but the detection feed's; the feed
+        # is configured only in a target scenario.
+        if ports:
+            args.mxd_udp = ("127.0.0.1", ports[0])
+    if args.queue is None and env.get("MXD_ATTACK_DATA"):
+        args.queue = os.path.join(env["MXD_ATTACK_DATA"], "operator", "queue", "events.jsonl")
+    return [k for k in ("vehicle", "mxd_udp", "queue") if getattr(args, k, "") is None]
+
+
+def signing_configured(data_dir):
+    """Whether the run's configuration signs the autopilot link."""
+    import os
+    try:
+        return "signing_key_file" in open(os.path.join(data_dir, "mxd.toml")).read()
+    except OSError:
+        return False
