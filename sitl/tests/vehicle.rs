@@ -35,6 +35,54 @@ fn copter_refuses_arming_before_ekf_uses_gps_then_accepts() {
     assert!(rig.sim.snapshot().armed);
 }
 
+/// SETUP_SIGNING as ArduPilot takes it: refused while armed, with its
+/// message; taken disarmed, after which the vehicle signs what it sends;
+/// PX4 ignores it.
+#[test]
+fn setup_signing_is_refused_while_armed_and_taken_disarmed() {
+    let setup = |key: u8| {
+        MavMessage::SETUP_SIGNING(SETUP_SIGNING_DATA {
+            initial_timestamp: 1_000,
+            target_system: 1,
+            target_component: 1,
+            secret_key: [key; 32],
+        })
+    };
+    let mut rig = Rig::fast(Profile::ArduCopter);
+    rig.run(5.0);
+    assert_eq!(rig.set_mode(4), Some(MavResult::MAV_RESULT_ACCEPTED));
+    assert_eq!(rig.arm(), Some(MavResult::MAV_RESULT_ACCEPTED));
+    let out = rig.send(setup(7));
+    assert!(
+        out.iter().any(|m| matches!(m, MavMessage::STATUSTEXT(s)
+            if s.text.to_str().unwrap() == "ERROR: Won't setup signing when armed")),
+        "{out:?}"
+    );
+    assert!(!rig.sim.signing().active());
+    assert!(
+        rig.command_ack(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7])
+            .is_some()
+    );
+    assert!(!rig.sim.snapshot().armed);
+    rig.send(setup(7));
+    assert!(rig.sim.signing().active());
+    let mut frame = Vec::new();
+    mavlink::write_v2_msg(
+        &mut frame,
+        mavlink::MavHeader::default(),
+        &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()),
+    )
+    .unwrap();
+    let signed = rig.sim.sign_frame(frame.clone());
+    assert_eq!(signed.len(), frame.len() + 13);
+    assert_eq!(signed[2] & 1, 1, "the signed flag");
+
+    let mut px4 = Rig::fast(Profile::Px4Quad);
+    px4.run(10.0);
+    px4.send(setup(7));
+    assert!(!px4.sim.signing().active());
+}
+
 #[test]
 fn plane_ready_at_24_s() {
     let mut rig = Rig::new(SimConfig::new(Profile::ArduPlane));
