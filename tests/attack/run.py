@@ -58,6 +58,8 @@ def main():
         str(BIN / "mxd-sitl"), "daemon", "--speedup", "2", "--data-dir", str(DATA),
         "--operator-listen", f"127.0.0.1:{op_port}", "--health-listen", f"127.0.0.1:{health_port}",
         "--config-overlay", str(HERE / "daemon-overlay.toml"),
+        # The link attacks need a signed link and a daemon listening on UDP.
+        "--signing", "--link-udpin",
     ]
     print(f"[attack] {' '.join(cmd)}", flush=True)
     sitl = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -137,7 +139,8 @@ def main():
     print(f"[attack] scripted flight (mxd-sitl daemon): {'passed' if ok else f'FAILED ({sitl_code})'}", flush=True)
     for name, code, took in results:
         print(f"[attack] {name}: {CODES.get(code, f'exit {code}')} ({took:.0f} s)", flush=True)
-        ok = ok and code in (0, 77)
+        # A skipped attack (77) fails the suite: every defence is shown or the run says why not.
+        ok = ok and code == 0
     print(f"[attack] {'all held' if ok else 'FAILED'} in {time.monotonic() - started:.0f} s", flush=True)
     return 0 if ok else 1
 

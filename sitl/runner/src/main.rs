@@ -103,6 +103,12 @@ enum Cmd {
         /// merge, arrays append, values replace): `just attack`'s daemon.
         #[arg(long)]
         config_overlay: Option<PathBuf>,
+        /// MAVLink 2 signing on the autopilot link (a fresh key, set on the vehicle first).
+        #[arg(long)]
+        signing: bool,
+        /// The daemon listens on UDP (`udpin:`) and the vehicle sends to it.
+        #[arg(long)]
+        link_udpin: bool,
     },
 }
 
@@ -178,6 +184,8 @@ async fn main() -> Result<()> {
             operator_listen,
             health_listen,
             config_overlay,
+            signing,
+            link_udpin,
         } => {
             let root =
                 mxd::load::find_root_holding(std::path::Path::new("config/sitl-daemon.toml"))?;
@@ -192,6 +200,8 @@ async fn main() -> Result<()> {
                 operator_listen,
                 health_listen,
                 config_overlay,
+                signing,
+                link_udpin,
             })
             .await
         }
