@@ -71,6 +71,8 @@ async fn main() -> anyhow::Result<()> {
         }
     };
     let connect_ms = connecting.elapsed().as_secs_f64() * 1000.0;
+    // Sign for the vehicle that answered, as every ground station does.
+    let signer = signer.with_vehicle(client.welcome().vehicle_id.clone());
     let mut samples = Vec::with_capacity(count);
     let mut sent_at = Vec::with_capacity(count);
     let mut counter = mxd_operator::server::unix_ms();
