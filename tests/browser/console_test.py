@@ -169,7 +169,7 @@ def on_the_ground(ctx, mxd, out, procs):
     op_port, feed_port, console_port = free_port(), free_port(), free_port()
     log = open(os.path.join(work, "mxd.log"), "w")
     procs.append(subprocess.Popen([
-        mxd, "run", "--log-format", "json", "--config", "config/sitl-daemon.toml",
+        mxd, "run", "--sitl", "--log-format", "json", "--config", "config/sitl-daemon.toml",
         "--connect", f"udpin:127.0.0.1:{free_port()}", "--health-listen", "127.0.0.1:0",
         "--operator-listen", f"127.0.0.1:{op_port}", "--scan-feed", f"127.0.0.1:{feed_port}",
         "--data-dir", os.path.join(work, "data"), "--map-objects", "config/map-objects.json",

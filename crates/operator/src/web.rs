@@ -463,7 +463,13 @@ async fn sign_and_send(
     };
     let mut client =
         Client::connect_signed(&shared.url, hello, shared.signer.signing_key()).await?;
-    let signer = Arc::clone(&shared.signer);
+    // Signs for the vehicle that answered unless the key was given one.
+    let signer = match shared.signer.vehicle_id() {
+        Some(_) => (*shared.signer).clone(),
+        None => (*shared.signer)
+            .clone()
+            .with_vehicle(client.welcome().vehicle_id.clone()),
+    };
     let rationale = rationale.to_string();
     let signed = tokio::task::spawn_blocking(move || signer.sign(action, &rationale))
         .await
