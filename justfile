@@ -18,9 +18,36 @@ real := "--workspace --features mxd-tests/real-autopilots,mxd/real-autopilots"
 # The everyday check: formatting, lints, purity of the core, all tests.
 default: fmt-check lint test
 
-# What CI runs on a clean checkout: the everyday check, then every whole
-# flight again against the real autopilots.
-ci: fmt-check lint test systemd-check attack browser fuzz-short test-ardupilot test-px4
+# What CI runs on a clean checkout: the everyday check, the unit check, the
+# attack suite and the browser console, then every whole flight again against
+# the real autopilots. The two builds that fly nothing (the fuzz targets'
+# instrumented build with their short runs, and the drone's arm64 package) run
+# at the lowest priority beside the real-autopilot flights, which wait on
+# SITL's real-time clock: they take the CPU those leave idle, and a failure of
+# either fails the run (their output: target/ci/beside-flights.log).
+ci: fmt-check lint test systemd-check attack browser
+    #!/usr/bin/env bash
+    set -euo pipefail
+    mkdir -p target/ci
+    log=target/ci/beside-flights.log
+    (
+        nice -n 19 just fuzz-short
+        command -v cargo-deb >/dev/null || nice -n 19 cargo install --quiet --locked cargo-deb
+        nice -n 19 just deb aarch64-unknown-linux-gnu
+    ) > "$log" 2>&1 &
+    beside=$!
+    trap 'pkill -P $beside 2>/dev/null; kill $beside 2>/dev/null || true' EXIT
+    start=$SECONDS
+    just test-ardupilot test-px4
+    echo "ci: real-autopilot flights done in $((SECONDS - start)) s; waiting for the fuzz runs and the arm64 package"
+    if ! wait $beside; then
+        cat "$log"
+        echo "ci: fuzz-short or the arm64 package failed (above)" >&2
+        exit 1
+    fi
+    trap - EXIT
+    grep -E '^(fuzz|deb)' "$log" | tail -n 30 || tail -n 30 "$log"
+    echo "ci: everything beside the flights done $((SECONDS - start)) s after they started"
 
 # `just sitl`: the daemon process (`mxd run`) against the simulated vehicle
 # and the reference ground server, with a scripted operator on the operator

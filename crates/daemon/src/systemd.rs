@@ -184,8 +184,8 @@ pub fn drop_in(
         .and_then(|v| v.as_str())
     {
         let entry = format!("[mission_client] server = {server:?}");
-        let url = url::Url::parse(server)
-            .map_err(|e| DropInError::Config(format!("{entry}: {e}")))?;
+        let url =
+            url::Url::parse(server).map_err(|e| DropInError::Config(format!("{entry}: {e}")))?;
         let host = url.host_str().unwrap_or_default().to_string();
         peers.push((entry.clone(), remote(&entry, &host)));
     }

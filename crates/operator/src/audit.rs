@@ -402,6 +402,14 @@ fn scan(bytes: &[u8], from: Start, hash_of: Option<u64>) -> Result<Scan, ScanFai
 fn start_of(bytes: &[u8]) -> Option<Start> {
     let end = bytes.iter().position(|&b| b == b'\n')?;
     let first: LineIn = serde_json::from_slice(&bytes[..end]).ok()?;
+    let hash_like = first.prev.len() == 64
+        && first
+            .prev
+            .bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
+    if !hash_like {
+        return None;
+    }
     Some(Start {
         lines: first.n.checked_sub(1)?,
         head: first.prev,
@@ -607,7 +615,9 @@ impl AuditLog {
                 None => Some(Start::genesis()),
             }
         } else {
-            start_of(&bytes)
+            // The only segment begins the chain: its first line follows the
+            // genesis hash, or the file was cut or edited at its head.
+            start_of(&bytes).filter(|s| !rotated.is_empty() || (s.lines == 0 && s.head == GENESIS))
         };
         let scanned = match from {
             Some(from) => scan(&bytes, from, None),

@@ -17,7 +17,7 @@ use libfuzzer_sys::fuzz_target;
 use mavlink::dialects::ardupilotmega::{MISSION_ITEM_INT_DATA, MavCmd, MavFrame};
 use mxd_core::time::MonoTime;
 use mxd_link::frame::FrameParser;
-use mxd_link::identity::Peers;
+use mxd_link::identity::Endpoints;
 use mxd_link::mission::{Clear, Download, MissionConfig, MissionKind, Step, Upload};
 
 enum Machine {
@@ -83,7 +83,7 @@ fuzz_target!(|data: &[u8]| {
         _ => MissionKind::Rally,
     };
     // The vehicle is system 1 component 1, mxd 1/191, as in the recorded tlogs.
-    let peers = Peers::new((1, 1), (1, 191));
+    let peers = Endpoints::new((1, 1), (1, 191));
     let config = MissionConfig {
         download_window: u16::from(pick >> 4),
         ..MissionConfig::default()

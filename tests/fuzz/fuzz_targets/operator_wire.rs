@@ -5,7 +5,7 @@
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
-use mxd_operator::keys::AuthorizedOperator;
+use mxd_operator::keys::{AuthorizedOperator, Role};
 use mxd_operator::verify::{ReplayState, Verifier, VerifyPolicy};
 use mxd_operator::wire::{parse_client_message, peek_envelope};
 
@@ -14,15 +14,19 @@ use mxd_operator::wire::{parse_client_message, peek_envelope};
 const SITL_OPERATOR: &str = "ooSppr4WAXSAEP3Qb9Ns8q2GCGuGRh+4zHZzJXnkfHI=";
 
 fuzz_target!(|data: &[u8]| {
-    let policy = VerifyPolicy::default();
+    let policy = VerifyPolicy {
+        vehicle_id: "sitl-copter".into(),
+        ..VerifyPolicy::default()
+    };
     if peek_envelope(data, policy.max_message_bytes).is_ok() {
         let _ = parse_client_message(data);
     }
     let verifier = Verifier::new(
-        &[AuthorizedOperator {
-            id: "sitl-operator".into(),
-            public_key: SITL_OPERATOR.into(),
-        }],
+        &[AuthorizedOperator::new(
+            "sitl-operator",
+            SITL_OPERATOR,
+            Role::Command,
+        )],
         policy,
         ReplayState::default(),
     )

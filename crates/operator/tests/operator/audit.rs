@@ -360,3 +360,33 @@ fn the_log_rotates_and_the_chain_continues_across_segments() {
     let a: AuditAnchor = anchors[9].to_string().parse().unwrap();
     assert_eq!(a, anchors[9]);
 }
+
+/// Start-up reads the active file, not the whole chain; a lone file whose
+/// head does not begin the chain (cut at its top, or its `prev` not a
+/// hash) is a broken log, not one to append to (found by the fuzzer).
+#[test]
+fn a_lone_log_whose_first_line_does_not_follow_genesis_restarts_the_chain() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("audit.jsonl");
+    five_lines(&path);
+    let text = fs::read_to_string(&path).unwrap();
+    let cut: String = text.lines().skip(2).map(|l| format!("{l}\n")).collect();
+    let not_a_hash = text
+        .lines()
+        .next()
+        .unwrap()
+        .replacen("\"prev\":\"0", "\"prev\":\"'", 1)
+        + "\n";
+    for (what, content) in [("cut at its top", cut), ("prev not a hash", not_a_hash)] {
+        fs::write(&path, &content).unwrap();
+        let (_log, recovered) = AuditLog::open(&path, 42).unwrap();
+        assert!(
+            matches!(
+                recovered,
+                Some(mxd_operator::audit::AuditRecovery::ChainRestarted { .. })
+            ),
+            "{what}: {recovered:?}"
+        );
+        assert_eq!(verify_audit(&path).unwrap().lines, 1, "{what}");
+    }
+}
