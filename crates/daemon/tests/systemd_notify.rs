@@ -78,7 +78,7 @@ async fn mxd_run_says_ready_pings_the_watchdog_and_says_stopping_on_sigterm() {
     let period = Duration::from_millis(1500);
     let log = std::fs::File::create(dir.join("mxd.log")).unwrap();
     let mut daemon = Command::new(env!("CARGO_BIN_EXE_mxd"))
-        .args(["run", "--log-format", "json", "--config"])
+        .args(["run", "--sitl", "--log-format", "json", "--config"])
         .arg(root().join("config/sitl-daemon.toml"))
         .args(["--connect", &format!("udpout:{}", sim.local_addr())])
         .args(["--health-listen", "127.0.0.1:0"])
@@ -146,6 +146,7 @@ async fn an_escalated_child_or_a_dead_root_stops_the_watchdog_pings() {
             operator_listen: Some("127.0.0.1:0".into()),
             data_dir: Some(dir.join("data")),
             map_objects: Some(root().join("config/map-objects.json")),
+            sitl: true,
             ..Default::default()
         },
     )
