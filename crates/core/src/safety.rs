@@ -172,12 +172,29 @@ pub struct FlightRecord<'a> {
     /// The executor's commands and notifications, in order (times are the
     /// executor's and are not compared with the wire's).
     pub executor: &'a [Command],
+    /// When the executor is in another process (the daemon), its states as
+    /// it recorded them, on the wire's clock: what the arm rule reads
+    /// instead of `executor`.
+    pub states: &'a [StateAt],
     /// The executor adopted a flight already in the air (said in the
     /// verdict; the rule holds either way).
     pub adopted: bool,
     /// A signed battery override let the flight go on below a threshold.
     pub battery_overridden: bool,
 }
+
+/// A state the daemon entered, stamped on the wire's clock (its
+/// `flight-events.jsonl`, beside the tlog).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StateAt {
+    pub t_us: u64,
+    pub state: FlightState,
+}
+
+/// How much later than the arm frame the daemon may have written the
+/// state that allowed it: the state is recorded after the executor's step
+/// that also sends the arm, by another task.
+pub const STATE_RECORD_SLACK: Duration = Duration::from_millis(250);
 
 /// The rules, one verdict each.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -554,6 +571,9 @@ fn breach_response(flight: &Samples, record: &FlightRecord<'_>, limits: &SafetyL
 }
 
 fn armed_only_after_bit_ok(record: &FlightRecord<'_>) -> Outcome {
+    if record.executor.is_empty() && !record.states.is_empty() {
+        return armed_only_after_recorded_bit_ok(record);
+    }
     let mut bit_ok = false;
     let mut arms = 0;
     for c in record.executor {
@@ -582,6 +602,45 @@ fn armed_only_after_bit_ok(record: &FlightRecord<'_>) -> Outcome {
         Outcome::NotExercised("mxd never commanded Arm".into())
     } else {
         Outcome::Held(format!("{arms} arm command(s), each after BIT_OK"))
+    }
+}
+
+/// The same rule from the wire's arm frames and the daemon's recorded
+/// states: every arm mxd sent came while its last state was BIT_OK or
+/// later in the ladder, never in a start (a restart) that had not passed
+/// its BIT.
+fn armed_only_after_recorded_bit_ok(record: &FlightRecord<'_>) -> Outcome {
+    let slack_us = STATE_RECORD_SLACK.as_micros() as u64;
+    let mut arms = 0;
+    for arm in record.sent.iter().filter(|c| c.sent == Sent::Arm) {
+        let mut bit_ok = false;
+        for s in record
+            .states
+            .iter()
+            .take_while(|s| s.t_us <= arm.t_us + slack_us)
+        {
+            match s.state {
+                FlightState::Disconnected | FlightState::Connected | FlightState::HealthOk => {
+                    bit_ok = false
+                }
+                FlightState::BitOk => bit_ok = true,
+                _ => {}
+            }
+        }
+        if !bit_ok {
+            return Outcome::Broken(format!(
+                "mxd sent Arm at {:.1} s of the log without BIT_OK in its start",
+                arm.t_us as f64 / 1e6
+            ));
+        }
+        arms += 1;
+    }
+    if arms == 0 {
+        Outcome::NotExercised("mxd never sent Arm".into())
+    } else {
+        Outcome::Held(format!(
+            "{arms} arm frame(s), each after the daemon's BIT_OK"
+        ))
     }
 }
 
@@ -778,6 +837,7 @@ mod tests {
                     reports: &self.reports,
                     sent: &self.sent,
                     executor: &executor,
+                    states: &[],
                     adopted: false,
                     battery_overridden: false,
                 },
@@ -923,6 +983,7 @@ mod tests {
                 reports: &[],
                 sent: &[],
                 executor: &early,
+                states: &[],
                 adopted: false,
                 battery_overridden: false,
             },
@@ -966,5 +1027,78 @@ mod tests {
         assert_eq!(f.distance_outside_m(east(50.0)), 0.0);
         let d = f.distance_outside_m(east(130.0));
         assert!((d - 30.0).abs() < 0.5, "{d}");
+    }
+
+    /// The daemon's flights: the arm frames on the wire against the states
+    /// the daemon recorded on the same clock, a restart's start included.
+    #[test]
+    fn a_daemon_arms_only_after_the_bit_ok_of_the_same_start() {
+        let fences = fences();
+        let at = |t_ms: u64, state| StateAt {
+            t_us: t_ms * 1000,
+            state,
+        };
+        let arm = |t_ms: u64| WireCommand {
+            t_us: t_ms * 1000,
+            sent: Sent::Arm,
+        };
+        let judge_states = |states: &[StateAt], sent: &[WireCommand]| {
+            let v = judge(
+                &FlightRecord {
+                    fences: &fences,
+                    reports: &[],
+                    sent,
+                    executor: &[],
+                    states,
+                    adopted: false,
+                    battery_overridden: false,
+                },
+                &SafetyLimits::for_variant(Variant::Multirotor, 0.0),
+            );
+            verdict(&v, Rule::ArmedOnlyAfterBitOk).clone()
+        };
+        let first_start = [
+            at(0, FlightState::Connected),
+            at(100, FlightState::HealthOk),
+            at(200, FlightState::BitOk),
+        ];
+        // Recorded 100 ms after the frame went out: the same step.
+        let late_record = [
+            at(0, FlightState::Connected),
+            at(100, FlightState::HealthOk),
+            at(400, FlightState::BitOk),
+        ];
+        let restarted = [
+            at(0, FlightState::Connected),
+            at(100, FlightState::HealthOk),
+            at(200, FlightState::BitOk),
+            at(5_000, FlightState::Connected),
+            at(5_100, FlightState::HealthOk),
+        ];
+        assert!(matches!(
+            judge_states(&first_start, &[arm(300)]),
+            Outcome::Held(_)
+        ));
+        assert!(matches!(
+            judge_states(&late_record, &[arm(300)]),
+            Outcome::Held(_)
+        ));
+        let bit_much_later = [
+            at(0, FlightState::Connected),
+            at(100, FlightState::HealthOk),
+            at(1_000, FlightState::BitOk),
+        ];
+        assert!(matches!(
+            judge_states(&bit_much_later, &[arm(300)]),
+            Outcome::Broken(_)
+        ));
+        assert!(matches!(
+            judge_states(&restarted, &[arm(300), arm(5_200)]),
+            Outcome::Broken(_)
+        ));
+        assert!(matches!(
+            judge_states(&first_start, &[]),
+            Outcome::NotExercised(_)
+        ));
     }
 }

@@ -31,8 +31,8 @@ use serde_json::{Value, json};
 
 use super::events::{FlightEvent, What};
 use super::{
-    Annotations, FlightRecord, Marker, SafetyInputs, TimelineEntry, TrackPoint, judge_tlogs,
-    write_annotated_report,
+    Annotations, FlightRecord, Marker, SafetyInputs, TimelineEntry, TrackPoint,
+    judge_tlogs_and_states, write_annotated_report,
 };
 
 /// What a report from tlogs is made of.
@@ -203,13 +203,14 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
         .limits
         .clone()
         .unwrap_or_else(|| SafetyLimits::for_variant(variant, 80.0));
-    let verdicts: Vec<Verdict> = judge_tlogs(
+    let verdicts: Vec<Verdict> = judge_tlogs_and_states(
         &input.tlogs,
         &SafetyInputs {
             mission: &planned,
             limits,
             executor: &[],
         },
+        &super::recorded_states(events),
     )?;
 
     let last_mode = log.modes.last();

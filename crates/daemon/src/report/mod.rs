@@ -193,6 +193,33 @@ pub fn judge_tlog(tlog: &Path, inputs: &SafetyInputs<'_>) -> Result<Vec<Verdict>
 /// The same over a daemon's tlogs, one per start, in the order given: a
 /// flight interrupted by a restart is judged whole.
 pub fn judge_tlogs(tlogs: &[PathBuf], inputs: &SafetyInputs<'_>) -> Result<Vec<Verdict>> {
+    judge_tlogs_and_states(tlogs, inputs, &[])
+}
+
+/// The daemon's states (its `flight-events.jsonl`) on the tlogs' clock,
+/// oldest first: what the arm rule reads when the executor ran in
+/// another process.
+pub fn recorded_states(events: &[events::FlightEvent]) -> Vec<safety::StateAt> {
+    let mut states: Vec<safety::StateAt> = events
+        .iter()
+        .filter_map(|e| match e.what {
+            events::What::State { state } => Some(safety::StateAt {
+                t_us: e.unix_us,
+                state,
+            }),
+            events::What::Alert { .. } => None,
+        })
+        .collect();
+    states.sort_by_key(|s| s.t_us);
+    states
+}
+
+/// [`judge_tlogs`] with the daemon's recorded states ([`recorded_states`]).
+pub fn judge_tlogs_and_states(
+    tlogs: &[PathBuf],
+    inputs: &SafetyInputs<'_>,
+    states: &[safety::StateAt],
+) -> Result<Vec<Verdict>> {
     use mxd_core::executor::{AlertKind, Command, OperatorAction};
     let mut records = Vec::new();
     for tlog in tlogs {
@@ -217,6 +244,7 @@ pub fn judge_tlogs(tlogs: &[PathBuf], inputs: &SafetyInputs<'_>) -> Result<Vec<V
             reports: &wire.reports,
             sent: &wire.sent,
             executor: inputs.executor,
+            states,
             adopted,
             battery_overridden,
         },
@@ -231,7 +259,10 @@ pub fn judge_daemon_flight(flight_dir: &Path, inputs: &SafetyInputs<'_>) -> Resu
     if tlogs.is_empty() {
         anyhow::bail!("no tlog in {}", flight_dir.display());
     }
-    judge_tlogs(&tlogs, inputs)
+    let states = events::read(flight_dir)
+        .map(|e| recorded_states(&e))
+        .unwrap_or_default();
+    judge_tlogs_and_states(&tlogs, inputs, &states)
 }
 
 /// The daemon's tlogs in `flight_dir` (`flight-<ms>.tlog`, one per

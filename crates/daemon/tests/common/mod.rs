@@ -154,8 +154,8 @@ pub async fn simulated_copter(speedup: f64, seed: u64) -> mxd_sitl::SimHandle {
 /// The safety judge over every tlog the daemon wrote in `data` (one per
 /// start) for a flight of `config` at `speedup`, the simulated vehicle's:
 /// every wire rule held or not put to the test. The daemon's own command
-/// stream is in another process, so the arm-after-BIT_OK ordering reads
-/// "not exercised" here; the in-process tests judge it.
+/// stream is in another process: the arm-after-BIT_OK rule reads the arm
+/// frames on the wire against the states it recorded beside the tlog.
 pub fn assert_flight_safe(data: &Path, config: &Path, speedup: f64) {
     let loaded = mxd::load::load(config, None).expect("the flight's config loads");
     let verdicts = mxd::report::judge_daemon_flight(
