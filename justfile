@@ -104,7 +104,7 @@ deps:
 # whole-flight tests mostly wait on the simulated vehicle's clock, so two
 # cores keep up with four.
 test: deps
-    PROPTEST_CASES={{proptest_cases}} PROPTEST_RNG_SEED=${PROPTEST_RNG_SEED:-20261213} cargo test --workspace -- --test-threads 4
+    PROPTEST_CASES={{proptest_cases}} PROPTEST_RNG_SEED=${PROPTEST_RNG_SEED:-20261213} cargo test --workspace --no-fail-fast -- --test-threads 4
 
 # Seeded chaos flights on the simulated vehicle, each held to the safety judge: a plan
 # and faults drawn from each seed (`just chaos 17` replays one, `just chaos 1-500` flies
