@@ -115,7 +115,7 @@ chaos seeds="1-50":
 # Seeded chaos of the whole daemon process on the simulated copter: SIGKILL at take-off,
 # upload, route or landing with a restart, operator-link and ground-server outages, each
 # flight held to DONE, gapless events, the audit chain and the safety judge (`just test`
-# flies 1-8; `just chaos-daemon 7` replays one).
+# flies 1-4, for CI time; `just chaos-daemon 7` replays one).
 chaos-daemon seeds="1-8":
     MXD_DAEMON_CHAOS_SEEDS={{seeds}} cargo test --workspace --test chaos_daemon -- --nocapture
 

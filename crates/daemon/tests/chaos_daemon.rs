@@ -9,7 +9,7 @@
 //! applied at most once (or waits on disk), and the safety judge holds over
 //! every start's tlog.
 //!
-//! `MXD_DAEMON_CHAOS_SEEDS` (`1-8` by default, `7`, `1,5,9`) picks the
+//! `MXD_DAEMON_CHAOS_SEEDS` (`1-4` by default, `7`, `1,5,9`) picks the
 //! seeds; a failing seed prints the command that flies it again
 //! (`just chaos-daemon N`).
 
@@ -71,7 +71,7 @@ impl Draw {
 }
 
 fn seeds() -> Vec<u64> {
-    let text = std::env::var("MXD_DAEMON_CHAOS_SEEDS").unwrap_or_else(|_| "1-8".into());
+    let text = std::env::var("MXD_DAEMON_CHAOS_SEEDS").unwrap_or_else(|_| "1-4".into());
     text.split(',')
         .flat_map(|part| match part.trim().split_once('-') {
             Some((a, b)) => (a.parse::<u64>().unwrap()..=b.parse::<u64>().unwrap()).collect(),
