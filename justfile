@@ -33,7 +33,7 @@ ci: fmt-check lint test systemd-check attack browser
     (
         nice -n 19 just fuzz-short
         command -v cargo-deb >/dev/null || nice -n 19 cargo install --quiet --locked cargo-deb
-        nice -n 19 just deb aarch64-unknown-linux-gnu
+        nice -n 19 just deb "${MXD_DEB_TARGET:-aarch64-unknown-linux-gnu}"
     ) > "$log" 2>&1 &
     beside=$!
     trap 'pkill -P $beside 2>/dev/null; kill $beside 2>/dev/null || true' EXIT
