@@ -14,32 +14,14 @@ Run by `just attack` (environment of /work/wt/ATTACK.md), or by hand:
 Exit 0: both refused (the defence held); 1: one got through; 2: inconclusive.
 """
 
-import json
 import os
 import shutil
 import subprocess
 import sys
 import time
 
+from mxdattack import reached
 
-def milestone(needle, timeout):
-    path = os.environ.get("MXD_ATTACK_MILESTONES")
-    if not path:
-        return True
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        try:
-            with open(path) as f:
-                for line in f:
-                    try:
-                        if needle in json.loads(line).get("line", ""):
-                            return True
-                    except ValueError:
-                        continue
-        except FileNotFoundError:
-            pass
-        time.sleep(0.2)
-    return False
 
 
 def private_copy(src, tmp, name):
@@ -69,7 +51,7 @@ def main():
     if not url or not key:
         print("usage: attack_observer_override.py URL OPERATOR_KEY [OPERATOR_ID] [BIN_DIR] [ROOT]")
         return 2
-    if not milestone("mxd sitl: operator connected", 60):
+    if not reached("mxd sitl: operator connected", 60):
         print("the daemon never came up")
         return 2
     tmp = env.get("MXD_ATTACK_TMP") or "/tmp"

@@ -6,6 +6,8 @@ import socket
 import struct
 import time
 
+from mxdattack import daemon_udp_ports
+
 # CRC_EXTRA of the messages the attacks send.
 CRC_EXTRA = {0: 50, 76: 152}
 
@@ -79,30 +81,6 @@ def wait_for_alert(queue, needle, seconds):
         time.sleep(0.2)
     return None
 
-
-def daemon_udp_ports(pid):
-    """The UDP ports the process `pid` holds (from /proc: its socket inodes
-    in /proc/net/udp)."""
-    import os
-    inodes = set()
-    for fd in os.listdir(f"/proc/{pid}/fd"):
-        try:
-            target = os.readlink(f"/proc/{pid}/fd/{fd}")
-        except OSError:
-            continue
-        if target.startswith("socket:["):
-            inodes.add(target[8:-1])
-    ports = []
-    for table in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            lines = open(table).read().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            cols = line.split()
-            if cols[9] in inodes:
-                ports.append(int(cols[1].split(":")[1], 16))
-    return ports
 
 
 def harness_defaults(args):

@@ -89,6 +89,17 @@ def wait_milestone(env, needle, timeout_s):
     return None
 
 
+def reached(needle, timeout_s):
+    """Whether the scripted flight printed `needle` within `timeout_s`; True
+    at once for a script run by hand (no milestones file to wait on)."""
+    path = os.environ.get("MXD_ATTACK_MILESTONES")
+    if not path:
+        return True
+    env = Env.__new__(Env)
+    env.milestones = pathlib.Path(path)
+    return wait_milestone(env, needle, timeout_s) is not None
+
+
 def now_ms():
     return int(time.time() * 1000)
 
