@@ -60,11 +60,7 @@ impl Default for Setup {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    mxd_sitl_runner::ports::port()
 }
 
 fn scratch(test: &str) -> PathBuf {
@@ -796,7 +792,8 @@ async fn battery_thresholds_and_the_signed_override() {
         .forger()
         .sign(Action::OverrideBattery { floor_pct: 5.0 }, "forged")
         .unwrap();
-    assert!(!accepted(&station.send(forged).await.unwrap()));
+    let r = station.send(forged).await.unwrap();
+    assert!(!accepted(&r), "{r:?}");
     let r = station
         .command(Action::OverrideBattery { floor_pct: 20.0 }, "nearly home")
         .await

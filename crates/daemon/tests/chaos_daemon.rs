@@ -140,7 +140,8 @@ async fn fly(draw: Draw) {
     };
     let bit = station.wait_state("BIT_OK", Duration::from_secs(90)).await;
     assert!(bit.is_ok(), "{bit:?}; {replay}; logs in {}", dir.display());
-    assert!(accepted(&station.launch("chaos").await.unwrap()));
+    let r = station.launch("chaos").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
 
     let killer = async {
         let k = draw.kill?;

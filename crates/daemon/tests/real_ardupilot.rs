@@ -42,7 +42,8 @@ async fn real_arducopter_sigkill_mid_flight_restart_adopts_then_operator_link_lo
     };
     let bit = station.wait_state("BIT_OK", Duration::from_secs(240)).await;
     assert!(bit.is_ok(), "{bit:?}; see {}", dir.display());
-    assert!(accepted(&station.launch("real sigkill").await.unwrap()));
+    let r = station.launch("real sigkill").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(180))
         .await
@@ -144,8 +145,10 @@ async fn real_arducopter_battery_override_moves_the_rtl_point_and_forged_is_refu
         .sign(Action::OverrideBattery { floor_pct: 5.0 }, "forged")
         .unwrap()
     };
-    assert!(!accepted(&station.send(forged).await.unwrap()));
-    assert!(accepted(&station.launch("battery").await.unwrap()));
+    let r = station.send(forged).await.unwrap();
+    assert!(!accepted(&r), "{r:?}");
+    let r = station.launch("battery").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(180))
         .await
@@ -247,7 +250,8 @@ async fn real_arducopter_mavlink_link_lost_turns_health_red_pauses_and_resumes()
         .wait_state("BIT_OK", Duration::from_secs(240))
         .await
         .unwrap();
-    assert!(accepted(&station.launch("link loss").await.unwrap()));
+    let r = station.launch("link loss").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(180))
         .await

@@ -182,7 +182,8 @@ async fn killed_mid_flight_and_pushed_out_turns_back_at_the_autopilots_fence(
         });
     let backup_line = backup_line.expect("the BIT reports the backup fence set and read back");
     eprintln!("BIT: {backup_line}");
-    assert!(accepted(&station.launch("backup fence").await.unwrap()));
+    let r = station.launch("backup fence").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(180))
         .await

@@ -49,7 +49,8 @@ async fn sigkill_mid_flight_then_restart_adopts_and_the_queue_and_audit_survive(
         .wait_state("BIT_OK", Duration::from_secs(90))
         .await
         .unwrap();
-    assert!(accepted(&station.launch("sigkill test").await.unwrap()));
+    let r = station.launch("sigkill test").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
     station
         .wait_state("FLY_MISSION", Duration::from_secs(60))
         .await

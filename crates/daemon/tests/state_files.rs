@@ -92,7 +92,8 @@ async fn a_flipped_bit_in_the_event_queue_is_quarantined_and_the_drone_flies() {
         .wait_state("BIT_OK", Duration::from_secs(90))
         .await
         .unwrap();
-    assert!(accepted(&station.launch("state files test").await.unwrap()));
+    let r = station.launch("state files test").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
     let done = station.wait_state("DONE", Duration::from_secs(120)).await;
     assert!(done.is_ok(), "{done:?}");
     {

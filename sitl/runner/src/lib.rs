@@ -11,7 +11,9 @@
 //! - [`sitl_targets`]: plays a target scenario (detector, operator
 //!   decisions) and judges it.
 //! - [`station`]: a scripted ground station over the operator link.
+//! - [`ports`]: loopback ports that two flights in one process never share.
 
+pub mod ports;
 pub mod sitl;
 pub mod sitl_daemon;
 pub mod sitl_scenario;

@@ -464,13 +464,12 @@ fn with_signing_key(config: &Path, data: &Path) -> Result<mxd_link::signing::Sig
 
 /// A loopback TCP port nobody holds right now.
 fn free_tcp_port() -> Result<String> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0")?;
-    Ok(l.local_addr()?.to_string())
+    Ok(crate::ports::addr().to_string())
 }
 
 /// A loopback UDP port nobody holds right now.
 fn free_udp_port() -> Result<std::net::SocketAddr> {
-    Ok(std::net::UdpSocket::bind("127.0.0.1:0")?.local_addr()?)
+    Ok(crate::ports::addr())
 }
 
 /// What the target scenario's operator needs.

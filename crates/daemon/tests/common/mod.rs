@@ -18,11 +18,7 @@ pub fn root() -> PathBuf {
 }
 
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    mxd_sitl_runner::ports::port()
 }
 
 /// Starts `mxd run` as a child process; its log goes to `dir/mxd-N.log`.

@@ -118,8 +118,8 @@ pub async fn fly(name: &str, mut flyer: Flyer, speedup: f64, corrupt: bool) {
     let detector = Detector::new(feed).await;
     let bit = station.wait_state("BIT_OK", Duration::from_secs(90)).await;
     assert!(bit.is_ok(), "{bit:?}");
-    let r = station.launch("sigkill patch").await;
-    assert!(accepted(&r.unwrap()));
+    let r = station.launch("sigkill patch").await.unwrap();
+    assert!(accepted(&r), "{r:?}");
     let fly = station
         .wait_state("FLY_MISSION", Duration::from_secs(60))
         .await;

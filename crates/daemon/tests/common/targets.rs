@@ -114,10 +114,7 @@ pub fn spawn(
 
 /// A free loopback UDP port's address (for the detection feed).
 pub fn free_udp() -> SocketAddr {
-    std::net::UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
+    mxd_sitl_runner::ports::addr()
 }
 
 /// The camera side: sightings sent as the detector's feed lines.
