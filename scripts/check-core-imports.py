@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Fails if files inside crates/core import each other in a circle.
+"""Fails if files inside crates/core (or the crate source dir given) import each other in a circle.
 
 A circle between files means neither can be read, tested or moved without
 the other; the core keeps its shared words in `vocab` at the bottom so rooms

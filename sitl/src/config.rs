@@ -2,25 +2,10 @@
 //! the knobs a test or the `just sitl` runner turns; everything else about the
 //! vehicle's behaviour follows from the profile, like a real autopilot build.
 
+pub use crate::firmware::{Readiness, Timing};
 use crate::geo::GeoPoint;
+pub use crate::profile::Profile;
 use crate::scenario::Scenario;
-
-/// Which autopilot firmware and airframe the vehicle impersonates on the wire.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Profile {
-    ArduCopter,
-    ArduPlane,
-    Px4Quad,
-}
-
-impl Profile {
-    pub fn is_ardupilot(self) -> bool {
-        matches!(self, Profile::ArduCopter | Profile::ArduPlane)
-    }
-    pub fn is_multirotor(self) -> bool {
-        matches!(self, Profile::ArduCopter | Profile::Px4Quad)
-    }
-}
 
 impl std::str::FromStr for Profile {
     type Err = ConfigError;
@@ -34,15 +19,6 @@ impl std::str::FromStr for Profile {
     }
 }
 
-/// Boot-to-ready timing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Timing {
-    /// The times measured on real ArduPilot 4.7-dev SITL / PX4 SITL at speedup 1.
-    ArduPilot,
-    /// Everything ready after 2 s, for tests.
-    Fast,
-}
-
 impl std::str::FromStr for Timing {
     type Err = ConfigError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
@@ -51,15 +27,6 @@ impl std::str::FromStr for Timing {
             "fast" => Ok(Timing::Fast),
             _ => Err(ConfigError::UnknownTiming(s.to_string())),
         }
-    }
-}
-
-pub use crate::firmware::Readiness;
-
-impl Timing {
-    /// Each start-up stage's time for this firmware (see [`crate::firmware::readiness`]).
-    pub fn readiness(self, profile: Profile) -> Readiness {
-        crate::firmware::readiness(self, profile)
     }
 }
 

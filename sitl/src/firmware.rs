@@ -8,10 +8,26 @@ use mavlink::dialects::ardupilotmega::{
     GpsFixType, MavAutopilot, MavResult, MavSysStatusSensor as S, MavType,
 };
 
-use crate::config::{Profile, Timing};
 use crate::mode::FlightMode;
 use crate::params::Params;
 use crate::physics::Limits;
+use crate::profile::Profile;
+
+/// Boot-to-ready timing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Timing {
+    /// The times measured on real ArduPilot 4.7-dev SITL / PX4 SITL at speedup 1.
+    ArduPilot,
+    /// Everything ready after 2 s, for tests.
+    Fast,
+}
+
+impl Timing {
+    /// Each start-up stage's time for this firmware (see [`readiness`]).
+    pub fn readiness(self, profile: Profile) -> Readiness {
+        readiness(self, profile)
+    }
+}
 
 /// Sim times (seconds after boot) at which the vehicle reaches each stage of its start-up.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -5,6 +5,7 @@
 //! daemon's own protocol bugs.
 //!
 //! Module map:
+//! - [`profile`]: which autopilot the vehicle impersonates (every module's first word).
 //! - [`geo`]: flat-earth degrees ↔ metres, point-in-polygon.
 //! - [`physics`]: multirotor and fixed-wing kinematics, stepped with `dt`.
 //! - [`firmware`]: each autopilot's quirks (start-up timeline, SYS_STATUS, arming checks).
@@ -43,6 +44,7 @@ pub mod mode;
 pub mod net;
 pub mod params;
 pub mod physics;
+pub mod profile;
 pub mod proxy;
 pub mod scenario;
 pub mod signing;

@@ -18,6 +18,7 @@ use crate::config::Profile;
 use crate::geo::{GeoPoint, deg_to_e7};
 use crate::scenario::RejectStage;
 use crate::storage;
+pub use crate::storage::ListKind;
 
 pub type Item = MISSION_ITEM_INT_DATA;
 
@@ -29,40 +30,6 @@ pub const AP_UPLOAD_TIMEOUT_MS: u64 = 8000;
 pub const PX4_REQUEST_RESEND_MS: u64 = 250;
 /// PX4: `MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT`, for uploads and downloads alike.
 pub const PX4_PROTOCOL_TIMEOUT_MS: u64 = 5000;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ListKind {
-    Mission = 0,
-    Fence = 1,
-    Rally = 2,
-}
-
-impl ListKind {
-    pub fn from_wire(t: MavMissionType) -> Option<Self> {
-        match t {
-            MavMissionType::MAV_MISSION_TYPE_MISSION => Some(ListKind::Mission),
-            MavMissionType::MAV_MISSION_TYPE_FENCE => Some(ListKind::Fence),
-            MavMissionType::MAV_MISSION_TYPE_RALLY => Some(ListKind::Rally),
-            _ => None,
-        }
-    }
-    pub fn wire(self) -> MavMissionType {
-        match self {
-            ListKind::Mission => MavMissionType::MAV_MISSION_TYPE_MISSION,
-            ListKind::Fence => MavMissionType::MAV_MISSION_TYPE_FENCE,
-            ListKind::Rally => MavMissionType::MAV_MISSION_TYPE_RALLY,
-        }
-    }
-    fn capacity(self, profile: Profile) -> usize {
-        match (profile, self) {
-            // PX4 took a count of 10 000 on real SITL.
-            (Profile::Px4Quad, _) => 65_534,
-            (_, ListKind::Mission) => 724,
-            (_, ListKind::Fence) => 200,
-            (_, ListKind::Rally) => 100,
-        }
-    }
-}
 
 /// What the vehicle learned from a finished transfer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

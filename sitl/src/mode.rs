@@ -4,7 +4,7 @@
 
 use mavlink::dialects::ardupilotmega::MavModeFlag;
 
-use crate::config::Profile;
+use crate::profile::Profile;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FlightMode {

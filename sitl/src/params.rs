@@ -2,7 +2,7 @@
 //! that change behaviour the daemon can see (speeds, RTL altitude, failsafes,
 //! battery capacity), so a PARAM_SET really changes how the vehicle flies.
 
-use crate::config::Profile;
+use crate::profile::Profile;
 
 #[derive(Debug, Clone)]
 pub struct Param {

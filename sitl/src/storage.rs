@@ -9,13 +9,47 @@
 //! `format_mavlink_mission_item`.
 
 use mavlink::dialects::ardupilotmega::{
-    MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA, MavCmd, MavFrame, MavMissionResult,
+    MISSION_ITEM_DATA, MISSION_ITEM_INT_DATA, MavCmd, MavFrame, MavMissionResult, MavMissionType,
 };
 
 use crate::config::Profile;
-use crate::mission::ListKind;
 
 pub type Item = MISSION_ITEM_INT_DATA;
+
+/// Which of the three lists an item belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ListKind {
+    Mission = 0,
+    Fence = 1,
+    Rally = 2,
+}
+
+impl ListKind {
+    pub fn from_wire(t: MavMissionType) -> Option<Self> {
+        match t {
+            MavMissionType::MAV_MISSION_TYPE_MISSION => Some(ListKind::Mission),
+            MavMissionType::MAV_MISSION_TYPE_FENCE => Some(ListKind::Fence),
+            MavMissionType::MAV_MISSION_TYPE_RALLY => Some(ListKind::Rally),
+            _ => None,
+        }
+    }
+    pub fn wire(self) -> MavMissionType {
+        match self {
+            ListKind::Mission => MavMissionType::MAV_MISSION_TYPE_MISSION,
+            ListKind::Fence => MavMissionType::MAV_MISSION_TYPE_FENCE,
+            ListKind::Rally => MavMissionType::MAV_MISSION_TYPE_RALLY,
+        }
+    }
+    pub(crate) fn capacity(self, profile: Profile) -> usize {
+        match (profile, self) {
+            // PX4 took a count of 10 000 on real SITL.
+            (Profile::Px4Quad, _) => 65_534,
+            (_, ListKind::Mission) => 724,
+            (_, ListKind::Fence) => 200,
+            (_, ListKind::Rally) => 100,
+        }
+    }
+}
 
 fn cmd_id(it: &Item) -> u32 {
     it.command as u32
