@@ -251,135 +251,258 @@ fn prearm_healthy(log: &[(u64, MavMessage)]) -> bool {
 
 /// Facts read back from the whole boot log.
 fn summarise(log: &[(u64, MavMessage)], c: &Conversation, rec: &mut Map<String, Value>) {
-    let mut ekf: Vec<(u64, Vec<String>)> = Vec::new();
-    // Per sensor bit: when it became (or stopped being) present, enabled, healthy.
-    let mut sys: BTreeMap<String, BTreeMap<&str, Vec<Value>>> = BTreeMap::new();
-    let mut last_sys: Option<(MavSysStatusSensor, MavSysStatusSensor, MavSysStatusSensor)> = None;
-    let mut fix: Vec<(u64, String)> = Vec::new();
-    let mut fix_now = GpsFixType::GPS_FIX_TYPE_NO_GPS;
-    let mut pos_before_fix: Option<GLOBAL_POSITION_INT_DATA> = None;
-    let mut pos_before_fix_nonzero = false;
-    let mut first_pos_ms = None;
-    let mut home: Option<(u64, HOME_POSITION_DATA)> = None;
-    let mut prearm_ms = None;
-    let mut gpi_seen = false;
+    let mut facts = BootFacts::new();
     for (t, m) in log {
+        facts.add(*t, m);
+    }
+    facts.record(c, rec);
+}
+
+type Sensors = (MavSysStatusSensor, MavSysStatusSensor, MavSysStatusSensor);
+
+/// What the boot log showed, gathered message by message.
+struct BootFacts {
+    ekf: Vec<(u64, Vec<String>)>,
+    /// Per sensor bit: when it became (or stopped being) present, enabled, healthy.
+    sys: BTreeMap<String, BTreeMap<&'static str, Vec<Value>>>,
+    last_sys: Option<Sensors>,
+    fix: Vec<(u64, String)>,
+    fix_now: GpsFixType,
+    pos_before_fix: Option<GLOBAL_POSITION_INT_DATA>,
+    pos_before_fix_nonzero: bool,
+    first_pos_ms: Option<u64>,
+    home: Option<(u64, HOME_POSITION_DATA)>,
+    prearm_ms: Option<u64>,
+    gpi_seen: bool,
+}
+
+impl BootFacts {
+    fn new() -> Self {
+        BootFacts {
+            ekf: Vec::new(),
+            sys: BTreeMap::new(),
+            last_sys: None,
+            fix: Vec::new(),
+            fix_now: GpsFixType::GPS_FIX_TYPE_NO_GPS,
+            pos_before_fix: None,
+            pos_before_fix_nonzero: false,
+            first_pos_ms: None,
+            home: None,
+            prearm_ms: None,
+            gpi_seen: false,
+        }
+    }
+
+    fn add(&mut self, t: u64, m: &MavMessage) {
         match m {
             MavMessage::EKF_STATUS_REPORT(e) => {
                 let names = ekf_names(e.flags);
-                if ekf.last().map(|(_, n)| n) != Some(&names) {
-                    ekf.push((*t, names));
+                if self.ekf.last().map(|(_, n)| n) != Some(&names) {
+                    self.ekf.push((t, names));
                 }
             }
             // A vehicle whose modules are still starting reports nothing present; skip that.
             MavMessage::SYS_STATUS(s) if s.onboard_control_sensors_present.is_empty() => {}
-            MavMessage::SYS_STATUS(s) => {
-                let bits = (
-                    s.onboard_control_sensors_present,
-                    s.onboard_control_sensors_enabled,
-                    s.onboard_control_sensors_health,
-                );
-                if last_sys != Some(bits) {
-                    let all = bits.0
-                        | bits.1
-                        | bits.2
-                        | last_sys.map_or(MavSysStatusSensor::empty(), |l| l.0 | l.1 | l.2);
-                    for (name, bit) in all.iter_names() {
-                        let n = name
-                            .strip_prefix("MAV_SYS_STATUS_SENSOR_")
-                            .or_else(|| name.strip_prefix("MAV_SYS_STATUS_"))
-                            .unwrap_or(name)
-                            .to_string();
-                        // Logging starts and stops with arming and log rotation: noise here.
-                        let n = if n == "LOGGING" {
-                            "info_LOGGING".to_string()
-                        } else {
-                            n
-                        };
-                        for (field, now, before) in [
-                            (
-                                "present",
-                                bits.0.contains(bit),
-                                last_sys.map(|l| l.0.contains(bit)),
-                            ),
-                            (
-                                "enabled",
-                                bits.1.contains(bit),
-                                last_sys.map(|l| l.1.contains(bit)),
-                            ),
-                            (
-                                "healthy",
-                                bits.2.contains(bit),
-                                last_sys.map(|l| l.2.contains(bit)),
-                            ),
-                        ] {
-                            if before != Some(now) {
-                                sys.entry(n.clone())
-                                    .or_default()
-                                    .entry(field)
-                                    .or_default()
-                                    .push(json!({"t_s": secs(*t), "v": now}));
-                            }
-                        }
-                    }
-                    last_sys = Some(bits);
-                }
-                if prearm_ms.is_none()
-                    && s.onboard_control_sensors_health
-                        .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK)
-                {
-                    prearm_ms = Some(*t);
-                }
-            }
+            MavMessage::SYS_STATUS(s) => self.sys_status(t, s),
             MavMessage::GPS_RAW_INT(g) => {
-                fix_now = g.fix_type;
+                self.fix_now = g.fix_type;
                 let n = format!("{:?}", g.fix_type);
                 let n = n.strip_prefix("GPS_FIX_TYPE_").unwrap_or(&n).to_string();
-                if fix.last().map(|(_, x)| x) != Some(&n) {
-                    fix.push((*t, n));
+                if self.fix.last().map(|(_, x)| x) != Some(&n) {
+                    self.fix.push((t, n));
                 }
             }
-            MavMessage::GLOBAL_POSITION_INT(p) => {
-                let fixed = matches!(
-                    fix_now,
-                    GpsFixType::GPS_FIX_TYPE_3D_FIX
-                        | GpsFixType::GPS_FIX_TYPE_DGPS
-                        | GpsFixType::GPS_FIX_TYPE_RTK_FLOAT
-                        | GpsFixType::GPS_FIX_TYPE_RTK_FIXED
-                );
-                if !fixed {
-                    if pos_before_fix.is_none() {
-                        pos_before_fix = Some(p.clone());
-                    }
-                    if p.lat != 0 || p.lon != 0 {
-                        pos_before_fix_nonzero = true;
-                    }
-                }
-                if first_pos_ms.is_none() && (p.lat != 0 || p.lon != 0) {
-                    first_pos_ms = Some(*t);
-                }
-                gpi_seen = true;
-            }
-            MavMessage::HOME_POSITION(h) if home.is_none() => home = Some((*t, h.clone())),
+            MavMessage::GLOBAL_POSITION_INT(p) => self.position(t, p),
+            MavMessage::HOME_POSITION(h) if self.home.is_none() => self.home = Some((t, h.clone())),
             _ => {}
         }
     }
-    rec.insert(
-        "ekf_flags".into(),
-        json!(
-            ekf.iter()
-                .map(|(t, n)| json!({"t_s": secs(*t), "flags": n}))
-                .collect::<Vec<_>>()
-        ),
-    );
-    // Per bit and field: the first value, when it first turned true, the value at the end of
-    // boot; the full list of changes only as information (PX4's GPS health flickers).
+
+    fn sys_status(&mut self, t: u64, s: &SYS_STATUS_DATA) {
+        let bits = (
+            s.onboard_control_sensors_present,
+            s.onboard_control_sensors_enabled,
+            s.onboard_control_sensors_health,
+        );
+        if self.last_sys != Some(bits) {
+            self.sensor_changes(t, bits);
+            self.last_sys = Some(bits);
+        }
+        if self.prearm_ms.is_none()
+            && s.onboard_control_sensors_health
+                .contains(MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK)
+        {
+            self.prearm_ms = Some(t);
+        }
+    }
+
+    /// Each sensor bit's fields that differ from the last SYS_STATUS.
+    fn sensor_changes(&mut self, t: u64, bits: Sensors) {
+        let last_sys = self.last_sys;
+        let all = bits.0
+            | bits.1
+            | bits.2
+            | last_sys.map_or(MavSysStatusSensor::empty(), |l| l.0 | l.1 | l.2);
+        for (name, bit) in all.iter_names() {
+            let n = name
+                .strip_prefix("MAV_SYS_STATUS_SENSOR_")
+                .or_else(|| name.strip_prefix("MAV_SYS_STATUS_"))
+                .unwrap_or(name)
+                .to_string();
+            // Logging starts and stops with arming and log rotation: noise here.
+            let n = if n == "LOGGING" {
+                "info_LOGGING".to_string()
+            } else {
+                n
+            };
+            for (field, now, before) in [
+                (
+                    "present",
+                    bits.0.contains(bit),
+                    last_sys.map(|l| l.0.contains(bit)),
+                ),
+                (
+                    "enabled",
+                    bits.1.contains(bit),
+                    last_sys.map(|l| l.1.contains(bit)),
+                ),
+                (
+                    "healthy",
+                    bits.2.contains(bit),
+                    last_sys.map(|l| l.2.contains(bit)),
+                ),
+            ] {
+                if before != Some(now) {
+                    self.sys
+                        .entry(n.clone())
+                        .or_default()
+                        .entry(field)
+                        .or_default()
+                        .push(json!({"t_s": secs(t), "v": now}));
+                }
+            }
+        }
+    }
+
+    fn position(&mut self, t: u64, p: &GLOBAL_POSITION_INT_DATA) {
+        let fixed = matches!(
+            self.fix_now,
+            GpsFixType::GPS_FIX_TYPE_3D_FIX
+                | GpsFixType::GPS_FIX_TYPE_DGPS
+                | GpsFixType::GPS_FIX_TYPE_RTK_FLOAT
+                | GpsFixType::GPS_FIX_TYPE_RTK_FIXED
+        );
+        if !fixed {
+            if self.pos_before_fix.is_none() {
+                self.pos_before_fix = Some(p.clone());
+            }
+            if p.lat != 0 || p.lon != 0 {
+                self.pos_before_fix_nonzero = true;
+            }
+        }
+        if self.first_pos_ms.is_none() && (p.lat != 0 || p.lon != 0) {
+            self.first_pos_ms = Some(t);
+        }
+        self.gpi_seen = true;
+    }
+
+    fn record(self, c: &Conversation, rec: &mut Map<String, Value>) {
+        rec.insert(
+            "ekf_flags".into(),
+            json!(
+                self.ekf
+                    .iter()
+                    .map(|(t, n)| json!({"t_s": secs(*t), "flags": n}))
+                    .collect::<Vec<_>>()
+            ),
+        );
+        rec.insert("sys_status".into(), sys_status_by_bit(&self.sys));
+        rec.insert(
+            "sys_status_last".into(),
+            match self.last_sys {
+                Some((p, e, h)) => json!({
+                    "present": sensor_names(p),
+                    "present_enabled_unhealthy": sensor_names(p & e & !h),
+                    "present_not_enabled": sensor_names(p & !e),
+                }),
+                None => Value::Null,
+            },
+        );
+        self.record_position(rec);
+        let texts: Vec<Value> = c
+            .texts
+            .iter()
+            .filter(|(_, t)| is_readiness_text(t))
+            .map(|(t, s)| json!({"t_s": secs(*t), "text": s}))
+            .collect();
+        rec.insert("readiness_texts".into(), json!(texts));
+        if c.profile == Profile::Px4Quad {
+            // PX4 on the onboard port says nothing; keep the fact explicit.
+            rec.insert("info_statustext_count".into(), json!(c.texts.len()));
+        }
+    }
+
+    /// The GPS fix, the position before it, the first position, pre-arm and home.
+    fn record_position(&self, rec: &mut Map<String, Value>) {
+        let fix = &self.fix;
+        let first_3d = fix
+            .iter()
+            .find(|(_, n)| matches!(n.as_str(), "3D_FIX" | "DGPS" | "RTK_FLOAT" | "RTK_FIXED"));
+        rec.insert(
+            "gps".into(),
+            json!({
+                "first_3d_fix_s": first_3d.map(|(t, _)| secs(*t)),
+                "fix_type_at_end": fix.last().map(|(_, n)| n.clone()),
+                "info_fix_types": fix.iter().map(|(t, n)| json!([secs(*t), n])).collect::<Vec<_>>(),
+            }),
+        );
+        rec.insert(
+            "position_before_fix".into(),
+            match &self.pos_before_fix {
+                Some(p) => json!({
+                    "lat": p.lat, "lon": p.lon,
+                    "alt_m": metres(f64::from(p.alt) / 1000.0),
+                    "relative_alt_m": metres(f64::from(p.relative_alt) / 1000.0),
+                    "info_any_nonzero_lat_lon": self.pos_before_fix_nonzero,
+                }),
+                None => json!(if self.gpi_seen {
+                    "fix before first GLOBAL_POSITION_INT"
+                } else {
+                    "no GLOBAL_POSITION_INT"
+                }),
+            },
+        );
+        rec.insert(
+            "first_position_s".into(),
+            self.first_pos_ms.map_or(Value::Null, secs),
+        );
+        rec.insert(
+            "prearm_ok_s".into(),
+            self.prearm_ms.map_or(Value::Null, secs),
+        );
+        rec.insert(
+            "home".into(),
+            match &self.home {
+                Some((t, h)) => json!({
+                    "first_s": secs(*t),
+                    "dist_from_cmac_m": metres(super::dist_from_home_m(h.latitude, h.longitude)),
+                    "alt_m": metres(f64::from(h.altitude) / 1000.0),
+                }),
+                None => Value::Null,
+            },
+        );
+    }
+}
+
+/// Per bit and field: the first value, when it first turned true, the value at the end of
+/// boot; the full list of changes only as information (PX4's GPS health flickers).
+fn sys_status_by_bit(sys: &BTreeMap<String, BTreeMap<&'static str, Vec<Value>>>) -> Value {
     let mut by_bit = Map::new();
     for (bit, fields) in sys {
         let mut f = Map::new();
         for (field, changes) in fields {
             let first = changes.first().and_then(|c| c["v"].as_bool());
-            let turned_true = turned_true(&changes);
+            let turned_true = turned_true(changes);
             let last = changes.last().and_then(|c| c["v"].as_bool());
             f.insert(
                 field.to_string(),
@@ -391,74 +514,9 @@ fn summarise(log: &[(u64, MavMessage)], c: &Conversation, rec: &mut Map<String, 
                 }),
             );
         }
-        by_bit.insert(bit, Value::Object(f));
+        by_bit.insert(bit.clone(), Value::Object(f));
     }
-    rec.insert("sys_status".into(), Value::Object(by_bit));
-    rec.insert(
-        "sys_status_last".into(),
-        match last_sys {
-            Some((p, e, h)) => json!({
-                "present": sensor_names(p),
-                "present_enabled_unhealthy": sensor_names(p & e & !h),
-                "present_not_enabled": sensor_names(p & !e),
-            }),
-            None => Value::Null,
-        },
-    );
-    let first_3d = fix
-        .iter()
-        .find(|(_, n)| matches!(n.as_str(), "3D_FIX" | "DGPS" | "RTK_FLOAT" | "RTK_FIXED"));
-    rec.insert(
-        "gps".into(),
-        json!({
-            "first_3d_fix_s": first_3d.map(|(t, _)| secs(*t)),
-            "fix_type_at_end": fix.last().map(|(_, n)| n.clone()),
-            "info_fix_types": fix.iter().map(|(t, n)| json!([secs(*t), n])).collect::<Vec<_>>(),
-        }),
-    );
-    rec.insert(
-        "position_before_fix".into(),
-        match pos_before_fix {
-            Some(p) => json!({
-                "lat": p.lat, "lon": p.lon,
-                "alt_m": metres(f64::from(p.alt) / 1000.0),
-                "relative_alt_m": metres(f64::from(p.relative_alt) / 1000.0),
-                "info_any_nonzero_lat_lon": pos_before_fix_nonzero,
-            }),
-            None => json!(if gpi_seen {
-                "fix before first GLOBAL_POSITION_INT"
-            } else {
-                "no GLOBAL_POSITION_INT"
-            }),
-        },
-    );
-    rec.insert(
-        "first_position_s".into(),
-        first_pos_ms.map_or(Value::Null, secs),
-    );
-    rec.insert("prearm_ok_s".into(), prearm_ms.map_or(Value::Null, secs));
-    rec.insert(
-        "home".into(),
-        match home {
-            Some((t, h)) => json!({
-                "first_s": secs(t),
-                "dist_from_cmac_m": metres(super::dist_from_home_m(h.latitude, h.longitude)),
-                "alt_m": metres(f64::from(h.altitude) / 1000.0),
-            }),
-            None => Value::Null,
-        },
-    );
-    let texts: Vec<Value> = c
-        .texts
-        .iter()
-        .filter(|(_, t)| is_readiness_text(t))
-        .map(|(t, s)| json!({"t_s": secs(*t), "text": s}))
-        .collect();
-    rec.insert("readiness_texts".into(), json!(texts));
-    if c.profile == Profile::Px4Quad {
-        // PX4 on the onboard port says nothing; keep the fact explicit.
-        rec.insert("info_statustext_count".into(), json!(c.texts.len()));
-    }
+    Value::Object(by_bit)
 }
 
 /// The boot STATUSTEXTs a companion might wait for (the rest is sensor-driver chatter).

@@ -127,6 +127,64 @@ fn stored_count(c: &mut Conversation, kind: MavMissionType) -> Result<Value> {
     })
 }
 
+/// Counts three items, then goes silent (after sending the first item it is asked for, with
+/// `answer_first`): when the vehicle asks again, and how it gives the upload up.
+fn silent_client(c: &mut Conversation, items: &[Item], answer_first: bool) -> Result<Value> {
+    settle(c)?;
+    c.send_count(MISSION, 3)?;
+    let start = c.now_ms();
+    let mut requests: Vec<(u64, u16, &'static str)> = Vec::new();
+    let mut end = Value::Null;
+    let mut answered = false;
+    let mut last_request = start;
+    while let Some((t, m)) = c.next((last_request + 4000).min(start + 25_000))? {
+        if let Some(seq) = request_seq(&m) {
+            last_request = t;
+            requests.push((t, seq, name(&m)));
+            if answer_first && !answered {
+                answered = true;
+                c.send_item(&items[0], ItemEncoding::Int)?;
+            }
+        }
+        if let MavMessage::MISSION_ACK(a) = &m
+            && a.mission_type == MISSION
+        {
+            end =
+                json!({"t_s": secs_between(start, t), "ack": mission_result_name(Some(a.mavtype))});
+            break;
+        }
+    }
+    c.idle(500)?;
+    let texts = super::boot::refusals(&c.texts_since(start));
+    let after = stored_count(c, MISSION)?;
+    Ok(
+        json!({"requests": summarise_requests(start, &requests), "end": end, "texts": texts, "count_after": after}),
+    )
+}
+
+/// A MISSION_REQUEST_LIST sent after the vehicle's first request of an upload.
+fn download_during_upload(c: &mut Conversation, items: &[Item]) -> Result<Value> {
+    settle(c)?;
+    c.send_count(MISSION, 3)?;
+    let first = c.wait_for(3000, request_seq)?;
+    c.send(MavMessage::MISSION_REQUEST_LIST(
+        MISSION_REQUEST_LIST_DATA {
+            target_system: c.sysid,
+            target_component: 1,
+            mission_type: MISSION,
+        },
+    ))?;
+    let reply = protocol_for(c, 1500)?;
+    let resumed = match first {
+        Some(_) => finish_upload(c, items)?,
+        None => (json!("NO_ACK"), Vec::new()),
+    };
+    let after = stored_count(c, MISSION)?;
+    Ok(
+        json!({"reply": reply, "upload_then": resumed.1, "upload_ack": resumed.0, "count_after": after}),
+    )
+}
+
 pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
     c.clear_log();
     let started = c.now_ms();
@@ -146,65 +204,13 @@ pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
     );
 
     // A client that goes silent after MISSION_COUNT.
-    settle(c)?;
-    c.send_count(MISSION, 3)?;
-    let start = c.now_ms();
-    let mut requests: Vec<(u64, u16, &'static str)> = Vec::new();
-    let mut end = Value::Null;
-    let mut last_request = start;
-    while let Some((t, m)) = c.next((last_request + 4000).min(start + 25_000))? {
-        if let Some(seq) = request_seq(&m) {
-            last_request = t;
-            requests.push((t, seq, name(&m)));
-        }
-        if let MavMessage::MISSION_ACK(a) = &m
-            && a.mission_type == MISSION
-        {
-            end =
-                json!({"t_s": secs_between(start, t), "ack": mission_result_name(Some(a.mavtype))});
-            break;
-        }
-    }
-    c.idle(500)?;
-    let texts = super::boot::refusals(&c.texts_since(start));
-    let after = stored_count(c, MISSION)?;
-    rec.insert(
-        "silent_client".into(),
-        json!({"requests": summarise_requests(start, &requests), "end": end, "texts": texts, "count_after": after}),
-    );
+    rec.insert("silent_client".into(), silent_client(c, &items, false)?);
 
     // Silent after the first item: does the re-request timer restart from the item?
     c.upload(MISSION, &items, ItemEncoding::Int)?;
-    settle(c)?;
-    c.send_count(MISSION, 3)?;
-    let start = c.now_ms();
-    let mut requests: Vec<(u64, u16, &'static str)> = Vec::new();
-    let mut end = Value::Null;
-    let mut answered = false;
-    let mut last_request = start;
-    while let Some((t, m)) = c.next((last_request + 4000).min(start + 25_000))? {
-        if let Some(seq) = request_seq(&m) {
-            last_request = t;
-            requests.push((t, seq, name(&m)));
-            if !answered {
-                answered = true;
-                c.send_item(&items[0], ItemEncoding::Int)?;
-            }
-        }
-        if let MavMessage::MISSION_ACK(a) = &m
-            && a.mission_type == MISSION
-        {
-            end =
-                json!({"t_s": secs_between(start, t), "ack": mission_result_name(Some(a.mavtype))});
-            break;
-        }
-    }
-    c.idle(500)?;
-    let texts = super::boot::refusals(&c.texts_since(start));
-    let after = stored_count(c, MISSION)?;
     rec.insert(
         "silent_after_first_item".into(),
-        json!({"requests": summarise_requests(start, &requests), "end": end, "texts": texts, "count_after": after}),
+        silent_client(c, &items, true)?,
     );
 
     c.upload(MISSION, &items, ItemEncoding::Int)?;
@@ -251,25 +257,9 @@ pub fn run(c: &mut Conversation, rec: &mut Map<String, Value>) -> Result<()> {
 
     // A download asked for in the middle of an upload (with a mission stored).
     c.upload(MISSION, &items, ItemEncoding::Int)?;
-    settle(c)?;
-    c.send_count(MISSION, 3)?;
-    let first = c.wait_for(3000, request_seq)?;
-    c.send(MavMessage::MISSION_REQUEST_LIST(
-        MISSION_REQUEST_LIST_DATA {
-            target_system: c.sysid,
-            target_component: 1,
-            mission_type: MISSION,
-        },
-    ))?;
-    let reply = protocol_for(c, 1500)?;
-    let resumed = match first {
-        Some(_) => finish_upload(c, &items)?,
-        None => (json!("NO_ACK"), Vec::new()),
-    };
-    let after = stored_count(c, MISSION)?;
     rec.insert(
         "download_during_upload".into(),
-        json!({"reply": reply, "upload_then": resumed.1, "upload_ack": resumed.0, "count_after": after}),
+        download_during_upload(c, &items)?,
     );
 
     // A request beyond the stored list.
