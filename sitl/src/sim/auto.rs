@@ -1,7 +1,67 @@
 //! The AUTO executor: walks the stored mission item by item, starts and verifies each one,
 //! reports MISSION_CURRENT and MISSION_ITEM_REACHED the way the firmware does, and ends the mission.
+//! Its state is [`AutoExec`], reset when the mission is replaced or cleared; the [`Leg`] inside it
+//! survives a clear, as the vehicle's position and heading do.
 
 use super::*;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum ItemRun {
+    /// Flying to / doing the item.
+    Active(Guidance),
+    /// Arrived; waiting until the hold time is over.
+    Holding { until_ms: u64, g: Guidance },
+    /// Copter NAV_LAND with a position: fly there first, then descend.
+    Approach { n: f64, e: f64 },
+    /// Nested RTL (NAV_RETURN_TO_LAUNCH).
+    Rtl,
+}
+
+#[derive(Debug, Clone, Default)]
+pub(super) struct AutoExec {
+    /// The NAV item being flown (what MISSION_CURRENT reports); DO items never become current.
+    pub(super) current: u16,
+    pub(super) run: Option<ItemRun>,
+    /// A NAV item is loaded (ArduPilot `nav_cmd_loaded`); false until AUTO starts or resumes.
+    pub(super) started: bool,
+    pub(super) complete: bool,
+    pub(super) jumps_done: HashMap<u16, u16>,
+    pub(super) speed_override_m_s: Option<f64>,
+    /// DO items after the first one between two NAV items: started one per step.
+    pub(super) do_queue: std::collections::VecDeque<u16>,
+    /// The DO / CONDITION item started and not yet verified.
+    pub(super) do_active: Option<DoRun>,
+    /// MISSION_ITEM_REACHED to send at the end of this step: one slot, the last one wins
+    /// (ArduPilot's deferred message; PX4's mission_result).
+    pub(super) reached_slot: Option<u16>,
+    /// PX4 repeats the last REACHED at 1 Hz, ten times: (seq, sent, next send).
+    pub(super) reached_repeat: Option<(u16, u8, u64)>,
+    /// PX4 flies a mission RTL item in RTL mode and shows MISSION again once it has landed.
+    pub(super) px4_rtl_item: bool,
+    /// When PX4 takes the uploaded mission for MISSION_START.
+    pub(super) px4_mission_valid_at_ms: Option<u64>,
+    pub(super) leg: Leg,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(super) struct DoRun {
+    pub(super) seq: u16,
+    /// CONDITION_DELAY: done at this time.
+    pub(super) until_ms: Option<u64>,
+    /// CONDITION_DISTANCE: done within this distance of the NAV item's target.
+    pub(super) within_m: Option<f64>,
+}
+
+/// Where the current leg began, and PX4's turn towards it; kept when the mission is cleared.
+#[derive(Debug, Clone, Copy, Default)]
+pub(super) struct Leg {
+    /// Horizontal position and altitude above the origin where the leg began.
+    pub(super) start: (f64, f64),
+    pub(super) start_alt_m: f64,
+    /// PX4 holds while it yaws towards a new waypoint; the heading it last faced.
+    pub(super) px4_yaw_until_ms: u64,
+    pub(super) px4_heading_rad: f64,
+}
 
 impl Sim {
     pub(super) fn first_index(&self) -> u16 {
@@ -24,19 +84,23 @@ impl Sim {
         self.auto.started = false;
         self.auto.do_queue.clear();
         self.auto.do_active = None;
-        self.rtl = None;
+        self.nav.rtl = None;
     }
 
     pub(super) fn item_target(&self, it: &Item) -> (f64, f64, f64) {
         let (n, e) = if it.x == 0 && it.y == 0 {
             self.kin.pos_ne()
         } else {
-            to_local_m(&self.origin, geo::e7_to_deg(it.x), geo::e7_to_deg(it.y))
+            to_local_m(
+                &self.place.origin,
+                geo::e7_to_deg(it.x),
+                geo::e7_to_deg(it.y),
+            )
         };
         let alt = if it.z == 0.0 && it.command != MavCmd::MAV_CMD_NAV_LAND {
             self.kin.alt_m
         } else {
-            self.alt_from_frame(it.frame, f64::from(it.z))
+            self.place.alt_from_frame(it.frame, f64::from(it.z))
         };
         (n, e, alt)
     }
@@ -82,19 +146,21 @@ impl Sim {
 
     pub(super) fn start_item(&mut self, it: &Item) -> ItemRun {
         let (n, e, alt) = self.item_target(it);
-        self.auto_leg_start = self.kin.pos_ne();
-        self.leg_start_alt_m = self.kin.alt_m;
+        self.auto.leg.start = self.kin.pos_ne();
+        self.auto.leg.start_alt_m = self.kin.alt_m;
         if self.profile == Profile::Px4Quad
             && !self.kin.on_ground
             && matches!(it.command as u32, 16 | 17 | 19 | 31)
             && dist_m(self.kin.pos_ne(), (n, e)) > 1.0
         {
             // PX4 turns to face the next waypoint before it flies there (MPC_YAWRAUTO_MAX 45°/s).
-            let turn =
-                geo::wrap_pi(geo::bearing_rad(self.kin.pos_ne(), (n, e)) - self.px4_heading_rad)
-                    .abs();
-            self.px4_yaw_until_ms = self.now_ms + (turn.to_degrees() / 45.0 * 1000.0) as u64;
-            self.px4_heading_rad = geo::bearing_rad(self.kin.pos_ne(), (n, e));
+            let turn = geo::wrap_pi(
+                geo::bearing_rad(self.kin.pos_ne(), (n, e)) - self.auto.leg.px4_heading_rad,
+            )
+            .abs();
+            self.auto.leg.px4_yaw_until_ms =
+                self.now_ms + (turn.to_degrees() / 45.0 * 1000.0) as u64;
+            self.auto.leg.px4_heading_rad = geo::bearing_rad(self.kin.pos_ne(), (n, e));
         }
         let speed = self
             .auto
@@ -102,16 +168,16 @@ impl Sim {
             .unwrap_or_else(|| self.cruise_speed());
         match it.command {
             MavCmd::MAV_CMD_NAV_TAKEOFF => {
-                self.plane_mem = PlaneMemory::default();
+                self.nav.plane_mem = PlaneMemory::default();
                 if self.kin.on_ground {
-                    self.spool_until_ms =
+                    self.arming.spool_until_ms =
                         self.now_ms + (firmware::takeoff_spool_s(self.profile) * 1000.0) as u64;
                 }
-                let alt = self.alt_from_frame(it.frame, f64::from(it.z));
+                let alt = self.place.alt_from_frame(it.frame, f64::from(it.z));
                 ItemRun::Active(Guidance::Takeoff { alt_m: alt })
             }
             MavCmd::MAV_CMD_NAV_LAND => {
-                self.plane_mem = PlaneMemory::default();
+                self.nav.plane_mem = PlaneMemory::default();
                 if self.profile == Profile::ArduPlane {
                     let alt = self.rel_home_alt();
                     let d =
@@ -136,10 +202,10 @@ impl Sim {
                 }
             }
             MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH => {
-                self.rtl = Some(self.new_rtl());
+                self.nav.rtl = Some(self.new_rtl());
                 if self.profile == Profile::Px4Quad {
                     // PX4 flies the item in its RTL mode.
-                    self.mode = FlightMode::Rtl;
+                    self.nav.mode = FlightMode::Rtl;
                     self.auto.px4_rtl_item = true;
                     self.px4_rtl_texts();
                 }
@@ -187,7 +253,7 @@ impl Sim {
                             // PX4 flies on to the take-off's position once it has
                             // climbed (real PX4 headed for null island from 0, 0).
                             let to = to_local_m(
-                                &self.origin,
+                                &self.place.origin,
                                 geo::e7_to_deg(it.x),
                                 geo::e7_to_deg(it.y),
                             );
@@ -277,7 +343,7 @@ impl Sim {
                 }
             }
             ItemRun::Rtl => {
-                if !self.armed {
+                if !self.arming.armed {
                     return None;
                 }
                 Some(self.rtl_guidance())
@@ -347,14 +413,14 @@ impl Sim {
     }
 
     pub(super) fn auto_guidance(&mut self) -> Guidance {
-        if !self.armed {
+        if !self.arming.armed {
             return Guidance::Idle;
         }
         if self.auto.complete {
             return self.hold_guidance(
-                self.hold_point.0,
-                self.hold_point.1,
-                self.hold_point.2,
+                self.nav.hold_point.0,
+                self.nav.hold_point.1,
+                self.nav.hold_point.2,
                 None,
             );
         }
@@ -382,19 +448,19 @@ impl Sim {
                 return self.along_leg(g, &it);
             }
             self.nav_completed(&it);
-            if !self.armed {
+            if !self.arming.armed {
                 return Guidance::Idle;
             }
             self.advance_nav(cur + 1);
             self.verify_do_item();
         }
-        if self.mode != FlightMode::Auto {
+        if self.nav.mode != FlightMode::Auto {
             return self.mode_guidance_simple();
         }
         self.hold_guidance(
-            self.hold_point.0,
-            self.hold_point.1,
-            self.hold_point.2,
+            self.nav.hold_point.0,
+            self.nav.hold_point.1,
+            self.nav.hold_point.2,
             None,
         )
     }
@@ -577,7 +643,7 @@ impl Sim {
         self.auto.do_queue.clear();
         self.auto.do_active = None;
         if cmd == 20 {
-            self.rtl = None;
+            self.nav.rtl = None;
         }
     }
 
@@ -585,7 +651,7 @@ impl Sim {
     pub(super) fn landed_in_auto(&mut self) {
         if self.auto.px4_rtl_item {
             self.auto.px4_rtl_item = false;
-            self.mode = FlightMode::Auto;
+            self.nav.mode = FlightMode::Auto;
         }
         if !self.profile.is_multirotor() || !self.auto.started {
             return;
@@ -612,12 +678,12 @@ impl Sim {
         self.auto.complete = true;
         self.auto.run = None;
         self.auto.started = false;
-        self.hold_point = (self.kin.north_m, self.kin.east_m, self.kin.alt_m);
+        self.nav.hold_point = (self.kin.north_m, self.kin.east_m, self.kin.alt_m);
         match self.profile {
             // ArduCopter reports seq 0 once its mission is complete.
             Profile::ArduCopter => self.auto.current = 0,
             Profile::ArduPlane => {
-                if self.armed && !self.kin.on_ground {
+                if self.arming.armed && !self.kin.on_ground {
                     self.text(
                         MavSeverity::MAV_SEVERITY_INFO,
                         "Mission complete, changing mode to RTL",
@@ -629,7 +695,7 @@ impl Sim {
                 if len > 0 && usize::from(self.auto.current) >= len {
                     self.auto.current = (len - 1) as u16;
                 }
-                if self.armed && !self.kin.on_ground {
+                if self.arming.armed && !self.kin.on_ground {
                     self.enter_mode(FlightMode::Loiter);
                 }
             }
@@ -650,8 +716,8 @@ impl Sim {
             self.auto.reached_repeat = (sent + 1 < 10).then_some((seq, sent + 1, next + 1000));
         }
         let cur = self.auto.current;
-        if self.last_reported_current != Some(cur) {
-            self.last_reported_current = Some(cur);
+        if self.telemetry.last_reported_current != Some(cur) {
+            self.telemetry.last_reported_current = Some(cur);
             if !self.missions.list(ListKind::Mission).is_empty() {
                 self.send_message_by_id(streams::ID_MISSION_CURRENT);
             }
@@ -675,9 +741,17 @@ impl Sim {
             .iter()
             .skip(usize::from(it.seq) + 1)
             .find(|i| is_nav(i.command as u32) && (i.x != 0 || i.y != 0))?;
-        let here = to_local_m(&self.origin, geo::e7_to_deg(it.x), geo::e7_to_deg(it.y));
-        let there = to_local_m(&self.origin, geo::e7_to_deg(next.x), geo::e7_to_deg(next.y));
-        let inbound = geo::bearing_rad(self.auto_leg_start, here);
+        let here = to_local_m(
+            &self.place.origin,
+            geo::e7_to_deg(it.x),
+            geo::e7_to_deg(it.y),
+        );
+        let there = to_local_m(
+            &self.place.origin,
+            geo::e7_to_deg(next.x),
+            geo::e7_to_deg(next.y),
+        );
+        let inbound = geo::bearing_rad(self.auto.leg.start, here);
         let outbound = geo::bearing_rad(here, there);
         Some(geo::wrap_pi(outbound - inbound).abs())
     }
@@ -699,16 +773,16 @@ impl Sim {
         {
             return g;
         }
-        if self.now_ms < self.px4_yaw_until_ms {
-            let (hn, he) = self.auto_leg_start;
+        if self.now_ms < self.auto.leg.px4_yaw_until_ms {
+            let (hn, he) = self.auto.leg.start;
             return Guidance::GoTo {
                 north_m: hn,
                 east_m: he,
-                alt_m: self.leg_start_alt_m,
+                alt_m: self.auto.leg.start_alt_m,
                 speed_m_s,
             };
         }
-        let total = dist_m(self.auto_leg_start, (north_m, east_m));
+        let total = dist_m(self.auto.leg.start, (north_m, east_m));
         if total < 1.0 {
             return g;
         }
@@ -716,7 +790,7 @@ impl Sim {
         let progress = (1.0 - left / total).clamp(0.0, 1.0);
         // Aim a little ahead so the climb keeps pace with the track.
         let ahead = (progress + 0.1).min(1.0);
-        let alt = self.leg_start_alt_m + (alt_m - self.leg_start_alt_m) * ahead;
+        let alt = self.auto.leg.start_alt_m + (alt_m - self.auto.leg.start_alt_m) * ahead;
         Guidance::GoTo {
             north_m,
             east_m,

@@ -1,31 +1,36 @@
 //! Command execution (COMMAND_LONG / COMMAND_INT), arming and mode changes, with the firmware's
-//! refusals and the STATUSTEXTs that explain them.
+//! refusals and the STATUSTEXTs that explain them. [`Arming`] holds what arming starts and the
+//! land detector and auto-disarm read back.
 
 use super::*;
+
+/// Arming and the flight it starts: when it armed, took off, touched down and was declared
+/// landed, and the motors' spool-up.
+#[derive(Debug, Default)]
+pub(super) struct Arming {
+    pub(super) armed: bool,
+    pub(super) armed_at_ms: u64,
+    pub(super) airborne_since_arm: bool,
+    pub(super) touchdown_ms: Option<u64>,
+    /// When the land detector declared the vehicle landed after its last flight.
+    pub(super) landed_ms: Option<u64>,
+    pub(super) disarmed_once: bool,
+    /// A multirotor's take-off holds on the ground until its motors have spooled up.
+    pub(super) spool_until_ms: u64,
+}
 
 impl Sim {
     pub(super) fn command(&mut self, from: MavHeader, c: Command) {
         let id = c.command as u32 as u16;
-        if let Some(d) = self
-            .deny_commands
-            .iter_mut()
-            .find(|(cmd, times, _)| *cmd == id && *times > 0)
-        {
-            d.1 -= 1;
-            let r = d.2;
+        if let Some(r) = self.scripted.take_denial(id) {
             self.outbox.push(cmd_ack(c.command, r, from));
             return;
         }
-        if let Some(d) = self
-            .in_progress
-            .iter_mut()
-            .find(|(cmd, times, _)| *cmd == id && *times > 0)
-        {
-            d.1 -= 1;
-            let due = self.now_ms + d.2;
+        if let Some(delay_ms) = self.scripted.take_in_progress(id) {
+            let due = self.now_ms + delay_ms;
             self.outbox
                 .push(cmd_ack(c.command, MavResult::MAV_RESULT_IN_PROGRESS, from));
-            self.slow_commands.push((due, from, c));
+            self.scripted.slow_commands.push((due, from, c));
             return;
         }
         self.execute_and_answer(from, c);
@@ -35,13 +40,8 @@ impl Sim {
     fn execute_and_answer(&mut self, from: MavHeader, c: Command) {
         let id = c.command as u32 as u16;
         let result = self.execute(from, &c);
-        match self
-            .acks_lost
-            .iter_mut()
-            .find(|(cmd, times)| *cmd == id && *times > 0)
-        {
-            Some(lost) => lost.1 -= 1,
-            None => self.outbox.push(cmd_ack(c.command, result, from)),
+        if !self.scripted.take_lost_ack(id) {
+            self.outbox.push(cmd_ack(c.command, result, from));
         }
         if c.command == MavCmd::MAV_CMD_REQUEST_MESSAGE && result == MavResult::MAV_RESULT_ACCEPTED
         {
@@ -58,7 +58,7 @@ impl Sim {
             let mid = c.p[0] as u32;
             self.outbox
                 .push(MavMessage::MESSAGE_INTERVAL(MESSAGE_INTERVAL_DATA {
-                    interval_us: self.streams.interval_us(mid),
+                    interval_us: self.telemetry.streams.interval_us(mid),
                     message_id: mid as u16,
                 }));
         }
@@ -125,7 +125,7 @@ impl Sim {
                     .iter()
                     .position(|i| i.command == MavCmd::MAV_CMD_DO_LAND_START);
                 match idx {
-                    Some(i) if self.armed && !self.kin.on_ground => {
+                    Some(i) if self.arming.armed && !self.kin.on_ground => {
                         if self.set_mode(FlightMode::Auto).is_err() {
                             return MAV_RESULT_FAILED;
                         }
@@ -139,21 +139,22 @@ impl Sim {
                 let speed = f64::from(c.p[1]);
                 if speed > 0.0 {
                     self.auto.speed_override_m_s = Some(speed);
-                    self.guided_speed_m_s = Some(speed);
+                    self.nav.guided_speed_m_s = Some(speed);
                 }
                 MAV_RESULT_ACCEPTED
             }
             MavCmd::MAV_CMD_DO_REPOSITION => self.cmd_reposition(c),
             MavCmd::MAV_CMD_DO_SET_HOME => {
                 if c.p[0] >= 0.5 {
-                    let (lat, lon) = to_global_deg(&self.origin, self.kin.north_m, self.kin.east_m);
-                    self.home = GeoPoint {
+                    let (lat, lon) =
+                        to_global_deg(&self.place.origin, self.kin.north_m, self.kin.east_m);
+                    self.place.home = GeoPoint {
                         lat_deg: lat,
                         lon_deg: lon,
-                        alt_amsl_m: self.origin.alt_amsl_m + self.kin.alt_m,
+                        alt_amsl_m: self.place.origin.alt_amsl_m + self.kin.alt_m,
                     };
                 } else {
-                    self.home = GeoPoint {
+                    self.place.home = GeoPoint {
                         lat_deg: c.lat_deg,
                         lon_deg: c.lon_deg,
                         alt_amsl_m: f64::from(c.alt),
@@ -163,6 +164,7 @@ impl Sim {
             }
             MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL => {
                 if self
+                    .telemetry
                     .streams
                     .set_interval(c.p[0] as u32, c.p[1], self.now_ms)
                 {
@@ -172,7 +174,7 @@ impl Sim {
                 }
             }
             MavCmd::MAV_CMD_GET_MESSAGE_INTERVAL => {
-                if self.streams.can_send(c.p[0] as u32) {
+                if self.telemetry.streams.can_send(c.p[0] as u32) {
                     MAV_RESULT_ACCEPTED
                 } else {
                     MAV_RESULT_FAILED
@@ -180,7 +182,7 @@ impl Sim {
             }
             MavCmd::MAV_CMD_REQUEST_MESSAGE => {
                 let id = c.p[0] as u32;
-                if self.streams.can_send(id) || id == streams::ID_AUTOPILOT_VERSION {
+                if self.telemetry.streams.can_send(id) || id == streams::ID_AUTOPILOT_VERSION {
                     MAV_RESULT_ACCEPTED
                 } else {
                     firmware::cannot_send_result(self.profile)
@@ -194,10 +196,10 @@ impl Sim {
     /// Carries out the IN_PROGRESS commands whose time has come.
     pub(super) fn slow_commands_due(&mut self) {
         let now = self.now_ms;
-        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.slow_commands)
+        let (due, later): (Vec<_>, Vec<_>) = std::mem::take(&mut self.scripted.slow_commands)
             .into_iter()
             .partition(|(t, _, _)| *t <= now);
-        self.slow_commands = later;
+        self.scripted.slow_commands = later;
         for (_, from, c) in due {
             self.execute_and_answer(from, c);
         }
@@ -206,34 +208,35 @@ impl Sim {
     pub(super) fn cmd_takeoff(&mut self, c: &Command) -> MavResult {
         match self.profile {
             Profile::ArduCopter => {
-                if !self.armed || self.mode != FlightMode::Guided || !self.kin.on_ground {
+                if !self.arming.armed || self.nav.mode != FlightMode::Guided || !self.kin.on_ground
+                {
                     return MavResult::MAV_RESULT_FAILED;
                 }
                 let alt = f64::from(c.alt);
                 if alt <= 0.0 {
                     return MavResult::MAV_RESULT_FAILED;
                 }
-                let alt_m = alt + (self.home.alt_amsl_m - self.origin.alt_amsl_m);
-                self.guided = Some(GuidedTarget::Takeoff { alt_m });
-                self.spool_until_ms =
+                let alt_m = alt + (self.place.home.alt_amsl_m - self.place.origin.alt_amsl_m);
+                self.nav.guided = Some(GuidedTarget::Takeoff { alt_m });
+                self.arming.spool_until_ms =
                     self.now_ms + (firmware::takeoff_spool_s(self.profile) * 1000.0) as u64;
                 MavResult::MAV_RESULT_ACCEPTED
             }
             Profile::ArduPlane => MavResult::MAV_RESULT_FAILED,
             Profile::Px4Quad => {
                 // PX4 takes the command as a switch to AUTO.TAKEOFF, armed or not.
-                if self.armed && !self.kin.on_ground {
+                if self.arming.armed && !self.kin.on_ground {
                     return MavResult::MAV_RESULT_TEMPORARILY_REJECTED;
                 }
                 let alt_m = if c.alt.is_finite() {
-                    f64::from(c.alt) - self.origin.alt_amsl_m
+                    f64::from(c.alt) - self.place.origin.alt_amsl_m
                 } else {
                     self.params.get_or("MIS_TAKEOFF_ALT", 2.5)
-                        + (self.home.alt_amsl_m - self.origin.alt_amsl_m)
+                        + (self.place.home.alt_amsl_m - self.place.origin.alt_amsl_m)
                 };
-                self.mode = FlightMode::Takeoff;
-                self.guided = Some(GuidedTarget::Takeoff { alt_m });
-                self.spool_until_ms =
+                self.nav.mode = FlightMode::Takeoff;
+                self.nav.guided = Some(GuidedTarget::Takeoff { alt_m });
+                self.arming.spool_until_ms =
                     self.now_ms + (firmware::takeoff_spool_s(self.profile) * 1000.0) as u64;
                 MavResult::MAV_RESULT_ACCEPTED
             }
@@ -243,6 +246,7 @@ impl Sim {
     pub(super) fn cmd_mission_start(&mut self, c: &Command) -> MavResult {
         if self.profile == Profile::Px4Quad {
             let valid = self
+                .auto
                 .px4_mission_valid_at_ms
                 .is_some_and(|t| self.now_ms >= t)
                 && !self.missions.list(ListKind::Mission).is_empty();
@@ -271,10 +275,10 @@ impl Sim {
     }
 
     pub(super) fn cmd_reposition(&mut self, c: &Command) -> MavResult {
-        if !self.armed || self.kin.on_ground {
+        if !self.arming.armed || self.kin.on_ground {
             return MavResult::MAV_RESULT_FAILED;
         }
-        let (n, e) = to_local_m(&self.origin, c.lat_deg, c.lon_deg);
+        let (n, e) = to_local_m(&self.place.origin, c.lat_deg, c.lon_deg);
         if !self.fence_allows((n, e)) {
             self.text(
                 MavSeverity::MAV_SEVERITY_WARNING,
@@ -283,18 +287,18 @@ impl Sim {
             return MavResult::MAV_RESULT_FAILED;
         }
         let alt_m = if c.alt.is_finite() {
-            self.alt_from_frame(c.frame, f64::from(c.alt))
+            self.place.alt_from_frame(c.frame, f64::from(c.alt))
         } else {
             self.kin.alt_m
         };
         let guided_mode = firmware::reposition_mode(self.profile);
-        if self.mode != guided_mode && self.set_mode(guided_mode).is_err() {
+        if self.nav.mode != guided_mode && self.set_mode(guided_mode).is_err() {
             return MavResult::MAV_RESULT_FAILED;
         }
         if c.p[0] > 0.0 {
-            self.guided_speed_m_s = Some(f64::from(c.p[0]));
+            self.nav.guided_speed_m_s = Some(f64::from(c.p[0]));
         }
-        self.guided = Some(GuidedTarget::GoTo {
+        self.nav.guided = Some(GuidedTarget::GoTo {
             north_m: n,
             east_m: e,
             alt_m,
@@ -312,8 +316,8 @@ impl Sim {
         };
         firmware::ArmCheck {
             time_s: self.time_s(),
-            readiness: self.readiness,
-            mode: self.mode,
+            readiness: self.boot.readiness,
+            mode: self.nav.mode,
             gps_ok: self.gps_ok(),
             mission_items,
             mission_has_land_start: list
@@ -329,7 +333,7 @@ impl Sim {
     }
 
     pub(super) fn try_arm(&mut self) -> Result<(), MavResult> {
-        if self.armed {
+        if self.arming.armed {
             return Ok(());
         }
         if let Some(reasons) = self.arm_refusal() {
@@ -338,14 +342,14 @@ impl Sim {
             }
             return Err(firmware::arm_refused_result(self.profile));
         }
-        self.armed = true;
-        self.armed_at_ms = self.now_ms;
-        self.airborne_since_arm = false;
-        self.touchdown_ms = None;
-        self.landed_ms = None;
-        self.guided = None;
-        if self.first_arm_ms.is_none() {
-            self.first_arm_ms = Some(self.now_ms);
+        self.arming.armed = true;
+        self.arming.armed_at_ms = self.now_ms;
+        self.arming.airborne_since_arm = false;
+        self.arming.touchdown_ms = None;
+        self.arming.landed_ms = None;
+        self.nav.guided = None;
+        if self.scripted.first_arm_ms.is_none() {
+            self.scripted.first_arm_ms = Some(self.now_ms);
         }
         if self.profile == Profile::ArduPlane {
             self.kin.heading_rad = 0.0;
@@ -357,7 +361,7 @@ impl Sim {
     }
 
     pub(super) fn try_disarm(&mut self, force: bool) -> MavResult {
-        if !self.armed {
+        if !self.arming.armed {
             return MavResult::MAV_RESULT_ACCEPTED;
         }
         if !self.kin.on_ground && !force {
@@ -372,11 +376,11 @@ impl Sim {
     }
 
     pub(super) fn disarm(&mut self) {
-        self.armed = false;
-        self.disarmed_once = true;
-        self.guided = None;
-        self.touchdown_ms = None;
-        self.airborne_since_arm = false;
+        self.arming.armed = false;
+        self.arming.disarmed_once = true;
+        self.nav.guided = None;
+        self.arming.touchdown_ms = None;
+        self.arming.airborne_since_arm = false;
         if self.auto.run.is_some()
             && matches!(
                 self.auto.run,
@@ -408,14 +412,14 @@ impl Sim {
                 }
             }
             Profile::ArduPlane => {
-                if self.mode == FlightMode::Initialising {
+                if self.nav.mode == FlightMode::Initialising {
                     return Err(MavResult::MAV_RESULT_FAILED);
                 }
             }
         }
         if mode == FlightMode::Auto
             && self.profile == Profile::ArduCopter
-            && self.armed
+            && self.arming.armed
             && self.kin.on_ground
             && !self.mission_starts_with_takeoff()
         {
@@ -429,8 +433,8 @@ impl Sim {
         // real vehicles (mxd-tests' push-outs), which a mode someone selects
         // replaces: mxd's RTL flies home instead of being dragged on out of
         // the fence. So does every mode the vehicle enters (`enter_mode`).
-        self.push = None;
-        if mode == self.mode {
+        self.scripted.push = None;
+        if mode == self.nav.mode {
             return Ok(());
         }
         self.enter_mode(mode);
@@ -463,19 +467,19 @@ impl Sim {
         // station's GUIDED reposition on real ArduPilot as a selected mode
         // does: chaos seed 24's copter was dragged 200 m out in the sim's
         // own fence RTL.
-        self.push = None;
-        self.mode = mode;
-        self.hold_point = (self.kin.north_m, self.kin.east_m, self.kin.alt_m);
-        self.rtl = None;
+        self.scripted.push = None;
+        self.nav.mode = mode;
+        self.nav.hold_point = (self.kin.north_m, self.kin.east_m, self.kin.alt_m);
+        self.nav.rtl = None;
         if mode != FlightMode::Takeoff {
-            self.guided = None;
+            self.nav.guided = None;
         }
-        self.plane_mem = PlaneMemory::default();
+        self.nav.plane_mem = PlaneMemory::default();
         match mode {
             FlightMode::Rtl => {
-                self.first_rtl_ms.get_or_insert(self.now_ms);
-                self.rtl = Some(self.new_rtl());
-                if self.profile == Profile::Px4Quad && self.armed && !self.kin.on_ground {
+                self.scripted.first_rtl_ms.get_or_insert(self.now_ms);
+                self.nav.rtl = Some(self.new_rtl());
+                if self.profile == Profile::Px4Quad && self.arming.armed && !self.kin.on_ground {
                     self.px4_rtl_texts();
                 }
             }

@@ -3,6 +3,8 @@
 //! kinematic model. Pure and deterministic: `handle` takes a decoded message,
 //! `step` advances sim time by one fixed physics tick, and everything the
 //! vehicle says is collected in an outbox. The network shell owns the clock.
+//! [`Sim`] keeps the clock, the outbox, the kinematics, the parameters and the mission lists;
+//! the rest is one struct per seam, each defined by the child module that keeps it.
 
 // Guarding each message arm with `if targets_us(..)` reads better than match guards here.
 #![allow(clippy::collapsible_match)]
@@ -28,8 +30,16 @@ use crate::mission::{self, Ctx, Item, ListKind, MissionEvent, MissionServer};
 use crate::mode::FlightMode;
 use crate::params::Params;
 use crate::physics::{self, Drift, Guidance, Kinematics, Limits, PlaneMemory};
-use crate::scenario::{DenyResult, MissionKind, PilotKind, Scenario, Trigger};
+use crate::scenario::{DenyResult, MissionKind, PilotKind, RejectStage, Scenario, Trigger};
 use crate::streams::{self, Streams};
+
+use auto::{AutoExec, ItemRun};
+use commands::Arming;
+use failsafe::Failsafe;
+use guidance::{GuidedTarget, Nav};
+use rtl::{Rtl, RtlStage};
+use scripted::{Boot, Scripted};
+use telemetry::Telemetry;
 
 /// Fixed physics step: 50 Hz in sim time.
 pub const STEP_MS: u64 = 20;
@@ -70,174 +80,52 @@ pub struct Snapshot {
     pub home: GeoPoint,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum RtlStage {
-    Climb,
-    Return,
-    LoiterAbove {
-        until_ms: u64,
-    },
-    Descend,
-    /// Fixed-wing: circle the return point forever.
-    Circle,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Rtl {
-    stage: RtlStage,
-    target: (f64, f64),
-    alt_m: f64,
-    start: (f64, f64),
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum GuidedTarget {
-    Takeoff {
-        alt_m: f64,
-    },
-    GoTo {
-        north_m: f64,
-        east_m: f64,
-        alt_m: f64,
-    },
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-enum ItemRun {
-    /// Flying to / doing the item.
-    Active(Guidance),
-    /// Arrived; waiting until the hold time is over.
-    Holding { until_ms: u64, g: Guidance },
-    /// Copter NAV_LAND with a position: fly there first, then descend.
-    Approach { n: f64, e: f64 },
-    /// Nested RTL (NAV_RETURN_TO_LAUNCH).
-    Rtl,
-}
-
-#[derive(Debug, Clone, Default)]
-struct AutoExec {
-    /// The NAV item being flown (what MISSION_CURRENT reports); DO items never become current.
-    current: u16,
-    run: Option<ItemRun>,
-    /// A NAV item is loaded (ArduPilot `nav_cmd_loaded`); false until AUTO starts or resumes.
-    started: bool,
-    complete: bool,
-    jumps_done: HashMap<u16, u16>,
-    speed_override_m_s: Option<f64>,
-    /// DO items after the first one between two NAV items: started one per step.
-    do_queue: std::collections::VecDeque<u16>,
-    /// The DO / CONDITION item started and not yet verified.
-    do_active: Option<DoRun>,
-    /// MISSION_ITEM_REACHED to send at the end of this step: one slot, the last one wins
-    /// (ArduPilot's deferred message; PX4's mission_result).
-    reached_slot: Option<u16>,
-    /// PX4 repeats the last REACHED at 1 Hz, ten times: (seq, sent, next send).
-    reached_repeat: Option<(u16, u8, u64)>,
-    /// PX4 flies a mission RTL item in RTL mode and shows MISSION again once it has landed.
-    px4_rtl_item: bool,
-}
-
-#[derive(Debug, Clone, Copy)]
-struct DoRun {
-    seq: u16,
-    /// CONDITION_DELAY: done at this time.
-    until_ms: Option<u64>,
-    /// CONDITION_DISTANCE: done within this distance of the NAV item's target.
-    within_m: Option<f64>,
-}
-
-#[derive(Debug, Clone)]
-enum FenceShape {
-    Polygon {
-        inclusion: bool,
-        vertices: Vec<(f64, f64)>,
-    },
-    Circle {
-        inclusion: bool,
-        centre: (f64, f64),
-        radius_m: f64,
-    },
-}
-
-#[derive(Debug, Clone, Copy)]
-struct Push {
-    target: (f64, f64),
-    speed_m_s: f64,
-}
-
-/// One simulated vehicle.
+/// One simulated vehicle: its clock and link, the kinematic state, and one
+/// struct per seam, each owned by the child module that keeps it.
 #[derive(Debug)]
 pub struct Sim {
-    boot_unix_us: u64,
     profile: Profile,
-    readiness: Readiness,
-    origin: GeoPoint,
-    home: GeoPoint,
-    scenario: Scenario,
     now_ms: u64,
-    kin: Kinematics,
-    plane_mem: PlaneMemory,
-    limits: Limits,
-    armed: bool,
-    mode: FlightMode,
-    params: Params,
-    missions: MissionServer,
-    streams: Streams,
+    /// Everything said since the network shell last drained it.
     outbox: Vec<MavMessage>,
-    guided: Option<GuidedTarget>,
-    hold_point: (f64, f64, f64),
-    rtl: Option<Rtl>,
+    kin: Kinematics,
+    place: Place,
+    params: Params,
+    /// The mission, fence and rally lists and their transfer protocol.
+    missions: MissionServer,
+    boot: Boot,
+    arming: Arming,
+    nav: Nav,
     auto: AutoExec,
-    fence: Vec<FenceShape>,
-    fence_breached: bool,
-    consumed_mah: f64,
-    current_a: f64,
-    armed_at_ms: u64,
-    airborne_since_arm: bool,
-    touchdown_ms: Option<u64>,
-    guided_speed_m_s: Option<f64>,
-    px4_mission_valid_at_ms: Option<u64>,
-    last_gcs_heartbeat_ms: Option<u64>,
-    gcs_failsafe: bool,
-    gps_lost_since_ms: Option<u64>,
-    reject_uploads: Vec<(
-        MissionKind,
-        u32,
-        MavMissionResult,
-        crate::scenario::RejectStage,
-    )>,
-    deny_commands: Vec<(u16, u32, MavResult)>,
-    /// Scenario: (command, times) whose COMMAND_ACK is lost.
-    acks_lost: Vec<(u16, u32)>,
-    /// Scenario: (command, times, delay ms) answered IN_PROGRESS first.
-    in_progress: Vec<(u16, u32, u64)>,
-    /// Commands answered IN_PROGRESS, carried out at the time given.
-    slow_commands: Vec<(u64, MavHeader, Command)>,
-    pending_pushes: Vec<crate::scenario::Push>,
-    push: Option<Push>,
-    pilot_fired: Vec<bool>,
-    first_upload_ms: Option<u64>,
-    first_arm_ms: Option<u64>,
-    /// When the vehicle first entered RTL, for `rtl+…` triggers.
-    first_rtl_ms: Option<u64>,
-    announced_boot: bool,
-    announced_prearm: bool,
-    announced_position: bool,
-    last_reported_current: Option<u16>,
-    text_id: u16,
-    disarmed_once: bool,
-    /// Where the current mission leg began (horizontal position, altitude above the origin).
-    auto_leg_start: (f64, f64),
-    leg_start_alt_m: f64,
-    /// A multirotor's take-off holds on the ground until its motors have spooled up.
-    spool_until_ms: u64,
-    /// When the land detector declared the vehicle landed after its last flight.
-    landed_ms: Option<u64>,
-    /// PX4 holds while it yaws towards a new waypoint; the heading it last faced.
-    px4_yaw_until_ms: u64,
-    px4_heading_rad: f64,
+    failsafe: Failsafe,
+    scripted: Scripted,
+    telemetry: Telemetry,
     /// MAVLink 2 signing of the vehicle's link (ArduPilot only).
     signing: crate::signing::Signing,
+}
+
+/// The fixed origin of the local frame and the vehicle's home.
+#[derive(Debug, Clone, Copy)]
+struct Place {
+    origin: GeoPoint,
+    home: GeoPoint,
+}
+
+impl Place {
+    /// Home in the local frame (north, east metres from the origin).
+    fn home_local(&self) -> (f64, f64) {
+        to_local_m(&self.origin, self.home.lat_deg, self.home.lon_deg)
+    }
+
+    /// Converts an item/command altitude to height above the origin.
+    fn alt_from_frame(&self, frame: MavFrame, z: f64) -> f64 {
+        match frame {
+            MavFrame::MAV_FRAME_GLOBAL | MavFrame::MAV_FRAME_GLOBAL_INT => {
+                z - self.origin.alt_amsl_m
+            }
+            _ => z + (self.home.alt_amsl_m - self.origin.alt_amsl_m),
+        }
+    }
 }
 
 fn statustext(severity: MavSeverity, text: &str) -> MavMessage {
@@ -282,90 +170,23 @@ impl Sim {
         let sc = &cfg.scenario;
         let mut sim = Sim {
             profile: cfg.profile,
-            readiness: cfg.readiness(),
-            boot_unix_us: cfg.boot_unix_us,
-            signing: crate::signing::Signing::default(),
-            origin: cfg.home,
-            home: cfg.home,
-            scenario: sc.clone(),
             now_ms: 0,
+            outbox: Vec::new(),
             kin: Kinematics::at_origin(),
-            plane_mem: PlaneMemory::default(),
-            limits: if cfg.profile == Profile::ArduPlane {
-                Limits::plane()
-            } else {
-                Limits::copter()
+            place: Place {
+                origin: cfg.home,
+                home: cfg.home,
             },
-            armed: false,
-            mode,
             params: Params::defaults(cfg.profile, capacity_mah),
             missions: MissionServer::new(cfg.profile),
-            streams: Streams::new(cfg.profile),
-            outbox: Vec::new(),
-            guided: None,
-            hold_point: (0.0, 0.0, 0.0),
-            rtl: None,
+            boot: Boot::new(cfg.boot_unix_us, cfg.readiness()),
+            arming: Arming::default(),
+            nav: Nav::new(cfg.profile, mode),
             auto: AutoExec::default(),
-            fence: Vec::new(),
-            fence_breached: false,
-            consumed_mah: sc.battery.consumed_at_boot_mah.unwrap_or(0.0),
-            current_a: 0.0,
-            armed_at_ms: 0,
-            airborne_since_arm: false,
-            touchdown_ms: None,
-            guided_speed_m_s: None,
-            px4_mission_valid_at_ms: None,
-            last_gcs_heartbeat_ms: None,
-            gcs_failsafe: false,
-            gps_lost_since_ms: None,
-            reject_uploads: sc
-                .mission_reject
-                .iter()
-                .map(|r| (r.kind, r.times, mission_result_from_u8(r.ack), r.stage))
-                .collect(),
-            deny_commands: sc
-                .deny_command
-                .iter()
-                .map(|d| {
-                    let r = match d.result {
-                        DenyResult::Denied => MavResult::MAV_RESULT_DENIED,
-                        DenyResult::Failed => MavResult::MAV_RESULT_FAILED,
-                        DenyResult::TemporarilyRejected => {
-                            MavResult::MAV_RESULT_TEMPORARILY_REJECTED
-                        }
-                    };
-                    (d.command, d.times, r)
-                })
-                .collect(),
-            acks_lost: sc
-                .command_ack_lost
-                .iter()
-                .map(|c| (c.command, c.times))
-                .collect(),
-            in_progress: sc
-                .command_in_progress
-                .iter()
-                .map(|c| (c.command, c.times, c.after.as_millis() as u64))
-                .collect(),
-            slow_commands: Vec::new(),
-            pending_pushes: sc.push.clone(),
-            push: None,
-            pilot_fired: vec![false; sc.pilot.len()],
-            first_upload_ms: None,
-            first_arm_ms: None,
-            first_rtl_ms: None,
-            announced_boot: false,
-            announced_prearm: false,
-            announced_position: false,
-            last_reported_current: None,
-            text_id: 0,
-            disarmed_once: false,
-            auto_leg_start: (0.0, 0.0),
-            leg_start_alt_m: 0.0,
-            spool_until_ms: 0,
-            landed_ms: None,
-            px4_yaw_until_ms: 0,
-            px4_heading_rad: 0.0,
+            failsafe: Failsafe::new(sc),
+            scripted: Scripted::new(sc),
+            telemetry: Telemetry::new(cfg.profile),
+            signing: crate::signing::Signing::default(),
         };
         for r in &cfg.scenario.mission_request_order {
             let kind = match r.kind {
@@ -398,13 +219,13 @@ impl Sim {
             self.outbox.push(statustext(severity, &text));
             return;
         }
-        self.text_id = self.text_id.wrapping_add(1).max(1);
+        self.telemetry.text_id = self.telemetry.text_id.wrapping_add(1).max(1);
         let bytes = text.as_bytes();
         for (i, chunk) in bytes.chunks(50).enumerate() {
             self.outbox.push(MavMessage::STATUSTEXT(STATUSTEXT_DATA {
                 severity,
                 text: String::from_utf8_lossy(chunk).as_ref().into(),
-                id: self.text_id,
+                id: self.telemetry.text_id,
                 chunk_seq: i as u8,
             }));
         }
@@ -429,7 +250,7 @@ impl Sim {
         if !self.is_ap() {
             return;
         }
-        if self.armed {
+        if self.arming.armed {
             self.text(
                 MavSeverity::MAV_SEVERITY_ALERT,
                 "ERROR: Won't setup signing when armed",
@@ -455,7 +276,7 @@ impl Sim {
             return frame;
         }
         self.signing
-            .on_gps_time(self.boot_unix_us + self.now_ms * 1_000);
+            .on_gps_time(self.boot.unix_us + self.now_ms * 1_000);
         self.signing.sign(frame)
     }
 
@@ -480,7 +301,7 @@ impl Sim {
     /// Before its first message the vehicle neither talks nor listens (PX4's MAVLink module
     /// starts after the others).
     fn silent(&self) -> bool {
-        self.time_s() < self.readiness.first_message_s
+        self.time_s() < self.boot.readiness.first_message_s
     }
 
     /// Takes everything the vehicle has said since the last call.
@@ -489,17 +310,23 @@ impl Sim {
     }
 
     fn prearm_ready(&self) -> bool {
-        self.time_s() >= self.readiness.prearm_s && self.gps_ok()
+        self.time_s() >= self.boot.readiness.prearm_s && self.gps_ok()
     }
     fn gps_ok(&self) -> bool {
         let t = self.time_s();
-        !self.scenario.gps_loss.iter().any(|w| w.contains(t))
+        !self
+            .scripted
+            .scenario
+            .gps_loss
+            .iter()
+            .any(|w| w.contains(t))
     }
 
     /// How long the current scenario GPS outage has lasted, if GPS is out now.
     fn gps_lost_for_s(&self) -> Option<f64> {
         let t = self.time_s();
-        self.scenario
+        self.scripted
+            .scenario
             .gps_loss
             .iter()
             .filter(|w| w.contains(t))
@@ -511,40 +338,31 @@ impl Sim {
     pub fn ekf_report(&self) -> ekf::EkfReport {
         ekf::report(&ekf::EkfInputs {
             time_s: self.time_s(),
-            readiness: self.readiness,
+            readiness: self.boot.readiness,
             gps_lost_for_s: self.gps_lost_for_s(),
             airspeed_aiding: self.profile == Profile::ArduPlane && !self.kin.on_ground,
         })
     }
 
-    fn home_local(&self) -> (f64, f64) {
-        to_local_m(&self.origin, self.home.lat_deg, self.home.lon_deg)
-    }
-    /// Converts an item/command altitude to height above the origin.
-    fn alt_from_frame(&self, frame: MavFrame, z: f64) -> f64 {
-        match frame {
-            MavFrame::MAV_FRAME_GLOBAL | MavFrame::MAV_FRAME_GLOBAL_INT => {
-                z - self.origin.alt_amsl_m
-            }
-            _ => z + (self.home.alt_amsl_m - self.origin.alt_amsl_m),
-        }
-    }
     fn rel_home_alt(&self) -> f64 {
-        self.kin.alt_m + self.origin.alt_amsl_m - self.home.alt_amsl_m
+        self.kin.alt_m + self.place.origin.alt_amsl_m - self.place.home.alt_amsl_m
     }
 
     pub fn landed_state(&self) -> LandedState {
         if self.kin.on_ground {
             // Touched down but not yet declared landed: still landing.
-            if self.armed && self.airborne_since_arm && self.landed_ms.is_none() {
+            if self.arming.armed
+                && self.arming.airborne_since_arm
+                && self.arming.landed_ms.is_none()
+            {
                 return LandedState::Landing;
             }
             return LandedState::OnGround;
         }
-        let landing = match self.mode {
+        let landing = match self.nav.mode {
             FlightMode::Land => true,
             FlightMode::Rtl => matches!(
-                self.rtl,
+                self.nav.rtl,
                 Some(Rtl {
                     stage: RtlStage::Descend,
                     ..
@@ -553,7 +371,7 @@ impl Sim {
             FlightMode::Auto => {
                 matches!(self.auto.run, Some(ItemRun::Active(Guidance::Land { .. })))
                     || matches!(
-                        self.rtl,
+                        self.nav.rtl,
                         Some(Rtl {
                             stage: RtlStage::Descend,
                             ..
@@ -565,7 +383,7 @@ impl Sim {
         if landing {
             return LandedState::Landing;
         }
-        if !self.airborne_since_arm {
+        if !self.arming.airborne_since_arm {
             return LandedState::Takeoff;
         }
         LandedState::InAir
@@ -575,41 +393,42 @@ impl Sim {
         let cap = self
             .params
             .get_or("BATT_CAPACITY", self.params.get_or("BAT1_CAPACITY", 3300.0));
-        (100.0 * (1.0 - self.consumed_mah / cap))
+        (100.0 * (1.0 - self.failsafe.consumed_mah / cap))
             .clamp(0.0, 100.0)
             .floor() as u8
     }
 
     fn battery_voltage_v(&self) -> f64 {
-        if self.scenario.battery.voltage_sag {
+        if self.scripted.scenario.battery.voltage_sag {
             let cap = self.params.get_or("BATT_CAPACITY", 3300.0);
-            12.6 - 0.01 * self.current_a - 1.5 * (self.consumed_mah / cap).min(1.0)
+            12.6 - 0.01 * self.failsafe.current_a
+                - 1.5 * (self.failsafe.consumed_mah / cap).min(1.0)
         } else {
             12.6
         }
     }
 
     pub fn snapshot(&self) -> Snapshot {
-        let (lat, lon) = to_global_deg(&self.origin, self.kin.north_m, self.kin.east_m);
+        let (lat, lon) = to_global_deg(&self.place.origin, self.kin.north_m, self.kin.east_m);
         Snapshot {
             time_s: self.time_s(),
             lat_deg: lat,
             lon_deg: lon,
             alt_rel_m: self.rel_home_alt(),
-            alt_amsl_m: self.origin.alt_amsl_m + self.kin.alt_m,
+            alt_amsl_m: self.place.origin.alt_amsl_m + self.kin.alt_m,
             ground_speed_m_s: self.kin.ground_speed_m_s(),
             heading_deg: self.kin.heading_rad.to_degrees().rem_euclid(360.0),
-            armed: self.armed,
-            mode: self.mode,
-            custom_mode: self.mode.custom_mode(self.profile),
+            armed: self.arming.armed,
+            mode: self.nav.mode,
+            custom_mode: self.nav.mode.custom_mode(self.profile),
             landed: self.landed_state(),
             battery_remaining_pct: self.battery_remaining_pct(),
-            consumed_mah: self.consumed_mah,
+            consumed_mah: self.failsafe.consumed_mah,
             mission_current: self.auto.current,
             mission_count: self.missions.wire_count(ListKind::Mission),
             mission_complete: self.auto.complete,
-            fence_breached: self.fence_breached,
-            home: self.home,
+            fence_breached: self.failsafe.fence_breached,
+            home: self.place.home,
         }
     }
 
@@ -625,7 +444,7 @@ impl Sim {
             MavMessage::HEARTBEAT(_) => {
                 let gcs_sysid = self.params.get_or("MAV_GCS_SYSID", 255.0) as u32;
                 if from.system_id == gcs_sysid {
-                    self.last_gcs_heartbeat_ms = Some(self.now_ms);
+                    self.failsafe.last_gcs_heartbeat_ms = Some(self.now_ms);
                 }
             }
             MavMessage::COMMAND_LONG(c) => {
@@ -676,7 +495,8 @@ impl Sim {
                 if !self.targets_us(m.target_system) {
                     return;
                 }
-                let inject = ListKind::from_wire(m.mission_type).and_then(|k| self.take_reject(k));
+                let inject =
+                    ListKind::from_wire(m.mission_type).and_then(|k| self.scripted.take_reject(k));
                 let mut out = Vec::new();
                 let ev = self.missions.on_count(from, m, &ctx, inject, &mut out);
                 self.outbox.extend(out);
@@ -761,14 +581,18 @@ impl Sim {
                 }
             }
             MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => {
-                if self.targets_us(m.target_system) && self.mode == FlightMode::Guided && self.armed
+                if self.targets_us(m.target_system)
+                    && self.nav.mode == FlightMode::Guided
+                    && self.arming.armed
                 {
                     let (n, e) = to_local_m(
-                        &self.origin,
+                        &self.place.origin,
                         geo::e7_to_deg(m.lat_int),
                         geo::e7_to_deg(m.lon_int),
                     );
-                    let alt = self.alt_from_frame(m.coordinate_frame, f64::from(m.alt));
+                    let alt = self
+                        .place
+                        .alt_from_frame(m.coordinate_frame, f64::from(m.alt));
                     if !self.fence_allows((n, e)) {
                         self.text(
                             MavSeverity::MAV_SEVERITY_WARNING,
@@ -776,7 +600,7 @@ impl Sim {
                         );
                         return;
                     }
-                    self.guided = Some(GuidedTarget::GoTo {
+                    self.nav.guided = Some(GuidedTarget::GoTo {
                         north_m: n,
                         east_m: e,
                         alt_m: alt,
@@ -846,8 +670,10 @@ impl Sim {
     fn mission_ctx(&self) -> Ctx {
         Ctx {
             now_ms: self.now_ms,
-            home: self.home,
-            mission_running: self.mode == FlightMode::Auto && self.armed && !self.auto.complete,
+            home: self.place.home,
+            mission_running: self.nav.mode == FlightMode::Auto
+                && self.arming.armed
+                && !self.auto.complete,
         }
     }
 
@@ -857,8 +683,8 @@ impl Sim {
                 kind: ListKind::Mission,
                 ..
             } => {
-                if self.first_upload_ms.is_none() {
-                    self.first_upload_ms = Some(self.now_ms);
+                if self.scripted.first_upload_ms.is_none() {
+                    self.scripted.first_upload_ms = Some(self.now_ms);
                 }
                 self.auto.run = None;
                 self.auto.started = false;
@@ -867,7 +693,7 @@ impl Sim {
                 self.auto.do_active = None;
                 if self.profile == Profile::Px4Quad {
                     // Real PX4 took the new mission for MISSION_START within 0.8 s.
-                    self.px4_mission_valid_at_ms = Some(self.now_ms + 600);
+                    self.auto.px4_mission_valid_at_ms = Some(self.now_ms + 600);
                     self.auto.current = 0;
                     self.auto.complete = false;
                 }
@@ -875,8 +701,10 @@ impl Sim {
             MissionEvent::Cleared {
                 kind: ListKind::Mission,
             } => {
-                self.auto = AutoExec::default();
-                self.px4_mission_valid_at_ms = None;
+                self.auto = AutoExec {
+                    leg: self.auto.leg,
+                    ..AutoExec::default()
+                };
             }
             MissionEvent::Uploaded {
                 kind: ListKind::Fence,
@@ -885,8 +713,8 @@ impl Sim {
             | MissionEvent::Cleared {
                 kind: ListKind::Fence,
             } => {
-                self.fence = self.parse_fence();
-                self.fence_breached = false;
+                self.failsafe
+                    .load_fence(self.missions.list(ListKind::Fence), &self.place.origin);
             }
             _ => {}
         }
@@ -921,18 +749,18 @@ impl Sim {
 
         let mut g = self.guidance();
         if matches!(g, Guidance::Takeoff { .. })
-            && self.now_ms < self.spool_until_ms
+            && self.now_ms < self.arming.spool_until_ms
             && self.kin.on_ground
         {
             // Motors spooling up: still on the ground.
             g = Guidance::Idle;
         }
         let drift = self.drift();
-        if let Some(p) = self.push {
+        if let Some(p) = self.scripted.push {
             let here = self.kin.pos_ne();
             let d = dist_m(here, p.target);
             if d <= 1.0 {
-                self.push = None;
+                self.scripted.push = None;
             } else {
                 let b = geo::bearing_rad(here, p.target);
                 let step = (p.speed_m_s * STEP_S).min(d);
@@ -948,15 +776,15 @@ impl Sim {
                 .unwrap_or_else(|| self.cruise_speed());
             physics::step_fixed_wing(
                 &mut self.kin,
-                &mut self.plane_mem,
+                &mut self.nav.plane_mem,
                 &g,
-                &self.limits,
+                &self.nav.limits,
                 cruise,
                 drift,
                 STEP_S,
             );
         } else {
-            let lim = firmware::multirotor_limits(self.profile, &self.params, self.limits);
+            let lim = firmware::multirotor_limits(self.profile, &self.params, self.nav.limits);
             let g = match g {
                 Guidance::GoTo {
                     north_m,

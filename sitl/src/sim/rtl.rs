@@ -1,12 +1,33 @@
 //! Return to launch: the climb, return, loiter-above and descent stages (a plane circles).
+//! The [`Rtl`] in progress sits in [`Nav`] beside the other mode targets.
 
 use super::*;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) enum RtlStage {
+    Climb,
+    Return,
+    LoiterAbove {
+        until_ms: u64,
+    },
+    Descend,
+    /// Fixed-wing: circle the return point forever.
+    Circle,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Rtl {
+    pub(super) stage: RtlStage,
+    pub(super) target: (f64, f64),
+    pub(super) alt_m: f64,
+    pub(super) start: (f64, f64),
+}
 
 impl Sim {
     pub(super) fn new_rtl(&mut self) -> Rtl {
         let here = self.kin.pos_ne();
-        let mut target = self.home_local();
-        let mut dest_off = self.home.alt_amsl_m - self.origin.alt_amsl_m;
+        let mut target = self.place.home_local();
+        let mut dest_off = self.place.home.alt_amsl_m - self.place.origin.alt_amsl_m;
         if self.is_ap() {
             let include_home = self.params.get_or("RALLY_INCL_HOME", 1.0) != 0.0;
             let mut best = if include_home {
@@ -15,7 +36,7 @@ impl Sim {
                 None
             };
             for r in self.missions.list(ListKind::Rally) {
-                let p = to_local_m(&self.origin, geo::e7_to_deg(r.x), geo::e7_to_deg(r.y));
+                let p = to_local_m(&self.place.origin, geo::e7_to_deg(r.x), geo::e7_to_deg(r.y));
                 let d = dist_m(here, p);
                 if best.is_none_or(|b| d < b) {
                     best = Some(d);
@@ -41,7 +62,7 @@ impl Sim {
     }
 
     pub(super) fn rtl_guidance(&mut self) -> Guidance {
-        let Some(mut rtl) = self.rtl else {
+        let Some(mut rtl) = self.nav.rtl else {
             return self.mode_guidance_simple();
         };
         let speed = self.cruise_speed();
@@ -108,7 +129,7 @@ impl Sim {
                 }
             }
         };
-        self.rtl = Some(rtl);
+        self.nav.rtl = Some(rtl);
         if descending && self.profile == Profile::Px4Quad {
             self.text(MavSeverity::MAV_SEVERITY_INFO, "RTL: land at destination");
         }
@@ -132,7 +153,7 @@ impl Sim {
             if r.command != MavCmd::MAV_CMD_NAV_RALLY_POINT {
                 continue;
             }
-            let p = to_local_m(&self.origin, geo::e7_to_deg(r.x), geo::e7_to_deg(r.y));
+            let p = to_local_m(&self.place.origin, geo::e7_to_deg(r.x), geo::e7_to_deg(r.y));
             if dist_m(p, home) <= 10.0 {
                 continue;
             }
@@ -146,7 +167,7 @@ impl Sim {
             let d = dist_m(here, p);
             if d + 2.0 < best {
                 best = d;
-                chosen = readable.then(|| (p, self.alt_from_frame(r.frame, f64::from(r.z))));
+                chosen = readable.then(|| (p, self.place.alt_from_frame(r.frame, f64::from(r.z))));
             }
         }
         for _ in 0..unsupported {
@@ -160,10 +181,10 @@ impl Sim {
 
     /// PX4's RTL announcements.
     pub(super) fn px4_rtl_texts(&mut self) {
-        let Some(rtl) = self.rtl else { return };
-        let home_off = self.home.alt_amsl_m - self.origin.alt_amsl_m;
+        let Some(rtl) = self.nav.rtl else { return };
+        let home_off = self.place.home.alt_amsl_m - self.place.origin.alt_amsl_m;
         let above = (rtl.alt_m - home_off).round() as i64;
-        let amsl = (self.origin.alt_amsl_m + rtl.alt_m).round() as i64;
+        let amsl = (self.place.origin.alt_amsl_m + rtl.alt_m).round() as i64;
         self.text(MavSeverity::MAV_SEVERITY_INFO, "Returning to launch");
         self.text(
             MavSeverity::MAV_SEVERITY_INFO,

@@ -1,14 +1,33 @@
 //! Outgoing telemetry: the stream scheduler's due messages and each message's builder.
+//! [`Telemetry`] holds the scheduler and what the vehicle last said (text id, MISSION_CURRENT).
 
 use super::*;
 
+/// The stream scheduler, the chunked-STATUSTEXT id and the MISSION_CURRENT last reported.
+#[derive(Debug)]
+pub(super) struct Telemetry {
+    pub(super) streams: Streams,
+    pub(super) text_id: u16,
+    pub(super) last_reported_current: Option<u16>,
+}
+
+impl Telemetry {
+    pub(super) fn new(profile: Profile) -> Self {
+        Telemetry {
+            streams: Streams::new(profile),
+            text_id: 0,
+            last_reported_current: None,
+        }
+    }
+}
+
 impl Sim {
     pub(super) fn periodic(&mut self) {
-        for id in self.streams.due(self.now_ms) {
+        for id in self.telemetry.streams.due(self.now_ms) {
             self.send_message_by_id(id);
         }
         if let Some(every) = firmware::disarmed_home_resend_ms(self.profile)
-            && !self.armed
+            && !self.arming.armed
             && self.now_ms.is_multiple_of(every)
         {
             // Before home is set the builder sends nothing, as for the stream.
@@ -35,34 +54,34 @@ impl Sim {
             self.profile,
             &firmware::SensorInputs {
                 time_s: self.time_s(),
-                readiness: self.readiness,
+                readiness: self.boot.readiness,
                 gps_lost: !self.gps_ok(),
-                mode: self.mode,
-                armed: self.armed,
+                mode: self.nav.mode,
+                armed: self.arming.armed,
                 prearm_ok: self.arm_refusal().is_none(),
-                fence_uploaded: !self.fence.is_empty(),
+                fence_uploaded: !self.failsafe.fence.is_empty(),
                 fence_enabled: self.fence_enabled(),
-                fence_breached: self.fence_breached,
-                logging: self.armed || !self.disarmed_once,
+                fence_breached: self.failsafe.fence_breached,
+                logging: self.arming.armed || !self.arming.disarmed_once,
             },
         )
     }
 
     pub(super) fn build(&self, id: u32) -> Option<MavMessage> {
-        let (lat, lon) = to_global_deg(&self.origin, self.kin.north_m, self.kin.east_m);
-        let alt_amsl = self.origin.alt_amsl_m + self.kin.alt_m;
+        let (lat, lon) = to_global_deg(&self.place.origin, self.kin.north_m, self.kin.east_m);
+        let alt_amsl = self.place.origin.alt_amsl_m + self.kin.alt_m;
         let heading_deg = self.kin.heading_rad.to_degrees().rem_euclid(360.0);
         let time_boot_ms = self.now_ms as u32;
         let remaining = self.battery_remaining_pct() as i8;
         let voltage_mv = (self.battery_voltage_v() * 1000.0) as u16;
-        let current_ca = (self.current_a * 100.0) as i16;
+        let current_ca = (self.failsafe.current_a * 100.0) as i16;
         Some(match id {
             streams::ID_HEARTBEAT => MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: self.mode.custom_mode(self.profile),
+                custom_mode: self.nav.mode.custom_mode(self.profile),
                 mavtype: firmware::identity(self.profile).0,
                 autopilot: firmware::identity(self.profile).1,
-                base_mode: self.mode.base_mode(self.profile, self.armed),
-                system_status: if self.armed {
+                base_mode: self.nav.mode.base_mode(self.profile, self.arming.armed),
+                system_status: if self.arming.armed {
                     MavState::MAV_STATE_ACTIVE
                 } else {
                     MavState::MAV_STATE_STANDBY
@@ -83,14 +102,14 @@ impl Sim {
                 })
             }
             streams::ID_SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
-                time_unix_usec: self.boot_unix_us + self.now_ms * 1000,
+                time_unix_usec: self.boot.unix_us + self.now_ms * 1000,
                 time_boot_ms,
             }),
             streams::ID_GPS_RAW_INT => {
                 let fix = firmware::gps_fix_type(
                     self.profile,
                     self.time_s(),
-                    &self.readiness,
+                    &self.boot.readiness,
                     !self.gps_ok(),
                 );
                 let ok = fix as u8 >= GpsFixType::GPS_FIX_TYPE_3D_FIX as u8;
@@ -125,11 +144,13 @@ impl Sim {
             }),
             // Before it has a position PX4 sends nothing, ArduPilot zeros.
             streams::ID_GLOBAL_POSITION_INT
-                if self.time_s() < self.readiness.position_shown_s && !self.is_ap() =>
+                if self.time_s() < self.boot.readiness.position_shown_s && !self.is_ap() =>
             {
                 return None;
             }
-            streams::ID_GLOBAL_POSITION_INT if self.time_s() < self.readiness.position_shown_s => {
+            streams::ID_GLOBAL_POSITION_INT
+                if self.time_s() < self.boot.readiness.position_shown_s =>
+            {
                 MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
                     time_boot_ms,
                     hdg: u16::MAX,
@@ -158,7 +179,7 @@ impl Sim {
                     MissionState::MISSION_STATE_NO_MISSION
                 } else if self.auto.complete {
                     MissionState::MISSION_STATE_COMPLETE
-                } else if self.mode == FlightMode::Auto && self.auto.started {
+                } else if self.nav.mode == FlightMode::Auto && self.auto.started {
                     MissionState::MISSION_STATE_ACTIVE
                 } else if self.auto.current > self.first_index() {
                     MissionState::MISSION_STATE_PAUSED
@@ -169,7 +190,7 @@ impl Sim {
                     seq: self.auto.current,
                     total: count,
                     mission_state: state,
-                    mission_mode: u8::from(self.mode == FlightMode::Auto),
+                    mission_mode: u8::from(self.nav.mode == FlightMode::Auto),
                     ..Default::default()
                 })
             }
@@ -179,7 +200,7 @@ impl Sim {
                 alt: alt_amsl as f32,
                 climb: self.kin.vu_m_s as f32,
                 heading: heading_deg as i16,
-                throttle: if self.armed && !self.kin.on_ground {
+                throttle: if self.arming.armed && !self.kin.on_ground {
                     45
                 } else {
                     0
@@ -189,8 +210,8 @@ impl Sim {
                 let mut voltages = [u16::MAX; 10];
                 voltages[0] = voltage_mv;
                 MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-                    current_consumed: self.consumed_mah as i32,
-                    energy_consumed: (self.consumed_mah * 12.6 * 3.6 / 100.0) as i32,
+                    current_consumed: self.failsafe.consumed_mah as i32,
+                    energy_consumed: (self.failsafe.consumed_mah * 12.6 * 3.6 / 100.0) as i32,
                     temperature: i16::MAX,
                     voltages,
                     current_battery: current_ca,
@@ -206,12 +227,12 @@ impl Sim {
                     ..Default::default()
                 })
             }
-            streams::ID_HOME_POSITION if self.time_s() < self.readiness.home_s => return None,
+            streams::ID_HOME_POSITION if self.time_s() < self.boot.readiness.home_s => return None,
             // A local position once there is a position fix (ArduPilot: its GPS fix).
             streams::ID_LOCAL_POSITION_NED
                 if self.time_s()
-                    < self.readiness.position_shown_s.max(if self.is_ap() {
-                        self.readiness.gps_fix_s
+                    < self.boot.readiness.position_shown_s.max(if self.is_ap() {
+                        self.boot.readiness.gps_fix_s
                     } else {
                         0.0
                     }) =>
@@ -230,14 +251,14 @@ impl Sim {
                 })
             }
             streams::ID_HOME_POSITION => {
-                let (hn, he) = self.home_local();
+                let (hn, he) = self.place.home_local();
                 MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-                    latitude: deg_to_e7(self.home.lat_deg),
-                    longitude: deg_to_e7(self.home.lon_deg),
-                    altitude: (self.home.alt_amsl_m * 1000.0).round() as i32,
+                    latitude: deg_to_e7(self.place.home.lat_deg),
+                    longitude: deg_to_e7(self.place.home.lon_deg),
+                    altitude: (self.place.home.alt_amsl_m * 1000.0).round() as i32,
                     x: hn as f32,
                     y: he as f32,
-                    z: -(self.home.alt_amsl_m - self.origin.alt_amsl_m) as f32,
+                    z: -(self.place.home.alt_amsl_m - self.place.origin.alt_amsl_m) as f32,
                     q: [1.0, 0.0, 0.0, 0.0],
                     time_usec: self.now_ms * 1000,
                     ..Default::default()
