@@ -157,6 +157,30 @@ struct Command {
     frame: MavFrame,
 }
 
+impl Command {
+    fn from_long(c: &COMMAND_LONG_DATA) -> Self {
+        Command {
+            command: c.command,
+            p: [c.param1, c.param2, c.param3, c.param4],
+            lat_deg: f64::from(c.param5),
+            lon_deg: f64::from(c.param6),
+            alt: c.param7,
+            frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        }
+    }
+
+    fn from_int(c: &COMMAND_INT_DATA) -> Self {
+        Command {
+            command: c.command,
+            p: [c.param1, c.param2, c.param3, c.param4],
+            lat_deg: geo::e7_to_deg(c.x),
+            lon_deg: geo::e7_to_deg(c.y),
+            alt: c.z,
+            frame: c.frame,
+        }
+    }
+}
+
 /// ArduCopter flies a spline waypoint (82) like a waypoint on a curve; it
 /// is a navigation item, never run on the way like a DO item.
 fn is_nav(cmd: u32) -> bool {
@@ -439,7 +463,6 @@ impl Sim {
         if self.silent() {
             return;
         }
-        let ctx = self.mission_ctx();
         match msg {
             MavMessage::HEARTBEAT(_) => {
                 let gcs_sysid = self.params.get_or("MAV_GCS_SYSID", 255.0) as u32;
@@ -448,32 +471,14 @@ impl Sim {
                 }
             }
             MavMessage::COMMAND_LONG(c) => {
-                if !self.targets_us(c.target_system) {
-                    return;
+                if self.targets_us(c.target_system) {
+                    self.command(from, Command::from_long(c));
                 }
-                let cmd = Command {
-                    command: c.command,
-                    p: [c.param1, c.param2, c.param3, c.param4],
-                    lat_deg: f64::from(c.param5),
-                    lon_deg: f64::from(c.param6),
-                    alt: c.param7,
-                    frame: MavFrame::MAV_FRAME_GLOBAL_RELATIVE_ALT,
-                };
-                self.command(from, cmd);
             }
             MavMessage::COMMAND_INT(c) => {
-                if !self.targets_us(c.target_system) {
-                    return;
+                if self.targets_us(c.target_system) {
+                    self.command(from, Command::from_int(c));
                 }
-                let cmd = Command {
-                    command: c.command,
-                    p: [c.param1, c.param2, c.param3, c.param4],
-                    lat_deg: geo::e7_to_deg(c.x),
-                    lon_deg: geo::e7_to_deg(c.y),
-                    alt: c.z,
-                    frame: c.frame,
-                };
-                self.command(from, cmd);
             }
             MavMessage::SETUP_SIGNING(m) if self.is_ap() && self.targets_us(m.target_system) => {
                 self.setup_signing(m.secret_key, m.initial_timestamp);
@@ -491,164 +496,26 @@ impl Sim {
                     ));
                 }
             }
-            MavMessage::MISSION_COUNT(m) => {
-                if !self.targets_us(m.target_system) {
-                    return;
-                }
-                let inject =
-                    ListKind::from_wire(m.mission_type).and_then(|k| self.scripted.take_reject(k));
-                let mut out = Vec::new();
-                let ev = self.missions.on_count(from, m, &ctx, inject, &mut out);
-                self.outbox.extend(out);
-                if let Some(ev) = ev {
-                    self.mission_event(ev);
-                }
-            }
-            MavMessage::MISSION_ITEM_INT(m) => {
-                if !self.targets_us(m.target_system) {
-                    return;
-                }
-                let mut out = Vec::new();
-                let ev = self
-                    .missions
-                    .on_item(from, mission::ItemMsg::Int(m), &ctx, &mut out);
-                self.outbox.extend(out);
-                if let Some(ev) = ev {
-                    self.mission_event(ev);
-                }
-            }
-            MavMessage::MISSION_ITEM(m) => {
-                if !self.targets_us(m.target_system) {
-                    return;
-                }
-                let mut out = Vec::new();
-                let ev = self
-                    .missions
-                    .on_item(from, mission::ItemMsg::Float(m), &ctx, &mut out);
-                self.outbox.extend(out);
-                if let Some(ev) = ev {
-                    self.mission_event(ev);
-                }
-            }
-            MavMessage::MISSION_REQUEST_LIST(m) => {
-                if self.targets_us(m.target_system) {
-                    self.missions
-                        .on_request_list(from, m.mission_type, &ctx, &mut self.outbox);
-                }
-            }
-            MavMessage::MISSION_REQUEST_INT(m) => {
-                if self.targets_us(m.target_system) {
-                    self.missions.on_request_item(
-                        from,
-                        m.mission_type,
-                        m.seq,
-                        true,
-                        &ctx,
-                        &mut self.outbox,
-                    );
-                }
-            }
-            MavMessage::MISSION_REQUEST(m) => {
-                if self.targets_us(m.target_system) {
-                    self.missions.on_request_item(
-                        from,
-                        m.mission_type,
-                        m.seq,
-                        false,
-                        &ctx,
-                        &mut self.outbox,
-                    );
-                }
-            }
-            MavMessage::MISSION_CLEAR_ALL(m) => {
-                if self.targets_us(m.target_system) {
-                    let events =
-                        self.missions
-                            .on_clear_all(from, m.mission_type, &ctx, &mut self.outbox);
-                    for ev in events {
-                        self.mission_event(ev);
-                    }
-                }
-            }
-            MavMessage::MISSION_SET_CURRENT(m) => {
-                if self.targets_us(m.target_system) {
-                    let _ = self.set_current(m.seq);
-                }
-            }
-            MavMessage::MISSION_ACK(m) => {
-                if self.targets_us(m.target_system) {
-                    self.missions.on_ack(from, m);
-                }
-            }
+            MavMessage::MISSION_COUNT(_)
+            | MavMessage::MISSION_ITEM_INT(_)
+            | MavMessage::MISSION_ITEM(_)
+            | MavMessage::MISSION_REQUEST_LIST(_)
+            | MavMessage::MISSION_REQUEST_INT(_)
+            | MavMessage::MISSION_REQUEST(_)
+            | MavMessage::MISSION_CLEAR_ALL(_)
+            | MavMessage::MISSION_SET_CURRENT(_)
+            | MavMessage::MISSION_ACK(_) => self.mission_message(from, msg),
             MavMessage::SET_POSITION_TARGET_GLOBAL_INT(m) => {
                 if self.targets_us(m.target_system)
                     && self.nav.mode == FlightMode::Guided
                     && self.arming.armed
                 {
-                    let (n, e) = to_local_m(
-                        &self.place.origin,
-                        geo::e7_to_deg(m.lat_int),
-                        geo::e7_to_deg(m.lon_int),
-                    );
-                    let alt = self
-                        .place
-                        .alt_from_frame(m.coordinate_frame, f64::from(m.alt));
-                    if !self.fence_allows((n, e)) {
-                        self.text(
-                            MavSeverity::MAV_SEVERITY_WARNING,
-                            "Guided: destination outside fence",
-                        );
-                        return;
-                    }
-                    self.nav.guided = Some(GuidedTarget::GoTo {
-                        north_m: n,
-                        east_m: e,
-                        alt_m: alt,
-                    });
+                    self.guided_position_target(m);
                 }
             }
-            MavMessage::PARAM_REQUEST_LIST(m) => {
-                if self.targets_us(m.target_system) {
-                    for i in 0..self.params.len() {
-                        self.push_param(i);
-                    }
-                }
-            }
-            MavMessage::PARAM_REQUEST_READ(m) => {
-                if self.targets_us(m.target_system) {
-                    let idx = if m.param_index >= 0 {
-                        Some(m.param_index as usize)
-                    } else {
-                        m.param_id
-                            .to_str()
-                            .ok()
-                            .and_then(|n| self.params.index_of(n))
-                    };
-                    if let Some(i) = idx.filter(|&i| i < self.params.len()) {
-                        self.push_param(i);
-                    }
-                }
-            }
-            MavMessage::PARAM_SET(m) => {
-                if self.targets_us(m.target_system)
-                    && let Ok(name) = m.param_id.to_str()
-                {
-                    // PX4 carries an integer's bits in the float field.
-                    let integer = self
-                        .params
-                        .index_of(name)
-                        .and_then(|i| self.params.by_index(i))
-                        .is_some_and(|p| p.integer);
-                    let value = if self.profile == Profile::Px4Quad && integer {
-                        m.param_value.to_bits() as i32 as f32
-                    } else {
-                        m.param_value
-                    };
-                    if let Some(i) = self.params.set(name, value) {
-                        self.push_param(i);
-                    }
-                }
-            }
+            MavMessage::PARAM_REQUEST_LIST(_)
+            | MavMessage::PARAM_REQUEST_READ(_)
+            | MavMessage::PARAM_SET(_) => self.param_message(msg),
             MavMessage::TIMESYNC(t) => {
                 if t.tc1 == 0 {
                     self.outbox.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
@@ -657,6 +524,143 @@ impl Sim {
                         target_system: from.system_id as u8,
                         target_component: from.component_id,
                     }));
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The mission item protocol, for the server; an upload or a clear can change the mission
+    /// being flown or the fence.
+    fn mission_message(&mut self, from: MavHeader, msg: &MavMessage) {
+        let ctx = self.mission_ctx();
+        let mut out = Vec::new();
+        let ev = match msg {
+            MavMessage::MISSION_COUNT(m) if self.targets_us(m.target_system) => {
+                let inject =
+                    ListKind::from_wire(m.mission_type).and_then(|k| self.scripted.take_reject(k));
+                self.missions.on_count(from, m, &ctx, inject, &mut out)
+            }
+            MavMessage::MISSION_ITEM_INT(m) if self.targets_us(m.target_system) => self
+                .missions
+                .on_item(from, mission::ItemMsg::Int(m), &ctx, &mut out),
+            MavMessage::MISSION_ITEM(m) if self.targets_us(m.target_system) => self
+                .missions
+                .on_item(from, mission::ItemMsg::Float(m), &ctx, &mut out),
+            MavMessage::MISSION_REQUEST_LIST(m) if self.targets_us(m.target_system) => {
+                self.missions
+                    .on_request_list(from, m.mission_type, &ctx, &mut self.outbox);
+                None
+            }
+            MavMessage::MISSION_REQUEST_INT(m) if self.targets_us(m.target_system) => {
+                self.missions.on_request_item(
+                    from,
+                    m.mission_type,
+                    m.seq,
+                    true,
+                    &ctx,
+                    &mut self.outbox,
+                );
+                None
+            }
+            MavMessage::MISSION_REQUEST(m) if self.targets_us(m.target_system) => {
+                self.missions.on_request_item(
+                    from,
+                    m.mission_type,
+                    m.seq,
+                    false,
+                    &ctx,
+                    &mut self.outbox,
+                );
+                None
+            }
+            MavMessage::MISSION_CLEAR_ALL(m) if self.targets_us(m.target_system) => {
+                let events =
+                    self.missions
+                        .on_clear_all(from, m.mission_type, &ctx, &mut self.outbox);
+                for ev in events {
+                    self.mission_event(ev);
+                }
+                None
+            }
+            MavMessage::MISSION_SET_CURRENT(m) if self.targets_us(m.target_system) => {
+                let _ = self.set_current(m.seq);
+                None
+            }
+            MavMessage::MISSION_ACK(m) if self.targets_us(m.target_system) => {
+                self.missions.on_ack(from, m);
+                None
+            }
+            _ => None,
+        };
+        self.outbox.extend(out);
+        if let Some(ev) = ev {
+            self.mission_event(ev);
+        }
+    }
+
+    /// A guided go-to, unless the fence forbids the destination.
+    fn guided_position_target(&mut self, m: &SET_POSITION_TARGET_GLOBAL_INT_DATA) {
+        let (n, e) = to_local_m(
+            &self.place.origin,
+            geo::e7_to_deg(m.lat_int),
+            geo::e7_to_deg(m.lon_int),
+        );
+        let alt = self
+            .place
+            .alt_from_frame(m.coordinate_frame, f64::from(m.alt));
+        if !self.fence_allows((n, e)) {
+            self.text(
+                MavSeverity::MAV_SEVERITY_WARNING,
+                "Guided: destination outside fence",
+            );
+            return;
+        }
+        self.nav.guided = Some(GuidedTarget::GoTo {
+            north_m: n,
+            east_m: e,
+            alt_m: alt,
+        });
+    }
+
+    /// The parameter protocol: the whole list, one by index or name, or a set (echoed back).
+    fn param_message(&mut self, msg: &MavMessage) {
+        match msg {
+            MavMessage::PARAM_REQUEST_LIST(m) if self.targets_us(m.target_system) => {
+                for i in 0..self.params.len() {
+                    self.push_param(i);
+                }
+            }
+            MavMessage::PARAM_REQUEST_READ(m) if self.targets_us(m.target_system) => {
+                let idx = if m.param_index >= 0 {
+                    Some(m.param_index as usize)
+                } else {
+                    m.param_id
+                        .to_str()
+                        .ok()
+                        .and_then(|n| self.params.index_of(n))
+                };
+                if let Some(i) = idx.filter(|&i| i < self.params.len()) {
+                    self.push_param(i);
+                }
+            }
+            MavMessage::PARAM_SET(m) if self.targets_us(m.target_system) => {
+                let Ok(name) = m.param_id.to_str() else {
+                    return;
+                };
+                // PX4 carries an integer's bits in the float field.
+                let integer = self
+                    .params
+                    .index_of(name)
+                    .and_then(|i| self.params.by_index(i))
+                    .is_some_and(|p| p.integer);
+                let value = if self.profile == Profile::Px4Quad && integer {
+                    m.param_value.to_bits() as i32 as f32
+                } else {
+                    m.param_value
+                };
+                if let Some(i) = self.params.set(name, value) {
+                    self.push_param(i);
                 }
             }
             _ => {}

@@ -67,258 +67,307 @@ impl Sim {
         )
     }
 
+    /// The message with this id as the vehicle would send it now, or none where the firmware
+    /// sends nothing yet (or never).
     pub(super) fn build(&self, id: u32) -> Option<MavMessage> {
-        let (lat, lon) = to_global_deg(&self.place.origin, self.kin.north_m, self.kin.east_m);
-        let alt_amsl = self.place.origin.alt_amsl_m + self.kin.alt_m;
-        let heading_deg = self.kin.heading_rad.to_degrees().rem_euclid(360.0);
-        let time_boot_ms = self.now_ms as u32;
-        let remaining = self.battery_remaining_pct() as i8;
-        let voltage_mv = (self.battery_voltage_v() * 1000.0) as u16;
-        let current_ca = (self.failsafe.current_a * 100.0) as i16;
         Some(match id {
-            streams::ID_HEARTBEAT => MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: self.nav.mode.custom_mode(self.profile),
-                mavtype: firmware::identity(self.profile).0,
-                autopilot: firmware::identity(self.profile).1,
-                base_mode: self.nav.mode.base_mode(self.profile, self.arming.armed),
-                system_status: if self.arming.armed {
-                    MavState::MAV_STATE_ACTIVE
-                } else {
-                    MavState::MAV_STATE_STANDBY
-                },
-                mavlink_version: 3,
-            }),
-            streams::ID_SYS_STATUS => {
-                let (present, enabled, health) = self.sensors();
-                MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                    onboard_control_sensors_present: present,
-                    onboard_control_sensors_enabled: enabled,
-                    onboard_control_sensors_health: health,
-                    load: 200,
-                    voltage_battery: voltage_mv,
-                    current_battery: current_ca,
-                    battery_remaining: remaining,
-                    ..Default::default()
-                })
-            }
+            streams::ID_HEARTBEAT => self.heartbeat(),
+            streams::ID_SYS_STATUS => self.sys_status(),
             streams::ID_SYSTEM_TIME => MavMessage::SYSTEM_TIME(SYSTEM_TIME_DATA {
                 time_unix_usec: self.boot.unix_us + self.now_ms * 1000,
-                time_boot_ms,
+                time_boot_ms: self.now_ms as u32,
             }),
-            streams::ID_GPS_RAW_INT => {
-                let fix = firmware::gps_fix_type(
-                    self.profile,
-                    self.time_s(),
-                    &self.boot.readiness,
-                    !self.gps_ok(),
-                );
-                let ok = fix as u8 >= GpsFixType::GPS_FIX_TYPE_3D_FIX as u8;
-                MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                    time_usec: self.now_ms * 1000,
-                    lat: if ok { deg_to_e7(lat) } else { 0 },
-                    lon: if ok { deg_to_e7(lon) } else { 0 },
-                    alt: if ok { (alt_amsl * 1000.0) as i32 } else { 0 },
-                    eph: if ok { 121 } else { u16::MAX },
-                    epv: if ok { 200 } else { u16::MAX },
-                    vel: (self.kin.ground_speed_m_s() * 100.0) as u16,
-                    cog: (self
-                        .kin
-                        .ve_m_s
-                        .atan2(self.kin.vn_m_s)
-                        .to_degrees()
-                        .rem_euclid(360.0)
-                        * 100.0) as u16,
-                    fix_type: fix,
-                    satellites_visible: if ok { 10 } else { 0 },
-                    ..Default::default()
-                })
-            }
-            streams::ID_ATTITUDE => MavMessage::ATTITUDE(ATTITUDE_DATA {
-                time_boot_ms,
-                roll: self.kin.roll_rad as f32,
-                pitch: self.kin.pitch_rad as f32,
-                yaw: geo::wrap_pi(self.kin.heading_rad) as f32,
-                rollspeed: 0.0,
-                pitchspeed: 0.0,
-                yawspeed: self.kin.yaw_rate_rad_s as f32,
-            }),
-            // Before it has a position PX4 sends nothing, ArduPilot zeros.
-            streams::ID_GLOBAL_POSITION_INT
-                if self.time_s() < self.boot.readiness.position_shown_s && !self.is_ap() =>
-            {
-                return None;
-            }
-            streams::ID_GLOBAL_POSITION_INT
-                if self.time_s() < self.boot.readiness.position_shown_s =>
-            {
-                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms,
-                    hdg: u16::MAX,
-                    ..Default::default()
-                })
-            }
-            streams::ID_GLOBAL_POSITION_INT => {
-                MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms,
-                    lat: deg_to_e7(lat),
-                    lon: deg_to_e7(lon),
-                    alt: (alt_amsl * 1000.0).round() as i32,
-                    relative_alt: (self.rel_home_alt() * 1000.0).round() as i32,
-                    vx: (self.kin.vn_m_s * 100.0) as i16,
-                    vy: (self.kin.ve_m_s * 100.0) as i16,
-                    vz: (-self.kin.vu_m_s * 100.0) as i16,
-                    hdg: (heading_deg * 100.0) as u16,
-                })
-            }
-            streams::ID_MISSION_CURRENT => {
-                let count = self.missions.wire_count(ListKind::Mission);
-                let state = if !self.is_ap() {
-                    // PX4 leaves the state unfilled.
-                    MissionState::MISSION_STATE_UNKNOWN
-                } else if count <= 1 {
-                    MissionState::MISSION_STATE_NO_MISSION
-                } else if self.auto.complete {
-                    MissionState::MISSION_STATE_COMPLETE
-                } else if self.nav.mode == FlightMode::Auto && self.auto.started {
-                    MissionState::MISSION_STATE_ACTIVE
-                } else if self.auto.current > self.first_index() {
-                    MissionState::MISSION_STATE_PAUSED
-                } else {
-                    MissionState::MISSION_STATE_NOT_STARTED
-                };
-                MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
-                    seq: self.auto.current,
-                    total: count,
-                    mission_state: state,
-                    mission_mode: u8::from(self.nav.mode == FlightMode::Auto),
-                    ..Default::default()
-                })
-            }
-            streams::ID_VFR_HUD => MavMessage::VFR_HUD(VFR_HUD_DATA {
-                airspeed: self.kin.airspeed_m_s as f32,
-                groundspeed: self.kin.ground_speed_m_s() as f32,
-                alt: alt_amsl as f32,
-                climb: self.kin.vu_m_s as f32,
-                heading: heading_deg as i16,
-                throttle: if self.arming.armed && !self.kin.on_ground {
-                    45
-                } else {
-                    0
-                },
-            }),
-            streams::ID_BATTERY_STATUS => {
-                let mut voltages = [u16::MAX; 10];
-                voltages[0] = voltage_mv;
-                MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-                    current_consumed: self.failsafe.consumed_mah as i32,
-                    energy_consumed: (self.failsafe.consumed_mah * 12.6 * 3.6 / 100.0) as i32,
-                    temperature: i16::MAX,
-                    voltages,
-                    current_battery: current_ca,
-                    id: 0,
-                    battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
-                    mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
-                    battery_remaining: remaining,
-                    charge_state: match remaining {
-                        r if r <= 10 => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_CRITICAL,
-                        r if r <= 20 => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_LOW,
-                        _ => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
-                    },
-                    ..Default::default()
-                })
-            }
-            streams::ID_HOME_POSITION if self.time_s() < self.boot.readiness.home_s => return None,
-            // A local position once there is a position fix (ArduPilot: its GPS fix).
-            streams::ID_LOCAL_POSITION_NED
-                if self.time_s()
-                    < self.boot.readiness.position_shown_s.max(if self.is_ap() {
-                        self.boot.readiness.gps_fix_s
-                    } else {
-                        0.0
-                    }) =>
-            {
-                return None;
-            }
-            streams::ID_LOCAL_POSITION_NED => {
-                MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                    time_boot_ms,
-                    x: self.kin.north_m as f32,
-                    y: self.kin.east_m as f32,
-                    z: -self.kin.alt_m as f32,
-                    vx: self.kin.vn_m_s as f32,
-                    vy: self.kin.ve_m_s as f32,
-                    vz: -self.kin.vu_m_s as f32,
-                })
-            }
-            streams::ID_HOME_POSITION => {
-                let (hn, he) = self.place.home_local();
-                MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-                    latitude: deg_to_e7(self.place.home.lat_deg),
-                    longitude: deg_to_e7(self.place.home.lon_deg),
-                    altitude: (self.place.home.alt_amsl_m * 1000.0).round() as i32,
-                    x: hn as f32,
-                    y: he as f32,
-                    z: -(self.place.home.alt_amsl_m - self.place.origin.alt_amsl_m) as f32,
-                    q: [1.0, 0.0, 0.0, 0.0],
-                    time_usec: self.now_ms * 1000,
-                    ..Default::default()
-                })
-            }
-            streams::ID_EXTENDED_SYS_STATE => {
-                MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-                    vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-                    landed_state: match self.landed_state() {
-                        LandedState::OnGround => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
-                        LandedState::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
-                        LandedState::InAir => MavLandedState::MAV_LANDED_STATE_IN_AIR,
-                        LandedState::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
-                    },
-                })
-            }
-            streams::ID_EKF_STATUS_REPORT => {
-                if !self.is_ap() {
-                    return None;
-                }
-                let r = self.ekf_report();
-                MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
-                    velocity_variance: r.velocity_variance,
-                    pos_horiz_variance: r.pos_horiz_variance,
-                    pos_vert_variance: r.pos_vert_variance,
-                    compass_variance: r.compass_variance,
-                    terrain_alt_variance: 0.0,
-                    flags: r.flags,
-                    airspeed_variance: r.airspeed_variance,
-                })
-            }
-            // ArduPilot's estimate: nothing to go on until it flies, then
-            // the wind itself, as the direction it blows from in -180..180.
-            streams::ID_WIND => {
-                if !self.is_ap() {
-                    return None;
-                }
-                let w = self.wind().filter(|_| !self.kin.on_ground);
-                let from = w.map_or(0.0, |w| w.from_deg);
-                MavMessage::WIND(WIND_DATA {
-                    direction: (if from > 180.0 { from - 360.0 } else { from }) as f32,
-                    speed: w.map_or(0.0, |w| w.speed_m_s) as f32,
-                    speed_z: 0.0,
-                })
-            }
-            streams::ID_AUTOPILOT_VERSION => {
-                use MavProtocolCapability as C;
-                MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
-                    capabilities: C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-                        | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
-                        | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                        | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                        | C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                        | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
-                        | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
-                    flight_sw_version: firmware::identity(self.profile).2,
-                    ..Default::default()
-                })
-            }
+            streams::ID_GPS_RAW_INT => self.gps_raw_int(),
+            streams::ID_ATTITUDE => self.attitude(),
+            streams::ID_GLOBAL_POSITION_INT => self.global_position_int()?,
+            streams::ID_MISSION_CURRENT => self.mission_current(),
+            streams::ID_VFR_HUD => self.vfr_hud(),
+            streams::ID_BATTERY_STATUS => self.battery_status(),
+            streams::ID_HOME_POSITION => self.home_position()?,
+            streams::ID_LOCAL_POSITION_NED => self.local_position_ned()?,
+            streams::ID_EXTENDED_SYS_STATE => self.extended_sys_state(),
+            streams::ID_EKF_STATUS_REPORT => self.ekf_status_report()?,
+            streams::ID_WIND => self.wind_estimate()?,
+            streams::ID_AUTOPILOT_VERSION => self.autopilot_version(),
             _ => return None,
+        })
+    }
+
+    /// Latitude, longitude (degrees) and altitude above mean sea level.
+    fn position(&self) -> (f64, f64, f64) {
+        let (lat, lon) = to_global_deg(&self.place.origin, self.kin.north_m, self.kin.east_m);
+        (lat, lon, self.place.origin.alt_amsl_m + self.kin.alt_m)
+    }
+
+    fn heading_deg(&self) -> f64 {
+        self.kin.heading_rad.to_degrees().rem_euclid(360.0)
+    }
+
+    fn voltage_mv(&self) -> u16 {
+        (self.battery_voltage_v() * 1000.0) as u16
+    }
+
+    fn current_ca(&self) -> i16 {
+        (self.failsafe.current_a * 100.0) as i16
+    }
+
+    fn heartbeat(&self) -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: self.nav.mode.custom_mode(self.profile),
+            mavtype: firmware::identity(self.profile).0,
+            autopilot: firmware::identity(self.profile).1,
+            base_mode: self.nav.mode.base_mode(self.profile, self.arming.armed),
+            system_status: if self.arming.armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            },
+            mavlink_version: 3,
+        })
+    }
+
+    fn sys_status(&self) -> MavMessage {
+        let (present, enabled, health) = self.sensors();
+        MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+            onboard_control_sensors_present: present,
+            onboard_control_sensors_enabled: enabled,
+            onboard_control_sensors_health: health,
+            load: 200,
+            voltage_battery: self.voltage_mv(),
+            current_battery: self.current_ca(),
+            battery_remaining: self.battery_remaining_pct() as i8,
+            ..Default::default()
+        })
+    }
+
+    fn gps_raw_int(&self) -> MavMessage {
+        let (lat, lon, alt_amsl) = self.position();
+        let fix = firmware::gps_fix_type(
+            self.profile,
+            self.time_s(),
+            &self.boot.readiness,
+            !self.gps_ok(),
+        );
+        let ok = fix as u8 >= GpsFixType::GPS_FIX_TYPE_3D_FIX as u8;
+        MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+            time_usec: self.now_ms * 1000,
+            lat: if ok { deg_to_e7(lat) } else { 0 },
+            lon: if ok { deg_to_e7(lon) } else { 0 },
+            alt: if ok { (alt_amsl * 1000.0) as i32 } else { 0 },
+            eph: if ok { 121 } else { u16::MAX },
+            epv: if ok { 200 } else { u16::MAX },
+            vel: (self.kin.ground_speed_m_s() * 100.0) as u16,
+            cog: (self
+                .kin
+                .ve_m_s
+                .atan2(self.kin.vn_m_s)
+                .to_degrees()
+                .rem_euclid(360.0)
+                * 100.0) as u16,
+            fix_type: fix,
+            satellites_visible: if ok { 10 } else { 0 },
+            ..Default::default()
+        })
+    }
+
+    fn attitude(&self) -> MavMessage {
+        MavMessage::ATTITUDE(ATTITUDE_DATA {
+            time_boot_ms: self.now_ms as u32,
+            roll: self.kin.roll_rad as f32,
+            pitch: self.kin.pitch_rad as f32,
+            yaw: geo::wrap_pi(self.kin.heading_rad) as f32,
+            rollspeed: 0.0,
+            pitchspeed: 0.0,
+            yawspeed: self.kin.yaw_rate_rad_s as f32,
+        })
+    }
+
+    fn global_position_int(&self) -> Option<MavMessage> {
+        let time_boot_ms = self.now_ms as u32;
+        if self.time_s() < self.boot.readiness.position_shown_s {
+            // Before it has a position PX4 sends nothing, ArduPilot zeros.
+            if !self.is_ap() {
+                return None;
+            }
+            return Some(MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms,
+                hdg: u16::MAX,
+                ..Default::default()
+            }));
+        }
+        let (lat, lon, alt_amsl) = self.position();
+        Some(MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+            time_boot_ms,
+            lat: deg_to_e7(lat),
+            lon: deg_to_e7(lon),
+            alt: (alt_amsl * 1000.0).round() as i32,
+            relative_alt: (self.rel_home_alt() * 1000.0).round() as i32,
+            vx: (self.kin.vn_m_s * 100.0) as i16,
+            vy: (self.kin.ve_m_s * 100.0) as i16,
+            vz: (-self.kin.vu_m_s * 100.0) as i16,
+            hdg: (self.heading_deg() * 100.0) as u16,
+        }))
+    }
+
+    fn mission_current(&self) -> MavMessage {
+        let count = self.missions.wire_count(ListKind::Mission);
+        let state = if !self.is_ap() {
+            // PX4 leaves the state unfilled.
+            MissionState::MISSION_STATE_UNKNOWN
+        } else if count <= 1 {
+            MissionState::MISSION_STATE_NO_MISSION
+        } else if self.auto.complete {
+            MissionState::MISSION_STATE_COMPLETE
+        } else if self.nav.mode == FlightMode::Auto && self.auto.started {
+            MissionState::MISSION_STATE_ACTIVE
+        } else if self.auto.current > self.first_index() {
+            MissionState::MISSION_STATE_PAUSED
+        } else {
+            MissionState::MISSION_STATE_NOT_STARTED
+        };
+        MavMessage::MISSION_CURRENT(MISSION_CURRENT_DATA {
+            seq: self.auto.current,
+            total: count,
+            mission_state: state,
+            mission_mode: u8::from(self.nav.mode == FlightMode::Auto),
+            ..Default::default()
+        })
+    }
+
+    fn vfr_hud(&self) -> MavMessage {
+        let (_, _, alt_amsl) = self.position();
+        MavMessage::VFR_HUD(VFR_HUD_DATA {
+            airspeed: self.kin.airspeed_m_s as f32,
+            groundspeed: self.kin.ground_speed_m_s() as f32,
+            alt: alt_amsl as f32,
+            climb: self.kin.vu_m_s as f32,
+            heading: self.heading_deg() as i16,
+            throttle: if self.arming.armed && !self.kin.on_ground {
+                45
+            } else {
+                0
+            },
+        })
+    }
+
+    fn battery_status(&self) -> MavMessage {
+        let remaining = self.battery_remaining_pct() as i8;
+        let mut voltages = [u16::MAX; 10];
+        voltages[0] = self.voltage_mv();
+        MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+            current_consumed: self.failsafe.consumed_mah as i32,
+            energy_consumed: (self.failsafe.consumed_mah * 12.6 * 3.6 / 100.0) as i32,
+            temperature: i16::MAX,
+            voltages,
+            current_battery: self.current_ca(),
+            id: 0,
+            battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+            mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+            battery_remaining: remaining,
+            charge_state: match remaining {
+                r if r <= 10 => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_CRITICAL,
+                r if r <= 20 => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_LOW,
+                _ => MavBatteryChargeState::MAV_BATTERY_CHARGE_STATE_OK,
+            },
+            ..Default::default()
+        })
+    }
+
+    /// A local position once there is a position fix (ArduPilot: its GPS fix).
+    fn local_position_ned(&self) -> Option<MavMessage> {
+        let fix_s = if self.is_ap() {
+            self.boot.readiness.gps_fix_s
+        } else {
+            0.0
+        };
+        if self.time_s() < self.boot.readiness.position_shown_s.max(fix_s) {
+            return None;
+        }
+        Some(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: self.now_ms as u32,
+            x: self.kin.north_m as f32,
+            y: self.kin.east_m as f32,
+            z: -self.kin.alt_m as f32,
+            vx: self.kin.vn_m_s as f32,
+            vy: self.kin.ve_m_s as f32,
+            vz: -self.kin.vu_m_s as f32,
+        }))
+    }
+
+    fn home_position(&self) -> Option<MavMessage> {
+        if self.time_s() < self.boot.readiness.home_s {
+            return None;
+        }
+        let (hn, he) = self.place.home_local();
+        let home = self.place.home;
+        Some(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: deg_to_e7(home.lat_deg),
+            longitude: deg_to_e7(home.lon_deg),
+            altitude: (home.alt_amsl_m * 1000.0).round() as i32,
+            x: hn as f32,
+            y: he as f32,
+            z: -(home.alt_amsl_m - self.place.origin.alt_amsl_m) as f32,
+            q: [1.0, 0.0, 0.0, 0.0],
+            time_usec: self.now_ms * 1000,
+            ..Default::default()
+        }))
+    }
+
+    fn extended_sys_state(&self) -> MavMessage {
+        MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+            vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+            landed_state: match self.landed_state() {
+                LandedState::OnGround => MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+                LandedState::Takeoff => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
+                LandedState::InAir => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+                LandedState::Landing => MavLandedState::MAV_LANDED_STATE_LANDING,
+            },
+        })
+    }
+
+    fn ekf_status_report(&self) -> Option<MavMessage> {
+        if !self.is_ap() {
+            return None;
+        }
+        let r = self.ekf_report();
+        Some(MavMessage::EKF_STATUS_REPORT(EKF_STATUS_REPORT_DATA {
+            velocity_variance: r.velocity_variance,
+            pos_horiz_variance: r.pos_horiz_variance,
+            pos_vert_variance: r.pos_vert_variance,
+            compass_variance: r.compass_variance,
+            terrain_alt_variance: 0.0,
+            flags: r.flags,
+            airspeed_variance: r.airspeed_variance,
+        }))
+    }
+
+    /// ArduPilot's estimate: nothing to go on until it flies, then the wind itself, as the
+    /// direction it blows from in -180..180.
+    fn wind_estimate(&self) -> Option<MavMessage> {
+        if !self.is_ap() {
+            return None;
+        }
+        let w = self.wind().filter(|_| !self.kin.on_ground);
+        let from = w.map_or(0.0, |w| w.from_deg);
+        Some(MavMessage::WIND(WIND_DATA {
+            direction: (if from > 180.0 { from - 360.0 } else { from }) as f32,
+            speed: w.map_or(0.0, |w| w.speed_m_s) as f32,
+            speed_z: 0.0,
+        }))
+    }
+
+    fn autopilot_version(&self) -> MavMessage {
+        use MavProtocolCapability as C;
+        MavMessage::AUTOPILOT_VERSION(AUTOPILOT_VERSION_DATA {
+            capabilities: C::MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | C::MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | C::MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                | C::MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+                | C::MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | C::MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | C::MAV_PROTOCOL_CAPABILITY_MISSION_RALLY,
+            flight_sw_version: firmware::identity(self.profile).2,
+            ..Default::default()
         })
     }
 
