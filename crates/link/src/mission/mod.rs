@@ -1,0 +1,3 @@
+mod codec;
+
+pub use codec::*;
