@@ -18,8 +18,9 @@ use std::time::Duration;
 
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::{
-    EkfStatusFlags, GpsFixType as WireFix, MavCmd, MavLandedState, MavMessage, MavModeFlag,
-    MavSeverity, MavSysStatusSensor,
+    EKF_STATUS_REPORT_DATA, EkfStatusFlags, GLOBAL_POSITION_INT_DATA, GpsFixType as WireFix,
+    HOME_POSITION_DATA, MavCmd, MavLandedState, MavMessage, MavModeFlag, MavSeverity,
+    MavSysStatusSensor, SYS_STATUS_DATA, WIND_DATA,
 };
 use mxd_core::mission::landing::Wind;
 use mxd_core::position::{AltFrame, Location};
@@ -454,6 +455,16 @@ fn on_earth(lat_e7: i32, lon_e7: i32) -> bool {
         || (f64::from(lon_e7) / 1e7).abs() >= NULL_ISLAND_DEG
 }
 
+/// Where the wind comes from, degrees (ArduPilot sends -180..180); `None`
+/// for a reading that is not a wind.
+fn wind(w: &WIND_DATA) -> Option<Wind> {
+    let (from_deg, speed_m_s) = (f64::from(w.direction), f64::from(w.speed));
+    (from_deg.is_finite() && speed_m_s.is_finite() && speed_m_s >= 0.0).then(|| Wind {
+        from_deg: from_deg.rem_euclid(360.0),
+        speed_m_s,
+    })
+}
+
 impl TelemetryFolder {
     fn merge_unhealthy(&mut self) {
         let mut unhealthy = self.sys_status_unhealthy.clone();
@@ -535,9 +546,7 @@ impl TelemetryFolder {
         if header.component_id != AUTOPILOT_COMPONENT_ID {
             return (false, None);
         }
-        let origin_known = self.ekf_origin_known();
         let t = &mut self.telemetry;
-        let mut event = None;
         match msg {
             MavMessage::HEARTBEAT(hb) => {
                 t.mode = Some(decode_mode(
@@ -549,24 +558,7 @@ impl TelemetryFolder {
                     .base_mode
                     .contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
             }
-            MavMessage::GLOBAL_POSITION_INT(p) => {
-                if !(origin_known && on_earth(p.lat, p.lon)) {
-                    // An estimate without an origin: no position at all.
-                    let changed = t.position.is_some();
-                    t.position = None;
-                    return (changed, None);
-                }
-                t.position = Some(GlobalPosition {
-                    lat_deg: f64::from(p.lat) / 1e7,
-                    lon_deg: f64::from(p.lon) / 1e7,
-                    alt_amsl_m: f64::from(p.alt) / 1000.0,
-                    alt_rel_m: f64::from(p.relative_alt) / 1000.0,
-                    vel_north_m_s: f64::from(p.vx) / 100.0,
-                    vel_east_m_s: f64::from(p.vy) / 100.0,
-                    vel_down_m_s: f64::from(p.vz) / 100.0,
-                    heading_deg: (p.hdg != u16::MAX).then(|| f64::from(p.hdg) / 100.0),
-                });
-            }
+            MavMessage::GLOBAL_POSITION_INT(p) => return (self.fold_position(p), None),
             MavMessage::ATTITUDE(a) => {
                 t.attitude = Some(Attitude {
                     roll_rad: f64::from(a.roll),
@@ -574,27 +566,8 @@ impl TelemetryFolder {
                     yaw_rad: f64::from(a.yaw),
                 });
             }
-            MavMessage::EKF_STATUS_REPORT(e) => {
-                let absolute = e.flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS)
-                    && !e.flags.contains(EkfStatusFlags::EKF_UNINITIALIZED);
-                self.ekf_absolute_position = Some(absolute);
-                self.ekf_had_absolute_position |= absolute;
-                self.merge_unhealthy();
-            }
-            MavMessage::SYS_STATUS(s) => {
-                t.sys_status_seen = true;
-                self.sys_status_unhealthy = unhealthy_sensors(
-                    s.onboard_control_sensors_present,
-                    s.onboard_control_sensors_enabled,
-                    s.onboard_control_sensors_health,
-                );
-                let t = &mut self.telemetry;
-                t.battery_remaining_pct =
-                    (s.battery_remaining >= 0).then(|| f64::from(s.battery_remaining));
-                t.battery_voltage_v =
-                    (s.voltage_battery != u16::MAX).then(|| f64::from(s.voltage_battery) / 1000.0);
-                self.merge_unhealthy();
-            }
+            MavMessage::EKF_STATUS_REPORT(e) => self.fold_ekf_status(e),
+            MavMessage::SYS_STATUS(s) => self.fold_sys_status(s),
             MavMessage::BATTERY_STATUS(b) if b.id == 0 => {
                 t.battery_remaining_pct =
                     (b.battery_remaining >= 0).then(|| f64::from(b.battery_remaining));
@@ -615,61 +588,105 @@ impl TelemetryFolder {
                 t.climb_m_s = Some(f64::from(v.climb));
             }
             MavMessage::EXTENDED_SYS_STATE(e) => t.landed = landed(e.landed_state),
-            MavMessage::MISSION_CURRENT(m) => {
-                // PX4 reports seq 65535 while it has no valid mission (for
-                // a moment after every upload): no current item, not one
-                // past the end.
-                let plan = (m.seq != u16::MAX)
-                    .then(|| SeqMap::for_autopilot(vehicle.autopilot).to_plan(m.seq))
-                    .flatten();
-                // The vehicle went back to an item already reached (a restart or a jump
-                // back): it may be reached again. Staying on it is not going back: PX4
-                // reports its last item current while it repeats that item's REACHED.
-                if let (Some(p), Some(r)) = (plan, self.last_reached)
-                    && p <= r
-                    && self.telemetry.mission_current != plan
-                {
-                    self.last_reached = None;
-                }
-                self.telemetry.mission_current = plan;
-            }
-            MavMessage::MISSION_ITEM_REACHED(r) => {
-                if let Some(plan_index) = self.seq_map().to_plan(r.seq)
-                    && self.last_reached != Some(plan_index)
-                {
-                    self.last_reached = Some(plan_index);
-                    event = Some(LinkEvent::WaypointReached { plan_index });
-                }
-                return (false, event);
-            }
+            MavMessage::MISSION_CURRENT(m) => self.fold_mission_current(m.seq),
+            MavMessage::MISSION_ITEM_REACHED(r) => return (false, self.fold_reached(r.seq)),
             MavMessage::HOME_POSITION(h) => {
-                if !(origin_known && on_earth(h.latitude, h.longitude)) {
-                    return (false, None);
-                }
-                self.home = Some(Location::new(
-                    f64::from(h.latitude) / 1e7,
-                    f64::from(h.longitude) / 1e7,
-                    f64::from(h.altitude) / 1000.0,
-                    AltFrame::Amsl,
-                ));
+                self.fold_home(h);
                 return (false, None);
             }
             MavMessage::SYSTEM_TIME(s) => {
                 t.gps_time_unix_ms = (s.time_unix_usec > 0).then_some(s.time_unix_usec / 1000);
             }
-            // Where the wind comes from, degrees (ArduPilot sends -180..180).
-            MavMessage::WIND(w) => {
-                let (from_deg, speed_m_s) = (f64::from(w.direction), f64::from(w.speed));
-                t.wind = (from_deg.is_finite() && speed_m_s.is_finite() && speed_m_s >= 0.0).then(
-                    || Wind {
-                        from_deg: from_deg.rem_euclid(360.0),
-                        speed_m_s,
-                    },
-                );
-            }
+            MavMessage::WIND(w) => t.wind = wind(w),
             _ => return (false, None),
         }
-        (true, event)
+        (true, None)
+    }
+
+    /// GLOBAL_POSITION_INT; returns whether the snapshot changed.
+    fn fold_position(&mut self, p: &GLOBAL_POSITION_INT_DATA) -> bool {
+        let origin_known = self.ekf_origin_known();
+        let t = &mut self.telemetry;
+        if !(origin_known && on_earth(p.lat, p.lon)) {
+            // An estimate without an origin: no position at all.
+            let changed = t.position.is_some();
+            t.position = None;
+            return changed;
+        }
+        t.position = Some(GlobalPosition {
+            lat_deg: f64::from(p.lat) / 1e7,
+            lon_deg: f64::from(p.lon) / 1e7,
+            alt_amsl_m: f64::from(p.alt) / 1000.0,
+            alt_rel_m: f64::from(p.relative_alt) / 1000.0,
+            vel_north_m_s: f64::from(p.vx) / 100.0,
+            vel_east_m_s: f64::from(p.vy) / 100.0,
+            vel_down_m_s: f64::from(p.vz) / 100.0,
+            heading_deg: (p.hdg != u16::MAX).then(|| f64::from(p.hdg) / 100.0),
+        });
+        true
+    }
+
+    fn fold_ekf_status(&mut self, e: &EKF_STATUS_REPORT_DATA) {
+        let absolute = e.flags.contains(EkfStatusFlags::EKF_POS_HORIZ_ABS)
+            && !e.flags.contains(EkfStatusFlags::EKF_UNINITIALIZED);
+        self.ekf_absolute_position = Some(absolute);
+        self.ekf_had_absolute_position |= absolute;
+        self.merge_unhealthy();
+    }
+
+    fn fold_sys_status(&mut self, s: &SYS_STATUS_DATA) {
+        self.telemetry.sys_status_seen = true;
+        self.sys_status_unhealthy = unhealthy_sensors(
+            s.onboard_control_sensors_present,
+            s.onboard_control_sensors_enabled,
+            s.onboard_control_sensors_health,
+        );
+        let t = &mut self.telemetry;
+        t.battery_remaining_pct =
+            (s.battery_remaining >= 0).then(|| f64::from(s.battery_remaining));
+        t.battery_voltage_v =
+            (s.voltage_battery != u16::MAX).then(|| f64::from(s.voltage_battery) / 1000.0);
+        self.merge_unhealthy();
+    }
+
+    fn fold_mission_current(&mut self, seq: u16) {
+        // PX4 reports seq 65535 while it has no valid mission (for a moment
+        // after every upload): no current item, not one past the end.
+        let plan = (seq != u16::MAX)
+            .then(|| self.seq_map().to_plan(seq))
+            .flatten();
+        // The vehicle went back to an item already reached (a restart or a jump
+        // back): it may be reached again. Staying on it is not going back: PX4
+        // reports its last item current while it repeats that item's REACHED.
+        if let (Some(p), Some(r)) = (plan, self.last_reached)
+            && p <= r
+            && self.telemetry.mission_current != plan
+        {
+            self.last_reached = None;
+        }
+        self.telemetry.mission_current = plan;
+    }
+
+    /// MISSION_ITEM_REACHED, once per item (PX4 repeats it).
+    fn fold_reached(&mut self, seq: u16) -> Option<LinkEvent> {
+        let plan_index = self.seq_map().to_plan(seq)?;
+        if self.last_reached == Some(plan_index) {
+            return None;
+        }
+        self.last_reached = Some(plan_index);
+        Some(LinkEvent::WaypointReached { plan_index })
+    }
+
+    fn fold_home(&mut self, h: &HOME_POSITION_DATA) {
+        if !(self.ekf_origin_known() && on_earth(h.latitude, h.longitude)) {
+            return;
+        }
+        self.home = Some(Location::new(
+            f64::from(h.latitude) / 1e7,
+            f64::from(h.longitude) / 1e7,
+            f64::from(h.altitude) / 1000.0,
+            AltFrame::Amsl,
+        ));
     }
 
     /// Home AMSL altitude for PX4 takeoff: HOME_POSITION, else position minus relative altitude.
