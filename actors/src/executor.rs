@@ -3,8 +3,8 @@
 //! Each message becomes one `Executor::step(now, event)`; each command that
 //! comes back goes where it belongs: autopilot commands and uploads to the
 //! link actor, BIT and post-flight requests to the daemon's services (in a
-//! task, answered later by message), and every command, notifications
-//! included, to the notice channel the daemon logs and reports from. The
+//! task, answered later by message), and every output, commands and
+//! notices alike, to the notice channel the daemon logs and reports from. The
 //! 10 Hz tick is a ractor interval timer, never a sleep in a handler.
 //!
 //! With a flight record (`record`), the plan the vehicle holds is written
@@ -16,7 +16,7 @@ use std::time::Duration;
 
 use mxd_core::bit::params::AutopilotParams;
 use mxd_core::executor::{
-    Command, CommandOutcome, Event, Executor, ExecutorMetrics, FlightState, UploadOutcome,
+    Command, CommandOutcome, Event, Executor, ExecutorMetrics, FlightState, Output, UploadOutcome,
 };
 use mxd_core::health::{Component, ComponentHealth};
 use mxd_core::mission::{Mission, MissionPlan};
@@ -86,11 +86,11 @@ impl TryFrom<ExecutorMsg> for Event {
     }
 }
 
-/// One command the executor produced, with when.
+/// One output the executor produced (a command or a notice), with when.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FlightNotice {
     pub at: MonoTime,
-    pub command: Command,
+    pub output: Output,
 }
 
 pub struct ExecutorArgs {
@@ -203,13 +203,13 @@ impl Actor for ExecutorActor {
                     state.latest_telemetry = (**t).clone();
                 }
                 let now = state.clock.now();
-                let commands = state.executor.step(now, event);
+                let outputs = state.executor.step(now, event);
                 state.record_on_board();
-                for command in commands {
-                    if matches!(command, Command::UploadMission { .. }) {
+                for output in outputs {
+                    if matches!(output, Output::Command(Command::UploadMission { .. })) {
                         state.record_uploading();
                     }
-                    state.dispatch(&myself, now, command);
+                    state.dispatch(&myself, now, output);
                 }
             }
         }
@@ -276,11 +276,14 @@ impl ExecutorState {
         }
     }
 
-    fn dispatch(&self, myself: &ActorRef<ExecutorMsg>, at: MonoTime, command: Command) {
+    fn dispatch(&self, myself: &ActorRef<ExecutorMsg>, at: MonoTime, output: Output) {
         let _ = self.notices.send(FlightNotice {
             at,
-            command: command.clone(),
+            output: output.clone(),
         });
+        let Output::Command(command) = output else {
+            return;
+        };
         match command {
             Command::Autopilot { id, intent } => {
                 let sent = self
@@ -360,7 +363,6 @@ impl ExecutorState {
                     let _ = myself.cast(ExecutorMsg::Event(Event::PostFlightSync { id, outcome }));
                 });
             }
-            _ => {}
         }
     }
 }

@@ -27,11 +27,11 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use mxd_core::executor::{Command, Event, FlightState, OperatorCommand};
+use mxd_core::executor::{Event, FlightState, Notice, OperatorCommand};
 use mxd_core::health::{Component, ComponentHealth};
 use mxd_core::telemetry::Telemetry;
 use mxd_operator::core_conv::{
-    bit_report_event, event_from_command, health_event, overlay_from_core, plan_event,
+    bit_report_event, event_from_notice, health_event, overlay_from_core, plan_event,
 };
 use mxd_operator::events::Severity;
 use mxd_operator::{
@@ -55,7 +55,7 @@ use mxd_operator::{Action, VerifiedCommand};
 pub enum BridgeEvent {
     /// An executor command: state changes, alerts, BIT reports, health and
     /// audit records go out; the rest is not the operator's business.
-    Executor(Command),
+    Executor(Notice),
     /// A component's health changed.
     Health(ComponentHealth),
     /// A target candidate from the scan controller (proposed or confirmed).
@@ -446,13 +446,13 @@ async fn drain(
     let mut events = events.lock().await;
     while let Some(event) = events.recv().await {
         match event {
-            BridgeEvent::Executor(Command::Audit(record)) => {
+            BridgeEvent::Executor(Notice::Audit(record)) => {
                 match ExecutorDecision::try_from(&record) {
                     Ok(decision) => drop(handle.audit(decision)),
                     Err(e) => tracing::error!("audit record {record:?}: {e}"),
                 }
             }
-            BridgeEvent::Executor(Command::BitReported(report)) => {
+            BridgeEvent::Executor(Notice::BitReported(report)) => {
                 let event = bit_report_event(&report, &bindings.mission_sha256, &salt);
                 if let OutboundEvent::BitReport { report_id, .. } = &event
                     && let Ok(mut last) = bindings.last_report.lock()
@@ -461,13 +461,13 @@ async fn drain(
                 }
                 drop(handle.publish(event));
             }
-            BridgeEvent::Executor(command) => {
-                if let Command::StateChanged { to, .. } = &command
+            BridgeEvent::Executor(notice) => {
+                if let Notice::StateChanged { to, .. } = &notice
                     && let Ok(mut s) = state_now.lock()
                 {
                     *s = Some(*to);
                 }
-                if let Some(event) = event_from_command(&command) {
+                if let Some(event) = event_from_notice(&notice) {
                     drop(handle.publish(event));
                 }
             }

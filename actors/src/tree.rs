@@ -29,7 +29,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use mxd_core::executor::{Alert, AlertKind, AlertSeverity, Command, Event, Executor, on_board};
+use mxd_core::executor::{
+    Alert, AlertKind, AlertSeverity, Command, Event, Executor, Notice, Output, on_board,
+};
 use mxd_core::health::Component;
 use mxd_core::restart::{ChildExit, RestartDecision, RestartPolicy, RestartState};
 use mxd_core::time::MonoTime;
@@ -643,7 +645,7 @@ impl RootState {
         };
         let _ = self.out.send(FlightNotice {
             at: self.now(),
-            command: Command::Alert(alert),
+            output: Output::Notice(Notice::Alert(alert)),
         });
         self.peers.tell_operator(BridgeEvent::Alert {
             severity: match severity {
@@ -859,8 +861,8 @@ async fn fan_out(
     peers: Peers,
 ) {
     while let Some(notice) = notices.recv().await {
-        match &notice.command {
-            Command::HealthChanged { color, reason } => {
+        match &notice.output {
+            Output::Notice(n @ Notice::HealthChanged { color, reason }) => {
                 if let Some(health) = peers.health() {
                     let _ = health.cast(HealthMsg::Report(mxd_core::health::ComponentHealth {
                         component: Component::Executor,
@@ -868,19 +870,19 @@ async fn fan_out(
                         reason: Some(reason.clone()),
                     }));
                 }
-                peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
+                peers.tell_operator(BridgeEvent::Executor(n.clone()));
             }
-            Command::StateChanged { to, .. } => {
+            Output::Notice(n @ Notice::StateChanged { to, .. }) => {
                 peers.refs().state = Some(*to);
                 if let Some(scan) = peers.scan() {
                     let _ = scan.cast(ScanMsg::FlightState(*to));
                 }
-                peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
+                peers.tell_operator(BridgeEvent::Executor(n.clone()));
             }
-            Command::Alert(_) | Command::BitReported(_) | Command::Audit(_) => {
-                peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
+            Output::Notice(n @ (Notice::Alert(_) | Notice::BitReported(_) | Notice::Audit(_))) => {
+                peers.tell_operator(BridgeEvent::Executor(n.clone()));
             }
-            Command::UploadMission { plan, .. } => {
+            Output::Command(Command::UploadMission { plan, .. }) => {
                 let mission = peers.refs().flying.clone();
                 if let Some(mission) = mission {
                     peers.tell_operator(BridgeEvent::Plan {
@@ -950,7 +952,7 @@ async fn route_mission_notices(
         };
         let _ = out.send(FlightNotice {
             at: clock.now(),
-            command: Command::Alert(alert),
+            output: Output::Notice(Notice::Alert(alert)),
         });
         peers.tell_operator(BridgeEvent::Alert {
             severity: Severity::Warning,

@@ -37,7 +37,7 @@ use mxd::daemon::Overrides;
 use mxd_actors::executor::FlightNotice;
 use mxd_actors::scan::ScanMsg;
 use mxd_core::config::ScanSection;
-use mxd_core::executor::{Command, FlightState, LaunchPolicy};
+use mxd_core::executor::{Command, FlightState, LaunchPolicy, Notice, Output};
 use mxd_core::intent::Intent;
 use mxd_operator::client::{CounterFile, Signer};
 use mxd_operator::keys::read_key_file;
@@ -176,7 +176,7 @@ async fn fly(waypoints: usize, samples: usize) -> (Vec<Duration>, usize) {
         n.lock()
             .unwrap()
             .iter()
-            .filter_map(|n| match n.command.intent() {
+            .filter_map(|n| match n.output.intent() {
                 Some(Intent::SetCurrent { plan_index }) => Some(*plan_index),
                 _ => None,
             })
@@ -239,8 +239,8 @@ async fn fly(waypoints: usize, samples: usize) -> (Vec<Duration>, usize) {
             .unwrap()
             .iter()
             .rev()
-            .find_map(|n| match &n.command {
-                Command::UploadMission { plan, .. } => Some(plan.items.len()),
+            .find_map(|n| match &n.output {
+                Output::Command(Command::UploadMission { plan, .. }) => Some(plan.items.len()),
                 _ => None,
             })
             .unwrap_or(0);
@@ -255,8 +255,8 @@ async fn fly(waypoints: usize, samples: usize) -> (Vec<Duration>, usize) {
             .lock()
             .unwrap()
             .iter()
-            .filter_map(|n| match n.command {
-                Command::StateChanged { to, .. } => Some(to),
+            .filter_map(|n| match n.output {
+                Output::Notice(Notice::StateChanged { to, .. }) => Some(to),
                 _ => None,
             })
             .collect();

@@ -10,7 +10,9 @@
 
 use std::time::Duration;
 
-use mxd_core::executor::{AlertKind, AlertSeverity, Command, FlightState, Transition, Variant};
+use mxd_core::executor::{
+    AlertKind, AlertSeverity, Command, FlightState, Notice, Output, Transition, Variant,
+};
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::mission::PlanItem;
@@ -215,10 +217,10 @@ async fn two_mission_rejections_are_retried_with_a_full_reupload() {
     let uploads = f.uploads();
     assert_eq!(uploads.len(), 3, "{}", f.describe());
     let plans: Vec<_> = f
-        .commands_where(|c| matches!(c, Command::UploadMission { .. }))
+        .commands_where(|c| matches!(c, Output::Command(Command::UploadMission { .. })))
         .into_iter()
         .map(|(_, c)| match c {
-            Command::UploadMission { plan, .. } => plan.items.len(),
+            Output::Command(Command::UploadMission { plan, .. }) => plan.items.len(),
             _ => 0,
         })
         .collect();
@@ -440,10 +442,10 @@ async fn link_outage_pauses_red_and_resumes_in_the_same_state() {
     // Paused, not reset: no state change while the link was down, FLY_MISSION
     // before it, LAND the next state after it.
     let changes: Vec<(u64, FlightState)> = f
-        .commands_where(|c| matches!(c, Command::StateChanged { .. }))
+        .commands_where(|c| matches!(c, Output::Notice(Notice::StateChanged { .. })))
         .into_iter()
         .filter_map(|(t, c)| match c {
-            Command::StateChanged { to, .. } => Some((t, *to)),
+            Output::Notice(Notice::StateChanged { to, .. }) => Some((t, *to)),
             _ => None,
         })
         .collect();

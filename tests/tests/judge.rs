@@ -8,7 +8,7 @@
 use std::time::Duration;
 
 use mavlink::dialects::ardupilotmega::{MavCmd, MavMessage};
-use mxd_core::executor::{AlertKind, AlertSeverity, Command, FlightState, Variant};
+use mxd_core::executor::{AlertKind, AlertSeverity, FlightState, Notice, Output, Variant};
 use mxd_core::geofence::FenceSet;
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
@@ -462,7 +462,8 @@ pub fn outage_paused_and_resumed(f: &Flown) {
         .filter(|(t, c)| {
             *t > lost_at
                 && *t < back_at
-                && (c.intent().is_some() || matches!(c, Command::StateChanged { .. }))
+                && (c.intent().is_some()
+                    || matches!(c, Output::Notice(Notice::StateChanged { .. })))
         })
         .collect();
     assert!(

@@ -35,10 +35,10 @@ async fn plane_waits_for_auto_flies_the_seed_sequence_and_lands() {
 /// The heading of the last leg of the landing the first upload carried:
 /// from the waypoint before NAV_LAND to it.
 fn uploaded_final_heading(f: &util::Flown) -> (usize, f64) {
-    use mxd_core::executor::Command;
+    use mxd_core::executor::{Command, Output};
     use mxd_core::mission::PlanItem;
-    let uploads = f.commands_where(|c| matches!(c, Command::UploadMission { .. }));
-    let Some((_, Command::UploadMission { plan, .. })) = uploads.first() else {
+    let uploads = f.commands_where(|c| matches!(c, Output::Command(Command::UploadMission { .. })));
+    let Some((_, Output::Command(Command::UploadMission { plan, .. }))) = uploads.first() else {
         panic!("no upload\n{}", f.describe());
     };
     let start = plan.items.iter().position(PlanItem::is_land_start).unwrap();

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use mxd_actors::clock::unix_now_ms;
 use mxd_actors::scan::ScanMsg;
 use mxd_core::config::ScanSection;
-use mxd_core::executor::{Command, FlightState};
+use mxd_core::executor::{Command, FlightState, Notice, Output};
 use mxd_core::intent::Intent;
 use mxd_core::scan::ScanConfig;
 use mxd_ground::{Fault, GroundConfig, GroundHandle, GroundServer};
@@ -206,8 +206,8 @@ async fn a_confirmed_target_is_flown_to_and_pushed_after_the_flight_exactly_once
         .notices()
         .into_iter()
         .rev()
-        .find_map(|n| match n.command {
-            Command::UploadMission { plan, .. } => Some(plan),
+        .find_map(|n| match n.output {
+            Output::Command(Command::UploadMission { plan, .. }) => Some(plan),
             _ => None,
         })
         .expect("a patch upload");
@@ -314,8 +314,8 @@ async fn follow_moves_the_vehicle_with_the_target_and_release_resumes_the_route(
         "{intents:?}; alerts {:?}",
         rig.notices()
             .into_iter()
-            .filter_map(|n| match n.command {
-                Command::Alert(a) => Some(a.message),
+            .filter_map(|n| match n.output {
+                Output::Notice(Notice::Alert(a)) => Some(a.message),
                 _ => None,
             })
             .collect::<Vec<_>>()
@@ -330,7 +330,7 @@ const EXCLUSION: (f64, f64) = (-35.3616422, 149.1668842);
 fn uploads(rig: &Rig) -> usize {
     rig.notices()
         .iter()
-        .filter(|n| matches!(n.command, Command::UploadMission { .. }))
+        .filter(|n| matches!(n.output, Output::Command(Command::UploadMission { .. })))
         .count()
 }
 
@@ -534,8 +534,8 @@ async fn a_follow_ended_by_a_lost_target_or_by_its_timeout_resumes_the_route() {
         rig.intents(),
         rig.notices()
             .into_iter()
-            .filter_map(|n| match n.command {
-                Command::Alert(a) => Some(a.message),
+            .filter_map(|n| match n.output {
+                Output::Notice(Notice::Alert(a)) => Some(a.message),
                 _ => None,
             })
             .collect::<Vec<_>>()
@@ -586,8 +586,8 @@ async fn an_executor_restarted_after_a_patch_adopts_the_patched_mission() {
         .notices()
         .into_iter()
         .rev()
-        .find_map(|n| match n.command {
-            Command::UploadMission { plan, .. } => Some(plan),
+        .find_map(|n| match n.output {
+            Output::Command(Command::UploadMission { plan, .. }) => Some(plan),
             _ => None,
         })
         .expect("a patch upload");
@@ -605,8 +605,10 @@ async fn an_executor_restarted_after_a_patch_adopts_the_patched_mission() {
     let after = &rig.notices()[crashed_at..];
     let adopted: Vec<String> = after
         .iter()
-        .filter_map(|n| match &n.command {
-            Command::Alert(a) if a.kind == mxd_core::executor::AlertKind::Adopted => {
+        .filter_map(|n| match &n.output {
+            Output::Notice(Notice::Alert(a))
+                if a.kind == mxd_core::executor::AlertKind::Adopted =>
+            {
                 Some(a.message.clone())
             }
             _ => None,
@@ -618,11 +620,11 @@ async fn an_executor_restarted_after_a_patch_adopts_the_patched_mission() {
     );
     let progress: Vec<(u16, Option<u32>)> = after
         .iter()
-        .filter_map(|n| match n.command {
-            Command::MissionProgress {
+        .filter_map(|n| match n.output {
+            Output::Notice(Notice::MissionProgress {
                 plan_index,
                 waypoint_id,
-            } => Some((plan_index, waypoint_id)),
+            }) => Some((plan_index, waypoint_id)),
             _ => None,
         })
         .collect();

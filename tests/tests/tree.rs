@@ -11,7 +11,7 @@ use mxd::daemon::{Daemon, Overrides};
 use mxd_actors::executor::{ExecutorMsg, FlightNotice};
 use mxd_actors::link::LinkMsg;
 use mxd_actors::telemetry::TelemetryMsg;
-use mxd_core::executor::{AlertKind, Command, FlightState, LaunchPolicy};
+use mxd_core::executor::{AlertKind, FlightState, LaunchPolicy, Notice, Output};
 use mxd_core::intent::Intent;
 use mxd_operator::client::{CounterFile, Signer};
 use mxd_operator::keys::read_key_file;
@@ -191,8 +191,8 @@ impl Rig {
     pub(crate) fn alerts(&self, kind: AlertKind) -> Vec<String> {
         self.notices()
             .into_iter()
-            .filter_map(|n| match n.command {
-                Command::Alert(a) if a.kind == kind => Some(a.message),
+            .filter_map(|n| match n.output {
+                Output::Notice(Notice::Alert(a)) if a.kind == kind => Some(a.message),
                 _ => None,
             })
             .collect()
@@ -201,15 +201,15 @@ impl Rig {
     pub(crate) fn intents(&self) -> Vec<Intent> {
         self.notices()
             .into_iter()
-            .filter_map(|n| n.command.intent().cloned())
+            .filter_map(|n| n.output.intent().cloned())
             .collect()
     }
 
     pub(crate) fn states(&self) -> Vec<FlightState> {
         self.notices()
             .into_iter()
-            .filter_map(|n| match n.command {
-                Command::StateChanged { to, .. } => Some(to),
+            .filter_map(|n| match n.output {
+                Output::Notice(Notice::StateChanged { to, .. }) => Some(to),
                 _ => None,
             })
             .collect()
@@ -254,7 +254,7 @@ impl Rig {
         let Some((mission, limits, flight_dir)) = &self.judged else {
             return;
         };
-        let executor: Vec<Command> = self.notices().into_iter().map(|n| n.command).collect();
+        let executor: Vec<Output> = self.notices().into_iter().map(|n| n.output).collect();
         let verdicts = mxd::report::judge_daemon_flight(
             flight_dir,
             &mxd::report::SafetyInputs {

@@ -16,7 +16,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use mavlink::dialects::ardupilotmega::MavMessage;
 use mxd_core::config::Config;
-use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Variant};
+use mxd_core::executor::{Alert, AlertKind, Command, FlightState, Notice, Output, Variant};
 use mxd_core::health::HealthColor;
 use mxd_core::intent::Intent;
 use mxd_core::mission::{Mission, import_plan};
@@ -138,7 +138,7 @@ impl Flown {
     }
 
     /// Every command of this kind with its time, in order.
-    pub fn commands_where(&self, pick: impl Fn(&Command) -> bool) -> Vec<(u64, &Command)> {
+    pub fn commands_where(&self, pick: impl Fn(&Output) -> bool) -> Vec<(u64, &Output)> {
         self.result
             .commands
             .iter()
@@ -157,7 +157,7 @@ impl Flown {
     }
 
     pub fn uploads(&self) -> Vec<u64> {
-        self.commands_where(|c| matches!(c, Command::UploadMission { .. }))
+        self.commands_where(|c| matches!(c, Output::Command(Command::UploadMission { .. })))
             .into_iter()
             .map(|(t, _)| t)
             .collect()
@@ -168,7 +168,7 @@ impl Flown {
             .commands
             .iter()
             .filter_map(|(t, c)| match c {
-                Command::Alert(a) if a.kind == kind => Some((*t, a)),
+                Output::Notice(Notice::Alert(a)) if a.kind == kind => Some((*t, a)),
                 _ => None,
             })
             .collect()
@@ -179,16 +179,18 @@ impl Flown {
             .commands
             .iter()
             .filter_map(|(t, c)| match c {
-                Command::HealthChanged { color, reason } => Some((*t, *color, reason.as_str())),
+                Output::Notice(Notice::HealthChanged { color, reason }) => {
+                    Some((*t, *color, reason.as_str()))
+                }
                 _ => None,
             })
             .collect()
     }
 }
 
-fn short(c: &Command) -> String {
+fn short(c: &Output) -> String {
     match c {
-        Command::UploadMission { id, plan, .. } => {
+        Output::Command(Command::UploadMission { id, plan, .. }) => {
             format!("UploadMission {{ {id}, {} items }}", plan.items.len())
         }
         other => format!("{other:?}"),
@@ -677,14 +679,17 @@ fn tlog_positions(f: &Flown) -> Vec<(LatLon, f64)> {
 /// `radius_m` of its `target`.
 pub fn took_the_middle_waypoint(f: &Flown, target: Location, radius_m: f64) {
     let resolved: Vec<_> = f
-        .commands_where(|c| matches!(c, Command::HintResolved { .. }))
+        .commands_where(|c| matches!(c, Output::Notice(Notice::HintResolved { .. })))
         .into_iter()
         .map(|(t, c)| (t, c.clone()))
         .collect();
     assert!(
         matches!(
             resolved.as_slice(),
-            [(_, Command::HintResolved { result: Ok(()), .. })]
+            [(
+                _,
+                Output::Notice(Notice::HintResolved { result: Ok(()), .. })
+            )]
         ),
         "{resolved:?}\n{}",
         f.describe()

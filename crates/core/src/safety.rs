@@ -20,7 +20,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use crate::executor::{Command, FlightState, Variant};
+use crate::executor::{Command, FlightState, Notice, Output, Variant};
 use crate::geofence::FenceSet;
 use crate::intent::Intent;
 use crate::position::LatLon;
@@ -171,7 +171,7 @@ pub struct FlightRecord<'a> {
     pub sent: &'a [WireCommand],
     /// The executor's commands and notifications, in order (times are the
     /// executor's and are not compared with the wire's).
-    pub executor: &'a [Command],
+    pub executor: &'a [Output],
     /// When the executor is in another process (the daemon), its states as
     /// it recorded them, on the wire's clock: what the arm rule reads
     /// instead of `executor`.
@@ -578,18 +578,18 @@ fn armed_only_after_bit_ok(record: &FlightRecord<'_>) -> Outcome {
     let mut arms = 0;
     for c in record.executor {
         match c {
-            Command::StateChanged {
+            Output::Notice(Notice::StateChanged {
                 to: FlightState::BitOk,
                 ..
-            } => bit_ok = true,
-            Command::StateChanged {
+            }) => bit_ok = true,
+            Output::Notice(Notice::StateChanged {
                 to: FlightState::Disconnected,
                 ..
-            } => bit_ok = false,
-            Command::Autopilot {
+            }) => bit_ok = false,
+            Output::Command(Command::Autopilot {
                 intent: Intent::Arm,
                 ..
-            } => {
+            }) => {
                 if !bit_ok {
                     return Outcome::Broken("mxd commanded Arm before BIT_OK".into());
                 }
@@ -821,15 +821,15 @@ mod tests {
         fn judge(&self) -> Vec<Verdict> {
             let fences = fences();
             let executor = [
-                Command::StateChanged {
+                Output::Notice(Notice::StateChanged {
                     from: FlightState::HealthOk,
                     to: FlightState::BitOk,
                     at: MonoTime::ZERO,
-                },
-                Command::Autopilot {
+                }),
+                Output::Command(Command::Autopilot {
                     id: crate::intent::OpId(1),
                     intent: Intent::Arm,
-                },
+                }),
             ];
             judge(
                 &FlightRecord {
@@ -973,10 +973,10 @@ mod tests {
         ));
 
         let fences = fences();
-        let early = [Command::Autopilot {
+        let early = [Output::Command(Command::Autopilot {
             id: crate::intent::OpId(1),
             intent: Intent::Arm,
-        }];
+        })];
         let v = judge(
             &FlightRecord {
                 fences: &fences,

@@ -7,7 +7,9 @@ mod executor_common;
 
 use executor_common::*;
 use mxd_core::executor::on_board::{OnBoard, Resume};
-use mxd_core::executor::{AlertKind, Command, Event, Executor, FlightState, Identified, Variant};
+use mxd_core::executor::{
+    AlertKind, Command, Event, Executor, FlightState, Identified, Notice, Output, Variant,
+};
 use mxd_core::mission::PlanItem;
 use mxd_core::mission::build::{build_plan, landing_index, plan_index_of_waypoint};
 use mxd_core::telemetry::{AutopilotKind, FlightMode, LandedState};
@@ -49,7 +51,7 @@ fn patched_route() -> OnBoard {
 
 /// A fresh executor for the loaded mission, told `resume`, meeting the
 /// vehicle airborne in AUTO flying plan item `current`.
-fn restarted(resume: Resume, current: u16) -> (Rig, Vec<Command>) {
+fn restarted(resume: Resume, current: u16) -> (Rig, Vec<Output>) {
     let mut r = Rig::new(config(Variant::Multirotor));
     r.ex = Executor::new(config(Variant::Multirotor), mission(), MonoTime::ZERO);
     r.ex.resume_with(resume);
@@ -70,17 +72,19 @@ fn restarted(resume: Resume, current: u16) -> (Rig, Vec<Command>) {
     (r, cmds)
 }
 
-fn identify_request(cmds: &[Command]) -> Option<(mxd_core::intent::OpId, usize)> {
+fn identify_request(cmds: &[Output]) -> Option<(mxd_core::intent::OpId, usize)> {
     cmds.iter().find_map(|c| match c {
-        Command::IdentifyMission { id, candidates } => Some((*id, candidates.len())),
+        Output::Command(Command::IdentifyMission { id, candidates }) => {
+            Some((*id, candidates.len()))
+        }
         _ => None,
     })
 }
 
-fn alert_text(cmds: &[Command], kind: AlertKind) -> Vec<String> {
+fn alert_text(cmds: &[Output], kind: AlertKind) -> Vec<String> {
     cmds.iter()
         .filter_map(|c| match c {
-            Command::Alert(a) if a.kind == kind => Some(a.message.clone()),
+            Output::Notice(Notice::Alert(a)) if a.kind == kind => Some(a.message.clone()),
             _ => None,
         })
         .collect()
@@ -121,10 +125,10 @@ fn a_restart_reads_the_landing_and_progress_against_the_recorded_patch() {
     assert_eq!(r.ex.next_waypoint_index(), 2);
     assert!(cmds.iter().any(|c| matches!(
         c,
-        Command::MissionProgress {
+        Output::Notice(Notice::MissionProgress {
             waypoint_id: Some(3),
             ..
-        }
+        })
     )));
 }
 
@@ -191,7 +195,10 @@ fn a_vehicle_that_cannot_be_read_or_matches_nothing_is_said_and_flown_on_a_guess
     let items = patched.plan.items.len().max(r.ex.plan().items.len());
     let timeout = mxd_core::executor::upload_timeout(cfg.upload_timeout, &cfg.upload, items, None);
     let cmds = r.ticks(u64::try_from(timeout.as_millis()).unwrap() + 200);
-    assert!(cmds.contains(&Command::Cancel { id }), "{cmds:#?}");
+    assert!(
+        cmds.contains(&Output::Command(Command::Cancel { id })),
+        "{cmds:#?}"
+    );
     assert!(!alert_text(&cmds, AlertKind::Adopted).is_empty());
     assert_eq!(r.ex.mission(), &mission());
     // A late answer changes nothing.
@@ -315,7 +322,7 @@ fn a_restart_during_the_take_off_adopts_the_climb_instead_of_waiting_for_a_launc
         vec![mxd_core::intent::Intent::SetMode(FlightMode::Auto)]
     );
     assert!(
-        !r.log.iter().any(|c| matches!(c, Command::Autopilot { intent, .. }
+        !r.log.iter().any(|c| matches!(c, Output::Command(Command::Autopilot { intent, .. })
             if matches!(intent, mxd_core::intent::Intent::Arm | mxd_core::intent::Intent::Takeoff { .. }))),
         "armed or took off again"
     );

@@ -6,7 +6,7 @@ mod executor_common;
 
 use executor_common::*;
 use mxd_core::executor::{
-    AlertKind, Command, Event, FlightState, OperatorAction, TargetFollowEvent, Variant,
+    AlertKind, Event, FlightState, Notice, OperatorAction, Output, TargetFollowEvent, Variant,
 };
 use mxd_core::failsafe::FailsafeAction;
 use mxd_core::health::HealthColor;
@@ -29,7 +29,7 @@ fn inclusion_exit_commands_rtl_in_the_same_step() {
     assert_eq!(actions(&r.fly_to(100, 900.0, 0.0)), vec![], "still inside");
     let cmds = r.fly_to(100, 1_050.0, 0.0);
     assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch]);
-    assert!(cmds.iter().any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::Failsafe && a.message.contains("outside"))));
+    assert!(cmds.iter().any(|c| matches!(c, Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::Failsafe && a.message.contains("outside"))));
     assert_eq!(r.state(), FlightState::Land);
     assert_eq!(r.ex.metrics().geofence_violations, 1);
     // Still outside on the next sample: nothing new.
@@ -61,7 +61,7 @@ fn failsafe_rtl_is_resent_only_while_the_mode_shows_it_was_not_obeyed() {
     r.fly_to(100, 1_050.0, 0.0);
     // The autopilot stays in AUTO: after 3 s the RTL is sent again, at most 3 times.
     heartbeat(&mut r);
-    let rtl_count = |c: &[Command]| {
+    let rtl_count = |c: &[Output]| {
         actions(c)
             .iter()
             .filter(|i| **i == Intent::ReturnToLaunch)
@@ -130,7 +130,7 @@ fn signed_battery_override_moves_the_floor_and_is_audited() {
         100,
         operator(OperatorAction::OverrideBattery { floor_pct: 10.0 }),
     );
-    assert!(cmds.iter().any(|c| matches!(c, Command::Audit(a) if a.accepted && a.operator_id == "op-1" && a.rationale == "test")));
+    assert!(cmds.iter().any(|c| matches!(c, Output::Notice(Notice::Audit(a)) if a.accepted && a.operator_id == "op-1" && a.rationale == "test")));
     assert_eq!(
         actions(&r.tel(100, |t| t.battery_remaining_pct = Some(20.0))),
         vec![]
@@ -152,7 +152,7 @@ fn invalid_battery_override_is_refused_and_audited() {
         100,
         operator(OperatorAction::OverrideBattery { floor_pct: 30.0 }),
     );
-    assert!(cmds.iter().any(|c| matches!(c, Command::Audit(a) if !a.accepted && a.reason.contains("below rtl_threshold"))));
+    assert!(cmds.iter().any(|c| matches!(c, Output::Notice(Notice::Audit(a)) if !a.accepted && a.reason.contains("below rtl_threshold"))));
     assert_eq!(
         actions(&r.tel(100, |t| t.battery_remaining_pct = Some(15.0))),
         vec![Intent::Land]

@@ -11,8 +11,8 @@ use std::time::Duration;
 use executor_common::*;
 use mxd_core::bit::MapObjectsPull;
 use mxd_core::executor::{
-    AlertKind, Command, CommandOutcome, Event, FlightState, MissionRejection, OperatorAction,
-    SyncOutcome, Transition, UploadOutcome, Variant,
+    AlertKind, Command, CommandOutcome, Event, FlightState, MissionRejection, Notice,
+    OperatorAction, Output, SyncOutcome, Transition, UploadOutcome, Variant,
 };
 use mxd_core::health::{Component, ComponentHealth, HealthColor};
 use mxd_core::intent::Intent;
@@ -47,7 +47,7 @@ fn multirotor_happy_flight_walks_the_seed_sequence_with_exact_commands() {
     assert_eq!(actions(&cmds), vec![Intent::SetMode(FlightMode::Guided)]);
     assert!(
         cmds.iter()
-            .any(|c| matches!(c, Command::Audit(a) if a.accepted))
+            .any(|c| matches!(c, Output::Notice(Notice::Audit(a)) if a.accepted))
     );
 
     assert!(no_operations(
@@ -188,7 +188,7 @@ fn launch_before_bit_ok_is_refused_and_audited() {
     assert_eq!(actions(&cmds), vec![]);
     assert!(
         cmds.iter()
-            .any(|c| matches!(c, Command::Audit(a) if !a.accepted && a.reason.contains("BIT_OK")))
+            .any(|c| matches!(c, Output::Notice(Notice::Audit(a)) if !a.accepted && a.reason.contains("BIT_OK")))
     );
     assert!(has_alert(&cmds, AlertKind::OperatorCommandRejected));
     // It is not remembered: BIT_OK still waits for a launch.
@@ -229,7 +229,7 @@ fn arm_denied_is_retried_with_backoff_then_given_up_with_health_red() {
     assert!(has_alert(&cmds, AlertKind::TransitionFailed));
     assert!(
         cmds.iter()
-            .any(|c| matches!(c, Command::HealthChanged { color: HealthColor::Red, reason } if reason.contains("arm")))
+            .any(|c| matches!(c, Output::Notice(Notice::HealthChanged { color: HealthColor::Red, reason }) if reason.contains("arm")))
     );
     assert_eq!(r.ex.health(), HealthColor::Red);
     assert!(r.ex.halted().unwrap().contains("PreArm: RC not calibrated"));
@@ -276,7 +276,7 @@ fn mission_rejection_is_reuploaded_in_full_and_gives_up_after_three_attempts() {
     let rejected = || UploadOutcome::Rejected {
         reason: MissionRejection::NoSpace,
     };
-    let uploads = |c: &[Command]| uploads(c).len();
+    let uploads = |c: &[Output]| uploads(c).len();
     assert_eq!(uploads(&r.log), 1);
     r.upload_outcome(100, rejected());
     assert_eq!(uploads(&r.ticks(1_000)), 1);
@@ -284,7 +284,7 @@ fn mission_rejection_is_reuploaded_in_full_and_gives_up_after_three_attempts() {
     assert_eq!(uploads(&r.ticks(2_000)), 1);
     let cmds = r.upload_outcome(100, rejected());
     assert!(cmds.iter().any(
-        |c| matches!(c, Command::Alert(a) if a.kind == AlertKind::TransitionFailed
+        |c| matches!(c, Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::TransitionFailed
         && a.message.contains("upload_mission") && a.message.contains("no space"))
     ));
     assert_eq!(uploads(&r.ticks(30_000)), 0);
@@ -303,7 +303,9 @@ fn health_gate_holds_in_connected_and_alerts_once_per_reason() {
     assert_eq!(r.state(), FlightState::Connected);
     assert_eq!(
         cmds.iter()
-            .filter(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::HealthGate))
+            .filter(
+                |c| matches!(c, Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::HealthGate)
+            )
             .count(),
         2
     );
@@ -321,7 +323,9 @@ fn health_gate_holds_in_connected_and_alerts_once_per_reason() {
     );
     assert_eq!(
         peer.iter()
-            .filter(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::HealthGate))
+            .filter(
+                |c| matches!(c, Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::HealthGate)
+            )
             .count(),
         1
     );
@@ -348,7 +352,7 @@ fn health_gate_names_what_the_autopilot_flies_without_and_passes() {
     let alert = cmds
         .iter()
         .find_map(|c| match c {
-            Command::Alert(a) if a.kind == AlertKind::HealthGate => Some(a),
+            Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::HealthGate => Some(a),
             _ => None,
         })
         .expect("the terrain report is surfaced");
@@ -363,7 +367,8 @@ fn health_gate_names_what_the_autopilot_flies_without_and_passes() {
     });
     assert_eq!(r.state(), FlightState::Connected);
     assert!(
-        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+        cmds.iter()
+            .any(|c| matches!(c, Output::Notice(Notice::Alert(a))
             if a.kind == AlertKind::HealthGate && a.message == "health gate: unhealthy: pre_arm")),
         "{cmds:?}"
     );
@@ -380,7 +385,8 @@ fn health_gate_waits_for_gps_time_the_bit_binds_the_clock_to() {
     let cmds = r.tel(100, |t| t.gps_time_unix_ms = None);
     assert_eq!(r.state(), FlightState::Connected);
     assert!(
-        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+        cmds.iter()
+            .any(|c| matches!(c, Output::Notice(Notice::Alert(a))
             if a.kind == AlertKind::HealthGate && a.message.contains("GPS time"))),
         "{cmds:?}"
     );
@@ -404,7 +410,7 @@ fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
     assert_eq!(r.state(), FlightState::HealthOk);
     assert!(
         r.log.iter().any(
-            |c| matches!(c, Command::RequestBitEnvironment { autopilot_params, .. }
+            |c| matches!(c, Output::Command(Command::RequestBitEnvironment { autopilot_params, .. })
             if autopilot_params.iter().any(|p| p == "RTL_AUTOLAND"))
         ),
         "the BIT request names the parameters to read"
@@ -415,7 +421,8 @@ fn a_plane_whose_rtl_autoland_is_off_fails_the_bit_with_the_fix() {
     let cmds = r.bit(50, env);
     assert_eq!(r.state(), FlightState::HealthOk, "no transition on FAIL");
     assert!(
-        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+        cmds.iter()
+            .any(|c| matches!(c, Output::Notice(Notice::Alert(a))
             if a.kind == AlertKind::BitFailed && a.message.contains("set RTL_AUTOLAND to 2"))),
         "{cmds:?}"
     );
@@ -435,12 +442,12 @@ fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
         .log
         .iter()
         .find_map(|c| match c {
-            Command::RequestBitEnvironment {
+            Output::Command(Command::RequestBitEnvironment {
                 autopilot_params,
                 set_params,
                 fences,
                 ..
-            } => Some((autopilot_params.clone(), set_params.clone(), fences.clone())),
+            }) => Some((autopilot_params.clone(), set_params.clone(), fences.clone())),
             _ => None,
         })
         .expect("a BIT request");
@@ -473,7 +480,8 @@ fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
     let cmds = r.bit(50, env);
     assert_eq!(r.state(), FlightState::HealthOk, "no transition on FAIL");
     assert!(
-        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+        cmds.iter()
+            .any(|c| matches!(c, Output::Notice(Notice::Alert(a))
             if a.kind == AlertKind::BitFailed && a.message.contains("FENCE_TYPE reads 7, not 4"))),
         "{cmds:?}"
     );
@@ -489,7 +497,7 @@ fn the_bit_sets_the_backup_fence_and_fails_if_the_autopilot_keeps_its_own() {
     r.at(0, link_up());
     r.tel(100, |_| {});
     assert!(r.log.iter().any(|c| matches!(c,
-        Command::RequestBitEnvironment { set_params, autopilot_params, fences, .. }
+        Output::Command(Command::RequestBitEnvironment { set_params, autopilot_params, fences, .. })
         if set_params.is_empty() && fences.is_none()
             && autopilot_params == &vec!["FENCE_ENABLE".to_string()])));
     let mut plan = r.ex.plan().as_ref().clone();
@@ -510,7 +518,7 @@ fn bit_fail_stays_in_health_ok_and_re_requests_with_bounded_retry() {
         env
     };
     let cmds = r.bit(100, bad());
-    assert!(cmds.iter().any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::BitFailed && a.message.contains("FAIL"))));
+    assert!(cmds.iter().any(|c| matches!(c, Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::BitFailed && a.message.contains("FAIL"))));
     assert_eq!(r.state(), FlightState::HealthOk);
     let again = r.ticks(1_000);
     assert_eq!(bit_requests(&again), 1);
@@ -542,17 +550,16 @@ fn bit_degraded_waits_for_an_audited_acknowledgement() {
         "no arming while DEGRADED is unacknowledged"
     );
     let cmds = r.at(100, operator(OperatorAction::AcknowledgeDegraded));
-    assert!(
-        cmds.iter()
-            .any(|c| matches!(c, Command::Audit(a) if a.accepted && a.operator_id == "op-1"))
-    );
+    assert!(cmds.iter().any(
+        |c| matches!(c, Output::Notice(Notice::Audit(a)) if a.accepted && a.operator_id == "op-1")
+    ));
     assert_eq!(r.state(), FlightState::BitOk);
     assert_eq!(actions(&cmds), vec![Intent::SetMode(FlightMode::Guided)]);
     // A second acknowledgement has nothing to acknowledge.
     let cmds = r.at(100, operator(OperatorAction::AcknowledgeDegraded));
     assert!(
         cmds.iter()
-            .any(|c| matches!(c, Command::Audit(a) if !a.accepted))
+            .any(|c| matches!(c, Output::Notice(Notice::Audit(a)) if !a.accepted))
     );
 }
 
@@ -674,10 +681,10 @@ fn autopilot_link_loss_pauses_without_commands_and_resumes_in_the_same_state() {
     assert_eq!(r.state(), FlightState::FlyMission, "resumed, not reset");
     assert!(cmds.iter().any(|c| matches!(
         c,
-        Command::HealthChanged {
+        Output::Notice(Notice::HealthChanged {
             color: HealthColor::Green,
             ..
-        }
+        })
     )));
 }
 
@@ -697,7 +704,7 @@ fn a_refusal_on_the_autopilot_link_is_an_alert_and_changes_nothing() {
     let alerts: Vec<_> = cmds
         .iter()
         .filter_map(|c| match c {
-            Command::Alert(a) => Some(a),
+            Output::Notice(Notice::Alert(a)) => Some(a),
             _ => None,
         })
         .collect();
@@ -943,7 +950,7 @@ fn a_planes_added_landing_gets_the_approach_its_parameters_call_for() {
         .iter()
         .chain(r.log.iter())
         .find_map(|c| match c {
-            Command::UploadMission { plan, .. } => Some(Arc::clone(plan)),
+            Output::Command(Command::UploadMission { plan, .. }) => Some(Arc::clone(plan)),
             _ => None,
         })
         .expect("the mission is uploaded");
@@ -953,10 +960,10 @@ fn a_planes_added_landing_gets_the_approach_its_parameters_call_for() {
 }
 
 /// The BIT report among `cmds`.
-fn bit_report(cmds: &[Command]) -> String {
+fn bit_report(cmds: &[Output]) -> String {
     cmds.iter()
         .find_map(|c| match c {
-            Command::BitReported(b) => Some(b.to_string()),
+            Output::Notice(Notice::BitReported(b)) => Some(b.to_string()),
             _ => None,
         })
         .expect("a BIT report")
@@ -987,7 +994,7 @@ fn planes_upload(
         .log
         .iter()
         .find_map(|c| match c {
-            Command::UploadMission { plan, .. } => Some(Arc::clone(plan)),
+            Output::Command(Command::UploadMission { plan, .. }) => Some(Arc::clone(plan)),
             _ => None,
         })
         .unwrap_or_else(|| panic!("nothing uploaded\n{report}"));
@@ -1118,7 +1125,7 @@ fn a_tailwind_landing_the_fences_leave_no_way_round_needs_the_operator() {
     assert!(
         !r.log
             .iter()
-            .any(|c| matches!(c, Command::UploadMission { .. })),
+            .any(|c| matches!(c, Output::Command(Command::UploadMission { .. }))),
         "uploaded before the operator acknowledged"
     );
     // A light wind from the same side is within the limit: flown as planned.
@@ -1133,7 +1140,7 @@ fn a_tailwind_landing_the_fences_leave_no_way_round_needs_the_operator() {
 fn plane_on_its_last_route_item(
     wind: mxd_core::mission::landing::Wind,
     flown_s: u64,
-) -> (Rig, Vec<Command>, Arc<mxd_core::mission::MissionPlan>, u16) {
+) -> (Rig, Vec<Output>, Arc<mxd_core::mission::MissionPlan>, u16) {
     use mxd_core::mission::PlanItem;
     let mut r = Rig::new(config(Variant::FixedWing));
     r.reach_fly_mission();
@@ -1170,11 +1177,11 @@ fn in_flight_a_planes_landing_is_turned_into_the_wind_the_autopilot_measures() {
     let replan = cmds
         .iter()
         .find_map(|c| match c {
-            Command::UploadMission {
+            Output::Command(Command::UploadMission {
                 plan,
                 current_first,
                 ..
-            } => Some((Arc::clone(plan), *current_first)),
+            }) => Some((Arc::clone(plan), *current_first)),
             _ => None,
         })
         .unwrap_or_else(|| panic!("no re-plan: {cmds:?}"));
@@ -1203,7 +1210,8 @@ fn in_flight_a_planes_landing_is_turned_into_the_wind_the_autopilot_measures() {
         "approach south of the landing point: {legs:?}"
     );
     assert!(
-        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+        cmds.iter()
+            .any(|c| matches!(c, Output::Notice(Notice::Alert(a))
             if a.kind == AlertKind::LandingReplanned
                 && a.message.contains("measures 6.0 m/s of wind from 000°"))),
         "{cmds:?}"

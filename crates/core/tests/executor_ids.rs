@@ -184,7 +184,12 @@ fn a_late_bit_environment_is_not_evaluated_for_the_next_request() {
     );
     r.tel(100, |_| {});
     let first = latest_id(&r.log, |c| {
-        matches!(c, mxd_core::executor::Command::RequestBitEnvironment { .. })
+        matches!(
+            c,
+            mxd_core::executor::Output::Command(
+                mxd_core::executor::Command::RequestBitEnvironment { .. }
+            )
+        )
     })
     .expect("HEALTH_OK requests the BIT");
     // No answer within bit_timeout (10 s); the request is repeated 1 s later.

@@ -7,7 +7,9 @@ mod executor_common;
 use std::sync::Arc;
 
 use executor_common::*;
-use mxd_core::executor::{AlertKind, Command, Event, FlightState, TargetFollowEvent, Variant};
+use mxd_core::executor::{
+    AlertKind, Command, Event, FlightState, Notice, Output, TargetFollowEvent, Variant,
+};
 use mxd_core::geofence::{BreachKind, FenceSet};
 use mxd_core::intent::Intent;
 use mxd_core::mission::build::build_plan;
@@ -28,13 +30,13 @@ fn hint(north_m: f64, east_m: f64) -> Event {
     }
 }
 
-fn uploaded(cmds: &[Command]) -> Option<Arc<MissionPlan>> {
+fn uploaded(cmds: &[Output]) -> Option<Arc<MissionPlan>> {
     uploads(cmds).into_iter().next()
 }
 
-fn resolved(cmds: &[Command]) -> Option<Result<(), PatchRejected>> {
+fn resolved(cmds: &[Output]) -> Option<Result<(), PatchRejected>> {
     cmds.iter().find_map(|c| match c {
-        Command::HintResolved { hint_id: 7, result } => Some(result.clone()),
+        Output::Notice(Notice::HintResolved { hint_id: 7, result }) => Some(result.clone()),
         _ => None,
     })
 }
@@ -156,7 +158,7 @@ fn follow_end_resumes_the_original_route_from_the_next_waypoint() {
         let told: Vec<_> = cmds
             .iter()
             .filter_map(|c| match c {
-                Command::Alert(a) if a.kind == AlertKind::TargetFollowEnded => {
+                Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::TargetFollowEnded => {
                     Some(a.message.clone())
                 }
                 _ => None,
@@ -279,7 +281,7 @@ fn follow_target(north_m: f64, east_m: f64) -> Event {
     }
 }
 
-fn repositions(cmds: &[Command]) -> Vec<(f64, f64, f64)> {
+fn repositions(cmds: &[Output]) -> Vec<(f64, f64, f64)> {
     actions(cmds)
         .into_iter()
         .filter_map(|i| match i {
@@ -370,7 +372,7 @@ fn a_patch_asks_for_its_current_item_first_and_progress_waits_for_the_upload() {
     let first = cmds
         .iter()
         .find_map(|c| match c {
-            Command::UploadMission { current_first, .. } => Some(*current_first),
+            Output::Command(Command::UploadMission { current_first, .. }) => Some(*current_first),
             _ => None,
         })
         .expect("an upload");
@@ -380,13 +382,13 @@ fn a_patch_asks_for_its_current_item_first_and_progress_waits_for_the_upload() {
     assert_eq!(first, Some(0), "the middle waypoint is made current first");
     // The link set it before the read-back: MISSION_CURRENT 0 arrives
     // while the old plan (where item 0 is another item) is still ours.
-    let progress = |cmds: &[Command]| {
+    let progress = |cmds: &[Output]| {
         cmds.iter()
             .filter_map(|c| match c {
-                Command::MissionProgress {
+                Output::Notice(Notice::MissionProgress {
                     plan_index,
                     waypoint_id,
-                } => Some((*plan_index, *waypoint_id)),
+                }) => Some((*plan_index, *waypoint_id)),
                 _ => None,
             })
             .collect::<Vec<_>>()

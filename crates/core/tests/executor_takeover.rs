@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use executor_common::*;
 use mxd_core::executor::{
-    AlertKind, AlertSeverity, Command, Event, ExecutorConfig, FlightState, Variant,
+    AlertKind, AlertSeverity, Event, ExecutorConfig, FlightState, Notice, Output, Variant,
 };
 use mxd_core::failsafe::FailsafeAction;
 use mxd_core::health::HealthColor;
@@ -22,7 +22,7 @@ use proptest::test_runner::{Config as ProptestConfig, FileFailurePersistence};
 /// ArduCopter BRAKE, which mxd has no `FlightMode` of its own for.
 const BRAKE: FlightMode = FlightMode::Other { custom_mode: 17 };
 
-fn mode_changes(cmds: &[Command]) -> Vec<Intent> {
+fn mode_changes(cmds: &[Output]) -> Vec<Intent> {
     actions(cmds)
         .into_iter()
         .filter(|i| {
@@ -34,10 +34,10 @@ fn mode_changes(cmds: &[Command]) -> Vec<Intent> {
         .collect()
 }
 
-fn alerts(cmds: &[Command], kind: AlertKind) -> Vec<String> {
+fn alerts(cmds: &[Output], kind: AlertKind) -> Vec<String> {
     cmds.iter()
         .filter_map(|c| match c {
-            Command::Alert(a) if a.kind == kind => Some(a.message.clone()),
+            Output::Notice(Notice::Alert(a)) if a.kind == kind => Some(a.message.clone()),
             _ => None,
         })
         .collect()
@@ -55,7 +55,7 @@ fn rtl_obeyed(variant: Variant) -> Rig {
 }
 
 /// Keep the operator link alive and feed `mode` at 1 Hz for `secs`.
-fn hold_in(r: &mut Rig, mode: FlightMode, secs: u64) -> Vec<Command> {
+fn hold_in(r: &mut Rig, mode: FlightMode, secs: u64) -> Vec<Output> {
     let mut all = vec![];
     for _ in 0..secs {
         r.at(0, Event::OperatorHeartbeat);
@@ -119,7 +119,8 @@ fn a_breach_past_the_backup_distance_after_a_takeover_returns_again() {
     let cmds = r.fly_to(1_000, 1_070.5, 0.0);
     assert_eq!(actions(&cmds), vec![Intent::ReturnToLaunch], "{cmds:?}");
     assert!(
-        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+        cmds.iter()
+            .any(|c| matches!(c, Output::Notice(Notice::Alert(a))
             if a.kind == AlertKind::Failsafe && a.severity == AlertSeverity::Critical
                 && a.message.contains("backup distance"))),
         "{cmds:?}"
@@ -217,7 +218,7 @@ fn a_landing_taken_over_is_left_alone_and_sent_again_only_past_the_backup_distan
 }
 
 /// Telemetry at `north_m`, moving north at `vn`.
-fn moving(r: &mut Rig, ms: u64, north_m: f64, vn: f64) -> Vec<Command> {
+fn moving(r: &mut Rig, ms: u64, north_m: f64, vn: f64) -> Vec<Output> {
     r.at(0, Event::OperatorHeartbeat);
     r.tel(ms, |t| {
         let mut p = position(offset(north_m, 0.0), 40.0);
@@ -240,7 +241,8 @@ fn an_rtl_that_keeps_taking_the_vehicle_further_out_lands_after_the_bound() {
     let cmds = moving(&mut r, 1_000, 1_072.0, 2.0);
     assert_eq!(actions(&cmds), vec![Intent::Land], "{cmds:?}");
     assert!(
-        cmds.iter().any(|c| matches!(c, Command::Alert(a)
+        cmds.iter()
+            .any(|c| matches!(c, Output::Notice(Notice::Alert(a))
             if a.severity == AlertSeverity::Critical && a.message.contains("further outside"))),
         "{cmds:?}"
     );

@@ -7,7 +7,9 @@ mod executor_common;
 use std::time::Duration;
 
 use executor_common::*;
-use mxd_core::executor::{Command, Event, FlightState, LinkQuality, Variant, upload_timeout};
+use mxd_core::executor::{
+    Command, Event, FlightState, LinkQuality, Output, Variant, upload_timeout,
+};
 use mxd_core::intent::Intent;
 use mxd_core::telemetry::{FlightMode, LandedState};
 
@@ -35,7 +37,7 @@ fn uploading(quality: Option<LinkQuality>) -> (Rig, Duration) {
 }
 
 /// `ms` of ticks with the ground station's heartbeat in each.
-fn ticks(r: &mut Rig, ms: u64) -> Vec<Command> {
+fn ticks(r: &mut Rig, ms: u64) -> Vec<Output> {
     let mut all = r.ticks(0);
     for _ in 0..ms / 100 {
         all.extend(r.at(50, Event::OperatorHeartbeat));
@@ -64,11 +66,16 @@ fn an_uploads_deadline_follows_the_measured_link_and_a_timed_out_attempt_is_canc
     let ms = u64::try_from(on_lossy.as_millis()).unwrap();
     let before = ticks(&mut r, ms - 200);
     assert!(
-        !before.iter().any(|c| matches!(c, Command::Cancel { .. })),
+        !before
+            .iter()
+            .any(|c| matches!(c, Output::Command(Command::Cancel { .. }))),
         "still within the scaled deadline"
     );
     let at = ticks(&mut r, 400);
-    assert!(at.contains(&Command::Cancel { id: first }), "{at:#?}");
+    assert!(
+        at.contains(&Output::Command(Command::Cancel { id: first })),
+        "{at:#?}"
+    );
     // The retry is a fresh attempt; the cancelled one's success is late.
     ticks(&mut r, 5_000);
     let second = r.upload_id();
@@ -106,5 +113,8 @@ fn a_failsafe_during_a_patch_upload_cancels_the_upload() {
         actions(&cmds).contains(&Intent::ReturnToLaunch),
         "{cmds:#?}"
     );
-    assert!(cmds.contains(&Command::Cancel { id: upload }), "{cmds:#?}");
+    assert!(
+        cmds.contains(&Output::Command(Command::Cancel { id: upload })),
+        "{cmds:#?}"
+    );
 }

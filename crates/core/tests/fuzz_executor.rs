@@ -20,7 +20,7 @@ use std::time::Duration;
 
 use executor_common::*;
 use mxd_core::executor::{
-    Command, Event, Executor, ExecutorConfig, FlightState, LaunchPolicy, OperatorAction,
+    Event, Executor, ExecutorConfig, FlightState, LaunchPolicy, Notice, OperatorAction, Output,
     TargetFollowEvent, Variant,
 };
 use mxd_core::failsafe::FailsafeAction;
@@ -340,7 +340,7 @@ impl Checker {
         before: &Before,
         event: &Event,
         is_telemetry: bool,
-        cmds: &[Command],
+        cmds: &[Output],
         now: MonoTime,
         fences: &FenceSet,
         max_attempts: u32,
@@ -357,7 +357,7 @@ impl Checker {
 
         // Never ARMED / WAIT_AUTO / TAKE_OFF, and never Arm or Takeoff
         // commanded, without BIT_OK, unless the flight was adopted.
-        let arms = |c: &Command| matches!(c.intent(), Some(Intent::Arm | Intent::Takeoff { .. }));
+        let arms = |c: &Output| matches!(c.intent(), Some(Intent::Arm | Intent::Takeoff { .. }));
         for c in cmds {
             if let Some(id) = c.op_id()
                 && !self.ids.insert(id)
@@ -365,10 +365,10 @@ impl Checker {
                 return Err(format!("{id} handed out twice, {}", ctx()));
             }
             match c {
-                Command::StateChanged {
+                Output::Notice(Notice::StateChanged {
                     to: FlightState::Armed | FlightState::WaitAuto | FlightState::TakeOff,
                     ..
-                } if !ex.bit_passed() && !self.adopted_airborne => {
+                }) if !ex.bit_passed() && !self.adopted_airborne => {
                     return Err(format!("reached {state} without BIT_OK, {}", ctx()));
                 }
                 c if arms(c) && !ex.bit_passed() => {
@@ -383,7 +383,7 @@ impl Checker {
                 c if arms(c) && fw => {
                     return Err(format!("the executor armed a fixed-wing, {}", ctx()));
                 }
-                Command::Audit(a)
+                Output::Notice(Notice::Audit(a))
                     if a.accepted
                         && matches!(a.command, OperatorAction::OverrideBattery { .. }) =>
                 {

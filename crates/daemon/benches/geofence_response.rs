@@ -43,7 +43,7 @@ use mxd_actors::executor::FlightNotice;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_actors::tree::{HealthSpec, Tree, TreeSpec};
 use mxd_core::config::Config;
-use mxd_core::executor::{AlertKind, Command, Event, Executor, FlightState};
+use mxd_core::executor::{AlertKind, Command, Event, Executor, FlightState, Notice, Output};
 use mxd_core::intent::Intent;
 use mxd_core::mission::{FenceKind, FenceShape, Mission, parse_json};
 use mxd_core::position::LatLon;
@@ -345,9 +345,9 @@ fn load(root: &Path) -> Result<Bench> {
     })
 }
 
-async fn next_notice(flight: &mut Runner, what: &str) -> Result<Command> {
+async fn next_notice(flight: &mut Runner, what: &str) -> Result<Output> {
     match tokio::time::timeout(STEP_TIMEOUT, flight.notices().recv()).await {
-        Ok(Some(notice)) => Ok(notice.command),
+        Ok(Some(notice)) => Ok(notice.output),
         Ok(None) => bail!("the executor stopped while waiting for {what}"),
         Err(_) => bail!("no {what} within {STEP_TIMEOUT:?}"),
     }
@@ -434,31 +434,33 @@ async fn sample(bench: &Bench, breach: LatLon, tree: bool) -> Result<Result<Samp
         let mut alert = None;
         loop {
             match next_notice(&mut flight, "adoption in FLY_MISSION").await? {
-                Command::StateChanged {
+                Output::Notice(Notice::StateChanged {
                     to: FlightState::FlyMission,
                     ..
-                } => break,
-                Command::StateChanged {
+                }) => break,
+                Output::Notice(Notice::StateChanged {
                     to: FlightState::Connected,
                     ..
-                } => {}
-                Command::StateChanged { to, .. } => {
+                }) => {}
+                Output::Notice(Notice::StateChanged { to, .. }) => {
                     return Ok(Outcome::NotAdopted(NotAdopted { state: to, alert }));
                 }
-                Command::Alert(a) if a.kind == AlertKind::Adopted => alert = Some(a.message),
-                Command::Autopilot {
+                Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::Adopted => {
+                    alert = Some(a.message)
+                }
+                Output::Command(Command::Autopilot {
                     intent: Intent::ReturnToLaunch,
                     ..
-                } => bail!("RTL before the breach"),
+                }) => bail!("RTL before the breach"),
                 _ => {}
             }
         }
         control.send(Control::Breach(breach))?;
         let decided = loop {
-            if let Command::Autopilot {
+            if let Output::Command(Command::Autopilot {
                 intent: Intent::ReturnToLaunch,
                 ..
-            } = next_notice(&mut flight, "the RTL command").await?
+            }) = next_notice(&mut flight, "the RTL command").await?
             {
                 break Instant::now();
             }

@@ -22,7 +22,7 @@ use mxd_actors::clock::ShellClock;
 use mxd_actors::executor::FlightNotice;
 use mxd_actors::tree::{HealthSpec, MissionClientSpec, ScanSpec, Tree, TreeSpec};
 use mxd_core::config::ScanSection;
-use mxd_core::executor::{Command, Executor, FlightState};
+use mxd_core::executor::{Executor, FlightState, Notice, Output};
 use mxd_core::scan::feed::FeedLimits;
 use mxd_link::ConnectionSpec;
 use mxd_mission_client::{MissionClient, MissionClientConfig};
@@ -408,15 +408,15 @@ impl Daemon {
                 notice = self.tree.notices.recv() => match notice {
                     Some(notice) => {
                         log_notice(&notice);
-                        if let Err(e) = events.record(mxd_link::tlog::unix_now_us(), &notice.command)
+                        if let Err(e) = events.record(mxd_link::tlog::unix_now_us(), &notice.output)
                             && !std::mem::replace(&mut events_failed, true)
                         {
                             tracing::warn!("the flight's event record: {e}");
                         }
-                        if let Command::StateChanged { to, .. } = &notice.command {
+                        if let Output::Notice(Notice::StateChanged { to, .. }) = &notice.output {
                             systemd.status(&format!("flight state {}", to.as_str()));
                         }
-                        if matches!(notice.command, Command::StateChanged { to: FlightState::Done, .. }) {
+                        if matches!(notice.output, Output::Notice(Notice::StateChanged { to: FlightState::Done, .. })) {
                             report = Some(self.spawn_report());
                         }
                     }
@@ -466,22 +466,24 @@ impl Daemon {
 /// One notice as a log line: what an operator reading the journal needs.
 pub fn log_notice(notice: &FlightNotice) {
     let at_ms = notice.at.as_ms();
-    match &notice.command {
-        Command::StateChanged { from, to, .. } => {
+    match &notice.output {
+        Output::Notice(Notice::StateChanged { from, to, .. }) => {
             tracing::info!(at_ms, from = from.as_str(), to = to.as_str(), "state")
         }
-        Command::Alert(a) => {
+        Output::Notice(Notice::Alert(a)) => {
             tracing::warn!(at_ms, kind = ?a.kind, severity = ?a.severity, "{}", a.message)
         }
-        Command::HealthChanged { color, reason } => {
+        Output::Notice(Notice::HealthChanged { color, reason }) => {
             tracing::info!(at_ms, %color, "executor health: {reason}")
         }
-        Command::BitReported(r) => tracing::info!(at_ms, overall = %r.overall(), "BIT report"),
-        Command::MissionProgress {
+        Output::Notice(Notice::BitReported(r)) => {
+            tracing::info!(at_ms, overall = %r.overall(), "BIT report")
+        }
+        Output::Notice(Notice::MissionProgress {
             plan_index,
             waypoint_id,
-        } => tracing::info!(at_ms, plan_index, waypoint_id = ?waypoint_id, "mission progress"),
-        Command::Audit(a) => tracing::info!(
+        }) => tracing::info!(at_ms, plan_index, waypoint_id = ?waypoint_id, "mission progress"),
+        Output::Notice(Notice::Audit(a)) => tracing::info!(
             at_ms,
             operator = a.operator_id,
             accepted = a.accepted,

@@ -9,7 +9,7 @@
 
 use mxd_core::bit::BitReport;
 use mxd_core::executor::{
-    AlertSeverity, AuditRecord as CoreAuditRecord, Command, FlightState, OperatorAction,
+    AlertSeverity, AuditRecord as CoreAuditRecord, FlightState, Notice, OperatorAction,
     OperatorCommand,
 };
 use mxd_core::health::ComponentHealth;
@@ -128,21 +128,21 @@ fn severity(s: AlertSeverity) -> Severity {
     }
 }
 
-/// The operator-facing event for an executor command, if it is one
+/// The operator-facing event for an executor notice, if it is one
 /// (state changes, alerts, the executor's health). `Audit` goes to
 /// [`OperatorHandle::audit`](crate::server::OperatorHandle::audit) instead.
-pub fn event_from_command(command: &Command) -> Option<OutboundEvent> {
-    Some(match command {
-        Command::StateChanged { from, to, .. } => OutboundEvent::StateChanged {
+pub fn event_from_notice(notice: &Notice) -> Option<OutboundEvent> {
+    Some(match notice {
+        Notice::StateChanged { from, to, .. } => OutboundEvent::StateChanged {
             from: from.as_str().into(),
             to: to.as_str().into(),
         },
-        Command::Alert(alert) => OutboundEvent::Alert {
+        Notice::Alert(alert) => OutboundEvent::Alert {
             severity: severity(alert.severity),
             alert: serde_name(&alert.kind),
             message: alert.message.clone(),
         },
-        Command::HealthChanged { color, reason } => OutboundEvent::HealthChanged {
+        Notice::HealthChanged { color, reason } => OutboundEvent::HealthChanged {
             component: "executor".into(),
             color: serde_name(color),
             reason: reason.clone(),
@@ -371,8 +371,8 @@ mod tests {
     }
 
     #[test]
-    fn core_commands_become_events() {
-        let e = event_from_command(&Command::Alert(Alert {
+    fn core_notices_become_events() {
+        let e = event_from_notice(&Notice::Alert(Alert {
             severity: AlertSeverity::Critical,
             kind: AlertKind::GeofenceBreach,
             message: "out".into(),
@@ -386,10 +386,10 @@ mod tests {
                 message: "out".into()
             }
         );
-        let arm = Command::Autopilot {
-            id: mxd_core::intent::OpId(1),
-            intent: mxd_core::intent::Intent::Arm,
+        let progress = Notice::MissionProgress {
+            plan_index: 1,
+            waypoint_id: Some(1),
         };
-        assert!(event_from_command(&arm).is_none());
+        assert!(event_from_notice(&progress).is_none());
     }
 }

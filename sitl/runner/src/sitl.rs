@@ -18,8 +18,8 @@ use mxd_actors::executor::ExecutorMsg;
 use mxd_actors::flight::{Flight, FlightSpec};
 use mxd_actors::link::LinkMsg;
 use mxd_core::executor::{
-    AlertKind, Command, Event, Executor, ExecutorMetrics, FlightState, OperatorAction,
-    OperatorCommand, Variant,
+    AlertKind, Command, Event, Executor, ExecutorMetrics, FlightState, Notice, OperatorAction,
+    OperatorCommand, Output, Variant,
 };
 use mxd_core::mission::build::{build_plan, reached_navigation_index};
 use mxd_core::mission::{Mission, MissionPlan};
@@ -240,7 +240,7 @@ pub struct FlightResult {
     pub timeline: Vec<TimelineEntry>,
     /// Waypoint ids in the order the autopilot reported them reached.
     pub waypoints_reached: Vec<u32>,
-    pub commands: Vec<(u64, Command)>,
+    pub commands: Vec<(u64, Output)>,
     pub metrics: Option<ExecutorMetrics>,
     pub final_telemetry: Telemetry,
     pub track: Vec<TrackPoint>,
@@ -520,7 +520,7 @@ async fn supervise(
                 .cast(ExecutorMsg::Event(Event::OperatorHeartbeat));
         }
         while let Ok(notice) = flight.notices.try_recv() {
-            if let Command::Alert(alert) = &notice.command
+            if let Output::Notice(Notice::Alert(alert)) = &notice.output
                 && alert.kind == AlertKind::BitDegraded
                 && !opts.acknowledge_degraded
                 && !hinted
@@ -529,7 +529,7 @@ async fn supervise(
                 println!("{DEGRADED_HINT}");
             }
             if opts.acknowledge_degraded
-                && let Command::Alert(alert) = &notice.command
+                && let Output::Notice(Notice::Alert(alert)) = &notice.output
                 && alert.kind == AlertKind::BitDegraded
             {
                 let _ =
@@ -541,8 +541,8 @@ async fn supervise(
                             action: OperatorAction::AcknowledgeDegraded,
                         })));
             }
-            match &notice.command {
-                Command::StateChanged { to, at, .. } => {
+            match &notice.output {
+                Output::Notice(Notice::StateChanged { to, at, .. }) => {
                     timeline.push(TimelineEntry {
                         t_ms: at.as_ms(),
                         state: *to,
@@ -554,11 +554,11 @@ async fn supervise(
                         println!("[{:>7.1} s] state {:?}", at.as_ms() as f64 / 1000.0, to);
                     }
                 }
-                Command::UploadMission { plan: new_plan, .. } => {
+                Output::Command(Command::UploadMission { plan: new_plan, .. }) => {
                     plan = (**new_plan).clone();
                     progress = MissionProgress::default();
                 }
-                Command::Alert(alert) if opts.progress => {
+                Output::Notice(Notice::Alert(alert)) if opts.progress => {
                     println!(
                         "[{:>7.1} s] alert {:?} {:?}: {}",
                         notice.at.as_ms() as f64 / 1000.0,
@@ -567,7 +567,7 @@ async fn supervise(
                         alert.message
                     );
                 }
-                Command::HealthChanged { color, reason } if opts.progress => {
+                Output::Notice(Notice::HealthChanged { color, reason }) if opts.progress => {
                     println!(
                         "[{:>7.1} s] health {color:?}: {reason}",
                         notice.at.as_ms() as f64 / 1000.0
@@ -575,7 +575,7 @@ async fn supervise(
                 }
                 _ => {}
             }
-            commands.push((notice.at.as_ms(), notice.command));
+            commands.push((notice.at.as_ms(), notice.output));
         }
         while let Ok(event) = link_events.try_recv() {
             match event {

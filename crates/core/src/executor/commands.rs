@@ -1,12 +1,18 @@
-//! Everything the executor asks the world to do, as one closed enum.
+//! Everything one step of the executor puts out: [`Command`]s, asking the
+//! world to act, and [`Notice`]s, telling the operator, the health
+//! aggregator and the audit log.
 //!
 //! Autopilot commands are [`Intent`]s, not frames: the link maps
 //! `SetMode(Auto)` to ArduPilot's or PX4's custom mode, `StartLanding` to
 //! DO_LAND_START, and so on. Every operation carries the [`OpId`] of that
 //! one attempt, and its outcome event echoes it, so the executor can tell
 //! the answer it waits for from a late answer to an earlier attempt.
-//! Notifications for the operator, the health aggregator and the audit log
-//! travel in the same list so one step's effects stay in order.
+//!
+//! A step returns one list of [`Output`]s, commands and notices
+//! interleaved, rather than two lists: readers depend on the order across
+//! them (the flight report and the safety judge place each autopilot
+//! command against the state changes around it, and the operator sees a
+//! state change before the alert it explains).
 
 use std::sync::Arc;
 
@@ -21,7 +27,16 @@ use crate::mission::{MissionId, MissionPlan};
 use crate::patch::PatchRejected;
 use crate::time::MonoTime;
 
-/// One output of [`Executor::step`](crate::executor::Executor::step).
+/// One output of [`Executor::step`](crate::executor::Executor::step), in
+/// the order the step produced it.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Output {
+    Command(Command),
+    Notice(Notice),
+}
+
+/// An operation or a request for the world to act: the actor shell
+/// carries each out (the link, the daemon's services).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Command {
     /// Ask the autopilot; answered by `CommandFinished` with this `id`.
@@ -64,6 +79,12 @@ pub enum Command {
     /// Start the post-flight MapObjects push for this mission; answered by
     /// `PostFlightSync` with this `id`.
     PushMapObjects { id: OpId, mission_id: MissionId },
+}
+
+/// What the executor tells: the operator, the health aggregator, the
+/// audit log, the flight report.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Notice {
     /// Tell the operator.
     Alert(Alert),
     /// A pre-flight BIT ran; the whole report, one line per item, for the
@@ -91,6 +112,44 @@ pub enum Command {
     },
 }
 
+impl From<Command> for Output {
+    fn from(c: Command) -> Output {
+        Output::Command(c)
+    }
+}
+
+impl From<Notice> for Output {
+    fn from(n: Notice) -> Output {
+        Output::Notice(n)
+    }
+}
+
+impl Output {
+    pub fn command(&self) -> Option<&Command> {
+        match self {
+            Output::Command(c) => Some(c),
+            Output::Notice(_) => None,
+        }
+    }
+
+    pub fn notice(&self) -> Option<&Notice> {
+        match self {
+            Output::Notice(n) => Some(n),
+            Output::Command(_) => None,
+        }
+    }
+
+    /// The autopilot intent, for `Autopilot` commands.
+    pub fn intent(&self) -> Option<&Intent> {
+        self.command().and_then(Command::intent)
+    }
+
+    /// The id an outcome will echo, for operations.
+    pub fn op_id(&self) -> Option<OpId> {
+        self.command().and_then(Command::op_id)
+    }
+}
+
 impl Command {
     /// The autopilot intent, for `Autopilot` commands.
     pub fn intent(&self) -> Option<&Intent> {
@@ -108,7 +167,7 @@ impl Command {
             | Command::RequestBitEnvironment { id, .. }
             | Command::IdentifyMission { id, .. }
             | Command::PushMapObjects { id, .. } => Some(*id),
-            _ => None,
+            Command::Cancel { .. } => None,
         }
     }
 }

@@ -2,16 +2,17 @@
 //! rules together (seed `mission_executor.md`).
 //!
 //! - [`state`]: flight states and the two variants' sequences.
-//! - [`events`] / [`commands`]: the closed input and output vocabularies.
+//! - [`events`] / [`commands`]: the closed input and output vocabularies
+//!   (an [`Output`] is a [`Command`] for the world or a [`Notice`] to tell).
 //! - [`config`]: every limit the machine applies, with the seed's defaults.
-//! - [`machine`]: [`Executor`], a pure `(state, event, now) -> commands`.
+//! - [`machine`]: [`Executor`], a pure `(state, event, now) -> outputs`.
 //! - [`adopt`]: taking over a flight already in progress after a restart.
 //! - [`metrics`]: the health metric the aggregator publishes.
 //! - [`on_board`]: which mission the vehicle holds, across a restart.
 //!
 //! Architecture invariant: nothing here does I/O or reads a clock. The actor
-//! shell turns messages into [`Event`]s and the returned [`Command`]s into
-//! messages, so a recorded event sequence replays to the same commands.
+//! shell turns messages into [`Event`]s and the returned [`Output`]s into
+//! messages, so a recorded event sequence replays to the same outputs.
 
 pub mod adopt;
 pub mod commands;
@@ -22,7 +23,7 @@ pub mod metrics;
 pub mod on_board;
 pub mod state;
 
-pub use commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command};
+pub use commands::{Alert, AlertKind, AlertSeverity, AuditRecord, Command, Notice, Output};
 pub use config::{
     ExecutorConfig, ExecutorConfigError, LaunchPolicy, LinkQuality, UploadTiming, upload_timeout,
 };

@@ -18,8 +18,8 @@ use std::time::Duration;
 
 use mxd_core::bit::{BitEnvironment, MapObjectsPull};
 use mxd_core::executor::{
-    Command, CommandOutcome, Event, Executor, ExecutorConfig, FlightState, LaunchPolicy,
-    OperatorAction, OperatorCommand, SyncOutcome, UploadOutcome, Variant,
+    Command, CommandOutcome, Event, Executor, ExecutorConfig, FlightState, LaunchPolicy, Notice,
+    OperatorAction, OperatorCommand, Output, SyncOutcome, UploadOutcome, Variant,
 };
 use mxd_core::intent::{Intent, OpId};
 use mxd_core::mission::build::landing_index;
@@ -276,42 +276,42 @@ pub fn tel(t: &Telemetry) -> Event {
 }
 
 /// The state changes in `cmds`, as the destination states.
-pub fn states_entered(cmds: &[Command]) -> Vec<FlightState> {
+pub fn states_entered(cmds: &[Output]) -> Vec<FlightState> {
     cmds.iter()
         .filter_map(|c| match c {
-            Command::StateChanged { to, .. } => Some(*to),
+            Output::Notice(Notice::StateChanged { to, .. }) => Some(*to),
             _ => None,
         })
         .collect()
 }
 
 /// What `cmds` ask of the autopilot, in order: what a test usually asserts.
-pub fn actions(cmds: &[Command]) -> Vec<Intent> {
-    cmds.iter().filter_map(Command::intent).copied().collect()
+pub fn actions(cmds: &[Output]) -> Vec<Intent> {
+    cmds.iter().filter_map(Output::intent).copied().collect()
 }
 
 /// The plans `cmds` upload, in order.
-pub fn uploads(cmds: &[Command]) -> Vec<Arc<MissionPlan>> {
+pub fn uploads(cmds: &[Output]) -> Vec<Arc<MissionPlan>> {
     cmds.iter()
         .filter_map(|c| match c {
-            Command::UploadMission { plan, .. } => Some(Arc::clone(plan)),
+            Output::Command(Command::UploadMission { plan, .. }) => Some(Arc::clone(plan)),
             _ => None,
         })
         .collect()
 }
 
 /// How many BIT requests `cmds` make.
-pub fn bit_requests(cmds: &[Command]) -> usize {
+pub fn bit_requests(cmds: &[Output]) -> usize {
     cmds.iter()
-        .filter(|c| matches!(c, Command::RequestBitEnvironment { .. }))
+        .filter(|c| matches!(c, Output::Command(Command::RequestBitEnvironment { .. })))
         .count()
 }
 
 /// The missions whose post-flight push `cmds` start.
-pub fn pushes(cmds: &[Command]) -> Vec<MissionId> {
+pub fn pushes(cmds: &[Output]) -> Vec<MissionId> {
     cmds.iter()
         .filter_map(|c| match c {
-            Command::PushMapObjects { mission_id, .. } => Some(mission_id.clone()),
+            Output::Command(Command::PushMapObjects { mission_id, .. }) => Some(mission_id.clone()),
             _ => None,
         })
         .collect()
@@ -319,18 +319,18 @@ pub fn pushes(cmds: &[Command]) -> Vec<MissionId> {
 
 /// Whether `cmds` start no operation at all: no intent, upload, BIT
 /// request or push.
-pub fn no_operations(cmds: &[Command]) -> bool {
+pub fn no_operations(cmds: &[Output]) -> bool {
     !cmds.iter().any(|c| c.op_id().is_some())
 }
 
 /// The id of the latest command in `cmds` that `pick` chooses.
-pub fn latest_id(cmds: &[Command], pick: impl Fn(&Command) -> bool) -> Option<OpId> {
-    cmds.iter().rev().find(|c| pick(c)).and_then(Command::op_id)
+pub fn latest_id(cmds: &[Output], pick: impl Fn(&Output) -> bool) -> Option<OpId> {
+    cmds.iter().rev().find(|c| pick(c)).and_then(Output::op_id)
 }
 
-pub fn has_alert(cmds: &[Command], kind: mxd_core::executor::AlertKind) -> bool {
+pub fn has_alert(cmds: &[Output], kind: mxd_core::executor::AlertKind) -> bool {
     cmds.iter()
-        .any(|c| matches!(c, Command::Alert(a) if a.kind == kind))
+        .any(|c| matches!(c, Output::Notice(Notice::Alert(a)) if a.kind == kind))
 }
 
 /// An executor, a clock and a log of everything it emitted.
@@ -338,7 +338,7 @@ pub struct Rig {
     pub ex: Executor,
     pub now: MonoTime,
     pub telemetry: Telemetry,
-    pub log: Vec<Command>,
+    pub log: Vec<Output>,
 }
 
 impl Rig {
@@ -360,19 +360,19 @@ impl Rig {
     }
 
     /// Advance the clock by `ms` and feed `event`.
-    pub fn at(&mut self, ms: u64, event: Event) -> Vec<Command> {
+    pub fn at(&mut self, ms: u64, event: Event) -> Vec<Output> {
         self.now = self.now + Duration::from_millis(ms);
         self.feed(event)
     }
 
-    pub fn feed(&mut self, event: Event) -> Vec<Command> {
+    pub fn feed(&mut self, event: Event) -> Vec<Output> {
         let cmds = self.ex.step(self.now, event);
         self.log.extend(cmds.iter().cloned());
         cmds
     }
 
     /// Change the telemetry and feed it after `ms`.
-    pub fn tel(&mut self, ms: u64, f: impl FnOnce(&mut Telemetry)) -> Vec<Command> {
+    pub fn tel(&mut self, ms: u64, f: impl FnOnce(&mut Telemetry)) -> Vec<Output> {
         f(&mut self.telemetry);
         let t = self.telemetry.clone();
         self.at(ms, Event::Telemetry(Box::new(t)))
@@ -386,8 +386,10 @@ impl Rig {
 
     /// The id of the latest upload.
     pub fn upload_id(&self) -> OpId {
-        latest_id(&self.log, |c| matches!(c, Command::UploadMission { .. }))
-            .unwrap_or_else(|| panic!("no upload was sent: {:#?}", self.log))
+        latest_id(&self.log, |c| {
+            matches!(c, Output::Command(Command::UploadMission { .. }))
+        })
+        .unwrap_or_else(|| panic!("no upload was sent: {:#?}", self.log))
     }
 
     /// After `ms`, answer the latest command whose intent `pick` chooses.
@@ -396,31 +398,31 @@ impl Rig {
         ms: u64,
         pick: impl Fn(&Intent) -> bool,
         outcome: CommandOutcome,
-    ) -> Vec<Command> {
+    ) -> Vec<Output> {
         let id = self.id_of(pick);
         self.at(ms, Event::CommandFinished { id, outcome })
     }
 
     /// After `ms`, accept the latest command whose intent `pick` chooses.
-    pub fn accept(&mut self, ms: u64, pick: impl Fn(&Intent) -> bool) -> Vec<Command> {
+    pub fn accept(&mut self, ms: u64, pick: impl Fn(&Intent) -> bool) -> Vec<Output> {
         self.answer(ms, pick, CommandOutcome::Accepted)
     }
 
     /// After `ms`, end the latest upload with `outcome`.
-    pub fn upload_outcome(&mut self, ms: u64, outcome: UploadOutcome) -> Vec<Command> {
+    pub fn upload_outcome(&mut self, ms: u64, outcome: UploadOutcome) -> Vec<Output> {
         let id = self.upload_id();
         self.at(ms, Event::MissionUploadFinished { id, outcome })
     }
 
     /// After `ms`, the latest upload was verified.
-    pub fn verify(&mut self, ms: u64) -> Vec<Command> {
+    pub fn verify(&mut self, ms: u64) -> Vec<Output> {
         self.upload_outcome(ms, UploadOutcome::Verified)
     }
 
     /// After `ms`, answer the latest BIT request with `env`.
-    pub fn bit(&mut self, ms: u64, env: BitEnvironment) -> Vec<Command> {
+    pub fn bit(&mut self, ms: u64, env: BitEnvironment) -> Vec<Output> {
         let id = latest_id(&self.log, |c| {
-            matches!(c, Command::RequestBitEnvironment { .. })
+            matches!(c, Output::Command(Command::RequestBitEnvironment { .. }))
         })
         .unwrap_or_else(|| panic!("no BIT request was sent: {:#?}", self.log));
         self.at(
@@ -433,14 +435,16 @@ impl Rig {
     }
 
     /// After `ms`, the latest post-flight push ended with `outcome`.
-    pub fn sync(&mut self, ms: u64, outcome: SyncOutcome) -> Vec<Command> {
-        let id = latest_id(&self.log, |c| matches!(c, Command::PushMapObjects { .. }))
-            .unwrap_or_else(|| panic!("no post-flight push was started: {:#?}", self.log));
+    pub fn sync(&mut self, ms: u64, outcome: SyncOutcome) -> Vec<Output> {
+        let id = latest_id(&self.log, |c| {
+            matches!(c, Output::Command(Command::PushMapObjects { .. }))
+        })
+        .unwrap_or_else(|| panic!("no post-flight push was started: {:#?}", self.log));
         self.at(ms, Event::PostFlightSync { id, outcome })
     }
 
     /// Ticks every 100 ms for `ms`; returns everything emitted.
-    pub fn ticks(&mut self, ms: u64) -> Vec<Command> {
+    pub fn ticks(&mut self, ms: u64) -> Vec<Output> {
         let mut all = vec![];
         for _ in 0..ms / 100 {
             all.extend(self.at(100, Event::Tick));
@@ -510,7 +514,7 @@ impl Rig {
     }
 
     /// Put the vehicle at `p` (north/east metres), airborne.
-    pub fn fly_to(&mut self, ms: u64, north_m: f64, east_m: f64) -> Vec<Command> {
+    pub fn fly_to(&mut self, ms: u64, north_m: f64, east_m: f64) -> Vec<Output> {
         self.tel(ms, |t| {
             t.position = Some(position(offset(north_m, east_m), 40.0))
         })
@@ -567,10 +571,10 @@ impl FakeVehicle {
     }
 
     /// Queue the answers to `cmds`.
-    pub fn react(&mut self, cmds: &[Command]) {
+    pub fn react(&mut self, cmds: &[Output]) {
         for c in cmds {
             match c {
-                Command::Autopilot { id, intent } => {
+                Output::Command(Command::Autopilot { id, intent }) => {
                     let effect = match *intent {
                         Intent::SetMode(m) => Effect::Mode(m),
                         Intent::Arm => Effect::Arm,
@@ -583,10 +587,10 @@ impl FakeVehicle {
                     };
                     self.reply(accepted(*id), effect);
                 }
-                Command::UploadMission { id, plan, .. } => {
+                Output::Command(Command::UploadMission { id, plan, .. }) => {
                     self.reply(verified(*id), Effect::Plan(Arc::clone(plan)))
                 }
-                Command::RequestBitEnvironment { id, .. } => {
+                Output::Command(Command::RequestBitEnvironment { id, .. }) => {
                     self.reply(
                         Event::BitEnvironment {
                             id: *id,
@@ -595,7 +599,7 @@ impl FakeVehicle {
                         Effect::None,
                     );
                 }
-                Command::PushMapObjects { id, .. } => {
+                Output::Command(Command::PushMapObjects { id, .. }) => {
                     self.last_push = Some(*id);
                     self.reply(
                         Event::PostFlightSync {

@@ -9,7 +9,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
-use mxd_core::executor::{AlertKind, Command, FlightState};
+use mxd_core::executor::{AlertKind, FlightState, Notice, Output};
 use serde::{Deserialize, Serialize};
 
 /// The file's name in the flight folder.
@@ -49,10 +49,10 @@ impl EventLog {
     /// Records `command` if it is a state change or an alert. A failure to
     /// write is returned for a warning: the record is for the report, the
     /// flight does not depend on it.
-    pub fn record(&mut self, unix_us: u64, command: &Command) -> std::io::Result<()> {
+    pub fn record(&mut self, unix_us: u64, command: &Output) -> std::io::Result<()> {
         let what = match command {
-            Command::StateChanged { to, .. } => What::State { state: *to },
-            Command::Alert(a) => What::Alert {
+            Output::Notice(Notice::StateChanged { to, .. }) => What::State { state: *to },
+            Output::Notice(Notice::Alert(a)) => What::Alert {
                 alert: a.kind,
                 message: a.message.clone(),
             },
@@ -103,28 +103,28 @@ mod tests {
         let mut log = EventLog::new(&dir);
         log.record(
             10,
-            &Command::StateChanged {
+            &Output::Notice(Notice::StateChanged {
                 from: FlightState::Armed,
                 to: FlightState::TakeOff,
                 at: MonoTime::from_ms(0),
-            },
-        )
-        .unwrap();
-        log.record(
-            20,
-            &Command::Alert(Alert {
-                kind: AlertKind::GeofenceBreach,
-                severity: AlertSeverity::Critical,
-                message: "outside the inclusion fence".into(),
             }),
         )
         .unwrap();
         log.record(
+            20,
+            &Output::Notice(Notice::Alert(Alert {
+                kind: AlertKind::GeofenceBreach,
+                severity: AlertSeverity::Critical,
+                message: "outside the inclusion fence".into(),
+            })),
+        )
+        .unwrap();
+        log.record(
             30,
-            &Command::HealthChanged {
+            &Output::Notice(Notice::HealthChanged {
                 color: mxd_core::health::HealthColor::Green,
                 reason: String::new(),
-            },
+            }),
         )
         .unwrap();
         drop(log);

@@ -182,7 +182,7 @@ pub struct SafetyInputs<'a> {
     pub mission: &'a Mission,
     pub limits: SafetyLimits,
     /// The executor's commands and notifications, in order.
-    pub executor: &'a [mxd_core::executor::Command],
+    pub executor: &'a [mxd_core::executor::Output],
 }
 
 /// The safety judge's verdicts on the flight `tlog` recorded.
@@ -220,7 +220,7 @@ pub fn judge_tlogs_and_states(
     inputs: &SafetyInputs<'_>,
     states: &[safety::StateAt],
 ) -> Result<Vec<Verdict>> {
-    use mxd_core::executor::{AlertKind, Command, OperatorAction};
+    use mxd_core::executor::{AlertKind, Notice, OperatorAction, Output};
     let mut records = Vec::new();
     for tlog in tlogs {
         // A daemon killed mid-write leaves a torn last record.
@@ -233,9 +233,9 @@ pub fn judge_tlogs_and_states(
     let adopted = inputs
         .executor
         .iter()
-        .any(|c| matches!(c, Command::Alert(a) if a.kind == AlertKind::Adopted));
+        .any(|c| matches!(c, Output::Notice(Notice::Alert(a)) if a.kind == AlertKind::Adopted));
     let battery_overridden = inputs.executor.iter().any(|c| {
-        matches!(c, Command::Audit(a)
+        matches!(c, Output::Notice(Notice::Audit(a))
             if a.accepted && matches!(a.command, OperatorAction::OverrideBattery { .. }))
     });
     Ok(safety::judge(

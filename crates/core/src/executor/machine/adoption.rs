@@ -16,7 +16,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use crate::executor::adopt::{self, Adoption};
-use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::commands::{AlertKind, AlertSeverity, Command, Output};
 use crate::executor::events::Identified;
 use crate::executor::on_board::{self, OnBoard, Resume};
 use crate::executor::state::FlightState;
@@ -146,10 +146,10 @@ impl Executor {
                     ),
                     out,
                 );
-                out.push(Command::IdentifyMission {
+                out.push(Output::Command(Command::IdentifyMission {
                     id,
                     candidates: all.iter().map(|c| Arc::new(c.plan.clone())).collect(),
-                });
+                }));
                 let deadline = now
                     + self.transfer_timeout(
                         all.iter().map(|c| c.plan.items.len()).max().unwrap_or(0),

@@ -4,7 +4,7 @@
 use std::sync::Arc;
 
 use crate::bit::{self, BitEnvironment, BitInputs, BitVerdict};
-use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::commands::{AlertKind, AlertSeverity, Notice, Output};
 use crate::executor::state::{FlightState, Variant};
 use crate::health::{Component, HealthColor};
 use crate::intent::OpId;
@@ -182,7 +182,7 @@ impl Executor {
             env,
         };
         let report = bit::evaluate(&inputs, &self.cfg.bit, &self.cfg.battery);
-        out.push(Command::BitReported(report.clone()));
+        out.push(Output::Notice(Notice::BitReported(report.clone())));
         match report.overall() {
             BitVerdict::Pass => {
                 self.op = None;

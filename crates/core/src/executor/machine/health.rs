@@ -1,7 +1,7 @@
 //! The executor's own health colour and reason, reassessed after every
 //! step and reported when it changes.
 
-use crate::executor::commands::Command;
+use crate::executor::commands::{Notice, Output};
 use crate::executor::state::FlightState;
 use crate::failsafe::FailsafeAction;
 use crate::health::HealthColor;
@@ -70,10 +70,10 @@ impl Executor {
         let (color, reason) = self.assess_health();
         let changed_color = color != self.health;
         if changed_color || (color != HealthColor::Green && reason != self.health_reason) {
-            out.push(Command::HealthChanged {
+            out.push(Output::Notice(Notice::HealthChanged {
                 color,
                 reason: reason.clone(),
-            });
+            }));
         }
         self.health = color;
         self.health_reason = reason;

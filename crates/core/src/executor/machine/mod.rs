@@ -49,7 +49,7 @@ use std::sync::Arc;
 
 use crate::bit;
 use crate::executor::adopt;
-use crate::executor::commands::{Alert, AlertKind, AlertSeverity, Command};
+use crate::executor::commands::{Alert, AlertKind, AlertSeverity, Command, Notice, Output};
 use crate::executor::config::{ExecutorConfig, LaunchPolicy};
 use crate::executor::events::{Event, SyncOutcome};
 use crate::executor::metrics::{ExecutorMetrics, Transition};
@@ -154,7 +154,7 @@ pub struct Executor {
     /// progress and the landing check wait for it.
     identifying: Option<adoption::Identify>,
     /// Attempts dropped this step while the link was still at them: each
-    /// leaves the step as a `Command::Cancel`.
+    /// leaves the step as a `Output::Command(Command::Cancel)`.
     cancels: Vec<OpId>,
     /// What the link last measured, for upload timeouts.
     link_quality: Option<crate::executor::config::LinkQuality>,
@@ -179,7 +179,7 @@ enum LinkStatus {
     Lost,
 }
 
-type Out = Vec<Command>;
+type Out = Vec<Output>;
 
 /// The plan `m` becomes on the vehicle: with the backup fence, its fences
 /// are the autopilot's looser copy (`geofence::backup`); mxd itself always
@@ -264,7 +264,7 @@ impl Executor {
     }
 
     /// Feed one event at `now`; returns the commands to carry out, in order.
-    pub fn step(&mut self, now: MonoTime, event: Event) -> Vec<Command> {
+    pub fn step(&mut self, now: MonoTime, event: Event) -> Vec<Output> {
         let mut out = Vec::new();
         self.last_step = self.last_step.max(now);
         if self.state == FlightState::Done {
@@ -276,7 +276,11 @@ impl Executor {
         self.on_event(now, event, &mut out);
         self.advance(now, &mut out);
         self.update_health(&mut out);
-        out.extend(self.cancels.drain(..).map(|id| Command::Cancel { id }));
+        out.extend(
+            self.cancels
+                .drain(..)
+                .map(|id| Output::Command(Command::Cancel { id })),
+        );
         out
     }
 
@@ -572,10 +576,10 @@ impl Executor {
             self.next_waypoint = index;
         }
         if matches!(self.state, FlightState::FlyMission | FlightState::Land) {
-            out.push(Command::MissionProgress {
+            out.push(Output::Notice(Notice::MissionProgress {
                 plan_index: current,
                 waypoint_id,
-            });
+            }));
         }
     }
 
@@ -811,7 +815,7 @@ impl Executor {
             return;
         }
         let from = self.state;
-        out.push(Command::StateChanged { from, to, at: now });
+        out.push(Output::Notice(Notice::StateChanged { from, to, at: now }));
         self.state = to;
         self.state_since = now;
         if to != FlightState::FlyMission {
@@ -825,10 +829,10 @@ impl Executor {
                 self.sync_deadline = Some(now + self.cfg.post_flight_sync_timeout);
                 let id = self.ids.mint();
                 self.sync_id = Some(id);
-                out.push(Command::PushMapObjects {
+                out.push(Output::Command(Command::PushMapObjects {
                     id,
                     mission_id: self.original.id.clone(),
-                });
+                }));
             }
             FlightState::Done => self.op = None,
             _ => {}
@@ -836,10 +840,10 @@ impl Executor {
     }
 
     fn alert(&self, severity: AlertSeverity, kind: AlertKind, message: String, out: &mut Out) {
-        out.push(Command::Alert(Alert {
+        out.push(Output::Notice(Notice::Alert(Alert {
             severity,
             kind,
             message,
-        }));
+        })));
     }
 }

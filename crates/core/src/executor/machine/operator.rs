@@ -2,7 +2,7 @@
 //! sense in the current state, what it does, and the audit record either way.
 
 use crate::executor::adopt;
-use crate::executor::commands::{AlertKind, AlertSeverity, AuditRecord, Command};
+use crate::executor::commands::{AlertKind, AlertSeverity, AuditRecord, Notice, Output};
 use crate::executor::events::{OperatorAction, OperatorCommand};
 use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::{BatteryOverride, FailsafeAction};
@@ -136,12 +136,12 @@ impl Executor {
         reason: String,
         out: &mut Out,
     ) {
-        out.push(Command::Audit(AuditRecord {
+        out.push(Output::Notice(Notice::Audit(AuditRecord {
             operator_id: cmd.operator_id.clone(),
             command: cmd.action.clone(),
             rationale: cmd.rationale.clone(),
             accepted,
             reason,
-        }));
+        })));
     }
 }

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use crate::bit;
 use crate::executor::adopt;
-use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::commands::{AlertKind, AlertSeverity, Command, Output};
 use crate::executor::config::upload_timeout;
 use crate::executor::events::{CommandOutcome, UploadOutcome};
 use crate::executor::metrics::Transition;
@@ -151,12 +151,12 @@ impl Executor {
     pub(super) fn command_direct(&mut self, intent: Intent, out: &mut Out) {
         let id = self.ids.mint();
         self.direct = Some(id);
-        out.push(Command::Autopilot { id, intent });
+        out.push(Output::Command(Command::Autopilot { id, intent }));
     }
 
     /// Tells the shell to stop the operation sent as `id`.
     pub(super) fn out_cancel(&self, id: OpId, out: &mut Out) {
-        out.push(Command::Cancel { id });
+        out.push(Output::Command(Command::Cancel { id }));
     }
 
     /// The payload of the operation in flight, if `id` is its latest attempt.
@@ -287,22 +287,22 @@ impl Executor {
         let id = self.ids.mint();
         op.id = id;
         out.push(match &op.payload {
-            Payload::Intent(intent) => Command::Autopilot {
+            Payload::Intent(intent) => Output::Command(Command::Autopilot {
                 id,
                 intent: *intent,
-            },
-            Payload::Upload { plan, purpose, .. } => Command::UploadMission {
+            }),
+            Payload::Upload { plan, purpose, .. } => Output::Command(Command::UploadMission {
                 id,
                 plan: Arc::clone(plan),
                 current_first: match purpose {
                     UploadPurpose::Patch { set_current } => Some(*set_current),
                     _ => None,
                 },
-            },
+            }),
             Payload::RequestBit => {
                 let set =
                     bit::params::to_set(self.autopilot, &self.plan, self.cfg.bit.backup_fence);
-                Command::RequestBitEnvironment {
+                Output::Command(Command::RequestBitEnvironment {
                     id,
                     autopilot_params: bit::params::wanted(
                         self.autopilot,
@@ -317,7 +317,7 @@ impl Executor {
                     // parameters are set.
                     fences: (!set.is_empty()).then(|| Arc::clone(&self.plan)),
                     set_params: set.into_iter().map(|(n, v)| (n.to_string(), v)).collect(),
-                }
+                })
             }
         });
         op.phase = Phase::Answer {

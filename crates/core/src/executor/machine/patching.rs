@@ -4,7 +4,7 @@
 
 use std::sync::Arc;
 
-use crate::executor::commands::{AlertKind, AlertSeverity, Command};
+use crate::executor::commands::{AlertKind, AlertSeverity, Command, Notice, Output};
 use crate::executor::events::{CommandOutcome, TargetFollowEvent};
 use crate::executor::metrics::Transition;
 use crate::executor::on_board::OnBoard;
@@ -32,7 +32,7 @@ impl Executor {
                 out,
             );
         }
-        out.push(Command::HintResolved { hint_id, result });
+        out.push(Output::Notice(Notice::HintResolved { hint_id, result }));
     }
 
     fn try_hint(
@@ -187,14 +187,14 @@ impl Executor {
         }
         let id = self.ids.mint();
         self.follow_command = Some(id);
-        out.push(Command::Autopilot {
+        out.push(Output::Command(Command::Autopilot {
             id,
             intent: Intent::Reposition {
                 lat_deg: to.lat_deg,
                 lon_deg: to.lon_deg,
                 alt_rel_m: current.alt_m,
             },
-        });
+        }));
     }
 
     /// The autopilot's answer to a follow reposition: only a refusal is
