@@ -31,6 +31,42 @@ use super::{Executor, Out};
 /// tell an armed vehicle in the air from one on the ground.
 pub(super) const ADOPTION_EVIDENCE_WAIT: Duration = Duration::from_secs(5);
 
+/// Adoption's state: whether it is still to be decided and by when, what
+/// a restart knows of the mission on board, the read of the vehicle's
+/// mission that progress waits for, and a pilot's AUTO to wait for.
+#[derive(Clone, Debug)]
+pub(super) struct AdoptionState {
+    /// The first telemetry after the first link up that can tell an armed
+    /// vehicle in the air from one on the ground decides adoption.
+    pub(super) pending: bool,
+    /// Decide adoption with whatever telemetry there is after this: a
+    /// link can come up on a HEARTBEAT (armed, mode) long before the
+    /// position and landed state it asked for arrive.
+    pub(super) deadline: Option<MonoTime>,
+    pub(super) adopted: bool,
+    /// What a restart knows of the mission on board, used when the flight
+    /// is adopted in AUTO, RTL or LAND.
+    pub(super) resume: Resume,
+    /// The vehicle's mission is being read to tell which plan it flies:
+    /// progress and the landing check wait for it.
+    pub(super) identifying: Option<Identify>,
+    /// Adopted under a pilot: upload, then wait for the pilot to pick AUTO.
+    pub(super) wait_for_pilot_auto: bool,
+}
+
+impl Default for AdoptionState {
+    fn default() -> AdoptionState {
+        AdoptionState {
+            pending: true,
+            deadline: None,
+            adopted: false,
+            resume: Resume::Loaded,
+            identifying: None,
+            wait_for_pilot_auto: false,
+        }
+    }
+}
+
 /// The vehicle's mission being read to pick the plan it flies.
 #[derive(Clone, Debug)]
 pub(super) struct Identify {
@@ -43,18 +79,22 @@ pub(super) struct Identify {
 
 impl Executor {
     pub(super) fn adopt(&mut self, now: MonoTime, out: &mut Out) {
-        let adoption = adopt::classify(&self.telemetry, self.cfg.variant, self.cfg.airborne_alt_m);
+        let adoption = adopt::classify(
+            &self.vehicle.telemetry,
+            self.cfg.variant,
+            self.cfg.airborne_alt_m,
+        );
         if adoption == Adoption::NotNeeded {
             return;
         }
-        self.adopted = true;
+        self.adoption.adopted = true;
         self.alert(
             AlertSeverity::Warning,
             AlertKind::Adopted,
             format!(
                 "vehicle already armed{} in {:?}: adopting the flight ({adoption:?}); never re-arming or taking off",
                 if adoption.airborne() { " and airborne" } else { "" },
-                self.telemetry.mode
+                self.vehicle.telemetry.mode
             ),
             out,
         );
@@ -62,15 +102,15 @@ impl Executor {
             Adoption::NotNeeded => {}
             Adoption::FlyMission => {
                 self.adopt_on_board(now, out);
-                if let Some(current) = self.telemetry.mission_current {
-                    self.mission_current = Some(current);
+                if let Some(current) = self.vehicle.telemetry.mission_current {
+                    self.progress.mission_current = Some(current);
                     self.on_mission_current(current, out);
                 }
                 self.enter(FlightState::FlyMission, now, out);
             }
             Adoption::Land => {
                 self.adopt_on_board(now, out);
-                self.fs = FailsafeCommand {
+                self.failsafe.command = FailsafeCommand {
                     commanded: FailsafeAction::Rtl,
                     sent_at: now,
                     resends: 0,
@@ -80,7 +120,7 @@ impl Executor {
                 self.enter(FlightState::Land, now, out);
             }
             Adoption::UploadThenAuto | Adoption::UploadThenWaitForPilot => {
-                self.wait_for_pilot_auto = adoption == Adoption::UploadThenWaitForPilot;
+                self.adoption.wait_for_pilot_auto = adoption == Adoption::UploadThenWaitForPilot;
                 self.enter(FlightState::MissionUploaded, now, out);
                 self.start_initial_upload(now, out);
             }
@@ -98,23 +138,23 @@ impl Executor {
     /// height with nobody flying the mission). Once it is airborne before
     /// mxd launched it, it is adopted as the airborne flight it is.
     pub(super) fn adopt_a_takeoff_under_way(&mut self, now: MonoTime, out: &mut Out) {
-        if !self.adopted
+        if !self.adoption.adopted
             || !matches!(
                 self.state,
                 FlightState::Connected | FlightState::HealthOk | FlightState::BitOk
             )
-            || !adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m)
+            || !adopt::is_airborne(&self.vehicle.telemetry, self.cfg.airborne_alt_m)
         {
             return;
         }
-        self.cancel_op();
+        self.ops.cancel();
         self.adopt(now, out);
     }
 
     /// Takes on what the restart's record says is on board, or asks for
     /// the vehicle's mission when it cannot say exactly.
     fn adopt_on_board(&mut self, now: MonoTime, out: &mut Out) {
-        match std::mem::take(&mut self.resume) {
+        match std::mem::take(&mut self.adoption.resume) {
             Resume::Loaded => {}
             Resume::Known(record) => {
                 self.alert(
@@ -123,7 +163,7 @@ impl Executor {
                     format!(
                         "the vehicle holds the mission as last uploaded ({} items{}): progress is read against it",
                         record.plan.items.len(),
-                        if record.plan == *self.plan { "" } else { ", patched" },
+                        if record.plan == *self.progress.plan { "" } else { ", patched" },
                     ),
                     out,
                 );
@@ -136,7 +176,7 @@ impl Executor {
                 let best_guess = usize::from(candidates.len() >= 2);
                 let mut all = vec![loaded];
                 all.extend(candidates);
-                let id = self.ids.mint();
+                let id = self.ops.ids.mint();
                 self.alert(
                     AlertSeverity::Warning,
                     AlertKind::Adopted,
@@ -154,7 +194,7 @@ impl Executor {
                     + self.transfer_timeout(
                         all.iter().map(|c| c.plan.items.len()).max().unwrap_or(0),
                     );
-                self.identifying = Some(Identify {
+                self.adoption.identifying = Some(Identify {
                     id,
                     candidates: all,
                     best_guess,
@@ -170,8 +210,8 @@ impl Executor {
         matched: Result<Identified, String>,
         out: &mut Out,
     ) {
-        let Some(identify) = self.identifying.take_if(|i| i.id == id) else {
-            self.late_outcomes = self.late_outcomes.saturating_add(1);
+        let Some(identify) = self.adoption.identifying.take_if(|i| i.id == id) else {
+            self.counters.late();
             return;
         };
         let count = identify.candidates.len();
@@ -194,7 +234,7 @@ impl Executor {
                 i
             }
             Ok(Identified::Other(plan)) => {
-                let plan = on_board::name_waypoints(*plan, &self.original);
+                let plan = on_board::name_waypoints(*plan, &self.progress.original);
                 self.alert(
                     AlertSeverity::Warning,
                     AlertKind::Adopted,
@@ -233,7 +273,7 @@ impl Executor {
     }
 
     pub(super) fn check_identify_deadline(&mut self, now: MonoTime, out: &mut Out) {
-        let Some(identify) = self.identifying.take_if(|i| now >= i.deadline) else {
+        let Some(identify) = self.adoption.identifying.take_if(|i| now >= i.deadline) else {
             return;
         };
         self.out_cancel(identify.id, out);
@@ -262,15 +302,15 @@ impl Executor {
         if let Some(record) = identify.candidates.into_iter().nth(pick) {
             self.take_record(record);
         }
-        if let Some(current) = self.mission_current {
+        if let Some(current) = self.progress.mission_current {
             self.on_mission_current(current, out);
         }
     }
 
     fn take_record(&mut self, record: OnBoard) {
-        self.original = record.mission;
-        self.flown = record.flown;
-        self.plan = Arc::new(record.plan);
-        self.on_board_version += 1;
+        self.progress.original = record.mission;
+        self.progress.flown = record.flown;
+        self.progress.plan = Arc::new(record.plan);
+        self.progress.on_board_version += 1;
     }
 }

@@ -8,7 +8,7 @@ use crate::executor::commands::{AlertKind, AlertSeverity};
 use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::recovery::{Observation, outward_speed_m_s};
-use crate::failsafe::{FailsafeAction, FailsafeInputs, Verdict};
+use crate::failsafe::{FailsafeAction, FailsafeInputs, Failsafes, Recovery, Verdict};
 use crate::intent::Intent;
 use crate::mission::build::FIXED_WING_TURN_RADIUS_M;
 use crate::position::LatLon;
@@ -16,6 +16,27 @@ use crate::telemetry::FlightMode;
 use crate::time::MonoTime;
 
 use super::{Executor, Out};
+
+/// The failsafe side's state: the ladders, what they had commanded, and
+/// what the autopilot does with it.
+#[derive(Clone, Debug)]
+pub(super) struct FailsafeState {
+    pub(super) ladders: Failsafes,
+    pub(super) command: FailsafeCommand,
+    /// What the autopilot does with `command`: obeyed, taken over,
+    /// getting worse.
+    pub(super) recovery: Recovery,
+}
+
+impl FailsafeState {
+    pub(super) fn new(ladders: Failsafes) -> FailsafeState {
+        FailsafeState {
+            ladders,
+            command: FailsafeCommand::default(),
+            recovery: Recovery::new(),
+        }
+    }
+}
 
 /// What the failsafe side has commanded this flight.
 #[derive(Clone, Debug, Default)]
@@ -37,29 +58,32 @@ impl Executor {
             return;
         }
         let inputs = FailsafeInputs {
-            battery_remaining_pct: self.telemetry.battery_remaining_pct,
+            battery_remaining_pct: self.vehicle.telemetry.battery_remaining_pct,
             position: self
+                .vehicle
                 .telemetry
                 .position
                 .map(|p| crate::position::LatLon::new(p.lat_deg, p.lon_deg)),
-            fences: &self.fences,
+            fences: &self.progress.fences,
         };
-        let decision = self.failsafes.update(&inputs, now);
+        let decision = self.failsafe.ladders.update(&inputs, now);
         let causes = decision
             .causes
             .iter()
             .map(ToString::to_string)
             .collect::<Vec<_>>()
             .join("; ");
-        if decision.action >= FailsafeAction::Rtl && decision.action > self.fs.commanded {
+        if decision.action >= FailsafeAction::Rtl
+            && decision.action > self.failsafe.command.commanded
+        {
             self.command_failsafe(decision.action, causes, now, out);
         } else if decision.new_cause
-            && self.fs.commanded >= FailsafeAction::Rtl
-            && self.fs.sent
-            && !self.fs.gave_up
-            && let Some(mode) = self.telemetry.mode
+            && self.failsafe.command.commanded >= FailsafeAction::Rtl
+            && self.failsafe.command.sent
+            && !self.failsafe.command.gave_up
+            && let Some(mode) = self.vehicle.telemetry.mode
             && !self.follows_failsafe(mode)
-            && self.recovery.taken_over().is_none()
+            && self.failsafe.recovery.taken_over().is_none()
         {
             // A new reason for the failsafe while the one sent has not shown
             // yet (a breach during a battery RTL whose command was lost):
@@ -73,7 +97,7 @@ impl Executor {
                 format!("failsafe warning: {causes}"),
                 out,
             );
-        } else if self.fs.commanded >= FailsafeAction::Rtl {
+        } else if self.failsafe.command.commanded >= FailsafeAction::Rtl {
             self.supervise_failsafe(now, out);
         }
     }
@@ -104,9 +128,9 @@ impl Executor {
         // breach or a battery floor (the approach can still leave the fence).
         let already_landing = !again
             && self.state == FlightState::Land
-            && (self.fs.commanded >= FailsafeAction::Rtl
+            && (self.failsafe.command.commanded >= FailsafeAction::Rtl
                 || matches!(
-                    self.telemetry.mode,
+                    self.vehicle.telemetry.mode,
                     Some(FlightMode::Rtl | FlightMode::Land)
                 ));
         let fw = self.cfg.variant == Variant::FixedWing;
@@ -114,42 +138,42 @@ impl Executor {
         match action {
             FailsafeAction::Rtl if already_landing => sent = false,
             FailsafeAction::Rtl => {
-                self.cancel_op();
+                self.ops.cancel();
                 self.command_direct(Intent::ReturnToLaunch, out);
-                self.fw_landing_pending = fw;
+                self.landing.fw_pending = fw;
                 // An RTL interrupts a landing sequence being flown: the
                 // plane must jump to it again once the RTL shows, or it
                 // circles home until the battery is gone (chaos seeds 11 and
                 // 26: a breach on the added landing's approach).
-                self.landing_started = false;
+                self.landing.started = false;
             }
             FailsafeAction::Land if fw => {
-                if self.landing_started || self.op_is(Transition::StartLanding) {
+                if self.landing.started || self.ops.is(Transition::StartLanding) {
                     sent = false;
                 } else {
-                    self.cancel_op();
-                    self.fw_landing_pending = false;
+                    self.ops.cancel();
+                    self.landing.fw_pending = false;
                     self.start_op(now, Transition::StartLanding, out);
                 }
             }
             FailsafeAction::Land => {
-                if already_landing && self.telemetry.mode == Some(FlightMode::Land) {
+                if already_landing && self.vehicle.telemetry.mode == Some(FlightMode::Land) {
                     sent = false;
                 } else {
-                    self.cancel_op();
+                    self.ops.cancel();
                     self.command_direct(Intent::Land, out);
                 }
             }
             _ => return,
         }
-        self.fs = FailsafeCommand {
+        self.failsafe.command = FailsafeCommand {
             commanded: action,
             sent_at: now,
             resends: 0,
             gave_up: false,
             sent,
         };
-        self.recovery.commanded();
+        self.failsafe.recovery.commanded();
         let what = if sent {
             format!("commanding {action}")
         } else {
@@ -166,9 +190,9 @@ impl Executor {
     }
 
     pub(super) fn begin_fw_landing(&mut self, now: MonoTime, out: &mut Out) {
-        self.fw_landing_pending = false;
-        if !self.landing_started && !self.op_is(Transition::StartLanding) {
-            self.cancel_op();
+        self.landing.fw_pending = false;
+        if !self.landing.started && !self.ops.is(Transition::StartLanding) {
+            self.ops.cancel();
             self.start_op(now, Transition::StartLanding, out);
         }
     }
@@ -176,20 +200,23 @@ impl Executor {
     /// The mode that took over from an obeyed failsafe command (a pilot's,
     /// or the autopilot's own failsafe's), while mxd leaves it in charge.
     pub fn failsafe_taken_over(&self) -> Option<FlightMode> {
-        self.recovery.taken_over()
+        self.failsafe.recovery.taken_over()
     }
 
     /// A mode as the connected autopilot names it, for alerts.
     pub(super) fn mode_name(&self, mode: FlightMode) -> String {
-        mode.name(self.autopilot, self.cfg.variant == Variant::FixedWing)
+        mode.name(
+            self.vehicle.autopilot,
+            self.cfg.variant == Variant::FixedWing,
+        )
     }
 
     /// Whether `mode` is the autopilot flying the commanded failsafe.
     fn follows_failsafe(&self, mode: FlightMode) -> bool {
         let fw = self.cfg.variant == Variant::FixedWing;
         let landing_auto =
-            fw && mode == FlightMode::Auto && (self.landing_started || self.fw_landing_pending);
-        match self.fs.commanded {
+            fw && mode == FlightMode::Auto && (self.landing.started || self.landing.fw_pending);
+        match self.failsafe.command.commanded {
             FailsafeAction::Rtl => {
                 matches!(mode, FlightMode::Rtl | FlightMode::Land) || landing_auto
             }
@@ -204,10 +231,13 @@ impl Executor {
     /// act again past the backup distance, land an RTL that leads further
     /// out.
     pub(super) fn supervise_failsafe(&mut self, now: MonoTime, out: &mut Out) {
-        if !self.fs.sent || self.fs.gave_up || self.op_is(Transition::StartLanding) {
+        if !self.failsafe.command.sent
+            || self.failsafe.command.gave_up
+            || self.ops.is(Transition::StartLanding)
+        {
             return;
         }
-        let Some(mode) = self.telemetry.mode else {
+        let Some(mode) = self.vehicle.telemetry.mode else {
             return;
         };
         // A plane told to RTL is still in the mission's AUTO until the RTL
@@ -215,36 +245,38 @@ impl Executor {
         // sequence (AUTO too) follows at once.
         let awaiting_rtl = self.cfg.variant == Variant::FixedWing
             && mode == FlightMode::Auto
-            && self.fw_landing_pending
-            && !self.landing_started;
-        let position = self.telemetry.position;
+            && self.landing.fw_pending
+            && !self.landing.started;
+        let position = self.vehicle.telemetry.position;
         let observation = Observation {
             following: self.follows_failsafe(mode) && !awaiting_rtl,
             mode,
             outside_m: position
                 .filter(|p| p.lat_deg.is_finite() && p.lon_deg.is_finite())
                 .map(|p| {
-                    self.fences
+                    self.progress
+                        .fences
                         .distance_outside_m(LatLon::new(p.lat_deg, p.lon_deg))
                 }),
-            outward_m_s: position.and_then(|p| outward_speed_m_s(&self.fences, &p)),
-            watch_worsening: self.fs.commanded == FailsafeAction::Rtl,
+            outward_m_s: position.and_then(|p| outward_speed_m_s(&self.progress.fences, &p)),
+            watch_worsening: self.failsafe.command.commanded == FailsafeAction::Rtl,
         };
         let turn_radius = (self.cfg.variant == Variant::FixedWing).then(|| {
-            self.approach
+            self.landing
+                .approach
                 .as_ref()
                 .map_or(FIXED_WING_TURN_RADIUS_M, |a| a.turn_radius_m)
         });
         let limits = self.cfg.failsafe_recovery.limits(turn_radius);
-        match self.recovery.update(&observation, &limits, now) {
+        match self.failsafe.recovery.update(&observation, &limits, now) {
             Verdict::Steady => {}
             Verdict::NotObeyed if awaiting_rtl => {}
             Verdict::NotObeyed => self.resend_if_due(mode, now, out),
             Verdict::TakenOver { mode, outside_m } => {
                 // The landing sequence is no longer being flown: a plane
                 // commanded again starts it again.
-                self.landing_started = false;
-                self.fw_landing_pending = false;
+                self.landing.started = false;
+                self.landing.fw_pending = false;
                 let whose =
                     "a pilot (another ground station or RC) or the autopilot's own failsafe";
                 let mut where_ = if outside_m > 0.0 {
@@ -258,7 +290,7 @@ impl Executor {
                         limits.backup_distance_m
                     )
                 };
-                if self.fs.commanded < FailsafeAction::Land {
+                if self.failsafe.command.commanded < FailsafeAction::Land {
                     where_.push_str(" or at the battery floor");
                 }
                 self.alert(
@@ -266,7 +298,7 @@ impl Executor {
                     AlertKind::FailsafeTakenOver,
                     format!(
                         "the autopilot obeyed the failsafe {}, then {whose} selected {}: leaving it in charge and commanding no mode change; {where_}",
-                        self.fs.commanded,
+                        self.failsafe.command.commanded,
                         self.mode_name(mode)
                     ),
                     out,
@@ -276,7 +308,7 @@ impl Executor {
                 let reason = format!(
                     "{outside_m:.0} m outside the fences after a takeover, past the backup distance ({limit_m:.0} m)"
                 );
-                self.send_failsafe(self.fs.commanded, reason, true, now, out);
+                self.send_failsafe(self.failsafe.command.commanded, reason, true, now, out);
             }
             Verdict::Worsening {
                 outside_m,
@@ -299,7 +331,7 @@ impl Executor {
     /// Re-send the failsafe command the autopilot's mode shows it has not
     /// taken, at most `failsafe_max_resends` times.
     fn resend_if_due(&mut self, mode: FlightMode, now: MonoTime, out: &mut Out) {
-        if now.saturating_since(self.fs.sent_at) < self.cfg.failsafe_resend_after {
+        if now.saturating_since(self.failsafe.command.sent_at) < self.cfg.failsafe_resend_after {
             return;
         }
         self.resend(mode, now, out);
@@ -310,23 +342,23 @@ impl Executor {
     fn resend(&mut self, mode: FlightMode, now: MonoTime, out: &mut Out) {
         let fw = self.cfg.variant == Variant::FixedWing;
         let shown = self.mode_name(mode);
-        if self.fs.resends >= self.cfg.failsafe_max_resends {
-            self.fs.gave_up = true;
+        if self.failsafe.command.resends >= self.cfg.failsafe_max_resends {
+            self.failsafe.command.gave_up = true;
             self.alert(
                 AlertSeverity::Critical,
                 AlertKind::FailsafeNotObeyed,
                 format!(
                     "the autopilot still shows {shown} after {} re-sends of {}; not sending again",
-                    self.fs.resends, self.fs.commanded
+                    self.failsafe.command.resends, self.failsafe.command.commanded
                 ),
                 out,
             );
             return;
         }
-        self.fs.resends += 1;
-        self.fs.sent_at = now;
-        self.failsafe_resends = self.failsafe_resends.saturating_add(1);
-        let intent = match self.fs.commanded {
+        self.failsafe.command.resends += 1;
+        self.failsafe.command.sent_at = now;
+        self.counters.failsafe_resent();
+        let intent = match self.failsafe.command.commanded {
             FailsafeAction::Rtl => Intent::ReturnToLaunch,
             FailsafeAction::Land if fw => Intent::StartLanding,
             _ => Intent::Land,
@@ -337,7 +369,7 @@ impl Executor {
             AlertKind::FailsafeNotObeyed,
             format!(
                 "the autopilot shows {shown}, not {}; re-sending ({})",
-                self.fs.commanded, self.fs.resends
+                self.failsafe.command.commanded, self.failsafe.command.resends
             ),
             out,
         );

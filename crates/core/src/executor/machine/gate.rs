@@ -1,18 +1,46 @@
 //! The pre-flight gate: the health gate that holds CONNECTED, and the BIT
 //! verdict that moves HEALTH_OK on (or waits for an acknowledgement).
 
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
 use crate::bit::{self, BitEnvironment, BitInputs, BitVerdict};
 use crate::executor::commands::{AlertKind, AlertSeverity, Notice, Output};
 use crate::executor::state::{FlightState, Variant};
-use crate::health::{Component, HealthColor};
+use crate::health::{Component, ComponentHealth, HealthColor};
 use crate::intent::OpId;
 use crate::telemetry::Sensor;
 use crate::time::MonoTime;
 
 use super::ops::{Payload, Phase};
 use super::{Executor, LinkStatus, Out};
+
+/// The pre-flight gate's state: peers' health, the gate problems already
+/// said, the BIT's outcome and the operator's launch.
+#[derive(Clone, Debug)]
+pub(super) struct Gate {
+    pub(super) peers: BTreeMap<Component, ComponentHealth>,
+    /// Health-gate problems already alerted, so each is said once.
+    pub(super) alerted: BTreeSet<GateIssue>,
+    /// A DEGRADED BIT report waiting for the operator's acknowledgement.
+    pub(super) bit_awaiting_ack: Option<String>,
+    /// BIT_OK was reached (by PASS or an acknowledged DEGRADED).
+    pub(super) bit_passed: bool,
+    /// The operator's Launch was accepted (or the policy is Auto).
+    pub(super) launch_granted: bool,
+}
+
+impl Gate {
+    pub(super) fn new(launch_granted: bool) -> Gate {
+        Gate {
+            peers: BTreeMap::new(),
+            alerted: BTreeSet::new(),
+            bit_awaiting_ack: None,
+            bit_passed: false,
+            launch_granted,
+        }
+    }
+}
 
 /// Why the pre-takeoff health gate does not pass.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
@@ -35,16 +63,16 @@ impl GateIssue {
 
 impl Executor {
     pub(super) fn check_health_gate(&mut self, now: MonoTime, out: &mut Out) {
-        if !self.telemetry_seen {
+        if !self.vehicle.telemetry_seen {
             return;
         }
-        if self.adoption_pending {
+        if self.adoption.pending {
             // Not yet known whether this is a flight to adopt.
             return;
         }
         let issues = self.gate_issues();
         for (issue, message) in &issues {
-            if !self.gate_alerted.contains(issue) {
+            if !self.gate.alerted.contains(issue) {
                 let severity = if issue.blocks() {
                     AlertSeverity::Warning
                 } else {
@@ -59,15 +87,15 @@ impl Executor {
             }
         }
         if !issues.iter().any(|(i, _)| i.blocks()) {
-            self.gate_alerted.clear();
+            self.gate.alerted.clear();
             self.enter(FlightState::HealthOk, now, out);
             return;
         }
-        self.gate_alerted = issues.into_iter().map(|(i, _)| i).collect();
+        self.gate.alerted = issues.into_iter().map(|(i, _)| i).collect();
     }
 
     fn gate_issues(&self) -> Vec<(GateIssue, String)> {
-        let t = &self.telemetry;
+        let t = &self.vehicle.telemetry;
         let mut issues = Vec::new();
         if !t.sys_status_seen {
             issues.push((
@@ -115,7 +143,12 @@ impl Executor {
             )),
             Some(_) => {}
         }
-        for h in self.peers.values().filter(|h| h.color == HealthColor::Red) {
+        for h in self
+            .gate
+            .peers
+            .values()
+            .filter(|h| h.color == HealthColor::Red)
+        {
             issues.push((
                 GateIssue::PeerRed(h.component),
                 format!(
@@ -135,7 +168,7 @@ impl Executor {
         if self.cfg.variant != Variant::FixedWing {
             return;
         }
-        let Some(leg) = crate::mission::build::added_approach_leg(&self.plan) else {
+        let Some(leg) = crate::mission::build::added_approach_leg(&self.progress.plan) else {
             return;
         };
         let height_m = leg.height_m;
@@ -147,8 +180,12 @@ impl Executor {
         if sized.is_none() && self.cfg.landing.wind.is_none() {
             return;
         }
-        self.plan = Arc::new(super::plan_for(&self.cfg, &self.original, sized.as_ref()));
-        self.approach = sized;
+        self.progress.plan = Arc::new(super::plan_for(
+            &self.cfg,
+            &self.progress.original,
+            sized.as_ref(),
+        ));
+        self.landing.approach = sized;
     }
 
     pub(super) fn on_bit_environment(
@@ -158,25 +195,25 @@ impl Executor {
         env: &BitEnvironment,
         out: &mut Out,
     ) {
-        if self.link != LinkStatus::Up {
+        if self.vehicle.link != LinkStatus::Up {
             return;
         }
-        let awaited = self.op.as_ref().is_some_and(|op| {
+        let awaited = self.ops.op.as_ref().is_some_and(|op| {
             op.id == id && matches!(op.payload, Payload::RequestBit) && op.phase != Phase::Backoff
         });
         if self.state != FlightState::HealthOk || !awaited {
-            self.late_outcomes = self.late_outcomes.saturating_add(1);
+            self.counters.late();
             return;
         }
         self.size_approach(env);
         let inputs = BitInputs {
             now,
-            last_autopilot_heartbeat: self.last_telemetry_at,
-            telemetry: &self.telemetry,
-            autopilot: self.autopilot,
+            last_autopilot_heartbeat: self.vehicle.last_telemetry_at,
+            telemetry: &self.vehicle.telemetry,
+            autopilot: self.vehicle.autopilot,
             variant: self.cfg.variant,
-            mission: Some(&self.original),
-            plan: Some(&self.plan),
+            mission: Some(&self.progress.original),
+            plan: Some(&self.progress.plan),
             mission_limits: &self.cfg.mission_limits,
             landing: &self.cfg.landing,
             env,
@@ -185,18 +222,18 @@ impl Executor {
         out.push(Output::Notice(Notice::BitReported(report.clone())));
         match report.overall() {
             BitVerdict::Pass => {
-                self.op = None;
+                self.ops.op = None;
                 self.enter(FlightState::BitOk, now, out);
             }
             BitVerdict::Degraded => {
-                self.op = None;
+                self.ops.op = None;
                 self.alert(
                     AlertSeverity::Warning,
                     AlertKind::BitDegraded,
                     format!("pre-flight BIT DEGRADED; waiting for a signed operator acknowledgement\n{report}"),
                     out,
                 );
-                self.bit_awaiting_ack = Some(report.to_string());
+                self.gate.bit_awaiting_ack = Some(report.to_string());
             }
             BitVerdict::Fail => {
                 self.alert(

@@ -8,25 +8,56 @@ use crate::health::HealthColor;
 
 use super::{Executor, LinkStatus, Out};
 
+/// The executor's own health colour and why, as last reported.
+#[derive(Clone, Debug)]
+pub(super) struct Health {
+    pub(super) color: HealthColor,
+    pub(super) reason: String,
+}
+
+impl Default for Health {
+    fn default() -> Health {
+        Health {
+            color: HealthColor::Green,
+            reason: "starting".to_string(),
+        }
+    }
+}
+
+impl Health {
+    /// Takes on a fresh assessment; says so when the colour changed, or
+    /// the reason for a colour other than green.
+    fn update(&mut self, color: HealthColor, reason: String, out: &mut Out) {
+        if color != self.color || (color != HealthColor::Green && reason != self.reason) {
+            out.push(Output::Notice(Notice::HealthChanged {
+                color,
+                reason: reason.clone(),
+            }));
+        }
+        self.color = color;
+        self.reason = reason;
+    }
+}
+
 impl Executor {
     fn assess_health(&self) -> (HealthColor, String) {
-        if self.link == LinkStatus::Lost {
+        if self.vehicle.link == LinkStatus::Lost {
             return (
                 HealthColor::Red,
                 "MAVLink link to the autopilot lost".to_string(),
             );
         }
-        if let Some(h) = &self.halted {
+        if let Some(h) = &self.ops.halted {
             return (HealthColor::Red, h.clone());
         }
-        if self.fs.gave_up {
+        if self.failsafe.command.gave_up {
             return (
                 HealthColor::Red,
-                format!("autopilot did not obey {}", self.fs.commanded),
+                format!("autopilot did not obey {}", self.failsafe.command.commanded),
             );
         }
-        if let Some(mode) = self.recovery.taken_over() {
-            let color = if self.fs.commanded == FailsafeAction::Land {
+        if let Some(mode) = self.failsafe.recovery.taken_over() {
+            let color = if self.failsafe.command.commanded == FailsafeAction::Land {
                 HealthColor::Red
             } else {
                 HealthColor::Yellow
@@ -35,30 +66,30 @@ impl Executor {
                 color,
                 format!(
                     "failsafe {} taken over in {}; commanding no mode change",
-                    self.fs.commanded,
+                    self.failsafe.command.commanded,
                     self.mode_name(mode)
                 ),
             );
         }
-        if self.fs.commanded == FailsafeAction::Land {
+        if self.failsafe.command.commanded == FailsafeAction::Land {
             return (HealthColor::Red, "landing now on a failsafe".to_string());
         }
-        if self.fs.commanded == FailsafeAction::Rtl && self.fs.sent {
+        if self.failsafe.command.commanded == FailsafeAction::Rtl && self.failsafe.command.sent {
             return (
                 HealthColor::Yellow,
                 "returning to launch on a failsafe".to_string(),
             );
         }
-        if self.bit_awaiting_ack.is_some() {
+        if self.gate.bit_awaiting_ack.is_some() {
             return (
                 HealthColor::Yellow,
                 "pre-flight BIT DEGRADED, waiting for acknowledgement".to_string(),
             );
         }
-        if self.state == FlightState::Connected && !self.gate_alerted.is_empty() {
+        if self.state == FlightState::Connected && !self.gate.alerted.is_empty() {
             return (HealthColor::Yellow, "health gate not passing".to_string());
         }
-        if self.failsafes.lost_link().rung() > crate::failsafe::LinkRung::LinkOk
+        if self.failsafe.ladders.lost_link().rung() > crate::failsafe::LinkRung::LinkOk
             && self.failsafes_active()
         {
             return (HealthColor::Yellow, "operator link degraded".to_string());
@@ -68,14 +99,6 @@ impl Executor {
 
     pub(super) fn update_health(&mut self, out: &mut Out) {
         let (color, reason) = self.assess_health();
-        let changed_color = color != self.health;
-        if changed_color || (color != HealthColor::Green && reason != self.health_reason) {
-            out.push(Output::Notice(Notice::HealthChanged {
-                color,
-                reason: reason.clone(),
-            }));
-        }
-        self.health = color;
-        self.health_reason = reason;
+        self.health.update(color, reason, out);
     }
 }

@@ -26,25 +26,35 @@
 //!
 //! This file is the spine: the state, `new`, `step`, the vehicle's events,
 //! `advance`, `progress`, `enter` and the accessors. Each seam is a child
-//! module adding its part to `Executor` (children see its private fields):
-//! - `ops`: the operation engine (send, answer by id, effect, retry, give up).
-//! - `failsafe`: RTL / Land from the ladders, obedience, fixed-wing landing.
+//! module adding its part to `Executor` and owning the struct that holds
+//! that part's state (a rule that needs two seams reads both through
+//! `Executor`, which keeps only the lifecycle state besides them):
+//! - `vehicle` (`Vehicle`): the link, the autopilot, the latest telemetry.
+//! - `progress` (`Progress`): the mission, the plan on board, how far along.
+//! - `ops` (`Ops`): the operation engine (send, answer by id, effect, retry,
+//!   give up).
+//! - `failsafe` (`FailsafeState`): RTL / Land from the ladders, obedience.
+//! - `wind` (`Landing`): a plane's approach, its landing sequence, the wind.
 //! - `operator`: operator commands and their audit records.
-//! - `patching`: middle-waypoint hints, target-follow, patch uploads.
-//! - `gate`: the pre-takeoff health gate and the BIT verdict.
-//! - `adoption`: taking over a flight already in progress.
-//! - `health`: the executor's own health colour.
+//! - `patching` (`Patching`): middle-waypoint hints, target-follow, patch
+//!   uploads.
+//! - `gate` (`Gate`): the pre-takeoff health gate and the BIT verdict.
+//! - `adoption` (`AdoptionState`): taking over a flight already in progress.
+//! - `health` (`Health`): the executor's own health colour.
+//! - `counters` (`Counters`): what the metrics count.
 
 mod adoption;
+mod counters;
 mod failsafe;
 mod gate;
 mod health;
 mod operator;
 mod ops;
 mod patching;
+mod progress;
+mod vehicle;
 mod wind;
 
-use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 
 use crate::bit;
@@ -54,122 +64,47 @@ use crate::executor::config::{ExecutorConfig, LaunchPolicy};
 use crate::executor::events::{Event, SyncOutcome};
 use crate::executor::metrics::{ExecutorMetrics, Transition};
 use crate::executor::state::{FlightState, Variant};
-use crate::failsafe::{FailsafeAction, Failsafes, Recovery};
-use crate::geofence::FenceSet;
-use crate::health::{Component, ComponentHealth, HealthColor};
-use crate::intent::{Intent, OpId, OpIds};
+use crate::failsafe::{FailsafeAction, Failsafes};
+use crate::health::HealthColor;
+use crate::intent::{Intent, OpId};
 use crate::mission::build::{build_plan_with, landing_index, reached_navigation_index};
 use crate::mission::{Mission, MissionPlan, PlanItem};
 use crate::position::{AltFrame, Location};
 use crate::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
 use crate::time::MonoTime;
 
-use adoption::ADOPTION_EVIDENCE_WAIT;
-use failsafe::FailsafeCommand;
-use gate::GateIssue;
-use ops::{Op, Phase};
+use adoption::{ADOPTION_EVIDENCE_WAIT, AdoptionState};
+use counters::Counters;
+use failsafe::FailsafeState;
+use gate::Gate;
+use health::Health;
+use ops::{Ops, Phase};
+use patching::Patching;
+use progress::Progress;
+use vehicle::Vehicle;
+use wind::Landing;
 
 /// The mission executor. See the module documentation.
+///
+/// Its state is grouped by the seams that own it; each group is a struct
+/// of the child module that works on it.
 #[derive(Clone, Debug)]
 pub struct Executor {
     cfg: ExecutorConfig,
-    fences: FenceSet,
-    /// The mission being flown: as loaded, or a planned mission as its last
-    /// patch left it (a planned patch keeps every item, so progress still
-    /// indexes its waypoints). A route's patches fly only the rest of it
-    /// and are made from this one.
-    original: Mission,
-    /// What the vehicle was sent to fly, for the flight report: the
-    /// mission with every patch the vehicle took worked in.
-    flown: Mission,
-    /// The plan believed to be on board (the one `mission_current` indexes).
-    plan: Arc<MissionPlan>,
     state: FlightState,
     state_since: MonoTime,
     /// The `now` of the latest step.
     last_step: MonoTime,
-    link: LinkStatus,
-    autopilot: Option<AutopilotKind>,
-    telemetry: Telemetry,
-    telemetry_seen: bool,
-    /// When the latest telemetry arrived: the freshness of the autopilot
-    /// link for the BIT.
-    last_telemetry_at: Option<MonoTime>,
-    /// The first telemetry after the first link up that can tell an armed
-    /// vehicle in the air from one on the ground decides adoption.
-    adoption_pending: bool,
-    /// Decide adoption with whatever telemetry there is after this: a
-    /// link can come up on a HEARTBEAT (armed, mode) long before the
-    /// position and landed state it asked for arrive.
-    adoption_deadline: Option<MonoTime>,
-    peers: BTreeMap<Component, ComponentHealth>,
-    /// Health-gate problems already alerted, so each is said once.
-    gate_alerted: BTreeSet<GateIssue>,
-    /// A DEGRADED BIT report waiting for the operator's acknowledgement.
-    bit_awaiting_ack: Option<String>,
-    /// BIT_OK was reached (by PASS or an acknowledged DEGRADED).
-    bit_passed: bool,
-    /// The operator's Launch was accepted (or the policy is Auto).
-    launch_granted: bool,
-    op: Option<Op>,
-    /// Where every operation's id comes from.
-    ids: OpIds,
-    /// The latest autopilot command sent outside an operation (a failsafe
-    /// command or its re-send, the mission-end or abort land).
-    direct: Option<OpId>,
-    /// Set when an operation ran out of retries.
-    halted: Option<String>,
-    failsafes: Failsafes,
-    fs: FailsafeCommand,
-    /// What the autopilot does with the failsafe command (`fs`): obeyed,
-    /// taken over, getting worse.
-    recovery: Recovery,
-    /// Fixed-wing: a failsafe RTL was sent; jump to the landing sequence as
-    /// soon as the autopilot shows it took the RTL.
-    fw_landing_pending: bool,
-    /// Fixed-wing: the landing sequence is being flown.
-    landing_started: bool,
-    /// The vehicle has been airborne since take-off (or adoption) began.
-    flew: bool,
-    following: bool,
-    /// A plane's approach, sized from its parameters at the BIT, for the
-    /// landing sequence mxd adds (`mission::landing`).
-    approach: Option<crate::mission::landing::Approach>,
-    /// The added landing was held against the autopilot's wind estimate
-    /// (`wind.rs`): once per flight.
-    landing_wind_checked: bool,
-    /// The latest follow reposition sent: its answer is only reported.
-    follow_command: Option<OpId>,
-    /// Index into `original.waypoints` of the first waypoint not yet reached.
-    next_waypoint: usize,
-    mission_current: Option<u16>,
-    sync_deadline: Option<MonoTime>,
-    /// The post-flight push POST_FLIGHT_SYNC waits for.
-    sync_id: Option<OpId>,
-    adopted: bool,
-    /// What a restart knows of the mission on board, used when the flight
-    /// is adopted in AUTO, RTL or LAND (`adoption.rs`).
-    resume: crate::executor::on_board::Resume,
-    /// The vehicle's mission is being read to tell which plan it flies:
-    /// progress and the landing check wait for it.
-    identifying: Option<adoption::Identify>,
-    /// Attempts dropped this step while the link was still at them: each
-    /// leaves the step as a `Output::Command(Command::Cancel)`.
-    cancels: Vec<OpId>,
-    /// What the link last measured, for upload timeouts.
-    link_quality: Option<crate::executor::config::LinkQuality>,
-    /// Bumped whenever the plan known to be on board changes (an upload
-    /// verified, a restart's record taken on): the shell persists it then.
-    on_board_version: u64,
-    /// Adopted under a pilot: upload, then wait for the pilot to pick AUTO.
-    wait_for_pilot_auto: bool,
-    health: HealthColor,
-    health_reason: String,
-    transition_failures_by_state: BTreeMap<FlightState, u32>,
-    retry_counts: BTreeMap<Transition, u32>,
-    last_failure: BTreeMap<Transition, String>,
-    failsafe_resends: u32,
-    late_outcomes: u32,
+    vehicle: Vehicle,
+    progress: Progress,
+    gate: Gate,
+    ops: Ops,
+    failsafe: FailsafeState,
+    landing: Landing,
+    patching: Patching,
+    adoption: AdoptionState,
+    health: Health,
+    counters: Counters,
 }
 
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -203,63 +138,24 @@ impl Executor {
     /// `mission` must have passed [`crate::mission::validate`]; the plan is
     /// built from it here so the first upload needs no further work.
     pub fn new(cfg: ExecutorConfig, mission: Mission, now: MonoTime) -> Executor {
-        let fences = FenceSet::new(&mission.fences);
         let plan = Arc::new(plan_for(&cfg, &mission, None));
-        let failsafes = Failsafes::new(cfg.failsafe(), now);
+        let ladders = Failsafes::new(cfg.failsafe(), now);
         let launch_granted = cfg.launch == LaunchPolicy::Auto;
         Executor {
             cfg,
-            fences,
-            flown: mission.clone(),
-            original: mission,
-            plan,
             state: FlightState::Disconnected,
             state_since: now,
             last_step: now,
-            link: LinkStatus::NeverUp,
-            autopilot: None,
-            telemetry: Telemetry::default(),
-            telemetry_seen: false,
-            last_telemetry_at: None,
-            adoption_pending: true,
-            adoption_deadline: None,
-            peers: BTreeMap::new(),
-            gate_alerted: BTreeSet::new(),
-            bit_awaiting_ack: None,
-            bit_passed: false,
-            launch_granted,
-            op: None,
-            ids: OpIds::new(),
-            direct: None,
-            halted: None,
-            failsafes,
-            fs: FailsafeCommand::default(),
-            recovery: Recovery::new(),
-            fw_landing_pending: false,
-            landing_started: false,
-            flew: false,
-            following: false,
-            approach: None,
-            landing_wind_checked: false,
-            follow_command: None,
-            next_waypoint: 0,
-            mission_current: None,
-            sync_deadline: None,
-            sync_id: None,
-            adopted: false,
-            resume: crate::executor::on_board::Resume::Loaded,
-            identifying: None,
-            on_board_version: 0,
-            link_quality: None,
-            cancels: Vec::new(),
-            wait_for_pilot_auto: false,
-            health: HealthColor::Green,
-            health_reason: "starting".to_string(),
-            transition_failures_by_state: BTreeMap::new(),
-            retry_counts: BTreeMap::new(),
-            last_failure: BTreeMap::new(),
-            failsafe_resends: 0,
-            late_outcomes: 0,
+            vehicle: Vehicle::default(),
+            progress: Progress::new(mission, plan),
+            gate: Gate::new(launch_granted),
+            ops: Ops::default(),
+            failsafe: FailsafeState::new(ladders),
+            landing: Landing::default(),
+            patching: Patching::default(),
+            adoption: AdoptionState::default(),
+            health: Health::default(),
+            counters: Counters::default(),
         }
     }
 
@@ -277,7 +173,8 @@ impl Executor {
         self.advance(now, &mut out);
         self.update_health(&mut out);
         out.extend(
-            self.cancels
+            self.ops
+                .cancels
                 .drain(..)
                 .map(|id| Output::Command(Command::Cancel { id })),
         );
@@ -297,91 +194,91 @@ impl Executor {
     }
 
     pub fn health(&self) -> HealthColor {
-        self.health
+        self.health.color
     }
 
     /// Why the executor's health is what it is.
     pub fn health_reason(&self) -> &str {
-        &self.health_reason
+        &self.health.reason
     }
 
     /// The mission as loaded, or for a planned mission as last patched.
     pub fn mission(&self) -> &Mission {
-        &self.original
+        &self.progress.original
     }
 
     /// The mission as flown so far: the waypoints reached before each
     /// patch, then the patch's (see `take_on_patch`). What `flown.plan`
     /// exports.
     pub fn flown(&self) -> &Mission {
-        &self.flown
+        &self.progress.flown
     }
 
     /// The plan believed to be on board.
     pub fn plan(&self) -> &Arc<MissionPlan> {
-        &self.plan
+        &self.progress.plan
     }
 
     /// Tells a starting executor what a restart knows of the mission on
     /// board (the shell's record); used only if the flight is adopted.
     pub fn resume_with(&mut self, resume: crate::executor::on_board::Resume) {
-        self.resume = resume;
+        self.adoption.resume = resume;
     }
 
     /// The mission and plan progress is read against now.
     pub fn on_board(&self) -> crate::executor::on_board::OnBoard {
         crate::executor::on_board::OnBoard {
-            mission: self.original.clone(),
-            flown: self.flown.clone(),
-            plan: (*self.plan).clone(),
+            mission: self.progress.original.clone(),
+            flown: self.progress.flown.clone(),
+            plan: (*self.progress.plan).clone(),
         }
     }
 
     /// Changes whenever the plan known to be on board does (0: none yet
     /// this run); the shell persists [`Executor::on_board`] then.
     pub fn on_board_version(&self) -> u64 {
-        self.on_board_version
+        self.progress.on_board_version
     }
 
     /// The vehicle's mission is being read after a restart.
     pub fn identifying_mission(&self) -> bool {
-        self.identifying.is_some()
+        self.adoption.identifying.is_some()
     }
 
     /// BIT_OK has been reached on this flight (never true for an adopted
     /// flight that skipped the BIT).
     pub fn bit_passed(&self) -> bool {
-        self.bit_passed
+        self.gate.bit_passed
     }
 
     pub fn adopted(&self) -> bool {
-        self.adopted
+        self.adoption.adopted
     }
 
     /// Target-follow is in progress (only ever in FLY_MISSION).
     pub fn following_target(&self) -> bool {
-        self.following
+        self.patching.following
     }
 
     /// The reason the executor halted after a transition ran out of retries.
     pub fn halted(&self) -> Option<&str> {
-        self.halted.as_deref()
+        self.ops.halted.as_deref()
     }
 
     /// The most severe failsafe action commanded (or absorbed) this flight.
     pub fn failsafe_commanded(&self) -> FailsafeAction {
-        self.fs.commanded
+        self.failsafe.command.commanded
     }
 
     pub fn failsafes(&self) -> &Failsafes {
-        &self.failsafes
+        &self.failsafe.ladders
     }
 
     /// Whether the failsafe ladders are enforced right now: the autopilot
     /// link is up, the lifecycle is at ARMED / WAIT_AUTO or later, and the
     /// vehicle is in the air.
     pub fn failsafes_active(&self) -> bool {
-        self.link == LinkStatus::Up
+        self.vehicle.link == LinkStatus::Up
             && matches!(
                 self.state,
                 FlightState::Armed
@@ -391,17 +288,18 @@ impl Executor {
                     | FlightState::FlyMission
                     | FlightState::Land
             )
-            && adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m)
+            && adopt::is_airborne(&self.vehicle.telemetry, self.cfg.airborne_alt_m)
     }
 
     /// The MAVLink link to the autopilot is down and the machine is paused.
     pub fn autopilot_link_lost(&self) -> bool {
-        self.link == LinkStatus::Lost
+        self.vehicle.link == LinkStatus::Lost
     }
 
     /// Attempts made so far by the operation in flight, if any.
     pub fn pending_attempts(&self) -> Option<(Transition, u32)> {
-        self.op
+        self.ops
+            .op
             .as_ref()
             .map(|op| (op.transition, op.retry.attempts()))
     }
@@ -411,16 +309,16 @@ impl Executor {
     /// for this plan.
     pub fn bit_params_wanted(&self) -> Vec<&'static str> {
         bit::params::wanted(
-            self.autopilot,
+            self.vehicle.autopilot,
             self.cfg.variant,
-            &self.plan,
+            &self.progress.plan,
             self.cfg.bit.backup_fence,
         )
     }
 
     /// Index into the mission's waypoints of the first one not yet reached.
     pub fn next_waypoint_index(&self) -> usize {
-        self.next_waypoint
+        self.progress.next_waypoint
     }
 
     pub fn metrics_at(&self, now: MonoTime) -> ExecutorMetrics {
@@ -429,17 +327,17 @@ impl Executor {
             state: self.state,
             state_duration_ms: u64::try_from(now.saturating_since(self.state_since).as_millis())
                 .unwrap_or(u64::MAX),
-            transition_failures_by_state: self.transition_failures_by_state.clone(),
-            geofence_violations: self.failsafes.geofence().violations(),
-            retry_counts: self.retry_counts.clone(),
-            last_failure: self.last_failure.clone(),
-            failsafe_resends: self.failsafe_resends,
-            late_outcomes: self.late_outcomes,
-            adopted: self.adopted,
-            halted: self.halted.clone(),
-            autopilot_link_lost: self.link == LinkStatus::Lost,
-            health: self.health,
-            health_reason: self.health_reason.clone(),
+            transition_failures_by_state: self.counters.transition_failures_by_state.clone(),
+            geofence_violations: self.failsafe.ladders.geofence().violations(),
+            retry_counts: self.counters.retry_counts.clone(),
+            last_failure: self.counters.last_failure.clone(),
+            failsafe_resends: self.counters.failsafe_resends,
+            late_outcomes: self.counters.late_outcomes,
+            adopted: self.adoption.adopted,
+            halted: self.ops.halted.clone(),
+            autopilot_link_lost: self.vehicle.link == LinkStatus::Lost,
+            health: self.health.color,
+            health_reason: self.health.reason.clone(),
         }
     }
 
@@ -468,10 +366,10 @@ impl Executor {
                 self.on_upload_finished(now, id, outcome, out)
             }
             Event::PeerHealth(h) => {
-                self.peers.insert(h.component, h);
+                self.gate.peers.insert(h.component, h);
             }
             Event::BitEnvironment { id, env } => self.on_bit_environment(now, id, &env, out),
-            Event::OperatorHeartbeat => self.failsafes.operator_heartbeat(now),
+            Event::OperatorHeartbeat => self.failsafe.ladders.operator_heartbeat(now),
             Event::Operator(cmd) => self.on_operator(now, cmd, out),
             Event::MiddleWaypointHint { hint_id, target } => {
                 self.on_hint(now, hint_id, target, out)
@@ -480,24 +378,24 @@ impl Executor {
             Event::FollowTarget { target } => self.on_follow_target(target, out),
             Event::PostFlightSync { id, outcome } => self.on_sync(now, id, outcome, out),
             Event::MissionIdentified { id, matched } => self.on_identified(id, matched, out),
-            Event::LinkQuality(q) => self.link_quality = Some(q),
+            Event::LinkQuality(q) => self.vehicle.link_quality = Some(q),
         }
     }
 
     fn on_link_up(&mut self, now: MonoTime, autopilot: AutopilotKind, out: &mut Out) {
-        self.autopilot = Some(autopilot);
-        match self.link {
+        self.vehicle.autopilot = Some(autopilot);
+        match self.vehicle.link {
             LinkStatus::NeverUp => {
-                self.link = LinkStatus::Up;
-                self.adoption_deadline = Some(now + ADOPTION_EVIDENCE_WAIT);
+                self.vehicle.link = LinkStatus::Up;
+                self.adoption.deadline = Some(now + ADOPTION_EVIDENCE_WAIT);
                 self.enter(FlightState::Connected, now, out);
             }
             LinkStatus::Lost => {
-                self.link = LinkStatus::Up;
+                self.vehicle.link = LinkStatus::Up;
                 // Resume where we were. An answer lost with the link will not
                 // come: give the operation in flight a fresh deadline.
-                let timeout = self.op.as_ref().map(|op| self.timeout_of(op));
-                if let (Some(op), Some(timeout)) = (self.op.as_mut(), timeout)
+                let timeout = self.ops.op.as_ref().map(|op| self.timeout_of(op));
+                if let (Some(op), Some(timeout)) = (self.ops.op.as_mut(), timeout)
                     && matches!(op.phase, Phase::Answer { .. } | Phase::Effect { .. })
                 {
                     op.phase = Phase::Answer {
@@ -516,10 +414,10 @@ impl Executor {
     }
 
     fn on_link_lost(&mut self, out: &mut Out) {
-        if self.link != LinkStatus::Up {
+        if self.vehicle.link != LinkStatus::Up {
             return;
         }
-        self.link = LinkStatus::Lost;
+        self.vehicle.link = LinkStatus::Lost;
         self.alert(
             AlertSeverity::Critical,
             AlertKind::AutopilotLink,
@@ -529,32 +427,32 @@ impl Executor {
     }
 
     fn on_telemetry(&mut self, now: MonoTime, t: Telemetry, out: &mut Out) {
-        if self.link != LinkStatus::Up {
+        if self.vehicle.link != LinkStatus::Up {
             return;
         }
-        let previous_current = self.mission_current;
-        self.telemetry = t;
-        self.telemetry_seen = true;
-        self.last_telemetry_at = Some(now);
-        let waited_long_enough = self.adoption_deadline.is_some_and(|d| now >= d);
-        if self.adoption_pending
-            && (adopt::can_tell_airborne(&self.telemetry) || waited_long_enough)
+        let previous_current = self.progress.mission_current;
+        self.vehicle.telemetry = t;
+        self.vehicle.telemetry_seen = true;
+        self.vehicle.last_telemetry_at = Some(now);
+        let waited_long_enough = self.adoption.deadline.is_some_and(|d| now >= d);
+        if self.adoption.pending
+            && (adopt::can_tell_airborne(&self.vehicle.telemetry) || waited_long_enough)
         {
-            self.adoption_pending = false;
+            self.adoption.pending = false;
             if self.state == FlightState::Connected {
                 self.adopt(now, out);
             }
         }
         self.adopt_a_takeoff_under_way(now, out);
         let mut current_changed = false;
-        if let Some(current) = self.telemetry.mission_current
+        if let Some(current) = self.vehicle.telemetry.mission_current
             && previous_current != Some(current)
         {
             current_changed = true;
-            self.mission_current = Some(current);
+            self.progress.mission_current = Some(current);
             self.on_mission_current(current, out);
         }
-        if self.fw_landing_pending && self.telemetry.mode == Some(FlightMode::Rtl) {
+        if self.landing.fw_pending && self.vehicle.telemetry.mode == Some(FlightMode::Rtl) {
             self.begin_fw_landing(now, out);
         }
         self.consider_landing_wind(now, current_changed, out);
@@ -564,16 +462,17 @@ impl Executor {
         // During a patch upload the vehicle's index may already name an
         // item of the new list: progress waits for the upload's end, and
         // after a restart for the vehicle's mission to be identified.
-        if self.patch_upload_in_progress() || self.identifying.is_some() {
+        if self.patch_upload_in_progress() || self.adoption.identifying.is_some() {
             return;
         }
         let waypoint_id = self
+            .progress
             .plan
             .items
             .get(usize::from(current))
             .and_then(PlanItem::waypoint_id);
-        if let Some(index) = waypoint_id.and_then(|id| self.original_index(id)) {
-            self.next_waypoint = index;
+        if let Some(index) = waypoint_id.and_then(|id| self.progress.original_index(id)) {
+            self.progress.next_waypoint = index;
         }
         if matches!(self.state, FlightState::FlyMission | FlightState::Land) {
             out.push(Output::Notice(Notice::MissionProgress {
@@ -583,30 +482,27 @@ impl Executor {
         }
     }
 
-    fn original_index(&self, waypoint_id: u32) -> Option<usize> {
-        self.original
-            .waypoints
-            .iter()
-            .position(|w| w.id == waypoint_id)
-    }
-
     fn on_waypoint_reached(&mut self, now: MonoTime, plan_index: u16, out: &mut Out) {
-        if self.link != LinkStatus::Up
+        if self.vehicle.link != LinkStatus::Up
             || self.state != FlightState::FlyMission
-            || self.identifying.is_some()
+            || self.adoption.identifying.is_some()
         {
             return;
         }
-        let reached = reached_navigation_index(&self.plan, plan_index, self.mission_current);
-        let item = reached.and_then(|i| self.plan.items.get(usize::from(i)));
+        let reached = reached_navigation_index(
+            &self.progress.plan,
+            plan_index,
+            self.progress.mission_current,
+        );
+        let item = reached.and_then(|i| self.progress.plan.items.get(usize::from(i)));
         if let Some(index) = item
             .and_then(PlanItem::waypoint_id)
-            .and_then(|id| self.original_index(id))
+            .and_then(|id| self.progress.original_index(id))
         {
-            self.next_waypoint = self.next_waypoint.max(index + 1);
+            self.progress.next_waypoint = self.progress.next_waypoint.max(index + 1);
         }
-        let is_last = usize::from(plan_index) + 1 >= self.plan.items.len();
-        let has_land = self.plan.items.iter().any(PlanItem::ends_flight);
+        let is_last = usize::from(plan_index) + 1 >= self.progress.plan.items.len();
+        let has_land = self.progress.plan.items.iter().any(PlanItem::ends_flight);
         if is_last
             && !has_land
             && self.cfg.variant == Variant::Multirotor
@@ -618,8 +514,8 @@ impl Executor {
     }
 
     fn on_sync(&mut self, now: MonoTime, id: OpId, outcome: SyncOutcome, out: &mut Out) {
-        if self.state != FlightState::PostFlightSync || self.sync_id != Some(id) {
-            self.late_outcomes = self.late_outcomes.saturating_add(1);
+        if self.state != FlightState::PostFlightSync || self.progress.sync_id != Some(id) {
+            self.counters.late();
             return;
         }
         if let SyncOutcome::Persisted { reason } = outcome {
@@ -634,7 +530,7 @@ impl Executor {
     }
 
     fn advance(&mut self, now: MonoTime, out: &mut Out) {
-        if self.link != LinkStatus::Up {
+        if self.vehicle.link != LinkStatus::Up {
             if self.state == FlightState::PostFlightSync {
                 self.check_sync_deadline(now, out);
             }
@@ -649,7 +545,7 @@ impl Executor {
     fn progress(&mut self, now: MonoTime, out: &mut Out) {
         // A halted machine makes no further attempts, but a vehicle sent
         // home after the give-up is still followed down to DONE.
-        if self.halted.is_some() && self.state != FlightState::Land {
+        if self.ops.halted.is_some() && self.state != FlightState::Land {
             return;
         }
         // Entering LAND here lets the LAND arm below see a vehicle already
@@ -660,9 +556,9 @@ impl Executor {
             FlightState::Connected => self.check_health_gate(now, out),
             FlightState::HealthOk => {}
             FlightState::BitOk => {
-                if self.op.is_none() {
+                if self.ops.op.is_none() {
                     match self.cfg.variant {
-                        Variant::Multirotor if self.launch_granted => {
+                        Variant::Multirotor if self.gate.launch_granted => {
                             self.start_op(now, Transition::SetModeGuided, out);
                         }
                         Variant::Multirotor => {}
@@ -671,47 +567,49 @@ impl Executor {
                 }
             }
             FlightState::Armed => {
-                if self.op.is_none() && self.launch_granted {
+                if self.ops.op.is_none() && self.gate.launch_granted {
                     self.start_op(now, Transition::Takeoff, out);
                 }
             }
             FlightState::TakeOff => {}
             FlightState::MissionUploaded => {
-                if self.wait_for_pilot_auto
-                    && self.op.is_none()
-                    && self.telemetry.mode == Some(FlightMode::Auto)
+                if self.adoption.wait_for_pilot_auto
+                    && self.ops.op.is_none()
+                    && self.vehicle.telemetry.mode == Some(FlightMode::Auto)
                 {
                     self.enter(FlightState::FlyMission, now, out);
                 }
             }
             FlightState::WaitAuto => {
-                if self.telemetry.armed && self.telemetry.mode == Some(FlightMode::Auto) {
+                if self.vehicle.telemetry.armed
+                    && self.vehicle.telemetry.mode == Some(FlightMode::Auto)
+                {
                     self.enter(FlightState::FlyMission, now, out);
                 }
             }
             FlightState::FlyMission => {
                 if !self.patch_in_progress()
-                    && self.identifying.is_none()
+                    && self.adoption.identifying.is_none()
                     && let (Some(current), Some(landing)) = (
-                        self.mission_current,
-                        landing_index(&self.plan, self.cfg.variant),
+                        self.progress.mission_current,
+                        landing_index(&self.progress.plan, self.cfg.variant),
                     )
                     && current >= landing
-                    && usize::from(current) < self.plan.items.len()
-                    && self.telemetry.mode == Some(FlightMode::Auto)
+                    && usize::from(current) < self.progress.plan.items.len()
+                    && self.vehicle.telemetry.mode == Some(FlightMode::Auto)
                 {
                     if self.cfg.variant == Variant::FixedWing {
-                        self.landing_started = true;
+                        self.landing.started = true;
                     }
                     self.enter(FlightState::Land, now, out);
                 }
             }
             FlightState::Land => {
                 let on_ground = matches!(
-                    self.telemetry.landed,
+                    self.vehicle.telemetry.landed,
                     LandedState::OnGround | LandedState::Unknown
                 );
-                if !self.telemetry.armed && on_ground && self.telemetry_seen {
+                if !self.vehicle.telemetry.armed && on_ground && self.vehicle.telemetry_seen {
                     self.enter(FlightState::PostFlightSync, now, out);
                 }
             }
@@ -720,7 +618,7 @@ impl Executor {
     }
 
     fn check_sync_deadline(&mut self, now: MonoTime, out: &mut Out) {
-        if self.sync_deadline.is_some_and(|d| now >= d) {
+        if self.progress.sync_deadline.is_some_and(|d| now >= d) {
             self.alert(
                 AlertSeverity::Warning,
                 AlertKind::PostFlightSync,
@@ -735,7 +633,7 @@ impl Executor {
     }
 
     fn current_location(&self) -> Option<Location> {
-        let p = self.telemetry.position?;
+        let p = self.vehicle.telemetry.position?;
         Some(Location::new(
             p.lat_deg,
             p.lon_deg,
@@ -761,17 +659,17 @@ impl Executor {
         if !flying {
             return;
         }
-        if adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m) {
-            self.flew = true;
+        if adopt::is_airborne(&self.vehicle.telemetry, self.cfg.airborne_alt_m) {
+            self.vehicle.flew = true;
         }
-        let why = match self.telemetry.mode {
+        let why = match self.vehicle.telemetry.mode {
             Some(mode @ (FlightMode::Rtl | FlightMode::Land)) if !self.patch_in_progress() => {
                 // Taken as a failsafe of mxd's own that the vehicle already
                 // flies: a breach asks for nothing more, the battery floor
                 // still lands it, a pilot who then takes over is left in
                 // charge, and an RTL that leads further out is landed
                 // (`failsafe::recovery` watches it as if mxd had sent it).
-                self.fs = failsafe::FailsafeCommand {
+                self.failsafe.command = failsafe::FailsafeCommand {
                     commanded: if mode == FlightMode::Land {
                         FailsafeAction::Land
                     } else {
@@ -782,7 +680,7 @@ impl Executor {
                     gave_up: false,
                     sent: true,
                 };
-                self.recovery.commanded();
+                self.failsafe.recovery.commanded();
                 // Seen flying it now, so a later mode is a takeover.
                 self.supervise_failsafe(now, out);
                 if self.cfg.variant == Variant::FixedWing && mode == FlightMode::Rtl {
@@ -790,17 +688,17 @@ impl Executor {
                     // landing sequence, as after an RTL of its own (chaos
                     // seed 6: the sim's own fence RTL circled until the
                     // time-out).
-                    self.fw_landing_pending = true;
-                    self.landing_started = false;
+                    self.landing.fw_pending = true;
+                    self.landing.started = false;
                 }
                 format!("the autopilot switched to {mode:?} on its own")
             }
-            _ if self.flew && !self.telemetry.armed => {
+            _ if self.vehicle.flew && !self.vehicle.telemetry.armed => {
                 "the vehicle is disarmed after flying".to_string()
             }
             _ => return,
         };
-        self.cancel_op();
+        self.ops.cancel();
         self.alert(
             AlertSeverity::Warning,
             AlertKind::Failsafe,
@@ -823,18 +721,18 @@ impl Executor {
         }
         match to {
             FlightState::HealthOk => self.start_op(now, Transition::RequestBit, out),
-            FlightState::BitOk => self.bit_passed = true,
+            FlightState::BitOk => self.gate.bit_passed = true,
             FlightState::PostFlightSync => {
-                self.op = None;
-                self.sync_deadline = Some(now + self.cfg.post_flight_sync_timeout);
-                let id = self.ids.mint();
-                self.sync_id = Some(id);
+                self.ops.op = None;
+                self.progress.sync_deadline = Some(now + self.cfg.post_flight_sync_timeout);
+                let id = self.ops.ids.mint();
+                self.progress.sync_id = Some(id);
                 out.push(Output::Command(Command::PushMapObjects {
                     id,
-                    mission_id: self.original.id.clone(),
+                    mission_id: self.progress.original.id.clone(),
                 }));
             }
-            FlightState::Done => self.op = None,
+            FlightState::Done => self.ops.op = None,
             _ => {}
         }
     }

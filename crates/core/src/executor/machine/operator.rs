@@ -23,7 +23,7 @@ impl Executor {
                     granted_at: now,
                     floor_pct: *floor_pct,
                 };
-                match self.failsafes.apply_battery_override(o) {
+                match self.failsafe.ladders.apply_battery_override(o) {
                     Ok(()) => Ok(format!(
                         "battery floor lowered to {floor_pct} % for this flight"
                     )),
@@ -54,15 +54,15 @@ impl Executor {
         if self.cfg.variant == Variant::FixedWing {
             return Err("a fixed-wing is armed and launched by its pilot in AUTO".to_string());
         }
-        if self.launch_granted {
+        if self.gate.launch_granted {
             return Err("launch already granted".to_string());
         }
-        if self.halted.is_some() {
+        if self.ops.halted.is_some() {
             return Err("the executor is halted; abort first".to_string());
         }
         match self.state {
             FlightState::BitOk => {
-                self.launch_granted = true;
+                self.gate.launch_granted = true;
                 Ok("arming and taking off".to_string())
             }
             s => Err(format!("launch is only accepted in BIT_OK, not in {s}")),
@@ -76,7 +76,7 @@ impl Executor {
                 self.state
             ));
         }
-        match self.bit_awaiting_ack.take() {
+        match self.gate.bit_awaiting_ack.take() {
             Some(report) => {
                 self.enter(FlightState::BitOk, now, out);
                 Ok(format!("DEGRADED BIT acknowledged:\n{report}"))
@@ -89,20 +89,20 @@ impl Executor {
         if matches!(self.state, FlightState::PostFlightSync | FlightState::Done) {
             return Err(format!("the flight is already over ({})", self.state));
         }
-        if self.link == LinkStatus::Lost {
+        if self.vehicle.link == LinkStatus::Lost {
             return Err("the autopilot link is down; its own failsafe is in charge".to_string());
         }
-        self.halted = None;
-        self.launch_granted = false;
-        if adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m) {
+        self.ops.halted = None;
+        self.gate.launch_granted = false;
+        if adopt::is_airborne(&self.vehicle.telemetry, self.cfg.airborne_alt_m) {
             if self.state == FlightState::Land {
                 return Ok("already landing".to_string());
             }
             self.command_failsafe(FailsafeAction::Rtl, "operator abort".to_string(), now, out);
             return Ok("returning to launch, then landing".to_string());
         }
-        self.op = None;
-        if self.telemetry.armed {
+        self.ops.op = None;
+        if self.vehicle.telemetry.armed {
             if self.cfg.variant == Variant::Multirotor {
                 self.command_direct(Intent::Land, out);
             }
@@ -115,14 +115,15 @@ impl Executor {
     }
 
     fn operator_rtl(&mut self, now: MonoTime, out: &mut Out) -> Result<String, String> {
-        if self.link != LinkStatus::Up {
+        if self.vehicle.link != LinkStatus::Up {
             return Err("the autopilot link is not up".to_string());
         }
-        if !adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m) {
+        if !adopt::is_airborne(&self.vehicle.telemetry, self.cfg.airborne_alt_m) {
             return Err("the vehicle is not in the air".to_string());
         }
-        self.halted = None;
-        if self.state == FlightState::Land || self.fs.commanded >= FailsafeAction::Rtl {
+        self.ops.halted = None;
+        if self.state == FlightState::Land || self.failsafe.command.commanded >= FailsafeAction::Rtl
+        {
             return Ok("already returning or landing".to_string());
         }
         self.command_failsafe(FailsafeAction::Rtl, "operator RTL".to_string(), now, out);

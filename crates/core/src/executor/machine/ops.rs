@@ -18,7 +18,7 @@ use crate::executor::events::{CommandOutcome, UploadOutcome};
 use crate::executor::metrics::Transition;
 use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::FailsafeAction;
-use crate::intent::{Intent, OpId};
+use crate::intent::{Intent, OpId, OpIds};
 use crate::mission::{Mission, MissionPlan};
 use crate::telemetry::{AutopilotKind, FlightMode, LandedState};
 use crate::time::MonoTime;
@@ -67,6 +67,52 @@ pub(super) enum Phase {
     Backoff,
 }
 
+/// The operation engine's state: the operation in flight, where attempt
+/// ids come from, the latest command sent outside an operation, and the
+/// give-up that halts the machine.
+#[derive(Clone, Debug, Default)]
+pub(super) struct Ops {
+    pub(super) op: Option<Op>,
+    /// Where every operation's id comes from.
+    pub(super) ids: OpIds,
+    /// The latest autopilot command sent outside an operation (a failsafe
+    /// command or its re-send, the mission-end or abort land).
+    pub(super) direct: Option<OpId>,
+    /// Set when an operation ran out of retries.
+    pub(super) halted: Option<String>,
+    /// Attempts dropped this step while the link was still at them: each
+    /// leaves the step as a `Command::Cancel`.
+    pub(super) cancels: Vec<OpId>,
+}
+
+impl Ops {
+    /// The payload of the operation in flight, if `id` is its latest attempt.
+    fn awaited(&self, id: OpId) -> Option<&Payload> {
+        self.op
+            .as_ref()
+            .filter(|op| op.id == id)
+            .map(|op| &op.payload)
+    }
+
+    pub(super) fn is(&self, t: Transition) -> bool {
+        self.op.as_ref().is_some_and(|op| op.transition == t)
+    }
+
+    /// Drops the operation in flight (a failsafe took over); an attempt
+    /// still waiting for its answer is cancelled on the link at the end of
+    /// the step, so a patch upload stops instead of landing mid-RTL.
+    pub(super) fn cancel(&mut self) {
+        if self.is(Transition::StartLanding) {
+            return;
+        }
+        if let Some(op) = self.op.take()
+            && matches!(op.phase, Phase::Answer { .. })
+        {
+            self.cancels.push(op.id);
+        }
+    }
+}
+
 impl Executor {
     pub(super) fn on_command_finished(
         &mut self,
@@ -75,24 +121,24 @@ impl Executor {
         outcome: CommandOutcome,
         out: &mut Out,
     ) {
-        if self.link != LinkStatus::Up {
+        if self.vehicle.link != LinkStatus::Up {
             return;
         }
-        if self.direct == Some(id) {
+        if self.ops.direct == Some(id) {
             // Only a fixed-wing's failsafe RTL waits for its answer: taken,
             // it is followed by the jump to the landing sequence.
-            if outcome == CommandOutcome::Accepted && self.fw_landing_pending {
+            if outcome == CommandOutcome::Accepted && self.landing.fw_pending {
                 self.begin_fw_landing(now, out);
             }
             return;
         }
-        if self.follow_command == Some(id) {
-            self.follow_command = None;
+        if self.patching.follow_command == Some(id) {
+            self.patching.follow_command = None;
             self.on_follow_answer(outcome, out);
             return;
         }
-        let Some(Payload::Intent(sent)) = self.awaited_payload(id) else {
-            self.late_outcomes = self.late_outcomes.saturating_add(1);
+        let Some(Payload::Intent(sent)) = self.ops.awaited(id) else {
+            self.counters.late();
             return;
         };
         if matches!(sent, Intent::Takeoff { .. })
@@ -128,11 +174,11 @@ impl Executor {
         outcome: UploadOutcome,
         out: &mut Out,
     ) {
-        if self.link != LinkStatus::Up {
+        if self.vehicle.link != LinkStatus::Up {
             return;
         }
-        if !matches!(self.awaited_payload(id), Some(Payload::Upload { .. })) {
-            self.late_outcomes = self.late_outcomes.saturating_add(1);
+        if !matches!(self.ops.awaited(id), Some(Payload::Upload { .. })) {
+            self.counters.late();
             return;
         }
         match outcome {
@@ -149,40 +195,14 @@ impl Executor {
     /// Sends `intent` outside an operation; its outcome is waited for only
     /// until the next such command.
     pub(super) fn command_direct(&mut self, intent: Intent, out: &mut Out) {
-        let id = self.ids.mint();
-        self.direct = Some(id);
+        let id = self.ops.ids.mint();
+        self.ops.direct = Some(id);
         out.push(Output::Command(Command::Autopilot { id, intent }));
     }
 
     /// Tells the shell to stop the operation sent as `id`.
     pub(super) fn out_cancel(&self, id: OpId, out: &mut Out) {
         out.push(Output::Command(Command::Cancel { id }));
-    }
-
-    /// The payload of the operation in flight, if `id` is its latest attempt.
-    fn awaited_payload(&self, id: OpId) -> Option<&Payload> {
-        self.op
-            .as_ref()
-            .filter(|op| op.id == id)
-            .map(|op| &op.payload)
-    }
-
-    pub(super) fn op_is(&self, t: Transition) -> bool {
-        self.op.as_ref().is_some_and(|op| op.transition == t)
-    }
-
-    /// Drops the operation in flight (a failsafe took over); an attempt
-    /// still waiting for its answer is cancelled on the link at the end of
-    /// the step, so a patch upload stops instead of landing mid-RTL.
-    pub(super) fn cancel_op(&mut self) {
-        if self.op_is(Transition::StartLanding) {
-            return;
-        }
-        if let Some(op) = self.op.take()
-            && matches!(op.phase, Phase::Answer { .. })
-        {
-            self.cancels.push(op.id);
-        }
     }
 
     /// How long `op`'s attempt waits for its answer. An upload's grows
@@ -201,18 +221,18 @@ impl Executor {
             self.cfg.upload_timeout,
             &self.cfg.upload,
             items,
-            self.link_quality,
+            self.vehicle.link_quality,
         )
     }
 
     fn takeoff_alt_m(&self) -> f64 {
-        self.original.takeoff_alt_m
+        self.progress.original.takeoff_alt_m
     }
 
     /// `Some(true)` when telemetry shows the operation's effect, `Some(false)`
     /// when it does not yet, `None` for operations with no visible effect.
     fn effect_holds(&self, t: Transition) -> Option<bool> {
-        let tel = &self.telemetry;
+        let tel = &self.vehicle.telemetry;
         match t {
             Transition::SetModeGuided => Some(tel.mode == Some(self.launch_mode())),
             Transition::SetModeAuto => Some(tel.mode == Some(FlightMode::Auto)),
@@ -226,7 +246,7 @@ impl Executor {
 
     /// Whether telemetry shows our take-off happening, whatever the ACK said.
     fn takeoff_under_way(&self) -> bool {
-        let t = &self.telemetry;
+        let t = &self.vehicle.telemetry;
         t.armed
             && (matches!(t.landed, LandedState::Takeoff | LandedState::InAir)
                 || t.position
@@ -237,7 +257,7 @@ impl Executor {
     /// ArduPilot's GUIDED; PX4 has no GUIDED and takes MAV_CMD_NAV_TAKEOFF
     /// from HOLD (AUTO.LOITER), switching itself to AUTO.TAKEOFF.
     fn launch_mode(&self) -> FlightMode {
-        match self.autopilot {
+        match self.vehicle.autopilot {
             Some(AutopilotKind::Px4) => FlightMode::Loiter,
             _ => FlightMode::Guided,
         }
@@ -266,7 +286,7 @@ impl Executor {
         out: &mut Out,
     ) {
         if self.effect_holds(t) == Some(true) {
-            self.op = None;
+            self.ops.op = None;
             self.op_done(now, t, payload, out);
             return;
         }
@@ -279,12 +299,12 @@ impl Executor {
             phase: Phase::Backoff,
         };
         self.send(&mut op, now, out);
-        self.op = Some(op);
+        self.ops.op = Some(op);
     }
 
     fn send(&mut self, op: &mut Op, now: MonoTime, out: &mut Out) {
         op.retry.attempt_started(now);
-        let id = self.ids.mint();
+        let id = self.ops.ids.mint();
         op.id = id;
         out.push(match &op.payload {
             Payload::Intent(intent) => Output::Command(Command::Autopilot {
@@ -300,14 +320,17 @@ impl Executor {
                 },
             }),
             Payload::RequestBit => {
-                let set =
-                    bit::params::to_set(self.autopilot, &self.plan, self.cfg.bit.backup_fence);
+                let set = bit::params::to_set(
+                    self.vehicle.autopilot,
+                    &self.progress.plan,
+                    self.cfg.bit.backup_fence,
+                );
                 Output::Command(Command::RequestBitEnvironment {
                     id,
                     autopilot_params: bit::params::wanted(
-                        self.autopilot,
+                        self.vehicle.autopilot,
                         self.cfg.variant,
-                        &self.plan,
+                        &self.progress.plan,
                         self.cfg.bit.backup_fence,
                     )
                     .into_iter()
@@ -315,7 +338,7 @@ impl Executor {
                     .collect(),
                     // The lists go up exactly when the backup fence's
                     // parameters are set.
-                    fences: (!set.is_empty()).then(|| Arc::clone(&self.plan)),
+                    fences: (!set.is_empty()).then(|| Arc::clone(&self.progress.plan)),
                     set_params: set.into_iter().map(|(n, v)| (n.to_string(), v)).collect(),
                 })
             }
@@ -326,7 +349,7 @@ impl Executor {
     }
 
     pub(super) fn start_initial_upload(&mut self, now: MonoTime, out: &mut Out) {
-        let plan = Arc::clone(&self.plan);
+        let plan = Arc::clone(&self.progress.plan);
         self.start_op_with(
             now,
             Transition::UploadMission,
@@ -340,7 +363,7 @@ impl Executor {
     }
 
     fn op_accepted(&mut self, now: MonoTime, out: &mut Out) {
-        let Some(op) = &self.op else { return };
+        let Some(op) = &self.ops.op else { return };
         if matches!(op.phase, Phase::Effect { .. }) {
             return;
         }
@@ -355,7 +378,7 @@ impl Executor {
                 } else {
                     self.cfg.command_timeout
                 };
-                if let Some(op) = self.op.as_mut() {
+                if let Some(op) = self.ops.op.as_mut() {
                     op.phase = Phase::Effect {
                         deadline: now + wait,
                     };
@@ -366,13 +389,14 @@ impl Executor {
     }
 
     fn finish_op(&mut self, now: MonoTime, out: &mut Out) {
-        if let Some(op) = self.op.take() {
+        if let Some(op) = self.ops.op.take() {
             self.op_done(now, op.transition, op.payload, out);
         }
     }
 
     pub(super) fn op_failed_answer(&mut self, now: MonoTime, reason: String, out: &mut Out) {
         if self
+            .ops
             .op
             .as_ref()
             .is_some_and(|op| matches!(op.phase, Phase::Answer { .. }))
@@ -384,14 +408,15 @@ impl Executor {
     fn fail_op(&mut self, now: MonoTime, reason: String, out: &mut Out) {
         let state = self.state;
         let policy = self.cfg.retry.clone();
-        let Some(op) = self.op.as_mut() else { return };
+        let Some(op) = self.ops.op.as_mut() else {
+            return;
+        };
         let t = op.transition;
-        *self.transition_failures_by_state.entry(state).or_insert(0) += 1;
-        self.last_failure.insert(t, reason.clone());
+        self.counters.failed(state, t, &reason);
         match op.retry.failed(&policy, reason.clone(), now) {
             crate::retry::RetryDecision::RetryAt(_) => op.phase = Phase::Backoff,
             crate::retry::RetryDecision::GiveUp { attempts } => {
-                self.op = None;
+                self.ops.op = None;
                 let message = format!("{t} failed in {state} after {attempts} attempts: {reason}");
                 if matches!(state, FlightState::FlyMission) && t != Transition::StartLanding {
                     self.alert(
@@ -406,7 +431,9 @@ impl Executor {
                     state,
                     FlightState::Armed | FlightState::TakeOff | FlightState::MissionUploaded
                 );
-                if before_mission && adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m) {
+                if before_mission
+                    && adopt::is_airborne(&self.vehicle.telemetry, self.cfg.airborne_alt_m)
+                {
                     // Hovering in GUIDED until someone notices is not a
                     // plan: without a mission to fly, come home and land.
                     self.command_failsafe(
@@ -427,11 +454,11 @@ impl Executor {
             format!("{message}; no further attempts, waiting for an operator abort"),
             out,
         );
-        self.halted = Some(message);
+        self.ops.halted = Some(message);
     }
 
     pub(super) fn drive_op(&mut self, now: MonoTime, out: &mut Out) {
-        let Some(op) = &self.op else { return };
+        let Some(op) = &self.ops.op else { return };
         let t = op.transition;
         let id = op.id;
         let timeout = self.timeout_of(op);
@@ -462,24 +489,24 @@ impl Executor {
             Phase::Backoff
                 if due
                     && t == Transition::Takeoff
-                    && self.telemetry_seen
-                    && !self.telemetry.armed =>
+                    && self.vehicle.telemetry_seen
+                    && !self.vehicle.telemetry.armed =>
             {
                 // PX4 disarms a vehicle left on the ground after a refused
                 // take-off (COM_DISARM_PRFLT): a take-off now would switch
                 // a disarmed vehicle's mode and wait for ever (chaos seed
                 // 35). Arming again is the operator's call.
-                self.op = None;
+                self.ops.op = None;
                 self.halt(
                     "the vehicle disarmed on the ground before take-off".to_string(),
                     out,
                 );
             }
             Phase::Backoff if due => {
-                *self.retry_counts.entry(t).or_insert(0) += 1;
-                if let Some(mut op) = self.op.take() {
+                self.counters.retried(t);
+                if let Some(mut op) = self.ops.op.take() {
                     self.send(&mut op, now, out);
-                    self.op = Some(op);
+                    self.ops.op = Some(op);
                 }
             }
             _ => {}
@@ -508,8 +535,8 @@ impl Executor {
                 else {
                     return;
                 };
-                self.plan = plan;
-                self.on_board_version += 1;
+                self.progress.plan = plan;
+                self.progress.on_board_version += 1;
                 if let Some(mission) = mission {
                     self.take_on_patch(&mission);
                 }
@@ -519,7 +546,7 @@ impl Executor {
                         // The link made it current before the read-back,
                         // while the old plan was still ours: read it again
                         // against the new one.
-                        if let Some(current) = self.mission_current {
+                        if let Some(current) = self.progress.mission_current {
                             self.on_mission_current(current, out);
                         }
                         self.start_op_with(
@@ -540,21 +567,21 @@ impl Executor {
             }
             Transition::SetCurrent => {
                 if self.state == FlightState::FlyMission
-                    && self.telemetry.mode != Some(FlightMode::Auto)
+                    && self.vehicle.telemetry.mode != Some(FlightMode::Auto)
                 {
                     self.start_op(now, Transition::SetModeAuto, out);
                 }
             }
-            Transition::StartLanding => self.landing_started = true,
+            Transition::StartLanding => self.landing.started = true,
         }
     }
 
     fn initial_upload_done(&mut self, now: MonoTime, out: &mut Out) {
         self.enter(FlightState::MissionUploaded, now, out);
-        let airborne = adopt::is_airborne(&self.telemetry, self.cfg.airborne_alt_m);
+        let airborne = adopt::is_airborne(&self.vehicle.telemetry, self.cfg.airborne_alt_m);
         match self.cfg.variant {
             Variant::FixedWing if !airborne => self.enter(FlightState::WaitAuto, now, out),
-            _ if self.wait_for_pilot_auto => {}
+            _ if self.adoption.wait_for_pilot_auto => {}
             _ => self.start_op(now, Transition::SetModeAuto, out),
         }
     }

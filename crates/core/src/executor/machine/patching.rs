@@ -9,7 +9,7 @@ use crate::executor::events::{CommandOutcome, TargetFollowEvent};
 use crate::executor::metrics::Transition;
 use crate::executor::on_board::OnBoard;
 use crate::executor::state::{FlightState, Variant};
-use crate::intent::Intent;
+use crate::intent::{Intent, OpId};
 use crate::mission::Mission;
 use crate::mission::build::{first_nav_index_from, plan_index_of_waypoint, planned_waypoint_index};
 use crate::patch::{self, PatchRejected};
@@ -18,6 +18,14 @@ use crate::time::MonoTime;
 
 use super::ops::{Payload, UploadPurpose};
 use super::{Executor, LinkStatus, Out};
+
+/// Target-follow's state: whether it is on, and the latest reposition
+/// sent (its answer is only reported).
+#[derive(Clone, Debug, Default)]
+pub(super) struct Patching {
+    pub(super) following: bool,
+    pub(super) follow_command: Option<OpId>,
+}
 
 impl Executor {
     pub(super) fn on_hint(&mut self, now: MonoTime, hint_id: u64, target: Location, out: &mut Out) {
@@ -46,29 +54,37 @@ impl Executor {
                 state: self.state.as_str(),
             });
         }
-        if self.halted.is_some() {
+        if self.ops.halted.is_some() {
             return Err(PatchRejected::Halted);
         }
-        if self.following {
+        if self.patching.following {
             return Err(PatchRejected::FollowingTarget);
         }
-        if self.link != LinkStatus::Up || self.patch_in_progress() || self.identifying.is_some() {
+        if self.vehicle.link != LinkStatus::Up
+            || self.patch_in_progress()
+            || self.adoption.identifying.is_some()
+        {
             return Err(PatchRejected::UploadInProgress);
         }
         let current = self.current_location().ok_or(PatchRejected::NoPosition)?;
         let patched = patch::insert_middle_waypoint(
-            &self.original,
-            self.next_waypoint,
+            &self.progress.original,
+            self.progress.next_waypoint,
             current,
             target,
-            &self.fences,
+            &self.progress.fences,
             &self.cfg.mission_limits,
         )?;
         // A planned mission goes on at its new item; a patched route at
         // its first waypoint, the middle one.
         let resume = patched
             .is_planned()
-            .then(|| patched.waypoints.get(self.next_waypoint).map(|w| w.id))
+            .then(|| {
+                patched
+                    .waypoints
+                    .get(self.progress.next_waypoint)
+                    .map(|w| w.id)
+            })
             .flatten();
         self.start_patch_upload(now, patched, resume, out);
         Ok(())
@@ -77,7 +93,7 @@ impl Executor {
     pub(super) fn on_target_follow(&mut self, now: MonoTime, e: TargetFollowEvent, out: &mut Out) {
         match e {
             TargetFollowEvent::Started => {
-                if self.state != FlightState::FlyMission || self.link != LinkStatus::Up {
+                if self.state != FlightState::FlyMission || self.vehicle.link != LinkStatus::Up {
                     self.alert(
                         AlertSeverity::Warning,
                         AlertKind::TargetFollowRejected,
@@ -89,17 +105,17 @@ impl Executor {
                     );
                     return;
                 }
-                if !self.following {
-                    self.following = true;
-                    self.failsafes.set_target_follow(true, now);
+                if !self.patching.following {
+                    self.patching.following = true;
+                    self.failsafe.ladders.set_target_follow(true, now);
                 }
             }
             TargetFollowEvent::Released | TargetFollowEvent::Lost | TargetFollowEvent::TimedOut => {
-                if !self.following {
+                if !self.patching.following {
                     return;
                 }
                 self.stop_following(now);
-                if self.state != FlightState::FlyMission || self.link != LinkStatus::Up {
+                if self.state != FlightState::FlyMission || self.vehicle.link != LinkStatus::Up {
                     return;
                 }
                 let Some(current) = self.current_location() else {
@@ -112,10 +128,10 @@ impl Executor {
                     return;
                 };
                 match patch::resume_after_follow(
-                    &self.original,
-                    self.next_waypoint,
+                    &self.progress.original,
+                    self.progress.next_waypoint,
                     current,
-                    &self.fences,
+                    &self.progress.fences,
                     &self.cfg.mission_limits,
                 ) {
                     Ok(resumed) => {
@@ -129,14 +145,14 @@ impl Executor {
                             AlertKind::TargetFollowEnded,
                             format!(
                                 "target-follow ended ({why}); resuming the route at waypoint id {} from the current position",
-                                self.original
+                                self.progress.original
                                     .waypoints
-                                    .get(self.next_waypoint)
+                                    .get(self.progress.next_waypoint)
                                     .map_or(0, |w| w.id)
                             ),
                             out,
                         );
-                        self.op = None;
+                        self.ops.op = None;
                         if resumed.is_planned() {
                             self.resume_planned(now, out);
                         } else {
@@ -162,7 +178,10 @@ impl Executor {
     /// then the vehicle holds at the last good target and the operator is
     /// told why.
     pub(super) fn on_follow_target(&mut self, target: Location, out: &mut Out) {
-        if !self.following || self.state != FlightState::FlyMission || self.link != LinkStatus::Up {
+        if !self.patching.following
+            || self.state != FlightState::FlyMission
+            || self.vehicle.link != LinkStatus::Up
+        {
             return;
         }
         let Some(current) = self.current_location() else {
@@ -170,9 +189,10 @@ impl Executor {
         };
         let to = target.lat_lon();
         let breach = self
+            .progress
             .fences
             .check_point(to)
-            .and_then(|()| self.fences.check_leg(current.lat_lon(), to));
+            .and_then(|()| self.progress.fences.check_leg(current.lat_lon(), to));
         if let Err(breach) = breach {
             self.alert(
                 AlertSeverity::Warning,
@@ -185,8 +205,8 @@ impl Executor {
             );
             return;
         }
-        let id = self.ids.mint();
-        self.follow_command = Some(id);
+        let id = self.ops.ids.mint();
+        self.patching.follow_command = Some(id);
         out.push(Output::Command(Command::Autopilot {
             id,
             intent: Intent::Reposition {
@@ -211,10 +231,10 @@ impl Executor {
     }
 
     pub(super) fn stop_following(&mut self, now: MonoTime) {
-        self.follow_command = None;
-        if self.following {
-            self.following = false;
-            self.failsafes.set_target_follow(false, now);
+        self.patching.follow_command = None;
+        if self.patching.following {
+            self.patching.following = false;
+            self.failsafe.ladders.set_target_follow(false, now);
         }
     }
 
@@ -227,7 +247,7 @@ impl Executor {
         resume: Option<u32>,
         out: &mut Out,
     ) {
-        let plan = super::plan_for(&self.cfg, &patched, self.approach.as_ref());
+        let plan = super::plan_for(&self.cfg, &patched, self.landing.approach.as_ref());
         let first = usize::from(self.cfg.variant == Variant::FixedWing);
         let set_current = resume
             .and_then(|id| plan_index_of_waypoint(&plan, id))
@@ -251,11 +271,12 @@ impl Executor {
     /// last), in AUTO. Nothing is uploaded, so the autopilot's DO_JUMP
     /// counts carry on.
     fn resume_planned(&mut self, now: MonoTime, out: &mut Out) {
-        let next = planned_waypoint_index(&self.plan, self.next_waypoint);
+        let next = planned_waypoint_index(&self.progress.plan, self.progress.next_waypoint);
         let after_last = || {
-            let count = self.original.waypoints.len();
-            let last = planned_waypoint_index(&self.plan, count.checked_sub(1)?)?;
-            self.plan
+            let count = self.progress.original.waypoints.len();
+            let last = planned_waypoint_index(&self.progress.plan, count.checked_sub(1)?)?;
+            self.progress
+                .plan
                 .items
                 .iter()
                 .enumerate()
@@ -287,16 +308,20 @@ impl Executor {
     /// says was flown.
     pub(super) fn take_on_patch(&mut self, patched: &Mission) {
         if patched.is_planned()
-            && let Some(middle) = patched
-                .waypoints
-                .iter()
-                .position(|w| !self.original.waypoints.iter().any(|o| o.id == w.id))
+            && let Some(middle) = patched.waypoints.iter().position(|w| {
+                !self
+                    .progress
+                    .original
+                    .waypoints
+                    .iter()
+                    .any(|o| o.id == w.id)
+            })
         {
-            self.next_waypoint = middle;
+            self.progress.next_waypoint = middle;
         }
         let (mission, flown) = self.after_patch(patched);
-        self.original = mission;
-        self.flown = flown;
+        self.progress.original = mission;
+        self.progress.flown = flown;
     }
 
     /// The mission progress indexes and the mission flown once the vehicle
@@ -305,7 +330,7 @@ impl Executor {
         if patched.is_planned() {
             return (patched.clone(), patched.clone());
         }
-        let mut flown = self.flown.clone();
+        let mut flown = self.progress.flown.clone();
         let cut = patched
             .waypoints
             .iter()
@@ -313,19 +338,20 @@ impl Executor {
             .unwrap_or(flown.waypoints.len());
         flown.waypoints.truncate(cut);
         flown.waypoints.extend(patched.waypoints.iter().cloned());
-        (self.original.clone(), flown)
+        (self.progress.original.clone(), flown)
     }
 
     /// The plan an upload in flight puts on the vehicle, as it will be
     /// flown once verified: what the shell records before sending it.
     pub fn uploading(&self) -> Option<OnBoard> {
-        let Some(Payload::Upload { plan, mission, .. }) = self.op.as_ref().map(|op| &op.payload)
+        let Some(Payload::Upload { plan, mission, .. }) =
+            self.ops.op.as_ref().map(|op| &op.payload)
         else {
             return None;
         };
         let (mission, flown) = match mission {
             Some(patched) => self.after_patch(patched),
-            None => (self.original.clone(), self.flown.clone()),
+            None => (self.progress.original.clone(), self.progress.flown.clone()),
         };
         Some(OnBoard {
             mission,
@@ -336,7 +362,7 @@ impl Executor {
 
     /// A patch's upload (not yet its set-current) is in flight.
     pub(super) fn patch_upload_in_progress(&self) -> bool {
-        self.op.as_ref().is_some_and(|op| {
+        self.ops.op.as_ref().is_some_and(|op| {
             matches!(
                 op.payload,
                 Payload::Upload {
@@ -351,6 +377,7 @@ impl Executor {
     pub(super) fn patch_in_progress(&self) -> bool {
         self.patch_upload_in_progress()
             || self
+                .ops
                 .op
                 .as_ref()
                 .is_some_and(|op| op.transition == Transition::SetCurrent)

@@ -20,11 +20,27 @@ use crate::executor::state::{FlightState, Variant};
 use crate::failsafe::FailsafeAction;
 use crate::mission::PlanItem;
 use crate::mission::build::{added_approach_leg, landing_index, replace_added_landing};
-use crate::mission::landing::turn_deg;
+use crate::mission::landing::{Approach, turn_deg};
 use crate::time::MonoTime;
 
 use super::ops::{Payload, UploadPurpose};
 use super::{Executor, LinkStatus, Out};
+
+/// A plane's landing: its approach, sized from its parameters at the BIT
+/// for the landing sequence mxd adds (`mission::landing`), the jump to
+/// that sequence after a failsafe RTL, and the once-per-flight wind check.
+#[derive(Clone, Debug, Default)]
+pub(super) struct Landing {
+    pub(super) approach: Option<Approach>,
+    /// The added landing was held against the autopilot's wind estimate:
+    /// once per flight.
+    pub(super) wind_checked: bool,
+    /// Fixed-wing: a failsafe RTL was sent; jump to the landing sequence as
+    /// soon as the autopilot shows it took the RTL.
+    pub(super) fw_pending: bool,
+    /// Fixed-wing: the landing sequence is being flown.
+    pub(super) started: bool,
+}
 
 /// A final turned by less than this is left as uploaded.
 const REPLAN_DEG: f64 = 30.0;
@@ -38,37 +54,42 @@ impl Executor {
         out: &mut Out,
     ) {
         if !current_changed
-            || self.landing_wind_checked
+            || self.landing.wind_checked
             || self.cfg.variant != Variant::FixedWing
             || self.state != FlightState::FlyMission
-            || self.link != LinkStatus::Up
-            || self.op.is_some()
-            || self.following
-            || self.halted.is_some()
-            || self.failsafes.latched() > FailsafeAction::Warn
+            || self.vehicle.link != LinkStatus::Up
+            || self.ops.op.is_some()
+            || self.patching.following
+            || self.ops.halted.is_some()
+            || self.failsafe.ladders.latched() > FailsafeAction::Warn
             || now.saturating_since(self.state_since) < self.cfg.landing.measured_wind_after
         {
             return;
         }
-        let (Some(current), Some(wind)) = (self.mission_current, self.telemetry.wind) else {
+        let (Some(current), Some(wind)) =
+            (self.progress.mission_current, self.vehicle.telemetry.wind)
+        else {
             return;
         };
-        let Some(start) = landing_index(&self.plan, self.cfg.variant) else {
+        let Some(start) = landing_index(&self.progress.plan, self.cfg.variant) else {
             return;
         };
-        let last_route_item = self.plan.items[..usize::from(start)]
+        let last_route_item = self.progress.plan.items[..usize::from(start)]
             .iter()
             .rposition(PlanItem::flies_to_location);
         if last_route_item != Some(usize::from(current)) {
             return;
         }
-        self.landing_wind_checked = true;
-        let Some(leg) = added_approach_leg(&self.plan) else {
+        self.landing.wind_checked = true;
+        let Some(leg) = added_approach_leg(&self.progress.plan) else {
             return;
         };
-        let Some((plan, added)) =
-            replace_added_landing(&self.plan, self.approach.as_ref(), Some(wind), &self.fences)
-        else {
+        let Some((plan, added)) = replace_added_landing(
+            &self.progress.plan,
+            self.landing.approach.as_ref(),
+            Some(wind),
+            &self.progress.fences,
+        ) else {
             return;
         };
         let turned = turn_deg(leg.heading_deg, added.placement.heading_deg);
