@@ -139,7 +139,7 @@ impl Executor {
             FailsafeAction::Rtl if already_landing => sent = false,
             FailsafeAction::Rtl => {
                 self.ops.cancel();
-                self.command_direct(Intent::ReturnToLaunch, out);
+                self.ops.command_direct(Intent::ReturnToLaunch, out);
                 self.landing.fw_pending = fw;
                 // An RTL interrupts a landing sequence being flown: the
                 // plane must jump to it again once the RTL shows, or it
@@ -161,7 +161,7 @@ impl Executor {
                     sent = false;
                 } else {
                     self.ops.cancel();
-                    self.command_direct(Intent::Land, out);
+                    self.ops.command_direct(Intent::Land, out);
                 }
             }
             _ => return,
@@ -363,7 +363,7 @@ impl Executor {
             FailsafeAction::Land if fw => Intent::StartLanding,
             _ => Intent::Land,
         };
-        self.command_direct(intent, out);
+        self.ops.command_direct(intent, out);
         self.alert(
             AlertSeverity::Warning,
             AlertKind::FailsafeNotObeyed,

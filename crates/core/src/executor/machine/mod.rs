@@ -69,7 +69,6 @@ use crate::health::HealthColor;
 use crate::intent::{Intent, OpId};
 use crate::mission::build::{build_plan_with, landing_index, reached_navigation_index};
 use crate::mission::{Mission, MissionPlan, PlanItem};
-use crate::position::{AltFrame, Location};
 use crate::telemetry::{AutopilotKind, FlightMode, LandedState, Telemetry};
 use crate::time::MonoTime;
 
@@ -508,7 +507,7 @@ impl Executor {
             && self.cfg.variant == Variant::Multirotor
             && !self.patch_in_progress()
         {
-            self.command_direct(Intent::Land, out);
+            self.ops.command_direct(Intent::Land, out);
             self.enter(FlightState::Land, now, out);
         }
     }
@@ -630,16 +629,6 @@ impl Executor {
             );
             self.enter(FlightState::Done, now, out);
         }
-    }
-
-    fn current_location(&self) -> Option<Location> {
-        let p = self.vehicle.telemetry.position?;
-        Some(Location::new(
-            p.lat_deg,
-            p.lon_deg,
-            p.alt_rel_m,
-            AltFrame::Relative,
-        ))
     }
 
     /// The autopilot's own failsafe (an EKF, GPS or radio failsafe) took

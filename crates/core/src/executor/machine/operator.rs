@@ -104,7 +104,7 @@ impl Executor {
         self.ops.op = None;
         if self.vehicle.telemetry.armed {
             if self.cfg.variant == Variant::Multirotor {
-                self.command_direct(Intent::Land, out);
+                self.ops.command_direct(Intent::Land, out);
             }
             self.enter(FlightState::Land, now, out);
             Ok("armed on the ground: landing mode, waiting for disarm".to_string())

@@ -86,6 +86,14 @@ pub(super) struct Ops {
 }
 
 impl Ops {
+    /// Sends `intent` outside an operation; its outcome is waited for only
+    /// until the next such command.
+    pub(super) fn command_direct(&mut self, intent: Intent, out: &mut Out) {
+        let id = self.ids.mint();
+        self.direct = Some(id);
+        out.push(Output::Command(Command::Autopilot { id, intent }));
+    }
+
     /// The payload of the operation in flight, if `id` is its latest attempt.
     fn awaited(&self, id: OpId) -> Option<&Payload> {
         self.op
@@ -190,14 +198,6 @@ impl Executor {
                 self.op_failed_answer(now, "upload timed out".to_string(), out)
             }
         }
-    }
-
-    /// Sends `intent` outside an operation; its outcome is waited for only
-    /// until the next such command.
-    pub(super) fn command_direct(&mut self, intent: Intent, out: &mut Out) {
-        let id = self.ops.ids.mint();
-        self.ops.direct = Some(id);
-        out.push(Output::Command(Command::Autopilot { id, intent }));
     }
 
     /// Tells the shell to stop the operation sent as `id`.

@@ -66,7 +66,7 @@ impl Executor {
         {
             return Err(PatchRejected::UploadInProgress);
         }
-        let current = self.current_location().ok_or(PatchRejected::NoPosition)?;
+        let current = self.vehicle.location().ok_or(PatchRejected::NoPosition)?;
         let patched = patch::insert_middle_waypoint(
             &self.progress.original,
             self.progress.next_waypoint,
@@ -118,7 +118,7 @@ impl Executor {
                 if self.state != FlightState::FlyMission || self.vehicle.link != LinkStatus::Up {
                     return;
                 }
-                let Some(current) = self.current_location() else {
+                let Some(current) = self.vehicle.location() else {
                     self.alert(
                         AlertSeverity::Critical,
                         AlertKind::PatchFailed,
@@ -184,7 +184,7 @@ impl Executor {
         {
             return;
         }
-        let Some(current) = self.current_location() else {
+        let Some(current) = self.vehicle.location() else {
             return;
         };
         let to = target.lat_lon();

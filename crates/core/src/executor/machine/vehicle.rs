@@ -4,6 +4,7 @@
 //! (`mod.rs`) write it.
 
 use crate::executor::config::LinkQuality;
+use crate::position::{AltFrame, Location};
 use crate::telemetry::{AutopilotKind, Telemetry};
 use crate::time::MonoTime;
 
@@ -22,6 +23,19 @@ pub(super) struct Vehicle {
     pub(super) link_quality: Option<LinkQuality>,
     /// The vehicle has been airborne since take-off (or adoption) began.
     pub(super) flew: bool,
+}
+
+impl Vehicle {
+    /// Where the vehicle is, from the latest telemetry.
+    pub(super) fn location(&self) -> Option<Location> {
+        let p = self.telemetry.position?;
+        Some(Location::new(
+            p.lat_deg,
+            p.lon_deg,
+            p.alt_rel_m,
+            AltFrame::Relative,
+        ))
+    }
 }
 
 impl Default for Vehicle {
