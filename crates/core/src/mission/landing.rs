@@ -358,10 +358,104 @@ pub fn place(
     wind: Option<Wind>,
     fences: &FenceSet,
 ) -> Placement {
-    let last_leg = |why: String| {
-        let approach = match from {
+    let site = Site {
+        length_m,
+        turn_radius_m,
+        from,
+        touchdown,
+        fences,
+    };
+    let Some(w) = wind else {
+        return site.last_leg(" (no wind known)".to_string());
+    };
+    if w.speed_m_s < CALM_M_S {
+        return site.last_leg(format!(
+            " (wind {:.1} m/s from {:03.0}°: calm)",
+            w.speed_m_s, w.from_deg
+        ));
+    }
+    let on_last_leg = site.last_leg(String::new());
+    let (headwind, _) = w.components(on_last_leg.heading_deg);
+    let off_deg = turn_deg(on_last_leg.heading_deg, w.from_deg);
+    if from.is_some() && off_deg <= ALIGNED_DEG {
+        return site.last_leg(format!(
+            ", {off_deg:.0}° off the {:.1} m/s wind from {:03.0}° ({headwind:.1} m/s of headwind)",
+            w.speed_m_s, w.from_deg
+        ));
+    }
+    let heading_deg = w.from_deg.rem_euclid(360.0);
+    let downwind = (heading_deg + 180.0).rem_euclid(360.0);
+    let approach = touchdown.destination(downwind, length_m);
+    let in_line_m = 2.0 * turn_radius_m + acceptance_m;
+    let entry = approach.destination(downwind, in_line_m);
+    if let Err(why) = site
+        .fits(&[
+            ("the entry leg", entry, approach),
+            ("the approach leg", approach, touchdown),
+        ])
+        .and_then(|()| site.turn_clear("entry waypoint", entry))
+    {
+        return site.refused(w, why);
+    }
+    let final_said = format!(
+        "a final of {:.0} m ({in_line_m:.0} m in line before the approach: twice the \
+         {turn_radius_m:.0} m turn radius and the {acceptance_m:.0} m the plane takes a waypoint early by)",
+        length_m + in_line_m
+    );
+    let fin = Final {
+        entry,
+        approach,
+        heading_deg,
+        into_wind: format!(
+            "landing heading {heading_deg:03.0}° into the {:.1} m/s wind",
+            w.speed_m_s
+        ),
+        final_said,
+    };
+    let Some(from) = from.filter(|f| turn_deg(f.bearing_deg(&entry), heading_deg) > MAX_TURN_DEG)
+    else {
+        if let Some(f) = from
+            && let Err(why) = site.fits(&[("the leg to the entry waypoint", f, entry)])
+        {
+            return site.refused(w, why);
+        }
+        return Placement {
+            base: None,
+            entry: Some(entry),
+            approach,
+            heading_deg,
+            note: format!("{}, on {}", fin.into_wind, fin.final_said),
+        };
+    };
+    site.pattern(w, from, &fin)
+}
+
+/// What [`place`] places a landing from, shared by its parts.
+struct Site<'a> {
+    length_m: f64,
+    turn_radius_m: f64,
+    from: Option<LatLon>,
+    touchdown: LatLon,
+    fences: &'a FenceSet,
+}
+
+/// An into-wind final: its entry and approach waypoints, its heading, and
+/// how the note says the heading and the final.
+struct Final {
+    entry: LatLon,
+    approach: LatLon,
+    heading_deg: f64,
+    into_wind: String,
+    final_said: String,
+}
+
+impl Site<'_> {
+    /// The approach on the route's last leg; `why` ends the note.
+    fn last_leg(&self, why: String) -> Placement {
+        let touchdown = self.touchdown;
+        let approach = match self.from {
             Some(from) => {
-                let back_m = length_m.min(from.distance_m(&touchdown) / 2.0);
+                let back_m = self.length_m.min(from.distance_m(&touchdown) / 2.0);
                 touchdown.destination(touchdown.bearing_deg(&from), back_m)
             }
             None => touchdown,
@@ -378,32 +472,12 @@ pub fn place(
             heading_deg,
             note: format!("landing heading {heading_deg:03.0}° on the route's last leg{why}"),
         }
-    };
-    let Some(w) = wind else {
-        return last_leg(" (no wind known)".to_string());
-    };
-    if w.speed_m_s < CALM_M_S {
-        return last_leg(format!(
-            " (wind {:.1} m/s from {:03.0}°: calm)",
-            w.speed_m_s, w.from_deg
-        ));
     }
-    let on_last_leg = last_leg(String::new());
-    let (headwind, _) = w.components(on_last_leg.heading_deg);
-    let off_deg = turn_deg(on_last_leg.heading_deg, w.from_deg);
-    if from.is_some() && off_deg <= ALIGNED_DEG {
-        return last_leg(format!(
-            ", {off_deg:.0}° off the {:.1} m/s wind from {:03.0}° ({headwind:.1} m/s of headwind)",
-            w.speed_m_s, w.from_deg
-        ));
-    }
-    let heading_deg = w.from_deg.rem_euclid(360.0);
-    let downwind = (heading_deg + 180.0).rem_euclid(360.0);
-    let approach = touchdown.destination(downwind, length_m);
-    let in_line_m = 2.0 * turn_radius_m + acceptance_m;
-    let entry = approach.destination(downwind, in_line_m);
-    let refused = |why: String| {
-        let mut p = last_leg(String::new());
+
+    /// The last-leg approach, saying the wind on it and why the approach
+    /// into the wind was not taken.
+    fn refused(&self, w: Wind, why: String) -> Placement {
+        let mut p = self.last_leg(String::new());
         let (hw, _) = w.components(p.heading_deg);
         let wind_said = if hw < 0.0 {
             format!("a {:.1} m/s tailwind", -hw)
@@ -415,101 +489,88 @@ pub fn place(
             w.from_deg
         ));
         p
-    };
-    let turn_clear = |name: &str, at: LatLon| match fences.distance_to_boundary_m(at) {
-        Some(clear) if clear < turn_radius_m => Err(format!(
-            "the turn at the {name} would come within {clear:.0} m of a fence \
-             (turn radius {turn_radius_m:.0} m)"
-        )),
-        _ => Ok(()),
-    };
-    let fits = |legs: &[(&str, LatLon, LatLon)]| {
+    }
+
+    /// A turn at `at` keeps the turn radius from every fence line.
+    fn turn_clear(&self, name: &str, at: LatLon) -> Result<(), String> {
+        let turn_radius_m = self.turn_radius_m;
+        match self.fences.distance_to_boundary_m(at) {
+            Some(clear) if clear < turn_radius_m => Err(format!(
+                "the turn at the {name} would come within {clear:.0} m of a fence \
+                 (turn radius {turn_radius_m:.0} m)"
+            )),
+            _ => Ok(()),
+        }
+    }
+
+    /// Every one of the named legs is inside the fences.
+    fn fits(&self, legs: &[(&str, LatLon, LatLon)]) -> Result<(), String> {
         legs.iter().try_for_each(|(name, a, b)| {
-            fences
+            self.fences
                 .check_leg(*a, *b)
                 .map_err(|breach| format!("{name}: {breach}"))
         })
-    };
-    if let Err(why) = fits(&[
-        ("the entry leg", entry, approach),
-        ("the approach leg", approach, touchdown),
-    ])
-    .and_then(|()| turn_clear("entry waypoint", entry))
-    {
-        return refused(why);
     }
-    let final_said = format!(
-        "a final of {:.0} m ({in_line_m:.0} m in line before the approach: twice the \
-         {turn_radius_m:.0} m turn radius and the {acceptance_m:.0} m the plane takes a waypoint early by)",
-        length_m + in_line_m
-    );
-    let into_wind = format!(
-        "landing heading {heading_deg:03.0}° into the {:.1} m/s wind",
-        w.speed_m_s
-    );
-    let Some(from) = from.filter(|f| turn_deg(f.bearing_deg(&entry), heading_deg) > MAX_TURN_DEG)
-    else {
-        if let Some(f) = from
-            && let Err(why) = fits(&[("the leg to the entry waypoint", f, entry)])
-        {
-            return refused(why);
-        }
-        return Placement {
-            base: None,
-            entry: Some(entry),
-            approach,
-            heading_deg,
-            note: format!("{into_wind}, on {final_said}"),
-        };
-    };
-    let reversal_deg = turn_deg(from.bearing_deg(&entry), heading_deg);
-    // Positive: `from` is to the right of the final, looking along it.
-    let cross_m = touchdown.distance_m(&from)
-        * (touchdown.bearing_deg(&from) - heading_deg)
-            .to_radians()
-            .sin();
-    let right = (heading_deg + 90.0, "right");
-    let left = (heading_deg - 90.0, "left");
-    let sides = if cross_m >= 0.0 {
-        [right, left]
-    } else {
-        [left, right]
-    };
-    let mut refusals = Vec::new();
-    for (side_deg, side) in sides {
-        let base = entry.destination(side_deg.rem_euclid(360.0), 2.0 * turn_radius_m);
-        let onto_base_deg = turn_deg(from.bearing_deg(&base), base.bearing_deg(&entry));
-        let fitted = if onto_base_deg > MAX_BASE_TURN_DEG {
-            Err(format!("the turn onto base would be {onto_base_deg:.0}°"))
+
+    /// The final flown as a pattern from `from`, which would turn more
+    /// than 90° onto it: a base waypoint abeam the entry, on the side
+    /// `from` is on, else on the other; refused when neither fits.
+    fn pattern(&self, w: Wind, from: LatLon, f: &Final) -> Placement {
+        let (entry, heading_deg) = (f.entry, f.heading_deg);
+        let reversal_deg = turn_deg(from.bearing_deg(&entry), heading_deg);
+        // Positive: `from` is to the right of the final, looking along it.
+        let cross_m = self.touchdown.distance_m(&from)
+            * (self.touchdown.bearing_deg(&from) - heading_deg)
+                .to_radians()
+                .sin();
+        let right = (heading_deg + 90.0, "right");
+        let left = (heading_deg - 90.0, "left");
+        let sides = if cross_m >= 0.0 {
+            [right, left]
         } else {
-            fits(&[
-                ("the leg to the base waypoint", from, base),
-                ("the base leg", base, entry),
-            ])
-            .and_then(|()| turn_clear("base waypoint", base))
+            [left, right]
         };
-        match fitted {
-            Ok(()) => {
-                return Placement {
-                    base: Some(base),
-                    entry: Some(entry),
-                    approach,
-                    heading_deg,
-                    note: format!(
-                        "{into_wind}, flown as a pattern (not a {reversal_deg:.0}° turn onto final): \
-                         downwind, a base leg {:.0} m to the {side} of the final (twice the turn \
-                         radius), turning 90° onto {final_said}",
-                        2.0 * turn_radius_m
-                    ),
-                };
+        let mut refusals = Vec::new();
+        for (side_deg, side) in sides {
+            let base = entry.destination(side_deg.rem_euclid(360.0), 2.0 * self.turn_radius_m);
+            let onto_base_deg = turn_deg(from.bearing_deg(&base), base.bearing_deg(&entry));
+            let fitted = if onto_base_deg > MAX_BASE_TURN_DEG {
+                Err(format!("the turn onto base would be {onto_base_deg:.0}°"))
+            } else {
+                self.fits(&[
+                    ("the leg to the base waypoint", from, base),
+                    ("the base leg", base, entry),
+                ])
+                .and_then(|()| self.turn_clear("base waypoint", base))
+            };
+            match fitted {
+                Ok(()) => {
+                    return Placement {
+                        base: Some(base),
+                        entry: Some(entry),
+                        approach: f.approach,
+                        heading_deg,
+                        note: format!(
+                            "{}, flown as a pattern (not a {reversal_deg:.0}° turn onto final): \
+                             downwind, a base leg {:.0} m to the {side} of the final (twice the turn \
+                             radius), turning 90° onto {}",
+                            f.into_wind,
+                            2.0 * self.turn_radius_m,
+                            f.final_said,
+                        ),
+                    };
+                }
+                Err(why) => refusals.push(format!("on the {side} {why}")),
             }
-            Err(why) => refusals.push(format!("on the {side} {why}")),
         }
+        self.refused(
+            w,
+            format!(
+                "a {reversal_deg:.0}° turn onto final needs a base waypoint, and {}",
+                refusals.join("; ")
+            ),
+        )
     }
-    refused(format!(
-        "a {reversal_deg:.0}° turn onto final needs a base waypoint, and {}",
-        refusals.join("; ")
-    ))
 }
 
 #[cfg(test)]
