@@ -160,10 +160,12 @@ lint: purity
     cargo clippy {{real}} --all-targets -- -D warnings
 
 # The flight core must stay free of runtimes, I/O and clocks, and its files
-# free of import circles (the shared words live in `mxd_core::vocab`).
+# free of import circles (the shared words live in `mxd_core::vocab`); so
+# must the actors' files (siblings reach each other through `peers`).
 purity:
     scripts/check-core-purity.sh
     scripts/check-core-imports.py
+    scripts/check-core-imports.py actors/src
 
 # Benchmarks print their figures and how they were measured.
 bench: bench-ardupilot

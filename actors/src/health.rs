@@ -10,20 +10,22 @@
 //! supervisor. The rule (staleness, worst colour wins) is the core's; this
 //! actor only gathers and serves.
 //!
-//! What it computes goes three ways: peer colours to the executor (its
-//! health gate refuses to take off while a peer is red), colour changes to
-//! the operator (through the lossless event path), and a snapshot in a
-//! `watch` channel that the HTTP server reads, so a slow HTTP client never
-//! holds up the actor. `/health` is JSON, `/metrics` Prometheus text.
+//! What it computes goes two ways: a peer's colour change to whoever the
+//! tree wired up ([`HealthPeers::peer_changed`]: the executor, whose health
+//! gate refuses to take off while a peer is red, and the operator), and a
+//! snapshot in a `watch` channel that the HTTP server reads, so a slow HTTP
+//! client never holds up the actor. `/health` is JSON, `/metrics`
+//! Prometheus text.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::net::SocketAddr;
+use std::sync::Arc;
 use std::time::Duration;
 
-use mxd_core::executor::{Event, ExecutorMetrics};
+use mxd_core::executor::ExecutorMetrics;
 use mxd_core::health::{AggregateHealth, Component, ComponentHealth, HealthAggregate, HealthColor};
-use mxd_link::LinkStats;
+use mxd_link::{LinkHandle, LinkStats};
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort, call_t};
 use serde::Serialize;
 use tokio::sync::watch;
@@ -32,9 +34,29 @@ use tokio::task::JoinHandle;
 use crate::clock::ShellClock;
 use crate::executor::ExecutorMsg;
 use crate::link::LinkMsg;
-use crate::operator::{BridgeEvent, OperatorMsg};
+use crate::mission::MissionMsg;
+use crate::operator::OperatorMsg;
+use crate::scan::ScanMsg;
 use crate::telemetry::TelemetryMsg;
-use crate::tree::Peers;
+
+/// What the aggregator needs of its siblings, wired up by the tree
+/// (`crate::peers::Peers`): each child's current address, looked up at
+/// every poll (`None`: not running now), and where its findings go.
+pub trait HealthPeers: Send + Sync + std::fmt::Debug + 'static {
+    fn executor(&self) -> Option<ActorRef<ExecutorMsg>>;
+    fn link(&self) -> Option<ActorRef<LinkMsg>>;
+    fn link_handle(&self) -> Option<LinkHandle>;
+    fn telemetry(&self) -> Option<ActorRef<TelemetryMsg>>;
+    fn operator(&self) -> Option<ActorRef<OperatorMsg>>;
+    fn scan(&self) -> Option<ActorRef<ScanMsg>>;
+    fn mission_client(&self) -> Option<ActorRef<MissionMsg>>;
+    /// Restarts per supervised child so far.
+    fn restarts(&self) -> BTreeMap<String, ChildRestarts>;
+    /// The HTTP server listens here.
+    fn serving_at(&self, addr: SocketAddr);
+    /// A component other than the executor changed colour.
+    fn peer_changed(&self, health: &ComponentHealth);
+}
 
 /// Messages the health aggregator accepts.
 #[derive(Debug)]
@@ -113,7 +135,7 @@ pub struct HealthSnapshot {
 /// How the aggregator runs.
 #[derive(Clone, Debug)]
 pub struct HealthArgs {
-    pub peers: Peers,
+    pub peers: Arc<dyn HealthPeers>,
     pub clock: ShellClock,
     /// The components it expects reports from, each with its deadline.
     pub expected: Vec<(Component, Duration)>,
@@ -178,7 +200,7 @@ impl Actor for HealthActor {
                     .await
                     .map_err(|e| format!("health.listen {addr}: {e}"))?;
                 let bound = listener.local_addr()?;
-                args.peers.set_health_addr(Some(bound));
+                args.peers.serving_at(bound);
                 tracing::info!(%bound, "health endpoints /health and /metrics");
                 Some(tokio::spawn(serve(listener, snapshot.subscribe())))
             }
@@ -244,8 +266,8 @@ impl Actor for HealthActor {
 }
 
 impl HealthState {
-    /// Recomputes, tells the executor and the operator what changed, and
-    /// refreshes the HTTP snapshot.
+    /// Recomputes, tells the peers what changed, and refreshes the HTTP
+    /// snapshot.
     fn publish(&mut self, now: mxd_core::time::MonoTime) {
         let health = self.aggregate.evaluate(now);
         for h in &health.components {
@@ -254,15 +276,10 @@ impl HealthState {
             }
             self.told.insert(h.component, h.color);
             if h.component != Component::Executor {
-                if let Some(executor) = self.args.peers.executor() {
-                    let _ = executor.cast(ExecutorMsg::Event(Event::PeerHealth(h.clone())));
-                }
                 if h.color != HealthColor::Green {
                     tracing::warn!(component = %h.component, color = %h.color, reason = h.reason.as_deref().unwrap_or(""), "health");
                 }
-                self.args
-                    .peers
-                    .tell_operator(BridgeEvent::Health(h.clone()));
+                self.args.peers.peer_changed(h);
             }
         }
         if self.told_overall != Some(health.overall) {
@@ -282,7 +299,7 @@ impl HealthState {
 
 /// Asks every running child for its health, each within half a poll
 /// interval; one that does not answer sends nothing.
-async fn poll(peers: Peers, health: ActorRef<HealthMsg>, interval: Duration) {
+async fn poll(peers: Arc<dyn HealthPeers>, health: ActorRef<HealthMsg>, interval: Duration) {
     let ms = u64::try_from((interval / 2).as_millis())
         .unwrap_or(500)
         .max(50);
@@ -323,14 +340,14 @@ async fn poll(peers: Peers, health: ActorRef<HealthMsg>, interval: Duration) {
         let _ = health.cast(HealthMsg::Report(h));
     }
     if let Some(scan) = peers.scan()
-        && call_t!(scan, crate::scan::ScanMsg::FeedStats, ms).is_ok()
+        && call_t!(scan, ScanMsg::FeedStats, ms).is_ok()
     {
         let _ = health.cast(HealthMsg::Report(ComponentHealth::green(
             Component::ScanController,
         )));
     }
     if let Some(mc) = peers.mission_client()
-        && let Ok(pending) = call_t!(mc, crate::mission::MissionMsg::Pending, ms)
+        && let Ok(pending) = call_t!(mc, MissionMsg::Pending, ms)
     {
         // A diff given up on waits for the next start: worth a look, not a
         // reason to stop flying.

@@ -12,7 +12,9 @@
 //! - [`services`]: what the executor needs from the rest of the daemon
 //!   (BIT facts, post-flight sync), as a trait the shell implements.
 //! - [`tree`]: the daemon's supervision tree (root supervisor, restart
-//!   policy carried out, peers' addresses).
+//!   policy carried out).
+//! - [`peers`]: the children's current addresses, as each child that
+//!   needs its siblings names them (`HealthPeers`, `BridgePeers`).
 //! - [`health`]: the health aggregator, `/health` and `/metrics`.
 //! - [`telemetry`]: the telemetry stream, per-subscriber rates.
 //! - [`operator`]: the operator bridge (ground-station link).
@@ -32,6 +34,7 @@ pub mod health;
 pub mod link;
 pub mod mission;
 pub mod operator;
+pub mod peers;
 pub mod record;
 pub mod scan;
 pub mod services;

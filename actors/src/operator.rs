@@ -24,7 +24,7 @@
 //! telemetry stream, newest wins, never queued.
 
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use mxd_core::executor::{Command, Event, FlightState, OperatorCommand};
@@ -44,7 +44,6 @@ use tokio::task::JoinHandle;
 use crate::executor::ExecutorMsg;
 use crate::scan::ScanMsg;
 use crate::telemetry::TelemetryMsg;
-use crate::tree::Peers;
 use mxd_core::scan::{
     CandidateId, CandidateStatus, Decision, candidate_id_text, parse_candidate_id,
 };
@@ -75,6 +74,15 @@ pub enum BridgeEvent {
     },
 }
 
+/// What the bridge needs of its siblings, wired up by the tree
+/// (`crate::peers::Peers`): their current addresses, looked up at each use
+/// (`None`: not running now).
+pub trait BridgePeers: Send + Sync + std::fmt::Debug + 'static {
+    fn executor(&self) -> Option<ActorRef<ExecutorMsg>>;
+    fn scan(&self) -> Option<ActorRef<ScanMsg>>;
+    fn telemetry(&self) -> Option<ActorRef<TelemetryMsg>>;
+}
+
 /// The tree's end of the lossless outbound path, shared by every bridge
 /// incarnation.
 pub type BridgeEvents = Arc<Mutex<mpsc::UnboundedReceiver<BridgeEvent>>>;
@@ -99,7 +107,9 @@ pub enum OperatorMsg {
 
 pub struct OperatorArgs {
     pub config: ServerConfig,
-    pub peers: Peers,
+    pub peers: Arc<dyn BridgePeers>,
+    /// Set while a ground station is connected (a BIT fact).
+    pub link_up: Arc<AtomicBool>,
     pub events: BridgeEvents,
     pub overlay_rate_hz: f64,
     pub bindings: Arc<Bindings>,
@@ -169,7 +179,8 @@ pub struct OperatorActor;
 #[derive(Debug)]
 pub struct OperatorState {
     handle: OperatorHandle,
-    peers: Peers,
+    peers: Arc<dyn BridgePeers>,
+    link_up: Arc<AtomicBool>,
     vehicle_id: String,
     bindings: Arc<Bindings>,
     connections: u32,
@@ -183,7 +194,7 @@ impl Drop for OperatorState {
         for t in &self.tasks {
             t.abort();
         }
-        self.peers.operator_link_up.store(false, Ordering::Relaxed);
+        self.link_up.store(false, Ordering::Relaxed);
         if !self.shut_down {
             let handle = self.handle.clone();
             if let Ok(rt) = tokio::runtime::Handle::try_current() {
@@ -248,6 +259,7 @@ impl Actor for OperatorActor {
         Ok(OperatorState {
             handle,
             peers: args.peers,
+            link_up: args.link_up,
             vehicle_id,
             bindings: args.bindings,
             connections: 0,
@@ -316,7 +328,7 @@ impl OperatorState {
         match inbound {
             Inbound::Connected { operator_id, .. } => {
                 self.connections += 1;
-                self.peers.operator_link_up.store(true, Ordering::Relaxed);
+                self.link_up.store(true, Ordering::Relaxed);
                 tracing::info!(%operator_id, "ground station connected");
             }
             Inbound::Disconnected {
@@ -326,7 +338,7 @@ impl OperatorState {
             } => {
                 self.connections = self.connections.saturating_sub(1);
                 if self.connections == 0 {
-                    self.peers.operator_link_up.store(false, Ordering::Relaxed);
+                    self.link_up.store(false, Ordering::Relaxed);
                 }
                 tracing::warn!(%operator_id, %reason, "ground station disconnected");
             }
@@ -495,7 +507,7 @@ async fn drain(
 /// executor's state, handed to the server (newest wins). Resubscribes when
 /// the telemetry stream restarts.
 async fn overlay(
-    peers: Peers,
+    peers: Arc<dyn BridgePeers>,
     handle: OperatorHandle,
     state_now: Arc<std::sync::Mutex<Option<FlightState>>>,
     rate_hz: f64,

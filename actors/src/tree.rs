@@ -33,18 +33,19 @@ use mxd_core::executor::{Alert, AlertKind, AlertSeverity, Command, Event, Execut
 use mxd_core::health::Component;
 use mxd_core::restart::{ChildExit, RestartDecision, RestartPolicy, RestartState};
 use mxd_core::time::MonoTime;
-use mxd_link::{ConnectionSpec, LinkConfig, LinkHandle};
+use mxd_link::{ConnectionSpec, LinkConfig};
 use mxd_operator::ServerConfig;
 use mxd_operator::events::Severity;
 use ractor::{Actor, ActorCell, ActorId, ActorProcessingErr, ActorRef, SupervisionEvent, call_t};
 use tokio::sync::mpsc;
 
 use crate::clock::ShellClock;
-use crate::executor::{ExecutorActor, ExecutorArgs, ExecutorMsg, FlightNotice, LinkRef};
-use crate::health::{ChildRestarts, HealthActor, HealthArgs, HealthMsg};
+use crate::executor::{ExecutorActor, ExecutorArgs, ExecutorMsg, FlightNotice};
+use crate::health::{HealthActor, HealthArgs, HealthMsg};
 use crate::link::{LinkActor, LinkArgs, LinkMsg};
 use crate::mission::{MissionArgs, MissionClientActor, MissionMsg, MissionNotice};
-use crate::operator::{BridgeEvent, BridgeEvents, OperatorActor, OperatorArgs, OperatorMsg};
+use crate::operator::{BridgeEvent, BridgeEvents, OperatorActor, OperatorArgs};
+use crate::peers::Peers;
 use crate::record::RecordStore;
 use crate::scan::{EventSink, ScanActor, ScanArgs, ScanMsg, ScanNotice};
 use crate::services::{BoxFuture, FlightServices};
@@ -170,116 +171,24 @@ impl std::fmt::Debug for TreeSpec {
     }
 }
 
+/// What a restarted scan controller or mission client must be told again
+/// (the executor's state, the pulled map objects, the targets confirmed
+/// this flight), and the running executor's mission, for the plan each
+/// upload publishes. The root and its notice routes share it.
 #[derive(Debug, Default)]
-struct Refs {
-    executor: Option<ActorRef<ExecutorMsg>>,
-    link: Option<ActorRef<LinkMsg>>,
-    link_handle: Option<LinkHandle>,
-    health: Option<ActorRef<HealthMsg>>,
-    telemetry: Option<ActorRef<TelemetryMsg>>,
-    operator: Option<ActorRef<OperatorMsg>>,
-    scan: Option<ActorRef<ScanMsg>>,
-    mission: Option<ActorRef<MissionMsg>>,
-    health_addr: Option<SocketAddr>,
-    /// What a restarted scan controller or mission client must be told
-    /// again: the executor's state, the pulled map objects, the targets
-    /// confirmed this flight.
+struct Kept {
     state: Option<FlightState>,
-    /// The running executor's mission, for the plan each upload publishes.
     flying: Option<Arc<Mission>>,
     known: Vec<KnownObject>,
     confirmed: Vec<Candidate>,
 }
 
-/// The children's current addresses, and what they share. Cheap to clone;
-/// the root updates it when a child (re)starts or ends.
-#[derive(Clone, Debug)]
-pub struct Peers {
-    refs: Arc<Mutex<Refs>>,
-    /// The executor's way to the link, swapped on a link restart.
-    pub link_ref: LinkRef,
-    /// Set while a ground station is connected (a BIT fact).
-    pub operator_link_up: Arc<AtomicBool>,
-    events: Option<mpsc::UnboundedSender<BridgeEvent>>,
-    restarts: Arc<Mutex<BTreeMap<String, ChildRestarts>>>,
-}
+#[derive(Clone, Debug, Default)]
+struct Memory(Arc<Mutex<Kept>>);
 
-impl Peers {
-    fn refs(&self) -> std::sync::MutexGuard<'_, Refs> {
-        self.refs.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    pub fn executor(&self) -> Option<ActorRef<ExecutorMsg>> {
-        self.refs().executor.clone()
-    }
-
-    pub fn link(&self) -> Option<ActorRef<LinkMsg>> {
-        self.refs().link.clone()
-    }
-
-    pub fn link_handle(&self) -> Option<LinkHandle> {
-        self.refs().link_handle.clone()
-    }
-
-    pub fn health(&self) -> Option<ActorRef<HealthMsg>> {
-        self.refs().health.clone()
-    }
-
-    pub fn telemetry(&self) -> Option<ActorRef<TelemetryMsg>> {
-        self.refs().telemetry.clone()
-    }
-
-    pub fn operator(&self) -> Option<ActorRef<OperatorMsg>> {
-        self.refs().operator.clone()
-    }
-
-    pub fn scan(&self) -> Option<ActorRef<ScanMsg>> {
-        self.refs().scan.clone()
-    }
-
-    pub fn mission_client(&self) -> Option<ActorRef<MissionMsg>> {
-        self.refs().mission.clone()
-    }
-
-    /// Sends `event` to whichever executor is running.
-    pub fn to_executor(&self, event: Event) -> bool {
-        self.executor()
-            .is_some_and(|e| e.cast(ExecutorMsg::Event(event)).is_ok())
-    }
-
-    /// Where `/health` and `/metrics` are served, once they are.
-    pub fn health_addr(&self) -> Option<SocketAddr> {
-        self.refs().health_addr
-    }
-
-    pub(crate) fn set_health_addr(&self, addr: Option<SocketAddr>) {
-        self.refs().health_addr = addr;
-    }
-
-    /// Queues an event for the ground station (a no-op without an
-    /// operator link).
-    pub fn tell_operator(&self, event: BridgeEvent) {
-        if let Some(events) = &self.events {
-            let _ = events.send(event);
-        }
-    }
-
-    /// Restarts per child so far.
-    pub fn restarts(&self) -> BTreeMap<String, ChildRestarts> {
-        self.restarts
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone()
-    }
-
-    fn count_restart(&self, child: Child, escalated: bool) {
-        let mut r = self.restarts.lock().unwrap_or_else(|p| p.into_inner());
-        let entry = r.entry(child.name().to_string()).or_default();
-        if escalated {
-            entry.escalated = true;
-        } else {
-            entry.restarts += 1;
-        }
+impl Memory {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Kept> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
     }
 }
 
@@ -323,13 +232,10 @@ impl Tree {
         let (out_tx, notices) = mpsc::unbounded_channel();
         let (events_tx, events_rx) = mpsc::unbounded_channel();
         let with_operator = spec.operator.is_some();
-        let peers = Peers {
-            refs: Arc::default(),
-            link_ref: LinkRef::default(),
-            operator_link_up: Arc::clone(&spec.operator_link_up),
-            events: with_operator.then_some(events_tx),
-            restarts: Arc::default(),
-        };
+        let peers = Peers::new(
+            Arc::clone(&spec.operator_link_up),
+            with_operator.then_some(events_tx),
+        );
         let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
         let args = RootArgs {
             spec,
@@ -377,6 +283,7 @@ struct RootState {
     mission_notices: mpsc::UnboundedSender<MissionNotice>,
     notice_tasks: Vec<tokio::task::JoinHandle<()>>,
     peers: Peers,
+    memory: Memory,
     out: mpsc::UnboundedSender<FlightNotice>,
     events: BridgeEvents,
     /// The executor's notices go here; a fan-out task forwards them.
@@ -406,12 +313,22 @@ impl Actor for Root {
         myself: ActorRef<TreeMsg>,
         args: RootArgs,
     ) -> Result<RootState, ActorProcessingErr> {
+        let memory = Memory::default();
         let (notices, notices_rx) = mpsc::unbounded_channel();
-        let fanout = tokio::spawn(fan_out(notices_rx, args.out.clone(), args.peers.clone()));
+        let fanout = tokio::spawn(fan_out(
+            notices_rx,
+            args.out.clone(),
+            args.peers.clone(),
+            memory.clone(),
+        ));
         let (scan_notices, scan_rx) = mpsc::unbounded_channel();
         let (mission_notices, mission_rx) = mpsc::unbounded_channel();
         let notice_tasks = vec![
-            tokio::spawn(route_scan_notices(scan_rx, args.peers.clone())),
+            tokio::spawn(route_scan_notices(
+                scan_rx,
+                args.peers.clone(),
+                memory.clone(),
+            )),
             tokio::spawn(route_mission_notices(
                 mission_rx,
                 args.out.clone(),
@@ -425,6 +342,7 @@ impl Actor for Root {
             notice_tasks,
             spec: args.spec,
             peers: args.peers,
+            memory,
             out: args.out,
             events: args.events,
             notices,
@@ -610,7 +528,7 @@ impl RootState {
                     after.as_millis()
                 );
                 tracing::error!("{message}");
-                self.peers.count_restart(child, false);
+                self.peers.count_restart(child.name(), false);
                 self.alert(AlertSeverity::Warning, message);
                 myself.send_after(after, move || TreeMsg::Restart(child));
             }
@@ -621,7 +539,7 @@ impl RootState {
                     child.name()
                 );
                 tracing::error!("{message}");
-                self.peers.count_restart(child, true);
+                self.peers.count_restart(child.name(), true);
                 if let Some(health) = self.peers.health() {
                     let _ = health.cast(HealthMsg::Pin {
                         component: child.component(),
@@ -692,6 +610,7 @@ impl RootState {
                     Some(m) => Arc::new(TreeServices {
                         inner: Arc::clone(&self.spec.services),
                         peers: self.peers.clone(),
+                        memory: self.memory.clone(),
                         mission: Arc::clone(&m.mission),
                         with_scan: self.spec.scan.is_some(),
                     }),
@@ -707,7 +626,7 @@ impl RootState {
                     store
                 });
                 let mission = Arc::new(executor.mission().clone());
-                self.peers.refs().flying = Some(Arc::clone(&mission));
+                self.memory.lock().flying = Some(Arc::clone(&mission));
                 self.peers.tell_operator(BridgeEvent::Plan {
                     mission,
                     plan: Arc::clone(executor.plan()),
@@ -755,7 +674,7 @@ impl RootState {
                     expected.push((Component::ScanController, self.spec.health.deadline));
                 }
                 let args = HealthArgs {
-                    peers: self.peers.clone(),
+                    peers: Arc::new(self.peers.clone()),
                     clock: self.spec.clock,
                     expected,
                     poll: self.spec.health.poll,
@@ -786,7 +705,8 @@ impl RootState {
                 };
                 let args = OperatorArgs {
                     config,
-                    peers: self.peers.clone(),
+                    peers: Arc::new(self.peers.clone()),
+                    link_up: Arc::clone(&self.peers.operator_link_up),
                     events: Arc::clone(&self.events),
                     overlay_rate_hz: self.spec.overlay_rate_hz,
                     bindings: Arc::clone(&self.spec.bindings),
@@ -809,7 +729,7 @@ impl RootState {
                 self.running.insert(mc.get_id(), child);
                 // A fresh diff for this flight, with what a predecessor had.
                 mc.cast(MissionMsg::BeginFlight(m.mission.id.clone()))?;
-                for c in self.peers.refs().confirmed.clone() {
+                for c in self.memory.lock().confirmed.clone() {
                     mc.cast(MissionMsg::Confirmed(Box::new(c)))?;
                 }
                 self.peers.refs().mission = Some(mc);
@@ -835,8 +755,8 @@ impl RootState {
                     link.cast(LinkMsg::Subscribe(sc.get_derived()))?;
                 }
                 let (state, known) = {
-                    let refs = self.peers.refs();
-                    (refs.state, refs.known.clone())
+                    let kept = self.memory.lock();
+                    (kept.state, kept.known.clone())
                 };
                 if !known.is_empty() {
                     sc.cast(ScanMsg::KnownObjects(known))?;
@@ -857,6 +777,7 @@ async fn fan_out(
     mut notices: mpsc::UnboundedReceiver<FlightNotice>,
     out: mpsc::UnboundedSender<FlightNotice>,
     peers: Peers,
+    memory: Memory,
 ) {
     while let Some(notice) = notices.recv().await {
         match &notice.command {
@@ -871,7 +792,7 @@ async fn fan_out(
                 peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
             }
             Command::StateChanged { to, .. } => {
-                peers.refs().state = Some(*to);
+                memory.lock().state = Some(*to);
                 if let Some(scan) = peers.scan() {
                     let _ = scan.cast(ScanMsg::FlightState(*to));
                 }
@@ -881,7 +802,7 @@ async fn fan_out(
                 peers.tell_operator(BridgeEvent::Executor(notice.command.clone()));
             }
             Command::UploadMission { plan, .. } => {
-                let mission = peers.refs().flying.clone();
+                let mission = memory.lock().flying.clone();
                 if let Some(mission) = mission {
                     peers.tell_operator(BridgeEvent::Plan {
                         mission,
@@ -899,12 +820,16 @@ async fn fan_out(
 /// The scan controller's notices: candidates to the operator, confirmed
 /// targets to the flight's diff (kept here too, for a restarted mission
 /// client).
-async fn route_scan_notices(mut rx: mpsc::UnboundedReceiver<ScanNotice>, peers: Peers) {
+async fn route_scan_notices(
+    mut rx: mpsc::UnboundedReceiver<ScanNotice>,
+    peers: Peers,
+    memory: Memory,
+) {
     while let Some(notice) = rx.recv().await {
         match notice {
             ScanNotice::Proposed(c) => peers.tell_operator(BridgeEvent::Target(Box::new(c))),
             ScanNotice::Confirmed(c) => {
-                peers.refs().confirmed.push(c.clone());
+                memory.lock().confirmed.push(c.clone());
                 if let Some(mc) = peers.mission_client() {
                     let _ = mc.cast(MissionMsg::Confirmed(Box::new(c.clone())));
                 }
@@ -967,6 +892,7 @@ async fn route_mission_notices(
 struct TreeServices {
     inner: Arc<dyn FlightServices>,
     peers: Peers,
+    memory: Memory,
     mission: Arc<Mission>,
     with_scan: bool,
 }
@@ -1003,7 +929,7 @@ impl FlightServices for TreeServices {
                             ),
                         })
                         .collect();
-                    self.peers.refs().known = known.clone();
+                    self.memory.lock().known = known.clone();
                     if let Some(scan) = self.peers.scan() {
                         let _ = scan.cast(ScanMsg::KnownObjects(known));
                     }

@@ -13,7 +13,8 @@ use std::os::unix::net::{SocketAddr, UnixDatagram};
 use std::time::Duration;
 
 use mxd_actors::executor::ExecutorMsg;
-use mxd_actors::tree::{Peers, TreeMsg};
+use mxd_actors::peers::Peers;
+use mxd_actors::tree::TreeMsg;
 use ractor::ActorRef;
 
 /// Where systemd listens for this service's notifications.

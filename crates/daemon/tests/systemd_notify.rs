@@ -194,7 +194,7 @@ async fn an_escalated_child_or_a_dead_root_stops_the_watchdog_pings() {
 
 async fn wait_unhealthy(
     root: &ractor::ActorRef<mxd_actors::tree::TreeMsg>,
-    peers: &mxd_actors::tree::Peers,
+    peers: &mxd_actors::peers::Peers,
     deadline: Duration,
 ) -> Unhealthy {
     let end = Instant::now() + Duration::from_secs(10);
