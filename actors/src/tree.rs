@@ -583,190 +583,228 @@ impl RootState {
     ) -> Result<(), ActorProcessingErr> {
         let sup = myself.get_cell();
         match child {
-            Child::MavlinkLink => {
-                let args = LinkArgs {
-                    spec: self.spec.connection.clone(),
-                    config: self.spec.link.clone(),
-                };
-                let (link, _) = Actor::spawn_linked(None, LinkActor, args, sup).await?;
-                self.running.insert(link.get_id(), child);
-                let handle = call_t!(link, LinkMsg::Handle, 5_000)?;
-                if let Some(executor) = self.peers.executor() {
-                    link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
-                }
-                if let Some(scan) = self.peers.scan() {
-                    link.cast(LinkMsg::Subscribe(scan.get_derived()))?;
-                }
-                if let Some(t) = self.peers.telemetry() {
-                    let _ = t.cast(TelemetryMsg::Source(handle.telemetry()));
-                }
-                self.peers.link_ref.set(Some(link.clone()));
-                let mut refs = self.peers.refs();
-                refs.link = Some(link);
-                refs.link_handle = Some(handle);
+            Child::MavlinkLink => self.start_link(sup).await,
+            Child::Executor => self.start_executor(sup, restart).await,
+            Child::HealthAggregator => self.start_health(sup).await,
+            Child::TelemetryStream => self.start_telemetry(sup).await,
+            Child::OperatorBridge => self.start_operator(sup).await,
+            Child::MissionClient => self.start_mission_client(sup).await,
+            Child::ScanController => self.start_scan(sup).await,
+        }
+    }
+
+    /// The link, with the running executor, scan controller and telemetry
+    /// stream pointed at it.
+    async fn start_link(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let args = LinkArgs {
+            spec: self.spec.connection.clone(),
+            config: self.spec.link.clone(),
+        };
+        let (link, _) = Actor::spawn_linked(None, LinkActor, args, sup).await?;
+        self.running.insert(link.get_id(), Child::MavlinkLink);
+        let handle = call_t!(link, LinkMsg::Handle, 5_000)?;
+        if let Some(executor) = self.peers.executor() {
+            link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
+        }
+        if let Some(scan) = self.peers.scan() {
+            link.cast(LinkMsg::Subscribe(scan.get_derived()))?;
+        }
+        if let Some(t) = self.peers.telemetry() {
+            let _ = t.cast(TelemetryMsg::Source(handle.telemetry()));
+        }
+        self.peers.link_ref.set(Some(link.clone()));
+        let mut refs = self.peers.refs();
+        refs.link = Some(link);
+        refs.link_handle = Some(handle);
+        Ok(())
+    }
+
+    /// A fresh executor against the mission the flight record says the
+    /// vehicle holds; its plan to the operator, the link's events to it,
+    /// and after a restart the link's state it missed.
+    async fn start_executor(
+        &mut self,
+        sup: ActorCell,
+        restart: bool,
+    ) -> Result<(), ActorProcessingErr> {
+        let services: Arc<dyn FlightServices> = match &self.spec.mission_client {
+            Some(m) => Arc::new(TreeServices {
+                inner: Arc::clone(&self.spec.services),
+                peers: self.peers.clone(),
+                memory: self.memory.clone(),
+                mission: Arc::clone(&m.mission),
+                with_scan: self.spec.scan.is_some(),
+            }),
+            None => Arc::clone(&self.spec.services),
+        };
+        let mut executor = (self.spec.executor)(self.now());
+        let record = self.spec.flight_record.as_ref().map(|path| {
+            let (store, read) = RecordStore::open(path.clone(), &executor.mission().id);
+            if let Err(why) = &read {
+                tracing::warn!("flight record unreadable ({why}); an adopted flight reads the vehicle's mission");
             }
-            Child::Executor => {
-                let services: Arc<dyn FlightServices> = match &self.spec.mission_client {
-                    Some(m) => Arc::new(TreeServices {
-                        inner: Arc::clone(&self.spec.services),
-                        peers: self.peers.clone(),
-                        memory: self.memory.clone(),
-                        mission: Arc::clone(&m.mission),
-                        with_scan: self.spec.scan.is_some(),
-                    }),
-                    None => Arc::clone(&self.spec.services),
-                };
-                let mut executor = (self.spec.executor)(self.now());
-                let record = self.spec.flight_record.as_ref().map(|path| {
-                    let (store, read) = RecordStore::open(path.clone(), &executor.mission().id);
-                    if let Err(why) = &read {
-                        tracing::warn!("flight record unreadable ({why}); an adopted flight reads the vehicle's mission");
-                    }
-                    executor.resume_with(on_board::resume(read, executor.mission()));
-                    store
-                });
-                let mission = Arc::new(executor.mission().clone());
-                self.memory.lock().flying = Some(Arc::clone(&mission));
-                self.peers.tell_operator(BridgeEvent::Plan {
-                    mission,
-                    plan: Arc::clone(executor.plan()),
-                    source: "planned",
-                });
-                let args = ExecutorArgs {
-                    executor,
-                    record,
-                    link: self.peers.link_ref.clone(),
-                    services,
-                    notices: self.notices.clone(),
-                    clock: self.spec.clock,
-                    tick: self.spec.tick,
-                };
-                let (executor, _) = Actor::spawn_linked(None, ExecutorActor, args, sup).await?;
-                self.running.insert(executor.get_id(), child);
-                if let Some(link) = self.peers.link() {
-                    link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
-                    // A restarted executor missed the link's first heartbeat.
-                    let up = self.peers.link_handle().and_then(|h| {
-                        let s = *h.link_state().borrow();
-                        s.up.then_some(s.vehicle).flatten()
-                    });
-                    if restart && let Some(v) = up {
-                        executor.cast(ExecutorMsg::Event(Event::AutopilotLinkUp {
-                            autopilot: v.autopilot,
-                        }))?;
-                    }
-                }
-                self.peers.refs().executor = Some(executor);
-            }
-            Child::HealthAggregator => {
-                let mut expected = vec![
-                    (Component::Executor, self.spec.health.deadline),
-                    (Component::MavlinkLink, self.spec.health.deadline),
-                    (Component::TelemetryStream, self.spec.health.deadline),
-                ];
-                if self.spec.operator.is_some() {
-                    expected.push((Component::OperatorBridge, self.spec.health.deadline));
-                }
-                if self.spec.mission_client.is_some() {
-                    expected.push((Component::MissionClient, self.spec.health.deadline));
-                }
-                if self.spec.scan.is_some() {
-                    expected.push((Component::ScanController, self.spec.health.deadline));
-                }
-                let args = HealthArgs {
-                    peers: Arc::new(self.peers.clone()),
-                    clock: self.spec.clock,
-                    expected,
-                    poll: self.spec.health.poll,
-                    listen: self.spec.health.listen,
-                };
-                let (health, _) = Actor::spawn_linked(None, HealthActor, args, sup).await?;
-                self.running.insert(health.get_id(), child);
-                // A new aggregator knows nothing: tell it who was given up on.
-                for (c, h) in &self.history {
-                    if h.escalated() {
-                        let _ = health.cast(HealthMsg::Pin {
-                            component: c.component(),
-                            reason: format!("{} was given up on by its supervisor", c.name()),
-                        });
-                    }
-                }
-                self.peers.refs().health = Some(health);
-            }
-            Child::TelemetryStream => {
-                let source = self.peers.link_handle().map(|h| h.telemetry());
-                let (t, _) = Actor::spawn_linked(None, TelemetryActor, source, sup).await?;
-                self.running.insert(t.get_id(), child);
-                self.peers.refs().telemetry = Some(t);
-            }
-            Child::OperatorBridge => {
-                let Some(config) = self.spec.operator.clone() else {
-                    return Ok(());
-                };
-                let args = OperatorArgs {
-                    config,
-                    peers: Arc::new(self.peers.clone()),
-                    link_up: Arc::clone(&self.peers.operator_link_up),
-                    events: Arc::clone(&self.events),
-                    overlay_rate_hz: self.spec.overlay_rate_hz,
-                    bindings: Arc::clone(&self.spec.bindings),
-                };
-                let (op, _) = Actor::spawn_linked(None, OperatorActor, args, sup).await?;
-                self.running.insert(op.get_id(), child);
-                self.peers.refs().operator = Some(op);
-            }
-            Child::MissionClient => {
-                let Some(m) = self.spec.mission_client.clone() else {
-                    return Ok(());
-                };
-                let args = MissionArgs {
-                    client: m.client,
-                    notices: self.mission_notices.clone(),
-                    clock: self.spec.clock,
-                    retry_check: m.retry_check,
-                };
-                let (mc, _) = Actor::spawn_linked(None, MissionClientActor, args, sup).await?;
-                self.running.insert(mc.get_id(), child);
-                // A fresh diff for this flight, with what a predecessor had.
-                mc.cast(MissionMsg::BeginFlight(m.mission.id.clone()))?;
-                for c in self.memory.lock().confirmed.clone() {
-                    mc.cast(MissionMsg::Confirmed(Box::new(c)))?;
-                }
-                self.peers.refs().mission = Some(mc);
-            }
-            Child::ScanController => {
-                let Some(scan) = self.spec.scan.clone() else {
-                    return Ok(());
-                };
-                let peers = self.peers.clone();
-                let executor: EventSink = Arc::new(move |event| peers.to_executor(event));
-                let args = ScanArgs {
-                    config: scan.config,
-                    feed: scan.feed,
-                    limits: scan.limits,
-                    executor,
-                    notices: self.scan_notices.clone(),
-                    clock: self.spec.clock,
-                    tick: Duration::from_millis(200),
-                };
-                let (sc, _) = Actor::spawn_linked(None, ScanActor, args, sup).await?;
-                self.running.insert(sc.get_id(), child);
-                if let Some(link) = self.peers.link() {
-                    link.cast(LinkMsg::Subscribe(sc.get_derived()))?;
-                }
-                let (state, known) = {
-                    let kept = self.memory.lock();
-                    (kept.state, kept.known.clone())
-                };
-                if !known.is_empty() {
-                    sc.cast(ScanMsg::KnownObjects(known))?;
-                }
-                if let Some(s) = state {
-                    sc.cast(ScanMsg::FlightState(s))?;
-                }
-                self.peers.refs().scan = Some(sc);
+            executor.resume_with(on_board::resume(read, executor.mission()));
+            store
+        });
+        let mission = Arc::new(executor.mission().clone());
+        self.memory.lock().flying = Some(Arc::clone(&mission));
+        self.peers.tell_operator(BridgeEvent::Plan {
+            mission,
+            plan: Arc::clone(executor.plan()),
+            source: "planned",
+        });
+        let args = ExecutorArgs {
+            executor,
+            record,
+            link: self.peers.link_ref.clone(),
+            services,
+            notices: self.notices.clone(),
+            clock: self.spec.clock,
+            tick: self.spec.tick,
+        };
+        let (executor, _) = Actor::spawn_linked(None, ExecutorActor, args, sup).await?;
+        self.running.insert(executor.get_id(), Child::Executor);
+        if let Some(link) = self.peers.link() {
+            link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
+            // A restarted executor missed the link's first heartbeat.
+            let up = self.peers.link_handle().and_then(|h| {
+                let s = *h.link_state().borrow();
+                s.up.then_some(s.vehicle).flatten()
+            });
+            if restart && let Some(v) = up {
+                executor.cast(ExecutorMsg::Event(Event::AutopilotLinkUp {
+                    autopilot: v.autopilot,
+                }))?;
             }
         }
+        self.peers.refs().executor = Some(executor);
+        Ok(())
+    }
+
+    /// The aggregator, expecting a report from every configured child,
+    /// told again which children were given up on.
+    async fn start_health(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let deadline = self.spec.health.deadline;
+        let mut expected = vec![
+            (Component::Executor, deadline),
+            (Component::MavlinkLink, deadline),
+            (Component::TelemetryStream, deadline),
+        ];
+        if self.spec.operator.is_some() {
+            expected.push((Component::OperatorBridge, deadline));
+        }
+        if self.spec.mission_client.is_some() {
+            expected.push((Component::MissionClient, deadline));
+        }
+        if self.spec.scan.is_some() {
+            expected.push((Component::ScanController, deadline));
+        }
+        let args = HealthArgs {
+            peers: Arc::new(self.peers.clone()),
+            clock: self.spec.clock,
+            expected,
+            poll: self.spec.health.poll,
+            listen: self.spec.health.listen,
+        };
+        let (health, _) = Actor::spawn_linked(None, HealthActor, args, sup).await?;
+        self.running
+            .insert(health.get_id(), Child::HealthAggregator);
+        // A new aggregator knows nothing: tell it who was given up on.
+        for (c, h) in &self.history {
+            if h.escalated() {
+                let _ = health.cast(HealthMsg::Pin {
+                    component: c.component(),
+                    reason: format!("{} was given up on by its supervisor", c.name()),
+                });
+            }
+        }
+        self.peers.refs().health = Some(health);
+        Ok(())
+    }
+
+    async fn start_telemetry(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let source = self.peers.link_handle().map(|h| h.telemetry());
+        let (t, _) = Actor::spawn_linked(None, TelemetryActor, source, sup).await?;
+        self.running.insert(t.get_id(), Child::TelemetryStream);
+        self.peers.refs().telemetry = Some(t);
+        Ok(())
+    }
+
+    async fn start_operator(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let Some(config) = self.spec.operator.clone() else {
+            return Ok(());
+        };
+        let args = OperatorArgs {
+            config,
+            peers: Arc::new(self.peers.clone()),
+            link_up: Arc::clone(&self.peers.operator_link_up),
+            events: Arc::clone(&self.events),
+            overlay_rate_hz: self.spec.overlay_rate_hz,
+            bindings: Arc::clone(&self.spec.bindings),
+        };
+        let (op, _) = Actor::spawn_linked(None, OperatorActor, args, sup).await?;
+        self.running.insert(op.get_id(), Child::OperatorBridge);
+        self.peers.refs().operator = Some(op);
+        Ok(())
+    }
+
+    /// The mission client, begun on this flight's diff with the targets a
+    /// predecessor had confirmed.
+    async fn start_mission_client(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let Some(m) = self.spec.mission_client.clone() else {
+            return Ok(());
+        };
+        let args = MissionArgs {
+            client: m.client,
+            notices: self.mission_notices.clone(),
+            clock: self.spec.clock,
+            retry_check: m.retry_check,
+        };
+        let (mc, _) = Actor::spawn_linked(None, MissionClientActor, args, sup).await?;
+        self.running.insert(mc.get_id(), Child::MissionClient);
+        // A fresh diff for this flight, with what a predecessor had.
+        mc.cast(MissionMsg::BeginFlight(m.mission.id.clone()))?;
+        let confirmed = self.memory.lock().confirmed.clone();
+        for c in confirmed {
+            mc.cast(MissionMsg::Confirmed(Box::new(c)))?;
+        }
+        self.peers.refs().mission = Some(mc);
+        Ok(())
+    }
+
+    /// The scan controller, on the link's events, told the known objects
+    /// and the executor's state a predecessor had.
+    async fn start_scan(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let Some(scan) = self.spec.scan.clone() else {
+            return Ok(());
+        };
+        let peers = self.peers.clone();
+        let executor: EventSink = Arc::new(move |event| peers.to_executor(event));
+        let args = ScanArgs {
+            config: scan.config,
+            feed: scan.feed,
+            limits: scan.limits,
+            executor,
+            notices: self.scan_notices.clone(),
+            clock: self.spec.clock,
+            tick: Duration::from_millis(200),
+        };
+        let (sc, _) = Actor::spawn_linked(None, ScanActor, args, sup).await?;
+        self.running.insert(sc.get_id(), Child::ScanController);
+        if let Some(link) = self.peers.link() {
+            link.cast(LinkMsg::Subscribe(sc.get_derived()))?;
+        }
+        let (state, known) = {
+            let kept = self.memory.lock();
+            (kept.state, kept.known.clone())
+        };
+        if !known.is_empty() {
+            sc.cast(ScanMsg::KnownObjects(known))?;
+        }
+        if let Some(s) = state {
+            sc.cast(ScanMsg::FlightState(s))?;
+        }
+        self.peers.refs().scan = Some(sc);
         Ok(())
     }
 }
