@@ -415,163 +415,12 @@ fn color_value(c: HealthColor) -> u8 {
 /// The snapshot in Prometheus text exposition format.
 pub fn prometheus_text(s: &HealthSnapshot) -> String {
     let mut o = String::new();
-    let family = |o: &mut String, name: &str, kind: &str, help: &str| {
-        let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} {kind}");
-    };
-    family(
-        &mut o,
-        "mxd_health",
-        "gauge",
-        "Component health: 0 green, 1 yellow, 2 red.",
-    );
-    for h in &s.health.components {
-        let _ = writeln!(
-            o,
-            "mxd_health{{component=\"{}\"}} {}",
-            h.component.name(),
-            color_value(h.color)
-        );
-    }
-    family(
-        &mut o,
-        "mxd_health_overall",
-        "gauge",
-        "Worst component health.",
-    );
-    let _ = writeln!(o, "mxd_health_overall {}", color_value(s.health.overall));
-    family(
-        &mut o,
-        "mxd_uptime_ms",
-        "gauge",
-        "Milliseconds since the daemon started.",
-    );
-    let _ = writeln!(o, "mxd_uptime_ms {}", s.uptime_ms);
+    health_metrics(&mut o, s);
     if let Some(e) = &s.executor {
-        family(
-            &mut o,
-            "mxd_executor_state",
-            "gauge",
-            "1 for the executor's current state.",
-        );
-        let _ = writeln!(o, "mxd_executor_state{{state=\"{}\"}} 1", e.state.as_str());
-        family(
-            &mut o,
-            "mxd_executor_state_duration_ms",
-            "gauge",
-            "Time in the current state.",
-        );
-        let _ = writeln!(o, "mxd_executor_state_duration_ms {}", e.state_duration_ms);
-        family(
-            &mut o,
-            "mxd_executor_transition_failures_total",
-            "counter",
-            "Failed attempts per state.",
-        );
-        for (state, n) in &e.transition_failures_by_state {
-            let _ = writeln!(
-                o,
-                "mxd_executor_transition_failures_total{{state=\"{}\"}} {n}",
-                state.as_str()
-            );
-        }
-        family(
-            &mut o,
-            "mxd_executor_retries_total",
-            "counter",
-            "Re-sends after a failure, per transition.",
-        );
-        for (t, n) in &e.retry_counts {
-            let _ = writeln!(
-                o,
-                "mxd_executor_retries_total{{transition=\"{}\"}} {n}",
-                t.as_str()
-            );
-        }
-        family(
-            &mut o,
-            "mxd_executor_geofence_violations_total",
-            "counter",
-            "Telemetry samples outside an inclusion or inside an exclusion fence.",
-        );
-        let _ = writeln!(
-            o,
-            "mxd_executor_geofence_violations_total {}",
-            e.geofence_violations
-        );
-        family(
-            &mut o,
-            "mxd_executor_failsafe_resends_total",
-            "counter",
-            "Failsafe commands re-sent because the mode did not obey.",
-        );
-        let _ = writeln!(
-            o,
-            "mxd_executor_failsafe_resends_total {}",
-            e.failsafe_resends
-        );
-        family(
-            &mut o,
-            "mxd_executor_late_outcomes_total",
-            "counter",
-            "Outcomes for an operation no longer awaited.",
-        );
-        let _ = writeln!(o, "mxd_executor_late_outcomes_total {}", e.late_outcomes);
-        family(
-            &mut o,
-            "mxd_executor_adopted",
-            "gauge",
-            "1 if the executor adopted a flight in progress.",
-        );
-        let _ = writeln!(o, "mxd_executor_adopted {}", u8::from(e.adopted));
+        executor_metrics(&mut o, e);
     }
     if let Some(l) = &s.link {
-        family(
-            &mut o,
-            "mxd_link_up",
-            "gauge",
-            "1 while the autopilot's heartbeat is fresh.",
-        );
-        let _ = writeln!(o, "mxd_link_up {}", u8::from(l.up));
-        for (name, help, v) in [
-            (
-                "mxd_link_frames_in_total",
-                "Frames received with a good CRC.",
-                l.frames_in,
-            ),
-            ("mxd_link_frames_out_total", "Frames sent.", l.frames_out),
-            (
-                "mxd_link_crc_errors_total",
-                "Frames dropped for a bad CRC.",
-                l.crc_errors,
-            ),
-            (
-                "mxd_link_unknown_ids_total",
-                "Frames with a message id outside the dialect.",
-                l.unknown_ids,
-            ),
-            (
-                "mxd_link_undecodable_total",
-                "Frames whose payload did not decode.",
-                l.undecodable,
-            ),
-            (
-                "mxd_link_tx_failed_total",
-                "Frames that could not be sent.",
-                l.tx_failed,
-            ),
-        ] {
-            family(&mut o, name, "counter", help);
-            let _ = writeln!(o, "{name} {v}");
-        }
-        if let Some(rtt) = l.command_rtt_ms_last {
-            family(
-                &mut o,
-                "mxd_link_command_rtt_ms",
-                "gauge",
-                "Round trip of the last accepted autopilot command (COMMAND_LONG to COMMAND_ACK).",
-            );
-            let _ = writeln!(o, "mxd_link_command_rtt_ms {rtt}");
-        }
+        link_metrics(&mut o, l);
     }
     family(
         &mut o,
@@ -585,13 +434,182 @@ pub fn prometheus_text(s: &HealthSnapshot) -> String {
             "mxd_telemetry_forwarded_total{{subscriber=\"{name}\"}} {n}"
         );
     }
+    supervisor_metrics(&mut o, &s.restarts);
+    o
+}
+
+/// A metric family's HELP and TYPE lines.
+fn family(o: &mut String, name: &str, kind: &str, help: &str) {
+    let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} {kind}");
+}
+
+/// Each component's colour, the overall colour, the uptime.
+fn health_metrics(o: &mut String, s: &HealthSnapshot) {
     family(
-        &mut o,
+        o,
+        "mxd_health",
+        "gauge",
+        "Component health: 0 green, 1 yellow, 2 red.",
+    );
+    for h in &s.health.components {
+        let _ = writeln!(
+            o,
+            "mxd_health{{component=\"{}\"}} {}",
+            h.component.name(),
+            color_value(h.color)
+        );
+    }
+    family(o, "mxd_health_overall", "gauge", "Worst component health.");
+    let _ = writeln!(o, "mxd_health_overall {}", color_value(s.health.overall));
+    family(
+        o,
+        "mxd_uptime_ms",
+        "gauge",
+        "Milliseconds since the daemon started.",
+    );
+    let _ = writeln!(o, "mxd_uptime_ms {}", s.uptime_ms);
+}
+
+/// The executor's state, failures, retries and counters.
+fn executor_metrics(o: &mut String, e: &ExecutorMetrics) {
+    family(
+        o,
+        "mxd_executor_state",
+        "gauge",
+        "1 for the executor's current state.",
+    );
+    let _ = writeln!(o, "mxd_executor_state{{state=\"{}\"}} 1", e.state.as_str());
+    family(
+        o,
+        "mxd_executor_state_duration_ms",
+        "gauge",
+        "Time in the current state.",
+    );
+    let _ = writeln!(o, "mxd_executor_state_duration_ms {}", e.state_duration_ms);
+    family(
+        o,
+        "mxd_executor_transition_failures_total",
+        "counter",
+        "Failed attempts per state.",
+    );
+    for (state, n) in &e.transition_failures_by_state {
+        let _ = writeln!(
+            o,
+            "mxd_executor_transition_failures_total{{state=\"{}\"}} {n}",
+            state.as_str()
+        );
+    }
+    family(
+        o,
+        "mxd_executor_retries_total",
+        "counter",
+        "Re-sends after a failure, per transition.",
+    );
+    for (t, n) in &e.retry_counts {
+        let _ = writeln!(
+            o,
+            "mxd_executor_retries_total{{transition=\"{}\"}} {n}",
+            t.as_str()
+        );
+    }
+    family(
+        o,
+        "mxd_executor_geofence_violations_total",
+        "counter",
+        "Telemetry samples outside an inclusion or inside an exclusion fence.",
+    );
+    let _ = writeln!(
+        o,
+        "mxd_executor_geofence_violations_total {}",
+        e.geofence_violations
+    );
+    family(
+        o,
+        "mxd_executor_failsafe_resends_total",
+        "counter",
+        "Failsafe commands re-sent because the mode did not obey.",
+    );
+    let _ = writeln!(
+        o,
+        "mxd_executor_failsafe_resends_total {}",
+        e.failsafe_resends
+    );
+    family(
+        o,
+        "mxd_executor_late_outcomes_total",
+        "counter",
+        "Outcomes for an operation no longer awaited.",
+    );
+    let _ = writeln!(o, "mxd_executor_late_outcomes_total {}", e.late_outcomes);
+    family(
+        o,
+        "mxd_executor_adopted",
+        "gauge",
+        "1 if the executor adopted a flight in progress.",
+    );
+    let _ = writeln!(o, "mxd_executor_adopted {}", u8::from(e.adopted));
+}
+
+/// The MAVLink link's state and frame counters.
+fn link_metrics(o: &mut String, l: &LinkReport) {
+    family(
+        o,
+        "mxd_link_up",
+        "gauge",
+        "1 while the autopilot's heartbeat is fresh.",
+    );
+    let _ = writeln!(o, "mxd_link_up {}", u8::from(l.up));
+    for (name, help, v) in [
+        (
+            "mxd_link_frames_in_total",
+            "Frames received with a good CRC.",
+            l.frames_in,
+        ),
+        ("mxd_link_frames_out_total", "Frames sent.", l.frames_out),
+        (
+            "mxd_link_crc_errors_total",
+            "Frames dropped for a bad CRC.",
+            l.crc_errors,
+        ),
+        (
+            "mxd_link_unknown_ids_total",
+            "Frames with a message id outside the dialect.",
+            l.unknown_ids,
+        ),
+        (
+            "mxd_link_undecodable_total",
+            "Frames whose payload did not decode.",
+            l.undecodable,
+        ),
+        (
+            "mxd_link_tx_failed_total",
+            "Frames that could not be sent.",
+            l.tx_failed,
+        ),
+    ] {
+        family(o, name, "counter", help);
+        let _ = writeln!(o, "{name} {v}");
+    }
+    if let Some(rtt) = l.command_rtt_ms_last {
+        family(
+            o,
+            "mxd_link_command_rtt_ms",
+            "gauge",
+            "Round trip of the last accepted autopilot command (COMMAND_LONG to COMMAND_ACK).",
+        );
+        let _ = writeln!(o, "mxd_link_command_rtt_ms {rtt}");
+    }
+}
+
+/// Restarts and escalations per supervised child.
+fn supervisor_metrics(o: &mut String, restarts: &BTreeMap<String, ChildRestarts>) {
+    family(
+        o,
         "mxd_supervisor_restarts_total",
         "counter",
         "Restarts per supervised child.",
     );
-    for (child, r) in &s.restarts {
+    for (child, r) in restarts {
         let _ = writeln!(
             o,
             "mxd_supervisor_restarts_total{{child=\"{child}\"}} {}",
@@ -599,17 +617,16 @@ pub fn prometheus_text(s: &HealthSnapshot) -> String {
         );
     }
     family(
-        &mut o,
+        o,
         "mxd_supervisor_escalated",
         "gauge",
         "1 once a child's supervisor gave up on it.",
     );
-    for (child, r) in &s.restarts {
+    for (child, r) in restarts {
         let _ = writeln!(
             o,
             "mxd_supervisor_escalated{{child=\"{child}\"}} {}",
             u8::from(r.escalated)
         );
     }
-    o
 }
