@@ -23,7 +23,7 @@ use mxd_core::mission::{Fence, FenceKind, FenceShape, Mission, MissionId};
 use mxd_core::position::{AltFrame, LatLon, Location};
 use mxd_core::safety::{SafetyLimits, Sent, Verdict};
 use mxd_core::telemetry::FlightMode;
-use mxd_link::flight_log::{FlightLog, LoggedMode, flight_log};
+use mxd_link::flight_log::{FlightLog, LoggedList, LoggedMode, flight_log};
 use mxd_link::mission::MissionKind;
 use mxd_link::tlog::read_tlog_torn_tail;
 use mxd_link::wire_record::{WireRecord, wire_record};
@@ -92,75 +92,10 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
     let t_ms = |t_us: u64| t_us.saturating_sub(t0_us) / 1000;
 
     let (track, speeds) = track_of(&log, t0_us);
-    let mission_lists: Vec<_> = log
-        .lists
-        .iter()
-        .filter(|l| l.kind == MissionKind::Mission && !l.items.is_empty())
-        .collect();
-    let home = log
-        .home
-        .or_else(|| mission_lists.iter().find_map(|l| l.home))
-        .unwrap_or(log.positions[0].at);
-    let tlog_fences = log
-        .lists
-        .iter()
-        .rfind(|l| l.kind == MissionKind::Fence)
-        .map(|l| fences_of(&l.items))
-        .unwrap_or_default();
-    let rally: Vec<LatLon> = log
-        .lists
-        .iter()
-        .rfind(|l| l.kind == MissionKind::Rally)
-        .map(|l| {
-            l.items
-                .iter()
-                .filter(|i| !i.position_unset())
-                .map(|i| LatLon::new(i.params[4], i.params[5]))
-                .collect()
-        })
-        .unwrap_or_default();
-
-    let mut planned = match (input.mission, mission_lists.first()) {
-        (Some(m), _) => m.clone(),
-        (None, Some(list)) => mission_of(&name, &list.items, home, tlog_fences.clone()),
-        (None, None) => mission_of(&name, &[], home, tlog_fences.clone()),
-    };
-    if planned.fences.is_empty() {
-        planned.fences = tlog_fences;
-    }
-    let flown = match mission_lists.last() {
-        Some(list) if input.mission.is_none() || mission_lists.len() > 1 => {
-            mission_of(&planned.id.0, &list.items, home, planned.fences.clone())
-        }
-        _ => planned.clone(),
-    };
-
-    // Each reached item where it stands, by the list the vehicle then held.
-    let mut reached_at = Vec::new();
-    for r in &log.reached {
-        let items = match mission_lists.iter().rfind(|l| l.t_us <= r.t_us) {
-            Some(list) => &list.items,
-            None => &planned.items,
-        };
-        if let Some(at) = items
-            .get(usize::from(r.plan_index))
-            .and_then(MissionItem::location)
-            .map(|l| l.lat_lon())
-            .filter(|p| p.lat_deg != 0.0 || p.lon_deg != 0.0)
-        {
-            reached_at.push((r.t_us, r.plan_index, at));
-        }
-    }
-    let mut waypoints_reached = Vec::new();
-    for (_, _, at) in &reached_at {
-        for w in &planned.waypoints {
-            if w.location.lat_lon().distance_m(at) <= SAME_PLACE_M
-                && !waypoints_reached.contains(&w.id)
-            {
-                waypoints_reached.push(w.id);
-            }
-        }
-    }
+    let lists = Lists::of(&log);
+    let (planned, flown) = lists.missions(input.mission, &name);
+    let reached_at = items_reached(&log, &lists.missions, &planned);
+    let waypoints_reached = waypoints_reached(&reached_at, &planned);
 
     // mxd's record spans every flight from that folder: this tlog's part.
     let events: Vec<FlightEvent> = match (&input.events, log.span_us) {
@@ -182,16 +117,7 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
             What::Alert { .. } => None,
         })
         .collect();
-    let mut timeline: Vec<(u64, Value)> = states
-        .iter()
-        .map(|e| (e.t_ms, json!({ "t_ms": e.t_ms, "state": e.state.as_str() })))
-        .collect();
-    for m in &log.modes {
-        let at = t_ms(m.t_us);
-        timeline.push((at, json!({ "t_ms": at, "mode": m.name, "armed": m.armed })));
-    }
-    timeline.sort_by_key(|(t, _)| *t);
-
+    let timeline = timeline_lines(&states, &log, t0_us);
     let failsafes = failsafes(&log, &wire, events, &track, t0_us);
 
     let variant = if log.fixed_wing() {
@@ -213,10 +139,175 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
         &super::recorded_states(events),
     )?;
 
-    let last_mode = log.modes.last();
-    let outcome = match states.last() {
+    let outcome = outcome_of(&states, &log);
+    let notes = Annotations {
+        failsafes,
+        rally: lists.rally,
+        speed_m_s: Some(speeds),
+        timeline: Some(timeline),
+        summary: summary_fields(input, &log, &reached_at, !lists.missions.is_empty(), t0_us),
+    };
+    let record = FlightRecord {
+        mission: &planned,
+        flown: &flown,
+        home: Some(lists.home),
+        timeline: &states,
+        track: &track,
+        waypoints_reached: &waypoints_reached,
+        outcome: &outcome,
+        safety: Some(&verdicts),
+    };
+    let written = write_annotated_report(out, &record, &notes)?;
+    let broken = verdicts.iter().filter(|v| v.broken()).count();
+    let summary = format!(
+        "{} track samples over {:.0} s, {} of {} waypoints reached, {} failsafe(s), safety: {} broken of {} rules; {outcome}",
+        track.len(),
+        log.span_us.map_or(0.0, |(a, b)| (b - a) as f64 / 1e6),
+        waypoints_reached.len(),
+        planned.waypoints.len(),
+        notes.failsafes.len(),
+        broken,
+        verdicts.len(),
+    );
+    Ok(TlogReport {
+        written,
+        summary,
+        verdicts,
+    })
+}
+
+/// The mission, fence and rally lists the tlog carries, and the home they
+/// are flown from.
+struct Lists<'a> {
+    /// Every non-empty mission list, in the order it crossed.
+    missions: Vec<&'a LoggedList>,
+    home: LatLon,
+    /// The last fence list's.
+    fences: Vec<Fence>,
+    /// The last rally list's set points.
+    rally: Vec<LatLon>,
+}
+
+impl<'a> Lists<'a> {
+    fn of(log: &'a FlightLog) -> Lists<'a> {
+        let missions: Vec<&LoggedList> = log
+            .lists
+            .iter()
+            .filter(|l| l.kind == MissionKind::Mission && !l.items.is_empty())
+            .collect();
+        let home = log
+            .home
+            .or_else(|| missions.iter().find_map(|l| l.home))
+            .unwrap_or(log.positions[0].at);
+        let fences = log
+            .lists
+            .iter()
+            .rfind(|l| l.kind == MissionKind::Fence)
+            .map(|l| fences_of(&l.items))
+            .unwrap_or_default();
+        let rally = log
+            .lists
+            .iter()
+            .rfind(|l| l.kind == MissionKind::Rally)
+            .map(|l| {
+                l.items
+                    .iter()
+                    .filter(|i| !i.position_unset())
+                    .map(|i| LatLon::new(i.params[4], i.params[5]))
+                    .collect()
+            })
+            .unwrap_or_default();
+        Lists {
+            missions,
+            home,
+            fences,
+            rally,
+        }
+    }
+
+    /// The mission as planned (`--mission`, else the first list uploaded)
+    /// and as flown (the last list, when it differs from the plan).
+    fn missions(&self, given: Option<&Mission>, name: &str) -> (Mission, Mission) {
+        let mut planned = match (given, self.missions.first()) {
+            (Some(m), _) => m.clone(),
+            (None, Some(list)) => mission_of(name, &list.items, self.home, self.fences.clone()),
+            (None, None) => mission_of(name, &[], self.home, self.fences.clone()),
+        };
+        if planned.fences.is_empty() {
+            planned.fences = self.fences.clone();
+        }
+        let flown = match self.missions.last() {
+            Some(list) if given.is_none() || self.missions.len() > 1 => mission_of(
+                &planned.id.0,
+                &list.items,
+                self.home,
+                planned.fences.clone(),
+            ),
+            _ => planned.clone(),
+        };
+        (planned, flown)
+    }
+}
+
+/// Each reached item where it stands, by the list the vehicle then held:
+/// (time, plan index, position).
+fn items_reached(
+    log: &FlightLog,
+    missions: &[&LoggedList],
+    planned: &Mission,
+) -> Vec<(u64, u16, LatLon)> {
+    let mut reached_at = Vec::new();
+    for r in &log.reached {
+        let items = match missions.iter().rfind(|l| l.t_us <= r.t_us) {
+            Some(list) => &list.items,
+            None => &planned.items,
+        };
+        if let Some(at) = items
+            .get(usize::from(r.plan_index))
+            .and_then(MissionItem::location)
+            .map(|l| l.lat_lon())
+            .filter(|p| p.lat_deg != 0.0 || p.lon_deg != 0.0)
+        {
+            reached_at.push((r.t_us, r.plan_index, at));
+        }
+    }
+    reached_at
+}
+
+/// The planned waypoints a reached item stood on, in the order reached.
+fn waypoints_reached(reached_at: &[(u64, u16, LatLon)], planned: &Mission) -> Vec<u32> {
+    let mut waypoints_reached = Vec::new();
+    for (_, _, at) in reached_at {
+        for w in &planned.waypoints {
+            if w.location.lat_lon().distance_m(at) <= SAME_PLACE_M
+                && !waypoints_reached.contains(&w.id)
+            {
+                waypoints_reached.push(w.id);
+            }
+        }
+    }
+    waypoints_reached
+}
+
+/// `timeline.jsonl`: mxd's states and the autopilot's modes, by time.
+fn timeline_lines(states: &[TimelineEntry], log: &FlightLog, t0_us: u64) -> Vec<Value> {
+    let mut timeline: Vec<(u64, Value)> = states
+        .iter()
+        .map(|e| (e.t_ms, json!({ "t_ms": e.t_ms, "state": e.state.as_str() })))
+        .collect();
+    for m in &log.modes {
+        let at = m.t_us.saturating_sub(t0_us) / 1000;
+        timeline.push((at, json!({ "t_ms": at, "mode": m.name, "armed": m.armed })));
+    }
+    timeline.sort_by_key(|(t, _)| *t);
+    timeline.into_iter().map(|(_, v)| v).collect()
+}
+
+/// How the flight ended: mxd's last state, else the autopilot's last mode.
+fn outcome_of(states: &[TimelineEntry], log: &FlightLog) -> String {
+    match states.last() {
         Some(e) => format!("mxd {}", e.state.as_str()),
-        None => match last_mode {
+        None => match log.modes.last() {
             Some(m) => format!(
                 "autopilot {} {}",
                 m.name,
@@ -224,14 +315,18 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
             ),
             None => "no heartbeat".to_string(),
         },
-    };
-    let mut notes = Annotations {
-        failsafes,
-        rally,
-        speed_m_s: Some(speeds),
-        timeline: Some(timeline.into_iter().map(|(_, v)| v).collect()),
-        summary: serde_json::Map::new(),
-    };
+    }
+}
+
+/// `summary.json`'s fields a tlog adds: where it came from, the vehicle,
+/// the modes, the items reached, where the mission came from.
+fn summary_fields(
+    input: &TlogReportInput<'_>,
+    log: &FlightLog,
+    reached_at: &[(u64, u16, LatLon)],
+    mission_in_tlog: bool,
+    t0_us: u64,
+) -> serde_json::Map<String, Value> {
     let vehicle = log.vehicle.map(|v| {
         json!({
             "system_id": v.system_id,
@@ -239,7 +334,7 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
             "class": format!("{:?}", v.vehicle),
         })
     });
-    let summary_fields = [
+    let fields = [
         (
             "tlogs",
             json!(
@@ -265,7 +360,7 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
                 reached_at
                     .iter()
                     .map(|(t, i, at)| json!({
-                        "t_ms": t_ms(*t),
+                        "t_ms": t.saturating_sub(t0_us) / 1000,
                         "plan_index": i,
                         "lat": at.lat_deg,
                         "lon": at.lon_deg,
@@ -275,44 +370,18 @@ pub fn write_tlog_report(out: &Path, input: &TlogReportInput<'_>) -> Result<Tlog
         ),
         (
             "mission_from",
-            json!(match (input.mission, mission_lists.is_empty()) {
+            json!(match (input.mission, mission_in_tlog) {
                 (Some(_), _) => "--mission",
-                (None, false) => "tlog",
-                (None, true) => "none",
+                (None, true) => "tlog",
+                (None, false) => "none",
             }),
         ),
         ("skipped_frames", json!(log.skipped_frames)),
     ];
-    for (k, v) in summary_fields {
-        notes.summary.insert(k.to_string(), v);
-    }
-    let record = FlightRecord {
-        mission: &planned,
-        flown: &flown,
-        home: Some(home),
-        timeline: &states,
-        track: &track,
-        waypoints_reached: &waypoints_reached,
-        outcome: &outcome,
-        safety: Some(&verdicts),
-    };
-    let written = write_annotated_report(out, &record, &notes)?;
-    let broken = verdicts.iter().filter(|v| v.broken()).count();
-    let summary = format!(
-        "{} track samples over {:.0} s, {} of {} waypoints reached, {} failsafe(s), safety: {} broken of {} rules; {outcome}",
-        track.len(),
-        log.span_us.map_or(0.0, |(a, b)| (b - a) as f64 / 1e6),
-        waypoints_reached.len(),
-        planned.waypoints.len(),
-        notes.failsafes.len(),
-        broken,
-        verdicts.len(),
-    );
-    Ok(TlogReport {
-        written,
-        summary,
-        verdicts,
-    })
+    fields
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
 }
 
 /// `mxd report TLOG [--mission PLAN] [--out DIR]`: the report of the
