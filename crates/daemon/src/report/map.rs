@@ -310,18 +310,7 @@ pub(super) fn svg_map(record: &FlightRecord<'_>, notes: &Annotations) -> String 
         .map(|p| LatLon::new(p.lat_deg, p.lon_deg))
         .filter(|p| !unset(*p))
         .collect();
-    let mut all: Vec<LatLon> = route.clone();
-    for fence in &mission.fences {
-        all.extend(fence_ring(&fence.shape));
-    }
-    for area in &mission.areas {
-        all.extend(area.outline.iter().copied());
-    }
-    all.extend(track.iter().copied());
-    all.extend(record.home);
-    all.extend(notes.rally.iter().copied());
-    all.retain(|p| !unset(*p));
-    let canvas = Canvas::fit(&all);
+    let canvas = fit_everything(record, notes, &route, &track);
 
     let mut svg = String::new();
     let _ = writeln!(
@@ -340,6 +329,49 @@ pub(super) fn svg_map(record: &FlightRecord<'_>, notes: &Annotations) -> String 
         xml_escape(&mission.id.0),
         xml_escape(record.outcome)
     );
+    fences_and_areas(&mut svg, &canvas, mission);
+    route_and_track(&mut svg, &canvas, &route, &track);
+    places(&mut svg, &canvas, record, notes);
+    failsafe_markers(&mut svg, &canvas, notes);
+    legend(&mut svg);
+    north_arrow(&mut svg);
+    scale_bar(&mut svg, canvas.scale_px_per_m);
+    profile(&mut svg, record, notes);
+    let _ = writeln!(
+        svg,
+        r#"<text x="10" y="{:.1}">{} — {}</text>"#,
+        SVG_HEIGHT_PX - 12.0,
+        xml_escape(&mission.id.0),
+        xml_escape(record.outcome)
+    );
+    svg.push_str("</svg>\n");
+    svg
+}
+
+/// The projection that fits the route, the fences, the planned areas, the
+/// track, home and the rally points.
+fn fit_everything(
+    record: &FlightRecord<'_>,
+    notes: &Annotations,
+    route: &[LatLon],
+    track: &[LatLon],
+) -> Canvas {
+    let mission = record.mission;
+    let mut all: Vec<LatLon> = route.to_vec();
+    for fence in &mission.fences {
+        all.extend(fence_ring(&fence.shape));
+    }
+    for area in &mission.areas {
+        all.extend(area.outline.iter().copied());
+    }
+    all.extend(track.iter().copied());
+    all.extend(record.home);
+    all.extend(notes.rally.iter().copied());
+    all.retain(|p| !unset(*p));
+    Canvas::fit(&all)
+}
+
+fn fences_and_areas(svg: &mut String, canvas: &Canvas, mission: &Mission) {
     for fence in &mission.fences {
         let d = canvas.path(&fence_ring(&fence.shape), true);
         let style = match fence.kind {
@@ -358,20 +390,30 @@ pub(super) fn svg_map(record: &FlightRecord<'_>, notes: &Annotations) -> String 
             xml_escape(&area.kind)
         );
     }
+}
+
+/// The planned route dashed, the flown track solid.
+fn route_and_track(svg: &mut String, canvas: &Canvas, route: &[LatLon], track: &[LatLon]) {
     if route.len() >= 2 {
         let _ = writeln!(
             svg,
             r##"<path d="{}" fill="none" stroke="#1565c0" stroke-width="1.5" stroke-dasharray="6 4"/>"##,
-            canvas.path(&route, false)
+            canvas.path(route, false)
         );
     }
     if track.len() >= 2 {
         let _ = writeln!(
             svg,
             r##"<path d="{}" fill="none" stroke="#ef6c00" stroke-width="2"/>"##,
-            canvas.path(&track, false)
+            canvas.path(track, false)
         );
     }
+}
+
+/// The waypoints (filled once reached), the rally points and the return
+/// point.
+fn places(svg: &mut String, canvas: &Canvas, record: &FlightRecord<'_>, notes: &Annotations) {
+    let mission = record.mission;
     for waypoint in &mission.waypoints {
         if unset(waypoint.location.lat_lon()) {
             continue;
@@ -414,6 +456,10 @@ pub(super) fn svg_map(record: &FlightRecord<'_>, notes: &Annotations) -> String 
             ry + 14.0
         );
     }
+}
+
+/// A red triangle where each failsafe fired, with who and why.
+fn failsafe_markers(svg: &mut String, canvas: &Canvas, notes: &Annotations) {
     for marker in &notes.failsafes {
         let (x, y) = canvas.px(marker.at);
         let _ = writeln!(
@@ -431,13 +477,16 @@ pub(super) fn svg_map(record: &FlightRecord<'_>, notes: &Annotations) -> String 
             xml_escape(&marker.title())
         );
     }
-    let legend = [
+}
+
+fn legend(svg: &mut String) {
+    let entries = [
         ("#2e7d32", "inclusion fence"),
         ("#c62828", "exclusion fence / failsafe"),
         ("#1565c0", "planned route"),
         ("#ef6c00", "flown track"),
     ];
-    for (i, (colour, label)) in legend.iter().enumerate() {
+    for (i, (colour, label)) in entries.iter().enumerate() {
         let y = 20.0 + 16.0 * i as f64;
         let _ = writeln!(
             svg,
@@ -446,18 +495,6 @@ pub(super) fn svg_map(record: &FlightRecord<'_>, notes: &Annotations) -> String 
             y
         );
     }
-    north_arrow(&mut svg);
-    scale_bar(&mut svg, canvas.scale_px_per_m);
-    profile(&mut svg, record, notes);
-    let _ = writeln!(
-        svg,
-        r#"<text x="10" y="{:.1}">{} — {}</text>"#,
-        SVG_HEIGHT_PX - 12.0,
-        xml_escape(&mission.id.0),
-        xml_escape(record.outcome)
-    );
-    svg.push_str("</svg>\n");
-    svg
 }
 
 /// North is up: the projection keeps meridians vertical.
