@@ -298,27 +298,7 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
         .tlog
         .then(|| report_dir.join("flight.tlog"));
 
-    let (sim, connection) = match &opts.connect {
-        Some(spec) => (None, ConnectionSpec::parse(spec)?),
-        None => {
-            let sim_config = SimConfig {
-                profile: opts.vehicle.profile(),
-                timing: opts.timing,
-                speedup: opts.speedup,
-                seed: opts.seed,
-                home: mxd_sitl::GeoPoint::CMAC,
-                scenario: scenario_for(&opts, &root)?,
-                // GPS time from the host clock, as ArduPilot SITL does.
-                boot_unix_us: std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map(|d| d.as_micros() as u64)
-                    .unwrap_or(mxd_sitl::config::DEFAULT_BOOT_UNIX_US),
-            };
-            let sim = mxd_sitl::spawn(sim_config, Endpoint::UdpIn("127.0.0.1:0".parse()?)).await?;
-            let spec = ConnectionSpec::parse(&format!("udpout:{}", sim.local_addr()))?;
-            (Some(sim), spec)
-        }
-    };
+    let (sim, connection) = start_vehicle(&opts, &root).await?;
     let (connection, proxy) = match &opts.link_faults {
         Some(faults) => {
             let (connection, proxy) = through_proxy(&connection, faults).await?;
@@ -424,6 +404,35 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     Ok(result)
 }
 
+/// Our simulated vehicle, or the external SITL `--connect` names (then
+/// `None`); returns it and the connection mxd uses.
+async fn start_vehicle(
+    opts: &SitlOptions,
+    root: &Path,
+) -> Result<(Option<mxd_sitl::SimHandle>, ConnectionSpec)> {
+    Ok(match &opts.connect {
+        Some(spec) => (None, ConnectionSpec::parse(spec)?),
+        None => {
+            let sim_config = SimConfig {
+                profile: opts.vehicle.profile(),
+                timing: opts.timing,
+                speedup: opts.speedup,
+                seed: opts.seed,
+                home: mxd_sitl::GeoPoint::CMAC,
+                scenario: scenario_for(opts, root)?,
+                // GPS time from the host clock, as ArduPilot SITL does.
+                boot_unix_us: std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map(|d| d.as_micros() as u64)
+                    .unwrap_or(mxd_sitl::config::DEFAULT_BOOT_UNIX_US),
+            };
+            let sim = mxd_sitl::spawn(sim_config, Endpoint::UdpIn("127.0.0.1:0".parse()?)).await?;
+            let spec = ConnectionSpec::parse(&format!("udpout:{}", sim.local_addr()))?;
+            (Some(sim), spec)
+        }
+    })
+}
+
 /// Puts a lossy proxy in front of the vehicle `connection` reaches;
 /// returns the connection mxd uses instead.
 async fn through_proxy(
@@ -468,82 +477,173 @@ async fn through_proxy(
 
 /// Plays the operator console and watches the flight until it ends.
 async fn supervise(
-    mut flight: Flight,
+    flight: Flight,
     mission: &Mission,
     variant: Variant,
     opts: &SitlOptions,
     clock: ShellClock,
     proxy: Option<&ProxyHandle>,
 ) -> Result<FlightResult> {
-    let mut plan: MissionPlan = build_plan(mission, variant);
-    // The waypoints the plan flies to; a landing ends the flight instead.
-    let planned: Vec<u32> = mission
-        .waypoints
-        .iter()
-        .map(|w| w.id)
-        .filter(|id| plan.items.iter().any(|i| i.waypoint_id() == Some(*id)))
-        .collect();
-    let (observer, mut link_events) = mpsc::unbounded_channel();
+    let (observer, link_events) = mpsc::unbounded_channel();
     flight
         .link
         .cast(LinkMsg::Observe(observer))
         .context("observing the link")?;
-
-    let mut timeline = vec![TimelineEntry {
-        t_ms: 0,
-        state: FlightState::Disconnected,
-    }];
-    let mut reached: Vec<u32> = Vec::new();
-    let mut commands = Vec::new();
-    let mut track: Vec<TrackPoint> = Vec::new();
-    let mut link_up = false;
-    let mut params_set = false;
-    let mut hints_sent: Vec<usize> = Vec::new();
-    // Waypoints newly reached this tick, for the outage triggers.
-    let mut on_reached: Vec<u32> = Vec::new();
-    let mut outages_started: Vec<(usize, tokio::time::Instant)> = Vec::new();
-    let mut progress = MissionProgress::default();
+    let mut watch = Watch::new(flight, link_events, mission, variant, opts, clock, proxy);
     let mut ticker = tokio::time::interval(Duration::from_millis(100));
-    let started = tokio::time::Instant::now();
-    let mut last_heartbeat: Option<tokio::time::Instant> = None;
-    let mut last_status: Option<tokio::time::Instant> = None;
-    let mut halted: Option<(String, tokio::time::Instant)> = None;
-    let mut hinted = false;
-
     let outcome = loop {
         ticker.tick().await;
         let wall = tokio::time::Instant::now();
-        if last_heartbeat.is_none_or(|t| wall - t >= Duration::from_secs(1)) {
-            last_heartbeat = Some(wall);
-            let _ = flight
-                .executor
-                .cast(ExecutorMsg::Event(Event::OperatorHeartbeat));
+        watch.heartbeat(wall);
+        watch.read_notices();
+        watch.read_link_events();
+        watch.bench_setup();
+        let telemetry = watch.flight.telemetry.borrow().clone();
+        watch.follow_mission_current(&telemetry);
+        watch.play_outages(wall);
+        watch.record_track(&telemetry);
+        if let Some(outcome) = watch.ended(wall) {
+            break outcome;
         }
-        while let Ok(notice) = flight.notices.try_recv() {
-            if let Command::Alert(alert) = &notice.command
-                && alert.kind == AlertKind::BitDegraded
-                && !opts.acknowledge_degraded
-                && !hinted
-            {
-                hinted = true;
+        watch.status(wall, &telemetry).await;
+    };
+    Ok(watch.finish(outcome).await)
+}
+
+/// The runner's view of one flight while it flies: what it has seen, and
+/// what the scripted operator has done.
+struct Watch<'a> {
+    flight: Flight,
+    link_events: mpsc::UnboundedReceiver<LinkEvent>,
+    opts: &'a SitlOptions,
+    clock: ShellClock,
+    proxy: Option<&'a ProxyHandle>,
+    /// The plan the vehicle holds (each upload replaces it), and its
+    /// progress as MISSION_CURRENT shows it.
+    plan: MissionPlan,
+    progress: MissionProgress,
+    /// The mission's waypoints the plan flies to; a landing ends the flight
+    /// instead.
+    planned: Vec<u32>,
+    seen: Seen,
+    /// Waypoints newly reached this tick, for the outage triggers.
+    on_reached: Vec<u32>,
+    link_up: bool,
+    script: Script,
+    started: tokio::time::Instant,
+    last_heartbeat: Option<tokio::time::Instant>,
+    last_status: Option<tokio::time::Instant>,
+    /// The executor's halt reason, and when the runner saw it.
+    halted: Option<(String, tokio::time::Instant)>,
+}
+
+/// What the flight produced, for its result.
+struct Seen {
+    timeline: Vec<TimelineEntry>,
+    /// Mission waypoints in the order reached.
+    reached: Vec<u32>,
+    commands: Vec<(u64, Command)>,
+    track: Vec<TrackPoint>,
+}
+
+/// The scripted operator's acts so far.
+#[derive(Default)]
+struct Script {
+    /// The bench set-up was started.
+    params_set: bool,
+    /// Indices into `SitlOptions::hints`.
+    hints_sent: Vec<usize>,
+    /// Indices into `LinkFaults::outages`, with when each started.
+    outages_started: Vec<(usize, tokio::time::Instant)>,
+    /// The DEGRADED hint was printed.
+    hinted: bool,
+}
+
+impl<'a> Watch<'a> {
+    fn new(
+        flight: Flight,
+        link_events: mpsc::UnboundedReceiver<LinkEvent>,
+        mission: &Mission,
+        variant: Variant,
+        opts: &'a SitlOptions,
+        clock: ShellClock,
+        proxy: Option<&'a ProxyHandle>,
+    ) -> Watch<'a> {
+        let plan: MissionPlan = build_plan(mission, variant);
+        let planned: Vec<u32> = mission
+            .waypoints
+            .iter()
+            .map(|w| w.id)
+            .filter(|id| plan.items.iter().any(|i| i.waypoint_id() == Some(*id)))
+            .collect();
+        Watch {
+            flight,
+            link_events,
+            opts,
+            clock,
+            proxy,
+            plan,
+            progress: MissionProgress::default(),
+            planned,
+            seen: Seen {
+                timeline: vec![TimelineEntry {
+                    t_ms: 0,
+                    state: FlightState::Disconnected,
+                }],
+                reached: Vec::new(),
+                commands: Vec::new(),
+                track: Vec::new(),
+            },
+            on_reached: Vec::new(),
+            link_up: false,
+            script: Script::default(),
+            started: tokio::time::Instant::now(),
+            last_heartbeat: None,
+            last_status: None,
+            halted: None,
+        }
+    }
+
+    fn seconds(&self) -> f64 {
+        self.clock.now().as_ms() as f64 / 1000.0
+    }
+
+    fn to_executor(&self, event: Event) {
+        let _ = self.flight.executor.cast(ExecutorMsg::Event(event));
+    }
+
+    /// A ground-station heartbeat every second, for the lost-link ladder.
+    fn heartbeat(&mut self, wall: tokio::time::Instant) {
+        if self
+            .last_heartbeat
+            .is_none_or(|t| wall - t >= Duration::from_secs(1))
+        {
+            self.last_heartbeat = Some(wall);
+            self.to_executor(Event::OperatorHeartbeat);
+        }
+    }
+
+    /// The executor's notices: the DEGRADED BIT answered (or the hint
+    /// printed), states, uploads and alerts recorded and printed.
+    fn read_notices(&mut self) {
+        let opts = self.opts;
+        while let Ok(notice) = self.flight.notices.try_recv() {
+            let degraded = matches!(&notice.command,
+                Command::Alert(alert) if alert.kind == AlertKind::BitDegraded);
+            if degraded && !opts.acknowledge_degraded && !self.script.hinted {
+                self.script.hinted = true;
                 println!("{DEGRADED_HINT}");
             }
-            if opts.acknowledge_degraded
-                && let Command::Alert(alert) = &notice.command
-                && alert.kind == AlertKind::BitDegraded
-            {
-                let _ =
-                    flight
-                        .executor
-                        .cast(ExecutorMsg::Event(Event::Operator(OperatorCommand {
-                            operator_id: "sitl-runner".to_string(),
-                            rationale: "scripted operator: accepts the DEGRADED BIT".to_string(),
-                            action: OperatorAction::AcknowledgeDegraded,
-                        })));
+            if degraded && opts.acknowledge_degraded {
+                self.to_executor(Event::Operator(OperatorCommand {
+                    operator_id: "sitl-runner".to_string(),
+                    rationale: "scripted operator: accepts the DEGRADED BIT".to_string(),
+                    action: OperatorAction::AcknowledgeDegraded,
+                }));
             }
             match &notice.command {
                 Command::StateChanged { to, at, .. } => {
-                    timeline.push(TimelineEntry {
+                    self.seen.timeline.push(TimelineEntry {
                         t_ms: at.as_ms(),
                         state: *to,
                     });
@@ -555,8 +655,8 @@ async fn supervise(
                     }
                 }
                 Command::UploadMission { plan: new_plan, .. } => {
-                    plan = (**new_plan).clone();
-                    progress = MissionProgress::default();
+                    self.plan = (**new_plan).clone();
+                    self.progress = MissionProgress::default();
                 }
                 Command::Alert(alert) if opts.progress => {
                     println!(
@@ -575,181 +675,234 @@ async fn supervise(
                 }
                 _ => {}
             }
-            commands.push((notice.at.as_ms(), notice.command));
+            self.seen.commands.push((notice.at.as_ms(), notice.command));
         }
-        while let Ok(event) = link_events.try_recv() {
+    }
+
+    /// Counts `id` reached; false if it already was.
+    fn reach(&mut self, id: u32) -> bool {
+        if self.seen.reached.contains(&id) {
+            return false;
+        }
+        self.seen.reached.push(id);
+        self.on_reached.push(id);
+        true
+    }
+
+    /// The link's events: waypoints reached (and the hints they trigger),
+    /// the autopilot's messages, the link going up and down.
+    fn read_link_events(&mut self) {
+        while let Ok(event) = self.link_events.try_recv() {
             match event {
                 LinkEvent::WaypointReached { plan_index } => {
-                    let id = reached_navigation_index(&plan, plan_index, progress.current)
-                        .and_then(|i| plan.items.get(usize::from(i)))
-                        .and_then(|item| item.waypoint_id());
+                    let id =
+                        reached_navigation_index(&self.plan, plan_index, self.progress.current)
+                            .and_then(|i| self.plan.items.get(usize::from(i)))
+                            .and_then(|item| item.waypoint_id());
                     if let Some(id) = id
-                        && !reached.contains(&id)
+                        && self.reach(id)
                     {
-                        reached.push(id);
-                        on_reached.push(id);
-                        for (n, hint) in opts.hints.iter().enumerate() {
-                            if hint.after_waypoint == id && !hints_sent.contains(&n) {
-                                hints_sent.push(n);
-                                let _ = flight.executor.cast(ExecutorMsg::Event(
-                                    Event::MiddleWaypointHint {
-                                        hint_id: n as u64 + 1,
-                                        target: hint.target,
-                                    },
-                                ));
-                            }
-                        }
+                        self.send_hints(id);
                     }
                 }
-                LinkEvent::StatusText { text, .. } if opts.progress => {
-                    println!(
-                        "[{:>7.1} s] autopilot: {text}",
-                        clock.now().as_ms() as f64 / 1000.0
-                    );
+                LinkEvent::StatusText { text, .. } if self.opts.progress => {
+                    println!("[{:>7.1} s] autopilot: {text}", self.seconds());
                 }
-                LinkEvent::Up { .. } => link_up = true,
-                LinkEvent::Lost => link_up = false,
+                LinkEvent::Up { .. } => self.link_up = true,
+                LinkEvent::Lost => self.link_up = false,
                 _ => {}
             }
         }
-        // The link can be up before this observer was attached, so the
-        // bench set-up keys off the link state, not the Up event.
-        if !params_set && flight.link_handle.link_state().borrow().up {
-            params_set = true;
-            if !opts.vehicle_params.is_empty() {
+    }
+
+    /// The operator's middle-waypoint hints triggered by waypoint `id`.
+    fn send_hints(&mut self, id: u32) {
+        for (n, hint) in self.opts.hints.iter().enumerate() {
+            if hint.after_waypoint == id && !self.script.hints_sent.contains(&n) {
+                self.script.hints_sent.push(n);
+                self.to_executor(Event::MiddleWaypointHint {
+                    hint_id: n as u64 + 1,
+                    target: hint.target,
+                });
+            }
+        }
+    }
+
+    /// The vehicle's parameters, once the link is up. The link can be up
+    /// before this observer was attached, so the bench set-up keys off the
+    /// link state, not the Up event.
+    fn bench_setup(&mut self) {
+        if !self.script.params_set && self.flight.link_handle.link_state().borrow().up {
+            self.script.params_set = true;
+            if !self.opts.vehicle_params.is_empty() {
                 tokio::spawn(set_vehicle_params(
-                    flight.link_handle.clone(),
-                    opts.vehicle_params.clone(),
-                    opts.progress,
+                    self.flight.link_handle.clone(),
+                    self.opts.vehicle_params.clone(),
+                    self.opts.progress,
                 ));
             }
         }
-        let telemetry = flight.telemetry.borrow().clone();
-        // A MISSION_ITEM_REACHED lost on the link (ArduPilot sends each
-        // once) still shows as MISSION_CURRENT moving past the item.
-        for id in progress.passed(&plan, telemetry.mission_current) {
-            if !reached.contains(&id) {
-                reached.push(id);
-                on_reached.push(id);
-            }
+    }
+
+    /// A MISSION_ITEM_REACHED lost on the link (ArduPilot sends each once)
+    /// still shows as MISSION_CURRENT moving past the item.
+    fn follow_mission_current(&mut self, telemetry: &Telemetry) {
+        for id in self.progress.passed(&self.plan, telemetry.mission_current) {
+            self.reach(id);
         }
-        if let (Some(proxy), Some(faults)) = (proxy, &opts.link_faults) {
-            for id in on_reached.drain(..) {
+    }
+
+    /// The scripted link outages: each started by its waypoint, ended after
+    /// its duration.
+    fn play_outages(&mut self, wall: tokio::time::Instant) {
+        if let (Some(proxy), Some(faults)) = (self.proxy, &self.opts.link_faults) {
+            for id in std::mem::take(&mut self.on_reached) {
                 for (n, outage) in faults.outages.iter().enumerate() {
-                    if outage.after_waypoint == id && !outages_started.iter().any(|(i, _)| *i == n)
+                    if outage.after_waypoint == id
+                        && !self.script.outages_started.iter().any(|(i, _)| *i == n)
                     {
                         proxy.set_outage(true);
-                        outages_started.push((n, wall));
-                        if opts.progress {
+                        self.script.outages_started.push((n, wall));
+                        if self.opts.progress {
                             println!(
                                 "[{:>7.1} s] link outage for {:?}",
-                                clock.now().as_ms() as f64 / 1000.0,
+                                self.seconds(),
                                 outage.duration
                             );
                         }
                     }
                 }
             }
-            let ongoing = outages_started
+            let ongoing = self
+                .script
+                .outages_started
                 .iter()
                 .any(|(n, at)| wall - *at < faults.outages[*n].duration);
             if proxy.outage() && !ongoing {
                 proxy.set_outage(false);
             }
         }
-        on_reached.clear();
+        self.on_reached.clear();
+    }
+
+    /// A track point each time the vehicle moved a metre.
+    fn record_track(&mut self, telemetry: &Telemetry) {
         if let Some(p) = telemetry.position {
-            let moved = track.last().is_none_or(|last: &TrackPoint| {
+            let moved = self.seen.track.last().is_none_or(|last: &TrackPoint| {
                 let a = mxd_core::position::LatLon::new(last.lat_deg, last.lon_deg);
                 a.distance_m(&mxd_core::position::LatLon::new(p.lat_deg, p.lon_deg)) > 1.0
                     || (last.alt_rel_m - p.alt_rel_m).abs() > 1.0
             });
             if moved {
-                track.push(TrackPoint {
-                    t_ms: clock.now().as_ms(),
+                self.seen.track.push(TrackPoint {
+                    t_ms: self.clock.now().as_ms(),
                     lat_deg: p.lat_deg,
                     lon_deg: p.lon_deg,
                     alt_rel_m: p.alt_rel_m,
                 });
             }
         }
+    }
 
-        let state = timeline
+    fn state(&self) -> FlightState {
+        self.seen
+            .timeline
             .last()
             .map(|e| e.state)
-            .unwrap_or(FlightState::Disconnected);
+            .unwrap_or(FlightState::Disconnected)
+    }
+
+    /// How the flight ended, once it has: DONE, a flight actor stopped, a
+    /// halt watched for long enough, or the runner's timeout.
+    fn ended(&self, wall: tokio::time::Instant) -> Option<Outcome> {
+        let state = self.state();
         if state == FlightState::Done {
-            break if let Some((reason, _)) = &halted {
+            return Some(if let Some((reason, _)) = &self.halted {
                 Outcome::Halted(reason.clone())
-            } else if reached
+            } else if self
+                .seen
+                .reached
                 .iter()
-                .filter(|id| planned.contains(id))
-                .eq(planned.iter())
+                .filter(|id| self.planned.contains(id))
+                .eq(self.planned.iter())
             {
                 // Middle waypoints an operator added are flown on the way;
                 // the mission's own are what must all be reached, in order.
                 Outcome::Completed
             } else {
                 Outcome::MissedWaypoints {
-                    reached: reached.clone(),
-                    planned: planned.clone(),
+                    reached: self.seen.reached.clone(),
+                    planned: self.planned.clone(),
                 }
-            };
+            });
         }
-        if let Some(reason) = flight.stop_reason.lock().ok().and_then(|r| r.clone()) {
-            break Outcome::Stopped(reason);
+        if let Some(reason) = self.flight.stop_reason.lock().ok().and_then(|r| r.clone()) {
+            return Some(Outcome::Stopped(reason));
         }
-        if let Some((reason, since)) = &halted
-            && wall - *since >= opts.watch_after_halt
+        if let Some((reason, since)) = &self.halted
+            && wall - *since >= self.opts.watch_after_halt
         {
-            break Outcome::Halted(reason.clone());
+            return Some(Outcome::Halted(reason.clone()));
         }
-        if wall - started > opts.timeout {
-            break Outcome::TimedOut { state };
+        if wall - self.started > self.opts.timeout {
+            return Some(Outcome::TimedOut { state });
         }
-        if last_status.is_none_or(|t| wall - t >= Duration::from_secs(1)) {
-            last_status = Some(wall);
-            if let Ok(metrics) = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000)
-                && halted.is_none()
+        None
+    }
+
+    /// Every second: whether the executor halted, and the progress line.
+    async fn status(&mut self, wall: tokio::time::Instant, telemetry: &Telemetry) {
+        if self
+            .last_status
+            .is_none_or(|t| wall - t >= Duration::from_secs(1))
+        {
+            self.last_status = Some(wall);
+            if let Ok(metrics) = call_t!(self.flight.executor, ExecutorMsg::Metrics, 1_000)
+                && self.halted.is_none()
                 && let Some(reason) = metrics.halted
             {
-                halted = Some((reason, wall));
+                self.halted = Some((reason, wall));
             }
-            if opts.progress {
+            if self.opts.progress {
                 println!(
                     "{}",
                     progress_line(
-                        clock,
-                        state,
-                        reached.len(),
-                        planned.len(),
-                        &telemetry,
-                        link_up
+                        self.clock,
+                        self.state(),
+                        self.seen.reached.len(),
+                        self.planned.len(),
+                        telemetry,
+                        self.link_up
                     )
                 );
             }
         }
-    };
-    let metrics = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000).ok();
-    let flown = call_t!(flight.executor, ExecutorMsg::Flown, 1_000).ok();
-    let final_telemetry = flight.telemetry.borrow().clone();
-    let link_stats = flight.link_handle.stats();
-    flight.stop().await;
-    Ok(FlightResult {
-        outcome,
-        timeline,
-        waypoints_reached: reached,
-        commands,
-        metrics,
-        final_telemetry,
-        track,
-        link_stats,
-        sim: None,
-        proxy_stats: None,
-        report_dir: PathBuf::new(),
-        flown,
-        safety: None,
-    })
+    }
+
+    /// The executor's last word, and the flight stopped.
+    async fn finish(self, outcome: Outcome) -> FlightResult {
+        let flight = self.flight;
+        let metrics = call_t!(flight.executor, ExecutorMsg::Metrics, 1_000).ok();
+        let flown = call_t!(flight.executor, ExecutorMsg::Flown, 1_000).ok();
+        let final_telemetry = flight.telemetry.borrow().clone();
+        let link_stats = flight.link_handle.stats();
+        flight.stop().await;
+        FlightResult {
+            outcome,
+            timeline: self.seen.timeline,
+            waypoints_reached: self.seen.reached,
+            commands: self.seen.commands,
+            metrics,
+            final_telemetry,
+            track: self.seen.track,
+            link_stats,
+            sim: None,
+            proxy_stats: None,
+            report_dir: PathBuf::new(),
+            flown,
+            safety: None,
+        }
+    }
 }
 
 /// The runner's bench set-up: sets each parameter and says what the
