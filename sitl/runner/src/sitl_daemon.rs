@@ -92,171 +92,45 @@ fn daemon_binary() -> Result<PathBuf> {
 const RUN_MARKER: &str = ".mxd-sitl-run";
 
 pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
-    let scenario = match &opts.scenario {
-        Some(name) => {
-            let path = crate::sitl_scenario::resolve(&opts.root, name)?;
-            let scenario = crate::sitl_scenario::load(&path)?;
-            Some((path, scenario))
-        }
-        None => None,
-    };
-    let data = match (&opts.data_dir, &scenario) {
-        (Some(dir), _) => dir.clone(),
-        (None, Some((path, _))) => opts.root.join("flights").join(
-            path.file_stem()
-                .map_or("scenario".into(), |s| s.to_string_lossy().into_owned()),
-        ),
-        (None, None) => opts.root.join("flights/daemon"),
-    };
-    fresh_run_dir(&data)?;
-    let mission = scenario
-        .as_ref()
-        .and_then(|(_, s)| s.mission.as_ref())
-        .map(|m| opts.root.join(m));
-    let config = write_config(
-        &opts.root,
-        &data,
-        scenario.as_ref().map(|(_, s)| s),
-        opts.config_overlay.as_deref(),
-    )?;
-    let signing_key = if opts.signing {
-        Some(with_signing_key(&config, &data)?)
-    } else {
-        None
-    };
-    let loaded = mxd::load::load(&config, mission.as_deref())?;
-    // The plain run keeps the configuration's well-known ports (the README
-    // watches them); a scenario takes free ones so runs can share a machine.
-    let (operator_listen, health) =
-        if let (Some(op), Some(health)) = (&opts.operator_listen, &opts.health_listen) {
-            (op.clone(), health.clone())
-        } else if scenario.is_some() {
-            (free_tcp_port()?, "127.0.0.1:0".to_string())
-        } else {
-            let operator = loaded
-                .config
-                .operator
-                .as_ref()
-                .and_then(|t| t.get("listen"))
-                .and_then(|v| v.as_str())
-                .unwrap_or("127.0.0.1:7700")
-                .to_string();
-            (operator, loaded.config.health.listen.clone())
-        };
-    let url = format!("ws://{operator_listen}/");
-
+    let run = Prepared::new(&opts)?;
     let ground = mxd_ground::GroundServer::start(mxd_ground::GroundConfig::loopback(
-        data.join("ground.sqlite"),
+        run.data.join("ground.sqlite"),
     ))
     .await
     .context("starting the ground server")?;
     println!(
         "mxd sitl: ground server at {} ({})",
         ground.base_url(),
-        data.join("ground.sqlite").display()
+        run.data.join("ground.sqlite").display()
     );
     let home = mxd_sitl::GeoPoint::CMAC;
-    let mxd_udp = free_udp_port()?;
-    let endpoint = if opts.link_udpin {
-        Endpoint::UdpOut(mxd_udp)
-    } else {
-        Endpoint::UdpIn("127.0.0.1:0".parse()?)
-    };
-    let sim = mxd_sitl::spawn(
-        SimConfig {
-            profile: mxd_sitl::Profile::ArduCopter,
-            timing: Timing::ArduPilot,
-            speedup: opts.speedup,
-            seed: 1,
-            home,
-            scenario: Default::default(),
-            boot_unix_us: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_micros() as u64),
-        },
-        endpoint,
-    )
-    .await?;
-    if let Some(key) = &signing_key {
-        sim.setup_signing(*key.bytes(), mxd_link::signing::timestamp_now())
-            .await;
-        println!("mxd sitl: MAVLink 2 signing on (key set on the vehicle)");
-    }
-    let connect = if opts.link_udpin {
-        println!("mxd sitl: autopilot link udpin:{mxd_udp} (the daemon listens)");
-        format!("udpin:{mxd_udp}")
-    } else {
-        format!("udpout:{}", sim.local_addr())
-    };
-    println!(
-        "mxd sitl: simulated ArduCopter at {} ({}x)",
-        sim.local_addr(),
-        opts.speedup
-    );
-    let feed = match scenario {
+    let (sim, connect) = start_vehicle(&opts, home, run.signing_key.as_ref()).await?;
+    let feed = match run.scenario {
         Some(_) => Some(free_udp_port()?),
         None => None,
     };
-    let exe = daemon_binary()?;
-    let log_path = data.join("mxd.log");
-    let log = std::fs::File::create(&log_path)?;
-    let mut command = tokio::process::Command::new(exe);
-    command
-        .args(["run", "--sitl", "--log-format", "json", "--config"])
-        .arg(&config)
-        .args(["--connect", &connect, "--data-dir"])
-        .arg(&data)
-        .arg("--map-objects")
-        .arg(opts.root.join("config/map-objects.json"))
-        .args(["--ground-server", &ground.base_url()])
-        .args(["--operator-listen", &operator_listen])
-        .args(["--health-listen", &health]);
-    if let Some(mission) = &mission {
-        command.arg("--mission").arg(mission);
-    }
-    if let Some(feed) = feed {
-        command.args(["--scan-feed", &feed.to_string()]);
-    }
-    let mut daemon = command
-        .stdout(Stdio::null())
-        .stderr(log)
-        .kill_on_drop(true)
-        .spawn()
-        .context("starting mxd run")?;
-    println!(
-        "mxd sitl: daemon pid {} (log {})",
-        daemon.id().unwrap_or(0),
-        log_path.display()
-    );
-    println!(
-        "mxd sitl: watch live:  cargo run -p mxd-operator -- watch {url} --operator {OPERATOR} --key config/sitl-operator.key"
-    );
-    if scenario.is_none() {
-        println!(
-            "mxd sitl: health:      curl http://{health}/health   metrics: curl http://{health}/metrics"
-        );
-    }
+    let (mut daemon, log_path) = start_daemon(&opts, &run, &ground, &connect, feed)?;
 
     let mut console = match &opts.console {
-        Some(listen) => Some(start_console(&opts.root, &data, &url, listen).await?),
+        Some(listen) => Some(start_console(&opts.root, &run.data, &run.url, listen).await?),
         None => None,
     };
-    let result = match (&scenario, feed) {
+    let result = match (&run.scenario, feed) {
         (Some((path, s)), Some(feed)) => {
             println!("mxd sitl: scenario {}: {}", path.display(), s.description);
             let play = Targets {
                 opts: &opts,
                 scenario: s,
-                mission: &loaded.mission,
+                mission: &run.loaded.mission,
                 home,
                 sim: &sim,
                 feed,
                 ground: &ground,
             };
-            script_targets(play, &url, &data).await
+            script_targets(play, &run.url, &run.data).await
         }
-        _ if console.is_some() => script_console(&opts, &url, &data).await,
-        _ => script(&opts, &url, &data, &ground).await,
+        _ if console.is_some() => script_console(&opts, &run.url, &run.data).await,
+        _ => script(&opts, &run.url, &run.data, &ground).await,
     };
     if console.is_some() {
         // Long enough for the person at the console to see DONE arrive.
@@ -278,6 +152,205 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         Err(e) => bail!("{e:#} (the daemon's log: {})", log_path.display()),
     };
     println!("mxd sitl: daemon exited with {status} after SIGTERM");
+    verify_audit(&run.data)?;
+    println!("mxd sitl: {summary}");
+    if let Some(c) = console.as_mut() {
+        let _ = c.kill().await;
+    }
+    judge_safety(&run.data, &run.loaded, opts.speedup)?;
+    if status.code() != Some(0) {
+        bail!("mxd run exited with {status}");
+    }
+    Ok(())
+}
+
+/// A run's folder, configuration and addresses, before anything starts.
+struct Prepared {
+    /// The target scenario's file and contents, for a scenario run.
+    scenario: Option<(PathBuf, crate::sitl_scenario::TargetScenario)>,
+    data: PathBuf,
+    /// The scenario's mission, instead of the configuration's.
+    mission: Option<PathBuf>,
+    config: PathBuf,
+    signing_key: Option<mxd_link::signing::SigningKey>,
+    loaded: mxd::load::Loaded,
+    operator_listen: String,
+    health: String,
+    /// The operator link's URL.
+    url: String,
+}
+
+impl Prepared {
+    fn new(opts: &SitlDaemonOptions) -> Result<Prepared> {
+        let scenario = match &opts.scenario {
+            Some(name) => {
+                let path = crate::sitl_scenario::resolve(&opts.root, name)?;
+                let scenario = crate::sitl_scenario::load(&path)?;
+                Some((path, scenario))
+            }
+            None => None,
+        };
+        let data = match (&opts.data_dir, &scenario) {
+            (Some(dir), _) => dir.clone(),
+            (None, Some((path, _))) => opts.root.join("flights").join(
+                path.file_stem()
+                    .map_or("scenario".into(), |s| s.to_string_lossy().into_owned()),
+            ),
+            (None, None) => opts.root.join("flights/daemon"),
+        };
+        fresh_run_dir(&data)?;
+        let mission = scenario
+            .as_ref()
+            .and_then(|(_, s)| s.mission.as_ref())
+            .map(|m| opts.root.join(m));
+        let config = write_config(
+            &opts.root,
+            &data,
+            scenario.as_ref().map(|(_, s)| s),
+            opts.config_overlay.as_deref(),
+        )?;
+        let signing_key = if opts.signing {
+            Some(with_signing_key(&config, &data)?)
+        } else {
+            None
+        };
+        let loaded = mxd::load::load(&config, mission.as_deref())?;
+        // The plain run keeps the configuration's well-known ports (the
+        // README watches them); a scenario takes free ones so runs can
+        // share a machine.
+        let (operator_listen, health) =
+            if let (Some(op), Some(health)) = (&opts.operator_listen, &opts.health_listen) {
+                (op.clone(), health.clone())
+            } else if scenario.is_some() {
+                (free_tcp_port()?, "127.0.0.1:0".to_string())
+            } else {
+                let operator = loaded
+                    .config
+                    .operator
+                    .as_ref()
+                    .and_then(|t| t.get("listen"))
+                    .and_then(|v| v.as_str())
+                    .unwrap_or("127.0.0.1:7700")
+                    .to_string();
+                (operator, loaded.config.health.listen.clone())
+            };
+        let url = format!("ws://{operator_listen}/");
+        Ok(Prepared {
+            scenario,
+            data,
+            mission,
+            config,
+            signing_key,
+            loaded,
+            operator_listen,
+            health,
+            url,
+        })
+    }
+}
+
+/// The simulated ArduCopter (signing set on it first when asked); returns
+/// it and the connection string the daemon uses.
+async fn start_vehicle(
+    opts: &SitlDaemonOptions,
+    home: mxd_sitl::GeoPoint,
+    signing_key: Option<&mxd_link::signing::SigningKey>,
+) -> Result<(mxd_sitl::SimHandle, String)> {
+    let mxd_udp = free_udp_port()?;
+    let endpoint = if opts.link_udpin {
+        Endpoint::UdpOut(mxd_udp)
+    } else {
+        Endpoint::UdpIn("127.0.0.1:0".parse()?)
+    };
+    let sim = mxd_sitl::spawn(
+        SimConfig {
+            profile: mxd_sitl::Profile::ArduCopter,
+            timing: Timing::ArduPilot,
+            speedup: opts.speedup,
+            seed: 1,
+            home,
+            scenario: Default::default(),
+            boot_unix_us: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_micros() as u64),
+        },
+        endpoint,
+    )
+    .await?;
+    if let Some(key) = signing_key {
+        sim.setup_signing(*key.bytes(), mxd_link::signing::timestamp_now())
+            .await;
+        println!("mxd sitl: MAVLink 2 signing on (key set on the vehicle)");
+    }
+    let connect = if opts.link_udpin {
+        println!("mxd sitl: autopilot link udpin:{mxd_udp} (the daemon listens)");
+        format!("udpin:{mxd_udp}")
+    } else {
+        format!("udpout:{}", sim.local_addr())
+    };
+    println!(
+        "mxd sitl: simulated ArduCopter at {} ({}x)",
+        sim.local_addr(),
+        opts.speedup
+    );
+    Ok((sim, connect))
+}
+
+/// `mxd run` as a child process, its log in the run's folder; says how to
+/// watch it. Returns the process and its log's path.
+fn start_daemon(
+    opts: &SitlDaemonOptions,
+    run: &Prepared,
+    ground: &mxd_ground::GroundHandle,
+    connect: &str,
+    feed: Option<std::net::SocketAddr>,
+) -> Result<(tokio::process::Child, PathBuf)> {
+    let exe = daemon_binary()?;
+    let log_path = run.data.join("mxd.log");
+    let log = std::fs::File::create(&log_path)?;
+    let mut command = tokio::process::Command::new(exe);
+    command
+        .args(["run", "--sitl", "--log-format", "json", "--config"])
+        .arg(&run.config)
+        .args(["--connect", connect, "--data-dir"])
+        .arg(&run.data)
+        .arg("--map-objects")
+        .arg(opts.root.join("config/map-objects.json"))
+        .args(["--ground-server", &ground.base_url()])
+        .args(["--operator-listen", &run.operator_listen])
+        .args(["--health-listen", &run.health]);
+    if let Some(mission) = &run.mission {
+        command.arg("--mission").arg(mission);
+    }
+    if let Some(feed) = feed {
+        command.args(["--scan-feed", &feed.to_string()]);
+    }
+    let daemon = command
+        .stdout(Stdio::null())
+        .stderr(log)
+        .kill_on_drop(true)
+        .spawn()
+        .context("starting mxd run")?;
+    println!(
+        "mxd sitl: daemon pid {} (log {})",
+        daemon.id().unwrap_or(0),
+        log_path.display()
+    );
+    println!(
+        "mxd sitl: watch live:  cargo run -p mxd-operator -- watch {} --operator {OPERATOR} --key config/sitl-operator.key",
+        run.url
+    );
+    if run.scenario.is_none() {
+        println!(
+            "mxd sitl: health:      curl http://{health}/health   metrics: curl http://{health}/metrics",
+            health = run.health
+        );
+    }
+    Ok((daemon, log_path))
+}
+
+/// The daemon's audit chain verifies; says how many lines it holds.
+fn verify_audit(data: &Path) -> Result<()> {
     let audit = data.join("operator/audit.jsonl");
     let verified = mxd_operator::verify_audit(&audit)
         .with_context(|| format!("verifying {}", audit.display()))?;
@@ -288,14 +361,6 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
         verified.accepted,
         verified.rejected
     );
-    println!("mxd sitl: {summary}");
-    if let Some(c) = console.as_mut() {
-        let _ = c.kill().await;
-    }
-    judge_safety(&data, &loaded, opts.speedup)?;
-    if status.code() != Some(0) {
-        bail!("mxd run exited with {status}");
-    }
     Ok(())
 }
 
