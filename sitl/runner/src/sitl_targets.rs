@@ -27,7 +27,7 @@ use mxd_sitl::{FlightMode, GeoPoint, Snapshot};
 use tokio::net::UdpSocket;
 use tokio::sync::watch;
 
-use crate::sitl_scenario::{DecisionAction, TargetScenario};
+use crate::sitl_scenario::{DecisionAction, DecisionScript, TargetScenario};
 use crate::station::{Station, accepted};
 
 /// How close (horizontally) the vehicle must come to count as over a point.
@@ -452,12 +452,18 @@ fn judge(
     ground: ObjectsInArea,
 ) -> Verdict {
     let mut v = Verdict::default();
-    let local = |lat: f64, lon: f64| to_local_m(&p.home, lat, lon);
-    let last_wp = p
-        .mission
-        .waypoints
-        .last()
-        .map(|w| local(w.location.lat_deg, w.location.lon_deg));
+    let j = Judge {
+        p,
+        detector,
+        o,
+        shown,
+        decided,
+        last_wp: p
+            .mission
+            .waypoints
+            .last()
+            .map(|w| to_local_m(&p.home, w.location.lat_deg, w.location.lon_deg)),
+    };
     v.say(format!(
         "detector: {} sightings in {} datagrams to {}, {} candidates shown",
         o.sent.len(),
@@ -465,9 +471,52 @@ fn judge(
         p.feed,
         shown.len()
     ));
-    let route_after = |v: &mut Verdict, from_s: f64, what: &str| {
-        let Some(wp) = last_wp else { return };
-        match reached(&o.samples, from_s, wp, REACH_M) {
+    let mut targets = Decisions::default();
+    for d in &p.scenario.decisions {
+        j.decision(&mut v, d, &mut targets);
+    }
+    for s in shown.iter().filter(|s| {
+        s.track_id
+            .is_none_or(|t| !p.scenario.decisions.iter().any(|d| d.track_id == t))
+    }) {
+        v.say(format!(
+            "candidate {} ({}) shown, no decision scripted",
+            s.candidate.candidate_id, s.candidate.class
+        ));
+    }
+    j.diff(&mut v, &targets);
+    j.ground_holds(&mut v, &ground, &targets);
+    v
+}
+
+/// Where the operator's accepted decisions put targets, in metres from home.
+#[derive(Default)]
+struct Decisions {
+    confirmed: Vec<(u64, (f64, f64))>,
+    rejected: Vec<(u64, (f64, f64))>,
+}
+
+/// What the judgement reads.
+struct Judge<'a> {
+    p: &'a Play<'a>,
+    detector: &'a Detector,
+    o: &'a Observed,
+    shown: &'a [Shown],
+    decided: &'a [Decided],
+    /// The route's last waypoint, in metres from home.
+    last_wp: Option<(f64, f64)>,
+}
+
+impl Judge<'_> {
+    fn local(&self, lat: f64, lon: f64) -> (f64, f64) {
+        to_local_m(&self.p.home, lat, lon)
+    }
+
+    /// After a detour (`what`, ended at `from_s`) the vehicle must fly the
+    /// rest of the route to its last waypoint.
+    fn route_after(&self, v: &mut Verdict, from_s: f64, what: &str) {
+        let Some(wp) = self.last_wp else { return };
+        match reached(&self.o.samples, from_s, wp, REACH_M) {
             Ok(t) => v.say(format!(
                 "after {what} the vehicle flew the rest of the route: last waypoint reached at t+{t:.1} s"
             )),
@@ -475,17 +524,20 @@ fn judge(
                 "after {what} the vehicle never reached the route's last waypoint (closest {best:.0} m)"
             )),
         }
-    };
-    let mut confirmed: Vec<(u64, (f64, f64))> = Vec::new();
-    let mut rejected: Vec<(u64, (f64, f64))> = Vec::new();
-    for d in &p.scenario.decisions {
+    }
+
+    /// One scripted decision: its target shown once, the decision sent and
+    /// accepted, and the vehicle doing what it asks.
+    fn decision(&self, v: &mut Verdict, d: &DecisionScript, targets: &mut Decisions) {
+        let (p, o) = (self.p, self.o);
         let class = p
             .scenario
             .targets
             .iter()
             .find(|t| t.track_id == d.track_id)
             .map_or("?", |t| t.class.as_str());
-        let shows: Vec<&Shown> = shown
+        let shows: Vec<&Shown> = self
+            .shown
             .iter()
             .filter(|s| s.track_id == Some(d.track_id))
             .collect();
@@ -495,7 +547,7 @@ fn judge(
                 "target {} ({class}) was never shown as a candidate ({sent} sightings sent)",
                 d.track_id
             ));
-            continue;
+            return;
         };
         if shows.len() > 1 {
             v.fail(format!(
@@ -508,7 +560,8 @@ fn judge(
             "target {} ({class}) shown as candidate {} at t+{:.1} s",
             d.track_id, show.candidate.candidate_id, show.t_s
         ));
-        let Some(dec) = decided
+        let Some(dec) = self
+            .decided
             .iter()
             .find(|x| x.track_id == d.track_id && x.action == d.action.as_str())
         else {
@@ -517,36 +570,36 @@ fn judge(
                 d.action.as_str(),
                 d.track_id
             ));
-            continue;
+            return;
         };
         if !dec.accepted {
             v.fail(format!(
                 "{} of target {} refused: {}",
                 dec.action, d.track_id, dec.reason
             ));
-            continue;
+            return;
         }
         v.say(format!(
             "{} of target {} accepted at t+{:.1} s",
             dec.action, d.track_id, dec.t_s
         ));
-        let at = dec.at.map(|(lat, lon)| local(lat, lon));
+        let at = dec.at.map(|(lat, lon)| self.local(lat, lon));
         match d.action {
             DecisionAction::Reject => {
                 if let Some(at) = at {
-                    rejected.push((d.track_id, at));
+                    targets.rejected.push((d.track_id, at));
                 }
             }
             DecisionAction::Confirm => {
-                let Some(at) = at else { continue };
-                confirmed.push((d.track_id, at));
+                let Some(at) = at else { return };
+                targets.confirmed.push((d.track_id, at));
                 match reached(&o.samples, dec.t_s, at, REACH_M) {
                     Ok(t) => {
                         v.say(format!(
                             "middle waypoint over target {} reached at t+{t:.1} s",
                             d.track_id
                         ));
-                        route_after(&mut v, t, "the middle waypoint");
+                        self.route_after(v, t, "the middle waypoint");
                     }
                     Err(best) => v.fail(format!(
                         "the vehicle never came within {REACH_M} m of the middle waypoint over target {} (closest {best:.0} m)",
@@ -556,80 +609,80 @@ fn judge(
             }
             DecisionAction::Follow => {
                 judge_follow(
-                    &mut v,
+                    v,
                     p,
-                    detector,
+                    self.detector,
                     o,
                     d.track_id,
                     dec,
-                    decided,
-                    &route_after,
+                    self.decided,
+                    &|v, from_s, what| self.route_after(v, from_s, what),
                 );
             }
         }
     }
-    for s in shown.iter().filter(|s| {
-        s.track_id
-            .is_none_or(|t| !p.scenario.decisions.iter().any(|d| d.track_id == t))
-    }) {
-        v.say(format!(
-            "candidate {} ({}) shown, no decision scripted",
-            s.candidate.candidate_id, s.candidate.class
-        ));
-    }
-    // The post-flight diff: delivered once, holding exactly the confirmed targets.
-    match p.ground.key_records() {
-        Err(e) => v.fail(format!("reading the ground server's records: {e}")),
-        Ok(records) => match records.as_slice() {
-            [r] if r.applications == 1 => {
-                let created = r.receipt.as_ref().map_or(0, |x| x.created);
-                v.say(format!(
-                    "post-flight diff {} received by the ground server: applied once ({} request(s)), {created} object(s) created",
-                    r.idempotency_key, r.requests
-                ));
-                if created as usize != confirmed.len() {
-                    v.fail(format!(
-                        "the diff created {created} object(s), but {} target(s) were confirmed",
-                        confirmed.len()
+
+    /// The post-flight diff: delivered once, holding exactly the confirmed
+    /// targets.
+    fn diff(&self, v: &mut Verdict, targets: &Decisions) {
+        match self.p.ground.key_records() {
+            Err(e) => v.fail(format!("reading the ground server's records: {e}")),
+            Ok(records) => match records.as_slice() {
+                [r] if r.applications == 1 => {
+                    let created = r.receipt.as_ref().map_or(0, |x| x.created);
+                    v.say(format!(
+                        "post-flight diff {} received by the ground server: applied once ({} request(s)), {created} object(s) created",
+                        r.idempotency_key, r.requests
                     ));
+                    if created as usize != targets.confirmed.len() {
+                        v.fail(format!(
+                            "the diff created {created} object(s), but {} target(s) were confirmed",
+                            targets.confirmed.len()
+                        ));
+                    }
                 }
+                [] => v.fail("the ground server never received the post-flight diff".into()),
+                many => v.fail(format!(
+                    "the ground server has {} diffs for one flight: {many:?}",
+                    many.len()
+                )),
+            },
+        }
+    }
+
+    /// The ground server holds every confirmed target as a confirmed map
+    /// object, and no rejected one.
+    fn ground_holds(&self, v: &mut Verdict, ground: &ObjectsInArea, targets: &Decisions) {
+        let near = |at: (f64, f64)| {
+            ground.objects.iter().find(|m| {
+                dist(self.local(m.position.lat, m.position.lon), at)
+                    <= self.p.scenario.scan.dedup_radius_m
+            })
+        };
+        for (track, at) in &targets.confirmed {
+            match near(*at) {
+                Some(m) if m.status == ObjectStatus::Confirmed => v.say(format!(
+                    "ground server holds target {track} as map object {} ({}, confirmed)",
+                    m.id, m.class
+                )),
+                Some(m) => v.fail(format!(
+                    "ground server holds target {track} as {:?}, not confirmed",
+                    m.status
+                )),
+                None => v.fail(format!(
+                    "the ground server has no map object at confirmed target {track}"
+                )),
             }
-            [] => v.fail("the ground server never received the post-flight diff".into()),
-            many => v.fail(format!(
-                "the ground server has {} diffs for one flight: {many:?}",
-                many.len()
-            )),
-        },
-    }
-    let near = |at: (f64, f64)| {
-        ground.objects.iter().find(|m| {
-            dist(local(m.position.lat, m.position.lon), at) <= p.scenario.scan.dedup_radius_m
-        })
-    };
-    for (track, at) in &confirmed {
-        match near(*at) {
-            Some(m) if m.status == ObjectStatus::Confirmed => v.say(format!(
-                "ground server holds target {track} as map object {} ({}, confirmed)",
-                m.id, m.class
-            )),
-            Some(m) => v.fail(format!(
-                "ground server holds target {track} as {:?}, not confirmed",
-                m.status
-            )),
-            None => v.fail(format!(
-                "the ground server has no map object at confirmed target {track}"
-            )),
+        }
+        for (track, at) in &targets.rejected {
+            if let Some(m) = near(*at) {
+                v.fail(format!(
+                    "rejected target {track} reached the ground server as {}",
+                    m.id
+                ));
+            }
         }
     }
-    for (track, at) in &rejected {
-        if let Some(m) = near(*at) {
-            v.fail(format!(
-                "rejected target {track} reached the ground server as {}",
-                m.id
-            ));
-        }
-    }
-    v
 }
 
 #[allow(clippy::too_many_arguments)]
