@@ -10,20 +10,22 @@
 //! supervisor. The rule (staleness, worst colour wins) is the core's; this
 //! actor only gathers and serves.
 //!
-//! What it computes goes three ways: peer colours to the executor (its
-//! health gate refuses to take off while a peer is red), colour changes to
-//! the operator (through the lossless event path), and a snapshot in a
-//! `watch` channel that the HTTP server reads, so a slow HTTP client never
-//! holds up the actor. `/health` is JSON, `/metrics` Prometheus text.
+//! What it computes goes two ways: a peer's colour change to whoever the
+//! tree wired up ([`HealthPeers::peer_changed`]: the executor, whose health
+//! gate refuses to take off while a peer is red, and the operator), and a
+//! snapshot in a `watch` channel that the HTTP server reads, so a slow HTTP
+//! client never holds up the actor. `/health` is JSON, `/metrics`
+//! Prometheus text.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::net::SocketAddr;
+use std::sync::Arc;
 use std::time::Duration;
 
-use mxd_core::executor::{Event, ExecutorMetrics};
+use mxd_core::executor::ExecutorMetrics;
 use mxd_core::health::{AggregateHealth, Component, ComponentHealth, HealthAggregate, HealthColor};
-use mxd_link::LinkStats;
+use mxd_link::{LinkHandle, LinkStats};
 use ractor::{Actor, ActorProcessingErr, ActorRef, RpcReplyPort, call_t};
 use serde::Serialize;
 use tokio::sync::watch;
@@ -32,9 +34,29 @@ use tokio::task::JoinHandle;
 use crate::clock::ShellClock;
 use crate::executor::ExecutorMsg;
 use crate::link::LinkMsg;
-use crate::operator::{BridgeEvent, OperatorMsg};
+use crate::mission::MissionMsg;
+use crate::operator::OperatorMsg;
+use crate::scan::ScanMsg;
 use crate::telemetry::TelemetryMsg;
-use crate::tree::Peers;
+
+/// What the aggregator needs of its siblings, wired up by the tree
+/// (`crate::peers::Peers`): each child's current address, looked up at
+/// every poll (`None`: not running now), and where its findings go.
+pub trait HealthPeers: Send + Sync + std::fmt::Debug + 'static {
+    fn executor(&self) -> Option<ActorRef<ExecutorMsg>>;
+    fn link(&self) -> Option<ActorRef<LinkMsg>>;
+    fn link_handle(&self) -> Option<LinkHandle>;
+    fn telemetry(&self) -> Option<ActorRef<TelemetryMsg>>;
+    fn operator(&self) -> Option<ActorRef<OperatorMsg>>;
+    fn scan(&self) -> Option<ActorRef<ScanMsg>>;
+    fn mission_client(&self) -> Option<ActorRef<MissionMsg>>;
+    /// Restarts per supervised child so far.
+    fn restarts(&self) -> BTreeMap<String, ChildRestarts>;
+    /// The HTTP server listens here.
+    fn serving_at(&self, addr: SocketAddr);
+    /// A component other than the executor changed colour.
+    fn peer_changed(&self, health: &ComponentHealth);
+}
 
 /// Messages the health aggregator accepts.
 #[derive(Debug)]
@@ -113,7 +135,7 @@ pub struct HealthSnapshot {
 /// How the aggregator runs.
 #[derive(Clone, Debug)]
 pub struct HealthArgs {
-    pub peers: Peers,
+    pub peers: Arc<dyn HealthPeers>,
     pub clock: ShellClock,
     /// The components it expects reports from, each with its deadline.
     pub expected: Vec<(Component, Duration)>,
@@ -178,7 +200,7 @@ impl Actor for HealthActor {
                     .await
                     .map_err(|e| format!("health.listen {addr}: {e}"))?;
                 let bound = listener.local_addr()?;
-                args.peers.set_health_addr(Some(bound));
+                args.peers.serving_at(bound);
                 tracing::info!(%bound, "health endpoints /health and /metrics");
                 Some(tokio::spawn(serve(listener, snapshot.subscribe())))
             }
@@ -244,8 +266,8 @@ impl Actor for HealthActor {
 }
 
 impl HealthState {
-    /// Recomputes, tells the executor and the operator what changed, and
-    /// refreshes the HTTP snapshot.
+    /// Recomputes, tells the peers what changed, and refreshes the HTTP
+    /// snapshot.
     fn publish(&mut self, now: mxd_core::time::MonoTime) {
         let health = self.aggregate.evaluate(now);
         for h in &health.components {
@@ -254,15 +276,10 @@ impl HealthState {
             }
             self.told.insert(h.component, h.color);
             if h.component != Component::Executor {
-                if let Some(executor) = self.args.peers.executor() {
-                    let _ = executor.cast(ExecutorMsg::Event(Event::PeerHealth(h.clone())));
-                }
                 if h.color != HealthColor::Green {
                     tracing::warn!(component = %h.component, color = %h.color, reason = h.reason.as_deref().unwrap_or(""), "health");
                 }
-                self.args
-                    .peers
-                    .tell_operator(BridgeEvent::Health(h.clone()));
+                self.args.peers.peer_changed(h);
             }
         }
         if self.told_overall != Some(health.overall) {
@@ -282,7 +299,7 @@ impl HealthState {
 
 /// Asks every running child for its health, each within half a poll
 /// interval; one that does not answer sends nothing.
-async fn poll(peers: Peers, health: ActorRef<HealthMsg>, interval: Duration) {
+async fn poll(peers: Arc<dyn HealthPeers>, health: ActorRef<HealthMsg>, interval: Duration) {
     let ms = u64::try_from((interval / 2).as_millis())
         .unwrap_or(500)
         .max(50);
@@ -323,14 +340,14 @@ async fn poll(peers: Peers, health: ActorRef<HealthMsg>, interval: Duration) {
         let _ = health.cast(HealthMsg::Report(h));
     }
     if let Some(scan) = peers.scan()
-        && call_t!(scan, crate::scan::ScanMsg::FeedStats, ms).is_ok()
+        && call_t!(scan, ScanMsg::FeedStats, ms).is_ok()
     {
         let _ = health.cast(HealthMsg::Report(ComponentHealth::green(
             Component::ScanController,
         )));
     }
     if let Some(mc) = peers.mission_client()
-        && let Ok(pending) = call_t!(mc, crate::mission::MissionMsg::Pending, ms)
+        && let Ok(pending) = call_t!(mc, MissionMsg::Pending, ms)
     {
         // A diff given up on waits for the next start: worth a look, not a
         // reason to stop flying.
@@ -398,163 +415,12 @@ fn color_value(c: HealthColor) -> u8 {
 /// The snapshot in Prometheus text exposition format.
 pub fn prometheus_text(s: &HealthSnapshot) -> String {
     let mut o = String::new();
-    let family = |o: &mut String, name: &str, kind: &str, help: &str| {
-        let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} {kind}");
-    };
-    family(
-        &mut o,
-        "mxd_health",
-        "gauge",
-        "Component health: 0 green, 1 yellow, 2 red.",
-    );
-    for h in &s.health.components {
-        let _ = writeln!(
-            o,
-            "mxd_health{{component=\"{}\"}} {}",
-            h.component.name(),
-            color_value(h.color)
-        );
-    }
-    family(
-        &mut o,
-        "mxd_health_overall",
-        "gauge",
-        "Worst component health.",
-    );
-    let _ = writeln!(o, "mxd_health_overall {}", color_value(s.health.overall));
-    family(
-        &mut o,
-        "mxd_uptime_ms",
-        "gauge",
-        "Milliseconds since the daemon started.",
-    );
-    let _ = writeln!(o, "mxd_uptime_ms {}", s.uptime_ms);
+    health_metrics(&mut o, s);
     if let Some(e) = &s.executor {
-        family(
-            &mut o,
-            "mxd_executor_state",
-            "gauge",
-            "1 for the executor's current state.",
-        );
-        let _ = writeln!(o, "mxd_executor_state{{state=\"{}\"}} 1", e.state.as_str());
-        family(
-            &mut o,
-            "mxd_executor_state_duration_ms",
-            "gauge",
-            "Time in the current state.",
-        );
-        let _ = writeln!(o, "mxd_executor_state_duration_ms {}", e.state_duration_ms);
-        family(
-            &mut o,
-            "mxd_executor_transition_failures_total",
-            "counter",
-            "Failed attempts per state.",
-        );
-        for (state, n) in &e.transition_failures_by_state {
-            let _ = writeln!(
-                o,
-                "mxd_executor_transition_failures_total{{state=\"{}\"}} {n}",
-                state.as_str()
-            );
-        }
-        family(
-            &mut o,
-            "mxd_executor_retries_total",
-            "counter",
-            "Re-sends after a failure, per transition.",
-        );
-        for (t, n) in &e.retry_counts {
-            let _ = writeln!(
-                o,
-                "mxd_executor_retries_total{{transition=\"{}\"}} {n}",
-                t.as_str()
-            );
-        }
-        family(
-            &mut o,
-            "mxd_executor_geofence_violations_total",
-            "counter",
-            "Telemetry samples outside an inclusion or inside an exclusion fence.",
-        );
-        let _ = writeln!(
-            o,
-            "mxd_executor_geofence_violations_total {}",
-            e.geofence_violations
-        );
-        family(
-            &mut o,
-            "mxd_executor_failsafe_resends_total",
-            "counter",
-            "Failsafe commands re-sent because the mode did not obey.",
-        );
-        let _ = writeln!(
-            o,
-            "mxd_executor_failsafe_resends_total {}",
-            e.failsafe_resends
-        );
-        family(
-            &mut o,
-            "mxd_executor_late_outcomes_total",
-            "counter",
-            "Outcomes for an operation no longer awaited.",
-        );
-        let _ = writeln!(o, "mxd_executor_late_outcomes_total {}", e.late_outcomes);
-        family(
-            &mut o,
-            "mxd_executor_adopted",
-            "gauge",
-            "1 if the executor adopted a flight in progress.",
-        );
-        let _ = writeln!(o, "mxd_executor_adopted {}", u8::from(e.adopted));
+        executor_metrics(&mut o, e);
     }
     if let Some(l) = &s.link {
-        family(
-            &mut o,
-            "mxd_link_up",
-            "gauge",
-            "1 while the autopilot's heartbeat is fresh.",
-        );
-        let _ = writeln!(o, "mxd_link_up {}", u8::from(l.up));
-        for (name, help, v) in [
-            (
-                "mxd_link_frames_in_total",
-                "Frames received with a good CRC.",
-                l.frames_in,
-            ),
-            ("mxd_link_frames_out_total", "Frames sent.", l.frames_out),
-            (
-                "mxd_link_crc_errors_total",
-                "Frames dropped for a bad CRC.",
-                l.crc_errors,
-            ),
-            (
-                "mxd_link_unknown_ids_total",
-                "Frames with a message id outside the dialect.",
-                l.unknown_ids,
-            ),
-            (
-                "mxd_link_undecodable_total",
-                "Frames whose payload did not decode.",
-                l.undecodable,
-            ),
-            (
-                "mxd_link_tx_failed_total",
-                "Frames that could not be sent.",
-                l.tx_failed,
-            ),
-        ] {
-            family(&mut o, name, "counter", help);
-            let _ = writeln!(o, "{name} {v}");
-        }
-        if let Some(rtt) = l.command_rtt_ms_last {
-            family(
-                &mut o,
-                "mxd_link_command_rtt_ms",
-                "gauge",
-                "Round trip of the last accepted autopilot command (COMMAND_LONG to COMMAND_ACK).",
-            );
-            let _ = writeln!(o, "mxd_link_command_rtt_ms {rtt}");
-        }
+        link_metrics(&mut o, l);
     }
     family(
         &mut o,
@@ -568,13 +434,182 @@ pub fn prometheus_text(s: &HealthSnapshot) -> String {
             "mxd_telemetry_forwarded_total{{subscriber=\"{name}\"}} {n}"
         );
     }
+    supervisor_metrics(&mut o, &s.restarts);
+    o
+}
+
+/// A metric family's HELP and TYPE lines.
+fn family(o: &mut String, name: &str, kind: &str, help: &str) {
+    let _ = writeln!(o, "# HELP {name} {help}\n# TYPE {name} {kind}");
+}
+
+/// Each component's colour, the overall colour, the uptime.
+fn health_metrics(o: &mut String, s: &HealthSnapshot) {
     family(
-        &mut o,
+        o,
+        "mxd_health",
+        "gauge",
+        "Component health: 0 green, 1 yellow, 2 red.",
+    );
+    for h in &s.health.components {
+        let _ = writeln!(
+            o,
+            "mxd_health{{component=\"{}\"}} {}",
+            h.component.name(),
+            color_value(h.color)
+        );
+    }
+    family(o, "mxd_health_overall", "gauge", "Worst component health.");
+    let _ = writeln!(o, "mxd_health_overall {}", color_value(s.health.overall));
+    family(
+        o,
+        "mxd_uptime_ms",
+        "gauge",
+        "Milliseconds since the daemon started.",
+    );
+    let _ = writeln!(o, "mxd_uptime_ms {}", s.uptime_ms);
+}
+
+/// The executor's state, failures, retries and counters.
+fn executor_metrics(o: &mut String, e: &ExecutorMetrics) {
+    family(
+        o,
+        "mxd_executor_state",
+        "gauge",
+        "1 for the executor's current state.",
+    );
+    let _ = writeln!(o, "mxd_executor_state{{state=\"{}\"}} 1", e.state.as_str());
+    family(
+        o,
+        "mxd_executor_state_duration_ms",
+        "gauge",
+        "Time in the current state.",
+    );
+    let _ = writeln!(o, "mxd_executor_state_duration_ms {}", e.state_duration_ms);
+    family(
+        o,
+        "mxd_executor_transition_failures_total",
+        "counter",
+        "Failed attempts per state.",
+    );
+    for (state, n) in &e.transition_failures_by_state {
+        let _ = writeln!(
+            o,
+            "mxd_executor_transition_failures_total{{state=\"{}\"}} {n}",
+            state.as_str()
+        );
+    }
+    family(
+        o,
+        "mxd_executor_retries_total",
+        "counter",
+        "Re-sends after a failure, per transition.",
+    );
+    for (t, n) in &e.retry_counts {
+        let _ = writeln!(
+            o,
+            "mxd_executor_retries_total{{transition=\"{}\"}} {n}",
+            t.as_str()
+        );
+    }
+    family(
+        o,
+        "mxd_executor_geofence_violations_total",
+        "counter",
+        "Telemetry samples outside an inclusion or inside an exclusion fence.",
+    );
+    let _ = writeln!(
+        o,
+        "mxd_executor_geofence_violations_total {}",
+        e.geofence_violations
+    );
+    family(
+        o,
+        "mxd_executor_failsafe_resends_total",
+        "counter",
+        "Failsafe commands re-sent because the mode did not obey.",
+    );
+    let _ = writeln!(
+        o,
+        "mxd_executor_failsafe_resends_total {}",
+        e.failsafe_resends
+    );
+    family(
+        o,
+        "mxd_executor_late_outcomes_total",
+        "counter",
+        "Outcomes for an operation no longer awaited.",
+    );
+    let _ = writeln!(o, "mxd_executor_late_outcomes_total {}", e.late_outcomes);
+    family(
+        o,
+        "mxd_executor_adopted",
+        "gauge",
+        "1 if the executor adopted a flight in progress.",
+    );
+    let _ = writeln!(o, "mxd_executor_adopted {}", u8::from(e.adopted));
+}
+
+/// The MAVLink link's state and frame counters.
+fn link_metrics(o: &mut String, l: &LinkReport) {
+    family(
+        o,
+        "mxd_link_up",
+        "gauge",
+        "1 while the autopilot's heartbeat is fresh.",
+    );
+    let _ = writeln!(o, "mxd_link_up {}", u8::from(l.up));
+    for (name, help, v) in [
+        (
+            "mxd_link_frames_in_total",
+            "Frames received with a good CRC.",
+            l.frames_in,
+        ),
+        ("mxd_link_frames_out_total", "Frames sent.", l.frames_out),
+        (
+            "mxd_link_crc_errors_total",
+            "Frames dropped for a bad CRC.",
+            l.crc_errors,
+        ),
+        (
+            "mxd_link_unknown_ids_total",
+            "Frames with a message id outside the dialect.",
+            l.unknown_ids,
+        ),
+        (
+            "mxd_link_undecodable_total",
+            "Frames whose payload did not decode.",
+            l.undecodable,
+        ),
+        (
+            "mxd_link_tx_failed_total",
+            "Frames that could not be sent.",
+            l.tx_failed,
+        ),
+    ] {
+        family(o, name, "counter", help);
+        let _ = writeln!(o, "{name} {v}");
+    }
+    if let Some(rtt) = l.command_rtt_ms_last {
+        family(
+            o,
+            "mxd_link_command_rtt_ms",
+            "gauge",
+            "Round trip of the last accepted autopilot command (COMMAND_LONG to COMMAND_ACK).",
+        );
+        let _ = writeln!(o, "mxd_link_command_rtt_ms {rtt}");
+    }
+}
+
+/// Restarts and escalations per supervised child.
+fn supervisor_metrics(o: &mut String, restarts: &BTreeMap<String, ChildRestarts>) {
+    family(
+        o,
         "mxd_supervisor_restarts_total",
         "counter",
         "Restarts per supervised child.",
     );
-    for (child, r) in &s.restarts {
+    for (child, r) in restarts {
         let _ = writeln!(
             o,
             "mxd_supervisor_restarts_total{{child=\"{child}\"}} {}",
@@ -582,17 +617,16 @@ pub fn prometheus_text(s: &HealthSnapshot) -> String {
         );
     }
     family(
-        &mut o,
+        o,
         "mxd_supervisor_escalated",
         "gauge",
         "1 once a child's supervisor gave up on it.",
     );
-    for (child, r) in &s.restarts {
+    for (child, r) in restarts {
         let _ = writeln!(
             o,
             "mxd_supervisor_escalated{{child=\"{child}\"}} {}",
             u8::from(r.escalated)
         );
     }
-    o
 }

@@ -35,18 +35,19 @@ use mxd_core::executor::{
 use mxd_core::health::Component;
 use mxd_core::restart::{ChildExit, RestartDecision, RestartPolicy, RestartState};
 use mxd_core::time::MonoTime;
-use mxd_link::{ConnectionSpec, LinkConfig, LinkHandle};
+use mxd_link::{ConnectionSpec, LinkConfig};
 use mxd_operator::ServerConfig;
 use mxd_operator::events::Severity;
 use ractor::{Actor, ActorCell, ActorId, ActorProcessingErr, ActorRef, SupervisionEvent, call_t};
 use tokio::sync::mpsc;
 
 use crate::clock::ShellClock;
-use crate::executor::{ExecutorActor, ExecutorArgs, ExecutorMsg, FlightNotice, LinkRef};
-use crate::health::{ChildRestarts, HealthActor, HealthArgs, HealthMsg};
+use crate::executor::{ExecutorActor, ExecutorArgs, ExecutorMsg, FlightNotice};
+use crate::health::{HealthActor, HealthArgs, HealthMsg};
 use crate::link::{LinkActor, LinkArgs, LinkMsg};
 use crate::mission::{MissionArgs, MissionClientActor, MissionMsg, MissionNotice};
-use crate::operator::{BridgeEvent, BridgeEvents, OperatorActor, OperatorArgs, OperatorMsg};
+use crate::operator::{BridgeEvent, BridgeEvents, OperatorActor, OperatorArgs};
+use crate::peers::Peers;
 use crate::record::RecordStore;
 use crate::scan::{EventSink, ScanActor, ScanArgs, ScanMsg, ScanNotice};
 use crate::services::{BoxFuture, FlightServices};
@@ -172,116 +173,24 @@ impl std::fmt::Debug for TreeSpec {
     }
 }
 
+/// What a restarted scan controller or mission client must be told again
+/// (the executor's state, the pulled map objects, the targets confirmed
+/// this flight), and the running executor's mission, for the plan each
+/// upload publishes. The root and its notice routes share it.
 #[derive(Debug, Default)]
-struct Refs {
-    executor: Option<ActorRef<ExecutorMsg>>,
-    link: Option<ActorRef<LinkMsg>>,
-    link_handle: Option<LinkHandle>,
-    health: Option<ActorRef<HealthMsg>>,
-    telemetry: Option<ActorRef<TelemetryMsg>>,
-    operator: Option<ActorRef<OperatorMsg>>,
-    scan: Option<ActorRef<ScanMsg>>,
-    mission: Option<ActorRef<MissionMsg>>,
-    health_addr: Option<SocketAddr>,
-    /// What a restarted scan controller or mission client must be told
-    /// again: the executor's state, the pulled map objects, the targets
-    /// confirmed this flight.
+struct Kept {
     state: Option<FlightState>,
-    /// The running executor's mission, for the plan each upload publishes.
     flying: Option<Arc<Mission>>,
     known: Vec<KnownObject>,
     confirmed: Vec<Candidate>,
 }
 
-/// The children's current addresses, and what they share. Cheap to clone;
-/// the root updates it when a child (re)starts or ends.
-#[derive(Clone, Debug)]
-pub struct Peers {
-    refs: Arc<Mutex<Refs>>,
-    /// The executor's way to the link, swapped on a link restart.
-    pub link_ref: LinkRef,
-    /// Set while a ground station is connected (a BIT fact).
-    pub operator_link_up: Arc<AtomicBool>,
-    events: Option<mpsc::UnboundedSender<BridgeEvent>>,
-    restarts: Arc<Mutex<BTreeMap<String, ChildRestarts>>>,
-}
+#[derive(Clone, Debug, Default)]
+struct Memory(Arc<Mutex<Kept>>);
 
-impl Peers {
-    fn refs(&self) -> std::sync::MutexGuard<'_, Refs> {
-        self.refs.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    pub fn executor(&self) -> Option<ActorRef<ExecutorMsg>> {
-        self.refs().executor.clone()
-    }
-
-    pub fn link(&self) -> Option<ActorRef<LinkMsg>> {
-        self.refs().link.clone()
-    }
-
-    pub fn link_handle(&self) -> Option<LinkHandle> {
-        self.refs().link_handle.clone()
-    }
-
-    pub fn health(&self) -> Option<ActorRef<HealthMsg>> {
-        self.refs().health.clone()
-    }
-
-    pub fn telemetry(&self) -> Option<ActorRef<TelemetryMsg>> {
-        self.refs().telemetry.clone()
-    }
-
-    pub fn operator(&self) -> Option<ActorRef<OperatorMsg>> {
-        self.refs().operator.clone()
-    }
-
-    pub fn scan(&self) -> Option<ActorRef<ScanMsg>> {
-        self.refs().scan.clone()
-    }
-
-    pub fn mission_client(&self) -> Option<ActorRef<MissionMsg>> {
-        self.refs().mission.clone()
-    }
-
-    /// Sends `event` to whichever executor is running.
-    pub fn to_executor(&self, event: Event) -> bool {
-        self.executor()
-            .is_some_and(|e| e.cast(ExecutorMsg::Event(event)).is_ok())
-    }
-
-    /// Where `/health` and `/metrics` are served, once they are.
-    pub fn health_addr(&self) -> Option<SocketAddr> {
-        self.refs().health_addr
-    }
-
-    pub(crate) fn set_health_addr(&self, addr: Option<SocketAddr>) {
-        self.refs().health_addr = addr;
-    }
-
-    /// Queues an event for the ground station (a no-op without an
-    /// operator link).
-    pub fn tell_operator(&self, event: BridgeEvent) {
-        if let Some(events) = &self.events {
-            let _ = events.send(event);
-        }
-    }
-
-    /// Restarts per child so far.
-    pub fn restarts(&self) -> BTreeMap<String, ChildRestarts> {
-        self.restarts
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .clone()
-    }
-
-    fn count_restart(&self, child: Child, escalated: bool) {
-        let mut r = self.restarts.lock().unwrap_or_else(|p| p.into_inner());
-        let entry = r.entry(child.name().to_string()).or_default();
-        if escalated {
-            entry.escalated = true;
-        } else {
-            entry.restarts += 1;
-        }
+impl Memory {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Kept> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
     }
 }
 
@@ -325,13 +234,10 @@ impl Tree {
         let (out_tx, notices) = mpsc::unbounded_channel();
         let (events_tx, events_rx) = mpsc::unbounded_channel();
         let with_operator = spec.operator.is_some();
-        let peers = Peers {
-            refs: Arc::default(),
-            link_ref: LinkRef::default(),
-            operator_link_up: Arc::clone(&spec.operator_link_up),
-            events: with_operator.then_some(events_tx),
-            restarts: Arc::default(),
-        };
+        let peers = Peers::new(
+            Arc::clone(&spec.operator_link_up),
+            with_operator.then_some(events_tx),
+        );
         let (ready_tx, ready_rx) = tokio::sync::oneshot::channel();
         let args = RootArgs {
             spec,
@@ -379,6 +285,7 @@ struct RootState {
     mission_notices: mpsc::UnboundedSender<MissionNotice>,
     notice_tasks: Vec<tokio::task::JoinHandle<()>>,
     peers: Peers,
+    memory: Memory,
     out: mpsc::UnboundedSender<FlightNotice>,
     events: BridgeEvents,
     /// The executor's notices go here; a fan-out task forwards them.
@@ -408,12 +315,22 @@ impl Actor for Root {
         myself: ActorRef<TreeMsg>,
         args: RootArgs,
     ) -> Result<RootState, ActorProcessingErr> {
+        let memory = Memory::default();
         let (notices, notices_rx) = mpsc::unbounded_channel();
-        let fanout = tokio::spawn(fan_out(notices_rx, args.out.clone(), args.peers.clone()));
+        let fanout = tokio::spawn(fan_out(
+            notices_rx,
+            args.out.clone(),
+            args.peers.clone(),
+            memory.clone(),
+        ));
         let (scan_notices, scan_rx) = mpsc::unbounded_channel();
         let (mission_notices, mission_rx) = mpsc::unbounded_channel();
         let notice_tasks = vec![
-            tokio::spawn(route_scan_notices(scan_rx, args.peers.clone())),
+            tokio::spawn(route_scan_notices(
+                scan_rx,
+                args.peers.clone(),
+                memory.clone(),
+            )),
             tokio::spawn(route_mission_notices(
                 mission_rx,
                 args.out.clone(),
@@ -427,6 +344,7 @@ impl Actor for Root {
             notice_tasks,
             spec: args.spec,
             peers: args.peers,
+            memory,
             out: args.out,
             events: args.events,
             notices,
@@ -612,7 +530,7 @@ impl RootState {
                     after.as_millis()
                 );
                 tracing::error!("{message}");
-                self.peers.count_restart(child, false);
+                self.peers.count_restart(child.name(), false);
                 self.alert(AlertSeverity::Warning, message);
                 myself.send_after(after, move || TreeMsg::Restart(child));
             }
@@ -623,7 +541,7 @@ impl RootState {
                     child.name()
                 );
                 tracing::error!("{message}");
-                self.peers.count_restart(child, true);
+                self.peers.count_restart(child.name(), true);
                 if let Some(health) = self.peers.health() {
                     let _ = health.cast(HealthMsg::Pin {
                         component: child.component(),
@@ -667,188 +585,228 @@ impl RootState {
     ) -> Result<(), ActorProcessingErr> {
         let sup = myself.get_cell();
         match child {
-            Child::MavlinkLink => {
-                let args = LinkArgs {
-                    spec: self.spec.connection.clone(),
-                    config: self.spec.link.clone(),
-                };
-                let (link, _) = Actor::spawn_linked(None, LinkActor, args, sup).await?;
-                self.running.insert(link.get_id(), child);
-                let handle = call_t!(link, LinkMsg::Handle, 5_000)?;
-                if let Some(executor) = self.peers.executor() {
-                    link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
-                }
-                if let Some(scan) = self.peers.scan() {
-                    link.cast(LinkMsg::Subscribe(scan.get_derived()))?;
-                }
-                if let Some(t) = self.peers.telemetry() {
-                    let _ = t.cast(TelemetryMsg::Source(handle.telemetry()));
-                }
-                self.peers.link_ref.set(Some(link.clone()));
-                let mut refs = self.peers.refs();
-                refs.link = Some(link);
-                refs.link_handle = Some(handle);
+            Child::MavlinkLink => self.start_link(sup).await,
+            Child::Executor => self.start_executor(sup, restart).await,
+            Child::HealthAggregator => self.start_health(sup).await,
+            Child::TelemetryStream => self.start_telemetry(sup).await,
+            Child::OperatorBridge => self.start_operator(sup).await,
+            Child::MissionClient => self.start_mission_client(sup).await,
+            Child::ScanController => self.start_scan(sup).await,
+        }
+    }
+
+    /// The link, with the running executor, scan controller and telemetry
+    /// stream pointed at it.
+    async fn start_link(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let args = LinkArgs {
+            spec: self.spec.connection.clone(),
+            config: self.spec.link.clone(),
+        };
+        let (link, _) = Actor::spawn_linked(None, LinkActor, args, sup).await?;
+        self.running.insert(link.get_id(), Child::MavlinkLink);
+        let handle = call_t!(link, LinkMsg::Handle, 5_000)?;
+        if let Some(executor) = self.peers.executor() {
+            link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
+        }
+        if let Some(scan) = self.peers.scan() {
+            link.cast(LinkMsg::Subscribe(scan.get_derived()))?;
+        }
+        if let Some(t) = self.peers.telemetry() {
+            let _ = t.cast(TelemetryMsg::Source(handle.telemetry()));
+        }
+        self.peers.link_ref.set(Some(link.clone()));
+        let mut refs = self.peers.refs();
+        refs.link = Some(link);
+        refs.link_handle = Some(handle);
+        Ok(())
+    }
+
+    /// A fresh executor against the mission the flight record says the
+    /// vehicle holds; its plan to the operator, the link's events to it,
+    /// and after a restart the link's state it missed.
+    async fn start_executor(
+        &mut self,
+        sup: ActorCell,
+        restart: bool,
+    ) -> Result<(), ActorProcessingErr> {
+        let services: Arc<dyn FlightServices> = match &self.spec.mission_client {
+            Some(m) => Arc::new(TreeServices {
+                inner: Arc::clone(&self.spec.services),
+                peers: self.peers.clone(),
+                memory: self.memory.clone(),
+                mission: Arc::clone(&m.mission),
+                with_scan: self.spec.scan.is_some(),
+            }),
+            None => Arc::clone(&self.spec.services),
+        };
+        let mut executor = (self.spec.executor)(self.now());
+        let record = self.spec.flight_record.as_ref().map(|path| {
+            let (store, read) = RecordStore::open(path.clone(), &executor.mission().id);
+            if let Err(why) = &read {
+                tracing::warn!("flight record unreadable ({why}); an adopted flight reads the vehicle's mission");
             }
-            Child::Executor => {
-                let services: Arc<dyn FlightServices> = match &self.spec.mission_client {
-                    Some(m) => Arc::new(TreeServices {
-                        inner: Arc::clone(&self.spec.services),
-                        peers: self.peers.clone(),
-                        mission: Arc::clone(&m.mission),
-                        with_scan: self.spec.scan.is_some(),
-                    }),
-                    None => Arc::clone(&self.spec.services),
-                };
-                let mut executor = (self.spec.executor)(self.now());
-                let record = self.spec.flight_record.as_ref().map(|path| {
-                    let (store, read) = RecordStore::open(path.clone(), &executor.mission().id);
-                    if let Err(why) = &read {
-                        tracing::warn!("flight record unreadable ({why}); an adopted flight reads the vehicle's mission");
-                    }
-                    executor.resume_with(on_board::resume(read, executor.mission()));
-                    store
-                });
-                let mission = Arc::new(executor.mission().clone());
-                self.peers.refs().flying = Some(Arc::clone(&mission));
-                self.peers.tell_operator(BridgeEvent::Plan {
-                    mission,
-                    plan: Arc::clone(executor.plan()),
-                    source: "planned",
-                });
-                let args = ExecutorArgs {
-                    executor,
-                    record,
-                    link: self.peers.link_ref.clone(),
-                    services,
-                    notices: self.notices.clone(),
-                    clock: self.spec.clock,
-                    tick: self.spec.tick,
-                };
-                let (executor, _) = Actor::spawn_linked(None, ExecutorActor, args, sup).await?;
-                self.running.insert(executor.get_id(), child);
-                if let Some(link) = self.peers.link() {
-                    link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
-                    // A restarted executor missed the link's first heartbeat.
-                    let up = self.peers.link_handle().and_then(|h| {
-                        let s = *h.link_state().borrow();
-                        s.up.then_some(s.vehicle).flatten()
-                    });
-                    if restart && let Some(v) = up {
-                        executor.cast(ExecutorMsg::Event(Event::AutopilotLinkUp {
-                            autopilot: v.autopilot,
-                        }))?;
-                    }
-                }
-                self.peers.refs().executor = Some(executor);
-            }
-            Child::HealthAggregator => {
-                let mut expected = vec![
-                    (Component::Executor, self.spec.health.deadline),
-                    (Component::MavlinkLink, self.spec.health.deadline),
-                    (Component::TelemetryStream, self.spec.health.deadline),
-                ];
-                if self.spec.operator.is_some() {
-                    expected.push((Component::OperatorBridge, self.spec.health.deadline));
-                }
-                if self.spec.mission_client.is_some() {
-                    expected.push((Component::MissionClient, self.spec.health.deadline));
-                }
-                if self.spec.scan.is_some() {
-                    expected.push((Component::ScanController, self.spec.health.deadline));
-                }
-                let args = HealthArgs {
-                    peers: self.peers.clone(),
-                    clock: self.spec.clock,
-                    expected,
-                    poll: self.spec.health.poll,
-                    listen: self.spec.health.listen,
-                };
-                let (health, _) = Actor::spawn_linked(None, HealthActor, args, sup).await?;
-                self.running.insert(health.get_id(), child);
-                // A new aggregator knows nothing: tell it who was given up on.
-                for (c, h) in &self.history {
-                    if h.escalated() {
-                        let _ = health.cast(HealthMsg::Pin {
-                            component: c.component(),
-                            reason: format!("{} was given up on by its supervisor", c.name()),
-                        });
-                    }
-                }
-                self.peers.refs().health = Some(health);
-            }
-            Child::TelemetryStream => {
-                let source = self.peers.link_handle().map(|h| h.telemetry());
-                let (t, _) = Actor::spawn_linked(None, TelemetryActor, source, sup).await?;
-                self.running.insert(t.get_id(), child);
-                self.peers.refs().telemetry = Some(t);
-            }
-            Child::OperatorBridge => {
-                let Some(config) = self.spec.operator.clone() else {
-                    return Ok(());
-                };
-                let args = OperatorArgs {
-                    config,
-                    peers: self.peers.clone(),
-                    events: Arc::clone(&self.events),
-                    overlay_rate_hz: self.spec.overlay_rate_hz,
-                    bindings: Arc::clone(&self.spec.bindings),
-                };
-                let (op, _) = Actor::spawn_linked(None, OperatorActor, args, sup).await?;
-                self.running.insert(op.get_id(), child);
-                self.peers.refs().operator = Some(op);
-            }
-            Child::MissionClient => {
-                let Some(m) = self.spec.mission_client.clone() else {
-                    return Ok(());
-                };
-                let args = MissionArgs {
-                    client: m.client,
-                    notices: self.mission_notices.clone(),
-                    clock: self.spec.clock,
-                    retry_check: m.retry_check,
-                };
-                let (mc, _) = Actor::spawn_linked(None, MissionClientActor, args, sup).await?;
-                self.running.insert(mc.get_id(), child);
-                // A fresh diff for this flight, with what a predecessor had.
-                mc.cast(MissionMsg::BeginFlight(m.mission.id.clone()))?;
-                for c in self.peers.refs().confirmed.clone() {
-                    mc.cast(MissionMsg::Confirmed(Box::new(c)))?;
-                }
-                self.peers.refs().mission = Some(mc);
-            }
-            Child::ScanController => {
-                let Some(scan) = self.spec.scan.clone() else {
-                    return Ok(());
-                };
-                let peers = self.peers.clone();
-                let executor: EventSink = Arc::new(move |event| peers.to_executor(event));
-                let args = ScanArgs {
-                    config: scan.config,
-                    feed: scan.feed,
-                    limits: scan.limits,
-                    executor,
-                    notices: self.scan_notices.clone(),
-                    clock: self.spec.clock,
-                    tick: Duration::from_millis(200),
-                };
-                let (sc, _) = Actor::spawn_linked(None, ScanActor, args, sup).await?;
-                self.running.insert(sc.get_id(), child);
-                if let Some(link) = self.peers.link() {
-                    link.cast(LinkMsg::Subscribe(sc.get_derived()))?;
-                }
-                let (state, known) = {
-                    let refs = self.peers.refs();
-                    (refs.state, refs.known.clone())
-                };
-                if !known.is_empty() {
-                    sc.cast(ScanMsg::KnownObjects(known))?;
-                }
-                if let Some(s) = state {
-                    sc.cast(ScanMsg::FlightState(s))?;
-                }
-                self.peers.refs().scan = Some(sc);
+            executor.resume_with(on_board::resume(read, executor.mission()));
+            store
+        });
+        let mission = Arc::new(executor.mission().clone());
+        self.memory.lock().flying = Some(Arc::clone(&mission));
+        self.peers.tell_operator(BridgeEvent::Plan {
+            mission,
+            plan: Arc::clone(executor.plan()),
+            source: "planned",
+        });
+        let args = ExecutorArgs {
+            executor,
+            record,
+            link: self.peers.link_ref.clone(),
+            services,
+            notices: self.notices.clone(),
+            clock: self.spec.clock,
+            tick: self.spec.tick,
+        };
+        let (executor, _) = Actor::spawn_linked(None, ExecutorActor, args, sup).await?;
+        self.running.insert(executor.get_id(), Child::Executor);
+        if let Some(link) = self.peers.link() {
+            link.cast(LinkMsg::Subscribe(executor.get_derived()))?;
+            // A restarted executor missed the link's first heartbeat.
+            let up = self.peers.link_handle().and_then(|h| {
+                let s = *h.link_state().borrow();
+                s.up.then_some(s.vehicle).flatten()
+            });
+            if restart && let Some(v) = up {
+                executor.cast(ExecutorMsg::Event(Event::AutopilotLinkUp {
+                    autopilot: v.autopilot,
+                }))?;
             }
         }
+        self.peers.refs().executor = Some(executor);
+        Ok(())
+    }
+
+    /// The aggregator, expecting a report from every configured child,
+    /// told again which children were given up on.
+    async fn start_health(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let deadline = self.spec.health.deadline;
+        let mut expected = vec![
+            (Component::Executor, deadline),
+            (Component::MavlinkLink, deadline),
+            (Component::TelemetryStream, deadline),
+        ];
+        if self.spec.operator.is_some() {
+            expected.push((Component::OperatorBridge, deadline));
+        }
+        if self.spec.mission_client.is_some() {
+            expected.push((Component::MissionClient, deadline));
+        }
+        if self.spec.scan.is_some() {
+            expected.push((Component::ScanController, deadline));
+        }
+        let args = HealthArgs {
+            peers: Arc::new(self.peers.clone()),
+            clock: self.spec.clock,
+            expected,
+            poll: self.spec.health.poll,
+            listen: self.spec.health.listen,
+        };
+        let (health, _) = Actor::spawn_linked(None, HealthActor, args, sup).await?;
+        self.running
+            .insert(health.get_id(), Child::HealthAggregator);
+        // A new aggregator knows nothing: tell it who was given up on.
+        for (c, h) in &self.history {
+            if h.escalated() {
+                let _ = health.cast(HealthMsg::Pin {
+                    component: c.component(),
+                    reason: format!("{} was given up on by its supervisor", c.name()),
+                });
+            }
+        }
+        self.peers.refs().health = Some(health);
+        Ok(())
+    }
+
+    async fn start_telemetry(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let source = self.peers.link_handle().map(|h| h.telemetry());
+        let (t, _) = Actor::spawn_linked(None, TelemetryActor, source, sup).await?;
+        self.running.insert(t.get_id(), Child::TelemetryStream);
+        self.peers.refs().telemetry = Some(t);
+        Ok(())
+    }
+
+    async fn start_operator(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let Some(config) = self.spec.operator.clone() else {
+            return Ok(());
+        };
+        let args = OperatorArgs {
+            config,
+            peers: Arc::new(self.peers.clone()),
+            link_up: Arc::clone(&self.peers.operator_link_up),
+            events: Arc::clone(&self.events),
+            overlay_rate_hz: self.spec.overlay_rate_hz,
+            bindings: Arc::clone(&self.spec.bindings),
+        };
+        let (op, _) = Actor::spawn_linked(None, OperatorActor, args, sup).await?;
+        self.running.insert(op.get_id(), Child::OperatorBridge);
+        self.peers.refs().operator = Some(op);
+        Ok(())
+    }
+
+    /// The mission client, begun on this flight's diff with the targets a
+    /// predecessor had confirmed.
+    async fn start_mission_client(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let Some(m) = self.spec.mission_client.clone() else {
+            return Ok(());
+        };
+        let args = MissionArgs {
+            client: m.client,
+            notices: self.mission_notices.clone(),
+            clock: self.spec.clock,
+            retry_check: m.retry_check,
+        };
+        let (mc, _) = Actor::spawn_linked(None, MissionClientActor, args, sup).await?;
+        self.running.insert(mc.get_id(), Child::MissionClient);
+        // A fresh diff for this flight, with what a predecessor had.
+        mc.cast(MissionMsg::BeginFlight(m.mission.id.clone()))?;
+        let confirmed = self.memory.lock().confirmed.clone();
+        for c in confirmed {
+            mc.cast(MissionMsg::Confirmed(Box::new(c)))?;
+        }
+        self.peers.refs().mission = Some(mc);
+        Ok(())
+    }
+
+    /// The scan controller, on the link's events, told the known objects
+    /// and the executor's state a predecessor had.
+    async fn start_scan(&mut self, sup: ActorCell) -> Result<(), ActorProcessingErr> {
+        let Some(scan) = self.spec.scan.clone() else {
+            return Ok(());
+        };
+        let peers = self.peers.clone();
+        let executor: EventSink = Arc::new(move |event| peers.to_executor(event));
+        let args = ScanArgs {
+            config: scan.config,
+            feed: scan.feed,
+            limits: scan.limits,
+            executor,
+            notices: self.scan_notices.clone(),
+            clock: self.spec.clock,
+            tick: Duration::from_millis(200),
+        };
+        let (sc, _) = Actor::spawn_linked(None, ScanActor, args, sup).await?;
+        self.running.insert(sc.get_id(), Child::ScanController);
+        if let Some(link) = self.peers.link() {
+            link.cast(LinkMsg::Subscribe(sc.get_derived()))?;
+        }
+        let (state, known) = {
+            let kept = self.memory.lock();
+            (kept.state, kept.known.clone())
+        };
+        if !known.is_empty() {
+            sc.cast(ScanMsg::KnownObjects(known))?;
+        }
+        if let Some(s) = state {
+            sc.cast(ScanMsg::FlightState(s))?;
+        }
+        self.peers.refs().scan = Some(sc);
         Ok(())
     }
 }
@@ -859,6 +817,7 @@ async fn fan_out(
     mut notices: mpsc::UnboundedReceiver<FlightNotice>,
     out: mpsc::UnboundedSender<FlightNotice>,
     peers: Peers,
+    memory: Memory,
 ) {
     while let Some(notice) = notices.recv().await {
         match &notice.output {
@@ -873,7 +832,7 @@ async fn fan_out(
                 peers.tell_operator(BridgeEvent::Executor(n.clone()));
             }
             Output::Notice(n @ Notice::StateChanged { to, .. }) => {
-                peers.refs().state = Some(*to);
+                memory.lock().state = Some(*to);
                 if let Some(scan) = peers.scan() {
                     let _ = scan.cast(ScanMsg::FlightState(*to));
                 }
@@ -883,7 +842,7 @@ async fn fan_out(
                 peers.tell_operator(BridgeEvent::Executor(n.clone()));
             }
             Output::Command(Command::UploadMission { plan, .. }) => {
-                let mission = peers.refs().flying.clone();
+                let mission = memory.lock().flying.clone();
                 if let Some(mission) = mission {
                     peers.tell_operator(BridgeEvent::Plan {
                         mission,
@@ -901,12 +860,16 @@ async fn fan_out(
 /// The scan controller's notices: candidates to the operator, confirmed
 /// targets to the flight's diff (kept here too, for a restarted mission
 /// client).
-async fn route_scan_notices(mut rx: mpsc::UnboundedReceiver<ScanNotice>, peers: Peers) {
+async fn route_scan_notices(
+    mut rx: mpsc::UnboundedReceiver<ScanNotice>,
+    peers: Peers,
+    memory: Memory,
+) {
     while let Some(notice) = rx.recv().await {
         match notice {
             ScanNotice::Proposed(c) => peers.tell_operator(BridgeEvent::Target(Box::new(c))),
             ScanNotice::Confirmed(c) => {
-                peers.refs().confirmed.push(c.clone());
+                memory.lock().confirmed.push(c.clone());
                 if let Some(mc) = peers.mission_client() {
                     let _ = mc.cast(MissionMsg::Confirmed(Box::new(c.clone())));
                 }
@@ -969,6 +932,7 @@ async fn route_mission_notices(
 struct TreeServices {
     inner: Arc<dyn FlightServices>,
     peers: Peers,
+    memory: Memory,
     mission: Arc<Mission>,
     with_scan: bool,
 }
@@ -1005,7 +969,7 @@ impl FlightServices for TreeServices {
                             ),
                         })
                         .collect();
-                    self.peers.refs().known = known.clone();
+                    self.memory.lock().known = known.clone();
                     if let Some(scan) = self.peers.scan() {
                         let _ = scan.cast(ScanMsg::KnownObjects(known));
                     }
