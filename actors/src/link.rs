@@ -368,7 +368,9 @@ async fn forward(
     let mut quality = tokio::time::interval(QUALITY_EVERY);
     let mut window = handle.stats();
     loop {
+        // In order, not at random, so a flight on a virtual clock replays.
         let inbound = tokio::select! {
+            biased;
             _ = quality.tick() => {
                 let now = handle.stats();
                 let Some(loss) = now.loss_since(&window) else { continue };

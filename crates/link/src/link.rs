@@ -47,7 +47,7 @@ use crate::telemetry::{
     Carrier, LinkEvent, StreamConfig, StreamRate, StreamRequester, TelemetryFolder,
     armed_position_rate_hz, default_streams,
 };
-use crate::tlog::{TlogWriter, unix_now_us};
+use crate::tlog::{TlogClock, TlogStamp, TlogWriter};
 use crate::transport::{MemoryTransport, Received, ReconnectConfig, Transport};
 
 /// Everything the link can be tuned with; defaults follow the MAVLink spec and ArduPilot's behaviour.
@@ -69,6 +69,8 @@ pub struct LinkConfig {
     /// Write every frame to this tlog.
     pub tlog_path: Option<PathBuf>,
     pub tlog_flush_interval: Duration,
+    /// The tlog's timestamps: the wall clock but for flights on a virtual clock.
+    pub tlog_clock: TlogClock,
     /// Events beyond this many unread are dropped (and counted).
     pub event_capacity: usize,
     /// Answer the autopilot's terrain requests with the home's height: the
@@ -112,6 +114,7 @@ impl LinkConfig {
             reconnect: ReconnectConfig::default(),
             tlog_path: None,
             tlog_flush_interval: Duration::from_secs(1),
+            tlog_clock: TlogClock::Wall,
             event_capacity: 1024,
             flat_terrain: false,
             lock: VehicleLock::default(),
@@ -405,6 +408,7 @@ impl Link {
             folder: TelemetryFolder::new(),
             streams: StreamRequester::new(config.streams.clone(), config.stream_config),
             tlog,
+            tlog_stamp: TlogStamp::start(config.tlog_clock),
             events: events_tx,
             active: Vec::new(),
             last_seq: HashMap::new(),
@@ -437,6 +441,7 @@ struct IoLoop {
     folder: TelemetryFolder,
     streams: StreamRequester,
     tlog: Option<TlogWriter>,
+    tlog_stamp: TlogStamp,
     events: mpsc::Sender<LinkEvent>,
     /// Protocol exchanges in progress, fed every message in arrival order.
     active: Vec<Box<dyn Driven>>,
@@ -466,7 +471,11 @@ impl IoLoop {
                 wake = wake.min(t);
             }
             let wake_at = self.shared.instant(wake.max(now));
+            // In this order, not at random, so a flight on a virtual clock
+            // replays: what arrived first, then what we send, then the timers
+            // (tokio's task budget keeps a flood from starving the last two).
             tokio::select! {
+                biased;
                 got = self.transport.recv(&mut buf) => self.on_received(got, &buf).await,
                 out = out_rx.recv() => match out {
                     Some(OutgoingBox(Outgoing::Drive(mut d))) => {
@@ -551,7 +560,7 @@ impl IoLoop {
 
     fn log_frame(&mut self, frame: &[u8]) {
         let Some(tlog) = &mut self.tlog else { return };
-        let ok = tlog.write_frame(unix_now_us(), frame).is_ok();
+        let ok = tlog.write_frame(self.tlog_stamp.now_us(), frame).is_ok();
         let mut stats = self.shared.stats.lock().unwrap_or_else(|p| p.into_inner());
         if ok {
             stats.tlog_frames += 1

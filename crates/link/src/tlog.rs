@@ -18,6 +18,46 @@ pub fn unix_now_us() -> u64 {
         .map_or(0, |d| d.as_micros() as u64)
 }
 
+/// What a tlog's timestamps are read from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum TlogClock {
+    /// The wall clock at each frame: what the daemon writes, comparable
+    /// with every other log on the drone.
+    #[default]
+    Wall,
+    /// The wall clock once, when the link starts, then tokio's clock: a
+    /// flight on a paused (virtual) clock gets its virtual times in the
+    /// tlog, so the safety judge reads them as the vehicle's.
+    Runtime,
+}
+
+/// Stamps frames by a [`TlogClock`].
+#[derive(Clone, Copy, Debug)]
+pub struct TlogStamp {
+    clock: TlogClock,
+    origin_unix_us: u64,
+    origin: tokio::time::Instant,
+}
+
+impl TlogStamp {
+    pub fn start(clock: TlogClock) -> TlogStamp {
+        TlogStamp {
+            clock,
+            origin_unix_us: unix_now_us(),
+            origin: tokio::time::Instant::now(),
+        }
+    }
+
+    pub fn now_us(&self) -> u64 {
+        match self.clock {
+            TlogClock::Wall => unix_now_us(),
+            TlogClock::Runtime => self.origin_unix_us.saturating_add(
+                u64::try_from(self.origin.elapsed().as_micros()).unwrap_or(u64::MAX),
+            ),
+        }
+    }
+}
+
 #[derive(Debug)]
 pub struct TlogWriter {
     out: BufWriter<File>,

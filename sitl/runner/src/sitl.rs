@@ -349,7 +349,12 @@ pub async fn fly(opts: SitlOptions) -> Result<FlightResult> {
     };
     let spec = FlightSpec {
         connection,
-        link: link_config(&config, tlog.clone()),
+        // Stamped by tokio's clock: on a paused one the tlog holds the
+        // flight's virtual times, which the safety judge reads.
+        link: mxd_link::LinkConfig {
+            tlog_clock: mxd_link::tlog::TlogClock::Runtime,
+            ..link_config(&config, tlog.clone())
+        },
         executor: Executor::new(config.executor.clone(), mission.clone(), clock.now()),
         services: Arc::new(services),
         clock,
