@@ -51,6 +51,10 @@ mod tree;
 /// reference ground server after it was down at landing.
 mod targets;
 
+/// Whole flights on the virtual clock (the sim at speed-up 1 under a
+/// paused tokio clock): the same seed flies the same timeline twice.
+mod deterministic;
+
 /// Seeded chaos: a plan and faults drawn from each seed, the generator
 /// shared with the real-autopilot binaries.
 mod chaos;
