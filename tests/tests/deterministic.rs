@@ -10,7 +10,7 @@ use mxd_sitl_runner::sitl::{SitlOptions, SitlVehicle};
 
 use crate::util::{
     Flown, assert_completed, assert_landed_disarmed_near_return, assert_report, assert_safe,
-    assert_sequence, fly_unjudged, options,
+    assert_sequence, fly_unjudged, on_virtual_clock, options,
 };
 
 /// Everything a flight's observer can time: the executor's states and what
@@ -88,9 +88,8 @@ fn assert_same<T: PartialEq + std::fmt::Debug>(what: &str, a: &[T], b: &[T]) {
 /// clock) and a bound in virtual time.
 fn virtual_options(vehicle: SitlVehicle, test: &str) -> SitlOptions {
     let mut opts = options(vehicle, test);
-    opts.speedup = 1.0;
+    on_virtual_clock(&mut opts);
     opts.seed = 7;
-    opts.timeout = Duration::from_secs(1_800);
     opts
 }
 

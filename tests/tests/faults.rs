@@ -38,17 +38,16 @@ fn is_increasing(ids: &[u32]) -> bool {
 // reached a copter already climbing, ArduCopter answered FAILED ("can't take
 // off again"), and the executor gave up in ARMED with the vehicle hovering at
 // take-off altitude. A re-send now stops once telemetry shows the climb.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn twenty_percent_loss_both_ways_still_uploads_intact_and_completes() {
     let mut opts = util::options(SitlVehicle::Copter, "lossy-20");
     opts.scenario = Some(util::scenario("test_lossy_20.toml"));
-    // Slower than the other flights: a lost COMMAND_LONG is re-sent after the
-    // link's 1 s (wall) ACK timeout, and at 25x that is 25 s of sim time, past
-    // ArduCopter's 10 s DISARM_DELAY. At 8x only one re-send of the take-off
-    // landed in time (CI: two lost in a row, one run in about 25, and the
-    // copter disarmed); at 4x two do, as more would on a real vehicle.
-    opts.speedup = 4.0;
-    opts.timeout = Duration::from_secs(240);
+    // On the virtual clock: a lost COMMAND_LONG is re-sent after the link's
+    // 1 s ACK timeout of the vehicle's own time, as on a real vehicle, and
+    // every re-send lands well inside ArduCopter's 10 s DISARM_DELAY. (At a
+    // wall-clock 25x that second was 25 s of sim time; at 8x, two lost in a
+    // row disarmed the copter in one CI run in about 25.)
+    util::on_virtual_clock(&mut opts);
     let f = util::fly(opts).await;
 
     // DONE with the seed's sequence: the upload was verified by a read-back

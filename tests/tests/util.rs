@@ -77,6 +77,19 @@ pub fn options(vehicle: SitlVehicle, test: &str) -> SitlOptions {
     opts
 }
 
+/// Sets `opts` up for a test on tokio's paused clock
+/// (`#[tokio::test(start_paused = true)]`): the vehicle at speed-up 1
+/// steps on that clock with the actors, so the flight's times are exact
+/// and it takes only its CPU; the runner's bound is virtual time too.
+pub fn on_virtual_clock(opts: &mut SitlOptions) {
+    opts.speedup = 1.0;
+    opts.timeout = VIRTUAL_FLIGHT_TIMEOUT;
+}
+
+/// The runner's bound on a virtual-clock flight: half an hour of the
+/// vehicle's time (the longest plain flight here is under six minutes).
+pub const VIRTUAL_FLIGHT_TIMEOUT: Duration = Duration::from_secs(1_800);
+
 /// A flight and the wall-clock window it ran in.
 #[derive(Debug)]
 pub struct Flown {
