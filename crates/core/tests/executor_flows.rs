@@ -681,6 +681,42 @@ fn autopilot_link_loss_pauses_without_commands_and_resumes_in_the_same_state() {
     )));
 }
 
+/// A take-off the autopilot accepted stays accepted across a lost link:
+/// back, the executor waits for the climb, and never sends a second
+/// NAV_TAKEOFF to a vehicle climbing out (chaos seed 4 on the virtual clock
+/// did, 12 s into the climb, when two heartbeats were lost).
+#[test]
+fn a_link_lost_in_the_climb_does_not_send_a_second_takeoff() {
+    let mut r = Rig::new(auto_launch(Variant::Multirotor));
+    r.reach_bit_ok();
+    r.tel(100, |t| t.mode = Some(FlightMode::Guided));
+    r.tel(100, |t| t.armed = true);
+    r.accept(50, |i| matches!(i, Intent::Takeoff { .. }));
+    assert_eq!(r.state(), FlightState::TakeOff);
+    r.tel(100, |t| {
+        t.landed = LandedState::Takeoff;
+        t.position = Some(position(HOME, 5.0));
+    });
+    r.at(100, Event::AutopilotLinkLost);
+    r.at(3_000, link_up());
+    let mut climb = Vec::new();
+    for alt_m in [8.0, 11.0, 14.0, 17.0, 20.0, 23.0, 26.0] {
+        climb.extend(r.tel(100, |t| {
+            t.landed = LandedState::InAir;
+            t.position = Some(position(HOME, alt_m));
+        }));
+        climb.extend(r.ticks(1_900));
+    }
+    assert!(
+        !actions(&climb)
+            .iter()
+            .any(|i| matches!(i, Intent::Takeoff { .. })),
+        "a second take-off in the climb: {climb:#?}"
+    );
+    let cmds = r.tel(100, |t| t.position = Some(position(HOME, 29.5)));
+    assert_eq!(uploads(&cmds).len(), 1, "at altitude the mission goes up");
+}
+
 /// A spoofed datagram or an unsigned frame the link refused reaches the
 /// operator as a warning and changes nothing in flight.
 #[test]

@@ -491,14 +491,25 @@ impl Executor {
             LinkStatus::Lost => {
                 self.link = LinkStatus::Up;
                 // Resume where we were. An answer lost with the link will not
-                // come: give the operation in flight a fresh deadline.
+                // come: give the operation in flight a fresh deadline. One
+                // already accepted stays accepted (waiting for its effect):
+                // asked again, it would send a second take-off to a vehicle
+                // climbing out (chaos seed 4 on the virtual clock).
                 let timeout = self.op.as_ref().map(|op| self.timeout_of(op));
-                if let (Some(op), Some(timeout)) = (self.op.as_mut(), timeout)
-                    && matches!(op.phase, Phase::Answer { .. } | Phase::Effect { .. })
-                {
-                    op.phase = Phase::Answer {
-                        deadline: now + timeout,
-                    };
+                if let (Some(op), Some(timeout)) = (self.op.as_mut(), timeout) {
+                    match op.phase {
+                        Phase::Answer { .. } => {
+                            op.phase = Phase::Answer {
+                                deadline: now + timeout,
+                            }
+                        }
+                        Phase::Effect { deadline } => {
+                            op.phase = Phase::Effect {
+                                deadline: deadline.max(now + timeout),
+                            }
+                        }
+                        Phase::Backoff => {}
+                    }
                 }
                 self.alert(
                     AlertSeverity::Info,
