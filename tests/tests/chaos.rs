@@ -443,7 +443,8 @@ pub fn sim_vehicle(seed: u64) -> SitlVehicle {
     }
 }
 
-/// The runner's options for `draw` on the simulated vehicle.
+/// The runner's options for `draw` on the simulated vehicle, on the
+/// virtual clock: a seed is one flight, to the millisecond.
 pub fn sim_options(draw: &Draw) -> SitlOptions {
     let test = format!("chaos-{}", draw.seed);
     let mut opts = util::options(draw.vehicle, &test);
@@ -452,11 +453,12 @@ pub fn sim_options(draw: &Draw) -> SitlOptions {
     opts.scenario = Some(scenario);
     opts.seed = draw.seed;
     opts.hints = draw.hints.clone();
-    opts.timeout = std::time::Duration::from_secs(60);
+    util::on_virtual_clock(&mut opts);
     opts
 }
 
-/// Flies `draw` on the simulated vehicle and holds it to every safety rule.
+/// Flies `draw` on the simulated vehicle (on tokio's paused clock, see
+/// [`sim_options`]) and holds it to every safety rule.
 pub async fn fly_sim(draw: &Draw) -> Flown {
     let opts = sim_options(draw);
     let flown = util::fly_unjudged(opts).await;

@@ -2,9 +2,32 @@
 //! valid, and `MXD_CHAOS_SEEDS` (default 1-50) fly and keep every safety
 //! rule.
 
+use std::sync::Mutex;
+
 use crate::chaos::{Draw, Fault, judge, seeds, sim_options, sim_vehicle};
 use crate::util;
 use mxd_sitl_runner::sitl::SitlVehicle;
+
+/// Flies one seed on a paused runtime of its own and judges it: the draw,
+/// the wall seconds it took, and the judge's complaint if any.
+fn fly_seed(seed: u64) -> (Draw, f64, Option<String>) {
+    let draw = Draw::new(seed, sim_vehicle(seed), false);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .start_paused(true)
+        .build()
+        .expect("a tokio runtime");
+    let flown = runtime.block_on(util::fly_unjudged(sim_options(&draw)));
+    let verdict = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| judge(&draw, &flown)));
+    let failed = verdict.err().map(|panic| {
+        panic
+            .downcast_ref::<String>()
+            .cloned()
+            .unwrap_or_else(|| "chaos judge failed".into())
+    });
+    let wall_s = flown.ended_unix_s - flown.started_unix_s;
+    (draw, wall_s, failed)
+}
 
 #[test]
 fn a_seed_is_one_draw() {
@@ -34,45 +57,40 @@ fn every_draw_of_the_first_hundred_seeds_is_a_valid_sim_scenario() {
     }
 }
 
-/// `MXD_CHAOS_SEEDS` (default 1-50) on the simulated vehicle, three at a
-/// time; every seed is flown and judged, then the failures are listed.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn seeded_chaos_flights_keep_every_safety_rule() {
+/// `MXD_CHAOS_SEEDS` (default 1-50) on the simulated vehicle, each on a
+/// paused tokio clock of its own (the flights take their CPU, not their sim
+/// time), two at a time (they keep a core busy each, and the wall-clock
+/// flights beside them need theirs); every seed is flown and judged, then
+/// the failures are listed.
+#[test]
+fn seeded_chaos_flights_keep_every_safety_rule() {
     let seeds = seeds("1-50");
+    let queue = Mutex::new(seeds.iter().copied());
+    let results = Mutex::new(Vec::new());
+    std::thread::scope(|scope| {
+        for _ in 0..2 {
+            scope.spawn(|| {
+                loop {
+                    let next = queue.lock().unwrap().next();
+                    let Some(seed) = next else { break };
+                    let outcome = fly_seed(seed);
+                    results.lock().unwrap().push(outcome);
+                }
+            });
+        }
+    });
     let mut failures = Vec::new();
     let mut by_kind = std::collections::BTreeMap::<Fault, usize>::new();
     let mut longest = (0.0, 0);
-    for chunk in seeds.chunks(3) {
-        let mut set = tokio::task::JoinSet::new();
-        for &seed in chunk {
-            set.spawn(async move {
-                let draw = Draw::new(seed, sim_vehicle(seed), false);
-                let opts = sim_options(&draw);
-                let flown = util::fly_unjudged(opts).await;
-                let verdict =
-                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| judge(&draw, &flown)));
-                (
-                    draw,
-                    flown.ended_unix_s - flown.started_unix_s,
-                    verdict.err(),
-                )
-            });
+    for (draw, wall_s, failed) in results.into_inner().unwrap() {
+        for f in &draw.faults {
+            *by_kind.entry(*f).or_default() += 1;
         }
-        while let Some(joined) = set.join_next().await {
-            let (draw, wall_s, failed) = joined.expect("a chaos flight task");
-            for f in &draw.faults {
-                *by_kind.entry(*f).or_default() += 1;
-            }
-            if wall_s > longest.0 {
-                longest = (wall_s, draw.seed);
-            }
-            if let Some(panic) = failed {
-                let text = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .unwrap_or_else(|| "chaos judge failed".into());
-                failures.push(text);
-            }
+        if wall_s > longest.0 {
+            longest = (wall_s, draw.seed);
+        }
+        if let Some(text) = failed {
+            failures.push(text);
         }
     }
     eprintln!(
