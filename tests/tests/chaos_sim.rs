@@ -8,6 +8,12 @@ use crate::chaos::{Draw, Fault, judge, seeds, sim_options, sim_vehicle};
 use crate::util;
 use mxd_sitl_runner::sitl::SitlVehicle;
 
+/// Chaos flights flown at once. A flight on the virtual clock keeps a core
+/// busy, and `just test` flies wall-clock flights beside it that need the
+/// other one on time (a targets flight through the daemon lost its
+/// geometry with two chaos flights beside it on two cores).
+const AT_ONCE: usize = 1;
+
 /// Flies one seed on a paused runtime of its own and judges it: the draw,
 /// the wall seconds it took, and the judge's complaint if any.
 fn fly_seed(seed: u64) -> (Draw, f64, Option<String>) {
@@ -59,16 +65,15 @@ fn every_draw_of_the_first_hundred_seeds_is_a_valid_sim_scenario() {
 
 /// `MXD_CHAOS_SEEDS` (default 1-50) on the simulated vehicle, each on a
 /// paused tokio clock of its own (the flights take their CPU, not their sim
-/// time), two at a time (they keep a core busy each, and the wall-clock
-/// flights beside them need theirs); every seed is flown and judged, then
-/// the failures are listed.
+/// time), [`AT_ONCE`] at a time; every seed is flown and judged, then the
+/// failures are listed.
 #[test]
 fn seeded_chaos_flights_keep_every_safety_rule() {
     let seeds = seeds("1-50");
     let queue = Mutex::new(seeds.iter().copied());
     let results = Mutex::new(Vec::new());
     std::thread::scope(|scope| {
-        for _ in 0..2 {
+        for _ in 0..AT_ONCE {
             scope.spawn(|| {
                 loop {
                     let next = queue.lock().unwrap().next();
