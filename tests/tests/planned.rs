@@ -97,21 +97,24 @@ pub fn qgc_sitl_plan(vehicle: SitlVehicle, test: &str) -> mxd_sitl_runner::sitl:
     opts.config = Some(util::fixture(config));
     opts.mission = Some(plan_fixture(&format!("qgc-upstream/{plan}")));
     opts.acknowledge_degraded = true;
-    // Some 40 min of copter flight at 10 m/s: longer than the usual bound.
-    opts.timeout = std::time::Duration::from_secs(300);
+    // On the virtual clock (`#[tokio::test(start_paused = true)]`): some 40
+    // min of copter flight at 10 m/s take a minute of wall time at 25x, and
+    // the bound is the vehicle's time, longer than the usual one.
+    util::on_virtual_clock(&mut opts);
+    opts.timeout = std::time::Duration::from_secs(2 * 3_600);
     // Some 20 km of route: a battery that lasts it.
     opts.vehicle_params
         .extend([("BATT_CAPACITY".to_string(), 60_000.0)]);
     opts
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn copter_flies_qgroundcontrols_own_sitl_test_plan() {
     let f = util::fly(qgc_sitl_plan(SitlVehicle::Copter, "qgc-sitl-copter")).await;
     flew_the_plan(&f, Variant::Multirotor, 5.0);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn plane_flies_qgroundcontrols_own_sitl_test_plan() {
     let f = util::fly(qgc_sitl_plan(SitlVehicle::Plane, "qgc-sitl-plane")).await;
     // The plan lands straight from its last waypoint, 3.3 km out at 40 m:
