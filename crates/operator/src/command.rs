@@ -19,7 +19,9 @@ use base64::engine::general_purpose::STANDARD as BASE64;
 use ed25519_dalek::{Signer, SigningKey};
 use serde::{Deserialize, Serialize};
 
-use crate::wire::PROTOCOL_VERSION;
+/// The one protocol version this crate speaks (`"v"` on the wire, a byte
+/// of the canonical encoding).
+pub const PROTOCOL_VERSION: u64 = 1;
 
 /// The domain-separation prefix of every signed byte string, so a
 /// signature made for anything else can never pass as a command.

@@ -13,8 +13,9 @@ use crate::audit::AuditAnchor;
 use crate::command::{CommandId, SignedCommand};
 use crate::events::{CommandStatus, OutboundEvent, Stage, TelemetryOverlay};
 
-/// The one protocol version this crate speaks.
-pub const PROTOCOL_VERSION: u64 = 1;
+/// Defined beside the signed command, whose canonical encoding carries it,
+/// so `command` needs nothing from this module.
+pub use crate::command::PROTOCOL_VERSION;
 
 /// Client → daemon.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
