@@ -118,10 +118,12 @@ impl Daemon {
         let h = handle.clone();
         let executor = tokio::spawn(async move {
             while let Some(msg) = rx.recv().await {
+                // Seen before answered, so a test that has the answer finds
+                // the command here.
+                seen.lock().unwrap().push(msg.clone());
                 if let Inbound::Command(c) = &msg {
                     let _ = h.command_result(c.id().clone(), answer(c));
                 }
-                seen.lock().unwrap().push(msg);
             }
         });
         Daemon {
