@@ -3,17 +3,29 @@
 //! The daemon side is the real `OperatorServer`; the executor is a test
 //! double that answers every verified command at once from the task that
 //! reads `Inbound`, so the figure is the operator link's own cost: framing,
-//! size and version checks, JSON, ed25519 `verify_strict`, the replay
-//! counter written atomically with fsync, two audit lines (bridge, then
-//! executor) appended with fsync, the `command_result` event queued with
-//! fsync, and the hops between the connection task, the hub thread and the
-//! `Inbound` reader. The client is the library client on the same machine;
+//! size and version checks, JSON, ed25519 `verify_strict`, the bridge's
+//! audit line (the counter's durable record) appended with fsync, the
+//! executor's audit line written, the `command_result` event queued with
+//! fsync and then the line synced (three fsyncs; before issue 19's part 7
+//! the replay counter was also replaced atomically, an fsync of the file
+//! and one of the folder, and the reply did not wait for the event), and
+//! the hops between the connection task, the hub thread and the `Inbound`
+//! reader. The command is an `rtl`, so it takes the safety lane (verified
+//! in the connection task, executor first). The client is the library client on the same machine;
 //! signing happens before the clock starts. Each sample is one command,
 //! timed from just before its frame is written to the moment its result
 //! has been read and parsed; the commands go one after another. Run twice:
 //! with the state directory on the disk (ext4 here: fsync is real) and on
-//! tmpfs (fsync is free), so the share of durability is visible.
+//! tmpfs (fsync is free), so the share of durability is visible. The
+//! rate limit is lifted: 1 050 commands back to back are far above a
+//! ground station's 20/s (at that limit the bench could not run at all).
 //! `cargo bench -p mxd-operator --bench command_round_trip`.
+//!
+//! Issue 19, the old and new binaries back to back on the shared 2-core
+//! machine (load 7-10; full table in `docs/reliability.md`): disk p50
+//! 11.9 → 8.0 ms and 11.1 → 0.9 ms, p99 24.7 → 16.0 ms and 24.5 → 1.7 ms;
+//! run alone, before p50 13.9 / p99 35.3 ms, after 3.8 / 13.3 ms. tmpfs
+//! p50 0.2-0.3 ms either way.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -37,7 +49,7 @@ fn percentile(sorted: &[Duration], p: f64) -> Duration {
 async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
     let dir = tempfile::tempdir_in(base)?;
     let key = SigningKey::from_bytes(&[9; 32]);
-    let config = ServerConfig::new(
+    let mut config = ServerConfig::new(
         "127.0.0.1:0".parse()?,
         dir.path().join("state"),
         vec![AuthorizedOperator::new(
@@ -46,6 +58,10 @@ async fn run(where_: &str, base: &Path) -> anyhow::Result<()> {
             mxd_operator::keys::Role::Pilot,
         )],
     );
+    // The commands go back to back, far above a ground station's rate; the
+    // rate limit is not what is measured.
+    config.limits.message_rate = 1e6;
+    config.limits.message_burst = 1_000_000;
     let (handle, mut inbound) = OperatorServer::start(config).await?;
     let h = handle.clone();
     let executor = tokio::spawn(async move {

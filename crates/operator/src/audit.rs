@@ -27,6 +27,7 @@
 //! memory and appends it when the disk allows, marked [`AuditRecord::late`]
 //! (the abort lane, `server.rs`).
 
+use std::collections::BTreeMap;
 use std::fs::{self, File, OpenOptions};
 use std::path::{Path, PathBuf};
 
@@ -398,6 +399,26 @@ fn scan(bytes: &[u8], from: Start, hash_of: Option<u64>) -> Result<Scan, ScanFai
     })
 }
 
+/// The highest counter per operator among the commands the bridge
+/// verified in `bytes` (complete lines; one that does not parse is skipped,
+/// the chain's check is `scan`'s).
+fn verified_counters(bytes: &[u8]) -> BTreeMap<String, u64> {
+    let mut counters = BTreeMap::new();
+    for line in bytes.split(|&b| b == b'\n') {
+        let Ok(l) = serde_json::from_slice::<LineIn>(line) else {
+            continue;
+        };
+        let r = l.record;
+        if let (AuditKind::Command, Some(Stage::Bridge), Some(true), Some(op), Some(c)) =
+            (r.kind, r.stage, r.accepted, r.operator_id, r.counter)
+        {
+            let highest: &mut u64 = counters.entry(op).or_default();
+            *highest = (*highest).max(c);
+        }
+    }
+    counters
+}
+
 /// The first line's place in the chain (`n - 1` lines before it, `prev`).
 fn start_of(bytes: &[u8]) -> Option<Start> {
     let end = bytes.iter().position(|&b| b == b'\n')?;
@@ -559,6 +580,12 @@ pub struct AuditLog {
     /// The number of the active segment's first line.
     first_n: u64,
     segment_bytes: u64,
+    /// The head before the line written and not yet synced.
+    unsynced: Option<String>,
+    /// The length up to the last synced line.
+    synced_len: u64,
+    rotated: bool,
+    counters: BTreeMap<String, u64>,
 }
 
 impl AuditLog {
@@ -677,6 +704,13 @@ impl AuditLog {
             sync_dir(path).map_err(io)?;
         }
         let first_n = start_of(&bytes).map_or(lines + 1, |s| s.lines + 1);
+        let mut counters = verified_counters(&bytes[..good_len]);
+        if let Some((_, newest)) = rotated.last() {
+            for (operator, counter) in verified_counters(&read_or_empty(newest)?) {
+                let c = counters.entry(operator).or_default();
+                *c = (*c).max(counter);
+            }
+        }
         let mut log = AuditLog {
             path: path.to_path_buf(),
             file,
@@ -687,6 +721,10 @@ impl AuditLog {
             poisoned: false,
             first_n,
             segment_bytes,
+            unsynced: None,
+            synced_len: good_len as u64,
+            rotated: false,
+            counters,
         };
         if let Some(torn) = torn {
             log.append(&AuditRecord::note(
@@ -721,6 +759,17 @@ impl AuditLog {
 
     /// Appends one record and fsyncs it; returns the new line's hash.
     pub fn append(&mut self, record: &AuditRecord) -> Result<String, AuditError> {
+        let hash = self.write(record)?;
+        self.sync()?;
+        Ok(hash)
+    }
+
+    /// Writes one record without fsyncing it; [`AuditLog::sync`] makes it
+    /// durable (or takes it back), so a caller can let another file's fsync
+    /// go first and find this one's journal work already done. A line still
+    /// waiting is synced first: at most one waits at a time.
+    pub fn write(&mut self, record: &AuditRecord) -> Result<String, AuditError> {
+        self.sync()?;
         if self.poisoned {
             // A failed append could not be cut back then; try again now.
             self.file
@@ -737,36 +786,70 @@ impl AuditLog {
         .expect("audit records serialise");
         let hash = line_hash(&line);
         line.push(b'\n');
-        let result = self
-            .disk
-            .write(&mut self.file, &line)
-            .and_then(|()| self.file.sync_data());
-        if let Err(source) = result {
-            // Take back a partial line so the chain stays appendable.
-            if self
-                .file
-                .set_len(self.len)
-                .and_then(|()| self.file.sync_data())
-                .is_err()
-            {
-                self.poisoned = true;
-            }
+        if let Err(source) = self.disk.write(&mut self.file, &line) {
+            self.cut_back();
             return Err(AuditError::Io {
                 path: self.path.clone(),
                 source,
             });
         }
+        self.unsynced = Some(std::mem::replace(&mut self.head, hash.clone()));
         self.len += line.len() as u64;
         self.next_n += 1;
-        self.head = hash.clone();
-        if self.len >= self.segment_bytes
-            && let Err(e) = self.rotate()
-        {
-            // The line is on disk; the segment just grows until a
-            // rotation succeeds.
-            tracing::warn!("audit log: starting a new segment failed: {e}");
-        }
         Ok(hash)
+    }
+
+    /// Makes the line [`AuditLog::write`] wrote durable; if the fsync
+    /// fails the line is taken back and the chain ends where it did before.
+    pub fn sync(&mut self) -> Result<(), AuditError> {
+        let Some(prev_head) = self.unsynced.take() else {
+            return Ok(());
+        };
+        if let Err(source) = self.file.sync_data() {
+            self.head = prev_head;
+            self.next_n -= 1;
+            self.len = self.synced_len;
+            self.cut_back();
+            return Err(AuditError::Io {
+                path: self.path.clone(),
+                source,
+            });
+        }
+        self.synced_len = self.len;
+        if self.len >= self.segment_bytes {
+            match self.rotate() {
+                Ok(()) => self.rotated = true,
+                // The line is on disk; the segment just grows until a
+                // rotation succeeds.
+                Err(e) => tracing::warn!("audit log: starting a new segment failed: {e}"),
+            }
+        }
+        Ok(())
+    }
+
+    /// Takes back a partial or unsynced line so the chain stays appendable.
+    fn cut_back(&mut self) {
+        if self
+            .file
+            .set_len(self.len)
+            .and_then(|()| self.file.sync_data())
+            .is_err()
+        {
+            self.poisoned = true;
+        }
+    }
+
+    /// Whether a new segment began since the last call.
+    pub fn take_rotated(&mut self) -> bool {
+        std::mem::take(&mut self.rotated)
+    }
+
+    /// The highest counter of each operator's commands verified at the
+    /// bridge in the segments [`AuditLog::open`] read (the active one and
+    /// the newest rotated one): what the replay file's checkpoint may not
+    /// have caught yet.
+    pub fn verified_counters(&self) -> &BTreeMap<String, u64> {
+        &self.counters
     }
 
     /// Renames the active file to its segment name and starts a new one.

@@ -11,11 +11,23 @@
 //! newest overlay sits in a `watch` channel and each connection samples it
 //! at `telemetry_interval`.
 //!
+//! Accepted means on disk, with as few fsyncs as that takes. A command's
+//! counter is journalled in its bridge audit line: one fsync makes it
+//! replay-safe and audited before it goes to [`Inbound`]. `replay.json` is
+//! a checkpoint of the counters (written at start, after each new audit
+//! segment and at shutdown), and start-up raises it by the bridge lines of
+//! the newest two segments; when the audit log had to be restarted, the
+//! counters since the checkpoint are lost with it and every command stamped
+//! before the start is refused, as for a lost replay file. A decision's
+//! audit line is written, its `command_result` event queued (fsync), the
+//! line synced (the event's fsync has done most of its work), and only then
+//! is the sender answered and the event sent.
+//!
 //! Safety commands have a lane of their own. A verified `abort` or `rtl`
-//! is never refused as `busy`, `not_persisted` or `not_audited`: its
-//! counter is raised in memory (a replay is refused from that instant),
-//! it goes to [`Inbound`] first, and then its counter and audit line are
-//! written. What the disk refuses is kept in memory, retried every
+//! is never refused as `busy` or `not_persisted`: its counter is raised in
+//! memory (a replay is refused from that instant), it goes to [`Inbound`]
+//! first, and then its audit line is written. What the disk refuses is
+//! kept in memory, retried every
 //! [`RETRY_DISK`] and before anything else is audited, and written marked
 //! `late`, in its place in the chain. Every executor decision, of any
 //! command, is kept the same way: it has already taken effect. A counter
@@ -223,7 +235,7 @@ impl OperatorServer {
         let now = unix_ms();
         let mut alerts = Vec::new();
         let replay_store = ReplayStore::with_disk(dir.join("replay.json"), config.disk.clone());
-        let (replay, replay_recovery) = replay_store.load_or_quarantine(now)?;
+        let (mut replay, replay_recovery) = replay_store.load_or_quarantine(now)?;
         if let Some(r) = replay_recovery {
             alerts.push((
                 Severity::Critical,
@@ -231,17 +243,30 @@ impl OperatorServer {
                 replay_alert(replay_store.path(), &r),
             ));
         }
-        let verifier = std::sync::Arc::new(std::sync::Mutex::new(Verifier::new(
-            &config.operators,
-            config.policy.clone(),
-            replay,
-        )?));
         let (audit, recovery) = AuditLog::open_segmented(
             &dir.join("audit.jsonl"),
             now,
             config.disk.clone(),
             config.audit_segment_bytes,
         )?;
+        // `replay.json` is a checkpoint; the audit log's bridge lines are
+        // the counters' journal (see the module documentation).
+        let checkpoint = replay.clone();
+        for (operator, counter) in audit.verified_counters() {
+            let highest = replay.highest.entry(operator.clone()).or_default();
+            *highest = (*highest).max(*counter);
+        }
+        if matches!(recovery, Some(AuditRecovery::ChainRestarted { .. })) {
+            // The journal since the last checkpoint is gone with the old
+            // chain: fence as for a lost replay file.
+            replay.not_before_ms = Some(replay.not_before_ms.unwrap_or(0).max(now));
+        }
+        let replay_dirty = replay != checkpoint && replay_store.save(&replay).is_err();
+        let verifier = std::sync::Arc::new(std::sync::Mutex::new(Verifier::new(
+            &config.operators,
+            config.policy.clone(),
+            replay,
+        )?));
         let (mut queue, queue_recovery) =
             EventQueue::open_with(&dir.join("queue"), config.queue, config.disk.clone())?;
         if let Some(r) = queue_recovery {
@@ -316,7 +341,7 @@ impl OperatorServer {
             pending: BTreeMap::new(),
             inbound: inbound_tx,
             late: VecDeque::new(),
-            replay_dirty: false,
+            replay_dirty,
             counts: counts.clone(),
             last_beat: BTreeMap::new(),
             summarised: Refused::default(),
@@ -720,7 +745,9 @@ struct Hub {
     inbound: mpsc::Sender<Inbound>,
     /// Audit records the disk refused, oldest first, with the first error.
     late: VecDeque<(AuditRecord, String)>,
-    /// The verifier's counters are ahead of `replay.json`.
+    /// The verifier's counters are ahead of `replay.json`, and writing it
+    /// failed (it is written at start, after each new audit segment and at
+    /// shutdown; the audit log holds the counters meanwhile).
     replay_dirty: bool,
     counts: std::sync::Arc<Counters>,
     /// When each operator's last heartbeat went to the executor.
@@ -767,6 +794,7 @@ impl Hub {
             }
             if let HubMsg::Shutdown = msg {
                 self.summarise();
+                self.replay_dirty = true;
                 self.catch_up();
                 if !self.late.is_empty() {
                     tracing::error!(
@@ -987,6 +1015,9 @@ impl Hub {
                 Ok(_) => {
                     info!(command = ?record.command_id, "audit record written late");
                     self.late.pop_front();
+                    if self.audit.take_rotated() {
+                        self.replay_dirty = true;
+                    }
                 }
                 Err(_) => return,
             }
@@ -999,27 +1030,72 @@ impl Hub {
         if !self.late.is_empty() {
             return Err(AuditError::Backlog(self.late.len()));
         }
-        self.audit.append(record)
+        let hash = self.audit.append(record)?;
+        self.after_append();
+        Ok(hash)
+    }
+
+    /// A new audit segment: the counters the old one journals go into
+    /// `replay.json` now, so start-up never reads further back than the
+    /// newest rotated segment.
+    fn after_append(&mut self) {
+        if self.audit.take_rotated() {
+            self.replay_dirty = true;
+            self.catch_up();
+        }
     }
 
     /// Appends `record`, or keeps it to write when the disk allows.
     fn record_or_keep(&mut self, record: AuditRecord) -> Result<String, String> {
         match self.record(&record) {
             Ok(hash) => Ok(hash),
-            Err(e) => {
-                // Behind a record the disk refused, this one waits for the
-                // same reason.
-                let error = match (&e, self.late.front()) {
-                    (AuditError::Backlog(_), Some((_, first))) => first.clone(),
-                    _ => e.to_string(),
-                };
-                tracing::error!(
-                    "audit log: {error}; the record is kept in memory and written when the disk allows"
-                );
-                self.late.push_back((record, error.clone()));
-                Err(error)
-            }
+            Err(e) => Err(self.keep(record, e)),
         }
+    }
+
+    /// [`Hub::record_or_keep`] in two steps: the line is written here and
+    /// made durable by [`Hub::sync_or_keep`], so another file's fsync can
+    /// go between them.
+    fn write_or_keep(&mut self, record: AuditRecord) -> Result<(String, AuditRecord), String> {
+        self.catch_up();
+        let written = if self.late.is_empty() {
+            self.audit.write(&record)
+        } else {
+            Err(AuditError::Backlog(self.late.len()))
+        };
+        match written {
+            Ok(hash) => Ok((hash, record)),
+            Err(e) => Err(self.keep(record, e)),
+        }
+    }
+
+    fn sync_or_keep(
+        &mut self,
+        written: Result<(String, AuditRecord), String>,
+    ) -> Result<String, String> {
+        let (hash, record) = written?;
+        match self.audit.sync() {
+            Ok(()) => {
+                self.after_append();
+                Ok(hash)
+            }
+            Err(e) => Err(self.keep(record, e)),
+        }
+    }
+
+    /// Keeps a record the disk refused, to write when it allows.
+    fn keep(&mut self, record: AuditRecord, e: AuditError) -> String {
+        // Behind a record the disk refused, this one waits for the same
+        // reason.
+        let error = match (&e, self.late.front()) {
+            (AuditError::Backlog(_), Some((_, first))) => first.clone(),
+            _ => e.to_string(),
+        };
+        tracing::error!(
+            "audit log: {error}; the record is kept in memory and written when the disk allows"
+        );
+        self.late.push_back((record, error.clone()));
+        error
     }
 
     fn on_replace_operators(
@@ -1308,38 +1384,22 @@ impl Hub {
             };
             return self.reject(conn, now, rejection);
         }
-        let next = lock(&self.verifier).state_after(&command);
-        if let Err(e) = self.replay_store.save(&next) {
+        // The bridge's audit line is the counter's durable record: one
+        // fsync makes the command replay-safe and audited.
+        if let Err(e) = self.record(&AuditRecord::bridge_verified(now, &command)) {
+            warn!("audit log: {e}");
             let rejection = Rejection {
                 claimed: claimed(&command),
-                reason: RejectReason::NotPersisted(e.to_string()),
+                reason: RejectReason::NotPersisted(format!(
+                    "the audit log could not record the command: {e}"
+                )),
             };
             return self.reject(conn, now, rejection);
         }
         {
-            // An abort or RTL verified by a connection task meanwhile has
-            // raised its counter in memory: keep it, and write it again.
             let mut v = lock(&self.verifier);
-            let merged = v.state_after(&command);
-            self.replay_dirty = merged != next;
-            v.commit(merged);
-        }
-        if let Err(e) = self.record(&AuditRecord::bridge_verified(now, &command)) {
-            // Not recorded, so not acted on; the counter stays used.
-            warn!("audit log: {e}");
-            self.reply(
-                conn,
-                CommandResult {
-                    v: PROTOCOL_VERSION,
-                    command_id: command.id().clone(),
-                    status: CommandStatus::Rejected,
-                    stage: Stage::Bridge,
-                    reason: format!("the audit log could not record the command: {e}"),
-                    code: Some("not_audited".into()),
-                    audit_hash: None,
-                },
-            );
-            return;
+            let next = v.state_after(&command);
+            v.commit(next);
         }
         self.pending.insert(
             command.id().clone(),
@@ -1374,16 +1434,8 @@ impl Hub {
             },
         );
         info!(command = ?command.id(), action = ?command.action(), "safety command verified");
-        let state = lock(&self.verifier).replay_state().clone();
-        match self.replay_store.save(&state) {
-            Ok(()) => self.replay_dirty = false,
-            Err(e) => {
-                tracing::error!(
-                    "{e}; the safety command goes on, the counter is written when the disk allows"
-                );
-                self.replay_dirty = true;
-            }
-        }
+        // Its bridge line is its counter's durable record; one the disk
+        // refuses is written late, and the counter holds in memory meanwhile.
         let _ = self.record_or_keep(AuditRecord::bridge_verified(now, &command));
     }
 
@@ -1427,21 +1479,36 @@ impl Hub {
                 late: None,
             },
         };
-        // The decision has taken effect: keep its record if the disk
-        // refuses it now, and answer the operator either way.
-        let hash = self.record_or_keep(record);
         let status = if d.accepted {
             CommandStatus::Accepted
         } else {
             CommandStatus::Rejected
         };
+        // The decision has taken effect: keep its record if the disk
+        // refuses it now, and answer the operator either way, but only
+        // once its audit line and its event are on disk. The line is
+        // written first and synced after the event's fsync, which has
+        // then done most of its work.
+        let written = self.write_or_keep(record);
+        if let Some(id) = &id {
+            let event = OutboundEvent::CommandResult {
+                command_id: id.clone(),
+                status,
+                stage: Stage::Executor,
+                reason: d.reason.clone(),
+            };
+            if let Err(e) = self.queue.publish(time_ms, event) {
+                warn!("operator event not queued: {e}");
+            }
+        }
+        let hash = self.sync_or_keep(written);
         if let Some(id) = id {
             if let Some(p) = &pending {
                 self.reply(
                     p.conn,
                     CommandResult {
                         v: PROTOCOL_VERSION,
-                        command_id: id.clone(),
+                        command_id: id,
                         status,
                         stage: Stage::Executor,
                         reason: d.reason.clone(),
@@ -1449,15 +1516,6 @@ impl Hub {
                         audit_hash: hash.clone().ok(),
                     },
                 );
-            }
-            let event = OutboundEvent::CommandResult {
-                command_id: id,
-                status,
-                stage: Stage::Executor,
-                reason: d.reason,
-            };
-            if let Err(e) = self.queue.publish(time_ms, event) {
-                warn!("operator event not queued: {e}");
             }
             self.pump_all();
         }

@@ -2,8 +2,9 @@
 //! bytes, now).
 //!
 //! [`Verifier::verify`] changes nothing; only [`Verifier::commit`] raises
-//! an operator's counter, and the server persists the raised counter
-//! ([`ReplayStore`], fsync'd) before the command goes anywhere, so a
+//! an operator's counter, and the server makes the raised counter durable
+//! before the command goes anywhere (its fsync'd audit line; [`ReplayStore`]
+//! is the checkpoint the audit log is read on top of at start), so a
 //! restart cannot reopen a counter for a replay. Checks run cheapest and
 //! most basic first: size (before parsing), JSON, version, shape, operator,
 //! signature, vehicle, key expiry, role, time window, counter reset,
@@ -536,11 +537,15 @@ impl Verifier {
         })
     }
 
-    /// The replay state after accepting `command` (not yet applied).
+    /// The replay state after accepting `command` (not yet applied). A
+    /// counter raised meanwhile (the abort lane commits its own) is kept.
     pub fn state_after(&self, command: &VerifiedCommand) -> ReplayState {
         let mut next = self.replay.clone();
-        next.highest
-            .insert(command.operator_id().to_string(), command.counter());
+        let highest = next
+            .highest
+            .entry(command.operator_id().to_string())
+            .or_default();
+        *highest = (*highest).max(command.counter());
         next
     }
 

@@ -7,6 +7,10 @@
 //! disk full (the real write path, `/dev/full`'s error) it reaches the
 //! executor, is answered as accepted, and its audit lines appear, marked
 //! late, once the disk has room again; a replay of it is still refused.
+//! The counters live in the audit log's fsync'd bridge lines (`replay.json`
+//! is a checkpoint): after a crash that left only those, a replay is still
+//! refused, and when the audit log itself is lost every command signed
+//! before the restart is.
 
 use std::time::Duration;
 
@@ -276,4 +280,96 @@ async fn an_abort_is_never_busy() {
     drop(handle);
     let actions = seen.await.unwrap();
     assert_eq!(actions, [launch(), Action::Abort, Action::Rtl]);
+}
+
+/// What a crash leaves: every audit line fsync'd, `replay.json` (the
+/// checkpoint, written at start, at a new audit segment and at shutdown)
+/// missing or old.
+fn crash_state(state: &std::path::Path) {
+    let _ = std::fs::remove_file(state.join("replay.json"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replay_after_a_crash_is_refused_from_the_counters_the_audit_log_holds() {
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state");
+    let alice = signer(dir.path(), "alice", ALICE);
+    let bob = signer(dir.path(), "bob", BOB);
+    let d = Daemon::start(config(&state), accept_all).await;
+    let mut c = d.client("alice").await;
+    let launch_ten = signed(&alice, 10, launch());
+    let abort_eleven = signed(&alice, 11, Action::Abort);
+    let rtl_bob = signed(&bob, 4, Action::Rtl);
+    for command in [&launch_ten, &abort_eleven, &rtl_bob] {
+        let r = c.command(command, RESULT_TIMEOUT).await.unwrap();
+        assert!(r.accepted(), "{r:?}");
+    }
+    assert!(
+        !state.join("replay.json").exists(),
+        "no command waits for replay.json: the audit line is the counter's record"
+    );
+    c.close().await;
+    d.stop().await;
+    crash_state(&state);
+
+    let d = Daemon::start(config(&state), accept_all).await;
+    let mut c = d.client("alice").await;
+    for command in [&launch_ten, &abort_eleven, &rtl_bob] {
+        let r = c.command(command, RESULT_TIMEOUT).await.unwrap();
+        assert_eq!(r.code.as_deref(), Some("replayed"), "{r:?}");
+    }
+    let r = c
+        .command(&signed(&alice, 11, launch()), RESULT_TIMEOUT)
+        .await
+        .unwrap();
+    assert_eq!(r.code.as_deref(), Some("replayed"), "a fresh 11: {r:?}");
+    assert!(
+        d.commands().is_empty(),
+        "nothing replayed reached the executor"
+    );
+    let r = c
+        .command(&signed(&alice, 12, launch()), RESULT_TIMEOUT)
+        .await
+        .unwrap();
+    assert!(r.accepted(), "{r:?}");
+    d.stop().await;
+    let replay: Value =
+        serde_json::from_slice(&std::fs::read(state.join("replay.json")).unwrap()).unwrap();
+    assert_eq!(replay["alice"], 12, "{replay}");
+    assert_eq!(replay["bob"], 4, "{replay}");
+    verify_audit(&state.join("audit.jsonl")).expect("the chain holds across the crash");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_crash_and_a_broken_audit_log_fence_every_command_signed_before_the_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state");
+    let alice = signer(dir.path(), "alice", ALICE);
+    let d = Daemon::start(config(&state), accept_all).await;
+    let mut c = d.client("alice").await;
+    let launch_five = signed(&alice, 5, launch());
+    let r = c.command(&launch_five, RESULT_TIMEOUT).await.unwrap();
+    assert!(r.accepted(), "{r:?}");
+    c.close().await;
+    d.stop().await;
+    crash_state(&state);
+    // The audit log, the counters' journal, does not verify either.
+    let path = state.join("audit.jsonl");
+    let mut bytes = std::fs::read(&path).unwrap();
+    bytes[20] ^= 0x01;
+    std::fs::write(&path, bytes).unwrap();
+    tokio::time::sleep(Duration::from_millis(5)).await;
+
+    let d = Daemon::start(config(&state), accept_all).await;
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    let mut c = d.client("alice").await;
+    let r = c.command(&launch_five, RESULT_TIMEOUT).await.unwrap();
+    assert_eq!(r.code.as_deref(), Some("before_counter_reset"), "{r:?}");
+    assert!(d.commands().is_empty());
+    let r = c
+        .command(&signed(&alice, 1, launch()), RESULT_TIMEOUT)
+        .await
+        .unwrap();
+    assert!(r.accepted(), "signed after the restart: {r:?}");
+    d.stop().await;
 }
