@@ -6,7 +6,8 @@
 //! size and version checks, JSON, ed25519 `verify_strict`, the bridge's
 //! audit line (the counter's durable record) appended with fsync, the
 //! executor's audit line written, the `command_result` event queued with
-//! fsync and then the line synced (three fsyncs; before issue 19's part 7
+//! fsync and then both lines synced at once (the `rtl`'s own line waits for
+//! the decision: two fsyncs; before issue 19's part 7
 //! the replay counter was also replaced atomically, an fsync of the file
 //! and one of the folder, and the reply did not wait for the event), and
 //! the hops between the connection task, the hub thread and the `Inbound`
@@ -21,11 +22,11 @@
 //! ground station's 20/s (at that limit the bench could not run at all).
 //! `cargo bench -p mxd-operator --bench command_round_trip`.
 //!
-//! Issue 19, the old and new binaries back to back on the shared 2-core
-//! machine (load 7-10; full table in `docs/reliability.md`): disk p50
-//! 11.9 → 8.0 ms and 11.1 → 0.9 ms, p99 24.7 → 16.0 ms and 24.5 → 1.7 ms;
-//! run alone, before p50 13.9 / p99 35.3 ms, after 3.8 / 13.3 ms. tmpfs
-//! p50 0.2-0.3 ms either way.
+//! Issue 19 (full table in `docs/reliability.md`): per command 5 fsyncs
+//! and a rename before, 2 fsyncs after (`strace -c`); back to back with
+//! the old binary on the shared 2-core machine, disk p50 / p99 before
+//! 11-14 / 25-35 ms when busy and 1.9-2.3 / 4-9 ms when quieter, after
+//! 0.9-8 / 1.7-16 ms; tmpfs p50 0.2-0.3 ms either way.
 
 use std::path::Path;
 use std::time::{Duration, Instant};

@@ -580,8 +580,9 @@ pub struct AuditLog {
     /// The number of the active segment's first line.
     first_n: u64,
     segment_bytes: u64,
-    /// The head before the line written and not yet synced.
-    unsynced: Option<String>,
+    /// The head and the next number before the lines written and not yet
+    /// synced.
+    unsynced: Option<(String, u64)>,
     /// The length up to the last synced line.
     synced_len: u64,
     rotated: bool,
@@ -749,11 +750,18 @@ impl AuditLog {
         &self.head
     }
 
-    /// Where the chain stands: the last line's number and hash.
+    /// Where the chain stands on disk: the last synced line's number and
+    /// hash (a line not yet synced may still be taken back).
     pub fn anchor(&self) -> AuditAnchor {
-        AuditAnchor {
-            n: self.next_n - 1,
-            head: self.head.clone(),
+        match &self.unsynced {
+            Some((head, next_n)) => AuditAnchor {
+                n: next_n - 1,
+                head: head.clone(),
+            },
+            None => AuditAnchor {
+                n: self.next_n - 1,
+                head: self.head.clone(),
+            },
         }
     }
 
@@ -765,11 +773,10 @@ impl AuditLog {
     }
 
     /// Writes one record without fsyncing it; [`AuditLog::sync`] makes it
-    /// durable (or takes it back), so a caller can let another file's fsync
-    /// go first and find this one's journal work already done. A line still
-    /// waiting is synced first: at most one waits at a time.
+    /// durable with any written before it (or takes them all back), so one
+    /// fsync can cover several lines, or find the journal work another
+    /// file's fsync has done.
     pub fn write(&mut self, record: &AuditRecord) -> Result<String, AuditError> {
-        self.sync()?;
         if self.poisoned {
             // A failed append could not be cut back then; try again now.
             self.file
@@ -793,21 +800,22 @@ impl AuditLog {
                 source,
             });
         }
-        self.unsynced = Some(std::mem::replace(&mut self.head, hash.clone()));
+        let before = std::mem::replace(&mut self.head, hash.clone());
+        self.unsynced.get_or_insert((before, self.next_n));
         self.len += line.len() as u64;
         self.next_n += 1;
         Ok(hash)
     }
 
-    /// Makes the line [`AuditLog::write`] wrote durable; if the fsync
-    /// fails the line is taken back and the chain ends where it did before.
+    /// Makes the lines [`AuditLog::write`] wrote durable; if the fsync
+    /// fails they are taken back and the chain ends where it did before.
     pub fn sync(&mut self) -> Result<(), AuditError> {
-        let Some(prev_head) = self.unsynced.take() else {
+        let Some((head, next_n)) = self.unsynced.take() else {
             return Ok(());
         };
         if let Err(source) = self.file.sync_data() {
-            self.head = prev_head;
-            self.next_n -= 1;
+            self.head = head;
+            self.next_n = next_n;
             self.len = self.synced_len;
             self.cut_back();
             return Err(AuditError::Io {

@@ -21,7 +21,8 @@
 //! before the start is refused, as for a lost replay file. A decision's
 //! audit line is written, its `command_result` event queued (fsync), the
 //! line synced (the event's fsync has done most of its work), and only then
-//! is the sender answered and the event sent.
+//! is the sender answered and the event sent. An abort's or RTL's own line
+//! waits up to [`SAFETY_LINGER`] for the decision, so one sync covers both.
 //!
 //! Safety commands have a lane of their own. A verified `abort` or `rtl`
 //! is never refused as `busy` or `not_persisted`: its counter is raised in
@@ -152,6 +153,10 @@ pub enum StartError {
 
 /// How often records the disk refused are tried again.
 pub const RETRY_DISK: Duration = Duration::from_millis(250);
+
+/// How long an abort's or RTL's audit line may wait unsynced for the
+/// executor's decision, so that one fsync covers both.
+pub const SAFETY_LINGER: Duration = Duration::from_millis(5);
 
 /// Commands that no disk, audit or back-pressure failure may refuse.
 pub fn is_safety(action: &Action) -> bool {
@@ -341,6 +346,8 @@ impl OperatorServer {
             pending: BTreeMap::new(),
             inbound: inbound_tx,
             late: VecDeque::new(),
+            unsynced: Vec::new(),
+            flush_due: None,
             replay_dirty,
             counts: counts.clone(),
             last_beat: BTreeMap::new(),
@@ -745,6 +752,9 @@ struct Hub {
     inbound: mpsc::Sender<Inbound>,
     /// Audit records the disk refused, oldest first, with the first error.
     late: VecDeque<(AuditRecord, String)>,
+    /// Audit records written and not yet synced, and when they must be.
+    unsynced: Vec<AuditRecord>,
+    flush_due: Option<std::time::Instant>,
     /// The verifier's counters are ahead of `replay.json`, and writing it
     /// failed (it is written at start, after each new audit segment and at
     /// shutdown; the audit log holds the counters meanwhile).
@@ -773,6 +783,9 @@ impl Hub {
                 self.handle(m);
             }
             let now = std::time::Instant::now();
+            if self.flush_due.is_some_and(|t| now >= t) {
+                let _ = self.flush();
+            }
             if now >= self.summary_due {
                 self.summarise();
             }
@@ -780,13 +793,19 @@ impl Hub {
             if !self.late.is_empty() || self.replay_dirty {
                 wait = wait.min(RETRY_DISK);
             }
+            if let Some(t) = self.flush_due {
+                wait = wait.min(t.saturating_duration_since(now));
+            }
             let msg = match rx.recv_timeout(wait) {
                 Ok(m) => m,
                 Err(std_mpsc::RecvTimeoutError::Timeout) => {
                     self.catch_up();
                     continue;
                 }
-                Err(std_mpsc::RecvTimeoutError::Disconnected) => break,
+                Err(std_mpsc::RecvTimeoutError::Disconnected) => {
+                    let _ = self.flush();
+                    break;
+                }
             };
             // A safety command that came in meanwhile goes first.
             while let Ok(m) = safety.try_recv() {
@@ -1000,6 +1019,7 @@ impl Hub {
     /// Writes what the disk refused before, oldest first; stops at the
     /// first failure.
     fn catch_up(&mut self) {
+        let _ = self.flush();
         let state = lock(&self.verifier).replay_state().clone();
         if self.replay_dirty && self.replay_store.save(&state).is_ok() {
             self.replay_dirty = false;
@@ -1054,32 +1074,50 @@ impl Hub {
     }
 
     /// [`Hub::record_or_keep`] in two steps: the line is written here and
-    /// made durable by [`Hub::sync_or_keep`], so another file's fsync can
-    /// go between them.
-    fn write_or_keep(&mut self, record: AuditRecord) -> Result<(String, AuditRecord), String> {
-        self.catch_up();
+    /// made durable by [`Hub::flush`], with any written before it, so one
+    /// fsync covers them, and another file's fsync can go first.
+    fn write_or_keep(&mut self, record: AuditRecord) -> Result<String, String> {
+        if !self.late.is_empty() || self.replay_dirty {
+            self.catch_up();
+        }
         let written = if self.late.is_empty() {
             self.audit.write(&record)
         } else {
             Err(AuditError::Backlog(self.late.len()))
         };
         match written {
-            Ok(hash) => Ok((hash, record)),
+            Ok(hash) => {
+                self.unsynced.push(record);
+                Ok(hash)
+            }
             Err(e) => Err(self.keep(record, e)),
         }
     }
 
-    fn sync_or_keep(
-        &mut self,
-        written: Result<(String, AuditRecord), String>,
-    ) -> Result<String, String> {
-        let (hash, record) = written?;
+    /// Syncs the lines [`Hub::write_or_keep`] wrote; those the disk refuses
+    /// are kept, in order, to write when it allows.
+    fn flush(&mut self) -> Result<(), String> {
+        self.flush_due = None;
+        if self.unsynced.is_empty() {
+            return Ok(());
+        }
         match self.audit.sync() {
             Ok(()) => {
+                self.unsynced.clear();
                 self.after_append();
-                Ok(hash)
+                Ok(())
             }
-            Err(e) => Err(self.keep(record, e)),
+            Err(e) => {
+                let error = e.to_string();
+                tracing::error!(
+                    "audit log: {error}; {} record(s) kept in memory and written when the disk allows",
+                    self.unsynced.len()
+                );
+                for record in std::mem::take(&mut self.unsynced) {
+                    self.late.push_back((record, error.clone()));
+                }
+                Err(error)
+            }
         }
     }
 
@@ -1436,7 +1474,14 @@ impl Hub {
         info!(command = ?command.id(), action = ?command.action(), "safety command verified");
         // Its bridge line is its counter's durable record; one the disk
         // refuses is written late, and the counter holds in memory meanwhile.
-        let _ = self.record_or_keep(AuditRecord::bridge_verified(now, &command));
+        // Its sync waits up to SAFETY_LINGER for the executor's decision, so
+        // one fsync covers both lines (the command is already acted on).
+        if self
+            .write_or_keep(AuditRecord::bridge_verified(now, &command))
+            .is_ok()
+        {
+            self.flush_due = Some(std::time::Instant::now() + SAFETY_LINGER);
+        }
     }
 
     fn on_decision(&mut self, time_ms: u64, d: ExecutorDecision) -> Result<String, String> {
@@ -1501,7 +1546,7 @@ impl Hub {
                 warn!("operator event not queued: {e}");
             }
         }
-        let hash = self.sync_or_keep(written);
+        let hash = written.and_then(|hash| self.flush().map(|()| hash));
         if let Some(id) = id {
             if let Some(p) = &pending {
                 self.reply(
