@@ -229,6 +229,7 @@ impl OperatorSection {
         Ok(toml::from_str(text)?)
     }
 
+    /// The checked configuration, or the first field that is wrong.
     pub fn validate(&self) -> Result<ServerConfig, ConfigError> {
         let listen: SocketAddr = self.listen.parse().map_err(|e| {
             invalid(
@@ -239,6 +240,15 @@ impl OperatorSection {
         if self.state_dir.as_os_str().is_empty() {
             return Err(invalid("state_dir", "must not be empty"));
         }
+        let policy = self.trust_policy()?;
+        self.check_session()?;
+        self.check_limits()?;
+        Ok(self.server_config(listen, policy))
+    }
+
+    /// Who may sign for which vehicle, and what a command is held to (and
+    /// the audit log's segment size, the record of it).
+    fn trust_policy(&self) -> Result<VerifyPolicy, ConfigError> {
         let vehicle_id = if self.vehicle_id.is_empty() {
             host_name()
         } else {
@@ -286,6 +296,11 @@ impl OperatorSection {
         };
         Verifier::new(&self.operators, policy.clone(), ReplayState::default())
             .map_err(|e| invalid("operators", e.to_string()))?;
+        Ok(policy)
+    }
+
+    /// Message size, the queue and a session's timing.
+    fn check_session(&self) -> Result<(), ConfigError> {
         if !(256..=1 << 20).contains(&self.max_message_bytes) {
             return Err(invalid(
                 "max_message_bytes",
@@ -320,7 +335,11 @@ impl OperatorSection {
         if self.max_pending_commands == 0 {
             return Err(invalid("max_pending_commands", "must be at least 1"));
         }
-        let vehicle_id = policy.vehicle_id.clone();
+        Ok(())
+    }
+
+    /// What one peer may cost the daemon (`docs/operator-protocol.md`, Limits).
+    fn check_limits(&self) -> Result<(), ConfigError> {
         for origin in &self.allowed_origins {
             if !(origin.starts_with("http://") || origin.starts_with("https://"))
                 || origin.ends_with('/')
@@ -376,7 +395,12 @@ impl OperatorSection {
                 "must be shorter than heartbeat_interval, or heartbeats are lost",
             ));
         }
-        Ok(ServerConfig {
+        Ok(())
+    }
+
+    fn server_config(&self, listen: SocketAddr, policy: VerifyPolicy) -> ServerConfig {
+        let vehicle_id = policy.vehicle_id.clone();
+        ServerConfig {
             listen,
             state_dir: self.state_dir.clone(),
             operators: self.operators.clone(),
@@ -408,7 +432,7 @@ impl OperatorSection {
                 heartbeat_coalesce: self.heartbeat_coalesce,
                 refused_summary_interval: self.refused_summary_interval,
             },
-        })
+        }
     }
 }
 

@@ -216,103 +216,15 @@ impl OperatorServer {
             path: dir.clone(),
             source,
         };
-        std::fs::create_dir_all(&dir).map_err(state_err)?;
-        let lock_path = dir.join("lock");
-        let lock = OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .write(true)
-            .open(&lock_path)
-            .map_err(state_err)?;
-        // A server stopped a moment ago in this process can still hold the
-        // lock through a child forked meanwhile (flock is shared with it
-        // until its exec closes the descriptor), so a held lock is tried
-        // again for a short while before another server is assumed.
-        let mut tries = 0;
-        while lock.try_lock().is_err() {
-            tries += 1;
-            if tries >= LOCK_TRIES {
-                return Err(StartError::Locked { path: dir.clone() });
-            }
-            tokio::time::sleep(LOCK_RETRY).await;
-        }
-
-        let now = unix_ms();
-        let mut alerts = Vec::new();
-        let replay_store = ReplayStore::with_disk(dir.join("replay.json"), config.disk.clone());
-        let (mut replay, replay_recovery) = replay_store.load_or_quarantine(now)?;
-        if let Some(r) = replay_recovery {
-            alerts.push((
-                Severity::Critical,
-                "state_file",
-                replay_alert(replay_store.path(), &r),
-            ));
-        }
-        let (audit, recovery) = AuditLog::open_segmented(
-            &dir.join("audit.jsonl"),
-            now,
-            config.disk.clone(),
-            config.audit_segment_bytes,
-        )?;
-        // `replay.json` is a checkpoint; the audit log's bridge lines are
-        // the counters' journal (see the module documentation).
-        let checkpoint = replay.clone();
-        for (operator, counter) in audit.verified_counters() {
-            let highest = replay.highest.entry(operator.clone()).or_default();
-            *highest = (*highest).max(*counter);
-        }
-        if matches!(recovery, Some(AuditRecovery::ChainRestarted { .. })) {
-            // The journal since the last checkpoint is gone with the old
-            // chain: fence as for a lost replay file.
-            replay.not_before_ms = Some(replay.not_before_ms.unwrap_or(0).max(now));
-        }
-        let replay_dirty = replay != checkpoint && replay_store.save(&replay).is_err();
-        let verifier = std::sync::Arc::new(std::sync::Mutex::new(Verifier::new(
-            &config.operators,
-            config.policy.clone(),
-            replay,
-        )?));
-        let (mut queue, queue_recovery) =
-            EventQueue::open_with(&dir.join("queue"), config.queue, config.disk.clone())?;
-        if let Some(r) = queue_recovery {
-            alerts.push((
-                Severity::Critical,
-                "state_file",
-                queue_alert(queue.path(), &r),
-            ));
-        }
-        if let Some(recovery) = recovery {
-            let (severity, message) = match recovery {
-                AuditRecovery::TornTail { bytes } => (
-                    Severity::Warning,
-                    format!(
-                        "audit log: an unfinished last line of {bytes} bytes (crash) was cut off and kept in a note"
-                    ),
-                ),
-                AuditRecovery::ChainRestarted { moved_to, reason } => (
-                    Severity::Critical,
-                    format!(
-                        "audit log did not verify ({reason}); moved to {} and a new chain started",
-                        moved_to.display()
-                    ),
-                ),
-            };
-            alerts.push((severity, "audit_log", message));
-        }
-        for (severity, alert, message) in alerts {
-            match severity {
-                Severity::Critical => tracing::error!(alert, "{message}"),
-                _ => warn!(alert, "{message}"),
-            }
-            let _ = queue.publish(
-                now,
-                OutboundEvent::Alert {
-                    severity,
-                    alert: alert.into(),
-                    message,
-                },
-            );
-        }
+        let lock = lock_state_dir(&dir).await?;
+        let State {
+            replay_store,
+            verifier,
+            replay_dirty,
+            audit,
+            queue,
+        } = open_state(&config)?;
+        let verifier = std::sync::Arc::new(std::sync::Mutex::new(verifier));
 
         let listener =
             TcpListener::bind(config.listen)
@@ -391,6 +303,133 @@ impl OperatorServer {
         };
         Ok((handle, inbound_rx))
     }
+}
+
+/// Creates and locks the state directory: one server at a time.
+async fn lock_state_dir(dir: &std::path::Path) -> Result<File, StartError> {
+    let state_err = |source| StartError::StateDir {
+        path: dir.to_path_buf(),
+        source,
+    };
+    std::fs::create_dir_all(dir).map_err(state_err)?;
+    let lock_path = dir.join("lock");
+    let lock = OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&lock_path)
+        .map_err(state_err)?;
+    // A server stopped a moment ago in this process can still hold the
+    // lock through a child forked meanwhile (flock is shared with it
+    // until its exec closes the descriptor), so a held lock is tried
+    // again for a short while before another server is assumed.
+    let mut tries = 0;
+    while lock.try_lock().is_err() {
+        tries += 1;
+        if tries >= LOCK_TRIES {
+            return Err(StartError::Locked {
+                path: dir.to_path_buf(),
+            });
+        }
+        tokio::time::sleep(LOCK_RETRY).await;
+    }
+    Ok(lock)
+}
+
+/// What the hub owns from the state directory.
+struct State {
+    replay_store: ReplayStore,
+    verifier: Verifier,
+    replay_dirty: bool,
+    audit: AuditLog,
+    queue: EventQueue,
+}
+
+/// Opens the replay checkpoint, the audit log and the event queue, raises
+/// the counters from the audit log, and queues an alert for each state
+/// file that had to be repaired or moved aside.
+fn open_state(config: &ServerConfig) -> Result<State, StartError> {
+    let dir = &config.state_dir;
+    let now = unix_ms();
+    let mut alerts = Vec::new();
+    let replay_store = ReplayStore::with_disk(dir.join("replay.json"), config.disk.clone());
+    let (mut replay, replay_recovery) = replay_store.load_or_quarantine(now)?;
+    if let Some(r) = replay_recovery {
+        alerts.push((
+            Severity::Critical,
+            "state_file",
+            replay_alert(replay_store.path(), &r),
+        ));
+    }
+    let (audit, recovery) = AuditLog::open_segmented(
+        &dir.join("audit.jsonl"),
+        now,
+        config.disk.clone(),
+        config.audit_segment_bytes,
+    )?;
+    // `replay.json` is a checkpoint; the audit log's bridge lines are
+    // the counters' journal (see the module documentation).
+    let checkpoint = replay.clone();
+    for (operator, counter) in audit.verified_counters() {
+        let highest = replay.highest.entry(operator.clone()).or_default();
+        *highest = (*highest).max(*counter);
+    }
+    if matches!(recovery, Some(AuditRecovery::ChainRestarted { .. })) {
+        // The journal since the last checkpoint is gone with the old
+        // chain: fence as for a lost replay file.
+        replay.not_before_ms = Some(replay.not_before_ms.unwrap_or(0).max(now));
+    }
+    let replay_dirty = replay != checkpoint && replay_store.save(&replay).is_err();
+    let verifier = Verifier::new(&config.operators, config.policy.clone(), replay)?;
+    let (mut queue, queue_recovery) =
+        EventQueue::open_with(&dir.join("queue"), config.queue, config.disk.clone())?;
+    if let Some(r) = queue_recovery {
+        alerts.push((
+            Severity::Critical,
+            "state_file",
+            queue_alert(queue.path(), &r),
+        ));
+    }
+    if let Some(recovery) = recovery {
+        let (severity, message) = match recovery {
+            AuditRecovery::TornTail { bytes } => (
+                Severity::Warning,
+                format!(
+                    "audit log: an unfinished last line of {bytes} bytes (crash) was cut off and kept in a note"
+                ),
+            ),
+            AuditRecovery::ChainRestarted { moved_to, reason } => (
+                Severity::Critical,
+                format!(
+                    "audit log did not verify ({reason}); moved to {} and a new chain started",
+                    moved_to.display()
+                ),
+            ),
+        };
+        alerts.push((severity, "audit_log", message));
+    }
+    for (severity, alert, message) in alerts {
+        match severity {
+            Severity::Critical => tracing::error!(alert, "{message}"),
+            _ => warn!(alert, "{message}"),
+        }
+        let _ = queue.publish(
+            now,
+            OutboundEvent::Alert {
+                severity,
+                alert: alert.into(),
+                message,
+            },
+        );
+    }
+
+    Ok(State {
+        replay_store,
+        verifier,
+        replay_dirty,
+        audit,
+        queue,
+    })
 }
 
 #[derive(Debug)]
