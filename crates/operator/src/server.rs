@@ -1872,12 +1872,65 @@ async fn serve(
     authenticated: &mut bool,
 ) -> String {
     let config = &ctx.config;
-    let counts = &ctx.counts;
-    let limits = &config.limits;
-    let limit = config.policy.max_message_bytes;
+    let ws = match accept(stream, ctx).await {
+        Ok(ws) => ws,
+        Err(reason) => return reason,
+    };
+    let (sink, mut source) = ws.split();
+    let (out_tx, mut out_rx) = mpsc::channel(config.limits.outbound_capacity);
+    let mut c = match Connection::challenge(sink, conn, ctx, out_tx, hello_sent).await {
+        Ok(c) => c,
+        Err(reason) => return reason,
+    };
+    let mut tick = tokio::time::interval(config.telemetry_interval);
+    tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
+    let mut telemetry = ctx.telemetry.clone();
+    let mut shutdown = ctx.shutdown.clone();
+    telemetry.mark_changed();
+    loop {
+        let open = matches!(c.phase, Phase::Open { .. });
+        let step = tokio::select! {
+            frame = source.next() => c.on_frame(frame).await,
+            out = out_rx.recv() => c.on_outgoing(out, slots, authenticated).await,
+            _ = tick.tick(), if c.subscribed && open => {
+                if telemetry.has_changed().unwrap_or(false) {
+                    let latest = telemetry.borrow_and_update().clone();
+                    c.send_telemetry(latest).await
+                } else {
+                    Ok(())
+                }
+            }
+            _ = tokio::time::sleep_until(c.deadline) => Err(c.timed_out().await),
+            _ = evict.notified(), if matches!(c.phase, Phase::Challenged) => {
+                let reason = "too many unauthenticated connections: the oldest is closed";
+                c.close(CloseCode::Again, reason).await;
+                Err(reason.to_string())
+            }
+            _ = shutdown.changed() => {
+                c.close(CloseCode::Away, "daemon shutting down").await;
+                Err("daemon shutting down".to_string())
+            }
+        };
+        if let Err(reason) = step {
+            break reason;
+        }
+    }
+}
+
+type WsSink =
+    futures_util::stream::SplitSink<tokio_tungstenite::WebSocketStream<TcpStream>, Message>;
+
+/// The WebSocket handshake, refused with 403 for an Origin not allowed and
+/// bounded by the hello timeout; the error is why the connection ended.
+async fn accept(
+    stream: TcpStream,
+    ctx: &Ctx,
+) -> Result<tokio_tungstenite::WebSocketStream<TcpStream>, String> {
+    let config = &ctx.config;
+    let limit = transport_limit(config.policy.max_message_bytes);
     let ws_config = WebSocketConfig::default()
-        .max_message_size(Some(transport_limit(limit)))
-        .max_frame_size(Some(transport_limit(limit)));
+        .max_message_size(Some(limit))
+        .max_frame_size(Some(limit));
     let mut origin_refused = None;
     let callback = |request: &tokio_tungstenite::tungstenite::handshake::server::Request,
                     response| {
@@ -1899,275 +1952,363 @@ async fn serve(
         tokio_tungstenite::accept_hdr_async_with_config(stream, callback, Some(ws_config)),
     )
     .await;
-    let ws = match handshake {
-        Ok(Ok(ws)) => ws,
+    match handshake {
+        Ok(Ok(ws)) => Ok(ws),
         Ok(Err(e)) => {
             if let Some(reason) = origin_refused {
-                Counters::bump(&counts.origins);
-                return reason;
+                Counters::bump(&ctx.counts.origins);
+                return Err(reason);
             }
-            Counters::bump(&counts.handshakes);
-            return format!("websocket handshake failed: {e}");
+            Counters::bump(&ctx.counts.handshakes);
+            Err(format!("websocket handshake failed: {e}"))
         }
         Err(_) => {
-            Counters::bump(&counts.handshakes);
-            return "websocket handshake timed out".into();
+            Counters::bump(&ctx.counts.handshakes);
+            Err("websocket handshake timed out".into())
         }
-    };
-    let (mut sink, mut source) = ws.split();
-    let write_timeout = limits.write_timeout;
-    let close = |code: CloseCode, reason: &str| {
-        Message::Close(Some(CloseFrame {
-            code,
-            reason: reason.chars().take(120).collect::<String>().into(),
-        }))
-    };
-    let nonce = match crate::session::Nonce::fresh() {
-        Ok(n) => n,
-        Err(e) => {
-            let reason = format!("no random challenge: {e}");
-            let _ = write(&mut sink, close(CloseCode::Error, &reason), write_timeout).await;
-            return reason;
-        }
-    };
-    let challenge = wire::encode(&ServerMessage::Challenge(Challenge {
-        v: PROTOCOL_VERSION,
-        vehicle_id: config.vehicle_id.clone(),
-        nonce: nonce.to_text(),
-    }));
-    if let Err(e) = write(&mut sink, Message::text(challenge), write_timeout).await {
-        return e;
     }
-    let (out_tx, mut out_rx) = mpsc::channel(limits.outbound_capacity);
-    // Handed to the hub with the hello: once the hub drops it, the
-    // connection is done.
-    let mut out_tx = Some(out_tx);
-    let queued = std::sync::Arc::new(AtomicUsize::new(0));
-    let mut bucket = Bucket::new(limits.message_rate, limits.message_burst);
-    let mut phase = Phase::Challenged;
-    let mut subscribed = false;
-    let mut deadline = Instant::now() + config.hello_timeout;
-    let mut tick = tokio::time::interval(config.telemetry_interval);
-    tick.set_missed_tick_behavior(MissedTickBehavior::Delay);
-    let mut telemetry = ctx.telemetry.clone();
-    let mut shutdown = ctx.shutdown.clone();
-    telemetry.mark_changed();
+}
 
-    // Sends to the hub within this connection's share of its queue.
-    let to_hub = |msg: HubMsg, safety: bool| -> Result<(), String> {
-        let waiting = queued.fetch_add(1, Ordering::AcqRel);
+/// One operator connection after its handshake: how far it has got
+/// (challenged, verifying, open), its budget and its deadline. `serve`
+/// keeps what it waits on (frames, the hub's answers, ticks), so each
+/// handler here has the connection to itself. A handler's `Err` is why
+/// the connection ends; its close frame is already written.
+struct Connection<'a> {
+    conn: ConnectionId,
+    ctx: &'a Ctx,
+    sink: WsSink,
+    nonce: crate::session::Nonce,
+    phase: Phase,
+    subscribed: bool,
+    deadline: Instant,
+    bucket: Bucket,
+    /// Handed to the hub with the hello: once the hub drops it, the
+    /// connection is done.
+    out_tx: Option<mpsc::Sender<Outgoing>>,
+    /// This connection's messages waiting in the hub's queue.
+    queued: std::sync::Arc<AtomicUsize>,
+    hello_sent: &'a std::sync::atomic::AtomicBool,
+}
+
+impl<'a> Connection<'a> {
+    /// Sends the challenge: the vehicle's id and a fresh nonce.
+    async fn challenge(
+        mut sink: WsSink,
+        conn: ConnectionId,
+        ctx: &'a Ctx,
+        out_tx: mpsc::Sender<Outgoing>,
+        hello_sent: &'a std::sync::atomic::AtomicBool,
+    ) -> Result<Connection<'a>, String> {
+        let config = &ctx.config;
+        let write_timeout = config.limits.write_timeout;
+        let nonce = match crate::session::Nonce::fresh() {
+            Ok(n) => n,
+            Err(e) => {
+                let reason = format!("no random challenge: {e}");
+                let _ = write(
+                    &mut sink,
+                    close_frame(CloseCode::Error, &reason),
+                    write_timeout,
+                )
+                .await;
+                return Err(reason);
+            }
+        };
+        let challenge = wire::encode(&ServerMessage::Challenge(Challenge {
+            v: PROTOCOL_VERSION,
+            vehicle_id: config.vehicle_id.clone(),
+            nonce: nonce.to_text(),
+        }));
+        write(&mut sink, Message::text(challenge), write_timeout).await?;
+        Ok(Connection {
+            conn,
+            ctx,
+            sink,
+            nonce,
+            phase: Phase::Challenged,
+            subscribed: false,
+            deadline: Instant::now() + config.hello_timeout,
+            bucket: Bucket::new(config.limits.message_rate, config.limits.message_burst),
+            out_tx: Some(out_tx),
+            queued: std::sync::Arc::new(AtomicUsize::new(0)),
+            hello_sent,
+        })
+    }
+
+    async fn send(&mut self, message: Message) -> Result<(), String> {
+        write(
+            &mut self.sink,
+            message,
+            self.ctx.config.limits.write_timeout,
+        )
+        .await
+    }
+
+    async fn close(&mut self, code: CloseCode, reason: &str) {
+        let _ = self.send(close_frame(code, reason)).await;
+    }
+
+    /// An error frame; the connection stays open.
+    async fn answer(&mut self, code: &str, reason: String) -> Result<(), String> {
+        self.send(Message::text(error_text(code, reason))).await
+    }
+
+    /// An error frame, then a policy close: returns the reason, for `Err`.
+    async fn refuse(&mut self, code: &str, reason: String) -> String {
+        let _ = self.answer(code, reason.clone()).await;
+        self.close(CloseCode::Policy, &reason).await;
+        reason
+    }
+
+    /// Sends to the hub within this connection's share of its queue; a
+    /// safety command always goes.
+    fn queue_for_hub(&self, msg: HubMsg, safety: bool) -> Result<(), String> {
+        let limits = &self.ctx.config.limits;
+        let waiting = self.queued.fetch_add(1, Ordering::AcqRel);
         if safety {
-            ctx.hub.send_safety(msg);
+            self.ctx.hub.send_safety(msg);
             return Ok(());
         }
         if waiting >= limits.max_queued_per_connection {
-            queued.fetch_sub(1, Ordering::AcqRel);
-            Counters::bump(&counts.overflowed);
+            self.queued.fetch_sub(1, Ordering::AcqRel);
+            Counters::bump(&self.ctx.counts.overflowed);
             return Err(format!(
                 "more than {} messages of this connection wait for the daemon",
                 limits.max_queued_per_connection
             ));
         }
-        ctx.hub.send(msg);
+        self.ctx.hub.send(msg);
         Ok(())
-    };
+    }
 
-    loop {
-        tokio::select! {
-            frame = source.next() => {
-                let frame = match frame {
-                    Some(Ok(f)) => f,
-                    Some(Err(WsError::Capacity(e))) => {
-                        let reason = format!("message larger than the transport limit of {} bytes: {e}", transport_limit(limit));
-                        let _ = write(&mut sink, close(CloseCode::Size, &reason), write_timeout).await;
-                        return reason;
-                    }
-                    Some(Err(e)) => return format!("websocket error: {e}"),
-                    None => return "connection closed".into(),
+    async fn queue_or_close(&mut self, msg: HubMsg, safety: bool) -> Result<(), String> {
+        if let Err(reason) = self.queue_for_hub(msg, safety) {
+            self.close(CloseCode::Policy, &reason).await;
+            return Err(reason);
+        }
+        Ok(())
+    }
+
+    /// One frame from the client: the transport's and the rate's limits,
+    /// then the envelope, then what the phase makes of it.
+    async fn on_frame(&mut self, frame: Option<Result<Message, WsError>>) -> Result<(), String> {
+        let counts = &self.ctx.counts;
+        let limit = self.ctx.config.policy.max_message_bytes;
+        let frame = match frame {
+            Some(Ok(f)) => f,
+            Some(Err(WsError::Capacity(e))) => {
+                let reason = format!(
+                    "message larger than the transport limit of {} bytes: {e}",
+                    transport_limit(limit)
+                );
+                self.close(CloseCode::Size, &reason).await;
+                return Err(reason);
+            }
+            Some(Err(e)) => return Err(format!("websocket error: {e}")),
+            None => return Err("connection closed".into()),
+        };
+        if !self.bucket.take() {
+            Counters::bump(&counts.rate_limited);
+            let limits = &self.ctx.config.limits;
+            let reason = format!(
+                "more than {} messages at once or {}/s on average",
+                limits.message_burst, limits.message_rate
+            );
+            return Err(self.refuse("rate_limited", reason).await);
+        }
+        let open = matches!(self.phase, Phase::Open { .. });
+        let text = match frame {
+            Message::Text(t) => t,
+            Message::Close(_) => return Err("client closed the connection".into()),
+            Message::Binary(_) if open => {
+                Counters::bump(&counts.messages);
+                let why = "binary frames are not part of the protocol; send JSON text";
+                return self.answer("protocol", why.into()).await;
+            }
+            Message::Binary(_) => String::new().into(),
+            _ => return Ok(()),
+        };
+        let bytes = text.as_bytes();
+        let kind = match wire::peek_envelope(bytes, limit) {
+            Ok(k) => k,
+            Err(e) if !open => {
+                Counters::bump(&counts.unauthenticated);
+                let reason = format!("the first message must be a signed hello ({e})");
+                return Err(self.refuse("unauthenticated", reason).await);
+            }
+            Err(e) => {
+                Counters::bump(&counts.messages);
+                return self.answer(e.code(), e.to_string()).await;
+            }
+        };
+        match self.phase {
+            Phase::Challenged => self.on_hello(&kind, bytes).await?,
+            // Nothing counts before the welcome.
+            Phase::Verifying => Counters::bump(&counts.unauthenticated),
+            Phase::Open { .. } => self.on_session_message(&kind, bytes).await?,
+        }
+        Ok(())
+    }
+
+    /// The first message: a hello, handed to the hub to verify.
+    async fn on_hello(&mut self, kind: &str, bytes: &[u8]) -> Result<(), String> {
+        let hello = match (kind, wire::parse_client_message(bytes)) {
+            ("hello", Ok(ClientMessage::Hello(h))) => h,
+            (_, parsed) => {
+                Counters::bump(&self.ctx.counts.unauthenticated);
+                let reason = match parsed {
+                    Err(e) => format!("the first message must be a signed hello ({e})"),
+                    Ok(_) => format!("the first message must be a signed hello, not {kind:?}"),
                 };
-                if !bucket.take() {
-                    Counters::bump(&counts.rate_limited);
-                    let reason = format!(
-                        "more than {} messages at once or {}/s on average",
-                        limits.message_burst, limits.message_rate
-                    );
-                    let _ = write(&mut sink, Message::text(error_text("rate_limited", reason.clone())), write_timeout).await;
-                    let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
-                    return reason;
-                }
-                let text = match frame {
-                    Message::Text(t) => t,
-                    Message::Close(_) => return "client closed the connection".into(),
-                    Message::Binary(_) if matches!(phase, Phase::Open { .. }) => {
-                        Counters::bump(&counts.messages);
-                        if let Err(e) = write(&mut sink, Message::text(error_text("protocol", "binary frames are not part of the protocol; send JSON text".into())), write_timeout).await {
-                            return e;
-                        }
-                        continue;
-                    }
-                    Message::Binary(_) => String::new().into(),
-                    _ => continue,
-                };
-                let bytes = text.as_bytes();
-                let kind = match wire::peek_envelope(bytes, limit) {
-                    Ok(k) => k,
-                    Err(e) => {
-                        if !matches!(phase, Phase::Open { .. }) {
-                            Counters::bump(&counts.unauthenticated);
-                            let reason = format!("the first message must be a signed hello ({e})");
-                            let _ = write(&mut sink, Message::text(error_text("unauthenticated", reason.clone())), write_timeout).await;
-                            let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
-                            return reason;
-                        }
-                        Counters::bump(&counts.messages);
-                        if let Err(e) = write(&mut sink, Message::text(error_text(e.code(), e.to_string())), write_timeout).await {
-                            return e;
-                        }
-                        continue;
-                    }
-                };
-                match &mut phase {
-                    Phase::Challenged => {
-                        let hello = match (kind.as_str(), wire::parse_client_message(bytes)) {
-                            ("hello", Ok(ClientMessage::Hello(h))) => h,
-                            (_, parsed) => {
-                                Counters::bump(&counts.unauthenticated);
-                                let reason = match parsed {
-                                    Err(e) => format!("the first message must be a signed hello ({e})"),
-                                    Ok(_) => format!("the first message must be a signed hello, not {kind:?}"),
-                                };
-                                let _ = write(&mut sink, Message::text(error_text("unauthenticated", reason.clone())), write_timeout).await;
-                                let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
-                                return reason;
-                            }
-                        };
-                        subscribed = hello.subscribe;
-                        let Some(out) = out_tx.take() else { return "hello twice".into() };
-                        hello_sent.store(true, Ordering::Release);
-                        ctx.hub.send(HubMsg::Hello { conn, hello, nonce, out, queued: queued.clone() });
-                        phase = Phase::Verifying;
-                    }
-                    Phase::Verifying => {
-                        // Nothing counts before the welcome.
-                        Counters::bump(&counts.unauthenticated);
-                    }
-                    Phase::Open { key, last_n } => {
-                        if kind == "command" && asks_for_safety(bytes) && safety_lane(ctx, conn, bytes).await {
-                            continue;
-                        }
-                        if kind == "command" {
-                            if let Err(reason) = to_hub(HubMsg::Command { conn, bytes: bytes.to_vec() }, asks_for_safety(bytes)) {
-                                let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
-                                return reason;
-                            }
-                            continue;
-                        }
-                        let message = match wire::parse_client_message(bytes) {
-                            Ok(m) => m,
-                            Err(e) => {
-                                Counters::bump(&counts.messages);
-                                if let Err(e) = write(&mut sink, Message::text(error_text(e.code(), e.to_string())), write_timeout).await {
-                                    return e;
-                                }
-                                continue;
-                            }
-                        };
-                        let (n, signature, ack) = match &message {
-                            ClientMessage::Heartbeat(h) => (h.n, &h.signature, None),
-                            ClientMessage::Ack(a) => (a.n, &a.signature, Some(a.seq)),
-                            ClientMessage::Hello(_) => {
-                                Counters::bump(&counts.messages);
-                                if let Err(e) = write(&mut sink, Message::text(error_text("protocol", "hello was already received on this connection".into())), write_timeout).await {
-                                    return e;
-                                }
-                                continue;
-                            }
-                            ClientMessage::Command(_) => unreachable!("commands are forwarded above"),
-                        };
-                        let checked = if n <= *last_n {
-                            Err(format!("message number {n} is not above {last_n}"))
-                        } else {
-                            crate::session::verify(key, &crate::session::beat_bytes(&nonce, n, ack), signature)
-                        };
-                        if let Err(why) = checked {
-                            // Only an attacker on the path sends these.
-                            Counters::bump(&counts.session_signatures);
-                            let reason = format!("unsigned or replayed session message: {why}");
-                            let _ = write(&mut sink, Message::text(error_text("unauthenticated", reason.clone())), write_timeout).await;
-                            let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
-                            return reason;
-                        }
-                        *last_n = n;
-                        let msg = match ack {
-                            None => HubMsg::Heartbeat { conn },
-                            Some(seq) => HubMsg::Ack { conn, seq },
-                        };
-                        if let Err(reason) = to_hub(msg, false) {
-                            let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
-                            return reason;
-                        }
-                    }
-                }
-                if matches!(phase, Phase::Open { .. }) {
-                    deadline = Instant::now() + config.idle_timeout;
+                return Err(self.refuse("unauthenticated", reason).await);
+            }
+        };
+        self.subscribed = hello.subscribe;
+        let Some(out) = self.out_tx.take() else {
+            return Err("hello twice".into());
+        };
+        self.hello_sent.store(true, Ordering::Release);
+        self.ctx.hub.send(HubMsg::Hello {
+            conn: self.conn,
+            hello,
+            nonce: self.nonce,
+            out,
+            queued: self.queued.clone(),
+        });
+        self.phase = Phase::Verifying;
+        Ok(())
+    }
+
+    /// A message of an open session: a command (abort and RTL by their
+    /// own lane), or a heartbeat or ack signed for this session.
+    async fn on_session_message(&mut self, kind: &str, bytes: &[u8]) -> Result<(), String> {
+        let counts = &self.ctx.counts;
+        if kind == "command" {
+            let safety = asks_for_safety(bytes);
+            if safety && safety_lane(self.ctx, self.conn, bytes).await {
+                return Ok(());
+            }
+            let msg = HubMsg::Command {
+                conn: self.conn,
+                bytes: bytes.to_vec(),
+            };
+            return self.queue_or_close(msg, safety).await;
+        }
+        let message = match wire::parse_client_message(bytes) {
+            Ok(m) => m,
+            Err(e) => {
+                Counters::bump(&counts.messages);
+                return self.answer(e.code(), e.to_string()).await;
+            }
+        };
+        let (n, signature, ack) = match &message {
+            ClientMessage::Heartbeat(h) => (h.n, &h.signature, None),
+            ClientMessage::Ack(a) => (a.n, &a.signature, Some(a.seq)),
+            ClientMessage::Hello(_) => {
+                Counters::bump(&counts.messages);
+                let why = "hello was already received on this connection";
+                return self.answer("protocol", why.into()).await;
+            }
+            ClientMessage::Command(_) => unreachable!("commands are forwarded above"),
+        };
+        let Phase::Open { key, last_n } = &self.phase else {
+            unreachable!("session messages are read once the session is open")
+        };
+        let last = *last_n;
+        let checked = if n <= last {
+            Err(format!("message number {n} is not above {last}"))
+        } else {
+            crate::session::verify(
+                key,
+                &crate::session::beat_bytes(&self.nonce, n, ack),
+                signature,
+            )
+        };
+        if let Err(why) = checked {
+            // Only an attacker on the path sends these.
+            Counters::bump(&counts.session_signatures);
+            let reason = format!("unsigned or replayed session message: {why}");
+            return Err(self.refuse("unauthenticated", reason).await);
+        }
+        if let Phase::Open { last_n, .. } = &mut self.phase {
+            *last_n = n;
+        }
+        let msg = match ack {
+            None => HubMsg::Heartbeat { conn: self.conn },
+            Some(seq) => HubMsg::Ack {
+                conn: self.conn,
+                seq,
+            },
+        };
+        self.queue_or_close(msg, false).await?;
+        // Only a message signed for the session keeps it from going idle.
+        self.deadline = Instant::now() + self.ctx.config.idle_timeout;
+        Ok(())
+    }
+
+    /// What the hub sends this connection: frames, the welcome that opens
+    /// the session, or a close.
+    async fn on_outgoing(
+        &mut self,
+        out: Option<Outgoing>,
+        slots: &mpsc::UnboundedSender<SlotEvent>,
+        authenticated: &mut bool,
+    ) -> Result<(), String> {
+        let Some(out) = out else {
+            return Err(
+                "closed by the daemon: the client did not keep up with what it was sent".into(),
+            );
+        };
+        match out {
+            Outgoing::Text(t) => {
+                if let Err(e) = self.send(Message::text(t)).await {
+                    Counters::bump(&self.ctx.counts.write_timeouts);
+                    return Err(e);
                 }
             }
-            out = out_rx.recv() => {
-                let Some(out) = out else {
-                    return "closed by the daemon: the client did not keep up with what it was sent".into();
-                };
-                match out {
-                    Outgoing::Text(t) => {
-                        if let Err(e) = write(&mut sink, Message::text(t), write_timeout).await {
-                            Counters::bump(&counts.write_timeouts);
-                            return e;
-                        }
-                    }
-                    Outgoing::Welcome(t, key) => {
-                        if let Err(e) = write(&mut sink, Message::text(t), write_timeout).await {
-                            return e;
-                        }
-                        phase = Phase::Open { key, last_n: 0 };
-                        *authenticated = true;
-                        let _ = slots.send(SlotEvent::Authenticated(conn));
-                        deadline = Instant::now() + config.idle_timeout;
-                    }
-                    Outgoing::Close(code, reason) => {
-                        let _ = write(&mut sink, close(code, &reason), write_timeout).await;
-                        return reason;
-                    }
-                }
+            Outgoing::Welcome(t, key) => {
+                self.send(Message::text(t)).await?;
+                self.phase = Phase::Open { key, last_n: 0 };
+                *authenticated = true;
+                let _ = slots.send(SlotEvent::Authenticated(self.conn));
+                self.deadline = Instant::now() + self.ctx.config.idle_timeout;
             }
-            _ = tick.tick(), if subscribed && matches!(phase, Phase::Open { .. }) => {
-                if telemetry.has_changed().unwrap_or(false) {
-                    let latest = telemetry.borrow_and_update().clone();
-                    if let Some(t) = latest
-                        && let Err(e) = write(&mut sink, Message::text(wire::encode(&ServerMessage::Telemetry(t))), write_timeout).await
-                    {
-                        Counters::bump(&counts.write_timeouts);
-                        return e;
-                    }
-                }
-            }
-            _ = tokio::time::sleep_until(deadline) => {
-                let reason = if matches!(phase, Phase::Open { .. }) {
-                    format!("nothing received for {:?}", config.idle_timeout)
-                } else {
-                    Counters::bump(&counts.handshakes);
-                    format!("no signed hello within {:?}", config.hello_timeout)
-                };
-                let _ = write(&mut sink, close(CloseCode::Policy, &reason), write_timeout).await;
-                return reason;
-            }
-            _ = evict.notified(), if matches!(phase, Phase::Challenged) => {
-                let reason = "too many unauthenticated connections: the oldest is closed".to_string();
-                let _ = write(&mut sink, close(CloseCode::Again, &reason), write_timeout).await;
-                return reason;
-            }
-            _ = shutdown.changed() => {
-                let _ = write(&mut sink, close(CloseCode::Away, "daemon shutting down"), write_timeout).await;
-                return "daemon shutting down".into();
+            Outgoing::Close(code, reason) => {
+                self.close(code, &reason).await;
+                return Err(reason);
             }
         }
+        Ok(())
     }
+
+    async fn send_telemetry(&mut self, latest: Option<TelemetryMessage>) -> Result<(), String> {
+        let Some(t) = latest else { return Ok(()) };
+        let frame = Message::text(wire::encode(&ServerMessage::Telemetry(t)));
+        if let Err(e) = self.send(frame).await {
+            Counters::bump(&self.ctx.counts.write_timeouts);
+            return Err(e);
+        }
+        Ok(())
+    }
+
+    /// The hello or idle deadline passed: closes, and says which.
+    async fn timed_out(&mut self) -> String {
+        let config = &self.ctx.config;
+        let reason = if matches!(self.phase, Phase::Open { .. }) {
+            format!("nothing received for {:?}", config.idle_timeout)
+        } else {
+            Counters::bump(&self.ctx.counts.handshakes);
+            format!("no signed hello within {:?}", config.hello_timeout)
+        };
+        self.close(CloseCode::Policy, &reason).await;
+        reason
+    }
+}
+
+fn close_frame(code: CloseCode, reason: &str) -> Message {
+    Message::Close(Some(CloseFrame {
+        code,
+        reason: reason.chars().take(120).collect::<String>().into(),
+    }))
 }
