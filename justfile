@@ -159,15 +159,13 @@ fmt-check:
 lint: purity
     cargo clippy {{real}} --all-targets -- -D warnings
 
-# The flight core must stay free of runtimes, I/O and clocks, and its files
-# free of import circles (the shared words live in `mxd_core::vocab`); so must
-# the simulated vehicle's and the actors' files (siblings reach each other
-# through `peers`).
+# The flight core must stay free of runtimes, I/O and clocks, and the files of
+# every crate free of import circles (the core's shared words live in
+# `mxd_core::vocab`; the actors reach their siblings through `peers`).
 purity:
     scripts/check-core-purity.sh
     scripts/check-core-imports.py
-    scripts/check-core-imports.py sitl/src
-    scripts/check-core-imports.py actors/src
+    for src in actors/src crates/link/src crates/operator/src crates/daemon/src crates/mission-client/src sitl/src sitl/runner/src sitl/ground/src; do scripts/check-core-imports.py $src || exit 1; done
 
 # Benchmarks print their figures and how they were measured.
 bench: bench-ardupilot

@@ -222,39 +222,9 @@ pub struct AuditSummary {
     pub segments: usize,
 }
 
-/// A point of the chain held outside the daemon: after line `n` the head
-/// was `head`. Written `N:HASH`.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AuditAnchor {
-    pub n: u64,
-    pub head: String,
-}
-
-impl std::str::FromStr for AuditAnchor {
-    type Err = String;
-
-    fn from_str(text: &str) -> Result<AuditAnchor, String> {
-        let (n, head) = text.split_once(':').ok_or_else(|| {
-            format!("{text:?} is not N:HASH (the line count and head of an event's audit anchor)")
-        })?;
-        let n = n
-            .trim()
-            .parse()
-            .map_err(|e| format!("{n:?} is not a line count ({e})"))?;
-        let head = head.trim().to_ascii_lowercase();
-        if head.len() != 64 || !head.bytes().all(|b| b.is_ascii_hexdigit()) {
-            return Err(format!("{head:?} is not 64 hex digits"));
-        }
-        Ok(AuditAnchor { n, head })
-    }
-}
-
-impl std::fmt::Display for AuditAnchor {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}:{}", self.n, self.head)
-    }
-}
+/// Defined with the messages that carry it, so `wire` needs nothing from
+/// this module.
+pub use crate::wire::AuditAnchor;
 
 /// Why a log does not verify. Line numbers are 1-based.
 #[derive(Debug, Error)]

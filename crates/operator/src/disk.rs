@@ -92,7 +92,7 @@ pub fn quarantine_path(path: &std::path::Path, what: &str) -> std::path::PathBuf
         .extension()
         .map(|e| format!(".{}", e.to_string_lossy()))
         .unwrap_or_default();
-    let ms = crate::server::unix_ms();
+    let ms = crate::clock::unix_ms();
     let mut n = 0;
     loop {
         let suffix = if n == 0 {
@@ -106,6 +106,25 @@ pub fn quarantine_path(path: &std::path::Path, what: &str) -> std::path::PathBuf
         }
         n += 1;
     }
+}
+
+/// Replaces `path` with `bytes` so a crash leaves the old or the new file.
+pub(crate) fn write_atomically(
+    path: &std::path::Path,
+    bytes: &[u8],
+    disk: &Disk,
+) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    let written = File::create(&tmp).and_then(|mut file| {
+        disk.write(&mut file, bytes)?;
+        file.sync_all()
+    });
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    std::fs::rename(&tmp, path)?;
+    sync_parent(path)
 }
 
 /// fsyncs the folder holding `path`, so a rename or creation in it is durable.

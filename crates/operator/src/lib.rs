@@ -41,6 +41,7 @@
 
 pub mod audit;
 pub mod client;
+pub mod clock;
 pub mod command;
 pub mod config;
 pub mod console;

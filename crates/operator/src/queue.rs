@@ -354,7 +354,7 @@ impl EventQueue {
         };
         let mut line_bytes = serde_json::to_vec(&meta).expect("queue records serialise");
         line_bytes.push(b'\n');
-        crate::verify::write_atomically(&self.path, &line_bytes, &self.disk).map_err(io)?;
+        crate::disk::write_atomically(&self.path, &line_bytes, &self.disk).map_err(io)?;
         self.file = OpenOptions::new()
             .append(true)
             .open(&self.path)

@@ -50,7 +50,7 @@ use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc as std_mpsc;
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::Duration;
 
 use futures_util::{SinkExt, StreamExt};
 use thiserror::Error;
@@ -79,12 +79,7 @@ use crate::wire::{
     PROTOCOL_VERSION, ServerMessage, TelemetryMessage, Welcome,
 };
 
-/// Unix time in milliseconds; the server's only clock.
-pub fn unix_ms() -> u64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as u64)
-}
+pub use crate::clock::unix_ms;
 
 /// Identifies one WebSocket connection for its lifetime.
 pub type ConnectionId = u64;

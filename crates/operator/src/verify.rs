@@ -23,7 +23,7 @@
 //! once `max_age` has passed it refuses nothing the time window would not.
 
 use std::collections::BTreeMap;
-use std::fs::{self, File};
+use std::fs;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -36,7 +36,7 @@ use thiserror::Error;
 use crate::command::{
     Action, CommandId, MAX_RATIONALE_BYTES, SignedCommand, canonical_bytes, validate_operator_id,
 };
-use crate::disk::{Disk, quarantine_path, sync_parent};
+use crate::disk::{Disk, quarantine_path, write_atomically};
 use crate::keys::{AuthorizedOperator, KeyError, Role, parse_public_key};
 use crate::wire::{ClientMessage, FrameError, parse_client_message, peek_envelope};
 
@@ -687,21 +687,6 @@ impl ReplayStore {
             source,
         })
     }
-}
-
-/// Replaces `path` with `bytes` so a crash leaves the old or the new file.
-pub(crate) fn write_atomically(path: &Path, bytes: &[u8], disk: &Disk) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    let written = File::create(&tmp).and_then(|mut file| {
-        disk.write(&mut file, bytes)?;
-        file.sync_all()
-    });
-    if let Err(e) = written {
-        let _ = fs::remove_file(&tmp);
-        return Err(e);
-    }
-    fs::rename(&tmp, path)?;
-    sync_parent(path)
 }
 
 #[cfg(test)]
