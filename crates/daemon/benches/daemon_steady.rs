@@ -16,9 +16,12 @@
 //! 2. Operator command round trip: 300 signed `override_battery` commands,
 //!    one at a time, from the ground station's send of the `command` frame
 //!    to its receipt of the `command_result`: parse and size check, ed25519
-//!    `verify_strict`, replay check and its fsync, the bridge's audit line
-//!    (fsync), the hop to the executor and its decision, the executor's
-//!    audit line (fsync), and the answer. p50/p90/p99/max.
+//!    `verify_strict`, the replay check, the bridge's audit line that is
+//!    also the counter's record (fsync), the hop to the executor and its
+//!    decision, the executor's audit line and the `command_result` event
+//!    (fsync each), and the answer. p50/p90/p99/max. The copy of the config
+//!    lifts the per-session message rate, which 300 back-to-back commands
+//!    would exceed.
 //!
 //! Run with `cargo bench -p mxd --bench daemon_steady`.
 
@@ -104,6 +107,12 @@ async fn run() -> Result<()> {
     std::fs::create_dir_all(&dir)?;
     let config_text = std::fs::read_to_string(root().join("config/sitl-daemon.toml"))?
         .replace("[link]\n", "[link]\nposition_rate_hz = 50.0\n")
+        // The commands go back to back, faster than an operator's 20/s
+        // allowance: the figure is their cost, not the rate limit's.
+        .replace(
+            "[operator]\n",
+            "[operator]\nmessage_rate = 1000000.0\nmessage_burst = 1000000\n",
+        )
         .replace(
             "path = \"missions/copter-survey.json\"",
             &format!(
@@ -218,8 +227,8 @@ async fn run() -> Result<()> {
     samples.sort();
     println!(
         "operator command round trip ({COMMANDS} signed override_battery, one at a time, ground station \
-         send → command_result received, through verify_strict, replay store and two fsync'd audit lines \
-         and the executor; {accepted} accepted): p50 {} p90 {} p99 {} max {}",
+         send → command_result received, through verify_strict, the bridge's audit line (the counter's record), \
+         the executor, its audit line and the queued result, each fsync'd; {accepted} accepted): p50 {} p90 {} p99 {} max {}",
         ms(percentile(&samples, 50.0)),
         ms(percentile(&samples, 90.0)),
         ms(percentile(&samples, 99.0)),
