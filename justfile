@@ -159,11 +159,13 @@ fmt-check:
 lint: purity
     cargo clippy {{real}} --all-targets -- -D warnings
 
-# The flight core must stay free of runtimes, I/O and clocks, and the files of
+# The flight core must stay free of runtimes, I/O and clocks, the files of
 # every crate free of import circles (the core's shared words live in
-# `mxd_core::vocab`; the actors reach their siblings through `peers`).
+# `mxd_core::vocab`; the actors reach their siblings through `peers`), and
+# no production function over 150 lines.
 purity:
     scripts/check-core-purity.sh
+    scripts/check-function-length.py
     scripts/check-core-imports.py
     for src in actors/src crates/link/src crates/operator/src crates/daemon/src crates/mission-client/src sitl/src sitl/runner/src sitl/ground/src; do scripts/check-core-imports.py $src || exit 1; done
 
