@@ -5,14 +5,12 @@
 #![allow(deprecated)]
 
 use mavlink::MavHeader;
-use mavlink::dialects::ardupilotmega::{
-    MISSION_ACK_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA, MISSION_REQUEST_LIST_DATA,
-    MavMessage, MavMissionResult, MavMissionType,
-};
+use mavlink::dialects::ardupilotmega::{MISSION_ITEM_INT_DATA, MavMessage, MavMissionType};
 use mxd_core::time::MonoTime;
 
 use super::{
     Endpoints, MissionAckError, MissionConfig, MissionError, MissionKind, MissionStage, Step,
+    accepted_ack, request_item, request_list,
 };
 
 type DownloadStep = Step<Result<Vec<MISSION_ITEM_INT_DATA>, MissionError>>;
@@ -60,7 +58,7 @@ impl Download {
         let start = from.max(have);
         let asks = (start..end)
             .filter(|seq| !self.ahead.contains_key(seq))
-            .map(|seq| self.request(seq))
+            .map(|seq| request_item(&self.peers, self.kind, seq))
             .collect();
         self.requested = self.requested.max(end);
         asks
@@ -82,36 +80,9 @@ impl Download {
         self.next_or_finish(now)
     }
 
-    fn list_message(&self) -> MavMessage {
-        MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
-            target_system: self.peers.vehicle_system,
-            target_component: self.peers.vehicle_component,
-            mission_type: self.kind.wire(),
-        })
-    }
-
-    fn request(&self, seq: u16) -> MavMessage {
-        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
-            seq,
-            target_system: self.peers.vehicle_system,
-            target_component: self.peers.vehicle_component,
-            mission_type: self.kind.wire(),
-        })
-    }
-
-    fn ack(&self) -> MavMessage {
-        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-            target_system: self.peers.vehicle_system,
-            target_component: self.peers.vehicle_component,
-            mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
-            mission_type: self.kind.wire(),
-            opaque_id: 0,
-        })
-    }
-
     pub fn start(&mut self, now: MonoTime) -> MavMessage {
         self.deadline = now + self.config.first_reply_timeout;
-        self.list_message()
+        request_list(&self.peers, self.kind)
     }
 
     pub fn deadline(&self) -> MonoTime {
@@ -122,7 +93,10 @@ impl Download {
         let count = self.count.unwrap_or(0);
         let have = self.items.len() as u16;
         if have >= count {
-            return Step::SendAndFinish(self.ack(), Ok(std::mem::take(&mut self.items)));
+            return Step::SendAndFinish(
+                accepted_ack(&self.peers, self.kind),
+                Ok(std::mem::take(&mut self.items)),
+            );
         }
         self.timeouts_in_a_row = 0;
         self.deadline = now + self.config.item_timeout;
@@ -233,7 +207,7 @@ impl Download {
             }
         } else {
             self.deadline = now + self.config.first_reply_timeout;
-            Step::Send(self.list_message())
+            Step::Send(request_list(&self.peers, self.kind))
         }
     }
 }

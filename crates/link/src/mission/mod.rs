@@ -33,6 +33,40 @@ pub use codec::{
 pub use download::Download;
 pub use upload::{Upload, UploadConfirmation};
 
+/// MISSION_REQUEST_LIST for `kind`, to the vehicle: how a download starts
+/// and how an upload confirms a lost final ACK.
+fn request_list(to: &Endpoints, kind: MissionKind) -> MavMessage {
+    MavMessage::MISSION_REQUEST_LIST(
+        mavlink::dialects::ardupilotmega::MISSION_REQUEST_LIST_DATA {
+            target_system: to.vehicle_system,
+            target_component: to.vehicle_component,
+            mission_type: kind.wire(),
+        },
+    )
+}
+
+/// MISSION_REQUEST_INT for item `seq` of `kind`, to the vehicle.
+fn request_item(to: &Endpoints, kind: MissionKind, seq: u16) -> MavMessage {
+    MavMessage::MISSION_REQUEST_INT(mavlink::dialects::ardupilotmega::MISSION_REQUEST_INT_DATA {
+        seq,
+        target_system: to.vehicle_system,
+        target_component: to.vehicle_component,
+        mission_type: kind.wire(),
+    })
+}
+
+/// An ACCEPTED MISSION_ACK for `kind`, to the vehicle: a download's end,
+/// and an upload's read-back count confirmed.
+fn accepted_ack(to: &Endpoints, kind: MissionKind) -> MavMessage {
+    MavMessage::MISSION_ACK(mavlink::dialects::ardupilotmega::MISSION_ACK_DATA {
+        target_system: to.vehicle_system,
+        target_component: to.vehicle_component,
+        mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
+        mission_type: kind.wire(),
+        opaque_id: 0,
+    })
+}
+
 /// Which of the three lists on the autopilot.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
 pub enum MissionKind {

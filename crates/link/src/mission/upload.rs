@@ -7,13 +7,13 @@
 
 use mavlink::MavHeader;
 use mavlink::dialects::ardupilotmega::{
-    MISSION_ACK_DATA, MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MISSION_REQUEST_INT_DATA,
-    MISSION_REQUEST_LIST_DATA, MavMessage, MavMissionResult, MavMissionType,
+    MISSION_COUNT_DATA, MISSION_ITEM_INT_DATA, MavMessage, MavMissionResult, MavMissionType,
 };
 use mxd_core::time::MonoTime;
 
 use super::{
     Endpoints, MissionAckError, MissionConfig, MissionError, MissionKind, MissionStage, Step,
+    accepted_ack, request_item, request_list,
 };
 
 /// Where an upload stands.
@@ -119,31 +119,8 @@ impl Upload {
         })
     }
 
-    fn list_message(&self) -> MavMessage {
-        MavMessage::MISSION_REQUEST_LIST(MISSION_REQUEST_LIST_DATA {
-            target_system: self.peers.vehicle_system,
-            target_component: self.peers.vehicle_component,
-            mission_type: self.kind.wire(),
-        })
-    }
-
     fn last_item_request(&self) -> MavMessage {
-        MavMessage::MISSION_REQUEST_INT(MISSION_REQUEST_INT_DATA {
-            seq: self.count().saturating_sub(1),
-            target_system: self.peers.vehicle_system,
-            target_component: self.peers.vehicle_component,
-            mission_type: self.kind.wire(),
-        })
-    }
-
-    fn accepted_ack(&self) -> MavMessage {
-        MavMessage::MISSION_ACK(MISSION_ACK_DATA {
-            target_system: self.peers.vehicle_system,
-            target_component: self.peers.vehicle_component,
-            mavtype: MavMissionResult::MAV_MISSION_ACCEPTED,
-            mission_type: self.kind.wire(),
-            opaque_id: 0,
-        })
+        request_item(&self.peers, self.kind, self.count().saturating_sub(1))
     }
 
     pub fn start(&mut self, now: MonoTime) -> MavMessage {
@@ -177,7 +154,7 @@ impl Upload {
         self.phase = UploadPhase::ConfirmCount;
         self.probe_outstanding = true;
         self.deadline = now + self.config.first_reply_timeout;
-        Step::Send(self.list_message())
+        Step::Send(request_list(&self.peers, self.kind))
     }
 
     fn on_request(&mut self, seq: u16, now: MonoTime) -> Step<Result<(), MissionError>> {
@@ -320,7 +297,7 @@ impl Upload {
                         stage: MissionStage::Unconfirmed,
                     })
                 };
-                Step::SendAndFinish(self.accepted_ack(), result)
+                Step::SendAndFinish(accepted_ack(&self.peers, self.kind), result)
             }
             _ => Step::Wait,
         }
@@ -365,7 +342,9 @@ impl Upload {
 
 #[cfg(test)]
 mod tests {
-    use mavlink::dialects::ardupilotmega::MISSION_REQUEST_DATA;
+    use mavlink::dialects::ardupilotmega::{
+        MISSION_ACK_DATA, MISSION_REQUEST_DATA, MISSION_REQUEST_INT_DATA,
+    };
     use mxd_core::telemetry::AutopilotKind;
 
     use super::*;
