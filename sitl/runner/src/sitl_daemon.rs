@@ -105,10 +105,7 @@ pub async fn run(opts: SitlDaemonOptions) -> Result<()> {
     );
     let home = mxd_sitl::GeoPoint::CMAC;
     let (sim, connect) = start_vehicle(&opts, home, run.signing_key.as_ref()).await?;
-    let feed = match run.scenario {
-        Some(_) => Some(free_udp_port()?),
-        None => None,
-    };
+    let feed = run.scenario.as_ref().map(|_| crate::ports::addr());
     let (mut daemon, log_path) = start_daemon(&opts, &run, &ground, &connect, feed)?;
 
     let mut console = match &opts.console {
@@ -222,7 +219,7 @@ impl Prepared {
             if let (Some(op), Some(health)) = (&opts.operator_listen, &opts.health_listen) {
                 (op.clone(), health.clone())
             } else if scenario.is_some() {
-                (free_tcp_port()?, "127.0.0.1:0".to_string())
+                (crate::ports::addr().to_string(), "127.0.0.1:0".to_string())
             } else {
                 let operator = loaded
                     .config
@@ -256,7 +253,7 @@ async fn start_vehicle(
     home: mxd_sitl::GeoPoint,
     signing_key: Option<&mxd_link::signing::SigningKey>,
 ) -> Result<(mxd_sitl::SimHandle, String)> {
-    let mxd_udp = free_udp_port()?;
+    let mxd_udp = crate::ports::addr();
     let endpoint = if opts.link_udpin {
         Endpoint::UdpOut(mxd_udp)
     } else {
@@ -525,16 +522,6 @@ fn with_signing_key(config: &Path, data: &Path) -> Result<mxd_link::signing::Sig
     }
     std::fs::write(config, toml::to_string(&table)?)?;
     Ok(mxd_link::signing::SigningKey::from_bytes(secret))
-}
-
-/// A loopback TCP port nobody holds right now.
-fn free_tcp_port() -> Result<String> {
-    Ok(crate::ports::addr().to_string())
-}
-
-/// A loopback UDP port nobody holds right now.
-fn free_udp_port() -> Result<std::net::SocketAddr> {
-    Ok(crate::ports::addr())
 }
 
 /// What the target scenario's operator needs.
