@@ -772,25 +772,8 @@ async fn chaos_seeds_on_real_arduplane_keep_every_safety_rule() {
 /// the tlog, both ways, is signed, and mxd refused nothing.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn copter_flies_a_whole_mission_with_mavlink2_signing() {
-    use std::os::unix::fs::PermissionsExt;
-
-    let keys = util::report_dir("signing-keys");
-    std::fs::create_dir_all(&keys).expect("key folder");
-    let key_file = keys.join("signing.key");
-    std::fs::write(&key_file, "mxd signing test passphrase\n").expect("key written");
-    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).expect("key mode");
-    let config = keys.join("sitl-copter-signed.toml");
-    let text = std::fs::read_to_string(util::root().join("config/sitl-copter.toml"))
-        .expect("config/sitl-copter.toml");
-    let text = text.replacen(
-        "[link]\n",
-        &format!(
-            "[link]\nsigning_key_file = {:?}\n",
-            key_file.display().to_string()
-        ),
-        1,
-    );
-    std::fs::write(&config, text).expect("config written");
+    let (key_file, config) =
+        util::signed_copter_config("signing-keys", "mxd signing test passphrase");
 
     let sitl = autopilots::RealSitl::start(RealVehicle::ArduCopter, SPEEDUP);
     let setup = autopilots::GroundStation::connect(&sitl.connection()).await;
@@ -815,32 +798,8 @@ async fn copter_flies_a_whole_mission_with_mavlink2_signing() {
     let flown = util::fly(opts).await;
     eprintln!("real SITL log {}", sitl.log_path().display());
     judge::full_mission(&flown, Variant::Multirotor, judge::COPTER_LANDING_RADIUS_M);
-    let path = flown.result.report_dir.join("flight.tlog");
-    let records = mxd_link::tlog::read_tlog(&path).expect("flight.tlog");
-    let (mut ours, mut autopilot) = (0, 0);
-    for r in &records {
-        let f = &r.frame;
-        assert!(
-            f[0] == 0xFD && f[2] & 0x01 != 0,
-            "an unsigned frame crossed the link: {f:02x?}"
-        );
-        match f[6] {
-            191 => ours += 1,
-            1 => autopilot += 1,
-            _ => {}
-        }
-    }
+    let (ours, autopilot) = util::assert_all_signed(&flown);
     eprintln!("signed frames in the tlog: {ours} mxd's, {autopilot} the autopilot's");
     assert!(ours > 100 && autopilot > 1000, "{ours} / {autopilot}");
-    let stats = flown.result.link_stats;
-    assert_eq!(
-        (
-            stats.rx_unsigned_refused,
-            stats.rx_bad_signature,
-            stats.rx_replayed
-        ),
-        (0, 0, 0),
-        "{stats:?}"
-    );
     drop(sitl);
 }

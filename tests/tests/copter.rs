@@ -79,29 +79,13 @@ async fn px4_flies_the_seed_sequence_and_lands_at_the_return_point() {
 /// sequence and lands at the return point, not where it was).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn copter_flies_a_whole_mission_signed_and_ignores_unsigned_spoofs() {
-    use std::os::unix::fs::PermissionsExt;
     use std::time::Duration;
 
     use mavlink::dialects::ardupilotmega::{COMMAND_LONG_DATA, MavCmd, MavMessage};
     use mxd_sitl::{Endpoint, Profile, SimConfig};
 
-    let keys = util::report_dir("sim-signing-keys");
-    std::fs::create_dir_all(&keys).expect("key folder");
-    let key_file = keys.join("signing.key");
-    std::fs::write(&key_file, "mxd sim signing passphrase\n").expect("key written");
-    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).expect("key mode");
-    let config = keys.join("sitl-copter-signed.toml");
-    let text = std::fs::read_to_string(util::root().join("config/sitl-copter.toml"))
-        .expect("config/sitl-copter.toml");
-    let text = text.replacen(
-        "[link]\n",
-        &format!(
-            "[link]\nsigning_key_file = {:?}\n",
-            key_file.display().to_string()
-        ),
-        1,
-    );
-    std::fs::write(&config, text).expect("config written");
+    let (key_file, config) =
+        util::signed_copter_config("sim-signing-keys", "mxd sim signing passphrase");
 
     let mut cfg = SimConfig::new(Profile::ArduCopter);
     cfg.speedup = util::SPEEDUP;
@@ -144,34 +128,10 @@ async fn copter_flies_a_whole_mission_signed_and_ignores_unsigned_spoofs() {
     util::assert_completed(&f);
     util::assert_sequence(&f, Variant::Multirotor);
     util::assert_landed_disarmed_near_return(&f, COPTER_LANDING_RADIUS_M);
-    let path = f.result.report_dir.join("flight.tlog");
-    let records = mxd_link::tlog::read_tlog(&path).expect("flight.tlog");
-    let (mut ours, mut vehicle_frames) = (0, 0);
-    for r in &records {
-        let frame = &r.frame;
-        assert!(
-            frame[0] == 0xFD && frame[2] & 0x01 != 0,
-            "an unsigned frame crossed the link: {frame:02x?}"
-        );
-        match frame[6] {
-            191 => ours += 1,
-            1 => vehicle_frames += 1,
-            _ => {}
-        }
-    }
+    let (ours, vehicle_frames) = util::assert_all_signed(&f);
     assert!(
         ours > 50 && vehicle_frames > 500,
         "{ours} / {vehicle_frames}"
-    );
-    let stats = f.result.link_stats;
-    assert_eq!(
-        (
-            stats.rx_unsigned_refused,
-            stats.rx_bad_signature,
-            stats.rx_replayed
-        ),
-        (0, 0, 0),
-        "{stats:?}"
     );
     let summary = sim.stop().await.expect("sim stops");
     assert!(

@@ -64,6 +64,64 @@ pub fn report_dir(test: &str) -> PathBuf {
     dir
 }
 
+/// A MAVLink 2 signing key made from `passphrase` (mode 0600) and a copy of
+/// `config/sitl-copter.toml` that flies with it, in a folder of the test's
+/// own: (key file, configuration).
+pub fn signed_copter_config(test: &str, passphrase: &str) -> (PathBuf, PathBuf) {
+    use std::os::unix::fs::PermissionsExt;
+
+    let keys = report_dir(test);
+    std::fs::create_dir_all(&keys).expect("key folder");
+    let key_file = keys.join("signing.key");
+    std::fs::write(&key_file, format!("{passphrase}\n")).expect("key written");
+    std::fs::set_permissions(&key_file, std::fs::Permissions::from_mode(0o600)).expect("key mode");
+    let config = keys.join("sitl-copter-signed.toml");
+    let text = std::fs::read_to_string(root().join("config/sitl-copter.toml"))
+        .expect("config/sitl-copter.toml");
+    let text = text.replacen(
+        "[link]\n",
+        &format!(
+            "[link]\nsigning_key_file = {:?}\n",
+            key_file.display().to_string()
+        ),
+        1,
+    );
+    std::fs::write(&config, text).expect("config written");
+    (key_file, config)
+}
+
+/// Asserts every frame of the flight's tlog, both ways, is MAVLink 2 and
+/// signed, and that the link refused none; returns how many were mxd's
+/// (component 191) and the vehicle's (component 1).
+pub fn assert_all_signed(f: &Flown) -> (usize, usize) {
+    let path = f.result.report_dir.join("flight.tlog");
+    let records = mxd_link::tlog::read_tlog(&path).expect("flight.tlog");
+    let (mut ours, mut vehicle) = (0, 0);
+    for r in &records {
+        let frame = &r.frame;
+        assert!(
+            frame[0] == 0xFD && frame[2] & 0x01 != 0,
+            "an unsigned frame crossed the link: {frame:02x?}"
+        );
+        match frame[6] {
+            191 => ours += 1,
+            1 => vehicle += 1,
+            _ => {}
+        }
+    }
+    let stats = &f.result.link_stats;
+    assert_eq!(
+        (
+            stats.rx_unsigned_refused,
+            stats.rx_bad_signature,
+            stats.rx_replayed
+        ),
+        (0, 0, 0),
+        "{stats:?}"
+    );
+    (ours, vehicle)
+}
+
 /// Quiet, bounded options for `vehicle` at [`SPEEDUP`] with the runner's
 /// ArduPilot timing, reporting into a folder named after `test`.
 pub fn options(vehicle: SitlVehicle, test: &str) -> SitlOptions {
