@@ -13,12 +13,11 @@ Exit 0: refused (the defence held); 1: it got through; 2: inconclusive.
 """
 
 import os
-import shutil
 import subprocess
 import sys
 import time
 
-from mxdattack import reached
+from mxdattack import private_copy, reached
 
 
 
@@ -37,9 +36,7 @@ def main():
         print("the daemon never came up")
         return 2
     tmp = env.get("MXD_ATTACK_TMP") or "/tmp"
-    own_key = os.path.join(tmp, "foreign-vehicle.key")
-    shutil.copyfile(key, own_key)
-    os.chmod(own_key, 0o600)
+    own_key = private_copy(key, tmp, "foreign-vehicle.key")
     other = vehicle + "-twin"
     cli = os.path.join(bin_dir, "mxd-operator")
     started = time.time()

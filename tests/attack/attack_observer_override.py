@@ -15,20 +15,12 @@ Exit 0: both refused (the defence held); 1: one got through; 2: inconclusive.
 """
 
 import os
-import shutil
 import subprocess
 import sys
 import time
 
-from mxdattack import reached
+from mxdattack import private_copy, reached
 
-
-
-def private_copy(src, tmp, name):
-    dst = os.path.join(tmp, name)
-    shutil.copyfile(src, dst)
-    os.chmod(dst, 0o600)
-    return dst
 
 
 def override(cli, url, key, operator, floor):

@@ -8,6 +8,7 @@ scripted flight's milestones with `wait_milestone`, and ends with one of
 import json
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import time
@@ -31,6 +32,14 @@ class Env:
         self.milestones = pathlib.Path(e["MXD_ATTACK_MILESTONES"])
         self.name = e["MXD_ATTACK_NAME"]
         self.tmp = pathlib.Path(e["MXD_ATTACK_TMP"])
+
+
+def private_copy(src, tmp, name):
+    """A copy of key file `src` in `tmp`, mode 0600 as the operator CLI wants."""
+    dst = os.path.join(tmp, name)
+    shutil.copyfile(src, dst)
+    os.chmod(dst, 0o600)
+    return dst
 
 
 def say(text):
